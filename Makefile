@@ -1,0 +1,38 @@
+# halfcar: `make demo` runs the main job on bundled data, `make test` runs the tests.
+# Both create .venv and install the pinned dependencies on first use.
+SHELL := /bin/bash
+PYTHON ?= python3
+VENV := .venv
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.installed
+PKGS := src/halfcar src/halfcar_sim src/halfcar_estimator src/halfcar_optimizer
+OUT ?= out
+
+# DDS must never leave this machine.
+export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
+export MPLBACKEND := Agg
+
+.PHONY: demo test lint bench venv clean
+
+venv: $(STAMP)
+
+$(STAMP): requirements.txt constraints.txt $(foreach p,$(PKGS),$(p)/setup.py)
+	test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --disable-pip-version-check -r requirements.txt -c constraints.txt
+	$(PY) -m pip install --quiet --disable-pip-version-check --no-deps $(foreach p,$(PKGS),-e $(p))
+	touch $@
+
+demo: $(STAMP)
+	$(VENV)/bin/halfcar demo --out $(OUT)
+
+lint: $(STAMP)
+	$(VENV)/bin/ruff check .
+
+test: lint
+	$(PY) -m pytest -n 2 tests
+
+bench: $(STAMP)
+	for b in bench/bench_*.py; do echo "== $$b"; $(PY) $$b || exit 1; done
+
+clean:
+	rm -rf $(VENV) $(OUT) build install log

@@ -1,0 +1,185 @@
+"""The paper's 4-DOF half-car model as a linear state-space system.
+
+Coordinates (the paper's, all about static equilibrium):
+
+* ``x1``, ``x2`` -- front/rear unsprung-mass heave (m, + up),
+* ``x3`` -- body heave at the CoG (m, + up),
+* ``phi`` -- body pitch (rad, **+ nose-up**: the front of the body sits at
+  ``x3 + lf*phi``). REP-103 pitch (rotation about +y, y to the left) is the
+  opposite sign: ``pitch_rep103 = -phi``.
+
+The state is ``s = [x1, x2, x3, phi, x1', x2', x3', phi']`` and the input is
+the road height under the front and rear tyre ``u = [u1, u2]``.
+
+Equations of motion (the paper's eqs. 1-4, corrected)::
+
+    m1 x1'' + bf (x1' - x3' - lf phi') + kfs (x1 - x3 - lf phi) + kft (x1 - u1) = 0
+    m2 x2'' + br (x2' - x3' + lr phi') + krs (x2 - x3 + lr phi) + krt (x2 - u2) = 0
+    m3 x3'' - bf (x1' - x3' - lf phi') - br (x2' - x3' + lr phi')
+            - kfs (x1 - x3 - lf phi) - krs (x2 - x3 + lr phi) = 0
+    I3 phi'' - bf lf (x1' - x3' - lf phi') + br lr (x2' - x3' + lr phi')
+             - kfs lf (x1 - x3 - lf phi) + krs lr (x2 - x3 + lr phi) = 0
+
+Two corrections to the printed equations:
+
+1. The paper prints the tyre term of eqs. 1-2 as ``- k_t (x - u)``: a tyre that
+   pulls the wheel further *away* from the road the more it is compressed.
+   That is a negative stiffness, and the system is unstable (see
+   :func:`printed_form_matrices` and its test). The tyre is a spring, ``+k_t (x - u)``.
+2. Eq. 4 prints ``l_2`` inside the rear damper term; the model has no
+   ``l_2`` -- it is ``l_r`` (Table 3's ``l_1 & l_2`` are ``l_f`` and ``l_r``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .params import GRAVITY, StaticSag, VehicleParams
+
+N_DOF = 4
+N_STATE = 8
+STATE_NAMES = ("x1", "x2", "x3", "phi", "x1_dot", "x2_dot", "x3_dot", "phi_dot")
+
+
+@dataclass(frozen=True)
+class SecondOrderSystem:
+    """``M q'' + C q' + K q = Kt u`` for a batch of B vehicles.
+
+    Arrays have a leading batch axis: ``M, C, K`` are ``(B, 4, 4)``, ``Kt`` is ``(B, 4, 2)``.
+    """
+
+    M: np.ndarray
+    C: np.ndarray
+    K: np.ndarray
+    Kt: np.ndarray
+
+    @property
+    def batch(self) -> int:
+        return self.M.shape[0]
+
+
+def second_order(params: VehicleParams) -> SecondOrderSystem:
+    """Mass, damping, stiffness and road-input matrices of the corrected model."""
+    p = params.arrays()
+    B = p["m1"].shape[0]
+    lf, lr = p["lf"], p["lr"]
+
+    def coupling(kf, kr, tyre_f, tyre_r):
+        # Symmetric matrix of a front element (kf) and a rear element (kr) between body and
+        # axles, plus the tyre elements on the axle diagonal.
+        K = np.zeros((B, 4, 4))
+        K[:, 0, 0] = kf + tyre_f
+        K[:, 1, 1] = kr + tyre_r
+        K[:, 2, 2] = kf + kr
+        K[:, 3, 3] = kf * lf**2 + kr * lr**2
+        K[:, 0, 2] = K[:, 2, 0] = -kf
+        K[:, 0, 3] = K[:, 3, 0] = -kf * lf
+        K[:, 1, 2] = K[:, 2, 1] = -kr
+        K[:, 1, 3] = K[:, 3, 1] = kr * lr
+        K[:, 2, 3] = K[:, 3, 2] = kf * lf - kr * lr
+        return K
+
+    M = np.zeros((B, 4, 4))
+    M[:, 0, 0], M[:, 1, 1], M[:, 2, 2], M[:, 3, 3] = p["m1"], p["m2"], p["m3"], p["I3"]
+    zero = np.zeros(B)
+    C = coupling(p["bf"], p["br"], zero, zero)
+    K = coupling(p["kfs"], p["krs"], p["kft"], p["krt"])
+    Kt = np.zeros((B, 4, 2))
+    Kt[:, 0, 0] = p["kft"]
+    Kt[:, 1, 1] = p["krt"]
+    return SecondOrderSystem(M, C, K, Kt)
+
+
+def state_space(params: VehicleParams) -> tuple[np.ndarray, np.ndarray]:
+    """Continuous-time ``s' = A s + B u``: ``A`` is ``(B, 8, 8)``, ``B`` is ``(B, 8, 2)``."""
+    return _first_order(second_order(params))
+
+
+def _first_order(sys: SecondOrderSystem) -> tuple[np.ndarray, np.ndarray]:
+    nb = sys.batch
+    Minv = np.linalg.inv(sys.M)
+    A = np.zeros((nb, N_STATE, N_STATE))
+    A[:, :4, 4:] = np.eye(4)
+    A[:, 4:, :4] = -Minv @ sys.K
+    A[:, 4:, 4:] = -Minv @ sys.C
+    Bm = np.zeros((nb, N_STATE, 2))
+    Bm[:, 4:, :] = Minv @ sys.Kt
+    return A, Bm
+
+
+def printed_form_matrices(params: VehicleParams) -> tuple[np.ndarray, np.ndarray]:
+    """``(A, B)`` of the equations *as printed* (tyre term ``-k_t (x - u)``).
+
+    Kept only to show why the correction is needed: this system has an
+    eigenvalue with a positive real part for any positive tyre stiffness
+    larger than the suspension's.
+    """
+    sys = second_order(params)
+    K = sys.K.copy()
+    p = params.arrays()
+    K[:, 0, 0] = p["kfs"] - p["kft"]
+    K[:, 1, 1] = p["krs"] - p["krt"]
+    return _first_order(SecondOrderSystem(sys.M, sys.C, K, -sys.Kt))
+
+
+@dataclass(frozen=True)
+class Modes:
+    """Modal properties of each vehicle of a batch, sorted by frequency.
+
+    ``undamped_hz`` is from the undamped generalised eigenproblem ``K v = w^2 M v``;
+    ``damped_hz`` and ``damping_ratio`` are from the eigenvalues of ``A``.
+    """
+
+    undamped_hz: np.ndarray  # (B, 4)
+    damped_hz: np.ndarray  # (B, 4)
+    damping_ratio: np.ndarray  # (B, 4)
+    shapes: np.ndarray  # (B, 4, 4) undamped mode shapes, columns, mass-normalised
+
+
+def modes(params: VehicleParams) -> Modes:
+    """Undamped and damped natural frequencies, damping ratios and mode shapes."""
+    sys = second_order(params)
+    # Symmetric generalised eigenproblem via the Cholesky factor of the (diagonal) M.
+    m_isqrt = 1.0 / np.sqrt(np.diagonal(sys.M, axis1=1, axis2=2))
+    Ks = sys.K * m_isqrt[:, :, None] * m_isqrt[:, None, :]
+    w2, vs = np.linalg.eigh(Ks)
+    shapes = vs * m_isqrt[:, :, None]
+    undamped = np.sqrt(np.clip(w2, 0, None)) / (2 * np.pi)
+
+    A, _ = _first_order(sys)
+    lam = np.linalg.eigvals(A)
+    # Underdamped modes come as conjugate pairs; keep one of each, sort by |lambda|.
+    wn = np.abs(lam)
+    order = np.argsort(wn + 1e-9 * (lam.imag < 0), axis=1)
+    lam = np.take_along_axis(lam, order, axis=1)
+    wn = np.abs(lam)
+    # Pair consecutive eigenvalues (conjugates share |lambda|); overdamped pairs are real.
+    wn_pair = np.sqrt(wn[:, 0::2] * wn[:, 1::2])
+    zeta = -(lam[:, 0::2].real + lam[:, 1::2].real) / (2 * wn_pair)
+    damped = np.abs(lam[:, 0::2].imag) / (2 * np.pi)
+    return Modes(undamped, damped, zeta, shapes)
+
+
+def static_sag(params: VehicleParams, g: float = GRAVITY) -> StaticSag:
+    """Static deflection under gravity on a level road (single vehicle).
+
+    The dynamic states of this package are measured from this equilibrium,
+    as in the paper; the sag is reported here separately.
+    """
+    if params.batch_size is not None:
+        raise ValueError("static_sag takes a single vehicle; unbatch it first")
+    sys = second_order(params)
+    weight = -g * np.diagonal(sys.M[0])[:, None]
+    weight[3] = 0.0  # gravity exerts no moment about the CoG
+    q = np.linalg.solve(sys.K[0], weight)[:, 0]
+    x1, x2, x3, phi = q
+    lf, lr = float(params.lf), float(params.lr)
+    return StaticSag(
+        x1=x1, x2=x2, x3=x3, pitch=phi,
+        front_suspension=-(x3 + lf * phi - x1),
+        rear_suspension=-(x3 - lr * phi - x2),
+        front_tyre=-x1,
+        rear_tyre=-x2,
+    )

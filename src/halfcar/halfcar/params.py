@@ -1,0 +1,208 @@
+"""Vehicle parameters of the 4-DOF half-car model.
+
+Names follow the paper's Table 1/Table 3 (Otkur et al., "Optimization of
+Suspension System Parameters for a SUV"); all values are SI.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, fields
+
+import numpy as np
+
+GRAVITY = 9.80665  # m/s^2, standard gravity
+
+
+class ParameterError(ValueError):
+    """A vehicle parameter is non-physical or unknown; the message names it."""
+
+
+# Field -> (unit, rule). Rules: "pos" > 0, "nonneg" >= 0.
+_RULES = {
+    "m1": ("kg", "pos", "front unsprung mass (both wheels)"),
+    "m2": ("kg", "pos", "rear unsprung mass (both wheels)"),
+    "m3": ("kg", "pos", "sprung (body) mass"),
+    "I3": ("kg m^2", "pos", "body pitch moment of inertia about the CoG"),
+    "kfs": ("N/m", "pos", "front suspension spring stiffness"),
+    "krs": ("N/m", "pos", "rear suspension spring stiffness"),
+    "kft": ("N/m", "pos", "front tyre stiffness"),
+    "krt": ("N/m", "pos", "rear tyre stiffness"),
+    "bf": ("N s/m", "nonneg", "front damper coefficient"),
+    "br": ("N s/m", "nonneg", "rear damper coefficient"),
+    "lf": ("m", "pos", "CoG to front axle"),
+    "lr": ("m", "pos", "CoG to rear axle"),
+}
+
+
+def _check(name: str, value) -> None:
+    unit, rule, what = _RULES[name]
+    arr = np.asarray(value, dtype=float)
+    bad = ~np.isfinite(arr)
+    if rule == "pos":
+        bad |= ~(arr > 0)
+    else:
+        bad |= ~(arr >= 0)
+    if np.any(bad):
+        offending = arr[bad].ravel()[0] if arr.ndim else float(arr)
+        need = "> 0" if rule == "pos" else ">= 0"
+        raise ParameterError(
+            f"vehicle parameter {name} ({what}) must be finite and {need} {unit}; got {offending!r}"
+        )
+
+
+@dataclass(frozen=True)
+class VehicleParams:
+    """Parameters of the paper's half-car model (Table 3 SUV by default).
+
+    Every field may be a float or a 1-D array of equal length: an array makes a
+    *batch* of vehicles that the solver simulates in one call.
+
+    Parameters
+    ----------
+    m1, m2 : front/rear unsprung mass of the axle (kg).
+    m3 : body (sprung) mass (kg). Table 1 calls it "vehicle mass / 2", but
+        Section 3.3 computes it as the whole sprung mass, 1949 - 2*100 kg; we
+        follow Section 3.3 (it reproduces the paper's numbers).
+    I3 : pitch inertia about the CoG (kg m^2).
+    kfs, krs : suspension spring rates (N/m).
+    kft, krt : tyre vertical stiffness (N/m).
+    bf, br : damper coefficients (N s/m).
+    lf, lr : CoG to front/rear axle (m). Table 3 gives 1.4235 m each
+        (half of the 2847 mm used in the model; Table 2 lists 2874 mm).
+    """
+
+    m1: float = 100.0
+    m2: float = 100.0
+    m3: float = 1749.0
+    I3: float = 5000.0
+    kfs: float = 100_000.0
+    krs: float = 200_000.0
+    kft: float = 1_000_000.0
+    krt: float = 1_000_000.0
+    bf: float = 5000.0
+    br: float = 5000.0
+    lf: float = 1.4235
+    lr: float = 1.4235
+
+    def __post_init__(self):
+        sizes = set()
+        for f in fields(self):
+            value = getattr(self, f.name)
+            _check(f.name, value)
+            arr = np.asarray(value, dtype=float)
+            if arr.ndim > 1:
+                raise ParameterError(
+                    f"vehicle parameter {f.name} must be a scalar or 1-D array; got shape {arr.shape}"
+                )
+            if arr.ndim == 1:
+                sizes.add(arr.shape[0])
+        if len(sizes) > 1:
+            raise ParameterError(
+                f"batched vehicle parameters must have equal lengths; got lengths {sorted(sizes)}"
+            )
+
+    # -- batch helpers -------------------------------------------------------------
+    @property
+    def batch_size(self) -> int | None:
+        """Length of the batch, or None for a single vehicle."""
+        for f in fields(self):
+            arr = np.asarray(getattr(self, f.name))
+            if arr.ndim == 1:
+                return int(arr.shape[0])
+        return None
+
+    @property
+    def wheelbase(self):
+        return np.asarray(self.lf) + np.asarray(self.lr)
+
+    def arrays(self, batch: int | None = None) -> dict[str, np.ndarray]:
+        """Every field as a float array of shape ``(B,)`` (B = batch or 1)."""
+        n = batch or self.batch_size or 1
+        return {
+            f.name: np.broadcast_to(np.asarray(getattr(self, f.name), dtype=float), (n,)).copy()
+            for f in fields(self)
+        }
+
+    def replace(self, **changes) -> VehicleParams:
+        """A copy with some fields changed (validated again)."""
+        unknown = set(changes) - set(_RULES)
+        if unknown:
+            raise ParameterError(
+                f"unknown vehicle parameter(s) {sorted(unknown)}; known: {list(_RULES)}"
+            )
+        return dataclasses.replace(self, **changes)
+
+    def unbatch(self, i: int) -> VehicleParams:
+        """The i-th vehicle of a batch."""
+        return VehicleParams(**{k: float(v[i]) for k, v in self.arrays().items()})
+
+    def to_dict(self) -> dict[str, float | list[float]]:
+        out = {}
+        for f in fields(self):
+            v = np.asarray(getattr(self, f.name), dtype=float)
+            out[f.name] = v.tolist() if v.ndim else float(v)
+        return out
+
+    @classmethod
+    def from_dict(cls, data: Mapping, *, source: str = "vehicle") -> VehicleParams:
+        """Build from a mapping, rejecting unknown keys with a clear message."""
+        unknown = set(data) - set(_RULES)
+        if unknown:
+            raise ParameterError(
+                f"{source}: unknown vehicle parameter(s) {sorted(unknown)}; known: {list(_RULES)}"
+            )
+        return cls(**{k: _as_number(k, v, source) for k, v in data.items()})
+
+    @classmethod
+    def stack(cls, vehicles: Iterable[VehicleParams]) -> VehicleParams:
+        """Stack single vehicles into one batch."""
+        vehicles = list(vehicles)
+        return cls(**{f.name: np.array([float(getattr(v, f.name)) for v in vehicles])
+                      for f in fields(cls)})
+
+    # -- statics -----------------------------------------------------------------
+    def static_equilibrium(self, g: float = GRAVITY) -> StaticSag:
+        """Static deflections under gravity on a level road (see :class:`StaticSag`)."""
+        from .model import static_sag
+
+        return static_sag(self, g)
+
+
+def _as_number(name, value, source):
+    if isinstance(value, bool) or not isinstance(value, (int, float, list, tuple, np.ndarray)):
+        raise ParameterError(f"{source}: vehicle parameter {name} must be a number; got {value!r}")
+    return value
+
+
+PARAM_NAMES = tuple(_RULES)
+PARAM_UNITS = {k: v[0] for k, v in _RULES.items()}
+PARAM_DESCRIPTIONS = {k: v[2] for k, v in _RULES.items()}
+
+
+@dataclass(frozen=True)
+class StaticSag:
+    """Static equilibrium under gravity, reported separately from the dynamic response.
+
+    Attributes are in SI units; ``pitch`` follows the paper's sign (positive
+    nose-up), so the Table 3 SUV has a negative (nose-down) static pitch.
+    """
+
+    x1: float
+    x2: float
+    x3: float
+    pitch: float
+    front_suspension: float  # compression of the front suspension (m), positive = compressed
+    rear_suspension: float
+    front_tyre: float  # compression of the front tyre (m)
+    rear_tyre: float
+
+    def describe(self) -> str:
+        return (
+            f"static sag: front suspension {1e3 * self.front_suspension:.1f} mm, "
+            f"rear suspension {1e3 * self.rear_suspension:.1f} mm, "
+            f"tyres {1e3 * self.front_tyre:.2f}/{1e3 * self.rear_tyre:.2f} mm, "
+            f"body pitch {math.degrees(self.pitch):+.3f} deg (paper sign, + nose-up)"
+        )

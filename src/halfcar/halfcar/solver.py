@@ -1,0 +1,185 @@
+"""Exact discrete-time simulation of the linear half-car model, batched.
+
+The road input is taken as piecewise linear between samples (first-order
+hold). Over one step ``h`` the state then evolves exactly as::
+
+    s[k+1] = Phi s[k] + G1 u[k] + G2 (u[k+1] - u[k])
+
+with ``Phi = e^{Ah}``, ``G1 = int_0^h e^{A t} dt B`` and
+``G2 = int_0^h e^{A t} (h - t)/h dt B``, all three read off one matrix
+exponential of an augmented matrix (Van Loan's method). The only
+approximation is the hold itself, which converges as ``h^2``; ``oversample``
+refines the internal step without storing more output.
+
+The recursion runs one batched matrix product per time step, for the whole
+batch of vehicles at once; everything else (the exponential, the input
+terms) is vectorised.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.linalg
+
+from .model import N_STATE, state_space
+from .params import VehicleParams
+from .response import Response
+from .road import Road, constant_speed_positions, wheel_inputs
+
+#: Speed (m/s) at which the Table 3 SUV reproduces the paper's 4.2628 m/s^2 peak
+#: acceleration over its bump (4.57 km/h; the paper does not state its speed).
+DEFAULT_SPEED = 4.57 / 3.6
+#: Default time before the front tyre meets the first road feature (s).
+LEAD_TIME = 0.5
+#: Default time simulated after the rear tyre leaves the last feature (s).
+SETTLE_TIME = 3.0
+
+
+def discretize_foh(A: np.ndarray, B: np.ndarray, h: float):
+    """First-order-hold discretisation of a batch: returns ``Phi, G1, G2``.
+
+    ``A`` is ``(nb, n, n)``, ``B`` is ``(nb, n, m)``.
+    """
+    nb, n, _ = A.shape
+    m = B.shape[2]
+    big = np.zeros((nb, n + 2 * m, n + 2 * m))
+    big[:, :n, :n] = A * h
+    big[:, :n, n:n + m] = B * h
+    big[:, n:n + m, n + m:] = np.eye(m)
+    E = scipy.linalg.expm(big)
+    return E[:, :n, :n], E[:, :n, n:n + m], E[:, :n, n + m:]
+
+
+def _forcing(G1, G2, u):
+    """Per-step input term ``w[k] = G1 u[k] + G2 (u[k+1] - u[k])``, shape ``(nb, N-1, n)``.
+
+    ``u`` is ``(N, m)`` when every vehicle sees the same road, else ``(nb, N, m)``.
+    """
+    nb, n, m = G1.shape
+    if u.ndim == 2:
+        # One BLAS product for the whole batch: this is the hot path of a DOE.
+        pair = np.concatenate([u[:-1], u[1:]], axis=1)  # (N-1, 2m)
+        G = np.concatenate([G1 - G2, G2], axis=2)  # (nb, n, 2m)
+        w = pair @ G.reshape(nb * n, 2 * m).T
+        return np.ascontiguousarray(w.reshape(-1, nb, n).transpose(1, 0, 2))
+    return u[:, :-1] @ np.swapaxes(G1 - G2, 1, 2) + u[:, 1:] @ np.swapaxes(G2, 1, 2)
+
+
+def _run_loop(Phi, w, s0):
+    nb, steps, n = w.shape
+    # Time-major buffers keep each step's reads and writes contiguous.
+    wt = np.ascontiguousarray(w.transpose(1, 0, 2))[..., None]
+    out = np.empty((steps + 1, nb, n, 1))
+    out[0, :, :, 0] = s0
+    for k in range(steps):
+        np.matmul(Phi, out[k], out=out[k + 1])
+        out[k + 1] += wt[k]
+    return out[..., 0].transpose(1, 0, 2)
+
+
+def simulate_inputs(
+    params: VehicleParams,
+    t: np.ndarray,
+    u: np.ndarray,
+    *,
+    s0: np.ndarray | None = None,
+    oversample: int = 1,
+) -> np.ndarray:
+    """States for given road inputs on a uniform time grid.
+
+    Parameters
+    ----------
+    params : vehicle or batch of vehicles (B).
+    t : (N,) uniform times (s).
+    u : (N, 2) or (B, N, 2) road height under front and rear tyre (m).
+    s0 : (8,) or (B, 8) initial state about equilibrium; zero by default.
+    oversample : internal steps per output step (inputs linearly interpolated).
+
+    Returns
+    -------
+    (B, N, 8) states.
+    """
+    t = np.asarray(t, dtype=float)
+    if t.ndim != 1 or t.size < 2:
+        raise ValueError("t must be a 1-D array of at least two times")
+    dt = np.diff(t)
+    h = float(dt.mean())
+    if not np.allclose(dt, h, rtol=1e-9, atol=0):
+        raise ValueError("simulate_inputs needs a uniform time grid")
+    if oversample < 1 or int(oversample) != oversample:
+        raise ValueError(f"oversample must be a positive integer; got {oversample!r}")
+    A, Bm = state_space(params)
+    nb = A.shape[0]
+    u = np.asarray(u, dtype=float)
+    if u.ndim == 3 and u.shape[0] == 1:
+        u = u[0]
+    if u.shape not in ((t.size, 2), (nb, t.size, 2)):
+        raise ValueError(f"u must have shape (N, 2) or (B, N, 2) = ({nb}, {t.size}, 2); "
+                         f"got {u.shape}")
+    if not np.all(np.isfinite(u)):
+        raise ValueError("road input u contains NaN or inf")
+    if oversample > 1:
+        fine = np.linspace(0.0, 1.0, oversample + 1)[:-1]
+        # Linear interpolation inside each output step, then the last sample.
+        uf = u[..., :-1, None, :] * (1 - fine)[:, None] + u[..., 1:, None, :] * fine[:, None]
+        u = np.concatenate([uf.reshape(u.shape[:-2] + (-1, 2)), u[..., -1:, :]], axis=-2)
+        h = h / oversample
+    s0 = np.zeros((nb, N_STATE)) if s0 is None else np.broadcast_to(
+        np.asarray(s0, dtype=float), (nb, N_STATE)).copy()
+    Phi, G1, G2 = discretize_foh(A, Bm, h)
+    w = _forcing(G1, G2, u)
+    return _run_loop(Phi, w, s0)[:, ::oversample]
+
+
+def time_grid(duration: float, rate: float) -> np.ndarray:
+    """Uniform times ``0, 1/rate, ...`` up to and including ``duration``."""
+    if not (np.isfinite(duration) and duration > 0):
+        raise ValueError(f"duration must be > 0 s; got {duration!r}")
+    if not (np.isfinite(rate) and rate > 0):
+        raise ValueError(f"rate must be > 0 Hz; got {rate!r}")
+    n = int(round(duration * rate)) + 1
+    return np.arange(n) / rate
+
+
+def simulate(
+    params: VehicleParams | None = None,
+    road: Road | None = None,
+    speed: float = DEFAULT_SPEED,
+    *,
+    duration: float | None = None,
+    rate: float = 1000.0,
+    x0: float | None = None,
+    oversample: int = 1,
+) -> Response:
+    """Drive the vehicle(s) over ``road`` at constant ``speed``.
+
+    Parameters
+    ----------
+    params : vehicle or batch (default: Table 3 SUV).
+    road : road profile (default: the paper's 4 cm x 40 cm bump at 5 m).
+    speed : m/s.
+    duration : output time span (s). By default long enough for the rear axle to
+        cross the last road feature and the body to settle for 3 s.
+    rate : output sample rate (Hz).
+    x0 : front-tyre start position (m); by default the front tyre reaches the
+        first road feature 0.5 s after the start.
+    """
+    from .road import ParabolicBump
+
+    params = VehicleParams() if params is None else params
+    road = ParabolicBump() if road is None else road
+    feats = road.features
+    if x0 is None:
+        x0 = feats[0][0] - LEAD_TIME * speed if feats else 0.0
+    if duration is None:
+        end = feats[-1][1] if feats else x0 + 10.0 * speed
+        duration = (end - x0 + float(np.max(params.wheelbase))) / speed + SETTLE_TIME
+    t = time_grid(duration, rate)
+    xf = constant_speed_positions(t, speed, x0)
+    u = wheel_inputs(road, xf, float(np.max(params.wheelbase)))
+    if params.batch_size is not None and np.ptp(params.wheelbase) > 0:
+        # Wheelbase varies across the batch: each vehicle sees its own rear delay.
+        u = np.stack([wheel_inputs(road, xf, float(L)) for L in params.wheelbase])
+    states = simulate_inputs(params, t, u, oversample=oversample)
+    return Response(t=t, states=states, u=np.broadcast_to(u, states.shape[:2] + (2,)),
+                    params=params, speed=speed, front_position=xf, road=road)

@@ -1,0 +1,1 @@
+"""ROS 2 estimator node: fuses an IMU stream into body pitch and vertical acceleration."""

@@ -1,0 +1,24 @@
+from setuptools import find_packages, setup
+
+package_name = 'halfcar_estimator'
+
+setup(
+    name=package_name,
+    version='0.1.0',
+    packages=find_packages(exclude=['test', 'tests']),
+    data_files=[
+        ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
+        ('share/' + package_name, ['package.xml']),
+    ],
+    install_requires=['setuptools'],
+    zip_safe=True,
+    maintainer='halfcar developers',
+    maintainer_email='dev@halfcar.invalid',
+    description='ROS 2 estimator node: fuses an IMU stream into body pitch and vertical acceleration.',
+    license='Apache-2.0',
+    entry_points={
+        'console_scripts': [
+            'estimator = halfcar_estimator.estimator_node:main',
+        ],
+    },
+)
