@@ -95,7 +95,8 @@ class VehicleParams:
             arr = np.asarray(value, dtype=float)
             if arr.ndim > 1:
                 raise ParameterError(
-                    f"vehicle parameter {f.name} must be a scalar or 1-D array; got shape {arr.shape}"
+                    f"vehicle parameter {f.name} must be a scalar or 1-D array; "
+                    f"got shape {arr.shape}"
                 )
             if arr.ndim == 1:
                 sizes.add(arr.shape[0])

@@ -1,1 +1,1 @@
-"""ROS 2 simulator node: publishes sensor_msgs/Imu and ground truth for the half-car model driving over a road."""
+"""ROS 2 simulator node for the half-car model: publishes sensor_msgs/Imu and truth."""
