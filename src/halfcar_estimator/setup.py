@@ -19,6 +19,7 @@ setup(
     entry_points={
         'console_scripts': [
             'estimator = halfcar_estimator.estimator_node:main',
+            'residual_monitor = halfcar_estimator.residual_monitor_node:main',
         ],
     },
 )
