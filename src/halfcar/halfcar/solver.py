@@ -18,8 +18,15 @@ terms) is vectorised.
 
 from __future__ import annotations
 
+import contextlib
+
 import numpy as np
 import scipy.linalg
+
+try:  # optional: a ROS install without it just runs BLAS with its default threads
+    from threadpoolctl import ThreadpoolController
+except ImportError:  # pragma: no cover
+    ThreadpoolController = None
 
 from .model import N_STATE, state_space
 from .params import VehicleParams
@@ -33,6 +40,8 @@ DEFAULT_SPEED = 4.57 / 3.6
 LEAD_TIME = 0.5
 #: Default time simulated after the rear tyre leaves the last feature (s).
 SETTLE_TIME = 3.0
+#: Steps per block of the lifted recursion (:func:`_run_blocked`).
+BLOCK = 12
 
 
 def discretize_foh(A: np.ndarray, B: np.ndarray, h: float):
@@ -48,6 +57,19 @@ def discretize_foh(A: np.ndarray, B: np.ndarray, h: float):
     big[:, n:n + m, n + m:] = np.eye(m)
     E = scipy.linalg.expm(big)
     return E[:, :n, :n], E[:, :n, n:n + m], E[:, :n, n + m:]
+
+
+_BLAS = []
+
+
+def _single_threaded_blas():
+    """Limit BLAS to one thread: the block products are many small GEMMs, for which extra
+    threads only add synchronisation (and, on a busy machine, stalls of tens of ms)."""
+    if ThreadpoolController is None:  # pragma: no cover
+        return contextlib.nullcontext()
+    if not _BLAS:
+        _BLAS.append(ThreadpoolController())  # inspecting the loaded libraries is slow: once
+    return _BLAS[0].limit(limits=1, user_api="blas")
 
 
 def _forcing(G1, G2, u):
@@ -66,6 +88,7 @@ def _forcing(G1, G2, u):
 
 
 def _run_loop(Phi, w, s0):
+    """Reference recursion ``s[k+1] = Phi s[k] + w[k]``, one batched product per step."""
     nb, steps, n = w.shape
     # Time-major buffers keep each step's reads and writes contiguous.
     wt = np.ascontiguousarray(w.transpose(1, 0, 2))[..., None]
@@ -77,6 +100,68 @@ def _run_loop(Phi, w, s0):
     return out[..., 0].transpose(1, 0, 2)
 
 
+def _block_operators(Phi, Ga, Gb, L):
+    """Lifted form of ``L`` steps of ``s[k+1] = Phi s[k] + Ga u[k] + Gb u[k+1]``.
+
+    Returns
+    -------
+    W : (nb, L*m + n, L*n) -- ``[u[0..L-1], s[0]] @ W`` flattens ``s[0..L-1]``.
+    W_end : (nb, (L+1)*m, n) -- ``u[0..L] @ W_end`` is ``s[L]`` from ``s[0] = 0``.
+    Phi_L : (nb, n, n) -- ``Phi^L``.
+    """
+    nb, n, m = Ga.shape
+    pw = np.empty((nb, L + 1, n, n))  # Phi^0 .. Phi^L
+    pw[:, 0] = np.eye(n)
+    for p in range(L):
+        pw[:, p + 1] = Phi @ pw[:, p]
+    PGa, PGb = pw[:, :L] @ Ga[:, None], pw[:, :L] @ Gb[:, None]  # (nb, L, n, m)
+    # After q steps, sample u[k] (1 <= k <= q) enters through H[q-k], with H[0] = Gb and
+    # H[d] = Phi^(d-1) Ga + Phi^d Gb; u[0] only through Phi^(q-1) Ga. Zero for k > q.
+    H = np.zeros((nb, 2 * L + 1, n, m))
+    H[:, L] = Gb
+    H[:, L + 1:] = PGa + np.concatenate([PGb[:, 1:], pw[:, L:] @ Gb[:, None]], axis=1)
+    q, k = np.arange(L + 1)[:, None], np.arange(L + 1)[None, :]
+    C = H[:, L + q - k]  # (nb, q, k, n, m)
+    C[:, 0, 0] = 0.0
+    C[:, 1:, 0] = PGa
+    W_in = C[:, :L, :L].transpose(0, 2, 4, 1, 3).reshape(nb, L * m, L * n)
+    W_s = pw[:, :L].transpose(0, 3, 1, 2).reshape(nb, n, L * n)
+    W_end = C[:, L].transpose(0, 1, 3, 2).reshape(nb, (L + 1) * m, n)
+    return np.concatenate([W_in, W_s], axis=1), W_end, pw[:, L]
+
+
+def _run_blocked(Phi, G1, G2, u, s0, block=BLOCK):
+    """The same recursion as :func:`_run_loop`, lifted to blocks of ``block`` steps.
+
+    Inside a block the state ``i`` steps in is ``Phi^i s_start`` plus a fixed linear
+    map of the block's input samples (:func:`_block_operators`). So a short loop over
+    the block starts (with ``Phi^block``) is followed by one batched matrix product
+    that yields every state of every vehicle. Exact up to rounding: the same FOH
+    recursion, only regrouped.
+    """
+    nb, n, m = G1.shape
+    N = u.shape[-2]
+    L = max(1, min(block, N - 1))
+    nblk = -(-N // L)
+    pad = nblk * L + 1 - N
+    # Hold the last sample over the padding; the padded states are cut off below.
+    u = np.concatenate([u, np.repeat(u[..., -1:, :], pad, axis=-2)], axis=-2)
+    W, W_end, Phi_L = _block_operators(Phi, G1 - G2, G2, L)
+    win = u[..., np.arange(nblk)[:, None] * L + np.arange(L + 1), :]  # (.., nblk, L+1, m)
+    win = win.reshape(win.shape[:-2] + ((L + 1) * m,))
+    if u.ndim == 2:  # the batch shares the road: one BLAS product for all block ends
+        f_end = (win @ W_end.transpose(1, 0, 2).reshape(-1, nb * n)).reshape(nblk, nb, n)
+        win = np.broadcast_to(win, (nb,) + win.shape)
+    else:
+        f_end = (win @ W_end).swapaxes(0, 1)
+    S = np.empty((nblk, nb, n, 1))  # state at each block's start
+    S[0, :, :, 0] = s0
+    for j in range(nblk - 1):
+        S[j + 1] = Phi_L @ S[j] + f_end[j, :, :, None]
+    Z = np.concatenate([win[..., :L * m], S[..., 0].swapaxes(0, 1)], axis=2)
+    return (Z @ W).reshape(nb, nblk * L, n)[:, :N]
+
+
 def simulate_inputs(
     params: VehicleParams,
     t: np.ndarray,
@@ -84,6 +169,7 @@ def simulate_inputs(
     *,
     s0: np.ndarray | None = None,
     oversample: int = 1,
+    method: str = "blocked",
 ) -> np.ndarray:
     """States for given road inputs on a uniform time grid.
 
@@ -94,6 +180,8 @@ def simulate_inputs(
     u : (N, 2) or (B, N, 2) road height under front and rear tyre (m).
     s0 : (8,) or (B, 8) initial state about equilibrium; zero by default.
     oversample : internal steps per output step (inputs linearly interpolated).
+    method : ``"blocked"`` (fast, :func:`_run_blocked`) or ``"loop"`` (the plain
+        step-by-step reference, :func:`_run_loop`); both give the same states to rounding.
 
     Returns
     -------
@@ -106,6 +194,8 @@ def simulate_inputs(
     h = float(dt.mean())
     if not np.allclose(dt, h, rtol=1e-9, atol=0):
         raise ValueError("simulate_inputs needs a uniform time grid")
+    if method not in ("blocked", "loop"):
+        raise ValueError(f"method must be 'blocked' or 'loop'; got {method!r}")
     if oversample < 1 or int(oversample) != oversample:
         raise ValueError(f"oversample must be a positive integer; got {oversample!r}")
     A, Bm = state_space(params)
@@ -127,8 +217,12 @@ def simulate_inputs(
     s0 = np.zeros((nb, N_STATE)) if s0 is None else np.broadcast_to(
         np.asarray(s0, dtype=float), (nb, N_STATE)).copy()
     Phi, G1, G2 = discretize_foh(A, Bm, h)
-    w = _forcing(G1, G2, u)
-    return _run_loop(Phi, w, s0)[:, ::oversample]
+    if method == "blocked":
+        with _single_threaded_blas():
+            states = _run_blocked(Phi, G1, G2, u, s0)
+    else:
+        states = _run_loop(Phi, _forcing(G1, G2, u), s0)
+    return states[:, ::oversample]
 
 
 def time_grid(duration: float, rate: float) -> np.ndarray:
