@@ -128,14 +128,17 @@ def printed_form_matrices(params: VehicleParams) -> tuple[np.ndarray, np.ndarray
 class Modes:
     """Modal properties of each vehicle of a batch, sorted by frequency.
 
-    ``undamped_hz`` is from the undamped generalised eigenproblem ``K v = w^2 M v``;
-    ``damped_hz`` and ``damping_ratio`` are from the eigenvalues of ``A``.
+    ``undamped_hz`` is from the undamped generalised eigenproblem ``K v = w^2 M v``
+    (sorted by itself); ``damped_hz`` and ``damping_ratio`` are from the eigenvalues
+    of ``A``, sorted by the modulus ``wn`` of the eigenvalue. ``damped_hz`` is 0 for an
+    overdamped mode (``damping_ratio >= 1``).
     """
 
     undamped_hz: np.ndarray  # (B, 4)
     damped_hz: np.ndarray  # (B, 4)
     damping_ratio: np.ndarray  # (B, 4)
     shapes: np.ndarray  # (B, 4, 4) undamped mode shapes, columns, mass-normalised
+    natural_hz: np.ndarray  # (B, 4) |lambda| / 2 pi of each damped mode (same order as damped_hz)
 
 
 def modes(params: VehicleParams) -> Modes:
@@ -150,16 +153,29 @@ def modes(params: VehicleParams) -> Modes:
 
     A, _ = _first_order(sys)
     lam = np.linalg.eigvals(A)
-    # Underdamped modes come as conjugate pairs; keep one of each, sort by |lambda|.
-    wn = np.abs(lam)
-    order = np.argsort(wn + 1e-9 * (lam.imag < 0), axis=1)
-    lam = np.take_along_axis(lam, order, axis=1)
-    wn = np.abs(lam)
-    # Pair consecutive eigenvalues (conjugates share |lambda|); overdamped pairs are real.
-    wn_pair = np.sqrt(wn[:, 0::2] * wn[:, 1::2])
-    zeta = -(lam[:, 0::2].real + lam[:, 1::2].real) / (2 * wn_pair)
-    damped = np.abs(lam[:, 0::2].imag) / (2 * np.pi)
-    return Modes(undamped, damped, zeta, shapes)
+    wn, zeta, wd = np.array([_pair_roots(row) for row in lam]).transpose(1, 0, 2)
+    return Modes(undamped, wd / (2 * np.pi), zeta, shapes, wn / (2 * np.pi))
+
+
+def _pair_roots(lam: np.ndarray) -> np.ndarray:
+    """``(wn, zeta, wd)`` of each mode from one vehicle's eigenvalues, sorted by ``wn``.
+
+    An underdamped mode is a conjugate pair ``-zeta wn +- i wd`` (LAPACK returns exact
+    conjugates, so the one with positive imaginary part stands for it). An overdamped
+    mode is two real roots ``r1 r2 = wn^2``, ``r1 + r2 = -2 zeta wn``; which real roots
+    belong together is not defined for a coupled system, so they are paired in order
+    of magnitude.
+    """
+    up = lam[lam.imag > 0]
+    real = lam.real[lam.imag == 0]
+    real = real[np.argsort(np.abs(real))]
+    r1, r2 = real[0::2], real[1::2]
+    w_real = np.sqrt(np.abs(r1 * r2))
+    wn = np.concatenate([np.abs(up), w_real])
+    zeta = np.concatenate([-up.real / np.abs(up), -(r1 + r2) / (2 * w_real)])
+    wd = np.concatenate([up.imag, np.zeros(r1.size)])
+    order = np.argsort(wn)
+    return np.array([wn[order], zeta[order], wd[order]])
 
 
 def static_sag(params: VehicleParams, g: float = GRAVITY) -> StaticSag:
