@@ -8,12 +8,16 @@ hold). Over one step ``h`` the state then evolves exactly as::
 with ``Phi = e^{Ah}``, ``G1 = int_0^h e^{A t} dt B`` and
 ``G2 = int_0^h e^{A t} (h - t)/h dt B``, all three read off one matrix
 exponential of an augmented matrix (Van Loan's method). The only
-approximation is the hold itself, which converges as ``h^2``; ``oversample``
-refines the internal step without storing more output.
+approximation is the hold itself: exact for a road that is piecewise linear
+between samples, otherwise converging as ``h^2``. On the paper's bump at 1 kHz the
+hold's error (against ``solve_ivp`` at tight tolerances) is about 1e-5 of the peak
+pitch, 3e-4 of the peak body acceleration and 1e-3 of the peak wheel velocity (the
+bump's slope jumps at its edges); ``simulate(..., oversample=32)`` samples the road
+32 times finer than the output and brings every state below 1e-6.
 
-The recursion runs one batched matrix product per time step, for the whole
-batch of vehicles at once; everything else (the exponential, the input
-terms) is vectorised.
+The recursion is lifted to blocks of :data:`BLOCK` steps (:func:`_run_blocked`):
+a short loop over the block starts, then one batched matrix product for every
+state of every vehicle. :func:`_run_loop` is the plain step-by-step reference.
 """
 
 from __future__ import annotations
@@ -168,7 +172,6 @@ def simulate_inputs(
     u: np.ndarray,
     *,
     s0: np.ndarray | None = None,
-    oversample: int = 1,
     method: str = "blocked",
 ) -> np.ndarray:
     """States for given road inputs on a uniform time grid.
@@ -179,7 +182,6 @@ def simulate_inputs(
     t : (N,) uniform times (s).
     u : (N, 2) or (B, N, 2) road height under front and rear tyre (m).
     s0 : (8,) or (B, 8) initial state about equilibrium; zero by default.
-    oversample : internal steps per output step (inputs linearly interpolated).
     method : ``"blocked"`` (fast, :func:`_run_blocked`) or ``"loop"`` (the plain
         step-by-step reference, :func:`_run_loop`); both give the same states to rounding.
 
@@ -196,8 +198,6 @@ def simulate_inputs(
         raise ValueError("simulate_inputs needs a uniform time grid")
     if method not in ("blocked", "loop"):
         raise ValueError(f"method must be 'blocked' or 'loop'; got {method!r}")
-    if oversample < 1 or int(oversample) != oversample:
-        raise ValueError(f"oversample must be a positive integer; got {oversample!r}")
     A, Bm = state_space(params)
     nb = A.shape[0]
     u = np.asarray(u, dtype=float)
@@ -208,12 +208,6 @@ def simulate_inputs(
                          f"got {u.shape}")
     if not np.all(np.isfinite(u)):
         raise ValueError("road input u contains NaN or inf")
-    if oversample > 1:
-        fine = np.linspace(0.0, 1.0, oversample + 1)[:-1]
-        # Linear interpolation inside each output step, then the last sample.
-        uf = u[..., :-1, None, :] * (1 - fine)[:, None] + u[..., 1:, None, :] * fine[:, None]
-        u = np.concatenate([uf.reshape(u.shape[:-2] + (-1, 2)), u[..., -1:, :]], axis=-2)
-        h = h / oversample
     s0 = np.zeros((nb, N_STATE)) if s0 is None else np.broadcast_to(
         np.asarray(s0, dtype=float), (nb, N_STATE)).copy()
     Phi, G1, G2 = discretize_foh(A, Bm, h)
@@ -222,7 +216,7 @@ def simulate_inputs(
             states = _run_blocked(Phi, G1, G2, u, s0)
     else:
         states = _run_loop(Phi, _forcing(G1, G2, u), s0)
-    return states[:, ::oversample]
+    return states
 
 
 def time_grid(duration: float, rate: float) -> np.ndarray:
@@ -257,6 +251,8 @@ def simulate(
     rate : output sample rate (Hz).
     x0 : front-tyre start position (m); by default the front tyre reaches the
         first road feature 0.5 s after the start.
+    oversample : internal steps per output step: the road is sampled ``oversample``
+        times finer than the output (the hold's error falls as ``oversample^-2``).
     """
     from .road import ParabolicBump
 
@@ -268,12 +264,17 @@ def simulate(
     if duration is None:
         end = feats[-1][1] if feats else x0 + 10.0 * speed
         duration = (end - x0 + float(np.max(params.wheelbase))) / speed + SETTLE_TIME
+    if oversample < 1 or int(oversample) != oversample:
+        raise ValueError(f"oversample must be a positive integer; got {oversample!r}")
     t = time_grid(duration, rate)
-    xf = constant_speed_positions(t, speed, x0)
-    u = wheel_inputs(road, xf, float(np.max(params.wheelbase)))
+    tf = np.arange((t.size - 1) * oversample + 1) / (rate * oversample)
+    xf = constant_speed_positions(tf, speed, x0)
     if params.batch_size is not None and np.ptp(params.wheelbase) > 0:
         # Wheelbase varies across the batch: each vehicle sees its own rear delay.
         u = np.stack([wheel_inputs(road, xf, float(L)) for L in params.wheelbase])
-    states = simulate_inputs(params, t, u, oversample=oversample)
+    else:
+        u = wheel_inputs(road, xf, float(np.max(params.wheelbase)))
+    states = simulate_inputs(params, tf, u)[:, ::oversample]
+    u = u[..., ::oversample, :]
     return Response(t=t, states=states, u=np.broadcast_to(u, states.shape[:2] + (2,)),
-                    params=params, speed=speed, front_position=xf, road=road)
+                    params=params, speed=speed, front_position=xf[::oversample], road=road)
