@@ -1,0 +1,216 @@
+"""The exact-discretisation solver against independent integrators and itself."""
+
+import numpy as np
+import pytest
+from halfcar.road import ParabolicBump, Sine, wheel_inputs
+from halfcar.solver import (
+    DEFAULT_SPEED,
+    _forcing,
+    _run_blocked,
+    _run_loop,
+    discretize_foh,
+    simulate,
+    simulate_inputs,
+)
+from reference_model import first_order, random_vehicles
+from scipy.integrate import solve_ivp
+
+from halfcar import VehicleParams
+
+TABLE3 = VehicleParams()
+
+
+def reference_states(params, road, speed, t, x0):
+    """``solve_ivp`` (DOP853, rtol 1e-12) on the Lagrange-derived model with the exact road,
+    restarted at every kink of the road under either tyre so no step straddles one."""
+    A, B = first_order(params)
+    L = float(params.lf + params.lr)
+
+    def u(tt):
+        x = x0 + speed * tt
+        return np.array([road(x), road(x - L)])
+
+    def rhs(tt, s):
+        return A @ s + B @ u(tt)
+
+    kinks = [(e - x0 + d) / speed for a, b in road.features for e in (a, b) for d in (0.0, L)]
+    bounds = [t[0]] + sorted(k for k in kinks if t[0] < k < t[-1]) + [t[-1]]
+    s0, out = np.zeros(8), np.empty((t.size, 8))
+    for a, b in zip(bounds[:-1], bounds[1:], strict=True):
+        sol = solve_ivp(rhs, (a, b), s0, method="DOP853", rtol=1e-12, atol=1e-15,
+                        dense_output=True)
+        inside = (t >= a) & (t <= b)
+        out[inside] = sol.sol(t[inside]).T
+        s0 = sol.y[:, -1]
+    sdot = np.array([rhs(tt, s) for tt, s in zip(t, out, strict=True)])
+    return out, sdot
+
+
+def rel_err(a, b, axis=None):
+    return np.max(np.abs(a - b), axis=axis) / np.max(np.abs(b), axis=axis)
+
+
+@pytest.fixture(scope="module")
+def bump_reference():
+    r = simulate(TABLE3, ParabolicBump(), DEFAULT_SPEED)
+    s, sdot = reference_states(TABLE3, ParabolicBump(), DEFAULT_SPEED, r.t, r.front_position[0])
+    return r, s, sdot
+
+
+def test_bump_agrees_with_solve_ivp_to_1e6(bump_reference):
+    r0, s_ref, sdot_ref = bump_reference
+    r = simulate(TABLE3, ParabolicBump(), DEFAULT_SPEED, oversample=32)
+    np.testing.assert_array_equal(r.t, r0.t)
+    assert np.all(rel_err(r.states[0], s_ref, axis=0) <= 1e-6)  # every state
+    assert rel_err(r.pitch[0], s_ref[:, 3]) <= 1e-6
+    assert rel_err(r.heave_acceleration[0], sdot_ref[:, 6]) <= 1e-6
+    assert rel_err(r.pitch_acceleration[0], sdot_ref[:, 7]) <= 1e-6
+    # At the plain 1 kHz grid the hold's error is what the solver's docstring states.
+    assert rel_err(r0.pitch[0], s_ref[:, 3]) < 3e-5
+    assert rel_err(r0.heave_acceleration[0], sdot_ref[:, 6]) < 1e-3
+
+
+def test_foh_matches_python_control_forced_response():
+    # python-control's forced_response integrates an input that is linear between samples
+    # exactly: an independent implementation of the same discretisation.
+    import control
+
+    A, B = first_order(TABLE3)
+    r = simulate(TABLE3, ParabolicBump(), DEFAULT_SPEED)
+    sys = control.ss(A, B, np.eye(8), np.zeros((8, 2)))
+    resp = control.forced_response(sys, T=r.t, U=r.u[0].T)
+    assert rel_err(r.states[0], resp.states.T) < 1e-10
+
+
+def _order(errors, hs):
+    return np.polyfit(np.log(hs), np.log(errors), 1)[0]
+
+
+def test_convergence_order_two_on_smooth_road():
+    road = Sine(amplitude=0.01, wavelength=4.0, start=-50.0)  # smooth under both tyres
+    speed, rate = 6.0, 100.0
+    t = np.arange(301) / rate
+    s_ref, _ = reference_states(TABLE3, road, speed, t, 0.0)
+    oversamples = np.array([1, 2, 4, 8])
+    errs = [rel_err(simulate(TABLE3, road, speed, duration=3.0, rate=rate, x0=0.0,
+                             oversample=int(k)).states[0], s_ref) for k in oversamples]
+    assert 1.9 <= _order(errs, 1 / oversamples) <= 2.1, errs
+
+
+def test_convergence_order_two_on_bump(bump_reference):
+    r0, s_ref, _ = bump_reference
+    oversamples = np.array([1, 2, 4, 8, 16])
+    errs = [rel_err(simulate(TABLE3, oversample=int(k)).states[0], s_ref)
+            for k in oversamples]
+    assert np.all(np.diff(errs) < 0)
+    assert 1.8 <= _order(errs, 1 / oversamples) <= 2.2, errs
+
+
+# -- batches and the fast path ------------------------------------------------------------
+def test_batch_equals_loop_of_single_runs():
+    vehicles = random_vehicles(7, 11)
+    road = ParabolicBump(start=2.0)
+    batch = simulate(vehicles, road, 2.0, duration=4.0)
+    for i in range(7):
+        single = simulate(vehicles.unbatch(i), road, 2.0, duration=4.0, x0=batch.front_position[0])
+        np.testing.assert_allclose(batch.states[i], single.states[0], rtol=0,
+                                   atol=1e-12 * np.abs(single.states[0]).max())
+        np.testing.assert_array_equal(batch.u[i], single.u[0])
+
+
+@pytest.mark.parametrize("n", [2, 3, 12, 13, 25, 1001])
+def test_blocked_recursion_equals_plain_loop(n):
+    vehicles = random_vehicles(5, n)
+    A, B = _state_space(vehicles)
+    Phi, G1, G2 = discretize_foh(A, B, 1e-3)
+    rng = np.random.default_rng(n)
+    s0 = rng.normal(0, 0.01, (5, 8))
+    for u in (rng.normal(0, 0.01, (n, 2)), rng.normal(0, 0.01, (5, n, 2))):
+        ref = _run_loop(Phi, _forcing(G1, G2, u), s0)
+        for block in (1, 4, 12, 64):
+            fast = _run_blocked(Phi, G1, G2, u, s0, block)
+            assert fast.shape == ref.shape == (5, n, 8)
+            assert rel_err(fast, ref) < 1e-10
+
+
+def _state_space(vehicles):
+    from halfcar.model import state_space
+
+    return state_space(vehicles)
+
+
+def test_fast_path_equals_loop_for_varying_wheelbase_batch():
+    vehicles = random_vehicles(9, 5)  # lf, lr differ: each vehicle has its own rear delay
+    assert np.ptp(vehicles.wheelbase) > 0.5
+    road = ParabolicBump(start=1.0)
+    r = simulate(vehicles, road, 3.0, duration=3.0)
+    assert r.u.shape == (9, r.t.size, 2)
+    ref = simulate_inputs(vehicles, r.t, r.u, method="loop")
+    assert rel_err(r.states, ref) < 1e-10
+    for i in range(9):  # each vehicle's rear tyre is its own wheelbase behind
+        np.testing.assert_array_equal(
+            r.u[i, :, 1], road(r.front_position - float(vehicles.wheelbase[i])))
+
+
+def test_fast_path_equals_loop_for_doe_batch_shared_road():
+    base = TABLE3
+    f = np.array(np.meshgrid(*[[0.8, 1.0, 1.2]] * 4)).reshape(4, -1)
+    doe = base.replace(kfs=base.kfs * f[0], krs=base.krs * f[1], bf=base.bf * f[2],
+                       br=base.br * f[3])
+    r = simulate(doe, ParabolicBump(start=0.5), DEFAULT_SPEED, duration=3.0)
+    assert r.states.shape == (81, 3001, 8)
+    ref = simulate_inputs(doe, r.t, r.u[0], method="loop")
+    assert rel_err(r.states, ref) < 1e-10
+
+
+# -- wheelbase delay ------------------------------------------------------------------------
+def test_rear_input_is_front_input_delayed_by_wheelbase_over_speed():
+    road = ParabolicBump(start=3.0)
+    p = TABLE3
+    rate, speed = 1000.0, p.wheelbase / 0.5  # delay 0.5 s = 500 samples exactly
+    r = simulate(p, road, speed, rate=rate, duration=2.0, x0=0.0)
+    d = 500
+    np.testing.assert_allclose(r.u[0, d:, 1], r.u[0, :-d, 0], rtol=0, atol=1e-15)
+    assert np.all(r.u[0, :d, 1] == 0) and r.u[0, :, 0].max() > 0.039
+    u = wheel_inputs(road, r.front_position, p.wheelbase)
+    np.testing.assert_array_equal(u, r.u[0])
+
+
+def test_response_to_delayed_rear_input_is_time_shifted():
+    # Superposition + time invariance: the rear tyre's contribution to the response is the
+    # response to the *undelayed* profile under the rear tyre, shifted by the delay.
+    p = TABLE3
+    rate, d = 1000.0, 500
+    speed = p.wheelbase / (d / rate)
+    t = np.arange(2501) / rate
+    road = ParabolicBump(start=0.5)
+    r = simulate(p, road, speed, rate=rate, duration=2.5, x0=0.0)
+    front = road(r.front_position)
+    z = np.zeros_like(front)
+    from_front = simulate_inputs(p, t, np.stack([front, z], axis=1))[0]
+    from_rear_now = simulate_inputs(p, t, np.stack([z, front], axis=1))[0]
+    shifted = np.vstack([np.zeros((d, 8)), from_rear_now[:-d]])
+    assert rel_err(r.states[0], from_front + shifted) < 1e-12
+
+
+# -- input checks ---------------------------------------------------------------------------
+@pytest.mark.parametrize("t, u, match", [
+    (np.array([0.0, 0.1, 0.3]), np.zeros((3, 2)), "uniform"),
+    (np.array([0.0]), np.zeros((1, 2)), "at least two"),
+    (np.arange(3) * 0.1, np.zeros((4, 2)), "shape"),
+    (np.arange(3) * 0.1, np.array([[0, 0], [np.nan, 0], [0, 0]]), "NaN"),
+])
+def test_simulate_inputs_rejects_bad_input(t, u, match):
+    with pytest.raises(ValueError, match=match):
+        simulate_inputs(TABLE3, t, u)
+
+
+def test_simulate_rejects_bad_settings():
+    with pytest.raises(ValueError, match="method"):
+        simulate_inputs(TABLE3, np.arange(3) * 0.1, np.zeros((3, 2)), method="rk4")
+    with pytest.raises(ValueError, match="oversample"):
+        simulate(TABLE3, oversample=0)
+    with pytest.raises(ValueError, match="speed"):
+        simulate(TABLE3, speed=-1.0)
+    with pytest.raises(ValueError, match="rate"):
+        simulate(TABLE3, rate=0.0)
