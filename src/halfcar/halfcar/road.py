@@ -32,8 +32,18 @@ class Road:
         raise NotImplementedError
 
 
+def _number(name, value):
+    try:
+        ok = not isinstance(value, bool) and bool(np.isfinite(float(value)))
+    except (TypeError, ValueError):
+        ok = False
+    if not ok:
+        raise ValueError(f"road {name} must be a finite number; got {value!r}")
+
+
 def _positive(name, value, unit):
-    if not (np.isfinite(value) and value > 0):
+    _number(name, value)
+    if not value > 0:
         raise ValueError(f"road {name} must be finite and > 0 {unit}; got {value!r}")
 
 
@@ -52,8 +62,7 @@ class ParabolicBump(Road):
     def __post_init__(self):
         _positive("bump height", self.height_m, "m")
         _positive("bump width", self.width, "m")
-        if not np.isfinite(self.start):
-            raise ValueError(f"road bump start must be finite; got {self.start!r}")
+        _number("bump start", self.start)
 
     def height(self, x):
         x = np.asarray(x, dtype=float)
@@ -76,6 +85,10 @@ class Step(Road):
     height_m: float = 0.1
     at: float = 1.0
 
+    def __post_init__(self):
+        _number("step height", self.height_m)  # negative: a step down
+        _number("step position", self.at)
+
     def height(self, x):
         return np.where(np.asarray(x, dtype=float) >= self.at, self.height_m, 0.0)
 
@@ -96,7 +109,9 @@ class Sine(Road):
     start: float = 0.0
 
     def __post_init__(self):
+        _number("sine amplitude", self.amplitude)
         _positive("sine wavelength", self.wavelength, "m")
+        _number("sine start", self.start)
 
     def height(self, x):
         x = np.asarray(x, dtype=float)
@@ -141,9 +156,19 @@ class ISO8608Road(Road):
             raise ValueError(
                 f"ISO 8608 road class must be one of A-H; got {self.road_class!r}"
             )
+        _positive("ISO 8608 n_min", self.n_min, "cycles/m")
+        _positive("ISO 8608 n_max", self.n_max, "cycles/m")
+        _number("ISO 8608 start", self.start)
+        if isinstance(self.n_waves, bool) or not isinstance(self.n_waves, (int, np.integer)) \
+                or self.n_waves < 1:
+            raise ValueError(f"ISO 8608 n_waves must be a positive integer; got {self.n_waves!r}")
         if not (0 < self.n_min < self.n_max):
             raise ValueError(f"ISO 8608 band must satisfy 0 < n_min < n_max; got "
                              f"{self.n_min!r}..{self.n_max!r}")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)) \
+                or self.seed < 0:
+            raise ValueError(f"ISO 8608 seed must be an integer >= 0 (the road must be "
+                             f"reproducible); got {self.seed!r}")
         rng = np.random.default_rng(self.seed)
         edges = np.geomspace(self.n_min, self.n_max, self.n_waves + 1)
         n = np.sqrt(edges[:-1] * edges[1:])
@@ -202,6 +227,7 @@ def wheel_inputs(road: Road, front_position: np.ndarray, wheelbase: float) -> np
     ``front_position`` is the front tyre's position along the road at each
     time; the rear tyre is ``wheelbase`` behind it.
     """
+    _positive("wheelbase", wheelbase, "m")
     xf = np.asarray(front_position, dtype=float)
     return np.stack([road(xf), road(xf - wheelbase)], axis=-1)
 
