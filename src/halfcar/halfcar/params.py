@@ -39,15 +39,22 @@ _RULES = {
 
 def _check(name: str, value) -> None:
     unit, rule, what = _RULES[name]
-    arr = np.asarray(value, dtype=float)
+    need = "> 0" if rule == "pos" else ">= 0"
+    try:
+        if isinstance(value, (bool, np.bool_, str, bytes)) or value is None:
+            raise TypeError
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise ParameterError(
+            f"vehicle parameter {name} ({what}) must be a number {need} {unit}; got {value!r}"
+        ) from None
     bad = ~np.isfinite(arr)
     if rule == "pos":
         bad |= ~(arr > 0)
     else:
         bad |= ~(arr >= 0)
     if np.any(bad):
-        offending = arr[bad].ravel()[0] if arr.ndim else float(arr)
-        need = "> 0" if rule == "pos" else ">= 0"
+        offending = float(arr[bad].ravel()[0]) if arr.ndim else value
         raise ParameterError(
             f"vehicle parameter {name} ({what}) must be finite and {need} {unit}; got {offending!r}"
         )
