@@ -21,11 +21,10 @@ import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 
-from halfcar.params import PARAM_DESCRIPTIONS, PARAM_NAMES, PARAM_UNITS
+from halfcar.imu import ImuMount, ImuNoise
+from halfcar.params import PARAM_DESCRIPTIONS, PARAM_NAMES, PARAM_UNITS, VehicleParams
 from halfcar.road import ISO8608_GD_N0, Road, road_from_dict
 from halfcar.solver import DEFAULT_SPEED
-
-from halfcar import ImuMount, ImuNoise, VehicleParams
 
 
 class ConfigError(ValueError):
