@@ -10,13 +10,14 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from halfcar.imu import synthesize_imu
 from rosutil import Listener, NodeProcess, stamp_ns
 
 from halfcar import GRAVITY, ImuMount, ImuNoise, ParabolicBump, VehicleParams, simulate
-from halfcar.imu import synthesize_imu
 
 rclpy = pytest.importorskip("rclpy")
 from geometry_msgs.msg import AccelStamped, TwistStamped, Vector3Stamped  # noqa: E402
+from rosgraph_msgs.msg import Clock  # noqa: E402
 from sensor_msgs.msg import Imu, JointState  # noqa: E402
 
 TRUTH = {"truth/pitch": Vector3Stamped, "truth/twist": TwistStamped,
@@ -32,15 +33,19 @@ def subscribe_all(ls):
 def test_published_imu_and_truth_match_the_core():
     speed, rate = 1.6, 20.0
     params = {"rate_factor": 0.0, "wait_for_subscribers": 1, "stamp_origin": "zero",
-              "speed": speed, "imu.rate": rate, "imu.frame_id": "phone_test", "kfs": 80000.0}
+              "speed": speed, "imu.rate": rate, "imu.frame_id": "phone_test", "kfs": 80000.0,
+              "publish_clock": True}
     vehicle = VehicleParams(kfs=80000.0)
     r = simulate(vehicle, ParabolicBump(), speed)
     imu_ref, truth_ref = synthesize_imu(r, rate)
     n = len(imu_ref)
     with Listener() as ls:
         imu, truth = subscribe_all(ls)
+        clock = ls.subscribe("/clock", Clock)
         with NodeProcess(["simulator"], params) as node:
             ls.spin_for_count(imu, n)
+            ls.spin_until(lambda: clock and clock[-1].clock == imu[-1].header.stamp,
+                          what="/clock at the last sample's stamp")
             for got in truth.values():
                 ls.spin_for_count(got, n)
             assert node.wait() == 0, node.output
@@ -55,6 +60,9 @@ def test_published_imu_and_truth_match_the_core():
                     for m in imu])
     np.testing.assert_allclose(acc, imu_ref.accel, rtol=0, atol=1e-12)
     np.testing.assert_allclose(gyr, imu_ref.gyro, rtol=0, atol=1e-12)
+    # /clock only ever shows sample stamps, in order.
+    clock_ns = [c.clock.sec * 1_000_000_000 + c.clock.nanosec for c in clock]
+    assert set(clock_ns) <= set(t_ns) and clock_ns == sorted(clock_ns)
     # Before the front tyre reaches the bump the car is at rest: the accelerometer reads +g up.
     at_rest = t < 0.5 * 0.99
     assert at_rest.sum() >= 5

@@ -98,8 +98,9 @@ def _vehicle_specs():
 SPECS: tuple[Spec, ...] = tuple(_vehicle_specs() + [
     Spec("speed", DEFAULT_SPEED, float, "m/s", "constant forward speed", _pos),
     Spec("duration", 0.0, float, "s",
-         "simulated time of one pass; 0 = until the rear axle has passed the road feature "
-         "and the body settled 3 s (10 s of road plus 3 s for sine and iso8608)", _nonneg),
+         "simulated time of one pass; 0 = automatic: 0.5 s before the road feature until 3 s "
+         "after the rear axle has passed it (sine, iso8608: 10 s + wheelbase/speed + 3 s)",
+         _nonneg),
     Spec("solver_rate", 1000.0, float, "Hz", "internal solver output rate (the IMU samples "
          "are interpolated from it)", _pos),
     Spec("road.type", "bump", str, "", "road profile", choices=ROAD_TYPES),
