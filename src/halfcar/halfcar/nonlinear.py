@@ -7,55 +7,387 @@ Contract used by calibration, comparison and diagnosis:
 * :func:`observe` turns a response into what the measurement sees at times ``t``:
   body pitch, vertical acceleration at the sensor, and raw IMU channels.
 
-This file starts as the linear-only version; the effect library fills in the
-nonlinear integration.
+Integration. The effects split the model into ``s' = A s + B u + Bf f(t, s)``
+with ``Bf = [0; M^-1]``: linear parts of effects (tyre damping) go into
+``A``; forces that do not depend on the state (a braking moment, the road-rate
+term of tyre damping) are evaluated once over the whole drive; the rest
+``f(t, s)`` is state-dependent. Over one step ``h`` the exact solution is::
+
+    s[k+1] = Phi s[k] + (G1 - G2) u[k] + G2 u[k+1] + int_0^h e^{A(h-tau)} Bf f(tau) dtau
+
+The first three terms are the linear solver's exact first-order-hold step;
+the integral is approximated by holding ``f`` linear over the step (an
+exponential trapezoid rule) with one predictor (``f[k+1] ~ f`` at the
+exponential-Euler state) and one corrector evaluation (PECE). With ``f = 0``
+every step is the linear solver's step, so zero-valued effects reproduce it
+to rounding; the stiff linear dynamics (tyres, wheel hop) are integrated
+exactly whatever the step, and only the effect forces are explicit. The step
+is the output step, refined where an effect's :meth:`Effect.max_step` asks for it.
 """
 
 from __future__ import annotations
 
+import math
+from dataclasses import dataclass
+
 import numpy as np
 
-from .imu import ImuMount, body_kinematics, specific_force
+from .effects import Context, Effect, effects_from_specs
+from .imu import ImuMount, specific_force
+from .model import N_STATE, SecondOrderSystem, second_order
 from .params import VehicleParams
 from .response import Response
-from .road import Road
-from .solver import DEFAULT_SPEED, simulate
+from .road import ParabolicBump, Road
+from .solver import (
+    DEFAULT_SPEED,
+    LEAD_TIME,
+    SETTLE_TIME,
+    _forcing,
+    _run_loop,
+    discretize_foh,
+    simulate,
+    time_grid,
+)
+
+
+@dataclass
+class EffectResponse(Response):
+    """A :class:`Response` of the model with effects.
+
+    Extra attributes: ``effects`` (the effects simulated), ``force`` ``(B, N, 4)``
+    the effects' total generalised force on ``[x1, x2, x3, phi]``,
+    ``longitudinal_acceleration`` ``(B, N)`` (m/s^2, + forward; nonzero under
+    a speed profile), ``extra_states`` ``(B, N, n)`` (effects' own states),
+    ``tyre_position`` ``(B, N, 2)`` (front/rear tyre position along the road, m).
+    Accelerations (``heave_acceleration``, ``pitch_acceleration``) include the
+    effects' forces.
+    """
+
+    effects: tuple = ()
+    force: np.ndarray | None = None
+    longitudinal_acceleration: np.ndarray | None = None
+    extra_states: np.ndarray | None = None
+    tyre_position: np.ndarray | None = None
+    substeps: int = 1
+
+    def single(self, i: int = 0) -> EffectResponse:
+        p = self.params if self.params.batch_size is None else self.params.unbatch(i)
+        sl = slice(i, i + 1)
+
+        def pick(a):
+            return None if a is None else a[sl]
+        effects = tuple(_pick_effect(e, i) for e in self.effects)
+        return EffectResponse(self.t, self.states[sl], self.u[sl], p, self.speed,
+                              self.front_position if self.front_position is None
+                              or np.ndim(self.front_position) == 1 else self.front_position[sl],
+                              self.road, pick(self._sdot), effects, pick(self.force),
+                              pick(self.longitudinal_acceleration), pick(self.extra_states),
+                              pick(self.tyre_position), self.substeps)
+
+
+def _pick_effect(e: Effect, i: int) -> Effect:
+    if e.batch_size is None:
+        return e
+    return type(e)(**{k: (float(np.asarray(v)[i]) if np.ndim(v) else v)
+                      for k, v in e.values.items()})
+
+
+def _batch_size(params: VehicleParams, effects) -> int:
+    sizes = {params.batch_size} | {e.batch_size for e in effects}
+    sizes.discard(None)
+    if len(sizes) > 1:
+        raise ValueError(f"vehicle and effect parameter batches must have one length; "
+                         f"got lengths {sorted(sizes)}")
+    return sizes.pop() if sizes else 1
+
+
+def _only_one(effects, hook):
+    having = [e for e in effects if e.overrides(hook)]
+    if len(having) > 1:
+        raise ValueError(f"effects {[e.name for e in having]} all define {hook}; "
+                         "at most one effect may")
+    return having[0] if having else None
+
+
+def _first_order(sys: SecondOrderSystem):
+    nb = sys.batch
+    Minv = np.linalg.inv(sys.M)
+    A = np.zeros((nb, N_STATE, N_STATE))
+    A[:, :4, 4:] = np.eye(4)
+    A[:, 4:, :4] = -Minv @ sys.K
+    A[:, 4:, 4:] = -Minv @ sys.C
+    Bin = np.zeros((nb, N_STATE, 6))  # inputs: road u (2), then generalised forces (4)
+    Bin[:, 4:, :2] = Minv @ sys.Kt
+    Bin[:, 4:, 2:] = Minv
+    return A, Bin
 
 
 def simulate_effects(
-    params: VehicleParams,
-    road: Road,
+    params: VehicleParams | None,
+    road: Road | None,
     speed: float = DEFAULT_SPEED,
     effects=(),
     *,
     duration: float | None = None,
     rate: float = 1000.0,
     x0: float | None = None,
+    s0: np.ndarray | None = None,
+    max_step: float | None = None,
 ) -> Response:
-    """Simulate with ``effects`` (a sequence of :class:`halfcar.effects.Effect`)."""
-    if effects:
-        raise NotImplementedError("nonlinear effects are not implemented yet")
-    return simulate(params, road, speed, duration=duration, rate=rate, x0=x0)
+    """Drive the vehicle(s) over ``road`` with physical ``effects``.
+
+    Parameters
+    ----------
+    params, road, speed, duration, rate, x0 : as :func:`halfcar.solver.simulate`.
+    effects : sequence of :class:`halfcar.effects.Effect` (or specs for
+        :func:`halfcar.effects.effect_from_spec`). Parameter values may be
+        1-D arrays: a batch of parameter sets, simulated at once (with a
+        vehicle batch of the same length or a single vehicle).
+        Measurement-only effects are carried along for :func:`observe`.
+    s0 : (8,) or (B, 8) initial state about equilibrium (zero by default).
+    max_step : longest internal step (s); by default the output step, refined
+        to what the effects ask for.
+
+    Returns
+    -------
+    :class:`EffectResponse` (a Response). With no effect, or only
+    measurement-only ones, the linear solver's answer.
+    """
+    params = VehicleParams() if params is None else params
+    road = ParabolicBump() if road is None else road
+    effects = tuple(effects_from_specs(effects))
+    dynamic = [e for e in effects if not e.measurement_only]
+    if not (math.isfinite(speed) and speed > 0):
+        raise ValueError(f"speed must be finite and > 0 m/s; got {speed!r}")
+    if not dynamic and s0 is None:
+        r = simulate(params, road, speed, duration=duration, rate=rate, x0=x0)
+        if not effects:
+            return r
+        return EffectResponse(r.t, r.states, r.u, r.params, r.speed, r.front_position, r.road,
+                              effects=effects, force=np.zeros(r.states.shape[:2] + (4,)),
+                              longitudinal_acceleration=np.zeros(r.states.shape[:2]))
+
+    nb = _batch_size(params, effects)
+    if nb > 1 and params.batch_size is None:
+        params = VehicleParams(**params.arrays(nb))
+    p = {k: v[:, None] for k, v in params.arrays(nb).items()}
+    ctxs = {id(e): Context(p=p, v=e.bind(nb), batch=nb, speed=speed) for e in dynamic}
+    wheelbase = p["lf"] + p["lr"]  # (B, 1)
+
+    # -- time grid and tyre positions ------------------------------------------------------
+    feats = road.features
+    if x0 is None:
+        x0 = feats[0][0] - LEAD_TIME * speed if feats else 0.0
+    profile = _only_one(dynamic, "front_position")
+    if duration is None:
+        end = feats[-1][1] if feats else x0 + 10.0 * speed
+        duration = (end - x0 + float(np.max(wheelbase))) / speed + SETTLE_TIME
+        if profile is not None:
+            duration = _profile_duration(profile, ctxs[id(profile)], x0, speed,
+                                         end + float(np.max(wheelbase)), duration)
+    t = time_grid(duration, rate)
+    if profile is None:
+        xf = np.broadcast_to(x0 + speed * t, (nb, t.size))
+        ax = np.zeros((nb, t.size))
+    else:
+        ctx = ctxs[id(profile)]
+        xf = np.broadcast_to(profile.front_position(ctx, t, x0, speed), (nb, t.size))
+        ax = np.broadcast_to(profile.longitudinal_acceleration(ctx, t, x0, speed), (nb, t.size))
+    xt = np.stack([xf, xf - wheelbase], axis=-1)  # (B, N, 2)
+    if profile is None and np.ptp(wheelbase) == 0:
+        xt = xt[:1]
+    enveloper = _only_one(dynamic, "road_height")
+    u = road(xt) if enveloper is None else enveloper.road_height(ctxs[id(enveloper)], road, xt)
+    u = np.broadcast_to(u, (nb, t.size, 2))
+    if not np.all(np.isfinite(u)):
+        raise ValueError("road input contains NaN or inf")
+    udot = np.gradient(u, t, axis=1, edge_order=2) if t.size > 2 else np.zeros_like(u)
+
+    # -- linear part, with the effects' linear terms -------------------------------------
+    sys = second_order(params)
+    C, K = sys.C.copy(), sys.K.copy()
+    for e in dynamic:
+        terms = e.linear_terms(ctxs[id(e)])
+        if terms is not None:
+            dC, dK = terms
+            C = C + (0 if dC is None else dC)
+            K = K + (0 if dK is None else dK)
+    A, Bin = _first_order(SecondOrderSystem(sys.M, C, K, sys.Kt))
+
+    f_ext = np.zeros((nb, t.size, 4))
+    for e in dynamic:
+        f = e.external_force(ctxs[id(e)], t, u, udot)
+        if f is not None:
+            f_ext = f_ext + f
+    nonlinear = [e for e in dynamic if e.overrides("force") or e.n_states]
+
+    h_out = 1.0 / rate if t.size < 2 else float(t[1] - t[0])
+    h_max = min([max_step or h_out] + [e.max_step(ctxs[id(e)]) for e in nonlinear])
+    sub = max(1, math.ceil(h_out / h_max - 1e-9))
+    s0 = (np.zeros((nb, N_STATE)) if s0 is None
+          else np.broadcast_to(np.asarray(s0, dtype=float), (nb, N_STATE)).copy())
+    inputs = np.concatenate([u, f_ext], axis=-1)  # (B, N, 6)
+    if not nonlinear:
+        Phi, G1, G2 = discretize_foh(A, Bin, h_out)
+        states = _run_loop(Phi, _forcing(G1, G2, inputs), s0)
+        f_nl, z = np.zeros((nb, t.size, 4)), None
+    else:
+        states, f_nl, z = _integrate(A, Bin, t, inputs, udot, s0, nonlinear, ctxs, sub)
+    force = f_ext + f_nl
+    sdot = (np.einsum("bij,bnj->bni", A, states) + np.einsum("bij,bnj->bni", Bin[:, :, :2], u)
+            + np.einsum("bij,bnj->bni", Bin[:, :, 2:], force))
+    return EffectResponse(t=t, states=states, u=u, params=params, speed=speed,
+                          front_position=xf[0] if nb == 1 else xf, road=road, _sdot=sdot,
+                          effects=effects, force=force, longitudinal_acceleration=ax,
+                          extra_states=z, tyre_position=np.broadcast_to(xt, (nb, t.size, 2)),
+                          substeps=sub)
 
 
-def observe(response: Response, t, effects=(), mount: ImuMount | None = None) -> dict:
+def _profile_duration(profile, ctx, x0, speed, rear_end, default):
+    """Time for the (slowest) rear tyre to clear ``rear_end`` under a speed profile, + settle."""
+    t_const = (rear_end - x0) / speed
+    if np.all(profile.front_position(ctx, np.array([t_const]), x0, speed) >= rear_end - 1e-9):
+        return default  # no slower than constant speed: the plain horizon covers the road
+    tt = np.linspace(0.0, 20.0 * default, 20_001)
+    xf = np.atleast_2d(profile.front_position(ctx, tt, x0, speed))
+    passed = np.all(xf >= rear_end, axis=0)
+    if not passed.any():
+        return default  # the vehicle stops before clearing the road: keep the plain horizon
+    return float(tt[np.argmax(passed)]) + SETTLE_TIME
+
+
+def _integrate(A, Bin, t, inputs, udot, s0, effects, ctxs, sub):
+    """Exponential-trapezoid PECE over the output grid refined ``sub`` times."""
+    nb, n_out = inputs.shape[0], t.size
+    h = float(t[1] - t[0]) / sub
+    if sub > 1:
+        # Inputs are linear between output samples (the linear solver's hold): refine them so.
+        frac = np.arange(sub) / sub
+        def refine(a):
+            mid = a[:, :-1, None, :] * (1 - frac)[:, None] + a[:, 1:, None, :] * frac[:, None]
+            return np.concatenate([mid.reshape(nb, -1, a.shape[-1]), a[:, -1:]], axis=1)
+        inputs, udot = refine(inputs), refine(udot)
+        tf = np.concatenate([(t[:-1, None] + frac * (t[1] - t[0])).ravel(), t[-1:]])
+    else:
+        tf = t
+    Phi, G1, G2 = discretize_foh(A, Bin, h)
+    w = _forcing(G1, G2, inputs)  # (B, K, 8): the linear step's input terms
+    u = inputs[..., :2]
+    PhiT = np.swapaxes(Phi, 1, 2)
+    Ga = np.swapaxes(G1[:, :, 2:] - G2[:, :, 2:], 1, 2)  # (B, 4, 8) weights f[k]
+    Gb = np.swapaxes(G2[:, :, 2:], 1, 2)  # weights f[k+1]
+    G1f = np.swapaxes(G1[:, :, 2:], 1, 2)  # exponential Euler (predictor)
+    with_states = [e for e in effects if e.n_states]
+    nz = sum(e.n_states for e in with_states)
+
+    def evaluate(k, s, z):
+        q, qd = s[:, None, :4], s[:, None, 4:]
+        uk, udk, tk = u[:, k:k + 1], udot[:, k:k + 1], tf[k:k + 1]
+        f = np.zeros((nb, 1, 4))
+        zdot = np.zeros((nb, nz))
+        j = 0
+        for e in effects:
+            ctx = ctxs[id(e)]
+            ze = None if not e.n_states else z[:, None, j:j + e.n_states]
+            fe = e.force(ctx, tk, q, qd, uk, udk, ze)
+            if fe is not None:
+                f = f + fe
+            if e.n_states:
+                zdot[:, j:j + e.n_states] = e.state_derivative(ctx, tk, q, qd, uk, udk,
+                                                               ze).reshape(nb, e.n_states)
+                j += e.n_states
+        return f[:, 0], zdot
+
+    n_fine = tf.size
+    states = np.empty((nb, n_out, N_STATE))
+    forces = np.empty((nb, n_out, 4))
+    zs = np.empty((nb, n_out, nz)) if nz else None
+    s = s0.copy()
+    z = (np.concatenate([e.initial_state(ctxs[id(e)]) for e in with_states], axis=1)
+         if nz else np.zeros((nb, 0)))
+    f, zd = evaluate(0, s, z)
+    states[:, 0], forces[:, 0] = s, f
+    if nz:
+        zs[:, 0] = z
+    for k in range(n_fine - 1):
+        base = np.einsum("bj,bji->bi", s, PhiT) + w[:, k]
+        s_pred = base + np.einsum("bj,bji->bi", f, G1f)
+        z_pred = z + h * zd
+        f_pred, zd_pred = evaluate(k + 1, s_pred, z_pred)
+        s = base + np.einsum("bj,bji->bi", f, Ga) + np.einsum("bj,bji->bi", f_pred, Gb)
+        z = z + 0.5 * h * (zd + zd_pred)
+        f, zd = evaluate(k + 1, s, z)
+        if (k + 1) % sub == 0:
+            i = (k + 1) // sub
+            states[:, i], forces[:, i] = s, f
+            if nz:
+                zs[:, i] = z
+    return states, forces, zs
+
+
+def observe(response: Response, t, effects=None, mount: ImuMount | None = None) -> dict:
     """What the sensor sees at times ``t`` (s, on the response's clock).
 
-    Returns a dict of arrays: ``pitch`` (rad, paper sign), ``pitch_rate``,
-    ``vertical_acceleration`` (m/s^2 at the sensor, gravity excluded),
-    ``heave_acceleration`` (at the CoG), ``accel`` and ``gyro`` (N, 3) in the
-    IMU frame.
+    Parameters
+    ----------
+    response : from :func:`simulate_effects` or :func:`halfcar.solver.simulate`.
+    t : (N,) sample times.
+    effects : measurement-side effects (``sensor_offset``, ``sensor_tilt``,
+        or any effect overriding ``mount``/``observe``); by default those the
+        response was simulated with. Effects without a measurement side are ignored.
+    mount : the IMU mount before the effects (default: level, at the CoG).
+
+    Returns
+    -------
+    dict of arrays, ``(N,)`` (``(N, 3)`` for ``accel``/``gyro``) for a single
+    response, with a leading batch axis otherwise: ``pitch`` (rad, paper
+    sign, body), ``pitch_rate``, ``heave_acceleration`` (at the CoG),
+    ``vertical_acceleration`` (m/s^2, world vertical at the sensor, gravity
+    excluded), ``accel`` and ``gyro`` in the IMU frame, ``sensor_pitch`` (the
+    IMU frame's pitch, paper sign: body pitch minus mount pitch) and
+    ``longitudinal_acceleration`` (m/s^2).
     """
     mount = mount or ImuMount()
+    if effects is None:
+        effects = getattr(response, "effects", ())
+    effects = effects_from_specs(effects)
+    meas = [e for e in effects if e.overrides("mount") or e.overrides("observe")]
     t = np.asarray(t, dtype=float)
-    kin = body_kinematics(response)
-    sampled = {k: np.interp(t, response.t, v) for k, v in kin.items()}
-    accel, gyro, _, vertical = specific_force(sampled, mount)
-    return {
-        "pitch": sampled["pitch"],
-        "pitch_rate": sampled["pitch_rate"],
-        "heave_acceleration": sampled["heave_acceleration"],
-        "vertical_acceleration": vertical,
-        "accel": accel,
-        "gyro": gyro,
-    }
+    if t.ndim != 1:
+        raise ValueError(f"observe: t must be 1-D; got shape {t.shape}")
+    nb = response.batch
+    for e in meas:
+        if e.batch_size not in (None, nb):
+            raise ValueError(f"effect {e.name!r} has a batch of {e.batch_size} parameter sets "
+                             f"but the response a batch of {nb}")
+    ax = getattr(response, "longitudinal_acceleration", None)
+    ax = np.zeros((nb, response.t.size)) if ax is None else np.broadcast_to(ax, (nb,
+                                                                               response.t.size))
+    series = {"pitch": response.pitch, "pitch_rate": response.pitch_rate,
+              "pitch_acceleration": response.pitch_acceleration,
+              "heave_acceleration": response.heave_acceleration,
+              "longitudinal_acceleration": ax}
+    out = {k: [] for k in ("pitch", "pitch_rate", "heave_acceleration", "vertical_acceleration",
+                           "accel", "gyro", "sensor_pitch", "longitudinal_acceleration")}
+    for b in range(nb):
+        kin = {k: np.interp(t, response.t, v[b]) for k, v in series.items()}
+        m = mount
+        for e in meas:
+            m = e.mount(m, b)
+        accel, gyro, _, vertical = specific_force(kin, m)
+        for k in ("pitch", "pitch_rate", "heave_acceleration", "longitudinal_acceleration"):
+            out[k].append(kin[k])
+        out["vertical_acceleration"].append(vertical)
+        out["accel"].append(accel)
+        out["gyro"].append(gyro)
+        out["sensor_pitch"].append(kin["pitch"] - m.rpy[1])
+    obs = {k: (v[0] if nb == 1 else np.stack(v)) for k, v in out.items()}
+    if meas:
+        p = {k: v[:, None] for k, v in response.params.arrays(nb).items()}
+        for e in meas:
+            obs = e.observe(obs, Context(p=p, v=e.bind(nb), batch=nb,
+                                         speed=response.speed or 0.0))
+    return obs
+
+
+__all__ = ["EffectResponse", "observe", "simulate_effects"]

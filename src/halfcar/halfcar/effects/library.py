@@ -1,0 +1,341 @@
+"""The built-in effects: forces, road filtering, speed profile and sensor terms.
+
+Each class docstring states the physics; ``docs/effects.md`` collects them.
+Sign conventions are the model's: ``q = [x1, x2, x3, phi]`` (m, m, m, rad),
+``+`` up and ``+`` nose-up; suspension compression ``delta`` is
+``x_axle - x_body_at_axle`` (+ compressed), tyre compression is ``u - x_axle``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from ..road import ParabolicBump, Sine, Step
+from .base import (
+    Context,
+    Effect,
+    EffectParameter,
+    suspension_compression,
+    suspension_forces,
+    tyre_compression,
+    tyre_forces,
+)
+from .registry import register_effect
+
+
+@register_effect
+class TireDamping(Effect):
+    """Tyre damping: a dashpot ``c_t`` in parallel with each tyre spring.
+
+    The tyre force becomes ``k_t (u - x) + c_t (u' - x')``; ``c_t`` adds to the
+    axle's diagonal of the damping matrix and feeds the road's rate ``u'`` in.
+    It mostly damps the wheel-hop modes (about 15-17 Hz for the Table 3 SUV)
+    and barely touches the body modes. Linear, so it is integrated exactly.
+    The coefficients are per axle (both tyres together).
+    """
+
+    name = "tire_damping"
+    parameters = {
+        "c_front": EffectParameter(500.0, 0.0, 10_000.0, "N s/m",
+                                   "front tyre damping coefficient (axle)"),
+        "c_rear": EffectParameter(500.0, 0.0, 10_000.0, "N s/m",
+                                  "rear tyre damping coefficient (axle)"),
+    }
+
+    def linear_terms(self, ctx: Context):
+        dC = np.zeros((ctx.batch, 4, 4))
+        dC[:, 0, 0] = ctx.v["c_front"][:, 0]
+        dC[:, 1, 1] = ctx.v["c_rear"][:, 0]
+        return dC, None
+
+    def external_force(self, ctx: Context, t, u, udot):
+        ct = np.stack([ctx.v["c_front"], ctx.v["c_rear"]], axis=-1)  # (B, 1, 2)
+        return tyre_forces(ct * udot)
+
+
+@register_effect
+class DamperAsymmetry(Effect):
+    """Dampers stiffer in rebound than in compression (or the reverse).
+
+    With compression rate ``v`` (+ compressing) and the model's coefficient
+    ``b`` (``bf`` or ``br``), the damper force is ``b (1 - a) v`` in
+    compression (``v > 0``) and ``b (1 + a) v`` in rebound (``v < 0``), i.e.
+    ``b v - a b |v|``. ``a > 0`` makes rebound stiffer (the usual set-up): the
+    rebound/compression ratio is ``(1 + a) / (1 - a)`` (3 at ``a = 0.5``). The
+    mean of the two coefficients stays ``b``, so ``a`` does not trade off
+    against ``b`` in a fit. One ``a`` for both axles.
+    """
+
+    name = "damper_asymmetry"
+    parameters = {
+        "asymmetry": EffectParameter(0.3, -0.8, 0.8, "1",
+                                     "a: rebound coefficient b(1+a), compression b(1-a)"),
+    }
+
+    def force(self, ctx: Context, t, q, qdot, u, udot, z=None):
+        v = suspension_compression(ctx, qdot)
+        b = np.stack([ctx.p["bf"], ctx.p["br"]], axis=-1)  # (B, 1, 2)
+        return suspension_forces(ctx, -ctx.v["asymmetry"][..., None] * b * np.abs(v))
+
+
+@register_effect
+class CoulombFriction(Effect):
+    """Dry friction in the suspension (seals, bushings, leaf springs).
+
+    A force ``F_c tanh(v / v_eps)`` opposing the suspension's compression rate
+    ``v`` front and rear, added to the viscous damper. ``tanh`` regularises the
+    sign function over ``v_eps``; below it the friction acts like a stiff
+    damper ``F_c / v_eps``. Energy dissipated per unit time is
+    ``F_c v tanh(v / v_eps)`` (about ``F_c |v|``).
+    """
+
+    name = "coulomb_friction"
+    parameters = {
+        "force_front": EffectParameter(100.0, 0.0, 2000.0, "N", "front friction force F_c"),
+        "force_rear": EffectParameter(100.0, 0.0, 2000.0, "N", "rear friction force F_c"),
+        "v_eps": EffectParameter(0.02, 0.002, 0.5, "m/s", "tanh regularisation velocity",
+                                 off=0.02, fit=False),
+    }
+
+    def force(self, ctx: Context, t, q, qdot, u, udot, z=None):
+        v = suspension_compression(ctx, qdot)
+        Fc = np.stack([ctx.v["force_front"], ctx.v["force_rear"]], axis=-1)
+        return suspension_forces(ctx, Fc * np.tanh(v / ctx.v["v_eps"][..., None]))
+
+    def max_step(self, ctx: Context) -> float:
+        # Explicitly integrated slope F_c / v_eps on the axle mass: keep h well inside it.
+        slope = np.maximum(ctx.v["force_front"] / ctx.p["m1"], ctx.v["force_rear"] / ctx.p["m2"])
+        slope = float(np.max(slope / ctx.v["v_eps"]))
+        return 0.5 / slope if slope > 0 else float("inf")
+
+
+@register_effect
+class ProgressiveSpring(Effect):
+    """Progressive suspension springs and a bump stop.
+
+    The spring force about static gains a cubic term ``k3 delta^3`` (front and
+    rear), stiffening in both bump and rebound, and a bump stop of stiffness
+    ``k_bs`` engages when the compression beyond static exceeds ``gap``:
+    ``k_bs max(0, delta - gap)`` (compression only; both axles).
+    """
+
+    name = "progressive_spring"
+    parameters = {
+        "k3_front": EffectParameter(2e7, 0.0, 1e9, "N/m^3", "front cubic stiffness"),
+        "k3_rear": EffectParameter(2e7, 0.0, 1e9, "N/m^3", "rear cubic stiffness"),
+        "bumpstop_k": EffectParameter(0.0, 0.0, 5e6, "N/m", "bump stop stiffness"),
+        "bumpstop_gap": EffectParameter(0.02, 0.0, 0.3, "m",
+                                        "compression beyond static at which the bump stop "
+                                        "engages", off=0.02, fit=False),
+    }
+
+    def force(self, ctx: Context, t, q, qdot, u, udot, z=None):
+        d = suspension_compression(ctx, q)
+        k3 = np.stack([ctx.v["k3_front"], ctx.v["k3_rear"]], axis=-1)
+        F = k3 * d**3
+        kbs = ctx.v["bumpstop_k"][..., None]
+        if np.any(kbs):
+            F = F + kbs * np.maximum(0.0, d - ctx.v["bumpstop_gap"][..., None])
+        return suspension_forces(ctx, F)
+
+    def max_step(self, ctx: Context) -> float:
+        # The bump stop's stiffness is integrated explicitly: ~0.3 rad per step at most.
+        k = float(np.max(ctx.v["bumpstop_k"] / np.minimum(ctx.p["m1"], ctx.p["m2"])))
+        return 0.3 / np.sqrt(k) if k > 0 else float("inf")
+
+
+def _antiderivative(road):
+    """``P(x) = int_{-inf}^x h`` for the roads with a closed form, else None."""
+    if isinstance(road, ParabolicBump):
+        H, w, s = road.height_m, road.width, road.start
+
+        def P(x):
+            c = np.clip((x - s) / w, 0.0, 1.0)
+            return 4.0 * H * w * (c**2 / 2 - c**3 / 3)
+        return P
+    if isinstance(road, Step):
+        return lambda x: road.height_m * np.maximum(0.0, x - road.at)
+    if isinstance(road, Sine):
+        k = 2 * np.pi / road.wavelength
+
+        def P(x):
+            d = np.maximum(0.0, x - road.start)
+            return road.amplitude / k * (1.0 - np.cos(k * d))
+        return P
+    return None
+
+
+def patch_average(road, x: np.ndarray, length: float, n_points: int = 32) -> np.ndarray:
+    """Mean of the road profile over ``[x - length/2, x + length/2]``.
+
+    Exact (from the profile's antiderivative) for the bump, step and sine;
+    a midpoint rule over ``n_points`` otherwise.
+    """
+    x = np.asarray(x, dtype=float)
+    if length <= 0:
+        return road(x)
+    P = _antiderivative(road)
+    if P is not None:
+        return (P(x + length / 2) - P(x - length / 2)) / length
+    offs = (np.arange(n_points) + 0.5) / n_points * length - length / 2
+    return np.mean(road(x[..., None] + offs), axis=-1)
+
+
+@register_effect
+class TireEnveloping(Effect):
+    """A finite contact patch: the tyre sees the road averaged over its footprint.
+
+    A tyre with a contact patch of length ``l`` does not follow a bump
+    shorter than a few ``l``; to first order it responds to the mean of the
+    profile over the patch, ``u_eff(x) = (1/l) int_{x-l/2}^{x+l/2} h(s) ds``.
+    For the paper's parabolic bump the effective input is lower, longer and
+    smooth at the edges (computed in closed form; a numerical average for
+    other roads).
+    """
+
+    name = "tire_enveloping"
+    parameters = {
+        "patch_length": EffectParameter(0.15, 0.0, 0.6, "m", "contact patch length l"),
+    }
+
+    def road_height(self, ctx: Context, road, x):
+        lengths = ctx.v["patch_length"][:, 0]
+        out = np.empty(np.broadcast_shapes(x.shape, (ctx.batch, 1, 1)))
+        xb = np.broadcast_to(x, out.shape)
+        for lval in np.unique(lengths):
+            rows = lengths == lval
+            out[rows] = patch_average(road, xb[rows], float(lval))
+        return out
+
+
+@register_effect
+class WheelLiftoff(Effect):
+    """Unilateral tyre contact: the tyre pushes but never pulls.
+
+    The tyre carries a static preload ``P`` (the axle's share of the weight,
+    from statics: ``P_f = (m3 lr / L + m1) g``). Its total force is
+    ``max(0, P / c + k_t (u - x)) - P / c`` about static, so it drops to zero
+    when the wheel leaves the road instead of pulling it back down.
+    ``c`` (``unload_factor``) scales the preload to ``P / c``: ``1`` is the
+    statics, ``> 1`` a lighter preload (lifts off sooner), ``0`` never lifts
+    off (the linear tyre).
+    """
+
+    name = "wheel_liftoff"
+    parameters = {
+        "unload_factor": EffectParameter(1.0, 0.0, 5.0, "1",
+                                         "c: the tyre preload is P/c (0 = never lifts off)"),
+    }
+
+    def force(self, ctx: Context, t, q, qdot, u, udot, z=None):
+        c = ctx.v["unload_factor"][..., None]  # (B, 1, 1)
+        kt = np.stack([ctx.p["kft"], ctx.p["krt"]], axis=-1)
+        with np.errstate(divide="ignore"):
+            preload = np.where(c > 0, ctx.static_tyre_load / np.where(c > 0, c, 1.0), np.inf)
+        # Total tyre force minus the linear one: nonzero only while the tyre is unloaded.
+        return tyre_forces(np.maximum(0.0, -(kt * tyre_compression(q, u) + preload)))
+
+    def max_step(self, ctx: Context) -> float:
+        if not np.any(ctx.v["unload_factor"]):
+            return float("inf")
+        w = float(np.max(np.sqrt(np.maximum(ctx.p["kft"] / ctx.p["m1"],
+                                            ctx.p["krt"] / ctx.p["m2"]))))
+        return 0.15 / w
+
+
+@register_effect
+class SensorOffset(Effect):
+    """The IMU sits away from the CoG (measurement only).
+
+    At a lever arm ``(x, z)`` from the CoG (x forward, z up) a rigid body's
+    point sees, besides the CoG's acceleration, the tangential term
+    ``alpha x r`` and the centripetal term ``omega x (omega x r)``: vertically
+    ``x3'' + x phi''`` to first order, and along x ``z phi''`` (plus
+    ``-x phi'^2``). Added to the mount's own position.
+    """
+
+    name = "sensor_offset"
+    measurement_only = True
+    parameters = {
+        "x": EffectParameter(0.5, -3.0, 3.0, "m", "IMU ahead of the CoG"),
+        "z": EffectParameter(0.0, -1.5, 1.5, "m", "IMU above the CoG"),
+    }
+
+    def mount(self, mount, i: int = 0):
+        x = float(np.ravel(self.values["x"])[min(i, np.size(self.values["x"]) - 1)])
+        z = float(np.ravel(self.values["z"])[min(i, np.size(self.values["z"]) - 1)])
+        p = mount.position
+        return dataclasses.replace(mount, position=(p[0] + x, p[1], p[2] + z))
+
+
+@register_effect
+class SensorTilt(Effect):
+    """The IMU is mounted pitched relative to the body (measurement only).
+
+    A mount pitched by ``theta`` (REP-103 sense: rotation about +y, positive
+    tips the IMU's x axis down) rotates the specific force into the IMU's
+    frame: at rest it reads ``(-g sin theta, 0, g cos theta)``, so gravity
+    leaks into x and the z axis loses ``g (1 - cos theta)``. The body's pitch
+    as seen by the IMU (``sensor_pitch``, paper sign) is ``phi - theta``.
+    Added to the mount's own pitch.
+    """
+
+    name = "sensor_tilt"
+    measurement_only = True
+    parameters = {
+        "pitch": EffectParameter(0.05, -0.5, 0.5, "rad",
+                                 "IMU mount pitch about +y (REP-103; + tips x down)"),
+    }
+
+    def mount(self, mount, i: int = 0):
+        th = float(np.ravel(self.values["pitch"])[min(i, np.size(self.values["pitch"]) - 1)])
+        r = mount.rpy
+        return dataclasses.replace(mount, rpy=(r[0], r[1] + th, r[2]))
+
+
+@register_effect
+class BrakingPitch(Effect):
+    """Braking through the bump: the speed falls and the body pitches forward.
+
+    From ``onset`` (s after the start of the drive) the vehicle decelerates
+    at ``a`` until it stops: ``v(t) = v0 - a (t - onset)``, the front tyre's
+    position integrates ``v`` and the rear follows a wheelbase behind, so both
+    meet the bump later and slower. The brake forces act at the ground, ``h``
+    below the CoG, and pitch the body nose-down with the moment
+    ``m3 a h`` (load transfer ``m3 a h / L`` from rear to front axle;
+    anti-dive geometry ignored). The IMU sees ``-a`` along its x axis.
+    Statically, with front/rear suspension-and-tyre stiffnesses in series
+    ``kf, kr`` and wheelbase ``L``, the body pitches by
+    ``-m3 a h (kf + kr) / (kf kr L^2)``.
+    """
+
+    name = "braking_pitch"
+    parameters = {
+        "decel": EffectParameter(1.0, 0.0, 8.0, "m/s^2", "deceleration a"),
+        "h_cg": EffectParameter(0.6, 0.0, 1.5, "m", "CoG height above the ground h"),
+        "onset": EffectParameter(0.0, 0.0, 100.0, "s", "time braking starts", fit=False),
+    }
+
+    def _phase(self, ctx: Context, t, speed):
+        a, t0 = ctx.v["decel"], ctx.v["onset"]  # (B, 1)
+        with np.errstate(divide="ignore"):
+            t_stop = np.where(a > 0, t0 + speed / np.where(a > 0, a, 1.0), np.inf)
+        tau = np.clip(t[None, :] - t0, 0.0, t_stop - t0)  # braking time elapsed (B, N)
+        braking = (t[None, :] >= t0) & (t[None, :] < t_stop) & (a > 0)
+        return a, tau, braking
+
+    def front_position(self, ctx: Context, t, x0, speed):
+        a, tau, _ = self._phase(ctx, t, speed)
+        return x0 + speed * t[None, :] - 0.5 * a * tau**2
+
+    def longitudinal_acceleration(self, ctx: Context, t, x0, speed):
+        a, _, braking = self._phase(ctx, t, speed)
+        return np.where(braking, -a, 0.0)
+
+    def external_force(self, ctx: Context, t, u, udot):
+        a, _, braking = self._phase(ctx, t, ctx.speed)
+        F = np.zeros(braking.shape + (4,))
+        F[..., 3] = np.where(braking, -ctx.p["m3"] * a * ctx.v["h_cg"], 0.0)
+        return F
