@@ -49,6 +49,9 @@ from .solver import (
     time_grid,
 )
 
+#: Default longest step (s) between evaluations of the state-dependent effect forces.
+FORCE_STEP = 0.002
+
 
 @dataclass
 class EffectResponse(Response):
@@ -58,7 +61,8 @@ class EffectResponse(Response):
     the effects' total generalised force on ``[x1, x2, x3, phi]``,
     ``longitudinal_acceleration`` ``(B, N)`` (m/s^2, + forward; nonzero under
     a speed profile), ``extra_states`` ``(B, N, n)`` (effects' own states),
-    ``tyre_position`` ``(B, N, 2)`` (front/rear tyre position along the road, m).
+    ``tyre_position`` ``(B, N, 2)`` (front/rear tyre position along the road, m),
+    ``force_step`` (s) the step at which state-dependent forces were evaluated.
     Accelerations (``heave_acceleration``, ``pitch_acceleration``) include the
     effects' forces.
     """
@@ -68,7 +72,7 @@ class EffectResponse(Response):
     longitudinal_acceleration: np.ndarray | None = None
     extra_states: np.ndarray | None = None
     tyre_position: np.ndarray | None = None
-    substeps: int = 1
+    force_step: float | None = None
 
     def single(self, i: int = 0) -> EffectResponse:
         p = self.params if self.params.batch_size is None else self.params.unbatch(i)
@@ -82,7 +86,7 @@ class EffectResponse(Response):
                               or np.ndim(self.front_position) == 1 else self.front_position[sl],
                               self.road, pick(self._sdot), effects, pick(self.force),
                               pick(self.longitudinal_acceleration), pick(self.extra_states),
-                              pick(self.tyre_position), self.substeps)
+                              pick(self.tyre_position), self.force_step)
 
 
 def _pick_effect(e: Effect, i: int) -> Effect:
@@ -171,7 +175,9 @@ def simulate_effects(
     if nb > 1 and params.batch_size is None:
         params = VehicleParams(**params.arrays(nb))
     p = {k: v[:, None] for k, v in params.arrays(nb).items()}
-    ctxs = {id(e): Context(p=p, v=e.bind(nb), batch=nb, speed=speed) for e in dynamic}
+    shared: dict = {}
+    ctxs = {id(e): Context(p=p, v=e.bind(nb), batch=nb, speed=speed, shared=shared)
+            for e in dynamic}
     wheelbase = p["lf"] + p["lr"]  # (B, 1)
 
     # -- time grid and tyre positions ------------------------------------------------------
@@ -222,8 +228,11 @@ def simulate_effects(
     nonlinear = [e for e in dynamic if e.overrides("force") or e.n_states]
 
     h_out = 1.0 / rate if t.size < 2 else float(t[1] - t[0])
-    h_max = min([max_step or h_out] + [e.max_step(ctxs[id(e)]) for e in nonlinear])
-    sub = max(1, math.ceil(h_out / h_max - 1e-9))
+    h_force = min([FORCE_STEP if max_step is None else max_step]
+                  + [e.max_step(ctxs[id(e)]) for e in nonlinear])
+    if not (h_force > 0):
+        raise ValueError(f"max_step must be > 0 s; got {max_step!r}")
+    h_step = None
     s0 = (np.zeros((nb, N_STATE)) if s0 is None
           else np.broadcast_to(np.asarray(s0, dtype=float), (nb, N_STATE)).copy())
     inputs = np.concatenate([u, f_ext], axis=-1)  # (B, N, 6)
@@ -232,7 +241,7 @@ def simulate_effects(
         states = _run_loop(Phi, _forcing(G1, G2, inputs), s0)
         f_nl, z = np.zeros((nb, t.size, 4)), None
     else:
-        states, f_nl, z = _integrate(A, Bin, t, inputs, udot, s0, nonlinear, ctxs, sub)
+        states, f_nl, z, h_step = _integrate(A, Bin, t, inputs, udot, s0, nonlinear, ctxs, h_force)
     force = f_ext + f_nl
     sdot = (np.einsum("bij,bnj->bni", A, states) + np.einsum("bij,bnj->bni", Bin[:, :, :2], u)
             + np.einsum("bij,bnj->bni", Bin[:, :, 2:], force))
@@ -240,7 +249,7 @@ def simulate_effects(
                           front_position=xf[0] if nb == 1 else xf, road=road, _sdot=sdot,
                           effects=effects, force=force, longitudinal_acceleration=ax,
                           extra_states=z, tyre_position=np.broadcast_to(xt, (nb, t.size, 2)),
-                          substeps=sub)
+                          force_step=h_step)
 
 
 def _profile_duration(profile, ctx, x0, speed, rear_end, default):
@@ -256,73 +265,131 @@ def _profile_duration(profile, ctx, x0, speed, rear_end, default):
     return float(tt[np.argmax(passed)]) + SETTLE_TIME
 
 
-def _integrate(A, Bin, t, inputs, udot, s0, effects, ctxs, sub):
-    """Exponential-trapezoid PECE over the output grid refined ``sub`` times."""
+def _integrate(A, Bin, t, inputs, udot, s0, effects, ctxs, h_force):
+    """Multirate exponential-trapezoid PECE; returns output states, forces, extra states.
+
+    The linear part advances on the fine grid (the output grid, refined when
+    ``h_force`` is shorter than the output step) exactly as the linear solver
+    does; the effect forces are evaluated every ``m`` fine steps (the coarse
+    step ``H``, at most ``h_force``) and held linear in between, so the fine
+    states between coarse points follow in closed form, vectorised.
+    """
     nb, n_out = inputs.shape[0], t.size
-    h = float(t[1] - t[0]) / sub
+    h_out = float(t[1] - t[0])
+    sub = max(1, math.ceil(h_out / h_force - 1e-9))
+    m = 1 if sub > 1 else max(1, int(math.floor(h_force / h_out + 1e-9)))
+    h = h_out / sub
     if sub > 1:
         # Inputs are linear between output samples (the linear solver's hold): refine them so.
         frac = np.arange(sub) / sub
+
         def refine(a):
             mid = a[:, :-1, None, :] * (1 - frac)[:, None] + a[:, 1:, None, :] * frac[:, None]
             return np.concatenate([mid.reshape(nb, -1, a.shape[-1]), a[:, -1:]], axis=1)
         inputs, udot = refine(inputs), refine(udot)
-        tf = np.concatenate([(t[:-1, None] + frac * (t[1] - t[0])).ravel(), t[-1:]])
+        tf = np.concatenate([(t[:-1, None] + frac * h_out).ravel(), t[-1:]])
     else:
         tf = t
+    n_fine = tf.size
+    n_coarse = -(-(n_fine - 1) // m)  # coarse steps
+    pad = n_coarse * m + 1 - n_fine
+    if pad:  # hold the last input beyond the end; the padded tail is dropped
+        inputs = np.concatenate([inputs, np.repeat(inputs[:, -1:], pad, axis=1)], axis=1)
+        udot = np.concatenate([udot, np.repeat(udot[:, -1:], pad, axis=1)], axis=1)
+        tf = np.concatenate([tf, tf[-1] + h * np.arange(1, pad + 1)])
+    H = m * h
+
     Phi, G1, G2 = discretize_foh(A, Bin, h)
-    w = _forcing(G1, G2, inputs)  # (B, K, 8): the linear step's input terms
-    u = inputs[..., :2]
+    w = _forcing(G1, G2, inputs).reshape(nb, n_coarse, m, N_STATE)
     PhiT = np.swapaxes(Phi, 1, 2)
-    Ga = np.swapaxes(G1[:, :, 2:] - G2[:, :, 2:], 1, 2)  # (B, 4, 8) weights f[k]
-    Gb = np.swapaxes(G2[:, :, 2:], 1, 2)  # weights f[k+1]
-    G1f = np.swapaxes(G1[:, :, 2:], 1, 2)  # exponential Euler (predictor)
+    # wp[:, K, j]: state at fine point K m + j driven by the road alone from zero at K m.
+    wp = np.zeros((nb, n_coarse, m + 1, N_STATE))
+    powT = [np.broadcast_to(np.eye(N_STATE), (nb, N_STATE, N_STATE))]
+    for j in range(1, m + 1):
+        wp[:, :, j] = wp[:, :, j - 1] @ PhiT + w[:, :, j - 1]
+        powT.append(powT[-1] @ PhiT)
+    # Force weights at each fine fraction T = j h of a coarse step: G1(T) f_K + T/H G2(T) df.
+    Wa, Wb = [None], [None]
+    for j in range(1, m + 1):
+        _, g1, g2 = discretize_foh(A, Bin[:, :, 2:], j * h)
+        r = j * h / H
+        Wa.append(np.swapaxes(g1 - r * g2, 1, 2))
+        Wb.append(np.swapaxes(r * g2, 1, 2))
+    G1fT = Wa[m] + Wb[m]  # G1(H)^T: exponential Euler predictor
+    PhiHT, wc = powT[m], wp[:, :, m]
+    u = inputs[..., :2]
     with_states = [e for e in effects if e.n_states]
     nz = sum(e.n_states for e in with_states)
 
-    def evaluate(k, s, z):
-        q, qd = s[:, None, :4], s[:, None, 4:]
-        uk, udk, tk = u[:, k:k + 1], udot[:, k:k + 1], tf[k:k + 1]
-        f = np.zeros((nb, 1, 4))
-        zdot = np.zeros((nb, nz))
+    pairs = [(e, ctxs[id(e)]) for e in effects]
+    zero_f = np.zeros((nb, 1, 4))
+    no_zdot = np.zeros((nb, 1, 0))
+
+    def evaluate(i, s, z):
+        # The hot path: called twice per coarse step, so no allocation it can avoid.
+        q, qd = s[..., :4], s[..., 4:]
+        uk, udk, tk = u[:, i:i + 1], udot[:, i:i + 1], tf[i:i + 1]
+        f = zero_f
+        if not nz:
+            for e, ctx in pairs:
+                fe = e.force(ctx, tk, q, qd, uk, udk, None)
+                if fe is not None:
+                    f = f + fe
+            return f, no_zdot
+        zdot = np.zeros((nb, 1, nz))
         j = 0
-        for e in effects:
-            ctx = ctxs[id(e)]
-            ze = None if not e.n_states else z[:, None, j:j + e.n_states]
+        for e, ctx in pairs:
+            ze = None if not e.n_states else z[..., j:j + e.n_states]
             fe = e.force(ctx, tk, q, qd, uk, udk, ze)
             if fe is not None:
                 f = f + fe
             if e.n_states:
-                zdot[:, j:j + e.n_states] = e.state_derivative(ctx, tk, q, qd, uk, udk,
-                                                               ze).reshape(nb, e.n_states)
+                zdot[..., j:j + e.n_states] = e.state_derivative(ctx, tk, q, qd, uk, udk, ze)
                 j += e.n_states
-        return f[:, 0], zdot
+        return f, zdot
 
-    n_fine = tf.size
-    states = np.empty((nb, n_out, N_STATE))
-    forces = np.empty((nb, n_out, 4))
-    zs = np.empty((nb, n_out, nz)) if nz else None
-    s = s0.copy()
-    z = (np.concatenate([e.initial_state(ctxs[id(e)]) for e in with_states], axis=1)
-         if nz else np.zeros((nb, 0)))
+    sc = np.empty((nb, n_coarse + 1, N_STATE))
+    fc = np.empty((nb, n_coarse + 1, 4))
+    zc = np.empty((nb, n_coarse + 1, nz))
+    s = s0[:, None, :].copy()
+    z = (np.concatenate([e.initial_state(ctxs[id(e)]) for e in with_states], axis=1)[:, None]
+         if nz else np.zeros((nb, 1, 0)))
     f, zd = evaluate(0, s, z)
-    states[:, 0], forces[:, 0] = s, f
+    sc[:, 0:1], fc[:, 0:1], zc[:, 0:1] = s, f, z
+    WaH, WbH = Wa[m], Wb[m]
+    for k in range(n_coarse):
+        base = s @ PhiHT + wc[:, k:k + 1]
+        f_pred, zd_pred = evaluate((k + 1) * m, base + f @ G1fT, z + H * zd)
+        s = base + f @ WaH + f_pred @ WbH
+        z = z + 0.5 * H * (zd + zd_pred)
+        f, zd = evaluate((k + 1) * m, s, z)
+        sc[:, k + 1:k + 2], fc[:, k + 1:k + 2], zc[:, k + 1:k + 2] = s, f, z
+
+    fine = np.empty((nb, n_coarse * m + 1, N_STATE))
+    fine[:, 0:-1:m] = sc[:, :-1]
+    fine[:, -1] = sc[:, -1]
+    for j in range(1, m):
+        fine[:, j::m] = (sc[:, :-1] @ powT[j] + wp[:, :, j] + fc[:, :-1] @ Wa[j]
+                         + fc[:, 1:] @ Wb[j])
+    states = fine[:, :n_fine:sub]
+    zs = None
     if nz:
-        zs[:, 0] = z
-    for k in range(n_fine - 1):
-        base = np.einsum("bj,bji->bi", s, PhiT) + w[:, k]
-        s_pred = base + np.einsum("bj,bji->bi", f, G1f)
-        z_pred = z + h * zd
-        f_pred, zd_pred = evaluate(k + 1, s_pred, z_pred)
-        s = base + np.einsum("bj,bji->bi", f, Ga) + np.einsum("bj,bji->bi", f_pred, Gb)
-        z = z + 0.5 * h * (zd + zd_pred)
-        f, zd = evaluate(k + 1, s, z)
-        if (k + 1) % sub == 0:
-            i = (k + 1) // sub
-            states[:, i], forces[:, i] = s, f
-            if nz:
-                zs[:, i] = z
-    return states, forces, zs
+        zfine = np.empty((nb, n_coarse * m + 1, nz))
+        for j in range(m):
+            zfine[:, j::m] = zc[:, :-1] + (j / m) * (zc[:, 1:] - zc[:, :-1])
+        zfine[:, -1] = zc[:, -1]
+        zs = zfine[:, :n_fine:sub]
+    # Forces on the output grid, vectorised over time (for the accelerations).
+    forces = np.zeros((nb, n_out, 4))
+    uo, udo = u[:, :n_fine:sub], udot[:, :n_fine:sub]
+    j = 0
+    for e in effects:
+        ze = None if not e.n_states else zs[..., j:j + e.n_states]
+        j += e.n_states
+        fe = e.force(ctxs[id(e)], t, states[..., :4], states[..., 4:], uo, udo, ze)
+        if fe is not None:
+            forces = forces + fe
+    return states, forces, zs, H
 
 
 def observe(response: Response, t, effects=None, mount: ImuMount | None = None) -> dict:

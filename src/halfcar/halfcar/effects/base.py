@@ -70,9 +70,9 @@ class Context:
     """What a hook may read besides the state: vehicle and effect parameters.
 
     ``p`` holds the vehicle's parameters (``m1 ... lr``) and ``v`` the calling
-    effect's parameters, each a ``(B, 1)`` array. ``static_tyre_load`` is
-    ``(B, 1, 2)`` (N, front/rear), ``g`` is gravity. ``speed`` is the nominal
-    speed (m/s).
+    effect's parameters, each a ``(B, 1)`` array. ``speed`` is the nominal
+    speed (m/s), ``g`` gravity. ``cache`` is a per-simulation dict an effect
+    may keep precomputed arrays in (hooks run thousands of times).
     """
 
     p: dict
@@ -80,14 +80,45 @@ class Context:
     batch: int = 1
     speed: float = 0.0
     g: float = GRAVITY
+    cache: dict = field(default_factory=dict)
+    #: Shared by every effect's context of one simulation (vehicle-derived arrays, memos).
+    shared: dict = field(default_factory=dict)
+
+    def pair(self, front: str, rear: str, source: str = "v") -> np.ndarray:
+        """``(B, 1, 2)`` array of two parameters (effect ``v`` or vehicle ``p``), cached."""
+        key = ("pair", front, rear)
+        store = self.cache if source == "v" else self.shared
+        if key not in store:
+            d = self.v if source == "v" else self.p
+            store[key] = np.stack([d[front], d[rear]], axis=-1)
+        return store[key]
 
     @property
     def static_tyre_load(self) -> np.ndarray:
-        p = self.p
-        L = p["lf"] + p["lr"]
-        front = (p["m3"] * p["lr"] / L + p["m1"]) * self.g
-        rear = (p["m3"] * p["lf"] / L + p["m2"]) * self.g
-        return np.stack([front, rear], axis=-1)
+        """``(B, 1, 2)`` static tyre load front/rear (N) from statics."""
+        if "static_tyre_load" not in self.shared:
+            p = self.p
+            L = p["lf"] + p["lr"]
+            front = (p["m3"] * p["lr"] / L + p["m1"]) * self.g
+            rear = (p["m3"] * p["lf"] / L + p["m2"]) * self.g
+            self.shared["static_tyre_load"] = np.stack([front, rear], axis=-1)
+        return self.shared["static_tyre_load"]
+
+    @property
+    def suspension_map(self) -> np.ndarray:
+        """``(B, 4, 2)``: ``q @ suspension_map`` is the suspension compression front/rear."""
+        if "suspension_map" not in self.shared:
+            E = np.zeros((self.batch, 4, 2))
+            E[:, 0, 0] = 1.0
+            E[:, 2, 0] = -1.0
+            E[:, 3, 0] = -self.p["lf"][:, 0]
+            E[:, 1, 1] = 1.0
+            E[:, 2, 1] = -1.0
+            E[:, 3, 1] = self.p["lr"][:, 0]
+            self.shared["suspension_map"] = E
+            # Virtual work: a force pair F pushing axle and body apart does -F . d(delta).
+            self.shared["suspension_gen"] = -np.swapaxes(E, 1, 2).copy()
+        return self.shared["suspension_map"]
 
 
 class Effect:
@@ -276,27 +307,37 @@ def _validate(effect: str, pname: str, spec: EffectParameter, value):
 
 
 # -- helpers for effects acting through the suspension or the tyres ------------------------
+_TYRE_GEN = np.array([[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0]])
+
+
 def suspension_compression(ctx: Context, q: np.ndarray) -> np.ndarray:
     """``(B, N, 2)`` front/rear suspension compression about static (m, + compressed).
 
-    The same quantity for ``qdot`` gives the compression rate (the linear
+    ``x_axle - x_body_at_axle``: ``x1 - x3 - lf phi`` and ``x2 - x3 + lr phi``.
+    The same map applied to ``qdot`` gives the compression rate (the linear
     damper's force is ``b * rate``).
     """
-    lf, lr = ctx.p["lf"], ctx.p["lr"]
-    front = q[..., 0] - q[..., 2] - lf * q[..., 3]
-    rear = q[..., 1] - q[..., 2] + lr * q[..., 3]
-    return np.stack([front, rear], axis=-1)
+    memo = ctx.shared.get("memo_compression")
+    if memo is not None:  # several effects ask for the same state (q, then qdot)
+        for obj, d in memo:
+            if obj is q:
+                return d
+    d = q @ ctx.suspension_map
+    ctx.shared["memo_compression"] = ((q, d), *(memo or ())[:1])
+    return d
 
 
 def suspension_forces(ctx: Context, F: np.ndarray) -> np.ndarray:
-    """Generalised forces of a suspension force pair ``F`` ``(B, N, 2)``.
+    """Generalised forces ``(B, N, 4)`` of a suspension force pair ``F`` ``(B, N, 2)``.
 
     ``F > 0`` pushes axle and body apart (as a compressed spring does): down
     on the axle, up on the body at the axle's position.
     """
-    lf, lr = ctx.p["lf"], ctx.p["lr"]
-    Ff, Fr = F[..., 0], F[..., 1]
-    return np.stack([-Ff, -Fr, Ff + Fr, lf * Ff - lr * Fr], axis=-1)
+    gen = ctx.shared.get("suspension_gen")
+    if gen is None:
+        ctx.suspension_map  # noqa: B018  (fills the cache)
+        gen = ctx.shared["suspension_gen"]
+    return F @ gen
 
 
 def tyre_compression(q: np.ndarray, u: np.ndarray) -> np.ndarray:
@@ -305,6 +346,5 @@ def tyre_compression(q: np.ndarray, u: np.ndarray) -> np.ndarray:
 
 
 def tyre_forces(F: np.ndarray) -> np.ndarray:
-    """Generalised forces of extra tyre forces ``F`` ``(B, N, 2)`` (+ pushes the axle up)."""
-    zero = np.zeros(F.shape[:-1])
-    return np.stack([F[..., 0], F[..., 1], zero, zero], axis=-1)
+    """Generalised forces ``(B, N, 4)`` of extra tyre forces ``F`` ``(B, N, 2)`` (+ pushes up)."""
+    return F @ _TYRE_GEN

@@ -51,8 +51,7 @@ class TireDamping(Effect):
         return dC, None
 
     def external_force(self, ctx: Context, t, u, udot):
-        ct = np.stack([ctx.v["c_front"], ctx.v["c_rear"]], axis=-1)  # (B, 1, 2)
-        return tyre_forces(ct * udot)
+        return tyre_forces(ctx.pair("c_front", "c_rear") * udot)
 
 
 @register_effect
@@ -75,9 +74,10 @@ class DamperAsymmetry(Effect):
     }
 
     def force(self, ctx: Context, t, q, qdot, u, udot, z=None):
+        if "ab" not in ctx.cache:
+            ctx.cache["ab"] = -ctx.v["asymmetry"][..., None] * ctx.pair("bf", "br", "p")
         v = suspension_compression(ctx, qdot)
-        b = np.stack([ctx.p["bf"], ctx.p["br"]], axis=-1)  # (B, 1, 2)
-        return suspension_forces(ctx, -ctx.v["asymmetry"][..., None] * b * np.abs(v))
+        return suspension_forces(ctx, ctx.cache["ab"] * np.abs(v))
 
 
 @register_effect
@@ -100,9 +100,12 @@ class CoulombFriction(Effect):
     }
 
     def force(self, ctx: Context, t, q, qdot, u, udot, z=None):
+        c = ctx.cache.get("friction")
+        if c is None:
+            c = ctx.cache["friction"] = (ctx.pair("force_front", "force_rear"),
+                                         1.0 / ctx.v["v_eps"][..., None])
         v = suspension_compression(ctx, qdot)
-        Fc = np.stack([ctx.v["force_front"], ctx.v["force_rear"]], axis=-1)
-        return suspension_forces(ctx, Fc * np.tanh(v / ctx.v["v_eps"][..., None]))
+        return suspension_forces(ctx, c[0] * np.tanh(v * c[1]))
 
     def max_step(self, ctx: Context) -> float:
         # Explicitly integrated slope F_c / v_eps on the axle mass: keep h well inside it.
@@ -133,11 +136,13 @@ class ProgressiveSpring(Effect):
 
     def force(self, ctx: Context, t, q, qdot, u, udot, z=None):
         d = suspension_compression(ctx, q)
-        k3 = np.stack([ctx.v["k3_front"], ctx.v["k3_rear"]], axis=-1)
-        F = k3 * d**3
-        kbs = ctx.v["bumpstop_k"][..., None]
-        if np.any(kbs):
-            F = F + kbs * np.maximum(0.0, d - ctx.v["bumpstop_gap"][..., None])
+        F = ctx.pair("k3_front", "k3_rear") * (d * d * d)
+        if "bumpstop" not in ctx.cache:
+            kbs = ctx.v["bumpstop_k"][..., None]
+            ctx.cache["bumpstop"] = bool(np.any(kbs)), kbs, ctx.v["bumpstop_gap"][..., None]
+        on, kbs, gap = ctx.cache["bumpstop"]
+        if on:
+            F = F + kbs * np.maximum(0.0, d - gap)
         return suspension_forces(ctx, F)
 
     def max_step(self, ctx: Context) -> float:
@@ -230,19 +235,20 @@ class WheelLiftoff(Effect):
     }
 
     def force(self, ctx: Context, t, q, qdot, u, udot, z=None):
-        c = ctx.v["unload_factor"][..., None]  # (B, 1, 1)
-        kt = np.stack([ctx.p["kft"], ctx.p["krt"]], axis=-1)
-        with np.errstate(divide="ignore"):
-            preload = np.where(c > 0, ctx.static_tyre_load / np.where(c > 0, c, 1.0), np.inf)
+        if "preload" not in ctx.cache:
+            c = ctx.v["unload_factor"][..., None]  # (B, 1, 1)
+            safe = np.where(c > 0, c, 1.0)
+            ctx.cache["preload"] = np.where(c > 0, ctx.static_tyre_load / safe, np.inf)
+        kt = ctx.pair("kft", "krt", "p")
         # Total tyre force minus the linear one: nonzero only while the tyre is unloaded.
-        return tyre_forces(np.maximum(0.0, -(kt * tyre_compression(q, u) + preload)))
+        return tyre_forces(np.maximum(0.0, -(kt * tyre_compression(q, u) + ctx.cache["preload"])))
 
     def max_step(self, ctx: Context) -> float:
         if not np.any(ctx.v["unload_factor"]):
             return float("inf")
         w = float(np.max(np.sqrt(np.maximum(ctx.p["kft"] / ctx.p["m1"],
                                             ctx.p["krt"] / ctx.p["m2"]))))
-        return 0.15 / w
+        return 0.2 / w
 
 
 @register_effect
