@@ -1,0 +1,696 @@
+"""rosbag2 input/output for IMU streams and simulator ground truth, without rclpy.
+
+Built on ``rosbags`` with the ROS 2 Jazzy typestore, so what is written here is
+byte-for-byte what ``rclpy.serialization.serialize_message`` produces and plays
+with ``ros2 bag play``; and what ``ros2 bag record`` writes reads here without
+DDS. Storage: ``sqlite3`` (``.db3``) or ``mcap``.
+
+Conventions
+-----------
+* ``sensor_msgs/msg/Imu`` in REP-103/REP-145: ``linear_acceleration`` is the
+  specific force (+9.81 on z at rest), ``angular_velocity`` in rad/s,
+  ``orientation`` the IMU-to-world quaternion. An :class:`~halfcar.imu.ImuSeries`
+  whose ``orientation`` is ``None`` is written with ``orientation_covariance[0]
+  = -1`` ("no orientation", REP-145) and the message's default quaternion
+  (0, 0, 0, 1); reading maps ``-1`` back to ``None``.
+* ``header.stamp`` is the sample time; the bag (log) timestamp is the receive
+  time. For synthesised data both are the same. Stamps are integers of
+  nanoseconds: writing rounds ``t`` to the nearest nanosecond, plus
+  ``meta["time_offset_ns"]`` (whole seconds kept out of the float so epoch
+  times keep nanosecond resolution). Reading sets ``t = (stamp - offset) / 1e9``
+  and ``meta["time_offset_ns"] = offset`` (the first stamp's whole seconds), so a
+  read-write-read cycle is bit-exact.
+* Ground truth from the simulator (:class:`TruthSeries`) goes on
+  ``geometry_msgs/msg/Vector3Stamped`` topics under a prefix (``/truth``):
+
+  ===========================  ==================================================
+  ``/truth/pitch``             x = pitch θ (rad, REP-103 rotation about +y, i.e.
+                               ``-phi``: + nose-down), y = θ' (rad/s), z = θ''
+                               (rad/s²)
+  ``/truth/acceleration``      acceleration of the IMU point in the world frame,
+                               gravity excluded (m/s²): x longitudinal, y lateral
+                               (0 for the planar model), z vertical
+  ``/truth/cog_acceleration``  the same at the CoG (z is the paper's "vertical
+                               acceleration", the heave acceleration)
+  ``/truth/travel``            x = front, y = rear suspension travel about static
+                               (m, + extended), z = 0
+  ===========================  ==================================================
+
+  ``header.frame_id`` is ``base_link``; stamps are the IMU's sample times.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import functools
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .imu import ImuMount, ImuSeries
+
+IMU_TYPE = "sensor_msgs/msg/Imu"
+VECTOR3_STAMPED = "geometry_msgs/msg/Vector3Stamped"
+STORAGES = ("sqlite3", "mcap")
+#: rosbag2 metadata version written (Jazzy reads 1-9).
+BAG_VERSION = 9
+TRUTH_PREFIX = "/truth"
+#: Truth sub-topics and their message type (see the module docstring for the fields).
+TRUTH_TOPICS = {
+    "pitch": VECTOR3_STAMPED,
+    "acceleration": VECTOR3_STAMPED,
+    "cog_acceleration": VECTOR3_STAMPED,
+    "travel": VECTOR3_STAMPED,
+}
+_NS = 1_000_000_000
+
+
+class BagError(ValueError):
+    """A bag that cannot be read or written as asked; the message names the file."""
+
+
+@functools.lru_cache(maxsize=1)
+def typestore():
+    """The ROS 2 Jazzy typestore (cached)."""
+    from rosbags.typesys import Stores, get_typestore
+
+    return get_typestore(Stores.ROS2_JAZZY)
+
+
+def _storage_plugin(storage: str):
+    from rosbags.rosbag2 import StoragePlugin
+
+    if storage not in STORAGES:
+        raise ValueError(f"bag storage must be one of {', '.join(STORAGES)}; got {storage!r}")
+    return StoragePlugin.SQLITE3 if storage == "sqlite3" else StoragePlugin.MCAP
+
+
+def default_qos(depth: int = 1000):
+    """Reliable, volatile, keep-last QoS recorded as the offered profile."""
+    from rosbags.interfaces import (
+        Qos,
+        QosDurability,
+        QosHistory,
+        QosLiveliness,
+        QosReliability,
+        QosTime,
+    )
+
+    inf = QosTime(sec=2147483647, nsec=4294967295)
+    return Qos(history=QosHistory.KEEP_LAST, depth=depth, reliability=QosReliability.RELIABLE,
+               durability=QosDurability.VOLATILE, deadline=inf, lifespan=inf,
+               liveliness=QosLiveliness.AUTOMATIC, liveliness_lease_duration=inf,
+               avoid_ros_namespace_conventions=False)
+
+
+def normalize_topic(topic: str) -> str:
+    """``imu`` -> ``/imu`` (bags store fully qualified names)."""
+    if not isinstance(topic, str) or not topic.strip("/"):
+        raise ValueError(f"topic must be a non-empty name; got {topic!r}")
+    return topic if topic.startswith("/") else "/" + topic
+
+
+# -- time -------------------------------------------------------------------------------------
+def seconds_to_ns(t, offset_ns: int = 0) -> np.ndarray:
+    """Float seconds (+ integer offset) to int64 nanoseconds, rounded to nearest."""
+    t = np.asarray(t, dtype=float)
+    if not np.all(np.isfinite(t)):
+        bad = int(np.flatnonzero(~np.isfinite(t))[0])
+        raise ValueError(f"sample time t[{bad}] is {float(t[bad])}; times must be finite")
+    ns = np.rint(t * 1e9).astype(np.int64) + np.int64(offset_ns)
+    if np.any(ns < 0):
+        bad = int(np.flatnonzero(ns < 0)[0])
+        raise ValueError(f"sample time t[{bad}] = {float(t[bad])} s gives a negative ROS stamp; "
+                         "ROS times are >= 0 (shift t or set meta['time_offset_ns'])")
+    return ns
+
+
+def _split_offset(stamps_ns: np.ndarray) -> int:
+    return int(stamps_ns.min() // _NS * _NS) if stamps_ns.size else 0
+
+
+def _time_msg(ns: int):
+    Time = typestore().types["builtin_interfaces/msg/Time"]
+    return Time(sec=int(ns // _NS), nanosec=int(ns % _NS))
+
+
+def _header(ns: int, frame_id: str):
+    Header = typestore().types["std_msgs/msg/Header"]
+    return Header(stamp=_time_msg(ns), frame_id=frame_id)
+
+
+def _stamp_ns(header) -> int:
+    return int(header.stamp.sec) * _NS + int(header.stamp.nanosec)
+
+
+# -- ground truth -----------------------------------------------------------------------------
+@dataclass
+class TruthSeries:
+    """Simulator ground truth at sample times ``t`` (what the ``/truth/*`` topics carry).
+
+    Attributes
+    ----------
+    t : (N,) sample times (s).
+    pitch, pitch_rate, pitch_acceleration : (N,) the model's pitch, **paper sign**
+        (+ nose-up, rad, rad/s, rad/s^2); the bag holds the REP-103 angle ``-pitch``.
+    acceleration : (N, 3) world-frame acceleration of the IMU point, gravity excluded.
+    cog_acceleration : (N, 3) the same at the CoG.
+    travel : (N, 2) front/rear suspension travel about static (m, + extended).
+    """
+
+    t: np.ndarray
+    pitch: np.ndarray
+    pitch_rate: np.ndarray
+    pitch_acceleration: np.ndarray
+    acceleration: np.ndarray
+    cog_acceleration: np.ndarray
+    travel: np.ndarray
+    frame_id: str = "base_link"
+    meta: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        self.t = np.asarray(self.t, dtype=float)
+        n = self.t.shape[0]
+        for name, shape in (("pitch", (n,)), ("pitch_rate", (n,)), ("pitch_acceleration", (n,)),
+                            ("acceleration", (n, 3)), ("cog_acceleration", (n, 3)),
+                            ("travel", (n, 2))):
+            arr = np.asarray(getattr(self, name), dtype=float)
+            if arr.shape != shape:
+                raise ValueError(f"TruthSeries.{name} must have shape {shape}; got {arr.shape}")
+            setattr(self, name, arr)
+
+    def __len__(self):
+        return self.t.shape[0]
+
+    @property
+    def pitch_rep103(self):
+        """REP-103 pitch (rotation about +y, + nose-down), rad."""
+        return -self.pitch
+
+    @property
+    def vertical_acceleration(self):
+        """Vertical acceleration at the IMU, gravity excluded (m/s^2)."""
+        return self.acceleration[:, 2]
+
+    @property
+    def heave_acceleration(self):
+        """Vertical acceleration at the CoG (the paper's body acceleration), m/s^2."""
+        return self.cog_acceleration[:, 2]
+
+    def to_frame(self):
+        """A pandas DataFrame with labelled SI columns (for CSV beside a bag)."""
+        import pandas as pd
+
+        return pd.DataFrame({
+            "t_s": self.t,
+            "pitch_rad": self.pitch, "pitch_rate_rad_s": self.pitch_rate,
+            "pitch_acc_rad_s2": self.pitch_acceleration,
+            "pitch_rep103_rad": self.pitch_rep103,
+            "acc_x_m_s2": self.acceleration[:, 0], "acc_y_m_s2": self.acceleration[:, 1],
+            "acc_z_m_s2": self.acceleration[:, 2],
+            "cog_acc_x_m_s2": self.cog_acceleration[:, 0],
+            "cog_acc_z_m_s2": self.cog_acceleration[:, 2],
+            "travel_front_m": self.travel[:, 0], "travel_rear_m": self.travel[:, 1],
+        })
+
+
+def truth_from_response(response, t, mount: ImuMount | None = None,
+                        longitudinal_acceleration=None) -> TruthSeries:
+    """Ground truth of a single simulated ``response`` at times ``t`` for an IMU on ``mount``.
+
+    Linear interpolation of the response's fine grid, the same as
+    :func:`halfcar.imu.synthesize_imu` uses for the samples.
+    """
+    from scipy.spatial.transform import Rotation
+
+    from .imu import body_kinematics, specific_force
+    from .params import GRAVITY
+
+    mount = mount or ImuMount()
+    t = np.asarray(t, dtype=float)
+    kin = body_kinematics(response, longitudinal_acceleration)
+    s = {k: np.interp(t, response.t, v) for k, v in kin.items()}
+    accel, _, orientation, _ = specific_force(s, mount)
+    g = np.array([0.0, 0.0, GRAVITY])
+    a_imu = Rotation.from_quat(orientation).apply(accel) - g
+    cog = ImuMount(position=(0.0, 0.0, 0.0), rpy=mount.rpy)
+    acc_c, _, ori_c, _ = specific_force(s, cog)
+    a_cog = Rotation.from_quat(ori_c).apply(acc_c) - g
+    tr = response.travel[0]
+    travel = np.stack([np.interp(t, response.t, tr[:, 0]), np.interp(t, response.t, tr[:, 1])], 1)
+    return TruthSeries(t, s["pitch"], s["pitch_rate"], s["pitch_acceleration"], a_imu, a_cog,
+                       travel)
+
+
+# -- message construction ---------------------------------------------------------------------
+def _noise_covariance(imu: ImuSeries):
+    noise = imu.meta.get("noise")
+    acc = np.zeros(9)
+    gyr = np.zeros(9)
+    if noise is not None:
+        acc[[0, 4, 8]] = float(noise.accel_std) ** 2
+        gyr[[0, 4, 8]] = float(noise.gyro_std) ** 2
+    return acc, gyr
+
+
+def _covariances(imu: ImuSeries) -> dict[str, np.ndarray]:
+    """(N, 9) covariances per message: from ``meta['covariance']`` or the noise model."""
+    n = len(imu)
+    acc, gyr = _noise_covariance(imu)
+    ori = np.zeros(9)
+    if imu.orientation is None:
+        ori[0] = -1.0
+    out = {"orientation": ori, "angular_velocity": gyr, "linear_acceleration": acc}
+    given = imu.meta.get("covariance") or {}
+    for k in out:
+        if k in given:
+            out[k] = np.asarray(given[k], dtype=float)
+    for k, v in out.items():
+        v = np.broadcast_to(v, (n, 9)) if v.shape in ((9,), (1, 9), (n, 9)) else None
+        if v is None:
+            raise ValueError(f"ImuSeries.meta['covariance']['{k}'] must have shape (9,) or "
+                             f"({n}, 9)")
+        out[k] = v
+    if imu.orientation is None and np.any(out["orientation"][:, 0] != -1.0):
+        raise ValueError("ImuSeries without orientation needs orientation_covariance[0] = -1")
+    return out
+
+
+def imu_messages(imu: ImuSeries, offset_ns: int | None = None):
+    """Yield ``(stamp_ns, sensor_msgs/msg/Imu)`` for every sample of ``imu``."""
+    T = typestore().types
+    Imu, Quat, Vec3 = (T["sensor_msgs/msg/Imu"], T["geometry_msgs/msg/Quaternion"],
+                       T["geometry_msgs/msg/Vector3"])
+    off = int(imu.meta.get("time_offset_ns", 0)) if offset_ns is None else offset_ns
+    stamps = seconds_to_ns(imu.t, off)
+    cov = _covariances(imu)
+    quat = (np.tile([0.0, 0.0, 0.0, 1.0], (len(imu), 1)) if imu.orientation is None
+            else imu.orientation)
+    for i in range(len(imu)):
+        q, a, w = quat[i], imu.accel[i], imu.gyro[i]
+        msg = Imu(
+            header=_header(stamps[i], imu.frame_id),
+            orientation=Quat(x=float(q[0]), y=float(q[1]), z=float(q[2]), w=float(q[3])),
+            orientation_covariance=np.array(cov["orientation"][i], dtype=np.float64),
+            angular_velocity=Vec3(x=float(w[0]), y=float(w[1]), z=float(w[2])),
+            angular_velocity_covariance=np.array(cov["angular_velocity"][i], dtype=np.float64),
+            linear_acceleration=Vec3(x=float(a[0]), y=float(a[1]), z=float(a[2])),
+            linear_acceleration_covariance=np.array(cov["linear_acceleration"][i],
+                                                    dtype=np.float64),
+        )
+        yield int(stamps[i]), msg
+
+
+def _truth_vectors(truth: TruthSeries) -> dict[str, np.ndarray]:
+    n = len(truth)
+    return {
+        "pitch": np.stack([-truth.pitch, -truth.pitch_rate, -truth.pitch_acceleration], 1),
+        "acceleration": truth.acceleration,
+        "cog_acceleration": truth.cog_acceleration,
+        "travel": np.concatenate([truth.travel, np.zeros((n, 1))], 1),
+    }
+
+
+def truth_messages(truth: TruthSeries, prefix: str = TRUTH_PREFIX, offset_ns: int | None = None):
+    """Yield ``(topic, stamp_ns, geometry_msgs/msg/Vector3Stamped)`` for the truth topics."""
+    T = typestore().types
+    V3S, Vec3 = T[VECTOR3_STAMPED], T["geometry_msgs/msg/Vector3"]
+    prefix = normalize_topic(prefix).rstrip("/")
+    off = int(truth.meta.get("time_offset_ns", 0)) if offset_ns is None else offset_ns
+    stamps = seconds_to_ns(truth.t, off)
+    vecs = _truth_vectors(truth)
+    for i in range(len(truth)):
+        for name, v in vecs.items():
+            yield (f"{prefix}/{name}", int(stamps[i]),
+                   V3S(header=_header(stamps[i], truth.frame_id),
+                       vector=Vec3(x=float(v[i, 0]), y=float(v[i, 1]), z=float(v[i, 2]))))
+
+
+# -- writing ----------------------------------------------------------------------------------
+def _prepare_path(path, overwrite: bool) -> Path:
+    import shutil
+
+    path = Path(path)
+    if path.exists():
+        if not overwrite:
+            raise BagError(f"{path} exists already; not overwriting (pass overwrite=True / "
+                           "--force)")
+        if path.is_dir() and (path / "metadata.yaml").exists():
+            shutil.rmtree(path)
+        elif path.is_dir() and not any(path.iterdir()):
+            path.rmdir()
+        else:
+            raise BagError(f"{path} exists and is not a rosbag2 directory; refusing to delete it")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    return path
+
+
+def write_bag(path, records, storage: str = "sqlite3", *, overwrite: bool = False,
+              qos_depth: int = 1000) -> Path:
+    """Write ``records``: an iterable of ``(topic, msgtype, bag_time_ns, message)``.
+
+    Messages are written in bag-time order (stable for equal times). Returns the
+    bag directory.
+    """
+    from rosbags.rosbag2 import Writer
+
+    plugin = _storage_plugin(storage)
+    ts = typestore()
+    rows = sorted(((int(tb), k, topic, mt, msg) for k, (topic, mt, tb, msg) in enumerate(records)),
+                  key=lambda r: (r[0], r[1]))
+    path = _prepare_path(path, overwrite)
+    qos = [default_qos(qos_depth)]
+    with Writer(path, version=BAG_VERSION, storage_plugin=plugin) as w:
+        conns = {}
+        for tb, _, topic, mt, msg in rows:
+            key = (topic, mt)
+            if key not in conns:
+                if any(t == topic for t, _ in conns):
+                    raise BagError(f"{path}: topic {topic} given with two message types")
+                conns[key] = w.add_connection(topic, mt, typestore=ts, offered_qos_profiles=qos)
+            w.write(conns[key], tb, ts.serialize_cdr(msg, mt))
+    return path
+
+
+def write_imu_bag(path, imu: ImuSeries, topic: str = "/imu", storage: str = "sqlite3",
+                  extra: dict | None = None, *, truth: TruthSeries | None = None,
+                  truth_prefix: str = TRUTH_PREFIX, receive_time=None,
+                  overwrite: bool = False) -> Path:
+    """Write an IMU stream (and optionally more streams and ground truth) to a rosbag2.
+
+    Parameters
+    ----------
+    path : bag directory to create.
+    imu : samples; written as ``sensor_msgs/msg/Imu`` on ``topic``.
+    storage : ``"sqlite3"`` or ``"mcap"``.
+    extra : ``{topic: ImuSeries | TruthSeries}`` further streams (a TruthSeries
+        topic is the prefix of its truth topics).
+    truth : ground truth written under ``truth_prefix`` (see the module docstring).
+    receive_time : (N,) receive times (s) used as the bag timestamps of ``imu``;
+        default: the sample times.
+    overwrite : replace an existing bag directory.
+    """
+    streams = {normalize_topic(topic): imu}
+    for k, v in (extra or {}).items():
+        k = normalize_topic(k)
+        if k in streams:
+            raise ValueError(f"topic {k} given twice")
+        streams[k] = v
+    if truth is not None:
+        streams[normalize_topic(truth_prefix)] = truth
+
+    def records():
+        for name, series in streams.items():
+            if isinstance(series, ImuSeries):
+                bag_t = None
+                if series is imu and receive_time is not None:
+                    rt = np.asarray(receive_time, dtype=float)
+                    if rt.shape != imu.t.shape:
+                        raise ValueError(f"receive_time must have shape {imu.t.shape}; "
+                                         f"got {rt.shape}")
+                    bag_t = seconds_to_ns(rt, int(imu.meta.get("time_offset_ns", 0)))
+                for i, (stamp, msg) in enumerate(imu_messages(series)):
+                    yield name, IMU_TYPE, stamp if bag_t is None else bag_t[i], msg
+            elif isinstance(series, TruthSeries):
+                for t_name, stamp, msg in truth_messages(series, name):
+                    yield t_name, VECTOR3_STAMPED, stamp, msg
+            else:
+                raise TypeError(f"stream {name}: expected ImuSeries or TruthSeries, "
+                                f"got {type(series).__name__}")
+
+    return write_bag(path, records(), storage, overwrite=overwrite)
+
+
+# -- reading ----------------------------------------------------------------------------------
+@contextlib.contextmanager
+def _open_reader(path):
+    """Open a bag for reading; any failure becomes a :class:`BagError` naming the file."""
+    from rosbags.rosbag2 import Reader
+
+    p = Path(path)
+    if not p.exists():
+        raise FileNotFoundError(f"bag {p} does not exist")
+    if p.is_file() and p.suffix not in (".mcap", ".db3") and p.name == "metadata.yaml":
+        p = p.parent
+    try:
+        reader = Reader(p)
+        reader.open()
+    except Exception as exc:  # rosbags, sqlite3, yaml and struct errors alike
+        raise BagError(f"{p}: not a readable rosbag2 ({type(exc).__name__}: {exc}); "
+                       "the bag may be truncated or corrupt") from exc
+    try:
+        yield reader, p
+    finally:
+        reader.close()
+
+
+def _topic_list(reader) -> str:
+    return ", ".join(f"{c.topic} ({c.msgtype})" for c in reader.connections) or "none"
+
+
+@dataclass
+class TopicInfo:
+    name: str
+    msgtype: str
+    count: int
+    serialization_format: str = "cdr"
+
+
+@dataclass
+class BagInfo:
+    """Summary of a bag, as :func:`bag_info` returns and ``halfcar bag info`` prints."""
+
+    path: Path
+    storage: str
+    start_ns: int
+    end_ns: int
+    message_count: int
+    topics: list[TopicInfo]
+
+    @property
+    def duration(self) -> float:
+        """Seconds from first to last message."""
+        return (self.end_ns - self.start_ns) / 1e9 if self.message_count else 0.0
+
+    def to_dict(self) -> dict:
+        return {"path": str(self.path), "storage": self.storage, "start_ns": self.start_ns,
+                "end_ns": self.end_ns, "duration_s": self.duration,
+                "message_count": self.message_count,
+                "topics": [vars(t) for t in self.topics]}
+
+    def __str__(self):
+        lines = [f"Bag:        {self.path}",
+                 f"Storage:    {self.storage}",
+                 f"Duration:   {self.duration:.3f} s",
+                 f"Start:      {self.start_ns / 1e9:.9f} s",
+                 f"End:        {self.end_ns / 1e9:.9f} s",
+                 f"Messages:   {self.message_count}",
+                 "Topics:"]
+        w = max((len(t.name) for t in self.topics), default=0)
+        for t in self.topics:
+            rate = (t.count - 1) / self.duration if self.duration > 0 and t.count > 1 else 0.0
+            lines.append(f"  {t.name:<{w}}  {t.msgtype:<32} {t.count:>7} msgs  {rate:8.2f} Hz")
+        return "\n".join(lines)
+
+
+def _storage_of(path: Path) -> str:
+    files = [path] if path.is_file() else list(path.iterdir())
+    if any(f.suffix == ".mcap" for f in files):
+        return "mcap"
+    if any(f.suffix == ".db3" for f in files):
+        return "sqlite3"
+    return "unknown"
+
+
+def bag_info(path) -> BagInfo:
+    """Topics, types, message counts, time span and storage of a bag (reads metadata only)."""
+    with _open_reader(path) as (reader, p):
+        topics = [TopicInfo(c.topic, c.msgtype, int(c.msgcount),
+                            getattr(c.ext, "serialization_format", "cdr"))
+                  for c in reader.connections]
+        count = int(reader.message_count)
+        start = int(reader.start_time) if count else 0
+        end = int(reader.end_time) - 1 if count else 0  # rosbags' end is exclusive
+    return BagInfo(p, _storage_of(p), start, end, count, topics)
+
+
+def iter_messages(path, topics=None, *, raw: bool = False, start_ns=None, stop_ns=None):
+    """Yield ``(connection, bag_time_ns, message_or_bytes)`` in bag-time order.
+
+    Checks that as many messages are read as the bag's index promises, so a
+    truncated bag is reported, never silently shortened.
+    """
+    ts = typestore()
+    with _open_reader(path) as (reader, p):
+        conns = reader.connections
+        if topics is not None:
+            wanted = {normalize_topic(t) for t in topics}
+            missing = wanted - {c.topic for c in conns}
+            if missing:
+                raise BagError(f"{p}: topic {', '.join(sorted(missing))} not in the bag; "
+                               f"topics present: {_topic_list(reader)}")
+            conns = [c for c in conns if c.topic in wanted]
+        expected = {c.id: int(c.msgcount) for c in conns}
+        seen = dict.fromkeys(expected, 0)
+        windowed = start_ns is not None or stop_ns is not None
+        try:
+            for conn, tb, data in reader.messages(connections=conns, start=start_ns,
+                                                  stop=stop_ns):
+                seen[conn.id] += 1
+                yield conn, int(tb), (bytes(data) if raw else
+                                      ts.deserialize_cdr(data, conn.msgtype))
+        except BagError:
+            raise
+        except Exception as exc:
+            raise BagError(f"{p}: failed while reading messages ({type(exc).__name__}: {exc}); "
+                           "the bag may be truncated or corrupt") from exc
+        if not windowed:
+            for c in conns:
+                if seen[c.id] != expected[c.id]:
+                    raise BagError(f"{p}: topic {c.topic}: the bag's index lists "
+                                   f"{expected[c.id]} messages but {seen[c.id]} could be read; "
+                                   "the bag is truncated or corrupt")
+
+
+def imu_topics(path) -> list[str]:
+    """Names of the ``sensor_msgs/msg/Imu`` topics in a bag."""
+    return [t.name for t in bag_info(path).topics if t.msgtype == IMU_TYPE]
+
+
+def _resolve_imu_topic(path, topic):
+    info = bag_info(path)
+    present = ", ".join(f"{t.name} ({t.msgtype})" for t in info.topics) or "none"
+    if topic is None:
+        imus = [t.name for t in info.topics if t.msgtype == IMU_TYPE]
+        if len(imus) == 1:
+            return imus[0], info
+        if not imus:
+            raise BagError(f"{info.path}: no {IMU_TYPE} topic in the bag; topics present: "
+                           f"{present}")
+        raise BagError(f"{info.path}: {len(imus)} {IMU_TYPE} topics ({', '.join(imus)}); "
+                       "name the one to read (topic=... / --topic)")
+    topic = normalize_topic(topic)
+    match = [t for t in info.topics if t.name == topic]
+    if not match:
+        raise BagError(f"{info.path}: topic {topic} not in the bag; topics present: {present}")
+    if match[0].msgtype != IMU_TYPE:
+        raise BagError(f"{info.path}: topic {topic} is {match[0].msgtype}, not {IMU_TYPE}")
+    return topic, info
+
+
+def read_imu(path, topic: str | None = None) -> ImuSeries:
+    """Read a ``sensor_msgs/msg/Imu`` topic into an :class:`~halfcar.imu.ImuSeries`.
+
+    ``topic=None`` picks the bag's only Imu topic. Samples keep the bag's order
+    (bag time); ``t`` comes from ``header.stamp``. ``meta`` holds ``topic``,
+    ``path``, ``storage``, ``time_offset_ns``, ``stamp_ns`` and ``bag_time_ns``
+    (int64), the per-message ``covariance`` arrays (N, 9) and
+    ``orientation_valid`` (N,) when only some messages carry an orientation
+    (the others are NaN).
+    """
+    topic, info = _resolve_imu_topic(path, topic)
+    n = next(t.count for t in info.topics if t.name == topic)
+    stamp = np.empty(n, np.int64)
+    bag_t = np.empty(n, np.int64)
+    acc, gyr, quat = np.empty((n, 3)), np.empty((n, 3)), np.empty((n, 4))
+    cov = {k: np.empty((n, 9)) for k in ("orientation", "angular_velocity",
+                                         "linear_acceleration")}
+    frames = set()
+    i = 0
+    for _, tb, m in iter_messages(info.path, [topic]):
+        if i >= n:
+            raise BagError(f"{info.path}: topic {topic} holds more messages than its index "
+                           f"lists ({n}); the bag is corrupt")
+        stamp[i], bag_t[i] = _stamp_ns(m.header), tb
+        a, w, q = m.linear_acceleration, m.angular_velocity, m.orientation
+        acc[i] = (a.x, a.y, a.z)
+        gyr[i] = (w.x, w.y, w.z)
+        quat[i] = (q.x, q.y, q.z, q.w)
+        cov["orientation"][i] = m.orientation_covariance
+        cov["angular_velocity"][i] = m.angular_velocity_covariance
+        cov["linear_acceleration"][i] = m.linear_acceleration_covariance
+        frames.add(m.header.frame_id)
+        i += 1
+    offset = _split_offset(stamp)
+    t = (stamp - offset) / 1e9
+    valid = cov["orientation"][:, 0] != -1.0
+    meta = {"topic": topic, "path": str(info.path), "storage": info.storage,
+            "time_offset_ns": offset, "stamp_ns": stamp, "bag_time_ns": bag_t,
+            "covariance": cov, "frame_ids": sorted(frames)}
+    if valid.all():
+        orientation = quat
+    elif not valid.any():
+        orientation = None
+    else:
+        orientation = np.where(valid[:, None], quat, np.nan)
+        meta["orientation_valid"] = valid
+    frame = sorted(frames)[0] if frames else "imu_link"
+    return ImuSeries(t, acc, gyr, orientation, frame, meta)
+
+
+def read_vector3(path, topic: str):
+    """Read a ``Vector3Stamped`` topic: ``(t (N,), values (N, 3), stamp_ns (N,))``."""
+    rows = []
+    for conn, _, m in iter_messages(path, [topic]):
+        if conn.msgtype != VECTOR3_STAMPED:
+            raise BagError(f"{path}: topic {conn.topic} is {conn.msgtype}, not "
+                           f"{VECTOR3_STAMPED}")
+        rows.append((_stamp_ns(m.header), m.vector.x, m.vector.y, m.vector.z))
+    stamp = np.array([r[0] for r in rows], dtype=np.int64)
+    vals = np.array([r[1:] for r in rows], dtype=float).reshape(-1, 3)
+    return stamp, vals
+
+
+def read_truth(path, prefix: str = TRUTH_PREFIX) -> TruthSeries:
+    """Read the ground-truth topics under ``prefix`` back into a :class:`TruthSeries`."""
+    prefix = normalize_topic(prefix).rstrip("/")
+    info = bag_info(path)
+    names = {t.name for t in info.topics}
+    need = [f"{prefix}/{k}" for k in TRUTH_TOPICS]
+    missing = [n for n in need if n not in names]
+    if missing:
+        present = ", ".join(f"{t.name} ({t.msgtype})" for t in info.topics) or "none"
+        raise BagError(f"{info.path}: ground-truth topic {', '.join(missing)} not in the bag; "
+                       f"topics present: {present}")
+    got = {k: read_vector3(info.path, f"{prefix}/{k}") for k in TRUTH_TOPICS}
+    stamp = got["pitch"][0]
+    for k, (s, _) in got.items():
+        if s.shape != stamp.shape or np.any(s != stamp):
+            raise BagError(f"{info.path}: truth topic {prefix}/{k} is not stamped like "
+                           f"{prefix}/pitch; cannot align the ground truth")
+    offset = _split_offset(stamp)
+    p = got["pitch"][1]
+    return TruthSeries((stamp - offset) / 1e9, -p[:, 0], -p[:, 1], -p[:, 2],
+                       got["acceleration"][1], got["cog_acceleration"][1],
+                       got["travel"][1][:, :2], meta={"time_offset_ns": offset,
+                                                      "path": str(info.path)})
+
+
+def convert_bag(src, dst, storage: str, *, overwrite: bool = False) -> Path:
+    """Copy every message of ``src`` into a new bag ``dst`` with ``storage``, unchanged.
+
+    The serialized bytes, bag timestamps, message definitions and offered QoS
+    profiles are copied as they are.
+    """
+    from rosbags.rosbag2 import Writer
+
+    plugin = _storage_plugin(storage)
+    with _open_reader(src) as (reader, p):
+        conns = list(reader.connections)
+    dst = _prepare_path(dst, overwrite)
+    with Writer(dst, version=BAG_VERSION, storage_plugin=plugin) as w:
+        out = {}
+        for c in conns:
+            msgdef = getattr(c.msgdef, "data", None) or None
+            known = c.msgtype in typestore().types
+            out[c.id] = w.add_connection(
+                c.topic, c.msgtype, msgdef=None if known and not (msgdef and c.digest) else msgdef,
+                rihs01=c.digest if msgdef and c.digest else None,
+                typestore=typestore() if known else None,
+                serialization_format=getattr(c.ext, "serialization_format", "cdr"),
+                offered_qos_profiles=getattr(c.ext, "offered_qos_profiles", []))
+        for conn, tb, data in iter_messages(p, raw=True):
+            w.write(out[conn.id], tb, data)
+    return dst
+

@@ -1,0 +1,272 @@
+"""rosbag2 I/O without DDS: round trips in both storages, conventions, bad bags."""
+
+import shutil
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from halfcar.bagio import BagError, read_imu, read_truth, write_imu_bag
+from halfcar.imu import PHONE_NOISE, ImuMount, ImuSeries, synthesize_imu
+from halfcar.solver import simulate
+
+from halfcar import bagio
+
+
+@pytest.fixture(scope="module")
+def drive():
+    r = simulate(duration=4.0)
+    mount = ImuMount(position=(0.4, 0.1, 0.3), rpy=(0.02, -0.05, 0.3))
+    imu, _ = synthesize_imu(r, 20.0, mount=mount, noise=PHONE_NOISE, with_orientation=True,
+                            seed=3, frame_id="phone")
+    truth = bagio.truth_from_response(r, imu.t, mount)
+    return r, imu, truth, mount
+
+
+def _exact(a, b):
+    a, b = np.asarray(a), np.asarray(b)
+    assert a.shape == b.shape
+    assert a.tobytes() == b.tobytes()  # bit-exact, NaN-safe
+
+
+@pytest.mark.parametrize("storage", bagio.STORAGES)
+def test_round_trip_is_bit_exact(tmp_path, drive, storage):
+    _, imu, truth, _ = drive
+    plain = ImuSeries(imu.t[::2], imu.accel[::2] * 0.5, imu.gyro[::2], None, "imu2")
+    bag = write_imu_bag(tmp_path / "b", imu, storage=storage, extra={"/imu2": plain},
+                        truth=truth)
+    assert bagio.bag_info(bag).storage == storage
+    back = read_imu(bag, "/imu")
+    _exact(back.accel, imu.accel)
+    _exact(back.gyro, imu.gyro)
+    _exact(back.orientation, imu.orientation)
+    assert back.frame_id == "phone"
+    # stamps are integer nanoseconds: t is rounded to the nearest one
+    _exact(back.meta["stamp_ns"], np.rint(imu.t * 1e9).astype(np.int64))
+    assert np.max(np.abs(back.t - imu.t)) <= 0.5e-9 + 1e-15
+    _exact(back.meta["bag_time_ns"], back.meta["stamp_ns"])
+    # the noise model becomes the diagonal covariance
+    cov = back.meta["covariance"]
+    _exact(cov["linear_acceleration"][:, [0, 4, 8]], np.full((len(imu), 3), 0.03 ** 2))
+    _exact(cov["angular_velocity"][:, [0, 4, 8]], np.full((len(imu), 3), 0.003 ** 2))
+    assert np.all(cov["orientation"] == 0.0)
+
+    other = read_imu(bag, "imu2")  # relative names are accepted
+    assert other.orientation is None
+    assert np.all(other.meta["covariance"]["orientation"][:, 0] == -1.0)
+    _exact(other.accel, plain.accel)
+
+    tr = read_truth(bag)
+    for name in ("pitch", "pitch_rate", "pitch_acceleration", "acceleration",
+                 "cog_acceleration", "travel"):
+        _exact(getattr(tr, name), getattr(truth, name))
+    _exact(tr.t, back.t)
+
+    # a second write of what was read reproduces every field, times included
+    bag2 = write_imu_bag(tmp_path / "c", back, storage=storage)
+    again = read_imu(bag2)
+    for name in ("t", "accel", "gyro", "orientation"):
+        _exact(getattr(again, name), getattr(back, name))
+    for k in cov:
+        _exact(again.meta["covariance"][k], cov[k])
+    _exact(again.meta["bag_time_ns"], back.meta["bag_time_ns"])
+
+
+def test_messages_are_in_bag_time_order_and_receive_time_is_the_bag_time(tmp_path, drive):
+    _, imu, truth, _ = drive
+    late = imu.t + 0.0123  # received 12.3 ms after sampling
+    bag = write_imu_bag(tmp_path / "b", imu, truth=truth, receive_time=late)
+    back = read_imu(bag)
+    _exact(back.meta["bag_time_ns"], np.rint(late * 1e9).astype(np.int64))
+    _exact(back.meta["stamp_ns"], np.rint(imu.t * 1e9).astype(np.int64))
+    times = [tb for _, tb, _ in bagio.iter_messages(bag, raw=True)]
+    assert times == sorted(times)
+    info = bagio.bag_info(bag)
+    assert info.message_count == 5 * len(imu)
+    assert info.start_ns == int(np.rint(imu.t[0] * 1e9))
+    assert info.end_ns == int(np.rint(late[-1] * 1e9))
+    assert {t.name: t.count for t in info.topics}["/imu"] == len(imu)
+
+
+def test_epoch_stamps_keep_nanoseconds(tmp_path):
+    t0 = 1_765_000_000_123_456_789  # an epoch stamp, beyond float seconds' resolution
+    n = 5
+    imu = ImuSeries(np.arange(n) * 0.1, np.tile([0, 0, 9.81], (n, 1)), np.zeros((n, 3)),
+                    meta={"time_offset_ns": t0})
+    bag = write_imu_bag(tmp_path / "b", imu)
+    back = read_imu(bag)
+    _exact(back.meta["stamp_ns"], t0 + np.arange(n) * 100_000_000)
+    assert back.meta["time_offset_ns"] == t0 // 10**9 * 10**9
+    assert back.t[0] == pytest.approx(0.123456789, abs=1e-12)
+
+
+def test_truth_signs_follow_rep103(tmp_path, drive):
+    r, imu, truth, mount = drive
+    bag = write_imu_bag(tmp_path / "b", imu, truth=truth)
+    _, pitch = bagio.read_vector3(bag, "/truth/pitch")
+    # the bag carries the REP-103 angle: minus the model's nose-up pitch
+    np.testing.assert_allclose(pitch[:, 0], -np.interp(imu.t, r.t, r.pitch[0]), atol=1e-12)
+    np.testing.assert_allclose(pitch[:, 1], -np.interp(imu.t, r.t, r.pitch_rate[0]), atol=1e-12)
+    # at the CoG the vertical acceleration is the model's heave acceleration
+    _, cog = bagio.read_vector3(bag, "/truth/cog_acceleration")
+    np.testing.assert_allclose(cog[:, 2], np.interp(imu.t, r.t, r.heave_acceleration[0]),
+                               atol=1e-9)
+    # at the IMU point it adds the lever arm, x * pitch acceleration to first order
+    # (the 0.3 m height adds second-order terms of ~1 % here; the x term is ~20 %)
+    _, acc = bagio.read_vector3(bag, "/truth/acceleration")
+    lever = np.interp(imu.t, r.t, r.acceleration_at(mount.position[0])[0])
+    heave = np.interp(imu.t, r.t, r.heave_acceleration[0])
+    assert np.max(np.abs(lever - heave)) > 0.1 * np.max(np.abs(lever))
+    np.testing.assert_allclose(acc[:, 2], lever, atol=0.01 * np.max(np.abs(lever)))
+    _, travel = bagio.read_vector3(bag, "/truth/travel")
+    np.testing.assert_allclose(travel[:, 0], np.interp(imu.t, r.t, r.travel[0, :, 0]))
+
+
+def test_topic_selection_errors_name_the_topic_and_list_the_present_ones(tmp_path, drive):
+    _, imu, truth, _ = drive
+    two = write_imu_bag(tmp_path / "two", imu, extra={"/imu_b": imu})
+    with pytest.raises(BagError, match=r"2 sensor_msgs/msg/Imu topics \(/imu, /imu_b\)"):
+        read_imu(two)
+    with pytest.raises(BagError, match=r"topic /nope not in the bag; topics present: /imu "
+                                       r"\(sensor_msgs/msg/Imu\), /imu_b"):
+        read_imu(two, "/nope")
+    only_truth = bagio.write_bag(tmp_path / "t", [(n, bagio.VECTOR3_STAMPED, s, m)
+                                                  for n, s, m in bagio.truth_messages(truth)])
+    with pytest.raises(BagError, match="no sensor_msgs/msg/Imu topic.*/truth/pitch"):
+        read_imu(only_truth)
+    with pytest.raises(BagError, match="/truth/pitch is geometry_msgs/msg/Vector3Stamped"):
+        read_imu(only_truth, "/truth/pitch")
+    with pytest.raises(BagError, match="ground-truth topic /truth/pitch"):
+        read_truth(two)
+
+
+@pytest.mark.parametrize("storage", bagio.STORAGES)
+def test_truncated_bag_is_reported_with_its_file(tmp_path, drive, storage):
+    _, imu, _, _ = drive
+    bag = write_imu_bag(tmp_path / "b", imu, storage=storage)
+    (data,) = [p for p in bag.iterdir() if p.suffix in (".db3", ".mcap")]
+    raw = data.read_bytes()
+    data.write_bytes(raw[: len(raw) // 2])
+    with pytest.raises(BagError, match=str(bag)) as err:
+        read_imu(bag)
+    assert "truncated or corrupt" in str(err.value)
+
+
+def test_garbage_and_missing_bags(tmp_path):
+    with pytest.raises(FileNotFoundError, match="nothere"):
+        read_imu(tmp_path / "nothere")
+    bad = tmp_path / "bad"
+    bad.mkdir()
+    (bad / "metadata.yaml").write_text("rosbag2_bagfile_information: [unclosed\n")
+    with pytest.raises(BagError, match=f"{bad}: not a readable rosbag2"):
+        bagio.bag_info(bad)
+    junk = tmp_path / "junk.mcap"
+    junk.write_bytes(b"\x89MCAP0\r\n" + b"\x00" * 40)
+    with pytest.raises(BagError, match="junk.mcap"):
+        read_imu(junk)
+
+
+def test_existing_output_is_not_overwritten_unless_asked(tmp_path, drive):
+    _, imu, _, _ = drive
+    bag = write_imu_bag(tmp_path / "b", imu)
+    with pytest.raises(BagError, match="exists already"):
+        write_imu_bag(bag, imu)
+    write_imu_bag(bag, imu.slice(slice(0, 3)), overwrite=True)
+    assert len(read_imu(bag)) == 3
+    keep = tmp_path / "notabag"
+    keep.mkdir()
+    (keep / "precious.txt").write_text("x")
+    with pytest.raises(BagError, match="not a rosbag2 directory"):
+        write_imu_bag(keep, imu, overwrite=True)
+    assert (keep / "precious.txt").exists()
+
+
+def test_bad_sample_times_are_refused(tmp_path):
+    imu = ImuSeries([0.0, np.nan], np.zeros((2, 3)), np.zeros((2, 3)))
+    with pytest.raises(ValueError, match=r"t\[1\] is nan"):
+        write_imu_bag(tmp_path / "b", imu)
+    assert not (tmp_path / "b").exists()
+    neg = ImuSeries([-1.0, 0.0], np.zeros((2, 3)), np.zeros((2, 3)))
+    with pytest.raises(ValueError, match="negative ROS stamp"):
+        write_imu_bag(tmp_path / "c", neg)
+
+
+@pytest.mark.parametrize("src,dst", [("sqlite3", "mcap"), ("mcap", "sqlite3")])
+def test_convert_copies_bytes_and_times_unchanged(tmp_path, drive, src, dst):
+    _, imu, truth, _ = drive
+    a = write_imu_bag(tmp_path / "a", imu, storage=src, truth=truth)
+    b = bagio.convert_bag(a, tmp_path / "b", dst)
+    assert bagio.bag_info(b).storage == dst
+    ra = [(c.topic, c.msgtype, t, d) for c, t, d in bagio.iter_messages(a, raw=True)]
+    rb = [(c.topic, c.msgtype, t, d) for c, t, d in bagio.iter_messages(b, raw=True)]
+    assert ra == rb
+
+
+def test_rosbags_cdr_is_what_rclpy_serializes(drive):
+    # In a subprocess: rclpy's serializer loads the typesupport without starting DDS.
+    code = r"""
+import numpy as np
+from rclpy.serialization import deserialize_message, serialize_message
+from sensor_msgs.msg import Imu
+from geometry_msgs.msg import Vector3Stamped
+from halfcar import bagio
+from halfcar.imu import ImuSeries
+rng = np.random.default_rng(7)
+ts = bagio.typestore()
+n = 20
+q = rng.normal(size=(n, 4)); q /= np.linalg.norm(q, axis=1, keepdims=True)
+for frame in ("imu", "imu_link_xy", "phone"):  # 3 and 11 chars: no padding after the string
+    for ori in (q, None):
+        s = ImuSeries(np.sort(rng.uniform(0, 1e4, n)), rng.normal(size=(n, 3)),
+                      rng.normal(size=(n, 3)), ori, frame)
+        for stamp, m in bagio.imu_messages(s):
+            ours = bytes(ts.serialize_cdr(m, bagio.IMU_TYPE))
+            r = Imu()
+            r.header.stamp.sec, r.header.stamp.nanosec = divmod(stamp, 10**9)
+            r.header.frame_id = frame
+            o = m.orientation
+            r.orientation.x, r.orientation.y, r.orientation.z, r.orientation.w = o.x, o.y, o.z, o.w
+            for f in ("linear_acceleration", "angular_velocity"):
+                v = getattr(m, f)
+                getattr(r, f).x, getattr(r, f).y, getattr(r, f).z = v.x, v.y, v.z
+            r.orientation_covariance = m.orientation_covariance.tolist()
+            r.angular_velocity_covariance = m.angular_velocity_covariance.tolist()
+            r.linear_acceleration_covariance = m.linear_acceleration_covariance.tolist()
+            theirs = serialize_message(r)
+            assert deserialize_message(ours, Imu) == r
+            if len(frame) % 8 == 3:
+                assert ours == theirs, (frame, ours.hex(), theirs.hex())
+            else:  # rclpy leaves alignment padding uninitialised; the rest must agree
+                L = len(frame)
+                pad = range(17 + L, -(-(13 + L) // 8) * 8 + 4)
+                keep = [i for i in range(len(ours)) if i not in pad]
+                assert len(ours) == len(theirs)
+                assert bytes(ours[i] for i in keep) == bytes(theirs[i] for i in keep)
+            back = ts.deserialize_cdr(theirs, bagio.IMU_TYPE)
+            assert back.linear_acceleration.z == m.linear_acceleration.z
+t = bagio.TruthSeries([0.5], [0.01], [0.02], [0.03], [[1, 2, 3]], [[4, 5, 6]], [[7, 8]])
+for topic, stamp, m in bagio.truth_messages(t):
+    ours = bytes(ts.serialize_cdr(m, bagio.VECTOR3_STAMPED))
+    r = deserialize_message(ours, Vector3Stamped)
+    assert serialize_message(r)[:16 + 10] == ours[:16 + 10]
+    assert (r.vector.x, r.vector.y, r.vector.z) == (m.vector.x, m.vector.y, m.vector.z)
+print("ok")
+"""
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "ok"
+
+
+def test_bagio_never_imports_rclpy():
+    code = ("import sys, halfcar.bagio as b; b.typestore(); "
+            "sys.exit(1 if 'rclpy' in sys.modules else 0)")
+    assert subprocess.run([sys.executable, "-c", code]).returncode == 0
+
+
+def test_copied_bag_directory_still_reads(tmp_path, drive):
+    # a bag is a directory: moving it keeps it readable (paths in metadata are relative)
+    _, imu, _, _ = drive
+    bag = write_imu_bag(tmp_path / "a", imu)
+    moved = shutil.copytree(bag, tmp_path / "elsewhere" / "a")
+    _exact(read_imu(moved).accel, imu.accel)
