@@ -78,7 +78,7 @@ def typestore():
     return get_typestore(Stores.ROS2_JAZZY)
 
 
-def _storage_plugin(storage: str):
+def storage_plugin(storage: str):
     from rosbags.rosbag2 import StoragePlugin
 
     if storage not in STORAGES:
@@ -328,7 +328,7 @@ def truth_messages(truth: TruthSeries, prefix: str = TRUTH_PREFIX, offset_ns: in
 
 
 # -- writing ----------------------------------------------------------------------------------
-def _prepare_path(path, overwrite: bool) -> Path:
+def prepare_bag_path(path, overwrite: bool) -> Path:
     import shutil
 
     path = Path(path)
@@ -355,11 +355,11 @@ def write_bag(path, records, storage: str = "sqlite3", *, overwrite: bool = Fals
     """
     from rosbags.rosbag2 import Writer
 
-    plugin = _storage_plugin(storage)
+    plugin = storage_plugin(storage)
     ts = typestore()
     rows = sorted(((int(tb), k, topic, mt, msg) for k, (topic, mt, tb, msg) in enumerate(records)),
                   key=lambda r: (r[0], r[1]))
-    path = _prepare_path(path, overwrite)
+    path = prepare_bag_path(path, overwrite)
     qos = [default_qos(qos_depth)]
     with Writer(path, version=BAG_VERSION, storage_plugin=plugin) as w:
         conns = {}
@@ -675,10 +675,10 @@ def convert_bag(src, dst, storage: str, *, overwrite: bool = False) -> Path:
     """
     from rosbags.rosbag2 import Writer
 
-    plugin = _storage_plugin(storage)
+    plugin = storage_plugin(storage)
     with _open_reader(src) as (reader, p):
         conns = list(reader.connections)
-    dst = _prepare_path(dst, overwrite)
+    dst = prepare_bag_path(dst, overwrite)
     with Writer(dst, version=BAG_VERSION, storage_plugin=plugin) as w:
         out = {}
         for c in conns:

@@ -1,0 +1,107 @@
+"""What ``halfcar bag play`` publishes and when, without ROS (the node lives in halfcar_sim).
+
+Playback is paced by the bag (receive) timestamps, like ``ros2 bag play``:
+a message recorded ``dt`` after the first played one is published
+``dt / rate`` seconds of wall time after playback starts (pauses excluded).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .bagio import normalize_topic
+
+
+def parse_remaps(items) -> dict[str, str]:
+    """``["/imu:=/phone/imu", ...]`` -> ``{"/imu": "/phone/imu"}`` (names made absolute)."""
+    out = {}
+    for item in items or ():
+        old, sep, new = str(item).partition(":=")
+        if not sep or not old.strip() or not new.strip():
+            raise ValueError(f"--remap expects OLD:=NEW; got {item!r}")
+        old, new = normalize_topic(old.strip()), normalize_topic(new.strip())
+        if old in out:
+            raise ValueError(f"--remap: topic {old} remapped twice")
+        out[old] = new
+    return out
+
+
+@dataclass
+class PlayOptions:
+    """Options of ``halfcar bag play`` (see docs/bags.md).
+
+    rate : wall-clock speed factor (> 0; ``inf`` plays as fast as possible).
+    loop : start again at the end (until interrupted, or ``loops`` times).
+    start_offset : skip this many seconds from the bag's first message.
+    duration : play at most this many bag seconds (after the offset).
+    remap : ``{old: new}`` topic names.
+    topics : play only these topics (default all).
+    clock : publish ``/clock`` at this rate (Hz) and with every message; None = off.
+    start_paused : wait for the ``resume`` service (or Enter on a terminal).
+    wait_for_subscribers : before playing, wait until every publisher has this
+        many matched subscriptions (so no first message is lost).
+    wait_timeout : seconds to wait for subscribers before giving up.
+    reliability : ``reliable`` or ``best_effort``; depth: keep-last queue depth.
+    """
+
+    rate: float = 1.0
+    loop: bool = False
+    loops: int | None = None
+    start_offset: float = 0.0
+    duration: float | None = None
+    remap: dict = field(default_factory=dict)
+    topics: list | None = None
+    clock: float | None = None
+    start_paused: bool = False
+    wait_for_subscribers: int = 0
+    wait_timeout: float = 30.0
+    reliability: str = "reliable"
+    depth: int = 1000
+    node_name: str = "halfcar_bag_player"
+
+    def __post_init__(self):
+        if not (self.rate > 0) or math.isnan(self.rate):
+            raise ValueError(f"--rate must be > 0 (inf = as fast as possible); got {self.rate!r}")
+        if not (math.isfinite(self.start_offset) and self.start_offset >= 0):
+            raise ValueError(f"--start-offset must be >= 0 s; got {self.start_offset!r}")
+        if self.duration is not None and not (math.isfinite(self.duration)
+                                              and self.duration > 0):
+            raise ValueError(f"--duration must be > 0 s; got {self.duration!r}")
+        if self.clock is not None and not (math.isfinite(self.clock) and self.clock > 0):
+            raise ValueError(f"--clock rate must be > 0 Hz; got {self.clock!r}")
+        if int(self.wait_for_subscribers) != self.wait_for_subscribers or \
+                self.wait_for_subscribers < 0:
+            raise ValueError("--wait-for-subscribers must be an integer >= 0; got "
+                             f"{self.wait_for_subscribers!r}")
+        if not (self.wait_timeout > 0):
+            raise ValueError(f"--wait-timeout must be > 0 s; got {self.wait_timeout!r}")
+        if self.reliability not in ("reliable", "best_effort"):
+            raise ValueError("--qos-reliability must be reliable or best_effort; got "
+                             f"{self.reliability!r}")
+        if int(self.depth) != self.depth or self.depth < 1:
+            raise ValueError(f"--qos-depth must be an integer >= 1; got {self.depth!r}")
+        if self.loops is not None and (int(self.loops) != self.loops or self.loops < 1):
+            raise ValueError(f"--loops must be an integer >= 1; got {self.loops!r}")
+        self.remap = dict(self.remap)
+
+    def window(self, bag_start_ns: int) -> tuple[int, int | None]:
+        """``[start, stop)`` bag-time window in ns for the offset and duration."""
+        start = bag_start_ns + int(round(self.start_offset * 1e9))
+        stop = None if self.duration is None else start + int(round(self.duration * 1e9))
+        return start, stop
+
+    def out_topic(self, topic: str) -> str:
+        return self.remap.get(topic, topic)
+
+
+def wall_offsets(bag_times_ns, rate: float) -> np.ndarray:
+    """Seconds after playback start at which each message is due (first one at 0)."""
+    tb = np.asarray(bag_times_ns, dtype=np.int64)
+    if tb.size == 0:
+        return np.zeros(0)
+    if math.isinf(rate):
+        return np.zeros(tb.shape)
+    return (tb - tb[0]) / 1e9 / rate

@@ -1,0 +1,199 @@
+"""``halfcar bag``: info, record, play and convert rosbag2 files (docs/bags.md).
+
+``info``, ``convert`` and ``record --from-sim`` run without ROS. ``play`` and
+DDS ``record`` import the ROS adapter :mod:`halfcar_sim.bag_tools` lazily, so
+the core never imports rclpy.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+from ..bagio import STORAGES
+from ..solver import DEFAULT_SPEED
+
+
+def register(sub):
+    p = sub.add_parser("bag", help="inspect, record, play and convert rosbag2 files")
+    bag = p.add_subparsers(dest="bag_command", metavar="ACTION", required=True)
+
+    i = bag.add_parser("info", help="topics, types, counts, duration and storage of a bag")
+    i.add_argument("bag", type=Path)
+    i.add_argument("--json", action="store_true", help="print JSON instead of a table")
+    i.set_defaults(func=run_info)
+
+    c = bag.add_parser("convert", help="copy a bag into another storage (sqlite3 <-> mcap)")
+    c.add_argument("src", type=Path)
+    c.add_argument("dst", type=Path)
+    c.add_argument("--storage", choices=STORAGES, required=True, help="storage of DST")
+    c.add_argument("--force", action="store_true", help="replace DST if it is a bag")
+    c.set_defaults(func=run_convert)
+
+    r = bag.add_parser("record", help="record the simulator's output (directly or over DDS)")
+    r.add_argument("-o", "--output", type=Path, required=True, help="bag directory to create")
+    r.add_argument("--storage", choices=STORAGES, default="sqlite3")
+    r.add_argument("--force", action="store_true", help="replace OUTPUT if it is a bag")
+    r.add_argument("--from-sim", action="store_true",
+                   help="run the simulation in-process and write its IMU and truth (no DDS)")
+    s = r.add_argument_group("--from-sim drive")
+    s.add_argument("--speed", type=float, default=DEFAULT_SPEED, help="speed (m/s)")
+    s.add_argument("--road", default='{"type": "bump"}',
+                   help='road as JSON, e.g. \'{"type": "bump", "height": 0.04}\' or a name')
+    s.add_argument("--imu-rate", type=float, default=10.0, help="IMU rate (Hz)")
+    s.add_argument("--noise", default="phone", help="noise preset: phone, imu, none")
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--sim-duration", type=float, default=None, help="simulated time (s)")
+    s.add_argument("--mount-position", type=_triple, default=(0.0, 0.0, 0.0),
+                   metavar="X,Y,Z", help="phone lever arm from the CoG (m)")
+    s.add_argument("--mount-rpy", type=_triple, default=(0.0, 0.0, 0.0), metavar="R,P,Y",
+                   help="phone roll,pitch,yaw in the body frame (deg)")
+    s.add_argument("--orientation", action="store_true", help="fill Imu.orientation")
+    s.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
+                   help="override a vehicle parameter, e.g. --set kfs=80000")
+    s.add_argument("--topic", default="/imu", help="IMU topic")
+    s.add_argument("--no-truth", action="store_true", help="leave the /truth/* topics out")
+    d = r.add_argument_group("DDS recording")
+    d.add_argument("--topics", nargs="+", default=None,
+                   help="topics to record (default /imu and every /truth/* found)")
+    d.add_argument("--duration", type=float, default=None,
+                   help="stop this many seconds after the first message")
+    d.add_argument("--count", type=int, default=None, help="stop after N messages in all")
+    d.add_argument("--idle", type=float, default=None,
+                   help="stop after this many seconds without a message")
+    d.add_argument("--wait-timeout", type=float, default=30.0,
+                   help="seconds to wait for the topics to appear")
+    d.add_argument("--qos-reliability", choices=["reliable", "best_effort"], default="reliable")
+    d.add_argument("--qos-depth", type=int, default=1000)
+    r.set_defaults(func=run_record)
+
+    y = bag.add_parser("play", help="publish a bag into the ROS graph, like ros2 bag play")
+    y.add_argument("bag", type=Path)
+    y.add_argument("-r", "--rate", type=float, default=1.0,
+                   help="speed factor (inf = as fast as possible)")
+    y.add_argument("-l", "--loop", action="store_true", help="start again at the end")
+    y.add_argument("--loops", type=int, default=None, help="with --loop: stop after N passes")
+    y.add_argument("--start-offset", type=float, default=0.0,
+                   help="skip this many seconds from the start")
+    y.add_argument("--duration", type=float, default=None, help="play this many bag seconds")
+    y.add_argument("--topics", nargs="+", default=None, help="play only these topics")
+    y.add_argument("--remap", "-m", action="append", default=[], metavar="OLD:=NEW",
+                   help="publish topic OLD as NEW (repeatable)")
+    y.add_argument("--clock", type=float, nargs="?", const=40.0, default=None, metavar="HZ",
+                   help="publish /clock (default 40 Hz, and with every message)")
+    y.add_argument("--start-paused", action="store_true",
+                   help="wait for the ~/resume service (std_srvs/Trigger) or Enter")
+    y.add_argument("--wait-for-subscribers", type=int, default=0, metavar="N",
+                   help="wait until every topic has N subscribers before playing")
+    y.add_argument("--wait-timeout", type=float, default=30.0,
+                   help="seconds to wait for subscribers")
+    y.add_argument("--qos-reliability", choices=["reliable", "best_effort"], default="reliable")
+    y.add_argument("--qos-depth", type=int, default=1000)
+    y.add_argument("--node-name", default="halfcar_bag_player")
+    y.set_defaults(func=run_play)
+
+
+def _triple(text):
+    parts = text.split(",")
+    try:
+        vals = tuple(float(v) for v in parts)
+    except ValueError:
+        raise ValueError(f"expected three numbers X,Y,Z; got {text!r}") from None
+    if len(vals) != 3:
+        raise ValueError(f"expected three numbers X,Y,Z; got {text!r}")
+    return vals
+
+
+def run_info(args):
+    from ..bagio import bag_info
+
+    info = bag_info(args.bag)
+    print(json.dumps(info.to_dict(), indent=2) if args.json else info)
+    return 0
+
+
+def run_convert(args):
+    from ..bagio import bag_info, convert_bag
+
+    out = convert_bag(args.src, args.dst, args.storage, overwrite=args.force)
+    info = bag_info(out)
+    print(f"wrote {out} ({info.storage}, {info.message_count} messages)")
+    return 0
+
+
+def _parse_road(text):
+    text = text.strip()
+    if text.startswith("{"):
+        try:
+            road = json.loads(text)
+        except json.JSONDecodeError as exc:
+            raise ValueError(f"--road: not valid JSON ({exc}): {text!r}") from None
+        if not isinstance(road, dict):
+            raise ValueError(f"--road must be a JSON object; got {text!r}")
+        return road
+    return {"type": text}
+
+
+def run_record(args):
+    if args.from_sim:
+        return _record_from_sim(args)
+    try:
+        from halfcar_sim import bag_tools
+    except ImportError as exc:
+        raise ValueError(f"recording over DDS needs ROS 2 (rclpy) and the halfcar_sim package "
+                         f"({exc}); use --from-sim to simulate straight into a bag") from None
+    for name in ("duration", "idle", "wait_timeout"):
+        v = getattr(args, name)
+        if v is not None and not (math.isfinite(v) and v > 0):
+            raise ValueError(f"--{name.replace('_', '-')} must be > 0 s; got {v!r}")
+    if args.count is not None and args.count < 1:
+        raise ValueError(f"--count must be >= 1; got {args.count!r}")
+    counts = bag_tools.record(args.output, args.topics, storage=args.storage,
+                              duration=args.duration, count=args.count, idle=args.idle,
+                              wait_timeout=args.wait_timeout,
+                              reliability=args.qos_reliability, depth=args.qos_depth,
+                              overwrite=args.force)
+    print(f"wrote {args.output}: " + ", ".join(f"{k} {v}" for k, v in counts.items()))
+    return 0
+
+
+def _record_from_sim(args):
+    from ..bagio import write_imu_bag
+    from ..cli.simulate import parse_overrides
+    from ..drive import DriveRecipe, simulate_drive
+
+    recipe = DriveRecipe(vehicle=parse_overrides(args.set), road=_parse_road(args.road),
+                         speed=args.speed, rate=args.imu_rate, noise=args.noise,
+                         mount_position=args.mount_position, mount_rpy_deg=args.mount_rpy,
+                         seed=args.seed, duration=args.sim_duration,
+                         with_orientation=args.orientation)
+    imu, truth = simulate_drive(recipe)
+    out = write_imu_bag(args.output, imu, topic=args.topic, storage=args.storage,
+                        truth=None if args.no_truth else truth, overwrite=args.force)
+    print(f"wrote {out}: {len(imu)} Imu samples on {args.topic} at {args.imu_rate:g} Hz"
+          + ("" if args.no_truth else " + ground truth on /truth/*"))
+    return 0
+
+
+def run_play(args):
+    from ..bagplay import PlayOptions, parse_remaps
+
+    options = PlayOptions(rate=args.rate, loop=args.loop, loops=args.loops,
+                          start_offset=args.start_offset, duration=args.duration,
+                          remap=parse_remaps(args.remap), topics=args.topics, clock=args.clock,
+                          start_paused=args.start_paused,
+                          wait_for_subscribers=args.wait_for_subscribers,
+                          wait_timeout=args.wait_timeout, reliability=args.qos_reliability,
+                          depth=args.qos_depth, node_name=args.node_name)
+    try:
+        from halfcar_sim import bag_tools
+    except ImportError as exc:
+        raise ValueError(f"playing into the ROS graph needs ROS 2 (rclpy) and the halfcar_sim "
+                         f"package ({exc})") from None
+    try:
+        n = bag_tools.play(args.bag, options)
+    except TimeoutError as exc:
+        raise ValueError(str(exc)) from None
+    print(f"played {n} messages from {args.bag}")
+    return 0
