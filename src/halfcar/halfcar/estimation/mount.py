@@ -1,0 +1,165 @@
+"""Mount calibration: the rotation from the phone's (IMU's) axes to the vehicle's.
+
+A phone lying tilted in a cup holder reports gravity along some direction ``u``
+of its own frame. At standstill (or averaged over level driving) ``u`` is the
+vehicle's up axis, which fixes the mount's roll and pitch. The mount's yaw (which
+phone axis points forward) is not visible in gravity; it comes from
+
+* ``forward``: a phone axis known to point forward (e.g. ``"x"``, ``"-y"`` or a vector), or
+* the direction of the horizontal specific force while the car speeds up or
+  brakes, signed by the given longitudinal acceleration (from the speed), or
+  else by assuming the phone's x axis points more forward than backward.
+
+The calibration absorbs the road grade and the vehicle's static pitch at the
+time of calibration: pitch is then measured relative to that attitude.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from ..imu import ImuSeries
+from ..params import GRAVITY
+from .conventions import still_mask
+
+_AXES = {"x": (1.0, 0.0, 0.0), "y": (0.0, 1.0, 0.0), "z": (0.0, 0.0, 1.0)}
+
+
+@dataclass(frozen=True)
+class MountCalibration:
+    """Result of :func:`calibrate_mount`.
+
+    Attributes
+    ----------
+    rotation : ``R_vehicle_imu`` (maps IMU-frame vectors into the vehicle frame).
+    gravity_imu : unit gravity-up direction found in the IMU frame.
+    gravity_magnitude : mean ``|a|`` over the still samples (m/s^2): a scale check.
+    n_still : samples used for the gravity direction.
+    yaw_source : ``"forward"``, ``"acceleration"`` or ``"assumed"``.
+    n_accel : samples used for the forward direction (0 unless ``yaw_source == "acceleration"``).
+    """
+
+    rotation: Rotation
+    gravity_imu: np.ndarray
+    gravity_magnitude: float
+    n_still: int
+    yaw_source: str
+    n_accel: int = 0
+
+    @property
+    def rpy(self) -> tuple[float, float, float]:
+        """Roll, pitch, yaw of the IMU in the vehicle frame (extrinsic xyz, as ImuMount.rpy)."""
+        return tuple(float(a) for a in self.rotation.as_euler("xyz"))
+
+
+def _axis(forward) -> np.ndarray:
+    if isinstance(forward, str):
+        s = forward.strip().lower()
+        sign = -1.0 if s.startswith("-") else 1.0
+        key = s.lstrip("+-")
+        if key not in _AXES:
+            raise ValueError(f"forward axis must be one of x, y, z, -x, -y, -z or a vector; "
+                             f"got {forward!r}")
+        return sign * np.array(_AXES[key])
+    v = np.asarray(forward, dtype=float)
+    if v.shape != (3,) or not np.all(np.isfinite(v)) or np.linalg.norm(v) == 0:
+        raise ValueError(f"forward axis must be a finite nonzero 3-vector; got {forward!r}")
+    return v / np.linalg.norm(v)
+
+
+def level_rotation(up_imu) -> Rotation:
+    """The smallest rotation taking the IMU-frame direction ``up_imu`` onto vehicle +z."""
+    u = np.asarray(up_imu, dtype=float)
+    u = u / np.linalg.norm(u)
+    z = np.array([0.0, 0.0, 1.0])
+    axis = np.cross(u, z)
+    s, c = np.linalg.norm(axis), float(u @ z)
+    if s < 1e-12:
+        return Rotation.identity() if c > 0 else Rotation.from_rotvec([np.pi, 0.0, 0.0])
+    return Rotation.from_rotvec(axis / s * np.arctan2(s, c))
+
+
+def calibrate_mount(imu: ImuSeries, *, still=None, forward=None, longitudinal_acceleration=None,
+                    min_longitudinal: float = 0.5, g: float = GRAVITY) -> MountCalibration:
+    """Estimate ``R_vehicle_imu`` from a drive (REP-103 units: +g up at rest).
+
+    Parameters
+    ----------
+    imu : the samples (any order; non-finite samples are ignored).
+    still : optional boolean mask of samples at rest or in steady level driving;
+        by default detected (small rotation, ``|a|`` within 5 % of its median);
+        when none is found, all finite samples are averaged.
+    forward : optional phone axis pointing forward (``"x"``, ``"-y"``, vector).
+    longitudinal_acceleration : optional (N,) dv/dt of the vehicle (m/s^2); signs the
+        forward direction found from the horizontal specific force.
+    min_longitudinal : horizontal specific force (m/s^2) above which a sample counts
+        as speeding up or braking.
+
+    Returns
+    -------
+    MountCalibration
+    """
+    a = np.asarray(imu.accel, dtype=float)
+    w = np.asarray(imu.gyro, dtype=float)
+    finite = np.all(np.isfinite(a), axis=1) & np.all(np.isfinite(w), axis=1)
+    if not np.any(finite):
+        raise ValueError("calibrate_mount: the IMU series has no finite sample")
+    if still is None:
+        still = still_mask(a, w)
+        if np.count_nonzero(still) < 3:
+            still = finite
+    else:
+        still = np.asarray(still, dtype=bool)
+        if still.shape != (len(imu),):
+            raise ValueError(f"still mask must have shape ({len(imu)},); got {still.shape}")
+        still = still & finite
+        if not np.any(still):
+            raise ValueError("calibrate_mount: the still mask selects no finite sample")
+    mean = a[still].mean(axis=0)
+    mag = float(np.linalg.norm(a[still], axis=1).mean())
+    if not 0.5 * g < mag < 1.5 * g:
+        raise ValueError(f"calibrate_mount: |accel| at rest is {mag:.3g} m/s^2, expected about "
+                         f"{g:.3f}; convert the data to m/s^2 (REP-103) first")
+    up = mean / np.linalg.norm(mean)
+    R_level = level_rotation(up)
+
+    n_accel = 0
+    if forward is not None:
+        fwd = R_level.apply(_axis(forward))
+        source = "forward"
+    else:
+        fl = R_level.apply(a[finite])
+        horiz = fl[:, :2]
+        big = np.linalg.norm(horiz, axis=1) > min_longitudinal
+        yaw_quiet = np.abs(w[finite, :] @ up) < 0.05  # not turning: no centripetal force
+        sel = big & yaw_quiet
+        if np.count_nonzero(sel) >= 3:
+            h = horiz[sel]
+            # Principal direction of the horizontal specific force = the longitudinal axis.
+            _, _, vt = np.linalg.svd(h, full_matrices=False)
+            d = vt[0]
+            if longitudinal_acceleration is not None:
+                la = np.asarray(longitudinal_acceleration, dtype=float)
+                if la.shape != (len(imu),):
+                    raise ValueError(f"longitudinal_acceleration must have shape ({len(imu)},); "
+                                     f"got {la.shape}")
+                sign = np.sign(np.nansum((h @ d) * la[finite][sel]))
+                source = "acceleration"
+            else:
+                sign = np.sign(d[0]) if d[0] != 0 else 1.0
+                source = "assumed"
+            fwd = np.array([d[0], d[1], 0.0]) * (sign or 1.0)
+            n_accel = int(np.count_nonzero(sel))
+        else:
+            fwd = R_level.apply([1.0, 0.0, 0.0])
+            source = "assumed"
+    fwd = np.array([fwd[0], fwd[1], 0.0])
+    if np.linalg.norm(fwd) < 1e-6:
+        raise ValueError("calibrate_mount: the forward axis is parallel to gravity; "
+                         "give another forward axis")
+    yaw = np.arctan2(fwd[1], fwd[0])
+    R = Rotation.from_euler("z", -yaw) * R_level
+    return MountCalibration(R, up, mag, int(np.count_nonzero(still)), source, n_accel)
