@@ -118,6 +118,21 @@ def calibrate_mount(imu: ImuSeries, *, still=None, forward=None, longitudinal_ac
         still = still & finite
         if not np.any(still):
             raise ValueError("calibrate_mount: the still mask selects no finite sample")
+    # Trim samples whose direction departs from the robust mean: speeding up at 2 m/s^2
+    # changes |a| by only 2 % but tilts it by 11 deg, so the magnitude test alone lets it in.
+    sel = np.flatnonzero(still)
+    unit = a[sel] / np.linalg.norm(a[sel], axis=1, keepdims=True)
+    keep = np.ones(len(sel), dtype=bool)
+    for tol in (np.radians(10.0), np.radians(3.0), np.radians(1.5)):
+        m = unit[keep].mean(axis=0)
+        m /= np.linalg.norm(m)
+        ang = np.arccos(np.clip(unit @ m, -1.0, 1.0))
+        new = ang < tol
+        if np.count_nonzero(new) < 3:
+            break
+        keep = new
+    still = np.zeros(len(imu), dtype=bool)
+    still[sel[keep]] = True
     mean = a[still].mean(axis=0)
     mag = float(np.linalg.norm(a[still], axis=1).mean())
     if not 0.5 * g < mag < 1.5 * g:

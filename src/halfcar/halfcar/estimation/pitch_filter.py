@@ -64,6 +64,7 @@ class Flags(IntFlag):
     ORIENTATION_USED = 32  #: the sample's orientation quaternion was fused
     STANDSTILL = 64  #: speed ~ 0: zero-rate pseudo-measurement applied
     TILT_RESET = 128  #: accelerometer disagreed for too long; tilt re-initialised from it
+    ACCEL_REJECTED = 256  #: the tilt measurement was an outlier beyond ``config.reject_gate``
 
 
 @dataclass(frozen=True)
@@ -83,6 +84,8 @@ class EstimatorConfig:
     magnitude_gain : extra horizontal-acceleration std per unit of ``| |a| - g |``.
     gate : innovation gate (Mahalanobis distance, 2 dof) above which the tilt
         measurement noise is inflated so the normalised innovation equals ``gate``.
+    reject_gate : beyond this Mahalanobis distance the tilt measurement is dropped
+        altogether (braking: the gyro carries the attitude).
     reject_after : seconds of continuous gating after which the tilt is
         re-initialised from the accelerometer (the phone was moved).
     orientation_std : noise of the tilt read from the sample's orientation (rad).
@@ -109,11 +112,12 @@ class EstimatorConfig:
     unmodelled_accel_std: float = 0.0
     magnitude_gain: float = 0.01
     gate: float = 4.0
-    reject_after: float = 5.0
+    reject_gate: float = 12.0
+    reject_after: float = 10.0
     orientation_std: float = 0.003
     standstill_rate_std: float = 0.002
     standstill_speed: float = 0.01
-    speed_filter_tau: float = 0.1
+    speed_filter_tau: float = 0.05
     lever_arm: tuple[float, float, float] = (0.0, 0.0, 0.0)
     max_dt: float = 0.5
     gap_angle_psd: float = 1e-3
@@ -202,6 +206,7 @@ class EstimatorStats:
     gaps: int = 0
     burst: int = 0
     accel_deweighted: int = 0
+    accel_rejected: int = 0
     tilt_resets: int = 0
     orientation_used: int = 0
     orientation_rejected: int = 0
@@ -445,10 +450,6 @@ class PitchEstimator:
         det = S[0, 0] * S[1, 1] - S[0, 1] * S[1, 0]
         nis = (S[1, 1] * nu[0] ** 2 - 2 * S[0, 1] * nu[0] * nu[1] + S[0, 0] * nu[1] ** 2) / det
         if gated_ok and nis > c.gate ** 2:
-            # Inflate R until the normalised innovation sits on the gate (Huber-like).
-            r_var *= nis / c.gate ** 2
-            S = P2 + np.diag([r_var, r_var])
-            flags |= Flags.ACCEL_DEWEIGHTED
             if self._gated_since is None:
                 self._gated_since = t
             elif t - self._gated_since > c.reject_after:
@@ -463,6 +464,13 @@ class PitchEstimator:
                 self.P[0, 0] = self.P[1, 1] = r_var
                 self._gated_since = None
                 return flags | Flags.TILT_RESET
+            if nis > c.reject_gate ** 2:
+                self.stats.accel_rejected += 1
+                return flags | Flags.ACCEL_REJECTED
+            # Inflate R until the normalised innovation sits on the gate (Huber-like).
+            r_var *= nis / c.gate ** 2
+            S = P2 + np.diag([r_var, r_var])
+            flags |= Flags.ACCEL_DEWEIGHTED
         elif gated_ok:
             self._gated_since = None
         self._apply(self.P[:, :2].copy(), S, nu)
