@@ -14,6 +14,7 @@ import sys
 SUBCOMMANDS = [
     "halfcar.cli.demo",
     "halfcar.cli.simulate",
+    "halfcar.cli.doe",
 ]
 
 

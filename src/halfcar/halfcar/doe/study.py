@@ -293,3 +293,24 @@ def confirm(space: FactorSpace, surrogate: Optimum, direct: Optimum | None,
                 df.loc[mask, _col(r)] *= f
         out.append(df)
     return out
+
+
+def compare_across(space: FactorSpace, candidates: dict[str, np.ndarray],
+                   scenarios: Sequence[Scenario], names: Sequence[str],
+                   rate: float = DOE_RATE) -> pd.DataFrame:
+    """Simulate coded ``candidates`` and the base vehicle in every scenario.
+
+    Long table: candidate, scenario, speed_kmh, response, value, original,
+    change_pct (SI values; % change vs the base vehicle in the same scenario).
+    """
+    labels = list(candidates)
+    coded = np.vstack([space.coded_base()] + [np.asarray(candidates[c]) for c in labels])
+    sim = evaluate(space.vehicles(coded), scenarios, list(names), rate=rate).values
+    rows = []
+    for i, lab in enumerate(labels, start=1):
+        for s, sc in enumerate(scenarios):
+            for j, r in enumerate(names):
+                rows.append({"candidate": lab, "scenario": sc.name, "speed_kmh": 3.6 * sc.speed,
+                             "response": r, "value": sim[i, s, j], "original": sim[0, s, j],
+                             "change_pct": 100 * (sim[i, s, j] / sim[0, s, j] - 1)})
+    return pd.DataFrame(rows)

@@ -1,0 +1,301 @@
+"""``halfcar doe``: design of experiments, response surfaces and desirability optimisation.
+
+``halfcar doe --paper-example --out DIR`` reproduces the paper's Table 4
+procedure (speed found by root-finding, 3^4 full factorial, quadratic model,
+Minitab-style optimiser) and writes ``DIR/report.md`` with plots and
+``DIR/report.json``. Without ``--paper-example`` the study is configured by
+the options below. ``--robust`` and ``--pareto`` add the beyond-the-paper
+sections (robust optimum over 3-30 km/h; comfort / road holding / travel
+Pareto front).
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+
+from ..doe import plots
+from ..doe.design import CCD_TYPES, DESIGN_KINDS, PAPER_FACTORS, FactorSpace
+from ..doe.desirability import GOALS, Desirability
+from ..doe.pareto import PARETO_OBJECTIVES, pareto_sweep
+from ..doe.regression import MODELS
+from ..doe.report import md_table, study_markdown, write_json, write_study_report
+from ..doe.responses import DOE_RATE, PAPER_RESPONSES, RESPONSES, Scenario
+from ..doe.study import AGGREGATES, DoeConfig, compare_across, run_study
+from ..doe.vehicle import load_vehicle
+from ..params import VehicleParams
+from ..road import road_from_dict
+from ..solver import DEFAULT_SPEED
+
+ROBUST_SPEEDS_KMH = (3.0, 5.0, 10.0, 15.0, 20.0, 25.0, 30.0)
+
+
+def register(sub):
+    p = sub.add_parser("doe", help="DOE + regression + desirability optimisation (paper Table 4)",
+                       description=__doc__.split("\n\n")[0])
+    p.add_argument("--paper-example", action="store_true",
+                   help="run the paper's Table 4 worked example")
+    p.add_argument("--out", type=Path, default=Path("out/doe"), help="report directory")
+    p.add_argument("--vehicle", type=Path, help="base vehicle YAML (default: Table 3)")
+    p.add_argument("--factors", default=",".join(PAPER_FACTORS),
+                   help="comma-separated vehicle parameters (default kfs,krs,bf,br)")
+    p.add_argument("--range", dest="pct", type=float, default=20.0,
+                   help="+- range around the base vehicle (%%, default 20)")
+    p.add_argument("--design", choices=DESIGN_KINDS, default="full")
+    p.add_argument("--levels", type=int, default=3, help="full factorial levels (default 3)")
+    p.add_argument("--centre-points", type=int, default=0)
+    p.add_argument("--ccd-kind", choices=CCD_TYPES, default="face")
+    p.add_argument("--speeds-kmh", default=None,
+                   help=f"comma-separated speeds (km/h); default {3.6 * DEFAULT_SPEED:.2f}; "
+                        "several speeds make a robust study")
+    p.add_argument("--road", default="bump", choices=["bump", "step", "sine", "iso8608"])
+    p.add_argument("--model", choices=MODELS, default="quadratic")
+    p.add_argument("--goal", action="append", default=[], metavar="SPEC",
+                   help="response:goal[:lower:target:upper[:weight[:importance]]], goal in "
+                        f"{GOALS}; empty fields default to the observed range; repeatable "
+                        f"(default: minimise {' and '.join(PAPER_RESPONSES)})")
+    p.add_argument("--aggregate", choices=AGGREGATES, default="mean",
+                   help="over several scenarios: mean or worst desirability")
+    p.add_argument("--rate", type=float, default=DOE_RATE, help="simulation rate (Hz)")
+    p.add_argument("--noise", type=float, default=0.0,
+                   help="relative noise added to responses (makes lack-of-fit testable)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--no-direct", action="store_true",
+                   help="skip the direct optimisation on the simulator")
+    p.add_argument("--robust", action="store_true",
+                   help="add a robust optimum over 3-30 km/h and compare it across speeds")
+    p.add_argument("--pareto", type=int, nargs="?", const=5, default=None, metavar="LEVELS",
+                   help="add a comfort/road-holding/travel Pareto sweep (LEVELS^k grid, 5)")
+    p.add_argument("--no-plots", action="store_true")
+    p.set_defaults(func=run)
+
+
+class _Progress:
+    """tqdm bars, one per stage."""
+
+    def __init__(self):
+        self.bars = {}
+
+    def __call__(self, stage, done, total):
+        from tqdm import tqdm
+
+        bar = self.bars.get(stage)
+        if bar is None or bar.total != total:
+            if bar is not None:
+                bar.close()
+            bar = self.bars[stage] = tqdm(total=total, desc=stage, leave=False)
+        bar.update(done - bar.n)
+        if done >= total:
+            bar.close()
+            del self.bars[stage]
+
+
+def parse_goal(spec: str) -> Desirability:
+    parts = spec.split(":")
+    if len(parts) < 2 or not parts[0]:
+        raise ValueError(f"--goal expects response:goal[:lower:target:upper[:weight"
+                         f"[:importance]]]; got {spec!r}")
+    if parts[0] not in RESPONSES:
+        raise ValueError(f"--goal {spec!r}: unknown response {parts[0]!r}; known: "
+                         f"{list(RESPONSES)}")
+
+    def num(i, name):
+        if len(parts) <= i or parts[i] == "":
+            return None
+        try:
+            return float(parts[i])
+        except ValueError:
+            raise ValueError(f"--goal {spec!r}: {name} {parts[i]!r} is not a number") from None
+
+    kw = {"lower": num(2, "lower"), "target": num(3, "target"), "upper": num(4, "upper")}
+    w, imp = num(5, "weight"), num(6, "importance")
+    return Desirability(parts[0], parts[1], weight=1.0 if w is None else w,
+                        importance=1.0 if imp is None else imp, **kw)
+
+
+def _speeds(text):
+    try:
+        v = [float(s) for s in text.split(",") if s.strip()]
+    except ValueError:
+        raise ValueError(f"--speeds-kmh expects comma-separated numbers; got {text!r}") from None
+    if not v or any(not (math.isfinite(s) and s > 0) for s in v):
+        raise ValueError(f"--speeds-kmh needs speeds > 0 km/h; got {text!r}")
+    return [s / 3.6 for s in v]
+
+
+def config_from_args(args) -> tuple[DoeConfig, list[str]]:
+    base, given = VehicleParams(), []
+    if args.vehicle:
+        base, given = load_vehicle(args.vehicle)
+    factors = [f.strip() for f in args.factors.split(",") if f.strip()]
+    speeds = _speeds(args.speeds_kmh) if args.speeds_kmh else [DEFAULT_SPEED]
+    road = road_from_dict({"type": args.road})
+    goals = [parse_goal(g) for g in args.goal] or [Desirability(r, "minimize")
+                                                  for r in PAPER_RESPONSES]
+    cfg = DoeConfig(factors=factors, pct=args.pct, base=base, design=args.design,
+                    levels=args.levels, centre_points=args.centre_points,
+                    ccd_kind=args.ccd_kind, scenarios=[Scenario(road, v) for v in speeds],
+                    model=args.model, goals=goals, aggregate=args.aggregate, rate=args.rate,
+                    noise=args.noise, seed=args.seed, direct=not args.no_direct)
+    notes = [f"base vehicle from {args.vehicle} (given: {', '.join(given)}; others Table 3)"
+             ] if args.vehicle else []
+    return cfg, notes
+
+
+def robust_section(cfg: DoeConfig, nominal, out: Path, progress, plot=True) -> tuple[list, dict]:
+    """Robust optima (mean and worst D over 3-30 km/h) vs the nominal optimum, across speeds."""
+    from ..doe.paper import PAPER_TABLE4
+
+    scen = [Scenario(cfg.scenarios[0].road, v / 3.6) for v in ROBUST_SPEEDS_KMH]
+    rob = {agg: run_study(DoeConfig(**{**cfg.__dict__, "scenarios": scen, "aggregate": agg,
+                                       "direct": False}), progress) for agg in AGGREGATES}
+    space = nominal.space
+    cands = {"nominal optimum": nominal.surrogate.coded}
+    for agg, r in rob.items():
+        cands[f"robust ({agg} D)"] = r.surrogate.coded
+    if list(space.names) == list(PAPER_FACTORS):
+        cands["paper Table 4"] = space.to_coded(
+            [PAPER_TABLE4["Optimized"][n] for n in PAPER_FACTORS])[0]
+    fine = [Scenario(cfg.scenarios[0].road, v / 3.6) for v in np.arange(3.0, 30.1, 1.5)]
+    goals = [g.response for g in cfg.goals]
+    df = compare_across(space, cands, fine, goals, cfg.rate)
+    L = ["## Beyond the paper: robust optimum over 3-30 km/h", "",
+         "Surfaces fitted per speed (" + ", ".join(f"{v:g}" for v in ROBUST_SPEEDS_KMH)
+         + " km/h); the optimiser maximises the mean or the worst per-speed composite "
+         "desirability. Candidates compared on the simulator at 3-30 km/h:", ""]
+    rows = []
+    for lab, c in cands.items():
+        nat = space.to_natural(c)[0]
+        row = {"candidate": lab, **{n: v for n, v in zip(space.names, nat)}}
+        for g in goals:
+            ch = df[(df.candidate == lab) & (df.response == g)]["change_pct"]
+            row[f"{g} mean %"] = ch.mean()
+            row[f"{g} worst %"] = ch.max()
+        rows.append(row)
+    import pandas as pd
+
+    summary = pd.DataFrame(rows).set_index("candidate")
+    L += [md_table(summary, 5), "",
+          "(% change vs the original vehicle at the same speed; worst = the largest, i.e. "
+          "least favourable, change over the speeds)", ""]
+    if plot:
+        for g in goals:
+            name = f"robust_{g}.png"
+            plots.across_speeds(out / name, df, g)
+            L += [f"![{g} across speeds]({name})", ""]
+    for agg, r in rob.items():
+        L += [f"> robust ({agg}) warning: {w}" for w in r.warnings if "bound" in w]
+    L.append("")
+    return L, {"summary": summary.reset_index().to_dict(orient="records"),
+               "across_speeds": df.to_dict(orient="records"),
+               "robust": {a: r.to_dict() for a, r in rob.items()}}
+
+
+def pareto_section(space: FactorSpace, scenario: Scenario, levels: int, rate: float, out: Path,
+                   progress, plot=True) -> tuple[list, dict]:
+    res = pareto_sweep(space, scenario, PARETO_OBJECTIVES, levels, rate,
+                       progress=None if progress is None else
+                       (lambda d, t: progress("pareto sweep", d, t)))
+    front = res.front_table()
+    better = int(res.dominating_original().sum())
+    L = ["## Beyond the paper: comfort vs road holding vs travel", "",
+         f"{len(res.coded)} runs ({levels}^{space.k} grid) on the simulator in "
+         f"{scenario.name}; objectives (all minimised): {', '.join(res.names)}. "
+         f"{int(res.front.sum())} runs are non-dominated; {better} of them beat the original "
+         f"vehicle in all three. Original: "
+         + ", ".join(f"{n} = {v:.4g}" for n, v in zip(res.names, res.original)), ""]
+    show = front.iloc[np.linspace(0, len(front) - 1, min(12, len(front))).astype(int)]
+    L += ["A spread of front points (sorted by comfort):", "", md_table(show, 5, index=False), ""]
+    if plot:
+        plots.pareto(out / "pareto.png", res)
+        L += ["![pareto](pareto.png)", ""]
+    return L, {"front": front.to_dict(orient="records"), "original": res.original.tolist(),
+               "objectives": res.names, "n_runs": len(res.coded)}
+
+
+def run(args):
+    progress = _Progress()
+    out: Path = args.out
+    out.mkdir(parents=True, exist_ok=True)
+    plot = not args.no_plots
+    if args.paper_example:
+        return run_paper(args, out, progress, plot)
+    cfg, notes = config_from_args(args)
+    res = run_study(cfg, progress)
+    extra, data = [], {}
+    if args.robust:
+        L, data["robust"] = robust_section(cfg, res, out, progress, plot)
+        extra += L
+    if args.pareto:
+        L, data["pareto"] = pareto_section(res.space, cfg.scenarios[0], args.pareto, cfg.rate,
+                                           out, progress, plot)
+        extra += L
+    md, js = write_study_report(res, out, extra=[f"> {n}" for n in notes] + extra, plot=plot)
+    if data:
+        full = res.to_dict()
+        full.update(data)
+        write_json(js, full)
+    print(res.summary())
+    print(f"wrote {md} and {js}")
+    return 0
+
+
+def run_paper(args, out: Path, progress, plot: bool) -> int:
+    from ..doe.paper import run_paper_example
+
+    ex = run_paper_example(progress, direct=not args.no_direct)
+    s = ex.search
+    comp = ex.comparison()
+    conf = ex.study.confirmation[0]
+    L = ["# The paper's Table 4, reproduced", "",
+         "## Speed", "",
+         f"The paper does not state its speed. {s.describe()}. Scan of the Table 3 SUV's "
+         "peak vertical acceleration (the peak is not monotonic in speed: between about "
+         "4.4 and 4.55 km/h it plateaus while a later peak of the response takes over):", "",
+         md_table(_scan_table(s), 6, index=False), "",
+         f"At {3.6 * s.speed:.4f} km/h the original vehicle peaks at "
+         f"{conf.loc['Original', 'peak_acceleration (m/s^2)']:.4f} m/s^2 (paper 4.2628) "
+         f"and {conf.loc['Original', 'peak_pitch (deg)']:.4f} deg pitch (paper 1.108).", "",
+         "## Ours beside the paper", "", md_table(comp, 6), "",
+         "Rows \"Ours (3^4 quadratic)\" are the paper's procedure as we read it: 3-level full "
+         "factorial on kfs, krs, bf, br at +-20 % (81 runs), full quadratic model, Minitab-style "
+         "optimiser minimising both peaks with default bounds (target = smallest, upper = "
+         "largest observed value, weight 1, importance 1). Rows \"Ours (2^4+4cp "
+         "interaction)\" use 2 levels plus 4 centre points and a two-way-interaction model, "
+         "since the paper does not say which levels it used.", ""]
+    L += study_markdown(ex.study, out, prefix="paper_", plot=plot)
+    L += ["## Variant: 2^4 + 4 centre points, interaction model", ""]
+    L += study_markdown(ex.variant, out, prefix="variant_", plot=False, heading="###")
+    data = {"speed_search": {"speed_m_s": s.speed, "speed_kmh": 3.6 * s.speed,
+                             "bracket_kmh": [3.6 * s.bracket[0], 3.6 * s.bracket[1]],
+                             "crossings_kmh": [[3.6 * a, 3.6 * b] for a, b in s.crossings],
+                             "scan_kmh": (3.6 * s.scan_speeds).tolist(),
+                             "scan_peak_acceleration": s.scan_peaks.tolist()},
+            "comparison": {i: r.to_dict() for i, r in comp.iterrows()},
+            "paper_procedure": ex.study.to_dict(), "variant": ex.variant.to_dict(),
+            "paper_vehicle_simulated": ex.paper_vehicle}
+    cfg = ex.study.config
+    if args.robust:
+        R, data["robust"] = robust_section(cfg, ex.study, out, progress, plot)
+        L += R
+    if args.pareto:
+        P, data["pareto"] = pareto_section(ex.study.space, cfg.scenarios[0], args.pareto,
+                                           cfg.rate, out, progress, plot)
+        L += P
+    (out / "report.md").write_text("\n".join(L) + "\n")
+    write_json(out / "report.json", data)
+    print(s.describe())
+    print(comp.to_string(float_format=lambda v: f"{v:.6g}"))
+    print(ex.study.summary())
+    print(f"wrote {out / 'report.md'} and {out / 'report.json'}")
+    return 0
+
+
+def _scan_table(s):
+    import pandas as pd
+
+    idx = np.linspace(0, len(s.scan_speeds) - 1, 11).astype(int)
+    return pd.DataFrame({"speed (km/h)": 3.6 * s.scan_speeds[idx],
+                         "peak acceleration (m/s^2)": s.scan_peaks[idx]})
