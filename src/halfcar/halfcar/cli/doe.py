@@ -168,7 +168,7 @@ def robust_section(cfg: DoeConfig, nominal, out: Path, progress, plot=True) -> t
     rows = []
     for lab, c in cands.items():
         nat = space.to_natural(c)[0]
-        row = {"candidate": lab, **{n: v for n, v in zip(space.names, nat)}}
+        row = {"candidate": lab, **{n: v for n, v in zip(space.names, nat, strict=False)}}
         for g in goals:
             ch = df[(df.candidate == lab) & (df.response == g)]["change_pct"]
             row[f"{g} mean %"] = ch.mean()
@@ -205,7 +205,7 @@ def pareto_section(space: FactorSpace, scenario: Scenario, levels: int, rate: fl
          f"{scenario.name}; objectives (all minimised): {', '.join(res.names)}. "
          f"{int(res.front.sum())} runs are non-dominated; {better} of them beat the original "
          f"vehicle in all three. Original: "
-         + ", ".join(f"{n} = {v:.4g}" for n, v in zip(res.names, res.original)), ""]
+         + ", ".join(f"{n} = {v:.4g}" for n, v in zip(res.names, res.original, strict=False)), ""]
     show = front.iloc[np.linspace(0, len(front) - 1, min(12, len(front))).astype(int)]
     L += ["A spread of front points (sorted by comfort):", "", md_table(show, 5, index=False), ""]
     if plot:

@@ -77,7 +77,7 @@ class FactorSpace:
             raise ValueError(f"factors must be distinct; got {names}")
         pcts = np.broadcast_to(np.asarray(pct, dtype=float), (len(names),))
         factors = []
-        for name, p in zip(names, pcts):
+        for name, p in zip(names, pcts, strict=False):
             if not (np.isfinite(p) and 0 < p < 100):
                 raise ValueError(f"factor {name}: range must be in (0, 100) %; got {p!r}")
             if name not in PARAM_NAMES:

@@ -83,7 +83,7 @@ class Desirability:
             raise ValueError(f"desirability of {self.response}: {', '.join(missing)} not set "
                              f"and no observed values to default from")
         vals = [v for _, v in pts]
-        if not all(a < b for a, b in zip(vals, vals[1:])):
+        if not all(a < b for a, b in zip(vals, vals[1:], strict=False)):
             desc = ", ".join(f"{n}={v!r}" for n, v in pts)
             raise ValueError(f"desirability of {self.response}: need "
                              f"{' < '.join(n for n, _ in pts)}; got {desc}")

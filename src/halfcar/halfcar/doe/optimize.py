@@ -42,7 +42,7 @@ def bound_warnings(coded: np.ndarray, names: Sequence[str], pct: Sequence[float]
                    lo: float = -1.0, hi: float = 1.0) -> list[str]:
     """A warning per factor that sits on a bound of the coded box."""
     out = []
-    for j, (x, name) in enumerate(zip(np.asarray(coded, dtype=float), names)):
+    for j, (x, name) in enumerate(zip(np.asarray(coded, dtype=float), names, strict=False)):
         side = "-" if x <= lo + BOUND_TOL else "+" if x >= hi - BOUND_TOL else None
         if side is None:
             continue
@@ -123,12 +123,12 @@ def optimize_surrogate(fits: Mapping[str, Fit], des: DesirabilitySet, design: np
     x, dval, nfev = maximize(D, design.shape[1], design, n_starts)
     pred = {n: float(fits[n].predict(x[None, :])[0]) for n in fits}
     ind = des.individual({n: np.array([pred[n]]) for n in des.responses})[0]
-    return Optimum(x, dval, dict(zip(des.responses, map(float, ind))), pred, "surrogate",
-                   nfev, bound_warnings(x, names, pct))
+    d = dict(zip(des.responses, map(float, ind), strict=True))
+    return Optimum(x, dval, d, pred, "surrogate", nfev, bound_warnings(x, names, pct))
 
 
 def grid(k: int, levels: int, centre: np.ndarray, half: float, lo=-1.0, hi=1.0) -> np.ndarray:
-    """``levels^k`` grid in the box ``centre +- half`` clipped to ``[lo, hi]`` (duplicates removed)."""
+    """``levels^k`` grid in the box ``centre +- half``, clipped to ``[lo, hi]``, no duplicates."""
     axes = [np.unique(np.clip(np.linspace(c - half, c + half, levels), lo, hi)) for c in centre]
     mesh = np.meshgrid(*axes, indexing="ij")
     return np.stack([m.ravel() for m in mesh], axis=1)

@@ -120,7 +120,7 @@ class Fit:
 
     def equation(self, digits: int = 5) -> str:
         parts = []
-        for t, c in zip(self.terms, self.coef):
+        for t, c in zip(self.terms, self.coef, strict=False):
             name = term_name(t, self.factor_names)
             parts.append(f"{c:+.{digits}g}" + ("" if not t else f" {name}"))
         return f"{self.response} = " + " ".join(parts)
@@ -130,7 +130,7 @@ class Fit:
                 "S": self.s, "R2": self.r2, "R2_adj": self.r2_adj, "R2_pred": self.r2_pred,
                 "PRESS": self.press,
                 "coefficients": {term_name(t, self.factor_names): float(c)
-                                 for t, c in zip(self.terms, self.coef)},
+                                 for t, c in zip(self.terms, self.coef, strict=False)},
                 "p_values": self.table["P"].to_dict(),
                 "lack_of_fit": {"testable": self.lack_of_fit.testable,
                                 "reason": self.lack_of_fit.reason,

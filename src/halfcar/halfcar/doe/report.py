@@ -64,12 +64,12 @@ def study_markdown(res: StudyResult, out: Path, prefix: str = "", plot: bool = T
     cfg = res.config
     h = heading
     L = [f"{h} Set-up", "",
-         f"- factors: " + ", ".join(f"{f.name} {f.low:.6g}..{f.high:.6g} {f.unit}"
+         "- factors: " + ", ".join(f"{f.name} {f.low:.6g}..{f.high:.6g} {f.unit}"
                                     for f in res.space.factors),
          f"- design: {cfg.design}" + (f", {cfg.levels} levels" if cfg.design == "full" else
                                        f" ({cfg.ccd_kind})" if cfg.design == "ccd" else "")
          + f", {cfg.centre_points} extra centre points, {len(res.design)} runs",
-         f"- scenarios: " + ", ".join(s.name for s in cfg.scenarios)
+         "- scenarios: " + ", ".join(s.name for s in cfg.scenarios)
          + (f" (aggregate: {cfg.aggregate} desirability)" if len(cfg.scenarios) > 1 else ""),
          f"- model: {cfg.model} in coded units; simulator rate {cfg.rate:g} Hz"
          + (f"; noise {cfg.noise:g} (relative sd) added to responses" if cfg.noise else ""),
@@ -112,7 +112,7 @@ def study_markdown(res: StudyResult, out: Path, prefix: str = "", plot: bool = T
         nat = res.space.to_natural(res.direct.coded)[0]
         L += [f"- direct optimum on the simulator (D = {res.direct.D:.4f}, "
               f"{res.direct.evaluations} simulated runs): "
-              + ", ".join(f"{k} = {v:.6g}" for k, v in zip(res.space.names, nat))]
+              + ", ".join(f"{k} = {v:.6g}" for k, v in zip(res.space.names, nat, strict=False))]
     L += [""] + [f"> warning: {w}" for w in res.warnings] + [""]
     return L
 

@@ -37,7 +37,7 @@ def display(name: str, value):
 
 @dataclass
 class DoeConfig:
-    """Every setting of a study (defaults: the paper's procedure, our defaults where it is silent)."""
+    """Every setting of a study (defaults: the paper's procedure; ours where it is silent)."""
 
     factors: Sequence[str] = PAPER_FACTORS
     pct: float | Sequence[float] = PAPER_RANGE_PCT
@@ -107,7 +107,7 @@ class StudyResult:
     def recommended(self) -> dict[str, float]:
         """Recommended natural values of the factors (the surrogate optimum)."""
         nat = self.space.to_natural(self.surrogate.coded)[0]
-        return dict(zip(self.space.names, map(float, nat)))
+        return dict(zip(self.space.names, map(float, nat), strict=False))
 
     def recommended_vehicle(self) -> VehicleParams:
         return self.space.vehicles(self.surrogate.coded[None, :]).unbatch(0)
@@ -124,8 +124,8 @@ class StudyResult:
             lines.append(f"{g.response} ({sc[0].name}): {ch:+.2f} % vs original (simulated)")
         if self.direct is not None:
             nat = self.space.to_natural(self.direct.coded)[0]
-            lines.append("direct optimum D=%.4f: %s" % (self.direct.D, ", ".join(
-                f"{k}={v:.6g}" for k, v in zip(self.space.names, nat))))
+            lines.append("direct optimum D={:.4f}: {}".format(self.direct.D, ", ".join(
+                f"{k}={v:.6g}" for k, v in zip(self.space.names, nat, strict=False))))
         lines += [f"warning: {w}" for w in self.warnings]
         return "\n".join(lines)
 
@@ -140,15 +140,17 @@ class StudyResult:
                                     for j, r in enumerate(self.config.responses)}
                           for s, sc in enumerate(self.config.scenarios)},
             "fits": {sc.name: {r: f.summary_dict() for r, f in fs.items()}
-                     for sc, fs in zip(self.config.scenarios, self.fits)},
+                     for sc, fs in zip(self.config.scenarios, self.fits, strict=False)},
             "desirability": {sc.name: [d.to_dict() for d in ds.items]
-                             for sc, ds in zip(self.config.scenarios, self.desirability)},
+                             for sc, ds in zip(self.config.scenarios, self.desirability,
+                                               strict=True)},
             "surrogate_optimum": _opt_dict(self.surrogate, self.space),
             "direct_optimum": None if self.direct is None else _opt_dict(self.direct,
                                                                           self.space),
             "recommended": self.recommended,
             "confirmation": {sc.name: _frame_dict(c)
-                             for sc, c in zip(self.config.scenarios, self.confirmation)},
+                             for sc, c in zip(self.config.scenarios, self.confirmation,
+                                              strict=True)},
             "timings_s": self.timings,
             "warnings": self.warnings,
             "factor_names": names,
@@ -167,7 +169,7 @@ def _frame_dict(df: pd.DataFrame) -> dict:
 
 def _opt_dict(o: Optimum, space: FactorSpace) -> dict:
     return {"method": o.method, "coded": o.coded.tolist(),
-            "natural": dict(zip(space.names, space.to_natural(o.coded)[0].tolist())),
+            "natural": dict(zip(space.names, space.to_natural(o.coded)[0].tolist(), strict=False)),
             "D": o.D, "d": o.d, "predicted": o.responses, "evaluations": o.evaluations,
             "warnings": o.warnings}
 
@@ -209,14 +211,15 @@ def run_study(config: DoeConfig | None = None,
 
     def D_surrogate(x):
         x = np.atleast_2d(x)
-        per = [ds({r: fs[r].predict(x) for r in ds.responses}) for ds, fs in zip(des, fits)]
+        per = [ds({r: fs[r].predict(x) for r in ds.responses})
+               for ds, fs in zip(des, fits, strict=True)]
         return agg(np.stack(per, axis=0), axis=0)
 
     x, dval, nfev = maximize(D_surrogate, space.k, design, cfg.n_starts)
     pct = _pcts(space)
     pred = {r: float(fits[0][r].predict(x[None, :])[0]) for r in names}
     ind = des[0].individual({r: np.array([pred[r]]) for r in des[0].responses})[0]
-    surrogate = Optimum(x, dval, dict(zip(des[0].responses, map(float, ind))), pred,
+    surrogate = Optimum(x, dval, dict(zip(des[0].responses, map(float, ind), strict=False)), pred,
                         "surrogate", nfev, bound_warnings(x, space.names, pct))
     timings["optimise"] = time.perf_counter() - t0
 
