@@ -1,0 +1,78 @@
+"""The optimisers against a direct search on known functions; bound warnings."""
+
+import numpy as np
+import pytest
+from halfcar.doe.design import full_factorial
+from halfcar.doe.desirability import Desirability, DesirabilitySet
+from halfcar.doe.optimize import bound_warnings, maximize, optimize_direct, optimize_surrogate
+from halfcar.doe.pareto import non_dominated
+from halfcar.doe.regression import fit
+
+
+def _two_responses(x):
+    x1, x2 = np.atleast_2d(x).T
+    return {"y1": 1 + (x1 - 0.5) ** 2 + 0.5 * x2 ** 2,
+            "y2": 2 + (x1 + 0.3) ** 2 + (x2 - 0.4) ** 2 + 0.2 * x1 * x2}
+
+
+def _setup():
+    d = full_factorial(2, 3)
+    vals = _two_responses(d)
+    fits = {k: fit(d, v, ["x1", "x2"], "quadratic", k) for k, v in vals.items()}
+    des = DesirabilitySet.build([Desirability("y1", "minimize", weight=1.0),
+                                 Desirability("y2", "minimize", weight=2.0, importance=2.0)],
+                                vals)
+    return d, fits, des
+
+
+def test_surrogate_optimum_matches_dense_grid_search():
+    d, fits, des = _setup()
+    opt = optimize_surrogate(fits, des, d)
+    g = np.linspace(-1, 1, 801)
+    X = np.stack(np.meshgrid(g, g, indexing="ij"), -1).reshape(-1, 2)
+    D = des(_two_responses(X))
+    i = np.argmax(D)
+    assert opt.D >= D[i] - 1e-9  # at least as good as the grid
+    np.testing.assert_allclose(opt.coded, X[i], atol=5e-3)
+    assert opt.D == pytest.approx(des(_two_responses(opt.coded))[0], rel=1e-9)
+    assert not opt.warnings  # interior optimum
+
+
+def test_maximize_finds_known_optimum_of_multimodal_function():
+    def D(x):
+        x = np.atleast_2d(x)
+        return np.exp(-20 * np.sum((x - 0.6) ** 2, 1)) + 0.5 * np.exp(-20 * np.sum((x + 0.5) ** 2,
+                                                                                    1))
+    x, dval, _ = maximize(D, 3, full_factorial(3, 2))
+    np.testing.assert_allclose(x, 0.6, atol=1e-4)
+    assert dval == pytest.approx(1.0, abs=1e-8)
+
+
+def test_direct_search_converges_on_known_function():
+    _, _, des = _setup()
+    opt = optimize_direct(lambda p: des(_two_responses(p)), 2, ["x1", "x2"], levels=7,
+                          iterations=6)
+    g = np.linspace(-1, 1, 801)
+    X = np.stack(np.meshgrid(g, g, indexing="ij"), -1).reshape(-1, 2)
+    best = X[np.argmax(des(_two_responses(X)))]
+    np.testing.assert_allclose(opt.coded, best, atol=1e-2)
+
+
+def test_bound_warning_when_optimum_on_the_box():
+    d = full_factorial(2, 3)
+    y = 3 + d[:, 0] - 0.2 * d[:, 1] ** 2  # smallest at x1 = -1, x2 = +-1
+    fits = {"y": fit(d, y, ["kfs", "br"], "quadratic", "y")}
+    des = DesirabilitySet.build([Desirability("y")], {"y": y})
+    opt = optimize_surrogate(fits, des, d, pct=[20, 20])
+    assert opt.coded[0] == pytest.approx(-1)
+    assert any("kfs is on the lower bound" in w and "-20 %" in w for w in opt.warnings)
+    assert bound_warnings(np.array([0.2, 0.999999]), ["a", "b"])[0].startswith("b is on the upper")
+
+
+def test_non_dominated_against_brute_force():
+    F = np.random.default_rng(5).random((300, 3))
+    F[10] = F[11]  # duplicates: neither dominates the other
+    mask = non_dominated(F, block=64)
+    for i in range(len(F)):
+        dom = np.any(np.all(F <= F[i], 1) & np.any(F < F[i], 1))
+        assert mask[i] == (not dom)
