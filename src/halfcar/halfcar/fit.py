@@ -1,0 +1,840 @@
+"""Calibrate the half-car model to measured drives by bounded, whitened least squares.
+
+The measurement is either the raw IMU (accel x/z and gyro y, default) pushed
+through the IMU model :func:`halfcar.nonlinear.observe`, or an estimator's
+pitch and vertical-acceleration series. The unknowns are
+
+* model parameters shared by all drives: Table 3 names (``kfs``...) and effect
+  parameters written ``"effect_name.param"``;
+* nuisance terms per drive: the time the front tyre meets the bump
+  (``t_bump``), accelerometer and gyro biases, a speed scale on the GPS speed
+  and the IMU mount pitch.
+
+Everything is fitted in a scaled space (log for positive quantities,
+normalised otherwise) so that every coordinate moves by O(1) over its
+plausible range, and residuals are divided by a per-channel noise std so the
+sum of squares is a chi-square. The bump arrival time is first located by a
+cross-correlation search of the data against a model prediction over a grid
+of time shifts, then refined as a continuous parameter.
+
+The model is time-invariant and starts at rest, so a time shift is applied to
+the *output* (no re-simulation), and every finite-difference column of the
+Jacobian that changes the simulation is computed in one batched call of the
+linear solver (one vehicle per perturbed parameter set).
+
+Standard errors come from ``cov = s^2 (J^T J)^-1`` at the optimum, with
+``s^2 = chi^2 / (n - p)``.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.optimize
+
+from . import nonlinear
+from .imu import ImuMount, ImuSeries
+from .params import PARAM_NAMES, PARAM_UNITS, VehicleParams
+from .response import Response
+from .road import Road, wheel_inputs
+from .scenario import DEFAULT_NUISANCE, ESTIMATE_CHANNELS, IMU_CHANNELS, NUISANCE_NAMES, Scenario
+from .solver import simulate_inputs, time_grid
+
+
+class FitError(ValueError):
+    """The fit cannot be done or did not converge; the message says why."""
+
+
+#: Simulation time before the front tyre reaches the road's reference position (s).
+T_REF = 0.5
+#: Internal simulation rate (Hz): FOH-exact for the linear model, far above the IMU rate.
+SIM_RATE = 500.0
+#: Half-width of the bump-arrival window refined by least squares around the grid optimum (s).
+T_BUMP_HALF_WINDOW = 0.3
+#: Whitened chi-square gain a drive must show at its best alignment to count as crossing the bump.
+DETECTION_CHI2 = 40.0
+
+_FD_STEP = 1e-4  # forward-difference step in scaled coordinates
+_UNITS = dict(PARAM_UNITS)
+_NUISANCE_UNITS = {"t_bump": "s", "accel_bias_x": "m/s^2", "accel_bias_z": "m/s^2",
+                   "gyro_bias_y": "rad/s", "speed_scale": "1", "mount_pitch": "rad",
+                   "pitch_bias": "rad"}
+
+
+# -- measured drives ----------------------------------------------------------------------
+
+@dataclass
+class Drive:
+    """One measured drive on a clean time base.
+
+    t : (N,) sorted unique sample times (s, on the data's own clock).
+    channels : name -> (N,) measured series; raw IMU (``accel_x``, ``accel_z``,
+        ``gyro_y``) or estimator output (``pitch`` rad paper sign + nose-up,
+        ``vertical_acceleration`` m/s^2 gravity excluded).
+    speed : m/s as the user states it (e.g. GPS).
+    noise : optional channel -> white-noise std; estimated from the data otherwise.
+    """
+
+    t: np.ndarray
+    channels: dict
+    speed: float
+    name: str = "drive"
+    noise: dict | None = None
+
+    def __post_init__(self):
+        self.t = np.asarray(self.t, dtype=float)
+        if self.t.ndim != 1 or self.t.size < 10:
+            raise FitError(f"drive {self.name!r}: needs at least 10 samples; got {self.t.size}")
+        order = np.argsort(self.t, kind="stable")
+        keep = np.concatenate([[True], np.diff(self.t[order]) > 0])
+        idx = order[keep]
+        self.t = self.t[idx]
+        chans = {}
+        for k, v in self.channels.items():
+            v = np.asarray(v, dtype=float)
+            if v.shape[0] != keep.size:
+                raise FitError(f"drive {self.name!r}: channel {k} has {v.shape[0]} samples, "
+                               f"times have {keep.size}")
+            chans[k] = v[idx]
+        self.channels = chans
+        good = np.all([np.isfinite(v) for v in chans.values()], axis=0) & np.isfinite(self.t)
+        if not np.all(good):
+            self.t = self.t[good]
+            self.channels = {k: v[good] for k, v in chans.items()}
+        if not (math.isfinite(self.speed) and self.speed > 0):
+            raise FitError(f"drive {self.name!r}: speed must be > 0 m/s; got {self.speed!r}")
+
+    @property
+    def kind(self) -> str:
+        return "imu" if set(self.channels) <= set(IMU_CHANNELS) else "estimate"
+
+    def noise_std(self) -> dict:
+        """Per-channel noise std: given, else robust (MAD) std of first differences / sqrt 2."""
+        out = {}
+        for k, v in self.channels.items():
+            if self.noise and k in self.noise:
+                out[k] = float(self.noise[k])
+                continue
+            d = np.diff(v)
+            s = 1.4826 * np.median(np.abs(d - np.median(d))) / math.sqrt(2)
+            floor = 1e-3 * (np.std(v) + 1e-12)
+            out[k] = float(max(s, floor, 1e-9))
+        return out
+
+    def window(self, start=None, end=None) -> Drive:
+        m = np.ones(self.t.shape, bool)
+        if start is not None:
+            m &= self.t >= start
+        if end is not None:
+            m &= self.t <= end
+        return Drive(self.t[m], {k: v[m] for k, v in self.channels.items()}, self.speed,
+                     self.name, self.noise)
+
+
+def drive_from_imu(imu: ImuSeries, speed: float, *, name: str = "drive",
+                   channels=IMU_CHANNELS, noise: dict | None = None) -> Drive:
+    """A :class:`Drive` of raw IMU channels from an :class:`~halfcar.imu.ImuSeries`."""
+    if len(imu) < 10:
+        raise FitError(f"drive {name!r}: the IMU series has only {len(imu)} samples")
+    idx = {"accel_x": ("accel", 0), "accel_z": ("accel", 2), "gyro_y": ("gyro", 1)}
+    bad = [c for c in channels if c not in idx]
+    if bad:
+        raise FitError(f"drive {name!r}: unknown IMU channel(s) {bad}; known: {list(idx)}")
+    chans = {c: getattr(imu, idx[c][0])[:, idx[c][1]] for c in channels}
+    return Drive(imu.t, chans, speed, name, noise)
+
+
+def drive_from_estimate(t, pitch, vertical_acceleration, speed: float, *, name="drive",
+                        rep103_pitch: bool = False, noise: dict | None = None) -> Drive:
+    """A :class:`Drive` from an estimator's output.
+
+    ``pitch`` is in rad, paper sign (+ nose-up) unless ``rep103_pitch`` (then it
+    is negated); ``vertical_acceleration`` is m/s^2 with gravity removed.
+    """
+    p = -np.asarray(pitch, float) if rep103_pitch else np.asarray(pitch, float)
+    return Drive(t, {"pitch": p, "vertical_acceleration": vertical_acceleration}, speed, name,
+                 noise)
+
+
+# -- parameters -----------------------------------------------------------------------------
+
+@dataclass
+class ParamSpec:
+    """One coordinate of the fit vector and its transform to physical units."""
+
+    name: str  # "kfs", "tire_damping.c", or "t_bump" etc.
+    kind: str  # "vehicle", "effect", "nuisance"
+    x0: float
+    lower: float
+    upper: float
+    transform: str  # "log" or "lin"
+    scale: float = 1.0
+    drive: int | None = None  # nuisance terms belong to one drive
+    unit: str = ""
+
+    @property
+    def label(self) -> str:
+        return self.name if self.drive is None else f"{self.name}[{self.drive}]"
+
+    def to_z(self, x):
+        if self.transform == "log":
+            return math.log(x / self.x0)
+        return (x - self.x0) / self.scale
+
+    def to_x(self, z):
+        if self.transform == "log":
+            return self.x0 * np.exp(z)
+        return self.x0 + self.scale * z
+
+    def dx_dz(self, z):
+        return self.to_x(z) if self.transform == "log" else self.scale
+
+
+def effect_parameters(effect) -> dict:
+    """``name -> EffectParameter`` (default, lower, upper, unit, doc) of an effect instance."""
+    return dict(getattr(effect, "parameters", {}) or {})
+
+
+def effect_value(effect, pname: str) -> float:
+    """Current value of an effect parameter (attribute, ``values`` mapping, or default)."""
+    vals = getattr(effect, "values", None)
+    if isinstance(vals, dict) and pname in vals:
+        return float(vals[pname])
+    if hasattr(effect, pname):
+        return float(getattr(effect, pname))
+    spec = effect_parameters(effect).get(pname)
+    if spec is None:
+        raise FitError(f"effect {effect.name!r} has no parameter {pname!r}; it has "
+                       f"{sorted(effect_parameters(effect))}")
+    return float(spec.default)
+
+
+def effect_with(effect, **values):
+    """A copy of ``effect`` with some parameters changed."""
+    if not values:
+        return effect
+    if hasattr(effect, "replace"):
+        return effect.replace(**values)
+    import copy
+
+    e = copy.copy(effect)
+    vals = getattr(e, "values", None)
+    if isinstance(vals, dict):
+        e.values = {**vals, **values}
+    else:
+        for k, v in values.items():
+            setattr(e, k, v)
+    return e
+
+
+def _default_bounds(name, x0):
+    """Default physical bounds of a vehicle parameter: a factor 4 either way."""
+    return x0 / 4.0, x0 * 4.0
+
+
+def build_specs(parameters, vehicle: VehicleParams, effects, n_drives, nuisance, *,
+                bounds=None, drive_kinds=(), t_bump0=(), mount_pitch0=0.0) -> list[ParamSpec]:
+    """The fit vector's coordinates: shared model parameters then per-drive nuisances."""
+    bounds = dict(bounds or {})
+    specs: list[ParamSpec] = []
+    by_name = {e.name: e for e in effects}
+    for p in parameters:
+        if p in PARAM_NAMES:
+            x0 = float(np.asarray(getattr(vehicle, p)))
+            lo, hi = bounds.get(p, _default_bounds(p, x0))
+            if not lo < x0 < hi:
+                raise FitError(f"starting value of {p} ({x0:g}) is not inside its bounds "
+                               f"[{lo:g}, {hi:g}]")
+            if lo <= 0:
+                raise FitError(f"bounds of {p} must be > 0 (a physical {p} is positive); "
+                               f"got [{lo:g}, {hi:g}]")
+            specs.append(ParamSpec(p, "vehicle", x0, lo, hi, "log", unit=_UNITS[p]))
+        elif "." in p:
+            ename, pname = p.split(".", 1)
+            if ename not in by_name:
+                raise FitError(f"fit parameter {p!r}: effect {ename!r} is not active; active "
+                               f"effects: {sorted(by_name)}")
+            eff = by_name[ename]
+            spec = effect_parameters(eff).get(pname)
+            if spec is None:
+                raise FitError(f"fit parameter {p!r}: effect {ename!r} has no parameter "
+                               f"{pname!r}; it has {sorted(effect_parameters(eff))}")
+            x0 = effect_value(eff, pname)
+            lo, hi = bounds.get(p, (float(spec.lower), float(spec.upper)))
+            x0 = min(max(x0, lo), hi)
+            if lo > 0:
+                if x0 <= lo or x0 >= hi:
+                    x0 = math.sqrt(lo * hi) if not math.isinf(hi) else lo * 2
+                specs.append(ParamSpec(p, "effect", x0, lo, hi, "log",
+                                       unit=getattr(spec, "unit", "")))
+            else:
+                span = hi - lo if math.isfinite(hi - lo) else max(abs(x0), 1.0)
+                scale = max(span / 10.0, abs(x0) * 0.1, 1e-12)
+                # a start exactly on a bound makes trf's first step degenerate
+                x0 = min(max(x0, lo + 1e-3 * span), hi - 1e-3 * span)
+                specs.append(ParamSpec(p, "effect", x0, lo, hi, "lin", scale,
+                                       unit=getattr(spec, "unit", "")))
+        else:
+            raise FitError(f"unknown fit parameter {p!r}; known: {list(PARAM_NAMES)} or "
+                           "'effect.param'")
+    for d in range(n_drives):
+        kind = drive_kinds[d] if drive_kinds else "imu"
+        for n in nuisance:
+            if n == "t_bump":
+                tb = float(t_bump0[d])
+                specs.append(ParamSpec("t_bump", "nuisance", tb, tb - T_BUMP_HALF_WINDOW,
+                                       tb + T_BUMP_HALF_WINDOW, "lin", 0.05, d, "s"))
+            elif n == "accel_bias":
+                axes = ("x", "z") if kind == "imu" else ("z",)
+                for ax in axes:
+                    specs.append(ParamSpec(f"accel_bias_{ax}", "nuisance", 0.0, -3.0, 3.0,
+                                           "lin", 0.05, d, "m/s^2"))
+            elif n == "gyro_bias":
+                if kind == "imu":
+                    specs.append(ParamSpec("gyro_bias_y", "nuisance", 0.0, -0.3, 0.3, "lin",
+                                           0.005, d, "rad/s"))
+            elif n == "pitch_bias":
+                if kind == "estimate":
+                    specs.append(ParamSpec("pitch_bias", "nuisance", 0.0, -0.3, 0.3, "lin",
+                                           0.005, d, "rad"))
+            elif n == "speed_scale":
+                specs.append(ParamSpec("speed_scale", "nuisance", 1.0, 0.8, 1.25, "log",
+                                       drive=d, unit="1"))
+            elif n == "mount_pitch":
+                if kind == "imu":
+                    specs.append(ParamSpec("mount_pitch", "nuisance", mount_pitch0,
+                                           mount_pitch0 - 0.35, mount_pitch0 + 0.35, "lin",
+                                           0.01, d, "rad"))
+            else:
+                raise FitError(f"unknown nuisance term {n!r}; known: {list(NUISANCE_NAMES)}")
+    return specs
+
+
+# -- the model ------------------------------------------------------------------------------
+
+def road_reference(road: Road) -> float:
+    """Road position (m) whose arrival time under the front tyre is ``t_bump``."""
+    feats = road.features
+    if feats:
+        return float(feats[0][0])
+    return float(getattr(road, "start", 0.0))
+
+
+def simulate_aligned(params: VehicleParams, road: Road, speeds, duration: float, effects=(),
+                     *, rate: float = SIM_RATE) -> list[Response]:
+    """Responses with the front tyre at the road's reference at ``T_REF`` s.
+
+    ``params`` is a batch (or single) and ``speeds`` one speed per vehicle. With
+    no effects the whole batch is one call of the linear solver; with effects
+    each vehicle goes through :func:`halfcar.nonlinear.simulate_effects`.
+    Returns one single-vehicle response per batch member.
+    """
+    n = params.batch_size or 1
+    speeds = np.broadcast_to(np.asarray(speeds, float), (n,))
+    ref = road_reference(road)
+    if effects:
+        out = []
+        for i in range(n):
+            p = params if params.batch_size is None else params.unbatch(i)
+            v = float(speeds[i])
+            out.append(nonlinear.simulate_effects(p, road, v, effects, duration=duration,
+                                                  rate=rate, x0=ref - v * T_REF))
+        return out
+    t = time_grid(duration, rate)
+    L = np.broadcast_to(np.asarray(params.wheelbase, float), (n,))
+    xf = ref + speeds[:, None] * (t[None, :] - T_REF)
+    u = np.stack([wheel_inputs(road, xf[i], float(L[i])) for i in range(n)])
+    states = simulate_inputs(params, t, u)
+    out = []
+    for i in range(n):
+        p = params if params.batch_size is None else params.unbatch(i)
+        out.append(Response(t=t, states=states[i:i + 1], u=u[i:i + 1], params=p,
+                            speed=float(speeds[i]), front_position=xf[i], road=road))
+    return out
+
+
+def predict_channels(response: Response, drive_t, nuis: dict, channels, effects=(),
+                     mount: ImuMount | None = None) -> dict:
+    """Model channels at the drive's sample times for given nuisance values."""
+    mount = mount or ImuMount()
+    if "mount_pitch" in nuis:
+        r, _, y = mount.rpy
+        mount = ImuMount(position=mount.position, rpy=(r, float(nuis["mount_pitch"]), y))
+    tau = np.asarray(drive_t, float) - nuis["t_bump"] + T_REF
+    obs = nonlinear.observe(response, tau, effects, mount)
+    out = {}
+    for c in channels:
+        if c == "accel_x":
+            out[c] = obs["accel"][:, 0] + nuis.get("accel_bias_x", 0.0)
+        elif c == "accel_z":
+            out[c] = obs["accel"][:, 2] + nuis.get("accel_bias_z", 0.0)
+        elif c == "gyro_y":
+            out[c] = obs["gyro"][:, 1] + nuis.get("gyro_bias_y", 0.0)
+        elif c == "pitch":
+            out[c] = obs["pitch"] + nuis.get("pitch_bias", 0.0)
+        elif c == "vertical_acceleration":
+            out[c] = obs["vertical_acceleration"] + nuis.get("accel_bias_z", 0.0)
+        else:
+            raise FitError(f"unknown channel {c!r}")
+    return out
+
+
+class FitProblem:
+    """Residuals and batched Jacobian of a calibration (library entry point for tools).
+
+    Parameters
+    ----------
+    drives : measured drives (same vehicle, road and IMU mount).
+    vehicle : starting vehicle.
+    road : the road of every drive.
+    parameters : model parameters to fit (Table 3 names or ``"effect.param"``).
+    effects : active effect instances.
+    nuisance : nuisance terms, see :data:`halfcar.scenario.NUISANCE_NAMES`.
+    mount : IMU mount (position and orientation) as known.
+    bounds : name -> (lower, upper) physical bounds.
+    t_bump0 : starting bump arrival time per drive (found by :func:`locate_bump` if None).
+    sim_rate : internal simulation rate (Hz).
+    """
+
+    def __init__(self, drives, vehicle: VehicleParams, road: Road, parameters=(), effects=(),
+                 nuisance=DEFAULT_NUISANCE, mount: ImuMount | None = None, bounds=None,
+                 t_bump0=None, sim_rate: float = SIM_RATE):
+        self.drives = list(drives)
+        if not self.drives:
+            raise FitError("no drive to fit")
+        self.vehicle = vehicle
+        self.road = road
+        self.effects = list(effects)
+        self.mount = mount or ImuMount()
+        self.sim_rate = sim_rate
+        self.channels = [list(d.channels) for d in self.drives]
+        self.sigma = [d.noise_std() for d in self.drives]
+        if t_bump0 is None:
+            t_bump0 = [locate_bump(d, vehicle, road, self.effects, self.mount, sim_rate=sim_rate,
+                                   sigma=s)["t_bump"]
+                       for d, s in zip(self.drives, self.sigma, strict=True)]
+        self.nuisance = tuple(nuisance)
+        self.specs = build_specs(list(parameters), vehicle, self.effects, len(self.drives),
+                                 self.nuisance, bounds=bounds,
+                                 drive_kinds=[d.kind for d in self.drives],
+                                 t_bump0=t_bump0, mount_pitch0=float(self.mount.rpy[1]))
+        self._fixed_tb = list(t_bump0)
+        self.lower = np.array([s.to_z(s.lower) if s.transform == "lin" or s.lower > 0 else -np.inf
+                               for s in self.specs])
+        self.upper = np.array([s.to_z(s.upper) if math.isfinite(s.upper) else np.inf
+                               for s in self.specs])
+        # simulate long enough for the earliest allowed bump arrival
+        self.durations = []
+        for d, tb in zip(self.drives, t_bump0, strict=True):
+            span = d.t[-1] - (tb - T_BUMP_HALF_WINDOW) + T_REF
+            self.durations.append(max(span, T_REF + 1.0) + 0.1)
+        self.n_evaluations = 0
+        self.n_simulations = 0
+
+    @property
+    def names(self) -> list[str]:
+        return [s.label for s in self.specs]
+
+    @property
+    def z0(self) -> np.ndarray:
+        return np.zeros(len(self.specs))
+
+    def unpack(self, z):
+        """Physical values: (vehicle, effects, list of per-drive nuisance dicts)."""
+        x = [s.to_x(zi) for s, zi in zip(self.specs, z, strict=True)]
+        vch, ech = {}, {}
+        nuis = [{"t_bump": tb} for tb in self._fixed_tb]
+        for s, xi in zip(self.specs, x, strict=True):
+            if s.kind == "vehicle":
+                vch[s.name] = float(xi)
+            elif s.kind == "effect":
+                en, pn = s.name.split(".", 1)
+                ech.setdefault(en, {})[pn] = float(xi)
+            else:
+                nuis[s.drive][s.name] = float(xi)
+        vehicle = self.vehicle.replace(**vch) if vch else self.vehicle
+        effects = [effect_with(e, **ech.get(e.name, {})) for e in self.effects]
+        return vehicle, effects, nuis
+
+    def _sim_key(self, vehicle, effects, speed):
+        ev = tuple((e.name, tuple(sorted((k, effect_value(e, k))
+                                         for k in effect_parameters(e)))) for e in effects)
+        return (tuple(float(np.asarray(getattr(vehicle, k))) for k in PARAM_NAMES), ev, speed)
+
+    def residuals_batch(self, Z) -> np.ndarray:
+        """Whitened residuals ``(model - data) / sigma`` for each row of ``Z`` -> (K, n)."""
+        Z = np.atleast_2d(Z)
+        unpacked = [self.unpack(z) for z in Z]
+        rows = [[] for _ in Z]
+        for di, d in enumerate(self.drives):
+            keys, groups = {}, []
+            for veh, effs, nuis in unpacked:
+                speed = d.speed * nuis[di].get("speed_scale", 1.0)
+                key = self._sim_key(veh, effs, speed)
+                if key not in keys:
+                    keys[key] = len(groups)
+                    groups.append((veh, effs, speed))
+            responses = self._simulate_groups(groups, di)
+            for k, (veh, effs, nuis) in enumerate(unpacked):
+                speed = d.speed * nuis[di].get("speed_scale", 1.0)
+                resp = responses[keys[self._sim_key(veh, effs, speed)]]
+                pred = predict_channels(resp, d.t, nuis[di], self.channels[di], effs,
+                                        self.mount)
+                rows[k].extend((pred[c] - d.channels[c]) / self.sigma[di][c]
+                               for c in self.channels[di])
+        self.n_evaluations += len(Z)
+        return np.array([np.concatenate(r) for r in rows])
+
+    def _simulate_groups(self, groups, di):
+        self.n_simulations += len(groups)
+        effs0 = groups[0][1]
+        if not self.effects:
+            batch = VehicleParams.stack([g[0] for g in groups]) if len(groups) > 1 else groups[0][0]
+            return simulate_aligned(batch, self.road, [g[2] for g in groups],
+                                    self.durations[di], (), rate=self.sim_rate)
+        del effs0
+        return [simulate_aligned(g[0], self.road, [g[2]], self.durations[di], g[1],
+                                 rate=self.sim_rate)[0] for g in groups]
+
+    def residuals(self, z) -> np.ndarray:
+        return self.residuals_batch(np.asarray(z)[None])[0]
+
+    def jacobian(self, z, f0=None) -> np.ndarray:
+        """Forward-difference Jacobian in scaled space from one batched evaluation."""
+        z = np.asarray(z, float)
+        p = z.size
+        steps = np.full(p, _FD_STEP)
+        # step away from the upper bound when a forward step would cross it
+        steps = np.where(z + steps > self.upper, -steps, steps)
+        Z = np.vstack([z] + [z + steps[i] * np.eye(p)[i] for i in range(p)]) if f0 is None else \
+            np.vstack([z + steps[i] * np.eye(p)[i] for i in range(p)])
+        R = self.residuals_batch(Z)
+        if f0 is None:
+            f0, R = R[0], R[1:]
+        return ((R - f0[None]) / steps[:, None]).T
+
+    def set_sigma(self, sigma):
+        self.sigma = [dict(s) for s in sigma]
+
+
+# -- bump location ------------------------------------------------------------------------
+
+def locate_bump(drive: Drive, vehicle: VehicleParams, road: Road, effects=(), mount=None, *,
+                sim_rate: float = SIM_RATE, sigma: dict | None = None, step=None) -> dict:
+    """Find when the front tyre meets the bump by a shift search of the model against the data.
+
+    For each candidate arrival time on a grid (a quarter of the sample period),
+    the model prediction (from ``vehicle``) is regressed on each demeaned
+    measured channel with a free gain and offset; the whitened chi-square gain
+    over a constant-only model is the detection statistic, summed over
+    channels. The best grid point is returned with the statistic.
+
+    Raises
+    ------
+    FitError
+        When no alignment explains the data better than noise: the drive never
+        crosses the bump (or the bump is not in the recording).
+    """
+    sigma = sigma or drive.noise_std()
+    chans = list(drive.channels)
+    t = drive.t
+    dt = float(np.median(np.diff(t)))
+    step = step or dt / 4.0
+    speed = drive.speed
+    L = float(np.asarray(vehicle.wheelbase))
+    event = L / speed
+    # the front event must be in the record (the rear may fall after its end)
+    grid = np.arange(t[0] - 0.5 * dt, t[-1] - min(event, 1.0), step)
+    if grid.size < 2:
+        raise FitError(f"drive {drive.name!r}: {t[-1] - t[0]:.2f} s of data is too short to "
+                       "contain a crossing of the bump")
+    duration = (t[-1] - grid[0]) + T_REF + 0.1
+    resp = simulate_aligned(vehicle, road, [speed], duration, effects, rate=sim_rate)[0]
+    shifted = (t[None, :] - grid[:, None]).ravel()
+    obs = predict_channels(resp, shifted, {"t_bump": 0.0}, chans, effects, mount)
+    gain = np.zeros(grid.size)
+    corr_sum = np.zeros(grid.size)
+    for c in chans:
+        y = drive.channels[c] - drive.channels[c].mean()
+        m = obs[c].reshape(grid.size, t.size)
+        m = m - m.mean(axis=1, keepdims=True)
+        mm = np.einsum("ij,ij->i", m, m)
+        ym = m @ y
+        g = np.where(mm > 0, ym ** 2 / np.where(mm > 0, mm, 1.0), 0.0)
+        # only a positive gain is a physical match (a flipped sign is a different bump)
+        g = np.where(ym > 0, g, 0.0)
+        gain += g / sigma[c] ** 2
+        corr_sum += np.where(mm > 0, ym / np.sqrt(np.where(mm > 0, mm, 1.0) * (y @ y + 1e-300)),
+                             0.0)
+    best = int(np.argmax(gain))
+    stat = float(gain[best])
+    corr = float(corr_sum[best] / len(chans))
+    if stat < DETECTION_CHI2 or corr < 0.3:
+        raise FitError(
+            f"drive {drive.name!r} never crosses the bump: no alignment of the model with the "
+            f"data beats noise (best chi-square gain {stat:.1f} < {DETECTION_CHI2:.0f} or "
+            f"correlation {corr:.2f} < 0.30). Check the road in the scenario, the speed, or "
+            "that the recording contains the bump.")
+    return {"t_bump": float(grid[best]), "statistic": stat, "correlation": corr,
+            "grid": grid, "gain": gain}
+
+
+# -- result -------------------------------------------------------------------------------
+
+@dataclass
+class FitResult:
+    """Outcome of :func:`calibrate` (``to_dict`` is JSON-able)."""
+
+    names: list
+    specs: list
+    values: np.ndarray
+    std_errors: np.ndarray
+    correlation: np.ndarray
+    vehicle: VehicleParams
+    effects: list
+    nuisance: list  # per drive: dict of nuisance values (t_bump, biases, ...)
+    chi2: float
+    dof: int
+    s2: float
+    noise: list  # per drive: channel -> std used for whitening
+    warnings: list
+    n_evaluations: int
+    n_simulations: int
+    elapsed_s: float
+    message: str
+    initial_chi2: float = float("nan")
+    problem: FitProblem | None = field(default=None, repr=False)
+
+    @property
+    def estimates(self) -> dict:
+        return {n: float(v) for n, v in zip(self.names, self.values, strict=True)}
+
+    @property
+    def errors(self) -> dict:
+        return {n: float(v) for n, v in zip(self.names, self.std_errors, strict=True)}
+
+    def to_dict(self) -> dict:
+        params = []
+        for s, v, se in zip(self.specs, self.values, self.std_errors, strict=True):
+            params.append({
+                "name": s.label, "kind": s.kind, "value": float(v), "std_error": float(se),
+                "rel_std_error": float(se / abs(v)) if v != 0 else None,
+                "initial": float(s.x0), "lower": float(s.lower), "upper": float(s.upper),
+                "unit": s.unit, "drive": s.drive,
+                "at_bound": bool(np.isclose(v, s.lower, rtol=1e-6, atol=1e-12)
+                                 or np.isclose(v, s.upper, rtol=1e-6, atol=1e-12)),
+            })
+        return {
+            "parameters": params,
+            "correlation": {"names": list(self.names),
+                            "matrix": np.round(self.correlation, 6).tolist()},
+            "vehicle": self.vehicle.to_dict(),
+            "effects": [{"name": e.name, "values": {k: effect_value(e, k)
+                                                    for k in effect_parameters(e)}}
+                        for e in self.effects],
+            "nuisance": self.nuisance,
+            "chi2": self.chi2, "initial_chi2": self.initial_chi2, "dof": self.dof,
+            "reduced_chi2": self.s2, "noise_std": self.noise, "warnings": list(self.warnings),
+            "n_evaluations": self.n_evaluations, "n_simulations": self.n_simulations,
+            "elapsed_s": self.elapsed_s, "message": self.message,
+        }
+
+    def predictions(self, drives=None) -> list[dict]:
+        """Model channels at each drive's times with the fitted values."""
+        prob = self.problem
+        drives = prob.drives if drives is None else drives
+        out = []
+        for di, d in enumerate(drives):
+            nuis = self.nuisance[di]
+            speed = d.speed * nuis.get("speed_scale", 1.0)
+            resp = simulate_aligned(self.vehicle, prob.road, [speed], prob.durations[di],
+                                    self.effects, rate=prob.sim_rate)[0]
+            out.append(predict_channels(resp, d.t, nuis, list(d.channels), self.effects,
+                                        prob.mount))
+        return out
+
+
+def _identifiability(specs, values, se, corr, jtj_cond, names) -> list[str]:
+    warns = []
+    for s, v, e in zip(specs, values, se, strict=True):
+        if s.kind == "nuisance":
+            continue
+        if not np.isfinite(e):
+            warns.append(f"{s.label}: not identifiable from these data (standard error "
+                         "undefined: J^T J is singular in this direction)")
+        elif v != 0 and e / abs(v) > 0.5:
+            warns.append(f"{s.label}: poorly identified (standard error {100 * e / abs(v):.0f} % "
+                         "of the value)")
+        if np.isclose(v, s.lower, rtol=1e-6) or np.isclose(v, s.upper, rtol=1e-6):
+            warns.append(f"{s.label}: estimate {v:g} {s.unit} sits on its bound "
+                         f"[{s.lower:g}, {s.upper:g}]; its standard error is not meaningful")
+    if jtj_cond > 1e12:
+        warns.append(f"J^T J is near-singular (condition number {jtj_cond:.2g}): some "
+                     "combination of parameters is not determined by the data")
+    n = len(names)
+    for i in range(n):
+        for j in range(i + 1, n):
+            if abs(corr[i, j]) > 0.95:
+                warns.append(f"{names[i]} and {names[j]} are strongly correlated "
+                             f"(corr {corr[i, j]:+.3f}): the data determine mainly a combination")
+    return warns
+
+
+def calibrate(drives, vehicle: VehicleParams, road: Road, parameters=("kfs", "krs", "bf", "br"),
+              *, effects=(), nuisance=DEFAULT_NUISANCE, mount: ImuMount | None = None,
+              bounds=None, t_bump0=None, max_evaluations: int = 200, reweight: bool = True,
+              sim_rate: float = SIM_RATE, progress=None) -> FitResult:
+    """Fit model parameters and nuisance terms to one or more drives.
+
+    Parameters
+    ----------
+    drives : :class:`Drive` or list of them (raw IMU or estimator channels).
+    vehicle : starting vehicle (parameters not fitted stay as given).
+    road : the road (e.g. the bump) every drive crosses.
+    parameters : model parameters to fit: Table 3 names or ``"effect.param"``.
+    effects : active effect instances (:class:`halfcar.effects.Effect`).
+    nuisance : nuisance terms per drive (``t_bump``, ``accel_bias``, ``gyro_bias``,
+        ``speed_scale``, ``mount_pitch``, ``pitch_bias``).
+    mount : IMU mount as known (default: at the CoG, level).
+    bounds : name -> (lower, upper) physical bounds.
+    t_bump0 : starting bump arrival times (default: found by :func:`locate_bump`).
+    max_evaluations : least-squares function evaluations before giving up.
+    reweight : after a first fit, re-whiten each channel by its residual RMS and refit.
+    progress : optional callable taking a message string.
+
+    Raises
+    ------
+    FitError
+        When the drive never crosses the bump or the fit does not converge.
+    """
+    t_start = time.perf_counter()
+    drives = [drives] if isinstance(drives, Drive) else list(drives)
+    say = progress or (lambda msg: None)
+    prob = FitProblem(drives, vehicle, road, parameters, effects, nuisance, mount, bounds,
+                      t_bump0, sim_rate)
+    say(f"bump arrival located at {', '.join(f'{t:.2f}' for t in prob._fixed_tb)} s; fitting "
+        f"{len(prob.specs)} unknowns to {sum(d.t.size for d in drives)} samples")
+    z = prob.z0
+    initial_chi2 = float(np.sum(prob.residuals(z) ** 2))
+    cache = {}
+
+    def fun(zz):
+        r = prob.residuals(zz)
+        cache["z"], cache["r"] = np.array(zz), r
+        return r
+
+    def jac(zz):
+        f0 = cache["r"] if "z" in cache and np.array_equal(cache["z"], zz) else None
+        return prob.jacobian(zz, f0)
+
+    rounds = 2 if reweight else 1
+    nfev = 0
+    for rnd in range(rounds):
+        try:
+            res = scipy.optimize.least_squares(
+                fun, z, jac=jac, bounds=(prob.lower, prob.upper), method="trf",
+                x_scale=1.0, ftol=1e-10, xtol=1e-10, gtol=1e-10,
+                max_nfev=max(1, max_evaluations - nfev))
+        except ValueError as exc:
+            raise FitError(f"least squares could not start: {exc}") from None
+        nfev += res.nfev
+        if res.status <= 0 or not np.all(np.isfinite(res.fun)):
+            raise FitError(
+                f"the fit did not converge after {nfev} evaluations ({res.message.strip()}). "
+                "Try fewer parameters, better starting values or bounds, or a larger "
+                "fit.max_evaluations.")
+        z = res.x
+        say(f"round {rnd + 1}: chi-square {2 * res.cost:.1f} after {res.nfev} evaluations")
+        if rnd + 1 < rounds:
+            # re-whiten each channel of each drive by its residual RMS (model error + noise)
+            r = res.fun
+            new, off = [], 0
+            for di, d in enumerate(drives):
+                sig = {}
+                for c in prob.channels[di]:
+                    n = d.t.size
+                    rc = r[off:off + n] * prob.sigma[di][c]
+                    off += n
+                    sig[c] = float(max(np.sqrt(np.mean(rc ** 2)), 1e-9))
+                new.append(sig)
+            prob.set_sigma(new)
+
+    r = prob.residuals(z)
+    J = prob.jacobian(z, r)
+    n, p = J.shape
+    chi2 = float(r @ r)
+    dof = max(n - p, 1)
+    s2 = chi2 / dof
+    # Scale columns before inverting: the scaled space is already O(1), this guards the rest.
+    col = np.linalg.norm(J, axis=0)
+    col = np.where(col > 0, col, 1.0)
+    Jn = J / col
+    JtJ = Jn.T @ Jn
+    sv = np.linalg.svd(Jn, compute_uv=False)
+    cond = float((sv[0] / sv[-1]) ** 2) if sv[-1] > 0 else float("inf")
+    cov_n = np.linalg.pinv(JtJ, rcond=1e-14) * s2
+    cov_z = cov_n / np.outer(col, col)
+    se_z = np.sqrt(np.clip(np.diag(cov_z), 0, None))
+    if cond == float("inf"):
+        se_z = np.where(np.linalg.norm(J, axis=0) > 0, se_z, np.inf)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        d = np.sqrt(np.diag(cov_z))
+        corr = cov_z / np.outer(d, d)
+    corr = np.nan_to_num(corr)
+    values = np.array([float(s.to_x(zi)) for s, zi in zip(prob.specs, z, strict=True)])
+    se = np.array([float(s.dx_dz(zi)) * e for s, zi, e in zip(prob.specs, z, se_z, strict=True)])
+    veh, effs, nuis = prob.unpack(z)
+    warns = _identifiability(prob.specs, values, se, corr, cond, prob.names)
+    if s2 > 4.0:
+        warns.append(f"reduced chi-square {s2:.2f} >> 1: the residual is larger than the noise "
+                     "the channels were whitened by")
+    return FitResult(names=prob.names, specs=prob.specs, values=values, std_errors=se,
+                     correlation=corr, vehicle=veh, effects=effs, nuisance=nuis, chi2=chi2,
+                     dof=dof, s2=s2, noise=prob.sigma, warnings=warns,
+                     n_evaluations=prob.n_evaluations, n_simulations=prob.n_simulations,
+                     elapsed_s=time.perf_counter() - t_start, message=res.message,
+                     initial_chi2=initial_chi2, problem=prob)
+
+
+def calibrate_scenario(drives, scenario: Scenario, *, parameters=None, effects=None,
+                       max_evaluations=None, progress=None) -> FitResult:
+    """:func:`calibrate` with everything taken from a :class:`~halfcar.scenario.Scenario`."""
+    from .effects_loader import build_effects
+
+    effs = build_effects(scenario) if effects is None else list(effects)
+    drives = [drives] if isinstance(drives, Drive) else list(drives)
+    if scenario.fit.window is not None:
+        drives = [d.window(*scenario.fit.window) for d in drives]
+    if scenario.fit.channels is not None:
+        chans = list(scenario.fit.channels)
+        for d in drives:
+            missing = [c for c in chans if c not in d.channels]
+            if missing:
+                raise FitError(f"{scenario.source}: fit.channels asks for {missing}, which "
+                               f"drive {d.name!r} does not have (it has {list(d.channels)})")
+        drives = [Drive(d.t, {c: d.channels[c] for c in chans}, d.speed, d.name, d.noise)
+                  for d in drives]
+    noise = scenario.imu.noise
+    if noise is not None:
+        for d in drives:
+            if d.noise is None:
+                d.noise = {"accel_x": noise.accel_std, "accel_z": noise.accel_std,
+                           "gyro_y": noise.gyro_std}
+    params = scenario.fit.parameters if parameters is None else parameters
+    for p in params:
+        if p not in PARAM_NAMES and "." not in p:
+            raise FitError(f"unknown fit parameter {p!r}; known: {list(PARAM_NAMES)} or "
+                           "'effect.param'")
+    return calibrate(drives, scenario.vehicle, scenario.road, list(params), effects=effs,
+                     nuisance=scenario.fit.nuisance, mount=scenario.imu.mount,
+                     bounds=scenario.fit.bounds,
+                     max_evaluations=max_evaluations or scenario.fit.max_evaluations,
+                     progress=progress)
+
+
+__all__ = ["Drive", "FitError", "FitProblem", "FitResult", "ParamSpec", "calibrate",
+           "calibrate_scenario", "drive_from_estimate", "drive_from_imu", "locate_bump",
+           "simulate_aligned", "predict_channels", "ESTIMATE_CHANNELS"]
