@@ -835,6 +835,37 @@ def calibrate_scenario(drives, scenario: Scenario, *, parameters=None, effects=N
                      progress=progress)
 
 
-__all__ = ["Drive", "FitError", "FitProblem", "FitResult", "ParamSpec", "calibrate",
-           "calibrate_scenario", "drive_from_estimate", "drive_from_imu", "locate_bump",
-           "simulate_aligned", "predict_channels", "ESTIMATE_CHANNELS"]
+def simulate_drive(vehicle: VehicleParams, road: Road, speed: float, effects=(), *,
+                   mount: ImuMount | None = None, rate: float = 10.0, noise=None,
+                   t_bump: float = 2.0, duration: float = 10.0, seed: int | None = 0,
+                   frame_id: str = "imu_link") -> ImuSeries:
+    """A synthetic measured drive: what the IMU reports when the front tyre meets the bump at
+    ``t_bump`` (s on the recording's clock), with the same forward model the fit uses.
+
+    ``noise`` is an :class:`~halfcar.imu.ImuNoise` (default: none). With no effect this
+    equals :func:`halfcar.imu.synthesize_imu` of :func:`halfcar.solver.simulate`.
+    """
+    from .imu import ImuNoise
+
+    mount = mount or ImuMount()
+    noise = noise or ImuNoise()
+    rng = np.random.default_rng(seed)
+    resp = simulate_aligned(vehicle, road, [speed], max(duration - t_bump, 0.0) + T_REF + 0.1,
+                            effects, rate=1000.0)[0]
+    ts = np.arange(0.0, duration + 1e-12, 1.0 / rate)
+    if noise.jitter_std:
+        ts = np.sort(np.clip(ts + rng.normal(0.0, noise.jitter_std, ts.shape), 0.0, duration))
+    ts = ts[rng.random(ts.shape) >= noise.drop_probability]
+    obs = nonlinear.observe(resp, ts - t_bump + T_REF, effects, mount)
+    acc = obs["accel"] + np.asarray(noise.accel_bias) + rng.normal(0, noise.accel_std,
+                                                                   obs["accel"].shape)
+    gyr = obs["gyro"] + np.asarray(noise.gyro_bias) + rng.normal(0, noise.gyro_std,
+                                                                 obs["gyro"].shape)
+    return ImuSeries(ts, acc, gyr, None, frame_id,
+                     meta={"rate": rate, "mount": mount, "noise": noise, "t_bump": t_bump,
+                           "speed": speed})
+
+
+__all__ = ["ESTIMATE_CHANNELS", "Drive", "FitError", "FitProblem", "FitResult", "ParamSpec",
+           "calibrate", "calibrate_scenario", "drive_from_estimate", "drive_from_imu",
+           "locate_bump", "predict_channels", "simulate_aligned", "simulate_drive"]
