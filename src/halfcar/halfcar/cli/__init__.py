@@ -14,6 +14,8 @@ import sys
 SUBCOMMANDS = [
     "halfcar.cli.demo",
     "halfcar.cli.simulate",
+    "halfcar.cli.fit",
+    "halfcar.cli.compare",
 ]
 
 

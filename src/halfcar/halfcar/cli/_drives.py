@@ -1,0 +1,77 @@
+"""Shared by ``halfcar fit`` and ``halfcar compare``: measured drives and safe outputs."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from ..cli import UserError
+
+
+def add_drive_arguments(p, *, many: bool):
+    p.add_argument("bags", nargs="*" if many else "?", type=Path, metavar="BAG",
+                   help="rosbag2 folder(s) with a sensor_msgs/Imu topic"
+                   + (" (several drives are fitted jointly)" if many else ""))
+    p.add_argument("--scenario", type=Path, required=True, help="scenario YAML (docs/scenario.md)")
+    p.add_argument("--topic", help="IMU topic (overrides imu.topic of the scenario)")
+    p.add_argument("--sim", action="store_true",
+                   help="instead of a bag, simulate a 10 Hz phone drive from the scenario")
+    p.add_argument("--sim-set", action="append", default=[], metavar="NAME=VALUE",
+                   help="with --sim: true vehicle parameter differing from the scenario")
+    p.add_argument("--sim-t-bump", type=float, default=2.0,
+                   help="with --sim: time the front tyre meets the bump (s)")
+    p.add_argument("--sim-duration", type=float, default=10.0, help="with --sim: length (s)")
+    p.add_argument("--seed", type=int, default=0, help="with --sim: noise seed")
+    p.add_argument("--force", action="store_true", help="replace existing output files")
+
+
+def load_drives(args, scenario, effects):
+    """Drives from bags or a simulation, as :class:`halfcar.fit.Drive` objects."""
+    from ..fit import drive_from_imu, simulate_drive
+    from ..imu import PHONE_NOISE
+
+    bags = args.bags if isinstance(args.bags, list) else ([args.bags] if args.bags else [])
+    if args.sim and bags:
+        raise UserError("give either BAG or --sim, not both")
+    if args.sim:
+        from .simulate import parse_overrides
+
+        truth = scenario.vehicle.replace(**parse_overrides(args.sim_set))
+        imu = simulate_drive(truth, scenario.road, scenario.speed, effects,
+                             mount=scenario.imu.mount, rate=scenario.imu.rate or 10.0,
+                             noise=PHONE_NOISE, t_bump=args.sim_t_bump,
+                             duration=args.sim_duration, seed=args.seed)
+        return [drive_from_imu(imu, scenario.speed, name="simulated")], ["--sim"]
+    if not bags:
+        raise UserError("give a BAG to read, or --sim to simulate a drive")
+    try:
+        from ..bagio import read_imu
+    except ImportError:
+        raise UserError("reading bags needs halfcar.bagio, which this build does not have; "
+                        "use --sim") from None
+    topic = args.topic or scenario.imu.topic
+    drives = []
+    for bag in bags:
+        if not bag.exists():
+            raise UserError(f"bag not found: {bag}")
+        try:
+            imu = read_imu(bag, topic=topic)
+        except (KeyError, LookupError) as exc:
+            raise UserError(f"{bag}: no IMU topic {topic or '(any sensor_msgs/Imu)'}: {exc}") \
+                from None
+        if len(imu) == 0:
+            raise UserError(f"{bag}: IMU topic {topic or '(auto)'} has no messages")
+        drives.append(drive_from_imu(imu, scenario.speed, name=bag.name))
+    return drives, [str(b) for b in bags]
+
+
+def check_outputs(outputs, inputs, force: bool):
+    """Refuse to write over an input, or over an existing file without ``--force``."""
+    ins = {Path(p).resolve() for p in inputs if p and p != "--sim"}
+    for out in outputs:
+        if out is None:
+            continue
+        out = Path(out)
+        if out.resolve() in ins:
+            raise UserError(f"output {out} is one of the inputs; refusing to overwrite it")
+        if out.exists() and not force:
+            raise UserError(f"{out} exists; not overwriting it (use --force to replace)")

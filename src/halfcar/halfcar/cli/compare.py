@@ -1,0 +1,50 @@
+"""``halfcar compare``: model vs measurement report (plots, fit %, residual analysis)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from ._drives import add_drive_arguments, check_outputs, load_drives
+
+
+def register(sub):
+    p = sub.add_parser("compare", help="compare the model with a measured drive (report)")
+    add_drive_arguments(p, many=False)
+    p.add_argument("--vehicle", type=Path,
+                   help="calibrated vehicle YAML (from halfcar fit); default: the scenario's")
+    p.add_argument("--out", type=Path, required=True, help="output folder for the report")
+    p.set_defaults(func=run)
+
+
+def _say(msg):
+    print(f"[compare] {msg}", flush=True)
+
+
+def run(args):
+    from ..compare import compare, write_report
+    from ..effects_loader import build_effects
+    from ..scenario import load_scenario, load_vehicle_yaml
+
+    scenario = load_scenario(args.scenario)
+    outs = [args.out / "compare.json", args.out / "compare.md"]
+    inputs = [args.scenario, args.vehicle, *scenario.effect_files,
+              *([args.bags] if args.bags else [])]
+    check_outputs(outs, inputs, args.force)
+    vehicle = load_vehicle_yaml(args.vehicle) if args.vehicle else scenario.vehicle
+    effects = build_effects(scenario)
+    drives, sources = load_drives(args, scenario, effects)
+    for note in scenario.notes():
+        _say(note)
+    _say("aligning the model to the data (bump arrival time, biases, speed scale)")
+    r = compare(drives[0], vehicle, scenario.road, effects=effects, mount=scenario.imu.mount,
+                nuisance_terms=scenario.fit.nuisance)
+    paths = write_report(r, args.out, extra={"sources": sources,
+                                              "scenario": str(args.scenario),
+                                              "vehicle_file": str(args.vehicle or ""),
+                                              "vehicle": vehicle.to_dict(),
+                                              "notes": scenario.notes()},
+                         title=f"Model vs measurement: {', '.join(sources)}")
+    for line in r.summary:
+        print(f"  {line}")
+    _say(f"wrote {paths['markdown']}, {paths['json']} and {len(paths['images'])} plots")
+    return 0

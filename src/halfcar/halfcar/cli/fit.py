@@ -1,0 +1,81 @@
+"""``halfcar fit``: calibrate model parameters (and nuisance terms) to measured drives."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+from ._drives import add_drive_arguments, check_outputs, load_drives
+
+
+def register(sub):
+    p = sub.add_parser("fit", help="calibrate the model to measured drives (least squares)")
+    add_drive_arguments(p, many=True)
+    p.add_argument("--params", help="comma-separated parameters to fit (overrides fit.parameters"
+                   " of the scenario), e.g. kfs,krs,bf,br or tire_damping.c")
+    p.add_argument("-o", "--output", type=Path, help="write the calibrated vehicle YAML here")
+    p.add_argument("--json", type=Path, help="write the full fit result as JSON here")
+    p.add_argument("--max-evaluations", type=int, help="cap on model evaluations")
+    p.set_defaults(func=run)
+
+
+def _say(msg):
+    print(f"[fit] {msg}", flush=True)
+
+
+def run(args):
+    from ..effects_loader import build_effects
+    from ..fit import calibrate_scenario
+    from ..scenario import load_scenario, write_vehicle_yaml
+
+    scenario = load_scenario(args.scenario)
+    inputs = [args.scenario, *scenario.effect_files,
+              *(args.bags if isinstance(args.bags, list) else [])]
+    check_outputs([args.output, args.json], inputs, args.force)
+    effects = build_effects(scenario)
+    params = None
+    if args.params:
+        params = [s.strip() for s in args.params.split(",") if s.strip()]
+    drives, sources = load_drives(args, scenario, effects)
+    for note in scenario.notes():
+        _say(note)
+    res = calibrate_scenario(drives, scenario, parameters=params, effects=effects,
+                             max_evaluations=args.max_evaluations, progress=_say)
+    print(format_result(res))
+    if args.output:
+        extra = None
+        if res.effects:
+            extra = {"effects": res.to_dict()["effects"]}
+        header = (f"calibrated by halfcar fit from {', '.join(sources)} with scenario "
+                  f"{args.scenario}\nfitted: " + ", ".join(
+                      f"{n} = {v:.6g} +- {e:.2g}" for n, v, e, s in
+                      zip(res.names, res.values, res.std_errors, res.specs, strict=True)
+                      if s.kind != "nuisance"))
+        write_vehicle_yaml(res.vehicle, args.output, force=args.force, header=header,
+                           extra=extra)
+        _say(f"wrote {args.output}")
+    if args.json:
+        d = res.to_dict()
+        d["sources"] = sources
+        d["scenario"] = str(args.scenario)
+        d["notes"] = scenario.notes()
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(d, indent=1))
+        _say(f"wrote {args.json}")
+    return 0
+
+
+def format_result(res) -> str:
+    """The estimates, standard errors, strong correlations and warnings as text."""
+    lines = [f"{'parameter':20s} {'estimate':>14s} {'std error':>11s} {'rel.':>7s} "
+             f"{'start':>12s}  unit"]
+    for n, v, e, s in zip(res.names, res.values, res.std_errors, res.specs, strict=True):
+        rel = f"{100 * e / abs(v):6.2f}%" if v and math.isfinite(e) else "    -  "
+        lines.append(f"{n:20s} {v:14.6g} {e:11.3g} {rel:>7s} {s.x0:12.6g}  {s.unit}")
+    lines.append(f"chi-square {res.chi2:.1f} for {res.dof} degrees of freedom "
+                 f"(reduced {res.s2:.3f}); {res.n_evaluations} model evaluations, "
+                 f"{res.n_simulations} simulations, {res.elapsed_s:.2f} s")
+    for w in res.warnings:
+        lines.append(f"warning: {w}")
+    return "\n".join(lines)
