@@ -43,6 +43,9 @@ def load_drives(args, scenario, effects):
         return [drive_from_imu(imu, scenario.speed, name="simulated")], ["--sim"]
     if not bags:
         raise UserError("give a BAG to read, or --sim to simulate a drive")
+    for bag in bags:
+        if not bag.exists():
+            raise UserError(f"bag not found: {bag}")
     try:
         from ..bagio import read_imu
     except ImportError:
