@@ -16,6 +16,8 @@ SUBCOMMANDS = [
     "halfcar.cli.simulate",
     "halfcar.cli.bag",
     "halfcar.cli.doe",
+    "halfcar.cli.fit",
+    "halfcar.cli.compare",
 ]
 
 
