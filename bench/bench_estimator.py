@@ -21,6 +21,9 @@ from pathlib import Path
 
 import numpy as np
 from ahrs.filters import EKF, Complementary, Madgwick, Mahony
+from scipy.spatial.transform import Rotation
+
+from halfcar import DEFAULT_SPEED, GRAVITY, simulate, synthesize_imu
 from halfcar.estimation import (
     EstimatorConfig,
     PitchEstimator,
@@ -30,9 +33,6 @@ from halfcar.estimation import (
     vertical_acceleration,
 )
 from halfcar.imu import IMU_NOISE, PHONE_NOISE, ImuMount, ImuSeries
-from scipy.spatial.transform import Rotation
-
-from halfcar import DEFAULT_SPEED, GRAVITY, simulate, synthesize_imu
 
 LEAD = 20.0
 SETTLE = 5.0

@@ -8,9 +8,10 @@ solver's own (adaptive) times, so it shares only the effects' physics.
 from __future__ import annotations
 
 import numpy as np
+from scipy.integrate import solve_ivp
+
 from halfcar.effects import Context
 from halfcar.model import second_order
-from scipy.integrate import solve_ivp
 
 
 def reference_states(response, rtol=1e-10, atol=1e-12):

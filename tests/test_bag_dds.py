@@ -8,9 +8,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from halfcar.imu import ImuSeries
 
 from halfcar import bagio
+from halfcar.imu import ImuSeries
 
 rclpy = pytest.importorskip("rclpy")
 

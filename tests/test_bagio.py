@@ -6,11 +6,11 @@ import sys
 
 import numpy as np
 import pytest
+
+from halfcar import bagio
 from halfcar.bagio import BagError, read_imu, read_truth, write_imu_bag
 from halfcar.imu import PHONE_NOISE, ImuMount, ImuSeries, synthesize_imu
 from halfcar.solver import simulate
-
-from halfcar import bagio
 
 
 @pytest.fixture(scope="module")

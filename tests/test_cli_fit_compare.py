@@ -4,6 +4,7 @@ import json
 
 import pytest
 import yaml
+
 from halfcar.cli import main
 from halfcar.scenario import load_vehicle_yaml
 

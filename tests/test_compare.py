@@ -5,6 +5,8 @@ import math
 
 import numpy as np
 import pytest
+
+from halfcar import ParabolicBump, VehicleParams, simulate
 from halfcar.compare import (
     autocorrelation,
     compare,
@@ -17,8 +19,6 @@ from halfcar.compare import (
 from halfcar.fit import drive_from_imu
 from halfcar.imu import PHONE_NOISE, synthesize_imu
 from halfcar.solver import DEFAULT_SPEED
-
-from halfcar import ParabolicBump, VehicleParams, simulate
 
 TRUTH = VehicleParams()
 ROAD = ParabolicBump()

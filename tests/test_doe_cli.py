@@ -3,6 +3,7 @@
 import json
 
 import pytest
+
 from halfcar.cli import main
 from halfcar.params import VehicleParams
 from halfcar.road import ParabolicBump

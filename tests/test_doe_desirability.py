@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+
 from halfcar.doe.desirability import Desirability, DesirabilitySet, composite
 
 

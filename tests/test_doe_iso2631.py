@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 import scipy.signal
+
 from halfcar.doe import iso2631
 
 # ISO 2631-1:1997 Table 3, Wk weighting factors x 1000 at one-third-octave bands.

@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+
 from halfcar.doe.design import full_factorial
 from halfcar.doe.desirability import Desirability, DesirabilitySet
 from halfcar.doe.optimize import bound_warnings, maximize, optimize_direct, optimize_surrogate

@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 import scipy.stats
+
 from halfcar.doe.design import full_factorial
 from halfcar.doe.regression import add_noise, fit, model_matrix, model_terms, term_name
 

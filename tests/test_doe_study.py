@@ -4,6 +4,7 @@ import math
 
 import numpy as np
 import pytest
+
 from halfcar.doe import iso2631
 from halfcar.doe.design import FactorSpace
 from halfcar.doe.paper import PAPER_PEAK_ACCELERATION, find_paper_speed, peak_acceleration_vs_speed

@@ -4,6 +4,9 @@ import logging
 
 import numpy as np
 import pytest
+from scipy.spatial.transform import Rotation
+
+from halfcar import DEFAULT_SPEED, simulate, synthesize_imu
 from halfcar.estimation import (
     EstimatorConfig,
     Flags,
@@ -16,9 +19,6 @@ from halfcar.estimation import (
     vertical_acceleration,
 )
 from halfcar.imu import IMU_NOISE, PHONE_NOISE, ImuMount, ImuNoise, ImuSeries
-from scipy.spatial.transform import Rotation
-
-from halfcar import DEFAULT_SPEED, simulate, synthesize_imu
 
 LEAD = 15.0  # s of level driving before the bump: calibration and bias convergence
 

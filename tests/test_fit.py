@@ -2,6 +2,8 @@
 
 import numpy as np
 import pytest
+
+from halfcar import ParabolicBump, VehicleParams, simulate
 from halfcar.fit import (
     Drive,
     FitError,
@@ -13,8 +15,6 @@ from halfcar.fit import (
 )
 from halfcar.imu import PHONE_NOISE, synthesize_imu
 from halfcar.solver import DEFAULT_SPEED
-
-from halfcar import ParabolicBump, VehicleParams, simulate
 
 TRUTH = VehicleParams()
 ROAD = ParabolicBump()

@@ -7,9 +7,6 @@ import pytest
 import scipy.linalg
 import scipy.optimize
 import scipy.signal
-from halfcar.model import modes, printed_form_matrices, second_order, state_space, static_sag
-from halfcar.params import GRAVITY
-from halfcar.solver import simulate_inputs
 from reference_model import (
     first_order,
     lagrange_matrices,
@@ -18,6 +15,9 @@ from reference_model import (
 )
 
 from halfcar import VehicleParams
+from halfcar.model import modes, printed_form_matrices, second_order, state_space, static_sag
+from halfcar.params import GRAVITY
+from halfcar.solver import simulate_inputs
 
 TABLE3 = VehicleParams()
 

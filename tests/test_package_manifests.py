@@ -19,6 +19,11 @@ ROS_MODULES = {"rclpy", "ament_index_python", "rosidl_runtime_py", "launch", "la
                "message_filters", "tf2_ros", "rosbag2_py"}
 
 
+#: Imports a package makes lazily of a package that depends on it (declaring them would make
+#: a dependency cycle): the core's ``halfcar bag play/record`` run the halfcar_sim adapter.
+OPTIONAL = {"halfcar": {"halfcar_sim"}}
+
+
 def imports(pkg: str) -> set[str]:
     """Top-level absolute imports anywhere in a package's modules (lazy ones included)."""
     out = set()
@@ -28,7 +33,7 @@ def imports(pkg: str) -> set[str]:
                 out.update(a.name.split(".")[0] for a in node.names)
             elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
                 out.add(node.module.split(".")[0])
-    return out - set(sys.stdlib_module_names) - {pkg, "__future__"}
+    return out - set(sys.stdlib_module_names) - {pkg, "__future__"} - OPTIONAL.get(pkg, set())
 
 
 def key_for(module: str) -> str:

@@ -4,9 +4,9 @@ import math
 
 import numpy as np
 import pytest
-from halfcar.params import PARAM_NAMES, ParameterError
 
 from halfcar import VehicleParams
+from halfcar.params import PARAM_NAMES, ParameterError
 
 
 def test_table3_defaults():

@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 import scipy.integrate
 import scipy.signal
+
 from halfcar.road import (
     ISO8608_GD_N0,
     ISO8608Road,

@@ -4,6 +4,7 @@ import math
 
 import pytest
 import yaml
+
 from halfcar.params import PARAM_NAMES, VehicleParams
 from halfcar.road import ParabolicBump
 from halfcar.scenario import (

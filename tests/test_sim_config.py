@@ -10,12 +10,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
-from halfcar.params import PARAM_NAMES
-from halfcar.road import ISO8608Road, Sine, Step
-from halfcar_sim.plan import Pacer, Schedule, compute_drive, split_ns, stamp_ns
 
 from halfcar import ParabolicBump, VehicleParams, simulate
+from halfcar.params import PARAM_NAMES
+from halfcar.road import ISO8608Road, Sine, Step
 from halfcar_sim import config as C
+from halfcar_sim.plan import Pacer, Schedule, compute_drive, split_ns, stamp_ns
 
 ROOT = Path(__file__).resolve().parents[1]
 YAML = ROOT / "src" / "halfcar_sim" / "config" / "simulator.yaml"

@@ -10,10 +10,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from halfcar.imu import synthesize_imu
 from rosutil import Listener, NodeProcess, stamp_ns
 
 from halfcar import GRAVITY, ImuMount, ImuNoise, ParabolicBump, VehicleParams, simulate
+from halfcar.imu import synthesize_imu
 
 rclpy = pytest.importorskip("rclpy")
 from geometry_msgs.msg import AccelStamped, TwistStamped, Vector3Stamped  # noqa: E402

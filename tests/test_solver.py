@@ -2,6 +2,10 @@
 
 import numpy as np
 import pytest
+from reference_model import first_order, random_vehicles
+from scipy.integrate import solve_ivp
+
+from halfcar import VehicleParams
 from halfcar.road import ParabolicBump, Sine, wheel_inputs
 from halfcar.solver import (
     DEFAULT_SPEED,
@@ -12,10 +16,6 @@ from halfcar.solver import (
     simulate,
     simulate_inputs,
 )
-from reference_model import first_order, random_vehicles
-from scipy.integrate import solve_ivp
-
-from halfcar import VehicleParams
 
 TABLE3 = VehicleParams()
 

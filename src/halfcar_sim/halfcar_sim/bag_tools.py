@@ -14,7 +14,6 @@ import threading
 import time
 
 import rclpy
-from halfcar.bagplay import PlayOptions, wall_offsets
 from rclpy.duration import Duration
 from rclpy.executors import ExternalShutdownException
 from rclpy.qos import (
@@ -25,6 +24,7 @@ from rclpy.qos import (
 )
 
 from halfcar import bagio
+from halfcar.bagplay import PlayOptions, wall_offsets
 
 IGNORED_TOPICS = ("/rosout", "/parameter_events")
 
