@@ -66,14 +66,23 @@ def discretize_foh(A: np.ndarray, B: np.ndarray, h: float):
 _BLAS = []
 
 
+@contextlib.contextmanager
 def _single_threaded_blas():
-    """Limit BLAS to one thread: the block products are many small GEMMs, for which extra
+    """Run BLAS on one thread: the block products are many small GEMMs, for which extra
     threads only add synchronisation (and, on a busy machine, stalls of tens of ms)."""
     if ThreadpoolController is None:  # pragma: no cover
-        return contextlib.nullcontext()
-    if not _BLAS:
-        _BLAS.append(ThreadpoolController())  # inspecting the loaded libraries is slow: once
-    return _BLAS[0].limit(limits=1, user_api="blas")
+        yield
+        return
+    if not _BLAS:  # inspecting the loaded libraries is slow: do it once
+        _BLAS.extend(ThreadpoolController().select(user_api="blas").lib_controllers)
+    before = [lib.get_num_threads() for lib in _BLAS]
+    for lib in _BLAS:
+        lib.set_num_threads(1)
+    try:
+        yield
+    finally:
+        for lib, n in zip(_BLAS, before, strict=True):
+            lib.set_num_threads(n)
 
 
 def _forcing(G1, G2, u):
