@@ -79,7 +79,10 @@ def _same_roots(a, b, rtol):
     TABLE3,
     TABLE3.replace(bf=80_000.0, br=50_000.0),  # two overdamped modes
     TABLE3.replace(bf=0.0, br=0.0),  # undamped: zeta = 0, damped = undamped
-], ids=["table3", "overdamped", "undamped"])
+    # One overdamped mode whose real roots straddle an underdamped pair in modulus.
+    VehicleParams(m1=167.0, m2=83.5, m3=2041.0, I3=5623.0, kfs=295500.0, krs=73340.0,
+                  kft=743800.0, krt=1071000.0, bf=190000.0, br=2950.0, lf=0.961, lr=1.0),
+], ids=["table3", "overdamped", "undamped", "straddling"])
 def test_modes_reproduce_independent_eigenvalues(params):
     m = modes(params)
     wn, zeta, wd = 2 * np.pi * m.natural_hz[0], m.damping_ratio[0], 2 * np.pi * m.damped_hz[0]
