@@ -57,9 +57,12 @@ class Response:
     def state_derivative(self) -> np.ndarray:
         """(B, N, 8) ``s' = A s + B u``."""
         if self._sdot is None:
-            A, Bm = state_space(self.params)
-            self._sdot = (self.states @ np.swapaxes(A, 1, 2)
-                          + self.u @ np.swapaxes(Bm, 1, 2))
+            from .solver import _single_threaded_blas
+
+            with _single_threaded_blas():
+                A, Bm = state_space(self.params)
+                self._sdot = (self.states @ np.swapaxes(A, 1, 2)
+                              + self.u @ np.swapaxes(Bm, 1, 2))
         return self._sdot
 
     @property

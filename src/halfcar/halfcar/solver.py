@@ -68,8 +68,9 @@ _BLAS = []
 
 @contextlib.contextmanager
 def _single_threaded_blas():
-    """Run BLAS on one thread: the block products are many small GEMMs, for which extra
-    threads only add synchronisation (and, on a busy machine, stalls of tens of ms)."""
+    """Run BLAS on one thread: the solver's products are small (8x8 systems, blocks of a
+    few dozen columns), for which extra threads only add synchronisation -- on a busy
+    machine, stalls of tens of ms even for the tiny exponentials and inverses."""
     if ThreadpoolController is None:  # pragma: no cover
         yield
         return
@@ -207,8 +208,7 @@ def simulate_inputs(
         raise ValueError("simulate_inputs needs a uniform time grid")
     if method not in ("blocked", "loop"):
         raise ValueError(f"method must be 'blocked' or 'loop'; got {method!r}")
-    A, Bm = state_space(params)
-    nb = A.shape[0]
+    nb = params.batch_size or 1
     u = np.asarray(u, dtype=float)
     if u.ndim == 3 and u.shape[0] == 1:
         u = u[0]
@@ -219,13 +219,11 @@ def simulate_inputs(
         raise ValueError("road input u contains NaN or inf")
     s0 = np.zeros((nb, N_STATE)) if s0 is None else np.broadcast_to(
         np.asarray(s0, dtype=float), (nb, N_STATE)).copy()
-    Phi, G1, G2 = discretize_foh(A, Bm, h)
-    if method == "blocked":
-        with _single_threaded_blas():
-            states = _run_blocked(Phi, G1, G2, u, s0)
-    else:
-        states = _run_loop(Phi, _forcing(G1, G2, u), s0)
-    return states
+    with _single_threaded_blas():
+        Phi, G1, G2 = discretize_foh(*state_space(params), h)
+        if method == "blocked":
+            return _run_blocked(Phi, G1, G2, u, s0)
+        return _run_loop(Phi, _forcing(G1, G2, u), s0)
 
 
 def time_grid(duration: float, rate: float) -> np.ndarray:
