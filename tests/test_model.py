@@ -308,3 +308,42 @@ def test_symmetric_vehicle_heave_equals_quarter_car():
     s = simulate_inputs(p, t, np.stack([u, u], axis=1))[0]
     for ours, ref in ((s[:, 0], x[:, 0]), (s[:, 2], x[:, 1]), (s[:, 6], x[:, 3])):
         assert np.max(np.abs(ours - ref)) < 1e-9 * np.max(np.abs(ref))
+
+
+# -- derived outputs --------------------------------------------------------------------
+def test_static_block_under_front_tyre_is_a_rigid_rotation():
+    # Parked with the front tyre on a block of height a: the linear model tilts rigidly,
+    # the load distribution (so spring travel and tyre force) is unchanged.
+    p, a = TABLE3, 0.1
+    L = p.lf + p.lr
+    t = np.arange(2) * 0.01
+    sys = second_order(p)
+    q = np.linalg.solve(sys.K[0], sys.Kt[0] @ [a, 0.0])
+    np.testing.assert_allclose(q, [a, 0.0, a * p.lr / L, a / L], atol=1e-15)
+    from halfcar.response import Response
+
+    r = Response(t, np.tile(np.r_[q, np.zeros(4)], (1, 2, 1)), np.tile([a, 0.0], (1, 2, 1)), p)
+    np.testing.assert_allclose(r.travel, 0.0, atol=1e-15)
+    np.testing.assert_allclose(r.tyre_force, 0.0, atol=1e-9)
+    np.testing.assert_allclose(r.heave_acceleration, 0.0, atol=1e-9)
+
+
+def test_output_signs_when_the_front_tyre_meets_the_bump():
+    from halfcar.road import ParabolicBump
+    from halfcar.solver import simulate
+
+    r = simulate(TABLE3, ParabolicBump())
+    hit = np.argmax(r.u[0, :, 0] > 0.02)  # front tyre half-way up the bump
+    assert r.tyre_force[0, hit, 0] > 0  # + extra compression
+    assert r.travel[0, hit, 0] < 0  # + extended: the suspension is compressed
+    assert r.pitch[0, hit] > 0  # nose up
+    np.testing.assert_allclose(r.tyre_force[0, :, 1], TABLE3.krt * (r.u[0, :, 1] - r.x2[0]))
+    x = 0.7
+    np.testing.assert_allclose(r.acceleration_at(x), r.heave_acceleration
+                               + x * r.pitch_acceleration)
+    s = r.summary()
+    assert s["peak_pitch"][0] == np.abs(r.pitch).max()
+    assert s["rms_acceleration"][0] == pytest.approx(np.sqrt(np.mean(r.heave_acceleration**2)))
+    sag = static_sag(TABLE3)
+    np.testing.assert_allclose(r.static_tyre_load()[0], [TABLE3.kft * sag.front_tyre,
+                                                         TABLE3.krt * sag.rear_tyre], rtol=1e-12)

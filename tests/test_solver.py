@@ -214,3 +214,14 @@ def test_simulate_rejects_bad_settings():
         simulate(TABLE3, speed=-1.0)
     with pytest.raises(ValueError, match="rate"):
         simulate(TABLE3, rate=0.0)
+
+
+def test_blas_threads_restored_after_solve():
+    from threadpoolctl import threadpool_info
+
+    before = [lib["num_threads"] for lib in threadpool_info() if lib["user_api"] == "blas"]
+    simulate(TABLE3, duration=0.5)
+    with pytest.raises(ValueError):
+        simulate_inputs(TABLE3, np.arange(3) * 0.1, np.array([[0, 0], [np.nan, 0], [0, 0]]))
+    after = [lib["num_threads"] for lib in threadpool_info() if lib["user_api"] == "blas"]
+    assert after == before

@@ -23,6 +23,7 @@ state of every vehicle. :func:`_run_loop` is the plain step-by-step reference.
 from __future__ import annotations
 
 import contextlib
+import threading
 
 import numpy as np
 import scipy.linalg
@@ -63,27 +64,39 @@ def discretize_foh(A: np.ndarray, B: np.ndarray, h: float):
     return E[:, :n, :n], E[:, :n, n:n + m], E[:, :n, n + m:]
 
 
-_BLAS = []
+_BLAS: list = []  # BLAS libraries' thread controllers, found once
+_BLAS_STATE = {"depth": 0, "saved": []}
+_BLAS_LOCK = threading.Lock()
 
 
 @contextlib.contextmanager
 def _single_threaded_blas():
     """Run BLAS on one thread: the solver's products are small (8x8 systems, blocks of a
     few dozen columns), for which extra threads only add synchronisation -- on a busy
-    machine, stalls of tens of ms even for the tiny exponentials and inverses."""
+    machine, stalls of tens of ms even for the tiny exponentials and inverses.
+
+    The setting is process-wide while a solve runs (nested and concurrent solves share
+    it); the previous thread counts are restored when the last one ends.
+    """
     if ThreadpoolController is None:  # pragma: no cover
         yield
         return
-    if not _BLAS:  # inspecting the loaded libraries is slow: do it once
-        _BLAS.extend(ThreadpoolController().select(user_api="blas").lib_controllers)
-    before = [lib.get_num_threads() for lib in _BLAS]
-    for lib in _BLAS:
-        lib.set_num_threads(1)
+    with _BLAS_LOCK:
+        if not _BLAS:  # inspecting the loaded libraries is slow: do it once
+            _BLAS.extend(ThreadpoolController().select(user_api="blas").lib_controllers)
+        if _BLAS_STATE["depth"] == 0:
+            _BLAS_STATE["saved"] = [lib.get_num_threads() for lib in _BLAS]
+            for lib in _BLAS:
+                lib.set_num_threads(1)
+        _BLAS_STATE["depth"] += 1
     try:
         yield
     finally:
-        for lib, n in zip(_BLAS, before, strict=True):
-            lib.set_num_threads(n)
+        with _BLAS_LOCK:
+            _BLAS_STATE["depth"] -= 1
+            if _BLAS_STATE["depth"] == 0:
+                for lib, n in zip(_BLAS, _BLAS_STATE["saved"], strict=True):
+                    lib.set_num_threads(n)
 
 
 def _forcing(G1, G2, u):
