@@ -106,7 +106,7 @@ def _forcing(G1, G2, u):
     """
     nb, n, m = G1.shape
     if u.ndim == 2:
-        # One BLAS product for the whole batch: this is the hot path of a DOE.
+        # One BLAS product for the whole batch sharing the road.
         pair = np.concatenate([u[:-1], u[1:]], axis=1)  # (N-1, 2m)
         G = np.concatenate([G1 - G2, G2], axis=2)  # (nb, n, 2m)
         w = pair @ G.reshape(nb * n, 2 * m).T
