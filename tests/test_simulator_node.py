@@ -153,10 +153,11 @@ def test_params_file_noise_orientation_and_runtime_parameters(tmp_path):
     assert "Traceback" not in node.stderr, node.output
 
 
+# Each rule's wording is tested without ROS (test_sim_config.py); here only that a start-up
+# failure reaches the user as the reason and exit status 2.
 @pytest.mark.parametrize("args, words", [
-    ({"m1": -1}, ["m1", "> 0 kg", "-1.0"]),
-    ({"road.type": "iso8608", "road.iso8608.class": "Z"}, ["road.iso8608.class", "'Z'"]),
-    ({"noise.drop_probability": 1.0}, ["noise.drop_probability", "[0, 1)"]),
+    ({"m1": -1}, ["m1 must be finite and > 0 kg; got -1.0"]),
+    ({"imu.rat": 100.0}, ["unknown parameter", "imu.rat", "imu.rate"]),  # a typo is not lost
 ])
 def test_bad_start_parameters_fail_with_the_reason(args, words):
     node = NodeProcess(["simulator"], args).start()

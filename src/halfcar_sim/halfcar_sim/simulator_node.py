@@ -84,6 +84,13 @@ class SimulatorNode(Node):
                 desc.dynamic_typing = True
             self.declare_parameter(spec.name, spec.default, desc)
         self._declaring = False
+        # rclpy silently ignores overrides of undeclared names; a typo must not be lost.
+        given = set(getattr(self, "_parameter_overrides", {}))
+        unknown = sorted(n for n in given - set(cfgmod.SPEC_BY_NAME)
+                         if n != "use_sim_time" and not n.startswith("qos_overrides."))
+        if unknown:
+            raise cfgmod.ConfigError(
+                f"unknown parameter(s) {unknown}; known: {', '.join(cfgmod.SPEC_BY_NAME)}")
         # Whole-set validation (declaration validated each value against the others'
         # values as they were at that moment).
         self.config = cfgmod.build_config(self._values)
