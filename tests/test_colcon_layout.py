@@ -12,6 +12,7 @@ The executables checked are read from each package's ``setup.py``
 from __future__ import annotations
 
 import ast
+import fcntl
 import os
 import shutil
 import subprocess
@@ -49,9 +50,28 @@ def console_scripts(pkg: str) -> list[tuple[str, str]]:
 EXECUTABLES = [(pkg, exe) for pkg in PACKAGES for exe, _ in console_scripts(pkg)]
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture(scope="session")
 def install(tmp_path_factory) -> Path:
-    base = tmp_path_factory.mktemp("colcon")
+    # One build per test session, shared by the xdist workers (the first one to get the
+    # lock builds; the others wait for it and reuse the install).
+    root = tmp_path_factory.getbasetemp()
+    if os.environ.get("PYTEST_XDIST_WORKER"):
+        root = root.parent
+    base = root / "colcon"
+    with open(root / "colcon.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        try:
+            if not (base / "install.done").exists():
+                shutil.rmtree(base, ignore_errors=True)
+                base.mkdir()
+                _build(base)
+                (base / "install.done").touch()
+        finally:
+            fcntl.flock(lock, fcntl.LOCK_UN)
+    return base / "install"
+
+
+def _build(base: Path) -> None:
     # Build from a copy so colcon's egg-info writes never touch the checkout that
     # other tests import from in parallel.
     src = base / "src"
@@ -65,7 +85,6 @@ def install(tmp_path_factory) -> Path:
            "--install-base", str(base / "install"), "--event-handlers", "console_direct-"]
     res = subprocess.run(cmd, cwd=base, env=env, capture_output=True, text=True, timeout=300)
     assert res.returncode == 0, f"colcon build failed:\n{res.stdout}\n{res.stderr}"
-    return base / "install"
 
 
 def test_every_package_declares_console_scripts():
