@@ -10,7 +10,8 @@ Typical use::
 
     with Listener() as ls:
         imu = ls.subscribe("imu", Imu)
-        with NodeProcess(["simulator"], {"rate_factor": 0.0, "wait_for_subscribers": 1}):
+        with NodeProcess(["simulator"], {"rate_factor": 0.0, "wait_for_subscribers": 1,
+                                        "publish_truth": False}):
             ls.spin_until(lambda: len(imu) >= 10, timeout=30)
 """
 

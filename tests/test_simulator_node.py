@@ -105,14 +105,15 @@ def test_params_file_noise_orientation_and_runtime_parameters(tmp_path):
         "    noise.accel_std: 0.05\n"
         "    noise.gyro_std: 0.002\n"
         "    noise.seed: 7\n"
-        "    rate_factor: 0.0\n"
-        "    repeat: true\n"
+        "    rate_factor: 10.0\n"  # paced: a looping run at full speed would outrun the
+        "    repeat: true\n"       # reader's history on a loaded machine
+        "    publish_truth: false\n"
         "    wait_for_subscribers: 1\n"
         "    imu.rate: 10\n"  # an integer for a double: accepted
     )
     # -p overrides the file.
     with Listener() as ls:
-        imu, _ = subscribe_all(ls)
+        imu = ls.subscribe("imu", Imu)
         with NodeProcess(["simulator"], {"noise.gyro_std": 0.004}, params_file=yaml) as node:
             ls.spin_for_count(imu, 130)  # more than one pass of ~61: repeat works
             m = imu[0]

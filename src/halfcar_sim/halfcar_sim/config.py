@@ -151,8 +151,8 @@ SPECS: tuple[Spec, ...] = tuple(_vehicle_specs() + [
          "header stamps = origin + simulated time; 'wall' = the wall clock when the first "
          "pass starts, 'zero' = 0", choices=STAMP_ORIGINS),
     Spec("wait_for_subscribers", 0, int, "",
-         "start only when imu (and, with publish_truth, every truth topic) has this many "
-         "matched subscriptions", _int_nonneg),
+         "start only when every topic published (imu, truth/* with publish_truth, /clock "
+         "with publish_clock) has this many matched subscriptions", _int_nonneg),
     Spec("wait_timeout", 0.0, float, "s",
          "give up waiting for subscribers after this long and start anyway; 0 = wait forever",
          _nonneg),

@@ -165,6 +165,8 @@ class SimulatorNode(Node):
     def _subscribers_ready(self) -> bool:
         need = self._values["wait_for_subscribers"]
         pubs = [self.imu_pub, *self.truth_pubs.values()]
+        if self.clock_pub is not None:
+            pubs.append(self.clock_pub)
         if all(p.get_subscription_count() >= need for p in pubs):
             return True
         timeout = self._values["wait_timeout"]
