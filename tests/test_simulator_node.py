@@ -148,6 +148,19 @@ def test_params_file_noise_orientation_and_runtime_parameters(tmp_path):
             assert not res.results[0].successful  # read-only: publishers exist
             res = ls.wait_future(client.set_parameters([Parameter("speed", value=2.5)]))
             assert res.results[0].successful, res.results[0].reason
+            # The new drive (simulated at once) follows within the next two passes.
+            ref2, _ = synthesize_imu(simulate(speed=2.5), 10.0,
+                                     mount=ImuMount(rpy=(0.0, 0.1, 0.0)),
+                                     noise=ImuNoise(accel_std=0.05, gyro_std=0.004), seed=7)
+            assert len(ref2) < len(ref)  # faster: a shorter pass
+            ls.spin_for_count(imu, len(imu) + len(ref) + 2 * len(ref2))
+            acc = np.array([[x.linear_acceleration.x, x.linear_acceleration.y,
+                             x.linear_acceleration.z] for x in imu])
+            hits = [k for k in range(len(acc) - len(ref2) + 1)
+                    if np.allclose(acc[k:k + len(ref2)], ref2.accel, rtol=0, atol=1e-12)]
+            assert hits and hits[0] >= len(ref), "the new speed's drive was not published"
+            res = ls.wait_future(client.set_parameters([Parameter("use_sim_time", value=False)]))
+            assert res.results[0].successful, res.results[0].reason  # rclpy's own parameter
             got = ls.wait_future(client.get_parameters(["speed", "m1"]))
             assert [v.double_value for v in got.values] == [2.5, VehicleParams().m1]
             assert node.stop() == 0, node.output  # Ctrl-C

@@ -129,7 +129,10 @@ class SimulatorNode(Node):
 
     # -- parameters ------------------------------------------------------------------------
     def _on_set(self, params) -> SetParametersResult:
-        changes = {p.name: p.value for p in params}
+        # Parameters rclpy declares itself (use_sim_time) are not ours to judge.
+        changes = {p.name: p.value for p in params if p.name in cfgmod.SPEC_BY_NAME}
+        if not changes:
+            return SetParametersResult(successful=True)
         reason = cfgmod.check_update(self._values, changes)
         self._candidate = None
         new = {**self._values, **changes}
@@ -146,7 +149,8 @@ class SimulatorNode(Node):
     def _post_set(self, params) -> None:
         old = dict(self._values)
         for p in params:
-            self._values[p.name] = cfgmod.coerce(p.name, p.value)
+            if p.name in cfgmod.SPEC_BY_NAME:
+                self._values[p.name] = cfgmod.coerce(p.name, p.value)
         if self._declaring:
             return
         new = self._values
