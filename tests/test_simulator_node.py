@@ -92,6 +92,7 @@ def test_published_imu_and_truth_match_the_core():
 
 
 def test_params_file_noise_orientation_and_runtime_parameters(tmp_path):
+    from rcl_interfaces.msg import ParameterType
     from rclpy.parameter import Parameter
     from rclpy.parameter_client import AsyncParameterClient
 
@@ -148,6 +149,13 @@ def test_params_file_noise_orientation_and_runtime_parameters(tmp_path):
             assert not res.results[0].successful  # read-only: publishers exist
             res = ls.wait_future(client.set_parameters([Parameter("speed", value=2.5)]))
             assert res.results[0].successful, res.results[0].reason
+            res = ls.wait_future(client.set_parameters([Parameter("rate_factor", value=20)]))
+            assert res.results[0].successful, res.results[0].reason
+            # Doubles stay doubles: the YAML file's integer "imu.rate: 10" became 10.0, the
+            # integer 20 just set became 20.0.
+            got = ls.wait_future(client.get_parameters(["imu.rate", "rate_factor"]))
+            assert [v.type for v in got.values] == [ParameterType.PARAMETER_DOUBLE] * 2
+            assert [v.double_value for v in got.values] == [10.0, 20.0]
             # The new drive (simulated at once) follows within the next two passes.
             ref2, _ = synthesize_imu(simulate(speed=2.5), 10.0,
                                      mount=ImuMount(rpy=(0.0, 0.1, 0.0)),

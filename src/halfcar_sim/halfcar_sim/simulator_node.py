@@ -36,6 +36,7 @@ from rclpy.duration import Duration
 from rclpy.exceptions import InvalidParameterValueException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Imu, JointState
@@ -68,24 +69,26 @@ class SimulatorNode(Node):
     def __init__(self, **kwargs):
         super().__init__("simulator", **kwargs)
         self._values = cfgmod.defaults()
+        self.add_pre_set_parameters_callback(self._pre_set)
         self.add_on_set_parameters_callback(self._on_set)
         self.add_post_set_parameters_callback(self._post_set)
         self._declaring = True
         self._candidate = None
+        overrides = {n: p.value for n, p in getattr(self, "_parameter_overrides", {}).items()}
         for spec in cfgmod.SPECS:
             desc = ParameterDescriptor(
                 description=f"{spec.description}" + (f" [{spec.unit}]" if spec.unit else ""),
                 read_only=spec.read_only,
                 additional_constraints=("one of: " + ", ".join(spec.choices)
                                         if spec.choices else ""))
-            if spec.kind is float:
-                # Dynamic typing so that "-p speed:=2" (an integer) is accepted; the
-                # on-set callback still insists on a number.
-                desc.dynamic_typing = True
-            self.declare_parameter(spec.name, spec.default, desc)
+            # Our own type check first (clear reason; "-p speed:=2" becomes the double 2.0),
+            # then declare statically typed with the checked value.
+            value = (cfgmod.coerce(spec.name, overrides[spec.name]) if spec.name in overrides
+                     else spec.default)
+            self.declare_parameter(spec.name, value, desc, ignore_override=True)
         self._declaring = False
         # rclpy silently ignores overrides of undeclared names; a typo must not be lost.
-        given = set(getattr(self, "_parameter_overrides", {}))
+        given = set(overrides)
         unknown = sorted(n for n in given - set(cfgmod.SPEC_BY_NAME)
                          if n != "use_sim_time" and not n.startswith("qos_overrides."))
         if unknown:
@@ -128,6 +131,16 @@ class SimulatorNode(Node):
                if v["wait_for_subscribers"] else ""))
 
     # -- parameters ------------------------------------------------------------------------
+    def _pre_set(self, params):
+        """Integers given for double parameters become doubles (``ros2 param set speed 2``)."""
+        out = []
+        for p in params:
+            spec = cfgmod.SPEC_BY_NAME.get(p.name)
+            if spec is not None and spec.kind is float and p.type_ == Parameter.Type.INTEGER:
+                p = Parameter(p.name, value=float(p.value))
+            out.append(p)
+        return out
+
     def _on_set(self, params) -> SetParametersResult:
         # Parameters rclpy declares itself (use_sim_time) are not ours to judge.
         changes = {p.name: p.value for p in params if p.name in cfgmod.SPEC_BY_NAME}
