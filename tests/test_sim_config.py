@@ -213,3 +213,14 @@ def test_schedule_replace_after_a_single_run_starts_a_new_pass():
 def test_stamps_are_exact_integer_nanoseconds():
     assert stamp_ns(1_700_000_000_000_000_000, 0.1) == 1_700_000_000_100_000_000
     assert split_ns(1_700_000_000_123_456_789) == (1_700_000_000, 123_456_789)
+
+
+def test_drive_rows_are_python_floats_in_rep103_signs():
+    d = compute_drive(C.build_config({"imu.with_orientation": True}))
+    rows = d.rows
+    assert isinstance(rows["accel"][0][2], float)
+    np.testing.assert_array_equal(rows["pitch"], -d.pitch)
+    np.testing.assert_array_equal(rows["pitch_rate"], -d.pitch_rate)
+    np.testing.assert_array_equal(rows["pitch_acceleration"], -d.pitch_acceleration)
+    np.testing.assert_array_equal(rows["travel"], d.travel)
+    np.testing.assert_array_equal(rows["orientation"], d.orientation)

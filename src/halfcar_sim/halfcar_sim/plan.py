@@ -10,6 +10,7 @@ only turns the rows into messages.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -59,6 +60,23 @@ class Drive:
 
     def __len__(self):
         return self.t.shape[0]
+
+    @functools.cached_property
+    def rows(self) -> dict[str, list]:
+        """Every per-sample array as nested Python lists (floats), converted once.
+
+        Message fields take Python floats; converting a whole drive at once is far
+        cheaper than numpy scalar by scalar at publishing time. REP-103 signs are
+        applied here: ``pitch``, ``pitch_rate`` and ``pitch_acceleration`` are
+        ``-phi``, ``-phi'`` and ``-phi''``.
+        """
+        out = {k: getattr(self, k).tolist() for k in (
+            "accel", "gyro", "heave_velocity", "heave_acceleration", "travel", "travel_rate")}
+        out["pitch"] = (-self.pitch).tolist()
+        out["pitch_rate"] = (-self.pitch_rate).tolist()
+        out["pitch_acceleration"] = (-self.pitch_acceleration).tolist()
+        out["orientation"] = None if self.orientation is None else self.orientation.tolist()
+        return out
 
 
 def compute_drive(cfg: SimConfig) -> Drive:

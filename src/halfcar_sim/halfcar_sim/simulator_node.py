@@ -214,43 +214,44 @@ class SimulatorNode(Node):
 
     def _publish(self, row) -> None:
         d, i = row.drive, row.index
+        rows = d.rows
         stamp = _stamp(stamp_ns(self.origin_ns, row.sim_time))
         m = Imu()
         m.header.stamp = stamp
         m.header.frame_id = self._values["imu.frame_id"]
-        a, g = d.accel[i], d.gyro[i]
-        m.linear_acceleration.x, m.linear_acceleration.y, m.linear_acceleration.z = map(float, a)
-        m.angular_velocity.x, m.angular_velocity.y, m.angular_velocity.z = map(float, g)
+        a, g = rows["accel"][i], rows["gyro"][i]
+        m.linear_acceleration.x, m.linear_acceleration.y, m.linear_acceleration.z = a
+        m.angular_velocity.x, m.angular_velocity.y, m.angular_velocity.z = g
         m.linear_acceleration_covariance = d.accel_cov
         m.angular_velocity_covariance = d.gyro_cov
-        if d.orientation is None:
+        if rows["orientation"] is None:
             m.orientation_covariance[0] = -1.0
         else:
-            q = d.orientation[i]
-            m.orientation.x, m.orientation.y, m.orientation.z, m.orientation.w = map(float, q)
+            q = rows["orientation"][i]
+            m.orientation.x, m.orientation.y, m.orientation.z, m.orientation.w = q
         self.imu_pub.publish(m)
         if not self.truth_pubs:
             return
         frame = "base_link"
         p = Vector3Stamped()
         p.header.stamp, p.header.frame_id = stamp, frame
-        p.vector.y = -float(d.pitch[i])
+        p.vector.y = rows["pitch"][i]  # REP-103: -phi
         self.truth_pubs["pitch"].publish(p)
         tw = TwistStamped()
         tw.header.stamp, tw.header.frame_id = stamp, frame
-        tw.twist.linear.z = float(d.heave_velocity[i])
-        tw.twist.angular.y = -float(d.pitch_rate[i])
+        tw.twist.linear.z = rows["heave_velocity"][i]
+        tw.twist.angular.y = rows["pitch_rate"][i]
         self.truth_pubs["twist"].publish(tw)
         ac = AccelStamped()
         ac.header.stamp, ac.header.frame_id = stamp, frame
-        ac.accel.linear.z = float(d.heave_acceleration[i])
-        ac.accel.angular.y = -float(d.pitch_acceleration[i])
+        ac.accel.linear.z = rows["heave_acceleration"][i]
+        ac.accel.angular.y = rows["pitch_acceleration"][i]
         self.truth_pubs["accel"].publish(ac)
         js = JointState()
         js.header.stamp, js.header.frame_id = stamp, frame
         js.name = TRAVEL_JOINTS
-        js.position = [float(x) for x in d.travel[i]]
-        js.velocity = [float(x) for x in d.travel_rate[i]]
+        js.position = rows["travel"][i]
+        js.velocity = rows["travel_rate"][i]
         self.truth_pubs["travel"].publish(js)
 
     def flush(self, timeout: float = 5.0) -> bool:
