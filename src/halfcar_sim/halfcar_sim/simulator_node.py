@@ -5,22 +5,19 @@ validation), the drive is computed once per configuration with numpy
 (:func:`halfcar_sim.plan.compute_drive`) and :class:`halfcar_sim.plan.Schedule`
 says which samples are due; this module only declares, converts and publishes.
 
-Topics (all stamped with the simulated sample time, see ``stamp_origin``):
+Topics (all stamped with the simulated sample time, see ``stamp_origin``; the full
+mapping is in docs/ros.md):
 
-=============================  ==============================  ==================================
-topic                          type                            content
-=============================  ==============================  ==================================
-``imu``                        sensor_msgs/Imu                 specific force (with gravity),
-                                                               angular velocity, orientation
-``truth/pitch``                geometry_msgs/Vector3Stamped    (roll, pitch, yaw) REP-103, rad:
-                                                               ``y = -phi``
-``truth/twist``                geometry_msgs/TwistStamped      ``linear.z`` heave velocity,
-                                                               ``angular.y = -phi'``
-``truth/vertical_acceleration``  geometry_msgs/AccelStamped    ``linear.z`` CoG vertical accel.
-                                                               (no gravity), ``angular.y=-phi''``
-``truth/travel``               sensor_msgs/JointState          front/rear suspension extension
-``/clock``                     rosgraph_msgs/Clock             simulated time (optional)
-=============================  ==============================  ==================================
+* ``imu`` -- sensor_msgs/Imu: specific force (gravity included), angular velocity,
+  orientation or ``orientation_covariance[0] = -1``;
+* ``truth/pitch`` -- geometry_msgs/Vector3Stamped: REP-103 (roll, pitch, yaw),
+  ``vector.y = -phi``;
+* ``truth/twist`` -- geometry_msgs/TwistStamped: ``linear.z`` heave velocity,
+  ``angular.y = -phi'``;
+* ``truth/vertical_acceleration`` -- geometry_msgs/AccelStamped: ``linear.z`` CoG vertical
+  acceleration without gravity, ``angular.y = -phi''``;
+* ``truth/travel`` -- sensor_msgs/JointState: front/rear suspension extension and rate;
+* ``/clock`` -- rosgraph_msgs/Clock: simulated time (``publish_clock``).
 """
 
 from __future__ import annotations
