@@ -92,6 +92,7 @@ def test_published_imu_and_truth_match_the_core():
 
 
 def test_params_file_noise_orientation_and_runtime_parameters(tmp_path):
+    from rcl_interfaces.msg import ParameterType
     from rclpy.parameter import Parameter
     from rclpy.parameter_client import AsyncParameterClient
 
@@ -105,14 +106,15 @@ def test_params_file_noise_orientation_and_runtime_parameters(tmp_path):
         "    noise.accel_std: 0.05\n"
         "    noise.gyro_std: 0.002\n"
         "    noise.seed: 7\n"
-        "    rate_factor: 0.0\n"
-        "    repeat: true\n"
+        "    rate_factor: 10.0\n"  # paced: a looping run at full speed would outrun the
+        "    repeat: true\n"       # reader's history on a loaded machine
+        "    publish_truth: false\n"
         "    wait_for_subscribers: 1\n"
         "    imu.rate: 10\n"  # an integer for a double: accepted
     )
     # -p overrides the file.
     with Listener() as ls:
-        imu, _ = subscribe_all(ls)
+        imu = ls.subscribe("imu", Imu)
         with NodeProcess(["simulator"], {"noise.gyro_std": 0.004}, params_file=yaml) as node:
             ls.spin_for_count(imu, 130)  # more than one pass of ~61: repeat works
             m = imu[0]
@@ -147,16 +149,37 @@ def test_params_file_noise_orientation_and_runtime_parameters(tmp_path):
             assert not res.results[0].successful  # read-only: publishers exist
             res = ls.wait_future(client.set_parameters([Parameter("speed", value=2.5)]))
             assert res.results[0].successful, res.results[0].reason
+            res = ls.wait_future(client.set_parameters([Parameter("rate_factor", value=20)]))
+            assert res.results[0].successful, res.results[0].reason
+            # Doubles stay doubles: the YAML file's integer "imu.rate: 10" became 10.0, the
+            # integer 20 just set became 20.0.
+            got = ls.wait_future(client.get_parameters(["imu.rate", "rate_factor"]))
+            assert [v.type for v in got.values] == [ParameterType.PARAMETER_DOUBLE] * 2
+            assert [v.double_value for v in got.values] == [10.0, 20.0]
+            # The new drive (simulated at once) follows within the next two passes.
+            ref2, _ = synthesize_imu(simulate(speed=2.5), 10.0,
+                                     mount=ImuMount(rpy=(0.0, 0.1, 0.0)),
+                                     noise=ImuNoise(accel_std=0.05, gyro_std=0.004), seed=7)
+            assert len(ref2) < len(ref)  # faster: a shorter pass
+            ls.spin_for_count(imu, len(imu) + len(ref) + 2 * len(ref2))
+            acc = np.array([[x.linear_acceleration.x, x.linear_acceleration.y,
+                             x.linear_acceleration.z] for x in imu])
+            hits = [k for k in range(len(acc) - len(ref2) + 1)
+                    if np.allclose(acc[k:k + len(ref2)], ref2.accel, rtol=0, atol=1e-12)]
+            assert hits and hits[0] >= len(ref), "the new speed's drive was not published"
+            res = ls.wait_future(client.set_parameters([Parameter("use_sim_time", value=False)]))
+            assert res.results[0].successful, res.results[0].reason  # rclpy's own parameter
             got = ls.wait_future(client.get_parameters(["speed", "m1"]))
             assert [v.double_value for v in got.values] == [2.5, VehicleParams().m1]
             assert node.stop() == 0, node.output  # Ctrl-C
     assert "Traceback" not in node.stderr, node.output
 
 
+# Each rule's wording is tested without ROS (test_sim_config.py); here only that a start-up
+# failure reaches the user as the reason and exit status 2.
 @pytest.mark.parametrize("args, words", [
-    ({"m1": -1}, ["m1", "> 0 kg", "-1.0"]),
-    ({"road.type": "iso8608", "road.iso8608.class": "Z"}, ["road.iso8608.class", "'Z'"]),
-    ({"noise.drop_probability": 1.0}, ["noise.drop_probability", "[0, 1)"]),
+    ({"m1": -1}, ["m1 must be finite and > 0 kg; got -1.0"]),
+    ({"imu.rat": 100.0}, ["unknown parameter", "imu.rat", "imu.rate"]),  # a typo is not lost
 ])
 def test_bad_start_parameters_fail_with_the_reason(args, words):
     node = NodeProcess(["simulator"], args).start()
