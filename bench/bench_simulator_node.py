@@ -71,9 +71,8 @@ def receive(cmd, params=None, truth=False) -> float:
 
 
 def main():
-    from halfcar_sim.plan import compute_drive
-
     from halfcar_sim.config import build_config
+    from halfcar_sim.plan import compute_drive
 
     cfg = build_config({"imu.rate": RATE, "duration": DURATION})
     t0 = time.perf_counter()

@@ -16,12 +16,12 @@ import time
 
 import control
 import numpy as np
-from halfcar.model import state_space
-from halfcar.road import ParabolicBump
-from halfcar.solver import DEFAULT_SPEED, simulate, simulate_inputs
 from scipy.integrate import solve_ivp
 
 from halfcar import VehicleParams
+from halfcar.model import state_space
+from halfcar.road import ParabolicBump
+from halfcar.solver import DEFAULT_SPEED, simulate, simulate_inputs
 
 DURATION, RATE = 3.0, 1000.0
 ROAD = ParabolicBump(start=0.5)  # front tyre meets the bump after 0.4 s, rear after 2.6 s

@@ -4,14 +4,14 @@ import math
 
 import numpy as np
 import pytest
+
+from halfcar import VehicleParams
 from halfcar.imu import ImuMount, ImuNoise, specific_force, synthesize_imu
 from halfcar.model import second_order
 from halfcar.params import GRAVITY
 from halfcar.response import Response
 from halfcar.road import ParabolicBump
 from halfcar.solver import simulate
-
-from halfcar import VehicleParams
 
 G = GRAVITY
 

@@ -315,6 +315,27 @@ def build_specs(parameters, vehicle: VehicleParams, effects, n_drives, nuisance,
 
 # -- the model ------------------------------------------------------------------------------
 
+def stack_effects(instances):
+    """One effect whose parameter values are arrays over ``instances`` (a batch)."""
+    first = instances[0]
+    if len(instances) == 1:
+        return first
+    names = list(effect_parameters(first))
+    vals = {k: np.array([effect_value(e, k) for e in instances]) for k in names}
+    if all(np.all(v == v[0]) for v in vals.values()):
+        return first
+    return type(first)(**vals)
+
+
+def _take_effect(effect, idx, n):
+    """The members ``idx`` of an effect whose values may be batched over ``n``."""
+    vals = {k: np.asarray(v, float) for k, v in getattr(effect, "values", {}).items()}
+    if not vals or all(v.ndim == 0 for v in vals.values()):
+        return effect
+    return type(effect)(**{k: (np.broadcast_to(v, (n,))[idx] if v.ndim else v)
+                           for k, v in vals.items()})
+
+
 def road_reference(road: Road) -> float:
     """Road position (m) whose arrival time under the front tyre is ``t_bump``."""
     feats = road.features
@@ -336,12 +357,18 @@ def simulate_aligned(params: VehicleParams, road: Road, speeds, duration: float,
     speeds = np.broadcast_to(np.asarray(speeds, float), (n,))
     ref = road_reference(road)
     if effects:
-        out = []
-        for i in range(n):
-            p = params if params.batch_size is None else params.unbatch(i)
-            v = float(speeds[i])
-            out.append(nonlinear.simulate_effects(p, road, v, effects, duration=duration,
-                                                  rate=rate, x0=ref - v * T_REF))
+        out = [None] * n
+        for v in np.unique(speeds):
+            idx = np.flatnonzero(speeds == v)
+            if params.batch_size is None or idx.size == n:
+                sub, effs = params, effects
+            else:  # vehicles at other speeds: simulate this speed's members on their own
+                sub = VehicleParams.stack([params.unbatch(i) for i in idx])
+                effs = [_take_effect(e, idx, n) for e in effects]
+            resp = nonlinear.simulate_effects(sub, road, float(v), effs, duration=duration,
+                                              rate=rate, x0=ref - float(v) * T_REF)
+            for k, i in enumerate(idx):
+                out[i] = resp.single(k) if resp.batch > 1 else resp
         return out
     t = time_grid(duration, rate)
     L = np.broadcast_to(np.asarray(params.wheelbase, float), (n,))
@@ -490,14 +517,26 @@ class FitProblem:
 
     def _simulate_groups(self, groups, di):
         self.n_simulations += len(groups)
-        effs0 = groups[0][1]
         if not self.effects:
             batch = VehicleParams.stack([g[0] for g in groups]) if len(groups) > 1 else groups[0][0]
             return simulate_aligned(batch, self.road, [g[2] for g in groups],
                                     self.durations[di], (), rate=self.sim_rate)
-        del effs0
-        return [simulate_aligned(g[0], self.road, [g[2]], self.durations[di], g[1],
-                                 rate=self.sim_rate)[0] for g in groups]
+        # With effects: one batched nonlinear simulation per distinct speed (the finite-
+        # difference columns of everything but the speed scale share one speed).
+        out = [None] * len(groups)
+        by_speed = {}
+        for i, g in enumerate(groups):
+            by_speed.setdefault(float(g[2]), []).append(i)
+        for speed, idx in by_speed.items():
+            vehs = [groups[i][0] for i in idx]
+            batch = VehicleParams.stack(vehs) if len(vehs) > 1 else vehs[0]
+            effs = [stack_effects([groups[i][1][j] for i in idx])
+                    for j in range(len(groups[idx[0]][1]))]
+            for i, r in zip(idx, simulate_aligned(batch, self.road, [speed] * len(idx),
+                                                  self.durations[di], effs,
+                                                  rate=self.sim_rate), strict=True):
+                out[i] = r
+        return out
 
     def residuals(self, z) -> np.ndarray:
         return self.residuals_batch(np.asarray(z)[None])[0]
