@@ -59,13 +59,15 @@ class Candidate:
     fit_percent_mean: float
     result: FitResult | None = field(default=None, repr=False)
     error: str | None = None
+    screened_only: bool = False  # dBIC from the Gauss-Newton screening, no full refit
     evidence: list = field(default_factory=list)
 
     def to_dict(self) -> dict:
         return {"name": self.name, "parameters": self.parameters, "chi2": self.chi2,
                 "k": self.k, "bic": self.bic, "delta_bic": self.delta_bic,
                 "fit_percent": self.fit_percent, "fit_percent_mean": self.fit_percent_mean,
-                "evidence": self.evidence, "error": self.error}
+                "evidence": self.evidence, "error": self.error,
+                "screened_only": self.screened_only}
 
 
 @dataclass
@@ -134,10 +136,13 @@ def fit_with_effect(drives, base: FitResult, road: Road, effect, *, parameters=B
 
 
 def screen_effect(drives, base: FitResult, road: Road, effect, *, parameters=BASE_PARAMETERS,
-                  nuisance=DIAGNOSIS_NUISANCE, mount=None, sim_rate=SIM_RATE):
-    """Predicted chi-square after one bounded Gauss-Newton step with ``effect`` added.
+                  nuisance=DIAGNOSIS_NUISANCE, mount=None, sim_rate=SIM_RATE,
+                  iterations: int = 3):
+    """Chi-square after a few bounded Gauss-Newton steps with ``effect`` added.
 
-    Returns ``(chi2, effect_at_step)``: the effect with its parameters moved by the step.
+    Each step costs one batched simulation (the Jacobian) and one plain one
+    (the trial point); a step that raises the chi-square is halved.
+    Returns ``(chi2, effect_at_best)``.
     """
     import scipy.optimize
 
@@ -145,12 +150,26 @@ def screen_effect(drives, base: FitResult, road: Road, effect, *, parameters=BAS
                       effects=[effect], nuisance=nuisance, mount=mount,
                       t_bump0=[n["t_bump"] for n in base.nuisance], sim_rate=sim_rate)
     prob.set_sigma(base.noise)
-    z0 = prob.z0
-    r0 = prob.residuals(z0)
-    J = prob.jacobian(z0, r0)
-    step = scipy.optimize.lsq_linear(J, -r0, bounds=(prob.lower - z0, prob.upper - z0))
-    _, effs, _ = prob.unpack(z0 + step.x)
-    return float(2 * step.cost), effs[0]
+    z = prob.z0
+    r = prob.residuals(z)
+    chi2 = float(r @ r)
+    for _ in range(iterations):
+        J = prob.jacobian(z, r)
+        step = scipy.optimize.lsq_linear(J, -r, bounds=(prob.lower - z, prob.upper - z)).x
+        for _halving in range(4):
+            r_new = prob.residuals(z + step)
+            c_new = float(r_new @ r_new)
+            if c_new < chi2:
+                break
+            step = step / 2
+        else:
+            break
+        gain = chi2 - c_new
+        z, r, chi2 = z + step, r_new, c_new
+        if gain < 0.5:  # BIC needs the chi-square to ~1, not better
+            break
+    _, effs, _ = prob.unpack(z)
+    return chi2, effs[0]
 
 
 def quiet_noise(drive: Drive, t_bump: float, margin: float = 0.1, min_samples: int = 8) -> dict:
@@ -175,7 +194,9 @@ def diagnose(drives, vehicle: VehicleParams, road: Road, *, candidates=None,
     candidates : effect names or instances to try (default: the whole registry).
     parameters : base-model parameters calibrated first and refitted with each effect.
     threshold : the dBIC an effect must beat (as ``dBIC < -threshold``).
-    refit : how many screened candidates get a full refit.
+    refit : at most this many of the best screened candidates get a full refit, in
+        screening order, while they can still beat the best refit so far (the
+        verdict always rests on a full refit).
     evidence : compute per-phase and whiteness evidence for the top candidates.
     progress : callable taking a message string.
     """
@@ -217,12 +238,17 @@ def diagnose(drives, vehicle: VehicleParams, road: Road, *, candidates=None,
         screened.append((chi2 + k * logn - base_bic, eff, at_step, None))
     screened.sort(key=lambda x: x[0])
     ranked = []
-    for j, (dbic, eff, at_step, err) in enumerate(screened):
-        if err is not None or j >= refit:
+    best_refit = math.inf
+    n_refit = 0
+    for dbic, eff, at_step, err in screened:
+        # Refit in screening order while a candidate could still beat the best refit
+        # (a refit only lowers the chi-square further than its screening did).
+        if err is not None or n_refit >= refit or dbic > best_refit:
             ranked.append(Candidate(eff.name, {}, math.nan, 0, math.nan, dbic, {}, float("nan"),
-                                    error=err or "screened only (not refitted)"))
+                                    error=err, screened_only=err is None))
             continue
         say(f"refitting {eff.name} (screened dBIC {dbic:.1f})")
+        n_refit += 1
         try:
             res = fit_with_effect(drives, base, road, at_step, parameters=parameters,
                                   nuisance=nuisance, mount=mount, sim_rate=sim_rate)
@@ -239,7 +265,8 @@ def diagnose(drives, vehicle: VehicleParams, road: Road, *, candidates=None,
                 if s.label.startswith(eff.name + ".")}
         ranked.append(Candidate(eff.name, pars, res.chi2, k, bic, bic - base_bic, fp,
                                 _mean(fp), result=res))
-    ranked.sort(key=lambda c: (c.result is None, c.delta_bic))
+        best_refit = min(best_refit, bic - base_bic)
+    ranked.sort(key=lambda c: (c.error is not None, c.delta_bic))
     top = ranked[0] if ranked else None
     verdict = (top.name if top is not None and top.result is not None
                and top.delta_bic < -threshold else "none")
