@@ -184,7 +184,8 @@ def quiet_noise(drive: Drive, t_bump: float, margin: float = 0.1, min_samples: i
 def diagnose(drives, vehicle: VehicleParams, road: Road, *, candidates=None,
              parameters=BASE_PARAMETERS, nuisance=DIAGNOSIS_NUISANCE,
              mount: ImuMount | None = None, threshold: float = THRESHOLD, refit: int = 3,
-             evidence: bool = True, sim_rate: float = SIM_RATE, progress=None) -> Diagnosis:
+             evidence: bool = True, sim_rate: float = SIM_RATE, prune: bool = True,
+             progress=None) -> Diagnosis:
     """Name the library effect the data call for, or ``"none"``.
 
     Parameters
@@ -198,6 +199,8 @@ def diagnose(drives, vehicle: VehicleParams, road: Road, *, candidates=None,
         screening order, while they can still beat the best refit so far (the
         verdict always rests on a full refit).
     evidence : compute per-phase and whiteness evidence for the top candidates.
+    prune : skip the refit of a candidate whose screening cannot beat the best refit
+        (``prune=False, refit=len(candidates)`` refits every candidate: the slow baseline).
     progress : callable taking a message string.
     """
     from . import effects as lib
@@ -243,7 +246,7 @@ def diagnose(drives, vehicle: VehicleParams, road: Road, *, candidates=None,
     for dbic, eff, at_step, err in screened:
         # Refit in screening order while a candidate could still beat the best refit
         # (a refit only lowers the chi-square further than its screening did).
-        if err is not None or n_refit >= refit or dbic > best_refit:
+        if err is not None or n_refit >= refit or (prune and dbic > best_refit):
             ranked.append(Candidate(eff.name, {}, math.nan, 0, math.nan, dbic, {}, float("nan"),
                                     error=err, screened_only=err is None))
             continue
