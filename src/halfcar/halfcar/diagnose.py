@@ -120,7 +120,8 @@ def _n_samples(drives) -> int:
     return int(sum(d.t.size * len(d.channels) for d in drives))
 
 
-def _effect_names(effect, parameters):
+def _effect_names(effect, parameters=()):
+    """``parameters`` plus the fittable parameters of ``effect`` as ``"effect.param"``."""
     return list(parameters) + [f"{effect.name}.{p}" for p, spec in effect.parameters.items()
                                if spec.fit]
 
@@ -128,11 +129,15 @@ def _effect_names(effect, parameters):
 def fit_with_effect(drives, base: FitResult, road: Road, effect, *, parameters=BASE_PARAMETERS,
                     nuisance=DIAGNOSIS_NUISANCE, mount=None, max_evaluations=200,
                     sim_rate=SIM_RATE) -> FitResult:
-    """Refit ``parameters`` plus every fittable parameter of ``effect`` from ``base``."""
+    """Refit ``parameters`` plus every fittable parameter of ``effect`` from ``base``.
+
+    Effects already in ``base`` stay active (their parameters must be in ``parameters``).
+    """
     t_bump0 = [n["t_bump"] for n in base.nuisance]
     return calibrate(drives, base.vehicle, road, _effect_names(effect, parameters),
-                     effects=[effect], nuisance=nuisance, mount=mount, t_bump0=t_bump0,
-                     reweight=False, max_evaluations=max_evaluations, sim_rate=sim_rate)
+                     effects=[*base.effects, effect], nuisance=nuisance, mount=mount,
+                     t_bump0=t_bump0, reweight=False, max_evaluations=max_evaluations,
+                     sim_rate=sim_rate)
 
 
 def screen_effect(drives, base: FitResult, road: Road, effect, *, parameters=BASE_PARAMETERS,
@@ -147,7 +152,7 @@ def screen_effect(drives, base: FitResult, road: Road, effect, *, parameters=BAS
     import scipy.optimize
 
     prob = FitProblem(drives, base.vehicle, road, _effect_names(effect, parameters),
-                      effects=[effect], nuisance=nuisance, mount=mount,
+                      effects=[*base.effects, effect], nuisance=nuisance, mount=mount,
                       t_bump0=[n["t_bump"] for n in base.nuisance], sim_rate=sim_rate)
     prob.set_sigma(base.noise)
     z = prob.z0
@@ -169,7 +174,7 @@ def screen_effect(drives, base: FitResult, road: Road, effect, *, parameters=BAS
         if gain < 0.5:  # BIC needs the chi-square to ~1, not better
             break
     _, effs, _ = prob.unpack(z)
-    return chi2, effs[0]
+    return chi2, effs[-1]
 
 
 def quiet_noise(drive: Drive, t_bump: float, margin: float = 0.1, min_samples: int = 8) -> dict:
@@ -182,7 +187,7 @@ def quiet_noise(drive: Drive, t_bump: float, margin: float = 0.1, min_samples: i
 
 
 def diagnose(drives, vehicle: VehicleParams, road: Road, *, candidates=None,
-             parameters=BASE_PARAMETERS, nuisance=DIAGNOSIS_NUISANCE,
+             parameters=BASE_PARAMETERS, effects=(), nuisance=DIAGNOSIS_NUISANCE,
              mount: ImuMount | None = None, threshold: float = THRESHOLD, refit: int = 3,
              evidence: bool = True, sim_rate: float = SIM_RATE, prune: bool = True,
              progress=None) -> Diagnosis:
@@ -194,6 +199,8 @@ def diagnose(drives, vehicle: VehicleParams, road: Road, *, candidates=None,
     vehicle, road, mount : what the user knows (the scenario).
     candidates : effect names or instances to try (default: the whole registry).
     parameters : base-model parameters calibrated first and refitted with each effect.
+    effects : effects already in the model (e.g. added by an earlier step of the lab
+        loop); calibrated with the base model and not tried again as candidates.
     threshold : the dBIC an effect must beat (as ``dBIC < -threshold``).
     refit : at most this many of the best screened candidates get a full refit, in
         screening order, while they can still beat the best refit so far (the
@@ -208,14 +215,17 @@ def diagnose(drives, vehicle: VehicleParams, road: Road, *, candidates=None,
     say = progress or (lambda m: None)
     drives = [drives] if isinstance(drives, Drive) else list(drives)
     n = _n_samples(drives)
+    active = list(effects)
+    parameters = list(parameters) + [n for e in active for n in _effect_names(e)]
     say(f"calibrating the base model ({', '.join(parameters)}) on {n} samples")
-    first = calibrate(drives, vehicle, road, list(parameters), nuisance=nuisance, mount=mount,
-                      reweight=False)
+    first = calibrate(drives, vehicle, road, parameters, effects=active, nuisance=nuisance,
+                      mount=mount, reweight=False, sim_rate=sim_rate)
     # Whiten by the noise seen before the bump (a truer chi-square than the MAD guess).
     for d, nu in zip(drives, first.nuisance, strict=True):
         d.noise = quiet_noise(d, nu["t_bump"])
-    base = calibrate(drives, first.vehicle, road, list(parameters), nuisance=nuisance,
-                     mount=mount, reweight=False, t_bump0=[nu["t_bump"] for nu in first.nuisance])
+    base = calibrate(drives, first.vehicle, road, parameters, effects=first.effects,
+                     nuisance=nuisance, mount=mount, reweight=False, sim_rate=sim_rate,
+                     t_bump0=[nu["t_bump"] for nu in first.nuisance])
     logn = math.log(n)
     base_bic = base.chi2 + len(base.names) * logn
     base_fp = _fit_percent(drives[0], base)
@@ -226,7 +236,8 @@ def diagnose(drives, vehicle: VehicleParams, road: Road, *, candidates=None,
     say(f"base model: fit {_mean(base_fp):.1f} %, reduced chi-square {red:.2f}")
 
     if candidates is None:
-        candidates = lib.available_effects()
+        taken = {e.name for e in active}
+        candidates = [c for c in lib.available_effects() if c not in taken]
     effs = [lib.get_effect(c) if isinstance(c, str) else c for c in candidates]
     screened = []
     for i, eff in enumerate(effs, 1):
