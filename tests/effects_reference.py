@@ -1,8 +1,10 @@
 """An independent reference for the nonlinear model: scipy's solve_ivp on the effects' hooks.
 
-The integrator under test holds the road and the forces piecewise linear on a
-grid; this reference evaluates the road, its rate and every force at the
-solver's own (adaptive) times, so it shares only the effects' physics.
+The integrator under test holds the road and the forces piecewise linear on the
+output grid and evaluates state-dependent forces every force step; this
+reference tabulates the road (and state-independent forces) 20x finer and
+evaluates the state-dependent forces at the adaptive solver's own times, so it
+shares only the effects' physics.
 """
 
 from __future__ import annotations
@@ -49,22 +51,33 @@ def reference_states(response, rtol=1e-10, atol=1e-12):
             return road(x)
         return env.road_height(ctxs[dyn.index(env)], road, x)
 
-    eps = 1e-6
+    # Road, road rate and state-independent forces on a grid 20x finer than the response's,
+    # interpolated linearly: far finer than the first-order hold under test.
+    t = response.t
+    fine = np.linspace(t[0], t[-1], 20 * (t.size - 1) + 1)
+    u_f = road_at(fine)  # (1, n, 2)
+    udot_f = np.gradient(u_f, fine, axis=1)
+    ext_f = np.zeros((fine.size, 4))
+    for e, c in zip(dyn, ctxs, strict=True):
+        part = e.external_force(c, fine, u_f, udot_f)
+        if part is not None:
+            ext_f = ext_f + part[0]
+    table = np.concatenate([u_f[0], udot_f[0], ext_f], axis=1)  # (n, 8)
+    nonlinear = [(e, c) for e, c in zip(dyn, ctxs, strict=True) if e.overrides("force")]
 
     def rhs(tt, s):
-        ta = np.array([tt])
-        u = road_at(ta)
-        udot = (road_at(ta + eps) - road_at(ta - eps)) / (2 * eps)
+        i = min(max(int((tt - fine[0]) / (fine[1] - fine[0])), 0), fine.size - 2)
+        w = (tt - fine[i]) / (fine[1] - fine[0])
+        row = table[i] * (1 - w) + table[i + 1] * w
+        u, udot = row[None, None, :2], row[None, None, 2:4]
         q, qd = s[None, None, :4], s[None, None, 4:]
-        f = Kt @ u[0, 0]
-        for e, c in zip(dyn, ctxs, strict=True):
-            for part in (e.external_force(c, ta, u, udot), e.force(c, ta, q, qd, u, udot)):
-                if part is not None:
-                    f = f + part[0, 0]
+        f = Kt @ row[:2] + row[4:]
+        ta = np.array([tt])
+        for e, c in nonlinear:
+            f = f + e.force(c, ta, q, qd, u, udot)[0, 0]
         qdd = Minv @ (f - C @ s[4:] - K @ s[:4])
         return np.concatenate([s[4:], qdd])
 
-    t = response.t
     sol = solve_ivp(rhs, (t[0], t[-1]), np.zeros(8), method="DOP853", t_eval=t, rtol=rtol,
                     atol=atol, max_step=0.002)
     assert sol.success, sol.message

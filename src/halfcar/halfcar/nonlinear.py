@@ -376,7 +376,7 @@ def _integrate(A, Bin, t, inputs, udot, s0, effects, ctxs, h_force):
     if nz:
         zfine = np.empty((nb, n_coarse * m + 1, nz))
         for j in range(m):
-            zfine[:, j::m] = zc[:, :-1] + (j / m) * (zc[:, 1:] - zc[:, :-1])
+            zfine[:, j:n_coarse * m:m] = zc[:, :-1] + (j / m) * (zc[:, 1:] - zc[:, :-1])
         zfine[:, -1] = zc[:, -1]
         zs = zfine[:, :n_fine:sub]
     # Forces on the output grid, vectorised over time (for the accelerations).

@@ -145,10 +145,15 @@ class ProgressiveSpring(Effect):
             F = F + kbs * np.maximum(0.0, d - gap)
         return suspension_forces(ctx, F)
 
+    #: Suspension compression (m) at which the cubic term's local stiffness sets the step.
+    REFERENCE_TRAVEL = 0.05
+
     def max_step(self, ctx: Context) -> float:
-        # The bump stop's stiffness is integrated explicitly: ~0.3 rad per step at most.
-        k = float(np.max(ctx.v["bumpstop_k"] / np.minimum(ctx.p["m1"], ctx.p["m2"])))
-        return 0.3 / np.sqrt(k) if k > 0 else float("inf")
+        # The extra stiffness is integrated explicitly: keep ~0.1 rad of its frequency per step.
+        k3 = np.maximum(ctx.v["k3_front"], ctx.v["k3_rear"])
+        k = 3 * k3 * self.REFERENCE_TRAVEL**2 + ctx.v["bumpstop_k"]
+        w2 = float(np.max(k / np.minimum(ctx.p["m1"], ctx.p["m2"])))
+        return 0.1 / np.sqrt(w2) if w2 > 0 else float("inf")
 
 
 def _antiderivative(road):
@@ -328,20 +333,21 @@ class BrakingPitch(Effect):
         a, t0 = ctx.v["decel"], ctx.v["onset"]  # (B, 1)
         with np.errstate(divide="ignore"):
             t_stop = np.where(a > 0, t0 + speed / np.where(a > 0, a, 1.0), np.inf)
-        tau = np.clip(t[None, :] - t0, 0.0, t_stop - t0)  # braking time elapsed (B, N)
+        moving = np.minimum(t[None, :], t_stop)  # time spent rolling (B, N)
+        tau = np.clip(moving - t0, 0.0, None)  # of which braking
         braking = (t[None, :] >= t0) & (t[None, :] < t_stop) & (a > 0)
-        return a, tau, braking
+        return a, tau, braking, moving
 
     def front_position(self, ctx: Context, t, x0, speed):
-        a, tau, _ = self._phase(ctx, t, speed)
-        return x0 + speed * t[None, :] - 0.5 * a * tau**2
+        a, tau, _, moving = self._phase(ctx, t, speed)
+        return x0 + speed * moving - 0.5 * a * tau**2
 
     def longitudinal_acceleration(self, ctx: Context, t, x0, speed):
-        a, _, braking = self._phase(ctx, t, speed)
+        a, _, braking, _ = self._phase(ctx, t, speed)
         return np.where(braking, -a, 0.0)
 
     def external_force(self, ctx: Context, t, u, udot):
-        a, _, braking = self._phase(ctx, t, ctx.speed)
+        a, _, braking, _ = self._phase(ctx, t, ctx.speed)
         F = np.zeros(braking.shape + (4,))
         F[..., 3] = np.where(braking, -ctx.p["m3"] * a * ctx.v["h_cg"], 0.0)
         return F

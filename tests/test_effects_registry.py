@@ -1,0 +1,149 @@
+"""The effect base class and registry: names, bounds, specs, and a user's own effect file."""
+
+import textwrap
+
+import numpy as np
+import pytest
+from halfcar.effects import (
+    Effect,
+    EffectError,
+    EffectParameter,
+    available_effects,
+    effect_class,
+    effect_from_spec,
+    effects_from_specs,
+    get_effect,
+    load_effects_from_file,
+    register_effect,
+)
+from halfcar.nonlinear import simulate_effects
+
+from halfcar import VehicleParams, simulate
+
+NINE = {"tire_damping", "damper_asymmetry", "coulomb_friction", "progressive_spring",
+        "tire_enveloping", "wheel_liftoff", "sensor_offset", "sensor_tilt", "braking_pitch"}
+
+
+def test_the_nine_effects_are_registered_with_documented_bounded_parameters():
+    assert NINE <= set(available_effects())
+    for name in NINE:
+        cls = effect_class(name)
+        assert cls.name == name
+        assert len((cls.__doc__ or "").split()) > 20, f"{name} needs a docstring on its physics"
+        assert cls.parameters, name
+        for pname, spec in cls.parameters.items():
+            assert spec.lower <= spec.off <= spec.upper, (name, pname)
+            assert spec.lower <= spec.default <= spec.upper, (name, pname)
+            assert spec.unit and spec.doc, (name, pname)
+        # Defaults are a real effect (a fit's start), ``off`` switches it off.
+        assert not cls().is_off, name
+        assert cls.off().is_off, name
+
+
+def test_out_of_bounds_value_names_effect_parameter_value_and_bounds():
+    with pytest.raises(EffectError) as exc:
+        get_effect("coulomb_friction", force_front=-5.0)
+    msg = str(exc.value)
+    for part in ("coulomb_friction", "force_front", "-5.0", "0.0", "2000.0", "N"):
+        assert part in msg
+    with pytest.raises(EffectError, match="outside its bounds"):
+        get_effect("tire_enveloping", patch_length=np.array([0.1, 2.0]))
+    with pytest.raises(EffectError, match="must be a number"):
+        get_effect("sensor_tilt", pitch="steep")
+    with pytest.raises(EffectError, match=r"unknown parameter\(s\) \['k'\].*known"):
+        get_effect("tire_damping", k=1.0)
+    with pytest.raises(EffectError, match="unknown effect 'tyre_squeal'; available: "):
+        get_effect("tyre_squeal")
+
+
+def test_specs_from_the_command_line_and_the_scenario():
+    a = effect_from_spec("coulomb_friction:force_front=80, force_rear=40")
+    b = effect_from_spec({"name": "coulomb_friction", "force_front": 80, "force_rear": 40})
+    c = effect_from_spec({"coulomb_friction": {"force_front": 80, "force_rear": 40}})
+    assert a == b == c
+    assert a.values["force_front"] == 80.0 and a.values["v_eps"] == 0.02
+    assert effect_from_spec("tire_damping") == get_effect("tire_damping")
+    with pytest.raises(EffectError, match="key=value"):
+        effect_from_spec("tire_damping:c_front")
+    with pytest.raises(EffectError, match="given more than once"):
+        effects_from_specs(["tire_damping", "tire_damping:c_front=3"])
+    # replace/to_dict round trip keeps every value.
+    e = a.replace(force_rear=10.0)
+    assert effect_from_spec(e.to_dict()) == e and e.values["force_front"] == 80.0
+
+
+def test_registering_a_second_class_under_a_taken_name_is_refused():
+    class Clash(Effect):
+        name = "tire_damping"
+        parameters = {}
+
+    with pytest.raises(EffectError, match="already registered"):
+        register_effect(Clash)
+
+    class NoName(Effect):
+        parameters = {}
+
+    with pytest.raises(EffectError, match="snake_case"):
+        register_effect(NoName)
+
+
+USER_EFFECT = '''
+"""A helper spring on the front axle, in parallel with the main spring."""
+import numpy as np
+
+from halfcar.effects import Effect, EffectParameter, suspension_compression, suspension_forces
+
+
+class FrontHelperSpring(Effect):
+    """An extra linear spring k_h across the front suspension: force k_h * delta_front."""
+
+    name = "front_helper_spring"
+    parameters = {"k_h": EffectParameter(2e4, 0.0, 1e5, "N/m", "helper spring rate")}
+
+    def force(self, ctx, t, q, qdot, u, udot, z=None):
+        d = suspension_compression(ctx, q)
+        F = np.concatenate([ctx.v["k_h"][..., None] * d[..., :1], 0.0 * d[..., 1:]], axis=-1)
+        return suspension_forces(ctx, F)
+'''
+
+
+def test_user_effect_in_its_own_file_is_loaded_and_acts_as_its_physics_says(tmp_path):
+    path = tmp_path / "my_effects.py"
+    path.write_text(textwrap.dedent(USER_EFFECT))
+    classes = load_effects_from_file(path)
+    assert [c.name for c in classes] == ["front_helper_spring"]
+    assert "front_helper_spring" in available_effects()
+    k_h = 3e4
+    eff = get_effect("front_helper_spring", k_h=k_h)
+    # A parallel spring is the linear model with kfs + k_h: an independent answer.
+    p = VehicleParams()
+    got = simulate_effects(p, None, effects=[eff])
+    want = simulate(p.replace(kfs=p.kfs + k_h))
+    base = simulate(p)
+    scale = np.max(np.abs(want.pitch))
+    assert np.max(np.abs(got.pitch - want.pitch)) < 2e-3 * scale
+    assert np.max(np.abs(base.pitch - want.pitch)) > 0.05 * scale  # the effect matters
+    # Loading the same (edited) file again replaces the class instead of failing.
+    path.write_text(textwrap.dedent(USER_EFFECT).replace("2e4, 0.0", "1e4, 0.0"))
+    load_effects_from_file(path)
+    assert effect_class("front_helper_spring").parameters["k_h"].default == 1e4
+
+
+def test_effect_file_errors_are_clear(tmp_path):
+    with pytest.raises(EffectError, match="does not exist"):
+        load_effects_from_file(tmp_path / "missing.py")
+    bad = tmp_path / "broken.py"
+    bad.write_text("import numpy as np\ndef broken(:\n")
+    with pytest.raises(EffectError, match="failed to import: SyntaxError"):
+        load_effects_from_file(bad)
+    empty = tmp_path / "empty.py"
+    empty.write_text("x = 1\n")
+    with pytest.raises(EffectError, match="defines no Effect subclass"):
+        load_effects_from_file(empty)
+    with pytest.raises(EffectError, match=".py file"):
+        load_effects_from_file(tmp_path / "effects.txt")
+
+
+def test_parameter_definition_is_checked():
+    with pytest.raises(EffectError, match="outside its bounds"):
+        EffectParameter(5.0, 0.0, 1.0, "m", "too big a default")
