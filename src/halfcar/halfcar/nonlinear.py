@@ -17,8 +17,9 @@ term of tyre damping) are evaluated once over the whole drive; the rest
 
 The first three terms are the linear solver's exact first-order-hold step;
 the integral is approximated by holding ``f`` linear over the step (an
-exponential trapezoid rule) with one predictor (``f[k+1] ~ f`` at the
-exponential-Euler state) and one corrector evaluation (PECE). With ``f = 0``
+exponential trapezoid rule), with ``f[k+1]`` evaluated at the exponential-Euler
+predicted state and kept for the next step (PEC: one force evaluation per
+step, second order; measured as accurate as PECE here). With ``f = 0``
 every step is the linear solver's step, so zero-valued effects reproduce it
 to rounding; the stiff linear dynamics (tyres, wheel hop) are integrated
 exactly whatever the step, and only the effect forces are explicit. The step
@@ -266,7 +267,7 @@ def _profile_duration(profile, ctx, x0, speed, rear_end, default):
 
 
 def _integrate(A, Bin, t, inputs, udot, s0, effects, ctxs, h_force):
-    """Multirate exponential-trapezoid PECE; returns output states, forces, extra states.
+    """Multirate exponential-trapezoid PEC; returns output states, forces, extra states, H.
 
     The linear part advances on the fine grid (the output grid, refined when
     ``h_force`` is shorter than the output step) exactly as the linear solver
@@ -326,7 +327,7 @@ def _integrate(A, Bin, t, inputs, udot, s0, effects, ctxs, h_force):
     no_zdot = np.zeros((nb, 1, 0))
 
     def evaluate(i, s, z):
-        # The hot path: called twice per coarse step, so no allocation it can avoid.
+        # The hot path: called once per coarse step, so no allocation it can avoid.
         q, qd = s[..., :4], s[..., 4:]
         uk, udk, tk = u[:, i:i + 1], udot[:, i:i + 1], tf[i:i + 1]
         f = zero_f
@@ -348,22 +349,32 @@ def _integrate(A, Bin, t, inputs, udot, s0, effects, ctxs, h_force):
                 j += e.n_states
         return f, zdot
 
-    sc = np.empty((nb, n_coarse + 1, N_STATE))
-    fc = np.empty((nb, n_coarse + 1, 4))
-    zc = np.empty((nb, n_coarse + 1, nz))
     s = s0[:, None, :].copy()
     z = (np.concatenate([e.initial_state(ctxs[id(e)]) for e in with_states], axis=1)[:, None]
          if nz else np.zeros((nb, 1, 0)))
     f, zd = evaluate(0, s, z)
-    sc[:, 0:1], fc[:, 0:1], zc[:, 0:1] = s, f, z
     WaH, WbH = Wa[m], Wb[m]
+    # Predict with exponential Euler, correct with the exponential trapezoid, and keep the
+    # predicted force for the next step (PEC: one force evaluation per step).
+    GaT = np.concatenate([G1fT, WaH], axis=2)  # one product gives both f-terms
+    s_list, f_list, z_list = [s], [f], [z]
     for k in range(n_coarse):
         base = s @ PhiHT + wc[:, k:k + 1]
-        f_pred, zd_pred = evaluate((k + 1) * m, base + f @ G1fT, z + H * zd)
-        s = base + f @ WaH + f_pred @ WbH
-        z = z + 0.5 * H * (zd + zd_pred)
-        f, zd = evaluate((k + 1) * m, s, z)
-        sc[:, k + 1:k + 2], fc[:, k + 1:k + 2], zc[:, k + 1:k + 2] = s, f, z
+        fg = f @ GaT
+        if nz:
+            f_pred, zd_pred = evaluate((k + 1) * m, base + fg[..., :N_STATE], z + H * zd)
+            z = z + 0.5 * H * (zd + zd_pred)
+            zd = zd_pred
+            z_list.append(z)
+        else:
+            f_pred, _ = evaluate((k + 1) * m, base + fg[..., :N_STATE], z)
+        s = base + fg[..., N_STATE:] + f_pred @ WbH
+        f = f_pred
+        s_list.append(s)
+        f_list.append(f)
+    sc = np.concatenate(s_list, axis=1)
+    fc = np.concatenate(f_list, axis=1)
+    zc = np.concatenate(z_list, axis=1) if nz else None
 
     fine = np.empty((nb, n_coarse * m + 1, N_STATE))
     fine[:, 0:-1:m] = sc[:, :-1]
