@@ -263,8 +263,8 @@ class SensorOffset(Effect):
     At a lever arm ``(x, z)`` from the CoG (x forward, z up) a rigid body's
     point sees, besides the CoG's acceleration, the tangential term
     ``alpha x r`` and the centripetal term ``omega x (omega x r)``: vertically
-    ``x3'' + x phi''`` to first order, and along x ``z phi''`` (plus
-    ``-x phi'^2``). Added to the mount's own position.
+    ``x3'' + x phi''`` to first order (plus ``-z phi'^2``), and along x
+    ``-z phi'' - x phi'^2``. Added to the mount's own position.
     """
 
     name = "sensor_offset"
