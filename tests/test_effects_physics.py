@@ -117,6 +117,9 @@ def test_wheel_liftoff_leaves_the_wheel_in_free_flight_over_a_big_fast_bump():
     r = simulate_effects(p, bump, 3.0, [get_effect("wheel_liftoff", unload_factor=1.0)],
                          rate=4000, max_step=1 / 4000)
     x1, x1dot = r.states[0, :, 0], r.states[0, :, 4]
+    # The reported tyre force never pulls: total force = static + dynamic >= 0.
+    assert np.min(r.tyre_force[0] + load) > -1e-6 * load.max()
+    assert np.min(r.tyre_force[0] + load) < 1e-3 * load.max()  # and it does reach zero
     assert np.max(np.abs(x1 - lin.states[0, :, 0])) > 0.03 * np.max(np.abs(lin.states[0, :, 0]))
     # Airborne: the front tyre would be in tension. There the axle feels only gravity and
     # its suspension; about equilibrium (where the tyre carried the preload P) that is

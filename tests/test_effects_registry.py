@@ -147,3 +147,23 @@ def test_effect_file_errors_are_clear(tmp_path):
 def test_parameter_definition_is_checked():
     with pytest.raises(EffectError, match="outside its bounds"):
         EffectParameter(5.0, 0.0, 1.0, "m", "too big a default")
+
+
+def test_the_walk_through_in_docs_runs(tmp_path, monkeypatch):
+    import re
+    from pathlib import Path
+
+    doc = (Path(__file__).resolve().parents[1] / "docs" / "effects.md").read_text()
+    blocks = re.findall(r"```python\n(.*?)```", doc, re.S)
+    usage, user_file, loading = blocks[0], blocks[1], blocks[2]
+    (tmp_path / "my_effects.py").write_text(user_file)
+    monkeypatch.chdir(tmp_path)
+    scope: dict = {}
+    exec(compile(usage, "effects.md[usage]", "exec"), scope)
+    exec(compile(loading, "effects.md[walk-through]", "exec"), scope)
+    r = scope["r"]
+    # The documented effect is a friction: it damps the ride compared with the linear model.
+    assert r.effects[0].name == "leaf_friction"
+    assert np.abs(r.pitch[0, r.t > 4.0]).max() < np.abs(simulate().pitch[0, r.t > 4.0]).max()
+    with pytest.raises(EffectError, match=r"mu = 0.9 1 is outside its bounds \[0.0, 0.5\]"):
+        get_effect("leaf_friction", mu=0.9)

@@ -134,4 +134,6 @@ def test_bad_inputs_are_named():
     r = simulate_effects(None, None, effects=[get_effect("damper_asymmetry")])
     with pytest.raises(ValueError, match="batch of 3 parameter sets"):
         observe(r, [0.0, 1.0], effects=[get_effect("sensor_tilt", pitch=np.zeros(3))])
+    with pytest.raises(ValueError, match="outside the simulated"):
+        observe(r, [0.0, r.t[-1] + 1.0])
     assert set(BUILTIN) <= set(available_effects())

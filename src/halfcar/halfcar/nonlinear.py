@@ -63,7 +63,9 @@ class EffectResponse(Response):
     ``longitudinal_acceleration`` ``(B, N)`` (m/s^2, + forward; nonzero under
     a speed profile), ``extra_states`` ``(B, N, n)`` (effects' own states),
     ``tyre_position`` ``(B, N, 2)`` (front/rear tyre position along the road, m),
-    ``force_step`` (s) the step at which state-dependent forces were evaluated.
+    ``force_step`` (s) the step at which state-dependent forces were evaluated,
+    ``tyre_force_extra`` ``(B, N, 2)`` the effects' additions to the tyre force
+    (tyre damping; the lost tension of a lifted wheel), included in ``tyre_force``.
     Accelerations (``heave_acceleration``, ``pitch_acceleration``) include the
     effects' forces.
     """
@@ -74,6 +76,13 @@ class EffectResponse(Response):
     extra_states: np.ndarray | None = None
     tyre_position: np.ndarray | None = None
     force_step: float | None = None
+    tyre_force_extra: np.ndarray | None = None
+
+    @property
+    def tyre_force(self) -> np.ndarray:
+        """(B, N, 2) dynamic tyre force front/rear (N), including the effects' tyre terms."""
+        linear = super().tyre_force
+        return linear if self.tyre_force_extra is None else linear + self.tyre_force_extra
 
     def single(self, i: int = 0) -> EffectResponse:
         p = self.params if self.params.batch_size is None else self.params.unbatch(i)
@@ -87,7 +96,8 @@ class EffectResponse(Response):
                               or np.ndim(self.front_position) == 1 else self.front_position[sl],
                               self.road, pick(self._sdot), effects, pick(self.force),
                               pick(self.longitudinal_acceleration), pick(self.extra_states),
-                              pick(self.tyre_position), self.force_step)
+                              pick(self.tyre_position), self.force_step,
+                              pick(self.tyre_force_extra))
 
 
 def _pick_effect(e: Effect, i: int) -> Effect:
@@ -244,13 +254,18 @@ def simulate_effects(
     else:
         states, f_nl, z, h_step = _integrate(A, Bin, t, inputs, udot, s0, nonlinear, ctxs, h_force)
     force = f_ext + f_nl
+    tyre_extra = None
+    for e in dynamic:
+        if e.overrides("tyre_force"):
+            te = e.tyre_force(ctxs[id(e)], t, states[..., :4], states[..., 4:], u, udot)
+            tyre_extra = te if tyre_extra is None else tyre_extra + te
     sdot = (np.einsum("bij,bnj->bni", A, states) + np.einsum("bij,bnj->bni", Bin[:, :, :2], u)
             + np.einsum("bij,bnj->bni", Bin[:, :, 2:], force))
     return EffectResponse(t=t, states=states, u=u, params=params, speed=speed,
                           front_position=xf[0] if nb == 1 else xf, road=road, _sdot=sdot,
                           effects=effects, force=force, longitudinal_acceleration=ax,
                           extra_states=z, tyre_position=np.broadcast_to(xt, (nb, t.size, 2)),
-                          force_step=h_step)
+                          force_step=h_step, tyre_force_extra=tyre_extra)
 
 
 def _profile_duration(profile, ctx, x0, speed, rear_end, default):
@@ -433,6 +448,11 @@ def observe(response: Response, t, effects=None, mount: ImuMount | None = None) 
     t = np.asarray(t, dtype=float)
     if t.ndim != 1:
         raise ValueError(f"observe: t must be 1-D; got shape {t.shape}")
+    half = 0.5 * (response.t[1] - response.t[0]) if response.t.size > 1 else 0.0
+    if t.size and (t.min() < response.t[0] - half or t.max() > response.t[-1] + half):
+        raise ValueError(f"observe: sample times {t.min():.3f}..{t.max():.3f} s fall outside "
+                         f"the simulated {response.t[0]:.3f}..{response.t[-1]:.3f} s; "
+                         "simulate a longer drive (duration=...)")
     nb = response.batch
     for e in meas:
         if e.batch_size not in (None, nb):

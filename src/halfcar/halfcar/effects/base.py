@@ -153,6 +153,9 @@ class Effect:
         index in a batch of parameter sets).
     ``observe(obs, ctx)``
         measurement side: transform the observation dict in place / return it.
+    ``tyre_force(ctx, t, q, qdot, u, udot)``
+        ``(B, N, 2)``: what the effect adds to the reported tyre force (for
+        ``Response.tyre_force``; the dynamics come from ``force``).
     ``max_step(ctx)``
         the longest internal step (s) at which the explicit part of the
         integration stays accurate; ``inf`` by default.
@@ -247,6 +250,9 @@ class Effect:
         return None
 
     def force(self, ctx: Context, t, q, qdot, u, udot, z=None):
+        return None
+
+    def tyre_force(self, ctx: Context, t, q, qdot, u, udot):
         return None
 
     def state_derivative(self, ctx: Context, t, q, qdot, u, udot, z):

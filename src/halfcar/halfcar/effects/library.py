@@ -53,6 +53,9 @@ class TireDamping(Effect):
     def external_force(self, ctx: Context, t, u, udot):
         return tyre_forces(ctx.pair("c_front", "c_rear") * udot)
 
+    def tyre_force(self, ctx: Context, t, q, qdot, u, udot):
+        return ctx.pair("c_front", "c_rear") * tyre_compression(qdot, udot)
+
 
 @register_effect
 class DamperAsymmetry(Effect):
@@ -240,13 +243,16 @@ class WheelLiftoff(Effect):
     }
 
     def force(self, ctx: Context, t, q, qdot, u, udot, z=None):
+        return tyre_forces(self.tyre_force(ctx, t, q, qdot, u, udot))
+
+    def tyre_force(self, ctx: Context, t, q, qdot, u, udot):
+        # Total tyre force minus the linear one: nonzero only while the tyre is unloaded.
         if "preload" not in ctx.cache:
             c = ctx.v["unload_factor"][..., None]  # (B, 1, 1)
             safe = np.where(c > 0, c, 1.0)
             ctx.cache["preload"] = np.where(c > 0, ctx.static_tyre_load / safe, np.inf)
         kt = ctx.pair("kft", "krt", "p")
-        # Total tyre force minus the linear one: nonzero only while the tyre is unloaded.
-        return tyre_forces(np.maximum(0.0, -(kt * tyre_compression(q, u) + ctx.cache["preload"])))
+        return np.maximum(0.0, -(kt * tyre_compression(q, u) + ctx.cache["preload"]))
 
     def max_step(self, ctx: Context) -> float:
         if not np.any(ctx.v["unload_factor"]):
