@@ -15,6 +15,7 @@ from halfcar.effects import (
     get_effect,
     load_effects_from_file,
     register_effect,
+    registry,
 )
 from halfcar.nonlinear import simulate_effects
 
@@ -26,6 +27,7 @@ NINE = {"tire_damping", "damper_asymmetry", "coulomb_friction", "progressive_spr
 
 def test_the_nine_effects_are_registered_with_documented_bounded_parameters():
     assert NINE <= set(available_effects())
+    assert {n: effect_class(n) for n in NINE}.items() <= registry().items()
     for name in NINE:
         cls = effect_class(name)
         assert cls.name == name

@@ -134,6 +134,8 @@ def test_bad_inputs_are_named():
     r = simulate_effects(None, None, effects=[get_effect("damper_asymmetry")])
     with pytest.raises(ValueError, match="batch of 3 parameter sets"):
         observe(r, [0.0, 1.0], effects=[get_effect("sensor_tilt", pitch=np.zeros(3))])
-    with pytest.raises(ValueError, match="outside the simulated"):
+    with pytest.raises(ValueError, match="run past the simulated"):
         observe(r, [0.0, r.t[-1] + 1.0])
+    before = observe(r, [-2.0, -1.0])  # at rest before the drive
+    assert np.allclose(before["accel"], [0.0, 0.0, 9.80665]) and np.all(before["pitch"] == 0)
     assert set(BUILTIN) <= set(available_effects())

@@ -424,7 +424,8 @@ def observe(response: Response, t, effects=None, mount: ImuMount | None = None) 
     Parameters
     ----------
     response : from :func:`simulate_effects` or :func:`halfcar.solver.simulate`.
-    t : (N,) sample times.
+    t : (N,) sample times; times before the start see the initial state (the vehicle
+        at rest before the drive), times past the end are refused.
     effects : measurement-side effects (``sensor_offset``, ``sensor_tilt``,
         or any effect overriding ``mount``/``observe``); by default those the
         response was simulated with. Effects without a measurement side are ignored.
@@ -448,11 +449,12 @@ def observe(response: Response, t, effects=None, mount: ImuMount | None = None) 
     t = np.asarray(t, dtype=float)
     if t.ndim != 1:
         raise ValueError(f"observe: t must be 1-D; got shape {t.shape}")
-    half = 0.5 * (response.t[1] - response.t[0]) if response.t.size > 1 else 0.0
-    if t.size and (t.min() < response.t[0] - half or t.max() > response.t[-1] + half):
-        raise ValueError(f"observe: sample times {t.min():.3f}..{t.max():.3f} s fall outside "
-                         f"the simulated {response.t[0]:.3f}..{response.t[-1]:.3f} s; "
-                         "simulate a longer drive (duration=...)")
+    # Before the start the vehicle rests at its initial state (the fit samples there);
+    # after the end nothing is known.
+    step = (response.t[1] - response.t[0]) if response.t.size > 1 else 0.0
+    if t.size and t.max() > response.t[-1] + step:
+        raise ValueError(f"observe: sample times up to {t.max():.3f} s run past the simulated "
+                         f"{response.t[-1]:.3f} s; simulate a longer drive (duration=...)")
     nb = response.batch
     for e in meas:
         if e.batch_size not in (None, nb):

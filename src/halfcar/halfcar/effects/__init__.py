@@ -24,13 +24,15 @@ from .registry import (
     effect_from_spec,
     effects_from_specs,
     get_effect,
+    load_effect_file,
     load_effects_from_file,
     register_effect,
+    registry,
 )
 
 __all__ = [
     "Context", "Effect", "EffectError", "EffectParameter", "available_effects", "effect_class",
-    "effect_from_spec", "effects_from_specs", "get_effect", "load_effects_from_file",
-    "register_effect", "suspension_compression", "suspension_forces", "tyre_compression",
-    "tyre_forces",
+    "effect_from_spec", "effects_from_specs", "get_effect", "load_effect_file",
+    "load_effects_from_file", "register_effect", "registry", "suspension_compression",
+    "suspension_forces", "tyre_compression", "tyre_forces",
 ]

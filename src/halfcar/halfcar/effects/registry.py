@@ -50,6 +50,12 @@ def available_effects() -> list[str]:
     return sorted(_REGISTRY)
 
 
+def registry() -> dict[str, type[Effect]]:
+    """A copy of the registry: name -> effect class (built-ins and loaded user effects)."""
+    _ensure_builtins()
+    return dict(_REGISTRY)
+
+
 def effect_class(name: str) -> type[Effect]:
     _ensure_builtins()
     try:
@@ -94,6 +100,10 @@ def load_effects_from_file(path) -> list[type[Effect]]:
                           "(class MyEffect(halfcar.effects.Effect): name = '...')")
     _ensure_builtins()
     return [register_effect(c) for c in found]
+
+
+#: Alias used by :mod:`halfcar.effects_loader` (returns the list of registered classes).
+load_effect_file = load_effects_from_file
 
 
 def effect_from_spec(spec) -> Effect:
