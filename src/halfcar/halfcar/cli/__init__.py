@@ -14,6 +14,10 @@ import sys
 SUBCOMMANDS = [
     "halfcar.cli.demo",
     "halfcar.cli.simulate",
+    "halfcar.cli.bag",
+    "halfcar.cli.doe",
+    "halfcar.cli.fit",
+    "halfcar.cli.compare",
 ]
 
 
