@@ -3,15 +3,15 @@
 import numpy as np
 import pytest
 import scipy.linalg
+from scipy.integrate import cumulative_trapezoid, quad
+from scipy.signal import find_peaks
+
+from halfcar import GRAVITY, ParabolicBump, Step, VehicleParams, simulate
 from halfcar.effects import get_effect
 from halfcar.effects.library import patch_average
 from halfcar.model import second_order
 from halfcar.nonlinear import observe, simulate_effects
 from halfcar.road import Road
-from scipy.integrate import cumulative_trapezoid, quad
-from scipy.signal import find_peaks
-
-from halfcar import GRAVITY, ParabolicBump, Step, VehicleParams, simulate
 
 FLAT = Step(height_m=0.0, at=1e6)
 

@@ -4,6 +4,8 @@ import textwrap
 
 import numpy as np
 import pytest
+
+from halfcar import VehicleParams, simulate
 from halfcar.effects import (
     Effect,
     EffectError,
@@ -18,8 +20,6 @@ from halfcar.effects import (
     registry,
 )
 from halfcar.nonlinear import simulate_effects
-
-from halfcar import VehicleParams, simulate
 
 NINE = {"tire_damping", "damper_asymmetry", "coulomb_friction", "progressive_spring",
         "tire_enveloping", "wheel_liftoff", "sensor_offset", "sensor_tilt", "braking_pitch"}

@@ -3,11 +3,11 @@
 import numpy as np
 import pytest
 from effects_reference import reference_states
+
+from halfcar import ParabolicBump, VehicleParams, simulate, synthesize_imu
 from halfcar.effects import available_effects, effect_class, get_effect
 from halfcar.imu import ImuMount
 from halfcar.nonlinear import observe, simulate_effects
-
-from halfcar import ParabolicBump, VehicleParams, simulate, synthesize_imu
 
 BUILTIN = ["braking_pitch", "coulomb_friction", "damper_asymmetry", "progressive_spring",
            "sensor_offset", "sensor_tilt", "tire_damping", "tire_enveloping", "wheel_liftoff"]
