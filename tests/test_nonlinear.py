@@ -94,6 +94,24 @@ def test_a_batch_of_effect_parameter_sets_equals_one_run_each():
         simulate_effects(VehicleParams(kfs=np.array([1e5, 2e5])), None, effects=batch)
 
 
+def test_per_vehicle_speeds_and_start_positions_equal_one_run_each():
+    speeds = np.array([1.0, 1.3, 2.0])
+    x0 = 5.0 - 0.5 * speeds  # each front tyre meets the bump at 0.5 s
+    for effects in ([], [get_effect("braking_pitch", decel=0.3, onset=0.2),
+                         get_effect("damper_asymmetry", asymmetry=np.array([0.1, 0.2, 0.3]))]):
+        r = simulate_effects(None, None, speeds, effects, duration=3.0, x0=x0)
+        assert r.states.shape[0] == 3 and np.allclose(r.speed, speeds)
+        for i in range(3):
+            one = simulate_effects(None, None, float(speeds[i]),
+                                   [e.replace(**{k: float(np.ravel(v)[min(i, np.size(v) - 1)])
+                                                 for k, v in e.values.items()})
+                                    for e in effects],
+                                   duration=3.0, x0=float(x0[i]))
+            assert np.allclose(r.states[i], one.states[0], rtol=0, atol=1e-12)
+            assert r.single(i).speed == speeds[i]
+        assert np.allclose(r.tyre_position[:, 500, 0], 5.0, atol=0.02)
+
+
 def test_accelerations_include_the_effect_forces():
     r = simulate_effects(None, ParabolicBump(0.05, 0.4), 3.0,
                          [get_effect("coulomb_friction", force_front=300.0, force_rear=300.0),

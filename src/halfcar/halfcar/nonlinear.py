@@ -91,9 +91,10 @@ class EffectResponse(Response):
         def pick(a):
             return None if a is None else a[sl]
         effects = tuple(_pick_effect(e, i) for e in self.effects)
-        return EffectResponse(self.t, self.states[sl], self.u[sl], p, self.speed,
+        speed = self.speed if np.ndim(self.speed) == 0 else float(self.speed[i])
+        return EffectResponse(self.t, self.states[sl], self.u[sl], p, speed,
                               self.front_position if self.front_position is None
-                              or np.ndim(self.front_position) == 1 else self.front_position[sl],
+                              or np.ndim(self.front_position) == 1 else self.front_position[i],
                               self.road, pick(self._sdot), effects, pick(self.force),
                               pick(self.longitudinal_acceleration), pick(self.extra_states),
                               pick(self.tyre_position), self.force_step,
@@ -107,12 +108,15 @@ def _pick_effect(e: Effect, i: int) -> Effect:
                       for k, v in e.values.items()})
 
 
-def _batch_size(params: VehicleParams, effects) -> int:
+def _batch_size(params: VehicleParams, effects, speed=None, x0=None) -> int:
     sizes = {params.batch_size} | {e.batch_size for e in effects}
+    for a in (speed, x0):
+        if a is not None and a.ndim == 1:
+            sizes.add(a.shape[0])
     sizes.discard(None)
     if len(sizes) > 1:
-        raise ValueError(f"vehicle and effect parameter batches must have one length; "
-                         f"got lengths {sorted(sizes)}")
+        raise ValueError(f"vehicle, effect parameter, speed and x0 batches must have one "
+                         f"length; got lengths {sorted(sizes)}")
     return sizes.pop() if sizes else 1
 
 
@@ -153,7 +157,10 @@ def simulate_effects(
 
     Parameters
     ----------
-    params, road, speed, duration, rate, x0 : as :func:`halfcar.solver.simulate`.
+    params, road, duration, rate : as :func:`halfcar.solver.simulate`.
+    speed : m/s; a 1-D array gives each member of the batch its own speed.
+    x0 : front-tyre start position (m), as :func:`halfcar.solver.simulate`; a 1-D
+        array gives each member its own (e.g. to align each on its bump arrival).
     effects : sequence of :class:`halfcar.effects.Effect` (or specs for
         :func:`halfcar.effects.effect_from_spec`). Parameter values may be
         1-D arrays: a batch of parameter sets, simulated at once (with a
@@ -172,46 +179,56 @@ def simulate_effects(
     road = ParabolicBump() if road is None else road
     effects = tuple(effects_from_specs(effects))
     dynamic = [e for e in effects if not e.measurement_only]
-    if not (math.isfinite(speed) and speed > 0):
-        raise ValueError(f"speed must be finite and > 0 m/s; got {speed!r}")
-    if not dynamic and s0 is None:
-        r = simulate(params, road, speed, duration=duration, rate=rate, x0=x0)
+    speed_a = np.asarray(speed, dtype=float)
+    if speed_a.ndim > 1 or not np.all(np.isfinite(speed_a) & (speed_a > 0)):
+        raise ValueError(f"speed must be finite and > 0 m/s (a number or a 1-D array); "
+                         f"got {speed!r}")
+    x0_a = None if x0 is None else np.asarray(x0, dtype=float)
+    if x0_a is not None and (x0_a.ndim > 1 or not np.all(np.isfinite(x0_a))):
+        raise ValueError(f"x0 must be a finite number or 1-D array (m); got {x0!r}")
+    per_vehicle = speed_a.ndim == 1 or (x0_a is not None and x0_a.ndim == 1)
+    if not dynamic and s0 is None and not per_vehicle:
+        r = simulate(params, road, float(speed_a), duration=duration, rate=rate, x0=x0)
         if not effects:
             return r
         return EffectResponse(r.t, r.states, r.u, r.params, r.speed, r.front_position, r.road,
                               effects=effects, force=np.zeros(r.states.shape[:2] + (4,)),
                               longitudinal_acceleration=np.zeros(r.states.shape[:2]))
 
-    nb = _batch_size(params, effects)
+    nb = _batch_size(params, effects, speed_a, x0_a)
     if nb > 1 and params.batch_size is None:
         params = VehicleParams(**params.arrays(nb))
     p = {k: v[:, None] for k, v in params.arrays(nb).items()}
+    # Speed and start position as (B, 1) when they vary over the batch, else floats.
+    sp = np.broadcast_to(speed_a.reshape(-1, 1), (nb, 1)) if speed_a.ndim else float(speed_a)
     shared: dict = {}
-    ctxs = {id(e): Context(p=p, v=e.bind(nb), batch=nb, speed=speed, shared=shared)
+    ctxs = {id(e): Context(p=p, v=e.bind(nb), batch=nb, speed=sp, shared=shared)
             for e in dynamic}
     wheelbase = p["lf"] + p["lr"]  # (B, 1)
 
     # -- time grid and tyre positions ------------------------------------------------------
     feats = road.features
-    if x0 is None:
-        x0 = feats[0][0] - LEAD_TIME * speed if feats else 0.0
+    if x0_a is None:
+        x0 = feats[0][0] - LEAD_TIME * sp if feats else 0.0
+    else:
+        x0 = np.broadcast_to(x0_a.reshape(-1, 1), (nb, 1)) if x0_a.ndim else float(x0_a)
     profile = _only_one(dynamic, "front_position")
     if duration is None:
-        end = feats[-1][1] if feats else x0 + 10.0 * speed
-        duration = (end - x0 + float(np.max(wheelbase))) / speed + SETTLE_TIME
+        end = feats[-1][1] if feats else np.max(x0 + 10.0 * sp)
+        duration = float(np.max((end - x0 + float(np.max(wheelbase))) / sp)) + SETTLE_TIME
         if profile is not None:
-            duration = _profile_duration(profile, ctxs[id(profile)], x0, speed,
+            duration = _profile_duration(profile, ctxs[id(profile)], x0, sp,
                                          end + float(np.max(wheelbase)), duration)
     t = time_grid(duration, rate)
     if profile is None:
-        xf = np.broadcast_to(x0 + speed * t, (nb, t.size))
+        xf = np.broadcast_to(x0 + sp * t, (nb, t.size))
         ax = np.zeros((nb, t.size))
     else:
         ctx = ctxs[id(profile)]
-        xf = np.broadcast_to(profile.front_position(ctx, t, x0, speed), (nb, t.size))
-        ax = np.broadcast_to(profile.longitudinal_acceleration(ctx, t, x0, speed), (nb, t.size))
+        xf = np.broadcast_to(profile.front_position(ctx, t, x0, sp), (nb, t.size))
+        ax = np.broadcast_to(profile.longitudinal_acceleration(ctx, t, x0, sp), (nb, t.size))
     xt = np.stack([xf, xf - wheelbase], axis=-1)  # (B, N, 2)
-    if profile is None and np.ptp(wheelbase) == 0:
+    if profile is None and np.ptp(wheelbase) == 0 and not per_vehicle:
         xt = xt[:1]
     enveloper = _only_one(dynamic, "road_height")
     u = road(xt) if enveloper is None else enveloper.road_height(ctxs[id(enveloper)], road, xt)
@@ -261,7 +278,8 @@ def simulate_effects(
             tyre_extra = te if tyre_extra is None else tyre_extra + te
     sdot = (np.einsum("bij,bnj->bni", A, states) + np.einsum("bij,bnj->bni", Bin[:, :, :2], u)
             + np.einsum("bij,bnj->bni", Bin[:, :, 2:], force))
-    return EffectResponse(t=t, states=states, u=u, params=params, speed=speed,
+    return EffectResponse(t=t, states=states, u=u, params=params,
+                          speed=sp if np.ndim(sp) == 0 else np.asarray(sp)[:, 0].copy(),
                           front_position=xf[0] if nb == 1 else xf, road=road, _sdot=sdot,
                           effects=effects, force=force, longitudinal_acceleration=ax,
                           extra_states=z, tyre_position=np.broadcast_to(xt, (nb, t.size, 2)),
@@ -270,7 +288,7 @@ def simulate_effects(
 
 def _profile_duration(profile, ctx, x0, speed, rear_end, default):
     """Time for the (slowest) rear tyre to clear ``rear_end`` under a speed profile, + settle."""
-    t_const = (rear_end - x0) / speed
+    t_const = float(np.max((rear_end - x0) / speed))
     if np.all(profile.front_position(ctx, np.array([t_const]), x0, speed) >= rear_end - 1e-9):
         return default  # no slower than constant speed: the plain horizon covers the road
     tt = np.linspace(0.0, 20.0 * default, 20_001)
@@ -486,8 +504,14 @@ def observe(response: Response, t, effects=None, mount: ImuMount | None = None) 
         p = {k: v[:, None] for k, v in response.params.arrays(nb).items()}
         for e in meas:
             obs = e.observe(obs, Context(p=p, v=e.bind(nb), batch=nb,
-                                         speed=response.speed or 0.0))
+                                         speed=_speed_column(response.speed, nb)))
     return obs
+
+
+def _speed_column(speed, nb):
+    if speed is None:
+        return 0.0
+    return float(speed) if np.ndim(speed) == 0 else np.asarray(speed, float).reshape(nb, 1)
 
 
 __all__ = ["EffectResponse", "observe", "simulate_effects"]

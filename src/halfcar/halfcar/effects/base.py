@@ -71,8 +71,9 @@ class Context:
 
     ``p`` holds the vehicle's parameters (``m1 ... lr``) and ``v`` the calling
     effect's parameters, each a ``(B, 1)`` array. ``speed`` is the nominal
-    speed (m/s), ``g`` gravity. ``cache`` is a per-simulation dict an effect
-    may keep precomputed arrays in (hooks run thousands of times).
+    speed (m/s; a float, or ``(B, 1)`` when it varies over the batch), ``g``
+    gravity. ``cache`` is a per-simulation dict an effect may keep precomputed
+    arrays in (hooks run thousands of times).
     """
 
     p: dict
