@@ -44,7 +44,8 @@ from .solver import (
     LEAD_TIME,
     SETTLE_TIME,
     _forcing,
-    _run_loop,
+    _run_blocked,
+    _single_threaded_blas,
     discretize_foh,
     simulate,
     time_grid,
@@ -195,6 +196,15 @@ def simulate_effects(
                               effects=effects, force=np.zeros(r.states.shape[:2] + (4,)),
                               longitudinal_acceleration=np.zeros(r.states.shape[:2]))
 
+    # Many small matrix products: extra BLAS threads only add synchronisation (and stalls
+    # of milliseconds on a busy machine).
+    with _single_threaded_blas():
+        return _simulate(params, road, effects, dynamic, speed_a, x0_a, per_vehicle, duration,
+                         rate, s0, max_step)
+
+
+def _simulate(params, road, effects, dynamic, speed_a, x0_a, per_vehicle, duration, rate, s0,
+              max_step):
     nb = _batch_size(params, effects, speed_a, x0_a)
     if nb > 1 and params.batch_size is None:
         params = VehicleParams(**params.arrays(nb))
@@ -266,7 +276,7 @@ def simulate_effects(
     inputs = np.concatenate([u, f_ext], axis=-1)  # (B, N, 6)
     if not nonlinear:
         Phi, G1, G2 = discretize_foh(A, Bin, h_out)
-        states = _run_loop(Phi, _forcing(G1, G2, inputs), s0)
+        states = _run_blocked(Phi, G1, G2, inputs, s0)
         f_nl, z = np.zeros((nb, t.size, 4)), None
     else:
         states, f_nl, z, h_step = _integrate(A, Bin, t, inputs, udot, s0, nonlinear, ctxs, h_force)
