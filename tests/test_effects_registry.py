@@ -62,7 +62,9 @@ def test_specs_from_the_command_line_and_the_scenario():
     a = effect_from_spec("coulomb_friction:force_front=80, force_rear=40")
     b = effect_from_spec({"name": "coulomb_friction", "force_front": 80, "force_rear": 40})
     c = effect_from_spec({"coulomb_friction": {"force_front": 80, "force_rear": 40}})
-    assert a == b == c
+    d = effect_from_spec({"name": "coulomb_friction",
+                          "values": {"force_front": 80, "force_rear": 40}})  # scenario form
+    assert a == b == c == d
     assert a.values["force_front"] == 80.0 and a.values["v_eps"] == 0.02
     assert effect_from_spec("tire_damping") == get_effect("tire_damping")
     with pytest.raises(EffectError, match="key=value"):

@@ -111,8 +111,9 @@ def effect_from_spec(spec) -> Effect:
 
     Accepted forms: an :class:`Effect` instance; a name ``"coulomb_friction"``;
     ``"coulomb_friction:force_front=80,force_rear=40"``; a mapping
-    ``{"name": "coulomb_friction", "force_front": 80}``; or a one-key mapping
-    ``{"coulomb_friction": {"force_front": 80}}``.
+    ``{"name": "coulomb_friction", "force_front": 80}`` or, as the scenario file
+    writes it, ``{"name": "coulomb_friction", "values": {"force_front": 80}}``; or a
+    one-key mapping ``{"coulomb_friction": {"force_front": 80}}``.
     """
     if isinstance(spec, Effect):
         return spec
@@ -132,7 +133,12 @@ def effect_from_spec(spec) -> Effect:
     if isinstance(spec, Mapping):
         spec = dict(spec)
         if "name" in spec:
-            return get_effect(spec.pop("name"), **spec)
+            name = spec.pop("name")
+            values = spec.pop("values", None) or {}
+            if not isinstance(values, Mapping):
+                raise EffectError(f"effect {name!r}: 'values' must be a mapping parameter -> "
+                                  f"value; got {values!r}")
+            return get_effect(name, **{**spec, **values})
         if len(spec) == 1:
             (name, values), = spec.items()
             return get_effect(name, **dict(values or {}))
