@@ -171,3 +171,31 @@ def test_the_walk_through_in_docs_runs(tmp_path, monkeypatch):
     assert np.abs(r.pitch[0, r.t > 4.0]).max() < np.abs(simulate().pitch[0, r.t > 4.0]).max()
     with pytest.raises(EffectError, match=r"mu = 0.9 1 is outside its bounds \[0.0, 0.5\]"):
         get_effect("leaf_friction", mu=0.9)
+
+
+def test_user_effect_file_named_in_a_scenario_is_fitted_back(tmp_path):
+    # The whole user story: effect file + scenario -> synthetic phone drive with the effect
+    # -> calibration of the effect's own parameter recovers it.
+    from halfcar import ParabolicBump
+    from halfcar.effects_loader import build_effects
+    from halfcar.fit import calibrate, drive_from_imu, simulate_drive
+    from halfcar.imu import PHONE_NOISE
+    from halfcar.scenario import scenario_from_dict
+
+    # Its own name: another file's class already holds "front_helper_spring" in this process.
+    (tmp_path / "helper.py").write_text(textwrap.dedent(USER_EFFECT).replace(
+        '"front_helper_spring"', '"scenario_helper_spring"'))
+    scenario = scenario_from_dict(
+        {"vehicle": {}, "speed": 1.27, "road": {"type": "bump", "height": 0.04, "width": 0.4},
+         "effects": [{"name": "scenario_helper_spring", "values": {"k_h": 4e4}}],
+         "effect_files": ["helper.py"]}, source="drive.yaml", base_dir=tmp_path)
+    truth = build_effects(scenario)
+    assert truth[0].name == "scenario_helper_spring" and truth[0].values["k_h"] == 4e4
+    imu = simulate_drive(VehicleParams(), ParabolicBump(), 1.27, truth, noise=PHONE_NOISE,
+                         duration=5.0, t_bump=1.5, rate=10.0, seed=3)
+    res = calibrate([drive_from_imu(imu, 1.27)], VehicleParams(), ParabolicBump(),
+                    parameters=["scenario_helper_spring.k_h"],
+                    effects=[truth[0].replace(k_h=1e4)],
+                    nuisance=("t_bump",), max_evaluations=30, reweight=False)
+    k_h, se = res.values[0], res.std_errors[0]
+    assert abs(k_h - 4e4) < 3 * se and se < 0.1 * 4e4, (k_h, se)
