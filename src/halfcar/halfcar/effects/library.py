@@ -330,7 +330,7 @@ class BrakingPitch(Effect):
 
     name = "braking_pitch"
     parameters = {
-        "decel": EffectParameter(1.0, 0.0, 8.0, "m/s^2", "deceleration a"),
+        "decel": EffectParameter(0.2, 0.0, 8.0, "m/s^2", "deceleration a"),
         "h_cg": EffectParameter(0.6, 0.0, 1.5, "m", "CoG height above the ground h"),
         "onset": EffectParameter(0.0, 0.0, 100.0, "s", "time braking starts", fit=False),
     }
