@@ -50,6 +50,12 @@ def available_effects() -> list[str]:
     return sorted(_REGISTRY)
 
 
+def registry() -> dict[str, type[Effect]]:
+    """A copy of the registry: name -> effect class (built-ins and loaded user effects)."""
+    _ensure_builtins()
+    return dict(_REGISTRY)
+
+
 def effect_class(name: str) -> type[Effect]:
     _ensure_builtins()
     try:
@@ -96,13 +102,18 @@ def load_effects_from_file(path) -> list[type[Effect]]:
     return [register_effect(c) for c in found]
 
 
+#: Alias used by :mod:`halfcar.effects_loader` (returns the list of registered classes).
+load_effect_file = load_effects_from_file
+
+
 def effect_from_spec(spec) -> Effect:
     """Build an effect from a scenario/CLI spec.
 
     Accepted forms: an :class:`Effect` instance; a name ``"coulomb_friction"``;
     ``"coulomb_friction:force_front=80,force_rear=40"``; a mapping
-    ``{"name": "coulomb_friction", "force_front": 80}``; or a one-key mapping
-    ``{"coulomb_friction": {"force_front": 80}}``.
+    ``{"name": "coulomb_friction", "force_front": 80}`` or, as the scenario file
+    writes it, ``{"name": "coulomb_friction", "values": {"force_front": 80}}``; or a
+    one-key mapping ``{"coulomb_friction": {"force_front": 80}}``.
     """
     if isinstance(spec, Effect):
         return spec
@@ -122,7 +133,12 @@ def effect_from_spec(spec) -> Effect:
     if isinstance(spec, Mapping):
         spec = dict(spec)
         if "name" in spec:
-            return get_effect(spec.pop("name"), **spec)
+            name = spec.pop("name")
+            values = spec.pop("values", None) or {}
+            if not isinstance(values, Mapping):
+                raise EffectError(f"effect {name!r}: 'values' must be a mapping parameter -> "
+                                  f"value; got {values!r}")
+            return get_effect(name, **{**spec, **values})
         if len(spec) == 1:
             (name, values), = spec.items()
             return get_effect(name, **dict(values or {}))
