@@ -28,6 +28,10 @@ def builtin_effects() -> dict:
     lib = _library()
     if lib is None:
         return {}
+    names = getattr(lib, "available_effects", None)
+    get = getattr(lib, "effect_class", None)
+    if callable(names) and callable(get):
+        return {n: get(n) for n in names()}
     for attr in ("REGISTRY", "EFFECTS", "registry"):
         reg = getattr(lib, attr, None)
         if callable(reg):
@@ -53,7 +57,8 @@ def load_effect_file(path) -> dict:
     if not path.is_file():
         raise ValueError(f"effect file not found: {path}")
     lib = _library()
-    loader = getattr(lib, "load_effect_file", None) if lib else None
+    loader = (getattr(lib, "load_effects_from_file", None) or getattr(lib, "load_effect_file", None)
+              if lib else None)
     if loader is not None and loader is not load_effect_file:
         found = loader(path)
         if isinstance(found, dict):

@@ -159,6 +159,20 @@ def drive_from_estimate(t, pitch, vertical_acceleration, speed: float, *, name="
                  noise)
 
 
+def drive_from_estimate_series(est, speed: float, *, name: str = "drive") -> Drive:
+    """A :class:`Drive` from :meth:`halfcar.estimation.PitchEstimator.run` output.
+
+    Uses the accepted rows' nose-up pitch and vertical acceleration. The
+    estimator's errors are filtered (correlated in time), so the fit's
+    standard errors from such a drive are optimistic; the raw-IMU fit is the
+    default for that reason.
+    """
+    ok = np.asarray(getattr(est, "accepted", np.ones(np.shape(est.t), bool)), bool)
+    pitch = np.asarray(est.pitch_nose_up if hasattr(est, "pitch_nose_up") else -est.pitch)
+    return drive_from_estimate(np.asarray(est.t)[ok], pitch[ok],
+                               np.asarray(est.vertical_acceleration)[ok], speed, name=name)
+
+
 # -- parameters -----------------------------------------------------------------------------
 
 @dataclass
@@ -210,6 +224,12 @@ def effect_value(effect, pname: str) -> float:
         raise FitError(f"effect {effect.name!r} has no parameter {pname!r}; it has "
                        f"{sorted(effect_parameters(effect))}")
     return float(spec.default)
+
+
+def effect_fit_parameters(effect) -> list[str]:
+    """``"effect.param"`` names an effect's calibration fits by default."""
+    return [f"{effect.name}.{k}" for k, spec in effect_parameters(effect).items()
+            if getattr(spec, "fit", True)]
 
 
 def effect_with(effect, **values):
@@ -329,20 +349,16 @@ def simulate_aligned(params: VehicleParams, road: Road, speeds, duration: float,
 
     ``params`` is a batch (or single) and ``speeds`` one speed per vehicle. With
     no effects the whole batch is one call of the linear solver; with effects
-    each vehicle goes through :func:`halfcar.nonlinear.simulate_effects`.
+    (the same for every vehicle) :func:`simulate_effect_groups`.
     Returns one single-vehicle response per batch member.
     """
     n = params.batch_size or 1
     speeds = np.broadcast_to(np.asarray(speeds, float), (n,))
     ref = road_reference(road)
     if effects:
-        out = []
-        for i in range(n):
-            p = params if params.batch_size is None else params.unbatch(i)
-            v = float(speeds[i])
-            out.append(nonlinear.simulate_effects(p, road, v, effects, duration=duration,
-                                                  rate=rate, x0=ref - v * T_REF))
-        return out
+        groups = [(params if params.batch_size is None else params.unbatch(i), list(effects),
+                   float(speeds[i])) for i in range(n)]
+        return simulate_effect_groups(groups, road, duration, rate=rate)
     t = time_grid(duration, rate)
     L = np.broadcast_to(np.asarray(params.wheelbase, float), (n,))
     xf = ref + speeds[:, None] * (t[None, :] - T_REF)
@@ -353,6 +369,43 @@ def simulate_aligned(params: VehicleParams, road: Road, speeds, duration: float,
         p = params if params.batch_size is None else params.unbatch(i)
         out.append(Response(t=t, states=states[i:i + 1], u=u[i:i + 1], params=p,
                             speed=float(speeds[i]), front_position=xf[i], road=road))
+    return out
+
+
+def batch_effects(effect_lists):
+    """Stack the parameter values of equal effect lists into one list of batched effects."""
+    first = effect_lists[0]
+    out = []
+    for j, e in enumerate(first):
+        vals = {k: np.array([effect_value(el[j], k) for el in effect_lists])
+                for k in effect_parameters(e)}
+        out.append(type(e)(**vals))
+    return out
+
+
+def simulate_effect_groups(groups, road: Road, duration: float, *,
+                           rate: float = SIM_RATE) -> list[Response]:
+    """Responses for ``(vehicle, effects, speed)`` groups with effects active.
+
+    Groups of equal speed go through one batched
+    :func:`halfcar.nonlinear.simulate_effects` call (vehicle batch plus batched
+    effect values); a different speed needs its own call.
+    """
+    out = [None] * len(groups)
+    by_speed = {}
+    for i, g in enumerate(groups):
+        by_speed.setdefault(float(g[2]), []).append(i)
+    ref = road_reference(road)
+    for speed, idx in by_speed.items():
+        if len(idx) == 1:
+            veh, effs = groups[idx[0]][0], list(groups[idx[0]][1])
+        else:
+            veh = VehicleParams.stack([groups[i][0] for i in idx])
+            effs = batch_effects([groups[i][1] for i in idx])
+        r = nonlinear.simulate_effects(veh, road, speed, effs, duration=duration, rate=rate,
+                                       x0=ref - speed * T_REF)
+        for k, i in enumerate(idx):
+            out[i] = r.single(k) if len(idx) > 1 else r
     return out
 
 
@@ -489,15 +542,13 @@ class FitProblem:
         return np.array([np.concatenate(r) for r in rows])
 
     def _simulate_groups(self, groups, di):
+        """One response per (vehicle, effects, speed) group, batched where possible."""
         self.n_simulations += len(groups)
-        effs0 = groups[0][1]
         if not self.effects:
             batch = VehicleParams.stack([g[0] for g in groups]) if len(groups) > 1 else groups[0][0]
             return simulate_aligned(batch, self.road, [g[2] for g in groups],
                                     self.durations[di], (), rate=self.sim_rate)
-        del effs0
-        return [simulate_aligned(g[0], self.road, [g[2]], self.durations[di], g[1],
-                                 rate=self.sim_rate)[0] for g in groups]
+        return simulate_effect_groups(groups, self.road, self.durations[di], rate=self.sim_rate)
 
     def residuals(self, z) -> np.ndarray:
         return self.residuals_batch(np.asarray(z)[None])[0]
@@ -736,7 +787,7 @@ def calibrate(drives, vehicle: VehicleParams, road: Road, parameters=("kfs", "kr
         try:
             res = scipy.optimize.least_squares(
                 fun, z, jac=jac, bounds=(prob.lower, prob.upper), method="trf",
-                x_scale=1.0, ftol=1e-10, xtol=1e-10, gtol=1e-10,
+                x_scale=1.0, ftol=1e-8, xtol=1e-8, gtol=1e-8,
                 max_nfev=max(1, max_evaluations - nfev))
         except ValueError as exc:
             raise FitError(f"least squares could not start: {exc}") from None
@@ -760,10 +811,15 @@ def calibrate(drives, vehicle: VehicleParams, road: Road, parameters=("kfs", "kr
                     off += n
                     sig[c] = float(max(np.sqrt(np.mean(rc ** 2)), 1e-9))
                 new.append(sig)
+            ratio = [new[di][c] / prob.sigma[di][c] for di in range(len(drives))
+                     for c in prob.channels[di]]
             prob.set_sigma(new)
+            if all(0.8 < q < 1.25 for q in ratio):
+                break  # weights barely change: rescale instead of refitting
 
+    # least_squares returns the Jacobian at its solution; re-evaluate after a re-whitening
     r = prob.residuals(z)
-    J = prob.jacobian(z, r)
+    J = res.jac if np.array_equal(r, res.fun) else prob.jacobian(z, r)
     n, p = J.shape
     chi2 = float(r @ r)
     dof = max(n - p, 1)
@@ -867,5 +923,6 @@ def simulate_drive(vehicle: VehicleParams, road: Road, speed: float, effects=(),
 
 
 __all__ = ["ESTIMATE_CHANNELS", "Drive", "FitError", "FitProblem", "FitResult", "ParamSpec",
-           "calibrate", "calibrate_scenario", "drive_from_estimate", "drive_from_imu",
+           "calibrate", "calibrate_scenario", "drive_from_estimate", "drive_from_estimate_series",
+           "drive_from_imu",
            "locate_bump", "predict_channels", "simulate_aligned", "simulate_drive"]
