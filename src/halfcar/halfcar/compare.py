@@ -28,7 +28,15 @@ from pathlib import Path
 import numpy as np
 import scipy.signal
 
-from .fit import T_REF, Drive, FitError, calibrate, predict_channels, simulate_aligned
+from .fit import (
+    T_REF,
+    Drive,
+    FitError,
+    calibrate,
+    needs_full_lead,
+    predict_channels,
+    simulate_aligned,
+)
 from .imu import ImuMount
 from .model import modes
 from .params import VehicleParams
@@ -162,13 +170,15 @@ def compare(drive: Drive, vehicle: VehicleParams, road: Road, *, effects=(),
         nuisance = res.nuisance[0]
     nuisance = dict(nuisance)
     speed = drive.speed * nuisance.get("speed_scale", 1.0)
-    duration = max(drive.t[-1] - nuisance["t_bump"] + T_REF + 0.1, T_REF + 1.0)
-    resp = simulate_aligned(vehicle, road, [speed], duration, effects)[0]
+    t_ref = (max(T_REF, nuisance["t_bump"] - drive.t[0] + 0.05) if needs_full_lead(effects)
+             else T_REF)
+    duration = max(drive.t[-1] - nuisance["t_bump"] + t_ref + 0.1, t_ref + 1.0)
+    resp = simulate_aligned(vehicle, road, [speed], duration, effects, t_ref=t_ref)[0]
     chans = list(drive.channels)
-    model = predict_channels(resp, drive.t, nuisance, chans, effects, mount)
+    model = predict_channels(resp, drive.t, nuisance, chans, effects, mount, t_ref)
     t_fine = np.linspace(drive.t[0], drive.t[-1], 10 * drive.t.size)
-    model_fine = predict_channels(resp, t_fine, nuisance, chans, effects, mount)
-    tau = drive.t - nuisance["t_bump"] + T_REF
+    model_fine = predict_channels(resp, t_fine, nuisance, chans, effects, mount, t_ref)
+    tau = drive.t - nuisance["t_bump"] + t_ref
     u_front = np.interp(tau, resp.t, resp.u[0, :, 0])
     n = drive.t.size
     rate = float(1.0 / np.median(np.diff(drive.t)))

@@ -316,6 +316,9 @@ def build_specs(parameters, vehicle: VehicleParams, effects, n_drives, nuisance,
                 if kind == "imu":
                     specs.append(ParamSpec("gyro_bias_y", "nuisance", 0.0, -0.3, 0.3, "lin",
                                            0.005, d, "rad/s"))
+                elif "pitch_bias" not in nuisance:  # an estimator turns gyro bias into pitch bias
+                    specs.append(ParamSpec("pitch_bias", "nuisance", 0.0, -0.3, 0.3, "lin",
+                                           0.005, d, "rad"))
             elif n == "pitch_bias":
                 if kind == "estimate":
                     specs.append(ParamSpec("pitch_bias", "nuisance", 0.0, -0.3, 0.3, "lin",
@@ -343,9 +346,16 @@ def road_reference(road: Road) -> float:
     return float(getattr(road, "start", 0.0))
 
 
+def needs_full_lead(effects) -> bool:
+    """True when an effect acts before the bump (a speed profile or an external force), so the
+    simulation must start with the recording instead of ``T_REF`` before the bump."""
+    hooks = ("front_position", "longitudinal_acceleration", "external_force")
+    return any(hasattr(e, "overrides") and any(e.overrides(h) for h in hooks) for e in effects)
+
+
 def simulate_aligned(params: VehicleParams, road: Road, speeds, duration: float, effects=(),
-                     *, rate: float = SIM_RATE) -> list[Response]:
-    """Responses with the front tyre at the road's reference at ``T_REF`` s.
+                     *, rate: float = SIM_RATE, t_ref: float = T_REF) -> list[Response]:
+    """Responses with the front tyre at the road's reference at ``t_ref`` s (default T_REF).
 
     ``params`` is a batch (or single) and ``speeds`` one speed per vehicle. With
     no effects the whole batch is one call of the linear solver; with effects
@@ -358,10 +368,10 @@ def simulate_aligned(params: VehicleParams, road: Road, speeds, duration: float,
     if effects:
         groups = [(params if params.batch_size is None else params.unbatch(i), list(effects),
                    float(speeds[i])) for i in range(n)]
-        return simulate_effect_groups(groups, road, duration, rate=rate)
+        return simulate_effect_groups(groups, road, duration, rate=rate, t_ref=t_ref)
     t = time_grid(duration, rate)
     L = np.broadcast_to(np.asarray(params.wheelbase, float), (n,))
-    xf = ref + speeds[:, None] * (t[None, :] - T_REF)
+    xf = ref + speeds[:, None] * (t[None, :] - t_ref)
     u = np.stack([wheel_inputs(road, xf[i], float(L[i])) for i in range(n)])
     states = simulate_inputs(params, t, u)
     out = []
@@ -383,8 +393,8 @@ def batch_effects(effect_lists):
     return out
 
 
-def simulate_effect_groups(groups, road: Road, duration: float, *,
-                           rate: float = SIM_RATE) -> list[Response]:
+def simulate_effect_groups(groups, road: Road, duration: float, *, rate: float = SIM_RATE,
+                           t_ref: float = T_REF) -> list[Response]:
     """Responses for ``(vehicle, effects, speed)`` groups with effects active.
 
     Groups of equal speed go through one batched
@@ -403,20 +413,20 @@ def simulate_effect_groups(groups, road: Road, duration: float, *,
             veh = VehicleParams.stack([groups[i][0] for i in idx])
             effs = batch_effects([groups[i][1] for i in idx])
         r = nonlinear.simulate_effects(veh, road, speed, effs, duration=duration, rate=rate,
-                                       x0=ref - speed * T_REF)
+                                       x0=ref - speed * t_ref)
         for k, i in enumerate(idx):
             out[i] = r.single(k) if len(idx) > 1 else r
     return out
 
 
 def predict_channels(response: Response, drive_t, nuis: dict, channels, effects=(),
-                     mount: ImuMount | None = None) -> dict:
+                     mount: ImuMount | None = None, t_ref: float = T_REF) -> dict:
     """Model channels at the drive's sample times for given nuisance values."""
     mount = mount or ImuMount()
     if "mount_pitch" in nuis:
         r, _, y = mount.rpy
         mount = ImuMount(position=mount.position, rpy=(r, float(nuis["mount_pitch"]), y))
-    tau = np.asarray(drive_t, float) - nuis["t_bump"] + T_REF
+    tau = np.asarray(drive_t, float) - nuis["t_bump"] + t_ref
     obs = nonlinear.observe(response, tau, effects, mount)
     out = {}
     for c in channels:
@@ -480,10 +490,14 @@ class FitProblem:
         self.upper = np.array([s.to_z(s.upper) if math.isfinite(s.upper) else np.inf
                                for s in self.specs])
         # simulate long enough for the earliest allowed bump arrival
-        self.durations = []
+        self.durations, self.t_refs = [], []
+        full = needs_full_lead(self.effects)
         for d, tb in zip(self.drives, t_bump0, strict=True):
-            span = d.t[-1] - (tb - T_BUMP_HALF_WINDOW) + T_REF
-            self.durations.append(max(span, T_REF + 1.0) + 0.1)
+            # with an effect acting before the bump the simulation starts with the recording
+            t_ref = max(T_REF, tb + T_BUMP_HALF_WINDOW - d.t[0] + 0.05) if full else T_REF
+            span = d.t[-1] - (tb - T_BUMP_HALF_WINDOW) + t_ref
+            self.t_refs.append(t_ref)
+            self.durations.append(max(span, t_ref + 1.0) + 0.1)
         self.n_evaluations = 0
         self.n_simulations = 0
 
@@ -535,7 +549,7 @@ class FitProblem:
                 speed = d.speed * nuis[di].get("speed_scale", 1.0)
                 resp = responses[keys[self._sim_key(veh, effs, speed)]]
                 pred = predict_channels(resp, d.t, nuis[di], self.channels[di], effs,
-                                        self.mount)
+                                        self.mount, self.t_refs[di])
                 rows[k].extend((pred[c] - d.channels[c]) / self.sigma[di][c]
                                for c in self.channels[di])
         self.n_evaluations += len(Z)
@@ -547,8 +561,10 @@ class FitProblem:
         if not self.effects:
             batch = VehicleParams.stack([g[0] for g in groups]) if len(groups) > 1 else groups[0][0]
             return simulate_aligned(batch, self.road, [g[2] for g in groups],
-                                    self.durations[di], (), rate=self.sim_rate)
-        return simulate_effect_groups(groups, self.road, self.durations[di], rate=self.sim_rate)
+                                    self.durations[di], (), rate=self.sim_rate,
+                                    t_ref=self.t_refs[di])
+        return simulate_effect_groups(groups, self.road, self.durations[di], rate=self.sim_rate,
+                                      t_ref=self.t_refs[di])
 
     def residuals(self, z) -> np.ndarray:
         return self.residuals_batch(np.asarray(z)[None])[0]
@@ -702,9 +718,9 @@ class FitResult:
             nuis = self.nuisance[di]
             speed = d.speed * nuis.get("speed_scale", 1.0)
             resp = simulate_aligned(self.vehicle, prob.road, [speed], prob.durations[di],
-                                    self.effects, rate=prob.sim_rate)[0]
+                                    self.effects, rate=prob.sim_rate, t_ref=prob.t_refs[di])[0]
             out.append(predict_channels(resp, d.t, nuis, list(d.channels), self.effects,
-                                        prob.mount))
+                                        prob.mount, prob.t_refs[di]))
         return out
 
 
@@ -906,13 +922,15 @@ def simulate_drive(vehicle: VehicleParams, road: Road, speed: float, effects=(),
     mount = mount or ImuMount()
     noise = noise or ImuNoise()
     rng = np.random.default_rng(seed)
-    resp = simulate_aligned(vehicle, road, [speed], max(duration - t_bump, 0.0) + T_REF + 0.1,
-                            effects, rate=1000.0)[0]
+    # the simulation starts with the recording when an effect acts before the bump
+    t_ref = max(T_REF, t_bump) if needs_full_lead(effects) else T_REF
+    resp = simulate_aligned(vehicle, road, [speed], max(duration - t_bump, 0.0) + t_ref + 0.1,
+                            effects, rate=1000.0, t_ref=t_ref)[0]
     ts = np.arange(0.0, duration + 1e-12, 1.0 / rate)
     if noise.jitter_std:
         ts = np.sort(np.clip(ts + rng.normal(0.0, noise.jitter_std, ts.shape), 0.0, duration))
     ts = ts[rng.random(ts.shape) >= noise.drop_probability]
-    obs = nonlinear.observe(resp, ts - t_bump + T_REF, effects, mount)
+    obs = nonlinear.observe(resp, ts - t_bump + t_ref, effects, mount)
     acc = obs["accel"] + np.asarray(noise.accel_bias) + rng.normal(0, noise.accel_std,
                                                                    obs["accel"].shape)
     gyr = obs["gyro"] + np.asarray(noise.gyro_bias) + rng.normal(0, noise.gyro_std,

@@ -21,12 +21,15 @@ def add_drive_arguments(p, *, many: bool):
                    help="with --sim: time the front tyre meets the bump (s)")
     p.add_argument("--sim-duration", type=float, default=10.0, help="with --sim: length (s)")
     p.add_argument("--seed", type=int, default=0, help="with --sim: noise seed")
+    p.add_argument("--estimator", action="store_true",
+                   help="fit the estimator's pitch and vertical acceleration (halfcar.estimation)"
+                   " instead of the raw IMU channels")
     p.add_argument("--force", action="store_true", help="replace existing output files")
 
 
 def load_drives(args, scenario, effects):
     """Drives from bags or a simulation, as :class:`halfcar.fit.Drive` objects."""
-    from ..fit import drive_from_imu, simulate_drive
+    from ..fit import simulate_drive
     from ..imu import PHONE_NOISE
 
     bags = args.bags if isinstance(args.bags, list) else ([args.bags] if args.bags else [])
@@ -40,7 +43,7 @@ def load_drives(args, scenario, effects):
                              mount=scenario.imu.mount, rate=scenario.imu.rate or 10.0,
                              noise=PHONE_NOISE, t_bump=args.sim_t_bump,
                              duration=args.sim_duration, seed=args.seed)
-        return [drive_from_imu(imu, scenario.speed, name="simulated")], ["--sim"]
+        return [_to_drive(args, imu, scenario, "simulated")], ["--sim"]
     if not bags:
         raise UserError("give a BAG to read, or --sim to simulate a drive")
     for bag in bags:
@@ -63,8 +66,22 @@ def load_drives(args, scenario, effects):
                 from None
         if len(imu) == 0:
             raise UserError(f"{bag}: IMU topic {topic or '(auto)'} has no messages")
-        drives.append(drive_from_imu(imu, scenario.speed, name=bag.name))
+        drives.append(_to_drive(args, imu, scenario, bag.name))
     return drives, [str(b) for b in bags]
+
+
+def _to_drive(args, imu, scenario, name):
+    from ..fit import drive_from_estimate_series, drive_from_imu
+
+    if not getattr(args, "estimator", False):
+        return drive_from_imu(imu, scenario.speed, name=name)
+    try:
+        from ..estimation import PitchEstimator
+    except ImportError:
+        raise UserError("--estimator needs halfcar.estimation, which this build does not have") \
+            from None
+    est = PitchEstimator(mount=scenario.imu.mount).run(imu, speed=scenario.speed)
+    return drive_from_estimate_series(est, scenario.speed, name=name)
 
 
 def check_outputs(outputs, inputs, force: bool):
