@@ -170,8 +170,8 @@ def compare(drive: Drive, vehicle: VehicleParams, road: Road, *, effects=(),
         nuisance = res.nuisance[0]
     nuisance = dict(nuisance)
     speed = drive.speed * nuisance.get("speed_scale", 1.0)
-    t_ref = (max(T_REF, nuisance["t_bump"] - drive.t[0] + 0.05) if needs_full_lead(effects)
-             else T_REF)
+    # an effect acting before the bump: the simulation starts with the recording (as the fit's)
+    t_ref = nuisance["t_bump"] - drive.t[0] if needs_full_lead(effects) else T_REF
     duration = max(drive.t[-1] - nuisance["t_bump"] + t_ref + 0.1, t_ref + 1.0)
     resp = simulate_aligned(vehicle, road, [speed], duration, effects, t_ref=t_ref)[0]
     chans = list(drive.channels)

@@ -397,23 +397,24 @@ def simulate_effect_groups(groups, road: Road, duration: float, *, rate: float =
                            t_ref: float = T_REF) -> list[Response]:
     """Responses for ``(vehicle, effects, speed)`` groups with effects active.
 
-    Groups of equal speed go through one batched
+    Groups of equal speed (and ``t_ref``) go through one batched
     :func:`halfcar.nonlinear.simulate_effects` call (vehicle batch plus batched
     effect values); a different speed needs its own call.
     """
     out = [None] * len(groups)
     by_speed = {}
     for i, g in enumerate(groups):
-        by_speed.setdefault(float(g[2]), []).append(i)
+        # an optional 4th entry overrides t_ref (the simulation then starts elsewhere)
+        by_speed.setdefault((float(g[2]), float(g[3]) if len(g) > 3 else t_ref), []).append(i)
     ref = road_reference(road)
-    for speed, idx in by_speed.items():
+    for (speed, tr), idx in by_speed.items():
         if len(idx) == 1:
             veh, effs = groups[idx[0]][0], list(groups[idx[0]][1])
         else:
             veh = VehicleParams.stack([groups[i][0] for i in idx])
             effs = batch_effects([groups[i][1] for i in idx])
         r = nonlinear.simulate_effects(veh, road, speed, effs, duration=duration, rate=rate,
-                                       x0=ref - speed * t_ref)
+                                       x0=ref - speed * tr)
         for k, i in enumerate(idx):
             out[i] = r.single(k) if len(idx) > 1 else r
     return out
@@ -491,13 +492,13 @@ class FitProblem:
                                for s in self.specs])
         # simulate long enough for the earliest allowed bump arrival
         self.durations, self.t_refs = [], []
-        full = needs_full_lead(self.effects)
+        # with an effect acting before the bump the simulation starts with the recording
+        self.full_lead = needs_full_lead(self.effects)
         for d, tb in zip(self.drives, t_bump0, strict=True):
-            # with an effect acting before the bump the simulation starts with the recording
-            t_ref = max(T_REF, tb + T_BUMP_HALF_WINDOW - d.t[0] + 0.05) if full else T_REF
-            span = d.t[-1] - (tb - T_BUMP_HALF_WINDOW) + t_ref
-            self.t_refs.append(t_ref)
-            self.durations.append(max(span, t_ref + 1.0) + 0.1)
+            span = d.t[-1] - (tb - T_BUMP_HALF_WINDOW) + T_REF
+            self.t_refs.append(T_REF)
+            self.durations.append((d.t[-1] - d.t[0] + 0.1) if self.full_lead
+                                  else max(span, T_REF + 1.0) + 0.1)
         self.n_evaluations = 0
         self.n_simulations = 0
 
@@ -540,20 +541,33 @@ class FitProblem:
             keys, groups = {}, []
             for veh, effs, nuis in unpacked:
                 speed = d.speed * nuis[di].get("speed_scale", 1.0)
-                key = self._sim_key(veh, effs, speed)
+                t_ref = self.t_ref(di, nuis[di])
+                key = self._sim_key(veh, effs, speed) + (t_ref,)
                 if key not in keys:
                     keys[key] = len(groups)
-                    groups.append((veh, effs, speed))
+                    groups.append((veh, effs, speed, t_ref))
             responses = self._simulate_groups(groups, di)
             for k, (veh, effs, nuis) in enumerate(unpacked):
                 speed = d.speed * nuis[di].get("speed_scale", 1.0)
-                resp = responses[keys[self._sim_key(veh, effs, speed)]]
+                t_ref = self.t_ref(di, nuis[di])
+                resp = responses[keys[self._sim_key(veh, effs, speed) + (t_ref,)]]
                 pred = predict_channels(resp, d.t, nuis[di], self.channels[di], effs,
-                                        self.mount, self.t_refs[di])
+                                        self.mount, t_ref)
                 rows[k].extend((pred[c] - d.channels[c]) / self.sigma[di][c]
                                for c in self.channels[di])
         self.n_evaluations += len(Z)
         return np.array([np.concatenate(r) for r in rows])
+
+    def t_ref(self, di: int, nuis: dict) -> float:
+        """Simulation time of the bump arrival for drive ``di``.
+
+        Normally a constant (the output is shifted for other arrival times); with
+        an effect that acts before the bump the simulation starts exactly with the
+        recording, so ``t_ref`` follows ``t_bump``.
+        """
+        if self.full_lead:
+            return float(nuis["t_bump"] - self.drives[di].t[0])
+        return self.t_refs[di]
 
     def _simulate_groups(self, groups, di):
         """One response per (vehicle, effects, speed) group, batched where possible."""
@@ -717,10 +731,11 @@ class FitResult:
         for di, d in enumerate(drives):
             nuis = self.nuisance[di]
             speed = d.speed * nuis.get("speed_scale", 1.0)
+            t_ref = prob.t_ref(di, nuis)
             resp = simulate_aligned(self.vehicle, prob.road, [speed], prob.durations[di],
-                                    self.effects, rate=prob.sim_rate, t_ref=prob.t_refs[di])[0]
+                                    self.effects, rate=prob.sim_rate, t_ref=t_ref)[0]
             out.append(predict_channels(resp, d.t, nuis, list(d.channels), self.effects,
-                                        prob.mount, prob.t_refs[di]))
+                                        prob.mount, t_ref))
         return out
 
 
@@ -923,7 +938,7 @@ def simulate_drive(vehicle: VehicleParams, road: Road, speed: float, effects=(),
     noise = noise or ImuNoise()
     rng = np.random.default_rng(seed)
     # the simulation starts with the recording when an effect acts before the bump
-    t_ref = max(T_REF, t_bump) if needs_full_lead(effects) else T_REF
+    t_ref = t_bump if needs_full_lead(effects) else T_REF
     resp = simulate_aligned(vehicle, road, [speed], max(duration - t_bump, 0.0) + t_ref + 0.1,
                             effects, rate=1000.0, t_ref=t_ref)[0]
     ts = np.arange(0.0, duration + 1e-12, 1.0 / rate)
