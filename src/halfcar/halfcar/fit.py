@@ -663,6 +663,56 @@ def locate_bump(drive: Drive, vehicle: VehicleParams, road: Road, effects=(), mo
             "grid": grid, "gain": gain}
 
 
+def coarse_start(prob: FitProblem, z0, factors=(0.25, 0.5, 1.0, 1.6, 2.5), max_rows=64):
+    """Best start on a grid of effect-parameter values (biases removed per channel).
+
+    Each effect parameter takes ``off + f (start - off)`` for ``f`` in
+    ``factors`` (clipped to its bounds); the grid is the Cartesian product when
+    it has at most ``max_rows`` points, else one parameter at a time. All
+    points go through one :meth:`FitProblem.residuals_batch` call (batched
+    simulations); per-channel means are removed before the chi-square, which
+    is what free biases would do.
+    """
+    import itertools
+
+    idx = [i for i, s in enumerate(prob.specs) if s.kind == "effect"]
+    cands = []
+    for i in idx:
+        sp = prob.specs[i]
+        eff = next(e for e in prob.effects if e.name == sp.name.split(".", 1)[0])
+        pspec = effect_parameters(eff)[sp.name.split(".", 1)[1]]
+        off = float(getattr(pspec, "off", 0.0))
+        base = sp.x0 if sp.x0 != off else (off + 0.25 * (sp.upper - off)
+                                           if math.isfinite(sp.upper) else off + 1.0)
+        xs = sorted({min(max(off + f * (base - off), sp.lower), sp.upper) for f in factors})
+        xs = [x for x in xs if (sp.transform != "log" or x > 0)]
+        cands.append([sp.to_z(x) for x in xs])
+    rows = []
+    if np.prod([len(c) for c in cands]) <= max_rows:
+        for combo in itertools.product(*cands):
+            z = np.array(z0, float)
+            z[idx] = combo
+            rows.append(z)
+    else:
+        for j, i in enumerate(idx):
+            for v in cands[j]:
+                z = np.array(z0, float)
+                z[i] = v
+                rows.append(z)
+    rows = np.clip(np.array(rows), prob.lower, prob.upper)
+    R = prob.residuals_batch(rows)
+    # remove per-channel means (free biases) before comparing
+    chi = np.zeros(len(rows))
+    off = 0
+    for di, d in enumerate(prob.drives):
+        for _ in prob.channels[di]:
+            seg = R[:, off:off + d.t.size]
+            chi += np.sum((seg - seg.mean(axis=1, keepdims=True)) ** 2, axis=1)
+            off += d.t.size
+    best = int(np.argmin(chi))
+    return rows[best], float(np.sum(R[best] ** 2))
+
+
 # -- result -------------------------------------------------------------------------------
 
 @dataclass
@@ -768,7 +818,7 @@ def _identifiability(specs, values, se, corr, jtj_cond, names) -> list[str]:
 def calibrate(drives, vehicle: VehicleParams, road: Road, parameters=("kfs", "krs", "bf", "br"),
               *, effects=(), nuisance=DEFAULT_NUISANCE, mount: ImuMount | None = None,
               bounds=None, t_bump0=None, max_evaluations: int = 200, reweight: bool = True,
-              sim_rate: float = SIM_RATE, progress=None) -> FitResult:
+              sim_rate: float = SIM_RATE, progress=None, coarse: bool = True) -> FitResult:
     """Fit model parameters and nuisance terms to one or more drives.
 
     Parameters
@@ -786,6 +836,10 @@ def calibrate(drives, vehicle: VehicleParams, road: Road, parameters=("kfs", "kr
     max_evaluations : least-squares function evaluations before giving up.
     reweight : after a first fit, re-whiten each channel by its residual RMS and refit.
     progress : optional callable taking a message string.
+    coarse : before the local fit, try a small grid of effect-parameter values
+        (0.25x .. 2.5x of the start about the effect's off value, one batched
+        evaluation) and start from the best; guards against the local minima of
+        effects with thresholds or speed profiles.
 
     Raises
     ------
@@ -801,6 +855,11 @@ def calibrate(drives, vehicle: VehicleParams, road: Road, parameters=("kfs", "kr
         f"{len(prob.specs)} unknowns to {sum(d.t.size for d in drives)} samples")
     z = prob.z0
     initial_chi2 = float(np.sum(prob.residuals(z) ** 2))
+    if coarse and any(s.kind == "effect" for s in prob.specs):
+        z, chi_best = coarse_start(prob, z)
+        if chi_best < initial_chi2:
+            say(f"coarse search over effect parameters: start chi-square {chi_best:.1f} "
+                f"(was {initial_chi2:.1f})")
     cache = {}
 
     def fun(zz):
@@ -840,7 +899,11 @@ def calibrate(drives, vehicle: VehicleParams, road: Road, parameters=("kfs", "kr
                     n = d.t.size
                     rc = r[off:off + n] * prob.sigma[di][c]
                     off += n
-                    sig[c] = float(max(np.sqrt(np.mean(rc ** 2)), 1e-9))
+                    # robust white-noise level of the residual: a smooth model error
+                    # barely enters first differences, so a misfit stays visible in chi2
+                    dr = np.diff(rc)
+                    mad = 1.4826 * np.median(np.abs(dr - np.median(dr))) / math.sqrt(2)
+                    sig[c] = float(max(mad, 1e-9))
                 new.append(sig)
             ratio = [new[di][c] / prob.sigma[di][c] for di in range(len(drives))
                      for c in prob.channels[di]]
