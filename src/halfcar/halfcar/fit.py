@@ -834,7 +834,8 @@ def calibrate(drives, vehicle: VehicleParams, road: Road, parameters=("kfs", "kr
     bounds : name -> (lower, upper) physical bounds.
     t_bump0 : starting bump arrival times (default: found by :func:`locate_bump`).
     max_evaluations : least-squares function evaluations before giving up.
-    reweight : after a first fit, re-whiten each channel by its residual RMS and refit.
+    reweight : after a first fit, re-whiten each channel by its residual noise and refit
+        (skipped when every drive states its noise, ``Drive.noise``).
     progress : optional callable taking a message string.
     coarse : before the local fit, try a small grid of effect-parameter values
         (0.25x .. 2.5x of the start about the effect's off value, one batched
@@ -871,7 +872,9 @@ def calibrate(drives, vehicle: VehicleParams, road: Road, parameters=("kfs", "kr
         f0 = cache["r"] if "z" in cache and np.array_equal(cache["z"], zz) else None
         return prob.jacobian(zz, f0)
 
-    rounds = 2 if reweight else 1
+    # a noise the user stated is kept; otherwise it is re-estimated after a first fit
+    known = all(d.noise and all(c in d.noise for c in d.channels) for d in drives)
+    rounds = 2 if reweight and not known else 1
     nfev = 0
     for rnd in range(rounds):
         try:
@@ -903,7 +906,9 @@ def calibrate(drives, vehicle: VehicleParams, road: Road, parameters=("kfs", "kr
                     # barely enters first differences, so a misfit stays visible in chi2
                     dr = np.diff(rc)
                     mad = 1.4826 * np.median(np.abs(dr - np.median(dr))) / math.sqrt(2)
-                    sig[c] = float(max(mad, 1e-9))
+                    rms = float(np.sqrt(np.mean(rc ** 2)))
+                    # the RMS when the residual looks like noise (efficient), else the MAD
+                    sig[c] = float(max(rms if rms < 1.5 * mad else mad, 1e-9))
                 new.append(sig)
             ratio = [new[di][c] / prob.sigma[di][c] for di in range(len(drives))
                      for c in prob.channels[di]]
