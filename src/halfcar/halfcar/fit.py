@@ -461,11 +461,13 @@ class FitProblem:
     bounds : name -> (lower, upper) physical bounds.
     t_bump0 : starting bump arrival time per drive (found by :func:`locate_bump` if None).
     sim_rate : internal simulation rate (Hz).
+    settle_time : seconds simulated after the rear tyre leaves the last road feature;
+        later samples see the body at rest (None: simulate to the end of the record).
     """
 
     def __init__(self, drives, vehicle: VehicleParams, road: Road, parameters=(), effects=(),
                  nuisance=DEFAULT_NUISANCE, mount: ImuMount | None = None, bounds=None,
-                 t_bump0=None, sim_rate: float = SIM_RATE):
+                 t_bump0=None, sim_rate: float = SIM_RATE, settle_time: float | None = 6.0):
         self.drives = list(drives)
         if not self.drives:
             raise FitError("no drive to fit")
@@ -494,8 +496,17 @@ class FitProblem:
         self.durations, self.t_refs = [], []
         # with an effect acting before the bump the simulation starts with the recording
         self.full_lead = needs_full_lead(self.effects)
+        feats = road.features
+        bump_len = (feats[-1][1] - feats[0][0]) if feats else 0.0
+        L = float(np.max(np.asarray(vehicle.wheelbase)))
         for d, tb in zip(self.drives, t_bump0, strict=True):
             span = d.t[-1] - (tb - T_BUMP_HALF_WINDOW) + T_REF
+            if settle_time is not None and feats:
+                # after the rear tyre has left the last feature and the body has settled the
+                # response is at rest: hold it instead of simulating a long tail
+                v_min = 0.8 * d.speed
+                span = min(span, T_REF + T_BUMP_HALF_WINDOW + (L + bump_len) / v_min
+                           + settle_time)
             self.t_refs.append(T_REF)
             self.durations.append((d.t[-1] - d.t[0] + 0.1) if self.full_lead
                                   else max(span, T_REF + 1.0) + 0.1)
