@@ -116,3 +116,22 @@ def test_unknown_effect_name_lists_the_known_ones():
                                "effects": ["no_such_effect"]}, source="s.yaml")
     with pytest.raises(ValueError, match="unknown effect 'no_such_effect'.*coulomb_friction"):
         build_effects(scen)
+
+
+def test_bic_prefers_the_effect_only_when_the_data_have_it():
+    cls = effect_class("tire_enveloping")
+    fitted = ["kfs", "krs", "bf", "br"]
+
+    def bic_pair(truth_effects, seed):
+        imu = simulate_drive(VEHICLE, ROAD, DEFAULT_SPEED, truth_effects, noise=PHONE_NOISE,
+                             seed=seed, duration=5.0, t_bump=1.0)
+        drive = drive_from_imu(imu, DEFAULT_SPEED)
+        base = calibrate(drive, VEHICLE, ROAD, fitted)
+        with_effect = calibrate(drive, VEHICLE, ROAD, fitted + ["tire_enveloping.patch_length"],
+                                effects=[cls(patch_length=0.1)])
+        return base.bic(), with_effect.bic()
+
+    base, eff = bic_pair([cls(patch_length=0.25)], seed=41)
+    assert eff < base - 10  # decisive evidence for the effect that is there
+    base, eff = bic_pair([], seed=42)
+    assert eff > base  # an effect that is not there does not pay for its parameter

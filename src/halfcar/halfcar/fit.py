@@ -749,6 +749,34 @@ class FitResult:
     message: str
     initial_chi2: float = float("nan")
     problem: FitProblem | None = field(default=None, repr=False)
+    #: per drive: channel -> unweighted residual sum of squares (SI units squared)
+    residual_ss: list = field(default_factory=list)
+    n_samples: int = 0
+
+    @property
+    def n_parameters(self) -> int:
+        return len(self.names)
+
+    def bic(self) -> float:
+        """Bayesian information criterion, comparable between fits of the same drives.
+
+        Gaussian likelihood with one unknown noise variance per channel and
+        drive (profiled out): ``sum_c n_c ln(SS_c / n_c) + k ln N`` with ``k`` the
+        fitted parameters plus the channel variances. Unlike ``chi2`` it does
+        not depend on the whitening weights, which each fit re-estimates.
+        """
+        terms, n_var = 0.0, 0
+        for di, ss in enumerate(self.residual_ss):
+            n = self.problem.drives[di].t.size if self.problem else self.n_samples
+            for v in ss.values():
+                terms += n * math.log(max(v, 1e-300) / n)
+                n_var += 1
+        return float(terms + (self.n_parameters + n_var) * math.log(max(self.n_samples, 1)))
+
+    def aic(self) -> float:
+        """Akaike information criterion on the same likelihood as :meth:`bic`."""
+        k = self.n_parameters + sum(len(ss) for ss in self.residual_ss)
+        return float(self.bic() - k * math.log(max(self.n_samples, 1)) + 2 * k)
 
     @property
     def estimates(self) -> dict:
@@ -782,6 +810,8 @@ class FitResult:
             "reduced_chi2": self.s2, "noise_std": self.noise, "warnings": list(self.warnings),
             "n_evaluations": self.n_evaluations, "n_simulations": self.n_simulations,
             "elapsed_s": self.elapsed_s, "message": self.message,
+            "n_samples": self.n_samples, "residual_ss": self.residual_ss,
+            "bic": self.bic(), "aic": self.aic(),
         }
 
     def predictions(self, drives=None) -> list[dict]:
@@ -962,7 +992,20 @@ def calibrate(drives, vehicle: VehicleParams, road: Road, parameters=("kfs", "kr
                      dof=dof, s2=s2, noise=prob.sigma, warnings=warns,
                      n_evaluations=prob.n_evaluations, n_simulations=prob.n_simulations,
                      elapsed_s=time.perf_counter() - t_start, message=res.message,
-                     initial_chi2=initial_chi2, problem=prob)
+                     initial_chi2=initial_chi2, problem=prob,
+                     residual_ss=_residual_ss(prob, r), n_samples=int(r.size))
+
+
+def _residual_ss(prob: FitProblem, r) -> list:
+    out, off = [], 0
+    for di, d in enumerate(prob.drives):
+        ss = {}
+        for c in prob.channels[di]:
+            seg = r[off:off + d.t.size] * prob.sigma[di][c]
+            ss[c] = float(seg @ seg)
+            off += d.t.size
+        out.append(ss)
+    return out
 
 
 def calibrate_scenario(drives, scenario: Scenario, *, parameters=None, effects=None,
