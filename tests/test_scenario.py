@@ -112,3 +112,15 @@ def test_calibrated_vehicle_yaml_has_all_names_and_is_never_overwritten(tmp_path
     assert p.read_text() == before
     write_vehicle_yaml(VehicleParams(), p, force=True)
     assert load_vehicle_yaml(p) == VehicleParams()
+
+
+def test_calibrated_yaml_with_effects_is_read_by_the_doe_and_by_compare(tmp_path):
+    from halfcar.doe.vehicle import load_vehicle
+    from halfcar.scenario import load_calibrated_effects
+
+    v = VehicleParams(kfs=111111.0)
+    p = write_vehicle_yaml(v, tmp_path / "cal.yaml", extra={
+        "effects": [{"name": "coulomb_friction", "values": {"force_front": 80.0}}]})
+    doe_vehicle, given = load_vehicle(p)
+    assert doe_vehicle == v and set(given) == set(PARAM_NAMES)
+    assert load_calibrated_effects(p) == {"coulomb_friction": {"force_front": 80.0}}

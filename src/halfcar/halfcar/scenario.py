@@ -400,3 +400,19 @@ def load_vehicle_yaml(path) -> VehicleParams:
         return VehicleParams(**{k: c.number(v, f"vehicle.{k}") for k, v in vdata.items()})
     except ParameterError as exc:
         raise ScenarioError(f"{path}: vehicle: {exc}") from None
+
+
+def load_calibrated_effects(path) -> dict:
+    """``effect name -> {param: value}`` from a calibrated YAML's ``effects:`` (may be empty)."""
+    import yaml
+
+    path = Path(path)
+    data = yaml.safe_load(path.read_text()) or {}
+    c = _Ctx(str(path))
+    out = {}
+    for i, e in enumerate(data.get("effects") or []):
+        c.mapping(e, f"effects[{i}]")
+        name = c.string(e.get("name"), f"effects[{i}].name")
+        vals = c.mapping(e.get("values") or {}, f"effects[{i}].values")
+        out[name] = {k: c.number(v, f"effects[{i}].values.{k}") for k, v in vals.items()}
+    return out

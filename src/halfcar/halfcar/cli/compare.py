@@ -23,7 +23,7 @@ def _say(msg):
 def run(args):
     from ..compare import compare, write_report
     from ..effects_loader import build_effects
-    from ..scenario import load_scenario, load_vehicle_yaml
+    from ..scenario import load_calibrated_effects, load_scenario, load_vehicle_yaml
 
     scenario = load_scenario(args.scenario)
     outs = [args.out / "compare.json", args.out / "compare.md"]
@@ -32,6 +32,11 @@ def run(args):
     check_outputs(outs, inputs, args.force)
     vehicle = load_vehicle_yaml(args.vehicle) if args.vehicle else scenario.vehicle
     effects = build_effects(scenario)
+    if args.vehicle:
+        # effect values calibrated by halfcar fit replace the scenario's
+        calibrated = load_calibrated_effects(args.vehicle)
+        effects = [e.replace(**calibrated[e.name]) if e.name in calibrated else e
+                   for e in effects]
     drives, sources = load_drives(args, scenario, effects)
     for note in scenario.notes():
         _say(note)
