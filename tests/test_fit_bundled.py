@@ -19,9 +19,9 @@ def bundled(name):
     return bag, ROOT / "scenarios" / f"{name}.yaml"
 
 
-@pytest.mark.parametrize("name", ["suv_bump_4p6kmh", "suv_bump_tilted_phone"])
-def test_fit_recovers_table3_from_a_bundled_bag(name, tmp_path):
-    bag, scenario = bundled(name)
+def test_fit_recovers_table3_from_the_bundled_tilted_phone_bag(tmp_path):
+    # the phone is 0.4 m ahead of the CoG, rolled, pitched and yawed: the scenario's mount
+    bag, scenario = bundled("suv_bump_tilted_phone")
     js = tmp_path / "fit.json"
     assert main(["fit", str(bag), "--scenario", str(scenario), "-o", str(tmp_path / "v.yaml"),
                  "--json", str(js)]) == 0

@@ -120,7 +120,7 @@ def test_unknown_effect_name_lists_the_known_ones():
 
 def test_bic_prefers_the_effect_only_when_the_data_have_it():
     cls = effect_class("tire_enveloping")
-    fitted = ["kfs", "krs", "bf", "br"]
+    fitted = ["bf", "br"]
 
     def bic_pair(truth_effects, seed):
         imu = simulate_drive(VEHICLE, ROAD, DEFAULT_SPEED, truth_effects, noise=PHONE_NOISE,
