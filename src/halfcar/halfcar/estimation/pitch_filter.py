@@ -171,6 +171,8 @@ class Estimate:
     yaw: float = 0.0
     roll_rate: float = 0.0
     yaw_rate: float = 0.0
+    pitch_acceleration: float = 0.0
+    pitch_acceleration_var: float = 0.0
     gyro_bias: tuple[float, float] = (0.0, 0.0)
     flags: Flags = Flags.NONE
 
@@ -310,15 +312,30 @@ class PitchEstimator:
                  convention: str = "rep103"):
         if convention not in CONVENTIONS:
             raise ValueError(f"convention must be one of {CONVENTIONS}; got {convention!r}")
-        self.config = config or EstimatorConfig()
         self.convention = convention
-        self._R_vi = _mount_matrix(mount)
-        self._r = np.asarray(self.config.lever_arm, dtype=float)
-        self._has_lever = bool(np.any(self._r))
-        self._R_gyro = np.eye(2) * self.config.gyro_std ** 2
-        self._R_still = np.eye(2) * self.config.standstill_rate_std ** 2
+        self.set_config(config or EstimatorConfig())
+        self.set_mount(mount)
         self.stats = EstimatorStats()
         self.reset()
+
+    def set_config(self, config: EstimatorConfig) -> None:
+        """Change the noise model and settings; the state and covariance are kept."""
+        if not isinstance(config, EstimatorConfig):
+            raise ValueError(f"config must be an EstimatorConfig; got {config!r}")
+        self.config = config
+        self._r = np.asarray(config.lever_arm, dtype=float)
+        self._has_lever = bool(np.any(self._r))
+        self._R_gyro = np.eye(2) * config.gyro_std ** 2
+        self._R_still = np.eye(2) * config.standstill_rate_std ** 2
+
+    def set_mount(self, mount) -> None:
+        """Change ``R_vehicle_imu``; the (vehicle-frame) state is kept."""
+        self._R_vi = _mount_matrix(mount)
+
+    @property
+    def mount_matrix(self) -> np.ndarray:
+        """``R_vehicle_imu`` (3x3)."""
+        return self._R_vi.copy()
 
     # -- state -------------------------------------------------------------------------
     def reset(self) -> None:
@@ -334,6 +351,11 @@ class PitchEstimator:
         self._a_lon = 0.0
         self._gated_since = None
         self._last = None
+
+    @property
+    def last(self) -> Estimate | None:
+        """The latest estimate (None before the first valid sample)."""
+        return self._last
 
     @property
     def initialized(self) -> bool:
@@ -640,13 +662,16 @@ class PitchEstimator:
         az = float(up @ f) - c.g
         j0 = f[1] * cr * cp - f[2] * sr * cp
         j1 = -f[0] * cp - f[1] * sr * sp - f[2] * cr * sp
-        az_var = c.accel_std ** 2 + j0 * j0 * P[0, 0] + 2 * j0 * j1 * P[0, 1] + j1 * j1 * P[1, 1]
+        az_var = float(c.accel_std ** 2 + j0 * j0 * P[0, 0] + 2 * j0 * j1 * P[0, 1]
+                       + j1 * j1 * P[1, 1])
         return Estimate(
             t=t, roll=float(roll), pitch=float(pitch), pitch_rate=float(x[WY]),
             vertical_acceleration=az, roll_var=float(P[ROLL, ROLL]),
             pitch_var=float(P[PITCH, PITCH]), pitch_rate_var=float(P[WY, WY]),
             vertical_acceleration_var=az_var, yaw=self.yaw, roll_rate=float(x[WX]),
-            yaw_rate=float(w[2]), gyro_bias=(float(x[BX]), float(x[BY])), flags=flags)
+            yaw_rate=float(w[2]), pitch_acceleration=float(x[AY]),
+            pitch_acceleration_var=float(P[AY, AY]), gyro_bias=(float(x[BX]), float(x[BY])),
+            flags=flags)
 
     # -- batch -------------------------------------------------------------------------
     def run(self, imu: ImuSeries, speed=None, longitudinal_acceleration=None) -> EstimateSeries:

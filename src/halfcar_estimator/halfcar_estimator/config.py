@@ -1,0 +1,201 @@
+"""Parameter schema of the estimator node and its validation, without ROS.
+
+Every ROS parameter of ``halfcar_estimator/estimator`` is one :class:`Spec` in
+:data:`SPECS`. The node declares them from this table and passes every proposed
+change to :func:`check_update` (a reason string rejects it); the tests call the
+same functions without rclpy. :func:`build` turns a full set of values into the
+core's :class:`halfcar.estimation.EstimatorConfig` and the mount rotation.
+
+Units are SI (s, rad, m/s^2, rad/s); mount angles are REP-103 roll, pitch, yaw of
+the IMU in the vehicle frame (radians, extrinsic x-y-z, as ``ImuMount.rpy``).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+
+from scipy.spatial.transform import Rotation
+
+from halfcar.estimation import CONVENTIONS, EstimatorConfig
+
+
+class ConfigError(ValueError):
+    """An estimator parameter is invalid; the message names it and its value."""
+
+
+RELIABILITIES = ("reliable", "best_effort")
+
+
+@dataclass(frozen=True)
+class Spec:
+    """One ROS parameter; ``rule`` returns an error text (without the name) or None."""
+
+    name: str
+    default: float | int | str | bool
+    kind: type
+    unit: str
+    description: str
+    rule: Callable[[object], str | None] | None = None
+    read_only: bool = False
+    choices: tuple[str, ...] = ()
+
+
+def _pos(v):
+    return None if math.isfinite(v) and v > 0 else "must be finite and > 0"
+
+
+def _nonneg(v):
+    return None if math.isfinite(v) and v >= 0 else "must be finite and >= 0"
+
+
+def _finite(v):
+    return None if math.isfinite(v) else "must be finite"
+
+
+def _angle(v):
+    return None if math.isfinite(v) and abs(v) <= 2 * math.pi else "must be finite, |v| <= 2 pi"
+
+
+def _int_pos(v):
+    return None if v > 0 else "must be > 0"
+
+
+def _topic(v):
+    return None if v.strip() and " " not in v else "must be a non-empty topic name without spaces"
+
+
+def _frame(v):
+    return None if v.strip() else "must be a non-empty frame id"
+
+
+_CFG = EstimatorConfig()
+
+#: Parameters whose change is applied to the running filter without losing its state.
+FILTER_PARAMS = ("gyro_std", "accel_std", "jerk_psd", "bias_psd", "magnitude_gain", "gate",
+                 "reject_gate", "orientation_std", "max_dt", "lever_arm.x", "lever_arm.y",
+                 "lever_arm.z")
+
+SPECS: list[Spec] = [
+    Spec("input_topic", "imu", str, "", "sensor_msgs/Imu input topic", _topic, read_only=True),
+    Spec("qos.reliability", "reliable", str, "", "input and output QoS reliability",
+         read_only=True, choices=RELIABILITIES),
+    Spec("qos.depth", 100, int, "", "QoS history depth (keep last)", _int_pos, read_only=True),
+    Spec("output_frame", "base_link", str, "", "frame_id of every output (the vehicle frame)",
+         _frame),
+    Spec("convention", "rep103", str, "", "sign convention of the input accelerometer",
+         choices=CONVENTIONS),
+    Spec("use_orientation", True, bool, "", "fuse the input's orientation when it has one"),
+    Spec("mount.roll", 0.0, float, "rad", "IMU roll in the vehicle frame", _angle),
+    Spec("mount.pitch", 0.0, float, "rad", "IMU pitch in the vehicle frame", _angle),
+    Spec("mount.yaw", 0.0, float, "rad", "IMU yaw in the vehicle frame", _angle),
+    Spec("mount.calibrate", 0.0, float, "s", "when > 0: estimate the mount's roll and pitch "
+         "from the first this many seconds (vehicle at rest or driving level), then estimate; "
+         "mount.yaw still gives the forward axis", _nonneg, read_only=True),
+    Spec("gyro_std", _CFG.gyro_std, float, "rad/s", "gyro white noise per sample", _pos),
+    Spec("accel_std", _CFG.accel_std, float, "m/s^2", "accelerometer noise per sample", _pos),
+    Spec("jerk_psd", _CFG.jerk_psd, float, "rad^2/s^5", "angular jerk PSD of the rate model",
+         _pos),
+    Spec("bias_psd", _CFG.bias_psd, float, "rad^2/s^3", "gyro bias random-walk PSD", _nonneg),
+    Spec("magnitude_gain", _CFG.magnitude_gain, float, "", "accelerometer de-weighting per "
+         "m/s^2 of | |a| - g |", _nonneg),
+    Spec("gate", _CFG.gate, float, "", "innovation gate (sigma) for de-weighting the tilt", _pos),
+    Spec("reject_gate", _CFG.reject_gate, float, "", "innovation (sigma) beyond which the "
+         "tilt measurement is dropped", _pos),
+    Spec("orientation_std", _CFG.orientation_std, float, "rad", "noise of the input's "
+         "orientation tilt", _pos),
+    Spec("max_dt", _CFG.max_dt, float, "s", "longer steps are gaps (rates re-acquired)", _pos),
+    Spec("lever_arm.x", 0.0, float, "m", "IMU position ahead of the tilt reference point",
+         _finite),
+    Spec("lever_arm.y", 0.0, float, "m", "IMU position left of the reference point", _finite),
+    Spec("lever_arm.z", 0.0, float, "m", "IMU position above the reference point", _finite),
+    Spec("diagnostics_period", 1.0, float, "s", "period of /diagnostics", _pos, read_only=True),
+]
+
+SPEC_BY_NAME: dict[str, Spec] = {s.name: s for s in SPECS}
+
+
+def defaults() -> dict[str, object]:
+    """Name -> default value for every parameter."""
+    return {s.name: s.default for s in SPECS}
+
+
+def coerce(name: str, value) -> object:
+    """Check one value against its spec and return it in its canonical type.
+
+    Raises
+    ------
+    ConfigError
+        Naming the parameter, the rule and the value.
+    """
+    spec = SPEC_BY_NAME.get(name)
+    if spec is None:
+        raise ConfigError(f"unknown estimator parameter {name!r}")
+    if spec.kind is float:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ConfigError(f"{name} must be a number ({spec.unit or 'no unit'}); "
+                              f"got {value!r}")
+        value = float(value)
+    elif spec.kind is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{name} must be an integer; got {value!r}")
+    elif spec.kind is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{name} must be true or false; got {value!r}")
+    elif not isinstance(value, str):
+        raise ConfigError(f"{name} must be a string; got {value!r}")
+    if spec.choices and value not in spec.choices:
+        raise ConfigError(f"{name} must be one of {', '.join(spec.choices)}; got {value!r}")
+    if spec.rule is not None:
+        problem = spec.rule(value)
+        if problem:
+            unit = f" {spec.unit}" if spec.unit else ""
+            raise ConfigError(f"{name} {problem}{unit}; got {value!r}")
+    return value
+
+
+@dataclass(frozen=True)
+class NodeConfig:
+    """A validated set of values and the core objects built from them."""
+
+    values: Mapping[str, object]
+    estimator: EstimatorConfig
+    mount: Rotation
+
+    def __getitem__(self, name):
+        return self.values[name]
+
+
+def build(values: Mapping[str, object]) -> NodeConfig:
+    """Validate a full or partial set of values (missing ones take defaults)."""
+    merged = defaults()
+    unknown = set(values) - set(merged)
+    if unknown:
+        raise ConfigError(f"unknown estimator parameter(s) {sorted(unknown)}")
+    for name, value in values.items():
+        merged[name] = coerce(name, value)
+    try:
+        est = EstimatorConfig(
+            gyro_std=merged["gyro_std"], accel_std=merged["accel_std"],
+            jerk_psd=merged["jerk_psd"], bias_psd=merged["bias_psd"],
+            magnitude_gain=merged["magnitude_gain"], gate=merged["gate"],
+            reject_gate=merged["reject_gate"], orientation_std=merged["orientation_std"],
+            max_dt=merged["max_dt"],
+            lever_arm=tuple(merged[f"lever_arm.{a}"] for a in "xyz"))
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from None
+    if est.reject_gate < est.gate:
+        raise ConfigError(f"reject_gate must be >= gate ({est.gate}); got {est.reject_gate!r}")
+    mount = Rotation.from_euler("xyz", [merged["mount.roll"], merged["mount.pitch"],
+                                        merged["mount.yaw"]])
+    return NodeConfig(merged, est, mount)
+
+
+def check_update(current: Mapping[str, object], changes: Mapping[str, object]) -> str | None:
+    """Reason to reject ``changes`` on top of ``current``, or None to accept."""
+    try:
+        build({**current, **changes})
+    except ConfigError as exc:
+        return str(exc)
+    return None

@@ -1,0 +1,189 @@
+"""What the estimator node does with each message, without ROS.
+
+:class:`EstimatorPipeline` owns the core :class:`~halfcar.estimation.PitchEstimator`,
+the optional start-up mount calibration and the input statistics the node
+reports on ``/diagnostics`` (:class:`InputMonitor`). The node only converts
+messages to arrays, calls :meth:`EstimatorPipeline.process` and publishes.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from halfcar.estimation import (
+    Estimate,
+    Flags,
+    PitchEstimator,
+    calibrate_mount,
+    to_rep103,
+)
+from halfcar.imu import ImuSeries
+
+from . import config as cfgmod
+
+OK, WARN, ERROR = 0, 1, 2  # diagnostic_msgs/DiagnosticStatus levels
+
+
+@dataclass
+class Output:
+    """One processed sample: the estimate plus the vehicle-frame inputs for ``imu/data``."""
+
+    estimate: Estimate
+    accel: np.ndarray  # vehicle-frame specific force (m/s^2)
+    gyro: np.ndarray  # vehicle-frame rates, bias-corrected on x and y (rad/s)
+
+
+class InputMonitor:
+    """Input rate, gaps and processing time over the current diagnostics period."""
+
+    def __init__(self):
+        self.reset_period()
+        self.received = 0
+        self.max_processing = 0.0
+
+    def reset_period(self):
+        self._n = 0
+        self._t_first = None
+        self._t_last = None
+        self._proc_sum = 0.0
+        self._proc_max = 0.0
+        self._rejected_at_start = None
+
+    def sample(self, t: float, processing_s: float):
+        self.received += 1
+        self._n += 1
+        if math.isfinite(t):
+            if self._t_first is None:
+                self._t_first = t
+            self._t_last = t
+        self._proc_sum += processing_s
+        self._proc_max = max(self._proc_max, processing_s)
+        self.max_processing = max(self.max_processing, processing_s)
+
+    @property
+    def rate(self) -> float:
+        """Input rate (Hz) from the stamps received this period (nan if fewer than 2)."""
+        if self._n < 2 or self._t_first is None or self._t_last <= self._t_first:
+            return float("nan")
+        return (self._n - 1) / (self._t_last - self._t_first)
+
+    def period_summary(self) -> dict:
+        n = max(self._n, 1)
+        return {"messages": self._n, "input_rate_hz": self.rate,
+                "processing_mean_us": 1e6 * self._proc_sum / n,
+                "processing_max_us": 1e6 * self._proc_max}
+
+
+class EstimatorPipeline:
+    """Messages in (as arrays), estimates out; the node's whole behaviour without ROS.
+
+    Parameters
+    ----------
+    values : node parameter values (validated with :func:`halfcar_estimator.config.build`).
+    """
+
+    def __init__(self, values: Mapping[str, object] | None = None):
+        self.cfg = cfgmod.build(values or {})
+        self.estimator = PitchEstimator(self.cfg.estimator, mount=self.cfg.mount,
+                                        convention=self.cfg["convention"])
+        self.monitor = InputMonitor()
+        self.calibration = None
+        self._buffer = [] if self.cfg["mount.calibrate"] > 0 else None
+        self._last_stats = self.estimator.stats.as_dict()
+
+    @property
+    def calibrating(self) -> bool:
+        return self._buffer is not None
+
+    def update_values(self, changes: Mapping[str, object]) -> None:
+        """Apply validated parameter changes to the running filter (its state is kept)."""
+        new = cfgmod.build({**self.cfg.values, **changes})
+        old = self.cfg
+        self.cfg = new
+        if any(old[k] != new[k] for k in cfgmod.FILTER_PARAMS):
+            self.estimator.set_config(new.estimator)
+        if any(old[k] != new[k] for k in ("mount.roll", "mount.pitch", "mount.yaw")):
+            self.estimator.set_mount(self._mount())
+        self.estimator.convention = new["convention"]
+
+    def _mount(self) -> Rotation:
+        if self.calibration is None:
+            return self.cfg.mount
+        return Rotation.from_euler("z", self.cfg["mount.yaw"]) * self.calibration.rotation
+
+    def process(self, t, accel, gyro, orientation=None) -> list[Output]:
+        """Fuse one sample; returns the outputs now due (none while calibrating,
+        the whole buffer when the calibration completes, otherwise one)."""
+        start = time.perf_counter()
+        if not self.cfg["use_orientation"]:
+            orientation = None
+        if self._buffer is not None:
+            out = self._calibrate_step(t, accel, gyro, orientation)
+        else:
+            out = [self._one(t, accel, gyro, orientation)]
+        self.monitor.sample(float(t), time.perf_counter() - start)
+        return out
+
+    def _one(self, t, accel, gyro, orientation) -> Output:
+        est = self.estimator.update(t, accel, gyro, orientation)
+        R = self.estimator.mount_matrix
+        a = np.asarray(accel, dtype=float)
+        g = np.asarray(gyro, dtype=float)
+        if np.all(np.isfinite(a)) and np.all(np.isfinite(g)):
+            a, g = to_rep103(a, g, self.estimator.convention, self.estimator.config.g)
+            a, g = R @ a, R @ g
+        bx, by = est.gyro_bias
+        g = np.array([g[0] - bx, g[1] - by, g[2]])
+        return Output(est, a, g)
+
+    def _calibrate_step(self, t, accel, gyro, orientation) -> list[Output]:
+        self._buffer.append((float(t), np.asarray(accel, float), np.asarray(gyro, float),
+                             None if orientation is None else np.asarray(orientation, float)))
+        ts = [b[0] for b in self._buffer if math.isfinite(b[0])]
+        if not ts or max(ts) - min(ts) < self.cfg["mount.calibrate"]:
+            return []
+        buf, self._buffer = self._buffer, None
+        t_arr = np.array([b[0] for b in buf])
+        a_arr = np.array([b[1] for b in buf])
+        g_arr = np.array([b[2] for b in buf])
+        a_si, g_si = to_rep103(a_arr, g_arr, self.cfg["convention"])
+        self.calibration = calibrate_mount(ImuSeries(t_arr, a_si, g_si), forward="x")
+        self.estimator.set_mount(self._mount())
+        return [self._one(*b) for b in buf]
+
+    # -- diagnostics -------------------------------------------------------------------
+    def diagnostics(self) -> tuple[int, str, dict]:
+        """(level, message, key-values) for the period since the last call; starts a new one."""
+        stats = self.estimator.stats.as_dict()
+        period = self.monitor.period_summary()
+        delta = {k: stats[k] - self._last_stats.get(k, 0) for k in
+                 ("nonfinite", "duplicate", "out_of_order", "clock_resets", "gaps",
+                  "accel_rejected", "tilt_resets")}
+        self._last_stats = stats
+        self.monitor.reset_period()
+        level, msg = OK, "estimating"
+        problems = [f"{v} {k.replace('_', ' ')}" for k, v in delta.items() if v]
+        if self.calibrating:
+            msg = "calibrating the mount"
+        elif period["messages"] == 0:
+            level, msg = WARN, "no input"
+        if problems:
+            level, msg = WARN, "in the last period: " + ", ".join(problems)
+        values = {**{f"total_{k}": v for k, v in stats.items()}, **period,
+                  "period_rejected": (delta["nonfinite"] + delta["duplicate"]
+                                      + delta["out_of_order"]),
+                  "max_gap_s": stats["max_dt"],
+                  "processing_max_us_ever": 1e6 * self.monitor.max_processing,
+                  "calibrating": self.calibrating}
+        if self.calibration is not None:
+            values["mount_rpy_rad"] = " ".join(f"{a:.5f}" for a in self._mount().as_euler("xyz"))
+        last = self.estimator.last
+        if last is not None and not (last.flags & Flags.REJECTED):
+            values["gyro_bias_x"], values["gyro_bias_y"] = last.gyro_bias
+        return level, msg, values
