@@ -29,8 +29,9 @@ def run_through_estimator(imu, params=None, *, n_expected=None, input_topic="imu
     """
     from diagnostic_msgs.msg import DiagnosticArray
     from geometry_msgs.msg import AccelWithCovarianceStamped, Vector3Stamped
-    from halfcar_estimator.messages import imu_series_messages
     from sensor_msgs.msg import Imu
+
+    from halfcar_estimator.messages import imu_series_messages
 
     msgs = imu_series_messages(imu)
     n_expected = len(msgs) if n_expected is None else n_expected

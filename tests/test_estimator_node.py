@@ -5,11 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from estimator_feed import run_through_estimator
-from halfcar.estimation import PitchEstimator, compare_to_truth
-from halfcar.imu import PHONE_NOISE, ImuMount, ImuSeries
 from rosutil import NodeProcess
 
 from halfcar import DEFAULT_SPEED, simulate, synthesize_imu
+from halfcar.estimation import PitchEstimator
+from halfcar.imu import PHONE_NOISE, ImuMount, ImuSeries
 
 rclpy = pytest.importorskip("rclpy")
 
