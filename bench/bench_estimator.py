@@ -241,41 +241,44 @@ def main():
     # -- cost per update and memory over a long replay ------------------------------------
     r = simulate(duration=60.0, rate=400)
     imu, _ = synthesize_imu(r, 400, noise=IMU_NOISE, seed=0)
-    minutes = 2.0 if args.quick else 10.0
-    reps = int(round(minutes * 60 / 60.0))
+    minutes = 3.0 if args.quick else 30.0
     est = PitchEstimator(EstimatorConfig.for_imu())
-    tracemalloc.start()
-    mem = []
+    mem = []  # resident set size after each replayed minute (KiB)
     n_total = 0
-    t_start = time.perf_counter()
-    for k in range(reps):
+    t_start, c_start = time.perf_counter(), time.thread_time()
+    for k in range(int(minutes)):
         off = k * (60.0 + 1.0 / 400)
         for i in range(len(imu)):
             est.update(imu.t[i] + off, imu.accel[i], imu.gyro[i])
         n_total += len(imu)
-        mem.append(tracemalloc.get_traced_memory()[0])
+        mem.append(rss_kib())
     elapsed = time.perf_counter() - t_start
+    costs = {"ours": (time.thread_time() - c_start) / n_total * 1e6}
+    # Python-heap allocations that survive a minute of updates (should be ~0).
+    tracemalloc.start()
+    before = tracemalloc.get_traced_memory()[0]
+    for i in range(len(imu)):
+        est.update(imu.t[i] + minutes * 61.0, imu.accel[i], imu.gyro[i])
+    heap_growth = tracemalloc.get_traced_memory()[0] - before
     tracemalloc.stop()
-    # Cost without tracemalloc's overhead.
-    est2 = PitchEstimator(EstimatorConfig.for_imu())
-    m = 20000
-    ts = time.perf_counter()
-    for i in range(m):
-        est2.update(imu.t[i], imu.accel[i], imu.gyro[i])
-    us_ours = (time.perf_counter() - ts) / m * 1e6
-    costs = {"ours": us_ours}
     veh = imu.slice(slice(0, 4000))
     for k in GRIDS:
         p = tuned[(k, 100)]
-        ts = time.perf_counter()
+        ts = time.thread_time()
         step_ahrs(k, p, veh, conventions[(k, p.get("frame"))])
-        costs[k] = (time.perf_counter() - ts) / len(veh) * 1e6
-    growth = (mem[-1] - mem[0]) / 1024
+        costs[k] = (time.thread_time() - ts) / len(veh) * 1e6
     print(f"replay: {n_total} samples ({minutes:.0f} min at 400 Hz) in {elapsed:.1f} s; "
-          f"traced memory after first/last minute {mem[0] / 1024:.1f} / {mem[-1] / 1024:.1f} KiB")
+          f"RSS after first/last minute {mem[0]} / {mem[-1]} KiB; heap growth over one more "
+          f"minute {heap_growth} B")
     print("cost per update (us/sample): " + ", ".join(f"{k} {v:.1f}" for k, v in costs.items()))
+    node = node_cost(imu)
+    if node:
+        print(f"node callback (us/message, 400 Hz input): cpu {node['cpu']:.0f}, "
+              f"wall mean {node['mean']:.0f}, "
+              f"p99 {node['p99']:.0f}, max {node['max']:.0f}")
+    growth = (mem[-1] - mem[0], heap_growth)
 
-    text = render(rows, tuned, costs, mem, minutes, seeds)
+    text = render(rows, tuned, costs, mem, minutes, seeds, heap_growth, node)
     print(text)
     if args.write:
         write_section(args.write, text)
@@ -283,7 +286,7 @@ def main():
     return rows, growth
 
 
-def render(rows, tuned, costs, mem, minutes, seeds):
+def render(rows, tuned, costs, mem, minutes, seeds, heap_growth, node):
     names = ["ours", "ours + speed"] + list(GRIDS)
     lines = ["## Estimator", "",
              "Produced by `bench/bench_estimator.py` (all filters on the same samples in one run; "
@@ -314,12 +317,60 @@ def render(rows, tuned, costs, mem, minutes, seeds):
                  f"(missed by {100 * (paper['ours'][0] / 0.05 - 1):.0f} %)."),
               f"At least 3x lower than the best ahrs filter: {best / paper['ours'][0]:.1f}x on the "
               f"paper drive; {min(ratios):.1f}x to {max(ratios):.1f}x over all drives.", "",
-              "Cost per update on this (shared, loaded) machine, us/sample: "
+              "CPU time per update (thread time, so the shared machine's load does not count; "
+              "the ahrs figures include our quaternion-to-tilt conversion), us/sample: "
               + ", ".join(f"{k} {v:.0f}" for k, v in costs.items()) + ".",
-              f"Memory over a {minutes:.0f} min replay at 400 Hz (traced Python heap after each "
-              f"minute): {mem[0] / 1024:.1f} KiB after the first, {mem[-1] / 1024:.1f} KiB after "
-              "the last (flat: the filter holds 8 states and an 8x8 covariance).", ""]
+              ("Estimator node callback (message to arrays, update, three output messages "
+               f"filled and published; 400 Hz input, no subscribers): CPU time "
+               f"{node['cpu']:.0f} us per message; wall clock mean {node['mean']:.0f} us, p99 "
+               f"{node['p99']:.0f} us, max {node['max']:.0f} us with the machine's load average "
+               f"at {node['load']:.1f} on 2 cores (budget 200 us; 400 Hz leaves 2500 us)."
+               if node else
+               "Estimator node callback: not measured (rclpy unavailable)."),
+              f"Memory over a {minutes:.0f} min replay at 400 Hz ({int(minutes) * 24000} "
+              f"updates): resident set {mem[0]} KiB after the first minute, {mem[-1]} KiB after "
+              f"the last; Python heap growth over one further minute: {heap_growth} bytes "
+              "(the filter holds 8 states and an 8x8 covariance; nothing accumulates).", ""]
     return "\n".join(lines)
+
+
+def rss_kib() -> int:
+    with open("/proc/self/status") as f:
+        for line in f:
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1])
+    return -1
+
+
+def node_cost(imu, n=4000):
+    """Per-message cost of the estimator node's subscription callback (no DDS traffic)."""
+    import os
+
+    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    try:
+        import rclpy
+
+        from halfcar_estimator.estimator_node import EstimatorNode
+        from halfcar_estimator.messages import imu_series_messages
+    except ImportError:
+        return None
+    msgs = imu_series_messages(imu.slice(slice(0, n)))
+    rclpy.init(args=[])
+    try:
+        node = EstimatorNode()
+        dts = np.empty(len(msgs))
+        cpu = np.empty(len(msgs))
+        for i, m in enumerate(msgs):
+            ts, cs = time.perf_counter(), time.thread_time()
+            node._on_imu(m)
+            dts[i] = time.perf_counter() - ts
+            cpu[i] = time.thread_time() - cs
+        node.destroy_node()
+    finally:
+        rclpy.try_shutdown()
+    us = dts[100:] * 1e6  # skip the first calls (lazy imports, allocations)
+    return {"mean": float(us.mean()), "p99": float(np.percentile(us, 99)), "max": float(us.max()),
+            "cpu": float(cpu[100:].mean() * 1e6), "load": os.getloadavg()[0]}
 
 
 def write_section(path: Path, text: str):

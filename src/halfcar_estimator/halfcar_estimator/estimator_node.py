@@ -36,7 +36,7 @@ from sensor_msgs.msg import Imu
 from halfcar.estimation import Flags
 
 from . import config as cfgmod
-from .messages import imu_to_arrays, output_messages, seconds_to_stamp
+from .messages import OutputMessages, imu_to_arrays, seconds_to_stamp
 from .pipeline import EstimatorPipeline
 
 NAME = "estimator"
@@ -62,6 +62,7 @@ class EstimatorNode(Node):
             self.declare_parameter(spec.name, spec.default, desc)
         self._declaring = False
         self.pipeline = EstimatorPipeline(self._values)
+        self._out = OutputMessages()
         v = self._values
         qos = QoSProfile(depth=v["qos.depth"], reliability=(
             ReliabilityPolicy.RELIABLE if v["qos.reliability"] == "reliable"
@@ -102,8 +103,8 @@ class EstimatorNode(Node):
             if out.estimate.flags & Flags.REJECTED:
                 continue
             stamp = msg.header.stamp if len(outputs) == 1 else seconds_to_stamp(out.estimate.t)
-            imu, pitch, acc = output_messages(stamp, frame, out, cfg.gyro_std ** 2,
-                                              cfg.accel_std ** 2)
+            imu, pitch, acc = self._out.fill(stamp, frame, out, cfg.gyro_std ** 2,
+                                             cfg.accel_std ** 2)
             self.imu_pub.publish(imu)
             self.pitch_pub.publish(pitch)
             self.accel_pub.publish(acc)

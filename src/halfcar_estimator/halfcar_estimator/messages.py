@@ -95,37 +95,54 @@ def _quat(roll, pitch, yaw):
             cr * cp * sy - sr * sp * cy, cr * cp * cy + sr * sp * sy)
 
 
+class OutputMessages:
+    """The three output messages, allocated once and refilled per sample.
+
+    rclpy serialises a message inside ``publish``, so reusing the objects is safe
+    and saves most of the per-sample construction cost.
+    """
+
+    def __init__(self):
+        self.imu = Imu()
+        self.pitch = Vector3Stamped()
+        self.accel = AccelWithCovarianceStamped()
+        self._acc_cov = np.zeros(36)
+        self._acc_cov[::7] = NOT_ESTIMATED_VARIANCE
+
+    def fill(self, stamp, frame_id: str, out, gyro_var: float, accel_var: float):
+        """(imu/data, pitch, vertical_acceleration) for one pipeline output."""
+        e = out.estimate
+        imu = self.imu
+        imu.header.stamp = stamp
+        imu.header.frame_id = frame_id
+        o = imu.orientation
+        o.x, o.y, o.z, o.w = _quat(e.roll, e.pitch, e.yaw)
+        imu.orientation_covariance = [e.roll_var, 0.0, 0.0, 0.0, e.pitch_var, 0.0, 0.0, 0.0,
+                                      YAW_VARIANCE]
+        g, a = out.gyro, out.accel
+        v = imu.angular_velocity
+        v.x, v.y, v.z = float(g[0]), float(g[1]), float(g[2])
+        v = imu.linear_acceleration
+        v.x, v.y, v.z = float(a[0]), float(a[1]), float(a[2])
+        imu.angular_velocity_covariance = [gyro_var, 0.0, 0.0, 0.0, e.pitch_rate_var, 0.0,
+                                           0.0, 0.0, gyro_var]
+        imu.linear_acceleration_covariance = [accel_var, 0.0, 0.0, 0.0, accel_var, 0.0, 0.0,
+                                              0.0, accel_var]
+
+        pitch = self.pitch
+        pitch.header = imu.header
+        pitch.vector.x, pitch.vector.y, pitch.vector.z = e.roll, e.pitch, e.yaw
+
+        acc = self.accel
+        acc.header = imu.header
+        acc.accel.accel.linear.z = e.vertical_acceleration
+        acc.accel.accel.angular.y = e.pitch_acceleration
+        self._acc_cov[14] = e.vertical_acceleration_var
+        self._acc_cov[28] = e.pitch_acceleration_var
+        acc.accel.covariance = self._acc_cov
+        return imu, pitch, acc
+
+
 def output_messages(stamp, frame_id: str, out, gyro_var: float, accel_var: float):
-    """(imu/data, pitch, vertical_acceleration) messages of one pipeline output."""
-    e = out.estimate
-    imu = Imu()
-    imu.header.stamp = stamp
-    imu.header.frame_id = frame_id
-    o = imu.orientation
-    o.x, o.y, o.z, o.w = _quat(e.roll, e.pitch, e.yaw)
-    imu.orientation_covariance = [e.roll_var, 0.0, 0.0, 0.0, e.pitch_var, 0.0, 0.0, 0.0,
-                                  YAW_VARIANCE]
-    g, a = out.gyro, out.accel
-    imu.angular_velocity.x, imu.angular_velocity.y, imu.angular_velocity.z = (
-        float(g[0]), float(g[1]), float(g[2]))
-    imu.linear_acceleration.x, imu.linear_acceleration.y, imu.linear_acceleration.z = (
-        float(a[0]), float(a[1]), float(a[2]))
-    imu.angular_velocity_covariance = [gyro_var, 0.0, 0.0, 0.0, e.pitch_rate_var, 0.0, 0.0,
-                                       0.0, gyro_var]
-    imu.linear_acceleration_covariance = [accel_var, 0.0, 0.0, 0.0, accel_var, 0.0, 0.0, 0.0,
-                                          accel_var]
-
-    pitch = Vector3Stamped()
-    pitch.header = imu.header
-    pitch.vector.x, pitch.vector.y, pitch.vector.z = e.roll, e.pitch, e.yaw
-
-    acc = AccelWithCovarianceStamped()
-    acc.header = imu.header
-    acc.accel.accel.linear.z = e.vertical_acceleration
-    acc.accel.accel.angular.y = e.pitch_acceleration
-    cov = np.zeros(36)
-    cov[::7] = NOT_ESTIMATED_VARIANCE
-    cov[14] = e.vertical_acceleration_var
-    cov[28] = e.pitch_acceleration_var
-    acc.accel.covariance = cov
-    return imu, pitch, acc
+    """(imu/data, pitch, vertical_acceleration) as new messages for one pipeline output."""
+    return OutputMessages().fill(stamp, frame_id, out, gyro_var, accel_var)

@@ -16,13 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from halfcar.estimation import (
-    Estimate,
-    Flags,
-    PitchEstimator,
-    calibrate_mount,
-    to_rep103,
-)
+from halfcar.estimation import Estimate, Flags, PitchEstimator, calibrate_mount, to_rep103
 from halfcar.imu import ImuSeries
 
 from . import config as cfgmod
@@ -35,8 +29,8 @@ class Output:
     """One processed sample: the estimate plus the vehicle-frame inputs for ``imu/data``."""
 
     estimate: Estimate
-    accel: np.ndarray  # vehicle-frame specific force (m/s^2)
-    gyro: np.ndarray  # vehicle-frame rates, bias-corrected on x and y (rad/s)
+    accel: np.ndarray | None  # vehicle-frame specific force (m/s^2); None if rejected
+    gyro: np.ndarray | None  # vehicle-frame rates, bias-corrected on x and y (rad/s)
 
 
 class InputMonitor:
@@ -132,15 +126,11 @@ class EstimatorPipeline:
 
     def _one(self, t, accel, gyro, orientation) -> Output:
         est = self.estimator.update(t, accel, gyro, orientation)
-        R = self.estimator.mount_matrix
-        a = np.asarray(accel, dtype=float)
-        g = np.asarray(gyro, dtype=float)
-        if np.all(np.isfinite(a)) and np.all(np.isfinite(g)):
-            a, g = to_rep103(a, g, self.estimator.convention, self.estimator.config.g)
-            a, g = R @ a, R @ g
+        if est.flags & Flags.REJECTED:
+            return Output(est, None, None)
+        a, g = self.estimator.vehicle_accel, self.estimator.vehicle_gyro
         bx, by = est.gyro_bias
-        g = np.array([g[0] - bx, g[1] - by, g[2]])
-        return Output(est, a, g)
+        return Output(est, a, np.array([g[0] - bx, g[1] - by, g[2]]))
 
     def _calibrate_step(self, t, accel, gyro, orientation) -> list[Output]:
         self._buffer.append((float(t), np.asarray(accel, float), np.asarray(gyro, float),

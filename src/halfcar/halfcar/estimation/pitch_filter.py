@@ -48,6 +48,7 @@ ROLL, PITCH, WX, WY, AX, AY, BX, BY = range(8)
 N_STATES = 8
 _H_GYRO = np.zeros((2, N_STATES))
 _H_GYRO[0, WX] = _H_GYRO[0, BX] = _H_GYRO[1, WY] = _H_GYRO[1, BY] = 1.0
+_I8 = np.eye(N_STATES)
 _H_RATE = np.zeros((2, N_STATES))
 _H_RATE[0, WX] = _H_RATE[1, WY] = 1.0
 
@@ -351,6 +352,7 @@ class PitchEstimator:
         self._a_lon = 0.0
         self._gated_since = None
         self._last = None
+        self.vehicle_accel = self.vehicle_gyro = None
 
     @property
     def last(self) -> Estimate | None:
@@ -393,7 +395,7 @@ class PitchEstimator:
         wy = x[WY] + 0.5 * dt * x[AY]
         sr, cr = math.sin(x[ROLL]), math.cos(x[ROLL])
         tp, cp = math.tan(x[PITCH]), math.cos(x[PITCH])
-        F = np.eye(N_STATES)
+        F = _I8.copy()
         h2 = 0.5 * dt * dt
         F[ROLL, ROLL] += dt * tp * (cr * wy - sr * rz)
         F[ROLL, PITCH] = dt * (sr * wy + cr * rz) / (cp * cp)
@@ -421,7 +423,7 @@ class PitchEstimator:
         P[1:6:2, 1:6:2] += Qb
         P[BX, BX] += c.bias_psd * dt
         P[BY, BY] += c.bias_psd * dt
-        self.P = P
+        self.P = 0.5 * (P + P.T)  # symmetrised once per step (float64 round-off)
         self._gz = gz
 
     def _gap(self, dt: float, gz: float) -> None:
@@ -456,9 +458,8 @@ class PitchEstimator:
         Sinv = np.array([[d, -b], [-c, a]]) / det
         K = PHt @ Sinv
         self.x += K @ nu
-        # P - K S K^T = P - K PHt^T; symmetrised to stay PSD in float64.
-        P = self.P - K @ PHt.T
-        self.P = 0.5 * (P + P.T)
+        # P - K S K^T = P - K PHt^T (symmetric up to round-off; see _predict).
+        self.P -= K @ PHt.T
 
     def _tilt_update(self, t, z, r_var, flags, gated_ok=True) -> Flags:
         """Tilt measurement ``z = (roll, pitch)`` with per-axis noise variance ``r_var``."""
@@ -531,7 +532,11 @@ class PitchEstimator:
         if accel.shape != (3,) or gyro.shape != (3,):
             raise ValueError(f"accel and gyro must have 3 components; got shapes "
                              f"{accel.shape} and {gyro.shape}")
-        if not (math.isfinite(t) and np.all(np.isfinite(accel)) and np.all(np.isfinite(gyro))):
+        a0, a1, a2 = accel
+        g0, g1, g2 = gyro
+        if not (math.isfinite(t) and math.isfinite(a0) and math.isfinite(a1)
+                and math.isfinite(a2) and math.isfinite(g0) and math.isfinite(g1)
+                and math.isfinite(g2)):
             st.nonfinite += 1
             self._warn("nonfinite", st.nonfinite, f"non-finite IMU sample at t={t!r} skipped")
             return self._rejected(t)
@@ -539,13 +544,17 @@ class PitchEstimator:
             accel, gyro = to_rep103(accel, gyro, self.convention, c.g)
         f = self._R_vi @ accel
         w = self._R_vi @ gyro
+        self.vehicle_accel, self.vehicle_gyro = f, w
         up_q = None
         if orientation is not None:
             q = np.asarray(orientation, dtype=float)
             qn = float(np.linalg.norm(q)) if q.shape == (4,) else 0.0
             if q.shape == (4,) and np.all(np.isfinite(q)) and qn > 1e-6:
-                R_wi = Rotation.from_quat(q / qn).as_matrix()
-                up_q = self._R_vi @ R_wi[2, :]  # world z in the IMU frame, then vehicle frame
+                qx, qy, qz, qw = q / qn
+                # Third row of R_world_imu: world z seen in the IMU frame; then vehicle frame.
+                up_i = np.array([2 * (qx * qz - qw * qy), 2 * (qy * qz + qw * qx),
+                                 1 - 2 * (qx * qx + qy * qy)])
+                up_q = self._R_vi @ up_i
             else:
                 st.orientation_rejected += 1
                 self._warn("orientation_rejected", st.orientation_rejected,
@@ -604,7 +613,11 @@ class PitchEstimator:
 
         # Gyro: w_meas = w + b on x and y.
         x = self.x
-        self._update(_H_GYRO, w[:2] - (x[WX:WY + 1] + x[BX:BY + 1]), self._R_gyro)
+        # Gyro: H selects w + b, so P H^T is a sum of two column pairs.
+        P = self.P
+        PHt = P[:, WX:WY + 1] + P[:, BX:BY + 1]
+        self._apply(PHt, PHt[WX:WY + 1] + PHt[BX:BY + 1] + self._R_gyro,
+                    w[:2] - (x[WX:WY + 1] + x[BX:BY + 1]))
         if have_speed and abs(speed) < c.standstill_speed:
             self._update(_H_RATE, -x[WX:WY + 1], self._R_still)
             flags |= Flags.STANDSTILL

@@ -1,0 +1,92 @@
+"""The estimator node's parameter schema and pipeline, without ROS."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from halfcar_estimator import config as C
+from halfcar_estimator.pipeline import OK, WARN, EstimatorPipeline
+
+from halfcar import DEFAULT_SPEED, simulate, synthesize_imu
+from halfcar.estimation import PitchEstimator
+from halfcar.imu import PHONE_NOISE, ImuMount
+
+
+def test_defaults_build_the_core_defaults():
+    cfg = C.build({})
+    assert cfg.estimator == PitchEstimator().config
+    np.testing.assert_allclose(cfg.mount.as_matrix(), np.eye(3))
+
+
+@pytest.mark.parametrize("name, value, words", [
+    ("gate", -1.0, "gate must be finite and > 0; got -1.0"),
+    ("gyro_std", "x", "gyro_std must be a number (rad/s); got 'x'"),
+    ("qos.reliability", "sometimes", "qos.reliability must be one of reliable, best_effort"),
+    ("convention", "android", "convention must be one of rep103, ios"),
+    ("qos.depth", 0, "qos.depth must be > 0; got 0"),
+    ("mount.roll", 7.0, "mount.roll must be finite, |v| <= 2 pi rad; got 7.0"),
+    ("input_topic", "", "input_topic must be a non-empty topic name"),
+    ("use_orientation", 1, "use_orientation must be true or false; got 1"),
+    ("nonsense", 1.0, "unknown estimator parameter"),
+])
+def test_bad_values_are_rejected_with_name_and_value(name, value, words):
+    reason = C.check_update(C.defaults(), {name: value})
+    assert reason is not None and words in reason
+
+
+def test_cross_parameter_rule_and_int_for_float():
+    assert "reject_gate must be >= gate" in C.check_update(C.defaults(), {"reject_gate": 2.0})
+    assert C.check_update(C.defaults(), {"gate": 5}) is None  # "-p gate:=5" is an int
+    assert C.build({"gate": 5}).estimator.gate == 5.0
+
+
+def test_live_filter_change_keeps_the_state():
+    p = EstimatorPipeline()
+    for k in range(20):
+        p.process(0.1 * k, (0.0, 0.0, 9.81), (0.0, 0.01, 0.0))
+    before = p.estimator.x.copy()
+    p.update_values({"gyro_std": 0.01, "mount.pitch": 0.0})
+    assert p.estimator.config.gyro_std == 0.01
+    np.testing.assert_array_equal(p.estimator.x, before)
+
+
+def test_pipeline_calibrates_then_replays_the_buffer():
+    mount = ImuMount(rpy=(0.25, -0.3, 0.0))
+    r = simulate(speed=DEFAULT_SPEED, x0=5.0 - 6.0 * DEFAULT_SPEED, duration=8.0)
+    imu, truth = synthesize_imu(r, 10, mount=mount, noise=PHONE_NOISE, seed=4)
+    p = EstimatorPipeline({"mount.calibrate": 3.0})
+    outs = []
+    sizes = []
+    for i in range(len(imu)):
+        o = p.process(imu.t[i], imu.accel[i], imu.gyro[i])
+        sizes.append(len(o))
+        outs += o
+    assert len(outs) == len(imu)  # nothing lost
+    first = next(i for i, s in enumerate(sizes) if s)
+    assert sizes[first] == first + 1 and imu.t[first] - imu.t[0] >= 3.0
+    np.testing.assert_allclose(p.calibration.rpy, mount.rpy, atol=np.radians(0.3))
+    pitch = np.array([o.estimate.pitch for o in outs])
+    err = np.degrees(pitch - truth.pitch_rep103)
+    assert np.sqrt(np.mean(err[truth.t > 5.0] ** 2)) < 0.1
+    # The vehicle-frame specific force of imu/data is gravity-up at rest.
+    np.testing.assert_allclose(outs[0].accel, [0, 0, 9.80665], atol=0.15)
+
+
+def test_diagnostics_report_rate_rejections_and_levels():
+    p = EstimatorPipeline()
+    for k in range(50):
+        p.process(0.01 * k, (0.0, 0.0, 9.81), (0.0, 0.0, 0.0))
+    level, msg, values = p.diagnostics()
+    assert level == OK and values["input_rate_hz"] == pytest.approx(100.0)
+    assert values["total_samples"] == 50 and values["period_rejected"] == 0
+    p.process(0.6, (math.nan, 0.0, 9.81), (0.0, 0.0, 0.0))
+    p.process(0.49, (0.0, 0.0, 9.81), (0.0, 0.0, 0.0))  # duplicate of the last accepted stamp
+    p.process(1.5, (0.0, 0.0, 9.81), (0.0, 0.0, 0.0))  # 1 s gap
+    level, msg, values = p.diagnostics()
+    assert level == WARN
+    assert "1 nonfinite" in msg and "1 duplicate" in msg and "1 gaps" in msg
+    assert values["period_rejected"] == 2 and values["max_gap_s"] == pytest.approx(1.01)
+    level, msg, values = p.diagnostics()
+    assert level == WARN and msg == "no input"
