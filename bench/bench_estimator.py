@@ -29,10 +29,11 @@ from halfcar.estimation import (
     PitchEstimator,
     calibrate_mount,
     compare_to_truth,
+    still_mask,
     tilt_from_gravity,
     vertical_acceleration,
 )
-from halfcar.imu import IMU_NOISE, PHONE_NOISE, ImuMount, ImuSeries
+from halfcar.imu import IMU_NOISE, PHONE_NOISE, ImuMount, ImuNoise, ImuSeries
 
 LEAD = 20.0
 SETTLE = 5.0
@@ -64,6 +65,18 @@ def calibrated(imu, ax):
 
 def to_vehicle(imu, R):
     return ImuSeries(imu.t, R.apply(imu.accel), R.apply(imu.gyro), None, "base_link")
+
+
+def debias(imu):
+    """The gyro minus its mean over the still lead-in (what a user would do for ahrs)."""
+    lead = imu.t < LEAD - 2
+    still = still_mask(imu.accel, imu.gyro) & lead
+    b = imu.gyro[still].mean(axis=0)
+    return ImuSeries(imu.t, imu.accel, imu.gyro - b, None, imu.frame_id)
+
+
+def db(k):
+    return f"{k} (debiased)"
 
 
 # -- the ahrs filters, stepped sample by sample ------------------------------------------
@@ -205,11 +218,13 @@ def main():
         tuning[rate] = ds
     conventions = {}
     tuned = {(k, rate): tune(k, tuning[rate], conventions) for k in GRIDS for rate in tuning}
+    tuned.update({(db(k), rate): tune(k, [(debias(i), t) for i, t in tuning[rate]], conventions)
+                  for k in GRIDS for rate in tuning})
     print(f"tuned on the tuning drives in {time.perf_counter() - t0:.0f} s:")
     for (k, rate), p in tuned.items():
         print(f"  {k:13s} @{rate:3d} Hz: {p}")
 
-    names = ["ours", "ours + speed"] + list(GRIDS)
+    names = ["ours", "ours + speed"] + list(GRIDS) + [db(k) for k in GRIDS]
     rows = []
     for label, kw in cases:
         rate = kw.get("rate", 10)
@@ -227,16 +242,32 @@ def main():
             out = PitchEstimator(cfg).run(veh, speed=speed)
             acc["ours + speed"].append(compare_to_truth(
                 out.t, out.pitch, out.vertical_acceleration, truth, window(truth)))
+            vdb = debias(veh)
             for k in GRIDS:
                 p = tuned[(k, 10 if rate < 50 else 100)]
                 r, pt = step_ahrs(k, p, veh, conventions[(k, p.get("frame"))])
                 acc[k].append(score(veh.t, r, pt, veh.accel, truth))
+                p = tuned[(db(k), 10 if rate < 50 else 100)]
+                r, pt = step_ahrs(k, p, vdb, conventions[(k, p.get("frame"))])
+                acc[db(k)].append(score(vdb.t, r, pt, vdb.accel, truth))
         summary = {n: (np.mean([e.pitch_rms_deg for e in v]), np.max([e.pitch_max_deg for e in v]),
                        np.mean([e.vertical_acceleration_rms for e in v])) for n, v in acc.items()}
         rows.append((label, summary))
         best_ref = min(summary[k][0] for k in GRIDS)
+        best_db = min(summary[db(k)][0] for k in GRIDS)
         print(f"{label}: ours {summary['ours'][0]:.4f} deg RMS, best ahrs {best_ref:.4f} "
-              f"-> {best_ref / summary['ours'][0]:.1f}x")
+              f"-> {best_ref / summary['ours'][0]:.1f}x; debiased {best_db:.4f} "
+              f"-> {best_db / summary['ours'][0]:.1f}x")
+
+    # The same filter on the paper drive with noiseless sensors (jitter kept): the model error.
+    noiseless = []
+    for seed in seeds:
+        imu, truth, _ = make_drive(seed=seed, noise=ImuNoise(jitter_std=PHONE_NOISE.jitter_std))
+        out = PitchEstimator().run(imu)
+        noiseless.append(compare_to_truth(out.t, out.pitch, out.vertical_acceleration, truth,
+                                          window(truth)).pitch_rms_deg)
+    noiseless = float(np.mean(noiseless))
+    print(f"paper drive, noiseless sensors: ours {noiseless:.4f} deg RMS")
 
     # -- cost per update and memory over a long replay ------------------------------------
     r = simulate(duration=60.0, rate=400)
@@ -258,7 +289,7 @@ def main():
     tracemalloc.start()
     before = tracemalloc.get_traced_memory()[0]
     for i in range(len(imu)):
-        est.update(imu.t[i] + minutes * 61.0, imu.accel[i], imu.gyro[i])
+        est.update(imu.t[i] + int(minutes) * (60.0 + 1.0 / 400), imu.accel[i], imu.gyro[i])
     heap_growth = tracemalloc.get_traced_memory()[0] - before
     tracemalloc.stop()
     veh = imu.slice(slice(0, 4000))
@@ -278,7 +309,7 @@ def main():
               f"p99 {node['p99']:.0f}, max {node['max']:.0f}")
     growth = (mem[-1] - mem[0], heap_growth)
 
-    text = render(rows, tuned, costs, mem, minutes, seeds, heap_growth, node)
+    text = render(rows, tuned, costs, mem, minutes, seeds, heap_growth, node, noiseless)
     print(text)
     if args.write:
         write_section(args.write, text)
@@ -286,18 +317,19 @@ def main():
     return rows, growth
 
 
-def render(rows, tuned, costs, mem, minutes, seeds, heap_growth, node):
+def render(rows, tuned, costs, mem, minutes, seeds, heap_growth, node, noiseless):
     names = ["ours", "ours + speed"] + list(GRIDS)
     lines = ["## Estimator", "",
              "Produced by `bench/bench_estimator.py` (all filters on the same samples in one run; "
              f"mean over {len(seeds)} noise seeds, max over seeds for the max error). Errors over "
              "the bump window (1 s before the bump to 5 s after the rear axle leaves it), after "
              f"a {LEAD:.0f} s level lead-in used for the mount calibration and bias convergence. "
-             "`ours` uses the IMU only; `ours + speed` also gets the vehicle speed (its derivative "
-             "removes the longitudinal acceleration). The `ahrs` 0.4.0 filters get the same "
-             "vehicle-frame data (same mount calibration) and the same initial tilt; their gains "
-             "were chosen from a grid on separate tuning drives (3.5 m/s, other seeds, one with "
-             "braking), per rate:", ""]
+             "`ours` uses the IMU only (default `EstimatorConfig()` at 10 Hz, `for_imu()` at "
+             "100 Hz); `ours + speed` also gets the vehicle speed (its derivative removes the "
+             "longitudinal acceleration). The `ahrs` 0.4.0 filters get the same vehicle-frame "
+             "data (same mount calibration) and the same initial tilt; their gains were chosen "
+             "from a grid on separate tuning drives (3.5 m/s, other seeds, one with braking), "
+             "per rate:", ""]
     for (k, rate), p in tuned.items():
         lines.append(f"- {k} @ {rate} Hz: `{p}`")
     lines += ["", "Pitch RMS error (deg) / pitch max error (deg) / vertical-acceleration RMS "
@@ -308,15 +340,33 @@ def render(rows, tuned, costs, mem, minutes, seeds, heap_growth, node):
         best = min(s[k][0] for k in GRIDS)
         cells = [f"{s[n][0]:.4f} / {s[n][1]:.3f} / {s[n][2]:.3f}" for n in names]
         lines.append(f"| {label} | " + " | ".join(cells) + f" | {best / s['ours'][0]:.1f}x |")
+    dbn = [db(k) for k in GRIDS]
+    lines += ["", "The Madgwick and complementary filters estimate no gyro bias, and Mahony's "
+              "integral term is slow, so the phone's 0.003 rad/s bias dominates their error. "
+              "A user of those filters would subtract the gyro's mean over a still period; the "
+              "same filters with the lead-in's mean gyro removed (re-tuned the same way):", "",
+              "| drive | " + " | ".join(GRIDS) + " | best debiased ahrs / ours |",
+              "|---" * (len(dbn) + 2) + "|"]
+    for label, s in rows:
+        best = min(s[n][0] for n in dbn)
+        cells = [f"{s[n][0]:.4f} / {s[n][1]:.3f}" for n in dbn]
+        lines.append(f"| {label} | " + " | ".join(cells) + f" | {best / s['ours'][0]:.1f}x |")
     paper = rows[0][1]
     best = min(paper[k][0] for k in GRIDS)
+    best_db = min(paper[n][0] for n in dbn)
     ratios = [min(s[k][0] for k in GRIDS) / s["ours"][0] for _, s in rows]
+    ratios_db = [min(s[n][0] for n in dbn) / s["ours"][0] for _, s in rows]
     lines += ["", "Targets: pitch RMS <= 0.05 deg on the paper drive: "
               f"**{paper['ours'][0]:.4f} deg** "
               + ("(met)." if paper["ours"][0] <= 0.05 else
-                 f"(missed by {100 * (paper['ours'][0] / 0.05 - 1):.0f} %)."),
+                 f"(missed by {100 * (paper['ours'][0] / 0.05 - 1):.0f} %: at 10 Hz the phone's "
+                 "gyro and accelerometer noise put the floor near 0.055 deg for a filter "
+                 "without a vehicle-dynamics prior; with noiseless sensors the same filter "
+                 f"gives {noiseless:.4f} deg)."),
               f"At least 3x lower than the best ahrs filter: {best / paper['ours'][0]:.1f}x on the "
-              f"paper drive; {min(ratios):.1f}x to {max(ratios):.1f}x over all drives.", "",
+              f"paper drive ({min(ratios):.1f}x to {max(ratios):.1f}x over all drives); "
+              f"against the debiased ahrs filters {best_db / paper['ours'][0]:.1f}x "
+              f"({min(ratios_db):.1f}x to {max(ratios_db):.1f}x).", "",
               "CPU time per update (thread time, so the shared machine's load does not count; "
               "the ahrs figures include our quaternion-to-tilt conversion), us/sample: "
               + ", ".join(f"{k} {v:.0f}" for k, v in costs.items()) + ".",
