@@ -308,8 +308,16 @@ def main():
               f"wall mean {node['mean']:.0f}, "
               f"p99 {node['p99']:.0f}, max {node['max']:.0f}")
     growth = (mem[-1] - mem[0], heap_growth)
+    dds = None
+    try:
+        import bench_estimator_node
 
-    text = render(rows, tuned, costs, mem, minutes, seeds, heap_growth, node, noiseless)
+        dds = bench_estimator_node.run(10.0, 400.0)
+        print(f"over DDS: {dds}")
+    except ImportError as exc:
+        print(f"over DDS: not measured ({exc})")
+
+    text = render(rows, tuned, costs, mem, minutes, seeds, heap_growth, node, noiseless, dds)
     print(text)
     if args.write:
         write_section(args.write, text)
@@ -317,7 +325,7 @@ def main():
     return rows, growth
 
 
-def render(rows, tuned, costs, mem, minutes, seeds, heap_growth, node, noiseless):
+def render(rows, tuned, costs, mem, minutes, seeds, heap_growth, node, noiseless, dds):
     names = ["ours", "ours + speed"] + list(GRIDS)
     lines = ["## Estimator", "",
              "Produced by `bench/bench_estimator.py` (all filters on the same samples in one run; "
@@ -377,6 +385,13 @@ def render(rows, tuned, costs, mem, minutes, seeds, heap_growth, node, noiseless
                f"at {node['load']:.1f} on 2 cores (budget 200 us; 400 Hz leaves 2500 us)."
                if node else
                "Estimator node callback: not measured (rclpy unavailable)."),
+              (f"Over DDS (`bench/bench_estimator_node.py`: the node as a process, "
+               f"{dds['sent']} IMU messages published at 400 Hz in real time): "
+               f"{dds['received']} pitch outputs received "
+               f"({100 * dds['received'] / dds['sent']:.1f} %), latency median "
+               f"{dds['latency_ms_median']:.1f} ms, p99 {dds['latency_ms_p99']:.0f} ms "
+               f"(load average {dds['load']:.1f} on 2 cores)." if dds else
+               "Over DDS: not measured."),
               f"Memory over a {minutes:.0f} min replay at 400 Hz ({int(minutes) * 24000} "
               f"updates): resident set {mem[0]} KiB after the first minute, {mem[-1]} KiB after "
               f"the last; Python heap growth over one further minute: {heap_growth} bytes "
