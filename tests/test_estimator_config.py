@@ -9,7 +9,7 @@ import pytest
 
 from halfcar import DEFAULT_SPEED, simulate, synthesize_imu
 from halfcar.estimation import PitchEstimator
-from halfcar.imu import PHONE_NOISE, ImuMount
+from halfcar.imu import PHONE_NOISE, ImuMount, ImuSeries
 from halfcar_estimator import config as C
 from halfcar_estimator.pipeline import OK, WARN, EstimatorPipeline
 
@@ -90,3 +90,42 @@ def test_diagnostics_report_rate_rejections_and_levels():
     assert values["period_rejected"] == 2 and values["max_gap_s"] == pytest.approx(1.01)
     level, msg, values = p.diagnostics()
     assert level == WARN and msg == "no input"
+
+
+def test_message_round_trip_and_output_mapping():
+    pytest.importorskip("sensor_msgs")
+    from halfcar_estimator.messages import (
+        NOT_ESTIMATED_VARIANCE,
+        OutputMessages,
+        imu_series_messages,
+        imu_to_arrays,
+        seconds_to_stamp,
+    )
+
+    r = simulate(duration=2.0, rate=400)
+    imu, _ = synthesize_imu(r, 10, noise=PHONE_NOISE, with_orientation=True, seed=1)
+    msgs = imu_series_messages(imu)
+    t, a, g, q = imu_to_arrays(msgs[3])
+    assert t == pytest.approx(imu.t[3], abs=1e-9)
+    np.testing.assert_allclose(a, imu.accel[3])
+    np.testing.assert_allclose(q, imu.orientation[3])
+    no_q = imu_series_messages(ImuSeries(imu.t[:5], imu.accel[:5], imu.gyro[:5]))
+    assert no_q[0].orientation_covariance[0] == -1.0  # REP-145: no orientation
+    assert imu_to_arrays(no_q[0])[3] is None
+
+    p = EstimatorPipeline()
+    out = [p.process(*imu_to_arrays(m)) for m in msgs][-1][0]
+    e = out.estimate
+    imu_msg, pitch, acc = OutputMessages().fill(seconds_to_stamp(e.t), "base_link", out,
+                                                1e-6, 1e-4)
+    assert (pitch.vector.x, pitch.vector.y) == (e.roll, e.pitch)
+    assert acc.accel.accel.linear.z == e.vertical_acceleration
+    assert acc.accel.covariance[14] == e.vertical_acceleration_var
+    assert acc.accel.covariance[0] == NOT_ESTIMATED_VARIANCE
+    assert imu_msg.orientation_covariance[4] == e.pitch_var
+    # The quaternion's Euler angles are the estimate's.
+    from scipy.spatial.transform import Rotation
+
+    o = imu_msg.orientation
+    yaw, pt, roll = Rotation.from_quat([o.x, o.y, o.z, o.w]).as_euler("ZYX")
+    assert (roll, pt, yaw) == pytest.approx((e.roll, e.pitch, e.yaw), abs=1e-12)
