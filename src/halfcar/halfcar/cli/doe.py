@@ -22,7 +22,8 @@ from ..doe.desirability import GOALS, Desirability
 from ..doe.pareto import PARETO_OBJECTIVES, pareto_sweep
 from ..doe.regression import MODELS
 from ..doe.report import md_table, study_markdown, write_json, write_study_report
-from ..doe.responses import DOE_RATE, PAPER_RESPONSES, RESPONSES, Scenario
+from ..doe.responses import DOE_RATE, PAPER_RESPONSES, Scenario
+from ..doe.settings import parse_goal
 from ..doe.study import AGGREGATES, DoeConfig, compare_across, run_study
 from ..doe.vehicle import load_vehicle
 from ..params import VehicleParams
@@ -90,29 +91,6 @@ class _Progress:
         if done >= total:
             bar.close()
             del self.bars[stage]
-
-
-def parse_goal(spec: str) -> Desirability:
-    parts = spec.split(":")
-    if len(parts) < 2 or not parts[0]:
-        raise ValueError(f"--goal expects response:goal[:lower:target:upper[:weight"
-                         f"[:importance]]]; got {spec!r}")
-    if parts[0] not in RESPONSES:
-        raise ValueError(f"--goal {spec!r}: unknown response {parts[0]!r}; known: "
-                         f"{list(RESPONSES)}")
-
-    def num(i, name):
-        if len(parts) <= i or parts[i] == "":
-            return None
-        try:
-            return float(parts[i])
-        except ValueError:
-            raise ValueError(f"--goal {spec!r}: {name} {parts[i]!r} is not a number") from None
-
-    kw = {"lower": num(2, "lower"), "target": num(3, "target"), "upper": num(4, "upper")}
-    w, imp = num(5, "weight"), num(6, "importance")
-    return Desirability(parts[0], parts[1], weight=1.0 if w is None else w,
-                        importance=1.0 if imp is None else imp, **kw)
 
 
 def _speeds(text):

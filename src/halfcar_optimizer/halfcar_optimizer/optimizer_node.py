@@ -1,0 +1,203 @@
+"""ROS 2 optimiser node: runs the DOE + response-surface optimisation as a service.
+
+Interface (node name ``optimizer`` by default):
+
+* service ``~/run_doe`` (``std_srvs/srv/Trigger``): runs the study with the
+  current parameters and answers when it is done with ``success`` and a
+  summary (or ``success=False`` and the reason, e.g. a run already in
+  progress). The service callback is in a reentrant callback group on a
+  :class:`MultiThreadedExecutor`: the run blocks only its own executor
+  thread, so parameter services and other callbacks keep answering, and a
+  second call during a run is answered at once with ``success=False``.
+* ``~/progress`` (``std_msgs/String``, reliable): one line per stage update.
+* ``~/recommended`` (``diagnostic_msgs/DiagnosticStatus``, reliable,
+  transient-local depth 1 = latched): ``values`` holds one ``KeyValue`` per
+  recommended coefficient (SI, ``repr`` of the float) plus the composite
+  desirability ``D`` and the % change of every goal response (simulated).
+* ``~/recommended_array`` (``std_msgs/Float64MultiArray``, latched): the
+  coefficients in the order of ``layout.dim[0].label`` (comma-separated names).
+* parameters ``recommended.<name>`` (double, NaN until a run) are set to the
+  recommended coefficients; they cannot be set from outside.
+
+DOE settings are the parameters of :data:`halfcar.doe.settings.DEFAULTS`
+(``factors``, ``range_pct``, ``design``, ``levels``, ``centre_points``,
+``ccd_kind``, ``speeds_kmh``, ``road``, ``model``, ``goals``, ``aggregate``,
+``rate``, ``direct``, ``vehicle_yaml``), validated as a whole on every change.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+
+import rclpy
+from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
+from halfcar.doe.settings import DEFAULTS, config_from_settings
+from halfcar.doe.study import run_study
+from halfcar.params import PARAM_NAMES
+from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from rclpy.callback_groups import ReentrantCallbackGroup
+from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from std_msgs.msg import Float64MultiArray, MultiArrayDimension, String
+from std_srvs.srv import Trigger
+
+LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
+RELIABLE = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE)
+
+_DESCRIPTIONS = {
+    "factors": "vehicle parameters varied by the DOE",
+    "range_pct": "+- range around the base vehicle (%)",
+    "design": "full | ccd | bbd",
+    "levels": "levels of the full factorial",
+    "centre_points": "extra centre points",
+    "ccd_kind": "face | rotatable | inscribed | circumscribed",
+    "speeds_kmh": "scenario speeds (km/h); several make a robust study",
+    "road": "bump | step | sine | iso8608",
+    "model": "linear | interaction | quadratic",
+    "goals": "response:goal[:lower:target:upper[:weight[:importance]]]",
+    "aggregate": "mean | worst desirability over scenarios",
+    "rate": "simulation rate (Hz)",
+    "direct": "also optimise directly on the simulator",
+    "vehicle_yaml": "calibrated base vehicle YAML (empty: Table 3)",
+}
+
+
+class OptimizerNode(Node):
+    """Thin adapter around :func:`halfcar.doe.study.run_study`."""
+
+    def __init__(self, **kwargs):
+        super().__init__("optimizer", **kwargs)
+        for name, default in DEFAULTS.items():
+            self.declare_parameter(name, default,
+                                   ParameterDescriptor(description=_DESCRIPTIONS[name]))
+        for name in PARAM_NAMES:
+            self.declare_parameter(f"recommended.{name}", math.nan, ParameterDescriptor(
+                description=f"recommended {name} from the last run (output, SI)"))
+        self._internal_set = False
+        self._busy = threading.Lock()
+        self._validate(self._settings())  # fail at start-up on bad launch parameters
+        self.add_on_set_parameters_callback(self._on_set)
+        self._progress = self.create_publisher(String, "~/progress", RELIABLE)
+        self._rec = self.create_publisher(DiagnosticStatus, "~/recommended", LATCHED)
+        self._rec_arr = self.create_publisher(Float64MultiArray, "~/recommended_array", LATCHED)
+        self._srv = self.create_service(Trigger, "~/run_doe", self._run_doe,
+                                        callback_group=ReentrantCallbackGroup())
+        self.last_result = None
+        self.get_logger().info("ready: call ~/run_doe (std_srvs/Trigger) to run the DOE")
+
+    # -- parameters ---------------------------------------------------------------------
+    def _settings(self, changes=None) -> dict:
+        s = {n: self.get_parameter(n).value for n in DEFAULTS}
+        s.update(changes or {})
+        return s
+
+    def _validate(self, settings):
+        return config_from_settings(settings)
+
+    def _on_set(self, params):
+        changes = {}
+        for p in params:
+            if p.name.startswith("recommended."):
+                if not self._internal_set:
+                    return SetParametersResult(successful=False, reason=(
+                        f"{p.name} is an output of ~/run_doe and cannot be set"))
+                continue
+            if p.name in DEFAULTS:
+                if p.type_ != Parameter.Type.from_parameter_value(DEFAULTS[p.name]):
+                    return SetParametersResult(successful=False, reason=(
+                        f"{p.name} must be of type "
+                        f"{Parameter.Type.from_parameter_value(DEFAULTS[p.name]).name}; "
+                        f"got {p.type_.name} {p.value!r}"))
+                changes[p.name] = p.value
+        if changes:
+            try:
+                self._validate(self._settings(changes))
+            except (ValueError, FileNotFoundError) as exc:
+                return SetParametersResult(successful=False, reason=str(exc))
+        return SetParametersResult(successful=True)
+
+    # -- the service --------------------------------------------------------------------
+    def _say(self, text: str):
+        self._progress.publish(String(data=text))
+
+    def _run_doe(self, request, response):
+        if not self._busy.acquire(blocking=False):
+            response.success = False
+            response.message = "a DOE run is already in progress"
+            return response
+        try:
+            cfg = self._validate(self._settings())
+            self._say(f"starting: {len(cfg.scenarios)} scenario(s), {cfg.design} design")
+            last = {}
+
+            def progress(stage, done, total):
+                if last.get(stage) != done:
+                    last[stage] = done
+                    self._say(f"{stage}: {done}/{total}")
+
+            res = run_study(cfg, progress)
+            self.last_result = res
+            self._publish(res)
+            response.success = True
+            response.message = res.summary()
+            self._say("done")
+        except Exception as exc:  # report every failure to the caller, keep the node up
+            self.get_logger().error(f"DOE failed: {exc}")
+            response.success = False
+            response.message = f"DOE failed: {exc}"
+            self._say(f"failed: {exc}")
+        finally:
+            self._busy.release()
+        return response
+
+    def _publish(self, res):
+        rec = res.recommended
+        conf = res.confirmation[0]
+        status = DiagnosticStatus(level=DiagnosticStatus.OK, name="halfcar_optimizer/recommended",
+                                  message=res.summary().splitlines()[0],
+                                  hardware_id="halfcar")
+        status.values = [KeyValue(key=k, value=repr(v)) for k, v in rec.items()]
+        status.values.append(KeyValue(key="D", value=repr(float(res.surrogate.D))))
+        for g in res.config.goals:
+            col = [c for c in conf.columns if c.startswith(g.response + " (")][0]
+            status.values.append(KeyValue(key=f"change_pct.{g.response}",
+                                          value=repr(float(conf.loc["% change (simulated)",
+                                                                    col]))))
+        if res.warnings:
+            status.level = DiagnosticStatus.WARN
+        arr = Float64MultiArray()
+        arr.layout.dim = [MultiArrayDimension(label=",".join(rec), size=len(rec),
+                                              stride=len(rec))]
+        arr.data = [float(v) for v in rec.values()]
+        self._internal_set = True
+        try:
+            self.set_parameters([Parameter(f"recommended.{k}", Parameter.Type.DOUBLE, float(v))
+                                 for k, v in rec.items()])
+        finally:
+            self._internal_set = False
+        self._rec.publish(status)
+        self._rec_arr.publish(arr)
+
+
+def main(args=None):
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = OptimizerNode()
+        executor = MultiThreadedExecutor(num_threads=3)
+        executor.add_node(node)
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == "__main__":
+    main()
