@@ -77,12 +77,6 @@ def add_noise(y: np.ndarray, rel_sd: float, seed: int | None = 0) -> np.ndarray:
     return y * (1.0 + rel_sd * rng.standard_normal(y.shape))
 
 
-def _sse(X, y):
-    beta, *_ = np.linalg.lstsq(X, y, rcond=None)
-    r = y - X @ beta
-    return float(r @ r)
-
-
 @dataclass
 class LackOfFit:
     testable: bool
@@ -178,7 +172,9 @@ def fit(coded: np.ndarray, y: np.ndarray, factor_names: Sequence[str],
     terms = model_terms(k, model)
     X = model_matrix(coded, terms)
     p = X.shape[1]
-    rank = np.linalg.matrix_rank(X)
+    q, rr = np.linalg.qr(X)
+    diag = np.abs(np.diag(rr))
+    rank = int(np.sum(diag > 1e-10 * max(diag.max(), 1.0)))
     if rank < p:
         hint = (" (a quadratic model needs at least 3 levels per factor)"
                 if model == "quadratic" else "")
@@ -189,7 +185,7 @@ def fit(coded: np.ndarray, y: np.ndarray, factor_names: Sequence[str],
                          f"freedom; add runs or use a smaller model")
     with warnings.catch_warnings(), np.errstate(divide="ignore", invalid="ignore"):
         warnings.simplefilter("ignore")
-        res = sm.OLS(y, X).fit()
+        res = sm.OLS(y, X).fit(method="qr")
         bse, tval, pval = res.bse, res.tvalues, res.pvalues
     coef = np.asarray(res.params)
     resid = y - X @ coef
@@ -199,7 +195,6 @@ def fit(coded: np.ndarray, y: np.ndarray, factor_names: Sequence[str],
     mse = sse / df_e
     r2 = 1 - sse / sst if sst > 0 else float("nan")
     r2_adj = 1 - mse / (sst / (n - 1)) if sst > 0 else float("nan")
-    q, _ = np.linalg.qr(X)
     h = np.sum(q * q, axis=1)
     press = float(np.sum((resid / (1 - h)) ** 2)) if np.all(h < 1 - 1e-10) else float("nan")
     r2_pred = 1 - press / sst if sst > 0 else float("nan")
@@ -207,10 +202,14 @@ def fit(coded: np.ndarray, y: np.ndarray, factor_names: Sequence[str],
     table = pd.DataFrame({"Coef": coef, "SE Coef": bse, "T": tval, "P": pval}, index=labels)
     table.index.name = "Term"
 
-    # ANOVA with adjusted sums of squares: each row is the extra SSE of dropping it.
+    # ANOVA with adjusted sums of squares: the extra SSE of dropping a set g of
+    # terms is b_g' [(X'X)^-1]_gg^-1 b_g (no refits needed).
+    rinv = np.linalg.solve(rr, np.eye(p))
+    cinv = rinv @ rinv.T
+
     def row(source, cols):
-        keep = [c for c in range(p) if c not in cols]
-        ss = max(_sse(X[:, keep], y) - sse, 0.0)
+        bg = coef[cols]
+        ss = max(float(bg @ np.linalg.solve(cinv[np.ix_(cols, cols)], bg)), 0.0)
         df = len(cols)
         ms = ss / df
         f = ms / mse if mse > 0 else float("inf")
