@@ -19,9 +19,11 @@ def _setup():
     d = full_factorial(2, 3)
     vals = _two_responses(d)
     fits = {k: fit(d, v, ["x1", "x2"], "quadratic", k) for k, v in vals.items()}
-    des = DesirabilitySet.build([Desirability("y1", "minimize", weight=1.0),
-                                 Desirability("y2", "minimize", weight=2.0, importance=2.0)],
-                                vals)
+    # Targets at the unattainable individual minima: a unique compromise optimum
+    # (with Minitab's default targets, the smallest observed values, D = 1 on a plateau).
+    des = DesirabilitySet.build([Desirability("y1", "minimize", target=1.0, weight=1.0),
+                                 Desirability("y2", "minimize", target=1.9, weight=2.0,
+                                              importance=2.0)], vals)
     return d, fits, des
 
 
