@@ -84,7 +84,9 @@ def study_markdown(res: StudyResult, out: Path, prefix: str = "", plot: bool = T
                                               if f.lack_of_fit.testable
                                               else "not testable: " + f.lack_of_fit.reason)}
                              for r, f in res.fits[s].items()]).set_index("response")
-        L += [md_table(summ, 5), ""]
+        L += [md_table(summ, 5), "",
+              "Coefficients and sums of squares are in the SI unit of each response "
+              "(peak_pitch in rad), factors in coded units (-1..+1).", ""]
         for g in cfg.goals:
             f = res.fits[s][g.response]
             L += [f"Coded coefficients, {g.response}:", "", md_table(f.table, 4), "",
