@@ -135,3 +135,13 @@ def test_run_doe_over_dds(node_process):
         node.destroy_node()
     finally:
         rclpy.try_shutdown(context=ctx)
+
+
+def test_bad_launch_parameter_is_a_clean_error():
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    proc = subprocess.run([sys.executable, "-m", "halfcar_optimizer.optimizer_node",
+                           "--ros-args", "-p", "model:=cubic"], env=env, capture_output=True,
+                          text=True, timeout=TIMEOUT)
+    assert proc.returncode == 2
+    assert "model must be one of" in proc.stderr and "cubic" in proc.stderr
+    assert "Traceback" not in proc.stderr

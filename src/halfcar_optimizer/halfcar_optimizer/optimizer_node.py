@@ -28,6 +28,7 @@ DOE settings are the parameters of :data:`halfcar.doe.settings.DEFAULTS`
 from __future__ import annotations
 
 import math
+import sys
 import threading
 
 import rclpy
@@ -37,6 +38,7 @@ from halfcar.doe.study import run_study
 from halfcar.params import PARAM_NAMES
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.callback_groups import ReentrantCallbackGroup
+from rclpy.exceptions import InvalidParameterTypeException
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -66,14 +68,20 @@ _DESCRIPTIONS = {
 }
 
 
+_NUMERIC = {"range_pct", "rate", "speeds_kmh"}
+_NUMERIC_TYPES = {Parameter.Type.INTEGER, Parameter.Type.DOUBLE, Parameter.Type.INTEGER_ARRAY,
+                  Parameter.Type.DOUBLE_ARRAY}
+
+
 class OptimizerNode(Node):
     """Thin adapter around :func:`halfcar.doe.study.run_study`."""
 
     def __init__(self, **kwargs):
         super().__init__("optimizer", **kwargs)
         for name, default in DEFAULTS.items():
-            self.declare_parameter(name, default,
-                                   ParameterDescriptor(description=_DESCRIPTIONS[name]))
+            # Numbers accept integers too (``-p range_pct:=25``); the settings check the rest.
+            self.declare_parameter(name, default, ParameterDescriptor(
+                description=_DESCRIPTIONS[name], dynamic_typing=name in _NUMERIC))
         for name in PARAM_NAMES:
             self.declare_parameter(f"recommended.{name}", math.nan, ParameterDescriptor(
                 description=f"recommended {name} from the last run (output, SI)"))
@@ -107,11 +115,11 @@ class OptimizerNode(Node):
                         f"{p.name} is an output of ~/run_doe and cannot be set"))
                 continue
             if p.name in DEFAULTS:
-                if p.type_ != Parameter.Type.from_parameter_value(DEFAULTS[p.name]):
+                want = Parameter.Type.from_parameter_value(DEFAULTS[p.name])
+                ok = p.type_ in _NUMERIC_TYPES if p.name in _NUMERIC else p.type_ == want
+                if not ok:
                     return SetParametersResult(successful=False, reason=(
-                        f"{p.name} must be of type "
-                        f"{Parameter.Type.from_parameter_value(DEFAULTS[p.name]).name}; "
-                        f"got {p.type_.name} {p.value!r}"))
+                        f"{p.name} must be of type {want.name}; got {p.type_.name} {p.value!r}"))
                 changes[p.name] = p.value
         if changes:
             try:
@@ -186,6 +194,7 @@ class OptimizerNode(Node):
 def main(args=None):
     rclpy.init(args=args)
     node = None
+    code = 0
     try:
         node = OptimizerNode()
         executor = MultiThreadedExecutor(num_threads=3)
@@ -193,11 +202,16 @@ def main(args=None):
         executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except (ValueError, FileNotFoundError, InvalidParameterTypeException) as exc:
+        # Bad launch parameters: a clear message instead of a traceback.
+        print(f"optimizer: invalid parameter: {exc}", file=sys.stderr)
+        code = 2
     finally:
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
+    return code
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

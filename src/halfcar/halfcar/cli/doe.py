@@ -16,15 +16,12 @@ from pathlib import Path
 
 import numpy as np
 
-from ..doe import plots
-from ..doe.design import CCD_TYPES, DESIGN_KINDS, PAPER_FACTORS, FactorSpace
-from ..doe.desirability import GOALS, Desirability
-from ..doe.pareto import PARETO_OBJECTIVES, pareto_sweep
+# Only light modules at import time: every `halfcar` command builds this parser.
+from ..doe.design import CCD_TYPES, DESIGN_KINDS, PAPER_FACTORS
+from ..doe.desirability import AGGREGATES, GOALS, Desirability
 from ..doe.regression import MODELS
-from ..doe.report import md_table, study_markdown, write_json, write_study_report
 from ..doe.responses import DOE_RATE, PAPER_RESPONSES, Scenario
 from ..doe.settings import parse_goal
-from ..doe.study import AGGREGATES, DoeConfig, compare_across, run_study
 from ..doe.vehicle import load_vehicle
 from ..params import VehicleParams
 from ..road import road_from_dict
@@ -103,7 +100,10 @@ def _speeds(text):
     return [s / 3.6 for s in v]
 
 
-def config_from_args(args) -> tuple[DoeConfig, list[str]]:
+def config_from_args(args):
+    """The study configuration and notes for the report, from the parsed options."""
+    from ..doe.study import DoeConfig
+
     base, given = VehicleParams(), []
     if args.vehicle:
         base, given = load_vehicle(args.vehicle)
@@ -122,9 +122,12 @@ def config_from_args(args) -> tuple[DoeConfig, list[str]]:
     return cfg, notes
 
 
-def robust_section(cfg: DoeConfig, nominal, out: Path, progress, plot=True) -> tuple[list, dict]:
+def robust_section(cfg, nominal, out: Path, progress, plot=True) -> tuple[list, dict]:
     """Robust optima (mean and worst D over 3-30 km/h) vs the nominal optimum, across speeds."""
+    from ..doe import plots
     from ..doe.paper import PAPER_TABLE4
+    from ..doe.report import md_table
+    from ..doe.study import DoeConfig, compare_across, run_study
 
     scen = [Scenario(cfg.scenarios[0].road, v / 3.6) for v in ROBUST_SPEEDS_KMH]
     rob = {agg: run_study(DoeConfig(**{**cfg.__dict__, "scenarios": scen, "aggregate": agg,
@@ -171,8 +174,12 @@ def robust_section(cfg: DoeConfig, nominal, out: Path, progress, plot=True) -> t
                "robust": {a: r.to_dict() for a, r in rob.items()}}
 
 
-def pareto_section(space: FactorSpace, scenario: Scenario, levels: int, rate: float, out: Path,
+def pareto_section(space, scenario: Scenario, levels: int, rate: float, out: Path,
                    progress, plot=True) -> tuple[list, dict]:
+    from ..doe import plots
+    from ..doe.pareto import PARETO_OBJECTIVES, pareto_sweep
+    from ..doe.report import md_table
+
     res = pareto_sweep(space, scenario, PARETO_OBJECTIVES, levels, rate,
                        progress=None if progress is None else
                        (lambda d, t: progress("pareto sweep", d, t)))
@@ -194,6 +201,9 @@ def pareto_section(space: FactorSpace, scenario: Scenario, levels: int, rate: fl
 
 
 def run(args):
+    from ..doe.report import write_json, write_study_report
+    from ..doe.study import run_study
+
     progress = _Progress()
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
@@ -222,6 +232,7 @@ def run(args):
 
 def run_paper(args, out: Path, progress, plot: bool) -> int:
     from ..doe.paper import run_paper_example
+    from ..doe.report import md_table, study_markdown, write_json
 
     ex = run_paper_example(progress, direct=not args.no_direct)
     s = ex.search

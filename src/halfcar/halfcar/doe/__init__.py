@@ -9,10 +9,17 @@ ANOVA), :mod:`.desirability` (Derringer-Suich), :mod:`.optimize`
 :mod:`.report`.
 """
 
-from .design import PAPER_FACTORS, FactorSpace, make_design
-from .desirability import Desirability, DesirabilitySet
-from .responses import RESPONSES, Scenario, evaluate
-from .study import DoeConfig, StudyResult, run_study
+import importlib
 
-__all__ = ["PAPER_FACTORS", "FactorSpace", "make_design", "Desirability", "DesirabilitySet",
-           "RESPONSES", "Scenario", "evaluate", "DoeConfig", "StudyResult", "run_study"]
+_LAZY = {"PAPER_FACTORS": "design", "FactorSpace": "design", "make_design": "design",
+         "Desirability": "desirability", "DesirabilitySet": "desirability",
+         "RESPONSES": "responses", "Scenario": "responses", "evaluate": "responses",
+         "DoeConfig": "study", "StudyResult": "study", "run_study": "study"}
+__all__ = list(_LAZY)
+
+
+def __getattr__(name):
+    # Lazy: importing a submodule (e.g. for the CLI's option lists) stays cheap.
+    if name in _LAZY:
+        return getattr(importlib.import_module(f".{_LAZY[name]}", __name__), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

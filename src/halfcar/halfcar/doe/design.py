@@ -13,7 +13,6 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-import pyDOE3
 
 from ..params import PARAM_NAMES, PARAM_UNITS, VehicleParams
 
@@ -144,6 +143,8 @@ def full_factorial(k: int, levels: int = 3, centre_points: int = 0) -> np.ndarra
         raise ValueError(f"need at least one factor; got k={k!r}")
     if levels < 2 or int(levels) != levels:
         raise ValueError(f"levels must be an integer >= 2; got {levels!r}")
+    import pyDOE3  # deferred: a 1 s import the CLI's start-up should not pay
+
     idx = pyDOE3.fullfact([int(levels)] * k)
     coded = -1.0 + 2.0 * idx / (levels - 1)
     return np.vstack([coded, _centre_rows(k, centre_points)])
@@ -164,6 +165,8 @@ def central_composite(k: int, kind: str = "face", centre_points: int = 1) -> np.
         raise ValueError(f"ccd kind must be one of {CCD_TYPES}; got {kind!r}")
     face = {"face": "ccf", "inscribed": "cci", "rotatable": "cci", "circumscribed": "ccc"}[kind]
     alpha = "orthogonal" if kind == "face" else "rotatable"
+    import pyDOE3
+
     d = pyDOE3.ccdesign(k, center=(0, 0), alpha=alpha, face=face)
     return np.vstack([d, _centre_rows(k, centre_points)])
 
@@ -172,11 +175,15 @@ def box_behnken(k: int, centre_points: int = 1) -> np.ndarray:
     """Box-Behnken design (edge midpoints of the cube plus centre points), k >= 3."""
     if k < 3:
         raise ValueError(f"a Box-Behnken design needs k >= 3 factors; got {k}")
+    import pyDOE3
+
     d = pyDOE3.bbdesign(k, center=0) if _bb_allows_zero() else _bb_no_centre(k)
     return np.vstack([d, _centre_rows(k, centre_points)])
 
 
 def _bb_allows_zero() -> bool:
+    import pyDOE3
+
     try:
         pyDOE3.bbdesign(3, center=0)
         return True
@@ -185,6 +192,8 @@ def _bb_allows_zero() -> bool:
 
 
 def _bb_no_centre(k):  # pragma: no cover - fallback for pyDOE3 versions without center=0
+    import pyDOE3
+
     d = pyDOE3.bbdesign(k, center=1)
     return d[np.any(d != 0, axis=1)]
 

@@ -23,6 +23,8 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 GOALS = ("minimize", "maximize", "target")
+#: How per-scenario composite desirabilities combine in a robust study.
+AGGREGATES = ("mean", "worst")
 _ALIASES = {"min": "minimize", "minimise": "minimize", "max": "maximize",
             "maximise": "maximize"}
 

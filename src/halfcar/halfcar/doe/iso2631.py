@@ -20,7 +20,6 @@ batch).
 from __future__ import annotations
 
 import numpy as np
-import scipy.signal
 
 # Table A.2 of ISO 2631-1:1997, weighting Wk.
 WK = {"f1": 0.4, "f2": 100.0, "f3": 12.5, "f4": 12.5, "Q4": 0.63,
@@ -59,6 +58,8 @@ def wk_sos(fs: float) -> np.ndarray:
     """
     if not (np.isfinite(fs) and fs >= 250):
         raise ValueError(f"Wk weighting needs a sample rate >= 250 Hz; got {fs!r}")
+    import scipy.signal  # deferred: keeps the CLI's start-up light
+
     num, den = wk_analog()
     z, p, k = scipy.signal.tf2zpk(num, den)
     f0 = 6.25  # pre-warp frequency (Hz), near the maximum of Wk
@@ -70,6 +71,8 @@ def wk_sos(fs: float) -> np.ndarray:
 
 def wk_filter(a: np.ndarray, fs: float, axis: int = -1) -> np.ndarray:
     """Frequency-weighted acceleration a_w (same units as ``a``), zero initial state."""
+    import scipy.signal
+
     return scipy.signal.sosfilt(wk_sos(fs), np.asarray(a, dtype=float), axis=axis)
 
 

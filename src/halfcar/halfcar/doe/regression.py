@@ -23,9 +23,6 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-import pandas as pd
-import scipy.stats
-import statsmodels.api as sm
 
 MODELS = ("linear", "interaction", "quadratic")
 
@@ -98,8 +95,8 @@ class Fit:
     model: str
     terms: list[tuple[int, ...]]
     coef: np.ndarray
-    table: pd.DataFrame
-    anova: pd.DataFrame
+    table: object  # pandas.DataFrame
+    anova: object  # pandas.DataFrame
     r2: float
     r2_adj: float
     r2_pred: float
@@ -132,6 +129,8 @@ class Fit:
 
 
 def _lack_of_fit(X_coded, y, sse, df_e) -> LackOfFit:
+    import scipy.stats
+
     keys = np.round(X_coded, 9)
     _, inv = np.unique(keys, axis=0, return_inverse=True)
     inv = inv.ravel()
@@ -183,6 +182,11 @@ def fit(coded: np.ndarray, y: np.ndarray, factor_names: Sequence[str],
     if n <= p:
         raise ValueError(f"{response}: {n} runs for {p} terms leaves no error degrees of "
                          f"freedom; add runs or use a smaller model")
+    # Deferred: heavy imports, only needed for a fit (the CLI's start-up stays light).
+    import pandas as pd
+    import scipy.stats
+    import statsmodels.api as sm
+
     with warnings.catch_warnings(), np.errstate(divide="ignore", invalid="ignore"):
         warnings.simplefilter("ignore")
         res = sm.OLS(y, X).fit(method="qr")

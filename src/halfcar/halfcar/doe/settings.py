@@ -15,7 +15,6 @@ from .design import FactorSpace, make_design
 from .desirability import Desirability
 from .regression import MODELS, model_terms
 from .responses import DOE_RATE, PAPER_RESPONSES, RESPONSES, Scenario
-from .study import DoeConfig
 from .vehicle import load_vehicle
 
 #: Defaults of every setting (the paper's procedure at the default speed).
@@ -64,12 +63,14 @@ def parse_goal(spec: str) -> Desirability:
                         importance=1.0 if imp is None else imp)
 
 
-def config_from_settings(settings: Mapping, base: VehicleParams | None = None) -> DoeConfig:
-    """Validate flat settings (keys of :data:`DEFAULTS`) and build the study configuration.
+def config_from_settings(settings: Mapping, base: VehicleParams | None = None):
+    """Validate flat settings (keys of :data:`DEFAULTS`) and build the :class:`DoeConfig`.
 
     Raises ``ValueError`` naming the setting and the value. ``base`` overrides
     ``vehicle_yaml`` when given.
     """
+    from .study import DoeConfig
+
     s = {**DEFAULTS, **dict(settings)}
     unknown = set(s) - set(DEFAULTS)
     if unknown:

@@ -20,12 +20,11 @@ import pandas as pd
 
 from ..params import VehicleParams
 from .design import PAPER_FACTORS, PAPER_RANGE_PCT, FactorSpace, make_design
-from .desirability import Desirability, DesirabilitySet
+from .desirability import AGGREGATES, Desirability, DesirabilitySet
 from .optimize import Optimum, bound_warnings, maximize, optimize_direct
 from .regression import Fit, add_noise, fit
 from .responses import DOE_RATE, PAPER_RESPONSES, RESPONSES, Scenario, evaluate
 
-AGGREGATES = ("mean", "worst")
 #: Responses shown in display units: name -> (unit, factor from SI).
 DISPLAY = {"peak_pitch": ("deg", 180.0 / math.pi)}
 
