@@ -76,9 +76,12 @@ def interactions(path: Path, coded: np.ndarray, y: np.ndarray, factor_names: Seq
                 lv, m = level_means(coded[sel], y[sel], a)
                 ax.plot(lv, m, "o-", ms=3, color=f"C{n}", label=f"{factor_names[b]}={lvb:+g}")
             ax.tick_params(labelsize=6)
-            if b == 0:
+            if a == (1 if b == 0 else 0):  # one legend per row: the lines are row b's levels
                 ax.legend(fontsize=5)
-    fig.suptitle(f"Interaction plot for {response} ({unit}, coded levels)")
+            if b == k - 1 or (b == k - 2 and a == k - 1):
+                ax.set_xlabel(f"{factor_names[a]} (coded)", fontsize=7)
+    fig.suptitle(f"Interaction plot for {response} ({unit}): x = column factor, "
+                 f"lines = row factor levels")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
