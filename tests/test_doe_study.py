@@ -105,3 +105,13 @@ def test_vehicle_yaml_both_schemas(tmp_path):
         load_vehicle(tmp_path / "missing.yaml")
     sp = FactorSpace.around(v, ["kfs"], 10)
     assert sp.factors[0].high == pytest.approx(1.1 * 91000)
+
+
+def test_doe_core_and_cli_never_import_rclpy():
+    import subprocess
+    import sys
+
+    code = ("import sys, halfcar.doe.study, halfcar.doe.paper, halfcar.doe.pareto, "
+            "halfcar.doe.report, halfcar.doe.settings, halfcar.cli.doe; "
+            "assert 'rclpy' not in sys.modules")
+    subprocess.run([sys.executable, "-c", code], check=True, timeout=120)

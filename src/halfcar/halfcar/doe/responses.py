@@ -28,7 +28,7 @@ RESPONSES = {
     "peak_travel": ("m", "peak |suspension travel| about static, worst axle"),
     "peak_tyre_load": ("N", "peak |dynamic tyre load|, worst axle"),
     "tyre_load_ratio": ("1", "peak |dynamic tyre load| / static tyre load, worst axle "
-                              "(road holding: 1 means the tyre unloads fully)"),
+                              "(road holding: at 1 an unloading tyre would leave the road)"),
 }
 PAPER_RESPONSES = ("peak_acceleration", "peak_pitch")
 #: Default sample rate of DOE runs (Hz): the bump peaks move < 0.01 % against 10 kHz.
