@@ -11,20 +11,17 @@ Pareto front).
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 
 import numpy as np
 
 # Only light modules at import time: every `halfcar` command builds this parser.
 from ..doe.design import CCD_TYPES, DESIGN_KINDS, PAPER_FACTORS
-from ..doe.desirability import AGGREGATES, GOALS, Desirability
+from ..doe.desirability import AGGREGATES, GOALS
 from ..doe.regression import MODELS
 from ..doe.responses import DOE_RATE, PAPER_RESPONSES, Scenario
-from ..doe.settings import parse_goal
 from ..doe.vehicle import load_vehicle
 from ..params import VehicleParams
-from ..road import road_from_dict
 from ..solver import DEFAULT_SPEED
 
 ROBUST_SPEEDS_KMH = (3.0, 5.0, 10.0, 15.0, 20.0, 25.0, 30.0)
@@ -48,7 +45,9 @@ def register(sub):
     p.add_argument("--speeds-kmh", default=None,
                    help=f"comma-separated speeds (km/h); default {3.6 * DEFAULT_SPEED:.2f}; "
                         "several speeds make a robust study")
-    p.add_argument("--road", default="bump", choices=["bump", "step", "sine", "iso8608"])
+    p.add_argument("--road", default="bump",
+                   help="road type(s), comma-separated: bump, step, sine, iso8608 (every road "
+                        "at every speed; several make a robust study)")
     p.add_argument("--model", choices=MODELS, default="quadratic")
     p.add_argument("--goal", action="append", default=[], metavar="SPEC",
                    help="response:goal[:lower:target:upper[:weight[:importance]]], goal in "
@@ -90,33 +89,32 @@ class _Progress:
             del self.bars[stage]
 
 
-def _speeds(text):
+def _speeds_kmh(text):
     try:
-        v = [float(s) for s in text.split(",") if s.strip()]
+        return [float(v) for v in text.split(",") if v.strip()]
     except ValueError:
         raise ValueError(f"--speeds-kmh expects comma-separated numbers; got {text!r}") from None
-    if not v or any(not (math.isfinite(s) and s > 0) for s in v):
-        raise ValueError(f"--speeds-kmh needs speeds > 0 km/h; got {text!r}")
-    return [s / 3.6 for s in v]
 
 
 def config_from_args(args):
     """The study configuration and notes for the report, from the parsed options."""
-    from ..doe.study import DoeConfig
+    import dataclasses
 
-    base, given = VehicleParams(), []
-    if args.vehicle:
-        base, given = load_vehicle(args.vehicle)
-    factors = [f.strip() for f in args.factors.split(",") if f.strip()]
-    speeds = _speeds(args.speeds_kmh) if args.speeds_kmh else [DEFAULT_SPEED]
-    road = road_from_dict({"type": args.road})
-    goals = [parse_goal(g) for g in args.goal] or [Desirability(r, "minimize")
-                                                  for r in PAPER_RESPONSES]
-    cfg = DoeConfig(factors=factors, pct=args.pct, base=base, design=args.design,
-                    levels=args.levels, centre_points=args.centre_points,
-                    ccd_kind=args.ccd_kind, scenarios=[Scenario(road, v) for v in speeds],
-                    model=args.model, goals=goals, aggregate=args.aggregate, rate=args.rate,
-                    noise=args.noise, seed=args.seed, direct=not args.no_direct)
+    from ..doe.settings import config_from_settings
+
+    base, given = (load_vehicle(args.vehicle) if args.vehicle else (VehicleParams(), []))
+    settings = {
+        "factors": [f.strip() for f in args.factors.split(",") if f.strip()],
+        "range_pct": args.pct, "design": args.design, "levels": args.levels,
+        "centre_points": args.centre_points, "ccd_kind": args.ccd_kind,
+        "speeds_kmh": (_speeds_kmh(args.speeds_kmh) if args.speeds_kmh
+                       else [3.6 * DEFAULT_SPEED]),
+        "road": args.road, "model": args.model,
+        "goals": args.goal or [f"{r}:minimize" for r in PAPER_RESPONSES],
+        "aggregate": args.aggregate, "rate": args.rate, "direct": not args.no_direct,
+    }
+    cfg = config_from_settings(settings, base=base)
+    cfg = dataclasses.replace(cfg, noise=args.noise, seed=args.seed)
     notes = [f"base vehicle from {args.vehicle} (given: {', '.join(given)}; others Table 3)"
              ] if args.vehicle else []
     return cfg, notes

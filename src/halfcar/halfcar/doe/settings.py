@@ -26,7 +26,7 @@ DEFAULTS = {
     "centre_points": 0,
     "ccd_kind": "face",
     "speeds_kmh": [4.57],
-    "road": "bump",
+    "road": "bump",  # comma-separated for several roads (every road at every speed)
     "model": "quadratic",
     "goals": [f"{r}:minimize" for r in PAPER_RESPONSES],
     "aggregate": "mean",
@@ -89,11 +89,14 @@ def config_from_settings(settings: Mapping, base: VehicleParams | None = None):
     rate = float(s["rate"])
     if not (math.isfinite(rate) and rate >= 250):
         raise ValueError(f"rate must be >= 250 Hz (the Wk weighting needs it); got {rate!r}")
-    road = road_from_dict({"type": s["road"]})
+    roads = [road_from_dict({"type": r.strip()}) for r in str(s["road"]).split(",") if r.strip()]
+    if not roads:
+        raise ValueError(f"road must name at least one road type; got {s['road']!r}")
     goals = [parse_goal(g) for g in s["goals"]]
+    scenarios = [Scenario(r, v / 3.6) for r in roads for v in speeds]
     cfg = DoeConfig(factors=factors, pct=float(s["range_pct"]), base=base, design=s["design"],
                     levels=int(s["levels"]), centre_points=int(s["centre_points"]),
-                    ccd_kind=s["ccd_kind"], scenarios=[Scenario(road, v / 3.6) for v in speeds],
+                    ccd_kind=s["ccd_kind"], scenarios=scenarios,
                     model=s["model"], goals=goals, aggregate=s["aggregate"], rate=rate,
                     direct=bool(s["direct"]), responses=tuple(RESPONSES))
     cfg.validate()

@@ -116,11 +116,11 @@ class StudyResult:
         sc = self.config.scenarios
         lines = [f"{len(self.design)} runs x {len(sc)} scenario(s); surrogate optimum D="
                  f"{self.surrogate.D:.4f}: {rec}"]
-        conf = self.confirmation[0]
-        for g in self.config.goals:
-            col = _col(g.response)
-            ch = conf.loc["% change (simulated)", col]
-            lines.append(f"{g.response} ({sc[0].name}): {ch:+.2f} % vs original (simulated)")
+        for s, conf in enumerate(self.confirmation):
+            for g in self.config.goals:
+                ch = conf.loc["% change (simulated)", _col(g.response)]
+                lines.append(f"{g.response} ({sc[s].name}): {ch:+.2f} % vs original "
+                             f"(simulated)")
         if self.direct is not None:
             nat = self.space.to_natural(self.direct.coded)[0]
             lines.append("direct optimum D={:.4f}: {}".format(self.direct.D, ", ".join(
