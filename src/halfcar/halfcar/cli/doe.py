@@ -19,7 +19,7 @@ import numpy as np
 from ..doe.design import CCD_TYPES, DESIGN_KINDS, PAPER_FACTORS
 from ..doe.desirability import AGGREGATES, GOALS
 from ..doe.regression import MODELS
-from ..doe.responses import DOE_RATE, PAPER_RESPONSES, Scenario
+from ..doe.responses import DOE_RATE, PAPER_RESPONSES, RESPONSES, Scenario
 from ..doe.vehicle import load_vehicle
 from ..params import VehicleParams
 from ..solver import DEFAULT_SPEED
@@ -29,7 +29,8 @@ ROBUST_SPEEDS_KMH = (3.0, 5.0, 10.0, 15.0, 20.0, 25.0, 30.0)
 
 def register(sub):
     p = sub.add_parser("doe", help="DOE + regression + desirability optimisation (paper Table 4)",
-                       description=__doc__.split("\n\n")[0])
+                       description="Design of experiments, response surfaces and "
+                                   "desirability optimisation (the paper's Table 4 procedure).")
     p.add_argument("--paper-example", action="store_true",
                    help="run the paper's Table 4 worked example")
     p.add_argument("--out", type=Path, default=Path("out/doe"), help="report directory")
@@ -51,7 +52,8 @@ def register(sub):
     p.add_argument("--model", choices=MODELS, default="quadratic")
     p.add_argument("--goal", action="append", default=[], metavar="SPEC",
                    help="response:goal[:lower:target:upper[:weight[:importance]]], goal in "
-                        f"{GOALS}; empty fields default to the observed range; repeatable "
+                        f"{GOALS}, response in {list(RESPONSES)}; empty fields default to the "
+                        f"observed range; repeatable "
                         f"(default: minimise {' and '.join(PAPER_RESPONSES)})")
     p.add_argument("--aggregate", choices=AGGREGATES, default="mean",
                    help="over several scenarios: mean or worst desirability")
