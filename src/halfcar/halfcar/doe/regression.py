@@ -17,6 +17,7 @@ responses on purpose (:func:`add_noise`).
 
 from __future__ import annotations
 
+import functools
 import itertools
 import warnings
 from collections.abc import Sequence
@@ -55,14 +56,20 @@ def term_group(term: tuple[int, ...]) -> str:
     return "Square" if term[0] == term[1] else "2-Way Interaction"
 
 
+@functools.lru_cache(maxsize=64)
+def _pair_index(terms: tuple, k: int) -> tuple[np.ndarray, np.ndarray]:
+    # Every term is a product of at most two factors; index k is a column of ones.
+    idx = [(tuple(t) + (k, k))[:2] for t in terms]
+    return np.array([a for a, _ in idx]), np.array([b for _, b in idx])
+
+
 def model_matrix(coded: np.ndarray, terms: Sequence[tuple[int, ...]]) -> np.ndarray:
     """``(n, p)`` regressors: the product of the coded factors of each term."""
     X = np.atleast_2d(np.asarray(coded, dtype=float))
-    out = np.ones((X.shape[0], len(terms)))
-    for c, t in enumerate(terms):
-        for i in t:
-            out[:, c] *= X[:, i]
-    return out
+    n, k = X.shape
+    Xp = np.concatenate([X, np.ones((n, 1))], axis=1)
+    a, b = _pair_index(tuple(map(tuple, terms)), k)
+    return Xp[:, a] * Xp[:, b]
 
 
 def add_noise(y: np.ndarray, rel_sd: float, seed: int | None = 0) -> np.ndarray:

@@ -22,7 +22,7 @@ from ..params import VehicleParams
 from .design import PAPER_FACTORS, PAPER_RANGE_PCT, FactorSpace, make_design
 from .desirability import AGGREGATES, Desirability, DesirabilitySet
 from .optimize import Optimum, bound_warnings, maximize, optimize_direct
-from .regression import Fit, add_noise, fit
+from .regression import Fit, add_noise, fit, model_matrix
 from .responses import DOE_RATE, PAPER_RESPONSES, RESPONSES, Scenario, evaluate
 
 #: Responses shown in display units: name -> (unit, factor from SI).
@@ -208,10 +208,17 @@ def run_study(config: DoeConfig | None = None,
            for s in range(len(scenarios))]
     agg = np.mean if cfg.aggregate == "mean" else np.min
 
+    # All surfaces share their terms: one model matrix, one product per evaluation.
+    goal_names = des[0].responses
+    terms = fits[0][goal_names[0]].terms
+    coefs = [np.stack([fs[r].coef for r in goal_names], axis=1) for fs in fits]  # (p, R)
+
     def D_surrogate(x):
-        x = np.atleast_2d(x)
-        per = [ds({r: fs[r].predict(x) for r in ds.responses})
-               for ds, fs in zip(des, fits, strict=True)]
+        M = model_matrix(np.atleast_2d(x), terms)
+        per = []
+        for ds, C in zip(des, coefs, strict=True):
+            pred = M @ C
+            per.append(ds({r: pred[:, j] for j, r in enumerate(goal_names)}))
         return agg(np.stack(per, axis=0), axis=0)
 
     x, dval, nfev = maximize(D_surrogate, space.k, design, cfg.n_starts)
