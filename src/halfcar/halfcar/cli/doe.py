@@ -11,22 +11,17 @@ Pareto front).
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 
 import numpy as np
 
-from ..doe import plots
-from ..doe.design import CCD_TYPES, DESIGN_KINDS, PAPER_FACTORS, FactorSpace
-from ..doe.desirability import GOALS, Desirability
-from ..doe.pareto import PARETO_OBJECTIVES, pareto_sweep
+# Only light modules at import time: every `halfcar` command builds this parser.
+from ..doe.design import CCD_TYPES, DESIGN_KINDS, PAPER_FACTORS
+from ..doe.desirability import AGGREGATES, GOALS
 from ..doe.regression import MODELS
-from ..doe.report import md_table, study_markdown, write_json, write_study_report
 from ..doe.responses import DOE_RATE, PAPER_RESPONSES, RESPONSES, Scenario
-from ..doe.study import AGGREGATES, DoeConfig, compare_across, run_study
 from ..doe.vehicle import load_vehicle
 from ..params import VehicleParams
-from ..road import road_from_dict
 from ..solver import DEFAULT_SPEED
 
 ROBUST_SPEEDS_KMH = (3.0, 5.0, 10.0, 15.0, 20.0, 25.0, 30.0)
@@ -34,7 +29,8 @@ ROBUST_SPEEDS_KMH = (3.0, 5.0, 10.0, 15.0, 20.0, 25.0, 30.0)
 
 def register(sub):
     p = sub.add_parser("doe", help="DOE + regression + desirability optimisation (paper Table 4)",
-                       description=__doc__.split("\n\n")[0])
+                       description="Design of experiments, response surfaces and "
+                                   "desirability optimisation (the paper's Table 4 procedure).")
     p.add_argument("--paper-example", action="store_true",
                    help="run the paper's Table 4 worked example")
     p.add_argument("--out", type=Path, default=Path("out/doe"), help="report directory")
@@ -50,11 +46,14 @@ def register(sub):
     p.add_argument("--speeds-kmh", default=None,
                    help=f"comma-separated speeds (km/h); default {3.6 * DEFAULT_SPEED:.2f}; "
                         "several speeds make a robust study")
-    p.add_argument("--road", default="bump", choices=["bump", "step", "sine", "iso8608"])
+    p.add_argument("--road", default="bump",
+                   help="road type(s), comma-separated: bump, step, sine, iso8608 (every road "
+                        "at every speed; several make a robust study)")
     p.add_argument("--model", choices=MODELS, default="quadratic")
     p.add_argument("--goal", action="append", default=[], metavar="SPEC",
                    help="response:goal[:lower:target:upper[:weight[:importance]]], goal in "
-                        f"{GOALS}; empty fields default to the observed range; repeatable "
+                        f"{GOALS}, response in {list(RESPONSES)}; empty fields default to the "
+                        f"observed range; repeatable "
                         f"(default: minimise {' and '.join(PAPER_RESPONSES)})")
     p.add_argument("--aggregate", choices=AGGREGATES, default="mean",
                    help="over several scenarios: mean or worst desirability")
@@ -92,61 +91,43 @@ class _Progress:
             del self.bars[stage]
 
 
-def parse_goal(spec: str) -> Desirability:
-    parts = spec.split(":")
-    if len(parts) < 2 or not parts[0]:
-        raise ValueError(f"--goal expects response:goal[:lower:target:upper[:weight"
-                         f"[:importance]]]; got {spec!r}")
-    if parts[0] not in RESPONSES:
-        raise ValueError(f"--goal {spec!r}: unknown response {parts[0]!r}; known: "
-                         f"{list(RESPONSES)}")
-
-    def num(i, name):
-        if len(parts) <= i or parts[i] == "":
-            return None
-        try:
-            return float(parts[i])
-        except ValueError:
-            raise ValueError(f"--goal {spec!r}: {name} {parts[i]!r} is not a number") from None
-
-    kw = {"lower": num(2, "lower"), "target": num(3, "target"), "upper": num(4, "upper")}
-    w, imp = num(5, "weight"), num(6, "importance")
-    return Desirability(parts[0], parts[1], weight=1.0 if w is None else w,
-                        importance=1.0 if imp is None else imp, **kw)
-
-
-def _speeds(text):
+def _speeds_kmh(text):
     try:
-        v = [float(s) for s in text.split(",") if s.strip()]
+        return [float(v) for v in text.split(",") if v.strip()]
     except ValueError:
         raise ValueError(f"--speeds-kmh expects comma-separated numbers; got {text!r}") from None
-    if not v or any(not (math.isfinite(s) and s > 0) for s in v):
-        raise ValueError(f"--speeds-kmh needs speeds > 0 km/h; got {text!r}")
-    return [s / 3.6 for s in v]
 
 
-def config_from_args(args) -> tuple[DoeConfig, list[str]]:
-    base, given = VehicleParams(), []
-    if args.vehicle:
-        base, given = load_vehicle(args.vehicle)
-    factors = [f.strip() for f in args.factors.split(",") if f.strip()]
-    speeds = _speeds(args.speeds_kmh) if args.speeds_kmh else [DEFAULT_SPEED]
-    road = road_from_dict({"type": args.road})
-    goals = [parse_goal(g) for g in args.goal] or [Desirability(r, "minimize")
-                                                  for r in PAPER_RESPONSES]
-    cfg = DoeConfig(factors=factors, pct=args.pct, base=base, design=args.design,
-                    levels=args.levels, centre_points=args.centre_points,
-                    ccd_kind=args.ccd_kind, scenarios=[Scenario(road, v) for v in speeds],
-                    model=args.model, goals=goals, aggregate=args.aggregate, rate=args.rate,
-                    noise=args.noise, seed=args.seed, direct=not args.no_direct)
+def config_from_args(args):
+    """The study configuration and notes for the report, from the parsed options."""
+    import dataclasses
+
+    from ..doe.settings import config_from_settings
+
+    base, given = (load_vehicle(args.vehicle) if args.vehicle else (VehicleParams(), []))
+    settings = {
+        "factors": [f.strip() for f in args.factors.split(",") if f.strip()],
+        "range_pct": args.pct, "design": args.design, "levels": args.levels,
+        "centre_points": args.centre_points, "ccd_kind": args.ccd_kind,
+        "speeds_kmh": (_speeds_kmh(args.speeds_kmh) if args.speeds_kmh
+                       else [3.6 * DEFAULT_SPEED]),
+        "road": args.road, "model": args.model,
+        "goals": args.goal or [f"{r}:minimize" for r in PAPER_RESPONSES],
+        "aggregate": args.aggregate, "rate": args.rate, "direct": not args.no_direct,
+    }
+    cfg = config_from_settings(settings, base=base)
+    cfg = dataclasses.replace(cfg, noise=args.noise, seed=args.seed)
     notes = [f"base vehicle from {args.vehicle} (given: {', '.join(given)}; others Table 3)"
              ] if args.vehicle else []
     return cfg, notes
 
 
-def robust_section(cfg: DoeConfig, nominal, out: Path, progress, plot=True) -> tuple[list, dict]:
+def robust_section(cfg, nominal, out: Path, progress, plot=True) -> tuple[list, dict]:
     """Robust optima (mean and worst D over 3-30 km/h) vs the nominal optimum, across speeds."""
+    from ..doe import plots
     from ..doe.paper import PAPER_TABLE4
+    from ..doe.report import md_table
+    from ..doe.study import DoeConfig, compare_across, run_study
 
     scen = [Scenario(cfg.scenarios[0].road, v / 3.6) for v in ROBUST_SPEEDS_KMH]
     rob = {agg: run_study(DoeConfig(**{**cfg.__dict__, "scenarios": scen, "aggregate": agg,
@@ -193,8 +174,12 @@ def robust_section(cfg: DoeConfig, nominal, out: Path, progress, plot=True) -> t
                "robust": {a: r.to_dict() for a, r in rob.items()}}
 
 
-def pareto_section(space: FactorSpace, scenario: Scenario, levels: int, rate: float, out: Path,
+def pareto_section(space, scenario: Scenario, levels: int, rate: float, out: Path,
                    progress, plot=True) -> tuple[list, dict]:
+    from ..doe import plots
+    from ..doe.pareto import PARETO_OBJECTIVES, pareto_sweep
+    from ..doe.report import md_table
+
     res = pareto_sweep(space, scenario, PARETO_OBJECTIVES, levels, rate,
                        progress=None if progress is None else
                        (lambda d, t: progress("pareto sweep", d, t)))
@@ -216,6 +201,9 @@ def pareto_section(space: FactorSpace, scenario: Scenario, levels: int, rate: fl
 
 
 def run(args):
+    from ..doe.report import write_json, write_study_report
+    from ..doe.study import run_study
+
     progress = _Progress()
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
@@ -244,6 +232,7 @@ def run(args):
 
 def run_paper(args, out: Path, progress, plot: bool) -> int:
     from ..doe.paper import run_paper_example
+    from ..doe.report import md_table, study_markdown, write_json
 
     ex = run_paper_example(progress, direct=not args.no_direct)
     s = ex.search
