@@ -15,6 +15,7 @@ SUBCOMMANDS = [
     "halfcar.cli.demo",
     "halfcar.cli.simulate",
     "halfcar.cli.bag",
+    "halfcar.cli.importer",
 ]
 
 
