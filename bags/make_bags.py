@@ -1,0 +1,111 @@
+#!/usr/bin/env python3
+"""Regenerate the bundled phone drives in bags/ from the simulator.
+
+Each drive is a :class:`halfcar.drive.DriveRecipe`; for each this writes
+
+* ``bags/<name>/``          rosbag2 (sqlite3): ``/imu`` (sensor_msgs/Imu, 10 Hz phone)
+                            and the ground truth on ``/truth/*`` (docs/bags.md);
+* ``bags/<name>.truth.csv`` the same ground truth as CSV (SI units, labelled);
+* ``bags/<name>.json``      the recipe, a description and peak values.
+
+Usage: ``python bags/make_bags.py [--out DIR] [--only NAME ...]``.
+tests/test_bundled_bags.py regenerates into a temporary folder and compares.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+
+from halfcar.bagio import write_imu_bag
+from halfcar.drive import DriveRecipe, simulate_drive
+from halfcar.solver import DEFAULT_SPEED
+
+HERE = Path(__file__).resolve().parent
+
+#: name -> (recipe, one-line description for bags/README.md)
+RECIPES = {
+    "suv_bump_4p6kmh": (
+        DriveRecipe(speed=DEFAULT_SPEED, seed=1),
+        "Table 3 SUV over the paper's 4 cm x 40 cm bump at the default speed "
+        f"({3.6 * DEFAULT_SPEED:.2f} km/h); phone level at the CoG, 10 Hz, PHONE_NOISE"),
+    "suv_bump_10kmh": (
+        DriveRecipe(speed=10.0 / 3.6, seed=2),
+        "the same at 10 km/h; phone level at the CoG, 10 Hz, PHONE_NOISE"),
+    "suv_bump_tilted_phone": (
+        DriveRecipe(speed=DEFAULT_SPEED, seed=3, mount_position=(0.4, 0.15, 0.2),
+                    mount_rpy_deg=(4.0, -7.0, 20.0)),
+        "default speed; phone in a cup holder 0.4 m ahead, 0.15 m left, 0.2 m above the CoG, "
+        "tilted roll 4, pitch -7, yaw 20 deg; 10 Hz, PHONE_NOISE"),
+}
+
+
+def effect_recipes() -> dict:
+    """HOOK for the drive with a physical effect the base model lacks (model-vs-measurement).
+
+    Waiting for the effect library (``halfcar.effects`` and the nonlinear
+    ``halfcar.nonlinear.simulate_effects``). When it lands, return e.g.::
+
+        from halfcar.effects import BumpStop  # or whichever effect is chosen
+        return {"suv_bump_effect": (DriveRecipe(speed=10 / 3.6, seed=4,
+                                                effects=(BumpStop(...),)),
+                                    "10 km/h over the bump with <effect>; 10 Hz, PHONE_NOISE")}
+
+    ``simulate_drive`` already routes recipes with ``effects`` through
+    ``simulate_effects``; the effect must offer ``to_dict()`` for the JSON.
+    """
+    return {}
+
+
+def all_recipes() -> dict:
+    return {**RECIPES, **effect_recipes()}
+
+
+def build(name: str, out: Path) -> list[Path]:
+    """Write one drive's bag, truth CSV and JSON into ``out``; returns the paths."""
+    recipe, description = all_recipes()[name]
+    imu, truth = simulate_drive(recipe)
+    out.mkdir(parents=True, exist_ok=True)
+    bag = write_imu_bag(out / name, imu, truth=truth, overwrite=True)
+    csv = out / f"{name}.truth.csv"
+    truth.to_frame().to_csv(csv, index=False, float_format="%.17g", lineterminator="\n")
+    info = {
+        "name": name,
+        "description": description,
+        "recipe": recipe.to_dict(),
+        "samples": len(imu),
+        "topics": {"/imu": "sensor_msgs/msg/Imu", "/truth/*": "geometry_msgs/msg/Vector3Stamped"},
+        "truth_peaks_at_samples": {
+            "pitch_deg": math.degrees(float(abs(truth.pitch).max())),
+            "heave_acceleration_m_s2": float(abs(truth.heave_acceleration).max()),
+            "vertical_acceleration_at_phone_m_s2": float(abs(truth.vertical_acceleration).max()),
+        },
+    }
+    js = out / f"{name}.json"
+    js.write_text(json.dumps(info, indent=2) + "\n")
+    return [bag, csv, js]
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--out", type=Path, default=HERE, help="output folder (default: bags/)")
+    p.add_argument("--only", nargs="+", default=None, help="build only these drives")
+    args = p.parse_args(argv)
+    names = args.only or list(all_recipes())
+    unknown = [n for n in names if n not in all_recipes()]
+    if unknown:
+        p.error(f"unknown drive {', '.join(unknown)}; known: {', '.join(all_recipes())}")
+    if not effect_recipes():
+        print("note: no effect drive yet (effect_recipes() hook waits for halfcar.effects)",
+              file=sys.stderr)
+    for n in names:
+        paths = build(n, args.out)
+        print(f"{n}: " + ", ".join(str(x) for x in paths))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
