@@ -69,10 +69,10 @@ def test_default_speed_bag_is_the_paper_drive():
     # phone level at the CoG: at rest before the bump it reads +g on z
     before = imu.t < 0.4
     assert np.mean(imu.accel[before, 2]) == pytest.approx(9.81, abs=0.05)
-    # its truth is the 1 kHz simulation sampled at the phone's times
+    # its truth is the 1 kHz simulation at the phone times (stamps rounded to the ns: ~1e-8)
     r = simulate(speed=DEFAULT_SPEED)
     np.testing.assert_allclose(truth.heave_acceleration,
-                               np.interp(truth.t, r.t, r.heave_acceleration[0]), atol=1e-9)
+                               np.interp(truth.t, r.t, r.heave_acceleration[0]), atol=1e-6)
     # 10 Hz sampling misses the peak: the sampled peak is below the 1 kHz one
     assert abs(truth.heave_acceleration).max() <= float(r.summary()["peak_acceleration"][0])
     assert math.degrees(abs(truth.pitch).max()) > 0.5
