@@ -29,8 +29,8 @@ def _bag(tmp_path, n=30, rate=10.0, name="b"):
     t = 2.0 + np.arange(n) / rate
     acc = np.column_stack([rng.normal(0, 0.1, n), rng.normal(0, 0.1, n), 9.81 + np.arange(n)])
     imu = ImuSeries(t, acc, rng.normal(0, 0.01, (n, 3)), None, "phone")
-    truth = bagio.TruthSeries(t, np.arange(n) * 1e-3, np.zeros(n), np.zeros(n),
-                              np.zeros((n, 3)), np.zeros((n, 3)), np.zeros((n, 2)))
+    truth = bagio.TruthSeries(t, np.arange(n) * 1e-3, np.zeros(n), np.zeros(n), np.zeros(n),
+                              np.zeros(n), np.zeros((n, 2)), np.zeros((n, 2)))
     return bagio.write_imu_bag(tmp_path / name, imu, truth=truth), imu
 
 

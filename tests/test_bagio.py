@@ -57,8 +57,8 @@ def test_round_trip_is_bit_exact(tmp_path, drive, storage):
     _exact(other.accel, plain.accel)
 
     tr = read_truth(bag)
-    for name in ("pitch", "pitch_rate", "pitch_acceleration", "acceleration",
-                 "cog_acceleration", "travel"):
+    for name in ("pitch", "pitch_rate", "pitch_acceleration", "heave_velocity",
+                 "heave_acceleration", "travel", "travel_rate", "imu_acceleration"):
         _exact(getattr(tr, name), getattr(truth, name))
     _exact(tr.t, back.t)
 
@@ -82,7 +82,7 @@ def test_messages_are_in_bag_time_order_and_receive_time_is_the_bag_time(tmp_pat
     times = [tb for _, tb, _ in bagio.iter_messages(bag, raw=True)]
     assert times == sorted(times)
     info = bagio.bag_info(bag)
-    assert info.message_count == 5 * len(imu)
+    assert info.message_count == 6 * len(imu)  # Imu + 5 truth topics
     assert info.start_ns == int(np.rint(imu.t[0] * 1e9))
     assert info.end_ns == int(np.rint(late[-1] * 1e9))
     assert {t.name: t.count for t in info.topics}["/imu"] == len(imu)
@@ -100,26 +100,52 @@ def test_epoch_stamps_keep_nanoseconds(tmp_path):
     assert back.t[0] == pytest.approx(0.123456789, abs=1e-12)
 
 
-def test_truth_signs_follow_rep103(tmp_path, drive):
+def test_truth_topics_are_the_simulator_nodes_with_rep103_signs(tmp_path, drive):
     r, imu, truth, mount = drive
     bag = write_imu_bag(tmp_path / "b", imu, truth=truth)
-    _, pitch = bagio.read_vector3(bag, "/truth/pitch")
-    # the bag carries the REP-103 angle: minus the model's nose-up pitch
-    np.testing.assert_allclose(pitch[:, 0], -np.interp(imu.t, r.t, r.pitch[0]), atol=1e-12)
-    np.testing.assert_allclose(pitch[:, 1], -np.interp(imu.t, r.t, r.pitch_rate[0]), atol=1e-12)
-    # at the CoG the vertical acceleration is the model's heave acceleration
-    _, cog = bagio.read_vector3(bag, "/truth/cog_acceleration")
-    np.testing.assert_allclose(cog[:, 2], np.interp(imu.t, r.t, r.heave_acceleration[0]),
+    types = {t.name: t.msgtype for t in bagio.bag_info(bag).topics}
+    assert types == {"/imu": "sensor_msgs/msg/Imu",
+                     "/truth/pitch": "geometry_msgs/msg/Vector3Stamped",
+                     "/truth/twist": "geometry_msgs/msg/TwistStamped",
+                     "/truth/vertical_acceleration": "geometry_msgs/msg/AccelStamped",
+                     "/truth/travel": "sensor_msgs/msg/JointState",
+                     "/truth/imu_acceleration": "geometry_msgs/msg/AccelStamped"}
+
+    def msgs(topic):
+        return [m for _, m in bagio.read_topic(bag, topic)[1]]
+
+    def at(y):
+        return np.interp(imu.t, r.t, y)
+
+    # the bag carries REP-103 angles: minus the model's nose-up pitch and its rates
+    p = msgs("/truth/pitch")
+    np.testing.assert_allclose([m.vector.y for m in p], -at(r.pitch[0]), atol=1e-12)
+    assert all(m.vector.x == 0 and m.vector.z == 0 and m.header.frame_id == "base_link"
+               for m in p)
+    tw = msgs("/truth/twist")
+    np.testing.assert_allclose([m.twist.angular.y for m in tw], -at(r.pitch_rate[0]),
+                               atol=1e-12)
+    np.testing.assert_allclose([m.twist.linear.z for m in tw], at(r.heave_velocity[0]),
+                               atol=1e-12)
+    va = msgs("/truth/vertical_acceleration")
+    np.testing.assert_allclose([m.accel.linear.z for m in va], at(r.heave_acceleration[0]),
                                atol=1e-9)
-    # at the IMU point it adds the lever arm, x * pitch acceleration to first order
-    # (the 0.3 m height adds second-order terms of ~1 % here; the x term is ~20 %)
-    _, acc = bagio.read_vector3(bag, "/truth/acceleration")
-    lever = np.interp(imu.t, r.t, r.acceleration_at(mount.position[0])[0])
-    heave = np.interp(imu.t, r.t, r.heave_acceleration[0])
+    np.testing.assert_allclose([m.accel.angular.y for m in va], -at(r.pitch_acceleration[0]),
+                               atol=1e-9)
+    tr = msgs("/truth/travel")
+    assert list(tr[0].name) == ["front_suspension", "rear_suspension"]
+    np.testing.assert_allclose([m.position[1] for m in tr], at(r.travel[0, :, 1]), atol=1e-12)
+    # travel rate is the time derivative of travel
+    dtr = np.gradient(r.travel[0, :, 0], r.t)
+    np.testing.assert_allclose([m.velocity[0] for m in tr], at(dtr),
+                               atol=2e-3 * np.max(np.abs(dtr)))
+    # at the IMU point the vertical acceleration adds the lever arm, x * pitch acceleration
+    # to first order (the 0.3 m height adds second-order terms of ~1 %; the x term is ~20 %)
+    acc_z = [m.accel.linear.z for m in msgs("/truth/imu_acceleration")]
+    lever = at(r.acceleration_at(mount.position[0])[0])
+    heave = at(r.heave_acceleration[0])
     assert np.max(np.abs(lever - heave)) > 0.1 * np.max(np.abs(lever))
-    np.testing.assert_allclose(acc[:, 2], lever, atol=0.01 * np.max(np.abs(lever)))
-    _, travel = bagio.read_vector3(bag, "/truth/travel")
-    np.testing.assert_allclose(travel[:, 0], np.interp(imu.t, r.t, r.travel[0, :, 0]))
+    np.testing.assert_allclose(acc_z, lever, atol=0.01 * np.max(np.abs(lever)))
 
 
 def test_topic_selection_errors_name_the_topic_and_list_the_present_ones(tmp_path, drive):
@@ -130,8 +156,7 @@ def test_topic_selection_errors_name_the_topic_and_list_the_present_ones(tmp_pat
     with pytest.raises(BagError, match=r"topic /nope not in the bag; topics present: /imu "
                                        r"\(sensor_msgs/msg/Imu\), /imu_b"):
         read_imu(two, "/nope")
-    only_truth = bagio.write_bag(tmp_path / "t", [(n, bagio.VECTOR3_STAMPED, s, m)
-                                                  for n, s, m in bagio.truth_messages(truth)])
+    only_truth = bagio.write_bag(tmp_path / "t", bagio.truth_messages(truth))
     with pytest.raises(BagError, match="no sensor_msgs/msg/Imu topic.*/truth/pitch"):
         read_imu(only_truth)
     with pytest.raises(BagError, match="/truth/pitch is geometry_msgs/msg/Vector3Stamped"):
@@ -244,12 +269,35 @@ for frame in ("imu", "imu_link_xy", "phone"):  # 3 and 11 chars: no padding afte
                 assert bytes(ours[i] for i in keep) == bytes(theirs[i] for i in keep)
             back = ts.deserialize_cdr(theirs, bagio.IMU_TYPE)
             assert back.linear_acceleration.z == m.linear_acceleration.z
-t = bagio.TruthSeries([0.5], [0.01], [0.02], [0.03], [[1, 2, 3]], [[4, 5, 6]], [[7, 8]])
-for topic, stamp, m in bagio.truth_messages(t):
-    ours = bytes(ts.serialize_cdr(m, bagio.VECTOR3_STAMPED))
-    r = deserialize_message(ours, Vector3Stamped)
-    assert serialize_message(r)[:16 + 10] == ours[:16 + 10]
-    assert (r.vector.x, r.vector.y, r.vector.z) == (m.vector.x, m.vector.y, m.vector.z)
+from geometry_msgs.msg import AccelStamped, TwistStamped
+from sensor_msgs.msg import JointState
+classes = {"geometry_msgs/msg/Vector3Stamped": Vector3Stamped,
+           "geometry_msgs/msg/TwistStamped": TwistStamped,
+           "geometry_msgs/msg/AccelStamped": AccelStamped, "sensor_msgs/msg/JointState": JointState}
+t = bagio.TruthSeries([0.5], [0.01], [0.02], [0.03], [0.04], [0.05], [[0.06, 0.07]],
+                      [[0.08, 0.09]], [[1.0, 2.0, 3.0]], frame_id="odo")  # 3 chars: no padding
+for topic, mt, stamp, m in bagio.truth_messages(t):
+    ours = bytes(ts.serialize_cdr(m, mt))
+    r = deserialize_message(ours, classes[mt])
+    if mt != "sensor_msgs/msg/JointState":  # its joint-name strings leave padding
+        assert serialize_message(r) == ours, topic
+    back = bagio.deserialize(serialize_message(r), mt)  # rclpy may pad the tail more
+    assert ts.serialize_cdr(back, mt) == ours, topic
+# a bag of what the simulator node sends (rclpy bytes) reads back as the same truth
+from rosbags.rosbag2 import Writer
+import tempfile, pathlib
+d = pathlib.Path(tempfile.mkdtemp()) / "node"
+with Writer(d, version=9) as w:
+    conns = {}
+    for topic, mt, stamp, m in bagio.truth_messages(t):
+        c = conns.get(topic) or w.add_connection(topic, mt, typestore=ts)
+        conns[topic] = c
+        w.write(c, stamp, serialize_message(deserialize_message(bytes(ts.serialize_cdr(m, mt)),
+                                                                  classes[mt])))
+back = bagio.read_truth(d)
+for f in ("pitch", "pitch_rate", "pitch_acceleration", "heave_velocity", "heave_acceleration",
+          "travel", "travel_rate", "imu_acceleration"):
+    assert np.array_equal(getattr(back, f), getattr(t, f)), f
 print("ok")
 """
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,

@@ -40,7 +40,8 @@ def test_bundled_bag_matches_a_fresh_build(tmp_path, name):
     for f in ("accel", "gyro"):
         np.testing.assert_allclose(getattr(ia, f), getattr(ib, f), rtol=1e-9, atol=1e-12)
     ta, tb = bagio.read_truth(shipped), bagio.read_truth(fresh)
-    for f in ("pitch", "pitch_rate", "acceleration", "cog_acceleration", "travel"):
+    for f in ("pitch", "pitch_rate", "pitch_acceleration", "heave_velocity",
+              "heave_acceleration", "travel", "travel_rate", "imu_acceleration"):
         np.testing.assert_allclose(getattr(ta, f), getattr(tb, f), rtol=1e-9, atol=1e-12)
     ca = pd.read_csv(BAGS / f"{name}.truth.csv")
     cb = pd.read_csv(tmp_path / f"{name}.truth.csv")

@@ -7,11 +7,11 @@ rosbag2_bagfile_information:
   files:
   - duration:
       nanoseconds: 5985280895
-    message_count: 305
+    message_count: 366
     path: suv_bump_tilted_phone.db3
     starting_time:
       nanoseconds_since_epoch: 8163676
-  message_count: 305
+  message_count: 366
   relative_file_paths:
   - suv_bump_tilted_phone.db3
   ros_distro: rosbags
@@ -67,7 +67,7 @@ rosbag2_bagfile_information:
         RIHS01_d4829622288cbb443886e7ea94ea5671a3b1be6bab4ad04224432a65f7d7887a
   - message_count: 61
     topic_metadata:
-      name: /truth/acceleration
+      name: /truth/twist
       offered_qos_profiles:
       - avoid_ros_namespace_conventions: false
         deadline:
@@ -85,12 +85,12 @@ rosbag2_bagfile_information:
           sec: 2147483647
         reliability: reliable
       serialization_format: cdr
-      type: geometry_msgs/msg/Vector3Stamped
+      type: geometry_msgs/msg/TwistStamped
       type_description_hash: 
-        RIHS01_d4829622288cbb443886e7ea94ea5671a3b1be6bab4ad04224432a65f7d7887a
+        RIHS01_5f0fcd4f81d5d06ad9b4c4c63e3ea51b82d6ae4d0558f1d475229b1121db6f64
   - message_count: 61
     topic_metadata:
-      name: /truth/cog_acceleration
+      name: /truth/vertical_acceleration
       offered_qos_profiles:
       - avoid_ros_namespace_conventions: false
         deadline:
@@ -108,9 +108,9 @@ rosbag2_bagfile_information:
           sec: 2147483647
         reliability: reliable
       serialization_format: cdr
-      type: geometry_msgs/msg/Vector3Stamped
+      type: geometry_msgs/msg/AccelStamped
       type_description_hash: 
-        RIHS01_d4829622288cbb443886e7ea94ea5671a3b1be6bab4ad04224432a65f7d7887a
+        RIHS01_ef1df9eabae0a708cc049a061ebcddc4e2a5f745730100ba680e086a9698b165
   - message_count: 61
     topic_metadata:
       name: /truth/travel
@@ -131,7 +131,30 @@ rosbag2_bagfile_information:
           sec: 2147483647
         reliability: reliable
       serialization_format: cdr
-      type: geometry_msgs/msg/Vector3Stamped
+      type: sensor_msgs/msg/JointState
       type_description_hash: 
-        RIHS01_d4829622288cbb443886e7ea94ea5671a3b1be6bab4ad04224432a65f7d7887a
+        RIHS01_a13ee3a330e346c9d87b5aa18d24e11690752bd33a0350f11c5882bc9179260e
+  - message_count: 61
+    topic_metadata:
+      name: /truth/imu_acceleration
+      offered_qos_profiles:
+      - avoid_ros_namespace_conventions: false
+        deadline:
+          nsec: 4294967295
+          sec: 2147483647
+        depth: 1000
+        durability: volatile
+        history: keep_last
+        lifespan:
+          nsec: 4294967295
+          sec: 2147483647
+        liveliness: automatic
+        liveliness_lease_duration:
+          nsec: 4294967295
+          sec: 2147483647
+        reliability: reliable
+      serialization_format: cdr
+      type: geometry_msgs/msg/AccelStamped
+      type_description_hash: 
+        RIHS01_ef1df9eabae0a708cc049a061ebcddc4e2a5f745730100ba680e086a9698b165
   version: 9

@@ -20,21 +20,28 @@ Conventions
   times keep nanosecond resolution). Reading sets ``t = (stamp - offset) / 1e9``
   and ``meta["time_offset_ns"] = offset`` (the first stamp's whole seconds), so a
   read-write-read cycle is bit-exact.
-* Ground truth from the simulator (:class:`TruthSeries`) goes on
-  ``geometry_msgs/msg/Vector3Stamped`` topics under a prefix (``/truth``):
+* Ground truth from the simulator (:class:`TruthSeries`) uses the topics and
+  types of the ``halfcar_sim`` simulator node (docs/ros.md), so a bag recorded
+  from the node and one written here carry the same truth:
 
-  ===========================  ==================================================
-  ``/truth/pitch``             x = pitch θ (rad, REP-103 rotation about +y, i.e.
-                               ``-phi``: + nose-down), y = θ' (rad/s), z = θ''
-                               (rad/s²)
-  ``/truth/acceleration``      acceleration of the IMU point in the world frame,
-                               gravity excluded (m/s²): x longitudinal, y lateral
-                               (0 for the planar model), z vertical
-  ``/truth/cog_acceleration``  the same at the CoG (z is the paper's "vertical
-                               acceleration", the heave acceleration)
-  ``/truth/travel``            x = front, y = rear suspension travel about static
-                               (m, + extended), z = 0
-  ===========================  ==================================================
+  ===============================  ==================================  ========================
+  topic                            type                                content
+  ===============================  ==================================  ========================
+  ``/truth/pitch``                 geometry_msgs/msg/Vector3Stamped    (roll, pitch, yaw)
+                                                                       REP-103 rad: y = -phi
+  ``/truth/twist``                 geometry_msgs/msg/TwistStamped      linear.z heave velocity,
+                                                                       angular.y = -phi'
+  ``/truth/vertical_acceleration`` geometry_msgs/msg/AccelStamped      linear.z CoG vertical
+                                                                       acc. (no gravity),
+                                                                       angular.y = -phi''
+  ``/truth/travel``                sensor_msgs/msg/JointState          front/rear suspension
+                                                                       travel (position, m,
+                                                                       + extended), velocity
+  ``/truth/imu_acceleration``      geometry_msgs/msg/AccelStamped      (bags only) linear =
+                                                                       world-frame acceleration
+                                                                       of the IMU point, no
+                                                                       gravity
+  ===============================  ==================================  ========================
 
   ``header.frame_id`` is ``base_link``; stamps are the IMU's sample times.
 """
@@ -52,17 +59,23 @@ from .imu import ImuMount, ImuSeries
 
 IMU_TYPE = "sensor_msgs/msg/Imu"
 VECTOR3_STAMPED = "geometry_msgs/msg/Vector3Stamped"
+TWIST_STAMPED = "geometry_msgs/msg/TwistStamped"
+ACCEL_STAMPED = "geometry_msgs/msg/AccelStamped"
+JOINT_STATE = "sensor_msgs/msg/JointState"
 STORAGES = ("sqlite3", "mcap")
 #: rosbag2 metadata version written (Jazzy reads 1-9).
 BAG_VERSION = 9
 TRUTH_PREFIX = "/truth"
-#: Truth sub-topics and their message type (see the module docstring for the fields).
+#: Truth sub-topics and their message type (as the simulator node publishes them).
 TRUTH_TOPICS = {
     "pitch": VECTOR3_STAMPED,
-    "acceleration": VECTOR3_STAMPED,
-    "cog_acceleration": VECTOR3_STAMPED,
-    "travel": VECTOR3_STAMPED,
+    "twist": TWIST_STAMPED,
+    "vertical_acceleration": ACCEL_STAMPED,
+    "travel": JOINT_STATE,
 }
+#: Written to bags (not published by the node): acceleration of the IMU point.
+TRUTH_IMU_TOPIC = ("imu_acceleration", ACCEL_STAMPED)
+TRAVEL_JOINTS = ["front_suspension", "rear_suspension"]
 _NS = 1_000_000_000
 
 
@@ -153,29 +166,37 @@ class TruthSeries:
     ----------
     t : (N,) sample times (s).
     pitch, pitch_rate, pitch_acceleration : (N,) the model's pitch, **paper sign**
-        (+ nose-up, rad, rad/s, rad/s^2); the bag holds the REP-103 angle ``-pitch``.
-    acceleration : (N, 3) world-frame acceleration of the IMU point, gravity excluded.
-    cog_acceleration : (N, 3) the same at the CoG.
-    travel : (N, 2) front/rear suspension travel about static (m, + extended).
+        (+ nose-up, rad, rad/s, rad/s^2); the bag holds REP-103 ``-pitch``.
+    heave_velocity, heave_acceleration : (N,) at the CoG, + up (m/s, m/s^2, no gravity).
+    travel, travel_rate : (N, 2) front/rear suspension travel about static (m, + extended)
+        and its rate (m/s).
+    imu_acceleration : (N, 3) world-frame acceleration of the IMU point without
+        gravity, or None (bags recorded from the node do not carry it).
     """
 
     t: np.ndarray
     pitch: np.ndarray
     pitch_rate: np.ndarray
     pitch_acceleration: np.ndarray
-    acceleration: np.ndarray
-    cog_acceleration: np.ndarray
+    heave_velocity: np.ndarray
+    heave_acceleration: np.ndarray
     travel: np.ndarray
+    travel_rate: np.ndarray
+    imu_acceleration: np.ndarray | None = None
     frame_id: str = "base_link"
     meta: dict = field(default_factory=dict)
 
     def __post_init__(self):
         self.t = np.asarray(self.t, dtype=float)
         n = self.t.shape[0]
-        for name, shape in (("pitch", (n,)), ("pitch_rate", (n,)), ("pitch_acceleration", (n,)),
-                            ("acceleration", (n, 3)), ("cog_acceleration", (n, 3)),
-                            ("travel", (n, 2))):
-            arr = np.asarray(getattr(self, name), dtype=float)
+        shapes = {"pitch": (n,), "pitch_rate": (n,), "pitch_acceleration": (n,),
+                  "heave_velocity": (n,), "heave_acceleration": (n,), "travel": (n, 2),
+                  "travel_rate": (n, 2), "imu_acceleration": (n, 3)}
+        for name, shape in shapes.items():
+            v = getattr(self, name)
+            if v is None and name == "imu_acceleration":
+                continue
+            arr = np.asarray(v, dtype=float)
             if arr.shape != shape:
                 raise ValueError(f"TruthSeries.{name} must have shape {shape}; got {arr.shape}")
             setattr(self, name, arr)
@@ -190,29 +211,30 @@ class TruthSeries:
 
     @property
     def vertical_acceleration(self):
-        """Vertical acceleration at the IMU, gravity excluded (m/s^2)."""
-        return self.acceleration[:, 2]
-
-    @property
-    def heave_acceleration(self):
-        """Vertical acceleration at the CoG (the paper's body acceleration), m/s^2."""
-        return self.cog_acceleration[:, 2]
+        """Vertical acceleration at the IMU (m/s^2, no gravity); at the CoG if unknown."""
+        if self.imu_acceleration is None:
+            return self.heave_acceleration
+        return self.imu_acceleration[:, 2]
 
     def to_frame(self):
         """A pandas DataFrame with labelled SI columns (for CSV beside a bag)."""
         import pandas as pd
 
-        return pd.DataFrame({
+        cols = {
             "t_s": self.t,
             "pitch_rad": self.pitch, "pitch_rate_rad_s": self.pitch_rate,
             "pitch_acc_rad_s2": self.pitch_acceleration,
             "pitch_rep103_rad": self.pitch_rep103,
-            "acc_x_m_s2": self.acceleration[:, 0], "acc_y_m_s2": self.acceleration[:, 1],
-            "acc_z_m_s2": self.acceleration[:, 2],
-            "cog_acc_x_m_s2": self.cog_acceleration[:, 0],
-            "cog_acc_z_m_s2": self.cog_acceleration[:, 2],
+            "heave_velocity_m_s": self.heave_velocity,
+            "heave_acc_m_s2": self.heave_acceleration,
             "travel_front_m": self.travel[:, 0], "travel_rear_m": self.travel[:, 1],
-        })
+            "travel_rate_front_m_s": self.travel_rate[:, 0],
+            "travel_rate_rear_m_s": self.travel_rate[:, 1],
+        }
+        if self.imu_acceleration is not None:
+            cols.update({f"imu_acc_{a}_m_s2": self.imu_acceleration[:, k]
+                         for k, a in enumerate("xyz")})
+        return pd.DataFrame(cols)
 
 
 def truth_from_response(response, t, mount: ImuMount | None = None,
@@ -232,15 +254,21 @@ def truth_from_response(response, t, mount: ImuMount | None = None,
     kin = body_kinematics(response, longitudinal_acceleration)
     s = {k: np.interp(t, response.t, v) for k, v in kin.items()}
     accel, _, orientation, _ = specific_force(s, mount)
-    g = np.array([0.0, 0.0, GRAVITY])
-    a_imu = Rotation.from_quat(orientation).apply(accel) - g
-    cog = ImuMount(position=(0.0, 0.0, 0.0), rpy=mount.rpy)
-    acc_c, _, ori_c, _ = specific_force(s, cog)
-    a_cog = Rotation.from_quat(ori_c).apply(acc_c) - g
+    a_imu = Rotation.from_quat(orientation).apply(accel) - np.array([0.0, 0.0, GRAVITY])
+
+    def at(y):
+        return np.interp(t, response.t, y)
+
+    p = response.params.arrays(1)
+    lf, lr = float(p["lf"][0]), float(p["lr"][0])
+    st = response.states[0]
     tr = response.travel[0]
-    travel = np.stack([np.interp(t, response.t, tr[:, 0]), np.interp(t, response.t, tr[:, 1])], 1)
-    return TruthSeries(t, s["pitch"], s["pitch_rate"], s["pitch_acceleration"], a_imu, a_cog,
-                       travel)
+    rate_f = st[:, 6] + lf * st[:, 7] - st[:, 4]
+    rate_r = st[:, 6] - lr * st[:, 7] - st[:, 5]
+    return TruthSeries(t, s["pitch"], s["pitch_rate"], s["pitch_acceleration"],
+                       at(response.heave_velocity[0]), s["heave_acceleration"],
+                       np.stack([at(tr[:, 0]), at(tr[:, 1])], 1),
+                       np.stack([at(rate_f), at(rate_r)], 1), a_imu)
 
 
 # -- message construction ---------------------------------------------------------------------
@@ -302,29 +330,44 @@ def imu_messages(imu: ImuSeries, offset_ns: int | None = None):
         yield int(stamps[i]), msg
 
 
-def _truth_vectors(truth: TruthSeries) -> dict[str, np.ndarray]:
-    n = len(truth)
-    return {
-        "pitch": np.stack([-truth.pitch, -truth.pitch_rate, -truth.pitch_acceleration], 1),
-        "acceleration": truth.acceleration,
-        "cog_acceleration": truth.cog_acceleration,
-        "travel": np.concatenate([truth.travel, np.zeros((n, 1))], 1),
-    }
-
-
 def truth_messages(truth: TruthSeries, prefix: str = TRUTH_PREFIX, offset_ns: int | None = None):
-    """Yield ``(topic, stamp_ns, geometry_msgs/msg/Vector3Stamped)`` for the truth topics."""
+    """Yield ``(topic, msgtype, stamp_ns, message)`` for the truth topics of every sample."""
     T = typestore().types
     V3S, Vec3 = T[VECTOR3_STAMPED], T["geometry_msgs/msg/Vector3"]
+    TwS, Tw = T[TWIST_STAMPED], T["geometry_msgs/msg/Twist"]
+    AcS, Ac = T[ACCEL_STAMPED], T["geometry_msgs/msg/Accel"]
+    JS = T[JOINT_STATE]
     prefix = normalize_topic(prefix).rstrip("/")
     off = int(truth.meta.get("time_offset_ns", 0)) if offset_ns is None else offset_ns
     stamps = seconds_to_ns(truth.t, off)
-    vecs = _truth_vectors(truth)
+    zero = Vec3(x=0.0, y=0.0, z=0.0)
+
+    def v3(x=0.0, y=0.0, z=0.0):
+        return Vec3(x=float(x), y=float(y), z=float(z))
+
     for i in range(len(truth)):
-        for name, v in vecs.items():
-            yield (f"{prefix}/{name}", int(stamps[i]),
-                   V3S(header=_header(stamps[i], truth.frame_id),
-                       vector=Vec3(x=float(v[i, 0]), y=float(v[i, 1]), z=float(v[i, 2]))))
+        ns = int(stamps[i])
+
+        def hdr(ns=ns):
+            return _header(ns, truth.frame_id)
+
+        yield (f"{prefix}/pitch", VECTOR3_STAMPED, ns,
+               V3S(header=hdr(), vector=v3(y=-truth.pitch[i])))
+        yield (f"{prefix}/twist", TWIST_STAMPED, ns,
+               TwS(header=hdr(), twist=Tw(linear=v3(z=truth.heave_velocity[i]),
+                                          angular=v3(y=-truth.pitch_rate[i]))))
+        yield (f"{prefix}/vertical_acceleration", ACCEL_STAMPED, ns,
+               AcS(header=hdr(), accel=Ac(linear=v3(z=truth.heave_acceleration[i]),
+                                          angular=v3(y=-truth.pitch_acceleration[i]))))
+        yield (f"{prefix}/travel", JOINT_STATE, ns,
+               JS(header=hdr(), name=list(TRAVEL_JOINTS),
+                  position=np.array(truth.travel[i], dtype=np.float64),
+                  velocity=np.array(truth.travel_rate[i], dtype=np.float64),
+                  effort=np.zeros(0, dtype=np.float64)))
+        if truth.imu_acceleration is not None:
+            a = truth.imu_acceleration[i]
+            yield (f"{prefix}/{TRUTH_IMU_TOPIC[0]}", ACCEL_STAMPED, ns,
+                   AcS(header=hdr(), accel=Ac(linear=v3(*a), angular=zero)))
 
 
 # -- writing ----------------------------------------------------------------------------------
@@ -413,8 +456,7 @@ def write_imu_bag(path, imu: ImuSeries, topic: str = "/imu", storage: str = "sql
                 for i, (stamp, msg) in enumerate(imu_messages(series)):
                     yield name, IMU_TYPE, stamp if bag_t is None else bag_t[i], msg
             elif isinstance(series, TruthSeries):
-                for t_name, stamp, msg in truth_messages(series, name):
-                    yield t_name, VECTOR3_STAMPED, stamp, msg
+                yield from truth_messages(series, name)
             else:
                 raise TypeError(f"stream {name}: expected ImuSeries or TruthSeries, "
                                 f"got {type(series).__name__}")
@@ -443,6 +485,29 @@ def _open_reader(path):
         yield reader, p
     finally:
         reader.close()
+
+
+def deserialize(data, msgtype: str):
+    """CDR bytes to a rosbags message, tolerating up to 7 trailing alignment bytes.
+
+    rclpy (Fast CDR) pads an empty trailing sequence of doubles to 8 bytes, e.g.
+    a ``sensor_msgs/JointState`` with no ``effort`` as the simulator node sends;
+    ``rosbags`` accepts at most 3 such bytes. Anything else still raises.
+    """
+    from rosbags.serde import SerdeError
+
+    ts = typestore()
+    try:
+        return ts.deserialize_cdr(data, msgtype)
+    except SerdeError as exc:
+        if "size mismatch" not in str(exc):
+            raise
+        msgdef = ts.get_msgdef(msgtype)
+        func = msgdef.deserialize_cdr_le if data[1] else msgdef.deserialize_cdr_be
+        msg, pos = func(memoryview(data)[4:], 0, msgdef.cls, ts)
+        if len(data) - (pos + 4) < 8:
+            return msg
+        raise
 
 
 def _topic_list(reader) -> str:
@@ -521,7 +586,6 @@ def iter_messages(path, topics=None, *, raw: bool = False, start_ns=None, stop_n
     Checks that as many messages are read as the bag's index promises, so a
     truncated bag is reported, never silently shortened.
     """
-    ts = typestore()
     with _open_reader(path) as (reader, p):
         conns = reader.connections
         if topics is not None:
@@ -538,8 +602,7 @@ def iter_messages(path, topics=None, *, raw: bool = False, start_ns=None, stop_n
             for conn, tb, data in reader.messages(connections=conns, start=start_ns,
                                                   stop=stop_ns):
                 seen[conn.id] += 1
-                yield conn, int(tb), (bytes(data) if raw else
-                                      ts.deserialize_cdr(data, conn.msgtype))
+                yield conn, int(tb), (bytes(data) if raw else deserialize(data, conn.msgtype))
         except BagError:
             raise
         except Exception as exc:
@@ -629,42 +692,79 @@ def read_imu(path, topic: str | None = None) -> ImuSeries:
     return ImuSeries(t, acc, gyr, orientation, frame, meta)
 
 
-def read_vector3(path, topic: str):
-    """Read a ``Vector3Stamped`` topic: ``(t (N,), values (N, 3), stamp_ns (N,))``."""
-    rows = []
-    for conn, _, m in iter_messages(path, [topic]):
-        if conn.msgtype != VECTOR3_STAMPED:
-            raise BagError(f"{path}: topic {conn.topic} is {conn.msgtype}, not "
-                           f"{VECTOR3_STAMPED}")
-        rows.append((_stamp_ns(m.header), m.vector.x, m.vector.y, m.vector.z))
-    stamp = np.array([r[0] for r in rows], dtype=np.int64)
-    vals = np.array([r[1:] for r in rows], dtype=float).reshape(-1, 3)
-    return stamp, vals
+def read_topic(path, topic: str):
+    """All messages of one topic: ``(connection msgtype, [(bag_time_ns, message), ...])``."""
+    rows, mt = [], None
+    for conn, tb, m in iter_messages(path, [topic]):
+        mt = conn.msgtype
+        rows.append((tb, m))
+    return mt, rows
+
+
+def _truth_arrays(path, topic, msgtype, fields):
+    mt, rows = read_topic(path, topic)
+    if rows and mt != msgtype:
+        raise BagError(f"{path}: topic {topic} is {mt}, not {msgtype}")
+    stamp = np.array([_stamp_ns(m.header) for _, m in rows], dtype=np.int64)
+    cols = [np.array([f(m) for _, m in rows], dtype=float).reshape(len(rows), -1)
+            for f in fields]
+    return stamp, cols
 
 
 def read_truth(path, prefix: str = TRUTH_PREFIX) -> TruthSeries:
-    """Read the ground-truth topics under ``prefix`` back into a :class:`TruthSeries`."""
+    """Read the ground-truth topics under ``prefix`` back into a :class:`TruthSeries`.
+
+    Works for bags written here and for bags recorded from the simulator node
+    (which have no ``imu_acceleration``: it is then None).
+    """
     prefix = normalize_topic(prefix).rstrip("/")
     info = bag_info(path)
     names = {t.name for t in info.topics}
-    need = [f"{prefix}/{k}" for k in TRUTH_TOPICS]
-    missing = [n for n in need if n not in names]
+    missing = [f"{prefix}/{k}" for k in TRUTH_TOPICS if f"{prefix}/{k}" not in names]
     if missing:
         present = ", ".join(f"{t.name} ({t.msgtype})" for t in info.topics) or "none"
         raise BagError(f"{info.path}: ground-truth topic {', '.join(missing)} not in the bag; "
                        f"topics present: {present}")
-    got = {k: read_vector3(info.path, f"{prefix}/{k}") for k in TRUTH_TOPICS}
+    got = {
+        "pitch": _truth_arrays(info.path, f"{prefix}/pitch", VECTOR3_STAMPED,
+                               [lambda m: m.vector.y]),
+        "twist": _truth_arrays(info.path, f"{prefix}/twist", TWIST_STAMPED,
+                               [lambda m: m.twist.linear.z, lambda m: m.twist.angular.y]),
+        "vertical_acceleration": _truth_arrays(
+            info.path, f"{prefix}/vertical_acceleration", ACCEL_STAMPED,
+            [lambda m: m.accel.linear.z, lambda m: m.accel.angular.y]),
+        "travel": _truth_arrays(info.path, f"{prefix}/travel", JOINT_STATE,
+                                [lambda m: _joint(m, "position"),
+                                 lambda m: _joint(m, "velocity")]),
+    }
+    imu_topic = f"{prefix}/{TRUTH_IMU_TOPIC[0]}"
+    if imu_topic in names:
+        got["imu"] = _truth_arrays(info.path, imu_topic, ACCEL_STAMPED,
+                                   [lambda m: (m.accel.linear.x, m.accel.linear.y,
+                                               m.accel.linear.z)])
     stamp = got["pitch"][0]
-    for k, (s, _) in got.items():
-        if s.shape != stamp.shape or np.any(s != stamp):
-            raise BagError(f"{info.path}: truth topic {prefix}/{k} is not stamped like "
-                           f"{prefix}/pitch; cannot align the ground truth")
+    for k, (st, _) in got.items():
+        if st.shape != stamp.shape or np.any(st != stamp):
+            raise BagError(f"{info.path}: truth topic {k} is not stamped like {prefix}/pitch; "
+                           "cannot align the ground truth")
     offset = _split_offset(stamp)
-    p = got["pitch"][1]
-    return TruthSeries((stamp - offset) / 1e9, -p[:, 0], -p[:, 1], -p[:, 2],
-                       got["acceleration"][1], got["cog_acceleration"][1],
-                       got["travel"][1][:, :2], meta={"time_offset_ns": offset,
-                                                      "path": str(info.path)})
+    theta = got["pitch"][1][0][:, 0]
+    hv, w = (c[:, 0] for c in got["twist"][1])
+    ha, dw = (c[:, 0] for c in got["vertical_acceleration"][1])
+    pos, vel = got["travel"][1]
+    imu = got["imu"][1][0] if "imu" in got else None
+    return TruthSeries((stamp - offset) / 1e9, -theta, -w, -dw, hv, ha, pos, vel, imu,
+                       meta={"time_offset_ns": offset, "path": str(info.path)})
+
+
+def _joint(m, field_name):
+    """Front/rear values of a travel JointState, by joint name."""
+    vals = dict(zip(m.name, getattr(m, field_name), strict=False))
+    try:
+        return [vals[j] for j in TRAVEL_JOINTS]
+    except KeyError:
+        raise BagError(f"travel JointState lacks joint(s) {TRAVEL_JOINTS}; has {list(m.name)}"
+                       ) from None
 
 
 def convert_bag(src, dst, storage: str, *, overwrite: bool = False) -> Path:

@@ -25,6 +25,7 @@ def run(args):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from ..bagio import truth_from_response, write_imu_bag
     from ..imu import PHONE_NOISE, synthesize_imu
     from ..params import VehicleParams
     from ..solver import simulate
@@ -57,4 +58,7 @@ def run(args):
 
     imu, _ = synthesize_imu(r, 10.0, noise=PHONE_NOISE, seed=1)
     step(f"synthesised a 10 Hz phone IMU stream ({len(imu)} samples)")
+    bag = write_imu_bag(out / "suv_bump_phone.bag", imu, truth=truth_from_response(r, imu.t),
+                        overwrite=True)
+    step(f"wrote {bag} (rosbag2: /imu and /truth/*; try `halfcar bag info {bag}`)")
     return 0
