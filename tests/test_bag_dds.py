@@ -137,7 +137,8 @@ def test_start_paused_waits_for_resume_and_loops(tmp_path):
     lis = Listener([("/imu", Imu)])
     try:
         proc = _start("play", bag, "--rate", "50", "--topics", "/imu", "--start-paused",
-                      "--loop", "--loops", "2", "--node-name", "paused_player")
+                      "--loop", "--loops", "2", "--node-name", "paused_player",
+                      "--wait-for-subscribers", "1")
         cli = lis.node.create_client(Trigger, "/paused_player/resume")
         lis.spin_until(lambda: cli.service_is_ready(), proc)
         pub_seen = lis.node.get_publishers_info_by_topic

@@ -168,8 +168,8 @@ def play(bag, options: PlayOptions) -> int:
                 sent += 1
             if not options.loop or (options.loops is not None and loop_no >= options.loops):
                 break
-        for p in pubs.values():  # reliable: let late readers catch the tail
-            p.wait_for_all_acked(Duration(seconds=5.0))
+        for p in [*pubs.values(), *([clock_pub] if clock_pub else [])]:
+            p.wait_for_all_acked(Duration(seconds=5.0))  # reliable: readers get the tail
     except (KeyboardInterrupt, ExternalShutdownException):
         _log(f"interrupted after {sent} messages")
     finally:
@@ -189,6 +189,8 @@ def _wait_for_subscribers(node, pubs, clock_pub, options):
     deadline = time.monotonic() + options.wait_timeout
     need = int(options.wait_for_subscribers)
     targets = list(pubs.items())
+    if clock_pub is not None:  # use_sim_time nodes need /clock from the first message on
+        targets.append(("/clock", clock_pub))
     while True:
         short = [name for name, p in targets if p.get_subscription_count() < need]
         if not short:
