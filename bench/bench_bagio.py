@@ -13,9 +13,9 @@ import time
 from pathlib import Path
 
 import numpy as np
+from halfcar.imu import IMU_NOISE, ImuSeries
 
 from halfcar import bagio
-from halfcar.imu import IMU_NOISE, ImuSeries
 
 N = 12_000
 

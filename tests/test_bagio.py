@@ -306,9 +306,11 @@ print("ok")
     assert out.stdout.strip() == "ok"
 
 
-def test_bagio_never_imports_rclpy():
-    code = ("import sys, halfcar.bagio as b; b.typestore(); "
-            "sys.exit(1 if 'rclpy' in sys.modules else 0)")
+def test_bag_core_and_importers_never_import_rclpy():
+    code = ("import sys, halfcar.bagio as b, halfcar.bagplay, halfcar.drive, halfcar.importers; "
+            "import halfcar.importers.matlab_mobile, halfcar.importers.sensor_logger, "
+            "halfcar.importers.phyphox; from halfcar.cli import build_parser; build_parser(); "
+            "b.typestore(); sys.exit(1 if 'rclpy' in sys.modules else 0)")
     assert subprocess.run([sys.executable, "-c", code]).returncode == 0
 
 

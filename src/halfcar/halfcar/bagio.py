@@ -416,6 +416,43 @@ def write_bag(path, records, storage: str = "sqlite3", *, overwrite: bool = Fals
     return path
 
 
+@contextlib.contextmanager
+def open_writer(path, storage: str = "sqlite3", *, overwrite: bool = False,
+                qos_depth: int = 1000):
+    """A rosbag2 writer for serialized messages: ``with open_writer(p) as w:``.
+
+    ``w.add(topic, msgtype)`` returns a connection, ``w.write(conn, bag_time_ns,
+    cdr_bytes)`` stores a message. The bag is closed (metadata written) when the
+    block ends, also on KeyboardInterrupt; on other errors it is aborted.
+    """
+    from rosbags.rosbag2 import Writer
+
+    plugin = storage_plugin(storage)
+    path = prepare_bag_path(path, overwrite)
+    ts = typestore()
+    qos = [default_qos(qos_depth)]
+
+    class _W:
+        def __init__(self, w):
+            self._w = w
+
+        def add(self, topic, msgtype):
+            if msgtype not in ts.types:
+                raise ValueError(f"topic {topic}: message type {msgtype} is unknown to the "
+                                 "ROS 2 Jazzy typestore")
+            return self._w.add_connection(normalize_topic(topic), msgtype, typestore=ts,
+                                          offered_qos_profiles=qos)
+
+        def write(self, conn, bag_time_ns, data):
+            self._w.write(conn, int(bag_time_ns), data)
+
+    with Writer(path, version=BAG_VERSION, storage_plugin=plugin) as w:
+        try:
+            yield _W(w)
+        except KeyboardInterrupt:
+            pass  # keep what was recorded: leave the block normally so the bag closes
+
+
 def write_imu_bag(path, imu: ImuSeries, topic: str = "/imu", storage: str = "sqlite3",
                   extra: dict | None = None, *, truth: TruthSeries | None = None,
                   truth_prefix: str = TRUTH_PREFIX, receive_time=None,

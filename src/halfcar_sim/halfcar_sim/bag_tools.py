@@ -212,27 +212,18 @@ def record(path, topics=None, *, storage="sqlite3", duration=None, count=None, i
     ``topics=None`` records ``/imu`` and every ``/truth/*`` topic found.
     Returns ``{topic: messages}``.
     """
-    from rosbags.rosbag2 import Writer
-
     _init()
     node = rclpy.create_node(node_name)
     counts = {}
     try:
         types = _discover(node, topics, wait_timeout)
-        path = bagio.prepare_bag_path(path, overwrite)
-        ts = bagio.typestore()
         profile = qos(reliability, depth)
         first = [None]
         last = [None]
         total = [0]
-        with Writer(path, version=bagio.BAG_VERSION,
-                    storage_plugin=bagio.storage_plugin(storage)) as w:
+        with bagio.open_writer(path, storage, overwrite=overwrite, qos_depth=depth) as w:
             for name, mt in types.items():
-                if mt not in ts.types:
-                    raise ValueError(f"topic {name}: message type {mt} is unknown to the "
-                                     "ROS 2 Jazzy typestore; cannot record it")
-                conn = w.add_connection(name, mt, typestore=ts,
-                                        offered_qos_profiles=[bagio.default_qos(depth)])
+                conn = w.add(name, mt)
                 counts[name] = 0
 
                 def cb(data, conn=conn, name=name):

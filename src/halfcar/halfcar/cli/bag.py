@@ -15,6 +15,17 @@ from ..bagio import STORAGES
 from ..solver import DEFAULT_SPEED
 
 
+def _bag_tools(what):
+    """The ROS adapter, an optional runtime dependency (halfcar_sim depends on halfcar)."""
+    import importlib
+
+    try:
+        return importlib.import_module("halfcar_sim.bag_tools")
+    except ImportError as exc:
+        raise ValueError(f"{what} needs ROS 2 (rclpy) and the halfcar_sim package ({exc})"
+                         ) from None
+
+
 def register(sub):
     p = sub.add_parser("bag", help="inspect, record, play and convert rosbag2 files")
     bag = p.add_subparsers(dest="bag_command", metavar="ACTION", required=True)
@@ -138,11 +149,7 @@ def _parse_road(text):
 def run_record(args):
     if args.from_sim:
         return _record_from_sim(args)
-    try:
-        from halfcar_sim import bag_tools
-    except ImportError as exc:
-        raise ValueError(f"recording over DDS needs ROS 2 (rclpy) and the halfcar_sim package "
-                         f"({exc}); use --from-sim to simulate straight into a bag") from None
+    bag_tools = _bag_tools("recording over DDS (or use --from-sim, which needs no ROS)")
     for name in ("duration", "idle", "wait_timeout"):
         v = getattr(args, name)
         if v is not None and not (math.isfinite(v) and v > 0):
@@ -186,11 +193,7 @@ def run_play(args):
                           wait_for_subscribers=args.wait_for_subscribers,
                           wait_timeout=args.wait_timeout, reliability=args.qos_reliability,
                           depth=args.qos_depth, node_name=args.node_name)
-    try:
-        from halfcar_sim import bag_tools
-    except ImportError as exc:
-        raise ValueError(f"playing into the ROS graph needs ROS 2 (rclpy) and the halfcar_sim "
-                         f"package ({exc})") from None
+    bag_tools = _bag_tools("playing into the ROS graph")
     try:
         n = bag_tools.play(args.bag, options)
     except TimeoutError as exc:
