@@ -312,3 +312,17 @@ def test_read_table_names_a_ragged_row(tmp_path):
     p.write_text(io.StringIO("a,b\n1,2\n3,4,5\n").getvalue())
     with pytest.raises(FormatError, match=r"r\.csv, row 3"):
         read_table(p)
+
+
+def test_matlab_mobile_at_rest_per_sensor_files(tmp_path):
+    # face-up on a table, top edge forward: MATLAB Mobile reads Z = +9.81 m/s^2 (both OSes)
+    t = np.arange(5) * 0.1
+    a = tmp_path / "Acceleration.csv"
+    a.write_text("Timestamp,X,Y,Z\n" + "".join(f"{v:.1f},0.02,-0.01,9.81\n" for v in t))
+    g = tmp_path / "AngularVelocity.csv"
+    g.write_text("Timestamp,X,Y,Z\n" + "".join(f"{v:.1f},0.1,0.2,0.3\n" for v in t))
+    imu = matlab_mobile.load(a, gyro=g)
+    # device (x right, y top) -> vehicle: x_v = y_d, y_v = -x_d
+    np.testing.assert_allclose(imu.accel, np.tile([-0.01, -0.02, 9.81], (5, 1)), atol=1e-12)
+    np.testing.assert_allclose(imu.gyro, np.tile([0.2, -0.1, 0.3], (5, 1)), atol=1e-12)
+    assert "WARNING" not in str(imu.meta["import_report"])
