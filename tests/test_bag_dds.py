@@ -158,14 +158,15 @@ def test_start_paused_waits_for_resume_and_loops(tmp_path):
     assert stamps == one + one  # --loops 2: the bag twice, in order
 
 
-def test_play_errors_are_clean(tmp_path):
+def test_play_errors_are_clean(tmp_path, capsys):
+    from halfcar.cli import main
+
     bag, _ = _bag(tmp_path, n=3)
-    r = subprocess.run([HALFCAR, "bag", "play", str(bag), "--remap", "/nope:=/x"],
-                       capture_output=True, text=True, timeout=TIMEOUT)
-    assert r.returncode == 2 and "--remap: topic /nope is not in" in r.stderr
-    r = subprocess.run([HALFCAR, "bag", "play", str(bag), "--rate", "0"],
-                       capture_output=True, text=True, timeout=TIMEOUT)
-    assert r.returncode == 2 and "--rate must be > 0" in r.stderr
+    # refused before DDS starts: in-process
+    assert main(["bag", "play", str(bag), "--remap", "/nope:=/x"]) == 2
+    assert "--remap: topic /nope is not in" in capsys.readouterr().err
+    assert main(["bag", "play", str(bag), "--rate", "0"]) == 2
+    assert "--rate must be > 0" in capsys.readouterr().err
     r = subprocess.run([HALFCAR, "bag", "play", str(bag), "--topics", "/imu",
                         "--wait-for-subscribers", "1", "--wait-timeout", "1"],
                        capture_output=True, text=True, timeout=TIMEOUT)
