@@ -5,11 +5,11 @@ import math
 
 import numpy as np
 import pytest
+
+from halfcar import bagio
 from halfcar.cli import main
 from halfcar.drive import DriveRecipe, simulate_drive
 from halfcar.params import GRAVITY
-
-from halfcar import bagio
 
 
 def test_record_from_sim_writes_the_drive_and_its_truth(tmp_path, capsys):

@@ -8,9 +8,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from halfcar.drive import DriveRecipe, simulate_drive
 
 from halfcar import bagio
+from halfcar.drive import DriveRecipe, simulate_drive
 
 pytestmark = pytest.mark.skipif(importlib.util.find_spec("halfcar_sim.simulator_node") is None,
                                 reason="needs the simulator node (halfcar_sim.simulator_node)")

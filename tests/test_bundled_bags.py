@@ -8,9 +8,9 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
-from halfcar.solver import DEFAULT_SPEED, simulate
 
 from halfcar import bagio
+from halfcar.solver import DEFAULT_SPEED, simulate
 
 BAGS = Path(__file__).resolve().parents[1] / "bags"
 

@@ -5,6 +5,15 @@ import io
 import numpy as np
 import pytest
 import scipy.io
+from phone_samples import (
+    G,
+    device_from_vehicle,
+    matlab_csv,
+    matlab_datetimes,
+    phyphox_csv,
+    sensor_logger_zip,
+)
+
 from halfcar.bagio import read_imu
 from halfcar.cli import main
 from halfcar.importers import (
@@ -17,14 +26,6 @@ from halfcar.importers import (
 )
 from halfcar.imu import ImuMount, synthesize_imu
 from halfcar.solver import simulate
-from phone_samples import (
-    G,
-    device_from_vehicle,
-    matlab_csv,
-    matlab_datetimes,
-    phyphox_csv,
-    sensor_logger_zip,
-)
 
 FWD = MOUNT_PRESETS["flat-top-forward"]
 T0 = 1_765_627_200_123_456_789  # epoch ns of the first sample

@@ -16,6 +16,9 @@ SUBCOMMANDS = [
     "halfcar.cli.simulate",
     "halfcar.cli.bag",
     "halfcar.cli.importer",
+    "halfcar.cli.doe",
+    "halfcar.cli.fit",
+    "halfcar.cli.compare",
 ]
 
 
