@@ -168,8 +168,8 @@ def play(bag, options: PlayOptions) -> int:
                 sent += 1
             if not options.loop or (options.loops is not None and loop_no >= options.loops):
                 break
-        for p in pubs.values():  # reliable: let late readers catch the tail
-            p.wait_for_all_acked(Duration(seconds=5.0))
+        for p in [*pubs.values(), *([clock_pub] if clock_pub else [])]:
+            p.wait_for_all_acked(Duration(seconds=5.0))  # reliable: readers get the tail
     except (KeyboardInterrupt, ExternalShutdownException):
         _log(f"interrupted after {sent} messages")
     finally:
@@ -189,6 +189,8 @@ def _wait_for_subscribers(node, pubs, clock_pub, options):
     deadline = time.monotonic() + options.wait_timeout
     need = int(options.wait_for_subscribers)
     targets = list(pubs.items())
+    if clock_pub is not None:  # use_sim_time nodes need /clock from the first message on
+        targets.append(("/clock", clock_pub))
     while True:
         short = [name for name, p in targets if p.get_subscription_count() < need]
         if not short:
@@ -210,27 +212,18 @@ def record(path, topics=None, *, storage="sqlite3", duration=None, count=None, i
     ``topics=None`` records ``/imu`` and every ``/truth/*`` topic found.
     Returns ``{topic: messages}``.
     """
-    from rosbags.rosbag2 import Writer
-
     _init()
     node = rclpy.create_node(node_name)
     counts = {}
     try:
         types = _discover(node, topics, wait_timeout)
-        path = bagio.prepare_bag_path(path, overwrite)
-        ts = bagio.typestore()
         profile = qos(reliability, depth)
         first = [None]
         last = [None]
         total = [0]
-        with Writer(path, version=bagio.BAG_VERSION,
-                    storage_plugin=bagio.storage_plugin(storage)) as w:
+        with bagio.open_writer(path, storage, overwrite=overwrite, qos_depth=depth) as w:
             for name, mt in types.items():
-                if mt not in ts.types:
-                    raise ValueError(f"topic {name}: message type {mt} is unknown to the "
-                                     "ROS 2 Jazzy typestore; cannot record it")
-                conn = w.add_connection(name, mt, typestore=ts,
-                                        offered_qos_profiles=[bagio.default_qos(depth)])
+                conn = w.add(name, mt)
                 counts[name] = 0
 
                 def cb(data, conn=conn, name=name):
