@@ -6,7 +6,9 @@ Each drive is a :class:`halfcar.drive.DriveRecipe`; for each this writes
 * ``bags/<name>/``          rosbag2 (sqlite3): ``/imu`` (sensor_msgs/Imu, 10 Hz phone)
                             and the ground truth on ``/truth/*`` (docs/bags.md);
 * ``bags/<name>.truth.csv`` the same ground truth as CSV (SI units, labelled);
-* ``bags/<name>.json``      the recipe, a description and peak values.
+* ``bags/<name>.json``      the recipe, a description, peak values (and hidden effects);
+* ``bags/<name>.scenario.yaml`` what a user would know (docs/scenario.md), for
+                            ``halfcar fit`` / ``halfcar compare``.
 
 Usage: ``python bags/make_bags.py [--out DIR] [--only NAME ...]``.
 tests/test_bundled_bags.py regenerates into a temporary folder and compares.
@@ -44,20 +46,24 @@ RECIPES = {
 
 
 def effect_recipes() -> dict:
-    """HOOK for the drive with a physical effect the base model lacks (model-vs-measurement).
+    """The drive with a physical effect the base (linear) model lacks, for model-vs-measurement.
 
-    Waiting for the effect library (``halfcar.effects`` and the nonlinear
-    ``halfcar.nonlinear.simulate_effects``). When it lands, return e.g.::
-
-        from halfcar.effects import BumpStop  # or whichever effect is chosen
-        return {"suv_bump_effect": (DriveRecipe(speed=10 / 3.6, seed=4,
-                                                effects=(BumpStop(...),)),
-                                    "10 km/h over the bump with <effect>; 10 Hz, PHONE_NOISE")}
-
-    ``simulate_drive`` already routes recipes with ``effects`` through
-    ``simulate_effects``; the effect must offer ``to_dict()`` for the JSON.
+    Dampers 2.3 times stiffer in rebound than in compression (``damper_asymmetry``,
+    a = 0.4; the mean coefficient stays Table 3's), simulated by the nonlinear
+    ``halfcar.nonlinear.simulate_effects``. Its scenario file does not mention
+    the effect: finding it is the diagnosis tools' job (the JSON says what it is).
+    Empty when the effect library is not installed.
     """
-    return {}
+    try:
+        from halfcar.effects import effect_from_spec
+    except ImportError:
+        return {}
+    effect = effect_from_spec({"name": "damper_asymmetry", "asymmetry": 0.4})
+    return {"suv_bump_10kmh_effect": (
+        DriveRecipe(speed=10.0 / 3.6, seed=4, effects=(effect,)),
+        "10 km/h over the bump with a hidden effect: dampers stiffer in rebound "
+        "(damper_asymmetry a = 0.4, rebound/compression 2.3); phone level at the CoG, 10 Hz, "
+        "PHONE_NOISE")}
 
 
 def all_recipes() -> dict:
@@ -84,9 +90,31 @@ def build(name: str, out: Path) -> list[Path]:
             "vertical_acceleration_at_phone_m_s2": float(abs(truth.vertical_acceleration).max()),
         },
     }
+    if recipe.effects:
+        info["hidden_effects"] = [e.to_dict() for e in recipe.effects]
     js = out / f"{name}.json"
     js.write_text(json.dumps(info, indent=2) + "\n")
-    return [bag, csv, js]
+    sc = out / f"{name}.scenario.yaml"
+    sc.write_text(scenario_yaml(name, recipe, description))
+    return [bag, csv, js, sc]
+
+
+def scenario_yaml(name: str, recipe: DriveRecipe, description: str) -> str:
+    """What a user would know about the drive (docs/scenario.md): no effects, no truth."""
+    import yaml
+
+    doc = {
+        "name": f"bundled drive {name}",
+        "vehicle": dict(recipe.vehicle),
+        "speed": float(recipe.speed),
+        "road": dict(recipe.road),
+        "imu": {"rate": float(recipe.rate), "topic": "/imu",
+                "mount": {"position": [float(v) for v in recipe.mount_position],
+                          "rpy_deg": [float(v) for v in recipe.mount_rpy_deg]}},
+    }
+    head = (f"# Scenario for bags/{name} (made by bags/make_bags.py): {description}.\n"
+            "# Only what a user would know; physical effects of the drive are not listed.\n")
+    return head + yaml.safe_dump(doc, sort_keys=False)
 
 
 def main(argv=None) -> int:
@@ -99,8 +127,7 @@ def main(argv=None) -> int:
     if unknown:
         p.error(f"unknown drive {', '.join(unknown)}; known: {', '.join(all_recipes())}")
     if not effect_recipes():
-        print("note: no effect drive yet (effect_recipes() hook waits for halfcar.effects)",
-              file=sys.stderr)
+        print("note: no effect drive (halfcar.effects is not installed)", file=sys.stderr)
     for n in names:
         paths = build(n, args.out)
         print(f"{n}: " + ", ".join(str(x) for x in paths))

@@ -47,6 +47,8 @@ def test_bundled_bag_matches_a_fresh_build(tmp_path, name):
     cb = pd.read_csv(tmp_path / f"{name}.truth.csv")
     assert list(ca.columns) == list(cb.columns)
     np.testing.assert_allclose(ca.to_numpy(), cb.to_numpy(), rtol=1e-9, atol=1e-12)
+    assert (BAGS / f"{name}.scenario.yaml").read_text() == \
+        (tmp_path / f"{name}.scenario.yaml").read_text()
     ja = json.loads((BAGS / f"{name}.json").read_text())
     jb = json.loads((tmp_path / f"{name}.json").read_text())
     assert ja["recipe"] == jb["recipe"] and ja["description"] == jb["description"]
@@ -77,3 +79,34 @@ def test_default_speed_bag_is_the_paper_drive():
     # 10 Hz sampling misses the peak: the sampled peak is below the 1 kHz one
     assert abs(truth.heave_acceleration).max() <= float(r.summary()["peak_acceleration"][0])
     assert math.degrees(abs(truth.pitch).max()) > 0.5
+
+
+@pytest.mark.parametrize("name", list(MB.all_recipes()))
+def test_scenario_beside_each_bag_loads_and_knows_no_effect(name):
+    from halfcar.scenario import load_scenario
+
+    recipe, _ = MB.all_recipes()[name]
+    sc = load_scenario(BAGS / f"{name}.scenario.yaml")
+    assert sc.speed == pytest.approx(recipe.speed)
+    np.testing.assert_allclose(sc.imu.mount.position, recipe.mount_position)
+    np.testing.assert_allclose(np.degrees(sc.imu.mount.rpy), recipe.mount_rpy_deg, atol=1e-12)
+    assert not sc.effects  # the user does not know the hidden effect
+
+
+def test_effect_bag_carries_an_effect_well_above_the_phone_noise():
+    from dataclasses import replace
+
+    from halfcar.drive import simulate_drive
+
+    effect = [n for n, (r, _) in MB.all_recipes().items() if r.effects]
+    if not effect:
+        pytest.skip("halfcar.effects not installed")
+    (name,) = effect
+    recipe, _ = MB.all_recipes()[name]
+    bag = bagio.read_imu(BAGS / name)
+    linear, _ = simulate_drive(replace(recipe, effects=()))  # same seed: the same noise
+    np.testing.assert_array_equal(bag.meta["stamp_ns"], np.rint(linear.t * 1e9))
+    rms = np.sqrt(np.mean((bag.accel[:, 2] - linear.accel[:, 2]) ** 2))
+    assert rms > 3 * 0.03, rms  # PHONE_NOISE accel_std is 0.03 m/s^2
+    info = json.loads((BAGS / f"{name}.json").read_text())
+    assert info["hidden_effects"] == [e.to_dict() for e in recipe.effects]
