@@ -1,9 +1,10 @@
 """rosbag2 input/output for IMU streams and simulator ground truth, without rclpy.
 
 Built on ``rosbags`` with the ROS 2 Jazzy typestore, so what is written here is
-byte-for-byte what ``rclpy.serialization.serialize_message`` produces and plays
-with ``ros2 bag play``; and what ``ros2 bag record`` writes reads here without
-DDS. Storage: ``sqlite3`` (``.db3``) or ``mcap``.
+the CDR ``rclpy.serialization.serialize_message`` produces (byte for byte, up to
+the alignment padding rclpy leaves uninitialised) and plays with ``ros2 bag
+play``; and what ``ros2 bag record`` writes reads here without DDS. Storage:
+``sqlite3`` (``.db3``) or ``mcap``.
 
 Conventions
 -----------
