@@ -97,13 +97,17 @@ def play(bag, options: PlayOptions) -> int:
     if unknown:
         raise ValueError(f"--remap: topic {', '.join(sorted(unknown))} is not in {info.path}")
     start_ns, stop_ns = options.window(info.start_ns)
-    # Load the selected window once (bags here are small; bytes, not messages).
-    rows = [(c.topic, tb, data) for c, tb, data in
-            bagio.iter_messages(info.path, [t.name for t in conns], raw=True,
-                                start_ns=start_ns, stop_ns=stop_ns)]
-    if not rows:
+    names = [t.name for t in conns]
+    counts = [t.count for t in conns]
+    if not sum(counts) or (stop_ns is not None and stop_ns <= info.start_ns) or \
+            start_ns > info.end_ns:
         _log(f"nothing to play in {info.path} for the chosen topics/window")
         return 0
+
+    def rows():  # streamed from the bag each pass: memory stays flat for long drives
+        for c, tb, data in bagio.iter_messages(info.path, names, raw=True, start_ns=start_ns,
+                                               stop_ns=stop_ns):
+            yield c.topic, tb, data
 
     _init()
     node = rclpy.create_node(options.node_name)
@@ -137,8 +141,6 @@ def play(bag, options: PlayOptions) -> int:
             while pause.paused and rclpy.ok():
                 rclpy.spin_once(node, timeout_sec=0.05)
 
-        times = [tb for _, tb, _ in rows]
-        due = wall_offsets(times, options.rate)
         clock_period = 1.0 / options.clock if options.clock else None
         loop_no = 0
         while rclpy.ok():
@@ -146,7 +148,10 @@ def play(bag, options: PlayOptions) -> int:
             t_wall0 = time.monotonic()
             paused0 = pause.elapsed_paused()
             next_clock = 0.0
-            for (topic, tb, data), d in zip(rows, due, strict=True):
+            first = None
+            for topic, tb, data in rows():
+                first = tb if first is None else first
+                d = float(wall_offsets([first, tb], options.rate)[1])
                 while rclpy.ok():  # wait until due; serve services and /clock meanwhile
                     now = time.monotonic() - t_wall0 - (pause.elapsed_paused() - paused0)
                     if not pause.paused and now >= d:
@@ -154,7 +159,7 @@ def play(bag, options: PlayOptions) -> int:
                     wait = 0.05 if pause.paused else d - now
                     if clock_pub is not None and not pause.paused:
                         if now >= next_clock:
-                            bag_now = times[0] + int(now * options.rate * 1e9)
+                            bag_now = first + int(now * options.rate * 1e9)
                             clock_pub.publish(_clock(Clock, min(bag_now, tb)))
                             next_clock = now + clock_period
                         wait = min(wait, max(next_clock - now, 0.0))
@@ -166,6 +171,9 @@ def play(bag, options: PlayOptions) -> int:
                     clock_pub.publish(_clock(Clock, tb))
                 pubs[topic].publish(data)
                 sent += 1
+            if first is None:
+                _log(f"nothing to play in {info.path} for the chosen window")
+                break
             if not options.loop or (options.loops is not None and loop_no >= options.loops):
                 break
         for p in [*pubs.values(), *([clock_pub] if clock_pub else [])]:
