@@ -4,15 +4,15 @@ Procedure (:func:`diagnose`):
 
 1. Calibrate the base model (``kfs, krs, bf, br`` and alignment nuisances) to
    the drive. A mere parameter mismatch ends here: calibration fixes it.
-2. Screen every candidate effect with one bounded Gauss-Newton step from the
+   Residuals are whitened by the noise measured on the approach, before the bump.
+2. Screen every candidate effect with a few bounded Gauss-Newton steps from the
    calibrated model with the effect at its typical magnitude (one batched
-   simulation per effect), then refit the most promising ``refit`` candidates
-   fully, starting from their screening step.
-3. Rank the candidates by the Bayesian information criterion with the
-   *measured* noise level (the residuals are whitened by a noise std estimated
-   from the data, so ``chi2`` is a true chi-square):
-   ``BIC = chi2 + k ln n``. ``dBIC = BIC_effect - BIC_base``; by Kass & Raftery's
-   scale ``dBIC < -10`` is very strong evidence.
+   simulation per step), then refit the most promising candidates fully,
+   starting from their screening step.
+3. Rank the candidates by the Bayesian information criterion of a Gaussian
+   model whose per-channel noise variance is estimated with it:
+   ``BIC = sum_c n_c ln(RSS_c / n_c) + k ln n``. ``dBIC = BIC_effect - BIC_base``;
+   by Kass & Raftery's scale ``dBIC < -10`` is very strong evidence.
 4. Verdict: the top effect when its ``dBIC`` beats ``-threshold``; otherwise
    ``none`` -- the residual is consistent with sensor noise, or nothing in the
    library explains it (then a sparse regression of the residual on candidate
@@ -147,7 +147,7 @@ def screen_effect(drives, base: FitResult, road: Road, effect, *, parameters=BAS
 
     Each step costs one batched simulation (the Jacobian) and one plain one
     (the trial point); a step that raises the chi-square is halved.
-    Returns ``(chi2, effect_at_best)``.
+    Returns ``(rss, effect_at_best)`` with ``rss`` as :func:`bic` takes it.
     """
     import scipy.optimize
 
@@ -174,16 +174,48 @@ def screen_effect(drives, base: FitResult, road: Road, effect, *, parameters=BAS
         if gain < 0.5:  # BIC needs the chi-square to ~1, not better
             break
     _, effs, _ = prob.unpack(z)
-    return chi2, effs[-1]
+    return _rss_whitened(r, drives, prob.sigma), effs[-1]
 
 
-def quiet_noise(drive: Drive, t_bump: float, margin: float = 0.1, min_samples: int = 8) -> dict:
-    """Sensor noise std per channel from the approach (the car is at rest in heave/pitch)."""
+def quiet_noise(drive: Drive, t_bump: float, margin: float = 0.1,
+                min_samples: int = 8) -> tuple[dict, int]:
+    """Sensor noise std per channel from the approach (the car is at rest in heave/pitch).
+
+    Returns ``(std per channel, samples per channel)``; falls back to the drive's
+    robust first-difference estimate (counted as 0 samples) when the approach is short.
+    """
     m = drive.t < t_bump - margin
-    fallback = drive.noise_std()
     if m.sum() < min_samples:
-        return fallback
-    return {c: float(max(np.std(v[m], ddof=1), 1e-9)) for c, v in drive.channels.items()}
+        return drive.noise_std(), 0
+    return ({c: float(max(np.std(v[m], ddof=1), 1e-9)) for c, v in drive.channels.items()},
+            int(m.sum()))
+
+
+def bic(rss: dict, k: int) -> float:
+    """BIC of a Gaussian fit with a noise variance per channel: ``{key: (n, RSS)}``."""
+    n = sum(nc for nc, _ in rss.values())
+    return float(sum(nc * math.log(max(r, 1e-300) / nc) for nc, r in rss.values())
+                 + k * math.log(n))
+
+
+def _rss_whitened(r, drives, sigma) -> dict:
+    """Per drive and channel ``(n, RSS)`` from a whitened residual vector."""
+    out, off = {}, 0
+    for di, d in enumerate(drives):
+        for c in d.channels:
+            rc = r[off:off + d.t.size] * sigma[di][c]
+            off += d.t.size
+            out[(di, c)] = (d.t.size, float(rc @ rc))
+    return out
+
+
+def _rss_result(drives, res: FitResult) -> dict:
+    out = {}
+    for di, (d, pred) in enumerate(zip(drives, res.predictions(drives), strict=True)):
+        for c in d.channels:
+            e = d.channels[c] - pred[c]
+            out[(di, c)] = (d.t.size, float(e @ e))
+    return out
 
 
 def diagnose(drives, vehicle: VehicleParams, road: Road, *, candidates=None,
@@ -221,18 +253,26 @@ def diagnose(drives, vehicle: VehicleParams, road: Road, *, candidates=None,
     first = calibrate(drives, vehicle, road, parameters, effects=active, nuisance=nuisance,
                       mount=mount, reweight=False, sim_rate=sim_rate)
     # Whiten by the noise seen before the bump (a truer chi-square than the MAD guess).
+    n_quiet = 0
     for d, nu in zip(drives, first.nuisance, strict=True):
-        d.noise = quiet_noise(d, nu["t_bump"])
+        d.noise, nq = quiet_noise(d, nu["t_bump"])
+        n_quiet += max(nq - 1, 0) * len(d.channels)
     base = calibrate(drives, first.vehicle, road, parameters, effects=first.effects,
                      nuisance=nuisance, mount=mount, reweight=False, sim_rate=sim_rate,
                      t_bump0=[nu["t_bump"] for nu in first.nuisance])
-    logn = math.log(n)
-    base_bic = base.chi2 + len(base.names) * logn
+    base_bic = bic(_rss_result(drives, base), len(base.names))
     base_fp = _fit_percent(drives[0], base)
     dof = max(n - len(base.names), 1)
     red = base.chi2 / dof
-    # chi2/dof of pure noise has std sqrt(2/dof); 3 sigma above 1 is "not noise".
-    noise_ok = red < 1.0 + 3.0 * math.sqrt(2.0 / dof)
+    # The noise variance comes from few approach samples: under "residual = noise" the
+    # reduced chi-square is F-distributed; "not noise" means beyond its 99.9 % quantile.
+    if n_quiet:
+        from scipy import stats
+
+        limit = float(stats.f.ppf(0.999, dof, n_quiet))
+    else:
+        limit = 1.0 + 3.0 * math.sqrt(2.0 / dof)
+    noise_ok = red < limit
     say(f"base model: fit {_mean(base_fp):.1f} %, reduced chi-square {red:.2f}")
 
     if candidates is None:
@@ -243,13 +283,13 @@ def diagnose(drives, vehicle: VehicleParams, road: Road, *, candidates=None,
     for i, eff in enumerate(effs, 1):
         say(f"[{i}/{len(effs)}] screening {eff.name}")
         try:
-            chi2, at_step = screen_effect(drives, base, road, eff, parameters=parameters,
-                                          nuisance=nuisance, mount=mount, sim_rate=sim_rate)
+            rss, at_step = screen_effect(drives, base, road, eff, parameters=parameters,
+                                         nuisance=nuisance, mount=mount, sim_rate=sim_rate)
         except (FitError, ValueError) as exc:
             screened.append((math.inf, eff, None, str(exc)))
             continue
         k = len(_effect_names(eff, parameters)) + len(base.names) - len(parameters)
-        screened.append((chi2 + k * logn - base_bic, eff, at_step, None))
+        screened.append((bic(rss, k) - base_bic, eff, at_step, None))
     screened.sort(key=lambda x: x[0])
     ranked = []
     best_refit = math.inf
@@ -271,15 +311,15 @@ def diagnose(drives, vehicle: VehicleParams, road: Road, *, candidates=None,
                                     error=str(exc)))
             continue
         k = len(res.names)
-        bic = res.chi2 + k * logn
+        b = bic(_rss_result(drives, res), k)
         fp = _fit_percent(drives[0], res)
         pars = {s.label.split(".", 1)[1]: {"value": float(v), "std_error": float(e),
                                            "unit": s.unit}
                 for s, v, e in zip(res.specs, res.values, res.std_errors, strict=True)
                 if s.label.startswith(eff.name + ".")}
-        ranked.append(Candidate(eff.name, pars, res.chi2, k, bic, bic - base_bic, fp,
+        ranked.append(Candidate(eff.name, pars, res.chi2, k, b, b - base_bic, fp,
                                 _mean(fp), result=res))
-        best_refit = min(best_refit, bic - base_bic)
+        best_refit = min(best_refit, b - base_bic)
     ranked.sort(key=lambda c: (c.error is not None, c.delta_bic))
     top = ranked[0] if ranked else None
     verdict = (top.name if top is not None and top.result is not None
