@@ -250,8 +250,9 @@ def diagnose(drives, vehicle: VehicleParams, road: Road, *, candidates=None,
     active = list(effects)
     parameters = list(parameters) + [n for e in active for n in _effect_names(e)]
     say(f"calibrating the base model ({', '.join(parameters)}) on {n} samples")
+    # A drive far from the base model (e.g. braking) can need a long way to its optimum.
     first = calibrate(drives, vehicle, road, parameters, effects=active, nuisance=nuisance,
-                      mount=mount, reweight=False, sim_rate=sim_rate)
+                      mount=mount, reweight=False, sim_rate=sim_rate, max_evaluations=600)
     # Whiten by the noise seen before the bump (a truer chi-square than the MAD guess).
     n_quiet = 0
     for d, nu in zip(drives, first.nuisance, strict=True):
@@ -259,6 +260,7 @@ def diagnose(drives, vehicle: VehicleParams, road: Road, *, candidates=None,
         n_quiet += max(nq - 1, 0) * len(d.channels)
     base = calibrate(drives, first.vehicle, road, parameters, effects=first.effects,
                      nuisance=nuisance, mount=mount, reweight=False, sim_rate=sim_rate,
+                     max_evaluations=600,
                      t_bump0=[nu["t_bump"] for nu in first.nuisance])
     base_bic = bic(_rss_result(drives, base), len(base.names))
     base_fp = _fit_percent(drives[0], base)

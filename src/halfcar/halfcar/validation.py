@@ -8,7 +8,8 @@ The diagnosis must name the hidden effect (or ``none`` for the controls).
 
 Magnitudes are physical and chosen where the effect is visible at all: a
 tyre that never unloads cannot reveal ``wheel_liftoff``, so that case drives
-fast enough for the wheels to leave the road.
+fast enough for the wheels to leave the road, and records at 100 Hz (a phone
+at 10 Hz does not see a lift-off of a few tens of milliseconds).
 """
 
 from __future__ import annotations
@@ -31,6 +32,7 @@ class HiddenCase:
     values: dict = field(default_factory=dict)
     speed: float = 4.57 * KMH
     truth: dict = field(default_factory=lambda: {"kfs": 110_000.0, "bf": 4600.0})
+    rate: float = 10.0  # IMU rate (Hz): the phone's 10 Hz unless the effect needs more
 
     @property
     def expected(self) -> str:
@@ -45,10 +47,12 @@ BASE_CASES = [
                                                         "force_rear": 200.0}),
     HiddenCase("progressive_spring", "progressive_spring", {"k3_front": 4e7, "k3_rear": 4e7}),
     HiddenCase("tire_enveloping", "tire_enveloping", {"patch_length": 0.18}),
-    HiddenCase("wheel_liftoff", "wheel_liftoff", {"unload_factor": 1.0}, speed=12 * KMH),
+    # A tyre off the road for a few tens of ms barely moves the body at 10 Hz: a 100 Hz IMU.
+    HiddenCase("wheel_liftoff", "wheel_liftoff", {"unload_factor": 1.0}, speed=15 * KMH,
+               rate=100.0),
     HiddenCase("sensor_offset", "sensor_offset", {"x": 0.8, "z": 0.3}),
     HiddenCase("sensor_tilt", "sensor_tilt", {"pitch": 0.04}),
-    HiddenCase("braking_pitch", "braking_pitch", {"decel": 0.6, "h_cg": 0.7}, speed=8 * KMH),
+    HiddenCase("braking_pitch", "braking_pitch", {"decel": 0.5, "h_cg": 0.7}, speed=12 * KMH),
 ]
 #: ... and the controls, which must give ``none``.
 CONTROL_CASES = [
@@ -62,7 +66,7 @@ def _variant(case: HiddenCase, factor: float, speed: float, tag: str) -> HiddenC
     # wheel_liftoff's parameter is a physical preload: vary only the speed.
     vals = (dict(case.values) if case.effect == "wheel_liftoff"
             else {k: v * factor for k, v in case.values.items()})
-    return HiddenCase(f"{case.name}@{tag}", case.effect, vals, speed, case.truth)
+    return HiddenCase(f"{case.name}@{tag}", case.effect, vals, speed, case.truth, case.rate)
 
 
 def hidden_cases(full: bool = False) -> list[HiddenCase]:
@@ -86,5 +90,5 @@ def make_drive(case: HiddenCase, *, seed: int = 0, t_bump: float = 1.5,
     effs = [lib.get_effect(case.effect, **case.values)] if case.effect else []
     truth = VehicleParams().replace(**case.truth)
     imu = simulate_drive(truth, ParabolicBump(), case.speed, effs, mount=mount, noise=noise,
-                         t_bump=t_bump, duration=duration, seed=seed)
+                         rate=case.rate, t_bump=t_bump, duration=duration, seed=seed)
     return drive_from_imu(imu, case.speed, name=case.name)
