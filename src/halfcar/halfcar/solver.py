@@ -23,6 +23,7 @@ state of every vehicle. :func:`_run_loop` is the plain step-by-step reference.
 from __future__ import annotations
 
 import contextlib
+import threading
 
 import numpy as np
 import scipy.linalg
@@ -63,17 +64,39 @@ def discretize_foh(A: np.ndarray, B: np.ndarray, h: float):
     return E[:, :n, :n], E[:, :n, n:n + m], E[:, :n, n + m:]
 
 
-_BLAS = []
+_BLAS: list = []  # BLAS libraries' thread controllers, found once
+_BLAS_STATE = {"depth": 0, "saved": []}
+_BLAS_LOCK = threading.Lock()
 
 
+@contextlib.contextmanager
 def _single_threaded_blas():
-    """Limit BLAS to one thread: the block products are many small GEMMs, for which extra
-    threads only add synchronisation (and, on a busy machine, stalls of tens of ms)."""
+    """Run BLAS on one thread: the solver's products are small (8x8 systems, blocks of a
+    few dozen columns), for which extra threads only add synchronisation -- on a busy
+    machine, stalls of tens of ms even for the tiny exponentials and inverses.
+
+    The setting is process-wide while a solve runs (nested and concurrent solves share
+    it); the previous thread counts are restored when the last one ends.
+    """
     if ThreadpoolController is None:  # pragma: no cover
-        return contextlib.nullcontext()
-    if not _BLAS:
-        _BLAS.append(ThreadpoolController())  # inspecting the loaded libraries is slow: once
-    return _BLAS[0].limit(limits=1, user_api="blas")
+        yield
+        return
+    with _BLAS_LOCK:
+        if not _BLAS:  # inspecting the loaded libraries is slow: do it once
+            _BLAS.extend(ThreadpoolController().select(user_api="blas").lib_controllers)
+        if _BLAS_STATE["depth"] == 0:
+            _BLAS_STATE["saved"] = [lib.get_num_threads() for lib in _BLAS]
+            for lib in _BLAS:
+                lib.set_num_threads(1)
+        _BLAS_STATE["depth"] += 1
+    try:
+        yield
+    finally:
+        with _BLAS_LOCK:
+            _BLAS_STATE["depth"] -= 1
+            if _BLAS_STATE["depth"] == 0:
+                for lib, n in zip(_BLAS, _BLAS_STATE["saved"], strict=True):
+                    lib.set_num_threads(n)
 
 
 def _forcing(G1, G2, u):
@@ -83,7 +106,7 @@ def _forcing(G1, G2, u):
     """
     nb, n, m = G1.shape
     if u.ndim == 2:
-        # One BLAS product for the whole batch: this is the hot path of a DOE.
+        # One BLAS product for the whole batch sharing the road.
         pair = np.concatenate([u[:-1], u[1:]], axis=1)  # (N-1, 2m)
         G = np.concatenate([G1 - G2, G2], axis=2)  # (nb, n, 2m)
         w = pair @ G.reshape(nb * n, 2 * m).T
@@ -198,8 +221,7 @@ def simulate_inputs(
         raise ValueError("simulate_inputs needs a uniform time grid")
     if method not in ("blocked", "loop"):
         raise ValueError(f"method must be 'blocked' or 'loop'; got {method!r}")
-    A, Bm = state_space(params)
-    nb = A.shape[0]
+    nb = params.batch_size or 1
     u = np.asarray(u, dtype=float)
     if u.ndim == 3 and u.shape[0] == 1:
         u = u[0]
@@ -210,13 +232,11 @@ def simulate_inputs(
         raise ValueError("road input u contains NaN or inf")
     s0 = np.zeros((nb, N_STATE)) if s0 is None else np.broadcast_to(
         np.asarray(s0, dtype=float), (nb, N_STATE)).copy()
-    Phi, G1, G2 = discretize_foh(A, Bm, h)
-    if method == "blocked":
-        with _single_threaded_blas():
-            states = _run_blocked(Phi, G1, G2, u, s0)
-    else:
-        states = _run_loop(Phi, _forcing(G1, G2, u), s0)
-    return states
+    with _single_threaded_blas():
+        Phi, G1, G2 = discretize_foh(*state_space(params), h)
+        if method == "blocked":
+            return _run_blocked(Phi, G1, G2, u, s0)
+        return _run_loop(Phi, _forcing(G1, G2, u), s0)
 
 
 def time_grid(duration: float, rate: float) -> np.ndarray:

@@ -17,15 +17,13 @@ responses on purpose (:func:`add_noise`).
 
 from __future__ import annotations
 
+import functools
 import itertools
 import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-import pandas as pd
-import scipy.stats
-import statsmodels.api as sm
 
 MODELS = ("linear", "interaction", "quadratic")
 
@@ -58,14 +56,20 @@ def term_group(term: tuple[int, ...]) -> str:
     return "Square" if term[0] == term[1] else "2-Way Interaction"
 
 
+@functools.lru_cache(maxsize=64)
+def _pair_index(terms: tuple, k: int) -> tuple[np.ndarray, np.ndarray]:
+    # Every term is a product of at most two factors; index k is a column of ones.
+    idx = [(tuple(t) + (k, k))[:2] for t in terms]
+    return np.array([a for a, _ in idx]), np.array([b for _, b in idx])
+
+
 def model_matrix(coded: np.ndarray, terms: Sequence[tuple[int, ...]]) -> np.ndarray:
     """``(n, p)`` regressors: the product of the coded factors of each term."""
     X = np.atleast_2d(np.asarray(coded, dtype=float))
-    out = np.ones((X.shape[0], len(terms)))
-    for c, t in enumerate(terms):
-        for i in t:
-            out[:, c] *= X[:, i]
-    return out
+    n, k = X.shape
+    Xp = np.concatenate([X, np.ones((n, 1))], axis=1)
+    a, b = _pair_index(tuple(map(tuple, terms)), k)
+    return Xp[:, a] * Xp[:, b]
 
 
 def add_noise(y: np.ndarray, rel_sd: float, seed: int | None = 0) -> np.ndarray:
@@ -75,12 +79,6 @@ def add_noise(y: np.ndarray, rel_sd: float, seed: int | None = 0) -> np.ndarray:
     rng = np.random.default_rng(seed)
     y = np.asarray(y, dtype=float)
     return y * (1.0 + rel_sd * rng.standard_normal(y.shape))
-
-
-def _sse(X, y):
-    beta, *_ = np.linalg.lstsq(X, y, rcond=None)
-    r = y - X @ beta
-    return float(r @ r)
 
 
 @dataclass
@@ -104,8 +102,8 @@ class Fit:
     model: str
     terms: list[tuple[int, ...]]
     coef: np.ndarray
-    table: pd.DataFrame
-    anova: pd.DataFrame
+    table: object  # pandas.DataFrame
+    anova: object  # pandas.DataFrame
     r2: float
     r2_adj: float
     r2_pred: float
@@ -138,6 +136,8 @@ class Fit:
 
 
 def _lack_of_fit(X_coded, y, sse, df_e) -> LackOfFit:
+    import scipy.stats
+
     keys = np.round(X_coded, 9)
     _, inv = np.unique(keys, axis=0, return_inverse=True)
     inv = inv.ravel()
@@ -178,7 +178,9 @@ def fit(coded: np.ndarray, y: np.ndarray, factor_names: Sequence[str],
     terms = model_terms(k, model)
     X = model_matrix(coded, terms)
     p = X.shape[1]
-    rank = np.linalg.matrix_rank(X)
+    q, rr = np.linalg.qr(X)
+    diag = np.abs(np.diag(rr))
+    rank = int(np.sum(diag > 1e-10 * max(diag.max(), 1.0)))
     if rank < p:
         hint = (" (a quadratic model needs at least 3 levels per factor)"
                 if model == "quadratic" else "")
@@ -187,9 +189,14 @@ def fit(coded: np.ndarray, y: np.ndarray, factor_names: Sequence[str],
     if n <= p:
         raise ValueError(f"{response}: {n} runs for {p} terms leaves no error degrees of "
                          f"freedom; add runs or use a smaller model")
+    # Deferred: heavy imports, only needed for a fit (the CLI's start-up stays light).
+    import pandas as pd
+    import scipy.stats
+    import statsmodels.api as sm
+
     with warnings.catch_warnings(), np.errstate(divide="ignore", invalid="ignore"):
         warnings.simplefilter("ignore")
-        res = sm.OLS(y, X).fit()
+        res = sm.OLS(y, X).fit(method="qr")
         bse, tval, pval = res.bse, res.tvalues, res.pvalues
     coef = np.asarray(res.params)
     resid = y - X @ coef
@@ -199,7 +206,6 @@ def fit(coded: np.ndarray, y: np.ndarray, factor_names: Sequence[str],
     mse = sse / df_e
     r2 = 1 - sse / sst if sst > 0 else float("nan")
     r2_adj = 1 - mse / (sst / (n - 1)) if sst > 0 else float("nan")
-    q, _ = np.linalg.qr(X)
     h = np.sum(q * q, axis=1)
     press = float(np.sum((resid / (1 - h)) ** 2)) if np.all(h < 1 - 1e-10) else float("nan")
     r2_pred = 1 - press / sst if sst > 0 else float("nan")
@@ -207,10 +213,14 @@ def fit(coded: np.ndarray, y: np.ndarray, factor_names: Sequence[str],
     table = pd.DataFrame({"Coef": coef, "SE Coef": bse, "T": tval, "P": pval}, index=labels)
     table.index.name = "Term"
 
-    # ANOVA with adjusted sums of squares: each row is the extra SSE of dropping it.
+    # ANOVA with adjusted sums of squares: the extra SSE of dropping a set g of
+    # terms is b_g' [(X'X)^-1]_gg^-1 b_g (no refits needed).
+    rinv = np.linalg.solve(rr, np.eye(p))
+    cinv = rinv @ rinv.T
+
     def row(source, cols):
-        keep = [c for c in range(p) if c not in cols]
-        ss = max(_sse(X[:, keep], y) - sse, 0.0)
+        bg = coef[cols]
+        ss = max(float(bg @ np.linalg.solve(cinv[np.ix_(cols, cols)], bg)), 0.0)
         df = len(cols)
         ms = ss / df
         f = ms / mse if mse > 0 else float("inf")
