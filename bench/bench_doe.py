@@ -25,6 +25,7 @@ import time  # noqa: E402
 import tracemalloc
 
 import numpy as np  # noqa: E402
+
 from halfcar.doe import responses as resp_mod  # noqa: E402
 from halfcar.doe.design import FactorSpace, full_factorial  # noqa: E402
 from halfcar.doe.responses import RESPONSES, ResponseTable, evaluate  # noqa: E402

@@ -1,6 +1,7 @@
 """Flat DOE settings (CLI options and node parameters) are validated with clear messages."""
 
 import pytest
+
 from halfcar.doe.settings import DEFAULTS, config_from_settings, parse_goal
 
 

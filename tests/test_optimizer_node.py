@@ -13,8 +13,6 @@ import yaml
 rclpy = pytest.importorskip("rclpy")
 
 from diagnostic_msgs.msg import DiagnosticStatus  # noqa: E402
-from halfcar.doe.settings import config_from_settings  # noqa: E402
-from halfcar.doe.study import run_study  # noqa: E402
 from rcl_interfaces.msg import Parameter as ParamMsg  # noqa: E402
 from rcl_interfaces.msg import ParameterType, ParameterValue  # noqa: E402
 from rcl_interfaces.srv import GetParameters, SetParameters  # noqa: E402
@@ -22,6 +20,9 @@ from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
 from std_msgs.msg import Float64MultiArray, String  # noqa: E402
 from std_srvs.srv import Trigger  # noqa: E402
+
+from halfcar.doe.settings import config_from_settings  # noqa: E402
+from halfcar.doe.study import run_study  # noqa: E402
 
 SETTINGS = {"factors": ["kfs", "krs", "bf", "br"], "levels": 3, "speeds_kmh": [8.0],
             "rate": 500.0, "direct": True}

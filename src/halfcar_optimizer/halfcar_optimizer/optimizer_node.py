@@ -33,9 +33,6 @@ import threading
 
 import rclpy
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
-from halfcar.doe.settings import DEFAULTS, config_from_settings
-from halfcar.doe.study import run_study
-from halfcar.params import PARAM_NAMES
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.exceptions import InvalidParameterTypeException
@@ -45,6 +42,10 @@ from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension, String
 from std_srvs.srv import Trigger
+
+from halfcar.doe.settings import DEFAULTS, config_from_settings
+from halfcar.doe.study import run_study
+from halfcar.params import PARAM_NAMES
 
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)

@@ -179,7 +179,18 @@ def _pcts(space: FactorSpace) -> list[float]:
 
 def run_study(config: DoeConfig | None = None,
               progress: Callable[[str, int, int], None] | None = None) -> StudyResult:
-    """Run the full procedure. ``progress(stage, done, total)`` reports long stages."""
+    """Run the full procedure. ``progress(stage, done, total)`` reports long stages.
+
+    BLAS runs on one thread meanwhile (the solver's hold, nestable): every matrix here is
+    small, and extra BLAS threads only oversubscribe a shared machine.
+    """
+    from ..solver import _single_threaded_blas
+
+    with _single_threaded_blas():
+        return _run_study(config, progress)
+
+
+def _run_study(config, progress) -> StudyResult:
     cfg = DoeConfig() if config is None else config
     cfg.validate()
     tick = time.perf_counter()
