@@ -19,6 +19,8 @@ batch).
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 # Table A.2 of ISO 2631-1:1997, weighting Wk.
@@ -49,15 +51,8 @@ def wk_magnitude(f: np.ndarray) -> np.ndarray:
     return np.abs(np.polyval(num, s) / np.polyval(den, s))
 
 
-def wk_sos(fs: float) -> np.ndarray:
-    """Second-order sections of the digital Wk weighting at sample rate ``fs`` (Hz).
-
-    The low-pass corner (100 Hz) must be below Nyquist; below ~400 Hz sampling
-    the band-limiting low-pass is distorted by the bilinear warping, so we
-    require ``fs >= 250`` Hz.
-    """
-    if not (np.isfinite(fs) and fs >= 250):
-        raise ValueError(f"Wk weighting needs a sample rate >= 250 Hz; got {fs!r}")
+@functools.lru_cache(maxsize=16)
+def _wk_sos_cached(fs: float) -> np.ndarray:
     import scipy.signal  # deferred: keeps the CLI's start-up light
 
     num, den = wk_analog()
@@ -67,6 +62,18 @@ def wk_sos(fs: float) -> np.ndarray:
     zd, pd, kd = scipy.signal.bilinear_zpk(z / warp, p / warp,
                                             k * warp ** (len(p) - len(z)), fs)
     return scipy.signal.zpk2sos(zd, pd, kd)
+
+
+def wk_sos(fs: float) -> np.ndarray:
+    """Second-order sections of the digital Wk weighting at sample rate ``fs`` (Hz).
+
+    The low-pass corner (100 Hz) must be below Nyquist; below ~400 Hz sampling
+    the band-limiting low-pass is distorted by the bilinear warping, so we
+    require ``fs >= 250`` Hz.
+    """
+    if not (np.isfinite(fs) and fs >= 250):
+        raise ValueError(f"Wk weighting needs a sample rate >= 250 Hz; got {fs!r}")
+    return _wk_sos_cached(float(fs)).copy()  # callers may not alter the cached one
 
 
 def wk_filter(a: np.ndarray, fs: float, axis: int = -1) -> np.ndarray:

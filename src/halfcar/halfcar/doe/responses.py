@@ -76,30 +76,49 @@ def _check_names(names):
         raise ValueError(f"unknown response(s) {unknown}; known: {list(RESPONSES)}")
 
 
+def _peak(x: np.ndarray, axis=-1) -> np.ndarray:
+    """max |x| without an |x| temporary."""
+    return np.maximum(x.max(axis=axis), -x.min(axis=axis))
+
+
 def response_summary(params: VehicleParams, scenario: Scenario,
                      names: Sequence[str] = tuple(RESPONSES),
                      rate: float = DOE_RATE) -> np.ndarray:
-    """Simulate one batch in one scenario; ``(B, len(names))`` response values (SI)."""
+    """Simulate one batch in one scenario; ``(B, len(names))`` response values (SI).
+
+    Computed straight from the states (one contiguous copy per state), equal to
+    :meth:`halfcar.response.Response.summary` and friends, without their
+    ``(B, N, 8)`` derivative and ``(B, N, 2)`` temporaries.
+    """
     _check_names(names)
     r = simulate(params, scenario.road, scenario.speed, duration=scenario.duration, rate=rate)
-    A, Bm = state_space(params)
-    # Only the heave-acceleration row of s' = A s + B u is needed.
-    acc = (np.einsum("bnj,bj->bn", r.states, A[:, 6, :])
-           + np.einsum("bnj,bj->bn", r.u, Bm[:, 6, :]))
-    out = {}
     want = set(names)
-    if "peak_acceleration" in want:
-        out["peak_acceleration"] = np.max(np.abs(acc), axis=1)
+    p = params.arrays(r.batch)
+    S = np.moveaxis(r.states, 2, 0)  # (8, B, N) view; rows copied on use below
+    out = {}
+    if want & {"peak_acceleration", "wk_rms", "vdv"}:
+        A, Bm = state_space(params)
+        # Only the heave-acceleration row of s' = A s + B u is needed.
+        acc = np.einsum("jbn,bj->bn", S, A[:, 6, :]) + np.einsum("bnj,bj->bn", r.u,
+                                                                 Bm[:, 6, :])
+        out["peak_acceleration"] = _peak(acc, 1)
+        if want & {"wk_rms", "vdv"}:
+            aw = iso2631.wk_filter(acc, rate, axis=1)
+            aw *= aw
+            out["wk_rms"] = np.sqrt(np.mean(aw, axis=1))
+            aw *= aw
+            out["vdv"] = (np.sum(aw, axis=1) / rate) ** 0.25
+    x1, x2 = np.ascontiguousarray(S[0]), np.ascontiguousarray(S[1])
+    x3, phi = np.ascontiguousarray(S[2]), np.ascontiguousarray(S[3])
     if "peak_pitch" in want:
-        out["peak_pitch"] = np.max(np.abs(r.pitch), axis=1)
-    if want & {"wk_rms", "vdv"}:
-        aw = iso2631.wk_filter(acc, rate, axis=1)
-        out["wk_rms"] = np.sqrt(np.mean(aw ** 2, axis=1))
-        out["vdv"] = (np.sum(aw ** 4, axis=1) / rate) ** 0.25
+        out["peak_pitch"] = _peak(phi, 1)
     if "peak_travel" in want:
-        out["peak_travel"] = np.max(np.abs(r.travel), axis=(1, 2))
+        front = x3 + p["lf"][:, None] * phi - x1
+        rear = x3 - p["lr"][:, None] * phi - x2
+        out["peak_travel"] = np.maximum(_peak(front, 1), _peak(rear, 1))
     if want & {"peak_tyre_load", "tyre_load_ratio"}:
-        f = np.max(np.abs(r.tyre_force), axis=1)  # (B, 2)
+        u = np.moveaxis(r.u, 2, 0)
+        f = np.stack([p["kft"] * _peak(u[0] - x1, 1), p["krt"] * _peak(u[1] - x2, 1)], 1)
         out["peak_tyre_load"] = f.max(axis=1)
         out["tyre_load_ratio"] = (f / r.static_tyre_load()).max(axis=1)
     return np.stack([out[n] for n in names], axis=1)
