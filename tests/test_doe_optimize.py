@@ -79,3 +79,24 @@ def test_non_dominated_against_brute_force():
     for i in range(len(F)):
         dom = np.any(np.all(F <= F[i], 1) & np.any(F < F[i], 1))
         assert mask[i] == (not dom)
+
+
+def test_worst_case_maximum_matches_dense_grid():
+    from halfcar.doe.optimize import maximize_worst
+
+    def D_each(x):
+        x = np.atleast_2d(x)
+        a = np.exp(-2 * np.sum((x - [0.6, 0.1]) ** 2, 1))
+        b = np.exp(-3 * np.sum((x - [-0.4, 0.5]) ** 2, 1))
+        c = 0.9 - 0.2 * x[:, 0] ** 2
+        return np.stack([a, b, c])
+
+    x, dval, _ = maximize_worst(D_each, 2, full_factorial(2, 3))
+    g = np.linspace(-1, 1, 1201)
+    X = np.stack(np.meshgrid(g, g, indexing="ij"), -1).reshape(-1, 2)
+    worst = D_each(X).min(0)
+    assert dval >= worst.max() - 1e-6
+    np.testing.assert_allclose(x, X[np.argmax(worst)], atol=3e-3)
+    # At the max-min point the two Gaussians are active and equal.
+    a, b, _ = D_each(x)[:, 0]
+    assert a == pytest.approx(b, abs=1e-6)

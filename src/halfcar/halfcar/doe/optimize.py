@@ -115,6 +115,44 @@ def maximize(D: Callable[[np.ndarray], np.ndarray], k: int, starts: np.ndarray,
     return best_x, best_d, nfev
 
 
+def maximize_worst(D_each: Callable[[np.ndarray], np.ndarray], k: int, starts: np.ndarray,
+                   n_starts: int = 8, lo: float = -1.0, hi: float = 1.0,
+                   n_sample: int = 2048, seed: int = 0) -> tuple[np.ndarray, float, int]:
+    """Maximise ``min_s D_s(x)`` over ``[lo, hi]^k``; ``D_each(x (m, k)) -> (S, m)``.
+
+    The minimum has kinks wherever two scenarios swap places, which stalls
+    gradient methods; so each start is solved in epigraph form with SLSQP:
+    maximise ``t`` subject to ``D_s(x) >= t`` for every scenario ``s``.
+    Starts as in :func:`maximize`. Returns ``(x, min_s D_s(x), evaluations)``.
+    """
+    sob = scipy.stats.qmc.Sobol(k, scramble=True, seed=seed)
+    cand = np.clip(np.vstack([np.atleast_2d(starts), np.zeros((1, k)),
+                              lo + (hi - lo) * sob.random(n_sample)]), lo, hi)
+    worst = np.min(D_each(cand), axis=0)
+    nfev = cand.shape[0]
+    order = np.argsort(-worst, kind="stable")
+    best_x, best_d = cand[order[0]].copy(), float(worst[order[0]])
+    chosen = []
+    for i in order:
+        if len(chosen) >= n_starts:
+            break
+        if not any(np.max(np.abs(cand[i] - c)) < 0.05 for c in chosen):
+            chosen.append(cand[i])
+    bounds = [(lo, hi)] * k + [(0.0, 1.0)]
+    cons = {"type": "ineq", "fun": lambda z: D_each(z[None, :k])[:, 0] - z[k]}
+    for x0 in chosen:
+        z0 = np.r_[x0, float(np.min(D_each(x0[None, :])))]
+        r = scipy.optimize.minimize(lambda z: -z[k], z0, jac=lambda z: -np.eye(k + 1)[k],
+                                    method="SLSQP", bounds=bounds, constraints=[cons],
+                                    options={"ftol": 1e-10, "maxiter": 200})
+        nfev += r.nfev * (k + 2)
+        x = np.clip(r.x[:k], lo, hi)
+        dx = float(np.min(D_each(x[None, :])))
+        if dx > best_d + 1e-12:
+            best_x, best_d = x, dx
+    return best_x, best_d, nfev
+
+
 def optimize_surrogate(fits: Mapping[str, Fit], des: DesirabilitySet, design: np.ndarray,
                        n_starts: int = 8, pct: Sequence[float] | None = None) -> Optimum:
     """Minitab-style response optimisation on the fitted surfaces."""

@@ -21,7 +21,7 @@ import pandas as pd
 from ..params import VehicleParams
 from .design import PAPER_FACTORS, PAPER_RANGE_PCT, FactorSpace, make_design
 from .desirability import AGGREGATES, Desirability, DesirabilitySet
-from .optimize import Optimum, bound_warnings, maximize, optimize_direct
+from .optimize import Optimum, bound_warnings, maximize, maximize_worst, optimize_direct
 from .regression import Fit, add_noise, fit, model_matrix
 from .responses import DOE_RATE, PAPER_RESPONSES, RESPONSES, Scenario, evaluate
 
@@ -224,15 +224,19 @@ def _run_study(config, progress) -> StudyResult:
     terms = fits[0][goal_names[0]].terms
     coefs = [np.stack([fs[r].coef for r in goal_names], axis=1) for fs in fits]  # (p, R)
 
-    def D_surrogate(x):
+    def D_each(x):
         M = model_matrix(np.atleast_2d(x), terms)
         per = []
         for ds, C in zip(des, coefs, strict=True):
             pred = M @ C
             per.append(ds({r: pred[:, j] for j, r in enumerate(goal_names)}))
-        return agg(np.stack(per, axis=0), axis=0)
+        return np.stack(per, axis=0)  # (S, m)
 
-    x, dval, nfev = maximize(D_surrogate, space.k, design, cfg.n_starts)
+    if cfg.aggregate == "worst" and len(scenarios) > 1:
+        x, dval, nfev = maximize_worst(D_each, space.k, design, cfg.n_starts)
+    else:
+        x, dval, nfev = maximize(lambda x: agg(D_each(x), axis=0), space.k, design,
+                                 cfg.n_starts)
     pct = _pcts(space)
     pred = {r: float(fits[0][r].predict(x[None, :])[0]) for r in names}
     ind = des[0].individual({r: np.array([pred[r]]) for r in des[0].responses})[0]
