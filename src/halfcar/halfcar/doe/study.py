@@ -10,6 +10,7 @@ the scenarios.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import time
 from collections.abc import Callable, Sequence
@@ -184,9 +185,11 @@ def run_study(config: DoeConfig | None = None,
     BLAS runs on one thread meanwhile (the solver's hold, nestable): every matrix here is
     small, and extra BLAS threads only oversubscribe a shared machine.
     """
-    from ..solver import _single_threaded_blas
-
-    with _single_threaded_blas():
+    try:
+        from ..solver import _single_threaded_blas as hold
+    except ImportError:  # pragma: no cover - a solver without the hold
+        hold = contextlib.nullcontext
+    with hold():
         return _run_study(config, progress)
 
 
