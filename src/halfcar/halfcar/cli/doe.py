@@ -220,7 +220,7 @@ def run(args):
         L, data["pareto"] = pareto_section(res.space, cfg.scenarios[0], args.pareto, cfg.rate,
                                            out, progress, plot)
         extra += L
-    md, js = write_study_report(res, out, extra=[f"> {n}" for n in notes] + extra, plot=plot)
+    md, js = write_study_report(res, out, extra=extra, plot=plot, notes=notes)
     if data:
         full = res.to_dict()
         full.update(data)

@@ -120,10 +120,16 @@ def study_markdown(res: StudyResult, out: Path, prefix: str = "", plot: bool = T
 
 
 def write_study_report(res: StudyResult, out: Path, title: str = "halfcar DOE report",
-                       extra: list[str] | None = None, plot: bool = True) -> tuple[Path, Path]:
-    """Write ``report.md`` (+ PNGs) and ``report.json`` into ``out``."""
+                       extra: list[str] | None = None, plot: bool = True,
+                       notes: list[str] | None = None) -> tuple[Path, Path]:
+    """Write ``report.md`` (+ PNGs) and ``report.json`` into ``out``.
+
+    ``notes`` go under the title (e.g. where the base vehicle came from), ``extra``
+    sections at the end.
+    """
     out.mkdir(parents=True, exist_ok=True)
-    lines = [f"# {title}", ""] + study_markdown(res, out, plot=plot) + (extra or [])
+    head = [f"# {title}", ""] + ([f"> {n}" for n in notes] + [""] if notes else [])
+    lines = head + study_markdown(res, out, plot=plot) + (extra or [])
     md = out / "report.md"
     md.write_text("\n".join(lines) + "\n")
     js = write_json(out / "report.json", res.to_dict())

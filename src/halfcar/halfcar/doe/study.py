@@ -269,9 +269,10 @@ def _run_study(config, progress) -> StudyResult:
     warn = [f"surrogate optimum: {w}" for w in surrogate.warnings]
     if direct is not None:
         warn += [f"direct optimum: {w}" for w in direct.warnings]
+    goal_set = {g.response for g in cfg.goals}  # only the surfaces the optimum rests on
     for s, fs in enumerate(fits):
         for r, f in fs.items():
-            if f.r2_pred < 0.9:
+            if r in goal_set and f.r2_pred < 0.9:
                 warn.append(f"{r} in {scenarios[s].name}: predicted R^2 = {f.r2_pred:.3f} "
                             f"< 0.9; the {cfg.model} surface is a poor surrogate here")
     return StudyResult(cfg, space, design, values, fits, des, surrogate, direct, confirmation,
