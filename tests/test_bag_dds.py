@@ -29,8 +29,8 @@ def _bag(tmp_path, n=30, rate=10.0, name="b"):
     t = 2.0 + np.arange(n) / rate
     acc = np.column_stack([rng.normal(0, 0.1, n), rng.normal(0, 0.1, n), 9.81 + np.arange(n)])
     imu = ImuSeries(t, acc, rng.normal(0, 0.01, (n, 3)), None, "phone")
-    truth = bagio.TruthSeries(t, np.arange(n) * 1e-3, np.zeros(n), np.zeros(n),
-                              np.zeros((n, 3)), np.zeros((n, 3)), np.zeros((n, 2)))
+    truth = bagio.TruthSeries(t, np.arange(n) * 1e-3, np.zeros(n), np.zeros(n), np.zeros(n),
+                              np.zeros(n), np.zeros((n, 2)), np.zeros((n, 2)))
     return bagio.write_imu_bag(tmp_path / name, imu, truth=truth), imu
 
 
@@ -137,7 +137,8 @@ def test_start_paused_waits_for_resume_and_loops(tmp_path):
     lis = Listener([("/imu", Imu)])
     try:
         proc = _start("play", bag, "--rate", "50", "--topics", "/imu", "--start-paused",
-                      "--loop", "--loops", "2", "--node-name", "paused_player")
+                      "--loop", "--loops", "2", "--node-name", "paused_player",
+                      "--wait-for-subscribers", "1")
         cli = lis.node.create_client(Trigger, "/paused_player/resume")
         lis.spin_until(lambda: cli.service_is_ready(), proc)
         pub_seen = lis.node.get_publishers_info_by_topic
@@ -157,14 +158,15 @@ def test_start_paused_waits_for_resume_and_loops(tmp_path):
     assert stamps == one + one  # --loops 2: the bag twice, in order
 
 
-def test_play_errors_are_clean(tmp_path):
+def test_play_errors_are_clean(tmp_path, capsys):
+    from halfcar.cli import main
+
     bag, _ = _bag(tmp_path, n=3)
-    r = subprocess.run([HALFCAR, "bag", "play", str(bag), "--remap", "/nope:=/x"],
-                       capture_output=True, text=True, timeout=TIMEOUT)
-    assert r.returncode == 2 and "--remap: topic /nope is not in" in r.stderr
-    r = subprocess.run([HALFCAR, "bag", "play", str(bag), "--rate", "0"],
-                       capture_output=True, text=True, timeout=TIMEOUT)
-    assert r.returncode == 2 and "--rate must be > 0" in r.stderr
+    # refused before DDS starts: in-process
+    assert main(["bag", "play", str(bag), "--remap", "/nope:=/x"]) == 2
+    assert "--remap: topic /nope is not in" in capsys.readouterr().err
+    assert main(["bag", "play", str(bag), "--rate", "0"]) == 2
+    assert "--rate must be > 0" in capsys.readouterr().err
     r = subprocess.run([HALFCAR, "bag", "play", str(bag), "--topics", "/imu",
                         "--wait-for-subscribers", "1", "--wait-timeout", "1"],
                        capture_output=True, text=True, timeout=TIMEOUT)

@@ -159,6 +159,20 @@ def drive_from_estimate(t, pitch, vertical_acceleration, speed: float, *, name="
                  noise)
 
 
+def drive_from_estimate_series(est, speed: float, *, name: str = "drive") -> Drive:
+    """A :class:`Drive` from :meth:`halfcar.estimation.PitchEstimator.run` output.
+
+    Uses the accepted rows' nose-up pitch and vertical acceleration. The
+    estimator's errors are filtered (correlated in time), so the fit's
+    standard errors from such a drive are optimistic; the raw-IMU fit is the
+    default for that reason.
+    """
+    ok = np.asarray(getattr(est, "accepted", np.ones(np.shape(est.t), bool)), bool)
+    pitch = np.asarray(est.pitch_nose_up if hasattr(est, "pitch_nose_up") else -est.pitch)
+    return drive_from_estimate(np.asarray(est.t)[ok], pitch[ok],
+                               np.asarray(est.vertical_acceleration)[ok], speed, name=name)
+
+
 # -- parameters -----------------------------------------------------------------------------
 
 @dataclass
@@ -210,6 +224,12 @@ def effect_value(effect, pname: str) -> float:
         raise FitError(f"effect {effect.name!r} has no parameter {pname!r}; it has "
                        f"{sorted(effect_parameters(effect))}")
     return float(spec.default)
+
+
+def effect_fit_parameters(effect) -> list[str]:
+    """``"effect.param"`` names an effect's calibration fits by default."""
+    return [f"{effect.name}.{k}" for k, spec in effect_parameters(effect).items()
+            if getattr(spec, "fit", True)]
 
 
 def effect_with(effect, **values):
@@ -296,6 +316,9 @@ def build_specs(parameters, vehicle: VehicleParams, effects, n_drives, nuisance,
                 if kind == "imu":
                     specs.append(ParamSpec("gyro_bias_y", "nuisance", 0.0, -0.3, 0.3, "lin",
                                            0.005, d, "rad/s"))
+                elif "pitch_bias" not in nuisance:  # an estimator turns gyro bias into pitch bias
+                    specs.append(ParamSpec("pitch_bias", "nuisance", 0.0, -0.3, 0.3, "lin",
+                                           0.005, d, "rad"))
             elif n == "pitch_bias":
                 if kind == "estimate":
                     specs.append(ParamSpec("pitch_bias", "nuisance", 0.0, -0.3, 0.3, "lin",
@@ -315,27 +338,6 @@ def build_specs(parameters, vehicle: VehicleParams, effects, n_drives, nuisance,
 
 # -- the model ------------------------------------------------------------------------------
 
-def stack_effects(instances):
-    """One effect whose parameter values are arrays over ``instances`` (a batch)."""
-    first = instances[0]
-    if len(instances) == 1:
-        return first
-    names = list(effect_parameters(first))
-    vals = {k: np.array([effect_value(e, k) for e in instances]) for k in names}
-    if all(np.all(v == v[0]) for v in vals.values()):
-        return first
-    return type(first)(**vals)
-
-
-def _take_effect(effect, idx, n):
-    """The members ``idx`` of an effect whose values may be batched over ``n``."""
-    vals = {k: np.asarray(v, float) for k, v in getattr(effect, "values", {}).items()}
-    if not vals or all(v.ndim == 0 for v in vals.values()):
-        return effect
-    return type(effect)(**{k: (np.broadcast_to(v, (n,))[idx] if v.ndim else v)
-                           for k, v in vals.items()})
-
-
 def road_reference(road: Road) -> float:
     """Road position (m) whose arrival time under the front tyre is ``t_bump``."""
     feats = road.features
@@ -344,35 +346,32 @@ def road_reference(road: Road) -> float:
     return float(getattr(road, "start", 0.0))
 
 
+def needs_full_lead(effects) -> bool:
+    """True when an effect acts before the bump (a speed profile or an external force), so the
+    simulation must start with the recording instead of ``T_REF`` before the bump."""
+    hooks = ("front_position", "longitudinal_acceleration", "external_force")
+    return any(hasattr(e, "overrides") and any(e.overrides(h) for h in hooks) for e in effects)
+
+
 def simulate_aligned(params: VehicleParams, road: Road, speeds, duration: float, effects=(),
-                     *, rate: float = SIM_RATE) -> list[Response]:
-    """Responses with the front tyre at the road's reference at ``T_REF`` s.
+                     *, rate: float = SIM_RATE, t_ref: float = T_REF) -> list[Response]:
+    """Responses with the front tyre at the road's reference at ``t_ref`` s (default T_REF).
 
     ``params`` is a batch (or single) and ``speeds`` one speed per vehicle. With
     no effects the whole batch is one call of the linear solver; with effects
-    each vehicle goes through :func:`halfcar.nonlinear.simulate_effects`.
+    (the same for every vehicle) :func:`simulate_effect_groups`.
     Returns one single-vehicle response per batch member.
     """
     n = params.batch_size or 1
     speeds = np.broadcast_to(np.asarray(speeds, float), (n,))
     ref = road_reference(road)
     if effects:
-        out = [None] * n
-        for v in np.unique(speeds):
-            idx = np.flatnonzero(speeds == v)
-            if params.batch_size is None or idx.size == n:
-                sub, effs = params, effects
-            else:  # vehicles at other speeds: simulate this speed's members on their own
-                sub = VehicleParams.stack([params.unbatch(i) for i in idx])
-                effs = [_take_effect(e, idx, n) for e in effects]
-            resp = nonlinear.simulate_effects(sub, road, float(v), effs, duration=duration,
-                                              rate=rate, x0=ref - float(v) * T_REF)
-            for k, i in enumerate(idx):
-                out[i] = resp.single(k) if resp.batch > 1 else resp
-        return out
+        groups = [(params if params.batch_size is None else params.unbatch(i), list(effects),
+                   float(speeds[i])) for i in range(n)]
+        return simulate_effect_groups(groups, road, duration, rate=rate, t_ref=t_ref)
     t = time_grid(duration, rate)
     L = np.broadcast_to(np.asarray(params.wheelbase, float), (n,))
-    xf = ref + speeds[:, None] * (t[None, :] - T_REF)
+    xf = ref + speeds[:, None] * (t[None, :] - t_ref)
     u = np.stack([wheel_inputs(road, xf[i], float(L[i])) for i in range(n)])
     states = simulate_inputs(params, t, u)
     out = []
@@ -383,14 +382,52 @@ def simulate_aligned(params: VehicleParams, road: Road, speeds, duration: float,
     return out
 
 
+def batch_effects(effect_lists):
+    """Stack the parameter values of equal effect lists into one list of batched effects."""
+    first = effect_lists[0]
+    out = []
+    for j, e in enumerate(first):
+        vals = {k: np.array([effect_value(el[j], k) for el in effect_lists])
+                for k in effect_parameters(e)}
+        out.append(type(e)(**vals))
+    return out
+
+
+def simulate_effect_groups(groups, road: Road, duration: float, *, rate: float = SIM_RATE,
+                           t_ref: float = T_REF) -> list[Response]:
+    """Responses for ``(vehicle, effects, speed)`` groups with effects active.
+
+    Groups of equal speed (and ``t_ref``) go through one batched
+    :func:`halfcar.nonlinear.simulate_effects` call (vehicle batch plus batched
+    effect values); a different speed needs its own call.
+    """
+    out = [None] * len(groups)
+    by_speed = {}
+    for i, g in enumerate(groups):
+        # an optional 4th entry overrides t_ref (the simulation then starts elsewhere)
+        by_speed.setdefault((float(g[2]), float(g[3]) if len(g) > 3 else t_ref), []).append(i)
+    ref = road_reference(road)
+    for (speed, tr), idx in by_speed.items():
+        if len(idx) == 1:
+            veh, effs = groups[idx[0]][0], list(groups[idx[0]][1])
+        else:
+            veh = VehicleParams.stack([groups[i][0] for i in idx])
+            effs = batch_effects([groups[i][1] for i in idx])
+        r = nonlinear.simulate_effects(veh, road, speed, effs, duration=duration, rate=rate,
+                                       x0=ref - speed * tr)
+        for k, i in enumerate(idx):
+            out[i] = r.single(k) if len(idx) > 1 else r
+    return out
+
+
 def predict_channels(response: Response, drive_t, nuis: dict, channels, effects=(),
-                     mount: ImuMount | None = None) -> dict:
+                     mount: ImuMount | None = None, t_ref: float = T_REF) -> dict:
     """Model channels at the drive's sample times for given nuisance values."""
     mount = mount or ImuMount()
     if "mount_pitch" in nuis:
         r, _, y = mount.rpy
         mount = ImuMount(position=mount.position, rpy=(r, float(nuis["mount_pitch"]), y))
-    tau = np.asarray(drive_t, float) - nuis["t_bump"] + T_REF
+    tau = np.asarray(drive_t, float) - nuis["t_bump"] + t_ref
     obs = nonlinear.observe(response, tau, effects, mount)
     out = {}
     for c in channels:
@@ -424,11 +461,13 @@ class FitProblem:
     bounds : name -> (lower, upper) physical bounds.
     t_bump0 : starting bump arrival time per drive (found by :func:`locate_bump` if None).
     sim_rate : internal simulation rate (Hz).
+    settle_time : seconds simulated after the rear tyre leaves the last road feature;
+        later samples see the body at rest (None: simulate to the end of the record).
     """
 
     def __init__(self, drives, vehicle: VehicleParams, road: Road, parameters=(), effects=(),
                  nuisance=DEFAULT_NUISANCE, mount: ImuMount | None = None, bounds=None,
-                 t_bump0=None, sim_rate: float = SIM_RATE):
+                 t_bump0=None, sim_rate: float = SIM_RATE, settle_time: float | None = 6.0):
         self.drives = list(drives)
         if not self.drives:
             raise FitError("no drive to fit")
@@ -454,10 +493,23 @@ class FitProblem:
         self.upper = np.array([s.to_z(s.upper) if math.isfinite(s.upper) else np.inf
                                for s in self.specs])
         # simulate long enough for the earliest allowed bump arrival
-        self.durations = []
+        self.durations, self.t_refs = [], []
+        # with an effect acting before the bump the simulation starts with the recording
+        self.full_lead = needs_full_lead(self.effects)
+        feats = road.features
+        bump_len = (feats[-1][1] - feats[0][0]) if feats else 0.0
+        L = float(np.max(np.asarray(vehicle.wheelbase)))
         for d, tb in zip(self.drives, t_bump0, strict=True):
             span = d.t[-1] - (tb - T_BUMP_HALF_WINDOW) + T_REF
-            self.durations.append(max(span, T_REF + 1.0) + 0.1)
+            if settle_time is not None and feats:
+                # after the rear tyre has left the last feature and the body has settled the
+                # response is at rest: hold it instead of simulating a long tail
+                v_min = 0.8 * d.speed
+                span = min(span, T_REF + T_BUMP_HALF_WINDOW + (L + bump_len) / v_min
+                           + settle_time)
+            self.t_refs.append(T_REF)
+            self.durations.append((d.t[-1] - d.t[0] + 0.1) if self.full_lead
+                                  else max(span, T_REF + 1.0) + 0.1)
         self.n_evaluations = 0
         self.n_simulations = 0
 
@@ -500,43 +552,44 @@ class FitProblem:
             keys, groups = {}, []
             for veh, effs, nuis in unpacked:
                 speed = d.speed * nuis[di].get("speed_scale", 1.0)
-                key = self._sim_key(veh, effs, speed)
+                t_ref = self.t_ref(di, nuis[di])
+                key = self._sim_key(veh, effs, speed) + (t_ref,)
                 if key not in keys:
                     keys[key] = len(groups)
-                    groups.append((veh, effs, speed))
+                    groups.append((veh, effs, speed, t_ref))
             responses = self._simulate_groups(groups, di)
             for k, (veh, effs, nuis) in enumerate(unpacked):
                 speed = d.speed * nuis[di].get("speed_scale", 1.0)
-                resp = responses[keys[self._sim_key(veh, effs, speed)]]
+                t_ref = self.t_ref(di, nuis[di])
+                resp = responses[keys[self._sim_key(veh, effs, speed) + (t_ref,)]]
                 pred = predict_channels(resp, d.t, nuis[di], self.channels[di], effs,
-                                        self.mount)
+                                        self.mount, t_ref)
                 rows[k].extend((pred[c] - d.channels[c]) / self.sigma[di][c]
                                for c in self.channels[di])
         self.n_evaluations += len(Z)
         return np.array([np.concatenate(r) for r in rows])
 
+    def t_ref(self, di: int, nuis: dict) -> float:
+        """Simulation time of the bump arrival for drive ``di``.
+
+        Normally a constant (the output is shifted for other arrival times); with
+        an effect that acts before the bump the simulation starts exactly with the
+        recording, so ``t_ref`` follows ``t_bump``.
+        """
+        if self.full_lead:
+            return float(nuis["t_bump"] - self.drives[di].t[0])
+        return self.t_refs[di]
+
     def _simulate_groups(self, groups, di):
+        """One response per (vehicle, effects, speed) group, batched where possible."""
         self.n_simulations += len(groups)
         if not self.effects:
             batch = VehicleParams.stack([g[0] for g in groups]) if len(groups) > 1 else groups[0][0]
             return simulate_aligned(batch, self.road, [g[2] for g in groups],
-                                    self.durations[di], (), rate=self.sim_rate)
-        # With effects: one batched nonlinear simulation per distinct speed (the finite-
-        # difference columns of everything but the speed scale share one speed).
-        out = [None] * len(groups)
-        by_speed = {}
-        for i, g in enumerate(groups):
-            by_speed.setdefault(float(g[2]), []).append(i)
-        for speed, idx in by_speed.items():
-            vehs = [groups[i][0] for i in idx]
-            batch = VehicleParams.stack(vehs) if len(vehs) > 1 else vehs[0]
-            effs = [stack_effects([groups[i][1][j] for i in idx])
-                    for j in range(len(groups[idx[0]][1]))]
-            for i, r in zip(idx, simulate_aligned(batch, self.road, [speed] * len(idx),
-                                                  self.durations[di], effs,
-                                                  rate=self.sim_rate), strict=True):
-                out[i] = r
-        return out
+                                    self.durations[di], (), rate=self.sim_rate,
+                                    t_ref=self.t_refs[di])
+        return simulate_effect_groups(groups, self.road, self.durations[di], rate=self.sim_rate,
+                                      t_ref=self.t_refs[di])
 
     def residuals(self, z) -> np.ndarray:
         return self.residuals_batch(np.asarray(z)[None])[0]
@@ -621,6 +674,56 @@ def locate_bump(drive: Drive, vehicle: VehicleParams, road: Road, effects=(), mo
             "grid": grid, "gain": gain}
 
 
+def coarse_start(prob: FitProblem, z0, factors=(0.25, 0.5, 1.0, 1.6, 2.5), max_rows=64):
+    """Best start on a grid of effect-parameter values (biases removed per channel).
+
+    Each effect parameter takes ``off + f (start - off)`` for ``f`` in
+    ``factors`` (clipped to its bounds); the grid is the Cartesian product when
+    it has at most ``max_rows`` points, else one parameter at a time. All
+    points go through one :meth:`FitProblem.residuals_batch` call (batched
+    simulations); per-channel means are removed before the chi-square, which
+    is what free biases would do.
+    """
+    import itertools
+
+    idx = [i for i, s in enumerate(prob.specs) if s.kind == "effect"]
+    cands = []
+    for i in idx:
+        sp = prob.specs[i]
+        eff = next(e for e in prob.effects if e.name == sp.name.split(".", 1)[0])
+        pspec = effect_parameters(eff)[sp.name.split(".", 1)[1]]
+        off = float(getattr(pspec, "off", 0.0))
+        base = sp.x0 if sp.x0 != off else (off + 0.25 * (sp.upper - off)
+                                           if math.isfinite(sp.upper) else off + 1.0)
+        xs = sorted({min(max(off + f * (base - off), sp.lower), sp.upper) for f in factors})
+        xs = [x for x in xs if (sp.transform != "log" or x > 0)]
+        cands.append([sp.to_z(x) for x in xs])
+    rows = []
+    if np.prod([len(c) for c in cands]) <= max_rows:
+        for combo in itertools.product(*cands):
+            z = np.array(z0, float)
+            z[idx] = combo
+            rows.append(z)
+    else:
+        for j, i in enumerate(idx):
+            for v in cands[j]:
+                z = np.array(z0, float)
+                z[i] = v
+                rows.append(z)
+    rows = np.clip(np.array(rows), prob.lower, prob.upper)
+    R = prob.residuals_batch(rows)
+    # remove per-channel means (free biases) before comparing
+    chi = np.zeros(len(rows))
+    off = 0
+    for di, d in enumerate(prob.drives):
+        for _ in prob.channels[di]:
+            seg = R[:, off:off + d.t.size]
+            chi += np.sum((seg - seg.mean(axis=1, keepdims=True)) ** 2, axis=1)
+            off += d.t.size
+    best = int(np.argmin(chi))
+    return rows[best], float(np.sum(R[best] ** 2))
+
+
 # -- result -------------------------------------------------------------------------------
 
 @dataclass
@@ -646,6 +749,34 @@ class FitResult:
     message: str
     initial_chi2: float = float("nan")
     problem: FitProblem | None = field(default=None, repr=False)
+    #: per drive: channel -> unweighted residual sum of squares (SI units squared)
+    residual_ss: list = field(default_factory=list)
+    n_samples: int = 0
+
+    @property
+    def n_parameters(self) -> int:
+        return len(self.names)
+
+    def bic(self) -> float:
+        """Bayesian information criterion, comparable between fits of the same drives.
+
+        Gaussian likelihood with one unknown noise variance per channel and
+        drive (profiled out): ``sum_c n_c ln(SS_c / n_c) + k ln N`` with ``k`` the
+        fitted parameters plus the channel variances. Unlike ``chi2`` it does
+        not depend on the whitening weights, which each fit re-estimates.
+        """
+        terms, n_var = 0.0, 0
+        for di, ss in enumerate(self.residual_ss):
+            n = self.problem.drives[di].t.size if self.problem else self.n_samples
+            for v in ss.values():
+                terms += n * math.log(max(v, 1e-300) / n)
+                n_var += 1
+        return float(terms + (self.n_parameters + n_var) * math.log(max(self.n_samples, 1)))
+
+    def aic(self) -> float:
+        """Akaike information criterion on the same likelihood as :meth:`bic`."""
+        k = self.n_parameters + sum(len(ss) for ss in self.residual_ss)
+        return float(self.bic() - k * math.log(max(self.n_samples, 1)) + 2 * k)
 
     @property
     def estimates(self) -> dict:
@@ -679,6 +810,8 @@ class FitResult:
             "reduced_chi2": self.s2, "noise_std": self.noise, "warnings": list(self.warnings),
             "n_evaluations": self.n_evaluations, "n_simulations": self.n_simulations,
             "elapsed_s": self.elapsed_s, "message": self.message,
+            "n_samples": self.n_samples, "residual_ss": self.residual_ss,
+            "bic": self.bic(), "aic": self.aic(),
         }
 
     def predictions(self, drives=None) -> list[dict]:
@@ -689,10 +822,11 @@ class FitResult:
         for di, d in enumerate(drives):
             nuis = self.nuisance[di]
             speed = d.speed * nuis.get("speed_scale", 1.0)
+            t_ref = prob.t_ref(di, nuis)
             resp = simulate_aligned(self.vehicle, prob.road, [speed], prob.durations[di],
-                                    self.effects, rate=prob.sim_rate)[0]
+                                    self.effects, rate=prob.sim_rate, t_ref=t_ref)[0]
             out.append(predict_channels(resp, d.t, nuis, list(d.channels), self.effects,
-                                        prob.mount))
+                                        prob.mount, t_ref))
         return out
 
 
@@ -725,7 +859,7 @@ def _identifiability(specs, values, se, corr, jtj_cond, names) -> list[str]:
 def calibrate(drives, vehicle: VehicleParams, road: Road, parameters=("kfs", "krs", "bf", "br"),
               *, effects=(), nuisance=DEFAULT_NUISANCE, mount: ImuMount | None = None,
               bounds=None, t_bump0=None, max_evaluations: int = 200, reweight: bool = True,
-              sim_rate: float = SIM_RATE, progress=None) -> FitResult:
+              sim_rate: float = SIM_RATE, progress=None, coarse: bool = True) -> FitResult:
     """Fit model parameters and nuisance terms to one or more drives.
 
     Parameters
@@ -741,8 +875,13 @@ def calibrate(drives, vehicle: VehicleParams, road: Road, parameters=("kfs", "kr
     bounds : name -> (lower, upper) physical bounds.
     t_bump0 : starting bump arrival times (default: found by :func:`locate_bump`).
     max_evaluations : least-squares function evaluations before giving up.
-    reweight : after a first fit, re-whiten each channel by its residual RMS and refit.
+    reweight : after a first fit, re-whiten each channel by its residual noise and refit
+        (skipped when every drive states its noise, ``Drive.noise``).
     progress : optional callable taking a message string.
+    coarse : before the local fit, try a small grid of effect-parameter values
+        (0.25x .. 2.5x of the start about the effect's off value, one batched
+        evaluation) and start from the best; guards against the local minima of
+        effects with thresholds or speed profiles.
 
     Raises
     ------
@@ -758,6 +897,11 @@ def calibrate(drives, vehicle: VehicleParams, road: Road, parameters=("kfs", "kr
         f"{len(prob.specs)} unknowns to {sum(d.t.size for d in drives)} samples")
     z = prob.z0
     initial_chi2 = float(np.sum(prob.residuals(z) ** 2))
+    if coarse and any(s.kind == "effect" for s in prob.specs):
+        z, chi_best = coarse_start(prob, z)
+        if chi_best < initial_chi2:
+            say(f"coarse search over effect parameters: start chi-square {chi_best:.1f} "
+                f"(was {initial_chi2:.1f})")
     cache = {}
 
     def fun(zz):
@@ -769,13 +913,15 @@ def calibrate(drives, vehicle: VehicleParams, road: Road, parameters=("kfs", "kr
         f0 = cache["r"] if "z" in cache and np.array_equal(cache["z"], zz) else None
         return prob.jacobian(zz, f0)
 
-    rounds = 2 if reweight else 1
+    # a noise the user stated is kept; otherwise it is re-estimated after a first fit
+    known = all(d.noise and all(c in d.noise for c in d.channels) for d in drives)
+    rounds = 2 if reweight and not known else 1
     nfev = 0
     for rnd in range(rounds):
         try:
             res = scipy.optimize.least_squares(
                 fun, z, jac=jac, bounds=(prob.lower, prob.upper), method="trf",
-                x_scale=1.0, ftol=1e-10, xtol=1e-10, gtol=1e-10,
+                x_scale=1.0, ftol=1e-8, xtol=1e-8, gtol=1e-8,
                 max_nfev=max(1, max_evaluations - nfev))
         except ValueError as exc:
             raise FitError(f"least squares could not start: {exc}") from None
@@ -797,12 +943,23 @@ def calibrate(drives, vehicle: VehicleParams, road: Road, parameters=("kfs", "kr
                     n = d.t.size
                     rc = r[off:off + n] * prob.sigma[di][c]
                     off += n
-                    sig[c] = float(max(np.sqrt(np.mean(rc ** 2)), 1e-9))
+                    # robust white-noise level of the residual: a smooth model error
+                    # barely enters first differences, so a misfit stays visible in chi2
+                    dr = np.diff(rc)
+                    mad = 1.4826 * np.median(np.abs(dr - np.median(dr))) / math.sqrt(2)
+                    rms = float(np.sqrt(np.mean(rc ** 2)))
+                    # the RMS when the residual looks like noise (efficient), else the MAD
+                    sig[c] = float(max(rms if rms < 1.5 * mad else mad, 1e-9))
                 new.append(sig)
+            ratio = [new[di][c] / prob.sigma[di][c] for di in range(len(drives))
+                     for c in prob.channels[di]]
             prob.set_sigma(new)
+            if all(0.8 < q < 1.25 for q in ratio):
+                break  # weights barely change: rescale instead of refitting
 
+    # least_squares returns the Jacobian at its solution; re-evaluate after a re-whitening
     r = prob.residuals(z)
-    J = prob.jacobian(z, r)
+    J = res.jac if np.array_equal(r, res.fun) else prob.jacobian(z, r)
     n, p = J.shape
     chi2 = float(r @ r)
     dof = max(n - p, 1)
@@ -835,7 +992,20 @@ def calibrate(drives, vehicle: VehicleParams, road: Road, parameters=("kfs", "kr
                      dof=dof, s2=s2, noise=prob.sigma, warnings=warns,
                      n_evaluations=prob.n_evaluations, n_simulations=prob.n_simulations,
                      elapsed_s=time.perf_counter() - t_start, message=res.message,
-                     initial_chi2=initial_chi2, problem=prob)
+                     initial_chi2=initial_chi2, problem=prob,
+                     residual_ss=_residual_ss(prob, r), n_samples=int(r.size))
+
+
+def _residual_ss(prob: FitProblem, r) -> list:
+    out, off = [], 0
+    for di, d in enumerate(prob.drives):
+        ss = {}
+        for c in prob.channels[di]:
+            seg = r[off:off + d.t.size] * prob.sigma[di][c]
+            ss[c] = float(seg @ seg)
+            off += d.t.size
+        out.append(ss)
+    return out
 
 
 def calibrate_scenario(drives, scenario: Scenario, *, parameters=None, effects=None,
@@ -889,13 +1059,15 @@ def simulate_drive(vehicle: VehicleParams, road: Road, speed: float, effects=(),
     mount = mount or ImuMount()
     noise = noise or ImuNoise()
     rng = np.random.default_rng(seed)
-    resp = simulate_aligned(vehicle, road, [speed], max(duration - t_bump, 0.0) + T_REF + 0.1,
-                            effects, rate=1000.0)[0]
+    # the simulation starts with the recording when an effect acts before the bump
+    t_ref = t_bump if needs_full_lead(effects) else T_REF
+    resp = simulate_aligned(vehicle, road, [speed], max(duration - t_bump, 0.0) + t_ref + 0.1,
+                            effects, rate=1000.0, t_ref=t_ref)[0]
     ts = np.arange(0.0, duration + 1e-12, 1.0 / rate)
     if noise.jitter_std:
         ts = np.sort(np.clip(ts + rng.normal(0.0, noise.jitter_std, ts.shape), 0.0, duration))
     ts = ts[rng.random(ts.shape) >= noise.drop_probability]
-    obs = nonlinear.observe(resp, ts - t_bump + T_REF, effects, mount)
+    obs = nonlinear.observe(resp, ts - t_bump + t_ref, effects, mount)
     acc = obs["accel"] + np.asarray(noise.accel_bias) + rng.normal(0, noise.accel_std,
                                                                    obs["accel"].shape)
     gyr = obs["gyro"] + np.asarray(noise.gyro_bias) + rng.normal(0, noise.gyro_std,
@@ -906,5 +1078,6 @@ def simulate_drive(vehicle: VehicleParams, road: Road, speed: float, effects=(),
 
 
 __all__ = ["ESTIMATE_CHANNELS", "Drive", "FitError", "FitProblem", "FitResult", "ParamSpec",
-           "calibrate", "calibrate_scenario", "drive_from_estimate", "drive_from_imu",
+           "calibrate", "calibrate_scenario", "drive_from_estimate", "drive_from_estimate_series",
+           "drive_from_imu",
            "locate_bump", "predict_channels", "simulate_aligned", "simulate_drive"]

@@ -17,8 +17,9 @@ term of tyre damping) are evaluated once over the whole drive; the rest
 
 The first three terms are the linear solver's exact first-order-hold step;
 the integral is approximated by holding ``f`` linear over the step (an
-exponential trapezoid rule) with one predictor (``f[k+1] ~ f`` at the
-exponential-Euler state) and one corrector evaluation (PECE). With ``f = 0``
+exponential trapezoid rule), with ``f[k+1]`` evaluated at the exponential-Euler
+predicted state and kept for the next step (PEC: one force evaluation per
+step, second order; measured as accurate as PECE here). With ``f = 0``
 every step is the linear solver's step, so zero-valued effects reproduce it
 to rounding; the stiff linear dynamics (tyres, wheel hop) are integrated
 exactly whatever the step, and only the effect forces are explicit. The step
@@ -43,7 +44,8 @@ from .solver import (
     LEAD_TIME,
     SETTLE_TIME,
     _forcing,
-    _run_loop,
+    _run_blocked,
+    _single_threaded_blas,
     discretize_foh,
     simulate,
     time_grid,
@@ -62,7 +64,9 @@ class EffectResponse(Response):
     ``longitudinal_acceleration`` ``(B, N)`` (m/s^2, + forward; nonzero under
     a speed profile), ``extra_states`` ``(B, N, n)`` (effects' own states),
     ``tyre_position`` ``(B, N, 2)`` (front/rear tyre position along the road, m),
-    ``force_step`` (s) the step at which state-dependent forces were evaluated.
+    ``force_step`` (s) the step at which state-dependent forces were evaluated,
+    ``tyre_force_extra`` ``(B, N, 2)`` the effects' additions to the tyre force
+    (tyre damping; the lost tension of a lifted wheel), included in ``tyre_force``.
     Accelerations (``heave_acceleration``, ``pitch_acceleration``) include the
     effects' forces.
     """
@@ -73,6 +77,13 @@ class EffectResponse(Response):
     extra_states: np.ndarray | None = None
     tyre_position: np.ndarray | None = None
     force_step: float | None = None
+    tyre_force_extra: np.ndarray | None = None
+
+    @property
+    def tyre_force(self) -> np.ndarray:
+        """(B, N, 2) dynamic tyre force front/rear (N), including the effects' tyre terms."""
+        linear = super().tyre_force
+        return linear if self.tyre_force_extra is None else linear + self.tyre_force_extra
 
     def single(self, i: int = 0) -> EffectResponse:
         p = self.params if self.params.batch_size is None else self.params.unbatch(i)
@@ -81,12 +92,14 @@ class EffectResponse(Response):
         def pick(a):
             return None if a is None else a[sl]
         effects = tuple(_pick_effect(e, i) for e in self.effects)
-        return EffectResponse(self.t, self.states[sl], self.u[sl], p, self.speed,
+        speed = self.speed if np.ndim(self.speed) == 0 else float(self.speed[i])
+        return EffectResponse(self.t, self.states[sl], self.u[sl], p, speed,
                               self.front_position if self.front_position is None
-                              or np.ndim(self.front_position) == 1 else self.front_position[sl],
+                              or np.ndim(self.front_position) == 1 else self.front_position[i],
                               self.road, pick(self._sdot), effects, pick(self.force),
                               pick(self.longitudinal_acceleration), pick(self.extra_states),
-                              pick(self.tyre_position), self.force_step)
+                              pick(self.tyre_position), self.force_step,
+                              pick(self.tyre_force_extra))
 
 
 def _pick_effect(e: Effect, i: int) -> Effect:
@@ -96,12 +109,15 @@ def _pick_effect(e: Effect, i: int) -> Effect:
                       for k, v in e.values.items()})
 
 
-def _batch_size(params: VehicleParams, effects) -> int:
+def _batch_size(params: VehicleParams, effects, speed=None, x0=None) -> int:
     sizes = {params.batch_size} | {e.batch_size for e in effects}
+    for a in (speed, x0):
+        if a is not None and a.ndim == 1:
+            sizes.add(a.shape[0])
     sizes.discard(None)
     if len(sizes) > 1:
-        raise ValueError(f"vehicle and effect parameter batches must have one length; "
-                         f"got lengths {sorted(sizes)}")
+        raise ValueError(f"vehicle, effect parameter, speed and x0 batches must have one "
+                         f"length; got lengths {sorted(sizes)}")
     return sizes.pop() if sizes else 1
 
 
@@ -142,7 +158,10 @@ def simulate_effects(
 
     Parameters
     ----------
-    params, road, speed, duration, rate, x0 : as :func:`halfcar.solver.simulate`.
+    params, road, duration, rate : as :func:`halfcar.solver.simulate`.
+    speed : m/s; a 1-D array gives each member of the batch its own speed.
+    x0 : front-tyre start position (m), as :func:`halfcar.solver.simulate`; a 1-D
+        array gives each member its own (e.g. to align each on its bump arrival).
     effects : sequence of :class:`halfcar.effects.Effect` (or specs for
         :func:`halfcar.effects.effect_from_spec`). Parameter values may be
         1-D arrays: a batch of parameter sets, simulated at once (with a
@@ -161,46 +180,65 @@ def simulate_effects(
     road = ParabolicBump() if road is None else road
     effects = tuple(effects_from_specs(effects))
     dynamic = [e for e in effects if not e.measurement_only]
-    if not (math.isfinite(speed) and speed > 0):
-        raise ValueError(f"speed must be finite and > 0 m/s; got {speed!r}")
-    if not dynamic and s0 is None:
-        r = simulate(params, road, speed, duration=duration, rate=rate, x0=x0)
+    speed_a = np.asarray(speed, dtype=float)
+    if speed_a.ndim > 1 or not np.all(np.isfinite(speed_a) & (speed_a > 0)):
+        raise ValueError(f"speed must be finite and > 0 m/s (a number or a 1-D array); "
+                         f"got {speed!r}")
+    x0_a = None if x0 is None else np.asarray(x0, dtype=float)
+    if x0_a is not None and (x0_a.ndim > 1 or not np.all(np.isfinite(x0_a))):
+        raise ValueError(f"x0 must be a finite number or 1-D array (m); got {x0!r}")
+    per_vehicle = speed_a.ndim == 1 or (x0_a is not None and x0_a.ndim == 1)
+    if not dynamic and s0 is None and not per_vehicle:
+        r = simulate(params, road, float(speed_a), duration=duration, rate=rate, x0=x0)
         if not effects:
             return r
         return EffectResponse(r.t, r.states, r.u, r.params, r.speed, r.front_position, r.road,
                               effects=effects, force=np.zeros(r.states.shape[:2] + (4,)),
                               longitudinal_acceleration=np.zeros(r.states.shape[:2]))
 
-    nb = _batch_size(params, effects)
+    # Many small matrix products: extra BLAS threads only add synchronisation (and stalls
+    # of milliseconds on a busy machine).
+    with _single_threaded_blas():
+        return _simulate(params, road, effects, dynamic, speed_a, x0_a, per_vehicle, duration,
+                         rate, s0, max_step)
+
+
+def _simulate(params, road, effects, dynamic, speed_a, x0_a, per_vehicle, duration, rate, s0,
+              max_step):
+    nb = _batch_size(params, effects, speed_a, x0_a)
     if nb > 1 and params.batch_size is None:
         params = VehicleParams(**params.arrays(nb))
     p = {k: v[:, None] for k, v in params.arrays(nb).items()}
+    # Speed and start position as (B, 1) when they vary over the batch, else floats.
+    sp = np.broadcast_to(speed_a.reshape(-1, 1), (nb, 1)) if speed_a.ndim else float(speed_a)
     shared: dict = {}
-    ctxs = {id(e): Context(p=p, v=e.bind(nb), batch=nb, speed=speed, shared=shared)
+    ctxs = {id(e): Context(p=p, v=e.bind(nb), batch=nb, speed=sp, shared=shared)
             for e in dynamic}
     wheelbase = p["lf"] + p["lr"]  # (B, 1)
 
     # -- time grid and tyre positions ------------------------------------------------------
     feats = road.features
-    if x0 is None:
-        x0 = feats[0][0] - LEAD_TIME * speed if feats else 0.0
+    if x0_a is None:
+        x0 = feats[0][0] - LEAD_TIME * sp if feats else 0.0
+    else:
+        x0 = np.broadcast_to(x0_a.reshape(-1, 1), (nb, 1)) if x0_a.ndim else float(x0_a)
     profile = _only_one(dynamic, "front_position")
     if duration is None:
-        end = feats[-1][1] if feats else x0 + 10.0 * speed
-        duration = (end - x0 + float(np.max(wheelbase))) / speed + SETTLE_TIME
+        end = feats[-1][1] if feats else np.max(x0 + 10.0 * sp)
+        duration = float(np.max((end - x0 + float(np.max(wheelbase))) / sp)) + SETTLE_TIME
         if profile is not None:
-            duration = _profile_duration(profile, ctxs[id(profile)], x0, speed,
+            duration = _profile_duration(profile, ctxs[id(profile)], x0, sp,
                                          end + float(np.max(wheelbase)), duration)
     t = time_grid(duration, rate)
     if profile is None:
-        xf = np.broadcast_to(x0 + speed * t, (nb, t.size))
+        xf = np.broadcast_to(x0 + sp * t, (nb, t.size))
         ax = np.zeros((nb, t.size))
     else:
         ctx = ctxs[id(profile)]
-        xf = np.broadcast_to(profile.front_position(ctx, t, x0, speed), (nb, t.size))
-        ax = np.broadcast_to(profile.longitudinal_acceleration(ctx, t, x0, speed), (nb, t.size))
+        xf = np.broadcast_to(profile.front_position(ctx, t, x0, sp), (nb, t.size))
+        ax = np.broadcast_to(profile.longitudinal_acceleration(ctx, t, x0, sp), (nb, t.size))
     xt = np.stack([xf, xf - wheelbase], axis=-1)  # (B, N, 2)
-    if profile is None and np.ptp(wheelbase) == 0:
+    if profile is None and np.ptp(wheelbase) == 0 and not per_vehicle:
         xt = xt[:1]
     enveloper = _only_one(dynamic, "road_height")
     u = road(xt) if enveloper is None else enveloper.road_height(ctxs[id(enveloper)], road, xt)
@@ -238,23 +276,29 @@ def simulate_effects(
     inputs = np.concatenate([u, f_ext], axis=-1)  # (B, N, 6)
     if not nonlinear:
         Phi, G1, G2 = discretize_foh(A, Bin, h_out)
-        states = _run_loop(Phi, _forcing(G1, G2, inputs), s0)
+        states = _run_blocked(Phi, G1, G2, inputs, s0)
         f_nl, z = np.zeros((nb, t.size, 4)), None
     else:
         states, f_nl, z, h_step = _integrate(A, Bin, t, inputs, udot, s0, nonlinear, ctxs, h_force)
     force = f_ext + f_nl
+    tyre_extra = None
+    for e in dynamic:
+        if e.overrides("tyre_force"):
+            te = e.tyre_force(ctxs[id(e)], t, states[..., :4], states[..., 4:], u, udot)
+            tyre_extra = te if tyre_extra is None else tyre_extra + te
     sdot = (np.einsum("bij,bnj->bni", A, states) + np.einsum("bij,bnj->bni", Bin[:, :, :2], u)
             + np.einsum("bij,bnj->bni", Bin[:, :, 2:], force))
-    return EffectResponse(t=t, states=states, u=u, params=params, speed=speed,
+    return EffectResponse(t=t, states=states, u=u, params=params,
+                          speed=sp if np.ndim(sp) == 0 else np.asarray(sp)[:, 0].copy(),
                           front_position=xf[0] if nb == 1 else xf, road=road, _sdot=sdot,
                           effects=effects, force=force, longitudinal_acceleration=ax,
                           extra_states=z, tyre_position=np.broadcast_to(xt, (nb, t.size, 2)),
-                          force_step=h_step)
+                          force_step=h_step, tyre_force_extra=tyre_extra)
 
 
 def _profile_duration(profile, ctx, x0, speed, rear_end, default):
     """Time for the (slowest) rear tyre to clear ``rear_end`` under a speed profile, + settle."""
-    t_const = (rear_end - x0) / speed
+    t_const = float(np.max((rear_end - x0) / speed))
     if np.all(profile.front_position(ctx, np.array([t_const]), x0, speed) >= rear_end - 1e-9):
         return default  # no slower than constant speed: the plain horizon covers the road
     tt = np.linspace(0.0, 20.0 * default, 20_001)
@@ -266,7 +310,7 @@ def _profile_duration(profile, ctx, x0, speed, rear_end, default):
 
 
 def _integrate(A, Bin, t, inputs, udot, s0, effects, ctxs, h_force):
-    """Multirate exponential-trapezoid PECE; returns output states, forces, extra states.
+    """Multirate exponential-trapezoid PEC; returns output states, forces, extra states, H.
 
     The linear part advances on the fine grid (the output grid, refined when
     ``h_force`` is shorter than the output step) exactly as the linear solver
@@ -326,7 +370,7 @@ def _integrate(A, Bin, t, inputs, udot, s0, effects, ctxs, h_force):
     no_zdot = np.zeros((nb, 1, 0))
 
     def evaluate(i, s, z):
-        # The hot path: called twice per coarse step, so no allocation it can avoid.
+        # The hot path: called once per coarse step, so no allocation it can avoid.
         q, qd = s[..., :4], s[..., 4:]
         uk, udk, tk = u[:, i:i + 1], udot[:, i:i + 1], tf[i:i + 1]
         f = zero_f
@@ -348,22 +392,32 @@ def _integrate(A, Bin, t, inputs, udot, s0, effects, ctxs, h_force):
                 j += e.n_states
         return f, zdot
 
-    sc = np.empty((nb, n_coarse + 1, N_STATE))
-    fc = np.empty((nb, n_coarse + 1, 4))
-    zc = np.empty((nb, n_coarse + 1, nz))
     s = s0[:, None, :].copy()
     z = (np.concatenate([e.initial_state(ctxs[id(e)]) for e in with_states], axis=1)[:, None]
          if nz else np.zeros((nb, 1, 0)))
     f, zd = evaluate(0, s, z)
-    sc[:, 0:1], fc[:, 0:1], zc[:, 0:1] = s, f, z
     WaH, WbH = Wa[m], Wb[m]
+    # Predict with exponential Euler, correct with the exponential trapezoid, and keep the
+    # predicted force for the next step (PEC: one force evaluation per step).
+    GaT = np.concatenate([G1fT, WaH], axis=2)  # one product gives both f-terms
+    s_list, f_list, z_list = [s], [f], [z]
     for k in range(n_coarse):
         base = s @ PhiHT + wc[:, k:k + 1]
-        f_pred, zd_pred = evaluate((k + 1) * m, base + f @ G1fT, z + H * zd)
-        s = base + f @ WaH + f_pred @ WbH
-        z = z + 0.5 * H * (zd + zd_pred)
-        f, zd = evaluate((k + 1) * m, s, z)
-        sc[:, k + 1:k + 2], fc[:, k + 1:k + 2], zc[:, k + 1:k + 2] = s, f, z
+        fg = f @ GaT
+        if nz:
+            f_pred, zd_pred = evaluate((k + 1) * m, base + fg[..., :N_STATE], z + H * zd)
+            z = z + 0.5 * H * (zd + zd_pred)
+            zd = zd_pred
+            z_list.append(z)
+        else:
+            f_pred, _ = evaluate((k + 1) * m, base + fg[..., :N_STATE], z)
+        s = base + fg[..., N_STATE:] + f_pred @ WbH
+        f = f_pred
+        s_list.append(s)
+        f_list.append(f)
+    sc = np.concatenate(s_list, axis=1)
+    fc = np.concatenate(f_list, axis=1)
+    zc = np.concatenate(z_list, axis=1) if nz else None
 
     fine = np.empty((nb, n_coarse * m + 1, N_STATE))
     fine[:, 0:-1:m] = sc[:, :-1]
@@ -376,7 +430,7 @@ def _integrate(A, Bin, t, inputs, udot, s0, effects, ctxs, h_force):
     if nz:
         zfine = np.empty((nb, n_coarse * m + 1, nz))
         for j in range(m):
-            zfine[:, j::m] = zc[:, :-1] + (j / m) * (zc[:, 1:] - zc[:, :-1])
+            zfine[:, j:n_coarse * m:m] = zc[:, :-1] + (j / m) * (zc[:, 1:] - zc[:, :-1])
         zfine[:, -1] = zc[:, -1]
         zs = zfine[:, :n_fine:sub]
     # Forces on the output grid, vectorised over time (for the accelerations).
@@ -398,7 +452,8 @@ def observe(response: Response, t, effects=None, mount: ImuMount | None = None) 
     Parameters
     ----------
     response : from :func:`simulate_effects` or :func:`halfcar.solver.simulate`.
-    t : (N,) sample times.
+    t : (N,) sample times; times before the start see the initial state (the vehicle
+        at rest before the drive), times past the end are refused.
     effects : measurement-side effects (``sensor_offset``, ``sensor_tilt``,
         or any effect overriding ``mount``/``observe``); by default those the
         response was simulated with. Effects without a measurement side are ignored.
@@ -422,6 +477,12 @@ def observe(response: Response, t, effects=None, mount: ImuMount | None = None) 
     t = np.asarray(t, dtype=float)
     if t.ndim != 1:
         raise ValueError(f"observe: t must be 1-D; got shape {t.shape}")
+    # Before the start the vehicle rests at its initial state (the fit samples there);
+    # after the end nothing is known.
+    step = (response.t[1] - response.t[0]) if response.t.size > 1 else 0.0
+    if t.size and t.max() > response.t[-1] + step:
+        raise ValueError(f"observe: sample times up to {t.max():.3f} s run past the simulated "
+                         f"{response.t[-1]:.3f} s; simulate a longer drive (duration=...)")
     nb = response.batch
     for e in meas:
         if e.batch_size not in (None, nb):
@@ -453,8 +514,14 @@ def observe(response: Response, t, effects=None, mount: ImuMount | None = None) 
         p = {k: v[:, None] for k, v in response.params.arrays(nb).items()}
         for e in meas:
             obs = e.observe(obs, Context(p=p, v=e.bind(nb), batch=nb,
-                                         speed=response.speed or 0.0))
+                                         speed=_speed_column(response.speed, nb)))
     return obs
+
+
+def _speed_column(speed, nb):
+    if speed is None:
+        return 0.0
+    return float(speed) if np.ndim(speed) == 0 else np.asarray(speed, float).reshape(nb, 1)
 
 
 __all__ = ["EffectResponse", "observe", "simulate_effects"]
