@@ -2,7 +2,8 @@
 
 Baseline (same run): the same fit with the finite-difference Jacobian computed
 column by column (one simulation per column) instead of one batched call.
-Also times ``compare`` (nuisance alignment + residual analysis) on the same drive.
+Also times ``compare`` (nuisance alignment + residual analysis) on the same drive, and a
+fit with a nonlinear effect (``coulomb_friction``) against its column-wise baseline.
 """
 
 import time
@@ -52,11 +53,31 @@ def main():
     finally:
         FitProblem.jacobian = batched
     t_cmp, _ = timed(lambda: compare(drive, TRUTH, ROAD))
+    # with a nonlinear effect: bf, br and both Coulomb friction forces
+    from halfcar.effects import get_effect
+
+    eff = get_effect("coulomb_friction", force_front=100.0, force_rear=100.0)
+    imu_e = simulate_drive(TRUTH, ROAD, DEFAULT_SPEED, [eff], noise=PHONE_NOISE, seed=2,
+                           duration=10.0)
+    drive_e = drive_from_imu(imu_e, DEFAULT_SPEED)
+    eff_fit = ("bf", "br", "coulomb_friction.force_front", "coulomb_friction.force_rear")
+    start_e = [eff.replace(force_front=60.0, force_rear=60.0)]
+    t_eff, res_e = timed(lambda: calibrate(drive_e, START, ROAD, eff_fit, effects=start_e),
+                         repeat=1)
+    FitProblem.jacobian = columnwise_jacobian
+    try:
+        t_eff_cols, _ = timed(lambda: calibrate(drive_e, START, ROAD, eff_fit, effects=start_e),
+                              repeat=1)
+    finally:
+        FitProblem.jacobian = batched
     print(f"fit (batched Jacobian):     {t_batched:.3f} s, {res.n_evaluations} residual "
           f"evaluations, {res.n_simulations} vehicle simulations")
     print(f"fit (column-wise baseline): {t_cols:.3f} s  -> batched is {t_cols / t_batched:.2f}x "
           "faster")
     print(f"compare (align + resid):    {t_cmp:.3f} s")
+    print(f"fit with coulomb_friction (bf, br, 2 forces), batched: {t_eff:.3f} s, "
+          f"{res_e.n_simulations} simulations; column-wise: {t_eff_cols:.3f} s -> "
+          f"{t_eff_cols / t_eff:.2f}x")
     assert np.allclose(res.values, res2.values, rtol=1e-4, atol=1e-6)
 
 
