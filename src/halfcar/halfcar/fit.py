@@ -911,6 +911,9 @@ def calibrate(drives, vehicle: VehicleParams, road: Road, parameters=("kfs", "kr
 
     def jac(zz):
         f0 = cache["r"] if "z" in cache and np.array_equal(cache["z"], zz) else None
+        cache["iterations"] = cache.get("iterations", 0) + 1
+        if f0 is not None and progress is not None:
+            say(f"  iteration {cache['iterations']}: chi-square {float(f0 @ f0):.1f}")
         return prob.jacobian(zz, f0)
 
     # a noise the user stated is kept; otherwise it is re-estimated after a first fit
@@ -921,7 +924,7 @@ def calibrate(drives, vehicle: VehicleParams, road: Road, parameters=("kfs", "kr
         try:
             res = scipy.optimize.least_squares(
                 fun, z, jac=jac, bounds=(prob.lower, prob.upper), method="trf",
-                x_scale=1.0, ftol=1e-8, xtol=1e-8, gtol=1e-8,
+                x_scale=1.0, ftol=1e-7, xtol=1e-6, gtol=1e-8,
                 max_nfev=max(1, max_evaluations - nfev))
         except ValueError as exc:
             raise FitError(f"least squares could not start: {exc}") from None
