@@ -37,6 +37,10 @@ def run(args):
         calibrated = load_calibrated_effects(args.vehicle)
         effects = [e.replace(**calibrated[e.name]) if e.name in calibrated else e
                    for e in effects]
+        missing = sorted(set(calibrated) - {e.name for e in effects})
+        if missing:
+            _say(f"warning: {args.vehicle} was calibrated with effect(s) {missing}, which the "
+                 "scenario does not list under effects:; they are not simulated")
     drives, sources = load_drives(args, scenario, effects)
     for note in scenario.notes():
         _say(note)
