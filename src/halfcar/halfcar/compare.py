@@ -276,7 +276,7 @@ def compare(drive: Drive, vehicle: VehicleParams, road: Road, *, effects=(),
 def quiet_noise_std(drive: Drive, model: dict, candidates) -> dict:
     """Per-channel noise std from the samples where the model says the body is at rest.
 
-    Robust (MAD) std of first differences / sqrt 2 over consecutive pairs of
+    Std of first differences / sqrt 2 (outliers beyond 5 robust sigmas removed) over pairs of
     quiet samples: candidate samples (approach, free decay) where the model's
     deviation from its resting value is below 5 % of its peak. Falls back to
     the whole record (which overestimates the noise when the response is
@@ -297,7 +297,10 @@ def quiet_noise_std(drive: Drive, model: dict, candidates) -> dict:
             out[c] = base[c]
             continue
         d = np.diff(y)[pair]
-        out[c] = float(max(1.4826 * np.median(np.abs(d - np.median(d))) / math.sqrt(2), 1e-12))
+        # std of the differences (efficient on few samples), outliers beyond 5 robust sigmas out
+        mad = 1.4826 * np.median(np.abs(d - np.median(d)))
+        d = d[np.abs(d - np.median(d)) <= 5 * mad] if mad > 0 else d
+        out[c] = float(max(np.sqrt(np.mean((d - d.mean()) ** 2)) / math.sqrt(2), 1e-12))
     return out
 
 
