@@ -276,12 +276,13 @@ def compare(drive: Drive, vehicle: VehicleParams, road: Road, *, effects=(),
 def quiet_noise_std(drive: Drive, model: dict, candidates) -> dict:
     """Per-channel noise std from the samples where the model says the body is at rest.
 
-    Std of first differences / sqrt 2 (outliers beyond 5 robust sigmas removed) over pairs of
-    quiet samples: candidate samples (approach, free decay) where the model's
-    deviation from its resting value is below 5 % of its peak. Falls back to
-    the whole record (which overestimates the noise when the response is
-    large) when fewer than 8 quiet pairs exist, and uses ``drive.noise`` when
-    given.
+    Std of the first differences of ``y - yhat`` / sqrt 2 (outliers beyond 5
+    robust sigmas removed) over consecutive pairs of quiet samples: both in a
+    candidate phase (approach, free decay) and the model moving by less than
+    half a (rough) noise std between them, so neither the response nor a model
+    error enters. Falls back to the robust whole-record estimate (which
+    overestimates the noise when the response is large) when fewer than 8
+    quiet pairs exist, and uses ``drive.noise`` when given.
     """
     out = {}
     base = drive.noise_std()
@@ -290,13 +291,11 @@ def quiet_noise_std(drive: Drive, model: dict, candidates) -> dict:
             out[c] = float(drive.noise[c])
             continue
         yh = model[c]
-        dev = np.abs(yh - np.median(yh[candidates])) if candidates.any() else np.abs(yh)
-        quiet = candidates & (dev <= 0.05 * max(dev.max(), 1e-300))
-        pair = quiet[1:] & quiet[:-1]
+        pair = candidates[1:] & candidates[:-1] & (np.abs(np.diff(yh)) <= 0.5 * base[c])
         if pair.sum() < 8:
             out[c] = base[c]
             continue
-        d = np.diff(y)[pair]
+        d = np.diff(y - yh)[pair]
         # std of the differences (efficient on few samples), outliers beyond 5 robust sigmas out
         mad = 1.4826 * np.median(np.abs(d - np.median(d)))
         d = d[np.abs(d - np.median(d)) <= 5 * mad] if mad > 0 else d
