@@ -5,22 +5,19 @@ validation), the drive is computed once per configuration with numpy
 (:func:`halfcar_sim.plan.compute_drive`) and :class:`halfcar_sim.plan.Schedule`
 says which samples are due; this module only declares, converts and publishes.
 
-Topics (all stamped with the simulated sample time, see ``stamp_origin``):
+Topics (all stamped with the simulated sample time, see ``stamp_origin``; the full
+mapping is in docs/ros.md):
 
-=============================  ==============================  ==================================
-topic                          type                            content
-=============================  ==============================  ==================================
-``imu``                        sensor_msgs/Imu                 specific force (with gravity),
-                                                               angular velocity, orientation
-``truth/pitch``                geometry_msgs/Vector3Stamped    (roll, pitch, yaw) REP-103, rad:
-                                                               ``y = -phi``
-``truth/twist``                geometry_msgs/TwistStamped      ``linear.z`` heave velocity,
-                                                               ``angular.y = -phi'``
-``truth/vertical_acceleration``  geometry_msgs/AccelStamped    ``linear.z`` CoG vertical accel.
-                                                               (no gravity), ``angular.y=-phi''``
-``truth/travel``               sensor_msgs/JointState          front/rear suspension extension
-``/clock``                     rosgraph_msgs/Clock             simulated time (optional)
-=============================  ==============================  ==================================
+* ``imu`` -- sensor_msgs/Imu: specific force (gravity included), angular velocity,
+  orientation or ``orientation_covariance[0] = -1``;
+* ``truth/pitch`` -- geometry_msgs/Vector3Stamped: REP-103 (roll, pitch, yaw),
+  ``vector.y = -phi``;
+* ``truth/twist`` -- geometry_msgs/TwistStamped: ``linear.z`` heave velocity,
+  ``angular.y = -phi'``;
+* ``truth/vertical_acceleration`` -- geometry_msgs/AccelStamped: ``linear.z`` CoG vertical
+  acceleration without gravity, ``angular.y = -phi''``;
+* ``truth/travel`` -- sensor_msgs/JointState: front/rear suspension extension and rate;
+* ``/clock`` -- rosgraph_msgs/Clock: simulated time (``publish_clock``).
 """
 
 from __future__ import annotations
@@ -36,6 +33,7 @@ from rclpy.duration import Duration
 from rclpy.exceptions import InvalidParameterValueException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Imu, JointState
@@ -68,22 +66,31 @@ class SimulatorNode(Node):
     def __init__(self, **kwargs):
         super().__init__("simulator", **kwargs)
         self._values = cfgmod.defaults()
+        self.add_pre_set_parameters_callback(self._pre_set)
         self.add_on_set_parameters_callback(self._on_set)
         self.add_post_set_parameters_callback(self._post_set)
         self._declaring = True
         self._candidate = None
+        overrides = {n: p.value for n, p in getattr(self, "_parameter_overrides", {}).items()}
         for spec in cfgmod.SPECS:
             desc = ParameterDescriptor(
                 description=f"{spec.description}" + (f" [{spec.unit}]" if spec.unit else ""),
                 read_only=spec.read_only,
                 additional_constraints=("one of: " + ", ".join(spec.choices)
                                         if spec.choices else ""))
-            if spec.kind is float:
-                # Dynamic typing so that "-p speed:=2" (an integer) is accepted; the
-                # on-set callback still insists on a number.
-                desc.dynamic_typing = True
-            self.declare_parameter(spec.name, spec.default, desc)
+            # Our own type check first (clear reason; "-p speed:=2" becomes the double 2.0),
+            # then declare statically typed with the checked value.
+            value = (cfgmod.coerce(spec.name, overrides[spec.name]) if spec.name in overrides
+                     else spec.default)
+            self.declare_parameter(spec.name, value, desc, ignore_override=True)
         self._declaring = False
+        # rclpy silently ignores overrides of undeclared names; a typo must not be lost.
+        given = set(overrides)
+        unknown = sorted(n for n in given - set(cfgmod.SPEC_BY_NAME)
+                         if n != "use_sim_time" and not n.startswith("qos_overrides."))
+        if unknown:
+            raise cfgmod.ConfigError(
+                f"unknown parameter(s) {unknown}; known: {', '.join(cfgmod.SPEC_BY_NAME)}")
         # Whole-set validation (declaration validated each value against the others'
         # values as they were at that moment).
         self.config = cfgmod.build_config(self._values)
@@ -121,8 +128,21 @@ class SimulatorNode(Node):
                if v["wait_for_subscribers"] else ""))
 
     # -- parameters ------------------------------------------------------------------------
+    def _pre_set(self, params):
+        """Integers given for double parameters become doubles (``ros2 param set speed 2``)."""
+        out = []
+        for p in params:
+            spec = cfgmod.SPEC_BY_NAME.get(p.name)
+            if spec is not None and spec.kind is float and p.type_ == Parameter.Type.INTEGER:
+                p = Parameter(p.name, value=float(p.value))
+            out.append(p)
+        return out
+
     def _on_set(self, params) -> SetParametersResult:
-        changes = {p.name: p.value for p in params}
+        # Parameters rclpy declares itself (use_sim_time) are not ours to judge.
+        changes = {p.name: p.value for p in params if p.name in cfgmod.SPEC_BY_NAME}
+        if not changes:
+            return SetParametersResult(successful=True)
         reason = cfgmod.check_update(self._values, changes)
         self._candidate = None
         new = {**self._values, **changes}
@@ -139,7 +159,8 @@ class SimulatorNode(Node):
     def _post_set(self, params) -> None:
         old = dict(self._values)
         for p in params:
-            self._values[p.name] = cfgmod.coerce(p.name, p.value)
+            if p.name in cfgmod.SPEC_BY_NAME:
+                self._values[p.name] = cfgmod.coerce(p.name, p.value)
         if self._declaring:
             return
         new = self._values
@@ -158,6 +179,8 @@ class SimulatorNode(Node):
     def _subscribers_ready(self) -> bool:
         need = self._values["wait_for_subscribers"]
         pubs = [self.imu_pub, *self.truth_pubs.values()]
+        if self.clock_pub is not None:
+            pubs.append(self.clock_pub)
         if all(p.get_subscription_count() >= need for p in pubs):
             return True
         timeout = self._values["wait_timeout"]
@@ -188,43 +211,44 @@ class SimulatorNode(Node):
 
     def _publish(self, row) -> None:
         d, i = row.drive, row.index
+        rows = d.rows
         stamp = _stamp(stamp_ns(self.origin_ns, row.sim_time))
         m = Imu()
         m.header.stamp = stamp
         m.header.frame_id = self._values["imu.frame_id"]
-        a, g = d.accel[i], d.gyro[i]
-        m.linear_acceleration.x, m.linear_acceleration.y, m.linear_acceleration.z = map(float, a)
-        m.angular_velocity.x, m.angular_velocity.y, m.angular_velocity.z = map(float, g)
+        a, g = rows["accel"][i], rows["gyro"][i]
+        m.linear_acceleration.x, m.linear_acceleration.y, m.linear_acceleration.z = a
+        m.angular_velocity.x, m.angular_velocity.y, m.angular_velocity.z = g
         m.linear_acceleration_covariance = d.accel_cov
         m.angular_velocity_covariance = d.gyro_cov
-        if d.orientation is None:
+        if rows["orientation"] is None:
             m.orientation_covariance[0] = -1.0
         else:
-            q = d.orientation[i]
-            m.orientation.x, m.orientation.y, m.orientation.z, m.orientation.w = map(float, q)
+            q = rows["orientation"][i]
+            m.orientation.x, m.orientation.y, m.orientation.z, m.orientation.w = q
         self.imu_pub.publish(m)
         if not self.truth_pubs:
             return
         frame = "base_link"
         p = Vector3Stamped()
         p.header.stamp, p.header.frame_id = stamp, frame
-        p.vector.y = -float(d.pitch[i])
+        p.vector.y = rows["pitch"][i]  # REP-103: -phi
         self.truth_pubs["pitch"].publish(p)
         tw = TwistStamped()
         tw.header.stamp, tw.header.frame_id = stamp, frame
-        tw.twist.linear.z = float(d.heave_velocity[i])
-        tw.twist.angular.y = -float(d.pitch_rate[i])
+        tw.twist.linear.z = rows["heave_velocity"][i]
+        tw.twist.angular.y = rows["pitch_rate"][i]
         self.truth_pubs["twist"].publish(tw)
         ac = AccelStamped()
         ac.header.stamp, ac.header.frame_id = stamp, frame
-        ac.accel.linear.z = float(d.heave_acceleration[i])
-        ac.accel.angular.y = -float(d.pitch_acceleration[i])
+        ac.accel.linear.z = rows["heave_acceleration"][i]
+        ac.accel.angular.y = rows["pitch_acceleration"][i]
         self.truth_pubs["accel"].publish(ac)
         js = JointState()
         js.header.stamp, js.header.frame_id = stamp, frame
         js.name = TRAVEL_JOINTS
-        js.position = [float(x) for x in d.travel[i]]
-        js.velocity = [float(x) for x in d.travel_rate[i]]
+        js.position = rows["travel"][i]
+        js.velocity = rows["travel_rate"][i]
         self.truth_pubs["travel"].publish(js)
 
     def flush(self, timeout: float = 5.0) -> bool:

@@ -48,6 +48,7 @@ ROLL, PITCH, WX, WY, AX, AY, BX, BY = range(8)
 N_STATES = 8
 _H_GYRO = np.zeros((2, N_STATES))
 _H_GYRO[0, WX] = _H_GYRO[0, BX] = _H_GYRO[1, WY] = _H_GYRO[1, BY] = 1.0
+_I8 = np.eye(N_STATES)
 _H_RATE = np.zeros((2, N_STATES))
 _H_RATE[0, WX] = _H_RATE[1, WY] = 1.0
 
@@ -171,6 +172,8 @@ class Estimate:
     yaw: float = 0.0
     roll_rate: float = 0.0
     yaw_rate: float = 0.0
+    pitch_acceleration: float = 0.0
+    pitch_acceleration_var: float = 0.0
     gyro_bias: tuple[float, float] = (0.0, 0.0)
     flags: Flags = Flags.NONE
 
@@ -310,15 +313,30 @@ class PitchEstimator:
                  convention: str = "rep103"):
         if convention not in CONVENTIONS:
             raise ValueError(f"convention must be one of {CONVENTIONS}; got {convention!r}")
-        self.config = config or EstimatorConfig()
         self.convention = convention
-        self._R_vi = _mount_matrix(mount)
-        self._r = np.asarray(self.config.lever_arm, dtype=float)
-        self._has_lever = bool(np.any(self._r))
-        self._R_gyro = np.eye(2) * self.config.gyro_std ** 2
-        self._R_still = np.eye(2) * self.config.standstill_rate_std ** 2
+        self.set_config(config or EstimatorConfig())
+        self.set_mount(mount)
         self.stats = EstimatorStats()
         self.reset()
+
+    def set_config(self, config: EstimatorConfig) -> None:
+        """Change the noise model and settings; the state and covariance are kept."""
+        if not isinstance(config, EstimatorConfig):
+            raise ValueError(f"config must be an EstimatorConfig; got {config!r}")
+        self.config = config
+        self._r = np.asarray(config.lever_arm, dtype=float)
+        self._has_lever = bool(np.any(self._r))
+        self._R_gyro = np.eye(2) * config.gyro_std ** 2
+        self._R_still = np.eye(2) * config.standstill_rate_std ** 2
+
+    def set_mount(self, mount) -> None:
+        """Change ``R_vehicle_imu``; the (vehicle-frame) state is kept."""
+        self._R_vi = _mount_matrix(mount)
+
+    @property
+    def mount_matrix(self) -> np.ndarray:
+        """``R_vehicle_imu`` (3x3)."""
+        return self._R_vi.copy()
 
     # -- state -------------------------------------------------------------------------
     def reset(self) -> None:
@@ -334,6 +352,12 @@ class PitchEstimator:
         self._a_lon = 0.0
         self._gated_since = None
         self._last = None
+        self.vehicle_accel = self.vehicle_gyro = None
+
+    @property
+    def last(self) -> Estimate | None:
+        """The latest estimate (None before the first valid sample)."""
+        return self._last
 
     @property
     def initialized(self) -> bool:
@@ -371,7 +395,7 @@ class PitchEstimator:
         wy = x[WY] + 0.5 * dt * x[AY]
         sr, cr = math.sin(x[ROLL]), math.cos(x[ROLL])
         tp, cp = math.tan(x[PITCH]), math.cos(x[PITCH])
-        F = np.eye(N_STATES)
+        F = _I8.copy()
         h2 = 0.5 * dt * dt
         F[ROLL, ROLL] += dt * tp * (cr * wy - sr * rz)
         F[ROLL, PITCH] = dt * (sr * wy + cr * rz) / (cp * cp)
@@ -399,7 +423,7 @@ class PitchEstimator:
         P[1:6:2, 1:6:2] += Qb
         P[BX, BX] += c.bias_psd * dt
         P[BY, BY] += c.bias_psd * dt
-        self.P = P
+        self.P = 0.5 * (P + P.T)  # symmetrised once per step (float64 round-off)
         self._gz = gz
 
     def _gap(self, dt: float, gz: float) -> None:
@@ -434,9 +458,8 @@ class PitchEstimator:
         Sinv = np.array([[d, -b], [-c, a]]) / det
         K = PHt @ Sinv
         self.x += K @ nu
-        # P - K S K^T = P - K PHt^T; symmetrised to stay PSD in float64.
-        P = self.P - K @ PHt.T
-        self.P = 0.5 * (P + P.T)
+        # P - K S K^T = P - K PHt^T (symmetric up to round-off; see _predict).
+        self.P -= K @ PHt.T
 
     def _tilt_update(self, t, z, r_var, flags, gated_ok=True) -> Flags:
         """Tilt measurement ``z = (roll, pitch)`` with per-axis noise variance ``r_var``."""
@@ -509,7 +532,11 @@ class PitchEstimator:
         if accel.shape != (3,) or gyro.shape != (3,):
             raise ValueError(f"accel and gyro must have 3 components; got shapes "
                              f"{accel.shape} and {gyro.shape}")
-        if not (math.isfinite(t) and np.all(np.isfinite(accel)) and np.all(np.isfinite(gyro))):
+        a0, a1, a2 = accel
+        g0, g1, g2 = gyro
+        if not (math.isfinite(t) and math.isfinite(a0) and math.isfinite(a1)
+                and math.isfinite(a2) and math.isfinite(g0) and math.isfinite(g1)
+                and math.isfinite(g2)):
             st.nonfinite += 1
             self._warn("nonfinite", st.nonfinite, f"non-finite IMU sample at t={t!r} skipped")
             return self._rejected(t)
@@ -517,13 +544,17 @@ class PitchEstimator:
             accel, gyro = to_rep103(accel, gyro, self.convention, c.g)
         f = self._R_vi @ accel
         w = self._R_vi @ gyro
+        self.vehicle_accel, self.vehicle_gyro = f, w
         up_q = None
         if orientation is not None:
             q = np.asarray(orientation, dtype=float)
             qn = float(np.linalg.norm(q)) if q.shape == (4,) else 0.0
             if q.shape == (4,) and np.all(np.isfinite(q)) and qn > 1e-6:
-                R_wi = Rotation.from_quat(q / qn).as_matrix()
-                up_q = self._R_vi @ R_wi[2, :]  # world z in the IMU frame, then vehicle frame
+                qx, qy, qz, qw = q / qn
+                # Third row of R_world_imu: world z seen in the IMU frame; then vehicle frame.
+                up_i = np.array([2 * (qx * qz - qw * qy), 2 * (qy * qz + qw * qx),
+                                 1 - 2 * (qx * qx + qy * qy)])
+                up_q = self._R_vi @ up_i
             else:
                 st.orientation_rejected += 1
                 self._warn("orientation_rejected", st.orientation_rejected,
@@ -582,7 +613,11 @@ class PitchEstimator:
 
         # Gyro: w_meas = w + b on x and y.
         x = self.x
-        self._update(_H_GYRO, w[:2] - (x[WX:WY + 1] + x[BX:BY + 1]), self._R_gyro)
+        # Gyro: H selects w + b, so P H^T is a sum of two column pairs.
+        P = self.P
+        PHt = P[:, WX:WY + 1] + P[:, BX:BY + 1]
+        self._apply(PHt, PHt[WX:WY + 1] + PHt[BX:BY + 1] + self._R_gyro,
+                    w[:2] - (x[WX:WY + 1] + x[BX:BY + 1]))
         if have_speed and abs(speed) < c.standstill_speed:
             self._update(_H_RATE, -x[WX:WY + 1], self._R_still)
             flags |= Flags.STANDSTILL
@@ -640,13 +675,16 @@ class PitchEstimator:
         az = float(up @ f) - c.g
         j0 = f[1] * cr * cp - f[2] * sr * cp
         j1 = -f[0] * cp - f[1] * sr * sp - f[2] * cr * sp
-        az_var = c.accel_std ** 2 + j0 * j0 * P[0, 0] + 2 * j0 * j1 * P[0, 1] + j1 * j1 * P[1, 1]
+        az_var = float(c.accel_std ** 2 + j0 * j0 * P[0, 0] + 2 * j0 * j1 * P[0, 1]
+                       + j1 * j1 * P[1, 1])
         return Estimate(
             t=t, roll=float(roll), pitch=float(pitch), pitch_rate=float(x[WY]),
             vertical_acceleration=az, roll_var=float(P[ROLL, ROLL]),
             pitch_var=float(P[PITCH, PITCH]), pitch_rate_var=float(P[WY, WY]),
             vertical_acceleration_var=az_var, yaw=self.yaw, roll_rate=float(x[WX]),
-            yaw_rate=float(w[2]), gyro_bias=(float(x[BX]), float(x[BY])), flags=flags)
+            yaw_rate=float(w[2]), pitch_acceleration=float(x[AY]),
+            pitch_acceleration_var=float(P[AY, AY]), gyro_bias=(float(x[BX]), float(x[BY])),
+            flags=flags)
 
     # -- batch -------------------------------------------------------------------------
     def run(self, imu: ImuSeries, speed=None, longitudinal_acceleration=None) -> EstimateSeries:

@@ -1,0 +1,411 @@
+"""Which physical effect is the model missing? Calibrate, try each effect, rank by evidence.
+
+Procedure (:func:`diagnose`):
+
+1. Calibrate the base model (``kfs, krs, bf, br`` and alignment nuisances) to
+   the drive. A mere parameter mismatch ends here: calibration fixes it.
+   Residuals are whitened by the noise measured on the approach, before the bump.
+2. Screen every candidate effect with a few bounded Gauss-Newton steps from the
+   calibrated model with the effect at its typical magnitude (one batched
+   simulation per step), then refit the most promising candidates fully,
+   starting from their screening step.
+3. Rank the candidates by the Bayesian information criterion of a Gaussian
+   model whose per-channel noise variance is estimated with it:
+   ``BIC = sum_c n_c ln(RSS_c / n_c) + k ln n``. ``dBIC = BIC_effect - BIC_base``;
+   by Kass & Raftery's scale ``dBIC < -10`` is very strong evidence.
+4. Verdict: the top effect when its ``dBIC`` beats ``-threshold``; otherwise
+   ``none`` -- the residual is consistent with sensor noise, or nothing in the
+   library explains it (then a sparse regression of the residual on candidate
+   force terms, :mod:`halfcar.sparse`, hints at its form).
+
+Accelerometer biases are *not* nuisance terms here: a constant accelerometer
+offset is physically indistinguishable from a tilted sensor (gravity leaks
+into x), so it is left for the ``sensor_tilt`` effect to explain.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .compare import compare
+from .fit import Drive, FitError, FitProblem, FitResult, calibrate
+from .imu import ImuMount
+from .params import GRAVITY, VehicleParams
+from .road import Road
+from .sparse import axle_residual_forces, explain_residual
+
+BASE_PARAMETERS = ("kfs", "krs", "bf", "br")
+DIAGNOSIS_NUISANCE = ("t_bump", "gyro_bias", "speed_scale")
+#: dBIC below -THRESHOLD names an effect (Kass & Raftery: > 10 is "very strong").
+THRESHOLD = 10.0
+#: Internal simulation rate of the effect fits (Hz): 20x the phone's rate.
+SIM_RATE = 200.0
+
+
+@dataclass
+class Candidate:
+    """One effect tried by :func:`diagnose`."""
+
+    name: str
+    parameters: dict  # fitted effect parameters: name -> {value, std_error, unit}
+    chi2: float
+    k: int
+    bic: float
+    delta_bic: float
+    fit_percent: dict  # channel -> fit % with the effect
+    fit_percent_mean: float
+    result: FitResult | None = field(default=None, repr=False)
+    error: str | None = None
+    screened_only: bool = False  # dBIC from the Gauss-Newton screening, no full refit
+    evidence: list = field(default_factory=list)
+
+    def to_dict(self) -> dict:
+        return {"name": self.name, "parameters": self.parameters, "chi2": self.chi2,
+                "k": self.k, "bic": self.bic, "delta_bic": self.delta_bic,
+                "fit_percent": self.fit_percent, "fit_percent_mean": self.fit_percent_mean,
+                "evidence": self.evidence, "error": self.error,
+                "screened_only": self.screened_only}
+
+
+@dataclass
+class Diagnosis:
+    verdict: str  # an effect name or "none"
+    base: FitResult
+    base_fit_percent: dict
+    base_bic: float
+    n: int
+    ranked: list
+    noise_consistent: bool
+    reduced_chi2: float
+    hints: list
+    summary: list
+    threshold: float = THRESHOLD
+
+    @property
+    def top(self) -> Candidate | None:
+        return self.ranked[0] if self.ranked else None
+
+    def to_dict(self) -> dict:
+        return {
+            "verdict": self.verdict,
+            "threshold_delta_bic": -self.threshold,
+            "base": {"fit_percent": self.base_fit_percent,
+                     "fit_percent_mean": _mean(self.base_fit_percent),
+                     "chi2": self.base.chi2, "bic": self.base_bic, "n": self.n,
+                     "reduced_chi2": self.reduced_chi2,
+                     "noise_consistent": self.noise_consistent,
+                     "vehicle": self.base.vehicle.to_dict(),
+                     "nuisance": self.base.nuisance},
+            "ranked": [c.to_dict() for c in self.ranked],
+            "sparse_hints": [h.describe() for h in self.hints],
+            "summary": list(self.summary),
+        }
+
+
+def _mean(d: dict) -> float:
+    return float(np.mean(list(d.values()))) if d else float("nan")
+
+
+def _fit_percent(drive: Drive, result: FitResult) -> dict:
+    from .compare import fit_percent
+
+    pred = result.predictions([drive])[0]
+    return {c: fit_percent(drive.channels[c], pred[c]) for c in drive.channels}
+
+
+def _n_samples(drives) -> int:
+    return int(sum(d.t.size * len(d.channels) for d in drives))
+
+
+def _effect_names(effect, parameters=()):
+    """``parameters`` plus the fittable parameters of ``effect`` as ``"effect.param"``."""
+    return list(parameters) + [f"{effect.name}.{p}" for p, spec in effect.parameters.items()
+                               if spec.fit]
+
+
+def fit_with_effect(drives, base: FitResult, road: Road, effect, *, parameters=BASE_PARAMETERS,
+                    nuisance=DIAGNOSIS_NUISANCE, mount=None, max_evaluations=200,
+                    sim_rate=SIM_RATE) -> FitResult:
+    """Refit ``parameters`` plus every fittable parameter of ``effect`` from ``base``.
+
+    Effects already in ``base`` stay active (their parameters must be in ``parameters``).
+    """
+    t_bump0 = [n["t_bump"] for n in base.nuisance]
+    return calibrate(drives, base.vehicle, road, _effect_names(effect, parameters),
+                     effects=[*base.effects, effect], nuisance=nuisance, mount=mount,
+                     t_bump0=t_bump0, reweight=False, max_evaluations=max_evaluations,
+                     sim_rate=sim_rate)
+
+
+def screen_effect(drives, base: FitResult, road: Road, effect, *, parameters=BASE_PARAMETERS,
+                  nuisance=DIAGNOSIS_NUISANCE, mount=None, sim_rate=SIM_RATE,
+                  iterations: int = 3):
+    """Chi-square after a few bounded Gauss-Newton steps with ``effect`` added.
+
+    Each step costs one batched simulation (the Jacobian) and one plain one
+    (the trial point); a step that raises the chi-square is halved.
+    Returns ``(rss, effect_at_best)`` with ``rss`` as :func:`bic` takes it.
+    """
+    import scipy.optimize
+
+    prob = FitProblem(drives, base.vehicle, road, _effect_names(effect, parameters),
+                      effects=[*base.effects, effect], nuisance=nuisance, mount=mount,
+                      t_bump0=[n["t_bump"] for n in base.nuisance], sim_rate=sim_rate)
+    prob.set_sigma(base.noise)
+    z = prob.z0
+    r = prob.residuals(z)
+    chi2 = float(r @ r)
+    for _ in range(iterations):
+        J = prob.jacobian(z, r)
+        step = scipy.optimize.lsq_linear(J, -r, bounds=(prob.lower - z, prob.upper - z)).x
+        for _halving in range(4):
+            r_new = prob.residuals(z + step)
+            c_new = float(r_new @ r_new)
+            if c_new < chi2:
+                break
+            step = step / 2
+        else:
+            break
+        gain = chi2 - c_new
+        z, r, chi2 = z + step, r_new, c_new
+        if gain < 0.5:  # BIC needs the chi-square to ~1, not better
+            break
+    _, effs, _ = prob.unpack(z)
+    return _rss_whitened(r, drives, prob.sigma), effs[-1]
+
+
+def quiet_noise(drive: Drive, t_bump: float, margin: float = 0.1,
+                min_samples: int = 8) -> tuple[dict, int]:
+    """Sensor noise std per channel from the approach (the car is at rest in heave/pitch).
+
+    Returns ``(std per channel, samples per channel)``; falls back to the drive's
+    robust first-difference estimate (counted as 0 samples) when the approach is short.
+    """
+    m = drive.t < t_bump - margin
+    if m.sum() < min_samples:
+        return drive.noise_std(), 0
+    return ({c: float(max(np.std(v[m], ddof=1), 1e-9)) for c, v in drive.channels.items()},
+            int(m.sum()))
+
+
+def bic(rss: dict, k: int) -> float:
+    """BIC of a Gaussian fit with a noise variance per channel: ``{key: (n, RSS)}``."""
+    n = sum(nc for nc, _ in rss.values())
+    return float(sum(nc * math.log(max(r, 1e-300) / nc) for nc, r in rss.values())
+                 + k * math.log(n))
+
+
+def _rss_whitened(r, drives, sigma) -> dict:
+    """Per drive and channel ``(n, RSS)`` from a whitened residual vector."""
+    out, off = {}, 0
+    for di, d in enumerate(drives):
+        for c in d.channels:
+            rc = r[off:off + d.t.size] * sigma[di][c]
+            off += d.t.size
+            out[(di, c)] = (d.t.size, float(rc @ rc))
+    return out
+
+
+def _rss_result(drives, res: FitResult) -> dict:
+    out = {}
+    for di, (d, pred) in enumerate(zip(drives, res.predictions(drives), strict=True)):
+        for c in d.channels:
+            e = d.channels[c] - pred[c]
+            out[(di, c)] = (d.t.size, float(e @ e))
+    return out
+
+
+def diagnose(drives, vehicle: VehicleParams, road: Road, *, candidates=None,
+             parameters=BASE_PARAMETERS, effects=(), nuisance=DIAGNOSIS_NUISANCE,
+             mount: ImuMount | None = None, threshold: float = THRESHOLD, refit: int = 3,
+             evidence: bool = True, sim_rate: float = SIM_RATE, prune: bool = True,
+             progress=None) -> Diagnosis:
+    """Name the library effect the data call for, or ``"none"``.
+
+    Parameters
+    ----------
+    drives : :class:`halfcar.fit.Drive` or a list of them.
+    vehicle, road, mount : what the user knows (the scenario).
+    candidates : effect names or instances to try (default: the whole registry).
+    parameters : base-model parameters calibrated first and refitted with each effect.
+    effects : effects already in the model (e.g. added by an earlier step of the lab
+        loop); calibrated with the base model and not tried again as candidates.
+    threshold : the dBIC an effect must beat (as ``dBIC < -threshold``).
+    refit : at most this many of the best screened candidates get a full refit, in
+        screening order, while they can still beat the best refit so far (the
+        verdict always rests on a full refit).
+    evidence : compute per-phase and whiteness evidence for the top candidates.
+    prune : skip the refit of a candidate whose screening cannot beat the best refit
+        (``prune=False, refit=len(candidates)`` refits every candidate: the slow baseline).
+    progress : callable taking a message string.
+    """
+    from . import effects as lib
+
+    say = progress or (lambda m: None)
+    drives = [drives] if isinstance(drives, Drive) else list(drives)
+    n = _n_samples(drives)
+    active = list(effects)
+    parameters = list(parameters) + [n for e in active for n in _effect_names(e)]
+    say(f"calibrating the base model ({', '.join(parameters)}) on {n} samples")
+    first = calibrate(drives, vehicle, road, parameters, effects=active, nuisance=nuisance,
+                      mount=mount, reweight=False, sim_rate=sim_rate)
+    # Whiten by the noise seen before the bump (a truer chi-square than the MAD guess).
+    n_quiet = 0
+    for d, nu in zip(drives, first.nuisance, strict=True):
+        d.noise, nq = quiet_noise(d, nu["t_bump"])
+        n_quiet += max(nq - 1, 0) * len(d.channels)
+    base = calibrate(drives, first.vehicle, road, parameters, effects=first.effects,
+                     nuisance=nuisance, mount=mount, reweight=False, sim_rate=sim_rate,
+                     t_bump0=[nu["t_bump"] for nu in first.nuisance])
+    base_bic = bic(_rss_result(drives, base), len(base.names))
+    base_fp = _fit_percent(drives[0], base)
+    dof = max(n - len(base.names), 1)
+    red = base.chi2 / dof
+    # The noise variance comes from few approach samples: under "residual = noise" the
+    # reduced chi-square is F-distributed; "not noise" means beyond its 99.9 % quantile.
+    if n_quiet:
+        from scipy import stats
+
+        limit = float(stats.f.ppf(0.999, dof, n_quiet))
+    else:
+        limit = 1.0 + 3.0 * math.sqrt(2.0 / dof)
+    noise_ok = red < limit
+    say(f"base model: fit {_mean(base_fp):.1f} %, reduced chi-square {red:.2f}")
+
+    if candidates is None:
+        taken = {e.name for e in active}
+        candidates = [c for c in lib.available_effects() if c not in taken]
+    effs = [lib.get_effect(c) if isinstance(c, str) else c for c in candidates]
+    screened = []
+    for i, eff in enumerate(effs, 1):
+        say(f"[{i}/{len(effs)}] screening {eff.name}")
+        try:
+            rss, at_step = screen_effect(drives, base, road, eff, parameters=parameters,
+                                         nuisance=nuisance, mount=mount, sim_rate=sim_rate)
+        except (FitError, ValueError) as exc:
+            screened.append((math.inf, eff, None, str(exc)))
+            continue
+        k = len(_effect_names(eff, parameters)) + len(base.names) - len(parameters)
+        screened.append((bic(rss, k) - base_bic, eff, at_step, None))
+    screened.sort(key=lambda x: x[0])
+    ranked = []
+    best_refit = math.inf
+    n_refit = 0
+    for dbic, eff, at_step, err in screened:
+        # Refit in screening order while a candidate could still beat the best refit
+        # (a refit only lowers the chi-square further than its screening did).
+        if err is not None or n_refit >= refit or (prune and dbic > best_refit):
+            ranked.append(Candidate(eff.name, {}, math.nan, 0, math.nan, dbic, {}, float("nan"),
+                                    error=err, screened_only=err is None))
+            continue
+        say(f"refitting {eff.name} (screened dBIC {dbic:.1f})")
+        n_refit += 1
+        try:
+            res = fit_with_effect(drives, base, road, at_step, parameters=parameters,
+                                  nuisance=nuisance, mount=mount, sim_rate=sim_rate)
+        except (FitError, ValueError) as exc:
+            ranked.append(Candidate(eff.name, {}, math.nan, 0, math.nan, dbic, {}, float("nan"),
+                                    error=str(exc)))
+            continue
+        k = len(res.names)
+        b = bic(_rss_result(drives, res), k)
+        fp = _fit_percent(drives[0], res)
+        pars = {s.label.split(".", 1)[1]: {"value": float(v), "std_error": float(e),
+                                           "unit": s.unit}
+                for s, v, e in zip(res.specs, res.values, res.std_errors, strict=True)
+                if s.label.startswith(eff.name + ".")}
+        ranked.append(Candidate(eff.name, pars, res.chi2, k, b, b - base_bic, fp,
+                                _mean(fp), result=res))
+        best_refit = min(best_refit, b - base_bic)
+    ranked.sort(key=lambda c: (c.error is not None, c.delta_bic))
+    top = ranked[0] if ranked else None
+    verdict = (top.name if top is not None and top.result is not None
+               and top.delta_bic < -threshold else "none")
+    if evidence:
+        for c in ranked[:refit]:
+            if c.result is not None:
+                c.evidence = _evidence(drives[0], base, c.result, road, mount)
+    hints = []
+    if verdict == "none" and not noise_ok:
+        hints = sparse_hints(drives[0], base, road, mount)
+    diag = Diagnosis(verdict, base, base_fp, base_bic, n, ranked, noise_ok, red, hints, [],
+                     threshold)
+    diag.summary = summarize(diag)
+    return diag
+
+
+def _evidence(drive, base: FitResult, res: FitResult, road, mount) -> list[str]:
+    """Plain statements of what adding the effect explains (phases, channels, whiteness)."""
+    before = compare(drive, base.vehicle, road, mount=mount, nuisance=base.nuisance[0])
+    after = compare(drive, res.vehicle, road, effects=res.effects, mount=mount,
+                    nuisance=res.nuisance[0])
+    out = []
+    for p, ph in before.phases.items():
+        sq_b = sum(v["sq_error"] for v in ph["channels"].values())
+        sq_a = sum(v["sq_error"] for v in after.phases[p]["channels"].values())
+        if sq_b > 0 and (sq_b - sq_a) / sq_b > 0.3 and ph["error_share"] > 0.1:
+            out.append(f"removes {100 * (sq_b - sq_a) / sq_b:.0f} % of the squared error in "
+                       f"the {p} phase ({100 * ph['error_share']:.0f} % of the base error)")
+    for c, m in before.channels.items():
+        gain = after.channels[c]["fit_percent"] - m["fit_percent"]
+        if gain > 2.0:
+            out.append(f"{c}: fit {m['fit_percent']:.1f} % -> "
+                       f"{after.channels[c]['fit_percent']:.1f} %")
+    if not before.whiteness["white"] and after.whiteness["white"]:
+        out.append("the residual becomes white (Ljung-Box)")
+    return out
+
+
+def sparse_hints(drive: Drive, base: FitResult, road, mount=None) -> list:
+    """Sparse-regression hints of the residual's form, from raw IMU channels."""
+    if not {"accel_z", "gyro_y"} <= set(drive.channels):
+        return []
+    pred = base.predictions([drive])[0]
+    t = drive.t
+    # Measured-minus-model body heave and pitch accelerations at the sensor.
+    d_heave = (drive.channels["accel_z"] - pred["accel_z"])
+    d_pitch_rate = -(drive.channels["gyro_y"] - pred["gyro_y"])
+    d_pitch_acc = np.gradient(d_pitch_rate, t)
+    v = base.vehicle
+    front, rear = axle_residual_forces(d_heave, d_pitch_acc, float(v.m3), float(v.I3),
+                                       float(v.lf), float(v.lr))
+    from .fit import T_REF, simulate_aligned
+
+    nuis = base.nuisance[0]
+    speed = drive.speed * nuis.get("speed_scale", 1.0)
+    resp = simulate_aligned(v, road, [speed], float(t[-1] - nuis["t_bump"] + T_REF + 0.1))[0]
+    tau = t - nuis["t_bump"] + T_REF
+    travel = resp.travel[0]
+    vel = np.gradient(travel, resp.t, axis=0)
+    d_f, d_r = (np.interp(tau, resp.t, travel[:, i]) for i in range(2))
+    v_f, v_r = (np.interp(tau, resp.t, vel[:, i]) for i in range(2))
+    return explain_residual(front, rear, d_f, v_f, d_r, v_r)
+
+
+def summarize(d: Diagnosis) -> list[str]:
+    lines = [f"base model calibrated: fit {_mean(d.base_fit_percent):.1f} %, reduced "
+             f"chi-square {d.reduced_chi2:.2f} "
+             f"({'consistent with' if d.noise_consistent else 'larger than'} sensor noise)"]
+    if d.verdict != "none":
+        c = d.top
+        pars = ", ".join(f"{k} = {p['value']:.4g} {p['unit']}" for k, p in c.parameters.items())
+        lines.append(f"missing effect: {c.name} (dBIC {c.delta_bic:.1f}; fit "
+                     f"{_mean(d.base_fit_percent):.1f} % -> {c.fit_percent_mean:.1f} %; {pars})")
+        lines += [f"  evidence: {e}" for e in c.evidence]
+        if len(d.ranked) > 1 and math.isfinite(d.ranked[1].delta_bic):
+            lines.append(f"runner-up: {d.ranked[1].name} (dBIC {d.ranked[1].delta_bic:.1f})")
+    elif d.noise_consistent:
+        lines.append("no significant effect is missing: the residual is consistent with noise")
+    else:
+        best = d.top
+        lines.append("no library effect explains the residual significantly"
+                     + (f" (best: {best.name}, dBIC {best.delta_bic:.1f})" if best else ""))
+        lines += [f"  hint: {h.describe()}" for h in d.hints]
+    return lines
+
+
+__all__ = ["BASE_PARAMETERS", "DIAGNOSIS_NUISANCE", "GRAVITY", "THRESHOLD", "Candidate",
+           "Diagnosis", "diagnose", "fit_with_effect", "sparse_hints"]
