@@ -13,8 +13,16 @@ meets the bump. Online, the monitor
    normalised by each channel's noise standard deviation;
 3. over a sliding window tests whether the residual still looks like noise
    (mean square against the chi-square quantile, and lag-1 whiteness);
-4. when it does not, names the library effect whose *signature* (the change
-   in prediction the effect makes) best matches the residual so far.
+4. when it does not, explains the residual so far by least squares on
+   *signatures* (the change in prediction an effect, or a small change of a
+   vehicle parameter, makes): the parameter directions are fitted first (a
+   mere mismatch is for calibration), then each effect is added with a
+   non-negative amplitude, and the effect that lowers the residual sum of
+   squares most, if significantly (chi-square, 1 degree of freedom), is
+   named the leading suspect.
+
+Before comparing, each channel's pre-bump level is subtracted (``remove_bias``):
+a phone's gyro bias or static tilt would otherwise look like a model error.
 """
 
 from __future__ import annotations
@@ -49,56 +57,102 @@ class MonitorStatus:
     window_chi2: float = 0.0
     suspected_effect: str | None = None
     effect_scores: dict[str, float] = field(default_factory=dict)
+    #: ``(t, residual)`` of every sample resolved by the update that returned this status.
+    resolved: list = field(default_factory=list)
 
 
 class ResidualMonitor:
-    """Sample-by-sample residual monitor; O(window) memory.
+    """Sample-by-sample residual monitor; O(window) memory, O(signatures^2) work per sample.
 
     Parameters
     ----------
-    prediction : model channels vs time since arrival.
+    prediction : model channels vs time since arrival; its first value is the model at rest.
     noise_std : per-channel noise standard deviation (same keys as the prediction).
-    signatures : effect name -> :class:`Prediction` of the change that effect makes.
+    signatures : effect name -> :class:`Prediction` of the change that effect makes at a
+        reference magnitude (:func:`effect_signatures`). An effect is matched with a
+        non-negative amplitude (a physical effect cannot act backwards).
+    parameters : parameter name -> :class:`Prediction` of the change a small relative
+        change of that vehicle parameter makes (:func:`parameter_signatures`). Fitted with
+        either sign, first: a mere parameter mismatch is for calibration, not an effect.
     window : samples in the sliding test window.
-    alpha : false-alarm probability of the window test.
+    alpha : false-alarm probability of each test (window mean square, lag-1 whiteness,
+        and the significance of an effect's reduction of the residual sum of squares).
+    detect_sigma : bump detection threshold in noise standard deviations.
+    baseline_samples : pre-bump samples needed before the detector is armed.
+    align_time : seconds of data after detection used to refine the arrival.
+    min_share : an effect is named only if it also explains at least this share of
+        what the recalibrated model leaves beyond noise (a large parameter mismatch that
+        the linear parameter directions fit imperfectly is not blamed on an effect).
+    remove_bias : subtract each channel's pre-bump level (the sensor's bias, and the phone's
+        static tilt on the accelerometer) and compare changes from rest; a constant
+        offset between model and sensor is then invisible, as it is online anyway.
     """
 
     def __init__(self, prediction: Prediction, noise_std: dict[str, float], *,
-                 signatures: dict[str, Prediction] | None = None, window: int = 20,
+                 signatures: dict[str, Prediction] | None = None,
+                 parameters: dict[str, Prediction] | None = None, window: int = 20,
                  alpha: float = 1e-3, detect_sigma: float = 6.0, baseline_samples: int = 5,
-                 align_time: float = 1.0):
+                 align_time: float = 1.0, remove_bias: bool = True, min_share: float = 0.3):
         missing = set(prediction.channels) - set(noise_std)
         if missing:
             raise ValueError(f"noise_std lacks channel(s) {sorted(missing)}")
         for k, v in noise_std.items():
             if not (np.isfinite(v) and v > 0):
                 raise ValueError(f"noise_std[{k!r}] must be > 0; got {v!r}")
-        if window < 3:
-            raise ValueError(f"window must be >= 3 samples; got {window!r}")
+        if not (isinstance(window, int | np.integer) and window >= 3):
+            raise ValueError(f"window must be an integer >= 3 samples; got {window!r}")
+        if not 0 < alpha < 1:
+            raise ValueError(f"alpha must be in (0, 1); got {alpha!r}")
+        if not (np.isfinite(detect_sigma) and detect_sigma > 0):
+            raise ValueError(f"detect_sigma must be > 0; got {detect_sigma!r}")
+        if not (isinstance(baseline_samples, int | np.integer) and baseline_samples >= 1):
+            raise ValueError(f"baseline_samples must be an integer >= 1; got {baseline_samples!r}")
+        if not (np.isfinite(align_time) and align_time >= 0):
+            raise ValueError(f"align_time must be >= 0 s; got {align_time!r}")
         self.prediction = prediction
         self.noise_std = dict(noise_std)
         self.signatures = dict(signatures or {})
-        self.window = window
+        self.parameters = dict(parameters or {})
+        both = set(self.signatures) & set(self.parameters)
+        if both:
+            raise ValueError(f"names used both as effect and parameter signature: {sorted(both)}")
+        self.window = int(window)
+        self.alpha = alpha
         self.detect_sigma = detect_sigma
-        self.baseline_samples = baseline_samples
+        self.baseline_samples = int(baseline_samples)
         self.align_time = align_time
-        n_ch = len(prediction.channels)
-        self._chi2_limit = stats.chi2.ppf(1 - alpha, window * n_ch) / (window * n_ch)
-        self._white_limit = stats.norm.ppf(1 - alpha / 2) / np.sqrt(window * n_ch)
+        self.remove_bias = remove_bias
+        if not 0 <= min_share < 1:
+            raise ValueError(f"min_share must be in [0, 1); got {min_share!r}")
+        self.min_share = min_share
+        self._channels = list(prediction.channels)
+        n_ch = len(self._channels)
+        self._chi2_limit = stats.chi2.ppf(1 - alpha, self.window * n_ch) / (self.window * n_ch)
+        # Lag-1 autocorrelation of white noise over n pairs is ~N(0, 1/n).
+        self._white_limit = stats.norm.ppf(1 - alpha / 2) / np.sqrt((self.window - 1) * n_ch)
+        self._effect_limit = stats.chi2.ppf(1 - alpha, 1)
+        self._param_limit = stats.chi2.ppf(1 - alpha, max(len(self.parameters), 1))
         self._latency = self._detector_latency()
+        # Signatures as changes from rest, so a bias-free residual is matched consistently.
+        self._names = list(self.parameters) + list(self.signatures)
+        self._sig = [self.parameters.get(n) or self.signatures[n] for n in self._names]
         self.reset()
 
     def reset(self):
+        """Forget the bump and everything matched so far (a new drive)."""
         self.arrival = None
         self._aligned = False
         self._pending = []
-        self._baseline = {k: [] for k in self.prediction.channels}
+        self._baseline = {k: [] for k in self._channels}
+        self._offset = dict.fromkeys(self._channels, 0.0)
         self._recent = deque(maxlen=self.window)
         self._t_last = None
-        # Running sums for the effect match: sum r*s and sum s*s per effect, and sum r*r.
-        self._rs = dict.fromkeys(self.signatures, 0.0)
-        self._ss = dict.fromkeys(self.signatures, 0.0)
+        # Running normal equations of the signature fit: G = S^T S, b = S^T r, rr = r^T r.
+        n = len(self._names)
+        self._G = np.zeros((n, n))
+        self._b = np.zeros(n)
         self._rr = 0.0
+        self._n_values = 0
         self.samples = 0
 
     def _detector_latency(self) -> float:
@@ -111,9 +165,26 @@ class ResidualMonitor:
         return float(after[0]) if after.size else 0.0
 
     def update(self, t: float, values: dict[str, float]) -> MonitorStatus:
-        """Feed one sample (channel -> value); returns the current status."""
-        if self._t_last is not None and t <= self._t_last:
-            raise ValueError(f"timestamps must increase; got {t!r} after {self._t_last!r}")
+        """Feed one sample (channel -> value); returns the current status.
+
+        ``status.resolved`` lists ``(t, residual)`` of every sample whose residual this
+        call produced (the samples buffered while aligning come out together). A
+        repeated timestamp or a non-finite value raises ``ValueError`` (the sample is
+        skipped); a timestamp before the previous one starts a new drive (reset).
+        """
+        bad = [k for k in self._channels if not np.isfinite(values.get(k, np.nan))]
+        if not np.isfinite(t) or bad:
+            raise ValueError(f"sample at t={t!r} has no finite value for {bad or 't'}")
+        if self._t_last is not None and t == self._t_last:
+            raise ValueError(f"timestamps must increase; got {t!r} twice")
+        if self._t_last is not None and t < self._t_last:
+            was = self._t_last
+            self.reset()
+            self._t_last = t
+            self.samples = 1
+            self._detect(t, values)
+            return MonitorStatus(OK, f"time went back from {was:.3f} s to {t:.3f} s: "
+                                 "monitor reset, waiting for the bump", None)
         self._t_last = t
         self.samples += 1
         if self.arrival is None and not self._detect(t, values):
@@ -123,74 +194,133 @@ class ResidualMonitor:
             if t - self._pending[0][0] < self.align_time:
                 return MonitorStatus(OK, "bump detected; aligning the model", self.arrival)
             self._align()
-            status = None
-            for tp, vp in self._pending:
-                status = self._residual(tp, vp)
+            resolved = [(tp, self._residual(tp, vp)) for tp, vp in self._pending]
             self._pending = []
-            return status
-        return self._residual(t, values)
+        else:
+            resolved = [(t, self._residual(t, values))]
+        status = self._status(resolved[-1][1])
+        status.resolved = resolved
+        return status
 
     def _align(self):
         ts = np.array([p[0] for p in self._pending])
-        shifts = self.arrival + np.linspace(-0.25, 0.25, 201)
-        cost = np.zeros_like(shifts)
-        for k in self.prediction.channels:
-            y = np.array([p[1][k] for p in self._pending])
-            model = np.interp(ts[None, :] - shifts[:, None], self.prediction.tau,
-                              self.prediction.channels[k])
-            cost += np.sum(((y - model) / self.noise_std[k]) ** 2, axis=1)
-        self.arrival = float(shifts[np.argmin(cost)])
+        ys = {k: np.array([p[1][k] for p in self._pending]) - self._offset[k]
+              for k in self._channels}
+
+        def best(shifts):
+            cost = np.zeros_like(shifts)
+            for k in self._channels:
+                model = np.interp(ts[None, :] - shifts[:, None], self.prediction.tau,
+                                  self.prediction.channels[k])
+                cost += np.sum(((ys[k] - model) / self.noise_std[k]) ** 2, axis=1)
+            return float(shifts[np.argmin(cost)])
+
+        # Coarse (2.5 ms) then fine (0.1 ms): the accelerometer jumps where the road's
+        # curvature does, so a millisecond of misalignment is a visible residual.
+        coarse = best(self.arrival + np.linspace(-0.25, 0.25, 201))
+        self.arrival = best(coarse + np.linspace(-0.0025, 0.0025, 51))
         self._aligned = True
 
-    def _residual(self, t, values):
+    def _residual(self, t, values) -> dict[str, float]:
         tau = t - self.arrival
         model = self.prediction.at(tau)
-        rv = np.array([(values[k] - model[k]) / self.noise_std[k] for k in model])
+        rv = np.array([(values[k] - self._offset[k] - model[k]) / self.noise_std[k]
+                       for k in self._channels])
         self._recent.append(rv)
-        for name, s in self.signatures.items():
-            sig = s.at(tau)
-            sv = np.array([sig[k] / self.noise_std[k] for k in model])
-            self._rs[name] += float(rv @ sv)
-            self._ss[name] += float(sv @ sv)
+        if self._names:
+            S = np.empty((len(self._sig), len(self._channels)))
+            for i, sig in enumerate(self._sig):
+                at = sig.at(tau)
+                for j, k in enumerate(self._channels):
+                    rest = sig.channels[k][0] if self.remove_bias else 0.0
+                    S[i, j] = (at[k] - rest) / self.noise_std[k]
+            self._G += S @ S.T
+            self._b += S @ rv
         self._rr += float(rv @ rv)
-        return self._status(dict(zip(model, rv, strict=True)))
+        self._n_values += rv.size
+        return dict(zip(self._channels, rv.tolist(), strict=True))
 
     def _detect(self, t, values) -> bool:
         """Threshold detection of the bump arrival against the pre-bump baseline."""
         if all(len(b) >= self.baseline_samples for b in self._baseline.values()):
-            base = {k: np.median(b) for k, b in self._baseline.items()}
+            base = {k: float(np.mean(b)) for k, b in self._baseline.items()}
             if any(abs(values[k] - base[k]) > self.detect_sigma * self.noise_std[k]
                    for k in base):
                 self.arrival = t - self._latency
+                if self.remove_bias:
+                    self._offset = {k: base[k] - self.prediction.channels[k][0] for k in base}
                 return True
         for k, b in self._baseline.items():
             b.append(values[k])
             del b[:-50]
         return False
 
+    def _fit(self, idx, nonneg_last: bool = False):
+        """Least-squares amplitudes of signatures ``idx`` and the residual sum of squares."""
+        if not idx:
+            return np.zeros(0), self._rr
+        G = self._G[np.ix_(idx, idx)]
+        b = self._b[idx]
+        x = np.linalg.lstsq(G + 1e-9 * np.trace(G) / len(idx) * np.eye(len(idx)), b,
+                            rcond=None)[0]
+        if nonneg_last and x[-1] < 0:  # one bound: the optimum then lies on it
+            x0, rss0 = self._fit(idx[:-1])
+            return np.append(x0, 0.0), rss0
+        return x, self._rr - float(b @ x)
+
+    def match(self) -> dict:
+        """Explain the residual so far: parameter mismatch first, then each effect on top.
+
+        Returns a dict with ``parameters`` (name -> fitted amplitude, in units of the
+        signature's step), ``parameter_reduction`` (drop of the residual sum of squares,
+        in noise variances), ``effects`` (name -> further drop when the effect is added
+        with a non-negative amplitude), ``amplitudes`` (name -> that amplitude, in units
+        of the reference magnitude) and ``suspect`` (the effect with the largest drop if
+        it is significant at ``alpha``, else None).
+        """
+        p_idx = list(range(len(self.parameters)))
+        xp, rss_p = self._fit(p_idx)
+        effects, amps = {}, {}
+        for j, name in enumerate(self.signatures, start=len(p_idx)):
+            x, rss = self._fit(p_idx + [j], nonneg_last=True)
+            effects[name] = max(rss_p - rss, 0.0)
+            amps[name] = float(x[-1])
+        # What the recalibrated model leaves beyond noise (the residual's expected sum of
+        # squares is one noise variance per value not used up by the fit).
+        excess = rss_p - (self._n_values - len(p_idx))
+        share = {k: v / excess if excess > 0 else 0.0 for k, v in effects.items()}
+        suspect = max(effects, key=effects.get) if effects else None
+        if suspect is not None and (effects[suspect] <= self._effect_limit
+                                    or share[suspect] < self.min_share):
+            suspect = None
+        return {"parameters": dict(zip(self.parameters, xp.tolist(), strict=True)),
+                "parameter_reduction": self._rr - rss_p, "effects": effects, "share": share,
+                "amplitudes": amps, "suspect": suspect}
+
     def _status(self, r):
         R = np.array(self._recent)
         chi2 = float(np.mean(R**2))
-        white = True
-        if len(R) >= 3:
-            lag1 = float(np.sum(R[1:] * R[:-1]) / max(np.sum(R**2), 1e-12))
-            white = abs(lag1) < 3 * self._white_limit
-        scores = {}
-        for name in self.signatures:
-            if self._ss[name] > 0 and self._rr > 0:
-                scores[name] = self._rs[name] / np.sqrt(self._ss[name] * self._rr)
+        lag1 = float(np.sum(R[1:] * R[:-1]) / max(np.sum(R**2), 1e-12)) if len(R) >= 3 else 0.0
+        white = abs(lag1) < self._white_limit
         full = len(R) == self.window
         bad = full and (chi2 > self._chi2_limit or not white)
-        suspect = None
-        if bad and scores:
-            best = max(scores, key=lambda k: abs(scores[k]))
-            if abs(scores[best]) > 0.3:
-                suspect = best
+        suspect, scores = None, {}
         if bad:
+            m = self.match()
+            suspect, scores = m["suspect"], m["effects"]
             why = (f"residual mean square {chi2:.1f} x noise (limit {self._chi2_limit:.2f})"
-                   if chi2 > self._chi2_limit else "residual is not white")
+                   if chi2 > self._chi2_limit else
+                   f"residual is not white (lag-1 correlation {lag1:.2f})")
             msg = f"model disagrees with the measurement: {why}"
-            msg += f"; leading suspect: {suspect}" if suspect else "; no library effect matches"
+            if suspect:
+                msg += (f"; leading suspect: {suspect} (x{m['amplitudes'][suspect]:.2g} of its "
+                        f"reference size, explains {scores[suspect]:.0f} of "
+                        f"{self._rr:.0f} noise variances)")
+            elif self.parameters and m["parameter_reduction"] > self._param_limit:
+                msg += "; no effect beyond a parameter mismatch: recalibrate (" + ", ".join(
+                    f"{k} {v:+.2g} steps" for k, v in m["parameters"].items()) + ")"
+            else:
+                msg += "; no candidate explains it" if self._names else ""
         else:
             msg = "residual consistent with sensor noise"
         return MonitorStatus(WARN if bad else OK, msg, self.arrival, dict(r), chi2, suspect,
@@ -226,4 +356,30 @@ def effect_signatures(params, road, speed, effects, *, mount=None, rate: float =
         n = min(len(base.tau), len(with_eff.tau))
         out[eff.name] = Prediction(base.tau[:n], {k: with_eff.channels[k][:n] - v[:n]
                                                   for k, v in base.channels.items()})
+    return out
+
+
+def parameter_signatures(params, road, speed, names=("kfs", "krs", "bf", "br"), *,
+                         step: float = 0.1, mount=None, rate: float = 200.0):
+    """Per vehicle parameter: the change a relative ``step`` of it makes to the prediction.
+
+    Central differences (``+-step``), so the signature is the linear sensitivity
+    times ``step``; :class:`ResidualMonitor` fits it with either sign.
+    """
+    if not (np.isfinite(step) and 0 < step < 1):
+        raise ValueError(f"parameter step must be in (0, 1); got {step!r}")
+    base = predict_channels(params, road, speed, mount=mount, rate=rate)
+    out = {}
+    for name in names:
+        if not hasattr(params, name):
+            raise ValueError(f"unknown vehicle parameter {name!r}")
+        v = float(getattr(params, name))
+        if v == 0:
+            raise ValueError(f"vehicle parameter {name} is 0; a relative step is undefined")
+        dur = float(base.tau[-1] - base.tau[0])
+        hi, lo = (predict_channels(params.replace(**{name: v * (1 + sgn * step)}), road, speed,
+                                   mount=mount, rate=rate, duration=dur) for sgn in (1, -1))
+        n = min(len(base.tau), len(hi.tau), len(lo.tau))
+        out[name] = Prediction(base.tau[:n], {k: 0.5 * (hi.channels[k][:n] - lo.channels[k][:n])
+                                              for k in base.channels})
     return out
