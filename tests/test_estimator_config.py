@@ -6,12 +6,12 @@ import math
 
 import numpy as np
 import pytest
-from halfcar_estimator import config as C
-from halfcar_estimator.pipeline import OK, WARN, EstimatorPipeline
 
 from halfcar import DEFAULT_SPEED, simulate, synthesize_imu
 from halfcar.estimation import PitchEstimator
 from halfcar.imu import PHONE_NOISE, ImuMount
+from halfcar_estimator import config as C
+from halfcar_estimator.pipeline import OK, WARN, EstimatorPipeline
 
 
 def test_defaults_build_the_core_defaults():

@@ -59,6 +59,8 @@ class MonitorStatus:
     effect_scores: dict[str, float] = field(default_factory=dict)
     #: ``(t, residual)`` of every sample resolved by the update that returned this status.
     resolved: list = field(default_factory=list)
+    #: True when this sample's stamp went back and the monitor started afresh.
+    reset: bool = False
 
 
 class ResidualMonitor:
@@ -154,6 +156,7 @@ class ResidualMonitor:
         self._rr = 0.0
         self._n_values = 0
         self.samples = 0
+        self.last_match = None
 
     def _detector_latency(self) -> float:
         """How late the threshold detector fires on the noiseless prediction."""
@@ -184,7 +187,7 @@ class ResidualMonitor:
             self.samples = 1
             self._detect(t, values)
             return MonitorStatus(OK, f"time went back from {was:.3f} s to {t:.3f} s: "
-                                 "monitor reset, waiting for the bump", None)
+                                 "monitor reset, waiting for the bump", None, reset=True)
         self._t_last = t
         self.samples += 1
         if self.arrival is None and not self._detect(t, values):
@@ -306,7 +309,7 @@ class ResidualMonitor:
         bad = full and (chi2 > self._chi2_limit or not white)
         suspect, scores = None, {}
         if bad:
-            m = self.match()
+            m = self.last_match = self.match()
             suspect, scores = m["suspect"], m["effects"]
             why = (f"residual mean square {chi2:.1f} x noise (limit {self._chi2_limit:.2f})"
                    if chi2 > self._chi2_limit else

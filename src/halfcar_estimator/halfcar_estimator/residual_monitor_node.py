@@ -1,146 +1,185 @@
-"""ROS 2 adapter of :mod:`halfcar.monitor`: model-vs-measurement residual, online.
+"""``ros2 run halfcar_estimator residual_monitor``: model-vs-measurement residual, online.
 
-Subscribes ``sensor_msgs/Imu`` (raw IMU, gravity included), runs the
-calibrated model alongside it, and publishes
+A thin adapter of :class:`halfcar.monitor.ResidualMonitor` (built by
+:func:`halfcar_estimator.monitor_config.build_monitor`; parameters:
+:data:`halfcar_estimator.monitor_config.SPECS`). It subscribes the raw IMU
+(gravity included), runs the calibrated model alongside it, aligned to the bump,
+and publishes
 
-* ``residual`` (``geometry_msgs/Vector3Stamped``): normalised residual,
-  ``x`` = gyro y, ``z`` = accelerometer z, in units of the channel's noise std;
-* ``/diagnostics`` (``diagnostic_msgs/DiagnosticArray``): OK while the residual
-  looks like noise, WARN when it does not, naming the leading suspected effect.
+==========================  ===================================  ===============================
+topic                       type                                 content
+==========================  ===================================  ===============================
+``input_topic`` (``imu``)   sensor_msgs/Imu (subscribed)         raw IMU, REP-103
+``residual``                geometry_msgs/Vector3Stamped         measured - model, in noise std:
+                                                                 ``x`` gyro y, ``z`` accel z;
+                                                                 one per sample after alignment,
+                                                                 at the sample's stamp
+``/diagnostics``            diagnostic_msgs/DiagnosticArray      OK while the residual looks like
+                                                                 noise, WARN when it does not;
+                                                                 ``suspected_effect`` names the
+                                                                 leading suspect (or ``none``)
+==========================  ===================================  ===============================
+
+``/diagnostics`` goes out when the level or the suspect changes and otherwise at
+most every ``diagnostics_period`` s of message time. Changing a model parameter
+at run time rebuilds the model and starts the drive afresh.
 """
 
 from __future__ import annotations
 
+import sys
+
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import Vector3Stamped
-from rcl_interfaces.msg import SetParametersResult
+from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from rclpy.exceptions import InvalidParameterValueException
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Imu
 
-from halfcar.monitor import ResidualMonitor, effect_signatures, predict_channels
-from halfcar.params import VehicleParams
-from halfcar.road import ParabolicBump
+from . import monitor_config as cfgmod
+from .config import ConfigError
 
+NAME = "residual_monitor"
 _LEVEL = {"OK": DiagnosticStatus.OK, "WARN": DiagnosticStatus.WARN}
 
 
-def load_vehicle(path: str) -> VehicleParams:
-    """Vehicle from a YAML file (top level or under ``vehicle:``); Table 3 if ``path`` is empty."""
-    if not path:
-        return VehicleParams()
-    import yaml
-
-    with open(path) as f:
-        data = yaml.safe_load(f) or {}
-    return VehicleParams.from_dict(data.get("vehicle", data), source=path)
-
-
-def candidate_effects(names: list[str]):
-    """Effect instances at their default magnitudes (empty when the library is absent)."""
-    if not names:
-        return []
-    from halfcar import effects
-
-    return [effects.get_effect(n) for n in names]
-
-
 class ResidualMonitorNode(Node):
-    def __init__(self):
-        super().__init__("residual_monitor")
-        self.declare_parameter("imu_topic", "imu")
-        self.declare_parameter("vehicle_yaml", "")
-        self.declare_parameter("speed", 4.57 / 3.6)
-        self.declare_parameter("bump_height", 0.04)
-        self.declare_parameter("bump_width", 0.40)
-        self.declare_parameter("gyro_noise_std", 0.003)
-        self.declare_parameter("accel_noise_std", 0.03)
-        self.declare_parameter("window", 20)
-        self.declare_parameter("candidate_effects", [""])
-        self.declare_parameter("reliable", True)
-        self.add_on_set_parameters_callback(self._check_parameters)
-        self.monitor = self._build_monitor()
-        qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE
-                         if self.get_parameter("reliable").value
-                         else ReliabilityPolicy.BEST_EFFORT)
-        self.pub_residual = self.create_publisher(Vector3Stamped, "residual", 10)
-        self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
-        self.create_subscription(Imu, self.get_parameter("imu_topic").value, self._on_imu, qos)
-        self.rejected = 0
-        self.last_level = None
+    """Feeds every ``Imu`` sample to the monitor; publishes its residual and status."""
 
-    def _check_parameters(self, params):
-        for p in params:
-            v = p.value
-            if p.name in ("speed", "bump_height", "bump_width", "gyro_noise_std",
-                          "accel_noise_std") and not (isinstance(v, float) and v > 0):
-                return SetParametersResult(successful=False,
-                                           reason=f"{p.name} must be > 0; got {v!r}")
-            if p.name == "window" and not (isinstance(v, int) and v >= 3):
-                return SetParametersResult(successful=False,
-                                           reason=f"window must be an integer >= 3; got {v!r}")
-        return SetParametersResult(successful=True)
+    def __init__(self, **kwargs):
+        super().__init__(NAME, **kwargs)
+        self._values = cfgmod.defaults()
+        self.add_on_set_parameters_callback(self._on_set)
+        self.add_post_set_parameters_callback(self._post_set)
+        self._declaring = True
+        for spec in cfgmod.SPECS:
+            desc = ParameterDescriptor(
+                description=spec.description + (f" [{spec.unit}]" if spec.unit else ""),
+                read_only=spec.read_only,
+                additional_constraints=("one of: " + ", ".join(spec.choices)
+                                        if spec.choices else ""))
+            if spec.kind is float:
+                desc.dynamic_typing = True  # "-p speed:=2" (an int) is accepted, then checked
+            default = spec.default
+            if spec.kind is list:  # an empty list has no ROS type: declare it typed, unset
+                default = list(default) or Parameter.Type.STRING_ARRAY
+            self.declare_parameter(spec.name, default, desc)
+        self._declaring = False
+        self.counters = {"samples": 0, "rejected_samples": 0, "resets": 0}
+        self._last_key = None
+        self._last_diag_t = None
+        self._stamps: dict[float, object] = {}
+        self.monitor = self._build()
+        v = self._values
+        qos = QoSProfile(depth=v["qos.depth"], reliability=(
+            ReliabilityPolicy.RELIABLE if v["qos.reliability"] == "reliable"
+            else ReliabilityPolicy.BEST_EFFORT))
+        self.pub_residual = self.create_publisher(Vector3Stamped, "residual", qos)
+        self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 100)
+        self.sub = self.create_subscription(Imu, v["input_topic"], self._on_imu, qos)
 
-    def _build_monitor(self) -> ResidualMonitor:
-        g = self.get_parameter
-        params = load_vehicle(g("vehicle_yaml").value)
-        road = ParabolicBump(height_m=g("bump_height").value, width=g("bump_width").value)
-        speed = g("speed").value
-        names = [n for n in g("candidate_effects").value if n]
-        pred = predict_channels(params, road, speed)
-        sigs = effect_signatures(params, road, speed, candidate_effects(names)) if names else {}
-        return ResidualMonitor(pred, {"gyro_y": g("gyro_noise_std").value,
-                                      "accel_z": g("accel_noise_std").value},
-                               signatures=sigs, window=g("window").value)
+    # -- parameters --------------------------------------------------------------------
+    def _on_set(self, params) -> SetParametersResult:
+        reason = cfgmod.check_update(self._values, {p.name: p.value for p in params})
+        return SetParametersResult(successful=reason is None, reason=reason or "")
 
-    def _on_imu(self, msg: Imu):
+    def _post_set(self, params) -> None:
+        self._values.update({p.name: cfgmod.coerce(p.name, p.value) for p in params})
+        if not self._declaring and any(p.name in cfgmod.MODEL_PARAMS for p in params):
+            self.monitor = self._build()
+            self._stamps.clear()
+
+    def _build(self):
+        v = self._values
+        mon = cfgmod.build_monitor(v)
+        self.get_logger().info(
+            f"model ready: {v['vehicle_yaml'] or 'Table 3 vehicle'} at {v['speed']:.3g} m/s over "
+            f"a {100 * v['bump_height']:g} cm x {100 * v['bump_width']:g} cm bump; candidates: "
+            f"{', '.join(v['candidate_effects']) or 'none'}; mismatch directions: "
+            f"{', '.join(v['mismatch_parameters']) or 'none'}")
+        return mon
+
+    # -- data --------------------------------------------------------------------------
+    def _on_imu(self, msg: Imu) -> None:
         t = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
         values = {"gyro_y": msg.angular_velocity.y, "accel_z": msg.linear_acceleration.z}
+        self.counters["samples"] += 1
         try:
             status = self.monitor.update(t, values)
         except ValueError as exc:
-            self.rejected += 1
-            self.get_logger().warn(f"sample rejected: {exc}")
+            self.counters["rejected_samples"] += 1
+            self.get_logger().warn(f"sample rejected: {exc}", throttle_duration_sec=5.0)
             return
-        if status.residual:
+        if status.reset:
+            self.counters["resets"] += 1
+            self._stamps.clear()
+            self._last_diag_t = None
+            self.get_logger().warn(status.message)
+        self._stamps[t] = msg.header.stamp
+        for ts, r in status.resolved:
             out = Vector3Stamped()
-            out.header = msg.header
-            out.vector.x = float(status.residual.get("gyro_y", 0.0))
-            out.vector.z = float(status.residual.get("accel_z", 0.0))
+            out.header.stamp = self._stamps.pop(ts, msg.header.stamp)
+            out.header.frame_id = msg.header.frame_id
+            out.vector.x = float(r["gyro_y"])
+            out.vector.z = float(r["accel_z"])
             self.pub_residual.publish(out)
-        self._publish_status(msg, status)
+        if status.arrival is None:  # before the bump no sample gets a residual
+            self._stamps.clear()
+        self._publish_status(msg, t, status)
 
-    def _publish_status(self, msg, status):
-        d = DiagnosticStatus(name="halfcar: model residual", hardware_id="halfcar",
-                             level=_LEVEL[status.level], message=status.message)
-        d.values = [KeyValue(key="suspected_effect", value=status.suspected_effect or "none"),
-                    KeyValue(key="window_mean_square", value=f"{status.window_chi2:.3f}"),
-                    KeyValue(key="bump_arrival_s",
-                             value="" if status.arrival is None else f"{status.arrival:.3f}"),
-                    KeyValue(key="rejected_samples", value=str(self.rejected))]
-        arr = DiagnosticArray()
+    def _publish_status(self, msg, t, status) -> None:
+        key = (status.level, status.suspected_effect)
+        period = self._values["diagnostics_period"]
+        if key == self._last_key and self._last_diag_t is not None \
+                and t - self._last_diag_t < period:
+            return
+        if status.level != (self._last_key or (None,))[0]:
+            if status.level == "WARN":
+                self.get_logger().warn(f"WARN: {status.message}")
+            else:
+                self.get_logger().info(f"{status.level}: {status.message}")
+        self._last_key, self._last_diag_t = key, t
+        d = DiagnosticStatus(name=f"{self.get_name()}: model residual",
+                             hardware_id=self.sub.topic_name, level=_LEVEL[status.level],
+                             message=status.message)
+        values = cfgmod.status_values(status, self.monitor, self.counters,
+                                      self._values["parameter_step"])
+        d.values = [KeyValue(key=k, value=v) for k, v in values.items()]
+        arr = DiagnosticArray(status=[d])
         arr.header.stamp = msg.header.stamp
-        arr.status = [d]
         self.pub_diag.publish(arr)
-        if status.level != self.last_level:
-            self.get_logger().info(f"{status.level}: {status.message}")
-            self.last_level = status.level
 
 
-def main(args=None):
-    rclpy.init(args=args)
+def main(args=None) -> int:
+    """Console-script entry point; ``args`` default to ``sys.argv`` (``--ros-args ...``)."""
+    args = sys.argv if args is None else args
     node = None
     try:
-        node = ResidualMonitorNode()
-        rclpy.spin(node)
-    except KeyboardInterrupt:
+        rclpy.init(args=args)
+        try:
+            node = ResidualMonitorNode()
+        except InvalidParameterValueException as exc:
+            reason = str(exc).partition("Reason: ")[2].rpartition(":")[0] or str(exc)
+            print(f"{NAME}: rejected parameter: {reason}", file=sys.stderr, flush=True)
+            return 2
+        except ConfigError as exc:
+            print(f"{NAME}: rejected parameters: {exc}", file=sys.stderr, flush=True)
+            return 2
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())
