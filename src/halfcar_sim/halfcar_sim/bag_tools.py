@@ -49,7 +49,9 @@ def qos(reliability: str = "reliable", depth: int = 1000) -> QoSProfile:
 def _init():
     # DDS must never leave this machine (read by rcl when the context starts).
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    rclpy.init(args=None)
+    # Not sys.argv: rcl would read our own "--remap OLD:=NEW" operand as a (deprecated,
+    # process-wide) remap rule of its own.
+    rclpy.init(args=[sys.argv[0]] if sys.argv else [])
 
 
 def _log(msg):
