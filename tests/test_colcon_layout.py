@@ -89,9 +89,23 @@ def _build(base: Path) -> None:
 
 def test_every_package_declares_console_scripts():
     assert set(PACKAGES) >= {"halfcar", "halfcar_sim", "halfcar_estimator", "halfcar_optimizer"}
-    assert ("halfcar_sim", "simulator") in EXECUTABLES
+    assert set(EXECUTABLES) >= {("halfcar_sim", "simulator"), ("halfcar_estimator", "estimator"),
+                                ("halfcar_estimator", "residual_monitor"),
+                                ("halfcar_optimizer", "optimizer"), ("halfcar", "halfcar")}
     for pkg in PACKAGES:
         assert console_scripts(pkg), f"{pkg}/setup.py has no console_scripts"
+
+
+@pytest.mark.parametrize("pkg, exe, target", [(pkg, exe, target) for pkg in PACKAGES
+                                              for exe, target in console_scripts(pkg)])
+def test_console_script_target_is_a_function_of_its_own_package(pkg, exe, target):
+    # An entry point naming a missing module or function installs fine and fails only when
+    # run; resolve every one here.
+    import importlib
+
+    module, _, func = target.partition(":")
+    assert module.split(".")[0] == pkg, f"{exe}: {target} is outside package {pkg}"
+    assert callable(getattr(importlib.import_module(module), func, None)), f"{exe}: {target}"
 
 
 @pytest.mark.parametrize("pkg", PACKAGES)
