@@ -18,6 +18,8 @@ SUBCOMMANDS = [
     "halfcar.cli.doe",
     "halfcar.cli.fit",
     "halfcar.cli.compare",
+    "halfcar.cli.diagnose",
+    "halfcar.cli.lab",
 ]
 
 

@@ -1,8 +1,15 @@
-"""``halfcar demo``: the paper's SUV over the paper's bump, end to end on bundled data."""
+"""``halfcar demo``: the whole story, end to end, in one report (``OUT/report.md``).
+
+The paper's SUV over the paper's bump (peaks vs Table 4), then a phone drive
+that hides an effect: replay -> estimate -> compare -> diagnose -> add the
+effect -> refit (the error falls) -> DOE on the corrected model ->
+recommended coefficients. See :mod:`halfcar.story`.
+"""
 
 from __future__ import annotations
 
 import math
+import time
 from pathlib import Path
 
 from ..solver import DEFAULT_SPEED
@@ -12,6 +19,14 @@ def register(sub):
     p = sub.add_parser("demo", help="run the end-to-end demo and write its report")
     p.add_argument("--out", type=Path, default=Path("out"), help="output folder")
     p.add_argument("--speed", type=float, default=DEFAULT_SPEED, help="speed (m/s)")
+    p.add_argument("--bag", type=Path,
+                   help="phone drive to use (default: generate one with a hidden effect)")
+    p.add_argument("--duration", type=float, default=10.0,
+                   help="length of the generated drive (s, default 10)")
+    p.add_argument("--candidates",
+                   help="comma-separated effects the diagnosis tries (default: the library)")
+    p.add_argument("--max-steps", type=int, default=2, help="most effects added (default 2)")
+    p.add_argument("--no-doe", action="store_true", help="skip the DOE stage")
     p.set_defaults(func=run)
 
 
@@ -19,29 +34,26 @@ def step(msg):
     print(f"[demo] {msg}", flush=True)
 
 
-def run(args):
+def paper_part(out: Path, speed: float) -> tuple[dict, Path]:
+    """The paper's SUV over the paper's bump: peaks vs Table 4 and a plot."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from ..imu import PHONE_NOISE, synthesize_imu
     from ..params import VehicleParams
     from ..solver import simulate
 
-    out: Path = args.out
-    out.mkdir(parents=True, exist_ok=True)
     params = VehicleParams()
-    step(f"simulating the Table 3 SUV over the 4 cm x 40 cm bump at {args.speed:.3f} m/s "
-         f"({3.6 * args.speed:.2f} km/h)")
-    r = simulate(params, speed=args.speed)
+    step(f"simulating the Table 3 SUV over the 4 cm x 40 cm bump at {speed:.3f} m/s "
+         f"({3.6 * speed:.2f} km/h)")
+    r = simulate(params, speed=speed)
     s = r.summary()
-    print(f"  peak pitch             {math.degrees(s['peak_pitch'][0]):.4f} deg   "
-          f"(paper, Table 4: 1.108 deg)")
-    print(f"  peak vertical accel.   {s['peak_acceleration'][0]:.4f} m/s^2 "
-          f"(paper, Table 4: 4.2628 m/s^2)")
+    pk_p = math.degrees(s["peak_pitch"][0])
+    pk_a = float(s["peak_acceleration"][0])
+    print(f"  peak pitch             {pk_p:.4f} deg   (paper, Table 4: 1.108 deg)")
+    print(f"  peak vertical accel.   {pk_a:.4f} m/s^2 (paper, Table 4: 4.2628 m/s^2)")
     print(f"  {params.static_equilibrium().describe()}")
-
     fig, ax = plt.subplots(2, 1, sharex=True, figsize=(8, 5))
     ax[0].plot(r.t, [math.degrees(v) for v in r.pitch[0]])
     ax[0].set_ylabel("pitch (deg, + nose-up)")
@@ -54,7 +66,129 @@ def run(args):
     fig.savefig(png, dpi=120)
     plt.close(fig)
     step(f"wrote {png}")
+    return {"peak_pitch_deg": pk_p, "peak_acceleration": pk_a}, png
 
-    imu, _ = synthesize_imu(r, 10.0, noise=PHONE_NOISE, seed=1)
-    step(f"synthesised a 10 Hz phone IMU stream ({len(imu)} samples)")
+
+def run(args):
+    from ..bagio import read_imu, read_truth
+    from ..compare import write_report
+    from ..estimation import compare_to_truth
+    from ..fit import drive_from_imu
+    from ..lab import candidate_names, run_lab, write_lab_report
+    from ..params import VehicleParams
+    from ..road import ParabolicBump
+    from ..story import (
+        Story,
+        effect_doe,
+        effect_responses,
+        estimate,
+        make_hidden_effect_bag,
+        plot_estimate,
+        story_markdown,
+    )
+
+    out: Path = args.out
+    out.mkdir(parents=True, exist_ok=True)
+    timings = {}
+    tick = time.perf_counter()
+
+    def lap(name, t0):
+        timings[name] = time.perf_counter() - t0
+        return time.perf_counter()
+
+    paper, paper_png = paper_part(out, args.speed)
+    t = lap("paper SUV", tick)
+
+    generated = None
+    if args.bag is not None:
+        if not args.bag.exists():
+            raise ValueError(f"bag not found: {args.bag}")
+        bag = args.bag
+        step(f"using the drive {bag}")
+    else:
+        bag = out / "drive_hidden_effect"
+        step(f"no bundled drive with a hidden effect: simulating one into {bag} "
+             f"({args.duration:.0f} s, 10 Hz phone IMU, an effect the scenario does not name)")
+        generated = make_hidden_effect_bag(bag, speed=args.speed, duration=args.duration)
+    t = lap("drive", t)
+
+    step(f"replaying {bag} in-process")
+    imu = read_imu(bag)
+    try:
+        truth = read_truth(bag)
+    except (KeyError, LookupError, ValueError):
+        truth = None
+    step(f"{len(imu)} IMU samples; ground truth {'found' if truth is not None else 'absent'}")
+    step("estimating pitch and vertical acceleration (online EKF)")
+    est = estimate(imu, args.speed)
+    est_png = plot_estimate(out / "estimate.png", est, truth)
+    est_err = None
+    if truth is not None:
+        e = compare_to_truth(est.t, est.pitch, est.vertical_acceleration, truth)
+        est_err = {"pitch_rms_deg": e.pitch_rms_deg, "pitch_max_deg": e.pitch_max_deg,
+                   "vertical_acceleration_rms": e.vertical_acceleration_rms, "n": e.n}
+        step(f"estimate vs truth: pitch RMS {e.pitch_rms_deg:.3f} deg, vertical acc. RMS "
+             f"{e.vertical_acceleration_rms:.3f} m/s^2")
+    t = lap("replay + estimate", t)
+
+    vehicle, road = VehicleParams(), ParabolicBump()
+    drive = drive_from_imu(imu, args.speed, name=bag.name)
+    step("comparing the model as given (Table 3, no effect) with the measurement")
+    from ..compare import compare
+
+    as_given = compare(drive, vehicle, road)
+    for line in as_given.summary:
+        print(f"  {line}")
+    write_report(as_given, out / "compare", title="The model as given vs the measurement")
+    given_png = out / "compare" / "compare_overlay.png"
+    t = lap("compare", t)
+
+    step("the lab loop: calibrate -> diagnose -> add the effect -> refit -> diagnose ...")
+    cands = candidate_names(args.candidates)
+    lab = run_lab(drive, vehicle, road, candidates=cands, max_steps=args.max_steps,
+                  progress=lambda m: step(f"  {m}"))
+    paths = write_lab_report(lab, out / "lab", title="The lab loop on the demo drive",
+                             force=True)
+    t = lap("diagnose + refit (lab loop)", t)
+    for s in lab.steps:
+        step(f"step {s.index} ({s.added or 'calibrated base'}): mean fit "
+             f"{s.fit_percent_mean:.1f} %, chi-square {s.chi2:.0f}")
+
+    doe = lin = chk = None
+    final = lab.final
+    if not args.no_doe:
+        names = ", ".join(e.name for e in final.effects) or "no effect"
+        step(f"DOE on the corrected model ({names}): 3^4 full factorial +-20 % on kfs, krs, "
+             "bf, br, simulated with the effects")
+        doe = effect_doe(final.result.vehicle, final.effects, road, args.speed)
+        step("recommended: " + ", ".join(f"{k} = {v:.6g}" for k, v in doe.recommended.items()))
+        t = lap("DOE (with effects)", t)
+        from ..doe.paper import paper_config
+        from ..doe.study import run_study
+
+        step("the same DOE on the calibrated vehicle without the effect (linear), for contrast")
+        lin = run_study(paper_config(args.speed, base=final.result.vehicle, direct=False))
+        if final.effects:
+            chk = {k: float(v[0]) for k, v in effect_responses(
+                lin.recommended_vehicle(), final.effects, road, args.speed).items()}
+        t = lap("DOE (linear, for contrast)", t)
+    timings["total"] = time.perf_counter() - tick
+
+    images = {"paper": paper_png, "estimate": est_png, "as_given": given_png,
+              "history": paths["images"][0], "overlay": paths["images"][1]}
+    story = Story(paper, bag, generated, len(imu), est_err, as_given, lab, doe, lin, chk,
+                  timings, images)
+    md = story_markdown(story)
+    # images live in subfolders: point the report at them relative to out/
+    for key in ("as_given", "history", "overlay"):
+        p = Path(images[key])
+        md = md.replace(f"]({p.name})", f"]({p.relative_to(out)})")
+    rp = out / "report.md"
+    rp.write_text(md)
+    from ..lab import markdown_to_html
+
+    html = markdown_to_html(md, "halfcar demo")
+    if html is not None:
+        (out / "report.html").write_text(html)
+    step(f"wrote {rp}" + (" and report.html" if html else "") + f" in {timings['total']:.0f} s")
     return 0

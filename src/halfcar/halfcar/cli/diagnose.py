@@ -1,0 +1,76 @@
+"""``halfcar diagnose``: which physical effect is the model missing?
+
+Calibrates the base model to the drive, refits it with each library effect,
+ranks the effects by BIC and prints the verdict (an effect name or ``none``).
+``--json`` writes the machine-readable result; ``--out`` a Markdown report with
+before/after overlay plots of the top candidates and, when no library effect
+explains the residual, the sparse-regression hints.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from ._drives import add_drive_arguments, check_outputs, load_drives
+
+
+def register(sub):
+    p = sub.add_parser("diagnose", help="name the physical effect the model is missing",
+                       description=__doc__.split("\n\n")[0])
+    add_drive_arguments(p, many=False)
+    p.add_argument("--json", type=Path, help="write the diagnosis as JSON here")
+    p.add_argument("--out", type=Path, help="output folder for the Markdown report and plots")
+    p.add_argument("--candidates", help="comma-separated effects to try (default: the library)")
+    p.add_argument("--effect-file", action="append", default=[], type=Path, metavar="F.py",
+                   help="a .py file with your own Effect classes (tried as candidates too)")
+    p.add_argument("--top", type=int, default=2,
+                   help="before/after plots for this many top candidates (default 2)")
+    p.set_defaults(func=run)
+
+
+def _say(msg):
+    print(f"[diagnose] {msg}", flush=True)
+
+
+def run(args):
+    from ..effects_loader import build_effects
+    from ..lab import candidate_names, diagnosis_json, load_user_effects, write_diagnosis_report
+    from ..scenario import load_scenario
+
+    scenario = load_scenario(args.scenario)
+    outs = [args.json]
+    if args.out is not None:
+        outs += [args.out / "diagnose.md", args.out / "diagnose.json"]
+    inputs = [args.scenario, *scenario.effect_files, *args.effect_file,
+              *([args.bags] if args.bags else [])]
+    check_outputs(outs, inputs, args.force)
+    user = load_user_effects(args.effect_file)
+    cands = candidate_names(args.candidates, user)
+    effects = build_effects(scenario)
+    drives, sources = load_drives(args, scenario, effects)
+    if effects:
+        _say("note: the scenario's effects (" + ", ".join(e.name for e in effects)
+             + ") are simulated only with --sim; diagnose starts from the base model")
+    for note in scenario.notes():
+        _say(note)
+    from ..diagnose import diagnose
+
+    diag = diagnose(drives, scenario.vehicle, scenario.road, candidates=cands,
+                    mount=scenario.imu.mount, progress=_say)
+    print()
+    for line in diag.summary:
+        print(f"  {line}")
+    print(f"  verdict: {diag.verdict}")
+    extra = {"sources": sources, "scenario": str(args.scenario)}
+    data = diagnosis_json(diag, extra)
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(data, indent=1))
+        _say(f"wrote {args.json}")
+    if args.out is not None:
+        paths = write_diagnosis_report(diag, drives[0], scenario, args.out, top=args.top,
+                                       extra=extra,
+                                       title=f"Diagnosis: {', '.join(sources)}")
+        _say(f"wrote {paths['markdown']}, {paths['json']} and {len(paths['images'])} plots")
+    return 0

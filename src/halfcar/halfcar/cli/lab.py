@@ -1,0 +1,91 @@
+"""``halfcar lab``: compare -> diagnose -> add the missing effect -> refit, until noise is left.
+
+Each step names (or lets you name) the physical effect the residual calls for,
+refits the model with it and shows how much the error fell. Writes
+``DIR/lab.md`` (+ ``lab.html``), ``DIR/lab.json``, the plots and the final
+calibrated ``DIR/vehicle.yaml`` with the effects found.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from ._drives import add_drive_arguments, check_outputs, load_drives
+
+
+def register(sub):
+    p = sub.add_parser("lab", help="the model-improvement loop: diagnose, add effect, refit",
+                       description=__doc__.split("\n\n")[0])
+    add_drive_arguments(p, many=False)
+    p.add_argument("--out", type=Path, required=True, help="output folder for the report")
+    p.add_argument("--add", action="append", default=[], metavar="EFFECT",
+                   help="add this effect at the next step whatever the diagnosis says "
+                   "(repeatable: one per step, in order); then the loop follows the diagnosis")
+    p.add_argument("--effect-file", action="append", default=[], type=Path, metavar="F.py",
+                   help="a .py file with your own Effect classes (candidates, and nameable "
+                   "with --add)")
+    p.add_argument("--candidates", help="comma-separated effects diagnosis may suggest "
+                   "(default: the whole library and your effect files)")
+    p.add_argument("--max-steps", type=int, default=3, help="most effects added (default 3)")
+    p.add_argument("--interactive", action="store_true",
+                   help="ask at each step: accept the suggestion, name another effect, or stop")
+    p.add_argument("--refit", type=int, default=2,
+                   help="screened candidates refitted fully per diagnosis (default 2)")
+    p.set_defaults(func=run)
+
+
+def _say(msg):
+    print(f"[lab] {msg}", flush=True)
+
+
+def run(args):
+    from ..effects import effect_class
+    from ..effects_loader import build_effects
+    from ..lab import (
+        candidate_names,
+        interactive_chooser,
+        lab_outputs,
+        load_user_effects,
+        run_lab,
+        write_lab_report,
+    )
+    from ..scenario import load_scenario
+
+    if args.max_steps < 0:
+        raise ValueError(f"--max-steps must be >= 0; got {args.max_steps}")
+    scenario = load_scenario(args.scenario)
+    inputs = [args.scenario, *scenario.effect_files, *args.effect_file,
+              *([args.bags] if args.bags else [])]
+    check_outputs(lab_outputs(args.out), inputs, args.force)
+    user = load_user_effects(args.effect_file)
+    for name in args.add:
+        effect_class(name)  # a typo fails now, not after minutes of fitting
+    cands = candidate_names(args.candidates, user)
+    if user:
+        _say(f"loaded your effect(s): {', '.join(user)}")
+    effects = build_effects(scenario)
+    drives, sources = load_drives(args, scenario, effects)
+    for note in scenario.notes():
+        _say(note)
+    if effects and not args.sim:
+        _say("the scenario's effects are in the model from the start: "
+             + ", ".join(e.name for e in effects))
+    start_effects = effects if not args.sim else []
+    chooser = interactive_chooser() if args.interactive else None
+    res = run_lab(drives, scenario.vehicle, scenario.road, mount=scenario.imu.mount,
+                  effects=start_effects, candidates=cands, add=args.add,
+                  max_steps=args.max_steps, chooser=chooser, refit=args.refit, progress=_say)
+    print()
+    from ..lab import history_table
+
+    for line in history_table(res):
+        print(f"  {line}")
+    print(f"  effects added: {', '.join(res.added) or 'none'} ({res.stop_reason})")
+    paths = write_lab_report(res, args.out, title=f"The lab loop: {', '.join(sources)}",
+                             extra={"sources": sources, "scenario": str(args.scenario)},
+                             vehicle_header=f"calibrated by halfcar lab from {', '.join(sources)}"
+                             f" with scenario {args.scenario}; effects found: "
+                             f"{', '.join(res.added) or 'none'}", force=args.force)
+    _say(f"wrote {paths['markdown']}" + (f", {paths['html']}" if paths["html"] else "")
+         + f", {paths['json']} and {paths['vehicle']}")
+    return 0

@@ -1,0 +1,225 @@
+"""The lab loop, ``halfcar diagnose`` / ``halfcar lab`` user errors, and the demo report.
+
+Diagnosis runs are slow (tens of seconds each on a loaded machine), so this
+file runs three in total: the demo (a hidden-effect drive: two diagnoses, the
+second with the effect active) and one control drive (noise only).
+"""
+
+import json
+import re
+from types import SimpleNamespace
+
+import pytest
+import yaml
+
+from halfcar.cli import main
+from halfcar.effects import get_effect
+from halfcar.fit import drive_from_imu, simulate_drive
+from halfcar.imu import PHONE_NOISE
+from halfcar.lab import interactive_chooser, run_lab
+from halfcar.params import VehicleParams
+from halfcar.road import ParabolicBump
+from halfcar.scenario import load_vehicle_yaml
+from halfcar.story import HIDDEN_EFFECT
+
+SPEED = 4.57 / 3.6
+#: Few candidates keep the diagnoses short; the decoys are effects a friction residual
+#: could be mistaken for (both change how the suspension dissipates energy).
+CANDIDATES = "coulomb_friction,tire_damping,damper_asymmetry"
+SCENARIO = {"speed": SPEED, "road": {"type": "bump", "height": 0.04, "width": 0.40},
+            "imu": {"rate": 10}}
+
+
+@pytest.fixture(scope="module")
+def demo_out(tmp_path_factory):
+    out = tmp_path_factory.mktemp("demo")
+    rc = main(["demo", "--out", str(out), "--duration", "8", "--candidates", CANDIDATES,
+               "--max-steps", "2"])
+    assert rc == 0
+    return out
+
+
+# -- the demo / the lab loop on a drive with a hidden effect -------------------------------
+
+def test_demo_report_has_every_section(demo_out):
+    md = (demo_out / "report.md").read_text()
+    for title in ("The paper's SUV", "The drive", "Estimate", "Compare: the model as given",
+                  "Diagnose: which effect is missing?", "Add it and refit: the error falls",
+                  "DOE on the corrected model", "Recommended coefficients"):
+        assert f". {title}" in md, title
+    assert "Simulated drive with a hidden effect" in md  # labelled as simulated
+    for img in re.findall(r"!\[[^]]*\]\(([^)]+)\)", md):
+        assert (demo_out / img).is_file(), img
+    assert (demo_out / "report.html").is_file()
+
+
+def test_demo_lab_names_the_hidden_effect_and_the_error_falls(demo_out):
+    lab = json.loads((demo_out / "lab" / "lab.json").read_text())
+    steps = lab["steps"]
+    assert lab["added"] == [HIDDEN_EFFECT[0]]
+    assert lab["stop_reason"] == "nothing significant left"
+    assert steps[-1]["diagnosis_after"]["verdict"] == "none"
+    fits = [s["fit_percent_mean"] for s in steps]
+    chi2 = [s["chi2"] for s in steps]
+    assert all(b > a for a, b in zip(fits, fits[1:]))
+    assert all(b < a for a, b in zip(chi2, chi2[1:]))
+    # the BIC penalty is paid: the effect is worth its parameters
+    assert steps[1]["bic"] < steps[0]["bic"] - 10
+    # the recovered friction forces are those hidden (phone noise, a 8 s drive)
+    for k in ("force_front", "force_rear"):
+        got = steps[1]["parameters"][f"{HIDDEN_EFFECT[0]}.{k}"]["value"]
+        assert got == pytest.approx(HIDDEN_EFFECT[1][k], rel=0.4), k
+
+
+def test_demo_error_falls_table_shows_a_fall(demo_out):
+    md = (demo_out / "report.md").read_text()
+    sec = md.split(". Add it and refit: the error falls")[1].split("\n## ")[0]
+    rows = [r for r in sec.splitlines() if r.startswith("| ") and r[2].isdigit()]
+    assert len(rows) == 2
+    head = next(r for r in sec.splitlines() if r.startswith("| step"))
+    cols = [c.strip() for c in head.strip("|").split("|")]
+    cells = [[c.strip() for c in r.strip("|").split("|")] for r in rows]
+    i_fit, i_chi = cols.index("mean fit %"), cols.index("chi-square")
+    assert float(cells[1][i_fit]) > float(cells[0][i_fit])
+    assert float(cells[1][i_chi]) < float(cells[0][i_chi])
+    assert cells[1][1] == HIDDEN_EFFECT[0]
+
+
+def test_demo_vehicle_yaml_carries_the_effect_and_doe_recommends_within_range(demo_out):
+    v = load_vehicle_yaml(demo_out / "lab" / "vehicle.yaml")
+    doc = yaml.safe_load((demo_out / "lab" / "vehicle.yaml").read_text())
+    assert [e["name"] for e in doc["effects"]] == [HIDDEN_EFFECT[0]]
+    md = (demo_out / "report.md").read_text()
+    sec = md.split(". Recommended coefficients")[1]
+    for name in ("kfs", "krs", "bf", "br"):
+        row = next(r for r in sec.splitlines() if r.startswith(f"| {name} |"))
+        old, new = (float(c) for c in row.strip("|").split("|")[1:3])
+        assert old == pytest.approx(float(getattr(v, name)), rel=1e-5)
+        assert 0.8 * old * (1 - 1e-6) <= new <= 1.2 * old * (1 + 1e-6)  # inside the +-20 % box
+
+
+# -- control: nothing to find ---------------------------------------------------------------
+
+def test_lab_on_a_noise_only_drive_stops_at_step_0():
+    v = VehicleParams()
+    truth = v.replace(kfs=float(v.kfs) * 1.1)  # a parameter mismatch is not an effect
+    imu = simulate_drive(truth, ParabolicBump(), SPEED, noise=PHONE_NOISE, t_bump=1.5,
+                         duration=7.0, seed=3)
+    res = run_lab(drive_from_imu(imu, SPEED), v, ParabolicBump(),
+                  candidates=CANDIDATES.split(","), max_steps=2)
+    assert res.added == []
+    assert len(res.steps) == 1
+    assert res.stop_reason == "nothing significant left"
+    assert res.steps[0].diagnosis.verdict == "none"
+    # calibration absorbed the mismatch: the model is at the noise level
+    assert res.steps[0].reduced_chi2 < 1.5
+    assert float(res.final.result.vehicle.kfs) == pytest.approx(float(truth.kfs), rel=0.15)
+
+
+# -- interactive choice ---------------------------------------------------------------------
+
+def _fake_diag(verdict):
+    ranked = [SimpleNamespace(name=verdict if verdict != "none" else "tire_damping",
+                              delta_bic=-50.0)]
+    return SimpleNamespace(verdict=verdict, summary=["..."], ranked=ranked)
+
+
+@pytest.mark.parametrize("answers, verdict, expected", [
+    ([""], "coulomb_friction", "coulomb_friction"),  # accept the suggestion
+    (["s"], "coulomb_friction", None),  # stop
+    (["no_such_effect", "tire_damping"], "coulomb_friction", "tire_damping"),  # re-asks
+    (["coulomb_friction", "stop"], "none", None),  # an already-added effect is refused
+    ([""], "none", None),  # nothing significant: Enter stops
+])
+def test_interactive_chooser(answers, verdict, expected):
+    it = iter(answers)
+    said = []
+    choose = interactive_chooser(read=lambda prompt: next(it), write=said.append)
+    assert choose(_fake_diag(verdict), 0, ["coulomb_friction"] if verdict == "none" else []) \
+        == expected
+    assert any("diagnosis" in s for s in said)
+
+
+def test_interactive_chooser_end_of_input_stops():
+    def eof(prompt):
+        raise EOFError
+
+    assert interactive_chooser(read=eof, write=lambda s: None)(
+        _fake_diag("coulomb_friction"), 0, []) is None
+
+
+# -- CLI user errors (fail before any fitting) ---------------------------------------------
+
+@pytest.fixture
+def scenario(tmp_path):
+    p = tmp_path / "drive.yaml"
+    p.write_text(yaml.safe_dump(SCENARIO))
+    return p
+
+
+@pytest.fixture(scope="module")
+def bag(tmp_path_factory):
+    from halfcar.bagio import write_imu_bag
+
+    imu = simulate_drive(VehicleParams(), ParabolicBump(), SPEED,
+                         [get_effect("coulomb_friction")], noise=PHONE_NOISE, duration=4.0)
+    return write_imu_bag(tmp_path_factory.mktemp("bag") / "drive", imu, topic="/phone/imu")
+
+
+@pytest.mark.parametrize("cmd", ["lab", "diagnose"])
+def test_missing_bag(cmd, scenario, tmp_path, capsys):
+    extra = ["--out", str(tmp_path / "o")]
+    assert main([cmd, str(tmp_path / "nope"), "--scenario", str(scenario), *extra]) == 2
+    assert "bag not found" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("cmd", ["lab", "diagnose"])
+def test_missing_topic_names_the_topics_present(cmd, scenario, bag, tmp_path, capsys):
+    rc = main([cmd, str(bag), "--scenario", str(scenario), "--topic", "/imu",
+               "--out", str(tmp_path / "o")])
+    assert rc == 2
+    err = capsys.readouterr().err
+    assert "/imu" in err and "/phone/imu" in err
+
+
+def test_lab_does_not_overwrite_existing_outputs(scenario, bag, tmp_path, capsys):
+    out = tmp_path / "o"
+    out.mkdir()
+    (out / "vehicle.yaml").write_text("mine")
+    assert main(["lab", str(bag), "--scenario", str(scenario), "--out", str(out)]) == 2
+    assert "exists; not overwriting" in capsys.readouterr().err
+    assert (out / "vehicle.yaml").read_text() == "mine"
+
+
+def test_diagnose_does_not_overwrite_json_or_its_inputs(scenario, bag, tmp_path, capsys):
+    js = tmp_path / "d.json"
+    js.write_text("{}")
+    assert main(["diagnose", str(bag), "--scenario", str(scenario), "--json", str(js)]) == 2
+    assert "exists; not overwriting" in capsys.readouterr().err
+    assert js.read_text() == "{}"
+    before = scenario.read_text()
+    assert main(["diagnose", str(bag), "--scenario", str(scenario), "--json", str(scenario),
+                 "--force"]) == 2
+    assert "one of the inputs" in capsys.readouterr().err
+    assert scenario.read_text() == before
+
+
+def test_lab_unknown_effect_names_fail_early(scenario, bag, tmp_path, capsys):
+    rc = main(["lab", str(bag), "--scenario", str(scenario), "--out", str(tmp_path / "o"),
+               "--add", "flux_capacitor"])
+    assert rc == 2
+    err = capsys.readouterr().err
+    assert "flux_capacitor" in err and "coulomb_friction" in err
+    rc = main(["diagnose", str(bag), "--scenario", str(scenario), "--candidates", "warp_drive"])
+    assert rc == 2
+    assert "warp_drive" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()
+
+
+def test_lab_effect_file_errors(scenario, bag, tmp_path, capsys):
+    bad = tmp_path / "mine.py"
+    bad.write_text("x = 1\n")
+    rc = main(["lab", str(bag), "--scenario", str(scenario), "--out", str(tmp_path / "o"),
+               "--effect-file", str(bad)])
+    assert rc == 2
+    assert "defines no Effect subclass" in capsys.readouterr().err
