@@ -9,6 +9,7 @@ import json
 import re
 from types import SimpleNamespace
 
+import numpy as np
 import pytest
 import yaml
 
@@ -30,18 +31,22 @@ SCENARIO = {"speed": SPEED, "road": {"type": "bump", "height": 0.04, "width": 0.
             "imu": {"rate": 10}}
 
 
-@pytest.fixture(scope="module")
-def demo_out(tmp_path_factory):
-    out = tmp_path_factory.mktemp("demo")
-    rc = main(["demo", "--out", str(out), "--duration", "8", "--candidates", CANDIDATES,
-               "--max-steps", "2"])
-    assert rc == 0
-    return out
-
-
 # -- the demo / the lab loop on a drive with a hidden effect -------------------------------
 
-def test_demo_report_has_every_section(demo_out):
+def test_demo_tells_the_whole_story(tmp_path):
+    # one test (not a fixture shared by several): under pytest-xdist a module fixture
+    # would run once per worker, and this is the slow part of the file
+    out = tmp_path / "demo"
+    rc = main(["demo", "--out", str(out), "--duration", "7", "--candidates", CANDIDATES,
+               "--max-steps", "2", "--refit", "1"])
+    assert rc == 0
+    check_report_sections(out)
+    check_lab_names_the_hidden_effect_and_the_error_falls(out)
+    check_error_falls_table(out)
+    check_vehicle_yaml_and_recommendation(out)
+
+
+def check_report_sections(demo_out):
     md = (demo_out / "report.md").read_text()
     for title in ("The paper's SUV", "The drive", "Estimate", "Compare: the model as given",
                   "Diagnose: which effect is missing?", "Add it and refit: the error falls",
@@ -53,7 +58,7 @@ def test_demo_report_has_every_section(demo_out):
     assert (demo_out / "report.html").is_file()
 
 
-def test_demo_lab_names_the_hidden_effect_and_the_error_falls(demo_out):
+def check_lab_names_the_hidden_effect_and_the_error_falls(demo_out):
     lab = json.loads((demo_out / "lab" / "lab.json").read_text())
     steps = lab["steps"]
     assert lab["added"] == [HIDDEN_EFFECT[0]]
@@ -61,17 +66,17 @@ def test_demo_lab_names_the_hidden_effect_and_the_error_falls(demo_out):
     assert steps[-1]["diagnosis_after"]["verdict"] == "none"
     fits = [s["fit_percent_mean"] for s in steps]
     chi2 = [s["chi2"] for s in steps]
-    assert all(b > a for a, b in zip(fits, fits[1:]))
-    assert all(b < a for a, b in zip(chi2, chi2[1:]))
+    assert all(b > a for a, b in zip(fits, fits[1:], strict=False))
+    assert all(b < a for a, b in zip(chi2, chi2[1:], strict=False))
     # the BIC penalty is paid: the effect is worth its parameters
     assert steps[1]["bic"] < steps[0]["bic"] - 10
-    # the recovered friction forces are those hidden (phone noise, a 8 s drive)
+    # the recovered friction forces are those hidden (phone noise, a 7 s drive)
     for k in ("force_front", "force_rear"):
         got = steps[1]["parameters"][f"{HIDDEN_EFFECT[0]}.{k}"]["value"]
         assert got == pytest.approx(HIDDEN_EFFECT[1][k], rel=0.4), k
 
 
-def test_demo_error_falls_table_shows_a_fall(demo_out):
+def check_error_falls_table(demo_out):
     md = (demo_out / "report.md").read_text()
     sec = md.split(". Add it and refit: the error falls")[1].split("\n## ")[0]
     rows = [r for r in sec.splitlines() if r.startswith("| ") and r[2].isdigit()]
@@ -85,7 +90,7 @@ def test_demo_error_falls_table_shows_a_fall(demo_out):
     assert cells[1][1] == HIDDEN_EFFECT[0]
 
 
-def test_demo_vehicle_yaml_carries_the_effect_and_doe_recommends_within_range(demo_out):
+def check_vehicle_yaml_and_recommendation(demo_out):
     v = load_vehicle_yaml(demo_out / "lab" / "vehicle.yaml")
     doc = yaml.safe_load((demo_out / "lab" / "vehicle.yaml").read_text())
     assert [e["name"] for e in doc["effects"]] == [HIDDEN_EFFECT[0]]
@@ -95,7 +100,8 @@ def test_demo_vehicle_yaml_carries_the_effect_and_doe_recommends_within_range(de
         row = next(r for r in sec.splitlines() if r.startswith(f"| {name} |"))
         old, new = (float(c) for c in row.strip("|").split("|")[1:3])
         assert old == pytest.approx(float(getattr(v, name)), rel=1e-5)
-        assert 0.8 * old * (1 - 1e-6) <= new <= 1.2 * old * (1 + 1e-6)  # inside the +-20 % box
+        # inside the +-20 % box (the report prints 6 significant digits)
+        assert 0.8 * old * (1 - 1e-4) <= new <= 1.2 * old * (1 + 1e-4)
 
 
 # -- control: nothing to find ---------------------------------------------------------------
@@ -223,3 +229,30 @@ def test_lab_effect_file_errors(scenario, bag, tmp_path, capsys):
                "--effect-file", str(bad)])
     assert rc == 2
     assert "defines no Effect subclass" in capsys.readouterr().err
+
+
+def test_diagnose_cli_writes_json_and_report(tmp_path, capsys):
+    # a short diagnosis: measurement-only candidates need no nonlinear simulation
+    sc = dict(SCENARIO, effects=[{"name": "sensor_offset", "values": {"x": 0.9, "z": 0.0}}])
+    p = tmp_path / "s.yaml"
+    p.write_text(yaml.safe_dump(sc))
+    js, out = tmp_path / "d.json", tmp_path / "rep"
+    rc = main(["diagnose", "--sim", "--sim-duration", "6", "--sim-t-bump", "1.5",
+               "--scenario", str(p), "--candidates", "sensor_offset,sensor_tilt",
+               "--json", str(js), "--out", str(out)])
+    assert rc == 0
+    printed = capsys.readouterr().out
+    assert "verdict: sensor_offset" in printed
+    d = json.loads(js.read_text())
+    assert d["verdict"] == "sensor_offset"
+    top = d["ranked"][0]
+    assert top["name"] == "sensor_offset"
+    assert top["parameters"]["x"]["value"] == pytest.approx(0.9, abs=0.2)
+    assert top["criterion"]["delta_bic"] < -10
+    before = np.mean(list(top["fit_percent_before"].values()))
+    after = np.mean(list(top["fit_percent_after"].values()))
+    assert after > before == pytest.approx(d["base_fit_percent_mean"])
+    md = (out / "diagnose.md").read_text()
+    assert "Verdict: sensor_offset" in md and "| 1 | sensor_offset |" in md
+    assert (out / "diagnose_sensor_offset.png").is_file()
+    assert json.loads((out / "diagnose.json").read_text())["verdict"] == "sensor_offset"

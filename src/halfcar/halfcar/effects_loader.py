@@ -28,6 +28,10 @@ def builtin_effects() -> dict:
     lib = _library()
     if lib is None:
         return {}
+    avail, cls_of = getattr(lib, "available_effects", None), getattr(lib, "effect_class", None)
+    if callable(avail) and callable(cls_of):  # the library's registry API
+        names = avail()
+        return dict(names) if isinstance(names, dict) else {n: cls_of(n) for n in names}
     for attr in ("REGISTRY", "EFFECTS", "registry"):
         reg = getattr(lib, attr, None)
         if callable(reg):

@@ -26,6 +26,8 @@ def register(sub):
     p.add_argument("--candidates",
                    help="comma-separated effects the diagnosis tries (default: the library)")
     p.add_argument("--max-steps", type=int, default=2, help="most effects added (default 2)")
+    p.add_argument("--refit", type=int, default=2,
+                   help="screened candidates refitted fully per diagnosis (default 2)")
     p.add_argument("--no-doe", action="store_true", help="skip the DOE stage")
     p.set_defaults(func=run)
 
@@ -146,7 +148,7 @@ def run(args):
     step("the lab loop: calibrate -> diagnose -> add the effect -> refit -> diagnose ...")
     cands = candidate_names(args.candidates)
     lab = run_lab(drive, vehicle, road, candidates=cands, max_steps=args.max_steps,
-                  progress=lambda m: step(f"  {m}"))
+                  refit=args.refit, progress=lambda m: step(f"  {m}"))
     paths = write_lab_report(lab, out / "lab", title="The lab loop on the demo drive",
                              force=True)
     t = lap("diagnose + refit (lab loop)", t)
