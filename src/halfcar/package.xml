@@ -18,6 +18,7 @@
   <!-- pip-only on most distributions (rosdep keys *-pip): -->
   <exec_depend>python3-rosbags</exec_depend>
   <exec_depend>python3-pydoe3</exec_depend>
+  <exec_depend>python3-markdown</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

@@ -355,7 +355,7 @@ def run_lab(drives, vehicle, road, *, mount=None, effects=(), candidates=None, a
     candidates : effects diagnosis may suggest (default: the whole registry).
     add : effect names to add first, one per step, in order, whatever the
         diagnosis says (the user's choice); then the loop follows the diagnosis.
-    max_steps : most effects added.
+    max_steps : most effects added (at least ``len(add)``).
     chooser : ``chooser(diagnosis, step, active_names) -> name or None``
         (default :func:`auto_chooser`; :func:`interactive_chooser` asks).
     refit : candidates refitted fully per diagnosis.
@@ -372,6 +372,7 @@ def run_lab(drives, vehicle, road, *, mount=None, effects=(), candidates=None, a
         raise ValueError(f"--add: an effect is named twice: {queue}")
     if max_steps < 0:
         raise ValueError(f"max steps must be >= 0; got {max_steps}")
+    max_steps = max(max_steps, len(queue))  # every effect the user named gets its step
     kw = dict(parameters=parameters, nuisance=nuisance, mount=mount)
 
     say("step 0: calibrating the starting model and diagnosing its residual")
