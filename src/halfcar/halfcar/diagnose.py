@@ -4,15 +4,15 @@ Procedure (:func:`diagnose`):
 
 1. Calibrate the base model (``kfs, krs, bf, br`` and alignment nuisances) to
    the drive. A mere parameter mismatch ends here: calibration fixes it.
-2. Screen every candidate effect with one bounded Gauss-Newton step from the
+   Residuals are whitened by the noise measured on the approach, before the bump.
+2. Screen every candidate effect with a few bounded Gauss-Newton steps from the
    calibrated model with the effect at its typical magnitude (one batched
-   simulation per effect), then refit the most promising ``refit`` candidates
-   fully, starting from their screening step.
-3. Rank the candidates by the Bayesian information criterion with the
-   *measured* noise level (the residuals are whitened by a noise std estimated
-   from the data, so ``chi2`` is a true chi-square):
-   ``BIC = chi2 + k ln n``. ``dBIC = BIC_effect - BIC_base``; by Kass & Raftery's
-   scale ``dBIC < -10`` is very strong evidence.
+   simulation per step), then refit the most promising candidates fully,
+   starting from their screening step.
+3. Rank the candidates by the Bayesian information criterion of a Gaussian
+   model whose per-channel noise variance is estimated with it:
+   ``BIC = sum_c n_c ln(RSS_c / n_c) + k ln n``. ``dBIC = BIC_effect - BIC_base``;
+   by Kass & Raftery's scale ``dBIC < -10`` is very strong evidence.
 4. Verdict: the top effect when its ``dBIC`` beats ``-threshold``; otherwise
    ``none`` -- the residual is consistent with sensor noise, or nothing in the
    library explains it (then a sparse regression of the residual on candidate
@@ -59,13 +59,15 @@ class Candidate:
     fit_percent_mean: float
     result: FitResult | None = field(default=None, repr=False)
     error: str | None = None
+    screened_only: bool = False  # dBIC from the Gauss-Newton screening, no full refit
     evidence: list = field(default_factory=list)
 
     def to_dict(self) -> dict:
         return {"name": self.name, "parameters": self.parameters, "chi2": self.chi2,
                 "k": self.k, "bic": self.bic, "delta_bic": self.delta_bic,
                 "fit_percent": self.fit_percent, "fit_percent_mean": self.fit_percent_mean,
-                "evidence": self.evidence, "error": self.error}
+                "evidence": self.evidence, "error": self.error,
+                "screened_only": self.screened_only}
 
 
 @dataclass
@@ -118,7 +120,8 @@ def _n_samples(drives) -> int:
     return int(sum(d.t.size * len(d.channels) for d in drives))
 
 
-def _effect_names(effect, parameters):
+def _effect_names(effect, parameters=()):
+    """``parameters`` plus the fittable parameters of ``effect`` as ``"effect.param"``."""
     return list(parameters) + [f"{effect.name}.{p}" for p, spec in effect.parameters.items()
                                if spec.fit]
 
@@ -126,46 +129,100 @@ def _effect_names(effect, parameters):
 def fit_with_effect(drives, base: FitResult, road: Road, effect, *, parameters=BASE_PARAMETERS,
                     nuisance=DIAGNOSIS_NUISANCE, mount=None, max_evaluations=200,
                     sim_rate=SIM_RATE) -> FitResult:
-    """Refit ``parameters`` plus every fittable parameter of ``effect`` from ``base``."""
+    """Refit ``parameters`` plus every fittable parameter of ``effect`` from ``base``.
+
+    Effects already in ``base`` stay active (their parameters must be in ``parameters``).
+    """
     t_bump0 = [n["t_bump"] for n in base.nuisance]
     return calibrate(drives, base.vehicle, road, _effect_names(effect, parameters),
-                     effects=[effect], nuisance=nuisance, mount=mount, t_bump0=t_bump0,
-                     reweight=False, max_evaluations=max_evaluations, sim_rate=sim_rate)
+                     effects=[*base.effects, effect], nuisance=nuisance, mount=mount,
+                     t_bump0=t_bump0, reweight=False, max_evaluations=max_evaluations,
+                     sim_rate=sim_rate)
 
 
 def screen_effect(drives, base: FitResult, road: Road, effect, *, parameters=BASE_PARAMETERS,
-                  nuisance=DIAGNOSIS_NUISANCE, mount=None, sim_rate=SIM_RATE):
-    """Predicted chi-square after one bounded Gauss-Newton step with ``effect`` added.
+                  nuisance=DIAGNOSIS_NUISANCE, mount=None, sim_rate=SIM_RATE,
+                  iterations: int = 3):
+    """Chi-square after a few bounded Gauss-Newton steps with ``effect`` added.
 
-    Returns ``(chi2, effect_at_step)``: the effect with its parameters moved by the step.
+    Each step costs one batched simulation (the Jacobian) and one plain one
+    (the trial point); a step that raises the chi-square is halved.
+    Returns ``(rss, effect_at_best)`` with ``rss`` as :func:`bic` takes it.
     """
     import scipy.optimize
 
     prob = FitProblem(drives, base.vehicle, road, _effect_names(effect, parameters),
-                      effects=[effect], nuisance=nuisance, mount=mount,
+                      effects=[*base.effects, effect], nuisance=nuisance, mount=mount,
                       t_bump0=[n["t_bump"] for n in base.nuisance], sim_rate=sim_rate)
     prob.set_sigma(base.noise)
-    z0 = prob.z0
-    r0 = prob.residuals(z0)
-    J = prob.jacobian(z0, r0)
-    step = scipy.optimize.lsq_linear(J, -r0, bounds=(prob.lower - z0, prob.upper - z0))
-    _, effs, _ = prob.unpack(z0 + step.x)
-    return float(2 * step.cost), effs[0]
+    z = prob.z0
+    r = prob.residuals(z)
+    chi2 = float(r @ r)
+    for _ in range(iterations):
+        J = prob.jacobian(z, r)
+        step = scipy.optimize.lsq_linear(J, -r, bounds=(prob.lower - z, prob.upper - z)).x
+        for _halving in range(4):
+            r_new = prob.residuals(z + step)
+            c_new = float(r_new @ r_new)
+            if c_new < chi2:
+                break
+            step = step / 2
+        else:
+            break
+        gain = chi2 - c_new
+        z, r, chi2 = z + step, r_new, c_new
+        if gain < 0.5:  # BIC needs the chi-square to ~1, not better
+            break
+    _, effs, _ = prob.unpack(z)
+    return _rss_whitened(r, drives, prob.sigma), effs[-1]
 
 
-def quiet_noise(drive: Drive, t_bump: float, margin: float = 0.1, min_samples: int = 8) -> dict:
-    """Sensor noise std per channel from the approach (the car is at rest in heave/pitch)."""
+def quiet_noise(drive: Drive, t_bump: float, margin: float = 0.1,
+                min_samples: int = 8) -> tuple[dict, int]:
+    """Sensor noise std per channel from the approach (the car is at rest in heave/pitch).
+
+    Returns ``(std per channel, samples per channel)``; falls back to the drive's
+    robust first-difference estimate (counted as 0 samples) when the approach is short.
+    """
     m = drive.t < t_bump - margin
-    fallback = drive.noise_std()
     if m.sum() < min_samples:
-        return fallback
-    return {c: float(max(np.std(v[m], ddof=1), 1e-9)) for c, v in drive.channels.items()}
+        return drive.noise_std(), 0
+    return ({c: float(max(np.std(v[m], ddof=1), 1e-9)) for c, v in drive.channels.items()},
+            int(m.sum()))
+
+
+def bic(rss: dict, k: int) -> float:
+    """BIC of a Gaussian fit with a noise variance per channel: ``{key: (n, RSS)}``."""
+    n = sum(nc for nc, _ in rss.values())
+    return float(sum(nc * math.log(max(r, 1e-300) / nc) for nc, r in rss.values())
+                 + k * math.log(n))
+
+
+def _rss_whitened(r, drives, sigma) -> dict:
+    """Per drive and channel ``(n, RSS)`` from a whitened residual vector."""
+    out, off = {}, 0
+    for di, d in enumerate(drives):
+        for c in d.channels:
+            rc = r[off:off + d.t.size] * sigma[di][c]
+            off += d.t.size
+            out[(di, c)] = (d.t.size, float(rc @ rc))
+    return out
+
+
+def _rss_result(drives, res: FitResult) -> dict:
+    out = {}
+    for di, (d, pred) in enumerate(zip(drives, res.predictions(drives), strict=True)):
+        for c in d.channels:
+            e = d.channels[c] - pred[c]
+            out[(di, c)] = (d.t.size, float(e @ e))
+    return out
 
 
 def diagnose(drives, vehicle: VehicleParams, road: Road, *, candidates=None,
-             parameters=BASE_PARAMETERS, nuisance=DIAGNOSIS_NUISANCE,
+             parameters=BASE_PARAMETERS, effects=(), nuisance=DIAGNOSIS_NUISANCE,
              mount: ImuMount | None = None, threshold: float = THRESHOLD, refit: int = 3,
-             evidence: bool = True, sim_rate: float = SIM_RATE, progress=None) -> Diagnosis:
+             evidence: bool = True, sim_rate: float = SIM_RATE, prune: bool = True,
+             progress=None) -> Diagnosis:
     """Name the library effect the data call for, or ``"none"``.
 
     Parameters
@@ -174,9 +231,15 @@ def diagnose(drives, vehicle: VehicleParams, road: Road, *, candidates=None,
     vehicle, road, mount : what the user knows (the scenario).
     candidates : effect names or instances to try (default: the whole registry).
     parameters : base-model parameters calibrated first and refitted with each effect.
+    effects : effects already in the model (e.g. added by an earlier step of the lab
+        loop); calibrated with the base model and not tried again as candidates.
     threshold : the dBIC an effect must beat (as ``dBIC < -threshold``).
-    refit : how many screened candidates get a full refit.
+    refit : at most this many of the best screened candidates get a full refit, in
+        screening order, while they can still beat the best refit so far (the
+        verdict always rests on a full refit).
     evidence : compute per-phase and whiteness evidence for the top candidates.
+    prune : skip the refit of a candidate whose screening cannot beat the best refit
+        (``prune=False, refit=len(candidates)`` refits every candidate: the slow baseline).
     progress : callable taking a message string.
     """
     from . import effects as lib
@@ -184,45 +247,62 @@ def diagnose(drives, vehicle: VehicleParams, road: Road, *, candidates=None,
     say = progress or (lambda m: None)
     drives = [drives] if isinstance(drives, Drive) else list(drives)
     n = _n_samples(drives)
+    active = list(effects)
+    parameters = list(parameters) + [n for e in active for n in _effect_names(e)]
     say(f"calibrating the base model ({', '.join(parameters)}) on {n} samples")
-    first = calibrate(drives, vehicle, road, list(parameters), nuisance=nuisance, mount=mount,
-                      reweight=False)
+    first = calibrate(drives, vehicle, road, parameters, effects=active, nuisance=nuisance,
+                      mount=mount, reweight=False, sim_rate=sim_rate)
     # Whiten by the noise seen before the bump (a truer chi-square than the MAD guess).
+    n_quiet = 0
     for d, nu in zip(drives, first.nuisance, strict=True):
-        d.noise = quiet_noise(d, nu["t_bump"])
-    base = calibrate(drives, first.vehicle, road, list(parameters), nuisance=nuisance,
-                     mount=mount, reweight=False, t_bump0=[nu["t_bump"] for nu in first.nuisance])
-    logn = math.log(n)
-    base_bic = base.chi2 + len(base.names) * logn
+        d.noise, nq = quiet_noise(d, nu["t_bump"])
+        n_quiet += max(nq - 1, 0) * len(d.channels)
+    base = calibrate(drives, first.vehicle, road, parameters, effects=first.effects,
+                     nuisance=nuisance, mount=mount, reweight=False, sim_rate=sim_rate,
+                     t_bump0=[nu["t_bump"] for nu in first.nuisance])
+    base_bic = bic(_rss_result(drives, base), len(base.names))
     base_fp = _fit_percent(drives[0], base)
     dof = max(n - len(base.names), 1)
     red = base.chi2 / dof
-    # chi2/dof of pure noise has std sqrt(2/dof); 3 sigma above 1 is "not noise".
-    noise_ok = red < 1.0 + 3.0 * math.sqrt(2.0 / dof)
+    # The noise variance comes from few approach samples: under "residual = noise" the
+    # reduced chi-square is F-distributed; "not noise" means beyond its 99.9 % quantile.
+    if n_quiet:
+        from scipy import stats
+
+        limit = float(stats.f.ppf(0.999, dof, n_quiet))
+    else:
+        limit = 1.0 + 3.0 * math.sqrt(2.0 / dof)
+    noise_ok = red < limit
     say(f"base model: fit {_mean(base_fp):.1f} %, reduced chi-square {red:.2f}")
 
     if candidates is None:
-        candidates = lib.available_effects()
+        taken = {e.name for e in active}
+        candidates = [c for c in lib.available_effects() if c not in taken]
     effs = [lib.get_effect(c) if isinstance(c, str) else c for c in candidates]
     screened = []
     for i, eff in enumerate(effs, 1):
         say(f"[{i}/{len(effs)}] screening {eff.name}")
         try:
-            chi2, at_step = screen_effect(drives, base, road, eff, parameters=parameters,
-                                          nuisance=nuisance, mount=mount, sim_rate=sim_rate)
+            rss, at_step = screen_effect(drives, base, road, eff, parameters=parameters,
+                                         nuisance=nuisance, mount=mount, sim_rate=sim_rate)
         except (FitError, ValueError) as exc:
             screened.append((math.inf, eff, None, str(exc)))
             continue
         k = len(_effect_names(eff, parameters)) + len(base.names) - len(parameters)
-        screened.append((chi2 + k * logn - base_bic, eff, at_step, None))
+        screened.append((bic(rss, k) - base_bic, eff, at_step, None))
     screened.sort(key=lambda x: x[0])
     ranked = []
-    for j, (dbic, eff, at_step, err) in enumerate(screened):
-        if err is not None or j >= refit:
+    best_refit = math.inf
+    n_refit = 0
+    for dbic, eff, at_step, err in screened:
+        # Refit in screening order while a candidate could still beat the best refit
+        # (a refit only lowers the chi-square further than its screening did).
+        if err is not None or n_refit >= refit or (prune and dbic > best_refit):
             ranked.append(Candidate(eff.name, {}, math.nan, 0, math.nan, dbic, {}, float("nan"),
-                                    error=err or "screened only (not refitted)"))
+                                    error=err, screened_only=err is None))
             continue
         say(f"refitting {eff.name} (screened dBIC {dbic:.1f})")
+        n_refit += 1
         try:
             res = fit_with_effect(drives, base, road, at_step, parameters=parameters,
                                   nuisance=nuisance, mount=mount, sim_rate=sim_rate)
@@ -231,15 +311,16 @@ def diagnose(drives, vehicle: VehicleParams, road: Road, *, candidates=None,
                                     error=str(exc)))
             continue
         k = len(res.names)
-        bic = res.chi2 + k * logn
+        b = bic(_rss_result(drives, res), k)
         fp = _fit_percent(drives[0], res)
         pars = {s.label.split(".", 1)[1]: {"value": float(v), "std_error": float(e),
                                            "unit": s.unit}
                 for s, v, e in zip(res.specs, res.values, res.std_errors, strict=True)
                 if s.label.startswith(eff.name + ".")}
-        ranked.append(Candidate(eff.name, pars, res.chi2, k, bic, bic - base_bic, fp,
+        ranked.append(Candidate(eff.name, pars, res.chi2, k, b, b - base_bic, fp,
                                 _mean(fp), result=res))
-    ranked.sort(key=lambda c: (c.result is None, c.delta_bic))
+        best_refit = min(best_refit, b - base_bic)
+    ranked.sort(key=lambda c: (c.error is not None, c.delta_bic))
     top = ranked[0] if ranked else None
     verdict = (top.name if top is not None and top.result is not None
                and top.delta_bic < -threshold else "none")

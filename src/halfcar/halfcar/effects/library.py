@@ -53,6 +53,9 @@ class TireDamping(Effect):
     def external_force(self, ctx: Context, t, u, udot):
         return tyre_forces(ctx.pair("c_front", "c_rear") * udot)
 
+    def tyre_force(self, ctx: Context, t, q, qdot, u, udot):
+        return ctx.pair("c_front", "c_rear") * tyre_compression(qdot, udot)
+
 
 @register_effect
 class DamperAsymmetry(Effect):
@@ -145,10 +148,15 @@ class ProgressiveSpring(Effect):
             F = F + kbs * np.maximum(0.0, d - gap)
         return suspension_forces(ctx, F)
 
+    #: Suspension compression (m) at which the cubic term's local stiffness sets the step.
+    REFERENCE_TRAVEL = 0.05
+
     def max_step(self, ctx: Context) -> float:
-        # The bump stop's stiffness is integrated explicitly: ~0.3 rad per step at most.
-        k = float(np.max(ctx.v["bumpstop_k"] / np.minimum(ctx.p["m1"], ctx.p["m2"])))
-        return 0.3 / np.sqrt(k) if k > 0 else float("inf")
+        # The extra stiffness is integrated explicitly: keep ~0.1 rad of its frequency per step.
+        k3 = np.maximum(ctx.v["k3_front"], ctx.v["k3_rear"])
+        k = 3 * k3 * self.REFERENCE_TRAVEL**2 + ctx.v["bumpstop_k"]
+        w2 = float(np.max(k / np.minimum(ctx.p["m1"], ctx.p["m2"])))
+        return 0.1 / np.sqrt(w2) if w2 > 0 else float("inf")
 
 
 def _antiderivative(road):
@@ -235,13 +243,16 @@ class WheelLiftoff(Effect):
     }
 
     def force(self, ctx: Context, t, q, qdot, u, udot, z=None):
+        return tyre_forces(self.tyre_force(ctx, t, q, qdot, u, udot))
+
+    def tyre_force(self, ctx: Context, t, q, qdot, u, udot):
+        # Total tyre force minus the linear one: nonzero only while the tyre is unloaded.
         if "preload" not in ctx.cache:
             c = ctx.v["unload_factor"][..., None]  # (B, 1, 1)
             safe = np.where(c > 0, c, 1.0)
             ctx.cache["preload"] = np.where(c > 0, ctx.static_tyre_load / safe, np.inf)
         kt = ctx.pair("kft", "krt", "p")
-        # Total tyre force minus the linear one: nonzero only while the tyre is unloaded.
-        return tyre_forces(np.maximum(0.0, -(kt * tyre_compression(q, u) + ctx.cache["preload"])))
+        return np.maximum(0.0, -(kt * tyre_compression(q, u) + ctx.cache["preload"]))
 
     def max_step(self, ctx: Context) -> float:
         if not np.any(ctx.v["unload_factor"]):
@@ -258,8 +269,8 @@ class SensorOffset(Effect):
     At a lever arm ``(x, z)`` from the CoG (x forward, z up) a rigid body's
     point sees, besides the CoG's acceleration, the tangential term
     ``alpha x r`` and the centripetal term ``omega x (omega x r)``: vertically
-    ``x3'' + x phi''`` to first order, and along x ``z phi''`` (plus
-    ``-x phi'^2``). Added to the mount's own position.
+    ``x3'' + x phi''`` to first order (plus ``-z phi'^2``), and along x
+    ``-z phi'' - x phi'^2``. Added to the mount's own position.
     """
 
     name = "sensor_offset"
@@ -319,7 +330,7 @@ class BrakingPitch(Effect):
 
     name = "braking_pitch"
     parameters = {
-        "decel": EffectParameter(1.0, 0.0, 8.0, "m/s^2", "deceleration a"),
+        "decel": EffectParameter(0.2, 0.0, 8.0, "m/s^2", "deceleration a"),
         "h_cg": EffectParameter(0.6, 0.0, 1.5, "m", "CoG height above the ground h"),
         "onset": EffectParameter(0.0, 0.0, 100.0, "s", "time braking starts", fit=False),
     }
@@ -328,20 +339,21 @@ class BrakingPitch(Effect):
         a, t0 = ctx.v["decel"], ctx.v["onset"]  # (B, 1)
         with np.errstate(divide="ignore"):
             t_stop = np.where(a > 0, t0 + speed / np.where(a > 0, a, 1.0), np.inf)
-        tau = np.clip(t[None, :] - t0, 0.0, t_stop - t0)  # braking time elapsed (B, N)
+        moving = np.minimum(t[None, :], t_stop)  # time spent rolling (B, N)
+        tau = np.clip(moving - t0, 0.0, None)  # of which braking
         braking = (t[None, :] >= t0) & (t[None, :] < t_stop) & (a > 0)
-        return a, tau, braking
+        return a, tau, braking, moving
 
     def front_position(self, ctx: Context, t, x0, speed):
-        a, tau, _ = self._phase(ctx, t, speed)
-        return x0 + speed * t[None, :] - 0.5 * a * tau**2
+        a, tau, _, moving = self._phase(ctx, t, speed)
+        return x0 + speed * moving - 0.5 * a * tau**2
 
     def longitudinal_acceleration(self, ctx: Context, t, x0, speed):
-        a, _, braking = self._phase(ctx, t, speed)
+        a, _, braking, _ = self._phase(ctx, t, speed)
         return np.where(braking, -a, 0.0)
 
     def external_force(self, ctx: Context, t, u, udot):
-        a, _, braking = self._phase(ctx, t, ctx.speed)
+        a, _, braking, _ = self._phase(ctx, t, ctx.speed)
         F = np.zeros(braking.shape + (4,))
         F[..., 3] = np.where(braking, -ctx.p["m3"] * a * ctx.v["h_cg"], 0.0)
         return F
