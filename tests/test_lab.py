@@ -7,6 +7,7 @@ second with the effect active) and one control drive (noise only).
 
 import json
 import re
+from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
@@ -21,7 +22,13 @@ from halfcar.lab import interactive_chooser, run_lab
 from halfcar.params import VehicleParams
 from halfcar.road import ParabolicBump
 from halfcar.scenario import load_vehicle_yaml
-from halfcar.story import HIDDEN_EFFECT
+from halfcar.story import HIDDEN_EFFECT, make_hidden_effect_bag
+
+REPO = Path(__file__).resolve().parents[1]
+#: The bundled drive the demo tells its story on, and what it hides (from its JSON).
+BUNDLED = REPO / "bags" / "suv_bump_10kmh_effect"
+HIDDEN = json.loads((REPO / "bags" / "suv_bump_10kmh_effect.json").read_text())[
+    "hidden_effects"][0]
 
 SPEED = 4.57 / 3.6
 #: Few candidates keep the diagnoses short; the decoys are effects a friction residual
@@ -37,8 +44,8 @@ def test_demo_tells_the_whole_story(tmp_path):
     # one test (not a fixture shared by several): under pytest-xdist a module fixture
     # would run once per worker, and this is the slow part of the file
     out = tmp_path / "demo"
-    rc = main(["demo", "--out", str(out), "--duration", "7", "--candidates", CANDIDATES,
-               "--max-steps", "2", "--refit", "1"])
+    rc = main(["demo", "--out", str(out), "--candidates", CANDIDATES, "--max-steps", "2",
+               "--refit", "1"])
     assert rc == 0
     check_report_sections(out)
     check_lab_names_the_hidden_effect_and_the_error_falls(out)
@@ -52,7 +59,7 @@ def check_report_sections(demo_out):
                   "Diagnose: which effect is missing?", "Add it and refit: the error falls",
                   "DOE on the corrected model", "Recommended coefficients"):
         assert f". {title}" in md, title
-    assert "Simulated drive with a hidden effect" in md  # labelled as simulated
+    assert "It hides an effect" in md and BUNDLED.name in md  # says which drive and why
     for img in re.findall(r"!\[[^]]*\]\(([^)]+)\)", md):
         assert (demo_out / img).is_file(), img
     assert (demo_out / "report.html").is_file()
@@ -61,7 +68,7 @@ def check_report_sections(demo_out):
 def check_lab_names_the_hidden_effect_and_the_error_falls(demo_out):
     lab = json.loads((demo_out / "lab" / "lab.json").read_text())
     steps = lab["steps"]
-    assert lab["added"] == [HIDDEN_EFFECT[0]]
+    assert lab["added"] == [HIDDEN["name"]]
     assert lab["stop_reason"] == "nothing significant left"
     assert steps[-1]["diagnosis_after"]["verdict"] == "none"
     fits = [s["fit_percent_mean"] for s in steps]
@@ -70,10 +77,11 @@ def check_lab_names_the_hidden_effect_and_the_error_falls(demo_out):
     assert all(b < a for a, b in zip(chi2, chi2[1:], strict=False))
     # the BIC penalty is paid: the effect is worth its parameters
     assert steps[1]["bic"] < steps[0]["bic"] - 10
-    # the recovered friction forces are those hidden (phone noise, a 7 s drive)
-    for k in ("force_front", "force_rear"):
-        got = steps[1]["parameters"][f"{HIDDEN_EFFECT[0]}.{k}"]["value"]
-        assert got == pytest.approx(HIDDEN_EFFECT[1][k], rel=0.4), k
+    # the recovered effect parameters are those hidden (phone noise, a 4.7 s drive)
+    for k, v in HIDDEN.items():
+        if k != "name":
+            got = steps[1]["parameters"][f"{HIDDEN['name']}.{k}"]["value"]
+            assert got == pytest.approx(v, rel=0.3), k
 
 
 def check_error_falls_table(demo_out):
@@ -87,13 +95,13 @@ def check_error_falls_table(demo_out):
     i_fit, i_chi = cols.index("mean fit %"), cols.index("chi-square")
     assert float(cells[1][i_fit]) > float(cells[0][i_fit])
     assert float(cells[1][i_chi]) < float(cells[0][i_chi])
-    assert cells[1][1] == HIDDEN_EFFECT[0]
+    assert cells[1][1] == HIDDEN["name"]
 
 
 def check_vehicle_yaml_and_recommendation(demo_out):
     v = load_vehicle_yaml(demo_out / "lab" / "vehicle.yaml")
     doc = yaml.safe_load((demo_out / "lab" / "vehicle.yaml").read_text())
-    assert [e["name"] for e in doc["effects"]] == [HIDDEN_EFFECT[0]]
+    assert [e["name"] for e in doc["effects"]] == [HIDDEN["name"]]
     md = (demo_out / "report.md").read_text()
     sec = md.split(". Recommended coefficients")[1]
     for name in ("kfs", "krs", "bf", "br"):
@@ -102,6 +110,31 @@ def check_vehicle_yaml_and_recommendation(demo_out):
         assert old == pytest.approx(float(getattr(v, name)), rel=1e-5)
         # inside the +-20 % box (the report prints 6 significant digits)
         assert 0.8 * old * (1 - 1e-4) <= new <= 1.2 * old * (1 + 1e-4)
+
+
+def test_generated_drive_hides_the_effect_and_carries_truth(tmp_path):
+    from halfcar.bagio import read_imu, read_truth
+    from halfcar.fit import T_REF, predict_channels, simulate_aligned
+
+    info = make_hidden_effect_bag(tmp_path / "bag", speed=SPEED, duration=6.0, t_bump=1.5)
+    imu, truth = read_imu(tmp_path / "bag"), read_truth(tmp_path / "bag")
+    np.testing.assert_allclose(truth.t, imu.t, atol=1e-6)
+    assert info["effect"]["name"] == HIDDEN_EFFECT[0]
+    # the IMU is the effect model's observation plus noise: the residual against the model
+    # *with* the effect is noise (phone accel std 0.03), against the model without it is not
+    eff = get_effect(HIDDEN_EFFECT[0], **HIDDEN_EFFECT[1])
+    from halfcar.story import true_vehicle
+
+    res = {}
+    for name, effs in (("with", [eff]), ("without", [])):
+        r = simulate_aligned(true_vehicle(), ParabolicBump(), [SPEED], 6.0, effs)[0]
+        pred = predict_channels(r, imu.t, {"t_bump": 1.5}, ["accel_z"], effs)
+        res[name] = float(np.std(imu.accel[:, 2] - pred["accel_z"]))
+    assert res["with"] < 0.05 < res["without"]
+    # the truth's pitch is the effect model's pitch (paper sign)
+    r = simulate_aligned(true_vehicle(), ParabolicBump(), [SPEED], 6.0, [eff], rate=1000.0)[0]
+    np.testing.assert_allclose(truth.pitch, np.interp(imu.t - 1.5 + T_REF, r.t, r.pitch[0]),
+                               atol=2e-4)
 
 
 # -- control: nothing to find ---------------------------------------------------------------

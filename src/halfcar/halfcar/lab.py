@@ -6,21 +6,17 @@ residual calls for, adds it (or the effect the user names), refits every
 parameter with the effect active and diagnoses again, until nothing
 significant is left, ``max_steps`` is reached or the user stops.
 
-Every step's numbers are computed on the same footing: the residual is
-whitened by the sensor noise measured once, before the bump, on the first
-step, so ``chi2`` and ``BIC = chi2 + k ln n`` of different steps compare
-directly (a model that explains the data to the noise level reaches
-``chi2 ~ n``).
-
-Diagnosis with effects already in the model: :func:`diagnose_with_effects`
-screens and refits each remaining candidate on top of the active effects
-(the same procedure as :func:`halfcar.diagnose.diagnose`, starting from the
-refitted model). When ``diagnose`` itself accepts ``effects=``, it is used.
+Every step's numbers are computed on the same footing: ``chi2`` is the
+residual whitened by the sensor noise measured once, before the bump, on the
+first step (a model that explains the data to the noise level reaches
+``chi2 ~ n``), and ``BIC`` is :func:`halfcar.diagnose.bic` (per-channel
+Gaussian noise variance estimated with the model, ``+ k ln n``), the
+criterion the diagnosis ranks effects by. Each step's diagnosis calibrates
+with the effects already added (``diagnose(..., effects=...)``).
 """
 
 from __future__ import annotations
 
-import inspect
 import json
 import math
 from dataclasses import dataclass, field
@@ -34,14 +30,11 @@ from .diagnose import (
     DIAGNOSIS_NUISANCE,
     SIM_RATE,
     THRESHOLD,
-    Candidate,
     Diagnosis,
+    bic,
     diagnose,
-    quiet_noise,
-    sparse_hints,
-    summarize,
 )
-from .fit import Drive, FitError, FitProblem, FitResult, calibrate, effect_value
+from .fit import Drive, FitResult, calibrate, effect_value
 
 # -- effects ------------------------------------------------------------------------------
 
@@ -90,100 +83,7 @@ def effects_yaml(effects) -> list[dict]:
             for e in effects]
 
 
-# -- one diagnosis with effects already in the model ---------------------------------------
-
-def _diagnose_accepts_effects() -> bool:
-    return "effects" in inspect.signature(diagnose).parameters
-
-
-def _screen(drives, base: FitResult, road, active, eff, parameters, nuisance, mount, sim_rate):
-    """One bounded Gauss-Newton step with ``eff`` added on top of ``active``."""
-    import scipy.optimize
-
-    names = list(parameters) + [n for a in active for n in fittable(a)] + fittable(eff)
-    prob = FitProblem(drives, base.vehicle, road, names, effects=[*active, eff],
-                      nuisance=nuisance, mount=mount,
-                      t_bump0=[n["t_bump"] for n in base.nuisance], sim_rate=sim_rate)
-    prob.set_sigma(base.noise)
-    z0 = prob.z0
-    r0 = prob.residuals(z0)
-    J = prob.jacobian(z0, r0)
-    step = scipy.optimize.lsq_linear(J, -r0, bounds=(prob.lower - z0, prob.upper - z0))
-    _, effs, _ = prob.unpack(z0 + step.x)
-    return float(2 * step.cost), len(prob.names), effs[-1]
-
-
-def diagnose_with_effects(drives, base: FitResult, road, *, candidates=None,
-                          parameters=BASE_PARAMETERS, nuisance=DIAGNOSIS_NUISANCE, mount=None,
-                          threshold: float = THRESHOLD, refit: int = 2,
-                          sim_rate: float = SIM_RATE, progress=None) -> Diagnosis:
-    """Which effect is still missing from a model that already has ``base.effects``?
-
-    ``base`` is the calibration with the active effects (its noise whitening is
-    kept). Each remaining candidate is screened by one Gauss-Newton step and
-    the ``refit`` best are refitted with every parameter free; ranking and
-    verdict follow :func:`halfcar.diagnose.diagnose` (``dBIC < -threshold``).
-    """
-    from . import effects as lib
-
-    say = progress or (lambda m: None)
-    active = list(base.effects)
-    have = {e.name for e in active}
-    n = int(sum(d.t.size * len(d.channels) for d in drives))
-    logn = math.log(n)
-    base_bic = base.chi2 + len(base.names) * logn
-    base_fp = _fit_percent(drives[0], base)
-    dof = max(n - len(base.names), 1)
-    red = base.chi2 / dof
-    noise_ok = red < 1.0 + 3.0 * math.sqrt(2.0 / dof)
-    names = candidates if candidates is not None else lib.available_effects()
-    effs = [lib.get_effect(c) if isinstance(c, str) else c for c in names]
-    effs = [e for e in effs if e.name not in have]
-    screened = []
-    for i, eff in enumerate(effs, 1):
-        say(f"[{i}/{len(effs)}] screening {eff.name} on top of {', '.join(sorted(have))}")
-        try:
-            chi2, k, at = _screen(drives, base, road, active, eff, parameters, nuisance, mount,
-                                  sim_rate)
-        except (FitError, ValueError) as exc:
-            screened.append((math.inf, eff, None, str(exc)))
-            continue
-        screened.append((chi2 + k * logn - base_bic, eff, at, None))
-    screened.sort(key=lambda x: x[0])
-    ranked = []
-    for j, (dbic, eff, at, err) in enumerate(screened):
-        if err is not None or j >= refit or not dbic < -threshold / 2:
-            ranked.append(Candidate(eff.name, {}, math.nan, 0, math.nan, dbic, {}, math.nan,
-                                    error=err or "screened only (not refitted)"))
-            continue
-        say(f"refitting {eff.name} (screened dBIC {dbic:.1f})")
-        try:
-            res = refit_with(drives, base, road, [*active, at], parameters=parameters,
-                             nuisance=nuisance, mount=mount, sim_rate=sim_rate)
-        except (FitError, ValueError) as exc:
-            ranked.append(Candidate(eff.name, {}, math.nan, 0, math.nan, dbic, {}, math.nan,
-                                    error=str(exc)))
-            continue
-        k = len(res.names)
-        bic = res.chi2 + k * logn
-        fp = _fit_percent(drives[0], res)
-        ranked.append(Candidate(eff.name, effect_parameters(res, eff.name), res.chi2, k, bic,
-                                bic - base_bic, fp, _mean(fp), result=res))
-    ranked.sort(key=lambda c: (c.result is None, c.delta_bic))
-    top = ranked[0] if ranked else None
-    verdict = (top.name if top is not None and top.result is not None
-               and top.delta_bic < -threshold else "none")
-    hints = []
-    if verdict == "none" and not noise_ok:
-        try:
-            hints = sparse_hints(drives[0], base, road, mount)
-        except (FitError, ValueError):
-            hints = []
-    diag = Diagnosis(verdict, base, base_fp, base_bic, n, ranked, noise_ok, red, hints, [],
-                     threshold)
-    diag.summary = summarize(diag)
-    return diag
-
+# -- refits ------------------------------------------------------------------------------
 
 def refit_with(drives, start: FitResult, road, effects, *, parameters=BASE_PARAMETERS,
                nuisance=DIAGNOSIS_NUISANCE, mount=None, sim_rate: float = SIM_RATE,
@@ -292,9 +192,12 @@ class LabResult:
 def make_step(index, added, chosen_by, drives, result: FitResult, noise) -> LabStep:
     """Fit %, RMS error and a chi-square whitened by the fixed ``noise`` (per drive)."""
     preds = result.predictions(drives)
-    chi2 = 0.0
-    for d, p, s in zip(drives, preds, noise, strict=True):
-        chi2 += sum(float(np.sum(((p[c] - d.channels[c]) / s[c]) ** 2)) for c in d.channels)
+    chi2, rss = 0.0, {}
+    for di, (d, p, s) in enumerate(zip(drives, preds, noise, strict=True)):
+        for c in d.channels:
+            e = p[c] - d.channels[c]
+            chi2 += float(np.sum((e / s[c]) ** 2))
+            rss[(di, c)] = (d.t.size, float(e @ e))
     d0, p0 = drives[0], preds[0]
     n = int(sum(d.t.size * len(d.channels) for d in drives))
     k = len(result.names)
@@ -302,7 +205,7 @@ def make_step(index, added, chosen_by, drives, result: FitResult, noise) -> LabS
                    {c: fit_percent(d0.channels[c], p0[c]) for c in d0.channels},
                    {c: float(np.sqrt(np.mean((p0[c] - d0.channels[c]) ** 2)))
                     for c in d0.channels},
-                   dict(noise[0]), chi2, k, n, chi2 + k * math.log(n))
+                   dict(noise[0]), chi2, k, n, bic(rss, k))
 
 
 def auto_chooser(diag: Diagnosis, step: int, active: list[str]) -> str | None:
@@ -375,21 +278,15 @@ def run_lab(drives, vehicle, road, *, mount=None, effects=(), candidates=None, a
     max_steps = max(max_steps, len(queue))  # every effect the user named gets its step
     kw = dict(parameters=parameters, nuisance=nuisance, mount=mount)
 
+    def diagnosis(vehicle, active):
+        taken = {e.name for e in active}
+        cands = None if candidates is None else [c for c in candidates if c not in taken]
+        return diagnose(drives, vehicle, road, candidates=cands, effects=list(active),
+                        threshold=threshold, refit=refit, progress=say, **kw)
+
     say("step 0: calibrating the starting model and diagnosing its residual")
-    if not effects:
-        diag = diagnose(drives, vehicle, road, candidates=candidates, threshold=threshold,
-                        refit=refit, progress=say, **kw)
-        start = diag.base
-    else:
-        effects = list(effects)
-        names = list(parameters) + [n for e in effects for n in fittable(e)]
-        first = calibrate(drives, vehicle, road, names, effects=effects, nuisance=nuisance,
-                          mount=mount, reweight=False)
-        for d, nu in zip(drives, first.nuisance, strict=True):
-            d.noise = quiet_noise(d, nu["t_bump"])
-        start = refit_with(drives, first, road, first.effects, **kw)
-        diag = diagnose_with_effects(drives, start, road, candidates=candidates,
-                                     threshold=threshold, refit=refit, progress=say, **kw)
+    diag = diagnosis(vehicle, list(effects))
+    start = diag.base
     noise = [dict(s) for s in start.noise]
     steps = [make_step(0, None, "start", drives, start, noise)]
     steps[0].diagnosis = diag
@@ -426,13 +323,7 @@ def run_lab(drives, vehicle, road, *, mount=None, effects=(), candidates=None, a
             reason = "max_steps"
             break
         say(f"step {step_i}: diagnosing the residual with {', '.join(e.name for e in st.effects)}")
-        if _diagnose_accepts_effects():
-            diag = diagnose(drives, st.result.vehicle, road, candidates=candidates,
-                            threshold=threshold, refit=refit, progress=say,
-                            effects=st.result.effects, **kw)
-        else:
-            diag = diagnose_with_effects(drives, st.result, road, candidates=candidates,
-                                         threshold=threshold, refit=refit, progress=say, **kw)
+        diag = diagnosis(st.result.vehicle, st.result.effects)
         st.diagnosis = diag
     else:
         reason = "max_steps"
@@ -581,7 +472,8 @@ def diagnosis_json(diag: Diagnosis, extra=None) -> dict:
     """The diagnosis for ``--json``: verdict, ranked list with fit % before/after, base fit %."""
     d = diag.to_dict()
     base_fp = diag.base_fit_percent
-    d["criterion"] = "BIC = chi2 + k ln n (delta vs the calibrated base model)"
+    d["criterion"] = ("BIC = sum_c n_c ln(RSS_c / n_c) + k ln n (delta vs the calibrated "
+                      "base model)")
     d["base_fit_percent"] = base_fp
     d["base_fit_percent_mean"] = _mean(base_fp)
     for c, cd in zip(diag.ranked, d["ranked"], strict=True):
@@ -614,8 +506,9 @@ def diagnosis_markdown(diag: Diagnosis, images=(), level: int = 2) -> list[str]:
     h = "#" * level
     lines = [f"{h} Verdict: {diag.verdict}", ""]
     lines += [f"  - {s.strip()}" if s.startswith("  ") else f"- {s}" for s in diag.summary]
-    lines += ["", f"Criterion: BIC = chi-square + k ln n with the measured noise; an effect is "
-              f"named when dBIC < -{diag.threshold:g} (Kass & Raftery: very strong evidence).",
+    lines += ["", "Criterion: BIC = sum over channels of n ln(RSS / n) + k ln n (Gaussian noise "
+              "of unknown variance per channel); an effect is named when dBIC < "
+              f"-{diag.threshold:g} (Kass & Raftery: very strong evidence).",
               "", f"{h}# Ranking", ""] + ranking_table(diag) + [""]
     ev = [(c.name, c.evidence) for c in diag.ranked if c.evidence]
     if ev:
@@ -676,7 +569,8 @@ def lab_markdown(result: LabResult, images: dict, *, title="The lab loop", intro
     lines += history_table(result) + [""]
     lines += ["Fit % is MATLAB's `compare` definition; RMS is the root-mean-square of "
               "measured minus model; chi-square is whitened by the sensor noise measured "
-              "before the bump (the same for every step), BIC = chi-square + k ln n.", ""]
+              "before the bump (the same for every step); BIC is the diagnosis's criterion, "
+              "sum over channels of n ln(RSS / n) + k ln n.", ""]
     if "history" in images:
         lines += [f"![history]({Path(images['history']).name})", ""]
     if "overlay" in images:
@@ -749,7 +643,7 @@ def write_lab_report(result: LabResult, out_dir, *, prefix: str = "lab", title="
             "images": list(images.values())}
 
 
-__all__ = ["LabResult", "LabStep", "auto_chooser", "candidate_names", "diagnose_with_effects",
+__all__ = ["LabResult", "LabStep", "auto_chooser", "candidate_names",
            "diagnosis_json", "effects_yaml", "interactive_chooser", "load_user_effects",
            "plot_history", "plot_overlay", "refit_with", "run_lab", "write_diagnosis_report",
            "write_lab_report"]

@@ -14,13 +14,22 @@ from pathlib import Path
 
 from ..solver import DEFAULT_SPEED
 
+#: The bundled phone drive that hides an effect (bags/README.md).
+BUNDLED = "suv_bump_10kmh_effect"
+
 
 def register(sub):
     p = sub.add_parser("demo", help="run the end-to-end demo and write its report")
     p.add_argument("--out", type=Path, default=Path("out"), help="output folder")
     p.add_argument("--speed", type=float, default=DEFAULT_SPEED, help="speed (m/s)")
     p.add_argument("--bag", type=Path,
-                   help="phone drive to use (default: generate one with a hidden effect)")
+                   help=f"phone drive to use (default: bags/{BUNDLED}, else a generated one "
+                   "with a hidden effect)")
+    p.add_argument("--scenario", type=Path,
+                   help="what is known about the drive (default: BAG.scenario.yaml beside the "
+                   "bag, else Table 3, --speed and the paper's bump)")
+    p.add_argument("--generate", action="store_true",
+                   help="simulate the drive with a hidden effect even if a bundled one exists")
     p.add_argument("--duration", type=float, default=10.0,
                    help="length of the generated drive (s, default 10)")
     p.add_argument("--candidates",
@@ -78,6 +87,40 @@ def paper_part(out: Path, speed: float) -> tuple[dict, Path]:
     return {"peak_pitch_deg": pk_p, "peak_acceleration": pk_a}, png
 
 
+def bundled_bag() -> Path | None:
+    """``bags/<BUNDLED>`` of the source tree (or of the working directory), if present."""
+    for root in (Path(__file__).resolve().parents[4], Path.cwd()):
+        p = root / "bags" / BUNDLED
+        if (p / "metadata.yaml").is_file():
+            return p
+    return None
+
+
+def drive_source(args):
+    """``(bag, scenario path or None, hidden dict or None, generate?)``."""
+    bag = args.bag
+    if bag is None and not args.generate:
+        bag = bundled_bag()
+    if bag is None:
+        return None, args.scenario, None, True
+    if not bag.exists():
+        raise ValueError(f"bag not found: {bag}")
+    scen = args.scenario
+    if scen is None:
+        beside = bag.parent / f"{bag.name}.scenario.yaml"
+        scen = beside if beside.is_file() else None
+    hidden = None
+    meta = bag.parent / f"{bag.name}.json"
+    if meta.is_file():
+        import json
+
+        effs = json.loads(meta.read_text()).get("hidden_effects") or []
+        if effs:
+            hidden = {"effect": dict(effs[0]), "bundled": True,
+                      "description": json.loads(meta.read_text()).get("description", "")}
+    return bag, scen, hidden, False
+
+
 def run(args):
     from ..bagio import read_imu, read_truth
     from ..compare import write_report
@@ -108,17 +151,25 @@ def run(args):
     paper, paper_png = paper_part(out, args.speed)
     t = lap("paper SUV", tick)
 
-    generated = None
-    if args.bag is not None:
-        if not args.bag.exists():
-            raise ValueError(f"bag not found: {args.bag}")
-        bag = args.bag
-        step(f"using the drive {bag}")
+    bag, scen_path, generated, generate = drive_source(args)
+    if scen_path is not None:
+        from ..scenario import load_scenario
+
+        scenario = load_scenario(scen_path)
+        vehicle, road, speed, mount = (scenario.vehicle, scenario.road, scenario.speed,
+                                       scenario.imu.mount)
+        step(f"scenario {scen_path}: speed {speed:.3f} m/s; "
+             + ("; ".join(scenario.notes()) or "vehicle as given"))
     else:
+        vehicle, road, speed, mount = VehicleParams(), ParabolicBump(), args.speed, None
+    if generate:
         bag = out / "drive_hidden_effect"
         step(f"no bundled drive with a hidden effect: simulating one into {bag} "
              f"({args.duration:.0f} s, 10 Hz phone IMU, an effect the scenario does not name)")
-        generated = make_hidden_effect_bag(bag, speed=args.speed, duration=args.duration)
+        generated = make_hidden_effect_bag(bag, speed=speed, duration=args.duration)
+    else:
+        step(f"using the drive {bag}" + (" (it hides an effect its scenario does not list)"
+                                         if generated else ""))
     t = lap("drive", t)
 
     step(f"replaying {bag} in-process")
@@ -129,7 +180,7 @@ def run(args):
         truth = None
     step(f"{len(imu)} IMU samples; ground truth {'found' if truth is not None else 'absent'}")
     step("estimating pitch and vertical acceleration (online EKF)")
-    est = estimate(imu, args.speed)
+    est = estimate(imu, speed)
     est_png = plot_estimate(out / "estimate.png", est, truth)
     est_err = None
     if truth is not None:
@@ -140,12 +191,11 @@ def run(args):
              f"{e.vertical_acceleration_rms:.3f} m/s^2")
     t = lap("replay + estimate", t)
 
-    vehicle, road = VehicleParams(), ParabolicBump()
-    drive = drive_from_imu(imu, args.speed, name=bag.name)
-    step("comparing the model as given (Table 3, no effect) with the measurement")
+    drive = drive_from_imu(imu, speed, name=bag.name)
+    step("comparing the model as given (the scenario's vehicle, no effect) with the measurement")
     from ..compare import compare
 
-    as_given = compare(drive, vehicle, road)
+    as_given = compare(drive, vehicle, road, mount=mount)
     for line in as_given.summary:
         print(f"  {line}")
     write_report(as_given, out / "compare", title="The model as given vs the measurement")
@@ -154,7 +204,7 @@ def run(args):
 
     step("the lab loop: calibrate -> diagnose -> add the effect -> refit -> diagnose ...")
     cands = candidate_names(args.candidates)
-    lab = run_lab(drive, vehicle, road, candidates=cands, max_steps=args.max_steps,
+    lab = run_lab(drive, vehicle, road, mount=mount, candidates=cands, max_steps=args.max_steps,
                   refit=args.refit, progress=lambda m: step(f"  {m}"))
     paths = write_lab_report(lab, out / "lab", title="The lab loop on the demo drive",
                              force=True)
@@ -168,8 +218,8 @@ def run(args):
     if not args.no_doe:
         names = ", ".join(e.name for e in final.effects) or "no effect"
         step(f"DOE on the corrected model ({names}): 3^4 full factorial +-20 % on kfs, krs, "
-             "bf, br, simulated with the effects")
-        doe = effect_doe(final.result.vehicle, final.effects, road, args.speed)
+             f"bf, br, simulated with the effects over the paper's bump at {args.speed:.3f} m/s")
+        doe = effect_doe(final.result.vehicle, final.effects, ParabolicBump(), args.speed)
         step("recommended: " + ", ".join(f"{k} = {v:.6g}" for k, v in doe.recommended.items()))
         t = lap("DOE (with effects)", t)
         from ..doe.paper import paper_config
@@ -179,14 +229,14 @@ def run(args):
         lin = run_study(paper_config(args.speed, base=final.result.vehicle, direct=False))
         if final.effects:
             chk = {k: float(v[0]) for k, v in effect_responses(
-                lin.recommended_vehicle(), final.effects, road, args.speed).items()}
+                lin.recommended_vehicle(), final.effects, ParabolicBump(), args.speed).items()}
         t = lap("DOE (linear, for contrast)", t)
     timings["total"] = time.perf_counter() - tick
 
     images = {"paper": paper_png, "estimate": est_png, "as_given": given_png,
               "history": paths["images"][0], "overlay": paths["images"][1]}
     story = Story(paper, bag, generated, len(imu), est_err, as_given, lab, doe, lin, chk,
-                  timings, images)
+                  timings, images, str(scen_path) if scen_path else None, speed, args.speed)
     md = story_markdown(story)
     # images live in subfolders: point the report at them relative to out/
     for key in ("as_given", "history", "overlay"):
