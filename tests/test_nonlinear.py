@@ -112,6 +112,25 @@ def test_per_vehicle_speeds_and_start_positions_equal_one_run_each():
         assert np.allclose(r.tyre_position[:, 500, 0], 5.0, atol=0.02)
 
 
+def test_simulate_many_stacks_cases_into_one_call():
+    from halfcar.nonlinear import simulate_many
+
+    base = VehicleParams()
+    vehicles = [base, base.replace(kfs=1.2e5), base.replace(br=4000.0)]
+    speeds = [1.27, 1.3, 1.2]
+    sets = [[get_effect("coulomb_friction", force_front=f), get_effect("sensor_offset", x=x)]
+            for f, x in ((50.0, 0.1), (80.0, 0.1), (50.0, 0.4))]
+    x0s = [5.0 - 0.5 * v for v in speeds]
+    got = simulate_many(vehicles, None, speeds, sets, x0s=x0s, duration=3.0)
+    t = np.arange(0.0, 3.0, 0.1)
+    for v, sp, es, x0, r in zip(vehicles, speeds, sets, x0s, got, strict=True):
+        one = simulate_effects(v, None, sp, es, duration=3.0, x0=x0)
+        assert np.allclose(r.states, one.states, rtol=0, atol=1e-12)
+        assert np.allclose(observe(r, t)["accel"], observe(one, t)["accel"], atol=1e-12)
+    with pytest.raises(ValueError, match="same effects in the same order"):
+        simulate_many(vehicles[:2], None, speeds[:2], [sets[0], sets[0][::-1]])
+
+
 def test_accelerations_include_the_effect_forces():
     r = simulate_effects(None, ParabolicBump(0.05, 0.4), 3.0,
                          [get_effect("coulomb_friction", force_front=300.0, force_rear=300.0),

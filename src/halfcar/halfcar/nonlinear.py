@@ -296,6 +296,56 @@ def _simulate(params, road, effects, dynamic, speed_a, x0_a, per_vehicle, durati
                           force_step=h_step, tyre_force_extra=tyre_extra)
 
 
+def simulate_many(vehicles, road: Road | None, speeds, effect_sets, *, x0s=None,
+                  duration: float | None = None, rate: float = 1000.0,
+                  max_step: float | None = None) -> list[EffectResponse]:
+    """Simulate several (vehicle, speed, effects, x0) cases in one batched call.
+
+    A finite-difference Jacobian or a set of candidate fits produces cases that
+    share the *kinds* of effects but differ in values, vehicle, speed or start:
+    stacking them into one batch costs little more than one case.
+
+    Parameters
+    ----------
+    vehicles : list of single :class:`VehicleParams` (one per case).
+    speeds : one speed per case (m/s).
+    effect_sets : one sequence of effects per case; every case must list the same
+        effect names in the same order (values may differ).
+    x0s : one front-tyre start position per case (m), or None for the default.
+
+    Returns
+    -------
+    One single-vehicle :class:`EffectResponse` per case, in order.
+    """
+    vehicles = list(vehicles)
+    n = len(vehicles)
+    sets = [tuple(effects_from_specs(es)) for es in effect_sets]
+    speeds = np.broadcast_to(np.asarray(speeds, dtype=float), (n,))
+    if len(sets) != n:
+        raise ValueError(f"simulate_many: {n} vehicles but {len(sets)} effect sets")
+    if n == 0:
+        return []
+    names = [tuple(e.name for e in es) for es in sets]
+    if any(nm != names[0] for nm in names):
+        raise ValueError(f"simulate_many: every case needs the same effects in the same order; "
+                         f"got {sorted(set(names))}")
+    stacked = []
+    for j, e0 in enumerate(sets[0]):
+        cls = type(e0)
+        vals = {k: np.array([float(np.asarray(es[j].values[k])) for es in sets])
+                for k in cls.parameters}
+        stacked.append(cls(**vals))
+    x0 = None if x0s is None else np.broadcast_to(np.asarray(x0s, dtype=float), (n,))
+    batch = VehicleParams.stack(vehicles) if n > 1 else vehicles[0]
+    r = simulate_effects(batch, road, speeds if n > 1 else float(speeds[0]), stacked,
+                         duration=duration, rate=rate,
+                         x0=None if x0 is None else (x0 if n > 1 else float(x0[0])),
+                         max_step=max_step)
+    if not isinstance(r, EffectResponse):
+        r = EffectResponse(r.t, r.states, r.u, r.params, r.speed, r.front_position, r.road)
+    return [r.single(i) for i in range(n)]
+
+
 def _profile_duration(profile, ctx, x0, speed, rear_end, default):
     """Time for the (slowest) rear tyre to clear ``rear_end`` under a speed profile, + settle."""
     t_const = float(np.max((rear_end - x0) / speed))
@@ -524,4 +574,4 @@ def _speed_column(speed, nb):
     return float(speed) if np.ndim(speed) == 0 else np.asarray(speed, float).reshape(nb, 1)
 
 
-__all__ = ["EffectResponse", "observe", "simulate_effects"]
+__all__ = ["EffectResponse", "observe", "simulate_effects", "simulate_many"]
