@@ -176,3 +176,33 @@ def test_bad_inputs_are_named():
     before = observe(r, [-2.0, -1.0])  # at rest before the drive
     assert np.allclose(before["accel"], [0.0, 0.0, 9.80665]) and np.all(before["pitch"] == 0)
     assert set(BUILTIN) <= set(available_effects())
+
+
+def test_a_malformed_or_diverging_user_effect_is_named():
+    from halfcar.effects import Effect, EffectParameter
+
+    class WrongShape(Effect):
+        """Returns two numbers instead of four generalised forces."""
+
+        name = "wrong_shape_test"
+        parameters = {"k": EffectParameter(1.0, 0.0, 2.0, "1", "anything")}
+
+        def force(self, ctx, t, q, qdot, u, udot, z=None):
+            return np.zeros(q.shape[:-1] + (2,))
+
+    with pytest.raises(ValueError, match=r"'wrong_shape_test': force must return .*\(1, 1, 4\)"):
+        simulate_effects(None, None, effects=[WrongShape()])
+
+    class Unstable(Effect):
+        """A huge negative body stiffness: the explicit force step cannot follow it."""
+
+        name = "unstable_test"
+        parameters = {"k": EffectParameter(1e9, 0.0, 1e10, "N/m", "negative stiffness")}
+
+        def force(self, ctx, t, q, qdot, u, udot, z=None):
+            f = np.zeros(q.shape)
+            f[..., 2] = ctx.v["k"] * q[..., 2]
+            return f
+
+    with pytest.raises(FloatingPointError, match="unstable_test.*smaller max_step"):
+        simulate_effects(None, None, effects=[Unstable()], duration=3.0)

@@ -445,29 +445,39 @@ def _integrate(A, Bin, t, inputs, udot, s0, effects, ctxs, h_force):
     s = s0[:, None, :].copy()
     z = (np.concatenate([e.initial_state(ctxs[id(e)]) for e in with_states], axis=1)[:, None]
          if nz else np.zeros((nb, 1, 0)))
+    _check_hooks(pairs, tf[:1], s, u[:, :1], udot[:, :1], z, nb)
     f, zd = evaluate(0, s, z)
     WaH, WbH = Wa[m], Wb[m]
     # Predict with exponential Euler, correct with the exponential trapezoid, and keep the
     # predicted force for the next step (PEC: one force evaluation per step).
     GaT = np.concatenate([G1fT, WaH], axis=2)  # one product gives both f-terms
     s_list, f_list, z_list = [s], [f], [z]
-    for k in range(n_coarse):
-        base = s @ PhiHT + wc[:, k:k + 1]
-        fg = f @ GaT
-        if nz:
-            f_pred, zd_pred = evaluate((k + 1) * m, base + fg[..., :N_STATE], z + H * zd)
-            z = z + 0.5 * H * (zd + zd_pred)
-            zd = zd_pred
-            z_list.append(z)
-        else:
-            f_pred, _ = evaluate((k + 1) * m, base + fg[..., :N_STATE], z)
-        s = base + fg[..., N_STATE:] + f_pred @ WbH
-        f = f_pred
-        s_list.append(s)
-        f_list.append(f)
+    with np.errstate(over="ignore", invalid="ignore"):  # divergence is reported below
+        for k in range(n_coarse):
+            base = s @ PhiHT + wc[:, k:k + 1]
+            fg = f @ GaT
+            if nz:
+                f_pred, zd_pred = evaluate((k + 1) * m, base + fg[..., :N_STATE], z + H * zd)
+                z = z + 0.5 * H * (zd + zd_pred)
+                zd = zd_pred
+                z_list.append(z)
+            else:
+                f_pred, _ = evaluate((k + 1) * m, base + fg[..., :N_STATE], z)
+            s = base + fg[..., N_STATE:] + f_pred @ WbH
+            f = f_pred
+            s_list.append(s)
+            f_list.append(f)
     sc = np.concatenate(s_list, axis=1)
     fc = np.concatenate(f_list, axis=1)
     zc = np.concatenate(z_list, axis=1) if nz else None
+    bad = ~np.all(np.isfinite(sc), axis=(0, 2))
+    if bad.any():
+        k = int(np.argmax(bad))
+        raise FloatingPointError(
+            f"simulate_effects: the integration diverged at t = {tf[k * m]:.3f} s (non-finite "
+            f"state) with effects {[e.name for e in effects]}; an effect force is too stiff "
+            f"for the {1e3 * H:.2f} ms force step: pass a smaller max_step, or give the "
+            "effect a max_step() method")
 
     fine = np.empty((nb, n_coarse * m + 1, N_STATE))
     fine[:, 0:-1:m] = sc[:, :-1]
@@ -494,6 +504,37 @@ def _integrate(A, Bin, t, inputs, udot, s0, effects, ctxs, h_force):
         if fe is not None:
             forces = forces + fe
     return states, forces, zs, H
+
+
+def _fits(shape, target) -> bool:
+    try:
+        return np.broadcast_shapes(shape, target) == target
+    except ValueError:
+        return False
+
+
+def _check_hooks(pairs, t, s, u, udot, z, nb):
+    """Call every hook once at the start and name the effect whose output is malformed."""
+    q, qd = s[..., :4], s[..., 4:]
+    j = 0
+    for e, ctx in pairs:
+        ze = None
+        if e.n_states:
+            ze = z[..., j:j + e.n_states]
+            zd = np.asarray(e.state_derivative(ctx, t, q, qd, u, udot, ze))
+            if not _fits(zd.shape, (nb, 1, e.n_states)):
+                raise ValueError(f"effect {e.name!r}: state_derivative must return shape "
+                                 f"(B, N, {e.n_states}) = ({nb}, 1, {e.n_states}); got {zd.shape}")
+            j += e.n_states
+        fe = e.force(ctx, t, q, qd, u, udot, ze)
+        if fe is None:
+            continue
+        fe = np.asarray(fe)
+        if not _fits(fe.shape, (nb, 1, 4)):
+            raise ValueError(f"effect {e.name!r}: force must return generalised forces of shape "
+                             f"(B, N, 4) = ({nb}, 1, 4) on [x1, x2, x3, phi]; got {fe.shape}")
+        if not np.all(np.isfinite(fe)):
+            raise ValueError(f"effect {e.name!r}: force returned NaN or inf at the start state")
 
 
 def observe(response: Response, t, effects=None, mount: ImuMount | None = None) -> dict:
