@@ -75,6 +75,20 @@ def test_tire_damping_gives_the_wheel_hop_the_damping_of_the_eigen_solution():
 
 
 # -- tire_enveloping ------------------------------------------------------------------------
+def test_tire_enveloping_of_a_random_road_filters_each_wave_by_its_sinc():
+    # The patch average of cos(2 pi n x) is cos(2 pi n x) sinc(n l): a closed form per wave.
+    from halfcar import ISO8608Road
+
+    road = ISO8608Road("C", seed=1, start=-100.0)  # fully faded in over the window
+    x = np.linspace(0.0, 20.0, 400)
+    length = 0.3
+    n, amp, phase = road._waves
+    want = np.cos(2 * np.pi * (x[:, None] - road.start) * n + phase) @ (amp * np.sinc(n * length))
+    got = patch_average(road, x, length)
+    assert np.max(np.abs(got - want)) < 1e-4 * np.max(np.abs(want))
+    assert np.std(got) < np.std(road(x))  # the short waves are filtered out
+
+
 def test_tire_enveloping_of_the_parabola_is_its_moving_average():
     bump = ParabolicBump(0.04, 0.40, start=5.0)
     length = 0.2
@@ -87,7 +101,7 @@ def test_tire_enveloping_of_the_parabola_is_its_moving_average():
         def height(self, xx):
             return bump.height(xx)
 
-    assert np.allclose(patch_average(Wrapped(), x, length, n_points=400), want, atol=2e-6)
+    assert np.allclose(patch_average(Wrapped(), x, length), want, atol=2e-6)
     # In a drive, the tyres see the averaged profile and the body is excited less.
     r = simulate_effects(None, bump, effects=[get_effect("tire_enveloping",
                                                          patch_length=length)])

@@ -180,11 +180,14 @@ def _antiderivative(road):
     return None
 
 
-def patch_average(road, x: np.ndarray, length: float, n_points: int = 32) -> np.ndarray:
+def patch_average(road, x: np.ndarray, length: float, step: float | None = None) -> np.ndarray:
     """Mean of the road profile over ``[x - length/2, x + length/2]``.
 
-    Exact (from the profile's antiderivative) for the bump, step and sine;
-    a midpoint rule over ``n_points`` otherwise.
+    Exact (from the profile's antiderivative) for the bump, step and sine.
+    Other roads: the profile is sampled once on a uniform grid of ``step``
+    (default ``min(length / 64, 5 mm)``) over the span of ``x``, integrated
+    cumulatively (trapezoid) and differenced -- one road evaluation per grid
+    point however many positions are asked for.
     """
     x = np.asarray(x, dtype=float)
     if length <= 0:
@@ -192,8 +195,12 @@ def patch_average(road, x: np.ndarray, length: float, n_points: int = 32) -> np.
     P = _antiderivative(road)
     if P is not None:
         return (P(x + length / 2) - P(x - length / 2)) / length
-    offs = (np.arange(n_points) + 0.5) / n_points * length - length / 2
-    return np.mean(road(x[..., None] + offs), axis=-1)
+    step = min(length / 64, 0.005) if step is None else float(step)
+    lo, hi = float(np.min(x)) - length / 2, float(np.max(x)) + length / 2
+    grid = np.linspace(lo, hi, max(2, int(np.ceil((hi - lo) / step)) + 1))
+    h = road(grid)
+    cum = np.concatenate([[0.0], np.cumsum(0.5 * (h[1:] + h[:-1]) * np.diff(grid))])
+    return (np.interp(x + length / 2, grid, cum) - np.interp(x - length / 2, grid, cum)) / length
 
 
 @register_effect
@@ -204,8 +211,8 @@ class TireEnveloping(Effect):
     shorter than a few ``l``; to first order it responds to the mean of the
     profile over the patch, ``u_eff(x) = (1/l) int_{x-l/2}^{x+l/2} h(s) ds``.
     For the paper's parabolic bump the effective input is lower, longer and
-    smooth at the edges (computed in closed form; a numerical average for
-    other roads).
+    smooth at the edges (computed in closed form; a cumulative numerical
+    integral of the profile for other roads).
     """
 
     name = "tire_enveloping"
