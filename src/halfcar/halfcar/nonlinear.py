@@ -22,8 +22,13 @@ predicted state and kept for the next step (PEC: one force evaluation per
 step, second order; measured as accurate as PECE here). With ``f = 0``
 every step is the linear solver's step, so zero-valued effects reproduce it
 to rounding; the stiff linear dynamics (tyres, wheel hop) are integrated
-exactly whatever the step, and only the effect forces are explicit. The step
-is the output step, refined where an effect's :meth:`Effect.max_step` asks for it.
+exactly whatever the step, and only the effect forces are explicit.
+
+Multirate. The linear part advances on the output grid exactly as the linear
+solver does; the state-dependent forces are evaluated every force step
+(:data:`FORCE_STEP`, or ``max_step``, or shorter when an effect's
+``max_step()`` asks for it) and the output states in between follow in closed
+form, vectorised. A force step shorter than the output step refines the grid.
 """
 
 from __future__ import annotations
@@ -168,8 +173,9 @@ def simulate_effects(
         vehicle batch of the same length or a single vehicle).
         Measurement-only effects are carried along for :func:`observe`.
     s0 : (8,) or (B, 8) initial state about equilibrium (zero by default).
-    max_step : longest internal step (s); by default the output step, refined
-        to what the effects ask for.
+    max_step : longest step (s) between evaluations of the state-dependent effect
+        forces; default :data:`FORCE_STEP` (2 ms), shortened to what the effects ask
+        for (``Effect.max_step``).
 
     Returns
     -------
