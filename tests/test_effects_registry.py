@@ -199,3 +199,16 @@ def test_user_effect_file_named_in_a_scenario_is_fitted_back(tmp_path):
                     nuisance=("t_bump",), max_evaluations=30, reweight=False)
     k_h, se = res.values[0], res.std_errors[0]
     assert abs(k_h - 4e4) < 3 * se and se < 0.1 * 4e4, (k_h, se)
+
+
+def test_the_scenario_loader_sees_every_builtin_effect(tmp_path):
+    from halfcar.effects_loader import build_effects
+    from halfcar.scenario import scenario_from_dict
+
+    scenario = scenario_from_dict(
+        {"vehicle": {}, "speed": 1.27, "road": {"type": "bump", "height": 0.04, "width": 0.4},
+         "effects": [{"name": n, "values": {}} for n in sorted(NINE)]},
+        source="drive.yaml", base_dir=tmp_path)
+    built = build_effects(scenario)
+    assert [e.name for e in built] == sorted(NINE)
+    assert all(type(e) is effect_class(e.name) for e in built)
