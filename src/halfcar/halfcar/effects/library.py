@@ -124,14 +124,17 @@ class ProgressiveSpring(Effect):
     The spring force about static gains a cubic term ``k3 delta^3`` (front and
     rear), stiffening in both bump and rebound, and a bump stop of stiffness
     ``k_bs`` engages when the compression beyond static exceeds ``gap``:
-    ``k_bs max(0, delta - gap)`` (compression only; both axles).
+    ``k_bs max(0, delta - gap)`` (compression only; both axles). The bump stop is
+    off by default and not fitted unless asked for (``progressive_spring.bumpstop_k``):
+    a drive pins it only if the suspension reaches the stop.
     """
 
     name = "progressive_spring"
     parameters = {
         "k3_front": EffectParameter(2e7, 0.0, 1e9, "N/m^3", "front cubic stiffness"),
         "k3_rear": EffectParameter(2e7, 0.0, 1e9, "N/m^3", "rear cubic stiffness"),
-        "bumpstop_k": EffectParameter(0.0, 0.0, 5e6, "N/m", "bump stop stiffness"),
+        "bumpstop_k": EffectParameter(0.0, 0.0, 5e6, "N/m", "bump stop stiffness",
+                                      fit=False),
         "bumpstop_gap": EffectParameter(0.02, 0.0, 0.3, "m",
                                         "compression beyond static at which the bump stop "
                                         "engages", off=0.02, fit=False),
