@@ -223,6 +223,14 @@ def test_sensor_offset_sees_heave_plus_lever_arm_times_pitch_acceleration():
     assert np.max(np.abs(obs["vertical_acceleration"] - want)) < 1e-2 * np.max(np.abs(want))
     at_cog = observe(r, t, effects=[])
     assert np.max(np.abs(obs["vertical_acceleration"] - at_cog["vertical_acceleration"])) > 0.3
+    # In the body frame the lever arm adds exactly alpha x r + omega x (omega x r):
+    # (-z phi'' - x phi'^2, 0, x phi'' - z phi'^2), the centripetal part included.
+    pa = np.interp(t, r.t, r.pitch_acceleration[0])
+    w2 = np.interp(t, r.t, r.pitch_rate[0]) ** 2
+    diff = obs["accel"] - at_cog["accel"]
+    assert np.allclose(diff[:, 0], -z * pa - x * w2, atol=1e-9)
+    assert np.allclose(diff[:, 2], x * pa - z * w2, atol=1e-9)
+    assert np.allclose(diff[:, 1], 0.0, atol=1e-12)
 
 
 def test_sensor_tilt_rotates_gravity_into_x():
