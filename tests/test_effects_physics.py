@@ -275,6 +275,19 @@ def test_braking_pitch_settles_to_the_static_load_transfer_pitch():
     assert np.allclose(obs["longitudinal_acceleration"], -a)
 
 
+def test_braking_under_way_at_the_start_begins_in_its_static_pitch():
+    p = VehicleParams()
+    a, h = 2.0, 0.6
+    r = simulate_effects(p, FLAT, 10.0, [get_effect("braking_pitch", decel=a, h_cg=h, onset=0.0)],
+                         duration=2.0, x0=0.0)
+    kf = p.kfs * p.kft / (p.kfs + p.kft)
+    kr = p.krs * p.krt / (p.krs + p.krt)
+    phi_static = -p.m3 * a * h * (kf + kr) / (kf * kr * (p.lf + p.lr) ** 2)
+    assert r.pitch[0, 0] == pytest.approx(phi_static, rel=1e-9)
+    assert np.max(np.abs(r.pitch[0] - phi_static)) < 1e-6 * abs(phi_static)  # no transient
+    assert np.max(np.abs(r.pitch_rate[0])) < 1e-9
+
+
 def test_braking_to_a_stop_ends_the_moment_and_the_motion():
     a, v0 = 4.0, 2.0
     r = simulate_effects(None, FLAT, v0, [get_effect("braking_pitch", decel=a, onset=0.0)],

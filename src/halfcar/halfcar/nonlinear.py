@@ -277,8 +277,21 @@ def _simulate(params, road, effects, dynamic, speed_a, x0_a, per_vehicle, durati
     if not (h_force > 0):
         raise ValueError(f"max_step must be > 0 s; got {max_step!r}")
     h_step = None
-    s0 = (np.zeros((nb, N_STATE)) if s0 is None
-          else np.broadcast_to(np.asarray(s0, dtype=float), (nb, N_STATE)).copy())
+    if s0 is None:
+        s0 = np.zeros((nb, N_STATE))
+        # A load already acting when the drive starts (braking under way) has settled:
+        # start from the static equilibrium K q = f(0) instead of a step at t = 0.
+        f0 = np.zeros((nb, 4))
+        for e in dynamic:
+            if e.starts_in_equilibrium:
+                fe = e.external_force(ctxs[id(e)], t[:1], u[:, :1], udot[:, :1])
+                if fe is not None:
+                    f0 = f0 + np.broadcast_to(fe, (nb, 1, 4))[:, 0]
+        if np.any(f0):
+            Kt_u = (sys.Kt @ u[:, 0, :, None])[..., 0]
+            s0[:, :4] = np.linalg.solve(K, (f0 + Kt_u)[..., None])[..., 0]
+    else:
+        s0 = np.broadcast_to(np.asarray(s0, dtype=float), (nb, N_STATE)).copy()
     inputs = np.concatenate([u, f_ext], axis=-1)  # (B, N, 6)
     if not nonlinear:
         Phi, G1, G2 = discretize_foh(A, Bin, h_out)

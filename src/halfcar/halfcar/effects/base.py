@@ -170,6 +170,9 @@ class Effect:
     n_states: int = 0
     #: True for effects that act only on what the sensor reports.
     measurement_only: bool = False
+    #: True when the effect's ``external_force`` at the first sample has been acting
+    #: for long before the drive (the simulation then starts from its static equilibrium).
+    starts_in_equilibrium: bool = False
 
     def __init__(self, **values):
         cls = type(self)

@@ -332,13 +332,16 @@ class BrakingPitch(Effect):
     meet the bump later and slower. The brake forces act at the ground, ``h``
     below the CoG, and pitch the body nose-down with the moment
     ``m3 a h`` (load transfer ``m3 a h / L`` from rear to front axle;
-    anti-dive geometry ignored). The IMU sees ``-a`` along its x axis.
+    anti-dive geometry ignored). The IMU sees ``-a`` along its x axis. Braking
+    under way at the first sample (``onset = 0``) has been going on: the drive
+    starts from the pitched static equilibrium.
     Statically, with front/rear suspension-and-tyre stiffnesses in series
     ``kf, kr`` and wheelbase ``L``, the body pitches by
     ``-m3 a h (kf + kr) / (kf kr L^2)``.
     """
 
     name = "braking_pitch"
+    starts_in_equilibrium = True  # braking from the start: the body has already pitched
     parameters = {
         "decel": EffectParameter(0.2, 0.0, 8.0, "m/s^2", "deceleration a"),
         "h_cg": EffectParameter(0.6, 0.0, 1.5, "m", "CoG height above the ground h"),
