@@ -54,8 +54,10 @@ def test_fit_estimator_channels_from_a_bag(bag, scenario, tmp_path):
 
 def test_bag_without_the_imu_topic(bag, scenario, tmp_path, capsys):
     _, truth = simulate_drive(DriveRecipe(seed=1))
-    only_truth = write_bag(tmp_path / "truth_only", ((topic, VECTOR3_STAMPED, ns, msg)
-                                                     for topic, ns, msg in truth_messages(truth)))
+    # truth_messages yields (topic, msgtype, stamp_ns, msg); older bagio omitted the type
+    records = [r if len(r) == 4 else (r[0], VECTOR3_STAMPED, r[1], r[2])
+               for r in truth_messages(truth)]
+    only_truth = write_bag(tmp_path / "truth_only", records)
     s = tmp_path / "any_topic.yaml"
     s.write_text(yaml.safe_dump({**SCENARIO, "imu": {"rate": 10}}))
     out = tmp_path / "cal.yaml"

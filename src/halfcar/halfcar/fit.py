@@ -393,6 +393,26 @@ def batch_effects(effect_lists):
     return out
 
 
+def start_position(vehicle: VehicleParams, effects, speed: float, t_ref: float,
+                   ref: float) -> float:
+    """Front-tyre start position that brings it to ``ref`` at ``t_ref`` s.
+
+    ``ref - speed * t_ref`` at constant speed; under an effect's speed profile
+    (e.g. braking) the profile's own travel, so that ``t_bump`` always means the
+    time the front tyre meets the bump.
+    """
+    prof = [e for e in effects if hasattr(e, "overrides") and e.overrides("front_position")]
+    if not prof:
+        return float(ref - speed * t_ref)
+    from .effects import Context
+
+    p = {k: v[:, None] for k, v in vehicle.arrays(1).items()}
+    e = prof[0]
+    ctx = Context(p=p, v=e.bind(1), batch=1, speed=speed)
+    travelled = np.asarray(e.front_position(ctx, np.array([float(t_ref)]), 0.0, speed))
+    return float(ref - travelled.ravel()[0])
+
+
 def simulate_effect_groups(groups, road: Road, duration: float, *, rate: float = SIM_RATE,
                            t_ref: float = T_REF) -> list[Response]:
     """Responses for ``(vehicle, effects, speed)`` groups with effects active.
@@ -403,18 +423,20 @@ def simulate_effect_groups(groups, road: Road, duration: float, *, rate: float =
     """
     out = [None] * len(groups)
     by_speed = {}
+    ref = road_reference(road)
     for i, g in enumerate(groups):
         # an optional 4th entry overrides t_ref (the simulation then starts elsewhere)
-        by_speed.setdefault((float(g[2]), float(g[3]) if len(g) > 3 else t_ref), []).append(i)
-    ref = road_reference(road)
-    for (speed, tr), idx in by_speed.items():
+        tr = float(g[3]) if len(g) > 3 else t_ref
+        x0 = start_position(g[0], g[1], float(g[2]), tr, ref)
+        by_speed.setdefault((float(g[2]), tr, x0), []).append(i)
+    for (speed, _tr, x0), idx in by_speed.items():
         if len(idx) == 1:
             veh, effs = groups[idx[0]][0], list(groups[idx[0]][1])
         else:
             veh = VehicleParams.stack([groups[i][0] for i in idx])
             effs = batch_effects([groups[i][1] for i in idx])
         r = nonlinear.simulate_effects(veh, road, speed, effs, duration=duration, rate=rate,
-                                       x0=ref - speed * tr)
+                                       x0=x0)
         for k, i in enumerate(idx):
             out[i] = r.single(k) if len(idx) > 1 else r
     return out
