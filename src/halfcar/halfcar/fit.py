@@ -696,6 +696,69 @@ def locate_bump(drive: Drive, vehicle: VehicleParams, road: Road, effects=(), mo
             "grid": grid, "gain": gain}
 
 
+def _bias_free_chi(prob: FitProblem, R) -> np.ndarray:
+    """(rows, drives) chi-square with each channel's mean removed (what free biases do)."""
+    out = np.zeros((R.shape[0], len(prob.drives)))
+    off = 0
+    for di, d in enumerate(prob.drives):
+        for _ in prob.channels[di]:
+            seg = R[:, off:off + d.t.size]
+            out[:, di] += np.sum((seg - seg.mean(axis=1, keepdims=True)) ** 2, axis=1)
+            off += d.t.size
+    return out
+
+
+#: Arrival-time offsets (s) tried by :func:`profile_scan` around the constant-speed alignment.
+PROFILE_OFFSETS = tuple(np.round(np.arange(-1.0, 0.301, 0.05), 3))
+
+
+def profile_scan(prob: FitProblem, z0, say=None, offsets=PROFILE_OFFSETS):
+    """Re-align the bump jointly with a speed-profile effect's first parameter.
+
+    A constant-speed fit of a decelerating drive misplaces the bump by up to a
+    second, beyond the ±0.3 s the local fit refines. For each of a few values of
+    the effect's first fitted parameter and each arrival-time offset, one
+    evaluation (biases removed); the best pair becomes the start and each
+    drive's ``t_bump`` window is re-centred on its best arrival time. Only runs
+    when an effect acts before the bump (:func:`needs_full_lead`).
+    """
+    z0 = np.array(z0, float)
+    offsets = np.asarray(offsets, float)
+    eff = [i for i, s in enumerate(prob.specs) if s.kind == "effect"]
+    tbi = {s.drive: i for i, s in enumerate(prob.specs) if s.name == "t_bump"}
+    if not (prob.full_lead and eff and tbi):
+        return z0
+    first = prob.specs[eff[0]]
+    base = first.x0
+    vals = sorted({min(max(f * base, first.lower), first.upper)
+                   for f in (0.25, 0.5, 1.0, 1.5, 2.5, 4.0, 6.0)} - {0.0})
+    rows, keys = [], []
+    for v in vals:
+        for o in offsets:
+            z = z0.copy()
+            z[eff[0]] = first.to_z(v)
+            for i in tbi.values():
+                z[i] = o / prob.specs[i].scale
+            rows.append(z)
+            keys.append((v, o))
+    chi = _bias_free_chi(prob, prob.residuals_batch(np.array(rows))).reshape(len(vals),
+                                                                             len(offsets), -1)
+    best_o = chi.argmin(axis=1)  # (values, drives)
+    total = np.take_along_axis(chi, best_o[:, None, :], axis=1)[:, 0, :].sum(axis=1)
+    k = int(np.argmin(total))
+    z0[eff[0]] = first.to_z(vals[k])
+    for d, i in tbi.items():
+        sp = prob.specs[i]
+        tb = sp.x0 + float(offsets[best_o[k, d]])
+        sp.x0, sp.lower, sp.upper = tb, tb - T_BUMP_HALF_WINDOW, tb + T_BUMP_HALF_WINDOW
+        prob._fixed_tb[d] = tb
+        z0[i] = 0.0
+    if say:
+        say(f"speed-profile scan: {first.name} = {vals[k]:g} {first.unit}, bump arrival "
+            + ", ".join(f"{prob.specs[i].x0:.2f}" for i in tbi.values()) + " s")
+    return z0
+
+
 def coarse_start(prob: FitProblem, z0, factors=(0.25, 0.5, 1.0, 1.6, 2.5), max_rows=64):
     """Best start on a grid of effect-parameter values (biases removed per channel).
 
@@ -734,14 +797,7 @@ def coarse_start(prob: FitProblem, z0, factors=(0.25, 0.5, 1.0, 1.6, 2.5), max_r
                 rows.append(z)
     rows = np.clip(np.array(rows), prob.lower, prob.upper)
     R = prob.residuals_batch(rows)
-    # remove per-channel means (free biases) before comparing
-    chi = np.zeros(len(rows))
-    off = 0
-    for di, d in enumerate(prob.drives):
-        for _ in prob.channels[di]:
-            seg = R[:, off:off + d.t.size]
-            chi += np.sum((seg - seg.mean(axis=1, keepdims=True)) ** 2, axis=1)
-            off += d.t.size
+    chi = _bias_free_chi(prob, R).sum(axis=1)  # per-channel means removed: free biases
     best = int(np.argmin(chi))
     return rows[best], float(np.sum(R[best] ** 2))
 
@@ -920,6 +976,7 @@ def calibrate(drives, vehicle: VehicleParams, road: Road, parameters=("kfs", "kr
     z = prob.z0
     initial_chi2 = float(np.sum(prob.residuals(z) ** 2))
     if coarse and any(s.kind == "effect" for s in prob.specs):
+        z = profile_scan(prob, z, say)
         z, chi_best = coarse_start(prob, z)
         if chi_best < initial_chi2:
             say(f"coarse search over effect parameters: start chi-square {chi_best:.1f} "
