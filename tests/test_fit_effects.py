@@ -135,3 +135,20 @@ def test_bic_prefers_the_effect_only_when_the_data_have_it():
     assert eff < base - 10  # decisive evidence for the effect that is there
     base, eff = bic_pair([], seed=42)
     assert eff > base  # an effect that is not there does not pay for its parameter
+
+
+def test_braking_refit_recovers_from_a_constant_speed_misalignment():
+    # braking from the start of the recording: a constant-speed fit places the bump ~0.5 s
+    # late; the speed-profile scan re-aligns it jointly with the deceleration
+    cls = effect_class("braking_pitch")
+    truth = cls(decel=0.5, h_cg=0.7)
+    speed = 12 / 3.6
+    imu = simulate_drive(VEHICLE, ROAD, speed, [truth], noise=PHONE_NOISE, seed=11,
+                         duration=8.0, t_bump=1.5)
+    drive = drive_from_imu(imu, speed, noise=NOISE)
+    res = calibrate(drive, VEHICLE, ROAD, ["braking_pitch.decel", "braking_pitch.h_cg"],
+                    effects=[cls(decel=0.2, h_cg=0.6)],
+                    nuisance=("t_bump", "accel_bias", "gyro_bias"), t_bump0=[2.0])
+    est, se = res.estimates["braking_pitch.decel"], res.errors["braking_pitch.decel"]
+    assert abs(est - 0.5) < 3.5 * se and se < 0.05
+    assert abs(res.estimates["t_bump[0]"] - 1.5) < 0.02
