@@ -388,9 +388,14 @@ def sparse_hints(drive: Drive, base: FitResult, road, mount=None) -> list:
 
 
 def summarize(d: Diagnosis) -> list[str]:
+    # The chi-square test against the approach noise is weak (few samples); the BIC
+    # comparison decides, so the noise claim is only made when no effect is found.
+    noise = ""
+    if d.verdict == "none":
+        noise = (" (consistent with sensor noise)" if d.noise_consistent
+                 else " (larger than sensor noise)")
     lines = [f"base model calibrated: fit {_mean(d.base_fit_percent):.1f} %, reduced "
-             f"chi-square {d.reduced_chi2:.2f} "
-             f"({'consistent with' if d.noise_consistent else 'larger than'} sensor noise)"]
+             f"chi-square {d.reduced_chi2:.2f}{noise}"]
     if d.verdict != "none":
         c = d.top
         pars = ", ".join(f"{k} = {p['value']:.4g} {p['unit']}" for k, p in c.parameters.items())
