@@ -72,6 +72,21 @@ def _split(residual, diags):
     return {name: (res[name], status[name]) for name in DRIVES}
 
 
+def _set_parameters(ls) -> dict:
+    """Try one change at a time on the running node; name -> reason of refusal (None: taken)."""
+    from rclpy.parameter import Parameter
+    from rclpy.parameter_client import AsyncParameterClient
+
+    client = AsyncParameterClient(ls.node, "residual_monitor")
+    assert client.wait_for_services(timeout_sec=TIMEOUT)
+    out = {}
+    for name, value in [("window", 2), ("candidate_effects", ["warp_drive"]),
+                        ("input_topic", "elsewhere"), ("alpha", 0.01)]:
+        res = ls.wait_future(client.set_parameters([Parameter(name, value=value)])).results[0]
+        out[name] = None if res.successful else res.reason
+    return out
+
+
 def test_replayed_drives_quiet_hidden_friction_named_damping_mismatch_not_an_effect(drives):
     bag, stamps = drives
     last = stamps[DRIVES[-1]][-1]
@@ -100,8 +115,14 @@ def test_replayed_drives_quiet_hidden_friction_named_damping_mismatch_not_an_eff
                 node.stop()
                 raise AssertionError(f"replay: {out}{err}\n{node.output}") from None
             assert play.returncode == 0, err
+            reasons = _set_parameters(ls)
             assert node.stop() == 0, node.output
     assert f"played {3 * len(stamps['same'])} messages" in out
+    # Run-time changes are validated like the command line's; a valid one rebuilds the model.
+    assert "window must be >= 3; got 2" in reasons["window"]
+    assert "unknown effect 'warp_drive'" in reasons["candidate_effects"]
+    assert reasons["input_topic"] is not None  # read-only: the subscription exists
+    assert reasons["alpha"] is None and node.stderr.count("model ready") == 2, node.output
     assert "Traceback" not in node.stderr, node.output
     runs = _split(list(residual), list(diags))
 
