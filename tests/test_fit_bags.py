@@ -5,7 +5,7 @@ import json
 import pytest
 import yaml
 
-from halfcar.bagio import VECTOR3_STAMPED, truth_messages, write_bag, write_imu_bag
+from halfcar.bagio import truth_messages, write_bag, write_imu_bag
 from halfcar.cli import main
 from halfcar.drive import DriveRecipe, simulate_drive
 from halfcar.scenario import load_vehicle_yaml
@@ -54,8 +54,7 @@ def test_fit_estimator_channels_from_a_bag(bag, scenario, tmp_path):
 
 def test_bag_without_the_imu_topic(bag, scenario, tmp_path, capsys):
     _, truth = simulate_drive(DriveRecipe(seed=1))
-    only_truth = write_bag(tmp_path / "truth_only", ((topic, VECTOR3_STAMPED, ns, msg)
-                                                     for topic, ns, msg in truth_messages(truth)))
+    only_truth = write_bag(tmp_path / "truth_only", truth_messages(truth))
     s = tmp_path / "any_topic.yaml"
     s.write_text(yaml.safe_dump({**SCENARIO, "imu": {"rate": 10}}))
     out = tmp_path / "cal.yaml"

@@ -18,7 +18,8 @@ meets the bump. Online, the monitor
    vehicle parameter, makes): the parameter directions are fitted first (a
    mere mismatch is for calibration), then each effect is added with a
    non-negative amplitude, and the effect that lowers the residual sum of
-   squares most, if significantly (chi-square, 1 degree of freedom), is
+   squares most, if significantly (chi-square, 1 degree of freedom) and by at
+   least ``min_share`` of what the recalibrated model leaves beyond noise, is
    named the leading suspect.
 
 Before comparing, each channel's pre-bump level is subtracted (``remove_bias``):
@@ -50,6 +51,14 @@ class Prediction:
 
 @dataclass
 class MonitorStatus:
+    """What :meth:`ResidualMonitor.update` says after a sample.
+
+    ``residual`` is the latest sample's normalised residual; ``window_chi2`` the
+    window's mean square; ``effect_scores`` (while WARN) the drop of the residual
+    sum of squares each candidate effect gives beyond the parameter fit, in noise
+    variances.
+    """
+
     level: str
     message: str
     arrival: float | None
