@@ -132,3 +132,19 @@ def test_wrong_damping_is_a_parameter_mismatch_not_an_effect(model):
             if n in model["sigs"]}
     lead = max(corr, key=lambda k: abs(corr[k]))
     assert lead == "coulomb_friction" and corr[lead] < 0
+
+
+def test_alignment_to_a_tenth_of_a_millisecond_on_a_jittered_noiseless_drive(model):
+    # 10 Hz samples at jittered times (4 ms), no noise: the refined arrival is the true one
+    # (2 s) to the fine grid's resolution, and the residual is only the prediction's
+    # interpolation error (accel jumps where the road's curvature does).
+    from halfcar.fit import simulate_drive
+
+    imu = simulate_drive(VehicleParams(), ParabolicBump(), DEFAULT_SPEED,
+                         noise=ImuNoise(jitter_std=0.004), seed=3)
+    mon = ResidualMonitor(model["pred"], {"gyro_y": 0.003, "accel_z": 0.03})
+    st = [mon.update(t, {"gyro_y": g[1], "accel_z": a[2]})
+          for t, g, a in zip(imu.t, imu.gyro, imu.accel, strict=True)]
+    assert abs(mon.arrival - 2.0) < 2e-4
+    res = np.array([[r["gyro_y"], r["accel_z"]] for s in st for _, r in s.resolved])
+    assert np.max(np.abs(res)) < 0.5
