@@ -49,14 +49,18 @@ def run(args):
     cands = candidate_names(args.candidates, user)
     effects = build_effects(scenario)
     drives, sources = load_drives(args, scenario, effects)
-    if effects:
-        _say("note: the scenario's effects (" + ", ".join(e.name for e in effects)
-             + ") are simulated only with --sim; diagnose starts from the base model")
+    # With --sim the scenario's effects are what the simulated car has (hidden from the
+    # model); with a bag they are already in the model and diagnosis looks beyond them.
+    active = [] if args.sim else effects
+    if active:
+        _say("the scenario's effects are in the model: " + ", ".join(e.name for e in active))
     for note in scenario.notes():
         _say(note)
     from ..diagnose import diagnose
 
-    diag = diagnose(drives, scenario.vehicle, scenario.road, candidates=cands,
+    if cands is not None:
+        cands = [c for c in cands if c not in {e.name for e in active}]
+    diag = diagnose(drives, scenario.vehicle, scenario.road, candidates=cands, effects=active,
                     mount=scenario.imu.mount, progress=_say)
     print()
     for line in diag.summary:
