@@ -289,3 +289,31 @@ def test_diagnose_cli_writes_json_and_report(tmp_path, capsys):
     assert "Verdict: sensor_offset" in md and "| 1 | sensor_offset |" in md
     assert (out / "diagnose_sensor_offset.png").is_file()
     assert json.loads((out / "diagnose.json").read_text())["verdict"] == "sensor_offset"
+
+
+def test_lab_user_choice_then_diagnosis(tmp_path):
+    # cheap diagnoses: measurement-only effects need no nonlinear simulation
+    v = VehicleParams()
+    imu = simulate_drive(v, ParabolicBump(), SPEED, [get_effect("sensor_offset", x=0.9)],
+                         noise=PHONE_NOISE, t_bump=1.5, duration=6.0, seed=5)
+    res = run_lab(drive_from_imu(imu, SPEED), v, ParabolicBump(), add=["sensor_tilt"],
+                  candidates=["sensor_offset", "sensor_tilt"], max_steps=3)
+    # the user's (wrong) choice first, then what the diagnosis names; then nothing is left
+    assert res.added == ["sensor_tilt", "sensor_offset"]
+    assert [s.chosen_by for s in res.steps] == ["start", "user", "diagnosis"]
+    assert res.stop_reason == "nothing significant left"
+    assert res.steps[2].chi2 < res.steps[1].chi2 and res.steps[2].chi2 < res.steps[0].chi2
+    x = res.final.parameters()["sensor_offset.x"]["value"]
+    assert x == pytest.approx(0.9, abs=0.2)
+    # the final vehicle YAML lists both effects with their fitted values, the report the history
+    from halfcar.lab import write_lab_report
+
+    paths = write_lab_report(res, tmp_path)
+    doc = yaml.safe_load(paths["vehicle"].read_text())
+    assert [e["name"] for e in doc["effects"]] == ["sensor_tilt", "sensor_offset"]
+    assert doc["effects"][1]["values"]["x"] == pytest.approx(x)
+    md = paths["markdown"].read_text()
+    assert "| 1 | sensor_tilt | user |" in md and "| 2 | sensor_offset | diagnosis |" in md
+    assert json.loads(paths["json"].read_text())["added"] == ["sensor_tilt", "sensor_offset"]
+    with pytest.raises(FileExistsError):  # the vehicle YAML is not replaced without force
+        write_lab_report(res, tmp_path)
