@@ -67,16 +67,6 @@ def fittable(effect) -> list[str]:
     return [f"{effect.name}.{p}" for p, s in effect.parameters.items() if s.fit]
 
 
-def effect_parameters(result: FitResult, effect_name: str) -> dict:
-    """Fitted parameters of one effect: name -> {value, std_error, unit}."""
-    out = {}
-    for s, v, e in zip(result.specs, result.values, result.std_errors, strict=True):
-        if s.kind == "effect" and s.name.startswith(effect_name + "."):
-            out[s.name.split(".", 1)[1]] = {"value": float(v), "std_error": float(e),
-                                            "unit": s.unit}
-    return out
-
-
 def effects_yaml(effects) -> list[dict]:
     """The ``effects:`` list of a scenario/vehicle YAML for effect instances."""
     return [{"name": e.name, "values": {k: effect_value(e, k) for k in e.parameters}}
