@@ -75,6 +75,20 @@ def test_tire_damping_gives_the_wheel_hop_the_damping_of_the_eigen_solution():
 
 
 # -- tire_enveloping ------------------------------------------------------------------------
+def test_tire_enveloping_of_a_random_road_filters_each_wave_by_its_sinc():
+    # The patch average of cos(2 pi n x) is cos(2 pi n x) sinc(n l): a closed form per wave.
+    from halfcar import ISO8608Road
+
+    road = ISO8608Road("C", seed=1, start=-100.0)  # fully faded in over the window
+    x = np.linspace(0.0, 20.0, 400)
+    length = 0.3
+    n, amp, phase = road._waves
+    want = np.cos(2 * np.pi * (x[:, None] - road.start) * n + phase) @ (amp * np.sinc(n * length))
+    got = patch_average(road, x, length)
+    assert np.max(np.abs(got - want)) < 1e-4 * np.max(np.abs(want))
+    assert np.std(got) < np.std(road(x))  # the short waves are filtered out
+
+
 def test_tire_enveloping_of_the_parabola_is_its_moving_average():
     bump = ParabolicBump(0.04, 0.40, start=5.0)
     length = 0.2
@@ -87,7 +101,7 @@ def test_tire_enveloping_of_the_parabola_is_its_moving_average():
         def height(self, xx):
             return bump.height(xx)
 
-    assert np.allclose(patch_average(Wrapped(), x, length, n_points=400), want, atol=2e-6)
+    assert np.allclose(patch_average(Wrapped(), x, length), want, atol=2e-6)
     # In a drive, the tyres see the averaged profile and the body is excited less.
     r = simulate_effects(None, bump, effects=[get_effect("tire_enveloping",
                                                          patch_length=length)])
@@ -209,6 +223,14 @@ def test_sensor_offset_sees_heave_plus_lever_arm_times_pitch_acceleration():
     assert np.max(np.abs(obs["vertical_acceleration"] - want)) < 1e-2 * np.max(np.abs(want))
     at_cog = observe(r, t, effects=[])
     assert np.max(np.abs(obs["vertical_acceleration"] - at_cog["vertical_acceleration"])) > 0.3
+    # In the body frame the lever arm adds exactly alpha x r + omega x (omega x r):
+    # (-z phi'' - x phi'^2, 0, x phi'' - z phi'^2), the centripetal part included.
+    pa = np.interp(t, r.t, r.pitch_acceleration[0])
+    w2 = np.interp(t, r.t, r.pitch_rate[0]) ** 2
+    diff = obs["accel"] - at_cog["accel"]
+    assert np.allclose(diff[:, 0], -z * pa - x * w2, atol=1e-9)
+    assert np.allclose(diff[:, 2], x * pa - z * w2, atol=1e-9)
+    assert np.allclose(diff[:, 1], 0.0, atol=1e-12)
 
 
 def test_sensor_tilt_rotates_gravity_into_x():
@@ -251,6 +273,19 @@ def test_braking_pitch_settles_to_the_static_load_transfer_pitch():
     phi = r.pitch[0, late]
     assert np.allclose(obs["accel"][:, 0], -a * np.cos(phi) + GRAVITY * np.sin(phi), atol=1e-6)
     assert np.allclose(obs["longitudinal_acceleration"], -a)
+
+
+def test_braking_under_way_at_the_start_begins_in_its_static_pitch():
+    p = VehicleParams()
+    a, h = 2.0, 0.6
+    r = simulate_effects(p, FLAT, 10.0, [get_effect("braking_pitch", decel=a, h_cg=h, onset=0.0)],
+                         duration=2.0, x0=0.0)
+    kf = p.kfs * p.kft / (p.kfs + p.kft)
+    kr = p.krs * p.krt / (p.krs + p.krt)
+    phi_static = -p.m3 * a * h * (kf + kr) / (kf * kr * (p.lf + p.lr) ** 2)
+    assert r.pitch[0, 0] == pytest.approx(phi_static, rel=1e-9)
+    assert np.max(np.abs(r.pitch[0] - phi_static)) < 1e-6 * abs(phi_static)  # no transient
+    assert np.max(np.abs(r.pitch_rate[0])) < 1e-9
 
 
 def test_braking_to_a_stop_ends_the_moment_and_the_motion():

@@ -22,8 +22,13 @@ predicted state and kept for the next step (PEC: one force evaluation per
 step, second order; measured as accurate as PECE here). With ``f = 0``
 every step is the linear solver's step, so zero-valued effects reproduce it
 to rounding; the stiff linear dynamics (tyres, wheel hop) are integrated
-exactly whatever the step, and only the effect forces are explicit. The step
-is the output step, refined where an effect's :meth:`Effect.max_step` asks for it.
+exactly whatever the step, and only the effect forces are explicit.
+
+Multirate. The linear part advances on the output grid exactly as the linear
+solver does; the state-dependent forces are evaluated every force step
+(:data:`FORCE_STEP`, or ``max_step``, or shorter when an effect's
+``max_step()`` asks for it) and the output states in between follow in closed
+form, vectorised. A force step shorter than the output step refines the grid.
 """
 
 from __future__ import annotations
@@ -168,8 +173,9 @@ def simulate_effects(
         vehicle batch of the same length or a single vehicle).
         Measurement-only effects are carried along for :func:`observe`.
     s0 : (8,) or (B, 8) initial state about equilibrium (zero by default).
-    max_step : longest internal step (s); by default the output step, refined
-        to what the effects ask for.
+    max_step : longest step (s) between evaluations of the state-dependent effect
+        forces; default :data:`FORCE_STEP` (2 ms), shortened to what the effects ask
+        for (``Effect.max_step``).
 
     Returns
     -------
@@ -271,8 +277,21 @@ def _simulate(params, road, effects, dynamic, speed_a, x0_a, per_vehicle, durati
     if not (h_force > 0):
         raise ValueError(f"max_step must be > 0 s; got {max_step!r}")
     h_step = None
-    s0 = (np.zeros((nb, N_STATE)) if s0 is None
-          else np.broadcast_to(np.asarray(s0, dtype=float), (nb, N_STATE)).copy())
+    if s0 is None:
+        s0 = np.zeros((nb, N_STATE))
+        # A load already acting when the drive starts (braking under way) has settled:
+        # start from the static equilibrium K q = f(0) instead of a step at t = 0.
+        f0 = np.zeros((nb, 4))
+        for e in dynamic:
+            if e.starts_in_equilibrium:
+                fe = e.external_force(ctxs[id(e)], t[:1], u[:, :1], udot[:, :1])
+                if fe is not None:
+                    f0 = f0 + np.broadcast_to(fe, (nb, 1, 4))[:, 0]
+        if np.any(f0):
+            Kt_u = (sys.Kt @ u[:, 0, :, None])[..., 0]
+            s0[:, :4] = np.linalg.solve(K, (f0 + Kt_u)[..., None])[..., 0]
+    else:
+        s0 = np.broadcast_to(np.asarray(s0, dtype=float), (nb, N_STATE)).copy()
     inputs = np.concatenate([u, f_ext], axis=-1)  # (B, N, 6)
     if not nonlinear:
         Phi, G1, G2 = discretize_foh(A, Bin, h_out)
@@ -294,6 +313,56 @@ def _simulate(params, road, effects, dynamic, speed_a, x0_a, per_vehicle, durati
                           effects=effects, force=force, longitudinal_acceleration=ax,
                           extra_states=z, tyre_position=np.broadcast_to(xt, (nb, t.size, 2)),
                           force_step=h_step, tyre_force_extra=tyre_extra)
+
+
+def simulate_many(vehicles, road: Road | None, speeds, effect_sets, *, x0s=None,
+                  duration: float | None = None, rate: float = 1000.0,
+                  max_step: float | None = None) -> list[EffectResponse]:
+    """Simulate several (vehicle, speed, effects, x0) cases in one batched call.
+
+    A finite-difference Jacobian or a set of candidate fits produces cases that
+    share the *kinds* of effects but differ in values, vehicle, speed or start:
+    stacking them into one batch costs little more than one case.
+
+    Parameters
+    ----------
+    vehicles : list of single :class:`VehicleParams` (one per case).
+    speeds : one speed per case (m/s).
+    effect_sets : one sequence of effects per case; every case must list the same
+        effect names in the same order (values may differ).
+    x0s : one front-tyre start position per case (m), or None for the default.
+
+    Returns
+    -------
+    One single-vehicle :class:`EffectResponse` per case, in order.
+    """
+    vehicles = list(vehicles)
+    n = len(vehicles)
+    sets = [tuple(effects_from_specs(es)) for es in effect_sets]
+    speeds = np.broadcast_to(np.asarray(speeds, dtype=float), (n,))
+    if len(sets) != n:
+        raise ValueError(f"simulate_many: {n} vehicles but {len(sets)} effect sets")
+    if n == 0:
+        return []
+    names = [tuple(e.name for e in es) for es in sets]
+    if any(nm != names[0] for nm in names):
+        raise ValueError(f"simulate_many: every case needs the same effects in the same order; "
+                         f"got {sorted(set(names))}")
+    stacked = []
+    for j, e0 in enumerate(sets[0]):
+        cls = type(e0)
+        vals = {k: np.array([float(np.asarray(es[j].values[k])) for es in sets])
+                for k in cls.parameters}
+        stacked.append(cls(**vals))
+    x0 = None if x0s is None else np.broadcast_to(np.asarray(x0s, dtype=float), (n,))
+    batch = VehicleParams.stack(vehicles) if n > 1 else vehicles[0]
+    r = simulate_effects(batch, road, speeds if n > 1 else float(speeds[0]), stacked,
+                         duration=duration, rate=rate,
+                         x0=None if x0 is None else (x0 if n > 1 else float(x0[0])),
+                         max_step=max_step)
+    if not isinstance(r, EffectResponse):
+        r = EffectResponse(r.t, r.states, r.u, r.params, r.speed, r.front_position, r.road)
+    return [r.single(i) for i in range(n)]
 
 
 def _profile_duration(profile, ctx, x0, speed, rear_end, default):
@@ -395,29 +464,39 @@ def _integrate(A, Bin, t, inputs, udot, s0, effects, ctxs, h_force):
     s = s0[:, None, :].copy()
     z = (np.concatenate([e.initial_state(ctxs[id(e)]) for e in with_states], axis=1)[:, None]
          if nz else np.zeros((nb, 1, 0)))
+    _check_hooks(pairs, tf[:1], s, u[:, :1], udot[:, :1], z, nb)
     f, zd = evaluate(0, s, z)
     WaH, WbH = Wa[m], Wb[m]
     # Predict with exponential Euler, correct with the exponential trapezoid, and keep the
     # predicted force for the next step (PEC: one force evaluation per step).
     GaT = np.concatenate([G1fT, WaH], axis=2)  # one product gives both f-terms
     s_list, f_list, z_list = [s], [f], [z]
-    for k in range(n_coarse):
-        base = s @ PhiHT + wc[:, k:k + 1]
-        fg = f @ GaT
-        if nz:
-            f_pred, zd_pred = evaluate((k + 1) * m, base + fg[..., :N_STATE], z + H * zd)
-            z = z + 0.5 * H * (zd + zd_pred)
-            zd = zd_pred
-            z_list.append(z)
-        else:
-            f_pred, _ = evaluate((k + 1) * m, base + fg[..., :N_STATE], z)
-        s = base + fg[..., N_STATE:] + f_pred @ WbH
-        f = f_pred
-        s_list.append(s)
-        f_list.append(f)
+    with np.errstate(over="ignore", invalid="ignore"):  # divergence is reported below
+        for k in range(n_coarse):
+            base = s @ PhiHT + wc[:, k:k + 1]
+            fg = f @ GaT
+            if nz:
+                f_pred, zd_pred = evaluate((k + 1) * m, base + fg[..., :N_STATE], z + H * zd)
+                z = z + 0.5 * H * (zd + zd_pred)
+                zd = zd_pred
+                z_list.append(z)
+            else:
+                f_pred, _ = evaluate((k + 1) * m, base + fg[..., :N_STATE], z)
+            s = base + fg[..., N_STATE:] + f_pred @ WbH
+            f = f_pred
+            s_list.append(s)
+            f_list.append(f)
     sc = np.concatenate(s_list, axis=1)
     fc = np.concatenate(f_list, axis=1)
     zc = np.concatenate(z_list, axis=1) if nz else None
+    bad = ~np.all(np.isfinite(sc), axis=(0, 2))
+    if bad.any():
+        k = int(np.argmax(bad))
+        raise FloatingPointError(
+            f"simulate_effects: the integration diverged at t = {tf[k * m]:.3f} s (non-finite "
+            f"state) with effects {[e.name for e in effects]}; an effect force is too stiff "
+            f"for the {1e3 * H:.2f} ms force step: pass a smaller max_step, or give the "
+            "effect a max_step() method")
 
     fine = np.empty((nb, n_coarse * m + 1, N_STATE))
     fine[:, 0:-1:m] = sc[:, :-1]
@@ -444,6 +523,37 @@ def _integrate(A, Bin, t, inputs, udot, s0, effects, ctxs, h_force):
         if fe is not None:
             forces = forces + fe
     return states, forces, zs, H
+
+
+def _fits(shape, target) -> bool:
+    try:
+        return np.broadcast_shapes(shape, target) == target
+    except ValueError:
+        return False
+
+
+def _check_hooks(pairs, t, s, u, udot, z, nb):
+    """Call every hook once at the start and name the effect whose output is malformed."""
+    q, qd = s[..., :4], s[..., 4:]
+    j = 0
+    for e, ctx in pairs:
+        ze = None
+        if e.n_states:
+            ze = z[..., j:j + e.n_states]
+            zd = np.asarray(e.state_derivative(ctx, t, q, qd, u, udot, ze))
+            if not _fits(zd.shape, (nb, 1, e.n_states)):
+                raise ValueError(f"effect {e.name!r}: state_derivative must return shape "
+                                 f"(B, N, {e.n_states}) = ({nb}, 1, {e.n_states}); got {zd.shape}")
+            j += e.n_states
+        fe = e.force(ctx, t, q, qd, u, udot, ze)
+        if fe is None:
+            continue
+        fe = np.asarray(fe)
+        if not _fits(fe.shape, (nb, 1, 4)):
+            raise ValueError(f"effect {e.name!r}: force must return generalised forces of shape "
+                             f"(B, N, 4) = ({nb}, 1, 4) on [x1, x2, x3, phi]; got {fe.shape}")
+        if not np.all(np.isfinite(fe)):
+            raise ValueError(f"effect {e.name!r}: force returned NaN or inf at the start state")
 
 
 def observe(response: Response, t, effects=None, mount: ImuMount | None = None) -> dict:
@@ -524,4 +634,4 @@ def _speed_column(speed, nb):
     return float(speed) if np.ndim(speed) == 0 else np.asarray(speed, float).reshape(nb, 1)
 
 
-__all__ = ["EffectResponse", "observe", "simulate_effects"]
+__all__ = ["EffectResponse", "observe", "simulate_effects", "simulate_many"]
