@@ -452,7 +452,8 @@ def ranking_table(diag: Diagnosis, n: int = 9) -> list[str]:
         pars = ", ".join(f"{k} = {p['value']:.4g} ± {p['std_error']:.2g} {p['unit']}"
                          for k, p in c.parameters.items())
         after = "" if not math.isfinite(c.fit_percent_mean) else f"{c.fit_percent_mean:.1f}"
-        note = pars or (c.error or "")
+        note = pars or c.error or ("screened only (not refitted)"
+                                   if getattr(c, "screened_only", False) else "")
         dbic = f"{c.delta_bic:.1f}" if math.isfinite(c.delta_bic) else "n/a"
         lines.append(f"| {i} | {c.name} | {dbic} | {base_fp:.1f} | {after} | {note} |")
     return lines
