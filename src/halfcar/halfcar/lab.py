@@ -67,16 +67,6 @@ def fittable(effect) -> list[str]:
     return [f"{effect.name}.{p}" for p, s in effect.parameters.items() if s.fit]
 
 
-def effect_parameters(result: FitResult, effect_name: str) -> dict:
-    """Fitted parameters of one effect: name -> {value, std_error, unit}."""
-    out = {}
-    for s, v, e in zip(result.specs, result.values, result.std_errors, strict=True):
-        if s.kind == "effect" and s.name.startswith(effect_name + "."):
-            out[s.name.split(".", 1)[1]] = {"value": float(v), "std_error": float(e),
-                                            "unit": s.unit}
-    return out
-
-
 def effects_yaml(effects) -> list[dict]:
     """The ``effects:`` list of a scenario/vehicle YAML for effect instances."""
     return [{"name": e.name, "values": {k: effect_value(e, k) for k in e.parameters}}
@@ -462,7 +452,8 @@ def ranking_table(diag: Diagnosis, n: int = 9) -> list[str]:
         pars = ", ".join(f"{k} = {p['value']:.4g} ± {p['std_error']:.2g} {p['unit']}"
                          for k, p in c.parameters.items())
         after = "" if not math.isfinite(c.fit_percent_mean) else f"{c.fit_percent_mean:.1f}"
-        note = pars or (c.error or "")
+        note = pars or c.error or ("screened only (not refitted)"
+                                   if getattr(c, "screened_only", False) else "")
         dbic = f"{c.delta_bic:.1f}" if math.isfinite(c.delta_bic) else "n/a"
         lines.append(f"| {i} | {c.name} | {dbic} | {base_fp:.1f} | {after} | {note} |")
     return lines
