@@ -116,6 +116,21 @@ def _fit_percent(drive: Drive, result: FitResult) -> dict:
     return {c: fit_percent(drive.channels[c], pred[c]) for c in drive.channels}
 
 
+#: Time after the rear tyre leaves the last road feature when the body counts as at rest (s):
+#: ~4 time constants of the Table 3 heave mode (1.45 Hz, damping ratio 0.2).
+SETTLE_TIME = 2.5
+
+
+def _settled(drive: Drive, nuis: dict, vehicle: VehicleParams, road: Road) -> float | None:
+    """Recording time after which the bump response has died out (None without a feature)."""
+    feats = road.features
+    if not feats:
+        return None
+    speed = drive.speed * nuis.get("speed_scale", 1.0)
+    span = feats[-1][1] - feats[0][0] + float(np.max(np.asarray(vehicle.wheelbase)))
+    return float(nuis["t_bump"] + span / speed + SETTLE_TIME)
+
+
 def _n_samples(drives) -> int:
     return int(sum(d.t.size * len(d.channels) for d in drives))
 
@@ -177,18 +192,27 @@ def screen_effect(drives, base: FitResult, road: Road, effect, *, parameters=BAS
     return _rss_whitened(r, drives, prob.sigma), effs[-1]
 
 
-def quiet_noise(drive: Drive, t_bump: float, margin: float = 0.1,
-                min_samples: int = 8) -> tuple[dict, int]:
-    """Sensor noise std per channel from the approach (the car is at rest in heave/pitch).
+def quiet_noise(drive: Drive, t_bump: float, t_settled: float | None = None,
+                margin: float = 0.1, min_samples: int = 8) -> tuple[dict, int]:
+    """Sensor noise std per channel where the body is at rest: before the bump and,
+    when ``t_settled`` is given, after the response has died out.
 
     Returns ``(std per channel, samples per channel)``; falls back to the drive's
-    robust first-difference estimate (counted as 0 samples) when the approach is short.
+    robust first-difference estimate (counted as 0 samples) when too few are quiet.
+    Each quiet stretch has its own mean removed (the model holds a constant there).
     """
-    m = drive.t < t_bump - margin
-    if m.sum() < min_samples:
+    stretches = [drive.t < t_bump - margin]
+    if t_settled is not None:
+        stretches.append(drive.t > t_settled)
+    stretches = [m for m in stretches if m.sum() >= 3]
+    n = int(sum(m.sum() for m in stretches))
+    if n < min_samples:
         return drive.noise_std(), 0
-    return ({c: float(max(np.std(v[m], ddof=1), 1e-9)) for c, v in drive.channels.items()},
-            int(m.sum()))
+    out = {}
+    for c, v in drive.channels.items():
+        sq = sum(float(np.sum((v[m] - v[m].mean()) ** 2)) for m in stretches)
+        out[c] = float(max(np.sqrt(sq / (n - len(stretches))), 1e-9))
+    return out, n - len(stretches) + 1
 
 
 def bic(rss: dict, k: int) -> float:
@@ -256,7 +280,7 @@ def diagnose(drives, vehicle: VehicleParams, road: Road, *, candidates=None,
     # Whiten by the noise seen before the bump (a truer chi-square than the MAD guess).
     n_quiet = 0
     for d, nu in zip(drives, first.nuisance, strict=True):
-        d.noise, nq = quiet_noise(d, nu["t_bump"])
+        d.noise, nq = quiet_noise(d, nu["t_bump"], _settled(d, nu, first.vehicle, road))
         n_quiet += max(nq - 1, 0) * len(d.channels)
     base = calibrate(drives, first.vehicle, road, parameters, effects=first.effects,
                      nuisance=nuisance, mount=mount, reweight=False, sim_rate=sim_rate,
@@ -278,9 +302,10 @@ def diagnose(drives, vehicle: VehicleParams, road: Road, *, candidates=None,
     say(f"base model: fit {_mean(base_fp):.1f} %, reduced chi-square {red:.2f}")
 
     if candidates is None:
-        taken = {e.name for e in active}
-        candidates = [c for c in lib.available_effects() if c not in taken]
-    effs = [lib.get_effect(c) if isinstance(c, str) else c for c in candidates]
+        candidates = lib.available_effects()
+    taken = {e.name for e in active}
+    effs = [e for e in (lib.get_effect(c) if isinstance(c, str) else c for c in candidates)
+            if e.name not in taken]
     screened = []
     for i, eff in enumerate(effs, 1):
         say(f"[{i}/{len(effs)}] screening {eff.name}")
@@ -341,7 +366,8 @@ def diagnose(drives, vehicle: VehicleParams, road: Road, *, candidates=None,
 
 def _evidence(drive, base: FitResult, res: FitResult, road, mount) -> list[str]:
     """Plain statements of what adding the effect explains (phases, channels, whiteness)."""
-    before = compare(drive, base.vehicle, road, mount=mount, nuisance=base.nuisance[0])
+    before = compare(drive, base.vehicle, road, effects=base.effects, mount=mount,
+                     nuisance=base.nuisance[0])
     after = compare(drive, res.vehicle, road, effects=res.effects, mount=mount,
                     nuisance=res.nuisance[0])
     out = []
@@ -378,7 +404,8 @@ def sparse_hints(drive: Drive, base: FitResult, road, mount=None) -> list:
 
     nuis = base.nuisance[0]
     speed = drive.speed * nuis.get("speed_scale", 1.0)
-    resp = simulate_aligned(v, road, [speed], float(t[-1] - nuis["t_bump"] + T_REF + 0.1))[0]
+    resp = simulate_aligned(v, road, [speed], float(t[-1] - nuis["t_bump"] + T_REF + 0.1),
+                            base.effects)[0]
     tau = t - nuis["t_bump"] + T_REF
     travel = resp.travel[0]
     vel = np.gradient(travel, resp.t, axis=0)
