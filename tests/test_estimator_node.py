@@ -70,3 +70,24 @@ def test_bad_parameter_is_refused_with_its_name():
     with NodeProcess(["estimator"], {"gate": -1.0}) as node:
         assert node.wait() == 2
     assert "gate" in node.stderr and "-1.0" in node.stderr, node.output
+
+
+def test_parameters_are_validated_at_run_time():
+    from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+    from rcl_interfaces.srv import SetParameters
+    from rosutil import TIMEOUT, Listener
+
+    def dbl(name, v):
+        return Parameter(name=name, value=ParameterValue(type=ParameterType.PARAMETER_DOUBLE,
+                                                         double_value=v))
+
+    with Listener("estimator_params") as ls, NodeProcess(["estimator"]) as node:
+        setp = ls.node.create_client(SetParameters, "/estimator/set_parameters")
+        assert setp.wait_for_service(timeout_sec=TIMEOUT), node.output
+        results = []
+        for params in ([dbl("gate", -1.0)], [dbl("reject_gate", 2.0)], [dbl("gyro_std", 0.01)]):
+            fut = setp.call_async(SetParameters.Request(parameters=params))
+            results.append(ls.wait_future(fut).results[0])
+    assert not results[0].successful and "gate must be finite and > 0" in results[0].reason
+    assert not results[1].successful and "reject_gate must be >= gate" in results[1].reason
+    assert results[2].successful
