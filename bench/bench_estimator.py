@@ -36,6 +36,7 @@ from halfcar.estimation import (
 from halfcar.imu import IMU_NOISE, PHONE_NOISE, ImuMount, ImuNoise, ImuSeries
 
 LEAD = 20.0
+SMOOTH = "ours, smoothed (offline)"
 SETTLE = 5.0
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -224,7 +225,7 @@ def main():
     for (k, rate), p in tuned.items():
         print(f"  {k:13s} @{rate:3d} Hz: {p}")
 
-    names = ["ours", "ours + speed"] + list(GRIDS) + [db(k) for k in GRIDS]
+    names = ["ours", "ours + speed", SMOOTH] + list(GRIDS) + [db(k) for k in GRIDS]
     rows = []
     for label, kw in cases:
         rate = kw.get("rate", 10)
@@ -242,6 +243,9 @@ def main():
             out = PitchEstimator(cfg).run(veh, speed=speed)
             acc["ours + speed"].append(compare_to_truth(
                 out.t, out.pitch, out.vertical_acceleration, truth, window(truth)))
+            out = PitchEstimator(cfg).run(veh, smooth=True)
+            acc[SMOOTH].append(compare_to_truth(out.t, out.pitch, out.vertical_acceleration,
+                                                truth, window(truth)))
             vdb = debias(veh)
             for k in GRIDS:
                 p = tuned[(k, 10 if rate < 50 else 100)]
@@ -326,7 +330,7 @@ def main():
 
 
 def render(rows, tuned, costs, mem, minutes, seeds, heap_growth, node, noiseless, dds):
-    names = ["ours", "ours + speed"] + list(GRIDS)
+    names = ["ours", "ours + speed", SMOOTH] + list(GRIDS)
     lines = ["## Estimator", "",
              "Produced by `bench/bench_estimator.py` (all filters on the same samples in one run; "
              f"mean over {len(seeds)} noise seeds, max over seeds for the max error). Errors over "
@@ -334,7 +338,10 @@ def render(rows, tuned, costs, mem, minutes, seeds, heap_growth, node, noiseless
              f"a {LEAD:.0f} s level lead-in used for the mount calibration and bias convergence. "
              "`ours` uses the IMU only (default `EstimatorConfig()` at 10 Hz, `for_imu()` at "
              "100 Hz); `ours + speed` also gets the vehicle speed (its derivative removes the "
-             "longitudinal acceleration). The `ahrs` 0.4.0 filters get the same vehicle-frame "
+             "longitudinal acceleration); `ours, smoothed (offline)` is `run(smooth=True)`, the "
+             "same filter plus a Rauch-Tung-Striebel backward pass (not causal: for analysis "
+             "and model fitting, not for the node). The `ahrs` 0.4.0 filters get the same "
+             "vehicle-frame "
              "data (same mount calibration) and the same initial tilt; their gains were chosen "
              "from a grid on separate tuning drives (3.5 m/s, other seeds, one with braking), "
              "per rate:", ""]

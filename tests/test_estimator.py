@@ -373,3 +373,19 @@ def test_rotation_helpers_agree_with_scipy():
         e = PitchEstimator().update(0.0, f, [0, 0, 0])
         assert e.roll == pytest.approx(roll, abs=1e-9) and e.pitch == pytest.approx(pitch, abs=1e-9)
         assert e.vertical_acceleration == pytest.approx(9.81 - 9.80665, abs=1e-9)
+
+
+def test_offline_smoother_beats_the_filter_and_ends_on_it(phone):
+    imu, truth = phone
+    acc = imu.accel.copy()
+    acc[150, 0] = np.nan  # a rejected row inside the bump window
+    fed = ImuSeries(imu.t, acc, imu.gyro)
+    filt = PitchEstimator().run(fed)
+    smooth = PitchEstimator().run(fed, smooth=True)
+    # The last sample has no future: the smoother equals the filter there.
+    assert smooth.pitch[-1] == pytest.approx(filt.pitch[-1], abs=1e-12)
+    assert smooth.pitch[150] == smooth.pitch[149]
+    np.testing.assert_array_equal(smooth.flags, filt.flags)
+    assert np.all(smooth.pitch_var <= filt.pitch_var * (1 + 1e-9))
+    e_f, e_s = errors(filt, truth), errors(smooth, truth)
+    assert e_s.pitch_rms_deg < 0.8 * e_f.pitch_rms_deg

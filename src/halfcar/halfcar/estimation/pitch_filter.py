@@ -49,6 +49,7 @@ N_STATES = 8
 _H_GYRO = np.zeros((2, N_STATES))
 _H_GYRO[0, WX] = _H_GYRO[0, BX] = _H_GYRO[1, WY] = _H_GYRO[1, BY] = 1.0
 _I8 = np.eye(N_STATES)
+_GAP_MAP = np.diag([1.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 1.0])  # the mean map of a gap
 _H_RATE = np.zeros((2, N_STATES))
 _H_RATE[0, WX] = _H_RATE[1, WY] = 1.0
 
@@ -353,6 +354,8 @@ class PitchEstimator:
         self._gated_since = None
         self._last = None
         self.vehicle_accel = self.vehicle_gyro = None
+        self._F = _I8
+        self._recorder = None
 
     @property
     def last(self) -> Estimate | None:
@@ -425,6 +428,7 @@ class PitchEstimator:
         P[BY, BY] += c.bias_psd * dt
         self.P = 0.5 * (P + P.T)  # symmetrised once per step (float64 round-off)
         self._gz = gz
+        self._F = F
 
     def _gap(self, dt: float, gz: float) -> None:
         """Across a gap the motion is unknown: keep the angles, forget the rates."""
@@ -444,6 +448,7 @@ class PitchEstimator:
         x[WX:AY + 1] = 0.0
         self.yaw += dt * 0.5 * (self._gz + gz)
         self._gz = gz
+        self._F = _GAP_MAP
 
     # -- measurement updates -----------------------------------------------------------
     def _update(self, H, nu, R) -> None:
@@ -597,6 +602,9 @@ class PitchEstimator:
             self._t = t
 
         st.accepted += 1
+        if self._recorder is not None:
+            self._recorder.append([self._F, self.x.copy(), self.P.copy()])
+        self._F = _I8
         # Speed: longitudinal acceleration (filtered derivative) and standstill.
         a_lon = 0.0
         if longitudinal_acceleration is not None and math.isfinite(longitudinal_acceleration):
@@ -653,6 +661,8 @@ class PitchEstimator:
 
         if t - self._t0 < c.warmup:
             flags |= Flags.INITIALIZING
+        if self._recorder is not None:
+            self._recorder[-1] += [self.x.copy(), self.P.copy(), f]
         est = self._estimate(t, f, w, flags)
         self._last = est
         return est
@@ -687,10 +697,17 @@ class PitchEstimator:
             flags=flags)
 
     # -- batch -------------------------------------------------------------------------
-    def run(self, imu: ImuSeries, speed=None, longitudinal_acceleration=None) -> EstimateSeries:
+    def run(self, imu: ImuSeries, speed=None, longitudinal_acceleration=None,
+            smooth: bool = False) -> EstimateSeries:
         """Feed every sample of ``imu`` through :meth:`update` (in the given order).
 
-        ``speed`` / ``longitudinal_acceleration``: optional arrays aligned with ``imu.t``.
+        Parameters
+        ----------
+        imu : the samples.
+        speed, longitudinal_acceleration : optional arrays aligned with ``imu.t``.
+        smooth : also run a Rauch-Tung-Striebel backward pass over the whole series
+            and return the *smoothed* estimates (offline analysis only: each row then
+            uses the samples after it too; memory grows with the series).
         """
         n = len(imu)
         sp = None if speed is None else np.broadcast_to(np.asarray(speed, float), (n,))
@@ -702,13 +719,66 @@ class PitchEstimator:
         bias = np.empty((n, 2))
         flags = np.empty(n, dtype=np.int64)
         quat = imu.orientation
-        for i in range(n):
-            e = self.update(imu.t[i], imu.accel[i], imu.gyro[i],
-                            None if quat is None else quat[i],
-                            None if sp is None else sp[i], None if la is None else la[i])
-            for k, arr in cols.items():
-                arr[i] = getattr(e, k)
-            cols["t"][i] = imu.t[i]
-            bias[i] = e.gyro_bias
-            flags[i] = int(e.flags)
+        self._recorder = [] if smooth else None
+        rows = []
+        try:
+            for i in range(n):
+                before = len(self._recorder) if smooth else 0
+                e = self.update(imu.t[i], imu.accel[i], imu.gyro[i],
+                                None if quat is None else quat[i],
+                                None if sp is None else sp[i], None if la is None else la[i])
+                for k, arr in cols.items():
+                    arr[i] = getattr(e, k)
+                cols["t"][i] = imu.t[i]
+                bias[i] = e.gyro_bias
+                flags[i] = int(e.flags)
+                if smooth and len(self._recorder) > before:
+                    rows.append(i)
+            if smooth and rows:
+                self._smooth(self._recorder, rows, cols, bias)
+        finally:
+            self._recorder = None
         return EstimateSeries(**cols, gyro_bias=bias, flags=flags, stats=self.stats.as_dict())
+
+    def _smooth(self, rec, rows, cols, bias) -> None:
+        """RTS backward pass over the recorded steps; overwrites the accepted rows."""
+        xs = rec[-1][3].copy()
+        Ps = rec[-1][4].copy()
+        out = [(xs, Ps)]
+        for k in range(len(rec) - 2, -1, -1):
+            x_post, P_post = rec[k][3], rec[k][4]
+            F1, x_pred1, P_pred1 = rec[k + 1][0], rec[k + 1][1], rec[k + 1][2]
+            C = np.linalg.solve(P_pred1, F1 @ P_post).T
+            xs = x_post + C @ (xs - x_pred1)
+            Ps = P_post + C @ (Ps - P_pred1) @ C.T
+            out.append((xs, Ps))
+        out.reverse()
+        g = self.config.g
+        accel_var = self.config.accel_std ** 2
+        last = None
+        for j, i in enumerate(rows):
+            x, P = out[j]
+            f = rec[j][5]
+            roll, pitch = x[ROLL], x[PITCH]
+            cols["roll"][i], cols["pitch"][i], cols["pitch_rate"][i] = roll, pitch, x[WY]
+            cols["roll_var"][i], cols["pitch_var"][i] = P[ROLL, ROLL], P[PITCH, PITCH]
+            cols["pitch_rate_var"][i] = P[WY, WY]
+            sr, cr, sp, cp = math.sin(roll), math.cos(roll), math.sin(pitch), math.cos(pitch)
+            cols["vertical_acceleration"][i] = -sp * f[0] + sr * cp * f[1] + cr * cp * f[2] - g
+            j0 = f[1] * cr * cp - f[2] * sr * cp
+            j1 = -f[0] * cp - f[1] * sr * sp - f[2] * cr * sp
+            cols["vertical_acceleration_var"][i] = (accel_var + j0 * j0 * P[0, 0]
+                                                    + 2 * j0 * j1 * P[0, 1] + j1 * j1 * P[1, 1])
+            bias[i] = x[BX], x[BY]
+            last = i
+        # Rejected rows repeat the previous accepted row, as in the filtered output.
+        prev = None
+        accepted = set(rows)
+        for i in range(last + 1 if last is not None else 0):
+            if i in accepted:
+                prev = i
+            elif prev is not None:
+                for k in ("roll", "pitch", "pitch_rate", "vertical_acceleration", "roll_var",
+                          "pitch_var", "pitch_rate_var", "vertical_acceleration_var"):
+                    cols[k][i] = cols[k][prev]
+                bias[i] = bias[prev]
