@@ -61,6 +61,8 @@ def run_through_estimator(imu, params=None, *, n_expected=None, input_topic="imu
             except AssertionError as exc:
                 node.stop()
                 raise AssertionError(f"{exc}\n{node.output}") from None
+            code = node.stop()  # Ctrl-C: a clean shutdown exits 0
+            assert code == 0, f"estimator exited with {code}\n{node.output}"
     return {
         "t": np.array([stamp_seconds(m) for m in pitch]),
         "roll": np.array([m.vector.x for m in pitch]),
