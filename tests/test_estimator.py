@@ -210,7 +210,8 @@ def test_calibration_rejects_wrong_units():
 def test_gravity_sign_detection_and_ios_conversion():
     imu, truth = synthesize_imu(drive(lead=3, settle=2), 10, noise=PHONE_NOISE, seed=8)
     assert detect_gravity_sign(imu.accel, imu.gyro) == 1
-    check_gravity_sign(imu.accel, imu.gyro)
+    check_gravity_sign(imu)
+    assert detect_gravity_sign(ImuSeries(imu.t, -imu.accel, imu.gyro)) == -1
     flipped = -imu.accel
     with pytest.raises(ValueError, match=r"reads -9\.8.*REP-103 expects \+9\.81"):
         check_gravity_sign(flipped, imu.gyro)

@@ -69,8 +69,9 @@ def still_mask(accel, gyro, *, gyro_threshold: float = 0.05,
 def detect_gravity_sign(accel, gyro=None, *, axis: int = 2, g: float = GRAVITY) -> int:
     """Sign of gravity's reading on ``axis`` at rest: ``+1`` for REP-103, ``-1`` for the opposite.
 
-    Uses the still samples (all finite samples when ``gyro`` is None or no
-    sample is still) and the median reading on ``axis``.
+    ``accel`` may be an (N, 3) array or an :class:`~halfcar.imu.ImuSeries`. Uses the
+    still samples (all finite samples when ``gyro`` is None or no sample is still)
+    and the median reading on ``axis``. :func:`check_gravity_sign` raises instead.
 
     Raises
     ------
@@ -79,6 +80,8 @@ def detect_gravity_sign(accel, gyro=None, *, axis: int = 2, g: float = GRAVITY) 
         (e.g. the data are in units of g), or if ``axis`` carries too little of
         gravity to tell (the phone stands on its edge: pick another axis).
     """
+    if hasattr(accel, "accel") and hasattr(accel, "gyro"):  # an ImuSeries
+        accel, gyro = accel.accel, accel.gyro if gyro is None else gyro
     accel = np.asarray(accel, dtype=float)
     if accel.ndim != 2 or accel.shape[1] != 3:
         raise ValueError(f"accel must have shape (N, 3); got {accel.shape}")
@@ -105,7 +108,12 @@ def detect_gravity_sign(accel, gyro=None, *, axis: int = 2, g: float = GRAVITY) 
 
 
 def check_gravity_sign(accel, gyro=None, *, axis: int = 2, g: float = GRAVITY) -> None:
-    """Raise a clear error unless ``axis`` reads ``+g`` at rest (the REP-103 convention)."""
+    """Raise a clear error unless ``axis`` reads ``+g`` at rest (the REP-103 convention).
+
+    ``accel`` may be an (N, 3) array or an :class:`~halfcar.imu.ImuSeries`.
+    """
+    if hasattr(accel, "accel") and hasattr(accel, "gyro"):
+        accel, gyro = accel.accel, accel.gyro if gyro is None else gyro
     if detect_gravity_sign(accel, gyro, axis=axis, g=g) < 0:
         accel = np.asarray(accel, dtype=float)
         reading = float(np.nanmedian(accel[:, axis]))
