@@ -377,7 +377,8 @@ def render(rows, tuned, costs, mem, minutes, seeds, heap_growth, node, noiseless
                  f"(missed by {100 * (paper['ours'][0] / 0.05 - 1):.0f} %: at 10 Hz the phone's "
                  "gyro and accelerometer noise put the floor near 0.055 deg for a filter "
                  "without a vehicle-dynamics prior; with noiseless sensors the same filter "
-                 f"gives {noiseless:.4f} deg)."),
+                 f"gives {noiseless:.4f} deg). The offline smoother reaches "
+                 f"{paper[SMOOTH][0]:.4f} deg, but it is not causal, so it does not count."),
               f"At least 3x lower than the best ahrs filter: {best / paper['ours'][0]:.1f}x on the "
               f"paper drive ({min(ratios):.1f}x to {max(ratios):.1f}x over all drives); "
               f"against the debiased ahrs filters {best_db / paper['ours'][0]:.1f}x "
