@@ -10,6 +10,7 @@ the scenarios.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import time
 from collections.abc import Callable, Sequence
@@ -21,7 +22,7 @@ import pandas as pd
 from ..params import VehicleParams
 from .design import PAPER_FACTORS, PAPER_RANGE_PCT, FactorSpace, make_design
 from .desirability import AGGREGATES, Desirability, DesirabilitySet
-from .optimize import Optimum, bound_warnings, maximize, optimize_direct
+from .optimize import Optimum, bound_warnings, maximize, maximize_worst, optimize_direct
 from .regression import Fit, add_noise, fit, model_matrix
 from .responses import DOE_RATE, PAPER_RESPONSES, RESPONSES, Scenario, evaluate
 
@@ -179,7 +180,20 @@ def _pcts(space: FactorSpace) -> list[float]:
 
 def run_study(config: DoeConfig | None = None,
               progress: Callable[[str, int, int], None] | None = None) -> StudyResult:
-    """Run the full procedure. ``progress(stage, done, total)`` reports long stages."""
+    """Run the full procedure. ``progress(stage, done, total)`` reports long stages.
+
+    BLAS runs on one thread meanwhile (the solver's hold, nestable): every matrix here is
+    small, and extra BLAS threads only oversubscribe a shared machine.
+    """
+    try:
+        from ..solver import _single_threaded_blas as hold
+    except ImportError:  # pragma: no cover - a solver without the hold
+        hold = contextlib.nullcontext
+    with hold():
+        return _run_study(config, progress)
+
+
+def _run_study(config, progress) -> StudyResult:
     cfg = DoeConfig() if config is None else config
     cfg.validate()
     tick = time.perf_counter()
@@ -213,15 +227,19 @@ def run_study(config: DoeConfig | None = None,
     terms = fits[0][goal_names[0]].terms
     coefs = [np.stack([fs[r].coef for r in goal_names], axis=1) for fs in fits]  # (p, R)
 
-    def D_surrogate(x):
+    def D_each(x):
         M = model_matrix(np.atleast_2d(x), terms)
         per = []
         for ds, C in zip(des, coefs, strict=True):
             pred = M @ C
             per.append(ds({r: pred[:, j] for j, r in enumerate(goal_names)}))
-        return agg(np.stack(per, axis=0), axis=0)
+        return np.stack(per, axis=0)  # (S, m)
 
-    x, dval, nfev = maximize(D_surrogate, space.k, design, cfg.n_starts)
+    if cfg.aggregate == "worst" and len(scenarios) > 1:
+        x, dval, nfev = maximize_worst(D_each, space.k, design, cfg.n_starts)
+    else:
+        x, dval, nfev = maximize(lambda x: agg(D_each(x), axis=0), space.k, design,
+                                 cfg.n_starts)
     pct = _pcts(space)
     pred = {r: float(fits[0][r].predict(x[None, :])[0]) for r in names}
     ind = des[0].individual({r: np.array([pred[r]]) for r in des[0].responses})[0]
@@ -251,9 +269,10 @@ def run_study(config: DoeConfig | None = None,
     warn = [f"surrogate optimum: {w}" for w in surrogate.warnings]
     if direct is not None:
         warn += [f"direct optimum: {w}" for w in direct.warnings]
+    goal_set = {g.response for g in cfg.goals}  # only the surfaces the optimum rests on
     for s, fs in enumerate(fits):
         for r, f in fs.items():
-            if f.r2_pred < 0.9:
+            if r in goal_set and f.r2_pred < 0.9:
                 warn.append(f"{r} in {scenarios[s].name}: predicted R^2 = {f.r2_pred:.3f} "
                             f"< 0.9; the {cfg.model} surface is a poor surrogate here")
     return StudyResult(cfg, space, design, values, fits, des, surrogate, direct, confirmation,

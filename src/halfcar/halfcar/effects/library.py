@@ -124,14 +124,17 @@ class ProgressiveSpring(Effect):
     The spring force about static gains a cubic term ``k3 delta^3`` (front and
     rear), stiffening in both bump and rebound, and a bump stop of stiffness
     ``k_bs`` engages when the compression beyond static exceeds ``gap``:
-    ``k_bs max(0, delta - gap)`` (compression only; both axles).
+    ``k_bs max(0, delta - gap)`` (compression only; both axles). The bump stop is
+    off by default and not fitted unless asked for (``progressive_spring.bumpstop_k``):
+    a drive pins it only if the suspension reaches the stop.
     """
 
     name = "progressive_spring"
     parameters = {
         "k3_front": EffectParameter(2e7, 0.0, 1e9, "N/m^3", "front cubic stiffness"),
         "k3_rear": EffectParameter(2e7, 0.0, 1e9, "N/m^3", "rear cubic stiffness"),
-        "bumpstop_k": EffectParameter(0.0, 0.0, 5e6, "N/m", "bump stop stiffness"),
+        "bumpstop_k": EffectParameter(0.0, 0.0, 5e6, "N/m", "bump stop stiffness",
+                                      fit=False),
         "bumpstop_gap": EffectParameter(0.02, 0.0, 0.3, "m",
                                         "compression beyond static at which the bump stop "
                                         "engages", off=0.02, fit=False),
@@ -180,11 +183,14 @@ def _antiderivative(road):
     return None
 
 
-def patch_average(road, x: np.ndarray, length: float, n_points: int = 32) -> np.ndarray:
+def patch_average(road, x: np.ndarray, length: float, step: float | None = None) -> np.ndarray:
     """Mean of the road profile over ``[x - length/2, x + length/2]``.
 
-    Exact (from the profile's antiderivative) for the bump, step and sine;
-    a midpoint rule over ``n_points`` otherwise.
+    Exact (from the profile's antiderivative) for the bump, step and sine.
+    Other roads: the profile is sampled once on a uniform grid of ``step``
+    (default ``min(length / 64, 5 mm)``) over the span of ``x``, integrated
+    cumulatively (trapezoid) and differenced -- one road evaluation per grid
+    point however many positions are asked for.
     """
     x = np.asarray(x, dtype=float)
     if length <= 0:
@@ -192,8 +198,12 @@ def patch_average(road, x: np.ndarray, length: float, n_points: int = 32) -> np.
     P = _antiderivative(road)
     if P is not None:
         return (P(x + length / 2) - P(x - length / 2)) / length
-    offs = (np.arange(n_points) + 0.5) / n_points * length - length / 2
-    return np.mean(road(x[..., None] + offs), axis=-1)
+    step = min(length / 64, 0.005) if step is None else float(step)
+    lo, hi = float(np.min(x)) - length / 2, float(np.max(x)) + length / 2
+    grid = np.linspace(lo, hi, max(2, int(np.ceil((hi - lo) / step)) + 1))
+    h = road(grid)
+    cum = np.concatenate([[0.0], np.cumsum(0.5 * (h[1:] + h[:-1]) * np.diff(grid))])
+    return (np.interp(x + length / 2, grid, cum) - np.interp(x - length / 2, grid, cum)) / length
 
 
 @register_effect
@@ -204,8 +214,8 @@ class TireEnveloping(Effect):
     shorter than a few ``l``; to first order it responds to the mean of the
     profile over the patch, ``u_eff(x) = (1/l) int_{x-l/2}^{x+l/2} h(s) ds``.
     For the paper's parabolic bump the effective input is lower, longer and
-    smooth at the edges (computed in closed form; a numerical average for
-    other roads).
+    smooth at the edges (computed in closed form; a cumulative numerical
+    integral of the profile for other roads).
     """
 
     name = "tire_enveloping"
@@ -322,13 +332,16 @@ class BrakingPitch(Effect):
     meet the bump later and slower. The brake forces act at the ground, ``h``
     below the CoG, and pitch the body nose-down with the moment
     ``m3 a h`` (load transfer ``m3 a h / L`` from rear to front axle;
-    anti-dive geometry ignored). The IMU sees ``-a`` along its x axis.
+    anti-dive geometry ignored). The IMU sees ``-a`` along its x axis. Braking
+    under way at the first sample (``onset = 0``) has been going on: the drive
+    starts from the pitched static equilibrium.
     Statically, with front/rear suspension-and-tyre stiffnesses in series
     ``kf, kr`` and wheelbase ``L``, the body pitches by
     ``-m3 a h (kf + kr) / (kf kr L^2)``.
     """
 
     name = "braking_pitch"
+    starts_in_equilibrium = True  # braking from the start: the body has already pitched
     parameters = {
         "decel": EffectParameter(0.2, 0.0, 8.0, "m/s^2", "deceleration a"),
         "h_cg": EffectParameter(0.6, 0.0, 1.5, "m", "CoG height above the ground h"),
