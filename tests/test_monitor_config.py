@@ -28,7 +28,7 @@ def test_defaults_validate_and_every_parameter_has_a_spec():
      "candidate_effects: unknown effect 'warp_drive'; known: "),
     ("candidate_effects", "coulomb_friction", "candidate_effects must be a list of names"),
     ("mismatch_parameters", ["bf", "colour"], "mismatch_parameters: 'colour' is not a vehicle"),
-    ("vehicle_yaml", "/nonexistent/car.yaml", "vehicle_yaml '/nonexistent/car.yaml' cannot be"),
+    ("vehicle_yaml", "/nonexistent/car.yaml", "/nonexistent/car.yaml does not exist"),
     ("nonsense", 1.0, "unknown residual_monitor parameter"),
 ])
 def test_bad_values_are_rejected_with_name_and_value(name, value, words):

@@ -114,20 +114,11 @@ def load_vehicle(path: str) -> VehicleParams:
     """Vehicle from a YAML file (top level or under ``vehicle:``); Table 3 if ``path`` is empty."""
     if not path:
         return VehicleParams()
-    import yaml
+    from halfcar.doe.vehicle import load_vehicle as read_vehicle_yaml
 
     try:
-        with open(path) as f:
-            data = yaml.safe_load(f) or {}
-    except OSError as exc:
-        raise ConfigError(f"vehicle_yaml {path!r} cannot be read: {exc.strerror}") from None
-    except yaml.YAMLError as exc:
-        raise ConfigError(f"vehicle_yaml {path!r} is not valid YAML: {exc}") from None
-    if not isinstance(data, dict):
-        raise ConfigError(f"vehicle_yaml {path!r} must hold a mapping; got {type(data).__name__}")
-    try:
-        return VehicleParams.from_dict(data.get("vehicle", data), source=path)
-    except ValueError as exc:
+        return read_vehicle_yaml(path)[0]
+    except (OSError, ValueError) as exc:
         raise ConfigError(f"vehicle_yaml: {exc}") from None
 
 
