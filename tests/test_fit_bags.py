@@ -5,7 +5,7 @@ import json
 import pytest
 import yaml
 
-from halfcar.bagio import VECTOR3_STAMPED, truth_messages, write_bag, write_imu_bag
+from halfcar.bagio import truth_messages, write_bag, write_imu_bag
 from halfcar.cli import main
 from halfcar.drive import DriveRecipe, simulate_drive
 from halfcar.scenario import load_vehicle_yaml
@@ -54,10 +54,7 @@ def test_fit_estimator_channels_from_a_bag(bag, scenario, tmp_path):
 
 def test_bag_without_the_imu_topic(bag, scenario, tmp_path, capsys):
     _, truth = simulate_drive(DriveRecipe(seed=1))
-    # truth_messages yields (topic, msgtype, stamp_ns, msg); older bagio omitted the type
-    records = [r if len(r) == 4 else (r[0], VECTOR3_STAMPED, r[1], r[2])
-               for r in truth_messages(truth)]
-    only_truth = write_bag(tmp_path / "truth_only", records)
+    only_truth = write_bag(tmp_path / "truth_only", truth_messages(truth))
     s = tmp_path / "any_topic.yaml"
     s.write_text(yaml.safe_dump({**SCENARIO, "imu": {"rate": 10}}))
     out = tmp_path / "cal.yaml"
