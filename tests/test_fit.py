@@ -163,3 +163,21 @@ def test_drive_rejects_too_few_samples_and_sorts_time():
     t = np.arange(20.0)[::-1]
     d = Drive(t, {"gyro_y": t.copy()}, 1.0)
     assert np.all(np.diff(d.t) > 0) and np.array_equal(d.channels["gyro_y"], d.t)
+
+
+def test_long_drive_past_the_settled_response_is_fitted():
+    # The fit simulates only until the body has settled after the bump; samples long after
+    # it (a 30 s recording with the bump in the middle) see the response at rest.
+    from halfcar import VehicleParams
+    from halfcar.fit import calibrate, drive_from_imu, simulate_drive
+    from halfcar.imu import PHONE_NOISE
+    from halfcar.road import ParabolicBump
+
+    truth = VehicleParams(kfs=115_000.0)
+    imu = simulate_drive(truth, ParabolicBump(), 1.27, noise=PHONE_NOISE, t_bump=12.0,
+                         duration=30.0, seed=4)
+    res = calibrate(drive_from_imu(imu, 1.27), VehicleParams(), ParabolicBump(), ["kfs"],
+                    reweight=False)
+    kfs, se = res.estimates["kfs"], res.errors["kfs"]
+    assert abs(kfs - 115_000.0) < 4 * se
+    assert abs(res.nuisance[0]["t_bump"] - 12.0) < 0.02

@@ -450,6 +450,9 @@ def predict_channels(response: Response, drive_t, nuis: dict, channels, effects=
         r, _, y = mount.rpy
         mount = ImuMount(position=mount.position, rpy=(r, float(nuis["mount_pitch"]), y))
     tau = np.asarray(drive_t, float) - nuis["t_bump"] + t_ref
+    # FitProblem simulates only until the body has settled after the bump: past the end the
+    # response is at rest, so hold its last state.
+    tau = np.minimum(tau, response.t[-1])
     obs = nonlinear.observe(response, tau, effects, mount)
     out = {}
     for c in channels:
