@@ -14,22 +14,8 @@ from halfcar.diagnose import diagnose
 from halfcar.road import ParabolicBump
 from halfcar.validation import hidden_cases, make_drive
 
-KNOWN_MISSES = {
-    # Braking from the start of the recording puts a constant on accel_x, as a tilted phone
-    # does; the base calibration then misaligns the bump (the speed falls through it) and the
-    # braking refit does not recover. See docs/hidden_effects.md.
-    "braking_pitch": "braking is diagnosed as sensor_tilt (alignment of a decelerating drive)",
-}
 
-
-def _case_params():
-    for c in hidden_cases():
-        marks = ([pytest.mark.xfail(strict=True, reason=KNOWN_MISSES[c.name])]
-                 if c.name in KNOWN_MISSES else [])
-        yield pytest.param(c, id=c.name, marks=marks)
-
-
-@pytest.mark.parametrize("case", list(_case_params()))
+@pytest.mark.parametrize("case", hidden_cases(), ids=lambda c: c.name)
 def test_diagnosis_names_the_hidden_effect_and_the_error_falls(case):
     drive = make_drive(case, seed=11)
     d = diagnose(drive, VehicleParams(), ParabolicBump(), evidence=False)

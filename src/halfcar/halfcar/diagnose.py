@@ -31,7 +31,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .compare import compare
-from .fit import Drive, FitError, FitProblem, FitResult, calibrate
+from .fit import Drive, FitError, FitProblem, FitResult, calibrate, needs_full_lead
 from .imu import ImuMount
 from .params import GRAVITY, VehicleParams
 from .road import Road
@@ -324,12 +324,19 @@ def diagnose(drives, vehicle: VehicleParams, road: Road, *, candidates=None,
     for dbic, eff, at_step, err in screened:
         # Refit in screening order while a candidate could still beat the best refit
         # (a refit only lowers the chi-square further than its screening did).
-        if err is not None or n_refit >= refit or (prune and dbic > best_refit):
+        # An effect with a speed profile moves the bump arrival: the screening's linearisation
+        # about the constant-speed alignment cannot see its optimum, the refit (which
+        # re-aligns the drive with the profile) can, so it is always refitted.
+        moves_bump = needs_full_lead([eff])
+        if err is not None or (not moves_bump and (n_refit >= refit
+                                                   or (prune and dbic > best_refit))):
             ranked.append(Candidate(eff.name, {}, math.nan, 0, math.nan, dbic, {}, float("nan"),
                                     error=err, screened_only=err is None))
             continue
         say(f"refitting {eff.name} (screened dBIC {dbic:.1f})")
-        n_refit += 1
+        n_refit += not moves_bump
+        if moves_bump:
+            at_step = eff  # start from its typical magnitude, not the screening step
         try:
             res = fit_with_effect(drives, base, road, at_step, parameters=parameters,
                                   nuisance=nuisance, mount=mount, sim_rate=sim_rate)
