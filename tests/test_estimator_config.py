@@ -25,7 +25,7 @@ def test_defaults_build_the_core_defaults():
     ("gyro_std", "x", "gyro_std must be a number (rad/s); got 'x'"),
     ("qos.reliability", "sometimes", "qos.reliability must be one of reliable, best_effort"),
     ("convention", "android", "convention must be one of rep103, ios"),
-    ("qos.depth", 0, "qos.depth must be > 0; got 0"),
+    ("qos.depth", 0, "qos.depth must be >= 1; got 0"),
     ("mount.roll", 7.0, "mount.roll must be finite, |v| <= 2 pi rad; got 7.0"),
     ("input_topic", "", "input_topic must be a non-empty topic name"),
     ("use_orientation", 1, "use_orientation must be true or false; got 1"),

@@ -13,57 +13,29 @@ the IMU in the vehicle frame (radians, extrinsic x-y-z, as ``ImuMount.rpy``).
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 from scipy.spatial.transform import Rotation
 
 from halfcar.estimation import CONVENTIONS, EstimatorConfig
+from halfcar.paramspec import (
+    RELIABILITIES,
+    ConfigError,
+    Spec,
+    coerce_value,
+    finite,
+    int_positive,
+    nonnegative,
+    positive,
+    topic_name,
+)
 
-
-class ConfigError(ValueError):
-    """An estimator parameter is invalid; the message names it and its value."""
-
-
-RELIABILITIES = ("reliable", "best_effort")
-
-
-@dataclass(frozen=True)
-class Spec:
-    """One ROS parameter; ``rule`` returns an error text (without the name) or None."""
-
-    name: str
-    default: float | int | str | bool
-    kind: type
-    unit: str
-    description: str
-    rule: Callable[[object], str | None] | None = None
-    read_only: bool = False
-    choices: tuple[str, ...] = ()
-
-
-def _pos(v):
-    return None if math.isfinite(v) and v > 0 else "must be finite and > 0"
-
-
-def _nonneg(v):
-    return None if math.isfinite(v) and v >= 0 else "must be finite and >= 0"
-
-
-def _finite(v):
-    return None if math.isfinite(v) else "must be finite"
+_pos, _nonneg, _finite, _int_pos, _topic = positive, nonnegative, finite, int_positive, topic_name
 
 
 def _angle(v):
     return None if math.isfinite(v) and abs(v) <= 2 * math.pi else "must be finite, |v| <= 2 pi"
-
-
-def _int_pos(v):
-    return None if v > 0 else "must be > 0"
-
-
-def _topic(v):
-    return None if v.strip() and " " not in v else "must be a non-empty topic name without spaces"
 
 
 def _frame(v):
@@ -122,37 +94,12 @@ def defaults() -> dict[str, object]:
 
 
 def coerce(name: str, value) -> object:
-    """Check one value against its spec and return it in its canonical type.
-
-    Raises
-    ------
-    ConfigError
-        Naming the parameter, the rule and the value.
-    """
+    """Check one value against its spec; return it in its canonical type (see
+    :func:`halfcar.paramspec.coerce_value`)."""
     spec = SPEC_BY_NAME.get(name)
     if spec is None:
         raise ConfigError(f"unknown estimator parameter {name!r}")
-    if spec.kind is float:
-        if isinstance(value, bool) or not isinstance(value, int | float):
-            raise ConfigError(f"{name} must be a number ({spec.unit or 'no unit'}); "
-                              f"got {value!r}")
-        value = float(value)
-    elif spec.kind is int:
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise ConfigError(f"{name} must be an integer; got {value!r}")
-    elif spec.kind is bool:
-        if not isinstance(value, bool):
-            raise ConfigError(f"{name} must be true or false; got {value!r}")
-    elif not isinstance(value, str):
-        raise ConfigError(f"{name} must be a string; got {value!r}")
-    if spec.choices and value not in spec.choices:
-        raise ConfigError(f"{name} must be one of {', '.join(spec.choices)}; got {value!r}")
-    if spec.rule is not None:
-        problem = spec.rule(value)
-        if problem:
-            unit = f" {spec.unit}" if spec.unit else ""
-            raise ConfigError(f"{name} {problem}{unit}; got {value!r}")
-    return value
+    return coerce_value(spec, value)
 
 
 @dataclass(frozen=True)

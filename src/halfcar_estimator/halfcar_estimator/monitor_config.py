@@ -17,11 +17,12 @@ from collections.abc import Mapping
 from dataclasses import fields
 
 from halfcar.params import VehicleParams
+from halfcar.paramspec import RELIABILITIES, ConfigError, Spec, coerce_value
+from halfcar.paramspec import int_positive as _int_pos
+from halfcar.paramspec import positive as _pos
+from halfcar.paramspec import topic_name as _topic
 from halfcar.solver import DEFAULT_SPEED
 
-from .config import ConfigError, Spec, _int_pos, _pos, _topic
-
-RELIABILITIES = ("reliable", "best_effort")
 #: Vehicle parameters fitted as a mismatch before any effect is blamed (default).
 MISMATCH_DEFAULT = ("kfs", "krs", "bf", "br")
 
@@ -75,39 +76,12 @@ def defaults() -> dict[str, object]:
 
 
 def coerce(name: str, value) -> object:
-    """Check one value against its spec; returns it in its canonical type.
-
-    Raises
-    ------
-    ConfigError
-        Naming the parameter, the rule and the value.
-    """
+    """Check one value against its spec; return it in its canonical type (see
+    :func:`halfcar.paramspec.coerce_value`)."""
     spec = SPEC_BY_NAME.get(name)
     if spec is None:
         raise ConfigError(f"unknown residual_monitor parameter {name!r}")
-    if spec.kind is float:
-        if isinstance(value, bool) or not isinstance(value, int | float):
-            raise ConfigError(f"{name} must be a number ({spec.unit or 'no unit'}); "
-                              f"got {value!r}")
-        value = float(value)
-    elif spec.kind is int:
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise ConfigError(f"{name} must be an integer; got {value!r}")
-    elif spec.kind is list:
-        value = [] if value is None else value
-        if isinstance(value, str) or not all(isinstance(v, str) for v in value):
-            raise ConfigError(f"{name} must be a list of names; got {value!r}")
-        value = [v.strip() for v in value if v.strip()]  # "[]" arrives as [""] from YAML
-    elif not isinstance(value, str):
-        raise ConfigError(f"{name} must be a string; got {value!r}")
-    if spec.choices and value not in spec.choices:
-        raise ConfigError(f"{name} must be one of {', '.join(spec.choices)}; got {value!r}")
-    if spec.rule is not None:
-        problem = spec.rule(value)
-        if problem:
-            unit = f" {spec.unit}" if spec.unit else ""
-            raise ConfigError(f"{name} {problem}{unit}; got {value!r}")
-    return value
+    return coerce_value(spec, value)
 
 
 def load_vehicle(path: str) -> VehicleParams:

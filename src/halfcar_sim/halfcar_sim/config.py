@@ -17,69 +17,31 @@ y left, z up).
 
 from __future__ import annotations
 
-import math
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 from halfcar.imu import ImuMount, ImuNoise
 from halfcar.params import PARAM_DESCRIPTIONS, PARAM_NAMES, PARAM_UNITS, VehicleParams
+from halfcar.paramspec import (
+    RELIABILITIES,
+    ConfigError,
+    Spec,
+    coerce_value,
+    finite,
+    int_nonnegative,
+    int_positive,
+    nonempty,
+    nonnegative,
+    positive,
+    probability,
+)
 from halfcar.road import ISO8608_GD_N0, Road, road_from_dict
 from halfcar.solver import DEFAULT_SPEED
 
-
-class ConfigError(ValueError):
-    """A simulator parameter is invalid; the message names it and its value."""
-
-
 ROAD_TYPES = ("bump", "step", "sine", "iso8608")
-RELIABILITIES = ("reliable", "best_effort")
 STAMP_ORIGINS = ("wall", "zero")
-
-
-@dataclass(frozen=True)
-class Spec:
-    """One ROS parameter: ``kind`` is float, int, str or bool.
-
-    ``rule`` returns an error text (without the name) for a bad value, or None.
-    ``read_only`` parameters are fixed at start-up (they shape publishers).
-    """
-
-    name: str
-    default: float | int | str | bool
-    kind: type
-    unit: str
-    description: str
-    rule: Callable[[object], str | None] | None = None
-    read_only: bool = False
-    choices: tuple[str, ...] = ()
-
-
-def _pos(v):
-    return None if math.isfinite(v) and v > 0 else "must be finite and > 0"
-
-
-def _nonneg(v):
-    return None if math.isfinite(v) and v >= 0 else "must be finite and >= 0"
-
-
-def _finite(v):
-    return None if math.isfinite(v) else "must be finite"
-
-
-def _prob(v):
-    return None if 0 <= v < 1 else "must be in [0, 1)"
-
-
-def _int_nonneg(v):
-    return None if v >= 0 else "must be >= 0"
-
-
-def _int_pos(v):
-    return None if v >= 1 else "must be >= 1"
-
-
-def _nonempty(v):
-    return None if v.strip() else "must not be empty"
+_pos, _nonneg, _finite, _prob = positive, nonnegative, finite, probability
+_int_nonneg, _int_pos, _nonempty = int_nonnegative, int_positive, nonempty
 
 
 _DEFAULT_VEHICLE = VehicleParams()
@@ -171,42 +133,12 @@ def defaults() -> dict[str, object]:
 
 
 def coerce(name: str, value) -> object:
-    """Check one value against its spec; return it in its canonical type.
-
-    Integers are accepted for float parameters (``-p speed:=2``); everything
-    else must have the declared kind.
-
-    Raises
-    ------
-    ConfigError
-        Naming the parameter, the rule and the value.
-    """
+    """Check one value against its spec; return it in its canonical type (see
+    :func:`halfcar.paramspec.coerce_value`)."""
     spec = SPEC_BY_NAME.get(name)
     if spec is None:
         raise ConfigError(f"unknown simulator parameter {name!r}")
-    unit = f" {spec.unit}" if spec.unit else ""
-    if spec.kind is float:
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ConfigError(f"{name} must be a number ({spec.unit or 'no unit'}); "
-                              f"got {value!r}")
-        value = float(value)
-    elif spec.kind is int:
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise ConfigError(f"{name} must be an integer; got {value!r}")
-    elif spec.kind is bool:
-        if not isinstance(value, bool):
-            raise ConfigError(f"{name} must be true or false; got {value!r}")
-    elif spec.kind is str:
-        if not isinstance(value, str):
-            raise ConfigError(f"{name} must be a string; got {value!r}")
-    if spec.choices and value not in spec.choices:
-        raise ConfigError(f"{name} must be one of {', '.join(spec.choices)}; got {value!r}")
-    if spec.rule is not None:
-        problem = spec.rule(value)
-        if problem:
-            # "m1 must be finite and > 0 kg; got -1.0"
-            raise ConfigError(f"{name} {problem}{unit}; got {value!r}")
-    return value
+    return coerce_value(spec, value)
 
 
 @dataclass(frozen=True)
