@@ -23,12 +23,9 @@ from __future__ import annotations
 
 import sys
 
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import AccelWithCovarianceStamped, Vector3Stamped
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
-from rclpy.exceptions import InvalidParameterValueException
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Imu
@@ -38,6 +35,7 @@ from halfcar.estimation import Flags
 from . import config as cfgmod
 from .messages import OutputMessages, imu_to_arrays, seconds_to_stamp
 from .pipeline import EstimatorPipeline
+from .run import run_node
 
 NAME = "estimator"
 
@@ -127,29 +125,7 @@ def _fmt(v) -> str:
 
 def main(args=None) -> int:
     """Console-script entry point; ``args`` default to ``sys.argv`` (``--ros-args ...``)."""
-    args = sys.argv if args is None else args
-    node = None
-    try:
-        rclpy.init(args=args)
-        try:
-            node = EstimatorNode()
-        except InvalidParameterValueException as exc:
-            reason = str(exc).partition("Reason: ")[2].rpartition(":")[0] or str(exc)
-            print(f"estimator: rejected parameter: {reason}", file=sys.stderr, flush=True)
-            return 2
-        except ValueError as exc:
-            print(f"estimator: rejected parameters: {exc}", file=sys.stderr, flush=True)
-            return 2
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return run_node("estimator", EstimatorNode, args)
 
 
 if __name__ == "__main__":

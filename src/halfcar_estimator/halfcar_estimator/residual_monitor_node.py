@@ -29,19 +29,16 @@ from __future__ import annotations
 
 import sys
 
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import Vector3Stamped
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
-from rclpy.exceptions import InvalidParameterValueException
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Imu
 
 from . import monitor_config as cfgmod
-from .config import ConfigError
+from .run import run_node
 
 NAME = "residual_monitor"
 _LEVEL = {"OK": DiagnosticStatus.OK, "WARN": DiagnosticStatus.WARN}
@@ -156,29 +153,7 @@ class ResidualMonitorNode(Node):
 
 def main(args=None) -> int:
     """Console-script entry point; ``args`` default to ``sys.argv`` (``--ros-args ...``)."""
-    args = sys.argv if args is None else args
-    node = None
-    try:
-        rclpy.init(args=args)
-        try:
-            node = ResidualMonitorNode()
-        except InvalidParameterValueException as exc:
-            reason = str(exc).partition("Reason: ")[2].rpartition(":")[0] or str(exc)
-            print(f"{NAME}: rejected parameter: {reason}", file=sys.stderr, flush=True)
-            return 2
-        except ConfigError as exc:
-            print(f"{NAME}: rejected parameters: {exc}", file=sys.stderr, flush=True)
-            return 2
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return run_node(NAME, ResidualMonitorNode, args)
 
 
 if __name__ == "__main__":

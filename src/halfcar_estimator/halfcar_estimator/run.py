@@ -1,0 +1,37 @@
+"""Shared entry-point logic of this package's nodes: start, refuse bad parameters, spin, stop."""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Callable
+
+import rclpy
+from rclpy.exceptions import InvalidParameterValueException
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+
+
+def run_node(name: str, make_node: Callable[[], object], args=None) -> int:
+    """Run ``make_node()`` until Ctrl-C or shutdown; exit 2 with one line on bad parameters."""
+    args = sys.argv if args is None else args
+    node = None
+    try:
+        rclpy.init(args=args)
+        try:
+            node = make_node()
+        except InvalidParameterValueException as exc:
+            reason = str(exc).partition("Reason: ")[2].rpartition(":")[0] or str(exc)
+            print(f"{name}: rejected parameter: {reason}", file=sys.stderr, flush=True)
+            return 2
+        except ValueError as exc:  # ConfigError and the core's own checks
+            print(f"{name}: rejected parameters: {exc}", file=sys.stderr, flush=True)
+            return 2
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
