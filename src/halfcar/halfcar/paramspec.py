@@ -109,3 +109,23 @@ def nonempty(v):
 
 def topic_name(v):
     return None if v.strip() and " " not in v else "must be a non-empty topic name without spaces"
+
+
+class Schema:
+    """A node's parameter table: lookup by name, defaults, and checking of one value."""
+
+    def __init__(self, node: str, specs):
+        self.node = node
+        self.specs = list(specs)
+        self.by_name = {s.name: s for s in self.specs}
+
+    def defaults(self) -> dict[str, object]:
+        """Name -> default value for every parameter (lists copied)."""
+        return {s.name: list(s.default) if s.kind is list else s.default for s in self.specs}
+
+    def coerce(self, name: str, value) -> object:
+        """Check one value against its spec; return it in its canonical type."""
+        spec = self.by_name.get(name)
+        if spec is None:
+            raise ConfigError(f"unknown {self.node} parameter {name!r}")
+        return coerce_value(spec, value)

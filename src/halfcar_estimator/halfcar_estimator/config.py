@@ -22,8 +22,8 @@ from halfcar.estimation import CONVENTIONS, EstimatorConfig
 from halfcar.paramspec import (
     RELIABILITIES,
     ConfigError,
+    Schema,
     Spec,
-    coerce_value,
     finite,
     int_positive,
     nonnegative,
@@ -85,21 +85,10 @@ SPECS: list[Spec] = [
     Spec("diagnostics_period", 1.0, float, "s", "period of /diagnostics", _pos, read_only=True),
 ]
 
-SPEC_BY_NAME: dict[str, Spec] = {s.name: s for s in SPECS}
-
-
-def defaults() -> dict[str, object]:
-    """Name -> default value for every parameter."""
-    return {s.name: s.default for s in SPECS}
-
-
-def coerce(name: str, value) -> object:
-    """Check one value against its spec; return it in its canonical type (see
-    :func:`halfcar.paramspec.coerce_value`)."""
-    spec = SPEC_BY_NAME.get(name)
-    if spec is None:
-        raise ConfigError(f"unknown estimator parameter {name!r}")
-    return coerce_value(spec, value)
+SCHEMA = Schema("estimator", SPECS)
+SPEC_BY_NAME: dict[str, Spec] = SCHEMA.by_name
+defaults = SCHEMA.defaults
+coerce = SCHEMA.coerce
 
 
 @dataclass(frozen=True)

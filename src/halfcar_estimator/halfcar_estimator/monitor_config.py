@@ -17,7 +17,7 @@ from collections.abc import Mapping
 from dataclasses import fields
 
 from halfcar.params import VehicleParams
-from halfcar.paramspec import RELIABILITIES, ConfigError, Spec, coerce_value
+from halfcar.paramspec import RELIABILITIES, ConfigError, Schema, Spec
 from halfcar.paramspec import int_positive as _int_pos
 from halfcar.paramspec import positive as _pos
 from halfcar.paramspec import topic_name as _topic
@@ -65,23 +65,12 @@ SPECS: list[Spec] = [
          "time, and at once when the level or the suspect changes", _pos, read_only=True),
 ]
 
-SPEC_BY_NAME: dict[str, Spec] = {s.name: s for s in SPECS}
+SCHEMA = Schema("residual_monitor", SPECS)
+SPEC_BY_NAME: dict[str, Spec] = SCHEMA.by_name
+defaults = SCHEMA.defaults
+coerce = SCHEMA.coerce
 #: Parameters whose change rebuilds the model (and starts the drive afresh).
 MODEL_PARAMS = tuple(s.name for s in SPECS if not s.read_only)
-
-
-def defaults() -> dict[str, object]:
-    """Name -> default value for every parameter (lists as lists)."""
-    return {s.name: list(s.default) if s.kind is list else s.default for s in SPECS}
-
-
-def coerce(name: str, value) -> object:
-    """Check one value against its spec; return it in its canonical type (see
-    :func:`halfcar.paramspec.coerce_value`)."""
-    spec = SPEC_BY_NAME.get(name)
-    if spec is None:
-        raise ConfigError(f"unknown residual_monitor parameter {name!r}")
-    return coerce_value(spec, value)
 
 
 def load_vehicle(path: str) -> VehicleParams:

@@ -25,8 +25,8 @@ from halfcar.params import PARAM_DESCRIPTIONS, PARAM_NAMES, PARAM_UNITS, Vehicle
 from halfcar.paramspec import (
     RELIABILITIES,
     ConfigError,
+    Schema,
     Spec,
-    coerce_value,
     finite,
     int_nonnegative,
     int_positive,
@@ -124,21 +124,10 @@ SPECS: tuple[Spec, ...] = tuple(_vehicle_specs() + [
          _int_pos, read_only=True),
 ])
 
-SPEC_BY_NAME: dict[str, Spec] = {s.name: s for s in SPECS}
-
-
-def defaults() -> dict[str, object]:
-    """Name -> default value for every parameter."""
-    return {s.name: s.default for s in SPECS}
-
-
-def coerce(name: str, value) -> object:
-    """Check one value against its spec; return it in its canonical type (see
-    :func:`halfcar.paramspec.coerce_value`)."""
-    spec = SPEC_BY_NAME.get(name)
-    if spec is None:
-        raise ConfigError(f"unknown simulator parameter {name!r}")
-    return coerce_value(spec, value)
+SCHEMA = Schema("simulator", SPECS)
+SPEC_BY_NAME: dict[str, Spec] = SCHEMA.by_name
+defaults = SCHEMA.defaults
+coerce = SCHEMA.coerce
 
 
 @dataclass(frozen=True)
