@@ -156,8 +156,10 @@ def test_sensor_logger_duplicates_trims_and_malformed_cells(tmp_path, vehicle):
                 zout.writestr(n, zin.read(n))
     with pytest.raises(FormatError, match="no Metadata.csv with a 'platform' column"):
         sensor_logger.load(tmp_path / "ng2.zip")
-    with pytest.raises(FormatError, match="no Gyroscope.csv"):
-        sensor_logger.load(tmp_path / "ng2.zip", platform="android")
+    acc_only = sensor_logger.load(tmp_path / "ng2.zip", platform="android")
+    assert acc_only.gyro is None  # absent: neither NaN nor zeros
+    np.testing.assert_allclose(acc_only.accel, acc_v, atol=1e-9)
+    assert "no gyroscope in the recording" in str(acc_only.meta["import_report"])
     (tmp_path / "notzip.zip").write_text("hello")
     with pytest.raises(FormatError, match="notzip.zip: not a zip file"):
         sensor_logger.load(tmp_path / "notzip.zip")
@@ -192,9 +194,10 @@ def test_phyphox_at_rest_and_refusals(tmp_path):
                    '"Linear Acceleration z (m/s^2)"\n0,0,0,0\n')
     with pytest.raises(FormatError, match="'Acceleration without g'"):
         phyphox.load(lin)
-    acc_only = phyphox_csv(tmp_path / "a.csv", np.arange(3) * 0.1, acc=np.zeros((3, 3)))
-    with pytest.raises(FormatError, match="no gyroscope columns.*--gyro"):
-        phyphox.load(acc_only)
+    acc_only = phyphox_csv(tmp_path / "a.csv", np.arange(3) * 0.1,
+                           acc=np.tile([0.0, 0.0, 9.81], (3, 1)))
+    a = phyphox.load(acc_only)
+    assert a.gyro is None and len(a) == 3
     bad = tmp_path / "bad.csv"
     bad.write_text(rest.read_text().replace("0.10,0.0,0.0,9.81", "0.10,0.0,x9,9.81"))
     with pytest.raises(FormatError, match=r"bad\.csv, row 3, column 'Acceleration y \(m/s\^2\)'"):
@@ -213,7 +216,8 @@ def test_phyphox_zip_uses_the_start_time(tmp_path):
         zf.writestr("meta/time.csv", '"event","experiment time","system time",'
                                      '"system time text"\n"START",0.0,1765627200.5,"x"\n')
     imu = phyphox.load(p)
-    assert imu.meta["time_offset_ns"] == 1_765_627_200_500_000_000
+    stamps = imu.meta["time_offset_ns"] + np.rint(imu.t * 1e9).astype(np.int64)
+    np.testing.assert_array_equal(stamps, 1_765_627_200_500_000_000 + np.arange(4) * 10**8)
 
 
 # -- MATLAB Mobile ----------------------------------------------------------------------------
@@ -277,7 +281,7 @@ def test_matlab_mobile_malformed(tmp_path):
     with pytest.raises(FormatError, match=r"log\.csv, row 4, column 'Timestamp': 'yesterday'"):
         matlab_mobile.load(p)
     p.write_text("Timestamp,X,Y,Z\n0,0,0,9.8\n")
-    with pytest.raises(FormatError, match="no Acceleration X/Y/Z columns"):
+    with pytest.raises(FormatError, match="cannot tell which sensor X, Y, Z belong to"):
         matlab_mobile.load(p)
     p.write_text("Timestamp,X_Acceleration,Y_Acceleration,Z_Acceleration,X_AngularVelocity,"
                  "Y_AngularVelocity,Z_AngularVelocity\n0,0,0,9.8,0,0,0\n0.1,0,0,9.8,0,0,oops\n")
@@ -302,7 +306,7 @@ def test_import_cli_writes_the_bag_and_reports(tmp_path, vehicle, capsys):
     bad.write_text("a,b\n1,2\n")
     assert main(["import", "phyphox", str(bad), "-o", str(tmp_path / "x")]) == 2
     err = capsys.readouterr().err
-    assert "bad.csv: no 'Acceleration x (m/s^2)' columns" in err
+    assert "bad.csv: no acceleration columns ('X (m/s^2)' or 'Acceleration x" in err
     assert not (tmp_path / "x").exists()
 
 

@@ -63,6 +63,12 @@ VECTOR3_STAMPED = "geometry_msgs/msg/Vector3Stamped"
 TWIST_STAMPED = "geometry_msgs/msg/TwistStamped"
 ACCEL_STAMPED = "geometry_msgs/msg/AccelStamped"
 JOINT_STATE = "sensor_msgs/msg/JointState"
+ODOMETRY = "nav_msgs/msg/Odometry"
+NAV_SAT_FIX = "sensor_msgs/msg/NavSatFix"
+#: Message types :func:`read_speed` takes (speed = ``twist.linear.x``, body frame, m/s).
+SPEED_TYPES = (TWIST_STAMPED, ODOMETRY)
+SPEED_TOPIC = "/speed"
+FIX_TOPIC = "/fix"
 STORAGES = ("sqlite3", "mcap")
 #: rosbag2 metadata version written (Jazzy reads 1-9).
 BAG_VERSION = 9
@@ -290,6 +296,12 @@ def _covariances(imu: ImuSeries) -> dict[str, np.ndarray]:
     ori = np.zeros(9)
     if imu.orientation is None:
         ori[0] = -1.0
+    if imu.gyro is None:  # REP-145: element 0 = -1 means "no data" for this field
+        gyr = np.zeros(9)
+        gyr[0] = -1.0
+    if imu.accel is None:
+        acc = np.zeros(9)
+        acc[0] = -1.0
     out = {"orientation": ori, "angular_velocity": gyr, "linear_acceleration": acc}
     given = imu.meta.get("covariance") or {}
     for k in out:
@@ -301,8 +313,10 @@ def _covariances(imu: ImuSeries) -> dict[str, np.ndarray]:
             raise ValueError(f"ImuSeries.meta['covariance']['{k}'] must have shape (9,) or "
                              f"({n}, 9)")
         out[k] = v
-    if imu.orientation is None and np.any(out["orientation"][:, 0] != -1.0):
-        raise ValueError("ImuSeries without orientation needs orientation_covariance[0] = -1")
+    for name, key in (("orientation", "orientation"), ("gyro", "angular_velocity"),
+                      ("accel", "linear_acceleration")):
+        if getattr(imu, name) is None and np.any(out[key][:, 0] != -1.0):
+            raise ValueError(f"ImuSeries without {name} needs {key}_covariance[0] = -1")
     return out
 
 
@@ -316,8 +330,11 @@ def imu_messages(imu: ImuSeries, offset_ns: int | None = None):
     cov = _covariances(imu)
     quat = (np.tile([0.0, 0.0, 0.0, 1.0], (len(imu), 1)) if imu.orientation is None
             else imu.orientation)
+    zero = np.zeros((len(imu), 3))
+    accel = zero if imu.accel is None else imu.accel
+    gyro = zero if imu.gyro is None else imu.gyro
     for i in range(len(imu)):
-        q, a, w = quat[i], imu.accel[i], imu.gyro[i]
+        q, a, w = quat[i], accel[i], gyro[i]
         msg = Imu(
             header=_header(stamps[i], imu.frame_id),
             orientation=Quat(x=float(q[0]), y=float(q[1]), z=float(q[2]), w=float(q[3])),
@@ -371,6 +388,257 @@ def truth_messages(truth: TruthSeries, prefix: str = TRUTH_PREFIX, offset_ns: in
                    AcS(header=hdr(), accel=Ac(linear=v3(*a), angular=zero)))
 
 
+# -- absent channels, speed and GPS -----------------------------------------------------------
+def make_imu_series(t, accel, gyro, orientation=None, frame_id: str = "imu_link",
+                    meta=None) -> ImuSeries:
+    """An :class:`~halfcar.imu.ImuSeries` whose ``accel`` or ``gyro`` may be None (absent).
+
+    An accelerometer-only phone has no angular velocity: the series then holds
+    ``gyro is None`` (never NaN, never zeros), and the bag marks every message
+    with ``angular_velocity_covariance[0] = -1`` (REP-145 / sensor_msgs "no data").
+    """
+    meta = {} if meta is None else meta
+    if accel is not None and gyro is not None:
+        return ImuSeries(t, accel, gyro, orientation, frame_id, meta)
+    n = np.asarray(t).shape[0]
+    stand_in = np.zeros((n, 3))
+    s = ImuSeries(t, stand_in if accel is None else accel, stand_in if gyro is None else gyro,
+                  orientation, frame_id, meta)
+    if accel is None:
+        s.accel = None
+    if gyro is None:
+        s.gyro = None
+    return s
+
+
+@dataclass
+class SpeedSeries:
+    """Vehicle speed over ground at times ``t``: ``/speed`` in a bag.
+
+    ``speed`` (m/s) is ``twist.linear.x`` of a ``geometry_msgs/msg/TwistStamped``
+    in ``frame_id`` (``base_link``: + forward). ``t`` is in seconds after
+    ``meta["time_offset_ns"]``, the same base as the IMU's. Unpacks as
+    ``t, v = read_speed(bag)``.
+    """
+
+    t: np.ndarray
+    speed: np.ndarray
+    frame_id: str = "base_link"
+    meta: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        self.t = np.asarray(self.t, dtype=float)
+        self.speed = np.asarray(self.speed, dtype=float)
+        if self.t.ndim != 1 or self.speed.shape != self.t.shape:
+            raise ValueError(f"SpeedSeries.speed must have shape {self.t.shape}; "
+                             f"got {self.speed.shape}")
+
+    def __len__(self):
+        return self.t.shape[0]
+
+    def __iter__(self):
+        yield self.t
+        yield self.speed
+
+    def describe(self) -> str:
+        if not len(self):
+            return "no samples"
+        return (f"{len(self)} samples, {self.t.min():.3f} .. {self.t.max():.3f} s, "
+                f"{np.nanmin(self.speed):.2f} .. {np.nanmax(self.speed):.2f} m/s")
+
+
+@dataclass
+class FixSeries:
+    """GPS fixes at times ``t``: ``sensor_msgs/msg/NavSatFix`` on ``/fix`` in a bag.
+
+    latitude, longitude : (N,) degrees (WGS 84); altitude : (N,) m, NaN when unknown.
+    position_covariance : (N, 9) m^2 (ENU), or None when unknown.
+    status : (N,) ``NavSatStatus`` (0 fix, -1 no fix). ``t`` as in :class:`SpeedSeries`.
+    """
+
+    t: np.ndarray
+    latitude: np.ndarray
+    longitude: np.ndarray
+    altitude: np.ndarray | None = None
+    position_covariance: np.ndarray | None = None
+    status: np.ndarray | None = None
+    frame_id: str = "gps"
+    meta: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        self.t = np.asarray(self.t, dtype=float)
+        n = self.t.shape[0]
+        self.latitude = np.asarray(self.latitude, dtype=float)
+        self.longitude = np.asarray(self.longitude, dtype=float)
+        self.altitude = (np.full(n, np.nan) if self.altitude is None
+                         else np.asarray(self.altitude, dtype=float))
+        self.status = (np.zeros(n, np.int8) if self.status is None
+                       else np.asarray(self.status, dtype=np.int8))
+        for name in ("latitude", "longitude", "altitude", "status"):
+            if getattr(self, name).shape != (n,):
+                raise ValueError(f"FixSeries.{name} must have shape ({n},)")
+        if self.position_covariance is not None:
+            self.position_covariance = np.asarray(self.position_covariance, dtype=float)
+            if self.position_covariance.shape != (n, 9):
+                raise ValueError(f"FixSeries.position_covariance must have shape ({n}, 9)")
+
+    def __len__(self):
+        return self.t.shape[0]
+
+    def describe(self) -> str:
+        if not len(self):
+            return "no fixes"
+        return (f"{len(self)} fixes, {self.t.min():.3f} .. {self.t.max():.3f} s, lat "
+                f"{np.nanmin(self.latitude):.5f} .. {np.nanmax(self.latitude):.5f}, lon "
+                f"{np.nanmin(self.longitude):.5f} .. {np.nanmax(self.longitude):.5f}")
+
+
+def speed_messages(speed: SpeedSeries, offset_ns: int | None = None):
+    """Yield ``(stamp_ns, geometry_msgs/msg/TwistStamped)``: ``twist.linear.x`` = speed."""
+    T = typestore().types
+    TwS, Tw, Vec3 = T[TWIST_STAMPED], T["geometry_msgs/msg/Twist"], T["geometry_msgs/msg/Vector3"]
+    off = int(speed.meta.get("time_offset_ns", 0)) if offset_ns is None else offset_ns
+    zero = Vec3(x=0.0, y=0.0, z=0.0)
+    for ns, v in zip(seconds_to_ns(speed.t, off), speed.speed, strict=True):
+        yield int(ns), TwS(header=_header(int(ns), speed.frame_id),
+                           twist=Tw(linear=Vec3(x=float(v), y=0.0, z=0.0), angular=zero))
+
+
+def fix_messages(fix: FixSeries, offset_ns: int | None = None):
+    """Yield ``(stamp_ns, sensor_msgs/msg/NavSatFix)`` (service GPS). The covariance type is
+    ``meta["covariance_type"]`` (default 2, diagonal known) where the covariance is
+    finite, else 0 (unknown)."""
+    T = typestore().types
+    Fix, Status = T[NAV_SAT_FIX], T["sensor_msgs/msg/NavSatStatus"]
+    off = int(fix.meta.get("time_offset_ns", 0)) if offset_ns is None else offset_ns
+    cov = fix.position_covariance
+    kind = int(fix.meta.get("covariance_type", Fix.COVARIANCE_TYPE_DIAGONAL_KNOWN))
+    for i, ns in enumerate(seconds_to_ns(fix.t, off)):
+        known = cov is not None and np.all(np.isfinite(cov[i]))
+        yield int(ns), Fix(
+            header=_header(int(ns), fix.frame_id),
+            status=Status(status=int(fix.status[i]), service=Status.SERVICE_GPS),
+            latitude=float(fix.latitude[i]), longitude=float(fix.longitude[i]),
+            altitude=float(fix.altitude[i]),
+            position_covariance=(np.array(cov[i], dtype=np.float64) if known
+                                 else np.zeros(9, dtype=np.float64)),
+            position_covariance_type=(kind if known else Fix.COVARIANCE_TYPE_UNKNOWN))
+
+
+# -- vectorised CDR for stamped fixed-size messages -------------------------------------------
+# A message "header + n float64" (Imu: 37, TwistStamped/AccelStamped: 6, Vector3Stamped: 3)
+# has one byte layout per frame_id length, so N messages are one numpy structured array:
+# encapsulation (CDR little endian), stamp, frame_id as a CDR string, zero padding to 8,
+# then the doubles. The bytes equal rosbags' serialize_cdr (tested), which equals rclpy's.
+_CDR_LE = b"\x00\x01\x00\x00"
+
+
+def _stamped_dtype(frame: bytes, ndoubles: int) -> np.dtype:
+    start = -(-(13 + len(frame)) // 8) * 8  # payload offset of the first double
+    return np.dtype({"names": ["enc", "sec", "nanosec", "strlen", "frame", "values"],
+                     "formats": ["V4", "<i4", "<u4", "<u4", f"V{max(len(frame), 1)}",
+                                 ("<f8", (ndoubles,))],
+                     "offsets": [0, 4, 8, 12, 16, 4 + start],
+                     "itemsize": 4 + start + 8 * ndoubles})
+
+
+def stamped_cdr(stamps_ns, frame_id: str, values) -> list[bytes]:
+    """CDR bytes of N "header + doubles" messages (values: (N, k) in field order)."""
+    frame = frame_id.encode()
+    values = np.asarray(values, dtype=np.float64)
+    n, k = values.shape
+    stamps_ns = np.asarray(stamps_ns, dtype=np.int64)
+    if stamps_ns.shape != (n,):
+        raise ValueError(f"stamps must have shape ({n},); got {stamps_ns.shape}")
+    if n and (stamps_ns.min() < 0 or stamps_ns.max() // _NS > np.iinfo(np.int32).max):
+        raise ValueError("stamps must fit a ROS Time (0 <= sec < 2^31)")
+    dt = _stamped_dtype(frame, k)
+    arr = np.zeros(n, dtype=dt)
+    arr["enc"] = np.void(_CDR_LE)
+    arr["sec"], arr["nanosec"] = np.divmod(stamps_ns, _NS)
+    arr["strlen"] = len(frame) + 1
+    if frame:
+        arr["frame"] = np.void(frame)
+    arr["values"] = values
+    buf = arr.tobytes()
+    size = dt.itemsize
+    return [buf[i:i + size] for i in range(0, n * size, size)]
+
+
+def decode_stamped(raw: list[bytes], ndoubles: int):
+    """Inverse of :func:`stamped_cdr` for many messages: ``(stamp_ns, frame_ids, values)``,
+    or None when the messages do not share one little-endian fixed layout."""
+    if not raw:
+        return np.zeros(0, np.int64), [], np.zeros((0, ndoubles))
+    first = raw[0]
+    if len(first) < 17 or first[:2] != b"\x00\x01":
+        return None
+    flen = int.from_bytes(first[12:16], "little") - 1
+    if flen < 0 or len(first) < 17 + flen:
+        return None
+    frame = bytes(first[16:16 + flen])
+    dt = _stamped_dtype(frame, ndoubles)
+    size = dt.itemsize
+    if len(first) != size:
+        return None
+    buf = b"".join(raw)
+    if len(buf) != size * len(raw):
+        return None
+    arr = np.frombuffer(buf, dtype=dt)
+    if np.any(arr["strlen"] != flen + 1) or (flen and np.any(arr["frame"] != arr["frame"][0])):
+        return None
+    if np.any(np.frombuffer(buf, np.uint8).reshape(-1, size)[:, 1] != 1):
+        return None
+    stamp = arr["sec"].astype(np.int64) * _NS + arr["nanosec"].astype(np.int64)
+    return stamp, [frame.decode()], np.array(arr["values"], dtype=float)
+
+
+def imu_cdr(imu: ImuSeries, offset_ns: int | None = None):
+    """``(stamps_ns, [CDR bytes])`` of every sample of ``imu`` as ``sensor_msgs/msg/Imu``:
+    the same bytes as serialising :func:`imu_messages`, built at once."""
+    n = len(imu)
+    off = int(imu.meta.get("time_offset_ns", 0)) if offset_ns is None else offset_ns
+    stamps = seconds_to_ns(imu.t, off)
+    cov = _covariances(imu)
+    vals = np.empty((n, 37))
+    if imu.orientation is None:
+        vals[:, 0:4] = (0.0, 0.0, 0.0, 1.0)
+    else:
+        vals[:, 0:4] = imu.orientation
+    vals[:, 4:13] = cov["orientation"]
+    vals[:, 13:16] = 0.0 if imu.gyro is None else imu.gyro
+    vals[:, 16:25] = cov["angular_velocity"]
+    vals[:, 25:28] = 0.0 if imu.accel is None else imu.accel
+    vals[:, 28:37] = cov["linear_acceleration"]
+    return stamps, stamped_cdr(stamps, imu.frame_id, vals)
+
+
+def _imu_from_values(stamp, bag_t, frames, vals, topic, info) -> ImuSeries:
+    """An ImuSeries from decoded Imu fields (N, 37), absent fields per REP-145."""
+    offset = _split_offset(stamp)
+    t = (stamp - offset) / 1e9
+    cov = {"orientation": vals[:, 4:13], "angular_velocity": vals[:, 16:25],
+           "linear_acceleration": vals[:, 28:37]}
+    meta = {"topic": topic, "path": str(info.path), "storage": info.storage,
+            "time_offset_ns": offset, "stamp_ns": stamp, "bag_time_ns": bag_t,
+            "covariance": cov, "frame_ids": sorted(frames)}
+    fields = {}
+    for name, key, sl in (("orientation", "orientation", slice(0, 4)),
+                          ("gyro", "angular_velocity", slice(13, 16)),
+                          ("accel", "linear_acceleration", slice(25, 28))):
+        valid = cov[key][:, 0] != -1.0
+        if valid.all():
+            fields[name] = vals[:, sl]
+        elif not valid.any():
+            fields[name] = None
+        else:  # some messages carry it: NaN where they do not, with the mask in meta
+            fields[name] = np.where(valid[:, None], vals[:, sl], np.nan)
+            meta[f"{name}_valid"] = valid
+    frame = sorted(frames)[0] if frames else "imu_link"
+    return make_imu_series(t, fields["accel"], fields["gyro"], fields["orientation"], frame,
+                           meta)
+
+
 # -- writing ----------------------------------------------------------------------------------
 def prepare_bag_path(path, overwrite: bool) -> Path:
     import shutil
@@ -394,6 +662,8 @@ def write_bag(path, records, storage: str = "sqlite3", *, overwrite: bool = Fals
               qos_depth: int = 1000) -> Path:
     """Write ``records``: an iterable of ``(topic, msgtype, bag_time_ns, message)``.
 
+    ``message`` is a rosbags message or its CDR bytes (written as they are).
+
     Messages are written in bag-time order (stable for equal times). Returns the
     bag directory.
     """
@@ -413,7 +683,8 @@ def write_bag(path, records, storage: str = "sqlite3", *, overwrite: bool = Fals
                 if any(t == topic for t, _ in conns):
                     raise BagError(f"{path}: topic {topic} given with two message types")
                 conns[key] = w.add_connection(topic, mt, typestore=ts, offered_qos_profiles=qos)
-            w.write(conns[key], tb, ts.serialize_cdr(msg, mt))
+            w.write(conns[key], tb, msg if isinstance(msg, (bytes, bytearray, memoryview))
+                    else ts.serialize_cdr(msg, mt))
     return path
 
 
@@ -463,14 +734,20 @@ def write_imu_bag(path, imu: ImuSeries, topic: str = "/imu", storage: str = "sql
     Parameters
     ----------
     path : bag directory to create.
-    imu : samples; written as ``sensor_msgs/msg/Imu`` on ``topic``.
+    imu : samples; written as ``sensor_msgs/msg/Imu`` on ``topic`` (an absent
+        ``gyro``/``accel``/``orientation`` as REP-145 "no data": covariance[0] = -1).
     storage : ``"sqlite3"`` or ``"mcap"``.
-    extra : ``{topic: ImuSeries | TruthSeries}`` further streams (a TruthSeries
-        topic is the prefix of its truth topics).
+    extra : ``{topic: ImuSeries | TruthSeries | SpeedSeries | FixSeries}`` further
+        streams (a TruthSeries topic is the prefix of its truth topics; a
+        SpeedSeries is ``geometry_msgs/msg/TwistStamped``, a FixSeries
+        ``sensor_msgs/msg/NavSatFix``).
     truth : ground truth written under ``truth_prefix`` (see the module docstring).
     receive_time : (N,) receive times (s) used as the bag timestamps of ``imu``;
         default: the sample times.
     overwrite : replace an existing bag directory.
+
+    Messages are serialised at once per stream (:func:`imu_cdr`) and written in
+    bag-time order (stable for equal times: streams in the order given).
     """
     streams = {normalize_topic(topic): imu}
     for k, v in (extra or {}).items():
@@ -480,26 +757,52 @@ def write_imu_bag(path, imu: ImuSeries, topic: str = "/imu", storage: str = "sql
         streams[k] = v
     if truth is not None:
         streams[normalize_topic(truth_prefix)] = truth
+    ts = typestore()
+    topics: list[tuple[str, str]] = []   # (topic, msgtype) per connection key
+    keys, times, blobs = [], [], []
 
-    def records():
-        for name, series in streams.items():
-            if isinstance(series, ImuSeries):
-                bag_t = None
-                if series is imu and receive_time is not None:
-                    rt = np.asarray(receive_time, dtype=float)
-                    if rt.shape != imu.t.shape:
-                        raise ValueError(f"receive_time must have shape {imu.t.shape}; "
-                                         f"got {rt.shape}")
-                    bag_t = seconds_to_ns(rt, int(imu.meta.get("time_offset_ns", 0)))
-                for i, (stamp, msg) in enumerate(imu_messages(series)):
-                    yield name, IMU_TYPE, stamp if bag_t is None else bag_t[i], msg
-            elif isinstance(series, TruthSeries):
-                yield from truth_messages(series, name)
-            else:
-                raise TypeError(f"stream {name}: expected ImuSeries or TruthSeries, "
-                                f"got {type(series).__name__}")
+    def add(topic_name, msgtype, bag_times, data):
+        if any(t == topic_name for t, _ in topics):
+            raise BagError(f"{path}: topic {topic_name} given twice")
+        topics.append((topic_name, msgtype))
+        keys.append(np.full(len(data), len(topics) - 1, np.int32))
+        times.append(np.asarray(bag_times, np.int64))
+        blobs.extend(data)
 
-    return write_bag(path, records(), storage, overwrite=overwrite)
+    for name, series in streams.items():
+        if isinstance(series, ImuSeries):
+            stamps, data = imu_cdr(series)
+            bag_t = stamps
+            if series is imu and receive_time is not None:
+                rt = np.asarray(receive_time, dtype=float)
+                if rt.shape != imu.t.shape:
+                    raise ValueError(f"receive_time must have shape {imu.t.shape}; "
+                                     f"got {rt.shape}")
+                bag_t = seconds_to_ns(rt, int(imu.meta.get("time_offset_ns", 0)))
+            add(name, IMU_TYPE, bag_t, data)
+        elif isinstance(series, TruthSeries):
+            per_topic: dict[tuple[str, str], tuple[list, list]] = {}
+            for t_name, mt, ns, msg in truth_messages(series, name):
+                tl, dl = per_topic.setdefault((t_name, mt), ([], []))
+                tl.append(ns)
+                dl.append(ts.serialize_cdr(msg, mt))
+            for (t_name, mt), (tl, dl) in per_topic.items():
+                add(t_name, mt, tl, dl)
+        elif isinstance(series, (SpeedSeries, FixSeries)):
+            gen, mt = ((speed_messages, TWIST_STAMPED) if isinstance(series, SpeedSeries)
+                       else (fix_messages, NAV_SAT_FIX))
+            pairs = list(gen(series))
+            add(name, mt, [ns for ns, _ in pairs], [ts.serialize_cdr(m, mt) for _, m in pairs])
+        else:
+            raise TypeError(f"stream {name}: expected ImuSeries, TruthSeries, SpeedSeries or "
+                            f"FixSeries, got {type(series).__name__}")
+    key = np.concatenate(keys) if keys else np.zeros(0, np.int32)
+    tb = np.concatenate(times) if times else np.zeros(0, np.int64)
+    # bag-time order; equal times keep the order of streams, then of samples
+    order = np.lexsort((np.arange(tb.size), key, tb))
+    tbl, keyl = tb.tolist(), key.tolist()
+    return write_bag(path, ((*topics[keyl[i]], tbl[i], blobs[i]) for i in order.tolist()),
+                     storage, overwrite=overwrite)
 
 
 # -- reading ----------------------------------------------------------------------------------
@@ -680,54 +983,156 @@ def _resolve_imu_topic(path, topic):
     return topic, info
 
 
+def read_raw(path, topic: str):
+    """``(bag_time_ns (N,) int64, [CDR bytes])`` of one topic, in bag order (index-checked)."""
+    tb, raw = [], []
+    for _, t, data in iter_messages(path, [topic], raw=True):
+        tb.append(t)
+        raw.append(data)
+    return np.array(tb, dtype=np.int64), raw
+
+
+def _imu_values_slow(raw, msgtype=IMU_TYPE):
+    """Per-message decoding (any byte order or frame ids): ``(stamp, frames, (N, 37))``."""
+    n = len(raw)
+    stamp, vals, frames = np.empty(n, np.int64), np.empty((n, 37)), set()
+    for i, data in enumerate(raw):
+        m = deserialize(data, msgtype)
+        stamp[i] = _stamp_ns(m.header)
+        q, w, a = m.orientation, m.angular_velocity, m.linear_acceleration
+        vals[i, 0:4] = (q.x, q.y, q.z, q.w)
+        vals[i, 4:13] = m.orientation_covariance
+        vals[i, 13:16] = (w.x, w.y, w.z)
+        vals[i, 16:25] = m.angular_velocity_covariance
+        vals[i, 25:28] = (a.x, a.y, a.z)
+        vals[i, 28:37] = m.linear_acceleration_covariance
+        frames.add(m.header.frame_id)
+    return stamp, sorted(frames), vals
+
+
 def read_imu(path, topic: str | None = None) -> ImuSeries:
     """Read a ``sensor_msgs/msg/Imu`` topic into an :class:`~halfcar.imu.ImuSeries`.
 
     ``topic=None`` picks the bag's only Imu topic. Samples keep the bag's order
     (bag time); ``t`` comes from ``header.stamp``. ``meta`` holds ``topic``,
     ``path``, ``storage``, ``time_offset_ns``, ``stamp_ns`` and ``bag_time_ns``
-    (int64), the per-message ``covariance`` arrays (N, 9) and
-    ``orientation_valid`` (N,) when only some messages carry an orientation
-    (the others are NaN).
+    (int64), the per-message ``covariance`` arrays (N, 9) and ``frame_ids``.
+    A field whose covariance[0] is -1 (REP-145 "no data") in every message is
+    None (``orientation``, ``gyro`` for an accelerometer-only phone, ``accel``);
+    in some messages only: NaN there, with ``meta["<field>_valid"]`` (N,) bool.
+
+    Messages sharing one byte layout (one frame_id, little endian: everything
+    written here or by rclpy) are decoded at once with numpy.
     """
     topic, info = _resolve_imu_topic(path, topic)
-    n = next(t.count for t in info.topics if t.name == topic)
-    stamp = np.empty(n, np.int64)
-    bag_t = np.empty(n, np.int64)
-    acc, gyr, quat = np.empty((n, 3)), np.empty((n, 3)), np.empty((n, 4))
-    cov = {k: np.empty((n, 9)) for k in ("orientation", "angular_velocity",
-                                         "linear_acceleration")}
-    frames = set()
-    i = 0
-    for _, tb, m in iter_messages(info.path, [topic]):
-        if i >= n:
-            raise BagError(f"{info.path}: topic {topic} holds more messages than its index "
-                           f"lists ({n}); the bag is corrupt")
-        stamp[i], bag_t[i] = _stamp_ns(m.header), tb
-        a, w, q = m.linear_acceleration, m.angular_velocity, m.orientation
-        acc[i] = (a.x, a.y, a.z)
-        gyr[i] = (w.x, w.y, w.z)
-        quat[i] = (q.x, q.y, q.z, q.w)
-        cov["orientation"][i] = m.orientation_covariance
-        cov["angular_velocity"][i] = m.angular_velocity_covariance
-        cov["linear_acceleration"][i] = m.linear_acceleration_covariance
-        frames.add(m.header.frame_id)
-        i += 1
-    offset = _split_offset(stamp)
-    t = (stamp - offset) / 1e9
-    valid = cov["orientation"][:, 0] != -1.0
-    meta = {"topic": topic, "path": str(info.path), "storage": info.storage,
-            "time_offset_ns": offset, "stamp_ns": stamp, "bag_time_ns": bag_t,
-            "covariance": cov, "frame_ids": sorted(frames)}
-    if valid.all():
-        orientation = quat
-    elif not valid.any():
-        orientation = None
+    bag_t, raw = read_raw(info.path, topic)
+    dec = decode_stamped(raw, 37)
+    stamp, frames, vals = dec if dec is not None else _imu_values_slow(raw)
+    return _imu_from_values(stamp, bag_t, frames, vals, topic, info)
+
+
+def _resolve_typed(path, topic, types, what, default=None, exclude_prefix=TRUTH_PREFIX):
+    """The topic to read among those of ``types`` (or the named one, checked)."""
+    info = bag_info(path)
+    present = ", ".join(f"{t.name} ({t.msgtype})" for t in info.topics) or "none"
+    kinds = " or ".join(types)
+    if topic is not None:
+        topic = normalize_topic(topic)
+        match = [t for t in info.topics if t.name == topic]
+        if not match:
+            raise BagError(f"{info.path}: topic {topic} not in the bag; topics present: "
+                           f"{present}")
+        if match[0].msgtype not in types:
+            raise BagError(f"{info.path}: topic {topic} is {match[0].msgtype}; {what} needs "
+                           f"{kinds}")
+        return match[0], info
+    cands = [t for t in info.topics if t.msgtype in types
+             and not t.name.startswith(exclude_prefix + "/")]
+    named = [t for t in cands if t.name == default]
+    if named:
+        return named[0], info
+    if len(cands) == 1:
+        return cands[0], info
+    if not cands:
+        raise BagError(f"{info.path}: no {what} in the bag (expected {default} or a topic of "
+                       f"type {kinds}); topics present: {present}")
+    raise BagError(f"{info.path}: {len(cands)} {what} topics "
+                   f"({', '.join(t.name for t in cands)}); name the one to read (topic=...)")
+
+
+def _imu_offset(info) -> int | None:
+    """``time_offset_ns`` that :func:`read_imu` gives the bag's only Imu topic (or None)."""
+    imus = [t.name for t in info.topics if t.msgtype == IMU_TYPE]
+    if len(imus) != 1:
+        return None
+    _, raw = read_raw(info.path, imus[0])
+    dec = decode_stamped(raw, 37)
+    stamp = dec[0] if dec is not None else _imu_values_slow(raw)[0]
+    return _split_offset(stamp)
+
+
+def read_speed(path, topic: str | None = None, *, offset_ns: int | None = None) -> SpeedSeries:
+    """The vehicle speed in a bag: ``t, v = read_speed(bag)`` (s, m/s).
+
+    Takes ``geometry_msgs/msg/TwistStamped`` or ``nav_msgs/msg/Odometry``; the
+    speed is ``twist.linear.x`` (``twist.twist.linear.x``), the forward speed in
+    the message's (body) frame. ``topic=None``: ``/speed``, else the only such
+    topic outside ``/truth``. ``t`` is on the time base of the bag's IMU topic
+    (``read_imu(bag).meta["time_offset_ns"]``) unless ``offset_ns`` is given, so
+    ``np.interp(imu.t, *read_speed(bag))`` is the speed at the IMU samples.
+    Raises :class:`BagError` listing the topics when the bag has no speed.
+    """
+    conn, info = _resolve_typed(path, topic, SPEED_TYPES, "speed", SPEED_TOPIC)
+    bag_t, raw = read_raw(info.path, conn.name)
+    dec = decode_stamped(raw, 6) if conn.msgtype == TWIST_STAMPED else None
+    if dec is not None:
+        stamp, frames, vals = dec
+        v = vals[:, 0]
     else:
-        orientation = np.where(valid[:, None], quat, np.nan)
-        meta["orientation_valid"] = valid
-    frame = sorted(frames)[0] if frames else "imu_link"
-    return ImuSeries(t, acc, gyr, orientation, frame, meta)
+        stamp, v, frames = np.empty(len(raw), np.int64), np.empty(len(raw)), set()
+        for i, data in enumerate(raw):
+            m = deserialize(data, conn.msgtype)
+            stamp[i] = _stamp_ns(m.header)
+            tw = m.twist.twist if conn.msgtype == ODOMETRY else m.twist
+            v[i] = tw.linear.x
+            frames.add(m.child_frame_id if conn.msgtype == ODOMETRY else m.header.frame_id)
+        frames = sorted(frames)
+    if offset_ns is None:
+        offset_ns = _imu_offset(info)
+    off = _split_offset(stamp) if offset_ns is None else int(offset_ns)
+    return SpeedSeries((stamp - off) / 1e9, v, frames[0] if frames else "base_link",
+                       {"topic": conn.name, "msgtype": conn.msgtype, "path": str(info.path),
+                        "time_offset_ns": off, "stamp_ns": stamp, "bag_time_ns": bag_t})
+
+
+def read_fix(path, topic: str | None = None, *, offset_ns: int | None = None) -> FixSeries:
+    """GPS fixes (``sensor_msgs/msg/NavSatFix``; ``/fix`` or the only one) as a FixSeries.
+
+    Time base as in :func:`read_speed`. Fixes with ``position_covariance_type``
+    unknown have ``position_covariance`` NaN; none known: None.
+    """
+    conn, info = _resolve_typed(path, topic, (NAV_SAT_FIX,), "GPS fix", FIX_TOPIC)
+    bag_t, raw = read_raw(info.path, conn.name)
+    n = len(raw)
+    stamp = np.empty(n, np.int64)
+    lat, lon, alt, status = np.empty(n), np.empty(n), np.empty(n), np.empty(n, np.int8)
+    cov = np.full((n, 9), np.nan)
+    frames = set()
+    for i, data in enumerate(raw):
+        m = deserialize(data, NAV_SAT_FIX)
+        stamp[i] = _stamp_ns(m.header)
+        lat[i], lon[i], alt[i], status[i] = m.latitude, m.longitude, m.altitude, m.status.status
+        if m.position_covariance_type != 0:
+            cov[i] = m.position_covariance
+        frames.add(m.header.frame_id)
+    if offset_ns is None:
+        offset_ns = _imu_offset(info)
+    off = _split_offset(stamp) if offset_ns is None else int(offset_ns)
+    known = np.all(np.isfinite(cov), axis=1)
+    return FixSeries((stamp - off) / 1e9, lat, lon, alt, cov if known.any() else None, status,
+                     sorted(frames)[0] if frames else "gps",
+                     {"topic": conn.name, "path": str(info.path), "time_offset_ns": off,
+                      "stamp_ns": stamp, "bag_time_ns": bag_t})
 
 
 def read_topic(path, topic: str):

@@ -1,9 +1,19 @@
-"""Phone-log importers: MATLAB Mobile, Sensor Logger and phyphox to an ImuSeries.
+"""Phone-log importers: what phones write today, to an ImuSeries (and speed, GPS).
+
+One reader per app: :mod:`.phyphox`, :mod:`.sensor_logger`, :mod:`.sensorlog`
+(iOS SensorLog), :mod:`.androsensor`, :mod:`.matlab_mobile`; shared parsing
+(separators, decimal commas, header units, time bases) in :mod:`.tables`.
 
 Every importer returns an :class:`~halfcar.imu.ImuSeries` in the **REP-103
 vehicle frame** (x forward, y left, z up; specific force in m/s^2 with +9.81 on
 z at rest; rad/s), with ``meta["import_report"]`` saying what was read, merged,
-trimmed and found odd. Units, axes and signs of each app: docs/bags.md.
+trimmed and found odd, and, when the recording has them, ``meta["speed"]``
+(:class:`halfcar.bagio.SpeedSeries`) and ``meta["fix"]``
+(:class:`halfcar.bagio.FixSeries`) on the same time base
+(``meta["time_offset_ns"]``). A recording without a gyroscope gives
+``gyro is None`` (absent: never NaN, never zero); in a bag it is written with
+``angular_velocity_covariance[0] = -1`` (docs/bags.md). Units, axes and signs of
+each app: docs/bags.md.
 
 Device frame -> vehicle frame. Phones use x to the right of the screen, y to its
 top edge, z out of the screen. ``mount`` gives the phone's attitude in the
@@ -24,15 +34,21 @@ sorted, duplicates averaged, for the interpolation only).
 
 from __future__ import annotations
 
-import re
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from ..imu import ImuSeries
 from ..params import GRAVITY
+from .tables import (  # noqa: F401  (re-exported: the importers' shared parsing)
+    FormatError,
+    header_list,
+    numeric_column,
+    read_table,
+    require_columns,
+    rows_of,
+    where,
+)
 
 #: Named phone attitudes: roll, pitch, yaw (deg) of the device frame in the vehicle frame.
 MOUNT_PRESETS = {
@@ -44,20 +60,6 @@ MOUNT_PRESETS = {
     "vehicle": (0.0, 0.0, 0.0),              # already in the vehicle frame
 }
 DEFAULT_MOUNT = "flat-top-forward"
-
-
-class FormatError(ValueError):
-    """A phone log that does not parse; the message names the file, row and column."""
-
-
-def where(file, row=None, column=None) -> str:
-    """``file, row 7, column 'x'`` (rows are lines of the file; the header is row 1)."""
-    s = str(file)
-    if row is not None:
-        s += f", row {row}"
-    if column is not None:
-        s += f", column {column!r}"
-    return s
 
 
 def device_rotation(mount=DEFAULT_MOUNT) -> Rotation:
@@ -179,6 +181,13 @@ def merge_streams(accel: Stream, gyro: Stream, report: ImportReport, *, base: st
         raise ValueError(f"base must be 'accel' or 'gyro'; got {base!r}")
     if method not in ("linear", "nearest"):
         raise ValueError(f"method must be 'linear' or 'nearest'; got {method!r}")
+    if gyro is None:  # accelerometer-only recording: nothing to merge
+        if accel.t.size == 0:
+            raise FormatError(f"{report.source}: no {accel.name} samples")
+        _check_stream(accel, report)
+        report.note("no gyroscope in the recording: the angular velocity is absent "
+                    "(angular_velocity_covariance[0] = -1 in the bag)")
+        return accel.t, accel.values, None
     for s in (accel, gyro):
         if s.t.size == 0:
             raise FormatError(f"{report.source}: no {s.name} samples")
@@ -224,11 +233,21 @@ def merge_streams(accel: Stream, gyro: Stream, report: ImportReport, *, base: st
 
 
 def finish(source, t, accel_dev, gyro_dev, report: ImportReport, *, mount=DEFAULT_MOUNT,
-           time_offset_ns: int = 0, frame_id: str = "base_link", extra_meta=None) -> ImuSeries:
-    """Rotate device-frame samples into the vehicle frame and build the ImuSeries."""
+           time_offset_ns: int = 0, frame_id: str = "base_link", extra_meta=None,
+           speed=None, fix=None):
+    """Rotate device-frame samples into the vehicle frame and build the ImuSeries.
+
+    ``gyro_dev`` None: no gyroscope (``ImuSeries.gyro is None``). ``speed``,
+    ``fix``: :class:`~halfcar.bagio.SpeedSeries` / :class:`~halfcar.bagio.FixSeries`
+    on the same time base (``time_offset_ns``), kept in ``meta``.
+    """
+    from ..bagio import make_imu_series
+
     R = device_rotation(mount)
     acc = R.apply(np.asarray(accel_dev, float)) if len(t) else np.zeros((0, 3))
-    gyr = R.apply(np.asarray(gyro_dev, float)) if len(t) else np.zeros((0, 3))
+    gyr = None
+    if gyro_dev is not None:
+        gyr = R.apply(np.asarray(gyro_dev, float)) if len(t) else np.zeros((0, 3))
     rpy = np.degrees(R.as_euler("xyz"))
     report.note(f"device -> vehicle rotation: {mount if isinstance(mount, str) else 'rpy'} "
                 f"(roll {rpy[0]:.1f}, pitch {rpy[1]:.1f}, yaw {rpy[2]:.1f} deg)")
@@ -246,86 +265,75 @@ def finish(source, t, accel_dev, gyro_dev, report: ImportReport, *, mount=DEFAUL
     meta = {"source": source, "import_report": report, "time_offset_ns": int(time_offset_ns),
             "device_rotation_rpy_deg": tuple(float(v) for v in rpy)}
     meta.update(extra_meta or {})
-    return ImuSeries(np.asarray(t, float), acc, gyr, None, frame_id, meta)
-
-
-# -- CSV helpers ------------------------------------------------------------------------------
-def read_table(path, text: str | None = None, *, name: str | None = None):
-    """Read a delimited text table as strings (delimiter and decimal comma sniffed).
-
-    Returns ``(DataFrame of str, source name)``. Malformed rows raise a
-    :class:`FormatError` naming the file and row.
-    """
-    import csv
-    import io
-
-    import pandas as pd
-
-    src = name or str(path)
-    if text is None:
-        try:
-            text = Path(path).read_text(encoding="utf-8-sig")
-        except UnicodeDecodeError as exc:
-            raise FormatError(f"{src}: not a UTF-8 text file ({exc})") from None
-    text = text.lstrip("\ufeff")
-    head = text[:4096]
-    if not head.strip():
-        raise FormatError(f"{src}: the file is empty")
-    try:
-        dialect = csv.Sniffer().sniff(head.splitlines()[0], delimiters=",;\t")
-        sep = dialect.delimiter
-    except csv.Error:
-        sep = ","
-    try:
-        df = pd.read_csv(io.StringIO(text), sep=sep, dtype=str, keep_default_na=False,
-                         skipinitialspace=True, engine="python")
-    except pd.errors.ParserError as exc:
-        m = re.search(r"line (\d+)", str(exc))
-        row = int(m.group(1)) if m else None
-        raise FormatError(f"{where(src, row)}: malformed row ({exc})") from None
-    except pd.errors.EmptyDataError:
-        raise FormatError(f"{src}: no header row") from None
-    df.columns = [str(c).strip().strip('"') for c in df.columns]
-    df.attrs["decimal_comma"] = sep in (";", "\t") and _has_decimal_comma(df)
-    df.attrs["source"] = src
-    return df, src
-
-
-def _has_decimal_comma(df) -> bool:
-    sample = df.head(20).to_numpy().ravel()
-    return any(re.fullmatch(r"[-+]?\d+,\d+(?:[eE][-+]?\d+)?", str(v).strip()) for v in sample)
-
-
-def numeric_column(df, column: str, *, allow_empty: bool = True) -> np.ndarray:
-    """A column as floats; the first non-numeric cell raises a FormatError with its row."""
-    import pandas as pd
-
-    raw = df[column].astype(str).str.strip()
-    if df.attrs.get("decimal_comma"):
-        raw = raw.str.replace(",", ".", regex=False)
-    vals = pd.to_numeric(raw.where(raw != "", "nan"), errors="coerce").to_numpy(dtype=float)
-    bad = np.isnan(vals) & ~raw.str.lower().isin(["", "nan"]).to_numpy()
-    if bad.any():
-        i = int(np.flatnonzero(bad)[0])
-        raise FormatError(f"{where(df.attrs.get('source', '?'), i + 2, column)}: "
-                          f"{raw.iloc[i]!r} is not a number")
-    if not allow_empty and np.isnan(vals).any():
-        i = int(np.flatnonzero(np.isnan(vals))[0])
-        raise FormatError(f"{where(df.attrs.get('source', '?'), i + 2, column)}: empty value")
-    return vals
-
-
-def require_columns(df, columns, what: str):
-    missing = [c for c in columns if c not in df.columns]
-    if missing:
-        raise FormatError(f"{df.attrs.get('source', '?')}: {what} needs column "
-                          f"{', '.join(repr(c) for c in missing)}; the header has "
-                          f"{', '.join(repr(c) for c in df.columns)}")
+    for key, series in (("speed", speed), ("fix", fix)):
+        if series is not None and len(series.t):
+            meta[key] = series
+            report.note(f"{key}: {series.describe()}")
+    return make_imu_series(np.asarray(t, float), acc, gyr, None, frame_id, meta)
 
 
 def importers() -> dict:
     """``{format name: load function}`` for ``halfcar import``."""
-    from . import matlab_mobile, phyphox, sensor_logger
+    from . import androsensor, matlab_mobile, phyphox, sensor_logger, sensorlog
 
     return {"matlab-mobile": matlab_mobile.load, "sensor-logger": sensor_logger.load,
-            "phyphox": phyphox.load}
+            "phyphox": phyphox.load, "sensorlog": sensorlog.load,
+            "androsensor": androsensor.load}
+
+
+def location(report: ImportReport, name: str, ns, offset_ns: int, *, speed=None, lat=None,
+             lon=None, alt=None, h_acc=None, v_acc=None, dedupe: bool = False):
+    """Speed and GPS fixes of a recording: ``(SpeedSeries | None, FixSeries | None)``.
+
+    ``ns``: int64 epoch (or relative) stamps; values in SI (m/s, deg, m). Invalid
+    samples are dropped and counted in the report: a negative or empty speed
+    (iOS writes -1 when it has none), a fix without latitude/longitude or at
+    exactly (0, 0) (apps write zeros before the first fix). ``dedupe``: keep only
+    rows where a value changed (apps that repeat the last fix on every sensor row).
+    """
+    from ..bagio import FixSeries, SpeedSeries
+
+    ns = np.asarray(ns, dtype=np.int64)
+    t = (ns - offset_ns) / 1e9
+    cols = [np.asarray(c, float) for c in (speed, lat, lon, alt) if c is not None]
+    keep = np.ones(ns.size, bool)
+    if dedupe and ns.size > 1 and cols:
+        vals = np.column_stack(cols)
+        same = np.all((vals[1:] == vals[:-1]) | (np.isnan(vals[1:]) & np.isnan(vals[:-1])), 1)
+        keep[1:] = ~same
+        if same.any():
+            report.note(f"{name}: {int(same.sum())} rows repeat the previous fix (the app logs "
+                        f"the last fix on every row); {int(keep.sum())} distinct fixes kept")
+    spd = fix = None
+    if speed is not None:
+        v = np.asarray(speed, float)
+        ok = keep & np.isfinite(v) & (v >= 0)
+        bad = int(np.sum(keep & ~ok))
+        if bad:
+            report.warn(f"{name}: {bad} samples without a valid speed (empty or negative) "
+                        "dropped")
+        if ok.any():
+            spd = SpeedSeries(t[ok], v[ok], "base_link",
+                              {"time_offset_ns": int(offset_ns), "source": name})
+    if lat is not None and lon is not None:
+        la, lo = np.asarray(lat, float), np.asarray(lon, float)
+        ok = keep & np.isfinite(la) & np.isfinite(lo) & ~((la == 0) & (lo == 0))
+        bad = int(np.sum(keep & ~ok))
+        if bad:
+            report.warn(f"{name}: {bad} rows without a position fix (empty or 0, 0) dropped")
+        if ok.any():
+            cov = None
+            if h_acc is not None:
+                h = np.asarray(h_acc, float)[ok]
+                # no vertical accuracy: its variance approximated by the horizontal one
+                v = np.asarray(v_acc, float)[ok] if v_acc is not None else h
+                cov = np.zeros((h.size, 9))
+                cov[:, 0] = cov[:, 4] = h ** 2
+                cov[:, 8] = v ** 2
+                cov[~(np.isfinite(h) & (h >= 0) & np.isfinite(v) & (v >= 0))] = np.nan
+            meta = {"time_offset_ns": int(offset_ns), "source": name,
+                    "covariance_type": 2 if v_acc is not None else 1}
+            fix = FixSeries(t[ok], la[ok], lo[ok],
+                            None if alt is None else np.asarray(alt, float)[ok], cov, None,
+                            "gps", meta)
+    return spd, fix

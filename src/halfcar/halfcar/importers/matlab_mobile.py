@@ -65,12 +65,24 @@ def _classify(column: str):
     return None
 
 
-def _time_column(df):
+def _time_columns(df) -> dict:
+    """``{sensor or None: time column}``: ``Timestamp``/``Time``/``t``, or a sensor's own
+    (``Acceleration_Timestamp``, ``Timestamp_AngularVelocity``, ``AccelTime``)."""
+    out = {}
     for c in df.columns:
-        if _norm(c) in _TIMES:
-            return c
-    raise FormatError(f"{df.attrs['source']}: no time column (Timestamp/Time/t); the header "
-                      f"has {', '.join(map(repr, df.columns))}")
+        n = _norm(c)
+        if n in _TIMES:
+            out.setdefault(None, c)
+            continue
+        for sensor, words in (("acc", _ACC), ("gyr", _GYR)):
+            if any(n in (w + tw, tw + w) for w in words if len(w) > 1 for tw in _TIMES
+                   if len(tw) > 1):
+                out.setdefault(sensor, c)
+    if not out:
+        raise FormatError(f"{df.attrs['source']}: no time column (Timestamp, Time, t or "
+                          f"Acceleration_Timestamp); the header has "
+                          f"{', '.join(map(repr, df.columns))}")
+    return out
 
 
 def _parse_times(df, column):
@@ -124,6 +136,15 @@ def _sensor_columns(df, sensor_hint=None):
     return found
 
 
+def _hint_of(df, path, gyro):
+    """The sensor that bare ``X, Y, Z`` columns belong to."""
+    times = _time_columns(df)
+    named = [k for k in times if k is not None]
+    if len(named) == 1:
+        return named[0]
+    return _hint(path) or ("acc" if gyro is not None else None)
+
+
 def _stream_from(df, t, cols, name):
     vals = np.column_stack([numeric_column(df, cols[k]) for k in range(3)])
     ok = ~np.all(np.isnan(vals), axis=1)  # synchronize() fills the other sensor's gaps
@@ -141,19 +162,30 @@ def _hint(path):
 
 def _load_csv(path, gyro, report):
     df, src = read_table(path)
-    t, offset = _parse_times(df, _time_column(df))
-    cols = _sensor_columns(df, _hint(path) or ("acc" if gyro is not None else None))
+    times = _time_columns(df)
+    parsed = {k: _parse_times(df, c) for k, c in times.items()}
+    hint = _hint_of(df, path, gyro)
+    cols = _sensor_columns(df, hint)
+    if not cols["acc"] and not cols["gyr"] and hint is None:
+        raise FormatError(f"{src}: columns {', '.join(map(repr, df.columns))}: cannot tell which "
+                          "sensor X, Y, Z belong to; name the file Acceleration.csv (or "
+                          "AngularVelocity.csv), or write it with writetimetable(synchronize("
+                          "Acceleration, AngularVelocity)) for X_Acceleration, ... columns")
+    offsets = {off for _, off in parsed.values()}
+    offset = min(offsets)
     streams = {}
     for key, name in (("acc", "accelerometer"), ("gyr", "gyroscope")):
         if len(cols[key]) == 3:
-            streams[key] = _stream_from(df, t, cols[key], name)
+            t, off = parsed.get(key) or parsed.get(None) or next(iter(parsed.values()))
+            streams[key] = _stream_from(df, t + (off - offset) / 1e9, cols[key], name)
         elif cols[key]:
             raise FormatError(f"{src}: {name} axis columns incomplete "
                               f"({', '.join(cols[key].values())})")
     if gyro is not None:
         gdf, gsrc = read_table(gyro)
         report.source = f"{src} + {gsrc}"
-        gt, goff = _parse_times(gdf, _time_column(gdf))
+        gtimes = _time_columns(gdf)
+        gt, goff = _parse_times(gdf, gtimes.get("gyr") or next(iter(gtimes.values())))
         gcols = _sensor_columns(gdf, "gyr")
         if len(gcols["gyr"]) != 3:
             raise FormatError(f"{gsrc}: no angular-velocity X/Y/Z columns; the header has "
@@ -163,13 +195,14 @@ def _load_csv(path, gyro, report):
                               f"but {src}'s are {'absolute' if offset else 'relative'}")
         streams["gyr"] = _stream_from(gdf, gt + (goff - offset) / 1e9, gcols["gyr"],
                                       "gyroscope")
-    for key, what in (("acc", "Acceleration"), ("gyr", "AngularVelocity")):
-        if key not in streams:
-            raise FormatError(f"{report.source}: no {what} X/Y/Z columns found; the header has "
-                              f"{', '.join(map(repr, df.columns))}"
-                              + ("; pass the gyroscope CSV as gyro=... (--gyro FILE)"
-                                 if key == "gyr" else ""))
-    return streams["acc"], streams["gyr"], offset
+    if "acc" not in streams:
+        raise FormatError(f"{report.source}: no Acceleration X/Y/Z columns found; the header has "
+                          f"{', '.join(map(repr, df.columns))}"
+                          + ("; this looks like the AngularVelocity log: pass the Acceleration "
+                             "CSV as FILE and this one as --gyro" if "gyr" in streams else ""))
+    if "gyr" not in streams:
+        report.note("no AngularVelocity columns and no --gyro file: accelerometer only")
+    return streams["acc"], streams.get("gyr"), offset
 
 
 # -- .mat struct form ------------------------------------------------------------------------
@@ -230,19 +263,35 @@ def _load_mat(path, report):
                           "with writetimetable") from None
     except (ValueError, TypeError, OSError) as exc:
         raise FormatError(f"{src}: not a readable MAT file ({exc})") from None
+    workspace = "__function_workspace__" in data
     data = {k: v for k, v in data.items() if not k.startswith("__")}
+    opaque = [k for k, v in data.items() if _is_opaque(v)]
+    if ("Acceleration" not in data and (workspace or opaque or "None" in data)):
+        # MATLAB objects (timetables): scipy returns them as opaque values, often under the
+        # name None, with their contents in __function_workspace__
+        raise FormatError(
+            f"{src}: holds MATLAB objects (MATLAB Mobile's timetables Acceleration, "
+            "AngularVelocity, ...) that scipy cannot read. In MATLAB export them to CSV: "
+            "writetimetable(Acceleration, 'Acceleration.csv'); writetimetable(AngularVelocity, "
+            "'AngularVelocity.csv') and import with halfcar import matlab-mobile "
+            "Acceleration.csv --gyro AngularVelocity.csv (or save a struct: s.Timestamp = "
+            "posixtime(Acceleration.Timestamp); s.X = Acceleration.X; ...)")
     pool = data
     if "Acceleration" not in data:
         structs = [v for v in data.values() if isinstance(v, dict) and "Acceleration" in v]
         if len(structs) == 1:
             pool = structs[0]
-    if "Acceleration" not in pool or "AngularVelocity" not in pool:
-        raise FormatError(f"{src}: needs variables (or struct fields) 'Acceleration' and "
-                          f"'AngularVelocity'; found {', '.join(pool) or 'none'}")
+    if "Acceleration" not in pool:
+        raise FormatError(f"{src}: needs a variable (or struct field) 'Acceleration' (and "
+                          f"'AngularVelocity' for the gyro); found {', '.join(pool) or 'none'}")
     acc, off_a = _mat_stream(src, "Acceleration", pool["Acceleration"], "accelerometer")
-    gyr, off_g = _mat_stream(src, "AngularVelocity", pool["AngularVelocity"], "gyroscope")
-    if off_a != off_g:
-        gyr.t = gyr.t + (off_g - off_a) / 1e9
+    gyr = None
+    if "AngularVelocity" in pool:
+        gyr, off_g = _mat_stream(src, "AngularVelocity", pool["AngularVelocity"], "gyroscope")
+        if off_a != off_g:
+            gyr.t = gyr.t + (off_g - off_a) / 1e9
+    else:
+        report.note("no AngularVelocity in the file: accelerometer only")
     if "Orientation" in pool:
         report.note("Orientation not imported (platform-specific Euler conventions)")
     return acc, gyr, off_a
