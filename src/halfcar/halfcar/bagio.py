@@ -677,15 +677,49 @@ def write_bag(path, records, storage: str = "sqlite3", *, overwrite: bool = Fals
     qos = [default_qos(qos_depth)]
     with Writer(path, version=BAG_VERSION, storage_plugin=plugin) as w:
         conns = {}
+        batch = []
         for tb, _, topic, mt, msg in rows:
             key = (topic, mt)
             if key not in conns:
                 if any(t == topic for t, _ in conns):
                     raise BagError(f"{path}: topic {topic} given with two message types")
                 conns[key] = w.add_connection(topic, mt, typestore=ts, offered_qos_profiles=qos)
-            w.write(conns[key], tb, msg if isinstance(msg, (bytes, bytearray, memoryview))
-                    else ts.serialize_cdr(msg, mt))
+            batch.append((conns[key], tb, msg if isinstance(msg, (bytes, bytearray, memoryview))
+                          else ts.serialize_cdr(msg, mt)))
+        write_many(w, batch)
     return path
+
+
+def write_many(writer, items) -> None:
+    """``writer.write(conn, t, data)`` for every item, in order; one ``executemany`` on sqlite3.
+
+    rosbags' sqlite3 storage runs one INSERT per message; this inserts the same
+    rows in one statement and keeps the writer's counts and time span, so the
+    bag (database and metadata.yaml) is the same. Other storages (mcap) and
+    other writers go message by message.
+    """
+    from rosbags.rosbag2 import Writer
+    from rosbags.rosbag2.storage_sqlite3 import Sqlite3Writer
+
+    storage = getattr(writer, "storage", None)
+    fast = (isinstance(writer, Writer) and isinstance(storage, Sqlite3Writer)
+            and getattr(writer, "compression_mode", None) is not None
+            and writer.compression_mode.name == "NONE" and hasattr(storage, "cursor"))
+    if not fast:
+        for conn, t, data in items:
+            writer.write(conn, t, data)
+        return
+    known = {c.id for c in writer.connections}
+    if any(c.id not in known for c, _, _ in items):
+        raise BagError("write_many: a connection that was not added to this writer")
+    storage.cursor.executemany("INSERT INTO messages (topic_id, timestamp, data) "
+                               "VALUES(?, ?, ?)", [(c.id, t, d) for c, t, d in items])
+    for c, _, _ in items:
+        writer.counts[c.id] += 1
+    if items:
+        times = [t for _, t, _ in items]
+        writer.min_timestamp = min(writer.min_timestamp, min(times))
+        writer.max_timestamp = max(writer.max_timestamp, max(times))
 
 
 @contextlib.contextmanager
@@ -984,12 +1018,28 @@ def _resolve_imu_topic(path, topic):
 
 
 def read_raw(path, topic: str):
-    """``(bag_time_ns (N,) int64, [CDR bytes])`` of one topic, in bag order (index-checked)."""
-    tb, raw = [], []
-    for _, t, data in iter_messages(path, [topic], raw=True):
-        tb.append(t)
-        raw.append(data)
-    return np.array(tb, dtype=np.int64), raw
+    """``(bag_time_ns (N,) int64, [CDR bytes])`` of one topic, in bag order.
+
+    The count read is checked against the bag's index (a truncated bag raises
+    :class:`BagError`), as :func:`iter_messages` does.
+    """
+    with _open_reader(path) as (reader, p):
+        topic = normalize_topic(topic)
+        conns = [c for c in reader.connections if c.topic == topic]
+        if not conns:
+            raise BagError(f"{p}: topic {topic} not in the bag; topics present: "
+                           f"{_topic_list(reader)}")
+        expected = sum(int(c.msgcount) for c in conns)
+        try:
+            rows = list(reader.messages(connections=conns))
+        except Exception as exc:
+            raise BagError(f"{p}: failed while reading messages ({type(exc).__name__}: {exc}); "
+                           "the bag may be truncated or corrupt") from exc
+    if len(rows) != expected:
+        raise BagError(f"{p}: topic {topic}: the bag's index lists {expected} messages but "
+                       f"{len(rows)} could be read; the bag is truncated or corrupt")
+    tb = np.fromiter((r[1] for r in rows), np.int64, len(rows))
+    return tb, [r[2] for r in rows]
 
 
 def _imu_values_slow(raw, msgtype=IMU_TYPE):
