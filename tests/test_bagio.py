@@ -244,8 +244,10 @@ for frame in ("imu", "imu_link_xy", "phone"):  # 3 and 11 chars: no padding afte
     for ori in (q, None):
         s = ImuSeries(np.sort(rng.uniform(0, 1e4, n)), rng.normal(size=(n, 3)),
                       rng.normal(size=(n, 3)), ori, frame)
-        for stamp, m in bagio.imu_messages(s):
+        _, fast = bagio.imu_cdr(s)  # the vectorised bytes the bags hold
+        for k, (stamp, m) in enumerate(bagio.imu_messages(s)):
             ours = bytes(ts.serialize_cdr(m, bagio.IMU_TYPE))
+            assert fast[k] == ours
             r = Imu()
             r.header.stamp.sec, r.header.stamp.nanosec = divmod(stamp, 10**9)
             r.header.frame_id = frame
@@ -320,3 +322,126 @@ def test_copied_bag_directory_still_reads(tmp_path, drive):
     bag = write_imu_bag(tmp_path / "a", imu)
     moved = shutil.copytree(bag, tmp_path / "elsewhere" / "a")
     _exact(read_imu(moved).accel, imu.accel)
+
+
+# -- vectorised CDR, absent channels, speed and GPS -------------------------------------------
+@pytest.mark.parametrize("frame", ["", "a", "imu", "imu_link", "base_link_xy", "phone_frame_17ch"])
+def test_vectorised_imu_cdr_is_rosbags_serialisation(drive, frame):
+    _, imu, _, _ = drive
+    ts = bagio.typestore()
+    for ori in (imu.orientation, None):
+        for gyro in (imu.gyro, None):
+            s = bagio.make_imu_series(imu.t, imu.accel, gyro, ori, frame, dict(imu.meta))
+            stamps, fast = bagio.imu_cdr(s)
+            slow = [bytes(ts.serialize_cdr(m, bagio.IMU_TYPE)) for _, m in bagio.imu_messages(s)]
+            assert fast == slow
+            st, frames, vals = bagio.decode_stamped(fast, 37)
+            np.testing.assert_array_equal(st, stamps)
+            assert frames == [frame]
+            _exact(vals[:, 25:28], s.accel)
+
+
+def test_absent_gyro_round_trip_and_a_partly_absent_one(tmp_path, drive):
+    _, imu, _, _ = drive
+    acc_only = bagio.make_imu_series(imu.t, imu.accel, None, None, "base_link")
+    back = read_imu(write_imu_bag(tmp_path / "a", acc_only))
+    assert back.gyro is None and back.orientation is None
+    _exact(back.accel, imu.accel)
+    # a bag where only some messages carry a gyro (e.g. a sensor that started late)
+    ts = bagio.typestore()
+    _, blobs = bagio.imu_cdr(imu)
+    _, absent = bagio.imu_cdr(bagio.make_imu_series(imu.t, imu.accel, None, imu.orientation,
+                                                    imu.frame_id))
+    half = len(imu) // 2
+    recs = [("/imu", bagio.IMU_TYPE, int(ns), absent[i] if i < half else blobs[i])
+            for i, ns in enumerate(bagio.seconds_to_ns(imu.t))]
+    mixed = read_imu(bagio.write_bag(tmp_path / "m", recs))
+    valid = mixed.meta["gyro_valid"]
+    np.testing.assert_array_equal(valid, np.arange(len(imu)) >= half)
+    assert np.isnan(mixed.gyro[:half]).all()
+    _exact(mixed.gyro[half:], imu.gyro[half:])
+    # messages with different frame ids decode one by one, to the same values
+    other = bagio.make_imu_series(imu.t, imu.accel, imu.gyro, imu.orientation, "other_frame")
+    _, blobs2 = bagio.imu_cdr(other)
+    assert bagio.decode_stamped(blobs[:3] + blobs2[3:6], 37) is None
+    two = read_imu(bagio.write_bag(tmp_path / "f", [
+        ("/imu", bagio.IMU_TYPE, int(ns), (blobs if i % 2 else blobs2)[i])
+        for i, ns in enumerate(bagio.seconds_to_ns(imu.t))]))
+    _exact(two.gyro, imu.gyro)
+    assert two.meta["frame_ids"] == sorted({imu.frame_id, "other_frame"})
+    assert ts is bagio.typestore()
+
+
+def test_speed_and_fix_topics(tmp_path, drive):
+    _, imu, _, _ = drive
+    off = 1_765_627_200 * 10**9
+    imu = bagio.make_imu_series(imu.t, imu.accel, imu.gyro, None, "base_link",
+                                {"time_offset_ns": off})
+    ts_ = np.arange(0.0, 4.0, 0.5) + 0.2
+    speed = bagio.SpeedSeries(ts_, 10 + ts_, meta={"time_offset_ns": off})
+    fix = bagio.FixSeries(ts_, np.full(ts_.size, 50.5), np.linspace(6.0, 6.001, ts_.size),
+                          np.full(ts_.size, 180.0), np.tile(np.diag([9.0, 9.0, 25.0]).ravel(),
+                                                            (ts_.size, 1)),
+                          meta={"time_offset_ns": off})
+    bag = write_imu_bag(tmp_path / "b", imu, extra={"/speed": speed, "/fix": fix})
+    t, v = bagio.read_speed(bag)
+    _exact(v, speed.speed)
+    np.testing.assert_allclose(t, ts_, atol=1e-9)  # the IMU's time base
+    got = bagio.read_fix(bag)
+    _exact(got.longitude, fix.longitude)
+    _exact(got.position_covariance, fix.position_covariance)
+    msg = next(m for c, _, m in bagio.iter_messages(bag, ["/fix"]))
+    assert msg.position_covariance_type == 2 and msg.status.service == 1
+    with pytest.raises(BagError, match=r"topic /imu is sensor_msgs/msg/Imu; speed needs "
+                                       r"geometry_msgs/msg/TwistStamped or nav_msgs/msg/Odometry"):
+        bagio.read_speed(bag, "/imu")
+    # nav_msgs/Odometry (e.g. from a wheel-odometry node) is read the same way
+    T = bagio.typestore().types
+    recs = []
+    for k, ns in enumerate(bagio.seconds_to_ns(ts_, off)):
+        odo = T[bagio.ODOMETRY](
+            header=bagio._header(int(ns), "odom"), child_frame_id="base_link",
+            pose=T["geometry_msgs/msg/PoseWithCovariance"](
+                pose=T["geometry_msgs/msg/Pose"](
+                    position=T["geometry_msgs/msg/Point"](x=0.0, y=0.0, z=0.0),
+                    orientation=T["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0,
+                                                                  w=1.0)),
+                covariance=np.zeros(36)),
+            twist=T["geometry_msgs/msg/TwistWithCovariance"](
+                twist=T["geometry_msgs/msg/Twist"](
+                    linear=T["geometry_msgs/msg/Vector3"](x=float(speed.speed[k]), y=0.0,
+                                                          z=0.0),
+                    angular=T["geometry_msgs/msg/Vector3"](x=0.0, y=0.0, z=0.0)),
+                covariance=np.zeros(36)))
+        recs.append(("/odom", bagio.ODOMETRY, int(ns), odo))
+    odo_bag = bagio.write_bag(tmp_path / "o", recs)
+    t2, v2 = bagio.read_speed(odo_bag)
+    _exact(v2, speed.speed)
+    np.testing.assert_allclose(t2, ts_, atol=1e-9)  # no IMU: its own first whole second
+    both = bagio.write_bag(tmp_path / "two", recs + [
+        ("/speed2", bagio.TWIST_STAMPED, ns, m) for ns, m in bagio.speed_messages(speed)])
+    with pytest.raises(BagError, match="2 speed topics"):
+        bagio.read_speed(both)
+    t3, v3 = bagio.read_speed(both, "/odom")  # unpacks as (t, v)
+    _exact(v3, speed.speed)
+
+
+def test_batched_sqlite_write_is_the_same_bag(tmp_path, drive):
+    _, imu, truth, _ = drive
+    fast = write_imu_bag(tmp_path / "fast", imu, truth=truth)
+    from rosbags.rosbag2 import Writer
+
+    slow = tmp_path / "slow"
+    ts = bagio.typestore()
+    with Writer(slow, version=bagio.BAG_VERSION) as w:
+        conns = {}
+        for c, tb, data in bagio.iter_messages(fast, raw=True):
+            if c.topic not in conns:
+                conns[c.topic] = w.add_connection(c.topic, c.msgtype, typestore=ts)
+            w.write(conns[c.topic], tb, data)  # rosbags' own path, one INSERT per message
+    a, b = bagio.bag_info(fast), bagio.bag_info(slow)
+    assert (a.start_ns, a.end_ns, a.message_count) == (b.start_ns, b.end_ns, b.message_count)
+    assert [(t.name, t.count) for t in a.topics] == [(t.name, t.count) for t in b.topics]
+    ra = [(c.topic, t, d) for c, t, d in bagio.iter_messages(fast, raw=True)]
+    rb = [(c.topic, t, d) for c, t, d in bagio.iter_messages(slow, raw=True)]
+    assert ra == rb

@@ -331,3 +331,317 @@ def test_matlab_mobile_at_rest_per_sensor_files(tmp_path):
     np.testing.assert_allclose(imu.accel, np.tile([-0.01, -0.02, 9.81], (5, 1)), atol=1e-12)
     np.testing.assert_allclose(imu.gyro, np.tile([0.2, -0.1, 0.3], (5, 1)), atol=1e-12)
     assert "WARNING" not in str(imu.meta["import_report"])
+
+
+# -- phyphox 1.1.x ------------------------------------------------------------------------
+from phone_samples import (  # noqa: E402
+    androsensor_csv,
+    gps_track,
+    phyphox_export,
+    sensorlog_csv,
+)
+
+from halfcar import bagio  # noqa: E402
+from halfcar.importers import androsensor, sensorlog  # noqa: E402
+from halfcar.importers.tables import parse_header, unit_factor  # noqa: E402
+
+START = 1765627200.5  # phyphox meta/time.csv system time of START (s since the epoch)
+
+
+@pytest.mark.parametrize("sep,decimal", [(",", "."), (";", ","), ("\t", ","), ("\t", "."),
+                                         (";", ".")])
+@pytest.mark.parametrize("as_zip", [True, False])
+def test_phyphox_11_export_recovers_the_vehicle_frame(tmp_path, vehicle, sep, decimal, as_zip):
+    t, acc_v, gyr_v = vehicle
+    acc_d, gyr_d = device_from_vehicle(acc_v, gyr_v, FWD)
+    p = tmp_path / ("exp.zip" if as_zip else "exp")
+    if not as_zip:
+        p.mkdir()
+    phyphox_export(p, t, acc_d, gyr_d, sep=sep, decimal=decimal, as_zip=as_zip)
+    imu = phyphox.load(p)
+    np.testing.assert_allclose(imu.accel, acc_v, rtol=1e-8, atol=1e-8)  # 10 digits written
+    np.testing.assert_allclose(imu.gyro, gyr_v, rtol=1e-8, atol=1e-9)
+    stamps = imu.meta["time_offset_ns"] + np.rint(imu.t * 1e9).astype(np.int64)
+    np.testing.assert_array_equal(stamps, np.rint((START + t) * 1e9).astype(np.int64))
+    rep = str(imu.meta["import_report"])
+    assert "device: Google, Pixel 7, Android 14, 1.1.16" in rep and "WARNING" not in rep
+
+
+def test_phyphox_pauses_map_each_span_to_the_system_clock(tmp_path):
+    t = np.arange(0.0, 10.0, 0.5)  # experiment time: paused at 5 s for 60 s
+    acc = np.tile([0.0, 0.0, 9.81], (t.size, 1))
+    p = phyphox_export(tmp_path / "p.zip", t, acc, np.zeros_like(acc),
+                       events=[("START", 0.0, START), ("PAUSE", 5.0, START + 5.0),
+                               ("START", 5.0, START + 65.0)])
+    imu = phyphox.load(p)
+    abs_t = imu.meta["time_offset_ns"] / 1e9 + imu.t
+    want = START + t + np.where(t >= 5.0, 60.0, 0.0)
+    np.testing.assert_allclose(abs_t, want, atol=1e-6)
+    assert "2 START events" in str(imu.meta["import_report"])
+
+
+def test_phyphox_location_gives_speed_and_fixes(tmp_path, vehicle):
+    t, acc_v, gyr_v = vehicle
+    acc_d, gyr_d = device_from_vehicle(acc_v, gyr_v, FWD)
+    gps = gps_track(3.0, rate=2.0)
+    gps["speed"][0] = np.nan  # no speed in the first fix
+    p = phyphox_export(tmp_path / "p.zip", t, acc_d, gyr_d, location=gps, sep=";", decimal=",")
+    imu = phyphox.load(p)
+    spd, fix = imu.meta["speed"], imu.meta["fix"]
+    np.testing.assert_allclose(spd.t - imu.t[0], gps["t"][1:], atol=1e-9)  # imu.t's base
+    np.testing.assert_allclose(spd.speed, gps["speed"][1:], rtol=1e-9)
+    np.testing.assert_allclose(fix.longitude, gps["lon"], rtol=1e-9)
+    np.testing.assert_allclose(fix.position_covariance[:, [0, 4, 8]],
+                               np.tile([16.0, 16.0, 36.0], (len(fix), 1)), rtol=1e-9)
+    assert any("1 samples without a valid speed" in w for w in imu.meta["import_report"].warnings)
+
+
+def test_phyphox_accelerometer_only_and_without_g(tmp_path, vehicle):
+    t, acc_v, _ = vehicle
+    acc_d, _ = device_from_vehicle(acc_v, acc_v, FWD)
+    p = phyphox_export(tmp_path / "a.zip", t, acc_d)
+    imu = phyphox.load(p)
+    assert imu.gyro is None
+    np.testing.assert_allclose(imu.accel, acc_v, rtol=1e-8, atol=1e-8)
+    lin = phyphox_export(tmp_path / "lin.zip", t, linear=acc_d - [0.0, 0.0, 9.81])
+    with pytest.raises(FormatError, match="'Acceleration without g'.*linear='add-gravity'"):
+        phyphox.load(lin)
+    # a phone at rest, level: adding g back is exact, and the report says what was assumed
+    rest = phyphox_export(tmp_path / "rest.zip", t, linear=np.zeros((t.size, 3)))
+    back = phyphox.load(rest, linear="add-gravity", mount="flat-top-left")
+    np.testing.assert_allclose(back.accel, np.tile([0.0, 0.0, G], (t.size, 1)), atol=1e-12)
+    assert any("+g added" in w for w in back.meta["import_report"].warnings)
+
+
+# -- Sensor Logger variants -------------------------------------------------------------------
+@pytest.mark.parametrize("style,times", [("lower", "both"), ("upper", "ns"), ("unit", "both"),
+                                         ("lower", "elapsed")])
+def test_sensor_logger_header_variants(tmp_path, vehicle, style, times):
+    t, acc_v, gyr_v = vehicle
+    acc_d, gyr_d = device_from_vehicle(acc_v, gyr_v, FWD)
+    z = sensor_logger_zip(tmp_path / "r.zip", T0, t, acc_d, t, gyr_d, style=style, times=times)
+    imu = sensor_logger.load(z)
+    np.testing.assert_allclose(imu.accel, acc_v, atol=1e-9)
+    np.testing.assert_allclose(imu.gyro, gyr_v, atol=1e-12)
+    if times == "elapsed":  # relative times only: seconds since the start tap
+        np.testing.assert_allclose(imu.meta["time_offset_ns"] / 1e9 + imu.t, t + 0.25, atol=1e-9)
+
+
+def test_sensor_logger_standardisation_column_decides_the_ios_sign(tmp_path, vehicle):
+    t, acc_v, gyr_v = vehicle
+    acc_d, gyr_d = device_from_vehicle(acc_v, gyr_v, FWD)
+    for std in (True, False):
+        z = sensor_logger_zip(tmp_path / f"s{std}.zip", T0, t, acc_d, t, gyr_d, platform="ios",
+                              standardisation=std)
+        imu = sensor_logger.load(z)
+        np.testing.assert_allclose(imu.accel, acc_v, atol=1e-9)  # +g on z either way
+        assert imu.meta["standardised"] is std
+        assert "(from Metadata.csv)" in str(imu.meta["import_report"])
+    # told otherwise: the user's word is used, and the conflict is reported
+    wrong = sensor_logger.load(tmp_path / "sTrue.zip", standardised=False)
+    assert np.median(wrong.accel[:, 2]) < 0
+    assert any("Metadata.csv says standardisation=true" in w
+               for w in wrong.meta["import_report"].warnings)
+
+
+def test_sensor_logger_location_speed(tmp_path, vehicle):
+    t, acc_v, gyr_v = vehicle
+    acc_d, gyr_d = device_from_vehicle(acc_v, gyr_v, FWD)
+    gps = gps_track(3.0)
+    gps["speed"][1] = -1.0  # iOS: unknown speed
+    z = sensor_logger_zip(tmp_path / "r.zip", T0, t, acc_d, t, gyr_d, platform="ios",
+                          location=gps)
+    imu = sensor_logger.load(z)
+    spd = imu.meta["speed"]
+    keep = np.arange(gps["t"].size) != 1
+    np.testing.assert_allclose(spd.t - imu.t[0], gps["t"][keep], atol=1e-9)
+    np.testing.assert_allclose(spd.speed, gps["speed"][keep])
+    assert len(imu.meta["fix"]) == gps["t"].size
+    assert any("1 samples without a valid speed" in w for w in imu.meta["import_report"].warnings)
+
+
+# -- SensorLog (iOS) --------------------------------------------------------------------------
+def test_sensorlog_g_units_ios_sign_and_clock(tmp_path, vehicle):
+    t, acc_v, gyr_v = vehicle
+    acc_d, gyr_d = device_from_vehicle(acc_v, gyr_v, FWD)
+    gps = gps_track(3.0)
+    gps["speed"][0] = -1.0
+    p = sensorlog_csv(tmp_path / "log.csv", t, acc_d, gyr_d, location=gps)
+    imu = sensorlog.load(p)
+    np.testing.assert_allclose(imu.accel, acc_v, rtol=1e-8, atol=1e-8)  # g -> m/s^2, sign
+    np.testing.assert_allclose(imu.gyro, gyr_v, rtol=1e-8, atol=1e-9)
+    abs_t = imu.meta["time_offset_ns"] / 1e9 + imu.t
+    np.testing.assert_allclose(np.diff(abs_t), np.diff(t), atol=1e-6)  # the sensor's own clock
+    assert abs(abs_t[0] - (1765627200.25 + 0.005)) < 0.002  # on the wall clock, log delay 4-6 ms
+    spd, fix = imu.meta["speed"], imu.meta["fix"]
+    np.testing.assert_allclose(spd.speed, gps["speed"][1:])  # -1 (unknown) dropped
+    assert len(fix) == gps["t"].size  # the repeated rows are one fix each
+    np.testing.assert_allclose(fix.t + fix.meta["time_offset_ns"] / 1e9, 1765627200.25 + gps["t"])
+
+
+def test_sensorlog_at_rest_and_malformed(tmp_path):
+    # face up on a table: Core Motion reads z = -1 g; the specific force is +9.80665 on z
+    p = tmp_path / "rest.csv"
+    p.write_text("loggingTime(txt),accelerometerTimestamp_sinceReboot(s),"
+                 "accelerometerAccelerationX(G),accelerometerAccelerationY(G),"
+                 "accelerometerAccelerationZ(G)\n"
+                 + "".join(f"2026-12-13T13:00:00.{k}00+01:00,{100 + 0.1 * k:.1f},0,0,-1\n"
+                           for k in range(5)))
+    imu = sensorlog.load(p)
+    np.testing.assert_allclose(imu.accel, np.tile([0.0, 0.0, G], (5, 1)), atol=1e-12)
+    assert imu.gyro is None
+    bad = tmp_path / "bad.csv"
+    bad.write_text(p.read_text().replace(",0,0,-1\n2026-12-13T13:00:00.200", ",0,O,-1\n"
+                                         "2026-12-13T13:00:00.200"))
+    with pytest.raises(FormatError, match=r"bad\.csv, row 3, column "
+                                          r"'accelerometerAccelerationY\(G\)': 'O'"):
+        sensorlog.load(bad)
+    (tmp_path / "x.csv").write_text("loggingTime(txt),foo\n1,2\n")
+    with pytest.raises(FormatError, match=r"x\.csv, row 2, column 'loggingTime\(txt\)'"):
+        sensorlog.load(tmp_path / "x.csv")
+
+
+# -- AndroSensor ------------------------------------------------------------------------------
+@pytest.mark.parametrize("sep,decimal,gyro_unit,title,encoding", [
+    (";", ",", "rad/s", True, "utf-8"), (",", ".", "°/s", False, "utf-8"),
+    (";", ".", "rad/s", False, "cp1252")])
+def test_androsensor_variants(tmp_path, vehicle, sep, decimal, gyro_unit, title, encoding):
+    t, acc_v, gyr_v = vehicle
+    acc_d, gyr_d = device_from_vehicle(acc_v, gyr_v, FWD)
+    t_ms = np.rint(t * 1000).astype(int)
+    gps = gps_track(3.0)
+    p = androsensor_csv(tmp_path / "Sensor_record_AndroSensor.csv", t_ms, acc_d, gyr_d, sep=sep,
+                        decimal=decimal, gyro_unit=gyro_unit, title=title, location=gps,
+                        encoding=encoding)
+    imu = androsensor.load(p)
+    np.testing.assert_allclose(imu.accel, acc_v, atol=1e-7)  # 8 decimals written
+    np.testing.assert_allclose(imu.gyro, gyr_v, atol=1e-7)
+    abs_t = imu.meta["time_offset_ns"] / 1e9 + imu.t
+    import pandas as pd
+
+    np.testing.assert_allclose(abs_t, pd.Timestamp("2026-12-13 12:00", tz="UTC").value / 1e9 + t,
+                               atol=1e-6)
+    spd, fix = imu.meta["speed"], imu.meta["fix"]
+    np.testing.assert_allclose(spd.speed, gps["speed"], atol=1e-6)  # km/h -> m/s
+    np.testing.assert_allclose(spd.t, gps["t"], atol=0.021)  # seen at the next logging row
+    assert len(fix) == gps["t"].size  # zeros before the first fix and repeats are not fixes
+
+
+def test_androsensor_errors_name_the_cell(tmp_path):
+    p = tmp_path / "a.csv"
+    p.write_text("ACCELEROMETER X (m/s²);ACCELEROMETER Y (m/s²);ACCELEROMETER Z (m/s²);"
+                 "Time since start in ms \n0;0;9,81;0\n0;0;9,81;20\n0;x;9,81;40\n")
+    with pytest.raises(FormatError, match=r"a\.csv, row 4, column 'ACCELEROMETER Y \(m/s²\)': "
+                                          r"'x'"):
+        androsensor.load(p)
+    p.write_text("ACCELEROMETER X (furlong);ACCELEROMETER Y (m/s²);ACCELEROMETER Z (m/s²);"
+                 "Time since start in ms \n0;0;9,81;0\n")
+    with pytest.raises(FormatError, match=r"column 'ACCELEROMETER X \(furlong\)': unit "
+                                          r"'furlong' is not a known acceleration unit"):
+        androsensor.load(p)
+    p.write_text("ACCELEROMETER X (m/s²);ACCELEROMETER Y (m/s²);ACCELEROMETER Z (m/s²);"
+                 "Time since start in ms \n0;0;9,81;0\n0;0;20\n")
+    with pytest.raises(FormatError, match=r"a\.csv, row 3: malformed row: 3 fields"):
+        androsensor.load(p)
+
+
+# -- MATLAB Mobile writetable / timetable .mat -------------------------------------------------
+def test_matlab_writetable_sensor_timestamp_columns(tmp_path, vehicle):
+    t, acc_v, gyr_v = vehicle
+    acc_d, gyr_d = device_from_vehicle(acc_v, gyr_v, FWD)
+    import pandas as pd
+
+    a = tmp_path / "log.csv"  # writetable(timetable2table(Acceleration)) style, any file name
+    pd.DataFrame({"Acceleration_Timestamp": matlab_datetimes(np.round(t, 3)), "X": acc_d[:, 0],
+                  "Y": acc_d[:, 1], "Z": acc_d[:, 2]}).to_csv(a, index=False,
+                                                              float_format="%.17g")
+    imu = matlab_mobile.load(a)
+    assert imu.gyro is None  # accelerometer only
+    np.testing.assert_allclose(imu.accel, acc_v, atol=1e-9)
+    g = tmp_path / "gyr.csv"
+    pd.DataFrame({"AngularVelocity_Timestamp": matlab_datetimes(np.round(t, 3)),
+                  "X": gyr_d[:, 0], "Y": gyr_d[:, 1], "Z": gyr_d[:, 2]}).to_csv(
+        g, index=False, float_format="%.17g")
+    both = matlab_mobile.load(a, gyro=g)
+    np.testing.assert_allclose(both.gyro, gyr_v, atol=1e-12)
+    with pytest.raises(FormatError, match="looks like the AngularVelocity log"):
+        matlab_mobile.load(g)
+
+
+def test_matlab_real_timetable_mat_gets_the_export_hint(tmp_path, monkeypatch):
+    from scipy.io.matlab import MatlabOpaque
+
+    p = tmp_path / "sensorlog_20261213.mat"
+    scipy.io.savemat(p, {"x": 1.0})
+    opaque = MatlabOpaque(np.empty((1,), dtype=[("s0", "O"), ("s1", "O"), ("s2", "O"),
+                                                ("arr", "O")]))
+    # what scipy returns for MATLAB Mobile's timetables: one opaque value named None
+    monkeypatch.setattr(scipy.io, "loadmat", lambda *a, **k: {
+        "__header__": b"MATLAB 5.0", "None": opaque, "__function_workspace__": np.zeros(8)})
+    with pytest.raises(FormatError, match=r"MATLAB objects .*writetimetable\(Acceleration, "
+                                          r"'Acceleration.csv'\)"):
+        matlab_mobile.load(p)
+
+
+# -- shared parsing ---------------------------------------------------------------------------
+def test_header_units():
+    assert parse_header("X (m/s^2)") == parse_header("X (m/s^2)")
+    assert parse_header("ACCELEROMETER Z (m/s²)").unit == "m/s²"
+    assert parse_header("accelerometerAccelerationX(G)").label == "accelerometerAccelerationX"
+    assert parse_header("LOCATION Speed ( Kmh)").unit == "Kmh"
+    assert unit_factor("G", "acceleration") == G
+    assert unit_factor("m/sÂ²", "acceleration") == 1.0  # UTF-8 read as Latin-1
+    assert unit_factor("°/s", "angular_velocity") == pytest.approx(np.pi / 180)
+    assert unit_factor(" Kmh", "speed") == pytest.approx(1 / 3.6)
+    with pytest.raises(FormatError, match="unit 'm/s' is not a known acceleration unit"):
+        unit_factor("m/s", "acceleration", source="f.csv", column="ax")
+
+
+# -- into a bag -------------------------------------------------------------------------------
+@pytest.mark.parametrize("fmt", ["phyphox", "sensor-logger", "sensorlog", "androsensor"])
+def test_import_cli_writes_imu_speed_and_fix(tmp_path, vehicle, capsys, fmt):
+    t, acc_v, gyr_v = vehicle
+    acc_d, gyr_d = device_from_vehicle(acc_v, gyr_v, FWD)
+    gps = gps_track(3.0)
+    if fmt == "phyphox":
+        src = phyphox_export(tmp_path / "in.zip", t, acc_d, gyr_d, location=gps)
+    elif fmt == "sensor-logger":
+        src = sensor_logger_zip(tmp_path / "in.zip", T0, t, acc_d, t, gyr_d, location=gps)
+    elif fmt == "sensorlog":
+        src = sensorlog_csv(tmp_path / "in.csv", t, acc_d, gyr_d, location=gps)
+    else:
+        src = androsensor_csv(tmp_path / "in.csv", np.rint(t * 1000).astype(int), acc_d, gyr_d,
+                              location=gps)
+    out = tmp_path / "bag"
+    assert main(["import", fmt, str(src), "-o", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "geometry_msgs/TwistStamped speed on /speed" in text and "NavSatFix on /fix" in text
+    info = {ti.name: ti.msgtype for ti in bagio.bag_info(out).topics}
+    assert info == {"/imu": bagio.IMU_TYPE, "/speed": bagio.TWIST_STAMPED,
+                    "/fix": bagio.NAV_SAT_FIX}
+    imu = read_imu(out)
+    np.testing.assert_allclose(imu.accel, acc_v, atol=1e-6)
+    tv, v = bagio.read_speed(out)
+    # on the IMU's time base: speed interpolated at the samples is the track's
+    np.testing.assert_allclose(np.interp(imu.t, tv, v),
+                               np.interp(imu.t - imu.t[0] + t[0], gps["t"], gps["speed"]),
+                               atol=0.02)
+    fix = bagio.read_fix(out)
+    np.testing.assert_allclose(fix.latitude, gps["lat"], atol=1e-7)
+
+
+def test_accelerometer_only_bag_marks_the_gyro_absent(tmp_path, vehicle, capsys):
+    t, acc_v, _ = vehicle
+    acc_d, _ = device_from_vehicle(acc_v, acc_v, FWD)
+    src = phyphox_export(tmp_path / "a.zip", t, acc_d)
+    out = tmp_path / "bag"
+    assert main(["import", "phyphox", str(src), "-o", str(out)]) == 0
+    assert "no gyroscope: angular_velocity_covariance[0] = -1" in capsys.readouterr().out
+    back = read_imu(out)
+    assert back.gyro is None
+    np.testing.assert_allclose(back.accel, acc_v, rtol=1e-8, atol=1e-8)
+    msgs = [bagio.deserialize(d, c.msgtype) for c, _, d in bagio.iter_messages(out, raw=True)]
+    assert all(m.angular_velocity_covariance[0] == -1.0 for m in msgs)
+    with pytest.raises(bagio.BagError, match=r"no speed in the bag .*/speed.*topics present: "
+                                             r"/imu \(sensor_msgs/msg/Imu\)"):
+        bagio.read_speed(out)

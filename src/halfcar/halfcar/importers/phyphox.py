@@ -198,21 +198,25 @@ def load(path, *, gyro=None, mount=DEFAULT_MOUNT, base: str = "accel",
         if b.path.suffix.lower() in (".xls", ".xlsx"):
             raise FormatError(f"{b.path}: an Excel export; export the experiment from phyphox "
                               "as CSV (comma, tab or semicolon)")
-        tables = []
+        tables, linear_file = [], []
         if b.is_single_file:
             tables.append(b.table(b.names()[0]))
+            linear_file.append(any(b.path.name.lower() == f.lower() for f in _LIN_FILES))
         else:
             for files in (_ACC_FILES, _GYR_FILES, _RAW_FILES, _LIN_FILES):
                 got = _tables(b, files)
                 if got is not None:
                     tables.append(got)
+                    linear_file.append(files is _LIN_FILES)
             if not tables:
                 raise FormatError(f"{b.path}: no Accelerometer.csv, Gyroscope.csv or Raw "
                                   f"Data.csv in the export (found: {', '.join(b.names())})")
         found: dict = {}
-        for df, _ in tables:
+        for (df, _), lin_file in zip(tables, linear_file, strict=True):
             for kind, groups in _groups(df).items():
-                found.setdefault(kind, (df, groups))
+                # "X (m/s^2)" in Linear Acceleration.csv is acceleration without g
+                found.setdefault("linear" if lin_file and kind == "accel" else kind,
+                                 (df, groups))
         if gyro is not None:
             with Bundle(gyro, "phyphox gyroscope export") as gb:
                 gt = ([gb.table(gb.names()[0])] if gb.is_single_file
