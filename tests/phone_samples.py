@@ -120,14 +120,27 @@ def matlab_datetimes(t, start="2026-12-13 12:00:00"):
 
 
 # -- phyphox 1.1.x ----------------------------------------------------------------------------
-# Layout from phyphox's export (1.1.x, Android and iOS): a zip of one CSV per sensor with
-# quoted headers "Time (s)","X (m/s^2)",... and a meta/ folder (time.csv: START/PAUSE events
-# with experiment and system time; device.csv: property,value). The five CSV flavours of the
-# export dialog: comma/decimal point, tab or semicolon with decimal point or decimal comma.
+# Layout as in public phyphox 1.1.13/1.1.16 exports on GitHub (no licence, so not copied into
+# the project; e.g. maennenajere/MotionPath, raltm2e/imu_phyphox): one CSV per sensor with
+# quoted headers "Time (s)","X (m/s^2)",... (older: Raw Data.csv with "Linear Acceleration x
+# (m/s^2)"), numbers like 5.834833311E-3 and NaN, a meta/ folder: time.csv with START/PAUSE
+# events ("START",0.000000000000000E0,1.739964421115021E9,"2025-02-19 13:27:01.115
+# UTC+02:00") and device.csv (property,value: version, build, fileFormat, deviceModel,
+# deviceBrand, deviceRelease, ...); Location.csv's vertical accuracy is labelled (°) by the
+# iOS app although it is in metres. The export dialog's other CSV flavours: tab or semicolon
+# separated, with decimal point or decimal comma.
+def _phyphox_number(v: float) -> str:
+    if np.isnan(v):
+        return "NaN"
+    m, e = f"{v:.9E}".split("E")
+    return f"{m}E{int(e)}"
+
+
 def _phyphox_text(cols, sep, decimal):
     head = sep.join(f'"{c}"' for c in cols)
     rows = np.column_stack(list(cols.values()))
-    body = "\n".join(sep.join(f"{v:.9E}".replace(".", decimal) for v in r) for r in rows)
+    body = "\n".join(sep.join(_phyphox_number(v).replace(".", decimal) for v in r)
+                     for r in rows)
     return head + "\n" + body + "\n"
 
 
@@ -149,15 +162,17 @@ def phyphox_export(path, t, acc=None, gyr=None, *, linear=None, location=None, s
             "Time (s)": location["t"], "Latitude (°)": location["lat"],
             "Longitude (°)": location["lon"], "Height (m)": location["alt"],
             "Velocity (m/s)": location["speed"], "Direction (°)": np.full(len(location["t"]), 90.0),
-            "Horizontal Accuracy (m)": location["hacc"], "Vertical Accuracy (m)": location["vacc"]}
+            "Horizontal Accuracy (m)": location["hacc"], "Vertical Accuracy (°)": location["vacc"]}
     text = {name: _phyphox_text(cols, sep, decimal) for name, cols in files.items()}
     events = events if events is not None else [("START", 0.0, 1765627200.5)]
     text["meta/time.csv"] = ('"event","experiment time","system time","system time text"\n'
-                             + "".join(f'"{e}",{x:.3f},{s:.3f},"x"\n' for e, x, s in events))
+                             + "".join(f'"{e}",{x:.15E},{s:.15E},"2026-12-13 13:00:00.500 '
+                                       f'UTC+01:00"\n' for e, x, s in events))
     if device:
-        text["meta/device.csv"] = ('"property","value"\n"deviceModel","Pixel 7"\n'
-                                   '"deviceBrand","Google"\n"deviceBaseOS","Android 14"\n'
-                                   '"phyphoxVersion","1.1.16"\n')
+        text["meta/device.csv"] = ('"property","value"\n"version","1.1.16"\n"build","11317"\n'
+                                   '"fileFormat","1.18"\n"deviceModel","Pixel 7"\n'
+                                   '"deviceBrand","Google"\n"deviceBoard",""\n'
+                                   '"deviceBaseOS","Android"\n"deviceRelease","14"\n')
     if as_zip:
         with zipfile.ZipFile(path, "w") as zf:
             for name, body in text.items():

@@ -364,7 +364,7 @@ def test_phyphox_11_export_recovers_the_vehicle_frame(tmp_path, vehicle, sep, de
     stamps = imu.meta["time_offset_ns"] + np.rint(imu.t * 1e9).astype(np.int64)
     np.testing.assert_array_equal(stamps, np.rint((START + t) * 1e9).astype(np.int64))
     rep = str(imu.meta["import_report"])
-    assert "device: Google, Pixel 7, Android 14, 1.1.16" in rep and "WARNING" not in rep
+    assert "device: Google Pixel 7 Android 14, phyphox 1.1.16" in rep and "WARNING" not in rep
 
 
 def test_phyphox_pauses_map_each_span_to_the_system_clock(tmp_path):

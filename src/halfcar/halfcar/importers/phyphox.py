@@ -8,7 +8,8 @@ unzipped, a folder) with one CSV per sensor and a ``meta/`` folder:
   experiments); ``Gyroscope.csv``: ``"Time (s)","X (rad/s)",...``;
   ``Linear Acceleration.csv`` ("Acceleration without g"); ``Location.csv``:
   ``"Time (s)","Latitude (°)","Longitude (°)","Height (m)","Velocity (m/s)",
-  "Direction (°)","Horizontal Accuracy (m)","Vertical Accuracy (m)"``.
+  "Direction (°)","Horizontal Accuracy (m)","Vertical Accuracy (m)"`` (the iOS app labels
+  the last one (°); it is in metres).
 * ``meta/time.csv``: ``"event","experiment time","system time","system time
   text"`` with a ``START`` row per start (and ``PAUSE`` rows); ``meta/device.csv``:
   ``"property","value"`` (device model, OS, phyphox version, sensor names).
@@ -161,9 +162,10 @@ def _device(bundle, report):
     props = dict(zip(df.iloc[:, 0].astype(str).str.strip(), df.iloc[:, 1].astype(str).str.strip(),
                      strict=True))
     bits = [props.get(k) for k in ("deviceBrand", "deviceModel", "deviceBaseOS",
-                                   "phyphoxVersion") if props.get(k)]
-    if bits:
-        report.note("device: " + ", ".join(bits))
+                                   "deviceRelease") if props.get(k)]
+    version = props.get("version") or props.get("phyphoxVersion")
+    if bits or version:
+        report.note("device: " + " ".join(bits) + (f", phyphox {version}" if version else ""))
     return props
 
 
@@ -301,4 +303,21 @@ def _location(df, src, starts, offset, report):
     return location(report, src, ns, offset, speed=col("velocity", "speed"),
                     lat=col("latitude"), lon=col("longitude"), alt=col("height", "length"),
                     h_acc=col("horizontalaccuracy", "length", strict=False),
-                    v_acc=col("verticalaccuracy", "length", strict=False))
+                    v_acc=_vertical_accuracy(df, src, cols, report))
+
+
+def _vertical_accuracy(df, src, cols, report):
+    """phyphox's iOS app labels the vertical accuracy (°); Core Location gives it in metres."""
+    c = cols.get("verticalaccuracy")
+    if c is None:
+        return None
+    unit = parse_header(c).unit
+    if unit == "°":
+        report.note(f"{src}: column {c!r} taken as metres (Core Location's verticalAccuracy; "
+                    "the app mislabels the unit)")
+        return numeric_column(df, c)
+    try:
+        return numeric_column(df, c) * unit_factor(unit, "length", source=src, column=c)
+    except FormatError as exc:
+        report.warn(f"{exc}; not imported")
+        return None
