@@ -52,10 +52,18 @@ def sensor_logger_zip(path, t0_ns, t_acc, acc, t_gyr, gyr, *, platform="android"
             cols[name] = v[:, k]
         return pd.DataFrame(cols)
 
+    # Metadata.csv columns as in public Sensor Logger 1.28 / 1.68 exports on GitHub (no
+    # licence, not copied: e.g. Santollan/ML-Project---Driving, Frac0103/me2601-a3-imu-data);
+    # 'standardisation' (true/false) and 'platform version' appear in the newer one.
     meta = {"version": [3], "device name": ["test phone"],
-            "recording time": ["2026-12-13_12-00-00"], "platform": [platform]}
+            "recording epoch time": [t0_ns // 10**6], "recording time": ["2026-12-13_12-00-00"],
+            "recording timezone": ["Europe/Berlin"], "platform": [platform],
+            "appVersion": ["1.68.1"], "device id": ["0000"],
+            "sensors": ["Accelerometer|Gravity|Gyroscope|Orientation|Location"],
+            "sampleRateMs": ["10|10|10|10|0"]}
     if standardisation is not None:
         meta["standardisation"] = [str(bool(standardisation)).lower()]
+        meta["platform version"] = ["17"]
     files = {
         "Metadata.csv": pd.DataFrame(meta),
         "Accelerometer.csv": frame(t_acc, sign * user, "ACCELEROMETER"),
