@@ -43,12 +43,12 @@ def machine() -> str:
                 break
     except OSError:
         pass
-    load = os.getloadavg() if hasattr(os, "getloadavg") else ("?",) * 3
-    import rosbags
+    from importlib.metadata import version
 
+    load = os.getloadavg()
     return (f"{cpu}; {os.cpu_count()} cores; load {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}; "
             f"python {platform.python_version()}; numpy {np.__version__}; rosbags "
-            f"{getattr(rosbags, '__version__', '?')}")
+            f"{version('rosbags')}")
 
 
 def timed(fn, repeat):

@@ -645,3 +645,30 @@ def test_accelerometer_only_bag_marks_the_gyro_absent(tmp_path, vehicle, capsys)
     with pytest.raises(bagio.BagError, match=r"no speed in the bag .*/speed.*topics present: "
                                              r"/imu \(sensor_msgs/msg/Imu\)"):
         bagio.read_speed(out)
+
+
+def test_unzipped_folders_read_like_the_zip_and_bad_cells_in_a_zip_are_named(tmp_path, vehicle):
+    import zipfile
+
+    t, acc_v, gyr_v = vehicle
+    acc_d, gyr_d = device_from_vehicle(acc_v, gyr_v, FWD)
+    z = sensor_logger_zip(tmp_path / "r.zip", T0, t, acc_d, t, gyr_d)
+    folder = tmp_path / "unzipped"
+    with zipfile.ZipFile(z) as zf:
+        zf.extractall(folder)
+    a, b = sensor_logger.load(z), sensor_logger.load(folder)
+    np.testing.assert_array_equal(a.accel, b.accel)
+    np.testing.assert_array_equal(a.t, b.t)
+    p = phyphox_export(tmp_path / "p.zip", t, acc_d, gyr_d, sep=";", decimal=",")
+    bad = tmp_path / "bad.zip"
+    with zipfile.ZipFile(p) as zin, zipfile.ZipFile(bad, "w") as zout:
+        for n in zin.namelist():
+            text = zin.read(n).decode()
+            if n == "Gyroscope.csv":
+                lines = text.splitlines()
+                lines[5] = lines[5].split(";")[0] + ";oops;0;0"
+                text = "\n".join(lines) + "\n"
+            zout.writestr(n, text)
+    with pytest.raises(FormatError, match=r"bad\.zip:Gyroscope\.csv, row 6, column "
+                                          r"'X \(rad/s\)': 'oops' is not a number"):
+        phyphox.load(bad)

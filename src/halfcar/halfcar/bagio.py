@@ -1030,8 +1030,10 @@ def read_raw(path, topic: str):
             raise BagError(f"{p}: topic {topic} not in the bag; topics present: "
                            f"{_topic_list(reader)}")
         expected = sum(int(c.msgcount) for c in conns)
+        # no filter when the topic is the whole bag (rosbags' filter costs a join)
+        everything = len(conns) == len(reader.connections)
         try:
-            rows = list(reader.messages(connections=conns))
+            rows = list(reader.messages(connections=() if everything else conns))
         except Exception as exc:
             raise BagError(f"{p}: failed while reading messages ({type(exc).__name__}: {exc}); "
                            "the bag may be truncated or corrupt") from exc

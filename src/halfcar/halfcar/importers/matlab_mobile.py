@@ -12,16 +12,20 @@ with variables ``X, Y, Z`` and row times ``Timestamp`` (datetime), saved in a
   gyroscope file as ``gyro=``), or one file with both
   (``writetimetable(synchronize(Acceleration, AngularVelocity), "log.csv")`` ->
   ``Timestamp,X_Acceleration,...,X_AngularVelocity,...``; also accepted:
-  ``Acceleration_X``, ``AccelX``, ``ax``/``gx``-style names). The time column
-  (``Timestamp``/``Time``/``t``) holds datetimes (``13-Dec-2026 12:00:00.125``,
-  ISO 8601; taken as UTC, no time-zone shift), durations (``00:00:01.250``,
-  ``1.25 sec``) or plain seconds.
+  ``Acceleration_X``, ``AccelX``, ``ax``/``gx``-style names), or ``writetable``
+  of a converted table (``Acceleration_Timestamp,X,Y,Z``: the time column names
+  the sensor). The time column (``Timestamp``/``Time``/``t``, or
+  ``<Sensor>_Timestamp``) holds datetimes (``13-Dec-2026 12:00:00.125``, ISO
+  8601; taken as UTC, no time-zone shift), durations (``00:00:01.250``,
+  ``1.25 sec``) or plain seconds. Without angular velocity the gyro is absent.
 * the **struct form** of the ``.mat``: variables (or fields of one struct)
   ``Acceleration`` and ``AngularVelocity``, each a struct with ``Timestamp``
   (seconds, e.g. ``posixtime(t)`` or ``seconds(t - t(1))``; MATLAB datenums
   are recognised by their size) and ``X``/``Y``/``Z`` or ``Data`` (N x 3), or an
   N x 4 matrix ``[t x y z]``. ``Orientation`` is not imported (azimuth/pitch/
-  roll in degrees with platform-specific conventions).
+  roll in degrees with platform-specific conventions). A ``.mat`` of the
+  timetables themselves (what MATLAB Mobile saves) holds MATLAB objects that
+  scipy returns as opaque values: the error says how to export them.
 """
 
 from __future__ import annotations
