@@ -159,8 +159,8 @@ def _device(bundle, report):
     df, _ = bundle.table(member)
     if len(df.columns) < 2:
         return {}
-    props = dict(zip(df.iloc[:, 0].astype(str).str.strip(), df.iloc[:, 1].astype(str).str.strip(),
-                     strict=True))
+    props = dict(zip(df.iloc[:, 0].fillna("").astype(str).str.strip(),
+                     df.iloc[:, 1].fillna("").astype(str).str.strip(), strict=True))
     bits = [props.get(k) for k in ("deviceBrand", "deviceModel", "deviceBaseOS",
                                    "deviceRelease") if props.get(k)]
     version = props.get("version") or props.get("phyphoxVersion")

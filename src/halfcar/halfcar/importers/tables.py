@@ -132,7 +132,7 @@ def sniff_separator(line: str) -> str:
 
 
 def read_table(path, text: str | None = None, *, name: str | None = None, header=None):
-    """Read a delimited text table as strings (separator and decimal comma sniffed).
+    """Read a delimited text table (separator and decimal comma sniffed).
 
     Parameters
     ----------
@@ -143,7 +143,8 @@ def read_table(path, text: str | None = None, *, name: str | None = None, header
         matches (for apps that write title lines above the header).
         Default: the first line.
 
-    Returns ``(DataFrame of str, source name)``. The frame's index is the row
+    Returns ``(DataFrame, source name)``: numeric columns parsed as numbers, others
+    as text (:func:`numeric_column` names the first bad cell). The frame's index is the row
     (line) number of each record in the file; blank lines are dropped.
     ``df.attrs`` holds ``source``, ``sep``, ``decimal_comma`` and ``encoding``.
     """
@@ -173,10 +174,13 @@ def read_table(path, text: str | None = None, *, name: str | None = None, header
     if skip >= len(lines):
         raise FormatError(f"{src}: no header row")
     sep = sniff_separator(lines[skip])
+    comma = sep != "," and _decimal_comma_in(lines[skip + 1:skip + 51], sep)
     try:
-        df = pd.read_csv(io.StringIO(text), sep=sep, dtype=str, keep_default_na=False,
-                         skipinitialspace=True, skiprows=skip, skip_blank_lines=False,
-                         engine="c")
+        # numbers are parsed by pandas' C parser (fast); only the cells listed in NA are
+        # empty, so "NA", "-", "null" stay text and are reported by numeric_column
+        df = pd.read_csv(io.StringIO(text), sep=sep, keep_default_na=False, na_values=NA,
+                         decimal="," if comma else ".", skipinitialspace=True, skiprows=skip,
+                         skip_blank_lines=False, engine="c")
     except pd.errors.ParserError as exc:
         m = re.search(r"line (\d+)", str(exc))
         row = int(m.group(1)) + skip if m else None
@@ -185,12 +189,17 @@ def read_table(path, text: str | None = None, *, name: str | None = None, header
         raise FormatError(f"{src}: no header row") from None
     df.columns = [str(c).strip().strip('"').strip() for c in df.columns]
     df.index = df.index + skip + 2  # line numbers: header at skip + 1
-    _check_short_rows(lines, skip, sep, len(df.columns), src)
-    blank = (df == "").all(axis=1) if len(df.columns) else np.zeros(len(df), bool)
+    if len(df.columns) and df.iloc[:, -1].isna().any():  # a short row ends empty
+        _check_short_rows(lines, skip, sep, len(df.columns), src)
+    blank = df.isna().all(axis=1) if len(df.columns) else np.zeros(len(df), bool)
     df = df[~np.asarray(blank)]
-    df.attrs.update(source=src, sep=sep, encoding=encoding,
-                    decimal_comma=sep != "," and _has_decimal_comma(df))
+    df.attrs.update(source=src, sep=sep, encoding=encoding, decimal_comma=comma)
     return df, src
+
+
+#: Cells read as empty (NaN); anything else that is not a number is an error.
+NA = ["", "NaN", "nan", "-nan", "NAN"]
+_DECIMAL_COMMA = re.compile(r"[-+]?\d*,\d+(?:[eE][-+]?\d+)?")
 
 
 def _check_short_rows(lines, skip, sep, ncols, src):
@@ -205,16 +214,27 @@ def _check_short_rows(lines, skip, sep, ncols, src):
                               f"{ncols}")
 
 
-def _has_decimal_comma(df) -> bool:
-    sample = df.head(50).to_numpy().ravel()
-    return any(re.fullmatch(r"[-+]?\d*,\d+(?:[eE][-+]?\d+)?", str(v).strip()) for v in sample)
+def _decimal_comma_in(lines, sep) -> bool:
+    for line in lines:
+        for cell in next(csv.reader([line], delimiter=sep), []):
+            if _DECIMAL_COMMA.fullmatch(cell.strip()):
+                return True
+    return False
 
 
 def numeric_column(df, column: str, *, allow_empty: bool = True) -> np.ndarray:
     """A column as floats; the first non-numeric cell raises a FormatError with its row."""
     import pandas as pd
 
-    raw = df[column].astype(str).str.strip()
+    col = df[column]
+    if col.dtype.kind in "fiub":  # parsed by the C parser: numbers, NaN where empty
+        vals = col.to_numpy(dtype=float)
+        if not allow_empty and np.isnan(vals).any():
+            i = int(np.flatnonzero(np.isnan(vals))[0])
+            raise FormatError(f"{where(df.attrs.get('source', '?'), df.index[i], column)}: "
+                              "empty value")
+        return vals
+    raw = col.astype(str).str.strip()
     if df.attrs.get("decimal_comma"):
         raw = raw.str.replace(",", ".", regex=False)
     vals = pd.to_numeric(raw.where(raw != "", "nan"), errors="coerce").to_numpy(dtype=float)
@@ -250,7 +270,13 @@ def header_list(df) -> str:
 # -- time bases -------------------------------------------------------------------------------
 def epoch_ns_column(df, column) -> np.ndarray:
     """Exact integer nanoseconds (float parsing would lose them at epoch magnitudes)."""
-    raw = df[column].astype(str).str.strip()
+    col = df[column]
+    if col.dtype.kind in "iu":
+        return col.to_numpy(dtype=np.int64)
+    if col.dtype.kind == "f" and col.isna().any():  # an empty cell made the column float
+        i = int(np.flatnonzero(col.isna().to_numpy())[0])
+        raise FormatError(f"{where(df.attrs['source'], df.index[i], column)}: empty time")
+    raw = col.astype(str).str.strip()
     if raw.str.fullmatch(r"[-+]?\d+").all():
         try:
             return raw.astype(np.int64).to_numpy()
