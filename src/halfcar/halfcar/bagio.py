@@ -671,8 +671,8 @@ def write_bag(path, records, storage: str = "sqlite3", *, overwrite: bool = Fals
 
     plugin = storage_plugin(storage)
     ts = typestore()
-    rows = sorted(((int(tb), k, topic, mt, msg) for k, (topic, mt, tb, msg) in enumerate(records)),
-                  key=lambda r: (r[0], r[1]))
+    # (time, k) is unique, so plain tuple order never compares the messages
+    rows = sorted((int(tb), k, topic, mt, msg) for k, (topic, mt, tb, msg) in enumerate(records))
     path = prepare_bag_path(path, overwrite)
     qos = [default_qos(qos_depth)]
     with Writer(path, version=BAG_VERSION, storage_plugin=plugin) as w:
@@ -1080,7 +1080,12 @@ def read_imu(path, topic: str | None = None) -> ImuSeries:
     bag_t, raw = read_raw(info.path, topic)
     dec = decode_stamped(raw, 37)
     stamp, frames, vals = dec if dec is not None else _imu_values_slow(raw)
-    return _imu_from_values(stamp, bag_t, frames, vals, topic, info)
+    imu = _imu_from_values(stamp, bag_t, frames, vals, topic, info)
+    if sum(t.msgtype == IMU_TYPE for t in info.topics) == 1:
+        if len(_IMU_OFFSETS) > 64:
+            _IMU_OFFSETS.clear()
+        _IMU_OFFSETS[_bag_key(info.path)] = imu.meta["time_offset_ns"]
+    return imu
 
 
 def _resolve_typed(path, topic, types, what, default=None, exclude_prefix=TRUTH_PREFIX):
@@ -1112,15 +1117,28 @@ def _resolve_typed(path, topic, types, what, default=None, exclude_prefix=TRUTH_
                    f"({', '.join(t.name for t in cands)}); name the one to read (topic=...)")
 
 
+_IMU_OFFSETS: dict = {}  # (bag, its files' sizes and mtimes) -> read_imu's time_offset_ns
+
+
+def _bag_key(path):
+    p = Path(path).resolve()
+    files = [p] if p.is_file() else sorted(p.iterdir())
+    return str(p), tuple((f.name, f.stat().st_size, f.stat().st_mtime_ns) for f in files)
+
+
 def _imu_offset(info) -> int | None:
-    """``time_offset_ns`` that :func:`read_imu` gives the bag's only Imu topic (or None)."""
+    """``time_offset_ns`` that :func:`read_imu` gives the bag's only Imu topic (or None);
+    remembered from a read_imu of the same, unchanged bag, else read."""
     imus = [t.name for t in info.topics if t.msgtype == IMU_TYPE]
     if len(imus) != 1:
         return None
-    _, raw = read_raw(info.path, imus[0])
-    dec = decode_stamped(raw, 37)
-    stamp = dec[0] if dec is not None else _imu_values_slow(raw)[0]
-    return _split_offset(stamp)
+    key = _bag_key(info.path)
+    if key not in _IMU_OFFSETS:
+        _, raw = read_raw(info.path, imus[0])
+        dec = decode_stamped(raw, 37)
+        stamp = dec[0] if dec is not None else _imu_values_slow(raw)[0]
+        _IMU_OFFSETS[key] = _split_offset(stamp)
+    return _IMU_OFFSETS[key]
 
 
 def read_speed(path, topic: str | None = None, *, offset_ns: int | None = None) -> SpeedSeries:
