@@ -672,3 +672,16 @@ def test_unzipped_folders_read_like_the_zip_and_bad_cells_in_a_zip_are_named(tmp
     with pytest.raises(FormatError, match=r"bad\.zip:Gyroscope\.csv, row 6, column "
                                           r"'X \(rad/s\)': 'oops' is not a number"):
         phyphox.load(bad)
+
+
+def test_relative_times_before_zero_still_make_a_bag(tmp_path, vehicle):
+    # Sensor Logger's seconds_elapsed may be negative (samples before the start tap)
+    t, acc_v, gyr_v = vehicle
+    acc_d, gyr_d = device_from_vehicle(acc_v, gyr_v, FWD)
+    z = sensor_logger_zip(tmp_path / "r.zip", T0, t - 0.75, acc_d, t - 0.75, gyr_d,
+                          times="elapsed")  # seconds_elapsed = t - 0.5: starts at -0.5 s
+    imu = sensor_logger.load(z)
+    assert "shifted by +1 s" in str(imu.meta["import_report"])
+    np.testing.assert_allclose(np.diff(imu.t), np.diff(t), atol=1e-9)
+    back = read_imu(bagio.write_imu_bag(tmp_path / "bag", imu))
+    np.testing.assert_allclose(back.t - back.t[0], t - t[0], atol=1e-9)

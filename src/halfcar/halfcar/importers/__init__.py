@@ -243,6 +243,18 @@ def finish(source, t, accel_dev, gyro_dev, report: ImportReport, *, mount=DEFAUL
     """
     from ..bagio import make_imu_series
 
+    t = np.asarray(t, float)
+    streams = [x for x in (speed, fix) if x is not None and len(x.t)]
+    mins = ([float(t.min())] if t.size else []) + [float(x.t.min()) for x in streams]
+    t_min = min(mins) if mins else 0.0
+    if time_offset_ns + t_min * 1e9 < 0:  # relative times before the start tap
+        shift = float(np.ceil(-(time_offset_ns + t_min * 1e9) / 1e9))
+        t = t + shift
+        for x in streams:
+            x.t = x.t + shift
+        report.note(f"times start {t_min:+.3f} s from the recording's zero and have no "
+                    f"absolute clock; all shifted by +{shift:.0f} s so that ROS stamps are >= 0")
+
     R = device_rotation(mount)
     acc = R.apply(np.asarray(accel_dev, float)) if len(t) else np.zeros((0, 3))
     gyr = None
