@@ -34,7 +34,7 @@ sorted, duplicates averaged, for the interpolation only).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -244,14 +244,16 @@ def finish(source, t, accel_dev, gyro_dev, report: ImportReport, *, mount=DEFAUL
     from ..bagio import make_imu_series
 
     t = np.asarray(t, float)
-    streams = [x for x in (speed, fix) if x is not None and len(x.t)]
-    mins = ([float(t.min())] if t.size else []) + [float(x.t.min()) for x in streams]
+    speed = speed if speed is not None and len(speed.t) else None
+    fix = fix if fix is not None and len(fix.t) else None
+    mins = ([float(t.min())] if t.size else []) + [float(x.t.min()) for x in (speed, fix)
+                                                     if x is not None]
     t_min = min(mins) if mins else 0.0
     if time_offset_ns + t_min * 1e9 < 0:  # relative times before the start tap
         shift = float(np.ceil(-(time_offset_ns + t_min * 1e9) / 1e9))
         t = t + shift
-        for x in streams:
-            x.t = x.t + shift
+        speed, fix = (None if x is None else replace(x, t=x.t + shift)
+                      for x in (speed, fix))
         report.note(f"times start {t_min:+.3f} s from the recording's zero and have no "
                     f"absolute clock; all shifted by +{shift:.0f} s so that ROS stamps are >= 0")
 
@@ -278,7 +280,7 @@ def finish(source, t, accel_dev, gyro_dev, report: ImportReport, *, mount=DEFAUL
             "device_rotation_rpy_deg": tuple(float(v) for v in rpy)}
     meta.update(extra_meta or {})
     for key, series in (("speed", speed), ("fix", fix)):
-        if series is not None and len(series.t):
+        if series is not None:
             meta[key] = series
             report.note(f"{key}: {series.describe()}")
     return make_imu_series(np.asarray(t, float), acc, gyr, None, frame_id, meta)
