@@ -28,7 +28,7 @@ def test_record_from_sim_writes_the_drive_and_its_truth(tmp_path, capsys):
                                np.cos(truth.pitch) * (truth.heave_acceleration + GRAVITY),
                                atol=1e-6)
     assert main(["bag", "record", "--from-sim", "-o", str(out)]) == 2
-    assert "exists already" in capsys.readouterr().err
+    assert "exists; not overwriting it (use --force" in capsys.readouterr().err
 
 
 def test_info_json_and_convert(tmp_path, capsys):
@@ -43,7 +43,8 @@ def test_info_json_and_convert(tmp_path, capsys):
     assert bagio.bag_info(tmp_path / "m").storage == "mcap"
     assert main(["bag", "info", str(tmp_path / "m")]) == 0
     text = capsys.readouterr().out
-    assert "/imu" in text and "sensor_msgs/msg/Imu" in text and "10.00 Hz" in text
+    assert "Topic: /imu | Type: sensor_msgs/msg/Imu | Count: 61 | Serialization Format: cdr" \
+        in text
     assert main(["bag", "info", str(tmp_path / "nothing")]) == 2
     assert "does not exist" in capsys.readouterr().err
 
@@ -51,8 +52,8 @@ def test_info_json_and_convert(tmp_path, capsys):
 def test_demo_writes_the_phone_bag(tmp_path, capsys):
     assert main(["demo", "--out", str(tmp_path)]) == 0
     out = capsys.readouterr().out
-    bag = tmp_path / "suv_bump_phone.bag"
-    assert str(bag) in out
+    bag = tmp_path / "suv_bump_phone"  # a rosbag2 folder, not a ROS 1 .bag file
+    assert "suv_bump_phone" in out and (bag / "metadata.yaml").is_file()
     imu, truth = bagio.read_imu(bag), bagio.read_truth(bag)
     assert len(imu) == len(truth) and imu.rate == pytest.approx(10.0, rel=0.02)
     assert math.degrees(np.max(np.abs(truth.pitch))) > 0.5

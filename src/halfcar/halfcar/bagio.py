@@ -373,19 +373,23 @@ def truth_messages(truth: TruthSeries, prefix: str = TRUTH_PREFIX, offset_ns: in
 
 # -- writing ----------------------------------------------------------------------------------
 def prepare_bag_path(path, overwrite: bool) -> Path:
-    import shutil
+    """Make way for a new bag at ``path`` (Python API; the CLI stages through halfcar.outputs).
+
+    An existing output is replaced only with ``overwrite`` and only if it is a file, an empty
+    folder, a rosbag2 folder (also a dead recording's) or a folder halfcar wrote.
+    """
+    from .outputs import OutputError, _remove, check_output
 
     path = Path(path)
-    if path.exists():
-        if not overwrite:
-            raise BagError(f"{path} exists already; not overwriting (pass overwrite=True / "
-                           "--force)")
-        if path.is_dir() and (path / "metadata.yaml").exists():
-            shutil.rmtree(path)
-        elif path.is_dir() and not any(path.iterdir()):
-            path.rmdir()
-        else:
-            raise BagError(f"{path} exists and is not a rosbag2 directory; refusing to delete it")
+    if (path.exists() or path.is_symlink()) and not overwrite:
+        raise BagError(f"{path} exists already; not overwriting it (overwrite=True replaces "
+                       "it)")
+    try:
+        check_output(path, (), overwrite)
+    except OutputError as exc:
+        raise BagError(str(exc)) from None
+    if path.exists() or path.is_symlink():
+        _remove(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     return path
 
@@ -417,41 +421,315 @@ def write_bag(path, records, storage: str = "sqlite3", *, overwrite: bool = Fals
     return path
 
 
+#: A recording commits its messages and rewrites metadata.yaml at least this often (s).
+COMMIT_INTERVAL = 1.0
+
+
+def _metadata(path: Path, storage: str, conns, counts, start_ns: int, end_ns: int,
+              version: int = BAG_VERSION) -> dict:
+    """rosbag2 ``metadata.yaml`` content for one storage file ``path.name``.<ext>."""
+    from rosbags.rosbag2.metadata import dump_qos_v8, dump_qos_v9
+
+    dump = dump_qos_v9 if version >= 9 else dump_qos_v8
+    n = int(sum(counts.values()))
+    start = int(start_ns) if n else 0
+    duration = max(0, int(end_ns) - start) if n else 0
+    fname = f"{path.name}.{'db3' if storage == 'sqlite3' else 'mcap'}"
+    return {"rosbag2_bagfile_information": {
+        "version": version, "storage_identifier": storage, "relative_file_paths": [fname],
+        "duration": {"nanoseconds": duration},
+        "starting_time": {"nanoseconds_since_epoch": start},
+        "message_count": n,
+        "topics_with_message_count": [
+            {"topic_metadata": {"name": c.topic, "type": c.msgtype,
+                                "serialization_format": c.ext.serialization_format,
+                                "offered_qos_profiles": dump(c.ext.offered_qos_profiles),
+                                "type_description_hash": c.digest},
+             "message_count": int(counts.get(c.id, 0))} for c in conns],
+        "compression_format": "", "compression_mode": "",
+        "files": [{"path": fname, "starting_time": {"nanoseconds_since_epoch": start},
+                   "duration": {"nanoseconds": duration}, "message_count": n}],
+        "custom_data": None, "ros_distro": "rosbags"}}
+
+
+def _write_metadata(path: Path, meta: dict) -> None:
+    """Write ``metadata.yaml`` atomically (a reader sees the old or the new, never half)."""
+    import io
+    import os
+
+    from ruamel.yaml import YAML
+
+    yaml = YAML(typ="safe")
+    yaml.default_flow_style = False
+    buf = io.StringIO()
+    yaml.dump(meta, buf)
+    tmp = path / ".metadata.yaml.tmp"
+    with open(tmp, "w", encoding="utf8") as f:
+        f.write(buf.getvalue())
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path / "metadata.yaml")
+
+
+class RecordingWriter:
+    """A bag that survives its recorder: committed at least every ``interval`` seconds.
+
+    sqlite3: one transaction per interval; mcap: one chunk per interval. ``metadata.yaml`` is
+    written at the start and after every commit, so a recorder killed by SIGKILL, the OOM killer
+    or a power cut leaves a readable bag with everything but the last interval
+    (``halfcar bag reindex`` makes the metadata match the data exactly).
+    """
+
+    def __init__(self, writer, path: Path, storage: str, interval: float = COMMIT_INTERVAL):
+        import time
+
+        self._w = writer
+        self.path = path
+        self.storage = storage
+        self.interval = float(interval)
+        self._clock = time.monotonic
+        self._last = self._clock()
+        self._committed = 0
+        self.checkpoint()
+
+    def add(self, topic, msgtype):
+        ts = typestore()
+        if msgtype not in ts.types:
+            raise ValueError(f"topic {topic}: message type {msgtype} is unknown to the "
+                             "ROS 2 Jazzy typestore")
+        conn = self._w.add_connection(normalize_topic(topic), msgtype, typestore=ts,
+                                      offered_qos_profiles=self._qos)
+        self.checkpoint()
+        return conn
+
+    def write(self, conn, bag_time_ns, data):
+        self._w.write(conn, int(bag_time_ns), data)
+        self.tick()
+
+    def tick(self):
+        """Commit if the interval has passed (call it also when no message arrives)."""
+        if self._clock() - self._last >= self.interval:
+            self.checkpoint()
+
+    def checkpoint(self):
+        """Make everything written so far durable, then describe it in metadata.yaml."""
+        import os
+
+        st = self._w.storage
+        if self.storage == "sqlite3":
+            st.conn.commit()
+        elif st.chunk.bio.tell():
+            st.close_chunk()  # a chunk record on disk holds its messages whole
+        if self.storage == "mcap":
+            st.bio.flush()
+            os.fsync(st.bio.fileno())
+        w = self._w
+        _write_metadata(self.path, _metadata(self.path, self.storage, w.connections, w.counts,
+                                             w.min_timestamp, w.max_timestamp))
+        self._last = self._clock()
+        self._committed = sum(w.counts.values())
+
+
 @contextlib.contextmanager
 def open_writer(path, storage: str = "sqlite3", *, overwrite: bool = False,
-                qos_depth: int = 1000):
-    """A rosbag2 writer for serialized messages: ``with open_writer(p) as w:``.
+                qos_depth: int = 1000, commit_interval: float = COMMIT_INTERVAL):
+    """A crash-safe rosbag2 writer for a recording: ``with open_writer(p) as w:``.
 
     ``w.add(topic, msgtype)`` returns a connection, ``w.write(conn, bag_time_ns,
-    cdr_bytes)`` stores a message. The bag is closed (metadata written) when the
-    block ends, also on KeyboardInterrupt; on other errors it is aborted.
+    cdr_bytes)`` stores a message, ``w.tick()`` commits when due. The output is claimed
+    (checked and locked, see :mod:`halfcar.outputs`) for the whole recording; it is written in
+    place, committed every ``commit_interval`` s (see :class:`RecordingWriter`) and closed
+    properly when the block ends, also on KeyboardInterrupt; on other errors what was
+    committed stays.
     """
     from rosbags.rosbag2 import Writer
 
+    from .outputs import OutputError, _remove, claim
+
     plugin = storage_plugin(storage)
-    path = prepare_bag_path(path, overwrite)
-    ts = typestore()
-    qos = [default_qos(qos_depth)]
-
-    class _W:
-        def __init__(self, w):
-            self._w = w
-
-        def add(self, topic, msgtype):
-            if msgtype not in ts.types:
-                raise ValueError(f"topic {topic}: message type {msgtype} is unknown to the "
-                                 "ROS 2 Jazzy typestore")
-            return self._w.add_connection(normalize_topic(topic), msgtype, typestore=ts,
-                                          offered_qos_profiles=qos)
-
-        def write(self, conn, bag_time_ns, data):
-            self._w.write(conn, int(bag_time_ns), data)
-
-    with Writer(path, version=BAG_VERSION, storage_plugin=plugin) as w:
+    path = Path(path)
+    try:
+        c = claim([path], (), overwrite).__enter__()
+    except OutputError as exc:
+        raise BagError(str(exc)) from None
+    try:
+        if path.exists() or path.is_symlink():
+            _remove(path)  # checked replaceable: a bag, a dead recording or an empty folder
+        w = Writer(path, version=BAG_VERSION, storage_plugin=plugin)
+        w.open()
+        rw = RecordingWriter(w, path, storage, commit_interval)
+        rw._qos = [default_qos(qos_depth)]
         try:
-            yield _W(w)
+            yield rw
         except KeyboardInterrupt:
             pass  # keep what was recorded: leave the block normally so the bag closes
+        except BaseException:
+            with contextlib.suppress(Exception):
+                rw.checkpoint()
+            with contextlib.suppress(Exception):
+                w.abort()
+            raise
+        w.close()
+    finally:
+        c.__exit__(None, None, None)
+
+
+def reindex_bag(path) -> BagInfo:
+    """Rebuild ``metadata.yaml`` of a bag whose recorder died (like ``ros2 bag reindex``).
+
+    sqlite3: the database is opened read-write, so sqlite rolls back an unfinished transaction
+    from its journal; topics and per-topic counts and times are read from its tables. mcap: the
+    complete records are scanned (a torn last chunk is dropped) and the bag is rewritten with an
+    index and footer. Returns the bag's new :func:`bag_info`.
+    """
+    p = Path(path)
+    if not p.is_dir():
+        raise BagError(f"{p}: not a rosbag2 folder")
+    db3 = sorted(p.glob("*.db3"))
+    mcaps = sorted(p.glob("*.mcap"))
+    if db3:
+        _reindex_sqlite(p, db3[0])
+    elif mcaps:
+        _reindex_mcap(p, mcaps[0])
+    else:
+        raise BagError(f"{p}: no .db3 or .mcap storage file to reindex")
+    return bag_info(p)
+
+
+def _reindex_sqlite(p: Path, db: Path) -> None:
+    import sqlite3
+    from types import SimpleNamespace
+
+    from rosbags.rosbag2.metadata import parse_qos
+
+    try:
+        con = sqlite3.connect(str(db))
+        try:
+            con.execute("PRAGMA schema_version").fetchone()  # rolls back a hot journal
+            topics = con.execute("SELECT id, name, type, serialization_format, "
+                                 "offered_qos_profiles, "
+                                 "COALESCE(type_description_hash, '') FROM topics").fetchall()
+            stats = {tid: (n, lo, hi) for tid, n, lo, hi in con.execute(
+                "SELECT topic_id, COUNT(*), MIN(timestamp), MAX(timestamp) FROM messages "
+                "GROUP BY topic_id")}
+        finally:
+            con.close()
+    except sqlite3.DatabaseError as exc:
+        raise BagError(f"{db}: cannot reindex ({exc}); the database is damaged beyond its "
+                       "journal") from None
+    conns, counts, lo, hi = [], {}, [], []
+    for tid, name, mt, fmt, qos_text, digest in topics:
+        try:
+            qos = parse_qos(qos_text) if qos_text else []
+        except Exception:
+            qos = []
+        conns.append(SimpleNamespace(id=tid, topic=name, msgtype=mt, digest=digest,
+                                     ext=SimpleNamespace(serialization_format=fmt,
+                                                         offered_qos_profiles=qos)))
+        n, a, b = stats.get(tid, (0, None, None))
+        counts[tid] = n
+        if n:
+            lo.append(a)
+            hi.append(b)
+    meta = _metadata(p, "sqlite3", conns, counts, min(lo, default=0), max(hi, default=0))
+    # the metadata names the storage file: keep the name the recorder gave it
+    meta["rosbag2_bagfile_information"]["relative_file_paths"] = [db.name]
+    meta["rosbag2_bagfile_information"]["files"][0]["path"] = db.name
+    _write_metadata(p, meta)
+
+
+def _reindex_mcap(p: Path, mcap: Path) -> None:
+    """Scan the complete records of an mcap file and rewrite it as a closed bag."""
+    import os
+    import shutil
+    import struct
+
+    from rosbags.rosbag2 import Writer
+
+    from .outputs import _remove
+
+    data = mcap.read_bytes()
+    if len(data) < 8 or data[:5] != b"\x89MCAP":
+        raise BagError(f"{mcap}: not an mcap file (no magic); nothing to reindex")
+    schemas, channels, msgs = {}, {}, []
+
+    def records(buf, pos, end):
+        while pos + 9 <= end:
+            op = buf[pos]
+            (n,) = struct.unpack_from("<Q", buf, pos + 1)
+            if pos + 9 + n > end:
+                return  # torn last record: the recorder died while writing it
+            yield op, buf[pos + 9:pos + 9 + n]
+            pos += 9 + n
+
+    def string(b, i):
+        (n,) = struct.unpack_from("<I", b, i)
+        return bytes(b[i + 4:i + 4 + n]).decode(), i + 4 + n
+
+    def handle(op, r):
+        if op == 0x03:  # Schema
+            (sid,) = struct.unpack_from("<H", r, 0)
+            name, i = string(r, 2)
+            enc, i = string(r, i)
+            (n,) = struct.unpack_from("<I", r, i)
+            schemas[sid] = (name, enc, bytes(r[i + 4:i + 4 + n]).decode())
+        elif op == 0x04:  # Channel
+            cid, sid = struct.unpack_from("<HH", r, 0)
+            topic, i = string(r, 4)
+            enc, i = string(r, i)
+            (mlen,) = struct.unpack_from("<I", r, i)
+            j, end, meta = i + 4, i + 4 + mlen, {}
+            while j < end:
+                k, j = string(r, j)
+                v, j = string(r, j)
+                meta[k] = v
+            channels[cid] = (topic, sid, enc, meta)
+        elif op == 0x05:  # Message
+            cid, _seq, logt, _pub = struct.unpack_from("<HIQQ", r, 0)
+            msgs.append((cid, logt, bytes(r[22:])))
+        elif op == 0x06:  # Chunk (uncompressed, as recordings write them)
+            (_s, _e, _u, _crc) = struct.unpack_from("<QQQI", r, 0)
+            comp, i = string(r, 28)
+            (n,) = struct.unpack_from("<Q", r, i)
+            if comp:
+                raise BagError(f"{mcap}: compressed chunks ({comp}) cannot be reindexed")
+            inner = bytes(r[i + 8:i + 8 + n])
+            for op2, r2 in records(inner, 0, len(inner)):
+                handle(op2, r2)
+
+    for op, r in records(data, 8, len(data)):
+        if op in (0x02, 0x0F):  # Footer / DataEnd: the file was closed; index what is there
+            break
+        handle(op, r)
+    from rosbags.rosbag2.metadata import parse_qos
+
+    ts = typestore()
+    tmp = p.parent / f".{p.name}.reindex"
+    _remove(tmp)
+    with Writer(tmp, version=BAG_VERSION, storage_plugin=storage_plugin("mcap")) as w:
+        out = {}
+        for cid, (topic, sid, enc, meta) in sorted(channels.items()):
+            mt = schemas.get(sid, ("", "", ""))[0]
+            try:
+                qos = parse_qos(meta.get("offered_qos_profiles", "")) \
+                    if meta.get("offered_qos_profiles") else []
+            except Exception:
+                qos = []
+            known = mt in ts.types
+            out[cid] = w.add_connection(topic, mt, typestore=ts if known else None,
+                                        msgdef=None if known else schemas[sid][2],
+                                        rihs01=None if known else "",
+                                        serialization_format=enc or "cdr",
+                                        offered_qos_profiles=qos)
+        for cid, logt, raw in sorted(msgs, key=lambda m: m[1]):
+            if cid in out:
+                w.write(out[cid], logt, raw)
+    new = tmp / f"{tmp.name}.mcap"
+    os.replace(new, mcap)
+    meta = (tmp / "metadata.yaml").read_text().replace(new.name, mcap.name)
+    (p / ".metadata.yaml.tmp").write_text(meta)
+    os.replace(p / ".metadata.yaml.tmp", p / "metadata.yaml")
+    shutil.rmtree(tmp)
 
 
 def write_imu_bag(path, imu: ImuSeries, topic: str = "/imu", storage: str = "sqlite3",
@@ -809,26 +1087,31 @@ def convert_bag(src, dst, storage: str, *, overwrite: bool = False) -> Path:
     """Copy every message of ``src`` into a new bag ``dst`` with ``storage``, unchanged.
 
     The serialized bytes, bag timestamps, message definitions and offered QoS
-    profiles are copied as they are.
+    profiles are copied as they are. ``dst`` follows :mod:`halfcar.outputs`: checked before
+    reading (never the source, inside it or around it; an existing one only with
+    ``overwrite``), written beside and renamed into place when complete.
     """
     from rosbags.rosbag2 import Writer
 
-    plugin = storage_plugin(storage)
-    with _open_reader(src) as (reader, p):
-        conns = list(reader.connections)
-    dst = prepare_bag_path(dst, overwrite)
-    with Writer(dst, version=BAG_VERSION, storage_plugin=plugin) as w:
-        out = {}
-        for c in conns:
-            msgdef = getattr(c.msgdef, "data", None) or None
-            known = c.msgtype in typestore().types
-            out[c.id] = w.add_connection(
-                c.topic, c.msgtype, msgdef=None if known and not (msgdef and c.digest) else msgdef,
-                rihs01=c.digest if msgdef and c.digest else None,
-                typestore=typestore() if known else None,
-                serialization_format=getattr(c.ext, "serialization_format", "cdr"),
-                offered_qos_profiles=getattr(c.ext, "offered_qos_profiles", []))
-        for conn, tb, data in iter_messages(p, raw=True):
-            w.write(out[conn.id], tb, data)
-    return dst
+    from .outputs import claim
 
+    plugin = storage_plugin(storage)
+    dst = Path(dst)
+    with claim([dst], [src], overwrite) as c:
+        with _open_reader(src) as (reader, p):
+            conns = list(reader.connections)
+        with c.stage(dst) as tmp, Writer(tmp, version=BAG_VERSION, storage_plugin=plugin) as w:
+            out = {}
+            for c_ in conns:
+                msgdef = getattr(c_.msgdef, "data", None) or None
+                known = c_.msgtype in typestore().types
+                out[c_.id] = w.add_connection(
+                    c_.topic, c_.msgtype,
+                    msgdef=None if known and not (msgdef and c_.digest) else msgdef,
+                    rihs01=c_.digest if msgdef and c_.digest else None,
+                    typestore=typestore() if known else None,
+                    serialization_format=getattr(c_.ext, "serialization_format", "cdr"),
+                    offered_qos_profiles=getattr(c_.ext, "offered_qos_profiles", []))
+            for conn, tb, data in iter_messages(p, raw=True):
+                w.write(out[conn.id], tb, data)
+    return dst

@@ -220,7 +220,9 @@ def record(path, topics=None, *, storage="sqlite3", duration=None, count=None, i
     ``duration`` s from the first message, after ``count`` messages in all,
     after ``idle`` s without messages (once one arrived), or on Ctrl-C.
     ``topics=None`` records ``/imu`` and every ``/truth/*`` topic found.
-    Returns ``{topic: messages}``.
+    Returns ``{topic: messages}``. The bag is committed (and its metadata written) at
+    least once a second, so a recorder killed with SIGKILL loses at most the last second
+    (``halfcar bag reindex`` then makes its metadata exact).
     """
     _init()
     node = rclpy.create_node(node_name)
@@ -251,6 +253,7 @@ def record(path, topics=None, *, storage="sqlite3", duration=None, count=None, i
             try:  # inside the writer, so an interrupt still closes the bag properly
                 while rclpy.ok():
                     rclpy.spin_once(node, timeout_sec=0.05)
+                    w.tick()  # commit + metadata at least once a second, messages or not
                     now = time.monotonic()
                     if count is not None and total[0] >= count:
                         break

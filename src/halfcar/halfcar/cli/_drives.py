@@ -85,13 +85,9 @@ def _to_drive(args, imu, scenario, name):
 
 
 def check_outputs(outputs, inputs, force: bool):
-    """Refuse to write over an input, or over an existing file without ``--force``."""
-    ins = {Path(p).resolve() for p in inputs if p and p != "--sim"}
-    for out in outputs:
-        if out is None:
-            continue
-        out = Path(out)
-        if out.resolve() in ins:
-            raise UserError(f"output {out} is one of the inputs; refusing to overwrite it")
-        if out.exists() and not force:
-            raise UserError(f"{out} exists; not overwriting it (use --force to replace)")
+    """Claim the outputs before any work (halfcar.outputs): never an input, around or inside
+    one; an existing one only with ``--force``; locked against a concurrent run. Returns the
+    claim: write each output with ``with claim.stage(path) as tmp:``."""
+    from ..outputs import claim_for_run
+
+    return claim_for_run(outputs, [p for p in inputs if p and str(p) != "--sim"], force)

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import math
+from datetime import UTC
 from pathlib import Path
 
 from ..bagio import STORAGES
@@ -35,17 +36,24 @@ def register(sub):
     i.add_argument("--json", action="store_true", help="print JSON instead of a table")
     i.set_defaults(func=run_info)
 
+    x = bag.add_parser("reindex", help="rebuild the metadata of a bag whose recorder died "
+                       "(like ros2 bag reindex)")
+    x.add_argument("bag", type=Path)
+    x.set_defaults(func=run_reindex)
+
     c = bag.add_parser("convert", help="copy a bag into another storage (sqlite3 <-> mcap)")
     c.add_argument("src", type=Path)
     c.add_argument("dst", type=Path)
     c.add_argument("--storage", choices=STORAGES, required=True, help="storage of DST")
-    c.add_argument("--force", action="store_true", help="replace DST if it is a bag")
+    c.add_argument("--force", action="store_true",
+                   help="replace DST if it is a bag (never SRC, or a folder around or in it)")
     c.set_defaults(func=run_convert)
 
     r = bag.add_parser("record", help="record the simulator's output (directly or over DDS)")
     r.add_argument("-o", "--output", type=Path, required=True, help="bag directory to create")
     r.add_argument("--storage", choices=STORAGES, default="sqlite3")
-    r.add_argument("--force", action="store_true", help="replace OUTPUT if it is a bag")
+    r.add_argument("--force", action="store_true",
+                   help="replace OUTPUT if it is a bag (also a dead recording's folder)")
     r.add_argument("--from-sim", action="store_true",
                    help="run the simulation in-process and write its IMU and truth (no DDS)")
     s = r.add_argument_group("--from-sim drive")
@@ -116,11 +124,67 @@ def _triple(text):
     return vals
 
 
+def _size(n: float) -> str:
+    for unit in ("B", "KiB", "MiB", "GiB"):
+        if n < 1024 or unit == "GiB":
+            return f"{n:.0f} {unit}" if unit == "B" else f"{n:.1f} {unit}"
+        n /= 1024
+    return f"{n:.1f} GiB"  # pragma: no cover
+
+
+def _stamp(ns: int) -> str:
+    """``Dec 17 2026 16:00:00.123456789 (1797...)``, as ros2 bag info writes it (UTC here)."""
+    from datetime import datetime
+
+    sec, frac = divmod(int(ns), 1_000_000_000)
+    d = datetime.fromtimestamp(sec, tz=UTC)
+    return f"{d:%b %d %Y %H:%M:%S}.{frac:09d} UTC ({sec}.{frac:09d})"
+
+
+def format_info(info) -> str:
+    """``halfcar bag info`` laid out like ``ros2 bag info``."""
+    p = Path(info.path)
+    files = sorted(f for f in (p.iterdir() if p.is_dir() else [p])
+                   if f.suffix in (".db3", ".mcap"))
+    size = sum(f.stat().st_size for f in (p.iterdir() if p.is_dir() else [p]) if f.is_file())
+    pad = " " * 19
+    dur_ns = info.end_ns - info.start_ns if info.message_count else 0
+    lines = [f"Files:             {files[0].name if files else '(none)'}",
+             *[pad + f.name for f in files[1:]],
+             f"Bag size:          {_size(size)}",
+             f"Storage id:        {info.storage}",
+             f"Duration:          {dur_ns // 1_000_000_000}.{dur_ns % 1_000_000_000:09d}s",
+             f"Start:             {_stamp(info.start_ns)}",
+             f"End:               {_stamp(info.end_ns)}",
+             f"Messages:          {info.message_count}"]
+    topics = info.topics
+    if not topics:
+        lines.append("Topic information: ")
+    w_name = max((len(t.name) for t in topics), default=0)
+    w_type = max((len(t.msgtype) for t in topics), default=0)
+    w_count = max((len(str(t.count)) for t in topics), default=0)
+    for k, t in enumerate(topics):
+        head = "Topic information: " if k == 0 else pad
+        lines.append(f"{head}Topic: {t.name:<{w_name}} | Type: {t.msgtype:<{w_type}} | "
+                     f"Count: {t.count:<{w_count}} | Serialization Format: "
+                     f"{t.serialization_format}")
+    return "\n".join(lines)
+
+
 def run_info(args):
     from ..bagio import bag_info
 
     info = bag_info(args.bag)
-    print(json.dumps(info.to_dict(), indent=2) if args.json else info)
+    print(json.dumps(info.to_dict(), indent=2) if args.json else format_info(info))
+    return 0
+
+
+def run_reindex(args):
+    from ..bagio import reindex_bag
+
+    info = reindex_bag(args.bag)
+    print(f"reindexed {args.bag}: {info.message_count} messages on {len(info.topics)} "
+          f"topic(s), {info.duration:.3f} s")
     return 0
 
 
@@ -149,6 +213,9 @@ def _parse_road(text):
 def run_record(args):
     if args.from_sim:
         return _record_from_sim(args)
+    from ..outputs import check_output
+
+    check_output(args.output, (), args.force)  # before waiting for topics
     bag_tools = _bag_tools("recording over DDS (or use --from-sim, which needs no ROS)")
     for name in ("duration", "idle", "wait_timeout"):
         v = getattr(args, name)
@@ -169,15 +236,19 @@ def _record_from_sim(args):
     from ..bagio import write_imu_bag
     from ..cli.simulate import parse_overrides
     from ..drive import DriveRecipe, simulate_drive
+    from ..outputs import claim_for_run
 
+    c = claim_for_run([args.output], (), args.force)  # checked before simulating
     recipe = DriveRecipe(vehicle=parse_overrides(args.set), road=_parse_road(args.road),
                          speed=args.speed, rate=args.imu_rate, noise=args.noise,
                          mount_position=args.mount_position, mount_rpy_deg=args.mount_rpy,
                          seed=args.seed, duration=args.sim_duration,
                          with_orientation=args.orientation)
     imu, truth = simulate_drive(recipe)
-    out = write_imu_bag(args.output, imu, topic=args.topic, storage=args.storage,
-                        truth=None if args.no_truth else truth, overwrite=args.force)
+    with c.stage(args.output) as tmp:
+        write_imu_bag(tmp, imu, topic=args.topic, storage=args.storage,
+                      truth=None if args.no_truth else truth)
+    out = args.output
     print(f"wrote {out}: {len(imu)} Imu samples on {args.topic} at {args.imu_rate:g} Hz"
           + ("" if args.no_truth else " + ground truth on /truth/*"))
     return 0

@@ -26,10 +26,9 @@ def run(args):
     from ..scenario import load_calibrated_effects, load_scenario, load_vehicle_yaml
 
     scenario = load_scenario(args.scenario)
-    outs = [args.out / "compare.json", args.out / "compare.md"]
     inputs = [args.scenario, args.vehicle, *scenario.effect_files,
               *([args.bags] if args.bags else [])]
-    check_outputs(outs, inputs, args.force)
+    out = check_outputs([args.out], inputs, args.force)
     vehicle = load_vehicle_yaml(args.vehicle) if args.vehicle else scenario.vehicle
     effects = build_effects(scenario)
     if args.vehicle:
@@ -47,13 +46,15 @@ def run(args):
     _say("aligning the model to the data (bump arrival time, biases, speed scale)")
     r = compare(drives[0], vehicle, scenario.road, effects=effects, mount=scenario.imu.mount,
                 nuisance_terms=scenario.fit.nuisance)
-    paths = write_report(r, args.out, extra={"sources": sources,
-                                              "scenario": str(args.scenario),
-                                              "vehicle_file": str(args.vehicle or ""),
-                                              "vehicle": vehicle.to_dict(),
-                                              "notes": scenario.notes()},
-                         title=f"Model vs measurement: {', '.join(sources)}")
+    with out.stage(args.out, folder=True) as tmp:
+        paths = write_report(r, tmp, extra={"sources": sources,
+                                            "scenario": str(args.scenario),
+                                            "vehicle_file": str(args.vehicle or ""),
+                                            "vehicle": vehicle.to_dict(),
+                                            "notes": scenario.notes()},
+                             title=f"Model vs measurement: {', '.join(sources)}")
     for line in r.summary:
         print(f"  {line}")
-    _say(f"wrote {paths['markdown']}, {paths['json']} and {len(paths['images'])} plots")
+    _say(f"wrote {args.out / paths['markdown'].name}, {args.out / paths['json'].name} and "
+         f"{len(paths['images'])} plots")
     return 0

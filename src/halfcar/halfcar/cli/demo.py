@@ -21,6 +21,8 @@ BUNDLED = "suv_bump_10kmh_effect"
 def register(sub):
     p = sub.add_parser("demo", help="run the end-to-end demo and write its report")
     p.add_argument("--out", type=Path, default=Path("out"), help="output folder")
+    p.add_argument("--force", action="store_true",
+                   help="replace an existing output folder (one a halfcar command wrote)")
     p.add_argument("--speed", type=float, default=DEFAULT_SPEED, help="speed (m/s)")
     p.add_argument("--bag", type=Path,
                    help=f"phone drive to use (default: bags/{BUNDLED}, else a generated one "
@@ -81,7 +83,7 @@ def paper_part(out: Path, speed: float) -> tuple[dict, Path]:
     step(f"wrote {png}")
     imu, _ = synthesize_imu(r, 10.0, noise=PHONE_NOISE, seed=1)
     step(f"synthesised a 10 Hz phone IMU stream ({len(imu)} samples)")
-    bag = write_imu_bag(out / "suv_bump_phone.bag", imu, truth=truth_from_response(r, imu.t),
+    bag = write_imu_bag(out / "suv_bump_phone", imu, truth=truth_from_response(r, imu.t),
                         overwrite=True)
     step(f"wrote {bag} (rosbag2: /imu and /truth/*; try `halfcar bag info {bag}`)")
     return {"peak_pitch_deg": pk_p, "peak_acceleration": pk_a}, png
@@ -122,6 +124,18 @@ def drive_source(args):
 
 
 def run(args):
+    """Claim ``--out`` (halfcar.outputs), write the demo into a staged copy, rename it in."""
+    from ..outputs import claim_for_run
+
+    bag, scen, _, _ = drive_source(args)
+    c = claim_for_run([args.out], [bag, scen], args.force)
+    with c.stage(args.out, folder=True) as out:
+        code = _run_into(args, out)
+    step(f"moved the finished report into {args.out}")
+    return code
+
+
+def _run_into(args, out: Path):
     from ..bagio import read_imu, read_truth
     from ..compare import write_report
     from ..estimation import compare_to_truth
@@ -139,8 +153,6 @@ def run(args):
         story_markdown,
     )
 
-    out: Path = args.out
-    out.mkdir(parents=True, exist_ok=True)
     timings = {}
     tick = time.perf_counter()
 

@@ -39,12 +39,9 @@ def run(args):
     from ..scenario import load_scenario
 
     scenario = load_scenario(args.scenario)
-    outs = [args.json]
-    if args.out is not None:
-        outs += [args.out / "diagnose.md", args.out / "diagnose.json"]
     inputs = [args.scenario, *scenario.effect_files, *args.effect_file,
               *([args.bags] if args.bags else [])]
-    check_outputs(outs, inputs, args.force)
+    out = check_outputs([args.json, args.out], inputs, args.force)
     user = load_user_effects(args.effect_file)
     cands = candidate_names(args.candidates, user)
     effects = build_effects(scenario)
@@ -69,12 +66,14 @@ def run(args):
     extra = {"sources": sources, "scenario": str(args.scenario)}
     data = diagnosis_json(diag, extra)
     if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(data, indent=1))
+        with out.stage(args.json) as tmp:
+            tmp.write_text(json.dumps(data, indent=1))
         _say(f"wrote {args.json}")
     if args.out is not None:
-        paths = write_diagnosis_report(diag, drives[0], scenario, args.out, top=args.top,
-                                       extra=extra,
-                                       title=f"Diagnosis: {', '.join(sources)}")
-        _say(f"wrote {paths['markdown']}, {paths['json']} and {len(paths['images'])} plots")
+        with out.stage(args.out, folder=True) as tmp:
+            paths = write_diagnosis_report(diag, drives[0], scenario, tmp, top=args.top,
+                                           extra=extra,
+                                           title=f"Diagnosis: {', '.join(sources)}")
+        _say(f"wrote {args.out / paths['markdown'].name}, {args.out / paths['json'].name} and "
+             f"{len(paths['images'])} plots")
     return 0

@@ -34,6 +34,8 @@ def register(sub):
     p.add_argument("--paper-example", action="store_true",
                    help="run the paper's Table 4 worked example")
     p.add_argument("--out", type=Path, default=Path("out/doe"), help="report directory")
+    p.add_argument("--force", action="store_true",
+                   help="replace an existing report directory (one a halfcar command wrote)")
     p.add_argument("--vehicle", type=Path, help="base vehicle YAML (default: Table 3)")
     p.add_argument("--factors", default=",".join(PAPER_FACTORS),
                    help="comma-separated vehicle parameters (default kfs,krs,bf,br)")
@@ -72,23 +74,42 @@ def register(sub):
 
 
 class _Progress:
-    """tqdm bars, one per stage."""
+    """tqdm bars on a terminal; plain, rate-limited progress lines in a log (no bar debris)."""
 
-    def __init__(self):
+    def __init__(self, stream=None):
+        import sys
+
+        self.stream = sys.stderr if stream is None else stream
+        self.tty = bool(getattr(self.stream, "isatty", lambda: False)())
         self.bars = {}
+        self.shown = {}
 
     def __call__(self, stage, done, total):
+        if not self.tty:
+            return self._line(stage, done, total)
         from tqdm import tqdm
 
         bar = self.bars.get(stage)
         if bar is None or bar.total != total:
             if bar is not None:
                 bar.close()
-            bar = self.bars[stage] = tqdm(total=total, desc=stage, leave=False)
+            bar = self.bars[stage] = tqdm(total=total, desc=stage, leave=False,
+                                          file=self.stream)
         bar.update(done - bar.n)
         if done >= total:
             bar.close()
             del self.bars[stage]
+
+    def _line(self, stage, done, total):
+        """One line per 10 % of a stage (and at its end)."""
+        step = int(10 * done / total) if total else 10
+        if self.shown.get(stage) == step and done < total:
+            return
+        if done >= total and self.shown.get(stage) == "done":
+            return
+        self.shown[stage] = "done" if done >= total else step
+        print(f"[doe] {stage}: {done}/{total} ({100 * done / max(total, 1):.0f} %)",
+              file=self.stream, flush=True)
 
 
 def _speeds_kmh(text):
@@ -203,30 +224,40 @@ def pareto_section(space, scenario: Scenario, levels: int, rate: float, out: Pat
 def run(args):
     from ..doe.report import write_json, write_study_report
     from ..doe.study import run_study
+    from ..outputs import claim_for_run
 
     progress = _Progress()
-    out: Path = args.out
-    out.mkdir(parents=True, exist_ok=True)
     plot = not args.no_plots
     if args.paper_example:
-        return run_paper(args, out, progress, plot)
-    cfg, notes = config_from_args(args)
-    res = run_study(cfg, progress)
-    extra, data = [], {}
-    if args.robust:
-        L, data["robust"] = robust_section(cfg, res, out, progress, plot)
-        extra += L
+        c = claim_for_run([args.out], [args.vehicle], args.force)
+        with c.stage(args.out, folder=True) as out:
+            code = run_paper(args, out, progress, plot)
+        print(f"wrote {args.out / 'report.md'} and {args.out / 'report.json'}")
+        return code
+    cfg, notes = config_from_args(args)  # every option checked before the folder is made
     if args.pareto:
-        L, data["pareto"] = pareto_section(res.space, cfg.scenarios[0], args.pareto, cfg.rate,
-                                           out, progress, plot)
-        extra += L
-    md, js = write_study_report(res, out, extra=extra, plot=plot, notes=notes)
-    if data:
-        full = res.to_dict()
-        full.update(data)
-        write_json(js, full)
+        from ..doe.design import check_runs
+
+        check_runs(float(args.pareto) ** len(cfg.factors) + 1,
+                   f"--pareto {args.pareto} on {len(cfg.factors)} factors")
+    c = claim_for_run([args.out], [args.vehicle], args.force)
+    with c.stage(args.out, folder=True) as out:
+        res = run_study(cfg, progress)
+        extra, data = [], {}
+        if args.robust:
+            L, data["robust"] = robust_section(cfg, res, out, progress, plot)
+            extra += L
+        if args.pareto:
+            L, data["pareto"] = pareto_section(res.space, cfg.scenarios[0], args.pareto,
+                                               cfg.rate, out, progress, plot)
+            extra += L
+        md, js = write_study_report(res, out, extra=extra, plot=plot, notes=notes)
+        if data:
+            full = res.to_dict()
+            full.update(data)
+            write_json(js, full)
     print(res.summary())
-    print(f"wrote {md} and {js}")
+    print(f"wrote {args.out / Path(md).name} and {args.out / Path(js).name}")
     return 0
 
 
@@ -278,7 +309,6 @@ def run_paper(args, out: Path, progress, plot: bool) -> int:
     print(s.describe())
     print(comp.to_string(float_format=lambda v: f"{v:.6g}"))
     print(ex.study.summary())
-    print(f"wrote {out / 'report.md'} and {out / 'report.json'}")
     return 0
 
 

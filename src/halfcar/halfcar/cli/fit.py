@@ -32,7 +32,7 @@ def run(args):
     scenario = load_scenario(args.scenario)
     inputs = [args.scenario, *scenario.effect_files,
               *(args.bags if isinstance(args.bags, list) else [])]
-    check_outputs([args.output, args.json], inputs, args.force)
+    out = check_outputs([args.output, args.json], inputs, args.force)
     effects = build_effects(scenario)
     params = None
     if args.params:
@@ -52,16 +52,16 @@ def run(args):
                       f"{n} = {v:.6g} +- {e:.2g}" for n, v, e, s in
                       zip(res.names, res.values, res.std_errors, res.specs, strict=True)
                       if s.kind != "nuisance"))
-        write_vehicle_yaml(res.vehicle, args.output, force=args.force, header=header,
-                           extra=extra)
+        with out.stage(args.output) as tmp:
+            write_vehicle_yaml(res.vehicle, tmp, force=True, header=header, extra=extra)
         _say(f"wrote {args.output}")
     if args.json:
         d = res.to_dict()
         d["sources"] = sources
         d["scenario"] = str(args.scenario)
         d["notes"] = scenario.notes()
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(d, indent=1))
+        with out.stage(args.json) as tmp:
+            tmp.write_text(json.dumps(d, indent=1))
         _say(f"wrote {args.json}")
     return 0
 

@@ -61,11 +61,15 @@ def load(args):
 
 def run(args):
     from ..bagio import write_imu_bag
+    from ..outputs import claim_for_run
 
+    # checked before reading: never over (or around) the phone log, existing only with --force
+    out = claim_for_run([args.output], [args.file, args.gyro], args.force)
     imu = load(args)
     imu.frame_id = args.frame_id
     print(imu.meta["import_report"])
-    out = write_imu_bag(args.output, imu, topic=args.topic, storage=args.storage,
-                        overwrite=args.force)
-    print(f"wrote {out}: {len(imu)} sensor_msgs/Imu on {args.topic} (frame {args.frame_id})")
+    with out.stage(args.output) as tmp:
+        write_imu_bag(tmp, imu, topic=args.topic, storage=args.storage)
+    print(f"wrote {args.output}: {len(imu)} sensor_msgs/Imu on {args.topic} "
+          f"(frame {args.frame_id})")
     return 0

@@ -44,7 +44,6 @@ def run(args):
     from ..lab import (
         candidate_names,
         interactive_chooser,
-        lab_outputs,
         load_user_effects,
         run_lab,
         write_lab_report,
@@ -56,7 +55,7 @@ def run(args):
     scenario = load_scenario(args.scenario)
     inputs = [args.scenario, *scenario.effect_files, *args.effect_file,
               *([args.bags] if args.bags else [])]
-    check_outputs(lab_outputs(args.out), inputs, args.force)
+    out = check_outputs([args.out], inputs, args.force)
     user = load_user_effects(args.effect_file)
     for name in args.add:
         effect_class(name)  # a typo fails now, not after minutes of fitting
@@ -81,11 +80,12 @@ def run(args):
     for line in history_table(res):
         print(f"  {line}")
     print(f"  effects added: {', '.join(res.added) or 'none'} ({res.stop_reason})")
-    paths = write_lab_report(res, args.out, title=f"The lab loop: {', '.join(sources)}",
-                             extra={"sources": sources, "scenario": str(args.scenario)},
-                             vehicle_header=f"calibrated by halfcar lab from {', '.join(sources)}"
-                             f" with scenario {args.scenario}; effects found: "
-                             f"{', '.join(res.added) or 'none'}", force=args.force)
-    _say(f"wrote {paths['markdown']}" + (f", {paths['html']}" if paths["html"] else "")
-         + f", {paths['json']} and {paths['vehicle']}")
+    with out.stage(args.out, folder=True) as tmp:
+        paths = write_lab_report(res, tmp, title=f"The lab loop: {', '.join(sources)}",
+                                 extra={"sources": sources, "scenario": str(args.scenario)},
+                                 vehicle_header="calibrated by halfcar lab from "
+                                 f"{', '.join(sources)} with scenario {args.scenario}; effects "
+                                 f"found: {', '.join(res.added) or 'none'}", force=True)
+    names = [paths["markdown"], paths["html"], paths["json"], paths["vehicle"]]
+    _say("wrote " + ", ".join(str(args.out / Path(p).name) for p in names if p))
     return 0

@@ -127,6 +127,32 @@ class FactorSpace:
                             for f in self.factors]}
 
 
+#: Most simulations (design runs x scenarios) one request may ask for; ``HALFCAR_MAX_RUNS``
+#: overrides it. The paper's study is 81; 20 000 take a few minutes on a laptop.
+MAX_RUNS = 20_000
+
+
+def max_runs() -> int:
+    import os
+
+    text = os.environ.get("HALFCAR_MAX_RUNS", "")
+    try:
+        return int(float(text)) if text.strip() else MAX_RUNS
+    except ValueError:
+        raise ValueError(f"HALFCAR_MAX_RUNS: expected a number of runs; got {text!r}") from None
+
+
+def check_runs(n: float, what: str) -> None:
+    """Refuse a request of ``n`` simulations over :func:`max_runs`, before any is built."""
+    from ..budget import BudgetError
+
+    limit = max_runs()
+    if not n <= limit:
+        raise BudgetError(f"{what} would need {n:,.0f} simulations, over the limit of "
+                          f"{limit:,}; ask for fewer levels, factors or speeds, or raise "
+                          "HALFCAR_MAX_RUNS")
+
+
 def _centre_rows(k: int, n: int) -> np.ndarray:
     if n < 0 or int(n) != n:
         raise ValueError(f"centre points must be a non-negative integer; got {n!r}")
@@ -143,6 +169,7 @@ def full_factorial(k: int, levels: int = 3, centre_points: int = 0) -> np.ndarra
         raise ValueError(f"need at least one factor; got k={k!r}")
     if levels < 2 or int(levels) != levels:
         raise ValueError(f"levels must be an integer >= 2; got {levels!r}")
+    check_runs(float(levels) ** k + centre_points, f"a {levels}^{k} full factorial")
     import pyDOE3  # deferred: a 1 s import the CLI's start-up should not pay
 
     idx = pyDOE3.fullfact([int(levels)] * k)

@@ -62,7 +62,10 @@ def pareto_sweep(space: FactorSpace, scenario: Scenario | None = None,
                  objectives: Sequence[str] = PARETO_OBJECTIVES, levels: int = 5,
                  rate: float = DOE_RATE, progress=None) -> ParetoResult:
     """Sweep a ``levels^k`` grid of the box on the simulator and sort it."""
+    from .design import check_runs
+
     scenario = Scenario() if scenario is None else scenario
+    check_runs(float(levels) ** space.k + 1, f"a {levels}^{space.k} Pareto sweep")
     pts = grid(space.k, levels, np.zeros(space.k), 1.0)
     pts = np.vstack([space.coded_base()[None, :], pts])
     vals = evaluate(space.vehicles(pts), [scenario], list(objectives), rate=rate,

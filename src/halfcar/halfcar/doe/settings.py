@@ -100,6 +100,16 @@ def config_from_settings(settings: Mapping, base: VehicleParams | None = None):
                     model=s["model"], goals=goals, aggregate=s["aggregate"], rate=rate,
                     direct=bool(s["direct"]), responses=tuple(RESPONSES))
     cfg.validate()
+    # Count the runs before building anything: levels^k grows fast.
+    from .design import check_runs
+
+    k = len(factors)
+    per = {"full": float(cfg.levels) ** k + cfg.centre_points,
+           "ccd": 2.0 ** k + 2 * k + max(cfg.centre_points, 1),
+           "bbd": 2.0 * k * (k - 1) + max(cfg.centre_points, 1)}.get(cfg.design, 0.0)
+    check_runs(per * len(scenarios), f"a {cfg.design} design on {k} factor(s) "
+               + (f"at {cfg.levels} levels " if cfg.design == "full" else "")
+               + f"over {len(scenarios)} scenario(s)")
     # Build the space and the design now so bad combinations fail before a run.
     space = FactorSpace.around(base, factors, cfg.pct)
     d = make_design(space.k, cfg.design, levels=cfg.levels, centre_points=cfg.centre_points,
