@@ -9,7 +9,12 @@ Interface (node name ``optimizer`` by default):
   :class:`MultiThreadedExecutor`: the run blocks only its own executor
   thread, so parameter services and other callbacks keep answering, and a
   second call during a run is answered at once with ``success=False``.
-* ``~/progress`` (``std_msgs/String``, reliable): one line per stage update.
+* service ``~/cancel`` (``std_srvs/srv/Trigger``): stops a running ``~/run_doe`` within a
+  chunk of simulations (that call then answers ``success=False``, "cancelled ...").
+* ``~/progress`` (``std_msgs/String``, reliable): one line per stage update, with the
+  percentage done.
+* DOE requests over the run limit (``HALFCAR_MAX_RUNS``, e.g. ``levels=60`` on 4 factors:
+  12.96 M runs) are refused when the parameter is set, with the count in the reason.
 * ``~/recommended`` (``diagnostic_msgs/DiagnosticStatus``, reliable,
   transient-local depth 1 = latched): ``values`` holds one ``KeyValue`` per
   recommended coefficient (SI, ``repr`` of the float) plus the composite
@@ -44,7 +49,7 @@ from std_msgs.msg import Float64MultiArray, MultiArrayDimension, String
 from std_srvs.srv import Trigger
 
 from halfcar.doe.settings import DEFAULTS, config_from_settings
-from halfcar.doe.study import run_study
+from halfcar.doe.study import Cancelled, RunControl, run_study
 from halfcar.params import PARAM_NAMES
 
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
@@ -93,8 +98,12 @@ class OptimizerNode(Node):
         self._progress = self.create_publisher(String, "~/progress", RELIABLE)
         self._rec = self.create_publisher(DiagnosticStatus, "~/recommended", LATCHED)
         self._rec_arr = self.create_publisher(Float64MultiArray, "~/recommended_array", LATCHED)
+        group = ReentrantCallbackGroup()
         self._srv = self.create_service(Trigger, "~/run_doe", self._run_doe,
-                                        callback_group=ReentrantCallbackGroup())
+                                        callback_group=group)
+        self._cancel_srv = self.create_service(Trigger, "~/cancel", self._cancel,
+                                               callback_group=group)
+        self._control: RunControl | None = None
         self.last_result = None
         self.get_logger().info("ready: call ~/run_doe (std_srvs/Trigger) to run the DOE")
 
@@ -143,24 +152,43 @@ class OptimizerNode(Node):
             self._say(f"starting: {len(cfg.scenarios)} scenario(s), {cfg.design} design")
             last = {}
 
-            def progress(stage, done, total):
+            def report(stage, done, total):
                 if last.get(stage) != done:
                     last[stage] = done
-                    self._say(f"{stage}: {done}/{total}")
+                    self._say(f"{stage}: {done}/{total} ({100 * done / max(total, 1):.0f} %)")
 
-            res = run_study(cfg, progress)
+            self._control = RunControl(report)
+            res = run_study(cfg, self._control)
             self.last_result = res
             self._publish(res)
             response.success = True
             response.message = res.summary()
             self._say("done")
+        except Cancelled as exc:
+            self.get_logger().info(f"DOE {exc}")
+            response.success = False
+            response.message = f"DOE {exc}"
+            self._say(f"{exc}")
         except Exception as exc:  # report every failure to the caller, keep the node up
             self.get_logger().error(f"DOE failed: {exc}")
             response.success = False
             response.message = f"DOE failed: {exc}"
             self._say(f"failed: {exc}")
         finally:
+            self._control = None
             self._busy.release()
+        return response
+
+    def _cancel(self, request, response):
+        control = self._control
+        if control is None:
+            response.success, response.message = False, "no DOE run in progress"
+            return response
+        control.cancel()
+        stage = control.state
+        response.success = True
+        response.message = ("cancelling" + (f" ({stage[0]} at {stage[1]}/{stage[2]})"
+                                            if stage else ""))
         return response
 
     def _publish(self, res):

@@ -193,7 +193,28 @@ def build_config(values: Mapping[str, object]) -> SimConfig:
             drop_probability=merged["noise.drop_probability"])
     except ValueError as exc:
         raise ConfigError(str(exc)) from None
+    check_budget(merged, params, road)
     return SimConfig(merged, params, road, mount, noise)
+
+
+def check_budget(values, params, road) -> None:
+    """Refuse a drive whose simulation would not fit the memory budget, before simulating.
+
+    Memory grows with the span (the speed's crossing time, or ``duration``) times the solver
+    rate, so ``speed=1e-6`` or ``duration=1e5`` is refused here, in the parameter callback,
+    with a reason, instead of dying in it (MemoryError) or blocking the node for seconds.
+    """
+    from halfcar.budget import BudgetError
+    from halfcar.cli.simulate import check_request
+
+    d = values["duration"]
+    try:
+        check_request(params, road, values["speed"], None if d == 0 else d,
+                      values["solver_rate"], what="simulator: one pass")
+    except BudgetError as exc:
+        raise ConfigError(str(exc).replace("--", "")) from None
+    except ValueError as exc:
+        raise ConfigError(str(exc).replace("--", "")) from None
 
 
 def check_update(current: Mapping[str, object], changes: Mapping[str, object]) -> str | None:

@@ -178,6 +178,43 @@ def _pcts(space: FactorSpace) -> list[float]:
     return [100 * f.half_range / f.centre for f in space.factors]
 
 
+class Cancelled(Exception):
+    """A study stopped by :meth:`RunControl.cancel` (between two chunks of simulations)."""
+
+
+class RunControl:
+    """Progress and cancellation of a running study, shared with another thread.
+
+    Pass ``control.progress`` (or the control itself) as ``run_study``'s ``progress``;
+    ``cancel()`` from any thread stops the study at its next progress report (every chunk of
+    simulations, a fraction of a second) by raising :class:`Cancelled`. ``report`` receives
+    every update, ``state`` holds the last ``(stage, done, total)``.
+    """
+
+    def __init__(self, report: Callable[[str, int, int], None] | None = None):
+        import threading
+
+        self._event = threading.Event()
+        self.report = report
+        self.state: tuple[str, int, int] | None = None
+
+    def cancel(self) -> None:
+        self._event.set()
+
+    @property
+    def cancelled(self) -> bool:
+        return self._event.is_set()
+
+    def __call__(self, stage: str, done: int, total: int) -> None:
+        self.state = (stage, done, total)
+        if self.report is not None:
+            self.report(stage, done, total)
+        if self._event.is_set():
+            raise Cancelled(f"cancelled during {stage} at {done}/{total}")
+
+    progress = __call__
+
+
 def run_study(config: DoeConfig | None = None,
               progress: Callable[[str, int, int], None] | None = None) -> StudyResult:
     """Run the full procedure. ``progress(stage, done, total)`` reports long stages.
