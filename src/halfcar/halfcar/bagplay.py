@@ -8,11 +8,32 @@ a message recorded ``dt`` after the first played one is published
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from .bagio import normalize_topic
+
+_NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
+_TOPIC = re.compile(r"/([A-Za-z_][A-Za-z0-9_]*)(/[A-Za-z_][A-Za-z0-9_]*)*")
+
+
+def check_node_name(name: str, option: str = "--node-name") -> str:
+    """A ROS 2 node name: letters, digits and underscores, not starting with a digit."""
+    if not isinstance(name, str) or not _NAME.fullmatch(name):
+        raise ValueError(f"{option}: {name!r} is not a valid ROS node name (letters, digits "
+                         "and _, not starting with a digit)")
+    return name
+
+
+def check_topic_name(name: str, option: str = "topic") -> str:
+    """An absolute ROS 2 topic name (``/a/b_c``): tokens of letters, digits and ``_``."""
+    full = normalize_topic(str(name).strip())
+    if not _TOPIC.fullmatch(full):
+        raise ValueError(f"{option}: {name!r} is not a valid ROS topic name (tokens of "
+                         "letters, digits and _ separated by /, none starting with a digit)")
+    return full
 
 
 def parse_remaps(items) -> dict[str, str]:
@@ -22,7 +43,8 @@ def parse_remaps(items) -> dict[str, str]:
         old, sep, new = str(item).partition(":=")
         if not sep or not old.strip() or not new.strip():
             raise ValueError(f"--remap expects OLD:=NEW; got {item!r}")
-        old, new = normalize_topic(old.strip()), normalize_topic(new.strip())
+        old = check_topic_name(old, "--remap")
+        new = check_topic_name(new, "--remap")
         if old in out:
             raise ValueError(f"--remap: topic {old} remapped twice")
         out[old] = new
@@ -85,6 +107,12 @@ class PlayOptions:
             raise ValueError(f"--qos-depth must be an integer >= 1; got {self.depth!r}")
         if self.loops is not None and (int(self.loops) != self.loops or self.loops < 1):
             raise ValueError(f"--loops must be an integer >= 1; got {self.loops!r}")
+        check_node_name(self.node_name)
+        for old, new in dict(self.remap).items():
+            check_topic_name(old, "--remap")
+            check_topic_name(new, "--remap")
+        for t in self.topics or ():
+            check_topic_name(t, "--topics")
         self.remap = dict(self.remap)
 
     def window(self, bag_start_ns: int) -> tuple[int, int | None]:

@@ -9,6 +9,7 @@ testable place and every rejection names the parameter, the rule and the value.
 from __future__ import annotations
 
 import math
+import re
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -37,6 +38,26 @@ class Spec:
     choices: tuple[str, ...] = ()
 
 
+_NUMBER = re.compile(r"[+-]?(\d[\d_]*\.?[\d_]*|\.\d[\d_]*)([eE][+-]?\d+)?|[+-]?(inf|nan)",
+                     re.IGNORECASE)
+
+
+def as_number(value, name: str = "value"):
+    """A number from YAML or text: ``1e6`` and ``2.5E+3`` (which YAML 1.1 reads as strings) too.
+
+    ints and floats are returned unchanged; bools and other text raise ``ConfigError`` naming
+    ``name``. Shared by the node parameter files and the scenario loader, so ``kft: 1e6`` means
+    the same everywhere.
+    """
+    if isinstance(value, bool):
+        raise ConfigError(f"{name}: expected a number; got {value!r}")
+    if isinstance(value, int | float):
+        return value
+    if isinstance(value, str) and _NUMBER.fullmatch(value.strip()):
+        return float(value.strip().replace("_", ""))
+    raise ConfigError(f"{name}: expected a number; got {value!r}")
+
+
 def coerce_value(spec: Spec, value) -> object:
     """Check ``value`` against ``spec``; return it in its canonical type.
 
@@ -51,6 +72,8 @@ def coerce_value(spec: Spec, value) -> object:
     """
     name = spec.name
     if spec.kind is float:
+        if isinstance(value, str) and _NUMBER.fullmatch(value.strip()):
+            value = as_number(value, name)  # "1e6" from a YAML 1.1 file
         if isinstance(value, bool) or not isinstance(value, int | float):
             raise ConfigError(f"{name} must be a number ({spec.unit or 'no unit'}); "
                               f"got {value!r}")

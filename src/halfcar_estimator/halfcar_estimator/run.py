@@ -6,7 +6,7 @@ import sys
 from collections.abc import Callable
 
 import rclpy
-from rclpy.exceptions import InvalidParameterValueException
+from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 
 
@@ -21,6 +21,9 @@ def run_node(name: str, make_node: Callable[[], object], args=None) -> int:
         except InvalidParameterValueException as exc:
             reason = str(exc).partition("Reason: ")[2].rpartition(":")[0] or str(exc)
             print(f"{name}: rejected parameter: {reason}", file=sys.stderr, flush=True)
+            return 2
+        except InvalidParameterTypeException as exc:  # -p window:=2.5 for an integer
+            print(f"{name}: rejected parameter: {exc}", file=sys.stderr, flush=True)
             return 2
         except ValueError as exc:  # ConfigError and the core's own checks
             print(f"{name}: rejected parameters: {exc}", file=sys.stderr, flush=True)

@@ -201,6 +201,8 @@ def _wait_for_subscribers(node, pubs, clock_pub, options):
     targets = list(pubs.items())
     if clock_pub is not None:  # use_sim_time nodes need /clock from the first message on
         targets.append(("/clock", clock_pub))
+    _log(f"waiting up to {options.wait_timeout:g} s for {need} subscriber(s) on "
+         + ", ".join(options.out_topic(n) if n != "/clock" else n for n, _ in targets))
     while True:
         short = [name for name, p in targets if p.get_subscription_count() < need]
         if not short:

@@ -66,8 +66,18 @@ def load_drives(args, scenario, effects):
                 from None
         if len(imu) == 0:
             raise UserError(f"{bag}: IMU topic {topic or '(auto)'} has no messages")
+        _require_finite(bag, imu)
         drives.append(_to_drive(args, imu, scenario, bag.name))
     return drives, [str(b) for b in bags]
+
+
+def _require_finite(bag, imu):
+    """Refuse a drive with no finite sample (all NaN/inf) with one line, not an IndexError."""
+    import numpy as np
+
+    ok = np.isfinite(imu.accel).all(axis=1) & np.isfinite(imu.gyro).all(axis=1)
+    if not ok.any():
+        raise UserError(f"{bag}: all {len(imu)} IMU samples hold NaN or inf; nothing to fit")
 
 
 def _to_drive(args, imu, scenario, name):

@@ -216,6 +216,10 @@ def run_record(args):
     from ..outputs import check_output
 
     check_output(args.output, (), args.force)  # before waiting for topics
+    if args.topics:
+        from ..bagplay import check_topic_name
+
+        args.topics = [check_topic_name(t, "--topics") for t in args.topics]
     bag_tools = _bag_tools("recording over DDS (or use --from-sim, which needs no ROS)")
     for name in ("duration", "idle", "wait_timeout"):
         v = getattr(args, name)
