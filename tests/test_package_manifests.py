@@ -12,7 +12,11 @@ import pytest
 SRC = Path(__file__).resolve().parents[1] / "src"
 PACKAGES = sorted(p.name for p in SRC.iterdir() if (p / "package.xml").exists())
 #: Python module -> rosdep key, where the key is not simply ``python3-<module>``.
-ROSDEP = {"yaml": "python3-yaml", "pyDOE3": "python3-pydoe3", "sklearn": "python3-sklearn"}
+ROSDEP = {"yaml": "python3-yaml", "sklearn": "python3-sklearn",
+          # pip-only: rosdistro's *-pip keys, or ours in rosdep/halfcar.yaml
+          "rosbags": "python3-rosbags-pip", "filterpy": "python3-filterpy-pip",
+          "pyDOE3": "python3-pydoe3-pip", "statsmodels": "python3-statsmodels-pip",
+          "threadpoolctl": "python3-threadpoolctl-pip"}
 #: ROS packages importable as modules of the same name.
 ROS_SUFFIXES = ("_msgs", "_srvs", "_interfaces")
 ROS_MODULES = {"rclpy", "ament_index_python", "rosidl_runtime_py", "launch", "launch_ros",

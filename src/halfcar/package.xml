@@ -12,12 +12,12 @@
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-pandas</exec_depend>
-  <exec_depend>python3-statsmodels</exec_depend>
+  <exec_depend>python3-statsmodels-pip</exec_depend>
   <exec_depend>python3-tqdm</exec_depend>
-  <exec_depend>python3-threadpoolctl</exec_depend>
+  <exec_depend>python3-threadpoolctl-pip</exec_depend>
   <!-- pip-only on most distributions (rosdep keys *-pip): -->
-  <exec_depend>python3-rosbags</exec_depend>
-  <exec_depend>python3-pydoe3</exec_depend>
+  <exec_depend>python3-rosbags-pip</exec_depend>
+  <exec_depend>python3-pydoe3-pip</exec_depend>
   <exec_depend>python3-markdown</exec_depend>
 
   <test_depend>python3-pytest</test_depend>

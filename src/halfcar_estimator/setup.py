@@ -9,6 +9,10 @@ setup(
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml']),
+        ('share/' + package_name + '/config',
+         ['config/estimator.yaml', 'config/residual_monitor.yaml']),
+        ('share/' + package_name + '/launch',
+         ['launch/sim_estimate.launch.py', 'launch/replay_estimate.launch.py']),
     ],
     install_requires=['setuptools'],
     zip_safe=True,

@@ -454,18 +454,13 @@ def _metadata(path: Path, storage: str, conns, counts, start_ns: int, end_ns: in
 
 def _write_metadata(path: Path, meta: dict) -> None:
     """Write ``metadata.yaml`` atomically (a reader sees the old or the new, never half)."""
-    import io
     import os
 
-    from ruamel.yaml import YAML
+    import yaml
 
-    yaml = YAML(typ="safe")
-    yaml.default_flow_style = False
-    buf = io.StringIO()
-    yaml.dump(meta, buf)
     tmp = path / ".metadata.yaml.tmp"
     with open(tmp, "w", encoding="utf8") as f:
-        f.write(buf.getvalue())
+        f.write(yaml.safe_dump(meta, default_flow_style=False, sort_keys=False))
         f.flush()
         os.fsync(f.fileno())
     os.replace(tmp, path / "metadata.yaml")
@@ -799,8 +794,14 @@ def _open_reader(path):
                        "the bag may be truncated or corrupt") from exc
     try:
         yield reader, p
+    except (BagError, GeneratorExit):
+        raise
+    except Exception as exc:  # metadata that opened but does not describe the file
+        raise BagError(f"{p}: not a readable rosbag2 ({type(exc).__name__}: {exc}); "
+                       "the bag may be truncated or corrupt") from exc
     finally:
-        reader.close()
+        with contextlib.suppress(Exception):  # a half-opened reader may fail to close
+            reader.close()
 
 
 def deserialize(data, msgtype: str):

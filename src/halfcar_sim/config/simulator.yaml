@@ -1,7 +1,7 @@
 # Parameters of halfcar_sim/simulator (every one, with its default unless noted).
 #   ros2 run halfcar_sim simulator --ros-args --params-file simulator.yaml
 # SI units: m, s, kg, N, rad, Hz. "-p name:=value" on the command line overrides this file.
-simulator:
+/**:
   ros__parameters:
     # Vehicle: the paper's Table 3 SUV.
     m1: 100.0          # front unsprung mass (kg)
