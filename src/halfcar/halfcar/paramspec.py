@@ -134,6 +134,31 @@ def topic_name(v):
     return None if v.strip() and " " not in v else "must be a non-empty topic name without spaces"
 
 
+def wants_help(args) -> bool:
+    """``-h``/``--help`` among a node's own arguments (before ``--ros-args``)."""
+    args = list(args or [])[1:]
+    own = args[:args.index("--ros-args")] if "--ros-args" in args else args
+    return any(a in ("-h", "--help") for a in own)
+
+
+def node_help(executable: str, package: str, rows, more: str = "") -> str:
+    """Usage text of a node executable: what it is, how to start it, every parameter.
+
+    ``rows`` are ``(name, default, unit, description)``. Printed by ``--help``, which never
+    starts the node (no rclpy.init, no DDS).
+    """
+    lines = [f"usage: ros2 run {package} {executable} [--ros-args -p NAME:=VALUE ... "
+             "| --params-file FILE]", ""]
+    if more:
+        lines += [more, ""]
+    lines.append("parameters (SI units; defaults in brackets):")
+    w = max((len(r[0]) for r in rows), default=0)
+    for name, default, unit, desc in rows:
+        lines.append(f"  {name:<{w}}  {desc}" + (f" ({unit})" if unit else "")
+                     + f" [{default!r}]")
+    return "\n".join(lines)
+
+
 class Schema:
     """A node's parameter table: lookup by name, defaults, and checking of one value."""
 
@@ -145,6 +170,10 @@ class Schema:
     def defaults(self) -> dict[str, object]:
         """Name -> default value for every parameter (lists copied)."""
         return {s.name: list(s.default) if s.kind is list else s.default for s in self.specs}
+
+    def help_rows(self):
+        """``(name, default, unit, description)`` of every parameter, for :func:`node_help`."""
+        return [(s.name, s.default, s.unit, s.description) for s in self.specs]
 
     def coerce(self, name: str, value) -> object:
         """Check one value against its spec; return it in its canonical type."""

@@ -10,9 +10,25 @@ from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValu
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 
 
-def run_node(name: str, make_node: Callable[[], object], args=None) -> int:
-    """Run ``make_node()`` until Ctrl-C or shutdown; exit 2 with one line on bad parameters."""
+def run_node(name: str, make_node: Callable[[], object], args=None,
+             schema=None) -> int:
+    """Run ``make_node()`` until Ctrl-C or shutdown; exit 2 with one line on bad parameters.
+
+    ``--help`` prints the parameters of ``schema`` (a halfcar.paramspec.Schema) and exits
+    without starting the node.
+    """
     args = sys.argv if args is None else args
+    from halfcar.paramspec import node_help, wants_help
+
+    if wants_help(args):
+        if schema is None:  # this package's two nodes
+            from . import config, monitor_config
+
+            schema = {"estimator": config.SCHEMA,
+                      "residual_monitor": monitor_config.SCHEMA}.get(name)
+        rows = schema.help_rows() if schema is not None else []
+        print(node_help(name, "halfcar_estimator", rows))
+        return 0
     node = None
     try:
         rclpy.init(args=args)

@@ -221,6 +221,14 @@ class OptimizerNode(Node):
 
 
 def main(args=None):
+    from halfcar.paramspec import node_help, wants_help
+
+    if wants_help(sys.argv if args is None else args):  # never starts the node
+        print(node_help("optimizer", "halfcar_optimizer",
+                        [(k, v, "", _DESCRIPTIONS[k]) for k, v in DEFAULTS.items()],
+                        "Services ~/run_doe and ~/cancel (std_srvs/Trigger); progress on "
+                        "~/progress (docs/optimizer.md)."))
+        return 0
     rclpy.init(args=args)
     node = None
     code = 0

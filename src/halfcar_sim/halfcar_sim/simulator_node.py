@@ -266,6 +266,13 @@ class SimulatorNode(Node):
 def main(args=None) -> int:
     """Console-script entry point; ``args`` default to ``sys.argv`` (``--ros-args ...``)."""
     args = sys.argv if args is None else args
+    from halfcar.paramspec import node_help, wants_help
+
+    if wants_help(args):  # never starts the node
+        print(node_help("simulator", "halfcar_sim", cfgmod.SCHEMA.help_rows(),
+                        "Publishes sensor_msgs/Imu on imu and the ground truth on truth/* "
+                        "for the half-car driving over a road (docs/ros.md)."))
+        return 0
     node = None
     code = 0
     try:

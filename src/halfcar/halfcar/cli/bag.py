@@ -14,6 +14,7 @@ from pathlib import Path
 
 from ..bagio import STORAGES
 from ..solver import DEFAULT_SPEED
+from .simulate import speed_arg
 
 
 def _bag_tools(what):
@@ -57,7 +58,8 @@ def register(sub):
     r.add_argument("--from-sim", action="store_true",
                    help="run the simulation in-process and write its IMU and truth (no DDS)")
     s = r.add_argument_group("--from-sim drive")
-    s.add_argument("--speed", type=float, default=DEFAULT_SPEED, help="speed (m/s)")
+    s.add_argument("--speed", type=speed_arg, default=DEFAULT_SPEED, metavar="SPEED",
+                   help="speed: m/s, or with a unit (10km/h, 3mph)")
     s.add_argument("--road", default='{"type": "bump"}',
                    help='road as JSON, e.g. \'{"type": "bump", "height": 0.04}\' or a name')
     s.add_argument("--imu-rate", type=float, default=10.0, help="IMU rate (Hz)")
@@ -66,8 +68,10 @@ def register(sub):
     s.add_argument("--sim-duration", type=float, default=None, help="simulated time (s)")
     s.add_argument("--mount-position", type=_triple, default=(0.0, 0.0, 0.0),
                    metavar="X,Y,Z", help="phone lever arm from the CoG (m)")
-    s.add_argument("--mount-rpy", type=_triple, default=(0.0, 0.0, 0.0), metavar="R,P,Y",
-                   help="phone roll,pitch,yaw in the body frame (deg)")
+    s.add_argument("--mount-rpy-deg", "--mount-rpy", dest="mount_rpy", type=_triple,
+                   default=(0.0, 0.0, 0.0), metavar="R,P,Y",
+                   help="phone roll,pitch,yaw in the body frame, in DEGREES (the ROS "
+                   "parameters imu.roll/pitch/yaw are radians)")
     s.add_argument("--orientation", action="store_true", help="fill Imu.orientation")
     s.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                    help="override a vehicle parameter, e.g. --set kfs=80000")

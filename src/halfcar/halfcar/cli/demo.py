@@ -13,6 +13,7 @@ import time
 from pathlib import Path
 
 from ..solver import DEFAULT_SPEED
+from .simulate import speed_arg
 
 #: The bundled phone drive that hides an effect (bags/README.md).
 BUNDLED = "suv_bump_10kmh_effect"
@@ -23,7 +24,8 @@ def register(sub):
     p.add_argument("--out", type=Path, default=Path("out"), help="output folder")
     p.add_argument("--force", action="store_true",
                    help="replace an existing output folder (one a halfcar command wrote)")
-    p.add_argument("--speed", type=float, default=DEFAULT_SPEED, help="speed (m/s)")
+    p.add_argument("--speed", type=speed_arg, default=DEFAULT_SPEED, metavar="SPEED",
+                   help="speed: m/s, or with a unit (10km/h, 3mph)")
     p.add_argument("--bag", type=Path,
                    help=f"phone drive to use (default: bags/{BUNDLED}, else a generated one "
                    "with a hidden effect)")

@@ -27,13 +27,26 @@ def level_means(coded: np.ndarray, y: np.ndarray, j: int):
     return levels, np.array([y[lv == v].mean() for v in levels])
 
 
-def main_effects(path: Path, coded: np.ndarray, natural: np.ndarray, table: dict,
-                 factor_names: Sequence[str], title: str = "") -> Path:
-    """One row per response, one panel per factor: mean response vs factor level."""
+def factor_label(name: str, unit: str | None = None) -> str:
+    """``kfs (N/m)``: a factor axis in natural units."""
+    if unit is None:
+        from ..params import PARAM_UNITS
+
+        unit = PARAM_UNITS.get(name, "")
+    return f"{name} ({unit})" if unit else name
+
+
+def _short(v: float) -> str:
+    return f"{v:.4g}"
+
+
+def main_effects_figure(coded: np.ndarray, natural: np.ndarray, table: dict,
+                        factor_names: Sequence[str], title: str = ""):
+    """The main-effects figure: x in natural units, labelled with the unit."""
     plt = _plt()
     resp = list(table)
     k = len(factor_names)
-    fig, axes = plt.subplots(len(resp), k, figsize=(2.6 * k, 2.3 * len(resp)), squeeze=False,
+    fig, axes = plt.subplots(len(resp), k, figsize=(2.8 * k, 2.4 * len(resp)), squeeze=False,
                              sharey="row")
     for r, name in enumerate(resp):
         y, unit = display(name, np.asarray(table[name]))
@@ -44,47 +57,72 @@ def main_effects(path: Path, coded: np.ndarray, natural: np.ndarray, table: dict
             ax = axes[r, j]
             ax.plot(nat, m, "o-", color="C0")
             ax.axhline(grand, color="0.6", lw=0.8, ls="--")
+            ax.set_xticks(nat, [_short(v) for v in nat])
             if r == len(resp) - 1:
-                ax.set_xlabel(factor_names[j])
+                ax.set_xlabel(factor_label(factor_names[j]), fontsize=8)
             if j == 0:
                 ax.set_ylabel(f"{name}\n({unit})", fontsize=8)
             ax.tick_params(labelsize=7)
     fig.suptitle(title or "Main effects plot (data means)")
     fig.tight_layout()
+    return fig
+
+
+def main_effects(path: Path, coded: np.ndarray, natural: np.ndarray, table: dict,
+                 factor_names: Sequence[str], title: str = "") -> Path:
+    """One row per response, one panel per factor: mean response vs factor level."""
+    fig = main_effects_figure(coded, natural, table, factor_names, title)
     fig.savefig(path, dpi=110)
-    plt.close(fig)
+    _plt().close(fig)
     return path
 
 
-def interactions(path: Path, coded: np.ndarray, y: np.ndarray, factor_names: Sequence[str],
-                 response: str) -> Path:
-    """Interaction plot matrix: mean response vs factor i, one line per level of factor j."""
+def interactions_figure(coded: np.ndarray, y: np.ndarray, factor_names: Sequence[str],
+                        response: str, natural: np.ndarray | None = None):
+    """Interaction matrix: panel (row b, column a) = mean response vs factor a, one line per
+    level of factor b; axes, ticks and legends in natural units when ``natural`` is given."""
     plt = _plt()
     y, unit = display(response, np.asarray(y))
+    nat = coded if natural is None else np.asarray(natural)
     k = len(factor_names)
-    fig, axes = plt.subplots(k, k, figsize=(2.3 * k, 2.1 * k), squeeze=False, sharey=True)
+    fig, axes = plt.subplots(k, k, figsize=(2.6 * k, 2.4 * k), squeeze=False, sharey=True)
     for a in range(k):
         for b in range(k):
             ax = axes[b, a]
             if a == b:
-                ax.text(0.5, 0.5, factor_names[a], ha="center", va="center",
-                        transform=ax.transAxes)
+                ax.text(0.5, 0.5, factor_label(factor_names[a]).replace(" (", "\n("),
+                        ha="center", va="center", transform=ax.transAxes, fontsize=9)
                 ax.set_xticks([])
                 continue
             for n, lvb in enumerate(np.unique(np.round(coded[:, b], 9))):
                 sel = np.isclose(coded[:, b], lvb)
                 lv, m = level_means(coded[sel], y[sel], a)
-                ax.plot(lv, m, "o-", ms=3, color=f"C{n}", label=f"{factor_names[b]}={lvb:+g}")
+                xs = [nat[np.isclose(coded[:, a], v), a][0] for v in lv]
+                vb = nat[sel, b][0]
+                ax.plot(xs, m, "o-", ms=3, color=f"C{n}",
+                        label=f"{factor_names[b]} = {_short(vb)}")
+            xt = sorted({nat[i, a] for i in range(len(nat))})
+            if len(xt) <= 5:
+                ax.set_xticks(xt, [_short(v) for v in xt])
             ax.tick_params(labelsize=6)
+            ax.grid(alpha=0.3)
             if a == (1 if b == 0 else 0):  # one legend per row: the lines are row b's levels
-                ax.legend(fontsize=5)
+                ax.legend(fontsize=6, title=factor_label(factor_names[b]), title_fontsize=6)
             if b == k - 1 or (b == k - 2 and a == k - 1):
-                ax.set_xlabel(f"{factor_names[a]} (coded)", fontsize=7)
-    fig.suptitle(f"Interaction plot for {response} ({unit}): x = column factor, "
-                 f"lines = row factor levels")
+                ax.set_xlabel(factor_label(factor_names[a]) if natural is not None
+                              else f"{factor_names[a]} (coded)", fontsize=7)
+    fig.suptitle(f"Interactions, {response} ({unit}): x = column factor, "
+                 "lines = row factor")
     fig.tight_layout()
+    return fig
+
+
+def interactions(path: Path, coded: np.ndarray, y: np.ndarray, factor_names: Sequence[str],
+                 response: str, natural: np.ndarray | None = None) -> Path:
+    """Interaction plot matrix: mean response vs factor i, one line per level of factor j."""
+    fig = interactions_figure(coded, y, factor_names, response, natural)
     fig.savefig(path, dpi=110)
-    plt.close(fig)
+    _plt().close(fig)
     return path
 
 

@@ -102,7 +102,7 @@ def study_markdown(res: StudyResult, out: Path, prefix: str = "", plot: bool = T
             for g in cfg.goals:
                 iname = f"{prefix}interactions_{s}_{g.response}.png"
                 plots.interactions(out / iname, res.design, tab[g.response], res.space.names,
-                                   g.response)
+                                   g.response, natural=res.space.to_natural(res.design))
                 L += [f"![interactions {g.response}]({iname})", ""]
     L += [f"{h} Optimum and confirmation", ""]
     for s, sc in enumerate(cfg.scenarios):
