@@ -23,7 +23,7 @@ $(STAMP): requirements.txt constraints.txt $(foreach p,$(PKGS),$(p)/setup.py)
 	touch $@
 
 demo: $(STAMP)
-	$(VENV)/bin/halfcar demo --out $(OUT)
+	$(VENV)/bin/halfcar demo --out $(OUT) --force
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .
