@@ -91,7 +91,7 @@ def test_only_drive_changes_need_a_new_simulation():
 
 
 def test_shipped_params_file_is_complete_and_valid():
-    data = yaml.safe_load(YAML.read_text())["simulator"]["ros__parameters"]
+    data = yaml.safe_load(YAML.read_text())["/**"]["ros__parameters"]
     assert set(data) == set(C.SPEC_BY_NAME)
     cfg = C.build_config(data)
     assert cfg.noise.accel_std > 0  # the file ships the phone's noise

@@ -76,9 +76,22 @@ def _replaceable(path: Path) -> str | None:
     return f"{path} exists and is neither a file nor a folder"
 
 
+def is_stream(path) -> bool:
+    """A pipe, terminal or device (``/dev/stdout``): written in place, never staged or locked."""
+    import stat
+
+    try:
+        mode = os.stat(path).st_mode
+    except OSError:
+        return False
+    return not (stat.S_ISREG(mode) or stat.S_ISDIR(mode))
+
+
 def check_output(path, inputs=(), force: bool = False) -> Path:
     """Refuse ``path`` if it is, contains or lies in an input, or exists without ``force``."""
     path = Path(path)
+    if is_stream(path):
+        return path  # `--csv /dev/stdout | head`: a stream holds nothing to lose
     if path.name in ("", ".", ".."):
         raise OutputError(f"output {str(path)!r} names no file or folder")
     rp = _resolved(path)
@@ -160,6 +173,8 @@ class Claim:
             check_output(o, self.inputs, self.force)
         try:
             for o in self.outputs:
+                if is_stream(o):
+                    continue
                 o.parent.mkdir(parents=True, exist_ok=True)
                 self._locks.append(_lock(o))
             for o in self.outputs:  # checked again under the lock
@@ -200,6 +215,9 @@ class Claim:
         path = Path(path)
         if _resolved(path) not in {_resolved(o) for o in self.outputs}:
             raise OutputError(f"{path} was not claimed as an output of this command")
+        if is_stream(path):
+            yield path
+            return
         box = self.partial(path)
         _remove(box)
         box.mkdir()
