@@ -42,6 +42,15 @@ def test_simulate_accepts_a_speed_with_its_unit(capsys):
     assert "4.57km/h" in capsys.readouterr().err
 
 
+@pytest.mark.parametrize("argv", [["--speed", "1e-9"], ["--sim-duration", "1e8"],
+                                  ["--speed", "0"]])
+def test_record_from_sim_refuses_before_simulating(tmp_path, capsys, argv):
+    out = tmp_path / "b"
+    assert main(["bag", "record", "--from-sim", "-o", str(out), *argv]) == 2
+    err = capsys.readouterr().err
+    assert ("memory budget" in err or "must be finite and > 0" in err) and not out.exists()
+
+
 @pytest.mark.parametrize("change", [{"speed": 1e-6}, {"duration": 1e5},
                                     {"solver_rate": 1e9}])
 def test_simulator_node_refuses_an_oversized_drive_in_its_parameter_check(change):

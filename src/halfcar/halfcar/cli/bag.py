@@ -245,7 +245,14 @@ def _record_from_sim(args):
     from ..cli.simulate import parse_overrides
     from ..drive import DriveRecipe, simulate_drive
     from ..outputs import claim_for_run
+    from ..params import VehicleParams
+    from ..road import road_from_dict
+    from .simulate import check_request
 
+    # sized before simulating: the solver runs at 1000 Hz over the crossing time
+    check_request(VehicleParams().replace(**parse_overrides(args.set)),
+                  road_from_dict(_parse_road(args.road)), args.speed, args.sim_duration, 1000.0,
+                  what="bag record --from-sim")
     c = claim_for_run([args.output], (), args.force)  # checked before simulating
     recipe = DriveRecipe(vehicle=parse_overrides(args.set), road=_parse_road(args.road),
                          speed=args.speed, rate=args.imu_rate, noise=args.noise,
