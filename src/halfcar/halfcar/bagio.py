@@ -791,7 +791,8 @@ def _open_reader(path):
         reader.open()
     except Exception as exc:  # rosbags, sqlite3, yaml and struct errors alike
         raise BagError(f"{p}: not a readable rosbag2 ({type(exc).__name__}: {exc}); "
-                       "the bag may be truncated or corrupt") from exc
+                       "the bag may be truncated or corrupt (if its recorder died, "
+                       "`halfcar bag reindex` recovers what was committed)") from exc
     try:
         yield reader, p
     except (BagError, GeneratorExit):
