@@ -54,6 +54,9 @@ def test_demo_writes_the_phone_bag(tmp_path, capsys):
     out = capsys.readouterr().out
     bag = tmp_path / "suv_bump_phone"  # a rosbag2 folder, not a ROS 1 .bag file
     assert "suv_bump_phone" in out and (bag / "metadata.yaml").is_file()
+    assert ".partial-" not in out  # messages name the final paths, not the staged copy
+    assert sorted(p.name for p in tmp_path.parent.iterdir() if p.name.startswith(
+        f".{tmp_path.name}")) == []  # no partial or lock left beside the output
     imu, truth = bagio.read_imu(bag), bagio.read_truth(bag)
     assert len(imu) == len(truth) and imu.rate == pytest.approx(10.0, rel=0.02)
     assert math.degrees(np.max(np.abs(truth.pitch))) > 0.5

@@ -45,7 +45,13 @@ def register(sub):
     p.set_defaults(func=run)
 
 
+#: (staged folder, --out) while a run writes: messages name the final paths.
+_STAGED: list[tuple[str, str]] = []
+
+
 def step(msg):
+    for tmp, final in _STAGED:
+        msg = str(msg).replace(tmp, final)
     print(f"[demo] {msg}", flush=True)
 
 
@@ -132,8 +138,12 @@ def run(args):
     bag, scen, _, _ = drive_source(args)
     c = claim_for_run([args.out], [bag, scen], args.force)
     with c.stage(args.out, folder=True) as out:
-        code = _run_into(args, out)
-    step(f"moved the finished report into {args.out}")
+        _STAGED.append((str(out), str(args.out)))
+        try:
+            code = _run_into(args, out)
+        finally:
+            _STAGED.pop()
+    step(f"the finished report is in {args.out} (written beside it, then renamed into place)")
     return code
 
 
