@@ -201,6 +201,8 @@ def _wait_for_subscribers(node, pubs, clock_pub, options):
     targets = list(pubs.items())
     if clock_pub is not None:  # use_sim_time nodes need /clock from the first message on
         targets.append(("/clock", clock_pub))
+    _log(f"waiting up to {options.wait_timeout:g} s for {need} subscriber(s) on "
+         + ", ".join(options.out_topic(n) if n != "/clock" else n for n, _ in targets))
     while True:
         short = [name for name, p in targets if p.get_subscription_count() < need]
         if not short:
@@ -220,7 +222,9 @@ def record(path, topics=None, *, storage="sqlite3", duration=None, count=None, i
     ``duration`` s from the first message, after ``count`` messages in all,
     after ``idle`` s without messages (once one arrived), or on Ctrl-C.
     ``topics=None`` records ``/imu`` and every ``/truth/*`` topic found.
-    Returns ``{topic: messages}``.
+    Returns ``{topic: messages}``. The bag is committed (and its metadata written) at
+    least once a second, so a recorder killed with SIGKILL loses at most the last second
+    (``halfcar bag reindex`` then makes its metadata exact).
     """
     _init()
     node = rclpy.create_node(node_name)
@@ -251,6 +255,7 @@ def record(path, topics=None, *, storage="sqlite3", duration=None, count=None, i
             try:  # inside the writer, so an interrupt still closes the bag properly
                 while rclpy.ok():
                     rclpy.spin_once(node, timeout_sec=0.05)
+                    w.tick()  # commit + metadata at least once a second, messages or not
                     now = time.monotonic()
                     if count is not None and total[0] >= count:
                         break

@@ -66,8 +66,18 @@ def load_drives(args, scenario, effects):
                 from None
         if len(imu) == 0:
             raise UserError(f"{bag}: IMU topic {topic or '(auto)'} has no messages")
+        _require_finite(bag, imu)
         drives.append(_to_drive(args, imu, scenario, bag.name))
     return drives, [str(b) for b in bags]
+
+
+def _require_finite(bag, imu):
+    """Refuse a drive with no finite sample (all NaN/inf) with one line, not an IndexError."""
+    import numpy as np
+
+    ok = np.isfinite(imu.accel).all(axis=1) & np.isfinite(imu.gyro).all(axis=1)
+    if not ok.any():
+        raise UserError(f"{bag}: all {len(imu)} IMU samples hold NaN or inf; nothing to fit")
 
 
 def _to_drive(args, imu, scenario, name):
@@ -85,13 +95,9 @@ def _to_drive(args, imu, scenario, name):
 
 
 def check_outputs(outputs, inputs, force: bool):
-    """Refuse to write over an input, or over an existing file without ``--force``."""
-    ins = {Path(p).resolve() for p in inputs if p and p != "--sim"}
-    for out in outputs:
-        if out is None:
-            continue
-        out = Path(out)
-        if out.resolve() in ins:
-            raise UserError(f"output {out} is one of the inputs; refusing to overwrite it")
-        if out.exists() and not force:
-            raise UserError(f"{out} exists; not overwriting it (use --force to replace)")
+    """Claim the outputs before any work (halfcar.outputs): never an input, around or inside
+    one; an existing one only with ``--force``; locked against a concurrent run. Returns the
+    claim: write each output with ``with claim.stage(path) as tmp:``."""
+    from ..outputs import claim_for_run
+
+    return claim_for_run(outputs, [p for p in inputs if p and str(p) != "--sim"], force)

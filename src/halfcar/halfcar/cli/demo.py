@@ -13,6 +13,7 @@ import time
 from pathlib import Path
 
 from ..solver import DEFAULT_SPEED
+from .simulate import speed_arg
 
 #: The bundled phone drive that hides an effect (bags/README.md).
 BUNDLED = "suv_bump_10kmh_effect"
@@ -21,7 +22,10 @@ BUNDLED = "suv_bump_10kmh_effect"
 def register(sub):
     p = sub.add_parser("demo", help="run the end-to-end demo and write its report")
     p.add_argument("--out", type=Path, default=Path("out"), help="output folder")
-    p.add_argument("--speed", type=float, default=DEFAULT_SPEED, help="speed (m/s)")
+    p.add_argument("--force", action="store_true",
+                   help="replace an existing output folder (one a halfcar command wrote)")
+    p.add_argument("--speed", type=speed_arg, default=DEFAULT_SPEED, metavar="SPEED",
+                   help="speed: m/s, or with a unit (10km/h, 3mph)")
     p.add_argument("--bag", type=Path,
                    help=f"phone drive to use (default: bags/{BUNDLED}, else a generated one "
                    "with a hidden effect)")
@@ -41,7 +45,13 @@ def register(sub):
     p.set_defaults(func=run)
 
 
+#: (staged folder, --out) while a run writes: messages name the final paths.
+_STAGED: list[tuple[str, str]] = []
+
+
 def step(msg):
+    for tmp, final in _STAGED:
+        msg = str(msg).replace(tmp, final)
     print(f"[demo] {msg}", flush=True)
 
 
@@ -81,7 +91,7 @@ def paper_part(out: Path, speed: float) -> tuple[dict, Path]:
     step(f"wrote {png}")
     imu, _ = synthesize_imu(r, 10.0, noise=PHONE_NOISE, seed=1)
     step(f"synthesised a 10 Hz phone IMU stream ({len(imu)} samples)")
-    bag = write_imu_bag(out / "suv_bump_phone.bag", imu, truth=truth_from_response(r, imu.t),
+    bag = write_imu_bag(out / "suv_bump_phone", imu, truth=truth_from_response(r, imu.t),
                         overwrite=True)
     step(f"wrote {bag} (rosbag2: /imu and /truth/*; try `halfcar bag info {bag}`)")
     return {"peak_pitch_deg": pk_p, "peak_acceleration": pk_a}, png
@@ -122,6 +132,22 @@ def drive_source(args):
 
 
 def run(args):
+    """Claim ``--out`` (halfcar.outputs), write the demo into a staged copy, rename it in."""
+    from ..outputs import claim_for_run
+
+    bag, scen, _, _ = drive_source(args)
+    c = claim_for_run([args.out], [bag, scen], args.force)
+    with c.stage(args.out, folder=True) as out:
+        _STAGED.append((str(out), str(args.out)))
+        try:
+            code = _run_into(args, out)
+        finally:
+            _STAGED.pop()
+    step(f"the finished report is in {args.out} (written beside it, then renamed into place)")
+    return code
+
+
+def _run_into(args, out: Path):
     from ..bagio import read_imu, read_truth
     from ..compare import write_report
     from ..estimation import compare_to_truth
@@ -139,8 +165,6 @@ def run(args):
         story_markdown,
     )
 
-    out: Path = args.out
-    out.mkdir(parents=True, exist_ok=True)
     timings = {}
     tick = time.perf_counter()
 

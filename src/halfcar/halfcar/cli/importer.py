@@ -83,7 +83,10 @@ def load(args):
 
 def run(args):
     from ..bagio import write_imu_bag
+    from ..outputs import claim_for_run
 
+    # checked before reading: never over (or around) the phone log, existing only with --force
+    out = claim_for_run([args.output], [args.file, args.gyro], args.force)
     imu = load(args)
     imu.frame_id = args.frame_id
     print(imu.meta["import_report"])
@@ -92,8 +95,8 @@ def run(args):
         extra[args.speed_topic] = imu.meta["speed"]
     if "fix" in imu.meta:
         extra[args.fix_topic] = imu.meta["fix"]
-    out = write_imu_bag(args.output, imu, topic=args.topic, storage=args.storage, extra=extra,
-                        overwrite=args.force)
+    with out.stage(args.output) as tmp:
+        write_imu_bag(tmp, imu, topic=args.topic, storage=args.storage, extra=extra)
     what = [f"{len(imu)} sensor_msgs/Imu on {args.topic} (frame {args.frame_id}"
             + (", no gyroscope: angular_velocity_covariance[0] = -1)" if imu.gyro is None
                else ")")]
@@ -102,5 +105,5 @@ def run(args):
                     f"{args.speed_topic}")
     if args.fix_topic in extra:
         what.append(f"{len(extra[args.fix_topic])} sensor_msgs/NavSatFix on {args.fix_topic}")
-    print(f"wrote {out}: " + "; ".join(what))
+    print(f"wrote {args.output}: " + "; ".join(what))
     return 0
