@@ -143,7 +143,7 @@ FORMATS = {"phyphox": (_phyphox_bytes, ".csv"), "matlab-mobile": (_matlab_bytes,
 #: Escapes already found and tracked by test_importer_escapes_found_by_the_fuzz (the importers
 #: helper's to fix): tolerated here so the fuzz keeps looking for new ones. Empty this when
 #: those tests XPASS.
-KNOWN_ESCAPES = {"matlab-mobile": ("OutOfBoundsDatetime",), "sensor-logger": ("BadZipFile",)}
+KNOWN_ESCAPES: dict = {}
 
 
 def _import(fmt, data: bytes, *, tolerate=True):
@@ -174,14 +174,13 @@ def test_importer_reads_its_own_sample(fmt):
      "BadZipFile"),
 ])
 def test_importer_escapes_found_by_the_fuzz(fmt, corrupt, escapes):
-    """Found by HYPOTHESIS_PROFILE=thorough, in the importers (the importers helper's files):
-    xfails while the escape is there, passes once the importer raises FormatError (then drop
-    the entry from KNOWN_ESCAPES)."""
+    """Found by HYPOTHESIS_PROFILE=thorough: a year-202 timestamp (pandas' OutOfBoundsDatetime)
+    and a zip member with a bad CRC (BadZipFile) escaped the importers; both must now be a
+    FormatError naming the file (or the file reads)."""
     try:
         _import(fmt, corrupt(FORMATS[fmt][0]()), tolerate=False)
     except Exception as exc:  # the escape: anything but FormatError
-        if type(exc).__name__ == escapes:
-            pytest.xfail(f"{fmt} importer lets {escapes} escape (not FormatError)")
+        assert type(exc).__name__ != escapes, f"{fmt} importer lets {escapes} escape"
         raise
     # no escape any more: the importer raised FormatError or read the file
 

@@ -114,7 +114,11 @@ def _parse_times(df, column):
         if vals.isna().any():
             i = int(np.flatnonzero(vals.isna().to_numpy())[0])
             raise FormatError(f"{where(src, i + 2, column)}: {raw.iloc[i]!r} is not a time")
-        ns = vals.dt.as_unit("ns").astype("int64").to_numpy()
+        try:
+            ns = vals.dt.as_unit("ns").astype("int64").to_numpy()
+        except (ValueError, OverflowError):  # pandas' OutOfBoundsDatetime is a ValueError
+            raise FormatError(f"{src}: column {column!r}: times out of range "
+                              f"({raw.iloc[0]!r} .. {raw.iloc[-1]!r})") from None
         offset = int(ns.min() // 10**9 * 10**9) if vals.dtype.kind == "M" else 0
         return (ns - offset) / 1e9, offset
     for i, v in enumerate(raw):  # find the first bad cell for the message

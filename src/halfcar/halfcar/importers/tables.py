@@ -351,7 +351,10 @@ class Bundle:
             files = [p for p in self.path.rglob("*") if p.is_file()]
             self._names = {p.relative_to(self.path).as_posix(): p for p in files}
         elif zipfile.is_zipfile(self.path):
-            self._zip = zipfile.ZipFile(self.path)
+            try:
+                self._zip = zipfile.ZipFile(self.path)
+            except (zipfile.BadZipFile, EOFError, OSError) as exc:
+                raise FormatError(f"{self.path}: corrupt zip file ({exc})") from None
             self._names = {n: n for n in self._zip.namelist() if not n.endswith("/")}
         else:
             self._names = {self.path.name: self.path}
@@ -380,7 +383,12 @@ class Bundle:
 
     def read_bytes(self, member: str) -> bytes:
         if self._zip is not None:
-            return self._zip.read(self._names[member])
+            import zipfile
+
+            try:
+                return self._zip.read(self._names[member])
+            except (zipfile.BadZipFile, EOFError, OSError) as exc:  # bad CRC, torn member
+                raise FormatError(f"{self.source(member)}: corrupt zip member ({exc})") from None
         return Path(self._names[member]).read_bytes()
 
     def table(self, member: str, **kwargs):
