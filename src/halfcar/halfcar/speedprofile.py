@@ -1,0 +1,229 @@
+"""Changing speed: road position and longitudinal acceleration from a measured speed profile.
+
+A real drive brakes and accelerates. From the speed a GPS or the car reports
+(``geometry_msgs/TwistStamped`` on ``/speed``) this module gives the two inputs
+the model needs when the speed is not constant:
+
+* the **road position** of the front tyre, ``x_f(t) = x0 + int v dt`` -- integrated
+  exactly for the speed interpolated linearly between its samples, so a
+  constant speed gives ``x0 + v t`` to rounding;
+* the **longitudinal acceleration** ``a_x(t) = dv/dt``, from a local quadratic
+  (Savitzky-Golay) fit over ``smoothing`` seconds, because a GPS speed's raw
+  differences are noise.
+
+How a solver consumes them (the solver owns that code; nothing here simulates):
+
+* road input: ``u = halfcar.road.wheel_inputs(road, profile.position(t, x0), wheelbase)``,
+  then ``halfcar.solver.simulate_inputs(params, t, u)`` -- the rear tyre sees the
+  road ``wheelbase`` behind the front, i.e. ``wheelbase / v(t)`` later at the
+  *current* speed, which :func:`wheel_inputs` gets right by construction;
+* pitch moment: braking/driving forces act at the ground, ``h_cg`` below the CoG:
+  ``M_y(t) = -m3 a_x(t) h_cg`` on the pitch equation (nose-down when braking, as
+  :class:`halfcar.effects.library.BrakingPitch` does for a constant deceleration);
+* accelerometer x: ``halfcar.imu.synthesize_imu(..., longitudinal_acceleration=a_x)``.
+
+The profile is a value object: it never changes the arrays it was given.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.signal
+
+#: Default span (s) of the local fit that differentiates the speed.
+SMOOTHING = 1.0
+
+
+@dataclass(frozen=True)
+class SpeedProfile:
+    """A speed profile ``v(t)`` (m/s), linear between samples, held at the ends.
+
+    Build it with :meth:`from_samples` (cleans and checks the input) or
+    :meth:`constant`.
+    """
+
+    t: np.ndarray
+    speed: np.ndarray
+    source: str = "given"
+    smoothing: float = SMOOTHING
+
+    @classmethod
+    def from_samples(cls, t, speed, *, source: str = "given",
+                     smoothing: float = SMOOTHING) -> SpeedProfile:
+        """Sort by time, drop non-finite samples and repeated stamps (first kept).
+
+        Raises ValueError naming the field when fewer than one usable sample is left
+        or a speed is negative.
+        """
+        t = np.array(t, dtype=float, copy=True).ravel()
+        v = np.array(speed, dtype=float, copy=True).ravel()
+        if t.shape != v.shape:
+            raise ValueError(f"speed profile: t has {t.size} samples, speed has {v.size}")
+        ok = np.isfinite(t) & np.isfinite(v)
+        t, v = t[ok], v[ok]
+        if t.size == 0:
+            raise ValueError(f"speed profile ({source}): no finite samples")
+        if np.any(v < 0):
+            raise ValueError(f"speed profile ({source}): speed must be >= 0 m/s; got "
+                             f"{float(v.min())!r} at t = {float(t[np.argmin(v)]):.3f} s")
+        order = np.argsort(t, kind="stable")
+        t, v = t[order], v[order]
+        keep = np.concatenate([[True], np.diff(t) > 0])
+        if not (np.isfinite(smoothing) and smoothing > 0):
+            raise ValueError(f"speed profile smoothing must be > 0 s; got {smoothing!r}")
+        return cls(t[keep], v[keep], source, float(smoothing))
+
+    @classmethod
+    def constant(cls, speed: float, t0: float = 0.0, t1: float = 1.0) -> SpeedProfile:
+        if not (np.isfinite(speed) and speed > 0):
+            raise ValueError(f"speed must be finite and > 0 m/s; got {speed!r}")
+        return cls(np.array([t0, t1], float), np.array([speed, speed], float), "constant")
+
+    def __len__(self):
+        return self.t.size
+
+    def speed_at(self, t) -> np.ndarray:
+        """``v(t)`` (m/s), linear between samples, the end values held outside."""
+        return np.interp(np.asarray(t, dtype=float), self.t, self.speed)
+
+    def _knot_positions(self) -> np.ndarray:
+        if self.t.size < 2:
+            return np.zeros(1)
+        return np.concatenate([[0.0], np.cumsum(0.5 * (self.speed[1:] + self.speed[:-1])
+                                                * np.diff(self.t))])
+
+    def position(self, t, x0: float = 0.0) -> np.ndarray:
+        """Distance travelled since the first sample, plus ``x0`` (m).
+
+        Exact integral of the piecewise-linear speed (quadratic inside a step);
+        before the first and after the last sample the end speed is held.
+        """
+        t = np.asarray(t, dtype=float)
+        X = self._knot_positions()
+        tk, vk = self.t, self.speed
+        if tk.size < 2:
+            return x0 + vk[0] * (t - tk[0])
+        i = np.clip(np.searchsorted(tk, t, side="right") - 1, 0, tk.size - 2)
+        dt = np.clip(t - tk[i], None, None)
+        h = tk[i + 1] - tk[i]
+        slope = (vk[i + 1] - vk[i]) / h
+        inside = (t >= tk[0]) & (t <= tk[-1])
+        x_in = X[i] + vk[i] * dt + 0.5 * slope * dt * dt
+        before = vk[0] * (t - tk[0])
+        after = X[-1] + vk[-1] * (t - tk[-1])
+        x = np.where(inside, x_in, np.where(t < tk[0], before, after))
+        return x0 + x
+
+    def acceleration(self, t) -> np.ndarray:
+        """Longitudinal acceleration ``dv/dt`` (m/s^2) at ``t``, smoothed.
+
+        A quadratic Savitzky-Golay fit over ``smoothing`` s of the speed resampled
+        at its median rate (linear in the samples); zero outside the samples.
+        """
+        t = np.asarray(t, dtype=float)
+        if self.t.size < 3:
+            slope = 0.0 if self.t.size < 2 else (self.speed[1] - self.speed[0]) / np.ptp(self.t)
+            return np.where((t >= self.t[0]) & (t <= self.t[-1]), slope, 0.0)
+        dt = float(np.median(np.diff(self.t)))
+        n = int(np.floor(np.ptp(self.t) / dt)) + 1
+        tu = self.t[0] + dt * np.arange(n)
+        vu = np.interp(tu, self.t, self.speed)
+        win = max(5, int(round(self.smoothing / dt)) | 1)
+        if win > n:
+            win = n if n % 2 else n - 1
+        if win < 3:
+            a = np.gradient(vu, dt)
+        else:
+            a = scipy.signal.savgol_filter(vu, win, min(2, win - 1), deriv=1, delta=dt,
+                                           mode="interp")
+        inside = (t >= self.t[0]) & (t <= self.t[-1])
+        return np.where(inside, np.interp(t, tu, a), 0.0)
+
+    def time_at_position(self, x, x0: float = 0.0) -> np.ndarray:
+        """First time the front tyre reaches ``x`` (inverse of :meth:`position`).
+
+        NaN for a position never reached within the samples.
+        """
+        x = np.asarray(x, dtype=float) - x0
+        tk = self.t
+        X = self._knot_positions()
+        j = np.searchsorted(X, x, side="left")
+        out = np.full(x.shape, np.nan)
+        ok = (j >= 1) & (j < tk.size)
+        jj = np.where(ok, j, 1)
+        i = jj - 1
+        v0, v1 = self.speed[i], self.speed[jj]
+        h = tk[jj] - tk[i]
+        a = (v1 - v0) / h
+        d = x - X[i]
+        # solve 0.5 a s^2 + v0 s - d = 0 for s in [0, h] (stable form)
+        disc = np.sqrt(np.maximum(v0 * v0 + 2 * a * d, 0.0))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            s = np.where(np.abs(a) > 1e-12, 2 * d / (v0 + disc), d / np.where(v0 > 0, v0, np.nan))
+        out = np.where(ok, tk[i] + s, out)
+        out = np.where(x == X[0], tk[0], out)
+        return out
+
+    def wheel_inputs(self, road, t, wheelbase: float, x0: float = 0.0) -> np.ndarray:
+        """Road height under the front and rear tyre at times ``t``, shape ``(N, 2)``."""
+        from .road import wheel_inputs
+
+        return wheel_inputs(road, self.position(t, x0), wheelbase)
+
+    def to_dict(self) -> dict:
+        return {"source": self.source, "n_samples": int(self.t.size),
+                "t_start_s": float(self.t[0]), "t_end_s": float(self.t[-1]),
+                "speed_min_mps": float(self.speed.min()),
+                "speed_max_mps": float(self.speed.max()), "smoothing_s": self.smoothing}
+
+
+def read_speed_profile(path, topic: str | None = None, *,
+                       offset_ns: int = 0) -> SpeedProfile | None:
+    """The bag's speed as a :class:`SpeedProfile`, or None when it has no speed topic.
+
+    Reads ``geometry_msgs/msg/TwistStamped`` (or ``nav_msgs/msg/Odometry``) on
+    ``topic`` (default: ``/speed`` if present, else the only such topic): speed =
+    ``|twist.linear|`` (body-frame x for a car's own speed, horizontal norm for a
+    GPS velocity in the world frame: both are the road speed). Times are
+    ``header.stamp`` minus ``offset_ns`` (pass the IMU's ``meta["time_offset_ns"]``
+    so both share a clock).
+
+    This is the one place that reads speed from a bag here; when
+    ``halfcar.bagio`` has its own speed reader, only this function changes.
+    """
+    from .bagio import bag_info, iter_messages, normalize_topic
+
+    kinds = ("geometry_msgs/msg/TwistStamped", "nav_msgs/msg/Odometry")
+    info = bag_info(path)
+    cands = [tp for tp in info.topics if tp.msgtype in kinds]
+    if topic is not None:
+        topic = normalize_topic(topic)
+        match = [tp for tp in cands if tp.name == topic]
+        if not match:
+            raise ValueError(f"{path}: no speed topic {topic} (TwistStamped or Odometry); "
+                             f"speed-like topics: {[tp.name for tp in cands] or 'none'}")
+        chosen = match[0]
+    else:
+        named = [tp for tp in cands if tp.name == "/speed"]
+        cands = [tp for tp in cands if not tp.name.startswith("/truth")]
+        if named:
+            chosen = named[0]
+        elif len(cands) == 1:
+            chosen = cands[0]
+        else:
+            return None
+    n = chosen.count
+    t = np.empty(n)
+    v = np.empty(n)
+    i = 0
+    for _, _, m in iter_messages(path, [chosen.name]):
+        st = m.header.stamp
+        t[i] = (int(st.sec) * 1_000_000_000 + int(st.nanosec) - int(offset_ns)) / 1e9
+        lin = m.twist.twist.linear if chosen.msgtype.endswith("Odometry") else m.twist.linear
+        v[i] = float(np.sqrt(lin.x ** 2 + lin.y ** 2 + lin.z ** 2))
+        i += 1
+    if i == 0:
+        return None
+    return SpeedProfile.from_samples(t[:i], v[:i], source=f"{chosen.name} ({chosen.msgtype})")
