@@ -14,8 +14,9 @@ A 10-minute drive at 100 Hz of the Table 3 SUV:
   jitter (halfcar.imu.synthesize_imu);
 * bag: ``/imu`` (sensor_msgs/Imu) and ``/speed`` (geometry_msgs/TwistStamped, 10 Hz,
   0.05 m/s noise, like a car's CAN speed or a GPS);
-* ``<name>.truth.json``: every event's kind, size, road position, the time the front
-  tyre reaches it, the time the rear does, and the speed there; the speed profile;
+* ``<name>.truth.json``: every event's kind, size, road position, the times the front
+  tyre reaches and leaves it, the time the rear reaches it, and the speed there; the speed
+  profile (1 Hz);
 * ``<name>.scenario.yaml``: what a user would know (vehicle, mount, rate, topic).
 
 The bag is about 20 MB, so it is not committed: tests and benchmarks call
@@ -231,9 +232,11 @@ def simulate_long_drive(duration: float = 600.0, rate: float = 100.0, *, seed: i
     events = []
     for i, sh in enumerate(shapes):
         t_front = float(np.interp(sh.start, xf, t))
+        t_front_end = float(np.interp(sh.start + sh.width, xf, t))
         t_rear = float(np.interp(sh.start + L, xf, t))
         events.append({"index": i, "kind": sh.kind, "height_m": sh.height, "width_m": sh.width,
-                       "x_start_m": sh.start, "t_front_s": t_front, "t_rear_s": t_rear,
+                       "x_start_m": sh.start, "t_front_s": t_front,
+                       "t_front_end_s": t_front_end, "t_rear_s": t_rear,
                        "speed_mps": float(np.interp(t_front, t, v)),
                        "longitudinal_acceleration_mps2": float(np.interp(t_front, t, ax))})
     truth = {

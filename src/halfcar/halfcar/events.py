@@ -278,7 +278,9 @@ def _scan_segment(seg: ImuSeries, *, use_gyro, wheelbase, profile, threshold, v_
         top = float(ratio[cl].max())
         if top < threshold:
             continue
-        p = int(cl[0])
+        # the front crossing: the first member that is a real part of this event (a rough-road
+        # blip just before a big event must not pull its time earlier)
+        p = int(cl[np.argmax(ratio[cl] >= max(0.5 * threshold, 0.2 * top))])
         # onset: back from the first crossing's peak to where the short envelope is quiet
         lo = max(0, p - int(0.4 * rate))
         seg_fast = fast[lo:p + 1]
@@ -291,10 +293,13 @@ def _scan_segment(seg: ImuSeries, *, use_gyro, wheelbase, profile, threshold, v_
         if lf_share > LONG_SHARE * (LONG_SHARE_SPEED / v_here if v_here else 1.0):
             # a smooth, long event: its body-band response starts before the impulsive one;
             # back along the (0.2 s mean) envelope to where it rises, plus half that mean
-            lo2 = max(0, onset - int(1.0 * rate))
-            quiet = np.flatnonzero(ratio[lo2:onset] < max(0.1 * ratio[p], 2.0))
-            onset2 = lo2 + (quiet[-1] + 1 if quiet.size else 0) + int(0.5 * ENVELOPE_S * rate)
-            onset = min(onset, onset2)
+            # (down the slope only, at most 0.6 s: never into an earlier transient)
+            floor = max(0.1 * ratio[p], 2.0)
+            i = onset
+            stop = max(0, onset - int(0.6 * rate))
+            while i > stop and ratio[i - 1] < ratio[i] and ratio[i - 1] > floor:
+                i -= 1
+            onset = min(onset, i + int(0.5 * ENVELOPE_S * rate))
         t_front = float(seg.t[onset])
         v_topic = float(profile.speed_at(t_front)) if profile is not None else None
         extent = float(seg.t[cl[-1]] - seg.t[p])
@@ -492,29 +497,35 @@ def select_events(events, which) -> list[Event]:
     return [events[i] for i in which]
 
 
-def match_truth(events, truth_times, tolerance: float = 0.3) -> dict:
+def match_truth(events, truth_times, tolerance: float = 0.3, truth_ends=None) -> dict:
     """Score found events against known front-crossing times (for tests and benchmarks).
 
-    Each true time is matched to at most one found event within ``tolerance`` s
-    (nearest first). Returns counts, the recall, the false events and time errors.
+    A true event spans ``[start, end]`` (the front tyre entering and leaving it;
+    ``truth_ends`` default: the starts); a found event within ``tolerance`` s of that span
+    matches it. Each true event takes at most one found event (nearest first). Returns
+    counts, the recall, the false events and the time errors against the starts.
     """
-    truth = np.sort(np.asarray(truth_times, dtype=float))
+    starts = np.asarray(truth_times, dtype=float)
+    ends = starts if truth_ends is None else np.asarray(truth_ends, dtype=float)
+    order = np.argsort(starts)
+    starts, ends = starts[order], ends[order]
     times = np.array([e.time for e in events], dtype=float)
     used = np.zeros(times.size, bool)
     errors, missed = [], []
-    for tt in truth:
+    for a, b in zip(starts, ends, strict=True):
         if times.size == 0:
-            missed.append(float(tt))
+            missed.append(float(a))
             continue
-        d = np.where(used, np.inf, np.abs(times - tt))
+        d = np.maximum(a - times, 0.0) + np.maximum(times - b, 0.0)
+        d = np.where(used, np.inf, d)
         j = int(np.argmin(d))
         if d[j] <= tolerance:
             used[j] = True
-            errors.append(float(times[j] - tt))
+            errors.append(float(times[j] - a))
         else:
-            missed.append(float(tt))
-    return {"n_true": int(truth.size), "n_found": int(len(errors)),
-            "recall": len(errors) / truth.size if truth.size else 1.0,
+            missed.append(float(a))
+    return {"n_true": int(starts.size), "n_found": int(len(errors)),
+            "recall": len(errors) / starts.size if starts.size else 1.0,
             "n_false": int((~used).sum()), "false_times": times[~used].tolist(),
             "missed_times": missed, "time_errors": errors,
             "max_abs_time_error": float(np.max(np.abs(errors))) if errors else None}
