@@ -71,7 +71,7 @@ ENVELOPE_S = 0.2
 BACKGROUND_S = 60.0
 GRAVITY_LOWPASS_HZ = 0.2
 #: Default span of an event's window before the front crossing and after the rear one (s).
-PRE_S, POST_S = 1.5, 3.0
+PRE_S, POST_S = 1.0, 2.5
 #: A rising event is a hump when its low-frequency share exceeds LONG_SHARE at
 #: LONG_SHARE_SPEED m/s (the limit scales as 1 / speed: slow driving lowers every
 #: event's frequencies). Tuned on the bundled long drive; a heuristic.
