@@ -238,6 +238,21 @@ def test_speed_profile_position_and_acceleration_closed_forms():
     np.testing.assert_allclose(sine.acceleration(tq), A * w * np.cos(w * tq), atol=0.01)
 
 
+def test_model_inputs_put_the_rear_tyre_a_wheelbase_behind():
+    from halfcar.road import ParabolicBump
+
+    t = np.linspace(0, 10, 10001)
+    prof = SpeedProfile.from_samples([0, 4, 10], [10.0, 4.0, 4.0])  # braking, then steady
+    road = ParabolicBump(0.05, 0.4, 30.0)
+    mi = prof.model_inputs(road, t, wheelbase=2.847)
+    t_front = t[np.argmax(mi["u"][:, 0] > 0)]
+    t_rear = t[np.argmax(mi["u"][:, 1] > 0)]
+    # 28 m covered while braking (10 t - 0.75 t^2 at t = 4 s), then 4 m/s
+    assert t_front == pytest.approx(4.0 + (30.0 - 28.0) / 4.0, abs=2e-3)
+    assert t_rear == pytest.approx(4.0 + (32.847 - 28.0) / 4.0, abs=2e-3)
+    assert mi["longitudinal_acceleration"][(t > 1) & (t < 3)] == pytest.approx(-1.5, abs=1e-6)
+
+
 def test_speed_profile_follows_the_generators_braking(drive):
     _, profile, truth = drive
     sp = truth["speed_profile"]

@@ -13,6 +13,8 @@ the model needs when the speed is not constant:
 
 How a solver consumes them (the solver owns that code; nothing here simulates):
 
+:meth:`SpeedProfile.model_inputs` returns all of them for a time grid.
+
 * road input: ``u = halfcar.road.wheel_inputs(road, profile.position(t, x0), wheelbase)``,
   then ``halfcar.solver.simulate_inputs(params, t, u)`` -- the rear tyre sees the
   road ``wheelbase`` behind the front, i.e. ``wheelbase / v(t)`` later at the
@@ -120,14 +122,18 @@ class SpeedProfile:
         """Longitudinal acceleration ``dv/dt`` (m/s^2) at ``t``, smoothed.
 
         A quadratic Savitzky-Golay fit over ``smoothing`` s of the speed resampled
-        at its median rate (linear in the samples); zero outside the samples.
+        at its median rate (or ``smoothing / 8`` if finer; linear in the samples); zero
+        outside the samples.
         """
         t = np.asarray(t, dtype=float)
         if self.t.size < 3:
             slope = 0.0 if self.t.size < 2 else (self.speed[1] - self.speed[0]) / np.ptp(self.t)
             return np.where((t >= self.t[0]) & (t <= self.t[-1]), slope, 0.0)
-        dt = float(np.median(np.diff(self.t)))
-        n = int(np.floor(np.ptp(self.t) / dt)) + 1
+        # a grid fine enough for the smoothing span (sparse samples: a fine grid of their
+        # linear interpolant), never more than 2e6 points
+        span = float(np.ptp(self.t))
+        dt = max(min(float(np.median(np.diff(self.t))), self.smoothing / 8.0), span / 2e6)
+        n = int(np.floor(span / dt)) + 1
         tu = self.t[0] + dt * np.arange(n)
         vu = np.interp(tu, self.t, self.speed)
         win = max(5, int(round(self.smoothing / dt)) | 1)
@@ -171,6 +177,20 @@ class SpeedProfile:
         from .road import wheel_inputs
 
         return wheel_inputs(road, self.position(t, x0), wheelbase)
+
+    def model_inputs(self, road, t, wheelbase: float, x0: float = 0.0) -> dict:
+        """Everything a solver needs for a drive at this changing speed, on times ``t``.
+
+        Returns ``front_position`` (N,) m, ``u`` (N, 2) road height under the front and
+        rear tyre (for :func:`halfcar.solver.simulate_inputs`), ``longitudinal_acceleration``
+        (N,) m/s^2 (pitch moment ``-m3 a_x h_cg``; accelerometer x) and ``speed`` (N,) m/s.
+        """
+        from .road import wheel_inputs
+
+        t = np.asarray(t, dtype=float)
+        xf = self.position(t, x0)
+        return {"front_position": xf, "u": wheel_inputs(road, xf, wheelbase),
+                "longitudinal_acceleration": self.acceleration(t), "speed": self.speed_at(t)}
 
     def to_dict(self) -> dict:
         return {"source": self.source, "n_samples": int(self.t.size),
