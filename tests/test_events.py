@@ -216,6 +216,16 @@ def test_memory_is_linear_in_the_samples():
     assert large < 60 * 480_000 * 8 * 3  # a few dozen copies of the accel, not N^2
 
 
+def test_refused_before_allocating_over_the_memory_budget(monkeypatch):
+    from halfcar.budget import BudgetError
+
+    n = 50_000
+    imu = ImuSeries(np.arange(n) / 100.0, np.tile([0.0, 0.0, 9.81], (n, 1)), np.zeros((n, 3)))
+    monkeypatch.setenv("HALFCAR_MEMORY_BUDGET", "1MB")
+    with pytest.raises(BudgetError, match="find_events: 50000 IMU samples"):
+        find_events(imu)
+
+
 # -- speed profile -------------------------------------------------------------------------
 
 def test_speed_profile_position_and_acceleration_closed_forms():

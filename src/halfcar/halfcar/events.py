@@ -57,6 +57,8 @@ from .speedprofile import SpeedProfile
 
 #: Envelope / background ratio of a candidate axle crossing.
 THRESHOLD = 11.0
+#: Working memory of the search per input sample (bytes), for the budget check.
+BYTES_PER_SAMPLE = 400
 #: Events reported at or above this confidence.
 MIN_CONFIDENCE = 0.35
 #: Speeds (m/s) the axle-delay search covers.
@@ -373,6 +375,10 @@ def scan_events(imu: ImuSeries, *, speed=None, vehicle=None, scenario_speed: flo
     gyro_ok = has_gyro(imu) if use_gyro is None else bool(use_gyro)
     if len(imu) < 2:
         raise ValueError(f"find_events: the IMU series has {len(imu)} sample(s)")
+    from .budget import require
+
+    # measured peak: 120-210 B per sample (tracemalloc) on top of the input; 400 is the bound
+    require(BYTES_PER_SAMPLE * len(imu), f"find_events: {len(imu)} IMU samples")
     res = decimate_imu(imu, rate, vehicle=vehicle)
     notes = [res.record.describe()]
     if not gyro_ok:
