@@ -39,7 +39,7 @@ def test_tone_below_kept_tone_above_removed(f_in, q):
     rec = res.record
     assert rec.factor == q
     assert rec.output_rate == pytest.approx(f_in / q, rel=1e-6)
-    assert rec.output_rate >= rec.target_rate
+    assert rec.output_rate >= rec.target_rate * (1 - 1e-3)
     (seg,) = res.segments
     y = seg.accel[:, 2]
     inner = slice(200, -200)
@@ -112,11 +112,13 @@ def test_jittered_stamps_are_regridded_then_decimated():
     rng = np.random.default_rng(1)
     f_in = 400.0
     nominal = np.arange(int(30 * f_in)) / f_in
-    t = np.sort(nominal + rng.normal(0, 0.2 / f_in, nominal.size))
+    t = np.sort(nominal + rng.normal(0, 0.4 / f_in, nominal.size))
     f_keep = 8.0
     z = 9.81 + np.sin(2 * np.pi * f_keep * t)
     res = decimate_imu(_series(t, z), rate=100.0)
     assert res.record.regridded == [True]
+    assert res.record.input_rate == pytest.approx(f_in, rel=1e-3)  # not the biased median
+    assert res.record.output_rate == pytest.approx(100.0, rel=1e-3)
     (seg,) = res.segments
     assert np.ptp(np.diff(seg.t)) < 1e-9
     inner = slice(50, -50)

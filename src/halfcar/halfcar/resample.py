@@ -11,8 +11,9 @@ Steps, all linear in the number of samples:
 1. **Stamps.** Samples are put in time order (stable); the number of backward
    steps in the recorded order and of duplicate stamps (same time, the first is
    kept) are reported.
-2. **Gaps.** A step longer than ``gap_factor`` median sample periods (or
-   ``max_gap`` s) is a gap: the series is split there into segments and nothing is
+2. **Gaps.** A step longer than ``gap_factor`` median sample periods (and than the median
+   plus 8 robust standard deviations of the steps, so heavy stamp jitter is not a gap), or
+   than ``max_gap`` s when given, is a gap: the series is split there into segments and nothing is
    ever interpolated across it. Each gap is reported (start, end, length).
 3. **Jitter.** When a segment's steps scatter by more than ``jitter_tol`` of the
    period (or a few samples are missing), the segment is put on a uniform grid at
@@ -226,13 +227,22 @@ def decimate_imu(imu: ImuSeries, rate: float | None = None, *, vehicle=None,
                          f"{t.size}")
     dt = np.diff(t)
     period = float(np.median(dt))
-    in_rate = 1.0 / period
-    limit = gap_factor * period if max_gap is None else float(max_gap)
+    # heavy stamp jitter makes long steps without any sample missing: 8 robust std above
+    spread = 1.4826 * float(np.median(np.abs(dt - period)))
+    limit = max(gap_factor * period, period + 8.0 * spread) if max_gap is None else float(max_gap)
     cut = np.flatnonzero(dt > limit)
     gaps = [Gap(float(t[i]), float(t[i + 1])) for i in cut]
     bounds = np.concatenate([[0], cut + 1, [t.size]])
+    # the period is the mean step inside the gap-free segments: the median of sorted
+    # jittered steps is biased low when the jitter is a good part of the period
+    steps = int(np.sum(np.diff(bounds) - 1))
+    if steps > 0:
+        span = float(np.sum(t[bounds[1:] - 1] - t[bounds[:-1]]))
+        period = span / steps if span > 0 else period
+    in_rate = 1.0 / period
 
-    q = max(1, int(math.floor(in_rate / target * (1 + 1e-9))))
+    # (0.1 % slack: a rate measured from jittered stamps is not exact)
+    q = max(1, int(math.floor(in_rate / target * (1 + 1e-3))))
     out_rate = in_rate / q
     if q == 1:
         reason = (f"target {target:.1f} Hz ({why}); the input's {in_rate:.1f} Hz is not above "
