@@ -93,7 +93,7 @@ def test_long_drive_accelerometer_only_and_axle_delay_speed(drive):
     scan = scan_events(no_gyro)
     assert not scan.has_gyro
     assert any("no gyro" in n for n in scan.notes)
-    m = match_truth(scan.events, _truth_times(truth))
+    m = match_truth(scan.events, _truth_times(truth), truth_ends=_truth_ends(truth))
     assert m["recall"] >= 0.95, m
     assert m["n_false"] <= _allowed_false(DURATION), m
     short = [(e, _nearest(truth, e.time)) for e in scan.events]
@@ -146,7 +146,8 @@ def test_gaps_split_the_search_and_hold_no_event(drive):
     scan = scan_events(holed)
     assert len(scan.resample["gaps"]) == 1
     shifted = [tt if tt < imu.t[cut] else tt + 1e6 for tt in _truth_times(truth)]
-    m = match_truth(scan.events, shifted)
+    ends = [tt if tt < imu.t[cut] else tt + 1e6 for tt in _truth_ends(truth)]
+    m = match_truth(scan.events, shifted, truth_ends=ends)
     assert m["recall"] >= 0.95 and m["n_false"] <= 1, m
     assert {e.segment for e in scan.events} == {0, 1}
 
@@ -158,7 +159,8 @@ def test_backward_and_duplicate_stamps_are_reported(drive):
     t[5000] = t[4999]
     scan = scan_events(ImuSeries(t, imu.accel, imu.gyro), speed=profile)
     assert scan.resample["n_backward"] == 1 and scan.resample["n_duplicate"] == 1
-    assert match_truth(scan.events, _truth_times(truth))["recall"] >= 0.95
+    assert match_truth(scan.events, _truth_times(truth),
+                       truth_ends=_truth_ends(truth))["recall"] >= 0.95
 
 
 def test_event_sub_drive_and_selection(drive):

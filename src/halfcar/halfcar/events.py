@@ -37,9 +37,10 @@ bounded size; nothing N x N):
    rising event whose energy is mostly in the body band (0.5-3 Hz, scaled by speed)
    is a long hump.
 
-The confidence is a monotone score in [0, 1] of the peak's ratio to the
-threshold and of the front/rear match (0.5 at the threshold with no match); it
-ranks events, it is not a calibrated probability.
+The confidence is ``(1 - 2^(-r / threshold)) (2 + m) / 3`` with ``r`` the event's
+peak ratio and ``m`` in [0, 1] the front/rear match: 1/3 at the threshold without a
+rear match, 1/2 with a perfect one, towards 1 for strong events. It ranks events; it
+is not a calibrated probability.
 """
 
 from __future__ import annotations
@@ -93,7 +94,7 @@ class Event:
     kind : "bump", "hump", "pothole" or None when it cannot tell.
     sign : +1 the road rises (bump, hump, kerb up), -1 it dips (pothole), 0 unknown.
     speed : m/s at the event (None if no source gave one).
-    speed_source : "speed topic", "axle delay" or "scenario".
+    speed_source : "speed topic", "axle delay", "scenario" or "given" (a constant passed in).
     speed_axle_delay : m/s from ``wheelbase / (rear_time - time)`` (a check on the topic).
     peak_ratio : envelope / background at the front crossing.
     wheelbase : m, of the vehicle used.
@@ -282,13 +283,16 @@ def _scan_segment(seg: ImuSeries, *, use_gyro, wheelbase, profile, threshold, v_
             continue
         # the front crossing: the first member that is a real part of this event (a rough-road
         # blip just before a big event must not pull its time earlier)
-        p = int(cl[np.argmax(ratio[cl] >= max(0.5 * threshold, 0.2 * top))])
+        p = int(cl[np.argmax(ratio[cl] >= max(0.5 * threshold, min(threshold, 0.2 * top)))])
         # onset: back from the first crossing's peak to where the short envelope is quiet
-        lo = max(0, p - int(0.4 * rate))
-        seg_fast = fast[lo:p + 1]
-        pk = lo + int(np.argmax(seg_fast))
+        # (the impulsive peak lies within the 0.2 s mean's span around p; the rise before it
+        # is at most 0.15 s, so a rough-road blip further back cannot move the onset)
+        half_env = int(0.5 * ENVELOPE_S * rate)
+        lo = max(0, p - half_env)
+        pk = lo + int(np.argmax(fast[lo:min(n, p + half_env + 1)]))
+        lo = max(0, pk - int(0.15 * rate))
         quiet = np.flatnonzero(fast[lo:pk] < max(0.1 * fast[pk], 2.0))
-        onset = lo + (quiet[-1] + 1 if quiet.size else 0)
+        onset = lo + quiet[-1] + 1 if quiet.size else max(0, pk - int(0.05 * rate))
         wb = slice(onset, min(n, onset + int(0.6 * rate)))
         lf_share = float(np.max((sb[wb] / sd_b) ** 2) / max(np.max((sa[wb] / sd_a) ** 2), 1e-12))
         v_here = float(profile.speed_at(seg.t[onset])) if profile is not None else v_prior
@@ -336,7 +340,7 @@ def _scan_segment(seg: ImuSeries, *, use_gyro, wheelbase, profile, threshold, v_
             sign_r = _first_lobe(sa, rear_idx, rate)
             sign = sign if sign == sign_r or sign_r == 0 else (sign if match < 0.5 else 0)
         conf_peak = 1.0 - math.exp(-math.log(2) * top / threshold)
-        conf = float(min(1.0, conf_peak * (0.5 + 0.5 * max(0.0, min(1.0, match))) / 0.75))
+        conf = float(conf_peak * (2.0 + max(0.0, min(1.0, match))) / 3.0)
         out.append({"onset": onset, "peak": p, "t_front": t_front, "t_rear": t_rear,
                     "match": match, "ratio": top, "sign": sign, "lf_share": lf_share,
                     "v_topic": v_topic, "v_delay": v_delay, "confidence": conf,
@@ -353,6 +357,11 @@ def _first_lobe(x, i0, rate) -> int:
     w = x[a:b]
     k = np.flatnonzero(np.abs(w) >= 0.5 * np.max(np.abs(w)))
     return int(np.sign(w[k[0]])) if k.size else 0
+
+
+def _profile_source(profile) -> str:
+    """"speed topic" for a measured profile, "given" for a constant the caller stated."""
+    return "given" if profile.source in ("given", "constant") else "speed topic"
 
 
 def scan_events(imu: ImuSeries, *, speed=None, vehicle=None, scenario_speed: float | None = None,
@@ -393,8 +402,7 @@ def scan_events(imu: ImuSeries, *, speed=None, vehicle=None, scenario_speed: flo
             if f["confidence"] < min_confidence:
                 continue
             if f["v_topic"] is not None:
-                v, src = f["v_topic"], profile.source if profile.source != "given" else "given"
-                src = "speed topic" if profile.source not in ("given", "constant") else "given"
+                v, src = f["v_topic"], _profile_source(profile)
             elif f["v_delay"] is not None:
                 v, src = f["v_delay"], "axle delay"
             elif scenario_speed is not None:
@@ -416,7 +424,7 @@ def scan_events(imu: ImuSeries, *, speed=None, vehicle=None, scenario_speed: flo
     events = [replace(e, index=i) for i, e in enumerate(events)]
     src = None
     if profile is not None:
-        src = "speed topic" if profile.source not in ("given", "constant") else "given"
+        src = _profile_source(profile)
     elif events:
         src = "axle delay"
     duration = float(np.ptp(imu.t[np.isfinite(imu.t)])) if len(imu) else 0.0
