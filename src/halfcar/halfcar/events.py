@@ -195,7 +195,7 @@ def _running_median(x, n_window, stride):
     return np.interp(np.arange(x.size), np.arange(xs.size) * stride, m)
 
 
-def _axes(acc, gyr, rate, speed_acc=None):
+def _axes(acc, gyr, rate):
     """Unit gravity direction (N, 3) and the pitch axis (3,) of the phone, or None."""
     sos = scipy.signal.butter(2, GRAVITY_LOWPASS_HZ, fs=rate, output="sos")
     padlen = min(acc.shape[0] - 1, int(3 * rate / GRAVITY_LOWPASS_HZ))
@@ -210,8 +210,7 @@ def _axes(acc, gyr, rate, speed_acc=None):
     P = np.eye(3) - np.outer(g_mean, g_mean)  # horizontal plane
     wh = w @ P
     cov = wh.T @ wh
-    vals, vecs = np.linalg.eigh(cov)
-    axis = vecs[:, -1]
+    axis = np.linalg.eigh(cov)[1][:, -1]
     return g, axis / np.linalg.norm(axis)
 
 
@@ -258,7 +257,7 @@ def _scan_segment(seg: ImuSeries, *, use_gyro, wheelbase, profile, threshold, v_
     stride = max(1, int(rate // 10))
     bg = np.maximum(_running_median(env, int(BACKGROUND_S * rate), stride), 1e-12)
     ratio = env / bg
-    fast = _moving_mean((sa / _robust_std(sa)) ** 2, max(1, int(0.04 * rate))) / bg
+    fast = _moving_mean((sa / sd_a) ** 2, max(1, int(0.04 * rate))) / bg
     peaks, _ = scipy.signal.find_peaks(ratio, height=0.5 * threshold,
                                        distance=max(1, int(0.1 * rate)))
     n_cand = int(peaks.size)
@@ -311,7 +310,11 @@ def _scan_segment(seg: ImuSeries, *, use_gyro, wheelbase, profile, threshold, v_
         extent = float(seg.t[cl[-1]] - seg.t[p])
         # rear-axle search on the impulsive band
         a0, a1 = max(0, onset - half // 2), min(n, onset + 2 * half)
-        hi_lag = min(lag_hi, int((extent + 0.3) * rate))
+        # the rear crossing lies within the cluster (or where the known speed puts it)
+        reach = extent + 0.3
+        if v_topic is not None and v_topic > 0.5:
+            reach = max(reach, 1.25 * wheelbase / v_topic)
+        hi_lag = min(lag_hi, int(reach * rate))
         s0, s1 = a0 + lag_lo, min(n, a1 + hi_lag)
         rear_idx, match = None, 0.0
         if s1 - s0 > a1 - a0:
