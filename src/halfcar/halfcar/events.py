@@ -295,7 +295,8 @@ def _scan_segment(seg: ImuSeries, *, use_gyro, wheelbase, profile, threshold, v_
         wb = slice(onset, min(n, onset + int(0.6 * rate)))
         lf_share = float(np.max((sb[wb] / sd_b) ** 2) / max(np.max((sa[wb] / sd_a) ** 2), 1e-12))
         v_here = float(profile.speed_at(seg.t[onset])) if profile is not None else v_prior
-        if lf_share > LONG_SHARE * (LONG_SHARE_SPEED / v_here if v_here else 1.0):
+        long_event = lf_share > LONG_SHARE * (LONG_SHARE_SPEED / v_here if v_here else 1.0)
+        if long_event:
             # a smooth, long event: its body-band response starts before the impulsive one;
             # back along the (0.2 s mean) envelope to where it rises, plus half that mean
             # (down the slope only, at most 0.6 s: never into an earlier transient)
@@ -338,10 +339,14 @@ def _scan_segment(seg: ImuSeries, *, use_gyro, wheelbase, profile, threshold, v_
         v_delay = wheelbase / (t_rear - t_front) if t_rear is not None else None
         # sign: a symmetric bump pushes the body up as the tyre climbs and down as it
         # drops off, so only the order tells: the first strong lobe of the impulsive band
-        sign = _first_lobe(sa, onset, rate)
-        if t_rear is not None:
-            sign_r = _first_lobe(sa, rear_idx, rate)
-            sign = sign if sign == sign_r or sign_r == 0 else (sign if match < 0.5 else 0)
+        # (a long smooth hump has no sharp edge: there the body band's first lobe)
+        if long_event:
+            sign = _first_lobe(sb, onset, rate, span=0.6)
+        else:
+            sign = _first_lobe(sa, onset, rate)
+            if t_rear is not None:
+                sign_r = _first_lobe(sa, rear_idx, rate)
+                sign = sign if sign == sign_r or sign_r == 0 else (sign if match < 0.5 else 0)
         conf_peak = 1.0 - math.exp(-math.log(2) * top / threshold)
         conf = float(conf_peak * (2.0 + max(0.0, min(1.0, match))) / 3.0)
         out.append({"onset": onset, "peak": p, "t_front": t_front, "t_rear": t_rear,
@@ -351,10 +356,11 @@ def _scan_segment(seg: ImuSeries, *, use_gyro, wheelbase, profile, threshold, v_
     return out, n_cand
 
 
-def _first_lobe(x, i0, rate) -> int:
-    """Sign of the first sample from 0.05 s before ``i0`` above half the transient's peak."""
+def _first_lobe(x, i0, rate, span: float = 0.3) -> int:
+    """Sign of the first sample from 0.05 s before ``i0`` above half the transient's peak
+    (the peak over ``span`` s)."""
     a = max(0, i0 - int(0.05 * rate))
-    b = min(x.size, i0 + int(0.3 * rate))
+    b = min(x.size, i0 + int(span * rate))
     if b - a < 2:
         return 0
     w = x[a:b]
