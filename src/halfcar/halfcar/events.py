@@ -79,6 +79,8 @@ PRE_S, POST_S = 1.0, 2.5
 #: LONG_SHARE_SPEED m/s (the limit scales as 1 / speed: slow driving lowers every
 #: event's frequencies). Tuned on the bundled long drive; a heuristic.
 LONG_SHARE, LONG_SHARE_SPEED = 0.15, 5.0
+#: Above this multiple of that limit an event has no sharp edge: its sign from the body band.
+SMOOTH_SHARE_FACTOR = 2.5
 
 
 @dataclass(frozen=True)
@@ -295,7 +297,8 @@ def _scan_segment(seg: ImuSeries, *, use_gyro, wheelbase, profile, threshold, v_
         wb = slice(onset, min(n, onset + int(0.6 * rate)))
         lf_share = float(np.max((sb[wb] / sd_b) ** 2) / max(np.max((sa[wb] / sd_a) ** 2), 1e-12))
         v_here = float(profile.speed_at(seg.t[onset])) if profile is not None else v_prior
-        long_event = lf_share > LONG_SHARE * (LONG_SHARE_SPEED / v_here if v_here else 1.0)
+        share_limit = LONG_SHARE * (LONG_SHARE_SPEED / v_here if v_here else 1.0)
+        long_event = lf_share > share_limit
         if long_event:
             # a smooth, long event: its body-band response starts before the impulsive one;
             # back along the (0.2 s mean) envelope to where it rises, plus half that mean
@@ -339,8 +342,8 @@ def _scan_segment(seg: ImuSeries, *, use_gyro, wheelbase, profile, threshold, v_
         v_delay = wheelbase / (t_rear - t_front) if t_rear is not None else None
         # sign: a symmetric bump pushes the body up as the tyre climbs and down as it
         # drops off, so only the order tells: the first strong lobe of the impulsive band
-        # (a long smooth hump has no sharp edge: there the body band's first lobe)
-        if long_event:
+        # (a clearly long smooth hump has no sharp edge: there the body band's first lobe)
+        if lf_share > SMOOTH_SHARE_FACTOR * share_limit:
             sign = _first_lobe(sb, onset, rate, span=0.6)
         else:
             sign = _first_lobe(sa, onset, rate)
