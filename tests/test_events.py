@@ -330,3 +330,17 @@ def test_events_command(bag, tmp_path, capsys):
     d = json.loads(out.read_text())
     assert {e["speed_source"] for e in d["events"]} <= {"axle delay", None}
     assert main(["events", str(tmp_path / "nope")]) == 2
+
+
+@pytest.mark.parametrize("name", ["suv_bump_10kmh", "suv_bump_4p6kmh", "suv_bump_tilted_phone"])
+def test_bundled_10hz_bags_hold_one_event(name):
+    # 10 Hz is below the analysis rate (the impulsive band shrinks to 2-4.5 Hz), yet the
+    # paper's bump is one event, met 0.5 s after the start (halfcar.solver.LEAD_TIME)
+    from halfcar.bagio import read_imu
+    from halfcar.scenario import load_scenario
+
+    imu = read_imu(BAGS / name)
+    sc = load_scenario(BAGS / f"{name}.scenario.yaml")
+    events = find_events(imu, scenario_speed=sc.speed)
+    assert len(events) == 1
+    assert events[0].time == pytest.approx(imu.t[0] + 0.5, abs=0.2)

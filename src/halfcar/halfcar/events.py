@@ -197,6 +197,14 @@ def _running_median(x, n_window, stride):
     return np.interp(np.arange(x.size), np.arange(xs.size) * stride, m)
 
 
+def _bandpass(order, band, rate):
+    """Butterworth band-pass (SOS), its upper edge kept below 0.45 x the rate (a 10 Hz phone
+    keeps 2-4.5 Hz of the 2-30 Hz band)."""
+    hi = min(band[1], 0.45 * rate)
+    lo = min(band[0], 0.5 * hi)
+    return scipy.signal.butter(order, (lo, hi), btype="bandpass", fs=rate, output="sos")
+
+
 def _axes(acc, gyr, rate):
     """Unit gravity direction (N, 3) and the pitch axis (3,) of the phone, or None."""
     sos = scipy.signal.butter(2, GRAVITY_LOWPASS_HZ, fs=rate, output="sos")
@@ -205,7 +213,7 @@ def _axes(acc, gyr, rate):
     g /= np.linalg.norm(g, axis=1, keepdims=True)
     if gyr is None:
         return g, None
-    sos_b = scipy.signal.butter(2, BAND_HZ, btype="bandpass", fs=rate, output="sos")
+    sos_b = _bandpass(2, BAND_HZ, rate)
     w = scipy.signal.sosfiltfilt(sos_b, gyr, axis=0, padlen=min(gyr.shape[0] - 1, 3 * int(rate)))
     g_mean = np.mean(g, axis=0)
     g_mean /= np.linalg.norm(g_mean)
@@ -243,10 +251,9 @@ def _scan_segment(seg: ImuSeries, *, use_gyro, wheelbase, profile, threshold, v_
     a_v = np.einsum("ij,ij->i", acc, g_dir)
     a_v = a_v - _moving_mean(a_v, int(5 * rate))
     pad = min(n - 1, 3 * int(rate))
-    hi = min(BAND_HZ[1], 0.45 * rate)
-    sos = scipy.signal.butter(4, (BAND_HZ[0], hi), btype="bandpass", fs=rate, output="sos")
+    sos = _bandpass(4, BAND_HZ, rate)
     sa = scipy.signal.sosfiltfilt(sos, a_v, padlen=pad)
-    sos_body = scipy.signal.butter(4, BODY_BAND_HZ, btype="bandpass", fs=rate, output="sos")
+    sos_body = _bandpass(4, BODY_BAND_HZ, rate)
     sb = scipy.signal.sosfiltfilt(sos_body, a_v, padlen=pad)
     sg = None
     if pitch_axis is not None:
@@ -266,7 +273,7 @@ def _scan_segment(seg: ImuSeries, *, use_gyro, wheelbase, profile, threshold, v_
     # clusters: an event's crossings (front and rear axle, entry and exit of a long hump)
     clusters = []
     for p in peaks:
-        v = float(profile.speed_at(seg.t[p])) if profile is not None else None
+        v = float(profile.speed_at(seg.t[p])) if profile is not None else v_prior
         gap = (min(1.5 * wheelbase / v + 0.3, 2.5) if v and v > 0.5
                else wheelbase / CLUSTER_SPEED + 0.3)
         if clusters and (seg.t[p] - seg.t[clusters[-1][-1]]) <= gap:
