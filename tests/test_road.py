@@ -7,8 +7,14 @@ import scipy.signal
 
 from halfcar.road import (
     ISO8608_GD_N0,
+    ROAD_TYPES,
+    CompositeRoad,
+    FlatHump,
     ISO8608Road,
     ParabolicBump,
+    Pothole,
+    Ramp,
+    RoundCushion,
     Sine,
     Step,
     road_from_dict,
@@ -109,7 +115,11 @@ def test_wheel_inputs_rear_is_wheelbase_behind():
 
 def test_road_from_dict_round_trip():
     for road in (ParabolicBump(0.05, 0.3, 2.0), Step(0.1, 3.0), Sine(0.01, 2.0, 1.0),
-                 ISO8608Road("B", seed=5, start=1.0)):
+                 ISO8608Road("B", seed=5, start=1.0), Ramp(-0.1, 0.2, 1.0),
+                 FlatHump(0.08, 0.8, 2.5, 3.0), RoundCushion(0.07, 1.5, 2.0),
+                 Pothole(0.04, 0.6, 4.0),
+                 CompositeRoad((ParabolicBump(start=1.0), Pothole(start=5.0),
+                                Step(-0.02, at=9.0)))):
         again = road_from_dict(road.to_dict())
         x = np.linspace(-1, 20, 301)
         np.testing.assert_array_equal(again(x), road(x))
@@ -127,10 +137,104 @@ def test_road_from_dict_round_trip():
     (lambda: ISO8608Road("C", seed=None), "seed"),
     (lambda: ISO8608Road("C", n_min=1.0, n_max=0.5), "n_min < n_max"),
     (lambda: ISO8608Road("C", n_waves=0), "n_waves"),
-    (lambda: road_from_dict({"type": "pothole"}), "unknown road type 'pothole'"),
+    (lambda: road_from_dict({"type": "speedbump"}), "unknown road type 'speedbump'"),
+    (lambda: Pothole(depth=-0.02), "pothole depth"),
+    (lambda: Pothole(width=0), "pothole width"),
+    (lambda: FlatHump(ramp=0.0), "hump ramp"),
+    (lambda: FlatHump(plateau=-1.0), "hump plateau"),
+    (lambda: FlatHump(height_m=float("nan")), "hump height"),
+    (lambda: RoundCushion(width=-1.0), "cushion width"),
+    (lambda: Ramp(height_m=0.0), "ramp height"),
+    (lambda: Ramp(length=0.0), "ramp length"),
+    (lambda: CompositeRoad(()), "at least one part"),
+    (lambda: CompositeRoad((Sine(),)), "part 0"),
+    (lambda: road_from_dict({"type": "composite", "parts": []}), "parts"),
+    (lambda: road_from_dict({"type": "composite", "parts": [{"type": "hump", "rmp": 1}]}),
+     "rmp"),
+    (lambda: road_from_dict({"type": "composite", "parts": [{"type": "sine"}]}), "part 0"),
     (lambda: road_from_dict({"type": "bump", "hieght": 0.1}), "hieght"),
     (lambda: wheel_inputs(Step(), np.zeros(3), -1.0), "wheelbase"),
 ])
 def test_bad_road_input_raises_clear_error(make, match):
     with pytest.raises(ValueError, match=match):
         make()
+
+
+# -- the piecewise-polynomial shapes --------------------------------------------------------
+def _continuity_jumps(road, x_breaks, eps=1e-9):
+    return np.array([abs(road(b + eps) - road(b - eps)) for b in x_breaks])
+
+
+def test_flat_hump_geometry():
+    h = FlatHump(height_m=0.075, ramp=0.9, plateau=3.0, start=2.0)
+    assert h.length == pytest.approx(4.8)
+    assert h.features == [(2.0, 6.8)]
+    x = np.linspace(0, 9, 90001)
+    y = h(x)
+    assert y.max() == pytest.approx(0.075, rel=1e-12)
+    np.testing.assert_allclose(h([2.0, 2.45, 2.9, 4.0, 5.9, 6.35, 6.8, 7.0]),
+                               [0, 0.0375, 0.075, 0.075, 0.075, 0.0375, 0, 0], atol=1e-15)
+    assert np.all(y[(x < 2.0) | (x > 6.8)] == 0)
+    assert np.all(_continuity_jumps(h, h.pieces()[0]) < 1e-9)  # continuous at every kink
+    area = scipy.integrate.quad(h, 1.0, 8.0, points=list(h.pieces()[0]))[0]
+    assert area == pytest.approx(0.075 * (3.0 + 0.9), rel=1e-10)  # trapezoid
+    tri = FlatHump(height_m=0.05, ramp=0.5, plateau=0.0, start=0.0)
+    assert tri(0.5) == pytest.approx(0.05) and tri(1.0) == pytest.approx(0.0, abs=1e-17)
+
+
+def test_round_cushion_geometry():
+    c = RoundCushion(height_m=0.06, width=1.8, start=1.0)
+    assert c(1.9) == pytest.approx(0.06, rel=1e-14)
+    x = np.linspace(0, 4, 40001)
+    y = c(x)
+    assert y.max() == pytest.approx(0.06, rel=1e-8) and np.all(y >= -1e-18)
+    assert np.all(y[(x < 1.0) | (x > 2.8)] == 0)
+    # tangent entry and exit: the slope vanishes at both edges, the height is continuous
+    slope = np.gradient(y, x)
+    for edge in (1.0, 2.8):  # ~ curvature x grid step, against a peak slope near 0.1
+        assert abs(slope[np.searchsorted(x, edge)]) < 1e-3 * np.abs(slope).max()
+    assert np.all(_continuity_jumps(c, [1.0, 2.8]) < 1e-12)
+    area = scipy.integrate.quad(c, 0.5, 3.5, points=[1.0, 2.8])[0]
+    assert area == pytest.approx(8 / 15 * 0.06 * 1.8, rel=1e-10)
+    assert c.degree == 4
+
+
+def test_pothole_is_the_bump_upside_down():
+    p = Pothole(depth=0.03, width=0.5, start=4.0)
+    b = ParabolicBump(height_m=0.03, width=0.5, start=4.0)
+    x = np.linspace(3, 5, 2001)
+    np.testing.assert_allclose(p(x), -b(x), rtol=0, atol=1e-16)
+    assert p(4.25) == pytest.approx(-0.03, rel=1e-14)
+    assert p.features == [(4.0, 4.5)]
+
+
+def test_ramp_and_kerbs():
+    r = Ramp(height_m=-0.12, length=0.3, start=1.0)  # a chamfered kerb down
+    np.testing.assert_allclose(r([0.0, 1.0, 1.15, 1.3, 10.0]), [0, 0, -0.06, -0.12, -0.12],
+                               atol=1e-16)
+    up = Step(height_m=0.12, at=2.0)
+    down = Step(height_m=-0.12, at=2.0)
+    np.testing.assert_array_equal(up([1.9, 2.0, 5.0]), [0, 0.12, 0.12])
+    np.testing.assert_array_equal(down([1.9, 2.0, 5.0]), [0, -0.12, -0.12])
+    assert up.degree == 0 and r.degree == 1
+
+
+def test_composite_is_the_sum_of_its_parts():
+    parts = (ParabolicBump(start=1.0), Pothole(depth=0.02, width=0.4, start=1.2),
+             FlatHump(start=3.0), RoundCushion(start=9.0), Step(-0.03, at=12.0),
+             Ramp(0.03, 0.5, 14.0))
+    c = CompositeRoad(parts)
+    x = np.linspace(0, 16, 160001)
+    np.testing.assert_allclose(c(x), sum(p(x) for p in parts), rtol=0, atol=1e-15)
+    assert c.features == sorted(f for p in parts for f in p.features)
+    assert c.degree == 4
+    again = road_from_dict(c.to_dict())
+    np.testing.assert_array_equal(again(x), c(x))
+
+
+def test_every_road_type_is_buildable_from_a_dict():
+    for kind in ROAD_TYPES:
+        d = {"type": kind}
+        if kind == "composite":
+            d["parts"] = [{"type": "bump"}, {"type": "pothole", "start": 8.0}]
+        assert road_from_dict(d).to_dict()["type"] == kind

@@ -24,6 +24,13 @@ every step is the linear solver's step, so zero-valued effects reproduce it
 to rounding; the stiff linear dynamics (tyres, wheel hop) are integrated
 exactly whatever the step, and only the effect forces are explicit.
 
+Road input. On a piecewise-polynomial road at constant speed the road's share of
+each step is the linear solver's exact one (:func:`halfcar.solver.discretize_poly`,
+kinks included), read off the exact road-driven trajectory; elsewhere (sampled
+roads, an enveloping patch, a speed profile, or where a unilateral tyre acts, whose
+cancelling force is held linear and so must see the road held the same way) the
+road is held linear between samples like the effect forces.
+
 Multirate. The linear part advances on the output grid exactly as the linear
 solver does; the state-dependent forces are evaluated every force step
 (:data:`FORCE_STEP`, or ``max_step``, or shorter when an effect's
@@ -43,13 +50,14 @@ from .imu import ImuMount, specific_force
 from .model import N_STATE, SecondOrderSystem, second_order
 from .params import VehicleParams
 from .response import Response
-from .road import ParabolicBump, Road
+from .road import ParabolicBump, PiecewisePolynomialRoad, Road
 from .solver import (
     DEFAULT_SPEED,
     LEAD_TIME,
     SETTLE_TIME,
     _forcing,
     _run_blocked,
+    _simulate_exact,
     _single_threaded_blas,
     discretize_foh,
     simulate,
@@ -293,12 +301,43 @@ def _simulate(params, road, effects, dynamic, speed_a, x0_a, per_vehicle, durati
     else:
         s0 = np.broadcast_to(np.asarray(s0, dtype=float), (nb, N_STATE)).copy()
     inputs = np.concatenate([u, f_ext], axis=-1)  # (B, N, 6)
+    # A piecewise-polynomial road at constant speed: its input is integrated exactly, as
+    # the linear solver does (the effect forces stay held linear over their step).
+    # An effect switched off (an enveloping patch of zero length, no braking) leaves the
+    # road and the speed as they are: checked on the data, not on the effect's name.
+    # Decided per member of the batch; the others keep the first-order hold.
+    exact = None
+    if isinstance(road, PiecewisePolynomialRoad):
+        ok = np.ones(nb, dtype=bool)
+        if profile is not None:
+            ok &= np.all(np.abs(xf - (x0 + sp * t)) <= 1e-12, axis=1)
+        if enveloper is not None:
+            ok &= np.all(u == np.broadcast_to(road(xt), u.shape), axis=(1, 2))
+        # A unilateral tyre cancels the road's pull through a force held linear between
+        # samples; it must see the road held the same way (else an airborne wheel would
+        # feel the kinks passing under it), so members where it acts keep the hold.
+        for e in dynamic:
+            if e.overrides("tyre_force") and e.overrides("force"):
+                ok &= _members_off(e, nb)
+        if ok.any():
+            exact = (road, x0, sp, np.broadcast_to(wheelbase[:, 0], (nb,)), ok)
     if not nonlinear:
-        Phi, G1, G2 = discretize_foh(A, Bin, h_out)
-        states = _run_blocked(Phi, G1, G2, inputs, s0)
+        if exact is None:
+            Phi, G1, G2 = discretize_foh(A, Bin, h_out)
+            states = _run_blocked(Phi, G1, G2, inputs, s0)
+        else:
+            states = _exact_road_states(A, Bin, exact, t, s0)
+            if np.any(f_ext):
+                Phi, G1, G2 = discretize_foh(A, Bin[:, :, 2:], h_out)
+                states = states + _run_blocked(Phi, G1, G2, f_ext, np.zeros_like(s0))
+            if not exact[-1].all():
+                Phi, G1, G2 = discretize_foh(A, Bin, h_out)
+                states = np.where(exact[-1][:, None, None], states,
+                                  _run_blocked(Phi, G1, G2, inputs, s0))
         f_nl, z = np.zeros((nb, t.size, 4)), None
     else:
-        states, f_nl, z, h_step = _integrate(A, Bin, t, inputs, udot, s0, nonlinear, ctxs, h_force)
+        states, f_nl, z, h_step = _integrate(A, Bin, t, inputs, udot, s0, nonlinear, ctxs,
+                                             h_force, exact)
     force = f_ext + f_nl
     tyre_extra = None
     for e in dynamic:
@@ -378,7 +417,21 @@ def _profile_duration(profile, ctx, x0, speed, rear_end, default):
     return float(tt[np.argmax(passed)]) + SETTLE_TIME
 
 
-def _integrate(A, Bin, t, inputs, udot, s0, effects, ctxs, h_force):
+def _members_off(e: Effect, nb: int) -> np.ndarray:
+    """(nb,) True where every parameter of ``e`` sits at its ``off`` value."""
+    v = e.bind(nb)
+    return np.all([v[k][:, 0] == spec.off for k, spec in type(e).parameters.items()], axis=0)
+
+
+def _exact_road_states(A, Bin, exact, t, s0):
+    """States driven by the road alone (no effect force), exact for a polynomial road."""
+    road, x0, sp, wheelbase, _ = exact
+    xf = x0 + sp * t  # (N,) or (B, N) when speed or start vary over the batch
+    h = float(t[1] - t[0])
+    return _simulate_exact(A, Bin[:, :, :2], road, xf, wheelbase, h, s0)[0]
+
+
+def _integrate(A, Bin, t, inputs, udot, s0, effects, ctxs, h_force, exact=None):
     """Multirate exponential-trapezoid PEC; returns output states, forces, extra states, H.
 
     The linear part advances on the fine grid (the output grid, refined when
@@ -413,7 +466,17 @@ def _integrate(A, Bin, t, inputs, udot, s0, effects, ctxs, h_force):
     H = m * h
 
     Phi, G1, G2 = discretize_foh(A, Bin, h)
-    w = _forcing(G1, G2, inputs).reshape(nb, n_coarse, m, N_STATE)
+    if exact is None:
+        w = _forcing(G1, G2, inputs)
+    else:
+        # The road's part of each fine step's forcing, read off the exact road-driven
+        # trajectory (w[k] = s[k+1] - Phi s[k]); the external forces' part is held linear.
+        s_road = _exact_road_states(A, Bin, exact, tf, np.zeros_like(s0))
+        w = s_road[:, 1:] - s_road[:, :-1] @ np.swapaxes(Phi, 1, 2)
+        w += _forcing(G1[:, :, 2:], G2[:, :, 2:], inputs[..., 2:])
+        if not exact[-1].all():
+            w = np.where(exact[-1][:, None, None], w, _forcing(G1, G2, inputs))
+    w = w.reshape(nb, n_coarse, m, N_STATE)
     PhiT = np.swapaxes(Phi, 1, 2)
     # wp[:, K, j]: state at fine point K m + j driven by the road alone from zero at K m.
     wp = np.zeros((nb, n_coarse, m + 1, N_STATE))

@@ -47,8 +47,79 @@ def _positive(name, value, unit):
         raise ValueError(f"road {name} must be finite and > 0 {unit}; got {value!r}")
 
 
+def _shift_poly(c: np.ndarray, delta) -> np.ndarray:
+    """Coefficients of ``sum_j c_j (y + delta)^j`` in powers of ``y`` (last axis = degree).
+
+    ``delta`` broadcasts against ``c[..., 0]``.
+    """
+    c = np.asarray(c, dtype=float)
+    d = np.asarray(delta, dtype=float)[..., None]
+    deg = c.shape[-1] - 1
+    out = np.zeros(np.broadcast_shapes(c.shape, d.shape))
+    for j in range(deg + 1):
+        for i in range(j, deg + 1):
+            out[..., j] += c[..., i] * math.comb(i, j) * d[..., 0] ** (i - j)
+    return out
+
+
+class PiecewisePolynomialRoad(Road):
+    """A road that is a polynomial of ``x`` between break points.
+
+    Subclasses implement :meth:`pieces`. The exact solver
+    (:func:`halfcar.solver.simulate`) integrates such a road without any sampling
+    error: at constant speed each tyre sees a polynomial of time between kinks.
+    """
+
+    def pieces(self) -> tuple[np.ndarray, np.ndarray]:  # pragma: no cover - abstract
+        """``(breaks, coeffs)``: ``breaks`` ``(P,)`` increasing; ``coeffs`` ``(P+1, D+1)``.
+
+        Piece ``i`` (``1 <= i < P``) covers ``breaks[i-1] <= x < breaks[i]`` and is
+        ``sum_j coeffs[i, j] (x - breaks[i-1])^j``; piece 0 (``x < breaks[0]``, about
+        ``breaks[0]``) and piece ``P`` (``x >= breaks[P-1]``) are constant.
+        """
+        raise NotImplementedError
+
+    @property
+    def degree(self) -> int:
+        """Highest polynomial degree of any piece."""
+        c = self.pieces()[1]
+        nz = np.nonzero(np.any(c != 0, axis=0))[0]
+        return int(nz[-1]) if nz.size else 0
+
+    def height(self, x):
+        x = np.asarray(x, dtype=float)
+        breaks, coeffs = self.pieces()
+        i = np.searchsorted(breaks, x, side="right")
+        origin = np.concatenate([breaks[:1], breaks])[i]
+        y = x - origin
+        c = coeffs[i]
+        out = c[..., -1]
+        for j in range(coeffs.shape[1] - 2, -1, -1):  # Horner
+            out = out * y + c[..., j]
+        return out
+
+    @property
+    def features(self):
+        b = self.pieces()[0]
+        return [(float(b[0]), float(b[-1]))]
+
+
+def _pieces(breaks, polys, before=0.0, after=0.0, degree=None):
+    """Pack break points and interior polynomials (each about its left break) as
+    :meth:`PiecewisePolynomialRoad.pieces` returns them."""
+    deg = max([len(p) - 1 for p in polys] + [0]) if degree is None else degree
+    c = np.zeros((len(breaks) + 1, deg + 1))
+    c[0, 0], c[-1, 0] = before, after
+    for i, p in enumerate(polys):
+        c[i + 1, :len(p)] = p
+    b = np.asarray(breaks, dtype=float)
+    if np.any(np.diff(b) <= 0):
+        raise ValueError(f"road break points must increase; got {b.tolist()}")
+    return b, c
+
+
 @dataclass(frozen=True)
-class ParabolicBump(Road):
+class ParabolicBump(PiecewisePolynomialRoad):
     """The paper's Fig. 5 bump: a parabolic arc ``height`` high and ``width`` long.
 
     ``h(x) = 4 H (x - s)(s + w - x) / w^2`` for ``s <= x <= s + w``, zero elsewhere,
@@ -63,6 +134,10 @@ class ParabolicBump(Road):
         _positive("bump height", self.height_m, "m")
         _positive("bump width", self.width, "m")
         _number("bump start", self.start)
+
+    def pieces(self):
+        w, H = self.width, self.height_m
+        return _pieces([self.start, self.start + w], [[0.0, 4 * H / w, -4 * H / w**2]])
 
     def height(self, x):
         x = np.asarray(x, dtype=float)
@@ -79,8 +154,9 @@ class ParabolicBump(Road):
 
 
 @dataclass(frozen=True)
-class Step(Road):
-    """A step of ``height_m`` at ``at`` (the paper's Fig. 4 validation uses 0.1 m)."""
+class Step(PiecewisePolynomialRoad):
+    """A sharp step of ``height_m`` at ``at``: up a kerb, or down one when negative
+    (the paper's Fig. 4 validation uses 0.1 m). A chamfered kerb is a :class:`Ramp`."""
 
     height_m: float = 0.1
     at: float = 1.0
@@ -88,6 +164,9 @@ class Step(Road):
     def __post_init__(self):
         _number("step height", self.height_m)  # negative: a step down
         _number("step position", self.at)
+
+    def pieces(self):
+        return _pieces([self.at], [], after=self.height_m)
 
     def height(self, x):
         return np.where(np.asarray(x, dtype=float) >= self.at, self.height_m, 0.0)
@@ -98,6 +177,170 @@ class Step(Road):
 
     def to_dict(self):
         return {"type": "step", "height": self.height_m, "at": self.at}
+
+
+@dataclass(frozen=True)
+class Ramp(PiecewisePolynomialRoad):
+    """A straight ramp from 0 to ``height_m`` over ``length`` m from ``start``; the road
+    stays at the new level. Negative ``height_m`` ramps down (a chamfered kerb, a
+    driveway, a bridge joint)."""
+
+    height_m: float = 0.1
+    length: float = 0.5
+    start: float = 5.0
+
+    def __post_init__(self):
+        _number("ramp height", self.height_m)
+        if self.height_m == 0:
+            raise ValueError("road ramp height must be nonzero (m); got 0")
+        _positive("ramp length", self.length, "m")
+        _number("ramp start", self.start)
+
+    def pieces(self):
+        return _pieces([self.start, self.start + self.length],
+                       [[0.0, self.height_m / self.length]], after=self.height_m)
+
+    def to_dict(self):
+        return {"type": "ramp", "height": self.height_m, "length": self.length,
+                "start": self.start}
+
+
+@dataclass(frozen=True)
+class FlatHump(PiecewisePolynomialRoad):
+    """A flat-topped hump (speed table): a ramp up over ``ramp`` m, a plateau of
+    ``plateau`` m at ``height_m``, a ramp down over ``ramp`` m, from ``start``.
+
+    Total length ``2 ramp + plateau``; typical tables are 75-100 mm high with 1:10
+    to 1:15 ramps and a 2.5-6 m plateau.
+    """
+
+    height_m: float = 0.075
+    ramp: float = 1.0
+    plateau: float = 3.0
+    start: float = 5.0
+
+    def __post_init__(self):
+        _positive("hump height", self.height_m, "m")
+        _positive("hump ramp", self.ramp, "m")
+        _number("hump plateau", self.plateau)
+        if not self.plateau >= 0:
+            raise ValueError(f"road hump plateau must be >= 0 m; got {self.plateau!r}")
+        _number("hump start", self.start)
+
+    @property
+    def length(self) -> float:
+        return 2 * self.ramp + self.plateau
+
+    def pieces(self):
+        s, r, H = self.start, self.ramp, self.height_m
+        if self.plateau == 0:  # a triangular hump
+            return _pieces([s, s + r, s + 2 * r], [[0.0, H / r], [H, -H / r]])
+        p = self.plateau
+        return _pieces([s, s + r, s + r + p, s + 2 * r + p],
+                       [[0.0, H / r], [H, 0.0], [H, -H / r]])
+
+    def to_dict(self):
+        return {"type": "hump", "height": self.height_m, "ramp": self.ramp,
+                "plateau": self.plateau, "start": self.start}
+
+
+@dataclass(frozen=True)
+class RoundCushion(PiecewisePolynomialRoad):
+    """A round speed cushion: ``h(x) = 16 H xi^2 (1 - xi)^2``, ``xi = (x - start)/width``.
+
+    Unlike the parabolic bump it meets the road tangentially (zero slope at both
+    edges, so the tyre's path has no kink), peaks at ``height_m`` mid-way and is
+    ``8/15 H w`` in area.
+    """
+
+    height_m: float = 0.06
+    width: float = 1.8
+    start: float = 5.0
+
+    def __post_init__(self):
+        _positive("cushion height", self.height_m, "m")
+        _positive("cushion width", self.width, "m")
+        _number("cushion start", self.start)
+
+    def pieces(self):
+        w, H = self.width, self.height_m
+        # 16 H y^2 (w - y)^2 / w^4 = 16 H (y^2 w^2 - 2 w y^3 + y^4) / w^4
+        k = 16 * H / w**4
+        return _pieces([self.start, self.start + w], [[0.0, 0.0, k * w * w, -2 * k * w, k]])
+
+    def to_dict(self):
+        return {"type": "cushion", "height": self.height_m, "width": self.width,
+                "start": self.start}
+
+
+@dataclass(frozen=True)
+class Pothole(PiecewisePolynomialRoad):
+    """A pothole: the parabolic bump upside down, ``depth`` m deep and ``width`` m long
+    (the tyre's path through it; a tyre bridges a sharp-edged hole much as this)."""
+
+    depth: float = 0.03
+    width: float = 0.5
+    start: float = 5.0
+
+    def __post_init__(self):
+        _positive("pothole depth", self.depth, "m")
+        _positive("pothole width", self.width, "m")
+        _number("pothole start", self.start)
+
+    def pieces(self):
+        w, D = self.width, self.depth
+        return _pieces([self.start, self.start + w], [[0.0, -4 * D / w, 4 * D / w**2]])
+
+    def to_dict(self):
+        return {"type": "pothole", "depth": self.depth, "width": self.width,
+                "start": self.start}
+
+
+@dataclass(frozen=True)
+class CompositeRoad(PiecewisePolynomialRoad):
+    """The sum of several piecewise-polynomial roads: a drive over a sequence of bumps,
+    potholes, humps and kerbs (``parts``, any order; overlapping parts add up)."""
+
+    parts: tuple = ()
+    _cache: tuple = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self):
+        parts = tuple(self.parts)
+        if not parts:
+            raise ValueError("road composite needs at least one part; got none")
+        for i, p in enumerate(parts):
+            if not isinstance(p, PiecewisePolynomialRoad):
+                raise ValueError(f"road composite part {i} must be a piecewise-polynomial road "
+                                 f"(bump, step, ramp, hump, cushion, pothole); got {p!r}")
+        object.__setattr__(self, "parts", parts)
+        object.__setattr__(self, "_cache", self._merge())
+
+    def _merge(self):
+        each = [p.pieces() for p in self.parts]
+        breaks = np.unique(np.concatenate([b for b, _ in each]))
+        deg = max(c.shape[1] for _, c in each) - 1
+        # One representative point inside every merged piece picks each part's piece.
+        inner = 0.5 * (breaks[:-1] + breaks[1:])
+        rep = np.concatenate([[breaks[0] - 1.0], inner, [breaks[-1] + 1.0]])
+        origin = np.concatenate([breaks[:1], breaks])
+        coeffs = np.zeros((breaks.size + 1, deg + 1))
+        for b, c in each:
+            i = np.searchsorted(b, rep, side="right")
+            own = np.concatenate([b[:1], b])[i]
+            cc = np.zeros((rep.size, deg + 1))
+            cc[:, :c.shape[1]] = c[i]
+            coeffs += _shift_poly(cc, origin - own)
+        return breaks, coeffs
+
+    def pieces(self):
+        return self._cache
+
+    @property
+    def features(self):
+        return sorted(f for p in self.parts for f in p.features)
+
+    def to_dict(self):
+        return {"type": "composite", "parts": [p.to_dict() for p in self.parts]}
 
 
 @dataclass(frozen=True)
@@ -212,13 +455,39 @@ def road_from_dict(d: dict) -> Road:
                                  start=d.pop("start", 5.0), **d)
         if kind == "step":
             return Step(height_m=d.pop("height", 0.1), at=d.pop("at", 1.0), **d)
+        if kind == "ramp":
+            return Ramp(height_m=d.pop("height", 0.1), **d)
+        if kind == "hump":
+            return FlatHump(height_m=d.pop("height", 0.075), **d)
+        if kind == "cushion":
+            return RoundCushion(height_m=d.pop("height", 0.06), **d)
+        if kind == "pothole":
+            return Pothole(**d)
+        if kind == "composite":
+            parts = d.pop("parts", None)
+            if not isinstance(parts, (list, tuple)) or not parts:
+                raise ValueError(f"road of type 'composite' needs a non-empty list 'parts'; "
+                                 f"got {parts!r}")
+            if d:
+                raise TypeError(f"unexpected keys {sorted(d)}")
+            built = []
+            for i, p in enumerate(parts):
+                if not isinstance(p, dict):
+                    raise ValueError(f"road composite part {i} must be a dict; got {p!r}")
+                built.append(road_from_dict(p))
+            return CompositeRoad(tuple(built))
         if kind == "sine":
             return Sine(**d)
         if kind == "iso8608":
             return ISO8608Road(road_class=d.pop("class", "C"), **d)
     except TypeError as exc:
         raise ValueError(f"road of type {kind!r}: {exc}") from None
-    raise ValueError(f"unknown road type {kind!r}; known: bump, step, sine, iso8608")
+    raise ValueError(f"unknown road type {kind!r}; known: {', '.join(ROAD_TYPES)}")
+
+
+#: The ``type`` keys :func:`road_from_dict` knows.
+ROAD_TYPES = ("bump", "step", "ramp", "hump", "cushion", "pothole", "composite", "sine",
+              "iso8608")
 
 
 def wheel_inputs(road: Road, front_position: np.ndarray, wheelbase: float) -> np.ndarray:

@@ -1,32 +1,45 @@
 """Exact discrete-time simulation of the linear half-car model, batched.
 
-The road input is taken as piecewise linear between samples (first-order
-hold). Over one step ``h`` the state then evolves exactly as::
+Two discretisations of the road input, both exact for the input they assume:
 
-    s[k+1] = Phi s[k] + G1 u[k] + G2 (u[k+1] - u[k])
+* **Piecewise-polynomial roads** (the paper's bump, steps, ramps, humps, cushions,
+  potholes; :class:`halfcar.road.PiecewisePolynomialRoad`), the default for them. At
+  constant speed each tyre sees a polynomial of time between kinks; over a step
+  ``u(t_k + s h) = u[k](1 - s) + u[k+1] s + sum_j q_j (s^j - s)`` and::
 
-with ``Phi = e^{Ah}``, ``G1 = int_0^h e^{A t} dt B`` and
-``G2 = int_0^h e^{A t} (h - t)/h dt B``, all three read off one matrix
-exponential of an augmented matrix (Van Loan's method). The only
-approximation is the hold itself: exact for a road that is piecewise linear
-between samples, otherwise converging as ``h^2``. On the paper's bump at 1 kHz the
-hold's error (against ``solve_ivp`` at tight tolerances) is about 1e-5 of the peak
-pitch, 3e-4 of the peak body acceleration and 1e-3 of the peak wheel velocity (the
-bump's slope jumps at its edges); ``simulate(..., oversample=32)`` samples the road
-32 times finer than the output and brings every state below 1e-6.
+      s[k+1] = Phi s[k] + Ga u[k] + Gb u[k+1] + Gq q[k]
 
-The recursion is lifted to blocks of :data:`BLOCK` steps (:func:`_run_blocked`):
-a short loop over the block starts, then one batched matrix product for every
-state of every vehicle. :func:`_run_loop` is the plain step-by-step reference.
+  from one matrix exponential of the state with the input chain ``u, u', ..., u^(D)``
+  appended (:func:`discretize_poly`). A step holding a kink of either tyre (front and
+  rear meet each kink at different times) gets a sparse correction: the response to
+  the jump in the polynomial from the kink to the step's end (:func:`_kink_responses`).
+  The result is the exact solution sampled at the output rate, to rounding (~1e-12 of
+  each state's peak on the paper's bump at 1 kHz), with no oversampling.
+* **Sampled roads** (ISO 8608, sines, measured profiles): the road is held linear
+  between samples (first-order hold, :func:`discretize_foh`), optionally on a grid
+  ``oversample`` times finer, folded into the output step so that only output-rate
+  arrays exist (:func:`_oversampled_operators`). The hold's error falls as ``h^2``; on
+  the paper's bump at 1 kHz it would be 1e-5 of the peak pitch and 1e-3 of the peak
+  wheel velocity (the bump's slope jumps at its edges).
+
+The recursion is lifted to blocks of ``L`` steps (:func:`_run_lifted`): every state of
+every vehicle is one batched matrix product of the block's inputs and its start state,
+and the block starts follow from a prefix scan (:func:`_scan_starts`, ``log2`` of the
+block count in products). There is no Python loop over time. :func:`_run_loop` is the
+plain step-by-step reference.
 """
 
 from __future__ import annotations
 
 import contextlib
+import math
 import threading
 
 import numpy as np
 import scipy.linalg
+import scipy.special
+
+from . import budget
 
 try:  # optional: a ROS install without it just runs BLAS with its default threads
     from threadpoolctl import ThreadpoolController
@@ -36,7 +49,13 @@ except ImportError:  # pragma: no cover
 from .model import N_STATE, state_space
 from .params import VehicleParams
 from .response import Response
-from .road import Road, constant_speed_positions, wheel_inputs
+from .road import (
+    PiecewisePolynomialRoad,
+    Road,
+    _shift_poly,
+    constant_speed_positions,
+    wheel_inputs,
+)
 
 #: Speed (m/s) at which the Table 3 SUV reproduces the paper's 4.2628 m/s^2 peak
 #: acceleration over its bump (4.57 km/h; the paper does not state its speed).
@@ -45,10 +64,6 @@ DEFAULT_SPEED = 4.57 / 3.6
 LEAD_TIME = 0.5
 #: Default time simulated after the rear tyre leaves the last feature (s).
 SETTLE_TIME = 3.0
-#: Steps per block of the lifted recursion (:func:`_run_blocked`).
-BLOCK = 12
-
-
 def discretize_foh(A: np.ndarray, B: np.ndarray, h: float):
     """First-order-hold discretisation of a batch: returns ``Phi, G1, G2``.
 
@@ -127,14 +142,16 @@ def _run_loop(Phi, w, s0):
     return out[..., 0].transpose(1, 0, 2)
 
 
-def _block_operators(Phi, Ga, Gb, L):
-    """Lifted form of ``L`` steps of ``s[k+1] = Phi s[k] + Ga u[k] + Gb u[k+1]``.
+def _block_operators(Phi, Ga, Gb, L, Gv=None):
+    """Lifted form of ``L`` steps of ``s[k+1] = Phi s[k] + Ga u[k] + Gb u[k+1] + Gv v[k]``.
 
     Returns
     -------
-    W : (nb, L*m + n, L*n) -- ``[u[0..L-1], s[0]] @ W`` flattens ``s[0..L-1]``.
-    W_end : (nb, (L+1)*m, n) -- ``u[0..L] @ W_end`` is ``s[L]`` from ``s[0] = 0``.
-    Phi_L : (nb, n, n) -- ``Phi^L``.
+    W : (nb, K, L*n) -- ``[u[0..L], v[0..L-1]] @ W`` flattens the input part of
+        ``s[0..L-1]``; ``K = (L+1) m + L p`` (``u[L]`` has a zero row).
+    W_s : (nb, n, L*n) -- ``s[0] @ W_s`` is the free part of ``s[0..L-1]``.
+    W_end : (nb, K, n) -- ``[u, v] @ W_end`` is ``s[L]`` from ``s[0] = 0``.
+    pw : (nb, L+1, n, n) -- ``Phi^0 .. Phi^L``.
     """
     nb, n, m = Ga.shape
     pw = np.empty((nb, L + 1, n, n))  # Phi^0 .. Phi^L
@@ -151,42 +168,141 @@ def _block_operators(Phi, Ga, Gb, L):
     C = H[:, L + q - k]  # (nb, q, k, n, m)
     C[:, 0, 0] = 0.0
     C[:, 1:, 0] = PGa
-    W_in = C[:, :L, :L].transpose(0, 2, 4, 1, 3).reshape(nb, L * m, L * n)
-    W_s = pw[:, :L].transpose(0, 3, 1, 2).reshape(nb, n, L * n)
+    W_in = C[:, :L].transpose(0, 2, 4, 1, 3).reshape(nb, (L + 1) * m, L * n)
     W_end = C[:, L].transpose(0, 1, 3, 2).reshape(nb, (L + 1) * m, n)
-    return np.concatenate([W_in, W_s], axis=1), W_end, pw[:, L]
+    if Gv is not None:
+        pv = Gv.shape[2]
+        # v[j] reaches s[q] (q > j) through Phi^(q-1-j) Gv.
+        Hv = np.zeros((nb, 2 * L + 1, n, pv))
+        Hv[:, L:2 * L] = pw[:, :L] @ Gv[:, None]
+        j = np.arange(L)[None, :]
+        Cv = Hv[:, L + q - 1 - j]  # (nb, q in 0..L, j, n, pv)
+        W_in = np.concatenate(
+            [W_in, Cv[:, :L].transpose(0, 2, 4, 1, 3).reshape(nb, L * pv, L * n)], axis=1)
+        W_end = np.concatenate(
+            [W_end, Cv[:, L].transpose(0, 1, 3, 2).reshape(nb, L * pv, n)], axis=1)
+    W_s = pw[:, :L].transpose(0, 3, 1, 2).reshape(nb, n, L * n)
+    return W_in, W_s, W_end, pw
 
 
-def _run_blocked(Phi, G1, G2, u, s0, block=BLOCK):
-    """The same recursion as :func:`_run_loop`, lifted to blocks of ``block`` steps.
+def choose_block(nb: int, steps: int, p: int = 0) -> int:
+    """Steps per block of the lifted recursion for ``nb`` vehicles and ``steps`` steps.
 
-    Inside a block the state ``i`` steps in is ``Phi^i s_start`` plus a fixed linear
-    map of the block's input samples (:func:`_block_operators`). So a short loop over
-    the block starts (with ``Phi^block``) is followed by one batched matrix product
-    that yields every state of every vehicle. Exact up to rounding: the same FOH
-    recursion, only regrouped.
+    The lifted product costs ``~2 n (L (m + p) + n)`` flops per step and grows with
+    ``L``; the scan over block starts costs ``~2 n^2 log2(steps / L) / L`` and numpy
+    calls of fixed overhead, both falling with ``L``. Measured on the 2-core machine
+    (bench/bench_solver.py --blocks): short single runs want longer blocks (fewer, larger
+    calls), big batches shorter ones (fewer wasted flops).
     """
-    nb, n, m = G1.shape
+    if nb * steps <= 20_000:
+        L = 24
+    elif nb * steps <= 400_000:
+        L = 16
+    else:
+        L = 8
+    if p > 4:
+        L = max(4, L // 2)
+    return max(1, min(L, steps))
+
+
+def _scan_starts(Phi_L, f_end, s0):
+    """Block-start states ``S[0] = s0``, ``S[j+1] = Phi_L S[j] + f_end[j]`` by doubling.
+
+    A Hillis-Steele prefix scan: ``ceil(log2(nblk))`` batched products instead of a
+    Python loop over the blocks. Returns ``(nb, nblk, n)``.
+    """
+    nb, nblk, n = f_end.shape[0], f_end.shape[1] + 1, s0.shape[1]
+    S = np.empty((nb, nblk, n))
+    S[:, 0] = s0
+    S[:, 1:] = f_end
+    PT = np.swapaxes(Phi_L, 1, 2)
+    d = 1
+    while d < nblk:
+        S[:, d:] += S[:, :-d] @ PT
+        d *= 2
+        if d < nblk:
+            PT = PT @ PT
+    return S
+
+
+def _run_lifted(Phi, Ga, Gb, u, s0, Gv=None, v=None, corrections=None, block=None):
+    """``s[k+1] = Phi s[k] + Ga u[k] + Gb u[k+1] + Gv v[k] (+ e[k])`` for all ``k``, lifted.
+
+    Parameters
+    ----------
+    Phi, Ga, Gb, Gv : (nb, n, n), (nb, n, m), (nb, n, m), (nb, n, p) step matrices.
+    u : (N, m) shared by the batch, or (nb, N, m): samples at the step ends.
+    v : (N-1, p) or (nb, N-1, p): extra per-step inputs (polynomial coefficients,
+        interior samples of an oversampled road), or None.
+    corrections : ``(b, k, e)``, sparse extra forcing ``e`` ``(K, n)`` of vehicle ``b[i]``
+        over step ``k[i]`` (the kinks of a piecewise-polynomial road), or None.
+    s0 : (nb, n) initial states.
+
+    Inside a block of ``L`` steps every state is ``Phi^i`` times the block's start plus a
+    fixed linear map of the block's inputs (:func:`_block_operators`); the block starts
+    follow by a prefix scan (:func:`_scan_starts`). So the whole run is a handful of
+    batched matrix products, with no Python loop over time. Exact up to rounding: the
+    same recursion, only regrouped. Returns ``(nb, N, n)``.
+    """
+    nb, n, m = Ga.shape
     N = u.shape[-2]
-    L = max(1, min(block, N - 1))
-    nblk = -(-N // L)
+    steps = N - 1
+    pv = 0 if v is None else v.shape[-1]
+    L = choose_block(nb, steps, pv) if block is None else max(1, min(int(block), steps))
+    nblk = -(-N // L)  # blocks cover the N states s[0..N-1]
     pad = nblk * L + 1 - N
-    # Hold the last sample over the padding; the padded states are cut off below.
-    u = np.concatenate([u, np.repeat(u[..., -1:, :], pad, axis=-2)], axis=-2)
-    W, W_end, Phi_L = _block_operators(Phi, G1 - G2, G2, L)
+    shared = u.ndim == 2 and (v is None or v.ndim == 2)
+    if u.ndim == 2 and not shared:
+        u = np.broadcast_to(u, (nb,) + u.shape)
+    if v is not None and v.ndim == 2 and not shared:
+        v = np.broadcast_to(v, (nb,) + v.shape)
+    # Hold the last sample over the padding (and no extra input); cut off below.
+    if pad:
+        u = np.concatenate([u, np.repeat(u[..., -1:, :], pad, axis=-2)], axis=-2)
+        if v is not None:
+            v = np.concatenate([v, np.zeros(v.shape[:-2] + (pad, pv))], axis=-2)
+    W, W_s, W_end, pw = _block_operators(Phi, Ga, Gb, L, Gv if v is not None else None)
     win = u[..., np.arange(nblk)[:, None] * L + np.arange(L + 1), :]  # (.., nblk, L+1, m)
     win = win.reshape(win.shape[:-2] + ((L + 1) * m,))
-    if u.ndim == 2:  # the batch shares the road: one BLAS product for all block ends
-        f_end = (win @ W_end.transpose(1, 0, 2).reshape(-1, nb * n)).reshape(nblk, nb, n)
-        win = np.broadcast_to(win, (nb,) + win.shape)
+    if v is not None:
+        win = np.concatenate([win, v.reshape(v.shape[:-2] + (nblk, L * pv))], axis=-1)
+    K = win.shape[-1]
+    if shared:  # one BLAS product for the whole batch
+        f_end = (win @ W_end.transpose(1, 0, 2).reshape(K, nb * n)).reshape(nblk, nb, n)
+        f_end = f_end.transpose(1, 0, 2)
     else:
-        f_end = (win @ W_end).swapaxes(0, 1)
-    S = np.empty((nblk, nb, n, 1))  # state at each block's start
-    S[0, :, :, 0] = s0
-    for j in range(nblk - 1):
-        S[j + 1] = Phi_L @ S[j] + f_end[j, :, :, None]
-    Z = np.concatenate([win[..., :L * m], S[..., 0].swapaxes(0, 1)], axis=2)
-    return (Z @ W).reshape(nb, nblk * L, n)[:, :N]
+        f_end = win @ W_end  # (nb, nblk, n)
+    f_end = np.ascontiguousarray(f_end[:, :-1])
+    if corrections is not None:
+        b, k, e = corrections
+        j, i0 = np.divmod(k, L)
+        end = j < nblk - 1  # the last block's end is past the run
+        # A correction over step k enters s[k+1] unchanged and the block end through
+        # Phi^(L-1-i0).
+        np.add.at(f_end, (b[end], j[end]),
+                  (pw[b[end], L - 1 - i0[end]] @ e[end][..., None])[..., 0])
+    S = _scan_starts(pw[:, L], f_end, s0)
+    out = S @ W_s  # (nb, nblk, L n)
+    if shared:
+        part = win @ W.transpose(1, 0, 2).reshape(K, nb * L * n)  # (nblk, nb L n)
+        out += part.reshape(nblk, nb, L * n).transpose(1, 0, 2)
+    else:
+        out += win @ W
+    out = out.reshape(nb, nblk * L, n)
+    if corrections is not None:
+        # ... and the states after it inside its own block through Phi^(i - i0 - 1).
+        o = np.arange(1, L)
+        pair, oo = np.nonzero(i0[:, None] + o[None, :] < L)
+        oo = o[oo]
+        bs = b[pair]
+        np.add.at(out, (bs, k[pair] + oo), (pw[bs, oo - 1] @ e[pair][..., None])[..., 0])
+    return out[:, :N]
+
+
+def _run_blocked(Phi, G1, G2, u, s0, block=None):
+    """The FOH recursion of :func:`_run_loop` (inputs ``u`` sampled), lifted
+    (:func:`_run_lifted`); ``block`` steps per block (default :func:`choose_block`)."""
+    return _run_lifted(Phi, G1 - G2, G2, u, s0, block=block)
 
 
 def simulate_inputs(
@@ -239,6 +355,224 @@ def simulate_inputs(
         return _run_loop(Phi, _forcing(G1, G2, u), s0)
 
 
+def discretize_poly(A: np.ndarray, B: np.ndarray, h: float, degree: int):
+    """Exact discretisation for inputs polynomial in time over each step.
+
+    Over a step of ``h`` with ``u(t_k + s h) = u[k] (1 - s) + u[k+1] s +
+    sum_{j=2}^{D} q_j (s^j - s)`` (any polynomial of degree ``D`` in ``s``, written by
+    its end samples and ``D - 1`` coefficients per input)::
+
+        s[k+1] = Phi s[k] + Ga u[k] + Gb u[k+1] + Gq q[k]
+
+    exactly. Returns ``Phi, Ga, Gb, Gq`` with ``Gq`` ``(nb, n, m (D-1))``, its columns
+    ordered ``(j - 2) m + input``. All come from one exponential of the input chain
+    ``u -> u' -> ... -> u^(D)`` appended to the state (Van Loan's method); ``D = 1`` is
+    the first-order hold (:func:`discretize_foh`).
+    """
+    nb, n, _ = A.shape
+    m = B.shape[2]
+    D = max(1, int(degree))
+    size = n + m * (D + 1)
+    big = np.zeros((nb, size, size))
+    big[:, :n, :n] = A * h
+    big[:, :n, n:n + m] = B * h
+    for i in range(D):
+        a = n + i * m
+        big[:, a:a + m, a + m:a + 2 * m] = np.eye(m)
+    E = scipy.linalg.expm(big)
+    # Response to s^j: j! times the block fed by the chain's j-th derivative.
+    R = [math.factorial(j) * E[:, :n, n + j * m:n + (j + 1) * m] for j in range(D + 1)]
+    Gq = (np.concatenate([R[j] - R[1] for j in range(2, D + 1)], axis=2) if D >= 2
+          else np.zeros((nb, n, 0)))
+    return E[:, :n, :n], R[0] - R[1], R[1], Gq
+
+
+def _kink_responses(A, B, h, b, col, tau, dcoef):
+    """Zero-state response at ``tau`` (in steps) to ``sum_j dcoef_j s^j / j!`` in input ``col``.
+
+    For a batch of kinks: vehicle ``b``, input column ``col``, remaining time ``tau`` in
+    ``[0, 1]`` of the step after the kink, ``dcoef`` ``(K, D+1)`` the jump's derivatives
+    (per step^j). The series ``sum_k (A h)^k B h tau^(k+j+1) / (k+j+1)!`` is summed in
+    coordinates where the velocities are scaled by ``h`` (so the step matrix has a norm
+    near one and the series converges in ~20 terms without cancellation); a stiffer step
+    falls back to one matrix exponential per kink.
+    """
+    nb, n, m = B.shape
+    K, D1 = dcoef.shape
+    if K == 0:
+        return np.zeros((0, n))
+    scale = np.ones(n)
+    scale[n // 2:] = h
+    X = A * h * scale[:, None] / scale[None, :]
+    Bh = B * h * scale[:, None]
+    r = float(np.max(np.sum(np.abs(X), axis=1)))
+    if r <= 3.0:
+        terms = 8
+        while r**terms / math.factorial(terms) > 1e-18 * math.exp(-r) and terms < 60:
+            terms += 1
+        P = np.empty((nb, terms, n, m))
+        P[:, 0] = Bh
+        for k in range(1, terms):
+            P[:, k] = X @ P[:, k - 1]
+        kk = np.arange(terms)[None, :, None] + np.arange(D1)[None, None, :] + 1
+        fact = scipy.special.factorial(kk)
+        wts = np.sum(dcoef[:, None, :] * tau[:, None, None] ** kk / fact, axis=2)  # (K, terms)
+        resp = np.einsum("kt,ktn->kn", wts, P[b, :, :, col])
+        return resp / scale
+    size = n + D1
+    big = np.zeros((K, size, size))
+    big[:, :n, :n] = A[b] * h
+    big[:, :n, n] = B[b, :, col] * h
+    for i in range(D1 - 1):
+        big[:, n + i, n + i + 1] = 1.0
+    E = scipy.linalg.expm(big * tau[:, None, None])
+    return np.einsum("kj,knj->kn", dcoef, E[:, :n, n:])
+
+
+def _poly_track(road: PiecewisePolynomialRoad, x: np.ndarray, D: int):
+    """What one tyre sees of a piecewise-polynomial road at positions ``x`` (uniform steps).
+
+    Returns ``u`` (N,) the height at each sample; ``q`` (N-1, D-1) the per-step
+    polynomial coefficients of :func:`discretize_poly` (of the piece each step starts
+    in); ``(k, tau, dcoef)`` the kinks, by step, remaining fraction of the step and the
+    jump's derivatives; ``(k_mis, mis)`` the steps whose end sample differs from the
+    start piece's value there (by ``mis``).
+    """
+    breaks, coeffs = road.pieces()
+    if coeffs.shape[1] < D + 1:
+        coeffs = np.pad(coeffs, ((0, 0), (0, D + 1 - coeffs.shape[1])))
+    origin = np.concatenate([breaks[:1], breaks])
+    idx = np.searchsorted(breaks, x, side="right")
+    a = _shift_poly(coeffs[idx], x - origin[idx])  # Taylor coefficients in x at each sample
+    # The samples are the road's own heights (what wheel_inputs reports); they differ from
+    # a[:, 0] by rounding only, which the end-sample mismatch below would absorb anyway.
+    u = road(x)
+    dx = np.diff(x)
+    pw = dx[:, None] ** np.arange(D + 1)
+    q = a[:-1, 2:] * pw[:, 2:]
+    special = np.nonzero(idx[1:] != idx[:-1])[0]
+    mis = u[special + 1] - np.sum(a[special] * pw[special], axis=1)
+    inside = (breaks > x[0]) & (breaks <= x[-1])
+    bi = np.nonzero(inside)[0]
+    k = np.searchsorted(x, breaks[bi], side="left") - 1
+    tau = (x[k + 1] - breaks[bi]) / dx[k]
+    delta = coeffs[bi + 1] - _shift_poly(coeffs[bi], breaks[bi] - origin[bi])
+    fact = np.array([math.factorial(j) for j in range(D + 1)], dtype=float)
+    dcoef = delta * fact * dx[k][:, None] ** np.arange(D + 1)
+    return u, q, (k, np.clip(tau, 0.0, 1.0), dcoef), (special, mis)
+
+
+def _simulate_exact(A, B, road, x_front, wheelbases, h, s0=None):
+    """States over a piecewise-polynomial road at constant speed, exact to rounding.
+
+    ``A, B`` the batch's ``(nb, 8, 8)``, ``(nb, 8, 2)``; ``x_front`` (N,) front-tyre
+    positions on a uniform time grid, or (nb, N), one track per vehicle (own speed or
+    start); ``wheelbases`` (nb,). Returns ``(states (nb, N, 8), u (N, 2) or (nb, N, 2))``.
+    """
+    nb = A.shape[0]
+    D = max(1, road.degree)
+    Phi, Ga, Gb, Gq = discretize_poly(A, B, h, D)
+    x_front = np.asarray(x_front, dtype=float)
+    N = x_front.shape[-1]
+    everyone = np.arange(nb)
+    # Tracks: (positions, input column, the vehicles that see them).
+    if x_front.ndim == 1:
+        tracks = [(x_front, 0, everyone)]
+        tracks += [(x_front - L, 1, np.nonzero(wheelbases == L)[0]) for L in np.unique(wheelbases)]
+    else:
+        tracks = [(x_front[b], 0, np.array([b])) for b in range(nb)]
+        tracks += [(x_front[b] - wheelbases[b], 1, np.array([b])) for b in range(nb)]
+    seen = [(_poly_track(road, x, D), col, sel) for x, col, sel in tracks]
+    nq = max(D - 1, 0)
+    if len(seen) == 2:  # the whole batch shares one road input
+        u = np.stack([seen[0][0][0], seen[1][0][0]], axis=1)
+        q = np.stack([seen[0][0][1], seen[1][0][1]], axis=2).reshape(N - 1, -1)
+    else:
+        u = np.empty((nb, N, 2))
+        q = np.empty((nb, N - 1, nq, 2))
+        for (uu, qq, _, _), col, sel in seen:
+            u[sel, :, col] = uu
+            q[sel, :, :, col] = qq
+        q = q.reshape(nb, N - 1, -1)
+    # Sparse corrections at the kinks: each vehicle, each tyre, each kink.
+    bs, ks, cols, taus, dcs, mb, mk, mc, mv = [], [], [], [], [], [], [], [], []
+    for (_, _, (k, tau, dc), (km, mis)), col, sel in seen:
+        bs.append(np.repeat(sel, k.size))
+        ks.append(np.tile(k, sel.size))
+        cols.append(np.full(sel.size * k.size, col))
+        taus.append(np.tile(tau, sel.size))
+        dcs.append(np.tile(dc, (sel.size, 1)))
+        mb.append(np.repeat(sel, km.size))
+        mk.append(np.tile(km, sel.size))
+        mc.append(np.full(sel.size * km.size, col))
+        mv.append(np.tile(mis, sel.size))
+    b, col = np.concatenate(bs), np.concatenate(cols)
+    e_kink = _kink_responses(A, B, h, b, col, np.concatenate(taus), np.concatenate(dcs))
+    mb, mc = np.concatenate(mb), np.concatenate(mc)
+    e_mis = -Gb[mb, :, mc] * np.concatenate(mv)[:, None]
+    corrections = (np.concatenate([b, mb]), np.concatenate(ks + mk),
+                   np.concatenate([e_kink, e_mis]))
+    s0 = np.zeros((nb, A.shape[1])) if s0 is None else s0
+    states = _run_lifted(Phi, Ga, Gb, u, s0, Gv=Gq if D >= 2 else None,
+                         v=q if D >= 2 else None, corrections=corrections)
+    return states, u
+
+
+def _oversampled_operators(A, B, h, M):
+    """The first-order hold on a grid ``M`` times finer, folded into one output step.
+
+    ``s[k+1] = Phi s[k] + Ga u[k] + Gb u[k+1] + Gv v[k]`` with ``v[k]`` the ``M - 1``
+    interior fine samples of step ``k`` (columns ``(i - 1) m + input``): exactly the fine
+    recursion, without ever holding the fine states.
+    """
+    phi, g1, g2 = discretize_foh(A, B, h / M)
+    ga, gb = g1 - g2, g2
+    nb, n, m = B.shape
+    pw = np.empty((nb, M + 1, n, n))
+    pw[:, 0] = np.eye(n)
+    for i in range(M):
+        pw[:, i + 1] = phi @ pw[:, i]
+    i = np.arange(1, M)
+    Gv = (pw[:, M - 1 - i] @ ga[:, None] + pw[:, M - i] @ gb[:, None])  # (nb, M-1, n, m)
+    Gv = Gv.transpose(0, 2, 1, 3).reshape(nb, n, (M - 1) * m)
+    return pw[:, M], pw[:, M - 1] @ ga, gb, Gv
+
+
+def _simulate_foh(params, road, x_front, wheelbases, h, M):
+    """States over a sampled road (first-order hold on a grid ``M`` times finer than the
+    output); only output-rate arrays are kept."""
+    A, B = state_space(params)
+    nb = A.shape[0]
+    N = x_front.size
+    groups = np.unique(wheelbases)
+    if groups.size == 1:
+        u = wheel_inputs(road, x_front, float(groups[0]))
+    else:
+        u = np.stack([wheel_inputs(road, x_front, float(L)) for L in wheelbases])
+    if M == 1:
+        Phi, G1, G2 = discretize_foh(A, B, h)
+        return _run_lifted(Phi, G1 - G2, G2, u, np.zeros((nb, N_STATE))), u
+    Phi, Ga, Gb, Gv = _oversampled_operators(A, B, h, M)
+    n = N_STATE
+    # The interior samples enter through Gv: fold them into one n-vector per step, a
+    # chunk of the drive at a time (the fine road is never held whole).
+    f = np.empty((nb, N - 1, n))
+    frac = np.arange(1, M) / M
+    chunk = max(1, 2**17 // (M + nb * n))  # a few MB of temporaries per chunk
+    for a in range(0, N - 1, chunk):
+        z = slice(a, min(a + chunk, N - 1))
+        xs = x_front[z, None] + (x_front[z.start + 1:z.stop + 1, None] - x_front[z, None]) * frac
+        for L in groups:
+            uf = np.stack([road(xs), road(xs - L)], axis=-1).reshape(xs.shape[0], -1)
+            if groups.size == 1:
+                np.matmul(uf, np.swapaxes(Gv, 1, 2), out=f[:, z])
+            else:
+                sel = np.nonzero(wheelbases == L)[0]
+                f[sel, z] = uf @ np.swapaxes(Gv[sel], 1, 2)
+    eye = np.broadcast_to(np.eye(n), (nb, n, n))
+    return _run_lifted(Phi, Ga, Gb, u, np.zeros((nb, n)), Gv=eye, v=f), u
+
+
 def time_grid(duration: float, rate: float) -> np.ndarray:
     """Uniform times ``0, 1/rate, ...`` up to and including ``duration``."""
     if not (np.isfinite(duration) and duration > 0):
@@ -258,6 +592,7 @@ def simulate(
     rate: float = 1000.0,
     x0: float | None = None,
     oversample: int = 1,
+    method: str = "auto",
 ) -> Response:
     """Drive the vehicle(s) over ``road`` at constant ``speed``.
 
@@ -271,30 +606,44 @@ def simulate(
     rate : output sample rate (Hz).
     x0 : front-tyre start position (m); by default the front tyre reaches the
         first road feature 0.5 s after the start.
-    oversample : internal steps per output step: the road is sampled ``oversample``
-        times finer than the output (the hold's error falls as ``oversample^-2``).
+    oversample : for the first-order hold only: internal steps per output step (the
+        road is sampled ``oversample`` times finer; the hold's error falls as
+        ``oversample^-2``). Only output-rate arrays are kept.
+    method : ``"exact"`` -- a piecewise-polynomial road (bump, step, ramp, hump,
+        cushion, pothole, composite) integrated exactly, kinks included
+        (:func:`discretize_poly`); ``"foh"`` -- the road sampled and held linear
+        between samples (ISO 8608, sine, measured profiles); ``"auto"`` (default):
+        exact where the road allows it.
     """
     from .road import ParabolicBump
 
     params = VehicleParams() if params is None else params
     road = ParabolicBump() if road is None else road
+    if method not in ("auto", "exact", "foh"):
+        raise ValueError(f"method must be 'auto', 'exact' or 'foh'; got {method!r}")
+    polynomial = isinstance(road, PiecewisePolynomialRoad)
+    if method == "exact" and not polynomial:
+        raise ValueError(f"method='exact' needs a piecewise-polynomial road; "
+                         f"{type(road).__name__} is sampled: use method='foh'")
     feats = road.features
     if x0 is None:
         x0 = feats[0][0] - LEAD_TIME * speed if feats else 0.0
     if duration is None:
         end = feats[-1][1] if feats else x0 + 10.0 * speed
         duration = (end - x0 + float(np.max(params.wheelbase))) / speed + SETTLE_TIME
-    if oversample < 1 or int(oversample) != oversample:
+    if isinstance(oversample, bool) or oversample < 1 or int(oversample) != oversample:
         raise ValueError(f"oversample must be a positive integer; got {oversample!r}")
     t = time_grid(duration, rate)
-    tf = np.arange((t.size - 1) * oversample + 1) / (rate * oversample)
-    xf = constant_speed_positions(tf, speed, x0)
-    if params.batch_size is not None and np.ptp(params.wheelbase) > 0:
-        # Wheelbase varies across the batch: each vehicle sees its own rear delay.
-        u = np.stack([wheel_inputs(road, xf, float(L)) for L in params.wheelbase])
-    else:
-        u = wheel_inputs(road, xf, float(np.max(params.wheelbase)))
-    states = simulate_inputs(params, tf, u)[:, ::oversample]
-    u = u[..., ::oversample, :]
+    xf = constant_speed_positions(t, speed, x0)
+    nb = params.batch_size or 1
+    wheelbases = np.broadcast_to(np.asarray(params.wheelbase, dtype=float), (nb,))
+    budget.require(budget.array_bytes(nb, t.size, N_STATE) * 4, "simulate: states")
+    with _single_threaded_blas():
+        if polynomial and method != "foh":
+            states, u = _simulate_exact(*state_space(params), road, xf, wheelbases,
+                                        1.0 / rate)
+        else:
+            states, u = _simulate_foh(params, road, xf, wheelbases, 1.0 / rate,
+                                      int(oversample))
     return Response(t=t, states=states, u=np.broadcast_to(u, states.shape[:2] + (2,)),
-                    params=params, speed=speed, front_position=xf[::oversample], road=road)
+                    params=params, speed=speed, front_position=xf, road=road)
