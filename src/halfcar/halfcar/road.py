@@ -8,6 +8,7 @@ delayed by ``wheelbase / speed`` (:func:`wheel_inputs`).
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 
@@ -47,19 +48,23 @@ def _positive(name, value, unit):
         raise ValueError(f"road {name} must be finite and > 0 {unit}; got {value!r}")
 
 
+@functools.lru_cache(maxsize=16)
+def _binomials(deg: int):
+    i = np.arange(deg + 1)
+    e = i[:, None] - i[None, :]  # power of delta in the (i, j) term
+    table = np.array([[math.comb(a, b) if a >= b else 0 for b in i] for a in i], dtype=float)
+    return table, np.clip(e, 0, None)
+
+
 def _shift_poly(c: np.ndarray, delta) -> np.ndarray:
     """Coefficients of ``sum_j c_j (y + delta)^j`` in powers of ``y`` (last axis = degree).
 
     ``delta`` broadcasts against ``c[..., 0]``.
     """
     c = np.asarray(c, dtype=float)
-    d = np.asarray(delta, dtype=float)[..., None]
-    deg = c.shape[-1] - 1
-    out = np.zeros(np.broadcast_shapes(c.shape, d.shape))
-    for j in range(deg + 1):
-        for i in range(j, deg + 1):
-            out[..., j] += c[..., i] * math.comb(i, j) * d[..., 0] ** (i - j)
-    return out
+    table, e = _binomials(c.shape[-1] - 1)
+    d = np.asarray(delta, dtype=float)[..., None, None]
+    return (c[..., None, :] @ (table * d**e))[..., 0, :]
 
 
 class PiecewisePolynomialRoad(Road):
@@ -79,16 +84,24 @@ class PiecewisePolynomialRoad(Road):
         """
         raise NotImplementedError
 
+    def _cached_pieces(self):
+        # The geometry of a frozen road never changes: build its pieces once.
+        got = self.__dict__.get("_pieces_cache")
+        if got is None:
+            got = self.pieces()
+            object.__setattr__(self, "_pieces_cache", got)
+        return got
+
     @property
     def degree(self) -> int:
         """Highest polynomial degree of any piece."""
-        c = self.pieces()[1]
+        c = self._cached_pieces()[1]
         nz = np.nonzero(np.any(c != 0, axis=0))[0]
         return int(nz[-1]) if nz.size else 0
 
     def height(self, x):
         x = np.asarray(x, dtype=float)
-        breaks, coeffs = self.pieces()
+        breaks, coeffs = self._cached_pieces()
         i = np.searchsorted(breaks, x, side="right")
         origin = np.concatenate([breaks[:1], breaks])[i]
         y = x - origin

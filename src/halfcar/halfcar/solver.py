@@ -438,20 +438,32 @@ def _poly_track(road: PiecewisePolynomialRoad, x: np.ndarray, D: int):
     jump's derivatives; ``(k_mis, mis)`` the steps whose end sample differs from the
     start piece's value there (by ``mis``).
     """
-    breaks, coeffs = road.pieces()
+    breaks, coeffs = road._cached_pieces()
     if coeffs.shape[1] < D + 1:
         coeffs = np.pad(coeffs, ((0, 0), (0, D + 1 - coeffs.shape[1])))
     origin = np.concatenate([breaks[:1], breaks])
     idx = np.searchsorted(breaks, x, side="right")
-    a = _shift_poly(coeffs[idx], x - origin[idx])  # Taylor coefficients in x at each sample
-    # The samples are the road's own heights (what wheel_inputs reports); they differ from
-    # a[:, 0] by rounding only, which the end-sample mismatch below would absorb anyway.
+    # The samples are the road's own heights (what wheel_inputs reports).
     u = road(x)
     dx = np.diff(x)
-    pw = dx[:, None] ** np.arange(D + 1)
-    q = a[:-1, 2:] * pw[:, 2:]
+    q = np.zeros((x.size - 1, max(D - 1, 0)))
+    if D >= 2:
+        # Taylor coefficients of order >= 2 at each step's start, only where the piece
+        # has them (a_j = sum_{i>=j} C(i, j) c_i y^(i-j)), times dx^j.
+        curved = np.nonzero(np.any(coeffs[idx[:-1], 2:] != 0, axis=1))[0]
+        if curved.size:
+            i = idx[curved]
+            y = x[curved] - origin[i]
+            c = coeffs[i]
+            for j in range(2, D + 1):
+                a = c[:, D] * math.comb(D, j)
+                for ii in range(D - 1, j - 1, -1):  # Horner in y
+                    a = a * y + c[:, ii] * math.comb(ii, j)
+                q[curved, j - 2] = a * dx[curved] ** j
     special = np.nonzero(idx[1:] != idx[:-1])[0]
-    mis = u[special + 1] - np.sum(a[special] * pw[special], axis=1)
+    i = idx[special]
+    a = _shift_poly(coeffs[i], x[special] - origin[i])
+    mis = u[special + 1] - np.sum(a * dx[special, None] ** np.arange(D + 1), axis=1)
     inside = (breaks > x[0]) & (breaks <= x[-1])
     bi = np.nonzero(inside)[0]
     k = np.searchsorted(x, breaks[bi], side="left") - 1
