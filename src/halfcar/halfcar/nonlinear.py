@@ -501,13 +501,33 @@ def _integrate(A, Bin, t, inputs, udot, s0, effects, ctxs, h_force, exact=None):
     zero_f = np.zeros((nb, 1, 4))
     no_zdot = np.zeros((nb, 1, 0))
 
+    # Effects acting only in the suspension: their force pairs are summed and mapped to
+    # generalised forces once per step, from one product giving compression and its rate.
+    susp = [(e, ctxs[id(e)]) for e in effects
+            if e.overrides("suspension_force") and not e.n_states]
+    rest = [(e, c) for e, c in pairs if not any(e is x for x, _ in susp)]
+    if susp:
+        smap = susp[0][1].suspension_map  # (B, 4, 2)
+        gen = susp[0][1].shared["suspension_gen"]  # (B, 2, 4)
+        both = np.zeros((nb, N_STATE, 4))  # s @ both = [compression, compression rate]
+        both[:, :4, :2] = smap
+        both[:, 4:, 2:] = smap
+
     def evaluate(i, s, z):
         # The hot path: called once per coarse step, so no allocation it can avoid.
         q, qd = s[..., :4], s[..., 4:]
         uk, udk, tk = u[:, i:i + 1], udot[:, i:i + 1], tf[i:i + 1]
         f = zero_f
         if not nz:
-            for e, ctx in pairs:
+            if susp:
+                dv = s @ both
+                d, v = dv[..., :2], dv[..., 2:]
+                F = None
+                for e, ctx in susp:
+                    Fe = e.suspension_force(ctx, d, v)
+                    F = Fe if F is None else F + Fe
+                f = F @ gen
+            for e, ctx in rest:
                 fe = e.force(ctx, tk, q, qd, uk, udk, None)
                 if fe is not None:
                     f = f + fe

@@ -259,6 +259,14 @@ class Effect:
     def tyre_force(self, ctx: Context, t, q, qdot, u, udot):
         return None
 
+    def suspension_force(self, ctx: Context, d, v):
+        """Force pair ``(B, N, 2)`` in the suspension (+ pushes axle and body apart) from its
+        compression ``d`` and compression rate ``v`` (both ``(B, N, 2)``), for an effect
+        that acts only there. An effect defining it has ``force`` =
+        ``suspension_forces(ctx, suspension_force(ctx, d, v))``; the integrator then sums
+        these pairs over effects and maps them once per step."""
+        return None
+
     def state_derivative(self, ctx: Context, t, q, qdot, u, udot, z):
         raise NotImplementedError(f"effect {self.name!r} declares n_states = {self.n_states} "
                                   "but no state_derivative")

@@ -77,10 +77,14 @@ class DamperAsymmetry(Effect):
     }
 
     def force(self, ctx: Context, t, q, qdot, u, udot, z=None):
-        if "ab" not in ctx.cache:
-            ctx.cache["ab"] = -ctx.v["asymmetry"][..., None] * ctx.pair("bf", "br", "p")
-        v = suspension_compression(ctx, qdot)
-        return suspension_forces(ctx, ctx.cache["ab"] * np.abs(v))
+        return suspension_forces(ctx, self.suspension_force(ctx, None,
+                                                            suspension_compression(ctx, qdot)))
+
+    def suspension_force(self, ctx: Context, d, v):
+        ab = ctx.cache.get("ab")
+        if ab is None:
+            ab = ctx.cache["ab"] = -ctx.v["asymmetry"][..., None] * ctx.pair("bf", "br", "p")
+        return ab * np.abs(v)
 
 
 @register_effect
@@ -103,12 +107,15 @@ class CoulombFriction(Effect):
     }
 
     def force(self, ctx: Context, t, q, qdot, u, udot, z=None):
+        return suspension_forces(ctx, self.suspension_force(ctx, None,
+                                                            suspension_compression(ctx, qdot)))
+
+    def suspension_force(self, ctx: Context, d, v):
         c = ctx.cache.get("friction")
         if c is None:
             c = ctx.cache["friction"] = (ctx.pair("force_front", "force_rear"),
                                          1.0 / ctx.v["v_eps"][..., None])
-        v = suspension_compression(ctx, qdot)
-        return suspension_forces(ctx, c[0] * np.tanh(v * c[1]))
+        return c[0] * np.tanh(v * c[1])
 
     def max_step(self, ctx: Context) -> float:
         # Explicitly integrated slope F_c / v_eps on the axle mass: keep h well inside it.
@@ -141,15 +148,20 @@ class ProgressiveSpring(Effect):
     }
 
     def force(self, ctx: Context, t, q, qdot, u, udot, z=None):
-        d = suspension_compression(ctx, q)
-        F = ctx.pair("k3_front", "k3_rear") * (d * d * d)
-        if "bumpstop" not in ctx.cache:
+        return suspension_forces(ctx, self.suspension_force(ctx, suspension_compression(ctx, q),
+                                                            None))
+
+    def suspension_force(self, ctx: Context, d, v):
+        c = ctx.cache.get("bumpstop")
+        if c is None:
             kbs = ctx.v["bumpstop_k"][..., None]
-            ctx.cache["bumpstop"] = bool(np.any(kbs)), kbs, ctx.v["bumpstop_gap"][..., None]
-        on, kbs, gap = ctx.cache["bumpstop"]
+            c = ctx.cache["bumpstop"] = (bool(np.any(kbs)), kbs, ctx.v["bumpstop_gap"][..., None],
+                                         ctx.pair("k3_front", "k3_rear"))
+        on, kbs, gap, k3 = c
+        F = k3 * (d * d * d)
         if on:
             F = F + kbs * np.maximum(0.0, d - gap)
-        return suspension_forces(ctx, F)
+        return F
 
     #: Suspension compression (m) at which the cubic term's local stiffness sets the step.
     REFERENCE_TRAVEL = 0.05
@@ -257,12 +269,16 @@ class WheelLiftoff(Effect):
 
     def tyre_force(self, ctx: Context, t, q, qdot, u, udot):
         # Total tyre force minus the linear one: nonzero only while the tyre is unloaded.
-        if "preload" not in ctx.cache:
-            c = ctx.v["unload_factor"][..., None]  # (B, 1, 1)
-            safe = np.where(c > 0, c, 1.0)
-            ctx.cache["preload"] = np.where(c > 0, ctx.static_tyre_load / safe, np.inf)
-        kt = ctx.pair("kft", "krt", "p")
-        return np.maximum(0.0, -(kt * tyre_compression(q, u) + ctx.cache["preload"]))
+        c = ctx.cache.get("liftoff")
+        if c is None:
+            f = ctx.v["unload_factor"][..., None]  # (B, 1, 1)
+            safe = np.where(f > 0, f, 1.0)
+            c = ctx.cache["liftoff"] = (-ctx.pair("kft", "krt", "p"),
+                                        np.where(f > 0, ctx.static_tyre_load / safe, np.inf))
+        # max(0, -(kt (u - x) + P)) = max(0, -kt (u - x) - P)
+        F = c[0] * tyre_compression(q, u)
+        F -= c[1]
+        return np.maximum(F, 0.0, out=F)
 
     def max_step(self, ctx: Context) -> float:
         if not np.any(ctx.v["unload_factor"]):
