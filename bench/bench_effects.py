@@ -5,11 +5,14 @@ best run is printed too) for a 10 s drive at 1 kHz over the paper's bump:
 the linear solver (baseline), each effect alone at its default values, all
 nine together, and a batch of 9 parameter sets (one finite-difference
 Jacobian's worth of simulations) in one call; ratios are to the baseline.
-Target (issue 5): 10 s with effects <= 0.2 s.
+Target (issue 9 item 5): 10 s with all nine effects <= 0.2 s CPU (the machine is shared:
+wall time includes waiting for a core, so the target is judged on CPU time, and the load
+average is printed).
 """
 
 from __future__ import annotations
 
+import os
 import time
 
 import numpy as np
@@ -36,6 +39,8 @@ def best(fn, repeat=5):
 
 def main():
     assert set(BUILTIN) <= set(available_effects())
+    print(f"load average {' '.join(f'{x:.2f}' for x in os.getloadavg())} on {os.cpu_count()} "
+          "cores")
     base = best(lambda: simulate(None, ROAD, duration=DURATION))
     print(f"10 s drive at 1 kHz (10001 samples); baseline linear solver: {1e3 * base[0]:.1f} ms "
           f"wall, {1e3 * base[1]:.1f} ms CPU")
@@ -60,10 +65,10 @@ def main():
     print(f"  {'':<{width}}     wall       CPU   CPU/baseline")
     for name, (wall, cpu) in rows:
         print(f"  {name:<{width}}  {1e3 * wall:7.1f} ms {1e3 * cpu:7.1f} ms  {cpu / base[1]:6.1f}x")
-    t_all = dict(rows)["all nine"][0]
+    t_all = dict(rows)["all nine"][1]
     print(f"force step with all nine: {1e3 * r.force_step:.2f} ms; "
-          f"target 10 s with effects <= 200 ms: {'met' if t_all <= 0.2 else 'NOT met'} "
-          f"({1e3 * t_all:.0f} ms)")
+          f"target 10 s with all nine <= 200 ms CPU: {'met' if t_all <= 0.2 else 'NOT met'} "
+          f"({1e3 * t_all:.0f} ms CPU)")
 
 
 if __name__ == "__main__":

@@ -555,7 +555,9 @@ def _integrate(A, Bin, t, inputs, udot, s0, effects, ctxs, h_force, exact=None):
     GaT = np.concatenate([G1fT, WaH], axis=2)  # one product gives both f-terms
     s_list, f_list, z_list = [s], [f], [z]
     with np.errstate(over="ignore", invalid="ignore"):  # divergence is reported below
-        for k in range(n_coarse):
+        if not nz:
+            sc, fc = _pec_loop(s, f, PhiHT, G1fT, WaH, WbH, wc, n_coarse, m, evaluate, z)
+        for k in range(n_coarse if nz else 0):
             base = s @ PhiHT + wc[:, k:k + 1]
             fg = f @ GaT
             if nz:
@@ -569,8 +571,9 @@ def _integrate(A, Bin, t, inputs, udot, s0, effects, ctxs, h_force, exact=None):
             f = f_pred
             s_list.append(s)
             f_list.append(f)
-    sc = np.concatenate(s_list, axis=1)
-    fc = np.concatenate(f_list, axis=1)
+    if nz:
+        sc = np.concatenate(s_list, axis=1)
+        fc = np.concatenate(f_list, axis=1)
     zc = np.concatenate(z_list, axis=1) if nz else None
     bad = ~np.all(np.isfinite(sc), axis=(0, 2))
     if bad.any():
@@ -606,6 +609,28 @@ def _integrate(A, Bin, t, inputs, udot, s0, effects, ctxs, h_force, exact=None):
         if fe is not None:
             forces = forces + fe
     return states, forces, zs, H
+
+
+def _pec_loop(s, f, PhiHT, G1fT, WaH, WbH, wc, n_coarse, m, evaluate, z):
+    """The PEC steps without effect states: one product per step gives both the
+    predictor and the corrector's known part; states and forces go straight into one
+    preallocated buffer (no per-step lists). Returns coarse states and forces."""
+    nb = s.shape[0]
+    M = np.concatenate([np.concatenate([PhiHT, PhiHT], axis=2),
+                        np.concatenate([G1fT, WaH], axis=2)], axis=1)  # (B, 12, 16)
+    wc2 = np.concatenate([wc, wc], axis=2)
+    SF = np.empty((nb, n_coarse + 1, N_STATE + 4))
+    SF[:, :1, :N_STATE] = s
+    SF[:, :1, N_STATE:] = f
+    for k in range(n_coarse):
+        r = SF[:, k:k + 1] @ M
+        r += wc2[:, k:k + 1]
+        f_pred = evaluate((k + 1) * m, r[..., :N_STATE], z)[0]
+        nxt = SF[:, k + 1:k + 2]
+        nxt[..., :N_STATE] = f_pred @ WbH
+        nxt[..., :N_STATE] += r[..., N_STATE:]
+        nxt[..., N_STATE:] = f_pred
+    return SF[..., :N_STATE], SF[..., N_STATE:]
 
 
 def _fits(shape, target) -> bool:
