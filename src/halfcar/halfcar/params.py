@@ -116,10 +116,10 @@ class VehicleParams:
     @property
     def batch_size(self) -> int | None:
         """Length of the batch, or None for a single vehicle."""
-        for f in fields(self):
-            arr = np.asarray(getattr(self, f.name))
-            if arr.ndim == 1:
-                return int(arr.shape[0])
+        for name in _FIELD_NAMES:
+            v = getattr(self, name)
+            if not isinstance(v, float) and np.ndim(v) == 1:
+                return int(np.shape(v)[0])
         return None
 
     @property
@@ -129,10 +129,14 @@ class VehicleParams:
     def arrays(self, batch: int | None = None) -> dict[str, np.ndarray]:
         """Every field as a float array of shape ``(B,)`` (B = batch or 1)."""
         n = batch or self.batch_size or 1
-        return {
-            f.name: np.broadcast_to(np.asarray(getattr(self, f.name), dtype=float), (n,)).copy()
-            for f in fields(self)
-        }
+        out = {}
+        for name in _FIELD_NAMES:
+            v = getattr(self, name)
+            if isinstance(v, float) or np.ndim(v) == 0:
+                out[name] = np.full(n, float(v))
+            else:
+                out[name] = np.broadcast_to(np.asarray(v, dtype=float), (n,)).copy()
+        return out
 
     def replace(self, **changes) -> VehicleParams:
         """A copy with some fields changed (validated again)."""
@@ -214,3 +218,7 @@ class StaticSag:
             f"tyres {1e3 * self.front_tyre:.2f}/{1e3 * self.rear_tyre:.2f} mm, "
             f"body pitch {math.degrees(self.pitch):+.3f} deg (paper sign, + nose-up)"
         )
+
+
+#: The field names in order (looked up once: dataclasses.fields is slow on a hot path).
+_FIELD_NAMES = tuple(f.name for f in fields(VehicleParams))

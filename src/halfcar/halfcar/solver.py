@@ -32,12 +32,12 @@ plain step-by-step reference.
 from __future__ import annotations
 
 import contextlib
+import functools
 import math
 import threading
 
 import numpy as np
 import scipy.linalg
-import scipy.special
 
 from . import budget
 
@@ -225,6 +225,9 @@ def _scan_starts(Phi_L, f_end, s0):
     return S
 
 
+_FUSED = True
+
+
 def _run_lifted(Phi, Ga, Gb, u, s0, Gv=None, v=None, corrections=None, block=None):
     """``s[k+1] = Phi s[k] + Ga u[k] + Gb u[k+1] + Gv v[k] (+ e[k])`` for all ``k``, lifted.
 
@@ -282,11 +285,17 @@ def _run_lifted(Phi, Ga, Gb, u, s0, Gv=None, v=None, corrections=None, block=Non
         np.add.at(f_end, (b[end], j[end]),
                   (pw[b[end], L - 1 - i0[end]] @ e[end][..., None])[..., 0])
     S = _scan_starts(pw[:, L], f_end, s0)
-    out = S @ W_s  # (nb, nblk, L n)
-    if shared:
+    if shared and _FUSED:
+        # One batched product of [inputs, block start] per vehicle: the output is written
+        # once, in its final layout.
+        Z = np.concatenate([np.broadcast_to(win, (nb,) + win.shape), S], axis=2)
+        out = Z @ np.concatenate([W, W_s], axis=1)
+    elif shared:
+        out = S @ W_s  # (nb, nblk, L n)
         part = win @ W.transpose(1, 0, 2).reshape(K, nb * L * n)  # (nblk, nb L n)
         out += part.reshape(nblk, nb, L * n).transpose(1, 0, 2)
     else:
+        out = S @ W_s
         out += win @ W
     out = out.reshape(nb, nblk * L, n)
     if corrections is not None:
@@ -387,6 +396,12 @@ def discretize_poly(A: np.ndarray, B: np.ndarray, h: float, degree: int):
     return E[:, :n, :n], R[0] - R[1], R[1], Gq
 
 
+@functools.lru_cache(maxsize=8)
+def _inv_factorials(k: int) -> np.ndarray:
+    """``1 / j!`` for ``j = 0 .. k``."""
+    return np.array([1.0 / math.factorial(j) for j in range(k + 1)])
+
+
 def _kink_responses(A, B, h, b, col, tau, dcoef):
     """Zero-state response at ``tau`` (in steps) to ``sum_j dcoef_j s^j / j!`` in input ``col``.
 
@@ -415,8 +430,8 @@ def _kink_responses(A, B, h, b, col, tau, dcoef):
         for k in range(1, terms):
             P[:, k] = X @ P[:, k - 1]
         kk = np.arange(terms)[None, :, None] + np.arange(D1)[None, None, :] + 1
-        fact = scipy.special.factorial(kk)
-        wts = np.sum(dcoef[:, None, :] * tau[:, None, None] ** kk / fact, axis=2)  # (K, terms)
+        wts = np.sum(dcoef[:, None, :] * tau[:, None, None] ** kk * _inv_factorials(kk.max())[kk],
+                     axis=2)  # (K, terms)
         resp = np.einsum("kt,ktn->kn", wts, P[b, :, :, col])
         return resp / scale
     size = n + D1
