@@ -196,7 +196,7 @@ def main():
                 lambda p=params, t=t: stacked_ivp(p, t, 1e-12), 1, ref)
             add("scipy.signal.lsim per vehicle (FOH)",
                 lambda p=params, t=t, u=u: lsim_each(p, t, u), slow)
-            if not args.quick or n == 1:
+            if n == 1:  # per vehicle, so 81 runs cost 81x (minutes)
                 add("scipy.signal.lsim per vehicle, 32x grid",
                     lambda p=params, t=t: lsim_fine(p, t), 1)
             add("python-control forced_response",

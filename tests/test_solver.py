@@ -344,3 +344,24 @@ def test_oversampled_run_keeps_only_output_samples():
     u = wheel_inputs(road, 8.0 * tf, float(np.max(doe.wheelbase)))
     fine = simulate_inputs(doe.unbatch(40), tf, u, method="loop")[0, ::32]
     assert rel_err(r.states[40], fine) < 1e-11
+
+
+def test_simulate_road_with_one_track_per_vehicle_equals_separate_runs():
+    # The entry for tools that place the tyres themselves (a speed scan, aligned fits).
+    from halfcar.solver import simulate_road, time_grid
+
+    road = CompositeRoad((ParabolicBump(start=2.0), Step(0.02, at=3.0)))
+    speeds = np.array([1.1, 2.3, 4.0])
+    t = time_grid(3.0, 500.0)
+    xf = np.stack([0.5 + v * t for v in speeds])
+    batch = VehicleParams.stack([TABLE3] * 3)
+    states, u = simulate_road(batch, road, t, xf)
+    for i, v in enumerate(speeds):
+        one = simulate(TABLE3, road, float(v), duration=3.0, rate=500.0, x0=0.5)
+        np.testing.assert_allclose(states[i], one.states[0], rtol=0,
+                                   atol=1e-12 * np.abs(one.states[0]).max())
+        np.testing.assert_array_equal(u[i], one.u[0])
+    with pytest.raises(ValueError, match="constant speed"):
+        simulate_road(TABLE3, road, t, 0.5 + t**2)
+    with pytest.raises(ValueError, match="front_position"):
+        simulate_road(TABLE3, road, t, np.zeros(5))

@@ -610,6 +610,73 @@ def time_grid(duration: float, rate: float) -> np.ndarray:
     return np.arange(n) / rate
 
 
+def simulate_road(
+    params: VehicleParams,
+    road: Road,
+    t: np.ndarray,
+    front_position: np.ndarray,
+    *,
+    method: str = "auto",
+    oversample: int = 1,
+) -> tuple[np.ndarray, np.ndarray]:
+    """States over ``road`` with the front tyre at ``front_position`` at times ``t``.
+
+    The one entry for tools that place the tyres themselves (aligned fits, speed scans):
+    exact for a piecewise-polynomial road at constant speed, like :func:`simulate`.
+
+    Parameters
+    ----------
+    params : vehicle or batch (B).
+    road : the road.
+    t : (N,) uniform times (s).
+    front_position : (N,) front-tyre positions (m), or (B, N) one track per vehicle (own
+        speed or start); uniform steps (constant speed) for the exact path.
+    method, oversample : as :func:`simulate`.
+
+    Returns
+    -------
+    ``states`` (B, N, 8) and ``u`` (N, 2) or (B, N, 2), the road under the tyres.
+    """
+    if method not in ("auto", "exact", "foh"):
+        raise ValueError(f"method must be 'auto', 'exact' or 'foh'; got {method!r}")
+    polynomial = isinstance(road, PiecewisePolynomialRoad)
+    if method == "exact" and not polynomial:
+        raise ValueError(f"method='exact' needs a piecewise-polynomial road; "
+                         f"{type(road).__name__} is sampled: use method='foh'")
+    if isinstance(oversample, bool) or oversample < 1 or int(oversample) != oversample:
+        raise ValueError(f"oversample must be a positive integer; got {oversample!r}")
+    t = np.asarray(t, dtype=float)
+    if t.ndim != 1 or t.size < 2:
+        raise ValueError("t must be a 1-D array of at least two times")
+    h = float(t[1] - t[0])
+    if not np.allclose(np.diff(t), h, rtol=1e-9, atol=0):
+        raise ValueError("simulate_road needs a uniform time grid")
+    xf = np.asarray(front_position, dtype=float)
+    nb = params.batch_size or 1
+    if xf.shape not in ((t.size,), (nb, t.size)):
+        raise ValueError(f"front_position must have shape (N,) or (B, N) = ({nb}, {t.size}); "
+                         f"got {xf.shape}")
+    if xf.ndim == 2 and nb == 1:
+        xf = xf[0]
+    wheelbases = np.broadcast_to(np.asarray(params.wheelbase, dtype=float), (nb,))
+    budget.require(budget.array_bytes(nb, t.size, N_STATE) * 4, "simulate: states")
+    with _single_threaded_blas():
+        if polynomial and method != "foh":
+            steps = np.diff(xf, axis=-1)
+            if not np.allclose(steps, steps[..., :1], rtol=1e-9, atol=1e-12):
+                raise ValueError("the exact path needs a constant speed (uniform front_position "
+                                 "steps); use method='foh'")
+            return _simulate_exact(*state_space(params), road, xf, wheelbases, h)
+        if xf.ndim == 2:
+            u = np.stack([wheel_inputs(road, xf[i], float(wheelbases[i])) for i in range(nb)])
+            A, B = state_space(params)
+            if oversample != 1:
+                raise ValueError("oversample needs one front track for the whole batch")
+            Phi, G1, G2 = discretize_foh(A, B, h)
+            return _run_lifted(Phi, G1 - G2, G2, u, np.zeros((nb, N_STATE))), u
+        return _simulate_foh(params, road, xf, wheelbases, h, int(oversample))
+
+
 def simulate(
     params: VehicleParams | None = None,
     road: Road | None = None,
@@ -648,10 +715,6 @@ def simulate(
     road = ParabolicBump() if road is None else road
     if method not in ("auto", "exact", "foh"):
         raise ValueError(f"method must be 'auto', 'exact' or 'foh'; got {method!r}")
-    polynomial = isinstance(road, PiecewisePolynomialRoad)
-    if method == "exact" and not polynomial:
-        raise ValueError(f"method='exact' needs a piecewise-polynomial road; "
-                         f"{type(road).__name__} is sampled: use method='foh'")
     feats = road.features
     if x0 is None:
         x0 = feats[0][0] - LEAD_TIME * speed if feats else 0.0
@@ -662,15 +725,6 @@ def simulate(
         raise ValueError(f"oversample must be a positive integer; got {oversample!r}")
     t = time_grid(duration, rate)
     xf = constant_speed_positions(t, speed, x0)
-    nb = params.batch_size or 1
-    wheelbases = np.broadcast_to(np.asarray(params.wheelbase, dtype=float), (nb,))
-    budget.require(budget.array_bytes(nb, t.size, N_STATE) * 4, "simulate: states")
-    with _single_threaded_blas():
-        if polynomial and method != "foh":
-            states, u = _simulate_exact(*state_space(params), road, xf, wheelbases,
-                                        1.0 / rate)
-        else:
-            states, u = _simulate_foh(params, road, xf, wheelbases, 1.0 / rate,
-                                      int(oversample))
+    states, u = simulate_road(params, road, t, xf, method=method, oversample=oversample)
     return Response(t=t, states=states, u=np.broadcast_to(u, states.shape[:2] + (2,)),
                     params=params, speed=speed, front_position=xf, road=road)
