@@ -186,22 +186,18 @@ def _block_operators(Phi, Ga, Gb, L, Gv=None):
 
 
 def choose_block(nb: int, steps: int, p: int = 0) -> int:
-    """Steps per block of the lifted recursion for ``nb`` vehicles and ``steps`` steps.
+    """Steps per block of the lifted recursion for ``nb`` vehicles, ``steps`` steps and
+    ``p`` extra inputs per step.
 
-    The lifted product costs ``~2 n (L (m + p) + n)`` flops per step and grows with
-    ``L``; the scan over block starts costs ``~2 n^2 log2(steps / L) / L`` and numpy
-    calls of fixed overhead, both falling with ``L``. Measured on the 2-core machine
-    (bench/bench_solver.py --blocks): short single runs want longer blocks (fewer, larger
-    calls), big batches shorter ones (fewer wasted flops).
+    The lifted product costs ``~2 n ((L+1) m + L p + n)`` flops per step and grows with
+    ``L``; the prefix scan over the block starts costs ``~2 n^2 log2(steps / L) / L`` and
+    falls with it. With no Python loop left, the call count hardly depends on ``L``.
+    Measured CPU time on the 2-core machine (3 s at 1 kHz, the paper's bump; medians):
+    1 run 2.3 ms for every ``L`` in 4..24 (fixed costs dominate); 81 runs 39 ms at
+    ``L = 8`` against 42-59 ms at 4, 12, 16, 24; 729 runs 264 ms at 8 against 286 at 12
+    and 535 at 4. More inputs per step (an oversampled hold) favour shorter blocks.
     """
-    if nb * steps <= 20_000:
-        L = 24
-    elif nb * steps <= 400_000:
-        L = 16
-    else:
-        L = 8
-    if p > 4:
-        L = max(4, L // 2)
+    L = 8 if p <= 4 else 4
     return max(1, min(L, steps))
 
 
