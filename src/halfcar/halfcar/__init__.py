@@ -14,6 +14,8 @@ _LAZY = {
     "GRAVITY": ".params", "ParameterError": ".params", "VehicleParams": ".params",
     "Response": ".response",
     "ISO8608Road": ".road", "ParabolicBump": ".road", "Sine": ".road", "Step": ".road",
+    "CompositeRoad": ".road", "FlatHump": ".road", "Pothole": ".road", "Ramp": ".road",
+    "RoundCushion": ".road",
     "DEFAULT_SPEED": ".solver", "simulate": ".solver", "simulate_inputs": ".solver",
 }
 
