@@ -11,7 +11,7 @@ from halfcar import DEFAULT_SPEED, simulate, synthesize_imu
 from halfcar.estimation import PitchEstimator
 from halfcar.imu import PHONE_NOISE, ImuMount, ImuSeries
 from halfcar_estimator import config as C
-from halfcar_estimator.pipeline import OK, WARN, EstimatorPipeline
+from halfcar_estimator.pipeline import ERROR, OK, WARN, EstimatorPipeline
 
 
 def test_defaults_build_the_core_defaults():
@@ -42,8 +42,9 @@ def test_cross_parameter_rule_and_int_for_float():
     assert C.build({"gate": 5}).estimator.gate == 5.0
 
 
-def test_live_filter_change_keeps_the_state():
-    p = EstimatorPipeline()
+@pytest.mark.parametrize("kind", ["model", "kinematic"])
+def test_live_filter_change_keeps_the_state(kind):
+    p = EstimatorPipeline({"filter": kind})
     for k in range(20):
         p.process(0.1 * k, (0.0, 0.0, 9.81), (0.0, 0.01, 0.0))
     before = p.estimator.x.copy()
@@ -85,11 +86,40 @@ def test_diagnostics_report_rate_rejections_and_levels():
     p.process(0.49, (0.0, 0.0, 9.81), (0.0, 0.0, 0.0))  # duplicate of the last accepted stamp
     p.process(1.5, (0.0, 0.0, 9.81), (0.0, 0.0, 0.0))  # 1 s gap
     level, msg, values = p.diagnostics()
-    assert level == WARN
+    # 0.49 -> 0.6 (arrived, rejected as NaN) -> 1.5 s at 100 Hz: 10 + 89 samples never came.
+    assert level == ERROR
+    assert "99 input samples lost" in msg
     assert "1 nonfinite" in msg and "1 duplicate" in msg and "1 gaps" in msg
     assert values["period_rejected"] == 2 and values["max_gap_s"] == pytest.approx(1.01)
+    assert values["total_lost"] == 99 and values["expected_rate_hz"] == pytest.approx(100.0)
     level, msg, values = p.diagnostics()
-    assert level == WARN and msg == "no input"
+    assert level == ERROR and msg == "input stopped"
+
+
+@pytest.mark.parametrize("keep, level", [(1.0, OK), (0.97, WARN), (0.14, ERROR)])
+def test_lost_input_is_counted_against_the_expected_rate(keep, level):
+    # A 2 kHz sender of which only a fraction reaches us (DDS drops whole messages).
+    rng = np.random.default_rng(5)
+    t = np.arange(4000) / 2000.0
+    arrived = t[rng.random(t.size) < keep] if keep < 1 else t
+    p = EstimatorPipeline({"filter": "kinematic", "expected_rate": 2000.0})
+    for tk in arrived:
+        p.process(tk, (0.0, 0.0, 9.81), (0.0, 0.0, 0.0))
+    got, msg, values = p.diagnostics()
+    assert got == level, msg
+    due = round((arrived[-1] - arrived[0]) * 2000) + 1
+    assert values["period_lost"] == due - arrived.size  # every lost sample, exactly
+    assert values["messages"] == arrived.size
+
+
+def test_expected_rate_is_learned_and_bursts_are_counted():
+    p = EstimatorPipeline({"filter": "kinematic"})
+    t = list(np.arange(60) * 0.01) + [0.6 + 1e-4 * k for k in range(1, 4)]
+    for tk in t:
+        p.process(tk, (0.0, 0.0, 9.81), (0.0, 0.0, 0.0))
+    _, _, values = p.diagnostics()
+    assert values["expected_rate_hz"] == pytest.approx(100.0)
+    assert values["period_bursts"] == 2 and values["period_lost"] == 0  # 0.6002, 0.6003
 
 
 def test_message_round_trip_and_output_mapping():

@@ -18,7 +18,8 @@ from dataclasses import dataclass
 
 from scipy.spatial.transform import Rotation
 
-from halfcar.estimation import CONVENTIONS, EstimatorConfig
+from halfcar.estimation import CONVENTIONS, FILTERS, EstimatorConfig, ModelFilterConfig
+from halfcar.params import PARAM_DESCRIPTIONS, PARAM_NAMES, PARAM_UNITS, VehicleParams
 from halfcar.paramspec import (
     RELIABILITIES,
     ConfigError,
@@ -43,17 +44,42 @@ def _frame(v):
 
 
 _CFG = EstimatorConfig()
+_MODEL = ModelFilterConfig()
+_VEHICLE = VehicleParams()
+SPEED_TYPES = ("twist", "odometry")
 
 #: Parameters whose change is applied to the running filter without losing its state.
 FILTER_PARAMS = ("gyro_std", "accel_std", "jerk_psd", "bias_psd", "magnitude_gain", "gate",
                  "reject_gate", "orientation_std", "max_dt", "lever_arm.x", "lever_arm.y",
-                 "lever_arm.z")
+                 "lever_arm.z", "road_slope_std", "road_feature_slope_std", "speed")
 
 SPECS: list[Spec] = [
-    Spec("input_topic", "imu", str, "", "sensor_msgs/Imu input topic", _topic, read_only=True),
-    Spec("qos.reliability", "reliable", str, "", "input and output QoS reliability",
-         read_only=True, choices=RELIABILITIES),
-    Spec("qos.depth", 100, int, "", "QoS history depth (keep last)", _int_pos, read_only=True),
+    Spec("filter", "model", str, "", "model: Kalman filter over the half car (vehicle.*); "
+         "kinematic: rigid-body EKF, no vehicle needed", read_only=True, choices=FILTERS),
+    Spec("input_topic", "imu", str, "", "sensor_msgs/Imu input topic (or remap imu:=...)",
+         _topic, read_only=True),
+    Spec("qos.reliability", "best_effort", str, "", "input QoS reliability (sensor data: "
+         "best_effort, as IMU drivers publish; outputs are reliable); "
+         "qos_overrides./<topic>.subscription.* override it", read_only=True,
+         choices=RELIABILITIES),
+    Spec("qos.depth", 5, int, "", "input QoS history depth (keep last); a message that "
+         "finds the queue full is dropped and counted, never delayed", _int_pos,
+         read_only=True),
+    Spec("speed", _MODEL.speed, float, "m/s", "vehicle speed for the model filter's road "
+         "model until speed_topic delivers one", _nonneg),
+    Spec("speed_topic", "", str, "", "optional speed input (empty: none)", read_only=True),
+    Spec("speed_type", "twist", str, "", "speed_topic's type: twist "
+         "(geometry_msgs/TwistStamped) or odometry (nav_msgs/Odometry); speed = |linear.x|",
+         read_only=True, choices=SPEED_TYPES),
+    Spec("expected_rate", 0.0, float, "Hz", "input rate the publisher promises; 0 learns it "
+         "from the first 50 samples", _nonneg),
+    Spec("lost_warn", 0.01, float, "", "WARN when this fraction of the expected input is "
+         "lost in a diagnostics period", _nonneg),
+    Spec("lost_error", 0.10, float, "", "ERROR when this fraction is lost", _nonneg),
+    Spec("road_slope_std", _MODEL.road_slope_std, float, "", "model filter: road slope "
+         "std on smooth stretches", _pos),
+    Spec("road_feature_slope_std", _MODEL.road_feature_slope_std, float, "", "model filter: "
+         "road slope std over a feature (bump), used when the innovation calls for it", _pos),
     Spec("output_frame", "base_link", str, "", "frame_id of every output (the vehicle frame)",
          _frame),
     Spec("convention", "rep103", str, "", "sign convention of the input accelerometer",
@@ -78,12 +104,14 @@ SPECS: list[Spec] = [
     Spec("orientation_std", _CFG.orientation_std, float, "rad", "noise of the input's "
          "orientation tilt", _pos),
     Spec("max_dt", _CFG.max_dt, float, "s", "longer steps are gaps (rates re-acquired)", _pos),
-    Spec("lever_arm.x", 0.0, float, "m", "IMU position ahead of the tilt reference point",
-         _finite),
+    Spec("lever_arm.x", 0.0, float, "m", "IMU position ahead of the tilt reference point "
+         "(the CoG for the model filter)", _finite),
     Spec("lever_arm.y", 0.0, float, "m", "IMU position left of the reference point", _finite),
     Spec("lever_arm.z", 0.0, float, "m", "IMU position above the reference point", _finite),
     Spec("diagnostics_period", 1.0, float, "s", "period of /diagnostics", _pos, read_only=True),
-]
+] + [Spec(f"vehicle.{n}", float(getattr(_VEHICLE, n)), float, PARAM_UNITS[n],
+          f"model filter: {PARAM_DESCRIPTIONS[n]} (Table 3 SUV default)", _pos, read_only=True)
+     for n in PARAM_NAMES]
 
 SCHEMA = Schema("estimator", SPECS)
 SPEC_BY_NAME: dict[str, Spec] = SCHEMA.by_name
@@ -98,6 +126,17 @@ class NodeConfig:
     values: Mapping[str, object]
     estimator: EstimatorConfig
     mount: Rotation
+    model: ModelFilterConfig
+    vehicle: VehicleParams
+
+    @property
+    def filter_config(self):
+        """The config of the chosen filter (:data:`halfcar.estimation.FILTERS`)."""
+        return self.model if self.values["filter"] == "model" else self.estimator
+
+    @property
+    def position(self) -> tuple[float, float, float]:
+        return tuple(self.values[f"lever_arm.{a}"] for a in "xyz")
 
     def __getitem__(self, name):
         return self.values[name]
@@ -121,11 +160,23 @@ def build(values: Mapping[str, object]) -> NodeConfig:
             lever_arm=tuple(merged[f"lever_arm.{a}"] for a in "xyz"))
     except ValueError as exc:
         raise ConfigError(str(exc)) from None
+    try:
+        model = ModelFilterConfig(
+            gyro_std=merged["gyro_std"], accel_std=merged["accel_std"],
+            road_slope_std=merged["road_slope_std"],
+            road_feature_slope_std=merged["road_feature_slope_std"], speed=merged["speed"],
+            max_dt=merged["max_dt"])
+        vehicle = VehicleParams(**{n: merged[f"vehicle.{n}"] for n in PARAM_NAMES})
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from None
+    if merged["lost_error"] < merged["lost_warn"]:
+        raise ConfigError(f"lost_error must be >= lost_warn ({merged['lost_warn']}); "
+                          f"got {merged['lost_error']!r}")
     if est.reject_gate < est.gate:
         raise ConfigError(f"reject_gate must be >= gate ({est.gate}); got {est.reject_gate!r}")
     mount = Rotation.from_euler("xyz", [merged["mount.roll"], merged["mount.pitch"],
                                         merged["mount.yaw"]])
-    return NodeConfig(merged, est, mount)
+    return NodeConfig(merged, est, mount, model, vehicle)
 
 
 def check_update(current: Mapping[str, object], changes: Mapping[str, object]) -> str | None:

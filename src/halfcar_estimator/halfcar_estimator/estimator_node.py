@@ -1,8 +1,19 @@
 """``ros2 run halfcar_estimator estimator``: IMU in, body pitch and vertical acceleration out.
 
 A thin adapter around :class:`halfcar_estimator.pipeline.EstimatorPipeline`
-(the core :class:`halfcar.estimation.PitchEstimator` plus mount calibration and
-input statistics). Parameters: :data:`halfcar_estimator.config.SPECS`.
+(the core :class:`halfcar.estimation.ModelEstimator` -- ``filter:=model``, the half car
+of ``vehicle.*`` -- or :class:`halfcar.estimation.PitchEstimator` -- ``filter:=kinematic``
+-- plus mount calibration and input accounting). Parameters:
+:data:`halfcar_estimator.config.SPECS`; an unknown or ill-typed one ends the node with
+one line (exit 2).
+
+QoS: the input is sensor data by default (BEST_EFFORT, keep last 5, as IMU drivers
+publish: a RELIABLE publisher matches it too), so a slow moment drops samples -- counted
+on ``/diagnostics`` from the stamps -- instead of queueing them and answering late. The
+outputs are RELIABLE (keep last 10). Both are overridable with the standard
+``qos_overrides./<topic>.<subscription|publisher>.<policy>`` parameters. The input
+topic is ``imu`` (``input_topic``, or remap ``imu:=imu/data_raw`` as for
+imu_filter_madgwick).
 
 ==========================  ==========================================  ========================
 topic                       type                                        content
@@ -11,7 +22,9 @@ topic                       type                                        content
 ``imu/data``                sensor_msgs/Imu                             orientation filled in
 ``pitch``                   geometry_msgs/Vector3Stamped                (roll, pitch, yaw) rad
 ``vertical_acceleration``   geometry_msgs/AccelWithCovarianceStamped    ``linear.z`` (m/s^2)
-``/diagnostics``            diagnostic_msgs/DiagnosticArray             rate, gaps, rejected
+``speed_topic`` (optional)  geometry_msgs/TwistStamped or               speed for the road model
+                            nav_msgs/Odometry (subscribed)
+``/diagnostics``            diagnostic_msgs/DiagnosticArray             rate, lost, latency
 ==========================  ==========================================  ========================
 
 See :mod:`halfcar_estimator.messages` for the field mapping. Rejected input samples
@@ -22,12 +35,15 @@ on ``/diagnostics``.
 from __future__ import annotations
 
 import sys
+import time
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import AccelWithCovarianceStamped, Vector3Stamped
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.node import Node
-from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.qos_overriding_options import QoSOverridingOptions
 from sensor_msgs.msg import Imu
 
 from halfcar.estimation import Flags
@@ -49,6 +65,7 @@ class EstimatorNode(Node):
         self._declaring = True
         self.add_on_set_parameters_callback(self._on_set)
         self.add_post_set_parameters_callback(self._post_set)
+        overrides = {n: p.value for n, p in getattr(self, "_parameter_overrides", {}).items()}
         for spec in cfgmod.SPECS:
             desc = ParameterDescriptor(
                 description=spec.description + (f" [{spec.unit}]" if spec.unit else ""),
@@ -57,42 +74,88 @@ class EstimatorNode(Node):
                                         if spec.choices else ""))
             if spec.kind is float:
                 desc.dynamic_typing = True  # "-p gate:=5" (an int) is accepted, then checked
-            self.declare_parameter(spec.name, spec.default, desc)
+            # Our own check first: "-p use_orientation:=1" gets one line naming it.
+            value = (cfgmod.coerce(spec.name, overrides[spec.name]) if spec.name in overrides
+                     else spec.default)
+            self.declare_parameter(spec.name, value, desc, ignore_override=True)
         self._declaring = False
+        # rclpy silently ignores overrides of undeclared names; a typo must not be lost.
+        unknown = sorted(n for n in set(overrides) - set(cfgmod.SPEC_BY_NAME)
+                         if n != "use_sim_time" and not n.startswith("qos_overrides."))
+        if unknown:
+            raise cfgmod.ConfigError(
+                f"unknown parameter(s) {unknown}; known: {', '.join(cfgmod.SPEC_BY_NAME)}")
         self.pipeline = EstimatorPipeline(self._values)
         self._out = OutputMessages()
         v = self._values
-        qos = QoSProfile(depth=v["qos.depth"], reliability=(
+        qos_in = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=v["qos.depth"], reliability=(
             ReliabilityPolicy.RELIABLE if v["qos.reliability"] == "reliable"
             else ReliabilityPolicy.BEST_EFFORT))
-        self.imu_pub = self.create_publisher(Imu, "imu/data", qos)
-        self.pitch_pub = self.create_publisher(Vector3Stamped, "pitch", qos)
+        qos_out = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+        overridable = QoSOverridingOptions.with_default_policies()
+        self.imu_pub = self.create_publisher(Imu, "imu/data", qos_out,
+                                             qos_overriding_options=overridable)
+        self.pitch_pub = self.create_publisher(Vector3Stamped, "pitch", qos_out,
+                                               qos_overriding_options=overridable)
         self.accel_pub = self.create_publisher(AccelWithCovarianceStamped,
-                                               "vertical_acceleration", qos)
+                                               "vertical_acceleration", qos_out,
+                                               qos_overriding_options=overridable)
         self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
-        self.sub = self.create_subscription(Imu, v["input_topic"], self._on_imu, qos)
+        self.dds_lost = 0
+        events = SubscriptionEventCallbacks(message_lost=self._on_lost,
+                                            incompatible_qos=self._on_incompatible)
+        self.sub = self.create_subscription(Imu, v["input_topic"], self._on_imu, qos_in,
+                                            event_callbacks=events,
+                                            qos_overriding_options=overridable)
+        self.speed_sub = None
+        if v["speed_topic"]:
+            if v["speed_type"] == "odometry":
+                from nav_msgs.msg import Odometry as speed_type
+
+                def on_speed(m):
+                    self.pipeline.set_speed(m.twist.twist.linear.x)
+            else:
+                from geometry_msgs.msg import TwistStamped as speed_type
+
+                def on_speed(m):
+                    self.pipeline.set_speed(m.twist.linear.x)
+            self.speed_sub = self.create_subscription(
+                speed_type, v["speed_topic"], on_speed, qos_in,
+                qos_overriding_options=overridable)
         self.timer = self.create_timer(v["diagnostics_period"], self._publish_diagnostics)
+        q = self.sub.qos_profile if hasattr(self.sub, "qos_profile") else qos_in
         self.get_logger().info(
-            f"estimating from {self.sub.topic_name} ({v['qos.reliability']}, depth "
-            f"{v['qos.depth']}) into frame {v['output_frame']!r}"
+            f"{v['filter']} filter estimating from {self.sub.topic_name} "
+            f"({q.reliability.name.lower()}, depth {q.depth}) into frame "
+            f"{v['output_frame']!r}"
+            + (f"; speed from {self.speed_sub.topic_name}" if self.speed_sub else "")
             + (f"; calibrating the mount over the first {v['mount.calibrate']:g} s"
                if v["mount.calibrate"] > 0 else ""))
 
     # -- parameters --------------------------------------------------------------------
     def _on_set(self, params) -> SetParametersResult:
-        reason = cfgmod.check_update(self._values, {p.name: p.value for p in params})
+        reason = cfgmod.check_update(self._values, _ours(params))
         if reason is not None:
             return SetParametersResult(successful=False, reason=reason)
         return SetParametersResult(successful=True)
 
     def _post_set(self, params) -> None:
-        changes = {p.name: cfgmod.coerce(p.name, p.value) for p in params}
+        changes = {n: cfgmod.coerce(n, v) for n, v in _ours(params).items()}
         self._values.update(changes)
         if not self._declaring:
             self.pipeline.update_values(changes)
 
     # -- data --------------------------------------------------------------------------
+    def _on_lost(self, status) -> None:
+        self.dds_lost = int(status.total_count)
+
+    def _on_incompatible(self, status) -> None:
+        self.get_logger().warning(
+            f"a publisher on {self.sub.topic_name} has an incompatible QoS (policy "
+            f"{status.last_policy_kind}); it cannot reach this node")
+
     def _on_imu(self, msg: Imu) -> None:
+        arrival = time.perf_counter()
         t, accel, gyro, quat = imu_to_arrays(msg)
         outputs = self.pipeline.process(t, accel, gyro, quat)
         cfg = self.pipeline.estimator.config
@@ -106,15 +169,25 @@ class EstimatorNode(Node):
             self.imu_pub.publish(imu)
             self.pitch_pub.publish(pitch)
             self.accel_pub.publish(acc)
+        self.pipeline.monitor.latency(time.perf_counter() - arrival)
 
     def _publish_diagnostics(self) -> None:
         level, message, values = self.pipeline.diagnostics()
+        values["dds_lost_reported"] = self.dds_lost
         status = DiagnosticStatus(level=bytes([level]), name=f"{self.get_name()}: IMU input",
                                   message=message, hardware_id=self.sub.topic_name)
         status.values = [KeyValue(key=k, value=_fmt(v)) for k, v in values.items()]
         arr = DiagnosticArray(status=[status])
         arr.header.stamp = self.get_clock().now().to_msg()
         self.diag_pub.publish(arr)
+
+
+def _ours(params) -> dict:
+    """The parameters of our schema (rclpy's own -- use_sim_time, qos_overrides.* -- are
+    checked by rclpy)."""
+    return {p.name: p.value for p in params
+            if p.name in cfgmod.SPEC_BY_NAME or not (
+                p.name == "use_sim_time" or p.name.startswith("qos_overrides."))}
 
 
 def _fmt(v) -> str:

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from halfcar.estimation import Estimate, Flags, PitchEstimator, calibrate_mount, to_rep103
+from halfcar.estimation import Estimate, Flags, calibrate_mount, make_estimator, to_rep103
 from halfcar.imu import ImuSeries
 
 from . import config as cfgmod
@@ -34,12 +34,27 @@ class Output:
 
 
 class InputMonitor:
-    """Input rate, gaps and processing time over the current diagnostics period."""
+    """Input accounting over the current diagnostics period and in total.
 
-    def __init__(self):
-        self.reset_period()
+    The expected rate is a parameter (``expected_rate``) or learned: the median
+    step of the first :data:`LEARN_SAMPLES` stamps. Against it every step of the
+    stamps is classified: a step longer than 1.5 expected periods is a *gap* and
+    hides ``round(step * rate) - 1`` *lost* samples; one shorter than half a period
+    is part of a *burst* (samples delivered late, then together). ``lost`` counts
+    samples the sender stamped but we never received -- dropped by DDS, by a full
+    queue or by the sender -- so a stream reaching us 14 % of the time reports it.
+    """
+
+    LEARN_SAMPLES = 50
+
+    def __init__(self, expected_rate: float = 0.0):
+        self.expected_rate = float(expected_rate)
+        self._learn: list[float] = []
         self.received = 0
         self.max_processing = 0.0
+        self.total = {"gaps": 0, "bursts": 0, "lost": 0}
+        self._t_prev = None
+        self.reset_period()
 
     def reset_period(self):
         self._n = 0
@@ -47,7 +62,26 @@ class InputMonitor:
         self._t_last = None
         self._proc_sum = 0.0
         self._proc_max = 0.0
-        self._rejected_at_start = None
+        self._lat = []
+        self.period = {"gaps": 0, "bursts": 0, "lost": 0}
+
+    @property
+    def rate_hz(self) -> float:
+        """The expected rate (given or learned; nan while learning)."""
+        if self.expected_rate > 0:
+            return self.expected_rate
+        if len(self._learn) >= self.LEARN_SAMPLES:
+            return 1.0 / float(np.median(self._learn))
+        return float("nan")
+
+    def _count(self, key, n=1):
+        self.period[key] += n
+        self.total[key] += n
+
+    def latency(self, seconds: float) -> None:
+        """One message's time from its callback's start to its outputs' publication."""
+        if len(self._lat) < 100_000:
+            self._lat.append(seconds)
 
     def sample(self, t: float, processing_s: float):
         self.received += 1
@@ -56,6 +90,19 @@ class InputMonitor:
             if self._t_first is None:
                 self._t_first = t
             self._t_last = t
+            if self._t_prev is not None and t > self._t_prev:
+                dt = t - self._t_prev
+                if self.expected_rate <= 0 and len(self._learn) < self.LEARN_SAMPLES:
+                    self._learn.append(dt)
+                rate = self.rate_hz
+                if math.isfinite(rate):
+                    if dt * rate > 1.5:
+                        self._count("gaps")
+                        self._count("lost", int(round(dt * rate)) - 1)
+                    elif dt * rate < 0.5:
+                        self._count("bursts")
+            if self._t_prev is None or t > self._t_prev:
+                self._t_prev = t
         self._proc_sum += processing_s
         self._proc_max = max(self._proc_max, processing_s)
         self.max_processing = max(self.max_processing, processing_s)
@@ -69,9 +116,21 @@ class InputMonitor:
 
     def period_summary(self) -> dict:
         n = max(self._n, 1)
-        return {"messages": self._n, "input_rate_hz": self.rate,
-                "processing_mean_us": 1e6 * self._proc_sum / n,
-                "processing_max_us": 1e6 * self._proc_max}
+        expected = self._n + self.period["lost"]
+        out = {"messages": self._n, "input_rate_hz": self.rate,
+               "expected_rate_hz": self.rate_hz,
+               "period_gaps": self.period["gaps"], "period_bursts": self.period["bursts"],
+               "period_lost": self.period["lost"],
+               "period_lost_fraction": self.period["lost"] / expected if expected else 0.0,
+               "total_lost": self.total["lost"], "total_input_gaps": self.total["gaps"],
+               "total_bursts": self.total["bursts"],
+               "processing_mean_us": 1e6 * self._proc_sum / n,
+               "processing_max_us": 1e6 * self._proc_max}
+        if self._lat:
+            lat = np.asarray(self._lat)
+            out["latency_median_ms"] = 1e3 * float(np.median(lat))
+            out["latency_p99_ms"] = 1e3 * float(np.percentile(lat, 99))
+        return out
 
 
 class EstimatorPipeline:
@@ -84,9 +143,11 @@ class EstimatorPipeline:
 
     def __init__(self, values: Mapping[str, object] | None = None):
         self.cfg = cfgmod.build(values or {})
-        self.estimator = PitchEstimator(self.cfg.estimator, mount=self.cfg.mount,
-                                        convention=self.cfg["convention"])
-        self.monitor = InputMonitor()
+        self.estimator = make_estimator(
+            self.cfg["filter"], vehicle=self.cfg.vehicle, config=self.cfg.filter_config,
+            mount=self.cfg.mount, position=self.cfg.position, convention=self.cfg["convention"])
+        self.monitor = InputMonitor(self.cfg["expected_rate"])
+        self.speed = None
         self.calibration = None
         self._buffer = [] if self.cfg["mount.calibrate"] > 0 else None
         self._last_stats = self.estimator.stats.as_dict()
@@ -101,7 +162,9 @@ class EstimatorPipeline:
         old = self.cfg
         self.cfg = new
         if any(old[k] != new[k] for k in cfgmod.FILTER_PARAMS):
-            self.estimator.set_config(new.estimator)
+            self.estimator.set_config(new.filter_config)
+        if old["expected_rate"] != new["expected_rate"]:
+            self.monitor.expected_rate = new["expected_rate"]
         if any(old[k] != new[k] for k in ("mount.roll", "mount.pitch", "mount.yaw")):
             self.estimator.set_mount(self._mount())
         self.estimator.convention = new["convention"]
@@ -124,8 +187,12 @@ class EstimatorPipeline:
         self.monitor.sample(float(t), time.perf_counter() - start)
         return out
 
+    def set_speed(self, speed: float) -> None:
+        """The latest vehicle speed (m/s) from the speed input; used from the next sample."""
+        self.speed = abs(float(speed)) if math.isfinite(speed) else None
+
     def _one(self, t, accel, gyro, orientation) -> Output:
-        est = self.estimator.update(t, accel, gyro, orientation)
+        est = self.estimator.update(t, accel, gyro, orientation, speed=self.speed)
         if est.flags & Flags.REJECTED:
             return Output(est, None, None)
         a, g = self.estimator.vehicle_accel, self.estimator.vehicle_gyro
@@ -159,12 +226,22 @@ class EstimatorPipeline:
         self.monitor.reset_period()
         level, msg = OK, "estimating"
         problems = [f"{v} {k.replace('_', ' ')}" for k, v in delta.items() if v]
+        lost, frac = period["period_lost"], period["period_lost_fraction"]
+        if lost:
+            problems.insert(0, f"{lost} input samples lost ({100 * frac:.1f} % of "
+                            f"{period['expected_rate_hz']:.4g} Hz)")
         if self.calibrating:
             msg = "calibrating the mount"
         elif period["messages"] == 0:
             level, msg = WARN, "no input"
         if problems:
             level, msg = WARN, "in the last period: " + ", ".join(problems)
+        if frac > self.cfg["lost_error"] or (period["messages"] == 0 and self.monitor.received):
+            level = ERROR
+            if period["messages"] == 0:
+                msg = "input stopped"
+        elif frac <= self.cfg["lost_warn"] and not any(delta.values()) and period["messages"]:
+            level = OK
         values = {**{f"total_{k}": v for k, v in stats.items()}, **period,
                   "period_rejected": (delta["nonfinite"] + delta["duplicate"]
                                       + delta["out_of_order"]),
@@ -176,4 +253,7 @@ class EstimatorPipeline:
         last = self.estimator.last
         if last is not None and not (last.flags & Flags.REJECTED):
             values["gyro_bias_x"], values["gyro_bias_y"] = last.gyro_bias
+        values["filter"] = self.cfg["filter"]
+        if self.speed is not None:
+            values["speed_mps"] = self.speed
         return level, msg, values

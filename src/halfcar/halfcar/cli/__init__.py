@@ -21,6 +21,7 @@ SUBCOMMANDS = [
     "halfcar.cli.compare",
     "halfcar.cli.diagnose",
     "halfcar.cli.lab",
+    "halfcar.cli.estimate",
 ]
 
 

@@ -67,6 +67,8 @@ class Flags(IntFlag):
     STANDSTILL = 64  #: speed ~ 0: zero-rate pseudo-measurement applied
     TILT_RESET = 128  #: accelerometer disagreed for too long; tilt re-initialised from it
     ACCEL_REJECTED = 256  #: the tilt measurement was an outlier beyond ``config.reject_gate``
+    ROAD_FEATURE = 512  #: model filter: the innovation called for the feature-level road noise
+    REAR_ROAD = 1024  #: model filter: the front road of a wheelbase ago measured the rear road
 
 
 @dataclass(frozen=True)
@@ -215,6 +217,7 @@ class EstimatorStats:
     orientation_used: int = 0
     orientation_rejected: int = 0
     max_dt: float = 0.0
+    road_features: int = 0
 
     @property
     def rejected(self) -> int:

@@ -1,0 +1,685 @@
+"""Model-aided estimation: a Kalman filter whose process model is the half car.
+
+Where :class:`~halfcar.estimation.PitchEstimator` knows only that the body is a rigid
+body (white angular jerk), :class:`ModelEstimator` knows the vehicle: the 4-DOF
+half car of :mod:`halfcar.model` (Table 3 SUV by default), driven by the unknown
+road under each axle. Between two 10 Hz phone samples the body then moves with its
+own modes rather than with a polynomial, and the road is estimated on the way.
+
+State (15)::
+
+    [x1, x2, x3, phi, x1', x2', x3', phi',   the half car (paper sign, phi + nose-up)
+     u1, v1, u2, v2,                          road height and its rate, front and rear
+     b_g, b_x, b_z]                           gyro-y, accel-x and accel-z biases
+
+The road rate under each axle is a first-order Gauss-Markov process with standard
+deviation ``road_slope_std * speed`` and correlation time ``road_correlation_length /
+speed``: white slope (what ISO 8608 roads with waviness 2 have) at long wavelengths,
+smooth at short ones (a bump). Front and rear roads are independent states: the rear
+road is the front road ``wheelbase / speed`` later, but holding that delay needs a
+delay line of ``wheelbase / (speed dt)`` states (22 at 10 Hz and 4.6 km/h), which
+this filter does not carry (see docs/estimator.md). The biases are random walks; the
+accelerometer's x bias also absorbs slow longitudinal acceleration.
+
+The linear dynamics are discretised exactly (Van Loan: one matrix exponential gives
+the transition and the process-noise covariance for a step ``dt``). Steps are
+cached on a 0.1 ms grid and the remainder (< 0.1 ms) is taken with a second-order
+series, so jittered phone stamps cost no exponential per sample.
+
+Measurements, in the vehicle frame (the IMU's mount rotation applied first), for an
+IMU at lever arm ``r = (rx, ry, rz)`` from the CoG (see :func:`halfcar.imu.specific_force`;
+REP-103 pitch is ``-phi``)::
+
+    gyro_y = -phi' + b_g
+    f_x    =  sin(phi) (x3'' + g) - rz phi'' - rx phi'^2 + b_x
+    f_z    =  cos(phi) (x3'' + g) + rx phi'' - rz phi'^2 + b_z
+
+with ``x3''`` and ``phi''`` the model's accelerations (linear in the state). The
+measurement is linearised about the prediction (an EKF step on filterpy's
+``KalmanFilter``: the dynamics are linear, only ``sin``/``cos`` and ``phi'^2`` are not).
+:meth:`ModelEstimator.run` with ``smooth=True`` adds filterpy's Rauch-Tung-Striebel
+backward pass (offline analysis only).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass, field, fields
+
+import numpy as np
+import scipy.linalg
+from filterpy.kalman import KalmanFilter, rts_smoother
+
+from ..imu import ImuSeries
+from ..model import state_space
+from ..params import GRAVITY, VehicleParams
+from ..solver import _single_threaded_blas
+from .conventions import CONVENTIONS, to_rep103
+from .pitch_filter import EstimatorStats, Flags, _mount_matrix
+
+#: Speed assumed when none is given (m/s): the paper's bump drive (4.57 km/h).
+DEFAULT_SPEED = 4.57 / 3.6
+N_MODEL = 15
+X1, X2, X3, PHI, X1D, X2D, X3D, PHID, U1, V1, U2, V2, BG, BX, BZ = range(N_MODEL)
+STATE_NAMES = ("x1", "x2", "x3", "phi", "x1_dot", "x2_dot", "x3_dot", "phi_dot",
+               "u1", "u1_dot", "u2", "u2_dot", "gyro_bias_y", "accel_bias_x", "accel_bias_z")
+_DT_GRID = 1e-4  # s: cache step of the exact discretisation
+
+
+@dataclass(frozen=True)
+class ModelFilterConfig:
+    """Noise model of :class:`ModelEstimator` (SI units). Defaults suit a phone at 10 Hz.
+
+    Attributes
+    ----------
+    gyro_std : white noise of one gyro sample (rad/s).
+    accel_std : white noise of one accelerometer sample (m/s^2).
+    road_slope_std : standard deviation of the road's slope dz/dx (-); the road's
+        vertical rate under a wheel has standard deviation ``road_slope_std * speed``.
+    road_feature_slope_std : the road's slope standard deviation over a feature (a
+        bump, a pothole): used for a step whose innovation's normalised squared size
+        exceeds ``gate**2`` (an adaptive process noise: smooth roads keep the tight prior).
+    rear_delay : the front road estimated ``wheelbase / speed`` ago is a measurement of the
+        rear road now (needs the speed: ``speed`` or the ``speed`` of each update).
+    rear_road_std : what the road changes between the front and the rear tyre's track
+        (m; the height's, and over ``road_correlation_length`` the rate's).
+    gate : the innovation gate (Mahalanobis distance, 3 dof) of that switch.
+    road_correlation_length : distance over which the road's slope decorrelates (m).
+    road_height_length : distance over which the road height under a wheel returns to
+        its mean (m): the road's long waves and grade are not separable from an
+        accelerometer offset, so the filter holds the road level on average.
+    model_force_std : unmodelled body acceleration (white, m/s^2 per sqrt(Hz) as a PSD
+        root) on heave and (divided by the half wheelbase) pitch; keeps the filter
+        honest when the vehicle is not exactly the model.
+    gyro_bias_std0, accel_bias_std0 : prior standard deviation of the gyro-y and accel-z biases.
+    accel_bias_x_std0 : prior standard deviation of the accel-x bias: small, because a
+        static x offset cannot be told from a pitch (the mount calibration removes it).
+    gyro_bias_psd, accel_bias_psd : random-walk PSD of the biases ((unit)^2/s).
+    road_std0 : prior standard deviation of the road height (m).
+    speed : vehicle speed (m/s) assumed until :meth:`ModelEstimator.update` gets one.
+    max_dt : a step longer than this is a gap (counted and flagged; still predicted
+        exactly) (s).
+    g : gravity (m/s^2).
+    """
+
+    gyro_std: float = 0.003
+    accel_std: float = 0.03
+    road_slope_std: float = 0.05
+    road_feature_slope_std: float = 0.3
+    road_correlation_length: float = 0.3
+    road_height_length: float = 20.0
+    model_force_std: float = 0.02
+    gate: float = 3.0
+    rear_delay: bool = True
+    rear_road_std: float = 0.002
+    gyro_bias_std0: float = 0.01
+    accel_bias_std0: float = 0.05
+    accel_bias_x_std0: float = 0.002
+    gyro_bias_psd: float = 1e-9
+    accel_bias_psd: float = 1e-6
+    road_std0: float = 0.02
+    speed: float = DEFAULT_SPEED
+    max_dt: float = 0.5
+    g: float = GRAVITY
+
+    def __post_init__(self):
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if f.name == "rear_delay":
+                if not isinstance(v, bool):
+                    raise ValueError(f"ModelFilterConfig.rear_delay must be a bool; got {v!r}")
+                continue
+            if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v) \
+                    or v < 0:
+                raise ValueError(f"ModelFilterConfig.{f.name} must be finite and >= 0; "
+                                 f"got {v!r}")
+        for name in ("gyro_std", "accel_std", "road_slope_std", "road_correlation_length",
+                     "speed", "max_dt", "g"):
+            if getattr(self, name) <= 0:
+                raise ValueError(f"ModelFilterConfig.{name} must be > 0; "
+                                 f"got {getattr(self, name)!r}")
+
+    @classmethod
+    def for_imu(cls, **overrides) -> ModelFilterConfig:
+        """Defaults for a MEMS IMU at 100-400 Hz (lower noise than a phone)."""
+        base = dict(gyro_std=0.0005, accel_std=0.01)
+        base.update(overrides)
+        return cls(**base)
+
+
+@dataclass
+class ModelEstimate:
+    """One output of :class:`ModelEstimator`.
+
+    ``pitch`` and ``pitch_rate`` are REP-103 (about +y, **positive nose-down**), as in
+    :class:`~halfcar.estimation.Estimate`; ``roll`` is 0 (the half car is planar).
+    ``vertical_acceleration`` is the world-z acceleration at the IMU's position (what
+    :class:`~halfcar.estimation.PitchEstimator` reports), ``heave_acceleration`` the same at
+    the CoG; ``travel`` the suspension extension front/rear about static (m, + extended,
+    as :attr:`halfcar.response.Response.travel`); ``road`` the road height under the
+    front and rear tyre relative to where it was at the start (m). ``*_var`` are variances.
+    """
+
+    t: float
+    roll: float
+    pitch: float
+    pitch_rate: float
+    vertical_acceleration: float
+    roll_var: float
+    pitch_var: float
+    pitch_rate_var: float
+    vertical_acceleration_var: float
+    heave_acceleration: float = 0.0
+    heave_acceleration_var: float = 0.0
+    pitch_acceleration: float = 0.0
+    pitch_acceleration_var: float = 0.0
+    travel: tuple[float, float] = (0.0, 0.0)
+    travel_var: tuple[float, float] = (0.0, 0.0)
+    road: tuple[float, float] = (0.0, 0.0)
+    road_var: tuple[float, float] = (0.0, 0.0)
+    gyro_bias: tuple[float, float] = (0.0, 0.0)
+    yaw: float = 0.0
+    roll_rate: float = 0.0
+    yaw_rate: float = 0.0
+    flags: Flags = Flags.NONE
+
+    @property
+    def pitch_nose_up(self) -> float:
+        return -self.pitch
+
+    @property
+    def pitch_rate_nose_up(self) -> float:
+        return -self.pitch_rate
+
+
+@dataclass
+class ModelEstimateSeries:
+    """:meth:`ModelEstimator.run` output: one row per input sample (arrays of N).
+
+    Columns as :class:`ModelEstimate`; ``travel``, ``road`` and their variances are (N, 2);
+    ``states`` (N, 15) and ``covariance`` (N, 15, 15) are the filter's (or smoother's)
+    full state and covariance, in :data:`STATE_NAMES` order.
+    """
+
+    t: np.ndarray
+    pitch: np.ndarray
+    pitch_rate: np.ndarray
+    vertical_acceleration: np.ndarray
+    heave_acceleration: np.ndarray
+    pitch_acceleration: np.ndarray
+    travel: np.ndarray
+    road: np.ndarray
+    pitch_var: np.ndarray
+    pitch_rate_var: np.ndarray
+    vertical_acceleration_var: np.ndarray
+    heave_acceleration_var: np.ndarray
+    pitch_acceleration_var: np.ndarray
+    travel_var: np.ndarray
+    road_var: np.ndarray
+    states: np.ndarray
+    covariance: np.ndarray
+    flags: np.ndarray
+    stats: dict = field(default_factory=dict)
+
+    @property
+    def roll(self) -> np.ndarray:
+        return np.zeros_like(self.pitch)
+
+    @property
+    def accepted(self) -> np.ndarray:
+        return (self.flags & Flags.REJECTED) == 0
+
+    @property
+    def pitch_nose_up(self) -> np.ndarray:
+        return -self.pitch
+
+    def acceleration_at(self, x: float) -> tuple[np.ndarray, np.ndarray]:
+        """Vertical acceleration of the body point ``x`` m ahead of the CoG and its variance."""
+        c = self._rows[0] + x * self._rows[1]
+        return self.states @ c, np.einsum("i,nij,j->n", c, self.covariance, c)
+
+    _rows: np.ndarray = field(default=None, repr=False)
+
+
+class ModelEstimator:
+    """Online model-aided Kalman filter: IMU samples in, :class:`ModelEstimate` out.
+
+    Parameters
+    ----------
+    vehicle : the half car (single vehicle; Table 3 SUV by default).
+    config : noise model.
+    mount : ``R_vehicle_imu`` (as :class:`~halfcar.estimation.PitchEstimator` takes it).
+    position : the IMU's lever arm from the CoG in the vehicle frame (m); by default
+        the ``position`` of an :class:`~halfcar.imu.ImuMount` given as ``mount``, else 0.
+    convention : the input's sign convention (see :mod:`halfcar.estimation.conventions`).
+    """
+
+    def __init__(self, vehicle: VehicleParams | None = None,
+                 config: ModelFilterConfig | None = None, mount=None, position=None,
+                 convention: str = "rep103"):
+        if convention not in CONVENTIONS:
+            raise ValueError(f"convention must be one of {CONVENTIONS}; got {convention!r}")
+        vehicle = VehicleParams() if vehicle is None else vehicle
+        if vehicle.batch_size is not None:
+            raise ValueError("ModelEstimator takes a single vehicle; unbatch it first")
+        config = ModelFilterConfig() if config is None else config
+        if not isinstance(config, ModelFilterConfig):
+            raise ValueError(f"config must be a ModelFilterConfig; got {config!r}")
+        self.vehicle, self.config, self.convention = vehicle, config, convention
+        self._R_vi = _mount_matrix(mount)
+        if position is None:
+            position = getattr(mount, "position", (0.0, 0.0, 0.0))
+        self._r = np.asarray(position, dtype=float)
+        if self._r.shape != (3,) or not np.all(np.isfinite(self._r)):
+            raise ValueError(f"position must be 3 finite numbers (m); got {position!r}")
+        A, B = state_space(vehicle)
+        self._A8, self._B8 = A[0], B[0]
+        # Rows giving the body's heave and pitch accelerations from the full state.
+        self._acc_rows = np.zeros((2, N_MODEL))
+        self._acc_rows[0, :8], self._acc_rows[0, [U1, U2]] = A[0, 6], B[0, 6]
+        self._acc_rows[1, :8], self._acc_rows[1, [U1, U2]] = A[0, 7], B[0, 7]
+        lf, lr = float(vehicle.lf), float(vehicle.lr)
+        self._travel_rows = np.zeros((2, N_MODEL))
+        self._travel_rows[0, [X3, PHI, X1]] = 1.0, lf, -1.0
+        self._travel_rows[1, [X3, PHI, X2]] = 1.0, -lr, -1.0
+        rx, rz = self._r[0], self._r[2]
+        self._H_const = np.zeros((3, N_MODEL))  # the state-independent part of H
+        self._H_const[0, PHID], self._H_const[0, BG] = -1.0, 1.0
+        self._H_const[1] = -rz * self._acc_rows[1]
+        self._H_const[1, BX] += 1.0
+        self._H_const[2] = rx * self._acc_rows[1]
+        self._H_const[2, BZ] += 1.0
+        self._rows_out = self._make_output_rows()
+        self.stats = EstimatorStats()
+        self._speed = float(config.speed)
+        self._build_continuous()
+        self.reset()
+
+    # -- the model -----------------------------------------------------------------------
+    def _build_continuous(self) -> None:
+        c, v = self.config, self._speed
+        tau = c.road_correlation_length / max(v, 0.1)
+        sig = c.road_slope_std * max(v, 0.1)
+        A = np.zeros((N_MODEL, N_MODEL))
+        A[:8, :8] = self._A8
+        A[:8, U1], A[:8, U2] = self._B8[:, 0], self._B8[:, 1]
+        A[U1, V1] = A[U2, V2] = 1.0
+        A[V1, V1] = A[V2, V2] = -1.0 / tau
+        A[U1, U1] = A[U2, U2] = -max(v, 0.1) / c.road_height_length
+        Qc = np.zeros((N_MODEL, N_MODEL))
+        Qc[V1, V1] = Qc[V2, V2] = 2.0 * sig * sig / tau
+        # The same road noise at the feature level (a bump): added to the prediction only
+        # when the innovation says the road is not smooth (see update).
+        sig_f = c.road_feature_slope_std * max(v, 0.1)
+        Qf = np.zeros((N_MODEL, N_MODEL))
+        Qf[V1, V1] = Qf[V2, V2] = 2.0 * max(sig_f * sig_f - sig * sig, 0.0) / tau
+        half = 0.5 * float(self.vehicle.wheelbase)
+        Qc[X3D, X3D] = c.model_force_std ** 2
+        Qc[PHID, PHID] = (c.model_force_std / half) ** 2
+        Qc[BG, BG] = c.gyro_bias_psd
+        Qc[BZ, BZ] = c.accel_bias_psd
+        Qc[BX, BX] = 1e-3 * c.accel_bias_psd  # its drift would be a road grade (see reset)
+        self._Ac, self._Qc, self._Qf = A, Qc, Qf
+        self._cache: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self._pow2_table: list[tuple[np.ndarray, np.ndarray]] = []
+        self._road_var_stationary = sig * sig
+
+    def _discrete(self, dt: float) -> tuple[np.ndarray, np.ndarray]:
+        """Transition and process noise of a step ``dt``: exact on the 0.1 ms grid.
+
+        A new step is composed from the exact steps of ``2^j`` grid units
+        (``F(a+b) = F(b) F(a)``, ``Q(a+b) = F(b) Q(a) F(b)^T + Q(b)``), so jittered
+        stamps cost a few 15x15 products instead of a matrix exponential each.
+        """
+        k = int(dt / _DT_GRID + 1e-6)
+        hit = self._cache.get(k)
+        if hit is None:
+            F, Q, Qf = np.eye(N_MODEL), np.zeros((N_MODEL, N_MODEL)), np.zeros((N_MODEL, N_MODEL))
+            j = 0
+            while k >> j:
+                if (k >> j) & 1:
+                    Fj, Qj, Qfj = self._pow2(j)
+                    F, Q, Qf = Fj @ F, Fj @ Q @ Fj.T + Qj, Fj @ Qf @ Fj.T + Qfj
+                j += 1
+            hit = (F, 0.5 * (Q + Q.T), 0.5 * (Qf + Qf.T))
+            if len(self._cache) < 4096:
+                self._cache[k] = hit
+        F, Q, Qf = hit
+        r = dt - k * _DT_GRID
+        if r > 1e-9:  # below a nanosecond the stamp itself is not that exact
+            # e^{A r} to second order: relative error ~1e-8 for this vehicle (tested).
+            Ar = self._Ac * r
+            E = np.eye(N_MODEL) + Ar + 0.5 * (Ar @ Ar)
+            F = E @ F
+            Q = E @ Q @ E.T + self._Qc * r
+            Qf = E @ Qf @ E.T + self._Qf * r
+        return F, Q, Qf
+
+    def _pow2(self, j: int) -> tuple[np.ndarray, np.ndarray]:
+        while len(self._pow2_table) <= j:
+            i = len(self._pow2_table)
+            if i < 6:  # exact exponentials up to 3.2 ms, then exact doubling
+                h = _DT_GRID * 2 ** i
+                F, Q = _van_loan(self._Ac, self._Qc, h)
+                self._pow2_table.append((F, Q, _van_loan(self._Ac, self._Qf, h)[1]))
+            else:
+                F, Q, Qf = self._pow2_table[-1]
+                self._pow2_table.append((F @ F, F @ Q @ F.T + Q, F @ Qf @ F.T + Qf))
+        return self._pow2_table[j]
+
+    def set_config(self, config: ModelFilterConfig) -> None:
+        """Change the noise model; the state and covariance are kept."""
+        if not isinstance(config, ModelFilterConfig):
+            raise ValueError(f"config must be a ModelFilterConfig; got {config!r}")
+        self.config = config
+        self._build_continuous()
+        c = config
+        self.kf.R = np.diag([c.gyro_std ** 2, c.accel_std ** 2, c.accel_std ** 2])
+
+    def set_speed(self, speed: float) -> None:
+        """Use a new vehicle speed (m/s) for the road model (rebuilds it past a 2 % change)."""
+        speed = float(speed)
+        if not math.isfinite(speed) or speed < 0:
+            raise ValueError(f"speed must be finite and >= 0 m/s; got {speed!r}")
+        if abs(speed - self._speed) > 0.02 * max(self._speed, 0.1):
+            self._speed = speed
+            self._build_continuous()
+
+    @property
+    def speed(self) -> float:
+        return self._speed
+
+    # -- state -------------------------------------------------------------------------
+    def reset(self) -> None:
+        """Forget the state (the statistics are kept)."""
+        c = self.config
+        kf = KalmanFilter(dim_x=N_MODEL, dim_z=3)
+        kf.x = np.zeros((N_MODEL, 1))
+        sd = np.full(N_MODEL, 1e-3)
+        sd[[X1D, X2D, X3D]] = 0.01
+        sd[PHID] = 0.01
+        sd[[U1, U2]] = c.road_std0
+        sd[[V1, V2]] = math.sqrt(self._road_var_stationary)
+        sd[BG] = c.gyro_bias_std0
+        sd[BZ] = c.accel_bias_std0
+        # A static x offset is a pitch of the mount (or a road grade): the mount calibration
+        # owns it; this small prior only absorbs what the calibration left.
+        sd[BX] = c.accel_bias_x_std0
+        # Body and wheels sit where the road puts them: their heights share the road's prior.
+        P = np.diag(sd ** 2)
+        for i in (X1, X2, X3, U1, U2):
+            for j in (X1, X2, X3, U1, U2):
+                if i != j:
+                    P[i, j] = 0.5 * c.road_std0 ** 2
+        kf.P = P
+        kf.R = np.diag([c.gyro_std ** 2, c.accel_std ** 2, c.accel_std ** 2])
+        self.kf = kf
+        self._t = None
+        self._t0 = None
+        self._last = None
+        self._recorder = None
+        self.vehicle_accel = self.vehicle_gyro = None
+        self._front: deque = deque()  # (t, u1, v1, var u1, var v1) over the last wheelbase
+        self._F = np.eye(N_MODEL)
+        self._Q = np.zeros((N_MODEL, N_MODEL))
+
+    @property
+    def x(self) -> np.ndarray:
+        """The state (15,), in :data:`STATE_NAMES` order (a view of filterpy's ``kf.x``)."""
+        return self.kf.x[:, 0]
+
+    @property
+    def P(self) -> np.ndarray:
+        """The state covariance (15, 15)."""
+        return self.kf.P
+
+    @property
+    def last(self) -> ModelEstimate | None:
+        return self._last
+
+    @property
+    def initialized(self) -> bool:
+        return self._t is not None
+
+    @property
+    def mount_matrix(self) -> np.ndarray:
+        return self._R_vi.copy()
+
+    def set_mount(self, mount) -> None:
+        """Change ``R_vehicle_imu``; the state is kept."""
+        self._R_vi = _mount_matrix(mount)
+
+    # -- one sample --------------------------------------------------------------------
+    def _measure(self, x: np.ndarray):
+        """Predicted measurement ``h(x)`` and its Jacobian ``H`` (3, 15)."""
+        g = self.config.g
+        rx, rz = self._r[0], self._r[2]
+        a0, Hc = self._acc_rows[0], self._H_const
+        ah, ap = self._acc_rows @ x
+        phi, w = x[PHI], x[PHID]
+        sp, cp = math.sin(phi), math.cos(phi)
+        h = np.array([-w + x[BG],
+                      sp * (ah + g) - rz * ap - rx * w * w + x[BX],
+                      cp * (ah + g) + rx * ap - rz * w * w - g + x[BZ]])
+        H = Hc.copy()
+        H[1] += sp * a0
+        H[2] += cp * a0
+        H[1, PHI] += cp * (ah + g)
+        H[2, PHI] -= sp * (ah + g)
+        H[1, PHID] -= 2.0 * rx * w
+        H[2, PHID] -= 2.0 * rz * w
+        return h, H
+
+    def update(self, t, accel, gyro, orientation=None, speed=None) -> ModelEstimate:
+        """Fuse one sample and return the current estimate.
+
+        ``accel`` (specific force) and ``gyro`` are (3,) in the IMU frame; ``speed``
+        (m/s, optional) updates the road model. ``orientation`` is accepted for
+        interface parity with :class:`~halfcar.estimation.PitchEstimator` and not used:
+        a phone's fused orientation carries its own filter's lag. A rejected sample
+        (non-finite, duplicate or out of order) returns the previous estimate with
+        ``Flags.REJECTED``; the state is untouched.
+        """
+        st = self.stats
+        st.samples += 1
+        t = float(t)
+        accel = np.asarray(accel, dtype=float)
+        gyro = np.asarray(gyro, dtype=float)
+        if accel.shape != (3,) or gyro.shape != (3,):
+            raise ValueError(f"accel and gyro must have 3 components; got shapes "
+                             f"{accel.shape} and {gyro.shape}")
+        if not (math.isfinite(t) and np.isfinite(accel).all() and np.isfinite(gyro).all()):
+            st.nonfinite += 1
+            return self._rejected(t)
+        if self.convention != "rep103":
+            accel, gyro = to_rep103(accel, gyro, self.convention, self.config.g)
+        if speed is not None and math.isfinite(speed):
+            self.set_speed(abs(speed))
+        flags = Flags.NONE
+        kf = self.kf
+        f = self._R_vi @ accel
+        w = self._R_vi @ gyro
+        z = np.array([w[1], f[0], f[2] - self.config.g])
+        self.vehicle_accel, self.vehicle_gyro = f, w
+        if self._t is None:
+            self._t0 = t
+            self._F = np.eye(N_MODEL)
+            self._Q = np.zeros((N_MODEL, N_MODEL))
+        else:
+            dt = t - self._t
+            if dt == 0.0:
+                st.duplicate += 1
+                return self._rejected(t)
+            if dt < 0.0:
+                st.out_of_order += 1
+                return self._rejected(t)
+            st.max_dt = max(st.max_dt, dt)
+            if dt > self.config.max_dt:
+                st.gaps += 1
+                flags |= Flags.GAP
+            self._F, self._Q, Qf = self._discrete(dt)
+            kf.predict(F=self._F, Q=self._Q)
+        if self._t is not None and self.config.rear_delay:
+            flags |= self._rear_road(t)
+        x = kf.x[:, 0]
+        h, H = self._measure(x)
+        if self._t is not None:
+            nu = z - h
+            S = H @ kf.P @ H.T + kf.R
+            if nu @ np.linalg.solve(S, nu) > self.config.gate ** 2:
+                # The road is not smooth over this step: the feature-level road noise.
+                kf.P = kf.P + Qf
+                self._Q = self._Q + Qf
+                flags |= Flags.ROAD_FEATURE
+                st.road_features += 1
+        self._t = t
+        st.accepted += 1
+        if self._recorder is not None:
+            self._recorder.append((self._F, self._Q))
+        # EKF step on filterpy's linear update: z - h(x) = (z - h(x) + H x) - H x.
+        kf.update((z - h + H @ x)[:, None], H=H)
+        if self._recorder is not None:
+            self._recorder[-1] += (kf.x[:, 0].copy(), kf.P.copy())
+        if self.config.rear_delay:
+            xp, P = kf.x[:, 0], kf.P
+            self._front.append((t, xp[U1], xp[V1], P[U1, U1], P[V1, V1]))
+        if t - self._t0 < 1.0:
+            flags |= Flags.INITIALIZING
+        est = self._estimate(t, kf.x[:, 0], kf.P, w, flags)
+        self._last = est
+        return est
+
+    def _rear_road(self, t: float) -> Flags:
+        """The rear tyre rolls over the road the front tyre crossed ``wheelbase / speed`` ago:
+        the front road estimated then is a measurement of the rear road now."""
+        delay = float(self.vehicle.wheelbase) / max(self._speed, 0.1)
+        td = t - delay
+        buf = self._front
+        while len(buf) > 1 and buf[1][0] <= td:
+            buf.popleft()
+        if len(buf) < 2 or buf[0][0] > td:
+            return Flags.NONE  # the front has not been there yet (start, or after a gap)
+        (t0, u0, v0, pu0, pv0), (t1, u1, v1, pu1, pv1) = buf[0], buf[1]
+        a = (td - t0) / (t1 - t0)
+        if a > 1.0 + 1e-9:
+            return Flags.NONE  # a gap in the front history
+        z = np.array([u0 + a * (u1 - u0), v0 + a * (v1 - v0)])
+        # The estimate then is correlated with the state now: its variance counts twice.
+        c = self.config
+        r = np.array([2.0 * (pu0 + a * (pu1 - pu0)) + c.rear_road_std ** 2,
+                      2.0 * (pv0 + a * (pv1 - pv0)) + (c.rear_road_std * self._speed
+                                                      / c.road_correlation_length) ** 2])
+        kf = self.kf
+        P = kf.P
+        PHt = P[:, [U2, V2]]
+        S = PHt[[U2, V2]] + np.diag(r)
+        K = np.linalg.solve(S, PHt.T).T
+        kf.x[:, 0] += K @ (z - kf.x[[U2, V2], 0])
+        P = P - K @ PHt.T
+        kf.P = 0.5 * (P + P.T)
+        return Flags.REAR_ROAD
+
+    def _rejected(self, t) -> ModelEstimate:
+        if self._last is None:
+            nan = float("nan")
+            return ModelEstimate(t, nan, nan, nan, nan, nan, nan, nan, nan,
+                                 flags=Flags.REJECTED | Flags.INITIALIZING)
+        e = self._last
+        return ModelEstimate(**{**e.__dict__, "flags": e.flags | Flags.REJECTED})
+
+    def _output_rows(self) -> np.ndarray:
+        return self._rows_out
+
+    def _make_output_rows(self) -> np.ndarray:
+        """(7, 15): heave acc, pitch acc, acc at the IMU point, travel f/r, road f/r."""
+        rx = self._r[0]
+        rows = np.zeros((7, N_MODEL))
+        rows[:2] = self._acc_rows
+        rows[2] = self._acc_rows[0] + rx * self._acc_rows[1]
+        rows[3:5] = self._travel_rows
+        rows[5, U1] = rows[6, U2] = 1.0
+        return rows
+
+    def _estimate(self, t, x, P, w, flags) -> ModelEstimate:
+        rows = self._output_rows()
+        y = rows @ x
+        v = ((rows @ P) * rows).sum(axis=1)
+        return ModelEstimate(
+            t=t, roll=0.0, pitch=-float(x[PHI]), pitch_rate=-float(x[PHID]),
+            vertical_acceleration=float(y[2]), roll_var=0.0, pitch_var=float(P[PHI, PHI]),
+            pitch_rate_var=float(P[PHID, PHID]), vertical_acceleration_var=float(v[2]),
+            heave_acceleration=float(y[0]), heave_acceleration_var=float(v[0]),
+            pitch_acceleration=-float(y[1]), pitch_acceleration_var=float(v[1]),
+            travel=(float(y[3]), float(y[4])), travel_var=(float(v[3]), float(v[4])),
+            road=(float(y[5]), float(y[6])), road_var=(float(v[5]), float(v[6])),
+            gyro_bias=(0.0, float(x[BG])), roll_rate=float(w[0]), yaw_rate=float(w[2]),
+            flags=flags)
+
+    # -- batch -------------------------------------------------------------------------
+    def run(self, imu: ImuSeries, speed=None, smooth: bool = False) -> ModelEstimateSeries:
+        """Feed every sample of ``imu`` through :meth:`update`; optionally smooth (RTS).
+
+        ``smooth=True`` runs filterpy's Rauch-Tung-Striebel backward pass over the
+        accepted samples (not causal; memory grows with the series: 15 x 15 per sample).
+        """
+        n = len(imu)
+        sp = None if speed is None else np.broadcast_to(np.asarray(speed, float), (n,))
+        X = np.full((n, N_MODEL), np.nan)
+        Ps = np.full((n, N_MODEL, N_MODEL), np.nan)
+        flags = np.zeros(n, dtype=np.int64)
+        self._recorder = [] if smooth else None
+        rows = []
+        try:
+            for i in range(n):
+                e = self.update(imu.t[i], imu.accel[i], imu.gyro[i],
+                                speed=None if sp is None else sp[i])
+                flags[i] = int(e.flags)
+                if not e.flags & Flags.REJECTED:
+                    X[i], Ps[i] = self.kf.x[:, 0], self.kf.P
+                    rows.append(i)
+                elif rows:
+                    X[i], Ps[i] = X[rows[-1]], Ps[rows[-1]]
+            if smooth and len(rows) > 1:
+                rec = self._recorder
+                # filterpy's Fs[k], Qs[k] take step k to k+1: the next sample's prediction.
+                Fs = np.array([r[0] for r in rec[1:]] + [np.eye(N_MODEL)])
+                Qs = np.array([r[1] for r in rec[1:]] + [np.zeros((N_MODEL, N_MODEL))])
+                xs = np.array([r[2] for r in rec])[:, :, None]
+                Pp = np.array([r[3] for r in rec])
+                xsm, Psm, _, _ = rts_smoother(xs, Pp, Fs, Qs)
+                X[rows], Ps[rows] = xsm[:, :, 0], Psm
+                # Rejected rows repeat the previous accepted row, as in the filtered output.
+                for i in range(rows[0], n):
+                    if flags[i] & Flags.REJECTED:
+                        X[i], Ps[i] = X[i - 1], Ps[i - 1]
+        finally:
+            self._recorder = None
+        return self._series(np.asarray(imu.t, float), X, Ps, flags)
+
+    def _series(self, t, X, Ps, flags) -> ModelEstimateSeries:
+        rows = self._output_rows()
+        Y = X @ rows.T
+        V = np.einsum("ij,njk,ik->ni", rows, Ps, rows)
+        return ModelEstimateSeries(
+            t=t, pitch=-X[:, PHI], pitch_rate=-X[:, PHID], vertical_acceleration=Y[:, 2],
+            heave_acceleration=Y[:, 0], pitch_acceleration=-Y[:, 1], travel=Y[:, 3:5],
+            road=Y[:, 5:7], pitch_var=Ps[:, PHI, PHI], pitch_rate_var=Ps[:, PHID, PHID],
+            vertical_acceleration_var=V[:, 2], heave_acceleration_var=V[:, 0],
+            pitch_acceleration_var=V[:, 1], travel_var=V[:, 3:5], road_var=V[:, 5:7],
+            states=X, covariance=Ps, flags=flags, stats=self.stats.as_dict(),
+            _rows=self._acc_rows.copy())
+
+
+def _van_loan(A: np.ndarray, Qc: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """Exact ``F = e^{A dt}`` and ``Q = int_0^dt e^{A s} Qc e^{A^T s} ds`` (Van Loan, 1978)."""
+    n = A.shape[0]
+    M = np.zeros((2 * n, 2 * n))
+    M[:n, :n] = -A * dt
+    M[:n, n:] = Qc * dt
+    M[n:, n:] = A.T * dt
+    with _single_threaded_blas():  # threads only stall a 30x30 exponential on a busy machine
+        E = scipy.linalg.expm(M)
+    F = E[n:, n:].T
+    Q = F @ E[:n, n:]
+    return F, 0.5 * (Q + Q.T)
