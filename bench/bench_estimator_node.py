@@ -29,7 +29,7 @@ from halfcar import simulate, synthesize_imu  # noqa: E402
 from halfcar.imu import IMU_NOISE  # noqa: E402
 
 
-def run(seconds: float, rate: float):
+def run(seconds: float, rate: float, params=None):
     from geometry_msgs.msg import Vector3Stamped
     from sensor_msgs.msg import Imu
 
@@ -38,9 +38,12 @@ def run(seconds: float, rate: float):
     r = simulate(duration=seconds + 1.0, rate=1000)
     imu, _ = synthesize_imu(r, rate, noise=IMU_NOISE, seed=0)
     msgs = imu_series_messages(imu)[: int(seconds * rate)]
-    depth = 1000
+    from diagnostic_msgs.msg import DiagnosticArray
+    from rclpy.qos import qos_profile_sensor_data
+
     with Listener("bench_feed") as ls:
-        qos = ls.qos(depth=depth)
+        qos = ls.qos(depth=1000)
+        diags = ls.subscribe("/diagnostics", DiagnosticArray, ls.qos(depth=100))
         got = []
         recv_wall = []
 
@@ -49,9 +52,11 @@ def run(seconds: float, rate: float):
             recv_wall.append(time.perf_counter())
 
         ls.node.create_subscription(Vector3Stamped, "pitch", on_pitch, qos)
-        pub = ls.node.create_publisher(Imu, "imu", qos)
-        with NodeProcess(["estimator"], {"qos.depth": depth, "gyro_std": 0.0005,
-                                         "accel_std": 0.01}) as node:
+        # Published as an IMU driver does (sensor data QoS) into the node's defaults.
+        pub = ls.node.create_publisher(Imu, "imu", qos_profile_sensor_data)
+        with NodeProcess(["estimator"], {"gyro_std": 0.0005, "accel_std": 0.01,
+                                         "expected_rate": float(rate),
+                                         **(params or {})}) as node:
             ls.spin_until(lambda: pub.get_subscription_count() >= 1, 60, "estimator subscribed")
             ls.wait_for_publishers("pitch", 1, 60)
             sent_wall = {}
@@ -70,25 +75,40 @@ def run(seconds: float, rate: float):
             deadline = time.perf_counter() + 30
             while len(got) < len(msgs) and time.perf_counter() < deadline:
                 ls.executor.spin_once(timeout_sec=0.01)
+            t_end = time.perf_counter() + 2.5
+            while time.perf_counter() < t_end:  # one more diagnostics period
+                ls.executor.spin_once(timeout_sec=0.05)
             node.stop()
+    values = {}
+    for d in diags:
+        for s in d.status:
+            values = {kv.key: kv.value for kv in s.values}
     lat = np.array([recv_wall[k] - sent_wall[ns] for k, ns in enumerate(got) if ns in sent_wall])
     return {"sent": len(msgs), "received": len(got), "send_time": send_time,
             "latency_ms_median": 1e3 * float(np.median(lat)) if len(lat) else float("nan"),
             "latency_ms_p99": 1e3 * float(np.percentile(lat, 99)) if len(lat) else float("nan"),
-            "load": os.getloadavg()[0]}
+            "load": os.getloadavg()[0],
+            "node_total_lost": values.get("total_lost"),
+            "node_received": values.get("total_samples"),
+            "node_latency_ms_median": values.get("latency_median_ms"),
+            "node_latency_ms_p99": values.get("latency_p99_ms")}
 
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=10.0)
     ap.add_argument("--rate", type=float, default=400.0)
+    ap.add_argument("--filter", default="model", choices=("model", "kinematic"))
     args = ap.parse_args()
-    res = run(args.seconds, args.rate)
+    res = run(args.seconds, args.rate, {"filter": args.filter})
     print(f"{res['sent']} IMU messages at {args.rate:g} Hz published in {res['send_time']:.1f} s "
           f"(target {args.seconds:g} s); {res['received']} pitch outputs received "
           f"({100 * res['received'] / res['sent']:.1f} %); latency median "
           f"{res['latency_ms_median']:.1f} ms, p99 {res['latency_ms_p99']:.1f} ms; "
-          f"load average {res['load']:.1f} on 2 cores")
+          f"load average {res['load']:.1f} on 2 cores; the node counted "
+          f"{res['node_received']} received and {res['node_total_lost']} lost (callback "
+          f"start to publish: median {res['node_latency_ms_median']} ms, p99 "
+          f"{res['node_latency_ms_p99']} ms)")
 
 
 if __name__ == "__main__":

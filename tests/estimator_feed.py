@@ -36,8 +36,10 @@ def run_through_estimator(imu, params=None, *, n_expected=None, input_topic="imu
     msgs = imu_series_messages(imu)
     n_expected = len(msgs) if n_expected is None else n_expected
     depth = max(1000, len(msgs) + 10)
-    params = {"qos.depth": depth, "input_topic": input_topic, "diagnostics_period": 0.5,
-              **(params or {})}
+    # A replay of a whole series wants every sample: reliable input, a queue for all of it
+    # (the node's default is sensor-data QoS, which drops rather than delays).
+    params = {"qos.depth": depth, "qos.reliability": "reliable", "input_topic": input_topic,
+              "diagnostics_period": 0.5, **(params or {})}
     with Listener("estimator_feed") as ls:
         qos = ls.qos(depth=depth)
         imu_out = ls.subscribe("imu/data", Imu, qos)

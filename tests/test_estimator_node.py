@@ -28,7 +28,7 @@ def test_phone_drive_through_the_node_matches_truth_and_the_core():
     acc[40, 1] = np.nan
     t[61] = t[60]
     fed = ImuSeries(t, acc, imu.gyro, frame_id="phone", meta=imu.meta)
-    out = run_through_estimator(fed, n_expected=len(fed) - 2)
+    out = run_through_estimator(fed, {"filter": "kinematic"}, n_expected=len(fed) - 2)
     good = np.ones(len(fed), dtype=bool)
     good[[40, 61]] = False
     np.testing.assert_allclose(out["t"], np.round(t[good] * 1e9) * 1e-9, atol=1e-9)

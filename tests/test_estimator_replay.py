@@ -74,7 +74,10 @@ def replay_through_estimator(bag: Path, params=None) -> dict:
 def test_bundled_phone_bag_through_the_estimator_matches_its_truth():
     imu = bagio.read_imu(BAG, "/imu")
     truth = bagio.read_truth(BAG)
-    out = replay_through_estimator(BAG)
+    # As fast as bag play can: a reliable input with a queue for the whole bag; the kinematic
+    # filter, to compare with PitchEstimator below (the model filter has its own tests).
+    out = replay_through_estimator(BAG, {"filter": "kinematic", "qos.reliability": "reliable",
+                                         "qos.depth": 1000})
     # One estimate per sample, at its stamp: nothing lost or reordered on the way.
     np.testing.assert_array_equal(out["t_ns"], np.round(imu.t * 1e9).astype(np.int64)
                                   + int(imu.meta.get("time_offset_ns", 0)))

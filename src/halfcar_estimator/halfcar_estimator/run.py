@@ -10,8 +10,27 @@ from rclpy.exceptions import InvalidParameterValueException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 
 
-def run_node(name: str, make_node: Callable[[], object], args=None) -> int:
-    """Run ``make_node()`` until Ctrl-C or shutdown; exit 2 with one line on bad parameters."""
+def _executor(kind: str):
+    """``events``: rclpy's EventsExecutor (Jazzy, experimental) dispatches a message with a
+    fraction of the SingleThreadedExecutor's per-callback cost (no wait-set rebuilt per
+    message), which is what keeps a 400 Hz input from queueing on a busy machine."""
+    if kind == "events":
+        try:
+            from rclpy.experimental import EventsExecutor
+
+            return EventsExecutor()
+        except ImportError:  # pragma: no cover - older rclpy
+            pass
+    return SingleThreadedExecutor()
+
+
+def run_node(name: str, make_node: Callable[[], object], args=None,
+             executor: str = "single") -> int:
+    """Run ``make_node()`` until Ctrl-C or shutdown; exit 2 with one line on bad parameters.
+
+    ``executor`` is ``"single"`` (rclpy's SingleThreadedExecutor) or ``"events"``
+    (EventsExecutor where available).
+    """
     args = sys.argv if args is None else args
     node = None
     try:
@@ -25,9 +44,9 @@ def run_node(name: str, make_node: Callable[[], object], args=None) -> int:
         except ValueError as exc:  # ConfigError and the core's own checks
             print(f"{name}: rejected parameters: {exc}", file=sys.stderr, flush=True)
             return 2
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        executor.spin()
+        ex = _executor(executor)
+        ex.add_node(node)
+        ex.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

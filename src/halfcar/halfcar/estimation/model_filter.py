@@ -65,6 +65,8 @@ X1, X2, X3, PHI, X1D, X2D, X3D, PHID, U1, V1, U2, V2, BG, BX, BZ = range(N_MODEL
 STATE_NAMES = ("x1", "x2", "x3", "phi", "x1_dot", "x2_dot", "x3_dot", "phi_dot",
                "u1", "u1_dot", "u2", "u2_dot", "gyro_bias_y", "accel_bias_x", "accel_bias_z")
 _DT_GRID = 1e-4  # s: cache step of the exact discretisation
+#: ModelFilterConfig overrides for a road that is rough throughout (ISO 8608 B and worse).
+ROUGH_ROAD = {"roughness_time": 2.0, "road_feature_slope_std": 0.02}
 
 
 @dataclass(frozen=True)
@@ -80,6 +82,11 @@ class ModelFilterConfig:
     road_feature_slope_std : the road's slope standard deviation over a feature (a
         bump, a pothole): used for a step whose innovation's normalised squared size
         exceeds ``gate**2`` (an adaptive process noise: smooth roads keep the tight prior).
+    roughness_time : time over which the road's roughness (between smooth and feature level)
+        is learned from the innovations (s); 0 (default: smooth roads with features such
+        as bumps) keeps only the per-step gate; :data:`ROUGH_ROAD` sets 2 s for rough
+        roads (ISO 8608 B and worse; with a feature level of 0.02), where it is better and
+        worse on a bump.
     rear_delay : the front road estimated ``wheelbase / speed`` ago is a measurement of the
         rear road now (needs the speed: ``speed`` or the ``speed`` of each update).
     rear_road_std : what the road changes between the front and the rear tyre's track
@@ -105,14 +112,15 @@ class ModelFilterConfig:
 
     gyro_std: float = 0.003
     accel_std: float = 0.03
-    road_slope_std: float = 0.05
-    road_feature_slope_std: float = 0.3
-    road_correlation_length: float = 0.3
-    road_height_length: float = 20.0
+    road_slope_std: float = 0.001
+    road_feature_slope_std: float = 0.05
+    road_correlation_length: float = 0.1
+    road_height_length: float = 3.0
     model_force_std: float = 0.02
     gate: float = 3.0
     rear_delay: bool = True
-    rear_road_std: float = 0.002
+    roughness_time: float = 0.0
+    rear_road_std: float = 0.01
     gyro_bias_std0: float = 0.01
     accel_bias_std0: float = 0.05
     accel_bias_x_std0: float = 0.002
@@ -420,6 +428,7 @@ class ModelEstimator:
         self._last = None
         self._recorder = None
         self.vehicle_accel = self.vehicle_gyro = None
+        self._rough = 0.0  # the road-noise share learned from the innovations (0..1)
         self._front: deque = deque()  # (t, u1, v1, var u1, var v1) over the last wheelbase
         self._F = np.eye(N_MODEL)
         self._Q = np.zeros((N_MODEL, N_MODEL))
@@ -527,12 +536,27 @@ class ModelEstimator:
         if self._t is not None:
             nu = z - h
             S = H @ kf.P @ H.T + kf.R
-            if nu @ np.linalg.solve(S, nu) > self.config.gate ** 2:
+            Si = np.linalg.inv(S)
+            nis = float(nu @ Si @ nu)
+            lam = 0.0
+            if self.config.roughness_time > 0:
+                # Covariance matching: the share of the feature-level road noise that makes
+                # the innovation's size what the filter expects (3 dof), averaged over
+                # roughness_time -- a rough road keeps it up, a smooth one lets it decay.
+                M = H @ Qf @ H.T
+                tr = float(np.sum(Si * M))
+                step = max(0.0, (nis - 3.0) / tr) if tr > 0 else 0.0
+                a = min(1.0, dt / self.config.roughness_time)
+                self._rough += a * (min(step, 1.0) - self._rough)
+                lam = self._rough
+            if nis > self.config.gate ** 2:
                 # The road is not smooth over this step: the feature-level road noise.
-                kf.P = kf.P + Qf
-                self._Q = self._Q + Qf
+                lam = 1.0
                 flags |= Flags.ROAD_FEATURE
                 st.road_features += 1
+            if lam > 0:
+                kf.P = kf.P + lam * Qf
+                self._Q = self._Q + lam * Qf
         self._t = t
         st.accepted += 1
         if self._recorder is not None:
