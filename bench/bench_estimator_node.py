@@ -82,7 +82,9 @@ def run(seconds: float, rate: float, params=None):
     values = {}
     for d in diags:
         for s in d.status:
-            values = {kv.key: kv.value for kv in s.values}
+            v = {kv.key: kv.value for kv in s.values}
+            keep = {k: values[k] for k in ("latency_median_ms", "latency_p99_ms") if k in values}
+            values = {**keep, **v}  # the last period with input carries the latency
     lat = np.array([recv_wall[k] - sent_wall[ns] for k, ns in enumerate(got) if ns in sent_wall])
     return {"sent": len(msgs), "received": len(got), "send_time": send_time,
             "latency_ms_median": 1e3 * float(np.median(lat)) if len(lat) else float("nan"),
@@ -94,12 +96,41 @@ def run(seconds: float, rate: float, params=None):
             "node_latency_ms_p99": values.get("latency_p99_ms")}
 
 
+def callback_cost(kind: str, n: int = 3000) -> dict:
+    """CPU (thread time) and wall time of the node's Imu callback in-process, no DDS traffic."""
+    import rclpy
+
+    from halfcar_estimator.estimator_node import EstimatorNode
+    from halfcar_estimator.messages import imu_series_messages
+
+    r = simulate(duration=n / 400 + 1.0, rate=1000)
+    imu, _ = synthesize_imu(r, 400, noise=IMU_NOISE, seed=0)
+    msgs = imu_series_messages(imu)[:n]
+    rclpy.init(args=["--ros-args", "-p", f"filter:={kind}"])
+    try:
+        node = EstimatorNode()
+        cpu, wall = np.empty(n), np.empty(n)
+        for i, m in enumerate(msgs):
+            w0, c0 = time.perf_counter(), time.thread_time()
+            node._on_imu(m)
+            wall[i], cpu[i] = time.perf_counter() - w0, time.thread_time() - c0
+        node.destroy_node()
+    finally:
+        rclpy.try_shutdown()
+    return {"cpu_us": 1e6 * float(cpu[100:].mean()), "wall_us_median": 1e6 * float(
+        np.median(wall[100:])), "wall_us_p99": 1e6 * float(np.percentile(wall[100:], 99))}
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=10.0)
     ap.add_argument("--rate", type=float, default=400.0)
     ap.add_argument("--filter", default="model", choices=("model", "kinematic"))
     args = ap.parse_args()
+    cost = callback_cost(args.filter)
+    print(f"{args.filter} filter: node callback (message in, update, three messages out) "
+          f"{cost['cpu_us']:.0f} us CPU per message; wall median {cost['wall_us_median']:.0f} "
+          f"us, p99 {cost['wall_us_p99']:.0f} us")
     res = run(args.seconds, args.rate, {"filter": args.filter})
     print(f"{res['sent']} IMU messages at {args.rate:g} Hz published in {res['send_time']:.1f} s "
           f"(target {args.seconds:g} s); {res['received']} pitch outputs received "

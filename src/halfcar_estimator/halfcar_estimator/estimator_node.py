@@ -198,7 +198,7 @@ def _fmt(v) -> str:
 
 def main(args=None) -> int:
     """Console-script entry point; ``args`` default to ``sys.argv`` (``--ros-args ...``)."""
-    return run_node("estimator", EstimatorNode, args, executor="events")
+    return run_node("estimator", EstimatorNode, args)
 
 
 if __name__ == "__main__":

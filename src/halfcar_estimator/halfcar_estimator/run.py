@@ -11,9 +11,9 @@ from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 
 
 def _executor(kind: str):
-    """``events``: rclpy's EventsExecutor (Jazzy, experimental) dispatches a message with a
-    fraction of the SingleThreadedExecutor's per-callback cost (no wait-set rebuilt per
-    message), which is what keeps a 400 Hz input from queueing on a busy machine."""
+    """``events``: rclpy's EventsExecutor (Jazzy, experimental): a fraction of the
+    SingleThreadedExecutor's per-callback cost, but in this rclpy it does not return on
+    Ctrl-C (measured: still running 5 s after SIGINT), so no node uses it yet."""
     if kind == "events":
         try:
             from rclpy.experimental import EventsExecutor
