@@ -118,3 +118,11 @@ def test_config_and_factory_refuse_bad_values():
     assert isinstance(make_estimator("model", vehicle=VehicleParams()), ModelEstimator)
     with pytest.raises(ValueError, match="filter must be one of"):
         make_estimator("ukf")
+
+
+def test_the_kinematic_filters_int_flags_are_its_flags():
+    from halfcar.estimation import pitch_filter as pf
+
+    for name in ("INITIALIZING", "ACCEL_DEWEIGHTED", "GAP", "CLOCK_RESET", "ORIENTATION_USED",
+                 "STANDSTILL", "TILT_RESET", "ACCEL_REJECTED"):
+        assert getattr(pf, f"_I_{name}") == int(getattr(Flags, name))

@@ -71,6 +71,13 @@ class Flags(IntFlag):
     REAR_ROAD = 1024  #: model filter: the front road of a wheelbase ago measured the rear road
 
 
+# Plain-int copies of the flags for the per-sample path (IntFlag arithmetic costs ~1 us
+# per operation; the Estimate gets a Flags at the end).
+_I_NONE = 0
+_I_INITIALIZING, _I_ACCEL_DEWEIGHTED, _I_GAP, _I_CLOCK_RESET = 1, 2, 4, 8
+_I_ORIENTATION_USED, _I_STANDSTILL, _I_TILT_RESET, _I_ACCEL_REJECTED = 32, 64, 128, 256
+
+
 @dataclass(frozen=True)
 class EstimatorConfig:
     """Noise model and robustness settings (SI units). Defaults suit a phone at 10 Hz.
@@ -332,6 +339,7 @@ class PitchEstimator:
         self._has_lever = bool(np.any(self._r))
         self._R_gyro = np.eye(2) * config.gyro_std ** 2
         self._R_still = np.eye(2) * config.standstill_rate_std ** 2
+        self._Q_cache: dict[float, np.ndarray] = {}
 
     def set_mount(self, mount) -> None:
         """Change ``R_vehicle_imu``; the (vehicle-frame) state is kept."""
@@ -394,7 +402,6 @@ class PitchEstimator:
 
     # -- propagation -------------------------------------------------------------------
     def _predict(self, dt: float, gz: float) -> None:
-        c = self.config
         x = self.x
         rz = 0.5 * (self._gz + gz)  # trapezoid of the yaw rate over the step
         wx = x[WX] + 0.5 * dt * x[AX]
@@ -418,20 +425,30 @@ class PitchEstimator:
         x[PITCH] += dpitch
         x[WX] += dt * x[AX]
         x[WY] += dt * x[AY]
-        q = c.jerk_psd
-        d2, d3 = dt * dt, dt * dt * dt
-        Qb = q * np.array([[d3 * d2 / 20, d2 * d2 / 8, d3 / 6],
-                           [d2 * d2 / 8, d3 / 3, d2 / 2],
-                           [d3 / 6, d2 / 2, dt]])
+        Q = self._Q_cache.get(dt)
+        if Q is None:
+            Q = self._process_noise(dt)
         P = F @ self.P @ F.T
-        # (roll, w_x, a_x) and (pitch, w_y, a_y) are the strided blocks 0::2 and 1::2 of 0..5.
-        P[0:6:2, 0:6:2] += Qb
-        P[1:6:2, 1:6:2] += Qb
-        P[BX, BX] += c.bias_psd * dt
-        P[BY, BY] += c.bias_psd * dt
+        P += Q
         self.P = 0.5 * (P + P.T)  # symmetrised once per step (float64 round-off)
         self._gz = gz
         self._F = F
+
+    def _process_noise(self, dt: float) -> np.ndarray:
+        """The 8x8 process noise of a step ``dt`` (cached: a steady IMU has one dt)."""
+        c = self.config
+        d2, d3 = dt * dt, dt * dt * dt
+        Qb = c.jerk_psd * np.array([[d3 * d2 / 20, d2 * d2 / 8, d3 / 6],
+                                    [d2 * d2 / 8, d3 / 3, d2 / 2],
+                                    [d3 / 6, d2 / 2, dt]])
+        Q = np.zeros((N_STATES, N_STATES))
+        # (roll, w_x, a_x) and (pitch, w_y, a_y) are the strided blocks 0::2 and 1::2 of 0..5.
+        Q[0:6:2, 0:6:2] = Qb
+        Q[1:6:2, 1:6:2] = Qb
+        Q[BX, BX] = Q[BY, BY] = c.bias_psd * dt
+        if len(self._Q_cache) < 256:
+            self._Q_cache[dt] = Q
+        return Q
 
     def _gap(self, dt: float, gz: float) -> None:
         """Across a gap the motion is unknown: keep the angles, forget the rates."""
@@ -494,14 +511,14 @@ class PitchEstimator:
                 self.P[:, :2] = 0.0
                 self.P[0, 0] = self.P[1, 1] = r_var
                 self._gated_since = None
-                return flags | Flags.TILT_RESET
+                return flags | _I_TILT_RESET
             if nis > c.reject_gate ** 2:
                 self.stats.accel_rejected += 1
-                return flags | Flags.ACCEL_REJECTED
+                return flags | _I_ACCEL_REJECTED
             # Inflate R until the normalised innovation sits on the gate (Huber-like).
             r_var *= nis / c.gate ** 2
             S = P2 + np.diag([r_var, r_var])
-            flags |= Flags.ACCEL_DEWEIGHTED
+            flags |= _I_ACCEL_DEWEIGHTED
         elif gated_ok:
             self._gated_since = None
         self._apply(self.P[:, :2].copy(), S, nu)
@@ -568,7 +585,7 @@ class PitchEstimator:
                 self._warn("orientation_rejected", st.orientation_rejected,
                            f"invalid orientation at t={t:.6f} ignored: {orientation!r}")
 
-        flags = Flags.NONE
+        flags = _I_NONE
         if not self.initialized:
             self._initialize(t, f, w, up_q)
             dt = 0.0
@@ -588,7 +605,7 @@ class PitchEstimator:
                 st.clock_resets += 1
                 self._warn("clock_resets", st.clock_resets,
                            f"clock jumped back {-dt:.3g} s to t={t:.6f}; time base re-anchored")
-                flags |= Flags.CLOCK_RESET
+                flags |= _I_CLOCK_RESET
                 dt = 0.0
                 self._speed = None
             st.max_dt = max(st.max_dt, dt)
@@ -597,7 +614,7 @@ class PitchEstimator:
                 self._warn("gaps", st.gaps, f"{dt:.3g} s gap before t={t:.6f}; covariance "
                            "inflated, rates re-acquired")
                 self._gap(dt, w[2])
-                flags |= Flags.GAP
+                flags |= _I_GAP
             elif dt > 0.0:
                 if dt < c.min_dt:
                     st.burst += 1
@@ -631,7 +648,7 @@ class PitchEstimator:
                     w[:2] - (x[WX:WY + 1] + x[BX:BY + 1]))
         if have_speed and abs(speed) < c.standstill_speed:
             self._update(_H_RATE, -x[WX:WY + 1], self._R_still)
-            flags |= Flags.STANDSTILL
+            flags |= _I_STANDSTILL
 
         # Accelerometer direction as a tilt measurement.
         fg = f
@@ -652,18 +669,18 @@ class PitchEstimator:
             dev = abs(fn - c.g)
             s_h2 = c.accel_std ** 2 + c.unmodelled_accel_std ** 2 + (c.magnitude_gain * dev) ** 2
             if (c.magnitude_gain * dev) ** 2 > c.accel_std ** 2:
-                flags |= Flags.ACCEL_DEWEIGHTED
+                flags |= _I_ACCEL_DEWEIGHTED
             flags = self._tilt_update(t, tilt_from_gravity(fg), s_h2 / (fn * fn), flags)
-            if flags & Flags.ACCEL_DEWEIGHTED:
+            if flags & _I_ACCEL_DEWEIGHTED:
                 st.accel_deweighted += 1
         if up_q is not None:
             self._tilt_update(t, tilt_from_gravity(up_q), c.orientation_std ** 2, flags,
                               gated_ok=False)
-            flags |= Flags.ORIENTATION_USED
+            flags |= _I_ORIENTATION_USED
             st.orientation_used += 1
 
         if t - self._t0 < c.warmup:
-            flags |= Flags.INITIALIZING
+            flags |= _I_INITIALIZING
         if self._recorder is not None:
             self._recorder[-1] += [self.x.copy(), self.P.copy(), f]
         est = self._estimate(t, f, w, flags)
@@ -697,7 +714,7 @@ class PitchEstimator:
             vertical_acceleration_var=az_var, yaw=self.yaw, roll_rate=float(x[WX]),
             yaw_rate=float(w[2]), pitch_acceleration=float(x[AY]),
             pitch_acceleration_var=float(P[AY, AY]), gyro_bias=(float(x[BX]), float(x[BY])),
-            flags=flags)
+            flags=Flags(flags))
 
     # -- batch -------------------------------------------------------------------------
     def run(self, imu: ImuSeries, speed=None, longitudinal_acceleration=None,
