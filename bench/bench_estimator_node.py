@@ -128,7 +128,8 @@ def main():
     ap.add_argument("--filter", default="model", choices=("model", "kinematic"))
     args = ap.parse_args()
     cost = callback_cost(args.filter)
-    print(f"{args.filter} filter: node callback (message in, update, three messages out) "
+    print(f"{args.filter} filter: node callback in-process (message in, update; no "
+          "subscriber, so nothing filled or published) "
           f"{cost['cpu_us']:.0f} us CPU per message; wall median {cost['wall_us_median']:.0f} "
           f"us, p99 {cost['wall_us_p99']:.0f} us")
     res = run(args.seconds, args.rate, {"filter": args.filter})

@@ -160,15 +160,16 @@ class EstimatorNode(Node):
         outputs = self.pipeline.process(t, accel, gyro, quat)
         cfg = self.pipeline.estimator.config
         frame = self._values["output_frame"]
-        for out in outputs:
+        # Filling and serialising a message nobody subscribed to is most of the callback.
+        pubs = [(k, p) for k, p in enumerate((self.imu_pub, self.pitch_pub, self.accel_pub))
+                if p.get_subscription_count()]
+        for out in outputs if pubs else ():
             if out.estimate.flags & Flags.REJECTED:
                 continue
             stamp = msg.header.stamp if len(outputs) == 1 else seconds_to_stamp(out.estimate.t)
-            imu, pitch, acc = self._out.fill(stamp, frame, out, cfg.gyro_std ** 2,
-                                             cfg.accel_std ** 2)
-            self.imu_pub.publish(imu)
-            self.pitch_pub.publish(pitch)
-            self.accel_pub.publish(acc)
+            msgs = self._out.fill(stamp, frame, out, cfg.gyro_std ** 2, cfg.accel_std ** 2)
+            for k, pub in pubs:
+                pub.publish(msgs[k])
         self.pipeline.monitor.latency(time.perf_counter() - arrival)
 
     def _publish_diagnostics(self) -> None:
