@@ -407,19 +407,18 @@ class ModelEstimator:
         sd = np.full(N_MODEL, 1e-3)
         sd[[X1D, X2D, X3D]] = 0.01
         sd[PHID] = 0.01
-        sd[[U1, U2]] = c.road_std0
+        sd[[U1, U2]] = 1e-3
         sd[[V1, V2]] = math.sqrt(self._road_var_stationary)
         sd[BG] = c.gyro_bias_std0
         sd[BZ] = c.accel_bias_std0
         # A static x offset is a pitch of the mount (or a road grade): the mount calibration
         # owns it; this small prior only absorbs what the calibration left.
         sd[BX] = c.accel_bias_x_std0
-        # Body and wheels sit where the road puts them: their heights share the road's prior.
+        # Body and wheels sit where the road puts them: their heights share the road's
+        # (unknown) level, and differ from it by the small diagonal part.
         P = np.diag(sd ** 2)
-        for i in (X1, X2, X3, U1, U2):
-            for j in (X1, X2, X3, U1, U2):
-                if i != j:
-                    P[i, j] = 0.5 * c.road_std0 ** 2
+        heights = [X1, X2, X3, U1, U2]
+        P[np.ix_(heights, heights)] += c.road_std0 ** 2
         kf.P = P
         kf.R = np.diag([c.gyro_std ** 2, c.accel_std ** 2, c.accel_std ** 2])
         self.kf = kf
