@@ -27,7 +27,8 @@ def register(sub):
                    help="model: Kalman filter over the half car (default); kinematic: "
                         "rigid-body EKF, no vehicle needed")
     p.add_argument("--scenario", type=Path, default=None,
-                   help="scenario YAML: the vehicle, speed and IMU mount "
+                   help="scenario YAML: the vehicle, speed, IMU mount and road kind (an ISO "
+                        "8608 road: the rough-road setting) "
                         "(default: Table 3 SUV, 4.57 km/h, IMU level at the CoG)")
     p.add_argument("--topic", default=None, help="Imu topic (default: the bag's only one)")
     p.add_argument("--smooth", action="store_true",
@@ -69,12 +70,14 @@ def run(args) -> int:
         if p.exists() and not args.force:
             raise UserError(f"{p} exists; use --force to overwrite it")
 
-    vehicle, speed, mount, position = None, None, None, None
+    vehicle, speed, mount, position, rough = None, None, None, None, False
     if args.scenario is not None:
+        from ..road import ISO8608Road
         from ..scenario import load_scenario
 
         sc = load_scenario(args.scenario)
         vehicle, speed = sc.vehicle, sc.speed
+        rough = isinstance(sc.road, ISO8608Road)  # rough throughout: learn its roughness
         if sc.imu.mount_known:
             mount, position = sc.imu.mount, sc.imu.mount.position
         for note in sc.notes():
@@ -85,9 +88,11 @@ def run(args) -> int:
     rate = imu.rate
     phone = rate < 50
     if args.filter == "model":
+        from ..estimation.model_filter import ROUGH_ROAD
+
         base = ModelFilterConfig() if phone else ModelFilterConfig.for_imu()
-        cfg = base if speed is None else ModelFilterConfig(
-            **{**base.__dict__, "speed": float(speed)})
+        cfg = ModelFilterConfig(**{**base.__dict__, **(ROUGH_ROAD if rough else {}),
+                                   **({} if speed is None else {"speed": float(speed)})})
     else:
         cfg = EstimatorConfig() if phone else EstimatorConfig.for_imu()
     est = make_estimator(args.filter, vehicle=vehicle, config=cfg, mount=mount,
