@@ -186,9 +186,10 @@ def debias(imu):
     return ImuSeries(imu.t, imu.accel, imu.gyro - b, None, imu.frame_id)
 
 
-def tune_ahrs(drives, conventions):
+def tune_ahrs(drives, conventions, quick=False):
     tuned = {}
     for kind, grid in GRIDS.items():
+        grid = grid[::2] if quick else grid  # --quick: every other grid point
         for raw in (True, False):
             best = None
             for params in grid:
@@ -269,7 +270,8 @@ def cost(n=2000):
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true",
-                    help="1 seed, 2 speeds, bump and class C (< 2 min)")
+                    help="1 seed, 2 speeds, bump and class C; ahrs tuned on one drive over "
+                         "half the grid (< 1 min on an idle machine)")
     ap.add_argument("--write", type=Path, default=None,
                     help="replace the '## Benchmark' section of this markdown file")
     args = ap.parse_args()
@@ -278,10 +280,10 @@ def main():
     roads = ("bump", "C") if args.quick else ("bump", "B", "C")
     t0 = time.perf_counter()
     conventions = {}
-    tuning = [make_drive("bump", 12.6, 100), make_drive("C", 30.0, 101)]
+    tuning = [make_drive("bump", 12.6, 100)]
     if not args.quick:
-        tuning.append(make_drive("B", 7.0, 102))
-    tuned = tune_ahrs(tuning, conventions)
+        tuning += [make_drive("C", 30.0, 101), make_drive("B", 7.0, 102)]
+    tuned = tune_ahrs(tuning, conventions, args.quick)
     print(f"ahrs gains tuned on separate drives in {time.perf_counter() - t0:.0f} s: "
           + "; ".join(f"{k}{'' if raw else ' debiased'} {p}" for (k, raw), p in tuned.items()),
           flush=True)
