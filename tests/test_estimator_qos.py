@@ -82,3 +82,38 @@ def test_bad_parameters_end_the_node_with_one_line(arg, words):
     assert len(lines) == 1 and "Traceback" not in node.stderr, node.output
     for w in words:
         assert w in lines[0], node.output
+
+
+@pytest.mark.parametrize("kind", ["twist", "odometry"])
+def test_the_speed_input_reaches_the_filter(kind):
+    from diagnostic_msgs.msg import DiagnosticArray
+    from geometry_msgs.msg import TwistStamped
+    from nav_msgs.msg import Odometry
+    from rclpy.qos import qos_profile_sensor_data
+    from sensor_msgs.msg import Imu
+
+    msgs = _messages(n=40)
+    params = {"speed_topic": "car/speed", "speed_type": kind, "diagnostics_period": 0.3}
+    with Listener("speed_feed") as ls:
+        diags = ls.subscribe("/diagnostics", DiagnosticArray, ls.qos(depth=100))
+        mtype = Odometry if kind == "odometry" else TwistStamped
+        spub = ls.node.create_publisher(mtype, "car/speed", qos_profile_sensor_data)
+        ipub = ls.node.create_publisher(Imu, "imu", qos_profile_sensor_data)
+        with NodeProcess(["estimator"], params) as node:
+            ls.spin_until(lambda: ls.node.count_subscribers("car/speed") >= 1, TIMEOUT,
+                          f"the speed subscription\n{node.output}")
+            time.sleep(0.5)
+            m = mtype()
+            (m.twist.twist if kind == "odometry" else m.twist).linear.x = -3.5  # reversing
+            for k, im in enumerate(msgs):
+                if k % 5 == 0:
+                    spub.publish(m)
+                ipub.publish(im)
+                ls.executor.spin_once(timeout_sec=0.02)
+
+            def speed_seen():
+                return any(kv.key == "speed_mps" and float(kv.value) == 3.5
+                           for d in diags for s in d.status for kv in s.values)
+
+            ls.spin_until(speed_seen, TIMEOUT, f"speed_mps 3.5 on /diagnostics\n{node.output}")
+            assert node.stop() == 0, node.output
