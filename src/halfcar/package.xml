@@ -17,6 +17,7 @@
   <exec_depend>python3-threadpoolctl-pip</exec_depend>
   <!-- pip-only on most distributions (rosdep keys *-pip): -->
   <exec_depend>python3-rosbags-pip</exec_depend>
+  <exec_depend>python3-filterpy-pip</exec_depend>
   <exec_depend>python3-pydoe3-pip</exec_depend>
   <exec_depend>python3-markdown</exec_depend>
 

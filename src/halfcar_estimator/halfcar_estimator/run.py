@@ -10,12 +10,27 @@ from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValu
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 
 
+def _executor(kind: str):
+    """``events``: rclpy's EventsExecutor (Jazzy, experimental): a fraction of the
+    SingleThreadedExecutor's per-callback cost, but in this rclpy it does not return on
+    Ctrl-C (measured: still running 5 s after SIGINT), so no node uses it yet."""
+    if kind == "events":
+        try:
+            from rclpy.experimental import EventsExecutor
+
+            return EventsExecutor()
+        except ImportError:  # pragma: no cover - older rclpy
+            pass
+    return SingleThreadedExecutor()
+
+
 def run_node(name: str, make_node: Callable[[], object], args=None,
-             schema=None) -> int:
+             executor: str = "single", schema=None) -> int:
     """Run ``make_node()`` until Ctrl-C or shutdown; exit 2 with one line on bad parameters.
 
-    ``--help`` prints the parameters of ``schema`` (a halfcar.paramspec.Schema) and exits
-    without starting the node.
+    ``executor`` is ``"single"`` (rclpy's SingleThreadedExecutor) or ``"events"``
+    (EventsExecutor where available). ``--help`` prints the parameters of ``schema`` (a
+    halfcar.paramspec.Schema) and exits without starting the node.
     """
     args = sys.argv if args is None else args
     from halfcar.paramspec import node_help, wants_help
@@ -44,9 +59,9 @@ def run_node(name: str, make_node: Callable[[], object], args=None,
         except ValueError as exc:  # ConfigError and the core's own checks
             print(f"{name}: rejected parameters: {exc}", file=sys.stderr, flush=True)
             return 2
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        executor.spin()
+        ex = _executor(executor)
+        ex.add_node(node)
+        ex.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

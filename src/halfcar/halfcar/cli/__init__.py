@@ -22,6 +22,7 @@ SUBCOMMANDS = [
     "halfcar.cli.diagnose",
     "halfcar.cli.lab",
     "halfcar.cli.events",
+    "halfcar.cli.estimate",
 ]
 
 
