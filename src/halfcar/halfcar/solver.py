@@ -645,7 +645,8 @@ def simulate_road(
     if t.ndim != 1 or t.size < 2:
         raise ValueError("t must be a 1-D array of at least two times")
     h = float(t[1] - t[0])
-    if not np.allclose(np.diff(t), h, rtol=1e-9, atol=0):
+    dt = np.diff(t)
+    if not (h > 0 and np.ptp(dt) <= 1e-9 * h):
         raise ValueError("simulate_road needs a uniform time grid")
     xf = np.asarray(front_position, dtype=float)
     nb = params.batch_size or 1
@@ -659,7 +660,8 @@ def simulate_road(
     with _single_threaded_blas():
         if polynomial and method != "foh":
             steps = np.diff(xf, axis=-1)
-            if not np.allclose(steps, steps[..., :1], rtol=1e-9, atol=1e-12):
+            spread = np.max(steps, axis=-1) - np.min(steps, axis=-1)
+            if np.any(spread > 1e-9 * np.abs(steps[..., 0]) + 1e-12):
                 raise ValueError("the exact path needs a constant speed (uniform front_position "
                                  "steps); use method='foh'")
             return _simulate_exact(*state_space(params), road, xf, wheelbases, h)
