@@ -19,8 +19,8 @@ import pandas as pd
 import scipy.optimize
 
 from ..params import VehicleParams
-from ..road import ParabolicBump, constant_speed_positions, wheel_inputs
-from ..solver import LEAD_TIME, SETTLE_TIME, simulate, simulate_inputs, time_grid
+from ..road import ParabolicBump, constant_speed_positions
+from ..solver import LEAD_TIME, SETTLE_TIME, simulate, simulate_road, time_grid
 from .design import PAPER_FACTORS
 from .desirability import Desirability
 from .responses import Scenario
@@ -54,12 +54,12 @@ def peak_acceleration_vs_speed(speeds: np.ndarray, params: VehicleParams | None 
     L = float(params.wheelbase)
     duration = float(np.max(LEAD_TIME + (road.width + L) / v + SETTLE_TIME))
     t = time_grid(duration, rate)
-    u = np.stack([wheel_inputs(road, constant_speed_positions(t, s, road.start - LEAD_TIME * s),
-                               L) for s in v])
+    xf = np.stack([constant_speed_positions(t, s, road.start - LEAD_TIME * s) for s in v])
     batch = VehicleParams(**{k: np.full(v.size, a[0]) for k, a in params.arrays().items()})
     from ..model import state_space
 
-    states = simulate_inputs(batch, t, u)
+    # exact for the polynomial bump, as halfcar.simulate (a hold would be ~1e-5 off the root)
+    states, u = simulate_road(batch, road, t, xf)
     A, Bm = state_space(batch)
     acc = np.einsum("bnj,bj->bn", states, A[:, 6, :]) + np.einsum("bnj,bj->bn", u, Bm[:, 6, :])
     return np.max(np.abs(acc), axis=1)
