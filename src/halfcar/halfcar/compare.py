@@ -110,18 +110,36 @@ def phase_windows(t_bump: float, speed: float, wheelbase: float, bump_length: fl
 
 
 def mode_table(vehicle: VehicleParams) -> list[dict]:
-    """The model's modes: damped frequency (Hz), damping ratio and what moves most."""
+    """The model's modes: damped frequency (Hz), damping ratio and what moves most.
+
+    An overdamped mode (damping ratio >= 1) does not oscillate: ``damped_hz`` is 0,
+    ``overdamped`` is True and ``decay_time_s`` (the slowest root's time constant,
+    as for every mode) says how long it takes to die out.
+    """
     m = modes(vehicle)
     masses = np.array([float(vehicle.m1), float(vehicle.m2), float(vehicle.m3),
                        float(vehicle.I3)])
     out = []
     for i in range(4):
         shape = m.shapes[0][:, i] * np.sqrt(masses)  # share of modal kinetic energy
+        zeta = float(m.damping_ratio[0, i])
+        wn = 2 * math.pi * float(m.natural_hz[0, i])
+        slow = wn * (zeta - math.sqrt(max(zeta * zeta - 1.0, 0.0)))  # slowest root's rate
         out.append({"name": _DOF_NAMES[int(np.argmax(np.abs(shape)))],
                     "damped_hz": float(m.damped_hz[0, i]),
                     "undamped_hz": float(m.undamped_hz[0, i]),
-                    "damping_ratio": float(m.damping_ratio[0, i])})
+                    "damping_ratio": zeta,
+                    "overdamped": bool(m.damped_hz[0, i] <= 0.0),
+                    "decay_time_s": float(1.0 / slow) if slow > 0 else float("inf")})
     return out
+
+
+def response_time(mode: dict, cap: float = 10.0) -> float:
+    """How long one mode's free response lasts (s): its damped period when it oscillates,
+    else (overdamped) four time constants of its slowest root; at most ``cap``."""
+    if mode["damped_hz"] > 0:
+        return min(1.0 / mode["damped_hz"], cap)
+    return min(4.0 * mode["decay_time_s"], cap)
 
 
 @dataclass
@@ -152,7 +170,7 @@ class CompareResult:
 def compare(drive: Drive, vehicle: VehicleParams, road: Road, *, effects=(),
             mount: ImuMount | None = None, nuisance: dict | None = None,
             nuisance_terms=("t_bump", "accel_bias", "gyro_bias", "speed_scale"),
-            maxlag: int | None = None) -> CompareResult:
+            maxlag: int | None = None, sensor=None) -> CompareResult:
     """Compare a model (vehicle + effects) with one measured drive.
 
     Parameters
@@ -162,11 +180,13 @@ def compare(drive: Drive, vehicle: VehicleParams, road: Road, *, effects=(),
     nuisance : alignment values (``t_bump``, biases, ``speed_scale``); when None
         they are fitted (model parameters stay fixed).
     maxlag : lags of the residual correlations (default ``min(25, N // 4)``).
+    sensor : the IMU's signal chain (:class:`halfcar.sensor.SensorChain`; default ideal).
+        A ``sensor_cutoff`` in ``nuisance`` (fitted by diagnose) overrides its cutoff.
     """
     mount = mount or ImuMount()
     if nuisance is None:
         res = calibrate(drive, vehicle, road, [], effects=effects, nuisance=nuisance_terms,
-                        mount=mount, reweight=False)
+                        mount=mount, reweight=False, sensor=sensor)
         nuisance = res.nuisance[0]
     nuisance = dict(nuisance)
     speed = drive.speed * nuisance.get("speed_scale", 1.0)
@@ -175,9 +195,9 @@ def compare(drive: Drive, vehicle: VehicleParams, road: Road, *, effects=(),
     duration = max(drive.t[-1] - nuisance["t_bump"] + t_ref + 0.1, t_ref + 1.0)
     resp = simulate_aligned(vehicle, road, [speed], duration, effects, t_ref=t_ref)[0]
     chans = list(drive.channels)
-    model = predict_channels(resp, drive.t, nuisance, chans, effects, mount, t_ref)
+    model = predict_channels(resp, drive.t, nuisance, chans, effects, mount, t_ref, sensor)
     t_fine = np.linspace(drive.t[0], drive.t[-1], 10 * drive.t.size)
-    model_fine = predict_channels(resp, t_fine, nuisance, chans, effects, mount, t_ref)
+    model_fine = predict_channels(resp, t_fine, nuisance, chans, effects, mount, t_ref, sensor)
     tau = drive.t - nuisance["t_bump"] + t_ref
     u_front = np.interp(tau, resp.t, resp.u[0, :, 0])
     n = drive.t.size
@@ -187,7 +207,7 @@ def compare(drive: Drive, vehicle: VehicleParams, road: Road, *, effects=(),
 
     mt = mode_table(vehicle)
     body = [m for m in mt if m["name"].startswith("body")]
-    body_period = 1.0 / min(m["damped_hz"] for m in body) if body else 1.0
+    body_period = max(response_time(m) for m in body) if body else 1.0
     feats = road.features
     bump_len = (feats[0][1] - feats[0][0]) if feats else 0.0
     L = float(np.asarray(vehicle.wheelbase))
@@ -366,7 +386,8 @@ def summarize(r: CompareResult) -> list[str]:
         sp = r.channels[worst]["spectrum"]
         if sp["peak_hz"] is not None and (sp["peak_to_median"] or 0) > 5:
             f0 = sp["peak_hz"]
-            near = min(r.modes, key=lambda m: abs(m["damped_hz"] - f0))
+            osc = [m for m in r.modes if not m.get("overdamped")] or r.modes
+            near = min(osc, key=lambda m: abs(m["damped_hz"] - f0))
             nyq = r.rate / 2
             rel = ""
             if abs(near["damped_hz"] - f0) < max(0.25 * f0, 0.2):
@@ -450,7 +471,7 @@ def plot_report(r: CompareResult, out_dir, prefix: str = "compare") -> list[Path
         psd = np.asarray(s["psd"]) / r.noise[c] ** 2
         ax.semilogy(f, psd, label=CHANNEL_LABELS.get(c, c))
     for m in r.modes:
-        if m["damped_hz"] < r.rate / 2:
+        if 0 < m["damped_hz"] < r.rate / 2:
             ax.axvline(m["damped_hz"], color="grey", ls=":", lw=1)
             ax.text(m["damped_hz"], ax.get_ylim()[1], m["name"], rotation=90, va="top",
                     fontsize=7)
@@ -490,8 +511,9 @@ def markdown_report(r: CompareResult, images=(), title="Model vs measurement") -
         lines.append(f"| {p} | {a} | {b} | {P['n_samples']} | {100 * P['error_share']:.1f} % | "
                      f"{ms} |")
     lines += ["", "## Model modes", "", "| mode | damped (Hz) | damping ratio |", "|---|---|---|"]
-    lines += [f"| {m['name']} | {m['damped_hz']:.3f} | {m['damping_ratio']:.3f} |"
-              for m in r.modes]
+    lines += [f"| {m['name']} | "
+              + ("overdamped" if m.get("overdamped") else f"{m['damped_hz']:.3f}")
+              + f" | {m['damping_ratio']:.3f} |" for m in r.modes]
     lines += ["", "## Alignment (nuisance terms)", ""]
     lines += [f"- {k}: {v:.6g}" for k, v in r.nuisance.items()]
     lines += ["", f"Whiteness test: {r.whiteness['test']}.", ""]

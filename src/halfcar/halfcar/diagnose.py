@@ -35,10 +35,14 @@ from .fit import Drive, FitError, FitProblem, FitResult, calibrate, needs_full_l
 from .imu import ImuMount
 from .params import GRAVITY, VehicleParams
 from .road import Road
+from .sensor import SensorChain
 from .sparse import axle_residual_forces, explain_residual
 
 BASE_PARAMETERS = ("kfs", "krs", "bf", "br")
 DIAGNOSIS_NUISANCE = ("t_bump", "gyro_bias", "speed_scale")
+#: Added to the nuisance terms when the sensor chain is not stated: the IMU's low-pass
+#: cutoff, fitted in log space within :data:`halfcar.sensor.CUTOFF_BOUNDS` (counted in k).
+SENSOR_NUISANCE = ("sensor_cutoff",)
 #: dBIC below -THRESHOLD names an effect (Kass & Raftery: > 10 is "very strong").
 THRESHOLD = 10.0
 #: Internal simulation rate of the effect fits (Hz): 20x the phone's rate.
@@ -143,7 +147,7 @@ def _effect_names(effect, parameters=()):
 
 def fit_with_effect(drives, base: FitResult, road: Road, effect, *, parameters=BASE_PARAMETERS,
                     nuisance=DIAGNOSIS_NUISANCE, mount=None, max_evaluations=200,
-                    sim_rate=SIM_RATE) -> FitResult:
+                    sim_rate=SIM_RATE, sensor=None) -> FitResult:
     """Refit ``parameters`` plus every fittable parameter of ``effect`` from ``base``.
 
     Effects already in ``base`` stay active (their parameters must be in ``parameters``).
@@ -152,12 +156,12 @@ def fit_with_effect(drives, base: FitResult, road: Road, effect, *, parameters=B
     return calibrate(drives, base.vehicle, road, _effect_names(effect, parameters),
                      effects=[*base.effects, effect], nuisance=nuisance, mount=mount,
                      t_bump0=t_bump0, reweight=False, max_evaluations=max_evaluations,
-                     sim_rate=sim_rate)
+                     sim_rate=sim_rate, sensor=sensor, nuisance0=base.nuisance)
 
 
 def screen_effect(drives, base: FitResult, road: Road, effect, *, parameters=BASE_PARAMETERS,
                   nuisance=DIAGNOSIS_NUISANCE, mount=None, sim_rate=SIM_RATE,
-                  iterations: int = 3):
+                  iterations: int = 3, sensor=None):
     """Chi-square after a few bounded Gauss-Newton steps with ``effect`` added.
 
     Each step costs one batched simulation (the Jacobian) and one plain one
@@ -168,7 +172,8 @@ def screen_effect(drives, base: FitResult, road: Road, effect, *, parameters=BAS
 
     prob = FitProblem(drives, base.vehicle, road, _effect_names(effect, parameters),
                       effects=[*base.effects, effect], nuisance=nuisance, mount=mount,
-                      t_bump0=[n["t_bump"] for n in base.nuisance], sim_rate=sim_rate)
+                      t_bump0=[n["t_bump"] for n in base.nuisance], sim_rate=sim_rate,
+                      sensor=sensor, nuisance0=base.nuisance)
     prob.set_sigma(base.noise)
     z = prob.z0
     r = prob.residuals(z)
@@ -242,11 +247,101 @@ def _rss_result(drives, res: FitResult) -> dict:
     return out
 
 
+#: Fractions of the way from an effect's ``off`` value to its upper bound (log-spaced when
+#: the range spans decades) tried by :func:`align` when the base model does not align.
+ALIGN_STARTS = (0.15, 0.4, 1.0)
+
+
+def effect_starts(effect, fractions=ALIGN_STARTS) -> list:
+    """A few instances of ``effect`` spread over its parameters' ranges (for alignment).
+
+    Every fitted parameter moves together from its typical value towards its bound on the
+    far side of ``off``: the default itself, then points between it and that bound.
+    """
+    out = [effect]
+    for f in fractions[1:]:
+        vals = {}
+        for k, spec in effect.parameters.items():
+            if not spec.fit:
+                continue
+            d, off = float(spec.default), float(spec.off)
+            far = spec.upper if d >= off else spec.lower
+            if not math.isfinite(far):
+                far = off + 4.0 * (d - off) if d != off else off + 1.0
+            if d > 0 and far > 0 and far / max(d, 1e-300) > 20:
+                v = d * (far / d) ** f  # spans decades: geometric
+            else:
+                v = d + f * (far - d)
+            vals[k] = float(min(max(v, spec.lower), spec.upper))
+        try:
+            out.append(effect.replace(**vals))
+        except (ValueError, TypeError):
+            continue
+    return out
+
+
+def align(drives, vehicle: VehicleParams, road: Road, *, effects=(), mount=None,
+          sim_rate: float = SIM_RATE, sensor=None, candidates=None, say=None):
+    """Bump arrival time per drive; with a candidate effect when the base model cannot align.
+
+    The base model (with ``effects``) is tried first. A drive it does not align with
+    (e.g. a strong damper asymmetry) is aligned jointly with each candidate effect at a
+    few magnitudes over its range (:func:`effect_starts`); the best alignment that passes
+    the detection criteria is kept. Only when none does is the drive declared not to
+    cross the bump, naming the criterion that failed and its value.
+
+    Returns ``(t_bump per drive, name of the effect that aligned each drive or None)``.
+    """
+    from . import effects as lib
+    from .fit import AlignmentError, locate_bump
+
+    say = say or (lambda m: None)
+    names = lib.available_effects() if candidates is None else candidates
+    taken = {e.name for e in effects}
+    t_out, by = [], []
+    for d in drives:
+        try:
+            loc = locate_bump(d, vehicle, road, list(effects), mount, sim_rate=sim_rate,
+                              sensor=sensor)
+            t_out.append(loc["t_bump"])
+            by.append(None)
+            continue
+        except AlignmentError as exc:
+            base_err = exc
+        say(f"{d.name}: the base model does not align (chi-square gain {base_err.statistic:.1f}, "
+            f"correlation {base_err.correlation:.2f}); aligning jointly with each candidate effect")
+        best = None
+        tried = []
+        for c in names:
+            eff = lib.get_effect(c) if isinstance(c, str) else c
+            if eff.name in taken:
+                continue
+            for start in effect_starts(eff):
+                try:
+                    loc = locate_bump(d, vehicle, road, [*effects, start], mount,
+                                      sim_rate=sim_rate, sensor=sensor)
+                except AlignmentError as exc:
+                    tried.append((exc.correlation, eff.name))
+                    continue
+                except (FitError, ValueError):
+                    continue
+                if best is None or loc["statistic"] > best[0]:
+                    best = (loc["statistic"], loc["t_bump"], eff.name)
+        if best is None:
+            top = max(tried) if tried else (float("nan"), "none")
+            raise FitError(f"{base_err} No candidate effect aligns either (best: {top[1]} "
+                           f"with correlation {top[0]:.2f}).")
+        say(f"{d.name}: aligned with {best[2]} at t_bump = {best[1]:.2f} s")
+        t_out.append(best[1])
+        by.append(best[2])
+    return t_out, by
+
+
 def diagnose(drives, vehicle: VehicleParams, road: Road, *, candidates=None,
-             parameters=BASE_PARAMETERS, effects=(), nuisance=DIAGNOSIS_NUISANCE,
+             parameters=BASE_PARAMETERS, effects=(), nuisance=None,
              mount: ImuMount | None = None, threshold: float = THRESHOLD, refit: int = 3,
              evidence: bool = True, sim_rate: float = SIM_RATE, prune: bool = True,
-             progress=None) -> Diagnosis:
+             progress=None, sensor: SensorChain | None = None) -> Diagnosis:
     """Name the library effect the data call for, or ``"none"``.
 
     Parameters
@@ -257,6 +352,11 @@ def diagnose(drives, vehicle: VehicleParams, road: Road, *, candidates=None,
     parameters : base-model parameters calibrated first and refitted with each effect.
     effects : effects already in the model (e.g. added by an earlier step of the lab
         loop); calibrated with the base model and not tried again as candidates.
+    nuisance : alignment nuisance terms (default :data:`DIAGNOSIS_NUISANCE`, plus
+        :data:`SENSOR_NUISANCE` when ``sensor`` is None).
+    sensor : the IMU's signal chain (:class:`halfcar.sensor.SensorChain`) when known;
+        None: unknown, its low-pass cutoff is fitted as a nuisance with every model
+        (so no effect is rewarded for imitating the sensor's filter).
     threshold : the dBIC an effect must beat (as ``dBIC < -threshold``).
     refit : at most this many of the best screened candidates get a full refit, in
         screening order, while they can still beat the best refit so far (the
@@ -270,21 +370,32 @@ def diagnose(drives, vehicle: VehicleParams, road: Road, *, candidates=None,
 
     say = progress or (lambda m: None)
     drives = [drives] if isinstance(drives, Drive) else list(drives)
+    if nuisance is None:
+        nuisance = DIAGNOSIS_NUISANCE + (SENSOR_NUISANCE if sensor is None else ())
+    nuisance = tuple(nuisance)
     n = _n_samples(drives)
     active = list(effects)
     parameters = list(parameters) + [n for e in active for n in _effect_names(e)]
     say(f"calibrating the base model ({', '.join(parameters)}) on {n} samples")
     # A drive far from the base model (e.g. braking) can need a long way to its optimum.
+    t_bump0, aligned_by = align(drives, vehicle, road, effects=active, mount=mount,
+                                sim_rate=sim_rate, sensor=sensor, candidates=candidates,
+                                say=say)
     first = calibrate(drives, vehicle, road, parameters, effects=active, nuisance=nuisance,
-                      mount=mount, reweight=False, sim_rate=sim_rate, max_evaluations=600)
+                      mount=mount, reweight=False, sim_rate=sim_rate, max_evaluations=600,
+                      sensor=sensor, t_bump0=t_bump0)
     # Whiten by the noise seen before the bump (a truer chi-square than the MAD guess).
+    # The caller's drives are not altered: whitened copies carry the quiet noise.
     n_quiet = 0
+    quiet = []
     for d, nu in zip(drives, first.nuisance, strict=True):
-        d.noise, nq = quiet_noise(d, nu["t_bump"], _settled(d, nu, first.vehicle, road))
+        sig, nq = quiet_noise(d, nu["t_bump"], _settled(d, nu, first.vehicle, road))
+        quiet.append(d.with_noise(sig))
         n_quiet += max(nq - 1, 0) * len(d.channels)
+    drives = quiet
     base = calibrate(drives, first.vehicle, road, parameters, effects=first.effects,
                      nuisance=nuisance, mount=mount, reweight=False, sim_rate=sim_rate,
-                     max_evaluations=600,
+                     max_evaluations=600, sensor=sensor, nuisance0=first.nuisance,
                      t_bump0=[nu["t_bump"] for nu in first.nuisance])
     base_bic = bic(_rss_result(drives, base), len(base.names))
     base_fp = _fit_percent(drives[0], base)
@@ -311,7 +422,8 @@ def diagnose(drives, vehicle: VehicleParams, road: Road, *, candidates=None,
         say(f"[{i}/{len(effs)}] screening {eff.name}")
         try:
             rss, at_step = screen_effect(drives, base, road, eff, parameters=parameters,
-                                         nuisance=nuisance, mount=mount, sim_rate=sim_rate)
+                                         nuisance=nuisance, mount=mount, sim_rate=sim_rate,
+                                         sensor=sensor)
         except (FitError, ValueError) as exc:
             screened.append((math.inf, eff, None, str(exc)))
             continue
@@ -339,7 +451,8 @@ def diagnose(drives, vehicle: VehicleParams, road: Road, *, candidates=None,
             at_step = eff  # start from its typical magnitude, not the screening step
         try:
             res = fit_with_effect(drives, base, road, at_step, parameters=parameters,
-                                  nuisance=nuisance, mount=mount, sim_rate=sim_rate)
+                                  nuisance=nuisance, mount=mount, sim_rate=sim_rate,
+                                  sensor=sensor)
         except (FitError, ValueError) as exc:
             ranked.append(Candidate(eff.name, {}, math.nan, 0, math.nan, dbic, {}, float("nan"),
                                     error=str(exc)))
@@ -361,7 +474,7 @@ def diagnose(drives, vehicle: VehicleParams, road: Road, *, candidates=None,
     if evidence:
         for c in ranked[:refit]:
             if c.result is not None:
-                c.evidence = _evidence(drives[0], base, c.result, road, mount)
+                c.evidence = _evidence(drives[0], base, c.result, road, mount, sensor)
     hints = []
     if verdict == "none" and not noise_ok:
         hints = sparse_hints(drives[0], base, road, mount)
@@ -371,12 +484,12 @@ def diagnose(drives, vehicle: VehicleParams, road: Road, *, candidates=None,
     return diag
 
 
-def _evidence(drive, base: FitResult, res: FitResult, road, mount) -> list[str]:
+def _evidence(drive, base: FitResult, res: FitResult, road, mount, sensor=None) -> list[str]:
     """Plain statements of what adding the effect explains (phases, channels, whiteness)."""
     before = compare(drive, base.vehicle, road, effects=base.effects, mount=mount,
-                     nuisance=base.nuisance[0])
+                     nuisance=base.nuisance[0], sensor=sensor)
     after = compare(drive, res.vehicle, road, effects=res.effects, mount=mount,
-                    nuisance=res.nuisance[0])
+                    nuisance=res.nuisance[0], sensor=sensor)
     out = []
     for p, ph in before.phases.items():
         sq_b = sum(v["sq_error"] for v in ph["channels"].values())

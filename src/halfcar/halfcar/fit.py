@@ -41,11 +41,26 @@ from .params import PARAM_NAMES, PARAM_UNITS, VehicleParams
 from .response import Response
 from .road import Road, wheel_inputs
 from .scenario import DEFAULT_NUISANCE, ESTIMATE_CHANNELS, IMU_CHANNELS, NUISANCE_NAMES, Scenario
+from .sensor import CUTOFF_BOUNDS, CUTOFF_START, SensorChain, filter_signals, grid_rate, sample
 from .solver import simulate_inputs, time_grid
+
+IDEAL_SENSOR = SensorChain()
 
 
 class FitError(ValueError):
     """The fit cannot be done or did not converge; the message says why."""
+
+
+class AlignmentError(FitError):
+    """The model does not align with the drive (it seems never to cross the bump).
+
+    ``statistic`` and ``correlation`` are the detection values at the best alignment.
+    """
+
+    def __init__(self, message, *, statistic=float("nan"), correlation=float("nan")):
+        super().__init__(message)
+        self.statistic = statistic
+        self.correlation = correlation
 
 
 #: Simulation time before the front tyre reaches the road's reference position (s).
@@ -56,6 +71,11 @@ SIM_RATE = 500.0
 T_BUMP_HALF_WINDOW = 0.3
 #: Whitened chi-square gain a drive must show at its best alignment to count as crossing the bump.
 DETECTION_CHI2 = 40.0
+#: Mean correlation (over channels) of model and data a drive must show at that alignment.
+DETECTION_CORRELATION = 0.3
+#: Time after the rear tyre leaves the last road feature after which the simulated body is
+#: held at rest (s); the one settle time of the analysis (fit, compare, diagnose, lab).
+SETTLE_TIME = 6.0
 
 _FD_STEP = 1e-4  # forward-difference step in scaled coordinates
 _UNITS = dict(PARAM_UNITS)
@@ -123,6 +143,11 @@ class Drive:
             floor = 1e-3 * (np.std(v) + 1e-12)
             out[k] = float(max(s, floor, 1e-9))
         return out
+
+    def with_noise(self, noise: dict | None) -> Drive:
+        """A copy with the per-channel noise std ``noise`` (this drive is not altered)."""
+        return Drive(self.t, dict(self.channels), self.speed, self.name,
+                     None if noise is None else dict(noise))
 
     def window(self, start=None, end=None) -> Drive:
         m = np.ones(self.t.shape, bool)
@@ -256,8 +281,13 @@ def _default_bounds(name, x0):
 
 
 def build_specs(parameters, vehicle: VehicleParams, effects, n_drives, nuisance, *,
-                bounds=None, drive_kinds=(), t_bump0=(), mount_pitch0=0.0) -> list[ParamSpec]:
-    """The fit vector's coordinates: shared model parameters then per-drive nuisances."""
+                bounds=None, drive_kinds=(), t_bump0=(), mount_pitch0=0.0,
+                sim_rate: float = SIM_RATE, cutoff0=None, nuisance0=None) -> list[ParamSpec]:
+    """The fit vector's coordinates: shared model parameters then per-drive nuisances.
+
+    ``nuisance0`` (per drive: name -> value, e.g. an earlier fit's ``nuisance``) gives
+    starting values of nuisance terms other than ``t_bump`` (clipped inside their bounds).
+    """
     bounds = dict(bounds or {})
     specs: list[ParamSpec] = []
     by_name = {e.name: e for e in effects}
@@ -326,6 +356,15 @@ def build_specs(parameters, vehicle: VehicleParams, effects, n_drives, nuisance,
             elif n == "speed_scale":
                 specs.append(ParamSpec("speed_scale", "nuisance", 1.0, 0.8, 1.25, "log",
                                        drive=d, unit="1"))
+            elif n == "sensor_cutoff":
+                # the IMU's internal low-pass, unknown: bounded, in log space; above 0.45 x the
+                # simulation rate the fine grid cannot show it (the filter is then transparent)
+                hi = min(CUTOFF_BOUNDS[1], 0.45 * sim_rate)
+                lo = CUTOFF_BOUNDS[0]
+                c0 = cutoff0 if cutoff0 is not None else CUTOFF_START
+                c0 = min(max(float(c0), lo * 1.01), hi / 1.01)
+                specs.append(ParamSpec("sensor_cutoff", "nuisance", c0, lo, hi, "log",
+                                       drive=d, unit="Hz"))
             elif n == "mount_pitch":
                 if kind == "imu":
                     specs.append(ParamSpec("mount_pitch", "nuisance", mount_pitch0,
@@ -333,6 +372,17 @@ def build_specs(parameters, vehicle: VehicleParams, effects, n_drives, nuisance,
                                            0.01, d, "rad"))
             else:
                 raise FitError(f"unknown nuisance term {n!r}; known: {list(NUISANCE_NAMES)}")
+    if nuisance0:
+        for sp in specs:
+            if sp.kind != "nuisance" or sp.name == "t_bump" or sp.drive >= len(nuisance0):
+                continue
+            v = (nuisance0[sp.drive] or {}).get(sp.name)
+            if v is None or not math.isfinite(float(v)):
+                continue
+            span = sp.upper - sp.lower
+            lo = sp.lower * 1.001 if sp.transform == "log" else sp.lower + 1e-3 * span
+            hi = sp.upper / 1.001 if sp.transform == "log" else sp.upper - 1e-3 * span
+            sp.x0 = float(min(max(float(v), lo), hi))
     return specs
 
 
@@ -443,25 +493,59 @@ def simulate_effect_groups(groups, road: Road, duration: float, *, rate: float =
 
 
 def predict_channels(response: Response, drive_t, nuis: dict, channels, effects=(),
-                     mount: ImuMount | None = None, t_ref: float = T_REF) -> dict:
-    """Model channels at the drive's sample times for given nuisance values."""
+                     mount: ImuMount | None = None, t_ref: float = T_REF,
+                     sensor: SensorChain | None = None, cache: dict | None = None) -> dict:
+    """Model channels at the drive's sample times for given nuisance values.
+
+    The body signals go through the sensor chain (:mod:`halfcar.sensor`): low-passed on
+    the response's fine grid at ``sensor.cutoff_hz`` (or the fitted ``sensor_cutoff``
+    nuisance), sampled at the stamps minus the latency, scaled and biased. ``cache``
+    (a dict owned by the caller) reuses the fine-grid observation of one response.
+    """
     mount = mount or ImuMount()
+    sensor = sensor or IDEAL_SENSOR
     if "mount_pitch" in nuis:
         r, _, y = mount.rpy
         mount = ImuMount(position=mount.position, rpy=(r, float(nuis["mount_pitch"]), y))
-    tau = np.asarray(drive_t, float) - nuis["t_bump"] + t_ref
+    tau = np.asarray(drive_t, float) - nuis["t_bump"] + t_ref - sensor.latency
     # FitProblem simulates only until the body has settled after the bump: past the end the
     # response is at rest, so hold its last state.
     tau = np.minimum(tau, response.t[-1])
-    obs = nonlinear.observe(response, tau, effects, mount)
+    fc = nuis.get("sensor_cutoff", sensor.cutoff_hz)
+    fs = grid_rate(response.t)
+    if fc is None or fc >= 0.45 * fs:
+        obs = nonlinear.observe(response, tau, effects, mount)
+    else:
+        # observe on the fine grid from the start (the filter's state) to the last sample,
+        # low-pass only the components the channels use, then point-sample
+        comps = sorted({_COMPONENT[c] for c in channels})
+        key = (id(response), mount, float(fc), tuple(comps))
+        obs_f = None if cache is None else cache.get(key)
+        if obs_f is None:
+            raw_key = (id(response), mount)
+            raw = None if cache is None else cache.get(raw_key)
+            if raw is None:
+                n_used = int(min(np.searchsorted(response.t, tau.max()) + 2, response.t.size))
+                raw = nonlinear.observe(response, response.t[:max(n_used, 2)], effects, mount)
+                if cache is not None:
+                    cache[raw_key] = raw
+            sig = {k: (raw[k[0]] if k[1] is None else raw[k[0]][:, k[1]]) for k in comps}
+            tf = response.t[:raw["pitch"].shape[0]]
+            obs_f = (tf, filter_signals(tf, sig, sensor, fc))
+            if cache is not None:
+                cache[key] = obs_f
+        tf, filt = obs_f
+        obs = {k: sample(tf, v, tau, sensor, latency=0.0) for k, v in filt.items()}
+        obs = _ObsView(obs)
+    scale, ab, gb = sensor.accel_scale, sensor.accel_bias, sensor.gyro_bias
     out = {}
     for c in channels:
         if c == "accel_x":
-            out[c] = obs["accel"][:, 0] + nuis.get("accel_bias_x", 0.0)
+            out[c] = scale[0] * obs["accel"][:, 0] + ab[0] + nuis.get("accel_bias_x", 0.0)
         elif c == "accel_z":
-            out[c] = obs["accel"][:, 2] + nuis.get("accel_bias_z", 0.0)
+            out[c] = scale[2] * obs["accel"][:, 2] + ab[2] + nuis.get("accel_bias_z", 0.0)
         elif c == "gyro_y":
-            out[c] = obs["gyro"][:, 1] + nuis.get("gyro_bias_y", 0.0)
+            out[c] = obs["gyro"][:, 1] + gb[1] + nuis.get("gyro_bias_y", 0.0)
         elif c == "pitch":
             out[c] = obs["pitch"] + nuis.get("pitch_bias", 0.0)
         elif c == "vertical_acceleration":
@@ -469,6 +553,25 @@ def predict_channels(response: Response, drive_t, nuis: dict, channels, effects=
         else:
             raise FitError(f"unknown channel {c!r}")
     return out
+
+
+#: Observed component (signal, axis) behind each channel (the low-pass acts on these).
+_COMPONENT = {"accel_x": ("accel", 0), "accel_z": ("accel", 2), "gyro_y": ("gyro", 1),
+              "pitch": ("pitch", None), "vertical_acceleration": ("vertical_acceleration", None)}
+
+
+class _ObsView(dict):
+    """Filtered components, read like :func:`nonlinear.observe` output (``obs["accel"]``)."""
+
+    def __getitem__(self, name):
+        if name in ("accel", "gyro"):
+            n = next(iter(self.values())).shape[0]
+            out = np.full((n, 3), np.nan)
+            for j in range(3):
+                if (name, j) in self:
+                    out[:, j] = dict.__getitem__(self, (name, j))
+            return out
+        return dict.__getitem__(self, (name, None))
 
 
 class FitProblem:
@@ -492,7 +595,8 @@ class FitProblem:
 
     def __init__(self, drives, vehicle: VehicleParams, road: Road, parameters=(), effects=(),
                  nuisance=DEFAULT_NUISANCE, mount: ImuMount | None = None, bounds=None,
-                 t_bump0=None, sim_rate: float = SIM_RATE, settle_time: float | None = 6.0):
+                 t_bump0=None, sim_rate: float = SIM_RATE, settle_time: float | None = SETTLE_TIME,
+                 sensor: SensorChain | None = None, nuisance0=None):
         self.drives = list(drives)
         if not self.drives:
             raise FitError("no drive to fit")
@@ -500,18 +604,21 @@ class FitProblem:
         self.road = road
         self.effects = list(effects)
         self.mount = mount or ImuMount()
+        self.sensor = sensor or IDEAL_SENSOR
         self.sim_rate = sim_rate
         self.channels = [list(d.channels) for d in self.drives]
         self.sigma = [d.noise_std() for d in self.drives]
         if t_bump0 is None:
             t_bump0 = [locate_bump(d, vehicle, road, self.effects, self.mount, sim_rate=sim_rate,
-                                   sigma=s)["t_bump"]
+                                   sigma=s, sensor=self.sensor)["t_bump"]
                        for d, s in zip(self.drives, self.sigma, strict=True)]
         self.nuisance = tuple(nuisance)
         self.specs = build_specs(list(parameters), vehicle, self.effects, len(self.drives),
                                  self.nuisance, bounds=bounds,
                                  drive_kinds=[d.kind for d in self.drives],
-                                 t_bump0=t_bump0, mount_pitch0=float(self.mount.rpy[1]))
+                                 t_bump0=t_bump0, mount_pitch0=float(self.mount.rpy[1]),
+                                 sim_rate=sim_rate, cutoff0=self.sensor.cutoff_hz,
+                                 nuisance0=nuisance0)
         self._fixed_tb = list(t_bump0)
         self.lower = np.array([s.to_z(s.lower) if s.transform == "lin" or s.lower > 0 else -np.inf
                                for s in self.specs])
@@ -583,12 +690,13 @@ class FitProblem:
                     keys[key] = len(groups)
                     groups.append((veh, effs, speed, t_ref))
             responses = self._simulate_groups(groups, di)
+            cache = {}
             for k, (veh, effs, nuis) in enumerate(unpacked):
                 speed = d.speed * nuis[di].get("speed_scale", 1.0)
                 t_ref = self.t_ref(di, nuis[di])
                 resp = responses[keys[self._sim_key(veh, effs, speed) + (t_ref,)]]
                 pred = predict_channels(resp, d.t, nuis[di], self.channels[di], effs,
-                                        self.mount, t_ref)
+                                        self.mount, t_ref, self.sensor, cache)
                 rows[k].extend((pred[c] - d.channels[c]) / self.sigma[di][c]
                                for c in self.channels[di])
         self.n_evaluations += len(Z)
@@ -640,7 +748,8 @@ class FitProblem:
 # -- bump location ------------------------------------------------------------------------
 
 def locate_bump(drive: Drive, vehicle: VehicleParams, road: Road, effects=(), mount=None, *,
-                sim_rate: float = SIM_RATE, sigma: dict | None = None, step=None) -> dict:
+                sim_rate: float = SIM_RATE, sigma: dict | None = None, step=None,
+                sensor: SensorChain | None = None) -> dict:
     """Find when the front tyre meets the bump by a shift search of the model against the data.
 
     For each candidate arrival time on a grid (a quarter of the sample period),
@@ -649,53 +758,122 @@ def locate_bump(drive: Drive, vehicle: VehicleParams, road: Road, effects=(), mo
     over a constant-only model is the detection statistic, summed over
     channels. The best grid point is returned with the statistic.
 
+    Time and memory are linear in the samples: the data are spread onto a uniform
+    grid (the adjoint of linear interpolation, so each sum is exact for the model
+    interpolated linearly) and the three sums the regression needs
+    (``sum y m``, ``sum m``, ``sum m^2`` over the samples, for every shift) are FFT
+    cross-correlations. The request is checked against the memory budget
+    (:mod:`halfcar.budget`) before anything is allocated.
+
     Raises
     ------
     FitError
-        When no alignment explains the data better than noise: the drive never
-        crosses the bump (or the bump is not in the recording).
+        When no alignment explains the data better than noise (the drive never
+        crosses the bump, or the bump is not in the recording); the message names
+        the criterion that failed and its value.
+    BudgetError
+        When the shift grid would need more memory than the budget.
     """
+    import scipy.signal
+
+    from .budget import array_bytes, require
+
     sigma = sigma or drive.noise_std()
     chans = list(drive.channels)
     t = drive.t
     dt = float(np.median(np.diff(t)))
-    step = step or dt / 4.0
+    h = float(step or dt / 4.0)
     speed = drive.speed
-    L = float(np.asarray(vehicle.wheelbase))
+    L = float(np.max(np.asarray(vehicle.wheelbase)))
     event = L / speed
     # the front event must be in the record (the rear may fall after its end)
-    grid = np.arange(t[0] - 0.5 * dt, t[-1] - min(event, 1.0), step)
-    if grid.size < 2:
+    s0 = t[0] - 0.5 * dt
+    s_end = t[-1] - min(event, 1.0)
+    n_shift = int(math.floor((s_end - s0) / h))
+    if n_shift < 2:
         raise FitError(f"drive {drive.name!r}: {t[-1] - t[0]:.2f} s of data is too short to "
                        "contain a crossing of the bump")
-    duration = (t[-1] - grid[0]) + T_REF + 0.1
-    resp = simulate_aligned(vehicle, road, [speed], duration, effects, rate=sim_rate)[0]
-    shifted = (t[None, :] - grid[:, None]).ravel()
-    obs = predict_channels(resp, shifted, {"t_bump": 0.0}, chans, effects, mount)
-    gain = np.zeros(grid.size)
-    corr_sum = np.zeros(grid.size)
+    n_data = int(math.floor((t[-1] - t[0]) / h)) + 2
+    n_model = n_data + n_shift - 1
+    # model series (4 observed signals x 3 axes at most), splatted data, FFT work arrays
+    require(array_bytes(n_model, 16) + array_bytes(n_data, 2 * len(chans) + 2)
+            + array_bytes(2 * n_model, 6),
+            f"bump location over {t[-1] - t[0]:.0f} s at a {1e3 * h:.3g} ms shift step "
+            f"({n_shift} shifts; drive {drive.name!r})")
+    feats = road.features
+    bump_len = (feats[-1][1] - feats[0][0]) if feats else 0.0
+    record = (t[-1] - s0) + T_REF + 0.1
+    if needs_full_lead(effects) or not feats:
+        duration = record
+    else:
+        # after the rear tyre has left the bump and the body has settled the response is
+        # at rest: the model is held there (predict_channels), no long tail is simulated
+        duration = min(record, T_REF + (L + bump_len) / (0.8 * speed) + SETTLE_TIME)
+    resp = simulate_aligned(vehicle, road, [speed], max(duration, T_REF + 1.0), effects,
+                            rate=sim_rate)[0]
+    # model value at time tau after the arrival: f(tau_m), tau_m = tau0 + m h
+    tau0 = (t[0] - s0) - (n_shift - 1) * h
+    tau = tau0 + h * np.arange(n_model)
+    f_all = predict_channels(resp, tau, {"t_bump": 0.0}, chans, effects, mount,
+                             sensor=sensor)
+    # data splatted on u_k = t0 + k h with linear-interpolation weights
+    pos = (t - t[0]) / h
+    k0 = np.minimum(np.floor(pos).astype(int), n_data - 2)
+    w1 = pos - k0
+    w0 = 1.0 - w1
+
+    def splat(v):
+        out = np.zeros(n_data)
+        np.add.at(out, k0, w0 * v)
+        np.add.at(out, k0 + 1, w1 * v)
+        return out
+
+    def corr(F, Y):  # C_j = sum_k Y_k F[k - j + n_shift - 1], j = 0..n_shift-1
+        return scipy.signal.fftconvolve(F, Y[::-1], mode="valid")[::-1]
+
+    ones = splat(np.ones(t.size))
+    n = t.size
+    gain = np.zeros(n_shift)
+    corr_sum = np.zeros(n_shift)
     for c in chans:
         y = drive.channels[c] - drive.channels[c].mean()
-        m = obs[c].reshape(grid.size, t.size)
-        m = m - m.mean(axis=1, keepdims=True)
-        mm = np.einsum("ij,ij->i", m, m)
-        ym = m @ y
-        g = np.where(mm > 0, ym ** 2 / np.where(mm > 0, mm, 1.0), 0.0)
+        f = f_all[c]
+        f_mean = f.mean()
+        fc = f - f_mean  # conditioning: the regression is invariant to a constant in f
+        sf = corr(fc, ones)
+        sff = corr(fc * fc, ones)
+        ym = corr(fc, splat(y))
+        mm = np.maximum(sff - sf * sf / n, 0.0)
+        scale_ok = mm > 1e-12 * max(float(np.max(mm)), 1e-300)
+        g = np.where(scale_ok, ym ** 2 / np.where(scale_ok, mm, 1.0), 0.0)
         # only a positive gain is a physical match (a flipped sign is a different bump)
         g = np.where(ym > 0, g, 0.0)
         gain += g / sigma[c] ** 2
-        corr_sum += np.where(mm > 0, ym / np.sqrt(np.where(mm > 0, mm, 1.0) * (y @ y + 1e-300)),
-                             0.0)
+        corr_sum += np.where(scale_ok, ym / np.sqrt(np.where(scale_ok, mm, 1.0)
+                                                    * (y @ y + 1e-300)), 0.0)
+    grid = s0 + h * np.arange(n_shift)
     best = int(np.argmax(gain))
     stat = float(gain[best])
-    corr = float(corr_sum[best] / len(chans))
-    if stat < DETECTION_CHI2 or corr < 0.3:
-        raise FitError(
+    corr_best = float(corr_sum[best] / len(chans))
+    failed = []
+    if stat < DETECTION_CHI2:
+        failed.append(f"best chi-square gain {stat:.1f} < {DETECTION_CHI2:.0f}")
+    if corr_best < DETECTION_CORRELATION:
+        failed.append(f"correlation at the best alignment {corr_best:.2f} < "
+                      f"{DETECTION_CORRELATION:.2f}")
+    if failed:
+        passed = []
+        if stat >= DETECTION_CHI2:
+            passed.append(f"chi-square gain {stat:.1f} passed")
+        if corr_best >= DETECTION_CORRELATION:
+            passed.append(f"correlation {corr_best:.2f} passed")
+        raise AlignmentError(
             f"drive {drive.name!r} never crosses the bump: no alignment of the model with the "
-            f"data beats noise (best chi-square gain {stat:.1f} < {DETECTION_CHI2:.0f} or "
-            f"correlation {corr:.2f} < 0.30). Check the road in the scenario, the speed, or "
-            "that the recording contains the bump.")
-    return {"t_bump": float(grid[best]), "statistic": stat, "correlation": corr,
+            f"data beats noise ({' and '.join(failed)}"
+            + (f"; {', '.join(passed)}" if passed else "") + "). Check the road in the "
+            "scenario, the speed, or that the recording contains the bump.",
+            statistic=stat, correlation=corr_best)
+    return {"t_bump": float(grid[best]), "statistic": stat, "correlation": corr_best,
             "grid": grid, "gain": gain}
 
 
@@ -907,7 +1085,7 @@ class FitResult:
             resp = simulate_aligned(self.vehicle, prob.road, [speed], prob.durations[di],
                                     self.effects, rate=prob.sim_rate, t_ref=t_ref)[0]
             out.append(predict_channels(resp, d.t, nuis, list(d.channels), self.effects,
-                                        prob.mount, t_ref))
+                                        prob.mount, t_ref, prob.sensor))
         return out
 
 
@@ -940,7 +1118,8 @@ def _identifiability(specs, values, se, corr, jtj_cond, names) -> list[str]:
 def calibrate(drives, vehicle: VehicleParams, road: Road, parameters=("kfs", "krs", "bf", "br"),
               *, effects=(), nuisance=DEFAULT_NUISANCE, mount: ImuMount | None = None,
               bounds=None, t_bump0=None, max_evaluations: int = 200, reweight: bool = True,
-              sim_rate: float = SIM_RATE, progress=None, coarse: bool = True) -> FitResult:
+              sim_rate: float = SIM_RATE, progress=None, coarse: bool = True,
+              sensor: SensorChain | None = None, nuisance0=None) -> FitResult:
     """Fit model parameters and nuisance terms to one or more drives.
 
     Parameters
@@ -973,7 +1152,7 @@ def calibrate(drives, vehicle: VehicleParams, road: Road, parameters=("kfs", "kr
     drives = [drives] if isinstance(drives, Drive) else list(drives)
     say = progress or (lambda msg: None)
     prob = FitProblem(drives, vehicle, road, parameters, effects, nuisance, mount, bounds,
-                      t_bump0, sim_rate)
+                      t_bump0, sim_rate, sensor=sensor, nuisance0=nuisance0)
     say(f"bump arrival located at {', '.join(f'{t:.2f}' for t in prob._fixed_tb)} s; fitting "
         f"{len(prob.specs)} unknowns to {sum(d.t.size for d in drives)} samples")
     z = prob.z0
@@ -1132,12 +1311,15 @@ def calibrate_scenario(drives, scenario: Scenario, *, parameters=None, effects=N
 def simulate_drive(vehicle: VehicleParams, road: Road, speed: float, effects=(), *,
                    mount: ImuMount | None = None, rate: float = 10.0, noise=None,
                    t_bump: float = 2.0, duration: float = 10.0, seed: int | None = 0,
-                   frame_id: str = "imu_link") -> ImuSeries:
+                   frame_id: str = "imu_link", sensor: SensorChain | None = None,
+                   sim_rate: float = 1000.0) -> ImuSeries:
     """A synthetic measured drive: what the IMU reports when the front tyre meets the bump at
     ``t_bump`` (s on the recording's clock), with the same forward model the fit uses.
 
-    ``noise`` is an :class:`~halfcar.imu.ImuNoise` (default: none). With no effect this
-    equals :func:`halfcar.imu.synthesize_imu` of :func:`halfcar.solver.simulate`.
+    ``noise`` is an :class:`~halfcar.imu.ImuNoise` (default: none); ``sensor`` the IMU's
+    signal chain (:class:`~halfcar.sensor.SensorChain`: low-pass at ``sim_rate``, stamp
+    latency, scale and biases; default: ideal point sampling). With no effect and an ideal
+    sensor this equals :func:`halfcar.imu.synthesize_imu` of :func:`halfcar.solver.simulate`.
     """
     from .imu import ImuNoise
 
@@ -1146,20 +1328,26 @@ def simulate_drive(vehicle: VehicleParams, road: Road, speed: float, effects=(),
     rng = np.random.default_rng(seed)
     # the simulation starts with the recording when an effect acts before the bump
     t_ref = t_bump if needs_full_lead(effects) else T_REF
+    sensor = sensor or IDEAL_SENSOR
     resp = simulate_aligned(vehicle, road, [speed], max(duration - t_bump, 0.0) + t_ref + 0.1,
-                            effects, rate=1000.0, t_ref=t_ref)[0]
+                            effects, rate=sim_rate, t_ref=t_ref)[0]
     ts = np.arange(0.0, duration + 1e-12, 1.0 / rate)
     if noise.jitter_std:
         ts = np.sort(np.clip(ts + rng.normal(0.0, noise.jitter_std, ts.shape), 0.0, duration))
     ts = ts[rng.random(ts.shape) >= noise.drop_probability]
-    obs = nonlinear.observe(resp, ts - t_bump + t_ref, effects, mount)
-    acc = obs["accel"] + np.asarray(noise.accel_bias) + rng.normal(0, noise.accel_std,
-                                                                   obs["accel"].shape)
-    gyr = obs["gyro"] + np.asarray(noise.gyro_bias) + rng.normal(0, noise.gyro_std,
-                                                                 obs["gyro"].shape)
+    if sensor.ideal:
+        obs = nonlinear.observe(resp, ts - t_bump + t_ref, effects, mount)
+        acc0, gyr0 = obs["accel"], obs["gyro"]
+    else:
+        from .sensor import sense
+
+        fine = nonlinear.observe(resp, resp.t, effects, mount)
+        acc0, gyr0, _ = sense(resp.t, fine["accel"], fine["gyro"], ts - t_bump + t_ref, sensor)
+    acc = acc0 + np.asarray(noise.accel_bias) + rng.normal(0, noise.accel_std, acc0.shape)
+    gyr = gyr0 + np.asarray(noise.gyro_bias) + rng.normal(0, noise.gyro_std, gyr0.shape)
     return ImuSeries(ts, acc, gyr, None, frame_id,
                      meta={"rate": rate, "mount": mount, "noise": noise, "t_bump": t_bump,
-                           "speed": speed})
+                           "speed": speed, "sensor": sensor})
 
 
 __all__ = ["ESTIMATE_CHANNELS", "Drive", "FitError", "FitProblem", "FitResult", "ParamSpec",

@@ -167,28 +167,37 @@ def specific_force(kin: dict, mount: ImuMount, g: float = GRAVITY):
     Rigid-body kinematics for planar motion; exact in the pitch angle (no
     small-angle approximation in the rotation).
     """
-    theta = -np.asarray(kin["pitch"])  # REP-103 pitch about +y
-    w = -np.asarray(kin["pitch_rate"])
-    a = -np.asarray(kin["pitch_acceleration"])
+    theta = -np.asarray(kin["pitch"], float)  # REP-103 pitch about +y
+    w = -np.asarray(kin["pitch_rate"], float)
+    a = -np.asarray(kin["pitch_acceleration"], float)
     n = theta.shape[0]
-    r = np.asarray(mount.position, dtype=float)
+    rx, ry, rz = (float(v) for v in mount.position)
+    # planar rigid body: omega = (0, w, 0), alpha = (0, a, 0);
+    # alpha x r + omega x (omega x r) in the body frame
+    rel_x = a * rz - w * w * rx
+    rel_z = -a * rx - w * w * rz
+    c, s = np.cos(theta), np.sin(theta)
+    # world = R_y(theta) body: (c x + s z, y, -s x + c z)
+    a_wx = np.broadcast_to(np.asarray(kin["longitudinal_acceleration"], float), (n,)) \
+        + c * rel_x + s * rel_z
+    a_wz = np.asarray(kin["heave_acceleration"], float) - s * rel_x + c * rel_z
+    f_wz = a_wz + g
+    # body = R_y(-theta) world: (c x - s z, y, s x + c z)
+    f_body = np.stack([c * a_wx - s * f_wz, np.zeros(n), s * a_wx + c * f_wz], axis=1)
     omega = np.zeros((n, 3))
     omega[:, 1] = w
-    alpha = np.zeros((n, 3))
-    alpha[:, 1] = a
-    rel_body = np.cross(alpha, r) + np.cross(omega, np.cross(omega, r))
-    R_wb = Rotation.from_euler("y", theta[:, None])
-    a_cog = np.zeros((n, 3))
-    a_cog[:, 0] = kin["longitudinal_acceleration"]
-    a_cog[:, 2] = kin["heave_acceleration"]
-    a_world = a_cog + R_wb.apply(rel_body)
-    f_world = a_world + np.array([0.0, 0.0, g])
-    f_body = R_wb.inv().apply(f_world)
-    R_bi = mount.rotation
-    accel = R_bi.inv().apply(f_body)
-    gyro = R_bi.inv().apply(omega)
-    orientation = (R_wb * R_bi).as_quat()  # (x, y, z, w)
-    vertical = a_world[:, 2]
+    if mount.rpy == (0.0, 0.0, 0.0):
+        accel, gyro = f_body, omega
+        qx, qy, qz, qw = 0.0, 0.0, 0.0, 1.0
+    else:
+        R_bi = mount.rotation.as_matrix()  # IMU -> body; its transpose maps body -> IMU
+        accel, gyro = f_body @ R_bi, omega @ R_bi
+        qx, qy, qz, qw = mount.rotation.as_quat()
+    # orientation R_wb * R_bi as a Hamilton product of (0, sin, 0, cos)(theta / 2) and q_bi
+    sh, ch = np.sin(theta / 2), np.cos(theta / 2)
+    orientation = np.stack([ch * qx + sh * qz, ch * qy + sh * qw, ch * qz - sh * qx,
+                            ch * qw - sh * qy], axis=1)
+    vertical = a_wz
     return accel, gyro, orientation, vertical
 
 

@@ -22,6 +22,7 @@ import numpy as np
 from .imu import ImuMount, ImuNoise
 from .params import PARAM_NAMES, ParameterError, VehicleParams
 from .road import Road, road_from_dict
+from .sensor import SensorChain, SensorError, sensor_from_dict
 
 
 class ScenarioError(ValueError):
@@ -30,7 +31,7 @@ class ScenarioError(ValueError):
 
 #: Nuisance terms the fitter knows (see :mod:`halfcar.fit`).
 NUISANCE_NAMES = ("t_bump", "accel_bias", "gyro_bias", "speed_scale", "mount_pitch",
-                  "pitch_bias")
+                  "pitch_bias", "sensor_cutoff")
 DEFAULT_NUISANCE = ("t_bump", "accel_bias", "gyro_bias", "speed_scale")
 #: Channels a fit can use: raw IMU (default) or estimator output.
 IMU_CHANNELS = ("accel_x", "accel_z", "gyro_y")
@@ -48,6 +49,9 @@ class ImuSpec:
     mount : position/orientation on the body; ``mount_known`` says whether the
         user gave one (otherwise the CoG, level, is assumed).
     noise : per-channel white-noise std if known (used as the first weighting).
+    sensor : the IMU's signal chain (:class:`halfcar.sensor.SensorChain`: internal
+        low-pass, stamp latency, fusion lag, biases, scale) when the user states it;
+        None: unknown (the analysis then fits the low-pass cutoff as a nuisance).
     """
 
     rate: float | None = None
@@ -55,6 +59,7 @@ class ImuSpec:
     mount: ImuMount = field(default_factory=ImuMount)
     mount_known: bool = False
     noise: ImuNoise | None = None
+    sensor: SensorChain | None = None
 
 
 @dataclass(frozen=True)
@@ -107,6 +112,9 @@ class Scenario:
                        + ", ".join(self.vehicle_defaulted))
         if not self.imu.mount_known:
             out.append("IMU mount not given: assumed at the CoG, level")
+        if self.imu.sensor is None:
+            out.append("IMU sensor chain not given: its low-pass cutoff is estimated "
+                       "(sensor_cutoff nuisance)")
         return out
 
     def to_dict(self) -> dict:
@@ -137,6 +145,8 @@ class Scenario:
         if self.imu.noise is not None:
             d["imu"]["noise"] = {"accel_std": self.imu.noise.accel_std,
                                  "gyro_std": self.imu.noise.gyro_std}
+        if self.imu.sensor is not None:
+            d["imu"]["sensor"] = self.imu.sensor.to_dict()
         return d
 
 
@@ -145,7 +155,7 @@ class Scenario:
 _TOP_KEYS = {"vehicle", "speed", "road", "imu", "effects", "effect_files", "fit", "name",
              "description"}
 _REQUIRED = ("speed", "road")
-_IMU_KEYS = {"rate", "topic", "mount", "noise"}
+_IMU_KEYS = {"rate", "topic", "mount", "noise", "sensor"}
 _MOUNT_KEYS = {"position", "rpy_deg", "rpy"}
 _NOISE_KEYS = {"accel_std", "gyro_std"}
 _FIT_KEYS = {"parameters", "bounds", "nuisance", "channels", "window", "max_evaluations"}
@@ -277,9 +287,15 @@ def scenario_from_dict(data, *, source: str = "<scenario>", base_dir=None) -> Sc
         c.keys(ndata, _NOISE_KEYS, "imu.noise")
         noise = ImuNoise(**{k: c.number(v, f"imu.noise.{k}", positive=True)
                             for k, v in ndata.items()})
+    sensor = None
+    if idata.get("sensor") is not None:
+        try:
+            sensor = sensor_from_dict(idata["sensor"])
+        except SensorError as exc:
+            raise ScenarioError(f"{source}: {exc}") from None
     imu = ImuSpec(rate=c.number(idata.get("rate"), "imu.rate", positive=True, allow_none=True),
                   topic=c.string(idata.get("topic"), "imu.topic", allow_none=True),
-                  mount=mount, mount_known=known, noise=noise)
+                  mount=mount, mount_known=known, noise=noise, sensor=sensor)
 
     # effects
     effects = []

@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 from .imu import PHONE_NOISE, ImuMount
 from .params import VehicleParams
 from .road import ParabolicBump
+from .sensor import PHONE_SENSOR, SensorChain
 
 KMH = 1 / 3.6
 
@@ -82,13 +83,19 @@ def hidden_cases(full: bool = False) -> list[HiddenCase]:
 
 
 def make_drive(case: HiddenCase, *, seed: int = 0, t_bump: float = 1.5,
-               duration: float = 8.0, noise=PHONE_NOISE, mount: ImuMount | None = None):
-    """The measured drive of ``case`` as a :class:`halfcar.fit.Drive` at the stated speed."""
+               duration: float = 8.0, noise=PHONE_NOISE, mount: ImuMount | None = None,
+               sensor: SensorChain | None = PHONE_SENSOR):
+    """The measured drive of ``case`` as a :class:`halfcar.fit.Drive` at the stated speed.
+
+    ``sensor`` is the phone's signal chain (default :data:`halfcar.sensor.PHONE_SENSOR`: a
+    2nd-order 20 Hz low-pass, stamp latency); the diagnosis is not told it.
+    """
     from . import effects as lib
     from .fit import drive_from_imu, simulate_drive
 
     effs = [lib.get_effect(case.effect, **case.values)] if case.effect else []
     truth = VehicleParams().replace(**case.truth)
     imu = simulate_drive(truth, ParabolicBump(), case.speed, effs, mount=mount, noise=noise,
-                         rate=case.rate, t_bump=t_bump, duration=duration, seed=seed)
+                         rate=case.rate, t_bump=t_bump, duration=duration, seed=seed,
+                         sensor=sensor)
     return drive_from_imu(imu, case.speed, name=case.name)
