@@ -31,17 +31,20 @@ HERE = Path(__file__).resolve().parent
 #: name -> (recipe, one-line description for bags/README.md)
 RECIPES = {
     "suv_bump_4p6kmh": (
+        # the paper's drive, kept with an ideal (point-sampling) sensor: the estimator's replay
+        # test compares its output with the body truth at the stamps
         DriveRecipe(speed=DEFAULT_SPEED, seed=1),
         "Table 3 SUV over the paper's 4 cm x 40 cm bump at the default speed "
-        f"({3.6 * DEFAULT_SPEED:.2f} km/h); phone level at the CoG, 10 Hz, PHONE_NOISE"),
+        f"({3.6 * DEFAULT_SPEED:.2f} km/h); phone level at the CoG, 10 Hz, PHONE_NOISE, "
+        "ideal sensor (no low-pass)"),
     "suv_bump_10kmh": (
-        DriveRecipe(speed=10.0 / 3.6, seed=2),
-        "the same at 10 km/h; phone level at the CoG, 10 Hz, PHONE_NOISE"),
+        DriveRecipe(speed=10.0 / 3.6, seed=2, sensor="phone"),
+        "the same at 10 km/h; phone level at the CoG, 10 Hz, PHONE_NOISE, PHONE_SENSOR"),
     "suv_bump_tilted_phone": (
-        DriveRecipe(speed=DEFAULT_SPEED, seed=3, mount_position=(0.4, 0.15, 0.2),
-                    mount_rpy_deg=(4.0, -7.0, 20.0)),
+        DriveRecipe(speed=DEFAULT_SPEED, seed=3, sensor="phone",
+                    mount_position=(0.4, 0.15, 0.2), mount_rpy_deg=(4.0, -7.0, 20.0)),
         "default speed; phone in a cup holder 0.4 m ahead, 0.15 m left, 0.2 m above the CoG, "
-        "tilted roll 4, pitch -7, yaw 20 deg; 10 Hz, PHONE_NOISE"),
+        "tilted roll 4, pitch -7, yaw 20 deg; 10 Hz, PHONE_NOISE, PHONE_SENSOR"),
 }
 
 
@@ -60,10 +63,10 @@ def effect_recipes() -> dict:
         return {}
     effect = effect_from_spec({"name": "damper_asymmetry", "asymmetry": 0.4})
     return {"suv_bump_10kmh_effect": (
-        DriveRecipe(speed=10.0 / 3.6, seed=4, effects=(effect,)),
+        DriveRecipe(speed=10.0 / 3.6, seed=4, sensor="phone", effects=(effect,)),
         "10 km/h over the bump with a hidden effect: dampers stiffer in rebound "
         "(damper_asymmetry a = 0.4, rebound/compression 2.3); phone level at the CoG, 10 Hz, "
-        "PHONE_NOISE")}
+        "PHONE_NOISE, PHONE_SENSOR")}
 
 
 def all_recipes() -> dict:

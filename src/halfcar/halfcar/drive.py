@@ -14,9 +14,13 @@ from .bagio import TruthSeries, truth_from_response
 from .imu import IMU_NOISE, PHONE_NOISE, ImuMount, ImuNoise, ImuSeries, synthesize_imu
 from .params import VehicleParams
 from .road import road_from_dict
+from .sensor import PHONE_SENSOR, SensorChain
 from .solver import DEFAULT_SPEED
 
 NOISE_PRESETS = {"phone": PHONE_NOISE, "imu": IMU_NOISE, "none": ImuNoise()}
+#: Sensor chains by name (:mod:`halfcar.sensor`): a phone's (2nd-order 20 Hz low-pass, 5 ms
+#: stamp latency, 50 ms fusion lag) or an ideal point-sampling sensor.
+SENSOR_PRESETS = {"phone": PHONE_SENSOR, "none": SensorChain()}
 
 
 @dataclass
@@ -30,6 +34,7 @@ class DriveRecipe:
     speed : m/s.
     rate : IMU sample rate (Hz).
     noise : name in :data:`NOISE_PRESETS`.
+    sensor : name in :data:`SENSOR_PRESETS`: the IMU's own signal chain.
     mount_position : lever arm of the phone from the CoG (m, body frame).
     mount_rpy_deg : roll, pitch, yaw of the phone frame in the body frame (deg).
     seed : noise/jitter seed.
@@ -44,6 +49,7 @@ class DriveRecipe:
     speed: float = DEFAULT_SPEED
     rate: float = 10.0
     noise: str = "phone"
+    sensor: str = "none"
     mount_position: tuple = (0.0, 0.0, 0.0)
     mount_rpy_deg: tuple = (0.0, 0.0, 0.0)
     seed: int = 0
@@ -56,6 +62,9 @@ class DriveRecipe:
         if self.noise not in NOISE_PRESETS:
             raise ValueError(f"noise must be one of {', '.join(NOISE_PRESETS)}; "
                              f"got {self.noise!r}")
+        if self.sensor not in SENSOR_PRESETS:
+            raise ValueError(f"sensor must be one of {', '.join(SENSOR_PRESETS)}; "
+                             f"got {self.sensor!r}")
         for name in ("speed", "rate"):
             v = getattr(self, name)
             if not (np.isfinite(v) and v > 0):
@@ -97,7 +106,7 @@ def simulate_drive(recipe: DriveRecipe | None = None) -> tuple[ImuSeries, TruthS
     imu, _ = synthesize_imu(response, recipe.rate, mount=recipe.mount,
                             noise=NOISE_PRESETS[recipe.noise],
                             with_orientation=recipe.with_orientation, seed=recipe.seed,
-                            frame_id=recipe.frame_id)
+                            frame_id=recipe.frame_id, sensor=SENSOR_PRESETS[recipe.sensor])
     truth = truth_from_response(response, imu.t, recipe.mount)
     imu.meta["recipe"] = recipe.to_dict()
     truth.meta["recipe"] = recipe.to_dict()

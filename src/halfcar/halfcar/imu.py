@@ -213,11 +213,17 @@ def synthesize_imu(
     seed: int | None = 0,
     frame_id: str = "imu_link",
     g: float = GRAVITY,
+    sensor=None,
 ) -> tuple[ImuSeries, ImuTruth]:
     """Sample what an IMU on the body reports during ``response``.
 
     The response's fine time grid is interpolated (linearly) at the IMU's
     sample times ``t_start + k / rate`` (+ jitter; some samples dropped).
+    With a ``sensor`` (:class:`halfcar.sensor.SensorChain`) the specific force
+    and rate go through the chip's chain first: low-passed on the fine grid,
+    point-sampled at the stamps minus its latency, scaled and biased; the
+    orientation lags by its fusion time constant. The truth is the body at the
+    stamps, before the chain.
 
     Returns
     -------
@@ -239,10 +245,16 @@ def synthesize_imu(
     ts = ts[keep]
     sampled = {k: np.interp(ts, response.t, v) for k, v in kin.items()}
     accel, gyro, orientation, vertical = specific_force(sampled, mount, g)
+    truth_accel, truth_gyro = accel, gyro
+    if sensor is not None and not sensor.ideal:
+        from .sensor import sense
+
+        f_acc, f_gyr, f_q, _ = specific_force(kin, mount, g)
+        accel, gyro, orientation = sense(response.t, f_acc, f_gyr, ts, sensor, orientation=f_q)
     acc_n = accel + np.asarray(noise.accel_bias) + rng.normal(0.0, noise.accel_std, accel.shape)
     gyr_n = gyro + np.asarray(noise.gyro_bias) + rng.normal(0.0, noise.gyro_std, gyro.shape)
     imu = ImuSeries(ts, acc_n, gyr_n, orientation if with_orientation else None, frame_id,
-                    meta={"rate": rate, "mount": mount, "noise": noise})
+                    meta={"rate": rate, "mount": mount, "noise": noise, "sensor": sensor})
     truth = ImuTruth(ts, sampled["pitch"], sampled["pitch_rate"],
-                     sampled["heave_acceleration"], vertical, accel, gyro)
+                     sampled["heave_acceleration"], vertical, truth_accel, truth_gyro)
     return imu, truth

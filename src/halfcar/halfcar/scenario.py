@@ -113,8 +113,8 @@ class Scenario:
         if not self.imu.mount_known:
             out.append("IMU mount not given: assumed at the CoG, level")
         if self.imu.sensor is None:
-            out.append("IMU sensor chain not given: its low-pass cutoff is estimated "
-                       "(sensor_cutoff nuisance)")
+            out.append("IMU sensor chain not given: diagnose and lab estimate its low-pass "
+                       "cutoff (sensor_cutoff nuisance; add it to fit.nuisance to fit it too)")
         return out
 
     def to_dict(self) -> dict:
