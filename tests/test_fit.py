@@ -136,10 +136,19 @@ def test_drive_that_never_crosses_the_bump_is_refused():
         calibrate(drive, START, ROAD, FITTED)
 
 
-def test_non_convergence_gives_a_clear_message():
+def test_a_spent_budget_gives_the_best_so_far_result_marked_not_converged():
     drive, _ = phone_drive(seed=4)
-    with pytest.raises(FitError, match="did not converge after .* evaluations"):
-        calibrate(drive, START, ROAD, FITTED, max_evaluations=2)
+    full = calibrate(drive, START, ROAD, FITTED, reweight=False)  # one weighting: chi2 compare
+    assert full.converged and full.n_evaluations <= full.max_evaluations
+    budget = full.n_evaluations // 3
+    res = calibrate(drive, START, ROAD, FITTED, max_evaluations=budget, reweight=False)
+    assert not res.converged and res.status == "not converged"
+    assert res.n_evaluations <= budget  # every model evaluation counts, Jacobian columns too
+    assert "not converged" in res.warnings[0] and "max_evaluations" in res.warnings[0]
+    assert full.chi2 <= res.chi2 < res.initial_chi2  # best so far: better than the start
+    assert res.to_dict()["status"] == "not converged"
+    fp0, fp1 = res.fit_percent_initial[0], full.fit_percent[0]
+    assert set(fp0) == set(drive.channels) and all(fp1[c] >= fp0[c] for c in fp0)
 
 
 def test_result_is_json_able_and_carries_the_calibrated_vehicle():

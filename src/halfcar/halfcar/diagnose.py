@@ -146,7 +146,7 @@ def _effect_names(effect, parameters=()):
 
 
 def fit_with_effect(drives, base: FitResult, road: Road, effect, *, parameters=BASE_PARAMETERS,
-                    nuisance=DIAGNOSIS_NUISANCE, mount=None, max_evaluations=200,
+                    nuisance=DIAGNOSIS_NUISANCE, mount=None, max_evaluations=2000,
                     sim_rate=SIM_RATE, sensor=None) -> FitResult:
     """Refit ``parameters`` plus every fittable parameter of ``effect`` from ``base``.
 
@@ -382,7 +382,7 @@ def diagnose(drives, vehicle: VehicleParams, road: Road, *, candidates=None,
                                 sim_rate=sim_rate, sensor=sensor, candidates=candidates,
                                 say=say)
     first = calibrate(drives, vehicle, road, parameters, effects=active, nuisance=nuisance,
-                      mount=mount, reweight=False, sim_rate=sim_rate, max_evaluations=600,
+                      mount=mount, reweight=False, sim_rate=sim_rate, max_evaluations=4000,
                       sensor=sensor, t_bump0=t_bump0)
     # Whiten by the noise seen before the bump (a truer chi-square than the MAD guess).
     # The caller's drives are not altered: whitened copies carry the quiet noise.
@@ -395,7 +395,7 @@ def diagnose(drives, vehicle: VehicleParams, road: Road, *, candidates=None,
     drives = quiet
     base = calibrate(drives, first.vehicle, road, parameters, effects=first.effects,
                      nuisance=nuisance, mount=mount, reweight=False, sim_rate=sim_rate,
-                     max_evaluations=600, sensor=sensor, nuisance0=first.nuisance,
+                     max_evaluations=4000, sensor=sensor, nuisance0=first.nuisance,
                      t_bump0=[nu["t_bump"] for nu in first.nuisance])
     base_bic = bic(_rss_result(drives, base), len(base.names))
     base_fp = _fit_percent(drives[0], base)

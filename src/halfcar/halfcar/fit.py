@@ -103,6 +103,8 @@ class Drive:
     speed: float
     name: str = "drive"
     noise: dict | None = None
+    #: channels the recording lacks (name -> why), left out of ``channels``
+    absent: dict = field(default_factory=dict)
 
     def __post_init__(self):
         self.t = np.asarray(self.t, dtype=float)
@@ -120,10 +122,18 @@ class Drive:
                                f"times have {keep.size}")
             chans[k] = v[idx]
         self.channels = chans
+        if not chans:
+            raise FitError(f"drive {self.name!r}: no measured channel")
         good = np.all([np.isfinite(v) for v in chans.values()], axis=0) & np.isfinite(self.t)
         if not np.all(good):
             self.t = self.t[good]
             self.channels = {k: v[good] for k, v in chans.items()}
+            if self.t.size < 10:
+                bad = {k: int(np.sum(~np.isfinite(v))) for k, v in chans.items()}
+                raise FitError(f"drive {self.name!r}: only {self.t.size} samples have every "
+                               f"channel finite (non-finite samples per channel: {bad}); "
+                               "leave out a channel the recording does not have "
+                               "(fit.channels)")
         if not (math.isfinite(self.speed) and self.speed > 0):
             raise FitError(f"drive {self.name!r}: speed must be > 0 m/s; got {self.speed!r}")
 
@@ -147,7 +157,7 @@ class Drive:
     def with_noise(self, noise: dict | None) -> Drive:
         """A copy with the per-channel noise std ``noise`` (this drive is not altered)."""
         return Drive(self.t, dict(self.channels), self.speed, self.name,
-                     None if noise is None else dict(noise))
+                     None if noise is None else dict(noise), dict(self.absent))
 
     def window(self, start=None, end=None) -> Drive:
         m = np.ones(self.t.shape, bool)
@@ -155,13 +165,33 @@ class Drive:
             m &= self.t >= start
         if end is not None:
             m &= self.t <= end
+        if m.sum() < 10:
+            raise FitError(f"drive {self.name!r}: the window [{start}, {end}] s keeps "
+                           f"{int(m.sum())} samples (the record spans {self.t[0]:.2f} .. "
+                           f"{self.t[-1]:.2f} s); at least 10 are needed")
         return Drive(self.t[m], {k: v[m] for k, v in self.channels.items()}, self.speed,
-                     self.name, self.noise)
+                     self.name, self.noise, dict(self.absent))
+
+    def with_channels(self, channels) -> Drive:
+        """A copy holding only ``channels`` (each must be measured)."""
+        missing = [c for c in channels if c not in self.channels]
+        if missing:
+            why = "; ".join(f"{c} {self.absent[c]}" for c in missing if c in self.absent)
+            raise FitError(f"drive {self.name!r} has no channel {missing} (it has "
+                           f"{list(self.channels)}" + (f"; {why}" if why else "") + ")")
+        return Drive(self.t, {c: self.channels[c] for c in channels}, self.speed, self.name,
+                     self.noise, dict(self.absent))
 
 
 def drive_from_imu(imu: ImuSeries, speed: float, *, name: str = "drive",
                    channels=IMU_CHANNELS, noise: dict | None = None) -> Drive:
-    """A :class:`Drive` of raw IMU channels from an :class:`~halfcar.imu.ImuSeries`."""
+    """A :class:`Drive` of raw IMU channels from an :class:`~halfcar.imu.ImuSeries`.
+
+    A sensor the recording does not have is *absent*, not NaN and not zero: a channel
+    whose samples are mostly not finite, or exactly zero throughout (a zero-filled
+    gyro), is left out (see :func:`absent_channels`), and the drive is fitted on the
+    others. Samples where a kept channel is not finite are dropped.
+    """
     if len(imu) < 10:
         raise FitError(f"drive {name!r}: the IMU series has only {len(imu)} samples")
     idx = {"accel_x": ("accel", 0), "accel_z": ("accel", 2), "gyro_y": ("gyro", 1)}
@@ -169,7 +199,31 @@ def drive_from_imu(imu: ImuSeries, speed: float, *, name: str = "drive",
     if bad:
         raise FitError(f"drive {name!r}: unknown IMU channel(s) {bad}; known: {list(idx)}")
     chans = {c: getattr(imu, idx[c][0])[:, idx[c][1]] for c in channels}
-    return Drive(imu.t, chans, speed, name, noise)
+    missing = absent_channels(chans)
+    chans = {c: v for c, v in chans.items() if c not in missing}
+    if not chans:
+        raise FitError(f"drive {name!r}: no usable IMU channel: "
+                       + "; ".join(f"{c} {why}" for c, why in missing.items()))
+    d = Drive(imu.t, chans, speed, name, noise)
+    d.absent = dict(missing)
+    return d
+
+
+def absent_channels(channels: dict) -> dict:
+    """``channel -> reason`` for channels a recording does not really have.
+
+    Mostly non-finite (e.g. an importer's NaN gyro) or exactly zero on every sample
+    (a zero-filled gyro: a real sensor's noise never gives exact zeros throughout).
+    """
+    out = {}
+    for c, v in channels.items():
+        v = np.asarray(v, float)
+        finite = np.isfinite(v)
+        if finite.mean() < 0.5:
+            out[c] = f"is not finite in {100 * (1 - finite.mean()):.0f} % of the samples"
+        elif np.all(v[finite] == 0.0):
+            out[c] = "is exactly zero throughout (no such sensor)"
+    return out
 
 
 def drive_from_estimate(t, pitch, vertical_acceleration, speed: float, *, name="drive",
@@ -282,7 +336,8 @@ def _default_bounds(name, x0):
 
 def build_specs(parameters, vehicle: VehicleParams, effects, n_drives, nuisance, *,
                 bounds=None, drive_kinds=(), t_bump0=(), mount_pitch0=0.0,
-                sim_rate: float = SIM_RATE, cutoff0=None, nuisance0=None) -> list[ParamSpec]:
+                sim_rate: float = SIM_RATE, cutoff0=None, nuisance0=None,
+                drive_channels=None) -> list[ParamSpec]:
     """The fit vector's coordinates: shared model parameters then per-drive nuisances.
 
     ``nuisance0`` (per drive: name -> value, e.g. an earlier fit's ``nuisance``) gives
@@ -332,6 +387,9 @@ def build_specs(parameters, vehicle: VehicleParams, effects, n_drives, nuisance,
                            "'effect.param'")
     for d in range(n_drives):
         kind = drive_kinds[d] if drive_kinds else "imu"
+        # a nuisance term of a channel the drive does not have is not determined: left out
+        chans = set(drive_channels[d]) if drive_channels else set(IMU_CHANNELS) | set(
+            ESTIMATE_CHANNELS)
         for n in nuisance:
             if n == "t_bump":
                 tb = float(t_bump0[d])
@@ -339,18 +397,21 @@ def build_specs(parameters, vehicle: VehicleParams, effects, n_drives, nuisance,
                                        tb + T_BUMP_HALF_WINDOW, "lin", 0.05, d, "s"))
             elif n == "accel_bias":
                 axes = ("x", "z") if kind == "imu" else ("z",)
-                for ax in axes:
+                have = {"x": "accel_x" in chans,
+                        "z": bool({"accel_z", "vertical_acceleration"} & chans)}
+                for ax in (a for a in axes if have[a]):
                     specs.append(ParamSpec(f"accel_bias_{ax}", "nuisance", 0.0, -3.0, 3.0,
                                            "lin", 0.05, d, "m/s^2"))
             elif n == "gyro_bias":
-                if kind == "imu":
+                if kind == "imu" and "gyro_y" in chans:
                     specs.append(ParamSpec("gyro_bias_y", "nuisance", 0.0, -0.3, 0.3, "lin",
                                            0.005, d, "rad/s"))
-                elif "pitch_bias" not in nuisance:  # an estimator turns gyro bias into pitch bias
+                elif kind != "imu" and "pitch" in chans and "pitch_bias" not in nuisance:
+                    # an estimator turns gyro bias into pitch bias
                     specs.append(ParamSpec("pitch_bias", "nuisance", 0.0, -0.3, 0.3, "lin",
                                            0.005, d, "rad"))
             elif n == "pitch_bias":
-                if kind == "estimate":
+                if kind == "estimate" and "pitch" in chans:
                     specs.append(ParamSpec("pitch_bias", "nuisance", 0.0, -0.3, 0.3, "lin",
                                            0.005, d, "rad"))
             elif n == "speed_scale":
@@ -618,7 +679,7 @@ class FitProblem:
                                  drive_kinds=[d.kind for d in self.drives],
                                  t_bump0=t_bump0, mount_pitch0=float(self.mount.rpy[1]),
                                  sim_rate=sim_rate, cutoff0=self.sensor.cutoff_hz,
-                                 nuisance0=nuisance0)
+                                 nuisance0=nuisance0, drive_channels=self.channels)
         self._fixed_tb = list(t_bump0)
         self.lower = np.array([s.to_z(s.lower) if s.transform == "lin" or s.lower > 0 else -np.inf
                                for s in self.specs])
@@ -1011,6 +1072,17 @@ class FitResult:
     #: per drive: channel -> unweighted residual sum of squares (SI units squared)
     residual_ss: list = field(default_factory=list)
     n_samples: int = 0
+    #: False when the evaluation budget ended first (the values are the best so far)
+    converged: bool = True
+    #: the budget of model evaluations (every simulated parameter set, Jacobian columns too)
+    max_evaluations: int = 0
+    #: per drive: channel -> fit % at the start and at the result
+    fit_percent_initial: list = field(default_factory=list)
+    fit_percent: list = field(default_factory=list)
+
+    @property
+    def status(self) -> str:
+        return "converged" if self.converged else "not converged"
 
     @property
     def n_parameters(self) -> int:
@@ -1068,6 +1140,9 @@ class FitResult:
             "chi2": self.chi2, "initial_chi2": self.initial_chi2, "dof": self.dof,
             "reduced_chi2": self.s2, "noise_std": self.noise, "warnings": list(self.warnings),
             "n_evaluations": self.n_evaluations, "n_simulations": self.n_simulations,
+            "max_evaluations": self.max_evaluations, "status": self.status,
+            "converged": self.converged,
+            "fit_percent_initial": self.fit_percent_initial, "fit_percent": self.fit_percent,
             "elapsed_s": self.elapsed_s, "message": self.message,
             "n_samples": self.n_samples, "residual_ss": self.residual_ss,
             "bic": self.bic(), "aic": self.aic(),
@@ -1117,7 +1192,7 @@ def _identifiability(specs, values, se, corr, jtj_cond, names) -> list[str]:
 
 def calibrate(drives, vehicle: VehicleParams, road: Road, parameters=("kfs", "krs", "bf", "br"),
               *, effects=(), nuisance=DEFAULT_NUISANCE, mount: ImuMount | None = None,
-              bounds=None, t_bump0=None, max_evaluations: int = 200, reweight: bool = True,
+              bounds=None, t_bump0=None, max_evaluations: int = 2000, reweight: bool = True,
               sim_rate: float = SIM_RATE, progress=None, coarse: bool = True,
               sensor: SensorChain | None = None, nuisance0=None) -> FitResult:
     """Fit model parameters and nuisance terms to one or more drives.
@@ -1134,7 +1209,9 @@ def calibrate(drives, vehicle: VehicleParams, road: Road, parameters=("kfs", "kr
     mount : IMU mount as known (default: at the CoG, level).
     bounds : name -> (lower, upper) physical bounds.
     t_bump0 : starting bump arrival times (default: found by :func:`locate_bump`).
-    max_evaluations : least-squares function evaluations before giving up.
+    max_evaluations : budget of model evaluations (each simulated parameter set, the
+        Jacobian's columns and the coarse searches included). When it is spent the
+        best result so far is returned with ``converged=False`` and a warning.
     reweight : after a first fit, re-whiten each channel by its residual noise and refit
         (skipped when every drive states its noise, ``Drive.noise``).
     progress : optional callable taking a message string.
@@ -1146,7 +1223,7 @@ def calibrate(drives, vehicle: VehicleParams, road: Road, parameters=("kfs", "kr
     Raises
     ------
     FitError
-        When the drive never crosses the bump or the fit does not converge.
+        When the drive never crosses the bump or the fit cannot start.
     """
     t_start = time.perf_counter()
     drives = [drives] if isinstance(drives, Drive) else list(drives)
@@ -1156,7 +1233,12 @@ def calibrate(drives, vehicle: VehicleParams, road: Road, parameters=("kfs", "kr
     say(f"bump arrival located at {', '.join(f'{t:.2f}' for t in prob._fixed_tb)} s; fitting "
         f"{len(prob.specs)} unknowns to {sum(d.t.size for d in drives)} samples")
     z = prob.z0
-    initial_chi2 = float(np.sum(prob.residuals(z) ** 2))
+    r0 = prob.residuals(z)
+    initial_chi2 = float(r0 @ r0)
+    fit_before = _fit_percents(prob, r0)
+    budget = int(max_evaluations)
+    p_all = len(prob.specs)
+    reserve = p_all + 1  # the final residual and Jacobian, for the standard errors
     if coarse and any(s.kind == "effect" for s in prob.specs):
         z = profile_scan(prob, z, say)
         z, chi_best = coarse_start(prob, z)
@@ -1164,14 +1246,25 @@ def calibrate(drives, vehicle: VehicleParams, road: Road, parameters=("kfs", "kr
             say(f"coarse search over effect parameters: start chi-square {chi_best:.1f} "
                 f"(was {initial_chi2:.1f})")
     cache = {}
+    best = {"chi2": initial_chi2, "z": np.array(prob.z0)}
+
+    class _Spent(Exception):
+        pass
 
     def fun(zz):
+        if prob.n_evaluations + 1 > budget - reserve:
+            raise _Spent
         r = prob.residuals(zz)
         cache["z"], cache["r"] = np.array(zz), r
+        c2 = float(r @ r)
+        if np.isfinite(c2) and c2 < best["chi2"]:
+            best["chi2"], best["z"] = c2, np.array(zz)
         return r
 
     def jac(zz):
         f0 = cache["r"] if "z" in cache and np.array_equal(cache["z"], zz) else None
+        if prob.n_evaluations + p_all + (f0 is None) > budget - reserve:
+            raise _Spent
         cache["iterations"] = cache.get("iterations", 0) + 1
         if f0 is not None and progress is not None:
             say(f"  iteration {cache['iterations']}: chi-square {float(f0 @ f0):.1f}")
@@ -1180,21 +1273,31 @@ def calibrate(drives, vehicle: VehicleParams, road: Road, parameters=("kfs", "kr
     # a noise the user stated is kept; otherwise it is re-estimated after a first fit
     known = all(d.noise and all(c in d.noise for c in d.channels) for d in drives)
     rounds = 2 if reweight and not known else 1
-    nfev = 0
+    converged, res = True, None
+    message = ""
     for rnd in range(rounds):
+        best["chi2"], best["z"] = math.inf, np.array(z)
         try:
             res = scipy.optimize.least_squares(
                 fun, z, jac=jac, bounds=(prob.lower, prob.upper), method="trf",
-                x_scale=1.0, ftol=1e-7, xtol=1e-6, gtol=1e-8,
-                max_nfev=max(1, max_evaluations - nfev))
+                x_scale=1.0, ftol=1e-7, xtol=1e-6, gtol=1e-8, max_nfev=10 * budget + 10)
+        except _Spent:
+            converged, res = False, None
+            z = best["z"]
+            message = (f"not converged: the budget of {budget} model evaluations is spent "
+                       f"(fit.max_evaluations); this is the best-so-far result")
+            say(message)
+            break
         except ValueError as exc:
             raise FitError(f"least squares could not start: {exc}") from None
-        nfev += res.nfev
-        if res.status <= 0 or not np.all(np.isfinite(res.fun)):
-            raise FitError(
-                f"the fit did not converge after {nfev} evaluations ({res.message.strip()}). "
-                "Try fewer parameters, better starting values or bounds, or a larger "
-                "fit.max_evaluations.")
+        if not np.all(np.isfinite(res.fun)):
+            raise FitError("the model gave non-finite values during the fit; check the bounds "
+                           "and the starting values")
+        if res.status <= 0:
+            converged = False
+            message = f"not converged: {res.message.strip()}; this is the best-so-far result"
+        else:
+            message = res.message
         z = res.x
         say(f"round {rnd + 1}: chi-square {2 * res.cost:.1f} after {res.nfev} evaluations")
         if rnd + 1 < rounds:
@@ -1223,7 +1326,10 @@ def calibrate(drives, vehicle: VehicleParams, road: Road, parameters=("kfs", "kr
 
     # least_squares returns the Jacobian at its solution; re-evaluate after a re-whitening
     r = prob.residuals(z)
-    J = res.jac if np.array_equal(r, res.fun) else prob.jacobian(z, r)
+    if res is not None and np.array_equal(r, res.fun):
+        J = res.jac
+    else:
+        J = prob.jacobian(z, r)
     n, p = J.shape
     chi2 = float(r @ r)
     dof = max(n - p, 1)
@@ -1251,13 +1357,32 @@ def calibrate(drives, vehicle: VehicleParams, road: Road, parameters=("kfs", "kr
     if s2 > 4.0:
         warns.append(f"reduced chi-square {s2:.2f} >> 1: the residual is larger than the noise "
                      "the channels were whitened by")
+    if not converged:
+        warns.insert(0, f"{message}: raise fit.max_evaluations (now {budget}) to go on")
     return FitResult(names=prob.names, specs=prob.specs, values=values, std_errors=se,
                      correlation=corr, vehicle=veh, effects=effs, nuisance=nuis, chi2=chi2,
                      dof=dof, s2=s2, noise=prob.sigma, warnings=warns,
                      n_evaluations=prob.n_evaluations, n_simulations=prob.n_simulations,
-                     elapsed_s=time.perf_counter() - t_start, message=res.message,
+                     elapsed_s=time.perf_counter() - t_start, message=message,
                      initial_chi2=initial_chi2, problem=prob,
-                     residual_ss=_residual_ss(prob, r), n_samples=int(r.size))
+                     residual_ss=_residual_ss(prob, r), n_samples=int(r.size),
+                     converged=converged, max_evaluations=budget,
+                     fit_percent_initial=fit_before, fit_percent=_fit_percents(prob, r))
+
+
+def _fit_percents(prob: FitProblem, r) -> list:
+    """Per drive: channel -> fit % (MATLAB compare) of the model behind residual ``r``."""
+    out, off = [], 0
+    for di, d in enumerate(prob.drives):
+        fp = {}
+        for c in prob.channels[di]:
+            e = r[off:off + d.t.size] * prob.sigma[di][c]
+            off += d.t.size
+            y = d.channels[c]
+            den = float(np.linalg.norm(y - y.mean()))
+            fp[c] = float(100.0 * (1.0 - np.linalg.norm(e) / den)) if den > 0 else float("nan")
+        out.append(fp)
+    return out
 
 
 def _residual_ss(prob: FitProblem, r) -> list:

@@ -77,7 +77,7 @@ def effects_yaml(effects) -> list[dict]:
 
 def refit_with(drives, start: FitResult, road, effects, *, parameters=BASE_PARAMETERS,
                nuisance=DIAGNOSIS_NUISANCE, mount=None, sim_rate: float = SIM_RATE,
-               max_evaluations: int = 200) -> FitResult:
+               max_evaluations: int = 2000) -> FitResult:
     """Calibrate ``parameters`` and every fittable parameter of ``effects`` from ``start``.
 
     Keeps the noise whitening of ``start`` (the drives' ``noise``), so its

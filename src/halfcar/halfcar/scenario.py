@@ -79,7 +79,8 @@ class FitSpec:
     nuisance : nuisance terms (subset of :data:`NUISANCE_NAMES`).
     channels : measured channels the residual is built from.
     window : optional (start, end) of the measurement to use (s, on the data's clock).
-    max_evaluations : cap on model evaluations before "did not converge".
+    max_evaluations : budget of model evaluations (Jacobian columns included); when spent,
+        fit reports its best-so-far result as "not converged".
     """
 
     parameters: tuple[str, ...] = DEFAULT_FIT_PARAMETERS
@@ -87,7 +88,7 @@ class FitSpec:
     nuisance: tuple[str, ...] = DEFAULT_NUISANCE
     channels: tuple[str, ...] | None = None
     window: tuple[float, float] | None = None
-    max_evaluations: int = 200
+    max_evaluations: int = 2000
 
 
 @dataclass(frozen=True)
@@ -368,7 +369,7 @@ def scenario_from_dict(data, *, source: str = "<scenario>", base_dir=None) -> Sc
         window = c.vector(fdata["window"], "fit.window", 2)
         if not window[0] < window[1]:
             c.fail("fit.window", f"start must be < end; got {list(window)}")
-    max_eval = fdata.get("max_evaluations", 200)
+    max_eval = fdata.get("max_evaluations", 2000)
     if isinstance(max_eval, bool) or not isinstance(max_eval, int) or max_eval < 1:
         c.fail("fit.max_evaluations", f"must be a positive integer; got {max_eval!r}")
     fit = FitSpec(parameters=params, bounds=bounds, nuisance=nuisance, channels=channels,

@@ -16,7 +16,9 @@ def register(sub):
                    " of the scenario), e.g. kfs,krs,bf,br or tire_damping.c")
     p.add_argument("-o", "--output", type=Path, help="write the calibrated vehicle YAML here")
     p.add_argument("--json", type=Path, help="write the full fit result as JSON here")
-    p.add_argument("--max-evaluations", type=int, help="cap on model evaluations")
+    p.add_argument("--max-evaluations", type=int,
+                   help="budget of model evaluations (default fit.max_evaluations, 2000); "
+                        "when spent, the best-so-far result is reported as not converged")
     p.set_defaults(func=run)
 
 
@@ -74,8 +76,15 @@ def format_result(res) -> str:
         rel = f"{100 * e / abs(v):6.2f}%" if v and math.isfinite(e) else "    -  "
         lines.append(f"{n:20s} {v:14.6g} {e:11.3g} {rel:>7s} {s.x0:12.6g}  {s.unit}")
     lines.append(f"chi-square {res.chi2:.1f} for {res.dof} degrees of freedom "
-                 f"(reduced {res.s2:.3f}); {res.n_evaluations} model evaluations, "
-                 f"{res.n_simulations} simulations, {res.elapsed_s:.2f} s")
+                 f"(reduced {res.s2:.3f}); {res.n_evaluations} of {res.max_evaluations} model "
+                 f"evaluations, {res.n_simulations} simulations, {res.elapsed_s:.2f} s")
+    for di, (a, b) in enumerate(zip(res.fit_percent_initial, res.fit_percent, strict=True)):
+        name = res.problem.drives[di].name if res.problem is not None else str(di)
+        lines.append(f"fit % ({name}): " + ", ".join(
+            f"{c} {a[c]:.1f} -> {b[c]:.1f}" for c in b))
+    lines.append(f"status: {res.status}"
+                 + ("" if res.converged else " (best-so-far result; raise fit.max_evaluations "
+                                             "or --max-evaluations to go on)"))
     for w in res.warnings:
         lines.append(f"warning: {w}")
     return "\n".join(lines)
