@@ -193,6 +193,12 @@ def compare(drive: Drive, vehicle: VehicleParams, road: Road, *, effects=(),
     # an effect acting before the bump: the simulation starts with the recording (as the fit's)
     t_ref = nuisance["t_bump"] - drive.t[0] if needs_full_lead(effects) else T_REF
     duration = max(drive.t[-1] - nuisance["t_bump"] + t_ref + 0.1, t_ref + 1.0)
+    from .budget import array_bytes, require
+    from .fit import SIM_RATE, require_simulation
+
+    require_simulation(duration, SIM_RATE, 1, f"compare of drive {drive.name!r}")
+    require(array_bytes(drive.t.size, 10 * 4 * len(drive.channels) + 40),
+            f"compare of drive {drive.name!r} ({drive.t.size} samples)")
     resp = simulate_aligned(vehicle, road, [speed], duration, effects, t_ref=t_ref)[0]
     chans = list(drive.channels)
     model = predict_channels(resp, drive.t, nuisance, chans, effects, mount, t_ref, sensor)

@@ -31,7 +31,15 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .compare import compare
-from .fit import Drive, FitError, FitProblem, FitResult, calibrate, needs_full_lead
+from .fit import (
+    Drive,
+    FitError,
+    FitProblem,
+    FitResult,
+    calibrate,
+    effect_fit_parameters,
+    needs_full_lead,
+)
 from .imu import ImuMount
 from .params import GRAVITY, VehicleParams
 from .road import Road
@@ -87,6 +95,8 @@ class Diagnosis:
     hints: list
     summary: list
     threshold: float = THRESHOLD
+    #: plain statements of what was used (channels, window, bounds), when known
+    used: list = field(default_factory=list)
 
     @property
     def top(self) -> Candidate | None:
@@ -106,6 +116,7 @@ class Diagnosis:
             "ranked": [c.to_dict() for c in self.ranked],
             "sparse_hints": [h.describe() for h in self.hints],
             "summary": list(self.summary),
+            "used": list(self.used),
         }
 
 
@@ -141,13 +152,12 @@ def _n_samples(drives) -> int:
 
 def _effect_names(effect, parameters=()):
     """``parameters`` plus the fittable parameters of ``effect`` as ``"effect.param"``."""
-    return list(parameters) + [f"{effect.name}.{p}" for p, spec in effect.parameters.items()
-                               if spec.fit]
+    return list(parameters) + effect_fit_parameters(effect)
 
 
 def fit_with_effect(drives, base: FitResult, road: Road, effect, *, parameters=BASE_PARAMETERS,
                     nuisance=DIAGNOSIS_NUISANCE, mount=None, max_evaluations=2000,
-                    sim_rate=SIM_RATE, sensor=None) -> FitResult:
+                    sim_rate=SIM_RATE, sensor=None, bounds=None) -> FitResult:
     """Refit ``parameters`` plus every fittable parameter of ``effect`` from ``base``.
 
     Effects already in ``base`` stay active (their parameters must be in ``parameters``).
@@ -156,12 +166,13 @@ def fit_with_effect(drives, base: FitResult, road: Road, effect, *, parameters=B
     return calibrate(drives, base.vehicle, road, _effect_names(effect, parameters),
                      effects=[*base.effects, effect], nuisance=nuisance, mount=mount,
                      t_bump0=t_bump0, reweight=False, max_evaluations=max_evaluations,
-                     sim_rate=sim_rate, sensor=sensor, nuisance0=base.nuisance)
+                     sim_rate=sim_rate, sensor=sensor, nuisance0=base.nuisance,
+                     bounds=_bounds_for(bounds, effect))
 
 
 def screen_effect(drives, base: FitResult, road: Road, effect, *, parameters=BASE_PARAMETERS,
                   nuisance=DIAGNOSIS_NUISANCE, mount=None, sim_rate=SIM_RATE,
-                  iterations: int = 3, sensor=None):
+                  iterations: int = 3, sensor=None, bounds=None):
     """Chi-square after a few bounded Gauss-Newton steps with ``effect`` added.
 
     Each step costs one batched simulation (the Jacobian) and one plain one
@@ -173,7 +184,7 @@ def screen_effect(drives, base: FitResult, road: Road, effect, *, parameters=BAS
     prob = FitProblem(drives, base.vehicle, road, _effect_names(effect, parameters),
                       effects=[*base.effects, effect], nuisance=nuisance, mount=mount,
                       t_bump0=[n["t_bump"] for n in base.nuisance], sim_rate=sim_rate,
-                      sensor=sensor, nuisance0=base.nuisance)
+                      sensor=sensor, nuisance0=base.nuisance, bounds=_bounds_for(bounds, effect))
     prob.set_sigma(base.noise)
     z = prob.z0
     r = prob.residuals(z)
@@ -195,6 +206,14 @@ def screen_effect(drives, base: FitResult, road: Road, effect, *, parameters=BAS
             break
     _, effs, _ = prob.unpack(z)
     return _rss_whitened(r, drives, prob.sigma), effs[-1]
+
+
+def _bounds_for(bounds, effect):
+    """``bounds`` without entries of other effects' parameters (each fit has its own)."""
+    if not bounds:
+        return None
+    return {k: v for k, v in bounds.items()
+            if "." not in k or k.split(".", 1)[0] == effect.name}
 
 
 def quiet_noise(drive: Drive, t_bump: float, t_settled: float | None = None,
@@ -290,7 +309,7 @@ def align(drives, vehicle: VehicleParams, road: Road, *, effects=(), mount=None,
     the detection criteria is kept. Only when none does is the drive declared not to
     cross the bump, naming the criterion that failed and its value.
 
-    Returns ``(t_bump per drive, name of the effect that aligned each drive or None)``.
+    Returns ``(t_bump per drive, the effect instance that aligned each drive or None)``.
     """
     from . import effects as lib
     from .fit import AlignmentError, locate_bump
@@ -326,12 +345,12 @@ def align(drives, vehicle: VehicleParams, road: Road, *, effects=(), mount=None,
                 except (FitError, ValueError):
                     continue
                 if best is None or loc["statistic"] > best[0]:
-                    best = (loc["statistic"], loc["t_bump"], eff.name)
+                    best = (loc["statistic"], loc["t_bump"], start)
         if best is None:
             top = max(tried) if tried else (float("nan"), "none")
             raise FitError(f"{base_err} No candidate effect aligns either (best: {top[1]} "
                            f"with correlation {top[0]:.2f}).")
-        say(f"{d.name}: aligned with {best[2]} at t_bump = {best[1]:.2f} s")
+        say(f"{d.name}: aligned with {best[2].name} at t_bump = {best[1]:.2f} s")
         t_out.append(best[1])
         by.append(best[2])
     return t_out, by
@@ -341,7 +360,7 @@ def diagnose(drives, vehicle: VehicleParams, road: Road, *, candidates=None,
              parameters=BASE_PARAMETERS, effects=(), nuisance=None,
              mount: ImuMount | None = None, threshold: float = THRESHOLD, refit: int = 3,
              evidence: bool = True, sim_rate: float = SIM_RATE, prune: bool = True,
-             progress=None, sensor: SensorChain | None = None) -> Diagnosis:
+             progress=None, sensor: SensorChain | None = None, bounds=None) -> Diagnosis:
     """Name the library effect the data call for, or ``"none"``.
 
     Parameters
@@ -357,6 +376,7 @@ def diagnose(drives, vehicle: VehicleParams, road: Road, *, candidates=None,
     sensor : the IMU's signal chain (:class:`halfcar.sensor.SensorChain`) when known;
         None: unknown, its low-pass cutoff is fitted as a nuisance with every model
         (so no effect is rewarded for imitating the sensor's filter).
+    bounds : name -> (lower, upper) physical bounds of fitted parameters (``fit.bounds``).
     threshold : the dBIC an effect must beat (as ``dBIC < -threshold``).
     refit : at most this many of the best screened candidates get a full refit, in
         screening order, while they can still beat the best refit so far (the
@@ -383,7 +403,7 @@ def diagnose(drives, vehicle: VehicleParams, road: Road, *, candidates=None,
                                 say=say)
     first = calibrate(drives, vehicle, road, parameters, effects=active, nuisance=nuisance,
                       mount=mount, reweight=False, sim_rate=sim_rate, max_evaluations=4000,
-                      sensor=sensor, t_bump0=t_bump0)
+                      sensor=sensor, t_bump0=t_bump0, bounds=bounds)
     # Whiten by the noise seen before the bump (a truer chi-square than the MAD guess).
     # The caller's drives are not altered: whitened copies carry the quiet noise.
     n_quiet = 0
@@ -395,7 +415,7 @@ def diagnose(drives, vehicle: VehicleParams, road: Road, *, candidates=None,
     drives = quiet
     base = calibrate(drives, first.vehicle, road, parameters, effects=first.effects,
                      nuisance=nuisance, mount=mount, reweight=False, sim_rate=sim_rate,
-                     max_evaluations=4000, sensor=sensor, nuisance0=first.nuisance,
+                     max_evaluations=4000, sensor=sensor, nuisance0=first.nuisance, bounds=bounds,
                      t_bump0=[nu["t_bump"] for nu in first.nuisance])
     base_bic = bic(_rss_result(drives, base), len(base.names))
     base_fp = _fit_percent(drives[0], base)
@@ -423,7 +443,7 @@ def diagnose(drives, vehicle: VehicleParams, road: Road, *, candidates=None,
         try:
             rss, at_step = screen_effect(drives, base, road, eff, parameters=parameters,
                                          nuisance=nuisance, mount=mount, sim_rate=sim_rate,
-                                         sensor=sensor)
+                                         sensor=sensor, bounds=bounds)
         except (FitError, ValueError) as exc:
             screened.append((math.inf, eff, None, str(exc)))
             continue
@@ -433,13 +453,15 @@ def diagnose(drives, vehicle: VehicleParams, road: Road, *, candidates=None,
     ranked = []
     best_refit = math.inf
     n_refit = 0
+    # a candidate that made a drive align is refitted from the magnitude that aligned it
+    aligners = {e.name: e for e in aligned_by if e is not None}
     for dbic, eff, at_step, err in screened:
         # Refit in screening order while a candidate could still beat the best refit
         # (a refit only lowers the chi-square further than its screening did).
         # An effect with a speed profile moves the bump arrival: the screening's linearisation
         # about the constant-speed alignment cannot see its optimum, the refit (which
         # re-aligns the drive with the profile) can, so it is always refitted.
-        moves_bump = needs_full_lead([eff])
+        moves_bump = needs_full_lead([eff]) or eff.name in aligners
         if err is not None or (not moves_bump and (n_refit >= refit
                                                    or (prune and dbic > best_refit))):
             ranked.append(Candidate(eff.name, {}, math.nan, 0, math.nan, dbic, {}, float("nan"),
@@ -447,12 +469,14 @@ def diagnose(drives, vehicle: VehicleParams, road: Road, *, candidates=None,
             continue
         say(f"refitting {eff.name} (screened dBIC {dbic:.1f})")
         n_refit += not moves_bump
-        if moves_bump:
+        if eff.name in aligners:
+            at_step = aligners[eff.name]
+        elif moves_bump:
             at_step = eff  # start from its typical magnitude, not the screening step
         try:
             res = fit_with_effect(drives, base, road, at_step, parameters=parameters,
                                   nuisance=nuisance, mount=mount, sim_rate=sim_rate,
-                                  sensor=sensor)
+                                  sensor=sensor, bounds=bounds)
         except (FitError, ValueError) as exc:
             ranked.append(Candidate(eff.name, {}, math.nan, 0, math.nan, dbic, {}, float("nan"),
                                     error=str(exc)))
@@ -481,6 +505,58 @@ def diagnose(drives, vehicle: VehicleParams, road: Road, *, candidates=None,
     diag = Diagnosis(verdict, base, base_fp, base_bic, n, ranked, noise_ok, red, hints, [],
                      threshold)
     diag.summary = summarize(diag)
+    return diag
+
+
+def diagnose_scenario(drives, scenario, *, candidates=None, effects=None, progress=None,
+                      **options) -> Diagnosis:
+    """:func:`diagnose` with everything the user knows taken from a scenario.
+
+    The simple entry point for tools (e.g. an independent generator measuring the hit rate).
+
+    Parameters
+    ----------
+    drives : a :class:`halfcar.fit.Drive`, a list of them, an
+        :class:`halfcar.imu.ImuSeries`, or a bag path (read with :func:`halfcar.bagio.read_imu`
+        on ``imu.topic``); raw IMU at the scenario's ``speed``.
+    scenario : :class:`halfcar.scenario.Scenario` or the path of a scenario YAML.
+        Its vehicle, road, ``imu.mount``, ``imu.sensor`` (None: unknown, the cutoff is
+        fitted), ``fit.window``, ``fit.channels``, ``fit.bounds`` and ``fit.parameters``
+        are used; its ``effects`` are in the model (not candidates) unless ``effects``
+        is given.
+    options : passed on to :func:`diagnose` (``threshold``, ``refit``, ``evidence``...).
+
+    The returned diagnosis's ``used`` lists what was used (channels, window, bounds).
+    """
+    from pathlib import Path
+
+    from .fit import drive_from_imu, scenario_drives
+    from .imu import ImuSeries
+    from .scenario import Scenario, load_scenario
+
+    if not isinstance(scenario, Scenario):
+        scenario = load_scenario(scenario)
+    if isinstance(drives, (str, Path)):
+        from .bagio import read_imu
+
+        drives = read_imu(Path(drives), topic=scenario.imu.topic)
+    if isinstance(drives, ImuSeries):
+        drives = drive_from_imu(drives, scenario.speed, name=str(drives.meta.get("name",
+                                                                                 "drive")))
+    drives, used = scenario_drives(drives, scenario)
+    if effects is None:
+        from .effects_loader import build_effects
+
+        effects = build_effects(scenario)
+    active = {e.name for e in effects}
+    params = [p for p in scenario.fit.parameters if "." not in p]
+    diag = diagnose(drives, scenario.vehicle, scenario.road, candidates=candidates,
+                    effects=list(effects), mount=scenario.imu.mount,
+                    sensor=scenario.imu.sensor, parameters=params or BASE_PARAMETERS,
+                    bounds={k: v for k, v in scenario.fit.bounds.items()
+                            if "." not in k or k.split(".", 1)[0] in active} or None,
+                    progress=progress, **options)
+    diag.used = used
     return diag
 
 
@@ -562,4 +638,5 @@ def summarize(d: Diagnosis) -> list[str]:
 
 
 __all__ = ["BASE_PARAMETERS", "DIAGNOSIS_NUISANCE", "GRAVITY", "THRESHOLD", "Candidate",
-           "Diagnosis", "diagnose", "fit_with_effect", "sparse_hints"]
+           "Diagnosis", "align", "diagnose", "diagnose_scenario", "fit_with_effect",
+           "sparse_hints"]

@@ -449,6 +449,21 @@ def build_specs(parameters, vehicle: VehicleParams, effects, n_drives, nuisance,
 
 # -- the model ------------------------------------------------------------------------------
 
+#: float64 values held per simulated time step and parameter set (states, inputs, outputs,
+#: the observation and the sensor chain's filtered copies): the memory guard's estimate.
+_SIM_FLOATS_PER_STEP = 64
+
+
+def require_simulation(duration: float, rate: float, batch: int, what: str) -> None:
+    """Refuse (:class:`halfcar.budget.BudgetError`) a simulation the memory budget cannot hold,
+    before anything is allocated."""
+    from .budget import array_bytes, require
+
+    n = int(max(duration, 0.0) * rate) + 1
+    require(array_bytes(n, max(int(batch), 1), _SIM_FLOATS_PER_STEP),
+            f"{what}: simulating {duration:.4g} s at {rate:g} Hz for {batch} parameter set(s)")
+
+
 def road_reference(road: Road) -> float:
     """Road position (m) whose arrival time under the front tyre is ``t_bump``."""
     feats = road.features
@@ -703,6 +718,9 @@ class FitProblem:
             self.t_refs.append(T_REF)
             self.durations.append((d.t[-1] - d.t[0] + 0.1) if self.full_lead
                                   else max(span, T_REF + 1.0) + 0.1)
+            # a Jacobian simulates one parameter set per fitted coordinate at once
+            require_simulation(self.durations[-1], sim_rate, len(self.specs) + 1,
+                               f"fit of drive {d.name!r}")
         self.n_evaluations = 0
         self.n_simulations = 0
 
@@ -1397,30 +1415,56 @@ def _residual_ss(prob: FitProblem, r) -> list:
     return out
 
 
-def calibrate_scenario(drives, scenario: Scenario, *, parameters=None, effects=None,
-                       max_evaluations=None, progress=None) -> FitResult:
-    """:func:`calibrate` with everything taken from a :class:`~halfcar.scenario.Scenario`."""
-    from .effects_loader import build_effects
+def scenario_drives(drives, scenario: Scenario) -> tuple[list, list]:
+    """The drives as the scenario asks to use them: ``fit.window``, ``fit.channels`` and
+    ``imu.noise`` applied (new drives; the given ones are not altered).
 
-    effs = build_effects(scenario) if effects is None else list(effects)
+    Returns ``(drives, used)`` with ``used`` plain statements of what was used, for every
+    command to print (channels per drive and the absent ones, window, bounds).
+    """
     drives = [drives] if isinstance(drives, Drive) else list(drives)
+    used = []
     if scenario.fit.window is not None:
         drives = [d.window(*scenario.fit.window) for d in drives]
+        used.append(f"fit.window: {scenario.fit.window[0]:g} .. {scenario.fit.window[1]:g} s")
     if scenario.fit.channels is not None:
         chans = list(scenario.fit.channels)
         for d in drives:
             missing = [c for c in chans if c not in d.channels]
             if missing:
+                why = "; ".join(f"{c} {d.absent[c]}" for c in missing if c in d.absent)
                 raise FitError(f"{scenario.source}: fit.channels asks for {missing}, which "
-                               f"drive {d.name!r} does not have (it has {list(d.channels)})")
-        drives = [Drive(d.t, {c: d.channels[c] for c in chans}, d.speed, d.name, d.noise)
-                  for d in drives]
+                               f"drive {d.name!r} does not have (it has {list(d.channels)}"
+                               + (f"; {why}" if why else "") + ")")
+        drives = [d.with_channels(chans) for d in drives]
     noise = scenario.imu.noise
     if noise is not None:
-        for d in drives:
-            if d.noise is None:
-                d.noise = {"accel_x": noise.accel_std, "accel_z": noise.accel_std,
-                           "gyro_y": noise.gyro_std}
+        std = {"accel_x": noise.accel_std, "accel_z": noise.accel_std, "gyro_y": noise.gyro_std}
+        drives = [d if d.noise is not None else
+                  d.with_noise({c: std[c] for c in d.channels if c in std} or None)
+                  for d in drives]
+    for d in drives:
+        line = (f"{d.name}: channels {', '.join(d.channels)} ({d.t.size} samples, "
+                f"{d.t[0]:.2f} .. {d.t[-1]:.2f} s)")
+        if d.absent:
+            line += "; absent: " + ", ".join(f"{c} ({why})" for c, why in d.absent.items())
+        used.append(line)
+    if scenario.fit.bounds:
+        used.append("fit.bounds: " + ", ".join(f"{k} [{lo:g}, {hi:g}]"
+                                                for k, (lo, hi) in scenario.fit.bounds.items()))
+    return drives, used
+
+
+def calibrate_scenario(drives, scenario: Scenario, *, parameters=None, effects=None,
+                       max_evaluations=None, progress=None) -> FitResult:
+    """:func:`calibrate` with everything taken from a :class:`~halfcar.scenario.Scenario`
+    (``fit.window``, ``fit.channels``, ``fit.bounds``, ``imu.mount``, ``imu.sensor``)."""
+    from .effects_loader import build_effects
+
+    effs = build_effects(scenario) if effects is None else list(effects)
+    drives, used = scenario_drives(drives, scenario)
+    for line in used:
+        (progress or (lambda m: None))(f"using {line}")
     params = scenario.fit.parameters if parameters is None else parameters
     for p in params:
         if p not in PARAM_NAMES and "." not in p:
@@ -1430,7 +1474,7 @@ def calibrate_scenario(drives, scenario: Scenario, *, parameters=None, effects=N
                      nuisance=scenario.fit.nuisance, mount=scenario.imu.mount,
                      bounds=scenario.fit.bounds,
                      max_evaluations=max_evaluations or scenario.fit.max_evaluations,
-                     progress=progress)
+                     progress=progress, sensor=scenario.imu.sensor)
 
 
 def simulate_drive(vehicle: VehicleParams, road: Road, speed: float, effects=(), *,

@@ -34,7 +34,7 @@ from .diagnose import (
     bic,
     diagnose,
 )
-from .fit import Drive, FitResult, calibrate, effect_value
+from .fit import Drive, FitResult, calibrate, effect_fit_parameters, effect_value
 
 # -- effects ------------------------------------------------------------------------------
 
@@ -62,9 +62,9 @@ def candidate_names(spec: str | None, user=()) -> list[str] | None:
     return names
 
 
-def fittable(effect) -> list[str]:
-    """``effect.param`` names of the parameters calibration fits by default."""
-    return [f"{effect.name}.{p}" for p, s in effect.parameters.items() if s.fit]
+#: ``effect.param`` names of the parameters calibration fits by default (one definition:
+#: :func:`halfcar.fit.effect_fit_parameters`).
+fittable = effect_fit_parameters
 
 
 def effects_yaml(effects) -> list[dict]:
@@ -77,7 +77,7 @@ def effects_yaml(effects) -> list[dict]:
 
 def refit_with(drives, start: FitResult, road, effects, *, parameters=BASE_PARAMETERS,
                nuisance=DIAGNOSIS_NUISANCE, mount=None, sim_rate: float = SIM_RATE,
-               max_evaluations: int = 2000) -> FitResult:
+               max_evaluations: int = 2000, sensor=None, bounds=None) -> FitResult:
     """Calibrate ``parameters`` and every fittable parameter of ``effects`` from ``start``.
 
     Keeps the noise whitening of ``start`` (the drives' ``noise``), so its
@@ -87,7 +87,8 @@ def refit_with(drives, start: FitResult, road, effects, *, parameters=BASE_PARAM
     return calibrate(drives, start.vehicle, road, names, effects=list(effects),
                      nuisance=nuisance, mount=mount,
                      t_bump0=[n["t_bump"] for n in start.nuisance], reweight=False,
-                     max_evaluations=max_evaluations, sim_rate=sim_rate)
+                     max_evaluations=max_evaluations, sim_rate=sim_rate, sensor=sensor,
+                     bounds=bounds, nuisance0=start.nuisance)
 
 
 def _mean(d: dict) -> float:
@@ -236,8 +237,8 @@ def interactive_chooser(read=input, write=print):
 
 def run_lab(drives, vehicle, road, *, mount=None, effects=(), candidates=None, add=(),
             max_steps: int = 3, chooser=None, parameters=BASE_PARAMETERS,
-            nuisance=DIAGNOSIS_NUISANCE, threshold: float = THRESHOLD, refit: int = 2,
-            progress=None) -> LabResult:
+            nuisance=None, threshold: float = THRESHOLD, refit: int = 2,
+            progress=None, sensor=None, bounds=None) -> LabResult:
     """Run the loop; see the module docstring.
 
     Parameters
@@ -252,7 +253,14 @@ def run_lab(drives, vehicle, road, *, mount=None, effects=(), candidates=None, a
     chooser : ``chooser(diagnosis, step, active_names) -> name or None``
         (default :func:`auto_chooser`; :func:`interactive_chooser` asks).
     refit : candidates refitted fully per diagnosis.
+    sensor : the IMU's signal chain when known; None: its cutoff is fitted as a nuisance
+        at every step (:data:`halfcar.diagnose.SENSOR_NUISANCE`).
+    bounds : name -> (lower, upper) of fitted parameters (``fit.bounds``).
     """
+    from .diagnose import SENSOR_NUISANCE
+
+    if nuisance is None:
+        nuisance = DIAGNOSIS_NUISANCE + (SENSOR_NUISANCE if sensor is None else ())
     from . import effects as lib
 
     say = progress or (lambda m: None)
@@ -266,7 +274,8 @@ def run_lab(drives, vehicle, road, *, mount=None, effects=(), candidates=None, a
     if max_steps < 0:
         raise ValueError(f"max steps must be >= 0; got {max_steps}")
     max_steps = max(max_steps, len(queue))  # every effect the user named gets its step
-    kw = dict(parameters=parameters, nuisance=nuisance, mount=mount)
+    kw = dict(parameters=parameters, nuisance=tuple(nuisance), mount=mount, sensor=sensor,
+              bounds=bounds)
 
     def diagnosis(vehicle, active):
         taken = {e.name for e in active}

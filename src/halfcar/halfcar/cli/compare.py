@@ -44,13 +44,23 @@ def run(args):
     drives, sources = load_drives(args, scenario, effects)
     for note in scenario.notes():
         _say(note)
+    from ..fit import scenario_drives
+
+    drives, used = scenario_drives(drives, scenario)
+    for line in used:
+        _say(f"using {line}")
+    origin = f"from {args.vehicle}" if args.vehicle else f"from the scenario {args.scenario}"
+    _say(f"vehicle {origin}: " + ", ".join(f"{k} = {float(v):.6g}"
+                                           for k, v in vehicle.to_dict().items()))
     _say("aligning the model to the data (bump arrival time, biases, speed scale)")
     r = compare(drives[0], vehicle, scenario.road, effects=effects, mount=scenario.imu.mount,
-                nuisance_terms=scenario.fit.nuisance)
+                nuisance_terms=scenario.fit.nuisance, sensor=scenario.imu.sensor)
     paths = write_report(r, args.out, extra={"sources": sources,
                                               "scenario": str(args.scenario),
                                               "vehicle_file": str(args.vehicle or ""),
+                                              "vehicle_source": origin,
                                               "vehicle": vehicle.to_dict(),
+                                              "used": used,
                                               "notes": scenario.notes()},
                          title=f"Model vs measurement: {', '.join(sources)}")
     for line in r.summary:

@@ -56,12 +56,15 @@ def run(args):
         _say("the scenario's effects are in the model: " + ", ".join(e.name for e in active))
     for note in scenario.notes():
         _say(note)
-    from ..diagnose import diagnose
+    from ..diagnose import diagnose_scenario
+    from ..fit import scenario_drives
 
     if cands is not None:
         cands = [c for c in cands if c not in {e.name for e in active}]
-    diag = diagnose(drives, scenario.vehicle, scenario.road, candidates=cands, effects=active,
-                    mount=scenario.imu.mount, progress=_say)
+    drives, used = scenario_drives(drives, scenario)
+    for line in used:
+        _say(f"using {line}")
+    diag = diagnose_scenario(drives, scenario, candidates=cands, effects=active, progress=_say)
     print()
     for line in diag.summary:
         print(f"  {line}")
