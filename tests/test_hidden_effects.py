@@ -2,7 +2,10 @@
 
 Each case is a 10 Hz phone drive over the paper's bump simulated with an effect
 the scenario does not mention (and a vehicle slightly off the scenario's); the
-diagnosis sees only the drive, the Table 3 vehicle and the road. The full set
+diagnosis sees only the drive, the Table 3 vehicle and the road. Every drive goes
+through a phone's sensor chain (2nd-order 20 Hz low-pass, stamp latency) that the
+diagnosis is not told (its cutoff is fitted), except where a case says the chain is
+known (tyre damping at 10 Hz, which an unknown low-pass absorbs). The full set
 (several magnitudes and speeds) runs in ``bench/bench_hidden_effects.py``, its
 hit rate is in docs/hidden_effects.md.
 """
@@ -12,13 +15,14 @@ import pytest
 from halfcar import VehicleParams
 from halfcar.diagnose import diagnose
 from halfcar.road import ParabolicBump
-from halfcar.validation import hidden_cases, make_drive
+from halfcar.validation import diagnosis_sensor, hidden_cases, make_drive
 
 
 @pytest.mark.parametrize("case", hidden_cases(), ids=lambda c: c.name)
 def test_diagnosis_names_the_hidden_effect_and_the_error_falls(case):
-    drive = make_drive(case, seed=11)
-    d = diagnose(drive, VehicleParams(), ParabolicBump(), evidence=False)
+    drive = make_drive(case, seed=11)  # through the phone's sensor chain (PHONE_SENSOR)
+    d = diagnose(drive, VehicleParams(), ParabolicBump(), evidence=False,
+                 sensor=diagnosis_sensor(case))
     assert d.verdict == case.expected, "\n".join(d.summary)
     if case.effect is None:
         # Calibration alone explains the drive: the residual is noise.

@@ -399,24 +399,47 @@ def write_vehicle_yaml(params: VehicleParams, path, *, force: bool = False,
     return path
 
 
-def load_vehicle_yaml(path) -> VehicleParams:
-    """Read a vehicle YAML (``vehicle:`` mapping, or a scenario); missing names -> Table 3."""
+def read_vehicle_yaml(path) -> tuple[VehicleParams, list[str]]:
+    """The one reader of vehicle YAML files: ``(vehicle, names given in the file)``.
+
+    Accepts a ``vehicle:`` mapping (what ``halfcar fit``/``lab`` write, a scenario) or a
+    top-level mapping of Table 3 names (the DOE's vehicle files); names missing from the
+    file keep their Table 3 value. Errors name the file and the key.
+    """
     import yaml
 
     path = Path(path)
     if not path.is_file():
         raise ScenarioError(f"{path}: vehicle file not found")
-    data = yaml.safe_load(path.read_text()) or {}
-    c = _Ctx(str(path))
-    c.mapping(data, "(top level)")
-    if "vehicle" not in data:
-        c.fail("vehicle", "required field is missing")
-    vdata = c.mapping(data["vehicle"], "vehicle")
-    c.keys(vdata, PARAM_NAMES, "vehicle")
     try:
-        return VehicleParams(**{k: c.number(v, f"vehicle.{k}") for k, v in vdata.items()})
+        data = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as exc:
+        raise ScenarioError(f"{path}: not valid YAML: {exc}") from None
+    c = _Ctx(str(path))
+    c.mapping(data if data is not None else {}, "(top level)")
+    data = data or {}
+    key = "vehicle"
+    if "vehicle" in data:
+        vdata = c.mapping(data["vehicle"], "vehicle")
+    elif data and set(map(str, data)) <= set(PARAM_NAMES):
+        vdata, key = data, "(top level)"
+    else:
+        c.fail("vehicle", "required field is missing (a 'vehicle:' mapping of Table 3 names, "
+                          "or those names at the top level)")
+    if not vdata:
+        c.fail(key, "no vehicle parameters found")
+    c.keys(vdata, PARAM_NAMES, "vehicle" if key == "vehicle" else "")
+    prefix = "vehicle." if key == "vehicle" else ""
+    try:
+        v = VehicleParams(**{k: c.number(x, f"{prefix}{k}") for k, x in vdata.items()})
     except ParameterError as exc:
         raise ScenarioError(f"{path}: vehicle: {exc}") from None
+    return v, sorted(vdata)
+
+
+def load_vehicle_yaml(path) -> VehicleParams:
+    """Read a vehicle YAML (:func:`read_vehicle_yaml`); missing names -> Table 3."""
+    return read_vehicle_yaml(path)[0]
 
 
 def load_calibrated_effects(path) -> dict:

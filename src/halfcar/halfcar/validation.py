@@ -34,6 +34,8 @@ class HiddenCase:
     speed: float = 4.57 * KMH
     truth: dict = field(default_factory=lambda: {"kfs": 110_000.0, "bf": 4600.0})
     rate: float = 10.0  # IMU rate (Hz): the phone's 10 Hz unless the effect needs more
+    #: the diagnosis is told the phone's sensor chain (else its cutoff is a fitted nuisance)
+    sensor_known: bool = False
 
     @property
     def expected(self) -> str:
@@ -42,7 +44,12 @@ class HiddenCase:
 
 #: One case per library effect (the test set) ...
 BASE_CASES = [
-    HiddenCase("tire_damping", "tire_damping", {"c_front": 3000.0, "c_rear": 3000.0}),
+    # Tyre damping softens the (aliased) wheel hop like the phone's own low-pass does: at
+    # 10 Hz it is separable from the sensor only when the chain is known (with the cutoff
+    # fitted it is absorbed: verdict none); at 100 Hz it is named with the chain unknown
+    # (tests/test_sensor.py).
+    HiddenCase("tire_damping", "tire_damping", {"c_front": 3000.0, "c_rear": 3000.0},
+               sensor_known=True),
     HiddenCase("damper_asymmetry", "damper_asymmetry", {"asymmetry": 0.5}),
     HiddenCase("coulomb_friction", "coulomb_friction", {"force_front": 200.0,
                                                         "force_rear": 200.0}),
@@ -67,7 +74,8 @@ def _variant(case: HiddenCase, factor: float, speed: float, tag: str) -> HiddenC
     # wheel_liftoff's parameter is a physical preload: vary only the speed.
     vals = (dict(case.values) if case.effect == "wheel_liftoff"
             else {k: v * factor for k, v in case.values.items()})
-    return HiddenCase(f"{case.name}@{tag}", case.effect, vals, speed, case.truth, case.rate)
+    return HiddenCase(f"{case.name}@{tag}", case.effect, vals, speed, case.truth, case.rate,
+                      case.sensor_known)
 
 
 def hidden_cases(full: bool = False) -> list[HiddenCase]:
@@ -80,6 +88,12 @@ def hidden_cases(full: bool = False) -> list[HiddenCase]:
         out += [c, _variant(c, 0.6, c.speed, "0.6x"), _variant(c, 1.0, fast,
                                                              f"{3.6 * fast:.0f}kmh")]
     return out + CONTROL_CASES
+
+
+def diagnosis_sensor(case: HiddenCase, sensor: SensorChain | None = PHONE_SENSOR):
+    """The sensor chain the diagnosis is told for ``case``: ``sensor`` when the case says
+    the chain is known, else None (unknown: the cutoff is fitted)."""
+    return sensor if case.sensor_known else None
 
 
 def make_drive(case: HiddenCase, *, seed: int = 0, t_bump: float = 1.5,

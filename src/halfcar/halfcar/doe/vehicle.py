@@ -11,8 +11,6 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import yaml
-
 from ..params import VehicleParams
 
 
@@ -32,12 +30,15 @@ def vehicle_from_mapping(data, source: str = "vehicle") -> tuple[VehicleParams, 
 
 
 def load_vehicle(path: str | Path) -> tuple[VehicleParams, list[str]]:
-    """``(vehicle, names given in the file)`` from a YAML file."""
+    """``(vehicle, names given in the file)`` from a YAML file.
+
+    The file is read by the one vehicle-YAML reader,
+    :func:`halfcar.scenario.read_vehicle_yaml` (its errors are ValueError subclasses naming
+    the file and the key).
+    """
+    from ..scenario import read_vehicle_yaml
+
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"vehicle YAML {path} does not exist")
-    try:
-        data = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as exc:
-        raise ValueError(f"vehicle YAML {path}: {exc}") from None
-    return vehicle_from_mapping(data, str(path))
+    return read_vehicle_yaml(path)
