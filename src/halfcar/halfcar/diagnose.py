@@ -356,7 +356,8 @@ def align(drives, vehicle: VehicleParams, road: Road, *, effects=(), mount=None,
     return t_out, by
 
 
-def diagnose(drives, vehicle: VehicleParams, road: Road, *, candidates=None,
+def diagnose(drives, vehicle: VehicleParams | None = None, road: Road | None = None, *,
+             candidates=None,
              parameters=BASE_PARAMETERS, effects=(), nuisance=None,
              mount: ImuMount | None = None, threshold: float = THRESHOLD, refit: int = 3,
              evidence: bool = True, sim_rate: float = SIM_RATE, prune: bool = True,
@@ -365,7 +366,9 @@ def diagnose(drives, vehicle: VehicleParams, road: Road, *, candidates=None,
 
     Parameters
     ----------
-    drives : :class:`halfcar.fit.Drive` or a list of them.
+    drives : :class:`halfcar.fit.Drive` or a list of them, or an
+        :class:`halfcar.experiment.Experiment` (then ``vehicle``, ``road``, ``mount``,
+        ``sensor``, ``effects`` and ``bounds`` come from it).
     vehicle, road, mount : what the user knows (the scenario).
     candidates : effect names or instances to try (default: the whole registry).
     parameters : base-model parameters calibrated first and refitted with each effect.
@@ -387,7 +390,14 @@ def diagnose(drives, vehicle: VehicleParams, road: Road, *, candidates=None,
     progress : callable taking a message string.
     """
     from . import effects as lib
+    from .experiment import Experiment
 
+    if isinstance(drives, Experiment):
+        return drives.diagnose(candidates=candidates, threshold=threshold, refit=refit,
+                               evidence=evidence, sim_rate=sim_rate, prune=prune,
+                               progress=progress, nuisance=nuisance)
+    if vehicle is None or road is None:
+        raise TypeError("diagnose() needs the vehicle and the road (or an Experiment)")
     say = progress or (lambda m: None)
     drives = [drives] if isinstance(drives, Drive) else list(drives)
     if nuisance is None:

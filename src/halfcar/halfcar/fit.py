@@ -1097,6 +1097,8 @@ class FitResult:
     #: per drive: channel -> fit % at the start and at the result
     fit_percent_initial: list = field(default_factory=list)
     fit_percent: list = field(default_factory=list)
+    #: the calibrated :class:`halfcar.experiment.Experiment` when the fit started from one
+    experiment: object = field(default=None, repr=False)
 
     @property
     def status(self) -> str:

@@ -1,0 +1,240 @@
+"""One measurement model: the drive(s), the car, the road and the phone, as one immutable object.
+
+An :class:`Experiment` holds everything needed to predict what was measured:
+the drives, the vehicle, the road, the effects in the model, the IMU mount, the
+sensor chain (:class:`halfcar.sensor.SensorChain`, None when unknown), the
+alignment nuisances per drive and the noise per channel, plus what to fit.
+Every tool takes one and gives new ones back; nothing is altered in place::
+
+    exp = Experiment.from_scenario(drive, load_scenario("drive.yaml"))
+    fitted = exp.fit()                 # a FitResult; fitted.experiment is the calibrated one
+    exp2 = fitted.experiment
+    exp2.predict(["accel_z"])          # model channels at the drive's stamps
+    exp2.compare()                     # model vs measurement report
+    exp.diagnose()                     # which effect is missing
+    exp.with_values(kfs=120_000.0)     # a new experiment with another vehicle
+
+The effective speed (GPS speed times the fitted ``speed_scale``) and the time
+base (the simulation clock of each stamp) are defined here once.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from .fit import (
+    SIM_RATE,
+    T_REF,
+    Drive,
+    calibrate,
+    locate_bump,
+    needs_full_lead,
+    predict_channels,
+    scenario_drives,
+    simulate_aligned,
+)
+from .imu import ImuMount
+from .params import PARAM_NAMES, VehicleParams
+from .road import Road
+from .scenario import DEFAULT_FIT_PARAMETERS, DEFAULT_NUISANCE
+from .sensor import SensorChain
+
+#: Nuisance term that stands for an unknown sensor chain's low-pass cutoff.
+SENSOR_CUTOFF = "sensor_cutoff"
+
+
+@dataclass(frozen=True)
+class Experiment:
+    """A measurement and its model (immutable; see the module docstring).
+
+    Attributes
+    ----------
+    drives : the measured drives (:class:`halfcar.fit.Drive`).
+    vehicle, road : the car and the road every drive crosses.
+    effects : effects in the model (:mod:`halfcar.effects` instances).
+    mount : the IMU mount as known.
+    sensor : the IMU's signal chain when known; None: unknown (its cutoff is fitted).
+    nuisance : per drive, nuisance values (``t_bump``, biases, ``speed_scale``,
+        ``sensor_cutoff``); empty until aligned or fitted.
+    noise : per drive, channel -> white-noise std (empty: estimated from the data).
+    parameters : model parameters a fit calibrates.
+    nuisance_terms : nuisance terms a fit estimates (``sensor_cutoff`` is added when
+        the sensor is unknown, see :meth:`terms`).
+    bounds : name -> (lower, upper) of fitted parameters.
+    max_evaluations : budget of model evaluations of a fit.
+    sim_rate : the solver's fine rate (Hz).
+    used : plain statements of what was taken from the scenario (channels, window, bounds).
+    """
+
+    drives: tuple
+    vehicle: VehicleParams
+    road: Road
+    effects: tuple = ()
+    mount: ImuMount = field(default_factory=ImuMount)
+    sensor: SensorChain | None = None
+    nuisance: tuple = ()
+    noise: tuple = ()
+    parameters: tuple = DEFAULT_FIT_PARAMETERS
+    nuisance_terms: tuple = DEFAULT_NUISANCE
+    bounds: dict = field(default_factory=dict)
+    max_evaluations: int = 2000
+    sim_rate: float = SIM_RATE
+    used: tuple = ()
+
+    def __post_init__(self):
+        drives = (self.drives,) if isinstance(self.drives, Drive) else tuple(self.drives)
+        if not drives:
+            raise ValueError("an Experiment needs at least one drive")
+        object.__setattr__(self, "drives", drives)
+        object.__setattr__(self, "effects", tuple(self.effects))
+        object.__setattr__(self, "nuisance", tuple(dict(n) for n in self.nuisance))
+        object.__setattr__(self, "noise", tuple(dict(n) if n else {} for n in self.noise))
+        object.__setattr__(self, "parameters", tuple(self.parameters))
+        object.__setattr__(self, "nuisance_terms", tuple(self.nuisance_terms))
+        object.__setattr__(self, "bounds", dict(self.bounds or {}))
+        object.__setattr__(self, "used", tuple(self.used))
+        for name, seq in (("nuisance", self.nuisance), ("noise", self.noise)):
+            if seq and len(seq) != len(drives):
+                raise ValueError(f"Experiment.{name} has {len(seq)} entries for "
+                                 f"{len(drives)} drive(s)")
+
+    # -- construction ---------------------------------------------------------------------
+    @classmethod
+    def from_scenario(cls, drives, scenario, *, effects=None, **changes) -> Experiment:
+        """The experiment a scenario describes for ``drives`` (its window, channels, noise,
+        mount, sensor chain, bounds and fit settings applied; see ``used``)."""
+        if effects is None:
+            from .effects_loader import build_effects
+
+            effects = build_effects(scenario)
+        ds, used = scenario_drives(drives, scenario)
+        exp = cls(drives=tuple(ds), vehicle=scenario.vehicle, road=scenario.road,
+                  effects=tuple(effects), mount=scenario.imu.mount, sensor=scenario.imu.sensor,
+                  parameters=scenario.fit.parameters, nuisance_terms=scenario.fit.nuisance,
+                  bounds=scenario.fit.bounds, max_evaluations=scenario.fit.max_evaluations,
+                  used=tuple(used))
+        return exp.with_values(**changes) if changes else exp
+
+    def with_values(self, **values) -> Experiment:
+        """A new experiment with fields changed; Table 3 names change the vehicle
+        (``with_values(kfs=1.2e5, speed_scale=...)`` is not allowed: nuisances per drive go
+        through ``nuisance=``)."""
+        veh = {k: values.pop(k) for k in list(values) if k in PARAM_NAMES}
+        out = replace(self, **values) if values else self
+        if veh:
+            out = replace(out, vehicle=out.vehicle.replace(**veh))
+        return out
+
+    # -- the shared definitions -----------------------------------------------------------
+    @property
+    def terms(self) -> tuple:
+        """The nuisance terms a fit or diagnosis estimates: ``nuisance_terms``, plus the
+        sensor's cutoff when the chain is unknown."""
+        t = self.nuisance_terms
+        if self.sensor is None and SENSOR_CUTOFF not in t:
+            t = t + (SENSOR_CUTOFF,)
+        return t
+
+    def nuisance_of(self, i: int = 0) -> dict:
+        return dict(self.nuisance[i]) if self.nuisance else {}
+
+    def effective_speed(self, i: int = 0) -> float:
+        """Speed over the bump (m/s): the drive's stated speed times the fitted scale."""
+        return float(self.drives[i].speed * self.nuisance_of(i).get("speed_scale", 1.0))
+
+    def t_ref(self, i: int = 0) -> float:
+        """Simulation time at which the front tyre meets the bump."""
+        nu = self.nuisance_of(i)
+        if needs_full_lead(self.effects):
+            return float(nu["t_bump"] - self.drives[i].t[0])
+        return T_REF
+
+    def time_base(self, i: int = 0) -> np.ndarray:
+        """The simulation clock (s) of each of drive ``i``'s stamps (before the latency)."""
+        nu = self._aligned_nuisance(i)
+        return self.drives[i].t - nu["t_bump"] + self.t_ref(i)
+
+    def _aligned_nuisance(self, i):
+        nu = self.nuisance_of(i)
+        if "t_bump" not in nu:
+            raise ValueError(f"drive {self.drives[i].name!r} is not aligned yet (no t_bump); "
+                             "use .aligned() or .fit() first")
+        return nu
+
+    def aligned(self) -> Experiment:
+        """A new experiment whose drives have a bump arrival time (located where missing)."""
+        nus = []
+        for i, d in enumerate(self.drives):
+            nu = self.nuisance_of(i)
+            if "t_bump" not in nu:
+                nu["t_bump"] = locate_bump(d, self.vehicle, self.road, list(self.effects),
+                                           self.mount, sim_rate=self.sim_rate,
+                                           sensor=self.sensor)["t_bump"]
+            nus.append(nu)
+        return replace(self, nuisance=tuple(nus))
+
+    # -- the model ------------------------------------------------------------------------
+    def simulate(self, i: int = 0):
+        """The model's response for drive ``i`` (aligned: front tyre at the bump at ``t_ref``)."""
+        d = self.drives[i]
+        self._aligned_nuisance(i)
+        t_ref = self.t_ref(i)
+        duration = max(float(self.time_base(i)[-1]) + 0.1, t_ref + 1.0)
+        return simulate_aligned(self.vehicle, self.road, [self.effective_speed(i)], duration,
+                                list(self.effects), rate=self.sim_rate, t_ref=t_ref)[0] \
+            if d.t.size else None
+
+    def predict(self, channels=None, i: int = 0) -> dict:
+        """Model channels at drive ``i``'s stamps, through the sensor chain."""
+        d = self.drives[i]
+        chans = list(d.channels) if channels is None else list(channels)
+        return predict_channels(self.simulate(i), d.t, self._aligned_nuisance(i), chans,
+                                list(self.effects), self.mount, self.t_ref(i), self.sensor)
+
+    # -- the tools ------------------------------------------------------------------------
+    def fit(self, parameters=None, **options):
+        """Calibrate (:func:`halfcar.fit.calibrate`); the result's ``experiment`` is the
+        calibrated experiment (vehicle, effects, nuisances and noise)."""
+        drives = [d.with_noise(n) if n else d for d, n in
+                  zip(self.drives, self.noise or [{}] * len(self.drives), strict=True)]
+        kw = dict(effects=list(self.effects), nuisance=self.terms, mount=self.mount,
+                  bounds=self.bounds or None, max_evaluations=self.max_evaluations,
+                  sim_rate=self.sim_rate, sensor=self.sensor)
+        if self.nuisance and all("t_bump" in n for n in self.nuisance):
+            kw["t_bump0"] = [n["t_bump"] for n in self.nuisance]
+            kw["nuisance0"] = list(self.nuisance)
+        kw.update(options)
+        res = calibrate(drives, self.vehicle, self.road,
+                        list(self.parameters if parameters is None else parameters), **kw)
+        res.experiment = replace(self, vehicle=res.vehicle, effects=tuple(res.effects),
+                                 nuisance=tuple(res.nuisance),
+                                 noise=tuple(dict(s) for s in res.noise))
+        return res
+
+    def compare(self, i: int = 0, **options):
+        """Model vs measurement for drive ``i`` (:func:`halfcar.compare.compare`); aligned
+        first (nuisance-only fit) when the experiment is not."""
+        from .compare import compare
+
+        nu = self.nuisance_of(i) if self.nuisance else None
+        return compare(self.drives[i], self.vehicle, self.road, effects=list(self.effects),
+                       mount=self.mount, nuisance=nu if nu and "t_bump" in nu else None,
+                       nuisance_terms=self.terms, sensor=self.sensor, **options)
+
+    def diagnose(self, **options):
+        """Which effect is missing (:func:`halfcar.diagnose.diagnose`)."""
+        from .diagnose import diagnose
+
+        params = [p for p in self.parameters if "." not in p] or list(DEFAULT_FIT_PARAMETERS)
+        drives = [d.with_noise(n) if n else d for d, n in
+                  zip(self.drives, self.noise or [{}] * len(self.drives), strict=True)]
+        diag = diagnose(drives, self.vehicle, self.road, effects=list(self.effects),
+                        mount=self.mount, sensor=self.sensor, parameters=params,
+                        bounds=self.bounds or None, **options)
+        diag.used = list(self.used)
+        return diag
+
+
+__all__ = ["SENSOR_CUTOFF", "Experiment"]
