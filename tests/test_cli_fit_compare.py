@@ -57,9 +57,16 @@ def test_fit_params_option_and_unknown_parameter(scenario, capsys):
     assert rc == 2 and "wheel_colour" in err
 
 
-def test_fit_non_convergence_is_an_error(scenario, capsys):
-    rc = main(["fit", "--sim", "--scenario", str(scenario), "--max-evaluations", "2"])
-    assert rc == 2 and "did not converge" in capsys.readouterr().err
+def test_fit_with_a_spent_budget_answers_best_so_far_marked_not_converged(scenario, tmp_path,
+                                                                          capsys):
+    out = tmp_path / "fit.json"
+    rc = main(["fit", "--sim", "--scenario", str(scenario), "--max-evaluations", "30",
+               "--json", str(out)])
+    text = capsys.readouterr().out
+    assert rc == 0 and "status: not converged" in text and "of 30 model evaluations" in text
+    assert "fit % (simulated): accel_x" in text and " -> " in text  # before and after
+    d = json.loads(out.read_text())
+    assert d["converged"] is False and d["n_evaluations"] <= d["max_evaluations"] == 30
 
 
 def test_bad_scenario_message_names_key_and_file(tmp_path, capsys):
