@@ -41,11 +41,26 @@ from .params import PARAM_NAMES, PARAM_UNITS, VehicleParams
 from .response import Response
 from .road import Road, wheel_inputs
 from .scenario import DEFAULT_NUISANCE, ESTIMATE_CHANNELS, IMU_CHANNELS, NUISANCE_NAMES, Scenario
+from .sensor import CUTOFF_BOUNDS, CUTOFF_START, SensorChain, filter_signals, grid_rate, sample
 from .solver import simulate_inputs, time_grid
+
+IDEAL_SENSOR = SensorChain()
 
 
 class FitError(ValueError):
     """The fit cannot be done or did not converge; the message says why."""
+
+
+class AlignmentError(FitError):
+    """The model does not align with the drive (it seems never to cross the bump).
+
+    ``statistic`` and ``correlation`` are the detection values at the best alignment.
+    """
+
+    def __init__(self, message, *, statistic=float("nan"), correlation=float("nan")):
+        super().__init__(message)
+        self.statistic = statistic
+        self.correlation = correlation
 
 
 #: Simulation time before the front tyre reaches the road's reference position (s).
@@ -56,6 +71,11 @@ SIM_RATE = 500.0
 T_BUMP_HALF_WINDOW = 0.3
 #: Whitened chi-square gain a drive must show at its best alignment to count as crossing the bump.
 DETECTION_CHI2 = 40.0
+#: Mean correlation (over channels) of model and data a drive must show at that alignment.
+DETECTION_CORRELATION = 0.3
+#: Time after the rear tyre leaves the last road feature after which the simulated body is
+#: held at rest (s); the one settle time of the analysis (fit, compare, diagnose, lab).
+SETTLE_TIME = 6.0
 
 _FD_STEP = 1e-4  # forward-difference step in scaled coordinates
 _UNITS = dict(PARAM_UNITS)
@@ -83,6 +103,8 @@ class Drive:
     speed: float
     name: str = "drive"
     noise: dict | None = None
+    #: channels the recording lacks (name -> why), left out of ``channels``
+    absent: dict = field(default_factory=dict)
 
     def __post_init__(self):
         self.t = np.asarray(self.t, dtype=float)
@@ -100,10 +122,18 @@ class Drive:
                                f"times have {keep.size}")
             chans[k] = v[idx]
         self.channels = chans
+        if not chans:
+            raise FitError(f"drive {self.name!r}: no measured channel")
         good = np.all([np.isfinite(v) for v in chans.values()], axis=0) & np.isfinite(self.t)
         if not np.all(good):
             self.t = self.t[good]
             self.channels = {k: v[good] for k, v in chans.items()}
+            if self.t.size < 10:
+                bad = {k: int(np.sum(~np.isfinite(v))) for k, v in chans.items()}
+                raise FitError(f"drive {self.name!r}: only {self.t.size} samples have every "
+                               f"channel finite (non-finite samples per channel: {bad}); "
+                               "leave out a channel the recording does not have "
+                               "(fit.channels)")
         if not (math.isfinite(self.speed) and self.speed > 0):
             raise FitError(f"drive {self.name!r}: speed must be > 0 m/s; got {self.speed!r}")
 
@@ -124,19 +154,44 @@ class Drive:
             out[k] = float(max(s, floor, 1e-9))
         return out
 
+    def with_noise(self, noise: dict | None) -> Drive:
+        """A copy with the per-channel noise std ``noise`` (this drive is not altered)."""
+        return Drive(self.t, dict(self.channels), self.speed, self.name,
+                     None if noise is None else dict(noise), dict(self.absent))
+
     def window(self, start=None, end=None) -> Drive:
         m = np.ones(self.t.shape, bool)
         if start is not None:
             m &= self.t >= start
         if end is not None:
             m &= self.t <= end
+        if m.sum() < 10:
+            raise FitError(f"drive {self.name!r}: the window [{start}, {end}] s keeps "
+                           f"{int(m.sum())} samples (the record spans {self.t[0]:.2f} .. "
+                           f"{self.t[-1]:.2f} s); at least 10 are needed")
         return Drive(self.t[m], {k: v[m] for k, v in self.channels.items()}, self.speed,
-                     self.name, self.noise)
+                     self.name, self.noise, dict(self.absent))
+
+    def with_channels(self, channels) -> Drive:
+        """A copy holding only ``channels`` (each must be measured)."""
+        missing = [c for c in channels if c not in self.channels]
+        if missing:
+            why = "; ".join(f"{c} {self.absent[c]}" for c in missing if c in self.absent)
+            raise FitError(f"drive {self.name!r} has no channel {missing} (it has "
+                           f"{list(self.channels)}" + (f"; {why}" if why else "") + ")")
+        return Drive(self.t, {c: self.channels[c] for c in channels}, self.speed, self.name,
+                     self.noise, dict(self.absent))
 
 
 def drive_from_imu(imu: ImuSeries, speed: float, *, name: str = "drive",
                    channels=IMU_CHANNELS, noise: dict | None = None) -> Drive:
-    """A :class:`Drive` of raw IMU channels from an :class:`~halfcar.imu.ImuSeries`."""
+    """A :class:`Drive` of raw IMU channels from an :class:`~halfcar.imu.ImuSeries`.
+
+    A sensor the recording does not have is *absent*, not NaN and not zero: a channel
+    whose samples are mostly not finite, or exactly zero throughout (a zero-filled
+    gyro), is left out (see :func:`absent_channels`), and the drive is fitted on the
+    others. Samples where a kept channel is not finite are dropped.
+    """
     if len(imu) < 10:
         raise FitError(f"drive {name!r}: the IMU series has only {len(imu)} samples")
     idx = {"accel_x": ("accel", 0), "accel_z": ("accel", 2), "gyro_y": ("gyro", 1)}
@@ -144,7 +199,31 @@ def drive_from_imu(imu: ImuSeries, speed: float, *, name: str = "drive",
     if bad:
         raise FitError(f"drive {name!r}: unknown IMU channel(s) {bad}; known: {list(idx)}")
     chans = {c: getattr(imu, idx[c][0])[:, idx[c][1]] for c in channels}
-    return Drive(imu.t, chans, speed, name, noise)
+    missing = absent_channels(chans)
+    chans = {c: v for c, v in chans.items() if c not in missing}
+    if not chans:
+        raise FitError(f"drive {name!r}: no usable IMU channel: "
+                       + "; ".join(f"{c} {why}" for c, why in missing.items()))
+    d = Drive(imu.t, chans, speed, name, noise)
+    d.absent = dict(missing)
+    return d
+
+
+def absent_channels(channels: dict) -> dict:
+    """``channel -> reason`` for channels a recording does not really have.
+
+    Mostly non-finite (e.g. an importer's NaN gyro) or exactly zero on every sample
+    (a zero-filled gyro: a real sensor's noise never gives exact zeros throughout).
+    """
+    out = {}
+    for c, v in channels.items():
+        v = np.asarray(v, float)
+        finite = np.isfinite(v)
+        if finite.mean() < 0.5:
+            out[c] = f"is not finite in {100 * (1 - finite.mean()):.0f} % of the samples"
+        elif np.all(v[finite] == 0.0):
+            out[c] = "is exactly zero throughout (no such sensor)"
+    return out
 
 
 def drive_from_estimate(t, pitch, vertical_acceleration, speed: float, *, name="drive",
@@ -256,8 +335,14 @@ def _default_bounds(name, x0):
 
 
 def build_specs(parameters, vehicle: VehicleParams, effects, n_drives, nuisance, *,
-                bounds=None, drive_kinds=(), t_bump0=(), mount_pitch0=0.0) -> list[ParamSpec]:
-    """The fit vector's coordinates: shared model parameters then per-drive nuisances."""
+                bounds=None, drive_kinds=(), t_bump0=(), mount_pitch0=0.0,
+                sim_rate: float = SIM_RATE, cutoff0=None, nuisance0=None,
+                drive_channels=None) -> list[ParamSpec]:
+    """The fit vector's coordinates: shared model parameters then per-drive nuisances.
+
+    ``nuisance0`` (per drive: name -> value, e.g. an earlier fit's ``nuisance``) gives
+    starting values of nuisance terms other than ``t_bump`` (clipped inside their bounds).
+    """
     bounds = dict(bounds or {})
     specs: list[ParamSpec] = []
     by_name = {e.name: e for e in effects}
@@ -302,6 +387,9 @@ def build_specs(parameters, vehicle: VehicleParams, effects, n_drives, nuisance,
                            "'effect.param'")
     for d in range(n_drives):
         kind = drive_kinds[d] if drive_kinds else "imu"
+        # a nuisance term of a channel the drive does not have is not determined: left out
+        chans = set(drive_channels[d]) if drive_channels else set(IMU_CHANNELS) | set(
+            ESTIMATE_CHANNELS)
         for n in nuisance:
             if n == "t_bump":
                 tb = float(t_bump0[d])
@@ -309,23 +397,35 @@ def build_specs(parameters, vehicle: VehicleParams, effects, n_drives, nuisance,
                                        tb + T_BUMP_HALF_WINDOW, "lin", 0.05, d, "s"))
             elif n == "accel_bias":
                 axes = ("x", "z") if kind == "imu" else ("z",)
-                for ax in axes:
+                have = {"x": "accel_x" in chans,
+                        "z": bool({"accel_z", "vertical_acceleration"} & chans)}
+                for ax in (a for a in axes if have[a]):
                     specs.append(ParamSpec(f"accel_bias_{ax}", "nuisance", 0.0, -3.0, 3.0,
                                            "lin", 0.05, d, "m/s^2"))
             elif n == "gyro_bias":
-                if kind == "imu":
+                if kind == "imu" and "gyro_y" in chans:
                     specs.append(ParamSpec("gyro_bias_y", "nuisance", 0.0, -0.3, 0.3, "lin",
                                            0.005, d, "rad/s"))
-                elif "pitch_bias" not in nuisance:  # an estimator turns gyro bias into pitch bias
+                elif kind != "imu" and "pitch" in chans and "pitch_bias" not in nuisance:
+                    # an estimator turns gyro bias into pitch bias
                     specs.append(ParamSpec("pitch_bias", "nuisance", 0.0, -0.3, 0.3, "lin",
                                            0.005, d, "rad"))
             elif n == "pitch_bias":
-                if kind == "estimate":
+                if kind == "estimate" and "pitch" in chans:
                     specs.append(ParamSpec("pitch_bias", "nuisance", 0.0, -0.3, 0.3, "lin",
                                            0.005, d, "rad"))
             elif n == "speed_scale":
                 specs.append(ParamSpec("speed_scale", "nuisance", 1.0, 0.8, 1.25, "log",
                                        drive=d, unit="1"))
+            elif n == "sensor_cutoff":
+                # the IMU's internal low-pass, unknown: bounded, in log space; above 0.45 x the
+                # simulation rate the fine grid cannot show it (the filter is then transparent)
+                hi = min(CUTOFF_BOUNDS[1], 0.45 * sim_rate)
+                lo = CUTOFF_BOUNDS[0]
+                c0 = cutoff0 if cutoff0 is not None else CUTOFF_START
+                c0 = min(max(float(c0), lo * 1.01), hi / 1.01)
+                specs.append(ParamSpec("sensor_cutoff", "nuisance", c0, lo, hi, "log",
+                                       drive=d, unit="Hz"))
             elif n == "mount_pitch":
                 if kind == "imu":
                     specs.append(ParamSpec("mount_pitch", "nuisance", mount_pitch0,
@@ -333,10 +433,36 @@ def build_specs(parameters, vehicle: VehicleParams, effects, n_drives, nuisance,
                                            0.01, d, "rad"))
             else:
                 raise FitError(f"unknown nuisance term {n!r}; known: {list(NUISANCE_NAMES)}")
+    if nuisance0:
+        for sp in specs:
+            if sp.kind != "nuisance" or sp.name == "t_bump" or sp.drive >= len(nuisance0):
+                continue
+            v = (nuisance0[sp.drive] or {}).get(sp.name)
+            if v is None or not math.isfinite(float(v)):
+                continue
+            span = sp.upper - sp.lower
+            lo = sp.lower * 1.001 if sp.transform == "log" else sp.lower + 1e-3 * span
+            hi = sp.upper / 1.001 if sp.transform == "log" else sp.upper - 1e-3 * span
+            sp.x0 = float(min(max(float(v), lo), hi))
     return specs
 
 
 # -- the model ------------------------------------------------------------------------------
+
+#: float64 values held per simulated time step and parameter set (states, inputs, outputs,
+#: the observation and the sensor chain's filtered copies): the memory guard's estimate.
+_SIM_FLOATS_PER_STEP = 64
+
+
+def require_simulation(duration: float, rate: float, batch: int, what: str) -> None:
+    """Refuse (:class:`halfcar.budget.BudgetError`) a simulation the memory budget cannot hold,
+    before anything is allocated."""
+    from .budget import array_bytes, require
+
+    n = int(max(duration, 0.0) * rate) + 1
+    require(array_bytes(n, max(int(batch), 1), _SIM_FLOATS_PER_STEP),
+            f"{what}: simulating {duration:.4g} s at {rate:g} Hz for {batch} parameter set(s)")
+
 
 def road_reference(road: Road) -> float:
     """Road position (m) whose arrival time under the front tyre is ``t_bump``."""
@@ -443,25 +569,59 @@ def simulate_effect_groups(groups, road: Road, duration: float, *, rate: float =
 
 
 def predict_channels(response: Response, drive_t, nuis: dict, channels, effects=(),
-                     mount: ImuMount | None = None, t_ref: float = T_REF) -> dict:
-    """Model channels at the drive's sample times for given nuisance values."""
+                     mount: ImuMount | None = None, t_ref: float = T_REF,
+                     sensor: SensorChain | None = None, cache: dict | None = None) -> dict:
+    """Model channels at the drive's sample times for given nuisance values.
+
+    The body signals go through the sensor chain (:mod:`halfcar.sensor`): low-passed on
+    the response's fine grid at ``sensor.cutoff_hz`` (or the fitted ``sensor_cutoff``
+    nuisance), sampled at the stamps minus the latency, scaled and biased. ``cache``
+    (a dict owned by the caller) reuses the fine-grid observation of one response.
+    """
     mount = mount or ImuMount()
+    sensor = sensor or IDEAL_SENSOR
     if "mount_pitch" in nuis:
         r, _, y = mount.rpy
         mount = ImuMount(position=mount.position, rpy=(r, float(nuis["mount_pitch"]), y))
-    tau = np.asarray(drive_t, float) - nuis["t_bump"] + t_ref
+    tau = np.asarray(drive_t, float) - nuis["t_bump"] + t_ref - sensor.latency
     # FitProblem simulates only until the body has settled after the bump: past the end the
     # response is at rest, so hold its last state.
     tau = np.minimum(tau, response.t[-1])
-    obs = nonlinear.observe(response, tau, effects, mount)
+    fc = nuis.get("sensor_cutoff", sensor.cutoff_hz)
+    fs = grid_rate(response.t)
+    if fc is None or fc >= 0.45 * fs:
+        obs = nonlinear.observe(response, tau, effects, mount)
+    else:
+        # observe on the fine grid from the start (the filter's state) to the last sample,
+        # low-pass only the components the channels use, then point-sample
+        comps = sorted({_COMPONENT[c] for c in channels})
+        key = (id(response), mount, float(fc), tuple(comps))
+        obs_f = None if cache is None else cache.get(key)
+        if obs_f is None:
+            raw_key = (id(response), mount)
+            raw = None if cache is None else cache.get(raw_key)
+            if raw is None:
+                n_used = int(min(np.searchsorted(response.t, tau.max()) + 2, response.t.size))
+                raw = nonlinear.observe(response, response.t[:max(n_used, 2)], effects, mount)
+                if cache is not None:
+                    cache[raw_key] = raw
+            sig = {k: (raw[k[0]] if k[1] is None else raw[k[0]][:, k[1]]) for k in comps}
+            tf = response.t[:raw["pitch"].shape[0]]
+            obs_f = (tf, filter_signals(tf, sig, sensor, fc))
+            if cache is not None:
+                cache[key] = obs_f
+        tf, filt = obs_f
+        obs = {k: sample(tf, v, tau, sensor, latency=0.0) for k, v in filt.items()}
+        obs = _ObsView(obs)
+    scale, ab, gb = sensor.accel_scale, sensor.accel_bias, sensor.gyro_bias
     out = {}
     for c in channels:
         if c == "accel_x":
-            out[c] = obs["accel"][:, 0] + nuis.get("accel_bias_x", 0.0)
+            out[c] = scale[0] * obs["accel"][:, 0] + ab[0] + nuis.get("accel_bias_x", 0.0)
         elif c == "accel_z":
-            out[c] = obs["accel"][:, 2] + nuis.get("accel_bias_z", 0.0)
+            out[c] = scale[2] * obs["accel"][:, 2] + ab[2] + nuis.get("accel_bias_z", 0.0)
         elif c == "gyro_y":
-            out[c] = obs["gyro"][:, 1] + nuis.get("gyro_bias_y", 0.0)
+            out[c] = obs["gyro"][:, 1] + gb[1] + nuis.get("gyro_bias_y", 0.0)
         elif c == "pitch":
             out[c] = obs["pitch"] + nuis.get("pitch_bias", 0.0)
         elif c == "vertical_acceleration":
@@ -469,6 +629,25 @@ def predict_channels(response: Response, drive_t, nuis: dict, channels, effects=
         else:
             raise FitError(f"unknown channel {c!r}")
     return out
+
+
+#: Observed component (signal, axis) behind each channel (the low-pass acts on these).
+_COMPONENT = {"accel_x": ("accel", 0), "accel_z": ("accel", 2), "gyro_y": ("gyro", 1),
+              "pitch": ("pitch", None), "vertical_acceleration": ("vertical_acceleration", None)}
+
+
+class _ObsView(dict):
+    """Filtered components, read like :func:`nonlinear.observe` output (``obs["accel"]``)."""
+
+    def __getitem__(self, name):
+        if name in ("accel", "gyro"):
+            n = next(iter(self.values())).shape[0]
+            out = np.full((n, 3), np.nan)
+            for j in range(3):
+                if (name, j) in self:
+                    out[:, j] = dict.__getitem__(self, (name, j))
+            return out
+        return dict.__getitem__(self, (name, None))
 
 
 class FitProblem:
@@ -492,7 +671,8 @@ class FitProblem:
 
     def __init__(self, drives, vehicle: VehicleParams, road: Road, parameters=(), effects=(),
                  nuisance=DEFAULT_NUISANCE, mount: ImuMount | None = None, bounds=None,
-                 t_bump0=None, sim_rate: float = SIM_RATE, settle_time: float | None = 6.0):
+                 t_bump0=None, sim_rate: float = SIM_RATE, settle_time: float | None = SETTLE_TIME,
+                 sensor: SensorChain | None = None, nuisance0=None):
         self.drives = list(drives)
         if not self.drives:
             raise FitError("no drive to fit")
@@ -500,18 +680,21 @@ class FitProblem:
         self.road = road
         self.effects = list(effects)
         self.mount = mount or ImuMount()
+        self.sensor = sensor or IDEAL_SENSOR
         self.sim_rate = sim_rate
         self.channels = [list(d.channels) for d in self.drives]
         self.sigma = [d.noise_std() for d in self.drives]
         if t_bump0 is None:
             t_bump0 = [locate_bump(d, vehicle, road, self.effects, self.mount, sim_rate=sim_rate,
-                                   sigma=s)["t_bump"]
+                                   sigma=s, sensor=self.sensor)["t_bump"]
                        for d, s in zip(self.drives, self.sigma, strict=True)]
         self.nuisance = tuple(nuisance)
         self.specs = build_specs(list(parameters), vehicle, self.effects, len(self.drives),
                                  self.nuisance, bounds=bounds,
                                  drive_kinds=[d.kind for d in self.drives],
-                                 t_bump0=t_bump0, mount_pitch0=float(self.mount.rpy[1]))
+                                 t_bump0=t_bump0, mount_pitch0=float(self.mount.rpy[1]),
+                                 sim_rate=sim_rate, cutoff0=self.sensor.cutoff_hz,
+                                 nuisance0=nuisance0, drive_channels=self.channels)
         self._fixed_tb = list(t_bump0)
         self.lower = np.array([s.to_z(s.lower) if s.transform == "lin" or s.lower > 0 else -np.inf
                                for s in self.specs])
@@ -535,6 +718,9 @@ class FitProblem:
             self.t_refs.append(T_REF)
             self.durations.append((d.t[-1] - d.t[0] + 0.1) if self.full_lead
                                   else max(span, T_REF + 1.0) + 0.1)
+            # a Jacobian simulates one parameter set per fitted coordinate at once
+            require_simulation(self.durations[-1], sim_rate, len(self.specs) + 1,
+                               f"fit of drive {d.name!r}")
         self.n_evaluations = 0
         self.n_simulations = 0
 
@@ -583,12 +769,13 @@ class FitProblem:
                     keys[key] = len(groups)
                     groups.append((veh, effs, speed, t_ref))
             responses = self._simulate_groups(groups, di)
+            cache = {}
             for k, (veh, effs, nuis) in enumerate(unpacked):
                 speed = d.speed * nuis[di].get("speed_scale", 1.0)
                 t_ref = self.t_ref(di, nuis[di])
                 resp = responses[keys[self._sim_key(veh, effs, speed) + (t_ref,)]]
                 pred = predict_channels(resp, d.t, nuis[di], self.channels[di], effs,
-                                        self.mount, t_ref)
+                                        self.mount, t_ref, self.sensor, cache)
                 rows[k].extend((pred[c] - d.channels[c]) / self.sigma[di][c]
                                for c in self.channels[di])
         self.n_evaluations += len(Z)
@@ -640,7 +827,8 @@ class FitProblem:
 # -- bump location ------------------------------------------------------------------------
 
 def locate_bump(drive: Drive, vehicle: VehicleParams, road: Road, effects=(), mount=None, *,
-                sim_rate: float = SIM_RATE, sigma: dict | None = None, step=None) -> dict:
+                sim_rate: float = SIM_RATE, sigma: dict | None = None, step=None,
+                sensor: SensorChain | None = None) -> dict:
     """Find when the front tyre meets the bump by a shift search of the model against the data.
 
     For each candidate arrival time on a grid (a quarter of the sample period),
@@ -649,53 +837,122 @@ def locate_bump(drive: Drive, vehicle: VehicleParams, road: Road, effects=(), mo
     over a constant-only model is the detection statistic, summed over
     channels. The best grid point is returned with the statistic.
 
+    Time and memory are linear in the samples: the data are spread onto a uniform
+    grid (the adjoint of linear interpolation, so each sum is exact for the model
+    interpolated linearly) and the three sums the regression needs
+    (``sum y m``, ``sum m``, ``sum m^2`` over the samples, for every shift) are FFT
+    cross-correlations. The request is checked against the memory budget
+    (:mod:`halfcar.budget`) before anything is allocated.
+
     Raises
     ------
     FitError
-        When no alignment explains the data better than noise: the drive never
-        crosses the bump (or the bump is not in the recording).
+        When no alignment explains the data better than noise (the drive never
+        crosses the bump, or the bump is not in the recording); the message names
+        the criterion that failed and its value.
+    BudgetError
+        When the shift grid would need more memory than the budget.
     """
+    import scipy.signal
+
+    from .budget import array_bytes, require
+
     sigma = sigma or drive.noise_std()
     chans = list(drive.channels)
     t = drive.t
     dt = float(np.median(np.diff(t)))
-    step = step or dt / 4.0
+    h = float(step or dt / 4.0)
     speed = drive.speed
-    L = float(np.asarray(vehicle.wheelbase))
+    L = float(np.max(np.asarray(vehicle.wheelbase)))
     event = L / speed
     # the front event must be in the record (the rear may fall after its end)
-    grid = np.arange(t[0] - 0.5 * dt, t[-1] - min(event, 1.0), step)
-    if grid.size < 2:
+    s0 = t[0] - 0.5 * dt
+    s_end = t[-1] - min(event, 1.0)
+    n_shift = int(math.floor((s_end - s0) / h))
+    if n_shift < 2:
         raise FitError(f"drive {drive.name!r}: {t[-1] - t[0]:.2f} s of data is too short to "
                        "contain a crossing of the bump")
-    duration = (t[-1] - grid[0]) + T_REF + 0.1
-    resp = simulate_aligned(vehicle, road, [speed], duration, effects, rate=sim_rate)[0]
-    shifted = (t[None, :] - grid[:, None]).ravel()
-    obs = predict_channels(resp, shifted, {"t_bump": 0.0}, chans, effects, mount)
-    gain = np.zeros(grid.size)
-    corr_sum = np.zeros(grid.size)
+    n_data = int(math.floor((t[-1] - t[0]) / h)) + 2
+    n_model = n_data + n_shift - 1
+    # model series (4 observed signals x 3 axes at most), splatted data, FFT work arrays
+    require(array_bytes(n_model, 16) + array_bytes(n_data, 2 * len(chans) + 2)
+            + array_bytes(2 * n_model, 6),
+            f"bump location over {t[-1] - t[0]:.0f} s at a {1e3 * h:.3g} ms shift step "
+            f"({n_shift} shifts; drive {drive.name!r})")
+    feats = road.features
+    bump_len = (feats[-1][1] - feats[0][0]) if feats else 0.0
+    record = (t[-1] - s0) + T_REF + 0.1
+    if needs_full_lead(effects) or not feats:
+        duration = record
+    else:
+        # after the rear tyre has left the bump and the body has settled the response is
+        # at rest: the model is held there (predict_channels), no long tail is simulated
+        duration = min(record, T_REF + (L + bump_len) / (0.8 * speed) + SETTLE_TIME)
+    resp = simulate_aligned(vehicle, road, [speed], max(duration, T_REF + 1.0), effects,
+                            rate=sim_rate)[0]
+    # model value at time tau after the arrival: f(tau_m), tau_m = tau0 + m h
+    tau0 = (t[0] - s0) - (n_shift - 1) * h
+    tau = tau0 + h * np.arange(n_model)
+    f_all = predict_channels(resp, tau, {"t_bump": 0.0}, chans, effects, mount,
+                             sensor=sensor)
+    # data splatted on u_k = t0 + k h with linear-interpolation weights
+    pos = (t - t[0]) / h
+    k0 = np.minimum(np.floor(pos).astype(int), n_data - 2)
+    w1 = pos - k0
+    w0 = 1.0 - w1
+
+    def splat(v):
+        out = np.zeros(n_data)
+        np.add.at(out, k0, w0 * v)
+        np.add.at(out, k0 + 1, w1 * v)
+        return out
+
+    def corr(F, Y):  # C_j = sum_k Y_k F[k - j + n_shift - 1], j = 0..n_shift-1
+        return scipy.signal.fftconvolve(F, Y[::-1], mode="valid")[::-1]
+
+    ones = splat(np.ones(t.size))
+    n = t.size
+    gain = np.zeros(n_shift)
+    corr_sum = np.zeros(n_shift)
     for c in chans:
         y = drive.channels[c] - drive.channels[c].mean()
-        m = obs[c].reshape(grid.size, t.size)
-        m = m - m.mean(axis=1, keepdims=True)
-        mm = np.einsum("ij,ij->i", m, m)
-        ym = m @ y
-        g = np.where(mm > 0, ym ** 2 / np.where(mm > 0, mm, 1.0), 0.0)
+        f = f_all[c]
+        f_mean = f.mean()
+        fc = f - f_mean  # conditioning: the regression is invariant to a constant in f
+        sf = corr(fc, ones)
+        sff = corr(fc * fc, ones)
+        ym = corr(fc, splat(y))
+        mm = np.maximum(sff - sf * sf / n, 0.0)
+        scale_ok = mm > 1e-12 * max(float(np.max(mm)), 1e-300)
+        g = np.where(scale_ok, ym ** 2 / np.where(scale_ok, mm, 1.0), 0.0)
         # only a positive gain is a physical match (a flipped sign is a different bump)
         g = np.where(ym > 0, g, 0.0)
         gain += g / sigma[c] ** 2
-        corr_sum += np.where(mm > 0, ym / np.sqrt(np.where(mm > 0, mm, 1.0) * (y @ y + 1e-300)),
-                             0.0)
+        corr_sum += np.where(scale_ok, ym / np.sqrt(np.where(scale_ok, mm, 1.0)
+                                                    * (y @ y + 1e-300)), 0.0)
+    grid = s0 + h * np.arange(n_shift)
     best = int(np.argmax(gain))
     stat = float(gain[best])
-    corr = float(corr_sum[best] / len(chans))
-    if stat < DETECTION_CHI2 or corr < 0.3:
-        raise FitError(
+    corr_best = float(corr_sum[best] / len(chans))
+    failed = []
+    if stat < DETECTION_CHI2:
+        failed.append(f"best chi-square gain {stat:.1f} < {DETECTION_CHI2:.0f}")
+    if corr_best < DETECTION_CORRELATION:
+        failed.append(f"correlation at the best alignment {corr_best:.2f} < "
+                      f"{DETECTION_CORRELATION:.2f}")
+    if failed:
+        passed = []
+        if stat >= DETECTION_CHI2:
+            passed.append(f"chi-square gain {stat:.1f} passed")
+        if corr_best >= DETECTION_CORRELATION:
+            passed.append(f"correlation {corr_best:.2f} passed")
+        raise AlignmentError(
             f"drive {drive.name!r} never crosses the bump: no alignment of the model with the "
-            f"data beats noise (best chi-square gain {stat:.1f} < {DETECTION_CHI2:.0f} or "
-            f"correlation {corr:.2f} < 0.30). Check the road in the scenario, the speed, or "
-            "that the recording contains the bump.")
-    return {"t_bump": float(grid[best]), "statistic": stat, "correlation": corr,
+            f"data beats noise ({' and '.join(failed)}"
+            + (f"; {', '.join(passed)}" if passed else "") + "). Check the road in the "
+            "scenario, the speed, or that the recording contains the bump.",
+            statistic=stat, correlation=corr_best)
+    return {"t_bump": float(grid[best]), "statistic": stat, "correlation": corr_best,
             "grid": grid, "gain": gain}
 
 
@@ -833,6 +1090,19 @@ class FitResult:
     #: per drive: channel -> unweighted residual sum of squares (SI units squared)
     residual_ss: list = field(default_factory=list)
     n_samples: int = 0
+    #: False when the evaluation budget ended first (the values are the best so far)
+    converged: bool = True
+    #: the budget of model evaluations (every simulated parameter set, Jacobian columns too)
+    max_evaluations: int = 0
+    #: per drive: channel -> fit % at the start and at the result
+    fit_percent_initial: list = field(default_factory=list)
+    fit_percent: list = field(default_factory=list)
+    #: the calibrated :class:`halfcar.experiment.Experiment` when the fit started from one
+    experiment: object = field(default=None, repr=False)
+
+    @property
+    def status(self) -> str:
+        return "converged" if self.converged else "not converged"
 
     @property
     def n_parameters(self) -> int:
@@ -890,6 +1160,9 @@ class FitResult:
             "chi2": self.chi2, "initial_chi2": self.initial_chi2, "dof": self.dof,
             "reduced_chi2": self.s2, "noise_std": self.noise, "warnings": list(self.warnings),
             "n_evaluations": self.n_evaluations, "n_simulations": self.n_simulations,
+            "max_evaluations": self.max_evaluations, "status": self.status,
+            "converged": self.converged,
+            "fit_percent_initial": self.fit_percent_initial, "fit_percent": self.fit_percent,
             "elapsed_s": self.elapsed_s, "message": self.message,
             "n_samples": self.n_samples, "residual_ss": self.residual_ss,
             "bic": self.bic(), "aic": self.aic(),
@@ -907,7 +1180,7 @@ class FitResult:
             resp = simulate_aligned(self.vehicle, prob.road, [speed], prob.durations[di],
                                     self.effects, rate=prob.sim_rate, t_ref=t_ref)[0]
             out.append(predict_channels(resp, d.t, nuis, list(d.channels), self.effects,
-                                        prob.mount, t_ref))
+                                        prob.mount, t_ref, prob.sensor))
         return out
 
 
@@ -939,8 +1212,9 @@ def _identifiability(specs, values, se, corr, jtj_cond, names) -> list[str]:
 
 def calibrate(drives, vehicle: VehicleParams, road: Road, parameters=("kfs", "krs", "bf", "br"),
               *, effects=(), nuisance=DEFAULT_NUISANCE, mount: ImuMount | None = None,
-              bounds=None, t_bump0=None, max_evaluations: int = 200, reweight: bool = True,
-              sim_rate: float = SIM_RATE, progress=None, coarse: bool = True) -> FitResult:
+              bounds=None, t_bump0=None, max_evaluations: int = 2000, reweight: bool = True,
+              sim_rate: float = SIM_RATE, progress=None, coarse: bool = True,
+              sensor: SensorChain | None = None, nuisance0=None) -> FitResult:
     """Fit model parameters and nuisance terms to one or more drives.
 
     Parameters
@@ -955,7 +1229,9 @@ def calibrate(drives, vehicle: VehicleParams, road: Road, parameters=("kfs", "kr
     mount : IMU mount as known (default: at the CoG, level).
     bounds : name -> (lower, upper) physical bounds.
     t_bump0 : starting bump arrival times (default: found by :func:`locate_bump`).
-    max_evaluations : least-squares function evaluations before giving up.
+    max_evaluations : budget of model evaluations (each simulated parameter set, the
+        Jacobian's columns and the coarse searches included). When it is spent the
+        best result so far is returned with ``converged=False`` and a warning.
     reweight : after a first fit, re-whiten each channel by its residual noise and refit
         (skipped when every drive states its noise, ``Drive.noise``).
     progress : optional callable taking a message string.
@@ -967,17 +1243,22 @@ def calibrate(drives, vehicle: VehicleParams, road: Road, parameters=("kfs", "kr
     Raises
     ------
     FitError
-        When the drive never crosses the bump or the fit does not converge.
+        When the drive never crosses the bump or the fit cannot start.
     """
     t_start = time.perf_counter()
     drives = [drives] if isinstance(drives, Drive) else list(drives)
     say = progress or (lambda msg: None)
     prob = FitProblem(drives, vehicle, road, parameters, effects, nuisance, mount, bounds,
-                      t_bump0, sim_rate)
+                      t_bump0, sim_rate, sensor=sensor, nuisance0=nuisance0)
     say(f"bump arrival located at {', '.join(f'{t:.2f}' for t in prob._fixed_tb)} s; fitting "
         f"{len(prob.specs)} unknowns to {sum(d.t.size for d in drives)} samples")
     z = prob.z0
-    initial_chi2 = float(np.sum(prob.residuals(z) ** 2))
+    r0 = prob.residuals(z)
+    initial_chi2 = float(r0 @ r0)
+    fit_before = _fit_percents(prob, r0)
+    budget = int(max_evaluations)
+    p_all = len(prob.specs)
+    reserve = p_all + 1  # the final residual and Jacobian, for the standard errors
     if coarse and any(s.kind == "effect" for s in prob.specs):
         z = profile_scan(prob, z, say)
         z, chi_best = coarse_start(prob, z)
@@ -985,14 +1266,25 @@ def calibrate(drives, vehicle: VehicleParams, road: Road, parameters=("kfs", "kr
             say(f"coarse search over effect parameters: start chi-square {chi_best:.1f} "
                 f"(was {initial_chi2:.1f})")
     cache = {}
+    best = {"chi2": initial_chi2, "z": np.array(prob.z0)}
+
+    class _Spent(Exception):
+        pass
 
     def fun(zz):
+        if prob.n_evaluations + 1 > budget - reserve:
+            raise _Spent
         r = prob.residuals(zz)
         cache["z"], cache["r"] = np.array(zz), r
+        c2 = float(r @ r)
+        if np.isfinite(c2) and c2 < best["chi2"]:
+            best["chi2"], best["z"] = c2, np.array(zz)
         return r
 
     def jac(zz):
         f0 = cache["r"] if "z" in cache and np.array_equal(cache["z"], zz) else None
+        if prob.n_evaluations + p_all + (f0 is None) > budget - reserve:
+            raise _Spent
         cache["iterations"] = cache.get("iterations", 0) + 1
         if f0 is not None and progress is not None:
             say(f"  iteration {cache['iterations']}: chi-square {float(f0 @ f0):.1f}")
@@ -1001,21 +1293,31 @@ def calibrate(drives, vehicle: VehicleParams, road: Road, parameters=("kfs", "kr
     # a noise the user stated is kept; otherwise it is re-estimated after a first fit
     known = all(d.noise and all(c in d.noise for c in d.channels) for d in drives)
     rounds = 2 if reweight and not known else 1
-    nfev = 0
+    converged, res = True, None
+    message = ""
     for rnd in range(rounds):
+        best["chi2"], best["z"] = math.inf, np.array(z)
         try:
             res = scipy.optimize.least_squares(
                 fun, z, jac=jac, bounds=(prob.lower, prob.upper), method="trf",
-                x_scale=1.0, ftol=1e-7, xtol=1e-6, gtol=1e-8,
-                max_nfev=max(1, max_evaluations - nfev))
+                x_scale=1.0, ftol=1e-7, xtol=1e-6, gtol=1e-8, max_nfev=10 * budget + 10)
+        except _Spent:
+            converged, res = False, None
+            z = best["z"]
+            message = (f"not converged: the budget of {budget} model evaluations is spent "
+                       f"(fit.max_evaluations); this is the best-so-far result")
+            say(message)
+            break
         except ValueError as exc:
             raise FitError(f"least squares could not start: {exc}") from None
-        nfev += res.nfev
-        if res.status <= 0 or not np.all(np.isfinite(res.fun)):
-            raise FitError(
-                f"the fit did not converge after {nfev} evaluations ({res.message.strip()}). "
-                "Try fewer parameters, better starting values or bounds, or a larger "
-                "fit.max_evaluations.")
+        if not np.all(np.isfinite(res.fun)):
+            raise FitError("the model gave non-finite values during the fit; check the bounds "
+                           "and the starting values")
+        if res.status <= 0:
+            converged = False
+            message = f"not converged: {res.message.strip()}; this is the best-so-far result"
+        else:
+            message = res.message
         z = res.x
         say(f"round {rnd + 1}: chi-square {2 * res.cost:.1f} after {res.nfev} evaluations")
         if rnd + 1 < rounds:
@@ -1044,7 +1346,10 @@ def calibrate(drives, vehicle: VehicleParams, road: Road, parameters=("kfs", "kr
 
     # least_squares returns the Jacobian at its solution; re-evaluate after a re-whitening
     r = prob.residuals(z)
-    J = res.jac if np.array_equal(r, res.fun) else prob.jacobian(z, r)
+    if res is not None and np.array_equal(r, res.fun):
+        J = res.jac
+    else:
+        J = prob.jacobian(z, r)
     n, p = J.shape
     chi2 = float(r @ r)
     dof = max(n - p, 1)
@@ -1072,13 +1377,32 @@ def calibrate(drives, vehicle: VehicleParams, road: Road, parameters=("kfs", "kr
     if s2 > 4.0:
         warns.append(f"reduced chi-square {s2:.2f} >> 1: the residual is larger than the noise "
                      "the channels were whitened by")
+    if not converged:
+        warns.insert(0, f"{message}: raise fit.max_evaluations (now {budget}) to go on")
     return FitResult(names=prob.names, specs=prob.specs, values=values, std_errors=se,
                      correlation=corr, vehicle=veh, effects=effs, nuisance=nuis, chi2=chi2,
                      dof=dof, s2=s2, noise=prob.sigma, warnings=warns,
                      n_evaluations=prob.n_evaluations, n_simulations=prob.n_simulations,
-                     elapsed_s=time.perf_counter() - t_start, message=res.message,
+                     elapsed_s=time.perf_counter() - t_start, message=message,
                      initial_chi2=initial_chi2, problem=prob,
-                     residual_ss=_residual_ss(prob, r), n_samples=int(r.size))
+                     residual_ss=_residual_ss(prob, r), n_samples=int(r.size),
+                     converged=converged, max_evaluations=budget,
+                     fit_percent_initial=fit_before, fit_percent=_fit_percents(prob, r))
+
+
+def _fit_percents(prob: FitProblem, r) -> list:
+    """Per drive: channel -> fit % (MATLAB compare) of the model behind residual ``r``."""
+    out, off = [], 0
+    for di, d in enumerate(prob.drives):
+        fp = {}
+        for c in prob.channels[di]:
+            e = r[off:off + d.t.size] * prob.sigma[di][c]
+            off += d.t.size
+            y = d.channels[c]
+            den = float(np.linalg.norm(y - y.mean()))
+            fp[c] = float(100.0 * (1.0 - np.linalg.norm(e) / den)) if den > 0 else float("nan")
+        out.append(fp)
+    return out
 
 
 def _residual_ss(prob: FitProblem, r) -> list:
@@ -1093,30 +1417,56 @@ def _residual_ss(prob: FitProblem, r) -> list:
     return out
 
 
-def calibrate_scenario(drives, scenario: Scenario, *, parameters=None, effects=None,
-                       max_evaluations=None, progress=None) -> FitResult:
-    """:func:`calibrate` with everything taken from a :class:`~halfcar.scenario.Scenario`."""
-    from .effects_loader import build_effects
+def scenario_drives(drives, scenario: Scenario) -> tuple[list, list]:
+    """The drives as the scenario asks to use them: ``fit.window``, ``fit.channels`` and
+    ``imu.noise`` applied (new drives; the given ones are not altered).
 
-    effs = build_effects(scenario) if effects is None else list(effects)
+    Returns ``(drives, used)`` with ``used`` plain statements of what was used, for every
+    command to print (channels per drive and the absent ones, window, bounds).
+    """
     drives = [drives] if isinstance(drives, Drive) else list(drives)
+    used = []
     if scenario.fit.window is not None:
         drives = [d.window(*scenario.fit.window) for d in drives]
+        used.append(f"fit.window: {scenario.fit.window[0]:g} .. {scenario.fit.window[1]:g} s")
     if scenario.fit.channels is not None:
         chans = list(scenario.fit.channels)
         for d in drives:
             missing = [c for c in chans if c not in d.channels]
             if missing:
+                why = "; ".join(f"{c} {d.absent[c]}" for c in missing if c in d.absent)
                 raise FitError(f"{scenario.source}: fit.channels asks for {missing}, which "
-                               f"drive {d.name!r} does not have (it has {list(d.channels)})")
-        drives = [Drive(d.t, {c: d.channels[c] for c in chans}, d.speed, d.name, d.noise)
-                  for d in drives]
+                               f"drive {d.name!r} does not have (it has {list(d.channels)}"
+                               + (f"; {why}" if why else "") + ")")
+        drives = [d.with_channels(chans) for d in drives]
     noise = scenario.imu.noise
     if noise is not None:
-        for d in drives:
-            if d.noise is None:
-                d.noise = {"accel_x": noise.accel_std, "accel_z": noise.accel_std,
-                           "gyro_y": noise.gyro_std}
+        std = {"accel_x": noise.accel_std, "accel_z": noise.accel_std, "gyro_y": noise.gyro_std}
+        drives = [d if d.noise is not None else
+                  d.with_noise({c: std[c] for c in d.channels if c in std} or None)
+                  for d in drives]
+    for d in drives:
+        line = (f"{d.name}: channels {', '.join(d.channels)} ({d.t.size} samples, "
+                f"{d.t[0]:.2f} .. {d.t[-1]:.2f} s)")
+        if d.absent:
+            line += "; absent: " + ", ".join(f"{c} ({why})" for c, why in d.absent.items())
+        used.append(line)
+    if scenario.fit.bounds:
+        used.append("fit.bounds: " + ", ".join(f"{k} [{lo:g}, {hi:g}]"
+                                                for k, (lo, hi) in scenario.fit.bounds.items()))
+    return drives, used
+
+
+def calibrate_scenario(drives, scenario: Scenario, *, parameters=None, effects=None,
+                       max_evaluations=None, progress=None) -> FitResult:
+    """:func:`calibrate` with everything taken from a :class:`~halfcar.scenario.Scenario`
+    (``fit.window``, ``fit.channels``, ``fit.bounds``, ``imu.mount``, ``imu.sensor``)."""
+    from .effects_loader import build_effects
+
+    effs = build_effects(scenario) if effects is None else list(effects)
+    drives, used = scenario_drives(drives, scenario)
+    for line in used:
+        (progress or (lambda m: None))(f"using {line}")
     params = scenario.fit.parameters if parameters is None else parameters
     for p in params:
         if p not in PARAM_NAMES and "." not in p:
@@ -1126,18 +1476,21 @@ def calibrate_scenario(drives, scenario: Scenario, *, parameters=None, effects=N
                      nuisance=scenario.fit.nuisance, mount=scenario.imu.mount,
                      bounds=scenario.fit.bounds,
                      max_evaluations=max_evaluations or scenario.fit.max_evaluations,
-                     progress=progress)
+                     progress=progress, sensor=scenario.imu.sensor)
 
 
 def simulate_drive(vehicle: VehicleParams, road: Road, speed: float, effects=(), *,
                    mount: ImuMount | None = None, rate: float = 10.0, noise=None,
                    t_bump: float = 2.0, duration: float = 10.0, seed: int | None = 0,
-                   frame_id: str = "imu_link") -> ImuSeries:
+                   frame_id: str = "imu_link", sensor: SensorChain | None = None,
+                   sim_rate: float = 1000.0) -> ImuSeries:
     """A synthetic measured drive: what the IMU reports when the front tyre meets the bump at
     ``t_bump`` (s on the recording's clock), with the same forward model the fit uses.
 
-    ``noise`` is an :class:`~halfcar.imu.ImuNoise` (default: none). With no effect this
-    equals :func:`halfcar.imu.synthesize_imu` of :func:`halfcar.solver.simulate`.
+    ``noise`` is an :class:`~halfcar.imu.ImuNoise` (default: none); ``sensor`` the IMU's
+    signal chain (:class:`~halfcar.sensor.SensorChain`: low-pass at ``sim_rate``, stamp
+    latency, scale and biases; default: ideal point sampling). With no effect and an ideal
+    sensor this equals :func:`halfcar.imu.synthesize_imu` of :func:`halfcar.solver.simulate`.
     """
     from .imu import ImuNoise
 
@@ -1146,20 +1499,26 @@ def simulate_drive(vehicle: VehicleParams, road: Road, speed: float, effects=(),
     rng = np.random.default_rng(seed)
     # the simulation starts with the recording when an effect acts before the bump
     t_ref = t_bump if needs_full_lead(effects) else T_REF
+    sensor = sensor or IDEAL_SENSOR
     resp = simulate_aligned(vehicle, road, [speed], max(duration - t_bump, 0.0) + t_ref + 0.1,
-                            effects, rate=1000.0, t_ref=t_ref)[0]
+                            effects, rate=sim_rate, t_ref=t_ref)[0]
     ts = np.arange(0.0, duration + 1e-12, 1.0 / rate)
     if noise.jitter_std:
         ts = np.sort(np.clip(ts + rng.normal(0.0, noise.jitter_std, ts.shape), 0.0, duration))
     ts = ts[rng.random(ts.shape) >= noise.drop_probability]
-    obs = nonlinear.observe(resp, ts - t_bump + t_ref, effects, mount)
-    acc = obs["accel"] + np.asarray(noise.accel_bias) + rng.normal(0, noise.accel_std,
-                                                                   obs["accel"].shape)
-    gyr = obs["gyro"] + np.asarray(noise.gyro_bias) + rng.normal(0, noise.gyro_std,
-                                                                 obs["gyro"].shape)
+    if sensor.ideal:
+        obs = nonlinear.observe(resp, ts - t_bump + t_ref, effects, mount)
+        acc0, gyr0 = obs["accel"], obs["gyro"]
+    else:
+        from .sensor import sense
+
+        fine = nonlinear.observe(resp, resp.t, effects, mount)
+        acc0, gyr0, _ = sense(resp.t, fine["accel"], fine["gyro"], ts - t_bump + t_ref, sensor)
+    acc = acc0 + np.asarray(noise.accel_bias) + rng.normal(0, noise.accel_std, acc0.shape)
+    gyr = gyr0 + np.asarray(noise.gyro_bias) + rng.normal(0, noise.gyro_std, gyr0.shape)
     return ImuSeries(ts, acc, gyr, None, frame_id,
                      meta={"rate": rate, "mount": mount, "noise": noise, "t_bump": t_bump,
-                           "speed": speed})
+                           "speed": speed, "sensor": sensor})
 
 
 __all__ = ["ESTIMATE_CHANNELS", "Drive", "FitError", "FitProblem", "FitResult", "ParamSpec",

@@ -22,6 +22,7 @@ import numpy as np
 from .imu import ImuMount, ImuNoise
 from .params import PARAM_NAMES, ParameterError, VehicleParams
 from .road import Road, road_from_dict
+from .sensor import SensorChain, SensorError, sensor_from_dict
 
 
 class ScenarioError(ValueError):
@@ -30,7 +31,7 @@ class ScenarioError(ValueError):
 
 #: Nuisance terms the fitter knows (see :mod:`halfcar.fit`).
 NUISANCE_NAMES = ("t_bump", "accel_bias", "gyro_bias", "speed_scale", "mount_pitch",
-                  "pitch_bias")
+                  "pitch_bias", "sensor_cutoff")
 DEFAULT_NUISANCE = ("t_bump", "accel_bias", "gyro_bias", "speed_scale")
 #: Channels a fit can use: raw IMU (default) or estimator output.
 IMU_CHANNELS = ("accel_x", "accel_z", "gyro_y")
@@ -48,6 +49,9 @@ class ImuSpec:
     mount : position/orientation on the body; ``mount_known`` says whether the
         user gave one (otherwise the CoG, level, is assumed).
     noise : per-channel white-noise std if known (used as the first weighting).
+    sensor : the IMU's signal chain (:class:`halfcar.sensor.SensorChain`: internal
+        low-pass, stamp latency, fusion lag, biases, scale) when the user states it;
+        None: unknown (the analysis then fits the low-pass cutoff as a nuisance).
     """
 
     rate: float | None = None
@@ -55,6 +59,7 @@ class ImuSpec:
     mount: ImuMount = field(default_factory=ImuMount)
     mount_known: bool = False
     noise: ImuNoise | None = None
+    sensor: SensorChain | None = None
 
 
 @dataclass(frozen=True)
@@ -74,7 +79,8 @@ class FitSpec:
     nuisance : nuisance terms (subset of :data:`NUISANCE_NAMES`).
     channels : measured channels the residual is built from.
     window : optional (start, end) of the measurement to use (s, on the data's clock).
-    max_evaluations : cap on model evaluations before "did not converge".
+    max_evaluations : budget of model evaluations (Jacobian columns included); when spent,
+        fit reports its best-so-far result as "not converged".
     """
 
     parameters: tuple[str, ...] = DEFAULT_FIT_PARAMETERS
@@ -82,7 +88,7 @@ class FitSpec:
     nuisance: tuple[str, ...] = DEFAULT_NUISANCE
     channels: tuple[str, ...] | None = None
     window: tuple[float, float] | None = None
-    max_evaluations: int = 200
+    max_evaluations: int = 2000
 
 
 @dataclass(frozen=True)
@@ -107,6 +113,9 @@ class Scenario:
                        + ", ".join(self.vehicle_defaulted))
         if not self.imu.mount_known:
             out.append("IMU mount not given: assumed at the CoG, level")
+        if self.imu.sensor is None:
+            out.append("IMU sensor chain not given: diagnose and lab estimate its low-pass "
+                       "cutoff (sensor_cutoff nuisance; add it to fit.nuisance to fit it too)")
         return out
 
     def to_dict(self) -> dict:
@@ -137,6 +146,8 @@ class Scenario:
         if self.imu.noise is not None:
             d["imu"]["noise"] = {"accel_std": self.imu.noise.accel_std,
                                  "gyro_std": self.imu.noise.gyro_std}
+        if self.imu.sensor is not None:
+            d["imu"]["sensor"] = self.imu.sensor.to_dict()
         return d
 
 
@@ -145,7 +156,7 @@ class Scenario:
 _TOP_KEYS = {"vehicle", "speed", "road", "imu", "effects", "effect_files", "fit", "name",
              "description"}
 _REQUIRED = ("speed", "road")
-_IMU_KEYS = {"rate", "topic", "mount", "noise"}
+_IMU_KEYS = {"rate", "topic", "mount", "noise", "sensor"}
 _MOUNT_KEYS = {"position", "rpy_deg", "rpy"}
 _NOISE_KEYS = {"accel_std", "gyro_std"}
 _FIT_KEYS = {"parameters", "bounds", "nuisance", "channels", "window", "max_evaluations"}
@@ -277,9 +288,15 @@ def scenario_from_dict(data, *, source: str = "<scenario>", base_dir=None) -> Sc
         c.keys(ndata, _NOISE_KEYS, "imu.noise")
         noise = ImuNoise(**{k: c.number(v, f"imu.noise.{k}", positive=True)
                             for k, v in ndata.items()})
+    sensor = None
+    if idata.get("sensor") is not None:
+        try:
+            sensor = sensor_from_dict(idata["sensor"])
+        except SensorError as exc:
+            raise ScenarioError(f"{source}: {exc}") from None
     imu = ImuSpec(rate=c.number(idata.get("rate"), "imu.rate", positive=True, allow_none=True),
                   topic=c.string(idata.get("topic"), "imu.topic", allow_none=True),
-                  mount=mount, mount_known=known, noise=noise)
+                  mount=mount, mount_known=known, noise=noise, sensor=sensor)
 
     # effects
     effects = []
@@ -352,7 +369,7 @@ def scenario_from_dict(data, *, source: str = "<scenario>", base_dir=None) -> Sc
         window = c.vector(fdata["window"], "fit.window", 2)
         if not window[0] < window[1]:
             c.fail("fit.window", f"start must be < end; got {list(window)}")
-    max_eval = fdata.get("max_evaluations", 200)
+    max_eval = fdata.get("max_evaluations", 2000)
     if isinstance(max_eval, bool) or not isinstance(max_eval, int) or max_eval < 1:
         c.fail("fit.max_evaluations", f"must be a positive integer; got {max_eval!r}")
     fit = FitSpec(parameters=params, bounds=bounds, nuisance=nuisance, channels=channels,
@@ -382,24 +399,47 @@ def write_vehicle_yaml(params: VehicleParams, path, *, force: bool = False,
     return path
 
 
-def load_vehicle_yaml(path) -> VehicleParams:
-    """Read a vehicle YAML (``vehicle:`` mapping, or a scenario); missing names -> Table 3."""
+def read_vehicle_yaml(path) -> tuple[VehicleParams, list[str]]:
+    """The one reader of vehicle YAML files: ``(vehicle, names given in the file)``.
+
+    Accepts a ``vehicle:`` mapping (what ``halfcar fit``/``lab`` write, a scenario) or a
+    top-level mapping of Table 3 names (the DOE's vehicle files); names missing from the
+    file keep their Table 3 value. Errors name the file and the key.
+    """
     import yaml
 
     path = Path(path)
     if not path.is_file():
         raise ScenarioError(f"{path}: vehicle file not found")
-    data = yaml.safe_load(path.read_text()) or {}
-    c = _Ctx(str(path))
-    c.mapping(data, "(top level)")
-    if "vehicle" not in data:
-        c.fail("vehicle", "required field is missing")
-    vdata = c.mapping(data["vehicle"], "vehicle")
-    c.keys(vdata, PARAM_NAMES, "vehicle")
     try:
-        return VehicleParams(**{k: c.number(v, f"vehicle.{k}") for k, v in vdata.items()})
+        data = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as exc:
+        raise ScenarioError(f"{path}: not valid YAML: {exc}") from None
+    c = _Ctx(str(path))
+    c.mapping(data if data is not None else {}, "(top level)")
+    data = data or {}
+    key = "vehicle"
+    if "vehicle" in data:
+        vdata = c.mapping(data["vehicle"], "vehicle")
+    elif data and set(map(str, data)) <= set(PARAM_NAMES):
+        vdata, key = data, "(top level)"
+    else:
+        c.fail("vehicle", "required field is missing (a 'vehicle:' mapping of Table 3 names, "
+                          "or those names at the top level)")
+    if not vdata:
+        c.fail(key, "no vehicle parameters found")
+    c.keys(vdata, PARAM_NAMES, "vehicle" if key == "vehicle" else "")
+    prefix = "vehicle." if key == "vehicle" else ""
+    try:
+        v = VehicleParams(**{k: c.number(x, f"{prefix}{k}") for k, x in vdata.items()})
     except ParameterError as exc:
         raise ScenarioError(f"{path}: vehicle: {exc}") from None
+    return v, sorted(vdata)
+
+
+def load_vehicle_yaml(path) -> VehicleParams:
+    """Read a vehicle YAML (:func:`read_vehicle_yaml`); missing names -> Table 3."""
+    return read_vehicle_yaml(path)[0]
 
 
 def load_calibrated_effects(path) -> dict:
