@@ -140,7 +140,7 @@ def test_a_spent_budget_gives_the_best_so_far_result_marked_not_converged():
     drive, _ = phone_drive(seed=4)
     full = calibrate(drive, START, ROAD, FITTED, reweight=False)  # one weighting: chi2 compare
     assert full.converged and full.n_evaluations <= full.max_evaluations
-    budget = full.n_evaluations // 3
+    budget = full.n_evaluations // 2  # past the alignment stage, short of convergence
     res = calibrate(drive, START, ROAD, FITTED, max_evaluations=budget, reweight=False)
     assert not res.converged and res.status == "not converged"
     assert res.n_evaluations <= budget  # every model evaluation counts, Jacobian columns too

@@ -39,10 +39,10 @@ from . import nonlinear
 from .imu import ImuMount, ImuSeries
 from .params import PARAM_NAMES, PARAM_UNITS, VehicleParams
 from .response import Response
-from .road import Road, wheel_inputs
+from .road import Road
 from .scenario import DEFAULT_NUISANCE, ESTIMATE_CHANNELS, IMU_CHANNELS, NUISANCE_NAMES, Scenario
 from .sensor import CUTOFF_BOUNDS, CUTOFF_START, SensorChain, filter_signals, grid_rate, sample
-from .solver import simulate_inputs, time_grid
+from .solver import simulate_road, time_grid
 
 IDEAL_SENSOR = SensorChain()
 
@@ -77,7 +77,9 @@ DETECTION_CORRELATION = 0.3
 #: held at rest (s); the one settle time of the analysis (fit, compare, diagnose, lab).
 SETTLE_TIME = 6.0
 
-_FD_STEP = 1e-4  # forward-difference step in scaled coordinates
+# forward-difference step in scaled coordinates (1e-4 gave 0.7 % truncation error on the
+# speed-scale column with the exact solver; the solver is exact to ~1e-12, so 1e-5 is safe)
+_FD_STEP = 1e-5
 _UNITS = dict(PARAM_UNITS)
 _NUISANCE_UNITS = {"t_bump": "s", "accel_bias_x": "m/s^2", "accel_bias_z": "m/s^2",
                    "gyro_bias_y": "rad/s", "speed_scale": "1", "mount_pitch": "rad",
@@ -496,10 +498,10 @@ def simulate_aligned(params: VehicleParams, road: Road, speeds, duration: float,
                    float(speeds[i])) for i in range(n)]
         return simulate_effect_groups(groups, road, duration, rate=rate, t_ref=t_ref)
     t = time_grid(duration, rate)
-    L = np.broadcast_to(np.asarray(params.wheelbase, float), (n,))
     xf = ref + speeds[:, None] * (t[None, :] - t_ref)
-    u = np.stack([wheel_inputs(road, xf[i], float(L[i])) for i in range(n)])
-    states = simulate_inputs(params, t, u)
+    # exact for a polynomial road (the bump), the linear hold for a sampled one
+    states, u = simulate_road(params, road, t, xf)
+    u = np.broadcast_to(u, (n, *u.shape[-2:])) if u.ndim == 2 else u
     out = []
     for i in range(n):
         p = params if params.batch_size is None else params.unbatch(i)
