@@ -59,9 +59,6 @@ def _load(data: bytes):
         p.unlink()
 
 
-@pytest.mark.xfail(strict=True, raises=UnicodeDecodeError, reason=(
-    "scenario.py (measmodel's) reads with read_text(): invalid UTF-8 escapes as "
-    "UnicodeDecodeError, not ScenarioError; drop this mark when load_scenario catches it"))
 @given(st.binary(max_size=400))
 def test_scenario_loader_random_bytes(data):
     _load(data)

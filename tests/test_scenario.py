@@ -124,3 +124,35 @@ def test_calibrated_yaml_with_effects_is_read_by_the_doe_and_by_compare(tmp_path
     doe_vehicle, given = load_vehicle(p)
     assert doe_vehicle == v and set(given) == set(PARAM_NAMES)
     assert load_calibrated_effects(p) == {"coulomb_friction": {"force_front": 80.0}}
+
+
+def test_numbers_written_1e6_are_numbers(tmp_path):
+    """YAML 1.1 reads ``1e6`` (no dot) as a string; a scenario means the number."""
+    from halfcar.scenario import load_scenario
+
+    p = tmp_path / "s.yaml"
+    p.write_text("vehicle: {kft: 1e6, kfs: 6.6E+4}\nspeed: 1.27\nroad: {type: bump}\n")
+    s = load_scenario(p)
+    assert s.vehicle.kft == 1e6 and s.vehicle.kfs == 66000.0
+    p.write_text("vehicle: {kft: lots}\nspeed: 1.27\nroad: {type: bump}\n")
+    with pytest.raises(ScenarioError, match=r"vehicle.kft.*'lots'"):
+        load_scenario(p)
+
+
+def test_bytes_that_are_not_text_name_the_file(tmp_path):
+    from halfcar.scenario import load_scenario
+
+    p = tmp_path / "s.yaml"
+    p.write_bytes(b"speed: 1.27\n\xff\xfe\x00road: x\n")
+    with pytest.raises(ScenarioError, match=r"s\.yaml: not UTF-8"):
+        load_scenario(p)
+
+
+def test_effect_files_without_effects_are_said_not_ignored(tmp_path):
+    from halfcar.scenario import load_scenario
+
+    (tmp_path / "mine.py").write_text("# no effects here\n")
+    p = tmp_path / "s.yaml"
+    p.write_text("speed: 1.27\nroad: {type: bump}\neffect_files: [mine.py]\n")
+    s = load_scenario(p)
+    assert any("effect_files given without effects" in n for n in s.notes())

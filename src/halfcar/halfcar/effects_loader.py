@@ -18,13 +18,17 @@ def available_effects(effect_files=()) -> dict:
 
 
 def build_effects(scenario) -> list:
-    """Effect instances for a scenario's ``effects:`` list."""
-    if not scenario.effects:
-        return []
+    """Effect instances for a scenario's ``effects:`` list.
+
+    ``effect_files`` are always loaded (registered), also without ``effects:``: their effects
+    are then diagnosis candidates, not part of the model (``Scenario.notes`` says so).
+    """
     try:
         known = available_effects(scenario.effect_files)
     except lib.EffectError as exc:
         raise ValueError(f"{scenario.source}: effect_files: {exc}") from None
+    if not scenario.effects:
+        return []
     out = []
     for i, e in enumerate(scenario.effects):
         if e.name not in known:

@@ -113,6 +113,10 @@ class Scenario:
                        + ", ".join(self.vehicle_defaulted))
         if not self.imu.mount_known:
             out.append("IMU mount not given: assumed at the CoG, level")
+        if self.effect_files and not self.effects:
+            out.append("effect_files given without effects: the effects they define are "
+                       "loaded as diagnosis candidates, not added to the model (name them "
+                       "under effects: to add them)")
         if self.imu.sensor is None:
             out.append("IMU sensor chain not given: diagnose and lab estimate its low-pass "
                        "cutoff (sensor_cutoff nuisance; add it to fit.nuisance to fit it too)")
@@ -185,6 +189,13 @@ class _Ctx:
     def number(self, value, key, *, positive=False, allow_none=False):
         if value is None and allow_none:
             return None
+        if isinstance(value, str):  # YAML 1.1 reads 1e6 (no dot) as a string
+            from .paramspec import ConfigError, as_number
+
+            try:
+                value = as_number(value, key)
+            except ConfigError:
+                pass
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             self.fail(key, f"must be a number; got {value!r}")
         v = float(value)
@@ -212,6 +223,21 @@ class _Ctx:
         return tuple(self.string(v, f"{key}[{i}]") for i, v in enumerate(value))
 
 
+def _read_yaml(path: Path):
+    """Parsed YAML of ``path``; a ScenarioError naming the file for bad bytes or bad YAML."""
+    import yaml
+
+    try:
+        text = path.read_text(encoding="utf-8")
+    except UnicodeDecodeError as exc:
+        raise ScenarioError(f"{path}: not UTF-8 text (byte {exc.start}): is it a YAML "
+                            "file?") from None
+    try:
+        return yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise ScenarioError(f"{path}: not valid YAML: {exc}") from None
+
+
 def load_scenario(path) -> Scenario:
     """Read and validate a scenario YAML file.
 
@@ -221,15 +247,11 @@ def load_scenario(path) -> Scenario:
         For a missing file, invalid YAML, unknown keys, missing required fields
         or wrong types; the message names the file and the key.
     """
-    import yaml
 
     path = Path(path)
     if not path.is_file():
         raise ScenarioError(f"{path}: scenario file not found")
-    try:
-        data = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as exc:
-        raise ScenarioError(f"{path}: not valid YAML: {exc}") from None
+    data = _read_yaml(path)
     if data is None:
         data = {}
     return scenario_from_dict(data, source=str(path), base_dir=path.parent)
@@ -406,15 +428,11 @@ def read_vehicle_yaml(path) -> tuple[VehicleParams, list[str]]:
     top-level mapping of Table 3 names (the DOE's vehicle files); names missing from the
     file keep their Table 3 value. Errors name the file and the key.
     """
-    import yaml
 
     path = Path(path)
     if not path.is_file():
         raise ScenarioError(f"{path}: vehicle file not found")
-    try:
-        data = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as exc:
-        raise ScenarioError(f"{path}: not valid YAML: {exc}") from None
+    data = _read_yaml(path)
     c = _Ctx(str(path))
     c.mapping(data if data is not None else {}, "(top level)")
     data = data or {}
@@ -444,10 +462,9 @@ def load_vehicle_yaml(path) -> VehicleParams:
 
 def load_calibrated_effects(path) -> dict:
     """``effect name -> {param: value}`` from a calibrated YAML's ``effects:`` (may be empty)."""
-    import yaml
 
     path = Path(path)
-    data = yaml.safe_load(path.read_text()) or {}
+    data = _read_yaml(path) or {}
     c = _Ctx(str(path))
     out = {}
     for i, e in enumerate(data.get("effects") or []):
