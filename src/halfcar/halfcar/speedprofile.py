@@ -210,40 +210,27 @@ def read_speed_profile(path, topic: str | None = None, *,
     ``header.stamp`` minus ``offset_ns`` (pass the IMU's ``meta["time_offset_ns"]``
     so both share a clock).
 
-    This is the one place that reads speed from a bag here; when
-    ``halfcar.bagio`` has its own speed reader, only this function changes.
+    The bag is read by :func:`halfcar.bagio.read_speed` (the one speed reader; forward speed
+    ``twist.linear.x``); this function only decides whether the bag has a speed at all.
     """
-    from .bagio import bag_info, iter_messages, normalize_topic
+    from .bagio import SPEED_TYPES, bag_info, normalize_topic, read_speed
 
-    kinds = ("geometry_msgs/msg/TwistStamped", "nav_msgs/msg/Odometry")
-    info = bag_info(path)
-    cands = [tp for tp in info.topics if tp.msgtype in kinds]
+    cands = [tp for tp in bag_info(path).topics if tp.msgtype in SPEED_TYPES]
     if topic is not None:
         topic = normalize_topic(topic)
-        match = [tp for tp in cands if tp.name == topic]
-        if not match:
+        if not any(tp.name == topic for tp in cands):
             raise ValueError(f"{path}: no speed topic {topic} (TwistStamped or Odometry); "
                              f"speed-like topics: {[tp.name for tp in cands] or 'none'}")
-        chosen = match[0]
     else:
-        named = [tp for tp in cands if tp.name == "/speed"]
-        cands = [tp for tp in cands if not tp.name.startswith("/truth")]
-        if named:
-            chosen = named[0]
-        elif len(cands) == 1:
-            chosen = cands[0]
+        names = [tp.name for tp in cands if not tp.name.startswith("/truth")]
+        if "/speed" in names:
+            topic = "/speed"
+        elif len(names) == 1:
+            topic = names[0]
         else:
             return None
-    n = chosen.count
-    t = np.empty(n)
-    v = np.empty(n)
-    i = 0
-    for _, _, m in iter_messages(path, [chosen.name]):
-        st = m.header.stamp
-        t[i] = (int(st.sec) * 1_000_000_000 + int(st.nanosec) - int(offset_ns)) / 1e9
-        lin = m.twist.twist.linear if chosen.msgtype.endswith("Odometry") else m.twist.linear
-        v[i] = float(np.sqrt(lin.x ** 2 + lin.y ** 2 + lin.z ** 2))
-        i += 1
-    if i == 0:
+    sp = read_speed(path, topic, offset_ns=offset_ns)
+    if len(sp) == 0:
         return None
-    return SpeedProfile.from_samples(t[:i], v[:i], source=f"{chosen.name} ({chosen.msgtype})")
+    return SpeedProfile.from_samples(sp.t, np.abs(sp.speed),
+                                     source=f"{topic} ({sp.meta['msgtype']})")
