@@ -349,3 +349,29 @@ def test_bundled_10hz_bags_hold_one_event(name):
     events = find_events(imu, scenario_speed=sc.speed)
     assert len(events) == 1
     assert events[0].time == pytest.approx(imu.t[0] + 0.5, abs=0.2)
+
+
+def test_long_drive_events_fit_and_compare_from_the_cli(bag, tmp_path, capsys):
+    """Issue 10 item 8: events -> fit (one vehicle on two events jointly) -> compare one event,
+    on the bag with its /speed topic; compare refuses several events."""
+    import yaml
+
+    sc = tmp_path / "s.yaml"
+    data = yaml.safe_load(bag["scenario"].read_text())
+    # the generator's scenario; its bump shape is the default parabolic one (the events differ:
+    # their arrival is fitted per event, shape errors stay in the residual)
+    sc.write_text(yaml.safe_dump(data))
+    out = tmp_path / "veh.yaml"
+    rc = main(["fit", str(bag["bag"]), "--scenario", str(sc), "--events", "0,1", "-o", str(out)])
+    text = capsys.readouterr()
+    assert rc == 0, text.err
+    assert text.out.count("[events] event") == 2 and "speed topic" in text.out
+    vehicle = yaml.safe_load(out.read_text())["vehicle"]
+    assert all(v > 0 for v in vehicle.values())
+    rc = main(["compare", str(bag["bag"]), "--scenario", str(sc), "--events", "0,1",
+               "--out", str(tmp_path / "cmp")])
+    assert rc == 2 and "give --event N" in capsys.readouterr().err
+    rc = main(["compare", str(bag["bag"]), "--scenario", str(sc), "--event", "1",
+               "--out", str(tmp_path / "cmp")])
+    assert rc == 0, capsys.readouterr().err
+    assert (tmp_path / "cmp").is_dir()

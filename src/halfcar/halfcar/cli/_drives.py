@@ -24,7 +24,40 @@ def add_drive_arguments(p, *, many: bool):
     p.add_argument("--estimator", action="store_true",
                    help="fit the estimator's pitch and vertical acceleration (halfcar.estimation)"
                    " instead of the raw IMU channels")
+    p.add_argument("--event", dest="events", metavar="N",
+                   help="a long recording: analyse road event N (0-based; `halfcar events BAG` "
+                        "lists them); several as N,M")
+    p.add_argument("--events", dest="events", metavar="all|N,M",
+                   help="a long recording: analyse these road events (all: every event; "
+                        "fit calibrates one vehicle on them jointly)")
     p.add_argument("--force", action="store_true", help="replace existing output files")
+
+
+def event_drives(args, imu, bag, scenario):
+    """The drives of the events chosen by ``--event``/``--events`` in one long recording.
+
+    The speed of each event comes from the bag's speed topic, else from its axle delay, else
+    from the scenario (halfcar.events); each event window is decimated to the analysis rate.
+    """
+    from ..events import event_drive, find_events, select_events
+    from ..speedprofile import read_speed_profile
+
+    speed = read_speed_profile(bag, offset_ns=imu.meta.get("time_offset_ns", 0))
+    events = find_events(imu, speed=speed, vehicle=scenario.vehicle,
+                         scenario_speed=scenario.speed)
+    if not events:
+        raise UserError(f"{bag}: no road event found (halfcar events {bag} shows the search)")
+    try:
+        chosen = select_events(events, args.events)
+    except (ValueError, IndexError) as exc:
+        raise UserError(f"--events: {exc}") from None
+    drives = []
+    for e in chosen:
+        print(f"[events] event {e.index}: t = {e.time:.2f} s, {e.kind or 'event'}, speed "
+              f"{e.speed:.2f} m/s ({e.speed_source}), confidence {e.confidence:.2f}", flush=True)
+        drives.append(event_drive(imu, e, vehicle=scenario.vehicle,
+                                  name=f"{bag.name} event {e.index}"))
+    return drives
 
 
 def load_drives(args, scenario, effects):
@@ -67,7 +100,12 @@ def load_drives(args, scenario, effects):
         if len(imu) == 0:
             raise UserError(f"{bag}: IMU topic {topic or '(auto)'} has no messages")
         _require_finite(bag, imu)
-        drives.append(_to_drive(args, imu, scenario, bag.name))
+        if getattr(args, "events", None) is not None:
+            if getattr(args, "estimator", False):
+                raise UserError("--events works on the raw IMU channels; drop --estimator")
+            drives.extend(event_drives(args, imu, bag, scenario))
+        else:
+            drives.append(_to_drive(args, imu, scenario, bag.name))
     return drives, [str(b) for b in bags]
 
 
@@ -75,7 +113,10 @@ def _require_finite(bag, imu):
     """Refuse a drive with no finite sample (all NaN/inf) with one line, not an IndexError."""
     import numpy as np
 
-    ok = np.isfinite(imu.accel).all(axis=1) & np.isfinite(imu.gyro).all(axis=1)
+    ok = np.ones(len(imu), bool)
+    for channel in (imu.accel, imu.gyro):  # an absent channel (None) is not a NaN one
+        if channel is not None:
+            ok &= np.isfinite(channel).all(axis=1)
     if not ok.any():
         raise UserError(f"{bag}: all {len(imu)} IMU samples hold NaN or inf; nothing to fit")
 

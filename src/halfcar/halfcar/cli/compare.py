@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from . import UserError
 from ._drives import add_drive_arguments, check_outputs, load_drives
 
 
@@ -51,6 +52,9 @@ def run(args):
     origin = f"from {args.vehicle}" if args.vehicle else f"from the scenario {args.scenario}"
     _say(f"vehicle {origin}: " + ", ".join(f"{k} = {float(v):.6g}"
                                            for k, v in vehicle.to_dict().items()))
+    if len(drives) > 1:
+        raise UserError(f"compare takes one drive; {len(drives)} events were chosen: give "
+                        "--event N (fit and diagnose take several)")
     _say("aligning the model to the data (bump arrival time, biases, speed scale)")
     r = compare(drives[0], vehicle, scenario.road, effects=effects, mount=scenario.imu.mount,
                 nuisance_terms=scenario.fit.nuisance, sensor=scenario.imu.sensor)
