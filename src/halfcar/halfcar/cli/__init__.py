@@ -2,7 +2,9 @@
 
 Each module in :data:`SUBCOMMANDS` defines ``register(subparsers)`` that adds
 its parser and sets ``func`` to a callable taking the parsed arguments and
-returning an exit code.
+returning an exit code. Only the module of the command being run is imported
+(``halfcar --help`` and ``halfcar --version`` import none: numpy and scipy are not
+loaded for them); the others appear in the help with their one-line summary.
 """
 
 from __future__ import annotations
@@ -11,19 +13,22 @@ import argparse
 import importlib
 import sys
 
-SUBCOMMANDS = [
-    "halfcar.cli.demo",
-    "halfcar.cli.simulate",
-    "halfcar.cli.bag",
-    "halfcar.cli.importer",
-    "halfcar.cli.doe",
-    "halfcar.cli.fit",
-    "halfcar.cli.compare",
-    "halfcar.cli.diagnose",
-    "halfcar.cli.lab",
-    "halfcar.cli.events",
-    "halfcar.cli.estimate",
-]
+#: command -> (module, the one-line summary ``halfcar --help`` shows; the module's own
+#: ``add_parser(help=...)`` says the same, a test keeps them equal)
+SUBCOMMANDS = {
+    "demo": ("halfcar.cli.demo", "run the end-to-end demo and write its report"),
+    "simulate": ("halfcar.cli.simulate", "simulate the half-car over a road and print peaks"),
+    "bag": ("halfcar.cli.bag", "inspect, record, play and convert rosbag2 files"),
+    "import": ("halfcar.cli.importer", "convert a phone IMU log to a rosbag2 (vehicle frame)"),
+    "doe": ("halfcar.cli.doe", "DOE + regression + desirability optimisation (paper Table 4)"),
+    "fit": ("halfcar.cli.fit", "calibrate the model to measured drives (least squares)"),
+    "compare": ("halfcar.cli.compare", "compare the model with a measured drive (report)"),
+    "diagnose": ("halfcar.cli.diagnose", "name the physical effect the model is missing"),
+    "lab": ("halfcar.cli.lab", "the model-improvement loop: diagnose, add effect, refit"),
+    "events": ("halfcar.cli.events",
+               "find the road events (bumps, potholes...) in a recording"),
+    "estimate": ("halfcar.cli.estimate", "run the estimator offline on a bag (CSV + plot)"),
+}
 
 
 class UserError(Exception):
@@ -41,15 +46,28 @@ def version() -> str:
         return "unknown (not installed)"
 
 
-def build_parser() -> argparse.ArgumentParser:
+def _command_in(argv) -> str | None:
+    """The subcommand named in ``argv`` (its first word that is not an option), if any."""
+    for word in argv:
+        if not word.startswith("-"):
+            return word if word in SUBCOMMANDS else None
+    return None
+
+
+def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
+    """The parser; with ``argv``, only the command it names is built in full."""
     parser = argparse.ArgumentParser(
         prog="halfcar",
         description="Half-car suspension simulation, estimation, model-vs-measurement and tuning.",
     )
     parser.add_argument("--version", action="version", version=f"halfcar {version()}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
-    for name in SUBCOMMANDS:
-        importlib.import_module(name).register(sub)
+    chosen = None if argv is None else _command_in(argv)
+    for name, (module, summary) in SUBCOMMANDS.items():
+        if argv is None or name == chosen:
+            importlib.import_module(module).register(sub)
+        else:
+            sub.add_parser(name, help=summary)
     return parser
 
 
@@ -74,7 +92,8 @@ def describe_os_error(exc: OSError) -> str:
 def main(argv: list[str] | None = None) -> int:
     from .. import outputs
 
-    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    parser = build_parser(argv)
     args = parser.parse_args(argv)
     try:
         with outputs.session():

@@ -1,0 +1,42 @@
+"""`halfcar --help` lists every command without importing any (numpy/scipy stay unloaded)."""
+
+import argparse
+import importlib
+import subprocess
+import sys
+
+from halfcar.cli import SUBCOMMANDS
+
+
+def test_help_and_version_import_no_command_module_and_no_numpy():
+    code = ("import sys; from halfcar.cli import main\n"
+            "for argv in (['--help'], ['--version']):\n"
+            "    try:\n"
+            "        main(argv)\n"
+            "    except SystemExit:\n"
+            "        pass\n"
+            "bad = sorted(m for m in sys.modules if m.startswith(('numpy', 'scipy', "
+            "'halfcar.cli.')))\n"
+            "print('LOADED', bad)\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=60)
+    assert out.returncode == 0, out.stderr
+    assert "LOADED []" in out.stdout
+    for name in SUBCOMMANDS:
+        assert f"    {name} " in out.stdout, name
+
+
+def test_summaries_equal_the_commands_own_help():
+    """The one-line summary of each command is the help its own module registers."""
+    for name, (module, summary) in SUBCOMMANDS.items():
+        sub = argparse.ArgumentParser().add_subparsers()
+        importlib.import_module(module).register(sub)
+        helps = {a.dest: a.help for a in sub._choices_actions}
+        assert helps.get(name) == summary, (name, helps)
+
+
+def test_a_command_is_built_in_full_only_when_named(capsys):
+    from halfcar.cli import build_parser
+
+    args = build_parser(["simulate", "--speed", "2"]).parse_args(["simulate", "--speed", "2"])
+    assert callable(args.func)
