@@ -1,7 +1,6 @@
 """``halfcar bag info/convert/record --from-sim`` and the demo's bag, without DDS."""
 
 import json
-import math
 
 import numpy as np
 import pytest
@@ -47,16 +46,3 @@ def test_info_json_and_convert(tmp_path, capsys):
         in text
     assert main(["bag", "info", str(tmp_path / "nothing")]) == 2
     assert "does not exist" in capsys.readouterr().err
-
-
-def test_demo_writes_the_phone_bag(tmp_path, capsys):
-    assert main(["demo", "--out", str(tmp_path)]) == 0
-    out = capsys.readouterr().out
-    bag = tmp_path / "suv_bump_phone"  # a rosbag2 folder, not a ROS 1 .bag file
-    assert "suv_bump_phone" in out and (bag / "metadata.yaml").is_file()
-    assert ".partial-" not in out  # messages name the final paths, not the staged copy
-    assert sorted(p.name for p in tmp_path.parent.iterdir() if p.name.startswith(
-        f".{tmp_path.name}")) == []  # no partial or lock left beside the output
-    imu, truth = bagio.read_imu(bag), bagio.read_truth(bag)
-    assert len(imu) == len(truth) and imu.rate == pytest.approx(10.0, rel=0.02)
-    assert math.degrees(np.max(np.abs(truth.pitch))) > 0.5

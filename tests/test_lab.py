@@ -40,17 +40,34 @@ SCENARIO = {"speed": SPEED, "road": {"type": "bump", "height": 0.04, "width": 0.
 
 # -- the demo / the lab loop on a drive with a hidden effect -------------------------------
 
-def test_demo_tells_the_whole_story(tmp_path):
+def test_demo_tells_the_whole_story(tmp_path, capsys):
     # one test (not a fixture shared by several): under pytest-xdist a module fixture
     # would run once per worker, and this is the slow part of the file
     out = tmp_path / "demo"
     rc = main(["demo", "--out", str(out), "--candidates", CANDIDATES, "--max-steps", "2",
                "--refit", "1"])
     assert rc == 0
+    check_phone_bag(out, capsys.readouterr().out)
     check_report_sections(out)
     check_lab_names_the_hidden_effect_and_the_error_falls(out)
     check_error_falls_table(out)
     check_vehicle_yaml_and_recommendation(out)
+
+
+def check_phone_bag(demo_out, printed):
+    """The demo's phone bag is a whole rosbag2 folder, named by its final path."""
+    import math
+
+    from halfcar import bagio
+
+    bag = demo_out / "suv_bump_phone"  # a rosbag2 folder, not a ROS 1 .bag file
+    assert "suv_bump_phone" in printed and (bag / "metadata.yaml").is_file()
+    assert ".partial-" not in printed  # messages name the final paths, not the staged copy
+    assert sorted(p.name for p in demo_out.parent.iterdir() if p.name.startswith(
+        f".{demo_out.name}")) == []  # no partial or lock left beside the output
+    imu, truth = bagio.read_imu(bag), bagio.read_truth(bag)
+    assert len(imu) == len(truth) and imu.rate == pytest.approx(10.0, rel=0.02)
+    assert math.degrees(np.max(np.abs(truth.pitch))) > 0.5
 
 
 def check_report_sections(demo_out):
