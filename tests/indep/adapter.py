@@ -1,0 +1,65 @@
+"""The one place the independent set touches the project: ``halfcar diagnose`` as a user runs it.
+
+Through the command line only (``halfcar diagnose BAG --scenario S.yaml --json out.json``), so
+the set does not depend on the diagnosis' Python API, which is being refactored, and sees
+exactly what a user sees.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+
+def halfcar_command() -> list[str]:
+    """The ``halfcar`` executable next to this interpreter, else the one on PATH."""
+    here = Path(sys.executable).with_name("halfcar")
+    if here.exists():
+        return [str(here)]
+    found = shutil.which("halfcar")
+    if found is None:
+        raise FileNotFoundError("no `halfcar` executable next to the interpreter or on PATH")
+    return [found]
+
+
+def diagnose(bag, scenario, json_out, *, candidates: list[str] | None = None,
+             timeout: float = 900.0) -> dict:
+    """Run ``halfcar diagnose`` on one drive; the verdict, the top candidate and the time.
+
+    Returns ``{"verdict", "top", "top_dbic", "verdict_dbic", "seconds", "returncode",
+    "error", "json"}``; ``verdict`` is None when the command failed (``error`` says why:
+    its last line of output).
+    """
+    cmd = [*halfcar_command(), "diagnose", str(bag), "--scenario", str(scenario),
+           "--json", str(json_out), "--force"]
+    if candidates:
+        cmd += ["--candidates", ",".join(candidates)]
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", MPLBACKEND="Agg")
+    t0 = time.perf_counter()
+    try:
+        p = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, env=env)
+        rc, text = p.returncode, (p.stdout + p.stderr)
+    except subprocess.TimeoutExpired:
+        rc, text = -1, f"timed out after {timeout:.0f} s"
+    out = {"seconds": time.perf_counter() - t0, "returncode": rc, "verdict": None, "top": None,
+           "top_dbic": None, "verdict_dbic": None, "error": None, "json": None}
+    if rc != 0 or not Path(json_out).exists():
+        lines = [ln for ln in text.strip().splitlines() if ln.strip()]
+        out["error"] = lines[-1] if lines else f"exit {rc}"
+        return out
+    data = json.loads(Path(json_out).read_text())
+    ranked = data.get("ranked") or []
+    out["json"] = data
+    out["verdict"] = data.get("verdict")
+    if ranked:
+        out["top"] = ranked[0].get("name")
+        out["top_dbic"] = ranked[0].get("delta_bic")
+        for c in ranked:
+            if c.get("name") == out["verdict"]:
+                out["verdict_dbic"] = c.get("delta_bic")
+    return out

@@ -1,0 +1,279 @@
+"""The independent hit-rate set: drives, their answer key, and what the data can show.
+
+Independent of ``halfcar.validation``: the effects, magnitudes, speeds, sensor chains and
+scenario errors are chosen here from the physics. A :class:`Case` builds its drive with
+:func:`build` (a bag and a scenario on disk) and says, from the generator alone, whether its
+effect is identifiable from such data (:func:`identifiability`).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+
+from .car import Car, integrate
+from .effects import Bump, Effects
+from .sensor import CHAINS, measure
+from .writer import write_bag, write_scenario
+
+KMH = 1 / 3.6
+#: The effect's parameter count in the diagnosis' library (k in its BIC penalty).
+LIBRARY_K = {"tire_damping": 2, "damper_asymmetry": 1, "coulomb_friction": 2,
+             "progressive_spring": 2, "tire_enveloping": 1, "wheel_liftoff": 1,
+             "sensor_offset": 2, "sensor_tilt": 1, "braking_pitch": 2}
+#: The diagnosis' threshold: an effect is named when dBIC < -10.
+THRESHOLD = 10.0
+
+
+@dataclass(frozen=True)
+class Case:
+    """One drive: ``effect`` (the verdict expected; None for a control) and its physics.
+
+    vehicle_error : relative error of the scenario's vehicle against the truth per parameter
+        (scenario = truth * (1 + e)); None draws +-10 % on kfs, krs, bf, br from the seed.
+    """
+
+    name: str
+    effect: str | None
+    effects: Effects = field(default_factory=Effects)
+    magnitude: str = "-"
+    speed: float = 4.57 * KMH
+    chain: str = "phone10_lpf20"
+    seed: int = 0
+    vehicle_error: dict | None = None
+
+    @property
+    def expected(self) -> str:
+        return self.effect or "none"
+
+    @property
+    def rate(self) -> float:
+        return CHAINS[self.chain].rate
+
+    @property
+    def label(self) -> str:
+        return f"{self.name} {self.magnitude} {self.speed:.2f}m/s {self.chain} s{self.seed}"
+
+
+#: Strong and moderate magnitude of each effect (label, Effects).
+MAGNITUDES = {
+    "tire_damping": [("ct=3000", Effects(tyre_damping_front=3000.0, tyre_damping_rear=3000.0)),
+                     ("ct=1500", Effects(tyre_damping_front=1500.0, tyre_damping_rear=1500.0))],
+    "damper_asymmetry": [("R=3", Effects(rebound_ratio=3.0)),
+                         ("R=1.8", Effects(rebound_ratio=1.8))],
+    "coulomb_friction": [("F=200N", Effects(friction_front=200.0, friction_rear=200.0)),
+                         ("F=100N", Effects(friction_front=100.0, friction_rear=100.0))],
+    "progressive_spring": [("k3=4e7", Effects(cubic_front=4e7, cubic_rear=4e7)),
+                           ("k3=1.5e7", Effects(cubic_front=1.5e7, cubic_rear=1.5e7))],
+    "tire_enveloping": [("l=0.20m", Effects(patch_length=0.20)),
+                        ("l=0.12m", Effects(patch_length=0.12))],
+    "wheel_liftoff": [("unilateral", Effects(unilateral_tyre=True))],
+    "sensor_offset": [("x=0.8,z=0.3", Effects(sensor_x=0.8, sensor_z=0.3)),
+                      ("x=0.4,z=0.15", Effects(sensor_x=0.4, sensor_z=0.15))],
+    "sensor_tilt": [("2.3deg", Effects(sensor_tilt=0.04)), ("1.1deg", Effects(sensor_tilt=0.02))],
+    "braking_pitch": [("a=2.0", Effects(decel=2.0, cg_height=0.7)),
+                      ("a=0.5", Effects(decel=0.5, cg_height=0.7))],
+}
+#: Speeds (m/s) per effect: 1-10 m/s; lift-off needs speed to happen at all, braking room.
+SPEEDS = {"wheel_liftoff": [5.0, 8.0, 10.0], "braking_pitch": [6.0, 10.0]}
+DEFAULT_SPEEDS = [4.57 * KMH, 3.0, 6.0, 10.0]
+CONTROL_MISMATCH = {"kfs": 0.2, "bf": 0.2}
+
+
+def controls(chain: str, seed: int, speed: float = 4.57 * KMH) -> list[Case]:
+    """The two controls: noise only (the scenario's vehicle is the truth), and 20 % off."""
+    zero = {k: 0.0 for k in ("kfs", "krs", "bf", "br")}
+    return [Case("noise_only", None, speed=speed, chain=chain, seed=seed, vehicle_error=zero),
+            Case("vehicle_20pct_off", None, speed=speed, chain=chain, seed=seed,
+                 vehicle_error=CONTROL_MISMATCH)]
+
+
+def full_set(seeds=(0, 1), chains=tuple(CHAINS)) -> list[Case]:
+    """Every effect x magnitudes x speeds x seeds x sensor chains, plus the controls."""
+    out = []
+    for chain in chains:
+        for seed in seeds:
+            for eff, mags in MAGNITUDES.items():
+                for label, fx in mags:
+                    for v in SPEEDS.get(eff, DEFAULT_SPEEDS):
+                        out.append(Case(eff, eff, fx, label, v, chain, seed))
+            for v in (4.57 * KMH, 6.0):
+                out += controls(chain, seed, v)
+    return out
+
+
+def quick_set() -> list[Case]:
+    """~10 min: the strong magnitude of each effect at one speed, 10 Hz 20 Hz-low-pass phone,
+    lift-off and tyre damping also at 100 Hz, both controls."""
+    out = controls("phone10_lpf20", 0)
+    for eff, mags in MAGNITUDES.items():
+        v = SPEEDS.get(eff, [3.0])[0]
+        chain = "phone100_lpf40" if eff == "wheel_liftoff" else "phone10_lpf20"
+        out.append(Case(eff, eff, mags[0][1], mags[0][0], v, chain, 0))
+    out.append(Case("tire_damping", "tire_damping", MAGNITUDES["tire_damping"][0][1],
+                    "ct=3000", 3.0, "phone100_lpf40", 0))
+    return out
+
+
+def fourteen() -> list[Case]:
+    """The 14 drives of issue 9's "Why", with new seeds (the check run outside the project):
+    both controls, a tyre-damping drive at 100 Hz, rebound 3x compression at 6 m/s, and one
+    drive of every other effect, all through a phone chain with a ~20 Hz low-pass."""
+    s = 7
+    m = {k: v[0] for k, v in MAGNITUDES.items()}
+
+    def case(eff, v, chain="phone10_lpf20", mag=None):
+        label, fx = mag or m[eff]
+        return Case(eff, eff, fx, label, v, chain, s)
+
+    return [
+        *controls("phone10_lpf20", s),
+        case("tire_damping", 3.0, "phone100_lpf40"),
+        case("damper_asymmetry", 6.0),
+        case("damper_asymmetry", 4.57 * KMH, mag=MAGNITUDES["damper_asymmetry"][1]),
+        case("tire_damping", 6.0),
+        case("coulomb_friction", 3.0),
+        case("progressive_spring", 3.0),
+        case("tire_enveloping", 3.0),
+        case("tire_enveloping", 3.0, "phone100_lpf40"),
+        case("wheel_liftoff", 8.0, "phone100_lpf40"),
+        case("sensor_offset", 4.57 * KMH),
+        case("sensor_tilt", 4.57 * KMH),
+        case("braking_pitch", 6.0),
+    ]
+
+
+SETS = {"quick": quick_set, "fourteen": fourteen, "full": full_set}
+
+# -- building a drive -------------------------------------------------------------------------
+
+
+def _drive_plan(case: Case, car: Car):
+    rng = np.random.default_rng(10_000 + case.seed)
+    t_bump = float(rng.uniform(1.0, 2.5))
+    duration = max(8.0, t_bump + (0.4 + car.wheelbase) / case.speed + 4.0)
+    err = case.vehicle_error
+    if err is None:
+        err = {k: float(rng.uniform(-0.1, 0.1)) for k in ("kfs", "krs", "bf", "br")}
+    gps = case.speed * (1.0 + float(rng.normal(0.0, 0.02)))
+    return t_bump, duration, err, gps
+
+
+def simulate(case: Case, car: Car | None = None, *, effects: Effects | None = None,
+             rtol: float = 1e-8, **changes):
+    """The motion and the phone's samples of ``case`` (``effects`` overrides the case's)."""
+    car = car or Car()
+    fx = case.effects if effects is None else effects
+    t_bump, duration, _, _ = _drive_plan(case, car)
+    t_bump = changes.get("t_bump", t_bump)
+    chain = changes.get("chain", CHAINS[case.chain])
+    motion = integrate(car, fx, Bump(), speed=changes.get("speed", case.speed), t_bump=t_bump,
+                       duration=duration, rtol=rtol, atol=rtol * 1e-2)
+    return motion, measure(motion, fx, chain, seed=case.seed)
+
+
+def build(case: Case, folder, chain=None) -> dict:
+    """Write the drive of ``case`` to ``folder``: ``drive_bag/`` and ``scenario.yaml``.
+
+    ``chain`` (a :class:`SensorChain`) replaces the case's, for experiments.
+    """
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    car = Car()
+    motion, samples = simulate(case, car, **({"chain": chain} if chain else {}))
+    _, _, err, gps = _drive_plan(case, car)
+    chain = samples.truth["chain"]
+    bag = write_bag(folder / "drive_bag", samples,
+                    noise=(chain.accel_noise, chain.gyro_noise))
+    vehicle = {k: getattr(car, k) * (1.0 + e) for k, e in err.items()}
+    scen = write_scenario(folder / "scenario.yaml", vehicle=vehicle, speed=gps, bump=Bump(),
+                          rate=chain.rate, name=f"independent drive {case.label}")
+    return {"bag": bag, "scenario": scen, "motion": motion, "samples": samples,
+            "airborne": motion.airborne, "cutoff": chain.cutoff}
+
+
+# -- what the data can show -------------------------------------------------------------------
+
+CHANNELS = ("accel_x", "accel_z", "gyro_y")
+
+
+def _channels(samples) -> np.ndarray:
+    a, g = samples.truth["accel"], samples.truth["gyro"]
+    return np.stack([a[:, 0], a[:, 2], g[:, 1]], axis=1)
+
+
+def _after_calibration(d: np.ndarray, basis: list[np.ndarray], sigma: np.ndarray) -> float:
+    """``chi2`` of the whitened signature ``d`` left after least squares on ``basis``."""
+    y = (d / sigma).ravel()
+    A = np.stack([(b / sigma).ravel() for b in basis], axis=1)
+    coef, *_ = np.linalg.lstsq(A, y, rcond=None)
+    r = y - A @ coef
+    return float(r @ r)
+
+
+def identifiability(case: Case) -> dict:
+    """Is the effect visible in such data at all, and does the sensor's bandwidth mimic one?
+
+    The *signature* is the difference, at the same stamps and through the same chain
+    (noiseless), between the drive with its effect and without. What a calibration of the
+    base model cannot absorb is its part orthogonal to the base model's local sensitivities
+    (kfs, krs, bf, br, the bump time, the speed, a constant per channel), whitened by the
+    chain's noise: ``chi2_after``. The effect is called identifiable when
+    ``chi2_after > 2 (10 + k ln n)`` (twice what dBIC < -10 needs, for margin over noise
+    draws). This is a necessary condition, linearised, and blind to confusion between
+    candidates. ``lpf_chi2`` is the same for the sensor's low-pass itself (with vs without
+    it, effect on): what an unmodelled sensor bandwidth leaves for some effect to imitate.
+    """
+    car = Car()
+    m_on, s_on = simulate(case, car)
+    y_on = _channels(s_on)
+    chain = s_on.truth["chain"]
+    sigma = np.array([chain.accel_noise, chain.accel_noise, chain.gyro_noise])
+    base_fx = replace(Effects(), cg_height=case.effects.cg_height)
+    _, s_off = simulate(case, car, effects=base_fx)
+    y_off = _channels(s_off)
+    t_bump = _drive_plan(case, car)[0]
+    basis = [np.repeat(np.eye(3)[[i]], len(y_off), axis=0) for i in range(3)]
+    for name in ("kfs", "krs", "bf", "br"):
+        _, s = simulate(case, car.with_(**{name: getattr(car, name) * 1.05}), effects=base_fx)
+        basis.append(_channels(s) - y_off)
+    basis.append(_channels(simulate(case, car, effects=base_fx, t_bump=t_bump + 0.01)[1]) - y_off)
+    basis.append(_channels(simulate(case, car, effects=base_fx, speed=case.speed * 1.02)[1])
+                 - y_off)
+    n = y_on.size
+    out = {"n": n, "airborne": m_on.airborne, "cutoff": chain.cutoff}
+    no_lpf = replace(chain, cutoff=None)
+    s_raw = measure(m_on, case.effects, no_lpf, seed=case.seed)
+    out["lpf_chi2"] = (_after_calibration(y_on - _channels(s_raw), basis, sigma)
+                       if chain.cutoff is not None else 0.0)
+    if case.effect is None:
+        out.update(chi2_raw=0.0, chi2_after=0.0, identifiable=True,
+                   why="control: nothing to find")
+        return out
+    d = y_on - y_off
+    raw = float(np.sum((d / sigma) ** 2))
+    after = _after_calibration(d, basis, sigma)
+    need = 2 * (THRESHOLD + LIBRARY_K[case.effect] * math.log(n))
+    ok = after > need
+    if case.effect == "wheel_liftoff" and not m_on.airborne:
+        ok, why = False, "the tyres never unload at this speed: there is no lift-off to see"
+    elif ok:
+        why = f"signature chi2 {after:.0f} after calibration > {need:.0f}"
+    else:
+        why = (f"signature chi2 {after:.0f} after calibration (raw {raw:.0f}) < {need:.0f}: "
+               + _reason(case))
+    out.update(chi2_raw=raw, chi2_after=after, identifiable=bool(ok), why=why)
+    return out
+
+
+def _reason(case: Case) -> str:
+    if case.effect == "tire_damping":
+        return "it damps the 16-17 Hz wheel hop, which the phone's rate/low-pass hides"
+    if case.effect in ("sensor_tilt", "braking_pitch"):
+        return "mostly a constant on accel_x, which the accelerometer bias absorbs"
+    if case.effect in ("progressive_spring", "coulomb_friction", "damper_asymmetry"):
+        return "the suspension barely moves at this speed; calibration absorbs the rest"
+    return "below the noise once calibration has absorbed what it can"
