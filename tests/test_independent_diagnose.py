@@ -26,7 +26,7 @@ CASES = {
     # A 5 % vehicle error and the modelled nuisances only: calibration alone explains it.
     "control": (Case("noise_only", None, speed=SLOW, chain="phone10_nolpf", seed=21,
                      vehicle_error={"kfs": 0.05, "krs": -0.05, "bf": 0.05, "br": -0.05}),
-                ["tire_enveloping", "sensor_tilt", "damper_asymmetry"]),
+                ["tire_enveloping", "sensor_tilt"]),
     # Rebound three times compression, through a phone with its ~20 Hz low-pass.
     "damper_asymmetry": (Case("damper_asymmetry", "damper_asymmetry",
                               MAGNITUDES["damper_asymmetry"][0][1], "R=3", 3.0,

@@ -292,3 +292,23 @@ def test_phone_chain_jitters_drops_biases_and_lags(tmp_path):
     np.testing.assert_allclose(quat, s.orientation)
     with pytest.raises(FileExistsError):
         write_bag(path, s)
+
+
+def test_scenario_says_only_what_a_user_knows(tmp_path):
+    import yaml
+    from indep.cases import MAGNITUDES, Case, build, controls
+
+    case = Case("damper_asymmetry", "damper_asymmetry", MAGNITUDES["damper_asymmetry"][0][1],
+                "R=3", 3.0, "phone10_lpf20", 5)
+    info = build(case, tmp_path / "a")
+    s = yaml.safe_load(info["scenario"].read_text())
+    assert set(s) == {"name", "vehicle", "speed", "road", "imu"}  # no effects, no sensor chain
+    assert s["imu"]["mount"] == {"position": [0.0, 0.0, 0.0], "rpy_deg": [0.0, 0.0, 0.0]}
+    off = [s["vehicle"][k] / getattr(Car(), k) - 1 for k in ("kfs", "krs", "bf", "br")]
+    assert all(abs(e) <= 0.1 for e in off) and any(abs(e) > 0.01 for e in off)
+    assert s["speed"] == pytest.approx(3.0, rel=0.08) and s["speed"] != 3.0
+    # The second control is another car, not another starting guess: its scenario is Table 3.
+    ctl = controls("phone10_nolpf", 5)[1]
+    info = build(ctl, tmp_path / "b")
+    s = yaml.safe_load(info["scenario"].read_text())
+    assert s["vehicle"]["kfs"] == pytest.approx(Car().kfs) and ctl.car.kfs == 1.2 * Car().kfs

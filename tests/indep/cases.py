@@ -34,6 +34,7 @@ class Case:
 
     vehicle_error : relative error of the scenario's vehicle against the truth per parameter
         (scenario = truth * (1 + e)); None draws +-10 % on kfs, krs, bf, br from the seed.
+    truth : factors on Table 3 for the true car (default: the Table 3 SUV itself).
     """
 
     name: str
@@ -44,6 +45,12 @@ class Case:
     chain: str = "phone10_lpf20"
     seed: int = 0
     vehicle_error: dict | None = None
+    truth: tuple = ()
+
+    @property
+    def car(self) -> Car:
+        base = Car()
+        return base.with_(**{k: getattr(base, k) * f for k, f in self.truth})
 
     @property
     def expected(self) -> str:
@@ -80,15 +87,18 @@ MAGNITUDES = {
 #: Speeds (m/s) per effect: 1-10 m/s; lift-off needs speed to happen at all, braking room.
 SPEEDS = {"wheel_liftoff": [5.0, 8.0, 10.0], "braking_pitch": [6.0, 10.0]}
 DEFAULT_SPEEDS = [4.57 * KMH, 3.0, 6.0, 10.0]
-CONTROL_MISMATCH = {"kfs": 0.2, "bf": 0.2}
+#: The second control's true car: kfs and bf 20 % above Table 3, which its scenario states.
+CONTROL_TRUTH = (("kfs", 1.2), ("bf", 1.2))
 
 
 def controls(chain: str, seed: int, speed: float = 4.57 * KMH) -> list[Case]:
-    """The two controls: noise only (the scenario's vehicle is the truth), and 20 % off."""
+    """The two controls: noise only (the scenario's vehicle is the truth), and a car 20 % off
+    the scenario's in kfs and bf (a different drive, not just a different starting guess)."""
     zero = {k: 0.0 for k in ("kfs", "krs", "bf", "br")}
+    off = {**zero, **{k: 1.0 / f - 1.0 for k, f in CONTROL_TRUTH}}
     return [Case("noise_only", None, speed=speed, chain=chain, seed=seed, vehicle_error=zero),
             Case("vehicle_20pct_off", None, speed=speed, chain=chain, seed=seed,
-                 vehicle_error=CONTROL_MISMATCH)]
+                 vehicle_error=off, truth=CONTROL_TRUTH)]
 
 
 def full_set(seeds=(0, 1), chains=tuple(CHAINS)) -> list[Case]:
@@ -165,7 +175,7 @@ def _drive_plan(case: Case, car: Car):
 def simulate(case: Case, car: Car | None = None, *, effects: Effects | None = None,
              rtol: float = 1e-8, **changes):
     """The motion and the phone's samples of ``case`` (``effects`` overrides the case's)."""
-    car = car or Car()
+    car = car or case.car
     fx = case.effects if effects is None else effects
     t_bump, duration, _, _ = _drive_plan(case, car)
     t_bump = changes.get("t_bump", t_bump)
@@ -182,7 +192,7 @@ def build(case: Case, folder, chain=None) -> dict:
     """
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
-    car = Car()
+    car = case.car
     motion, samples = simulate(case, car, **({"chain": chain} if chain else {}))
     _, _, err, gps = _drive_plan(case, car)
     chain = samples.truth["chain"]
@@ -227,7 +237,7 @@ def identifiability(case: Case) -> dict:
     candidates. ``lpf_chi2`` is the same for the sensor's low-pass itself (with vs without
     it, effect on): what an unmodelled sensor bandwidth leaves for some effect to imitate.
     """
-    car = Car()
+    car = case.car
     m_on, s_on = simulate(case, car)
     y_on = _channels(s_on)
     chain = s_on.truth["chain"]

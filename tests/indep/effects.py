@@ -74,10 +74,6 @@ class Effects:
             if not getattr(self, name) >= 0:
                 raise ValueError(f"Effects.{name} must be >= 0; got {getattr(self, name)!r}")
 
-    @property
-    def none(self) -> bool:
-        return self == Effects(friction_eps=self.friction_eps, cg_height=self.cg_height)
-
 
 # -- force laws (floats or arrays) -----------------------------------------------------------
 
