@@ -112,7 +112,7 @@ def summary(results) -> list[str]:
 
 def markdown(name, results, argv, wall, commit) -> str:
     lines = [f"<!-- indep:{name}:start -->", f"### Set `{name}` ({len(results)} drives)", "",
-             f"Measured by `{argv}` on `{commit}` in {wall / 60:.0f} min wall time.", ""]
+             f"Measured by `{argv}`, halfcar {commit}, in {wall / 60:.0f} min wall time.", ""]
     lines += summary(results) + ["", "| " + " | ".join(HEADER) + " |",
                                  "|" + "---|" * len(HEADER)]
     lines += ["| " + " | ".join(row(r)).replace("\n", " ") + " |" for r in results]
@@ -134,13 +134,18 @@ def write_doc(name: str, section: str):
 
 
 def _commit() -> str:
+    """The last commit that changed the code under test (src/), and whether src/ is dirty."""
     import subprocess
 
+    def git(*a):
+        return subprocess.run(["git", "-C", str(ROOT), *a], capture_output=True, text=True,
+                              check=True).stdout.strip()
+
     try:
-        return subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", "HEAD"],
-                              capture_output=True, text=True, check=True).stdout.strip()
+        dirty = " + uncommitted changes" if git("status", "--porcelain", "--", "src") else ""
+        return f"src at {git('log', '-1', '--format=%h', '--', 'src')}{dirty}"
     except (OSError, subprocess.CalledProcessError):
-        return "unknown commit"
+        return "an unknown commit"
 
 
 def main(argv=None):
@@ -161,6 +166,8 @@ def main(argv=None):
     args = ap.parse_args(argv)
     if not 1 <= args.jobs <= 2:
         ap.error(f"-j must be 1 or 2 on this machine; got {args.jobs}")
+    if args.keep is not None and args.keep.exists() and any(args.keep.iterdir()):
+        ap.error(f"--keep {args.keep} exists and is not empty; give a new folder")
     name = "quick" if args.quick else "fourteen" if args.fourteen else "full"
     if name == "full":
         chains = args.chains.split(",")
@@ -174,6 +181,7 @@ def main(argv=None):
         cases = [c for c in cases if re.search(args.only, c.label)]
     print(f"[bench_independent] set {name}: {len(cases)} drives, -j {args.jobs}", flush=True)
     t0 = time.perf_counter()
+    commit = _commit()
     work = [(c, not args.no_identifiability, str(args.keep) if args.keep else None)
             for c in cases]
     results = []
@@ -188,7 +196,7 @@ def main(argv=None):
                   flush=True)
     wall = time.perf_counter() - t0
     cmd = "python bench/bench_independent.py " + " ".join(sys.argv[1:] if argv is None else argv)
-    section = markdown(name, results, cmd.strip(), wall, _commit())
+    section = markdown(name, results, cmd.strip(), wall, commit)
     print(section)
     if args.json:
         rows = [dict(zip(HEADER, row(r), strict=True)) for r in results]

@@ -9,6 +9,7 @@ effect is identifiable from such data (:func:`identifiability`).
 from __future__ import annotations
 
 import math
+import zlib
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -63,6 +64,12 @@ class Case:
     @property
     def label(self) -> str:
         return f"{self.name} {self.magnitude} {self.speed:.2f}m/s {self.chain} s{self.seed}"
+
+    @property
+    def stream(self) -> int:
+        """Seed of this drive's random draws: the seed and the drive's identity, so biases,
+        stamps, bump time and vehicle errors differ between drives of one seed."""
+        return zlib.crc32(self.label.encode()) ^ (self.seed * 7919)
 
 
 #: Strong and moderate magnitude of each effect (label, Effects).
@@ -162,7 +169,7 @@ SETS = {"quick": quick_set, "fourteen": fourteen, "full": full_set}
 
 
 def _drive_plan(case: Case, car: Car):
-    rng = np.random.default_rng(10_000 + case.seed)
+    rng = np.random.default_rng([case.stream, 1])
     t_bump = float(rng.uniform(1.0, 2.5))
     duration = max(8.0, t_bump + (0.4 + car.wheelbase) / case.speed + 4.0)
     err = case.vehicle_error
@@ -182,7 +189,7 @@ def simulate(case: Case, car: Car | None = None, *, effects: Effects | None = No
     chain = changes.get("chain", CHAINS[case.chain])
     motion = integrate(car, fx, Bump(), speed=changes.get("speed", case.speed), t_bump=t_bump,
                        duration=duration, rtol=rtol, atol=rtol * 1e-2)
-    return motion, measure(motion, fx, chain, seed=case.seed)
+    return motion, measure(motion, fx, chain, seed=case.stream)
 
 
 def build(case: Case, folder, chain=None) -> dict:
@@ -256,7 +263,7 @@ def identifiability(case: Case) -> dict:
     n = y_on.size
     out = {"n": n, "airborne": m_on.airborne, "cutoff": chain.cutoff}
     no_lpf = replace(chain, cutoff=None)
-    s_raw = measure(m_on, case.effects, no_lpf, seed=case.seed)
+    s_raw = measure(m_on, case.effects, no_lpf, seed=case.stream)
     out["lpf_chi2"] = (_after_calibration(y_on - _channels(s_raw), basis, sigma)
                        if chain.cutoff is not None else 0.0)
     if case.effect is None:
