@@ -26,6 +26,7 @@ import re
 import sys
 import tempfile
 import time
+from dataclasses import replace
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -148,6 +149,25 @@ def _commit() -> str:
         return "an unknown commit"
 
 
+def _chain_changes(ap, text: str) -> tuple:
+    from dataclasses import fields
+
+    from indep.sensor import SensorChain
+
+    known = {f.name for f in fields(SensorChain)} - {"name", "rate", "random_phase"}
+    out = []
+    for item in text.split(","):
+        key, sep, val = item.partition("=")
+        key = key.strip()
+        if not sep or key not in known:
+            ap.error(f"--chain-set: {item!r} is not FIELD=VALUE with FIELD one of {sorted(known)}")
+        try:
+            out.append((key, None if val.strip() == "None" else float(val)))
+        except ValueError:
+            ap.error(f"--chain-set: {key} must be a number or None; got {val!r}")
+    return tuple(out)
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     g = ap.add_mutually_exclusive_group()
@@ -160,6 +180,9 @@ def main(argv=None):
     ap.add_argument("-j", "--jobs", type=int, default=1, help="parallel diagnoses (at most 2)")
     ap.add_argument("--no-identifiability", action="store_true",
                     help="skip the identifiability column (saves ~6 simulations per drive)")
+    ap.add_argument("--chain-set", metavar="FIELD=VALUE,...",
+                    help="ablation: replace these sensor-chain fields in every drive, e.g. "
+                    "'cutoff=None' or 'jitter=0,drop=0' (printed, not written to the doc)")
     ap.add_argument("--keep", type=Path, help="keep the bags and scenarios in this folder")
     ap.add_argument("--json", type=Path, help="write the rows as JSON here")
     ap.add_argument("--write", action="store_true", help="update docs/hidden_effects.md")
@@ -177,6 +200,11 @@ def main(argv=None):
         cases = full_set(seeds=tuple(range(args.seeds)), chains=tuple(chains))
     else:
         cases = SETS[name]()
+    if args.chain_set:
+        changes = _chain_changes(ap, args.chain_set)
+        cases = [replace(c, chain_changes=changes) for c in cases]
+        if args.write:
+            ap.error("--chain-set is an ablation: it does not --write the doc")
     if args.only:
         cases = [c for c in cases if re.search(args.only, c.label)]
     print(f"[bench_independent] set {name}: {len(cases)} drives, -j {args.jobs}", flush=True)

@@ -36,6 +36,8 @@ class Case:
     vehicle_error : relative error of the scenario's vehicle against the truth per parameter
         (scenario = truth * (1 + e)); None draws +-10 % on kfs, krs, bf, br from the seed.
     truth : factors on Table 3 for the true car (default: the Table 3 SUV itself).
+    chain_changes : ``(field, value)`` pairs replacing fields of the sensor chain (ablations:
+        e.g. ``(("jitter", 0.0),)``); part of the label.
     """
 
     name: str
@@ -47,6 +49,12 @@ class Case:
     seed: int = 0
     vehicle_error: dict | None = None
     truth: tuple = ()
+    chain_changes: tuple = ()
+
+    @property
+    def sensor(self):
+        """The sensor chain of this drive (before its per-drive draw of the cutoff)."""
+        return replace(CHAINS[self.chain], **dict(self.chain_changes))
 
     @property
     def car(self) -> Car:
@@ -59,17 +67,23 @@ class Case:
 
     @property
     def rate(self) -> float:
-        return CHAINS[self.chain].rate
+        return self.sensor.rate
 
     @property
     def label(self) -> str:
+        extra = "".join(f" {k}={v}" for k, v in self.chain_changes)
+        return f"{self._identity}{extra}"
+
+    @property
+    def _identity(self) -> str:
         return f"{self.name} {self.magnitude} {self.speed:.2f}m/s {self.chain} s{self.seed}"
 
     @property
     def stream(self) -> int:
         """Seed of this drive's random draws: the seed and the drive's identity, so biases,
-        stamps, bump time and vehicle errors differ between drives of one seed."""
-        return zlib.crc32(self.label.encode()) ^ (self.seed * 7919)
+        stamps, bump time and vehicle errors differ between drives of one seed (an ablation's
+        ``chain_changes`` keep the draws, so it differs from its drive only in what it says)."""
+        return zlib.crc32(self._identity.encode()) ^ (self.seed * 7919)
 
 
 #: Strong and moderate magnitude of each effect (label, Effects).
@@ -186,7 +200,7 @@ def simulate(case: Case, car: Car | None = None, *, effects: Effects | None = No
     fx = case.effects if effects is None else effects
     t_bump, duration, _, _ = _drive_plan(case, car)
     t_bump = changes.get("t_bump", t_bump)
-    chain = changes.get("chain", CHAINS[case.chain])
+    chain = changes.get("chain", case.sensor)
     motion = integrate(car, fx, Bump(), speed=changes.get("speed", case.speed), t_bump=t_bump,
                        duration=duration, rtol=rtol, atol=rtol * 1e-2)
     return motion, measure(motion, fx, chain, seed=case.stream)

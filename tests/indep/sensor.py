@@ -41,6 +41,8 @@ class SensorChain:
     accel_bias, gyro_bias : std of the per-drive constant biases (drawn per axis).
     accel_scale : std of the per-axis scale error (1 + e).
     fusion_lag : time constant (s) of the orientation output's lag, or None (no orientation).
+    random_phase : the sampling grid starts at a random fraction of a period (a phone is not
+        synchronised with the drive); False: at exactly ``k / rate``.
     """
 
     name: str
@@ -56,18 +58,20 @@ class SensorChain:
     gyro_bias: float = 0.003
     accel_scale: float = 0.01
     fusion_lag: float | None = 0.15
+    random_phase: bool = True
 
     def drawn(self, rng: np.random.Generator) -> SensorChain:
         """This chain with its cutoff varied by drive (x 0.85 .. 1.15)."""
+        factor = rng.uniform(0.85, 1.15)  # drawn always: an ablation keeps the other draws
         if self.cutoff is None:
             return self
-        return replace(self, cutoff=float(self.cutoff * rng.uniform(0.85, 1.15)))
+        return replace(self, cutoff=float(self.cutoff * factor))
 
 
 #: Ideal: the true values at the nominal instants (for the solver-agreement test).
 IDEAL = SensorChain("ideal", 100.0, cutoff=None, jitter=0.0, drop=0.0, accel_noise=0.0,
                     gyro_noise=0.0, accel_bias=0.0, gyro_bias=0.0, accel_scale=0.0,
-                    fusion_lag=None)
+                    fusion_lag=None, random_phase=False)
 #: The chains of the hit-rate set.
 CHAINS = {
     # A phone at 10 Hz with its ~20 Hz internal low-pass (the issue's case).
@@ -150,10 +154,12 @@ def measure(motion: Motion, fx: Effects, chain: SensorChain, seed: int = 0,
     t = motion.t
     f_lp = lowpass(t, f, chain.cutoff, chain.zeta)
     g_lp = lowpass(t, gyro, chain.cutoff, chain.zeta)
-    nominal = np.arange(t_start, t[-1] - chain.latency - 3 * chain.jitter, 1.0 / chain.rate)
-    inst = nominal + rng.uniform(0, 1.0 / chain.rate) * (chain.jitter > 0)
-    inst = np.sort(np.clip(inst + rng.normal(0.0, chain.jitter, inst.size) if chain.jitter
-                           else inst, t[0], t[-1]))
+    # Every draw is made whatever the chain, so that two chains differing in one field (an
+    # ablation) see the same phase, jitter, drops, biases and noise.
+    nominal = np.arange(t_start, t[-1] - 0.05 - 1.0 / chain.rate, 1.0 / chain.rate)
+    phase = rng.uniform(0, 1.0 / chain.rate) * chain.random_phase
+    jitter = rng.standard_normal(nominal.size) * chain.jitter
+    inst = np.sort(np.clip(nominal + phase + jitter, t[0], t[-1]))
     keep = rng.random(inst.size) >= chain.drop
     inst = inst[keep]
 
