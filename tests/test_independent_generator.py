@@ -312,3 +312,16 @@ def test_scenario_says_only_what_a_user_knows(tmp_path):
     info = build(ctl, tmp_path / "b")
     s = yaml.safe_load(info["scenario"].read_text())
     assert s["vehicle"]["kfs"] == pytest.approx(Car().kfs) and ctl.car.kfs == 1.2 * Car().kfs
+
+
+def test_the_generator_does_not_import_the_project():
+    """Independence, checked: loading every generator module pulls in no ``halfcar`` module."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    code = ("import sys; import indep, indep.cases, indep.writer, indep.adapter; "
+            "bad = sorted(m for m in sys.modules if m.split('.')[0] == 'halfcar'); "
+            "assert not bad, bad")
+    subprocess.run([sys.executable, "-c", code], check=True,
+                   cwd=Path(__file__).resolve().parent)
