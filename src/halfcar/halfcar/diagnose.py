@@ -18,9 +18,12 @@ Procedure (:func:`diagnose`):
    library explains it (then a sparse regression of the residual on candidate
    force terms, :mod:`halfcar.sparse`, hints at its form).
 
-Accelerometer biases are *not* nuisance terms here: a constant accelerometer
-offset is physically indistinguishable from a tilted sensor (gravity leaks
-into x), so it is left for the ``sensor_tilt`` effect to explain.
+Accelerometer biases are nuisance terms: every phone has an offset of a few
+0.01 m/s^2, and on a drive its constant part is indistinguishable from a tilted
+sensor (gravity leaks into x). Left out, the offset was named ``sensor_tilt`` on
+noise-only drives of the independent set (tests/indep). ``sensor_tilt`` is then
+named only from what a bias cannot explain: the body's accelerations rotated into
+x during the event.
 """
 
 from __future__ import annotations
@@ -47,7 +50,7 @@ from .sensor import SensorChain
 from .sparse import axle_residual_forces, explain_residual
 
 BASE_PARAMETERS = ("kfs", "krs", "bf", "br")
-DIAGNOSIS_NUISANCE = ("t_bump", "gyro_bias", "speed_scale")
+DIAGNOSIS_NUISANCE = ("t_bump", "gyro_bias", "speed_scale", "accel_bias")
 #: Added to the nuisance terms when the sensor chain is not stated: the IMU's low-pass
 #: cutoff, fitted in log space within :data:`halfcar.sensor.CUTOFF_BOUNDS` (counted in k).
 SENSOR_NUISANCE = ("sensor_cutoff",)
