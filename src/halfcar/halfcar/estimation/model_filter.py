@@ -56,7 +56,7 @@ from ..model import state_space
 from ..params import GRAVITY, VehicleParams
 from ..solver import _single_threaded_blas
 from .conventions import CONVENTIONS, to_rep103
-from .pitch_filter import EstimatorStats, Flags, _mount_matrix
+from .pitch_filter import Estimate, EstimatorStats, Flags, _mount_matrix
 
 #: Speed assumed when none is given (m/s): the paper's bump drive (4.57 km/h).
 DEFAULT_SPEED = 4.57 / 3.6
@@ -157,48 +157,22 @@ class ModelFilterConfig:
 
 
 @dataclass
-class ModelEstimate:
-    """One output of :class:`ModelEstimator`.
-
-    ``pitch`` and ``pitch_rate`` are REP-103 (about +y, **positive nose-down**), as in
-    :class:`~halfcar.estimation.Estimate`; ``roll`` is 0 (the half car is planar).
-    ``vertical_acceleration`` is the world-z acceleration at the IMU's position (what
-    :class:`~halfcar.estimation.PitchEstimator` reports), ``heave_acceleration`` the same at
-    the CoG; ``travel`` the suspension extension front/rear about static (m, + extended,
-    as :attr:`halfcar.response.Response.travel`); ``road`` the road height under the
-    front and rear tyre relative to where it was at the start (m). ``*_var`` are variances.
+class ModelEstimate(Estimate):
+    """One output of :class:`ModelEstimator`: an :class:`~halfcar.estimation.Estimate` (same
+    fields, same REP-103 signs: ``pitch`` positive nose-down, ``roll`` 0 for the planar half
+    car, ``vertical_acceleration`` the world-z acceleration at the IMU) plus what the model
+    knows: ``heave_acceleration`` at the CoG; ``travel``, the suspension extension
+    front/rear about static (m, + extended, as :attr:`halfcar.response.Response.travel`);
+    ``road``, the road height under the front and rear tyre relative to where it was at the
+    start (m). ``*_var`` are variances.
     """
 
-    t: float
-    roll: float
-    pitch: float
-    pitch_rate: float
-    vertical_acceleration: float
-    roll_var: float
-    pitch_var: float
-    pitch_rate_var: float
-    vertical_acceleration_var: float
     heave_acceleration: float = 0.0
     heave_acceleration_var: float = 0.0
-    pitch_acceleration: float = 0.0
-    pitch_acceleration_var: float = 0.0
     travel: tuple[float, float] = (0.0, 0.0)
     travel_var: tuple[float, float] = (0.0, 0.0)
     road: tuple[float, float] = (0.0, 0.0)
     road_var: tuple[float, float] = (0.0, 0.0)
-    gyro_bias: tuple[float, float] = (0.0, 0.0)
-    yaw: float = 0.0
-    roll_rate: float = 0.0
-    yaw_rate: float = 0.0
-    flags: Flags = Flags.NONE
-
-    @property
-    def pitch_nose_up(self) -> float:
-        return -self.pitch
-
-    @property
-    def pitch_rate_nose_up(self) -> float:
-        return -self.pitch_rate
 
 
 @dataclass
