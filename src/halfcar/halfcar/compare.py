@@ -295,7 +295,9 @@ def compare(drive: Drive, vehicle: VehicleParams, road: Road, *, effects=(),
                            whiteness=whiteness, modes=mt, nuisance=nuisance, summary=[],
                            noise=sigma, rate=rate)
     result.fine = (t_fine, model_fine)
-    result.summary = summarize(result)
+    # every silent repair of the input is said first (dropped NaN, sorted stamps, gaps)
+    result.summary = [f"Input: {n}." for n in drive.input_notes()] + summarize(result)
+    result.extra["input"] = dict(drive.input_report, gaps=drive.gaps())
     return result
 
 

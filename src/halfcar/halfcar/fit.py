@@ -107,13 +107,20 @@ class Drive:
     noise: dict | None = None
     #: channels the recording lacks (name -> why), left out of ``channels``
     absent: dict = field(default_factory=dict)
+    #: what was done to the samples given: ``out_of_order`` stamps sorted, ``duplicates`` and
+    #: ``non_finite`` samples dropped (counts carried through copies of the drive)
+    input_report: dict = field(default_factory=dict)
 
     def __post_init__(self):
         self.t = np.asarray(self.t, dtype=float)
         if self.t.ndim != 1 or self.t.size < 10:
             raise FitError(f"drive {self.name!r}: needs at least 10 samples; got {self.t.size}")
+        rep = {"out_of_order": 0, "duplicates": 0, "non_finite": 0}
+        rep.update(self.input_report or {})
+        rep["out_of_order"] += int(np.sum(np.diff(self.t) < 0))
         order = np.argsort(self.t, kind="stable")
         keep = np.concatenate([[True], np.diff(self.t[order]) > 0])
+        rep["duplicates"] += int(np.sum(~keep))
         idx = order[keep]
         self.t = self.t[idx]
         chans = {}
@@ -127,6 +134,8 @@ class Drive:
         if not chans:
             raise FitError(f"drive {self.name!r}: no measured channel")
         good = np.all([np.isfinite(v) for v in chans.values()], axis=0) & np.isfinite(self.t)
+        rep["non_finite"] += int(np.sum(~good))
+        self.input_report = rep
         if not np.all(good):
             self.t = self.t[good]
             self.channels = {k: v[good] for k, v in chans.items()}
@@ -142,6 +151,29 @@ class Drive:
     @property
     def kind(self) -> str:
         return "imu" if set(self.channels) <= set(IMU_CHANNELS) else "estimate"
+
+    def gaps(self, factor: float = 5.0) -> list[tuple[float, float]]:
+        """``(start, length)`` of every pause longer than ``factor`` median sample periods."""
+        dt = np.diff(self.t)
+        big = np.flatnonzero(dt > factor * np.median(dt))
+        return [(float(self.t[i]), float(dt[i])) for i in big]
+
+    def input_notes(self) -> list[str]:
+        """Plain statements of every silent repair of the input (empty when there was none)."""
+        r, out = self.input_report, []
+        if r.get("non_finite"):
+            out.append(f"{r['non_finite']} samples with NaN or inf were dropped")
+        if r.get("out_of_order"):
+            out.append(f"{r['out_of_order']} stamps went backwards; the samples were sorted by "
+                       "time")
+        if r.get("duplicates"):
+            out.append(f"{r['duplicates']} samples repeated a stamp and were dropped")
+        g = self.gaps()
+        if g:
+            longest = max(g, key=lambda x: x[1])
+            out.append(f"{len(g)} gap(s) in the stamps, the longest {longest[1]:.3g} s at "
+                       f"{longest[0]:.2f} s: the model runs through it, the data has none there")
+        return [f"drive {self.name!r}: {x}" for x in out]
 
     def noise_std(self) -> dict:
         """Per-channel noise std: given, else robust (MAD) std of first differences / sqrt 2."""
@@ -159,7 +191,8 @@ class Drive:
     def with_noise(self, noise: dict | None) -> Drive:
         """A copy with the per-channel noise std ``noise`` (this drive is not altered)."""
         return Drive(self.t, dict(self.channels), self.speed, self.name,
-                     None if noise is None else dict(noise), dict(self.absent))
+                     None if noise is None else dict(noise), dict(self.absent),
+                     dict(self.input_report))
 
     def window(self, start=None, end=None) -> Drive:
         m = np.ones(self.t.shape, bool)
@@ -172,7 +205,7 @@ class Drive:
                            f"{int(m.sum())} samples (the record spans {self.t[0]:.2f} .. "
                            f"{self.t[-1]:.2f} s); at least 10 are needed")
         return Drive(self.t[m], {k: v[m] for k, v in self.channels.items()}, self.speed,
-                     self.name, self.noise, dict(self.absent))
+                     self.name, self.noise, dict(self.absent), dict(self.input_report))
 
     def with_channels(self, channels) -> Drive:
         """A copy holding only ``channels`` (each must be measured)."""
@@ -182,7 +215,7 @@ class Drive:
             raise FitError(f"drive {self.name!r} has no channel {missing} (it has "
                            f"{list(self.channels)}" + (f"; {why}" if why else "") + ")")
         return Drive(self.t, {c: self.channels[c] for c in channels}, self.speed, self.name,
-                     self.noise, dict(self.absent))
+                     self.noise, dict(self.absent), dict(self.input_report))
 
 
 def drive_from_imu(imu: ImuSeries, speed: float, *, name: str = "drive",

@@ -53,6 +53,9 @@ def run(args):
         _say("the scenario's effects are in the model: " + ", ".join(e.name for e in active))
     for note in scenario.notes():
         _say(note)
+    for d in drives:
+        for note in d.input_notes():
+            _say(f"input: {note}")
     from ..diagnose import diagnose_scenario
     from ..fit import scenario_drives
 

@@ -6,6 +6,7 @@ import json
 import math
 from pathlib import Path
 
+from . import UserError
 from ._drives import add_drive_arguments, check_outputs, load_drives
 
 
@@ -19,6 +20,9 @@ def register(sub):
     p.add_argument("--max-evaluations", type=int,
                    help="budget of model evaluations (default fit.max_evaluations, 2000); "
                         "when spent, the best-so-far result is reported as not converged")
+    p.add_argument("--allow-gaps", action="store_true",
+                   help="write a vehicle even from a drive whose stamps have gaps or went "
+                        "backwards (by default such a drive is fitted only with --json)")
     p.set_defaults(func=run)
 
 
@@ -42,6 +46,15 @@ def run(args):
     drives, sources = load_drives(args, scenario, effects)
     for note in scenario.notes():
         _say(note)
+    for d in drives:
+        for note in d.input_notes():
+            _say(f"input: {note}")
+    repaired = [d.name for d in drives if d.gaps() or d.input_report.get("out_of_order")
+                or d.input_report.get("duplicates")]
+    if repaired and args.output and not args.allow_gaps:
+        raise UserError(f"not writing a vehicle from {', '.join(map(repr, repaired))}: its stamps "
+                        "have gaps or went backwards (said above); cut the drive (fit.window, "
+                        "--event) or pass --allow-gaps")
     res = calibrate_scenario(drives, scenario, parameters=params, effects=effects,
                              max_evaluations=args.max_evaluations, progress=_say)
     print(format_result(res))
