@@ -398,8 +398,15 @@ def plot_history(path, result: LabResult) -> Path:
     ax[1].axhline(1.0, color="grey", ls=":", label="noise level")
     ax[1].set_ylabel("RMS error / noise std")
     ax[2].semilogy(x, [s.reduced_chi2 for s in steps], "ks-", lw=2)
-    ax[2].axhline(1.0, color="grey", ls=":")
-    ax[2].set_ylabel("chi-square / dof")
+    ax[2].axhline(1.0, color="grey", ls=":", label="noise level (1)")
+    ax[2].set_ylabel("reduced chi-square (log)")
+    # plain numbers (1, 2, 5) on the log axis, not 2 x 10^0
+    from matplotlib.ticker import FuncFormatter, LogLocator
+
+    ax[2].yaxis.set_major_locator(LogLocator(subs=(1.0, 2.0, 5.0)))
+    ax[2].yaxis.set_minor_formatter(FuncFormatter(lambda v, _: ""))
+    ax[2].yaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))
+    ax[2].legend(fontsize=7)
     for a in ax:
         a.set_xticks(x, ticks, rotation=20, fontsize=8)
         a.grid(alpha=0.3)
