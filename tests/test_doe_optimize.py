@@ -61,6 +61,31 @@ def test_direct_search_converges_on_known_function():
     np.testing.assert_allclose(opt.coded, best, atol=1e-2)
 
 
+def test_direct_search_grid_is_capped_and_warm_started():
+    """levels^k is capped (a 6-factor search is 3^6 per iteration, not 5^6), and a warm start
+    (the surrogate's optimum) is evaluated with the first grid: the search never ends worse
+    than its start."""
+    from halfcar.doe.optimize import MAX_GRID, direct_levels
+
+    assert direct_levels(4, 5) == 5 and direct_levels(6, 5) == 3 and 3 ** 6 <= MAX_GRID
+    assert direct_levels(12, 5) == 2
+    peak = np.array([0.37, -0.61, 0.13, 0.9, -0.2, 0.55])
+    seen = []
+
+    def D(p):
+        seen.append(len(p))
+        return np.exp(-np.sum((p - peak) ** 2, axis=1) / 0.002)  # ~0.05 wide in coded units
+
+    cold = optimize_direct(D, 6, list("abcdef"), levels=5, iterations=4)
+    assert max(seen) <= MAX_GRID
+    assert seen[0] == 3 ** 6
+    start = peak + 0.01
+    warm = optimize_direct(D, 6, list("abcdef"), levels=5, iterations=4, start=start)
+    assert seen[4] == 3 ** 6 + 1  # the start joins the first grid
+    assert warm.D >= D(start[None, :])[0] > 0.5 and np.allclose(warm.coded, peak, atol=0.02)
+    assert warm.D > cold.D
+
+
 def test_bound_warning_when_optimum_on_the_box():
     d = full_factorial(2, 3)
     y = 3 + d[:, 0] - 0.2 * d[:, 1] ** 2  # smallest at x1 = -1, x2 = +-1

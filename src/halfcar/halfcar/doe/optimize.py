@@ -11,6 +11,7 @@ repeat.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 
@@ -172,26 +173,42 @@ def grid(k: int, levels: int, centre: np.ndarray, half: float, lo=-1.0, hi=1.0) 
     return np.stack([m.ravel() for m in mesh], axis=1)
 
 
+#: Largest grid of one direct-search iteration: levels^k is capped to it (5 levels for 4
+#: factors, 3 for 6), so the search costs about one DOE per iteration, not 5^k.
+MAX_GRID = 729
+
+
+def direct_levels(k: int, levels: int) -> int:
+    """Levels per factor of the direct search's grid: ``levels``, fewer if levels^k > MAX_GRID."""
+    return int(max(2, min(levels, math.floor(MAX_GRID ** (1.0 / k) + 1e-9))))
+
+
 def optimize_direct(evaluate_D: Callable[[np.ndarray], np.ndarray], k: int,
                     names: Sequence[str], levels: int = 5, iterations: int = 4,
                     shrink: float = 0.4, pct: Sequence[float] | None = None,
-                    progress: Callable[[int, int], None] | None = None) -> Optimum:
+                    progress: Callable[[int, int], None] | None = None,
+                    start: np.ndarray | None = None) -> Optimum:
     """Grid refinement on the simulator itself (no surrogate).
 
     ``evaluate_D(coded (m, k))`` returns the composite desirability ``(m,)`` of
-    simulated runs. The first grid spans the whole box; each further one is
-    ``shrink`` times smaller around the best point so far.
+    simulated runs. The first grid spans the whole box (``levels`` per factor, fewer when
+    the grid would exceed :data:`MAX_GRID` points), plus ``start`` (e.g. the surrogate's
+    optimum: the warm start); each further grid is ``shrink`` times smaller around the best
+    point so far.
     """
     if levels < 2 or iterations < 1:
         raise ValueError(f"direct search needs levels >= 2 and iterations >= 1; "
                          f"got {levels}, {iterations}")
     if not 0 < shrink < 1:
         raise ValueError(f"direct search shrink must be in (0, 1); got {shrink!r}")
+    levels = direct_levels(k, levels)
     centre, half = np.zeros(k), 1.0
     best_x, best_d = None, -1.0
     nfev = 0
     for it in range(iterations):
         pts = grid(k, levels, centre, half)
+        if it == 0 and start is not None:
+            pts = np.vstack([np.clip(np.asarray(start, float), -1.0, 1.0)[None, :], pts])
         D = np.asarray(evaluate_D(pts), dtype=float)
         nfev += pts.shape[0]
         i = int(np.argmax(D))

@@ -296,7 +296,8 @@ def _run_study(config, progress) -> StudyResult:
             return agg(np.stack(per, axis=0), axis=0)
 
         direct = optimize_direct(D_sim, space.k, space.names, cfg.direct_levels,
-                                 cfg.direct_iterations, pct=pct, progress=prog("direct search"))
+                                 cfg.direct_iterations, pct=pct, progress=prog("direct search"),
+                                 start=surrogate.coded)
         timings["direct"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
