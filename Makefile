@@ -31,8 +31,14 @@ lint: $(STAMP)
 test: lint
 	$(PY) -m pytest -n 2 tests
 
+# The sweeps that take hours in full run their quick form here (their full form: run the
+# script without --quick; docs/performance.md and docs/hidden_effects.md say how long).
+QUICK_BENCHES := bench/bench_estimator.py bench/bench_independent.py bench/bench_solver.py
+
 bench: $(STAMP)
-	for b in bench/bench_*.py; do echo "== $$b"; $(PY) $$b || exit 1; done
+	for b in bench/bench_*.py; do echo "== $$b"; \
+	  case " $(QUICK_BENCHES) " in *" $$b "*) $(PY) $$b --quick || exit 1;; \
+	  *) $(PY) $$b || exit 1;; esac; done
 
 clean:
 	rm -rf $(VENV) $(OUT) build install log
