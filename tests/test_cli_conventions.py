@@ -80,6 +80,9 @@ def test_units_in_option_values_and_names(tmp_path, capsys):
         main(["bag", "record", "-h"])
     text = capsys.readouterr().out
     assert "--mount-rpy-deg" in text and "DEGREES" in text and "km/h" in text
+    with pytest.raises(SystemExit):  # the importer names the unit of its mount too
+        main(["import", "-h"])
+    assert "--mount-rpy-deg" in capsys.readouterr().out
 
 
 def test_doe_progress_is_bars_on_a_terminal_and_lines_in_a_log():

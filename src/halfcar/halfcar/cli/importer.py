@@ -28,7 +28,7 @@ def register(sub):
     p.add_argument("-o", "--output", type=Path, required=True, help="bag directory to create")
     p.add_argument("--gyro", type=Path, default=None,
                    help="separate gyroscope file (matlab-mobile CSV, phyphox export)")
-    p.add_argument("--mount", default=DEFAULT_MOUNT,
+    p.add_argument("--mount", "--mount-rpy-deg", dest="mount", default=DEFAULT_MOUNT,
                    help=f"phone attitude in the vehicle: {', '.join(MOUNT_PRESETS)} or "
                         "'ROLL,PITCH,YAW' in degrees (default %(default)s)")
     p.add_argument("--platform", choices=["auto", "android", "ios"], default="auto",
