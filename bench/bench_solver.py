@@ -154,12 +154,40 @@ def rel_err(s, ref):
     return float(np.max(np.max(np.abs(s - ref), axis=1) / np.max(np.abs(ref), axis=1)))
 
 
+def scaling(repeat: int):
+    """Time per simulated sample-vehicle of the exact solver over batch size x duration.
+
+    Linear cost means a flat column: the time per (vehicle x output sample) stays the same as
+    the batch or the duration grows."""
+    print("machine:", machine())
+    durations = (3.0, 10.0, 30.0, 100.0)
+    print(f"{'runs':>5} " + "".join(f"{d:>8g} s" for d in durations)
+          + "   (median ms; in brackets ns per vehicle-sample)")
+    for n, params in ((1, VehicleParams()), (81, factorial(4)), (729, factorial(6))):
+        cells = []
+        for d in durations:
+            if n * d * RATE * 8 * 8 * 4 > 2e9:  # over halfcar's memory budget: refused
+                cells.append(f"{'(budget)':>14}")
+                continue
+            tm = timed(lambda p=params, d=d: simulate(p, ROAD, DEFAULT_SPEED, duration=d,
+                                                      rate=RATE, x0=X0).states,
+                       repeat if n * d < 3000 else 1)
+            ms = tm[0] * 1e3
+            cells.append(f"{ms:>7.1f} ({1e6 * ms / (n * d * RATE):.0f})")
+        print(f"{n:>5} " + " ".join(cells))
+    return 0
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=7, help="timed repeats of the fast methods")
     ap.add_argument("--quick", action="store_true", help="1 and 81 runs only, fewer peers")
     ap.add_argument("--blocks", action="store_true", help="also sweep the lifted block size")
+    ap.add_argument("--scaling", action="store_true",
+                    help="only the scaling of halfcar simulate in batch size and duration")
     args = ap.parse_args()
+    if args.scaling:
+        return scaling(args.repeat)
     print("machine:", machine())
     peak = matmul_peak()
     print(f"one-thread numpy matmul peak (512x512): {peak:.1f} GFLOP/s")
