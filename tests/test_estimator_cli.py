@@ -42,8 +42,16 @@ def test_existing_output_is_refused_then_forced(tmp_path, capsys):
     out = tmp_path / "est.csv"
     out.write_text("keep me")
     assert main(["estimate", str(BAG), "-o", str(out), "--filter", "kinematic"]) == 2
-    assert "exists; use --force" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "exists" in err and "use --force" in err
     assert out.read_text() == "keep me"
+    # never inside an input, --force or not (the bag folder is an input)
+    inside = tmp_path / "bagcopy"
+    import shutil
+
+    shutil.copytree(BAG, inside)
+    assert main(["estimate", str(inside), "-o", str(inside / "est.csv"), "--force"]) == 2
+    assert "input" in capsys.readouterr().err and not (inside / "est.csv").exists()
     assert main(["estimate", str(BAG), "-o", str(out), "--filter", "kinematic", "--smooth",
                  "--force", "--no-plot"]) == 0
     df = pd.read_csv(out)

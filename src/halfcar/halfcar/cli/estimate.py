@@ -11,7 +11,6 @@ each output is written whole or not at all.
 
 from __future__ import annotations
 
-import os
 import sys
 from pathlib import Path
 
@@ -42,22 +41,12 @@ def _say(msg):
     print(f"[estimate] {msg}", file=sys.stderr, flush=True)
 
 
-def _atomic(path: Path, write) -> None:
-    """``write(tmp)`` then rename: the output is whole or absent."""
-    tmp = path.with_name(f".{path.name}.partial")
-    try:
-        write(tmp)
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-
-
 def run(args) -> int:
     import numpy as np
 
     from ..bagio import BagError, bag_info, read_imu, read_truth
     from ..estimation import EstimatorConfig, ModelFilterConfig, make_estimator
+    from ..outputs import claim_for_run
     from . import UserError
 
     if not args.bag.exists():
@@ -66,9 +55,10 @@ def run(args) -> int:
     if out.suffix.lower() != ".csv":
         raise UserError(f"-o {out}: the output is a CSV file; give a name ending in .csv")
     plot = out.with_suffix(".png")
-    for p in (out, plot):
-        if p.exists() and not args.force:
-            raise UserError(f"{p} exists; use --force to overwrite it")
+    # the project's one rule for outputs: checked first, never over or inside an input,
+    # staged and renamed into place, locked against a concurrent run
+    claim = claim_for_run([out, None if args.no_plot else plot], [args.bag, args.scenario],
+                          args.force)
 
     vehicle, speed, mount, position, rough = None, None, None, None, False
     if args.scenario is not None:
@@ -122,10 +112,12 @@ def run(args) -> int:
         _say(f"against the bag's truth over {int(ok.sum())} samples: pitch RMS "
              f"{np.sqrt(np.mean(e_p ** 2)):.4f} deg (max {np.max(np.abs(e_p)):.4f}), vertical "
              f"acceleration RMS {np.sqrt(np.mean(e_a ** 2)):.4f} m/s^2")
-    _atomic(out, lambda p: frame.to_csv(p, index=False, float_format="%.9g"))
+    with claim.stage(out) as tmp:
+        frame.to_csv(tmp, index=False, float_format="%.9g")
     _say(f"wrote {out} ({len(frame)} rows, {len(frame.columns)} columns)")
     if truth is not None and not args.no_plot:
-        _atomic(plot, lambda p: _plot(p, imu.t, frame, tt, truth, args))
+        with claim.stage(plot) as tmp:
+            _plot(tmp, imu.t, frame, tt, truth, args)
         _say(f"wrote {plot}")
     return 0
 
