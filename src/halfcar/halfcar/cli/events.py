@@ -44,11 +44,9 @@ def run(args):
 
     if not args.bag.exists():
         raise UserError(f"bag not found: {args.bag}")
-    if args.json is not None:
-        if args.json.exists() and not args.force:
-            raise UserError(f"{args.json} exists; not overwriting it (use --force to replace)")
-        if args.json.resolve() == args.bag.resolve():
-            raise UserError(f"--json {args.json} is the input bag; refusing to overwrite it")
+    from ..outputs import claim_for_run
+
+    claim = claim_for_run([args.json], [args.bag, args.scenario], args.force)
     vehicle, topic, fallback = None, args.topic, args.speed
     if args.scenario is not None:
         from ..scenario import load_scenario
@@ -94,10 +92,8 @@ def run(args):
         d = scan.to_dict()
         d["bag"] = str(args.bag)
         d["speed_profile"] = profile.to_dict() if profile is not None else None
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        tmp = args.json.with_name(args.json.name + ".part")
-        tmp.write_text(json.dumps(d, indent=1, default=_json_default) + "\n")
-        tmp.replace(args.json)  # whole or absent
+        with claim.stage(args.json) as tmp:
+            tmp.write_text(json.dumps(d, indent=1, default=_json_default) + "\n")
         _say(f"wrote {args.json}")
     return 0
 
