@@ -289,3 +289,34 @@ def test_python_api_keeps_its_overwrite_flag(tmp_path):
         bagio.write_imu_bag(p, imu)
     assert bagio.write_imu_bag(p, imu, overwrite=True) == p
     assert os.path.isdir(p)
+
+
+def test_reindex_of_a_damaged_mcap_is_one_line_or_a_bag(tmp_path, capsys):
+    """`bag reindex` is for damaged bags: a damaged record anywhere gives a readable bag or one
+    line naming the file, never a traceback."""
+    import numpy as np
+
+    from halfcar import bagio
+    from halfcar.imu import ImuSeries
+
+    n = 200
+    imu = ImuSeries(np.arange(n) / 100.0, np.tile([0.0, 0.0, 9.81], (n, 1)), np.zeros((n, 3)))
+    good = bagio.write_imu_bag(tmp_path / "good", imu, storage="mcap")
+    data = (good / "good.mcap").read_bytes()
+    outcomes = {0}
+    for k, pos in enumerate(range(9, len(data) - 16, max(1, len(data) // 40))):
+        bag = tmp_path / f"b{k}"
+        bag.mkdir()
+        raw = bytearray(data)
+        raw[pos:pos + 4] = b"\xff\xff\x00\x01"  # a length or a field gone wrong
+        (bag / f"b{k}.mcap").write_bytes(bytes(raw))
+        rc = main(["bag", "reindex", str(bag)])
+        err = capsys.readouterr().err
+        assert rc in (0, 2), (pos, rc)
+        if rc == 2:
+            assert "Traceback" not in err and err.count("\n") == 1 and str(bag) in err, err
+        else:  # reindexed: the bag opens and keeps what was intact before the damage
+            kept = sum(t.count for t in bagio.bag_info(bag).topics)
+            assert 0 <= kept <= n
+            outcomes.add(kept)
+    assert max(outcomes) == n  # damage in the summary section loses no message

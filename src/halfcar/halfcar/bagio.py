@@ -997,10 +997,14 @@ def _reindex_mcap(p: Path, mcap: Path) -> None:
             for op2, r2 in records(inner, 0, len(inner)):
                 handle(op2, r2)
 
-    for op, r in records(data, 8, len(data)):
-        if op in (0x02, 0x0F):  # Footer / DataEnd: the file was closed; index what is there
-            break
-        handle(op, r)
+    try:
+        for op, r in records(data, 8, len(data)):
+            if op in (0x02, 0x0F):  # Footer / DataEnd: the file was closed; index what is there
+                break
+            handle(op, r)
+    except (struct.error, UnicodeDecodeError, IndexError) as exc:  # damage inside a record
+        raise BagError(f"{mcap}: cannot reindex: a record before the torn end is damaged "
+                       f"({type(exc).__name__}: {exc})") from None
     from rosbags.rosbag2.metadata import parse_qos
 
     ts = typestore()
@@ -1017,7 +1021,8 @@ def _reindex_mcap(p: Path, mcap: Path) -> None:
                 qos = []
             known = mt in ts.types
             out[cid] = w.add_connection(topic, mt, typestore=ts if known else None,
-                                        msgdef=None if known else schemas[sid][2],
+                                        msgdef=None if known else schemas.get(
+                                            sid, ("", "", ""))[2],
                                         rihs01=None if known else "",
                                         serialization_format=enc or "cdr",
                                         offered_qos_profiles=qos)
@@ -1361,10 +1366,6 @@ def read_imu(path, topic: str | None = None) -> ImuSeries:
     dec = decode_stamped(raw, 37)
     stamp, frames, vals = dec if dec is not None else _imu_values_slow(raw)
     imu = _imu_from_values(stamp, bag_t, frames, vals, topic, info)
-    if sum(t.msgtype == IMU_TYPE for t in info.topics) == 1:
-        if len(_IMU_OFFSETS) > 64:
-            _IMU_OFFSETS.clear()
-        _IMU_OFFSETS[_bag_key(info.path)] = imu.meta["time_offset_ns"]
     return imu
 
 
@@ -1397,28 +1398,14 @@ def _resolve_typed(path, topic, types, what, default=None, exclude_prefix=TRUTH_
                    f"({', '.join(t.name for t in cands)}); name the one to read (topic=...)")
 
 
-_IMU_OFFSETS: dict = {}  # (bag, its files' sizes and mtimes) -> read_imu's time_offset_ns
-
-
-def _bag_key(path):
-    p = Path(path).resolve()
-    files = [p] if p.is_file() else sorted(p.iterdir())
-    return str(p), tuple((f.name, f.stat().st_size, f.stat().st_mtime_ns) for f in files)
-
-
 def _imu_offset(info) -> int | None:
-    """``time_offset_ns`` that :func:`read_imu` gives the bag's only Imu topic (or None);
-    remembered from a read_imu of the same, unchanged bag, else read."""
+    """``time_offset_ns`` that :func:`read_imu` gives the bag's only Imu topic (or None).
+
+    Callers that have read the IMU pass its offset instead (``offset_ns=``) and skip this."""
     imus = [t.name for t in info.topics if t.msgtype == IMU_TYPE]
     if len(imus) != 1:
         return None
-    key = _bag_key(info.path)
-    if key not in _IMU_OFFSETS:
-        _, raw = read_raw(info.path, imus[0])
-        dec = decode_stamped(raw, 37)
-        stamp = dec[0] if dec is not None else _imu_values_slow(raw)[0]
-        _IMU_OFFSETS[key] = _split_offset(stamp)
-    return _IMU_OFFSETS[key]
+    return read_imu(info.path, imus[0]).meta["time_offset_ns"]
 
 
 def read_speed(path, topic: str | None = None, *, offset_ns: int | None = None) -> SpeedSeries:

@@ -265,14 +265,6 @@ def claim(outputs, inputs=(), force: bool = False) -> Claim:
     return Claim(outputs, inputs, force)
 
 
-@contextlib.contextmanager
-def writing(path, inputs=(), force: bool = False, *, folder: bool = False):
-    """One output: ``with writing(p, inputs, force) as tmp: write(tmp)`` (claim + stage)."""
-    with claim([path], inputs, force) as c, c.stage(path, folder=folder) as tmp:
-        yield tmp
-
-
-
 _SESSIONS: list[contextlib.ExitStack] = []
 
 

@@ -108,7 +108,7 @@ class SpeedProfile:
         if tk.size < 2:
             return x0 + vk[0] * (t - tk[0])
         i = np.clip(np.searchsorted(tk, t, side="right") - 1, 0, tk.size - 2)
-        dt = np.clip(t - tk[i], None, None)
+        dt = t - tk[i]
         h = tk[i + 1] - tk[i]
         slope = (vk[i + 1] - vk[i]) / h
         inside = (t >= tk[0]) & (t <= tk[-1])
@@ -172,12 +172,6 @@ class SpeedProfile:
         out = np.where(x == X[0], tk[0], out)
         return out
 
-    def wheel_inputs(self, road, t, wheelbase: float, x0: float = 0.0) -> np.ndarray:
-        """Road height under the front and rear tyre at times ``t``, shape ``(N, 2)``."""
-        from .road import wheel_inputs
-
-        return wheel_inputs(road, self.position(t, x0), wheelbase)
-
     def model_inputs(self, road, t, wheelbase: float, x0: float = 0.0) -> dict:
         """Everything a solver needs for a drive at this changing speed, on times ``t``.
 
@@ -203,34 +197,23 @@ def read_speed_profile(path, topic: str | None = None, *,
                        offset_ns: int = 0) -> SpeedProfile | None:
     """The bag's speed as a :class:`SpeedProfile`, or None when it has no speed topic.
 
-    Reads ``geometry_msgs/msg/TwistStamped`` (or ``nav_msgs/msg/Odometry``) on
-    ``topic`` (default: ``/speed`` if present, else the only such topic): speed =
-    ``|twist.linear|`` (body-frame x for a car's own speed, horizontal norm for a
-    GPS velocity in the world frame: both are the road speed). Times are
-    ``header.stamp`` minus ``offset_ns`` (pass the IMU's ``meta["time_offset_ns"]``
-    so both share a clock).
-
-    The bag is read by :func:`halfcar.bagio.read_speed` (the one speed reader; forward speed
-    ``twist.linear.x``); this function only decides whether the bag has a speed at all.
+    The bag is read by :func:`halfcar.bagio.read_speed`, the one speed reader:
+    ``geometry_msgs/msg/TwistStamped`` or ``nav_msgs/msg/Odometry`` on ``topic`` (default:
+    ``/speed``, else the only such topic outside ``/truth``), speed = ``twist.linear.x``, the
+    forward speed. Times are ``header.stamp`` minus ``offset_ns`` (pass the IMU's
+    ``meta["time_offset_ns"]`` so both share a clock). A named topic that is missing or of
+    another type raises; with ``topic=None`` no (or no single) speed topic gives None.
     """
-    from .bagio import SPEED_TYPES, bag_info, normalize_topic, read_speed
+    from .bagio import SPEED_TOPIC, SPEED_TYPES, BagError, _resolve_typed, read_speed
 
-    cands = [tp for tp in bag_info(path).topics if tp.msgtype in SPEED_TYPES]
-    if topic is not None:
-        topic = normalize_topic(topic)
-        if not any(tp.name == topic for tp in cands):
-            raise ValueError(f"{path}: no speed topic {topic} (TwistStamped or Odometry); "
-                             f"speed-like topics: {[tp.name for tp in cands] or 'none'}")
-    else:
-        names = [tp.name for tp in cands if not tp.name.startswith("/truth")]
-        if "/speed" in names:
-            topic = "/speed"
-        elif len(names) == 1:
-            topic = names[0]
-        else:
-            return None
-    sp = read_speed(path, topic, offset_ns=offset_ns)
+    try:
+        conn, _ = _resolve_typed(path, topic, SPEED_TYPES, "speed", SPEED_TOPIC)
+    except BagError:
+        if topic is not None:
+            raise
+        return None
+    sp = read_speed(path, conn.name, offset_ns=offset_ns)
     if len(sp) == 0:
         return None
     return SpeedProfile.from_samples(sp.t, np.abs(sp.speed),
-                                     source=f"{topic} ({sp.meta['msgtype']})")
+                                     source=f"{conn.name} ({sp.meta['msgtype']})")
