@@ -32,7 +32,9 @@ def test_fit_returns_a_calibrated_experiment_and_alters_nothing():
     res = exp.fit(["kfs", "bf"])
     cal = res.experiment
     assert exp.vehicle is before and exp.nuisance == ()  # the input is not altered
-    assert cal.vehicle.kfs == pytest.approx(110_000.0, rel=0.1)
+    # from Table 3 (kfs 100 000, bf 5000) to the truth (110 000, 4600)
+    assert cal.vehicle.kfs == pytest.approx(TRUTH.kfs, rel=0.02)
+    assert cal.vehicle.bf == pytest.approx(TRUTH.bf, rel=0.05)
     assert cal.effective_speed() == pytest.approx(1.27, rel=0.03)  # speed_scale applied
     # one prediction: the experiment's equals the fit's
     pred = cal.predict()

@@ -81,13 +81,14 @@ def test_accelerometer_only_and_zero_filled_gyro_drives_fit_without_a_gyro():
         assert list(drive.channels) == ["accel_x", "accel_z"] and "gyro_y" in drive.absent
         res = calibrate(drive, vehicle_off, ROAD, ["kfs"])
         assert "gyro_bias_y[0]" not in res.names  # no nuisance for a channel that is absent
-        assert res.values[0] == pytest.approx(VehicleParams().kfs, rel=0.1)
+        assert res.values[0] == pytest.approx(VehicleParams().kfs, rel=0.02)  # from 90 000
         r = compare(drive, res.vehicle, ROAD, nuisance=res.nuisance[0])
         assert set(r.channels) == {"accel_x", "accel_z"}
     # gyro only
     drive = drive_from_imu(ImuSeries(imu.t, np.full_like(imu.accel, np.nan), imu.gyro), 1.27)
     assert list(drive.channels) == ["gyro_y"]
-    calibrate(drive, VehicleParams(), ROAD, ["kfs"])
+    res = calibrate(drive, vehicle_off, ROAD, ["kfs"])
+    assert res.values[0] == pytest.approx(VehicleParams().kfs, rel=0.03)
     # nothing usable: a message, not "0 samples"
     with pytest.raises(FitError, match="no usable IMU channel"):
         drive_from_imu(ImuSeries(imu.t, np.full_like(imu.accel, np.nan),

@@ -99,7 +99,8 @@ def test_unknown_cutoff_is_estimated_as_a_nuisance():
                     nuisance=("t_bump", "gyro_bias", "speed_scale", "sensor_cutoff"),
                     reweight=False, sim_rate=400.0)
     fc = res.nuisance[0]["sensor_cutoff"]
-    assert 14.0 < fc < 28.0, fc
+    # the fit starts at CUTOFF_START (25 Hz): it must move to the chain's 20 Hz
+    assert fc == pytest.approx(CHAIN.cutoff_hz, rel=0.05), fc
     assert "sensor_cutoff[0]" in res.names  # a fitted coordinate: counted in BIC's k
 
 

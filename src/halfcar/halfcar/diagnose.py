@@ -170,7 +170,7 @@ def fit_with_effect(drives, base: FitResult, road: Road, effect, *, parameters=B
                      effects=[*base.effects, effect], nuisance=nuisance, mount=mount,
                      t_bump0=t_bump0, reweight=False, max_evaluations=max_evaluations,
                      sim_rate=sim_rate, sensor=sensor, nuisance0=base.nuisance,
-                     bounds=_bounds_for(bounds, effect))
+                     bounds=bounds)
 
 
 def screen_effect(drives, base: FitResult, road: Road, effect, *, parameters=BASE_PARAMETERS,
@@ -187,7 +187,7 @@ def screen_effect(drives, base: FitResult, road: Road, effect, *, parameters=BAS
     prob = FitProblem(drives, base.vehicle, road, _effect_names(effect, parameters),
                       effects=[*base.effects, effect], nuisance=nuisance, mount=mount,
                       t_bump0=[n["t_bump"] for n in base.nuisance], sim_rate=sim_rate,
-                      sensor=sensor, nuisance0=base.nuisance, bounds=_bounds_for(bounds, effect))
+                      sensor=sensor, nuisance0=base.nuisance, bounds=bounds)
     prob.set_sigma(base.noise)
     z = prob.z0
     r = prob.residuals(z)
@@ -209,14 +209,6 @@ def screen_effect(drives, base: FitResult, road: Road, effect, *, parameters=BAS
             break
     _, effs, _ = prob.unpack(z)
     return _rss_whitened(r, drives, prob.sigma), effs[-1]
-
-
-def _bounds_for(bounds, effect):
-    """``bounds`` without entries of other effects' parameters (each fit has its own)."""
-    if not bounds:
-        return None
-    return {k: v for k, v in bounds.items()
-            if "." not in k or k.split(".", 1)[0] == effect.name}
 
 
 def quiet_noise(drive: Drive, t_bump: float, t_settled: float | None = None,

@@ -221,9 +221,6 @@ def _scan_starts(Phi_L, f_end, s0):
     return S
 
 
-_FUSED = True
-
-
 def _run_lifted(Phi, Ga, Gb, u, s0, Gv=None, v=None, corrections=None, block=None):
     """``s[k+1] = Phi s[k] + Ga u[k] + Gb u[k+1] + Gv v[k] (+ e[k])`` for all ``k``, lifted.
 
@@ -281,15 +278,11 @@ def _run_lifted(Phi, Ga, Gb, u, s0, Gv=None, v=None, corrections=None, block=Non
         np.add.at(f_end, (b[end], j[end]),
                   (pw[b[end], L - 1 - i0[end]] @ e[end][..., None])[..., 0])
     S = _scan_starts(pw[:, L], f_end, s0)
-    if shared and _FUSED:
+    if shared:
         # One batched product of [inputs, block start] per vehicle: the output is written
         # once, in its final layout.
         Z = np.concatenate([np.broadcast_to(win, (nb,) + win.shape), S], axis=2)
         out = Z @ np.concatenate([W, W_s], axis=1)
-    elif shared:
-        out = S @ W_s  # (nb, nblk, L n)
-        part = win @ W.transpose(1, 0, 2).reshape(K, nb * L * n)  # (nblk, nb L n)
-        out += part.reshape(nblk, nb, L * n).transpose(1, 0, 2)
     else:
         out = S @ W_s
         out += win @ W
