@@ -384,6 +384,11 @@ def test_speed_and_fix_topics(tmp_path, drive):
                                                             (ts_.size, 1)),
                           meta={"time_offset_ns": off})
     bag = write_imu_bag(tmp_path / "b", imu, extra={"/speed": speed, "/fix": fix})
+    # the vectorised TwistStamped bytes are rosbags' serialisation of the same messages
+    ts = bagio.typestore()
+    _, raw = bagio.read_raw(bag, "/speed")
+    assert [bytes(r) for r in raw] == [bytes(ts.serialize_cdr(m, bagio.TWIST_STAMPED))
+                                       for _, m in bagio.speed_messages(speed)]
     t, v = bagio.read_speed(bag)
     _exact(v, speed.speed)
     np.testing.assert_allclose(t, ts_, atol=1e-9)  # the IMU's time base

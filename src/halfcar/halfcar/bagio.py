@@ -1100,11 +1100,16 @@ def write_imu_bag(path, imu: ImuSeries, topic: str = "/imu", storage: str = "sql
                 dl.append(ts.serialize_cdr(msg, mt))
             for (t_name, mt), (tl, dl) in per_topic.items():
                 add(t_name, mt, tl, dl)
-        elif isinstance(series, (SpeedSeries, FixSeries)):
-            gen, mt = ((speed_messages, TWIST_STAMPED) if isinstance(series, SpeedSeries)
-                       else (fix_messages, NAV_SAT_FIX))
-            pairs = list(gen(series))
-            add(name, mt, [ns for ns, _ in pairs], [ts.serialize_cdr(m, mt) for _, m in pairs])
+        elif isinstance(series, SpeedSeries):
+            # header + twist (linear x y z, angular x y z): the vectorised layout
+            ns = seconds_to_ns(series.t, int(series.meta.get("time_offset_ns", 0)))
+            vals = np.zeros((ns.size, 6))
+            vals[:, 0] = series.speed
+            add(name, TWIST_STAMPED, ns, stamped_cdr(ns, series.frame_id, vals))
+        elif isinstance(series, FixSeries):
+            pairs = list(fix_messages(series))
+            add(name, NAV_SAT_FIX, [ns for ns, _ in pairs],
+                [ts.serialize_cdr(m, NAV_SAT_FIX) for _, m in pairs])
         else:
             raise TypeError(f"stream {name}: expected ImuSeries, TruthSeries, SpeedSeries or "
                             f"FixSeries, got {type(series).__name__}")
