@@ -134,19 +134,16 @@ def _fit_percent(drive: Drive, result: FitResult) -> dict:
     return {c: fit_percent(drive.channels[c], pred[c]) for c in drive.channels}
 
 
-#: Time after the rear tyre leaves the last road feature when the body counts as at rest (s):
-#: ~4 time constants of the Table 3 heave mode (1.45 Hz, damping ratio 0.2).
-SETTLE_TIME = 2.5
-
-
 def _settled(drive: Drive, nuis: dict, vehicle: VehicleParams, road: Road) -> float | None:
     """Recording time after which the bump response has died out (None without a feature)."""
+    from .model import settle_time
+
     feats = road.features
     if not feats:
         return None
     speed = drive.speed * nuis.get("speed_scale", 1.0)
     span = feats[-1][1] - feats[0][0] + float(np.max(np.asarray(vehicle.wheelbase)))
-    return float(nuis["t_bump"] + span / speed + SETTLE_TIME)
+    return float(nuis["t_bump"] + span / speed + settle_time(vehicle))
 
 
 def _n_samples(drives) -> int:
@@ -513,58 +510,6 @@ def diagnose(drives, vehicle: VehicleParams | None = None, road: Road | None = N
     return diag
 
 
-def diagnose_scenario(drives, scenario, *, candidates=None, effects=None, progress=None,
-                      **options) -> Diagnosis:
-    """:func:`diagnose` with everything the user knows taken from a scenario.
-
-    The simple entry point for tools (e.g. an independent generator measuring the hit rate).
-
-    Parameters
-    ----------
-    drives : a :class:`halfcar.fit.Drive`, a list of them, an
-        :class:`halfcar.imu.ImuSeries`, or a bag path (read with :func:`halfcar.bagio.read_imu`
-        on ``imu.topic``); raw IMU at the scenario's ``speed``.
-    scenario : :class:`halfcar.scenario.Scenario` or the path of a scenario YAML.
-        Its vehicle, road, ``imu.mount``, ``imu.sensor`` (None: unknown, the cutoff is
-        fitted), ``fit.window``, ``fit.channels``, ``fit.bounds`` and ``fit.parameters``
-        are used; its ``effects`` are in the model (not candidates) unless ``effects``
-        is given.
-    options : passed on to :func:`diagnose` (``threshold``, ``refit``, ``evidence``...).
-
-    The returned diagnosis's ``used`` lists what was used (channels, window, bounds).
-    """
-    from pathlib import Path
-
-    from .fit import drive_from_imu, scenario_drives
-    from .imu import ImuSeries
-    from .scenario import Scenario, load_scenario
-
-    if not isinstance(scenario, Scenario):
-        scenario = load_scenario(scenario)
-    if isinstance(drives, (str, Path)):
-        from .bagio import read_imu
-
-        drives = read_imu(Path(drives), topic=scenario.imu.topic)
-    if isinstance(drives, ImuSeries):
-        drives = drive_from_imu(drives, scenario.speed, name=str(drives.meta.get("name",
-                                                                                 "drive")))
-    drives, used = scenario_drives(drives, scenario)
-    if effects is None:
-        from .effects_loader import build_effects
-
-        effects = build_effects(scenario)
-    active = {e.name for e in effects}
-    params = [p for p in scenario.fit.parameters if "." not in p]
-    diag = diagnose(drives, scenario.vehicle, scenario.road, candidates=candidates,
-                    effects=list(effects), mount=scenario.imu.mount,
-                    sensor=scenario.imu.sensor, parameters=params or BASE_PARAMETERS,
-                    bounds={k: v for k, v in scenario.fit.bounds.items()
-                            if "." not in k or k.split(".", 1)[0] in active} or None,
-                    progress=progress, **options)
-    diag.used = used
-    return diag
-
-
 def _evidence(drive, base: FitResult, res: FitResult, road, mount, sensor=None) -> list[str]:
     """Plain statements of what adding the effect explains (phases, channels, whiteness)."""
     before = compare(drive, base.vehicle, road, effects=base.effects, mount=mount,
@@ -643,5 +588,5 @@ def summarize(d: Diagnosis) -> list[str]:
 
 
 __all__ = ["BASE_PARAMETERS", "DIAGNOSIS_NUISANCE", "GRAVITY", "THRESHOLD", "Candidate",
-           "Diagnosis", "align", "diagnose", "diagnose_scenario", "fit_with_effect",
+           "Diagnosis", "align", "diagnose", "fit_with_effect",
            "sparse_hints"]

@@ -16,6 +16,12 @@ Every tool takes one and gives new ones back; nothing is altered in place::
 
 The effective speed (GPS speed times the fitted ``speed_scale``) and the time
 base (the simulation clock of each stamp) are defined here once.
+
+The layers (``tests/test_layering.py``): the engines below (the solver, the aligned
+simulation, :func:`halfcar.fit.calibrate`, :func:`halfcar.compare.compare`,
+:func:`halfcar.diagnose.diagnose`) take plain values; this object is the one way the tools
+above (the CLI, :mod:`halfcar.lab`, :mod:`halfcar.monitor`, :mod:`halfcar.story`, the
+nodes) reach them, and nothing below imports it.
 """
 
 from __future__ import annotations
@@ -24,18 +30,20 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from .fit import (
+from .alignment import (
     SIM_RATE,
     T_REF,
-    Drive,
-    calibrate,
     locate_bump,
     needs_full_lead,
     predict_channels,
-    scenario_drives,
     simulate_aligned,
 )
+from .compare import compare
+from .diagnose import diagnose
+from .fit import calibrate
 from .imu import ImuMount
+from .measured import Drive, FitError, scenario_drives
+from .model import REST_FRACTION, settle_time
 from .params import PARAM_NAMES, VehicleParams
 from .road import Road
 from .scenario import DEFAULT_FIT_PARAMETERS, DEFAULT_NUISANCE
@@ -104,12 +112,41 @@ class Experiment:
     @classmethod
     def from_scenario(cls, drives, scenario, *, effects=None, **changes) -> Experiment:
         """The experiment a scenario describes for ``drives`` (its window, channels, noise,
-        mount, sensor chain, bounds and fit settings applied; see ``used``)."""
+        mount, sensor chain, bounds and fit settings applied; see ``used``).
+
+        Parameters
+        ----------
+        drives : a :class:`halfcar.fit.Drive`, a list of them, an
+            :class:`halfcar.imu.ImuSeries` (raw IMU at the scenario's ``speed``) or a bag
+            path (read on ``imu.topic``).
+        scenario : :class:`halfcar.scenario.Scenario` or the path of a scenario YAML.
+        effects : effects in the model (default: the scenario's ``effects``).
+        changes : fields to change (:meth:`with_values`), e.g. ``max_evaluations``.
+        """
+        from pathlib import Path
+
+        from .imu import ImuSeries
+        from .measured import drive_from_imu
+        from .scenario import Scenario, load_scenario
+
+        if not isinstance(scenario, Scenario):
+            scenario = load_scenario(scenario)
+        if isinstance(drives, (str, Path)):
+            from .bagio import read_imu
+
+            drives = read_imu(Path(drives), topic=scenario.imu.topic)
+        if isinstance(drives, ImuSeries):
+            drives = drive_from_imu(drives, scenario.speed,
+                                    name=str(drives.meta.get("name", "drive")))
         if effects is None:
             from .effects_loader import build_effects
 
             effects = build_effects(scenario)
         ds, used = scenario_drives(drives, scenario)
+        for p in changes.get("parameters", scenario.fit.parameters):
+            if p not in PARAM_NAMES and "." not in p:
+                raise FitError(f"unknown fit parameter {p!r}; known: {list(PARAM_NAMES)} or "
+                               "'effect.param'")
         exp = cls(drives=tuple(ds), vehicle=scenario.vehicle, road=scenario.road,
                   effects=tuple(effects), mount=scenario.imu.mount, sensor=scenario.imu.sensor,
                   parameters=scenario.fit.parameters, nuisance_terms=scenario.fit.nuisance,
@@ -176,15 +213,29 @@ class Experiment:
         return replace(self, nuisance=tuple(nus))
 
     # -- the model ------------------------------------------------------------------------
-    def simulate(self, i: int = 0):
-        """The model's response for drive ``i`` (aligned: front tyre at the bump at ``t_ref``)."""
-        d = self.drives[i]
-        self._aligned_nuisance(i)
+    def duration(self, i: int = 0) -> float:
+        """Simulated time (s) drive ``i``'s analysis needs: to its last stamp, or, with a road
+        feature and no effect acting before it, only until the body is at rest
+        (:data:`halfcar.model.REST_FRACTION` of the slowest mode left) after the rear tyre
+        has left the last feature; past that end the prediction holds the resting state."""
         t_ref = self.t_ref(i)
-        duration = max(float(self.time_base(i)[-1]) + 0.1, t_ref + 1.0)
-        return simulate_aligned(self.vehicle, self.road, [self.effective_speed(i)], duration,
-                                list(self.effects), rate=self.sim_rate, t_ref=t_ref)[0] \
-            if d.t.size else None
+        record = float(self.time_base(i)[-1]) + 0.1
+        feats = self.road.features
+        if feats and not needs_full_lead(self.effects):
+            span = feats[-1][1] - feats[0][0] + float(np.max(np.asarray(self.vehicle.wheelbase)))
+            record = min(record, t_ref + span / self.effective_speed(i)
+                         + settle_time(self.vehicle, REST_FRACTION))
+        return max(record, t_ref + 1.0)
+
+    def simulate(self, i: int = 0):
+        """The model's response for drive ``i`` (aligned: front tyre at the bump at ``t_ref``),
+        over :meth:`duration` (None for a drive without samples)."""
+        if not self.drives[i].t.size:
+            return None
+        self._aligned_nuisance(i)
+        return simulate_aligned(self.vehicle, self.road, [self.effective_speed(i)],
+                                self.duration(i), list(self.effects), rate=self.sim_rate,
+                                t_ref=self.t_ref(i))[0]
 
     def predict(self, channels=None, i: int = 0) -> dict:
         """Model channels at drive ``i``'s stamps, through the sensor chain."""
@@ -194,11 +245,22 @@ class Experiment:
                                 list(self.effects), self.mount, self.t_ref(i), self.sensor)
 
     # -- the tools ------------------------------------------------------------------------
+    def noisy_drives(self) -> list:
+        """The drives with this experiment's noise per channel (new drives when it has one)."""
+        return [d.with_noise(n) if n else d for d, n in
+                zip(self.drives, self.noise or [{}] * len(self.drives), strict=True)]
+
+    def calibrated(self, result) -> Experiment:
+        """A new experiment with a fit result's vehicle, effects, nuisances and noise."""
+        return replace(self, vehicle=result.vehicle, effects=tuple(result.effects),
+                       nuisance=tuple(result.nuisance),
+                       noise=tuple(dict(s) for s in result.noise))
+
     def fit(self, parameters=None, **options):
         """Calibrate (:func:`halfcar.fit.calibrate`); the result's ``experiment`` is the
-        calibrated experiment (vehicle, effects, nuisances and noise)."""
-        drives = [d.with_noise(n) if n else d for d, n in
-                  zip(self.drives, self.noise or [{}] * len(self.drives), strict=True)]
+        calibrated experiment (vehicle, effects, nuisances and noise). ``options`` go to
+        :func:`~halfcar.fit.calibrate` and override the experiment's settings."""
+        drives = self.noisy_drives()
         kw = dict(effects=list(self.effects), nuisance=self.terms, mount=self.mount,
                   bounds=self.bounds or None, max_evaluations=self.max_evaluations,
                   sim_rate=self.sim_rate, sensor=self.sensor)
@@ -208,32 +270,33 @@ class Experiment:
         kw.update(options)
         res = calibrate(drives, self.vehicle, self.road,
                         list(self.parameters if parameters is None else parameters), **kw)
-        res.experiment = replace(self, vehicle=res.vehicle, effects=tuple(res.effects),
-                                 nuisance=tuple(res.nuisance),
-                                 noise=tuple(dict(s) for s in res.noise))
+        res.experiment = self.calibrated(res)
         return res
 
     def compare(self, i: int = 0, **options):
         """Model vs measurement for drive ``i`` (:func:`halfcar.compare.compare`); aligned
         first (nuisance-only fit) when the experiment is not."""
-        from .compare import compare
-
         nu = self.nuisance_of(i) if self.nuisance else None
         return compare(self.drives[i], self.vehicle, self.road, effects=list(self.effects),
                        mount=self.mount, nuisance=nu if nu and "t_bump" in nu else None,
                        nuisance_terms=self.terms, sensor=self.sensor, **options)
 
     def diagnose(self, **options):
-        """Which effect is missing (:func:`halfcar.diagnose.diagnose`)."""
-        from .diagnose import diagnose
+        """Which effect is missing (:func:`halfcar.diagnose.diagnose`; ``options`` such as
+        ``candidates``, ``threshold``, ``refit``, ``progress`` go to it).
 
+        The effects of this experiment are in the model, not candidates; the bounds used are
+        those of the Table 3 parameters and of those effects. The diagnosis's ``experiment``
+        is the calibrated base model (a new experiment)."""
         params = [p for p in self.parameters if "." not in p] or list(DEFAULT_FIT_PARAMETERS)
-        drives = [d.with_noise(n) if n else d for d, n in
-                  zip(self.drives, self.noise or [{}] * len(self.drives), strict=True)]
-        diag = diagnose(drives, self.vehicle, self.road, effects=list(self.effects),
-                        mount=self.mount, sensor=self.sensor, parameters=params,
-                        bounds=self.bounds or None, **options)
+        active = {e.name for e in self.effects}
+        bounds = {k: v for k, v in self.bounds.items()
+                  if "." not in k or k.split(".", 1)[0] in active}
+        diag = diagnose(self.noisy_drives(), self.vehicle, self.road,
+                        effects=list(self.effects), mount=self.mount, sensor=self.sensor,
+                        parameters=params, bounds=bounds or None, **options)
         diag.used = list(self.used)
+        diag.experiment = self.calibrated(diag.base)
         return diag
 
 

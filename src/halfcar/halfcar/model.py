@@ -178,6 +178,44 @@ def _pair_roots(lam: np.ndarray) -> np.ndarray:
     return np.array([wn[order], zeta[order], wd[order]])
 
 
+#: Fraction of its initial amplitude at which a decaying mode counts as settled (the quiet
+#: window after a bump): below a phone's noise (a 4 cm bump peaks near 1 g; 1 % is 0.1 m/s^2).
+SETTLED_FRACTION = 0.01
+#: Fraction left when the free response counts as at rest: a simulation may stop there and
+#: hold the last state (the error is far below any sensor's noise and quantisation).
+REST_FRACTION = 1e-4
+
+
+def decay_rates(params: VehicleParams) -> np.ndarray:
+    """``(B, 8)`` decay rate (1/s) of each eigenvalue of ``A``: ``-Re(lambda)``.
+
+    An underdamped mode decays as ``exp(-zeta wn t)``; an overdamped one as the slower of its
+    two real roots, ``wn (zeta - sqrt(zeta^2 - 1))``. Both are ``-Re(lambda)`` of an eigenvalue,
+    so no mode pairing is needed (unlike :func:`modes`).
+    """
+    A, _ = state_space(params)
+    return -np.linalg.eigvals(A).real
+
+
+def settle_time(params: VehicleParams, fraction: float = SETTLED_FRACTION):
+    """Time (s) for the slowest mode of the car to decay to ``fraction`` of its amplitude.
+
+    ``ln(1 / fraction) / sigma_min`` with ``sigma_min`` the smallest decay rate of
+    :func:`decay_rates` (a single-DOF oscillator gives ``ln(1/f) / (zeta wn)``). The one
+    settle time of the package: how long after the rear tyre leaves the last road feature the
+    free response lasts (a float for a single vehicle, an array for a batch).
+    """
+    fraction = float(fraction)
+    if not 0.0 < fraction < 1.0:
+        raise ValueError(f"settle fraction must be in (0, 1); got {fraction!r}")
+    sigma = np.min(decay_rates(params), axis=-1)
+    if np.any(sigma <= 0):
+        raise ValueError("a mode of this vehicle does not decay (zero or negative damping): "
+                         "it never settles")
+    t = np.log(1.0 / fraction) / sigma
+    return float(t[0]) if params.batch_size is None else t
+
+
 def static_sag(params: VehicleParams, g: float = GRAVITY) -> StaticSag:
     """Static deflection under gravity on a level road (single vehicle).
 

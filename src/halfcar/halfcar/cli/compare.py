@@ -22,7 +22,7 @@ def _say(msg):
 
 
 def run(args):
-    from ..compare import compare, write_report
+    from ..compare import write_report
     from ..effects_loader import build_effects
     from ..scenario import load_calibrated_effects, load_scenario, load_vehicle_yaml
 
@@ -44,20 +44,21 @@ def run(args):
     drives, sources = load_drives(args, scenario, effects)
     for note in scenario.notes():
         _say(note)
-    from ..fit import scenario_drives
+    from ..experiment import Experiment
 
-    drives, used = scenario_drives(drives, scenario)
+    if len(drives) > 1:
+        raise UserError(f"compare takes one drive; {len(drives)} events were chosen: give "
+                        "--event N (fit and diagnose take several)")
+    exp = Experiment.from_scenario(drives, scenario, effects=effects, vehicle=vehicle)
+    used = list(exp.used)
     for line in used:
         _say(f"using {line}")
     origin = f"from {args.vehicle}" if args.vehicle else f"from the scenario {args.scenario}"
     _say(f"vehicle {origin}: " + ", ".join(f"{k} = {float(v):.6g}"
                                            for k, v in vehicle.to_dict().items()))
-    if len(drives) > 1:
-        raise UserError(f"compare takes one drive; {len(drives)} events were chosen: give "
-                        "--event N (fit and diagnose take several)")
-    _say("aligning the model to the data (bump arrival time, biases, speed scale)")
-    r = compare(drives[0], vehicle, scenario.road, effects=effects, mount=scenario.imu.mount,
-                nuisance_terms=scenario.fit.nuisance, sensor=scenario.imu.sensor)
+    _say("aligning the model to the data (bump arrival time, biases, speed scale"
+         + (", the sensor's cutoff)" if exp.sensor is None else ")"))
+    r = exp.compare()
     with out.stage(args.out, folder=True) as tmp:
         paths = write_report(r, tmp, extra={"sources": sources,
                                             "scenario": str(args.scenario),

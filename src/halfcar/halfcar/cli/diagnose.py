@@ -56,15 +56,15 @@ def run(args):
     for d in drives:
         for note in d.input_notes():
             _say(f"input: {note}")
-    from ..diagnose import diagnose_scenario
-    from ..fit import scenario_drives
+    from ..experiment import Experiment
 
     if cands is not None:
         cands = [c for c in cands if c not in {e.name for e in active}]
-    drives, used = scenario_drives(drives, scenario)
-    for line in used:
+    exp = Experiment.from_scenario(drives, scenario, effects=active)
+    for line in exp.used:
         _say(f"using {line}")
-    diag = diagnose_scenario(drives, scenario, candidates=cands, effects=active, progress=_say)
+    diag = exp.diagnose(candidates=cands, progress=_say)
+    drives = exp.drives
     print()
     for line in diag.summary:
         print(f"  {line}")

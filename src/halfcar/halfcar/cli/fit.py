@@ -32,7 +32,7 @@ def _say(msg):
 
 def run(args):
     from ..effects_loader import build_effects
-    from ..fit import calibrate_scenario
+    from ..experiment import Experiment
     from ..scenario import load_scenario, write_vehicle_yaml
 
     scenario = load_scenario(args.scenario)
@@ -55,8 +55,15 @@ def run(args):
         raise UserError(f"not writing a vehicle from {', '.join(map(repr, repaired))}: its stamps "
                         "have gaps or went backwards (said above); cut the drive (fit.window, "
                         "--event) or pass --allow-gaps")
-    res = calibrate_scenario(drives, scenario, parameters=params, effects=effects,
-                             max_evaluations=args.max_evaluations, progress=_say)
+    changes = {"parameters": tuple(params)} if params else {}
+    if args.max_evaluations:
+        changes["max_evaluations"] = args.max_evaluations
+    exp = Experiment.from_scenario(drives, scenario, effects=effects, **changes)
+    for line in exp.used:
+        _say(f"using {line}")
+    if exp.sensor is None:
+        _say("imu.sensor not given: the sensor's low-pass cutoff is fitted (sensor_cutoff)")
+    res = exp.fit(progress=_say)
     print(format_result(res))
     if args.output:
         extra = None
