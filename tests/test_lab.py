@@ -16,6 +16,7 @@ import yaml
 
 from halfcar.cli import main
 from halfcar.effects import get_effect
+from halfcar.experiment import Experiment
 from halfcar.fit import drive_from_imu, simulate_drive
 from halfcar.imu import PHONE_NOISE
 from halfcar.lab import interactive_chooser, run_lab
@@ -161,7 +162,7 @@ def test_lab_on_a_noise_only_drive_stops_at_step_0():
     truth = v.replace(kfs=float(v.kfs) * 1.1)  # a parameter mismatch is not an effect
     imu = simulate_drive(truth, ParabolicBump(), SPEED, noise=PHONE_NOISE, t_bump=1.5,
                          duration=7.0, seed=3)
-    res = run_lab(drive_from_imu(imu, SPEED), v, ParabolicBump(),
+    res = run_lab(Experiment(drive_from_imu(imu, SPEED), v, ParabolicBump()),
                   candidates=CANDIDATES.split(","), max_steps=2)
     assert res.added == []
     assert len(res.steps) == 1
@@ -313,8 +314,16 @@ def test_lab_user_choice_then_diagnosis(tmp_path):
     v = VehicleParams()
     imu = simulate_drive(v, ParabolicBump(), SPEED, [get_effect("sensor_offset", x=0.9)],
                          noise=PHONE_NOISE, t_bump=1.5, duration=6.0, seed=5)
-    res = run_lab(drive_from_imu(imu, SPEED), v, ParabolicBump(), add=["sensor_tilt"],
-                  candidates=["sensor_offset", "sensor_tilt"], max_steps=3)
+    exp = Experiment(drive_from_imu(imu, SPEED), v, ParabolicBump())
+    res = run_lab(exp, add=["sensor_tilt"], candidates=["sensor_offset", "sensor_tilt"],
+                  max_steps=3)
+    assert exp.effects == () and exp.nuisance == ()  # the input is not altered
+    # each step's calibrated experiment predicts what its fit predicts
+    for st in res.steps:
+        assert [e.name for e in st.experiment.effects] == [e.name for e in st.effects]
+        pred, ref = st.experiment.predict(), st.result.predictions()[0]
+        for c in pred:
+            np.testing.assert_allclose(pred[c], ref[c], atol=1e-6)
     # the user's (wrong) choice first, then what the diagnosis names; then nothing is left
     assert res.added == ["sensor_tilt", "sensor_offset"]
     assert [s.chosen_by for s in res.steps] == ["start", "user", "diagnosis"]

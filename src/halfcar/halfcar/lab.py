@@ -1,7 +1,9 @@
 """The lab loop: compare -> diagnose -> add the missing effect -> refit -> compare, repeated.
 
-:func:`run_lab` starts from the calibrated base model (or the scenario's
-effects), asks :func:`halfcar.diagnose.diagnose` which library effect the
+:func:`run_lab` takes an :class:`halfcar.experiment.Experiment` (the drive, the car
+as known, its effects, the phone) and gives back each step's calibrated experiment; it
+starts from the calibrated base model (or the experiment's effects), asks
+:meth:`~halfcar.experiment.Experiment.diagnose` which library effect the
 residual calls for, adds it (or the effect the user names), refits every
 parameter with the effect active and diagnoses again, until nothing
 significant is left, ``max_steps`` is reached or the user stops.
@@ -24,17 +26,18 @@ from pathlib import Path
 
 import numpy as np
 
-from .compare import CHANNEL_LABELS, CHANNEL_UNITS, compare, fit_percent
+from .compare import CHANNEL_LABELS, CHANNEL_UNITS, fit_percent
 from .diagnose import (
     BASE_PARAMETERS,
     DIAGNOSIS_NUISANCE,
+    SENSOR_NUISANCE,
     SIM_RATE,
     THRESHOLD,
     Diagnosis,
     bic,
-    diagnose,
 )
-from .fit import Drive, FitResult, calibrate, effect_fit_parameters, effect_value
+from .experiment import Experiment
+from .fit import Drive, FitResult, effect_fit_parameters, effect_value
 
 # -- effects ------------------------------------------------------------------------------
 
@@ -75,20 +78,28 @@ def effects_yaml(effects) -> list[dict]:
 
 # -- refits ------------------------------------------------------------------------------
 
-def refit_with(drives, start: FitResult, road, effects, *, parameters=BASE_PARAMETERS,
-               nuisance=DIAGNOSIS_NUISANCE, mount=None, sim_rate: float = SIM_RATE,
-               max_evaluations: int = 2000, sensor=None, bounds=None) -> FitResult:
-    """Calibrate ``parameters`` and every fittable parameter of ``effects`` from ``start``.
+def refit_with(experiment: Experiment, effects, *, nuisance=None,
+               max_evaluations: int = 2000) -> FitResult:
+    """Calibrate the experiment's Table 3 parameters and every fittable parameter of
+    ``effects`` from the experiment's vehicle and alignment (its ``nuisance``).
 
-    Keeps the noise whitening of ``start`` (the drives' ``noise``), so its
-    chi-square compares with ``start.chi2``.
+    Keeps the experiment's noise whitening, so its chi-square compares with the start's; at
+    the diagnosis's solver rate, so every step of the loop is computed alike.
     """
-    names = list(parameters) + [n for e in effects for n in fittable(e)]
-    return calibrate(drives, start.vehicle, road, names, effects=list(effects),
-                     nuisance=nuisance, mount=mount,
-                     t_bump0=[n["t_bump"] for n in start.nuisance], reweight=False,
-                     max_evaluations=max_evaluations, sim_rate=sim_rate, sensor=sensor,
-                     bounds=bounds, nuisance0=start.nuisance)
+    exp = experiment.with_values(effects=tuple(effects))
+    names = _base_parameters(exp) + [n for e in effects for n in fittable(e)]
+    return exp.fit(names, nuisance=tuple(_lab_nuisance(exp, nuisance)), reweight=False,
+                   max_evaluations=max_evaluations, sim_rate=SIM_RATE)
+
+
+def _base_parameters(exp: Experiment) -> list:
+    return [p for p in exp.parameters if "." not in p] or list(BASE_PARAMETERS)
+
+
+def _lab_nuisance(exp: Experiment, nuisance=None) -> tuple:
+    if nuisance is not None:
+        return tuple(nuisance)
+    return DIAGNOSIS_NUISANCE + (SENSOR_NUISANCE if exp.sensor is None else ())
 
 
 def _mean(d: dict) -> float:
@@ -118,6 +129,8 @@ class LabStep:
     n: int
     bic: float
     diagnosis: Diagnosis | None = field(default=None, repr=False)  # what was asked after it
+    #: the calibrated experiment of this step (vehicle, effects, alignment, noise)
+    experiment: Experiment | None = field(default=None, repr=False)
 
     @property
     def fit_percent_mean(self) -> float:
@@ -162,13 +175,16 @@ class LabStep:
 class LabResult:
     steps: list
     stop_reason: str
-    drive: Drive = field(repr=False)
-    road: object = field(repr=False)
-    mount: object = field(repr=False)
+    #: the experiment the loop started from (not altered)
+    experiment: Experiment = field(repr=False)
 
     @property
     def final(self) -> LabStep:
         return self.steps[-1]
+
+    @property
+    def drive(self) -> Drive:
+        return self.experiment.drives[0]
 
     @property
     def added(self) -> list[str]:
@@ -235,36 +251,34 @@ def interactive_chooser(read=input, write=print):
     return choose
 
 
-def run_lab(drives, vehicle, road, *, mount=None, effects=(), candidates=None, add=(),
-            max_steps: int = 3, chooser=None, parameters=BASE_PARAMETERS,
-            nuisance=None, threshold: float = THRESHOLD, refit: int = 2,
-            progress=None, sensor=None, bounds=None) -> LabResult:
-    """Run the loop; see the module docstring.
+def run_lab(experiment: Experiment, *, candidates=None, add=(), max_steps: int = 3,
+            chooser=None, nuisance=None, threshold: float = THRESHOLD, refit: int = 2,
+            progress=None) -> LabResult:
+    """Run the loop on an experiment; see the module docstring.
 
     Parameters
     ----------
-    drives : :class:`~halfcar.fit.Drive` or a list of them (raw IMU channels).
-    vehicle, road, mount : what the user knows (the scenario).
-    effects : effects already in the model at the start (e.g. the scenario's).
+    experiment : the drive(s) (raw IMU channels), the car as known, the road, the phone
+        and the effects already in the model at the start (e.g. the scenario's); its
+        ``parameters`` (Table 3 names) and ``bounds`` are calibrated at every step.
+        It is not altered: each step's calibrated experiment is ``step.experiment``.
     candidates : effects diagnosis may suggest (default: the whole registry).
     add : effect names to add first, one per step, in order, whatever the
         diagnosis says (the user's choice); then the loop follows the diagnosis.
     max_steps : most effects added (at least ``len(add)``).
     chooser : ``chooser(diagnosis, step, active_names) -> name or None``
         (default :func:`auto_chooser`; :func:`interactive_chooser` asks).
+    nuisance : alignment nuisance terms (default :data:`halfcar.diagnose.DIAGNOSIS_NUISANCE`,
+        plus the sensor's cutoff when the experiment's sensor chain is unknown).
     refit : candidates refitted fully per diagnosis.
-    sensor : the IMU's signal chain when known; None: its cutoff is fitted as a nuisance
-        at every step (:data:`halfcar.diagnose.SENSOR_NUISANCE`).
-    bounds : name -> (lower, upper) of fitted parameters (``fit.bounds``).
     """
-    from .diagnose import SENSOR_NUISANCE
-
-    if nuisance is None:
-        nuisance = DIAGNOSIS_NUISANCE + (SENSOR_NUISANCE if sensor is None else ())
     from . import effects as lib
 
+    if not isinstance(experiment, Experiment):
+        raise TypeError("run_lab takes an Experiment (halfcar.experiment.Experiment."
+                        f"from_scenario(drives, scenario)); got {type(experiment).__name__}")
+    exp = experiment
     say = progress or (lambda m: None)
-    drives = [drives] if isinstance(drives, Drive) else list(drives)
     chooser = chooser or auto_chooser
     queue = list(add)
     for name in queue:
@@ -274,20 +288,26 @@ def run_lab(drives, vehicle, road, *, mount=None, effects=(), candidates=None, a
     if max_steps < 0:
         raise ValueError(f"max steps must be >= 0; got {max_steps}")
     max_steps = max(max_steps, len(queue))  # every effect the user named gets its step
-    kw = dict(parameters=parameters, nuisance=tuple(nuisance), mount=mount, sensor=sensor,
-              bounds=bounds)
+    nuisance = _lab_nuisance(exp, nuisance)
+    drives = exp.noisy_drives()
 
     def diagnosis(vehicle, active):
         taken = {e.name for e in active}
         cands = None if candidates is None else [c for c in candidates if c not in taken]
-        return diagnose(drives, vehicle, road, candidates=cands, effects=list(active),
-                        threshold=threshold, refit=refit, progress=say, **kw)
+        return exp.with_values(vehicle=vehicle, effects=tuple(active)).diagnose(
+            candidates=cands, threshold=threshold, refit=refit, progress=say,
+            nuisance=nuisance)
+
+    def step(index, added, by, res):
+        st = make_step(index, added, by, drives, res, noise)
+        st.experiment = exp.calibrated(res)
+        return st
 
     say("step 0: calibrating the starting model and diagnosing its residual")
-    diag = diagnosis(vehicle, list(effects))
+    diag = diagnosis(exp.vehicle, list(exp.effects))
     start = diag.base
     noise = [dict(s) for s in start.noise]
-    steps = [make_step(0, None, "start", drives, start, noise)]
+    steps = [step(0, None, "start", start)]
     steps[0].diagnosis = diag
     _report_step(say, steps[0])
     reason = "max_steps"
@@ -313,9 +333,11 @@ def run_lab(drives, vehicle, road, *, mount=None, effects=(), candidates=None, a
             res = cand.result
         else:
             say(f"step {step_i}: adding {name} and refitting")
-            res = refit_with(drives, cur.result, road, [*cur.effects, lib.get_effect(name)],
-                             **kw)
-        st = make_step(step_i, name, by, drives, res, noise)
+            # from the current step's vehicle and alignment, whitened as the input is
+            here = exp.with_values(vehicle=cur.result.vehicle,
+                                   nuisance=tuple(cur.result.nuisance))
+            res = refit_with(here, [*cur.effects, lib.get_effect(name)], nuisance=nuisance)
+        st = step(step_i, name, by, res)
         steps.append(st)
         _report_step(say, st)
         if len(steps) > max_steps and not queue:
@@ -326,7 +348,7 @@ def run_lab(drives, vehicle, road, *, mount=None, effects=(), candidates=None, a
         st.diagnosis = diag
     else:
         reason = "max_steps"
-    return LabResult(steps, reason, drives[0], road, mount)
+    return LabResult(steps, reason, exp)
 
 
 def _report_step(say, st: LabStep):
@@ -346,10 +368,10 @@ def _plt():
     return plt
 
 
-def compare_models(drive: Drive, road, mount, results) -> list:
-    """:func:`halfcar.compare.compare` of each FitResult at its own alignment (no refit)."""
-    return [compare(drive, r.vehicle, road, effects=r.effects, mount=mount,
-                    nuisance=r.nuisance[0]) for r in results]
+def compare_models(experiment: Experiment, results) -> list:
+    """Model vs measurement (:meth:`Experiment.compare` of the first drive) of each FitResult
+    at its own alignment (no refit), through the experiment's sensor chain."""
+    return [experiment.calibrated(r).compare() for r in results]
 
 
 def plot_overlay(path, comparisons, labels, title="") -> Path:
@@ -537,17 +559,17 @@ def diagnosis_markdown(diag: Diagnosis, images=(), level: int = 2) -> list[str]:
     return lines
 
 
-def write_diagnosis_report(diag: Diagnosis, drive: Drive, scenario, out_dir, *, top: int = 2,
-                           extra=None, title="Diagnosis") -> dict:
-    """``diagnose.md`` + ``diagnose.json`` + before/after overlays of the top candidates."""
+def write_diagnosis_report(diag: Diagnosis, out_dir, *, top: int = 2, extra=None,
+                           title="Diagnosis") -> dict:
+    """``diagnose.md`` + ``diagnose.json`` + before/after overlays of the top candidates
+    (a diagnosis from :meth:`Experiment.diagnose`: its ``experiment`` is the calibrated base)."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    mount = scenario.imu.mount
-    road = scenario.road
+    exp = diag.experiment
     images = []
-    base_cmp = compare_models(drive, road, mount, [diag.base])[0]
+    base_cmp = exp.compare()
     for c in [c for c in diag.ranked if c.result is not None][:max(top, 0)]:
-        after = compare_models(drive, road, mount, [c.result])[0]
+        after = compare_models(exp, [c.result])[0]
         images.append(plot_overlay(out_dir / f"diagnose_{c.name}.png", [base_cmp, after],
                                    ["base model (calibrated)", f"with {c.name}"],
                                    f"before/after adding {c.name} (dBIC {c.delta_bic:.1f})"))
@@ -622,7 +644,7 @@ def write_lab_report(result: LabResult, out_dir, *, prefix: str = "lab", title="
     out_dir.mkdir(parents=True, exist_ok=True)
     images = {"history": plot_history(out_dir / f"{prefix}_history.png", result)}
     first, last = result.steps[0], result.final
-    cmps = compare_models(result.drive, result.road, result.mount,
+    cmps = compare_models(result.experiment,
                           [first.result] + ([last.result] if last is not first else []))
     labels = ["base model (calibrated)"] + ([f"+ {', '.join(result.added)}"]
                                             if last is not first else [])

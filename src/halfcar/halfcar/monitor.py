@@ -358,12 +358,16 @@ def predict_channels(params, road, speed, *, mount=None, effects=(), rate: float
                                         "accel_z": obs["accel"][:, 2]})
 
 
-def effect_signatures(params, road, speed, effects, *, mount=None, rate: float = 200.0):
-    """Per effect: the change its presence makes to the predicted channels."""
-    base = predict_channels(params, road, speed, mount=mount, rate=rate)
+def effect_signatures(params, road, speed, effects, *, mount=None, rate: float = 200.0,
+                      base_effects=()):
+    """Per effect: the change its presence makes to the predicted channels (on top of the
+    ``base_effects`` already in the model)."""
+    base_effects = list(base_effects)
+    base = predict_channels(params, road, speed, mount=mount, effects=base_effects, rate=rate)
     out = {}
     for eff in effects:
-        with_eff = predict_channels(params, road, speed, mount=mount, effects=[eff], rate=rate,
+        with_eff = predict_channels(params, road, speed, mount=mount,
+                                    effects=[*base_effects, eff], rate=rate,
                                     duration=float(base.tau[-1] - base.tau[0]))
         n = min(len(base.tau), len(with_eff.tau))
         out[eff.name] = Prediction(base.tau[:n], {k: with_eff.channels[k][:n] - v[:n]
@@ -372,7 +376,7 @@ def effect_signatures(params, road, speed, effects, *, mount=None, rate: float =
 
 
 def parameter_signatures(params, road, speed, names=("kfs", "krs", "bf", "br"), *,
-                         step: float = 0.1, mount=None, rate: float = 200.0):
+                         step: float = 0.1, mount=None, rate: float = 200.0, effects=()):
     """Per vehicle parameter: the change a relative ``step`` of it makes to the prediction.
 
     Central differences (``+-step``), so the signature is the linear sensitivity
@@ -380,7 +384,7 @@ def parameter_signatures(params, road, speed, names=("kfs", "krs", "bf", "br"), 
     """
     if not (np.isfinite(step) and 0 < step < 1):
         raise ValueError(f"parameter step must be in (0, 1); got {step!r}")
-    base = predict_channels(params, road, speed, mount=mount, rate=rate)
+    base = predict_channels(params, road, speed, mount=mount, effects=effects, rate=rate)
     out = {}
     for name in names:
         if not hasattr(params, name):
@@ -390,8 +394,45 @@ def parameter_signatures(params, road, speed, names=("kfs", "krs", "bf", "br"), 
             raise ValueError(f"vehicle parameter {name} is 0; a relative step is undefined")
         dur = float(base.tau[-1] - base.tau[0])
         hi, lo = (predict_channels(params.replace(**{name: v * (1 + sgn * step)}), road, speed,
-                                   mount=mount, rate=rate, duration=dur) for sgn in (1, -1))
+                                   mount=mount, effects=effects, rate=rate, duration=dur)
+                  for sgn in (1, -1))
         n = min(len(base.tau), len(hi.tau), len(lo.tau))
         out[name] = Prediction(base.tau[:n], {k: 0.5 * (hi.channels[k][:n] - lo.channels[k][:n])
                                               for k in base.channels})
     return out
+
+
+def monitor_for(experiment, *, candidates=(), mismatch_parameters=(), step: float = 0.1,
+                noise_std: dict | None = None, rate: float = 500.0, drive: int = 0,
+                **options) -> ResidualMonitor:
+    """The residual monitor of an experiment's model, for the drives that come after it.
+
+    The calibrated experiment (:class:`halfcar.experiment.Experiment`, e.g. a fit's
+    ``result.experiment`` or a lab step's) gives the vehicle, the road, the effects in the
+    model, the IMU mount, the speed (drive ``drive``'s effective speed) and the noise per
+    channel (its fitted noise; ``noise_std`` overrides it). ``candidates`` are effect
+    instances or names the monitor may name; ``mismatch_parameters`` the vehicle parameters
+    whose relative ``step`` it fits first; ``options`` go to :class:`ResidualMonitor`.
+    The experiment is not altered (it is immutable; the monitor keeps copies).
+    """
+    from .effects import get_effect
+
+    exp = experiment
+    noise = dict(exp.noise[drive]) if exp.noise else {}
+    noise.update(noise_std or {})
+    missing = [c for c in CHANNELS if c not in noise]
+    if missing:
+        raise ValueError(f"monitor_for: no noise std for {missing}: the experiment has none "
+                         "(calibrate it first, or give noise_std)")
+    speed = exp.effective_speed(drive)
+    effects = list(exp.effects)
+    cands = [get_effect(c) if isinstance(c, str) else c for c in candidates]
+    pred = predict_channels(exp.vehicle, exp.road, speed, mount=exp.mount, effects=effects,
+                            rate=rate)
+    sigs = (effect_signatures(exp.vehicle, exp.road, speed, cands, mount=exp.mount, rate=rate,
+                              base_effects=effects) if cands else {})
+    pars = (parameter_signatures(exp.vehicle, exp.road, speed, tuple(mismatch_parameters),
+                                 step=step, mount=exp.mount, rate=rate, effects=effects)
+            if mismatch_parameters else {})
+    return ResidualMonitor(pred, {c: float(noise[c]) for c in CHANNELS}, signatures=sigs,
+                           parameters=pars, **options)

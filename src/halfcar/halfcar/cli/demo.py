@@ -180,12 +180,11 @@ def _run_into(args, out: Path):
         from ..scenario import load_scenario
 
         scenario = load_scenario(scen_path)
-        vehicle, road, speed, mount = (scenario.vehicle, scenario.road, scenario.speed,
-                                       scenario.imu.mount)
+        vehicle, road, speed = scenario.vehicle, scenario.road, scenario.speed
         step(f"scenario {scen_path}: speed {speed:.3f} m/s; "
              + ("; ".join(scenario.notes()) or "vehicle as given"))
     else:
-        vehicle, road, speed, mount = VehicleParams(), ParabolicBump(), args.speed, None
+        vehicle, road, speed = VehicleParams(), ParabolicBump(), args.speed
     if generate:
         bag = out / "drive_hidden_effect"
         step(f"no bundled drive with a hidden effect: simulating one into {bag} "
@@ -215,11 +214,15 @@ def _run_into(args, out: Path):
              f"{e.vertical_acceleration_rms:.3f} m/s^2")
     t = lap("replay + estimate", t)
 
-    drive = drive_from_imu(imu, speed, name=bag.name)
-    step("comparing the model as given (the scenario's vehicle, no effect) with the measurement")
-    from ..compare import compare
+    from ..experiment import Experiment
 
-    as_given = compare(drive, vehicle, road, mount=mount)
+    drive = drive_from_imu(imu, speed, name=bag.name)
+    if scen_path is not None:
+        exp = Experiment.from_scenario(drive, scenario, effects=[])
+    else:
+        exp = Experiment(drive, vehicle, road)
+    step("comparing the model as given (the scenario's vehicle, no effect) with the measurement")
+    as_given = exp.compare()
     for line in as_given.summary:
         print(f"  {line}")
     write_report(as_given, out / "compare", title="The model as given vs the measurement")
@@ -228,8 +231,8 @@ def _run_into(args, out: Path):
 
     step("the lab loop: calibrate -> diagnose -> add the effect -> refit -> diagnose ...")
     cands = candidate_names(args.candidates)
-    lab = run_lab(drive, vehicle, road, mount=mount, candidates=cands, max_steps=args.max_steps,
-                  refit=args.refit, progress=lambda m: step(f"  {m}"))
+    lab = run_lab(exp, candidates=cands, max_steps=args.max_steps, refit=args.refit,
+                  progress=lambda m: step(f"  {m}"))
     paths = write_lab_report(lab, out / "lab", title="The lab loop on the demo drive",
                              force=True)
     t = lap("diagnose + refit (lab loop)", t)

@@ -64,7 +64,6 @@ def run(args):
     for line in exp.used:
         _say(f"using {line}")
     diag = exp.diagnose(candidates=cands, progress=_say)
-    drives = exp.drives
     print()
     for line in diag.summary:
         print(f"  {line}")
@@ -77,8 +76,7 @@ def run(args):
         _say(f"wrote {args.json}")
     if args.out is not None:
         with out.stage(args.out, folder=True) as tmp:
-            paths = write_diagnosis_report(diag, drives[0], scenario, tmp, top=args.top,
-                                           extra=extra,
+            paths = write_diagnosis_report(diag, tmp, top=args.top, extra=extra,
                                            title=f"Diagnosis: {', '.join(sources)}")
         _say(f"wrote {args.out / paths['markdown'].name}, {args.out / paths['json'].name} and "
              f"{len(paths['images'])} plots")

@@ -66,22 +66,18 @@ def run(args):
     drives, sources = load_drives(args, scenario, effects)
     for note in scenario.notes():
         _say(note)
-    from ..fit import scenario_drives
+    from ..experiment import Experiment
 
-    drives, used = scenario_drives(drives, scenario)
-    for line in used:
-        _say(f"using {line}")
     if effects and not args.sim:
         _say("the scenario's effects are in the model from the start: "
              + ", ".join(e.name for e in effects))
-    start_effects = effects if not args.sim else []
+    # With --sim the scenario's effects are what the simulated car has (hidden from the model)
+    exp = Experiment.from_scenario(drives, scenario, effects=effects if not args.sim else [])
+    for line in exp.used:
+        _say(f"using {line}")
     chooser = interactive_chooser() if args.interactive else None
-    res = run_lab(drives, scenario.vehicle, scenario.road, mount=scenario.imu.mount,
-                  effects=start_effects, candidates=cands, add=args.add,
-                  max_steps=args.max_steps, chooser=chooser, refit=args.refit, progress=_say,
-                  sensor=scenario.imu.sensor, bounds=scenario.fit.bounds or None,
-                  parameters=[p for p in scenario.fit.parameters if "." not in p]
-                  or ["kfs", "krs", "bf", "br"])
+    res = run_lab(exp, candidates=cands, add=args.add, max_steps=args.max_steps,
+                  chooser=chooser, refit=args.refit, progress=_say)
     print()
     from ..lab import history_table
 
