@@ -23,7 +23,7 @@ import sys
 from pathlib import Path
 
 from halfcar.bagio import write_imu_bag
-from halfcar.drive import DriveRecipe, simulate_drive
+from halfcar.drive import DriveRecipe
 from halfcar.solver import DEFAULT_SPEED
 
 HERE = Path(__file__).resolve().parent
@@ -76,7 +76,7 @@ def all_recipes() -> dict:
 def build(name: str, out: Path) -> list[Path]:
     """Write one drive's bag, truth CSV and JSON into ``out``; returns the paths."""
     recipe, description = all_recipes()[name]
-    imu, truth = simulate_drive(recipe)
+    imu, truth = recipe.simulate()
     out.mkdir(parents=True, exist_ok=True)
     bag = write_imu_bag(out / name, imu, truth=truth, overwrite=True)
     csv = out / f"{name}.truth.csv"

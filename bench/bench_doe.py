@@ -62,7 +62,7 @@ def unbatched_evaluate(params, scenarios=None, names=tuple(RESPONSES), *, rate=5
     n = params.batch_size or 1
     rows = [resp_mod.evaluate(params.unbatch(i), scenarios, names, rate=rate).values
             for i in range(n)]
-    return ResponseTable(np.concatenate(rows, 0), list(scenarios or [resp_mod.Scenario()]),
+    return ResponseTable(np.concatenate(rows, 0), list(scenarios or [resp_mod.Manoeuvre()]),
                          list(names))
 
 

@@ -1,7 +1,8 @@
-"""A simulated phone drive: the IMU samples a phone would log plus their ground truth.
+"""A simulated phone drive from a recipe: the IMU samples a phone would log plus their truth.
 
-One function shared by ``halfcar bag record --from-sim``, ``bags/make_bags.py``
-and the demo, so a bundled bag can be regenerated exactly from its recipe.
+:meth:`DriveRecipe.simulate`, shared by ``halfcar bag record --from-sim``, ``bags/make_bags.py``
+and the demo, so a bundled bag can be regenerated exactly from its recipe. (A drive aligned
+to a given bump time, with the fit's forward model, is :func:`halfcar.alignment.simulate_drive`.)
 """
 
 from __future__ import annotations
@@ -81,6 +82,10 @@ class DriveRecipe:
         return ImuMount(position=self.mount_position,
                         rpy=tuple(np.radians(self.mount_rpy_deg).tolist()))
 
+    def simulate(self) -> tuple[ImuSeries, TruthSeries]:
+        """The noisy IMU samples of this drive and their ground truth."""
+        return _simulate(self)
+
     def to_dict(self) -> dict:
         d = dict(vars(self))
         d["mount_position"] = list(self.mount_position)
@@ -89,9 +94,7 @@ class DriveRecipe:
         return d
 
 
-def simulate_drive(recipe: DriveRecipe | None = None) -> tuple[ImuSeries, TruthSeries]:
-    """Simulate ``recipe`` and return the noisy IMU samples and their ground truth."""
-    recipe = recipe or DriveRecipe()
+def _simulate(recipe: DriveRecipe) -> tuple[ImuSeries, TruthSeries]:
     params = VehicleParams().replace(**recipe.vehicle)
     road = road_from_dict(recipe.road)
     if recipe.effects:
@@ -111,3 +114,9 @@ def simulate_drive(recipe: DriveRecipe | None = None) -> tuple[ImuSeries, TruthS
     imu.meta["recipe"] = recipe.to_dict()
     truth.meta["recipe"] = recipe.to_dict()
     return imu, truth
+
+
+def simulate_drive(recipe: DriveRecipe | None = None) -> tuple[ImuSeries, TruthSeries]:
+    """Deprecated name of :meth:`DriveRecipe.simulate` (``simulate_drive`` is
+    :func:`halfcar.alignment.simulate_drive`); kept until the last callers have moved."""
+    return (recipe or DriveRecipe()).simulate()

@@ -243,7 +243,7 @@ def run_record(args):
 def _record_from_sim(args):
     from ..bagio import write_imu_bag
     from ..cli.simulate import parse_overrides
-    from ..drive import DriveRecipe, simulate_drive
+    from ..drive import DriveRecipe
     from ..outputs import claim_for_run
     from ..params import VehicleParams
     from ..road import road_from_dict
@@ -259,7 +259,7 @@ def _record_from_sim(args):
                          mount_position=args.mount_position, mount_rpy_deg=args.mount_rpy,
                          seed=args.seed, duration=args.sim_duration,
                          with_orientation=args.orientation)
-    imu, truth = simulate_drive(recipe)
+    imu, truth = recipe.simulate()
     with c.stage(args.output) as tmp:
         write_imu_bag(tmp, imu, topic=args.topic, storage=args.storage,
                       truth=None if args.no_truth else truth)

@@ -19,7 +19,7 @@ import numpy as np
 from ..doe.design import CCD_TYPES, DESIGN_KINDS, PAPER_FACTORS
 from ..doe.desirability import AGGREGATES, GOALS
 from ..doe.regression import MODELS
-from ..doe.responses import DOE_RATE, PAPER_RESPONSES, RESPONSES, Scenario
+from ..doe.responses import DOE_RATE, PAPER_RESPONSES, RESPONSES, Manoeuvre
 from ..doe.vehicle import load_vehicle
 from ..params import VehicleParams
 from ..solver import DEFAULT_SPEED
@@ -150,7 +150,7 @@ def robust_section(cfg, nominal, out: Path, progress, plot=True) -> tuple[list, 
     from ..doe.report import md_table
     from ..doe.study import DoeConfig, compare_across, run_study
 
-    scen = [Scenario(cfg.scenarios[0].road, v / 3.6) for v in ROBUST_SPEEDS_KMH]
+    scen = [Manoeuvre(cfg.scenarios[0].road, v / 3.6) for v in ROBUST_SPEEDS_KMH]
     rob = {agg: run_study(DoeConfig(**{**cfg.__dict__, "scenarios": scen, "aggregate": agg,
                                        "direct": False}), progress) for agg in AGGREGATES}
     space = nominal.space
@@ -160,7 +160,7 @@ def robust_section(cfg, nominal, out: Path, progress, plot=True) -> tuple[list, 
     if list(space.names) == list(PAPER_FACTORS):
         cands["paper Table 4"] = space.to_coded(
             [PAPER_TABLE4["Optimized"][n] for n in PAPER_FACTORS])[0]
-    fine = [Scenario(cfg.scenarios[0].road, v / 3.6) for v in np.arange(3.0, 30.1, 1.5)]
+    fine = [Manoeuvre(cfg.scenarios[0].road, v / 3.6) for v in np.arange(3.0, 30.1, 1.5)]
     goals = [g.response for g in cfg.goals]
     df = compare_across(space, cands, fine, goals, cfg.rate)
     L = ["## Beyond the paper: robust optimum over 3-30 km/h", "",
@@ -195,7 +195,7 @@ def robust_section(cfg, nominal, out: Path, progress, plot=True) -> tuple[list, 
                "robust": {a: r.to_dict() for a, r in rob.items()}}
 
 
-def pareto_section(space, scenario: Scenario, levels: int, rate: float, out: Path,
+def pareto_section(space, scenario: Manoeuvre, levels: int, rate: float, out: Path,
                    progress, plot=True) -> tuple[list, dict]:
     from ..doe import plots
     from ..doe.pareto import PARETO_OBJECTIVES, pareto_sweep

@@ -13,7 +13,7 @@ import importlib
 
 _LAZY = {"PAPER_FACTORS": "design", "FactorSpace": "design", "make_design": "design",
          "Desirability": "desirability", "DesirabilitySet": "desirability",
-         "RESPONSES": "responses", "Scenario": "responses", "evaluate": "responses",
+         "RESPONSES": "responses", "Manoeuvre": "responses", "evaluate": "responses",
          "DoeConfig": "study", "StudyResult": "study", "run_study": "study"}
 __all__ = list(_LAZY)
 

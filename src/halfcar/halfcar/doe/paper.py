@@ -23,7 +23,7 @@ from ..road import ParabolicBump, constant_speed_positions
 from ..solver import LEAD_TIME, SETTLE_TIME, simulate, simulate_road, time_grid
 from .design import PAPER_FACTORS
 from .desirability import Desirability
-from .responses import Scenario
+from .responses import Manoeuvre
 from .study import DoeConfig, StudyResult, run_study
 
 #: Table 4 of the paper: original and "optimized" coefficients and responses.
@@ -116,7 +116,7 @@ def paper_config(speed: float, **overrides) -> DoeConfig:
     """The paper's procedure at ``speed``: 3-level full factorial on kfs, krs, bf, br +-20 %,
     full quadratic model, minimise peak acceleration and peak pitch (Minitab defaults)."""
     kw = dict(factors=PAPER_FACTORS, pct=20.0, design="full", levels=3, model="quadratic",
-              scenarios=[Scenario(ParabolicBump(), speed)], rate=PAPER_RATE,
+              scenarios=[Manoeuvre(ParabolicBump(), speed)], rate=PAPER_RATE,
               goals=[Desirability("peak_acceleration", "minimize"),
                      Desirability("peak_pitch", "minimize")])
     kw.update(overrides)

@@ -16,7 +16,7 @@ import numpy as np
 
 from .design import FactorSpace
 from .optimize import grid
-from .responses import DOE_RATE, Scenario, evaluate
+from .responses import DOE_RATE, Manoeuvre, evaluate
 
 PARETO_OBJECTIVES = ("wk_rms", "tyre_load_ratio", "peak_travel")
 
@@ -42,7 +42,7 @@ class ParetoResult:
     front: np.ndarray  # boolean mask (n,)
     original: np.ndarray  # (m,) objectives of the base vehicle
     space: FactorSpace
-    scenario: Scenario
+    scenario: Manoeuvre
 
     def front_table(self):
         import pandas as pd
@@ -58,13 +58,13 @@ class ParetoResult:
         return self.front & np.all(self.objectives < self.original, axis=1)
 
 
-def pareto_sweep(space: FactorSpace, scenario: Scenario | None = None,
+def pareto_sweep(space: FactorSpace, scenario: Manoeuvre | None = None,
                  objectives: Sequence[str] = PARETO_OBJECTIVES, levels: int = 5,
                  rate: float = DOE_RATE, progress=None) -> ParetoResult:
     """Sweep a ``levels^k`` grid of the box on the simulator and sort it."""
     from .design import check_runs
 
-    scenario = Scenario() if scenario is None else scenario
+    scenario = Manoeuvre() if scenario is None else scenario
     check_runs(float(levels) ** space.k + 1, f"a {levels}^{space.k} Pareto sweep")
     pts = grid(space.k, levels, np.zeros(space.k), 1.0)
     pts = np.vstack([space.coded_base()[None, :], pts])

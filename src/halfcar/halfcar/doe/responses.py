@@ -36,8 +36,9 @@ DOE_RATE = 500.0
 
 
 @dataclass(frozen=True)
-class Scenario:
-    """One manoeuvre: a road driven at a constant speed (m/s)."""
+class Manoeuvre:
+    """One manoeuvre: a road driven at a constant speed (m/s) (a DOE run condition; not
+    :class:`halfcar.scenario.Scenario`, which is what a user knows about a measured drive)."""
 
     road: Road = field(default_factory=ParabolicBump)
     speed: float = DEFAULT_SPEED
@@ -52,7 +53,7 @@ class Scenario:
             object.__setattr__(self, "name", f"{kind}@{3.6 * self.speed:.2f}km/h")
 
     @classmethod
-    def from_dict(cls, d: dict) -> Scenario:
+    def from_dict(cls, d: dict) -> Manoeuvre:
         d = dict(d)
         road = road_from_dict(d.pop("road", {"type": "bump"}))
         if "speed_kmh" in d:
@@ -64,10 +65,15 @@ class Scenario:
                 "speed_kmh": 3.6 * self.speed, "duration": self.duration}
 
 
-def scenarios_at_speeds(speeds: Sequence[float], road: Road | None = None) -> list[Scenario]:
+#: Deprecated name of :class:`Manoeuvre` (``Scenario`` is :class:`halfcar.scenario.Scenario`);
+#: kept until the last callers (tests/test_doe_study.py) have moved.
+Scenario = Manoeuvre
+
+
+def scenarios_at_speeds(speeds: Sequence[float], road: Road | None = None) -> list[Manoeuvre]:
     """One scenario per speed (m/s) on the same road (default the paper's bump)."""
     road = ParabolicBump() if road is None else road
-    return [Scenario(road, float(v)) for v in speeds]
+    return [Manoeuvre(road, float(v)) for v in speeds]
 
 
 def _check_names(names):
@@ -81,7 +87,7 @@ def _peak(x: np.ndarray, axis=-1) -> np.ndarray:
     return np.maximum(x.max(axis=axis), -x.min(axis=axis))
 
 
-def response_summary(params: VehicleParams, scenario: Scenario,
+def response_summary(params: VehicleParams, scenario: Manoeuvre,
                      names: Sequence[str] = tuple(RESPONSES),
                      rate: float = DOE_RATE) -> np.ndarray:
     """Simulate one batch in one scenario; ``(B, len(names))`` response values (SI).
@@ -129,7 +135,7 @@ class ResponseTable:
     """Responses of ``n`` runs in ``S`` scenarios: ``values`` is ``(n, S, R)`` (SI)."""
 
     values: np.ndarray
-    scenarios: list[Scenario]
+    scenarios: list[Manoeuvre]
     names: list[str]
 
     def get(self, name: str, scenario: int | None = 0) -> np.ndarray:
@@ -144,7 +150,7 @@ class ResponseTable:
         return pd.DataFrame(self.values[:, scenario, :], columns=self.names)
 
 
-def evaluate(params: VehicleParams, scenarios: Sequence[Scenario] | None = None,
+def evaluate(params: VehicleParams, scenarios: Sequence[Manoeuvre] | None = None,
              names: Sequence[str] = tuple(RESPONSES), *, rate: float = DOE_RATE,
              chunk: int = 128,
              progress: Callable[[int, int], None] | None = None) -> ResponseTable:
@@ -154,7 +160,7 @@ def evaluate(params: VehicleParams, scenarios: Sequence[Scenario] | None = None,
     """
     names = list(names)
     _check_names(names)
-    scenarios = [Scenario()] if not scenarios else list(scenarios)
+    scenarios = [Manoeuvre()] if not scenarios else list(scenarios)
     if chunk < 1:
         raise ValueError(f"chunk must be >= 1; got {chunk!r}")
     n = params.batch_size or 1

@@ -14,7 +14,7 @@ from ..road import road_from_dict
 from .design import FactorSpace, make_design
 from .desirability import Desirability
 from .regression import MODELS, model_terms
-from .responses import DOE_RATE, PAPER_RESPONSES, RESPONSES, Scenario
+from .responses import DOE_RATE, PAPER_RESPONSES, RESPONSES, Manoeuvre
 from .vehicle import load_vehicle
 
 #: Defaults of every setting (the paper's procedure at the default speed).
@@ -93,7 +93,7 @@ def config_from_settings(settings: Mapping, base: VehicleParams | None = None):
     if not roads:
         raise ValueError(f"road must name at least one road type; got {s['road']!r}")
     goals = [parse_goal(g) for g in s["goals"]]
-    scenarios = [Scenario(r, v / 3.6) for r in roads for v in speeds]
+    scenarios = [Manoeuvre(r, v / 3.6) for r in roads for v in speeds]
     cfg = DoeConfig(factors=factors, pct=float(s["range_pct"]), base=base, design=s["design"],
                     levels=int(s["levels"]), centre_points=int(s["centre_points"]),
                     ccd_kind=s["ccd_kind"], scenarios=scenarios,

@@ -24,7 +24,7 @@ from .design import PAPER_FACTORS, PAPER_RANGE_PCT, FactorSpace, make_design
 from .desirability import AGGREGATES, Desirability, DesirabilitySet
 from .optimize import Optimum, bound_warnings, maximize, maximize_worst, optimize_direct
 from .regression import Fit, add_noise, fit, model_matrix
-from .responses import DOE_RATE, PAPER_RESPONSES, RESPONSES, Scenario, evaluate
+from .responses import DOE_RATE, PAPER_RESPONSES, RESPONSES, Manoeuvre, evaluate
 
 #: Responses shown in display units: name -> (unit, factor from SI).
 DISPLAY = {"peak_pitch": ("deg", 180.0 / math.pi)}
@@ -46,7 +46,7 @@ class DoeConfig:
     levels: int = 3
     centre_points: int = 0
     ccd_kind: str = "face"
-    scenarios: Sequence[Scenario] = field(default_factory=lambda: [Scenario()])
+    scenarios: Sequence[Manoeuvre] = field(default_factory=lambda: [Manoeuvre()])
     responses: Sequence[str] = tuple(RESPONSES)
     model: str = "quadratic"
     goals: Sequence[Desirability] = field(
@@ -318,7 +318,7 @@ def _run_study(config, progress) -> StudyResult:
 
 
 def confirm(space: FactorSpace, surrogate: Optimum, direct: Optimum | None,
-            fits: list[dict[str, Fit]], scenarios: Sequence[Scenario], names: Sequence[str],
+            fits: list[dict[str, Fit]], scenarios: Sequence[Manoeuvre], names: Sequence[str],
             rate: float = DOE_RATE,
             des: Sequence[DesirabilitySet] | None = None) -> list[pd.DataFrame]:
     """Confirmation runs on the simulator, in the layout of the paper's Table 4 (per scenario).
@@ -362,7 +362,7 @@ def confirm(space: FactorSpace, surrogate: Optimum, direct: Optimum | None,
 
 
 def compare_across(space: FactorSpace, candidates: dict[str, np.ndarray],
-                   scenarios: Sequence[Scenario], names: Sequence[str],
+                   scenarios: Sequence[Manoeuvre], names: Sequence[str],
                    rate: float = DOE_RATE) -> pd.DataFrame:
     """Simulate coded ``candidates`` and the base vehicle in every scenario.
 
