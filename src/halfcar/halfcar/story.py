@@ -124,15 +124,20 @@ def effect_responses(vehicles: VehicleParams, effects, road, speed: float,
             "peak_pitch": np.max(np.abs(r.pitch), axis=1)}
 
 
-def effect_doe(vehicle: VehicleParams, effects, road, speed: float, *, pct: float = 20.0,
+def effect_doe(experiment, road=None, speed: float | None = None, *, pct: float = 20.0,
                levels: int = 3, rate: float = 500.0) -> EffectDoe:
     """3^4 full factorial +-``pct`` % on kfs, krs, bf, br, quadratic surfaces, desirability.
 
-    The same procedure as :func:`halfcar.doe.run_study` (the paper's), but every
-    run is simulated with ``effects`` by :func:`halfcar.nonlinear.simulate_effects`
-    (the DOE core simulates the linear model only). The optimum is confirmed by
+    About the calibrated car of ``experiment`` (a :class:`halfcar.experiment.Experiment`,
+    e.g. ``lab.final.experiment``): its vehicle, and every run simulated with its effects by
+    :func:`halfcar.nonlinear.simulate_effects` (the DOE core simulates the linear model only),
+    over ``road`` at ``speed`` (default: the experiment's road and effective speed). The same
+    procedure as :func:`halfcar.doe.run_study` (the paper's); the optimum is confirmed by
     simulation, with the effects.
     """
+    vehicle, effects = experiment.vehicle, list(experiment.effects)
+    road = experiment.road if road is None else road
+    speed = experiment.effective_speed() if speed is None else float(speed)
     from .doe.design import PAPER_FACTORS, FactorSpace, make_design
     from .doe.desirability import Desirability, DesirabilitySet
     from .doe.optimize import bound_warnings, maximize
@@ -186,6 +191,11 @@ class Story:
     scenario: str | None = None  # the scenario file of the drive (None: Table 3 defaults)
     speed: float = 0.0  # of the drive (m/s)
     doe_speed: float = 0.0  # of the DOE manoeuvre (m/s)
+
+    @property
+    def experiment(self):
+        """The calibrated experiment the story ends with (the lab's last step)."""
+        return self.lab.final.experiment
 
 
 def _rel(p) -> str:

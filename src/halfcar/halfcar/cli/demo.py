@@ -246,7 +246,7 @@ def _run_into(args, out: Path):
         names = ", ".join(e.name for e in final.effects) or "no effect"
         step(f"DOE on the corrected model ({names}): 3^4 full factorial +-20 % on kfs, krs, "
              f"bf, br, simulated with the effects over the paper's bump at {args.speed:.3f} m/s")
-        doe = effect_doe(final.result.vehicle, final.effects, ParabolicBump(), args.speed)
+        doe = effect_doe(final.experiment, ParabolicBump(), args.speed)
         step("recommended: " + ", ".join(f"{k} = {v:.6g}" for k, v in doe.recommended.items()))
         t = lap("DOE (with effects)", t)
         from ..doe.paper import paper_config
