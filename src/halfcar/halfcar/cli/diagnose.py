@@ -56,15 +56,14 @@ def run(args):
     for d in drives:
         for note in d.input_notes():
             _say(f"input: {note}")
-    from ..diagnose import diagnose_scenario
-    from ..fit import scenario_drives
+    from ..experiment import Experiment
 
     if cands is not None:
         cands = [c for c in cands if c not in {e.name for e in active}]
-    drives, used = scenario_drives(drives, scenario)
-    for line in used:
+    exp = Experiment.from_scenario(drives, scenario, effects=active)
+    for line in exp.used:
         _say(f"using {line}")
-    diag = diagnose_scenario(drives, scenario, candidates=cands, effects=active, progress=_say)
+    diag = exp.diagnose(candidates=cands, progress=_say)
     print()
     for line in diag.summary:
         print(f"  {line}")
@@ -77,8 +76,7 @@ def run(args):
         _say(f"wrote {args.json}")
     if args.out is not None:
         with out.stage(args.out, folder=True) as tmp:
-            paths = write_diagnosis_report(diag, drives[0], scenario, tmp, top=args.top,
-                                           extra=extra,
+            paths = write_diagnosis_report(diag, tmp, top=args.top, extra=extra,
                                            title=f"Diagnosis: {', '.join(sources)}")
         _say(f"wrote {args.out / paths['markdown'].name}, {args.out / paths['json'].name} and "
              f"{len(paths['images'])} plots")
