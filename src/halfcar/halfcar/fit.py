@@ -127,6 +127,10 @@ class FitResult:
     fit_percent: list = field(default_factory=list)
     #: the calibrated :class:`halfcar.experiment.Experiment` when the fit started from one
     experiment: object = field(default=None, repr=False)
+    #: the road of the fit: the given one, or the fitted one when its shape was unknown
+    road: Road | None = None
+    #: :class:`halfcar.roadfit.RoadShapeResult` when the road's shape family was chosen
+    road_shape: object = field(default=None, repr=False)
 
     @property
     def status(self) -> str:
@@ -194,6 +198,9 @@ class FitResult:
             "elapsed_s": self.elapsed_s, "message": self.message,
             "n_samples": self.n_samples, "residual_ss": self.residual_ss,
             "bic": self.bic(), "aic": self.aic(),
+            "road": self.road.to_dict() if self.road is not None else None,
+            **({"road_shape": self.road_shape.to_dict()} if self.road_shape is not None
+               else {}),
         }
 
     def predictions(self, drives=None) -> list[dict]:
@@ -205,7 +212,8 @@ class FitResult:
             nuis = self.nuisance[di]
             speed = d.speed * nuis.get("speed_scale", 1.0)
             t_ref = prob.t_ref(di, nuis)
-            resp = simulate_aligned(self.vehicle, prob.road, [speed], prob.durations[di],
+            road = self.road if self.road is not None else prob.road
+            resp = simulate_aligned(self.vehicle, road, [speed], prob.durations[di],
                                     self.effects, rate=prob.sim_rate, t_ref=t_ref)[0]
             out.append(predict_channels(resp, d.t, nuis, list(d.channels), self.effects,
                                         prob.mount, t_ref, prob.sensor))
@@ -238,7 +246,7 @@ def _identifiability(specs, values, se, corr, jtj_cond, names) -> list[str]:
     return warns
 
 
-def calibrate(drives, vehicle: VehicleParams, road: Road, parameters=("kfs", "krs", "bf", "br"),
+def calibrate(drives, vehicle: VehicleParams, road, parameters=("kfs", "krs", "bf", "br"),
               *, effects=(), nuisance=DEFAULT_NUISANCE, mount: ImuMount | None = None,
               bounds=None, t_bump0=None, max_evaluations: int = 2000, reweight: bool = True,
               sim_rate: float = SIM_RATE, progress=None, coarse: bool = True,
@@ -249,7 +257,11 @@ def calibrate(drives, vehicle: VehicleParams, road: Road, parameters=("kfs", "kr
     ----------
     drives : :class:`Drive` or list of them (raw IMU or estimator channels).
     vehicle : starting vehicle (parameters not fitted stay as given).
-    road : the road (e.g. the bump) every drive crosses.
+    road : the road (e.g. the bump) every drive crosses; a
+        :class:`halfcar.roadfit.RoadModel` fits its height and length too, and an
+        :class:`halfcar.road.UnknownRoad` (scenario ``road: {type: unknown}``) also its
+        shape family, chosen by BIC (:func:`halfcar.roadfit.fit_road_shape`; the result's
+        ``road_shape`` holds every family's chi-square and BIC).
     parameters : model parameters to fit: Table 3 names or ``"effect.param"``.
     effects : active effect instances (:class:`halfcar.effects.Effect`).
     nuisance : nuisance terms per drive (``t_bump``, ``accel_bias``, ``gyro_bias``,
@@ -273,6 +285,16 @@ def calibrate(drives, vehicle: VehicleParams, road: Road, parameters=("kfs", "kr
     FitError
         When the drive never crosses the bump or the fit cannot start.
     """
+    from .road import UnknownRoad
+    from .roadfit import RoadModel, _height_scan, fit_road_shape
+
+    if isinstance(road, UnknownRoad):
+        # the shape is unknown: fit every family, keep the one of least BIC (halfcar.roadfit)
+        return fit_road_shape(drives, vehicle, road, parameters, effects=effects,
+                              nuisance=nuisance, mount=mount, bounds=bounds,
+                              max_evaluations=max_evaluations, reweight=reweight,
+                              sim_rate=sim_rate, progress=progress, coarse=coarse,
+                              sensor=sensor, nuisance0=nuisance0).best
     t_start = time.perf_counter()
     drives = [drives] if isinstance(drives, Drive) else list(drives)
     say = progress or (lambda msg: None)
@@ -293,6 +315,8 @@ def calibrate(drives, vehicle: VehicleParams, road: Road, parameters=("kfs", "kr
         if chi_best < initial_chi2:
             say(f"coarse search over effect parameters: start chi-square {chi_best:.1f} "
                 f"(was {initial_chi2:.1f})")
+    if isinstance(road, RoadModel) and "height" in road.names:
+        z = _height_scan(prob, z)
     cache = {}
     best = {"chi2": initial_chi2, "z": np.array(prob.z0)}
 
@@ -415,7 +439,8 @@ def calibrate(drives, vehicle: VehicleParams, road: Road, parameters=("kfs", "kr
                      initial_chi2=initial_chi2, problem=prob,
                      residual_ss=_residual_ss(prob, r), n_samples=int(r.size),
                      converged=converged, max_evaluations=budget,
-                     fit_percent_initial=fit_before, fit_percent=_fit_percents(prob, r))
+                     fit_percent_initial=fit_before, fit_percent=_fit_percents(prob, r),
+                     road=prob.road_at(z))
 
 
 def _fit_percents(prob: FitProblem, r) -> list:

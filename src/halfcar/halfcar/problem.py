@@ -79,6 +79,17 @@ class ParamSpec:
         return self.to_x(z) if self.transform == "log" else self.scale
 
 
+def road_specs(model) -> list[ParamSpec]:
+    """Coordinates of a road of unknown shape (:class:`halfcar.roadfit.RoadModel`), in log
+    space: ``road.height`` and ``road.length`` (m), ``road.ramp`` (share of the length)."""
+    out = []
+    for k in model.names:
+        lo, hi = model.bounds[k]
+        out.append(ParamSpec(f"road.{k}", "road", float(model.x0[k]), float(lo), float(hi),
+                             "log", unit="1" if k == "ramp" else "m"))
+    return out
+
+
 def _default_bounds(name, x0):
     """Default physical bounds of a vehicle parameter: a factor 4 either way."""
     return x0 / 4.0, x0 * 4.0
@@ -224,6 +235,11 @@ class FitProblem:
         if not self.drives:
             raise FitError("no drive to fit")
         self.vehicle = vehicle
+        from .roadfit import RoadModel
+
+        # a road of unknown shape: its parameters are coordinates of the fit (halfcar.roadfit)
+        self.road_model = road if isinstance(road, RoadModel) else None
+        road = self.road_model.road if self.road_model is not None else road
         self.road = road
         self.effects = list(effects)
         self.mount = mount or ImuMount()
@@ -242,6 +258,10 @@ class FitProblem:
                                  t_bump0=t_bump0, mount_pitch0=float(self.mount.rpy[1]),
                                  sim_rate=sim_rate, cutoff0=self.sensor.cutoff_hz,
                                  nuisance0=nuisance0, drive_channels=self.channels)
+        if self.road_model is not None:
+            at = next((i for i, s in enumerate(self.specs) if s.kind == "nuisance"),
+                      len(self.specs))
+            self.specs[at:at] = road_specs(self.road_model)
         self._fixed_tb = list(t_bump0)
         self.lower = np.array([s.to_z(s.lower) if s.transform == "lin" or s.lower > 0 else -np.inf
                                for s in self.specs])
@@ -253,6 +273,8 @@ class FitProblem:
         self.full_lead = needs_full_lead(self.effects)
         feats = road.features
         bump_len = (feats[-1][1] - feats[0][0]) if feats else 0.0
+        if self.road_model is not None:
+            bump_len = max(bump_len, self.road_model.max_length)
         L = float(np.max(np.asarray(vehicle.wheelbase)))
         for d, tb in zip(self.drives, t_bump0, strict=True):
             span = d.t[-1] - (tb - T_BUMP_HALF_WINDOW) + T_REF
@@ -290,11 +312,26 @@ class FitProblem:
             elif s.kind == "effect":
                 en, pn = s.name.split(".", 1)
                 ech.setdefault(en, {})[pn] = float(xi)
+            elif s.kind == "road":
+                continue  # see road_at
             else:
                 nuis[s.drive][s.name] = float(xi)
         vehicle = self.vehicle.replace(**vch) if vch else self.vehicle
         effects = [effect_with(e, **ech.get(e.name, {})) for e in self.effects]
         return vehicle, effects, nuis
+
+    def road_at(self, z):
+        """The road at fit vector ``z`` (the given road unless its shape is fitted)."""
+        if self.road_model is None:
+            return self.road
+        return self.road_model.build({s.name.split(".", 1)[1]: float(s.to_x(zi))
+                                      for s, zi in zip(self.specs, z, strict=True)
+                                      if s.kind == "road"})
+
+    def _road_key(self, z):
+        if self.road_model is None:
+            return ()
+        return tuple(float(zi) for s, zi in zip(self.specs, z, strict=True) if s.kind == "road")
 
     def _sim_key(self, vehicle, effects, speed):
         ev = tuple((e.name, tuple(sorted((k, effect_value(e, k))
@@ -305,22 +342,29 @@ class FitProblem:
         """Whitened residuals ``(model - data) / sigma`` for each row of ``Z`` -> (K, n)."""
         Z = np.atleast_2d(Z)
         unpacked = [self.unpack(z) for z in Z]
+        road_keys = [self._road_key(z) for z in Z]
+        roads = {}
+        for z, rk in zip(Z, road_keys, strict=True):
+            if rk not in roads:
+                roads[rk] = self.road_at(z)
         rows = [[] for _ in Z]
         for di, d in enumerate(self.drives):
-            keys, groups = {}, []
-            for veh, effs, nuis in unpacked:
+            keys, groups = {}, {}
+            for (veh, effs, nuis), rk in zip(unpacked, road_keys, strict=True):
                 speed = d.speed * nuis[di].get("speed_scale", 1.0)
                 t_ref = self.t_ref(di, nuis[di])
-                key = self._sim_key(veh, effs, speed) + (t_ref,)
+                key = self._sim_key(veh, effs, speed) + (t_ref, rk)
                 if key not in keys:
-                    keys[key] = len(groups)
-                    groups.append((veh, effs, speed, t_ref))
-            responses = self._simulate_groups(groups, di)
+                    grp = groups.setdefault(rk, [])
+                    keys[key] = (rk, len(grp))
+                    grp.append((veh, effs, speed, t_ref))
+            responses = {rk: self._simulate_groups(g, di, roads[rk]) for rk, g in groups.items()}
             cache = {}
-            for k, (veh, effs, nuis) in enumerate(unpacked):
+            for k, ((veh, effs, nuis), rk) in enumerate(zip(unpacked, road_keys, strict=True)):
                 speed = d.speed * nuis[di].get("speed_scale", 1.0)
                 t_ref = self.t_ref(di, nuis[di])
-                resp = responses[keys[self._sim_key(veh, effs, speed) + (t_ref,)]]
+                g_rk, g_i = keys[self._sim_key(veh, effs, speed) + (t_ref, rk)]
+                resp = responses[g_rk][g_i]
                 pred = predict_channels(resp, d.t, nuis[di], self.channels[di], effs,
                                         self.mount, t_ref, self.sensor, cache)
                 rows[k].extend((pred[c] - d.channels[c]) / self.sigma[di][c]
@@ -339,15 +383,16 @@ class FitProblem:
             return float(nuis["t_bump"] - self.drives[di].t[0])
         return self.t_refs[di]
 
-    def _simulate_groups(self, groups, di):
+    def _simulate_groups(self, groups, di, road=None):
         """One response per (vehicle, effects, speed) group, batched where possible."""
+        road = self.road if road is None else road
         self.n_simulations += len(groups)
         if not self.effects:
             batch = VehicleParams.stack([g[0] for g in groups]) if len(groups) > 1 else groups[0][0]
-            return simulate_aligned(batch, self.road, [g[2] for g in groups],
+            return simulate_aligned(batch, road, [g[2] for g in groups],
                                     self.durations[di], (), rate=self.sim_rate,
                                     t_ref=self.t_refs[di])
-        return simulate_effect_groups(groups, self.road, self.durations[di], rate=self.sim_rate,
+        return simulate_effect_groups(groups, road, self.durations[di], rate=self.sim_rate,
                                       t_ref=self.t_refs[di])
 
     def residuals(self, z) -> np.ndarray:

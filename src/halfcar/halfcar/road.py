@@ -458,6 +458,33 @@ class ISO8608Road(Road):
                 "start": self.start}
 
 
+@dataclass(frozen=True)
+class UnknownRoad(ParabolicBump):
+    """A road event whose shape the user does not know: fitted (:mod:`halfcar.roadfit`).
+
+    ``height_m`` and ``length`` (m) are first guesses, ``start`` (m) where it begins (the
+    reference ``t_bump`` refers to). Tools that take a road as given see the guess as the
+    paper's parabolic bump; :func:`halfcar.fit.calibrate` fits the height, the length and
+    the shape family (parabolic bump, flat-topped hump, round cushion, pothole, step, ramp)
+    and chooses the family by BIC.
+    """
+
+    height_m: float = 0.05
+    length: float = 0.5
+    start: float = 5.0
+    width: float = field(init=False, repr=False)
+
+    def __post_init__(self):
+        _positive("unknown road height (first guess)", self.height_m, "m")
+        _positive("unknown road length (first guess)", self.length, "m")
+        _number("unknown road start", self.start)
+        object.__setattr__(self, "width", float(self.length))
+
+    def to_dict(self):
+        return {"type": "unknown", "height": self.height_m, "length": self.length,
+                "start": self.start}
+
+
 def road_from_dict(d: dict) -> Road:
     """Build a road from a dict such as ``{"type": "bump", "height": 0.04, "width": 0.4}``."""
     d = dict(d)
@@ -493,6 +520,8 @@ def road_from_dict(d: dict) -> Road:
             return Sine(**d)
         if kind == "iso8608":
             return ISO8608Road(road_class=d.pop("class", "C"), **d)
+        if kind == "unknown":
+            return UnknownRoad(height_m=d.pop("height", 0.05), **d)
     except TypeError as exc:
         raise ValueError(f"road of type {kind!r}: {exc}") from None
     raise ValueError(f"unknown road type {kind!r}; known: {', '.join(ROAD_TYPES)}")
@@ -500,7 +529,7 @@ def road_from_dict(d: dict) -> Road:
 
 #: The ``type`` keys :func:`road_from_dict` knows.
 ROAD_TYPES = ("bump", "step", "ramp", "hump", "cushion", "pothole", "composite", "sine",
-              "iso8608")
+              "iso8608", "unknown")
 
 
 def wheel_inputs(road: Road, front_position: np.ndarray, wheelbase: float) -> np.ndarray:

@@ -1,0 +1,279 @@
+"""Unknown road events: fit the height, the length and the shape family of a bump.
+
+A user often knows that the car went over *something* -- a speed hump, a cushion, a
+pothole, a kerb -- but not its size or profile. Here the road is part of the fit:
+
+* a :class:`RoadModel` is one shape family (:data:`FAMILIES`) with continuous
+  parameters (``road.height``, ``road.length`` and, for the flat-topped hump, the
+  ramp share ``road.ramp``) that :class:`halfcar.problem.FitProblem` fits with the
+  vehicle; every evaluation builds the piecewise-polynomial road from them, which the
+  exact solver integrates without sampling error;
+* the family is discrete: :func:`fit_road_shape` fits each family and chooses the one
+  of least BIC (:meth:`halfcar.fit.FitResult.bic`), reporting every family's
+  chi-square and BIC (:class:`RoadShapeResult`).
+
+``t_bump`` keeps its meaning: the time the front tyre reaches the event's start
+(``road.start``, fixed), whatever its length.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .road import FlatHump, ParabolicBump, Pothole, Ramp, RoundCushion, Step, UnknownRoad
+
+
+@dataclass(frozen=True)
+class RoadFamily:
+    """One shape family: its fitted parameters and how a road is built from them."""
+
+    name: str
+    parameters: tuple  # of "height", "length", "ramp"
+    doc: str
+
+    def build(self, values: dict, start: float):
+        h = float(values["height"])
+        if self.name == "bump":
+            return ParabolicBump(height_m=h, width=float(values["length"]), start=start)
+        if self.name == "hump":
+            L, f = float(values["length"]), float(values["ramp"])
+            return FlatHump(height_m=h, ramp=f * L, plateau=(1.0 - 2.0 * f) * L, start=start)
+        if self.name == "cushion":
+            return RoundCushion(height_m=h, width=float(values["length"]), start=start)
+        if self.name == "pothole":
+            return Pothole(depth=h, width=float(values["length"]), start=start)
+        if self.name == "step":
+            return Step(height_m=h, at=start)
+        if self.name == "ramp":
+            return Ramp(height_m=h, length=float(values["length"]), start=start)
+        raise ValueError(f"unknown road family {self.name!r}")
+
+
+#: The shape families, in the order they are tried.
+FAMILIES = {
+    "bump": RoadFamily("bump", ("height", "length"),
+                       "parabolic arc (the paper's bump): 4 H xi (1 - xi)"),
+    "hump": RoadFamily("hump", ("height", "length", "ramp"),
+                       "flat-topped hump (speed table): ramp up, plateau, ramp down; "
+                       "`ramp` = each ramp's share of the length (0.5: triangular)"),
+    "cushion": RoadFamily("cushion", ("height", "length"),
+                          "round cushion, tangent to the road: 16 H xi^2 (1 - xi)^2"),
+    "pothole": RoadFamily("pothole", ("height", "length"),
+                          "parabolic dip, `height` = its depth"),
+    "step": RoadFamily("step", ("height",), "kerb: a sharp step up of `height`"),
+    "ramp": RoadFamily("ramp", ("height", "length"),
+                       "straight ramp up over `length`, the road staying up"),
+}
+
+#: Physical bounds of the road parameters (m; ``ramp`` a share of the length).
+ROAD_BOUNDS = {"height": (0.003, 0.25), "length": (0.05, 8.0), "ramp": (0.05, 0.5)}
+#: Lengths (m) and ramp shares tried for each family's start (one bump location each).
+START_LENGTHS = (0.2, 0.35, 0.6, 1.0, 1.8, 3.2)
+START_RAMPS = (0.15, 0.3, 0.5)
+
+
+@dataclass(frozen=True)
+class RoadModel:
+    """A road family with unknown parameters: what :class:`~halfcar.problem.FitProblem`
+    fits when given one as its road.
+
+    ``x0`` holds the start values (``height``, ``length``, ``ramp`` as the family needs),
+    ``bounds`` name -> (lower, upper) (default :data:`ROAD_BOUNDS`).
+    """
+
+    family: str
+    start: float = 5.0
+    x0: dict = field(default_factory=dict)
+    bounds: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        if self.family not in FAMILIES:
+            raise ValueError(f"road family must be one of {list(FAMILIES)}; got {self.family!r}")
+        x0 = {"height": 0.05, "length": 0.5, "ramp": 0.25}
+        x0.update(self.x0 or {})
+        b = dict(ROAD_BOUNDS)
+        b.update(self.bounds or {})
+        for k in self.names:
+            lo, hi = b[k]
+            if not (0 < lo < hi):
+                raise ValueError(f"road.{k} bounds must satisfy 0 < lower < upper; got "
+                                 f"[{lo!r}, {hi!r}]")
+            x0[k] = float(min(max(float(x0[k]), lo * 1.001), hi / 1.001))
+        object.__setattr__(self, "x0", {k: x0[k] for k in self.names})
+        object.__setattr__(self, "bounds", {k: tuple(b[k]) for k in self.names})
+
+    @property
+    def names(self) -> tuple:
+        return FAMILIES[self.family].parameters
+
+    def build(self, values: dict | None = None):
+        """The road at ``values`` (name -> value; missing ones at their start)."""
+        v = dict(self.x0)
+        v.update(values or {})
+        return FAMILIES[self.family].build(v, self.start)
+
+    @property
+    def road(self):
+        """The road at the start values."""
+        return self.build()
+
+    @property
+    def max_length(self) -> float:
+        """The longest road the bounds allow (m): what the simulation horizon must cover."""
+        return float(self.bounds["length"][1]) if "length" in self.bounds else 0.0
+
+    def with_start(self, **x0) -> RoadModel:
+        return RoadModel(self.family, self.start, {**self.x0, **x0}, self.bounds)
+
+
+@dataclass
+class RoadShapeResult:
+    """Outcome of :func:`fit_road_shape`: the chosen family's fit and every family's line."""
+
+    best: object  # FitResult of the chosen family
+    family: str
+    table: list  # per family: {"family", "chi2", "reduced_chi2", "bic", "delta_bic", ...}
+
+    @property
+    def road(self):
+        return self.best.road
+
+    def summary(self) -> list[str]:
+        out = [f"road shape: {self.family} chosen by BIC ({self.road.to_dict()})"]
+        for row in self.table:
+            if row.get("error"):
+                out.append(f"  {row['family']:8s} not fitted: {row['error']}")
+                continue
+            vals = ", ".join(f"{k} {v:.4g} m" if k != "ramp" else f"ramp {v:.3g}"
+                             for k, v in row["values"].items())
+            out.append(f"  {row['family']:8s} chi2 {row['chi2']:10.1f}  BIC {row['bic']:10.1f}"
+                       f"  dBIC {row['delta_bic']:+8.1f}  ({vals})")
+        return out
+
+    def to_dict(self) -> dict:
+        return {"family": self.family, "road": self.road.to_dict(), "families": self.table}
+
+
+def _start_for(family: str, drives, vehicle, start: float, height0: float, effects, mount,
+               sim_rate, sensor, lengths=START_LENGTHS):
+    """The family's start (length and ramp) of greatest bump-location statistic, and the
+    arrival times found with it; None when no start aligns with the data."""
+    from .alignment import locate_bump
+    from .measured import AlignmentError
+
+    fam = FAMILIES[family]
+    ramps = START_RAMPS if "ramp" in fam.parameters else (None,)
+    lens = lengths if "length" in fam.parameters else (None,)
+    best, why = None, "no alignment"
+    for L in lens:
+        for f in ramps:
+            x0 = {"height": height0}
+            if L is not None:
+                x0["length"] = L
+            if f is not None:
+                x0["ramp"] = f
+            model = RoadModel(family, start, x0)
+            try:
+                locs = [locate_bump(d, vehicle, model.road, effects, mount, sim_rate=sim_rate,
+                                    sensor=sensor) for d in drives]
+            except AlignmentError as exc:
+                why = str(exc)
+                continue
+            stat = sum(loc["statistic"] for loc in locs)
+            if best is None or stat > best[0]:
+                best = (stat, model, [loc["t_bump"] for loc in locs])
+    return best, why
+
+
+def _height_scan(prob, z, factors=(0.3, 0.5, 0.7, 1.0, 1.4, 2.0, 3.0)):
+    """Start height of least chi-square (biases removed) over a few factors: one batch."""
+    from .problem import _bias_free_chi
+
+    i = next(k for k, s in enumerate(prob.specs) if s.name == "road.height")
+    sp = prob.specs[i]
+    rows = []
+    for f in factors:
+        zz = np.array(z, float)
+        zz[i] = sp.to_z(min(max(sp.x0 * f, sp.lower * 1.001), sp.upper / 1.001))
+        rows.append(zz)
+    chi = _bias_free_chi(prob, prob.residuals_batch(np.array(rows))).sum(axis=1)
+    return rows[int(np.argmin(chi))]
+
+
+def fit_road_shape(drives, vehicle, road=None, parameters=("kfs", "krs", "bf", "br"), *,
+                   families=None, progress=None, **calibrate_options) -> RoadShapeResult:
+    """Fit each shape family's height and length (with ``parameters``) and choose by BIC.
+
+    Parameters
+    ----------
+    drives, vehicle, parameters, calibrate_options : as :func:`halfcar.fit.calibrate`.
+    road : an :class:`~halfcar.road.UnknownRoad` (first guesses of height and length and
+        where it starts) or None (a 5 cm event starting at 5 m).
+    families : names from :data:`FAMILIES` to try (default: all).
+
+    Each family starts from the length (and ramp share) whose model best locates the
+    bump in the data (:func:`halfcar.alignment.locate_bump`), and the height of least
+    chi-square on a few factors of the guess; a family that aligns with no drive (a
+    pothole for a bump) is reported as not fitted. Returns the chosen family's
+    :class:`~halfcar.fit.FitResult` (its ``road`` is the fitted road) and the table.
+    """
+    from .fit import FitError, calibrate
+    from .measured import Drive
+
+    say = progress or (lambda m: None)
+    road = road or UnknownRoad()
+    drives = [drives] if isinstance(drives, Drive) else list(drives)
+    names = list(FAMILIES) if families is None else list(families)
+    for n in names:
+        if n not in FAMILIES:
+            raise FitError(f"unknown road family {n!r}; known: {list(FAMILIES)}")
+    opts = dict(calibrate_options)
+    effects = list(opts.get("effects", ()))
+    mount = opts.get("mount")
+    sensor = opts.get("sensor")
+    sim_rate = opts.get("sim_rate")
+    from .alignment import SIM_RATE
+
+    sim_rate = sim_rate or SIM_RATE
+    table, fits = [], {}
+    for fam in names:
+        start, why = _start_for(fam, drives, vehicle, float(road.start), float(road.height_m),
+                                effects, mount, sim_rate, sensor)
+        if start is None:
+            table.append({"family": fam, "error": why.split(":")[-1].strip()[:200],
+                          "n_parameters": len(FAMILIES[fam].parameters)})
+            say(f"road family {fam}: does not align with the data")
+            continue
+        _, model, t_bump0 = start
+        try:
+            res = calibrate(drives, vehicle, model, list(parameters),
+                            **{**opts, "t_bump0": t_bump0})
+        except FitError as exc:
+            table.append({"family": fam, "error": str(exc)[:200],
+                          "n_parameters": len(FAMILIES[fam].parameters)})
+            continue
+        fits[fam] = res
+        vals = {k.split(".", 1)[1]: float(v) for k, v in res.estimates.items()
+                if k.startswith("road.")}
+        table.append({"family": fam, "chi2": res.chi2, "reduced_chi2": res.s2,
+                      "bic": res.bic(), "values": vals, "road": res.road.to_dict(),
+                      "n_parameters": len(FAMILIES[fam].parameters),
+                      "converged": res.converged})
+        say(f"road family {fam}: chi-square {res.chi2:.1f}, BIC {res.bic():.1f}")
+    if not fits:
+        raise FitError("no road family aligns with the data: "
+                       + "; ".join(f"{r['family']}: {r['error']}" for r in table))
+    best = min(fits, key=lambda f: fits[f].bic())
+    b0 = fits[best].bic()
+    for row in table:
+        if "bic" in row:
+            row["delta_bic"] = float(row["bic"] - b0)
+    table.sort(key=lambda r: r.get("bic", math.inf))
+    out = RoadShapeResult(fits[best], best, table)
+    fits[best].road_shape = out
+    for line in out.summary():
+        say(line)
+    return out

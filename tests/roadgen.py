@@ -1,0 +1,108 @@
+"""Roads and speed for the independent generator (tests/indep), written apart from halfcar.
+
+Nothing here imports ``halfcar``: each road is written from its geometry and offers what
+:func:`indep.car.integrate` asks of a road (``start``, ``kinks(patch_length)``,
+``height_slope(x, patch_length)``; point contact only). Used by the road-shape, speed-profile
+and rough-road tests to make drives the project did not make.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+def _where(cond, a, b):
+    return (a if cond else b) if np.ndim(cond) == 0 else np.where(cond, a, b)
+
+
+@dataclass(frozen=True)
+class TableHump:
+    """A speed table: up a straight ramp of ``ramp`` m to ``height`` m, flat for the rest,
+    down over ``ramp`` m; ``length`` m in all from ``start``."""
+
+    height: float = 0.06
+    length: float = 0.6
+    ramp: float = 0.15
+    start: float = 5.0
+
+    def kinks(self, patch_length: float = 0.0) -> list[float]:
+        assert patch_length == 0.0, "point contact only"
+        s, r, L = self.start, self.ramp, self.length
+        return [s, s + r, s + L - r, s + L]
+
+    def height_slope(self, x, patch_length: float = 0.0):
+        s, r, L, H = self.start, self.ramp, self.length, self.height
+        d = x - s
+        up = (d >= 0) & (d < r)
+        top = (d >= r) & (d < L - r)
+        down = (d >= L - r) & (d <= L)
+        k = H / r
+        h = _where(up, k * d, _where(top, H, _where(down, k * (L - d), 0.0)))
+        slope = _where(up, k, _where(down, -k, 0.0))
+        return h, slope
+
+
+@dataclass(frozen=True)
+class ParabolaBump:
+    """The paper's bump, ``4 H s (1 - s)`` over ``width`` from ``start`` (written again here)."""
+
+    height: float = 0.04
+    width: float = 0.4
+    start: float = 5.0
+
+    def kinks(self, patch_length: float = 0.0) -> list[float]:
+        return [self.start, self.start + self.width]
+
+    def height_slope(self, x, patch_length: float = 0.0):
+        s = (x - self.start) / self.width
+        inside = (s >= 0) & (s <= 1)
+        return (_where(inside, 4 * self.height * s * (1 - s), 0.0),
+                _where(inside, 4 * self.height * (1 - 2 * s) / self.width, 0.0))
+
+
+@dataclass(frozen=True)
+class RoughRoad:
+    """A random road of ISO 8608 class ``road_class`` plus an optional obstacle ``on_top``.
+
+    ISO 8608 (2016), displacement PSD ``Gd(n) = Gd(n0) (n / n0)^-2`` with ``n0 = 0.1``
+    cycles/m and ``Gd(n0)`` = 16, 64, 256 x 1e-6 m^3 for classes A, B, C (each class four
+    times the last); realised as ``sum_i a_i cos(2 pi n_i x + p_i)`` over ``n_waves``
+    log-spaced bands of ``n_min .. n_max`` with ``a_i = sqrt(2 Gd(n_i) dn_i)``.
+    The obstacle's kinks are the only kinks (the random part is smooth).
+    """
+
+    road_class: str = "C"
+    seed: int = 1
+    on_top: object = None
+    n_min: float = 0.05
+    n_max: float = 3.0
+    n_waves: int = 80
+    start: float = 5.0
+    _w: tuple = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self):
+        gd0 = {"A": 16e-6, "B": 64e-6, "C": 256e-6, "D": 1024e-6}[self.road_class]
+        edges = np.geomspace(self.n_min, self.n_max, self.n_waves + 1)
+        n = np.sqrt(edges[1:] * edges[:-1])
+        amp = np.sqrt(2 * gd0 * (n / 0.1) ** -2 * np.diff(edges))
+        phase = np.random.default_rng(self.seed).uniform(0, 2 * np.pi, n.size)
+        object.__setattr__(self, "_w", (2 * np.pi * n, amp, phase))
+        if self.on_top is not None:
+            object.__setattr__(self, "start", self.on_top.start)
+
+    def kinks(self, patch_length: float = 0.0) -> list[float]:
+        # the integrator's road span: everywhere (the random part is never zero)
+        inner = self.on_top.kinks(patch_length) if self.on_top is not None else []
+        return [-1e6, *inner, 1e6]
+
+    def height_slope(self, x, patch_length: float = 0.0):
+        k, a, p = self._w
+        arg = np.multiply.outer(x, k) + p
+        h = np.cos(arg) @ a
+        s = -(np.sin(arg) @ (a * k))
+        if self.on_top is not None:
+            h2, s2 = self.on_top.height_slope(x, patch_length)
+            h, s = h + h2, s + s2
+        return (float(h), float(s)) if np.ndim(x) == 0 else (h, s)

@@ -1,0 +1,99 @@
+"""Unknown bump shape: height, length and family fitted on drives halfcar did not make.
+
+The drives come from the independent generator (tests/indep: its own car in absolute
+coordinates, DOP853, its own phone chain) over roads written apart (tests/roadgen.py), through
+a real rosbag2 and the project's bag reader. The scenario knows only ``road: {type: unknown}``
+with a 5 cm x 0.5 m first guess.
+"""
+
+import numpy as np
+import pytest
+from indep import CHAINS, Car, Effects, integrate, measure
+from indep.writer import write_bag
+from roadgen import ParabolaBump, TableHump
+
+from halfcar.bagio import read_imu
+from halfcar.fit import calibrate, drive_from_imu
+from halfcar.params import VehicleParams
+from halfcar.road import UnknownRoad, road_from_dict
+from halfcar.roadfit import FAMILIES, RoadModel, fit_road_shape
+
+SPEED = 5.0
+#: the scenario's vehicle: 10 % off the truth on the two fitted parameters
+START = VehicleParams().replace(kfs=110_000.0, bf=4_500.0)
+GUESS = UnknownRoad(height_m=0.05, length=0.5, start=5.0)
+
+
+def _drive(tmp_path_factory, road, name):
+    m = integrate(Car(), Effects(), road, speed=SPEED, t_bump=1.5, duration=5.0, rtol=1e-9,
+                  atol=1e-11)
+    s = measure(m, Effects(), CHAINS["phone100_lpf40"], seed=3)
+    bag = write_bag(tmp_path_factory.mktemp(name) / "bag", s)
+    return drive_from_imu(read_imu(bag), SPEED, name=name)
+
+
+@pytest.fixture(scope="module")
+def hump_drive(tmp_path_factory):
+    return _drive(tmp_path_factory, TableHump(height=0.06, length=0.6, ramp=0.15), "hump")
+
+
+@pytest.fixture(scope="module")
+def bump_drive(tmp_path_factory):
+    return _drive(tmp_path_factory, ParabolaBump(height=0.04, width=0.4), "bump")
+
+
+def test_unknown_road_in_a_scenario_dict_is_a_first_guess():
+    r = road_from_dict({"type": "unknown", "height": 0.06, "length": 0.7, "start": 3.0})
+    assert isinstance(r, UnknownRoad)
+    assert r.to_dict() == {"type": "unknown", "height": 0.06, "length": 0.7, "start": 3.0}
+    # tools that take the road as given see the guess as the parabolic bump
+    assert r.features == [(3.0, 3.7)]
+    assert r(3.35) == pytest.approx(0.06)
+    with pytest.raises(ValueError, match="length"):
+        road_from_dict({"type": "unknown", "length": -1})
+
+
+def test_every_family_builds_the_road_of_its_parameters():
+    for fam in FAMILIES:
+        m = RoadModel(fam, start=2.0, x0={"height": 0.05, "length": 0.8, "ramp": 0.25})
+        r = m.road
+        assert r.features[0][0] == pytest.approx(2.0)
+        peak = np.max(np.abs(r(np.linspace(1.0, 4.0, 30001))))
+        assert peak == pytest.approx(0.05, rel=1e-3), fam
+        if "length" in m.names and fam != "ramp":
+            assert r.features[0][1] == pytest.approx(2.8), fam
+    hump = RoadModel("hump", 0.0, {"height": 0.06, "length": 0.6, "ramp": 0.25}).road
+    assert (hump.ramp, hump.plateau) == pytest.approx((0.15, 0.3))
+    with pytest.raises(ValueError, match="family"):
+        RoadModel("speedbump")
+
+
+def test_a_flat_hump_is_named_and_sized(hump_drive):
+    res = calibrate(hump_drive, START, GUESS, ["kfs", "bf"])
+    shape = res.road_shape
+    assert shape.family == "hump"
+    rows = {r["family"]: r for r in shape.table}
+    # every family was tried and reported (or said why not)
+    assert set(rows) == set(FAMILIES)
+    assert rows["bump"]["delta_bic"] > 100  # the parabola of the same size is far worse
+    est = res.estimates
+    assert est["road.height"] == pytest.approx(0.06, rel=0.03)
+    assert est["road.length"] == pytest.approx(0.6, rel=0.05)
+    assert est["road.ramp"] * est["road.length"] == pytest.approx(0.15, rel=0.15)
+    assert est["kfs"] == pytest.approx(100_000, rel=0.03)
+    assert est["bf"] == pytest.approx(5_000, rel=0.05)
+    assert res.s2 < 1.5  # the fitted road explains the data down to the noise
+    d = res.to_dict()
+    assert d["road"]["type"] == "hump" and d["road_shape"]["family"] == "hump"
+
+
+def test_a_parabolic_bump_is_still_named_parabolic(bump_drive):
+    shape = fit_road_shape(bump_drive, START, GUESS, ["kfs", "bf"],
+                           families=["bump", "hump", "cushion"])
+    assert shape.family == "bump"
+    assert shape.best.estimates["road.height"] == pytest.approx(0.04, rel=0.03)
+    assert shape.best.estimates["road.length"] == pytest.approx(0.4, rel=0.05)
+    assert all(r["delta_bic"] > 10 for r in shape.table if r["family"] != "bump")
+    # the fitted road is what predictions use
+    pred = shape.best.predictions()[0]["accel_z"]
+    assert np.sqrt(np.mean((pred - bump_drive.channels["accel_z"]) ** 2)) < 0.05
