@@ -106,3 +106,50 @@ class RoughRoad:
             h2, s2 = self.on_top.height_slope(x, patch_length)
             h, s = h + h2, s + s2
         return (float(h), float(s)) if np.ndim(x) == 0 else (h, s)
+
+
+def write_drive_bag(path, samples, speed_t, speed, *, epoch: int = 1_767_225_600):
+    """A rosbag2 (sqlite3) with the phone's ``/imu`` (``sensor_msgs/msg/Imu``) and a GPS-like
+    ``/speed`` (``geometry_msgs/msg/TwistStamped``, forward speed in ``twist.linear.x``),
+    header stamps on one wall-clock epoch; ``samples`` as :func:`indep.sensor.measure` gives."""
+    from pathlib import Path
+
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    ts = get_typestore(Stores.ROS2_JAZZY)
+    T = ts.types
+    imu_t, tw_t = "sensor_msgs/msg/Imu", "geometry_msgs/msg/TwistStamped"
+    Header, Time = T["std_msgs/msg/Header"], T["builtin_interfaces/msg/Time"]
+    Quat, V3 = T["geometry_msgs/msg/Quaternion"], T["geometry_msgs/msg/Vector3"]
+
+    def stamp(s):
+        ns = int(epoch * 1_000_000_000 + round(float(s) * 1e9))
+        return ns, Header(stamp=Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000),
+                          frame_id="phone")
+
+    cov = np.zeros(9)
+    msgs = []
+    for i, st in enumerate(samples.stamps):
+        ns, h = stamp(st)
+        a, g = samples.accel[i], samples.gyro[i]
+        m = T[imu_t](header=h, orientation=Quat(x=0.0, y=0.0, z=0.0, w=1.0),
+                     orientation_covariance=np.array([-1.0] + [0.0] * 8),
+                     angular_velocity=V3(x=float(g[0]), y=float(g[1]), z=float(g[2])),
+                     angular_velocity_covariance=cov,
+                     linear_acceleration=V3(x=float(a[0]), y=float(a[1]), z=float(a[2])),
+                     linear_acceleration_covariance=cov)
+        msgs.append((ns, "imu", m))
+    for st, v in zip(speed_t, speed, strict=True):
+        ns, h = stamp(st)
+        m = T[tw_t](header=h, twist=T["geometry_msgs/msg/Twist"](
+            linear=V3(x=float(v), y=0.0, z=0.0), angular=V3(x=0.0, y=0.0, z=0.0)))
+        msgs.append((ns, "speed", m))
+    msgs.sort(key=lambda x: x[0])
+    with Writer(Path(path), version=9, storage_plugin=StoragePlugin.SQLITE3) as w:
+        conns = {"imu": w.add_connection("/imu", imu_t, typestore=ts),
+                 "speed": w.add_connection("/speed", tw_t, typestore=ts)}
+        types = {"imu": imu_t, "speed": tw_t}
+        for ns, k, m in msgs:
+            w.write(conns[k], ns + 2_000_000, ts.serialize_cdr(m, types[k]))
+    return Path(path)

@@ -213,9 +213,10 @@ class FitResult:
             speed = d.speed * nuis.get("speed_scale", 1.0)
             t_ref = prob.t_ref(di, nuis)
             road = self.road if self.road is not None else prob.road
+            effs = list(self.effects) + prob.extra_effects[di]
             resp = simulate_aligned(self.vehicle, road, [speed], prob.durations[di],
-                                    self.effects, rate=prob.sim_rate, t_ref=t_ref)[0]
-            out.append(predict_channels(resp, d.t, nuis, list(d.channels), self.effects,
+                                    effs, rate=prob.sim_rate, t_ref=t_ref)[0]
+            out.append(predict_channels(resp, d.t, nuis, list(d.channels), effs,
                                         prob.mount, t_ref, prob.sensor))
         return out
 

@@ -56,6 +56,10 @@ class Drive:
     #: what was done to the samples given: ``out_of_order`` stamps sorted, ``duplicates`` and
     #: ``non_finite`` samples dropped (counts carried through copies of the drive)
     input_report: dict = field(default_factory=dict)
+    #: the measured speed (:class:`halfcar.speedprofile.SpeedProfile`, e.g. the bag's
+    #: ``/speed``), or None: constant ``speed``. With one the model's tyre follows its
+    #: integral and its acceleration pitches the body (:func:`halfcar.speedprofile.drive_effects`)
+    speed_profile: object = None
 
     def __post_init__(self):
         self.t = np.asarray(self.t, dtype=float)
@@ -138,7 +142,7 @@ class Drive:
         """A copy with the per-channel noise std ``noise`` (this drive is not altered)."""
         return Drive(self.t, dict(self.channels), self.speed, self.name,
                      None if noise is None else dict(noise), dict(self.absent),
-                     dict(self.input_report))
+                     dict(self.input_report), self.speed_profile)
 
     def window(self, start=None, end=None) -> Drive:
         m = np.ones(self.t.shape, bool)
@@ -151,7 +155,8 @@ class Drive:
                            f"{int(m.sum())} samples (the record spans {self.t[0]:.2f} .. "
                            f"{self.t[-1]:.2f} s); at least 10 are needed")
         return Drive(self.t[m], {k: v[m] for k, v in self.channels.items()}, self.speed,
-                     self.name, self.noise, dict(self.absent), dict(self.input_report))
+                     self.name, self.noise, dict(self.absent), dict(self.input_report),
+                     self.speed_profile)
 
     def with_channels(self, channels) -> Drive:
         """A copy holding only ``channels`` (each must be measured)."""
@@ -161,7 +166,13 @@ class Drive:
             raise FitError(f"drive {self.name!r} has no channel {missing} (it has "
                            f"{list(self.channels)}" + (f"; {why}" if why else "") + ")")
         return Drive(self.t, {c: self.channels[c] for c in channels}, self.speed, self.name,
-                     self.noise, dict(self.absent), dict(self.input_report))
+                     self.noise, dict(self.absent), dict(self.input_report),
+                     self.speed_profile)
+
+    def with_speed_profile(self, profile) -> Drive:
+        """A copy whose model follows the measured speed ``profile`` (None: constant speed)."""
+        return Drive(self.t, dict(self.channels), self.speed, self.name, self.noise,
+                     dict(self.absent), dict(self.input_report), profile)
 
 
 def drive_from_imu(imu: ImuSeries, speed: float, *, name: str = "drive",

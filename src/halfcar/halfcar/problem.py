@@ -35,6 +35,7 @@ from .params import PARAM_NAMES, PARAM_UNITS, VehicleParams
 from .road import Road
 from .scenario import DEFAULT_NUISANCE, ESTIMATE_CHANNELS, IMU_CHANNELS, NUISANCE_NAMES
 from .sensor import CUTOFF_BOUNDS, CUTOFF_START, SensorChain
+from .speedprofile import drive_effects
 
 # forward-difference step in scaled coordinates (1e-4 gave 0.7 % truncation error on the
 # speed-scale column with the exact solver; the solver is exact to ~1e-12, so 1e-5 is safe)
@@ -77,6 +78,29 @@ class ParamSpec:
 
     def dx_dz(self, z):
         return self.to_x(z) if self.transform == "log" else self.scale
+
+
+def _locate(drive, vehicle, road, effects, mount, sim_rate, sigma, sensor) -> float:
+    """Starting bump arrival of one drive (:func:`locate_bump`).
+
+    A drive with a measured speed profile is located at constant speed, first the
+    profile's median speed, then the speed it has at that arrival (the front-to-rear
+    delay is what the shift search matches); the fit then refines it with the profile.
+    """
+    prof = getattr(drive, "speed_profile", None)
+    if prof is None:
+        return locate_bump(drive, vehicle, road, effects, mount, sim_rate=sim_rate,
+                           sigma=sigma, sensor=sensor)["t_bump"]
+    scale = drive.speed / max(float(np.median(prof.speed)), 1e-9)
+    v = float(np.median(prof.speed_at(drive.t)))
+    tb = None
+    for _ in range(2):
+        flat = drive.with_speed_profile(None)
+        flat.speed = max(v * scale, 0.1)
+        tb = locate_bump(flat, vehicle, road, effects, mount, sim_rate=sim_rate, sigma=sigma,
+                         sensor=sensor)["t_bump"]
+        v = float(prof.speed_at(tb))
+    return tb
 
 
 def road_specs(model) -> list[ParamSpec]:
@@ -247,9 +271,12 @@ class FitProblem:
         self.sim_rate = sim_rate
         self.channels = [list(d.channels) for d in self.drives]
         self.sigma = [d.noise_std() for d in self.drives]
+        # per drive: the effects its own measurement adds (a measured speed profile)
+        self.extra_effects = [drive_effects(d, self.effects)[len(self.effects):]
+                              for d in self.drives]
         if t_bump0 is None:
-            t_bump0 = [locate_bump(d, vehicle, road, self.effects, self.mount, sim_rate=sim_rate,
-                                   sigma=s, sensor=self.sensor)["t_bump"]
+            t_bump0 = [_locate(d, vehicle, road, self.effects, self.mount, sim_rate, s,
+                               self.sensor)
                        for d, s in zip(self.drives, self.sigma, strict=True)]
         self.nuisance = tuple(nuisance)
         self.specs = build_specs(list(parameters), vehicle, self.effects, len(self.drives),
@@ -271,12 +298,13 @@ class FitProblem:
         self.durations, self.t_refs = [], []
         # with an effect acting before the bump the simulation starts with the recording
         self.full_lead = needs_full_lead(self.effects)
+        self.full_leads = [needs_full_lead(self.effects + x) for x in self.extra_effects]
         feats = road.features
         bump_len = (feats[-1][1] - feats[0][0]) if feats else 0.0
         if self.road_model is not None:
             bump_len = max(bump_len, self.road_model.max_length)
         L = float(np.max(np.asarray(vehicle.wheelbase)))
-        for d, tb in zip(self.drives, t_bump0, strict=True):
+        for d, tb, lead in zip(self.drives, t_bump0, self.full_leads, strict=True):
             span = d.t[-1] - (tb - T_BUMP_HALF_WINDOW) + T_REF
             if settle_time is not None and feats:
                 # after the rear tyre has left the last feature and the body has settled the
@@ -285,7 +313,7 @@ class FitProblem:
                 span = min(span, T_REF + T_BUMP_HALF_WINDOW + (L + bump_len) / v_min
                            + settle_time)
             self.t_refs.append(T_REF)
-            self.durations.append((d.t[-1] - d.t[0] + 0.1) if self.full_lead
+            self.durations.append((d.t[-1] - d.t[0] + 0.1) if lead
                                   else max(span, T_REF + 1.0) + 0.1)
             # a Jacobian simulates one parameter set per fitted coordinate at once
             require_simulation(self.durations[-1], sim_rate, len(self.specs) + 1,
@@ -350,7 +378,9 @@ class FitProblem:
         rows = [[] for _ in Z]
         for di, d in enumerate(self.drives):
             keys, groups = {}, {}
+            extra = self.extra_effects[di]
             for (veh, effs, nuis), rk in zip(unpacked, road_keys, strict=True):
+                effs = effs + extra if extra else effs
                 speed = d.speed * nuis[di].get("speed_scale", 1.0)
                 t_ref = self.t_ref(di, nuis[di])
                 key = self._sim_key(veh, effs, speed) + (t_ref, rk)
@@ -361,6 +391,7 @@ class FitProblem:
             responses = {rk: self._simulate_groups(g, di, roads[rk]) for rk, g in groups.items()}
             cache = {}
             for k, ((veh, effs, nuis), rk) in enumerate(zip(unpacked, road_keys, strict=True)):
+                effs = effs + extra if extra else effs
                 speed = d.speed * nuis[di].get("speed_scale", 1.0)
                 t_ref = self.t_ref(di, nuis[di])
                 g_rk, g_i = keys[self._sim_key(veh, effs, speed) + (t_ref, rk)]
@@ -379,7 +410,7 @@ class FitProblem:
         an effect that acts before the bump the simulation starts exactly with the
         recording, so ``t_ref`` follows ``t_bump``.
         """
-        if self.full_lead:
+        if self.full_leads[di]:
             return float(nuis["t_bump"] - self.drives[di].t[0])
         return self.t_refs[di]
 
@@ -387,7 +418,7 @@ class FitProblem:
         """One response per (vehicle, effects, speed) group, batched where possible."""
         road = self.road if road is None else road
         self.n_simulations += len(groups)
-        if not self.effects:
+        if not groups[0][1]:
             batch = VehicleParams.stack([g[0] for g in groups]) if len(groups) > 1 else groups[0][0]
             return simulate_aligned(batch, road, [g[2] for g in groups],
                                     self.durations[di], (), rate=self.sim_rate,

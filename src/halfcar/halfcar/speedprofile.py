@@ -20,8 +20,9 @@ How a solver consumes them (the solver owns that code; nothing here simulates):
   road ``wheelbase`` behind the front, i.e. ``wheelbase / v(t)`` later at the
   *current* speed, which :func:`wheel_inputs` gets right by construction;
 * pitch moment: braking/driving forces act at the ground, ``h_cg`` below the CoG:
-  ``M_y(t) = -m3 a_x(t) h_cg`` on the pitch equation (nose-down when braking, as
-  :class:`halfcar.effects.library.BrakingPitch` does for a constant deceleration);
+  ``M(t) = m3 a_x(t) h_cg`` on the pitch equation (paper sign, + nose-up: nose-down when
+  braking, ``a_x < 0``, as :class:`halfcar.effects.library.BrakingPitch` does for a
+  constant deceleration);
 * accelerometer x: ``halfcar.imu.synthesize_imu(..., longitudinal_acceleration=a_x)``.
 
 The profile is a value object: it never changes the arrays it was given.
@@ -217,3 +218,82 @@ def read_speed_profile(path, topic: str | None = None, *,
         return None
     return SpeedProfile.from_samples(sp.t, np.abs(sp.speed),
                                      source=f"{conn.name} ({sp.meta['msgtype']})")
+
+
+# -- the measured speed as an input of the model ------------------------------------------
+
+#: Default height of the CoG above the ground (m) for the pitch moment of a measured
+#: acceleration (the braking_pitch effect's default).
+CG_HEIGHT = 0.6
+
+
+def speed_effect(profile: SpeedProfile, t0: float, v_ref: float, h_cg: float = CG_HEIGHT):
+    """The measured speed as an effect of the model (:mod:`halfcar.effects` hooks).
+
+    Simulation time ``t`` is the recording's ``t0 + t`` (the aligned simulation of a drive
+    with a speed profile starts with its first sample). The front tyre moves by the
+    profile's integral, the body feels the pitch moment ``m3 a_x h_cg`` of the smoothed
+    longitudinal acceleration ``a_x`` and the accelerometer's x axis reads ``a_x``. The
+    simulation speed passed to the hooks over ``v_ref`` (the drive's nominal speed) scales
+    the profile: the ``speed_scale`` nuisance scales the measured speed. Returns an
+    instance of a class made for this profile (so that batched copies keep it); it is not
+    in the effect registry (the diagnosis never proposes it).
+    """
+    from .effects import Effect, EffectParameter
+
+    if not (np.isfinite(v_ref) and v_ref > 0):
+        raise ValueError(f"speed effect: v_ref must be > 0 m/s; got {v_ref!r}")
+
+    class MeasuredSpeed(Effect):
+        """The measured speed profile: road position, pitch moment and accelerometer x."""
+
+        name = "measured_speed"
+        # the speed at the first sample has been changing for a while: start in equilibrium
+        starts_in_equilibrium = True
+        parameters = {"h_cg": EffectParameter(float(h_cg), 0.0, 1.5, "m",
+                                              "CoG height above the ground", fit=False)}
+
+        def _scale(self, speed):
+            return np.asarray(speed, dtype=float) / v_ref
+
+        def front_position(self, ctx, t, x0, speed):
+            t = np.asarray(t, dtype=float)
+            travelled = profile.position(t + t0) - profile.position(np.array(t0))
+            return x0 + self._scale(speed) * travelled[None, :]
+
+        def longitudinal_acceleration(self, ctx, t, x0, speed):
+            # a recording runs a little past its last speed fix: the acceleration there is
+            # the last one estimated (zero outside the samples would be a step)
+            t = np.clip(np.asarray(t, dtype=float) + t0, profile.t[0], profile.t[-1])
+            return self._scale(speed) * profile.acceleration(t)[None, :]
+
+        def external_force(self, ctx, t, u, udot):
+            a = self.longitudinal_acceleration(ctx, t, 0.0, ctx.speed)
+            a = np.broadcast_to(a, (ctx.batch, np.size(t)))
+            F = np.zeros(a.shape + (4,))
+            F[..., 3] = ctx.p["m3"] * a * ctx.v["h_cg"]
+            return F
+
+    MeasuredSpeed.profile, MeasuredSpeed.t0, MeasuredSpeed.v_ref = profile, float(t0), v_ref
+    return MeasuredSpeed()
+
+
+def drive_effects(drive, effects=()) -> list:
+    """``effects`` plus the drive's measured speed (:func:`speed_effect`) when it has one.
+
+    The one place a :class:`halfcar.measured.Drive`'s ``speed_profile`` becomes a model
+    input; every tool simulating a drive passes its effects through here (twice is
+    harmless: a list holding the drive's speed already is returned as it is). Refuses a
+    second speed profile (an effect such as ``braking_pitch`` that moves the tyre itself).
+    """
+    effects = list(effects)
+    prof = getattr(drive, "speed_profile", None)
+    if prof is None or any(getattr(e, "profile", None) is prof for e in effects):
+        return effects  # constant speed, or the drive's speed is in already
+    other = [e.name for e in effects if hasattr(e, "overrides") and e.overrides("front_position")]
+    if other:
+        from .measured import FitError
+
+        raise FitError(f"drive {drive.name!r} has a measured speed ({prof.source}) and the "
+                       f"effect {other[0]!r} moves the tyre too; drop one of them")
+    return effects + [speed_effect(prof, float(drive.t[0]), float(drive.speed))]

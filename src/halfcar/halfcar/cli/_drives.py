@@ -30,6 +30,9 @@ def add_drive_arguments(p, *, many: bool):
     p.add_argument("--events", dest="events", metavar="all|N,M",
                    help="a long recording: analyse these road events (all: every event; "
                         "fit calibrates one vehicle on them jointly)")
+    p.add_argument("--constant-speed", action="store_true",
+                   help="ignore the bag's speed topic (/speed): simulate at the scenario's "
+                        "constant speed")
     p.add_argument("--force", action="store_true", help="replace existing output files")
 
 
@@ -105,8 +108,35 @@ def load_drives(args, scenario, effects):
                 raise UserError("--events works on the raw IMU channels; drop --estimator")
             drives.extend(event_drives(args, imu, bag, scenario))
         else:
-            drives.append(_to_drive(args, imu, scenario, bag.name))
+            drives.append(_with_measured_speed(args, _to_drive(args, imu, scenario, bag.name),
+                                               bag, imu))
     return drives, [str(b) for b in bags]
+
+
+def _with_measured_speed(args, drive, bag, imu):
+    """The drive with the bag's measured speed (halfcar.speedprofile) as an input of the
+    model, when the bag has a speed topic covering the drive and --constant-speed is not
+    given; says which it used."""
+    if getattr(args, "constant_speed", False) or getattr(args, "estimator", False):
+        return drive
+    from ..bagio import BagError
+    from ..speedprofile import read_speed_profile
+
+    try:
+        prof = read_speed_profile(bag, offset_ns=imu.meta.get("time_offset_ns", 0))
+    except (BagError, ValueError) as exc:
+        raise UserError(f"{bag}: speed topic: {exc}") from None
+    if prof is None or len(prof) < 2:
+        return drive
+    if prof.t[0] > drive.t[0] + 1.0 or prof.t[-1] < drive.t[-1] - 1.0:
+        print(f"[speed] {bag.name}: {prof.source} covers {prof.t[0]:.1f} .. {prof.t[-1]:.1f} s, "
+              f"not the drive's {drive.t[0]:.1f} .. {drive.t[-1]:.1f} s: constant speed "
+              f"{drive.speed:g} m/s used", flush=True)
+        return drive
+    print(f"[speed] {bag.name}: the model follows the measured speed {prof.source} "
+          f"({prof.speed.min():.2f} .. {prof.speed.max():.2f} m/s; --constant-speed to ignore it)",
+          flush=True)
+    return drive.with_speed_profile(prof)
 
 
 def _require_finite(bag, imu):
