@@ -85,6 +85,7 @@ from .problem import (  # noqa: F401
     build_specs,
     coarse_start,
     profile_scan,
+    t_bump_scan,
 )
 from .road import Road
 from .scenario import DEFAULT_NUISANCE, ESTIMATE_CHANNELS, Scenario
@@ -131,6 +132,13 @@ class FitResult:
     road: Road | None = None
     #: :class:`halfcar.roadfit.RoadShapeResult` when the road's shape family was chosen
     road_shape: object = field(default=None, repr=False)
+    #: the fit vector (scaled space) of the result, for :meth:`FitProblem.raw_residuals`
+    problem_z: np.ndarray | None = field(default=None, repr=False)
+    #: per drive: channel -> :class:`halfcar.noisemodel.ARNoise` the residual was whitened by
+    noise_model: list = field(default_factory=list)
+    #: per drive: channel -> sum of squared innovations (SI units squared) of the channels
+    #: whitened by a noise model (their likelihood in :meth:`bic`)
+    innovation_ss: list = field(default_factory=list)
 
     @property
     def status(self) -> str:
@@ -145,13 +153,18 @@ class FitResult:
 
         Gaussian likelihood with one unknown noise variance per channel and
         drive (profiled out): ``sum_c n_c ln(SS_c / n_c) + k ln N`` with ``k`` the
-        fitted parameters plus the channel variances. Unlike ``chi2`` it does
+        fitted parameters plus the channel variances. A channel whitened by a coloured
+        noise model (:mod:`halfcar.noisemodel`, fixed during the fit) enters by the sum of
+        its squared innovations instead. Unlike ``chi2`` it does
         not depend on the whitening weights, which each fit re-estimates.
         """
         terms, n_var = 0.0, 0
         for di, ss in enumerate(self.residual_ss):
             n = self.problem.drives[di].t.size if self.problem else self.n_samples
-            for v in ss.values():
+            # a channel of coloured noise: the AR likelihood, through its innovations
+            inn = self.innovation_ss[di] if di < len(self.innovation_ss) else {}
+            for c, v in ss.items():
+                v = inn.get(c, v)
                 terms += n * math.log(max(v, 1e-300) / n)
                 n_var += 1
         return float(terms + (self.n_parameters + n_var) * math.log(max(self.n_samples, 1)))
@@ -199,6 +212,7 @@ class FitResult:
             "n_samples": self.n_samples, "residual_ss": self.residual_ss,
             "bic": self.bic(), "aic": self.aic(),
             "road": self.road.to_dict() if self.road is not None else None,
+            "noise_model": [{c: m.to_dict() for c, m in nm.items()} for nm in self.noise_model],
             **({"road_shape": self.road_shape.to_dict()} if self.road_shape is not None
                else {}),
         }
@@ -251,7 +265,8 @@ def calibrate(drives, vehicle: VehicleParams, road, parameters=("kfs", "krs", "b
               *, effects=(), nuisance=DEFAULT_NUISANCE, mount: ImuMount | None = None,
               bounds=None, t_bump0=None, max_evaluations: int = 2000, reweight: bool = True,
               sim_rate: float = SIM_RATE, progress=None, coarse: bool = True,
-              sensor: SensorChain | None = None, nuisance0=None) -> FitResult:
+              sensor: SensorChain | None = None, nuisance0=None,
+              noise: str = "white") -> FitResult:
     """Fit model parameters and nuisance terms to one or more drives.
 
     Parameters
@@ -280,6 +295,12 @@ def calibrate(drives, vehicle: VehicleParams, road, parameters=("kfs", "krs", "b
         (0.25x .. 2.5x of the start about the effect's off value, one batched
         evaluation) and start from the best; guards against the local minima of
         effects with thresholds or speed profiles.
+    noise : ``"white"`` (default): each channel's residual is weighted by one noise std
+        (or by the drive's own ``noise_model`` where it has one); ``"coloured"``: a
+        first white fit, then an AR noise model of each channel's residual on the quiet
+        stretches away from the bump (:func:`halfcar.noisemodel.coloured_drives`: a
+        rough road's background), and the fit again whitened by it. The result's
+        ``noise_model`` holds the models.
 
     Raises
     ------
@@ -289,13 +310,37 @@ def calibrate(drives, vehicle: VehicleParams, road, parameters=("kfs", "krs", "b
     from .road import UnknownRoad
     from .roadfit import RoadModel, _height_scan, fit_road_shape
 
+    if noise not in ("white", "coloured"):
+        raise FitError(f"noise must be 'white' or 'coloured'; got {noise!r}")
+    opts = dict(effects=effects, nuisance=nuisance, mount=mount, bounds=bounds,
+                max_evaluations=max_evaluations, reweight=reweight, sim_rate=sim_rate,
+                progress=progress, coarse=coarse, sensor=sensor)
+    if noise == "coloured" and not isinstance(road, UnknownRoad):
+        from .noisemodel import coloured_drives
+
+        first = calibrate(drives, vehicle, road, parameters, t_bump0=t_bump0,
+                          nuisance0=nuisance0, **opts)
+        coloured = coloured_drives(first)
+        (progress or (lambda m: None))(
+            "coloured noise: AR orders " + "; ".join(
+                ", ".join(f"{c} {m.order}" for c, m in d.noise_model.items())
+                for d in coloured) + "; fitting again whitened by them")
+        if isinstance(road, RoadModel):  # its shape from the first fit
+            road = road.with_start(**{k.split(".", 1)[1]: v for k, v in
+                                      first.estimates.items() if k.startswith("road.")})
+        res = calibrate(coloured, vehicle, road, parameters,
+                        t_bump0=[n["t_bump"] for n in first.nuisance],
+                        nuisance0=first.nuisance, **opts)
+        res.n_evaluations += first.n_evaluations
+        res.initial_chi2 = first.initial_chi2
+        return res
     if isinstance(road, UnknownRoad):
         # the shape is unknown: fit every family, keep the one of least BIC (halfcar.roadfit)
         return fit_road_shape(drives, vehicle, road, parameters, effects=effects,
                               nuisance=nuisance, mount=mount, bounds=bounds,
                               max_evaluations=max_evaluations, reweight=reweight,
                               sim_rate=sim_rate, progress=progress, coarse=coarse,
-                              sensor=sensor, nuisance0=nuisance0).best
+                              sensor=sensor, nuisance0=nuisance0, noise=noise).best
     t_start = time.perf_counter()
     drives = [drives] if isinstance(drives, Drive) else list(drives)
     say = progress or (lambda msg: None)
@@ -318,6 +363,8 @@ def calibrate(drives, vehicle: VehicleParams, road, parameters=("kfs", "krs", "b
                 f"(was {initial_chi2:.1f})")
     if isinstance(road, RoadModel) and "height" in road.names:
         z = _height_scan(prob, z)
+    if any(prob.noise_models):
+        z = t_bump_scan(prob, z)
     cache = {}
     best = {"chi2": initial_chi2, "z": np.array(prob.z0)}
 
@@ -344,7 +391,8 @@ def calibrate(drives, vehicle: VehicleParams, road, parameters=("kfs", "krs", "b
         return prob.jacobian(zz, f0)
 
     # a noise the user stated is kept; otherwise it is re-estimated after a first fit
-    known = all(d.noise and all(c in d.noise for c in d.channels) for d in drives)
+    known = all(all(c in (d.noise or {}) or c in (d.noise_model or {}) for c in d.channels)
+                for d in drives)
     rounds = 2 if reweight and not known else 1
     converged, res = True, None
     message = ""
@@ -375,14 +423,15 @@ def calibrate(drives, vehicle: VehicleParams, road, parameters=("kfs", "krs", "b
         say(f"round {rnd + 1}: chi-square {2 * res.cost:.1f} after {res.nfev} evaluations")
         if rnd + 1 < rounds:
             # re-whiten each channel of each drive by its residual RMS (model error + noise)
-            r = res.fun
-            new, off = [], 0
-            for di, d in enumerate(drives):
+            raw = prob.unwhiten(res.fun)
+            new = []
+            for di, _d in enumerate(drives):
                 sig = {}
                 for c in prob.channels[di]:
-                    n = d.t.size
-                    rc = r[off:off + n] * prob.sigma[di][c]
-                    off += n
+                    if c in prob.noise_models[di]:
+                        sig[c] = prob.sigma[di][c]  # whitened by its noise model instead
+                        continue
+                    rc = raw[di][c]
                     # robust white-noise level of the residual: a smooth model error
                     # barely enters first differences, so a misfit stays visible in chi2
                     dr = np.diff(rc)
@@ -441,17 +490,19 @@ def calibrate(drives, vehicle: VehicleParams, road, parameters=("kfs", "krs", "b
                      residual_ss=_residual_ss(prob, r), n_samples=int(r.size),
                      converged=converged, max_evaluations=budget,
                      fit_percent_initial=fit_before, fit_percent=_fit_percents(prob, r),
-                     road=prob.road_at(z))
+                     road=prob.road_at(z), problem_z=np.array(z),
+                     noise_model=[dict(m) for m in prob.noise_models],
+                     innovation_ss=_innovation_ss(prob, r))
 
 
 def _fit_percents(prob: FitProblem, r) -> list:
     """Per drive: channel -> fit % (MATLAB compare) of the model behind residual ``r``."""
-    out, off = [], 0
+    out = []
+    raw = prob.unwhiten(r)
     for di, d in enumerate(prob.drives):
         fp = {}
         for c in prob.channels[di]:
-            e = r[off:off + d.t.size] * prob.sigma[di][c]
-            off += d.t.size
+            e = raw[di][c]
             y = d.channels[c]
             den = float(np.linalg.norm(y - y.mean()))
             fp[c] = float(100.0 * (1.0 - np.linalg.norm(e) / den)) if den > 0 else float("nan")
@@ -459,16 +510,22 @@ def _fit_percents(prob: FitProblem, r) -> list:
     return out
 
 
-def _residual_ss(prob: FitProblem, r) -> list:
+def _innovation_ss(prob: FitProblem, r) -> list:
     out, off = [], 0
     for di, d in enumerate(prob.drives):
         ss = {}
         for c in prob.channels[di]:
-            seg = r[off:off + d.t.size] * prob.sigma[di][c]
-            ss[c] = float(seg @ seg)
+            nm = prob.noise_models[di].get(c)
+            if nm is not None:
+                seg = np.asarray(r[off:off + d.t.size]) * nm.sigma
+                ss[c] = float(seg @ seg)
             off += d.t.size
         out.append(ss)
     return out
+
+
+def _residual_ss(prob: FitProblem, r) -> list:
+    return [{c: float(seg @ seg) for c, seg in raw.items()} for raw in prob.unwhiten(r)]
 
 
 def calibrate_scenario(drives, scenario: Scenario, *, parameters=None, effects=None,

@@ -60,6 +60,9 @@ class Drive:
     #: ``/speed``), or None: constant ``speed``. With one the model's tyre follows its
     #: integral and its acceleration pitches the body (:func:`halfcar.speedprofile.drive_effects`)
     speed_profile: object = None
+    #: channel -> :class:`halfcar.noisemodel.ARNoise`: the coloured background noise (a rough
+    #: road) the fit whitens this channel's residual by, instead of the white ``noise`` std
+    noise_model: dict | None = None
 
     def __post_init__(self):
         self.t = np.asarray(self.t, dtype=float)
@@ -142,7 +145,7 @@ class Drive:
         """A copy with the per-channel noise std ``noise`` (this drive is not altered)."""
         return Drive(self.t, dict(self.channels), self.speed, self.name,
                      None if noise is None else dict(noise), dict(self.absent),
-                     dict(self.input_report), self.speed_profile)
+                     dict(self.input_report), self.speed_profile, self.noise_model)
 
     def window(self, start=None, end=None) -> Drive:
         m = np.ones(self.t.shape, bool)
@@ -156,7 +159,7 @@ class Drive:
                            f"{self.t[-1]:.2f} s); at least 10 are needed")
         return Drive(self.t[m], {k: v[m] for k, v in self.channels.items()}, self.speed,
                      self.name, self.noise, dict(self.absent), dict(self.input_report),
-                     self.speed_profile)
+                     self.speed_profile, self.noise_model)
 
     def with_channels(self, channels) -> Drive:
         """A copy holding only ``channels`` (each must be measured)."""
@@ -167,12 +170,24 @@ class Drive:
                            f"{list(self.channels)}" + (f"; {why}" if why else "") + ")")
         return Drive(self.t, {c: self.channels[c] for c in channels}, self.speed, self.name,
                      self.noise, dict(self.absent), dict(self.input_report),
-                     self.speed_profile)
+                     self.speed_profile, self._models_of(channels))
 
     def with_speed_profile(self, profile) -> Drive:
         """A copy whose model follows the measured speed ``profile`` (None: constant speed)."""
         return Drive(self.t, dict(self.channels), self.speed, self.name, self.noise,
-                     dict(self.absent), dict(self.input_report), profile)
+                     dict(self.absent), dict(self.input_report), profile, self.noise_model)
+
+    def with_noise_model(self, model: dict | None) -> Drive:
+        """A copy whose residuals are whitened by ``model`` (channel ->
+        :class:`halfcar.noisemodel.ARNoise`; None: white noise of std ``noise``)."""
+        return Drive(self.t, dict(self.channels), self.speed, self.name, self.noise,
+                     dict(self.absent), dict(self.input_report), self.speed_profile,
+                     None if model is None else dict(model))
+
+    def _models_of(self, channels):
+        if not self.noise_model:
+            return self.noise_model
+        return {c: m for c, m in self.noise_model.items() if c in channels} or None
 
 
 def drive_from_imu(imu: ImuSeries, speed: float, *, name: str = "drive",

@@ -271,6 +271,8 @@ class FitProblem:
         self.sim_rate = sim_rate
         self.channels = [list(d.channels) for d in self.drives]
         self.sigma = [d.noise_std() for d in self.drives]
+        # per drive: channel -> coloured-noise model whitening that channel (halfcar.noisemodel)
+        self.noise_models = [dict(getattr(d, "noise_model", None) or {}) for d in self.drives]
         # per drive: the effects its own measurement adds (a measured speed profile)
         self.extra_effects = [drive_effects(d, self.effects)[len(self.effects):]
                               for d in self.drives]
@@ -398,10 +400,34 @@ class FitProblem:
                 resp = responses[g_rk][g_i]
                 pred = predict_channels(resp, d.t, nuis[di], self.channels[di], effs,
                                         self.mount, t_ref, self.sensor, cache)
-                rows[k].extend((pred[c] - d.channels[c]) / self.sigma[di][c]
+                rows[k].extend(self.whiten(di, c, pred[c] - d.channels[c])
                                for c in self.channels[di])
         self.n_evaluations += len(Z)
         return np.array([np.concatenate(r) for r in rows])
+
+    def whiten(self, di: int, c: str, r) -> np.ndarray:
+        """Whitened residual of channel ``c`` of drive ``di`` from the SI residual ``r``
+        (model - data): by its coloured-noise model when the drive has one, else by the
+        white-noise std ``sigma``. The one place the residual is weighted."""
+        nm = self.noise_models[di].get(c)
+        return r / self.sigma[di][c] if nm is None else nm.whiten(r)
+
+    def unwhiten(self, r) -> list[dict]:
+        """Per drive: channel -> SI residual (model - data) behind the whitened vector ``r``."""
+        out, off = [], 0
+        for di, d in enumerate(self.drives):
+            seg = {}
+            for c in self.channels[di]:
+                e = np.asarray(r[off:off + d.t.size])
+                off += d.t.size
+                nm = self.noise_models[di].get(c)
+                seg[c] = e * self.sigma[di][c] if nm is None else nm.colour(e)
+            out.append(seg)
+        return out
+
+    def raw_residuals(self, z) -> list[dict]:
+        """Per drive: channel -> SI residual (model - data) at fit vector ``z``."""
+        return self.unwhiten(self.residuals(z))
 
     def t_ref(self, di: int, nuis: dict) -> float:
         """Simulation time of the bump arrival for drive ``di``.
@@ -552,3 +578,26 @@ def coarse_start(prob: FitProblem, z0, factors=(0.25, 0.5, 1.0, 1.6, 2.5), max_r
     best = int(np.argmin(chi))
     return rows[best], float(np.sum(R[best] ** 2))
 
+
+
+def t_bump_scan(prob: FitProblem, z0, n: int = 241):
+    """Each drive's bump arrival on a grid over its whole window (biases removed), best kept.
+
+    A residual whitened by a coloured-noise model weighs the fast part of the response
+    most, so its chi-square is sharp in ``t_bump`` and has side minima a local fit from
+    a white fit's alignment does not leave. Shifting the arrival re-uses one simulation
+    (the output is shifted), so the ``n`` grid points cost one batched evaluation.
+    """
+    z0 = np.array(z0, float)
+    tbi = {s.drive: i for i, s in enumerate(prob.specs) if s.name == "t_bump"}
+    if not tbi:
+        return z0
+    offs = np.linspace(-T_BUMP_HALF_WINDOW, T_BUMP_HALF_WINDOW, n)
+    rows = np.repeat(z0[None], n, axis=0)
+    for i in tbi.values():
+        sp = prob.specs[i]
+        rows[:, i] = np.clip((sp.x0 + offs - sp.x0) / sp.scale, prob.lower[i], prob.upper[i])
+    chi = _bias_free_chi(prob, prob.residuals_batch(rows))  # (n, drives)
+    for d, i in tbi.items():
+        z0[i] = rows[int(np.argmin(chi[:, d])), i]
+    return z0
