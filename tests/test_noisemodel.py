@@ -18,10 +18,14 @@ from halfcar.fit import FitError, calibrate, drive_from_imu
 from halfcar.noisemodel import ARNoise, coloured_drives, estimate_noise, fit_ar, quiet_mask
 from halfcar.params import VehicleParams
 from halfcar.road import ParabolicBump
+from halfcar.scenario import DEFAULT_NUISANCE
 
 SPEED = 5.0
 START = VehicleParams().replace(kfs=110_000.0, bf=4_500.0)
 BUMP = ParabolicBump(start=20.0)
+#: the phone's 40 Hz low-pass is unknown to the model: fitted (whitening weighs the wheel-hop
+#: band, where its phase lag would otherwise pull the damping down by ~13 %)
+NUISANCE = (*DEFAULT_NUISANCE, "sensor_cutoff")
 
 
 @pytest.fixture(scope="module")
@@ -36,8 +40,9 @@ def rough_drive(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def fits(rough_drive):
-    white = calibrate(rough_drive, START, BUMP, ["kfs", "bf"])
-    coloured = calibrate(rough_drive, START, BUMP, ["kfs", "bf"], noise="coloured")
+    white = calibrate(rough_drive, START, BUMP, ["kfs", "bf"], nuisance=NUISANCE)
+    coloured = calibrate(rough_drive, START, BUMP, ["kfs", "bf"], noise="coloured",
+                         nuisance=NUISANCE)
     return white, coloured
 
 
@@ -86,8 +91,10 @@ def test_rough_road_fits_to_noise_once_the_background_is_coloured(fits, rough_dr
     assert nm["accel_z"].order >= 4  # the body and wheel-hop resonances
     assert nm["accel_z"].marginal_std > 2 * nm["accel_z"].sigma  # strongly coloured
     e = coloured.estimates
+    # kfs: its standard error is ~12 % here (the body mode is where the background is)
     assert e["kfs"] == pytest.approx(100_000, rel=0.2)
-    assert e["bf"] == pytest.approx(5_000, rel=0.15)
+    assert e["bf"] == pytest.approx(5_000, rel=0.06)
+    assert abs(e["bf"] - 5_000) < 2 * coloured.errors["bf"]
     # white weights miss the damping by far more
     assert abs(white.estimates["bf"] - 5_000) > 2 * abs(e["bf"] - 5_000)
     assert e["t_bump[0]"] == pytest.approx(3.0, abs=0.02)
@@ -103,7 +110,7 @@ def test_the_noise_model_rides_on_the_drive_and_is_held(fits, rough_drive):
     assert drives[0].window(1.0, 9.0).noise_model is drives[0].noise_model
     assert set(drives[0].with_channels(["accel_z"]).noise_model) == {"accel_z"}
     # a later fit on these drives keeps the model fixed (no re-estimate, no reweight)
-    again = calibrate(drives, START, BUMP, ["kfs", "bf"])
+    again = calibrate(drives, START, BUMP, ["kfs", "bf"], nuisance=NUISANCE)
     assert again.noise_model[0] is not None
     assert again.noise_model[0]["accel_z"] is drives[0].noise_model["accel_z"]
     with pytest.raises(FitError, match="noise"):

@@ -113,3 +113,19 @@ def test_fit_and_compare_read_the_bags_speed(braking):
     assert got.speed_profile is not None and np.allclose(got.speed_profile.speed, prof.speed)
     off = _with_measured_speed(argparse.Namespace(constant_speed=True), drive, bag, imu)
     assert off.speed_profile is None
+
+
+def test_compare_follows_the_measured_speed_given_its_effects(braking):
+    """compare() with the drive's effects (drive_effects, what compare.py's one-line hook
+    does): the model and the alignment both use the measured speed."""
+    from halfcar.compare import compare
+
+    _, _, prof, drive = braking
+    d = drive.with_speed_profile(prof)
+    truth = VehicleParams()
+    flat = compare(drive, truth, ParabolicBump())
+    followed = compare(d, truth, ParabolicBump(), effects=drive_effects(d, []))
+    rms = [np.sqrt(np.mean((c.model["accel_z"] - c.measured["accel_z"]) ** 2))
+           for c in (flat, followed)]
+    assert rms[1] < rms[0] / 2
+    assert rms[1] < 0.04

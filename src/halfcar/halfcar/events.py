@@ -485,13 +485,15 @@ def event_imu(imu: ImuSeries, event: Event, *, pre: float = PRE_S,
 
 def event_drive(imu: ImuSeries, event: Event, *, pre: float = PRE_S, post: float = POST_S,
                 channels=None, speed: float | None = None, rate: float | None = None,
-                vehicle=None, name: str | None = None):
+                vehicle=None, name: str | None = None, speed_profile=None):
     """An event's sub-drive as a :class:`halfcar.fit.Drive` (for compare / fit / diagnose).
 
     The window's raw samples are decimated to the analysis rate (the longest gap-free
     piece is kept); the channels are ``accel_x``, ``accel_z`` and, when the series has
     a gyro, ``gyro_y``; the speed is the event's (or ``speed``). The road to give
     ``compare`` is the event's shape placed anywhere: its arrival time is fitted.
+    ``speed_profile`` (the bag's measured speed, :class:`~halfcar.speedprofile.SpeedProfile`)
+    rides on the drive when it covers the window: the model then follows it.
     """
     from .fit import drive_from_imu
 
@@ -506,8 +508,12 @@ def event_drive(imu: ImuSeries, event: Event, *, pre: float = PRE_S, post: float
     if v is None:
         raise ValueError(f"event {event.index}: no speed (no speed topic, no axle delay, no "
                          "scenario speed); give speed=")
-    return drive_from_imu(seg, float(v), name=name or f"event {event.index}",
-                          channels=tuple(channels))
+    d = drive_from_imu(seg, float(v), name=name or f"event {event.index}",
+                       channels=tuple(channels))
+    if speed_profile is not None and len(speed_profile) >= 2 and \
+            speed_profile.t[0] <= d.t[0] + 1.0 and speed_profile.t[-1] >= d.t[-1] - 1.0:
+        d = d.with_speed_profile(speed_profile)
+    return d
 
 
 def select_events(events, which) -> list[Event]:

@@ -91,6 +91,8 @@ def _locate(drive, vehicle, road, effects, mount, sim_rate, sigma, sensor) -> fl
     if prof is None:
         return locate_bump(drive, vehicle, road, effects, mount, sim_rate=sim_rate,
                            sigma=sigma, sensor=sensor)["t_bump"]
+    # located at constant speed: without the drive's own speed effect (when given in effects)
+    effects = [e for e in effects if getattr(e, "profile", None) is not prof]
     scale = drive.speed / max(float(np.median(prof.speed)), 1e-9)
     v = float(np.median(prof.speed_at(drive.t)))
     tb = None

@@ -59,7 +59,9 @@ def event_drives(args, imu, bag, scenario):
         print(f"[events] event {e.index}: t = {e.time:.2f} s, {e.kind or 'event'}, speed "
               f"{e.speed:.2f} m/s ({e.speed_source}), confidence {e.confidence:.2f}", flush=True)
         drives.append(event_drive(imu, e, vehicle=scenario.vehicle,
-                                  name=f"{bag.name} event {e.index}"))
+                                  name=f"{bag.name} event {e.index}",
+                                  speed_profile=None if getattr(args, "constant_speed", False)
+                                  else speed))
     return drives
 
 
