@@ -24,12 +24,15 @@ START = VehicleParams().replace(kfs=110_000.0, bf=4_500.0)
 GUESS = UnknownRoad(height_m=0.05, length=0.5, start=5.0)
 
 
-def _drive(tmp_path_factory, road, name):
+def _bag(tmp_path_factory, road, name):
     m = integrate(Car(), Effects(), road, speed=SPEED, t_bump=1.5, duration=5.0, rtol=1e-9,
                   atol=1e-11)
     s = measure(m, Effects(), CHAINS["phone100_lpf40"], seed=3)
-    bag = write_bag(tmp_path_factory.mktemp(name) / "bag", s)
-    return drive_from_imu(read_imu(bag), SPEED, name=name)
+    return write_bag(tmp_path_factory.mktemp(name) / "bag", s)
+
+
+def _drive(tmp_path_factory, road, name):
+    return drive_from_imu(read_imu(_bag(tmp_path_factory, road, name)), SPEED, name=name)
 
 
 @pytest.fixture(scope="module")
@@ -38,8 +41,13 @@ def hump_drive(tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def bump_drive(tmp_path_factory):
-    return _drive(tmp_path_factory, ParabolaBump(height=0.04, width=0.4), "bump")
+def bump_drive_bag(tmp_path_factory):
+    return _bag(tmp_path_factory, ParabolaBump(height=0.04, width=0.4), "bump")
+
+
+@pytest.fixture(scope="module")
+def bump_drive(bump_drive_bag):
+    return drive_from_imu(read_imu(bump_drive_bag), SPEED, name="bump")
 
 
 def test_unknown_road_in_a_scenario_dict_is_a_first_guess():
@@ -97,3 +105,27 @@ def test_a_parabolic_bump_is_still_named_parabolic(bump_drive):
     # the fitted road is what predictions use
     pred = shape.best.predictions()[0]["accel_z"]
     assert np.sqrt(np.mean((pred - bump_drive.channels["accel_z"]) ** 2)) < 0.05
+
+
+def test_halfcar_fit_with_an_unknown_road_in_the_scenario(tmp_path, bump_drive_bag):
+    """The user's path: `road: {type: unknown}` in the scenario, `halfcar fit --json`."""
+    import json
+
+    import yaml
+
+    from halfcar.cli import main
+
+    sc = tmp_path / "s.yaml"
+    sc.write_text(yaml.safe_dump({
+        "speed": SPEED, "vehicle": {"kfs": 110_000.0, "bf": 4_500.0},
+        "road": {"type": "unknown", "height": 0.05, "length": 0.5, "start": 5.0},
+        "fit": {"parameters": ["kfs"]}}))
+    out = tmp_path / "fit.json"
+    assert main(["fit", str(bump_drive_bag), "--scenario", str(sc), "--json", str(out)]) == 0
+    d = json.loads(out.read_text())
+    assert d["road_shape"]["family"] == "bump"
+    assert d["road"]["type"] == "bump"
+    assert d["road"]["height"] == pytest.approx(0.04, rel=0.05)
+    assert d["road"]["width"] == pytest.approx(0.4, rel=0.05)
+    fams = {r["family"] for r in d["road_shape"]["families"]}
+    assert fams == set(FAMILIES)

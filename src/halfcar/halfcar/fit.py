@@ -529,9 +529,11 @@ def _residual_ss(prob: FitProblem, r) -> list:
 
 
 def calibrate_scenario(drives, scenario: Scenario, *, parameters=None, effects=None,
-                       max_evaluations=None, progress=None) -> FitResult:
+                       max_evaluations=None, progress=None, noise: str = "white") -> FitResult:
     """:func:`calibrate` with everything taken from a :class:`~halfcar.scenario.Scenario`
-    (``fit.window``, ``fit.channels``, ``fit.bounds``, ``imu.mount``, ``imu.sensor``)."""
+    (``fit.window``, ``fit.channels``, ``fit.bounds``, ``imu.mount``, ``imu.sensor``);
+    ``noise`` as :func:`calibrate`'s. A scenario road ``{type: unknown}`` fits the road's
+    shape (:mod:`halfcar.roadfit`)."""
     from .effects_loader import build_effects
 
     effs = build_effects(scenario) if effects is None else list(effects)
@@ -547,7 +549,7 @@ def calibrate_scenario(drives, scenario: Scenario, *, parameters=None, effects=N
                      nuisance=scenario.fit.nuisance, mount=scenario.imu.mount,
                      bounds=scenario.fit.bounds,
                      max_evaluations=max_evaluations or scenario.fit.max_evaluations,
-                     progress=progress, sensor=scenario.imu.sensor)
+                     progress=progress, sensor=scenario.imu.sensor, noise=noise)
 
 
 __all__ = ["ESTIMATE_CHANNELS", "Drive", "FitError", "FitProblem", "FitResult", "ParamSpec",

@@ -24,6 +24,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .road import FlatHump, ParabolicBump, Pothole, Ramp, RoundCushion, Step, UnknownRoad
+from .scenario import DEFAULT_NUISANCE
 
 
 @dataclass(frozen=True)
@@ -150,7 +151,8 @@ class RoadShapeResult:
             vals = ", ".join(f"{k} {v:.4g} m" if k != "ramp" else f"ramp {v:.3g}"
                              for k, v in row["values"].items())
             out.append(f"  {row['family']:8s} chi2 {row['chi2']:10.1f}  BIC {row['bic']:10.1f}"
-                       f"  dBIC {row['delta_bic']:+8.1f}  ({vals})")
+                       f"  dBIC {row['delta_bic']:+8.1f}  ({vals})"
+                       + ("" if row.get("converged", True) else " not converged"))
         return out
 
     def to_dict(self) -> dict:
@@ -188,7 +190,7 @@ def _start_for(family: str, drives, vehicle, start: float, height0: float, effec
     return best, why
 
 
-def _height_scan(prob, z, factors=(0.3, 0.5, 0.7, 1.0, 1.4, 2.0, 3.0)):
+def _height_scan(prob, z, factors=(0.3, 0.5, 0.7, 1.0, 1.4, 2.0, 3.0), with_chi=False):
     """Start height of least chi-square (biases removed) over a few factors: one batch."""
     from .problem import _bias_free_chi
 
@@ -200,7 +202,14 @@ def _height_scan(prob, z, factors=(0.3, 0.5, 0.7, 1.0, 1.4, 2.0, 3.0)):
         zz[i] = sp.to_z(min(max(sp.x0 * f, sp.lower * 1.001), sp.upper / 1.001))
         rows.append(zz)
     chi = _bias_free_chi(prob, prob.residuals_batch(np.array(rows))).sum(axis=1)
-    return rows[int(np.argmin(chi))]
+    k = int(np.argmin(chi))
+    return (rows[k], float(chi[k]), float(sp.to_x(rows[k][i]))) if with_chi else rows[k]
+
+
+#: A family whose best start is this many times worse (chi-square) than the best family's
+#: is fitted on :data:`PRUNED_EVALUATIONS` model evaluations only (reported not converged).
+PRUNE_FACTOR = 10.0
+PRUNED_EVALUATIONS = 150
 
 
 def fit_road_shape(drives, vehicle, road=None, parameters=("kfs", "krs", "bf", "br"), *,
@@ -238,7 +247,9 @@ def fit_road_shape(drives, vehicle, road=None, parameters=("kfs", "krs", "bf", "
     from .alignment import SIM_RATE
 
     sim_rate = sim_rate or SIM_RATE
-    table, fits = [], {}
+    from .problem import FitProblem
+
+    table, fits, starts = [], {}, {}
     for fam in names:
         start, why = _start_for(fam, drives, vehicle, float(road.start), float(road.height_m),
                                 effects, mount, sim_rate, sensor)
@@ -248,9 +259,21 @@ def fit_road_shape(drives, vehicle, road=None, parameters=("kfs", "krs", "bf", "
             say(f"road family {fam}: does not align with the data")
             continue
         _, model, t_bump0 = start
+        # its best start (the height of least chi-square), to rank the families before fitting
+        prob = FitProblem(drives, vehicle, model, list(parameters), effects,
+                          opts.get("nuisance", DEFAULT_NUISANCE), mount, opts.get("bounds"),
+                          t_bump0, sim_rate, sensor=sensor)
+        _, chi, h = _height_scan(prob, prob.z0, with_chi=True)
+        starts[fam] = (chi, model.with_start(height=h), t_bump0)
+    best_start = min((c for c, _, _ in starts.values()), default=math.inf)
+    budget = int(opts.get("max_evaluations", 2000))
+    for fam, (chi, model, t_bump0) in sorted(starts.items(), key=lambda kv: kv[1][0]):
+        pruned = chi > PRUNE_FACTOR * best_start
+        fam_opts = {**opts, "t_bump0": t_bump0}
+        if pruned:
+            fam_opts["max_evaluations"] = min(budget, PRUNED_EVALUATIONS)
         try:
-            res = calibrate(drives, vehicle, model, list(parameters),
-                            **{**opts, "t_bump0": t_bump0})
+            res = calibrate(drives, vehicle, model, list(parameters), **fam_opts)
         except FitError as exc:
             table.append({"family": fam, "error": str(exc)[:200],
                           "n_parameters": len(FAMILIES[fam].parameters)})
@@ -261,7 +284,10 @@ def fit_road_shape(drives, vehicle, road=None, parameters=("kfs", "krs", "bf", "
         table.append({"family": fam, "chi2": res.chi2, "reduced_chi2": res.s2,
                       "bic": res.bic(), "values": vals, "road": res.road.to_dict(),
                       "n_parameters": len(FAMILIES[fam].parameters),
-                      "converged": res.converged})
+                      "converged": res.converged, "start_chi2": chi,
+                      **({"note": f"its best start was {chi / best_start:.0f} x worse than "
+                                  f"the best family's: fitted on {PRUNED_EVALUATIONS} "
+                                  "evaluations"} if pruned else {})})
         say(f"road family {fam}: chi-square {res.chi2:.1f}, BIC {res.bic():.1f}")
     if not fits:
         raise FitError("no road family aligns with the data: "

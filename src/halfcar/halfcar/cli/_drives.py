@@ -174,3 +174,33 @@ def check_outputs(outputs, inputs, force: bool):
     from ..outputs import claim_for_run
 
     return claim_for_run(outputs, [p for p in inputs if p and str(p) != "--sim"], force)
+
+
+def add_roadfit_arguments(p):
+    """Options of the road and noise model (halfcar.roadfit, halfcar.noisemodel; docs/roads.md)."""
+    p.add_argument("--fit-road", action="store_true",
+                   help="the bump's shape is unknown: fit its height, length and family "
+                        "(bump, hump, cushion, pothole, step, ramp; chosen by BIC), the "
+                        "scenario's road being the first guess (as road: {type: unknown})")
+    p.add_argument("--noise", choices=("white", "coloured"), default="white",
+                   help="residual weights: white (one noise std per channel) or coloured (an "
+                        "AR model of the background, e.g. a rough road, learned on the quiet "
+                        "stretches; default white)")
+
+
+def roadfit_options(args, scenario):
+    """``(scenario, calibrate keyword arguments)`` as ``--fit-road`` / ``--noise`` ask: a new
+    scenario whose road is unknown (the given one is not altered) and ``noise``."""
+    import dataclasses
+
+    from ..road import UnknownRoad
+
+    if getattr(args, "fit_road", False) and not isinstance(scenario.road, UnknownRoad):
+        r = scenario.road
+        feats = r.features if r is not None else []
+        start = float(feats[0][0]) if feats else 5.0
+        length = float(feats[-1][1] - feats[0][0]) if feats else 0.5
+        height = float(max(abs(getattr(r, "height_m", getattr(r, "depth", 0.05))), 0.005))
+        scenario = dataclasses.replace(scenario, road=UnknownRoad(
+            height_m=height, length=length if length > 0 else 0.5, start=start))
+    return scenario, {"noise": getattr(args, "noise", "white")}
