@@ -115,3 +115,29 @@ def test_the_noise_model_rides_on_the_drive_and_is_held(fits, rough_drive):
     assert again.noise_model[0]["accel_z"] is drives[0].noise_model["accel_z"]
     with pytest.raises(FitError, match="noise"):
         calibrate(rough_drive, START, BUMP, ["kfs"], noise="pink")
+
+
+def test_innovations_and_cli_options(fits, rough_drive):
+    import argparse
+
+    from halfcar.cli._drives import add_roadfit_arguments, roadfit_options
+    from halfcar.noisemodel import innovations
+    from halfcar.road import UnknownRoad
+    from halfcar.scenario import Scenario
+
+    white, _ = fits
+    d = coloured_drives(white)[0]
+    r = np.random.default_rng(2).normal(size=d.t.size)
+    assert np.array_equal(innovations(rough_drive, "accel_z", r), r)  # white: as it is
+    m = d.noise_model["accel_z"]
+    assert np.allclose(innovations(d, "accel_z", m.colour(r)), r * m.sigma)
+
+    p = argparse.ArgumentParser()
+    add_roadfit_arguments(p)
+    sc = Scenario(road=ParabolicBump(height_m=0.04, width=0.4, start=5.0))
+    new, kw = roadfit_options(p.parse_args(["--fit-road", "--noise", "coloured"]), sc)
+    assert kw == {"noise": "coloured"}
+    assert isinstance(new.road, UnknownRoad) and not isinstance(sc.road, UnknownRoad)
+    assert (new.road.height_m, new.road.length, new.road.start) == pytest.approx((0.04, 0.4, 5))
+    same, kw = roadfit_options(p.parse_args([]), sc)
+    assert same is sc and kw == {"noise": "white"}

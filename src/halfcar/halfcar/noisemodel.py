@@ -185,3 +185,12 @@ def coloured_drives(result, drives=None, max_order: int = MAX_ORDER) -> list:
         quiet = quiet_mask(d.t, nu["t_bump"], (L + bump_len) / v)
         out.append(target.with_noise_model(estimate_noise(raw[di], quiet, max_order)))
     return out
+
+
+def innovations(drive, channel: str, residual) -> np.ndarray:
+    """The SI residual of ``channel`` as its likelihood sees it: the AR innovations
+    (``sigma_e`` times the whitened residual) when the drive has a noise model for it,
+    else the residual itself. For a BIC or an RSS per channel on coloured noise."""
+    nm = (getattr(drive, "noise_model", None) or {}).get(channel)
+    r = np.asarray(residual, float)
+    return r if nm is None else nm.whiten(r) * nm.sigma
