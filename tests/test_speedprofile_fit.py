@@ -129,3 +129,21 @@ def test_compare_follows_the_measured_speed_given_its_effects(braking):
            for c in (flat, followed)]
     assert rms[1] < rms[0] / 2
     assert rms[1] < 0.04
+
+
+def test_auto_smoothing_keeps_the_differentiated_noise_small():
+    from halfcar.speedprofile import ACCEL_NOISE, auto_smoothing
+
+    rng = np.random.default_rng(4)
+    t = np.arange(0.0, 30.0, 0.1)
+    for sv in (0.0, 0.01, 0.02, 0.04):
+        v = 8.0 - 0.1 * t + rng.normal(0, sv, t.size)
+        span = auto_smoothing(t, v)
+        prof = SpeedProfile.from_samples(t, v, smoothing="auto")
+        assert prof.smoothing == span
+        a = prof.acceleration(t[30:-30])  # inside: away from the ends
+        assert np.std(a) < 1.6 * ACCEL_NOISE or span == 4.0
+        assert np.mean(a) == pytest.approx(-0.1, abs=0.01)
+    assert auto_smoothing(t, 8.0 - 0.1 * t) == 1.0  # a clean speed keeps the short span
+    with pytest.raises(ValueError, match="auto"):
+        SpeedProfile.from_samples(t, 8.0 - 0.1 * t, smoothing="smooth")

@@ -37,6 +37,33 @@ import scipy.signal
 
 #: Default span (s) of the local fit that differentiates the speed.
 SMOOTHING = 1.0
+#: ``smoothing="auto"``: the span is chosen so that the speed's own noise leaves at most
+#: this std on the acceleration (m/s^2), within :data:`AUTO_SMOOTHING_RANGE` (s).
+ACCEL_NOISE = 0.005
+AUTO_SMOOTHING_RANGE = (1.0, 4.0)
+
+
+def auto_smoothing(t, speed, accel_noise: float = ACCEL_NOISE) -> float:
+    """Span (s) of the local fit that keeps the differentiated speed's noise below
+    ``accel_noise`` (m/s^2).
+
+    The speed's white-noise std ``s`` comes from its second differences (robust MAD; a
+    smooth speed barely has any); a least-squares slope over ``n`` samples ``dt`` apart
+    has std ``s sqrt(12 / n^3) / dt``, so ``n = (12 s^2 / (dt accel_noise)^2)^(1/3)``.
+    Clipped to :data:`AUTO_SMOOTHING_RANGE`: a longer span would blur real braking.
+    """
+    t = np.asarray(t, float)
+    v = np.asarray(speed, float)
+    lo, hi = AUTO_SMOOTHING_RANGE
+    if t.size < 5:
+        return lo
+    dt = float(np.median(np.diff(t)))
+    d2 = np.diff(v, 2)
+    sv = 1.4826 * float(np.median(np.abs(d2 - np.median(d2)))) / np.sqrt(6.0)
+    if not (dt > 0 and sv > 0):
+        return lo
+    n = (12.0 * sv * sv / (dt * accel_noise) ** 2) ** (1.0 / 3.0)
+    return float(min(max(n * dt, lo), hi))
 
 
 @dataclass(frozen=True)
@@ -54,8 +81,11 @@ class SpeedProfile:
 
     @classmethod
     def from_samples(cls, t, speed, *, source: str = "given",
-                     smoothing: float = SMOOTHING) -> SpeedProfile:
+                     smoothing: float | str = SMOOTHING) -> SpeedProfile:
         """Sort by time, drop non-finite samples and repeated stamps (first kept).
+
+        ``smoothing="auto"`` picks the span from the speed's own noise
+        (:func:`auto_smoothing`).
 
         Raises ValueError naming the field when fewer than one usable sample is left
         or a speed is negative.
@@ -74,6 +104,11 @@ class SpeedProfile:
         order = np.argsort(t, kind="stable")
         t, v = t[order], v[order]
         keep = np.concatenate([[True], np.diff(t) > 0])
+        if isinstance(smoothing, str):
+            if smoothing != "auto":
+                raise ValueError(f"speed profile smoothing must be > 0 s or 'auto'; got "
+                                 f"{smoothing!r}")
+            smoothing = auto_smoothing(t[keep], v[keep])
         if not (np.isfinite(smoothing) and smoothing > 0):
             raise ValueError(f"speed profile smoothing must be > 0 s; got {smoothing!r}")
         return cls(t[keep], v[keep], source, float(smoothing))
@@ -194,8 +229,8 @@ class SpeedProfile:
                 "speed_max_mps": float(self.speed.max()), "smoothing_s": self.smoothing}
 
 
-def read_speed_profile(path, topic: str | None = None, *,
-                       offset_ns: int = 0) -> SpeedProfile | None:
+def read_speed_profile(path, topic: str | None = None, *, offset_ns: int = 0,
+                       smoothing: float | str = "auto") -> SpeedProfile | None:
     """The bag's speed as a :class:`SpeedProfile`, or None when it has no speed topic.
 
     The bag is read by :func:`halfcar.bagio.read_speed`, the one speed reader:
@@ -204,6 +239,8 @@ def read_speed_profile(path, topic: str | None = None, *,
     forward speed. Times are ``header.stamp`` minus ``offset_ns`` (pass the IMU's
     ``meta["time_offset_ns"]`` so both share a clock). A named topic that is missing or of
     another type raises; with ``topic=None`` no (or no single) speed topic gives None.
+    ``smoothing`` (s, or "auto": from the speed's own noise) spans the local fit that
+    differentiates it.
     """
     from .bagio import SPEED_TOPIC, SPEED_TYPES, BagError, _resolve_typed, read_speed
 
@@ -217,7 +254,8 @@ def read_speed_profile(path, topic: str | None = None, *,
     if len(sp) == 0:
         return None
     return SpeedProfile.from_samples(sp.t, np.abs(sp.speed),
-                                     source=f"{conn.name} ({sp.meta['msgtype']})")
+                                     source=f"{conn.name} ({sp.meta['msgtype']})",
+                                     smoothing=smoothing)
 
 
 # -- the measured speed as an input of the model ------------------------------------------
