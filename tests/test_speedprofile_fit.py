@@ -24,19 +24,36 @@ START = VehicleParams().replace(kfs=110_000.0, bf=4_500.0)
 NOISE = {"accel_x": 0.02, "accel_z": 0.02, "gyro_y": 0.002}  # the phone's, stated
 
 
-@pytest.fixture(scope="module")
-def braking(tmp_path_factory):
+def _braking(tmp_path_factory, chain, noise):
     fx = Effects(decel=DECEL, cg_height=0.6)
     m = integrate(Car(), fx, ParabolaBump(), speed=V_BUMP, t_bump=T_BUMP, duration=DURATION,
                   rtol=1e-9, atol=1e-11)
-    s = measure(m, fx, CHAINS["phone100_lpf40"], seed=5)
+    s = measure(m, fx, CHAINS[chain], seed=5)
     ts = np.arange(0.0, DURATION, 0.1)
     v = m.meta["v0"] - DECEL * ts + np.random.default_rng(1).normal(0, 0.02, ts.size)
     bag = write_drive_bag(tmp_path_factory.mktemp("brake") / "bag", s, ts, v)
     imu = read_imu(bag)
     prof = read_speed_profile(bag, offset_ns=imu.meta.get("time_offset_ns", 0))
     # the scenario's speed: a round guess of the mean
-    return bag, imu, prof, drive_from_imu(imu, 6.5, name="braking", noise=NOISE)
+    return bag, imu, prof, drive_from_imu(imu, 6.5, name="braking", noise=noise)
+
+
+@pytest.fixture(scope="module")
+def braking(tmp_path_factory):
+    return _braking(tmp_path_factory, "phone100_lpf40", NOISE)
+
+
+def test_a_10hz_phone_under_braking_is_aligned_with_the_speed(tmp_path_factory):
+    """At 10 Hz (below the wheel hop) the chi-square is sharp in t_bump: the arrival found at
+    constant speed is refined on a fine grid with the measured speed."""
+    _, _, prof, drive = _braking(tmp_path_factory, "phone10_lpf20",
+                                 {"accel_x": 0.03, "accel_z": 0.03, "gyro_y": 0.003})
+    flat = calibrate(drive, START, ParabolicBump(), ["kfs", "bf"])
+    res = calibrate(drive.with_speed_profile(prof), START, ParabolicBump(), ["kfs", "bf"])
+    assert res.chi2 <= 1.05 * flat.chi2 and res.s2 < 1.5
+    assert res.estimates["t_bump[0]"] == pytest.approx(T_BUMP, abs=0.02)
+    assert res.estimates["kfs"] == pytest.approx(100_000, rel=0.05)
+    assert res.estimates["bf"] == pytest.approx(5_000, rel=0.05)
 
 
 def test_the_bags_speed_is_read_on_the_imus_clock(braking):

@@ -365,6 +365,10 @@ def calibrate(drives, vehicle: VehicleParams, road, parameters=("kfs", "krs", "b
         z = _height_scan(prob, z)
     if any(prob.noise_models):
         z = t_bump_scan(prob, z)
+    profiled = {di for di, d in enumerate(drives) if d.speed_profile is not None}
+    if profiled and t_bump0 is None:
+        # located at constant speed: refined on a fine grid with the measured speed
+        z = t_bump_scan(prob, z, n=81, half=0.1, drives=profiled)
     cache = {}
     best = {"chi2": initial_chi2, "z": np.array(prob.z0)}
 

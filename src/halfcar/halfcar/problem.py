@@ -582,19 +582,25 @@ def coarse_start(prob: FitProblem, z0, factors=(0.25, 0.5, 1.0, 1.6, 2.5), max_r
 
 
 
-def t_bump_scan(prob: FitProblem, z0, n: int = 241):
-    """Each drive's bump arrival on a grid over its whole window (biases removed), best kept.
+def t_bump_scan(prob: FitProblem, z0, n: int = 241, half: float = T_BUMP_HALF_WINDOW,
+                drives=None):
+    """Each drive's bump arrival on a grid of ``n`` points over ``+-half`` s about its
+    start (biases removed), the best kept.
 
     A residual whitened by a coloured-noise model weighs the fast part of the response
     most, so its chi-square is sharp in ``t_bump`` and has side minima a local fit from
-    a white fit's alignment does not leave. Shifting the arrival re-uses one simulation
-    (the output is shifted), so the ``n`` grid points cost one batched evaluation.
+    a white fit's alignment does not leave; so has a drive sampled below the wheel hop
+    (10 Hz) under a measured speed, located first at constant speed. At constant speed a
+    shift of the arrival re-uses one simulation (the output is shifted); under a speed
+    profile each grid point is a simulation of its own. ``drives``: the indices to scan
+    (default all).
     """
     z0 = np.array(z0, float)
-    tbi = {s.drive: i for i, s in enumerate(prob.specs) if s.name == "t_bump"}
+    tbi = {s.drive: i for i, s in enumerate(prob.specs) if s.name == "t_bump"
+           and (drives is None or s.drive in drives)}
     if not tbi:
         return z0
-    offs = np.linspace(-T_BUMP_HALF_WINDOW, T_BUMP_HALF_WINDOW, n)
+    offs = np.linspace(-half, half, n)
     rows = np.repeat(z0[None], n, axis=0)
     for i in tbi.values():
         sp = prob.specs[i]
