@@ -366,8 +366,9 @@ def calibrate(drives, vehicle: VehicleParams, road, parameters=("kfs", "krs", "b
     if any(prob.noise_models):
         z = t_bump_scan(prob, z)
     profiled = {di for di, d in enumerate(drives) if d.speed_profile is not None}
-    if profiled and t_bump0 is None:
-        # located at constant speed: refined on a fine grid with the measured speed
+    if profiled and nuisance0 is None:
+        # located at constant speed (here or by the caller): refined on a fine grid with the
+        # measured speed; a warm start (nuisance0, an earlier fit's) is kept
         z = t_bump_scan(prob, z, n=81, half=0.1, drives=profiled)
     cache = {}
     best = {"chi2": initial_chi2, "z": np.array(prob.z0)}
