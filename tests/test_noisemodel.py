@@ -121,7 +121,7 @@ def test_innovations_and_cli_options(fits, rough_drive):
     import argparse
 
     from halfcar.cli._drives import add_roadfit_arguments, roadfit_options
-    from halfcar.noisemodel import innovations
+    from halfcar.noisemodel import innovation_scale, innovations
     from halfcar.road import UnknownRoad
     from halfcar.scenario import Scenario
 
@@ -131,6 +131,8 @@ def test_innovations_and_cli_options(fits, rough_drive):
     assert np.array_equal(innovations(rough_drive, "accel_z", r), r)  # white: as it is
     m = d.noise_model["accel_z"]
     assert np.allclose(innovations(d, "accel_z", m.colour(r)), r * m.sigma)
+    assert innovation_scale(d, "accel_z", 0.3) == m.sigma
+    assert innovation_scale(rough_drive, "accel_z", 0.3) == 0.3
 
     p = argparse.ArgumentParser()
     add_roadfit_arguments(p)

@@ -194,3 +194,10 @@ def innovations(drive, channel: str, residual) -> np.ndarray:
     nm = (getattr(drive, "noise_model", None) or {}).get(channel)
     r = np.asarray(residual, float)
     return r if nm is None else nm.whiten(r) * nm.sigma
+
+
+def innovation_scale(drive, channel: str, sigma: float) -> float:
+    """What multiplies a whitened residual of ``channel`` back to SI units for its
+    likelihood: the AR innovation std under a noise model, else the white std ``sigma``."""
+    nm = (getattr(drive, "noise_model", None) or {}).get(channel)
+    return float(sigma) if nm is None else nm.sigma
