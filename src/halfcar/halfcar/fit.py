@@ -85,6 +85,7 @@ from .problem import (  # noqa: F401
     build_specs,
     coarse_start,
     profile_scan,
+    t_bump_scan,
 )
 from .road import Road
 from .scenario import DEFAULT_NUISANCE, ESTIMATE_CHANNELS, Scenario
@@ -127,6 +128,17 @@ class FitResult:
     fit_percent: list = field(default_factory=list)
     #: the calibrated :class:`halfcar.experiment.Experiment` when the fit started from one
     experiment: object = field(default=None, repr=False)
+    #: the road of the fit: the given one, or the fitted one when its shape was unknown
+    road: Road | None = None
+    #: :class:`halfcar.roadfit.RoadShapeResult` when the road's shape family was chosen
+    road_shape: object = field(default=None, repr=False)
+    #: the fit vector (scaled space) of the result, for :meth:`FitProblem.raw_residuals`
+    problem_z: np.ndarray | None = field(default=None, repr=False)
+    #: per drive: channel -> :class:`halfcar.noisemodel.ARNoise` the residual was whitened by
+    noise_model: list = field(default_factory=list)
+    #: per drive: channel -> sum of squared innovations (SI units squared) of the channels
+    #: whitened by a noise model (their likelihood in :meth:`bic`)
+    innovation_ss: list = field(default_factory=list)
 
     @property
     def status(self) -> str:
@@ -141,13 +153,18 @@ class FitResult:
 
         Gaussian likelihood with one unknown noise variance per channel and
         drive (profiled out): ``sum_c n_c ln(SS_c / n_c) + k ln N`` with ``k`` the
-        fitted parameters plus the channel variances. Unlike ``chi2`` it does
+        fitted parameters plus the channel variances. A channel whitened by a coloured
+        noise model (:mod:`halfcar.noisemodel`, fixed during the fit) enters by the sum of
+        its squared innovations instead. Unlike ``chi2`` it does
         not depend on the whitening weights, which each fit re-estimates.
         """
         terms, n_var = 0.0, 0
         for di, ss in enumerate(self.residual_ss):
             n = self.problem.drives[di].t.size if self.problem else self.n_samples
-            for v in ss.values():
+            # a channel of coloured noise: the AR likelihood, through its innovations
+            inn = self.innovation_ss[di] if di < len(self.innovation_ss) else {}
+            for c, v in ss.items():
+                v = inn.get(c, v)
                 terms += n * math.log(max(v, 1e-300) / n)
                 n_var += 1
         return float(terms + (self.n_parameters + n_var) * math.log(max(self.n_samples, 1)))
@@ -194,6 +211,10 @@ class FitResult:
             "elapsed_s": self.elapsed_s, "message": self.message,
             "n_samples": self.n_samples, "residual_ss": self.residual_ss,
             "bic": self.bic(), "aic": self.aic(),
+            "road": self.road.to_dict() if self.road is not None else None,
+            "noise_model": [{c: m.to_dict() for c, m in nm.items()} for nm in self.noise_model],
+            **({"road_shape": self.road_shape.to_dict()} if self.road_shape is not None
+               else {}),
         }
 
     def predictions(self, drives=None) -> list[dict]:
@@ -205,9 +226,11 @@ class FitResult:
             nuis = self.nuisance[di]
             speed = d.speed * nuis.get("speed_scale", 1.0)
             t_ref = prob.t_ref(di, nuis)
-            resp = simulate_aligned(self.vehicle, prob.road, [speed], prob.durations[di],
-                                    self.effects, rate=prob.sim_rate, t_ref=t_ref)[0]
-            out.append(predict_channels(resp, d.t, nuis, list(d.channels), self.effects,
+            road = self.road if self.road is not None else prob.road
+            effs = list(self.effects) + prob.extra_effects[di]
+            resp = simulate_aligned(self.vehicle, road, [speed], prob.durations[di],
+                                    effs, rate=prob.sim_rate, t_ref=t_ref)[0]
+            out.append(predict_channels(resp, d.t, nuis, list(d.channels), effs,
                                         prob.mount, t_ref, prob.sensor))
         return out
 
@@ -238,18 +261,23 @@ def _identifiability(specs, values, se, corr, jtj_cond, names) -> list[str]:
     return warns
 
 
-def calibrate(drives, vehicle: VehicleParams, road: Road, parameters=("kfs", "krs", "bf", "br"),
+def calibrate(drives, vehicle: VehicleParams, road, parameters=("kfs", "krs", "bf", "br"),
               *, effects=(), nuisance=DEFAULT_NUISANCE, mount: ImuMount | None = None,
               bounds=None, t_bump0=None, max_evaluations: int = 2000, reweight: bool = True,
               sim_rate: float = SIM_RATE, progress=None, coarse: bool = True,
-              sensor: SensorChain | None = None, nuisance0=None) -> FitResult:
+              sensor: SensorChain | None = None, nuisance0=None,
+              noise: str = "white") -> FitResult:
     """Fit model parameters and nuisance terms to one or more drives.
 
     Parameters
     ----------
     drives : :class:`Drive` or list of them (raw IMU or estimator channels).
     vehicle : starting vehicle (parameters not fitted stay as given).
-    road : the road (e.g. the bump) every drive crosses.
+    road : the road (e.g. the bump) every drive crosses; a
+        :class:`halfcar.roadfit.RoadModel` fits its height and length too, and an
+        :class:`halfcar.road.UnknownRoad` (scenario ``road: {type: unknown}``) also its
+        shape family, chosen by BIC (:func:`halfcar.roadfit.fit_road_shape`; the result's
+        ``road_shape`` holds every family's chi-square and BIC).
     parameters : model parameters to fit: Table 3 names or ``"effect.param"``.
     effects : active effect instances (:class:`halfcar.effects.Effect`).
     nuisance : nuisance terms per drive (``t_bump``, ``accel_bias``, ``gyro_bias``,
@@ -267,12 +295,52 @@ def calibrate(drives, vehicle: VehicleParams, road: Road, parameters=("kfs", "kr
         (0.25x .. 2.5x of the start about the effect's off value, one batched
         evaluation) and start from the best; guards against the local minima of
         effects with thresholds or speed profiles.
+    noise : ``"white"`` (default): each channel's residual is weighted by one noise std
+        (or by the drive's own ``noise_model`` where it has one); ``"coloured"``: a
+        first white fit, then an AR noise model of each channel's residual on the quiet
+        stretches away from the bump (:func:`halfcar.noisemodel.coloured_drives`: a
+        rough road's background), and the fit again whitened by it. The result's
+        ``noise_model`` holds the models.
 
     Raises
     ------
     FitError
         When the drive never crosses the bump or the fit cannot start.
     """
+    from .road import UnknownRoad
+    from .roadfit import RoadModel, _height_scan, fit_road_shape
+
+    if noise not in ("white", "coloured"):
+        raise FitError(f"noise must be 'white' or 'coloured'; got {noise!r}")
+    opts = dict(effects=effects, nuisance=nuisance, mount=mount, bounds=bounds,
+                max_evaluations=max_evaluations, reweight=reweight, sim_rate=sim_rate,
+                progress=progress, coarse=coarse, sensor=sensor)
+    if noise == "coloured" and not isinstance(road, UnknownRoad):
+        from .noisemodel import coloured_drives
+
+        first = calibrate(drives, vehicle, road, parameters, t_bump0=t_bump0,
+                          nuisance0=nuisance0, **opts)
+        coloured = coloured_drives(first)
+        (progress or (lambda m: None))(
+            "coloured noise: AR orders " + "; ".join(
+                ", ".join(f"{c} {m.order}" for c, m in d.noise_model.items())
+                for d in coloured) + "; fitting again whitened by them")
+        if isinstance(road, RoadModel):  # its shape from the first fit
+            road = road.with_start(**{k.split(".", 1)[1]: v for k, v in
+                                      first.estimates.items() if k.startswith("road.")})
+        res = calibrate(coloured, vehicle, road, parameters,
+                        t_bump0=[n["t_bump"] for n in first.nuisance],
+                        nuisance0=first.nuisance, **opts)
+        res.n_evaluations += first.n_evaluations
+        res.initial_chi2 = first.initial_chi2
+        return res
+    if isinstance(road, UnknownRoad):
+        # the shape is unknown: fit every family, keep the one of least BIC (halfcar.roadfit)
+        return fit_road_shape(drives, vehicle, road, parameters, effects=effects,
+                              nuisance=nuisance, mount=mount, bounds=bounds,
+                              max_evaluations=max_evaluations, reweight=reweight,
+                              sim_rate=sim_rate, progress=progress, coarse=coarse,
+                              sensor=sensor, nuisance0=nuisance0, noise=noise).best
     t_start = time.perf_counter()
     drives = [drives] if isinstance(drives, Drive) else list(drives)
     say = progress or (lambda msg: None)
@@ -293,6 +361,15 @@ def calibrate(drives, vehicle: VehicleParams, road: Road, parameters=("kfs", "kr
         if chi_best < initial_chi2:
             say(f"coarse search over effect parameters: start chi-square {chi_best:.1f} "
                 f"(was {initial_chi2:.1f})")
+    if isinstance(road, RoadModel) and "height" in road.names:
+        z = _height_scan(prob, z)
+    if any(prob.noise_models):
+        z = t_bump_scan(prob, z)
+    profiled = {di for di, d in enumerate(drives) if d.speed_profile is not None}
+    if profiled and nuisance0 is None:
+        # located at constant speed (here or by the caller): refined on a fine grid with the
+        # measured speed; a warm start (nuisance0, an earlier fit's) is kept
+        z = t_bump_scan(prob, z, n=81, half=0.1, drives=profiled)
     cache = {}
     best = {"chi2": initial_chi2, "z": np.array(prob.z0)}
 
@@ -319,7 +396,8 @@ def calibrate(drives, vehicle: VehicleParams, road: Road, parameters=("kfs", "kr
         return prob.jacobian(zz, f0)
 
     # a noise the user stated is kept; otherwise it is re-estimated after a first fit
-    known = all(d.noise and all(c in d.noise for c in d.channels) for d in drives)
+    known = all(all(c in (d.noise or {}) or c in (d.noise_model or {}) for c in d.channels)
+                for d in drives)
     rounds = 2 if reweight and not known else 1
     converged, res = True, None
     message = ""
@@ -350,14 +428,15 @@ def calibrate(drives, vehicle: VehicleParams, road: Road, parameters=("kfs", "kr
         say(f"round {rnd + 1}: chi-square {2 * res.cost:.1f} after {res.nfev} evaluations")
         if rnd + 1 < rounds:
             # re-whiten each channel of each drive by its residual RMS (model error + noise)
-            r = res.fun
-            new, off = [], 0
-            for di, d in enumerate(drives):
+            raw = prob.unwhiten(res.fun)
+            new = []
+            for di, _d in enumerate(drives):
                 sig = {}
                 for c in prob.channels[di]:
-                    n = d.t.size
-                    rc = r[off:off + n] * prob.sigma[di][c]
-                    off += n
+                    if c in prob.noise_models[di]:
+                        sig[c] = prob.sigma[di][c]  # whitened by its noise model instead
+                        continue
+                    rc = raw[di][c]
                     # robust white-noise level of the residual: a smooth model error
                     # barely enters first differences, so a misfit stays visible in chi2
                     dr = np.diff(rc)
@@ -415,17 +494,20 @@ def calibrate(drives, vehicle: VehicleParams, road: Road, parameters=("kfs", "kr
                      initial_chi2=initial_chi2, problem=prob,
                      residual_ss=_residual_ss(prob, r), n_samples=int(r.size),
                      converged=converged, max_evaluations=budget,
-                     fit_percent_initial=fit_before, fit_percent=_fit_percents(prob, r))
+                     fit_percent_initial=fit_before, fit_percent=_fit_percents(prob, r),
+                     road=prob.road_at(z), problem_z=np.array(z),
+                     noise_model=[dict(m) for m in prob.noise_models],
+                     innovation_ss=_innovation_ss(prob, r))
 
 
 def _fit_percents(prob: FitProblem, r) -> list:
     """Per drive: channel -> fit % (MATLAB compare) of the model behind residual ``r``."""
-    out, off = [], 0
+    out = []
+    raw = prob.unwhiten(r)
     for di, d in enumerate(prob.drives):
         fp = {}
         for c in prob.channels[di]:
-            e = r[off:off + d.t.size] * prob.sigma[di][c]
-            off += d.t.size
+            e = raw[di][c]
             y = d.channels[c]
             den = float(np.linalg.norm(y - y.mean()))
             fp[c] = float(100.0 * (1.0 - np.linalg.norm(e) / den)) if den > 0 else float("nan")
@@ -433,22 +515,30 @@ def _fit_percents(prob: FitProblem, r) -> list:
     return out
 
 
-def _residual_ss(prob: FitProblem, r) -> list:
+def _innovation_ss(prob: FitProblem, r) -> list:
     out, off = [], 0
     for di, d in enumerate(prob.drives):
         ss = {}
         for c in prob.channels[di]:
-            seg = r[off:off + d.t.size] * prob.sigma[di][c]
-            ss[c] = float(seg @ seg)
+            nm = prob.noise_models[di].get(c)
+            if nm is not None:
+                seg = np.asarray(r[off:off + d.t.size]) * nm.sigma
+                ss[c] = float(seg @ seg)
             off += d.t.size
         out.append(ss)
     return out
 
 
+def _residual_ss(prob: FitProblem, r) -> list:
+    return [{c: float(seg @ seg) for c, seg in raw.items()} for raw in prob.unwhiten(r)]
+
+
 def calibrate_scenario(drives, scenario: Scenario, *, parameters=None, effects=None,
-                       max_evaluations=None, progress=None) -> FitResult:
+                       max_evaluations=None, progress=None, noise: str = "white") -> FitResult:
     """:func:`calibrate` with everything taken from a :class:`~halfcar.scenario.Scenario`
-    (``fit.window``, ``fit.channels``, ``fit.bounds``, ``imu.mount``, ``imu.sensor``)."""
+    (``fit.window``, ``fit.channels``, ``fit.bounds``, ``imu.mount``, ``imu.sensor``);
+    ``noise`` as :func:`calibrate`'s. A scenario road ``{type: unknown}`` fits the road's
+    shape (:mod:`halfcar.roadfit`)."""
     from .effects_loader import build_effects
 
     effs = build_effects(scenario) if effects is None else list(effects)
@@ -464,7 +554,7 @@ def calibrate_scenario(drives, scenario: Scenario, *, parameters=None, effects=N
                      nuisance=scenario.fit.nuisance, mount=scenario.imu.mount,
                      bounds=scenario.fit.bounds,
                      max_evaluations=max_evaluations or scenario.fit.max_evaluations,
-                     progress=progress, sensor=scenario.imu.sensor)
+                     progress=progress, sensor=scenario.imu.sensor, noise=noise)
 
 
 __all__ = ["ESTIMATE_CHANNELS", "Drive", "FitError", "FitProblem", "FitResult", "ParamSpec",

@@ -35,6 +35,7 @@ from .params import PARAM_NAMES, PARAM_UNITS, VehicleParams
 from .road import Road
 from .scenario import DEFAULT_NUISANCE, ESTIMATE_CHANNELS, IMU_CHANNELS, NUISANCE_NAMES
 from .sensor import CUTOFF_BOUNDS, CUTOFF_START, SensorChain
+from .speedprofile import drive_effects
 
 # forward-difference step in scaled coordinates (1e-4 gave 0.7 % truncation error on the
 # speed-scale column with the exact solver; the solver is exact to ~1e-12, so 1e-5 is safe)
@@ -77,6 +78,42 @@ class ParamSpec:
 
     def dx_dz(self, z):
         return self.to_x(z) if self.transform == "log" else self.scale
+
+
+def _locate(drive, vehicle, road, effects, mount, sim_rate, sigma, sensor) -> float:
+    """Starting bump arrival of one drive (:func:`locate_bump`).
+
+    A drive with a measured speed profile is located at constant speed, first the
+    profile's median speed, then the speed it has at that arrival (the front-to-rear
+    delay is what the shift search matches); the fit then refines it with the profile.
+    """
+    prof = getattr(drive, "speed_profile", None)
+    if prof is None:
+        return locate_bump(drive, vehicle, road, effects, mount, sim_rate=sim_rate,
+                           sigma=sigma, sensor=sensor)["t_bump"]
+    # located at constant speed: without the drive's own speed effect (when given in effects)
+    effects = [e for e in effects if getattr(e, "profile", None) is not prof]
+    scale = drive.speed / max(float(np.median(prof.speed)), 1e-9)
+    v = float(np.median(prof.speed_at(drive.t)))
+    tb = None
+    for _ in range(2):
+        flat = drive.with_speed_profile(None)
+        flat.speed = max(v * scale, 0.1)
+        tb = locate_bump(flat, vehicle, road, effects, mount, sim_rate=sim_rate, sigma=sigma,
+                         sensor=sensor)["t_bump"]
+        v = float(prof.speed_at(tb))
+    return tb
+
+
+def road_specs(model) -> list[ParamSpec]:
+    """Coordinates of a road of unknown shape (:class:`halfcar.roadfit.RoadModel`), in log
+    space: ``road.height`` and ``road.length`` (m), ``road.ramp`` (share of the length)."""
+    out = []
+    for k in model.names:
+        lo, hi = model.bounds[k]
+        out.append(ParamSpec(f"road.{k}", "road", float(model.x0[k]), float(lo), float(hi),
+                             "log", unit="1" if k == "ramp" else "m"))
+    return out
 
 
 def _default_bounds(name, x0):
@@ -224,6 +261,11 @@ class FitProblem:
         if not self.drives:
             raise FitError("no drive to fit")
         self.vehicle = vehicle
+        from .roadfit import RoadModel
+
+        # a road of unknown shape: its parameters are coordinates of the fit (halfcar.roadfit)
+        self.road_model = road if isinstance(road, RoadModel) else None
+        road = self.road_model.road if self.road_model is not None else road
         self.road = road
         self.effects = list(effects)
         self.mount = mount or ImuMount()
@@ -231,9 +273,14 @@ class FitProblem:
         self.sim_rate = sim_rate
         self.channels = [list(d.channels) for d in self.drives]
         self.sigma = [d.noise_std() for d in self.drives]
+        # per drive: channel -> coloured-noise model whitening that channel (halfcar.noisemodel)
+        self.noise_models = [dict(getattr(d, "noise_model", None) or {}) for d in self.drives]
+        # per drive: the effects its own measurement adds (a measured speed profile)
+        self.extra_effects = [drive_effects(d, self.effects)[len(self.effects):]
+                              for d in self.drives]
         if t_bump0 is None:
-            t_bump0 = [locate_bump(d, vehicle, road, self.effects, self.mount, sim_rate=sim_rate,
-                                   sigma=s, sensor=self.sensor)["t_bump"]
+            t_bump0 = [_locate(d, vehicle, road, self.effects, self.mount, sim_rate, s,
+                               self.sensor)
                        for d, s in zip(self.drives, self.sigma, strict=True)]
         self.nuisance = tuple(nuisance)
         self.specs = build_specs(list(parameters), vehicle, self.effects, len(self.drives),
@@ -242,6 +289,10 @@ class FitProblem:
                                  t_bump0=t_bump0, mount_pitch0=float(self.mount.rpy[1]),
                                  sim_rate=sim_rate, cutoff0=self.sensor.cutoff_hz,
                                  nuisance0=nuisance0, drive_channels=self.channels)
+        if self.road_model is not None:
+            at = next((i for i, s in enumerate(self.specs) if s.kind == "nuisance"),
+                      len(self.specs))
+            self.specs[at:at] = road_specs(self.road_model)
         self._fixed_tb = list(t_bump0)
         self.lower = np.array([s.to_z(s.lower) if s.transform == "lin" or s.lower > 0 else -np.inf
                                for s in self.specs])
@@ -251,10 +302,13 @@ class FitProblem:
         self.durations, self.t_refs = [], []
         # with an effect acting before the bump the simulation starts with the recording
         self.full_lead = needs_full_lead(self.effects)
+        self.full_leads = [needs_full_lead(self.effects + x) for x in self.extra_effects]
         feats = road.features
         bump_len = (feats[-1][1] - feats[0][0]) if feats else 0.0
+        if self.road_model is not None:
+            bump_len = max(bump_len, self.road_model.max_length)
         L = float(np.max(np.asarray(vehicle.wheelbase)))
-        for d, tb in zip(self.drives, t_bump0, strict=True):
+        for d, tb, lead in zip(self.drives, t_bump0, self.full_leads, strict=True):
             span = d.t[-1] - (tb - T_BUMP_HALF_WINDOW) + T_REF
             if settle_time is not None and feats:
                 # after the rear tyre has left the last feature and the body has settled the
@@ -263,7 +317,7 @@ class FitProblem:
                 span = min(span, T_REF + T_BUMP_HALF_WINDOW + (L + bump_len) / v_min
                            + settle_time)
             self.t_refs.append(T_REF)
-            self.durations.append((d.t[-1] - d.t[0] + 0.1) if self.full_lead
+            self.durations.append((d.t[-1] - d.t[0] + 0.1) if lead
                                   else max(span, T_REF + 1.0) + 0.1)
             # a Jacobian simulates one parameter set per fitted coordinate at once
             require_simulation(self.durations[-1], sim_rate, len(self.specs) + 1,
@@ -290,11 +344,26 @@ class FitProblem:
             elif s.kind == "effect":
                 en, pn = s.name.split(".", 1)
                 ech.setdefault(en, {})[pn] = float(xi)
+            elif s.kind == "road":
+                continue  # see road_at
             else:
                 nuis[s.drive][s.name] = float(xi)
         vehicle = self.vehicle.replace(**vch) if vch else self.vehicle
         effects = [effect_with(e, **ech.get(e.name, {})) for e in self.effects]
         return vehicle, effects, nuis
+
+    def road_at(self, z):
+        """The road at fit vector ``z`` (the given road unless its shape is fitted)."""
+        if self.road_model is None:
+            return self.road
+        return self.road_model.build({s.name.split(".", 1)[1]: float(s.to_x(zi))
+                                      for s, zi in zip(self.specs, z, strict=True)
+                                      if s.kind == "road"})
+
+    def _road_key(self, z):
+        if self.road_model is None:
+            return ()
+        return tuple(float(zi) for s, zi in zip(self.specs, z, strict=True) if s.kind == "road")
 
     def _sim_key(self, vehicle, effects, speed):
         ev = tuple((e.name, tuple(sorted((k, effect_value(e, k))
@@ -305,28 +374,62 @@ class FitProblem:
         """Whitened residuals ``(model - data) / sigma`` for each row of ``Z`` -> (K, n)."""
         Z = np.atleast_2d(Z)
         unpacked = [self.unpack(z) for z in Z]
+        road_keys = [self._road_key(z) for z in Z]
+        roads = {}
+        for z, rk in zip(Z, road_keys, strict=True):
+            if rk not in roads:
+                roads[rk] = self.road_at(z)
         rows = [[] for _ in Z]
         for di, d in enumerate(self.drives):
-            keys, groups = {}, []
-            for veh, effs, nuis in unpacked:
+            keys, groups = {}, {}
+            extra = self.extra_effects[di]
+            for (veh, effs, nuis), rk in zip(unpacked, road_keys, strict=True):
+                effs = effs + extra if extra else effs
                 speed = d.speed * nuis[di].get("speed_scale", 1.0)
                 t_ref = self.t_ref(di, nuis[di])
-                key = self._sim_key(veh, effs, speed) + (t_ref,)
+                key = self._sim_key(veh, effs, speed) + (t_ref, rk)
                 if key not in keys:
-                    keys[key] = len(groups)
-                    groups.append((veh, effs, speed, t_ref))
-            responses = self._simulate_groups(groups, di)
+                    grp = groups.setdefault(rk, [])
+                    keys[key] = (rk, len(grp))
+                    grp.append((veh, effs, speed, t_ref))
+            responses = {rk: self._simulate_groups(g, di, roads[rk]) for rk, g in groups.items()}
             cache = {}
-            for k, (veh, effs, nuis) in enumerate(unpacked):
+            for k, ((veh, effs, nuis), rk) in enumerate(zip(unpacked, road_keys, strict=True)):
+                effs = effs + extra if extra else effs
                 speed = d.speed * nuis[di].get("speed_scale", 1.0)
                 t_ref = self.t_ref(di, nuis[di])
-                resp = responses[keys[self._sim_key(veh, effs, speed) + (t_ref,)]]
+                g_rk, g_i = keys[self._sim_key(veh, effs, speed) + (t_ref, rk)]
+                resp = responses[g_rk][g_i]
                 pred = predict_channels(resp, d.t, nuis[di], self.channels[di], effs,
                                         self.mount, t_ref, self.sensor, cache)
-                rows[k].extend((pred[c] - d.channels[c]) / self.sigma[di][c]
+                rows[k].extend(self.whiten(di, c, pred[c] - d.channels[c])
                                for c in self.channels[di])
         self.n_evaluations += len(Z)
         return np.array([np.concatenate(r) for r in rows])
+
+    def whiten(self, di: int, c: str, r) -> np.ndarray:
+        """Whitened residual of channel ``c`` of drive ``di`` from the SI residual ``r``
+        (model - data): by its coloured-noise model when the drive has one, else by the
+        white-noise std ``sigma``. The one place the residual is weighted."""
+        nm = self.noise_models[di].get(c)
+        return r / self.sigma[di][c] if nm is None else nm.whiten(r)
+
+    def unwhiten(self, r) -> list[dict]:
+        """Per drive: channel -> SI residual (model - data) behind the whitened vector ``r``."""
+        out, off = [], 0
+        for di, d in enumerate(self.drives):
+            seg = {}
+            for c in self.channels[di]:
+                e = np.asarray(r[off:off + d.t.size])
+                off += d.t.size
+                nm = self.noise_models[di].get(c)
+                seg[c] = e * self.sigma[di][c] if nm is None else nm.colour(e)
+            out.append(seg)
+        return out
+
+    def raw_residuals(self, z) -> list[dict]:
+        """Per drive: channel -> SI residual (model - data) at fit vector ``z``."""
+        return self.unwhiten(self.residuals(z))
 
     def t_ref(self, di: int, nuis: dict) -> float:
         """Simulation time of the bump arrival for drive ``di``.
@@ -335,19 +438,20 @@ class FitProblem:
         an effect that acts before the bump the simulation starts exactly with the
         recording, so ``t_ref`` follows ``t_bump``.
         """
-        if self.full_lead:
+        if self.full_leads[di]:
             return float(nuis["t_bump"] - self.drives[di].t[0])
         return self.t_refs[di]
 
-    def _simulate_groups(self, groups, di):
+    def _simulate_groups(self, groups, di, road=None):
         """One response per (vehicle, effects, speed) group, batched where possible."""
+        road = self.road if road is None else road
         self.n_simulations += len(groups)
-        if not self.effects:
+        if not groups[0][1]:
             batch = VehicleParams.stack([g[0] for g in groups]) if len(groups) > 1 else groups[0][0]
-            return simulate_aligned(batch, self.road, [g[2] for g in groups],
+            return simulate_aligned(batch, road, [g[2] for g in groups],
                                     self.durations[di], (), rate=self.sim_rate,
                                     t_ref=self.t_refs[di])
-        return simulate_effect_groups(groups, self.road, self.durations[di], rate=self.sim_rate,
+        return simulate_effect_groups(groups, road, self.durations[di], rate=self.sim_rate,
                                       t_ref=self.t_refs[di])
 
     def residuals(self, z) -> np.ndarray:
@@ -476,3 +580,32 @@ def coarse_start(prob: FitProblem, z0, factors=(0.25, 0.5, 1.0, 1.6, 2.5), max_r
     best = int(np.argmin(chi))
     return rows[best], float(np.sum(R[best] ** 2))
 
+
+
+def t_bump_scan(prob: FitProblem, z0, n: int = 241, half: float = T_BUMP_HALF_WINDOW,
+                drives=None):
+    """Each drive's bump arrival on a grid of ``n`` points over ``+-half`` s about its
+    start (biases removed), the best kept.
+
+    A residual whitened by a coloured-noise model weighs the fast part of the response
+    most, so its chi-square is sharp in ``t_bump`` and has side minima a local fit from
+    a white fit's alignment does not leave; so has a drive sampled below the wheel hop
+    (10 Hz) under a measured speed, located first at constant speed. At constant speed a
+    shift of the arrival re-uses one simulation (the output is shifted); under a speed
+    profile each grid point is a simulation of its own. ``drives``: the indices to scan
+    (default all).
+    """
+    z0 = np.array(z0, float)
+    tbi = {s.drive: i for i, s in enumerate(prob.specs) if s.name == "t_bump"
+           and (drives is None or s.drive in drives)}
+    if not tbi:
+        return z0
+    offs = np.linspace(-half, half, n)
+    rows = np.repeat(z0[None], n, axis=0)
+    for i in tbi.values():
+        sp = prob.specs[i]
+        rows[:, i] = np.clip((sp.x0 + offs - sp.x0) / sp.scale, prob.lower[i], prob.upper[i])
+    chi = _bias_free_chi(prob, prob.residuals_batch(rows))  # (n, drives)
+    for d, i in tbi.items():
+        z0[i] = rows[int(np.argmin(chi[:, d])), i]
+    return z0

@@ -20,8 +20,9 @@ How a solver consumes them (the solver owns that code; nothing here simulates):
   road ``wheelbase`` behind the front, i.e. ``wheelbase / v(t)`` later at the
   *current* speed, which :func:`wheel_inputs` gets right by construction;
 * pitch moment: braking/driving forces act at the ground, ``h_cg`` below the CoG:
-  ``M_y(t) = -m3 a_x(t) h_cg`` on the pitch equation (nose-down when braking, as
-  :class:`halfcar.effects.library.BrakingPitch` does for a constant deceleration);
+  ``M(t) = m3 a_x(t) h_cg`` on the pitch equation (paper sign, + nose-up: nose-down when
+  braking, ``a_x < 0``, as :class:`halfcar.effects.library.BrakingPitch` does for a
+  constant deceleration);
 * accelerometer x: ``halfcar.imu.synthesize_imu(..., longitudinal_acceleration=a_x)``.
 
 The profile is a value object: it never changes the arrays it was given.
@@ -36,6 +37,33 @@ import scipy.signal
 
 #: Default span (s) of the local fit that differentiates the speed.
 SMOOTHING = 1.0
+#: ``smoothing="auto"``: the span is chosen so that the speed's own noise leaves at most
+#: this std on the acceleration (m/s^2), within :data:`AUTO_SMOOTHING_RANGE` (s).
+ACCEL_NOISE = 0.005
+AUTO_SMOOTHING_RANGE = (1.0, 4.0)
+
+
+def auto_smoothing(t, speed, accel_noise: float = ACCEL_NOISE) -> float:
+    """Span (s) of the local fit that keeps the differentiated speed's noise below
+    ``accel_noise`` (m/s^2).
+
+    The speed's white-noise std ``s`` comes from its second differences (robust MAD; a
+    smooth speed barely has any); a least-squares slope over ``n`` samples ``dt`` apart
+    has std ``s sqrt(12 / n^3) / dt``, so ``n = (12 s^2 / (dt accel_noise)^2)^(1/3)``.
+    Clipped to :data:`AUTO_SMOOTHING_RANGE`: a longer span would blur real braking.
+    """
+    t = np.asarray(t, float)
+    v = np.asarray(speed, float)
+    lo, hi = AUTO_SMOOTHING_RANGE
+    if t.size < 5:
+        return lo
+    dt = float(np.median(np.diff(t)))
+    d2 = np.diff(v, 2)
+    sv = 1.4826 * float(np.median(np.abs(d2 - np.median(d2)))) / np.sqrt(6.0)
+    if not (dt > 0 and sv > 0):
+        return lo
+    n = (12.0 * sv * sv / (dt * accel_noise) ** 2) ** (1.0 / 3.0)
+    return float(min(max(n * dt, lo), hi))
 
 
 @dataclass(frozen=True)
@@ -53,8 +81,11 @@ class SpeedProfile:
 
     @classmethod
     def from_samples(cls, t, speed, *, source: str = "given",
-                     smoothing: float = SMOOTHING) -> SpeedProfile:
+                     smoothing: float | str = SMOOTHING) -> SpeedProfile:
         """Sort by time, drop non-finite samples and repeated stamps (first kept).
+
+        ``smoothing="auto"`` picks the span from the speed's own noise
+        (:func:`auto_smoothing`).
 
         Raises ValueError naming the field when fewer than one usable sample is left
         or a speed is negative.
@@ -73,6 +104,11 @@ class SpeedProfile:
         order = np.argsort(t, kind="stable")
         t, v = t[order], v[order]
         keep = np.concatenate([[True], np.diff(t) > 0])
+        if isinstance(smoothing, str):
+            if smoothing != "auto":
+                raise ValueError(f"speed profile smoothing must be > 0 s or 'auto'; got "
+                                 f"{smoothing!r}")
+            smoothing = auto_smoothing(t[keep], v[keep])
         if not (np.isfinite(smoothing) and smoothing > 0):
             raise ValueError(f"speed profile smoothing must be > 0 s; got {smoothing!r}")
         return cls(t[keep], v[keep], source, float(smoothing))
@@ -193,8 +229,8 @@ class SpeedProfile:
                 "speed_max_mps": float(self.speed.max()), "smoothing_s": self.smoothing}
 
 
-def read_speed_profile(path, topic: str | None = None, *,
-                       offset_ns: int = 0) -> SpeedProfile | None:
+def read_speed_profile(path, topic: str | None = None, *, offset_ns: int = 0,
+                       smoothing: float | str = "auto") -> SpeedProfile | None:
     """The bag's speed as a :class:`SpeedProfile`, or None when it has no speed topic.
 
     The bag is read by :func:`halfcar.bagio.read_speed`, the one speed reader:
@@ -203,6 +239,8 @@ def read_speed_profile(path, topic: str | None = None, *,
     forward speed. Times are ``header.stamp`` minus ``offset_ns`` (pass the IMU's
     ``meta["time_offset_ns"]`` so both share a clock). A named topic that is missing or of
     another type raises; with ``topic=None`` no (or no single) speed topic gives None.
+    ``smoothing`` (s, or "auto": from the speed's own noise) spans the local fit that
+    differentiates it.
     """
     from .bagio import SPEED_TOPIC, SPEED_TYPES, BagError, _resolve_typed, read_speed
 
@@ -216,4 +254,84 @@ def read_speed_profile(path, topic: str | None = None, *,
     if len(sp) == 0:
         return None
     return SpeedProfile.from_samples(sp.t, np.abs(sp.speed),
-                                     source=f"{conn.name} ({sp.meta['msgtype']})")
+                                     source=f"{conn.name} ({sp.meta['msgtype']})",
+                                     smoothing=smoothing)
+
+
+# -- the measured speed as an input of the model ------------------------------------------
+
+#: Default height of the CoG above the ground (m) for the pitch moment of a measured
+#: acceleration (the braking_pitch effect's default).
+CG_HEIGHT = 0.6
+
+
+def speed_effect(profile: SpeedProfile, t0: float, v_ref: float, h_cg: float = CG_HEIGHT):
+    """The measured speed as an effect of the model (:mod:`halfcar.effects` hooks).
+
+    Simulation time ``t`` is the recording's ``t0 + t`` (the aligned simulation of a drive
+    with a speed profile starts with its first sample). The front tyre moves by the
+    profile's integral, the body feels the pitch moment ``m3 a_x h_cg`` of the smoothed
+    longitudinal acceleration ``a_x`` and the accelerometer's x axis reads ``a_x``. The
+    simulation speed passed to the hooks over ``v_ref`` (the drive's nominal speed) scales
+    the profile: the ``speed_scale`` nuisance scales the measured speed. Returns an
+    instance of a class made for this profile (so that batched copies keep it); it is not
+    in the effect registry (the diagnosis never proposes it).
+    """
+    from .effects import Effect, EffectParameter
+
+    if not (np.isfinite(v_ref) and v_ref > 0):
+        raise ValueError(f"speed effect: v_ref must be > 0 m/s; got {v_ref!r}")
+
+    class MeasuredSpeed(Effect):
+        """The measured speed profile: road position, pitch moment and accelerometer x."""
+
+        name = "measured_speed"
+        # the speed at the first sample has been changing for a while: start in equilibrium
+        starts_in_equilibrium = True
+        parameters = {"h_cg": EffectParameter(float(h_cg), 0.0, 1.5, "m",
+                                              "CoG height above the ground", fit=False)}
+
+        def _scale(self, speed):
+            return np.asarray(speed, dtype=float) / v_ref
+
+        def front_position(self, ctx, t, x0, speed):
+            t = np.asarray(t, dtype=float)
+            travelled = profile.position(t + t0) - profile.position(np.array(t0))
+            return x0 + self._scale(speed) * travelled[None, :]
+
+        def longitudinal_acceleration(self, ctx, t, x0, speed):
+            # a recording runs a little past its last speed fix: the acceleration there is
+            # the last one estimated (zero outside the samples would be a step)
+            t = np.clip(np.asarray(t, dtype=float) + t0, profile.t[0], profile.t[-1])
+            return self._scale(speed) * profile.acceleration(t)[None, :]
+
+        def external_force(self, ctx, t, u, udot):
+            a = self.longitudinal_acceleration(ctx, t, 0.0, ctx.speed)
+            a = np.broadcast_to(a, (ctx.batch, np.size(t)))
+            F = np.zeros(a.shape + (4,))
+            F[..., 3] = ctx.p["m3"] * a * ctx.v["h_cg"]
+            return F
+
+    MeasuredSpeed.profile, MeasuredSpeed.t0, MeasuredSpeed.v_ref = profile, float(t0), v_ref
+    return MeasuredSpeed()
+
+
+def drive_effects(drive, effects=()) -> list:
+    """``effects`` plus the drive's measured speed (:func:`speed_effect`) when it has one.
+
+    The one place a :class:`halfcar.measured.Drive`'s ``speed_profile`` becomes a model
+    input; every tool simulating a drive passes its effects through here (twice is
+    harmless: a list holding the drive's speed already is returned as it is). Refuses a
+    second speed profile (an effect such as ``braking_pitch`` that moves the tyre itself).
+    """
+    effects = list(effects)
+    prof = getattr(drive, "speed_profile", None)
+    if prof is None or any(getattr(e, "profile", None) is prof for e in effects):
+        return effects  # constant speed, or the drive's speed is in already
+    other = [e.name for e in effects if hasattr(e, "overrides") and e.overrides("front_position")]
+    if other:
+        from .measured import FitError
+
+        raise FitError(f"drive {drive.name!r} has a measured speed ({prof.source}) and the "
+                       f"effect {other[0]!r} moves the tyre too; drop one of them")
+    return effects + [speed_effect(prof, float(drive.t[0]), float(drive.speed))]

@@ -30,6 +30,9 @@ def add_drive_arguments(p, *, many: bool):
     p.add_argument("--events", dest="events", metavar="all|N,M",
                    help="a long recording: analyse these road events (all: every event; "
                         "fit calibrates one vehicle on them jointly)")
+    p.add_argument("--constant-speed", action="store_true",
+                   help="ignore the bag's speed topic (/speed): simulate at the scenario's "
+                        "constant speed")
     p.add_argument("--force", action="store_true", help="replace existing output files")
 
 
@@ -56,7 +59,9 @@ def event_drives(args, imu, bag, scenario):
         print(f"[events] event {e.index}: t = {e.time:.2f} s, {e.kind or 'event'}, speed "
               f"{e.speed:.2f} m/s ({e.speed_source}), confidence {e.confidence:.2f}", flush=True)
         drives.append(event_drive(imu, e, vehicle=scenario.vehicle,
-                                  name=f"{bag.name} event {e.index}"))
+                                  name=f"{bag.name} event {e.index}",
+                                  speed_profile=None if getattr(args, "constant_speed", False)
+                                  else speed))
     return drives
 
 
@@ -105,8 +110,35 @@ def load_drives(args, scenario, effects):
                 raise UserError("--events works on the raw IMU channels; drop --estimator")
             drives.extend(event_drives(args, imu, bag, scenario))
         else:
-            drives.append(_to_drive(args, imu, scenario, bag.name))
+            drives.append(_with_measured_speed(args, _to_drive(args, imu, scenario, bag.name),
+                                               bag, imu))
     return drives, [str(b) for b in bags]
+
+
+def _with_measured_speed(args, drive, bag, imu):
+    """The drive with the bag's measured speed (halfcar.speedprofile) as an input of the
+    model, when the bag has a speed topic covering the drive and --constant-speed is not
+    given; says which it used."""
+    if getattr(args, "constant_speed", False) or getattr(args, "estimator", False):
+        return drive
+    from ..bagio import BagError
+    from ..speedprofile import read_speed_profile
+
+    try:
+        prof = read_speed_profile(bag, offset_ns=imu.meta.get("time_offset_ns", 0))
+    except (BagError, ValueError) as exc:
+        raise UserError(f"{bag}: speed topic: {exc}") from None
+    if prof is None or len(prof) < 2:
+        return drive
+    if prof.t[0] > drive.t[0] + 1.0 or prof.t[-1] < drive.t[-1] - 1.0:
+        print(f"[speed] {bag.name}: {prof.source} covers {prof.t[0]:.1f} .. {prof.t[-1]:.1f} s, "
+              f"not the drive's {drive.t[0]:.1f} .. {drive.t[-1]:.1f} s: constant speed "
+              f"{drive.speed:g} m/s used", flush=True)
+        return drive
+    print(f"[speed] {bag.name}: the model follows the measured speed {prof.source} "
+          f"({prof.speed.min():.2f} .. {prof.speed.max():.2f} m/s; --constant-speed to ignore it)",
+          flush=True)
+    return drive.with_speed_profile(prof)
 
 
 def _require_finite(bag, imu):
@@ -142,3 +174,33 @@ def check_outputs(outputs, inputs, force: bool):
     from ..outputs import claim_for_run
 
     return claim_for_run(outputs, [p for p in inputs if p and str(p) != "--sim"], force)
+
+
+def add_roadfit_arguments(p):
+    """Options of the road and noise model (halfcar.roadfit, halfcar.noisemodel; docs/roads.md)."""
+    p.add_argument("--fit-road", action="store_true",
+                   help="the bump's shape is unknown: fit its height, length and family "
+                        "(bump, hump, cushion, pothole, step, ramp; chosen by BIC), the "
+                        "scenario's road being the first guess (as road: {type: unknown})")
+    p.add_argument("--noise", choices=("white", "coloured"), default="white",
+                   help="residual weights: white (one noise std per channel) or coloured (an "
+                        "AR model of the background, e.g. a rough road, learned on the quiet "
+                        "stretches; default white)")
+
+
+def roadfit_options(args, scenario):
+    """``(scenario, calibrate keyword arguments)`` as ``--fit-road`` / ``--noise`` ask: a new
+    scenario whose road is unknown (the given one is not altered) and ``noise``."""
+    import dataclasses
+
+    from ..road import UnknownRoad
+
+    if getattr(args, "fit_road", False) and not isinstance(scenario.road, UnknownRoad):
+        r = scenario.road
+        feats = r.features if r is not None else []
+        start = float(feats[0][0]) if feats else 5.0
+        length = float(feats[-1][1] - feats[0][0]) if feats else 0.5
+        height = float(max(abs(getattr(r, "height_m", getattr(r, "depth", 0.05))), 0.005))
+        scenario = dataclasses.replace(scenario, road=UnknownRoad(
+            height_m=height, length=length if length > 0 else 0.5, start=start))
+    return scenario, {"noise": getattr(args, "noise", "white")}
