@@ -17,7 +17,8 @@ CORE = SRC / "halfcar" / "halfcar"
 
 #: Bottom to top. A module may import modules of its own layer or of layers below it.
 LAYERS = (
-    ("foundation", ["params", "paramspec", "model", "road", "sensor", "budget", "outputs",
+    ("foundation", ["params", "paramspec", "model", "road", "sensor", "noisemodel", "budget",
+                    "outputs",
                     "sparse", "effects", "doe.desirability", "doe.iso2631",
                     "doe.regression"]),
     ("dynamics", ["response", "solver", "nonlinear", "imu", "halfcar"]),
@@ -27,7 +28,7 @@ LAYERS = (
     ("the measured drive", ["measured"]),
     ("the model side of a drive", ["alignment"]),
     ("the least-squares problem", ["problem"]),
-    ("calibration", ["fit"]),
+    ("calibration", ["fit", "roadfit"]),
     ("comparison", ["compare", "events"]),
     ("diagnosis", ["diagnose"]),
     ("the experiment", ["experiment"]),

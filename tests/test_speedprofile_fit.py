@@ -15,9 +15,10 @@ from roadgen import ParabolaBump, write_drive_bag
 
 from halfcar.bagio import read_imu
 from halfcar.fit import FitError, calibrate, drive_from_imu
+from halfcar.measured import drive_effects
 from halfcar.params import VehicleParams
 from halfcar.road import ParabolicBump
-from halfcar.speedprofile import SpeedProfile, drive_effects, read_speed_profile, speed_effect
+from halfcar.speedprofile import SpeedProfile, read_speed_profile, speed_effect
 
 DECEL, T_BUMP, DURATION, V_BUMP = 1.0, 1.2, 3.0, 6.8
 START = VehicleParams().replace(kfs=110_000.0, bf=4_500.0)

@@ -58,7 +58,7 @@ class Drive:
     input_report: dict = field(default_factory=dict)
     #: the measured speed (:class:`halfcar.speedprofile.SpeedProfile`, e.g. the bag's
     #: ``/speed``), or None: constant ``speed``. With one the model's tyre follows its
-    #: integral and its acceleration pitches the body (:func:`halfcar.speedprofile.drive_effects`)
+    #: integral and its acceleration pitches the body (:func:`drive_effects`)
     speed_profile: object = None
     #: channel -> :class:`halfcar.noisemodel.ARNoise`: the coloured background noise (a rough
     #: road) the fit whitens this channel's residual by, instead of the white ``noise`` std
@@ -298,3 +298,23 @@ def scenario_drives(drives, scenario: Scenario) -> tuple[list, list]:
                                                 for k, (lo, hi) in scenario.fit.bounds.items()))
     return drives, used
 
+
+def drive_effects(drive, effects=()) -> list:
+    """``effects`` plus the drive's measured speed (:func:`speed_effect`) when it has one.
+
+    The one place a :class:`halfcar.measured.Drive`'s ``speed_profile`` becomes a model
+    input; every tool simulating a drive passes its effects through here (twice is
+    harmless: a list holding the drive's speed already is returned as it is). Refuses a
+    second speed profile (an effect such as ``braking_pitch`` that moves the tyre itself).
+    """
+    effects = list(effects)
+    prof = getattr(drive, "speed_profile", None)
+    if prof is None or any(getattr(e, "profile", None) is prof for e in effects):
+        return effects  # constant speed, or the drive's speed is in already
+    other = [e.name for e in effects if hasattr(e, "overrides") and e.overrides("front_position")]
+    if other:
+        raise FitError(f"drive {drive.name!r} has a measured speed ({prof.source}) and the "
+                       f"effect {other[0]!r} moves the tyre too; drop one of them")
+    from .speedprofile import speed_effect
+
+    return effects + [speed_effect(prof, float(drive.t[0]), float(drive.speed))]

@@ -30,12 +30,11 @@ from .alignment import (
     simulate_effect_groups,
 )
 from .imu import ImuMount
-from .measured import FitError
+from .measured import FitError, drive_effects
 from .params import PARAM_NAMES, PARAM_UNITS, VehicleParams
 from .road import Road
 from .scenario import DEFAULT_NUISANCE, ESTIMATE_CHANNELS, IMU_CHANNELS, NUISANCE_NAMES
 from .sensor import CUTOFF_BOUNDS, CUTOFF_START, SensorChain
-from .speedprofile import drive_effects
 
 # forward-difference step in scaled coordinates (1e-4 gave 0.7 % truncation error on the
 # speed-scale column with the exact solver; the solver is exact to ~1e-12, so 1e-5 is safe)
@@ -261,7 +260,7 @@ class FitProblem:
         if not self.drives:
             raise FitError("no drive to fit")
         self.vehicle = vehicle
-        from .roadfit import RoadModel
+        from .road import RoadModel
 
         # a road of unknown shape: its parameters are coordinates of the fit (halfcar.roadfit)
         self.road_model = road if isinstance(road, RoadModel) else None

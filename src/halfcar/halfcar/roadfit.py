@@ -19,115 +19,21 @@ pothole, a kerb -- but not its size or profile. Here the road is part of the fit
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
-from .road import FlatHump, ParabolicBump, Pothole, Ramp, RoundCushion, Step, UnknownRoad
+from .road import FAMILIES, ROAD_BOUNDS, RoadFamily, RoadModel, UnknownRoad
 from .scenario import DEFAULT_NUISANCE
 
-
-@dataclass(frozen=True)
-class RoadFamily:
-    """One shape family: its fitted parameters and how a road is built from them."""
-
-    name: str
-    parameters: tuple  # of "height", "length", "ramp"
-    doc: str
-
-    def build(self, values: dict, start: float):
-        h = float(values["height"])
-        if self.name == "bump":
-            return ParabolicBump(height_m=h, width=float(values["length"]), start=start)
-        if self.name == "hump":
-            L, f = float(values["length"]), float(values["ramp"])
-            return FlatHump(height_m=h, ramp=f * L, plateau=(1.0 - 2.0 * f) * L, start=start)
-        if self.name == "cushion":
-            return RoundCushion(height_m=h, width=float(values["length"]), start=start)
-        if self.name == "pothole":
-            return Pothole(depth=h, width=float(values["length"]), start=start)
-        if self.name == "step":
-            return Step(height_m=h, at=start)
-        if self.name == "ramp":
-            return Ramp(height_m=h, length=float(values["length"]), start=start)
-        raise ValueError(f"unknown road family {self.name!r}")
+# the families and RoadModel live with the roads (the problem builds roads from them)
+__all__ = ["FAMILIES", "ROAD_BOUNDS", "RoadFamily", "RoadModel", "RoadShapeResult",
+           "UnknownRoad", "fit_road_shape"]
 
 
-#: The shape families, in the order they are tried.
-FAMILIES = {
-    "bump": RoadFamily("bump", ("height", "length"),
-                       "parabolic arc (the paper's bump): 4 H xi (1 - xi)"),
-    "hump": RoadFamily("hump", ("height", "length", "ramp"),
-                       "flat-topped hump (speed table): ramp up, plateau, ramp down; "
-                       "`ramp` = each ramp's share of the length (0.5: triangular)"),
-    "cushion": RoadFamily("cushion", ("height", "length"),
-                          "round cushion, tangent to the road: 16 H xi^2 (1 - xi)^2"),
-    "pothole": RoadFamily("pothole", ("height", "length"),
-                          "parabolic dip, `height` = its depth"),
-    "step": RoadFamily("step", ("height",), "kerb: a sharp step up of `height`"),
-    "ramp": RoadFamily("ramp", ("height", "length"),
-                       "straight ramp up over `length`, the road staying up"),
-}
-
-#: Physical bounds of the road parameters (m; ``ramp`` a share of the length).
-ROAD_BOUNDS = {"height": (0.003, 0.25), "length": (0.05, 8.0), "ramp": (0.05, 0.5)}
 #: Lengths (m) and ramp shares tried for each family's start (one bump location each).
 START_LENGTHS = (0.2, 0.35, 0.6, 1.0, 1.8, 3.2)
 START_RAMPS = (0.15, 0.3, 0.5)
-
-
-@dataclass(frozen=True)
-class RoadModel:
-    """A road family with unknown parameters: what :class:`~halfcar.problem.FitProblem`
-    fits when given one as its road.
-
-    ``x0`` holds the start values (``height``, ``length``, ``ramp`` as the family needs),
-    ``bounds`` name -> (lower, upper) (default :data:`ROAD_BOUNDS`).
-    """
-
-    family: str
-    start: float = 5.0
-    x0: dict = field(default_factory=dict)
-    bounds: dict = field(default_factory=dict)
-
-    def __post_init__(self):
-        if self.family not in FAMILIES:
-            raise ValueError(f"road family must be one of {list(FAMILIES)}; got {self.family!r}")
-        x0 = {"height": 0.05, "length": 0.5, "ramp": 0.25}
-        x0.update(self.x0 or {})
-        b = dict(ROAD_BOUNDS)
-        b.update(self.bounds or {})
-        for k in self.names:
-            lo, hi = b[k]
-            if not (0 < lo < hi):
-                raise ValueError(f"road.{k} bounds must satisfy 0 < lower < upper; got "
-                                 f"[{lo!r}, {hi!r}]")
-            x0[k] = float(min(max(float(x0[k]), lo * 1.001), hi / 1.001))
-        object.__setattr__(self, "x0", {k: x0[k] for k in self.names})
-        object.__setattr__(self, "bounds", {k: tuple(b[k]) for k in self.names})
-
-    @property
-    def names(self) -> tuple:
-        return FAMILIES[self.family].parameters
-
-    def build(self, values: dict | None = None):
-        """The road at ``values`` (name -> value; missing ones at their start)."""
-        v = dict(self.x0)
-        v.update(values or {})
-        return FAMILIES[self.family].build(v, self.start)
-
-    @property
-    def road(self):
-        """The road at the start values."""
-        return self.build()
-
-    @property
-    def max_length(self) -> float:
-        """The longest road the bounds allow (m): what the simulation horizon must cover."""
-        return float(self.bounds["length"][1]) if "length" in self.bounds else 0.0
-
-    def with_start(self, **x0) -> RoadModel:
-        return RoadModel(self.family, self.start, {**self.x0, **x0}, self.bounds)
 
 
 @dataclass

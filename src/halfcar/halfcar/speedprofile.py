@@ -314,24 +314,3 @@ def speed_effect(profile: SpeedProfile, t0: float, v_ref: float, h_cg: float = C
 
     MeasuredSpeed.profile, MeasuredSpeed.t0, MeasuredSpeed.v_ref = profile, float(t0), v_ref
     return MeasuredSpeed()
-
-
-def drive_effects(drive, effects=()) -> list:
-    """``effects`` plus the drive's measured speed (:func:`speed_effect`) when it has one.
-
-    The one place a :class:`halfcar.measured.Drive`'s ``speed_profile`` becomes a model
-    input; every tool simulating a drive passes its effects through here (twice is
-    harmless: a list holding the drive's speed already is returned as it is). Refuses a
-    second speed profile (an effect such as ``braking_pitch`` that moves the tyre itself).
-    """
-    effects = list(effects)
-    prof = getattr(drive, "speed_profile", None)
-    if prof is None or any(getattr(e, "profile", None) is prof for e in effects):
-        return effects  # constant speed, or the drive's speed is in already
-    other = [e.name for e in effects if hasattr(e, "overrides") and e.overrides("front_position")]
-    if other:
-        from .measured import FitError
-
-        raise FitError(f"drive {drive.name!r} has a measured speed ({prof.source}) and the "
-                       f"effect {other[0]!r} moves the tyre too; drop one of them")
-    return effects + [speed_effect(prof, float(drive.t[0]), float(drive.speed))]
