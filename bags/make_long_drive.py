@@ -43,6 +43,9 @@ import numpy as np
 HERE = Path(__file__).resolve().parent
 REPO = HERE.parent
 DEFAULT_CACHE = REPO / "out" / "cache"
+#: Bumped whenever the drive this script makes changes, so a stale cached copy is not reused
+#: (2: the braking moment's sign, nose-down as in halfcar.effects.BrakingPitch).
+GENERATOR_VERSION = 2
 WHEELBASE_NOTE = "wheelbase = lf + lr of the scenario's vehicle"
 H_CG = 0.6  # m, CoG height above the ground (braking moment arm)
 MOUNT_POSITION = (0.3, 0.2, -0.15)
@@ -210,7 +213,8 @@ def simulate_long_drive(duration: float = 600.0, rate: float = 100.0, *, seed: i
     M = np.linalg.inv(second_order(params).M[0])
     b_m = np.zeros((8, 1))
     b_m[4:, 0] = M[:, 3]
-    moment = -params.m3 * ax * H_CG
+    # braking (ax < 0) pitches nose-down (phi + nose-up), as effects.BrakingPitch
+    moment = params.m3 * ax * H_CG
     step = int(round(SIM_RATE / 100.0))
     tc = t[::step]
     _, _, xm = lsim((A[0], b_m, np.eye(8), np.zeros((8, 1))), moment[::step], tc)
@@ -316,7 +320,7 @@ def ensure_long_drive(duration: float = 600.0, rate: float = 100.0, *, seed: int
                       road_class: str = "B", cache=None) -> dict:
     """Paths of the long drive, built into ``cache`` (default out/cache) the first time."""
     cache = Path(cache) if cache else DEFAULT_CACHE
-    name = f"long_drive_{int(duration)}s_{int(rate)}hz_{road_class}_s{seed}"
+    name = f"long_drive_{int(duration)}s_{int(rate)}hz_{road_class}_s{seed}_v{GENERATOR_VERSION}"
     paths = {"bag": cache / name, "truth": cache / f"{name}.truth.json",
              "scenario": cache / f"{name}.scenario.yaml", "name": name}
     if not (paths["truth"].exists() and (paths["bag"] / "metadata.yaml").exists()

@@ -134,15 +134,18 @@ def test_fit_and_compare_read_the_bags_speed(braking):
 
 
 def test_compare_follows_the_measured_speed_given_its_effects(braking):
-    """compare() with the drive's effects (drive_effects, what compare.py's one-line hook
-    does): the model and the alignment both use the measured speed."""
+    """compare() on a drive with a measured speed: the model and the alignment both follow
+    it (drive_effects inside compare; passing its effects too changes nothing)."""
     from halfcar.compare import compare
 
     _, _, prof, drive = braking
     d = drive.with_speed_profile(prof)
     truth = VehicleParams()
     flat = compare(drive, truth, ParabolicBump())
-    followed = compare(d, truth, ParabolicBump(), effects=drive_effects(d, []))
+    followed = compare(d, truth, ParabolicBump())
+    again = compare(d, truth, ParabolicBump(), effects=drive_effects(d, []))
+    np.testing.assert_allclose(again.model["accel_z"], followed.model["accel_z"], rtol=0,
+                               atol=1e-12)
     rms = [np.sqrt(np.mean((c.model["accel_z"] - c.measured["accel_z"]) ** 2))
            for c in (flat, followed)]
     assert rms[1] < rms[0] / 2

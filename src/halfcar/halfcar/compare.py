@@ -38,6 +38,7 @@ from .fit import (
     simulate_aligned,
 )
 from .imu import ImuMount
+from .measured import drive_effects
 from .model import modes
 from .params import VehicleParams
 from .road import Road
@@ -184,10 +185,12 @@ def compare(drive: Drive, vehicle: VehicleParams, road: Road, *, effects=(),
         A ``sensor_cutoff`` in ``nuisance`` (fitted by diagnose) overrides its cutoff.
     """
     mount = mount or ImuMount()
+    effects = drive_effects(drive, effects)  # a measured speed drives the model (as in the fit)
     if nuisance is None:
         res = calibrate(drive, vehicle, road, [], effects=effects, nuisance=nuisance_terms,
                         mount=mount, reweight=False, sensor=sensor)
         nuisance = res.nuisance[0]
+        road = res.road if res.road is not None else road  # an unknown road: its fitted shape
     nuisance = dict(nuisance)
     speed = drive.speed * nuisance.get("speed_scale", 1.0)
     # an effect acting before the bump: the simulation starts with the recording (as the fit's)

@@ -42,7 +42,7 @@ from .compare import compare
 from .diagnose import diagnose
 from .fit import calibrate
 from .imu import ImuMount
-from .measured import Drive, FitError, scenario_drives
+from .measured import Drive, FitError, drive_effects, scenario_drives
 from .model import REST_FRACTION, settle_time
 from .params import PARAM_NAMES, VehicleParams
 from .road import Road
@@ -181,10 +181,15 @@ class Experiment:
         """Speed over the bump (m/s): the drive's stated speed times the fitted scale."""
         return float(self.drives[i].speed * self.nuisance_of(i).get("speed_scale", 1.0))
 
+    def effects_of(self, i: int = 0) -> list:
+        """The model inputs of drive ``i``: the experiment's effects plus the drive's measured
+        speed when it has one (:func:`halfcar.measured.drive_effects`)."""
+        return drive_effects(self.drives[i], self.effects)
+
     def t_ref(self, i: int = 0) -> float:
         """Simulation time at which the front tyre meets the bump."""
         nu = self.nuisance_of(i)
-        if needs_full_lead(self.effects):
+        if needs_full_lead(self.effects_of(i)):
             return float(nu["t_bump"] - self.drives[i].t[0])
         return T_REF
 
@@ -221,7 +226,7 @@ class Experiment:
         t_ref = self.t_ref(i)
         record = float(self.time_base(i)[-1]) + 0.1
         feats = self.road.features
-        if feats and not needs_full_lead(self.effects):
+        if feats and not needs_full_lead(self.effects_of(i)):
             span = feats[-1][1] - feats[0][0] + float(np.max(np.asarray(self.vehicle.wheelbase)))
             record = min(record, t_ref + span / self.effective_speed(i)
                          + settle_time(self.vehicle, REST_FRACTION))
@@ -234,7 +239,7 @@ class Experiment:
             return None
         self._aligned_nuisance(i)
         return simulate_aligned(self.vehicle, self.road, [self.effective_speed(i)],
-                                self.duration(i), list(self.effects), rate=self.sim_rate,
+                                self.duration(i), self.effects_of(i), rate=self.sim_rate,
                                 t_ref=self.t_ref(i))[0]
 
     def predict(self, channels=None, i: int = 0) -> dict:
@@ -242,7 +247,7 @@ class Experiment:
         d = self.drives[i]
         chans = list(d.channels) if channels is None else list(channels)
         return predict_channels(self.simulate(i), d.t, self._aligned_nuisance(i), chans,
-                                list(self.effects), self.mount, self.t_ref(i), self.sensor)
+                                self.effects_of(i), self.mount, self.t_ref(i), self.sensor)
 
     # -- the tools ------------------------------------------------------------------------
     def noisy_drives(self) -> list:

@@ -7,12 +7,19 @@ import math
 from pathlib import Path
 
 from . import UserError
-from ._drives import add_drive_arguments, check_outputs, load_drives
+from ._drives import (
+    add_drive_arguments,
+    add_roadfit_arguments,
+    check_outputs,
+    load_drives,
+    roadfit_options,
+)
 
 
 def register(sub):
     p = sub.add_parser("fit", help="calibrate the model to measured drives (least squares)")
     add_drive_arguments(p, many=True)
+    add_roadfit_arguments(p)
     p.add_argument("--params", help="comma-separated parameters to fit (overrides fit.parameters"
                    " of the scenario), e.g. kfs,krs,bf,br or tire_damping.c")
     p.add_argument("-o", "--output", type=Path, help="write the calibrated vehicle YAML here")
@@ -35,7 +42,7 @@ def run(args):
     from ..experiment import Experiment
     from ..scenario import load_scenario, write_vehicle_yaml
 
-    scenario = load_scenario(args.scenario)
+    scenario, fit_options = roadfit_options(args, load_scenario(args.scenario))
     inputs = [args.scenario, *scenario.effect_files,
               *(args.bags if isinstance(args.bags, list) else [])]
     out = check_outputs([args.output, args.json], inputs, args.force)
@@ -63,7 +70,7 @@ def run(args):
         _say(f"using {line}")
     if exp.sensor is None:
         _say("imu.sensor not given: the sensor's low-pass cutoff is fitted (sensor_cutoff)")
-    res = exp.fit(progress=_say)
+    res = exp.fit(progress=_say, **fit_options)
     print(format_result(res))
     if args.output:
         extra = None
@@ -102,6 +109,12 @@ def format_result(res) -> str:
         name = res.problem.drives[di].name if res.problem is not None else str(di)
         lines.append(f"fit % ({name}): " + ", ".join(
             f"{c} {a[c]:.1f} -> {b[c]:.1f}" for c in b))
+    if getattr(res, "road_shape", None) is not None:
+        lines.extend(res.road_shape.summary())  # every family's chi-square and BIC
+    for di, models in enumerate(getattr(res, "noise_model", None) or []):
+        if models:
+            lines.append(f"coloured noise (drive {di}): " + ", ".join(
+                f"{c} AR({m.order})" for c, m in models.items()))
     lines.append(f"status: {res.status}"
                  + ("" if res.converged else " (best-so-far result; raise fit.max_evaluations "
                                              "or --max-evaluations to go on)"))
