@@ -7,7 +7,7 @@ import pytest
 
 from halfcar import bagio
 from halfcar.cli import main
-from halfcar.drive import DriveRecipe, simulate_drive
+from halfcar.drive import DriveRecipe
 from halfcar.params import GRAVITY
 
 
@@ -18,8 +18,8 @@ def test_record_from_sim_writes_the_drive_and_its_truth(tmp_path, capsys):
                  "--set", "kfs=60000", "--road", '{"type": "bump", "height": 0.03}']) == 0
     assert "ground truth on /truth/*" in capsys.readouterr().out
     imu, truth = bagio.read_imu(out), bagio.read_truth(out)
-    same, _ = simulate_drive(DriveRecipe(vehicle={"kfs": 60000.0}, speed=2.5, rate=50.0,
-                                         noise="none", road={"type": "bump", "height": 0.03}))
+    same, _ = DriveRecipe(vehicle={"kfs": 60000.0}, speed=2.5, rate=50.0, noise="none",
+                          road={"type": "bump", "height": 0.03}).simulate()
     np.testing.assert_allclose(imu.accel, same.accel, rtol=1e-12, atol=1e-12)
     assert imu.rate == pytest.approx(50.0)
     # noiseless level phone at the CoG: specific force z = cos(pitch) (heave acc. + g)

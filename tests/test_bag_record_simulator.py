@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from halfcar import bagio
-from halfcar.drive import DriveRecipe, simulate_drive
+from halfcar.drive import DriveRecipe
 
 pytestmark = pytest.mark.skipif(importlib.util.find_spec("halfcar_sim.simulator_node") is None,
                                 reason="needs the simulator node (halfcar_sim.simulator_node)")
@@ -19,7 +19,7 @@ TIMEOUT = 120.0
 
 
 def test_recording_the_node_matches_the_in_process_drive(tmp_path):
-    imu0, truth0 = simulate_drive(DriveRecipe(noise="none", seed=0))
+    imu0, truth0 = DriveRecipe(noise="none", seed=0).simulate()
     n = len(imu0)
     env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
     rec = subprocess.Popen([str(BIN / "halfcar"), "bag", "record", "-o", str(tmp_path / "rec"),

@@ -96,7 +96,6 @@ def test_scenario_beside_each_bag_loads_and_knows_no_effect(name):
 def test_effect_bag_carries_an_effect_well_above_the_phone_noise():
     from dataclasses import replace
 
-    from halfcar.drive import simulate_drive
 
     effect = [n for n, (r, _) in MB.all_recipes().items() if r.effects]
     if not effect:
@@ -104,7 +103,7 @@ def test_effect_bag_carries_an_effect_well_above_the_phone_noise():
     (name,) = effect
     recipe, _ = MB.all_recipes()[name]
     bag = bagio.read_imu(BAGS / name)
-    linear, _ = simulate_drive(replace(recipe, effects=()))  # same seed: the same noise
+    linear, _ = replace(recipe, effects=()).simulate()  # same seed: the same noise
     np.testing.assert_array_equal(bag.meta["stamp_ns"], np.rint(linear.t * 1e9))
     rms = np.sqrt(np.mean((bag.accel[:, 2] - linear.accel[:, 2]) ** 2))
     assert rms > 3 * 0.03, rms  # PHONE_NOISE accel_std is 0.03 m/s^2

@@ -8,7 +8,7 @@ import pytest
 from halfcar.doe import iso2631
 from halfcar.doe.design import FactorSpace
 from halfcar.doe.paper import PAPER_PEAK_ACCELERATION, find_paper_speed, peak_acceleration_vs_speed
-from halfcar.doe.responses import RESPONSES, Scenario, evaluate
+from halfcar.doe.responses import RESPONSES, Manoeuvre, evaluate
 from halfcar.doe.study import DoeConfig, compare_across, run_study
 from halfcar.doe.vehicle import load_vehicle, vehicle_from_mapping
 from halfcar.params import ParameterError, VehicleParams
@@ -18,7 +18,7 @@ from halfcar.solver import simulate
 
 def test_responses_match_the_response_object():
     vp = VehicleParams(kfs=np.array([80e3, 120e3]), br=np.array([6000.0, 4000.0]))
-    sc = Scenario(ParabolicBump(), 2.0)
+    sc = Manoeuvre(ParabolicBump(), 2.0)
     tab = evaluate(vp, [sc], list(RESPONSES), rate=500, chunk=1)  # chunking must not matter
     r = simulate(vp, ParabolicBump(), 2.0, rate=500)
     s = r.summary()
@@ -37,7 +37,7 @@ def test_responses_match_the_response_object():
 
 def test_study_confirmation_is_an_independent_simulation():
     cfg = DoeConfig(factors=["kfs", "br"], levels=3, direct=False, rate=500,
-                    scenarios=[Scenario(ParabolicBump(), 2.0)])
+                    scenarios=[Manoeuvre(ParabolicBump(), 2.0)])
     res = run_study(cfg)
     rec = res.recommended
     assert set(rec) == {"kfs", "br"}
@@ -63,7 +63,7 @@ def test_study_confirmation_is_an_independent_simulation():
 
 
 def test_robust_study_over_speeds_improves_the_worst_case():
-    sp = [Scenario(ParabolicBump(), v / 3.6) for v in (5.0, 25.0)]
+    sp = [Manoeuvre(ParabolicBump(), v / 3.6) for v in (5.0, 25.0)]
     common = dict(factors=["krs", "br"], levels=3, direct=False, rate=500)
     worst = run_study(DoeConfig(scenarios=sp, aggregate="worst", **common))
     nominal = run_study(DoeConfig(scenarios=sp[:1], **common))

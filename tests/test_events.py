@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from halfcar.cli import main
-from halfcar.drive import DriveRecipe, simulate_drive
+from halfcar.drive import DriveRecipe
 from halfcar.events import (
     event_drive,
     event_imu,
@@ -125,9 +125,9 @@ def test_rough_road_alone_gives_no_events():
 
 def test_single_bump_of_the_project_drive_generator():
     # halfcar.drive: constant speed, paper's parabolic bump, IMU at 100 Hz, level at the CoG
-    imu, truth = simulate_drive(DriveRecipe(speed=6.0, rate=100.0, noise="imu", seed=3,
+    imu, truth = DriveRecipe(speed=6.0, rate=100.0, noise="imu", seed=3,
                                             road={"type": "bump", "height": 0.04,
-                                                  "width": 0.4, "start": 5.0}))
+                                                  "width": 0.4, "start": 5.0}).simulate()
     events = find_events(imu)
     assert len(events) == 1
     (e,) = events

@@ -7,7 +7,7 @@ import yaml
 
 from halfcar.bagio import truth_messages, write_bag, write_imu_bag
 from halfcar.cli import main
-from halfcar.drive import DriveRecipe, simulate_drive
+from halfcar.drive import DriveRecipe
 from halfcar.scenario import load_vehicle_yaml
 
 TRUE = {"kfs": 100_000.0, "krs": 200_000.0, "bf": 5_000.0, "br": 5_000.0}
@@ -17,7 +17,7 @@ SCENARIO = {"vehicle": {"kfs": 80000, "krs": 240000, "bf": 4000, "br": 6500},
 
 @pytest.fixture(scope="module")
 def bag(tmp_path_factory):
-    imu, truth = simulate_drive(DriveRecipe(seed=4))
+    imu, truth = DriveRecipe(seed=4).simulate()
     return write_imu_bag(tmp_path_factory.mktemp("bags") / "drive", imu, truth=truth)
 
 
@@ -53,7 +53,7 @@ def test_fit_estimator_channels_from_a_bag(bag, scenario, tmp_path):
 
 
 def test_bag_without_the_imu_topic(bag, scenario, tmp_path, capsys):
-    _, truth = simulate_drive(DriveRecipe(seed=1))
+    _, truth = DriveRecipe(seed=1).simulate()
     only_truth = write_bag(tmp_path / "truth_only", truth_messages(truth))
     s = tmp_path / "any_topic.yaml"
     s.write_text(yaml.safe_dump({**SCENARIO, "imu": {"rate": 10}}))

@@ -114,9 +114,3 @@ def _simulate(recipe: DriveRecipe) -> tuple[ImuSeries, TruthSeries]:
     imu.meta["recipe"] = recipe.to_dict()
     truth.meta["recipe"] = recipe.to_dict()
     return imu, truth
-
-
-def simulate_drive(recipe: DriveRecipe | None = None) -> tuple[ImuSeries, TruthSeries]:
-    """Deprecated name of :meth:`DriveRecipe.simulate` (``simulate_drive`` is
-    :func:`halfcar.alignment.simulate_drive`); kept until the last callers have moved."""
-    return (recipe or DriveRecipe()).simulate()

@@ -65,11 +65,6 @@ class Manoeuvre:
                 "speed_kmh": 3.6 * self.speed, "duration": self.duration}
 
 
-#: Deprecated name of :class:`Manoeuvre` (``Scenario`` is :class:`halfcar.scenario.Scenario`);
-#: kept until the last callers (tests/test_doe_study.py) have moved.
-Scenario = Manoeuvre
-
-
 def scenarios_at_speeds(speeds: Sequence[float], road: Road | None = None) -> list[Manoeuvre]:
     """One scenario per speed (m/s) on the same road (default the paper's bump)."""
     road = ParabolicBump() if road is None else road
