@@ -73,7 +73,7 @@ def test_effect_parameter_is_recovered(name):
 
 def test_user_effect_file_from_the_scenario_is_loaded_and_fitted(tmp_path):
     from halfcar.effects_loader import build_effects
-    from halfcar.fit import calibrate_scenario
+    from halfcar.experiment import Experiment
     from halfcar.scenario import scenario_from_dict
 
     (tmp_path / "my_effects.py").write_text('''
@@ -103,7 +103,7 @@ class BodyDrag(Effect):
     true_effect = build_effects(scen)[0].replace(c=3000.0)
     imu = simulate_drive(VEHICLE, ROAD, DEFAULT_SPEED, [true_effect], noise=PHONE_NOISE,
                          seed=5, duration=6.0, t_bump=1.0)
-    res = calibrate_scenario(drive_from_imu(imu, DEFAULT_SPEED), scen)
+    res = Experiment.from_scenario(drive_from_imu(imu, DEFAULT_SPEED), scen).fit()
     est, se = res.estimates["user_body_drag.c"], res.errors["user_body_drag.c"]
     assert abs(est - 3000.0) < 3.5 * se and se < 0.25 * 3000.0
 

@@ -74,9 +74,8 @@ from .measured import (  # noqa: F401
     drive_from_estimate,
     drive_from_estimate_series,
     drive_from_imu,
-    scenario_drives,
 )
-from .params import PARAM_NAMES, VehicleParams
+from .params import VehicleParams
 from .problem import (  # noqa: F401
     PROFILE_OFFSETS,
     FitProblem,
@@ -88,7 +87,7 @@ from .problem import (  # noqa: F401
     t_bump_scan,
 )
 from .road import Road
-from .scenario import DEFAULT_NUISANCE, ESTIMATE_CHANNELS, Scenario
+from .scenario import DEFAULT_NUISANCE, ESTIMATE_CHANNELS
 from .sensor import SensorChain
 
 # -- result -------------------------------------------------------------------------------
@@ -533,31 +532,7 @@ def _residual_ss(prob: FitProblem, r) -> list:
     return [{c: float(seg @ seg) for c, seg in raw.items()} for raw in prob.unwhiten(r)]
 
 
-def calibrate_scenario(drives, scenario: Scenario, *, parameters=None, effects=None,
-                       max_evaluations=None, progress=None, noise: str = "white") -> FitResult:
-    """:func:`calibrate` with everything taken from a :class:`~halfcar.scenario.Scenario`
-    (``fit.window``, ``fit.channels``, ``fit.bounds``, ``imu.mount``, ``imu.sensor``);
-    ``noise`` as :func:`calibrate`'s. A scenario road ``{type: unknown}`` fits the road's
-    shape (:mod:`halfcar.roadfit`)."""
-    from .effects_loader import build_effects
-
-    effs = build_effects(scenario) if effects is None else list(effects)
-    drives, used = scenario_drives(drives, scenario)
-    for line in used:
-        (progress or (lambda m: None))(f"using {line}")
-    params = scenario.fit.parameters if parameters is None else parameters
-    for p in params:
-        if p not in PARAM_NAMES and "." not in p:
-            raise FitError(f"unknown fit parameter {p!r}; known: {list(PARAM_NAMES)} or "
-                           "'effect.param'")
-    return calibrate(drives, scenario.vehicle, scenario.road, list(params), effects=effs,
-                     nuisance=scenario.fit.nuisance, mount=scenario.imu.mount,
-                     bounds=scenario.fit.bounds,
-                     max_evaluations=max_evaluations or scenario.fit.max_evaluations,
-                     progress=progress, sensor=scenario.imu.sensor, noise=noise)
-
-
 __all__ = ["ESTIMATE_CHANNELS", "Drive", "FitError", "FitProblem", "FitResult", "ParamSpec",
-           "calibrate", "calibrate_scenario", "drive_from_estimate", "drive_from_estimate_series",
+           "calibrate", "drive_from_estimate", "drive_from_estimate_series",
            "drive_from_imu",
            "locate_bump", "predict_channels", "simulate_aligned", "simulate_drive"]
