@@ -56,6 +56,41 @@ def test_vehicle_yaml_is_read_and_its_errors_name_the_file(tmp_path):
     assert "bf is 0" in C.check_update(C.defaults(), {"vehicle_yaml": str(zero)})
 
 
+def test_a_calibrated_vehicle_yaml_brings_its_effects_into_the_model(tmp_path):
+    """What halfcar lab writes (vehicle: + effects:) is the node's model: the effect found is
+    in the base prediction, not a candidate again (it was dropped before)."""
+    import numpy as np
+
+    from halfcar.effects import get_effect
+    from halfcar.monitor import predict_channels
+    from halfcar.road import ParabolicBump
+    from halfcar.scenario import write_vehicle_yaml
+
+    eff = get_effect("coulomb_friction").replace(force_front=400.0, force_rear=400.0)
+    car = write_vehicle_yaml(VehicleParams(bf=4000.0), tmp_path / "vehicle.yaml",
+                             extra={"effects": [{"name": eff.name,
+                                                 "values": {"force_front": 400.0,
+                                                            "force_rear": 400.0}}]})
+    values = {"vehicle_yaml": str(car), "candidate_effects": ["coulomb_friction",
+                                                              "damper_asymmetry"],
+              "prediction_rate": 200.0, "speed": 2.78}
+    assert C.check_update(C.defaults(), values) is None
+    mon = C.build_monitor(values)
+    assert set(mon.signatures) == {"damper_asymmetry"}
+    v = C.validate(values)
+    road = ParabolicBump(height_m=v["bump_height"], width=v["bump_width"])
+    with_eff = predict_channels(VehicleParams(bf=4000.0), road, v["speed"], effects=[eff],
+                                rate=200.0)
+    without = predict_channels(VehicleParams(bf=4000.0), road, v["speed"], rate=200.0)
+    n = min(len(with_eff.tau), len(mon.prediction.tau))
+    np.testing.assert_allclose(mon.prediction.channels["accel_z"][:n],
+                               with_eff.channels["accel_z"][:n], atol=1e-9)
+    assert np.max(np.abs(with_eff.channels["accel_z"][:n] - without.channels["accel_z"][:n])) > 0.05
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("vehicle:\n  bf: 4000.0\neffects:\n  - name: no_such_effect\n")
+    assert "no_such_effect" in C.check_update(C.defaults(), {"vehicle_yaml": str(bad)})
+
+
 def test_status_values_carry_the_suspect_and_the_parameter_fit():
     class Mon:
         last_match = {"suspect": "coulomb_friction", "parameters": {"bf": -4.6, "br": 0.5}}

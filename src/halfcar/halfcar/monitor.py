@@ -402,6 +402,35 @@ def parameter_signatures(params, road, speed, names=("kfs", "krs", "bf", "br"), 
     return out
 
 
+def model_monitor(vehicle, road, speed, noise_std: dict, *, effects=(), mount=None,
+                  candidates=(), mismatch_parameters=(), step: float = 0.1,
+                  rate: float = 500.0, **options) -> ResidualMonitor:
+    """The residual monitor of one model: its prediction, the candidates' and the mismatch
+    parameters' signatures (all on top of the ``effects`` already in the model).
+
+    The one place a monitor is built, for :func:`monitor_for` (an experiment) and the
+    residual-monitor node (ROS parameters). ``candidates`` are effect instances or names;
+    an effect already in the model is not a candidate (it is in the base prediction).
+    """
+    from .effects import get_effect
+
+    effects = list(effects)
+    inside = {e.name for e in effects}
+    cands = [c for c in (get_effect(c) if isinstance(c, str) else c for c in candidates)
+             if c.name not in inside]
+    missing = [c for c in CHANNELS if c not in noise_std]
+    if missing:
+        raise ValueError(f"no noise std for {missing}")
+    pred = predict_channels(vehicle, road, speed, mount=mount, effects=effects, rate=rate)
+    sigs = (effect_signatures(vehicle, road, speed, cands, mount=mount, rate=rate,
+                              base_effects=effects) if cands else {})
+    pars = (parameter_signatures(vehicle, road, speed, tuple(mismatch_parameters),
+                                 step=step, mount=mount, rate=rate, effects=effects)
+            if mismatch_parameters else {})
+    return ResidualMonitor(pred, {c: float(noise_std[c]) for c in CHANNELS}, signatures=sigs,
+                           parameters=pars, **options)
+
+
 def monitor_for(experiment, *, candidates=(), mismatch_parameters=(), step: float = 0.1,
                 noise_std: dict | None = None, rate: float = 500.0, drive: int = 0,
                 **options) -> ResidualMonitor:
@@ -415,8 +444,6 @@ def monitor_for(experiment, *, candidates=(), mismatch_parameters=(), step: floa
     whose relative ``step`` it fits first; ``options`` go to :class:`ResidualMonitor`.
     The experiment is not altered (it is immutable; the monitor keeps copies).
     """
-    from .effects import get_effect
-
     exp = experiment
     noise = dict(exp.noise[drive]) if exp.noise else {}
     noise.update(noise_std or {})
@@ -424,15 +451,7 @@ def monitor_for(experiment, *, candidates=(), mismatch_parameters=(), step: floa
     if missing:
         raise ValueError(f"monitor_for: no noise std for {missing}: the experiment has none "
                          "(calibrate it first, or give noise_std)")
-    speed = exp.effective_speed(drive)
-    effects = list(exp.effects)
-    cands = [get_effect(c) if isinstance(c, str) else c for c in candidates]
-    pred = predict_channels(exp.vehicle, exp.road, speed, mount=exp.mount, effects=effects,
-                            rate=rate)
-    sigs = (effect_signatures(exp.vehicle, exp.road, speed, cands, mount=exp.mount, rate=rate,
-                              base_effects=effects) if cands else {})
-    pars = (parameter_signatures(exp.vehicle, exp.road, speed, tuple(mismatch_parameters),
-                                 step=step, mount=exp.mount, rate=rate, effects=effects)
-            if mismatch_parameters else {})
-    return ResidualMonitor(pred, {c: float(noise[c]) for c in CHANNELS}, signatures=sigs,
-                           parameters=pars, **options)
+    return model_monitor(exp.vehicle, exp.road, exp.effective_speed(drive), noise,
+                         effects=exp.effects, mount=exp.mount, candidates=candidates,
+                         mismatch_parameters=mismatch_parameters, step=step, rate=rate,
+                         **options)

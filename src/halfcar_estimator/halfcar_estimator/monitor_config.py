@@ -108,6 +108,7 @@ def validate(values: Mapping[str, object]) -> dict[str, object]:
     for name, value in values.items():
         merged[name] = coerce(name, value)
     vehicle = load_vehicle(merged["vehicle_yaml"])
+    calibrated_effects(merged["vehicle_yaml"])
     candidate_effects(merged["candidate_effects"])
     known = {f.name for f in fields(VehicleParams)}
     for p in merged["mismatch_parameters"]:
@@ -129,30 +130,39 @@ def check_update(current: Mapping[str, object], changes: Mapping[str, object]) -
     return None
 
 
+def calibrated_effects(path: str) -> list:
+    """The effects a calibrated vehicle YAML carries (``effects:``, what ``halfcar lab`` and
+    ``halfcar fit`` write) at their calibrated values: part of the model, not candidates."""
+    if not path:
+        return []
+    from halfcar import effects
+    from halfcar.scenario import load_calibrated_effects
+
+    try:
+        found = load_calibrated_effects(path)
+        return [effects.get_effect(name).replace(**values) for name, values in found.items()]
+    except (OSError, KeyError, ValueError) as exc:
+        raise ConfigError(f"vehicle_yaml: effects: {exc}") from None
+
+
 def build_monitor(values: Mapping[str, object]):
-    """The :class:`halfcar.monitor.ResidualMonitor` for a set of values (runs the model)."""
-    from halfcar.monitor import (
-        ResidualMonitor,
-        effect_signatures,
-        parameter_signatures,
-        predict_channels,
-    )
+    """The :class:`halfcar.monitor.ResidualMonitor` for a set of values (runs the model).
+
+    The vehicle YAML's calibrated effects are in the model (:func:`calibrated_effects`), so
+    the monitor names only what the calibration did not already add.
+    """
+    from halfcar.monitor import model_monitor
     from halfcar.road import ParabolicBump
 
     v = validate(values)
-    vehicle = load_vehicle(v["vehicle_yaml"])
-    road = ParabolicBump(height_m=v["bump_height"], width=v["bump_width"])
-    rate, speed = v["prediction_rate"], v["speed"]
-    pred = predict_channels(vehicle, road, speed, rate=rate)
-    effs = candidate_effects(v["candidate_effects"])
-    sigs = effect_signatures(vehicle, road, speed, effs, rate=rate) if effs else {}
-    pars = (parameter_signatures(vehicle, road, speed, v["mismatch_parameters"],
-                                 step=v["parameter_step"], rate=rate)
-            if v["mismatch_parameters"] else {})
-    return ResidualMonitor(pred, {"gyro_y": v["gyro_noise_std"],
-                                  "accel_z": v["accel_noise_std"]},
-                           signatures=sigs, parameters=pars, window=v["window"],
-                           alpha=v["alpha"])
+    return model_monitor(
+        load_vehicle(v["vehicle_yaml"]), ParabolicBump(height_m=v["bump_height"],
+                                                       width=v["bump_width"]),
+        v["speed"], {"gyro_y": v["gyro_noise_std"], "accel_z": v["accel_noise_std"]},
+        effects=calibrated_effects(v["vehicle_yaml"]),
+        candidates=candidate_effects(v["candidate_effects"]),
+        mismatch_parameters=v["mismatch_parameters"], step=v["parameter_step"],
+        rate=v["prediction_rate"], window=v["window"], alpha=v["alpha"])
 
 
 def status_values(status, monitor, counters: Mapping[str, int],
