@@ -70,11 +70,22 @@ def row(r) -> list[str]:
     cut = "none" if r["cutoff"] is None else f"{r['cutoff']:.0f} Hz"
     return [c.name, c.magnitude, f"{c.speed:.2f}", f"{c.rate:.0f}", f"{c.chain} ({cut})",
             str(c.seed), c.expected, verdict + top, hit, _fmt(dbic), ident, i["why"],
-            _fmt(i.get("lpf_chi2")), f"{d['seconds']:.0f}"]
+            _fmt(i.get("lpf_chi2")), _red(d), f"{d['seconds']:.0f}"]
+
+
+def _red(d) -> str:
+    """Reduced chi-square of the base model -> with the named effect (the verdict's model)."""
+    b, a = d.get("base_reduced_chi2"), d.get("reduced_chi2")
+    if a is None:
+        return "-"
+    if d.get("verdict") in (None, "none"):
+        return f"{a:.2f}"
+    return f"{b:.2f} -> {a:.2f}"
 
 
 HEADER = ["case", "magnitude", "speed m/s", "rate Hz", "sensor chain (low-pass)", "seed",
-          "hidden", "verdict", "hit", "dBIC", "identifiable", "why", "low-pass chi2", "s"]
+          "hidden", "verdict", "hit", "dBIC", "identifiable", "why", "low-pass chi2",
+          "reduced chi2 (base -> with verdict)", "s"]
 
 
 def summary(results) -> list[str]:
@@ -105,6 +116,12 @@ def summary(results) -> list[str]:
     for r in alarms:
         lines.append(f"- false alarm: {r['case'].label} -> {r['diag']['verdict']} "
                      f"(dBIC {_fmt(r['diag']['verdict_dbic'])})")
+    red = [r["diag"].get("reduced_chi2") for r in results
+           if r["diag"]["verdict"] == r["case"].expected and r["diag"].get("reduced_chi2")]
+    if red:
+        lines.append(f"- reduced chi-square <= 1.2 after the named effect (right verdicts, "
+                     f"`none` included): {sum(x <= 1.2 for x in red)}/{len(red)} "
+                     f"(range {min(red):.2f}-{max(red):.2f})")
     secs = [r["diag"]["seconds"] for r in results]
     lines.append(f"- time per diagnosis: {min(secs):.0f}-{max(secs):.0f} s "
                  f"(median {sorted(secs)[len(secs) // 2]:.0f} s)")

@@ -21,7 +21,11 @@ def reference_states(response, rtol=1e-10, atol=1e-12):
     params, road, effects = response.params, response.road, response.effects
     dyn = [e for e in effects if not e.measurement_only]
     p = {k: v[:, None] for k, v in params.arrays(1).items()}
-    ctxs = [Context(p=p, v=e.bind(1), batch=1, speed=response.speed) for e in dyn]
+    from halfcar.nonlinear import reference_position
+
+    ctxs = [Context(p=p, v=e.bind(1), batch=1, speed=response.speed,
+                    ref=reference_position(road), x0=float(response.tyre_position[0, 0, 0]))
+            for e in dyn]
     sys = second_order(params)
     C, K = sys.C[0].copy(), sys.K[0].copy()
     for e, c in zip(dyn, ctxs, strict=True):

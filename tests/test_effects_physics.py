@@ -255,11 +255,15 @@ def test_sensor_tilt_rotates_gravity_into_x():
 
 
 # -- braking_pitch --------------------------------------------------------------------------
+#: Level road whose reference (where a braking drive's speed is stated) is the start, x = 0.
+LEVEL_FROM_0 = Step(height_m=0.0, at=0.0)
+
+
 def test_braking_pitch_settles_to_the_static_load_transfer_pitch():
     p = VehicleParams(bf=15000.0, br=15000.0)  # settles quickly
     a, h, v0, onset = 3.0, 0.7, 15.0, 0.2
     e = get_effect("braking_pitch", decel=a, h_cg=h, onset=onset)
-    r = simulate_effects(p, FLAT, v0, [e], duration=4.0, rate=1000, x0=0.0)
+    r = simulate_effects(p, LEVEL_FROM_0, v0, [e], duration=4.0, rate=1000, x0=0.0)
     # Static: springs and tyres in series carry the moment -m3 a h (nose-down).
     kf = p.kfs * p.kft / (p.kfs + p.kft)
     kr = p.krs * p.krt / (p.krs + p.krt)
@@ -282,7 +286,7 @@ def test_braking_pitch_settles_to_the_static_load_transfer_pitch():
 def test_braking_under_way_at_the_start_begins_in_its_static_pitch():
     p = VehicleParams()
     a, h = 2.0, 0.6
-    r = simulate_effects(p, FLAT, 10.0, [get_effect("braking_pitch", decel=a, h_cg=h, onset=0.0)],
+    r = simulate_effects(p, LEVEL_FROM_0, 10.0, [get_effect("braking_pitch", decel=a, h_cg=h, onset=0.0)],
                          duration=2.0, x0=0.0)
     kf = p.kfs * p.kft / (p.kfs + p.kft)
     kr = p.krs * p.krt / (p.krs + p.krt)
@@ -294,7 +298,7 @@ def test_braking_under_way_at_the_start_begins_in_its_static_pitch():
 
 def test_braking_to_a_stop_ends_the_moment_and_the_motion():
     a, v0 = 4.0, 2.0
-    r = simulate_effects(None, FLAT, v0, [get_effect("braking_pitch", decel=a, onset=0.0)],
+    r = simulate_effects(None, LEVEL_FROM_0, v0, [get_effect("braking_pitch", decel=a, onset=0.0)],
                          duration=3.0, x0=0.0)
     t_stop = v0 / a
     stopped = r.t > t_stop + 1e-9

@@ -109,7 +109,14 @@ def test_per_vehicle_speeds_and_start_positions_equal_one_run_each():
                                    duration=3.0, x0=float(x0[i]))
             assert np.allclose(r.states[i], one.states[0], rtol=0, atol=1e-12)
             assert r.single(i).speed == speeds[i]
-        assert np.allclose(r.tyre_position[:, 500, 0], 5.0, atol=0.02)
+        xf = r.tyre_position[:, :, 0]
+        if not effects:
+            assert np.allclose(xf[:, 500], 5.0, atol=1e-12)
+        else:  # braking: each front tyre crosses the bump (x = 5 m) at its stated speed
+            for i in range(3):
+                k = int(np.searchsorted(xf[i], 5.0))
+                v = (xf[i, k] - xf[i, k - 1]) / (r.t[k] - r.t[k - 1])
+                assert v == pytest.approx(speeds[i], abs=1e-3)
 
 
 def test_simulate_many_stacks_cases_into_one_call():

@@ -62,4 +62,13 @@ def diagnose(bag, scenario, json_out, *, candidates: list[str] | None = None,
         for c in ranked:
             if c.get("name") == out["verdict"]:
                 out["verdict_dbic"] = c.get("delta_bic")
+    # Reduced chi-square (residual whitened by the noise measured where the body is at rest)
+    # of the model the diagnosis ends with: the base model plus the named effect, if any.
+    base = data.get("base") or {}
+    out["base_reduced_chi2"] = base.get("reduced_chi2")
+    out["reduced_chi2"] = base.get("reduced_chi2")
+    n = base.get("n")
+    for c in ranked:
+        if c.get("name") == out["verdict"] and c.get("chi2") is not None and n:
+            out["reduced_chi2"] = float(c["chi2"]) / max(int(n) - int(c.get("k") or 0), 1)
     return out

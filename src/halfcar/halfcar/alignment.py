@@ -100,18 +100,23 @@ def require_simulation(duration: float, rate: float, batch: int, what: str) -> N
 
 
 def road_reference(road: Road) -> float:
-    """Road position (m) whose arrival time under the front tyre is ``t_bump``."""
-    feats = road.features
-    if feats:
-        return float(feats[0][0])
-    return float(getattr(road, "start", 0.0))
+    """Road position (m) whose arrival time under the front tyre is ``t_bump``
+    (:func:`halfcar.nonlinear.reference_position`)."""
+    return nonlinear.reference_position(road)
 
 
 def needs_full_lead(effects) -> bool:
     """True when an effect acts before the bump (a speed profile or an external force), so the
     simulation must start with the recording instead of ``T_REF`` before the bump."""
-    hooks = ("front_position", "longitudinal_acceleration", "external_force")
-    return any(hasattr(e, "overrides") and any(e.overrides(h) for h in hooks) for e in effects)
+    hooks = ("front_position", "longitudinal_acceleration")
+
+    def before(e):
+        if not hasattr(e, "overrides"):
+            return False
+        return (any(e.overrides(h) for h in hooks)
+                or (e.overrides("external_force")
+                    and not getattr(e, "external_force_from_road", False)))
+    return any(before(e) for e in effects)
 
 
 def simulate_aligned(params: VehicleParams, road: Road, speeds, duration: float, effects=(),
@@ -131,15 +136,25 @@ def simulate_aligned(params: VehicleParams, road: Road, speeds, duration: float,
                    float(speeds[i])) for i in range(n)]
         return simulate_effect_groups(groups, road, duration, rate=rate, t_ref=t_ref)
     t = time_grid(duration, rate)
-    xf = ref + speeds[:, None] * (t[None, :] - t_ref)
-    # exact for a polynomial road (the bump), the linear hold for a sampled one
-    states, u = simulate_road(params, road, t, xf)
-    u = np.broadcast_to(u, (n, *u.shape[-2:])) if u.ndim == 2 else u
-    out = []
-    for i in range(n):
-        p = params if params.batch_size is None else params.unbatch(i)
-        out.append(Response(t=t, states=states[i:i + 1], u=u[i:i + 1], params=p,
-                            speed=float(speeds[i]), front_position=xf[i], road=road))
+    # Members of equal speed share one road time base: one (N,) front track and one road
+    # input for the whole group (the solver's stacked path); a (B, N) track would make it
+    # build a track and its kinks per member (a finite-difference Jacobian has one odd
+    # speed, the speed-scale column, among a dozen equal ones).
+    out = [None] * n
+    for v in np.unique(speeds):
+        idx = np.nonzero(speeds == v)[0]
+        xf = ref + float(v) * (t - t_ref)
+        if params.batch_size is None or idx.size == n:
+            group = params
+        else:
+            group = VehicleParams.stack([params.unbatch(int(i)) for i in idx])
+        # exact for a polynomial road (the bump), the linear hold for a sampled one
+        states, u = simulate_road(group, road, t, xf)
+        for k, i in enumerate(idx):
+            p = params if params.batch_size is None else params.unbatch(int(i))
+            ui = u[None] if u.ndim == 2 else u[k:k + 1]
+            out[i] = Response(t=t, states=states[k:k + 1], u=ui, params=p, speed=float(v),
+                              front_position=xf, road=road)
     return out
 
 
@@ -169,7 +184,11 @@ def start_position(vehicle: VehicleParams, effects, speed: float, t_ref: float,
 
     p = {k: v[:, None] for k, v in vehicle.arrays(1).items()}
     e = prof[0]
-    ctx = Context(p=p, v=e.bind(1), batch=1, speed=speed)
+    ctx = Context(p=p, v=e.bind(1), batch=1, speed=speed, ref=ref)
+    lead = getattr(e, "travel_before", None)
+    if lead is not None:  # the profile knows its speed at the reference (braking)
+        return float(ref - np.ravel(lead(ctx, float(t_ref), speed))[0])
+    ctx.x0 = 0.0
     travelled = np.asarray(e.front_position(ctx, np.array([float(t_ref)]), 0.0, speed))
     return float(ref - travelled.ravel()[0])
 
@@ -183,24 +202,41 @@ def simulate_effect_groups(groups, road: Road, duration: float, *, rate: float =
     effect values); a different speed needs its own call.
     """
     out = [None] * len(groups)
-    by_speed = {}
+    batches = {}
     ref = road_reference(road)
     for i, g in enumerate(groups):
         # an optional 4th entry overrides t_ref (the simulation then starts elsewhere)
         tr = float(g[3]) if len(g) > 3 else t_ref
         x0 = start_position(g[0], g[1], float(g[2]), tr, ref)
-        by_speed.setdefault((float(g[2]), tr, x0), []).append(i)
-    for (speed, _tr, x0), idx in by_speed.items():
+        key = () if _steps_forces(g[1]) else (float(g[2]), x0)
+        batches.setdefault(key + (tuple(e.name for e in g[1]),), []).append((i, float(g[2]), x0))
+    for members in batches.values():
+        idx = [m[0] for m in members]
+        speeds = np.array([m[1] for m in members])
+        x0s = np.array([m[2] for m in members])
         if len(idx) == 1:
             veh, effs = groups[idx[0]][0], list(groups[idx[0]][1])
         else:
             veh = VehicleParams.stack([groups[i][0] for i in idx])
             effs = batch_effects([groups[i][1] for i in idx])
-        r = nonlinear.simulate_effects(veh, road, speed, effs, duration=duration, rate=rate,
-                                       x0=x0)
+        # With a state-dependent force, one call for every member: members of other speeds
+        # (a Jacobian's speed-scale column) ride along with their own speed and start
+        # instead of a second pass of the integrator's per-step loop, which costs about as
+        # much as the whole batch. Without one (no loop) a speed of its own is cheaper: the
+        # road's exact solution is then shared by the members of that speed.
+        same = np.all(speeds == speeds[0]) and np.all(x0s == x0s[0])
+        r = nonlinear.simulate_effects(veh, road, float(speeds[0]) if same else speeds, effs,
+                                       duration=duration, rate=rate,
+                                       x0=float(x0s[0]) if same else x0s)
         for k, i in enumerate(idx):
             out[i] = r.single(k) if len(idx) > 1 else r
     return out
+
+
+def _steps_forces(effects) -> bool:
+    """True when the effects need the integrator's per-step loop (a state-dependent force)."""
+    return any(not getattr(e, "measurement_only", False) and hasattr(e, "overrides")
+               and (e.overrides("force") or getattr(e, "n_states", 0)) for e in effects)
 
 
 def predict_channels(response: Response, drive_t, nuis: dict, channels, effects=(),

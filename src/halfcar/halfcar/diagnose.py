@@ -127,10 +127,11 @@ def _mean(d: dict) -> float:
     return float(np.mean(list(d.values()))) if d else float("nan")
 
 
-def _fit_percent(drive: Drive, result: FitResult) -> dict:
+def _fit_percent(drive: Drive, result: FitResult, pred: dict | None = None) -> dict:
+    """Fit % per channel of ``result`` on ``drive`` (``pred``: its predictions, if at hand)."""
     from .compare import fit_percent
 
-    pred = result.predictions([drive])[0]
+    pred = result.predictions([drive])[0] if pred is None else pred
     return {c: fit_percent(drive.channels[c], pred[c]) for c in drive.channels}
 
 
@@ -160,17 +161,76 @@ def _effect_names(effect, parameters=()):
 
 def fit_with_effect(drives, base: FitResult, road: Road, effect, *, parameters=BASE_PARAMETERS,
                     nuisance=DIAGNOSIS_NUISANCE, mount=None, max_evaluations=2000,
-                    sim_rate=SIM_RATE, sensor=None, bounds=None) -> FitResult:
+                    sim_rate=SIM_RATE, sensor=None, bounds=None, coarse: bool = True,
+                    t_bump0=None) -> FitResult:
     """Refit ``parameters`` plus every fittable parameter of ``effect`` from ``base``.
 
     Effects already in ``base`` stay active (their parameters must be in ``parameters``).
+    ``coarse`` as :func:`halfcar.fit.calibrate` (False: start exactly from ``effect``);
+    ``t_bump0`` the bump arrival per drive to start from (default: the base model's).
     """
-    t_bump0 = [n["t_bump"] for n in base.nuisance]
+    t_bump0 = [n["t_bump"] for n in base.nuisance] if t_bump0 is None else list(t_bump0)
     return calibrate(drives, base.vehicle, road, _effect_names(effect, parameters),
                      effects=[*base.effects, effect], nuisance=nuisance, mount=mount,
                      t_bump0=t_bump0, reweight=False, max_evaluations=max_evaluations,
                      sim_rate=sim_rate, sensor=sensor, nuisance0=base.nuisance,
-                     bounds=bounds)
+                     bounds=bounds, coarse=coarse)
+
+
+#: Fractions of an effect's range (:func:`effect_starts`) whose chi-square picks the start of
+#: the refit of an effect acting before the bump (braking), with the screening's step.
+LEAD_STARTS = (0.0, 0.05, 0.12, 0.25, 0.5)
+#: Bump-arrival offsets (s) tried with the best few of those starts: at a phone's 10 Hz the
+#: chi-square has local minima in the arrival a local fit does not leave.
+LEAD_OFFSETS = tuple(np.round(np.arange(-0.2, 0.201, 0.05), 3))
+
+
+def best_start(drives, base: FitResult, road: Road, starts, *, parameters=BASE_PARAMETERS,
+               nuisance=DIAGNOSIS_NUISANCE, mount=None, sim_rate=SIM_RATE, sensor=None,
+               bounds=None, offsets=LEAD_OFFSETS, keep: int = 3):
+    """The instance among ``starts`` (one effect at several values) and the bump arrival
+    that fit best from ``base``.
+
+    Two batched evaluations, each channel's mean removed (what the biases the refit frees
+    would absorb): every start at the base model's arrival, then the best ``keep`` of them
+    at each arrival offset in ``offsets``. Returns ``(instance, t_bump per drive)``.
+    """
+    from .problem import _bias_free_chi
+
+    prob = FitProblem(drives, base.vehicle, road, _effect_names(starts[0], parameters),
+                      effects=[*base.effects, starts[0]], nuisance=nuisance, mount=mount,
+                      t_bump0=[n["t_bump"] for n in base.nuisance], sim_rate=sim_rate,
+                      sensor=sensor, nuisance0=base.nuisance, bounds=bounds)
+    prob.set_sigma(base.noise)
+    name = starts[0].name
+    tbi = {sp.drive: i for i, sp in enumerate(prob.specs) if sp.name == "t_bump"}
+
+    def row(st, offset=0.0):
+        z = prob.z0.copy()
+        for i, sp in enumerate(prob.specs):
+            if sp.kind == "effect" and sp.name.startswith(name + "."):
+                v = float(np.asarray(st.values[sp.name.split(".", 1)[1]]))
+                v = min(max(v, sp.lower), sp.upper)
+                zi = sp.to_z(v) if sp.transform == "lin" or v > 0 else prob.lower[i]
+                z[i] = min(max(zi, prob.lower[i]), prob.upper[i])
+        for i in tbi.values():
+            z[i] = offset / prob.specs[i].scale
+        return z
+
+    chi = _bias_free_chi(prob, prob.residuals_batch(np.array([row(st) for st in starts])))
+    order = np.argsort(chi.sum(axis=1))[:keep]
+    offsets = np.asarray(offsets, float)
+    if not tbi or offsets.size == 0:
+        return starts[int(order[0])], list(prob._fixed_tb)
+    rows = [row(starts[k], o) for k in order for o in offsets]
+    chi = _bias_free_chi(prob, prob.residuals_batch(np.array(rows)))
+    chi = chi.reshape(len(order), offsets.size, -1)
+    best_o = chi.argmin(axis=1)  # (starts, drives): each drive its own arrival
+    total = np.take_along_axis(chi, best_o[:, None, :], axis=1)[:, 0, :].sum(axis=1)
+    k = int(np.argmin(total))
+    t_bump = [prob.specs[tbi[d]].x0 + float(offsets[best_o[k, d]]) if d in tbi
+              else prob._fixed_tb[d] for d in range(len(drives))]
+    return starts[int(order[k])], t_bump
 
 
 def screen_effect(drives, base: FitResult, road: Road, effect, *, parameters=BASE_PARAMETERS,
@@ -252,9 +312,10 @@ def _rss_whitened(r, drives, sigma) -> dict:
     return out
 
 
-def _rss_result(drives, res: FitResult) -> dict:
+def _rss_result(drives, res: FitResult, preds=None) -> dict:
     out = {}
-    for di, (d, pred) in enumerate(zip(drives, res.predictions(drives), strict=True)):
+    preds = res.predictions(drives) if preds is None else preds
+    for di, (d, pred) in enumerate(zip(drives, preds, strict=True)):
         for c in d.channels:
             e = d.channels[c] - pred[c]
             out[(di, c)] = (d.t.size, float(e @ e))
@@ -266,11 +327,35 @@ def _rss_result(drives, res: FitResult) -> dict:
 ALIGN_STARTS = (0.15, 0.4, 1.0)
 
 
-def effect_starts(effect, fractions=ALIGN_STARTS) -> list:
+def effect_grid(effect, fractions=ALIGN_STARTS, max_points: int = 36,
+                geometric: bool = True) -> list:
+    """Instances of ``effect`` on the product grid of :func:`effect_starts`' values of each
+    fitted parameter (each moving alone), when it has at most ``max_points`` points; else
+    :func:`effect_starts` (all moving together)."""
+    import itertools
+
+    axes = {}
+    for k, spec in effect.parameters.items():
+        if spec.fit:
+            axes[k] = sorted({float(np.asarray(e.values[k]))
+                              for e in effect_starts(effect, fractions, geometric)})
+    if not axes or math.prod(len(v) for v in axes.values()) > max_points:
+        return effect_starts(effect, fractions, geometric)
+    out = []
+    for combo in itertools.product(*axes.values()):
+        try:
+            out.append(effect.replace(**dict(zip(axes, combo, strict=True))))
+        except (ValueError, TypeError):
+            continue
+    return out
+
+
+def effect_starts(effect, fractions=ALIGN_STARTS, geometric: bool = True) -> list:
     """A few instances of ``effect`` spread over its parameters' ranges (for alignment).
 
     Every fitted parameter moves together from its typical value towards its bound on the
-    far side of ``off``: the default itself, then points between it and that bound.
+    far side of ``off``: the default itself, then points between it and that bound
+    (geometrically when the range spans decades, unless ``geometric`` is False).
     """
     out = [effect]
     for f in fractions[1:]:
@@ -282,7 +367,7 @@ def effect_starts(effect, fractions=ALIGN_STARTS) -> list:
             far = spec.upper if d >= off else spec.lower
             if not math.isfinite(far):
                 far = off + 4.0 * (d - off) if d != off else off + 1.0
-            if d > 0 and far > 0 and far / max(d, 1e-300) > 20:
+            if geometric and d > 0 and far > 0 and far / max(d, 1e-300) > 20:
                 v = d * (far / d) ** f  # spans decades: geometric
             else:
                 v = d + f * (far - d)
@@ -422,8 +507,10 @@ def diagnose(drives, vehicle: VehicleParams | None = None, road: Road | None = N
                      nuisance=nuisance, mount=mount, reweight=False, sim_rate=sim_rate,
                      max_evaluations=4000, sensor=sensor, nuisance0=first.nuisance, bounds=bounds,
                      t_bump0=[nu["t_bump"] for nu in first.nuisance])
-    base_bic = bic(_rss_result(drives, base), len(base.names))
-    base_fp = _fit_percent(drives[0], base)
+    # one simulation of each fitted model serves its BIC and its fit %
+    base_pred = base.predictions(drives)
+    base_bic = bic(_rss_result(drives, base, base_pred), len(base.names))
+    base_fp = _fit_percent(drives[0], base, base_pred[0])
     dof = max(n - len(base.names), 1)
     red = base.chi2 / dof
     # The noise variance comes from few approach samples: under "residual = noise" the
@@ -474,21 +561,39 @@ def diagnose(drives, vehicle: VehicleParams | None = None, road: Road | None = N
             continue
         say(f"refitting {eff.name} (screened dBIC {dbic:.1f})")
         n_refit += not moves_bump
+        coarse, tb_start = True, None
         if eff.name in aligners:
             at_step = aligners[eff.name]
         elif moves_bump:
-            at_step = eff  # start from its typical magnitude, not the screening step
+            # An effect acting before the bump (braking): the refit starts from the best of
+            # its screening step and a few magnitudes over its range, found by one batched
+            # evaluation, instead of calibrate's coarse scans (a few hundred simulations of
+            # the whole record). Its speed is the speed at the bump, so the bump arrival
+            # stays where the base model put it.
+            try:
+                starts = [at_step] if at_step is not None else []
+                at_step, tb_start = best_start(drives, base, road,
+                                        starts + effect_grid(eff, LEAD_STARTS,
+                                                                  geometric=False),
+                                        parameters=parameters, nuisance=nuisance,
+                                        mount=mount, sim_rate=sim_rate, sensor=sensor,
+                                        bounds=bounds)
+                coarse = False
+            except (FitError, ValueError):
+                at_step = eff
         try:
             res = fit_with_effect(drives, base, road, at_step, parameters=parameters,
                                   nuisance=nuisance, mount=mount, sim_rate=sim_rate,
-                                  sensor=sensor, bounds=bounds)
+                                  sensor=sensor, bounds=bounds, coarse=coarse,
+                                  t_bump0=None if coarse else tb_start)
         except (FitError, ValueError) as exc:
             ranked.append(Candidate(eff.name, {}, math.nan, 0, math.nan, dbic, {}, float("nan"),
                                     error=str(exc)))
             continue
         k = len(res.names)
-        b = bic(_rss_result(drives, res), k)
-        fp = _fit_percent(drives[0], res)
+        preds = res.predictions(drives)
+        b = bic(_rss_result(drives, res, preds), k)
+        fp = _fit_percent(drives[0], res, preds[0])
         pars = {s.label.split(".", 1)[1]: {"value": float(v), "std_error": float(e),
                                            "unit": s.unit}
                 for s, v, e in zip(res.specs, res.values, res.std_errors, strict=True)

@@ -115,6 +115,15 @@ class EffectResponse(Response):
                               pick(self.tyre_force_extra))
 
 
+def reference_position(road: Road) -> float:
+    """Road position (m) the tyres' timing refers to: the start of the first road feature
+    (the bump), else the road's ``start`` (0 by default)."""
+    feats = road.features
+    if feats:
+        return float(feats[0][0])
+    return float(getattr(road, "start", 0.0))
+
+
 def _pick_effect(e: Effect, i: int) -> Effect:
     if e.batch_size is None:
         return e
@@ -225,17 +234,18 @@ def _simulate(params, road, effects, dynamic, speed_a, x0_a, per_vehicle, durati
     p = {k: v[:, None] for k, v in params.arrays(nb).items()}
     # Speed and start position as (B, 1) when they vary over the batch, else floats.
     sp = np.broadcast_to(speed_a.reshape(-1, 1), (nb, 1)) if speed_a.ndim else float(speed_a)
-    shared: dict = {}
-    ctxs = {id(e): Context(p=p, v=e.bind(nb), batch=nb, speed=sp, shared=shared)
-            for e in dynamic}
-    wheelbase = p["lf"] + p["lr"]  # (B, 1)
-
-    # -- time grid and tyre positions ------------------------------------------------------
     feats = road.features
     if x0_a is None:
         x0 = feats[0][0] - LEAD_TIME * sp if feats else 0.0
     else:
         x0 = np.broadcast_to(x0_a.reshape(-1, 1), (nb, 1)) if x0_a.ndim else float(x0_a)
+    shared: dict = {}
+    ctxs = {id(e): Context(p=p, v=e.bind(nb), batch=nb, speed=sp, shared=shared,
+                           ref=reference_position(road), x0=x0)
+            for e in dynamic}
+    wheelbase = p["lf"] + p["lr"]  # (B, 1)
+
+    # -- time grid and tyre positions ------------------------------------------------------
     profile = _only_one(dynamic, "front_position")
     if duration is None:
         end = feats[-1][1] if feats else np.max(x0 + 10.0 * sp)
@@ -487,7 +497,10 @@ def _integrate(A, Bin, t, inputs, udot, s0, effects, ctxs, h_force, exact=None):
     # Force weights at each fine fraction T = j h of a coarse step: G1(T) f_K + T/H G2(T) df.
     Wa, Wb = [None], [None]
     for j in range(1, m + 1):
-        _, g1, g2 = discretize_foh(A, Bin[:, :, 2:], j * h)
+        if j == 1:  # the fine step's own exponential, already computed
+            g1, g2 = G1[:, :, 2:], G2[:, :, 2:]
+        else:
+            _, g1, g2 = discretize_foh(A, Bin[:, :, 2:], j * h)
         r = j * h / H
         Wa.append(np.swapaxes(g1 - r * g2, 1, 2))
         Wb.append(np.swapaxes(r * g2, 1, 2))
@@ -742,4 +755,5 @@ def _speed_column(speed, nb):
     return float(speed) if np.ndim(speed) == 0 else np.asarray(speed, float).reshape(nb, 1)
 
 
-__all__ = ["EffectResponse", "observe", "simulate_effects", "simulate_many"]
+__all__ = ["EffectResponse", "observe", "reference_position", "simulate_effects",
+           "simulate_many"]

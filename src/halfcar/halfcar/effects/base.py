@@ -73,13 +73,18 @@ class Context:
     effect's parameters, each a ``(B, 1)`` array. ``speed`` is the nominal
     speed (m/s; a float, or ``(B, 1)`` when it varies over the batch), ``g``
     gravity. ``cache`` is a per-simulation dict an effect may keep precomputed
-    arrays in (hooks run thousands of times).
+    arrays in (hooks run thousands of times). ``ref`` is the road's reference position
+    (m: where the first road feature starts, the bump), ``x0`` the front tyre's position
+    at the start of the simulation (m; a float or ``(B, 1)``): a speed profile states
+    its ``speed`` where it is known (e.g. at the bump, from GPS) with them.
     """
 
     p: dict
     v: dict = field(default_factory=dict)
     batch: int = 1
     speed: float = 0.0
+    ref: float = 0.0
+    x0: float = 0.0
     g: float = GRAVITY
     cache: dict = field(default_factory=dict)
     #: Shared by every effect's context of one simulation (vehicle-derived arrays, memos).
@@ -173,6 +178,10 @@ class Effect:
     #: True when the effect's ``external_force`` at the first sample has been acting
     #: for long before the drive (the simulation then starts from its static equilibrium).
     starts_in_equilibrium: bool = False
+    #: True when ``external_force`` is driven by the road alone (zero on level road, e.g. a
+    #: tyre dashpot fed the road's rate): it does not act before the bump, so a fit need not
+    #: simulate the approach.
+    external_force_from_road: bool = False
 
     def __init__(self, **values):
         cls = type(self)

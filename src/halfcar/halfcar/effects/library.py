@@ -37,6 +37,7 @@ class TireDamping(Effect):
     """
 
     name = "tire_damping"
+    external_force_from_road = True  # c_t u': nothing before the bump
     parameters = {
         "c_front": EffectParameter(500.0, 0.0, 10_000.0, "N s/m",
                                    "front tyre damping coefficient (axle)"),
@@ -342,15 +343,18 @@ class SensorTilt(Effect):
 class BrakingPitch(Effect):
     """Braking through the bump: the speed falls and the body pitches forward.
 
-    From ``onset`` (s after the start of the drive) the vehicle decelerates
-    at ``a`` until it stops: ``v(t) = v0 - a (t - onset)``, the front tyre's
-    position integrates ``v`` and the rear follows a wheelbase behind, so both
-    meet the bump later and slower. The brake forces act at the ground, ``h``
-    below the CoG, and pitch the body nose-down with the moment
-    ``m3 a h`` (load transfer ``m3 a h / L`` from rear to front axle;
-    anti-dive geometry ignored). The IMU sees ``-a`` along its x axis. Braking
-    under way at the first sample (``onset = 0``) has been going on: the drive
-    starts from the pitched static equilibrium.
+    ``speed`` (the drive's speed, as a scenario states it) is the speed when the front
+    tyre meets the road's reference, the start of the bump (what a GPS reports there).
+    From ``onset`` (s after the start of the simulated drive) the vehicle decelerates at
+    ``a`` until it stops, so it started faster: with ``d`` the distance from the start to
+    the bump, braked over the last ``d - v0 onset`` of it,
+    ``v0^2 + 2 a onset v0 = v^2 + 2 a d`` (``v0 = v`` when braking starts at or after
+    the bump). Then ``v(t) = v0 - a (t - onset)``, the front tyre's position integrates
+    ``v`` and the rear follows a wheelbase behind. The brake forces act at the ground,
+    ``h`` below the CoG, and pitch the body nose-down with the moment ``m3 a h`` (load
+    transfer ``m3 a h / L`` from rear to front axle; anti-dive geometry ignored). The IMU
+    sees ``-a`` along its x axis. Braking under way at the first sample (``onset = 0``)
+    has been going on: the drive starts from the pitched static equilibrium.
     Statically, with front/rear suspension-and-tyre stiffnesses in series
     ``kf, kr`` and wheelbase ``L``, the body pitches by
     ``-m3 a h (kf + kr) / (kf kr L^2)``.
@@ -364,25 +368,44 @@ class BrakingPitch(Effect):
         "onset": EffectParameter(0.0, 0.0, 100.0, "s", "time braking starts", fit=False),
     }
 
-    def _phase(self, ctx: Context, t, speed):
+    def start_speed(self, ctx: Context, x0, speed):
+        """Speed at the start of the drive (m/s, ``(B, 1)``) from ``speed`` at the bump."""
         a, t0 = ctx.v["decel"], ctx.v["onset"]  # (B, 1)
+        d = ctx.ref - np.asarray(x0, float)  # from the start to the bump (m)
+        vb = np.asarray(speed, float)
+        braked_before = (a > 0) & (d > 0) & (vb * t0 < d)
+        root = -a * t0 + np.sqrt(np.maximum((a * t0) ** 2 + vb * vb + 2.0 * a * d, 0.0))
+        return np.where(braked_before, root, vb + 0.0 * a)
+
+    def travel_before(self, ctx: Context, t_ref: float, speed):
+        """Distance (m) the front tyre covers before meeting the bump at ``t_ref`` s with
+        ``speed`` there: braked for ``Tb = max(t_ref - onset, 0)`` s, it started at
+        ``v0 = speed + a Tb`` and covered ``v0 t_ref - a Tb^2 / 2``."""
+        a, t0 = ctx.v["decel"], ctx.v["onset"]
+        tb = np.clip(t_ref - t0, 0.0, None)
+        v0 = speed + a * tb
+        return v0 * t_ref - 0.5 * a * tb**2
+
+    def _phase(self, ctx: Context, t, x0, speed):
+        a, t0 = ctx.v["decel"], ctx.v["onset"]  # (B, 1)
+        v0 = self.start_speed(ctx, x0, speed)
         with np.errstate(divide="ignore"):
-            t_stop = np.where(a > 0, t0 + speed / np.where(a > 0, a, 1.0), np.inf)
+            t_stop = np.where(a > 0, t0 + v0 / np.where(a > 0, a, 1.0), np.inf)
         moving = np.minimum(t[None, :], t_stop)  # time spent rolling (B, N)
         tau = np.clip(moving - t0, 0.0, None)  # of which braking
         braking = (t[None, :] >= t0) & (t[None, :] < t_stop) & (a > 0)
-        return a, tau, braking, moving
+        return a, tau, braking, moving, v0
 
     def front_position(self, ctx: Context, t, x0, speed):
-        a, tau, _, moving = self._phase(ctx, t, speed)
-        return x0 + speed * moving - 0.5 * a * tau**2
+        a, tau, _, moving, v0 = self._phase(ctx, t, x0, speed)
+        return x0 + v0 * moving - 0.5 * a * tau**2
 
     def longitudinal_acceleration(self, ctx: Context, t, x0, speed):
-        a, _, braking, _ = self._phase(ctx, t, speed)
+        a, _, braking, _, _ = self._phase(ctx, t, x0, speed)
         return np.where(braking, -a, 0.0)
 
     def external_force(self, ctx: Context, t, u, udot):
-        a, _, braking, _ = self._phase(ctx, t, ctx.speed)
+        a, _, braking, _, _ = self._phase(ctx, t, ctx.x0, ctx.speed)
         F = np.zeros(braking.shape + (4,))
         F[..., 3] = np.where(braking, -ctx.p["m3"] * a * ctx.v["h_cg"], 0.0)
         return F
