@@ -286,7 +286,8 @@ def test_braking_pitch_settles_to_the_static_load_transfer_pitch():
 def test_braking_under_way_at_the_start_begins_in_its_static_pitch():
     p = VehicleParams()
     a, h = 2.0, 0.6
-    r = simulate_effects(p, LEVEL_FROM_0, 10.0, [get_effect("braking_pitch", decel=a, h_cg=h, onset=0.0)],
+    r = simulate_effects(p, LEVEL_FROM_0, 10.0,
+                         [get_effect("braking_pitch", decel=a, h_cg=h, onset=0.0)],
                          duration=2.0, x0=0.0)
     kf = p.kfs * p.kft / (p.kfs + p.kft)
     kr = p.krs * p.krt / (p.krs + p.krt)

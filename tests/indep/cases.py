@@ -251,7 +251,8 @@ def identifiability(case: Case) -> dict:
     The *signature* is the difference, at the same stamps and through the same chain
     (noiseless), between the drive with its effect and without. What a calibration of the
     base model cannot absorb is its part orthogonal to the base model's local sensitivities
-    (kfs, krs, bf, br, the bump time, the speed, a constant per channel), whitened by the
+    (kfs, krs, bf, br, the bump time, the speed, a constant per channel, and the low-pass
+    cutoff when the chain has one: the tools fit it, not knowing it), whitened by the
     chain's noise: ``chi2_after``. The effect is called identifiable when
     ``chi2_after > 2 (10 + k ln n)`` (twice what dBIC < -10 needs, for margin over noise
     draws). This is a necessary condition, linearised, and blind to confusion between
@@ -274,6 +275,13 @@ def identifiability(case: Case) -> dict:
     basis.append(_channels(simulate(case, car, effects=base_fx, t_bump=t_bump + 0.01)[1]) - y_off)
     basis.append(_channels(simulate(case, car, effects=base_fx, speed=case.speed * 1.02)[1])
                  - y_off)
+    m_off = simulate(case, car, effects=base_fx)[0]
+    if case.sensor.cutoff is not None:
+        # The tools do not know the phone's low-pass: its cutoff is a fitted nuisance, and
+        # what it can absorb of a signature (an enveloping patch also softens the bump) is
+        # not evidence of the effect.
+        faster = replace(case.sensor, cutoff=case.sensor.cutoff * 1.1)
+        basis.append(_channels(measure(m_off, base_fx, faster, seed=case.stream)) - y_off)
     n = y_on.size
     out = {"n": n, "airborne": m_on.airborne, "cutoff": chain.cutoff}
     no_lpf = replace(chain, cutoff=None)
@@ -288,16 +296,40 @@ def identifiability(case: Case) -> dict:
     raw = float(np.sum((d / sigma) ** 2))
     after = _after_calibration(d, basis, sigma)
     need = 2 * (THRESHOLD + LIBRARY_K[case.effect] * math.log(n))
-    ok = after > need
+    # Not only linearised: the base model seen through a low-pass of any cutoff in
+    # CUTOFF_SCAN (the tools fit it over such a range) may imitate the effect outright.
+    scan = after
+    if case.sensor.cutoff is not None and case.effect not in ("sensor_tilt", "sensor_offset"):
+        for fc in CUTOFF_SCAN:
+            chain_c = replace(case.sensor, cutoff=fc / _drawn_factor(case))
+            y_c = _channels(measure(m_off, base_fx, chain_c, seed=case.stream))
+            scan = min(scan, _after_calibration(y_on - y_c, basis, sigma))
+    ok = after > need and scan > need
     if case.effect == "wheel_liftoff" and not m_on.airborne:
         ok, why = False, "the tyres never unload at this speed: there is no lift-off to see"
     elif ok:
-        why = f"signature chi2 {after:.0f} after calibration > {need:.0f}"
+        why = f"signature chi2 {min(after, scan):.0f} after calibration > {need:.0f}"
+    elif after > need:
+        why = (f"signature chi2 {after:.0f} after calibration > {need:.0f}, but a low-pass of "
+               f"another cutoff leaves only {scan:.0f}: the base model seen through it "
+               "imitates the effect (the cutoff is unknown to the tools)")
     else:
         why = (f"signature chi2 {after:.0f} after calibration (raw {raw:.0f}) < {need:.0f}: "
                + _reason(case))
     out.update(chi2_raw=raw, chi2_after=after, identifiable=bool(ok), why=why)
     return out
+
+
+#: Low-pass cutoffs (Hz) over which :func:`identifiability` looks for a sensor bandwidth that
+#: imitates the effect (the tools fit the cutoff from 2 Hz up).
+CUTOFF_SCAN = tuple(float(x) for x in np.geomspace(3.0, 60.0, 16))
+
+
+def _drawn_factor(case: Case) -> float:
+    """The factor by which this drive's draw scales the chain's nominal cutoff."""
+    rng = np.random.default_rng(case.stream)
+    drawn = case.sensor.drawn(rng)
+    return float(drawn.cutoff / case.sensor.cutoff)
 
 
 def _reason(case: Case) -> str:

@@ -56,6 +56,10 @@ DIAGNOSIS_NUISANCE = ("t_bump", "gyro_bias", "speed_scale", "accel_bias")
 SENSOR_NUISANCE = ("sensor_cutoff",)
 #: dBIC below -THRESHOLD names an effect (Kass & Raftery: > 10 is "very strong").
 THRESHOLD = 10.0
+#: A candidate is refitted while its screened dBIC is within this of the best refit so far:
+#: the few screening steps are not the optimum (a tyre damping at its bound, refitted first,
+#: beat an enveloping patch's screening by 1 and hid it; refitted, the patch won by 60).
+PRUNE_MARGIN = 10.0
 #: Internal simulation rate of the effect fits (Hz): 20x the phone's rate.
 SIM_RATE = 200.0
 
@@ -162,18 +166,20 @@ def _effect_names(effect, parameters=()):
 def fit_with_effect(drives, base: FitResult, road: Road, effect, *, parameters=BASE_PARAMETERS,
                     nuisance=DIAGNOSIS_NUISANCE, mount=None, max_evaluations=2000,
                     sim_rate=SIM_RATE, sensor=None, bounds=None, coarse: bool = True,
-                    t_bump0=None) -> FitResult:
+                    t_bump0=None, nuisance0=None) -> FitResult:
     """Refit ``parameters`` plus every fittable parameter of ``effect`` from ``base``.
 
     Effects already in ``base`` stay active (their parameters must be in ``parameters``).
     ``coarse`` as :func:`halfcar.fit.calibrate` (False: start exactly from ``effect``);
-    ``t_bump0`` the bump arrival per drive to start from (default: the base model's).
+    ``t_bump0`` the bump arrival per drive to start from (default: the base model's), and
+    ``nuisance0`` the other nuisance values (default: the base model's).
     """
     t_bump0 = [n["t_bump"] for n in base.nuisance] if t_bump0 is None else list(t_bump0)
     return calibrate(drives, base.vehicle, road, _effect_names(effect, parameters),
                      effects=[*base.effects, effect], nuisance=nuisance, mount=mount,
                      t_bump0=t_bump0, reweight=False, max_evaluations=max_evaluations,
-                     sim_rate=sim_rate, sensor=sensor, nuisance0=base.nuisance,
+                     sim_rate=sim_rate, sensor=sensor,
+                     nuisance0=base.nuisance if nuisance0 is None else nuisance0,
                      bounds=bounds, coarse=coarse)
 
 
@@ -233,14 +239,26 @@ def best_start(drives, base: FitResult, road: Road, starts, *, parameters=BASE_P
     return starts[int(order[k])], t_bump
 
 
+#: Where :func:`screen_effect` starts, besides the effect's typical magnitude: fractions of
+#: the way to the far bound (:func:`effect_starts`). A base model far from the data (its
+#: damping tripled to imitate a strong asymmetry) can leave the typical magnitude in a
+#: valley the few steps do not leave, and the effect pruned unrefitted.
+SCREEN_STARTS = (0.0, 0.4)
+
+
 def screen_effect(drives, base: FitResult, road: Road, effect, *, parameters=BASE_PARAMETERS,
                   nuisance=DIAGNOSIS_NUISANCE, mount=None, sim_rate=SIM_RATE,
-                  iterations: int = 3, sensor=None, bounds=None):
+                  iterations: int = 3, sensor=None, bounds=None, starts=SCREEN_STARTS,
+                  return_nuisance: bool = False):
     """Chi-square after a few bounded Gauss-Newton steps with ``effect`` added.
 
-    Each step costs one batched simulation (the Jacobian) and one plain one
-    (the trial point); a step that raises the chi-square is halved.
-    Returns ``(rss, effect_at_best)`` with ``rss`` as :func:`bic` takes it.
+    The steps run from the effect's typical magnitude; when they end above the chi-square
+    of the effect switched off, again from the other ``starts`` (:func:`effect_starts`),
+    side by side. Each step is one batched simulation (the Jacobian, of every start at
+    once) and one more for the trial points (the step and its halves at once); a start
+    whose step, halved three times, raises its chi-square stops there. The best is kept.
+    Returns ``(rss, effect_at_best)`` with ``rss`` as :func:`bic` takes it (and the
+    nuisance values there, per drive, with ``return_nuisance``).
     """
     import scipy.optimize
 
@@ -249,26 +267,80 @@ def screen_effect(drives, base: FitResult, road: Road, effect, *, parameters=BAS
                       t_bump0=[n["t_bump"] for n in base.nuisance], sim_rate=sim_rate,
                       sensor=sensor, nuisance0=base.nuisance, bounds=bounds)
     prob.set_sigma(base.noise)
-    z = prob.z0
-    r = prob.residuals(z)
-    chi2 = float(r @ r)
-    for _ in range(iterations):
-        J = prob.jacobian(z, r)
-        step = scipy.optimize.lsq_linear(J, -r, bounds=(prob.lower - z, prob.upper - z)).x
-        for _halving in range(4):
-            r_new = prob.residuals(z + step)
-            c_new = float(r_new @ r_new)
-            if c_new < chi2:
+    eff_idx = [i for i, sp in enumerate(prob.specs)
+               if sp.kind == "effect" and sp.name.startswith(effect.name + ".")]
+
+    def row(st):
+        z = prob.z0.copy()
+        for i in eff_idx:
+            sp = prob.specs[i]
+            v = float(np.asarray(st.values[sp.name.split(".", 1)[1]]))
+            v = min(max(v, sp.lower), sp.upper)
+            if sp.transform == "log" and v <= 0:
+                z[i] = prob.lower[i]
+                continue
+            z[i] = min(max(sp.to_z(v), prob.lower[i]), prob.upper[i])
+        return z
+
+    p = len(prob.specs)
+    halves = 0.5 ** np.arange(4)
+
+    def descend(Z, R):
+        """A few Gauss-Newton steps from each row of ``Z`` (residuals ``R``), side by side."""
+        chi2 = np.einsum("ij,ij->i", R, R)
+        live = np.ones(len(Z), dtype=bool)
+        for _ in range(iterations):
+            act = np.nonzero(live)[0]
+            if act.size == 0:
                 break
-            step = step / 2
-        else:
-            break
-        gain = chi2 - c_new
-        z, r, chi2 = z + step, r_new, c_new
-        if gain < 0.5:  # BIC needs the chi-square to ~1, not better
-            break
-    _, effs, _ = prob.unpack(z)
-    return _rss_whitened(r, drives, prob.sigma), effs[-1]
+            # the Jacobians of every live start from one batched evaluation
+            steps_fd = np.full((act.size, p), 1e-5)
+            steps_fd = np.where(Z[act] + steps_fd > prob.upper, -steps_fd, steps_fd)
+            rows = np.concatenate([Z[a] + np.diag(steps_fd[k]) for k, a in enumerate(act)])
+            RJ = prob.residuals_batch(rows).reshape(act.size, p, -1)
+            trial, owner = [], []
+            for k, a in enumerate(act):
+                J = ((RJ[k] - R[a][None]) / steps_fd[k][:, None]).T
+                step = scipy.optimize.lsq_linear(
+                    J, -R[a], bounds=(prob.lower - Z[a], prob.upper - Z[a])).x
+                trial.extend(Z[a] + h * step for h in halves)
+                owner.extend([a] * halves.size)
+            RT = prob.residuals_batch(np.array(trial))
+            cT = np.einsum("ij,ij->i", RT, RT)
+            owner = np.array(owner)
+            for a in act:
+                # the longest step that lowers the chi-square (as halving would find it)
+                better = [m for m in np.nonzero(owner == a)[0] if cT[m] < chi2[a]]
+                if not better:
+                    live[a] = False
+                    continue
+                m = better[0]
+                gain = chi2[a] - cT[m]
+                Z[a], R[a], chi2[a] = trial[m], RT[m], cT[m]
+                if gain < 0.5:  # BIC needs the chi-square to ~1, not better
+                    live[a] = False
+        return Z, R, chi2
+
+    # The typical magnitude first, the effect switched off alongside (what the base gives).
+    first = np.array([prob.z0, row(type(effect).off())])
+    R0 = prob.residuals_batch(first)
+    chi2_off = float(R0[1] @ R0[1])
+    Z, R, chi2 = descend(first[:1].copy(), R0[:1].copy())
+    if chi2[0] > chi2_off:
+        # Stuck above the effect-off fit (the base far from the data, e.g. its damping
+        # tripled to imitate a strong asymmetry): start again from farther magnitudes.
+        far = [row(st) for st in effect_starts(effect, starts)[1:]]
+        far = [z for z in far if not np.array_equal(z, prob.z0)]
+        if far:
+            Zf = np.array(far)
+            Zf, Rf, cf = descend(Zf, prob.residuals_batch(Zf))
+            Z, R, chi2 = (np.concatenate([Z, Zf]), np.concatenate([R, Rf]),
+                          np.concatenate([chi2, cf]))
+    b = int(np.argmin(chi2))
+    _, effs, nuis = prob.unpack(Z[b])
+    if return_nuisance:
+        return _rss_whitened(R[b], drives, prob.sigma), effs[-1], nuis
+    return _rss_whitened(R[b], drives, prob.sigma), effs[-1]
 
 
 def quiet_noise(drive: Drive, t_bump: float, t_settled: float | None = None,
@@ -465,7 +537,8 @@ def diagnose(drives, vehicle: VehicleParams | None = None, road: Road | None = N
         screening order, while they can still beat the best refit so far (the
         verdict always rests on a full refit).
     evidence : compute per-phase and whiteness evidence for the top candidates.
-    prune : skip the refit of a candidate whose screening cannot beat the best refit
+    prune : skip the refit of a candidate whose screening is more than :data:`PRUNE_MARGIN`
+        above the best refit so far
         (``prune=False, refit=len(candidates)`` refits every candidate: the slow baseline).
     progress : callable taking a message string.
     """
@@ -533,21 +606,29 @@ def diagnose(drives, vehicle: VehicleParams | None = None, road: Road | None = N
     for i, eff in enumerate(effs, 1):
         say(f"[{i}/{len(effs)}] screening {eff.name}")
         try:
-            rss, at_step = screen_effect(drives, base, road, eff, parameters=parameters,
-                                         nuisance=nuisance, mount=mount, sim_rate=sim_rate,
-                                         sensor=sensor, bounds=bounds)
+            rss, at_step, nuis_step = screen_effect(
+                drives, base, road, eff, parameters=parameters, nuisance=nuisance, mount=mount,
+                sim_rate=sim_rate, sensor=sensor, bounds=bounds, return_nuisance=True)
         except (FitError, ValueError) as exc:
-            screened.append((math.inf, eff, None, str(exc)))
+            screened.append((math.inf, eff, None, str(exc), None))
             continue
         k = len(_effect_names(eff, parameters)) + len(base.names) - len(parameters)
-        screened.append((bic(rss, k) - base_bic, eff, at_step, None))
+        # the refit starts where the screening ended: the effect and the sensor cutoff
+        # (the bump arrival stays the base model's: calibrate re-centres its window there)
+        nuis0 = [{k2: v for k2, v in nu.items() if k2 != "t_bump"} for nu in nuis_step]
+        screened.append((bic(rss, k) - base_bic, eff, at_step, None, nuis0))
     screened.sort(key=lambda x: x[0])
     ranked = []
     best_refit = math.inf
     n_refit = 0
+    # A fitted low-pass below the drive's Nyquist rate x 1.5 trades with softening effects
+    # (an enveloping patch); its fit has a second minimum near a phone's usual cutoff.
+    nyquist = min(0.5 / float(np.median(np.diff(d.t))) for d in drives)
+    trapped_cutoff = any(nu.get("sensor_cutoff", math.inf) < 1.5 * nyquist
+                         for nu in base.nuisance)
     # a candidate that made a drive align is refitted from the magnitude that aligned it
     aligners = {e.name: e for e in aligned_by if e is not None}
-    for dbic, eff, at_step, err in screened:
+    for dbic, eff, at_step, err, nuis0 in screened:
         # Refit in screening order while a candidate could still beat the best refit
         # (a refit only lowers the chi-square further than its screening did).
         # An effect with a speed profile moves the bump arrival: the screening's linearisation
@@ -555,7 +636,8 @@ def diagnose(drives, vehicle: VehicleParams | None = None, road: Road | None = N
         # re-aligns the drive with the profile) can, so it is always refitted.
         moves_bump = needs_full_lead([eff]) or eff.name in aligners
         if err is not None or (not moves_bump and (n_refit >= refit
-                                                   or (prune and dbic > best_refit))):
+                                                   or (prune and dbic > best_refit
+                                                       + PRUNE_MARGIN))):
             ranked.append(Candidate(eff.name, {}, math.nan, 0, math.nan, dbic, {}, float("nan"),
                                     error=err, screened_only=err is None))
             continue
@@ -572,6 +654,10 @@ def diagnose(drives, vehicle: VehicleParams | None = None, road: Road | None = N
             # stays where the base model put it.
             try:
                 starts = [at_step] if at_step is not None else []
+                # nearly off too: a drive without the effect wants it small
+                starts.append(eff.replace(**{
+                    k: sp.off + 0.05 * (float(sp.default) - sp.off)
+                    for k, sp in eff.parameters.items() if sp.fit}))
                 at_step, tb_start = best_start(drives, base, road,
                                         starts + effect_grid(eff, LEAD_STARTS,
                                                                   geometric=False),
@@ -585,11 +671,27 @@ def diagnose(drives, vehicle: VehicleParams | None = None, road: Road | None = N
             res = fit_with_effect(drives, base, road, at_step, parameters=parameters,
                                   nuisance=nuisance, mount=mount, sim_rate=sim_rate,
                                   sensor=sensor, bounds=bounds, coarse=coarse,
-                                  t_bump0=None if coarse else tb_start)
+                                  t_bump0=None if coarse else tb_start,
+                                  nuisance0=None if eff.name in aligners or moves_bump
+                                  else nuis0)
         except (FitError, ValueError) as exc:
             ranked.append(Candidate(eff.name, {}, math.nan, 0, math.nan, dbic, {}, float("nan"),
                                     error=str(exc)))
             continue
+        if trapped_cutoff and not moves_bump and eff.name not in aligners:
+            # the base model's low-pass sits far from a phone's usual cutoff, where it may
+            # soften the bump in the effect's stead: refit from the usual cutoff as well
+            from .sensor import CUTOFF_START
+
+            alt0 = [dict(nu, sensor_cutoff=CUTOFF_START) for nu in (nuis0 or base.nuisance)]
+            try:
+                alt = fit_with_effect(drives, base, road, at_step, parameters=parameters,
+                                      nuisance=nuisance, mount=mount, sim_rate=sim_rate,
+                                      sensor=sensor, bounds=bounds, nuisance0=alt0)
+                if alt.chi2 < res.chi2:
+                    res = alt
+            except (FitError, ValueError):
+                pass
         k = len(res.names)
         preds = res.predictions(drives)
         b = bic(_rss_result(drives, res, preds), k)

@@ -346,8 +346,20 @@ def _simulate(params, road, effects, dynamic, speed_a, x0_a, per_vehicle, durati
                                   _run_blocked(Phi, G1, G2, inputs, s0))
         f_nl, z = np.zeros((nb, t.size, 4)), None
     else:
+        def road_at(tt):
+            """The road under the tyres at times ``tt`` (B, n, 2), as ``u`` was made."""
+            if profile is None:
+                xf_ = np.broadcast_to(x0 + sp * tt, (nb, tt.size))
+            else:
+                xf_ = np.broadcast_to(profile.front_position(ctxs[id(profile)], tt, x0, sp),
+                                      (nb, tt.size))
+            xt_ = np.stack([xf_, xf_ - wheelbase], axis=-1)
+            uu = (road(xt_) if enveloper is None
+                  else enveloper.road_height(ctxs[id(enveloper)], road, xt_))
+            return np.broadcast_to(uu, (nb, tt.size, 2))
+
         states, f_nl, z, h_step = _integrate(A, Bin, t, inputs, udot, s0, nonlinear, ctxs,
-                                             h_force, exact)
+                                             h_force, exact, road_at)
     force = f_ext + f_nl
     tyre_extra = None
     for e in dynamic:
@@ -441,7 +453,7 @@ def _exact_road_states(A, Bin, exact, t, s0):
     return _simulate_exact(A, Bin[:, :, :2], road, xf, wheelbase, h, s0)[0]
 
 
-def _integrate(A, Bin, t, inputs, udot, s0, effects, ctxs, h_force, exact=None):
+def _integrate(A, Bin, t, inputs, udot, s0, effects, ctxs, h_force, exact=None, road_at=None):
     """Multirate exponential-trapezoid PEC; returns output states, forces, extra states, H.
 
     The linear part advances on the fine grid (the output grid, refined when
@@ -464,6 +476,12 @@ def _integrate(A, Bin, t, inputs, udot, s0, effects, ctxs, h_force, exact=None):
             return np.concatenate([mid.reshape(nb, -1, a.shape[-1]), a[:, -1:]], axis=1)
         inputs, udot = refine(inputs), refine(udot)
         tf = np.concatenate([(t[:-1, None] + frac * h_out).ravel(), t[-1:]])
+        if road_at is not None and (exact is None or not exact[-1].all()):
+            # Members on the first-order hold see the road sampled at the fine steps, not
+            # interpolated from the output grid: a 40 cm bump at 5 m/s spans 16 output
+            # steps of 5 ms, where the interpolated parabola is 0.4 % off (visible at 100 Hz).
+            inputs = inputs.copy()
+            inputs[..., :2] = road_at(tf)
     else:
         tf = t
     n_fine = tf.size
