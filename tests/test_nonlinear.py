@@ -213,3 +213,30 @@ def test_a_malformed_or_diverging_user_effect_is_named():
 
     with pytest.raises(FloatingPointError, match="unstable_test.*smaller max_step"):
         simulate_effects(None, None, effects=[Unstable()], duration=3.0)
+
+
+def test_the_suspension_only_loop_equals_the_generic_one():
+    from halfcar.effects import Effect
+
+    class Nothing(Effect):
+        """A state-dependent force that is always zero: it sends the run down the generic loop."""
+
+        name = "nothing_test"
+        parameters = {}
+
+        def force(self, ctx, t, q, qdot, u, udot, z=None):
+            return np.zeros(q.shape)
+
+    effects = [get_effect("coulomb_friction", force_front=np.array([150.0, 300.0]),
+                          force_rear=120.0),
+               get_effect("progressive_spring", k3_front=3e7, k3_rear=3e7, bumpstop_k=2e5,
+                          bumpstop_gap=0.01),
+               get_effect("damper_asymmetry", asymmetry=0.4)]
+    fused = simulate_effects(None, ParabolicBump(), 3.0, effects, duration=2.0, rate=200.0)
+    generic = simulate_effects(None, ParabolicBump(), 3.0, [*effects, Nothing()], duration=2.0,
+                               rate=200.0)
+    peak = np.abs(generic.states).max(axis=(0, 1))
+    assert np.all(np.abs(fused.states - generic.states).max(axis=(0, 1)) <= 1e-12 * peak)
+    assert np.allclose(fused.force, generic.force, rtol=0, atol=1e-9 * np.abs(generic.force).max())
+    lin = simulate(None, ParabolicBump(), 3.0, duration=2.0, rate=200.0)
+    assert _rel(fused.states[0], lin.states[0]) > 0.05  # the effects are doing something

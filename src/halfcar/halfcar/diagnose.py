@@ -193,20 +193,24 @@ LEAD_OFFSETS = tuple(np.round(np.arange(-0.2, 0.201, 0.05), 3))
 
 def best_start(drives, base: FitResult, road: Road, starts, *, parameters=BASE_PARAMETERS,
                nuisance=DIAGNOSIS_NUISANCE, mount=None, sim_rate=SIM_RATE, sensor=None,
-               bounds=None, offsets=LEAD_OFFSETS, keep: int = 3):
+               bounds=None, offsets=LEAD_OFFSETS, keep: int | None = None):
     """The instance among ``starts`` (one effect at several values) and the bump arrival
-    that fit best from ``base``.
+    that fit best from ``base``'s vehicle, the other nuisances at their neutral starts.
 
-    Two batched evaluations, each channel's mean removed (what the biases the refit frees
-    would absorb): every start at the base model's arrival, then the best ``keep`` of them
-    at each arrival offset in ``offsets``. Returns ``(instance, t_bump per drive)``.
+    One batched evaluation of every start at every arrival offset in ``offsets``, each
+    channel's mean removed (what the biases the refit frees would absorb): at 10 Hz a start
+    near the truth can look bad at the base model's arrival, which may be 0.1 s off (with
+    ``keep``, only the best ``keep`` starts at that arrival are tried at the offsets).
+    Returns ``(instance, t_bump per drive)``.
     """
     from .problem import _bias_free_chi
 
+    # the other nuisances start neutral (speed scale 1, no bias, the usual cutoff): the base
+    # model's may imitate the effect (a 5 % speed scale and an x bias for braking)
     prob = FitProblem(drives, base.vehicle, road, _effect_names(starts[0], parameters),
                       effects=[*base.effects, starts[0]], nuisance=nuisance, mount=mount,
                       t_bump0=[n["t_bump"] for n in base.nuisance], sim_rate=sim_rate,
-                      sensor=sensor, nuisance0=base.nuisance, bounds=bounds)
+                      sensor=sensor, nuisance0=None, bounds=bounds)
     prob.set_sigma(base.noise)
     name = starts[0].name
     tbi = {sp.drive: i for i, sp in enumerate(prob.specs) if sp.name == "t_bump"}
@@ -223,9 +227,12 @@ def best_start(drives, base: FitResult, road: Road, starts, *, parameters=BASE_P
             z[i] = offset / prob.specs[i].scale
         return z
 
-    chi = _bias_free_chi(prob, prob.residuals_batch(np.array([row(st) for st in starts])))
-    order = np.argsort(chi.sum(axis=1))[:keep]
     offsets = np.asarray(offsets, float)
+    if keep is None:  # every start at every offset
+        order = np.arange(len(starts))
+    else:
+        chi = _bias_free_chi(prob, prob.residuals_batch(np.array([row(st) for st in starts])))
+        order = np.argsort(chi.sum(axis=1))[:keep]
     if not tbi or offsets.size == 0:
         return starts[int(order[0])], list(prob._fixed_tb)
     rows = [row(starts[k], o) for k in order for o in offsets]
@@ -630,10 +637,11 @@ def diagnose(drives, vehicle: VehicleParams | None = None, road: Road | None = N
     aligners = {e.name: e for e in aligned_by if e is not None}
     for dbic, eff, at_step, err, nuis0 in screened:
         # Refit in screening order while a candidate could still beat the best refit
-        # (a refit only lowers the chi-square further than its screening did).
-        # An effect with a speed profile moves the bump arrival: the screening's linearisation
-        # about the constant-speed alignment cannot see its optimum, the refit (which
-        # re-aligns the drive with the profile) can, so it is always refitted.
+        # (a refit only lowers the chi-square further than its screening did; the margin
+        # allows for screenings that stopped short).
+        # An effect acting before the bump (braking) changes the whole approach, where a
+        # few steps from its typical magnitude say little: it is always refitted, from
+        # the best of a batched grid of starts.
         moves_bump = needs_full_lead([eff]) or eff.name in aligners
         if err is not None or (not moves_bump and (n_refit >= refit
                                                    or (prune and dbic > best_refit
@@ -658,12 +666,11 @@ def diagnose(drives, vehicle: VehicleParams | None = None, road: Road | None = N
                 starts.append(eff.replace(**{
                     k: sp.off + 0.05 * (float(sp.default) - sp.off)
                     for k, sp in eff.parameters.items() if sp.fit}))
-                at_step, tb_start = best_start(drives, base, road,
-                                        starts + effect_grid(eff, LEAD_STARTS,
-                                                                  geometric=False),
-                                        parameters=parameters, nuisance=nuisance,
-                                        mount=mount, sim_rate=sim_rate, sensor=sensor,
-                                        bounds=bounds)
+                starts += effect_grid(eff, LEAD_STARTS, geometric=False)
+                at_step, tb_start = best_start(drives, base, road, starts,
+                                               parameters=parameters, nuisance=nuisance,
+                                               mount=mount, sim_rate=sim_rate, sensor=sensor,
+                                               bounds=bounds)
                 coarse = False
             except (FitError, ValueError):
                 at_step = eff
@@ -672,8 +679,8 @@ def diagnose(drives, vehicle: VehicleParams | None = None, road: Road | None = N
                                   nuisance=nuisance, mount=mount, sim_rate=sim_rate,
                                   sensor=sensor, bounds=bounds, coarse=coarse,
                                   t_bump0=None if coarse else tb_start,
-                                  nuisance0=None if eff.name in aligners or moves_bump
-                                  else nuis0)
+                                  nuisance0=(None if eff.name in aligners else
+                                             [{} for _ in drives] if moves_bump else nuis0))
         except (FitError, ValueError) as exc:
             ranked.append(Candidate(eff.name, {}, math.nan, 0, math.nan, dbic, {}, float("nan"),
                                     error=str(exc)))
@@ -849,6 +856,6 @@ def summarize(d: Diagnosis) -> list[str]:
     return lines
 
 
-__all__ = ["BASE_PARAMETERS", "DIAGNOSIS_NUISANCE", "GRAVITY", "THRESHOLD", "Candidate",
-           "Diagnosis", "align", "diagnose", "diagnose_scenario", "fit_with_effect",
-           "sparse_hints"]
+__all__ = ["BASE_PARAMETERS", "DIAGNOSIS_NUISANCE", "GRAVITY", "PRUNE_MARGIN", "THRESHOLD",
+           "Candidate", "Diagnosis", "align", "best_start", "diagnose", "diagnose_scenario",
+           "effect_grid", "fit_with_effect", "sparse_hints"]

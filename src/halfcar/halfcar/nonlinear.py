@@ -586,7 +586,12 @@ def _integrate(A, Bin, t, inputs, udot, s0, effects, ctxs, h_force, exact=None, 
     GaT = np.concatenate([G1fT, WaH], axis=2)  # one product gives both f-terms
     s_list, f_list, z_list = [s], [f], [z]
     with np.errstate(over="ignore", invalid="ignore"):  # divergence is reported below
-        if not nz:
+        if not nz and susp and not rest:
+            # only suspension forces: the loop carries the force pair, not its generalised
+            # force, and one product per step gives the predictor's compression and rate
+            sc, fc = _pec_loop_suspension(s, PhiHT, G1fT, WaH, WbH, wc, n_coarse, m, both,
+                                          gen, susp, u, udot, tf)
+        elif not nz:
             sc, fc = _pec_loop(s, f, PhiHT, G1fT, WaH, WbH, wc, n_coarse, m, evaluate, z)
         for k in range(n_coarse if nz else 0):
             base = s @ PhiHT + wc[:, k:k + 1]
@@ -662,6 +667,44 @@ def _pec_loop(s, f, PhiHT, G1fT, WaH, WbH, wc, n_coarse, m, evaluate, z):
         nxt[..., :N_STATE] += r[..., N_STATE:]
         nxt[..., N_STATE:] = f_pred
     return SF[..., :N_STATE], SF[..., N_STATE:]
+
+
+def _pec_loop_suspension(s, PhiHT, G1fT, WaH, WbH, wc, n_coarse, m, both, gen, susp, u, udot,
+                         tf):
+    """:func:`_pec_loop` for effects acting only through suspension force pairs ``F``
+    (generalised force ``F @ gen``): the step's matrices are folded with ``gen`` (and the
+    predictor's with the compression map ``both``), so each step is two small products
+    and the effects' force laws. Returns coarse states and generalised forces."""
+    nb = s.shape[0]
+    n = N_STATE
+    pred_dv = PhiHT @ both  # (B, 8, 4): predictor's [compression, rate] from the state
+    M = np.concatenate([
+        np.concatenate([PhiHT, PhiHT, pred_dv], axis=2),
+        np.concatenate([gen @ G1fT, gen @ WaH, gen @ G1fT @ both], axis=2)],
+        axis=1)  # (B, 10, 20)
+    wc3 = np.concatenate([wc, wc, wc @ both], axis=2)
+    GW = gen @ WbH  # (B, 2, 8)
+    SF = np.empty((nb, n_coarse + 1, n + 2))
+    SF[:, :1, :n] = s
+    dv0 = s @ both
+    F = None
+    for e, ctx in susp:
+        Fe = e.suspension_force(ctx, dv0[..., :2], dv0[..., 2:])
+        F = Fe if F is None else F + Fe
+    SF[:, :1, n:] = F
+    for k in range(n_coarse):
+        r = SF[:, k:k + 1] @ M
+        r += wc3[:, k:k + 1]
+        d, v = r[..., 2 * n:2 * n + 2], r[..., 2 * n + 2:]
+        F = None
+        for e, ctx in susp:
+            Fe = e.suspension_force(ctx, d, v)
+            F = Fe if F is None else F + Fe
+        nxt = SF[:, k + 1:k + 2]
+        nxt[..., :n] = F @ GW
+        nxt[..., :n] += r[..., n:2 * n]
+        nxt[..., n:] = F
+    return SF[..., :n], SF[..., n:] @ gen
 
 
 def _fits(shape, target) -> bool:
