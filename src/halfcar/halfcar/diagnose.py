@@ -193,7 +193,7 @@ LEAD_OFFSETS = tuple(np.round(np.arange(-0.2, 0.201, 0.05), 3))
 
 def best_start(drives, base: FitResult, road: Road, starts, *, parameters=BASE_PARAMETERS,
                nuisance=DIAGNOSIS_NUISANCE, mount=None, sim_rate=SIM_RATE, sensor=None,
-               bounds=None, offsets=LEAD_OFFSETS, keep: int | None = None):
+               bounds=None, offsets=LEAD_OFFSETS, keep: int | None = 6):
     """The instance among ``starts`` (one effect at several values) and the bump arrival
     that fit best from ``base``'s vehicle, the other nuisances at their neutral starts.
 
