@@ -115,6 +115,15 @@ class EffectResponse(Response):
                               pick(self.tyre_force_extra))
 
 
+def reference_position(road: Road) -> float:
+    """Road position (m) the tyres' timing refers to: the start of the first road feature
+    (the bump), else the road's ``start`` (0 by default)."""
+    feats = road.features
+    if feats:
+        return float(feats[0][0])
+    return float(getattr(road, "start", 0.0))
+
+
 def _pick_effect(e: Effect, i: int) -> Effect:
     if e.batch_size is None:
         return e
@@ -225,17 +234,18 @@ def _simulate(params, road, effects, dynamic, speed_a, x0_a, per_vehicle, durati
     p = {k: v[:, None] for k, v in params.arrays(nb).items()}
     # Speed and start position as (B, 1) when they vary over the batch, else floats.
     sp = np.broadcast_to(speed_a.reshape(-1, 1), (nb, 1)) if speed_a.ndim else float(speed_a)
-    shared: dict = {}
-    ctxs = {id(e): Context(p=p, v=e.bind(nb), batch=nb, speed=sp, shared=shared)
-            for e in dynamic}
-    wheelbase = p["lf"] + p["lr"]  # (B, 1)
-
-    # -- time grid and tyre positions ------------------------------------------------------
     feats = road.features
     if x0_a is None:
         x0 = feats[0][0] - LEAD_TIME * sp if feats else 0.0
     else:
         x0 = np.broadcast_to(x0_a.reshape(-1, 1), (nb, 1)) if x0_a.ndim else float(x0_a)
+    shared: dict = {}
+    ctxs = {id(e): Context(p=p, v=e.bind(nb), batch=nb, speed=sp, shared=shared,
+                           ref=reference_position(road), x0=x0)
+            for e in dynamic}
+    wheelbase = p["lf"] + p["lr"]  # (B, 1)
+
+    # -- time grid and tyre positions ------------------------------------------------------
     profile = _only_one(dynamic, "front_position")
     if duration is None:
         end = feats[-1][1] if feats else np.max(x0 + 10.0 * sp)
@@ -336,8 +346,20 @@ def _simulate(params, road, effects, dynamic, speed_a, x0_a, per_vehicle, durati
                                   _run_blocked(Phi, G1, G2, inputs, s0))
         f_nl, z = np.zeros((nb, t.size, 4)), None
     else:
+        def road_at(tt):
+            """The road under the tyres at times ``tt`` (B, n, 2), as ``u`` was made."""
+            if profile is None:
+                xf_ = np.broadcast_to(x0 + sp * tt, (nb, tt.size))
+            else:
+                xf_ = np.broadcast_to(profile.front_position(ctxs[id(profile)], tt, x0, sp),
+                                      (nb, tt.size))
+            xt_ = np.stack([xf_, xf_ - wheelbase], axis=-1)
+            uu = (road(xt_) if enveloper is None
+                  else enveloper.road_height(ctxs[id(enveloper)], road, xt_))
+            return np.broadcast_to(uu, (nb, tt.size, 2))
+
         states, f_nl, z, h_step = _integrate(A, Bin, t, inputs, udot, s0, nonlinear, ctxs,
-                                             h_force, exact)
+                                             h_force, exact, road_at)
     force = f_ext + f_nl
     tyre_extra = None
     for e in dynamic:
@@ -431,7 +453,7 @@ def _exact_road_states(A, Bin, exact, t, s0):
     return _simulate_exact(A, Bin[:, :, :2], road, xf, wheelbase, h, s0)[0]
 
 
-def _integrate(A, Bin, t, inputs, udot, s0, effects, ctxs, h_force, exact=None):
+def _integrate(A, Bin, t, inputs, udot, s0, effects, ctxs, h_force, exact=None, road_at=None):
     """Multirate exponential-trapezoid PEC; returns output states, forces, extra states, H.
 
     The linear part advances on the fine grid (the output grid, refined when
@@ -454,6 +476,12 @@ def _integrate(A, Bin, t, inputs, udot, s0, effects, ctxs, h_force, exact=None):
             return np.concatenate([mid.reshape(nb, -1, a.shape[-1]), a[:, -1:]], axis=1)
         inputs, udot = refine(inputs), refine(udot)
         tf = np.concatenate([(t[:-1, None] + frac * h_out).ravel(), t[-1:]])
+        if road_at is not None and (exact is None or not exact[-1].all()):
+            # Members on the first-order hold see the road sampled at the fine steps, not
+            # interpolated from the output grid: a 40 cm bump at 5 m/s spans 16 output
+            # steps of 5 ms, where the interpolated parabola is 0.4 % off (visible at 100 Hz).
+            inputs = inputs.copy()
+            inputs[..., :2] = road_at(tf)
     else:
         tf = t
     n_fine = tf.size
@@ -487,7 +515,10 @@ def _integrate(A, Bin, t, inputs, udot, s0, effects, ctxs, h_force, exact=None):
     # Force weights at each fine fraction T = j h of a coarse step: G1(T) f_K + T/H G2(T) df.
     Wa, Wb = [None], [None]
     for j in range(1, m + 1):
-        _, g1, g2 = discretize_foh(A, Bin[:, :, 2:], j * h)
+        if j == 1:  # the fine step's own exponential, already computed
+            g1, g2 = G1[:, :, 2:], G2[:, :, 2:]
+        else:
+            _, g1, g2 = discretize_foh(A, Bin[:, :, 2:], j * h)
         r = j * h / H
         Wa.append(np.swapaxes(g1 - r * g2, 1, 2))
         Wb.append(np.swapaxes(r * g2, 1, 2))
@@ -555,7 +586,12 @@ def _integrate(A, Bin, t, inputs, udot, s0, effects, ctxs, h_force, exact=None):
     GaT = np.concatenate([G1fT, WaH], axis=2)  # one product gives both f-terms
     s_list, f_list, z_list = [s], [f], [z]
     with np.errstate(over="ignore", invalid="ignore"):  # divergence is reported below
-        if not nz:
+        if not nz and susp and not rest:
+            # only suspension forces: the loop carries the force pair, not its generalised
+            # force, and one product per step gives the predictor's compression and rate
+            sc, fc = _pec_loop_suspension(s, PhiHT, G1fT, WaH, WbH, wc, n_coarse, m, both,
+                                          gen, susp, u, udot, tf)
+        elif not nz:
             sc, fc = _pec_loop(s, f, PhiHT, G1fT, WaH, WbH, wc, n_coarse, m, evaluate, z)
         for k in range(n_coarse if nz else 0):
             base = s @ PhiHT + wc[:, k:k + 1]
@@ -631,6 +667,44 @@ def _pec_loop(s, f, PhiHT, G1fT, WaH, WbH, wc, n_coarse, m, evaluate, z):
         nxt[..., :N_STATE] += r[..., N_STATE:]
         nxt[..., N_STATE:] = f_pred
     return SF[..., :N_STATE], SF[..., N_STATE:]
+
+
+def _pec_loop_suspension(s, PhiHT, G1fT, WaH, WbH, wc, n_coarse, m, both, gen, susp, u, udot,
+                         tf):
+    """:func:`_pec_loop` for effects acting only through suspension force pairs ``F``
+    (generalised force ``F @ gen``): the step's matrices are folded with ``gen`` (and the
+    predictor's with the compression map ``both``), so each step is two small products
+    and the effects' force laws. Returns coarse states and generalised forces."""
+    nb = s.shape[0]
+    n = N_STATE
+    pred_dv = PhiHT @ both  # (B, 8, 4): predictor's [compression, rate] from the state
+    M = np.concatenate([
+        np.concatenate([PhiHT, PhiHT, pred_dv], axis=2),
+        np.concatenate([gen @ G1fT, gen @ WaH, gen @ G1fT @ both], axis=2)],
+        axis=1)  # (B, 10, 20)
+    wc3 = np.concatenate([wc, wc, wc @ both], axis=2)
+    GW = gen @ WbH  # (B, 2, 8)
+    SF = np.empty((nb, n_coarse + 1, n + 2))
+    SF[:, :1, :n] = s
+    dv0 = s @ both
+    F = None
+    for e, ctx in susp:
+        Fe = e.suspension_force(ctx, dv0[..., :2], dv0[..., 2:])
+        F = Fe if F is None else F + Fe
+    SF[:, :1, n:] = F
+    for k in range(n_coarse):
+        r = SF[:, k:k + 1] @ M
+        r += wc3[:, k:k + 1]
+        d, v = r[..., 2 * n:2 * n + 2], r[..., 2 * n + 2:]
+        F = None
+        for e, ctx in susp:
+            Fe = e.suspension_force(ctx, d, v)
+            F = Fe if F is None else F + Fe
+        nxt = SF[:, k + 1:k + 2]
+        nxt[..., :n] = F @ GW
+        nxt[..., :n] += r[..., n:2 * n]
+        nxt[..., n:] = F
+    return SF[..., :n], SF[..., n:] @ gen
 
 
 def _fits(shape, target) -> bool:
@@ -742,4 +816,5 @@ def _speed_column(speed, nb):
     return float(speed) if np.ndim(speed) == 0 else np.asarray(speed, float).reshape(nb, 1)
 
 
-__all__ = ["EffectResponse", "observe", "simulate_effects", "simulate_many"]
+__all__ = ["EffectResponse", "observe", "reference_position", "simulate_effects",
+           "simulate_many"]
