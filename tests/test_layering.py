@@ -43,10 +43,7 @@ ROS = ("rclpy", "rcl_interfaces", "sensor_msgs", "geometry_msgs", "std_msgs", "d
 NODE_PACKAGES = ("halfcar_sim", "halfcar_estimator", "halfcar_optimizer")
 #: Climbs that need an edit in a file another engineer owns this round, with the edit. Each
 #: entry must still exist (a stale entry fails), so the list only shrinks.
-KNOWN_CLIMBS = {
-    ("diagnose", "experiment"): "diagnose.diagnose's `isinstance(drives, Experiment)` "
-    "dispatch: call Experiment.diagnose instead",
-}
+KNOWN_CLIMBS: dict = {}
 
 
 def _module_name(path: Path) -> str:

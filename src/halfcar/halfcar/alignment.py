@@ -15,6 +15,7 @@ import numpy as np
 from . import nonlinear
 from .imu import ImuMount, ImuSeries
 from .measured import AlignmentError, Drive, FitError
+from .model import REST_FRACTION, settle_time
 from .params import VehicleParams
 from .response import Response
 from .road import Road
@@ -34,9 +35,6 @@ T_BUMP_HALF_WINDOW = 0.3
 DETECTION_CHI2 = 40.0
 #: Mean correlation (over channels) of model and data a drive must show at that alignment.
 DETECTION_CORRELATION = 0.3
-#: Time after the rear tyre leaves the last road feature after which the simulated body is
-#: held at rest (s); the one settle time of the analysis (fit, compare, diagnose, lab).
-SETTLE_TIME = 6.0
 
 
 def effect_parameters(effect) -> dict:
@@ -384,7 +382,8 @@ def locate_bump(drive: Drive, vehicle: VehicleParams, road: Road, effects=(), mo
     else:
         # after the rear tyre has left the bump and the body has settled the response is
         # at rest: the model is held there (predict_channels), no long tail is simulated
-        duration = min(record, T_REF + (L + bump_len) / (0.8 * speed) + SETTLE_TIME)
+        duration = min(record, T_REF + (L + bump_len) / (0.8 * speed)
+                       + settle_time(vehicle, REST_FRACTION))
     resp = simulate_aligned(vehicle, road, [speed], max(duration, T_REF + 1.0), effects,
                             rate=sim_rate)[0]
     # model value at time tau after the arrival: f(tau_m), tau_m = tau0 + m h

@@ -547,14 +547,9 @@ def diagnose(drives, vehicle: VehicleParams | None = None, road: Road | None = N
     progress : callable taking a message string.
     """
     from . import effects as lib
-    from .experiment import Experiment
-
-    if isinstance(drives, Experiment):
-        return drives.diagnose(candidates=candidates, threshold=threshold, refit=refit,
-                               evidence=evidence, sim_rate=sim_rate, prune=prune,
-                               progress=progress, nuisance=nuisance)
     if vehicle is None or road is None:
-        raise TypeError("diagnose() needs the vehicle and the road (or an Experiment)")
+        raise TypeError("diagnose() needs the vehicle and the road (for a scenario or an "
+                        "Experiment: Experiment.diagnose)")
     say = progress or (lambda m: None)
     drives = [drives] if isinstance(drives, Drive) else list(drives)
     if nuisance is None:

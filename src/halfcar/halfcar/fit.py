@@ -46,7 +46,6 @@ from .alignment import (  # noqa: F401  (re-exported: the fit API in one place)
     DETECTION_CHI2,
     DETECTION_CORRELATION,
     IDEAL_SENSOR,
-    SETTLE_TIME,
     SIM_RATE,
     T_BUMP_HALF_WINDOW,
     T_REF,

@@ -182,8 +182,10 @@ def _pair_roots(lam: np.ndarray) -> np.ndarray:
 #: window after a bump): below a phone's noise (a 4 cm bump peaks near 1 g; 1 % is 0.1 m/s^2).
 SETTLED_FRACTION = 0.01
 #: Fraction left when the free response counts as at rest: a simulation may stop there and
-#: hold the last state (the error is far below any sensor's noise and quantisation).
-REST_FRACTION = 1e-4
+#: hold the last state (the error is far below any sensor's noise and quantisation). 1e-5
+#: rather than 1e-4 leaves margin for a fit that softens the damping it started from: at
+#: half the decay rate the cut is still at 0.3 % of the peak (6.2 s for Table 3).
+REST_FRACTION = 1e-5
 
 
 def decay_rates(params: VehicleParams) -> np.ndarray:

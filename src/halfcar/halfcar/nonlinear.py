@@ -54,7 +54,7 @@ from .road import ParabolicBump, PiecewisePolynomialRoad, Road
 from .solver import (
     DEFAULT_SPEED,
     LEAD_TIME,
-    SETTLE_TIME,
+    TAIL_TIME,
     _forcing,
     _run_blocked,
     _simulate_exact,
@@ -249,7 +249,7 @@ def _simulate(params, road, effects, dynamic, speed_a, x0_a, per_vehicle, durati
     profile = _only_one(dynamic, "front_position")
     if duration is None:
         end = feats[-1][1] if feats else np.max(x0 + 10.0 * sp)
-        duration = float(np.max((end - x0 + float(np.max(wheelbase))) / sp)) + SETTLE_TIME
+        duration = float(np.max((end - x0 + float(np.max(wheelbase))) / sp)) + TAIL_TIME
         if profile is not None:
             duration = _profile_duration(profile, ctxs[id(profile)], x0, sp,
                                          end + float(np.max(wheelbase)), duration)
@@ -436,7 +436,7 @@ def _profile_duration(profile, ctx, x0, speed, rear_end, default):
     passed = np.all(xf >= rear_end, axis=0)
     if not passed.any():
         return default  # the vehicle stops before clearing the road: keep the plain horizon
-    return float(tt[np.argmax(passed)]) + SETTLE_TIME
+    return float(tt[np.argmax(passed)]) + TAIL_TIME
 
 
 def _members_off(e: Effect, nb: int) -> np.ndarray:

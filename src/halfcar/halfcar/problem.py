@@ -15,7 +15,6 @@ import numpy as np
 
 from .alignment import (
     IDEAL_SENSOR,
-    SETTLE_TIME,
     SIM_RATE,
     T_BUMP_HALF_WINDOW,
     T_REF,
@@ -31,6 +30,8 @@ from .alignment import (
 )
 from .imu import ImuMount
 from .measured import FitError, drive_effects
+from .model import REST_FRACTION
+from .model import settle_time as mode_settle_time
 from .params import PARAM_NAMES, PARAM_UNITS, VehicleParams
 from .road import Road
 from .scenario import DEFAULT_NUISANCE, ESTIMATE_CHANNELS, IMU_CHANNELS, NUISANCE_NAMES
@@ -249,12 +250,14 @@ class FitProblem:
     t_bump0 : starting bump arrival time per drive (found by :func:`locate_bump` if None).
     sim_rate : internal simulation rate (Hz).
     settle_time : seconds simulated after the rear tyre leaves the last road feature;
-        later samples see the body at rest (None: simulate to the end of the record).
+        later samples see the body at rest (None: until the car's slowest mode has decayed
+        to :data:`halfcar.model.REST_FRACTION`, :func:`halfcar.model.settle_time`;
+        ``math.inf``: to the end of the record).
     """
 
     def __init__(self, drives, vehicle: VehicleParams, road: Road, parameters=(), effects=(),
                  nuisance=DEFAULT_NUISANCE, mount: ImuMount | None = None, bounds=None,
-                 t_bump0=None, sim_rate: float = SIM_RATE, settle_time: float | None = SETTLE_TIME,
+                 t_bump0=None, sim_rate: float = SIM_RATE, settle_time: float | None = None,
                  sensor: SensorChain | None = None, nuisance0=None):
         self.drives = list(drives)
         if not self.drives:
@@ -309,12 +312,13 @@ class FitProblem:
         L = float(np.max(np.asarray(vehicle.wheelbase)))
         for d, tb, lead in zip(self.drives, t_bump0, self.full_leads, strict=True):
             span = d.t[-1] - (tb - T_BUMP_HALF_WINDOW) + T_REF
-            if settle_time is not None and feats:
+            if feats and settle_time != math.inf:
                 # after the rear tyre has left the last feature and the body has settled the
                 # response is at rest: hold it instead of simulating a long tail
                 v_min = 0.8 * d.speed
                 span = min(span, T_REF + T_BUMP_HALF_WINDOW + (L + bump_len) / v_min
-                           + settle_time)
+                           + (mode_settle_time(vehicle, REST_FRACTION) if settle_time is None
+                              else settle_time))
             self.t_refs.append(T_REF)
             self.durations.append((d.t[-1] - d.t[0] + 0.1) if lead
                                   else max(span, T_REF + 1.0) + 0.1)

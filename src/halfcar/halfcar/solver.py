@@ -62,8 +62,9 @@ from .road import (
 DEFAULT_SPEED = 4.57 / 3.6
 #: Default time before the front tyre meets the first road feature (s).
 LEAD_TIME = 0.5
-#: Default time simulated after the rear tyre leaves the last feature (s).
-SETTLE_TIME = 3.0
+#: Default time simulated after the rear tyre leaves the last feature (s): the record length
+#: of a default simulation and of the DOE runs (not a settle time: see model.settle_time).
+TAIL_TIME = 3.0
 def discretize_foh(A: np.ndarray, B: np.ndarray, h: float):
     """First-order-hold discretisation of a batch: returns ``Phi, G1, G2``.
 
@@ -687,7 +688,7 @@ def simulate(
     road : road profile (default: the paper's 4 cm x 40 cm bump at 5 m).
     speed : m/s.
     duration : output time span (s). By default long enough for the rear axle to
-        cross the last road feature and the body to settle for 3 s.
+        cross the last road feature, plus TAIL_TIME (3 s).
     rate : output sample rate (Hz).
     x0 : front-tyre start position (m); by default the front tyre reaches the
         first road feature 0.5 s after the start.
@@ -711,7 +712,7 @@ def simulate(
         x0 = feats[0][0] - LEAD_TIME * speed if feats else 0.0
     if duration is None:
         end = feats[-1][1] if feats else x0 + 10.0 * speed
-        duration = (end - x0 + float(np.max(params.wheelbase))) / speed + SETTLE_TIME
+        duration = (end - x0 + float(np.max(params.wheelbase))) / speed + TAIL_TIME
     if isinstance(oversample, bool) or oversample < 1 or int(oversample) != oversample:
         raise ValueError(f"oversample must be a positive integer; got {oversample!r}")
     t = time_grid(duration, rate)

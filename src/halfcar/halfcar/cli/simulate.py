@@ -51,14 +51,14 @@ def speed_arg(text: str) -> float:
 
 def planned_duration(params, road, speed: float, duration) -> float:
     """The time span a simulation covers (the solver's default when ``duration`` is None)."""
-    from ..solver import LEAD_TIME, SETTLE_TIME
+    from ..solver import LEAD_TIME, TAIL_TIME
 
     if duration is not None:
         return float(duration)
     feats = road.features
     x0 = feats[0][0] - LEAD_TIME * speed if feats else 0.0
     end = feats[-1][1] if feats else x0 + 10.0 * speed
-    return (end - x0 + float(np.max(params.wheelbase))) / speed + SETTLE_TIME
+    return (end - x0 + float(np.max(params.wheelbase))) / speed + TAIL_TIME
 
 
 def check_request(params, road, speed: float, duration, rate: float, what="simulate"):

@@ -20,7 +20,7 @@ import scipy.optimize
 
 from ..params import VehicleParams
 from ..road import ParabolicBump, constant_speed_positions
-from ..solver import LEAD_TIME, SETTLE_TIME, simulate, simulate_road, time_grid
+from ..solver import LEAD_TIME, TAIL_TIME, simulate, simulate_road, time_grid
 from .design import PAPER_FACTORS
 from .desirability import Desirability
 from .responses import Manoeuvre
@@ -52,7 +52,7 @@ def peak_acceleration_vs_speed(speeds: np.ndarray, params: VehicleParams | None 
     road = ParabolicBump() if road is None else road
     v = np.asarray(speeds, dtype=float)
     L = float(params.wheelbase)
-    duration = float(np.max(LEAD_TIME + (road.width + L) / v + SETTLE_TIME))
+    duration = float(np.max(LEAD_TIME + (road.width + L) / v + TAIL_TIME))
     t = time_grid(duration, rate)
     xf = np.stack([constant_speed_positions(t, s, road.start - LEAD_TIME * s) for s in v])
     batch = VehicleParams(**{k: np.full(v.size, a[0]) for k, a in params.arrays().items()})
