@@ -35,7 +35,8 @@ def test_it_is_the_slowest_mode_and_scales_with_log_fraction():
     md = modes(v)
     sigma = np.min(2 * np.pi * md.natural_hz * md.damping_ratio)  # all Table 3 modes underdamped
     assert settle_time(v, 0.05) == pytest.approx(math.log(20) / sigma, rel=1e-9)
-    assert settle_time(v, REST_FRACTION) / settle_time(v, SETTLED_FRACTION) == pytest.approx(2.0)
+    ratio = math.log(REST_FRACTION) / math.log(SETTLED_FRACTION)  # ln(1/f) scaling
+    assert settle_time(v, REST_FRACTION) / settle_time(v, SETTLED_FRACTION) == pytest.approx(ratio)
     # less damping settles later; a batch gives one time per vehicle
     soft = v.replace(bf=2500.0, br=2500.0)
     both = settle_time(VehicleParams.stack([v, soft]))
