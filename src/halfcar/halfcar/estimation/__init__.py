@@ -18,7 +18,7 @@ from .conventions import (
 )
 from .metrics import ErrorSummary, compare_to_truth
 from .model_filter import ModelEstimate, ModelEstimateSeries, ModelEstimator, ModelFilterConfig
-from .mount import MountCalibration, calibrate_mount, level_rotation
+from .mount import MountCalibration, calibrate_mount, level_rotation, mount_from_transform
 from .pitch_filter import (
     Estimate,
     EstimateSeries,
@@ -56,7 +56,7 @@ __all__ = [
     "CONVENTIONS", "FILTERS", "ErrorSummary", "Estimate", "EstimateSeries", "EstimatorConfig",
     "EstimatorStats", "Flags", "ModelEstimate", "ModelEstimateSeries", "ModelEstimator",
     "ModelFilterConfig", "MountCalibration", "PitchEstimator", "calibrate_mount",
-    "make_estimator",
+    "make_estimator", "mount_from_transform",
     "check_gravity_sign", "compare_to_truth", "detect_gravity_sign", "level_rotation",
     "still_mask",
     "tilt_from_gravity", "to_rep103", "up_vector", "vertical_acceleration",

@@ -65,6 +65,14 @@ X1, X2, X3, PHI, X1D, X2D, X3D, PHID, U1, V1, U2, V2, BG, BX, BZ = range(N_MODEL
 STATE_NAMES = ("x1", "x2", "x3", "phi", "x1_dot", "x2_dot", "x3_dot", "phi_dot",
                "u1", "u1_dot", "u2", "u2_dot", "gyro_bias_y", "accel_bias_x", "accel_bias_z")
 _DT_GRID = 1e-4  # s: cache step of the exact discretisation
+# A step within this of the grid is on it: float seconds of a ROS stamp (sec + 1e-9 nsec,
+# ~1.7e9 s since the epoch) resolve 0.24 us, and a microsecond moves no state measurably.
+_DT_ON_GRID = 1e-6
+_REAR = np.array([U2, V2])  # the rear road's rows
+_FRONT = np.array([U1, V1])
+# Plain-int flags on the per-sample path (IntFlag arithmetic costs ~1 us an operation).
+_F_NONE, _F_INIT, _F_GAP = 0, int(Flags.INITIALIZING), int(Flags.GAP)
+_F_FEATURE, _F_REAR = int(Flags.ROAD_FEATURE), int(Flags.REAR_ROAD)
 #: ModelFilterConfig overrides for a road that is rough throughout (ISO 8608 B and worse).
 ROUGH_ROAD = {"roughness_time": 2.0, "road_feature_slope_std": 0.02}
 
@@ -107,6 +115,15 @@ class ModelFilterConfig:
     speed : vehicle speed (m/s) assumed until :meth:`ModelEstimator.update` gets one.
     max_dt : a step longer than this is a gap (counted and flagged; still predicted
         exactly) (s).
+    fast : at a repeated step on the 0.1 ms grid (a regular IMU), run the filter's
+        equations hand-written on the cached exact step instead of filterpy's general
+        ``predict``/``update`` (same arithmetic, ~1e-12 apart; False: filterpy every step).
+    steady_tol : at a regular step, once the filter's gain is within this (relative to
+        its largest entry) of the steady-state gain (the step's discrete algebraic Riccati
+        equation), use that: ``x = F x + K nu``, the covariance held at its limit, until
+        the gate fires or the step changes; 0 never. Off while ``roughness_time`` > 0
+        (the road noise then changes every step). The slow states (the biases) reach
+        their limit variance sooner this way than the recursion would (minutes).
     g : gravity (m/s^2).
     """
 
@@ -129,14 +146,16 @@ class ModelFilterConfig:
     road_std0: float = 0.02
     speed: float = DEFAULT_SPEED
     max_dt: float = 0.5
+    fast: bool = True
+    steady_tol: float = 1e-2
     g: float = GRAVITY
 
     def __post_init__(self):
         for f in fields(self):
             v = getattr(self, f.name)
-            if f.name == "rear_delay":
+            if f.name in ("rear_delay", "fast"):
                 if not isinstance(v, bool):
-                    raise ValueError(f"ModelFilterConfig.rear_delay must be a bool; got {v!r}")
+                    raise ValueError(f"ModelFilterConfig.{f.name} must be a bool; got {v!r}")
                 continue
             if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v) \
                     or v < 0:
@@ -274,6 +293,9 @@ class ModelEstimator:
         self._H_const[2, BZ] += 1.0
         self._rows_out = self._make_output_rows()
         self.stats = EstimatorStats()
+        #: Samples by arithmetic: filterpy's general update, the hand-written one at a
+        #: repeated step, the frozen steady-state gain (see :meth:`update`).
+        self.update_paths = {"filterpy": 0, "fast": 0, "steady": 0}
         self._speed = float(config.speed)
         self._build_continuous()
         self.reset()
@@ -297,6 +319,7 @@ class ModelEstimator:
         Qf = np.zeros((N_MODEL, N_MODEL))
         Qf[V1, V1] = Qf[V2, V2] = 2.0 * max(sig_f * sig_f - sig * sig, 0.0) / tau
         half = 0.5 * float(self.vehicle.wheelbase)
+        self._delay = float(self.vehicle.wheelbase) / max(v, 0.1)  # front -> rear tyre (s)
         Qc[X3D, X3D] = c.model_force_std ** 2
         Qc[PHID, PHID] = (c.model_force_std / half) ** 2
         Qc[BG, BG] = c.gyro_bias_psd
@@ -306,6 +329,10 @@ class ModelEstimator:
         self._cache: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self._pow2_table: list[tuple[np.ndarray, np.ndarray]] = []
         self._road_var_stationary = sig * sig
+        self._rear_extra = (c.rear_road_std ** 2,
+                            (c.rear_road_std * v / c.road_correlation_length) ** 2)
+        if hasattr(self, "kf"):
+            self._forget_steady()
 
     def _discrete(self, dt: float) -> tuple[np.ndarray, np.ndarray]:
         """Transition and process noise of a step ``dt``: exact on the 0.1 ms grid.
@@ -314,7 +341,9 @@ class ModelEstimator:
         (``F(a+b) = F(b) F(a)``, ``Q(a+b) = F(b) Q(a) F(b)^T + Q(b)``), so jittered
         stamps cost a few 15x15 products instead of a matrix exponential each.
         """
-        k = int(dt / _DT_GRID + 1e-6)
+        k = round(dt / _DT_GRID)
+        if abs(dt - k * _DT_GRID) > _DT_ON_GRID:
+            k = int(dt / _DT_GRID + 1e-6)
         hit = self._cache.get(k)
         if hit is None:
             F, Q, Qf = np.eye(N_MODEL), np.zeros((N_MODEL, N_MODEL)), np.zeros((N_MODEL, N_MODEL))
@@ -329,7 +358,7 @@ class ModelEstimator:
                 self._cache[k] = hit
         F, Q, Qf = hit
         r = dt - k * _DT_GRID
-        if r > 1e-9:  # below a nanosecond the stamp itself is not that exact
+        if r > _DT_ON_GRID:
             # e^{A r} to second order: relative error ~1e-8 for this vehicle (tested).
             Ar = self._Ac * r
             E = np.eye(N_MODEL) + Ar + 0.5 * (Ar @ Ar)
@@ -358,6 +387,7 @@ class ModelEstimator:
         self._build_continuous()
         c = config
         self.kf.R = np.diag([c.gyro_std ** 2, c.accel_std ** 2, c.accel_std ** 2])
+        self._R = self.kf.R
 
     def set_speed(self, speed: float) -> None:
         """Use a new vehicle speed (m/s) for the road model (rebuilds it past a 2 % change)."""
@@ -405,6 +435,18 @@ class ModelEstimator:
         self._front: deque = deque()  # (t, u1, v1, var u1, var v1) over the last wheelbase
         self._F = np.eye(N_MODEL)
         self._Q = np.zeros((N_MODEL, N_MODEL))
+        self._R = kf.R
+        self._I = np.eye(N_MODEL)
+        self._forget_steady()
+
+    def _forget_steady(self) -> None:
+        """Drop the frozen gain and the gain history (the model or its noise changed)."""
+        self._k_prev = -1
+        self._steady = None
+        self._steady_on = False
+        self._steady_cache: dict = {}  # (step key, rear road fused) -> _Steady or None
+        self._last_Kr = None
+        self._n_fast = self._n_watch = 0
 
     @property
     def x(self) -> np.ndarray:
@@ -433,17 +475,26 @@ class ModelEstimator:
         self._R_vi = _mount_matrix(mount)
 
     # -- one sample --------------------------------------------------------------------
+    def _h(self, x: np.ndarray) -> np.ndarray:
+        """Predicted measurement ``h(x)`` (3,)."""
+        g = self.config.g
+        rx, rz = self._r[0], self._r[2]
+        ah, ap = (self._acc_rows @ x).tolist()
+        phi, w, bg, bx, bz = x[[PHI, PHID, BG, BX, BZ]].tolist()
+        sp, cp = math.sin(phi), math.cos(phi)
+        return np.array([-w + bg, sp * (ah + g) - rz * ap - rx * w * w + bx,
+                         cp * (ah + g) + rx * ap - rz * w * w - g + bz])
+
     def _measure(self, x: np.ndarray):
         """Predicted measurement ``h(x)`` and its Jacobian ``H`` (3, 15)."""
         g = self.config.g
         rx, rz = self._r[0], self._r[2]
         a0, Hc = self._acc_rows[0], self._H_const
-        ah, ap = self._acc_rows @ x
-        phi, w = x[PHI], x[PHID]
+        ah, ap = (self._acc_rows @ x).tolist()
+        phi, w, bg, bx, bz = x[[PHI, PHID, BG, BX, BZ]].tolist()
         sp, cp = math.sin(phi), math.cos(phi)
-        h = np.array([-w + x[BG],
-                      sp * (ah + g) - rz * ap - rx * w * w + x[BX],
-                      cp * (ah + g) + rx * ap - rz * w * w - g + x[BZ]])
+        h = np.array([-w + bg, sp * (ah + g) - rz * ap - rx * w * w + bx,
+                      cp * (ah + g) + rx * ap - rz * w * w - g + bz])
         H = Hc.copy()
         H[1] += sp * a0
         H[2] += cp * a0
@@ -462,6 +513,15 @@ class ModelEstimator:
         a phone's fused orientation carries its own filter's lag. A rejected sample
         (non-finite, duplicate or out of order) returns the previous estimate with
         ``Flags.REJECTED``; the state is untouched.
+
+        Which arithmetic runs (the result is the same Kalman filter; counted in
+        :attr:`update_paths`): filterpy's ``predict``/``update`` on the first sample and
+        whenever the step differs from the previous one (a jittered stamp, a dropped
+        sample, a gap); at a repeated step on the 0.1 ms grid (a regular IMU) the same
+        equations hand-written on the cached ``F, Q`` (``"fast"``); and, once the gain has
+        converged (``steady_tol``), the frozen steady-state gain: two matrix-vector
+        products per sample (``"steady"``), left for the full update as soon as the
+        innovation gate fires, the step changes or the rear-road measurement is missing.
         """
         st = self.stats
         st.samples += 1
@@ -471,111 +531,269 @@ class ModelEstimator:
         if accel.shape != (3,) or gyro.shape != (3,):
             raise ValueError(f"accel and gyro must have 3 components; got shapes "
                              f"{accel.shape} and {gyro.shape}")
-        if not (math.isfinite(t) and np.isfinite(accel).all() and np.isfinite(gyro).all()):
+        # One sum tells a finite sample (the common case); the exact test only when it is not.
+        if not math.isfinite(t + float(accel.sum()) + float(gyro.sum())) and not (
+                math.isfinite(t) and np.isfinite(accel).all() and np.isfinite(gyro).all()):
             st.nonfinite += 1
             return self._rejected(t)
         if self.convention != "rep103":
             accel, gyro = to_rep103(accel, gyro, self.convention, self.config.g)
         if speed is not None and math.isfinite(speed):
             self.set_speed(abs(speed))
-        flags = Flags.NONE
-        kf = self.kf
         f = self._R_vi @ accel
         w = self._R_vi @ gyro
-        z = np.array([w[1], f[0], f[2] - self.config.g])
+        fl, wl = f.tolist(), w.tolist()
+        z = np.array([wl[1], fl[0], fl[2] - self.config.g])
         self.vehicle_accel, self.vehicle_gyro = f, w
         if self._t is None:
+            return self._full_step(t, None, z, w, _F_NONE)
+        dt = t - self._t
+        if dt == 0.0:
+            st.duplicate += 1
+            return self._rejected(t)
+        if dt < 0.0:
+            st.out_of_order += 1
+            return self._rejected(t)
+        if dt > st.max_dt:
+            st.max_dt = dt
+        k = round(dt / _DT_GRID)
+        on_grid = abs(dt - k * _DT_GRID) <= _DT_ON_GRID and dt <= self.config.max_dt
+        nominal = on_grid and k == self._k_prev and self.config.fast
+        self._k_prev = k if on_grid else -1
+        if not nominal:
+            return self._full_step(t, dt, z, w, _F_NONE)
+        s = self._steady
+        if s is not None and self._steady_on and s.key == k:
+            est = self._steady_step(t, s, z, w)
+            if est is not None:
+                return est
+            self._steady_on = False
+        return self._fast_step(t, dt, k, z, w)
+
+    # -- the three arithmetics of one step -----------------------------------------------
+    def _full_step(self, t, dt, z, w, flags: int) -> ModelEstimate:
+        """filterpy's predict and update (first sample, a changed step, a gap)."""
+        kf, st = self.kf, self.stats
+        self.update_paths["filterpy"] += 1
+        if dt is None:
             self._t0 = t
             self._F = np.eye(N_MODEL)
             self._Q = np.zeros((N_MODEL, N_MODEL))
         else:
-            dt = t - self._t
-            if dt == 0.0:
-                st.duplicate += 1
-                return self._rejected(t)
-            if dt < 0.0:
-                st.out_of_order += 1
-                return self._rejected(t)
-            st.max_dt = max(st.max_dt, dt)
             if dt > self.config.max_dt:
                 st.gaps += 1
-                flags |= Flags.GAP
+                flags |= _F_GAP
             self._F, self._Q, Qf = self._discrete(dt)
             kf.predict(F=self._F, Q=self._Q)
-        if self._t is not None and self.config.rear_delay:
-            flags |= self._rear_road(t)
+            if self.config.rear_delay:
+                x, P, flags = self._rear_road(t, kf.x[:, 0], kf.P, flags)
+                kf.x, kf.P = x[:, None], P
         x = kf.x[:, 0]
         h, H = self._measure(x)
-        if self._t is not None:
+        if dt is not None:
             nu = z - h
             S = H @ kf.P @ H.T + kf.R
             Si = np.linalg.inv(S)
-            nis = float(nu @ Si @ nu)
-            lam = 0.0
-            if self.config.roughness_time > 0:
-                # Covariance matching: the share of the feature-level road noise that makes
-                # the innovation's size what the filter expects (3 dof), averaged over
-                # roughness_time -- a rough road keeps it up, a smooth one lets it decay.
-                M = H @ Qf @ H.T
-                tr = float(np.sum(Si * M))
-                step = max(0.0, (nis - 3.0) / tr) if tr > 0 else 0.0
-                a = min(1.0, dt / self.config.roughness_time)
-                self._rough += a * (min(step, 1.0) - self._rough)
-                lam = self._rough
-            if nis > self.config.gate ** 2:
-                # The road is not smooth over this step: the feature-level road noise.
-                lam = 1.0
-                flags |= Flags.ROAD_FEATURE
-                st.road_features += 1
+            lam, flags = self._road_noise(float(nu @ Si @ nu), H, Si, Qf, dt, flags)
             if lam > 0:
                 kf.P = kf.P + lam * Qf
                 self._Q = self._Q + lam * Qf
         self._t = t
         st.accepted += 1
-        if self._recorder is not None:
-            self._recorder.append((self._F, self._Q))
         # EKF step on filterpy's linear update: z - h(x) = (z - h(x) + H x) - H x.
         kf.update((z - h + H @ x)[:, None], H=H)
-        if self._recorder is not None:
-            self._recorder[-1] += (kf.x[:, 0].copy(), kf.P.copy())
+        return self._commit(t, kf.x[:, 0], kf.P, self._F, self._Q, w, flags)
+
+    def _fast_step(self, t, dt, k, z, w) -> ModelEstimate:
+        """The same equations as :meth:`_full_step`, hand-written on the cached exact step."""
+        kf, st, c = self.kf, self.stats, self.config
+        self.update_paths["fast"] += 1
+        F, Q, Qf = self._discrete(dt)
+        flags = _F_NONE
+        x = F @ kf.x[:, 0]
+        P = F @ kf.P @ F.T + Q
+        if c.rear_delay:
+            x, P, flags = self._rear_road(t, x, P, flags)
+        h, H = self._measure(x)
+        nu = z - h
+        PHt = P @ H.T
+        Si = _inv3(H @ PHt + self._R)
+        lam, flags = self._road_noise(float(nu @ Si @ nu), H, Si, Qf, dt, flags)
+        Qe = Q
+        if lam > 0:
+            P = P + lam * Qf
+            Qe = Q + lam * Qf
+            PHt = P @ H.T
+            Si = _inv3(H @ PHt + self._R)
+        K = PHt @ Si
+        x = x + K @ nu
+        # Joseph form, as filterpy: P - K S K' loses this ill-conditioned covariance
+        # (heights of 0.02 m beside biases of 1e-5) to round-off within 50 steps.
+        P = P - K @ PHt.T
+        P = 0.5 * (P + P.T)
+        self._t = t
+        st.accepted += 1
+        if lam == 0 and c.steady_tol > 0 and c.roughness_time == 0:
+            self._steady_watch(k, F, Q, H, K, bool(flags & _F_REAR))
+        return self._commit(t, x, P, F, Qe, w, flags)
+
+    def _steady_step(self, t, s, z, w) -> ModelEstimate | None:
+        """The frozen steady-state gain: ``x = F x``, the rear road, ``x += K nu``.
+
+        None (nothing changed) when the step needs the full update instead: the rear road
+        is not measurable now, or the innovation exceeds the gate (a road feature).
+        """
+        x = s.F @ self.kf.x[:, 0]
+        flags = _F_NONE
         if self.config.rear_delay:
-            xp, P = kf.x[:, 0], kf.P
-            self._front.append((t, xp[U1], xp[V1], P[U1, U1], P[V1, V1]))
+            zr = self._rear_measurement(t)
+            if (zr is None) != (s.Kr is None):
+                return None  # the rear road came or went: another steady state
+            if zr is not None:
+                x = x + s.Kr @ (zr[0] - x[_REAR])
+                flags = _F_REAR
+        nu = z - self._h(x)
+        if float(nu @ s.Si @ nu) > self.config.gate ** 2:
+            return None
+        x = x + s.Ki @ nu
+        self.update_paths["steady"] += 1
+        self._t = t
+        self.stats.accepted += 1
+        return self._commit(t, x, s.P, s.F, s.Q, w, flags, s.var)
+
+    def _commit(self, t, x, P, F, Q, w, flags: int, var=None) -> ModelEstimate:
+        """Store the posterior, feed the smoother's record and the rear-road history."""
+        kf = self.kf
+        kf.x, kf.P = x[:, None], P
+        if self._recorder is not None:
+            self._recorder.append((F, Q, x.copy(), P.copy()))
+        if self.config.rear_delay:
+            u, v = x[_FRONT].tolist()
+            pu, pv = P[_FRONT, _FRONT].tolist() if var is None else var[7:9]
+            self._front.append((t, u, v, pu, pv))
         if t - self._t0 < 1.0:
-            flags |= Flags.INITIALIZING
-        est = self._estimate(t, kf.x[:, 0], kf.P, w, flags)
+            flags |= _F_INIT
+        est = self._estimate(t, x, P, w, Flags(flags), var)
         self._last = est
         return est
 
-    def _rear_road(self, t: float) -> Flags:
-        """The rear tyre rolls over the road the front tyre crossed ``wheelbase / speed`` ago:
-        the front road estimated then is a measurement of the rear road now."""
-        delay = float(self.vehicle.wheelbase) / max(self._speed, 0.1)
-        td = t - delay
+    def _steady_watch(self, k, F, Q, H, K, rear: bool) -> None:
+        """Switch to the steady-state gain once this step's gain is within ``steady_tol``
+        of it (relative to its largest entry; checked every 8th regular step): after the
+        start-up transient, and again after each road feature."""
+        self._n_watch += 1
+        if self._n_watch & 7:
+            return
+        key = (k, rear)
+        if key not in self._steady_cache:
+            if len(self._steady_cache) >= 8:
+                self._steady_cache.clear()
+            self._steady_cache[key] = self._steady_state(k, F, Q, H, rear)
+        s = self._steady_cache[key]
+        if s is not None and float(np.max(np.abs(K - s.Ki))) <= self.config.steady_tol * s.scale:
+            self._steady, self._steady_on = s, True
+
+    def _steady_state(self, k, F, Q, H, rear: bool):
+        """The filter's limit for this step: the discrete algebraic Riccati equation of the
+        step (rear road and IMU stacked, their noises independent, so the same as the two
+        sequential updates), linearised where the filter is now.
+
+        The slow states (the accelerometer-x bias, whose variance falls over ~10^3 s)
+        would take the recursion itself far longer to get there than the fast ones.
+        The rear road's noise depends on the front road's posterior variance: a fixed
+        point, reached in a few solves. None if the equation has no stabilising solution.
+        """
+        R = self._R
+        r0, r1 = self._rear_extra
+        P = self.kf.P
+        pu, pv = P[U1, U1], P[V1, V1]
+        Hr = np.zeros((2, N_MODEL))
+        Hr[0, U2] = Hr[1, V2] = 1.0
+        try:
+            for _ in range(20 if rear else 1):
+                if rear:
+                    Rr = np.diag([2.0 * pu + r0, 2.0 * pv + r1])
+                    Ha = np.vstack([Hr, H])
+                    Ra = scipy.linalg.block_diag(Rr, R)
+                else:
+                    Ha, Ra = H, R
+                with _single_threaded_blas():
+                    X = scipy.linalg.solve_discrete_are(F.T, Ha.T, Q, Ra)
+                X = 0.5 * (X + X.T)
+                if rear:
+                    Kr = X[:, _REAR] @ np.linalg.inv(X[np.ix_(_REAR, _REAR)] + Rr)
+                    Pr = X - Kr @ X[_REAR, :]
+                else:
+                    Kr, Pr = None, X
+                PHt = Pr @ H.T
+                Si = np.linalg.inv(H @ PHt + R)
+                Ki = PHt @ Si
+                Pp = Pr - Ki @ PHt.T
+                Pp = 0.5 * (Pp + Pp.T)
+                if not rear or (abs(Pp[U1, U1] - pu) <= 1e-9 * pu
+                                and abs(Pp[V1, V1] - pv) <= 1e-9 * pv):
+                    break
+                pu, pv = Pp[U1, U1], Pp[V1, V1]
+        except (np.linalg.LinAlgError, ValueError):
+            return None
+        if not np.all(np.isfinite(Pp)):
+            return None
+        return _Steady(k, F, Q, Kr, Ki, Si, Pp, self._output_var(Pp))
+
+    # -- shared pieces of a step ---------------------------------------------------------
+    def _road_noise(self, nis: float, H, Si, Qf, dt: float, flags: int) -> tuple[float, int]:
+        """The share of the feature-level road noise for this step (0: the smooth prior)."""
+        lam = 0.0
+        c = self.config
+        if c.roughness_time > 0:
+            # Covariance matching: the share of the feature-level road noise that makes
+            # the innovation's size what the filter expects (3 dof), averaged over
+            # roughness_time -- a rough road keeps it up, a smooth one lets it decay.
+            M = H @ Qf @ H.T
+            tr = float(np.sum(Si * M))
+            step = max(0.0, (nis - 3.0) / tr) if tr > 0 else 0.0
+            a = min(1.0, dt / c.roughness_time)
+            self._rough += a * (min(step, 1.0) - self._rough)
+            lam = self._rough
+        if nis > c.gate ** 2:
+            # The road is not smooth over this step: the feature-level road noise.
+            lam = 1.0
+            flags |= _F_FEATURE
+            self.stats.road_features += 1
+        return lam, flags
+
+    def _rear_measurement(self, t: float):
+        """(z, r): the front road of ``wheelbase / speed`` ago as a measurement of the rear
+        road now, and its variances; None when the front has not been there yet."""
+        td = t - self._delay
         buf = self._front
         while len(buf) > 1 and buf[1][0] <= td:
             buf.popleft()
         if len(buf) < 2 or buf[0][0] > td:
-            return Flags.NONE  # the front has not been there yet (start, or after a gap)
+            return None  # the front has not been there yet (start, or after a gap)
         (t0, u0, v0, pu0, pv0), (t1, u1, v1, pu1, pv1) = buf[0], buf[1]
         a = (td - t0) / (t1 - t0)
         if a > 1.0 + 1e-9:
-            return Flags.NONE  # a gap in the front history
+            return None  # a gap in the front history
         z = np.array([u0 + a * (u1 - u0), v0 + a * (v1 - v0)])
         # The estimate then is correlated with the state now: its variance counts twice.
-        c = self.config
-        r = np.array([2.0 * (pu0 + a * (pu1 - pu0)) + c.rear_road_std ** 2,
-                      2.0 * (pv0 + a * (pv1 - pv0)) + (c.rear_road_std * self._speed
-                                                      / c.road_correlation_length) ** 2])
-        kf = self.kf
-        P = kf.P
-        PHt = P[:, [U2, V2]]
-        S = PHt[[U2, V2]] + np.diag(r)
-        K = np.linalg.solve(S, PHt.T).T
-        kf.x[:, 0] += K @ (z - kf.x[[U2, V2], 0])
-        P = P - K @ PHt.T
-        kf.P = 0.5 * (P + P.T)
-        return Flags.REAR_ROAD
+        r0, r1 = self._rear_extra
+        return z, (2.0 * (pu0 + a * (pu1 - pu0)) + r0, 2.0 * (pv0 + a * (pv1 - pv0)) + r1)
+
+    def _rear_road(self, t: float, x, P, flags: int):
+        """The rear tyre rolls over the road the front tyre crossed ``wheelbase / speed`` ago:
+        fuse that as a measurement of the rear road (a 2-D update, closed-form inverse)."""
+        m = self._rear_measurement(t)
+        if m is None:
+            return x, P, flags
+        z, (r0, r1) = m
+        PHt = P[:, _REAR]
+        s00, s01, s11 = P[U2, U2] + r0, P[U2, V2], P[V2, V2] + r1
+        det = s00 * s11 - s01 * s01
+        Si = np.array([[s11, -s01], [-s01, s00]]) / det
+        K = PHt @ Si
+        self._last_Kr = K
+        return x + K @ (z - x[_REAR]), P - K @ PHt.T, flags | _F_REAR
 
     def _rejected(self, t) -> ModelEstimate:
         if self._last is None:
@@ -598,20 +816,25 @@ class ModelEstimator:
         rows[5, U1] = rows[6, U2] = 1.0
         return rows
 
-    def _estimate(self, t, x, P, w, flags) -> ModelEstimate:
-        rows = self._output_rows()
-        y = rows @ x
-        v = ((rows @ P) * rows).sum(axis=1)
+    def _output_var(self, P) -> list:
+        """Variances of the output rows, then of u1 and u1' (what the rear-road history keeps)."""
+        rows = self._rows_out
+        return ((rows @ P) * rows).sum(axis=1).tolist() + P[_FRONT, _FRONT].tolist()
+
+    def _estimate(self, t, x, P, w, flags, var=None) -> ModelEstimate:
+        y = (self._rows_out @ x).tolist()
+        v = self._output_var(P) if var is None else var
+        xl = x[[PHI, PHID, BG]].tolist()
+        wl = w.tolist()
         return ModelEstimate(
-            t=t, roll=0.0, pitch=-float(x[PHI]), pitch_rate=-float(x[PHID]),
-            vertical_acceleration=float(y[2]), roll_var=0.0, pitch_var=float(P[PHI, PHI]),
-            pitch_rate_var=float(P[PHID, PHID]), vertical_acceleration_var=float(v[2]),
-            heave_acceleration=float(y[0]), heave_acceleration_var=float(v[0]),
-            pitch_acceleration=-float(y[1]), pitch_acceleration_var=float(v[1]),
-            travel=(float(y[3]), float(y[4])), travel_var=(float(v[3]), float(v[4])),
-            road=(float(y[5]), float(y[6])), road_var=(float(v[5]), float(v[6])),
-            gyro_bias=(0.0, float(x[BG])), roll_rate=float(w[0]), yaw_rate=float(w[2]),
-            flags=flags)
+            t=t, roll=0.0, pitch=-xl[0], pitch_rate=-xl[1],
+            vertical_acceleration=y[2], roll_var=0.0, pitch_var=float(P[PHI, PHI]),
+            pitch_rate_var=float(P[PHID, PHID]), vertical_acceleration_var=v[2],
+            heave_acceleration=y[0], heave_acceleration_var=v[0],
+            pitch_acceleration=-y[1], pitch_acceleration_var=v[1],
+            travel=(y[3], y[4]), travel_var=(v[3], v[4]),
+            road=(y[5], y[6]), road_var=(v[5], v[6]),
+            gyro_bias=(0.0, xl[2]), roll_rate=wl[0], yaw_rate=wl[2], flags=flags)
 
     # -- batch -------------------------------------------------------------------------
     def run(self, imu: ImuSeries, speed=None, smooth: bool = False) -> ModelEstimateSeries:
@@ -666,6 +889,28 @@ class ModelEstimator:
             pitch_acceleration_var=V[:, 1], travel_var=V[:, 3:5], road_var=V[:, 5:7],
             states=X, covariance=Ps, flags=flags, stats=self.stats.as_dict(),
             _rows=self._acc_rows.copy())
+
+
+class _Steady:
+    """A frozen steady-state step: ``F, Q``, the rear-road and IMU gains, the IMU
+    innovation's inverse covariance (for the gate) and the converged covariance."""
+
+    __slots__ = ("key", "F", "Q", "Kr", "Ki", "Si", "P", "var", "scale")
+
+    def __init__(self, key, F, Q, Kr, Ki, Si, P, var):
+        self.key, self.F, self.Q, self.Kr, self.Ki, self.Si = key, F, Q, Kr, Ki, Si
+        self.P, self.var = P.copy(), var
+        self.scale = float(np.max(np.abs(Ki)))
+
+
+def _inv3(S: np.ndarray) -> np.ndarray:
+    """Inverse of a 3x3 matrix by cofactors (a LAPACK call costs more at this size)."""
+    a, b, c, d, e, f, g, h, i = S.ravel().tolist()
+    A, B, C = e * i - f * h, f * g - d * i, d * h - e * g
+    det = a * A + b * B + c * C
+    return np.array([[A, c * h - b * i, b * f - c * e],
+                     [B, a * i - c * g, c * d - a * f],
+                     [C, b * g - a * h, a * e - b * d]]) / det
 
 
 def _van_loan(A: np.ndarray, Qc: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:

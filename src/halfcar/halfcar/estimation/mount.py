@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from ..imu import ImuSeries
+from ..imu import ImuMount, ImuSeries
 from ..params import GRAVITY
 from .conventions import still_mask
 
@@ -178,3 +178,55 @@ def calibrate_mount(imu: ImuSeries, *, still=None, forward=None, longitudinal_ac
     yaw = np.arctan2(fwd[1], fwd[0])
     R = Rotation.from_euler("z", -yaw) * R_level
     return MountCalibration(R, up, mag, int(np.count_nonzero(still)), source, n_accel)
+
+
+def _field(obj, name: str, where: str):
+    v = obj.get(name) if isinstance(obj, dict) else getattr(obj, name, None)
+    if v is None:
+        raise ValueError(f"transform: {where}.{name} is missing")
+    return v
+
+
+def mount_from_transform(transform, *, parent: str | None = "base_link",
+                         child: str | None = None):
+    """The IMU's :class:`~halfcar.imu.ImuMount` from a ``base_link -> IMU frame`` transform.
+
+    ``transform`` is a ``geometry_msgs/TransformStamped`` (or anything shaped like one:
+    ``.transform.translation.{x,y,z}`` and ``.transform.rotation.{x,y,z,w}``, attributes
+    or dict keys; a bare ``Transform`` without header works too), as
+    ``tf2_ros.Buffer.lookup_transform("base_link", imu_frame, ...)`` returns it. That
+    transform maps IMU-frame vectors into ``base_link``: its rotation *is*
+    ``R_vehicle_imu`` and its translation the IMU's position in ``base_link`` -- the lever
+    arm from the CoG, since the half car's ``base_link`` is its body frame at the CoG.
+
+    ``parent`` / ``child`` (when not None) are checked against the stamped transform's
+    ``header.frame_id`` / ``child_frame_id`` (leading ``/`` ignored): a transform of the
+    wrong frames is refused rather than silently used. The quaternion is normalised when
+    its norm is within 1e-3 of 1 (float32 round-off in the message); otherwise refused.
+    """
+
+    tf = transform
+    header = tf.get("header") if isinstance(tf, dict) else getattr(tf, "header", None)
+    inner = tf.get("transform") if isinstance(tf, dict) else getattr(tf, "transform", None)
+    if header is not None:
+        for want, name, got in ((parent, "header.frame_id",
+                                 _field(header, "frame_id", "header")),
+                                (child, "child_frame_id", _field(tf, "child_frame_id",
+                                                                 "transform"))):
+            if want is not None and str(got).lstrip("/") != str(want).lstrip("/"):
+                raise ValueError(f"transform: {name} is {got!r}; expected {want!r} "
+                                 f"(look up base_link -> the IMU's frame)")
+    inner = tf if inner is None else inner
+    tr = _field(inner, "translation", "transform")
+    q = _field(inner, "rotation", "transform")
+    pos = np.array([float(_field(tr, a, "translation")) for a in "xyz"])
+    quat = np.array([float(_field(q, a, "rotation")) for a in "xyzw"])
+    if not np.all(np.isfinite(pos)):
+        raise ValueError(f"transform: translation must be finite (m); got {pos.tolist()}")
+    n = float(np.linalg.norm(quat))
+    if not np.all(np.isfinite(quat)) or abs(n - 1.0) > 1e-3:
+        raise ValueError(f"transform: rotation must be a unit quaternion (x, y, z, w); got "
+                         f"{quat.tolist()} (norm {n:.6g})")
+    rot = Rotation.from_quat(quat / n)
+    return ImuMount(position=tuple(float(v) for v in pos),
+                    rpy=tuple(float(a) for a in rot.as_euler("xyz")))
