@@ -88,6 +88,11 @@ SPECS: list[Spec] = [
     Spec("mount.roll", 0.0, float, "rad", "IMU roll in the vehicle frame", _angle),
     Spec("mount.pitch", 0.0, float, "rad", "IMU pitch in the vehicle frame", _angle),
     Spec("mount.yaw", 0.0, float, "rad", "IMU yaw in the vehicle frame", _angle),
+    Spec("mount_from_tf", False, bool, "", "look the mount up from TF: the transform "
+         "output_frame (base_link) -> the input's header.frame_id gives the rotation and, for "
+         "the model filter, the lever arm (base_link at the CoG); mount.* until it is found, "
+         "and throughout when tf2_ros is not installed (said once in the log)",
+         read_only=True),
     Spec("mount.calibrate", 0.0, float, "s", "when > 0: estimate the mount's roll and pitch "
          "from the first this many seconds (vehicle at rest or driving level), then estimate; "
          "mount.yaw still gives the forward axis", _nonneg, read_only=True),

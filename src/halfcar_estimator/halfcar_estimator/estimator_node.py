@@ -46,14 +46,32 @@ from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.qos_overriding_options import QoSOverridingOptions
 from sensor_msgs.msg import Imu
 
-from halfcar.estimation import Flags
+from halfcar.estimation import Flags, mount_from_transform
 
 from . import config as cfgmod
-from .messages import OutputMessages, imu_to_arrays, seconds_to_stamp
+from .messages import OutputMessages, imu_cdr_to_arrays, ns_to_stamp, seconds_to_stamp
 from .pipeline import EstimatorPipeline
 from .run import run_node
 
 NAME = "estimator"
+#: At most this many queued messages are processed in one callback (then the executor
+#: serves timers and parameter services before the rest).
+MAX_BATCH = 64
+
+
+def _queue_taker(sub, msg_type, raw: bool):
+    """A function taking the next queued message of ``sub`` (None when empty), or None if
+    this rclpy does not expose the subscription's take (then one message per callback)."""
+    handle = getattr(sub, "handle", None)
+    if handle is None or not hasattr(handle, "take_message"):
+        return None
+
+    def take():
+        with handle:
+            got = handle.take_message(msg_type, raw)
+        return None if got is None else got[0]
+
+    return take
 
 
 class EstimatorNode(Node):
@@ -104,8 +122,9 @@ class EstimatorNode(Node):
         self.dds_lost = 0
         events = SubscriptionEventCallbacks(message_lost=self._on_lost,
                                             incompatible_qos=self._on_incompatible)
+        # Raw: the serialised bytes, decoded together (messages.imu_cdr_to_arrays).
         self.sub = self.create_subscription(Imu, v["input_topic"], self._on_imu, qos_in,
-                                            event_callbacks=events,
+                                            event_callbacks=events, raw=True,
                                             qos_overriding_options=overridable)
         self.speed_sub = None
         if v["speed_topic"]:
@@ -123,6 +142,12 @@ class EstimatorNode(Node):
                 speed_type, v["speed_topic"], on_speed, qos_in,
                 qos_overriding_options=overridable)
         self.timer = self.create_timer(v["diagnostics_period"], self._publish_diagnostics)
+        # Every message queued at a wakeup is taken and processed in that one callback: the
+        # executor's per-message wait-set round trip is most of an rclpy node's cost.
+        self.batches = 0
+        self.batch_max = 0
+        self._take = _queue_taker(self.sub, Imu, raw=True)
+        self._tf = self._tf_setup(v["mount_from_tf"])
         q = self.sub.qos_profile if hasattr(self.sub, "qos_profile") else qos_in
         self.get_logger().info(
             f"{v['filter']} filter estimating from {self.sub.topic_name} "
@@ -154,33 +179,99 @@ class EstimatorNode(Node):
             f"a publisher on {self.sub.topic_name} has an incompatible QoS (policy "
             f"{status.last_policy_kind}); it cannot reach this node")
 
-    def _on_imu(self, msg: Imu) -> None:
+    def _on_imu(self, data: bytes) -> None:
         arrival = time.perf_counter()
-        t, accel, gyro, quat = imu_to_arrays(msg)
-        outputs = self.pipeline.process(t, accel, gyro, quat)
+        batch = [data]
+        if self._take is not None:
+            while len(batch) < MAX_BATCH:
+                more = self._take()
+                if more is None:
+                    break
+                batch.append(more)
+        self.batches += 1
+        self.batch_max = max(self.batch_max, len(batch))
+        samples, stamps = imu_cdr_to_arrays(batch)
+        if self._tf is not None and not self._tf["found"]:
+            self._tf_lookup(_frame_id(batch[0]))
         cfg = self.pipeline.estimator.config
         frame = self._values["output_frame"]
         # Filling and serialising a message nobody subscribed to is most of the callback.
         pubs = [(k, p) for k, p in enumerate((self.imu_pub, self.pitch_pub, self.accel_pub))
                 if p.get_subscription_count()]
-        for out in outputs if pubs else ():
-            if out.estimate.flags & Flags.REJECTED:
-                continue
-            stamp = msg.header.stamp if len(outputs) == 1 else seconds_to_stamp(out.estimate.t)
-            msgs = self._out.fill(stamp, frame, out, cfg.gyro_std ** 2, cfg.accel_std ** 2)
-            for k, pub in pubs:
-                pub.publish(msgs[k])
-        self.pipeline.monitor.latency(time.perf_counter() - arrival)
+        monitor = self.pipeline.monitor
+        for sample, ns in zip(samples, stamps, strict=True):
+            outputs = self.pipeline.process(*sample)
+            for out in outputs if pubs else ():
+                if out.estimate.flags & Flags.REJECTED:
+                    continue
+                stamp = ns_to_stamp(ns) if len(outputs) == 1 else seconds_to_stamp(
+                    out.estimate.t)
+                msgs = self._out.fill(stamp, frame, out, cfg.gyro_std ** 2, cfg.accel_std ** 2)
+                for k, pub in pubs:
+                    pub.publish(msgs[k])
+            # From this wakeup's start (a queued message waited longer, unseen by us).
+            monitor.latency(time.perf_counter() - arrival)
+
+    # -- the mount from TF ---------------------------------------------------------------
+    def _tf_setup(self, wanted: bool):
+        if not wanted:
+            return None
+        try:
+            import tf2_ros
+        except ImportError:
+            self.get_logger().warning(
+                "mount_from_tf: TF is unavailable (tf2_ros is not installed); the mount.* "
+                "parameters give the mount")
+            return None
+        buffer = tf2_ros.Buffer()
+        return {"buffer": buffer, "listener": tf2_ros.TransformListener(buffer, self),
+                "found": False, "next_try": 0.0}
+
+    def _tf_lookup(self, imu_frame: str) -> None:
+        """Until found, at most every 0.5 s: base_link -> the IMU's frame, into the filter."""
+        tf = self._tf
+        now = time.monotonic()
+        if tf["found"] or now < tf["next_try"] or not imu_frame:
+            return
+        tf["next_try"] = now + 0.5
+        import rclpy.time
+
+        base = self._values["output_frame"]
+        try:
+            msg = tf["buffer"].lookup_transform(base, imu_frame, rclpy.time.Time())
+            mount = mount_from_transform(msg, parent=base, child=imu_frame)
+        except Exception as exc:  # noqa: BLE001 - tf2's lookup errors have no common base here
+            if not tf.get("said"):
+                self.get_logger().info(f"mount_from_tf: no transform {base} -> {imu_frame} "
+                                       f"yet ({type(exc).__name__}); using mount.*")
+                tf["said"] = True
+            return
+        self.pipeline.set_tf_mount(mount)
+        tf["found"] = True
+        self.get_logger().info(
+            f"mount from TF {base} -> {imu_frame}: position {mount.position} m, rpy "
+            f"{tuple(round(a, 5) for a in mount.rpy)} rad")
 
     def _publish_diagnostics(self) -> None:
         level, message, values = self.pipeline.diagnostics()
         values["dds_lost_reported"] = self.dds_lost
+        values["callbacks"] = self.batches
+        values["batch_max"] = self.batch_max
+        if self._tf is not None:
+            values["mount_from_tf"] = self._tf["found"]
         status = DiagnosticStatus(level=bytes([level]), name=f"{self.get_name()}: IMU input",
                                   message=message, hardware_id=self.sub.topic_name)
         status.values = [KeyValue(key=k, value=_fmt(v)) for k, v in values.items()]
         arr = DiagnosticArray(status=[status])
         arr.header.stamp = self.get_clock().now().to_msg()
         self.diag_pub.publish(arr)
+
+
+def _frame_id(data: bytes) -> str:
+    """header.frame_id of a serialised message (CDR: 4 encapsulation bytes, the stamp)."""
+    from rclpy.serialization import deserialize_message
+
+    return deserialize_message(bytes(data), Imu).header.frame_id
 
 
 def _ours(params) -> dict:

@@ -55,6 +55,39 @@ def imu_to_arrays(msg: Imu):
     return stamp_to_seconds(msg.header.stamp), (a.x, a.y, a.z), (w.x, w.y, w.z), quat
 
 
+def imu_cdr_to_arrays(raw: list) -> tuple[list, list]:
+    """What :func:`imu_to_arrays` gives for each of the serialised ``sensor_msgs/Imu``
+    messages ``raw`` (CDR bytes, as a raw subscription takes them), and their exact stamps:
+    ``([(t, accel, gyro, orientation or None), ...], [stamp in ns, ...])``.
+
+    One vectorised decode (:func:`halfcar.bagio.decode_stamped`, the reader of these
+    bytes) when the messages share a layout, else rclpy's deserialiser for each. Building
+    the Python message objects is most of what an rclpy Imu callback costs.
+    """
+    from halfcar.bagio import decode_stamped
+
+    dec = decode_stamped([bytes(r) for r in raw], 37)
+    if dec is None:
+        from rclpy.serialization import deserialize_message
+
+        msgs = [deserialize_message(bytes(r), Imu) for r in raw]
+        return ([imu_to_arrays(m) for m in msgs],
+                [m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec for m in msgs])
+    stamp, _, vals = dec
+    t = (stamp // 1_000_000_000) + 1e-9 * (stamp % 1_000_000_000)  # as stamp_to_seconds
+    has_q = (vals[:, 4] != -1.0) & np.any(vals[:, 0:4] != 0.0, axis=1)
+    out = []
+    for i, (ti, v) in enumerate(zip(t.tolist(), vals.tolist(), strict=True)):
+        out.append((ti, tuple(v[25:28]), tuple(v[13:16]),
+                    tuple(v[0:4]) if has_q[i] else None))
+    return out, stamp.tolist()
+
+
+def ns_to_stamp(ns: int) -> Time:
+    sec, nsec = divmod(int(ns), 1_000_000_000)
+    return Time(sec=sec, nanosec=nsec)
+
+
 def imu_series_messages(imu, frame_id: str | None = None, with_covariance: bool = True):
     """``sensor_msgs/Imu`` messages of an :class:`halfcar.imu.ImuSeries` (in its order)."""
     out = []

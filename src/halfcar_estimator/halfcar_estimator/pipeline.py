@@ -54,6 +54,7 @@ class InputMonitor:
         self.max_processing = 0.0
         self.total = {"gaps": 0, "bursts": 0, "lost": 0}
         self._t_prev = None
+        self.first_stamp = None  # the first finite stamp received (s)
         self.reset_period()
 
     def reset_period(self):
@@ -89,6 +90,8 @@ class InputMonitor:
         if math.isfinite(t):
             if self._t_first is None:
                 self._t_first = t
+                if self.first_stamp is None:
+                    self.first_stamp = t
             self._t_last = t
             if self._t_prev is not None and t > self._t_prev:
                 dt = t - self._t_prev
@@ -123,6 +126,8 @@ class InputMonitor:
                "period_lost": self.period["lost"],
                "period_lost_fraction": self.period["lost"] / expected if expected else 0.0,
                "total_lost": self.total["lost"], "total_input_gaps": self.total["gaps"],
+               # What no stamp can reveal: samples before the first and after the last one.
+               "first_stamp_s": self.first_stamp, "last_stamp_s": self._t_prev,
                "total_bursts": self.total["bursts"],
                "processing_mean_us": 1e6 * self._proc_sum / n,
                "processing_max_us": 1e6 * self._proc_max}
@@ -149,6 +154,7 @@ class EstimatorPipeline:
         self.monitor = InputMonitor(self.cfg["expected_rate"])
         self.speed = None
         self.calibration = None
+        self.tf_mount = None  # an ImuMount from TF (base_link -> the IMU's frame), once found
         self._buffer = [] if self.cfg["mount.calibrate"] > 0 else None
         self._last_stats = self.estimator.stats.as_dict()
 
@@ -169,9 +175,21 @@ class EstimatorPipeline:
             self.estimator.set_mount(self._mount())
         self.estimator.convention = new["convention"]
 
+    def set_tf_mount(self, mount) -> None:
+        """Use the mount looked up from TF (an :class:`~halfcar.imu.ImuMount`, e.g. from
+        :func:`halfcar.estimation.mount_from_transform`) instead of the ``mount.*``
+        parameters: its rotation, and for the model filter its lever arm (which then
+        replaces ``lever_arm.*``). A start-up calibration still overrides the rotation."""
+        self.tf_mount = mount
+        if self.calibration is None:
+            if hasattr(self.estimator, "position"):  # the model filter: rotation and lever arm
+                self.estimator.set_mount(mount.rotation, mount.position)
+            else:
+                self.estimator.set_mount(mount.rotation)
+
     def _mount(self) -> Rotation:
         if self.calibration is None:
-            return self.cfg.mount
+            return self.cfg.mount if self.tf_mount is None else self.tf_mount.rotation
         return Rotation.from_euler("z", self.cfg["mount.yaw"]) * self.calibration.rotation
 
     def process(self, t, accel, gyro, orientation=None) -> list[Output]:
@@ -185,6 +203,14 @@ class EstimatorPipeline:
         else:
             out = [self._one(t, accel, gyro, orientation)]
         self.monitor.sample(float(t), time.perf_counter() - start)
+        return out
+
+    def process_batch(self, samples) -> list[Output]:
+        """:meth:`process` for each ``(t, accel, gyro, orientation)`` of ``samples`` in order
+        (the messages one wakeup of the node found queued); all their outputs."""
+        out = []
+        for t, accel, gyro, orientation in samples:
+            out.extend(self.process(t, accel, gyro, orientation))
         return out
 
     def set_speed(self, speed: float) -> None:

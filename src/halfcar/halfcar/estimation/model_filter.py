@@ -69,7 +69,7 @@ _DT_GRID = 1e-4  # s: cache step of the exact discretisation
 # ~1.7e9 s since the epoch) resolve 0.24 us, and a microsecond moves no state measurably.
 _DT_ON_GRID = 1e-6
 _REAR = np.array([U2, V2])  # the rear road's rows
-_FRONT = np.array([U1, V1])
+_MIDX = np.array([PHI, PHID, BG, BX, BZ])  # what the measurement needs of the state
 # Plain-int flags on the per-sample path (IntFlag arithmetic costs ~1 us an operation).
 _F_NONE, _F_INIT, _F_GAP = 0, int(Flags.INITIALIZING), int(Flags.GAP)
 _F_FEATURE, _F_REAR = int(Flags.ROAD_FEATURE), int(Flags.REAR_ROAD)
@@ -271,9 +271,6 @@ class ModelEstimator:
         self._R_vi = _mount_matrix(mount)
         if position is None:
             position = getattr(mount, "position", (0.0, 0.0, 0.0))
-        self._r = np.asarray(position, dtype=float)
-        if self._r.shape != (3,) or not np.all(np.isfinite(self._r)):
-            raise ValueError(f"position must be 3 finite numbers (m); got {position!r}")
         A, B = state_space(vehicle)
         self._A8, self._B8 = A[0], B[0]
         # Rows giving the body's heave and pitch accelerations from the full state.
@@ -284,14 +281,7 @@ class ModelEstimator:
         self._travel_rows = np.zeros((2, N_MODEL))
         self._travel_rows[0, [X3, PHI, X1]] = 1.0, lf, -1.0
         self._travel_rows[1, [X3, PHI, X2]] = 1.0, -lr, -1.0
-        rx, rz = self._r[0], self._r[2]
-        self._H_const = np.zeros((3, N_MODEL))  # the state-independent part of H
-        self._H_const[0, PHID], self._H_const[0, BG] = -1.0, 1.0
-        self._H_const[1] = -rz * self._acc_rows[1]
-        self._H_const[1, BX] += 1.0
-        self._H_const[2] = rx * self._acc_rows[1]
-        self._H_const[2, BZ] += 1.0
-        self._rows_out = self._make_output_rows()
+        self._set_position(position)
         self.stats = EstimatorStats()
         #: Samples by arithmetic: filterpy's general update, the hand-written one at a
         #: repeated step, the frozen steady-state gain (see :meth:`update`).
@@ -470,9 +460,38 @@ class ModelEstimator:
     def mount_matrix(self) -> np.ndarray:
         return self._R_vi.copy()
 
-    def set_mount(self, mount) -> None:
-        """Change ``R_vehicle_imu``; the state is kept."""
-        self._R_vi = _mount_matrix(mount)
+    def set_mount(self, mount, position=None) -> None:
+        """Change ``R_vehicle_imu`` and, if given (or ``mount`` is an
+        :class:`~halfcar.imu.ImuMount`), the lever arm; the state is kept."""
+        R = _mount_matrix(mount)
+        if position is None:
+            position = getattr(mount, "position", None)
+        if position is not None:
+            self._set_position(position)
+            if hasattr(self, "kf"):
+                self._forget_steady()  # H changed
+        self._R_vi = R
+
+    def _set_position(self, position) -> None:
+        """The IMU's lever arm from the CoG: the measurement rows that depend on it."""
+        r = np.asarray(position, dtype=float)
+        if r.shape != (3,) or not np.all(np.isfinite(r)):
+            raise ValueError(f"position must be 3 finite numbers (m); got {position!r}")
+        self._r = r
+        rx, rz = r[0], r[2]
+        Hc = np.zeros((3, N_MODEL))  # the state-independent part of H
+        Hc[0, PHID], Hc[0, BG] = -1.0, 1.0
+        Hc[1] = -rz * self._acc_rows[1]
+        Hc[1, BX] += 1.0
+        Hc[2] = rx * self._acc_rows[1]
+        Hc[2, BZ] += 1.0
+        self._H_const = Hc
+        self._rows_out = self._make_output_rows()
+
+    @property
+    def position(self) -> np.ndarray:
+        """The IMU's lever arm from the CoG (m, vehicle frame)."""
+        return self._r.copy()
 
     # -- one sample --------------------------------------------------------------------
     def _h(self, x: np.ndarray) -> np.ndarray:
@@ -480,7 +499,7 @@ class ModelEstimator:
         g = self.config.g
         rx, rz = self._r[0], self._r[2]
         ah, ap = (self._acc_rows @ x).tolist()
-        phi, w, bg, bx, bz = x[[PHI, PHID, BG, BX, BZ]].tolist()
+        phi, w, bg, bx, bz = x[_MIDX].tolist()
         sp, cp = math.sin(phi), math.cos(phi)
         return np.array([-w + bg, sp * (ah + g) - rz * ap - rx * w * w + bx,
                          cp * (ah + g) + rx * ap - rz * w * w - g + bz])
@@ -491,7 +510,7 @@ class ModelEstimator:
         rx, rz = self._r[0], self._r[2]
         a0, Hc = self._acc_rows[0], self._H_const
         ah, ap = (self._acc_rows @ x).tolist()
-        phi, w, bg, bx, bz = x[[PHI, PHID, BG, BX, BZ]].tolist()
+        phi, w, bg, bx, bz = x[_MIDX].tolist()
         sp, cp = math.sin(phi), math.cos(phi)
         h = np.array([-w + bg, sp * (ah + g) - rz * ap - rx * w * w + bx,
                       cp * (ah + g) + rx * ap - rz * w * w - g + bz])
@@ -667,13 +686,13 @@ class ModelEstimator:
         kf.x, kf.P = x[:, None], P
         if self._recorder is not None:
             self._recorder.append((F, Q, x.copy(), P.copy()))
+        y = (self._rows_out @ x).tolist()
+        v = self._output_var(P) if var is None else var
         if self.config.rear_delay:
-            u, v = x[_FRONT].tolist()
-            pu, pv = P[_FRONT, _FRONT].tolist() if var is None else var[7:9]
-            self._front.append((t, u, v, pu, pv))
+            self._front.append((t, y[5], y[10], v[5], v[10]))
         if t - self._t0 < 1.0:
             flags |= _F_INIT
-        est = self._estimate(t, x, P, w, Flags(flags), var)
+        est = self._estimate(t, y, v, w, Flags(flags))
         self._last = est
         return est
 
@@ -807,34 +826,34 @@ class ModelEstimator:
         return self._rows_out
 
     def _make_output_rows(self) -> np.ndarray:
-        """(7, 15): heave acc, pitch acc, acc at the IMU point, travel f/r, road f/r."""
+        """(11, 15): heave acc, pitch acc, acc at the IMU point, travel f/r, road f/r, then
+        phi, phi', the gyro bias and u1' (one product gives every output of a step)."""
         rx = self._r[0]
-        rows = np.zeros((7, N_MODEL))
+        rows = np.zeros((11, N_MODEL))
         rows[:2] = self._acc_rows
         rows[2] = self._acc_rows[0] + rx * self._acc_rows[1]
         rows[3:5] = self._travel_rows
         rows[5, U1] = rows[6, U2] = 1.0
+        rows[7, PHI] = rows[8, PHID] = rows[9, BG] = rows[10, V1] = 1.0
         return rows
 
     def _output_var(self, P) -> list:
-        """Variances of the output rows, then of u1 and u1' (what the rear-road history keeps)."""
+        """Variances of the output rows (:meth:`_make_output_rows`)."""
         rows = self._rows_out
-        return ((rows @ P) * rows).sum(axis=1).tolist() + P[_FRONT, _FRONT].tolist()
+        return ((rows @ P) * rows).sum(axis=1).tolist()
 
-    def _estimate(self, t, x, P, w, flags, var=None) -> ModelEstimate:
-        y = (self._rows_out @ x).tolist()
-        v = self._output_var(P) if var is None else var
-        xl = x[[PHI, PHID, BG]].tolist()
+    def _estimate(self, t, y, v, w, flags) -> ModelEstimate:
+        """The estimate from the output rows' values ``y`` and variances ``v``."""
         wl = w.tolist()
         return ModelEstimate(
-            t=t, roll=0.0, pitch=-xl[0], pitch_rate=-xl[1],
-            vertical_acceleration=y[2], roll_var=0.0, pitch_var=float(P[PHI, PHI]),
-            pitch_rate_var=float(P[PHID, PHID]), vertical_acceleration_var=v[2],
+            t=t, roll=0.0, pitch=-y[7], pitch_rate=-y[8],
+            vertical_acceleration=y[2], roll_var=0.0, pitch_var=v[7],
+            pitch_rate_var=v[8], vertical_acceleration_var=v[2],
             heave_acceleration=y[0], heave_acceleration_var=v[0],
             pitch_acceleration=-y[1], pitch_acceleration_var=v[1],
             travel=(y[3], y[4]), travel_var=(v[3], v[4]),
             road=(y[5], y[6]), road_var=(v[5], v[6]),
-            gyro_bias=(0.0, xl[2]), roll_rate=wl[0], yaw_rate=wl[2], flags=flags)
+            gyro_bias=(0.0, y[9]), roll_rate=wl[0], yaw_rate=wl[2], flags=flags)
 
     # -- batch -------------------------------------------------------------------------
     def run(self, imu: ImuSeries, speed=None, smooth: bool = False) -> ModelEstimateSeries:
