@@ -243,28 +243,58 @@ def run_case(road, kmh, seeds, tuned, conventions):
 
 
 def cost(n=2000):
-    """CPU time per update (thread time), us, of each filter on a 400 Hz IMU, same run."""
-    r = simulate(duration=n / 400 + 1, rate=400)
+    """CPU time per update (thread time), us, of each filter on a 400 Hz IMU, same run.
+
+    The model filter three ways, on the same samples after the same warm-up: filterpy's
+    update every step (``fast=False``), the hand-written step (``steady_tol=0``) and the
+    default (steady-state gain where it holds; on a level road, gate 5 sigma, after 30 s).
+    """
+    warm = 12000  # 30 s at 400 Hz: the gain is within 1 % of its steady state by then
+    r = simulate(road=Flat(), duration=(warm + n) / 400 + 1, rate=400)
     imu, _ = synthesize_imu(r, 400, noise=IMU_NOISE, seed=0)
 
-    def per(f):
+    def per(f, start=0):
         c = time.thread_time()
-        for i in range(n):
+        for i in range(start, start + n):
             f(i)
         return (time.thread_time() - c) / n * 1e6
 
     k = PitchEstimator(EstimatorConfig.for_imu())
-    m = ModelEstimator(config=ModelFilterConfig.for_imu())
-    m.update(imu.t[0], imu.accel[0], imu.gyro[0])  # first step fills the exact-step cache
+    out = {"kinematic": per(lambda i: k.update(imu.t[i], imu.accel[i], imu.gyro[i]))}
+    paths = {}
+    for name, kw in (("model, filterpy every step", dict(fast=False)),
+                     ("model, hand-written step", dict(steady_tol=0.0)),
+                     ("model, default", {})):
+        m = ModelEstimator(config=ModelFilterConfig.for_imu(gate=5.0, **kw))
+        for i in range(warm):
+            m.update(imu.t[i], imu.accel[i], imu.gyro[i])
+        before = dict(m.update_paths)
+        out[name] = per(lambda i, m=m: m.update(imu.t[i], imu.accel[i], imu.gyro[i]), warm)
+        paths[name] = {p: m.update_paths[p] - before[p] for p in before if
+                       m.update_paths[p] > before[p]}
     mg = Madgwick(Dt=1 / 400, gain=0.01)
     state = {"q": np.array([1.0, 0, 0, 0])}
 
     def madg(i):
         state["q"] = mg.updateIMU(state["q"], imu.gyro[i], imu.accel[i], dt=1 / 400)
 
-    return {"kinematic": per(lambda i: k.update(imu.t[i], imu.accel[i], imu.gyro[i])),
-            "model": per(lambda i: m.update(imu.t[i + 1], imu.accel[i + 1], imu.gyro[i + 1])),
-            "ahrs Madgwick": per(madg)}
+    out["ahrs Madgwick"] = per(madg)
+    out["paths"] = paths
+    return out
+
+
+class Flat(Road):
+    """A level road (the cost runs: no feature, so the steady gain holds)."""
+
+    def height(self, x):
+        return np.zeros_like(np.asarray(x, dtype=float))
+
+    @property
+    def features(self):
+        return []
+
+    def to_dict(self):
+        return {"type": "flat"}
 
 
 def main():
@@ -274,7 +304,15 @@ def main():
                          "half the grid (< 1 min on an idle machine)")
     ap.add_argument("--write", type=Path, default=None,
                     help="replace the '## Benchmark' section of this markdown file")
+    ap.add_argument("--cost", action="store_true",
+                    help="only the CPU time per update (seconds, not minutes)")
     args = ap.parse_args()
+    if args.cost:
+        costs = cost(4000)
+        print("cost per update (us, thread time, 400 Hz input, level road): "
+              + ", ".join(f"{k} {v:.0f}" for k, v in costs.items() if k != "paths")
+              + f"; model paths {costs['paths']}")
+        return
     seeds = (0,) if args.quick else (0, 1, 2, 3, 4)
     speeds = (4.57, 40.0) if args.quick else (2.0, 4.57, 10.0, 20.0, 40.0)
     roads = ("bump", "C") if args.quick else ("bump", "B", "C")
@@ -299,7 +337,8 @@ def main():
                   flush=True)
     costs = cost(1000 if args.quick else 4000)
     print("cost per update (us, thread time, 400 Hz input): "
-          + ", ".join(f"{k} {v:.0f}" for k, v in costs.items()))
+          + ", ".join(f"{k} {v:.0f}" for k, v in costs.items() if k != "paths")
+          + f"; model paths {costs['paths']}")
     elapsed = time.perf_counter() - t0
     text = render(rows, tuned, costs, seeds, elapsed)
     print(text)
@@ -339,8 +378,10 @@ def render(rows, tuned, costs, seeds, elapsed):
               f">= 3x on {sum(r['best ahrs'] >= 3 * r['model 20% off'] for *_, r in rows)}; "
               f"CoG acceleration <= 0.05 m/s^2 on "
               f"{sum(r['acc model'] <= 0.05 for *_, r in rows)}.", "",
-              "CPU time per update (thread time, 400 Hz IMU input, same run), us: "
-              + ", ".join(f"{k} {v:.0f}" for k, v in costs.items()) + ".", "",
+              "CPU time per update (thread time, 400 Hz IMU input on a level road, same run, "
+              "after 30 s of warm-up), us: "
+              + ", ".join(f"{k} {v:.0f}" for k, v in costs.items() if k != "paths")
+              + f" (the model filter's arithmetic per run: {costs['paths']}).", "",
               "ahrs gains: " + "; ".join(f"{k}{'' if raw else ' (debiased)'} `{p}`"
                                          for (k, raw), p in tuned.items()) + ".", ""]
     return "\n".join(lines)

@@ -48,8 +48,8 @@ def test_the_hand_written_step_is_filterpys_step():
     imu, truth = _bump_drive()
     ref, a, fast, b = _run_pair(imu, steady_tol=0.0)
     assert ref.update_paths == {"filterpy": len(imu), "fast": 0, "steady": 0}
-    # First sample and first step are filterpy's (no previous step to repeat); then fast.
-    assert fast.update_paths == {"filterpy": 2, "fast": len(imu) - 2, "steady": 0}
+    # The first sample is filterpy's (nothing to predict); every step after it is fast.
+    assert fast.update_paths == {"filterpy": 1, "fast": len(imu) - 1, "steady": 0}
     assert a.flags.tolist() == b.flags.tolist()
     assert np.any(a.flags & Flags.ROAD_FEATURE) and np.any(a.flags & Flags.REAR_ROAD)
     peak = np.abs(truth.pitch_rep103).max()
@@ -60,19 +60,19 @@ def test_the_hand_written_step_is_filterpys_step():
     assert rel.max() <= 1e-8
 
 
-def test_a_changed_step_falls_back_to_filterpy_and_stays_the_same_filter():
+def test_an_off_grid_step_falls_back_to_filterpy_and_stays_the_same_filter():
     imu, _ = _bump_drive(seconds=6.0)
     keep = np.ones(len(imu), dtype=bool)
-    keep[[700, 1500, 1501]] = False  # one dropped sample, then two in a row
+    keep[[700, 1500, 1501]] = False  # one dropped sample, then two in a row: on the grid
     t = imu.t.copy()
-    t[1000] += 3e-4  # one late stamp (the next step is short by as much)
+    t[1000] += 3.37e-4  # one late stamp: the steps before and after it are off the grid
+    t[1200] += 0.5e-6  # within 1 us: on the grid
     epoch = 1.7e9  # float seconds of ROS stamps: 0.24 us resolution, still on the grid
     dropped = ImuSeries(t[keep] + epoch, imu.accel[keep], imu.gyro[keep])
     ref, a, fast, b = _run_pair(dropped, steady_tol=0.0)
-    # The first sample and step, each changed step and the first regular step after it
-    # are filterpy's: 2, a drop 2, two drops 2, the late stamp 3 (long, short, regular).
-    assert fast.update_paths["filterpy"] == 2 + 2 + 2 + 3
-    assert fast.update_paths["fast"] == len(dropped) - 9
+    # filterpy: the first sample and the two off-grid steps; every other step is fast.
+    assert fast.update_paths["filterpy"] == 1 + 2
+    assert fast.update_paths["fast"] == len(dropped) - 3
     assert np.abs(a.pitch - b.pitch).max() <= 1e-9 * np.abs(a.pitch).max()
 
 
@@ -89,9 +89,7 @@ def test_the_steady_state_gain_is_where_the_filter_converges():
     n = len(imu)
     # The steady covariance is the limit the recursion approaches (still converging
     # after 900 s in the accelerometer-x bias: it falls as the drive goes on).
-    d_end = np.abs(b.pitch_var[-1] / a.pitch_var[-1] - 1)
-    d_mid = np.abs(b.pitch_var[n // 2] / a.pitch_var[n // 2] - 1)
-    assert d_end <= 1e-3 and d_end < d_mid
+    assert np.abs(b.pitch_var[n // 4:] / a.pitch_var[n // 4:] - 1).max() <= 1e-3
     def rel(i):
         d = np.sqrt(np.diag(a.covariance[i]))
         return np.abs(b.covariance[i] - a.covariance[i]) / np.outer(d, d)
@@ -128,8 +126,8 @@ def test_the_steady_gain_leaves_for_a_feature_or_a_changed_step_and_returns():
     took = np.concatenate([[0], took])
     assert took[19000:20000].tolist() == [2] * 1000  # steady before the knock
     assert outs[20000].flags & Flags.ROAD_FEATURE and took[20000] == 1
-    assert took[22000] == 0 and took[22001] == 0  # the dropped sample: filterpy twice
-    assert took[-1000:].tolist() == [2] * 1000  # and steady again
+    assert took[22000] == 1 and took[22001] == 1  # a dropped sample: the full update...
+    assert took[-1000:].tolist() == [2] * 1000  # ...and steady again
     assert steady[-1] > 0.5 * len(imu)
     # Against filterpy's every step: within half the filter's own standard deviation. Not
     # closer at 400 Hz after 1 min: the recursion's bias variances are minutes from the

@@ -133,3 +133,80 @@ def wall_offsets(bag_times_ns, rate: float) -> np.ndarray:
     if math.isinf(rate):
         return np.zeros(tb.shape)
     return (tb - tb[0]) / 1e9 / rate
+
+
+@dataclass
+class PlayReport:
+    """What ``bag play`` did, against what was asked (filled by the player, said at the end).
+
+    A player cannot see its subscribers' queues. What it can see, and says: messages it
+    could not publish (``failed``), messages published more than ``late_after`` s after
+    they were due (``late``: the player fell behind, so the stream's timing is not the
+    bag's), the rate it achieved over the bag time it covered against ``requested_rate``,
+    and -- with reliable QoS -- topics whose subscribers had not acknowledged every message
+    when it stopped (``unacked``: those messages may never arrive).
+    """
+
+    requested_rate: float = 1.0
+    late_after: float = 0.01
+    published: int = 0
+    failed: int = 0
+    late: int = 0
+    max_late: float = 0.0
+    bag_span_s: float = 0.0
+    wall_s: float = 0.0
+    unacked: list = field(default_factory=list)
+    errors: list = field(default_factory=list)
+
+    def sent(self, lateness_s: float) -> None:
+        """One message published ``lateness_s`` after it was due."""
+        self.published += 1
+        if lateness_s > self.late_after:
+            self.late += 1
+        if lateness_s > self.max_late:
+            self.max_late = lateness_s
+
+    def failure(self, topic: str, exc: BaseException) -> None:
+        self.failed += 1
+        if len(self.errors) < 5:
+            self.errors.append(f"{topic}: {type(exc).__name__}: {exc}")
+
+    @property
+    def achieved_rate(self) -> float:
+        """Bag seconds played per wall second (nan before a second message)."""
+        if self.wall_s <= 0 or self.bag_span_s <= 0:
+            return float("nan")
+        return self.bag_span_s / self.wall_s
+
+    @property
+    def behind(self) -> bool:
+        """The achieved rate fell short of the requested one by more than 5 %."""
+        a = self.achieved_rate
+        return math.isfinite(self.requested_rate) and math.isfinite(a) and \
+            a < 0.95 * self.requested_rate
+
+    @property
+    def problems(self) -> list[str]:
+        """One line per problem (empty: everything was published on time and delivered)."""
+        out = []
+        if self.failed:
+            out.append(f"{self.failed} message(s) could not be published ("
+                       + "; ".join(self.errors) + ")")
+        if self.behind:
+            out.append(f"played at {self.achieved_rate:.3g}x, {self.requested_rate:g}x "
+                       "requested: the player fell behind (this machine is too busy for the "
+                       "rate); subscribers got the messages later than the bag says")
+        if self.late:
+            out.append(f"{self.late} of {self.published} messages were published more than "
+                       f"{1e3 * self.late_after:g} ms late (worst {1e3 * self.max_late:.0f} ms)")
+        if self.unacked:
+            out.append("not every message was acknowledged by the subscribers of "
+                       + ", ".join(self.unacked) + " (reliable QoS): they may have lost some")
+        return out
+
+    def summary(self) -> str:
+        rate = ("as fast as possible" if math.isinf(self.requested_rate)
+                else f"{self.requested_rate:g}x requested")
+        a = self.achieved_rate
+        return (f"published {self.published} messages in {self.wall_s:.1f} s"
+                + (f" ({a:.3g}x the bag's time, {rate})" if math.isfinite(a) else ""))

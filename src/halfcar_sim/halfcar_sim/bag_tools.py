@@ -8,6 +8,7 @@ to play when is made in the pure :mod:`halfcar.bagplay`.
 from __future__ import annotations
 
 import importlib
+import math
 import os
 import sys
 import threading
@@ -24,7 +25,7 @@ from rclpy.qos import (
 )
 
 from halfcar import bagio
-from halfcar.bagplay import PlayOptions, wall_offsets
+from halfcar.bagplay import PlayOptions, PlayReport, wall_offsets
 
 IGNORED_TOPICS = ("/rosout", "/parameter_events")
 
@@ -80,8 +81,13 @@ class _Pause:
             return self.total + (time.monotonic() - self.since if self.paused else 0.0)
 
 
-def play(bag, options: PlayOptions) -> int:
-    """Publish the messages of ``bag`` into the ROS graph; returns the number published."""
+def play(bag, options: PlayOptions, report: PlayReport | None = None) -> int:
+    """Publish the messages of ``bag`` into the ROS graph; returns the number published.
+
+    ``report`` (a :class:`halfcar.bagplay.PlayReport`), when given, is filled with what
+    was published, late, failed or left unacknowledged (see its ``problems``).
+    """
+    report = PlayReport(options.rate) if report is None else report
     from rosgraph_msgs.msg import Clock
     from std_srvs.srv import Trigger
 
@@ -145,8 +151,10 @@ def play(bag, options: PlayOptions) -> int:
 
         clock_period = 1.0 / options.clock if options.clock else None
         loop_no = 0
+        wall_done = span_done = 0.0  # over the loops before this one
         while rclpy.ok():
             loop_no += 1
+            wall_done, span_done = report.wall_s, report.bag_span_s
             t_wall0 = time.monotonic()
             paused0 = pause.elapsed_paused()
             next_clock = 0.0
@@ -171,15 +179,26 @@ def play(bag, options: PlayOptions) -> int:
                         time.sleep(max(wait, 0.0))
                 if clock_pub is not None:
                     clock_pub.publish(_clock(Clock, tb))
-                pubs[topic].publish(data)
+                try:
+                    pubs[topic].publish(data)
+                except Exception as exc:  # noqa: BLE001 - counted and said, playing goes on
+                    report.failure(topic, exc)
+                    continue
                 sent += 1
+                now = time.monotonic() - t_wall0 - (pause.elapsed_paused() - paused0)
+                report.sent(now - d if math.isfinite(options.rate) else 0.0)
+                report.wall_s = wall_done + now
+                report.bag_span_s = span_done + (tb - first) / 1e9
             if first is None:
                 _log(f"nothing to play in {info.path} for the chosen window")
                 break
             if not options.loop or (options.loops is not None and loop_no >= options.loops):
                 break
-        for p in [*pubs.values(), *([clock_pub] if clock_pub else [])]:
-            p.wait_for_all_acked(Duration(seconds=5.0))  # reliable: readers get the tail
+        for name, p in [*pubs.items(), *([("/clock", clock_pub)] if clock_pub else [])]:
+            # Reliable: readers get the tail; one that has not acknowledged may lose some.
+            if not p.wait_for_all_acked(Duration(seconds=5.0)) and \
+                    options.reliability == "reliable":
+                report.unacked.append(options.out_topic(name))
     except (KeyboardInterrupt, ExternalShutdownException):
         _log(f"interrupted after {sent} messages")
     finally:

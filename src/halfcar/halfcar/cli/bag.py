@@ -270,7 +270,9 @@ def _record_from_sim(args):
 
 
 def run_play(args):
-    from ..bagplay import PlayOptions, parse_remaps
+    import sys
+
+    from ..bagplay import PlayOptions, PlayReport, parse_remaps
 
     options = PlayOptions(rate=args.rate, loop=args.loop, loops=args.loops,
                           start_offset=args.start_offset, duration=args.duration,
@@ -280,9 +282,12 @@ def run_play(args):
                           wait_timeout=args.wait_timeout, reliability=args.qos_reliability,
                           depth=args.qos_depth, node_name=args.node_name)
     bag_tools = _bag_tools("playing into the ROS graph")
+    report = PlayReport(options.rate)
     try:
-        n = bag_tools.play(args.bag, options)
+        n = bag_tools.play(args.bag, options, report)
     except TimeoutError as exc:
         raise ValueError(str(exc)) from None
-    print(f"played {n} messages from {args.bag}")
+    print(f"played {n} messages from {args.bag}: {report.summary()}")
+    for line in report.problems:
+        print(f"warning: {line}", file=sys.stderr)
     return 0

@@ -431,7 +431,6 @@ class ModelEstimator:
 
     def _forget_steady(self) -> None:
         """Drop the frozen gain and the gain history (the model or its noise changed)."""
-        self._k_prev = -1
         self._steady = None
         self._steady_on = False
         self._steady_cache: dict = {}  # (step key, rear road fused) -> _Steady or None
@@ -533,14 +532,14 @@ class ModelEstimator:
         (non-finite, duplicate or out of order) returns the previous estimate with
         ``Flags.REJECTED``; the state is untouched.
 
-        Which arithmetic runs (the result is the same Kalman filter; counted in
-        :attr:`update_paths`): filterpy's ``predict``/``update`` on the first sample and
-        whenever the step differs from the previous one (a jittered stamp, a dropped
-        sample, a gap); at a repeated step on the 0.1 ms grid (a regular IMU) the same
-        equations hand-written on the cached ``F, Q`` (``"fast"``); and, once the gain has
-        converged (``steady_tol``), the frozen steady-state gain: two matrix-vector
-        products per sample (``"steady"``), left for the full update as soon as the
-        innovation gate fires, the step changes or the rear-road measurement is missing.
+        Which arithmetic runs (counted in :attr:`update_paths`): filterpy's
+        ``predict``/``update`` on the first sample, a step off the 0.1 ms grid (a jittered
+        stamp) or a gap; at a step on the grid (a regular IMU, also across dropped
+        samples) the same equations hand-written on the cached exact ``F, Q``
+        (``"fast"``); and, once the gain is within ``steady_tol`` of its steady state, the
+        steady-state gain: a few matrix-vector products per sample (``"steady"``), left
+        for the full update as soon as the innovation gate fires, the step changes or the
+        rear-road measurement comes or goes.
         """
         st = self.stats
         st.samples += 1
@@ -576,17 +575,14 @@ class ModelEstimator:
         if dt > st.max_dt:
             st.max_dt = dt
         k = round(dt / _DT_GRID)
-        on_grid = abs(dt - k * _DT_GRID) <= _DT_ON_GRID and dt <= self.config.max_dt
-        nominal = on_grid and k == self._k_prev and self.config.fast
-        self._k_prev = k if on_grid else -1
-        if not nominal:
+        if not (self.config.fast and abs(dt - k * _DT_GRID) <= _DT_ON_GRID
+                and dt <= self.config.max_dt):
             return self._full_step(t, dt, z, w, _F_NONE)
         s = self._steady
         if s is not None and self._steady_on and s.key == k:
             est = self._steady_step(t, s, z, w)
             if est is not None:
                 return est
-            self._steady_on = False
         return self._fast_step(t, dt, k, z, w)
 
     # -- the three arithmetics of one step -----------------------------------------------
@@ -594,6 +590,7 @@ class ModelEstimator:
         """filterpy's predict and update (first sample, a changed step, a gap)."""
         kf, st = self.kf, self.stats
         self.update_paths["filterpy"] += 1
+        self._steady_on = False
         if dt is None:
             self._t0 = t
             self._F = np.eye(N_MODEL)
@@ -627,6 +624,7 @@ class ModelEstimator:
         """The same equations as :meth:`_full_step`, hand-written on the cached exact step."""
         kf, st, c = self.kf, self.stats, self.config
         self.update_paths["fast"] += 1
+        self._steady_on = False  # back to it once the gain is (see _steady_watch)
         F, Q, Qf = self._discrete(dt)
         flags = _F_NONE
         x = F @ kf.x[:, 0]
