@@ -97,7 +97,8 @@ def run(seconds: float, rate: float, params=None):
 
 
 def callback_cost(kind: str, n: int = 3000) -> dict:
-    """CPU (thread time) and wall time of the node's Imu callback in-process, no DDS traffic."""
+    """CPU (thread time) and wall time of the node's Imu callback in-process, no DDS traffic
+    (serialised messages in, as its raw subscription takes them; IMU noise settings)."""
     import rclpy
 
     from halfcar_estimator.estimator_node import EstimatorNode
@@ -105,8 +106,12 @@ def callback_cost(kind: str, n: int = 3000) -> dict:
 
     r = simulate(duration=n / 400 + 1.0, rate=1000)
     imu, _ = synthesize_imu(r, 400, noise=IMU_NOISE, seed=0)
-    msgs = imu_series_messages(imu)[:n]
-    rclpy.init(args=["--ros-args", "-p", f"filter:={kind}"])
+    from rclpy.serialization import serialize_message
+
+    # The node's subscription is raw: its callback takes the serialised bytes.
+    msgs = [serialize_message(m) for m in imu_series_messages(imu)[:n]]
+    rclpy.init(args=["--ros-args", "-p", f"filter:={kind}", "-p", "gyro_std:=0.0005",
+                     "-p", "accel_std:=0.01"])
     try:
         node = EstimatorNode()
         cpu, wall = np.empty(n), np.empty(n)

@@ -21,6 +21,7 @@ the input sample's stamp):
 from __future__ import annotations
 
 import math
+import struct
 
 import numpy as np
 from builtin_interfaces.msg import Time
@@ -55,18 +56,44 @@ def imu_to_arrays(msg: Imu):
     return stamp_to_seconds(msg.header.stamp), (a.x, a.y, a.z), (w.x, w.y, w.z), quat
 
 
+_HEAD = struct.Struct("<iII")  # stamp sec, nanosec, frame_id length (after 4 bytes)
+_VALUES = struct.Struct("<37d")  # orientation, its covariance, gyro, cov, accel, cov
+
+
+def _imu_cdr_one(b):
+    """``(sample, stamp_ns)`` of one little-endian CDR ``sensor_msgs/Imu``, or None for
+    another layout. The layout is :func:`halfcar.bagio.decode_stamped`'s (37 doubles after
+    the header, 8-aligned); for one message struct is ~20x cheaper than numpy records."""
+    if len(b) < 16 or b[0] != 0 or b[1] != 1:
+        return None
+    sec, nsec, slen = _HEAD.unpack_from(b, 4)
+    off = 4 + -(-(12 + slen) // 8) * 8
+    if len(b) != off + _VALUES.size:
+        return None
+    v = _VALUES.unpack_from(b, off)
+    q = v[0:4] if v[4] != -1.0 and (v[0] or v[1] or v[2] or v[3]) else None
+    return (sec + 1e-9 * nsec, v[25:28], v[13:16], q), sec * 1_000_000_000 + nsec
+
+
 def imu_cdr_to_arrays(raw: list) -> tuple[list, list]:
     """What :func:`imu_to_arrays` gives for each of the serialised ``sensor_msgs/Imu``
     messages ``raw`` (CDR bytes, as a raw subscription takes them), and their exact stamps:
     ``([(t, accel, gyro, orientation or None), ...], [stamp in ns, ...])``.
 
-    One vectorised decode (:func:`halfcar.bagio.decode_stamped`, the reader of these
-    bytes) when the messages share a layout, else rclpy's deserialiser for each. Building
-    the Python message objects is most of what an rclpy Imu callback costs.
+    A few messages are unpacked one by one (struct); more in one vectorised decode
+    (:func:`halfcar.bagio.decode_stamped`, the reader of these bytes) when they share a
+    layout; rclpy's deserialiser takes any other. Building rclpy's Python message objects
+    was most of what an Imu callback cost.
     """
-    from halfcar.bagio import decode_stamped
+    if len(raw) <= 4:
+        one = [_imu_cdr_one(bytes(r)) for r in raw]
+        if all(o is not None for o in one):
+            return [o[0] for o in one], [o[1] for o in one]
+        dec = None
+    else:
+        from halfcar.bagio import decode_stamped
 
-    dec = decode_stamped([bytes(r) for r in raw], 37)
+        dec = decode_stamped([bytes(r) for r in raw], 37)
     if dec is None:
         from rclpy.serialization import deserialize_message
 

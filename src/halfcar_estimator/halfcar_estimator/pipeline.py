@@ -50,6 +50,7 @@ class InputMonitor:
     def __init__(self, expected_rate: float = 0.0):
         self.expected_rate = float(expected_rate)
         self._learn: list[float] = []
+        self._learned = None
         self.received = 0
         self.max_processing = 0.0
         self.total = {"gaps": 0, "bursts": 0, "lost": 0}
@@ -72,7 +73,9 @@ class InputMonitor:
         if self.expected_rate > 0:
             return self.expected_rate
         if len(self._learn) >= self.LEARN_SAMPLES:
-            return 1.0 / float(np.median(self._learn))
+            if self._learned is None:  # once: a median per sample cost more than the filter
+                self._learned = 1.0 / float(np.median(self._learn))
+            return self._learned
         return float("nan")
 
     def _count(self, key, n=1):
