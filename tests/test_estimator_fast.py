@@ -187,3 +187,20 @@ def test_mount_from_a_transform_is_the_imus_mount():
 def test_mount_from_a_bad_transform_names_the_field(msg, match):
     with pytest.raises(ValueError, match=match):
         mount_from_transform(msg, child="imu_link")
+
+
+def test_a_tf_mount_gives_the_node_pipeline_the_rotation_and_the_lever_arm():
+    from halfcar_estimator.pipeline import EstimatorPipeline
+
+    mount = ImuMount(position=(0.8, 0.0, 0.3), rpy=(0.05, -0.1, 0.0))
+    r = simulate(speed=SPEED, x0=5.0 - 2.0 * SPEED, duration=5.0, rate=1000)
+    imu, _ = synthesize_imu(r, 100.0, noise=IMU_NOISE, seed=4, mount=mount)
+    pipe = EstimatorPipeline({"filter": "model", "speed": SPEED})
+    pipe.set_tf_mount(mount)
+    assert np.allclose(pipe.estimator.position, mount.position)
+    assert np.allclose(pipe.estimator.mount_matrix, mount.rotation.as_matrix())
+    ref = ModelEstimator(pipe.cfg.vehicle, pipe.cfg.model, mount=mount)
+    got = [pipe.process(imu.t[i], imu.accel[i], imu.gyro[i])[0].estimate.pitch
+           for i in range(len(imu))]
+    want = [ref.update(imu.t[i], imu.accel[i], imu.gyro[i]).pitch for i in range(len(imu))]
+    assert got == want

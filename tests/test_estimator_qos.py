@@ -117,3 +117,14 @@ def test_the_speed_input_reaches_the_filter(kind):
 
             ls.spin_until(speed_seen, TIMEOUT, f"speed_mps 3.5 on /diagnostics\n{node.output}")
             assert node.stop() == 0, node.output
+
+
+def test_mount_from_tf_without_tf2_says_so_once_and_uses_the_parameters():
+    import importlib.util
+
+    pitch, n, node = _feed({"mount_from_tf": True})
+    log = node.stderr + node.stdout
+    if importlib.util.find_spec("tf2_ros") is None:  # this environment: no tf2_ros wheel
+        assert log.count("TF is unavailable") == 1, log
+        assert "the mount.* parameters give the mount" in log
+    assert len(pitch) >= 0.8 * n, log  # and it estimates all the same

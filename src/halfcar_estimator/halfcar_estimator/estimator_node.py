@@ -27,6 +27,11 @@ topic                       type                                        content
 ``/diagnostics``            diagnostic_msgs/DiagnosticArray             rate, lost, latency
 ==========================  ==========================================  ========================
 
+The Imu subscription is raw: every message queued at a wakeup (at most :data:`MAX_BATCH`)
+is taken in one callback and decoded from its bytes together
+(:func:`halfcar_estimator.messages.imu_cdr_to_arrays`). ``mount_from_tf`` looks the mount
+up from TF (``output_frame`` -> the input's frame) when tf2_ros is installed.
+
 See :mod:`halfcar_estimator.messages` for the field mapping. Rejected input samples
 (non-finite, duplicate or out-of-order stamps) produce no output; they are counted
 on ``/diagnostics``.

@@ -39,6 +39,11 @@ measurement is linearised about the prediction (an EKF step on filterpy's
 ``KalmanFilter``: the dynamics are linear, only ``sin``/``cos`` and ``phi'^2`` are not).
 :meth:`ModelEstimator.run` with ``smooth=True`` adds filterpy's Rauch-Tung-Striebel
 backward pass (offline analysis only).
+
+Cost: filterpy's general update runs where the step changes (jittered stamps, gaps); a
+regular IMU gets the same equations hand-written on the cached step and, once the gain
+has converged, the steady-state gain of the step's discrete algebraic Riccati equation
+(see :meth:`ModelEstimator.update` and :attr:`ModelEstimator.update_paths`).
 """
 
 from __future__ import annotations
