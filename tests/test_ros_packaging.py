@@ -27,7 +27,7 @@ ROSDISTRO_KEYS = {"python3-numpy", "python3-scipy", "python3-yaml", "python3-mat
 #: ROS packages (rosdep resolves them from the distribution, or they are ours).
 ROS_PACKAGES = {"rclpy", "rcl_interfaces", "builtin_interfaces", "sensor_msgs", "geometry_msgs",
                 "rosgraph_msgs", "std_srvs", "std_msgs", "diagnostic_msgs", "nav_msgs", "launch",
-                "launch_ros", "ament_index_python", *PACKAGES}
+                "launch_ros", "ament_index_python", "tf2_ros", *PACKAGES}
 
 
 def setup_kwargs(pkg: str) -> dict:

@@ -17,6 +17,9 @@
   <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>builtin_interfaces</exec_depend>
+  <!-- mount_from_tf: imported only when that parameter is true (and skipped, said once,
+       where it is not installed) -->
+  <exec_depend>tf2_ros</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
   <!-- the launch files: simulator node, loopback profile, launch API -->
