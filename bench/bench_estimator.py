@@ -44,7 +44,7 @@ from halfcar.estimation import (
 from halfcar.estimation.model_filter import ROUGH_ROAD
 from halfcar.imu import IMU_NOISE, PHONE_NOISE, ImuSeries
 from halfcar.params import VehicleParams
-from halfcar.road import ISO8608Road, ParabolicBump, Road
+from halfcar.road import FlatRoad, ISO8608Road, ParabolicBump, Road
 
 LEAD = 20.0  # s of level road first (bias convergence; the ahrs debias window)
 SETTLE = 5.0
@@ -250,7 +250,7 @@ def cost(n=2000):
     default (steady-state gain where it holds; on a level road, gate 5 sigma, after 30 s).
     """
     warm = 12000  # 30 s at 400 Hz: the gain is within 1 % of its steady state by then
-    r = simulate(road=Flat(), duration=(warm + n) / 400 + 1, rate=400)
+    r = simulate(road=FlatRoad(), duration=(warm + n) / 400 + 1, rate=400)
     imu, _ = synthesize_imu(r, 400, noise=IMU_NOISE, seed=0)
 
     def per(f, start=0):
@@ -281,20 +281,6 @@ def cost(n=2000):
     out["ahrs Madgwick"] = per(madg)
     out["paths"] = paths
     return out
-
-
-class Flat(Road):
-    """A level road (the cost runs: no feature, so the steady gain holds)."""
-
-    def height(self, x):
-        return np.zeros_like(np.asarray(x, dtype=float))
-
-    @property
-    def features(self):
-        return []
-
-    def to_dict(self):
-        return {"type": "flat"}
 
 
 def main():

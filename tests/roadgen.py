@@ -11,6 +11,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+from indep.effects import Bump as ParabolaBump  # noqa: F401  (the paper's bump: one copy)
 
 
 def _where(cond, a, b):
@@ -42,24 +43,6 @@ class TableHump:
         h = _where(up, k * d, _where(top, H, _where(down, k * (L - d), 0.0)))
         slope = _where(up, k, _where(down, -k, 0.0))
         return h, slope
-
-
-@dataclass(frozen=True)
-class ParabolaBump:
-    """The paper's bump, ``4 H s (1 - s)`` over ``width`` from ``start`` (written again here)."""
-
-    height: float = 0.04
-    width: float = 0.4
-    start: float = 5.0
-
-    def kinks(self, patch_length: float = 0.0) -> list[float]:
-        return [self.start, self.start + self.width]
-
-    def height_slope(self, x, patch_length: float = 0.0):
-        s = (x - self.start) / self.width
-        inside = (s >= 0) & (s <= 1)
-        return (_where(inside, 4 * self.height * s * (1 - s), 0.0),
-                _where(inside, 4 * self.height * (1 - 2 * s) / self.width, 0.0))
 
 
 @dataclass(frozen=True)

@@ -16,21 +16,9 @@ from halfcar import simulate, synthesize_imu
 from halfcar.estimation import Flags, ModelEstimator, ModelFilterConfig, mount_from_transform
 from halfcar.estimation.model_filter import BX
 from halfcar.imu import IMU_NOISE, ImuMount, ImuNoise, ImuSeries
-from halfcar.road import Road
+from halfcar.road import FlatRoad
 
 SPEED = 4.57 / 3.6
-
-
-class _Flat(Road):
-    def height(self, x):
-        return np.zeros_like(np.asarray(x, dtype=float))
-
-    @property
-    def features(self):
-        return []
-
-    def to_dict(self):
-        return {"type": "flat"}
 
 
 def _bump_drive(rate=400.0, seconds=12.0, seed=0):
@@ -78,7 +66,7 @@ def test_an_off_grid_step_falls_back_to_filterpy_and_stays_the_same_filter():
 
 def test_the_steady_state_gain_is_where_the_filter_converges():
     # A long level drive at 10 Hz: the recursion itself converges, slowly (the biases).
-    r = simulate(road=_Flat(), speed=SPEED, duration=900.0, rate=100)
+    r = simulate(road=FlatRoad(), speed=SPEED, duration=900.0, rate=100)
     noise = ImuNoise(accel_std=0.03, gyro_std=0.003, gyro_bias=(0.0, 0.002, 0.0))
     imu, truth = synthesize_imu(r, 10.0, noise=noise, seed=3)
     cfg = dict(speed=SPEED, gate=10.0)  # no road feature on a level road
@@ -102,7 +90,7 @@ def test_the_steady_state_gain_is_where_the_filter_converges():
 
 
 def test_the_steady_gain_leaves_for_a_feature_or_a_changed_step_and_returns():
-    r = simulate(road=_Flat(), speed=SPEED, duration=60.0, rate=1000)
+    r = simulate(road=FlatRoad(), speed=SPEED, duration=60.0, rate=1000)
     imu, _ = synthesize_imu(r, 400.0, noise=ImuNoise(accel_std=0.01, gyro_std=0.0005),
                             seed=1)
     accel = imu.accel.copy()
@@ -167,7 +155,7 @@ def test_mount_from_a_transform_is_the_imus_mount():
     assert mount.rpy == pytest.approx(rpy, abs=1e-6)
     # The synthesiser with that mount and the estimator with the transform agree: a level
     # car at rest reads pitch 0 through the mount.
-    r = simulate(road=_Flat(), duration=3.0, rate=200)
+    r = simulate(road=FlatRoad(), duration=3.0, rate=200)
     imu, _ = synthesize_imu(r, 100.0, mount=ImuMount(position=(0.8, -0.1, 0.3), rpy=rpy))
     out = ModelEstimator(mount=mount, config=ModelFilterConfig.for_imu()).run(imu)
     assert np.abs(out.pitch).max() < 1e-4

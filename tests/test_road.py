@@ -10,6 +10,7 @@ from halfcar.road import (
     ROAD_TYPES,
     CompositeRoad,
     FlatHump,
+    FlatRoad,
     ISO8608Road,
     ParabolicBump,
     Pothole,
@@ -117,7 +118,7 @@ def test_road_from_dict_round_trip():
     for road in (ParabolicBump(0.05, 0.3, 2.0), Step(0.1, 3.0), Sine(0.01, 2.0, 1.0),
                  ISO8608Road("B", seed=5, start=1.0), Ramp(-0.1, 0.2, 1.0),
                  FlatHump(0.08, 0.8, 2.5, 3.0), RoundCushion(0.07, 1.5, 2.0),
-                 Pothole(0.04, 0.6, 4.0),
+                 Pothole(0.04, 0.6, 4.0), FlatRoad(),
                  CompositeRoad((ParabolicBump(start=1.0), Pothole(start=5.0),
                                 Step(-0.02, at=9.0)))):
         again = road_from_dict(road.to_dict())

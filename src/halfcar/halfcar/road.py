@@ -67,6 +67,16 @@ def _shift_poly(c: np.ndarray, delta) -> np.ndarray:
     return (c[..., None, :] @ (table * d**e))[..., 0, :]
 
 
+class FlatRoad(Road):
+    """A level road: no input (a car at rest, or cruising; the estimator's steady state)."""
+
+    def height(self, x):
+        return np.zeros_like(np.asarray(x, dtype=float))
+
+    def to_dict(self) -> dict:
+        return {"type": "flat"}
+
+
 class PiecewisePolynomialRoad(Road):
     """A road that is a polynomial of ``x`` between break points.
 
@@ -522,6 +532,10 @@ def road_from_dict(d: dict) -> Road:
             return ISO8608Road(road_class=d.pop("class", "C"), **d)
         if kind == "unknown":
             return UnknownRoad(height_m=d.pop("height", 0.05), **d)
+        if kind == "flat":
+            if d:
+                raise TypeError(f"unexpected keys {sorted(d)}")
+            return FlatRoad()
     except TypeError as exc:
         raise ValueError(f"road of type {kind!r}: {exc}") from None
     raise ValueError(f"unknown road type {kind!r}; known: {', '.join(ROAD_TYPES)}")
@@ -529,7 +543,7 @@ def road_from_dict(d: dict) -> Road:
 
 #: The ``type`` keys :func:`road_from_dict` knows.
 ROAD_TYPES = ("bump", "step", "ramp", "hump", "cushion", "pothole", "composite", "sine",
-              "iso8608", "unknown")
+              "iso8608", "unknown", "flat")
 
 
 def wheel_inputs(road: Road, front_position: np.ndarray, wheelbase: float) -> np.ndarray:
