@@ -50,7 +50,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.linalg
@@ -61,7 +61,7 @@ from ..model import state_space
 from ..params import GRAVITY, VehicleParams
 from ..solver import _single_threaded_blas
 from .conventions import CONVENTIONS, to_rep103
-from .pitch_filter import Estimate, EstimatorStats, Flags, _mount_matrix
+from .pitch_filter import Estimate, EstimatorStats, Flags, _CheckedConfig, _mount_matrix
 
 #: Speed assumed when none is given (m/s): the paper's bump drive (4.57 km/h).
 DEFAULT_SPEED = 4.57 / 3.6
@@ -83,7 +83,7 @@ ROUGH_ROAD = {"roughness_time": 2.0, "road_feature_slope_std": 0.02}
 
 
 @dataclass(frozen=True)
-class ModelFilterConfig:
+class ModelFilterConfig(_CheckedConfig):
     """Noise model of :class:`ModelEstimator` (SI units). Defaults suit a phone at 10 Hz.
 
     Attributes
@@ -155,29 +155,9 @@ class ModelFilterConfig:
     steady_tol: float = 1e-2
     g: float = GRAVITY
 
-    def __post_init__(self):
-        for f in fields(self):
-            v = getattr(self, f.name)
-            if f.name in ("rear_delay", "fast"):
-                if not isinstance(v, bool):
-                    raise ValueError(f"ModelFilterConfig.{f.name} must be a bool; got {v!r}")
-                continue
-            if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v) \
-                    or v < 0:
-                raise ValueError(f"ModelFilterConfig.{f.name} must be finite and >= 0; "
-                                 f"got {v!r}")
-        for name in ("gyro_std", "accel_std", "road_slope_std", "road_correlation_length",
-                     "speed", "max_dt", "g"):
-            if getattr(self, name) <= 0:
-                raise ValueError(f"ModelFilterConfig.{name} must be > 0; "
-                                 f"got {getattr(self, name)!r}")
-
-    @classmethod
-    def for_imu(cls, **overrides) -> ModelFilterConfig:
-        """Defaults for a MEMS IMU at 100-400 Hz (lower noise than a phone)."""
-        base = dict(gyro_std=0.0005, accel_std=0.01)
-        base.update(overrides)
-        return cls(**base)
+    _POSITIVE = ("gyro_std", "accel_std", "road_slope_std", "road_correlation_length", "speed",
+                 "max_dt", "g")
+    _FLAGS = ("rear_delay", "fast")
 
 
 @dataclass

@@ -78,8 +78,40 @@ _I_INITIALIZING, _I_ACCEL_DEWEIGHTED, _I_GAP, _I_CLOCK_RESET = 1, 2, 4, 8
 _I_ORIENTATION_USED, _I_STANDSTILL, _I_TILT_RESET, _I_ACCEL_REJECTED = 32, 64, 128, 256
 
 
+class _CheckedConfig:
+    """What both filters' configs share: every number finite and >= 0, the names in
+    ``_POSITIVE`` > 0, the ``_FLAGS`` bools, ``_VECTORS`` 3 finite numbers; errors name the
+    field and the value. :meth:`for_imu` gives MEMS-IMU noise defaults."""
+
+    _POSITIVE: tuple = ()
+    _FLAGS: tuple = ()
+    _VECTORS: tuple = ()
+
+    def __post_init__(self):
+        name = type(self).__name__
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if f.name in self._VECTORS:
+                if len(v) != 3 or not all(np.isfinite(c) for c in v):
+                    raise ValueError(f"{name}.{f.name} must be 3 finite numbers; got {v!r}")
+            elif f.name in self._FLAGS:
+                if not isinstance(v, bool):
+                    raise ValueError(f"{name}.{f.name} must be a bool; got {v!r}")
+            elif (isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v)
+                  or v < 0):
+                raise ValueError(f"{name}.{f.name} must be finite and >= 0; got {v!r}")
+        for n in self._POSITIVE:
+            if getattr(self, n) <= 0:
+                raise ValueError(f"{name}.{n} must be > 0; got {getattr(self, n)!r}")
+
+    @classmethod
+    def for_imu(cls, **overrides):
+        """Defaults for a MEMS IMU at 100-400 Hz (lower noise than a phone)."""
+        return cls(**{"gyro_std": 0.0005, "accel_std": 0.01, **overrides})
+
+
 @dataclass(frozen=True)
-class EstimatorConfig:
+class EstimatorConfig(_CheckedConfig):
     """Noise model and robustness settings (SI units). Defaults suit a phone at 10 Hz.
 
     Attributes
@@ -137,27 +169,9 @@ class EstimatorConfig:
     warmup: float = 1.0
     g: float = GRAVITY
 
-    def __post_init__(self):
-        for f in fields(self):
-            v = getattr(self, f.name)
-            if f.name == "lever_arm":
-                if len(v) != 3 or not all(np.isfinite(c) for c in v):
-                    raise ValueError(f"EstimatorConfig.lever_arm must be 3 finite numbers; "
-                                     f"got {v!r}")
-                continue
-            if not (isinstance(v, int | float) and math.isfinite(v) and v >= 0):
-                raise ValueError(f"EstimatorConfig.{f.name} must be finite and >= 0; got {v!r}")
-        for name in ("gyro_std", "accel_std", "jerk_psd", "gate", "max_dt", "g",
-                     "orientation_std", "standstill_rate_std"):
-            if getattr(self, name) <= 0:
-                raise ValueError(f"EstimatorConfig.{name} must be > 0; got {getattr(self, name)!r}")
-
-    @classmethod
-    def for_imu(cls, **overrides) -> EstimatorConfig:
-        """Defaults for a MEMS IMU at 100-400 Hz (lower noise than a phone)."""
-        base = dict(gyro_std=0.0005, accel_std=0.01)
-        base.update(overrides)
-        return cls(**base)
+    _POSITIVE = ("gyro_std", "accel_std", "jerk_psd", "gate", "max_dt", "g", "orientation_std",
+                 "standstill_rate_std")
+    _VECTORS = ("lever_arm",)
 
 
 @dataclass
