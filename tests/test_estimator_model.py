@@ -109,6 +109,24 @@ def test_rejects_bad_samples_without_touching_the_state():
     assert est.kf.x.shape == (N_MODEL, 1)
 
 
+def test_a_clock_jump_back_re_anchors_and_a_new_speed_rebuilds_the_road_model():
+    """A looped bag or a restarted driver: the stamps start again. The model filter keeps its
+    state and goes on (it rejected every later sample before); a configured speed is used."""
+    imu, _ = _drive(seed=2)
+    est = ModelEstimator(VehicleParams(), ModelFilterConfig(speed=SPEED))
+    first = [est.update(imu.t[i], imu.accel[i], imu.gyro[i]) for i in range(len(imu))]
+    again = [est.update(imu.t[i], imu.accel[i], imu.gyro[i]) for i in range(len(imu))]
+    assert est.stats.clock_resets == 1 and est.stats.out_of_order == 0
+    assert again[0].flags & Flags.CLOCK_RESET
+    assert not any(e.flags & Flags.REJECTED for e in again)
+    # the second pass tracks the same drive as the first (the state carried over)
+    p1 = np.array([e.pitch for e in first])[len(imu) // 2:]
+    p2 = np.array([e.pitch for e in again])[len(imu) // 2:]
+    assert _rms_deg(p2 - p1) < 0.05 * _rms_deg(p1) + 0.01
+    est.set_config(ModelFilterConfig(speed=3 * SPEED))
+    assert est.speed == pytest.approx(3 * SPEED)
+
+
 def test_config_and_factory_refuse_bad_values():
     with pytest.raises(ValueError, match="road_slope_std"):
         ModelFilterConfig(road_slope_std=-1.0)

@@ -75,6 +75,12 @@ def run(args) -> int:
     imu = read_imu(args.bag, args.topic)
     if len(imu) < 2:
         raise UserError(f"{args.bag}: the Imu topic has {len(imu)} message(s); need at least 2")
+    missing = [n for n in ("gyro", "accel") if getattr(imu, n) is None]
+    if missing:
+        # REP-145: covariance[0] = -1, the channel is absent; both filters integrate the gyro
+        raise UserError(f"{args.bag}: {imu.meta.get('topic')} carries no {' and no '.join(missing)}"
+                        " (REP-145 covariance -1); both filters need the gyro and the "
+                        "accelerometer (compare/fit/diagnose work without a gyro)")
     rate = imu.rate
     phone = rate < 50
     if args.filter == "model":
@@ -105,6 +111,11 @@ def run(args) -> int:
         shift = (truth.meta["time_offset_ns"] - imu.meta["time_offset_ns"]) / 1e9
         tt = truth.t + shift
         ok = (imu.t >= tt[0]) & (imu.t <= tt[-1])
+        if not ok.any():
+            _say(f"ground truth ({tt[0]:.3f} .. {tt[-1]:.3f} s) does not overlap the IMU "
+                 f"({imu.t[0]:.3f} .. {imu.t[-1]:.3f} s): not compared")
+            truth = None
+    if truth is not None:
         e_p = np.degrees(frame["pitch_rep103_rad"].to_numpy() - np.interp(
             imu.t, tt, truth.pitch_rep103))[ok]
         e_a = (frame["vertical_acc_m_s2"].to_numpy()

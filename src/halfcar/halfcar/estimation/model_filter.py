@@ -120,6 +120,9 @@ class ModelFilterConfig(_CheckedConfig):
     speed : vehicle speed (m/s) assumed until :meth:`ModelEstimator.update` gets one.
     max_dt : a step longer than this is a gap (counted and flagged; still predicted
         exactly) (s).
+    clock_reset : a backward time step larger than this re-anchors the clock (a restarted
+        driver, a looped bag): the state is kept, the delayed front road is forgotten (s);
+        a smaller one is an out-of-order sample, skipped.
     fast : at a repeated step on the 0.1 ms grid (a regular IMU), run the filter's
         equations hand-written on the cached exact step instead of filterpy's general
         ``predict``/``update`` (same arithmetic, ~1e-12 apart; False: filterpy every step).
@@ -151,6 +154,7 @@ class ModelFilterConfig(_CheckedConfig):
     road_std0: float = 0.02
     speed: float = DEFAULT_SPEED
     max_dt: float = 0.5
+    clock_reset: float = 1.0
     fast: bool = True
     steady_tol: float = 1e-2
     g: float = GRAVITY
@@ -358,7 +362,9 @@ class ModelEstimator:
         """Change the noise model; the state and covariance are kept."""
         if not isinstance(config, ModelFilterConfig):
             raise ValueError(f"config must be a ModelFilterConfig; got {config!r}")
-        self.config = config
+        old, self.config = self.config, config
+        if config.speed != old.speed:
+            self.set_speed(config.speed)  # the road model follows the configured speed
         self._build_continuous()
         c = config
         self.kf.R = np.diag([c.gyro_std ** 2, c.accel_std ** 2, c.accel_std ** 2])
@@ -555,8 +561,13 @@ class ModelEstimator:
             st.duplicate += 1
             return self._rejected(t)
         if dt < 0.0:
-            st.out_of_order += 1
-            return self._rejected(t)
+            if -dt <= self.config.clock_reset:
+                st.out_of_order += 1
+                return self._rejected(t)
+            # the clock jumped back: re-anchor on this sample, forget the front road's history
+            st.clock_resets += 1
+            self._front.clear()
+            return self._full_step(t, None, z, w, int(Flags.CLOCK_RESET))
         if dt > st.max_dt:
             st.max_dt = dt
         k = round(dt / _DT_GRID)
