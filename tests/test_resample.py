@@ -91,6 +91,9 @@ def test_gaps_split_and_are_never_interpolated():
         assert np.ptp(np.diff(seg.t)) < 1e-9
     assert res.record.n_output == sum(len(s) for s in res.segments) == 1000 + 1000 + 500
     assert "3 segments" in res.record.describe()
+    # max_gap only tightens the rule: a loose one (100 s) still splits at the 5 s hole
+    loose = decimate_imu(_series(t, z), max_gap=100.0)
+    assert [round(g.length, 6) for g in loose.record.gaps] == [5.0, 1e6]
 
 
 def test_backward_and_duplicate_stamps_are_counted():

@@ -93,6 +93,10 @@ def test_a_flat_hump_is_named_and_sized(hump_drive):
     assert res.s2 < 1.5  # the fitted road explains the data down to the noise
     d = res.to_dict()
     assert d["road"]["type"] == "hump" and d["road_shape"]["family"] == "hump"
+    # the calibrated experiment predicts with the fitted road, not the guess
+    from halfcar.experiment import Experiment
+
+    assert Experiment(hump_drive, START, GUESS).calibrated(res).road is res.road
 
 
 def test_a_parabolic_bump_is_still_named_parabolic(bump_drive):

@@ -566,6 +566,10 @@ def diagnose(drives, vehicle: VehicleParams | None = None, road: Road | None = N
     first = calibrate(drives, vehicle, road, parameters, effects=active, nuisance=nuisance,
                       mount=mount, reweight=False, sim_rate=sim_rate, max_evaluations=4000,
                       sensor=sensor, t_bump0=t_bump0, bounds=bounds)
+    if first.road is not None:
+        # a road of unknown shape is fitted once, here; the base model, the screening and
+        # every refit then see that road (not the guess, nor a new shape search each)
+        road = first.road
     # Whiten by the noise seen before the bump (a truer chi-square than the MAD guess).
     # The caller's drives are not altered: whitened copies carry the quiet noise.
     n_quiet = 0

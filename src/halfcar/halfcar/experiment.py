@@ -256,10 +256,13 @@ class Experiment:
                 zip(self.drives, self.noise or [{}] * len(self.drives), strict=True)]
 
     def calibrated(self, result) -> Experiment:
-        """A new experiment with a fit result's vehicle, effects, nuisances and noise, at the
-        solver rate the fit used (so it predicts what the fit predicted)."""
+        """A new experiment with a fit result's vehicle, effects, nuisances, noise and road (an
+        unknown road's fitted shape), at the solver rate the fit used (so it predicts what
+        the fit predicted)."""
         rate = getattr(getattr(result, "problem", None), "sim_rate", None)
+        road = getattr(result, "road", None)
         return replace(self, vehicle=result.vehicle, effects=tuple(result.effects),
+                       road=self.road if road is None else road,
                        nuisance=tuple(result.nuisance),
                        noise=tuple(dict(s) for s in result.noise),
                        sim_rate=float(rate) if rate else self.sim_rate)

@@ -229,7 +229,10 @@ def decimate_imu(imu: ImuSeries, rate: float | None = None, *, vehicle=None,
     period = float(np.median(dt))
     # heavy stamp jitter makes long steps without any sample missing: 8 robust std above
     spread = 1.4826 * float(np.median(np.abs(dt - period)))
-    limit = max(gap_factor * period, period + 8.0 * spread) if max_gap is None else float(max_gap)
+    # a step past either rule is a gap: max_gap can only tighten the default
+    limit = max(gap_factor * period, period + 8.0 * spread)
+    if max_gap is not None:
+        limit = min(limit, float(max_gap))
     cut = np.flatnonzero(dt > limit)
     gaps = [Gap(float(t[i]), float(t[i + 1])) for i in cut]
     bounds = np.concatenate([[0], cut + 1, [t.size]])

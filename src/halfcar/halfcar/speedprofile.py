@@ -213,7 +213,8 @@ class SpeedProfile:
 
         Returns ``front_position`` (N,) m, ``u`` (N, 2) road height under the front and
         rear tyre (for :func:`halfcar.solver.simulate_inputs`), ``longitudinal_acceleration``
-        (N,) m/s^2 (pitch moment ``-m3 a_x h_cg``; accelerometer x) and ``speed`` (N,) m/s.
+        (N,) m/s^2 (pitch moment ``m3 a_x h_cg``, nose-down when braking; accelerometer x)
+        and ``speed`` (N,) m/s.
         """
         from .road import wheel_inputs
 
