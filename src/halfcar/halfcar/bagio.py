@@ -789,7 +789,6 @@ class RecordingWriter:
         self.interval = float(interval)
         self._clock = time.monotonic
         self._last = self._clock()
-        self._committed = 0
         self.checkpoint()
 
     def add(self, topic, msgtype):
@@ -827,7 +826,6 @@ class RecordingWriter:
         _write_metadata(self.path, _metadata(self.path, self.storage, w.connections, w.counts,
                                              w.min_timestamp, w.max_timestamp))
         self._last = self._clock()
-        self._committed = sum(w.counts.values())
 
 
 @contextlib.contextmanager

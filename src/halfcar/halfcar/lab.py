@@ -106,11 +106,6 @@ def _mean(d: dict) -> float:
     return float(np.mean(list(d.values()))) if d else float("nan")
 
 
-def _fit_percent(drive: Drive, result: FitResult) -> dict:
-    pred = result.predictions([drive])[0]
-    return {c: fit_percent(drive.channels[c], pred[c]) for c in drive.channels}
-
-
 # -- the loop ---------------------------------------------------------------------------
 
 @dataclass
@@ -627,11 +622,6 @@ def markdown_to_html(md: str, title: str = "halfcar report") -> str | None:
              "padding:2px 6px}img{max-width:100%}")
     return (f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>{title}</title>"
             f"<style>{style}</style></head><body>{body}</body></html>")
-
-
-def lab_outputs(out_dir, prefix: str = "lab") -> list[Path]:
-    out_dir = Path(out_dir)
-    return [out_dir / f"{prefix}.md", out_dir / f"{prefix}.json", out_dir / "vehicle.yaml"]
 
 
 def write_lab_report(result: LabResult, out_dir, *, prefix: str = "lab", title="The lab loop",

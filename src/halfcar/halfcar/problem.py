@@ -41,9 +41,6 @@ from .sensor import CUTOFF_BOUNDS, CUTOFF_START, SensorChain
 # speed-scale column with the exact solver; the solver is exact to ~1e-12, so 1e-5 is safe)
 _FD_STEP = 1e-5
 _UNITS = dict(PARAM_UNITS)
-_NUISANCE_UNITS = {"t_bump": "s", "accel_bias_x": "m/s^2", "accel_bias_z": "m/s^2",
-                   "gyro_bias_y": "rad/s", "speed_scale": "1", "mount_pitch": "rad",
-                   "pitch_bias": "rad"}
 
 
 # -- parameters -----------------------------------------------------------------------------

@@ -208,14 +208,6 @@ class EstimatorPipeline:
         self.monitor.sample(float(t), time.perf_counter() - start)
         return out
 
-    def process_batch(self, samples) -> list[Output]:
-        """:meth:`process` for each ``(t, accel, gyro, orientation)`` of ``samples`` in order
-        (the messages one wakeup of the node found queued); all their outputs."""
-        out = []
-        for t, accel, gyro, orientation in samples:
-            out.extend(self.process(t, accel, gyro, orientation))
-        return out
-
     def set_speed(self, speed: float) -> None:
         """The latest vehicle speed (m/s) from the speed input; used from the next sample."""
         self.speed = abs(float(speed)) if math.isfinite(speed) else None

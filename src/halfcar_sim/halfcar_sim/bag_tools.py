@@ -177,6 +177,8 @@ def play(bag, options: PlayOptions, report: PlayReport | None = None) -> int:
                         rclpy.spin_once(node, timeout_sec=min(wait, 0.05))
                     else:
                         time.sleep(max(wait, 0.0))
+                if not rclpy.ok():
+                    break  # shut down while waiting (SIGTERM): stop, do not count failures
                 if clock_pub is not None:
                     clock_pub.publish(_clock(Clock, tb))
                 try:

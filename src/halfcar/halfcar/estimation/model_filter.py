@@ -425,8 +425,7 @@ class ModelEstimator:
         self._steady = None
         self._steady_on = False
         self._steady_cache: dict = {}  # (step key, rear road fused) -> _Steady or None
-        self._last_Kr = None
-        self._n_fast = self._n_watch = 0
+        self._n_watch = 0
 
     @property
     def x(self) -> np.ndarray:
@@ -805,7 +804,6 @@ class ModelEstimator:
         det = s00 * s11 - s01 * s01
         Si = np.array([[s11, -s01], [-s01, s00]]) / det
         K = PHt @ Si
-        self._last_Kr = K
         return x + K @ (z - x[_REAR]), P - K @ PHt.T, flags | _F_REAR
 
     def _rejected(self, t) -> ModelEstimate:
