@@ -196,8 +196,9 @@ class EstimatorNode(Node):
         self.batches += 1
         self.batch_max = max(self.batch_max, len(batch))
         samples, stamps = imu_cdr_to_arrays(batch)
-        if self._tf is not None and not self._tf["found"]:
-            self._tf_lookup(_frame_id(batch[0]))
+        tf = self._tf
+        if tf is not None and not tf["found"] and time.monotonic() >= tf["next_try"]:
+            self._tf_lookup(_frame_id(batch[0]))  # deserialises: only when a lookup is due
         cfg = self.pipeline.estimator.config
         frame = self._values["output_frame"]
         # Filling and serialising a message nobody subscribed to is most of the callback.
