@@ -45,7 +45,6 @@ from .tables import (  # noqa: F401  (re-exported: the importers' shared parsing
     header_list,
     numeric_column,
     read_table,
-    require_columns,
     rows_of,
     where,
 )

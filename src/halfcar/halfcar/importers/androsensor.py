@@ -37,7 +37,14 @@ from . import (
     merge_streams,
     numeric_column,
 )
-from .tables import datetime_ns_column, parse_header, read_table, seconds_to_ns_column, unit_factor
+from .tables import (
+    datetime_ns_column,
+    parse_header,
+    read_table,
+    seconds_to_ns_column,
+    split_ns,
+    unit_factor,
+)
 
 _HEADER = r"ACCELEROMETER|GYROSCOPE|Time since start"
 _WALL = "YYYY-MO-DD HH-MI-SS_SSS"
@@ -117,8 +124,7 @@ def load(path, *, mount=DEFAULT_MOUNT, base: str = "accel", method: str = "linea
                               f"has {header_list(df)}")
         a_vals = grav[0] + lin[0]
         report.note("specific force = GRAVITY + LINEAR ACCELERATION")
-    offset = int(ns.min() // 10**9 * 10**9) if ns.size else 0
-    t = (ns - offset) / 1e9
+    t, offset = split_ns(ns)
     rows = np.asarray(df.index)
     acc_s = Stream("accelerometer", t, a_vals, rows)
     gyr = _xyz(df, "gyroscope", "angular_velocity")

@@ -46,6 +46,7 @@ from . import (
     read_table,
     where,
 )
+from .tables import split_ns
 
 _ACC = ("acceleration", "accel", "acc", "a")
 _GYR = ("angularvelocity", "angvel", "gyroscope", "gyro", "gyr", "g", "w")
@@ -119,8 +120,7 @@ def _parse_times(df, column):
         except (ValueError, OverflowError):  # pandas' OutOfBoundsDatetime is a ValueError
             raise FormatError(f"{src}: column {column!r}: times out of range "
                               f"({raw.iloc[0]!r} .. {raw.iloc[-1]!r})") from None
-        offset = int(ns.min() // 10**9 * 10**9) if vals.dtype.kind == "M" else 0
-        return (ns - offset) / 1e9, offset
+        return split_ns(ns, None if vals.dtype.kind == "M" else 0)
     for i, v in enumerate(raw):  # find the first bad cell for the message
         try:
             pd.to_datetime(v, format="mixed")
@@ -255,8 +255,7 @@ def _mat_stream(src, var, value, name):
     offset = 0
     if t.size and np.nanmin(t) > 7e5 and np.nanmax(t) < 8e5:  # datenum (days)
         ns = np.rint((t - _EPOCH_DATENUM) * 86400e9).astype(np.int64)
-        offset = int(ns.min() // 10**9 * 10**9)
-        t = (ns - offset) / 1e9
+        t, offset = split_ns(ns)
     return Stream(name, t, vals, np.arange(t.size) + 1), offset
 
 

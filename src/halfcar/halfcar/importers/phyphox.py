@@ -52,7 +52,7 @@ from . import (
     numeric_column,
     rows_of,
 )
-from .tables import Bundle, parse_header, unit_factor
+from .tables import Bundle, parse_header, split_ns, unit_factor
 
 _ACC_FILES = ("Accelerometer.csv", "Acceleration.csv", "Acceleration with g.csv")
 _LIN_FILES = ("Linear Acceleration.csv", "Linear Accelerometer.csv", "linearAccelerometer.csv",
@@ -260,8 +260,7 @@ def load(path, *, gyro=None, mount=DEFAULT_MOUNT, base: str = "accel",
     speed = fix = None
     if starts:
         ns = _to_epoch_ns(t, starts)
-        offset = int(ns.min() // 10**9 * 10**9) if ns.size else 0
-        t = (ns - offset) / 1e9
+        t, offset = split_ns(ns)
         report.note(f"absolute time from meta/time.csv: start {starts[0][1]:.3f} s since the "
                     "epoch (system clock)")
     if loc is not None:

@@ -255,14 +255,6 @@ def rows_of(df) -> np.ndarray:
     return np.asarray(df.index, dtype=np.int64)
 
 
-def require_columns(df, columns, what: str):
-    missing = [c for c in columns if c not in df.columns]
-    if missing:
-        raise FormatError(f"{df.attrs.get('source', '?')}: {what} needs column "
-                          f"{', '.join(repr(c) for c in missing)}; the header has "
-                          f"{header_list(df)}")
-
-
 def header_list(df) -> str:
     return ", ".join(repr(c) for c in df.columns) or "nothing"
 
