@@ -77,9 +77,11 @@ def test_phone_drive_beats_the_kinematic_filter_and_smoothing_helps():
         errs["kinematic"].append(_rms_deg(kin.pitch[m] - truth.pitch_rep103[m]))
         # The smoother uses more data: its variance is never larger.
         assert np.all(sm.pitch_var[m] <= on.pitch_var[m] * (1 + 1e-9))
-        # Variances are honest: normalised squared error of order 1.
+        # Variances are honest: normalised squared error of order 1 (0.46 and 0.78 on these
+        # seeds: the filter is up to 2x cautious, never over-confident; ~70 correlated
+        # samples per drive leave the mean that much spread)
         nees = np.mean((on.pitch[m] - truth.pitch_rep103[m]) ** 2 / on.pitch_var[m])
-        assert 0.1 < nees < 5.0
+        assert 0.3 < nees < 2.0
     mean = {k: float(np.mean(v)) for k, v in errs.items()}
     assert mean["model"] < 0.8 * mean["kinematic"], mean
     assert mean["smooth"] < mean["model"], mean

@@ -215,7 +215,10 @@ def test_memory_is_linear_in_the_samples():
 
     small, large = peak(120_000), peak(480_000)  # 5 and 20 minutes at 400 Hz
     assert large / small < 5.5  # linear; N x N would be 16
-    assert large < 60 * 480_000 * 8 * 3  # a few dozen copies of the accel, not N^2
+    # within what the budget check promises before allocating (events.BYTES_PER_SAMPLE)
+    from halfcar.events import BYTES_PER_SAMPLE
+
+    assert large < BYTES_PER_SAMPLE * 480_000
 
 
 def test_refused_before_allocating_over_the_memory_budget(monkeypatch):
