@@ -126,3 +126,19 @@ def test_braking_reproduces_the_independent_generators_braking_drive():
                          (r.pitch_acceleration[0], m.qdd[3])):
         assert np.abs(mine - theirs).max() < 1e-2 * np.abs(theirs).max()
     assert np.allclose(r.longitudinal_acceleration[0], m.ax, atol=1e-12)
+
+
+def test_a_cached_observation_is_never_held_short_for_a_later_caller():
+    """predict_channels' fine-grid cache: a first caller whose drive ends early (a late bump
+    arrival) must not leave a cut observation that a second caller reaching further reads."""
+    from halfcar.alignment import predict_channels, simulate_aligned
+    from halfcar.sensor import SensorChain
+
+    resp = simulate_aligned(VehicleParams(), ParabolicBump(), [2.0], 8.0, [], rate=500.0)[0]
+    t = np.arange(0.0, 6.0, 0.01)
+    sensor = SensorChain(cutoff_hz=20.0)
+    cache: dict = {}
+    predict_channels(resp, t, {"t_bump": 4.0}, ["accel_z"], sensor=sensor, cache=cache)
+    early = predict_channels(resp, t, {"t_bump": 0.5}, ["accel_z"], sensor=sensor, cache=cache)
+    fresh = predict_channels(resp, t, {"t_bump": 0.5}, ["accel_z"], sensor=sensor)
+    np.testing.assert_array_equal(early["accel_z"], fresh["accel_z"])

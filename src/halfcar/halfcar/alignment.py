@@ -264,14 +264,20 @@ def predict_channels(response: Response, drive_t, nuis: dict, channels, effects=
         # observe on the fine grid from the start (the filter's state) to the last sample,
         # low-pass only the components the channels use, then point-sample
         comps = sorted({_COMPONENT[c] for c in channels})
+        # the fine grid up to this drive's last sample; a cached observation shorter than
+        # that (a caller with a later bump arrival came first) is recomputed, never held
+        n_used = max(int(min(np.searchsorted(response.t, tau.max()) + 2, response.t.size)), 2)
         key = (id(response), mount, float(fc), tuple(comps))
         obs_f = None if cache is None else cache.get(key)
+        if obs_f is not None and obs_f[0].size < n_used:
+            obs_f = None
         if obs_f is None:
             raw_key = (id(response), mount)
             raw = None if cache is None else cache.get(raw_key)
+            if raw is not None and raw["pitch"].shape[0] < n_used:
+                raw = None
             if raw is None:
-                n_used = int(min(np.searchsorted(response.t, tau.max()) + 2, response.t.size))
-                raw = nonlinear.observe(response, response.t[:max(n_used, 2)], effects, mount)
+                raw = nonlinear.observe(response, response.t[:n_used], effects, mount)
                 if cache is not None:
                     cache[raw_key] = raw
             sig = {k: (raw[k[0]] if k[1] is None else raw[k[0]][:, k[1]]) for k in comps}
