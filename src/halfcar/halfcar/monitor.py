@@ -359,11 +359,13 @@ def predict_channels(params, road, speed, *, mount=None, effects=(), rate: float
 
 
 def effect_signatures(params, road, speed, effects, *, mount=None, rate: float = 200.0,
-                      base_effects=()):
+                      base_effects=(), base: Prediction | None = None):
     """Per effect: the change its presence makes to the predicted channels (on top of the
-    ``base_effects`` already in the model)."""
+    ``base_effects`` already in the model; ``base``: their prediction, when known)."""
     base_effects = list(base_effects)
-    base = predict_channels(params, road, speed, mount=mount, effects=base_effects, rate=rate)
+    if base is None:
+        base = predict_channels(params, road, speed, mount=mount, effects=base_effects,
+                                rate=rate)
     out = {}
     for eff in effects:
         with_eff = predict_channels(params, road, speed, mount=mount,
@@ -376,7 +378,8 @@ def effect_signatures(params, road, speed, effects, *, mount=None, rate: float =
 
 
 def parameter_signatures(params, road, speed, names=("kfs", "krs", "bf", "br"), *,
-                         step: float = 0.1, mount=None, rate: float = 200.0, effects=()):
+                         step: float = 0.1, mount=None, rate: float = 200.0, effects=(),
+                         base: Prediction | None = None):
     """Per vehicle parameter: the change a relative ``step`` of it makes to the prediction.
 
     Central differences (``+-step``), so the signature is the linear sensitivity
@@ -384,7 +387,8 @@ def parameter_signatures(params, road, speed, names=("kfs", "krs", "bf", "br"), 
     """
     if not (np.isfinite(step) and 0 < step < 1):
         raise ValueError(f"parameter step must be in (0, 1); got {step!r}")
-    base = predict_channels(params, road, speed, mount=mount, effects=effects, rate=rate)
+    if base is None:  # the prediction at params (given by model_monitor, which has it)
+        base = predict_channels(params, road, speed, mount=mount, effects=effects, rate=rate)
     out = {}
     for name in names:
         if not hasattr(params, name):
@@ -423,9 +427,9 @@ def model_monitor(vehicle, road, speed, noise_std: dict, *, effects=(), mount=No
         raise ValueError(f"no noise std for {missing}")
     pred = predict_channels(vehicle, road, speed, mount=mount, effects=effects, rate=rate)
     sigs = (effect_signatures(vehicle, road, speed, cands, mount=mount, rate=rate,
-                              base_effects=effects) if cands else {})
+                              base_effects=effects, base=pred) if cands else {})
     pars = (parameter_signatures(vehicle, road, speed, tuple(mismatch_parameters),
-                                 step=step, mount=mount, rate=rate, effects=effects)
+                                 step=step, mount=mount, rate=rate, effects=effects, base=pred)
             if mismatch_parameters else {})
     return ResidualMonitor(pred, {c: float(noise_std[c]) for c in CHANNELS}, signatures=sigs,
                            parameters=pars, **options)
