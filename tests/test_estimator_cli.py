@@ -65,3 +65,16 @@ def test_bad_output_name_and_missing_bag(tmp_path, capsys):
     assert "ending in .csv" in capsys.readouterr().err
     assert main(["estimate", str(tmp_path / "nope")]) == 2
     assert "does not exist" in capsys.readouterr().err
+
+
+def test_an_accelerometer_only_bag_is_refused_with_one_line(tmp_path, capsys):
+    """REP-145: a bag whose Imu has no gyro (covariance -1) -- both filters need it."""
+    imu = bagio.read_imu(BAG)
+    meta = {"time_offset_ns": imu.meta["time_offset_ns"]}
+    acc_only = bagio.make_imu_series(imu.t, imu.accel, None, None, imu.frame_id, meta)
+    bag = bagio.write_imu_bag(tmp_path / "acc_only", acc_only)
+    out = tmp_path / "est.csv"
+    assert main(["estimate", str(bag), "-o", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "no gyro" in err and "Traceback" not in err
+    assert not out.exists()
