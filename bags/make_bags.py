@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Regenerate the bundled phone drives in bags/ from the simulator.
 
-Each drive is a :class:`halfcar.drive.DriveRecipe`; for each this writes
+Each drive is a :class:`halfcar.sim.drive_recipe.DriveRecipe`; for each this writes
 
 * ``bags/<name>/``          rosbag2 (sqlite3): ``/imu`` (sensor_msgs/Imu, 10 Hz phone)
                             and the ground truth on ``/truth/*`` (docs/bags.md);
@@ -22,9 +22,9 @@ import math
 import sys
 from pathlib import Path
 
-from halfcar.bagio import write_imu_bag
-from halfcar.drive import DriveRecipe
-from halfcar.solver import DEFAULT_SPEED
+from halfcar.io.bag_write import write_imu_bag
+from halfcar.sim.drive_recipe import DriveRecipe
+from halfcar.sim.solver import DEFAULT_SPEED
 
 HERE = Path(__file__).resolve().parent
 
@@ -53,7 +53,7 @@ def effect_recipes() -> dict:
 
     Dampers 2.3 times stiffer in rebound than in compression (``damper_asymmetry``,
     a = 0.4; the mean coefficient stays Table 3's), simulated by the nonlinear
-    ``halfcar.nonlinear.simulate_effects``. Its scenario file does not mention
+    ``halfcar.sim.effects_sim.simulate_effects``. Its scenario file does not mention
     the effect: finding it is the diagnosis tools' job (the JSON says what it is).
     Empty when the effect library is not installed.
     """

@@ -11,7 +11,7 @@ A 10-minute drive at 100 Hz of the Table 3 SUV:
   ``-m3 a_x h_cg`` (h_cg = 0.6 m) and the accelerometer sees ``a_x``;
 * phone: in a cup holder 0.3 m ahead of, 0.2 m left of and 0.15 m below the CoG,
   leaning back 35 deg, turned 15 deg, rolled 4 deg; white noise, biases, 1 ms stamp
-  jitter (halfcar.imu.synthesize_imu);
+  jitter (halfcar.sim.imu.synthesize_imu);
 * bag: ``/imu`` (sensor_msgs/Imu) and ``/speed`` (geometry_msgs/TwistStamped, 10 Hz,
   0.05 m/s noise, like a car's CAN speed or a GPS);
 * ``<name>.truth.json``: every event's kind, size, road position, the times the front
@@ -22,9 +22,9 @@ A 10-minute drive at 100 Hz of the Table 3 SUV:
 The bag is about 20 MB, so it is not committed: tests and benchmarks call
 :func:`ensure_long_drive`, which builds it deterministically from the seed into a
 cache folder (default ``out/cache`` at the repository root, gitignored) and reuses it.
-The vehicle is simulated by :func:`halfcar.solver.simulate_inputs` (exact FOH) for
+The vehicle is simulated by :func:`halfcar.sim.solver.simulate_inputs` (exact FOH) for
 the road and, by superposition, :func:`scipy.signal.lsim` for the braking moment;
-the event detector under test (halfcar.events) shares none of this code.
+the event detector under test (halfcar.analysis.events) shares none of this code.
 
 Usage: ``python bags/make_long_drive.py [--duration 600] [--rate 100] [--out DIR]``.
 """
@@ -80,8 +80,9 @@ class EventShape:
 
 
 def event_road(shape: EventShape):
-    """A :class:`halfcar.road.Road` of one event alone (for per-event model comparison)."""
-    from halfcar.road import Road
+    """A :class:`halfcar.roads.profiles.Road` of one event alone (for per-event model
+    comparison)."""
+    from halfcar.roads.profiles import Road
 
     class _One(Road):
         def height(self, x):
@@ -157,11 +158,11 @@ def simulate_long_drive(duration: float = 600.0, rate: float = 100.0, *, seed: i
     """Simulate the drive: returns ``(imu, speed_samples, truth_dict)`` (no files written)."""
     from scipy.signal import lsim
 
-    from halfcar.imu import ImuMount, ImuNoise, synthesize_imu
-    from halfcar.model import second_order, state_space
-    from halfcar.params import VehicleParams
-    from halfcar.response import Response
-    from halfcar.solver import simulate_inputs
+    from halfcar.sim.imu import ImuMount, ImuNoise, synthesize_imu
+    from halfcar.sim.response import Response
+    from halfcar.sim.solver import simulate_inputs
+    from halfcar.vehicle.model import state_space
+    from halfcar.vehicle.params import VehicleParams, second_order
 
     rng = np.random.default_rng(seed)
     params = VehicleParams()
@@ -258,7 +259,7 @@ def simulate_long_drive(duration: float = 600.0, rate: float = 100.0, *, seed: i
 
 def speed_messages(ts, vs, offset_ns: int = 0):
     """``(topic, msgtype, bag_time_ns, msg)`` records of geometry_msgs/TwistStamped on /speed."""
-    from halfcar.bagio import seconds_to_ns, typestore
+    from halfcar.io.bag_format import seconds_to_ns, typestore
 
     T = typestore().types
     TwS, Tw, V3 = (T["geometry_msgs/msg/TwistStamped"], T["geometry_msgs/msg/Twist"],
@@ -295,7 +296,7 @@ def write_long_drive(out_dir, duration: float = 600.0, rate: float = 100.0, *, s
                      road_class: str = "B", storage: str = "sqlite3",
                      name: str | None = None) -> dict:
     """Simulate and write the bag, truth JSON and scenario; returns the paths."""
-    from halfcar.bagio import imu_messages, write_bag
+    from halfcar.io.bag_write import imu_messages, write_bag
 
     imu, (ts, vs), truth = simulate_long_drive(duration, rate, seed=seed, road_class=road_class)
     name = name or f"long_drive_{int(duration)}s_{int(rate)}hz_{road_class}_s{seed}"

@@ -30,8 +30,8 @@ from pathlib import Path
 
 import numpy as np
 
-from halfcar import bagio
-from halfcar.imu import IMU_NOISE, ImuSeries
+from halfcar.io import bag_format, bag_read, bag_write
+from halfcar.sim.imu import IMU_NOISE, ImuSeries
 
 
 def machine() -> str:
@@ -70,9 +70,9 @@ def rosbags_write(path, imu, storage):
     """Plain rosbags: message objects, serialize_cdr, Writer.write."""
     from rosbags.rosbag2 import Writer
 
-    ts = bagio.typestore()
+    ts = bag_format.typestore()
     T = ts.types
-    Imu, Header = T[bagio.IMU_TYPE], T["std_msgs/msg/Header"]
+    Imu, Header = T[bag_format.IMU_TYPE], T["std_msgs/msg/Header"]
     Time = T["builtin_interfaces/msg/Time"]
     Quat, Vec3 = T["geometry_msgs/msg/Quaternion"], T["geometry_msgs/msg/Vector3"]
     ns = np.rint(imu.t * 1e9).astype(np.int64)
@@ -82,9 +82,9 @@ def rosbags_write(path, imu, storage):
     ori_cov[0] = -1.0
     if path.exists():
         shutil.rmtree(path)
-    plugin = bagio.storage_plugin(storage)
-    with Writer(path, version=bagio.BAG_VERSION, storage_plugin=plugin) as w:
-        conn = w.add_connection("/imu", bagio.IMU_TYPE, typestore=ts)
+    plugin = bag_format.storage_plugin(storage)
+    with Writer(path, version=bag_format.BAG_VERSION, storage_plugin=plugin) as w:
+        conn = w.add_connection("/imu", bag_format.IMU_TYPE, typestore=ts)
         for i in range(len(imu)):
             a, g = imu.accel[i], imu.gyro[i]
             msg = Imu(header=Header(stamp=Time(sec=int(ns[i] // 10**9),
@@ -94,7 +94,7 @@ def rosbags_write(path, imu, storage):
                       angular_velocity_covariance=gyr_cov,
                       linear_acceleration=Vec3(x=float(a[0]), y=float(a[1]), z=float(a[2])),
                       linear_acceleration_covariance=acc_cov)
-            w.write(conn, int(ns[i]), ts.serialize_cdr(msg, bagio.IMU_TYPE))
+            w.write(conn, int(ns[i]), ts.serialize_cdr(msg, bag_format.IMU_TYPE))
 
 
 def rosbags_write_floor(path, raw, ns, storage):
@@ -102,8 +102,9 @@ def rosbags_write_floor(path, raw, ns, storage):
 
     if path.exists():
         shutil.rmtree(path)
-    with Writer(path, version=bagio.BAG_VERSION, storage_plugin=bagio.storage_plugin(storage)) as w:
-        conn = w.add_connection("/imu", bagio.IMU_TYPE, typestore=bagio.typestore())
+    plugin = bag_format.storage_plugin(storage)
+    with Writer(path, version=bag_format.BAG_VERSION, storage_plugin=plugin) as w:
+        conn = w.add_connection("/imu", bag_format.IMU_TYPE, typestore=bag_format.typestore())
         for t, d in zip(ns, raw, strict=True):
             w.write(conn, t, d)
 
@@ -112,7 +113,7 @@ def rosbags_read(path):
     """Plain rosbags: Reader.messages, deserialize_cdr, arrays."""
     from rosbags.rosbag2 import Reader
 
-    ts = bagio.typestore()
+    ts = bag_format.typestore()
     with Reader(path) as r:
         n = r.message_count
         t = np.empty(n, np.int64)
@@ -151,22 +152,22 @@ def main(argv=None):
     print(f"{n} sensor_msgs/Imu messages; median [min-max] of {args.repeat} runs")
     tmp = Path(tempfile.mkdtemp())
     try:
-        ns, raw = bagio.imu_cdr(imu)
+        ns, raw = bag_write.imu_cdr(imu)
         ns = ns.tolist()
-        for storage in bagio.STORAGES:
+        for storage in bag_format.STORAGES:
             ours_p, base_p, floor_p = tmp / f"ours_{storage}", tmp / f"base_{storage}", \
                 tmp / f"floor_{storage}"
-            w_ours = timed(lambda p=ours_p, s=storage: bagio.write_imu_bag(p, imu, storage=s,
+            w_ours = timed(lambda p=ours_p, s=storage: bag_write.write_imu_bag(p, imu, storage=s,
                                                                             overwrite=True),
                            args.repeat)
             w_base = timed(lambda p=base_p, s=storage: rosbags_write(p, imu, s), args.repeat)
             w_floor = timed(lambda p=floor_p, s=storage: rosbags_write_floor(p, raw, ns, s),
                             args.repeat)
-            r_ours = timed(lambda p=ours_p: bagio.read_imu(p), args.repeat)
+            r_ours = timed(lambda p=ours_p: bag_read.read_imu(p), args.repeat)
             r_base = timed(lambda p=base_p: rosbags_read(p), args.repeat)
             r_floor = timed(lambda p=floor_p: rosbags_read_floor(p), args.repeat)
             # same content either way
-            a, b = bagio.read_imu(ours_p), rosbags_read(base_p)
+            a, b = bag_read.read_imu(ours_p), rosbags_read(base_p)
             assert np.array_equal(a.meta["stamp_ns"], b[0]) and np.array_equal(a.accel, b[1])
             size = sum(f.stat().st_size for f in ours_p.iterdir())
             print(f"{storage}: {size / n:.0f} B/msg")

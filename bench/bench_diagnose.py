@@ -12,13 +12,17 @@ shared machine; wall time depends on the load.
 """
 
 import argparse
+import sys
 import time
+from pathlib import Path
 
 from halfcar import VehicleParams
 from halfcar import effects as lib
-from halfcar.diagnose import diagnose
-from halfcar.road import ParabolicBump
-from halfcar.validation import HiddenCase, make_drive
+from halfcar.analysis.diagnose import diagnose
+from halfcar.roads.profiles import ParabolicBump
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+from hidden_cases import HiddenCase, make_drive  # noqa: E402  (the fixtures live in tests/)
 
 
 def timed(fn):

@@ -1,8 +1,9 @@
 """Does calibration get each effect's parameters back? (10 Hz phone drives, known truth.)
 
 For each built-in effect: a synthetic 8 s phone drive over the paper's bump with the
-effect at a chosen magnitude (``halfcar.fit.simulate_drive``, PHONE_NOISE, seed 1),
-then ``halfcar.fit.calibrate`` of that effect's parameters (starting from the
+effect at a chosen magnitude (``halfcar.calibration.alignment.simulate_drive``, PHONE_NOISE, seed
+1),
+then ``halfcar.calibration.fit.calibrate`` of that effect's parameters (starting from the
 library defaults) with the default nuisance terms. Prints estimate +- standard
 error against the truth and the error in standard errors; the baseline is the
 truth itself. Wall time per fit is printed too (shared machine).
@@ -13,9 +14,11 @@ from __future__ import annotations
 import time
 
 from halfcar import ParabolicBump, VehicleParams
+from halfcar.calibration.alignment import simulate_drive
+from halfcar.calibration.fit import calibrate
+from halfcar.calibration.measured_drive import drive_from_imu
 from halfcar.effects import get_effect
-from halfcar.fit import calibrate, drive_from_imu, simulate_drive
-from halfcar.imu import PHONE_NOISE
+from halfcar.sim.imu import PHONE_NOISE
 
 CASES = [
     ("damper_asymmetry", {"asymmetry": 0.4}, 1.27),

@@ -15,8 +15,8 @@ import numpy as np
 
 from halfcar import ParabolicBump
 from halfcar.effects import get_effect
-from halfcar.imu import PHONE_NOISE
-from halfcar.nonlinear import observe, simulate_effects
+from halfcar.sim.effects_sim import observe, simulate_effects
+from halfcar.sim.imu import PHONE_NOISE
 
 BUILTIN = ["tire_damping", "damper_asymmetry", "coulomb_friction", "progressive_spring",
            "tire_enveloping", "wheel_liftoff", "sensor_offset", "sensor_tilt", "braking_pitch"]

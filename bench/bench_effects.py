@@ -19,7 +19,7 @@ import numpy as np
 
 from halfcar import ParabolicBump, simulate
 from halfcar.effects import available_effects, get_effect
-from halfcar.nonlinear import simulate_effects
+from halfcar.sim.effects_sim import simulate_effects
 
 BUILTIN = ["braking_pitch", "coulomb_friction", "damper_asymmetry", "progressive_spring",
            "sensor_offset", "sensor_tilt", "tire_damping", "tire_enveloping", "wheel_liftoff"]

@@ -42,9 +42,9 @@ from halfcar.estimation import (
     tilt_from_gravity,
 )
 from halfcar.estimation.model_filter import ROUGH_ROAD
-from halfcar.imu import IMU_NOISE, PHONE_NOISE, ImuSeries
-from halfcar.params import VehicleParams
-from halfcar.road import FlatRoad, ISO8608Road, ParabolicBump, Road
+from halfcar.roads.profiles import FlatRoad, ISO8608Road, ParabolicBump, Road
+from halfcar.sim.imu import IMU_NOISE, PHONE_NOISE, ImuSeries
+from halfcar.vehicle.params import VehicleParams
 
 LEAD = 20.0  # s of level road first (bias convergence; the ahrs debias window)
 SETTLE = 5.0

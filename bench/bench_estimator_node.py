@@ -26,7 +26,7 @@ import numpy as np  # noqa: E402
 from rosutil import Listener, NodeProcess  # noqa: E402
 
 from halfcar import simulate, synthesize_imu  # noqa: E402
-from halfcar.imu import IMU_NOISE  # noqa: E402
+from halfcar.sim.imu import IMU_NOISE  # noqa: E402
 
 
 def run(seconds: float, rate: float, params=None):

@@ -36,7 +36,7 @@ import numpy as np  # noqa: E402
 from rosutil import BIN, Listener, ros_args, ros_env  # noqa: E402
 
 from halfcar import simulate, synthesize_imu  # noqa: E402
-from halfcar.imu import IMU_NOISE  # noqa: E402
+from halfcar.sim.imu import IMU_NOISE  # noqa: E402
 
 CLK = os.sysconf("SC_CLK_TCK")
 

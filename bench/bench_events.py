@@ -6,10 +6,11 @@ For the bundled long drive (bags/make_long_drive.py: 600 s, ISO 8608 class B roa
 at 400 Hz, each in a fresh subprocess (so ``resource.getrusage`` gives that run's own
 peak RSS):
 
-* ``import``: read the bag's ``/imu`` and ``/speed`` (halfcar.bagio, halfcar.speedprofile)
+* ``import``: read the bag's ``/imu`` and ``/speed`` (halfcar.io.bag_read,
+  halfcar.calibration.speed_profile)
   -- the **baseline**: the least any tool must do with the recording;
-* ``events``: :func:`halfcar.events.scan_events` on the raw series;
-* ``compare``: :func:`halfcar.compare.compare` on every event's sub-drive
+* ``events``: :func:`halfcar.analysis.events.scan_events` on the raw series;
+* ``compare``: :func:`halfcar.analysis.compare.compare` on every event's sub-drive
   (:func:`compare_event`, the one adapter to change if compare's API changes), with the
   event's true shape as the road (shape fitting is another item) and the scenario's mount.
 
@@ -46,9 +47,10 @@ def _generator():
 
 
 def compare_event(imu, event, vehicle, road, mount):
-    """Model vs measurement on one event's sub-drive (the single adapter to halfcar.compare)."""
-    from halfcar.compare import compare
-    from halfcar.events import event_drive
+    """Model vs measurement on one event's sub-drive (the single adapter to
+    halfcar.analysis.compare)."""
+    from halfcar.analysis.compare import compare
+    from halfcar.analysis.events import event_drive
 
     return compare(event_drive(imu, event, vehicle=vehicle), vehicle, road, mount=mount)
 
@@ -61,11 +63,11 @@ def child(paths: dict, do_compare: bool) -> dict:
 
     t0 = time.perf_counter()
     c0 = time.process_time()
-    from halfcar.bagio import read_imu
-    from halfcar.events import match_truth, scan_events
-    from halfcar.imu import ImuMount
-    from halfcar.params import VehicleParams
-    from halfcar.speedprofile import read_speed_profile
+    from halfcar.analysis.events import match_truth, scan_events
+    from halfcar.calibration.speed_profile import read_speed_profile
+    from halfcar.io.bag_read import read_imu
+    from halfcar.sim.imu import ImuMount
+    from halfcar.vehicle.params import VehicleParams
 
     imu = read_imu(paths["bag"])
     profile = read_speed_profile(paths["bag"], offset_ns=imu.meta["time_offset_ns"])

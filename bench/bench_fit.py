@@ -11,10 +11,13 @@ import time
 import numpy as np
 
 from halfcar import ParabolicBump, VehicleParams
-from halfcar.compare import compare
-from halfcar.fit import FitProblem, calibrate, drive_from_imu, simulate_drive
-from halfcar.imu import PHONE_NOISE
-from halfcar.solver import DEFAULT_SPEED
+from halfcar.analysis.compare import compare
+from halfcar.calibration.alignment import simulate_drive
+from halfcar.calibration.fit import calibrate
+from halfcar.calibration.measured_drive import drive_from_imu
+from halfcar.calibration.problem import FitProblem
+from halfcar.sim.imu import PHONE_NOISE
+from halfcar.sim.solver import DEFAULT_SPEED
 
 TRUTH = VehicleParams()
 START = TRUTH.replace(kfs=80_000, krs=240_000, bf=4_000, br=6_500)

@@ -1,6 +1,6 @@
 """Hit rate of the diagnosis over the full hidden-effect set (magnitudes x speeds x seeds).
 
-Measured on drives made by the project's own solver and IMU model (``halfcar.validation``):
+Measured on drives made by the project's own solver and IMU model (``hidden_cases``):
 how well the diagnosis inverts its own forward model. The independent set, on which the
 targets are measured, is ``bench/bench_independent.py``.
 
@@ -11,13 +11,16 @@ verdict ("none"), i.e. the hit rate of guessing.
 
 import argparse
 import re
+import sys
 import time
 from pathlib import Path
 
 from halfcar import VehicleParams
-from halfcar.diagnose import diagnose
-from halfcar.road import ParabolicBump
-from halfcar.validation import hidden_cases, make_drive
+from halfcar.analysis.diagnose import diagnose
+from halfcar.roads.profiles import ParabolicBump
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+from hidden_cases import hidden_cases, make_drive  # noqa: E402  (the fixtures live in tests/)
 
 DOC = Path(__file__).resolve().parents[1] / "docs" / "hidden_effects.md"
 

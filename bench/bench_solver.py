@@ -33,9 +33,10 @@ import scipy.signal
 from scipy.integrate import solve_ivp
 
 from halfcar import VehicleParams
-from halfcar.model import state_space
-from halfcar.road import ParabolicBump
-from halfcar.solver import DEFAULT_SPEED, _single_threaded_blas, simulate
+from halfcar.common.blas import _single_threaded_blas
+from halfcar.roads.profiles import ParabolicBump
+from halfcar.sim.solver import DEFAULT_SPEED, simulate
+from halfcar.vehicle.model import state_space
 
 DURATION, RATE = 3.0, 1000.0
 ROAD = ParabolicBump(start=0.5)  # the front tyre meets the bump after 0.4 s
@@ -239,7 +240,7 @@ def main():
               f"({100 * useful / med / 1e9 / peak:.0f} % of one-thread peak; best "
               f"{100 * useful / lo / 1e9 / peak:.0f} %)")
     if args.blocks:
-        import halfcar.solver as S
+        import halfcar.sim.solver as S
 
         orig = S.choose_block
         for n, params in sizes[:2]:

@@ -13,7 +13,7 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 from halfcar.effects import Context
-from halfcar.model import second_order
+from halfcar.vehicle.params import second_order
 
 
 def reference_states(response, rtol=1e-10, atol=1e-12):
@@ -21,7 +21,7 @@ def reference_states(response, rtol=1e-10, atol=1e-12):
     params, road, effects = response.params, response.road, response.effects
     dyn = [e for e in effects if not e.measurement_only]
     p = {k: v[:, None] for k, v in params.arrays(1).items()}
-    from halfcar.nonlinear import reference_position
+    from halfcar.sim.effects_sim import reference_position
 
     ctxs = [Context(p=p, v=e.bind(1), batch=1, speed=response.speed,
                     ref=reference_position(road), x0=float(response.tyre_position[0, 0, 0]))

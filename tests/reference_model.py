@@ -1,6 +1,6 @@
 """An independent statement of the half-car's physics, for the tests only.
 
-Nothing here imports :mod:`halfcar.model`: the matrices are derived from the
+Nothing here imports :mod:`halfcar.vehicle.model`: the matrices are derived from the
 energies of the elements (Lagrange's equations), not from the force balance the
 package codes, so a sign or lever-arm slip in either shows up as a mismatch.
 

@@ -12,7 +12,7 @@ import pytest
 from indep import Car, Effects, integrate
 
 from halfcar import ParabolicBump, VehicleParams
-from halfcar.alignment import (
+from halfcar.calibration.alignment import (
     needs_full_lead,
     road_reference,
     simulate_aligned,
@@ -20,8 +20,8 @@ from halfcar.alignment import (
     start_position,
 )
 from halfcar.effects import Context, get_effect
-from halfcar.nonlinear import simulate_effects
-from halfcar.solver import simulate_road, time_grid
+from halfcar.sim.effects_sim import simulate_effects
+from halfcar.sim.solver import simulate_road, time_grid
 
 ROAD = ParabolicBump()
 
@@ -131,8 +131,8 @@ def test_braking_reproduces_the_independent_generators_braking_drive():
 def test_a_cached_observation_is_never_held_short_for_a_later_caller():
     """predict_channels' fine-grid cache: a first caller whose drive ends early (a late bump
     arrival) must not leave a cut observation that a second caller reaching further reads."""
-    from halfcar.alignment import predict_channels, simulate_aligned
-    from halfcar.sensor import SensorChain
+    from halfcar.calibration.alignment import predict_channels, simulate_aligned
+    from halfcar.sim.sensor_chain import SensorChain
 
     resp = simulate_aligned(VehicleParams(), ParabolicBump(), [2.0], 8.0, [], rate=500.0)[0]
     t = np.arange(0.0, 6.0, 0.01)

@@ -5,10 +5,10 @@ import json
 import numpy as np
 import pytest
 
-from halfcar import bagio
 from halfcar.cli import main
-from halfcar.drive import DriveRecipe
-from halfcar.params import GRAVITY
+from halfcar.io import bag_read
+from halfcar.sim.drive_recipe import DriveRecipe
+from halfcar.vehicle.params import GRAVITY
 
 
 def test_record_from_sim_writes_the_drive_and_its_truth(tmp_path, capsys):
@@ -17,7 +17,7 @@ def test_record_from_sim_writes_the_drive_and_its_truth(tmp_path, capsys):
                  "--imu-rate", "50", "--noise", "none", "--mount-rpy", "0,0,0",
                  "--set", "kfs=60000", "--road", '{"type": "bump", "height": 0.03}']) == 0
     assert "ground truth on /truth/*" in capsys.readouterr().out
-    imu, truth = bagio.read_imu(out), bagio.read_truth(out)
+    imu, truth = bag_read.read_imu(out), bag_read.read_truth(out)
     same, _ = DriveRecipe(vehicle={"kfs": 60000.0}, speed=2.5, rate=50.0, noise="none",
                           road={"type": "bump", "height": 0.03}).simulate()
     np.testing.assert_allclose(imu.accel, same.accel, rtol=1e-12, atol=1e-12)
@@ -39,7 +39,7 @@ def test_info_json_and_convert(tmp_path, capsys):
     assert info["storage"] == "sqlite3" and [t["name"] for t in info["topics"]] == ["/imu"]
     assert main(["bag", "convert", str(src), str(tmp_path / "m"), "--storage", "mcap"]) == 0
     assert "mcap" in capsys.readouterr().out
-    assert bagio.bag_info(tmp_path / "m").storage == "mcap"
+    assert bag_read.bag_info(tmp_path / "m").storage == "mcap"
     assert main(["bag", "info", str(tmp_path / "m")]) == 0
     text = capsys.readouterr().out
     assert "Topic: /imu | Type: sensor_msgs/msg/Imu | Count: 61 | Serialization Format: cdr" \

@@ -9,8 +9,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from halfcar import bagio
-from halfcar.imu import ImuSeries
+from halfcar.io import bag_read, bag_write
+from halfcar.sim import truth as sim_truth
+from halfcar.sim.imu import ImuSeries
 
 rclpy = pytest.importorskip("rclpy")
 
@@ -29,9 +30,9 @@ def _bag(tmp_path, n=30, rate=10.0, name="b"):
     t = 2.0 + np.arange(n) / rate
     acc = np.column_stack([rng.normal(0, 0.1, n), rng.normal(0, 0.1, n), 9.81 + np.arange(n)])
     imu = ImuSeries(t, acc, rng.normal(0, 0.01, (n, 3)), None, "phone")
-    truth = bagio.TruthSeries(t, np.arange(n) * 1e-3, np.zeros(n), np.zeros(n), np.zeros(n),
+    truth = sim_truth.TruthSeries(t, np.arange(n) * 1e-3, np.zeros(n), np.zeros(n), np.zeros(n),
                               np.zeros(n), np.zeros((n, 2)), np.zeros((n, 2)))
-    return bagio.write_imu_bag(tmp_path / name, imu, truth=truth), imu
+    return bag_write.write_imu_bag(tmp_path / name, imu, truth=truth), imu
 
 
 class Listener:
@@ -108,10 +109,10 @@ def _ns(stamp):
 
 def test_play_window_into_record_gives_the_same_bytes(tmp_path):
     bag, imu = _bag(tmp_path, n=40)
-    info = bagio.bag_info(bag)
+    info = bag_read.bag_info(bag)
     start = info.start_ns + int(1.0e9)
     stop = start + int(1.5e9)
-    want = [(c.topic, d) for c, tb, d in bagio.iter_messages(bag, raw=True)
+    want = [(c.topic, d) for c, tb, d in bag_read.iter_messages(bag, raw=True)
             if start <= tb < stop]
     assert 0 < len(want) < info.message_count
     rec = _start("record", "-o", tmp_path / "rec", "--topics", *[t.name for t in info.topics],
@@ -120,12 +121,12 @@ def test_play_window_into_record_gives_the_same_bytes(tmp_path):
                   "--wait-for-subscribers", "1", "--wait-timeout", TIMEOUT)
     _finish(play)
     _finish(rec)
-    got = [(c.topic, d) for c, tb, d in bagio.iter_messages(tmp_path / "rec", raw=True)]
+    got = [(c.topic, d) for c, tb, d in bag_read.iter_messages(tmp_path / "rec", raw=True)]
     assert sorted(got) == sorted(want)
     # per topic the order is kept; the recorder stamps receive times
     for topic in {t for t, _ in want}:
         assert [d for t, d in got if t == topic] == [d for t, d in want if t == topic]
-    rec_times = [tb for _, tb, _ in bagio.iter_messages(tmp_path / "rec", raw=True)]
+    rec_times = [tb for _, tb, _ in bag_read.iter_messages(tmp_path / "rec", raw=True)]
     assert rec_times == sorted(rec_times) and rec_times[0] > info.end_ns
 
 

@@ -9,8 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from halfcar import bagio
-from halfcar.drive import DriveRecipe
+from halfcar.io import bag_read
+from halfcar.sim.drive_recipe import DriveRecipe
 
 pytestmark = pytest.mark.skipif(importlib.util.find_spec("halfcar_sim.simulator_node") is None,
                                 reason="needs the simulator node (halfcar_sim.simulator_node)")
@@ -35,10 +35,10 @@ def test_recording_the_node_matches_the_in_process_drive(tmp_path):
     finally:
         sim.kill() if sim.poll() is None else None
         sim.communicate(timeout=30)
-    info = {t.name: t.count for t in bagio.bag_info(tmp_path / "rec").topics}
+    info = {t.name: t.count for t in bag_read.bag_info(tmp_path / "rec").topics}
     assert info == {"/imu": n, "/truth/pitch": n, "/truth/twist": n,
                     "/truth/vertical_acceleration": n, "/truth/travel": n}
-    imu, truth = bagio.read_imu(tmp_path / "rec"), bagio.read_truth(tmp_path / "rec")
+    imu, truth = bag_read.read_imu(tmp_path / "rec"), bag_read.read_truth(tmp_path / "rec")
     np.testing.assert_allclose(imu.t, imu0.t, atol=1e-9)
     np.testing.assert_allclose(imu.accel, imu0.accel, rtol=1e-9, atol=1e-12)
     np.testing.assert_allclose(imu.gyro, imu0.gyro, rtol=1e-9, atol=1e-12)

@@ -1,6 +1,6 @@
 """Saying when messages were dropped: ``bag play``'s report and the estimator's count.
 
-``halfcar.bagplay.PlayReport`` is what the player fills; over DDS, ``halfcar bag play``
+``halfcar.io.bag_play.PlayReport`` is what the player fills; over DDS, ``halfcar bag play``
 says when it fell behind, and the estimator node counts, from the stamps, every sample
 a sender dropped.
 """
@@ -16,9 +16,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from halfcar import bagio
-from halfcar.bagplay import PlayReport
-from halfcar.imu import ImuSeries
+from halfcar.io import bag_write
+from halfcar.io.bag_play import PlayReport
+from halfcar.sim.imu import ImuSeries
 
 HALFCAR = str(Path(sys.executable).parent / "halfcar")
 
@@ -58,7 +58,7 @@ def test_as_fast_as_possible_is_never_behind():
 def _bag(tmp_path, n, rate):
     t = 1.0 + np.arange(n) / rate
     acc = np.tile([0.0, 0.0, 9.81], (n, 1))
-    return bagio.write_imu_bag(tmp_path / "b", ImuSeries(t, acc, np.zeros((n, 3))))
+    return bag_write.write_imu_bag(tmp_path / "b", ImuSeries(t, acc, np.zeros((n, 3))))
 
 
 def test_bag_play_says_it_fell_behind(tmp_path):

@@ -1,6 +1,6 @@
 import pytest
 
-from halfcar.budget import BudgetError, array_bytes, memory_budget, parse_size, require
+from halfcar.common.budget import BudgetError, array_bytes, memory_budget, parse_size, require
 
 
 def test_parse_size_units():

@@ -9,8 +9,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from halfcar import bagio
-from halfcar.solver import DEFAULT_SPEED, simulate
+from halfcar.io import bag_read
+from halfcar.sim.solver import DEFAULT_SPEED, simulate
 
 BAGS = Path(__file__).resolve().parents[1] / "bags"
 
@@ -29,17 +29,17 @@ MB = _make_bags()
 def test_bundled_bag_matches_a_fresh_build(tmp_path, name):
     MB.build(name, tmp_path)
     shipped, fresh = BAGS / name, tmp_path / name
-    a, b = bagio.bag_info(shipped), bagio.bag_info(fresh)
+    a, b = bag_read.bag_info(shipped), bag_read.bag_info(fresh)
     assert [(t.name, t.msgtype, t.count) for t in a.topics] == \
         [(t.name, t.msgtype, t.count) for t in b.topics]
     assert a.storage == "sqlite3"
-    ia, ib = bagio.read_imu(shipped), bagio.read_imu(fresh)
+    ia, ib = bag_read.read_imu(shipped), bag_read.read_imu(fresh)
     np.testing.assert_array_equal(ia.meta["stamp_ns"], ib.meta["stamp_ns"])  # seeded jitter
     np.testing.assert_array_equal(ia.meta["bag_time_ns"], ib.meta["bag_time_ns"])
     # values to 1e-9 relative: bit-equal here, tolerant of another BLAS elsewhere
     for f in ("accel", "gyro"):
         np.testing.assert_allclose(getattr(ia, f), getattr(ib, f), rtol=1e-9, atol=1e-12)
-    ta, tb = bagio.read_truth(shipped), bagio.read_truth(fresh)
+    ta, tb = bag_read.read_truth(shipped), bag_read.read_truth(fresh)
     for f in ("pitch", "pitch_rate", "pitch_acceleration", "heave_velocity",
               "heave_acceleration", "travel", "travel_rate", "imu_acceleration"):
         np.testing.assert_allclose(getattr(ta, f), getattr(tb, f), rtol=1e-9, atol=1e-12)
@@ -66,8 +66,8 @@ def test_bundled_bags_are_small_and_documented():
 
 
 def test_default_speed_bag_is_the_paper_drive():
-    imu = bagio.read_imu(BAGS / "suv_bump_4p6kmh")
-    truth = bagio.read_truth(BAGS / "suv_bump_4p6kmh")
+    imu = bag_read.read_imu(BAGS / "suv_bump_4p6kmh")
+    truth = bag_read.read_truth(BAGS / "suv_bump_4p6kmh")
     assert imu.rate == pytest.approx(10.0, rel=0.02)
     # phone level at the CoG: at rest before the bump it reads +g on z
     before = imu.t < 0.4
@@ -83,7 +83,7 @@ def test_default_speed_bag_is_the_paper_drive():
 
 @pytest.mark.parametrize("name", list(MB.all_recipes()))
 def test_scenario_beside_each_bag_loads_and_knows_no_effect(name):
-    from halfcar.scenario import load_scenario
+    from halfcar.io.scenario import load_scenario
 
     recipe, _ = MB.all_recipes()[name]
     sc = load_scenario(BAGS / f"{name}.scenario.yaml")
@@ -102,7 +102,7 @@ def test_effect_bag_carries_an_effect_well_above_the_phone_noise():
         pytest.skip("halfcar.effects not installed")
     (name,) = effect
     recipe, _ = MB.all_recipes()[name]
-    bag = bagio.read_imu(BAGS / name)
+    bag = bag_read.read_imu(BAGS / name)
     linear, _ = replace(recipe, effects=()).simulate()  # same seed: the same noise
     np.testing.assert_array_equal(bag.meta["stamp_ns"], np.rint(linear.t * 1e9))
     rms = np.sqrt(np.mean((bag.accel[:, 2] - linear.accel[:, 2]) ** 2))

@@ -69,12 +69,12 @@ def test_node_help_prints_parameters_and_starts_no_node(module, expect):
 
 
 def test_units_in_option_values_and_names(tmp_path, capsys):
-    from halfcar import bagio
+    from halfcar.io import bag_read
 
     out = tmp_path / "tilted"
     assert main(["bag", "record", "--from-sim", "-o", str(out), "--no-truth", "--speed",
                  "3mph", "--mount-rpy-deg", "0,10,0"]) == 0
-    assert bagio.read_imu(out).meta["topic"] == "/imu"
+    assert bag_read.read_imu(out).meta["topic"] == "/imu"
     capsys.readouterr()
     with pytest.raises(SystemExit):
         main(["bag", "record", "-h"])

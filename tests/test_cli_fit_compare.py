@@ -6,7 +6,7 @@ import pytest
 import yaml
 
 from halfcar.cli import main
-from halfcar.scenario import load_vehicle_yaml
+from halfcar.io.scenario import load_vehicle_yaml
 
 SCENARIO = {
     "vehicle": {"kfs": 80000, "krs": 240000, "bf": 4000, "br": 6500},

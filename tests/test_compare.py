@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from halfcar import ParabolicBump, VehicleParams, simulate
-from halfcar.compare import (
+from halfcar.analysis.compare import (
     autocorrelation,
     compare,
     cross_correlation,
@@ -16,9 +16,9 @@ from halfcar.compare import (
     phase_windows,
     write_report,
 )
-from halfcar.fit import drive_from_imu
-from halfcar.imu import PHONE_NOISE, synthesize_imu
-from halfcar.solver import DEFAULT_SPEED
+from halfcar.calibration.measured_drive import drive_from_imu
+from halfcar.sim.imu import PHONE_NOISE, synthesize_imu
+from halfcar.sim.solver import DEFAULT_SPEED
 
 TRUTH = VehicleParams()
 ROAD = ParabolicBump()

@@ -5,7 +5,7 @@ import itertools
 import numpy as np
 import pytest
 
-from halfcar.diagnose import LEAD_STARTS, effect_grid, effect_starts
+from halfcar.analysis.diagnose import LEAD_STARTS, effect_grid, effect_starts
 from halfcar.effects import get_effect
 
 

@@ -5,9 +5,9 @@ import json
 import pytest
 
 from halfcar.cli import main
-from halfcar.params import VehicleParams
-from halfcar.road import ParabolicBump
-from halfcar.solver import simulate
+from halfcar.roads.profiles import ParabolicBump
+from halfcar.sim.solver import simulate
+from halfcar.vehicle.params import VehicleParams
 
 
 def test_doe_cli_report_and_json(tmp_path, capsys):

@@ -11,7 +11,7 @@ from halfcar.doe.design import (
     make_design,
 )
 from halfcar.doe.regression import model_matrix, model_terms
-from halfcar.params import VehicleParams
+from halfcar.vehicle.params import VehicleParams
 
 
 @pytest.mark.parametrize("k,levels", [(2, 2), (3, 3), (4, 3), (2, 5)])

@@ -11,9 +11,9 @@ from halfcar.doe.paper import PAPER_PEAK_ACCELERATION, find_paper_speed, peak_ac
 from halfcar.doe.responses import RESPONSES, Manoeuvre, evaluate
 from halfcar.doe.study import DoeConfig, compare_across, run_study
 from halfcar.doe.vehicle import load_vehicle, vehicle_from_mapping
-from halfcar.params import ParameterError, VehicleParams
-from halfcar.road import ParabolicBump
-from halfcar.solver import simulate
+from halfcar.roads.profiles import ParabolicBump
+from halfcar.sim.solver import simulate
+from halfcar.vehicle.params import ParameterError, VehicleParams
 
 
 def test_responses_match_the_response_object():

@@ -9,9 +9,9 @@ from scipy.signal import find_peaks
 from halfcar import GRAVITY, ParabolicBump, Step, VehicleParams, simulate
 from halfcar.effects import get_effect
 from halfcar.effects.library import patch_average
-from halfcar.model import second_order
-from halfcar.nonlinear import observe, simulate_effects
-from halfcar.road import Road
+from halfcar.roads.profiles import Road
+from halfcar.sim.effects_sim import observe, simulate_effects
+from halfcar.vehicle.params import second_order
 
 FLAT = Step(height_m=0.0, at=1e6)
 

@@ -19,7 +19,7 @@ from halfcar.effects import (
     register_effect,
     registry,
 )
-from halfcar.nonlinear import simulate_effects
+from halfcar.sim.effects_sim import simulate_effects
 
 NINE = {"tire_damping", "damper_asymmetry", "coulomb_friction", "progressive_spring",
         "tire_enveloping", "wheel_liftoff", "sensor_offset", "sensor_tilt", "braking_pitch"}
@@ -177,10 +177,12 @@ def test_user_effect_file_named_in_a_scenario_is_fitted_back(tmp_path):
     # The whole user story: effect file + scenario -> synthetic phone drive with the effect
     # -> calibration of the effect's own parameter recovers it.
     from halfcar import ParabolicBump
-    from halfcar.effects_loader import build_effects
-    from halfcar.fit import calibrate, drive_from_imu, simulate_drive
-    from halfcar.imu import PHONE_NOISE
-    from halfcar.scenario import scenario_from_dict
+    from halfcar.calibration.alignment import simulate_drive
+    from halfcar.calibration.fit import calibrate
+    from halfcar.calibration.measured_drive import drive_from_imu
+    from halfcar.effects.loader import build_effects
+    from halfcar.io.scenario import scenario_from_dict
+    from halfcar.sim.imu import PHONE_NOISE
 
     # Its own name: another file's class already holds "front_helper_spring" in this process.
     (tmp_path / "helper.py").write_text(textwrap.dedent(USER_EFFECT).replace(
@@ -202,8 +204,8 @@ def test_user_effect_file_named_in_a_scenario_is_fitted_back(tmp_path):
 
 
 def test_the_scenario_loader_sees_every_builtin_effect(tmp_path):
-    from halfcar.effects_loader import build_effects
-    from halfcar.scenario import scenario_from_dict
+    from halfcar.effects.loader import build_effects
+    from halfcar.io.scenario import scenario_from_dict
 
     scenario = scenario_from_dict(
         {"vehicle": {}, "speed": 1.27, "road": {"type": "bump", "height": 0.04, "width": 0.4},

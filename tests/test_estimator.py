@@ -18,7 +18,7 @@ from halfcar.estimation import (
     to_rep103,
     vertical_acceleration,
 )
-from halfcar.imu import IMU_NOISE, PHONE_NOISE, ImuMount, ImuNoise, ImuSeries
+from halfcar.sim.imu import IMU_NOISE, PHONE_NOISE, ImuMount, ImuNoise, ImuSeries
 
 LEAD = 15.0  # s of level driving before the bump: calibration and bias convergence
 
@@ -358,7 +358,7 @@ def test_bad_shapes_name_the_field():
 
 
 def truth_slice(truth, keep):
-    from halfcar.imu import ImuTruth
+    from halfcar.sim.imu import ImuTruth
 
     return ImuTruth(*(getattr(truth, f)[keep] for f in (
         "t", "pitch", "pitch_rate", "heave_acceleration", "vertical_acceleration", "accel",

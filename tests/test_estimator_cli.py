@@ -8,9 +8,9 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from halfcar import bagio
 from halfcar.cli import main
 from halfcar.estimation import ModelEstimator, ModelFilterConfig, PitchEstimator
+from halfcar.io import bag_read, bag_write, series
 
 BAGS = Path(__file__).resolve().parents[1] / "bags"
 BAG = BAGS / "suv_bump_4p6kmh"
@@ -24,14 +24,14 @@ def test_model_filter_csv_matches_the_core_and_the_truth(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "pitch RMS" in err and out.exists() and out.with_suffix(".png").exists()
     df = pd.read_csv(out)
-    imu = bagio.read_imu(BAG)
+    imu = bag_read.read_imu(BAG)
     assert len(df) == len(imu)
     # The same samples through the core give the same numbers (the CLI adds nothing).
     ref = ModelEstimator(config=ModelFilterConfig(speed=1.2694444444444446)).run(imu)
     np.testing.assert_allclose(df["pitch_rep103_rad"], ref.pitch, rtol=1e-7, atol=1e-12)
     np.testing.assert_allclose(df["travel_front_m"], ref.travel[:, 0], rtol=1e-7, atol=1e-12)
     # ... and against the bag's ground truth (the drive starts at the bump: no lead-in).
-    truth = bagio.read_truth(BAG)
+    truth = bag_read.read_truth(BAG)
     e = np.degrees(df["pitch_rep103_rad"].to_numpy() - np.interp(imu.t, truth.t,
                                                                   truth.pitch_rep103))
     assert np.sqrt(np.mean(e ** 2)) < 0.15
@@ -55,7 +55,7 @@ def test_existing_output_is_refused_then_forced(tmp_path, capsys):
     assert main(["estimate", str(BAG), "-o", str(out), "--filter", "kinematic", "--smooth",
                  "--force", "--no-plot"]) == 0
     df = pd.read_csv(out)
-    ref = PitchEstimator().run(bagio.read_imu(BAG), smooth=True)
+    ref = PitchEstimator().run(bag_read.read_imu(BAG), smooth=True)
     np.testing.assert_allclose(df["pitch_rep103_rad"], ref.pitch, rtol=1e-7, atol=1e-12)
     assert not out.with_suffix(".png").exists()
 
@@ -69,10 +69,10 @@ def test_bad_output_name_and_missing_bag(tmp_path, capsys):
 
 def test_an_accelerometer_only_bag_is_refused_with_one_line(tmp_path, capsys):
     """REP-145: a bag whose Imu has no gyro (covariance -1) -- both filters need it."""
-    imu = bagio.read_imu(BAG)
+    imu = bag_read.read_imu(BAG)
     meta = {"time_offset_ns": imu.meta["time_offset_ns"]}
-    acc_only = bagio.make_imu_series(imu.t, imu.accel, None, None, imu.frame_id, meta)
-    bag = bagio.write_imu_bag(tmp_path / "acc_only", acc_only)
+    acc_only = series.make_imu_series(imu.t, imu.accel, None, None, imu.frame_id, meta)
+    bag = bag_write.write_imu_bag(tmp_path / "acc_only", acc_only)
     out = tmp_path / "est.csv"
     assert main(["estimate", str(bag), "-o", str(out)]) == 2
     err = capsys.readouterr().err

@@ -9,7 +9,7 @@ import pytest
 
 from halfcar import DEFAULT_SPEED, simulate, synthesize_imu
 from halfcar.estimation import PitchEstimator
-from halfcar.imu import PHONE_NOISE, ImuMount, ImuSeries
+from halfcar.sim.imu import PHONE_NOISE, ImuMount, ImuSeries
 from halfcar_estimator import config as C
 from halfcar_estimator.pipeline import ERROR, OK, WARN, EstimatorPipeline
 

@@ -15,8 +15,8 @@ from scipy.spatial.transform import Rotation
 from halfcar import simulate, synthesize_imu
 from halfcar.estimation import Flags, ModelEstimator, ModelFilterConfig, mount_from_transform
 from halfcar.estimation.model_filter import BX
-from halfcar.imu import IMU_NOISE, ImuMount, ImuNoise, ImuSeries
-from halfcar.road import FlatRoad
+from halfcar.roads.profiles import FlatRoad
+from halfcar.sim.imu import IMU_NOISE, ImuMount, ImuNoise, ImuSeries
 
 SPEED = 4.57 / 3.6
 

@@ -10,7 +10,7 @@ pytest.importorskip("rclpy")
 from rclpy.serialization import deserialize_message, serialize_message  # noqa: E402
 from sensor_msgs.msg import Imu  # noqa: E402
 
-from halfcar.imu import ImuSeries  # noqa: E402
+from halfcar.sim.imu import ImuSeries  # noqa: E402
 from halfcar_estimator.messages import (  # noqa: E402
     imu_cdr_to_arrays,
     imu_series_messages,

@@ -1,7 +1,7 @@
 """The model-aided filter (halfcar.estimation.model_filter): discretisation, physics, smoother.
 
-Drives come from the solver (halfcar.solver, blocked FOH recursion) and the IMU
-synthesiser (halfcar.imu); the filter has its own Van Loan discretisation of an
+Drives come from the solver (halfcar.sim.solver, blocked FOH recursion) and the IMU
+synthesiser (halfcar.sim.imu); the filter has its own Van Loan discretisation of an
 augmented model and its own measurement equations, so agreement is not by construction.
 """
 
@@ -20,10 +20,10 @@ from halfcar.estimation.model_filter import (
     _van_loan,
 )
 from halfcar.estimation.pitch_filter import PitchEstimator
-from halfcar.imu import PHONE_NOISE, ImuMount, ImuNoise
-from halfcar.model import state_space
-from halfcar.params import VehicleParams
-from halfcar.solver import discretize_foh
+from halfcar.sim.imu import PHONE_NOISE, ImuMount, ImuNoise
+from halfcar.sim.solver import discretize_foh
+from halfcar.vehicle.model import state_space
+from halfcar.vehicle.params import VehicleParams
 
 LEAD = 10.0
 SPEED = 4.57 / 3.6

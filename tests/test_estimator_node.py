@@ -9,7 +9,7 @@ from rosutil import NodeProcess
 
 from halfcar import DEFAULT_SPEED, simulate, synthesize_imu
 from halfcar.estimation import PitchEstimator
-from halfcar.imu import PHONE_NOISE, ImuMount, ImuSeries
+from halfcar.sim.imu import PHONE_NOISE, ImuMount, ImuSeries
 
 rclpy = pytest.importorskip("rclpy")
 

@@ -8,7 +8,7 @@ import pytest
 from rosutil import TIMEOUT, Listener, NodeProcess
 
 from halfcar import simulate, synthesize_imu
-from halfcar.imu import PHONE_NOISE
+from halfcar.sim.imu import PHONE_NOISE
 
 rclpy = pytest.importorskip("rclpy")
 

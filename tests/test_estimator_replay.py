@@ -26,8 +26,8 @@ import numpy as np
 import pytest
 from rosutil import BIN, TIMEOUT, Listener, NodeProcess, ros_env, stamp_ns
 
-from halfcar import bagio
 from halfcar.estimation import PitchEstimator
+from halfcar.io import bag_read
 
 rclpy = pytest.importorskip("rclpy")
 from geometry_msgs.msg import AccelWithCovarianceStamped, Vector3Stamped  # noqa: E402
@@ -38,7 +38,7 @@ BAG = Path(__file__).resolve().parents[1] / "bags" / "suv_bump_4p6kmh"
 
 def replay_through_estimator(bag: Path, params=None) -> dict:
     """Play ``bag``'s ``/imu`` into a fresh estimator; collect one output per sample."""
-    n = len(bagio.read_imu(bag, "/imu"))
+    n = len(bag_read.read_imu(bag, "/imu"))
     with Listener("estimator_replay") as ls:
         qos = ls.qos(depth=max(1000, n + 10))
         pitch = ls.subscribe("pitch", Vector3Stamped, qos)
@@ -72,8 +72,8 @@ def replay_through_estimator(bag: Path, params=None) -> dict:
 
 @pytest.mark.skipif(not BAG.exists(), reason="bundled bags not present")
 def test_bundled_phone_bag_through_the_estimator_matches_its_truth():
-    imu = bagio.read_imu(BAG, "/imu")
-    truth = bagio.read_truth(BAG)
+    imu = bag_read.read_imu(BAG, "/imu")
+    truth = bag_read.read_truth(BAG)
     # As fast as bag play can: a reliable input with a queue for the whole bag; the kinematic
     # filter, to compare with PitchEstimator below (the model filter has its own tests).
     out = replay_through_estimator(BAG, {"filter": "kinematic", "qos.reliability": "reliable",

@@ -1,7 +1,7 @@
-"""Road events in long drives (halfcar.events), the speed profile, and `halfcar events`.
+"""Road events in long drives (halfcar.analysis.events), the speed profile, and `halfcar events`.
 
 The drives come from bags/make_long_drive.py (its own road synthesis, event shapes,
-braking dynamics and phone mount) and from halfcar.drive (the project's standard
+braking dynamics and phone mount) and from halfcar.sim.drive_recipe (the project's standard
 single-bump drive); the detector shares no code with either.
 """
 
@@ -14,9 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from halfcar.cli import main
-from halfcar.drive import DriveRecipe
-from halfcar.events import (
+from halfcar.analysis.events import (
     event_drive,
     event_imu,
     find_events,
@@ -25,8 +23,10 @@ from halfcar.events import (
     scan_events,
     select_events,
 )
-from halfcar.imu import ImuSeries
-from halfcar.speedprofile import SpeedProfile, read_speed_profile
+from halfcar.calibration.speed_profile import SpeedProfile, read_speed_profile
+from halfcar.cli import main
+from halfcar.sim.drive_recipe import DriveRecipe
+from halfcar.sim.imu import ImuSeries
 
 BAGS = Path(__file__).resolve().parents[1] / "bags"
 
@@ -124,7 +124,8 @@ def test_rough_road_alone_gives_no_events():
 
 
 def test_single_bump_of_the_project_drive_generator():
-    # halfcar.drive: constant speed, paper's parabolic bump, IMU at 100 Hz, level at the CoG
+    # halfcar.sim.drive_recipe: constant speed, paper's parabolic bump, IMU at 100 Hz, level at the
+    # CoG
     imu, truth = DriveRecipe(speed=6.0, rate=100.0, noise="imu", seed=3,
                                             road={"type": "bump", "height": 0.04,
                                                   "width": 0.4, "start": 5.0}).simulate()
@@ -185,9 +186,9 @@ def test_event_sub_drive_and_selection(drive):
 
 
 def test_compare_on_an_event_finds_its_arrival(drive):
-    from halfcar.compare import compare
-    from halfcar.imu import ImuMount
-    from halfcar.params import VehicleParams
+    from halfcar.analysis.compare import compare
+    from halfcar.sim.imu import ImuMount
+    from halfcar.vehicle.params import VehicleParams
 
     imu, profile, truth = drive
     e = next(ev for ev in find_events(imu, speed=profile)
@@ -216,13 +217,13 @@ def test_memory_is_linear_in_the_samples():
     small, large = peak(120_000), peak(480_000)  # 5 and 20 minutes at 400 Hz
     assert large / small < 5.5  # linear; N x N would be 16
     # within what the budget check promises before allocating (events.BYTES_PER_SAMPLE)
-    from halfcar.events import BYTES_PER_SAMPLE
+    from halfcar.analysis.events import BYTES_PER_SAMPLE
 
     assert large < BYTES_PER_SAMPLE * 480_000
 
 
 def test_refused_before_allocating_over_the_memory_budget(monkeypatch):
-    from halfcar.budget import BudgetError
+    from halfcar.common.budget import BudgetError
 
     n = 50_000
     imu = ImuSeries(np.arange(n) / 100.0, np.tile([0.0, 0.0, 9.81], (n, 1)), np.zeros((n, 3)))
@@ -254,7 +255,7 @@ def test_speed_profile_position_and_acceleration_closed_forms():
 
 
 def test_model_inputs_put_the_rear_tyre_a_wheelbase_behind():
-    from halfcar.road import ParabolicBump
+    from halfcar.roads.profiles import ParabolicBump
 
     t = np.linspace(0, 10, 10001)
     prof = SpeedProfile.from_samples([0, 4, 10], [10.0, 4.0, 4.0])  # braking, then steady
@@ -298,7 +299,7 @@ def bag(tmp_path_factory):
 
 
 def test_bag_has_imu_and_speed(bag):
-    from halfcar.bagio import bag_info, read_imu
+    from halfcar.io.bag_read import bag_info, read_imu
 
     info = bag_info(bag["bag"])
     assert {t.name: t.msgtype for t in info.topics} == {
@@ -343,9 +344,9 @@ def test_events_command(bag, tmp_path, capsys):
     "suv_bump_4p6kmh", "suv_bump_tilted_phone"])
 def test_bundled_10hz_bags_hold_one_event(name):
     # 10 Hz is below the analysis rate (the impulsive band shrinks to 2-4.5 Hz), yet the
-    # paper's bump is one event, met 0.5 s after the start (halfcar.solver.LEAD_TIME)
-    from halfcar.bagio import read_imu
-    from halfcar.scenario import load_scenario
+    # paper's bump is one event, met 0.5 s after the start (halfcar.sim.solver.LEAD_TIME)
+    from halfcar.io.bag_read import read_imu
+    from halfcar.io.scenario import load_scenario
 
     imu = read_imu(BAGS / name)
     sc = load_scenario(BAGS / f"{name}.scenario.yaml")

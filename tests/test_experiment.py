@@ -7,12 +7,13 @@ import numpy as np
 import pytest
 
 from halfcar import VehicleParams
-from halfcar.experiment import Experiment
-from halfcar.fit import drive_from_imu, simulate_drive
-from halfcar.imu import PHONE_NOISE
-from halfcar.road import ParabolicBump
-from halfcar.scenario import scenario_from_dict
-from halfcar.sensor import SensorChain
+from halfcar.calibration.alignment import simulate_drive
+from halfcar.calibration.measured_drive import drive_from_imu
+from halfcar.io.scenario import scenario_from_dict
+from halfcar.loop.experiment import Experiment
+from halfcar.roads.profiles import ParabolicBump
+from halfcar.sim.imu import PHONE_NOISE
+from halfcar.sim.sensor_chain import SensorChain
 
 ROAD = ParabolicBump()
 TRUTH = VehicleParams().replace(kfs=110_000.0, bf=4600.0)

@@ -7,16 +7,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from halfcar.alignment import predict_channels, simulate_aligned
-from halfcar.bagio import read_imu
+from halfcar.calibration.alignment import predict_channels, simulate_aligned, simulate_drive
+from halfcar.calibration.measured_drive import drive_from_imu
 from halfcar.effects import get_effect
-from halfcar.experiment import Experiment
-from halfcar.fit import drive_from_imu, simulate_drive
-from halfcar.imu import PHONE_NOISE
-from halfcar.model import REST_FRACTION, settle_time
-from halfcar.params import VehicleParams
-from halfcar.road import ParabolicBump
-from halfcar.scenario import load_scenario
+from halfcar.io.bag_read import read_imu
+from halfcar.io.scenario import load_scenario
+from halfcar.loop.experiment import Experiment
+from halfcar.roads.profiles import ParabolicBump
+from halfcar.sim.imu import PHONE_NOISE
+from halfcar.vehicle.model import REST_FRACTION, settle_time
+from halfcar.vehicle.params import VehicleParams
 
 REPO = Path(__file__).resolve().parents[1]
 BAG = REPO / "bags" / "suv_bump_tilted_phone"
@@ -84,8 +84,8 @@ def test_halfcar_fit_is_experiment_fit(tmp_path, capsys):
 def test_lab_through_the_experiment_is_the_diagnosis_of_the_scenario(tmp_path):
     """The lab's first diagnosis on a bundled bag is the diagnosis engine run with exactly the
     scenario's vehicle, road, mount, sensor chain and parameters; the experiment is unaltered."""
-    from halfcar.diagnose import diagnose
-    from halfcar.lab import run_lab
+    from halfcar.analysis.diagnose import diagnose
+    from halfcar.loop.lab import run_lab
 
     sc = load_scenario(SCEN)
     exp = Experiment.from_scenario(BAG, sc, effects=[])

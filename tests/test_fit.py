@@ -4,17 +4,12 @@ import numpy as np
 import pytest
 
 from halfcar import ParabolicBump, VehicleParams, simulate
-from halfcar.fit import (
-    Drive,
-    FitError,
-    FitProblem,
-    calibrate,
-    drive_from_estimate,
-    drive_from_imu,
-    simulate_drive,
-)
-from halfcar.imu import PHONE_NOISE, synthesize_imu
-from halfcar.solver import DEFAULT_SPEED
+from halfcar.calibration.alignment import simulate_drive
+from halfcar.calibration.fit import calibrate
+from halfcar.calibration.measured_drive import Drive, FitError, drive_from_estimate, drive_from_imu
+from halfcar.calibration.problem import FitProblem
+from halfcar.sim.imu import PHONE_NOISE, synthesize_imu
+from halfcar.sim.solver import DEFAULT_SPEED
 
 TRUTH = VehicleParams()
 ROAD = ParabolicBump()
@@ -178,9 +173,11 @@ def test_long_drive_past_the_settled_response_is_fitted():
     # The fit simulates only until the body has settled after the bump; samples long after
     # it (a 30 s recording with the bump in the middle) see the response at rest.
     from halfcar import VehicleParams
-    from halfcar.fit import calibrate, drive_from_imu, simulate_drive
-    from halfcar.imu import PHONE_NOISE
-    from halfcar.road import ParabolicBump
+    from halfcar.calibration.alignment import simulate_drive
+    from halfcar.calibration.fit import calibrate
+    from halfcar.calibration.measured_drive import drive_from_imu
+    from halfcar.roads.profiles import ParabolicBump
+    from halfcar.sim.imu import PHONE_NOISE
 
     truth = VehicleParams(kfs=115_000.0)
     imu = simulate_drive(truth, ParabolicBump(), 1.27, noise=PHONE_NOISE, t_bump=12.0,

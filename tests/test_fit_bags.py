@@ -1,14 +1,14 @@
-"""``halfcar fit`` / ``compare`` on rosbag2 drives (written by halfcar.bagio); bag errors."""
+"""``halfcar fit`` / ``compare`` on rosbag2 drives (written by halfcar.io.bag_read); bag errors."""
 
 import json
 
 import pytest
 import yaml
 
-from halfcar.bagio import truth_messages, write_bag, write_imu_bag
 from halfcar.cli import main
-from halfcar.drive import DriveRecipe
-from halfcar.scenario import load_vehicle_yaml
+from halfcar.io.bag_write import truth_messages, write_bag, write_imu_bag
+from halfcar.io.scenario import load_vehicle_yaml
+from halfcar.sim.drive_recipe import DriveRecipe
 
 TRUE = {"kfs": 100_000.0, "krs": 200_000.0, "bf": 5_000.0, "br": 5_000.0}
 SCENARIO = {"vehicle": {"kfs": 80000, "krs": 240000, "bf": 4000, "br": 6500},
@@ -70,8 +70,8 @@ def test_bag_without_the_imu_topic(bag, scenario, tmp_path, capsys):
 
 def test_drive_that_never_crosses_the_bump(tmp_path, scenario, capsys):
     from halfcar import ParabolicBump, VehicleParams
-    from halfcar.fit import simulate_drive as fit_drive
-    from halfcar.imu import PHONE_NOISE
+    from halfcar.calibration.alignment import simulate_drive as fit_drive
+    from halfcar.sim.imu import PHONE_NOISE
 
     # the front tyre would meet the bump at 20 s: 8 s of recording never reach it
     imu = fit_drive(VehicleParams(), ParabolicBump(), 1.2694, noise=PHONE_NOISE, t_bump=20.0,

@@ -6,7 +6,7 @@ from pathlib import Path
 import pytest
 
 from halfcar.cli import main
-from halfcar.params import VehicleParams
+from halfcar.vehicle.params import VehicleParams
 
 ROOT = Path(__file__).resolve().parents[1]
 TABLE3 = VehicleParams()

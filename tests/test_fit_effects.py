@@ -16,10 +16,12 @@ import numpy as np
 import pytest
 
 from halfcar import ParabolicBump, VehicleParams
+from halfcar.calibration.alignment import effect_fit_parameters, simulate_drive
+from halfcar.calibration.fit import calibrate
+from halfcar.calibration.measured_drive import drive_from_imu
 from halfcar.effects import available_effects, effect_class
-from halfcar.fit import calibrate, drive_from_imu, effect_fit_parameters, simulate_drive
-from halfcar.imu import PHONE_NOISE
-from halfcar.solver import DEFAULT_SPEED
+from halfcar.sim.imu import PHONE_NOISE
+from halfcar.sim.solver import DEFAULT_SPEED
 
 VEHICLE = VehicleParams()
 ROAD = ParabolicBump()
@@ -72,9 +74,9 @@ def test_effect_parameter_is_recovered(name):
 
 
 def test_user_effect_file_from_the_scenario_is_loaded_and_fitted(tmp_path):
-    from halfcar.effects_loader import build_effects
-    from halfcar.experiment import Experiment
-    from halfcar.scenario import scenario_from_dict
+    from halfcar.effects.loader import build_effects
+    from halfcar.io.scenario import scenario_from_dict
+    from halfcar.loop.experiment import Experiment
 
     (tmp_path / "my_effects.py").write_text('''
 import numpy as np
@@ -109,8 +111,8 @@ class BodyDrag(Effect):
 
 
 def test_unknown_effect_name_lists_the_known_ones():
-    from halfcar.effects_loader import build_effects
-    from halfcar.scenario import scenario_from_dict
+    from halfcar.effects.loader import build_effects
+    from halfcar.io.scenario import scenario_from_dict
 
     scen = scenario_from_dict({"speed": 1.0, "road": {"type": "bump"},
                                "effects": ["no_such_effect"]}, source="s.yaml")

@@ -17,9 +17,9 @@ import yaml
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from halfcar import bagio
-from halfcar.importers import FormatError, importers
-from halfcar.scenario import ScenarioError, load_scenario, scenario_from_dict
+from halfcar.io import bag_format, bag_read, bag_write
+from halfcar.io.importers import FormatError, importers
+from halfcar.io.scenario import ScenarioError, load_scenario, scenario_from_dict
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIO = ROOT / "scenarios" / "suv_bump_10kmh.yaml"
@@ -202,20 +202,20 @@ def test_importers_truncations_and_flipped_bytes(fmt, data):
 # -- bag reader -------------------------------------------------------------------------------
 @pytest.fixture(scope="module")
 def bags(tmp_path_factory):
-    from halfcar.imu import ImuSeries
+    from halfcar.sim.imu import ImuSeries
 
     root = tmp_path_factory.mktemp("fuzzbags")
     n = 50
     imu = ImuSeries(np.arange(n) / 10, np.random.default_rng(0).normal(size=(n, 3)),
                     np.zeros((n, 3)))
-    return {s: bagio.write_imu_bag(root / s, imu, storage=s) for s in bagio.STORAGES}
+    return {s: bag_write.write_imu_bag(root / s, imu, storage=s) for s in bag_format.STORAGES}
 
 
 def _read_bag(folder: Path):
     try:
-        bagio.bag_info(folder)
-        return bagio.read_imu(folder)
-    except bagio.BagError as exc:
+        bag_read.bag_info(folder)
+        return bag_read.read_imu(folder)
+    except bag_format.BagError as exc:
         assert str(folder) in str(exc) or folder.name in str(exc)
         return None
 
@@ -229,7 +229,7 @@ def _with_file(src: Path, name: str, data: bytes) -> Path:
     return d
 
 
-@pytest.mark.parametrize("storage", bagio.STORAGES)
+@pytest.mark.parametrize("storage", bag_format.STORAGES)
 @settings(suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
 @given(data=st.data())
 def test_bag_reader_truncated_or_flipped_storage(bags, storage, data):
@@ -243,7 +243,7 @@ def test_bag_reader_truncated_or_flipped_storage(bags, storage, data):
     _read_bag(_with_file(src, f.name, bytes(raw)))
 
 
-@pytest.mark.parametrize("storage", bagio.STORAGES)
+@pytest.mark.parametrize("storage", bag_format.STORAGES)
 @settings(suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
 @given(data=st.binary(max_size=300))
 def test_bag_reader_random_storage_bytes(bags, storage, data):

@@ -11,11 +11,11 @@ hit rate is in docs/hidden_effects.md.
 """
 
 import pytest
+from hidden_cases import diagnosis_sensor, hidden_cases, make_drive
 
 from halfcar import VehicleParams
-from halfcar.diagnose import diagnose
-from halfcar.road import ParabolicBump
-from halfcar.validation import diagnosis_sensor, hidden_cases, make_drive
+from halfcar.analysis.diagnose import diagnose
+from halfcar.roads.profiles import ParabolicBump
 
 
 @pytest.mark.parametrize("case", hidden_cases(), ids=lambda c: c.name)

@@ -14,9 +14,9 @@ from phone_samples import (
     sensor_logger_zip,
 )
 
-from halfcar.bagio import read_imu
 from halfcar.cli import main
-from halfcar.importers import (
+from halfcar.io.bag_read import read_imu
+from halfcar.io.importers import (
     MOUNT_PRESETS,
     FormatError,
     device_rotation,
@@ -24,8 +24,8 @@ from halfcar.importers import (
     phyphox,
     sensor_logger,
 )
-from halfcar.imu import ImuMount, synthesize_imu
-from halfcar.solver import simulate
+from halfcar.sim.imu import ImuMount, synthesize_imu
+from halfcar.sim.solver import simulate
 
 FWD = MOUNT_PRESETS["flat-top-forward"]
 T0 = 1_765_627_200_123_456_789  # epoch ns of the first sample
@@ -311,7 +311,7 @@ def test_import_cli_writes_the_bag_and_reports(tmp_path, vehicle, capsys):
 
 
 def test_read_table_names_a_ragged_row(tmp_path):
-    from halfcar.importers import read_table
+    from halfcar.io.importers import read_table
 
     p = tmp_path / "r.csv"
     p.write_text(io.StringIO("a,b\n1,2\n3,4,5\n").getvalue())
@@ -341,9 +341,9 @@ from phone_samples import (  # noqa: E402
     sensorlog_csv,
 )
 
-from halfcar import bagio  # noqa: E402
-from halfcar.importers import androsensor, sensorlog  # noqa: E402
-from halfcar.importers.tables import parse_header, unit_factor  # noqa: E402
+from halfcar.io import bag_format, bag_read, bag_write  # noqa: E402
+from halfcar.io.importers import androsensor, sensorlog  # noqa: E402
+from halfcar.io.importers.tables import parse_header, unit_factor  # noqa: E402
 
 START = 1765627200.5  # phyphox meta/time.csv system time of START (s since the epoch)
 
@@ -616,17 +616,17 @@ def test_import_cli_writes_imu_speed_and_fix(tmp_path, vehicle, capsys, fmt):
     assert main(["import", fmt, str(src), "-o", str(out)]) == 0
     text = capsys.readouterr().out
     assert "geometry_msgs/TwistStamped speed on /speed" in text and "NavSatFix on /fix" in text
-    info = {ti.name: ti.msgtype for ti in bagio.bag_info(out).topics}
-    assert info == {"/imu": bagio.IMU_TYPE, "/speed": bagio.TWIST_STAMPED,
-                    "/fix": bagio.NAV_SAT_FIX}
+    info = {ti.name: ti.msgtype for ti in bag_read.bag_info(out).topics}
+    assert info == {"/imu": bag_format.IMU_TYPE, "/speed": bag_format.TWIST_STAMPED,
+                    "/fix": bag_format.NAV_SAT_FIX}
     imu = read_imu(out)
     np.testing.assert_allclose(imu.accel, acc_v, atol=1e-6)
-    tv, v = bagio.read_speed(out)
+    tv, v = bag_read.read_speed(out)
     # on the IMU's time base: speed interpolated at the samples is the track's
     np.testing.assert_allclose(np.interp(imu.t, tv, v),
                                np.interp(imu.t - imu.t[0] + t[0], gps["t"], gps["speed"]),
                                atol=0.02)
-    fix = bagio.read_fix(out)
+    fix = bag_read.read_fix(out)
     np.testing.assert_allclose(fix.latitude, gps["lat"], atol=1e-7)
 
 
@@ -640,11 +640,11 @@ def test_accelerometer_only_bag_marks_the_gyro_absent(tmp_path, vehicle, capsys)
     back = read_imu(out)
     assert back.gyro is None
     np.testing.assert_allclose(back.accel, acc_v, rtol=1e-8, atol=1e-8)
-    msgs = [bagio.deserialize(d, c.msgtype) for c, _, d in bagio.iter_messages(out, raw=True)]
+    msgs = [bag_read.deserialize(d, c.msgtype) for c, _, d in bag_read.iter_messages(out, raw=True)]
     assert all(m.angular_velocity_covariance[0] == -1.0 for m in msgs)
-    with pytest.raises(bagio.BagError, match=r"no speed in the bag .*/speed.*topics present: "
+    with pytest.raises(bag_format.BagError, match=r"no speed in the bag .*/speed.*topics present: "
                                              r"/imu \(sensor_msgs/msg/Imu\)"):
-        bagio.read_speed(out)
+        bag_read.read_speed(out)
 
 
 def test_unzipped_folders_read_like_the_zip_and_bad_cells_in_a_zip_are_named(tmp_path, vehicle):
@@ -683,5 +683,5 @@ def test_relative_times_before_zero_still_make_a_bag(tmp_path, vehicle):
     imu = sensor_logger.load(z)
     assert "shifted by +1 s" in str(imu.meta["import_report"])
     np.testing.assert_allclose(np.diff(imu.t), np.diff(t), atol=1e-9)
-    back = read_imu(bagio.write_imu_bag(tmp_path / "bag", imu))
+    back = read_imu(bag_write.write_imu_bag(tmp_path / "bag", imu))
     np.testing.assert_allclose(back.t - back.t[0], t - t[0], atol=1e-9)

@@ -6,12 +6,11 @@ import numpy as np
 import pytest
 
 from halfcar import VehicleParams
-from halfcar.imu import ImuMount, ImuNoise, specific_force, synthesize_imu
-from halfcar.model import second_order
-from halfcar.params import GRAVITY
-from halfcar.response import Response
-from halfcar.road import ParabolicBump
-from halfcar.solver import simulate
+from halfcar.roads.profiles import ParabolicBump
+from halfcar.sim.imu import ImuMount, ImuNoise, specific_force, synthesize_imu
+from halfcar.sim.response import Response
+from halfcar.sim.solver import simulate
+from halfcar.vehicle.params import GRAVITY, second_order
 
 G = GRAVITY
 

@@ -47,7 +47,7 @@ def test_linear_car_reproduces_the_projects_exact_solver():
     mine, theirs = m.about_static, ref.states[0]
     assert mine.shape == theirs.shape
     rel = np.abs(mine - theirs).max(axis=0) / np.abs(theirs).max(axis=0)
-    assert np.all(rel < 1e-6), dict(zip(halfcar.model.STATE_NAMES, rel, strict=True))
+    assert np.all(rel < 1e-6), dict(zip(halfcar.vehicle.model.STATE_NAMES, rel, strict=True))
     # The accelerations (from the generator's own force balance) agree as well.
     for mine_a, theirs_a in ((m.qdd[2], ref.heave_acceleration[0]),
                              (m.qdd[3], ref.pitch_acceleration[0])):

@@ -6,12 +6,12 @@ import pytest
 import yaml
 
 from halfcar import ParabolicBump, VehicleParams, simulate
-from halfcar.bagio import write_imu_bag
+from halfcar.analysis.compare import compare
+from halfcar.calibration.measured_drive import drive_from_imu
 from halfcar.cli import main
-from halfcar.compare import compare
-from halfcar.fit import drive_from_imu
-from halfcar.imu import PHONE_NOISE, ImuSeries, synthesize_imu
-from halfcar.solver import DEFAULT_SPEED
+from halfcar.io.bag_write import write_imu_bag
+from halfcar.sim.imu import PHONE_NOISE, ImuSeries, synthesize_imu
+from halfcar.sim.solver import DEFAULT_SPEED
 
 ROAD = ParabolicBump()
 

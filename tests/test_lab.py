@@ -14,16 +14,17 @@ import numpy as np
 import pytest
 import yaml
 
+from halfcar.calibration.alignment import simulate_drive
+from halfcar.calibration.measured_drive import drive_from_imu
 from halfcar.cli import main
 from halfcar.effects import get_effect
-from halfcar.experiment import Experiment
-from halfcar.fit import drive_from_imu, simulate_drive
-from halfcar.imu import PHONE_NOISE
-from halfcar.lab import interactive_chooser, run_lab
-from halfcar.params import VehicleParams
-from halfcar.road import ParabolicBump
-from halfcar.scenario import load_vehicle_yaml
-from halfcar.story import HIDDEN_EFFECT, make_hidden_effect_bag
+from halfcar.io.scenario import load_vehicle_yaml
+from halfcar.loop.experiment import Experiment
+from halfcar.loop.lab import interactive_chooser, run_lab
+from halfcar.reports.story import HIDDEN_EFFECT, make_hidden_effect_bag
+from halfcar.roads.profiles import ParabolicBump
+from halfcar.sim.imu import PHONE_NOISE
+from halfcar.vehicle.params import VehicleParams
 
 REPO = Path(__file__).resolve().parents[1]
 #: The bundled drive the demo tells its story on, and what it hides (from its JSON).
@@ -59,14 +60,14 @@ def check_phone_bag(demo_out, printed):
     """The demo's phone bag is a whole rosbag2 folder, named by its final path."""
     import math
 
-    from halfcar import bagio
+    from halfcar.io import bag_read
 
     bag = demo_out / "suv_bump_phone"  # a rosbag2 folder, not a ROS 1 .bag file
     assert "suv_bump_phone" in printed and (bag / "metadata.yaml").is_file()
     assert ".partial-" not in printed  # messages name the final paths, not the staged copy
     assert sorted(p.name for p in demo_out.parent.iterdir() if p.name.startswith(
         f".{demo_out.name}")) == []  # no partial or lock left beside the output
-    imu, truth = bagio.read_imu(bag), bagio.read_truth(bag)
+    imu, truth = bag_read.read_imu(bag), bag_read.read_truth(bag)
     assert len(imu) == len(truth) and imu.rate == pytest.approx(10.0, rel=0.02)
     assert math.degrees(np.max(np.abs(truth.pitch))) > 0.5
 
@@ -131,8 +132,8 @@ def check_vehicle_yaml_and_recommendation(demo_out):
 
 
 def test_generated_drive_hides_the_effect_and_carries_truth(tmp_path):
-    from halfcar.bagio import read_imu, read_truth
-    from halfcar.fit import T_REF, predict_channels, simulate_aligned
+    from halfcar.calibration.alignment import T_REF, predict_channels, simulate_aligned
+    from halfcar.io.bag_read import read_imu, read_truth
 
     info = make_hidden_effect_bag(tmp_path / "bag", speed=SPEED, duration=6.0, t_bump=1.5)
     imu, truth = read_imu(tmp_path / "bag"), read_truth(tmp_path / "bag")
@@ -141,7 +142,7 @@ def test_generated_drive_hides_the_effect_and_carries_truth(tmp_path):
     # the IMU is the effect model's observation plus noise: the residual against the model
     # *with* the effect is noise (phone accel std 0.03), against the model without it is not
     eff = get_effect(HIDDEN_EFFECT[0], **HIDDEN_EFFECT[1])
-    from halfcar.story import true_vehicle
+    from halfcar.reports.story import true_vehicle
 
     res = {}
     for name, effs in (("with", [eff]), ("without", [])):
@@ -216,7 +217,7 @@ def scenario(tmp_path):
 
 @pytest.fixture(scope="module")
 def bag(tmp_path_factory):
-    from halfcar.bagio import write_imu_bag
+    from halfcar.io.bag_write import write_imu_bag
 
     imu = simulate_drive(VehicleParams(), ParabolicBump(), SPEED,
                          [get_effect("coulomb_friction")], noise=PHONE_NOISE, duration=4.0)
@@ -332,7 +333,7 @@ def test_lab_user_choice_then_diagnosis(tmp_path):
     x = res.final.parameters()["sensor_offset.x"]["value"]
     assert x == pytest.approx(0.9, abs=0.2)
     # the final vehicle YAML lists both effects with their fitted values, the report the history
-    from halfcar.lab import write_lab_report
+    from halfcar.loop.lab import write_lab_report
 
     paths = write_lab_report(res, tmp_path)
     doc = yaml.safe_load(paths["vehicle"].read_text())

@@ -1,39 +1,37 @@
-"""The core's layers: every import goes down (or sideways), never up; the core never imports ROS.
+"""The core's layers are its folders: every import goes down, never up; no circles; no ROS.
 
-The walk from ``halfcar diagnose`` to the solver is cli -> experiment -> diagnose -> fit ->
-problem/alignment -> solver: each step one layer down. An import from a higher layer (at
-module level or lazily inside a function: both run the same code) is a climb; the test names
-each one with its file and line. A new module must be given a layer here (a decision, not a
-default).
+``src/halfcar/halfcar`` holds one sub-package per layer (docs/architecture.md draws them).
+A package imports only packages of lower layers, or itself -- at module level or lazily
+inside a function (both run the same code): the test names each climb with its file and
+line. There is no exceptions list. A new package must be given a layer here (a decision,
+not a default); a new module in a package inherits its package's layer.
 """
 
 import ast
+import importlib
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
 
 SRC = Path(__file__).resolve().parents[1] / "src"
 CORE = SRC / "halfcar" / "halfcar"
+ROOT = SRC.parent
 
-#: Bottom to top. A module may import modules of its own layer or of layers below it.
+#: Bottom to top. A package may import itself and the packages of the layers below it.
 LAYERS = (
-    ("foundation", ["params", "paramspec", "model", "road", "sensor", "noisemodel", "budget",
-                    "outputs",
-                    "sparse", "effects", "doe.desirability", "doe.iso2631",
-                    "doe.regression"]),
-    ("dynamics", ["response", "solver", "nonlinear", "imu", "halfcar"]),
-    ("data: files, scenarios, simulated drives, estimators, DOE",
-     ["scenario", "effects_loader", "bagio", "bagplay", "importers", "resample",
-      "speedprofile", "drive", "estimation", "doe"]),
-    ("the measured drive", ["measured"]),
-    ("the model side of a drive", ["alignment"]),
-    ("the least-squares problem", ["problem"]),
-    ("calibration", ["fit", "roadfit"]),
-    ("comparison", ["compare", "events"]),
-    ("diagnosis", ["diagnose"]),
-    ("the experiment", ["experiment"]),
-    ("tools on the experiment", ["lab", "monitor", "story", "validation"]),
-    ("front ends", ["cli"]),
+    ("common: budget, outputs, BLAS threads, checked settings", ["common"]),
+    ("the vehicle and the road", ["vehicle", "roads"]),
+    ("physical effects", ["effects"]),
+    ("simulation", ["sim"]),
+    ("files in and out; online estimation", ["io", "estimation"]),
+    ("calibration; design of experiments", ["calibration", "doe"]),
+    ("analysis: compare, events, diagnose, monitor", ["analysis"]),
+    ("the model-improvement loop", ["loop"]),
+    ("reports", ["reports"]),
+    ("front end", ["cli"]),
+    ("the public API (lazy names of the layers below)", ["halfcar"]),
 )
 #: ROS packages the core must never import (the nodes adapt the core to ROS, not the reverse).
 ROS = ("rclpy", "rcl_interfaces", "sensor_msgs", "geometry_msgs", "std_msgs", "diagnostic_msgs",
@@ -41,9 +39,11 @@ ROS = ("rclpy", "rcl_interfaces", "sensor_msgs", "geometry_msgs", "std_msgs", "d
        "rosbag2_py", "message_filters", "tf2_ros")
 #: The node packages: above everything in the core; only the CLI reaches them (lazily).
 NODE_PACKAGES = ("halfcar_sim", "halfcar_estimator", "halfcar_optimizer")
-#: Climbs that need an edit in a file another engineer owns this round, with the edit. Each
-#: entry must still exist (a stale entry fails), so the list only shrinks.
-KNOWN_CLIMBS: dict = {}
+#: Modules that may hand on names defined elsewhere: the documented public API, and the
+#: effect plug-in API of docs/effects.md (``from halfcar.effects import Effect, ...``).
+#: A package's ``__init__`` may also present its own modules' names (one namespace, as
+#: ``scipy.signal`` does); nothing else re-exports.
+FACES = {"halfcar", "halfcar.effects"}
 
 
 def _module_name(path: Path) -> str:
@@ -83,7 +83,7 @@ def imports_of(path: Path, known, source: str | None = None) -> list:
             out += [(node.lineno, a.name) for a in node.names]
         elif isinstance(node, ast.ImportFrom):
             base = relative(node.level, node.module) if node.level else node.module
-            for a in node.names:  # ``from . import budget`` imports a module
+            for a in node.names:  # ``from halfcar.common import budget`` imports a module
                 full = f"{base}.{a.name}"
                 out.append((node.lineno, full if _resolve(full, known) == full else base))
         elif (isinstance(node, ast.Call) and getattr(node.func, "attr", getattr(
@@ -96,18 +96,22 @@ def imports_of(path: Path, known, source: str | None = None) -> list:
               and isinstance(node.value, ast.Dict)):
             for v in node.value.values:
                 if isinstance(v, ast.Constant) and isinstance(v.value, str):
-                    out.append((node.lineno, relative(1, v.value.lstrip("."))))
+                    name = v.value
+                    out.append((node.lineno, relative(1, name[1:]) if name.startswith(".")
+                                else name))
     return out
 
 
+def package_of(mod: str) -> str:
+    """``halfcar.calibration.fit`` -> ``calibration``; the top-level ``halfcar`` -> itself."""
+    return mod.split(".")[1] if mod.count(".") else mod
+
+
 def _layer_of(mod: str) -> int:
-    """Index of the layer of ``halfcar.x.y`` (its most specific entry in :data:`LAYERS`)."""
-    name = mod.removeprefix("halfcar.") if mod != "halfcar" else "halfcar"
-    while name:
-        for i, (_, members) in enumerate(LAYERS):
-            if name in members:
-                return i
-        name = name.rpartition(".")[0]
+    pkg = package_of(mod)
+    for i, (_, members) in enumerate(LAYERS):
+        if pkg in members:
+            return i
     raise KeyError(mod)
 
 
@@ -121,86 +125,236 @@ def _graph():
     return mods, known, edges
 
 
-def test_every_core_module_has_a_layer():
+def test_every_module_lies_in_a_package_with_a_layer():
+    mods = _modules()
+    flat = [m for m, p in mods.items() if p.parent == CORE and p.name != "__init__.py"]
+    assert not flat, f"modules directly in halfcar/: put them in a package: {flat}"
     missing = []
-    for mod in _modules():
+    for mod in mods:
         try:
             _layer_of(mod)
         except KeyError:
             missing.append(mod)
-    assert not missing, f"give these modules a layer in LAYERS: {missing}"
+    assert not missing, f"give these packages a layer in LAYERS: {missing}"
 
 
-def climbs(edges, known, allowed=()) -> tuple[list, set]:
-    """Imports from a higher layer (``file:line: ...`` each) and the ``allowed`` ones met."""
-    out, seen = [], set()
+def climbs(edges, known) -> list:
+    """Imports of a package of the same or a higher layer (``file:line: ...`` each)."""
+    out = []
     for mod, path, line, target in edges:
         if not target.startswith("halfcar.") and target != "halfcar":
             continue
         target = _resolve(target, known)
-        lo, hi = _layer_of(mod), _layer_of(target)
-        if hi <= lo:
+        if package_of(target) == package_of(mod):
             continue
-        key = (mod.removeprefix("halfcar."), target.removeprefix("halfcar."))
-        if key in allowed:
-            seen.add(key)
+        lo, hi = _layer_of(mod), _layer_of(target)
+        if hi < lo:
             continue
         out.append(f"{path.relative_to(SRC)}:{line}: {mod} ({LAYERS[lo][0]}) imports "
                    f"{target} ({LAYERS[hi][0]})")
-    return out, seen
+    return out
 
 
-def test_no_module_imports_from_a_layer_above_it():
-    mods, known, edges = _graph()
-    found, seen = climbs(edges, known, KNOWN_CLIMBS)
+def test_no_package_imports_a_package_of_its_own_layer_or_above():
+    _, known, edges = _graph()
+    found = climbs(edges, known)
     assert not found, "imports that climb a layer:\n" + "\n".join(found)
-    stale = set(KNOWN_CLIMBS) - seen
-    assert not stale, f"these known climbs are gone: delete them from KNOWN_CLIMBS: {stale}"
 
 
 def test_a_lazy_climb_is_caught():
     """The solver importing the experiment inside a function would be a climb."""
     known = set(_modules())
-    path = CORE / "solver.py"
-    src = "def f():\n    from .experiment import Experiment\n    from .model import modes\n"
-    edges = [("halfcar.solver", path, line, t) for line, t in imports_of(path, known, src)]
-    found, _ = climbs(edges, known)
-    assert len(found) == 1 and "halfcar.solver (dynamics) imports halfcar.experiment" in found[0]
+    path = CORE / "sim" / "solver.py"
+    src = ("def f():\n    from halfcar.loop.experiment import Experiment\n"
+           "    from halfcar.vehicle.model import modes\n")
+    edges = [("halfcar.sim.solver", path, line, t) for line, t in imports_of(path, known, src)]
+    found = climbs(edges, known)
+    assert len(found) == 1 and "halfcar.sim.solver (simulation) imports halfcar.loop" in found[0]
+
+
+def test_two_packages_of_one_layer_do_not_import_each_other():
+    known = set(_modules())
+    path = CORE / "io" / "scenario.py"
+    src = "from halfcar.estimation.mount import level_rotation\n"
+    edges = [("halfcar.io.scenario", path, line, t) for line, t in imports_of(path, known, src)]
+    assert len(climbs(edges, known)) == 1
+
+
+def _cycles(graph: dict) -> list:
+    """Strongly connected components of more than one module (Tarjan), or a self-loop."""
+    index, low, stack, on, out = {}, {}, [], set(), []
+    counter = [0]
+
+    def visit(v):
+        index[v] = low[v] = counter[0]
+        counter[0] += 1
+        stack.append(v)
+        on.add(v)
+        for w in graph.get(v, ()):
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            comp = []
+            while True:
+                w = stack.pop()
+                on.discard(w)
+                comp.append(w)
+                if w == v:
+                    break
+            if len(comp) > 1:
+                out.append(sorted(comp))
+
+    sys.setrecursionlimit(max(sys.getrecursionlimit(), 10_000))
+    for v in list(graph):
+        if v not in index:
+            visit(v)
+    return out
+
+
+def _module_graph():
+    mods, known, edges = _graph()
+    graph = {m: set() for m in mods}
+    for mod, _, _, target in edges:
+        if target.startswith("halfcar."):
+            t = _resolve(target, known)
+            # importing ``a.b.c`` runs ``a/__init__`` and ``a/b/__init__`` too; a package's
+            # face importing its own modules is not a circle with them
+            if t != mod and not (mod != "halfcar" and t.startswith(mod + ".")):
+                graph[mod].add(t)
+    return graph
+
+
+def test_the_import_graph_has_no_circles():
+    found = _cycles(_module_graph())
+    assert not found, "import circles (modules that import each other):\n" + "\n".join(
+        " <-> ".join(c) for c in found)
+
+
+def test_a_circle_is_caught():
+    graph = {"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}
+    assert _cycles(graph) == [["a", "b", "c"]]
 
 
 def test_the_core_never_imports_ros_and_only_the_cli_reaches_the_nodes():
-    mods, known, edges = _graph()
+    _, _, edges = _graph()
     bad = []
     for mod, path, line, target in edges:
         top = target.partition(".")[0]
-        if top in ROS or (top in NODE_PACKAGES and _layer_of(mod) != len(LAYERS) - 1):
+        if top in ROS or (top in NODE_PACKAGES and package_of(mod) != "cli"):
             bad.append(f"{path.relative_to(SRC)}:{line}: {mod} imports {target}")
     assert not bad, "\n".join(bad)
 
 
+def _reexports(path: Path, mod: str, known) -> list:
+    """Names a module imports from another module and hands on (in ``__all__`` or never used
+    in the module itself)."""
+    tree = ast.parse(path.read_text())
+    imported = {}
+    for node in tree.body:
+        if isinstance(node, ast.ImportFrom) and node.module and node.module.startswith("halfcar"):
+            for a in node.names:
+                full = f"{node.module}.{a.name}"
+                if _resolve(full, known) != full:  # a name, not a module
+                    imported[a.asname or a.name] = (node.lineno, node.module)
+    used = {n.id for n in ast.walk(tree) if isinstance(n, ast.Name)} | {
+        n.value.id for n in ast.walk(tree)
+        if isinstance(n, ast.Attribute) and isinstance(n.value, ast.Name)}
+    listed = set()
+    for node in tree.body:
+        if isinstance(node, ast.Assign) and any(getattr(t, "id", "") == "__all__"
+                                                for t in node.targets):
+            listed = {e.value for e in getattr(node.value, "elts", [])
+                      if isinstance(e, ast.Constant)}
+    out = []
+    for name, (line, source) in imported.items():
+        own = path.name == "__init__.py" and source.startswith(mod + ".")
+        if (name in listed or name not in used) and not own:
+            out.append(f"{path.relative_to(SRC)}:{line}: {mod} hands on {name} from {source}")
+    return out
+
+
+def test_no_module_hands_on_another_modules_names():
+    mods = _modules()
+    known = set(mods)
+    found = []
+    for mod, path in mods.items():
+        if mod not in FACES:
+            found += _reexports(path, mod, known)
+    assert not found, "import each name from where it lives:\n" + "\n".join(found)
+
+
 def test_the_diagnose_walk_goes_down():
     """cli.diagnose reaches the solver through the experiment, one layer down at a time."""
-    mods, known, edges = _graph()
+    _, known, edges = _graph()
     deps = {}
     for mod, _, _, target in edges:
         if target.startswith("halfcar."):
             deps.setdefault(mod, set()).add(_resolve(target, known))
-    walk = ["halfcar.cli.diagnose", "halfcar.experiment", "halfcar.diagnose", "halfcar.fit",
-            "halfcar.problem", "halfcar.alignment", "halfcar.solver"]
+    walk = ["halfcar.cli.diagnose", "halfcar.loop.experiment", "halfcar.analysis.diagnose",
+            "halfcar.calibration.fit", "halfcar.calibration.problem",
+            "halfcar.calibration.alignment", "halfcar.sim.solver"]
     for a, b in zip(walk, walk[1:], strict=False):
         assert b in deps[a], f"{a} does not import {b}"
         assert _layer_of(b) <= _layer_of(a)
-    assert "halfcar.diagnose" not in deps["halfcar.cli.diagnose"]  # only via the experiment
+    assert "halfcar.analysis.diagnose" not in deps["halfcar.cli.diagnose"]  # via the experiment
 
 
 @pytest.mark.parametrize("source, expected", [
-    ("def f():\n    from .diagnose import diagnose\n", ["halfcar.diagnose"]),
-    ("from . import budget\n", ["halfcar.budget"]),
-    ("from .fit import Drive\n", ["halfcar.fit"]),
-    ("import importlib\nimportlib.import_module('halfcar.lab')\n", ["importlib", "halfcar.lab"]),
+    ("def f():\n    from halfcar.analysis.diagnose import diagnose\n",
+     ["halfcar.analysis.diagnose"]),
+    ("from halfcar.common import budget\n", ["halfcar.common.budget"]),
+    ("from .fit import FitResult\n", ["halfcar.calibration.fit"]),
+    ("import importlib\nimportlib.import_module('halfcar.loop.lab')\n",
+     ["importlib", "halfcar.loop.lab"]),
 ])
 def test_the_import_reader_sees_lazy_and_relative_imports(source, expected):
     known = set(_modules())
     found = [t if t == "importlib" else _resolve(t, known)
-             for _, t in imports_of(CORE / "_probe.py", known, source)]
+             for _, t in imports_of(CORE / "calibration" / "_probe.py", known, source)]
     assert found == expected
+
+
+# -- what users' own files import keeps working -------------------------------------------------
+def _docs_plugin() -> str:
+    """The plug-in of docs/effects.md ("Write your own effect in one file"), verbatim."""
+    text = (ROOT / "docs" / "effects.md").read_text()
+    start = text.index("`my_effects.py`:")
+    return text[text.index("```python\n", start) + 10:text.index("```\n", start + 30)]
+
+
+def test_an_effect_plugin_written_from_the_docs_still_loads(tmp_path):
+    from halfcar.effects import load_effects_from_file
+
+    code = _docs_plugin()
+    assert "from halfcar.effects import (Effect, EffectParameter, suspension_compression" in code
+    path = tmp_path / "my_effects.py"
+    path.write_text(code)
+    (effect,) = load_effects_from_file(path)
+    assert effect.name == "leaf_friction"
+    assert set(effect.parameters) == {"f0", "mu", "v_eps"}
+
+
+def test_the_documented_top_level_names_load():
+    import halfcar
+
+    for name in halfcar.__all__:
+        assert getattr(halfcar, name) is getattr(importlib.import_module(
+            halfcar._LAZY[name]), name)
+
+
+@pytest.mark.parametrize("path", sorted((ROOT / "scenarios").glob("*.yaml")), ids=lambda p: p.name)
+def test_the_bundled_scenarios_still_load(path):
+    from halfcar.io.scenario import load_scenario
+
+    scenario = load_scenario(path)
+    assert scenario.vehicle is not None
+
+
+def test_import_halfcar_loads_no_layer():
+    """``import halfcar`` (and so ``halfcar --help``) pays for no layer until a name is used."""
+    code = ("import sys, halfcar; "
+            "sys.exit(1 if [m for m in sys.modules if m.startswith('halfcar.')] else 0)")
+    assert subprocess.run([sys.executable, "-c", code]).returncode == 0

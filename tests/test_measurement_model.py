@@ -2,22 +2,17 @@
 
 import numpy as np
 import pytest
+from hidden_cases import HiddenCase, make_drive
 
 from halfcar import VehicleParams
-from halfcar.budget import BudgetError
-from halfcar.compare import compare, markdown_report, mode_table
-from halfcar.diagnose import align
-from halfcar.fit import (
-    AlignmentError,
-    FitError,
-    calibrate,
-    drive_from_imu,
-    locate_bump,
-    simulate_drive,
-)
-from halfcar.imu import PHONE_NOISE, ImuSeries
-from halfcar.road import ParabolicBump
-from halfcar.validation import HiddenCase, make_drive
+from halfcar.analysis.compare import compare, markdown_report, mode_table
+from halfcar.analysis.diagnose import align
+from halfcar.calibration.alignment import locate_bump, simulate_drive
+from halfcar.calibration.fit import calibrate
+from halfcar.calibration.measured_drive import AlignmentError, FitError, drive_from_imu
+from halfcar.common.budget import BudgetError
+from halfcar.roads.profiles import ParabolicBump
+from halfcar.sim.imu import PHONE_NOISE, ImuSeries
 
 ROAD = ParabolicBump()
 

@@ -15,9 +15,9 @@ from reference_model import (
 )
 
 from halfcar import VehicleParams
-from halfcar.model import modes, printed_form_matrices, second_order, state_space, static_sag
-from halfcar.params import GRAVITY
-from halfcar.solver import simulate_inputs
+from halfcar.sim.solver import simulate_inputs
+from halfcar.vehicle.model import modes, printed_form_matrices, state_space
+from halfcar.vehicle.params import GRAVITY, second_order, static_sag
 
 TABLE3 = VehicleParams()
 
@@ -320,7 +320,7 @@ def test_static_block_under_front_tyre_is_a_rigid_rotation():
     sys = second_order(p)
     q = np.linalg.solve(sys.K[0], sys.Kt[0] @ [a, 0.0])
     np.testing.assert_allclose(q, [a, 0.0, a * p.lr / L, a / L], atol=1e-15)
-    from halfcar.response import Response
+    from halfcar.sim.response import Response
 
     r = Response(t, np.tile(np.r_[q, np.zeros(4)], (1, 2, 1)), np.tile([a, 0.0], (1, 2, 1)), p)
     np.testing.assert_allclose(r.travel, 0.0, atol=1e-15)
@@ -329,8 +329,8 @@ def test_static_block_under_front_tyre_is_a_rigid_rotation():
 
 
 def test_output_signs_when_the_front_tyre_meets_the_bump():
-    from halfcar.road import ParabolicBump
-    from halfcar.solver import simulate
+    from halfcar.roads.profiles import ParabolicBump
+    from halfcar.sim.solver import simulate
 
     r = simulate(TABLE3, ParabolicBump())
     hit = np.argmax(r.u[0, :, 0] > 0.02)  # front tyre half-way up the bump

@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 
 from halfcar import ImuNoise, VehicleParams, simulate, synthesize_imu
-from halfcar.monitor import OK, WARN, ResidualMonitor, predict_channels
-from halfcar.road import ParabolicBump
-from halfcar.solver import DEFAULT_SPEED
+from halfcar.analysis.residual_monitor import OK, WARN, ResidualMonitor, predict_channels
+from halfcar.roads.profiles import ParabolicBump
+from halfcar.sim.solver import DEFAULT_SPEED
 
 NOISE = ImuNoise(accel_std=0.03, gyro_std=0.003)
 
@@ -55,8 +55,8 @@ CANDIDATES = ("coulomb_friction", "tire_damping", "damper_asymmetry", "progressi
 
 @pytest.fixture(scope="module")
 def model():
+    from halfcar.analysis.residual_monitor import effect_signatures, parameter_signatures
     from halfcar.effects import get_effect
-    from halfcar.monitor import effect_signatures, parameter_signatures
 
     road, v = ParabolicBump(), VehicleParams()
     return {"pred": predict_channels(v, road, DEFAULT_SPEED, rate=500.0),
@@ -66,8 +66,8 @@ def model():
 
 
 def _phone_run(model, truth_params, effects=(), seed=0, **kw):
-    from halfcar.fit import simulate_drive
-    from halfcar.imu import PHONE_NOISE
+    from halfcar.calibration.alignment import simulate_drive
+    from halfcar.sim.imu import PHONE_NOISE
 
     imu = simulate_drive(truth_params, ParabolicBump(), DEFAULT_SPEED, effects,
                          noise=PHONE_NOISE, seed=seed)
@@ -81,7 +81,7 @@ def _phone_run(model, truth_params, effects=(), seed=0, **kw):
 
 
 def test_phone_gyro_bias_is_removed_so_the_right_model_stays_quiet(model):
-    from halfcar.imu import PHONE_NOISE
+    from halfcar.sim.imu import PHONE_NOISE
 
     mon, st, res = _phone_run(model, VehicleParams(), seed=0)
     assert all(s.level == OK for s in st)
@@ -138,7 +138,7 @@ def test_alignment_to_a_tenth_of_a_millisecond_on_a_jittered_noiseless_drive(mod
     # 10 Hz samples at jittered times (4 ms), no noise: the refined arrival is the true one
     # (2 s) to the fine grid's resolution, and the residual is only the prediction's
     # interpolation error (accel jumps where the road's curvature does).
-    from halfcar.fit import simulate_drive
+    from halfcar.calibration.alignment import simulate_drive
 
     imu = simulate_drive(VehicleParams(), ParabolicBump(), DEFAULT_SPEED,
                          noise=ImuNoise(jitter_std=0.004), seed=3)

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from halfcar.monitor import OK, WARN, MonitorStatus
-from halfcar.params import VehicleParams
+from halfcar.analysis.residual_monitor import OK, WARN, MonitorStatus
+from halfcar.vehicle.params import VehicleParams
 from halfcar_estimator import monitor_config as C
 
 
@@ -61,10 +61,10 @@ def test_a_calibrated_vehicle_yaml_brings_its_effects_into_the_model(tmp_path):
     in the base prediction, not a candidate again (it was dropped before)."""
     import numpy as np
 
+    from halfcar.analysis.residual_monitor import predict_channels
     from halfcar.effects import get_effect
-    from halfcar.monitor import predict_channels
-    from halfcar.road import ParabolicBump
-    from halfcar.scenario import write_vehicle_yaml
+    from halfcar.io.scenario import write_vehicle_yaml
+    from halfcar.roads.profiles import ParabolicBump
 
     eff = get_effect("coulomb_friction").replace(force_front=400.0, force_rear=400.0)
     car = write_vehicle_yaml(VehicleParams(bf=4000.0), tmp_path / "vehicle.yaml",

@@ -5,14 +5,21 @@ import copy
 import numpy as np
 import pytest
 
+from halfcar.analysis.residual_monitor import (
+    OK,
+    WARN,
+    effect_signatures,
+    monitor_for,
+    predict_channels,
+)
+from halfcar.calibration.alignment import simulate_drive
+from halfcar.calibration.measured_drive import drive_from_imu
 from halfcar.effects import get_effect
-from halfcar.experiment import Experiment
-from halfcar.fit import drive_from_imu, simulate_drive
-from halfcar.imu import PHONE_NOISE
-from halfcar.monitor import OK, WARN, effect_signatures, monitor_for, predict_channels
-from halfcar.params import VehicleParams
-from halfcar.road import ParabolicBump
-from halfcar.solver import DEFAULT_SPEED
+from halfcar.loop.experiment import Experiment
+from halfcar.roads.profiles import ParabolicBump
+from halfcar.sim.imu import PHONE_NOISE
+from halfcar.sim.solver import DEFAULT_SPEED
+from halfcar.vehicle.params import VehicleParams
 
 ROAD = ParabolicBump()
 NOISE = {"gyro_y": PHONE_NOISE.gyro_std, "accel_z": PHONE_NOISE.accel_std,

@@ -20,8 +20,8 @@ import pytest
 from rosutil import TIMEOUT, Listener, NodeProcess
 from test_colcon_layout import EXECUTABLES
 
-from halfcar import bagio
-from halfcar.imu import ImuSeries
+from halfcar.io import bag_write
+from halfcar.sim.imu import ImuSeries
 
 rclpy = pytest.importorskip("rclpy")
 
@@ -51,7 +51,7 @@ def interrupted(tmp_path_factory):
 
     n = 5
     imu = ImuSeries(np.arange(n) * 0.1, np.tile([0.0, 0.0, 9.81], (n, 1)), np.zeros((n, 3)))
-    bag = bagio.write_imu_bag(tmp_path_factory.mktemp("shutdown") / "tiny", imu)
+    bag = bag_write.write_imu_bag(tmp_path_factory.mktemp("shutdown") / "tiny", imu)
     procs = {}
     with Listener("shutdown_listener") as ls:
         try:

@@ -13,12 +13,19 @@ from indep import CHAINS, Car, Effects, integrate, measure
 from indep.writer import write_bag
 from roadgen import ParabolaBump, RoughRoad
 
-from halfcar.bagio import read_imu
-from halfcar.fit import FitError, calibrate, drive_from_imu
-from halfcar.noisemodel import ARNoise, coloured_drives, estimate_noise, fit_ar, quiet_mask
-from halfcar.params import VehicleParams
-from halfcar.road import ParabolicBump
-from halfcar.scenario import DEFAULT_NUISANCE
+from halfcar.calibration.fit import calibrate
+from halfcar.calibration.measured_drive import FitError, drive_from_imu
+from halfcar.calibration.noise_model import (
+    ARNoise,
+    coloured_drives,
+    estimate_noise,
+    fit_ar,
+    quiet_mask,
+)
+from halfcar.io.bag_read import read_imu
+from halfcar.io.scenario import DEFAULT_NUISANCE
+from halfcar.roads.profiles import ParabolicBump
+from halfcar.vehicle.params import VehicleParams
 
 SPEED = 5.0
 START = VehicleParams().replace(kfs=110_000.0, bf=4_500.0)
@@ -120,10 +127,10 @@ def test_the_noise_model_rides_on_the_drive_and_is_held(fits, rough_drive):
 def test_innovations_and_cli_options(fits, rough_drive):
     import argparse
 
+    from halfcar.calibration.noise_model import innovation_scale, innovations
     from halfcar.cli._drives import add_roadfit_arguments, roadfit_options
-    from halfcar.noisemodel import innovation_scale, innovations
-    from halfcar.road import UnknownRoad
-    from halfcar.scenario import Scenario
+    from halfcar.io.scenario import Scenario
+    from halfcar.roads.profiles import UnknownRoad
 
     white, _ = fits
     d = coloured_drives(white)[0]

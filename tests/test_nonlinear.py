@@ -6,8 +6,8 @@ from effects_reference import reference_states
 
 from halfcar import ParabolicBump, VehicleParams, simulate, synthesize_imu
 from halfcar.effects import available_effects, effect_class, get_effect
-from halfcar.imu import ImuMount
-from halfcar.nonlinear import observe, simulate_effects
+from halfcar.sim.effects_sim import observe, simulate_effects
+from halfcar.sim.imu import ImuMount
 
 BUILTIN = ["braking_pitch", "coulomb_friction", "damper_asymmetry", "progressive_spring",
            "sensor_offset", "sensor_tilt", "tire_damping", "tire_enveloping", "wheel_liftoff"]
@@ -120,7 +120,7 @@ def test_per_vehicle_speeds_and_start_positions_equal_one_run_each():
 
 
 def test_simulate_many_stacks_cases_into_one_call():
-    from halfcar.nonlinear import simulate_many
+    from halfcar.sim.effects_sim import simulate_many
 
     base = VehicleParams()
     vehicles = [base, base.replace(kfs=1.2e5), base.replace(br=4000.0)]

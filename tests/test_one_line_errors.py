@@ -9,9 +9,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from halfcar import bagio
 from halfcar.cli import main
-from halfcar.imu import ImuSeries
+from halfcar.io import bag_write
+from halfcar.sim.imu import ImuSeries
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIO = ROOT / "scenarios" / "suv_bump_10kmh.yaml"
@@ -26,7 +26,7 @@ def _one_line(err: str):
 def nan_bag(tmp_path):
     n = 100
     imu = ImuSeries(np.arange(n) / 10, np.full((n, 3), np.nan), np.full((n, 3), np.nan))
-    return bagio.write_imu_bag(tmp_path / "nan", imu)
+    return bag_write.write_imu_bag(tmp_path / "nan", imu)
 
 
 @pytest.mark.parametrize("cmd", [["fit"], ["compare", "--out", "OUT"]])
@@ -120,7 +120,7 @@ def test_permission_denied_is_one_line(tmp_path, capsys, monkeypatch):
 
 
 def test_numbers_written_1e6_are_numbers_in_node_parameters():
-    from halfcar.paramspec import ConfigError, as_number
+    from halfcar.common.node_parameters import ConfigError, as_number
     from halfcar_sim import config
 
     assert config.coerce("kft", "1e6") == 1e6

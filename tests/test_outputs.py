@@ -1,4 +1,4 @@
-"""Nothing lost: one rule for every output (halfcar.outputs) and every command that writes.
+"""Nothing lost: one rule for every output (halfcar.common.outputs) and every command that writes.
 
 Each test is a row of issue 12's fault matrix: on the old code it lost or mixed data.
 """
@@ -10,8 +10,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from halfcar import bagio, outputs
 from halfcar.cli import main
+from halfcar.common import outputs
+from halfcar.io import bag_format, bag_read, bag_write
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIO = ROOT / "scenarios" / "suv_bump_10kmh.yaml"
@@ -108,7 +109,7 @@ def test_convert_onto_its_own_input_keeps_the_input(victim, tmp_path, capsys):
         err = capsys.readouterr().err
         assert "even with --force" in err and "corrupt" not in err
     assert _snapshot(bag) == before
-    assert len(bagio.read_imu(bag)) == len(bagio.read_imu(victim))
+    assert len(bag_read.read_imu(bag)) == len(bag_read.read_imu(victim))
 
 
 def test_convert_of_a_truncated_bag_leaves_no_output(victim, tmp_path, capsys):
@@ -217,19 +218,19 @@ def test_lab_and_demo_refuse_an_existing_folder_without_force(tmp_path, capsys):
 # -- recordings that survive their recorder ---------------------------------------------------
 RECORDER = r"""
 import sys, time
-from halfcar import bagio
-from halfcar.imu import ImuSeries
+from halfcar.io import bag_format, bag_write
+from halfcar.sim.imu import ImuSeries
 import numpy as np
 path, storage = sys.argv[1], sys.argv[2]
-ts = bagio.typestore()
-with bagio.open_writer(path, storage) as w:
-    conn = w.add("/imu", bagio.IMU_TYPE)
+ts = bag_format.typestore()
+with bag_write.open_writer(path, storage) as w:
+    conn = w.add("/imu", bag_format.IMU_TYPE)
     i = 0
     while True:
         now = time.time_ns()
         imu = ImuSeries(np.array([0.0]), np.array([[float(i), 0.0, 9.81]]), np.zeros((1, 3)))
-        (_, msg), = list(bagio.imu_messages(imu, offset_ns=now))
-        w.write(conn, now, ts.serialize_cdr(msg, bagio.IMU_TYPE))
+        (_, msg), = list(bag_write.imu_messages(imu, offset_ns=now))
+        w.write(conn, now, ts.serialize_cdr(msg, bag_format.IMU_TYPE))
         i += 1
         if i == 20:
             print("recording", flush=True)
@@ -264,7 +265,7 @@ def test_sigkilled_recorder_loses_at_most_the_last_second(tmp_path, capsys, stor
     assert (bag / "metadata.yaml").is_file()  # written at start and at every commit
     assert main(["bag", "reindex", str(bag)]) == 0
     assert "reindexed" in capsys.readouterr().out
-    imu = bagio.read_imu(bag)
+    imu = bag_read.read_imu(bag)
     seq = imu.accel[:, 0]
     np.testing.assert_array_equal(seq, np.arange(len(seq)))  # every message up to the end
     last = int(imu.meta["bag_time_ns"][-1])
@@ -277,17 +278,17 @@ def test_force_replaces_a_dead_recordings_folder(tmp_path, capsys):
     (bag / "metadata.yaml").unlink()  # as if killed before its first commit
     assert main(["bag", "record", "--from-sim", "-o", str(bag), "--no-truth"]) == 2
     assert main(["bag", "record", "--from-sim", "-o", str(bag), "--no-truth", "--force"]) == 0
-    assert bagio.bag_info(bag).message_count > 0
+    assert bag_read.bag_info(bag).message_count > 0
 
 
 def test_python_api_keeps_its_overwrite_flag(tmp_path):
-    from halfcar.imu import ImuSeries
+    from halfcar.sim.imu import ImuSeries
 
     imu = ImuSeries(np.arange(3) / 10, np.zeros((3, 3)), np.zeros((3, 3)))
-    p = bagio.write_imu_bag(tmp_path / "b", imu)
-    with pytest.raises(bagio.BagError, match="overwrite=True"):
-        bagio.write_imu_bag(p, imu)
-    assert bagio.write_imu_bag(p, imu, overwrite=True) == p
+    p = bag_write.write_imu_bag(tmp_path / "b", imu)
+    with pytest.raises(bag_format.BagError, match="overwrite=True"):
+        bag_write.write_imu_bag(p, imu)
+    assert bag_write.write_imu_bag(p, imu, overwrite=True) == p
     assert os.path.isdir(p)
 
 
@@ -296,12 +297,12 @@ def test_reindex_of_a_damaged_mcap_is_one_line_or_a_bag(tmp_path, capsys):
     line naming the file, never a traceback."""
     import numpy as np
 
-    from halfcar import bagio
-    from halfcar.imu import ImuSeries
+    from halfcar.io import bag_read, bag_write
+    from halfcar.sim.imu import ImuSeries
 
     n = 200
     imu = ImuSeries(np.arange(n) / 100.0, np.tile([0.0, 0.0, 9.81], (n, 1)), np.zeros((n, 3)))
-    good = bagio.write_imu_bag(tmp_path / "good", imu, storage="mcap")
+    good = bag_write.write_imu_bag(tmp_path / "good", imu, storage="mcap")
     data = (good / "good.mcap").read_bytes()
     outcomes = {0}
     for k, pos in enumerate(range(9, len(data) - 16, max(1, len(data) // 40))):
@@ -316,7 +317,7 @@ def test_reindex_of_a_damaged_mcap_is_one_line_or_a_bag(tmp_path, capsys):
         if rc == 2:
             assert "Traceback" not in err and err.count("\n") == 1 and str(bag) in err, err
         else:  # reindexed: the bag opens and keeps what was intact before the damage
-            kept = sum(t.count for t in bagio.bag_info(bag).topics)
+            kept = sum(t.count for t in bag_read.bag_info(bag).topics)
             assert 0 <= kept <= n
             outcomes.add(kept)
     assert max(outcomes) == n  # damage in the summary section loses no message

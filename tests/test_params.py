@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from halfcar import VehicleParams
-from halfcar.params import PARAM_NAMES, ParameterError
+from halfcar.vehicle.params import PARAM_NAMES, ParameterError
 
 
 def test_table3_defaults():

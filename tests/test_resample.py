@@ -1,11 +1,11 @@
-"""Anti-aliased decimation (halfcar.resample) on series with known spectra and bad stamps."""
+"""Anti-aliased decimation (halfcar.io.resample) on series with known spectra and bad stamps."""
 
 import numpy as np
 import pytest
 
-from halfcar.imu import ImuSeries
-from halfcar.params import VehicleParams
-from halfcar.resample import analysis_rate, antialias_filter, decimate_imu, decimate_uniform
+from halfcar.io.resample import analysis_rate, antialias_filter, decimate_imu, decimate_uniform
+from halfcar.sim.imu import ImuSeries
+from halfcar.vehicle.params import VehicleParams
 
 
 def _series(t, z, gyro=None):

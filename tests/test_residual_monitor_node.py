@@ -2,7 +2,7 @@
 
 One node process (its model takes a couple of seconds to build) hears three
 10 Hz phone drives in turn, played from one rosbag2 written here from
-:func:`halfcar.fit.simulate_drive` with the phone's noise (gyro bias, jitter):
+:func:`halfcar.calibration.alignment.simulate_drive` with the phone's noise (gyro bias, jitter):
 the model's own vehicle, the same vehicle with a hidden 300 N Coulomb friction
 in both dampers, and one with half the model's damping. Each drive's stamps
 start again at 0 (a phone log restarted), so the node must reset between them.
@@ -19,12 +19,13 @@ import numpy as np
 import pytest
 from rosutil import BIN, TIMEOUT, Listener, NodeProcess, ros_env, stamp_ns
 
-from halfcar import VehicleParams, bagio
+from halfcar import VehicleParams
+from halfcar.calibration.alignment import simulate_drive
 from halfcar.effects import get_effect
-from halfcar.fit import simulate_drive
-from halfcar.imu import PHONE_NOISE
-from halfcar.road import ParabolicBump
-from halfcar.solver import DEFAULT_SPEED
+from halfcar.io import bag_format, bag_write
+from halfcar.roads.profiles import ParabolicBump
+from halfcar.sim.imu import PHONE_NOISE
+from halfcar.sim.solver import DEFAULT_SPEED
 
 rclpy = pytest.importorskip("rclpy")
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus  # noqa: E402
@@ -47,10 +48,10 @@ def drives(tmp_path_factory):
         vehicle, effects = cases[name]
         imu = simulate_drive(vehicle, ParabolicBump(), DEFAULT_SPEED, effects,
                              noise=PHONE_NOISE, seed=0)
-        msgs = list(bagio.imu_messages(imu))
+        msgs = list(bag_write.imu_messages(imu))
         stamps[name] = np.array([s for s, _ in msgs])
-        records += [("/imu", bagio.IMU_TYPE, k * GAP_NS + s, m) for s, m in msgs]
-    path = bagio.write_bag(tmp_path_factory.mktemp("monitor") / "three_drives", records)
+        records += [("/imu", bag_format.IMU_TYPE, k * GAP_NS + s, m) for s, m in msgs]
+    path = bag_write.write_bag(tmp_path_factory.mktemp("monitor") / "three_drives", records)
     return path, stamps
 
 

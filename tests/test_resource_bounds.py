@@ -11,8 +11,8 @@ import tracemalloc
 
 import pytest
 
-from halfcar.budget import BudgetError
 from halfcar.cli import main
+from halfcar.common.budget import BudgetError
 
 
 @pytest.mark.parametrize("argv, msg", [

@@ -5,7 +5,7 @@ import pytest
 import scipy.integrate
 import scipy.signal
 
-from halfcar.road import (
+from halfcar.roads.profiles import (
     ISO8608_GD_N0,
     ROAD_TYPES,
     CompositeRoad,

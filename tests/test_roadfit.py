@@ -12,11 +12,11 @@ from indep import CHAINS, Car, Effects, integrate, measure
 from indep.writer import write_bag
 from roadgen import ParabolaBump, TableHump
 
-from halfcar.bagio import read_imu
-from halfcar.fit import calibrate, drive_from_imu
-from halfcar.params import VehicleParams
-from halfcar.road import UnknownRoad, road_from_dict
-from halfcar.roadfit import FAMILIES, RoadModel, fit_road_shape
+from halfcar.calibration.fit import calibrate, fit_road_shape
+from halfcar.calibration.measured_drive import drive_from_imu
+from halfcar.io.bag_read import read_imu
+from halfcar.roads.profiles import FAMILIES, RoadModel, UnknownRoad, road_from_dict
+from halfcar.vehicle.params import VehicleParams
 
 SPEED = 5.0
 #: the scenario's vehicle: 10 % off the truth on the two fitted parameters
@@ -94,7 +94,7 @@ def test_a_flat_hump_is_named_and_sized(hump_drive):
     d = res.to_dict()
     assert d["road"]["type"] == "hump" and d["road_shape"]["family"] == "hump"
     # the calibrated experiment predicts with the fitted road, not the guess
-    from halfcar.experiment import Experiment
+    from halfcar.loop.experiment import Experiment
 
     assert Experiment(hump_drive, START, GUESS).calibrated(res).road is res.road
 

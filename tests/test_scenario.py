@@ -5,15 +5,15 @@ import math
 import pytest
 import yaml
 
-from halfcar.params import PARAM_NAMES, VehicleParams
-from halfcar.road import ParabolicBump
-from halfcar.scenario import (
+from halfcar.io.scenario import (
     ScenarioError,
     load_scenario,
     load_vehicle_yaml,
     scenario_from_dict,
     write_vehicle_yaml,
 )
+from halfcar.roads.profiles import ParabolicBump
+from halfcar.vehicle.params import PARAM_NAMES, VehicleParams
 
 FULL = {
     "vehicle": {"kfs": 90000.0, "bf": 4500},
@@ -116,7 +116,7 @@ def test_calibrated_vehicle_yaml_has_all_names_and_is_never_overwritten(tmp_path
 
 def test_calibrated_yaml_with_effects_is_read_by_the_doe_and_by_compare(tmp_path):
     from halfcar.doe.vehicle import load_vehicle
-    from halfcar.scenario import load_calibrated_effects
+    from halfcar.io.scenario import load_calibrated_effects
 
     v = VehicleParams(kfs=111111.0)
     p = write_vehicle_yaml(v, tmp_path / "cal.yaml", extra={
@@ -128,7 +128,7 @@ def test_calibrated_yaml_with_effects_is_read_by_the_doe_and_by_compare(tmp_path
 
 def test_numbers_written_1e6_are_numbers(tmp_path):
     """YAML 1.1 reads ``1e6`` (no dot) as a string; a scenario means the number."""
-    from halfcar.scenario import load_scenario
+    from halfcar.io.scenario import load_scenario
 
     p = tmp_path / "s.yaml"
     p.write_text("vehicle: {kft: 1e6, kfs: 6.6E+4}\nspeed: 1.27\nroad: {type: bump}\n")
@@ -140,7 +140,7 @@ def test_numbers_written_1e6_are_numbers(tmp_path):
 
 
 def test_bytes_that_are_not_text_name_the_file(tmp_path):
-    from halfcar.scenario import load_scenario
+    from halfcar.io.scenario import load_scenario
 
     p = tmp_path / "s.yaml"
     p.write_bytes(b"speed: 1.27\n\xff\xfe\x00road: x\n")
@@ -149,7 +149,7 @@ def test_bytes_that_are_not_text_name_the_file(tmp_path):
 
 
 def test_effect_files_without_effects_are_said_not_ignored(tmp_path):
-    from halfcar.scenario import load_scenario
+    from halfcar.io.scenario import load_scenario
 
     (tmp_path / "mine.py").write_text("# no effects here\n")
     p = tmp_path / "s.yaml"

@@ -1,4 +1,5 @@
-"""The IMU's signal chain (halfcar.sensor) and a diagnosis that does not mistake it for a tyre.
+"""The IMU's signal chain (halfcar.sim.sensor_chain) and a diagnosis that does not mistake it for a
+tyre.
 
 The diagnosis tests generate phone-like drives (a 2nd-order low-pass near 20 Hz, stamp
 jitter and latency, dropped samples, a gyro bias) that the diagnosis is not told about:
@@ -11,15 +12,16 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from hidden_cases import HiddenCase, make_drive
 
 from halfcar import VehicleParams
-from halfcar.diagnose import diagnose
-from halfcar.fit import calibrate, simulate_drive
-from halfcar.imu import PHONE_NOISE
-from halfcar.road import ParabolicBump
-from halfcar.scenario import ScenarioError, scenario_from_dict
-from halfcar.sensor import SensorChain, SensorError, lowpass, sense
-from halfcar.validation import HiddenCase, make_drive
+from halfcar.analysis.diagnose import diagnose
+from halfcar.calibration.alignment import simulate_drive
+from halfcar.calibration.fit import calibrate
+from halfcar.io.scenario import ScenarioError, scenario_from_dict
+from halfcar.roads.profiles import ParabolicBump
+from halfcar.sim.imu import PHONE_NOISE
+from halfcar.sim.sensor_chain import SensorChain, SensorError, lowpass, sense
 
 CHAIN = SensorChain(cutoff_hz=20.0, order=2, latency=0.01, gyro_bias=(0.0, 0.004, 0.0))
 NOISE = replace(PHONE_NOISE, jitter_std=0.004, drop_probability=0.05)

@@ -5,10 +5,10 @@ import math
 import numpy as np
 import pytest
 
-from halfcar.model import REST_FRACTION, SETTLED_FRACTION, decay_rates, modes, settle_time
-from halfcar.params import VehicleParams
-from halfcar.road import ParabolicBump
-from halfcar.solver import simulate
+from halfcar.roads.profiles import ParabolicBump
+from halfcar.sim.solver import simulate
+from halfcar.vehicle.model import REST_FRACTION, SETTLED_FRACTION, decay_rates, modes, settle_time
+from halfcar.vehicle.params import VehicleParams
 
 
 def _quarter_body(m=400.0, k=2.0e4, c=2.0e3):

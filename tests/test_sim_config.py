@@ -12,8 +12,8 @@ import pytest
 import yaml
 
 from halfcar import ParabolicBump, VehicleParams, simulate
-from halfcar.params import PARAM_NAMES
-from halfcar.road import ISO8608Road, Sine, Step
+from halfcar.roads.profiles import ISO8608Road, Sine, Step
+from halfcar.vehicle.params import PARAM_NAMES
 from halfcar_sim import config as C
 from halfcar_sim.plan import Pacer, Schedule, compute_drive, split_ns, stamp_ns
 

@@ -13,7 +13,7 @@ import pytest
 from rosutil import Listener, NodeProcess, stamp_ns
 
 from halfcar import GRAVITY, ImuMount, ImuNoise, ParabolicBump, VehicleParams, simulate
-from halfcar.imu import synthesize_imu
+from halfcar.sim.imu import synthesize_imu
 
 rclpy = pytest.importorskip("rclpy")
 from geometry_msgs.msg import AccelStamped, TwistStamped, Vector3Stamped  # noqa: E402

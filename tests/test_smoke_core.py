@@ -9,7 +9,7 @@ from halfcar import VehicleParams, simulate
 
 
 def test_core_never_imports_rclpy():
-    code = ("import sys, halfcar, halfcar.cli, halfcar.solver, halfcar.imu; "
+    code = ("import sys, halfcar, halfcar.cli, halfcar.sim.solver, halfcar.sim.imu; "
             "sys.exit(1 if 'rclpy' in sys.modules else 0)")
     assert subprocess.run([sys.executable, "-c", code]).returncode == 0
 

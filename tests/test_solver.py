@@ -6,7 +6,7 @@ from reference_model import first_order, random_vehicles
 from scipy.integrate import solve_ivp
 
 from halfcar import VehicleParams
-from halfcar.road import (
+from halfcar.roads.profiles import (
     CompositeRoad,
     FlatHump,
     ISO8608Road,
@@ -18,7 +18,7 @@ from halfcar.road import (
     Step,
     wheel_inputs,
 )
-from halfcar.solver import (
+from halfcar.sim.solver import (
     DEFAULT_SPEED,
     _forcing,
     _run_blocked,
@@ -167,7 +167,7 @@ def test_blocked_recursion_equals_plain_loop(n):
 
 
 def _state_space(vehicles):
-    from halfcar.model import state_space
+    from halfcar.vehicle.model import state_space
 
     return state_space(vehicles)
 
@@ -348,7 +348,7 @@ def test_oversampled_run_keeps_only_output_samples():
 
 def test_simulate_road_with_one_track_per_vehicle_equals_separate_runs():
     # The entry for tools that place the tyres themselves (a speed scan, aligned fits).
-    from halfcar.solver import simulate_road, time_grid
+    from halfcar.sim.solver import simulate_road, time_grid
 
     road = CompositeRoad((ParabolicBump(start=2.0), Step(0.02, at=3.0)))
     speeds = np.array([1.1, 2.3, 4.0])

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from halfcar.sparse import axle_residual_forces, explain_residual, stlsq
+from halfcar.analysis.sparse_terms import axle_residual_forces, explain_residual, stlsq
 
 
 def _motion(seed=0, n=600):
@@ -24,7 +24,7 @@ def test_stlsq_recovers_sparse_polynomial_exactly():
 
 @pytest.mark.parametrize(("term", "coef"), [("sign(v)", 250.0), ("d^3", 4e7), ("v", 800.0)])
 def test_explain_residual_names_the_hidden_rear_force(term, coef):
-    from halfcar.sparse import CANDIDATES
+    from halfcar.analysis.sparse_terms import CANDIDATES
 
     _, d, v = _motion()
     rear = coef * CANDIDATES[term][0](d, v) + np.random.default_rng(1).normal(0, 2.0, d.size)

@@ -13,12 +13,12 @@ import pytest
 from indep import CHAINS, Car, Effects, integrate, measure
 from roadgen import ParabolaBump, write_drive_bag
 
-from halfcar.bagio import read_imu
-from halfcar.fit import FitError, calibrate, drive_from_imu
-from halfcar.measured import drive_effects
-from halfcar.params import VehicleParams
-from halfcar.road import ParabolicBump
-from halfcar.speedprofile import SpeedProfile, read_speed_profile, speed_effect
+from halfcar.calibration.fit import calibrate
+from halfcar.calibration.measured_drive import FitError, drive_effects, drive_from_imu
+from halfcar.calibration.speed_profile import SpeedProfile, read_speed_profile, speed_effect
+from halfcar.io.bag_read import read_imu
+from halfcar.roads.profiles import ParabolicBump
+from halfcar.vehicle.params import VehicleParams
 
 DECEL, T_BUMP, DURATION, V_BUMP = 1.0, 1.2, 3.0, 6.8
 START = VehicleParams().replace(kfs=110_000.0, bf=4_500.0)
@@ -136,7 +136,7 @@ def test_fit_and_compare_read_the_bags_speed(braking):
 def test_compare_follows_the_measured_speed_given_its_effects(braking):
     """compare() on a drive with a measured speed: the model and the alignment both follow
     it (drive_effects inside compare; passing its effects too changes nothing)."""
-    from halfcar.compare import compare
+    from halfcar.analysis.compare import compare
 
     _, _, prof, drive = braking
     d = drive.with_speed_profile(prof)
@@ -153,7 +153,7 @@ def test_compare_follows_the_measured_speed_given_its_effects(braking):
 
 
 def test_auto_smoothing_keeps_the_differentiated_noise_small():
-    from halfcar.speedprofile import ACCEL_NOISE, auto_smoothing
+    from halfcar.calibration.speed_profile import ACCEL_NOISE, auto_smoothing
 
     rng = np.random.default_rng(4)
     t = np.arange(0.0, 30.0, 0.1)

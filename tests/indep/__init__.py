@@ -1,7 +1,7 @@
 """An independent drive generator: a test set the diagnosis did not make.
 
-Written apart from ``halfcar.effects``, ``halfcar.solver``, ``halfcar.nonlinear`` and
-``halfcar.imu``: nothing in :mod:`indep.car`, :mod:`indep.effects`, :mod:`indep.sensor`,
+Written apart from ``halfcar.effects``, ``halfcar.sim.solver``, ``halfcar.sim.effects_sim`` and
+``halfcar.sim.imu``: nothing in :mod:`indep.car`, :mod:`indep.effects`, :mod:`indep.sensor`,
 :mod:`indep.writer` or :mod:`indep.cases` imports ``halfcar``. What is shared with the project
 is only the *physics* (the paper's Table 3 and its corrected eqs. 1-4) and the file formats
 (rosbag2 ``sensor_msgs/Imu`` in REP-103, the scenario YAML of docs/scenario.md), both read

@@ -1,6 +1,7 @@
 """The 4-DOF half car in absolute coordinates with gravity, and its own integrator.
 
-Independent of ``halfcar.model`` / ``halfcar.solver`` / ``halfcar.nonlinear``: written from
+Independent of ``halfcar.vehicle.model`` / ``halfcar.sim.solver`` / ``halfcar.sim.effects_sim``:
+written from
 the paper (Otkur et al., Table 3; eqs. 1-4 with the two corrections of the project's README:
 the tyre is a spring ``+k_t (x - u)``, and eq. 4's ``l_2`` is ``l_r``).
 

@@ -1,6 +1,6 @@
 """The independent hit-rate set: drives, their answer key, and what the data can show.
 
-Independent of ``halfcar.validation``: the effects, magnitudes, speeds, sensor chains and
+Independent of ``hidden_cases``: the effects, magnitudes, speeds, sensor chains and
 scenario errors are chosen here from the physics. A :class:`Case` builds its drive with
 :func:`build` (a bag and a scenario on disk) and says, from the generator alone, whether its
 effect is identifiable from such data (:func:`identifiability`).

@@ -1,6 +1,6 @@
 """A phone-like IMU chain of its own: what the sensor makes of the car's motion.
 
-Independent of ``halfcar.imu`` (and of the project's sensor model): the rigid-body kinematics
+Independent of ``halfcar.sim.imu`` (and of the project's sensor model): the rigid-body kinematics
 at the lever arm are written here, exact in the pitch angle, and the chain is
 
 1. the specific force and angular rate at the IMU point, in the IMU's (tilted) frame;

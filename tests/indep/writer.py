@@ -1,6 +1,6 @@
 """Write a generated drive in the forms the tools take: a rosbag2 and a scenario YAML.
 
-Independent of ``halfcar.bagio``: plain ``rosbags`` (Jazzy typestore, sqlite3 storage), one
+Independent of ``halfcar.io.bag_read``: plain ``rosbags`` (Jazzy typestore, sqlite3 storage), one
 ``sensor_msgs/msg/Imu`` topic, header stamps on a wall-clock epoch as a phone's are. The
 scenario follows docs/scenario.md and says only what a user would know: a datasheet vehicle
 (somewhat off the truth), a GPS speed, the bump, the nominal rate, a level mount at the CoG.

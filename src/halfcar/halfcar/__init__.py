@@ -10,13 +10,18 @@ The top-level names are loaded on first use (PEP 562), so ``import halfcar`` and
 from importlib import import_module
 
 _LAZY = {
-    "ImuMount": ".imu", "ImuNoise": ".imu", "ImuSeries": ".imu", "synthesize_imu": ".imu",
-    "GRAVITY": ".params", "ParameterError": ".params", "VehicleParams": ".params",
-    "Response": ".response",
-    "ISO8608Road": ".road", "ParabolicBump": ".road", "Sine": ".road", "Step": ".road",
-    "CompositeRoad": ".road", "FlatHump": ".road", "Pothole": ".road", "Ramp": ".road",
-    "RoundCushion": ".road",
-    "DEFAULT_SPEED": ".solver", "simulate": ".solver", "simulate_inputs": ".solver",
+    "GRAVITY": "halfcar.vehicle.params", "ParameterError": "halfcar.vehicle.params",
+    "VehicleParams": "halfcar.vehicle.params",
+    "ImuMount": "halfcar.sim.imu", "ImuNoise": "halfcar.sim.imu", "ImuSeries": "halfcar.sim.imu",
+    "synthesize_imu": "halfcar.sim.imu",
+    "Response": "halfcar.sim.response",
+    "DEFAULT_SPEED": "halfcar.sim.solver", "simulate": "halfcar.sim.solver",
+    "simulate_inputs": "halfcar.sim.solver",
+    "CompositeRoad": "halfcar.roads.profiles", "FlatHump": "halfcar.roads.profiles",
+    "ISO8608Road": "halfcar.roads.profiles", "ParabolicBump": "halfcar.roads.profiles",
+    "Pothole": "halfcar.roads.profiles", "Ramp": "halfcar.roads.profiles",
+    "RoundCushion": "halfcar.roads.profiles", "Sine": "halfcar.roads.profiles",
+    "Step": "halfcar.roads.profiles",
 }
 
 __all__ = sorted(_LAZY)
@@ -26,7 +31,7 @@ def __getattr__(name):
     module = _LAZY.get(name)
     if module is None:
         raise AttributeError(f"module 'halfcar' has no attribute {name!r}")
-    value = getattr(import_module(module, __name__), name)
+    value = getattr(import_module(module), name)
     globals()[name] = value
     return value
 

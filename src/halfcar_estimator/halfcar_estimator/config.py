@@ -18,9 +18,7 @@ from dataclasses import dataclass
 
 from scipy.spatial.transform import Rotation
 
-from halfcar.estimation import CONVENTIONS, FILTERS, EstimatorConfig, ModelFilterConfig
-from halfcar.params import PARAM_DESCRIPTIONS, PARAM_NAMES, PARAM_UNITS, VehicleParams
-from halfcar.paramspec import (
+from halfcar.common.node_parameters import (
     RELIABILITIES,
     ConfigError,
     Schema,
@@ -31,6 +29,8 @@ from halfcar.paramspec import (
     positive,
     topic_name,
 )
+from halfcar.estimation import CONVENTIONS, FILTERS, EstimatorConfig, ModelFilterConfig
+from halfcar.vehicle.params import PARAM_DESCRIPTIONS, PARAM_NAMES, PARAM_UNITS, VehicleParams
 
 _pos, _nonneg, _finite, _int_pos, _topic = positive, nonnegative, finite, int_positive, topic_name
 

@@ -62,7 +62,7 @@ _VALUES = struct.Struct("<37d")  # orientation, its covariance, gyro, cov, accel
 
 def _imu_cdr_one(b):
     """``(sample, stamp_ns)`` of one little-endian CDR ``sensor_msgs/Imu``, or None for
-    another layout. The layout is :func:`halfcar.bagio.decode_stamped`'s (37 doubles after
+    another layout. The layout is :func:`halfcar.io.bag_format.decode_stamped`'s (37 doubles after
     the header, 8-aligned); for one message struct is ~20x cheaper than numpy records."""
     if len(b) < 16 or b[0] != 0 or b[1] != 1:
         return None
@@ -81,7 +81,7 @@ def imu_cdr_to_arrays(raw: list) -> tuple[list, list]:
     ``([(t, accel, gyro, orientation or None), ...], [stamp in ns, ...])``.
 
     A few messages are unpacked one by one (struct); more in one vectorised decode
-    (:func:`halfcar.bagio.decode_stamped`, the reader of these bytes) when they share a
+    (:func:`halfcar.io.bag_format.decode_stamped`, the reader of these bytes) when they share a
     layout; rclpy's deserialiser takes any other. Building rclpy's Python message objects
     was most of what an Imu callback cost.
     """
@@ -91,7 +91,7 @@ def imu_cdr_to_arrays(raw: list) -> tuple[list, list]:
             return [o[0] for o in one], [o[1] for o in one]
         dec = None
     else:
-        from halfcar.bagio import decode_stamped
+        from halfcar.io.bag_format import decode_stamped
 
         dec = decode_stamped([bytes(r) for r in raw], 37)
     if dec is None:
@@ -116,7 +116,7 @@ def ns_to_stamp(ns: int) -> Time:
 
 
 def imu_series_messages(imu, frame_id: str | None = None, with_covariance: bool = True):
-    """``sensor_msgs/Imu`` messages of an :class:`halfcar.imu.ImuSeries` (in its order)."""
+    """``sensor_msgs/Imu`` messages of an :class:`halfcar.sim.imu.ImuSeries` (in its order)."""
     out = []
     frame = frame_id or imu.frame_id
     noise = imu.meta.get("noise")

@@ -5,8 +5,8 @@ Every ROS parameter of ``halfcar_estimator/residual_monitor`` is one
 from this table and passes every proposed change (the command line's too) to
 :func:`check_update`, which only validates (cheap: it loads the vehicle file and
 looks the effect names up). :func:`build_monitor` then runs the model
-(:func:`halfcar.monitor.predict_channels` and the signatures; about a second)
-and returns the :class:`halfcar.monitor.ResidualMonitor`. :func:`status_values`
+(:func:`halfcar.analysis.residual_monitor.predict_channels` and the signatures; about a second)
+and returns the :class:`halfcar.analysis.residual_monitor.ResidualMonitor`. :func:`status_values`
 is the ``/diagnostics`` key-value content of a status.
 """
 
@@ -16,12 +16,12 @@ import math
 from collections.abc import Mapping
 from dataclasses import fields
 
-from halfcar.params import VehicleParams
-from halfcar.paramspec import RELIABILITIES, ConfigError, Schema, Spec
-from halfcar.paramspec import int_positive as _int_pos
-from halfcar.paramspec import positive as _pos
-from halfcar.paramspec import topic_name as _topic
-from halfcar.solver import DEFAULT_SPEED
+from halfcar.common.node_parameters import RELIABILITIES, ConfigError, Schema, Spec
+from halfcar.common.node_parameters import int_positive as _int_pos
+from halfcar.common.node_parameters import positive as _pos
+from halfcar.common.node_parameters import topic_name as _topic
+from halfcar.sim.solver import DEFAULT_SPEED
+from halfcar.vehicle.params import VehicleParams
 
 #: Vehicle parameters fitted as a mismatch before any effect is blamed (default).
 MISMATCH_DEFAULT = ("kfs", "krs", "bf", "br")
@@ -136,7 +136,7 @@ def calibrated_effects(path: str) -> list:
     if not path:
         return []
     from halfcar import effects
-    from halfcar.scenario import load_calibrated_effects
+    from halfcar.io.scenario import load_calibrated_effects
 
     try:
         found = load_calibrated_effects(path)
@@ -146,13 +146,14 @@ def calibrated_effects(path: str) -> list:
 
 
 def build_monitor(values: Mapping[str, object]):
-    """The :class:`halfcar.monitor.ResidualMonitor` for a set of values (runs the model).
+    """The :class:`halfcar.analysis.residual_monitor.ResidualMonitor` for a set of values (runs the
+    model).
 
     The vehicle YAML's calibrated effects are in the model (:func:`calibrated_effects`), so
     the monitor names only what the calibration did not already add.
     """
-    from halfcar.monitor import model_monitor
-    from halfcar.road import ParabolicBump
+    from halfcar.analysis.residual_monitor import model_monitor
+    from halfcar.roads.profiles import ParabolicBump
 
     v = validate(values)
     return model_monitor(
@@ -167,7 +168,7 @@ def build_monitor(values: Mapping[str, object]):
 
 def status_values(status, monitor, counters: Mapping[str, int],
                   parameter_step: float = 0.1) -> dict[str, str]:
-    """``/diagnostics`` key-values of a :class:`halfcar.monitor.MonitorStatus`.
+    """``/diagnostics`` key-values of a :class:`halfcar.analysis.residual_monitor.MonitorStatus`.
 
     ``parameter_fit`` gives the fitted relative mismatch of each vehicle parameter
     (``bf=-46%``: the data look like 46 % less front damping than the model's).

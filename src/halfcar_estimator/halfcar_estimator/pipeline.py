@@ -17,7 +17,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from halfcar.estimation import Estimate, Flags, calibrate_mount, make_estimator, to_rep103
-from halfcar.imu import ImuSeries
+from halfcar.sim.imu import ImuSeries
 
 from . import config as cfgmod
 
@@ -179,7 +179,7 @@ class EstimatorPipeline:
         self.estimator.convention = new["convention"]
 
     def set_tf_mount(self, mount) -> None:
-        """Use the mount looked up from TF (an :class:`~halfcar.imu.ImuMount`, e.g. from
+        """Use the mount looked up from TF (an :class:`~halfcar.sim.imu.ImuMount`, e.g. from
         :func:`halfcar.estimation.mount_from_transform`) instead of the ``mount.*``
         parameters: its rotation, and for the model filter its lever arm (which then
         replaces ``lever_arm.*``). A start-up calibration still overrides the rotation."""

@@ -1,6 +1,6 @@
 """``ros2 run halfcar_estimator residual_monitor``: model-vs-measurement residual, online.
 
-A thin adapter of :class:`halfcar.monitor.ResidualMonitor` (built by
+A thin adapter of :class:`halfcar.analysis.residual_monitor.ResidualMonitor` (built by
 :func:`halfcar_estimator.monitor_config.build_monitor`; parameters:
 :data:`halfcar_estimator.monitor_config.SPECS`). It subscribes the raw IMU
 (gravity included), runs the calibrated model alongside it, aligned to the bump,

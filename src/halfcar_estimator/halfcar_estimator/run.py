@@ -30,10 +30,10 @@ def run_node(name: str, make_node: Callable[[], object], args=None,
 
     ``executor`` is ``"single"`` (rclpy's SingleThreadedExecutor) or ``"events"``
     (EventsExecutor where available). ``--help`` prints the parameters of ``schema`` (a
-    halfcar.paramspec.Schema) and exits without starting the node.
+    halfcar.common.node_parameters.Schema) and exits without starting the node.
     """
     args = sys.argv if args is None else args
-    from halfcar.paramspec import node_help, wants_help
+    from halfcar.common.node_parameters import node_help, wants_help
 
     if wants_help(args):
         if schema is None:  # this package's two nodes

@@ -50,7 +50,7 @@ from std_srvs.srv import Trigger
 
 from halfcar.doe.settings import DEFAULTS, config_from_settings
 from halfcar.doe.study import Cancelled, RunControl, run_study
-from halfcar.params import PARAM_NAMES
+from halfcar.vehicle.params import PARAM_NAMES
 
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -221,7 +221,7 @@ class OptimizerNode(Node):
 
 
 def main(args=None):
-    from halfcar.paramspec import node_help, wants_help
+    from halfcar.common.node_parameters import node_help, wants_help
 
     if wants_help(sys.argv if args is None else args):  # never starts the node
         print(node_help("optimizer", "halfcar_optimizer",

@@ -43,7 +43,7 @@
     imu.yaw: 0.0                # rad
     imu.with_orientation: false
 
-    # A phone in a cup holder (halfcar.imu.PHONE_NOISE); set all to 0 for a perfect IMU.
+    # A phone in a cup holder (halfcar.sim.imu.PHONE_NOISE); set all to 0 for a perfect IMU.
     noise.accel_std: 0.03       # m/s^2 (default 0)
     noise.gyro_std: 0.003       # rad/s (default 0)
     noise.accel_bias.x: 0.0     # m/s^2

@@ -2,7 +2,7 @@
 
 The bag bytes are CDR exactly as rclpy serialises them (tested), so messages go
 out and come in serialized: no per-message conversion. Every decision about what
-to play when is made in the pure :mod:`halfcar.bagplay`.
+to play when is made in the pure :mod:`halfcar.io.bag_play`.
 """
 
 from __future__ import annotations
@@ -24,8 +24,8 @@ from rclpy.qos import (
     ReliabilityPolicy,
 )
 
-from halfcar import bagio
-from halfcar.bagplay import PlayOptions, PlayReport, wall_offsets
+from halfcar.io import bag_format, bag_read, bag_write
+from halfcar.io.bag_play import PlayOptions, PlayReport, wall_offsets
 
 IGNORED_TOPICS = ("/rosout", "/parameter_events")
 
@@ -84,20 +84,20 @@ class _Pause:
 def play(bag, options: PlayOptions, report: PlayReport | None = None) -> int:
     """Publish the messages of ``bag`` into the ROS graph; returns the number published.
 
-    ``report`` (a :class:`halfcar.bagplay.PlayReport`), when given, is filled with what
+    ``report`` (a :class:`halfcar.io.bag_play.PlayReport`), when given, is filled with what
     was published, late, failed or left unacknowledged (see its ``problems``).
     """
     report = PlayReport(options.rate) if report is None else report
     from rosgraph_msgs.msg import Clock
     from std_srvs.srv import Trigger
 
-    info = bagio.bag_info(bag)
+    info = bag_read.bag_info(bag)
     conns = [t for t in info.topics if t.name not in IGNORED_TOPICS]
     if options.topics:
-        wanted = {bagio.normalize_topic(t) for t in options.topics}
+        wanted = {bag_format.normalize_topic(t) for t in options.topics}
         missing = wanted - {t.name for t in conns}
         if missing:
-            raise bagio.BagError(f"{info.path}: topic {', '.join(sorted(missing))} not in the "
+            raise bag_format.BagError(f"{info.path}: topic {', '.join(sorted(missing))} not in the "
                                  "bag; topics present: "
                                  + ", ".join(f"{t.name} ({t.msgtype})" for t in info.topics))
         conns = [t for t in conns if t.name in wanted]
@@ -113,7 +113,7 @@ def play(bag, options: PlayOptions, report: PlayReport | None = None) -> int:
         return 0
 
     def rows():  # streamed from the bag each pass: memory stays flat for long drives
-        for c, tb, data in bagio.iter_messages(info.path, names, raw=True, start_ns=start_ns,
+        for c, tb, data in bag_read.iter_messages(info.path, names, raw=True, start_ns=start_ns,
                                                stop_ns=stop_ns):
             yield c.topic, tb, data
 
@@ -256,7 +256,7 @@ def record(path, topics=None, *, storage="sqlite3", duration=None, count=None, i
         first = [None]
         last = [None]
         total = [0]
-        with bagio.open_writer(path, storage, overwrite=overwrite, qos_depth=depth) as w:
+        with bag_write.open_writer(path, storage, overwrite=overwrite, qos_depth=depth) as w:
             for name, mt in types.items():
                 conn = w.add(name, mt)
                 counts[name] = 0
@@ -298,14 +298,14 @@ def record(path, topics=None, *, storage="sqlite3", duration=None, count=None, i
 
 def _discover(node, topics, wait_timeout) -> dict[str, str]:
     """Wait until the wanted topics are visible in the graph; ``{topic: type}``."""
-    wanted = None if topics is None else [bagio.normalize_topic(t) for t in topics]
+    wanted = None if topics is None else [bag_format.normalize_topic(t) for t in topics]
     deadline = time.monotonic() + wait_timeout
     grace = None
     while True:
         graph = {n: t[0] for n, t in node.get_topic_names_and_types() if t}
         if wanted is None:
             found = {n: t for n, t in graph.items()
-                     if n == "/imu" or n.startswith(bagio.TRUTH_PREFIX + "/")}
+                     if n == "/imu" or n.startswith(bag_format.TRUTH_PREFIX + "/")}
             if "/imu" in found:
                 # the truth publishers of the same node show up within moments
                 grace = grace or time.monotonic() + 1.0

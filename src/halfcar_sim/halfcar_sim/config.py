@@ -8,7 +8,7 @@ functions are what the tests call without rclpy.
 
 A complete, validated set of values becomes a :class:`SimConfig`
 (:func:`build_config`), which holds the core's objects: the
-:class:`halfcar.VehicleParams`, the road (:func:`halfcar.road.road_from_dict`),
+:class:`halfcar.VehicleParams`, the road (:func:`halfcar.roads.profiles.road_from_dict`),
 the :class:`halfcar.ImuMount` and :class:`halfcar.ImuNoise`.
 
 Units are SI (m, s, rad, Hz); mount angles are radians, REP-103 (x forward,
@@ -20,9 +20,7 @@ from __future__ import annotations
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 
-from halfcar.imu import ImuMount, ImuNoise
-from halfcar.params import PARAM_DESCRIPTIONS, PARAM_NAMES, PARAM_UNITS, VehicleParams
-from halfcar.paramspec import (
+from halfcar.common.node_parameters import (
     RELIABILITIES,
     ConfigError,
     Schema,
@@ -35,8 +33,10 @@ from halfcar.paramspec import (
     positive,
     probability,
 )
-from halfcar.road import ISO8608_GD_N0, Road, road_from_dict
-from halfcar.solver import DEFAULT_SPEED
+from halfcar.roads.profiles import ISO8608_GD_N0, Road, road_from_dict
+from halfcar.sim.imu import ImuMount, ImuNoise
+from halfcar.sim.solver import DEFAULT_SPEED
+from halfcar.vehicle.params import PARAM_DESCRIPTIONS, PARAM_NAMES, PARAM_UNITS, VehicleParams
 
 ROAD_TYPES = ("bump", "step", "sine", "iso8608")
 STAMP_ORIGINS = ("wall", "zero")
@@ -204,8 +204,8 @@ def check_budget(values, params, road) -> None:
     rate, so ``speed=1e-6`` or ``duration=1e5`` is refused here, in the parameter callback,
     with a reason, instead of dying in it (MemoryError) or blocking the node for seconds.
     """
-    from halfcar.budget import BudgetError
     from halfcar.cli.simulate import check_request
+    from halfcar.common.budget import BudgetError
 
     d = values["duration"]
     try:

@@ -266,7 +266,7 @@ class SimulatorNode(Node):
 def main(args=None) -> int:
     """Console-script entry point; ``args`` default to ``sys.argv`` (``--ros-args ...``)."""
     args = sys.argv if args is None else args
-    from halfcar.paramspec import node_help, wants_help
+    from halfcar.common.node_parameters import node_help, wants_help
 
     if wants_help(args):  # never starts the node
         print(node_help("simulator", "halfcar_sim", cfgmod.SCHEMA.help_rows(),

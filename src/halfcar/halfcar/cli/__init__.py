@@ -90,7 +90,7 @@ def describe_os_error(exc: OSError) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from .. import outputs
+    from halfcar.common import outputs
 
     argv = sys.argv[1:] if argv is None else list(argv)
     parser = build_parser(argv)

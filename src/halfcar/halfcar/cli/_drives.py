@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from ..cli import UserError
+from halfcar.cli import UserError
 
 
 def add_drive_arguments(p, *, many: bool):
@@ -40,10 +40,11 @@ def event_drives(args, imu, bag, scenario):
     """The drives of the events chosen by ``--event``/``--events`` in one long recording.
 
     The speed of each event comes from the bag's speed topic, else from its axle delay, else
-    from the scenario (halfcar.events); each event window is decimated to the analysis rate.
+    from the scenario (halfcar.analysis.events); each event window is decimated to the analysis
+    rate.
     """
-    from ..events import event_drive, find_events, select_events
-    from ..speedprofile import read_speed_profile
+    from halfcar.analysis.events import event_drive, find_events, select_events
+    from halfcar.calibration.speed_profile import read_speed_profile
 
     speed = read_speed_profile(bag, offset_ns=imu.meta.get("time_offset_ns", 0))
     events = find_events(imu, speed=speed, vehicle=scenario.vehicle,
@@ -66,15 +67,16 @@ def event_drives(args, imu, bag, scenario):
 
 
 def load_drives(args, scenario, effects):
-    """Drives from bags or a simulation, as :class:`halfcar.fit.Drive` objects."""
-    from ..fit import simulate_drive
-    from ..imu import PHONE_NOISE
+    """Drives from bags or a simulation, as :class:`halfcar.calibration.measured_drive.Drive`
+    objects."""
+    from halfcar.calibration.alignment import simulate_drive
+    from halfcar.sim.imu import PHONE_NOISE
 
     bags = args.bags if isinstance(args.bags, list) else ([args.bags] if args.bags else [])
     if args.sim and bags:
         raise UserError("give either BAG or --sim, not both")
     if args.sim:
-        from .simulate import parse_overrides
+        from halfcar.cli.simulate import parse_overrides
 
         truth = scenario.vehicle.replace(**parse_overrides(args.sim_set))
         imu = simulate_drive(truth, scenario.road, scenario.speed, effects,
@@ -88,9 +90,9 @@ def load_drives(args, scenario, effects):
         if not bag.exists():
             raise UserError(f"bag not found: {bag}")
     try:
-        from ..bagio import read_imu
+        from halfcar.io.bag_read import read_imu
     except ImportError:
-        raise UserError("reading bags needs halfcar.bagio, which this build does not have; "
+        raise UserError("reading bags needs halfcar.io.bag_read, which this build does not have; "
                         "use --sim") from None
     topic = args.topic or scenario.imu.topic
     drives = []
@@ -116,13 +118,14 @@ def load_drives(args, scenario, effects):
 
 
 def _with_measured_speed(args, drive, bag, imu):
-    """The drive with the bag's measured speed (halfcar.speedprofile) as an input of the
+    """The drive with the bag's measured speed (halfcar.calibration.speed_profile) as an input of
+    the
     model, when the bag has a speed topic covering the drive and --constant-speed is not
     given; says which it used."""
     if getattr(args, "constant_speed", False) or getattr(args, "estimator", False):
         return drive
-    from ..bagio import BagError
-    from ..speedprofile import read_speed_profile
+    from halfcar.calibration.speed_profile import read_speed_profile
+    from halfcar.io.bag_format import BagError
 
     try:
         prof = read_speed_profile(bag, offset_ns=imu.meta.get("time_offset_ns", 0))
@@ -154,12 +157,12 @@ def _require_finite(bag, imu):
 
 
 def _to_drive(args, imu, scenario, name):
-    from ..fit import drive_from_estimate_series, drive_from_imu
+    from halfcar.calibration.measured_drive import drive_from_estimate_series, drive_from_imu
 
     if not getattr(args, "estimator", False):
         return drive_from_imu(imu, scenario.speed, name=name)
     try:
-        from ..estimation import PitchEstimator
+        from halfcar.estimation import PitchEstimator
     except ImportError:
         raise UserError("--estimator needs halfcar.estimation, which this build does not have") \
             from None
@@ -168,16 +171,17 @@ def _to_drive(args, imu, scenario, name):
 
 
 def check_outputs(outputs, inputs, force: bool):
-    """Claim the outputs before any work (halfcar.outputs): never an input, around or inside
+    """Claim the outputs before any work (halfcar.common.outputs): never an input, around or inside
     one; an existing one only with ``--force``; locked against a concurrent run. Returns the
     claim: write each output with ``with claim.stage(path) as tmp:``."""
-    from ..outputs import claim_for_run
+    from halfcar.common.outputs import claim_for_run
 
     return claim_for_run(outputs, [p for p in inputs if p and str(p) != "--sim"], force)
 
 
 def add_roadfit_arguments(p):
-    """Options of the road and noise model (halfcar.roadfit, halfcar.noisemodel; docs/roads.md)."""
+    """Options of the road and noise model (halfcar.calibration.road_shape,
+    halfcar.calibration.noise_model; docs/roads.md)."""
     p.add_argument("--fit-road", action="store_true",
                    help="the bump's shape is unknown: fit its height, length and family "
                         "(bump, hump, cushion, pothole, step, ramp; chosen by BIC), the "
@@ -193,7 +197,7 @@ def roadfit_options(args, scenario):
     scenario whose road is unknown (the given one is not altered) and ``noise``."""
     import dataclasses
 
-    from ..road import UnknownRoad
+    from halfcar.roads.profiles import UnknownRoad
 
     if getattr(args, "fit_road", False) and not isinstance(scenario.road, UnknownRoad):
         r = scenario.road

@@ -12,9 +12,9 @@ import math
 from datetime import UTC
 from pathlib import Path
 
-from ..bagio import STORAGES
-from ..solver import DEFAULT_SPEED
-from .simulate import speed_arg
+from halfcar.cli.simulate import speed_arg
+from halfcar.io.bag_format import STORAGES
+from halfcar.sim.solver import DEFAULT_SPEED
 
 
 def _bag_tools(what):
@@ -176,7 +176,7 @@ def format_info(info) -> str:
 
 
 def run_info(args):
-    from ..bagio import bag_info
+    from halfcar.io.bag_read import bag_info
 
     info = bag_info(args.bag)
     print(json.dumps(info.to_dict(), indent=2) if args.json else format_info(info))
@@ -184,7 +184,7 @@ def run_info(args):
 
 
 def run_reindex(args):
-    from ..bagio import reindex_bag
+    from halfcar.io.bag_repair import reindex_bag
 
     info = reindex_bag(args.bag)
     print(f"reindexed {args.bag}: {info.message_count} messages on {len(info.topics)} "
@@ -193,7 +193,8 @@ def run_reindex(args):
 
 
 def run_convert(args):
-    from ..bagio import bag_info, convert_bag
+    from halfcar.io.bag_read import bag_info
+    from halfcar.io.bag_repair import convert_bag
 
     out = convert_bag(args.src, args.dst, args.storage, overwrite=args.force)
     info = bag_info(out)
@@ -217,11 +218,11 @@ def _parse_road(text):
 def run_record(args):
     if args.from_sim:
         return _record_from_sim(args)
-    from ..outputs import check_output
+    from halfcar.common.outputs import check_output
 
     check_output(args.output, (), args.force)  # before waiting for topics
     if args.topics:
-        from ..bagplay import check_topic_name
+        from halfcar.io.bag_play import check_topic_name
 
         args.topics = [check_topic_name(t, "--topics") for t in args.topics]
     bag_tools = _bag_tools("recording over DDS (or use --from-sim, which needs no ROS)")
@@ -241,13 +242,12 @@ def run_record(args):
 
 
 def _record_from_sim(args):
-    from ..bagio import write_imu_bag
-    from ..cli.simulate import parse_overrides
-    from ..drive import DriveRecipe
-    from ..outputs import claim_for_run
-    from ..params import VehicleParams
-    from ..road import road_from_dict
-    from .simulate import check_request
+    from halfcar.cli.simulate import check_request, parse_overrides
+    from halfcar.common.outputs import claim_for_run
+    from halfcar.io.bag_write import write_imu_bag
+    from halfcar.roads.profiles import road_from_dict
+    from halfcar.sim.drive_recipe import DriveRecipe
+    from halfcar.vehicle.params import VehicleParams
 
     # sized before simulating: the solver runs at 1000 Hz over the crossing time
     check_request(VehicleParams().replace(**parse_overrides(args.set)),
@@ -272,7 +272,7 @@ def _record_from_sim(args):
 def run_play(args):
     import sys
 
-    from ..bagplay import PlayOptions, PlayReport, parse_remaps
+    from halfcar.io.bag_play import PlayOptions, PlayReport, parse_remaps
 
     options = PlayOptions(rate=args.rate, loop=args.loop, loops=args.loops,
                           start_offset=args.start_offset, duration=args.duration,

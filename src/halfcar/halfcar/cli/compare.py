@@ -4,8 +4,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from . import UserError
-from ._drives import add_drive_arguments, check_outputs, load_drives
+from halfcar.cli import UserError
+from halfcar.cli._drives import add_drive_arguments, check_outputs, load_drives
 
 
 def register(sub):
@@ -22,9 +22,9 @@ def _say(msg):
 
 
 def run(args):
-    from ..compare import write_report
-    from ..effects_loader import build_effects
-    from ..scenario import load_calibrated_effects, load_scenario, load_vehicle_yaml
+    from halfcar.analysis.compare import write_report
+    from halfcar.effects.loader import build_effects
+    from halfcar.io.scenario import load_calibrated_effects, load_scenario, load_vehicle_yaml
 
     scenario = load_scenario(args.scenario)
     inputs = [args.scenario, args.vehicle, *scenario.effect_files,
@@ -44,7 +44,7 @@ def run(args):
     drives, sources = load_drives(args, scenario, effects)
     for note in scenario.notes():
         _say(note)
-    from ..experiment import Experiment
+    from halfcar.loop.experiment import Experiment
 
     if len(drives) > 1:
         raise UserError(f"compare takes one drive; {len(drives)} events were chosen: give "

@@ -3,7 +3,7 @@
 The paper's SUV over the paper's bump (peaks vs Table 4), then a phone drive
 that hides an effect: replay -> estimate -> compare -> diagnose -> add the
 effect -> refit (the error falls) -> DOE on the corrected model ->
-recommended coefficients. See :mod:`halfcar.story`.
+recommended coefficients. See :mod:`halfcar.reports.story`.
 """
 
 from __future__ import annotations
@@ -12,8 +12,8 @@ import math
 import time
 from pathlib import Path
 
-from ..solver import DEFAULT_SPEED
-from .simulate import speed_arg
+from halfcar.cli.simulate import speed_arg
+from halfcar.sim.solver import DEFAULT_SPEED
 
 #: The bundled phone drive that hides an effect (bags/README.md).
 BUNDLED = "suv_bump_10kmh_effect"
@@ -62,10 +62,11 @@ def paper_part(out: Path, speed: float) -> tuple[dict, Path]:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from ..bagio import truth_from_response, write_imu_bag
-    from ..imu import PHONE_NOISE, synthesize_imu
-    from ..params import VehicleParams
-    from ..solver import simulate
+    from halfcar.io.bag_write import write_imu_bag
+    from halfcar.sim.imu import PHONE_NOISE, synthesize_imu
+    from halfcar.sim.solver import simulate
+    from halfcar.sim.truth import truth_from_response
+    from halfcar.vehicle.params import VehicleParams
 
     params = VehicleParams()
     step(f"simulating the Table 3 SUV over the 4 cm x 40 cm bump at {speed:.3f} m/s "
@@ -132,8 +133,8 @@ def drive_source(args):
 
 
 def run(args):
-    """Claim ``--out`` (halfcar.outputs), write the demo into a staged copy, rename it in."""
-    from ..outputs import claim_for_run
+    """Claim ``--out`` (halfcar.common.outputs), write the demo into a staged copy, rename it in."""
+    from halfcar.common.outputs import claim_for_run
 
     bag, scen, _, _ = drive_source(args)
     c = claim_for_run([args.out], [bag, scen], args.force)
@@ -148,14 +149,12 @@ def run(args):
 
 
 def _run_into(args, out: Path):
-    from ..bagio import read_imu, read_truth
-    from ..compare import write_report
-    from ..estimation import compare_to_truth
-    from ..fit import drive_from_imu
-    from ..lab import candidate_names, run_lab, write_lab_report
-    from ..params import VehicleParams
-    from ..road import ParabolicBump
-    from ..story import (
+    from halfcar.analysis.compare import write_report
+    from halfcar.calibration.measured_drive import drive_from_imu
+    from halfcar.estimation import compare_to_truth
+    from halfcar.io.bag_read import read_imu, read_truth
+    from halfcar.loop.lab import candidate_names, run_lab, write_lab_report
+    from halfcar.reports.story import (
         Story,
         effect_doe,
         effect_responses,
@@ -164,6 +163,8 @@ def _run_into(args, out: Path):
         plot_estimate,
         story_markdown,
     )
+    from halfcar.roads.profiles import ParabolicBump
+    from halfcar.vehicle.params import VehicleParams
 
     timings = {}
     tick = time.perf_counter()
@@ -177,7 +178,7 @@ def _run_into(args, out: Path):
 
     bag, scen_path, generated, generate = drive_source(args)
     if scen_path is not None:
-        from ..scenario import load_scenario
+        from halfcar.io.scenario import load_scenario
 
         scenario = load_scenario(scen_path)
         vehicle, road, speed = scenario.vehicle, scenario.road, scenario.speed
@@ -214,7 +215,7 @@ def _run_into(args, out: Path):
              f"{e.vertical_acceleration_rms:.3f} m/s^2")
     t = lap("replay + estimate", t)
 
-    from ..experiment import Experiment
+    from halfcar.loop.experiment import Experiment
 
     drive = drive_from_imu(imu, speed, name=bag.name)
     if scen_path is not None:
@@ -249,8 +250,8 @@ def _run_into(args, out: Path):
         doe = effect_doe(final.experiment, ParabolicBump(), args.speed)
         step("recommended: " + ", ".join(f"{k} = {v:.6g}" for k, v in doe.recommended.items()))
         t = lap("DOE (with effects)", t)
-        from ..doe.paper import paper_config
-        from ..doe.study import run_study
+        from halfcar.doe.paper import paper_config
+        from halfcar.doe.study import run_study
 
         step("the same DOE on the calibrated vehicle without the effect (linear), for contrast")
         lin = run_study(paper_config(args.speed, base=final.result.vehicle, direct=False))
@@ -271,7 +272,7 @@ def _run_into(args, out: Path):
         md = md.replace(f"]({p.name})", f"]({p.relative_to(out)})")
     rp = out / "report.md"
     rp.write_text(md)
-    from ..lab import markdown_to_html
+    from halfcar.loop.lab import markdown_to_html
 
     html = markdown_to_html(md, "halfcar demo")
     if html is not None:

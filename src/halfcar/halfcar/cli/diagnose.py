@@ -12,7 +12,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from ._drives import add_drive_arguments, check_outputs, load_drives
+from halfcar.cli._drives import add_drive_arguments, check_outputs, load_drives
 
 
 def register(sub):
@@ -34,9 +34,14 @@ def _say(msg):
 
 
 def run(args):
-    from ..effects_loader import build_effects
-    from ..lab import candidate_names, diagnosis_json, load_user_effects, write_diagnosis_report
-    from ..scenario import load_scenario
+    from halfcar.effects.loader import build_effects
+    from halfcar.io.scenario import load_scenario
+    from halfcar.loop.lab import (
+        candidate_names,
+        diagnosis_json,
+        load_user_effects,
+        write_diagnosis_report,
+    )
 
     scenario = load_scenario(args.scenario)
     inputs = [args.scenario, *scenario.effect_files, *args.effect_file,
@@ -56,7 +61,7 @@ def run(args):
     for d in drives:
         for note in d.input_notes():
             _say(f"input: {note}")
-    from ..experiment import Experiment
+    from halfcar.loop.experiment import Experiment
 
     if cands is not None:
         cands = [c for c in cands if c not in {e.name for e in active}]

@@ -16,13 +16,13 @@ from pathlib import Path
 import numpy as np
 
 # Only light modules at import time: every `halfcar` command builds this parser.
-from ..doe.design import CCD_TYPES, DESIGN_KINDS, PAPER_FACTORS
-from ..doe.desirability import AGGREGATES, GOALS
-from ..doe.regression import MODELS
-from ..doe.responses import DOE_RATE, PAPER_RESPONSES, RESPONSES, Manoeuvre
-from ..doe.vehicle import load_vehicle
-from ..params import VehicleParams
-from ..solver import DEFAULT_SPEED
+from halfcar.doe.design import CCD_TYPES, DESIGN_KINDS, PAPER_FACTORS
+from halfcar.doe.desirability import AGGREGATES, GOALS
+from halfcar.doe.regression import MODELS
+from halfcar.doe.responses import DOE_RATE, PAPER_RESPONSES, RESPONSES, Manoeuvre
+from halfcar.doe.vehicle import load_vehicle
+from halfcar.sim.solver import DEFAULT_SPEED
+from halfcar.vehicle.params import VehicleParams
 
 ROBUST_SPEEDS_KMH = (3.0, 5.0, 10.0, 15.0, 20.0, 25.0, 30.0)
 
@@ -123,7 +123,7 @@ def config_from_args(args):
     """The study configuration and notes for the report, from the parsed options."""
     import dataclasses
 
-    from ..doe.settings import config_from_settings
+    from halfcar.doe.settings import config_from_settings
 
     base, given = (load_vehicle(args.vehicle) if args.vehicle else (VehicleParams(), []))
     settings = {
@@ -145,10 +145,10 @@ def config_from_args(args):
 
 def robust_section(cfg, nominal, out: Path, progress, plot=True) -> tuple[list, dict]:
     """Robust optima (mean and worst D over 3-30 km/h) vs the nominal optimum, across speeds."""
-    from ..doe import plots
-    from ..doe.paper import PAPER_TABLE4
-    from ..doe.report import md_table
-    from ..doe.study import DoeConfig, compare_across, run_study
+    from halfcar.doe import plots
+    from halfcar.doe.paper import PAPER_TABLE4
+    from halfcar.doe.report import md_table
+    from halfcar.doe.study import DoeConfig, compare_across, run_study
 
     scen = [Manoeuvre(cfg.scenarios[0].road, v / 3.6) for v in ROBUST_SPEEDS_KMH]
     rob = {agg: run_study(DoeConfig(**{**cfg.__dict__, "scenarios": scen, "aggregate": agg,
@@ -197,9 +197,9 @@ def robust_section(cfg, nominal, out: Path, progress, plot=True) -> tuple[list, 
 
 def pareto_section(space, scenario: Manoeuvre, levels: int, rate: float, out: Path,
                    progress, plot=True) -> tuple[list, dict]:
-    from ..doe import plots
-    from ..doe.pareto import PARETO_OBJECTIVES, pareto_sweep
-    from ..doe.report import md_table
+    from halfcar.doe import plots
+    from halfcar.doe.pareto import PARETO_OBJECTIVES, pareto_sweep
+    from halfcar.doe.report import md_table
 
     res = pareto_sweep(space, scenario, PARETO_OBJECTIVES, levels, rate,
                        progress=None if progress is None else
@@ -222,9 +222,9 @@ def pareto_section(space, scenario: Manoeuvre, levels: int, rate: float, out: Pa
 
 
 def run(args):
-    from ..doe.report import write_json, write_study_report
-    from ..doe.study import run_study
-    from ..outputs import claim_for_run
+    from halfcar.common.outputs import claim_for_run
+    from halfcar.doe.report import write_json, write_study_report
+    from halfcar.doe.study import run_study
 
     progress = _Progress()
     plot = not args.no_plots
@@ -236,7 +236,7 @@ def run(args):
         return code
     cfg, notes = config_from_args(args)  # every option checked before the folder is made
     if args.pareto:
-        from ..doe.design import check_runs
+        from halfcar.doe.design import check_runs
 
         check_runs(float(args.pareto) ** len(cfg.factors) + 1,
                    f"--pareto {args.pareto} on {len(cfg.factors)} factors")
@@ -262,8 +262,8 @@ def run(args):
 
 
 def run_paper(args, out: Path, progress, plot: bool) -> int:
-    from ..doe.paper import run_paper_example
-    from ..doe.report import md_table, study_markdown, write_json
+    from halfcar.doe.paper import run_paper_example
+    from halfcar.doe.report import md_table, study_markdown, write_json
 
     ex = run_paper_example(progress, direct=not args.no_direct)
     s = ex.search

@@ -44,10 +44,11 @@ def _say(msg):
 def run(args) -> int:
     import numpy as np
 
-    from ..bagio import BagError, bag_info, read_imu, read_truth
-    from ..estimation import EstimatorConfig, ModelFilterConfig, make_estimator
-    from ..outputs import claim_for_run
-    from . import UserError
+    from halfcar.cli import UserError
+    from halfcar.common.outputs import claim_for_run
+    from halfcar.estimation import EstimatorConfig, ModelFilterConfig, make_estimator
+    from halfcar.io.bag_format import BagError
+    from halfcar.io.bag_read import bag_info, read_imu, read_truth
 
     if not args.bag.exists():
         raise FileNotFoundError(f"bag {args.bag} does not exist")
@@ -62,8 +63,8 @@ def run(args) -> int:
 
     vehicle, speed, mount, position, rough = None, None, None, None, False
     if args.scenario is not None:
-        from ..road import ISO8608Road
-        from ..scenario import load_scenario
+        from halfcar.io.scenario import load_scenario
+        from halfcar.roads.profiles import ISO8608Road
 
         sc = load_scenario(args.scenario)
         vehicle, speed = sc.vehicle, sc.speed
@@ -84,7 +85,7 @@ def run(args) -> int:
     rate = imu.rate
     phone = rate < 50
     if args.filter == "model":
-        from ..estimation.model_filter import ROUGH_ROAD
+        from halfcar.estimation.model_filter import ROUGH_ROAD
 
         base = ModelFilterConfig() if phone else ModelFilterConfig.for_imu()
         cfg = ModelFilterConfig(**{**base.__dict__, **(ROUGH_ROAD if rough else {}),

@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from ..cli import UserError
+from halfcar.cli import UserError
 
 
 def register(sub):
@@ -24,9 +24,10 @@ def register(sub):
                    help="fallback speed when neither a speed topic nor the axle delay gives one")
     p.add_argument("--threshold", type=float, default=None,
                    help="envelope/background ratio of an axle crossing (default: "
-                        "halfcar.events.THRESHOLD)")
+                        "halfcar.analysis.events.THRESHOLD)")
     p.add_argument("--min-confidence", type=float, default=None,
-                   help="drop events below this confidence (default halfcar.events.MIN_CONFIDENCE)")
+                   help="drop events below this confidence (default "
+                        "halfcar.analysis.events.MIN_CONFIDENCE)")
     p.add_argument("--no-gyro", action="store_true", help="use the accelerometer only")
     p.add_argument("--json", type=Path, metavar="PATH", help="also write the events as JSON")
     p.add_argument("--force", action="store_true", help="replace an existing --json file")
@@ -38,18 +39,18 @@ def _say(msg):
 
 
 def run(args):
-    from .. import events as ev
-    from ..bagio import read_imu
-    from ..speedprofile import read_speed_profile
+    from halfcar.analysis import events as ev
+    from halfcar.calibration.speed_profile import read_speed_profile
+    from halfcar.io.bag_read import read_imu
 
     if not args.bag.exists():
         raise UserError(f"bag not found: {args.bag}")
-    from ..outputs import claim_for_run
+    from halfcar.common.outputs import claim_for_run
 
     claim = claim_for_run([args.json], [args.bag, args.scenario], args.force)
     vehicle, topic, fallback = None, args.topic, args.speed
     if args.scenario is not None:
-        from ..scenario import load_scenario
+        from halfcar.io.scenario import load_scenario
 
         scenario = load_scenario(args.scenario)
         vehicle = scenario.vehicle

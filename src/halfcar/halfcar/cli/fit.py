@@ -6,8 +6,8 @@ import json
 import math
 from pathlib import Path
 
-from . import UserError
-from ._drives import (
+from halfcar.cli import UserError
+from halfcar.cli._drives import (
     add_drive_arguments,
     add_roadfit_arguments,
     check_outputs,
@@ -38,9 +38,9 @@ def _say(msg):
 
 
 def run(args):
-    from ..effects_loader import build_effects
-    from ..experiment import Experiment
-    from ..scenario import load_scenario, write_vehicle_yaml
+    from halfcar.effects.loader import build_effects
+    from halfcar.io.scenario import load_scenario, write_vehicle_yaml
+    from halfcar.loop.experiment import Experiment
 
     scenario, fit_options = roadfit_options(args, load_scenario(args.scenario))
     inputs = [args.scenario, *scenario.effect_files,

@@ -13,14 +13,14 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from ..bagio import FIX_TOPIC, SPEED_TOPIC, STORAGES
+from halfcar.io.bag_format import FIX_TOPIC, SPEED_TOPIC, STORAGES
 
 FORMATS = ("phyphox", "sensor-logger", "sensorlog", "androsensor", "matlab-mobile")
 _GYRO_FILE = ("matlab-mobile", "phyphox")
 
 
 def register(sub):
-    from ..importers import DEFAULT_MOUNT, MOUNT_PRESETS
+    from halfcar.io.importers import DEFAULT_MOUNT, MOUNT_PRESETS
 
     p = sub.add_parser("import", help="convert a phone IMU log to a rosbag2 (vehicle frame)")
     p.add_argument("format", choices=FORMATS)
@@ -60,7 +60,7 @@ def register(sub):
 
 
 def load(args):
-    from ..importers import importers
+    from halfcar.io.importers import importers
 
     kwargs = {"mount": args.mount, "base": args.base, "method": args.method,
               "accel_scale": args.accel_scale}
@@ -82,8 +82,8 @@ def load(args):
 
 
 def run(args):
-    from ..bagio import write_imu_bag
-    from ..outputs import claim_for_run
+    from halfcar.common.outputs import claim_for_run
+    from halfcar.io.bag_write import write_imu_bag
 
     # checked before reading: never over (or around) the phone log, existing only with --force
     out = claim_for_run([args.output], [args.file, args.gyro], args.force)

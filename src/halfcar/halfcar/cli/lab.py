@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from ._drives import add_drive_arguments, check_outputs, load_drives
+from halfcar.cli._drives import add_drive_arguments, check_outputs, load_drives
 
 
 def register(sub):
@@ -39,16 +39,16 @@ def _say(msg):
 
 
 def run(args):
-    from ..effects import effect_class
-    from ..effects_loader import build_effects
-    from ..lab import (
+    from halfcar.effects import effect_class
+    from halfcar.effects.loader import build_effects
+    from halfcar.io.scenario import load_scenario
+    from halfcar.loop.lab import (
         candidate_names,
         interactive_chooser,
         load_user_effects,
         run_lab,
         write_lab_report,
     )
-    from ..scenario import load_scenario
 
     if args.max_steps < 0:
         raise ValueError(f"--max-steps must be >= 0; got {args.max_steps}")
@@ -66,7 +66,7 @@ def run(args):
     drives, sources = load_drives(args, scenario, effects)
     for note in scenario.notes():
         _say(note)
-    from ..experiment import Experiment
+    from halfcar.loop.experiment import Experiment
 
     if effects and not args.sim:
         _say("the scenario's effects are in the model from the start: "
@@ -79,7 +79,7 @@ def run(args):
     res = run_lab(exp, candidates=cands, add=args.add, max_steps=args.max_steps,
                   chooser=chooser, refit=args.refit, progress=_say)
     print()
-    from ..lab import history_table
+    from halfcar.loop.lab import history_table
 
     for line in history_table(res):
         print(f"  {line}")

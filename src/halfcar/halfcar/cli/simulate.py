@@ -8,9 +8,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ..params import VehicleParams
-from ..road import road_from_dict
-from ..solver import DEFAULT_SPEED, simulate
+from halfcar.roads.profiles import road_from_dict
+from halfcar.sim.solver import DEFAULT_SPEED, simulate
+from halfcar.vehicle.params import VehicleParams
 
 
 def register(sub):
@@ -51,7 +51,7 @@ def speed_arg(text: str) -> float:
 
 def planned_duration(params, road, speed: float, duration) -> float:
     """The time span a simulation covers (the solver's default when ``duration`` is None)."""
-    from ..solver import LEAD_TIME, TAIL_TIME
+    from halfcar.sim.solver import LEAD_TIME, TAIL_TIME
 
     if duration is not None:
         return float(duration)
@@ -63,7 +63,7 @@ def planned_duration(params, road, speed: float, duration) -> float:
 
 def check_request(params, road, speed: float, duration, rate: float, what="simulate"):
     """Refuse a bad or oversized request before allocating (one-line messages)."""
-    from ..budget import require
+    from halfcar.common.budget import require
 
     if not (math.isfinite(speed) and speed > 0):
         raise ValueError(f"--speed must be finite and > 0 m/s; got {speed!r}")
@@ -94,7 +94,7 @@ def parse_overrides(items):
 
 
 def run(args):
-    from ..outputs import claim_for_run
+    from halfcar.common.outputs import claim_for_run
 
     params = VehicleParams().replace(**parse_overrides(args.set))
     road = road_from_dict({"type": args.road})

@@ -11,15 +11,20 @@ ANOVA), :mod:`.desirability` (Derringer-Suich), :mod:`.optimize`
 
 import importlib
 
-_LAZY = {"PAPER_FACTORS": "design", "FactorSpace": "design", "make_design": "design",
-         "Desirability": "desirability", "DesirabilitySet": "desirability",
-         "RESPONSES": "responses", "Manoeuvre": "responses", "evaluate": "responses",
-         "DoeConfig": "study", "StudyResult": "study", "run_study": "study"}
+_LAZY = {
+    "PAPER_FACTORS": "halfcar.doe.design", "FactorSpace": "halfcar.doe.design",
+    "make_design": "halfcar.doe.design",
+    "Desirability": "halfcar.doe.desirability", "DesirabilitySet": "halfcar.doe.desirability",
+    "RESPONSES": "halfcar.doe.responses", "Manoeuvre": "halfcar.doe.responses",
+    "evaluate": "halfcar.doe.responses",
+    "DoeConfig": "halfcar.doe.study", "StudyResult": "halfcar.doe.study",
+    "run_study": "halfcar.doe.study",
+}
 __all__ = list(_LAZY)
 
 
 def __getattr__(name):
     # Lazy: importing a submodule (e.g. for the CLI's option lists) stays cheap.
     if name in _LAZY:
-        return getattr(importlib.import_module(f".{_LAZY[name]}", __name__), name)
+        return getattr(importlib.import_module(_LAZY[name]), name)
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..params import PARAM_NAMES, PARAM_UNITS, VehicleParams
+from halfcar.vehicle.params import PARAM_NAMES, PARAM_UNITS, VehicleParams
 
 #: The paper's factors: front/rear spring rates and damper coefficients.
 PAPER_FACTORS = ("kfs", "krs", "bf", "br")
@@ -144,7 +144,7 @@ def max_runs() -> int:
 
 def check_runs(n: float, what: str) -> None:
     """Refuse a request of ``n`` simulations over :func:`max_runs`, before any is built."""
-    from ..budget import BudgetError
+    from halfcar.common.budget import BudgetError
 
     limit = max_runs()
     if not n <= limit:

@@ -20,8 +20,8 @@ import scipy.optimize
 import scipy.stats
 import scipy.stats.qmc
 
-from .desirability import DesirabilitySet
-from .regression import Fit
+from halfcar.doe.desirability import DesirabilitySet
+from halfcar.doe.regression import Fit
 
 BOUND_TOL = 1e-3  # coded units: a factor this close to +-1 is "on the bound"
 

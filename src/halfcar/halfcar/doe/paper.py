@@ -18,13 +18,13 @@ import numpy as np
 import pandas as pd
 import scipy.optimize
 
-from ..params import VehicleParams
-from ..road import ParabolicBump, constant_speed_positions
-from ..solver import LEAD_TIME, TAIL_TIME, simulate, simulate_road, time_grid
-from .design import PAPER_FACTORS
-from .desirability import Desirability
-from .responses import Manoeuvre
-from .study import DoeConfig, StudyResult, run_study
+from halfcar.doe.design import PAPER_FACTORS
+from halfcar.doe.desirability import Desirability
+from halfcar.doe.responses import Manoeuvre
+from halfcar.doe.study import DoeConfig, StudyResult, run_study
+from halfcar.roads.profiles import ParabolicBump, constant_speed_positions
+from halfcar.sim.solver import LEAD_TIME, TAIL_TIME, simulate, simulate_road, time_grid
+from halfcar.vehicle.params import VehicleParams
 
 #: Table 4 of the paper: original and "optimized" coefficients and responses.
 PAPER_TABLE4 = {
@@ -45,7 +45,7 @@ def peak_acceleration_vs_speed(speeds: np.ndarray, params: VehicleParams | None 
     """Peak |body vertical acceleration| at each speed (m/s), one batched simulation.
 
     Every speed gets its own road input on a common time grid, with the front
-    tyre reaching the bump at the same time as :func:`halfcar.solver.simulate`
+    tyre reaching the bump at the same time as :func:`halfcar.sim.solver.simulate`
     puts it, so each value equals a separate ``simulate`` call.
     """
     params = VehicleParams() if params is None else params
@@ -56,7 +56,7 @@ def peak_acceleration_vs_speed(speeds: np.ndarray, params: VehicleParams | None 
     t = time_grid(duration, rate)
     xf = np.stack([constant_speed_positions(t, s, road.start - LEAD_TIME * s) for s in v])
     batch = VehicleParams(**{k: np.full(v.size, a[0]) for k, a in params.arrays().items()})
-    from ..model import state_space
+    from halfcar.vehicle.model import state_space
 
     # exact for the polynomial bump, as halfcar.simulate (a hold would be ~1e-5 off the root)
     states, u = simulate_road(batch, road, t, xf)

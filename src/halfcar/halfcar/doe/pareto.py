@@ -14,9 +14,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .design import FactorSpace
-from .optimize import grid
-from .responses import DOE_RATE, Manoeuvre, evaluate
+from halfcar.doe.design import FactorSpace
+from halfcar.doe.optimize import grid
+from halfcar.doe.responses import DOE_RATE, Manoeuvre, evaluate
 
 PARETO_OBJECTIVES = ("wk_rms", "tyre_load_ratio", "peak_travel")
 
@@ -62,7 +62,7 @@ def pareto_sweep(space: FactorSpace, scenario: Manoeuvre | None = None,
                  objectives: Sequence[str] = PARETO_OBJECTIVES, levels: int = 5,
                  rate: float = DOE_RATE, progress=None) -> ParetoResult:
     """Sweep a ``levels^k`` grid of the box on the simulator and sort it."""
-    from .design import check_runs
+    from halfcar.doe.design import check_runs
 
     scenario = Manoeuvre() if scenario is None else scenario
     check_runs(float(levels) ** space.k + 1, f"a {levels}^{space.k} Pareto sweep")

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .study import display
+from halfcar.doe.study import display
 
 
 def _plt():
@@ -30,7 +30,7 @@ def level_means(coded: np.ndarray, y: np.ndarray, j: int):
 def factor_label(name: str, unit: str | None = None) -> str:
     """``kfs (N/m)``: a factor axis in natural units."""
     if unit is None:
-        from ..params import PARAM_UNITS
+        from halfcar.vehicle.params import PARAM_UNITS
 
         unit = PARAM_UNITS.get(name, "")
     return f"{name} ({unit})" if unit else name

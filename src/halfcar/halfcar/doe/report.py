@@ -9,8 +9,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from . import plots
-from .study import StudyResult
+from halfcar.doe import plots
+from halfcar.doe.study import StudyResult
 
 
 def md_table(df: pd.DataFrame, digits: int = 5, index: bool = True) -> str:

@@ -1,7 +1,7 @@
 """DOE responses from the batched simulator, in chunks that bound memory.
 
 Each run of a design is one vehicle of a batch; every scenario (road and
-speed) is one :func:`halfcar.solver.simulate` call per chunk. Only the scalar
+speed) is one :func:`halfcar.sim.solver.simulate` call per chunk. Only the scalar
 responses are kept, never the trajectories, so a 729-run DOE needs the memory
 of one chunk.
 """
@@ -13,11 +13,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..model import state_space
-from ..params import VehicleParams
-from ..road import ParabolicBump, Road, road_from_dict
-from ..solver import DEFAULT_SPEED, simulate
-from . import iso2631
+from halfcar.doe import iso2631
+from halfcar.roads.profiles import ParabolicBump, Road, road_from_dict
+from halfcar.sim.solver import DEFAULT_SPEED, simulate
+from halfcar.vehicle.model import state_space
+from halfcar.vehicle.params import VehicleParams
 
 #: name -> (unit, description). The first two are the paper's responses.
 RESPONSES = {
@@ -38,7 +38,7 @@ DOE_RATE = 500.0
 @dataclass(frozen=True)
 class Manoeuvre:
     """One manoeuvre: a road driven at a constant speed (m/s) (a DOE run condition; not
-    :class:`halfcar.scenario.Scenario`, which is what a user knows about a measured drive)."""
+    :class:`halfcar.io.scenario.Scenario`, which is what a user knows about a measured drive)."""
 
     road: Road = field(default_factory=ParabolicBump)
     speed: float = DEFAULT_SPEED
@@ -88,7 +88,7 @@ def response_summary(params: VehicleParams, scenario: Manoeuvre,
     """Simulate one batch in one scenario; ``(B, len(names))`` response values (SI).
 
     Computed straight from the states (one contiguous copy per state), equal to
-    :meth:`halfcar.response.Response.summary` and friends, without their
+    :meth:`halfcar.sim.response.Response.summary` and friends, without their
     ``(B, N, 8)`` derivative and ``(B, N, 2)`` temporaries.
     """
     _check_names(names)

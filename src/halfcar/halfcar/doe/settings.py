@@ -9,13 +9,13 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 
-from ..params import VehicleParams
-from ..road import road_from_dict
-from .design import FactorSpace, make_design
-from .desirability import Desirability
-from .regression import MODELS, model_terms
-from .responses import DOE_RATE, PAPER_RESPONSES, RESPONSES, Manoeuvre
-from .vehicle import load_vehicle
+from halfcar.doe.design import FactorSpace, make_design
+from halfcar.doe.desirability import Desirability
+from halfcar.doe.regression import MODELS, model_terms
+from halfcar.doe.responses import DOE_RATE, PAPER_RESPONSES, RESPONSES, Manoeuvre
+from halfcar.doe.vehicle import load_vehicle
+from halfcar.roads.profiles import road_from_dict
+from halfcar.vehicle.params import VehicleParams
 
 #: Defaults of every setting (the paper's procedure at the default speed).
 DEFAULTS = {
@@ -69,7 +69,7 @@ def config_from_settings(settings: Mapping, base: VehicleParams | None = None):
     Raises ``ValueError`` naming the setting and the value. ``base`` overrides
     ``vehicle_yaml`` when given.
     """
-    from .study import DoeConfig
+    from halfcar.doe.study import DoeConfig
 
     s = {**DEFAULTS, **dict(settings)}
     unknown = set(s) - set(DEFAULTS)
@@ -101,7 +101,7 @@ def config_from_settings(settings: Mapping, base: VehicleParams | None = None):
                     direct=bool(s["direct"]), responses=tuple(RESPONSES))
     cfg.validate()
     # Count the runs before building anything: levels^k grows fast.
-    from .design import check_runs
+    from halfcar.doe.design import check_runs
 
     k = len(factors)
     per = {"full": float(cfg.levels) ** k + cfg.centre_points,

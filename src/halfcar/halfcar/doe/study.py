@@ -19,12 +19,12 @@ from dataclasses import dataclass, field
 import numpy as np
 import pandas as pd
 
-from ..params import VehicleParams
-from .design import PAPER_FACTORS, PAPER_RANGE_PCT, FactorSpace, make_design
-from .desirability import AGGREGATES, Desirability, DesirabilitySet
-from .optimize import Optimum, bound_warnings, maximize, maximize_worst, optimize_direct
-from .regression import Fit, add_noise, fit, model_matrix
-from .responses import DOE_RATE, PAPER_RESPONSES, RESPONSES, Manoeuvre, evaluate
+from halfcar.doe.design import PAPER_FACTORS, PAPER_RANGE_PCT, FactorSpace, make_design
+from halfcar.doe.desirability import AGGREGATES, Desirability, DesirabilitySet
+from halfcar.doe.optimize import Optimum, bound_warnings, maximize, maximize_worst, optimize_direct
+from halfcar.doe.regression import Fit, add_noise, fit, model_matrix
+from halfcar.doe.responses import DOE_RATE, PAPER_RESPONSES, RESPONSES, Manoeuvre, evaluate
+from halfcar.vehicle.params import VehicleParams
 
 #: Responses shown in display units: name -> (unit, factor from SI).
 DISPLAY = {"peak_pitch": ("deg", 180.0 / math.pi)}
@@ -223,7 +223,7 @@ def run_study(config: DoeConfig | None = None,
     small, and extra BLAS threads only oversubscribe a shared machine.
     """
     try:
-        from ..solver import _single_threaded_blas as hold
+        from halfcar.common.blas import _single_threaded_blas as hold
     except ImportError:  # pragma: no cover - a solver without the hold
         hold = contextlib.nullcontext
     with hold():

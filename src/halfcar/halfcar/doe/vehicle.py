@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from ..params import VehicleParams
+from halfcar.vehicle.params import VehicleParams
 
 
 def vehicle_from_mapping(data, source: str = "vehicle") -> tuple[VehicleParams, list[str]]:
@@ -33,10 +33,10 @@ def load_vehicle(path: str | Path) -> tuple[VehicleParams, list[str]]:
     """``(vehicle, names given in the file)`` from a YAML file.
 
     The file is read by the one vehicle-YAML reader,
-    :func:`halfcar.scenario.read_vehicle_yaml` (its errors are ValueError subclasses naming
+    :func:`halfcar.io.scenario.read_vehicle_yaml` (its errors are ValueError subclasses naming
     the file and the key).
     """
-    from ..scenario import read_vehicle_yaml
+    from halfcar.io.scenario import read_vehicle_yaml
 
     path = Path(path)
     if not path.is_file():

@@ -2,13 +2,15 @@
 
 Each effect is one small :class:`Effect` subclass with named, bounded
 parameters and optional hooks (forces, extra states, road transform, speed
-profile, measurement terms); :func:`halfcar.nonlinear.simulate_effects`
-integrates the model with any set of them and :func:`halfcar.nonlinear.observe`
+profile, measurement terms); :func:`halfcar.sim.effects_sim.simulate_effects`
+integrates the model with any set of them and :func:`halfcar.sim.effects_sim.observe`
 applies the measurement side. A user adds an effect by writing one class in
 their own file and loading it with :func:`load_effects_from_file`.
 """
 
-from .base import (
+# the built-in effects register themselves (registry.register_effect) when the library loads
+from halfcar.effects import library  # noqa: E402, F401, I001
+from halfcar.effects.base import (
     Context,
     Effect,
     EffectError,
@@ -18,7 +20,7 @@ from .base import (
     tyre_compression,
     tyre_forces,
 )
-from .registry import (
+from halfcar.effects.registry import (
     available_effects,
     effect_class,
     effect_from_spec,

@@ -2,7 +2,7 @@
 
 An effect is one small class. It declares its parameters (name -> bounds,
 unit, doc, and the value that switches it off) and overrides only the hooks
-its physics needs; :func:`halfcar.nonlinear.simulate_effects` asks every
+its physics needs; :func:`halfcar.sim.effects_sim.simulate_effects` asks every
 effect for each hook and combines them.
 
 Array conventions inside the hooks (B = batch of vehicles / parameter sets,
@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..params import GRAVITY
+from halfcar.vehicle.params import GRAVITY
 
 
 class EffectError(ValueError):

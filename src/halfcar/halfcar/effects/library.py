@@ -12,8 +12,7 @@ import dataclasses
 
 import numpy as np
 
-from ..road import ParabolicBump, Sine, Step
-from .base import (
+from halfcar.effects.base import (
     Context,
     Effect,
     EffectParameter,
@@ -22,7 +21,8 @@ from .base import (
     tyre_compression,
     tyre_forces,
 )
-from .registry import register_effect
+from halfcar.effects.registry import register_effect
+from halfcar.roads.profiles import ParabolicBump, Sine, Step
 
 
 @register_effect

@@ -10,7 +10,7 @@ import sys
 from collections.abc import Iterable, Mapping
 from pathlib import Path
 
-from .base import Effect, EffectError
+from halfcar.effects.base import Effect, EffectError
 
 _REGISTRY: dict[str, type[Effect]] = {}
 _NAME = re.compile(r"^[a-z][a-z0-9_]*$")
@@ -46,18 +46,15 @@ def register_effect(cls: type[Effect] | None = None, *, replace: bool = False):
 
 def available_effects() -> list[str]:
     """Names of every registered effect, sorted."""
-    _ensure_builtins()
     return sorted(_REGISTRY)
 
 
 def registry() -> dict[str, type[Effect]]:
     """A copy of the registry: name -> effect class (built-ins and loaded user effects)."""
-    _ensure_builtins()
     return dict(_REGISTRY)
 
 
 def effect_class(name: str) -> type[Effect]:
-    _ensure_builtins()
     try:
         return _REGISTRY[name]
     except KeyError:
@@ -98,11 +95,10 @@ def load_effects_from_file(path) -> list[type[Effect]]:
     if not found:
         raise EffectError(f"effect file {str(path)!r} defines no Effect subclass "
                           "(class MyEffect(halfcar.effects.Effect): name = '...')")
-    _ensure_builtins()
     return [register_effect(c) for c in found]
 
 
-#: Alias used by :mod:`halfcar.effects_loader` (returns the list of registered classes).
+#: Alias used by :mod:`halfcar.effects.loader` (returns the list of registered classes).
 load_effect_file = load_effects_from_file
 
 
@@ -154,7 +150,3 @@ def effects_from_specs(specs: Iterable) -> list[Effect]:
     if dup:
         raise EffectError(f"effect(s) {dup} given more than once")
     return out
-
-
-def _ensure_builtins():
-    from . import library  # noqa: F401  (registers the built-in effects on import)

@@ -9,17 +9,27 @@ acceleration, each with a variance. :func:`calibrate_mount` finds how the phone
 lies in the car; :func:`check_gravity_sign` catches sign-convention mistakes.
 """
 
-from .conventions import (
+from halfcar.estimation.conventions import (
     CONVENTIONS,
     check_gravity_sign,
     detect_gravity_sign,
     still_mask,
     to_rep103,
 )
-from .metrics import ErrorSummary, compare_to_truth
-from .model_filter import ModelEstimate, ModelEstimateSeries, ModelEstimator, ModelFilterConfig
-from .mount import MountCalibration, calibrate_mount, level_rotation, mount_from_transform
-from .pitch_filter import (
+from halfcar.estimation.metrics import ErrorSummary, compare_to_truth
+from halfcar.estimation.model_filter import (
+    ModelEstimate,
+    ModelEstimateSeries,
+    ModelEstimator,
+    ModelFilterConfig,
+)
+from halfcar.estimation.mount import (
+    MountCalibration,
+    calibrate_mount,
+    level_rotation,
+    mount_from_transform,
+)
+from halfcar.estimation.pitch_filter import (
     Estimate,
     EstimateSeries,
     EstimatorConfig,

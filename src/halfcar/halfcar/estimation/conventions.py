@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..params import GRAVITY
+from halfcar.vehicle.params import GRAVITY
 
 CONVENTIONS = ("rep103", "ios")
 
@@ -69,7 +69,7 @@ def still_mask(accel, gyro, *, gyro_threshold: float = 0.05,
 def detect_gravity_sign(accel, gyro=None, *, axis: int = 2, g: float = GRAVITY) -> int:
     """Sign of gravity's reading on ``axis`` at rest: ``+1`` for REP-103, ``-1`` for the opposite.
 
-    ``accel`` may be an (N, 3) array or an :class:`~halfcar.imu.ImuSeries`. Uses the
+    ``accel`` may be an (N, 3) array or an :class:`~halfcar.sim.imu.ImuSeries`. Uses the
     still samples (all finite samples when ``gyro`` is None or no sample is still)
     and the median reading on ``axis``. :func:`check_gravity_sign` raises instead.
 
@@ -110,7 +110,7 @@ def detect_gravity_sign(accel, gyro=None, *, axis: int = 2, g: float = GRAVITY) 
 def check_gravity_sign(accel, gyro=None, *, axis: int = 2, g: float = GRAVITY) -> None:
     """Raise a clear error unless ``axis`` reads ``+g`` at rest (the REP-103 convention).
 
-    ``accel`` may be an (N, 3) array or an :class:`~halfcar.imu.ImuSeries`.
+    ``accel`` may be an (N, 3) array or an :class:`~halfcar.sim.imu.ImuSeries`.
     """
     if hasattr(accel, "accel") and hasattr(accel, "gyro"):
         accel, gyro = accel.accel, accel.gyro if gyro is None else gyro

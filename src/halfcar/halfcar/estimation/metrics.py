@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..imu import ImuTruth
+from halfcar.sim.imu import ImuTruth
 
 
 @dataclass(frozen=True)

@@ -2,7 +2,7 @@
 
 Where :class:`~halfcar.estimation.PitchEstimator` knows only that the body is a rigid
 body (white angular jerk), :class:`ModelEstimator` knows the vehicle: the 4-DOF
-half car of :mod:`halfcar.model` (Table 3 SUV by default), driven by the unknown
+half car of :mod:`halfcar.vehicle.model` (Table 3 SUV by default), driven by the unknown
 road under each axle. Between two 10 Hz phone samples the body then moves with its
 own modes rather than with a polynomial, and the road is estimated on the way.
 
@@ -27,7 +27,7 @@ cached on a 0.1 ms grid and the remainder (< 0.1 ms) is taken with a second-orde
 series, so jittered phone stamps cost no exponential per sample.
 
 Measurements, in the vehicle frame (the IMU's mount rotation applied first), for an
-IMU at lever arm ``r = (rx, ry, rz)`` from the CoG (see :func:`halfcar.imu.specific_force`;
+IMU at lever arm ``r = (rx, ry, rz)`` from the CoG (see :func:`halfcar.sim.imu.specific_force`;
 REP-103 pitch is ``-phi``)::
 
     gyro_y = -phi' + b_g
@@ -56,12 +56,18 @@ import numpy as np
 import scipy.linalg
 from filterpy.kalman import KalmanFilter, rts_smoother
 
-from ..imu import ImuSeries
-from ..model import state_space
-from ..params import GRAVITY, VehicleParams
-from ..solver import _single_threaded_blas
-from .conventions import CONVENTIONS, to_rep103
-from .pitch_filter import Estimate, EstimatorStats, Flags, _CheckedConfig, _mount_matrix
+from halfcar.common.blas import _single_threaded_blas
+from halfcar.estimation.conventions import CONVENTIONS, to_rep103
+from halfcar.estimation.pitch_filter import (
+    Estimate,
+    EstimatorStats,
+    Flags,
+    _CheckedConfig,
+    _mount_matrix,
+)
+from halfcar.sim.imu import ImuSeries
+from halfcar.vehicle.model import state_space
+from halfcar.vehicle.params import GRAVITY, VehicleParams
 
 #: Speed assumed when none is given (m/s): the paper's bump drive (4.57 km/h).
 DEFAULT_SPEED = 4.57 / 3.6
@@ -170,7 +176,7 @@ class ModelEstimate(Estimate):
     fields, same REP-103 signs: ``pitch`` positive nose-down, ``roll`` 0 for the planar half
     car, ``vertical_acceleration`` the world-z acceleration at the IMU) plus what the model
     knows: ``heave_acceleration`` at the CoG; ``travel``, the suspension extension
-    front/rear about static (m, + extended, as :attr:`halfcar.response.Response.travel`);
+    front/rear about static (m, + extended, as :attr:`halfcar.sim.response.Response.travel`);
     ``road``, the road height under the front and rear tyre relative to where it was at the
     start (m). ``*_var`` are variances.
     """
@@ -241,7 +247,7 @@ class ModelEstimator:
     config : noise model.
     mount : ``R_vehicle_imu`` (as :class:`~halfcar.estimation.PitchEstimator` takes it).
     position : the IMU's lever arm from the CoG in the vehicle frame (m); by default
-        the ``position`` of an :class:`~halfcar.imu.ImuMount` given as ``mount``, else 0.
+        the ``position`` of an :class:`~halfcar.sim.imu.ImuMount` given as ``mount``, else 0.
     convention : the input's sign convention (see :mod:`halfcar.estimation.conventions`).
     """
 
@@ -451,7 +457,7 @@ class ModelEstimator:
 
     def set_mount(self, mount, position=None) -> None:
         """Change ``R_vehicle_imu`` and, if given (or ``mount`` is an
-        :class:`~halfcar.imu.ImuMount`), the lever arm; the state is kept."""
+        :class:`~halfcar.sim.imu.ImuMount`), the lever arm; the state is kept."""
         R = _mount_matrix(mount)
         if position is None:
             position = getattr(mount, "position", None)

@@ -21,9 +21,9 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from ..imu import ImuMount, ImuSeries
-from ..params import GRAVITY
-from .conventions import still_mask
+from halfcar.estimation.conventions import still_mask
+from halfcar.sim.imu import ImuMount, ImuSeries
+from halfcar.vehicle.params import GRAVITY
 
 _AXES = {"x": (1.0, 0.0, 0.0), "y": (0.0, 1.0, 0.0), "z": (0.0, 0.0, 1.0)}
 
@@ -189,7 +189,7 @@ def _field(obj, name: str, where: str):
 
 def mount_from_transform(transform, *, parent: str | None = "base_link",
                          child: str | None = None):
-    """The IMU's :class:`~halfcar.imu.ImuMount` from a ``base_link -> IMU frame`` transform.
+    """The IMU's :class:`~halfcar.sim.imu.ImuMount` from a ``base_link -> IMU frame`` transform.
 
     ``transform`` is a ``geometry_msgs/TransformStamped`` (or anything shaped like one:
     ``.transform.translation.{x,y,z}`` and ``.transform.rotation.{x,y,z,w}``, attributes

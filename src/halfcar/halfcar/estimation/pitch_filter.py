@@ -23,7 +23,7 @@ and otherwise caught by de-weighting: the tilt measurement noise grows with
 
 ``vertical_acceleration`` is the world-z acceleration of the *sensor point*,
 gravity removed: ``up . f - g`` with ``up`` the world z axis seen in the
-vehicle frame. It is what :attr:`halfcar.imu.ImuTruth.vertical_acceleration` holds.
+vehicle frame. It is what :attr:`halfcar.sim.imu.ImuTruth.vertical_acceleration` holds.
 
 Everything is O(1) per sample (8x8 matrices); nothing grows with time.
 """
@@ -38,9 +38,9 @@ from enum import IntFlag
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from ..imu import ImuMount, ImuSeries
-from ..params import GRAVITY
-from .conventions import CONVENTIONS, to_rep103
+from halfcar.estimation.conventions import CONVENTIONS, to_rep103
+from halfcar.sim.imu import ImuMount, ImuSeries
+from halfcar.vehicle.params import GRAVITY
 
 log = logging.getLogger("halfcar.estimation")
 
@@ -328,7 +328,7 @@ class PitchEstimator:
     Parameters
     ----------
     config : noise and robustness settings.
-    mount : ``R_vehicle_imu`` (an :class:`~halfcar.imu.ImuMount`, a scipy
+    mount : ``R_vehicle_imu`` (an :class:`~halfcar.sim.imu.ImuMount`, a scipy
         ``Rotation``, a 3x3 matrix or a :class:`~halfcar.estimation.MountCalibration`);
         identity when the IMU axes are the vehicle's.
     convention : the input's sign convention (see :mod:`halfcar.estimation.conventions`).

@@ -1,0 +1,2 @@
+"""Reports that tell a whole story (``halfcar demo``).
+"""
