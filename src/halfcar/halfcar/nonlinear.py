@@ -45,6 +45,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import compiled
 from .effects import Context, Effect, effects_from_specs
 from .imu import ImuMount, specific_force
 from .model import N_STATE, SecondOrderSystem, second_order
@@ -460,9 +461,47 @@ def _integrate(A, Bin, t, inputs, udot, s0, effects, ctxs, h_force, exact=None, 
     ``h_force`` is shorter than the output step) exactly as the linear solver
     does; the effect forces are evaluated every ``m`` fine steps (the coarse
     step ``H``, at most ``h_force``) and held linear in between, so the fine
-    states between coarse points follow in closed form, vectorised.
+    states between coarse points follow in closed form, vectorised. The steps:
+    :func:`_fine_grid`, :func:`_step_operators`, :func:`_pec_coarse` (the only loop over
+    time, compiled for the library's force laws), :func:`_check_finite`,
+    :func:`_dense_output` and :func:`_output_forces`.
     """
-    nb, n_out = inputs.shape[0], t.size
+    grid = _fine_grid(t, inputs, udot, h_force, exact, road_at)
+    ops = _step_operators(A, Bin, grid, exact, s0)
+    sc, fc, zc = _pec_coarse(grid, ops, s0, effects, ctxs)
+    _check_finite(sc, grid, effects)
+    states, zs = _dense_output(grid, ops, sc, fc, zc)
+    forces = _output_forces(effects, ctxs, t, states, zs, grid)
+    return states, forces, zs, grid.H
+
+
+@dataclass
+class _Grid:
+    """The integrator's time grids: ``tf`` the fine times (output grid refined ``sub``
+    times, padded to whole coarse steps of ``m`` fine steps ``h``); ``H = m h``."""
+
+    tf: np.ndarray
+    inputs: np.ndarray  # (B, n_coarse m + 1, 6): road u then external forces, on tf
+    udot: np.ndarray
+    sub: int
+    m: int
+    h: float
+    n_fine: int  # fine points before the padding
+    n_coarse: int
+
+    @property
+    def H(self) -> float:
+        return self.m * self.h
+
+    @property
+    def u(self) -> np.ndarray:
+        return self.inputs[..., :2]
+
+
+def _fine_grid(t, inputs, udot, h_force, exact, road_at) -> _Grid:
+    """Refine the output grid to the force step when that is shorter, choose the coarse
+    step (``m`` fine steps, at most ``h_force``) and pad the inputs to whole coarse steps."""
+    nb = inputs.shape[0]
     h_out = float(t[1] - t[0])
     sub = max(1, math.ceil(h_out / h_force - 1e-9))
     m = 1 if sub > 1 else max(1, int(math.floor(h_force / h_out + 1e-9)))
@@ -491,22 +530,48 @@ def _integrate(A, Bin, t, inputs, udot, s0, effects, ctxs, h_force, exact=None, 
         inputs = np.concatenate([inputs, np.repeat(inputs[:, -1:], pad, axis=1)], axis=1)
         udot = np.concatenate([udot, np.repeat(udot[:, -1:], pad, axis=1)], axis=1)
         tf = np.concatenate([tf, tf[-1] + h * np.arange(1, pad + 1)])
-    H = m * h
+    return _Grid(tf, inputs, udot, sub, m, h, n_fine, n_coarse)
 
+
+@dataclass
+class _Operators:
+    """Step matrices (transposed, row-vector convention) of one grid.
+
+    ``wp[:, K, j]`` the state at fine point ``K m + j`` driven by the road alone from zero
+    at ``K m``; ``powT[j]`` ``(Phi^j)^T``; ``Wa[j], Wb[j]`` the weights of the coarse
+    step's start and end forces at fine fraction ``j``; ``G1fT`` the exponential-Euler
+    predictor's force weight over ``H``.
+    """
+
+    wp: np.ndarray
+    powT: list
+    Wa: list
+    Wb: list
+    G1fT: np.ndarray
+
+    @property
+    def PhiHT(self) -> np.ndarray:
+        return self.powT[-1]
+
+
+def _step_operators(A, Bin, grid: _Grid, exact, s0) -> _Operators:
+    """The fine step's exact discretisation, the road's forcing of every fine step, and the
+    force weights at each fine fraction of a coarse step."""
+    nb = A.shape[0]
+    m, h, H, n_coarse, inputs = grid.m, grid.h, grid.H, grid.n_coarse, grid.inputs
     Phi, G1, G2 = discretize_foh(A, Bin, h)
     if exact is None:
         w = _forcing(G1, G2, inputs)
     else:
         # The road's part of each fine step's forcing, read off the exact road-driven
         # trajectory (w[k] = s[k+1] - Phi s[k]); the external forces' part is held linear.
-        s_road = _exact_road_states(A, Bin, exact, tf, np.zeros_like(s0))
+        s_road = _exact_road_states(A, Bin, exact, grid.tf, np.zeros_like(s0))
         w = s_road[:, 1:] - s_road[:, :-1] @ np.swapaxes(Phi, 1, 2)
         w += _forcing(G1[:, :, 2:], G2[:, :, 2:], inputs[..., 2:])
         if not exact[-1].all():
             w = np.where(exact[-1][:, None, None], w, _forcing(G1, G2, inputs))
     w = w.reshape(nb, n_coarse, m, N_STATE)
     PhiT = np.swapaxes(Phi, 1, 2)
-    # wp[:, K, j]: state at fine point K m + j driven by the road alone from zero at K m.
     wp = np.zeros((nb, n_coarse, m + 1, N_STATE))
     powT = [np.broadcast_to(np.eye(N_STATE), (nb, N_STATE, N_STATE))]
     for j in range(1, m + 1):
@@ -522,16 +587,36 @@ def _integrate(A, Bin, t, inputs, udot, s0, effects, ctxs, h_force, exact=None, 
         r = j * h / H
         Wa.append(np.swapaxes(g1 - r * g2, 1, 2))
         Wb.append(np.swapaxes(r * g2, 1, 2))
-    G1fT = Wa[m] + Wb[m]  # G1(H)^T: exponential Euler predictor
-    PhiHT, wc = powT[m], wp[:, :, m]
-    u = inputs[..., :2]
+    return _Operators(wp, powT, Wa, Wb, Wa[m] + Wb[m])
+
+
+def _pec_coarse(grid: _Grid, ops: _Operators, s0, effects, ctxs):
+    """The coarse steps: predict with exponential Euler, correct with the exponential
+    trapezoid, keep the predicted force for the next step (PEC: one force evaluation a
+    step). Returns coarse states, generalised forces and effect states (or None).
+
+    The library's force laws run in the compiled loop (:func:`halfcar.compiled.pec_loop`);
+    other effects in the numpy loops, which are the reference."""
+    nb = s0.shape[0]
+    m, H, n_coarse = grid.m, grid.H, grid.n_coarse
+    u, udot, tf = grid.u, grid.udot, grid.tf
+    PhiHT, G1fT, WaH, WbH = ops.PhiHT, ops.G1fT, ops.Wa[m], ops.Wb[m]
+    wc = ops.wp[:, :, m]
     with_states = [e for e in effects if e.n_states]
     nz = sum(e.n_states for e in with_states)
-
     pairs = [(e, ctxs[id(e)]) for e in effects]
+    s = s0[:, None, :].copy()
+    z = (np.concatenate([e.initial_state(ctxs[id(e)]) for e in with_states], axis=1)[:, None]
+         if nz else np.zeros((nb, 1, 0)))
+    _check_hooks(pairs, tf[:1], s, u[:, :1], udot[:, :1], z, nb)
+    laws = None if nz else compiled.force_laws(pairs, nb)
+    if laws is not None:
+        with np.errstate(over="ignore", invalid="ignore"):
+            sc, fc = compiled.pec_loop(s0, PhiHT, G1fT, WaH, WbH, wc, u[:, ::m], laws)
+        return sc, fc, None
+
     zero_f = np.zeros((nb, 1, 4))
     no_zdot = np.zeros((nb, 1, 0))
-
     # Effects acting only in the suspension: their force pairs are summed and mapped to
     # generalised forces once per step, from one product giving compression and its rate.
     susp = [(e, ctxs[id(e)]) for e in effects
@@ -575,68 +660,75 @@ def _integrate(A, Bin, t, inputs, udot, s0, effects, ctxs, h_force, exact=None, 
                 j += e.n_states
         return f, zdot
 
-    s = s0[:, None, :].copy()
-    z = (np.concatenate([e.initial_state(ctxs[id(e)]) for e in with_states], axis=1)[:, None]
-         if nz else np.zeros((nb, 1, 0)))
-    _check_hooks(pairs, tf[:1], s, u[:, :1], udot[:, :1], z, nb)
-    f, zd = evaluate(0, s, z)
-    WaH, WbH = Wa[m], Wb[m]
-    # Predict with exponential Euler, correct with the exponential trapezoid, and keep the
-    # predicted force for the next step (PEC: one force evaluation per step).
-    GaT = np.concatenate([G1fT, WaH], axis=2)  # one product gives both f-terms
-    s_list, f_list, z_list = [s], [f], [z]
-    with np.errstate(over="ignore", invalid="ignore"):  # divergence is reported below
+    with np.errstate(over="ignore", invalid="ignore"):  # divergence is reported after
         if not nz and susp and not rest:
             # only suspension forces: the loop carries the force pair, not its generalised
             # force, and one product per step gives the predictor's compression and rate
             sc, fc = _pec_loop_suspension(s, PhiHT, G1fT, WaH, WbH, wc, n_coarse, m, both,
                                           gen, susp, u, udot, tf)
-        elif not nz:
+            return sc, fc, None
+        f, zd = evaluate(0, s, z)
+        if not nz:
             sc, fc = _pec_loop(s, f, PhiHT, G1fT, WaH, WbH, wc, n_coarse, m, evaluate, z)
-        for k in range(n_coarse if nz else 0):
+            return sc, fc, None
+        GaT = np.concatenate([G1fT, WaH], axis=2)  # one product gives both f-terms
+        s_list, f_list, z_list = [s], [f], [z]
+        for k in range(n_coarse):
             base = s @ PhiHT + wc[:, k:k + 1]
             fg = f @ GaT
-            if nz:
-                f_pred, zd_pred = evaluate((k + 1) * m, base + fg[..., :N_STATE], z + H * zd)
-                z = z + 0.5 * H * (zd + zd_pred)
-                zd = zd_pred
-                z_list.append(z)
-            else:
-                f_pred, _ = evaluate((k + 1) * m, base + fg[..., :N_STATE], z)
+            f_pred, zd_pred = evaluate((k + 1) * m, base + fg[..., :N_STATE], z + H * zd)
+            z = z + 0.5 * H * (zd + zd_pred)
+            zd = zd_pred
+            z_list.append(z)
             s = base + fg[..., N_STATE:] + f_pred @ WbH
             f = f_pred
             s_list.append(s)
             f_list.append(f)
-    if nz:
-        sc = np.concatenate(s_list, axis=1)
-        fc = np.concatenate(f_list, axis=1)
-    zc = np.concatenate(z_list, axis=1) if nz else None
+    return (np.concatenate(s_list, axis=1), np.concatenate(f_list, axis=1),
+            np.concatenate(z_list, axis=1))
+
+
+def _check_finite(sc, grid: _Grid, effects) -> None:
+    """Raise ``FloatingPointError`` naming the time and the effects where the coarse states
+    stop being finite (a force too stiff for the force step)."""
     bad = ~np.all(np.isfinite(sc), axis=(0, 2))
     if bad.any():
         k = int(np.argmax(bad))
         raise FloatingPointError(
-            f"simulate_effects: the integration diverged at t = {tf[k * m]:.3f} s (non-finite "
-            f"state) with effects {[e.name for e in effects]}; an effect force is too stiff "
-            f"for the {1e3 * H:.2f} ms force step: pass a smaller max_step, or give the "
-            "effect a max_step() method")
+            f"simulate_effects: the integration diverged at t = {grid.tf[k * grid.m]:.3f} s "
+            f"(non-finite state) with effects {[e.name for e in effects]}; an effect force is "
+            f"too stiff for the {1e3 * grid.H:.2f} ms force step: pass a smaller max_step, or "
+            "give the effect a max_step() method")
 
+
+def _dense_output(grid: _Grid, ops: _Operators, sc, fc, zc):
+    """Fine states between the coarse points in closed form (forces held linear), cut to
+    the output grid; effect states interpolated linearly. Returns ``(states, zs)``."""
+    nb, m, n_coarse = sc.shape[0], grid.m, grid.n_coarse
     fine = np.empty((nb, n_coarse * m + 1, N_STATE))
     fine[:, 0:-1:m] = sc[:, :-1]
     fine[:, -1] = sc[:, -1]
     for j in range(1, m):
-        fine[:, j::m] = (sc[:, :-1] @ powT[j] + wp[:, :, j] + fc[:, :-1] @ Wa[j]
-                         + fc[:, 1:] @ Wb[j])
-    states = fine[:, :n_fine:sub]
-    zs = None
-    if nz:
-        zfine = np.empty((nb, n_coarse * m + 1, nz))
-        for j in range(m):
-            zfine[:, j:n_coarse * m:m] = zc[:, :-1] + (j / m) * (zc[:, 1:] - zc[:, :-1])
-        zfine[:, -1] = zc[:, -1]
-        zs = zfine[:, :n_fine:sub]
-    # Forces on the output grid, vectorised over time (for the accelerations).
-    forces = np.zeros((nb, n_out, 4))
-    uo, udo = u[:, :n_fine:sub], udot[:, :n_fine:sub]
+        fine[:, j::m] = (sc[:, :-1] @ ops.powT[j] + ops.wp[:, :, j] + fc[:, :-1] @ ops.Wa[j]
+                         + fc[:, 1:] @ ops.Wb[j])
+    states = fine[:, :grid.n_fine:grid.sub]
+    if zc is None:
+        return states, None
+    nz = zc.shape[2]
+    zfine = np.empty((nb, n_coarse * m + 1, nz))
+    for j in range(m):
+        zfine[:, j:n_coarse * m:m] = zc[:, :-1] + (j / m) * (zc[:, 1:] - zc[:, :-1])
+    zfine[:, -1] = zc[:, -1]
+    return states, zfine[:, :grid.n_fine:grid.sub]
+
+
+def _output_forces(effects, ctxs, t, states, zs, grid: _Grid):
+    """The effects' generalised forces on the output grid, vectorised over time (for the
+    accelerations)."""
+    nb = states.shape[0]
+    forces = np.zeros((nb, t.size, 4))
+    uo = grid.u[:, :grid.n_fine:grid.sub]
+    udo = grid.udot[:, :grid.n_fine:grid.sub]
     j = 0
     for e in effects:
         ze = None if not e.n_states else zs[..., j:j + e.n_states]
@@ -644,7 +736,7 @@ def _integrate(A, Bin, t, inputs, udot, s0, effects, ctxs, h_force, exact=None, 
         fe = e.force(ctxs[id(e)], t, states[..., :4], states[..., 4:], uo, udo, ze)
         if fe is not None:
             forces = forces + fe
-    return states, forces, zs, H
+    return forces
 
 
 def _pec_loop(s, f, PhiHT, G1fT, WaH, WbH, wc, n_coarse, m, evaluate, z):

@@ -39,7 +39,7 @@ import threading
 import numpy as np
 import scipy.linalg
 
-from . import budget
+from . import budget, compiled
 
 try:  # optional: a ROS install without it just runs BLAS with its default threads
     from threadpoolctl import ThreadpoolController
@@ -244,6 +244,10 @@ def _run_lifted(Phi, Ga, Gb, u, s0, Gv=None, v=None, corrections=None, block=Non
     nb, n, m = Ga.shape
     N = u.shape[-2]
     steps = N - 1
+    if block is None and nb <= compiled.LINEAR_MAX_BATCH and compiled.enabled():
+        # small batches: the plain recursion compiled (the lifted form's cost there is a
+        # fixed count of numpy calls, not arithmetic)
+        return compiled.linear_recursion(Phi, Ga, Gb, u, s0, Gv, v, corrections)
     pv = 0 if v is None else v.shape[-1]
     L = choose_block(nb, steps, pv) if block is None else max(1, min(int(block), steps))
     nblk = -(-N // L)  # blocks cover the N states s[0..N-1]

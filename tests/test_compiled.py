@@ -1,0 +1,176 @@
+"""The compiled kernels (halfcar.compiled) agree with the numpy reference paths.
+
+Random vehicles, roads and effects: the linear recursion (exact and hold paths, batches
+and single runs, own speeds) and the effects integrator with every compiled force law,
+each against the same call with the kernels switched off. Plus the fall-back: without
+numba the numpy path runs and says so once.
+"""
+
+from __future__ import annotations
+
+import logging
+import sys
+
+import numpy as np
+import pytest
+
+from halfcar import compiled
+from halfcar.effects import get_effect
+from halfcar.nonlinear import simulate_effects
+from halfcar.params import VehicleParams
+from halfcar.road import ISO8608Road, ParabolicBump, Pothole, Ramp, RoundCushion
+from halfcar.solver import simulate
+
+pytestmark = pytest.mark.skipif(not compiled.enabled(), reason="numba not importable")
+
+TOL = 1e-12
+
+
+def _vehicles(rng, n):
+    base = VehicleParams()
+    if n == 1:
+        return VehicleParams(**{k: float(v[0] * rng.uniform(0.7, 1.3))
+                                for k, v in base.arrays(1).items()})
+    return VehicleParams(**{k: v * rng.uniform(0.7, 1.3, n) for k, v in base.arrays(n).items()})
+
+
+def _roads(rng):
+    return [ParabolicBump(height_m=rng.uniform(0.02, 0.08), width=rng.uniform(0.2, 0.8)),
+            Ramp(height_m=rng.uniform(0.02, 0.1), length=rng.uniform(0.2, 1.0)),
+            RoundCushion(height_m=rng.uniform(0.03, 0.08)),
+            Pothole(depth=rng.uniform(0.01, 0.05))]
+
+
+def _worst(a, b):
+    """Worst state's largest difference over that state's peak."""
+    a, b = np.asarray(a), np.asarray(b)
+    peak = np.max(np.abs(b), axis=(0, 1))
+    return float(np.max(np.max(np.abs(a - b), axis=(0, 1)) / np.where(peak > 0, peak, 1.0)))
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+@pytest.mark.parametrize("nb", [1, 7])
+def test_linear_recursion_equals_the_lifted_products(seed, nb):
+    rng = np.random.default_rng(seed)
+    veh = _vehicles(rng, nb)
+    for road in _roads(rng):
+        speed = rng.uniform(1.0, 8.0)
+        rate = float(rng.choice([200.0, 500.0, 1000.0]))
+        fast = simulate(veh, road, speed, rate=rate)
+        with compiled.disabled():
+            ref = simulate(veh, road, speed, rate=rate)
+        assert _worst(fast.states, ref.states) <= TOL, road
+
+
+def test_sampled_road_and_oversampled_hold_agree():
+    rng = np.random.default_rng(3)
+    veh = _vehicles(rng, 4)
+    road = ISO8608Road(road_class="B", seed=2)
+    for oversample in (1, 4):
+        fast = simulate(veh, road, 10.0, duration=3.0, rate=200.0, oversample=oversample)
+        with compiled.disabled():
+            ref = simulate(veh, road, 10.0, duration=3.0, rate=200.0, oversample=oversample)
+        assert _worst(fast.states, ref.states) <= TOL
+
+
+def test_the_kernel_is_the_step_recursion_it_replaces():
+    """Against the plain per-step loop of the solver (an independent reference)."""
+    from halfcar.model import state_space
+    from halfcar.solver import _run_loop, discretize_foh
+
+    rng = np.random.default_rng(5)
+    veh = _vehicles(rng, 3)
+    A, B = state_space(veh)
+    Phi, G1, G2 = discretize_foh(A, B, 1e-3)
+    u = rng.normal(0, 0.01, (3, 400, 2))
+    s0 = rng.normal(0, 0.01, (3, 8))
+    fast = compiled.linear_recursion(Phi, G1 - G2, G2, u, s0)
+    w = u[:, :-1] @ np.swapaxes(G1 - G2, 1, 2) + u[:, 1:] @ np.swapaxes(G2, 1, 2)
+    assert _worst(fast, _run_loop(Phi, w, s0)) <= TOL
+
+
+COMPILED_SETS = [
+    ["coulomb_friction"],
+    ["damper_asymmetry"],
+    ["progressive_spring"],
+    ["wheel_liftoff"],
+    ["coulomb_friction", "damper_asymmetry", "progressive_spring"],
+    ["damper_asymmetry", "wheel_liftoff", "tire_damping", "braking_pitch"],
+]
+
+
+def _random_effect(rng, name, nb):
+    e = get_effect(name)
+    vals = {}
+    for k, spec in type(e).parameters.items():
+        if not spec.fit:
+            continue
+        lo = max(spec.lower, 0.3 * spec.default) if spec.default > 0 else spec.lower
+        hi = min(spec.upper, 2.0 * spec.default) if spec.default > 0 else spec.upper
+        vals[k] = rng.uniform(lo, hi, nb) if nb > 1 else float(rng.uniform(lo, hi))
+    if name == "wheel_liftoff":  # lift off for sure on a tall bump
+        vals["unload_factor"] = rng.uniform(2.0, 4.0, nb) if nb > 1 else 3.0
+    if name == "progressive_spring" and rng.random() < 0.5:
+        vals["bumpstop_k"] = rng.uniform(1e5, 1e6, nb) if nb > 1 else 5e5
+        vals["bumpstop_gap"] = 0.005
+    return get_effect(name, **vals)
+
+
+@pytest.mark.parametrize("names", COMPILED_SETS, ids=["+".join(s) for s in COMPILED_SETS])
+def test_effects_integrator_compiled_equals_numpy(names):
+    rng = np.random.default_rng(len("".join(names)))
+    nb = 5
+    veh = _vehicles(rng, nb)
+    effects = [_random_effect(rng, n, nb) for n in names]
+    road = ParabolicBump(height_m=0.08 if "wheel_liftoff" in names else 0.04)
+    speeds = rng.uniform(1.5, 6.0, nb)
+    fast = simulate_effects(veh, road, speeds, effects, duration=4.0, rate=500.0)
+    with compiled.disabled():
+        ref = simulate_effects(veh, road, speeds, effects, duration=4.0, rate=500.0)
+    assert np.max(np.abs(ref.force)) > 0  # the effects act
+    assert _worst(fast.states, ref.states) <= TOL
+    assert _worst(fast.force, ref.force) <= TOL
+
+
+def test_a_single_vehicle_with_every_effect_agrees():
+    every = [get_effect(n) for n in ("braking_pitch", "coulomb_friction", "damper_asymmetry",
+                                     "progressive_spring", "sensor_offset", "sensor_tilt",
+                                     "tire_damping", "tire_enveloping", "wheel_liftoff")]
+    fast = simulate_effects(None, ParabolicBump(), effects=every, duration=5.0)
+    with compiled.disabled():
+        ref = simulate_effects(None, ParabolicBump(), effects=every, duration=5.0)
+    assert _worst(fast.states, ref.states) <= TOL
+
+
+def test_a_subclass_keeps_the_numpy_loop():
+    """A subclass may change the force law: it is never matched to the compiled one."""
+    from halfcar.effects.library import CoulombFriction
+
+    class Doubled(CoulombFriction):
+        name = "doubled_friction_test"
+
+        def suspension_force(self, ctx, d, v):
+            return 2.0 * super().suspension_force(ctx, d, v)
+
+    doubled = simulate_effects(None, ParabolicBump(), effects=[Doubled()], duration=3.0)
+    plain = simulate_effects(None, ParabolicBump(), effects=[CoulombFriction(
+        force_front=200.0, force_rear=200.0)], duration=3.0)
+    # twice the friction force is the plain law at twice the friction
+    assert _worst(doubled.states, plain.states) <= 1e-9
+    from halfcar.effects import Context
+
+    ctx = Context(p={k: v[:, None] for k, v in VehicleParams().arrays(1).items()},
+                  v=Doubled().bind(1))
+    assert compiled.force_laws([(Doubled(), ctx)], 1) is None
+
+
+def test_without_numba_the_numpy_path_runs_and_says_so_once(monkeypatch, caplog):
+    monkeypatch.setitem(compiled._STATE, "kernels", None)
+    monkeypatch.setitem(sys.modules, "halfcar._numba_kernels", None)  # import fails
+    with caplog.at_level(logging.WARNING, logger="halfcar.compiled"):
+        assert not compiled.enabled()
+        r = simulate_effects(None, ParabolicBump(), effects=["coulomb_friction"], duration=2.0)
+        assert not compiled.enabled()
+    assert np.all(np.isfinite(r.states))
+    lines = [rec for rec in caplog.records if "numba unavailable" in rec.getMessage()]
+    assert len(lines) == 1
