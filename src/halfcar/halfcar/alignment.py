@@ -16,13 +16,89 @@ from . import nonlinear
 from .imu import ImuMount, ImuSeries
 from .measured import AlignmentError, Drive, FitError
 from .model import REST_FRACTION, settle_time
-from .params import VehicleParams
+from .params import PARAM_NAMES, VehicleParams
 from .response import Response
 from .road import Road
 from .sensor import SensorChain, filter_signals, grid_rate, sample
 from .solver import simulate_road, time_grid
 
 IDEAL_SENSOR = SensorChain()
+
+
+class _ResponseCache:
+    """Single-member responses kept by what determines them: the vehicle's parameters, the
+    effects (class and values), speed, start time, duration, rate and road.
+
+    A fit evaluates the same parameter set more than once (a Jacobian's base point is the
+    residual of the step just accepted; a refit starts where a screening ended): measured
+    on a 30 s drive's diagnosis, 106 of 1016 simulated members were repeats. Bounded in
+    bytes, least recently used dropped first; the arrays of a kept response are read-only,
+    so no caller can alter what another will be handed. ``HALFCAR_SIM_CACHE_MB=0``
+    switches it off.
+    """
+
+    def __init__(self, max_mb: float | None = None):
+        import os
+        from collections import OrderedDict
+
+        mb = float(os.environ.get("HALFCAR_SIM_CACHE_MB", 64)) if max_mb is None else max_mb
+        self.max_bytes = int(mb * 2**20)
+        self._items: OrderedDict = OrderedDict()
+        self._bytes = 0
+        self.hits = 0
+        self.misses = 0
+
+    @staticmethod
+    def key(vehicle, effects, speed, t_ref, duration, rate, road):
+        """The cache key, or None when a part cannot be keyed (an unhashable road)."""
+        try:
+            hash(road)
+        except TypeError:
+            return None
+        veh = tuple(float(np.asarray(getattr(vehicle, k))) for k in PARAM_NAMES)
+        eff = tuple((type(e), tuple(sorted((k, effect_value(e, k))
+                                           for k in effect_parameters(e)))) for e in effects)
+        return (veh, eff, float(speed), float(t_ref), float(duration), float(rate), road)
+
+    def get(self, key):
+        if key is None or not self.max_bytes:
+            return None
+        r = self._items.get(key)
+        if r is None:
+            self.misses += 1
+            return None
+        self._items.move_to_end(key)
+        self.hits += 1
+        return r[0]
+
+    def put(self, key, response):
+        if key is None or not self.max_bytes or key in self._items:
+            return
+        import copy
+
+        arrays = {k: a for k, a in vars(response).items() if isinstance(a, np.ndarray)}
+        size = sum(a.nbytes for a in arrays.values())
+        if size > self.max_bytes // 4:
+            return
+        # a copy: a batch member's arrays are views that would keep the whole batch alive
+        kept = copy.copy(response)
+        for k, a in arrays.items():
+            c = np.array(a)
+            c.flags.writeable = False
+            setattr(kept, k, c)
+        self._items[key] = (kept, size)
+        self._bytes += size
+        while self._bytes > self.max_bytes:
+            _, (_, sz) = self._items.popitem(last=False)
+            self._bytes -= sz
+
+    def clear(self):
+        self._items.clear()
+        self._bytes = 0
+
+
+#: The process's simulation cache (:class:`_ResponseCache`).
+SIM_CACHE = _ResponseCache()
 
 
 #: Simulation time before the front tyre reaches the road's reference position (s).
@@ -134,25 +210,29 @@ def simulate_aligned(params: VehicleParams, road: Road, speeds, duration: float,
                    float(speeds[i])) for i in range(n)]
         return simulate_effect_groups(groups, road, duration, rate=rate, t_ref=t_ref)
     t = time_grid(duration, rate)
+    members = [params if params.batch_size is None else params.unbatch(i) for i in range(n)]
+    keys = [SIM_CACHE.key(members[i], (), speeds[i], t_ref, duration, rate, road)
+            for i in range(n)]
+    out = [SIM_CACHE.get(k) for k in keys]
     # Members of equal speed share one road time base: one (N,) front track and one road
     # input for the whole group (the solver's stacked path); a (B, N) track would make it
     # build a track and its kinks per member (a finite-difference Jacobian has one odd
     # speed, the speed-scale column, among a dozen equal ones).
-    out = [None] * n
-    for v in np.unique(speeds):
-        idx = np.nonzero(speeds == v)[0]
+    todo = np.array([r is None for r in out])
+    for v in np.unique(speeds[todo]):
+        idx = np.nonzero((speeds == v) & todo)[0]
         xf = ref + float(v) * (t - t_ref)
         if params.batch_size is None or idx.size == n:
             group = params
         else:
-            group = VehicleParams.stack([params.unbatch(int(i)) for i in idx])
+            group = VehicleParams.stack([members[int(i)] for i in idx])
         # exact for a polynomial road (the bump), the linear hold for a sampled one
         states, u = simulate_road(group, road, t, xf)
         for k, i in enumerate(idx):
-            p = params if params.batch_size is None else params.unbatch(int(i))
             ui = u[None] if u.ndim == 2 else u[k:k + 1]
-            out[i] = Response(t=t, states=states[k:k + 1], u=ui, params=p, speed=float(v),
-                              front_position=xf, road=road)
+            out[i] = Response(t=t, states=states[k:k + 1], u=ui, params=members[int(i)],
+                              speed=float(v), front_position=xf, road=road)
+            SIM_CACHE.put(keys[i], out[i])
     return out
 
 
@@ -200,11 +280,16 @@ def simulate_effect_groups(groups, road: Road, duration: float, *, rate: float =
     effect values); a different speed needs its own call.
     """
     out = [None] * len(groups)
+    keys = [None] * len(groups)
     batches = {}
     ref = road_reference(road)
     for i, g in enumerate(groups):
         # an optional 4th entry overrides t_ref (the simulation then starts elsewhere)
         tr = float(g[3]) if len(g) > 3 else t_ref
+        keys[i] = SIM_CACHE.key(g[0], g[1], g[2], tr, duration, rate, road)
+        out[i] = SIM_CACHE.get(keys[i])
+        if out[i] is not None:
+            continue
         x0 = start_position(g[0], g[1], float(g[2]), tr, ref)
         key = () if _steps_forces(g[1]) else (float(g[2]), x0)
         batches.setdefault(key + (tuple(e.name for e in g[1]),), []).append((i, float(g[2]), x0))
@@ -228,6 +313,7 @@ def simulate_effect_groups(groups, road: Road, duration: float, *, rate: float =
                                        x0=float(x0s[0]) if same else x0s)
         for k, i in enumerate(idx):
             out[i] = r.single(k) if len(idx) > 1 else r
+            SIM_CACHE.put(keys[i], out[i])
     return out
 
 
