@@ -174,3 +174,19 @@ def test_without_numba_the_numpy_path_runs_and_says_so_once(monkeypatch, caplog)
     assert np.all(np.isfinite(r.states))
     lines = [rec for rec in caplog.records if "numba unavailable" in rec.getMessage()]
     assert len(lines) == 1
+
+
+def test_linear_solves_alone_never_import_numba():
+    """Importing numba costs more than small linear solves gain: only the effects
+    integrator loads it; after that the linear recursion uses it too."""
+    import subprocess
+
+    code = ("import sys; from halfcar.solver import simulate; simulate()\n"
+            "print('BEFORE', 'numba' in sys.modules)\n"
+            "from halfcar.nonlinear import simulate_effects\n"
+            "simulate_effects(None, None, effects=['coulomb_friction'], duration=2.0)\n"
+            "from halfcar import compiled; print('AFTER', compiled.loaded())\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert "BEFORE False" in out.stdout and "AFTER True" in out.stdout

@@ -366,9 +366,12 @@ def predict_channels(response: Response, drive_t, nuis: dict, channels, effects=
                 raw = nonlinear.observe(response, response.t[:n_used], effects, mount)
                 if cache is not None:
                     cache[raw_key] = raw
-            sig = {k: (raw[k[0]] if k[1] is None else raw[k[0]][:, k[1]]) for k in comps}
+            # the components as columns of one array: one filter call instead of one each
+            cols = np.stack([raw[k[0]] if k[1] is None else raw[k[0]][:, k[1]] for k in comps],
+                            axis=1)
             tf = response.t[:raw["pitch"].shape[0]]
-            obs_f = (tf, filter_signals(tf, sig, sensor, fc))
+            filt = filter_signals(tf, {"all": cols}, sensor, fc)["all"]
+            obs_f = (tf, {k: filt[:, j] for j, k in enumerate(comps)})
             if cache is not None:
                 cache[key] = obs_f
         tf, filt = obs_f

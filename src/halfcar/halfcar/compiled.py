@@ -48,6 +48,19 @@ def enabled() -> bool:
     return _kernels() is not None
 
 
+def loaded() -> bool:
+    """True when the kernels are enabled and already imported.
+
+    The linear recursion takes the compiled path only then: importing numba and loading
+    the kernels costs ~0.6 s CPU and ~100 MB once per process, more than a process of small
+    linear solves gains (the lifted numpy form takes ~0.4 ms for a 3 s, 1 kHz run; measured:
+    ``halfcar doe --paper-example`` 10 % slower when its linear solves imported numba). The
+    effects integrator, whose numpy loop is 5-10x slower, imports it.
+    """
+    k = _STATE["kernels"]
+    return bool(k) and not _STATE["off"] and os.environ.get("HALFCAR_COMPILED", "1") != "0"
+
+
 @contextlib.contextmanager
 def disabled():
     """Run the numpy reference path inside the block (tests compare the two)."""

@@ -367,8 +367,10 @@ def _simulate(params, road, effects, dynamic, speed_a, x0_a, per_vehicle, durati
         if e.overrides("tyre_force"):
             te = e.tyre_force(ctxs[id(e)], t, states[..., :4], states[..., 4:], u, udot)
             tyre_extra = te if tyre_extra is None else tyre_extra + te
-    sdot = (np.einsum("bij,bnj->bni", A, states) + np.einsum("bij,bnj->bni", Bin[:, :, :2], u)
-            + np.einsum("bij,bnj->bni", Bin[:, :, 2:], force))
+    # one product per term, batched matmul (einsum's loops cost ~8 % of a diagnosis)
+    sdot = states @ np.swapaxes(A, 1, 2)
+    sdot += u @ np.swapaxes(Bin[:, :, :2], 1, 2)
+    sdot += force @ np.swapaxes(Bin[:, :, 2:], 1, 2)
     return EffectResponse(t=t, states=states, u=u, params=params,
                           speed=sp if np.ndim(sp) == 0 else np.asarray(sp)[:, 0].copy(),
                           front_position=xf[0] if nb == 1 else xf, road=road, _sdot=sdot,

@@ -46,6 +46,19 @@ def version() -> str:
         return "unknown (not installed)"
 
 
+class _VersionAction(argparse.Action):
+    """``--version``: looks the version up only when asked (the package metadata lookup
+    costs more than the rest of ``halfcar --help``)."""
+
+    def __init__(self, option_strings, dest=argparse.SUPPRESS, default=argparse.SUPPRESS,
+                 help="show program's version number and exit"):
+        super().__init__(option_strings, dest=dest, default=default, nargs=0, help=help)
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        parser._print_message(f"halfcar {version()}\n", sys.stdout)
+        parser.exit()
+
+
 def _command_in(argv) -> str | None:
     """The subcommand named in ``argv`` (its first word that is not an option), if any."""
     for word in argv:
@@ -60,7 +73,7 @@ def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
         prog="halfcar",
         description="Half-car suspension simulation, estimation, model-vs-measurement and tuning.",
     )
-    parser.add_argument("--version", action="version", version=f"halfcar {version()}")
+    parser.add_argument("--version", action=_VersionAction)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     chosen = None if argv is None else _command_in(argv)
     for name, (module, summary) in SUBCOMMANDS.items():
@@ -90,11 +103,10 @@ def describe_os_error(exc: OSError) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from .. import outputs
-
     argv = sys.argv[1:] if argv is None else list(argv)
     parser = build_parser(argv)
     args = parser.parse_args(argv)
+    from .. import outputs  # after parsing: --help and --version never need it
     try:
         with outputs.session():
             return int(args.func(args) or 0)
