@@ -7,14 +7,19 @@ each stage of the diagnosis (calibration, screening, each refit), from its
 progress messages. CPU time (``time.process_time``) is the figure to compare on a
 shared machine; wall time depends on the load.
 
+``--reference`` adds, in the same run, the same diagnosis on the numpy reference path
+(compiled kernels off, simulation cache off: what the code did before them); its verdict
+and dBIC must equal the fast one's.
+
     python bench/bench_diagnose.py                 # 10 Hz, with the baseline
-    python bench/bench_diagnose.py --rate 100 --no-baseline
+    python bench/bench_diagnose.py --rate 100 --no-baseline --reference
 """
 
 import argparse
+import os
 import time
 
-from halfcar import VehicleParams
+from halfcar import VehicleParams, alignment, compiled
 from halfcar import effects as lib
 from halfcar.diagnose import diagnose
 from halfcar.road import ParabolicBump
@@ -47,7 +52,11 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--rate", type=float, default=10.0, help="IMU rate (Hz), default 10")
     ap.add_argument("--no-baseline", action="store_true", help="skip the refit-all baseline")
+    ap.add_argument("--reference", action="store_true",
+                    help="also run on the numpy path without the simulation cache")
     args = ap.parse_args()
+    print(f"load average {' '.join(f'{x:.2f}' for x in os.getloadavg())}; compiled kernels "
+          f"{'on' if compiled.enabled() else 'OFF'} (load/compile {compiled.warm_up():.2f} s)")
     case = HiddenCase("coulomb_friction", "coulomb_friction",
                       {"force_front": 200.0, "force_rear": 200.0}, rate=args.rate)
     drive = make_drive(case, seed=1, t_bump=10.0, duration=30.0)
@@ -64,6 +73,16 @@ def main():
     print(f"{'method':40s} {'wall s':>8s} {'cpu s':>8s} verdict (dBIC)")
     print(f"{'screen + pruned refit (halfcar)':40s} {w1:8.2f} {c1:8.2f} {fast.verdict} "
           f"({fast.top.delta_bic:.2f})")
+    if args.reference:
+        budget = alignment.SIM_CACHE.max_bytes
+        alignment.SIM_CACHE.clear()
+        alignment.SIM_CACHE.max_bytes = 0
+        with compiled.disabled():
+            ref, w2, c2 = timed(lambda: diagnose(drive, veh, road, evidence=False))
+        alignment.SIM_CACHE.max_bytes = budget
+        print(f"{'reference: numpy path, no cache':40s} {w2:8.2f} {c2:8.2f} {ref.verdict} "
+              f"({ref.top.delta_bic:.2f})")
+        print(f"compiled + cache vs reference: {w2 / w1:.2f}x wall, {c2 / c1:.2f}x cpu")
     if not args.no_baseline:
         slow, w0, c0 = timed(lambda: diagnose(drive, veh, road, evidence=False, prune=False,
                                               refit=n_eff))
@@ -74,7 +93,10 @@ def main():
     for k, v in stages(marks, end).items():
         print(f"  {k:38s} {v:7.2f}")
     target = 10.0 if args.rate <= 10 else 20.0
-    print(f"target <= {target:g} s: {'met' if c1 <= target else 'NOT met'} ({c1:.1f} s CPU)")
+    print(f"target <= {target:g} s: {'met' if c1 <= target else 'NOT met'} ({c1:.1f} s CPU); "
+          f"issue 20: <= {5 if args.rate <= 10 else 15} s wall: "
+          f"{'met' if w1 <= (5 if args.rate <= 10 else 15) else 'NOT met'} ({w1:.1f} s wall)")
+    print(f"load average after {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
 
 
 if __name__ == "__main__":

@@ -17,7 +17,13 @@ described (CPU, cores, load before and after: the machine is shared). The useful
 counts ``2 n (n + 3 m)`` flops per step per vehicle (``n = 8`` states, the state update
 and the three input terms of the exact step), against one-thread numpy matmul peak.
 
-Usage: ``.venv/bin/python bench/bench_solver.py [--repeat 7] [--quick] [--blocks]``
+halfcar's exact path runs twice: with the compiled recursion (``halfcar.compiled``, the
+default for batches up to ``LINEAR_MAX_BATCH`` once numba is loaded; loaded here first) and
+with the lifted numpy products (the reference). ``--kernel-sweep`` times the two recursions
+alone over batch sizes (the threshold's measurement).
+
+Usage: ``.venv/bin/python bench/bench_solver.py [--repeat 7] [--quick] [--blocks]
+[--kernel-sweep]``
 """
 
 from __future__ import annotations
@@ -32,10 +38,16 @@ import numpy as np
 import scipy.signal
 from scipy.integrate import solve_ivp
 
-from halfcar import VehicleParams
+from halfcar import VehicleParams, compiled
 from halfcar.model import state_space
 from halfcar.road import ParabolicBump
-from halfcar.solver import DEFAULT_SPEED, _single_threaded_blas, simulate
+from halfcar.solver import (
+    DEFAULT_SPEED,
+    _run_lifted,
+    _single_threaded_blas,
+    discretize_foh,
+    simulate,
+)
 
 DURATION, RATE = 3.0, 1000.0
 ROAD = ParabolicBump(start=0.5)  # the front tyre meets the bump after 0.4 s
@@ -77,13 +89,16 @@ def factorial(levels: int) -> VehicleParams:
 
 
 def timed(fn, repeat):
+    """``(median wall, min wall, max wall, median CPU)`` (s) after one warm-up; on a shared
+    machine the CPU time is the figure to compare (wall time includes waiting for a core)."""
     fn()  # warm-up
-    ts = []
+    ts, cs = [], []
     for _ in range(repeat):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         fn()
         ts.append(time.perf_counter() - t0)
-    return float(np.median(ts)), min(ts), max(ts)
+        cs.append(time.process_time() - c0)
+    return float(np.median(ts)), min(ts), max(ts), float(np.median(cs))
 
 
 def _u(x, L):
@@ -178,6 +193,41 @@ def scaling(repeat: int):
     return 0
 
 
+def cpu_timed(fn, repeat):
+    """Median process CPU time (s) of ``repeat`` runs after one warm-up."""
+    fn()
+    ts = []
+    for _ in range(repeat):
+        c = time.process_time()
+        fn()
+        ts.append(time.process_time() - c)
+    return float(np.median(ts))
+
+
+def kernel_sweep(repeat: int):
+    """The recursion alone, 3 s at 1 kHz: compiled loop against the lifted products."""
+    print("machine:", machine())
+    compiled.warm_up()
+    u = np.random.default_rng(0).normal(0.0, 0.01, (3001, 2))
+    print(f"{'runs':>5} {'compiled ms':>12} {'lifted ms':>10} {'lifted/compiled':>16}"
+          "   (CPU, median; ns per vehicle-step in brackets)")
+    with _single_threaded_blas():
+        for nb in (1, 3, 9, 27, 81, 243, 729):
+            v = VehicleParams()
+            veh = v.replace(kfs=v.kfs * np.linspace(0.8, 1.2, nb)) if nb > 1 else v
+            A, B = state_space(veh)
+            Phi, G1, G2 = discretize_foh(A, B, 1.0 / RATE)
+            args = (Phi, G1 - G2, G2, u, np.zeros((nb, 8)))
+            tc = cpu_timed(lambda a=args: compiled.linear_recursion(*a), repeat)
+            with compiled.disabled():
+                tl = cpu_timed(lambda a=args: _run_lifted(*a), repeat)
+            per = 1e9 / (nb * 3000)
+            print(f"{nb:>5} {1e3 * tc:>8.2f} ({tc * per:3.0f}) {1e3 * tl:>6.2f} ({tl * per:3.0f})"
+                  f" {tl / tc:>10.2f}")
+    print("machine after:", machine())
+    return 0
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=7, help="timed repeats of the fast methods")
@@ -185,7 +235,15 @@ def main():
     ap.add_argument("--blocks", action="store_true", help="also sweep the lifted block size")
     ap.add_argument("--scaling", action="store_true",
                     help="only the scaling of halfcar simulate in batch size and duration")
+    ap.add_argument("--dop853-only", action="store_true",
+                    help="of the peers, only stacked DOP853 (the strongest) and the reference")
+    ap.add_argument("--kernel-sweep", action="store_true",
+                    help="only the compiled recursion against the lifted products")
     args = ap.parse_args()
+    if args.kernel_sweep:
+        return kernel_sweep(args.repeat)
+    print(f"compiled kernels: {'on' if compiled.enabled() else 'OFF (numba missing)'}; "
+          f"load/compile {compiled.warm_up():.2f} s")
     if args.scaling:
         return scaling(args.repeat)
     print("machine:", machine())
@@ -197,8 +255,8 @@ def main():
     sizes = [(1, VehicleParams()), (81, factorial(4))]
     if not args.quick:
         sizes.append((729, factorial(6)))
-    print(f"{'runs':>5} {'method':<40}{'median ms':>11}{'min-max ms':>18}{'error':>10}"
-          f"{'x halfcar':>11}")
+    print(f"{'runs':>5} {'method':<42}{'median ms':>11}{'min-max ms':>18}{'CPU ms':>10}"
+          f"{'error':>10}{'x halfcar':>11}{'x (CPU)':>9}")
     for n, params in sizes:
         exact = simulate(params, ROAD, DEFAULT_SPEED, duration=DURATION, rate=RATE, x0=X0)
         t, u = exact.t, exact.u[0]
@@ -210,16 +268,20 @@ def main():
             s = fn() if states is None else states
             rows.append((name, tm, rel_err(s, ref)))
 
-        add("halfcar simulate (exact, default)",
+        add("halfcar simulate (exact, default: compiled)",
             lambda p=params: simulate(p, ROAD, DEFAULT_SPEED, duration=DURATION, rate=RATE,
                                       x0=X0).states, args.repeat, exact.states)
+        with compiled.disabled():
+            add("halfcar simulate (exact, numpy lifted)",
+                lambda p=params: simulate(p, ROAD, DEFAULT_SPEED, duration=DURATION, rate=RATE,
+                                          x0=X0).states, args.repeat)
         add("halfcar simulate method='foh'",
             lambda p=params: simulate(p, ROAD, DEFAULT_SPEED, duration=DURATION, rate=RATE,
                                       x0=X0, method="foh").states, args.repeat)
         slow = 1 if n > 1 else 3
         add("solve_ivp DOP853 stacked rtol 1e-9",
             lambda p=params, t=t: stacked_ivp(p, t, 1e-9), slow)
-        if n <= 81:
+        if n <= 81 and not args.dop853_only:
             add("solve_ivp DOP853 stacked rtol 1e-12",
                 lambda p=params, t=t: stacked_ivp(p, t, 1e-12), 1, ref)
             add("scipy.signal.lsim per vehicle (FOH)",
@@ -229,12 +291,16 @@ def main():
                     lambda p=params, t=t: lsim_fine(p, t), 1)
             add("python-control forced_response",
                 lambda p=params, t=t, u=u: control_each(p, t, u), slow)
-        base = rows[0][1][0]
-        for name, (med, lo, hi), err in rows:
-            print(f"{n:>5} {name:<40}{1e3 * med:>11.2f}{f'{1e3 * lo:.2f}-{1e3 * hi:.2f}':>18}"
-                  f"{err:>10.1e}{med / base:>11.1f}")
+        base, base_cpu = rows[0][1][0], rows[0][1][3]
+        for name, (med, lo, hi, cpu), err in rows:
+            print(f"{n:>5} {name:<42}{1e3 * med:>11.2f}{f'{1e3 * lo:.2f}-{1e3 * hi:.2f}':>18}"
+                  f"{1e3 * cpu:>10.2f}{err:>10.1e}{med / base:>11.1f}{cpu / base_cpu:>9.1f}")
         useful = USEFUL_FLOPS_PER_STEP * n * (t.size - 1)
-        med, lo, _ = rows[0][1]
+        cpu = cpu_timed(lambda p=params: simulate(p, ROAD, DEFAULT_SPEED, duration=DURATION,
+                                                  rate=RATE, x0=X0), args.repeat)
+        print(f"{'':>5} halfcar exact, CPU median {1e3 * cpu:.2f} ms: "
+              f"{100 * useful / cpu / 1e9 / peak:.0f} % of one-thread peak in CPU time")
+        med, lo = rows[0][1][:2]
         print(f"{'':>5} halfcar exact: {useful / med / 1e9:.2f} GFLOP/s useful "
               f"({100 * useful / med / 1e9 / peak:.0f} % of one-thread peak; best "
               f"{100 * useful / lo / 1e9 / peak:.0f} %)")
@@ -245,7 +311,7 @@ def main():
         for n, params in sizes[:2]:
             for L in (4, 8, 12, 16, 24, 32):
                 S.choose_block = lambda nb, steps, p=0, L=L: L
-                med, lo, hi = timed(lambda p=params: simulate(p, ROAD, DEFAULT_SPEED,
+                med, lo, hi, _ = timed(lambda p=params: simulate(p, ROAD, DEFAULT_SPEED,
                                                               duration=DURATION, rate=RATE,
                                                               x0=X0), args.repeat)
                 print(f"block {L:>3}, {n:>3} runs: median {1e3 * med:.2f} ms "
