@@ -24,3 +24,10 @@ python3-threadpoolctl-pip:
   ubuntu:
     pip:
       packages: [threadpoolctl]
+python3-numba-pip:
+  debian:
+    pip:
+      packages: [numba]
+  ubuntu:
+    pip:
+      packages: [numba]

@@ -15,6 +15,8 @@
   <exec_depend>python3-statsmodels-pip</exec_depend>
   <exec_depend>python3-tqdm</exec_depend>
   <exec_depend>python3-threadpoolctl-pip</exec_depend>
+  <!-- the compiled hot loops (halfcar.compiled); without it the numpy path runs -->
+  <exec_depend>python3-numba-pip</exec_depend>
   <!-- pip-only on most distributions (rosdep keys *-pip): -->
   <exec_depend>python3-rosbags-pip</exec_depend>
   <exec_depend>python3-filterpy-pip</exec_depend>
