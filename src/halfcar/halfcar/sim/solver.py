@@ -46,6 +46,7 @@ from halfcar.roads.profiles import (
     constant_speed_positions,
     wheel_inputs,
 )
+from halfcar.sim import compiled
 from halfcar.sim.response import Response
 from halfcar.vehicle.model import N_STATE, state_space
 from halfcar.vehicle.params import VehicleParams
@@ -202,6 +203,10 @@ def _run_lifted(Phi, Ga, Gb, u, s0, Gv=None, v=None, corrections=None, block=Non
     nb, n, m = Ga.shape
     N = u.shape[-2]
     steps = N - 1
+    if block is None and nb <= compiled.LINEAR_MAX_BATCH and compiled.loaded():
+        # small batches: the plain recursion compiled (the lifted form's cost there is a
+        # fixed count of numpy calls, not arithmetic), once numba is loaded
+        return compiled.linear_recursion(Phi, Ga, Gb, u, s0, Gv, v, corrections)
     pv = 0 if v is None else v.shape[-1]
     L = choose_block(nb, steps, pv) if block is None else max(1, min(int(block), steps))
     nblk = -(-N // L)  # blocks cover the N states s[0..N-1]
