@@ -639,14 +639,20 @@ def diagnose(drives, vehicle: VehicleParams | None = None, road: Road | None = N
         # few steps from its typical magnitude say little: it is always refitted, from
         # the best of a batched grid of starts.
         moves_bump = needs_full_lead([eff]) or eff.name in aligners
-        if err is not None or (not moves_bump and (n_refit >= refit
-                                                   or (prune and dbic > best_refit
-                                                       + PRUNE_MARGIN))):
+        # The user's own effect (a plug-in) that screens significantly is always refitted,
+        # outside the budget: its few screening steps are not its optimum (at 10 Hz a
+        # plug-in screened at dBIC -27 was never refitted and a library effect won).
+        if err is None and not moves_bump and _refit_anyway(eff, dbic, threshold):
+            say(f"refitting {eff.name} (your effect; screened dBIC {dbic:.1f})")
+        elif err is not None or (not moves_bump and (n_refit >= refit
+                                                     or (prune and dbic > best_refit
+                                                         + PRUNE_MARGIN))):
             ranked.append(Candidate(eff.name, {}, math.nan, 0, math.nan, dbic, {}, float("nan"),
                                     error=err, screened_only=err is None))
             continue
-        say(f"refitting {eff.name} (screened dBIC {dbic:.1f})")
-        n_refit += not moves_bump
+        else:
+            say(f"refitting {eff.name} (screened dBIC {dbic:.1f})")
+            n_refit += not moves_bump
         coarse, tb_start = True, None
         if eff.name in aligners:
             at_step = aligners[eff.name]
@@ -721,6 +727,14 @@ def diagnose(drives, vehicle: VehicleParams | None = None, road: Road | None = N
                      threshold)
     diag.summary = summarize(diag)
     return diag
+
+
+def _refit_anyway(effect, screened_dbic: float, threshold: float) -> bool:
+    """A user's plug-in (:func:`halfcar.effects.is_user_effect`) whose screening beats the
+    threshold: refitted whatever the refit budget and the pruning say."""
+    from .effects import is_user_effect
+
+    return is_user_effect(effect) and screened_dbic < -threshold
 
 
 def _evidence(drive, base: FitResult, res: FitResult, road, mount, sensor=None) -> list[str]:

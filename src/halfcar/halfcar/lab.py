@@ -41,28 +41,58 @@ from .fit import Drive, FitResult, effect_fit_parameters, effect_value
 
 # -- effects ------------------------------------------------------------------------------
 
-def load_user_effects(paths) -> list[str]:
-    """Register the Effect classes of the user's ``.py`` files; returns their names."""
-    from .effects import load_effects_from_file
+def candidate_names(spec: str | None, user=()) -> list | None:
+    """Candidates from a comma-separated list (checked), or None for the whole registry.
 
-    names = []
-    for p in paths or ():
-        names += [c.name for c in load_effects_from_file(p)]
-    return names
-
-
-def candidate_names(spec: str | None, user=()) -> list[str] | None:
-    """Candidates from a comma-separated list (checked), or None for the whole registry."""
-    from .effects import available_effects
+    Entries are names or spec strings (``coulomb_friction:force_front=80,force_rear=40``,
+    :func:`halfcar.effects.split_spec_list`): a name stays a name, a spec with values is the
+    effect instance screening starts from. Load the user's files first
+    (:func:`halfcar.effects_loader.load_namespace`): their names are then known here.
+    """
+    from .effects import EffectError, available_effects, effect_from_spec, split_spec_list
 
     known = available_effects()
     if not spec:
         return None
-    names = [s.strip() for s in spec.split(",") if s.strip()]
-    bad = [n for n in names if n not in known]
+    try:
+        items = split_spec_list(spec)
+    except EffectError as exc:
+        raise ValueError(f"--candidates: {exc}") from None
+    bad = [s.partition(":")[0].strip() for s in items
+           if s.partition(":")[0].strip() not in known]
     if bad:
         raise ValueError(f"--candidates: unknown effect(s) {bad}; known: {known}")
-    return names
+    out = []
+    for s in items:
+        try:
+            out.append(s.strip() if ":" not in s else effect_from_spec(s))
+        except EffectError as exc:
+            raise ValueError(f"--candidates: {exc}") from None
+    return out
+
+
+def added_effects(specs) -> list:
+    """``--add`` entries as effect instances: names or spec strings ``name:param=value,...``
+    (the values start the refit), or instances; unknown names and bad values fail here,
+    before any fitting.
+
+    Raises
+    ------
+    ValueError
+        Naming the ``--add`` entry and what is wrong with it.
+    """
+    from .effects import Effect, EffectError, effect_from_spec
+
+    out = []
+    for s in specs or ():
+        try:
+            out.append(s if isinstance(s, Effect) else effect_from_spec(s))
+        except EffectError as exc:
+            raise ValueError(f"--add {s}: {exc}") from None
+    names = [e.name for e in out]
+    if len(set(names)) != len(names):
+        raise ValueError(f"--add: an effect is named twice: {names}")
+    return out
 
 
 #: ``effect.param`` names of the parameters calibration fits by default (one definition:
@@ -167,11 +197,33 @@ class LabStep:
 
 
 @dataclass
+class RejectedStep:
+    """A step tried and not recorded: adding ``added`` made the model worse (``reason``)."""
+
+    index: int
+    added: str
+    chosen_by: str
+    reason: str
+    reduced_chi2: float
+    delta_bic: float  # against the step it was added to
+    parameters: dict
+
+    def to_dict(self) -> dict:
+        return {"step": self.index, "added": self.added, "chosen_by": self.chosen_by,
+                "reason": self.reason, "reduced_chi2": self.reduced_chi2,
+                "delta_bic": self.delta_bic, "parameters": self.parameters}
+
+
+@dataclass
 class LabResult:
+    """The kept steps (each better than the one before), why the loop stopped, and the
+    steps tried and rejected because they made the model worse."""
+
     steps: list
     stop_reason: str
     #: the experiment the loop started from (not altered)
     experiment: Experiment = field(repr=False)
+    rejected: list = field(default_factory=list)
 
     @property
     def final(self) -> LabStep:
@@ -187,7 +239,8 @@ class LabResult:
 
     def to_dict(self) -> dict:
         return {"steps": [s.to_dict() for s in self.steps], "stop_reason": self.stop_reason,
-                "added": self.added, "final_effects": effects_yaml(self.final.effects),
+                "added": self.added, "rejected": [r.to_dict() for r in self.rejected],
+                "final_effects": effects_yaml(self.final.effects),
                 "final_vehicle": self.final.result.vehicle.to_dict()}
 
 
@@ -275,11 +328,7 @@ def run_lab(experiment: Experiment, *, candidates=None, add=(), max_steps: int =
     exp = experiment
     say = progress or (lambda m: None)
     chooser = chooser or auto_chooser
-    queue = list(add)
-    for name in queue:
-        lib.effect_class(name)  # unknown names fail before any work
-    if len(set(queue)) != len(queue):
-        raise ValueError(f"--add: an effect is named twice: {queue}")
+    queue = added_effects(add)  # unknown names and bad values fail before any work
     if max_steps < 0:
         raise ValueError(f"max steps must be >= 0; got {max_steps}")
     max_steps = max(max_steps, len(queue))  # every effect the user named gets its step
@@ -288,7 +337,8 @@ def run_lab(experiment: Experiment, *, candidates=None, add=(), max_steps: int =
 
     def diagnosis(vehicle, active):
         taken = {e.name for e in active}
-        cands = None if candidates is None else [c for c in candidates if c not in taken]
+        cands = None if candidates is None else [c for c in candidates
+                                                 if getattr(c, "name", c) not in taken]
         return exp.with_values(vehicle=vehicle, effects=tuple(active)).diagnose(
             candidates=cands, threshold=threshold, refit=refit, progress=say,
             nuisance=nuisance)
@@ -306,11 +356,14 @@ def run_lab(experiment: Experiment, *, candidates=None, add=(), max_steps: int =
     steps[0].diagnosis = diag
     _report_step(say, steps[0])
     reason = "max_steps"
-    while len(steps) <= max_steps:
+    rejected: list[RejectedStep] = []
+    tried = 0  # steps attempted (kept or rejected): max_steps bounds the work
+    while tried < max_steps:
         cur = steps[-1]
         active = [e.name for e in cur.effects]
         if queue:
-            name, by = queue.pop(0), "user"
+            eff, by = queue.pop(0), "user"
+            name = eff.name
             if name in active:
                 raise ValueError(f"--add {name}: that effect is already in the model")
         else:
@@ -321,21 +374,40 @@ def run_lab(experiment: Experiment, *, candidates=None, add=(), max_steps: int =
                 reason = ("nothing significant left" if diag.verdict == "none"
                           else "stopped by the user")
                 break
+            if name in {r.added for r in rejected}:
+                reason = f"{name} was tried and made the model worse; nothing else suggested"
+                break
+            eff = lib.get_effect(name)
+        tried += 1
         step_i = cur.index + 1
         cand = next((c for c in diag.ranked if c.name == name and c.result is not None), None)
-        if cand is not None:
+        given = eff != lib.get_effect(name)  # the user gave values: the refit starts there
+        if cand is not None and not given:
             say(f"step {step_i}: adding {name} (refitted during the diagnosis)")
             res = cand.result
         else:
-            say(f"step {step_i}: adding {name} and refitting")
+            say(f"step {step_i}: adding {eff!r} and refitting")
             # from the current step's vehicle and alignment, whitened as the input is
             here = exp.with_values(vehicle=cur.result.vehicle,
                                    nuisance=tuple(cur.result.nuisance))
-            res = refit_with(here, [*cur.effects, lib.get_effect(name)], nuisance=nuisance)
+            res = refit_with(here, [*cur.effects, eff], nuisance=nuisance)
         st = step(step_i, name, by, res)
+        why = worse_than(cur, st, name, threshold)
+        if why is not None:
+            # never recorded: the model stays the previous step's, and so does vehicle.yaml
+            say(f"step {step_i}: NOT added: {name} makes the model worse ({why}); keeping "
+                f"step {cur.index}'s model ({', '.join(active) or 'base model'})")
+            rejected.append(RejectedStep(step_i, name, by, why, st.reduced_chi2,
+                                         st.bic - cur.bic, st.parameters()))
+            if not queue:
+                reason = f"{name} not added: it makes the model worse ({why})"
+                break
+            continue
         steps.append(st)
         _report_step(say, st)
-        if len(steps) > max_steps and not queue:
+        for w in undetermined(st, name):
+            say(f"step {step_i}: warning: {w}")
+        if tried >= max_steps and not queue:
             reason = "max_steps"
             break
         say(f"step {step_i}: diagnosing the residual with {', '.join(e.name for e in st.effects)}")
@@ -343,7 +415,47 @@ def run_lab(experiment: Experiment, *, candidates=None, add=(), max_steps: int =
         st.diagnosis = diag
     else:
         reason = "max_steps"
-    return LabResult(steps, reason, exp)
+    return LabResult(steps, reason, exp, rejected)
+
+
+def worse_than(prev: LabStep, new: LabStep, name: str, threshold: float = THRESHOLD):
+    """Why the step ``new`` (``prev`` plus effect ``name``) is worse than ``prev``, or None.
+
+    Worse: its BIC is higher (the extra parameters do not pay for themselves), its reduced
+    chi-square is higher (the refit ended above the model it started from: a poorer local
+    optimum), or a parameter of the added effect is not determined by the data (standard
+    error beyond its whole bound range) while the BIC gain is below ``threshold``.
+    """
+    dbic = new.bic - prev.bic
+    if not math.isfinite(new.bic) or dbic > 0:
+        return f"dBIC {dbic:+.1f} > 0"
+    if new.reduced_chi2 > prev.reduced_chi2:
+        return f"chi2/dof {new.reduced_chi2:.2f} > {prev.reduced_chi2:.2f}"
+    loose = undetermined(new, name)
+    if loose and dbic > -threshold:
+        return f"dBIC {dbic:+.1f} only, and {loose[0]}"
+    return None
+
+
+def undetermined(st: LabStep, name: str) -> list[str]:
+    """Parameters of effect ``name`` the data do not determine: a standard error beyond the
+    parameter's bound range (or not finite), e.g. ``v_knee = 0.01 +- 5e7 m/s``."""
+    from . import effects as lib
+
+    specs = lib.effect_class(name).parameters
+    out = []
+    for label, p in st.parameters().items():
+        ename, _, pname = label.partition(".")
+        if ename != name or pname not in specs:
+            continue
+        sp = specs[pname]
+        span = sp.upper - sp.lower
+        if not math.isfinite(span):
+            span = 100.0 * max(abs(p["value"]), 1e-12)
+        if not math.isfinite(p["std_error"]) or p["std_error"] > span:
+            out.append(f"{label} = {p['value']:.4g} ± {p['std_error']:.2g} {p['unit']} is not "
+                       "determined by the data")
+    return out
 
 
 def _report_step(say, st: LabStep):
@@ -586,6 +698,8 @@ def lab_markdown(result: LabResult, images: dict, *, title="The lab loop", intro
     lines += ["## Outcome", "",
               f"- effects added: {', '.join(result.added) if result.added else 'none'}",
               f"- stopped because: {result.stop_reason}",
+              *[f"- not added (made the model worse): {r.added} at step {r.index}: "
+                f"{r.reason}" for r in result.rejected],
               f"- mean fit %: {s0.fit_percent_mean:.1f} -> {sf.fit_percent_mean:.1f}; "
               f"chi-square {s0.chi2:.0f} -> {sf.chi2:.0f} for n = {sf.n} samples "
               f"(reduced {s0.reduced_chi2:.2f} -> {sf.reduced_chi2:.2f}; 1 = noise level)", "",
@@ -662,7 +776,8 @@ def write_lab_report(result: LabResult, out_dir, *, prefix: str = "lab", title="
             "images": list(images.values())}
 
 
-__all__ = ["LabResult", "LabStep", "auto_chooser", "candidate_names",
-           "diagnosis_json", "effects_yaml", "interactive_chooser", "load_user_effects",
+__all__ = ["LabResult", "LabStep", "RejectedStep", "added_effects", "auto_chooser",
+           "candidate_names", "undetermined", "worse_than",
+           "diagnosis_json", "effects_yaml", "interactive_chooser",
            "plot_history", "plot_overlay", "refit_with", "run_lab", "write_diagnosis_report",
            "write_lab_report"]

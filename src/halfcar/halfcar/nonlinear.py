@@ -723,7 +723,8 @@ def _check_hooks(pairs, t, s, u, udot, z, nb):
         if e.n_states:
             ze = z[..., j:j + e.n_states]
             zd = np.asarray(e.state_derivative(ctx, t, q, qd, u, udot, ze))
-            if not _fits(zd.shape, (nb, 1, e.n_states)):
+            # exactly three axes: a (B, N) array would broadcast over the states silently
+            if zd.ndim != 3 or not _fits(zd.shape, (nb, 1, e.n_states)):
                 raise ValueError(f"effect {e.name!r}: state_derivative must return shape "
                                  f"(B, N, {e.n_states}) = ({nb}, 1, {e.n_states}); got {zd.shape}")
             j += e.n_states

@@ -69,12 +69,18 @@ class ParamSpec:
         return (x - self.x0) / self.scale
 
     def to_x(self, z):
-        if self.transform == "log":
-            return self.x0 * np.exp(z)
-        return self.x0 + self.scale * z
+        """Physical value of the fit coordinate ``z``, inside ``[lower, upper]``.
+
+        The optimiser keeps ``z`` within ``to_z(lower) .. to_z(upper)``, but the round trip
+        ``x0 * exp(log(lower / x0))`` can land an ulp outside (``v_knee = 0.00999...`` for a
+        bound of 0.01), which the effect then refuses: clipped here, the one place.
+        """
+        x = self.x0 * np.exp(z) if self.transform == "log" else self.x0 + self.scale * z
+        return np.clip(x, self.lower, self.upper)
 
     def dx_dz(self, z):
-        return self.to_x(z) if self.transform == "log" else self.scale
+        """``dx/dz`` of the unclipped transform (the clip moves a value by ulps only)."""
+        return self.x0 * np.exp(z) if self.transform == "log" else self.scale
 
 
 def _locate(drive, vehicle, road, effects, mount, sim_rate, sigma, sensor) -> float:

@@ -329,8 +329,14 @@ def scenario_from_dict(data, *, source: str = "<scenario>", base_dir=None) -> Sc
         c.fail("effects", f"must be a list of effects; got {edata!r}")
     for i, e in enumerate(edata):
         key = f"effects[{i}]"
-        if isinstance(e, str):
-            e = {"name": e}
+        if isinstance(e, str):  # "name" or "name:param=value,..." as on the command line
+            from .effects.registry import EffectError, parse_spec_string
+
+            try:
+                name, vals = parse_spec_string(e)
+            except EffectError as exc:
+                c.fail(key, str(exc))
+            e = {"name": name, "values": vals}
         c.mapping(e, key)
         c.keys(e, _EFFECT_KEYS, key)
         if "name" not in e:

@@ -21,7 +21,9 @@ def register(sub):
     add_drive_arguments(p, many=False)
     p.add_argument("--json", type=Path, help="write the diagnosis as JSON here")
     p.add_argument("--out", type=Path, help="output folder for the Markdown report and plots")
-    p.add_argument("--candidates", help="comma-separated effects to try (default: the library)")
+    p.add_argument("--candidates", help="comma-separated effects to try, names or spec strings "
+                   "name:param=value,... (default: the library and your effect files, the "
+                   "scenario's effect_files included)")
     p.add_argument("--effect-file", action="append", default=[], type=Path, metavar="F.py",
                    help="a .py file with your own Effect classes (tried as candidates too)")
     p.add_argument("--top", type=int, default=2,
@@ -34,16 +36,20 @@ def _say(msg):
 
 
 def run(args):
-    from ..effects_loader import build_effects
-    from ..lab import candidate_names, diagnosis_json, load_user_effects, write_diagnosis_report
+    from ..effects_loader import build_effects, load_namespace, user_effect_warnings
+    from ..lab import candidate_names, diagnosis_json, write_diagnosis_report
     from ..scenario import load_scenario
 
     scenario = load_scenario(args.scenario)
     inputs = [args.scenario, *scenario.effect_files, *args.effect_file,
               *([args.bags] if args.bags else [])]
     out = check_outputs([args.json, args.out], inputs, args.force)
-    user = load_user_effects(args.effect_file)
+    # one namespace: the scenario's effect_files and --effect-file, loaded before any name
+    # on the command line is read
+    user = load_namespace(scenario, args.effect_file)
     cands = candidate_names(args.candidates, user)
+    for w in user_effect_warnings(scenario, user):
+        _say(f"warning: {w}")
     effects = build_effects(scenario)
     drives, sources = load_drives(args, scenario, effects)
     # With --sim the scenario's effects are what the simulated car has (hidden from the
@@ -59,7 +65,7 @@ def run(args):
     from ..experiment import Experiment
 
     if cands is not None:
-        cands = [c for c in cands if c not in {e.name for e in active}]
+        cands = [c for c in cands if getattr(c, "name", c) not in {e.name for e in active}]
     exp = Experiment.from_scenario(drives, scenario, effects=active)
     for line in exp.used:
         _say(f"using {line}")

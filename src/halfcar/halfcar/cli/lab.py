@@ -19,13 +19,16 @@ def register(sub):
     add_drive_arguments(p, many=False)
     p.add_argument("--out", type=Path, required=True, help="output folder for the report")
     p.add_argument("--add", action="append", default=[], metavar="EFFECT",
-                   help="add this effect at the next step whatever the diagnosis says "
-                   "(repeatable: one per step, in order); then the loop follows the diagnosis")
+                   help="add this effect at the next step whatever the diagnosis says: a name "
+                   "or name:param=value,... (the values start its refit; repeatable: one per "
+                   "step, in order); then the loop follows the diagnosis. A step that makes "
+                   "the model worse is not kept")
     p.add_argument("--effect-file", action="append", default=[], type=Path, metavar="F.py",
                    help="a .py file with your own Effect classes (candidates, and nameable "
                    "with --add)")
-    p.add_argument("--candidates", help="comma-separated effects diagnosis may suggest "
-                   "(default: the whole library and your effect files)")
+    p.add_argument("--candidates", help="comma-separated effects diagnosis may suggest, names "
+                   "or spec strings (default: the whole library and your effect files, the "
+                   "scenario's effect_files included)")
     p.add_argument("--max-steps", type=int, default=3, help="most effects added (default 3)")
     p.add_argument("--interactive", action="store_true",
                    help="ask at each step: accept the suggestion, name another effect, or stop")
@@ -39,12 +42,11 @@ def _say(msg):
 
 
 def run(args):
-    from ..effects import effect_class
-    from ..effects_loader import build_effects
+    from ..effects_loader import build_effects, load_namespace, user_effect_warnings
     from ..lab import (
+        added_effects,
         candidate_names,
         interactive_chooser,
-        load_user_effects,
         run_lab,
         write_lab_report,
     )
@@ -56,12 +58,15 @@ def run(args):
     inputs = [args.scenario, *scenario.effect_files, *args.effect_file,
               *([args.bags] if args.bags else [])]
     out = check_outputs([args.out], inputs, args.force)
-    user = load_user_effects(args.effect_file)
-    for name in args.add:
-        effect_class(name)  # a typo fails now, not after minutes of fitting
+    # one namespace: the scenario's effect_files and --effect-file, loaded before any name
+    # on the command line is read
+    user = load_namespace(scenario, args.effect_file)
+    add = added_effects(args.add)  # a typo or a bad value fails now, not after minutes
     cands = candidate_names(args.candidates, user)
     if user:
         _say(f"loaded your effect(s): {', '.join(user)}")
+    for w in user_effect_warnings(scenario, user):
+        _say(f"warning: {w}")
     effects = build_effects(scenario)
     drives, sources = load_drives(args, scenario, effects)
     for note in scenario.notes():
@@ -76,13 +81,15 @@ def run(args):
     for line in exp.used:
         _say(f"using {line}")
     chooser = interactive_chooser() if args.interactive else None
-    res = run_lab(exp, candidates=cands, add=args.add, max_steps=args.max_steps,
+    res = run_lab(exp, candidates=cands, add=add, max_steps=args.max_steps,
                   chooser=chooser, refit=args.refit, progress=_say)
     print()
     from ..lab import history_table
 
     for line in history_table(res):
         print(f"  {line}")
+    for r in res.rejected:
+        print(f"  not added: {r.added} (step {r.index}) made the model worse: {r.reason}")
     print(f"  effects added: {', '.join(res.added) or 'none'} ({res.stop_reason})")
     with out.stage(args.out, folder=True) as tmp:
         paths = write_lab_report(res, tmp, title=f"The lab loop: {', '.join(sources)}",

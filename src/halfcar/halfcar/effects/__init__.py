@@ -24,15 +24,19 @@ from .registry import (
     effect_from_spec,
     effects_from_specs,
     get_effect,
+    is_user_effect,
     load_effect_file,
     load_effects_from_file,
+    parse_spec_string,
     register_effect,
     registry,
+    split_spec_list,
 )
 
 __all__ = [
     "Context", "Effect", "EffectError", "EffectParameter", "available_effects", "effect_class",
-    "effect_from_spec", "effects_from_specs", "get_effect", "load_effect_file",
-    "load_effects_from_file", "register_effect", "registry", "suspension_compression",
+    "effect_from_spec", "effects_from_specs", "get_effect", "is_user_effect",
+    "load_effect_file", "load_effects_from_file", "parse_spec_string", "register_effect",
+    "registry", "split_spec_list", "suspension_compression",
     "suspension_forces", "tyre_compression", "tyre_forces",
 ]

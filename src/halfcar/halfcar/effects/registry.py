@@ -14,6 +14,10 @@ from .base import Effect, EffectError
 
 _REGISTRY: dict[str, type[Effect]] = {}
 _NAME = re.compile(r"^[a-z][a-z0-9_]*$")
+#: Module-name prefix of a loaded user file (tells a plug-in from the library).
+_USER_MODULE = "halfcar_user_effects_"
+#: module name -> (sha1 of the file's text, classes) of every user file loaded
+_LOADED: dict[str, tuple] = {}
 
 
 def register_effect(cls: type[Effect] | None = None, *, replace: bool = False):
@@ -57,13 +61,31 @@ def registry() -> dict[str, type[Effect]]:
 
 
 def effect_class(name: str) -> type[Effect]:
+    """The registered class of effect ``name`` (built-in or loaded from a user file).
+
+    Raises
+    ------
+    EffectError
+        Naming the unknown name and every known one.
+    """
     _ensure_builtins()
     try:
         return _REGISTRY[name]
     except KeyError:
         raise EffectError(f"unknown effect {name!r}; available: {', '.join(sorted(_REGISTRY))}"
-                          " (a user effect must first be loaded with "
-                          "load_effects_from_file)") from None
+                          " (your own effects: list their .py file in the scenario's "
+                          "effect_files or pass --effect-file)") from None
+
+
+def is_user_effect(effect) -> bool:
+    """True for an effect (class or instance) loaded from a user's file, not the library's.
+
+    Parameters
+    ----------
+    effect : an :class:`Effect` subclass or instance.
+    """
+    cls = effect if isinstance(effect, type) else type(effect)
+    return cls.__module__.startswith(_USER_MODULE)
 
 
 def get_effect(name: str, **values) -> Effect:
@@ -83,7 +105,14 @@ def load_effects_from_file(path) -> list[type[Effect]]:
     if not path.is_file():
         raise EffectError(f"effect file {str(path)!r} does not exist")
     digest = hashlib.sha1(str(path.resolve()).encode()).hexdigest()[:10]
-    modname = f"halfcar_user_effects_{path.stem}_{digest}"
+    modname = f"{_USER_MODULE}{path.stem}_{digest}"
+    stamp = hashlib.sha1(path.read_bytes()).hexdigest()  # an edit changes it, a re-read not
+    seen = _LOADED.get(modname)
+    if seen is not None and seen[0] == stamp and all(
+            _REGISTRY.get(c.name) is c for c in seen[1]):
+        # the same file, unchanged, named twice (scenario and --effect-file): the classes
+        # already registered stay, so instances made from them keep matching the registry
+        return list(seen[1])
     spec = importlib.util.spec_from_file_location(modname, path)
     module = importlib.util.module_from_spec(spec)
     sys.modules[modname] = module
@@ -99,7 +128,9 @@ def load_effects_from_file(path) -> list[type[Effect]]:
         raise EffectError(f"effect file {str(path)!r} defines no Effect subclass "
                           "(class MyEffect(halfcar.effects.Effect): name = '...')")
     _ensure_builtins()
-    return [register_effect(c) for c in found]
+    out = [register_effect(c) for c in found]
+    _LOADED[modname] = (stamp, tuple(out))
+    return out
 
 
 #: Alias used by :mod:`halfcar.effects_loader` (returns the list of registered classes).
@@ -118,18 +149,8 @@ def effect_from_spec(spec) -> Effect:
     if isinstance(spec, Effect):
         return spec
     if isinstance(spec, str):
-        name, _, rest = spec.partition(":")
-        values = {}
-        for item in filter(None, (s.strip() for s in rest.split(","))):
-            key, eq, val = item.partition("=")
-            if not eq:
-                raise EffectError(f"effect spec {spec!r}: expected key=value, got {item!r}")
-            try:
-                values[key.strip()] = float(val)
-            except ValueError:
-                raise EffectError(f"effect spec {spec!r}: value of {key.strip()} must be a "
-                                  f"number; got {val!r}") from None
-        return get_effect(name.strip(), **values)
+        name, values = parse_spec_string(spec)
+        return get_effect(name, **values)
     if isinstance(spec, Mapping):
         spec = dict(spec)
         if "name" in spec:
@@ -144,6 +165,62 @@ def effect_from_spec(spec) -> Effect:
             return get_effect(name, **dict(values or {}))
     raise EffectError(f"cannot read an effect from {spec!r}; use a name, 'name:k=v,...' or "
                       "{'name': ..., <parameter>: <value>}")
+
+
+def parse_spec_string(spec: str) -> tuple[str, dict]:
+    """``"name:param=value,param=value"`` -> ``(name, {param: value})`` (values float).
+
+    The one reader of an effect spec string: the command line's ``--add`` and
+    ``--candidates`` and a scenario's ``effects:`` entries written as strings. The name
+    is not looked up here (a scenario checks it against its own namespace).
+
+    Raises
+    ------
+    EffectError
+        Naming the spec and the malformed item.
+    """
+    if not isinstance(spec, str):
+        raise EffectError(f"effect spec must be text 'name:param=value,...'; got {spec!r}")
+    name, _, rest = spec.partition(":")
+    name = name.strip()
+    if not _NAME.match(name):
+        raise EffectError(f"effect spec {spec!r}: expected 'name' or 'name:param=value,...' "
+                          f"with a snake_case name; got name {name!r}")
+    values = {}
+    for item in (s.strip() for s in rest.split(",")):
+        if not item:
+            continue
+        key, eq, val = item.partition("=")
+        key = key.strip()
+        if not eq or not key:
+            raise EffectError(f"effect spec {spec!r}: expected key=value, got {item!r}")
+        if key in values:
+            raise EffectError(f"effect spec {spec!r}: parameter {key} given twice")
+        try:
+            values[key] = float(val)
+        except ValueError:
+            raise EffectError(f"effect spec {spec!r}: value of {key} must be a "
+                              f"number; got {val.strip()!r}") from None
+    return name, values
+
+
+def split_spec_list(text: str) -> list[str]:
+    """Split a comma-separated list of effect specs: ``"a:x=1,y=2,b"`` -> ``["a:x=1,y=2", "b"]``.
+
+    An item ``param=value`` (an ``=`` and no ``:``) continues the spec before it, so a list
+    of names and a list of spec strings read alike.
+    """
+    out: list[str] = []
+    for item in (s.strip() for s in (text or "").split(",")):
+        if not item:
+            continue
+        if "=" in item and ":" not in item:
+            if not out:
+                raise EffectError(f"effect list {text!r}: {item!r} has no effect name before it")
+            out[-1] += "," + item
+        else:
+            out.append(item)
+    return out
 
 
 def effects_from_specs(specs: Iterable) -> list[Effect]:
