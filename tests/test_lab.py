@@ -324,22 +324,29 @@ def test_lab_user_choice_then_diagnosis(tmp_path):
         pred, ref = st.experiment.predict(), st.result.predictions()[0]
         for c in pred:
             np.testing.assert_allclose(pred[c], ref[c], atol=1e-6)
-    # the user's (wrong) choice first, then what the diagnosis names; then nothing is left
-    assert res.added == ["sensor_tilt", "sensor_offset"]
-    assert [s.chosen_by for s in res.steps] == ["start", "user", "diagnosis"]
+    # the user's (wrong) choice is tried first and not kept (it makes the model worse); then
+    # the loop follows the diagnosis of the kept model; then nothing is left
+    assert [r.added for r in res.rejected] == ["sensor_tilt"], res.rejected
+    assert res.rejected[0].chosen_by == "user" and res.rejected[0].delta_bic > 0 or (
+        "chi2/dof" in res.rejected[0].reason)
+    assert res.added == ["sensor_offset"]
+    assert [s.chosen_by for s in res.steps] == ["start", "diagnosis"]
     assert res.stop_reason == "nothing significant left"
-    assert res.steps[2].chi2 < res.steps[1].chi2 and res.steps[2].chi2 < res.steps[0].chi2
+    assert res.steps[1].chi2 < res.steps[0].chi2
     x = res.final.parameters()["sensor_offset.x"]["value"]
     assert x == pytest.approx(0.9, abs=0.2)
-    # the final vehicle YAML lists both effects with their fitted values, the report the history
+    # the final vehicle YAML lists the kept effect with its fitted values, the report the
+    # history and the refused step
     from halfcar.lab import write_lab_report
 
     paths = write_lab_report(res, tmp_path)
     doc = yaml.safe_load(paths["vehicle"].read_text())
-    assert [e["name"] for e in doc["effects"]] == ["sensor_tilt", "sensor_offset"]
-    assert doc["effects"][1]["values"]["x"] == pytest.approx(x)
+    assert [e["name"] for e in doc["effects"]] == ["sensor_offset"]
+    assert doc["effects"][0]["values"]["x"] == pytest.approx(x)
+    assert "not added (made the model worse): sensor_tilt" in paths["markdown"].read_text()
+    assert json.loads(paths["json"].read_text())["rejected"][0]["added"] == "sensor_tilt"
     md = paths["markdown"].read_text()
-    assert "| 1 | sensor_tilt | user |" in md and "| 2 | sensor_offset | diagnosis |" in md
-    assert json.loads(paths["json"].read_text())["added"] == ["sensor_tilt", "sensor_offset"]
+    assert "| 1 | sensor_offset | diagnosis |" in md and "| sensor_tilt | user |" not in md
+    assert json.loads(paths["json"].read_text())["added"] == ["sensor_offset"]
     with pytest.raises(FileExistsError):  # the vehicle YAML is not replaced without force
         write_lab_report(res, tmp_path)

@@ -38,7 +38,10 @@ ERROR = {"kfs": 0.05, "krs": -0.04, "bf": 0.06, "br": -0.05}
 
 def build(folder: Path, chain, seed: int) -> dict:
     car = Car()
-    motion = integrate_with_mount(car, TRUTH, Bump(), speed=SPEED, t_bump=1.5, duration=7.0,
+    # 3 s of approach: the sensor noise the chi-square is whitened by is measured there (at
+    # 10 Hz, 1.5 s gave 15 samples a channel and a noise 20 % low: reduced chi-square 1.26
+    # for a model at the truth within 1 SE)
+    motion = integrate_with_mount(car, TRUTH, Bump(), speed=SPEED, t_bump=3.0, duration=8.5,
                                   rtol=1e-8, atol=1e-10)
     samples = measure(motion, Effects(), chain, seed=seed)
     ch = samples.truth["chain"]

@@ -351,3 +351,19 @@ def test_the_plug_in_agrees_with_the_independent_generators_mass_on_a_mount():
                            duration=3.0, rate=1000.0, x0=bump.start - speed * t_bump)
     assert np.max(np.abs(np.ravel(lin.heave_acceleration)[:n] - m.qdd[2][:n])) > 0.05 * np.max(
         np.abs(m.qdd[2][:n]))
+
+
+def test_start_grid_covers_each_parameters_range():
+    from halfcar.effects import start_grid
+
+    (cls,) = load_effects_from_file(PLUGIN)
+    grid = start_grid(cls(mass=60.0))
+    assert 8 <= len(grid) <= 125
+    freq = sorted({e.values["freq"] for e in grid})
+    # log-spaced over [0.5, 20] Hz: every frequency in range within a factor 2 of a start
+    for f in np.geomspace(0.5, 20.0, 50):
+        assert min(abs(np.log(f / np.array(freq)))) < np.log(2.0)
+    # a magnitude (mass: off at its lower bound) scales about the given value
+    assert sorted({e.values["mass"] for e in grid}) == pytest.approx([15, 30, 60, 120, 240])
+    assert {e.values["x"] for e in grid} == {1.2}  # not fitted: left alone
+    assert len(start_grid(cls(mass=60.0), max_points=30)) <= 30

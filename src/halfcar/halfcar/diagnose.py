@@ -644,6 +644,9 @@ def diagnose(drives, vehicle: VehicleParams | None = None, road: Road | None = N
         # plug-in screened at dBIC -27 was never refitted and a library effect won).
         if err is None and not moves_bump and _refit_anyway(eff, dbic, threshold):
             say(f"refitting {eff.name} (your effect; screened dBIC {dbic:.1f})")
+            at_step = _plug_in_start(drives, base, road, at_step, parameters=parameters,
+                                     nuisance=nuisance, mount=mount, sim_rate=sim_rate,
+                                     sensor=sensor, bounds=bounds)
         elif err is not None or (not moves_bump and (n_refit >= refit
                                                      or (prune and dbic > best_refit
                                                          + PRUNE_MARGIN))):
@@ -735,6 +738,21 @@ def _refit_anyway(effect, screened_dbic: float, threshold: float) -> bool:
     from .effects import is_user_effect
 
     return is_user_effect(effect) and screened_dbic < -threshold
+
+
+def _plug_in_start(drives, base, road, at_step, **kw):
+    """The refit's start for a plug-in: the best of its screening step and a grid over its
+    parameters (:func:`halfcar.effects.start_grid`), by one batched evaluation
+    (:func:`best_start`, the bump arrival kept): the screening's few steps from the typical
+    values can end in a far minimum (at 10 Hz a 3 Hz mount mode was fitted at its 7 Hz
+    alias)."""
+    from .effects import start_grid
+
+    try:
+        starts = [at_step, *start_grid(at_step)]
+        return best_start(drives, base, road, starts, offsets=(), keep=len(starts), **kw)[0]
+    except (FitError, ValueError):
+        return at_step
 
 
 def _evidence(drive, base: FitResult, res: FitResult, road, mount, sensor=None) -> list[str]:

@@ -375,7 +375,8 @@ def run_lab(experiment: Experiment, *, candidates=None, add=(), max_steps: int =
                           else "stopped by the user")
                 break
             if name in {r.added for r in rejected}:
-                reason = f"{name} was tried and made the model worse; nothing else suggested"
+                reason = f"{name} not added: it makes the model worse (tried at step " \
+                         f"{next(r.index for r in rejected if r.added == name)})"
                 break
             eff = lib.get_effect(name)
         tried += 1
@@ -399,9 +400,9 @@ def run_lab(experiment: Experiment, *, candidates=None, add=(), max_steps: int =
                 f"step {cur.index}'s model ({', '.join(active) or 'base model'})")
             rejected.append(RejectedStep(step_i, name, by, why, st.reduced_chi2,
                                          st.bic - cur.bic, st.parameters()))
-            if not queue:
-                reason = f"{name} not added: it makes the model worse ({why})"
-                break
+            # the diagnosis of the kept model still stands: the loop goes on from it (and
+            # stops when it suggests an effect already refused)
+            reason = f"{name} not added: it makes the model worse ({why})"
             continue
         steps.append(st)
         _report_step(say, st)

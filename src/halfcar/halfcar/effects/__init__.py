@@ -13,6 +13,7 @@ from .base import (
     Effect,
     EffectError,
     EffectParameter,
+    start_grid,
     suspension_compression,
     suspension_forces,
     tyre_compression,
@@ -37,6 +38,6 @@ __all__ = [
     "Context", "Effect", "EffectError", "EffectParameter", "available_effects", "effect_class",
     "effect_from_spec", "effects_from_specs", "get_effect", "is_user_effect",
     "load_effect_file", "load_effects_from_file", "parse_spec_string", "register_effect",
-    "registry", "split_spec_list", "suspension_compression",
+    "registry", "split_spec_list", "start_grid", "suspension_compression",
     "suspension_forces", "tyre_compression", "tyre_forces",
 ]

@@ -375,3 +375,53 @@ def tyre_compression(q: np.ndarray, u: np.ndarray) -> np.ndarray:
 def tyre_forces(F: np.ndarray) -> np.ndarray:
     """Generalised forces ``(B, N, 4)`` of extra tyre forces ``F`` ``(B, N, 2)`` (+ pushes up)."""
     return F @ _TYRE_GEN
+
+
+def start_grid(effect: Effect, points: int = 5, max_points: int = 125) -> list[Effect]:
+    """Instances of ``effect`` on a product grid over its fitted parameters (fit starts).
+
+    A magnitude (``off`` at a bound, e.g. a mass whose 0 is "no effect") takes its value
+    times ``0.25, 0.5, 1, 2, 4``; any other parameter (a frequency, a damping ratio, a knee)
+    ``points`` values spread over its bounds, geometrically when they span more than a
+    decade on the positive side. With more than ``max_points`` combinations the number per
+    parameter falls until it fits. A local fit from the effect's typical values can end in
+    a far minimum (an aliased frequency at 10 Hz): one batched evaluation of the grid picks
+    a start near the right one.
+
+    Parameters
+    ----------
+    effect : the effect at its current values (the centre of the magnitudes).
+    points : values per non-magnitude parameter.
+    max_points : most grid points returned.
+    """
+    import itertools
+
+    cls = type(effect)
+    fitted = [k for k, s in cls.parameters.items() if s.fit]
+    n = points
+    while True:
+        axes = {}
+        for k in fitted:
+            s = cls.parameters[k]
+            v = float(np.asarray(effect.values[k]).ravel()[0])
+            if s.off in (s.lower, s.upper) and v != s.off:
+                m = max(min(n, 5), 2)
+                vals = v * np.geomspace(0.25, 4.0, m) if m > 2 else v * np.array([0.5, 2.0])
+            elif s.lower > 0 and np.isfinite(s.upper) and s.upper / s.lower > 10:
+                vals = np.geomspace(s.lower, s.upper, n + 2)[1:-1]
+            elif np.isfinite(s.lower) and np.isfinite(s.upper):
+                vals = np.linspace(s.lower, s.upper, n + 2)[1:-1]
+            else:
+                vals = np.array([v])
+            axes[k] = sorted({float(min(max(x, s.lower), s.upper)) for x in vals})
+        total = int(np.prod([len(a) for a in axes.values()])) if axes else 0
+        if total <= max_points or n <= 2:
+            break
+        n -= 1
+    out = []
+    for combo in itertools.product(*axes.values()):
+        try:
+            out.append(effect.replace(**dict(zip(axes, combo, strict=True))))
+        except EffectError:
+            continue
+    return out
