@@ -62,6 +62,11 @@ def build_effects(scenario) -> list:
     out = []
     for i, e in enumerate(scenario.effects):
         if e.name not in known:
+            try:  # an opt-in family (halfcar.effects.generic) is registered when named
+                known[e.name] = lib.effect_class(e.name)
+            except lib.EffectError:
+                pass
+        if e.name not in known:
             raise ValueError(f"{scenario.source}: effects[{i}].name: unknown effect {e.name!r}; "
                              f"known: {sorted(known)}")
         try:

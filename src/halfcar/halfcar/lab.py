@@ -59,7 +59,8 @@ def candidate_names(spec: str | None, user=()) -> list | None:
     except EffectError as exc:
         raise ValueError(f"--candidates: {exc}") from None
     bad = [s.partition(":")[0].strip() for s in items
-           if s.partition(":")[0].strip() not in known]
+           if s.partition(":")[0].strip() not in known
+           and not _registered(s.partition(":")[0].strip())]
     if bad:
         raise ValueError(f"--candidates: unknown effect(s) {bad}; known: {known}")
     out = []
@@ -69,6 +70,17 @@ def candidate_names(spec: str | None, user=()) -> list | None:
         except EffectError as exc:
             raise ValueError(f"--candidates: {exc}") from None
     return out
+
+
+def _registered(name: str) -> bool:
+    """True when ``name`` is an effect (also an opt-in family of halfcar.effects.generic)."""
+    from .effects import EffectError, effect_class
+
+    try:
+        effect_class(name)
+    except EffectError:
+        return False
+    return True
 
 
 def added_effects(specs) -> list:

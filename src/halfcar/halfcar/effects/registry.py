@@ -49,9 +49,14 @@ def register_effect(cls: type[Effect] | None = None, *, replace: bool = False):
 
 
 def available_effects() -> list[str]:
-    """Names of every registered effect, sorted."""
+    """Names of every registered effect, sorted: the library's and the user's loaded files'
+    (the default diagnosis candidates). The opt-in generic families
+    (:mod:`halfcar.effects.generic`) are left out even once registered: they are asked for
+    by name."""
     _ensure_builtins()
-    return sorted(_REGISTRY)
+    from .generic import GENERIC_EFFECTS
+
+    return sorted(n for n in _REGISTRY if n not in GENERIC_EFFECTS)
 
 
 def registry() -> dict[str, type[Effect]]:
@@ -69,6 +74,11 @@ def effect_class(name: str) -> type[Effect]:
         Naming the unknown name and every known one.
     """
     _ensure_builtins()
+    if name not in _REGISTRY:
+        from .generic import GENERIC_EFFECTS
+
+        if name in GENERIC_EFFECTS:  # opt-in families: registered when first named
+            from . import generic  # noqa: F401
     try:
         return _REGISTRY[name]
     except KeyError:
