@@ -56,6 +56,9 @@ def test_log_space_round_trip_never_leaves_the_bounds():
     assert float(sp.to_x(-10.0)) == lo and float(sp.to_x(10.0)) == hi
     lin = ParamSpec("e.q", "effect", 0.0, -1.0, 1.0, "lin", 0.2)
     assert float(lin.to_x(100.0)) == 1.0 and float(lin.to_x(0.5)) == pytest.approx(0.1)
+    # a nuisance is not clipped: scans move the bump arrival beyond its window
+    tb = ParamSpec("t_bump", "nuisance", 2.0, 1.5, 2.5, "lin", 0.05, 0, "s")
+    assert float(tb.to_x(-20.0)) == pytest.approx(1.0)
     # the Jacobian stays the transform's (not zeroed by the clip)
     assert sp.dx_dz(sp.to_z(lo)) == pytest.approx(lo)
 

@@ -96,7 +96,8 @@ def force_step_error(effect, vehicle=None, road=None, speed=None, *, step=None,
     effect : an :class:`halfcar.effects.Effect` instance (its values are used as given).
     vehicle, road, speed : the drive (defaults: Table 3, the default bump and speed).
     step : the force step to check (s; default the effect's ``max_step`` or
-        :data:`halfcar.nonlinear.FORCE_STEP`, whichever is shorter).
+        :data:`halfcar.nonlinear.FORCE_STEP`, whichever is shorter). A step longer than the
+        effect's own ``max_step`` is capped by it in both simulations (the estimate is then 0).
     duration : simulated time (s; default the solver's).
 
     Returns

@@ -69,14 +69,15 @@ class ParamSpec:
         return (x - self.x0) / self.scale
 
     def to_x(self, z):
-        """Physical value of the fit coordinate ``z``, inside ``[lower, upper]``.
+        """Physical value of the fit coordinate ``z``; an effect's parameter inside its bounds.
 
         The optimiser keeps ``z`` within ``to_z(lower) .. to_z(upper)``, but the round trip
         ``x0 * exp(log(lower / x0))`` can land an ulp outside (``v_knee = 0.00999...`` for a
-        bound of 0.01), which the effect then refuses: clipped here, the one place.
+        bound of 0.01), which the effect then refuses: clipped here, the one place. Other
+        coordinates are not clipped: scans move the bump arrival beyond its window.
         """
         x = self.x0 * np.exp(z) if self.transform == "log" else self.x0 + self.scale * z
-        return np.clip(x, self.lower, self.upper)
+        return np.clip(x, self.lower, self.upper) if self.kind == "effect" else x
 
     def dx_dz(self, z):
         """``dx/dz`` of the unclipped transform (the clip moves a value by ulps only)."""
