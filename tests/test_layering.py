@@ -326,15 +326,19 @@ def _docs_plugin() -> str:
 
 
 def test_an_effect_plugin_written_from_the_docs_still_loads(tmp_path):
-    from halfcar.effects import load_effects_from_file
-
     code = _docs_plugin()
     assert "from halfcar.effects import (Effect, EffectParameter, suspension_compression" in code
     path = tmp_path / "my_effects.py"
     path.write_text(code)
-    (effect,) = load_effects_from_file(path)
-    assert effect.name == "leaf_friction"
-    assert set(effect.parameters) == {"f0", "mu", "v_eps"}
+    # in a fresh interpreter, as a user's script would: the registry of this test process is
+    # left alone (another test loads the docs' effect from its own file under the same name)
+    probe = ("from halfcar.effects import load_effects_from_file\n"
+             f"(e,) = load_effects_from_file({str(path)!r})\n"
+             "print(e.name, sorted(e.parameters))\n")
+    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True,
+                         check=True).stdout.split(maxsplit=1)
+    assert out[0] == "leaf_friction"
+    assert out[1].strip() == str(sorted({"f0", "mu", "v_eps"}))
 
 
 def test_the_documented_top_level_names_load():

@@ -635,14 +635,23 @@ def diagnose(drives, vehicle: VehicleParams | None = None, road: Road | None = N
         # few steps from its typical magnitude say little: it is always refitted, from
         # the best of a batched grid of starts.
         moves_bump = needs_full_lead([eff]) or eff.name in aligners
-        if err is not None or (not moves_bump and (n_refit >= refit
-                                                   or (prune and dbic > best_refit
-                                                       + PRUNE_MARGIN))):
+        # The user's own effect (a plug-in) that screens significantly is always refitted,
+        # outside the budget: its few screening steps are not its optimum (at 10 Hz a
+        # plug-in screened at dBIC -27 was never refitted and a library effect won).
+        if err is None and not moves_bump and _refit_anyway(eff, dbic, threshold):
+            say(f"refitting {eff.name} (your effect; screened dBIC {dbic:.1f})")
+            at_step = _plug_in_start(drives, base, road, at_step, parameters=parameters,
+                                     nuisance=nuisance, mount=mount, sim_rate=sim_rate,
+                                     sensor=sensor, bounds=bounds)
+        elif err is not None or (not moves_bump and (n_refit >= refit
+                                                     or (prune and dbic > best_refit
+                                                         + PRUNE_MARGIN))):
             ranked.append(Candidate(eff.name, {}, math.nan, 0, math.nan, dbic, {}, float("nan"),
                                     error=err, screened_only=err is None))
             continue
-        say(f"refitting {eff.name} (screened dBIC {dbic:.1f})")
-        n_refit += not moves_bump
+        else:
+            say(f"refitting {eff.name} (screened dBIC {dbic:.1f})")
+            n_refit += not moves_bump
         coarse, tb_start = True, None
         if eff.name in aligners:
             at_step = aligners[eff.name]
@@ -717,6 +726,29 @@ def diagnose(drives, vehicle: VehicleParams | None = None, road: Road | None = N
                      threshold)
     diag.summary = summarize(diag)
     return diag
+
+
+def _refit_anyway(effect, screened_dbic: float, threshold: float) -> bool:
+    """A user's plug-in (:func:`halfcar.effects.is_user_effect`) whose screening beats the
+    threshold: refitted whatever the refit budget and the pruning say."""
+    from halfcar.effects import is_user_effect
+
+    return is_user_effect(effect) and screened_dbic < -threshold
+
+
+def _plug_in_start(drives, base, road, at_step, **kw):
+    """The refit's start for a plug-in: the best of its screening step and a grid over its
+    parameters (:func:`halfcar.effects.start_grid`), by one batched evaluation
+    (:func:`best_start`, the bump arrival kept): the screening's few steps from the typical
+    values can end in a far minimum (at 10 Hz a 3 Hz mount mode was fitted at its 7 Hz
+    alias)."""
+    from halfcar.effects import start_grid
+
+    try:
+        starts = [at_step, *start_grid(at_step)]
+        return best_start(drives, base, road, starts, offsets=(), keep=len(starts), **kw)[0]
+    except (FitError, ValueError):
+        return at_step
 
 
 def _evidence(drive, base: FitResult, res: FitResult, road, mount, sensor=None) -> list[str]:

@@ -9,12 +9,13 @@ their own file and loading it with :func:`load_effects_from_file`.
 """
 
 # the built-in effects register themselves (registry.register_effect) when the library loads
-from halfcar.effects import library  # noqa: E402, F401, I001
+from halfcar.effects import generic, library  # noqa: E402, F401, I001
 from halfcar.effects.base import (
     Context,
     Effect,
     EffectError,
     EffectParameter,
+    start_grid,
     suspension_compression,
     suspension_forces,
     tyre_compression,
@@ -26,15 +27,19 @@ from halfcar.effects.registry import (
     effect_from_spec,
     effects_from_specs,
     get_effect,
+    is_user_effect,
     load_effect_file,
     load_effects_from_file,
+    parse_spec_string,
     register_effect,
     registry,
+    split_spec_list,
 )
 
 __all__ = [
     "Context", "Effect", "EffectError", "EffectParameter", "available_effects", "effect_class",
-    "effect_from_spec", "effects_from_specs", "get_effect", "load_effect_file",
-    "load_effects_from_file", "register_effect", "registry", "suspension_compression",
+    "effect_from_spec", "effects_from_specs", "get_effect", "is_user_effect",
+    "load_effect_file", "load_effects_from_file", "parse_spec_string", "register_effect",
+    "registry", "split_spec_list", "start_grid", "suspension_compression",
     "suspension_forces", "tyre_compression", "tyre_forces",
 ]

@@ -17,6 +17,32 @@ def available_effects(effect_files=()) -> dict:
     return {name: lib.effect_class(name) for name in lib.available_effects()}
 
 
+def load_namespace(scenario, effect_files=()) -> list[str]:
+    """Register the scenario's ``effect_files`` and the command line's ``effect_files``.
+
+    One namespace of effect names: call it before reading ``--candidates`` / ``--add``, so a
+    name defined in a scenario's file is known there as in the scenario. Returns the names
+    the user files define (scenario's first), each once.
+
+    Raises
+    ------
+    ValueError
+        Naming the scenario (or the command-line file) and what is wrong with the file.
+    """
+    names: list[str] = []
+    for f in scenario.effect_files:
+        try:
+            names += [c.name for c in lib.load_effects_from_file(f)]
+        except lib.EffectError as exc:
+            raise ValueError(f"{scenario.source}: effect_files: {exc}") from None
+    for f in effect_files:
+        try:
+            names += [c.name for c in lib.load_effects_from_file(f)]
+        except lib.EffectError as exc:
+            raise ValueError(f"--effect-file: {exc}") from None
+    return list(dict.fromkeys(names))
+
+
 def build_effects(scenario) -> list:
     """Effect instances for a scenario's ``effects:`` list.
 
@@ -31,6 +57,11 @@ def build_effects(scenario) -> list:
         return []
     out = []
     for i, e in enumerate(scenario.effects):
+        if e.name not in known:
+            try:  # an opt-in family (halfcar.effects.generic) is registered when named
+                known[e.name] = lib.effect_class(e.name)
+            except lib.EffectError:
+                pass
         if e.name not in known:
             raise ValueError(f"{scenario.source}: effects[{i}].name: unknown effect {e.name!r}; "
                              f"known: {sorted(known)}")
