@@ -333,7 +333,7 @@ def test_lab_user_choice_then_diagnosis(tmp_path):
     x = res.final.parameters()["sensor_offset.x"]["value"]
     assert x == pytest.approx(0.9, abs=0.2)
     # the final vehicle YAML lists both effects with their fitted values, the report the history
-    from halfcar.loop.lab import write_lab_report
+    from halfcar.reports.lab_report import write_lab_report
 
     paths = write_lab_report(res, tmp_path)
     doc = yaml.safe_load(paths["vehicle"].read_text())

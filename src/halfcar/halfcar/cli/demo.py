@@ -153,7 +153,8 @@ def _run_into(args, out: Path):
     from halfcar.calibration.measured_drive import drive_from_imu
     from halfcar.estimation import compare_to_truth
     from halfcar.io.bag_read import read_imu, read_truth
-    from halfcar.loop.lab import candidate_names, run_lab, write_lab_report
+    from halfcar.loop.lab import candidate_names, run_lab
+    from halfcar.reports.lab_report import write_lab_report
     from halfcar.reports.story import (
         Story,
         effect_doe,
@@ -272,7 +273,7 @@ def _run_into(args, out: Path):
         md = md.replace(f"]({p.name})", f"]({p.relative_to(out)})")
     rp = out / "report.md"
     rp.write_text(md)
-    from halfcar.loop.lab import markdown_to_html
+    from halfcar.reports.lab_report import markdown_to_html
 
     html = markdown_to_html(md, "halfcar demo")
     if html is not None:

@@ -36,12 +36,8 @@ def _say(msg):
 def run(args):
     from halfcar.effects.loader import build_effects
     from halfcar.io.scenario import load_scenario
-    from halfcar.loop.lab import (
-        candidate_names,
-        diagnosis_json,
-        load_user_effects,
-        write_diagnosis_report,
-    )
+    from halfcar.loop.lab import candidate_names, load_user_effects
+    from halfcar.reports.lab_report import diagnosis_json, write_diagnosis_report
 
     scenario = load_scenario(args.scenario)
     inputs = [args.scenario, *scenario.effect_files, *args.effect_file,

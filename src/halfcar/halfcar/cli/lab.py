@@ -42,13 +42,8 @@ def run(args):
     from halfcar.effects import effect_class
     from halfcar.effects.loader import build_effects
     from halfcar.io.scenario import load_scenario
-    from halfcar.loop.lab import (
-        candidate_names,
-        interactive_chooser,
-        load_user_effects,
-        run_lab,
-        write_lab_report,
-    )
+    from halfcar.loop.lab import candidate_names, interactive_chooser, load_user_effects, run_lab
+    from halfcar.reports.lab_report import write_lab_report
 
     if args.max_steps < 0:
         raise ValueError(f"--max-steps must be >= 0; got {args.max_steps}")
@@ -79,7 +74,7 @@ def run(args):
     res = run_lab(exp, candidates=cands, add=args.add, max_steps=args.max_steps,
                   chooser=chooser, refit=args.refit, progress=_say)
     print()
-    from halfcar.loop.lab import history_table
+    from halfcar.reports.lab_report import history_table
 
     for line in history_table(res):
         print(f"  {line}")

@@ -214,7 +214,7 @@ def _pct(new, old):
 
 def story_markdown(s: Story) -> str:
     from halfcar.analysis.compare import CHANNEL_LABELS
-    from halfcar.loop.lab import diagnosis_markdown, history_table, parameter_table
+    from halfcar.reports.lab_report import diagnosis_markdown, history_table, parameter_table
 
     L = ["# halfcar demo: from a phone drive to recommended suspension coefficients", ""]
     L += ["This report tells the whole story on one drive: replay the phone's IMU bag, "
