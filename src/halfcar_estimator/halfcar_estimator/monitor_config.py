@@ -20,6 +20,7 @@ from halfcar.common.node_parameters import RELIABILITIES, ConfigError, Schema, S
 from halfcar.common.node_parameters import int_positive as _int_pos
 from halfcar.common.node_parameters import positive as _pos
 from halfcar.common.node_parameters import topic_name as _topic
+from halfcar.roads.profiles import BUMP_HEIGHT, BUMP_WIDTH
 from halfcar.sim.solver import DEFAULT_SPEED
 from halfcar.vehicle.params import VehicleParams
 
@@ -49,8 +50,8 @@ SPECS: list[Spec] = [
     Spec("vehicle_yaml", "", str, "", "calibrated vehicle (YAML, top level or under "
          "'vehicle:'); empty: the paper's Table 3"),
     Spec("speed", DEFAULT_SPEED, float, "m/s", "speed over the bump", _pos),
-    Spec("bump_height", 0.04, float, "m", "height of the parabolic bump", _pos),
-    Spec("bump_width", 0.40, float, "m", "length of the parabolic bump", _pos),
+    Spec("bump_height", BUMP_HEIGHT, float, "m", "height of the parabolic bump", _pos),
+    Spec("bump_width", BUMP_WIDTH, float, "m", "length of the parabolic bump", _pos),
     Spec("gyro_noise_std", 0.003, float, "rad/s", "gyro white noise per sample", _pos),
     Spec("accel_noise_std", 0.03, float, "m/s^2", "accelerometer noise per sample", _pos),
     Spec("window", 20, int, "", "samples in the sliding noise test", _at_least_3),

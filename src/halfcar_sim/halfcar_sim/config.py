@@ -33,7 +33,13 @@ from halfcar.common.node_parameters import (
     positive,
     probability,
 )
-from halfcar.roads.profiles import ISO8608_GD_N0, Road, road_from_dict
+from halfcar.roads.profiles import (
+    BUMP_HEIGHT,
+    BUMP_WIDTH,
+    ISO8608_GD_N0,
+    Road,
+    road_from_dict,
+)
 from halfcar.sim.imu import ImuMount, ImuNoise
 from halfcar.sim.solver import DEFAULT_SPEED
 from halfcar.vehicle.params import PARAM_DESCRIPTIONS, PARAM_NAMES, PARAM_UNITS, VehicleParams
@@ -66,8 +72,8 @@ SPECS: tuple[Spec, ...] = tuple(_vehicle_specs() + [
     Spec("solver_rate", 1000.0, float, "Hz", "internal solver output rate (the IMU samples "
          "are interpolated from it)", _pos),
     Spec("road.type", "bump", str, "", "road profile", choices=ROAD_TYPES),
-    Spec("road.bump.height", 0.04, float, "m", "parabolic bump height (paper: 4 cm)", _pos),
-    Spec("road.bump.width", 0.40, float, "m", "parabolic bump length (paper: 40 cm)", _pos),
+    Spec("road.bump.height", BUMP_HEIGHT, float, "m", "parabolic bump height (paper: 4 cm)", _pos),
+    Spec("road.bump.width", BUMP_WIDTH, float, "m", "parabolic bump length (paper: 40 cm)", _pos),
     Spec("road.bump.start", 5.0, float, "m", "bump position along the road", _finite),
     Spec("road.step.height", 0.1, float, "m", "step height (paper Fig. 4: 0.1 m)", _finite),
     Spec("road.step.at", 1.0, float, "m", "step position along the road", _finite),
@@ -151,19 +157,12 @@ class SimConfig:
 
 
 def road_dict(values: Mapping[str, object]) -> dict:
-    """The ``road_from_dict`` mapping for the selected ``road.type``."""
+    """The ``road_from_dict`` mapping for the selected ``road.type``: its ``road.TYPE.FIELD``
+    parameters (``road.bump.height`` -> ``height``)."""
     kind = values["road.type"]
-    if kind == "bump":
-        return {"type": "bump", "height": values["road.bump.height"],
-                "width": values["road.bump.width"], "start": values["road.bump.start"]}
-    if kind == "step":
-        return {"type": "step", "height": values["road.step.height"],
-                "at": values["road.step.at"]}
-    if kind == "sine":
-        return {"type": "sine", "amplitude": values["road.sine.amplitude"],
-                "wavelength": values["road.sine.wavelength"], "start": values["road.sine.start"]}
-    return {"type": "iso8608", "class": values["road.iso8608.class"],
-            "seed": values["road.iso8608.seed"]}
+    prefix = f"road.{kind}."
+    return {"type": kind, **{name[len(prefix):]: v for name, v in values.items()
+                             if name.startswith(prefix)}}
 
 
 def build_config(values: Mapping[str, object]) -> SimConfig:

@@ -141,6 +141,11 @@ def _pieces(breaks, polys, before=0.0, after=0.0, degree=None):
     return b, c
 
 
+#: The paper's bump (Fig. 5): 4 cm high and 40 cm long, the default road of every tool and node.
+BUMP_HEIGHT = 0.04
+BUMP_WIDTH = 0.40
+
+
 @dataclass(frozen=True)
 class ParabolicBump(PiecewisePolynomialRoad):
     """The paper's Fig. 5 bump: a parabolic arc ``height`` high and ``width`` long.
@@ -149,8 +154,8 @@ class ParabolicBump(PiecewisePolynomialRoad):
     with ``s = start``. Defaults: 4 cm high, 40 cm wide, starting 5 m down the road.
     """
 
-    height_m: float = 0.04
-    width: float = 0.40
+    height_m: float = BUMP_HEIGHT
+    width: float = BUMP_WIDTH
     start: float = 5.0
 
     def __post_init__(self):
@@ -497,55 +502,121 @@ class UnknownRoad(ParabolicBump):
                 "start": self.start}
 
 
+#: Road type (``type:`` in a scenario, ``road.type`` of the simulator node) -> the function
+#: that builds that road from the rest of its mapping. A road type registers itself here
+#: with :func:`register_road`; :func:`road_from_dict` only looks it up.
+ROAD_BUILDERS: dict = {}
+
+
+def register_road(name: str):
+    """Decorator: ``build(fields) -> Road`` makes road type ``name`` known to
+    :func:`road_from_dict` (``fields`` is the mapping without ``type``; a builder pops what it
+    knows and passes the rest on, so an unknown key is an error naming it)."""
+    def deco(build):
+        if name in ROAD_BUILDERS:
+            raise ValueError(f"road type {name!r} is registered already")
+        ROAD_BUILDERS[name] = build
+        return build
+    return deco
+
+
 def road_from_dict(d: dict) -> Road:
-    """Build a road from a dict such as ``{"type": "bump", "height": 0.04, "width": 0.4}``."""
+    """Build a road from a dict such as ``{"type": "bump", "height": 0.04, "width": 0.4}``.
+
+    Parameters
+    ----------
+    d : ``type`` (default ``"bump"``, one of :data:`ROAD_TYPES`) and that road's fields.
+
+    Returns
+    -------
+    Road
+        The road; a bad type or field raises ``ValueError`` naming the road type.
+    """
     d = dict(d)
     kind = d.pop("type", "bump")
+    build = ROAD_BUILDERS.get(kind)
+    if build is None:
+        raise ValueError(f"unknown road type {kind!r}; known: {', '.join(ROAD_TYPES)}")
     try:
-        if kind == "bump":
-            return ParabolicBump(height_m=d.pop("height", 0.04), width=d.pop("width", 0.40),
-                                 start=d.pop("start", 5.0), **d)
-        if kind == "step":
-            return Step(height_m=d.pop("height", 0.1), at=d.pop("at", 1.0), **d)
-        if kind == "ramp":
-            return Ramp(height_m=d.pop("height", 0.1), **d)
-        if kind == "hump":
-            return FlatHump(height_m=d.pop("height", 0.075), **d)
-        if kind == "cushion":
-            return RoundCushion(height_m=d.pop("height", 0.06), **d)
-        if kind == "pothole":
-            return Pothole(**d)
-        if kind == "composite":
-            parts = d.pop("parts", None)
-            if not isinstance(parts, (list, tuple)) or not parts:
-                raise ValueError(f"road of type 'composite' needs a non-empty list 'parts'; "
-                                 f"got {parts!r}")
-            if d:
-                raise TypeError(f"unexpected keys {sorted(d)}")
-            built = []
-            for i, p in enumerate(parts):
-                if not isinstance(p, dict):
-                    raise ValueError(f"road composite part {i} must be a dict; got {p!r}")
-                built.append(road_from_dict(p))
-            return CompositeRoad(tuple(built))
-        if kind == "sine":
-            return Sine(**d)
-        if kind == "iso8608":
-            return ISO8608Road(road_class=d.pop("class", "C"), **d)
-        if kind == "unknown":
-            return UnknownRoad(height_m=d.pop("height", 0.05), **d)
-        if kind == "flat":
-            if d:
-                raise TypeError(f"unexpected keys {sorted(d)}")
-            return FlatRoad()
+        return build(d)
     except TypeError as exc:
         raise ValueError(f"road of type {kind!r}: {exc}") from None
-    raise ValueError(f"unknown road type {kind!r}; known: {', '.join(ROAD_TYPES)}")
 
 
-#: The ``type`` keys :func:`road_from_dict` knows.
-ROAD_TYPES = ("bump", "step", "ramp", "hump", "cushion", "pothole", "composite", "sine",
-              "iso8608", "unknown", "flat")
+def _no_fields(d: dict) -> None:
+    if d:
+        raise TypeError(f"unexpected keys {sorted(d)}")
+
+
+@register_road("bump")
+def _bump(d):
+    return ParabolicBump(height_m=d.pop("height", BUMP_HEIGHT), width=d.pop("width", BUMP_WIDTH),
+                         start=d.pop("start", 5.0), **d)
+
+
+@register_road("step")
+def _step(d):
+    return Step(height_m=d.pop("height", 0.1), at=d.pop("at", 1.0), **d)
+
+
+@register_road("ramp")
+def _ramp(d):
+    return Ramp(height_m=d.pop("height", 0.1), **d)
+
+
+@register_road("hump")
+def _hump(d):
+    return FlatHump(height_m=d.pop("height", 0.075), **d)
+
+
+@register_road("cushion")
+def _cushion(d):
+    return RoundCushion(height_m=d.pop("height", 0.06), **d)
+
+
+@register_road("pothole")
+def _pothole(d):
+    return Pothole(**d)
+
+
+@register_road("composite")
+def _composite(d):
+    parts = d.pop("parts", None)
+    if not isinstance(parts, (list, tuple)) or not parts:
+        raise ValueError(f"road of type 'composite' needs a non-empty list 'parts'; "
+                         f"got {parts!r}")
+    _no_fields(d)
+    built = []
+    for i, p in enumerate(parts):
+        if not isinstance(p, dict):
+            raise ValueError(f"road composite part {i} must be a dict; got {p!r}")
+        built.append(road_from_dict(p))
+    return CompositeRoad(tuple(built))
+
+
+@register_road("sine")
+def _sine(d):
+    return Sine(**d)
+
+
+@register_road("iso8608")
+def _iso8608(d):
+    return ISO8608Road(road_class=d.pop("class", "C"), **d)
+
+
+@register_road("unknown")
+def _unknown(d):
+    return UnknownRoad(height_m=d.pop("height", 0.05), **d)
+
+
+@register_road("flat")
+def _flat(d):
+    _no_fields(d)
+    return FlatRoad()
+
+
+#: Every registered road type, in registration order.
+ROAD_TYPES = tuple(ROAD_BUILDERS)
 
 
 def wheel_inputs(road: Road, front_position: np.ndarray, wheelbase: float) -> np.ndarray:
