@@ -174,3 +174,11 @@ def test_bad_parameter_is_refused_with_its_name():
         assert node.wait() == 2, node.output
     assert "unknown effect 'warp_drive'" in node.stderr, node.output
     assert "Traceback" not in node.stderr, node.output
+
+
+def test_an_unknown_start_parameter_is_refused_like_the_other_nodes():
+    """A typo (``speeed``) ends the node with its name, as the simulator and estimator do."""
+    with NodeProcess(["residual_monitor"], {"speeed": 2.0}) as node:
+        assert node.wait() == 2, node.output
+    assert "unknown parameter" in node.stderr and "speeed" in node.stderr, node.output
+    assert "Traceback" not in node.stderr, node.output

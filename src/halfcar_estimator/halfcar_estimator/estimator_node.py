@@ -51,6 +51,7 @@ from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.qos_overriding_options import QoSOverridingOptions
 from sensor_msgs.msg import Imu
 
+from halfcar.common.node_parameters import descriptor_fields, reject_unknown
 from halfcar.estimation import Flags, mount_from_transform
 
 from . import config as cfgmod
@@ -90,11 +91,7 @@ class EstimatorNode(Node):
         self.add_post_set_parameters_callback(self._post_set)
         overrides = {n: p.value for n, p in getattr(self, "_parameter_overrides", {}).items()}
         for spec in cfgmod.SPECS:
-            desc = ParameterDescriptor(
-                description=spec.description + (f" [{spec.unit}]" if spec.unit else ""),
-                read_only=spec.read_only,
-                additional_constraints=("one of: " + ", ".join(spec.choices)
-                                        if spec.choices else ""))
+            desc = ParameterDescriptor(**descriptor_fields(spec))
             if spec.kind is float:
                 desc.dynamic_typing = True  # "-p gate:=5" (an int) is accepted, then checked
             # Our own check first: "-p use_orientation:=1" gets one line naming it.
@@ -103,11 +100,7 @@ class EstimatorNode(Node):
             self.declare_parameter(spec.name, value, desc, ignore_override=True)
         self._declaring = False
         # rclpy silently ignores overrides of undeclared names; a typo must not be lost.
-        unknown = sorted(n for n in set(overrides) - set(cfgmod.SPEC_BY_NAME)
-                         if n != "use_sim_time" and not n.startswith("qos_overrides."))
-        if unknown:
-            raise cfgmod.ConfigError(
-                f"unknown parameter(s) {unknown}; known: {', '.join(cfgmod.SPEC_BY_NAME)}")
+        reject_unknown(overrides, list(cfgmod.SPEC_BY_NAME))
         self.pipeline = EstimatorPipeline(self._values)
         self._out = OutputMessages()
         v = self._values

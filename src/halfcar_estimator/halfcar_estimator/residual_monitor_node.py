@@ -37,6 +37,8 @@ from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Imu
 
+from halfcar.common.node_parameters import descriptor_fields, reject_unknown
+
 from . import monitor_config as cfgmod
 from .run import run_node
 
@@ -54,11 +56,7 @@ class ResidualMonitorNode(Node):
         self.add_post_set_parameters_callback(self._post_set)
         self._declaring = True
         for spec in cfgmod.SPECS:
-            desc = ParameterDescriptor(
-                description=spec.description + (f" [{spec.unit}]" if spec.unit else ""),
-                read_only=spec.read_only,
-                additional_constraints=("one of: " + ", ".join(spec.choices)
-                                        if spec.choices else ""))
+            desc = ParameterDescriptor(**descriptor_fields(spec))
             if spec.kind is float:
                 desc.dynamic_typing = True  # "-p speed:=2" (an int) is accepted, then checked
             default = spec.default
@@ -66,6 +64,9 @@ class ResidualMonitorNode(Node):
                 default = list(default) or Parameter.Type.STRING_ARRAY
             self.declare_parameter(spec.name, default, desc)
         self._declaring = False
+        # rclpy silently ignores overrides of undeclared names; a typo must not be lost.
+        overrides = getattr(self, "_parameter_overrides", {})
+        reject_unknown(overrides, list(cfgmod.SPEC_BY_NAME))
         self.counters = {"samples": 0, "rejected_samples": 0, "resets": 0}
         self._last_key = None
         self._last_diag_t = None

@@ -38,6 +38,8 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Imu, JointState
 
+from halfcar.common.node_parameters import descriptor_fields, reject_unknown
+
 from . import config as cfgmod
 from .plan import Pacer, Schedule, compute_drive, split_ns, stamp_ns
 
@@ -73,11 +75,7 @@ class SimulatorNode(Node):
         self._candidate = None
         overrides = {n: p.value for n, p in getattr(self, "_parameter_overrides", {}).items()}
         for spec in cfgmod.SPECS:
-            desc = ParameterDescriptor(
-                description=f"{spec.description}" + (f" [{spec.unit}]" if spec.unit else ""),
-                read_only=spec.read_only,
-                additional_constraints=("one of: " + ", ".join(spec.choices)
-                                        if spec.choices else ""))
+            desc = ParameterDescriptor(**descriptor_fields(spec))
             # Our own type check first (clear reason; "-p speed:=2" becomes the double 2.0),
             # then declare statically typed with the checked value.
             value = (cfgmod.coerce(spec.name, overrides[spec.name]) if spec.name in overrides
@@ -85,12 +83,7 @@ class SimulatorNode(Node):
             self.declare_parameter(spec.name, value, desc, ignore_override=True)
         self._declaring = False
         # rclpy silently ignores overrides of undeclared names; a typo must not be lost.
-        given = set(overrides)
-        unknown = sorted(n for n in given - set(cfgmod.SPEC_BY_NAME)
-                         if n != "use_sim_time" and not n.startswith("qos_overrides."))
-        if unknown:
-            raise cfgmod.ConfigError(
-                f"unknown parameter(s) {unknown}; known: {', '.join(cfgmod.SPEC_BY_NAME)}")
+        reject_unknown(overrides, list(cfgmod.SPEC_BY_NAME))
         # Whole-set validation (declaration validated each value against the others'
         # values as they were at that moment).
         self.config = cfgmod.build_config(self._values)

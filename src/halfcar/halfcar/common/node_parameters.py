@@ -4,6 +4,13 @@ Every node declares its parameters from a list of :class:`Spec` and checks
 each proposed value (from the command line, a params file or a runtime
 ``set_parameters``) with :func:`coerce_value`, so the rules live in one pure,
 testable place and every rejection names the parameter, the rule and the value.
+
+The nodes' side of it, the same in all three node packages (as ``demo_nodes_py`` does it):
+each spec is declared with the descriptor :func:`descriptor_fields` describes, every change
+goes through the node's ``add_on_set_parameters_callback`` to the schema's check, and
+:func:`reject_unknown` ends the node on an override no spec knows (rclpy ignores those
+silently, so a typo would be lost). This module never imports rclpy: a node passes in what
+rclpy gave it (its overrides, its descriptor class).
 """
 
 from __future__ import annotations
@@ -132,6 +139,56 @@ def nonempty(v):
 
 def topic_name(v):
     return None if v.strip() and " " not in v else "must be a non-empty topic name without spaces"
+
+
+#: Parameters rclpy itself declares or reads (never a typo of ours).
+ROS_OWN_PARAMETERS = ("use_sim_time",)
+#: Prefixes of parameters the middleware reads (``qos_overrides./topic.reliability``).
+ROS_OWN_PREFIXES = ("qos_overrides.",)
+
+
+def descriptor_fields(spec: Spec) -> dict:
+    """The ``rcl_interfaces/msg/ParameterDescriptor`` fields of ``spec``.
+
+    Parameters
+    ----------
+    spec : the parameter.
+
+    Returns
+    -------
+    dict
+        ``description`` (with the unit in brackets), ``read_only`` and
+        ``additional_constraints`` (the allowed choices), for ``ParameterDescriptor(**...)``.
+    """
+    return {"description": spec.description + (f" [{spec.unit}]" if spec.unit else ""),
+            "read_only": spec.read_only,
+            "additional_constraints": ("one of: " + ", ".join(spec.choices)
+                                       if spec.choices else "")}
+
+
+def unknown_parameters(given, known) -> list[str]:
+    """The names in ``given`` that no spec in ``known`` has, rclpy's own left out (sorted)."""
+    known = set(known)
+    return sorted(n for n in set(given) - known
+                  if n not in ROS_OWN_PARAMETERS and not n.startswith(ROS_OWN_PREFIXES))
+
+
+def reject_unknown(given, known) -> None:
+    """Refuse overrides that no spec knows: a :class:`ConfigError` naming them.
+
+    Parameters
+    ----------
+    given : names of the parameters the node was started with (its overrides).
+    known : names of its specs, in the order to list them.
+
+    Raises
+    ------
+    ConfigError
+        ``unknown parameter(s) [...]; known: ...`` when any name is unknown.
+    """
+    unknown = unknown_parameters(given, known)
+    if unknown:
+        raise ConfigError(f"unknown parameter(s) {unknown}; known: {', '.join(known)}")
 
 
 def wants_help(args) -> bool:
