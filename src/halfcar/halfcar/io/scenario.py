@@ -258,15 +258,39 @@ def load_scenario(path) -> Scenario:
 
 
 def scenario_from_dict(data, *, source: str = "<scenario>", base_dir=None) -> Scenario:
-    """Validate a scenario given as a mapping (the parsed YAML)."""
+    """Validate a scenario given as a mapping (the parsed YAML).
+
+    Parameters
+    ----------
+    data : the parsed YAML (top-level mapping).
+    source : the file's name, in every error message.
+    base_dir : the folder relative ``effect_files`` are resolved against.
+
+    Returns
+    -------
+    Scenario
+        The checked scenario; a bad field raises :class:`ScenarioError` naming it and its value.
+    """
     c = _Ctx(source)
     c.mapping(data, "(top level)")
     c.keys(data, _TOP_KEYS, "")
     for key in _REQUIRED:
         if key not in data:
             c.fail(key, "required field is missing")
+    vehicle, defaulted = _vehicle_of(c, data, source)
+    speed = c.number(data["speed"], "speed", positive=True)
+    road = _road_of(c, data, source)
+    imu = _imu_of(c, data, source)
+    effects = _effects_of(c, data)
+    files = _effect_files_of(c, data, base_dir)
+    fit = _fit_of(c, data, effects)
+    return Scenario(vehicle=vehicle, vehicle_defaulted=defaulted, speed=speed, road=road,
+                    imu=imu, effects=tuple(effects), effect_files=tuple(files), fit=fit,
+                    source=source)
 
-    # vehicle
+
+def _vehicle_of(c: _Ctx, data, source: str) -> tuple[VehicleParams, tuple]:
+    """``vehicle:``: the given Table 3 names over the defaults, and the names defaulted."""
     vdata = c.mapping(data.get("vehicle") or {}, "vehicle")
     c.keys(vdata, PARAM_NAMES, "vehicle")
     values = {k: c.number(v, f"vehicle.{k}") for k, v in vdata.items()}
@@ -275,10 +299,11 @@ def scenario_from_dict(data, *, source: str = "<scenario>", base_dir=None) -> Sc
     except ParameterError as exc:
         raise ScenarioError(f"{source}: vehicle: {exc}") from None
     defaulted = tuple(k for k in PARAM_NAMES if k not in values)
+    return vehicle, defaulted
 
-    speed = c.number(data["speed"], "speed", positive=True)
 
-    # road
+def _road_of(c: _Ctx, data, source: str) -> Road:
+    """``road:``: a road type and its numeric fields."""
     rdata = dict(c.mapping(data["road"], "road"))
     for k, v in rdata.items():
         if k != "type" and k != "class":
@@ -287,8 +312,11 @@ def scenario_from_dict(data, *, source: str = "<scenario>", base_dir=None) -> Sc
         road = road_from_dict(rdata)
     except (ValueError, TypeError) as exc:
         raise ScenarioError(f"{source}: road: {exc}") from None
+    return road
 
-    # imu
+
+def _imu_of(c: _Ctx, data, source: str) -> ImuSpec:
+    """``imu:``: rate, topic, mount (rad or degrees), noise and signal chain."""
     idata = c.mapping(data.get("imu") or {}, "imu")
     c.keys(idata, _IMU_KEYS, "imu")
     mount, known = ImuMount(), False
@@ -316,11 +344,13 @@ def scenario_from_dict(data, *, source: str = "<scenario>", base_dir=None) -> Sc
             sensor = sensor_from_dict(idata["sensor"])
         except SensorError as exc:
             raise ScenarioError(f"{source}: {exc}") from None
-    imu = ImuSpec(rate=c.number(idata.get("rate"), "imu.rate", positive=True, allow_none=True),
-                  topic=c.string(idata.get("topic"), "imu.topic", allow_none=True),
-                  mount=mount, mount_known=known, noise=noise, sensor=sensor)
+    return ImuSpec(rate=c.number(idata.get("rate"), "imu.rate", positive=True, allow_none=True),
+                   topic=c.string(idata.get("topic"), "imu.topic", allow_none=True),
+                   mount=mount, mount_known=known, noise=noise, sensor=sensor)
 
-    # effects
+
+def _effects_of(c: _Ctx, data) -> list:
+    """``effects:``: a list of names or ``{name, values}`` (or the ``{name: values}`` form)."""
     effects = []
     edata = data.get("effects") or []
     if isinstance(edata, dict):  # {name: {param: value}} shorthand
@@ -338,6 +368,11 @@ def scenario_from_dict(data, *, source: str = "<scenario>", base_dir=None) -> Sc
         vals = c.mapping(e.get("values") or {}, f"{key}.values")
         effects.append(EffectSpec(c.string(e["name"], f"{key}.name"),
                                   {k: c.number(v, f"{key}.values.{k}") for k, v in vals.items()}))
+    return effects
+
+
+def _effect_files_of(c: _Ctx, data, base_dir) -> list[Path]:
+    """``effect_files:``: the user's effect files, relative ones against ``base_dir``."""
     files = []
     for i, f in enumerate(data.get("effect_files") or []):
         p = Path(c.string(f, f"effect_files[{i}]"))
@@ -346,8 +381,12 @@ def scenario_from_dict(data, *, source: str = "<scenario>", base_dir=None) -> Sc
         if not p.is_file():
             c.fail(f"effect_files[{i}]", f"file not found: {p}")
         files.append(p)
+    return files
 
-    # fit
+
+def _fit_of(c: _Ctx, data, effects) -> FitSpec:
+    """``fit:``: parameters (Table 3 names or ``effect.param``), bounds, nuisance, channels,
+    window and evaluation budget."""
     fdata = c.mapping(data.get("fit") or {}, "fit")
     c.keys(fdata, _FIT_KEYS, "fit")
     params = c.strings(fdata.get("parameters", list(DEFAULT_FIT_PARAMETERS)), "fit.parameters")
@@ -394,12 +433,8 @@ def scenario_from_dict(data, *, source: str = "<scenario>", base_dir=None) -> Sc
     max_eval = fdata.get("max_evaluations", 2000)
     if isinstance(max_eval, bool) or not isinstance(max_eval, int) or max_eval < 1:
         c.fail("fit.max_evaluations", f"must be a positive integer; got {max_eval!r}")
-    fit = FitSpec(parameters=params, bounds=bounds, nuisance=nuisance, channels=channels,
-                  window=window, max_evaluations=max_eval)
-
-    return Scenario(vehicle=vehicle, vehicle_defaulted=defaulted, speed=speed, road=road,
-                    imu=imu, effects=tuple(effects), effect_files=tuple(files), fit=fit,
-                    source=source)
+    return FitSpec(parameters=params, bounds=bounds, nuisance=nuisance, channels=channels,
+                   window=window, max_evaluations=max_eval)
 
 
 def write_vehicle_yaml(params: VehicleParams, path, *, force: bool = False,
