@@ -17,12 +17,12 @@ Every tool takes one and gives new ones back; nothing is altered in place::
 The effective speed (GPS speed times the fitted ``speed_scale``) and the time
 base (the simulation clock of each stamp) are defined here once.
 
-The layers (``tests/test_layering.py``): the engines below (the solver, the aligned
-simulation, :func:`halfcar.calibration.fit.calibrate`, :func:`halfcar.analysis.compare.compare`,
-:func:`halfcar.analysis.diagnose.diagnose`) take plain values; this object is the one way the tools
-above (the CLI, :mod:`halfcar.loop.lab`, :mod:`halfcar.analysis.residual_monitor`,
-:mod:`halfcar.reports.story`, the
-nodes) reach them, and nothing below imports it.
+The layers (docs/architecture.md): the engines below (the solver, the aligned simulation,
+:func:`halfcar.calibration.fit.calibrate`, :func:`halfcar.analysis.compare.compare`,
+:func:`halfcar.analysis.diagnose.diagnose`) take plain values; this object is how the tools
+above it (the CLI, :mod:`halfcar.loop.lab`, :mod:`halfcar.reports.story`) reach them, and
+nothing below imports it. The residual monitor (:mod:`halfcar.analysis.residual_monitor`)
+and the ROS nodes call the engines directly.
 """
 
 from __future__ import annotations
