@@ -338,7 +338,7 @@ def test_lab_user_choice_then_diagnosis(tmp_path):
     assert x == pytest.approx(0.9, abs=0.2)
     # the final vehicle YAML lists the kept effect with its fitted values, the report the
     # history and the refused step
-    from halfcar.loop.lab import write_lab_report
+    from halfcar.reports.lab_report import write_lab_report
 
     paths = write_lab_report(res, tmp_path)
     doc = yaml.safe_load(paths["vehicle"].read_text())

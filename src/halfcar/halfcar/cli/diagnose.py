@@ -38,7 +38,8 @@ def _say(msg):
 def run(args):
     from halfcar.effects.loader import build_effects, load_namespace
     from halfcar.io.scenario import load_scenario
-    from halfcar.loop.lab import candidate_names, diagnosis_json, write_diagnosis_report
+    from halfcar.loop.lab import candidate_names
+    from halfcar.reports.lab_report import diagnosis_json, write_diagnosis_report
     from halfcar.sim.force_step import user_effect_warnings
 
     scenario = load_scenario(args.scenario)

@@ -44,13 +44,8 @@ def _say(msg):
 def run(args):
     from halfcar.effects.loader import build_effects, load_namespace
     from halfcar.io.scenario import load_scenario
-    from halfcar.loop.lab import (
-        added_effects,
-        candidate_names,
-        interactive_chooser,
-        run_lab,
-        write_lab_report,
-    )
+    from halfcar.loop.lab import added_effects, candidate_names, interactive_chooser, run_lab
+    from halfcar.reports.lab_report import write_lab_report
     from halfcar.sim.force_step import user_effect_warnings
 
     if args.max_steps < 0:
@@ -85,7 +80,7 @@ def run(args):
     res = run_lab(exp, candidates=cands, add=add, max_steps=args.max_steps,
                   chooser=chooser, refit=args.refit, progress=_say)
     print()
-    from halfcar.loop.lab import history_table
+    from halfcar.reports.lab_report import history_table
 
     for line in history_table(res):
         print(f"  {line}")
