@@ -16,6 +16,7 @@ from .conventions import (
     still_mask,
     to_rep103,
 )
+from .guard import CheckConfig, CheckedEstimator, CheckedSeries
 from .metrics import ErrorSummary, compare_to_truth
 from .model_filter import ModelEstimate, ModelEstimateSeries, ModelEstimator, ModelFilterConfig
 from .mount import MountCalibration, calibrate_mount, level_rotation, mount_from_transform
@@ -53,7 +54,8 @@ def make_estimator(filter: str = "model", *, vehicle=None, config=None, mount=No
 
 
 __all__ = [
-    "CONVENTIONS", "FILTERS", "ErrorSummary", "Estimate", "EstimateSeries", "EstimatorConfig",
+    "CONVENTIONS", "FILTERS", "CheckConfig", "CheckedEstimator", "CheckedSeries",
+    "ErrorSummary", "Estimate", "EstimateSeries", "EstimatorConfig",
     "EstimatorStats", "Flags", "ModelEstimate", "ModelEstimateSeries", "ModelEstimator",
     "ModelFilterConfig", "MountCalibration", "PitchEstimator", "calibrate_mount",
     "make_estimator", "mount_from_transform",

@@ -60,6 +60,7 @@ from ..imu import ImuSeries
 from ..model import state_space
 from ..params import GRAVITY, VehicleParams
 from ..solver import _single_threaded_blas
+from ..speedprofile import CG_HEIGHT
 from .conventions import CONVENTIONS, to_rep103
 from .pitch_filter import Estimate, EstimatorStats, Flags, _CheckedConfig, _mount_matrix
 
@@ -132,6 +133,13 @@ class ModelFilterConfig(_CheckedConfig):
         the gate fires or the step changes; 0 never. Off while ``roughness_time`` > 0
         (the road noise then changes every step). The slow states (the biases) reach
         their limit variance sooner this way than the recursion would (minutes).
+    cg_height : height of the CoG above the ground (m): braking and driving forces act at
+        the ground, so a longitudinal acceleration ``a_x`` is a pitch moment ``m3 a_x h``
+        on the body (the load transfer; paper sign, nose-down when braking).
+    speed_smoothing : time constant (s) of the filtered derivative of the given speed that
+        is the longitudinal acceleration when none is given.
+    check_window : time over which the filter's consistency (the normalised innovation
+        squared, NIS) is averaged (s); see :attr:`ModelEstimator.consistency`.
     g : gravity (m/s^2).
     """
 
@@ -157,10 +165,13 @@ class ModelFilterConfig(_CheckedConfig):
     clock_reset: float = 1.0
     fast: bool = True
     steady_tol: float = 1e-2
+    cg_height: float = CG_HEIGHT
+    speed_smoothing: float = 0.3
+    check_window: float = 2.0
     g: float = GRAVITY
 
     _POSITIVE = ("gyro_std", "accel_std", "road_slope_std", "road_correlation_length", "speed",
-                 "max_dt", "g")
+                 "max_dt", "g", "speed_smoothing", "check_window")
     _FLAGS = ("rear_delay", "fast")
 
 
@@ -230,6 +241,9 @@ class ModelEstimateSeries:
         return self.states @ c, np.einsum("i,nij,j->n", c, self.covariance, c)
 
     _rows: np.ndarray = field(default=None, repr=False)
+    #: (N,) :attr:`ModelEstimator.consistency` after each sample (1: the model explains
+    #: the data; NaN while initialising).
+    consistency: np.ndarray = None
 
 
 class ModelEstimator:
@@ -271,6 +285,7 @@ class ModelEstimator:
         self._travel_rows[0, [X3, PHI, X1]] = 1.0, lf, -1.0
         self._travel_rows[1, [X3, PHI, X2]] = 1.0, -lr, -1.0
         self._set_position(position)
+        self._set_longitudinal()
         self.stats = EstimatorStats()
         #: Samples by arithmetic: filterpy's general update, the hand-written one at a
         #: repeated step, the frozen steady-state gain (see :meth:`update`).
@@ -280,6 +295,28 @@ class ModelEstimator:
         self.reset()
 
     # -- the model -----------------------------------------------------------------------
+    def _set_longitudinal(self) -> None:
+        """The body's response to a known longitudinal acceleration ``a_x`` (m/s^2).
+
+        The moment ``m3 a_x h`` adds ``kax a_x`` to ``phi''``; held over a step (ZOH) it moves
+        the body states by ``(I - F8) x_eq a_x`` exactly, ``x_eq = -A8^-1 b`` the equilibrium
+        it pulls the body to (the body does not drive the road states, so ``F[:8, :8]`` is
+        the body's own transition).
+        """
+        self._kax = float(self.vehicle.m3) * self.config.cg_height / float(self.vehicle.I3)
+        b = np.zeros(8)
+        b[7] = self._kax
+        self._xeq_ax = -np.linalg.solve(self._A8, b)
+
+    def steady_pitch(self, longitudinal_acceleration) -> np.ndarray:
+        """The body's steady REP-103 pitch (rad) under a constant longitudinal acceleration
+        (m/s^2; array or scalar): the load transfer's, nose-down when braking."""
+        return -self._xeq_ax[PHI] * np.asarray(longitudinal_acceleration, dtype=float)
+
+    def _ax_shift(self, F) -> np.ndarray:
+        """What the known longitudinal acceleration adds to the body states over a step."""
+        return self._ax * (self._xeq_ax - F[:8, :8] @ self._xeq_ax)
+
     def _build_continuous(self) -> None:
         c, v = self.config, self._speed
         tau = c.road_correlation_length / max(v, 0.1)
@@ -365,6 +402,7 @@ class ModelEstimator:
         old, self.config = self.config, config
         if config.speed != old.speed:
             self.set_speed(config.speed)  # the road model follows the configured speed
+        self._set_longitudinal()
         self._build_continuous()
         c = config
         self.kf.R = np.diag([c.gyro_std ** 2, c.accel_std ** 2, c.accel_std ** 2])
@@ -418,6 +456,13 @@ class ModelEstimator:
         self._Q = np.zeros((N_MODEL, N_MODEL))
         self._R = kf.R
         self._I = np.eye(N_MODEL)
+        self._ax = 0.0  # the known longitudinal acceleration (m/s^2) of this step
+        self._v_last = None  # (t, speed) of the last distinct speed sample
+        self._nis = 0.0  # this step's normalised innovation squared (3 dof)
+        self._nis_avg = 3.0  # its average over check_window (expected: 3)
+        self._t_check = None
+        self._v_first = None
+        self._shift = None  # what the known longitudinal acceleration added this step
         self._forget_steady()
 
     def _forget_steady(self) -> None:
@@ -488,10 +533,12 @@ class ModelEstimator:
         g = self.config.g
         rx, rz = self._r[0], self._r[2]
         ah, ap = (self._acc_rows @ x).tolist()
+        ax = self._ax
+        ap += self._kax * ax
         phi, w, bg, bx, bz = x[_MIDX].tolist()
         sp, cp = math.sin(phi), math.cos(phi)
-        return np.array([-w + bg, sp * (ah + g) - rz * ap - rx * w * w + bx,
-                         cp * (ah + g) + rx * ap - rz * w * w - g + bz])
+        return np.array([-w + bg, sp * (ah + g) + cp * ax - rz * ap - rx * w * w + bx,
+                         cp * (ah + g) - sp * ax + rx * ap - rz * w * w - g + bz])
 
     def _measure(self, x: np.ndarray):
         """Predicted measurement ``h(x)`` and its Jacobian ``H`` (3, 15)."""
@@ -499,24 +546,31 @@ class ModelEstimator:
         rx, rz = self._r[0], self._r[2]
         a0, Hc = self._acc_rows[0], self._H_const
         ah, ap = (self._acc_rows @ x).tolist()
+        ax = self._ax
+        ap += self._kax * ax
         phi, w, bg, bx, bz = x[_MIDX].tolist()
         sp, cp = math.sin(phi), math.cos(phi)
-        h = np.array([-w + bg, sp * (ah + g) - rz * ap - rx * w * w + bx,
-                      cp * (ah + g) + rx * ap - rz * w * w - g + bz])
+        h = np.array([-w + bg, sp * (ah + g) + cp * ax - rz * ap - rx * w * w + bx,
+                      cp * (ah + g) - sp * ax + rx * ap - rz * w * w - g + bz])
         H = Hc.copy()
         H[1] += sp * a0
         H[2] += cp * a0
-        H[1, PHI] += cp * (ah + g)
-        H[2, PHI] -= sp * (ah + g)
+        H[1, PHI] += cp * (ah + g) - sp * ax
+        H[2, PHI] -= sp * (ah + g) + cp * ax
         H[1, PHID] -= 2.0 * rx * w
         H[2, PHID] -= 2.0 * rz * w
         return h, H
 
-    def update(self, t, accel, gyro, orientation=None, speed=None) -> ModelEstimate:
+    def update(self, t, accel, gyro, orientation=None, speed=None,
+               longitudinal_acceleration=None) -> ModelEstimate:
         """Fuse one sample and return the current estimate.
 
         ``accel`` (specific force) and ``gyro`` are (3,) in the IMU frame; ``speed``
-        (m/s, optional) updates the road model. ``orientation`` is accepted for
+        (m/s, optional) updates the road model, and its filtered derivative (time constant
+        ``speed_smoothing``) is the vehicle's longitudinal acceleration unless
+        ``longitudinal_acceleration`` (m/s^2) is given: the model then carries the pitch of
+        braking and accelerating (the moment ``m3 a_x cg_height``) and the accelerometer's
+        ``a_x``. Without either, the speed is taken as constant. ``orientation`` is accepted for
         interface parity with :class:`~halfcar.estimation.PitchEstimator` and not used:
         a phone's fused orientation carries its own filter's lag. A rejected sample
         (non-finite, duplicate or out of order) returns the previous estimate with
@@ -548,6 +602,7 @@ class ModelEstimator:
             accel, gyro = to_rep103(accel, gyro, self.convention, self.config.g)
         if speed is not None and math.isfinite(speed):
             self.set_speed(abs(speed))
+        self._longitudinal(t, speed, longitudinal_acceleration)
         f = self._R_vi @ accel
         w = self._R_vi @ gyro
         fl, wl = f.tolist(), w.tolist()
@@ -580,6 +635,53 @@ class ModelEstimator:
                 return est
         return self._fast_step(t, dt, k, z, w)
 
+    def _longitudinal(self, t: float, speed, given) -> None:
+        """This step's longitudinal acceleration: given, or the filtered derivative of the
+        speed between its distinct samples (a GPS at 1 Hz repeats its value in between)."""
+        ax = self._ax
+        if given is not None and math.isfinite(given):
+            ax = float(given)
+        elif speed is not None and math.isfinite(speed):
+            v = abs(float(speed))
+            last = self._v_last
+            if last is None or t < last[0]:
+                self._v_last = (t, v)
+            elif v == 0.0 and last[1] == 0.0:
+                ax = 0.0  # standing still
+                self._v_last = (t, v)
+            elif t > last[0] and (v != last[1] or t - last[0] > 1.0):
+                dt = t - last[0]
+                raw = (v - last[1]) / dt
+                first = last[0] == self._v_first
+                a = 1.0 if first else dt / (dt + self.config.speed_smoothing)
+                ax = ax + a * (raw - ax)
+                self._v_last = (t, v)
+            if last is None:
+                self._v_first = t
+        if ax != self._ax and self._t0 is not None and self._t - self._t0 < 1.0:
+            # Still initialising: the body sits at the equilibrium of the acceleration it
+            # was under when the filter started (a drive that starts braking).
+            self.kf.x[:8, 0] += self._xeq_ax * (ax - self._ax)
+            self._steady_on = False
+        self._ax = ax
+
+    def _check(self, t: float) -> None:
+        """Average this step's NIS over ``check_window`` (capped at 4x the gate's square:
+        one bump is a few samples, a wrong model is every sample)."""
+        last = self._t_check
+        self._t_check = t
+        if last is None:
+            return
+        a = min(1.0, (t - last) / self.config.check_window)
+        self._nis_avg += a * (min(self._nis, 4.0 * self.config.gate ** 2) - self._nis_avg)
+
+    @property
+    def consistency(self) -> float:
+        """The NIS averaged over ``check_window``, divided by its expectation (3 dof):
+        about 1 when the model explains the data, well above 1 when it does not (an
+        unknown car, a wrong mount, a manoeuvre it was not told of)."""
+        return self._nis_avg / 3.0
+
     # -- the three arithmetics of one step -----------------------------------------------
     def _full_step(self, t, dt, z, w, flags: int) -> ModelEstimate:
         """filterpy's predict and update (first sample, a changed step, a gap)."""
@@ -587,6 +689,8 @@ class ModelEstimator:
         self.update_paths["filterpy"] += 1
         self._steady_on = False
         if dt is None:
+            if self._t0 is None and self._ax:
+                kf.x[:8, 0] = self._xeq_ax * self._ax  # start at the body's equilibrium
             self._t0 = t
             self._F = np.eye(N_MODEL)
             self._Q = np.zeros((N_MODEL, N_MODEL))
@@ -596,6 +700,9 @@ class ModelEstimator:
                 flags |= _F_GAP
             self._F, self._Q, Qf = self._discrete(dt)
             kf.predict(F=self._F, Q=self._Q)
+            if self._ax:
+                self._shift = self._ax_shift(self._F)
+                kf.x[:8, 0] += self._shift
             if self.config.rear_delay:
                 x, P, flags = self._rear_road(t, kf.x[:, 0], kf.P, flags)
                 kf.x, kf.P = x[:, None], P
@@ -605,10 +712,13 @@ class ModelEstimator:
             nu = z - h
             S = H @ kf.P @ H.T + kf.R
             Si = np.linalg.inv(S)
-            lam, flags = self._road_noise(float(nu @ Si @ nu), H, Si, Qf, dt, flags)
+            nis = float(nu @ Si @ nu)
+            lam, flags = self._road_noise(nis, H, Si, Qf, dt, flags)
             if lam > 0:
                 kf.P = kf.P + lam * Qf
                 self._Q = self._Q + lam * Qf
+                nis = float(nu @ np.linalg.solve(H @ kf.P @ H.T + kf.R, nu))
+            self._nis = nis
         self._t = t
         st.accepted += 1
         # EKF step on filterpy's linear update: z - h(x) = (z - h(x) + H x) - H x.
@@ -623,6 +733,9 @@ class ModelEstimator:
         F, Q, Qf = self._discrete(dt)
         flags = _F_NONE
         x = F @ kf.x[:, 0]
+        if self._ax:
+            self._shift = self._ax_shift(F)
+            x[:8] += self._shift
         P = F @ kf.P @ F.T + Q
         if c.rear_delay:
             x, P, flags = self._rear_road(t, x, P, flags)
@@ -630,13 +743,16 @@ class ModelEstimator:
         nu = z - h
         PHt = P @ H.T
         Si = _inv3(H @ PHt + self._R)
-        lam, flags = self._road_noise(float(nu @ Si @ nu), H, Si, Qf, dt, flags)
+        nis = float(nu @ Si @ nu)
+        lam, flags = self._road_noise(nis, H, Si, Qf, dt, flags)
         Qe = Q
         if lam > 0:
             P = P + lam * Qf
             Qe = Q + lam * Qf
             PHt = P @ H.T
             Si = _inv3(H @ PHt + self._R)
+            nis = float(nu @ Si @ nu)
+        self._nis = nis
         K = PHt @ Si
         x = x + K @ nu
         # Joseph form, as filterpy: P - K S K' loses this ill-conditioned covariance
@@ -656,6 +772,9 @@ class ModelEstimator:
         is not measurable now, or the innovation exceeds the gate (a road feature).
         """
         x = s.F @ self.kf.x[:, 0]
+        if self._ax:
+            self._shift = self._ax_shift(s.F)
+            x[:8] += self._shift
         flags = _F_NONE
         if self.config.rear_delay:
             zr = self._rear_measurement(t)
@@ -665,8 +784,10 @@ class ModelEstimator:
                 x = x + s.Kr @ (zr[0] - x[_REAR])
                 flags = _F_REAR
         nu = z - self._h(x)
-        if float(nu @ s.Si @ nu) > self.config.gate ** 2:
+        nis = float(nu @ s.Si @ nu)
+        if nis > self.config.gate ** 2:
             return None
+        self._nis = nis
         x = x + s.Ki @ nu
         self.update_paths["steady"] += 1
         self._t = t
@@ -678,13 +799,16 @@ class ModelEstimator:
         kf = self.kf
         kf.x, kf.P = x[:, None], P
         if self._recorder is not None:
-            self._recorder.append((F, Q, x.copy(), P.copy()))
+            self._recorder.append((F, Q, x.copy(), P.copy(), self._shift))
+        self._shift = None
         y = (self._rows_out @ x).tolist()
         v = self._output_var(P) if var is None else var
         if self.config.rear_delay:
             self._front.append((t, y[5], y[10], v[5], v[10]))
         if t - self._t0 < 1.0:
             flags |= _F_INIT
+        else:
+            self._check(t)
         est = self._estimate(t, y, v, w, Flags(flags))
         self._last = est
         return est
@@ -848,14 +972,21 @@ class ModelEstimator:
             gyro_bias=(0.0, y[9]), roll_rate=wl[0], yaw_rate=wl[2], flags=flags)
 
     # -- batch -------------------------------------------------------------------------
-    def run(self, imu: ImuSeries, speed=None, smooth: bool = False) -> ModelEstimateSeries:
+    def run(self, imu: ImuSeries, speed=None, smooth: bool = False,
+            longitudinal_acceleration=None) -> ModelEstimateSeries:
         """Feed every sample of ``imu`` through :meth:`update`; optionally smooth (RTS).
 
-        ``smooth=True`` runs filterpy's Rauch-Tung-Striebel backward pass over the
-        accepted samples (not causal; memory grows with the series: 15 x 15 per sample).
+        ``speed`` and ``longitudinal_acceleration`` are optional arrays aligned with
+        ``imu.t`` (see :meth:`update`). ``smooth=True`` runs filterpy's Rauch-Tung-Striebel
+        backward pass over the accepted samples (not causal; memory grows with the series:
+        15 x 15 per sample); the known longitudinal acceleration's response is taken out
+        before it and put back after (the smoother itself has no input).
         """
         n = len(imu)
         sp = None if speed is None else np.broadcast_to(np.asarray(speed, float), (n,))
+        la = (None if longitudinal_acceleration is None
+              else np.broadcast_to(np.asarray(longitudinal_acceleration, float), (n,)))
+        nis = np.full(n, np.nan)
         X = np.full((n, N_MODEL), np.nan)
         Ps = np.full((n, N_MODEL, N_MODEL), np.nan)
         flags = np.zeros(n, dtype=np.int64)
@@ -864,8 +995,10 @@ class ModelEstimator:
         try:
             for i in range(n):
                 e = self.update(imu.t[i], imu.accel[i], imu.gyro[i],
-                                speed=None if sp is None else sp[i])
+                                speed=None if sp is None else sp[i],
+                                longitudinal_acceleration=None if la is None else la[i])
                 flags[i] = int(e.flags)
+                nis[i] = self.consistency
                 if not e.flags & Flags.REJECTED:
                     X[i], Ps[i] = self.kf.x[:, 0], self.kf.P
                     rows.append(i)
@@ -876,17 +1009,27 @@ class ModelEstimator:
                 # filterpy's Fs[k], Qs[k] take step k to k+1: the next sample's prediction.
                 Fs = np.array([r[0] for r in rec[1:]] + [np.eye(N_MODEL)])
                 Qs = np.array([r[1] for r in rec[1:]] + [np.zeros((N_MODEL, N_MODEL))])
-                xs = np.array([r[2] for r in rec])[:, :, None]
+                xs = np.array([r[2] for r in rec])
+                # The deterministic response c to the known input (c_{k+1} = F c_k + u_k):
+                # x - c follows the input-free dynamics the smoother assumes.
+                c = np.zeros_like(xs)
+                for k in range(1, len(rec)):
+                    u = rec[k][4]
+                    c[k] = rec[k][0] @ c[k - 1]
+                    if u is not None:
+                        c[k, :8] += u
                 Pp = np.array([r[3] for r in rec])
-                xsm, Psm, _, _ = rts_smoother(xs, Pp, Fs, Qs)
-                X[rows], Ps[rows] = xsm[:, :, 0], Psm
+                xsm, Psm, _, _ = rts_smoother((xs - c)[:, :, None], Pp, Fs, Qs)
+                X[rows], Ps[rows] = xsm[:, :, 0] + c, Psm
                 # Rejected rows repeat the previous accepted row, as in the filtered output.
                 for i in range(rows[0], n):
                     if flags[i] & Flags.REJECTED:
                         X[i], Ps[i] = X[i - 1], Ps[i - 1]
         finally:
             self._recorder = None
-        return self._series(np.asarray(imu.t, float), X, Ps, flags)
+        out = self._series(np.asarray(imu.t, float), X, Ps, flags)
+        out.consistency = nis
+        return out
 
     def _series(self, t, X, Ps, flags) -> ModelEstimateSeries:
         rows = self._output_rows()

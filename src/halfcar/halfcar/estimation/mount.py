@@ -40,6 +40,14 @@ class MountCalibration:
     n_still : samples used for the gravity direction.
     yaw_source : ``"forward"``, ``"acceleration"`` or ``"assumed"``.
     n_accel : samples used for the forward direction (0 unless ``yaw_source == "acceleration"``).
+    tilt_std : standard deviation of the gravity direction found (rad; from the spread of
+        the means of up to 10 consecutive blocks of the samples used, so the road's slow
+        motion counts, not only the sensor's noise).
+    yaw_std : standard deviation of the mount's yaw (rad): 0 for a given ``forward``, from
+        the spread of the horizontal specific force for ``"acceleration"``, ``pi`` (unknown)
+        for ``"assumed"``.
+    longitudinal_removed : True when a given longitudinal acceleration was taken out of
+        the specific force (the calibration had to use samples under way).
     """
 
     rotation: Rotation
@@ -48,11 +56,24 @@ class MountCalibration:
     n_still: int
     yaw_source: str
     n_accel: int = 0
+    tilt_std: float = float("nan")
+    yaw_std: float = float("nan")
+    longitudinal_removed: bool = False
 
     @property
     def rpy(self) -> tuple[float, float, float]:
         """Roll, pitch, yaw of the IMU in the vehicle frame (extrinsic xyz, as ImuMount.rpy)."""
         return tuple(float(a) for a in self.rotation.as_euler("xyz"))
+
+    def describe(self) -> str:
+        """One line for a user: the mount's roll/pitch/yaw in degrees with their doubt."""
+        r, p, y = np.degrees(self.rpy)
+        t, ys = np.degrees(self.tilt_std), np.degrees(self.yaw_std)
+        yaw = (f"yaw {y:.1f} deg (assumed: phone x forward; give the forward axis)"
+               if self.yaw_source == "assumed" else f"yaw {y:.1f} +- {ys:.1f} deg "
+               f"({self.yaw_source})")
+        return (f"mount roll {r:.2f}, pitch {p:.2f} +- {t:.2f} deg from gravity over "
+                f"{self.n_still} samples; {yaw}")
 
 
 def _axis(forward) -> np.ndarray:
@@ -83,7 +104,8 @@ def level_rotation(up_imu) -> Rotation:
 
 
 def calibrate_mount(imu: ImuSeries, *, still=None, forward=None, longitudinal_acceleration=None,
-                    min_longitudinal: float = 0.5, g: float = GRAVITY) -> MountCalibration:
+                    min_longitudinal: float = 0.5, g: float = GRAVITY,
+                    body_pitch=None) -> MountCalibration:
     """Estimate ``R_vehicle_imu`` from a drive (REP-103 units: +g up at rest).
 
     Parameters
@@ -94,9 +116,16 @@ def calibrate_mount(imu: ImuSeries, *, still=None, forward=None, longitudinal_ac
         when none is found, all finite samples are averaged.
     forward : optional phone axis pointing forward (``"x"``, ``"-y"``, vector).
     longitudinal_acceleration : optional (N,) dv/dt of the vehicle (m/s^2); signs the
-        forward direction found from the horizontal specific force.
+        forward direction found from the horizontal specific force. With it, gravity is
+        taken from the samples that are not speeding up or braking (|dv/dt| < 0.05) when
+        there are at least 10; otherwise from all still samples with the known
+        acceleration taken out along the forward axis (a drive that brakes throughout).
     min_longitudinal : horizontal specific force (m/s^2) above which a sample counts
         as speeding up or braking.
+    body_pitch : optional (N,) REP-103 pitch (rad) the body is known to have at each
+        sample relative to its attitude at rest (e.g. the steady pitch of braking,
+        :meth:`ModelEstimator.steady_pitch`): the mount is then found relative to the body
+        at rest, not to its attitude during the calibration.
 
     Returns
     -------
@@ -107,8 +136,19 @@ def calibrate_mount(imu: ImuSeries, *, still=None, forward=None, longitudinal_ac
     finite = np.all(np.isfinite(a), axis=1) & np.all(np.isfinite(w), axis=1)
     if not np.any(finite):
         raise ValueError("calibrate_mount: the IMU series has no finite sample")
+    la = None
+    if longitudinal_acceleration is not None:
+        la = np.asarray(longitudinal_acceleration, dtype=float)
+        if la.shape != (len(imu),):
+            raise ValueError(f"longitudinal_acceleration must have shape ({len(imu)},); "
+                             f"got {la.shape}")
+        la = np.where(np.isfinite(la), la, 0.0)
+    take_out = la is not None  # the known acceleration is taken out of gravity's samples
     if still is None:
         still = still_mask(a, w)
+        if la is not None and np.count_nonzero(still & (np.abs(la) < 0.05)) >= 10:
+            still = still & (np.abs(la) < 0.05)
+            take_out = False  # the car is not speeding up or braking there
         if np.count_nonzero(still) < 3:
             still = finite
     else:
@@ -133,15 +173,51 @@ def calibrate_mount(imu: ImuSeries, *, still=None, forward=None, longitudinal_ac
         keep = new
     still = np.zeros(len(imu), dtype=bool)
     still[sel[keep]] = True
+    idx = np.flatnonzero(still)
     mean = a[still].mean(axis=0)
     mag = float(np.linalg.norm(a[still], axis=1).mean())
     if not 0.5 * g < mag < 1.5 * g:
         raise ValueError(f"calibrate_mount: |accel| at rest is {mag:.3g} m/s^2, expected about "
                          f"{g:.3f}; convert the data to m/s^2 (REP-103) first")
     up = mean / np.linalg.norm(mean)
-    R_level = level_rotation(up)
+    R, source, n_accel, yaw_std = _yaw(a, w, finite, up, forward, la, min_longitudinal,
+                                       len(imu))
+    removed = take_out and bool(np.any(la[still] != 0))
+    if removed:
+        # Braking throughout: gravity is the specific force less the known acceleration
+        # along the forward axis; the forward axis depends on the levelling, so iterate.
+        for _ in range(3):
+            fwd_imu = R.inv().apply([1.0, 0.0, 0.0])
+            up = (a[still] - la[still, None] * fwd_imu).mean(axis=0)
+            up /= np.linalg.norm(up)
+            R, source, n_accel, yaw_std = _yaw(a, w, finite, up, forward, la,
+                                               min_longitudinal, len(imu))
+    if body_pitch is not None:
+        bp = np.asarray(body_pitch, dtype=float)
+        if bp.shape != (len(imu),) or not np.all(np.isfinite(bp[still])):
+            raise ValueError(f"body_pitch must be {len(imu)} finite angles (rad); got shape "
+                             f"{bp.shape}")
+        # The body was pitched by bp: the vehicle-frame gravity found is Ry(bp) of the
+        # body's at rest, so the mount relative to the body at rest is Ry(-bp) after it.
+        R = Rotation.from_euler("y", -float(bp[still].mean())) * R
+    # The doubt of the gravity direction: the spread of block means (slow motion counts).
+    blocks = np.array_split(idx, min(10, len(idx)))
+    units = np.array([mean_b / np.linalg.norm(mean_b)
+                      for mean_b in (a[b].mean(axis=0) for b in blocks if len(b))])
+    ang = np.arccos(np.clip(units @ (mean / np.linalg.norm(mean)), -1.0, 1.0))
+    tilt_std = (float(np.sqrt(np.mean(ang ** 2)) / np.sqrt(len(units)))
+                if len(units) > 1 else float("nan"))
+    return MountCalibration(R, up, mag, int(np.count_nonzero(still)), source, n_accel,
+                            tilt_std, yaw_std, removed)
 
+
+def _yaw(a, w, finite, up, forward, la, min_longitudinal, n):
+    """``R_vehicle_imu`` from the gravity direction ``up`` and the forward axis: the given
+    one, or the horizontal specific force's principal direction while speeding up or braking.
+    Returns (rotation, source, samples used, yaw std)."""
+    R_level = level_rotation(up)
     n_accel = 0
+    yaw_std = 0.0
     if forward is not None:
         fwd = R_level.apply(_axis(forward))
         source = "forward"
@@ -154,30 +230,29 @@ def calibrate_mount(imu: ImuSeries, *, still=None, forward=None, longitudinal_ac
         if np.count_nonzero(sel) >= 3:
             h = horiz[sel]
             # Principal direction of the horizontal specific force = the longitudinal axis.
-            _, _, vt = np.linalg.svd(h, full_matrices=False)
+            _, sv, vt = np.linalg.svd(h, full_matrices=False)
             d = vt[0]
-            if longitudinal_acceleration is not None:
-                la = np.asarray(longitudinal_acceleration, dtype=float)
-                if la.shape != (len(imu),):
-                    raise ValueError(f"longitudinal_acceleration must have shape ({len(imu)},); "
-                                     f"got {la.shape}")
+            n_accel = int(np.count_nonzero(sel))
+            if la is not None:
                 sign = np.sign(np.nansum((h @ d) * la[finite][sel]))
                 source = "acceleration"
+                # The across-axis spread over the along-axis size, per sample used.
+                yaw_std = float(sv[-1] / max(sv[0], 1e-12) / np.sqrt(n_accel))
             else:
                 sign = np.sign(d[0]) if d[0] != 0 else 1.0
                 source = "assumed"
+                yaw_std = float(np.pi)
             fwd = np.array([d[0], d[1], 0.0]) * (sign or 1.0)
-            n_accel = int(np.count_nonzero(sel))
         else:
             fwd = R_level.apply([1.0, 0.0, 0.0])
             source = "assumed"
+            yaw_std = float(np.pi)
     fwd = np.array([fwd[0], fwd[1], 0.0])
     if np.linalg.norm(fwd) < 1e-6:
         raise ValueError("calibrate_mount: the forward axis is parallel to gravity; "
                          "give another forward axis")
     yaw = np.arctan2(fwd[1], fwd[0])
-    R = Rotation.from_euler("z", -yaw) * R_level
-    return MountCalibration(R, up, mag, int(np.count_nonzero(still)), source, n_accel)
+    return Rotation.from_euler("z", -yaw) * R_level, source, n_accel, yaw_std
 
 
 def _field(obj, name: str, where: str):

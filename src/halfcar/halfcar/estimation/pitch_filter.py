@@ -69,6 +69,8 @@ class Flags(IntFlag):
     ACCEL_REJECTED = 256  #: the tilt measurement was an outlier beyond ``config.reject_gate``
     ROAD_FEATURE = 512  #: model filter: the innovation called for the feature-level road noise
     REAR_ROAD = 1024  #: model filter: the front road of a wheelbase ago measured the rear road
+    MODEL_DISAGREES = 2048  #: checked filter: the model does not explain the data (NIS)
+    FALLBACK = 4096  #: checked filter: this output is the kinematic filter's
 
 
 # Plain-int copies of the flags for the per-sample path (IntFlag arithmetic costs ~1 us
@@ -601,7 +603,11 @@ class PitchEstimator:
 
         flags = _I_NONE
         if not self.initialized:
-            self._initialize(t, f, w, up_q)
+            # A drive that starts braking: the tilt starts from gravity, not from gravity
+            # tilted by the known longitudinal acceleration.
+            la0 = (float(longitudinal_acceleration) if longitudinal_acceleration is not None
+                   and math.isfinite(longitudinal_acceleration) else 0.0)
+            self._initialize(t, f - np.array([la0, 0.0, 0.0]), w, up_q)
             dt = 0.0
         else:
             dt = t - self._t

@@ -1,0 +1,255 @@
+"""A model filter that checks itself: the half car when it explains the data, else the
+kinematic filter, and a flag saying which.
+
+:class:`CheckedEstimator` runs :class:`~halfcar.estimation.ModelEstimator` and
+:class:`~halfcar.estimation.PitchEstimator` side by side on every sample and watches two
+windowed statistics (over ``window`` s):
+
+* the model filter's normalised innovation squared (:attr:`ModelEstimator.consistency`,
+  1 when the model explains the accelerometer and gyro);
+* the two filters' pitch disagreement ``(p_model - p_kin)^2 / (var_model + var_kin +
+  floor^2)``, 1 when they agree within their covariances.
+
+The model wins where it is right (a bump at 10 Hz: its dynamics bridge the samples), the
+kinematic filter needs no vehicle. A wrong car, mount or manoeuvre shows in one statistic
+or the other within a window: the output is then the kinematic filter's, flagged
+``MODEL_DISAGREES | FALLBACK``, until both statistics have stayed under half their limits
+for ``hold`` s. So a user given the model filter is never left with a degree-sized error
+it did not flag, and with a generic (or no) vehicle never worse than the kinematic filter
+for long.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from ..imu import ImuSeries
+from .model_filter import ModelEstimate, ModelEstimator, ModelFilterConfig
+from .pitch_filter import EstimatorConfig, Flags, PitchEstimator, _CheckedConfig
+
+_F_DISAGREE, _F_FALLBACK, _F_REJECTED = (int(Flags.MODEL_DISAGREES), int(Flags.FALLBACK),
+                                         int(Flags.REJECTED))
+
+
+@dataclass(frozen=True)
+class CheckConfig(_CheckedConfig):
+    """When :class:`CheckedEstimator` stops trusting the model.
+
+    Attributes
+    ----------
+    nis_limit : the model's windowed NIS over its expectation above which it disagrees.
+    disagreement_limit : the windowed normalised pitch disagreement of the two filters
+        above which the model disagrees (chi-square, 1 dof: 1 when consistent).
+    pitch_floor : pitch difference (rad) the disagreement never calls significant
+        (the two filters' errors are correlated: both see the same samples).
+    window : averaging time of the disagreement (s).
+    hold : time both statistics must stay under half their limits before the model's
+        output is used again (s).
+    """
+
+    nis_limit: float = 3.0
+    disagreement_limit: float = 9.0
+    pitch_floor: float = math.radians(0.02)
+    window: float = 2.0
+    hold: float = 2.0
+
+    _POSITIVE = ("nis_limit", "disagreement_limit", "pitch_floor", "window")
+
+
+class CheckedEstimator:
+    """The model-aided filter with a self-check and the kinematic filter as its fallback.
+
+    Parameters
+    ----------
+    vehicle, model_config, mount, position, convention : as :class:`ModelEstimator`
+        (``mount`` and ``convention`` are the kinematic filter's too).
+    kinematic_config : :class:`EstimatorConfig` of the fallback.
+    check : :class:`CheckConfig`.
+    """
+
+    def __init__(self, vehicle=None, model_config: ModelFilterConfig | None = None,
+                 kinematic_config: EstimatorConfig | None = None, mount=None, position=None,
+                 convention: str = "rep103", check: CheckConfig | None = None):
+        self.model = ModelEstimator(vehicle, model_config, mount=mount, position=position,
+                                    convention=convention)
+        self.kinematic = PitchEstimator(kinematic_config, mount=mount, convention=convention)
+        check = CheckConfig() if check is None else check
+        if not isinstance(check, CheckConfig):
+            raise ValueError(f"check must be a CheckConfig; got {check!r}")
+        self.check = check
+        self.reset_check()
+
+    def reset_check(self) -> None:
+        """Forget the check's history (the filters' states are kept)."""
+        self._dis = 1.0
+        self._t = None
+        self._fallback = False
+        self._quiet_since = None
+        #: Samples checked, samples the model disagreed on, samples given from the fallback,
+        #: and how often the output switched to the fallback.
+        self.counts = {"checked": 0, "disagree": 0, "fallback": 0, "switches": 0}
+
+    # -- what the node and the CLI read ------------------------------------------------
+    @property
+    def stats(self):
+        return self.model.stats
+
+    @property
+    def config(self) -> ModelFilterConfig:
+        return self.model.config
+
+    @property
+    def consistency(self) -> float:
+        """The model filter's windowed NIS over its expectation (1: consistent)."""
+        return self.model.consistency
+
+    @property
+    def disagreement(self) -> float:
+        """The two filters' windowed normalised pitch disagreement (1: consistent)."""
+        return self._dis
+
+    @property
+    def fallback(self) -> bool:
+        """True while the output is the kinematic filter's."""
+        return self._fallback
+
+    def set_mount(self, mount, position=None) -> None:
+        """Change the mount of both filters (and the model's lever arm, if given)."""
+        self.model.set_mount(mount, position)
+        self.kinematic.set_mount(mount)
+
+    def set_speed(self, speed: float) -> None:
+        self.model.set_speed(speed)
+
+    # -- one sample --------------------------------------------------------------------
+    def update(self, t, accel, gyro, orientation=None, speed=None,
+               longitudinal_acceleration=None) -> ModelEstimate:
+        """Fuse one sample in both filters; the model's estimate, or the kinematic one's
+        attitude, rates and vertical acceleration when the model disagrees (flagged).
+
+        The roll is always the kinematic filter's (the half car is planar).
+        """
+        em = self.model.update(t, accel, gyro, speed=speed,
+                               longitudinal_acceleration=longitudinal_acceleration)
+        ek = self.kinematic.update(t, accel, gyro, orientation, speed,
+                                   longitudinal_acceleration)
+        if int(em.flags) & _F_REJECTED:
+            return em
+        flags = self._judge(float(t), em, ek)
+        if self._fallback:
+            return replace(em, roll=ek.roll, roll_var=ek.roll_var, pitch=ek.pitch,
+                           pitch_var=ek.pitch_var, pitch_rate=ek.pitch_rate,
+                           pitch_rate_var=ek.pitch_rate_var,
+                           vertical_acceleration=ek.vertical_acceleration,
+                           vertical_acceleration_var=ek.vertical_acceleration_var,
+                           pitch_acceleration=ek.pitch_acceleration,
+                           pitch_acceleration_var=ek.pitch_acceleration_var,
+                           flags=Flags(int(em.flags) | flags))
+        return replace(em, roll=ek.roll, roll_var=ek.roll_var,
+                       flags=Flags(int(em.flags) | flags))
+
+    def _judge(self, t: float, em, ek) -> int:
+        """Update the windowed disagreement and decide whose output this sample is."""
+        c = self.check
+        last, self._t = self._t, t
+        if last is not None and t > last and not (int(em.flags) & int(Flags.INITIALIZING)):
+            d = em.pitch - ek.pitch
+            v = em.pitch_var + ek.pitch_var + c.pitch_floor ** 2
+            a = min(1.0, (t - last) / c.window)
+            self._dis += a * (min(d * d / v, 100.0) - self._dis)
+        self.counts["checked"] += 1
+        nis = self.model.consistency
+        bad = nis > c.nis_limit or self._dis > c.disagreement_limit
+        flags = 0
+        if bad:
+            self.counts["disagree"] += 1
+            flags = _F_DISAGREE
+            if not self._fallback:
+                self.counts["switches"] += 1
+            self._fallback, self._quiet_since = True, None
+        elif self._fallback:
+            quiet = nis < 0.5 * c.nis_limit and self._dis < 0.5 * c.disagreement_limit
+            if not quiet:
+                self._quiet_since = None
+            elif self._quiet_since is None:
+                self._quiet_since = t
+            elif t - self._quiet_since >= c.hold:
+                self._fallback = False
+        if self._fallback:
+            self.counts["fallback"] += 1
+            flags |= _F_FALLBACK
+        return flags
+
+    # -- batch -------------------------------------------------------------------------
+    def run(self, imu: ImuSeries, speed=None, longitudinal_acceleration=None):
+        """Feed every sample of ``imu``; a :class:`CheckedSeries` (one row per sample)."""
+        n = len(imu)
+        sp = None if speed is None else np.broadcast_to(np.asarray(speed, float), (n,))
+        la = (None if longitudinal_acceleration is None
+              else np.broadcast_to(np.asarray(longitudinal_acceleration, float), (n,)))
+        quat = imu.orientation
+        names = ("pitch", "pitch_var", "pitch_rate", "pitch_rate_var", "roll", "roll_var",
+                 "vertical_acceleration", "vertical_acceleration_var")
+        cols = {k: np.empty(n) for k in names}
+        extra = {k: np.empty(n) for k in ("consistency", "disagreement", "model_pitch",
+                                          "kinematic_pitch")}
+        flags = np.empty(n, dtype=np.int64)
+        for i in range(n):
+            e = self.update(imu.t[i], imu.accel[i], imu.gyro[i],
+                            None if quat is None else quat[i],
+                            None if sp is None else sp[i], None if la is None else la[i])
+            for k in names:
+                cols[k][i] = getattr(e, k)
+            flags[i] = int(e.flags)
+            extra["consistency"][i] = self.model.consistency
+            extra["disagreement"][i] = self._dis
+            m, k = self.model.last, self.kinematic.last
+            extra["model_pitch"][i] = np.nan if m is None else m.pitch
+            extra["kinematic_pitch"][i] = np.nan if k is None else k.pitch
+        return CheckedSeries(t=np.asarray(imu.t, float), flags=flags, **cols, **extra,
+                             stats={**self.model.stats.as_dict(), **self.check_summary()})
+
+    def check_summary(self) -> dict:
+        """The check's counters and fractions (what ``/diagnostics`` and the CLI report)."""
+        n = max(self.counts["checked"], 1)
+        return {"check_samples": self.counts["checked"],
+                "model_disagrees_samples": self.counts["disagree"],
+                "fallback_samples": self.counts["fallback"],
+                "fallback_fraction": self.counts["fallback"] / n,
+                "fallback_switches": self.counts["switches"],
+                "model_consistency": self.model.consistency,
+                "filter_disagreement": self._dis, "fallback_active": self._fallback}
+
+
+@dataclass
+class CheckedSeries:
+    """:meth:`CheckedEstimator.run` output (arrays of N): the published estimate, the
+    check's statistics, both filters' own pitch, flags and stats."""
+
+    t: np.ndarray
+    pitch: np.ndarray
+    pitch_var: np.ndarray
+    pitch_rate: np.ndarray
+    pitch_rate_var: np.ndarray
+    roll: np.ndarray
+    roll_var: np.ndarray
+    vertical_acceleration: np.ndarray
+    vertical_acceleration_var: np.ndarray
+    consistency: np.ndarray
+    disagreement: np.ndarray
+    model_pitch: np.ndarray
+    kinematic_pitch: np.ndarray
+    flags: np.ndarray
+    stats: dict
+
+    @property
+    def fallback(self) -> np.ndarray:
+        """(N,) bool: the row is the kinematic filter's."""
+        return (self.flags & int(Flags.FALLBACK)) != 0
+
+    @property
+    def accepted(self) -> np.ndarray:
+        return (self.flags & int(Flags.REJECTED)) == 0
