@@ -53,7 +53,7 @@ def test_existing_output_is_refused_then_forced(tmp_path, capsys):
     assert main(["estimate", str(inside), "-o", str(inside / "est.csv"), "--force"]) == 2
     assert "input" in capsys.readouterr().err and not (inside / "est.csv").exists()
     assert main(["estimate", str(BAG), "-o", str(out), "--filter", "kinematic", "--smooth",
-                 "--force", "--no-plot"]) == 0
+                 "--force", "--no-plot", "--no-calibrate"]) == 0
     df = pd.read_csv(out)
     ref = PitchEstimator().run(bagio.read_imu(BAG), smooth=True)
     np.testing.assert_allclose(df["pitch_rep103_rad"], ref.pitch, rtol=1e-7, atol=1e-12)

@@ -1,8 +1,11 @@
 """``halfcar estimate BAG``: the estimator offline on a bag's IMU topic.
 
-Runs the model-aided filter (``--filter model``, the vehicle of ``--scenario`` or the
-Table 3 SUV) or the kinematic EKF (``--filter kinematic``, no vehicle) over every
-sample, optionally with the RTS smoother (``--smooth``), and writes the estimates as
+Runs the checked model-aided filter (``--filter checked``, default: the half car of
+``--scenario`` or the Table 3 SUV, and the kinematic EKF's output wherever the model does
+not explain the data, flagged and reported), the model filter alone (``--filter model``) or
+the kinematic EKF (``--filter kinematic``, no vehicle) over every sample, the phone's
+mount first levelled from gravity (unless the scenario or ``--mount-rpy`` gives it),
+optionally with the RTS smoother (``--smooth``), and writes the estimates as
 CSV (SI units, labelled columns, one row per IMU sample). When the bag carries the
 simulator's ground truth (``/truth/*``), it prints the errors and writes a plot of
 estimate against truth beside the CSV. Existing outputs are refused without ``--force``;
@@ -22,9 +25,19 @@ def register(sub):
     p.add_argument("-o", "--out", type=Path, default=None,
                    help="output CSV (default: BAG.estimate.csv beside the bag); the plot "
                         "goes to the same name with .png")
-    p.add_argument("--filter", choices=("model", "kinematic"), default="model",
-                   help="model: Kalman filter over the half car (default); kinematic: "
-                        "rigid-body EKF, no vehicle needed")
+    p.add_argument("--filter", choices=("checked", "model", "kinematic"), default="checked",
+                   help="checked: the half car's Kalman filter, the kinematic filter's output "
+                        "where the model disagrees with the data (default); model: the half "
+                        "car's filter alone; kinematic: rigid-body EKF, no vehicle needed")
+    p.add_argument("--mount-rpy", nargs=3, type=float, metavar=("ROLL", "PITCH", "YAW"),
+                   default=None, help="the phone's rotation in the car (deg, extrinsic xyz "
+                   "as the scenario's imu.mount.rpy); default: the scenario's, else levelled "
+                   "from gravity over the drive's still/steady samples")
+    p.add_argument("--forward", default="x",
+                   help="the phone axis pointing forward for the levelling (x, -y, ...; "
+                        "default x)")
+    p.add_argument("--no-calibrate", action="store_true",
+                   help="do not level the mount from gravity (use the IMU's axes as given)")
     p.add_argument("--scenario", type=Path, default=None,
                    help="scenario YAML: the vehicle, speed, IMU mount and road kind (an ISO "
                         "8608 road: the rough-road setting) "
@@ -81,9 +94,25 @@ def run(args) -> int:
         raise UserError(f"{args.bag}: {imu.meta.get('topic')} carries no {' and no '.join(missing)}"
                         " (REP-145 covariance -1); both filters need the gyro and the "
                         "accelerometer (compare/fit/diagnose work without a gyro)")
+    if args.mount_rpy is not None:
+        from scipy.spatial.transform import Rotation
+
+        if not all(np.isfinite(args.mount_rpy)):
+            raise UserError(f"--mount-rpy must be 3 finite angles (deg); got {args.mount_rpy}")
+        mount = Rotation.from_euler("xyz", np.radians(args.mount_rpy))
+        _say(f"mount from --mount-rpy: {' '.join(f'{a:g}' for a in args.mount_rpy)} deg")
+    elif mount is None and not args.no_calibrate:
+        from ..estimation import calibrate_mount
+
+        try:
+            cal = calibrate_mount(imu, forward=args.forward)
+        except ValueError as exc:
+            raise UserError(f"{args.bag}: {exc}") from None
+        mount = cal.rotation
+        _say(f"{cal.describe()} (override: --mount-rpy, or --no-calibrate)")
     rate = imu.rate
     phone = rate < 50
-    if args.filter == "model":
+    if args.filter in ("model", "checked"):
         from ..estimation.model_filter import ROUGH_ROAD
 
         base = ModelFilterConfig() if phone else ModelFilterConfig.for_imu()
@@ -95,7 +124,11 @@ def run(args) -> int:
                          position=position)
     _say(f"{len(imu)} samples of {imu.meta.get('topic')} at {rate:.4g} Hz through the "
          f"{args.filter} filter" + (" + RTS smoother" if args.smooth else ""))
-    res = est.run(imu, smooth=args.smooth)
+    if args.filter == "checked":
+        res = _run_checked(est, imu, args.smooth, vehicle, cfg, mount, position)
+        _report_check(res, imu.t)
+    else:
+        res = est.run(imu, smooth=args.smooth)
     frame = _frame(res, args.filter)
     frame.insert(0, "t_s", imu.t)
 
@@ -133,6 +166,46 @@ def run(args) -> int:
     return 0
 
 
+def _run_checked(est, imu, smooth, vehicle, cfg, mount, position):
+    """The checked filter online; with ``smooth``, the model's smoothed rows where the
+    model was trusted and the kinematic filter's smoothed rows where it was not."""
+    from ..estimation import ModelEstimator, PitchEstimator
+
+    chk = est.run(imu)
+    res = ModelEstimator(vehicle, cfg, mount=mount, position=position).run(imu, smooth=smooth)
+    fb = chk.fallback
+    kin = (PitchEstimator(est.kinematic.config, mount=mount).run(imu, smooth=True)
+           if smooth else chk)
+    for name in ("pitch", "pitch_var", "pitch_rate", "pitch_rate_var", "vertical_acceleration",
+                 "vertical_acceleration_var"):
+        col = getattr(res, name).copy()
+        col[fb] = getattr(kin, name)[fb]
+        setattr(res, name, col)
+    res.flags = chk.flags
+    res.stats = chk.stats
+    return res
+
+
+def _report_check(res, t):
+    """Say how often and where the model did not explain the data."""
+    import numpy as np
+
+    st = res.stats
+    fb = (np.asarray(res.flags) & 4096) != 0  # Flags.FALLBACK
+    if not fb.any():
+        _say(f"check: the model explained the data throughout (windowed NIS / expected "
+             f"<= {st['model_consistency']:.2f} at the end)")
+        return
+    edges = np.flatnonzero(np.diff(np.r_[0, fb.astype(int), 0]))
+    spans = ", ".join(f"{t[a]:.1f}-{t[min(b, len(t)) - 1]:.1f} s"
+                      for a, b in zip(edges[::2][:5], edges[1::2][:5], strict=True))
+    _say(f"check: THE MODEL DISAGREES WITH THE DATA on {100 * fb.mean():.0f} % of the samples "
+         f"({spans}{', ...' if len(edges) > 10 else ''}): those rows are the kinematic "
+         "filter's (flag FALLBACK). Likely: another car than the scenario's, a mount that "
+         "moved, braking or a road the model was not told of; low trust in the model's "
+         "travel and road columns there")
+
+
 def _frame(res, kind):
     import numpy as np
     import pandas as pd
@@ -143,7 +216,7 @@ def _frame(res, kind):
         "vertical_acc_m_s2": res.vertical_acceleration,
         "vertical_acc_var": res.vertical_acceleration_var,
     }
-    if kind == "model":
+    if kind in ("model", "checked"):
         cols.update({
             "heave_acc_cog_m_s2": res.heave_acceleration,
             "heave_acc_cog_var": res.heave_acceleration_var,

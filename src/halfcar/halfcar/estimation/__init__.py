@@ -33,18 +33,26 @@ from .pitch_filter import (
 )
 
 #: The filters :func:`make_estimator` builds.
-FILTERS = ("model", "kinematic")
+FILTERS = ("model", "kinematic", "checked")
 
 
 def make_estimator(filter: str = "model", *, vehicle=None, config=None, mount=None,
-                   position=None, convention: str = "rep103"):
+                   position=None, convention: str = "rep103", kinematic_config=None):
     """The estimator named ``filter``: ``"model"`` (:class:`ModelEstimator`, needs the
-    vehicle; Table 3 SUV by default) or ``"kinematic"`` (:class:`PitchEstimator`, no vehicle).
+    vehicle; Table 3 SUV by default), ``"kinematic"`` (:class:`PitchEstimator`, no vehicle)
+    or ``"checked"`` (:class:`CheckedEstimator`: the model filter, and the kinematic one's
+    output wherever the model does not explain the data, flagged).
 
     ``config`` is the filter's own config class (:class:`ModelFilterConfig` or
-    :class:`EstimatorConfig`); ``position`` (the IMU's lever arm from the CoG) is used by
-    the model filter only.
+    :class:`EstimatorConfig`; the checked filter takes the model's, its fallback the
+    kinematic defaults of the same noise class, or ``kinematic_config``); ``position`` (the
+    IMU's lever arm from the CoG) is used by the model filter only.
     """
+    if filter == "checked":
+        if kinematic_config is None and config is not None and config.gyro_std < 0.003:
+            kinematic_config = EstimatorConfig.for_imu()
+        return CheckedEstimator(vehicle, config, kinematic_config, mount=mount,
+                                position=position, convention=convention)
     if filter == "model":
         return ModelEstimator(vehicle, config, mount=mount, position=position,
                               convention=convention)

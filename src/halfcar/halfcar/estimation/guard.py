@@ -88,6 +88,7 @@ class CheckedEstimator:
         self._t = None
         self._fallback = False
         self._quiet_since = None
+        self._last = None
         #: Samples checked, samples the model disagreed on, samples given from the fallback,
         #: and how often the output switched to the fallback.
         self.counts = {"checked": 0, "disagree": 0, "fallback": 0, "switches": 0}
@@ -124,6 +125,35 @@ class CheckedEstimator:
     def set_speed(self, speed: float) -> None:
         self.model.set_speed(speed)
 
+    def set_config(self, config: ModelFilterConfig) -> None:
+        """Change the model filter's noise model (the node's run-time parameters)."""
+        self.model.set_config(config)
+
+    @property
+    def position(self) -> np.ndarray:
+        """The IMU's lever arm from the CoG (m), as the model filter has it."""
+        return self.model.position
+
+    @property
+    def vehicle_accel(self):
+        return self.model.vehicle_accel
+
+    @property
+    def vehicle_gyro(self):
+        return self.model.vehicle_gyro
+
+    @property
+    def last(self):
+        return self._last
+
+    @property
+    def convention(self) -> str:
+        return self.model.convention
+
+    @convention.setter
+    def convention(self, value: str) -> None:
+        self.model.convention = self.kinematic.convention = value
+
     # -- one sample --------------------------------------------------------------------
     def update(self, t, accel, gyro, orientation=None, speed=None,
                longitudinal_acceleration=None) -> ModelEstimate:
@@ -137,10 +167,11 @@ class CheckedEstimator:
         ek = self.kinematic.update(t, accel, gyro, orientation, speed,
                                    longitudinal_acceleration)
         if int(em.flags) & _F_REJECTED:
-            return em
+            return em if self._last is None else replace(
+                self._last, flags=self._last.flags | Flags.REJECTED)
         flags = self._judge(float(t), em, ek)
         if self._fallback:
-            return replace(em, roll=ek.roll, roll_var=ek.roll_var, pitch=ek.pitch,
+            self._last = replace(em, roll=ek.roll, roll_var=ek.roll_var, pitch=ek.pitch,
                            pitch_var=ek.pitch_var, pitch_rate=ek.pitch_rate,
                            pitch_rate_var=ek.pitch_rate_var,
                            vertical_acceleration=ek.vertical_acceleration,
@@ -148,8 +179,10 @@ class CheckedEstimator:
                            pitch_acceleration=ek.pitch_acceleration,
                            pitch_acceleration_var=ek.pitch_acceleration_var,
                            flags=Flags(int(em.flags) | flags))
-        return replace(em, roll=ek.roll, roll_var=ek.roll_var,
-                       flags=Flags(int(em.flags) | flags))
+        else:
+            self._last = replace(em, roll=ek.roll, roll_var=ek.roll_var,
+                                 flags=Flags(int(em.flags) | flags))
+        return self._last
 
     def _judge(self, t: float, em, ek) -> int:
         """Update the windowed disagreement and decide whose output this sample is."""
@@ -206,9 +239,9 @@ class CheckedEstimator:
             flags[i] = int(e.flags)
             extra["consistency"][i] = self.model.consistency
             extra["disagreement"][i] = self._dis
-            m, k = self.model.last, self.kinematic.last
-            extra["model_pitch"][i] = np.nan if m is None else m.pitch
-            extra["kinematic_pitch"][i] = np.nan if k is None else k.pitch
+            mp, kp = self.model.last, self.kinematic.last
+            extra["model_pitch"][i] = np.nan if mp is None else mp.pitch
+            extra["kinematic_pitch"][i] = np.nan if kp is None else kp.pitch
         return CheckedSeries(t=np.asarray(imu.t, float), flags=flags, **cols, **extra,
                              stats={**self.model.stats.as_dict(), **self.check_summary()})
 

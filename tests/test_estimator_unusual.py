@@ -1,0 +1,161 @@
+"""The estimator on the unusual drive, against an independently generated truth (tests/indep):
+a car it was not told of, a phone tilted, lying sideways or upside down, a holder that
+turns mid-drive, a car that brakes. The truth is the body's pitch, whatever the mount."""
+
+from __future__ import annotations
+
+import functools
+
+import numpy as np
+import pytest
+from estimator_drives import make_drive, rms_deg, vehicle_of
+from indep.car import Car
+from indep.effects import Effects
+
+from halfcar.estimation import (
+    CheckedEstimator,
+    EstimatorConfig,
+    Flags,
+    ModelEstimator,
+    ModelFilterConfig,
+    PitchEstimator,
+    calibrate_mount,
+)
+
+D = np.radians
+#: A car the filter was not told of: springs twice, dampers half the Table 3 SUV's.
+OTHER_CAR = Car().with_(kfs=2e5, krs=4e5, bf=2500.0, br=2500.0)
+
+
+@functools.cache
+def drive(name, **kw):
+    kw = {k: (tuple(v) if isinstance(v, list) else v) for k, v in kw.items()}
+    return make_drive(name, **kw)
+
+
+def scored(d):
+    return d.t > 2.0  # after the filters' start-up
+
+
+def level(d, **kw):
+    """The mount from the run-in before the bump (steady driving)."""
+    run_in = d.t < d.t_bump - 0.3
+    return calibrate_mount(d.imu().slice(run_in), **kw)
+
+
+def test_nominal_drive_the_check_keeps_the_model_and_its_band_holds_the_truth():
+    d = drive("nominal")
+    m = scored(d)
+    res = CheckedEstimator(vehicle_of(d.car), mount=level(d, forward="x").rotation).run(d.imu())
+    assert res.fallback[m].mean() < 0.1
+    err = rms_deg(res.pitch, d.pitch, m)
+    kin = PitchEstimator(mount=level(d, forward="x").rotation).run(d.imu())
+    assert err < 0.06 and err < 0.8 * rms_deg(kin.pitch, d.pitch, m)
+    # The 95 % band (1.96 sd of the published variance) holds the truth about 95 % of the time.
+    inside = np.abs(res.pitch - d.pitch)[m] < 1.96 * np.sqrt(res.pitch_var[m])
+    assert 0.85 <= inside.mean() <= 0.99
+
+
+def test_a_car_the_model_does_not_know_is_flagged_and_never_worse_than_kinematic():
+    d = drive("other car", car=OTHER_CAR)
+    m = scored(d)
+    mount = level(d, forward="x").rotation
+    model = ModelEstimator(None, mount=mount).run(d.imu())  # told the Table 3 SUV
+    assert np.nanmax(model.consistency[m]) > 3.0  # the model filter says it does not fit
+    res = CheckedEstimator(None, mount=mount).run(d.imu())
+    kin = PitchEstimator(mount=mount).run(d.imu())
+    assert res.fallback[m].mean() > 0.3
+    assert np.all(res.flags[res.fallback] & Flags.FALLBACK)
+    assert rms_deg(res.pitch, d.pitch, m) <= 1.05 * rms_deg(kin.pitch, d.pitch, m)
+
+
+@pytest.mark.parametrize("name,kw", [
+    ("tilted, not levelled", {"mount_rpy": (D(2), D(3), 0.0)}),
+    ("braking, speed not given", {"effects": Effects(decel=1.0)}),
+    ("mount turns mid-drive", {"shift_at": 6.0, "shift_rpy": (0.0, D(3), 0.0)}),
+])
+def test_a_degree_sized_error_is_never_published_silently(name, kw):
+    d = drive(name, **kw)
+    m = scored(d)
+    mount = level(d, forward="x").rotation if "shift_at" in kw else None
+    res = CheckedEstimator(vehicle_of(d.car), mount=mount).run(d.imu())
+    big = m & (np.degrees(np.abs(res.pitch - d.pitch)) > 0.5)
+    assert big.any()  # the drive is one the filters cannot get right as configured
+    flagged = (res.flags & (Flags.MODEL_DISAGREES | Flags.FALLBACK)) != 0
+    assert flagged[big].mean() >= 0.95, f"{name}: {np.count_nonzero(big & ~flagged)} silent"
+
+
+@pytest.mark.parametrize("rpy", [(D(10), 0, 0), (0, D(10), 0), (D(4), D(-7), 0),
+                                 (D(90), 0, 0), (D(180), 0, 0), (D(-90), D(5), 0)],
+                         ids=["roll10", "pitch10", "roll4pitch-7", "sideways", "upside down",
+                              "sideways+pitch5"])
+def test_mount_levelled_from_gravity_any_tilt(rpy):
+    d = drive("tilted", mount_rpy=rpy)
+    m = scored(d)
+    cal = level(d, forward="x")  # the phone's x axis stays along the car in these holders
+    res = ModelEstimator(vehicle_of(d.car), mount=cal.rotation).run(d.imu())
+    assert rms_deg(res.pitch, d.pitch, m) < 0.06
+    # The calibration's own doubt is stated, and its error is within the sensor's accel
+    # bias (0.05 m/s^2 drawn per axis: ~0.3 deg of tilt) plus three of its sd.
+    assert 0 < cal.tilt_std < D(0.2)
+    err = (cal.rotation * d.mount.inv()).magnitude()
+    assert err < D(0.6) + 3 * cal.tilt_std
+    assert "pitch" in cal.describe() and "forward" in cal.describe()
+
+
+def test_mount_yaw_from_braking_signed_by_the_speed():
+    """A phone turned 10 deg about z: the forward axis from the braking's horizontal force,
+    gravity from the standstill after the stop."""
+    d = drive("yawed braking", mount_rpy=(0.0, 0.0, D(10)), effects=Effects(decel=1.0))
+    la = np.gradient(d.speed, d.t)
+    cal = calibrate_mount(d.imu(), longitudinal_acceleration=la)
+    assert cal.yaw_source == "acceleration"
+    assert abs(cal.rpy[2] - D(10)) < D(1.0) + 3 * cal.yaw_std
+
+
+def test_braking_known_speed_in_the_model():
+    """1 m/s^2 braking from before the record to a stop: the load transfer's pitch and the
+    accelerometer's a_x are in the model; the mount levelled during braking (a_x taken out,
+    the body's steady braking pitch put back)."""
+    d = drive("braking", effects=Effects(decel=1.0))
+    m = scored(d)
+    la = np.gradient(d.speed, d.t)
+    run_in = d.t < d.t_bump - 0.3
+    vehicle = vehicle_of(d.car)
+    cal = calibrate_mount(d.imu().slice(run_in), forward="x", longitudinal_acceleration=la[run_in],
+                          body_pitch=ModelEstimator(vehicle).steady_pitch(la[run_in]))
+    assert cal.longitudinal_removed
+    est = ModelEstimator(vehicle, ModelFilterConfig(cg_height=d.effects.cg_height),
+                         mount=cal.rotation)
+    res = est.run(d.imu(), longitudinal_acceleration=la)
+    assert rms_deg(res.pitch, d.pitch, m) < 0.1
+    # The same from the speed alone (its filtered derivative).
+    est2 = ModelEstimator(vehicle, ModelFilterConfig(cg_height=d.effects.cg_height),
+                          mount=cal.rotation)
+    assert rms_deg(est2.run(d.imu(), speed=d.speed).pitch, d.pitch, m) < 0.2
+    # Without a_x in the model the same filter is degrees off.
+    plain = ModelEstimator(vehicle, mount=cal.rotation).run(d.imu())
+    assert rms_deg(plain.pitch, d.pitch, m) > 1.0
+
+
+def test_steady_braking_pitch_is_the_load_transfer_closed_form():
+    """m3 a h on the pitch equation; at steady state the pitch stiffness holds it:
+    phi = -m3 a h / (kfs_eff lf^2 + krs_eff lr^2), with each axle's spring in series with its
+    tyre (a pure moment: no heave)."""
+    v = vehicle_of(Car())
+    est = ModelEstimator(v, ModelFilterConfig(cg_height=0.7))
+    kf = v.kfs * v.kft / (v.kfs + v.kft)
+    kr = v.krs * v.krt / (v.krs + v.krt)
+    # Heave and pitch decouple only for kf lf = kr lr; solve the 2x2 static balance instead.
+    K = np.array([[kf + kr, kf * v.lf - kr * v.lr], [kf * v.lf - kr * v.lr,
+                                                      kf * v.lf ** 2 + kr * v.lr ** 2]])
+    x3, phi = np.linalg.solve(K, [0.0, v.m3 * (-1.0) * 0.7])
+    assert est.steady_pitch(-1.0) == pytest.approx(-phi, rel=1e-9)
+
+
+def test_kinematic_filter_starts_from_gravity_less_a_given_braking():
+    d = drive("braking", effects=Effects(decel=1.0))
+    la = np.gradient(d.speed, d.t)
+    mount = level(d, forward="x", longitudinal_acceleration=la[d.t < d.t_bump - 0.3]).rotation
+    res = PitchEstimator(EstimatorConfig(), mount=mount).run(d.imu(), longitudinal_acceleration=la)
+    assert np.degrees(abs(res.pitch[0] - d.pitch[0])) < 0.5  # was 5.8 deg (a_x / g)
