@@ -78,3 +78,37 @@ def test_an_accelerometer_only_bag_is_refused_with_one_line(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "no gyro" in err and "Traceback" not in err
     assert not out.exists()
+
+
+def test_a_tilted_phone_is_levelled_and_a_car_it_does_not_know_is_reported(tmp_path, capsys):
+    """Independent drives (tests/indep) written as bags: ``halfcar estimate`` levels a phone
+    tilted 2 deg / 3 deg in its holder from gravity (it did not: 2.6 deg RMS), and says where
+    the model does not explain a stiffer car's drive."""
+    from estimator_drives import make_drive, rms_deg
+    from indep.car import Car
+
+    d = make_drive("tilted", mount_rpy=(np.radians(2.0), np.radians(3.0), 0.0))
+    bag = bagio.write_imu_bag(tmp_path / "tilted", bagio.make_imu_series(
+        d.t, d.accel, d.gyro, None, "phone", {"time_offset_ns": 0}))
+    out = tmp_path / "tilted.csv"
+    assert main(["estimate", str(bag), "-o", str(out)]) == 0
+    err = capsys.readouterr().err
+    assert "mount roll 2." in err and "+-" in err
+    df = pd.read_csv(out)
+    m = d.t > 2.0
+    assert rms_deg(df["pitch_rep103_rad"], d.pitch, m) < 0.06
+    out2 = tmp_path / "raw.csv"
+    assert main(["estimate", str(bag), "-o", str(out2), "--no-calibrate"]) == 0
+    assert rms_deg(pd.read_csv(out2)["pitch_rep103_rad"], d.pitch, m) > 1.0
+    # --mount-rpy overrides the levelling
+    out3 = tmp_path / "given.csv"
+    assert main(["estimate", str(bag), "-o", str(out3), "--mount-rpy", "2", "3", "0"]) == 0
+    assert "from --mount-rpy" in capsys.readouterr().err
+
+    d = make_drive("stiffer car", car=Car().with_(kfs=2e5, krs=4e5, bf=2500.0, br=2500.0))
+    bag = bagio.write_imu_bag(tmp_path / "stiff", bagio.make_imu_series(
+        d.t, d.accel, d.gyro, None, "phone", {"time_offset_ns": 0}))
+    assert main(["estimate", str(bag), "-o", str(tmp_path / "stiff.csv")]) == 0
+    assert "THE MODEL DISAGREES" in capsys.readouterr().err
+    flags = pd.read_csv(tmp_path / "stiff.csv")["flags"].to_numpy()
+    assert np.any(flags & 4096)  # Flags.FALLBACK rows

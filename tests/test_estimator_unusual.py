@@ -159,3 +159,28 @@ def test_kinematic_filter_starts_from_gravity_less_a_given_braking():
     mount = level(d, forward="x", longitudinal_acceleration=la[d.t < d.t_bump - 0.3]).rotation
     res = PitchEstimator(EstimatorConfig(), mount=mount).run(d.imu(), longitudinal_acceleration=la)
     assert np.degrees(abs(res.pitch[0] - d.pitch[0])) < 0.5  # was 5.8 deg (a_x / g)
+
+
+@pytest.mark.parametrize("kind", ["model", "checked"])
+def test_the_node_pipeline_says_on_diagnostics_when_the_model_disagrees(kind):
+    from halfcar_estimator.pipeline import WARN, EstimatorPipeline
+
+    def diagnostics_after(d):
+        pipe = EstimatorPipeline({"filter": kind})
+        pipe.estimator.set_mount(level(d, forward="x").rotation)
+        levels, values = [], []
+        for i in range(len(d.t)):
+            pipe.process(d.t[i], d.accel[i], d.gyro[i])
+            if i % 10 == 9:
+                lv, msg, val = pipe.diagnostics()
+                levels.append((lv, msg))
+                values.append(val)
+        return levels, values
+
+    levels, values = diagnostics_after(drive("other car", car=OTHER_CAR))
+    assert any(v["model_disagrees"] for v in values)
+    assert any(lv >= WARN and "model" in msg for lv, msg in levels)
+    if kind == "checked":
+        assert values[-1]["fallback_samples"] > 0
+    levels, values = diagnostics_after(drive("nominal"))
+    assert not any(v["model_disagrees"] for v in values)

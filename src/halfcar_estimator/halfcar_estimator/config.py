@@ -55,7 +55,9 @@ FILTER_PARAMS = ("gyro_std", "accel_std", "jerk_psd", "bias_psd", "magnitude_gai
 
 SPECS: list[Spec] = [
     Spec("filter", "model", str, "", "model: Kalman filter over the half car (vehicle.*); "
-         "kinematic: rigid-body EKF, no vehicle needed", read_only=True, choices=FILTERS),
+         "kinematic: rigid-body EKF, no vehicle needed; checked: the model filter, the "
+         "kinematic one's output where the model disagrees with the data",
+         read_only=True, choices=FILTERS),
     Spec("input_topic", "imu", str, "", "sensor_msgs/Imu input topic (or remap imu:=...)",
          _topic, read_only=True),
     Spec("qos.reliability", "best_effort", str, "", "input QoS reliability (sensor data: "
@@ -137,7 +139,7 @@ class NodeConfig:
     @property
     def filter_config(self):
         """The config of the chosen filter (:data:`halfcar.estimation.FILTERS`)."""
-        return self.model if self.values["filter"] == "model" else self.estimator
+        return self.model if self.values["filter"] in ("model", "checked") else self.estimator
 
     @property
     def position(self) -> tuple[float, float, float]:

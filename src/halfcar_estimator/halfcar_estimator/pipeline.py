@@ -153,7 +153,8 @@ class EstimatorPipeline:
         self.cfg = cfgmod.build(values or {})
         self.estimator = make_estimator(
             self.cfg["filter"], vehicle=self.cfg.vehicle, config=self.cfg.filter_config,
-            mount=self.cfg.mount, position=self.cfg.position, convention=self.cfg["convention"])
+            mount=self.cfg.mount, position=self.cfg.position, convention=self.cfg["convention"],
+            kinematic_config=self.cfg.estimator)
         self.monitor = InputMonitor(self.cfg["expected_rate"])
         self.speed = None
         self.calibration = None
@@ -236,6 +237,31 @@ class EstimatorPipeline:
         return [self._one(*b) for b in buf]
 
     # -- diagnostics -------------------------------------------------------------------
+    def _model_check(self, level: int, msg: str, values: dict) -> tuple[int, str]:
+        """The model filter's self-check on ``/diagnostics``: its windowed NIS
+        (``model_consistency``, 1 = explained) and, for ``filter:=checked``, the fallback's
+        counters; WARN while the model does not explain the data."""
+        est = self.estimator
+        if not hasattr(est, "consistency"):
+            return level, msg
+        cons = float(est.consistency)
+        values["model_consistency"] = cons
+        summary = getattr(est, "check_summary", None)
+        if summary is not None:
+            values.update(summary())
+            bad = values["fallback_active"]
+            what = ("the model disagrees with the data: publishing the kinematic filter's "
+                    "estimate")
+        else:
+            bad = cons > 3.0
+            what = (f"the model does not explain the data (NIS {cons:.1f} x expected): low "
+                    "trust in its pitch (filter:=checked falls back to the kinematic one)")
+        values["model_disagrees"] = bool(bad)
+        if bad and not self.calibrating:
+            level = max(level, WARN)
+            msg = what if msg in ("estimating", "") else f"{msg}; {what}"
+        return level, msg
+
     def diagnostics(self) -> tuple[int, str, dict]:
         """(level, message, key-values) for the period since the last call; starts a new one."""
         stats = self.estimator.stats.as_dict()
@@ -275,6 +301,7 @@ class EstimatorPipeline:
         if last is not None and not (last.flags & Flags.REJECTED):
             values["gyro_bias_x"], values["gyro_bias_y"] = last.gyro_bias
         values["filter"] = self.cfg["filter"]
+        level, msg = self._model_check(level, msg, values)
         if self.speed is not None:
             values["speed_mps"] = self.speed
         return level, msg, values
