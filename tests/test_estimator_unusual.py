@@ -81,7 +81,7 @@ def test_a_degree_sized_error_is_never_published_silently(name, kw):
     res = CheckedEstimator(vehicle_of(d.car), mount=mount).run(d.imu())
     big = m & (np.degrees(np.abs(res.pitch - d.pitch)) > 0.5)
     assert big.any()  # the drive is one the filters cannot get right as configured
-    flagged = (res.flags & (Flags.MODEL_DISAGREES | Flags.FALLBACK)) != 0
+    flagged = (res.flags & (Flags.MODEL_DISAGREES | Flags.FALLBACK | Flags.TILTED)) != 0
     assert flagged[big].mean() >= 0.95, f"{name}: {np.count_nonzero(big & ~flagged)} silent"
 
 

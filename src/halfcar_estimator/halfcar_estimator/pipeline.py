@@ -249,9 +249,15 @@ class EstimatorPipeline:
         summary = getattr(est, "check_summary", None)
         if summary is not None:
             values.update(summary())
-            bad = values["fallback_active"]
-            what = ("the model disagrees with the data: publishing the kinematic filter's "
-                    "estimate")
+            parts = []
+            if values["fallback_active"]:
+                parts.append("the model disagrees with the data: publishing the kinematic "
+                             "filter's estimate")
+            tilt = values["static_pitch_rad"]
+            if math.isfinite(tilt) and abs(tilt) > est.check.tilt_limit:
+                parts.append(f"a static pitch of {math.degrees(tilt):.1f} deg (a grade or an "
+                             "unlevelled mount: set mount.calibrate or mount.*)")
+            bad, what = bool(parts), "; ".join(parts)
         else:
             bad = cons > 3.0
             what = (f"the model does not explain the data (NIS {cons:.1f} x expected): low "

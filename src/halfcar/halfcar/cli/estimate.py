@@ -191,7 +191,14 @@ def _report_check(res, t):
     import numpy as np
 
     st = res.stats
-    fb = (np.asarray(res.flags) & 4096) != 0  # Flags.FALLBACK
+    flags = np.asarray(res.flags)
+    tilted = (flags & 8192) != 0  # Flags.TILTED
+    if tilted.any():
+        _say(f"check: a static pitch of {np.degrees(st['static_pitch_rad']):.1f} deg at the end "
+             f"({100 * tilted.mean():.0f} % of the samples beyond 1 deg, flag TILTED): a road "
+             "grade or a mount that was not levelled -- ambiguous from the accelerometer; "
+             "low trust in the pitch's level (give --mount-rpy or level the mount at rest)")
+    fb = (flags & 4096) != 0  # Flags.FALLBACK
     if not fb.any():
         _say(f"check: the model explained the data throughout (windowed NIS / expected "
              f"<= {st['model_consistency']:.2f} at the end)")

@@ -30,8 +30,8 @@ from ..imu import ImuSeries
 from .model_filter import ModelEstimate, ModelEstimator, ModelFilterConfig
 from .pitch_filter import EstimatorConfig, Flags, PitchEstimator, _CheckedConfig
 
-_F_DISAGREE, _F_FALLBACK, _F_REJECTED = (int(Flags.MODEL_DISAGREES), int(Flags.FALLBACK),
-                                         int(Flags.REJECTED))
+_F_DISAGREE, _F_FALLBACK, _F_REJECTED, _F_TILTED = (
+    int(Flags.MODEL_DISAGREES), int(Flags.FALLBACK), int(Flags.REJECTED), int(Flags.TILTED))
 
 
 @dataclass(frozen=True)
@@ -45,18 +45,29 @@ class CheckConfig(_CheckedConfig):
         above which the model disagrees (chi-square, 1 dof: 1 when consistent).
     pitch_floor : pitch difference (rad) the disagreement never calls significant
         (the two filters' errors are correlated: both see the same samples).
-    window : averaging time of the disagreement (s).
+    window : averaging time of the disagreement (s), at least ``min_samples`` samples.
+    min_samples : the fewest samples the disagreement is averaged over (a 10 Hz phone:
+        2 s; a 400 Hz IMU: ``window``).
     hold : time both statistics must stay under half their limits before the model's
         output is used again (s).
+    tilt_limit : a pitch whose average over ``tilt_window`` exceeds this (rad) is flagged
+        ``TILTED``: a car's suspension pitches it a fraction of a degree, so a static
+        degree is a road grade or a mount that was not levelled -- the accelerometer cannot
+        tell which, and neither filter can fix it (ambiguous; level the mount).
+    tilt_window : averaging time of that pitch (s).
     """
 
     nis_limit: float = 3.0
-    disagreement_limit: float = 9.0
+    disagreement_limit: float = 4.0
     pitch_floor: float = math.radians(0.02)
-    window: float = 2.0
+    window: float = 0.5
+    min_samples: float = 20.0
     hold: float = 2.0
+    tilt_limit: float = math.radians(1.0)
+    tilt_window: float = 3.0
 
-    _POSITIVE = ("nis_limit", "disagreement_limit", "pitch_floor", "window")
+    _POSITIVE = ("tilt_limit", "tilt_window", "nis_limit", "disagreement_limit", "pitch_floor",
+                 "window", "min_samples")
 
 
 class CheckedEstimator:
@@ -66,7 +77,9 @@ class CheckedEstimator:
     ----------
     vehicle, model_config, mount, position, convention : as :class:`ModelEstimator`
         (``mount`` and ``convention`` are the kinematic filter's too).
-    kinematic_config : :class:`EstimatorConfig` of the fallback.
+    kinematic_config : :class:`EstimatorConfig` of the fallback (its own ``lever_arm``:
+        on the independent drives its lever-arm terms helped at 10 Hz, 0.118 -> 0.078 deg,
+        and hurt at 100 Hz, 0.019 -> 0.075 deg, so it is not copied from ``position``).
     check : :class:`CheckConfig`.
     """
 
@@ -85,13 +98,14 @@ class CheckedEstimator:
     def reset_check(self) -> None:
         """Forget the check's history (the filters' states are kept)."""
         self._dis = 1.0
+        self._tilt = None  # the pitch averaged over tilt_window
         self._t = None
         self._fallback = False
         self._quiet_since = None
         self._last = None
         #: Samples checked, samples the model disagreed on, samples given from the fallback,
         #: and how often the output switched to the fallback.
-        self.counts = {"checked": 0, "disagree": 0, "fallback": 0, "switches": 0}
+        self.counts = {"checked": 0, "disagree": 0, "fallback": 0, "switches": 0, "tilted": 0}
 
     # -- what the node and the CLI read ------------------------------------------------
     @property
@@ -191,8 +205,12 @@ class CheckedEstimator:
         if last is not None and t > last and not (int(em.flags) & int(Flags.INITIALIZING)):
             d = em.pitch - ek.pitch
             v = em.pitch_var + ek.pitch_var + c.pitch_floor ** 2
-            a = min(1.0, (t - last) / c.window)
+            dt = t - last
+            a = min(1.0, dt / max(c.window, c.min_samples * dt))
             self._dis += a * (min(d * d / v, 100.0) - self._dis)
+            b = min(1.0, dt / c.tilt_window)
+            self._tilt = ek.pitch if self._tilt is None else self._tilt + b * (
+                ek.pitch - self._tilt)
         self.counts["checked"] += 1
         nis = self.model.consistency
         bad = nis > c.nis_limit or self._dis > c.disagreement_limit
@@ -214,6 +232,9 @@ class CheckedEstimator:
         if self._fallback:
             self.counts["fallback"] += 1
             flags |= _F_FALLBACK
+        if self._tilt is not None and abs(self._tilt) > c.tilt_limit:
+            self.counts["tilted"] += 1
+            flags |= _F_TILTED
         return flags
 
     # -- batch -------------------------------------------------------------------------
@@ -253,6 +274,8 @@ class CheckedEstimator:
                 "fallback_samples": self.counts["fallback"],
                 "fallback_fraction": self.counts["fallback"] / n,
                 "fallback_switches": self.counts["switches"],
+                "tilted_samples": self.counts["tilted"],
+                "static_pitch_rad": float("nan") if self._tilt is None else self._tilt,
                 "model_consistency": self.model.consistency,
                 "filter_disagreement": self._dis, "fallback_active": self._fallback}
 

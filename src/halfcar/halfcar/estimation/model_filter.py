@@ -138,6 +138,10 @@ class ModelFilterConfig(_CheckedConfig):
         on the body (the load transfer; paper sign, nose-down when braking).
     speed_smoothing : time constant (s) of the filtered derivative of the given speed that
         is the longitudinal acceleration when none is given.
+    hold_biases : at a road-feature step (the gate fired) the sensor biases are not
+        updated (Schmidt's consider states): the transient of a bump seen at 100-400 Hz is
+        not a bias, and without this the accelerometer-x bias took 0.07 m/s^2 of it
+        (0.4 deg of pitch, held for seconds after the bump).
     check_window : time over which the filter's consistency (the normalised innovation
         squared, NIS) is averaged (s); see :attr:`ModelEstimator.consistency`.
     g : gravity (m/s^2).
@@ -166,13 +170,14 @@ class ModelFilterConfig(_CheckedConfig):
     fast: bool = True
     steady_tol: float = 1e-2
     cg_height: float = CG_HEIGHT
+    hold_biases: bool = True
     speed_smoothing: float = 0.3
     check_window: float = 2.0
     g: float = GRAVITY
 
     _POSITIVE = ("gyro_std", "accel_std", "road_slope_std", "road_correlation_length", "speed",
                  "max_dt", "g", "speed_smoothing", "check_window")
-    _FLAGS = ("rear_delay", "fast")
+    _FLAGS = ("rear_delay", "fast", "hold_biases")
 
 
 @dataclass
@@ -721,6 +726,12 @@ class ModelEstimator:
             self._nis = nis
         self._t = t
         st.accepted += 1
+        if flags & _F_FEATURE and self.config.hold_biases:
+            PHt = kf.P @ H.T
+            S = H @ PHt + kf.R
+            xs, Ps = _consider_biases(x, kf.P, PHt, PHt @ np.linalg.inv(S), z - h, S)
+            kf.x, kf.P = xs[:, None], 0.5 * (Ps + Ps.T)
+            return self._commit(t, kf.x[:, 0], kf.P, self._F, self._Q, w, flags)
         # EKF step on filterpy's linear update: z - h(x) = (z - h(x) + H x) - H x.
         kf.update((z - h + H @ x)[:, None], H=H)
         return self._commit(t, kf.x[:, 0], kf.P, self._F, self._Q, w, flags)
@@ -754,10 +765,13 @@ class ModelEstimator:
             nis = float(nu @ Si @ nu)
         self._nis = nis
         K = PHt @ Si
-        x = x + K @ nu
-        # Joseph form, as filterpy: P - K S K' loses this ill-conditioned covariance
-        # (heights of 0.02 m beside biases of 1e-5) to round-off within 50 steps.
-        P = P - K @ PHt.T
+        if flags & _F_FEATURE and c.hold_biases:
+            x, P = _consider_biases(x, P, PHt, K, nu, H @ PHt + self._R)
+        else:
+            x = x + K @ nu
+            # Joseph form, as filterpy: P - K S K' loses this ill-conditioned covariance
+            # (heights of 0.02 m beside biases of 1e-5) to round-off within 50 steps.
+            P = P - K @ PHt.T
         P = 0.5 * (P + P.T)
         self._t = t
         st.accepted += 1
@@ -1055,6 +1069,20 @@ class _Steady:
         self.key, self.F, self.Q, self.Kr, self.Ki, self.Si = key, F, Q, Kr, Ki, Si
         self.P, self.var = P.copy(), var
         self.scale = float(np.max(np.abs(Ki)))
+
+
+_BIASES = np.array([BG, BX, BZ])
+
+
+def _consider_biases(x, P, PHt, K, nu, S):
+    """A Kalman update that leaves the sensor biases where they are (Schmidt's
+    "consider" states): a road feature's transient is not a bias. With the biases' gain
+    rows zeroed the gain is not the optimal one, so the covariance takes the general form
+    ``P - K H P - P H' K' + K S K'`` (their variances and cross-covariances stay honest)."""
+    K = K.copy()
+    K[_BIASES] = 0.0
+    KPHt = K @ PHt.T
+    return x + K @ nu, P - KPHt - KPHt.T + K @ S @ K.T
 
 
 def _inv3(S: np.ndarray) -> np.ndarray:

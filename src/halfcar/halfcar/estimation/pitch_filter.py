@@ -71,6 +71,7 @@ class Flags(IntFlag):
     REAR_ROAD = 1024  #: model filter: the front road of a wheelbase ago measured the rear road
     MODEL_DISAGREES = 2048  #: checked filter: the model does not explain the data (NIS)
     FALLBACK = 4096  #: checked filter: this output is the kinematic filter's
+    TILTED = 8192  #: checked filter: a static pitch > ``tilt_limit`` (grade or unlevelled mount)
 
 
 # Plain-int copies of the flags for the per-sample path (IntFlag arithmetic costs ~1 us
