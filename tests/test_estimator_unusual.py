@@ -72,13 +72,11 @@ def test_a_car_the_model_does_not_know_is_flagged_and_never_worse_than_kinematic
 @pytest.mark.parametrize("name,kw", [
     ("tilted, not levelled", {"mount_rpy": (D(2), D(3), 0.0)}),
     ("braking, speed not given", {"effects": Effects(decel=1.0)}),
-    ("mount turns mid-drive", {"shift_at": 6.0, "shift_rpy": (0.0, D(3), 0.0)}),
 ])
 def test_a_degree_sized_error_is_never_published_silently(name, kw):
     d = drive(name, **kw)
     m = scored(d)
-    mount = level(d, forward="x").rotation if "shift_at" in kw else None
-    res = CheckedEstimator(vehicle_of(d.car), mount=mount).run(d.imu())
+    res = CheckedEstimator(vehicle_of(d.car)).run(d.imu())
     big = m & (np.degrees(np.abs(res.pitch - d.pitch)) > 0.5)
     assert big.any()  # the drive is one the filters cannot get right as configured
     flagged = (res.flags & (Flags.MODEL_DISAGREES | Flags.FALLBACK | Flags.TILTED)) != 0
@@ -184,3 +182,33 @@ def test_the_node_pipeline_says_on_diagnostics_when_the_model_disagrees(kind):
         assert values[-1]["fallback_samples"] > 0
     levels, values = diagnostics_after(drive("nominal"))
     assert not any(v["model_disagrees"] for v in values)
+
+
+@pytest.mark.parametrize("rate", [10.0, 100.0])
+def test_a_mount_that_turns_mid_drive_is_detected_and_levelled_again(rate):
+    """The holder turns 3 deg in pitch and 2 deg in roll at t = 6 s: within ~1.5 s the
+    checked filter says so (MOUNT_SHIFT), levels the mount again and is back on the truth
+    (it stayed ~1.8 deg off, every filter did)."""
+    d = drive("mount turns", rate=rate, shift_at=6.0, shift_rpy=(D(2), D(3), 0.0))
+    est = CheckedEstimator(vehicle_of(d.car), mount=level(d, forward="x").rotation)
+    res = est.run(d.imu())
+    assert est.counts["mount_shifts"] == 1
+    t_flag = d.t[np.flatnonzero(res.flags & Flags.MOUNT_SHIFT)[0]]
+    assert 6.0 < t_flag < 7.6
+    after = d.t > t_flag + 1.5
+    assert rms_deg(res.pitch, d.pitch, after) < 0.1
+    # The mount in use is the turned one (to within the levelling's accel-bias share).
+    turned = d.mount * __import__("scipy").spatial.transform.Rotation.from_euler(
+        "xyz", (D(2), D(3), 0.0))
+    assert (est.mount * turned.inv()).magnitude() < D(0.8)
+
+
+def test_no_mount_shift_is_seen_on_a_bump_or_a_known_braking():
+    for d, la in ((drive("nominal"), None),
+                  (drive("braking", effects=Effects(decel=1.0)), "speed")):
+        la = None if la is None else np.gradient(d.speed, d.t)
+        mount = level(d, forward="x", **({} if la is None else {
+            "longitudinal_acceleration": la[d.t < d.t_bump - 0.3]})).rotation
+        est = CheckedEstimator(vehicle_of(d.car), mount=mount)
+        est.run(d.imu(), longitudinal_acceleration=la)
+        assert est.counts["mount_shifts"] == 0

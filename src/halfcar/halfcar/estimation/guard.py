@@ -55,6 +55,13 @@ class CheckConfig(_CheckedConfig):
         degree is a road grade or a mount that was not levelled -- the accelerometer cannot
         tell which, and neither filter can fix it (ambiguous; level the mount).
     tilt_window : averaging time of that pitch (s).
+    shift_limit : a step of the levelled gravity direction (its 0.3 s average against its
+        3 s average before) beyond this (rad), held for ``shift_confirm`` s, is a mount that
+        moved: the mount is levelled again on the new direction (its yaw kept), both filters
+        restart, flag ``MOUNT_SHIFT``. A grade comes in over metres, a bump passes within
+        a second; a braking onset without the speed given looks the same (ambiguous: give
+        the speed). 0 turns the detection off.
+    shift_confirm : how long the step must hold (s).
     """
 
     nis_limit: float = 3.0
@@ -65,6 +72,8 @@ class CheckConfig(_CheckedConfig):
     hold: float = 2.0
     tilt_limit: float = math.radians(1.0)
     tilt_window: float = 3.0
+    shift_limit: float = math.radians(1.5)
+    shift_confirm: float = 1.0
 
     _POSITIVE = ("tilt_limit", "tilt_window", "nis_limit", "disagreement_limit", "pitch_floor",
                  "window", "min_samples")
@@ -99,13 +108,17 @@ class CheckedEstimator:
         """Forget the check's history (the filters' states are kept)."""
         self._dis = 1.0
         self._tilt = None  # the pitch averaged over tilt_window
+        self._g_fast = self._g_slow = None  # levelled gravity direction, 0.3 s and 3 s
+        self._shift_since = None
+        self._t_shift = None
         self._t = None
         self._fallback = False
         self._quiet_since = None
         self._last = None
         #: Samples checked, samples the model disagreed on, samples given from the fallback,
         #: and how often the output switched to the fallback.
-        self.counts = {"checked": 0, "disagree": 0, "fallback": 0, "switches": 0, "tilted": 0}
+        self.counts = {"checked": 0, "disagree": 0, "fallback": 0, "switches": 0, "tilted": 0,
+                       "mount_shifts": 0}
 
     # -- what the node and the CLI read ------------------------------------------------
     @property
@@ -183,7 +196,17 @@ class CheckedEstimator:
         if int(em.flags) & _F_REJECTED:
             return em if self._last is None else replace(
                 self._last, flags=self._last.flags | Flags.REJECTED)
+        if self._mount_moved(float(t), longitudinal_acceleration):
+            # Re-levelled: restart both filters on this sample under the new mount.
+            self.model.reset()
+            self.kinematic.reset()
+            em = self.model.update(t, accel, gyro, speed=speed,
+                                   longitudinal_acceleration=longitudinal_acceleration)
+            ek = self.kinematic.update(t, accel, gyro, orientation, speed,
+                                       longitudinal_acceleration)
         flags = self._judge(float(t), em, ek)
+        if self._t_shift is not None and float(t) - self._t_shift < 1.0:
+            flags |= int(Flags.MOUNT_SHIFT)
         if self._fallback:
             self._last = replace(em, roll=ek.roll, roll_var=ek.roll_var, pitch=ek.pitch,
                            pitch_var=ek.pitch_var, pitch_rate=ek.pitch_rate,
@@ -197,6 +220,52 @@ class CheckedEstimator:
             self._last = replace(em, roll=ek.roll, roll_var=ek.roll_var,
                                  flags=Flags(int(em.flags) | flags))
         return self._last
+
+    def _mount_moved(self, t: float, la) -> bool:
+        """Track the levelled gravity direction; True once a held step says the mount
+        moved (then the mount has been levelled again)."""
+        c = self.check
+        f = self.kinematic.vehicle_accel
+        if c.shift_limit <= 0 or f is None or self._t is None or t <= self._t:
+            return False
+        g = np.array(f, dtype=float)
+        if la is not None and math.isfinite(la):
+            g[0] -= la  # the known longitudinal acceleration is not gravity
+        n = float(np.linalg.norm(g))
+        if not 0.5 * self.model.config.g < n < 1.5 * self.model.config.g:
+            return False
+        g /= n
+        dt = t - self._t
+        if self._g_fast is None:
+            self._g_fast, self._g_slow = g.copy(), g.copy()
+            return False
+        self._g_fast += min(1.0, dt / 0.3) * (g - self._g_fast)
+        step = math.acos(min(1.0, float(self._g_fast @ self._g_slow)
+                             / float(np.linalg.norm(self._g_fast) * np.linalg.norm(self._g_slow))))
+        if step <= c.shift_limit:
+            self._shift_since = None
+            self._g_slow += min(1.0, dt / 3.0) * (g - self._g_slow)
+            return False
+        if self._shift_since is None:
+            self._shift_since = t
+        if t - self._shift_since < c.shift_confirm:
+            return False
+        from .mount import level_rotation
+
+        R = level_rotation(self._g_fast) * _rotation(self.model.mount_matrix)
+        self.model.set_mount(R)
+        self.kinematic.set_mount(R)
+        self.counts["mount_shifts"] += 1
+        self._t_shift = t
+        self._g_fast = self._g_slow = None
+        self._shift_since = None
+        self._dis, self._tilt, self._fallback = 1.0, None, False
+        return True
+
+    @property
+    def mount(self):
+        """The mount in use (``R_vehicle_imu``, a scipy Rotation): re-levelled after a shift."""
+        return _rotation(self.model.mount_matrix)
 
     def _judge(self, t: float, em, ek) -> int:
         """Update the windowed disagreement and decide whose output this sample is."""
@@ -275,9 +344,16 @@ class CheckedEstimator:
                 "fallback_fraction": self.counts["fallback"] / n,
                 "fallback_switches": self.counts["switches"],
                 "tilted_samples": self.counts["tilted"],
+                "mount_shifts": self.counts["mount_shifts"],
                 "static_pitch_rad": float("nan") if self._tilt is None else self._tilt,
                 "model_consistency": self.model.consistency,
                 "filter_disagreement": self._dis, "fallback_active": self._fallback}
+
+
+def _rotation(matrix):
+    from scipy.spatial.transform import Rotation
+
+    return Rotation.from_matrix(matrix)
 
 
 @dataclass

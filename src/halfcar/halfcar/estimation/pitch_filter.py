@@ -72,6 +72,7 @@ class Flags(IntFlag):
     MODEL_DISAGREES = 2048  #: checked filter: the model does not explain the data (NIS)
     FALLBACK = 4096  #: checked filter: this output is the kinematic filter's
     TILTED = 8192  #: checked filter: a static pitch > ``tilt_limit`` (grade or unlevelled mount)
+    MOUNT_SHIFT = 16384  #: checked filter: the mount moved; re-levelled, filters restarted
 
 
 # Plain-int copies of the flags for the per-sample path (IntFlag arithmetic costs ~1 us
