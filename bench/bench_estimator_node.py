@@ -130,7 +130,7 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=10.0)
     ap.add_argument("--rate", type=float, default=400.0)
-    ap.add_argument("--filter", default="model", choices=("model", "kinematic"))
+    ap.add_argument("--filter", default="model", choices=("model", "kinematic", "checked"))
     args = ap.parse_args()
     cost = callback_cost(args.filter)
     print(f"{args.filter} filter: node callback in-process (message in, update; no "

@@ -566,10 +566,42 @@ class PitchEstimator:
             A rejected sample (non-finite, duplicate or out of order) returns the
             previous estimate with ``Flags.REJECTED`` set; the state is untouched.
         """
-        c = self.config
         st = self.stats
         st.samples += 1
         t = float(t)
+        sample = self._vehicle_frame(t, accel, gyro)
+        if sample is None:
+            return self._rejected(t)
+        f, w = sample
+        up_q = self._orientation_up(t, orientation)
+        flags = self._advance(t, f, w, up_q, longitudinal_acceleration)
+        if flags is None:
+            return self._rejected(t)
+        st.accepted += 1
+        if self._recorder is not None:
+            self._recorder.append([self._F, self.x.copy(), self.P.copy()])
+        self._F = _I8
+        a_lon = self._longitudinal(t, speed, longitudinal_acceleration)
+        have_speed = speed is not None and math.isfinite(speed)
+        flags = self._gyro_update(w, speed if have_speed else None, flags)
+        flags = self._accel_update(t, f, w, speed if have_speed else None, a_lon, flags)
+        if up_q is not None:
+            self._tilt_update(t, tilt_from_gravity(up_q), self.config.orientation_std ** 2,
+                              flags, gated_ok=False)
+            flags |= _I_ORIENTATION_USED
+            st.orientation_used += 1
+        if t - self._t0 < self.config.warmup:
+            flags |= _I_INITIALIZING
+        if self._recorder is not None:
+            self._recorder[-1] += [self.x.copy(), self.P.copy(), f]
+        est = self._estimate(t, f, w, flags)
+        self._last = est
+        return est
+
+    # -- the steps of one update -----------------------------------------------------
+    def _vehicle_frame(self, t, accel, gyro):
+        """The sample in the vehicle frame (REP-103), or None when it is not finite."""
+        st = self.stats
         accel = np.asarray(accel, dtype=float)
         gyro = np.asarray(gyro, dtype=float)
         if accel.shape != (3,) or gyro.shape != (3,):
@@ -582,27 +614,36 @@ class PitchEstimator:
                 and math.isfinite(g2)):
             st.nonfinite += 1
             self._warn("nonfinite", st.nonfinite, f"non-finite IMU sample at t={t!r} skipped")
-            return self._rejected(t)
+            return None
         if self.convention != "rep103":
-            accel, gyro = to_rep103(accel, gyro, self.convention, c.g)
+            accel, gyro = to_rep103(accel, gyro, self.convention, self.config.g)
         f = self._R_vi @ accel
         w = self._R_vi @ gyro
         self.vehicle_accel, self.vehicle_gyro = f, w
-        up_q = None
-        if orientation is not None:
-            q = np.asarray(orientation, dtype=float)
-            qn = float(np.linalg.norm(q)) if q.shape == (4,) else 0.0
-            if q.shape == (4,) and np.all(np.isfinite(q)) and qn > 1e-6:
-                qx, qy, qz, qw = q / qn
-                # Third row of R_world_imu: world z seen in the IMU frame; then vehicle frame.
-                up_i = np.array([2 * (qx * qz - qw * qy), 2 * (qy * qz + qw * qx),
-                                 1 - 2 * (qx * qx + qy * qy)])
-                up_q = self._R_vi @ up_i
-            else:
-                st.orientation_rejected += 1
-                self._warn("orientation_rejected", st.orientation_rejected,
-                           f"invalid orientation at t={t:.6f} ignored: {orientation!r}")
+        return f, w
 
+    def _orientation_up(self, t, orientation):
+        """World up in the vehicle frame from the phone's quaternion (None: none or invalid)."""
+        if orientation is None:
+            return None
+        st = self.stats
+        q = np.asarray(orientation, dtype=float)
+        qn = float(np.linalg.norm(q)) if q.shape == (4,) else 0.0
+        if q.shape == (4,) and np.all(np.isfinite(q)) and qn > 1e-6:
+            qx, qy, qz, qw = q / qn
+            # Third row of R_world_imu: world z seen in the IMU frame; then vehicle frame.
+            up_i = np.array([2 * (qx * qz - qw * qy), 2 * (qy * qz + qw * qx),
+                             1 - 2 * (qx * qx + qy * qy)])
+            return self._R_vi @ up_i
+        st.orientation_rejected += 1
+        self._warn("orientation_rejected", st.orientation_rejected,
+                   f"invalid orientation at t={t:.6f} ignored: {orientation!r}")
+        return None
+
+    def _advance(self, t, f, w, up_q, longitudinal_acceleration):
+        """Initialise, or predict to ``t``: the flags so far, or None for a sample to skip
+        (duplicate or out of order)."""
+        c, st = self.config, self.stats
         flags = _I_NONE
         if not self.initialized:
             # A drive that starts braking: the tilt starts from gravity, not from gravity
@@ -610,76 +651,78 @@ class PitchEstimator:
             la0 = (float(longitudinal_acceleration) if longitudinal_acceleration is not None
                    and math.isfinite(longitudinal_acceleration) else 0.0)
             self._initialize(t, f - np.array([la0, 0.0, 0.0]), w, up_q)
+            return flags
+        dt = t - self._t
+        if dt == 0.0:
+            st.duplicate += 1
+            self._warn("duplicate", st.duplicate, f"duplicate timestamp t={t:.6f} skipped")
+            return None
+        if dt < 0.0:
+            if -dt <= c.clock_reset:
+                st.out_of_order += 1
+                self._warn("out_of_order", st.out_of_order,
+                           f"timestamp t={t:.6f} is {-dt:.3g} s before the previous one; "
+                           "sample skipped")
+                return None
+            st.clock_resets += 1
+            self._warn("clock_resets", st.clock_resets,
+                       f"clock jumped back {-dt:.3g} s to t={t:.6f}; time base re-anchored")
+            flags |= _I_CLOCK_RESET
             dt = 0.0
-        else:
-            dt = t - self._t
-            if dt == 0.0:
-                st.duplicate += 1
-                self._warn("duplicate", st.duplicate, f"duplicate timestamp t={t:.6f} skipped")
-                return self._rejected(t)
-            if dt < 0.0:
-                if -dt <= c.clock_reset:
-                    st.out_of_order += 1
-                    self._warn("out_of_order", st.out_of_order,
-                               f"timestamp t={t:.6f} is {-dt:.3g} s before the previous one; "
-                               "sample skipped")
-                    return self._rejected(t)
-                st.clock_resets += 1
-                self._warn("clock_resets", st.clock_resets,
-                           f"clock jumped back {-dt:.3g} s to t={t:.6f}; time base re-anchored")
-                flags |= _I_CLOCK_RESET
-                dt = 0.0
-                self._speed = None
-            st.max_dt = max(st.max_dt, dt)
-            if dt > c.max_dt:
-                st.gaps += 1
-                self._warn("gaps", st.gaps, f"{dt:.3g} s gap before t={t:.6f}; covariance "
-                           "inflated, rates re-acquired")
-                self._gap(dt, w[2])
-                flags |= _I_GAP
-            elif dt > 0.0:
-                if dt < c.min_dt:
-                    st.burst += 1
-                self._predict(dt, w[2])
-            self._t = t
+            self._speed = None
+        st.max_dt = max(st.max_dt, dt)
+        if dt > c.max_dt:
+            st.gaps += 1
+            self._warn("gaps", st.gaps, f"{dt:.3g} s gap before t={t:.6f}; covariance "
+                       "inflated, rates re-acquired")
+            self._gap(dt, w[2])
+            flags |= _I_GAP
+        elif dt > 0.0:
+            if dt < c.min_dt:
+                st.burst += 1
+            self._predict(dt, w[2])
+        self._t = t
+        return flags
 
-        st.accepted += 1
-        if self._recorder is not None:
-            self._recorder.append([self._F, self.x.copy(), self.P.copy()])
-        self._F = _I8
-        # Speed: longitudinal acceleration (filtered derivative) and standstill.
-        a_lon = 0.0
+    def _longitudinal(self, t, speed, longitudinal_acceleration) -> float:
+        """The vehicle's longitudinal acceleration: given, or the speed's filtered derivative."""
         if longitudinal_acceleration is not None and math.isfinite(longitudinal_acceleration):
-            a_lon = float(longitudinal_acceleration)
-        elif speed is not None and math.isfinite(speed):
+            return float(longitudinal_acceleration)
+        if speed is not None and math.isfinite(speed):
             if self._speed is not None and t > self._speed_t:
                 h = t - self._speed_t
                 raw = (speed - self._speed) / h
-                k = h / (h + c.speed_filter_tau)
+                k = h / (h + self.config.speed_filter_tau)
                 self._a_lon += k * (raw - self._a_lon)
             self._speed, self._speed_t = float(speed), t
-            a_lon = self._a_lon
-        have_speed = speed is not None and math.isfinite(speed)
+            return self._a_lon
+        return 0.0
 
-        # Gyro: w_meas = w + b on x and y.
-        x = self.x
-        # Gyro: H selects w + b, so P H^T is a sum of two column pairs.
-        P = self.P
+    def _gyro_update(self, w, speed, flags: int) -> int:
+        """Gyro x, y as ``w + b``; at standstill (speed given, below ``standstill_speed``)
+        zero body rates too."""
+        x, P = self.x, self.P
+        # H selects w + b, so P H^T is a sum of two column pairs.
         PHt = P[:, WX:WY + 1] + P[:, BX:BY + 1]
         self._apply(PHt, PHt[WX:WY + 1] + PHt[BX:BY + 1] + self._R_gyro,
                     w[:2] - (x[WX:WY + 1] + x[BX:BY + 1]))
-        if have_speed and abs(speed) < c.standstill_speed:
-            self._update(_H_RATE, -x[WX:WY + 1], self._R_still)
+        if speed is not None and abs(speed) < self.config.standstill_speed:
+            self._update(_H_RATE, -self.x[WX:WY + 1], self._R_still)
             flags |= _I_STANDSTILL
+        return flags
 
-        # Accelerometer direction as a tilt measurement.
+    def _accel_update(self, t, f, w, speed, a_lon: float, flags: int) -> int:
+        """The accelerometer's direction as a tilt measurement, after removing what the
+        filter knows (lever-arm terms, the longitudinal and centripetal acceleration), its
+        noise de-weighted as ``|f|`` departs from g."""
+        c, st, x = self.config, self.stats, self.x
         fg = f
         if self._has_lever:
             om = np.array([x[WX], x[WY], w[2]])
             al = np.array([x[AX], x[AY], 0.0])
             fg = f - (np.cross(al, self._r) + np.cross(om, np.cross(om, self._r)))
-        if have_speed or a_lon:
-            a_lat = speed * w[2] if have_speed else 0.0
+        if speed is not None or a_lon:
+            a_lat = speed * w[2] if speed is not None else 0.0
             sr, cr = math.sin(x[ROLL]), math.cos(x[ROLL])
             sp, cp = math.sin(x[PITCH]), math.cos(x[PITCH])
             # R_yawfree^T (a_lon, a_lat, 0): the known horizontal acceleration in the vehicle frame.
@@ -695,19 +738,7 @@ class PitchEstimator:
             flags = self._tilt_update(t, tilt_from_gravity(fg), s_h2 / (fn * fn), flags)
             if flags & _I_ACCEL_DEWEIGHTED:
                 st.accel_deweighted += 1
-        if up_q is not None:
-            self._tilt_update(t, tilt_from_gravity(up_q), c.orientation_std ** 2, flags,
-                              gated_ok=False)
-            flags |= _I_ORIENTATION_USED
-            st.orientation_used += 1
-
-        if t - self._t0 < c.warmup:
-            flags |= _I_INITIALIZING
-        if self._recorder is not None:
-            self._recorder[-1] += [self.x.copy(), self.P.copy(), f]
-        est = self._estimate(t, f, w, flags)
-        self._last = est
-        return est
+        return flags
 
     def _rejected(self, t) -> Estimate:
         if self._last is None:
