@@ -212,3 +212,18 @@ def test_no_mount_shift_is_seen_on_a_bump_or_a_known_braking():
         est = CheckedEstimator(vehicle_of(d.car), mount=mount)
         est.run(d.imu(), longitudinal_acceleration=la)
         assert est.counts["mount_shifts"] == 0
+
+
+def test_mount_from_gravity_of_an_accelerometer_only_phone():
+    """REP-145 phone without a gyro (the importers' --level): the still test is |a| alone,
+    and the levelling is the one with the gyro's to within the noise."""
+    from halfcar import bagio
+
+    d = drive("tilted", mount_rpy=(D(4), D(-7), 0.0))
+    run_in = d.t < d.t_bump - 0.3
+    acc_only = bagio.make_imu_series(d.t[run_in], d.accel[run_in], None, None, "phone", {})
+    assert acc_only.gyro is None
+    a = calibrate_mount(acc_only, forward="x")
+    b = level(d, forward="x")
+    assert (a.rotation * b.rotation.inv()).magnitude() < 3 * max(a.tilt_std, b.tilt_std) + D(0.05)
+    assert (a.rotation * d.mount.inv()).magnitude() < D(0.6)

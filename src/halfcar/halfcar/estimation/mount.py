@@ -110,7 +110,8 @@ def calibrate_mount(imu: ImuSeries, *, still=None, forward=None, longitudinal_ac
 
     Parameters
     ----------
-    imu : the samples (any order; non-finite samples are ignored).
+    imu : the samples (any order; non-finite samples are ignored); ``imu.gyro`` may be None
+        (an accelerometer-only phone: the still test is then ``|a|`` alone).
     still : optional boolean mask of samples at rest or in steady level driving;
         by default detected (small rotation, ``|a|`` within 5 % of its median);
         when none is found, all finite samples are averaged.
@@ -132,7 +133,8 @@ def calibrate_mount(imu: ImuSeries, *, still=None, forward=None, longitudinal_ac
     MountCalibration
     """
     a = np.asarray(imu.accel, dtype=float)
-    w = np.asarray(imu.gyro, dtype=float)
+    # An accelerometer-only phone (REP-145: no gyro): still is |a| alone, no turn test.
+    w = np.zeros_like(a) if imu.gyro is None else np.asarray(imu.gyro, dtype=float)
     finite = np.all(np.isfinite(a), axis=1) & np.all(np.isfinite(w), axis=1)
     if not np.any(finite):
         raise ValueError("calibrate_mount: the IMU series has no finite sample")
