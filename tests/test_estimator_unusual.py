@@ -227,3 +227,17 @@ def test_mount_from_gravity_of_an_accelerometer_only_phone():
     b = level(d, forward="x")
     assert (a.rotation * b.rotation.inv()).magnitude() < 3 * max(a.tilt_std, b.tilt_std) + D(0.05)
     assert (a.rotation * d.mount.inv()).magnitude() < D(0.6)
+
+
+@pytest.mark.parametrize("name,kw", [("nominal", {}), ("other car", {"car": OTHER_CAR})])
+def test_the_published_band_holds_the_truth_at_100_hz(name, kw):
+    """At 100 Hz neither filter's covariance holds the error of a model or sensor chain that
+    is not quite the data's (the band held the truth 36-42 % of the time); the published
+    variance adds the two filters' windowed squared difference."""
+    d = drive(name, rate=100.0, **kw)
+    m = scored(d)
+    res = CheckedEstimator(vehicle_of(d.car) if name == "nominal" else None,
+                           ModelFilterConfig.for_imu(), EstimatorConfig.for_imu(),
+                           mount=level(d, forward="x").rotation).run(d.imu())
+    inside = np.abs(res.pitch - d.pitch)[m] < 1.96 * np.sqrt(res.pitch_var[m])
+    assert 0.88 <= inside.mean() <= 0.995

@@ -174,13 +174,17 @@ def _run_checked(est, imu, smooth, vehicle, cfg, mount, position):
     chk = est.run(imu)
     res = ModelEstimator(vehicle, cfg, mount=mount, position=position).run(imu, smooth=smooth)
     fb = chk.fallback
-    kin = (PitchEstimator(est.kinematic.config, mount=mount).run(imu, smooth=True)
-           if smooth else chk)
-    for name in ("pitch", "pitch_var", "pitch_rate", "pitch_rate_var", "vertical_acceleration",
-                 "vertical_acceleration_var"):
-        col = getattr(res, name).copy()
-        col[fb] = getattr(kin, name)[fb]
-        setattr(res, name, col)
+    names = ("pitch", "pitch_var", "pitch_rate", "pitch_rate_var", "vertical_acceleration",
+             "vertical_acceleration_var")
+    if not smooth:
+        for name in names:  # the published (online) rows, spread-widened variance included
+            setattr(res, name, getattr(chk, name))
+    else:
+        kin = PitchEstimator(est.kinematic.config, mount=mount).run(imu, smooth=True)
+        for name in names:
+            col = getattr(res, name).copy()
+            col[fb] = getattr(kin, name)[fb]
+            setattr(res, name, col)
     res.flags = chk.flags
     res.stats = chk.stats
     return res

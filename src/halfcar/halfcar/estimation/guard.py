@@ -62,6 +62,12 @@ class CheckConfig(_CheckedConfig):
         a second; a braking onset without the speed given looks the same (ambiguous: give
         the speed). 0 turns the detection off.
     shift_confirm : how long the step must hold (s).
+    spread_share : the published pitch variance is the filter's own plus this share of the
+        two filters' squared pitch difference averaged over ``window``: their difference
+        samples the error that neither covariance holds (a model or sensor chain that is
+        not quite the data's), so the 95 % band keeps its promise (on the independent
+        drives at 100-400 Hz it held the truth 7-70 % of the time without this, 77-100 %
+        with the whole difference).
     """
 
     nis_limit: float = 3.0
@@ -74,6 +80,7 @@ class CheckConfig(_CheckedConfig):
     tilt_window: float = 3.0
     shift_limit: float = math.radians(1.5)
     shift_confirm: float = 1.0
+    spread_share: float = 1.0
 
     _POSITIVE = ("tilt_limit", "tilt_window", "nis_limit", "disagreement_limit", "pitch_floor",
                  "window", "min_samples")
@@ -107,6 +114,7 @@ class CheckedEstimator:
     def reset_check(self) -> None:
         """Forget the check's history (the filters' states are kept)."""
         self._dis = 1.0
+        self._d2 = 0.0  # the two filters' squared pitch difference, averaged over window
         self._tilt = None  # the pitch averaged over tilt_window
         self._g_fast = self._g_slow = None  # levelled gravity direction, 0.3 s and 3 s
         self._shift_since = None
@@ -207,9 +215,10 @@ class CheckedEstimator:
         flags = self._judge(float(t), em, ek)
         if self._t_shift is not None and float(t) - self._t_shift < 1.0:
             flags |= int(Flags.MOUNT_SHIFT)
+        spread = self.check.spread_share * self._d2
         if self._fallback:
             self._last = replace(em, roll=ek.roll, roll_var=ek.roll_var, pitch=ek.pitch,
-                           pitch_var=ek.pitch_var, pitch_rate=ek.pitch_rate,
+                           pitch_var=ek.pitch_var + spread, pitch_rate=ek.pitch_rate,
                            pitch_rate_var=ek.pitch_rate_var,
                            vertical_acceleration=ek.vertical_acceleration,
                            vertical_acceleration_var=ek.vertical_acceleration_var,
@@ -218,6 +227,7 @@ class CheckedEstimator:
                            flags=Flags(int(em.flags) | flags))
         else:
             self._last = replace(em, roll=ek.roll, roll_var=ek.roll_var,
+                                 pitch_var=em.pitch_var + spread,
                                  flags=Flags(int(em.flags) | flags))
         return self._last
 
@@ -259,7 +269,7 @@ class CheckedEstimator:
         self._t_shift = t
         self._g_fast = self._g_slow = None
         self._shift_since = None
-        self._dis, self._tilt, self._fallback = 1.0, None, False
+        self._dis, self._d2, self._tilt, self._fallback = 1.0, 0.0, None, False
         return True
 
     @property
@@ -277,6 +287,7 @@ class CheckedEstimator:
             dt = t - last
             a = min(1.0, dt / max(c.window, c.min_samples * dt))
             self._dis += a * (min(d * d / v, 100.0) - self._dis)
+            self._d2 += a * (d * d - self._d2)
             b = min(1.0, dt / c.tilt_window)
             self._tilt = ek.pitch if self._tilt is None else self._tilt + b * (
                 ek.pitch - self._tilt)
