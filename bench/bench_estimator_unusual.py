@@ -49,8 +49,8 @@ from halfcar.estimation import (  # noqa: E402
     calibrate_mount,
 )
 from halfcar.estimation.model_filter import ROUGH_ROAD  # noqa: E402
-from halfcar.imu import IMU_NOISE, PHONE_NOISE, ImuSeries  # noqa: E402
-from halfcar.params import VehicleParams  # noqa: E402
+from halfcar.sim.imu import IMU_NOISE, PHONE_NOISE, ImuSeries  # noqa: E402
+from halfcar.vehicle.params import VehicleParams  # noqa: E402
 
 D = np.radians
 DRIVES = {

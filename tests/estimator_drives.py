@@ -46,7 +46,7 @@ class Drive:
     meta: dict = field(default_factory=dict)
 
     def imu(self):
-        from halfcar.imu import ImuSeries
+        from halfcar.sim.imu import ImuSeries
 
         return ImuSeries(self.t, self.accel, self.gyro)
 
@@ -94,8 +94,8 @@ def make_drive(name: str = "nominal", *, rate: float = 10.0, seed: int = 0,
 
 
 def vehicle_of(car: Car):
-    """The project's :class:`~halfcar.params.VehicleParams` for an independent car."""
-    from halfcar.params import VehicleParams
+    """The project's :class:`~halfcar.vehicle.params.VehicleParams` for an independent car."""
+    from halfcar.vehicle.params import VehicleParams
 
     return VehicleParams(**{k: getattr(car, k) for k in ("m1", "m2", "m3", "I3", "kfs", "krs",
                                                            "kft", "krt", "bf", "br", "lf",

@@ -217,11 +217,11 @@ def test_no_mount_shift_is_seen_on_a_bump_or_a_known_braking():
 def test_mount_from_gravity_of_an_accelerometer_only_phone():
     """REP-145 phone without a gyro (the importers' --level): the still test is |a| alone,
     and the levelling is the one with the gyro's to within the noise."""
-    from halfcar import bagio
+    from halfcar.io import series
 
     d = drive("tilted", mount_rpy=(D(4), D(-7), 0.0))
     run_in = d.t < d.t_bump - 0.3
-    acc_only = bagio.make_imu_series(d.t[run_in], d.accel[run_in], None, None, "phone", {})
+    acc_only = series.make_imu_series(d.t[run_in], d.accel[run_in], None, None, "phone", {})
     assert acc_only.gyro is None
     a = calibrate_mount(acc_only, forward="x")
     b = level(d, forward="x")
@@ -241,3 +241,9 @@ def test_the_published_band_holds_the_truth_at_100_hz(name, kw):
                            mount=level(d, forward="x").rotation).run(d.imu())
     inside = np.abs(res.pitch - d.pitch)[m] < 1.96 * np.sqrt(res.pitch_var[m])
     assert 0.88 <= inside.mean() <= 0.995
+
+
+def test_the_cog_height_default_is_the_speed_profiles():
+    from halfcar.calibration.speed_profile import CG_HEIGHT
+
+    assert ModelFilterConfig().cg_height == CG_HEIGHT

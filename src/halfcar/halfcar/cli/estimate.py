@@ -57,10 +57,11 @@ def _say(msg):
 def run(args) -> int:
     import numpy as np
 
-    from ..bagio import BagError, bag_info, read_imu, read_truth
-    from ..estimation import EstimatorConfig, ModelFilterConfig, make_estimator
-    from ..outputs import claim_for_run
-    from . import UserError
+    from halfcar.cli import UserError
+    from halfcar.common.outputs import claim_for_run
+    from halfcar.estimation import EstimatorConfig, ModelFilterConfig, make_estimator
+    from halfcar.io.bag_format import BagError
+    from halfcar.io.bag_read import bag_info, read_imu, read_truth
 
     if not args.bag.exists():
         raise FileNotFoundError(f"bag {args.bag} does not exist")
@@ -75,8 +76,8 @@ def run(args) -> int:
 
     vehicle, speed, mount, position, rough = None, None, None, None, False
     if args.scenario is not None:
-        from ..road import ISO8608Road
-        from ..scenario import load_scenario
+        from halfcar.io.scenario import load_scenario
+        from halfcar.roads.profiles import ISO8608Road
 
         sc = load_scenario(args.scenario)
         vehicle, speed = sc.vehicle, sc.speed
@@ -102,7 +103,7 @@ def run(args) -> int:
         mount = Rotation.from_euler("xyz", np.radians(args.mount_rpy))
         _say(f"mount from --mount-rpy: {' '.join(f'{a:g}' for a in args.mount_rpy)} deg")
     elif mount is None and not args.no_calibrate:
-        from ..estimation import calibrate_mount
+        from halfcar.estimation import calibrate_mount
 
         try:
             cal = calibrate_mount(imu, forward=args.forward)
@@ -113,7 +114,7 @@ def run(args) -> int:
     rate = imu.rate
     phone = rate < 50
     if args.filter in ("model", "checked"):
-        from ..estimation.model_filter import ROUGH_ROAD
+        from halfcar.estimation.model_filter import ROUGH_ROAD
 
         base = ModelFilterConfig() if phone else ModelFilterConfig.for_imu()
         cfg = ModelFilterConfig(**{**base.__dict__, **(ROUGH_ROAD if rough else {}),
@@ -169,7 +170,7 @@ def run(args) -> int:
 def _run_checked(est, imu, smooth, vehicle, cfg, mount, position):
     """The checked filter online; with ``smooth``, the model's smoothed rows where the
     model was trusted and the kinematic filter's smoothed rows where it was not."""
-    from ..estimation import ModelEstimator, PitchEstimator
+    from halfcar.estimation import ModelEstimator, PitchEstimator
 
     chk = est.run(imu)
     res = ModelEstimator(vehicle, cfg, mount=mount, position=position).run(imu, smooth=smooth)

@@ -26,9 +26,9 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from ..imu import ImuSeries
-from .model_filter import ModelEstimate, ModelEstimator, ModelFilterConfig
-from .pitch_filter import EstimatorConfig, Flags, PitchEstimator, _CheckedConfig
+from halfcar.estimation.model_filter import ModelEstimate, ModelEstimator, ModelFilterConfig
+from halfcar.estimation.pitch_filter import EstimatorConfig, Flags, PitchEstimator, _CheckedConfig
+from halfcar.sim.imu import ImuSeries
 
 _F_DISAGREE, _F_FALLBACK, _F_REJECTED, _F_TILTED = (
     int(Flags.MODEL_DISAGREES), int(Flags.FALLBACK), int(Flags.REJECTED), int(Flags.TILTED))
@@ -260,7 +260,7 @@ class CheckedEstimator:
             self._shift_since = t
         if t - self._shift_since < c.shift_confirm:
             return False
-        from .mount import level_rotation
+        from halfcar.estimation.mount import level_rotation
 
         R = level_rotation(self._g_fast) * _rotation(self.model.mount_matrix)
         self.model.set_mount(R)
