@@ -241,9 +241,3 @@ def test_the_published_band_holds_the_truth_at_100_hz(name, kw):
                            mount=level(d, forward="x").rotation).run(d.imu())
     inside = np.abs(res.pitch - d.pitch)[m] < 1.96 * np.sqrt(res.pitch_var[m])
     assert 0.88 <= inside.mean() <= 0.995
-
-
-def test_the_cog_height_default_is_the_speed_profiles():
-    from halfcar.calibration.speed_profile import CG_HEIGHT
-
-    assert ModelFilterConfig().cg_height == CG_HEIGHT

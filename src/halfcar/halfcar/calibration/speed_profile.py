@@ -35,6 +35,8 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.signal
 
+from halfcar.vehicle.params import CG_HEIGHT
+
 #: Default span (s) of the local fit that differentiates the speed.
 SMOOTHING = 1.0
 #: ``smoothing="auto"``: the span is chosen so that the speed's own noise leaves at most
@@ -261,11 +263,6 @@ def read_speed_profile(path, topic: str | None = None, *, offset_ns: int = 0,
 
 
 # -- the measured speed as an input of the model ------------------------------------------
-
-#: Default height of the CoG above the ground (m) for the pitch moment of a measured
-#: acceleration (the braking_pitch effect's default).
-CG_HEIGHT = 0.6
-
 
 def speed_effect(profile: SpeedProfile, t0: float, v_ref: float, h_cg: float = CG_HEIGHT):
     """The measured speed as an effect of the model (:mod:`halfcar.effects` hooks).

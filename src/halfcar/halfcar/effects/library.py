@@ -23,6 +23,7 @@ from halfcar.effects.base import (
 )
 from halfcar.effects.registry import register_effect
 from halfcar.roads.profiles import ParabolicBump, Sine, Step
+from halfcar.vehicle.params import CG_HEIGHT
 
 
 @register_effect
@@ -364,7 +365,7 @@ class BrakingPitch(Effect):
     starts_in_equilibrium = True  # braking from the start: the body has already pitched
     parameters = {
         "decel": EffectParameter(0.2, 0.0, 8.0, "m/s^2", "deceleration a"),
-        "h_cg": EffectParameter(0.6, 0.0, 1.5, "m", "CoG height above the ground h"),
+        "h_cg": EffectParameter(CG_HEIGHT, 0.0, 1.5, "m", "CoG height above the ground h"),
         "onset": EffectParameter(0.0, 0.0, 100.0, "s", "time braking starts", fit=False),
     }
 

@@ -67,7 +67,7 @@ from halfcar.estimation.pitch_filter import (
 )
 from halfcar.sim.imu import ImuSeries
 from halfcar.vehicle.model import state_space
-from halfcar.vehicle.params import GRAVITY, VehicleParams
+from halfcar.vehicle.params import CG_HEIGHT, GRAVITY, VehicleParams
 
 #: Speed assumed when none is given (m/s): the paper's bump drive (4.57 km/h).
 DEFAULT_SPEED = 4.57 / 3.6
@@ -174,9 +174,7 @@ class ModelFilterConfig(_CheckedConfig):
     clock_reset: float = 1.0
     fast: bool = True
     steady_tol: float = 1e-2
-    # calibration.speed_profile.CG_HEIGHT's value: that module is a layer above (a test
-    # holds the two equal; the one home would be vehicle.params)
-    cg_height: float = 0.6
+    cg_height: float = CG_HEIGHT
     hold_biases: bool = True
     speed_smoothing: float = 0.3
     check_window: float = 2.0

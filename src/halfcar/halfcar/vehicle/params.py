@@ -14,6 +14,9 @@ from dataclasses import dataclass, fields
 import numpy as np
 
 GRAVITY = 9.80665  # m/s^2, standard gravity
+#: Default height of the CoG above the ground (m): where braking and driving forces act on
+#: the body (the pitch moment m3 a_x h_cg; Table 3 does not give it).
+CG_HEIGHT = 0.6
 
 
 class ParameterError(ValueError):
