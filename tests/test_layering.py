@@ -343,6 +343,8 @@ def test_the_documented_top_level_names_load():
     for name in halfcar.__all__:
         assert getattr(halfcar, name) is getattr(importlib.import_module(
             halfcar._LAZY[name]), name)
+        assert name in halfcar.__doc__, f"halfcar/__init__'s API table does not list {name}"
+        assert halfcar._LAZY[name] in halfcar.__doc__, halfcar._LAZY[name]
 
 
 @pytest.mark.parametrize("path", sorted((ROOT / "scenarios").glob("*.yaml")), ids=lambda p: p.name)
