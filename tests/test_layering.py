@@ -32,7 +32,7 @@ LAYERS = (
     ("comparison", ["compare", "events"]),
     ("diagnosis", ["diagnose"]),
     ("the experiment", ["experiment"]),
-    ("tools on the experiment", ["lab", "monitor", "story", "validation"]),
+    ("tools on the experiment", ["lab", "monitor", "story", "validation", "mcapview"]),
     ("front ends", ["cli"]),
 )
 #: ROS packages the core must never import (the nodes adapt the core to ROS, not the reverse).

@@ -38,7 +38,7 @@ from .fit import (
     simulate_aligned,
 )
 from .imu import ImuMount
-from .measured import drive_effects
+from .measured import drive_effects, noise_limited_fit_percent  # noqa: F401 (compare's API)
 from .model import modes
 from .params import VehicleParams
 from .road import Road
@@ -60,13 +60,6 @@ def fit_percent(y, yhat) -> float:
     if den == 0:
         return float("nan")
     return float(100.0 * (1.0 - np.linalg.norm(y - yhat) / den))
-
-
-def noise_limited_fit_percent(y, sigma) -> float:
-    """Expected fit % of a perfect model when ``y`` carries white noise of std ``sigma``."""
-    y = np.asarray(y, float)
-    den = np.linalg.norm(y - y.mean())
-    return float(100.0 * (1.0 - sigma * math.sqrt(y.size) / den)) if den > 0 else float("nan")
 
 
 def autocorrelation(e, maxlag: int):
@@ -161,11 +154,14 @@ class CompareResult:
     rate: float
     extra: dict = field(default_factory=dict)
     fine: tuple | None = None  # (t, channels) of the model on a 10x finer grid, for plots
+    #: :func:`compare_trust`: how far the numbers can be believed
+    trust: dict = field(default_factory=dict)
 
     def to_dict(self) -> dict:
         return {"channels": self.channels, "phases": self.phases, "whiteness": self.whiteness,
                 "modes": self.modes, "nuisance": self.nuisance, "noise_std": self.noise,
-                "rate_hz": self.rate, "summary": list(self.summary), **self.extra}
+                "rate_hz": self.rate, "summary": list(self.summary), "trust": self.trust,
+                **self.extra}
 
 
 def compare(drive: Drive, vehicle: VehicleParams, road: Road, *, effects=(),
@@ -186,10 +182,12 @@ def compare(drive: Drive, vehicle: VehicleParams, road: Road, *, effects=(),
     """
     mount = mount or ImuMount()
     effects = drive_effects(drive, effects)  # a measured speed drives the model (as in the fit)
+    at_bound = []
     if nuisance is None:
         res = calibrate(drive, vehicle, road, [], effects=effects, nuisance=nuisance_terms,
                         mount=mount, reweight=False, sensor=sensor)
         nuisance = res.nuisance[0]
+        at_bound = res.trust()["at_bound"]  # e.g. a fitted sensor cutoff on its 2 Hz floor
         road = res.road if res.road is not None else road  # an unknown road: its fitted shape
     nuisance = dict(nuisance)
     speed = drive.speed * nuisance.get("speed_scale", 1.0)
@@ -257,8 +255,7 @@ def compare(drive: Drive, vehicle: VehicleParams, road: Road, *, effects=(),
             "rmse": float(np.sqrt(np.mean(e ** 2))), "noise_std": sigma[c],
             "peak_measured": pk_meas, "peak_model": pk_model,
             "peak_error": pk_model - pk_meas,
-            "peak_error_percent": float(100 * (pk_model - pk_meas) / abs(pk_meas))
-            if pk_meas else None,
+            "peak_error_percent": peak_error_percent(pk_model, pk_meas),
             "t_peak_measured": float(drive.t[i_pk]), "t_peak_model": float(drive.t[ih_pk]),
             "max_abs_error": float(abs(e[i_err])), "t_max_abs_error": float(drive.t[i_err]),
             "phase_of_max_error": _phase_at(drive.t[i_err], win),
@@ -297,6 +294,7 @@ def compare(drive: Drive, vehicle: VehicleParams, road: Road, *, effects=(),
                            road_input=u_front, channels=channels, phases=phases,
                            whiteness=whiteness, modes=mt, nuisance=nuisance, summary=[],
                            noise=sigma, rate=rate)
+    result.trust = compare_trust(channels, at_bound)
     result.fine = (t_fine, model_fine)
     # every silent repair of the input is said first (dropped NaN, sorted stamps, gaps)
     result.summary = [f"Input: {n}." for n in drive.input_notes()] + summarize(result)
@@ -345,6 +343,56 @@ def _phase_at(t, win):
     return "free decay"
 
 
+def peak_error_percent(model: float, measured: float) -> float | None:
+    """Error of the model's peak *magnitude*, % of the measured one (None: no measured peak).
+
+    Positive: the model's peak is larger than the measured one, negative: smaller, for a
+    negative peak (a pothole, a rebound) as for a positive one.
+    """
+    if not measured:
+        return None
+    return float(100 * (abs(model) - abs(measured)) / abs(measured))
+
+
+def peak_sentence(label: str, unit: str, model: float, measured: float) -> str:
+    """One plain sentence comparing the model's peak with the measured one (signed values)."""
+    nums = f"model {model:+.3g} vs measured {measured:+.3g} {unit}".rstrip()
+    if model * measured < 0:
+        return f"The model's {label} peak has the opposite sign of the measured one ({nums})."
+    pe = peak_error_percent(model, measured)
+    word, size = ("overestimates", "larger") if pe > 0 else ("underestimates", "smaller")
+    return f"The model {word} the {label} peak ({nums}: {abs(pe):.0f} % {size} in magnitude)."
+
+
+def _unexplained(fit, limit) -> bool:
+    from .fit import unexplained
+
+    return unexplained(fit, limit)
+
+
+def compare_trust(channels: dict, at_bound=()) -> dict:
+    """``{"level", "statement", "low_fit", "at_bound"}``: low when a channel's fit % is
+    below :data:`halfcar.fit.LOW_FIT_PERCENT` though the noise would allow more
+    (:func:`halfcar.fit.unexplained`) or an alignment term sits on its bound."""
+    from .fit import LOW_FIT_PERCENT, NOISE_MARGIN
+
+    low = {c: float(m["fit_percent"]) for c, m in channels.items()
+           if _unexplained(m["fit_percent"], m["noise_limited_fit_percent"])}
+    parts = []
+    if low:
+        parts.append("the model explains little of this drive (fit % " + ", ".join(
+            f"{CHANNEL_LABELS.get(c, c)} {f:.0f} (noise limit "
+            f"{channels[c]['noise_limited_fit_percent']:.0f})" for c, f in low.items())
+            + f"; < {LOW_FIT_PERCENT:.0f} and more than {NOISE_MARGIN:.0f} below what the "
+            "noise allows): its peak and phase errors say little")
+    for b in at_bound:
+        parts.append(f"{b['name']} = {b['value']:.4g} {b['unit']} sits on its {b['side']} "
+                     "bound: the drive does not determine it")
+    statement = "LOW TRUST: " + "; ".join(parts) + "." if parts else ""
+    return {"level": "low" if parts else "ok", "statement": statement, "low_fit": low,
+            "at_bound": list(at_bound)}
+
+
 def summarize(r: CompareResult) -> list[str]:
     """Plain-language statements about where the model fails, generated from the numbers."""
     out = []
@@ -385,14 +433,8 @@ def summarize(r: CompareResult) -> list[str]:
             pe = m["peak_error_percent"]
             if (pe is not None and abs(pe) > 10 and abs(m["peak_error"]) > 3 * m["noise_std"]
                     and m["noise_limited_fit_percent"] > 50):
-                word = "overestimates" if pe > 0 and m["peak_measured"] * m["peak_model"] > 0 \
-                    else "underestimates"
-                if m["peak_measured"] * m["peak_model"] < 0:
-                    word = "has the opposite sign of"
-                unit = m["unit"]
-                out.append(f"The model {word} the {CHANNEL_LABELS.get(c, c)} peak "
-                           f"({m['peak_model']:+.3g} vs measured {m['peak_measured']:+.3g} "
-                           f"{unit}, {pe:+.0f} %).")
+                out.append(peak_sentence(CHANNEL_LABELS.get(c, c), m["unit"], m["peak_model"],
+                                         m["peak_measured"]))
         worst = max(r.channels, key=lambda c: r.channels[c]["spectrum"]["peak_to_median"] or 0)
         sp = r.channels[worst]["spectrum"]
         if sp["peak_hz"] is not None and (sp["peak_to_median"] or 0) > 5:
@@ -412,6 +454,8 @@ def summarize(r: CompareResult) -> list[str]:
             out.append(f"The {CHANNEL_LABELS.get(cx, cx)} residual correlates with the road input "
                        f"(|r| = {xs[cx]['max_abs']:.2f} at lag {xs[cx]['lag_of_max']} samples, "
                        f"band {xs[cx]['band']:.2f}): part of the input path is not modelled.")
+    if r.trust.get("statement"):
+        out.append(r.trust["statement"])
     return out
 
 

@@ -241,6 +241,8 @@ def _norm_xcorr(seg, template):
 
 
 def _scan_segment(seg: ImuSeries, *, use_gyro, wheelbase, profile, threshold, v_prior=None):
+    if len(seg) < 3:  # no rate to speak of (decimate_imu drops such pieces; belt and braces)
+        return [], 0
     rate = 1.0 / float(np.median(np.diff(seg.t)))
     n = len(seg)
     if n < int(4 * rate):

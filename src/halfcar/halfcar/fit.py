@@ -73,6 +73,7 @@ from .measured import (  # noqa: F401
     drive_from_estimate,
     drive_from_estimate_series,
     drive_from_imu,
+    noise_limited_fit_percent,
 )
 from .params import VehicleParams
 from .problem import (  # noqa: F401
@@ -180,6 +181,10 @@ class FitResult:
     def errors(self) -> dict:
         return {n: float(v) for n, v in zip(self.names, self.std_errors, strict=True)}
 
+    def trust(self) -> dict:
+        """How far these drives pin the result down (see :func:`fit_trust`)."""
+        return fit_trust(self)
+
     def to_dict(self) -> dict:
         params = []
         for s, v, se in zip(self.specs, self.values, self.std_errors, strict=True):
@@ -188,8 +193,7 @@ class FitResult:
                 "rel_std_error": float(se / abs(v)) if v != 0 else None,
                 "initial": float(s.x0), "lower": float(s.lower), "upper": float(s.upper),
                 "unit": s.unit, "drive": s.drive,
-                "at_bound": bool(np.isclose(v, s.lower, rtol=1e-6, atol=1e-12)
-                                 or np.isclose(v, s.upper, rtol=1e-6, atol=1e-12)),
+                "at_bound": _at_bound(float(v), s),
             })
         return {
             "parameters": params,
@@ -208,6 +212,7 @@ class FitResult:
             "fit_percent_initial": self.fit_percent_initial, "fit_percent": self.fit_percent,
             "elapsed_s": self.elapsed_s, "message": self.message,
             "n_samples": self.n_samples, "residual_ss": self.residual_ss,
+            "trust": self.trust(),
             "bic": self.bic(), "aic": self.aic(),
             "road": self.road.to_dict() if self.road is not None else None,
             "noise_model": [{c: m.to_dict() for c, m in nm.items()} for nm in self.noise_model],
@@ -233,10 +238,94 @@ class FitResult:
         return out
 
 
+#: Below this fit % (on any channel of any drive) the model explains too little of the drive
+#: for its parameters to be believed.
+LOW_FIT_PERCENT = 50.0
+#: ... unless the channel is that noisy: within this many points of its noise-limited fit %
+#: (:func:`halfcar.measured.noise_limited_fit_percent`) the model explains all there is.
+NOISE_MARGIN = 15.0
+#: A physical parameter whose standard error exceeds this fraction of its value is not pinned.
+LOOSE_REL_ERROR = 0.5
+
+
+def unexplained(fit, noise_limit) -> bool:
+    """True when a channel's fit % is below :data:`LOW_FIT_PERCENT` and more than
+    :data:`NOISE_MARGIN` below its noise limit (a noisy channel fitted to its noise is not a
+    failure of the model; NaN fit % counts as unexplained)."""
+    if not fit >= LOW_FIT_PERCENT:
+        return not (math.isfinite(noise_limit) and fit >= noise_limit - NOISE_MARGIN)
+    return False
+
+
+def _at_bound(v, s) -> bool:
+    # relative to the width in the fit's own coordinate (log parameters: a ratio)
+    if s.transform == "log" and s.lower > 0 and v > 0:
+        w = math.log(s.upper / s.lower)
+        return min(math.log(v / s.lower), math.log(s.upper / v)) <= 1e-3 * w
+    w = s.upper - s.lower
+    return min(v - s.lower, s.upper - v) <= 1e-3 * w
+
+
+def fit_trust(res) -> dict:
+    """Whether a fit's drives pin its parameters down, in numbers and one plain sentence.
+
+    ``level`` is ``"low"`` when any channel's fit % is below :data:`LOW_FIT_PERCENT` (and
+    not at its noise limit: :func:`unexplained`), a
+    physical parameter's standard error exceeds :data:`LOOSE_REL_ERROR` of its value (or is
+    undefined), or any fitted value (a nuisance term such as ``sensor_cutoff`` included)
+    sits on its bound; else ``"ok"``. ``unpinned`` names the physical parameters not pinned
+    down, ``at_bound`` every value on a bound, ``low_fit`` the ``(drive, channel, fit %)``
+    below the limit, ``statement`` says it all in one sentence.
+    """
+    unpinned, at_bound = {}, []
+    for s, v, e in zip(res.specs, res.values, res.std_errors, strict=True):
+        v, e = float(v), float(e)
+        if _at_bound(v, s):
+            side = "lower" if abs(v - s.lower) <= abs(v - s.upper) else "upper"
+            at_bound.append({"name": s.label, "value": v, "bound": float(getattr(s, side)),
+                             "side": side, "unit": s.unit})
+        if s.kind == "nuisance":
+            continue
+        if not math.isfinite(e):
+            unpinned[s.label] = None
+        elif v != 0 and e / abs(v) > LOOSE_REL_ERROR:
+            unpinned[s.label] = float(e / abs(v))
+    drives = res.problem.drives if res.problem is not None else None
+    low_fit = []
+    for di, fp in enumerate(res.fit_percent):
+        for c, f in fp.items():
+            lim = float("nan")
+            if drives is not None and di < len(res.noise) and c in res.noise[di]:
+                lim = noise_limited_fit_percent(drives[di].channels[c], res.noise[di][c])
+            if unexplained(f, lim):
+                low_fit.append((drives[di].name if drives else str(di), c, float(f)))
+    parts = []
+    if low_fit:
+        parts.append("the model explains little of the drive (fit % " + ", ".join(
+            f"{c} {f:.0f}" for _, c, f in low_fit) + f" < {LOW_FIT_PERCENT:.0f})")
+    if unpinned:
+        parts.append("the drive does not pin down " + ", ".join(
+            f"{n} (standard error " + ("undefined" if r is None else f"{100 * r:.0f} %") + ")"
+            for n, r in unpinned.items()))
+    if at_bound:
+        parts.append(", ".join(f"{b['name']} = {b['value']:.4g} {b['unit']}".rstrip()
+                               + f" sits on its {b['side']} bound" for b in at_bound))
+    level = "low" if parts else "ok"
+    statement = ("LOW TRUST: " + "; ".join(parts) + ": do not take these values as "
+                 "the car's") if parts else "trust: every parameter pinned down " \
+        f"(standard errors <= {100 * LOOSE_REL_ERROR:.0f} %), no value on a bound, every " \
+        f"channel fitted to >= {LOW_FIT_PERCENT:.0f} % or to its noise"
+    return {"level": level, "statement": statement, "unpinned": unpinned,
+            "at_bound": at_bound, "low_fit": [list(x) for x in low_fit]}
+
+
 def _identifiability(specs, values, se, corr, jtj_cond, names) -> list[str]:
     warns = []
     for s, v, e in zip(specs, values, se, strict=True):
         if s.kind == "nuisance":
+            if _at_bound(v, s):  # e.g. a fitted sensor cutoff on its 2 Hz floor
+                warns.append(f"{s.label}: estimate {v:g} {s.unit} sits on its bound "
+                             f"[{s.lower:g}, {s.upper:g}]: the drive does not determine it")
             continue
         if not np.isfinite(e):
             warns.append(f"{s.label}: not identifiable from these data (standard error "
@@ -244,7 +333,7 @@ def _identifiability(specs, values, se, corr, jtj_cond, names) -> list[str]:
         elif v != 0 and e / abs(v) > 0.5:
             warns.append(f"{s.label}: poorly identified (standard error {100 * e / abs(v):.0f} % "
                          "of the value)")
-        if np.isclose(v, s.lower, rtol=1e-6) or np.isclose(v, s.upper, rtol=1e-6):
+        if _at_bound(v, s):
             warns.append(f"{s.label}: estimate {v:g} {s.unit} sits on its bound "
                          f"[{s.lower:g}, {s.upper:g}]; its standard error is not meaningful")
     if jtj_cond > 1e12:

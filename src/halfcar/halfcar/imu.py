@@ -33,14 +33,15 @@ class ImuSeries:
     ----------
     t : (N,) sample times (s). Raw: not guaranteed sorted or unique.
     accel : (N, 3) specific force (m/s^2).
-    gyro : (N, 3) angular velocity (rad/s).
+    gyro : (N, 3) angular velocity (rad/s), or None: the recording has no gyroscope
+        (an accelerometer-only phone; REP-145 ``angular_velocity_covariance[0] = -1``).
     orientation : (N, 4) quaternion (x, y, z, w), or None when the sensor gives none.
     frame_id : frame the samples are expressed in.
     """
 
     t: np.ndarray
     accel: np.ndarray
-    gyro: np.ndarray
+    gyro: np.ndarray | None
     orientation: np.ndarray | None = None
     frame_id: str = "imu_link"
     meta: dict = field(default_factory=dict)
@@ -48,12 +49,15 @@ class ImuSeries:
     def __post_init__(self):
         self.t = np.asarray(self.t, dtype=float)
         self.accel = np.asarray(self.accel, dtype=float)
-        self.gyro = np.asarray(self.gyro, dtype=float)
+        if self.gyro is not None:  # None: no gyroscope (absent, never zero-filled)
+            self.gyro = np.asarray(self.gyro, dtype=float)
         n = self.t.shape[0]
         if self.t.ndim != 1:
             raise ValueError(f"ImuSeries.t must be 1-D; got shape {self.t.shape}")
         for name in ("accel", "gyro"):
             arr = getattr(self, name)
+            if arr is None and name == "gyro":
+                continue
             if arr.shape != (n, 3):
                 raise ValueError(f"ImuSeries.{name} must have shape ({n}, 3); got {arr.shape}")
         if self.orientation is not None:
@@ -73,8 +77,9 @@ class ImuSeries:
 
     def slice(self, mask_or_index) -> ImuSeries:
         o = None if self.orientation is None else self.orientation[mask_or_index]
-        return ImuSeries(self.t[mask_or_index], self.accel[mask_or_index],
-                         self.gyro[mask_or_index], o, self.frame_id, dict(self.meta))
+        g = None if self.gyro is None else self.gyro[mask_or_index]
+        return ImuSeries(self.t[mask_or_index], self.accel[mask_or_index], g, o,
+                         self.frame_id, dict(self.meta))
 
 
 @dataclass(frozen=True)

@@ -190,14 +190,22 @@ class Drive:
         return {c: m for c, m in self.noise_model.items() if c in channels} or None
 
 
+def noise_limited_fit_percent(y, sigma) -> float:
+    """Expected fit % of a perfect model when ``y`` carries white noise of std ``sigma``."""
+    y = np.asarray(y, float)
+    den = np.linalg.norm(y - y.mean())
+    return float(100.0 * (1.0 - sigma * math.sqrt(y.size) / den)) if den > 0 else float("nan")
+
+
 def drive_from_imu(imu: ImuSeries, speed: float, *, name: str = "drive",
                    channels=IMU_CHANNELS, noise: dict | None = None) -> Drive:
     """A :class:`Drive` of raw IMU channels from an :class:`~halfcar.imu.ImuSeries`.
 
-    A sensor the recording does not have is *absent*, not NaN and not zero: a channel
-    whose samples are mostly not finite, or exactly zero throughout (a zero-filled
-    gyro), is left out (see :func:`absent_channels`), and the drive is fitted on the
-    others. Samples where a kept channel is not finite are dropped.
+    A sensor the recording does not have is *absent*, not NaN and not zero: a sensor
+    that is None in ``imu`` (an accelerometer-only phone), a channel whose samples are
+    mostly not finite, or exactly zero throughout (a zero-filled gyro), is left out (see
+    :func:`absent_channels`), and the drive is fitted on the others. Samples where a kept
+    channel is not finite are dropped.
     """
     if len(imu) < 10:
         raise FitError(f"drive {name!r}: the IMU series has only {len(imu)} samples")
@@ -205,8 +213,14 @@ def drive_from_imu(imu: ImuSeries, speed: float, *, name: str = "drive",
     bad = [c for c in channels if c not in idx]
     if bad:
         raise FitError(f"drive {name!r}: unknown IMU channel(s) {bad}; known: {list(idx)}")
-    chans = {c: getattr(imu, idx[c][0])[:, idx[c][1]] for c in channels}
-    missing = absent_channels(chans)
+    chans, missing = {}, {}
+    for c in channels:
+        sensor = getattr(imu, idx[c][0])
+        if sensor is None:  # REP-145 covariance[0] = -1: the recording has no such sensor
+            missing[c] = "is absent (the recording has no such sensor: covariance[0] = -1)"
+        else:
+            chans[c] = sensor[:, idx[c][1]]
+    missing.update(absent_channels(chans))
     chans = {c: v for c, v in chans.items() if c not in missing}
     if not chans:
         raise FitError(f"drive {name!r}: no usable IMU channel: "

@@ -49,6 +49,9 @@ STOP_DB = 60.0
 GAP_FACTOR = 3.0
 #: Relative scatter of the sample steps above which a segment is put on a uniform grid.
 JITTER_TOL = 0.02
+#: A segment between gaps shorter than this (s) is dropped (and reported): a second holds
+#: no event nor a mode of the model (the slowest, body bounce, is ~1 Hz).
+MIN_SEGMENT_S = 1.0
 
 
 @dataclass
@@ -81,14 +84,21 @@ class ResampleRecord:
     n_duplicate: int = 0
     n_nonfinite: int = 0
     gaps: list = field(default_factory=list)
+    #: holes shorter than one analysis-rate period, interpolated across (a phone's 8-9 ms
+    #: hiccups at 400 Hz); never counted in ``gaps``
+    bridged: list = field(default_factory=list)
+    #: ``(start, end, n_samples)`` of gap-free pieces shorter than ``MIN_SEGMENT_S``, dropped
+    dropped: list = field(default_factory=list)
     regridded: list = field(default_factory=list)  # per segment: True if put on a uniform grid
     jitter: list = field(default_factory=list)  # per segment: relative std of the steps
     filter_taps: int = 0
     warnings: list = field(default_factory=list)
 
     def to_dict(self) -> dict:
-        d = {k: v for k, v in vars(self).items() if k != "gaps"}
+        d = {k: v for k, v in vars(self).items() if k not in ("gaps", "bridged")}
         d["gaps"] = [g.to_dict() for g in self.gaps]
+        d["bridged"] = [g.to_dict() for g in self.bridged]
+        d["dropped"] = [list(x) for x in self.dropped]
         return d
 
     def describe(self) -> str:
@@ -102,6 +112,16 @@ class ResampleRecord:
             longest = max(g.length for g in self.gaps)
             parts.append(f"{len(self.gaps)} gap(s) (longest {longest:.3g} s): split into "
                          f"{len(self.gaps) + 1} segments, nothing interpolated across them")
+        if self.bridged:
+            longest = max(g.length for g in self.bridged)
+            parts.append(f"{len(self.bridged)} short hole(s) in the stamps (longest "
+                         f"{1e3 * longest:.1f} ms, under one analysis period "
+                         f"{1e3 / self.target_rate:.1f} ms) bridged by linear interpolation")
+        if self.dropped:
+            n = sum(x[2] for x in self.dropped)
+            parts.append(f"{len(self.dropped)} piece(s) between gaps shorter than "
+                         f"{MIN_SEGMENT_S:g} s dropped ({n} samples, first at "
+                         f"{self.dropped[0][0]:.2f} s)")
         if any(self.regridded):
             parts.append("jittered stamps put on a uniform grid (linear interpolation between "
                          "neighbours)")
@@ -186,7 +206,8 @@ def _steps_scatter(dt: np.ndarray, period: float) -> float:
 
 def decimate_imu(imu: ImuSeries, rate: float | None = None, *, vehicle=None,
                  gap_factor: float = GAP_FACTOR, max_gap: float | None = None,
-                 jitter_tol: float = JITTER_TOL) -> Resampled:
+                 jitter_tol: float = JITTER_TOL,
+                 min_segment: float = MIN_SEGMENT_S) -> Resampled:
     """Anti-aliased decimation of ``imu`` to (at least) ``rate`` Hz, split at gaps.
 
     Parameters
@@ -195,7 +216,10 @@ def decimate_imu(imu: ImuSeries, rate: float | None = None, *, vehicle=None,
     rate : target analysis rate (Hz); default :func:`analysis_rate` of ``vehicle``.
     vehicle : the model whose modes set the default rate (default: Table 3 SUV).
     gap_factor, max_gap : a step longer than ``gap_factor`` median periods, or than
-        ``max_gap`` s when given, is a gap.
+        ``max_gap`` s when given, is a gap; a gap no longer than one period of the target
+        rate is *bridged* (interpolated: it holds nothing the model resolves) and reported.
+    min_segment : pieces between gaps shorter than this (s) are dropped and reported (at
+        least one piece, the longest, is always kept).
     jitter_tol : relative scatter of the steps above which a segment is regridded.
 
     Returns
@@ -234,13 +258,26 @@ def decimate_imu(imu: ImuSeries, rate: float | None = None, *, vehicle=None,
     if max_gap is not None:
         limit = min(limit, float(max_gap))
     cut = np.flatnonzero(dt > limit)
+    # a hole shorter than the analysis period hides nothing the model resolves: bridged
+    short = dt[cut] <= 1.0 / target if max_gap is None else np.zeros(cut.size, bool)
+    bridged = [Gap(float(t[i]), float(t[i + 1])) for i in cut[short]]
+    cut = cut[~short]
     gaps = [Gap(float(t[i]), float(t[i + 1])) for i in cut]
     bounds = np.concatenate([[0], cut + 1, [t.size]])
+    # pieces too short to analyse are dropped (said in the record), the longest always kept
+    length = t[bounds[1:] - 1] - t[bounds[:-1]]
+    keep_seg = length >= min_segment
+    keep_seg[int(np.argmax(length))] = True
+    dropped = [(float(t[a]), float(t[b - 1]), int(b - a))
+               for a, b, k in zip(bounds[:-1], bounds[1:], keep_seg, strict=True) if not k]
+    pieces = [(a, b) for a, b, k in zip(bounds[:-1], bounds[1:], keep_seg, strict=True) if k]
     # the period is the mean step inside the gap-free segments: the median of sorted
     # jittered steps is biased low when the jitter is a good part of the period
-    steps = int(np.sum(np.diff(bounds) - 1))
+    # (a bridged hole is missing samples, not a longer period: its step is left out)
+    inside = [g for g in bridged if any(t[a] <= g.start < t[b - 1] for a, b in pieces)]
+    steps = int(sum(b - a - 1 for a, b in pieces)) - len(inside)
     if steps > 0:
-        span = float(np.sum(t[bounds[1:] - 1] - t[bounds[:-1]]))
+        span = float(sum(t[b - 1] - t[a] for a, b in pieces) - sum(g.length for g in inside))
         period = span / steps if span > 0 else period
     in_rate = 1.0 / period
 
@@ -260,11 +297,11 @@ def decimate_imu(imu: ImuSeries, rate: float | None = None, *, vehicle=None,
                         f"{target:.1f} Hz: the fastest modes are poorly sampled")
     h = antialias_filter(q)
     record = ResampleRecord(in_rate, target, out_rate, q, reason, n_in, 0, n_backward, n_dup,
-                            n_nonfinite, gaps, filter_taps=int(h.size) if q > 1 else 0,
-                            warnings=warnings)
+                            n_nonfinite, gaps, bridged, dropped,
+                            filter_taps=int(h.size) if q > 1 else 0, warnings=warnings)
     has_o = imu.orientation is not None
     segments = []
-    for a, b in zip(bounds[:-1], bounds[1:], strict=True):
+    for a, b in pieces:
         idx = order[a:b]
         ts = t[a:b]
         acc = imu.accel[idx]

@@ -460,6 +460,25 @@ def load_vehicle_yaml(path) -> VehicleParams:
     return read_vehicle_yaml(path)[0]
 
 
+def load_alignment(path) -> list:
+    """The per-drive alignment a calibrated YAML's ``alignment:`` holds (``halfcar fit``
+    writes it): ``[{drive, t_start, t_end, n_samples, nuisance: {name: value}}]``; empty
+    when the file has none."""
+    path = Path(path)
+    data = _read_yaml(path) or {}
+    c = _Ctx(str(path))
+    out = []
+    for i, a in enumerate(data.get("alignment") or []):
+        c.mapping(a, f"alignment[{i}]")
+        nu = c.mapping(a.get("nuisance") or {}, f"alignment[{i}].nuisance")
+        out.append({"drive": c.string(a.get("drive"), f"alignment[{i}].drive"),
+                    **{k: c.number(a.get(k), f"alignment[{i}].{k}")
+                       for k in ("t_start", "t_end", "n_samples")},
+                    "nuisance": {k: c.number(v, f"alignment[{i}].nuisance.{k}")
+                                 for k, v in nu.items()}})
+    return out
+
+
 def load_calibrated_effects(path) -> dict:
     """``effect name -> {param: value}`` from a calibrated YAML's ``effects:`` (may be empty)."""
 

@@ -105,6 +105,7 @@ def load_drives(args, scenario, effects):
         if len(imu) == 0:
             raise UserError(f"{bag}: IMU topic {topic or '(auto)'} has no messages")
         _require_finite(bag, imu)
+        warn_topic_overlap(bag, imu, lambda m: print(f"[bag] {m}", flush=True))
         if getattr(args, "events", None) is not None:
             if getattr(args, "estimator", False):
                 raise UserError("--events works on the raw IMU channels; drop --estimator")
@@ -113,6 +114,53 @@ def load_drives(args, scenario, effects):
             drives.append(_with_measured_speed(args, _to_drive(args, imu, scenario, bag.name),
                                                bag, imu))
     return drives, [str(b) for b in bags]
+
+
+def topic_overlap_warnings(bag, imu) -> list[str]:
+    """One line for every topic of ``bag`` whose time range does not overlap the IMU's
+    (a stream on another clock: a speed hours away, a GPS in local time).
+
+    Header stamps where the message has a header (``header.stamp`` leads the CDR of every
+    stamped message), else bag time; ``/truth`` topics included (they share the IMU's
+    stamps by construction, so one that does not is a broken bag).
+    """
+    import numpy as np
+
+    from ..bagio import bag_info, read_raw, typestore
+
+    info = bag_info(bag)
+    imu_topic = imu.meta.get("topic")
+    off = int(imu.meta.get("time_offset_ns", 0))
+    a, b = float(np.nanmin(imu.t)), float(np.nanmax(imu.t))
+    store = typestore()
+    out = []
+    for tp in info.topics:
+        if tp.name == imu_topic or tp.count == 0:
+            continue
+        try:
+            fields = store.fielddefs[tp.msgtype][1]
+            stamped = bool(fields) and fields[0][0] == "header"
+        except KeyError:
+            stamped = False
+        bag_t, raw = read_raw(info.path, tp.name)
+        if stamped and all(len(r) >= 12 for r in raw):
+            buf = np.frombuffer(b"".join(bytes(r[4:12]) for r in raw), dtype="<i4")
+            ns = buf[0::2].astype(np.int64) * 10**9 + buf[1::2].astype(np.uint32)
+        else:
+            ns = np.asarray(bag_t, np.int64)
+        t = (ns - off) / 1e9
+        lo, hi = float(t.min()), float(t.max())
+        if hi < a or lo > b:
+            out.append(f"{bag}: topic {tp.name} spans {lo:.1f} .. {hi:.1f} s, the IMU "
+                       f"{imu_topic} {a:.1f} .. {b:.1f} s: they do not overlap "
+                       f"({lo - a:+.0f} s apart; another clock?) and {tp.name} is not used")
+    return out
+
+
+def warn_topic_overlap(bag, imu, say) -> None:
+    """Say :func:`topic_overlap_warnings` through ``say`` (every command reading a bag)."""
+    for line in topic_overlap_warnings(bag, imu):
+        say(f"warning: {line}")
 
 
 def _with_measured_speed(args, drive, bag, imu):
@@ -145,10 +193,8 @@ def _require_finite(bag, imu):
     """Refuse a drive with no finite sample (all NaN/inf) with one line, not an IndexError."""
     import numpy as np
 
-    ok = np.ones(len(imu), bool)
-    for channel in (imu.accel, imu.gyro):  # an absent channel (None) is not a NaN one
-        if channel is not None:
-            ok &= np.isfinite(channel).all(axis=1)
+    # the accelerometer carries every drive; a gyro that is NaN throughout is absent, not bad
+    ok = np.zeros(len(imu), bool) if imu.accel is None else np.isfinite(imu.accel).all(axis=1)
     if not ok.any():
         raise UserError(f"{bag}: all {len(imu)} IMU samples hold NaN or inf; nothing to fit")
 
@@ -204,3 +250,44 @@ def roadfit_options(args, scenario):
         scenario = dataclasses.replace(scenario, road=UnknownRoad(
             height_m=height, length=length if length > 0 else 0.5, start=start))
     return scenario, {"noise": getattr(args, "noise", "white")}
+
+
+def add_mcap_argument(p):
+    """``--mcap FILE``: the measured, model, residual and estimator channels for Foxglove."""
+    p.add_argument("--mcap", type=Path, metavar="FILE",
+                   help="also write an MCAP file (open it in Foxglove; docs/foxglove.md): the "
+                        "measured channels, the model's, the residuals and the estimator's "
+                        "output as topics on the bag's clock")
+
+
+def write_mcap_view(args, claim, views, bag, scenario, say):
+    """Write ``args.mcap`` (when given): ``views`` is ``[(prefix, CompareResult)]``, the
+    first one's measured channels as ``/measured``, each one's model and residual under its
+    prefix (``""``: ``/model``, ``/residual``); the bag's raw IMU as ``/imu`` and the
+    estimator's output as ``/estimate`` (when the recording has a gyro), all on the bag's
+    clock (its IMU ``time_offset_ns``)."""
+    if getattr(args, "mcap", None) is None:
+        return
+    from ..mcapview import compare_topics, estimator_topic, imu_topic, write_mcap
+
+    offset, topics, notes = 0, [], []
+    for i, (prefix, r) in enumerate(views):
+        tps = compare_topics(r, prefix)
+        topics.extend(tps if i == 0 else [t for t in tps if not t.name.endswith("/measured")])
+    if bag is not None:
+        from ..bagio import read_imu
+
+        imu = read_imu(bag, topic=getattr(args, "topic", None) or scenario.imu.topic)
+        offset = int(imu.meta.get("time_offset_ns", 0))
+        topics.append(imu_topic(imu))
+        est, why = estimator_topic(imu, scenario)
+        notes.append(why)
+        if est is not None:
+            topics.append(est)
+    with claim.stage(args.mcap) as tmp:
+        write_mcap(tmp, topics, offset_ns=offset,
+                   metadata={"source": str(bag or "--sim"), "time_offset_ns": offset,
+                             "topics": ", ".join(t.name for t in topics)})
+    say(f"wrote {args.mcap} ({', '.join(t.name for t in topics)}; one clock: the bag's"
+        f"{'' if bag is not None else ' (simulated: t = 0 at the start)'})"
+        + (f"; {notes[0]}" if notes and notes[0].startswith("no ") else ""))

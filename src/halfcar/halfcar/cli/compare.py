@@ -5,7 +5,13 @@ from __future__ import annotations
 from pathlib import Path
 
 from . import UserError
-from ._drives import add_drive_arguments, check_outputs, load_drives
+from ._drives import (
+    add_drive_arguments,
+    add_mcap_argument,
+    check_outputs,
+    load_drives,
+    write_mcap_view,
+)
 
 
 def register(sub):
@@ -14,11 +20,30 @@ def register(sub):
     p.add_argument("--vehicle", type=Path,
                    help="calibrated vehicle YAML (from halfcar fit); default: the scenario's")
     p.add_argument("--out", type=Path, required=True, help="output folder for the report")
+    add_mcap_argument(p)
     p.set_defaults(func=run)
 
 
 def _say(msg):
     print(f"[compare] {msg}", flush=True)
+
+
+def _fitted_alignment(exp, vehicle_file):
+    """The experiment aligned as ``halfcar fit`` aligned this very drive (same name, span and
+    samples in the vehicle file's ``alignment:``), else as it is (aligned by compare)."""
+    from dataclasses import replace
+
+    from ..scenario import load_alignment
+
+    d = exp.drives[0]
+    for a in load_alignment(vehicle_file):
+        if (a["drive"] == d.name and int(a["n_samples"]) == d.t.size
+                and abs(a["t_start"] - d.t[0]) < 1e-6 and abs(a["t_end"] - d.t[-1]) < 1e-6
+                and "t_bump" in a["nuisance"]):
+            _say(f"alignment of {d.name} from {vehicle_file} (the fit's: "
+                 + ", ".join(f"{k} = {v:.6g}" for k, v in a["nuisance"].items()) + ")")
+            return replace(exp, nuisance=(dict(a["nuisance"]),))
+    return exp
 
 
 def run(args):
@@ -29,7 +54,7 @@ def run(args):
     scenario = load_scenario(args.scenario)
     inputs = [args.scenario, args.vehicle, *scenario.effect_files,
               *([args.bags] if args.bags else [])]
-    out = check_outputs([args.out], inputs, args.force)
+    out = check_outputs([args.out, args.mcap], inputs, args.force)
     vehicle = load_vehicle_yaml(args.vehicle) if args.vehicle else scenario.vehicle
     effects = build_effects(scenario)
     if args.vehicle:
@@ -50,14 +75,17 @@ def run(args):
         raise UserError(f"compare takes one drive; {len(drives)} events were chosen: give "
                         "--event N (fit and diagnose take several)")
     exp = Experiment.from_scenario(drives, scenario, effects=effects, vehicle=vehicle)
+    if args.vehicle:
+        exp = _fitted_alignment(exp, args.vehicle)
     used = list(exp.used)
     for line in used:
         _say(f"using {line}")
     origin = f"from {args.vehicle}" if args.vehicle else f"from the scenario {args.scenario}"
     _say(f"vehicle {origin}: " + ", ".join(f"{k} = {float(v):.6g}"
                                            for k, v in vehicle.to_dict().items()))
-    _say("aligning the model to the data (bump arrival time, biases, speed scale"
-         + (", the sensor's cutoff)" if exp.sensor is None else ")"))
+    if not exp.nuisance:
+        _say("aligning the model to the data (bump arrival time, biases, speed scale"
+             + (", the sensor's cutoff)" if exp.sensor is None else ")"))
     r = exp.compare()
     with out.stage(args.out, folder=True) as tmp:
         paths = write_report(r, tmp, extra={"sources": sources,
@@ -70,6 +98,7 @@ def run(args):
                              title=f"Model vs measurement: {', '.join(sources)}")
     for line in r.summary:
         print(f"  {line}")
+    write_mcap_view(args, out, [("", r)], None if args.sim else args.bags, scenario, _say)
     _say(f"wrote {args.out / paths['markdown'].name}, {args.out / paths['json'].name} and "
          f"{len(paths['images'])} plots")
     return 0

@@ -12,7 +12,13 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from ._drives import add_drive_arguments, check_outputs, load_drives
+from ._drives import (
+    add_drive_arguments,
+    add_mcap_argument,
+    check_outputs,
+    load_drives,
+    write_mcap_view,
+)
 
 
 def register(sub):
@@ -26,6 +32,7 @@ def register(sub):
                    help="a .py file with your own Effect classes (tried as candidates too)")
     p.add_argument("--top", type=int, default=2,
                    help="before/after plots for this many top candidates (default 2)")
+    add_mcap_argument(p)
     p.set_defaults(func=run)
 
 
@@ -41,7 +48,7 @@ def run(args):
     scenario = load_scenario(args.scenario)
     inputs = [args.scenario, *scenario.effect_files, *args.effect_file,
               *([args.bags] if args.bags else [])]
-    out = check_outputs([args.json, args.out], inputs, args.force)
+    out = check_outputs([args.json, args.out, args.mcap], inputs, args.force)
     user = load_user_effects(args.effect_file)
     cands = candidate_names(args.candidates, user)
     effects = build_effects(scenario)
@@ -80,4 +87,10 @@ def run(args):
                                            title=f"Diagnosis: {', '.join(sources)}")
         _say(f"wrote {args.out / paths['markdown'].name}, {args.out / paths['json'].name} and "
              f"{len(paths['images'])} plots")
+    if args.mcap is not None:
+        views = [("", diag.experiment.compare())]  # the calibrated base model
+        top = diag.top
+        if top is not None and top.result is not None and diag.verdict != "none":
+            views.append((f"/with_{top.name}", diag.experiment.calibrated(top.result).compare()))
+        write_mcap_view(args, out, views, None if args.sim else args.bags, scenario, _say)
     return 0

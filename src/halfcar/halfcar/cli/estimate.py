@@ -33,6 +33,10 @@ def register(sub):
     p.add_argument("--smooth", action="store_true",
                    help="add the Rauch-Tung-Striebel backward pass (offline, not causal)")
     p.add_argument("--no-plot", action="store_true", help="do not write the plot")
+    p.add_argument("--mcap", type=Path, metavar="FILE",
+                   help="also write an MCAP file for Foxglove (docs/foxglove.md): the raw IMU "
+                        "(/imu), the estimate (/estimate) and the bag's truth (/truth) on the "
+                        "bag's clock")
     p.add_argument("--force", action="store_true", help="overwrite existing outputs")
     p.set_defaults(func=run)
 
@@ -57,8 +61,8 @@ def run(args) -> int:
     plot = out.with_suffix(".png")
     # the project's one rule for outputs: checked first, never over or inside an input,
     # staged and renamed into place, locked against a concurrent run
-    claim = claim_for_run([out, None if args.no_plot else plot], [args.bag, args.scenario],
-                          args.force)
+    claim = claim_for_run([out, None if args.no_plot else plot, args.mcap],
+                          [args.bag, args.scenario], args.force)
 
     vehicle, speed, mount, position, rough = None, None, None, None, False
     if args.scenario is not None:
@@ -75,12 +79,18 @@ def run(args) -> int:
     imu = read_imu(args.bag, args.topic)
     if len(imu) < 2:
         raise UserError(f"{args.bag}: the Imu topic has {len(imu)} message(s); need at least 2")
-    missing = [n for n in ("gyro", "accel") if getattr(imu, n) is None]
+    from ..events import has_gyro
+    from ._drives import warn_topic_overlap
+
+    warn_topic_overlap(args.bag, imu, _say)
+    # absent (REP-145 covariance -1), all NaN or zero-filled: no angular velocity to integrate
+    missing = [n for n, ok in (("gyro", has_gyro(imu)), ("accel", imu.accel is not None))
+               if not ok]
     if missing:
-        # REP-145: covariance[0] = -1, the channel is absent; both filters integrate the gyro
         raise UserError(f"{args.bag}: {imu.meta.get('topic')} carries no {' and no '.join(missing)}"
-                        " (REP-145 covariance -1); both filters need the gyro and the "
-                        "accelerometer (compare/fit/diagnose work without a gyro)")
+                        " (absent: REP-145 covariance -1, or all NaN or zero); both filters "
+                        "integrate the gyro and there is no accelerometer-only estimator "
+                        "(events, compare, fit, diagnose and lab work without a gyro)")
     rate = imu.rate
     phone = rate < 50
     if args.filter == "model":
@@ -126,6 +136,22 @@ def run(args) -> int:
     with claim.stage(out) as tmp:
         frame.to_csv(tmp, index=False, float_format="%.9g")
     _say(f"wrote {out} ({len(frame)} rows, {len(frame.columns)} columns)")
+    if args.mcap is not None:
+        from ..mcapview import Topic, estimate_topic, imu_topic, write_mcap
+
+        topics = [imu_topic(imu), estimate_topic(imu.t, frame.drop(columns=["t_s"]))]
+        if truth is not None:
+            topics.append(Topic("/truth", tt, {
+                "pitch_rep103_rad": truth.pitch_rep103,
+                "vertical_acc_m_s2": truth.vertical_acceleration,
+                "travel_front_m": truth.travel[:, 0], "travel_rear_m": truth.travel[:, 1]},
+                "the simulator's ground truth", {"pitch_rep103_rad": "rad",
+                                                "vertical_acc_m_s2": "m/s^2",
+                                                "travel_front_m": "m", "travel_rear_m": "m"}))
+        with claim.stage(args.mcap) as tmp:
+            write_mcap(tmp, topics, offset_ns=int(imu.meta["time_offset_ns"]),
+                       metadata={"source": str(args.bag), "filter": args.filter})
+        _say(f"wrote {args.mcap} ({', '.join(t.name for t in topics)}; the bag's clock)")
     if truth is not None and not args.no_plot:
         with claim.stage(plot) as tmp:
             _plot(tmp, imu.t, frame, tt, truth, args)

@@ -61,6 +61,9 @@ def run(args):
     imu = read_imu(args.bag, topic=topic)
     if len(imu) == 0:
         raise UserError(f"{args.bag}: IMU topic {imu.meta.get('topic')} has no messages")
+    from ._drives import warn_topic_overlap
+
+    warn_topic_overlap(args.bag, imu, _say)
     profile = None
     if not args.no_speed_topic:
         profile = read_speed_profile(args.bag, args.speed_topic,

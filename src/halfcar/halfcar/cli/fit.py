@@ -66,6 +66,8 @@ def run(args):
     if args.max_evaluations:
         changes["max_evaluations"] = args.max_evaluations
     exp = Experiment.from_scenario(drives, scenario, effects=effects, **changes)
+    if getattr(args, "events", None) is not None and len(drives) > 1:
+        exp = _aligned_events(exp)
     for line in exp.used:
         _say(f"using {line}")
     if exp.sensor is None:
@@ -73,9 +75,11 @@ def run(args):
     res = exp.fit(progress=_say, **fit_options)
     print(format_result(res))
     if args.output:
-        extra = None
+        extra = {}
         if res.effects:
-            extra = {"effects": res.to_dict()["effects"]}
+            extra["effects"] = res.to_dict()["effects"]
+        # the alignment found, per drive: compare --vehicle on the same drive reuses it
+        extra["alignment"] = alignment_records(res)
         header = (f"calibrated by halfcar fit from {', '.join(sources)} with scenario "
                   f"{args.scenario}\nfitted: " + ", ".join(
                       f"{n} = {v:.6g} +- {e:.2g}" for n, v, e, s in
@@ -93,6 +97,48 @@ def run(args):
             tmp.write_text(json.dumps(d, indent=1))
         _say(f"wrote {args.json}")
     return 0
+
+
+def _aligned_events(exp):
+    """The experiment with only the events that align (each located on its own); the others
+    are skipped and listed. Refuses when none aligns."""
+    from dataclasses import replace
+
+    from ..measured import FitError
+
+    keep, nus, skipped = [], [], []
+    for i, d in enumerate(exp.drives):
+        one = replace(exp, drives=(d,), nuisance=(exp.nuisance_of(i),) if exp.nuisance else (),
+                      noise=(exp.noise[i],) if exp.noise else exp.noise)
+        try:
+            nus.append(one.aligned().nuisance_of(0))
+            keep.append(i)
+        except FitError as exc:
+            skipped.append((d.name, str(exc)))
+    for name, why in skipped:
+        _say(f"skipped {name}: {why}")
+    if not keep:
+        raise UserError(f"none of the {len(exp.drives)} events aligns with the model (said "
+                        "above); nothing to fit")
+    if skipped:
+        _say(f"fitting {len(keep)} of {len(exp.drives)} events; skipped (do not align): "
+             + ", ".join(n for n, _ in skipped))
+    noise = tuple(exp.noise[i] for i in keep) if exp.noise else exp.noise
+    return replace(exp, drives=tuple(exp.drives[i] for i in keep), nuisance=tuple(nus),
+                   noise=noise)
+
+
+def alignment_records(res) -> list:
+    """``[{drive, t_start, t_end, n_samples, nuisance}]``: the alignment the fit found for
+    each drive, written beside the vehicle so that ``compare --vehicle`` on the same drive
+    uses it (the same alignment, not a new search with the new car)."""
+    out = []
+    drives = res.problem.drives if res.problem is not None else []
+    for d, nu in zip(drives, res.nuisance, strict=False):
+        out.append({"drive": d.name, "t_start": float(d.t[0]), "t_end": float(d.t[-1]),
+                    "n_samples": int(d.t.size),
+                    "nuisance": {k: float(v) for k, v in nu.items()}})
+    return out
 
 
 def format_result(res) -> str:
@@ -120,4 +166,5 @@ def format_result(res) -> str:
                                              "or --max-evaluations to go on)"))
     for w in res.warnings:
         lines.append(f"warning: {w}")
+    lines.append(res.trust()["statement"])  # last: the line a user reads first
     return "\n".join(lines)

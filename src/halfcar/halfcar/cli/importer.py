@@ -48,6 +48,16 @@ def register(sub):
                    help="interpolation of the other stream (default linear)")
     p.add_argument("--accel-scale", type=float, default=1.0,
                    help="extra factor on the acceleration, e.g. -9.80665 for raw iOS g values")
+    p.add_argument("--start", type=float, default=None, metavar="S",
+                   help="keep samples from S seconds after the first IMU sample (the cut is "
+                        "relative to the first IMU sample, not the wall clock; speed and GPS "
+                        "are cut to the same span)")
+    p.add_argument("--end", type=float, default=None, metavar="S",
+                   help="keep samples up to S seconds after the first IMU sample")
+    p.add_argument("--level", action="store_true",
+                   help="rotate the samples so that gravity is on +z (the phone's tilt in the "
+                        "car, from gravity; reported): without it the tilt is only reported, "
+                        "with a warning when it exceeds a few degrees")
     p.add_argument("--topic", default="/imu")
     p.add_argument("--speed-topic", default=SPEED_TOPIC,
                    help="geometry_msgs/TwistStamped speed topic (default %(default)s)")
@@ -87,7 +97,11 @@ def run(args):
 
     # checked before reading: never over (or around) the phone log, existing only with --force
     out = claim_for_run([args.output], [args.file, args.gyro], args.force)
-    imu = load(args)
+    from ..importers import cut_window, level_from_gravity
+
+    imu = cut_window(load(args), args.start, args.end)
+    if args.level:
+        imu, _ = level_from_gravity(imu)
     imu.frame_id = args.frame_id
     print(imu.meta["import_report"])
     extra = {}

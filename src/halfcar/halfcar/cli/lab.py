@@ -10,7 +10,13 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from ._drives import add_drive_arguments, check_outputs, load_drives
+from ._drives import (
+    add_drive_arguments,
+    add_mcap_argument,
+    check_outputs,
+    load_drives,
+    write_mcap_view,
+)
 
 
 def register(sub):
@@ -31,6 +37,7 @@ def register(sub):
                    help="ask at each step: accept the suggestion, name another effect, or stop")
     p.add_argument("--refit", type=int, default=2,
                    help="screened candidates refitted fully per diagnosis (default 2)")
+    add_mcap_argument(p)
     p.set_defaults(func=run)
 
 
@@ -55,7 +62,7 @@ def run(args):
     scenario = load_scenario(args.scenario)
     inputs = [args.scenario, *scenario.effect_files, *args.effect_file,
               *([args.bags] if args.bags else [])]
-    out = check_outputs([args.out], inputs, args.force)
+    out = check_outputs([args.out, args.mcap], inputs, args.force)
     user = load_user_effects(args.effect_file)
     for name in args.add:
         effect_class(name)  # a typo fails now, not after minutes of fitting
@@ -92,4 +99,10 @@ def run(args):
                                  f"found: {', '.join(res.added) or 'none'}", force=True)
     names = [paths["markdown"], paths["html"], paths["json"], paths["vehicle"]]
     _say("wrote " + ", ".join(str(args.out / Path(p).name) for p in names if p))
+    if args.mcap is not None:
+        # the final model as /model, /residual; every step's under /step<i>/
+        views = [("", res.final.experiment.compare())]
+        views += [(f"/step{s.index}", s.experiment.compare()) for s in res.steps[:-1]
+                  if s.experiment is not None]
+        write_mcap_view(args, out, views, None if args.sim else args.bags, scenario, _say)
     return 0

@@ -256,6 +256,14 @@ def finish(source, t, accel_dev, gyro_dev, report: ImportReport, *, mount=DEFAUL
         report.note(f"times start {t_min:+.3f} s from the recording's zero and have no "
                     f"absolute clock; all shifted by +{shift:.0f} s so that ROS stamps are >= 0")
 
+    for key, series in (("speed", speed), ("fix", fix)):
+        if series is not None and t.size and (series.t.max() < t.min() or
+                                              series.t.min() > t.max()):
+            lag = float(np.median(series.t) - np.median(t))
+            raise FormatError(f"{source}: the {key} stamps ({series.t.min():.1f} .. "
+                              f"{series.t.max():.1f} s) do not overlap the IMU's "
+                              f"({t.min():.1f} .. {t.max():.1f} s; {lag:+.0f} s apart): "
+                              "the streams are on different clocks")
     R = device_rotation(mount)
     acc = R.apply(np.asarray(accel_dev, float)) if len(t) else np.zeros((0, 3))
     gyr = None
@@ -264,17 +272,7 @@ def finish(source, t, accel_dev, gyro_dev, report: ImportReport, *, mount=DEFAUL
     rpy = np.degrees(R.as_euler("xyz"))
     report.note(f"device -> vehicle rotation: {mount if isinstance(mount, str) else 'rpy'} "
                 f"(roll {rpy[0]:.1f}, pitch {rpy[1]:.1f}, yaw {rpy[2]:.1f} deg)")
-    ok = np.all(np.isfinite(acc), axis=1)
-    if ok.any():
-        mag = float(np.median(np.linalg.norm(acc[ok], axis=1)))
-        z = float(np.median(acc[ok, 2]))
-        report.note(f"median |accel| {mag:.3f} m/s^2, median vehicle z {z:+.3f} m/s^2")
-        if not 0.75 * GRAVITY < mag < 1.25 * GRAVITY:
-            report.warn(f"median |accel| is {mag:.3f} m/s^2, not about g = {GRAVITY} m/s^2: "
-                        "wrong units (g instead of m/s^2?) or acceleration without gravity")
-        elif z < 0.5 * mag:
-            report.warn(f"gravity is not on +z of the vehicle (median z {z:+.2f} m/s^2): check "
-                        "the mount preset/rpy and the platform's sign convention")
+    check_gravity(acc, report)
     meta = {"source": source, "import_report": report, "time_offset_ns": int(time_offset_ns),
             "device_rotation_rpy_deg": tuple(float(v) for v in rpy)}
     meta.update(extra_meta or {})
@@ -283,6 +281,146 @@ def finish(source, t, accel_dev, gyro_dev, report: ImportReport, *, mount=DEFAUL
             meta[key] = series
             report.note(f"{key}: {series.describe()}")
     return make_imu_series(np.asarray(t, float), acc, gyr, None, frame_id, meta)
+
+
+#: Gravity further than this from vehicle +z after the mount is warned about (deg).
+LEVEL_TOLERANCE_DEG = 3.0
+
+
+def gravity_tilt(accel) -> dict | None:
+    """Where gravity lies in the vehicle frame: ``{"tilt_deg", "roll_deg", "pitch_deg",
+    "magnitude", "z"}`` from the median of the finite samples (None: no finite sample).
+
+    ``tilt_deg`` is the angle between the mean specific force and +z; ``roll_deg`` and
+    ``pitch_deg`` the rotations about x and y that would bring it there (REP-103 signs).
+    """
+    a = np.asarray(accel, float)
+    ok = np.all(np.isfinite(a), axis=1)
+    if not ok.any():
+        return None
+    m = np.median(a[ok], axis=0)
+    n = float(np.linalg.norm(m))
+    if n == 0:
+        return None
+    u = m / n
+    return {"tilt_deg": float(np.degrees(np.arccos(np.clip(u[2], -1, 1)))),
+            "roll_deg": float(np.degrees(np.arctan2(u[1], u[2]))),
+            "pitch_deg": float(np.degrees(np.arctan2(-u[0], np.hypot(u[1], u[2])))),
+            "magnitude": float(np.median(np.linalg.norm(a[ok], axis=1))), "z": float(m[2])}
+
+
+def check_gravity(accel, report: ImportReport, *, what: str = "after the mount") -> dict | None:
+    """Note gravity's direction in the vehicle frame; warn when it is not about +g on +z
+    (wrong units, acceleration without gravity, a tilted phone: ``--level``)."""
+    g = gravity_tilt(accel)
+    if g is None:
+        return None
+    mag, z = g["magnitude"], g["z"]
+    report.note(f"median |accel| {mag:.3f} m/s^2, median vehicle z {z:+.3f} m/s^2; gravity "
+                f"{g['tilt_deg']:.1f} deg from +z {what} (roll {g['roll_deg']:+.1f}, pitch "
+                f"{g['pitch_deg']:+.1f} deg)")
+    if not 0.75 * GRAVITY < mag < 1.25 * GRAVITY:
+        report.warn(f"median |accel| is {mag:.3f} m/s^2, not about g = {GRAVITY} m/s^2: "
+                    "wrong units (g instead of m/s^2?) or acceleration without gravity")
+    elif g["tilt_deg"] > LEVEL_TOLERANCE_DEG:
+        report.warn(f"gravity is {g['tilt_deg']:.0f} deg from +z {what} (vertical "
+                    f"{z:+.2f} of {mag:.2f} m/s^2): the phone is tilted in the car or the "
+                    "mount preset/rpy or the platform's sign is wrong; --level rotates it "
+                    "level from gravity")
+    return g
+
+
+def _cut(series, mask):
+    """A copy of a SpeedSeries / FixSeries / ImuSeries keeping the rows in ``mask``."""
+    import dataclasses
+
+    n = mask.size
+    kw = {}
+    for f in dataclasses.fields(series):
+        v = getattr(series, f.name)
+        if isinstance(v, np.ndarray) and v.shape[:1] == (n,):
+            v = v[mask]
+        kw[f.name] = v
+    return type(series)(**kw)
+
+
+def cut_window(imu, start: float | None = None, end: float | None = None):
+    """The samples from ``start`` to ``end`` s after the first IMU sample (a new series;
+    ``imu`` is not changed); its speed and fixes are cut to the same span.
+
+    Times keep their clock (nothing is shifted). Raises ValueError when the window is
+    empty or ``end <= start``; the import report says what was cut.
+    """
+    if start is None and end is None:
+        return imu
+    t0 = float(np.nanmin(imu.t))
+    a = t0 + (0.0 if start is None else float(start))
+    b = np.inf if end is None else t0 + float(end)
+    for name, v in (("--start", start), ("--end", end)):
+        if v is not None and not np.isfinite(v):
+            raise ValueError(f"{name} must be a finite number of seconds; got {v!r}")
+    if b <= a:
+        raise ValueError(f"--end ({end} s) must be after --start ({start or 0} s)")
+    m = (imu.t >= a) & (imu.t <= b)
+    if m.sum() < 2:
+        raise ValueError(f"the window {start or 0:g} .. {end if end is not None else 'end'} s "
+                         f"after the first IMU sample keeps {int(m.sum())} of {len(imu)} "
+                         f"samples (the recording spans {np.nanmax(imu.t) - t0:.2f} s)")
+    from ..bagio import make_imu_series
+
+    meta = dict(imu.meta)
+    for key in ("speed", "fix"):
+        x = meta.get(key)
+        if x is not None:
+            meta[key] = _cut(x, (x.t >= a) & (x.t <= b))
+            if not len(meta[key].t):
+                meta.pop(key)
+    out = make_imu_series(imu.t[m], None if imu.accel is None else imu.accel[m],
+                          None if imu.gyro is None else imu.gyro[m],
+                          None if imu.orientation is None else imu.orientation[m],
+                          imu.frame_id, meta)
+    rep = meta.get("import_report")
+    if rep is not None:
+        span = f"{start or 0:g} .. {'the end' if end is None else f'{end:g} s'}"
+        kept = [f"{int(m.sum())} of {len(imu)} IMU samples"]
+        kept += [f"{len(meta[k].t)} {k} samples" for k in ("speed", "fix") if k in meta]
+        rep.note(f"time window {span} after the first IMU sample: kept {', '.join(kept)}")
+    return out
+
+
+def level_from_gravity(imu):
+    """The series rotated so that gravity is on +z: the phone's tilt in the car removed.
+
+    Roll and pitch come from gravity by :func:`halfcar.estimation.mount.calibrate_mount`
+    (the one place for mount-from-gravity; forward kept on the vehicle x the mount gave).
+    Returns ``(new series, rotation)``; the import report says the rotation. Gravity
+    absorbs the road grade and the car's static pitch at the time: level means "as
+    parked", not "as built".
+    """
+    from ..bagio import make_imu_series
+    from ..estimation.mount import calibrate_mount
+    from ..imu import ImuSeries
+
+    # an accelerometer-only phone: calibrate_mount reads a gyro for its still test;
+    # zeros make that test the |accel| one alone (the rotation comes from gravity only)
+    gyro = imu.gyro if imu.gyro is not None else np.zeros_like(imu.accel)
+    cal = calibrate_mount(ImuSeries(imu.t, imu.accel, gyro, None, imu.frame_id), forward="x")
+    R = cal.rotation
+    rpy = np.degrees(R.as_euler("xyz"))
+    meta = dict(imu.meta)
+    meta["level_rotation_rpy_deg"] = tuple(float(v) for v in rpy)
+    out = make_imu_series(imu.t, R.apply(imu.accel),
+                          None if imu.gyro is None else R.apply(imu.gyro), None,
+                          imu.frame_id, meta)
+    rep = meta.get("import_report")
+    if rep is not None:
+        # the tilt warning said before the levelling no longer holds
+        rep.warnings = [w for w in rep.warnings if not w.startswith("gravity is ")]
+        rep.note(f"--level: rotated by roll {rpy[0]:+.2f}, pitch {rpy[1]:+.2f}, yaw "
+                 f"{rpy[2]:+.2f} deg (from gravity over {cal.n_still} still samples, "
+                 f"calibrate_mount)")
+        check_gravity(out.accel, rep, what="after --level")
+    return out, R
 
 
 def importers() -> dict:

@@ -22,6 +22,9 @@ Android's). Specific force here = ``-9.80665 * accelerometerAcceleration``
 
 Times: the sensor timestamps (s since reboot) are the sample times; they are
 put on the wall clock by the median of ``loggingTime - timestamp`` (reported).
+``loggingTime`` without a zone offset is local time: the zone is found from the
+GPS fixes' epoch ``locationTimestamp_since1970`` (whole quarter hours), so the
+IMU, speed and fixes share one clock.
 Without them, ``loggingTime`` is used. Location fixes are the distinct
 ``locationTimestamp_since1970`` rows.
 """
@@ -41,7 +44,14 @@ from . import (
     merge_streams,
     numeric_column,
 )
-from .tables import datetime_ns_column, parse_header, read_table, unit_factor
+from .tables import (
+    ZONE_STEP_S,
+    datetime_ns_column,
+    has_zone,
+    parse_header,
+    read_table,
+    unit_factor,
+)
 
 #: Core Motion's accelerations (g, z = -1 at rest screen up) -> specific force (m/s^2).
 IOS_SIGN = -1.0
@@ -107,6 +117,8 @@ def load(path, *, mount=DEFAULT_MOUNT, base: str = "accel", method: str = "linea
     wall = None
     if "loggingtime" in cols:
         wall = datetime_ns_column(df, cols["loggingtime"])
+        if not has_zone(df, cols["loggingtime"]):
+            wall = _zone_from_gps(df, cols, wall, report)
     acc = _xyz(df, cols, "accelerometeracceleration", "acceleration")
     if acc is not None:
         a_ns, a_stamp = _clock(df, cols, "accelerometertimestamp_sincereboot", wall, report,
@@ -150,6 +162,35 @@ def load(path, *, mount=DEFAULT_MOUNT, base: str = "accel", method: str = "linea
         speed, fix = _location(df, cols, offset, report)
     return finish("sensorlog", t, a * float(accel_scale), g, report, mount=mount,
                   time_offset_ns=offset, speed=speed, fix=fix, extra_meta={"platform": "ios"})
+
+
+def _zone_from_gps(df, cols, wall, report):
+    """``loggingTime`` without a zone is the phone's local time; the fixes'
+    ``locationTimestamp_since1970`` is true epoch. The zone is their difference on the rows
+    where a new fix appears, rounded to a quarter hour; without fixes the text is taken as
+    UTC (one clock in the file: the streams still agree, only the absolute time may be off).
+    """
+    c = cols.get("locationtimestamp_since1970")
+    ts = numeric_column(df, c) if c is not None else None
+    ok = None if ts is None else np.isfinite(ts) & (ts > 0)
+    if ts is None or not ok.any():
+        report.warn("loggingTime(txt) has no time zone and there is no GPS time to find it: "
+                    "taken as UTC (the absolute time may be off by the phone's zone)")
+        return wall
+    _, first = np.unique(ts[ok], return_index=True)
+    rows = np.flatnonzero(ok)[first]
+    diff = (wall[rows] - np.rint(ts[rows] * 1e9)) / 1e9  # local - UTC (+ the logging lag)
+    d = float(np.median(diff))
+    zone = ZONE_STEP_S * round(d / ZONE_STEP_S)
+    if abs(d - zone) > 60.0:
+        raise FormatError(f"{df.attrs['source']}: loggingTime(txt) has no time zone and lies "
+                          f"{d:+.1f} s from the GPS time locationTimestamp_since1970(s), not a "
+                          "whole quarter hour: the two clocks cannot be aligned")
+    hh, mm = divmod(abs(zone) // 60, 60)
+    report.note(f"loggingTime(txt) has no time zone: local time at UTC{'+' if zone >= 0 else '-'}"
+                f"{int(hh):02d}:{int(mm):02d} (from the GPS time, median lag "
+                f"{d - zone:+.3f} s); shifted by {-zone:+.0f} s onto UTC, the GPS clock")
+    return wall - np.int64(zone) * 10**9
 
 
 def _location(df, cols, offset, report):

@@ -314,6 +314,21 @@ def datetime_ns_column(df, column, fmt: str | None = None) -> np.ndarray:
     return vals.dt.as_unit("ns").astype("int64").to_numpy()
 
 
+def has_zone(df, column) -> bool:
+    """True when the datetime text of ``column`` carries a zone (``Z``, ``+01:00``, ``-0500``)
+    on every non-empty row: without one it is the phone's local time, not UTC."""
+    import re
+
+    raw = df[column].astype(str).str.strip()
+    raw = raw[raw != ""]
+    zone = re.compile(r"(Z|[+-]\d\d:?\d\d)$")
+    return bool(raw.size) and bool(raw.map(lambda x: bool(zone.search(x))).all())
+
+
+#: Time zones are whole quarters of an hour away from UTC (s).
+ZONE_STEP_S = 900
+
+
 def split_ns(ns: np.ndarray, offset_ns: int | None = None) -> tuple[np.ndarray, int]:
     """``(t seconds, offset ns)``: the offset is the earliest stamp's whole second, so that
     ``offset + round(t * 1e9)`` gives the stamps back exactly."""
