@@ -204,8 +204,12 @@ SENSORLOG_LOCATION = ["locationTimestamp_since1970(s)", "locationLatitude(WGS84)
 
 
 def sensorlog_csv(path, t, acc, gyr, *, epoch0=1765627200.25, reboot0=62608.0, location=None,
-                  log_delay=0.004, sep=",", accel="accelerometer"):
-    """A SensorLog CSV of device-frame ``acc`` (specific force, m/s^2) and ``gyr`` (rad/s)."""
+                  log_delay=0.004, sep=",", accel="accelerometer", tz="Europe/Berlin",
+                  zone=True):
+    """A SensorLog CSV of device-frame ``acc`` (specific force, m/s^2) and ``gyr`` (rad/s).
+
+    ``loggingTime`` is the wall clock in ``tz``, with its offset (``zone``) or, as some app
+    versions and re-exports write it, local time without one."""
     n = len(t)
     rng = np.random.default_rng(1)
     wall = epoch0 + t + log_delay + rng.uniform(0, 0.002, n)  # logged a little after sampling
@@ -223,8 +227,9 @@ def sensorlog_csv(path, t, acc, gyr, *, epoch0=1765627200.25, reboot0=62608.0, l
         loc["locationVerticalAccuracy(m)"][has] = np.asarray(location["vacc"])[k[has]]
         loc["locationHorizontalAccuracy(m)"][has] = np.asarray(location["hacc"])[k[has]]
     g_ios = -acc / G  # Core Motion: g units, opposite sign
-    cols = {"loggingTime(txt)": [pd.Timestamp(w, unit="s", tz="UTC").tz_convert("Europe/Berlin")
-                                 .isoformat(timespec="milliseconds") for w in wall],
+    local = [pd.Timestamp(w, unit="s", tz="UTC").tz_convert(tz) for w in wall]
+    cols = {"loggingTime(txt)": [(x if zone else x.tz_localize(None))
+                                 .isoformat(timespec="milliseconds") for x in local],
             "loggingSample(N)": np.arange(n),
             # epoch seconds with microseconds, as the app writes them
             SENSORLOG_LOCATION[0]: ["" if np.isnan(v) else f"{v:.6f}" for v in loc_t], **loc}

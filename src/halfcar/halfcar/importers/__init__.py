@@ -322,6 +322,10 @@ def check_gravity(accel, report: ImportReport, *, what: str = "after the mount")
     if not 0.75 * GRAVITY < mag < 1.25 * GRAVITY:
         report.warn(f"median |accel| is {mag:.3f} m/s^2, not about g = {GRAVITY} m/s^2: "
                     "wrong units (g instead of m/s^2?) or acceleration without gravity")
+    elif z < 0.5 * mag:
+        report.warn(f"gravity is not on +z of the vehicle (median z {z:+.2f} m/s^2, "
+                    f"{g['tilt_deg']:.0f} deg away): check the mount preset/rpy and the "
+                    "platform's sign convention")
     elif g["tilt_deg"] > LEVEL_TOLERANCE_DEG:
         report.warn(f"gravity is {g['tilt_deg']:.0f} deg from +z {what} (vertical "
                     f"{z:+.2f} of {mag:.2f} m/s^2): the phone is tilted in the car or the "
