@@ -77,12 +77,22 @@ def test_fit_and_estimate_on_a_bag_without_a_gyro(gyro_bags, tmp_path, capsys):
 def test_diagnose_and_lab_run_on_a_bag_without_a_gyro(gyro_bags, tmp_path, capsys):
     bag = gyro_bags["absent"]
     assert main(["diagnose", str(bag), "--scenario", str(SCENARIO), "--candidates",
-                 "braking_pitch", "--json", str(tmp_path / "d.json")]) == 0
+                 "braking_pitch", "--json", str(tmp_path / "d.json"),
+                 "--mcap", str(tmp_path / "d.mcap")]) == 0
     d = json.loads((tmp_path / "d.json").read_text())
     assert set(d["base"]["fit_percent"]) == {"accel_x", "accel_z"}
+    assert "no /estimate: the recording has no gyro" in capsys.readouterr().out
+    msgs, _ = _read_mcap(tmp_path / "d.mcap")
+    assert {"/measured", "/model", "/residual", "/imu"} <= set(msgs)
+    assert "/estimate" not in msgs and set(msgs["/measured"][0]) == {"timestamp", "accel_x",
+                                                                     "accel_z"}
     assert main(["lab", str(bag), "--scenario", str(SCENARIO), "--candidates",
-                 "braking_pitch", "--max-steps", "1", "--out", str(tmp_path / "lab")]) == 0
+                 "braking_pitch", "--max-steps", "1", "--out", str(tmp_path / "lab"),
+                 "--mcap", str(tmp_path / "l.mcap")]) == 0
     assert (tmp_path / "lab" / "vehicle.yaml").exists()
+    assert "final model: " in capsys.readouterr().out
+    msgs, _ = _read_mcap(tmp_path / "l.mcap")
+    assert {"/measured", "/model", "/residual"} <= set(msgs)
 
 
 # -- 400 Hz stamps with holes and jitter ----------------------------------------------------
@@ -273,25 +283,22 @@ def test_fit_trust_names_loose_parameters_values_on_a_bound_and_unexplained_chan
     assert fit_trust(res)["level"] == "ok"
 
 
-def test_fit_cli_ends_with_the_trust_line_of_a_drive_that_pins_nothing(tmp_path, capsys):
-    # 2 s of a drive that ends before the bump: nothing in it pins the dampers down
-    imu = read_imu(BAG)
-    keep = imu.t < imu.t[0] + 4.6
-    bag = tmp_path / "short"
-    write_imu_bag(bag, imu.slice(keep))
-    rc = main(["fit", str(bag), "--scenario", str(SCENARIO), "--params", "kfs,krs,bf,br",
+def test_fit_cli_ends_with_low_trust_when_the_model_cannot_follow_the_drive(tmp_path, capsys):
+    # the bundled drive was driven at 2.78 m/s; stated at 8 m/s the model (speed scale bounded
+    # to 0.8-1.25) cannot follow it: the fit converges, and says it is not to be believed
+    sc = tmp_path / "fast.yaml"
+    sc.write_text(SCENARIO.read_text().replace("speed: 2.7777777777777777", "speed: 8.0"))
+    rc = main(["fit", str(BAG), "--scenario", str(sc), "--params", "kfs,krs,bf,br",
                "--json", str(tmp_path / "f.json")])
-    out = capsys.readouterr().out
+    out = capsys.readouterr().out.strip().splitlines()
     d = json.loads((tmp_path / "f.json").read_text())
-    assert rc == 0
-    loose = [p["name"] for p in d["parameters"] if p["kind"] == "vehicle"
-             and not (p["rel_std_error"] is not None and p["rel_std_error"] <= 0.5)]
-    if loose:  # whatever the drive gives, what it does not pin is said, by name, last
-        assert d["trust"]["level"] == "low"
-        last = out.strip().splitlines()[-2]
-        assert last.startswith("LOW TRUST") and all(n in last for n in loose)
-    else:
-        assert d["trust"]["level"] == "ok" or d["trust"]["at_bound"] or d["trust"]["low_fit"]
+    assert rc == 0 and d["trust"]["level"] == "low"
+    last = next(ln for ln in reversed(out) if not ln.startswith("[fit]"))
+    assert last.startswith("LOW TRUST: the model explains little of the drive (fit % gyro_y")
+    assert "noise limit" in last
+    # the true speed: the same drive pins everything down
+    rc = main(["fit", str(BAG), "--scenario", str(SCENARIO), "--params", "kfs,krs,bf,br"])
+    assert rc == 0 and capsys.readouterr().out.strip().splitlines()[-1].startswith("trust: ")
 
 
 def test_compare_trust_flags_a_channel_the_model_misses_not_a_noisy_one():

@@ -298,11 +298,12 @@ def fit_trust(res) -> dict:
             if drives is not None and di < len(res.noise) and c in res.noise[di]:
                 lim = noise_limited_fit_percent(drives[di].channels[c], res.noise[di][c])
             if unexplained(f, lim):
-                low_fit.append((drives[di].name if drives else str(di), c, float(f)))
+                low_fit.append((drives[di].name if drives else str(di), c, float(f), lim))
     parts = []
     if low_fit:
         parts.append("the model explains little of the drive (fit % " + ", ".join(
-            f"{c} {f:.0f}" for _, c, f in low_fit) + f" < {LOW_FIT_PERCENT:.0f})")
+            f"{c} {f:.0f}" + (f" (noise limit {lim:.0f})" if math.isfinite(lim) else "")
+            for _, c, f, lim in low_fit) + f"; < {LOW_FIT_PERCENT:.0f})")
     if unpinned:
         parts.append("the drive does not pin down " + ", ".join(
             f"{n} (standard error " + ("undefined" if r is None else f"{100 * r:.0f} %") + ")"

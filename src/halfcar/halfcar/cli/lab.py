@@ -91,6 +91,7 @@ def run(args):
     for line in history_table(res):
         print(f"  {line}")
     print(f"  effects added: {', '.join(res.added) or 'none'} ({res.stop_reason})")
+    print(f"  final model: {res.final.result.trust()['statement']}")
     with out.stage(args.out, folder=True) as tmp:
         paths = write_lab_report(res, tmp, title=f"The lab loop: {', '.join(sources)}",
                                  extra={"sources": sources, "scenario": str(args.scenario)},
