@@ -257,13 +257,18 @@ def unexplained(fit, noise_limit) -> bool:
     return False
 
 
+#: A value within this share of its range (in the fit's coordinate) of a bound is on it: the
+#: trust-region solver stops just inside an active bound.
+AT_BOUND_SHARE = 5e-3
+
+
 def _at_bound(v, s) -> bool:
     # relative to the width in the fit's own coordinate (log parameters: a ratio)
     if s.transform == "log" and s.lower > 0 and v > 0:
         w = math.log(s.upper / s.lower)
-        return min(math.log(v / s.lower), math.log(s.upper / v)) <= 1e-3 * w
+        return min(math.log(v / s.lower), math.log(s.upper / v)) <= AT_BOUND_SHARE * w
     w = s.upper - s.lower
-    return min(v - s.lower, s.upper - v) <= 1e-3 * w
+    return min(v - s.lower, s.upper - v) <= AT_BOUND_SHARE * w
 
 
 def fit_trust(res) -> dict:

@@ -18,7 +18,6 @@ requirements.txt); the tests read the file back with its reader, not with this c
 from __future__ import annotations
 
 import json
-import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -87,17 +86,20 @@ def write_mcap(path, topics, *, offset_ns: int = 0, metadata: dict | None = None
                                     data=_schema(tp))
             cid = w.register_channel(topic=tp.name, message_encoding="json", schema_id=sid)
             ns = int(offset_ns) + np.rint(tp.t * 1e9).astype(np.int64)
-            names = list(tp.fields)
-            vals = np.column_stack([tp.fields[k] for k in names])
-            for i in range(tp.t.size):
-                records.append((int(ns[i]), cid, names, vals[i]))
+            # one JSON template per topic, filled row by row (json.dumps of a dict per sample
+            # is 3x slower); repr(float) is JSON's number, non-finite values become null
+            tmpl = '{"timestamp":{"sec":%d,"nsec":%d}' + "".join(
+                f',{json.dumps(k)}:%s' for k in tp.fields) + "}"
+            vals = np.column_stack([tp.fields[k] for k in tp.fields])
+            finite = np.isfinite(vals)
+            for i, (row, ok) in enumerate(zip(vals.tolist(), finite, strict=True)):
+                t_ns = int(ns[i])
+                cells = tuple(repr(v) if f else "null" for v, f in zip(row, ok, strict=True))
+                records.append((t_ns, cid, (tmpl % ((t_ns // 10**9, t_ns % 10**9) + cells))
+                                .encode()))
         records.sort(key=lambda r: (r[0], r[1]))
-        for ns, cid, names, row in records:
-            msg = {"timestamp": {"sec": ns // 10**9, "nsec": ns % 10**9}}
-            msg.update({k: (float(v) if math.isfinite(v) else None)
-                        for k, v in zip(names, row, strict=True)})
-            w.add_message(channel_id=cid, log_time=ns, publish_time=ns,
-                          data=json.dumps(msg).encode())
+        for t_ns, cid, data in records:
+            w.add_message(channel_id=cid, log_time=t_ns, publish_time=t_ns, data=data)
         if metadata:
             w.add_metadata("halfcar", {str(k): str(v) for k, v in metadata.items()})
         w.finish()

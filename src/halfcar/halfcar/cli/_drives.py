@@ -121,8 +121,9 @@ def topic_overlap_warnings(bag, imu) -> list[str]:
     (a stream on another clock: a speed hours away, a GPS in local time).
 
     Header stamps where the message has a header (``header.stamp`` leads the CDR of every
-    stamped message), else bag time; ``/truth`` topics included (they share the IMU's
-    stamps by construction, so one that does not is a broken bag).
+    stamped message), else bag time. ``/truth/*`` is left out: it is stamped with the IMU's
+    samples by construction (``estimate`` checks it where it uses it), and reading it
+    would double the cost of a long bag.
     """
     import numpy as np
 
@@ -135,7 +136,7 @@ def topic_overlap_warnings(bag, imu) -> list[str]:
     store = typestore()
     out = []
     for tp in info.topics:
-        if tp.name == imu_topic or tp.count == 0:
+        if tp.name == imu_topic or tp.count == 0 or tp.name.startswith("/truth/"):
             continue
         try:
             fields = store.fielddefs[tp.msgtype][1]
