@@ -167,7 +167,9 @@ def test_sensorlog_local_time_without_zone_is_put_on_the_gps_clock(tmp_path):
     assert spd.t.min() >= imu.t.min() - 1.0 and spd.t.max() <= imu.t.max() + 1.0
     abs_t = imu.meta["time_offset_ns"] / 1e9 + imu.t
     assert abs(abs_t[0] - 1765627200.25) < 0.01  # true UTC
-    assert any("UTC-05:00" in n for n in imu.meta["import_report"].lines)
+    lines = imu.meta["import_report"].lines
+    assert any("UTC-05:00" in n for n in lines)
+    assert "clock: UNIX epoch (UTC), first sample 2025-12-13 12:00:00 UTC" in lines
 
 
 def test_import_refuses_streams_on_different_clocks(tmp_path):

@@ -273,6 +273,15 @@ def finish(source, t, accel_dev, gyro_dev, report: ImportReport, *, mount=DEFAUL
     report.note(f"device -> vehicle rotation: {mount if isinstance(mount, str) else 'rpy'} "
                 f"(roll {rpy[0]:.1f}, pitch {rpy[1]:.1f}, yaw {rpy[2]:.1f} deg)")
     check_gravity(acc, report)
+    # the clock the stamps are on (every stream of the recording shares it, checked above)
+    if time_offset_ns >= EPOCH_2001_NS:
+        import datetime
+
+        start = datetime.datetime.fromtimestamp((time_offset_ns + t_min * 1e9) / 1e9,
+                                                datetime.UTC)
+        report.note(f"clock: UNIX epoch (UTC), first sample {start:%Y-%m-%d %H:%M:%S} UTC")
+    else:
+        report.note("clock: time since the recording's start (no absolute time in the file)")
     meta = {"source": source, "import_report": report, "time_offset_ns": int(time_offset_ns),
             "device_rotation_rpy_deg": tuple(float(v) for v in rpy)}
     meta.update(extra_meta or {})
@@ -283,6 +292,8 @@ def finish(source, t, accel_dev, gyro_dev, report: ImportReport, *, mount=DEFAUL
     return make_imu_series(np.asarray(t, float), acc, gyr, None, frame_id, meta)
 
 
+#: Stamps at or after 2001-09-09 (1e9 s) are UNIX epoch; smaller ones count from a start.
+EPOCH_2001_NS = 10**18
 #: Gravity further than this from vehicle +z after the mount is warned about (deg).
 LEVEL_TOLERANCE_DEG = 3.0
 
