@@ -349,6 +349,7 @@ def test_fit_events_skips_and_lists_the_events_that_do_not_align(capsys):
     bad = drive_from_imu(quiet, sc.speed, name="event 1")
     exp = _aligned_events(Experiment.from_scenario([bad, good], sc))
     assert [d.name for d in exp.drives] == ["event 0"] and "t_bump" in exp.nuisance[0]
+    assert not any(str(u).startswith("event 1:") for u in exp.used)
     out = capsys.readouterr().out
     assert "skipped event 1:" in out and "fitting 1 of 2 events" in out
 

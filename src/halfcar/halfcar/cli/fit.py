@@ -124,8 +124,10 @@ def _aligned_events(exp):
         _say(f"fitting {len(keep)} of {len(exp.drives)} events; skipped (do not align): "
              + ", ".join(n for n, _ in skipped))
     noise = tuple(exp.noise[i] for i in keep) if exp.noise else exp.noise
+    gone = tuple(f"{n}:" for n, _ in skipped)
+    used = type(exp.used)(u for u in exp.used if not str(u).startswith(gone))
     return replace(exp, drives=tuple(exp.drives[i] for i in keep), nuisance=tuple(nus),
-                   noise=noise)
+                   noise=noise, used=used)
 
 
 def alignment_records(res) -> list:
