@@ -411,3 +411,22 @@ def test_estimate_mcap_and_layout_name_topics_that_exist(tmp_path):
                          "/truth"}, p
         if topic in msgs:
             assert field in msgs[topic][0], p
+
+
+def test_write_mcap_orders_every_topic_on_one_clock_and_writes_nan_as_null(tmp_path):
+    from mcap.reader import make_reader
+
+    from halfcar.mcapview import Topic, write_mcap
+
+    off = 1765627200 * 10**9
+    a = Topic("/a", [0.0, 0.02, 0.04], {"x": [1.0, np.nan, 3.0]})
+    b = Topic("/b", [0.01, 0.03], {"y": [5.0, 6.0]}, units={"y": "m"})
+    p = write_mcap(tmp_path / "v.mcap", [a, b], offset_ns=off, metadata={"source": "test"})
+    with open(p, "rb") as f:
+        r = make_reader(f)
+        got = [(c.topic, m.log_time, json.loads(m.data)) for _, c, m in r.iter_messages()]
+        meta = {m.name: m.metadata for m in r.iter_metadata()}
+    assert [g[0] for g in got] == ["/a", "/b", "/a", "/b", "/a"]  # one clock, time order
+    assert [g[1] - off for g in got] == [0, 10**7, 2 * 10**7, 3 * 10**7, 4 * 10**7]
+    assert got[2][2]["x"] is None and got[4][2]["x"] == 3.0
+    assert meta["halfcar"]["source"] == "test"
