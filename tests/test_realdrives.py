@@ -13,8 +13,10 @@ import numpy as np
 import pytest
 from phone_samples import G, gps_track, phyphox_export, sensorlog_csv
 
-from halfcar.bagio import SpeedSeries, make_imu_series, read_imu, write_imu_bag
 from halfcar.cli import main
+from halfcar.io.bag_read import read_imu
+from halfcar.io.bag_write import write_imu_bag
+from halfcar.io.series import SpeedSeries, make_imu_series
 
 ROOT = Path(__file__).resolve().parents[1]
 BAG = ROOT / "bags" / "suv_bump_10kmh"
@@ -97,9 +99,9 @@ def test_diagnose_and_lab_run_on_a_bag_without_a_gyro(gyro_bags, tmp_path, capsy
 
 # -- 400 Hz stamps with holes and jitter ----------------------------------------------------
 def _imu_400hz(seed=3, duration=12.0):
-    from halfcar.alignment import simulate_drive
-    from halfcar.imu import ImuNoise
-    from halfcar.scenario import load_scenario
+    from halfcar.calibration.alignment import simulate_drive
+    from halfcar.io.scenario import load_scenario
+    from halfcar.sim.imu import ImuNoise
 
     sc = load_scenario(SCENARIO)
     imu = simulate_drive(sc.vehicle, sc.road, sc.speed, mount=sc.imu.mount, rate=400.0,
@@ -115,7 +117,7 @@ def _imu_400hz(seed=3, duration=12.0):
 
 
 def test_decimate_bridges_short_holes_and_drops_pieces_too_short_to_analyse():
-    from halfcar.resample import MIN_SEGMENT_S, decimate_imu
+    from halfcar.io.resample import MIN_SEGMENT_S, decimate_imu
 
     imu = _imu_400hz()
     res = decimate_imu(imu)
@@ -137,8 +139,8 @@ def test_decimate_bridges_short_holes_and_drops_pieces_too_short_to_analyse():
 
 
 def test_events_on_400hz_with_holes_jitter_and_a_zero_gyro_do_not_crash():
-    from halfcar.events import scan_events
-    from halfcar.scenario import load_scenario
+    from halfcar.analysis.events import scan_events
+    from halfcar.io.scenario import load_scenario
 
     sc = load_scenario(SCENARIO)
     scan = scan_events(_imu_400hz(), vehicle=sc.vehicle, scenario_speed=sc.speed)
@@ -155,7 +157,7 @@ def _device_signals(n=600, rate=100.0):
 
 
 def test_sensorlog_local_time_without_zone_is_put_on_the_gps_clock(tmp_path):
-    from halfcar.importers import sensorlog
+    from halfcar.io.importers import sensorlog
 
     t, acc, gyr = _device_signals()
     gps = gps_track(6.0)
@@ -173,7 +175,7 @@ def test_sensorlog_local_time_without_zone_is_put_on_the_gps_clock(tmp_path):
 
 
 def test_import_refuses_streams_on_different_clocks(tmp_path):
-    from halfcar.importers import FormatError, ImportReport, finish
+    from halfcar.io.importers import FormatError, ImportReport, finish
 
     t, acc, gyr = _device_signals()
     far = SpeedSeries(t + 18000.0, np.full(t.size, 10.0))
@@ -205,7 +207,7 @@ def test_import_window_is_relative_to_the_first_imu_sample(tmp_path, capsys):
     t0 = full.t[0] + full.meta["time_offset_ns"] / 1e9
     rel = imu.t + imu.meta["time_offset_ns"] / 1e9 - t0
     assert rel.min() >= 2.0 - 1e-9 and rel.max() <= 5.0 + 1e-9 and rel.max() - rel.min() > 2.9
-    from halfcar.bagio import read_speed
+    from halfcar.io.bag_read import read_speed
 
     sp = read_speed(tmp_path / "w")
     assert sp.t.min() >= imu.t.min() - 1e-9 and sp.t.max() <= imu.t.max() + 1e-9
@@ -249,7 +251,7 @@ def test_a_tilted_phone_is_warned_about_and_levelled_on_request(tmp_path, capsys
 
 # -- 4. trust stated with every result -------------------------------------------------------
 def test_peak_errors_of_negative_peaks_say_smaller_when_the_model_peak_is_smaller():
-    from halfcar.compare import peak_error_percent, peak_sentence
+    from halfcar.analysis.compare import peak_error_percent, peak_sentence
 
     s = peak_sentence("accel z", "m/s^2", -2.29, -4.13)
     assert "underestimates" in s and "45 % smaller" in s
@@ -259,14 +261,14 @@ def test_peak_errors_of_negative_peaks_say_smaller_when_the_model_peak_is_smalle
 
 
 def _spec(name, kind, lo, hi, transform="log"):
-    from halfcar.problem import ParamSpec
+    from halfcar.calibration.problem import ParamSpec
 
     return ParamSpec(name, kind, (lo * hi) ** 0.5 if transform == "log" else 0.0, lo, hi,
                      transform, unit="Hz" if name == "sensor_cutoff" else "N/m")
 
 
 def test_fit_trust_names_loose_parameters_values_on_a_bound_and_unexplained_channels():
-    from halfcar.fit import fit_trust
+    from halfcar.calibration.fit import fit_trust
 
     res = SimpleNamespace(
         specs=[_spec("kfs", "vehicle", 25e3, 4e5), _spec("bf", "vehicle", 1e3, 2e4),
@@ -304,7 +306,7 @@ def test_fit_cli_ends_with_low_trust_when_the_model_cannot_follow_the_drive(tmp_
 
 
 def test_compare_trust_flags_a_channel_the_model_misses_not_a_noisy_one():
-    from halfcar.compare import compare_trust
+    from halfcar.analysis.compare import compare_trust
 
     ch = {"accel_x": {"fit_percent": 30.0, "noise_limited_fit_percent": 25.0},
           "accel_z": {"fit_percent": 20.0, "noise_limited_fit_percent": 90.0}}
@@ -321,7 +323,7 @@ def test_compare_vehicle_after_fit_uses_the_fits_alignment(gyro_bags, tmp_path, 
     veh = tmp_path / "v.yaml"
     assert main(["fit", str(bag), "--scenario", str(SCENARIO), "--params", "kfs,bf",
                  "-o", str(veh)]) == 0
-    from halfcar.scenario import load_alignment
+    from halfcar.io.scenario import load_alignment
 
     (al,) = load_alignment(veh)
     capsys.readouterr()
@@ -334,10 +336,10 @@ def test_compare_vehicle_after_fit_uses_the_fits_alignment(gyro_bags, tmp_path, 
 
 
 def test_fit_events_skips_and_lists_the_events_that_do_not_align(capsys):
+    from halfcar.calibration.measured_drive import drive_from_imu
     from halfcar.cli.fit import _aligned_events
-    from halfcar.experiment import Experiment
-    from halfcar.measured import drive_from_imu
-    from halfcar.scenario import load_scenario
+    from halfcar.io.scenario import load_scenario
+    from halfcar.loop.experiment import Experiment
 
     sc = load_scenario(SCENARIO)
     imu = read_imu(BAG)
@@ -416,7 +418,7 @@ def test_estimate_mcap_and_layout_name_topics_that_exist(tmp_path):
 def test_write_mcap_orders_every_topic_on_one_clock_and_writes_nan_as_null(tmp_path):
     from mcap.reader import make_reader
 
-    from halfcar.mcapview import Topic, write_mcap
+    from halfcar.reports.mcapview import Topic, write_mcap
 
     off = 1765627200 * 10**9
     a = Topic("/a", [0.0, 0.02, 0.04], {"x": [1.0, np.nan, 3.0]})

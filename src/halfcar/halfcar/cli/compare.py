@@ -4,8 +4,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from . import UserError
-from ._drives import (
+from halfcar.cli import UserError
+from halfcar.cli._drives import (
     add_drive_arguments,
     add_mcap_argument,
     check_outputs,
@@ -33,7 +33,7 @@ def _fitted_alignment(exp, vehicle_file):
     samples in the vehicle file's ``alignment:``), else as it is (aligned by compare)."""
     from dataclasses import replace
 
-    from ..scenario import load_alignment
+    from halfcar.io.scenario import load_alignment
 
     d = exp.drives[0]
     for a in load_alignment(vehicle_file):
@@ -47,9 +47,9 @@ def _fitted_alignment(exp, vehicle_file):
 
 
 def run(args):
-    from ..compare import write_report
-    from ..effects_loader import build_effects
-    from ..scenario import load_calibrated_effects, load_scenario, load_vehicle_yaml
+    from halfcar.analysis.compare import write_report
+    from halfcar.effects.loader import build_effects
+    from halfcar.io.scenario import load_calibrated_effects, load_scenario, load_vehicle_yaml
 
     scenario = load_scenario(args.scenario)
     inputs = [args.scenario, args.vehicle, *scenario.effect_files,
@@ -69,7 +69,7 @@ def run(args):
     drives, sources = load_drives(args, scenario, effects)
     for note in scenario.notes():
         _say(note)
-    from ..experiment import Experiment
+    from halfcar.loop.experiment import Experiment
 
     if len(drives) > 1:
         raise UserError(f"compare takes one drive; {len(drives)} events were chosen: give "

@@ -48,10 +48,11 @@ def _say(msg):
 def run(args) -> int:
     import numpy as np
 
-    from ..bagio import BagError, bag_info, read_imu, read_truth
-    from ..estimation import EstimatorConfig, ModelFilterConfig, make_estimator
-    from ..outputs import claim_for_run
-    from . import UserError
+    from halfcar.cli import UserError
+    from halfcar.common.outputs import claim_for_run
+    from halfcar.estimation import EstimatorConfig, ModelFilterConfig, make_estimator
+    from halfcar.io.bag_format import BagError
+    from halfcar.io.bag_read import bag_info, read_imu, read_truth
 
     if not args.bag.exists():
         raise FileNotFoundError(f"bag {args.bag} does not exist")
@@ -66,8 +67,8 @@ def run(args) -> int:
 
     vehicle, speed, mount, position, rough = None, None, None, None, False
     if args.scenario is not None:
-        from ..road import ISO8608Road
-        from ..scenario import load_scenario
+        from halfcar.io.scenario import load_scenario
+        from halfcar.roads.profiles import ISO8608Road
 
         sc = load_scenario(args.scenario)
         vehicle, speed = sc.vehicle, sc.speed
@@ -79,8 +80,8 @@ def run(args) -> int:
     imu = read_imu(args.bag, args.topic)
     if len(imu) < 2:
         raise UserError(f"{args.bag}: the Imu topic has {len(imu)} message(s); need at least 2")
-    from ..events import has_gyro
-    from ._drives import warn_topic_overlap
+    from halfcar.analysis.events import has_gyro
+    from halfcar.cli._drives import warn_topic_overlap
 
     warn_topic_overlap(args.bag, imu, _say)
     # absent (REP-145 covariance -1), all NaN or zero-filled: no angular velocity to integrate
@@ -94,7 +95,7 @@ def run(args) -> int:
     rate = imu.rate
     phone = rate < 50
     if args.filter == "model":
-        from ..estimation.model_filter import ROUGH_ROAD
+        from halfcar.estimation.model_filter import ROUGH_ROAD
 
         base = ModelFilterConfig() if phone else ModelFilterConfig.for_imu()
         cfg = ModelFilterConfig(**{**base.__dict__, **(ROUGH_ROAD if rough else {}),
@@ -137,7 +138,7 @@ def run(args) -> int:
         frame.to_csv(tmp, index=False, float_format="%.9g")
     _say(f"wrote {out} ({len(frame)} rows, {len(frame.columns)} columns)")
     if args.mcap is not None:
-        from ..mcapview import Topic, estimate_topic, imu_topic, write_mcap
+        from halfcar.reports.mcapview import Topic, estimate_topic, imu_topic, write_mcap
 
         topics = [imu_topic(imu), estimate_topic(imu.t, frame.drop(columns=["t_s"]))]
         if truth is not None:

@@ -13,14 +13,14 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from ..bagio import FIX_TOPIC, SPEED_TOPIC, STORAGES
+from halfcar.io.bag_format import FIX_TOPIC, SPEED_TOPIC, STORAGES
 
 FORMATS = ("phyphox", "sensor-logger", "sensorlog", "androsensor", "matlab-mobile")
 _GYRO_FILE = ("matlab-mobile", "phyphox")
 
 
 def register(sub):
-    from ..importers import DEFAULT_MOUNT, MOUNT_PRESETS
+    from halfcar.io.importers import DEFAULT_MOUNT, MOUNT_PRESETS
 
     p = sub.add_parser("import", help="convert a phone IMU log to a rosbag2 (vehicle frame)")
     p.add_argument("format", choices=FORMATS)
@@ -70,7 +70,7 @@ def register(sub):
 
 
 def load(args):
-    from ..importers import importers
+    from halfcar.io.importers import importers
 
     kwargs = {"mount": args.mount, "base": args.base, "method": args.method,
               "accel_scale": args.accel_scale}
@@ -92,12 +92,12 @@ def load(args):
 
 
 def run(args):
-    from ..bagio import write_imu_bag
-    from ..outputs import claim_for_run
+    from halfcar.common.outputs import claim_for_run
+    from halfcar.io.bag_write import write_imu_bag
 
     # checked before reading: never over (or around) the phone log, existing only with --force
     out = claim_for_run([args.output], [args.file, args.gyro], args.force)
-    from ..importers import cut_window, level_from_gravity
+    from halfcar.io.importers import cut_window
 
     imu = cut_window(load(args), args.start, args.end)
     if args.level:
@@ -121,3 +121,44 @@ def run(args):
         what.append(f"{len(extra[args.fix_topic])} sensor_msgs/NavSatFix on {args.fix_topic}")
     print(f"wrote {args.output}: " + "; ".join(what))
     return 0
+
+
+def level_from_gravity(imu):
+    """The series rotated so that gravity is on +z: the phone's tilt in the car removed.
+
+    Here, in the front end, because it joins the importers (files) and the estimator's mount
+    calibration, two packages of one layer that do not import each other.
+
+    Roll and pitch come from gravity by :func:`halfcar.estimation.mount.calibrate_mount`
+    (the one place for mount-from-gravity; forward kept on the vehicle x the mount gave).
+    Returns ``(new series, rotation)``; the import report says the rotation. Gravity
+    absorbs the road grade and the car's static pitch at the time: level means "as
+    parked", not "as built".
+    """
+    import numpy as np
+
+    from halfcar.estimation.mount import calibrate_mount
+    from halfcar.io.importers import check_gravity
+    from halfcar.io.series import make_imu_series
+    from halfcar.sim.imu import ImuSeries
+
+    # an accelerometer-only phone: calibrate_mount reads a gyro for its still test;
+    # zeros make that test the |accel| one alone (the rotation comes from gravity only)
+    gyro = imu.gyro if imu.gyro is not None else np.zeros_like(imu.accel)
+    cal = calibrate_mount(ImuSeries(imu.t, imu.accel, gyro, None, imu.frame_id), forward="x")
+    R = cal.rotation
+    rpy = np.degrees(R.as_euler("xyz"))
+    meta = dict(imu.meta)
+    meta["level_rotation_rpy_deg"] = tuple(float(v) for v in rpy)
+    out = make_imu_series(imu.t, R.apply(imu.accel),
+                          None if imu.gyro is None else R.apply(imu.gyro), None,
+                          imu.frame_id, meta)
+    rep = meta.get("import_report")
+    if rep is not None:
+        # the tilt warning said before the levelling no longer holds
+        rep.warnings = [w for w in rep.warnings if not w.startswith("gravity is ")]
+        rep.note(f"--level: rotated by roll {rpy[0]:+.2f}, pitch {rpy[1]:+.2f}, yaw "
+                 f"{rpy[2]:+.2f} deg (from gravity over {cal.n_still} still samples, "
+                 f"calibrate_mount)")
+        check_gravity(out.accel, rep, what="after --level")
+    return out, R
