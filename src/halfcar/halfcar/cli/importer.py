@@ -48,6 +48,16 @@ def register(sub):
                    help="interpolation of the other stream (default linear)")
     p.add_argument("--accel-scale", type=float, default=1.0,
                    help="extra factor on the acceleration, e.g. -9.80665 for raw iOS g values")
+    p.add_argument("--start", type=float, default=None, metavar="S",
+                   help="keep samples from S seconds after the first IMU sample (the cut is "
+                        "relative to the first IMU sample, not the wall clock; speed and GPS "
+                        "are cut to the same span)")
+    p.add_argument("--end", type=float, default=None, metavar="S",
+                   help="keep samples up to S seconds after the first IMU sample")
+    p.add_argument("--level", action="store_true",
+                   help="rotate the samples so that gravity is on +z (the phone's tilt in the "
+                        "car, from gravity; reported): without it the tilt is only reported, "
+                        "with a warning when it exceeds a few degrees")
     p.add_argument("--topic", default="/imu")
     p.add_argument("--speed-topic", default=SPEED_TOPIC,
                    help="geometry_msgs/TwistStamped speed topic (default %(default)s)")
@@ -87,7 +97,11 @@ def run(args):
 
     # checked before reading: never over (or around) the phone log, existing only with --force
     out = claim_for_run([args.output], [args.file, args.gyro], args.force)
-    imu = load(args)
+    from halfcar.io.importers import cut_window
+
+    imu = cut_window(load(args), args.start, args.end)
+    if args.level:
+        imu, _ = level_from_gravity(imu)
     imu.frame_id = args.frame_id
     print(imu.meta["import_report"])
     extra = {}
@@ -107,3 +121,40 @@ def run(args):
         what.append(f"{len(extra[args.fix_topic])} sensor_msgs/NavSatFix on {args.fix_topic}")
     print(f"wrote {args.output}: " + "; ".join(what))
     return 0
+
+
+def level_from_gravity(imu):
+    """The series rotated so that gravity is on +z: the phone's tilt in the car removed.
+
+    Here, in the front end, because it joins the importers (files) and the estimator's mount
+    calibration, two packages of one layer that do not import each other.
+
+    Roll and pitch come from gravity by :func:`halfcar.estimation.mount.calibrate_mount`
+    (the one place for mount-from-gravity; forward kept on the vehicle x the mount gave).
+    Returns ``(new series, rotation)``; the import report says the rotation. Gravity
+    absorbs the road grade and the car's static pitch at the time: level means "as
+    parked", not "as built".
+    """
+    import numpy as np
+
+    from halfcar.estimation.mount import calibrate_mount
+    from halfcar.io.importers import check_gravity
+    from halfcar.io.series import make_imu_series
+
+    cal = calibrate_mount(imu, forward="x")  # an accelerometer-only phone: gravity alone
+    R = cal.rotation
+    rpy = np.degrees(R.as_euler("xyz"))
+    meta = dict(imu.meta)
+    meta["level_rotation_rpy_deg"] = tuple(float(v) for v in rpy)
+    out = make_imu_series(imu.t, R.apply(imu.accel),
+                          None if imu.gyro is None else R.apply(imu.gyro), None,
+                          imu.frame_id, meta)
+    rep = meta.get("import_report")
+    if rep is not None:
+        # the tilt warning said before the levelling no longer holds
+        rep.warnings = [w for w in rep.warnings if not w.startswith("gravity is ")]
+        rep.note(f"--level: rotated by roll {rpy[0]:+.2f}, pitch {rpy[1]:+.2f}, yaw "
+                 f"{rpy[2]:+.2f} deg (from gravity over {cal.n_still} still samples, "
+                 f"calibrate_mount)")
+        check_gravity(out.accel, rep, what="after --level")
+    return out, R

@@ -10,7 +10,13 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from halfcar.cli._drives import add_drive_arguments, check_outputs, load_drives
+from halfcar.cli._drives import (
+    add_drive_arguments,
+    add_mcap_argument,
+    check_outputs,
+    load_drives,
+    write_mcap_view,
+)
 
 
 def register(sub):
@@ -34,6 +40,7 @@ def register(sub):
                    help="ask at each step: accept the suggestion, name another effect, or stop")
     p.add_argument("--refit", type=int, default=2,
                    help="screened candidates refitted fully per diagnosis (default 2)")
+    add_mcap_argument(p)
     p.set_defaults(func=run)
 
 
@@ -53,7 +60,7 @@ def run(args):
     scenario = load_scenario(args.scenario)
     inputs = [args.scenario, *scenario.effect_files, *args.effect_file,
               *([args.bags] if args.bags else [])]
-    out = check_outputs([args.out], inputs, args.force)
+    out = check_outputs([args.out, args.mcap], inputs, args.force)
     # one namespace: the scenario's effect_files and --effect-file, loaded before any name
     # on the command line is read
     user = load_namespace(scenario, args.effect_file)
@@ -87,6 +94,7 @@ def run(args):
     for r in res.rejected:
         print(f"  not added: {r.added} (step {r.index}) made the model worse: {r.reason}")
     print(f"  effects added: {', '.join(res.added) or 'none'} ({res.stop_reason})")
+    print(f"  final model: {res.final.result.trust()['statement']}")
     with out.stage(args.out, folder=True) as tmp:
         paths = write_lab_report(res, tmp, title=f"The lab loop: {', '.join(sources)}",
                                  extra={"sources": sources, "scenario": str(args.scenario)},
@@ -95,4 +103,10 @@ def run(args):
                                  f"found: {', '.join(res.added) or 'none'}", force=True)
     names = [paths["markdown"], paths["html"], paths["json"], paths["vehicle"]]
     _say("wrote " + ", ".join(str(args.out / Path(p).name) for p in names if p))
+    if args.mcap is not None:
+        # the final model as /model, /residual; every step's under /step<i>/
+        views = [("", res.final.experiment.compare())]
+        views += [(f"/step{s.index}", s.experiment.compare()) for s in res.steps[:-1]
+                  if s.experiment is not None]
+        write_mcap_view(args, out, views, None if args.sim else args.bags, scenario, _say)
     return 0
