@@ -189,7 +189,7 @@ def test_user_effect_file_named_in_a_scenario_is_fitted_back(tmp_path):
         {"vehicle": {}, "speed": 1.27, "road": {"type": "bump", "height": 0.04, "width": 0.4},
          "effects": [{"name": "scenario_helper_spring", "values": {"k_h": 4e4}}],
          "effect_files": ["helper.py"]}, source="drive.yaml", base_dir=tmp_path)
-    truth = build_effects(scenario)
+    truth = build_effects(scenario, allow_effect_files=True)  # code files run only opted in
     assert truth[0].name == "scenario_helper_spring" and truth[0].values["k_h"] == 4e4
     imu = simulate_drive(VehicleParams(), ParabolicBump(), 1.27, truth, noise=PHONE_NOISE,
                          duration=5.0, t_bump=1.5, rate=10.0, seed=3)

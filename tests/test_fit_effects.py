@@ -71,7 +71,8 @@ def test_effect_parameter_is_recovered(name):
     assert abs(res.estimates["t_bump[0]"] - 1.0) < 0.02
 
 
-def test_user_effect_file_from_the_scenario_is_loaded_and_fitted(tmp_path):
+def test_user_effect_file_from_the_scenario_is_loaded_and_fitted(tmp_path, monkeypatch):
+    monkeypatch.setenv("HALFCAR_ALLOW_EFFECT_FILES", "1")  # our own file: trusted (issue 22)
     from halfcar.effects_loader import build_effects
     from halfcar.experiment import Experiment
     from halfcar.scenario import scenario_from_dict

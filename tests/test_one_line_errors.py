@@ -83,7 +83,7 @@ def test_output_under_a_file_is_one_line_before_any_work(tmp_path, capsys):
     f = tmp_path / "file"
     f.write_text("x")
     t0 = time.perf_counter()
-    assert main(["lab", "--sim", "--scenario", str(SCENARIO), "--out", str(f / "sub")]) == 1
+    assert main(["lab", "--sim", "--scenario", str(SCENARIO), "--out", str(f / "sub")]) == 2
     assert time.perf_counter() - t0 < 10  # refused at the start, not after the fit
     err = capsys.readouterr().err
     _one_line(err)
@@ -99,7 +99,7 @@ def test_disk_full_is_one_line_and_leaves_no_partial(tmp_path, capsys, monkeypat
 
     monkeypatch.setattr(sim, "write_csv", full)
     csv = tmp_path / "p.csv"
-    assert main(["simulate", "--csv", str(csv)]) == 1
+    assert main(["simulate", "--csv", str(csv)]) == 2
     err = capsys.readouterr().err
     _one_line(err)
     assert "no space left on the device" in err
@@ -113,7 +113,7 @@ def test_permission_denied_is_one_line(tmp_path, capsys, monkeypatch):
         raise PermissionError(errno.EACCES, "Permission denied", str(path))
 
     monkeypatch.setattr(sim, "write_csv", denied)
-    assert main(["simulate", "--csv", str(tmp_path / "p.csv")]) == 1
+    assert main(["simulate", "--csv", str(tmp_path / "p.csv")]) == 2
     err = capsys.readouterr().err
     _one_line(err)
     assert "permission denied" in err

@@ -3,11 +3,46 @@
 The effect library (:mod:`halfcar.effects`) owns the :class:`Effect` base
 class, its registry and the loading of user files; this module only resolves a
 scenario's entries and puts the scenario's file and entry into every message.
+
+**Trust boundary.** A scenario's ``effect_files`` are Python files: loading them *runs their
+code* with the user's rights. A scenario is data someone may send you, so its code files load
+only when the user opted in: ``--allow-effect-files`` on the command line, the environment
+variable ``HALFCAR_ALLOW_EFFECT_FILES=1``, or ``allow_effect_files=True`` in Python. Otherwise
+:func:`build_effects` refuses with one line naming the scenario and its files, before any of
+them runs. (A ``--effect-file`` given on the command line is the user's own choice and loads.)
 """
 
 from __future__ import annotations
 
+import os
+
 from . import effects as lib
+
+#: Environment variable that opts in to running a scenario's ``effect_files`` ("1"/"yes").
+ALLOW_ENV = "HALFCAR_ALLOW_EFFECT_FILES"
+_allowed = False
+
+
+def allow_effect_files(allow: bool = True) -> None:
+    """Opt this process in (or out) to loading scenarios' ``effect_files`` (the CLI flag)."""
+    global _allowed
+    _allowed = bool(allow)
+
+
+def effect_files_allowed() -> bool:
+    """Whether a scenario's ``effect_files`` may be run (flag or :data:`ALLOW_ENV`)."""
+    return _allowed or os.environ.get(ALLOW_ENV, "").strip().lower() in ("1", "yes", "true")
+
+
+def check_effect_files(scenario, allow: bool | None = None) -> None:
+    """Refuse a scenario that names code files unless the user opted in (see module doc)."""
+    files = tuple(getattr(scenario, "effect_files", ()) or ())
+    if not files or (effect_files_allowed() if allow is None else allow):
+        return
+    raise ValueError(f"{scenario.source}: effect_files names Python code "
+                     f"({', '.join(str(f) for f in files)}) that would run with your rights; "
+                     "not loading it: if you trust it, pass --allow-effect-files (or set "
+                     f"{ALLOW_ENV}=1)")
 
 
 def available_effects(effect_files=()) -> dict:
@@ -17,12 +52,15 @@ def available_effects(effect_files=()) -> dict:
     return {name: lib.effect_class(name) for name in lib.available_effects()}
 
 
-def build_effects(scenario) -> list:
+def build_effects(scenario, *, allow_effect_files: bool | None = None) -> list:
     """Effect instances for a scenario's ``effects:`` list.
 
-    ``effect_files`` are always loaded (registered), also without ``effects:``: their effects
-    are then diagnosis candidates, not part of the model (``Scenario.notes`` says so).
+    ``effect_files`` are loaded (registered) when allowed (``allow_effect_files``, default: the
+    process's opt-in, :func:`effect_files_allowed`), also without ``effects:``: their effects
+    are then diagnosis candidates, not part of the model (``Scenario.notes`` says so). Not
+    allowed: ValueError naming the scenario and the files, before any of them runs.
     """
+    check_effect_files(scenario, allow_effect_files)
     try:
         known = available_effects(scenario.effect_files)
     except lib.EffectError as exc:

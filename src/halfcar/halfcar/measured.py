@@ -190,6 +190,46 @@ class Drive:
         return {c: m for c, m in self.noise_model.items() if c in channels} or None
 
 
+#: Largest magnitude a real IMU reports (SI): far beyond any phone's or vehicle IMU's range
+#: (phones saturate at 16 g = 157 m/s^2 and 2000 deg/s = 35 rad/s), far below 1e30. A value
+#: beyond it is a broken log or a unit error, and would only make the solvers fail obscurely.
+PLAUSIBLE_LIMIT = {"accel": 2000.0, "gyro": 200.0}
+_UNITS = {"accel": "m/s^2", "gyro": "rad/s"}
+
+
+def check_imu_values(imu: ImuSeries, source: str | None = None, *, need=("accel", "gyro"),
+                     refuse_all_nan: bool = True) -> None:
+    """Refuse an IMU series that no estimate can come from, naming the channel and the value.
+
+    A channel in ``need`` (present: not None) is refused when it is not finite in every sample
+    (all NaN: nothing to estimate from) or when a finite sample exceeds
+    :data:`PLAUSIBLE_LIMIT` (1e30 m/s^2 is not a measurement). Partly missing data is not
+    refused here: the tools drop and count non-finite samples. ``refuse_all_nan=False``
+    checks the magnitudes only (a fit leaves an all-NaN channel out as absent).
+    """
+    src = source or imu.meta.get("path") or "the IMU series"
+    topic = imu.meta.get("topic")
+    where = f"{src}" + (f" {topic}" if topic else "")
+    for name in need:
+        v = getattr(imu, name, None)
+        if v is None:
+            continue
+        v = np.asarray(v, float)
+        for k, axis in enumerate("xyz"):
+            col = v[:, k]
+            finite = np.isfinite(col)
+            if refuse_all_nan and col.size and not finite.any():
+                raise ValueError(f"{where}: {name} {axis} is not finite (NaN/inf) in all "
+                                 f"{col.size} samples; nothing to estimate from")
+            big = finite & (np.abs(col) > PLAUSIBLE_LIMIT[name])
+            if big.any():
+                i = int(np.flatnonzero(big)[0])
+                raise ValueError(f"{where}: {name} {axis} = {col[i]:.6g} {_UNITS[name]} at "
+                                 f"sample {i} (t = {imu.t[i]:.6g} s) is beyond any IMU's "
+                                 f"range (|{name}| <= {PLAUSIBLE_LIMIT[name]:g} {_UNITS[name]}; "
+                                 f"{int(big.sum())} such samples): a broken log or a unit error")
+
+
 def drive_from_imu(imu: ImuSeries, speed: float, *, name: str = "drive",
                    channels=IMU_CHANNELS, noise: dict | None = None) -> Drive:
     """A :class:`Drive` of raw IMU channels from an :class:`~halfcar.imu.ImuSeries`.
@@ -201,6 +241,10 @@ def drive_from_imu(imu: ImuSeries, speed: float, *, name: str = "drive",
     """
     if len(imu) < 10:
         raise FitError(f"drive {name!r}: the IMU series has only {len(imu)} samples")
+    try:  # absurd values are refused; all-NaN channels are left out below (absent)
+        check_imu_values(imu, refuse_all_nan=False)
+    except ValueError as exc:
+        raise FitError(str(exc)) from None
     idx = {"accel_x": ("accel", 0), "accel_z": ("accel", 2), "gyro_y": ("gyro", 1)}
     bad = [c for c in channels if c not in idx]
     if bad:

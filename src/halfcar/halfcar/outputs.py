@@ -10,6 +10,10 @@ Every ``halfcar`` command that writes a file, a folder or a bag goes through :fu
 * **Whole or absent.** :meth:`Claim.stage` hands out a temporary sibling (``.NAME.partial-PID``)
   and renames it into place only when the block ends without an error; an interrupted or failed
   run leaves the old output (or nothing) and removes its partial.
+* **Tidy after a kill.** A run that was killed (SIGKILL, OOM, power cut) leaves its
+  ``.NAME.partial-PID`` behind; the next run on the same output removes it, but only when process
+  PID is gone. A ``.NAME.old-PID`` (the previous output, moved aside for the swap) is put back
+  when the kill came before the new output was in place, and removed when it came after.
 * **One writer.** A lock (``flock`` on ``.NAME.lock`` beside the output) is held from the check
   to the rename: a second concurrent run on the same output is refused, not interleaved.
 * **Only what we wrote is replaced.** ``--force`` replaces a file, an empty folder, a rosbag2
@@ -74,6 +78,24 @@ def _replaceable(path: Path) -> str | None:
                 f"{MARKER} in it); refusing to replace it even with --force: choose another "
                 "output or remove it yourself")
     return f"{path} exists and is neither a file nor a folder"
+
+
+def _write_failure(exc: BaseException, box: Path) -> str | None:
+    """What went wrong writing into ``box`` in the user's words, or None if ``exc`` is not a
+    write failure there (a full disk, a quota, an I/O error; sqlite's own words for them)."""
+    if type(exc).__module__ == "sqlite3" and isinstance(exc, Exception):
+        text = str(exc)
+        if any(k in text for k in ("full", "I/O", "readonly", "unable to open")):
+            return f"the database writer said: {text}"
+        return None
+    words = {errno.ENOSPC: "no space left on the device", errno.EDQUOT: "disk quota exceeded",
+             errno.EIO: "input/output error", errno.EROFS: "read-only file system",
+             errno.EFBIG: "file too large"}
+    if isinstance(exc, OSError) and exc.errno in words:
+        where = [f for f in (exc.filename, exc.filename2) if f is not None]
+        if not where or any(_inside(_resolved(f), _resolved(box)) for f in where):
+            return words[exc.errno]
+    return None
 
 
 def is_stream(path) -> bool:
@@ -151,6 +173,47 @@ def _lock(path: Path):
         os.close(fd)
 
 
+def _pid_alive(pid: int) -> bool:
+    """Process ``pid`` exists (ours or another user's)."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def sweep_stale(path) -> list[Path]:
+    """Tidy what killed runs left beside ``path``; returns what was removed or restored.
+
+    ``.NAME.partial-PID`` folders of processes that are gone are removed (a live PID's is left
+    alone: that run may still be writing). A ``.NAME.old-PID`` is the previous output a swap
+    moved aside: it is renamed back when ``path`` is missing (the run died mid-swap, so the old
+    output is all there is), and removed when ``path`` is in place. Call it under the lock.
+    """
+    import re
+
+    path = Path(path)
+    done = []
+    pat = re.compile(rf"^\.{re.escape(path.name)}\.(partial|old)-(\d+)$")
+    try:
+        siblings = sorted(path.parent.iterdir())
+    except OSError:
+        return done
+    for s in siblings:
+        m = pat.match(s.name)
+        if not m or int(m.group(2)) == os.getpid() or _pid_alive(int(m.group(2))):
+            continue
+        with contextlib.suppress(OSError):
+            if m.group(1) == "old" and not (path.exists() or path.is_symlink()):
+                os.rename(s, path)
+            else:
+                _remove(s)
+            done.append(s)
+    return done
+
+
 class Claim:
     """Checked, locked outputs of one command run (see :func:`claim`)."""
 
@@ -177,6 +240,7 @@ class Claim:
                     continue
                 o.parent.mkdir(parents=True, exist_ok=True)
                 self._locks.append(_lock(o))
+                sweep_stale(o)
             for o in self.outputs:  # checked again under the lock
                 check_output(o, self.inputs, self.force)
         except BaseException:
@@ -229,9 +293,14 @@ class Claim:
                                       "this folder\n")
         try:
             yield tmp
-        except BaseException:
+        except BaseException as exc:
             with contextlib.suppress(OSError):
                 _remove(box)
+            why = _write_failure(exc, box)
+            if why is not None:
+                raise OutputError(f"{path}: could not be written ({why}); "
+                                  + ("the old output is kept as it was" if path.exists()
+                                     else "nothing was left behind")) from None
             raise
         if not (tmp.exists() or tmp.is_symlink()):
             raise OutputError(f"{path}: nothing was written")

@@ -223,10 +223,33 @@ class _Ctx:
         return tuple(self.string(v, f"{key}[{i}]") for i, v in enumerate(value))
 
 
+#: Largest scenario / vehicle YAML read (bytes): checked before parsing, as a YAML parse takes
+#: ~60x its size in memory (a 29 MB file took 1.9 GB). ``HALFCAR_MAX_YAML_BYTES`` overrides it.
+MAX_YAML_ENV = "HALFCAR_MAX_YAML_BYTES"
+MAX_YAML_BYTES_DEFAULT = 1_000_000
+
+
+def _max_yaml_bytes() -> int:
+    import os
+
+    text = os.environ.get(MAX_YAML_ENV, "").strip()
+    if not text:
+        return MAX_YAML_BYTES_DEFAULT
+    try:
+        return int(float(text))
+    except ValueError:
+        raise ScenarioError(f"{MAX_YAML_ENV}: expected a number of bytes, got {text!r}") from None
+
+
 def _read_yaml(path: Path):
     """Parsed YAML of ``path``; a ScenarioError naming the file for bad bytes or bad YAML."""
     import yaml
 
+    size, limit = path.stat().st_size, _max_yaml_bytes()
+    if size > limit:
+        raise ScenarioError(f"{path}: {size} bytes, over the {limit} bytes a scenario "
+                            "or vehicle file may have (they are a few kB; is it the right "
+                            f"file?); set {MAX_YAML_ENV} to raise the limit")
     try:
         text = path.read_text(encoding="utf-8")
     except UnicodeDecodeError as exc:
@@ -342,6 +365,12 @@ def scenario_from_dict(data, *, source: str = "<scenario>", base_dir=None) -> Sc
     for i, f in enumerate(data.get("effect_files") or []):
         p = Path(c.string(f, f"effect_files[{i}]"))
         if not p.is_absolute() and base_dir is not None:
+            # a relative path stays in the scenario's folder (symlinks resolved): a scenario
+            # someone sent cannot point at code elsewhere on the machine by `../`
+            base = Path(base_dir).resolve()
+            if base not in (Path(base_dir) / p).resolve().parents:
+                c.fail(f"effect_files[{i}]", f"{str(f)!r} leaves the scenario's folder {base}; "
+                       "give an absolute path if you mean a file elsewhere")
             p = Path(base_dir) / p
         if not p.is_file():
             c.fail(f"effect_files[{i}]", f"file not found: {p}")

@@ -10,6 +10,7 @@ loaded for them); the others appear in the help with their one-line summary.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
 import sys
 
@@ -89,6 +90,21 @@ def describe_os_error(exc: OSError) -> str:
     return f"{what}: {' -> '.join(where)}" if where else f"{what} ({exc})"
 
 
+@contextlib.contextmanager
+def _effect_files_opt_in(args):
+    """``--allow-effect-files`` for this run only (main may be called again in one process)."""
+    if not getattr(args, "allow_effect_files", False):
+        yield
+        return
+    from .. import effects_loader
+
+    effects_loader.allow_effect_files(True)
+    try:
+        yield
+    finally:
+        effects_loader.allow_effect_files(False)
+
+
 def main(argv: list[str] | None = None) -> int:
     from .. import outputs
 
@@ -96,7 +112,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser(argv)
     args = parser.parse_args(argv)
     try:
-        with outputs.session():
+        with outputs.session(), _effect_files_opt_in(args):
             return int(args.func(args) or 0)
     except (UserError, ValueError, FileNotFoundError, TimeoutError) as exc:
         print(f"halfcar {args.command}: error: {exc}", file=sys.stderr)
@@ -113,12 +129,19 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     except OSError as exc:  # permissions, missing folders, a full disk: the user's to fix
         print(f"halfcar {args.command}: error: {describe_os_error(exc)}", file=sys.stderr)
-        return 1
+        return 2
     except MemoryError:
         print(f"halfcar {args.command}: error: out of memory; ask for less (shorter span, "
               "lower rate, fewer runs) or lower HALFCAR_MEMORY_BUDGET so such requests are "
               "refused before they start", file=sys.stderr)
-        return 1
+        return 2
+    except Exception as exc:
+        if type(exc).__module__ != "sqlite3":
+            raise
+        # sqlite's words without a file name: a database we read or wrote (the outputs are
+        # staged, so an output's failure names it as an OutputError; this is the rest)
+        print(f"halfcar {args.command}: error: a database (bag) failed: {exc}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -13,6 +13,9 @@ def add_drive_arguments(p, *, many: bool):
                    + (" (several drives are fitted jointly)" if many else ""))
     p.add_argument("--scenario", type=Path, required=True, help="scenario YAML (docs/scenario.md)")
     p.add_argument("--topic", help="IMU topic (overrides imu.topic of the scenario)")
+    p.add_argument("--allow-effect-files", action="store_true",
+                   help="run the Python files the scenario names in effect_files (they are "
+                   "code: only for scenarios you trust; also HALFCAR_ALLOW_EFFECT_FILES=1)")
     p.add_argument("--sim", action="store_true",
                    help="instead of a bag, simulate a 10 Hz phone drive from the scenario")
     p.add_argument("--sim-set", action="append", default=[], metavar="NAME=VALUE",

@@ -81,6 +81,9 @@ def run(args) -> int:
         raise UserError(f"{args.bag}: {imu.meta.get('topic')} carries no {' and no '.join(missing)}"
                         " (REP-145 covariance -1); both filters need the gyro and the "
                         "accelerometer (compare/fit/diagnose work without a gyro)")
+    from ..measured import check_imu_values
+
+    check_imu_values(imu, str(args.bag))  # all NaN or 1e30: refused, naming channel and value
     rate = imu.rate
     phone = rate < 50
     if args.filter == "model":

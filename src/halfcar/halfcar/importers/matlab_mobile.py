@@ -259,11 +259,25 @@ def _mat_stream(src, var, value, name):
     return Stream(name, t, vals, np.arange(t.size) + 1), offset
 
 
+def _check_mat_size(nbytes: float, src: str) -> None:
+    from ..budget import BudgetError, format_bytes, require
+
+    try:  # loadmat holds the file's arrays and their float copies: twice the declared bytes
+        require(2.0 * nbytes, f"{src}: loading its {format_bytes(nbytes)} of MATLAB arrays")
+    except BudgetError as exc:
+        raise FormatError(str(exc)) from None
+
+
 def _load_mat(path, report):
     import scipy.io
 
     src = str(path)
     try:
+        # a v7 MAT file is zlib-compressed inside: its arrays' shapes are read first (no data)
+        # and checked against the memory budget, so a small file cannot expand unbounded
+        declared = sum(8 * int(np.prod(shape, dtype=np.float64))
+                       for _, shape, _ in scipy.io.whosmat(path))
+        _check_mat_size(declared, src)
         data = scipy.io.loadmat(path, simplify_cells=True)
     except NotImplementedError:
         raise FormatError(f"{src}: a MATLAB v7.3 (HDF5) file; save with -v7 or export CSV "

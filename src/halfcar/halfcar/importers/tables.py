@@ -101,6 +101,27 @@ def unit_factor(unit: str | None, quantity: str, *, source="?", column=None,
 
 
 # -- text tables ------------------------------------------------------------------------------
+#: Peak memory of parsing a text table per byte of text: bytes + decoded str + line list +
+#: pandas' frame (measured ~7 for a 1 GB CSV: 7.1 GB peak). Sizes are checked against the
+#: memory budget (:mod:`halfcar.budget`) with it *before* a file or archive member is read.
+PARSE_BYTES_PER_TEXT_BYTE = 8
+
+
+def check_text_size(nbytes: int, src: str) -> None:
+    """Refuse a table of ``nbytes`` whose parsing would not fit the memory budget.
+
+    The message names the file (``archive.zip:member.csv`` for a member), its size and the
+    budget, so the user knows which input is too big and how to allow it.
+    """
+    from ..budget import BudgetError, format_bytes, require
+
+    try:
+        require(float(nbytes) * PARSE_BYTES_PER_TEXT_BYTE,
+                f"{src}: reading this {format_bytes(nbytes)} table")
+    except BudgetError as exc:
+        raise FormatError(str(exc)) from None
+
+
 def decode(data: bytes, src: str) -> tuple[str, str]:
     """Bytes to text: UTF-8 (with or without BOM), else Windows-1252. Returns (text, encoding)."""
     try:
@@ -154,6 +175,7 @@ def read_table(path, text: str | None = None, *, name: str | None = None, header
     encoding = "utf-8"
     if text is None:
         try:
+            check_text_size(Path(path).stat().st_size, src)
             data = Path(path).read_bytes()
         except IsADirectoryError:
             raise FormatError(f"{src}: a folder, not a file") from None
@@ -377,11 +399,25 @@ class Bundle:
         if self._zip is not None:
             import zipfile
 
+            info = self._zip.getinfo(self._names[member])
+            # the declared size is checked before anything is inflated; the member is then
+            # read in pieces and stopped at that size, so a lying header cannot run past it
+            check_text_size(info.file_size, self.source(member))
+            out, left = bytearray(), info.file_size
             try:
-                return self._zip.read(self._names[member])
+                with self._zip.open(info) as f:
+                    while chunk := f.read(min(1 << 20, left + 1)):
+                        out += chunk
+                        left -= len(chunk)
+                        if left < 0:
+                            raise FormatError(f"{self.source(member)}: expands beyond the "
+                                              f"{info.file_size} bytes its zip entry declares")
             except (zipfile.BadZipFile, EOFError, OSError) as exc:  # bad CRC, torn member
                 raise FormatError(f"{self.source(member)}: corrupt zip member ({exc})") from None
-        return Path(self._names[member]).read_bytes()
+            return bytes(out)
+        p = Path(self._names[member])
+        check_text_size(p.stat().st_size, self.source(member))
+        return p.read_bytes()
 
     def table(self, member: str, **kwargs):
         """``read_table`` of one member."""

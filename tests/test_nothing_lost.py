@@ -1,0 +1,248 @@
+"""Nothing lost, part 2 (issue 22): bad payloads, full disks, hostile inputs, stale partials.
+
+Each test is a row of the round-3 fault matrix that failed or was weak on the old code; the
+walk at the end runs every CLI command that reads a bag or a scenario with every bad input of
+the list: one line, rc 2, no traceback, the existing output untouched.
+"""
+
+import os
+import sqlite3
+import subprocess
+import sys
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from halfcar import bagio, outputs
+from halfcar.cli import main
+from halfcar.imu import ImuSeries
+
+ROOT = Path(__file__).resolve().parents[1]
+SCENARIO = ROOT / "scenarios" / "suv_bump_10kmh.yaml"
+
+
+def _one_line(err: str):
+    assert "Traceback" not in err, err
+    assert len(err.strip().splitlines()) == 1, err
+
+
+def _dead_pid() -> int:
+    p = subprocess.Popen([sys.executable, "-c", "pass"])
+    p.wait()
+    return p.pid
+
+
+def _imu(n=200, rate=100.0, accel=None):
+    t = np.arange(n) / rate
+    acc = np.tile([0.0, 0.0, 9.81], (n, 1)) if accel is None else accel
+    return ImuSeries(t, acc, np.zeros((n, 3)))
+
+
+# -- bad inputs -------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def bad(tmp_path_factory):
+    d = tmp_path_factory.mktemp("bad")
+    out = {}
+    # /imu declared sensor_msgs/msg/Imu, holding TwistStamped bytes
+    ts = bagio.typestore()
+    tw = ts.types[bagio.TWIST_STAMPED]
+    vec = ts.types["geometry_msgs/msg/Vector3"]
+    msg = tw(header=bagio._header(0, "x"), twist=ts.types["geometry_msgs/msg/Twist"](
+        linear=vec(x=1.0, y=0.0, z=0.0), angular=vec(x=0.0, y=0.0, z=0.0)))
+    raw = ts.serialize_cdr(msg, bagio.TWIST_STAMPED)
+    out["payload"] = bagio.write_bag(d / "payload", [("/imu", bagio.IMU_TYPE, 10**9 + i * 10**7,
+                                                       raw) for i in range(100)])
+    n = 100
+    out["nan"] = bagio.write_imu_bag(d / "nan", _imu(n, 10.0, np.full((n, 3), np.nan)))
+    huge = np.tile([0.0, 0.0, 9.81], (n, 1))
+    huge[40, 2] = 1e30
+    out["1e30"] = bagio.write_imu_bag(d / "huge", _imu(n, 10.0, huge))
+    good = bagio.write_imu_bag(d / "goodmcap", _imu(366), storage="mcap")
+    torn = d / "torn"
+    torn.mkdir()
+    data = (good / "goodmcap.mcap").read_bytes()
+    (torn / "torn.mcap").write_bytes(data[:len(data) // 2])
+    (torn / "metadata.yaml").write_text((good / "metadata.yaml").read_text()
+                                        .replace("goodmcap.mcap", "torn.mcap"))
+    out["torn"] = torn
+    return out
+
+
+# -- 2. one line, rc 2, the old output intact --------------------------------------------------
+@pytest.mark.parametrize("cmd", ["estimate", "compare"])
+def test_wrong_bytes_under_an_imu_type_are_one_line_naming_the_bag(bad, tmp_path, capsys, cmd):
+    args = {"estimate": ["estimate", str(bad["payload"]), "-o", str(tmp_path / "o.csv")],
+            "compare": ["compare", str(bad["payload"]), "--scenario", str(SCENARIO),
+                        "--out", str(tmp_path / "o")]}[cmd]
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    _one_line(err)
+    assert str(bad["payload"]) in err and "sensor_msgs/msg/Imu" in err
+
+
+def test_import_onto_a_full_disk_is_one_line_and_keeps_the_old_bag(tmp_path, capsys,
+                                                                   monkeypatch):
+    from tests.phone_samples import phyphox_csv
+
+    n = 200
+    t = np.arange(n) / 100.0
+    csv = phyphox_csv(tmp_path / "raw.csv", t, acc=np.tile([0.0, 0.0, 9.81], (n, 1)),
+                      gyr=np.zeros((n, 3)))
+    out = tmp_path / "bag"
+    assert main(["import", "phyphox", str(csv), "-o", str(out)]) == 0
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    capsys.readouterr()
+
+    def full(*a, **k):
+        raise sqlite3.OperationalError("database or disk is full")
+
+    monkeypatch.setattr(bagio, "write_many", full)
+    assert main(["import", "phyphox", str(csv), "-o", str(out), "--force"]) == 2
+    err = capsys.readouterr().err
+    _one_line(err)
+    assert str(out) in err and "disk is full" in err and "old output is kept" in err
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before
+    assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".")] == []
+
+
+# -- 3. bounded inputs ------------------------------------------------------------------------
+def test_a_huge_scenario_is_refused_before_parsing(tmp_path, capsys):
+    import tracemalloc
+
+    big = tmp_path / "big.yaml"
+    big.write_text("speed: 1.27\nroad: {type: bump}\nname: '" + "x" * 3_000_000 + "'\n")
+    tracemalloc.start()
+    rc = main(["fit", "--sim", "--scenario", str(big)])
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    assert rc == 2
+    err = capsys.readouterr().err
+    _one_line(err)
+    assert str(big) in err and f"{big.stat().st_size} bytes" in err
+    assert peak < 3e6  # the file was never read (its text alone is 3 MB)
+
+
+def test_an_archive_member_over_the_budget_is_refused_before_it_is_inflated(tmp_path, capsys,
+                                                                             monkeypatch):
+    import tracemalloc
+
+    z = tmp_path / "bomb.zip"
+    with zipfile.ZipFile(z, "w", zipfile.ZIP_DEFLATED) as zf:
+        zf.writestr("Accelerometer.csv", '"Time (s)","X (m/s^2)","Y (m/s^2)","Z (m/s^2)"\n'
+                    + "0,0,0,9.81\n" * 2_000_000)  # 22 MB of text, ~50 kB zipped
+    assert z.stat().st_size < 1e6
+    monkeypatch.setenv("HALFCAR_MEMORY_BUDGET", "100MB")
+    tracemalloc.start()
+    rc = main(["import", "phyphox", str(z), "-o", str(tmp_path / "b")])
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    assert rc == 2
+    err = capsys.readouterr().err
+    _one_line(err)
+    assert f"{z}:Accelerometer.csv" in err and "22 MB table" in err and "budget" in err
+    assert peak < 5e6
+    assert not (tmp_path / "b").exists()
+
+
+def test_archive_members_are_read_in_pieces_and_stopped_at_their_declared_size(tmp_path):
+    from halfcar.importers.tables import Bundle
+
+    z = tmp_path / "a.zip"
+    body = b"x" * 3_000_000
+    with zipfile.ZipFile(z, "w", zipfile.ZIP_DEFLATED) as zf:
+        zf.writestr("a.csv", body)
+    with Bundle(z, "export") as b:
+        assert b.read_bytes("a.csv") == body
+
+
+# -- 4. counted and said ----------------------------------------------------------------------
+@pytest.mark.parametrize("kind, words", [("nan", ["accel x", "not finite", "100 samples"]),
+                                         ("1e30", ["accel z", "1e+30", "sample 40"])])
+def test_estimate_refuses_all_nan_or_absurd_input_naming_channel_and_value(bad, tmp_path,
+                                                                            capsys, kind, words):
+    out = tmp_path / "e.csv"
+    assert main(["estimate", str(bad[kind]), "-o", str(out)]) == 2
+    err = capsys.readouterr().err
+    _one_line(err)
+    assert str(bad[kind]) in err and all(w in err for w in words), err
+    assert not out.exists()
+
+
+def test_compare_refuses_absurd_input_naming_the_value(bad, tmp_path, capsys):
+    assert main(["compare", str(bad["1e30"]), "--scenario", str(SCENARIO),
+                 "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    _one_line(err)
+    assert "accel z = 1e+30" in err and "Singular" not in err
+
+
+def test_stale_partials_are_swept_only_when_their_process_is_gone(tmp_path):
+    out = tmp_path / "r.csv"
+    dead, live = _dead_pid(), os.getppid()
+    for pid in (dead, live):
+        (tmp_path / f".r.csv.partial-{pid}").mkdir()
+        (tmp_path / f".r.csv.partial-{pid}" / "r.csv").write_text("half")
+    (tmp_path / ".other.partial-1").mkdir()  # another output's: not ours to touch
+    with outputs.claim([out]) as c, c.stage(out) as tmp:
+        tmp.write_text("whole")
+    names = sorted(p.name for p in tmp_path.iterdir())
+    assert names == [".other.partial-1", f".r.csv.partial-{live}", "r.csv"]
+
+
+def test_an_output_moved_aside_by_a_killed_swap_is_put_back_not_swept(tmp_path):
+    out = tmp_path / "report"
+    old = tmp_path / f".report.old-{_dead_pid()}"
+    old.mkdir()
+    (old / "thesis.md").write_text("years of work")
+    (old / outputs.MARKER).write_text("")
+    with pytest.raises(outputs.OutputError, match="exists"):  # it is back: refused to replace
+        with outputs.claim([out]):
+            pass
+    assert (out / "thesis.md").read_text() == "years of work" and not old.exists()
+
+
+# -- 5. the trust boundary --------------------------------------------------------------------
+CODE = "from pathlib import Path\nPath(__file__).with_name('RAN').write_text('ran')\n"
+
+
+def _code_scenario(tmp_path, ref="mine.py"):
+    (tmp_path / "mine.py").write_text(CODE)
+    s = tmp_path / "s.yaml"
+    s.write_text(SCENARIO.read_text() + f"\neffect_files: [{ref}]\n")
+    return s
+
+
+def test_effect_files_run_only_with_the_opt_in(tmp_path, capsys, monkeypatch):
+    monkeypatch.delenv("HALFCAR_ALLOW_EFFECT_FILES", raising=False)
+    s = _code_scenario(tmp_path)
+    assert main(["fit", "--sim", "--scenario", str(s), "--sim-duration", "3"]) == 2
+    err = capsys.readouterr().err
+    _one_line(err)
+    assert "--allow-effect-files" in err and "mine.py" in err and str(s) in err
+    assert not (tmp_path / "RAN").exists()  # refused before the file ran
+    # opted in: the file runs (and is refused for defining no Effect: it did run)
+    assert main(["fit", "--sim", "--scenario", str(s), "--sim-duration", "3",
+                 "--allow-effect-files"]) == 2
+    assert "defines no Effect subclass" in capsys.readouterr().err
+    assert (tmp_path / "RAN").read_text() == "ran"
+    from halfcar import effects_loader
+
+    assert not effects_loader.effect_files_allowed()  # the flag held for that run only
+
+
+def test_relative_effect_files_stay_in_the_scenario_folder(tmp_path, capsys):
+    sub = tmp_path / "sub"
+    sub.mkdir()
+    (tmp_path / "mine.py").write_text(CODE)
+    s = sub / "s.yaml"
+    s.write_text(SCENARIO.read_text() + "\neffect_files: [../mine.py]\n")
+    assert main(["fit", "--sim", "--scenario", str(s), "--allow-effect-files"]) == 2
+    err = capsys.readouterr().err
+    _one_line(err)
+    assert "leaves the scenario's folder" in err and "effect_files[0]" in err
+    s.write_text(SCENARIO.read_text() + f"\neffect_files: [{tmp_path / 'mine.py'}]\n")
+    from halfcar.scenario import load_scenario
+
+    assert load_scenario(s).effect_files == (tmp_path / "mine.py",)  # absolute: as given
