@@ -17,7 +17,7 @@ def _diag_values(msg) -> dict:
 
 
 def run_through_estimator(imu, params=None, *, n_expected=None, input_topic="imu",
-                          timeout=TIMEOUT) -> dict:
+                          timeout=TIMEOUT, frame_ids=None) -> dict:
     """Publish every sample of ``imu`` (reliable, in order) to a fresh ``estimator`` process.
 
     Waits for matching before publishing, then for ``n_expected`` outputs (default:
@@ -25,7 +25,8 @@ def run_through_estimator(imu, params=None, *, n_expected=None, input_topic="imu
     Returns arrays ``t, roll, pitch, pitch_var, vertical_acceleration,
     vertical_acceleration_var`` (from ``pitch``, ``imu/data`` and
     ``vertical_acceleration``), the ``imu/data`` messages and the last diagnostics
-    key-values.
+    key-values. ``frame_ids``: ``{sample index: frame_id}`` to send some messages from
+    another frame.
     """
     from diagnostic_msgs.msg import DiagnosticArray
     from geometry_msgs.msg import AccelWithCovarianceStamped, Vector3Stamped
@@ -34,6 +35,8 @@ def run_through_estimator(imu, params=None, *, n_expected=None, input_topic="imu
     from halfcar_estimator.messages import imu_series_messages
 
     msgs = imu_series_messages(imu)
+    for k, frame in (frame_ids or {}).items():
+        msgs[k].header.frame_id = frame
     n_expected = len(msgs) if n_expected is None else n_expected
     depth = max(1000, len(msgs) + 10)
     # A replay of a whole series wants every sample: reliable input, a queue for all of it

@@ -91,3 +91,16 @@ def test_parameters_are_validated_at_run_time():
     assert not results[0].successful and "gate must be finite and > 0" in results[0].reason
     assert not results[1].successful and "reject_gate must be >= gate" in results[1].reason
     assert results[2].successful
+
+
+def test_messages_from_another_frame_are_counted_on_diagnostics():
+    """Issue 22: a message whose frame_id is not the input's was processed unsaid."""
+    imu, _ = phone_drive()
+    fed = ImuSeries(imu.t[:60], imu.accel[:60], imu.gyro[:60], frame_id="phone")
+    out = run_through_estimator(fed, {"filter": "kinematic"},
+                                frame_ids={20: "other_imu", 21: "other_imu", 50: ""})
+    d = out["diagnostics"]
+    assert d["input_frame_id"] == "phone" and d["total_wrong_frame_id"] == "3"
+    said = [s for m in out["diagnostics_messages"] for s in m.status if "not the input's"
+            in s.message]
+    assert said and all(s.level == bytes([1]) for s in said)

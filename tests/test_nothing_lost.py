@@ -246,3 +246,67 @@ def test_relative_effect_files_stay_in_the_scenario_folder(tmp_path, capsys):
     from halfcar.scenario import load_scenario
 
     assert load_scenario(s).effect_files == (tmp_path / "mine.py",)  # absolute: as given
+
+
+# -- 1. a repair that never destroys ----------------------------------------------------------
+def _snapshot(path: Path) -> dict:
+    return {p.relative_to(path): p.read_bytes() for p in sorted(path.rglob("*")) if p.is_file()}
+
+
+def test_reindex_of_a_torn_mcap_refuses_and_keeps_every_byte(bad, tmp_path, capsys):
+    import shutil
+
+    torn = shutil.copytree(bad["torn"], tmp_path / "torn")
+    before = _snapshot(torn)
+    assert main(["bag", "reindex", str(torn)]) == 2
+    err = capsys.readouterr().err
+    _one_line(err)
+    assert str(torn) in err and "of the 366 messages" in err and "-o" in err
+    assert _snapshot(torn) == before  # not one byte changed
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["torn"]  # and nothing beside it
+
+
+def test_reindex_to_a_new_bag_recovers_the_readable_half_of_a_torn_mcap(bad, tmp_path, capsys):
+    import shutil
+
+    torn = shutil.copytree(bad["torn"], tmp_path / "torn")
+    before = _snapshot(torn)
+    new = tmp_path / "recovered"
+    assert main(["bag", "reindex", str(torn), "-o", str(new)]) == 0
+    out = capsys.readouterr().out
+    assert _snapshot(torn) == before
+    imu = bagio.read_imu(new)
+    # the cut fell inside the only chunk: its complete messages are there, in order, intact
+    assert 150 < len(imu) < 366 and f"{len(imu)} of the 366" in out
+    np.testing.assert_array_equal(imu.t, np.arange(len(imu)) / 100.0)
+    np.testing.assert_array_equal(imu.accel[:, 2], 9.81)
+
+
+@pytest.mark.parametrize("storage", ["sqlite3", "mcap"])
+def test_reindex_in_place_keeps_the_original_as_a_backup(tmp_path, capsys, storage):
+    bag = bagio.write_imu_bag(tmp_path / "b", _imu(120), storage=storage)
+    before = _snapshot(bag)
+    (bag / "metadata.yaml").unlink()  # as if the recorder died before it wrote one
+    assert main(["bag", "reindex", str(bag)]) == 0
+    out = capsys.readouterr().out
+    backup = tmp_path / "b.before-reindex"
+    assert str(backup) in out
+    kept = _snapshot(backup)
+    assert all(kept[k] == v for k, v in before.items() if k in kept)
+    store = f"b.{'db3' if storage == 'sqlite3' else 'mcap'}"
+    assert Path(store) in kept or storage == "sqlite3"  # an mcap is rewritten: the old kept
+    assert len(bagio.read_imu(bag)) == 120
+
+
+def test_reindex_of_a_sqlite_bag_that_lost_rows_refuses(tmp_path, capsys):
+    bag = bagio.write_imu_bag(tmp_path / "b", _imu(120))
+    con = sqlite3.connect(bag / "b.db3")
+    con.execute("DELETE FROM messages WHERE id > 60")
+    con.commit()
+    con.close()
+    before = _snapshot(bag)
+    assert main(["bag", "reindex", str(bag)]) == 2
+    err = capsys.readouterr().err
+    _one_line(err)
+    assert "60 of the 120 messages" in err
+    assert _snapshot(bag) == before

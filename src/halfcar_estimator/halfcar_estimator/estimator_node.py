@@ -151,6 +151,9 @@ class EstimatorNode(Node):
         # executor's per-message wait-set round trip is most of an rclpy node's cost.
         self.batches = 0
         self.batch_max = 0
+        self._frame_ref = None  # the input's frame_id (CDR bytes), from its first message
+        self.wrong_frame = self._wrong_frame_said = 0
+        self._wrong_frame_last = None
         self._take = _queue_taker(self.sub, Imu, raw=True)
         self._tf = self._tf_setup(v["mount_from_tf"])
         q = self.sub.qos_profile if hasattr(self.sub, "qos_profile") else qos_in
@@ -195,6 +198,7 @@ class EstimatorNode(Node):
                 batch.append(more)
         self.batches += 1
         self.batch_max = max(self.batch_max, len(batch))
+        self._check_frames(batch)
         samples, stamps = imu_cdr_to_arrays(batch)
         tf = self._tf
         if tf is not None and not tf["found"] and time.monotonic() >= tf["next_try"]:
@@ -217,6 +221,21 @@ class EstimatorNode(Node):
                     pub.publish(msgs[k])
             # From this wakeup's start (a queued message waited longer, unseen by us).
             monitor.latency(time.perf_counter() - arrival)
+
+    def _check_frames(self, batch) -> None:
+        """Count messages whose ``header.frame_id`` is not the input's (the first message's).
+
+        The mount (mount.*, or TF for that frame) describes one IMU frame: a message from
+        another frame is estimated as if it were that one, so it is counted and said on
+        /diagnostics (``total_wrong_frame_id``), not silently mixed in.
+        """
+        for data in batch:
+            frame = _frame_bytes(data)
+            if self._frame_ref is None:
+                self._frame_ref = frame
+            elif frame != self._frame_ref:
+                self.wrong_frame += 1
+                self._wrong_frame_last = frame
 
     # -- the mount from TF ---------------------------------------------------------------
     def _tf_setup(self, wanted: bool):
@@ -263,6 +282,14 @@ class EstimatorNode(Node):
         values["dds_lost_reported"] = self.dds_lost
         values["callbacks"] = self.batches
         values["batch_max"] = self.batch_max
+        values["input_frame_id"] = _frame_text(self._frame_ref)
+        values["total_wrong_frame_id"] = self.wrong_frame
+        if self.wrong_frame > self._wrong_frame_said:
+            level = max(level, 1)  # WARN in the period it happened
+            message += (f"; {self.wrong_frame - self._wrong_frame_said} message(s) from frame "
+                        f"{_frame_text(self._wrong_frame_last)!r}, not the input's "
+                        f"{_frame_text(self._frame_ref)!r}")
+            self._wrong_frame_said = self.wrong_frame
         if self._tf is not None:
             values["mount_from_tf"] = self._tf["found"]
         status = DiagnosticStatus(level=bytes([level]), name=f"{self.get_name()}: IMU input",
@@ -271,6 +298,18 @@ class EstimatorNode(Node):
         arr = DiagnosticArray(status=[status])
         arr.header.stamp = self.get_clock().now().to_msg()
         self.diag_pub.publish(arr)
+
+
+def _frame_bytes(data) -> bytes:
+    """The CDR string header.frame_id of a serialised message, undecoded (cheap to compare)."""
+    if len(data) < 16:
+        return b""
+    n = int.from_bytes(bytes(data[12:16]), "little" if data[1] else "big")
+    return bytes(data[16:16 + max(n - 1, 0)])
+
+
+def _frame_text(frame: bytes | None) -> str:
+    return "" if frame is None else frame.decode("utf-8", "replace")
 
 
 def _frame_id(data: bytes) -> str:
