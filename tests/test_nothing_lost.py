@@ -310,3 +310,48 @@ def test_reindex_of_a_sqlite_bag_that_lost_rows_refuses(tmp_path, capsys):
     _one_line(err)
     assert "60 of the 120 messages" in err
     assert _snapshot(bag) == before
+
+
+# -- DDS: the CLI's recorder and player stay on loopback ---------------------------------------
+SOCKETS = """
+import os, sys, time
+os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+for k in ("FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE"):
+    os.environ.pop(k, None)
+import rclpy
+from std_msgs.msg import String
+from halfcar_sim import bag_tools
+bag_tools._init()
+n = rclpy.create_node("probe")
+n.create_publisher(String, "x", 10)
+time.sleep(0.5)
+inodes = set()
+for fd in os.listdir("/proc/self/fd"):
+    try:
+        link = os.readlink(f"/proc/self/fd/{fd}")
+    except OSError:
+        continue
+    if link.startswith("socket:["):
+        inodes.add(link[8:-1])
+for proto in ("udp", "tcp", "udp6", "tcp6"):
+    with open(f"/proc/net/{proto}") as f:
+        next(f)
+        for line in f:
+            p = line.split()
+            if p[9] in inodes:
+                print(proto, p[1])
+"""
+
+
+def test_bag_record_and_play_bind_no_socket_beyond_loopback():
+    """Issue 22: with LOCALHOST the rmw left a socket on 0.0.0.0 and one on the external
+    interface; the CLI's DDS adapter now selects the loopback profile."""
+    pytest.importorskip("rclpy")
+    if not Path("/proc/net/udp").exists():
+        pytest.skip("needs Linux /proc/net")
+    p = subprocess.run([sys.executable, "-c", SOCKETS], capture_output=True, text=True,
+                       timeout=60, env={**os.environ, "ROS_DOMAIN_ID": "138"})
+    assert p.returncode == 0, p.stderr
+    socks = [ln.split() for ln in p.stdout.splitlines()]
+    assert socks
+    assert all(local.split(":")[0] == "0100007F" for _, local in socks), socks

@@ -48,8 +48,13 @@ def qos(reliability: str = "reliable", depth: int = 1000) -> QoSProfile:
 
 
 def _init():
-    # DDS must never leave this machine (read by rcl when the context starts).
+    # DDS must never leave this machine (read by rcl and Fast DDS when the context starts).
+    # LOCALHOST alone leaves sockets on 0.0.0.0 and on the external interface; the project's
+    # loopback profile (selected here unless the user chose a profile) leaves none there.
+    from .dds import loopback_environment
+
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    os.environ.update(loopback_environment())
     # Not sys.argv: rcl would read our own "--remap OLD:=NEW" operand as a (deprecated,
     # process-wide) remap rule of its own.
     rclpy.init(args=[sys.argv[0]] if sys.argv else [])
