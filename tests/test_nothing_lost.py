@@ -286,7 +286,9 @@ def test_reindex_to_a_new_bag_recovers_the_readable_half_of_a_torn_mcap(bad, tmp
 def test_reindex_in_place_keeps_the_original_as_a_backup(tmp_path, capsys, storage):
     bag = bagio.write_imu_bag(tmp_path / "b", _imu(120), storage=storage)
     before = _snapshot(bag)
-    (bag / "metadata.yaml").unlink()  # as if the recorder died before it wrote one
+    (bag / "metadata.yaml").write_text((bag / "metadata.yaml").read_text().replace(
+        "message_count: 120", "message_count: 100"))  # the last checkpoint of a dead recorder
+    before[Path("metadata.yaml")] = (bag / "metadata.yaml").read_bytes()
     assert main(["bag", "reindex", str(bag)]) == 0
     out = capsys.readouterr().out
     backup = tmp_path / "b.before-reindex"
@@ -355,3 +357,27 @@ def test_bag_record_and_play_bind_no_socket_beyond_loopback():
     socks = [ln.split() for ln in p.stdout.splitlines()]
     assert socks
     assert all(local.split(":")[0] == "0100007F" for _, local in socks), socks
+
+
+def test_reindex_of_a_damaged_database_is_one_line_or_the_rows_that_read(tmp_path, capsys):
+    bag = bagio.write_imu_bag(tmp_path / "b", _imu(2000))
+    data = (bag / "b.db3").read_bytes()
+    kept = set()
+    for k, pos in enumerate(range(4096, len(data) - 64, len(data) // 12)):
+        d = tmp_path / f"d{k}"
+        d.mkdir()
+        raw = bytearray(data)
+        raw[pos:pos + 64] = b"\xa5" * 64  # a page gone bad
+        (d / "b.db3").write_bytes(bytes(raw))
+        (d / "metadata.yaml").write_bytes((bag / "metadata.yaml").read_bytes())
+        before = _snapshot(d)
+        rc = main(["bag", "reindex", str(d), "-o", str(tmp_path / f"n{k}")])
+        captured = capsys.readouterr()
+        assert rc in (0, 2), (pos, rc)
+        assert "Traceback" not in captured.err
+        assert _snapshot(d) == before  # -o never touches the input
+        if rc == 0:
+            kept.add(bagio.bag_info(tmp_path / f"n{k}").message_count)
+        else:
+            _one_line(captured.err)
+    assert kept and max(kept) >= 1000  # most rows read past a bad page

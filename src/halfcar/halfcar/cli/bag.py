@@ -40,6 +40,10 @@ def register(sub):
     x = bag.add_parser("reindex", help="rebuild the metadata of a bag whose recorder died "
                        "(like ros2 bag reindex)")
     x.add_argument("bag", type=Path)
+    x.add_argument("-o", "--output", type=Path, default=None,
+                   help="write the repaired bag here and leave BAG untouched (default: repair "
+                   "in place, keeping what is replaced in BAG.before-reindex)")
+    x.add_argument("--force", action="store_true", help="replace OUTPUT if it is a bag")
     x.set_defaults(func=run_reindex)
 
     c = bag.add_parser("convert", help="copy a bag into another storage (sqlite3 <-> mcap)")
@@ -184,11 +188,16 @@ def run_info(args):
 
 
 def run_reindex(args):
-    from ..bagio import reindex_bag
+    import sys
 
-    info = reindex_bag(args.bag)
-    print(f"reindexed {args.bag}: {info.message_count} messages on {len(info.topics)} "
-          f"topic(s), {info.duration:.3f} s")
+    from ..bagio import bag_info
+    from ..bagrepair import reindex
+
+    rep = reindex(args.bag, args.output, force=args.force)
+    info = bag_info(rep.path)
+    print(f"{rep.summary()}; {len(info.topics)} topic(s), {info.duration:.3f} s")
+    for note in rep.notes:
+        print(f"warning: {args.bag}: {note}", file=sys.stderr)
     return 0
 
 
