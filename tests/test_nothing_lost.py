@@ -381,3 +381,132 @@ def test_reindex_of_a_damaged_database_is_one_line_or_the_rows_that_read(tmp_pat
         else:
             _one_line(captured.err)
     assert kept and max(kept) >= 1000  # most rows read past a bad page
+
+
+# -- the walk: every command, every bad input ---------------------------------------------------
+def _outputs(tmp: Path) -> dict:
+    """An existing output per command, to be replaced (--force) only by a run that succeeds."""
+    (tmp / "old.csv").write_text("old csv\n")
+    (tmp / "old.yaml").write_text("old: yaml\n")
+    (tmp / "old.json").write_text('{"old": 1}\n')
+    rep = tmp / "oldreport"
+    rep.mkdir()
+    (rep / outputs.MARKER).write_text("")
+    (rep / "report.md").write_text("old report\n")
+    return {"csv": tmp / "old.csv", "yaml": tmp / "old.yaml", "json": tmp / "old.json",
+            "dir": rep}
+
+
+BAG_COMMANDS = {
+    "bag info": lambda b, o: ["bag", "info", b],
+    "estimate": lambda b, o: ["estimate", b, "-o", o["csv"], "--force"],
+    "compare": lambda b, o: ["compare", b, "--scenario", SCENARIO, "--out", o["dir"],
+                             "--force"],
+    "fit": lambda b, o: ["fit", b, "--scenario", SCENARIO, "-o", o["yaml"], "--force"],
+    "diagnose": lambda b, o: ["diagnose", b, "--scenario", SCENARIO, "--json", o["json"],
+                              "--force"],
+    "lab": lambda b, o: ["lab", b, "--scenario", SCENARIO, "--out", o["dir"], "--force"],
+    "events": lambda b, o: ["events", b, "--json", o["json"], "--force"],
+}
+#: what a command does not read cannot be bad for it: convert and reindex copy bytes (they
+#: are for torn bags), bag info reads the metadata only
+BAG_CASES = [(c, k) for c in BAG_COMMANDS for k in ("payload", "nan", "1e30", "torn")
+             if c != "bag info" or k == "torn"]
+BAG_CASES += [("bag convert", "torn"), ("bag reindex", "torn")]
+
+
+@pytest.mark.parametrize("cmd, kind", BAG_CASES)
+def test_every_bag_command_with_every_bad_bag_is_one_line_rc2_and_loses_nothing(
+        bad, tmp_path, capsys, cmd, kind):
+    import shutil
+
+    o = _outputs(tmp_path)
+    bag = shutil.copytree(bad[kind], tmp_path / "in")
+    if cmd == "bag convert":
+        dst = bagio.write_imu_bag(tmp_path / "dst", _imu(20))
+        args = ["bag", "convert", bag, dst, "--storage", "mcap", "--force"]
+    elif cmd == "bag reindex":
+        args = ["bag", "reindex", bag]
+    else:
+        args = BAG_COMMANDS[cmd](bag, o)
+    before = _snapshot(tmp_path)
+    rc = main([str(a) for a in args])
+    err = capsys.readouterr().err
+    assert rc == 2, (rc, err)
+    _one_line(err)
+    assert str(bag) in err
+    assert _snapshot(tmp_path) == before  # every input and every old output as they were
+
+
+SCENARIO_COMMANDS = {
+    "fit": lambda s, o: ["fit", "--sim", "--scenario", s, "-o", o["yaml"], "--force"],
+    "compare": lambda s, o: ["compare", "--sim", "--scenario", s, "--out", o["dir"],
+                             "--force"],
+    "diagnose": lambda s, o: ["diagnose", "--sim", "--scenario", s, "--json", o["json"],
+                              "--force"],
+    "lab": lambda s, o: ["lab", "--sim", "--scenario", s, "--out", o["dir"], "--force"],
+    "estimate": lambda s, o: ["estimate", ROOT / "bags" / "suv_bump_10kmh", "--scenario", s,
+                              "-o", o["csv"], "--force"],
+    "events": lambda s, o: ["events", ROOT / "bags" / "suv_bump_10kmh", "--scenario", s,
+                            "--json", o["json"], "--force"],
+}
+
+
+@pytest.mark.parametrize("cmd", sorted(SCENARIO_COMMANDS))
+@pytest.mark.parametrize("kind", ["huge", "code", "escape"])
+def test_every_scenario_command_with_every_bad_scenario_is_one_line_rc2(tmp_path, capsys,
+                                                                         monkeypatch, cmd,
+                                                                         kind):
+    monkeypatch.delenv("HALFCAR_ALLOW_EFFECT_FILES", raising=False)
+    o = _outputs(tmp_path)
+    sdir = tmp_path / "s"
+    sdir.mkdir()
+    s = sdir / "s.yaml"
+    (tmp_path / "mine.py").write_text(CODE)
+    (sdir / "mine.py").write_text(CODE)
+    text = SCENARIO.read_text()
+    s.write_text({"huge": text + "name: '" + "x" * 2_000_000 + "'\n",
+                  "code": text + "\neffect_files: [mine.py]\n",
+                  "escape": text + "\neffect_files: [../mine.py]\n"}[kind])
+    before = _snapshot(tmp_path)
+    rc = main([str(a) for a in SCENARIO_COMMANDS[cmd](s, o)])
+    err = capsys.readouterr().err
+    if kind == "code" and cmd in ("estimate", "events"):
+        # they read the scenario's vehicle, speed and mount and never load effects
+        assert rc == 0 or (rc == 2 and "effect_files" not in err), err
+        assert not list(tmp_path.rglob("RAN"))
+        return
+    assert rc == 2, (rc, err)
+    _one_line(err)
+    assert str(s) in err
+    assert _snapshot(tmp_path) == before and not list(tmp_path.rglob("RAN"))
+
+
+def test_two_dds_recorders_onto_one_output_are_locked_against_each_other(tmp_path, capsys):
+    """Issue 22: the --from-sim pair got a lock error, two DDS recorders both went on and the
+    first recording was replaced. The output is now claimed before waiting for topics."""
+    import signal
+    import time
+
+    pytest.importorskip("rclpy")
+    out = tmp_path / "rec"
+    first = subprocess.Popen([str(Path(sys.executable).with_name("halfcar")), "bag", "record", "-o",
+                              str(out), "--topics", "/nolost_nobody", "--wait-timeout", "60"],
+                             stderr=subprocess.PIPE, text=True,
+                             env={**os.environ, "ROS_DOMAIN_ID": "138"})
+    try:
+        lock = tmp_path / ".rec.lock"
+        deadline = time.monotonic() + 30
+        while not lock.exists() and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert lock.exists(), "the first recorder never claimed its output"
+        t0 = time.monotonic()
+        assert main(["bag", "record", "-o", str(out), "--topics", "/nolost_nobody",
+                     "--wait-timeout", "30", "--force"]) == 2
+        assert time.monotonic() - t0 < 10  # refused at once, not after waiting for topics
+        err = capsys.readouterr().err
+        _one_line(err)
+        assert "being written by another halfcar run" in err and str(out) in err
+    finally:
+        first.send_signal(signal.SIGINT)
+        first.communicate(timeout=30)

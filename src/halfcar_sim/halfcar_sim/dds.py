@@ -36,7 +36,12 @@ def loopback_environment(env=None) -> dict[str, str]:
     out = dict(os.environ if env is None else env)
     if out.get("ROS_AUTOMATIC_DISCOVERY_RANGE") != "LOCALHOST":
         return out
-    if out.get("FASTRTPS_DEFAULT_PROFILES_FILE") or out.get("FASTDDS_DEFAULT_PROFILES_FILE"):
+    chosen = out.get("FASTRTPS_DEFAULT_PROFILES_FILE") or out.get("FASTDDS_DEFAULT_PROFILES_FILE")
+    if chosen:
+        if Path(chosen).name == PROFILE_NAME:
+            # ours with LOCALHOST: the rmw would add sockets on 0.0.0.0 and on the external
+            # interface on top of it (docs/ros.md); it keeps to loopback with SYSTEM_DEFAULT
+            out["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "SYSTEM_DEFAULT"
         return out
     p = str(profile_path())
     out["FASTRTPS_DEFAULT_PROFILES_FILE"] = p  # the name Fast DDS 2.x reads

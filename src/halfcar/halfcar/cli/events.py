@@ -61,6 +61,13 @@ def run(args):
     imu = read_imu(args.bag, topic=topic)
     if len(imu) == 0:
         raise UserError(f"{args.bag}: IMU topic {imu.meta.get('topic')} has no messages")
+    from ..measured import check_imu_values
+
+    # an all-NaN accelerometer or a 1e30 anywhere: refused naming the channel and the value
+    # (an all-NaN gyro is left out: events are found from the accelerometer alone)
+    check_imu_values(imu, str(args.bag), need=("accel",))
+    if not args.no_gyro:
+        check_imu_values(imu, str(args.bag), need=("gyro",), refuse_all_nan=False)
     profile = None
     if not args.no_speed_topic:
         profile = read_speed_profile(args.bag, args.speed_topic,
