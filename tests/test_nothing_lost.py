@@ -510,3 +510,14 @@ def test_two_dds_recorders_onto_one_output_are_locked_against_each_other(tmp_pat
     finally:
         first.send_signal(signal.SIGINT)
         first.communicate(timeout=30)
+
+
+def test_reading_a_bag_over_the_memory_budget_says_which_bag_and_how_big(tmp_path, capsys,
+                                                                          monkeypatch):
+    bag = bagio.write_imu_bag(tmp_path / "b", _imu(5000))
+    monkeypatch.setenv("HALFCAR_MEMORY_BUDGET", "1MB")
+    assert main(["estimate", str(bag), "-o", str(tmp_path / "e.csv")]) == 2
+    err = capsys.readouterr().err
+    _one_line(err)
+    assert str(bag) in err and "5000 messages of /imu" in err and "MB of storage" in err
+    assert "memory budget of 1 MB" in err

@@ -90,7 +90,8 @@ def _write_failure(exc: BaseException, box: Path) -> str | None:
         return None
     words = {errno.ENOSPC: "no space left on the device", errno.EDQUOT: "disk quota exceeded",
              errno.EIO: "input/output error", errno.EROFS: "read-only file system",
-             errno.EFBIG: "file too large"}
+             errno.EFBIG: "file too large", errno.EACCES: "permission denied",
+             errno.EPERM: "operation not permitted"}
     if isinstance(exc, OSError) and exc.errno in words:
         where = [f for f in (exc.filename, exc.filename2) if f is not None]
         if not where or any(_inside(_resolved(f), _resolved(box)) for f in where):
