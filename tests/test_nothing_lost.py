@@ -521,3 +521,13 @@ def test_reading_a_bag_over_the_memory_budget_says_which_bag_and_how_big(tmp_pat
     _one_line(err)
     assert str(bag) in err and "5000 messages of /imu" in err and "MB of storage" in err
     assert "memory budget of 1 MB" in err
+
+
+def test_reindex_refuses_a_bag_that_is_still_being_recorded(tmp_path, capsys):
+    bag = tmp_path / "rec"
+    with bagio.open_writer(bag, "sqlite3") as w:
+        w.add("/imu", bagio.IMU_TYPE)
+        assert main(["bag", "reindex", str(bag)]) == 2
+    err = capsys.readouterr().err
+    _one_line(err)
+    assert "being written by another halfcar run" in err

@@ -17,6 +17,7 @@ lacks: its ``metadata.yaml`` (sqlite3), or its index and footer (mcap). The rule
 
 from __future__ import annotations
 
+import contextlib
 import os
 import shutil
 import struct
@@ -115,7 +116,18 @@ def reindex(path, out=None, *, force: bool = False) -> Repair:
             raise BagError(str(exc)) from None
         rep.path = Path(out)
         return rep
-    return _sqlite(p, db3[0], listed, None) if db3 else _mcap(p, mcaps[0], listed, None)
+    from .outputs import OutputError, _lock
+
+    try:  # a recorder still writing holds this lock: repairing under it would mix the two
+        fd, lock = _lock(p)
+    except OutputError as exc:
+        raise BagError(str(exc)) from None
+    try:
+        return _sqlite(p, db3[0], listed, None) if db3 else _mcap(p, mcaps[0], listed, None)
+    finally:
+        with contextlib.suppress(OSError):
+            os.unlink(lock)
+        os.close(fd)
 
 
 def _refuse_short(p: Path, recovered: int, listed: int | None, why: str) -> None:
