@@ -15,9 +15,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from halfcar import bagio, outputs
 from halfcar.cli import main
-from halfcar.imu import ImuSeries
+from halfcar.common import outputs
+from halfcar.io import bag_format, bag_read, bag_write
+from halfcar.sim.imu import ImuSeries
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIO = ROOT / "scenarios" / "suv_bump_10kmh.yaml"
@@ -46,20 +47,21 @@ def bad(tmp_path_factory):
     d = tmp_path_factory.mktemp("bad")
     out = {}
     # /imu declared sensor_msgs/msg/Imu, holding TwistStamped bytes
-    ts = bagio.typestore()
-    tw = ts.types[bagio.TWIST_STAMPED]
+    ts = bag_format.typestore()
+    tw = ts.types[bag_format.TWIST_STAMPED]
     vec = ts.types["geometry_msgs/msg/Vector3"]
-    msg = tw(header=bagio._header(0, "x"), twist=ts.types["geometry_msgs/msg/Twist"](
+    msg = tw(header=bag_format._header(0, "x"), twist=ts.types["geometry_msgs/msg/Twist"](
         linear=vec(x=1.0, y=0.0, z=0.0), angular=vec(x=0.0, y=0.0, z=0.0)))
-    raw = ts.serialize_cdr(msg, bagio.TWIST_STAMPED)
-    out["payload"] = bagio.write_bag(d / "payload", [("/imu", bagio.IMU_TYPE, 10**9 + i * 10**7,
-                                                       raw) for i in range(100)])
+    raw = ts.serialize_cdr(msg, bag_format.TWIST_STAMPED)
+    out["payload"] = bag_write.write_bag(
+        d / "payload", [("/imu", bag_format.IMU_TYPE, 10**9 + i * 10**7, raw)
+                        for i in range(100)])
     n = 100
-    out["nan"] = bagio.write_imu_bag(d / "nan", _imu(n, 10.0, np.full((n, 3), np.nan)))
+    out["nan"] = bag_write.write_imu_bag(d / "nan", _imu(n, 10.0, np.full((n, 3), np.nan)))
     huge = np.tile([0.0, 0.0, 9.81], (n, 1))
     huge[40, 2] = 1e30
-    out["1e30"] = bagio.write_imu_bag(d / "huge", _imu(n, 10.0, huge))
-    good = bagio.write_imu_bag(d / "goodmcap", _imu(366), storage="mcap")
+    out["1e30"] = bag_write.write_imu_bag(d / "huge", _imu(n, 10.0, huge))
+    good = bag_write.write_imu_bag(d / "goodmcap", _imu(366), storage="mcap")
     torn = d / "torn"
     torn.mkdir()
     data = (good / "goodmcap.mcap").read_bytes()
@@ -98,7 +100,7 @@ def test_import_onto_a_full_disk_is_one_line_and_keeps_the_old_bag(tmp_path, cap
     def full(*a, **k):
         raise sqlite3.OperationalError("database or disk is full")
 
-    monkeypatch.setattr(bagio, "write_many", full)
+    monkeypatch.setattr(bag_write, "write_many", full)
     assert main(["import", "phyphox", str(csv), "-o", str(out), "--force"]) == 2
     err = capsys.readouterr().err
     _one_line(err)
@@ -113,6 +115,10 @@ def test_a_huge_scenario_is_refused_before_parsing(tmp_path, capsys):
 
     big = tmp_path / "big.yaml"
     big.write_text("speed: 1.27\nroad: {type: bump}\nname: '" + "x" * 3_000_000 + "'\n")
+    small = tmp_path / "small.yaml"
+    small.write_text("spede: 1\n")
+    assert main(["fit", "--sim", "--scenario", str(small)]) == 2  # the modules imported
+    capsys.readouterr()
     tracemalloc.start()
     rc = main(["fit", "--sim", "--scenario", str(big)])
     peak = tracemalloc.get_traced_memory()[1]
@@ -147,7 +153,7 @@ def test_an_archive_member_over_the_budget_is_refused_before_it_is_inflated(tmp_
 
 
 def test_archive_members_are_read_in_pieces_and_stopped_at_their_declared_size(tmp_path):
-    from halfcar.importers.tables import Bundle
+    from halfcar.io.importers.tables import Bundle
 
     z = tmp_path / "a.zip"
     body = b"x" * 3_000_000
@@ -227,7 +233,7 @@ def test_effect_files_run_only_with_the_opt_in(tmp_path, capsys, monkeypatch):
                  "--allow-effect-files"]) == 2
     assert "defines no Effect subclass" in capsys.readouterr().err
     assert (tmp_path / "RAN").read_text() == "ran"
-    from halfcar import effects_loader
+    from halfcar.effects import loader as effects_loader
 
     assert not effects_loader.effect_files_allowed()  # the flag held for that run only
 
@@ -243,7 +249,7 @@ def test_relative_effect_files_stay_in_the_scenario_folder(tmp_path, capsys):
     _one_line(err)
     assert "leaves the scenario's folder" in err and "effect_files[0]" in err
     s.write_text(SCENARIO.read_text() + f"\neffect_files: [{tmp_path / 'mine.py'}]\n")
-    from halfcar.scenario import load_scenario
+    from halfcar.io.scenario import load_scenario
 
     assert load_scenario(s).effect_files == (tmp_path / "mine.py",)  # absolute: as given
 
@@ -275,7 +281,7 @@ def test_reindex_to_a_new_bag_recovers_the_readable_half_of_a_torn_mcap(bad, tmp
     assert main(["bag", "reindex", str(torn), "-o", str(new)]) == 0
     out = capsys.readouterr().out
     assert _snapshot(torn) == before
-    imu = bagio.read_imu(new)
+    imu = bag_read.read_imu(new)
     # the cut fell inside the only chunk: its complete messages are there, in order, intact
     assert 150 < len(imu) < 366 and f"{len(imu)} of the 366" in out
     np.testing.assert_array_equal(imu.t, np.arange(len(imu)) / 100.0)
@@ -284,7 +290,7 @@ def test_reindex_to_a_new_bag_recovers_the_readable_half_of_a_torn_mcap(bad, tmp
 
 @pytest.mark.parametrize("storage", ["sqlite3", "mcap"])
 def test_reindex_in_place_keeps_the_original_as_a_backup(tmp_path, capsys, storage):
-    bag = bagio.write_imu_bag(tmp_path / "b", _imu(120), storage=storage)
+    bag = bag_write.write_imu_bag(tmp_path / "b", _imu(120), storage=storage)
     before = _snapshot(bag)
     (bag / "metadata.yaml").write_text((bag / "metadata.yaml").read_text().replace(
         "message_count: 120", "message_count: 100"))  # the last checkpoint of a dead recorder
@@ -297,11 +303,11 @@ def test_reindex_in_place_keeps_the_original_as_a_backup(tmp_path, capsys, stora
     assert all(kept[k] == v for k, v in before.items() if k in kept)
     store = f"b.{'db3' if storage == 'sqlite3' else 'mcap'}"
     assert Path(store) in kept or storage == "sqlite3"  # an mcap is rewritten: the old kept
-    assert len(bagio.read_imu(bag)) == 120
+    assert len(bag_read.read_imu(bag)) == 120
 
 
 def test_reindex_of_a_sqlite_bag_that_lost_rows_refuses(tmp_path, capsys):
-    bag = bagio.write_imu_bag(tmp_path / "b", _imu(120))
+    bag = bag_write.write_imu_bag(tmp_path / "b", _imu(120))
     con = sqlite3.connect(bag / "b.db3")
     con.execute("DELETE FROM messages WHERE id > 60")
     con.commit()
@@ -360,7 +366,7 @@ def test_bag_record_and_play_bind_no_socket_beyond_loopback():
 
 
 def test_reindex_of_a_damaged_database_is_one_line_or_the_rows_that_read(tmp_path, capsys):
-    bag = bagio.write_imu_bag(tmp_path / "b", _imu(2000))
+    bag = bag_write.write_imu_bag(tmp_path / "b", _imu(2000))
     data = (bag / "b.db3").read_bytes()
     kept = set()
     for k, pos in enumerate(range(4096, len(data) - 64, len(data) // 12)):
@@ -377,7 +383,7 @@ def test_reindex_of_a_damaged_database_is_one_line_or_the_rows_that_read(tmp_pat
         assert "Traceback" not in captured.err
         assert _snapshot(d) == before  # -o never touches the input
         if rc == 0:
-            kept.add(bagio.bag_info(tmp_path / f"n{k}").message_count)
+            kept.add(bag_read.bag_info(tmp_path / f"n{k}").message_count)
         else:
             _one_line(captured.err)
     assert kept and max(kept) >= 1000  # most rows read past a bad page
@@ -423,7 +429,7 @@ def test_every_bag_command_with_every_bad_bag_is_one_line_rc2_and_loses_nothing(
     o = _outputs(tmp_path)
     bag = shutil.copytree(bad[kind], tmp_path / "in")
     if cmd == "bag convert":
-        dst = bagio.write_imu_bag(tmp_path / "dst", _imu(20))
+        dst = bag_write.write_imu_bag(tmp_path / "dst", _imu(20))
         args = ["bag", "convert", bag, dst, "--storage", "mcap", "--force"]
     elif cmd == "bag reindex":
         args = ["bag", "reindex", bag]
@@ -514,7 +520,7 @@ def test_two_dds_recorders_onto_one_output_are_locked_against_each_other(tmp_pat
 
 def test_reading_a_bag_over_the_memory_budget_says_which_bag_and_how_big(tmp_path, capsys,
                                                                           monkeypatch):
-    bag = bagio.write_imu_bag(tmp_path / "b", _imu(5000))
+    bag = bag_write.write_imu_bag(tmp_path / "b", _imu(5000))
     monkeypatch.setenv("HALFCAR_MEMORY_BUDGET", "1MB")
     assert main(["estimate", str(bag), "-o", str(tmp_path / "e.csv")]) == 2
     err = capsys.readouterr().err
@@ -525,8 +531,8 @@ def test_reading_a_bag_over_the_memory_budget_says_which_bag_and_how_big(tmp_pat
 
 def test_reindex_refuses_a_bag_that_is_still_being_recorded(tmp_path, capsys):
     bag = tmp_path / "rec"
-    with bagio.open_writer(bag, "sqlite3") as w:
-        w.add("/imu", bagio.IMU_TYPE)
+    with bag_write.open_writer(bag, "sqlite3") as w:
+        w.add("/imu", bag_format.IMU_TYPE)
         assert main(["bag", "reindex", str(bag)]) == 2
     err = capsys.readouterr().err
     _one_line(err)

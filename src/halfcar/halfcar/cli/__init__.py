@@ -96,7 +96,7 @@ def _effect_files_opt_in(args):
     if not getattr(args, "allow_effect_files", False):
         yield
         return
-    from .. import effects_loader
+    from halfcar.effects import loader as effects_loader
 
     effects_loader.allow_effect_files(True)
     try:
@@ -106,7 +106,7 @@ def _effect_files_opt_in(args):
 
 
 def main(argv: list[str] | None = None) -> int:
-    from .. import outputs
+    from halfcar.common import outputs
 
     argv = sys.argv[1:] if argv is None else list(argv)
     parser = build_parser(argv)
