@@ -241,7 +241,7 @@ def _wait_for_subscribers(node, pubs, clock_pub, options):
 
 def record(path, topics=None, *, storage="sqlite3", duration=None, count=None, idle=None,
            wait_timeout=30.0, reliability="reliable", depth=1000, overwrite=False,
-           node_name="halfcar_bag_recorder") -> dict:
+           node_name="halfcar_bag_recorder", claimed=None) -> dict:
     """Subscribe to ``topics`` and write every message (serialized, as received) to a bag.
 
     The bag timestamp is the receive time (system clock, ns). Stops after
@@ -250,7 +250,9 @@ def record(path, topics=None, *, storage="sqlite3", duration=None, count=None, i
     ``topics=None`` records ``/imu`` and every ``/truth/*`` topic found.
     Returns ``{topic: messages}``. The bag is committed (and its metadata written) at
     least once a second, so a recorder killed with SIGKILL loses at most the last second
-    (``halfcar bag reindex`` then makes its metadata exact).
+    (``halfcar bag reindex`` then makes its metadata exact). ``claimed``: the output's
+    :class:`halfcar.common.outputs.Claim`, taken before waiting (the CLI does), so a second
+    recorder onto the same output is refused at once.
     """
     _init()
     node = rclpy.create_node(node_name)
@@ -261,7 +263,8 @@ def record(path, topics=None, *, storage="sqlite3", duration=None, count=None, i
         first = [None]
         last = [None]
         total = [0]
-        with bag_write.open_writer(path, storage, overwrite=overwrite, qos_depth=depth) as w:
+        with bag_write.open_writer(path, storage, overwrite=overwrite, qos_depth=depth,
+                                   claimed=claimed) as w:
             for name, mt in types.items():
                 conn = w.add(name, mt)
                 counts[name] = 0

@@ -227,9 +227,9 @@ def _parse_road(text):
 def run_record(args):
     if args.from_sim:
         return _record_from_sim(args)
-    from halfcar.common.outputs import check_output
+    from halfcar.common.outputs import check_output, claim_for_run
 
-    check_output(args.output, (), args.force)  # before waiting for topics
+    check_output(args.output, (), args.force)
     if args.topics:
         from halfcar.io.bag_play import check_topic_name
 
@@ -241,11 +241,14 @@ def run_record(args):
             raise ValueError(f"--{name.replace('_', '-')} must be > 0 s; got {v!r}")
     if args.count is not None and args.count < 1:
         raise ValueError(f"--count must be >= 1; got {args.count!r}")
+    # claimed (checked and locked) before waiting for topics, as --from-sim does: a second
+    # recorder onto the same output is refused at once, not let on to replace the first
+    claimed = claim_for_run([args.output], (), args.force)
     counts = bag_tools.record(args.output, args.topics, storage=args.storage,
                               duration=args.duration, count=args.count, idle=args.idle,
                               wait_timeout=args.wait_timeout,
                               reliability=args.qos_reliability, depth=args.qos_depth,
-                              overwrite=args.force)
+                              overwrite=args.force, claimed=claimed)
     print(f"wrote {args.output}: " + ", ".join(f"{k} {v}" for k, v in counts.items()))
     return 0
 

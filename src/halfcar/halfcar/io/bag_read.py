@@ -118,6 +118,17 @@ def deserialize(data, msgtype: str):
         raise
 
 
+def decode_message(data, msgtype: str, where: str, index: int):
+    """:func:`deserialize`, with bytes that are not a ``msgtype`` a :class:`BagError` naming
+    ``where`` (the bag and topic), the message and the declared type."""
+    try:
+        return deserialize(data, msgtype)
+    except Exception as exc:  # rosbags' SerdeError, struct errors, bad text: all the same
+        raise BagError(f"{where}: message {index} is not a valid {msgtype} "
+                       f"({len(data)} bytes; {type(exc).__name__}: {exc}); the topic's "
+                       "declared type does not match its bytes") from None
+
+
 def _topic_list(reader) -> str:
     return ", ".join(f"{c.topic} ({c.msgtype})" for c in reader.connections) or "none"
 
@@ -250,6 +261,23 @@ def _resolve_imu_topic(path, topic):
     return topic, info
 
 
+#: Peak bytes of reading a topic per byte of storage (rows as Python bytes, then joined and
+#: decoded at once) and per message (the row tuple and bytes object headers).
+READ_BYTES_PER_STORED_BYTE = 3
+READ_BYTES_PER_MESSAGE = 200
+
+
+def _require_read(p: Path, topic: str, expected: int) -> None:
+    """Refuse, before reading, a topic whose reading would not fit the memory budget."""
+    from halfcar.common.budget import format_bytes, require
+
+    files = [p] if p.is_file() else [f for f in p.iterdir() if f.suffix in (".db3", ".mcap")]
+    size = sum(f.stat().st_size for f in files)
+    require(READ_BYTES_PER_STORED_BYTE * size + READ_BYTES_PER_MESSAGE * expected,
+            f"{p}: reading {expected} messages of {topic} from its {format_bytes(size)} of "
+            "storage")
+
+
 def read_raw(path, topic: str):
     """``(bag_time_ns (N,) int64, [CDR bytes])`` of one topic, in bag order.
 
@@ -263,6 +291,7 @@ def read_raw(path, topic: str):
             raise BagError(f"{p}: topic {topic} not in the bag; topics present: "
                            f"{_topic_list(reader)}")
         expected = sum(int(c.msgcount) for c in conns)
+        _require_read(p, topic, expected)
         # no filter when the topic is the whole bag (rosbags' filter costs a join)
         everything = len(conns) == len(reader.connections)
         try:
@@ -277,12 +306,12 @@ def read_raw(path, topic: str):
     return tb, [r[2] for r in rows]
 
 
-def _imu_values_slow(raw, msgtype=IMU_TYPE):
+def _imu_values_slow(raw, msgtype=IMU_TYPE, where="the bag"):
     """Per-message decoding (any byte order or frame ids): ``(stamp, frames, (N, 37))``."""
     n = len(raw)
     stamp, vals, frames = np.empty(n, np.int64), np.empty((n, 37)), set()
     for i, data in enumerate(raw):
-        m = deserialize(data, msgtype)
+        m = decode_message(data, msgtype, where, i)
         stamp[i] = _stamp_ns(m.header)
         q, w, a = m.orientation, m.angular_velocity, m.linear_acceleration
         vals[i, 0:4] = (q.x, q.y, q.z, q.w)
@@ -312,7 +341,8 @@ def read_imu(path, topic: str | None = None) -> ImuSeries:
     topic, info = _resolve_imu_topic(path, topic)
     bag_t, raw = read_raw(info.path, topic)
     dec = decode_stamped(raw, 37)
-    stamp, frames, vals = dec if dec is not None else _imu_values_slow(raw)
+    stamp, frames, vals = dec if dec is not None else _imu_values_slow(
+        raw, IMU_TYPE, f"{info.path}: topic {topic}")
     imu = _imu_from_values(stamp, bag_t, frames, vals, topic, info)
     return imu
 
@@ -376,7 +406,7 @@ def read_speed(path, topic: str | None = None, *, offset_ns: int | None = None) 
     else:
         stamp, v, frames = np.empty(len(raw), np.int64), np.empty(len(raw)), set()
         for i, data in enumerate(raw):
-            m = deserialize(data, conn.msgtype)
+            m = decode_message(data, conn.msgtype, f"{info.path}: topic {conn.name}", i)
             stamp[i] = _stamp_ns(m.header)
             tw = m.twist.twist if conn.msgtype == ODOMETRY else m.twist
             v[i] = tw.linear.x
@@ -404,7 +434,7 @@ def read_fix(path, topic: str | None = None, *, offset_ns: int | None = None) ->
     cov = np.full((n, 9), np.nan)
     frames = set()
     for i, data in enumerate(raw):
-        m = deserialize(data, NAV_SAT_FIX)
+        m = decode_message(data, NAV_SAT_FIX, f"{info.path}: topic {conn.name}", i)
         stamp[i] = _stamp_ns(m.header)
         lat[i], lon[i], alt[i], status[i] = m.latitude, m.longitude, m.altitude, m.status.status
         if m.position_covariance_type != 0:

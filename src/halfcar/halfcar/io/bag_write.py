@@ -390,7 +390,8 @@ class RecordingWriter:
 
 @contextlib.contextmanager
 def open_writer(path, storage: str = "sqlite3", *, overwrite: bool = False,
-                qos_depth: int = 1000, commit_interval: float = COMMIT_INTERVAL):
+                qos_depth: int = 1000, commit_interval: float = COMMIT_INTERVAL,
+                claimed=None):
     """A crash-safe rosbag2 writer for a recording: ``with open_writer(p) as w:``.
 
     ``w.add(topic, msgtype)`` returns a connection, ``w.write(conn, bag_time_ns,
@@ -399,7 +400,8 @@ def open_writer(path, storage: str = "sqlite3", *, overwrite: bool = False,
     in
     place, committed every ``commit_interval`` s (see :class:`RecordingWriter`) and closed
     properly when the block ends, also on KeyboardInterrupt; on other errors what was
-    committed stays.
+    committed stays. ``claimed``: a :class:`halfcar.outputs.Claim` of ``path`` taken earlier
+    (a recorder claims its output before it waits for topics); it is used, not released.
     """
     from rosbags.rosbag2 import Writer
 
@@ -408,7 +410,7 @@ def open_writer(path, storage: str = "sqlite3", *, overwrite: bool = False,
     plugin = storage_plugin(storage)
     path = Path(path)
     try:
-        c = claim([path], (), overwrite).__enter__()
+        c = claimed if claimed is not None else claim([path], (), overwrite).__enter__()
     except OutputError as exc:
         raise BagError(str(exc)) from None
     try:
@@ -430,7 +432,8 @@ def open_writer(path, storage: str = "sqlite3", *, overwrite: bool = False,
             raise
         w.close()
     finally:
-        c.__exit__(None, None, None)
+        if claimed is None:
+            c.__exit__(None, None, None)
 
 
 def write_imu_bag(path, imu: ImuSeries, topic: str = "/imu", storage: str = "sqlite3",
