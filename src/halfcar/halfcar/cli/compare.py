@@ -23,10 +23,11 @@ def _say(msg):
 
 def run(args):
     from halfcar.analysis.compare import write_report
-    from halfcar.effects.loader import build_effects
+    from halfcar.effects.loader import build_effects, check_effect_files
     from halfcar.io.scenario import load_calibrated_effects, load_scenario, load_vehicle_yaml
 
     scenario = load_scenario(args.scenario)
+    check_effect_files(scenario)  # code files: refused unless opted in, before any runs
     inputs = [args.scenario, args.vehicle, *scenario.effect_files,
               *([args.bags] if args.bags else [])]
     out = check_outputs([args.out], inputs, args.force)

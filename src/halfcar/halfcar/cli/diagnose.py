@@ -34,7 +34,7 @@ def _say(msg):
 
 
 def run(args):
-    from halfcar.effects.loader import build_effects
+    from halfcar.effects.loader import build_effects, check_effect_files
     from halfcar.io.scenario import load_scenario
     from halfcar.loop.lab import (
         candidate_names,
@@ -44,6 +44,7 @@ def run(args):
     )
 
     scenario = load_scenario(args.scenario)
+    check_effect_files(scenario)  # code files: refused unless opted in, before any runs
     inputs = [args.scenario, *scenario.effect_files, *args.effect_file,
               *([args.bags] if args.bags else [])]
     out = check_outputs([args.json, args.out], inputs, args.force)

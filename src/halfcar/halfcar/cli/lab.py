@@ -40,7 +40,7 @@ def _say(msg):
 
 def run(args):
     from halfcar.effects import effect_class
-    from halfcar.effects.loader import build_effects
+    from halfcar.effects.loader import build_effects, check_effect_files
     from halfcar.io.scenario import load_scenario
     from halfcar.loop.lab import (
         candidate_names,
@@ -53,6 +53,7 @@ def run(args):
     if args.max_steps < 0:
         raise ValueError(f"--max-steps must be >= 0; got {args.max_steps}")
     scenario = load_scenario(args.scenario)
+    check_effect_files(scenario)  # code files: refused unless opted in, before any runs
     inputs = [args.scenario, *scenario.effect_files, *args.effect_file,
               *([args.bags] if args.bags else [])]
     out = check_outputs([args.out], inputs, args.force)
