@@ -64,7 +64,8 @@ def test_lab_names_the_plug_in_and_reaches_the_noise(chain, tmp_path):
     out = tmp_path / "lab"
     cmd = [*halfcar_command(), "lab", str(info["bag"]), "--scenario", str(info["scenario"]),
            "--out", str(out), "--candidates", CANDIDATES, "--max-steps", "1"]
-    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", MPLBACKEND="Agg")
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", MPLBACKEND="Agg",
+               HALFCAR_ALLOW_EFFECT_FILES="1")  # our own plug-in: trusted (issue 22)
     p = subprocess.run(cmd, capture_output=True, text=True, timeout=900, env=env)
     assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
     lab = json.loads((out / "lab.json").read_text())

@@ -124,7 +124,8 @@ def test_spec_strings_one_parser_for_command_line_and_scenario(tmp_path):
     assert eff.values["force_front"] == 80.0 and eff.values["force_rear"] == 40.0
 
 
-def test_effect_files_of_a_scenario_are_known_to_candidates_and_add(tmp_path):
+def test_effect_files_of_a_scenario_are_known_to_candidates_and_add(tmp_path, monkeypatch):
+    monkeypatch.setenv("HALFCAR_ALLOW_EFFECT_FILES", "1")  # our own file: trusted (issue 22)
     from halfcar.effects.loader import load_namespace
     from halfcar.io.scenario import load_scenario
     from halfcar.loop.lab import added_effects, candidate_names
@@ -147,7 +148,8 @@ def test_effect_files_of_a_scenario_are_known_to_candidates_and_add(tmp_path):
         added_effects(["ns_spring", "ns_spring:k_h=1"])
 
 
-def test_cli_reads_names_after_the_scenarios_effect_files(tmp_path, capsys):
+def test_cli_reads_names_after_the_scenarios_effect_files(tmp_path, capsys, monkeypatch):
+    monkeypatch.setenv("HALFCAR_ALLOW_EFFECT_FILES", "1")  # our own file: trusted (issue 22)
     from halfcar.cli import main
 
     (tmp_path / "mine.py").write_text(textwrap.dedent(SPRING.replace("NAME", "cli_spring")))

@@ -40,6 +40,10 @@ def register(sub):
     x = bag.add_parser("reindex", help="rebuild the metadata of a bag whose recorder died "
                        "(like ros2 bag reindex)")
     x.add_argument("bag", type=Path)
+    x.add_argument("-o", "--output", type=Path, default=None,
+                   help="write the repaired bag here and leave BAG untouched (default: repair "
+                   "in place, keeping what is replaced in BAG.before-reindex)")
+    x.add_argument("--force", action="store_true", help="replace OUTPUT if it is a bag")
     x.set_defaults(func=run_reindex)
 
     c = bag.add_parser("convert", help="copy a bag into another storage (sqlite3 <-> mcap)")
@@ -184,11 +188,16 @@ def run_info(args):
 
 
 def run_reindex(args):
-    from halfcar.io.bag_repair import reindex_bag
+    import sys
 
-    info = reindex_bag(args.bag)
-    print(f"reindexed {args.bag}: {info.message_count} messages on {len(info.topics)} "
-          f"topic(s), {info.duration:.3f} s")
+    from halfcar.io.bag_read import bag_info
+    from halfcar.io.bag_repair import reindex
+
+    rep = reindex(args.bag, args.output, force=args.force)
+    info = bag_info(rep.path)
+    print(f"{rep.summary()}; {len(info.topics)} topic(s), {info.duration:.3f} s")
+    for note in rep.notes:
+        print(f"warning: {args.bag}: {note}", file=sys.stderr)
     return 0
 
 
@@ -218,9 +227,9 @@ def _parse_road(text):
 def run_record(args):
     if args.from_sim:
         return _record_from_sim(args)
-    from halfcar.common.outputs import check_output
+    from halfcar.common.outputs import check_output, claim_for_run
 
-    check_output(args.output, (), args.force)  # before waiting for topics
+    check_output(args.output, (), args.force)
     if args.topics:
         from halfcar.io.bag_play import check_topic_name
 
@@ -232,11 +241,14 @@ def run_record(args):
             raise ValueError(f"--{name.replace('_', '-')} must be > 0 s; got {v!r}")
     if args.count is not None and args.count < 1:
         raise ValueError(f"--count must be >= 1; got {args.count!r}")
+    # claimed (checked and locked) before waiting for topics, as --from-sim does: a second
+    # recorder onto the same output is refused at once, not let on to replace the first
+    claimed = claim_for_run([args.output], (), args.force)
     counts = bag_tools.record(args.output, args.topics, storage=args.storage,
                               duration=args.duration, count=args.count, idle=args.idle,
                               wait_timeout=args.wait_timeout,
                               reliability=args.qos_reliability, depth=args.qos_depth,
-                              overwrite=args.force)
+                              overwrite=args.force, claimed=claimed)
     print(f"wrote {args.output}: " + ", ".join(f"{k} {v}" for k, v in counts.items()))
     return 0
 

@@ -48,10 +48,11 @@ def _fitted_alignment(exp, vehicle_file):
 
 def run(args):
     from halfcar.analysis.compare import write_report
-    from halfcar.effects.loader import build_effects
+    from halfcar.effects.loader import build_effects, check_effect_files
     from halfcar.io.scenario import load_calibrated_effects, load_scenario, load_vehicle_yaml
 
     scenario = load_scenario(args.scenario)
+    check_effect_files(scenario)  # code files: refused unless opted in, before any runs
     inputs = [args.scenario, args.vehicle, *scenario.effect_files,
               *([args.bags] if args.bags else [])]
     out = check_outputs([args.out, args.mcap], inputs, args.force)

@@ -43,13 +43,14 @@ def _say(msg):
 
 
 def run(args):
-    from halfcar.effects.loader import build_effects, load_namespace
+    from halfcar.effects.loader import build_effects, check_effect_files, load_namespace
     from halfcar.io.scenario import load_scenario
     from halfcar.loop.lab import candidate_names
     from halfcar.reports.lab_report import diagnosis_json, write_diagnosis_report
     from halfcar.sim.force_step import user_effect_warnings
 
     scenario = load_scenario(args.scenario)
+    check_effect_files(scenario)  # code files: refused unless opted in, before any runs
     inputs = [args.scenario, *scenario.effect_files, *args.effect_file,
               *([args.bags] if args.bags else [])]
     out = check_outputs([args.json, args.out, args.mcap], inputs, args.force)

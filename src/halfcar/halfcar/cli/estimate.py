@@ -97,6 +97,9 @@ def run(args) -> int:
     from halfcar.cli._drives import warn_topic_overlap
 
     warn_topic_overlap(args.bag, imu, _say)
+    from halfcar.calibration.measured_drive import check_imu_values
+
+    check_imu_values(imu, str(args.bag))  # all NaN or 1e30: refused, naming channel and value
     # absent (REP-145 covariance -1), all NaN or zero-filled: no angular velocity to integrate
     missing = [n for n, ok in (("gyro", has_gyro(imu)), ("accel", imu.accel is not None))
                if not ok]

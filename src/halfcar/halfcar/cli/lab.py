@@ -49,7 +49,7 @@ def _say(msg):
 
 
 def run(args):
-    from halfcar.effects.loader import build_effects, load_namespace
+    from halfcar.effects.loader import build_effects, check_effect_files, load_namespace
     from halfcar.io.scenario import load_scenario
     from halfcar.loop.lab import added_effects, candidate_names, interactive_chooser, run_lab
     from halfcar.reports.lab_report import write_lab_report
@@ -58,6 +58,7 @@ def run(args):
     if args.max_steps < 0:
         raise ValueError(f"--max-steps must be >= 0; got {args.max_steps}")
     scenario = load_scenario(args.scenario)
+    check_effect_files(scenario)  # code files: refused unless opted in, before any runs
     inputs = [args.scenario, *scenario.effect_files, *args.effect_file,
               *([args.bags] if args.bags else [])]
     out = check_outputs([args.out, args.mcap], inputs, args.force)
