@@ -18,7 +18,7 @@ CORE = SRC / "halfcar" / "halfcar"
 #: Bottom to top. A module may import modules of its own layer or of layers below it.
 LAYERS = (
     ("foundation", ["params", "paramspec", "model", "road", "sensor", "noisemodel", "budget",
-                    "outputs",
+                    "outputs", "executor",
                     "sparse", "effects", "doe.desirability", "doe.iso2631",
                     "doe.regression"]),
     ("dynamics", ["response", "solver", "nonlinear", "imu", "halfcar"]),
@@ -32,7 +32,7 @@ LAYERS = (
     ("comparison", ["compare", "events"]),
     ("diagnosis", ["diagnose"]),
     ("the experiment", ["experiment"]),
-    ("tools on the experiment", ["lab", "monitor", "story", "validation"]),
+    ("tools on the experiment", ["lab", "monitor", "story", "validation", "batch"]),
     ("front ends", ["cli"]),
 )
 #: ROS packages the core must never import (the nodes adapt the core to ROS, not the reverse).

@@ -99,6 +99,7 @@ def test_optimizer_parameter_file_is_the_defaults():
 
     rel = "halfcar_optimizer/config/optimizer.yaml"
     params = yaml.safe_load((SRC / rel).read_text())["/**"]["ros__parameters"]
+    assert params.pop("scheduler") == ""  # where the simulations run: not a DOE setting
     assert set(params) == set(DEFAULTS)
     config_from_settings(params)
     assert "share/halfcar_optimizer/config/optimizer.yaml" in installed_files("halfcar_optimizer")

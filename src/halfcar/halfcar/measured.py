@@ -216,6 +216,55 @@ def drive_from_imu(imu: ImuSeries, speed: float, *, name: str = "drive",
     return d
 
 
+def with_bag_speed(drive: Drive, bag, imu: ImuSeries, say=None) -> Drive:
+    """The drive with the bag's measured speed (:mod:`halfcar.speedprofile`) as an input of
+    the model, when the bag has a speed topic covering the drive; else ``drive`` itself.
+
+    Parameters
+    ----------
+    drive : the drive read from ``bag`` (constant speed).
+    bag : the rosbag2 folder.
+    imu : the IMU series ``drive`` was made from (its ``time_offset_ns`` is the clock base).
+    say : called with one line saying which speed the model follows (None: silent).
+
+    Raises
+    ------
+    ValueError : the bag's speed topic cannot be read (the message names the bag).
+    """
+    from .bagio import BagError
+    from .speedprofile import read_speed_profile
+
+    try:
+        prof = read_speed_profile(bag, offset_ns=imu.meta.get("time_offset_ns", 0))
+    except (BagError, ValueError) as exc:
+        raise ValueError(f"{bag}: speed topic: {exc}") from None
+    if prof is None or len(prof) < 2:
+        return drive
+    name = getattr(bag, "name", str(bag))
+    if prof.t[0] > drive.t[0] + 1.0 or prof.t[-1] < drive.t[-1] - 1.0:
+        if say is not None:
+            say(f"{name}: {prof.source} covers {prof.t[0]:.1f} .. {prof.t[-1]:.1f} s, not the "
+                f"drive's {drive.t[0]:.1f} .. {drive.t[-1]:.1f} s: constant speed "
+                f"{drive.speed:g} m/s used")
+        return drive
+    if say is not None:
+        say(f"{name}: the model follows the measured speed {prof.source} "
+            f"({prof.speed.min():.2f} .. {prof.speed.max():.2f} m/s; --constant-speed to "
+            "ignore it)")
+    return drive.with_speed_profile(prof)
+
+
+def require_finite(bag, imu: ImuSeries) -> None:
+    """Refuse a recording with no finite sample (all NaN/inf) in one line (ValueError), not
+    an IndexError deep in a fit; an absent channel (None) is not a NaN one."""
+    ok = np.ones(len(imu), bool)
+    for channel in (imu.accel, imu.gyro):
+        if channel is not None:
+            ok &= np.isfinite(channel).all(axis=1)
+    if not ok.any():
+        raise ValueError(f"{bag}: all {len(imu)} IMU samples hold NaN or inf; nothing to fit")
+
+
 def absent_channels(channels: dict) -> dict:
     """``channel -> reason`` for channels a recording does not really have.
 

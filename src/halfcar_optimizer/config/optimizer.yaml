@@ -18,3 +18,4 @@
     rate: 500.0                           # simulation rate (Hz)
     direct: false                         # also optimise directly on the simulator
     vehicle_yaml: ""                      # calibrated base vehicle YAML (empty: Table 3)
+    scheduler: ""                         # Dask scheduler tcp://host:8786 for the simulations (empty: in the node)

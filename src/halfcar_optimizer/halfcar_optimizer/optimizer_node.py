@@ -28,6 +28,10 @@ DOE settings are the parameters of :data:`halfcar.doe.settings.DEFAULTS`
 (``factors``, ``range_pct``, ``design``, ``levels``, ``centre_points``,
 ``ccd_kind``, ``speeds_kmh``, ``road``, ``model``, ``goals``, ``aggregate``,
 ``rate``, ``direct``, ``vehicle_yaml``), validated as a whole on every change.
+
+Parameter ``scheduler`` (string, default empty): the address of a Dask scheduler
+(``tcp://host:8786``, docs/scale.md) the DOE's simulations are submitted to, with the same
+numbers as in this process; empty: they run in this process.
 """
 
 from __future__ import annotations
@@ -50,6 +54,7 @@ from std_srvs.srv import Trigger
 
 from halfcar.doe.settings import DEFAULTS, config_from_settings
 from halfcar.doe.study import Cancelled, RunControl, run_study
+from halfcar.executor import make_executor
 from halfcar.params import PARAM_NAMES
 
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
@@ -88,6 +93,9 @@ class OptimizerNode(Node):
             # Numbers accept integers too (``-p range_pct:=25``); the settings check the rest.
             self.declare_parameter(name, default, ParameterDescriptor(
                 description=_DESCRIPTIONS[name], dynamic_typing=name in _NUMERIC))
+        self.declare_parameter("scheduler", "", ParameterDescriptor(
+            description="Dask scheduler address for the DOE's simulations (empty: in this "
+                        "process)"))
         for name in PARAM_NAMES:
             self.declare_parameter(f"recommended.{name}", math.nan, ParameterDescriptor(
                 description=f"recommended {name} from the last run (output, SI)"))
@@ -158,7 +166,11 @@ class OptimizerNode(Node):
                     self._say(f"{stage}: {done}/{total} ({100 * done / max(total, 1):.0f} %)")
 
             self._control = RunControl(report)
-            res = run_study(cfg, self._control)
+            scheduler = str(self.get_parameter("scheduler").value or "").strip()
+            with make_executor(scheduler or None) as executor:
+                if scheduler:
+                    self._say(f"simulating on {executor.describe()}")
+                res = run_study(cfg, self._control, executor)
             self.last_result = res
             self._publish(res)
             response.success = True

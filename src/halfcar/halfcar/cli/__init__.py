@@ -27,6 +27,7 @@ SUBCOMMANDS = {
     "lab": ("halfcar.cli.lab", "the model-improvement loop: diagnose, add effect, refit"),
     "events": ("halfcar.cli.events",
                "find the road events (bumps, potholes...) in a recording"),
+    "batch": ("halfcar.cli.batch", "calibrate and diagnose a fleet of drives (Parquet table)"),
     "estimate": ("halfcar.cli.estimate", "run the estimator offline on a bag (CSV + plot)"),
 }
 

@@ -116,41 +116,27 @@ def load_drives(args, scenario, effects):
 
 
 def _with_measured_speed(args, drive, bag, imu):
-    """The drive with the bag's measured speed (halfcar.speedprofile) as an input of the
-    model, when the bag has a speed topic covering the drive and --constant-speed is not
-    given; says which it used."""
+    """The drive with the bag's measured speed as an input of the model, when the bag has a
+    speed topic covering the drive and --constant-speed is not given; says which it used
+    (halfcar.measured.with_bag_speed)."""
     if getattr(args, "constant_speed", False) or getattr(args, "estimator", False):
         return drive
-    from ..bagio import BagError
-    from ..speedprofile import read_speed_profile
+    from ..measured import with_bag_speed
 
     try:
-        prof = read_speed_profile(bag, offset_ns=imu.meta.get("time_offset_ns", 0))
-    except (BagError, ValueError) as exc:
-        raise UserError(f"{bag}: speed topic: {exc}") from None
-    if prof is None or len(prof) < 2:
-        return drive
-    if prof.t[0] > drive.t[0] + 1.0 or prof.t[-1] < drive.t[-1] - 1.0:
-        print(f"[speed] {bag.name}: {prof.source} covers {prof.t[0]:.1f} .. {prof.t[-1]:.1f} s, "
-              f"not the drive's {drive.t[0]:.1f} .. {drive.t[-1]:.1f} s: constant speed "
-              f"{drive.speed:g} m/s used", flush=True)
-        return drive
-    print(f"[speed] {bag.name}: the model follows the measured speed {prof.source} "
-          f"({prof.speed.min():.2f} .. {prof.speed.max():.2f} m/s; --constant-speed to ignore it)",
-          flush=True)
-    return drive.with_speed_profile(prof)
+        return with_bag_speed(drive, bag, imu, say=lambda m: print(f"[speed] {m}", flush=True))
+    except ValueError as exc:
+        raise UserError(str(exc)) from None
 
 
 def _require_finite(bag, imu):
     """Refuse a drive with no finite sample (all NaN/inf) with one line, not an IndexError."""
-    import numpy as np
+    from ..measured import require_finite
 
-    ok = np.ones(len(imu), bool)
-    for channel in (imu.accel, imu.gyro):  # an absent channel (None) is not a NaN one
-        if channel is not None:
-            ok &= np.isfinite(channel).all(axis=1)
-    if not ok.any():
-        raise UserError(f"{bag}: all {len(imu)} IMU samples hold NaN or inf; nothing to fit")
+    try:
+        require_finite(bag, imu)
+    except ValueError as exc:
+        raise UserError(str(exc)) from None
 
 
 def _to_drive(args, imu, scenario, name):

@@ -23,6 +23,7 @@ from ..doe.responses import DOE_RATE, PAPER_RESPONSES, RESPONSES, Manoeuvre
 from ..doe.vehicle import load_vehicle
 from ..params import VehicleParams
 from ..solver import DEFAULT_SPEED
+from ._executor import add_executor_arguments, executor_from_args
 
 ROBUST_SPEEDS_KMH = (3.0, 5.0, 10.0, 15.0, 20.0, 25.0, 30.0)
 
@@ -70,6 +71,7 @@ def register(sub):
     p.add_argument("--pareto", type=int, nargs="?", const=5, default=None, metavar="LEVELS",
                    help="add a comfort/road-holding/travel Pareto sweep (LEVELS^k grid, 5)")
     p.add_argument("--no-plots", action="store_true")
+    add_executor_arguments(p)
     p.set_defaults(func=run)
 
 
@@ -143,7 +145,8 @@ def config_from_args(args):
     return cfg, notes
 
 
-def robust_section(cfg, nominal, out: Path, progress, plot=True) -> tuple[list, dict]:
+def robust_section(cfg, nominal, out: Path, progress, plot=True,
+                   executor=None) -> tuple[list, dict]:
     """Robust optima (mean and worst D over 3-30 km/h) vs the nominal optimum, across speeds."""
     from ..doe import plots
     from ..doe.paper import PAPER_TABLE4
@@ -152,7 +155,8 @@ def robust_section(cfg, nominal, out: Path, progress, plot=True) -> tuple[list, 
 
     scen = [Manoeuvre(cfg.scenarios[0].road, v / 3.6) for v in ROBUST_SPEEDS_KMH]
     rob = {agg: run_study(DoeConfig(**{**cfg.__dict__, "scenarios": scen, "aggregate": agg,
-                                       "direct": False}), progress) for agg in AGGREGATES}
+                                       "direct": False}), progress, executor)
+           for agg in AGGREGATES}
     space = nominal.space
     cands = {"nominal optimum": nominal.surrogate.coded}
     for agg, r in rob.items():
@@ -162,7 +166,7 @@ def robust_section(cfg, nominal, out: Path, progress, plot=True) -> tuple[list, 
             [PAPER_TABLE4["Optimized"][n] for n in PAPER_FACTORS])[0]
     fine = [Manoeuvre(cfg.scenarios[0].road, v / 3.6) for v in np.arange(3.0, 30.1, 1.5)]
     goals = [g.response for g in cfg.goals]
-    df = compare_across(space, cands, fine, goals, cfg.rate)
+    df = compare_across(space, cands, fine, goals, cfg.rate, executor=executor)
     L = ["## Beyond the paper: robust optimum over 3-30 km/h", "",
          "Surfaces fitted per speed (" + ", ".join(f"{v:g}" for v in ROBUST_SPEEDS_KMH)
          + " km/h); the optimiser maximises the mean or the worst per-speed composite "
@@ -196,14 +200,14 @@ def robust_section(cfg, nominal, out: Path, progress, plot=True) -> tuple[list, 
 
 
 def pareto_section(space, scenario: Manoeuvre, levels: int, rate: float, out: Path,
-                   progress, plot=True) -> tuple[list, dict]:
+                   progress, plot=True, executor=None) -> tuple[list, dict]:
     from ..doe import plots
     from ..doe.pareto import PARETO_OBJECTIVES, pareto_sweep
     from ..doe.report import md_table
 
     res = pareto_sweep(space, scenario, PARETO_OBJECTIVES, levels, rate,
                        progress=None if progress is None else
-                       (lambda d, t: progress("pareto sweep", d, t)))
+                       (lambda d, t: progress("pareto sweep", d, t)), executor=executor)
     front = res.front_table()
     better = int(res.dominating_original().sum())
     L = ["## Beyond the paper: comfort vs road holding vs travel", "",
@@ -222,16 +226,14 @@ def pareto_section(space, scenario: Manoeuvre, levels: int, rate: float, out: Pa
 
 
 def run(args):
-    from ..doe.report import write_json, write_study_report
-    from ..doe.study import run_study
     from ..outputs import claim_for_run
 
     progress = _Progress()
     plot = not args.no_plots
     if args.paper_example:
         c = claim_for_run([args.out], [args.vehicle], args.force)
-        with c.stage(args.out, folder=True) as out:
-            code = run_paper(args, out, progress, plot)
+        with executor_from_args(args) as ex, c.stage(args.out, folder=True) as out:
+            code = run_paper(args, out, progress, plot, ex)
         print(f"wrote {args.out / 'report.md'} and {args.out / 'report.json'}")
         return code
     cfg, notes = config_from_args(args)  # every option checked before the folder is made
@@ -241,31 +243,41 @@ def run(args):
         check_runs(float(args.pareto) ** len(cfg.factors) + 1,
                    f"--pareto {args.pareto} on {len(cfg.factors)} factors")
     c = claim_for_run([args.out], [args.vehicle], args.force)
-    with c.stage(args.out, folder=True) as out:
-        res = run_study(cfg, progress)
-        extra, data = [], {}
-        if args.robust:
-            L, data["robust"] = robust_section(cfg, res, out, progress, plot)
-            extra += L
-        if args.pareto:
-            L, data["pareto"] = pareto_section(res.space, cfg.scenarios[0], args.pareto,
-                                               cfg.rate, out, progress, plot)
-            extra += L
-        md, js = write_study_report(res, out, extra=extra, plot=plot, notes=notes)
-        if data:
-            full = res.to_dict()
-            full.update(data)
-            write_json(js, full)
+    with executor_from_args(args) as ex, c.stage(args.out, folder=True) as out:
+        res, md, js = study_report(args, cfg, notes, out, progress, plot, ex)
     print(res.summary())
     print(f"wrote {args.out / Path(md).name} and {args.out / Path(js).name}")
     return 0
 
 
-def run_paper(args, out: Path, progress, plot: bool) -> int:
+def study_report(args, cfg, notes, out: Path, progress, plot: bool, executor=None):
+    """Run the configured study (and its --robust / --pareto sections) and write the report
+    into ``out``; the study result and the paths of the Markdown and JSON reports."""
+    from ..doe.report import write_json, write_study_report
+    from ..doe.study import run_study
+
+    res = run_study(cfg, progress, executor)
+    extra, data = [], {}
+    if args.robust:
+        L, data["robust"] = robust_section(cfg, res, out, progress, plot, executor)
+        extra += L
+    if args.pareto:
+        L, data["pareto"] = pareto_section(res.space, cfg.scenarios[0], args.pareto,
+                                           cfg.rate, out, progress, plot, executor)
+        extra += L
+    md, js = write_study_report(res, out, extra=extra, plot=plot, notes=notes)
+    if data:
+        full = res.to_dict()
+        full.update(data)
+        write_json(js, full)
+    return res, md, js
+
+
+def run_paper(args, out: Path, progress, plot: bool, executor=None) -> int:
     from ..doe.paper import run_paper_example
     from ..doe.report import md_table, study_markdown, write_json
 
-    ex = run_paper_example(progress, direct=not args.no_direct)
+    ex = run_paper_example(progress, direct=not args.no_direct, executor=executor)
     s = ex.search
     comp = ex.comparison()
     conf = ex.study.confirmation[0]
@@ -298,11 +310,11 @@ def run_paper(args, out: Path, progress, plot: bool) -> int:
             "paper_vehicle_simulated": ex.paper_vehicle}
     cfg = ex.study.config
     if args.robust:
-        R, data["robust"] = robust_section(cfg, ex.study, out, progress, plot)
+        R, data["robust"] = robust_section(cfg, ex.study, out, progress, plot, executor)
         L += R
     if args.pareto:
         P, data["pareto"] = pareto_section(ex.study.space, cfg.scenarios[0], args.pareto,
-                                           cfg.rate, out, progress, plot)
+                                           cfg.rate, out, progress, plot, executor)
         L += P
     (out / "report.md").write_text("\n".join(L) + "\n")
     write_json(out / "report.json", data)

@@ -160,12 +160,13 @@ class PaperExample:
                                       columns=cols + ["Acceleration (m/s^2)", "Pitch (deg)"])
 
 
-def run_paper_example(progress=None, direct: bool = True) -> PaperExample:
-    """Find the speed, run the paper's procedure there and a 2-level variant."""
+def run_paper_example(progress=None, direct: bool = True, executor=None) -> PaperExample:
+    """Find the speed, run the paper's procedure there and a 2-level variant (their
+    simulations on ``executor``, :mod:`halfcar.executor`; None: this process)."""
     search = find_paper_speed()
-    study = run_study(paper_config(search.speed, direct=direct), progress)
+    study = run_study(paper_config(search.speed, direct=direct), progress, executor)
     variant = run_study(paper_config(search.speed, levels=2, centre_points=4,
-                                     model="interaction", direct=False), progress)
+                                     model="interaction", direct=False), progress, executor)
     opt = VehicleParams().replace(**{k: PAPER_TABLE4["Optimized"][k] for k in PAPER_FACTORS})
     s = simulate(opt, ParabolicBump(), search.speed, rate=PAPER_RATE).summary()
     pv = {"peak_acceleration": float(s["peak_acceleration"][0]),

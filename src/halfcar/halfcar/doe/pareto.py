@@ -60,8 +60,9 @@ class ParetoResult:
 
 def pareto_sweep(space: FactorSpace, scenario: Manoeuvre | None = None,
                  objectives: Sequence[str] = PARETO_OBJECTIVES, levels: int = 5,
-                 rate: float = DOE_RATE, progress=None) -> ParetoResult:
-    """Sweep a ``levels^k`` grid of the box on the simulator and sort it."""
+                 rate: float = DOE_RATE, progress=None, executor=None) -> ParetoResult:
+    """Sweep a ``levels^k`` grid of the box on the simulator and sort it (the runs on
+    ``executor``, :mod:`halfcar.executor`; None: this process)."""
     from .design import check_runs
 
     scenario = Manoeuvre() if scenario is None else scenario
@@ -69,6 +70,6 @@ def pareto_sweep(space: FactorSpace, scenario: Manoeuvre | None = None,
     pts = grid(space.k, levels, np.zeros(space.k), 1.0)
     pts = np.vstack([space.coded_base()[None, :], pts])
     vals = evaluate(space.vehicles(pts), [scenario], list(objectives), rate=rate,
-                    progress=progress).values[:, 0, :]
+                    progress=progress, executor=executor).values[:, 0, :]
     front = non_dominated(vals[1:])
     return ParetoResult(pts[1:], vals[1:], list(objectives), front, vals[0], space, scenario)

@@ -125,6 +125,12 @@ def response_summary(params: VehicleParams, scenario: Manoeuvre,
     return np.stack([out[n] for n in names], axis=1)
 
 
+def _chunk_responses(task) -> np.ndarray:
+    """:func:`response_summary` of one ``(params, scenario, names, rate)`` task (a function of
+    one argument, at module level, so that an executor can send it to a worker)."""
+    return response_summary(*task)
+
+
 @dataclass
 class ResponseTable:
     """Responses of ``n`` runs in ``S`` scenarios: ``values`` is ``(n, S, R)`` (SI)."""
@@ -148,10 +154,14 @@ class ResponseTable:
 def evaluate(params: VehicleParams, scenarios: Sequence[Manoeuvre] | None = None,
              names: Sequence[str] = tuple(RESPONSES), *, rate: float = DOE_RATE,
              chunk: int = 128,
-             progress: Callable[[int, int], None] | None = None) -> ResponseTable:
+             progress: Callable[[int, int], None] | None = None,
+             executor=None) -> ResponseTable:
     """Responses of a batch of vehicles in every scenario, ``chunk`` vehicles at a time.
 
     ``progress(done, total)`` is called after every chunk (total = runs x scenarios).
+    ``executor`` (:mod:`halfcar.executor`; None: in this process) runs the chunks, each a
+    task of ``chunk`` parameter sets and one scenario; the chunks are the same whichever
+    runs them, so the numbers are too.
     """
     names = list(names)
     _check_names(names)
@@ -162,12 +172,16 @@ def evaluate(params: VehicleParams, scenarios: Sequence[Manoeuvre] | None = None
     arrays = params.arrays(n)
     out = np.empty((n, len(scenarios), len(names)))
     total, done = n * len(scenarios), 0
-    for s, sc in enumerate(scenarios):
-        for i in range(0, n, chunk):
-            sl = slice(i, min(i + chunk, n))
-            batch = VehicleParams(**{k: v[sl] for k, v in arrays.items()})
-            out[sl, s, :] = response_summary(batch, sc, names, rate)
-            done += sl.stop - sl.start
-            if progress is not None:
-                progress(done, total)
+    cells = [(s, slice(i, min(i + chunk, n))) for s in range(len(scenarios))
+             for i in range(0, n, chunk)]
+    tasks = [(VehicleParams(**{k: v[sl] for k, v in arrays.items()}), scenarios[s], names, rate)
+             for s, sl in cells]
+    runs = (enumerate(map(_chunk_responses, tasks)) if executor is None
+            else executor.as_completed(_chunk_responses, tasks))
+    for j, values in runs:
+        s, sl = cells[j]
+        out[sl, s, :] = values
+        done += sl.stop - sl.start
+        if progress is not None:
+            progress(done, total)
     return ResponseTable(out, scenarios, names)

@@ -216,8 +216,12 @@ class RunControl:
 
 
 def run_study(config: DoeConfig | None = None,
-              progress: Callable[[str, int, int], None] | None = None) -> StudyResult:
+              progress: Callable[[str, int, int], None] | None = None,
+              executor=None) -> StudyResult:
     """Run the full procedure. ``progress(stage, done, total)`` reports long stages.
+
+    ``executor`` (:mod:`halfcar.executor`; None: this process) runs the simulations of the
+    DOE and of the direct search, chunk by chunk; the numbers do not depend on it.
 
     BLAS runs on one thread meanwhile (the solver's hold, nestable): every matrix here is
     small, and extra BLAS threads only oversubscribe a shared machine.
@@ -227,10 +231,10 @@ def run_study(config: DoeConfig | None = None,
     except ImportError:  # pragma: no cover - a solver without the hold
         hold = contextlib.nullcontext
     with hold():
-        return _run_study(config, progress)
+        return _run_study(config, progress, executor)
 
 
-def _run_study(config, progress) -> StudyResult:
+def _run_study(config, progress, executor=None) -> StudyResult:
     cfg = DoeConfig() if config is None else config
     cfg.validate()
     tick = time.perf_counter()
@@ -245,7 +249,7 @@ def _run_study(config, progress) -> StudyResult:
         return None if progress is None else (lambda d, t: progress(stage, d, t))
 
     rt = evaluate(space.vehicles(design), scenarios, names, rate=cfg.rate, chunk=cfg.chunk,
-                  progress=prog("simulate DOE"))
+                  progress=prog("simulate DOE"), executor=executor)
     values = rt.values if cfg.noise == 0 else add_noise(rt.values, cfg.noise, cfg.seed)
     timings["simulate"] = time.perf_counter() - tick
 
@@ -290,7 +294,7 @@ def _run_study(config, progress) -> StudyResult:
 
         def D_sim(pts):
             sim = evaluate(space.vehicles(pts), scenarios, names, rate=cfg.rate,
-                           chunk=cfg.chunk).values
+                           chunk=cfg.chunk, executor=executor).values
             per = [ds({r: sim[:, s, names.index(r)] for r in ds.responses})
                    for s, ds in enumerate(des)]
             return agg(np.stack(per, axis=0), axis=0)
@@ -363,15 +367,17 @@ def confirm(space: FactorSpace, surrogate: Optimum, direct: Optimum | None,
 
 def compare_across(space: FactorSpace, candidates: dict[str, np.ndarray],
                    scenarios: Sequence[Manoeuvre], names: Sequence[str],
-                   rate: float = DOE_RATE) -> pd.DataFrame:
-    """Simulate coded ``candidates`` and the base vehicle in every scenario.
+                   rate: float = DOE_RATE, executor=None) -> pd.DataFrame:
+    """Simulate coded ``candidates`` and the base vehicle in every scenario (on ``executor``,
+    :mod:`halfcar.executor`; None: this process).
 
     Long table: candidate, scenario, speed_kmh, response, value, original,
     change_pct (SI values; % change vs the base vehicle in the same scenario).
     """
     labels = list(candidates)
     coded = np.vstack([space.coded_base()] + [np.asarray(candidates[c]) for c in labels])
-    sim = evaluate(space.vehicles(coded), scenarios, list(names), rate=rate).values
+    sim = evaluate(space.vehicles(coded), scenarios, list(names), rate=rate,
+                   executor=executor).values
     rows = []
     for i, lab in enumerate(labels, start=1):
         for s, sc in enumerate(scenarios):
