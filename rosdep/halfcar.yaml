@@ -24,3 +24,17 @@ python3-threadpoolctl-pip:
   ubuntu:
     pip:
       packages: [threadpoolctl]
+python3-distributed-pip:
+  debian:
+    pip:
+      packages: [distributed]
+  ubuntu:
+    pip:
+      packages: [distributed]
+python3-pyarrow-pip:
+  debian:
+    pip:
+      packages: [pyarrow]
+  ubuntu:
+    pip:
+      packages: [pyarrow]

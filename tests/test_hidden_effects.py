@@ -8,6 +8,11 @@ diagnosis is not told (its cutoff is fitted), except where a case says the chain
 known (tyre damping at 10 Hz, which an unknown low-pass absorbs). The full set
 (several magnitudes and speeds) runs in ``bench/bench_hidden_effects.py``, its
 hit rate is in docs/hidden_effects.md.
+
+The suite runs :data:`SUITE_CASES` (a control and two effects, the cheapest; each case is a
+whole diagnosis over the library, 1-5 min on a loaded machine); every case of
+``hidden_cases()`` goes through the same check, :func:`check_case`, in
+``bench/bench_hidden_suite.py`` (``make bench``).
 """
 
 import pytest
@@ -17,9 +22,18 @@ from halfcar.diagnose import diagnose
 from halfcar.road import ParabolicBump
 from halfcar.validation import diagnosis_sensor, hidden_cases, make_drive
 
+#: The cases the suite runs: a control and two effects of the phone's mount.
+SUITE_CASES = ("noise_only", "sensor_offset", "sensor_tilt")
 
-@pytest.mark.parametrize("case", hidden_cases(), ids=lambda c: c.name)
+
+@pytest.mark.parametrize("case", [c for c in hidden_cases() if c.name in SUITE_CASES],
+                         ids=lambda c: c.name)
 def test_diagnosis_names_the_hidden_effect_and_the_error_falls(case):
+    check_case(case)
+
+
+def check_case(case):
+    """The diagnosis of ``case``'s drive names its effect (or none) and the error falls."""
     drive = make_drive(case, seed=11)  # through the phone's sensor chain (PHONE_SENSOR)
     d = diagnose(drive, VehicleParams(), ParabolicBump(), evidence=False,
                  sensor=diagnosis_sensor(case))

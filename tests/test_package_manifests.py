@@ -16,7 +16,8 @@ ROSDEP = {"yaml": "python3-yaml", "sklearn": "python3-sklearn",
           # pip-only: rosdistro's *-pip keys, or ours in rosdep/halfcar.yaml
           "rosbags": "python3-rosbags-pip", "filterpy": "python3-filterpy-pip",
           "pyDOE3": "python3-pydoe3-pip", "statsmodels": "python3-statsmodels-pip",
-          "threadpoolctl": "python3-threadpoolctl-pip"}
+          "threadpoolctl": "python3-threadpoolctl-pip",
+          "distributed": "python3-distributed-pip"}
 #: ROS packages importable as modules of the same name.
 ROS_SUFFIXES = ("_msgs", "_srvs", "_interfaces")
 ROS_MODULES = {"rclpy", "ament_index_python", "rosidl_runtime_py", "launch", "launch_ros",

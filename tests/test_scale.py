@@ -233,3 +233,31 @@ def test_fleet_summary_finds_the_drifting_car_and_the_outlier():
     few = fleet_summary(table.iloc[:2])
     assert any("outliers: not looked for" in line for line in few.lines)
     assert any("drift: not looked for" in line for line in few.lines)
+
+
+def test_optimizer_node_submits_to_the_scheduler_with_the_serial_numbers(cluster):
+    rclpy = pytest.importorskip("rclpy")
+    from rclpy.parameter import Parameter
+    from std_srvs.srv import Trigger
+
+    from halfcar.doe.settings import config_from_settings
+    from halfcar_optimizer.optimizer_node import OptimizerNode
+
+    settings = {"factors": ["kfs", "bf"], "levels": 3, "speeds_kmh": [6.0], "direct": False}
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    try:
+        node = OptimizerNode(context=ctx, parameter_overrides=[
+            Parameter("scheduler", value=cluster.address),
+            *(Parameter(k, value=v) for k, v in settings.items())])
+        said = []
+        node._say = said.append  # the progress lines, without a subscriber
+        res = node._run_doe(Trigger.Request(), Trigger.Response())
+        assert res.success, res.message
+        assert any(cluster.address in s for s in said)
+        serial = run_study(config_from_settings(settings))
+        assert np.array_equal(node.last_result.table, serial.table)
+        assert np.array_equal(node.last_result.surrogate.coded, serial.surrogate.coded)
+        node.destroy_node()
+    finally:
+        rclpy.shutdown(context=ctx)

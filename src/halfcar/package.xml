@@ -20,6 +20,9 @@
   <exec_depend>python3-filterpy-pip</exec_depend>
   <exec_depend>python3-pydoe3-pip</exec_depend>
   <exec_depend>python3-markdown</exec_depend>
+  <!-- halfcar batch / doe on a Dask cluster (halfcar.executor); the batch table is Parquet -->
+  <exec_depend>python3-distributed-pip</exec_depend>
+  <exec_depend>python3-pyarrow-pip</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

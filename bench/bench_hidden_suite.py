@@ -1,0 +1,48 @@
+"""Every hidden-effect case of tests/test_hidden_effects.py through the test's own check.
+
+The suite keeps three of the eleven cases (``SUITE_CASES``: each is a whole diagnosis over
+the effect library); this runs all of them with the same assertions
+(``tests/test_hidden_effects.check_case``) and exits 1 when one fails.
+
+    python bench/bench_hidden_suite.py            # all 11 cases (~3-10 min)
+    python bench/bench_hidden_suite.py --quick    # the cases the suite does not run
+"""
+
+import argparse
+import sys
+import time
+import traceback
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+
+from test_hidden_effects import SUITE_CASES, check_case  # noqa: E402
+
+from halfcar.validation import hidden_cases  # noqa: E402
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--quick", action="store_true",
+                    help="only the cases the test suite leaves out")
+    args = ap.parse_args(argv)
+    cases = [c for c in hidden_cases() if not (args.quick and c.name in SUITE_CASES)]
+    failed = []
+    for case in cases:
+        t0 = time.perf_counter()
+        try:
+            check_case(case)
+            status = "ok"
+        except AssertionError:
+            status = "FAILED"
+            failed.append(case.name)
+            traceback.print_exc()
+        print(f"{case.name:22s} expected {case.expected:20s} {status}  "
+              f"({time.perf_counter() - t0:.1f} s)", flush=True)
+    print(f"{len(cases) - len(failed)}/{len(cases)} cases pass"
+          + (f"; failed: {', '.join(failed)}" if failed else ""))
+    return 1 if failed else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
