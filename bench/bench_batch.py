@@ -3,7 +3,7 @@
     python bench/bench_batch.py            # 100 drives (the bundled bags, cycled)
     python bench/bench_batch.py --quick    # 10 drives
 
-Each drive is calibrated and diagnosed (halfcar.batch.process_drive) against the candidate
+Each drive is calibrated and diagnosed (halfcar.loop.batch.process_drive) against the candidate
 effects given (default: damper_asymmetry, the one a bundled bag hides; ``--candidates all``:
 the whole library). The baseline is the same batch on a LocalCluster of ONE worker process,
 measured in the same run; the ratio is t(1 worker) / t(2 workers), start-up and a warm-up
@@ -35,7 +35,7 @@ def _peak_rss_mb() -> float:
 
 
 def tasks(n: int, candidates):
-    from halfcar.batch import DriveTask
+    from halfcar.loop.batch import DriveTask
 
     out = []
     for i in range(n):
@@ -50,8 +50,8 @@ def run_on(n_workers: int, work: list):
     """(seconds, table, {worker: (peak MB after warm-up, peak MB after the batch)})."""
     from distributed import Client, LocalCluster
 
-    from halfcar.batch import run_batch
-    from halfcar.executor import DaskExecutor
+    from halfcar.common.executor import DaskExecutor
+    from halfcar.loop.batch import run_batch
 
     with LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True,
                       host="127.0.0.1", dashboard_address=None) as lc, Client(lc) as client:
@@ -68,7 +68,7 @@ def run_on(n_workers: int, work: list):
 
 
 def _warm(task):
-    from halfcar.batch import process_drive
+    from halfcar.loop.batch import process_drive
 
     return process_drive(task)["status"]
 

@@ -16,9 +16,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
+from hidden_cases import hidden_cases  # noqa: E402
 from test_hidden_effects import SUITE_CASES, check_case  # noqa: E402
-
-from halfcar.validation import hidden_cases  # noqa: E402
 
 
 def main(argv=None) -> int:

@@ -16,11 +16,11 @@ whole diagnosis over the library, 1-5 min on a loaded machine); every case of
 """
 
 import pytest
+from hidden_cases import diagnosis_sensor, hidden_cases, make_drive
 
 from halfcar import VehicleParams
-from halfcar.diagnose import diagnose
-from halfcar.road import ParabolicBump
-from halfcar.validation import diagnosis_sensor, hidden_cases, make_drive
+from halfcar.analysis.diagnose import diagnose
+from halfcar.roads.profiles import ParabolicBump
 
 #: The cases the suite runs: a control and two effects of the phone's mount.
 SUITE_CASES = ("noise_only", "sensor_offset", "sensor_tilt")

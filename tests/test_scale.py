@@ -1,6 +1,7 @@
-"""Scale-out (halfcar.executor, halfcar.batch, `halfcar batch`, `doe --scheduler`): a Dask
-LocalCluster of 2 worker processes gives exactly the serial numbers; the fleet table
-carries the physics of each drive; the fleet summary finds drift and outliers.
+"""Scale-out (halfcar.common.executor, halfcar.loop.batch, `halfcar batch`,
+`doe --scheduler`): a Dask LocalCluster of 2 worker processes gives exactly the serial
+numbers; the fleet table carries the physics of each drive; the fleet summary finds drift
+and outliers.
 
 One cluster serves the whole module (its start-up is the expensive part); it listens on
 loopback only.
@@ -14,13 +15,13 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from halfcar.batch import DriveTask, fleet_summary, read_manifest, run_batch
 from halfcar.cli import main
+from halfcar.common.executor import DaskExecutor, SerialExecutor, make_executor
 from halfcar.doe.design import FactorSpace, make_design
 from halfcar.doe.responses import Manoeuvre, evaluate
 from halfcar.doe.study import DoeConfig, run_study
-from halfcar.executor import DaskExecutor, SerialExecutor, make_executor
-from halfcar.params import VehicleParams
+from halfcar.loop.batch import DriveTask, fleet_summary, read_manifest, run_batch
+from halfcar.vehicle.params import VehicleParams
 
 distributed = pytest.importorskip("distributed")
 

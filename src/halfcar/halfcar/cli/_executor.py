@@ -4,7 +4,7 @@ from __future__ import annotations
 
 
 def add_executor_arguments(p) -> None:
-    """Add ``--scheduler ADDRESS`` and ``--workers N`` (halfcar.executor) to a parser."""
+    """Add ``--scheduler ADDRESS`` and ``--workers N`` (halfcar.common.executor) to a parser."""
     p.add_argument("--scheduler", metavar="ADDRESS",
                    help="run on this Dask scheduler (tcp://host:8786; docs/scale.md); "
                         "default: in this process")
@@ -14,6 +14,6 @@ def add_executor_arguments(p) -> None:
 
 def executor_from_args(args):
     """The executor the options ask for (serial when neither is given); a context manager."""
-    from ..executor import make_executor
+    from halfcar.common.executor import make_executor
 
     return make_executor(getattr(args, "scheduler", None), getattr(args, "workers", None))

@@ -14,7 +14,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from ..cli import UserError
+from halfcar.cli import UserError
+
 from ._executor import add_executor_arguments, executor_from_args
 
 
@@ -47,13 +48,13 @@ def _say(msg):
 
 
 def tasks_from_args(args) -> list:
-    """The drives the command line names, as :class:`halfcar.batch.DriveTask`."""
-    from ..batch import DriveTask, read_manifest
+    """The drives the command line names, as :class:`halfcar.loop.batch.DriveTask`."""
+    from halfcar.loop.batch import DriveTask, read_manifest
 
     if args.candidates is not None and args.candidates.strip().lower() == "none":
         cands = ()
     else:
-        from ..lab import candidate_names
+        from halfcar.loop.lab import candidate_names
 
         cands = candidate_names(args.candidates)
         cands = None if cands is None else tuple(cands)
@@ -78,8 +79,8 @@ def tasks_from_args(args) -> list:
 
 
 def run(args):
-    from .. import outputs
-    from ..batch import fleet_summary, run_batch, write_table
+    from halfcar.common import outputs
+    from halfcar.loop.batch import fleet_summary, run_batch, write_table
 
     tasks = tasks_from_args(args)
     if args.out.suffix.lower() != ".parquet":
