@@ -1,10 +1,12 @@
-"""Every hidden-effect case of tests/test_hidden_effects.py through the test's own check.
+"""Every hidden-effect case of tests/test_hidden_effects.py (and the phone-chain controls of
+tests/test_sensor.py) through the tests' own checks.
 
-The suite keeps three of the eleven cases (``SUITE_CASES``: each is a whole diagnosis over
-the effect library); this runs all of them with the same assertions
-(``tests/test_hidden_effects.check_case``) and exits 1 when one fails.
+The suite keeps three of the eleven hidden-effect cases (``SUITE_CASES``: each is a whole
+diagnosis over the effect library) and one of the two 100 Hz phone controls
+(``SUITE_CONTROLS``); this runs all of them with the same assertions
+(``check_case``, ``check_control``) and exits 1 when one fails.
 
-    python bench/bench_hidden_suite.py            # all 11 cases (~3-10 min)
+    python bench/bench_hidden_suite.py            # all 13 cases (~5-15 min)
     python bench/bench_hidden_suite.py --quick    # the cases the suite does not run
 """
 
@@ -18,6 +20,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
 from hidden_cases import hidden_cases  # noqa: E402
 from test_hidden_effects import SUITE_CASES, check_case  # noqa: E402
+from test_sensor import PHONE_CONTROLS, SUITE_CONTROLS, check_control  # noqa: E402
 
 
 def main(argv=None) -> int:
@@ -25,18 +28,21 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true",
                     help="only the cases the test suite leaves out")
     args = ap.parse_args(argv)
-    cases = [c for c in hidden_cases() if not (args.quick and c.name in SUITE_CASES)]
+    cases = [(c, check_case) for c in hidden_cases()
+             if not (args.quick and c.name in SUITE_CASES)]
+    cases += [(c, check_control) for c in PHONE_CONTROLS
+              if not (args.quick and c.name in SUITE_CONTROLS)]
     failed = []
-    for case in cases:
+    for case, check in cases:
         t0 = time.perf_counter()
         try:
-            check_case(case)
+            check(case)
             status = "ok"
         except AssertionError:
             status = "FAILED"
-            failed.append(case.name)
+            failed.append(f"{case.name} ({check.__name__})")
             traceback.print_exc()
-        print(f"{case.name:22s} expected {case.expected:20s} {status}  "
+        print(f"{case.name:22s} {check.__name__:14s} expected {case.expected:18s} {status}  "
               f"({time.perf_counter() - t0:.1f} s)", flush=True)
     print(f"{len(cases) - len(failed)}/{len(cases)} cases pass"
           + (f"; failed: {', '.join(failed)}" if failed else ""))

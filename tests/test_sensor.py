@@ -111,12 +111,25 @@ def _phone_drive(case, seed):
                       duration=5.0)
 
 
-@pytest.mark.parametrize("case", [
+#: Controls through a 100 Hz phone's sensor chain. The suite runs the harder one (the vehicle
+#: 25 % off the scenario's); both run through :func:`check_control` in
+#: bench/bench_hidden_suite.py (the 10 Hz noise-only control stays in tests/test_hidden_effects).
+PHONE_CONTROLS = [
     HiddenCase("noise_only", None, truth={}),
     HiddenCase("parameter_mismatch", None, truth={"kfs": 125_000.0, "krs": 170_000.0,
                                                   "bf": 4000.0, "br": 6000.0}),
-], ids=lambda c: c.name)
+]
+SUITE_CONTROLS = ("parameter_mismatch",)
+
+
+@pytest.mark.parametrize("case", [c for c in PHONE_CONTROLS if c.name in SUITE_CONTROLS],
+                         ids=lambda c: c.name)
 def test_controls_through_a_phone_sensor_give_none(case):
+    check_control(case)
+
+
+def check_control(case):
+    """A control through the phone's chain gives none, the chain unknown or known."""
     drive = _phone_drive(case, seed=3)
     d = diagnose(drive, VehicleParams(), ParabolicBump(), candidates=SOFTENING, evidence=False)
     assert d.verdict == "none", "\n".join(d.summary)
