@@ -15,13 +15,18 @@
   <exec_depend>python3-statsmodels-pip</exec_depend>
   <exec_depend>python3-tqdm</exec_depend>
   <exec_depend>python3-threadpoolctl-pip</exec_depend>
-  <!-- the compiled hot loops (halfcar.compiled); without it the numpy path runs -->
+  <!-- the compiled hot loops (halfcar.sim.compiled); without it the numpy path runs -->
   <exec_depend>python3-numba-pip</exec_depend>
   <!-- pip-only on most distributions (rosdep keys *-pip): -->
   <exec_depend>python3-rosbags-pip</exec_depend>
   <exec_depend>python3-filterpy-pip</exec_depend>
   <exec_depend>python3-pydoe3-pip</exec_depend>
   <exec_depend>python3-markdown</exec_depend>
+  <!-- halfcar batch / doe on a Dask cluster (halfcar.common.executor); the batch table is Parquet -->
+  <exec_depend>python3-distributed-pip</exec_depend>
+  <exec_depend>python3-pyarrow-pip</exec_depend>
+  <!-- the MCAP (Foxglove) view of a drive: halfcar.reports.mcapview -->
+  <exec_depend>python3-mcap-pip</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 
