@@ -400,7 +400,7 @@ def open_writer(path, storage: str = "sqlite3", *, overwrite: bool = False,
     in
     place, committed every ``commit_interval`` s (see :class:`RecordingWriter`) and closed
     properly when the block ends, also on KeyboardInterrupt; on other errors what was
-    committed stays. ``claimed``: a :class:`halfcar.outputs.Claim` of ``path`` taken earlier
+    committed stays. ``claimed``: a :class:`halfcar.common.outputs.Claim` of ``path`` taken earlier
     (a recorder claims its output before it waits for topics); it is used, not released.
     """
     from rosbags.rosbag2 import Writer
