@@ -29,6 +29,7 @@ def _bag_tools(what):
 
 
 def register(sub):
+    """Add ``halfcar bag`` (info, reindex, convert, record, play) to the sub-parsers ``sub``."""
     p = sub.add_parser("bag", help="inspect, record, play and convert rosbag2 files")
     bag = p.add_subparsers(dest="bag_command", metavar="ACTION", required=True)
 
@@ -180,6 +181,7 @@ def format_info(info) -> str:
 
 
 def run_info(args):
+    """``halfcar bag info``: print a bag's topics, counts and duration (table or JSON); exit 0."""
     from halfcar.io.bag_read import bag_info
 
     info = bag_info(args.bag)
@@ -188,6 +190,7 @@ def run_info(args):
 
 
 def run_reindex(args):
+    """``halfcar bag reindex``: rebuild a bag's metadata and print what was repaired; exit 0."""
     import sys
 
     from halfcar.io.bag_read import bag_info
@@ -202,6 +205,7 @@ def run_reindex(args):
 
 
 def run_convert(args):
+    """``halfcar bag convert``: copy a bag into another storage (sqlite3 or mcap); exit 0."""
     from halfcar.io.bag_read import bag_info
     from halfcar.io.bag_repair import convert_bag
 
@@ -225,6 +229,9 @@ def _parse_road(text):
 
 
 def run_record(args):
+    """``halfcar bag record``: record topics over DDS (or, with ``--from-sim``, simulate); exit
+    0.
+    """
     if args.from_sim:
         return _record_from_sim(args)
     from halfcar.common.outputs import check_output, claim_for_run
@@ -282,6 +289,7 @@ def _record_from_sim(args):
 
 
 def run_play(args):
+    """``halfcar bag play``: play a bag into the ROS graph and print a report; exit 0."""
     import sys
 
     from halfcar.io.bag_play import PlayOptions, PlayReport, parse_remaps

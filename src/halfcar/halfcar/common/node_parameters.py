@@ -110,34 +110,42 @@ def coerce_value(spec: Spec, value) -> object:
 
 # Rules shared by the nodes' schemas.
 def positive(v):
+    """Rule: None if ``v`` is finite and > 0, else the problem in words."""
     return None if math.isfinite(v) and v > 0 else "must be finite and > 0"
 
 
 def nonnegative(v):
+    """Rule: None if ``v`` is finite and >= 0, else the problem in words."""
     return None if math.isfinite(v) and v >= 0 else "must be finite and >= 0"
 
 
 def finite(v):
+    """Rule: None if ``v`` is finite, else the problem in words."""
     return None if math.isfinite(v) else "must be finite"
 
 
 def probability(v):
+    """Rule: None if ``0 <= v < 1``, else the problem in words."""
     return None if 0 <= v < 1 else "must be in [0, 1)"
 
 
 def int_nonnegative(v):
+    """Rule: None if the integer ``v`` is >= 0, else the problem in words."""
     return None if v >= 0 else "must be >= 0"
 
 
 def int_positive(v):
+    """Rule: None if the integer ``v`` is >= 1, else the problem in words."""
     return None if v >= 1 else "must be >= 1"
 
 
 def nonempty(v):
+    """Rule: None if the string ``v`` is not blank, else the problem in words."""
     return None if v.strip() else "must not be empty"
 
 
 def topic_name(v):
+    """Rule: None if ``v`` is a non-blank topic name without spaces, else the problem in words."""
     return None if v.strip() and " " not in v else "must be a non-empty topic name without spaces"
 
 

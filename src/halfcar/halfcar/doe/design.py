@@ -43,14 +43,17 @@ class Factor:
 
     @property
     def centre(self) -> float:
+        """Middle of the factor's range (natural units): coded 0."""
         return 0.5 * (self.low + self.high)
 
     @property
     def half_range(self) -> float:
+        """Half the factor's range (natural units): one coded unit."""
         return 0.5 * (self.high - self.low)
 
     @property
     def unit(self) -> str:
+        """SI unit of the vehicle parameter this factor varies."""
         return PARAM_UNITS[self.name]
 
 
@@ -90,10 +93,12 @@ class FactorSpace:
 
     @property
     def names(self) -> list[str]:
+        """Factor names, in design-column order."""
         return [f.name for f in self.factors]
 
     @property
     def k(self) -> int:
+        """Number of factors."""
         return len(self.factors)
 
     def to_natural(self, coded: np.ndarray) -> np.ndarray:
@@ -104,6 +109,7 @@ class FactorSpace:
         return c + h * coded
 
     def to_coded(self, natural: np.ndarray) -> np.ndarray:
+        """Natural factor values ``(n, k)`` to coded ones (``-1`` low, ``+1`` high)."""
         natural = np.atleast_2d(np.asarray(natural, dtype=float))
         c = np.array([f.centre for f in self.factors])
         h = np.array([f.half_range for f in self.factors])
@@ -122,6 +128,7 @@ class FactorSpace:
         return VehicleParams(**arrays)
 
     def to_dict(self) -> dict:
+        """The base vehicle and each factor's name, range and unit, as plain data."""
         return {"base": self.base.to_dict(),
                 "factors": [{"name": f.name, "low": f.low, "high": f.high, "unit": f.unit}
                             for f in self.factors]}
@@ -133,6 +140,7 @@ MAX_RUNS = 20_000
 
 
 def max_runs() -> int:
+    """Most simulations one request may ask for: ``HALFCAR_MAX_RUNS`` if set, else ``MAX_RUNS``."""
     import os
 
     text = os.environ.get("HALFCAR_MAX_RUNS", "")

@@ -41,6 +41,7 @@ def model_terms(k: int, model: str = "quadratic") -> list[tuple[int, ...]]:
 
 
 def term_name(term: tuple[int, ...], names: Sequence[str]) -> str:
+    """A term's display name: ``Constant``, ``a``, ``a^2`` or ``a*b``."""
     if not term:
         return "Constant"
     if len(term) == 2 and term[0] == term[1]:
@@ -49,6 +50,7 @@ def term_name(term: tuple[int, ...], names: Sequence[str]) -> str:
 
 
 def term_group(term: tuple[int, ...]) -> str:
+    """A term's group: ``Constant``, ``Linear``, ``Square`` or ``2-Way Interaction``."""
     if not term:
         return "Constant"
     if len(term) == 1:
@@ -83,6 +85,12 @@ def add_noise(y: np.ndarray, rel_sd: float, seed: int | None = 0) -> np.ndarray:
 
 @dataclass
 class LackOfFit:
+    """The lack-of-fit F test of a regression fit (testable only with replicated runs and noise).
+
+    ``reason`` says why it could not be tested; ``df_lof``/``df_pe`` and ``ss_lof``/``ss_pe``
+    are the
+    degrees of freedom and sums of squares of lack of fit and pure error; ``f``, ``p`` the test.
+    """
     testable: bool
     reason: str
     df_lof: int = 0
@@ -117,6 +125,9 @@ class Fit:
         return model_matrix(coded, self.terms) @ self.coef
 
     def equation(self, digits: int = 5) -> str:
+        """The fitted model as text: ``response = +c0 +c1 a ...`` with ``digits`` significant
+        digits.
+        """
         parts = []
         for t, c in zip(self.terms, self.coef, strict=False):
             name = term_name(t, self.factor_names)
@@ -124,6 +135,7 @@ class Fit:
         return f"{self.response} = " + " ".join(parts)
 
     def summary_dict(self) -> dict:
+        """The fit's statistics, coefficients, p-values and lack of fit as plain data."""
         return {"response": self.response, "model": self.model, "n": self.n,
                 "S": self.s, "R2": self.r2, "R2_adj": self.r2_adj, "R2_pred": self.r2_pred,
                 "PRESS": self.press,

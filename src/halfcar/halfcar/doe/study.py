@@ -31,6 +31,7 @@ DISPLAY = {"peak_pitch": ("deg", 180.0 / math.pi)}
 
 
 def display(name: str, value):
+    """``(value, unit)`` of a response in its display unit (e.g. peak pitch in deg)."""
     unit, f = DISPLAY.get(name, (RESPONSES[name][0], 1.0))
     return value * f, unit
 
@@ -62,6 +63,9 @@ class DoeConfig:
     direct_iterations: int = 3
 
     def validate(self) -> None:
+        """Raise ValueError on an unknown aggregate or response, a goal off the responses, or
+        none.
+        """
         if self.aggregate not in AGGREGATES:
             raise ValueError(f"aggregate must be one of {AGGREGATES}; got {self.aggregate!r}")
         if not self.scenarios:
@@ -77,6 +81,7 @@ class DoeConfig:
             raise ValueError("a study needs at least one response goal")
 
     def to_dict(self) -> dict:
+        """The study's settings as plain data (the ``config`` of a saved study)."""
         return {"factors": list(self.factors),
                 "pct": self.pct if np.isscalar(self.pct) else list(self.pct),
                 "base": self.base.to_dict(), "design": self.design, "levels": self.levels,
@@ -91,6 +96,12 @@ class DoeConfig:
 
 @dataclass
 class StudyResult:
+    """A finished design-of-experiments study: the design, responses, fits and optima.
+
+    ``table`` holds the responses used for the fits ``(runs, scenarios, responses)``; ``fits``,
+    ``desirability`` and ``confirmation`` have one entry per scenario; ``direct`` is the direct
+    optimum when one was asked for.
+    """
     config: DoeConfig
     space: FactorSpace
     design: np.ndarray
@@ -110,9 +121,11 @@ class StudyResult:
         return dict(zip(self.space.names, map(float, nat), strict=False))
 
     def recommended_vehicle(self) -> VehicleParams:
+        """The base vehicle with the factors at the surrogate optimum."""
         return self.space.vehicles(self.surrogate.coded[None, :]).unbatch(0)
 
     def summary(self) -> str:
+        """A few lines of text: runs, the recommended factors, each goal's change, any warnings."""
         rec = ", ".join(f"{k}={v:.6g}" for k, v in self.recommended.items())
         sc = self.config.scenarios
         lines = [f"{len(self.design)} runs x {len(sc)} scenario(s); surrogate optimum D="
@@ -130,6 +143,7 @@ class StudyResult:
         return "\n".join(lines)
 
     def to_dict(self) -> dict:
+        """The whole study as plain data (what ``study.json`` holds)."""
         names = self.space.names
         return {
             "config": self.config.to_dict(),
@@ -199,10 +213,12 @@ class RunControl:
         self.state: tuple[str, int, int] | None = None
 
     def cancel(self) -> None:
+        """Ask the running study to stop at its next check."""
         self._event.set()
 
     @property
     def cancelled(self) -> bool:
+        """True once :meth:`cancel` has been called."""
         return self._event.is_set()
 
     def __call__(self, stage: str, done: int, total: int) -> None:

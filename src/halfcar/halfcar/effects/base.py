@@ -213,6 +213,7 @@ class Effect:
         return type(self)(**merged)
 
     def to_dict(self) -> dict:
+        """``{"name": ..., parameter: value}``: floats, or lists for batched values."""
         out = {"name": self.name}
         for k, v in self.values.items():
             arr = np.asarray(v)
@@ -221,6 +222,7 @@ class Effect:
 
     @property
     def batch_size(self) -> int | None:
+        """Length of the first 1-D (batched) parameter value, or None when all are scalars."""
         for v in self.values.values():
             arr = np.asarray(v)
             if arr.ndim == 1:
@@ -260,15 +262,21 @@ class Effect:
 
     # -- hooks (all optional) ------------------------------------------------------------
     def linear_terms(self, ctx: Context):
+        """Hook: ``(dC, dK)`` added to the damping/stiffness matrices; None (default) adds none."""
         return None
 
     def external_force(self, ctx: Context, t, u, udot):
+        """Hook: state-independent generalised forces ``(B, N, 4)``; None (default) adds none."""
         return None
 
     def force(self, ctx: Context, t, q, qdot, u, udot, z=None):
+        """Hook: state-dependent generalised forces ``(B, N, 4)``; None (default) adds none."""
         return None
 
     def tyre_force(self, ctx: Context, t, q, qdot, u, udot):
+        """Hook: what this effect adds to the reported tyre force ``(B, N, 2)`` (N); None by
+        default.
+        """
         return None
 
     def suspension_force(self, ctx: Context, d, v):
@@ -280,33 +288,54 @@ class Effect:
         return None
 
     def state_derivative(self, ctx: Context, t, q, qdot, u, udot, z):
+        """Hook: time derivative ``(B, N, n_states)`` of the extra states ``z``; required if
+        ``n_states``.
+        """
         raise NotImplementedError(f"effect {self.name!r} declares n_states = {self.n_states} "
                                   "but no state_derivative")
 
     def initial_state(self, ctx: Context) -> np.ndarray:
+        """Hook: the extra states at the start ``(B, n_states)``; zeros by default."""
         return np.zeros((ctx.batch, self.n_states))
 
     def road_height(self, ctx: Context, road, x):
+        """Hook: road heights ``(B, N, 2)`` (m) the tyres see at ``x``; None leaves the road
+        alone.
+        """
         return None
 
     def front_position(self, ctx: Context, t, x0, speed):
+        """Hook: front-tyre position ``(B, N)`` (m) of a speed profile; None keeps constant
+        speed.
+        """
         return None
 
     def longitudinal_acceleration(self, ctx: Context, t, x0, speed):
+        """Hook: the body's longitudinal acceleration ``(B, N)`` (m/s^2, + forward); None by
+        default.
+        """
         return None
 
     def mount(self, mount, i: int = 0):
+        """Hook: the IMU mount as this effect changes it (``i``: batch index); unchanged by
+        default.
+        """
         return mount
 
     def observe(self, obs: dict, ctx: Context) -> dict:
+        """Hook: transform the observation dict and return it; unchanged by default."""
         return obs
 
     def max_step(self, ctx: Context) -> float:
+        """Hook: longest internal step (s) keeping the explicit integration accurate; inf by
+        default.
+        """
         return float("inf")
 
     # -- which hooks a subclass actually provides ----------------------------------------
     @classmethod
     def overrides(cls, hook: str) -> bool:
+        """True when this class overrides the hook named ``hook`` (a method of :class:`Effect`)."""
         return getattr(cls, hook) is not getattr(Effect, hook)
 
 

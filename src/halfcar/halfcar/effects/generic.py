@@ -55,10 +55,14 @@ class DamperCurve(Effect):
     }
 
     def force(self, ctx: Context, t, q, qdot, u, udot, z=None):
+        """Generalised forces of :meth:`suspension_force` at the current suspension rates."""
         return suspension_forces(ctx, self.suspension_force(ctx, None,
                                                             suspension_compression(ctx, qdot)))
 
     def suspension_force(self, ctx: Context, d, v):
+        """Extra damper force (N) past the knee ``v_knee`` (slope ratios ``r_compression``,
+        ``r_rebound``).
+        """
         b = ctx.pair("bf", "br", "p")
         vk = ctx.v["v_knee"][..., None]
         rc, rr = ctx.v["r_compression"][..., None], ctx.v["r_rebound"][..., None]
@@ -101,9 +105,13 @@ class MountedMass(Effect):
         return om**2 * (b - z[..., 0]) + 2 * v["zeta"] * om * (bd - z[..., 1])
 
     def state_derivative(self, ctx: Context, t, q, qdot, u, udot, z):
+        """``[rate, acceleration]`` of the mounted mass's own displacement."""
         return np.stack([z[..., 1], self._accel(ctx, q, qdot, z)], axis=-1)
 
     def force(self, ctx: Context, t, q, qdot, u, udot, z=None):
+        """Reaction of the mounted mass on the body: ``-m a`` (N) and its moment ``-x m a`` (N
+        m).
+        """
         F = ctx.v["mass"] * self._accel(ctx, q, qdot, z)
         zero = np.zeros_like(F)
         return np.stack([zero, zero, -F, -ctx.v["x"] * F], axis=-1)

@@ -47,15 +47,18 @@ class TireDamping(Effect):
     }
 
     def linear_terms(self, ctx: Context):
+        """Tyre damping ``c_front``/``c_rear`` (N s/m) on the axle diagonal of ``dC``."""
         dC = np.zeros((ctx.batch, 4, 4))
         dC[:, 0, 0] = ctx.v["c_front"][:, 0]
         dC[:, 1, 1] = ctx.v["c_rear"][:, 0]
         return dC, None
 
     def external_force(self, ctx: Context, t, u, udot):
+        """The road-rate part ``c * udot`` (N) of the tyre dashpots on the axles."""
         return tyre_forces(ctx.pair("c_front", "c_rear") * udot)
 
     def tyre_force(self, ctx: Context, t, q, qdot, u, udot):
+        """The dashpot force ``c * (compression rate)`` (N) added to each tyre's force."""
         return ctx.pair("c_front", "c_rear") * tyre_compression(qdot, udot)
 
 
@@ -79,10 +82,12 @@ class DamperAsymmetry(Effect):
     }
 
     def force(self, ctx: Context, t, q, qdot, u, udot, z=None):
+        """Generalised forces of :meth:`suspension_force` at the current suspension rates."""
         return suspension_forces(ctx, self.suspension_force(ctx, None,
                                                             suspension_compression(ctx, qdot)))
 
     def suspension_force(self, ctx: Context, d, v):
+        """``-asymmetry * b * |v|`` (N): different damping in compression and rebound."""
         ab = ctx.cache.get("ab")
         if ab is None:
             ab = ctx.cache["ab"] = -ctx.v["asymmetry"][..., None] * ctx.pair("bf", "br", "p")
@@ -109,10 +114,12 @@ class CoulombFriction(Effect):
     }
 
     def force(self, ctx: Context, t, q, qdot, u, udot, z=None):
+        """Generalised forces of :meth:`suspension_force` at the current suspension rates."""
         return suspension_forces(ctx, self.suspension_force(ctx, None,
                                                             suspension_compression(ctx, qdot)))
 
     def suspension_force(self, ctx: Context, d, v):
+        """Smoothed Coulomb friction ``F_c tanh(v / v_eps)`` (N) in each suspension."""
         c = ctx.cache.get("friction")
         if c is None:
             c = ctx.cache["friction"] = (ctx.pair("force_front", "force_rear"),
@@ -120,6 +127,7 @@ class CoulombFriction(Effect):
         return c[0] * np.tanh(v * c[1])
 
     def max_step(self, ctx: Context) -> float:
+        """Half the inverse of the friction's steepest slope ``F_c / (v_eps m)`` (s)."""
         # Explicitly integrated slope F_c / v_eps on the axle mass: keep h well inside it.
         slope = np.maximum(ctx.v["force_front"] / ctx.p["m1"], ctx.v["force_rear"] / ctx.p["m2"])
         slope = float(np.max(slope / ctx.v["v_eps"]))
@@ -150,10 +158,12 @@ class ProgressiveSpring(Effect):
     }
 
     def force(self, ctx: Context, t, q, qdot, u, udot, z=None):
+        """Generalised forces of :meth:`suspension_force` at the current suspension compressions."""
         return suspension_forces(ctx, self.suspension_force(ctx, suspension_compression(ctx, q),
                                                             None))
 
     def suspension_force(self, ctx: Context, d, v):
+        """Cubic spring ``k3 d^3`` plus a linear bump stop beyond ``bumpstop_gap`` (N)."""
         c = ctx.cache.get("bumpstop")
         if c is None:
             kbs = ctx.v["bumpstop_k"][..., None]
@@ -169,6 +179,7 @@ class ProgressiveSpring(Effect):
     REFERENCE_TRAVEL = 0.05
 
     def max_step(self, ctx: Context) -> float:
+        """About 0.1 rad of the extra stiffness's natural frequency per step (s)."""
         # The extra stiffness is integrated explicitly: keep ~0.1 rad of its frequency per step.
         k3 = np.maximum(ctx.v["k3_front"], ctx.v["k3_rear"])
         k = 3 * k3 * self.REFERENCE_TRAVEL**2 + ctx.v["bumpstop_k"]
@@ -238,6 +249,7 @@ class TireEnveloping(Effect):
     }
 
     def road_height(self, ctx: Context, road, x):
+        """The road averaged over a contact patch of ``patch_length`` (m) at each tyre."""
         lengths = ctx.v["patch_length"][:, 0]
         out = np.empty(np.broadcast_shapes(x.shape, (ctx.batch, 1, 1)))
         xb = np.broadcast_to(x, out.shape)
@@ -267,9 +279,13 @@ class WheelLiftoff(Effect):
     }
 
     def force(self, ctx: Context, t, q, qdot, u, udot, z=None):
+        """Generalised forces of :meth:`tyre_force` on the axles."""
         return tyre_forces(self.tyre_force(ctx, t, q, qdot, u, udot))
 
     def tyre_force(self, ctx: Context, t, q, qdot, u, udot):
+        """Force (N) cancelling the linear tyre's pull while the tyre is unloaded (zero
+        otherwise).
+        """
         # Total tyre force minus the linear one: nonzero only while the tyre is unloaded.
         c = ctx.cache.get("liftoff")
         if c is None:
@@ -283,6 +299,7 @@ class WheelLiftoff(Effect):
         return np.maximum(F, 0.0, out=F)
 
     def max_step(self, ctx: Context) -> float:
+        """0.2 over the fastest wheel-hop frequency (s); inf when lift-off is switched off."""
         if not np.any(ctx.v["unload_factor"]):
             return float("inf")
         w = float(np.max(np.sqrt(np.maximum(ctx.p["kft"] / ctx.p["m1"],
@@ -309,6 +326,7 @@ class SensorOffset(Effect):
     }
 
     def mount(self, mount, i: int = 0):
+        """The mount moved by ``x`` and ``z`` (m) of parameter set ``i``."""
         x = float(np.ravel(self.values["x"])[min(i, np.size(self.values["x"]) - 1)])
         z = float(np.ravel(self.values["z"])[min(i, np.size(self.values["z"]) - 1)])
         p = mount.position
@@ -335,6 +353,7 @@ class SensorTilt(Effect):
     }
 
     def mount(self, mount, i: int = 0):
+        """The mount pitched by ``pitch`` (rad) of parameter set ``i``."""
         th = float(np.ravel(self.values["pitch"])[min(i, np.size(self.values["pitch"]) - 1)])
         r = mount.rpy
         return dataclasses.replace(mount, rpy=(r[0], r[1] + th, r[2]))
@@ -398,14 +417,19 @@ class BrakingPitch(Effect):
         return a, tau, braking, moving, v0
 
     def front_position(self, ctx: Context, t, x0, speed):
+        """Front-tyre position (m): ``speed`` until ``onset``, then braking at ``decel`` to a
+        stop.
+        """
         a, tau, _, moving, v0 = self._phase(ctx, t, x0, speed)
         return x0 + v0 * moving - 0.5 * a * tau**2
 
     def longitudinal_acceleration(self, ctx: Context, t, x0, speed):
+        """``-a`` (m/s^2) while braking, zero otherwise."""
         a, _, braking, _, _ = self._phase(ctx, t, x0, speed)
         return np.where(braking, -a, 0.0)
 
     def external_force(self, ctx: Context, t, u, udot):
+        """The pitch moment ``-m3 a h_cg`` (N m) of the braking deceleration."""
         a, _, braking, _, _ = self._phase(ctx, t, ctx.x0, ctx.speed)
         F = np.zeros(braking.shape + (4,))
         F[..., 3] = np.where(braking, -ctx.p["m3"] * a * ctx.v["h_cg"], 0.0)

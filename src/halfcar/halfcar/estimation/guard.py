@@ -131,10 +131,12 @@ class CheckedEstimator:
     # -- what the node and the CLI read ------------------------------------------------
     @property
     def stats(self):
+        """The model filter's input counters."""
         return self.model.stats
 
     @property
     def config(self) -> ModelFilterConfig:
+        """The model filter's noise model."""
         return self.model.config
 
     @property
@@ -158,6 +160,7 @@ class CheckedEstimator:
         self.kinematic.set_mount(mount)
 
     def set_speed(self, speed: float) -> None:
+        """Set the forward speed (m/s) the model filter assumes."""
         self.model.set_speed(speed)
 
     def set_config(self, config: ModelFilterConfig) -> None:
@@ -171,18 +174,22 @@ class CheckedEstimator:
 
     @property
     def vehicle_accel(self):
+        """The model filter's last accelerometer sample in the vehicle frame (m/s^2), or None."""
         return self.model.vehicle_accel
 
     @property
     def vehicle_gyro(self):
+        """The model filter's last gyro sample in the vehicle frame (rad/s), or None."""
         return self.model.vehicle_gyro
 
     @property
     def last(self):
+        """The last estimate given out (None before the first accepted sample)."""
         return self._last
 
     @property
     def convention(self) -> str:
+        """The pitch sign convention of the estimates (setting it sets both filters')."""
         return self.model.convention
 
     @convention.setter
@@ -395,4 +402,5 @@ class CheckedSeries:
 
     @property
     def accepted(self) -> np.ndarray:
+        """(N,) bool: the sample was not rejected."""
         return (self.flags & int(Flags.REJECTED)) == 0

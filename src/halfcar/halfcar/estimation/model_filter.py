@@ -235,14 +235,17 @@ class ModelEstimateSeries:
 
     @property
     def roll(self) -> np.ndarray:
+        """Zeros: the model filter estimates no roll (rad)."""
         return np.zeros_like(self.pitch)
 
     @property
     def accepted(self) -> np.ndarray:
+        """(N,) bool: the sample was not rejected."""
         return (self.flags & Flags.REJECTED) == 0
 
     @property
     def pitch_nose_up(self) -> np.ndarray:
+        """The paper's ``phi`` (rad, + nose-up) = ``-pitch``."""
         return -self.pitch
 
     def acceleration_at(self, x: float) -> tuple[np.ndarray, np.ndarray]:
@@ -429,6 +432,7 @@ class ModelEstimator:
 
     @property
     def speed(self) -> float:
+        """The forward speed (m/s) the model assumes."""
         return self._speed
 
     # -- state -------------------------------------------------------------------------
@@ -494,14 +498,17 @@ class ModelEstimator:
 
     @property
     def last(self) -> ModelEstimate | None:
+        """The last estimate (None before the first accepted sample)."""
         return self._last
 
     @property
     def initialized(self) -> bool:
+        """True once the filter has taken its first sample."""
         return self._t is not None
 
     @property
     def mount_matrix(self) -> np.ndarray:
+        """A copy of the rotation from the IMU frame to the vehicle frame (3 x 3)."""
         return self._R_vi.copy()
 
     def set_mount(self, mount, position=None) -> None:

@@ -207,6 +207,7 @@ class Estimate:
 
     @property
     def pitch_rep103(self) -> float:
+        """Pitch (rad) in REP 103 (+ nose-down): the stored ``pitch`` itself."""
         return self.pitch
 
     @property
@@ -216,6 +217,7 @@ class Estimate:
 
     @property
     def pitch_rate_nose_up(self) -> float:
+        """Pitch rate (rad/s, + nose-up) = ``-pitch_rate``."""
         return -self.pitch_rate
 
     @property
@@ -246,9 +248,11 @@ class EstimatorStats:
 
     @property
     def rejected(self) -> int:
+        """Samples rejected: non-finite, duplicate or out of order."""
         return self.nonfinite + self.duplicate + self.out_of_order
 
     def as_dict(self) -> dict:
+        """The counters as a dict, with ``rejected`` added."""
         d = asdict(self)
         d["rejected"] = self.rejected
         return d
@@ -278,10 +282,12 @@ class EstimateSeries:
 
     @property
     def pitch_nose_up(self) -> np.ndarray:
+        """The paper's ``phi`` (rad, + nose-up) = ``-pitch``."""
         return -self.pitch
 
     @property
     def pitch_rate_nose_up(self) -> np.ndarray:
+        """Pitch rate (rad/s, + nose-up) = ``-pitch_rate``."""
         return -self.pitch_rate
 
 
@@ -393,6 +399,7 @@ class PitchEstimator:
 
     @property
     def initialized(self) -> bool:
+        """True once the filter has taken its first sample."""
         return self._t is not None
 
     def _warn(self, kind: str, count: int, msg: str) -> None:

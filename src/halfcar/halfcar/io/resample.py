@@ -63,9 +63,11 @@ class Gap:
 
     @property
     def length(self) -> float:
+        """Length of the gap (s)."""
         return self.end - self.start
 
     def to_dict(self) -> dict:
+        """``{"start_s", "end_s", "length_s"}``."""
         return {"start_s": self.start, "end_s": self.end, "length_s": self.length}
 
 
@@ -95,6 +97,7 @@ class ResampleRecord:
     warnings: list = field(default_factory=list)
 
     def to_dict(self) -> dict:
+        """What resampling did, as plain data (gaps, bridged holes and dropped pieces as lists)."""
         d = {k: v for k, v in vars(self).items() if k not in ("gaps", "bridged")}
         d["gaps"] = [g.to_dict() for g in self.gaps]
         d["bridged"] = [g.to_dict() for g in self.bridged]
@@ -102,6 +105,7 @@ class ResampleRecord:
         return d
 
     def describe(self) -> str:
+        """One line saying what resampling did: reordered, dropped, split, bridged and regridded."""
         parts = [self.reason]
         if self.n_backward or self.n_duplicate:
             parts.append(f"{self.n_backward} backward stamp(s), {self.n_duplicate} duplicate "
@@ -137,6 +141,7 @@ class Resampled:
 
     @property
     def longest(self) -> ImuSeries:
+        """The segment with the most samples."""
         return max(self.segments, key=len)
 
 

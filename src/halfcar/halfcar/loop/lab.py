@@ -173,14 +173,17 @@ class LabStep:
 
     @property
     def fit_percent_mean(self) -> float:
+        """Mean of the channels' fit % (NaN with no channel)."""
         return _mean(self.fit_percent)
 
     @property
     def effects(self) -> list:
+        """The effects of this step's model."""
         return list(self.result.effects)
 
     @property
     def reduced_chi2(self) -> float:
+        """``chi2 / (n - k)`` (1 when the residual matches the noise model)."""
         return self.chi2 / max(self.n - self.k, 1)
 
     def parameters(self) -> dict:
@@ -191,6 +194,9 @@ class LabStep:
                 if s.kind != "nuisance"}
 
     def to_dict(self) -> dict:
+        """This step as plain data: effects, fit measures, parameters, vehicle, and the diagnosis
+        after it.
+        """
         d = self.diagnosis
         return {
             "step": self.index, "added": self.added, "chosen_by": self.chosen_by,
@@ -223,6 +229,7 @@ class RejectedStep:
     parameters: dict
 
     def to_dict(self) -> dict:
+        """This rejected step as plain data: what was tried, why it was refused, its statistics."""
         return {"step": self.index, "added": self.added, "chosen_by": self.chosen_by,
                 "reason": self.reason, "reduced_chi2": self.reduced_chi2,
                 "delta_bic": self.delta_bic, "parameters": self.parameters}
@@ -241,17 +248,21 @@ class LabResult:
 
     @property
     def final(self) -> LabStep:
+        """The last accepted step."""
         return self.steps[-1]
 
     @property
     def drive(self) -> Drive:
+        """The experiment's first drive."""
         return self.experiment.drives[0]
 
     @property
     def added(self) -> list[str]:
+        """Names of the effects added, in the order they were accepted."""
         return [s.added for s in self.steps if s.added]
 
     def to_dict(self) -> dict:
+        """The whole history as plain data: steps, rejected steps, stop reason and final model."""
         return {"steps": [s.to_dict() for s in self.steps], "stop_reason": self.stop_reason,
                 "added": self.added, "rejected": [r.to_dict() for r in self.rejected],
                 "final_effects": effects_yaml(self.final.effects),

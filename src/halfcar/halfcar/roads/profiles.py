@@ -19,6 +19,18 @@ class Road:
     """Base class: subclasses implement :meth:`height` (vectorised over ``x``)."""
 
     def height(self, x: np.ndarray) -> np.ndarray:  # pragma: no cover - abstract
+        """Road height (m) at longitudinal positions ``x`` (m), vectorised over ``x``.
+
+        Parameters
+        ----------
+        x : numpy.ndarray
+            Positions along the road (m), any shape.
+
+        Returns
+        -------
+        numpy.ndarray
+            Heights (m), the shape of ``x``.
+        """
         raise NotImplementedError
 
     def __call__(self, x):
@@ -30,6 +42,9 @@ class Road:
         return []
 
     def to_dict(self) -> dict:
+        """The road as a plain dict (``{"type": ..., ...}``) that :func:`road_from_dict`
+        rebuilds.
+        """
         raise NotImplementedError
 
 
@@ -71,9 +86,11 @@ class FlatRoad(Road):
     """A level road: no input (a car at rest, or cruising; the estimator's steady state)."""
 
     def height(self, x):
+        """Zero height (m) everywhere."""
         return np.zeros_like(np.asarray(x, dtype=float))
 
     def to_dict(self) -> dict:
+        """``{"type": "flat"}``."""
         return {"type": "flat"}
 
 
@@ -110,6 +127,7 @@ class PiecewisePolynomialRoad(Road):
         return int(nz[-1]) if nz.size else 0
 
     def height(self, x):
+        """Height (m) at ``x`` (m), evaluated from :meth:`pieces` by Horner's rule."""
         x = np.asarray(x, dtype=float)
         breaks, coeffs = self._cached_pieces()
         i = np.searchsorted(breaks, x, side="right")
@@ -123,6 +141,7 @@ class PiecewisePolynomialRoad(Road):
 
     @property
     def features(self):
+        """One feature spanning the first to the last break point (m)."""
         b = self.pieces()[0]
         return [(float(b[0]), float(b[-1]))]
 
@@ -164,10 +183,12 @@ class ParabolicBump(PiecewisePolynomialRoad):
         _number("bump start", self.start)
 
     def pieces(self):
+        """One parabola from ``start`` to ``start + width``, peak ``height_m`` at its middle."""
         w, H = self.width, self.height_m
         return _pieces([self.start, self.start + w], [[0.0, 4 * H / w, -4 * H / w**2]])
 
     def height(self, x):
+        """Parabolic height ``4 H xi (1 - xi)`` (m) over the bump, zero elsewhere."""
         x = np.asarray(x, dtype=float)
         xi = (x - self.start) / self.width
         inside = (xi >= 0) & (xi <= 1)
@@ -175,9 +196,11 @@ class ParabolicBump(PiecewisePolynomialRoad):
 
     @property
     def features(self):
+        """The bump's span ``(start, start + width)`` (m)."""
         return [(self.start, self.start + self.width)]
 
     def to_dict(self):
+        """``{"type": "bump", "height", "width", "start"}`` (m)."""
         return {"type": "bump", "height": self.height_m, "width": self.width, "start": self.start}
 
 
@@ -194,16 +217,20 @@ class Step(PiecewisePolynomialRoad):
         _number("step position", self.at)
 
     def pieces(self):
+        """Zero before ``at``, ``height_m`` from ``at`` on."""
         return _pieces([self.at], [], after=self.height_m)
 
     def height(self, x):
+        """``height_m`` (m) where ``x >= at``, zero before."""
         return np.where(np.asarray(x, dtype=float) >= self.at, self.height_m, 0.0)
 
     @property
     def features(self):
+        """The step edge ``(at, at)`` (m)."""
         return [(self.at, self.at)]
 
     def to_dict(self):
+        """``{"type": "step", "height", "at"}`` (m)."""
         return {"type": "step", "height": self.height_m, "at": self.at}
 
 
@@ -225,10 +252,12 @@ class Ramp(PiecewisePolynomialRoad):
         _number("ramp start", self.start)
 
     def pieces(self):
+        """A linear rise of ``height_m`` over ``length`` from ``start``, then constant."""
         return _pieces([self.start, self.start + self.length],
                        [[0.0, self.height_m / self.length]], after=self.height_m)
 
     def to_dict(self):
+        """``{"type": "ramp", "height", "length", "start"}`` (m)."""
         return {"type": "ramp", "height": self.height_m, "length": self.length,
                 "start": self.start}
 
@@ -257,9 +286,11 @@ class FlatHump(PiecewisePolynomialRoad):
 
     @property
     def length(self) -> float:
+        """Total length of the hump (m): two ramps and the plateau."""
         return 2 * self.ramp + self.plateau
 
     def pieces(self):
+        """Up-ramp, plateau (omitted when ``plateau == 0``: a triangle) and down-ramp."""
         s, r, H = self.start, self.ramp, self.height_m
         if self.plateau == 0:  # a triangular hump
             return _pieces([s, s + r, s + 2 * r], [[0.0, H / r], [H, -H / r]])
@@ -268,6 +299,7 @@ class FlatHump(PiecewisePolynomialRoad):
                        [[0.0, H / r], [H, 0.0], [H, -H / r]])
 
     def to_dict(self):
+        """``{"type": "hump", "height", "ramp", "plateau", "start"}`` (m)."""
         return {"type": "hump", "height": self.height_m, "ramp": self.ramp,
                 "plateau": self.plateau, "start": self.start}
 
@@ -291,12 +323,14 @@ class RoundCushion(PiecewisePolynomialRoad):
         _number("cushion start", self.start)
 
     def pieces(self):
+        """One quartic ``16 H y^2 (w - y)^2 / w^4`` over the cushion's width."""
         w, H = self.width, self.height_m
         # 16 H y^2 (w - y)^2 / w^4 = 16 H (y^2 w^2 - 2 w y^3 + y^4) / w^4
         k = 16 * H / w**4
         return _pieces([self.start, self.start + w], [[0.0, 0.0, k * w * w, -2 * k * w, k]])
 
     def to_dict(self):
+        """``{"type": "cushion", "height", "width", "start"}`` (m)."""
         return {"type": "cushion", "height": self.height_m, "width": self.width,
                 "start": self.start}
 
@@ -316,10 +350,12 @@ class Pothole(PiecewisePolynomialRoad):
         _number("pothole start", self.start)
 
     def pieces(self):
+        """One downward parabola of depth ``depth`` over the pothole's width."""
         w, D = self.width, self.depth
         return _pieces([self.start, self.start + w], [[0.0, -4 * D / w, 4 * D / w**2]])
 
     def to_dict(self):
+        """``{"type": "pothole", "depth", "width", "start"}`` (m)."""
         return {"type": "pothole", "depth": self.depth, "width": self.width,
                 "start": self.start}
 
@@ -361,13 +397,16 @@ class CompositeRoad(PiecewisePolynomialRoad):
         return breaks, coeffs
 
     def pieces(self):
+        """The merged pieces of all parts (built once, at construction)."""
         return self._cache
 
     @property
     def features(self):
+        """The features of all parts, sorted by start position."""
         return sorted(f for p in self.parts for f in p.features)
 
     def to_dict(self):
+        """``{"type": "composite", "parts": [...]}`` with each part's own dict."""
         return {"type": "composite", "parts": [p.to_dict() for p in self.parts]}
 
 
@@ -385,6 +424,7 @@ class Sine(Road):
         _number("sine start", self.start)
 
     def height(self, x):
+        """Sinusoidal height (m) from ``start`` on, zero before."""
         x = np.asarray(x, dtype=float)
         return np.where(
             x >= self.start,
@@ -393,6 +433,7 @@ class Sine(Road):
         )
 
     def to_dict(self):
+        """``{"type": "sine", "amplitude", "wavelength", "start"}`` (m)."""
         return {"type": "sine", "amplitude": self.amplitude, "wavelength": self.wavelength,
                 "start": self.start}
 
@@ -451,9 +492,11 @@ class ISO8608Road(Road):
 
     @property
     def psd_n0(self) -> float:
+        """Displacement PSD ``Gd(n0)`` (m^3) of this road class at ``n0 = 0.1`` cycles/m."""
         return ISO8608_GD_N0[str(self.road_class).upper()]
 
     def height(self, x):
+        """Sum of the random-phase cosine waves (m), faded in smoothly over 2 m after ``start``."""
         x = np.asarray(x, dtype=float)
         n, amp, phase = self._waves
         out = np.zeros(x.shape)
@@ -469,6 +512,7 @@ class ISO8608Road(Road):
         return out * fade
 
     def to_dict(self):
+        """``{"type": "iso8608", "class", "seed", "start"}``: enough to rebuild the same road."""
         return {"type": "iso8608", "class": str(self.road_class).upper(), "seed": self.seed,
                 "start": self.start}
 
@@ -498,6 +542,7 @@ class UnknownRoad(ParabolicBump):
         object.__setattr__(self, "width", float(self.length))
 
     def to_dict(self):
+        """``{"type": "unknown", "height", "length", "start"}`` (m)."""
         return {"type": "unknown", "height": self.height_m, "length": self.length,
                 "start": self.start}
 
@@ -648,6 +693,20 @@ class RoadFamily:
     doc: str
 
     def build(self, values: dict, start: float):
+        """Build this family's road from fitted ``values``.
+
+        Parameters
+        ----------
+        values : dict
+            ``height`` (m) and, as the family needs, ``length`` (m) and ``ramp`` (fraction
+            of the length on each ramp of a hump).
+        start : float
+            Where the obstacle starts (m).
+
+        Returns
+        -------
+        Road
+        """
         h = float(values["height"])
         if self.name == "bump":
             return ParabolicBump(height_m=h, width=float(values["length"]), start=start)
@@ -717,6 +776,7 @@ class RoadModel:
 
     @property
     def names(self) -> tuple:
+        """The names of this family's fitted parameters, in order."""
         return FAMILIES[self.family].parameters
 
     def build(self, values: dict | None = None):
@@ -736,4 +796,5 @@ class RoadModel:
         return float(self.bounds["length"][1]) if "length" in self.bounds else 0.0
 
     def with_start(self, **x0) -> RoadModel:
+        """A copy with some start values replaced (``name=value``)."""
         return RoadModel(self.family, self.start, {**self.x0, **x0}, self.bounds)

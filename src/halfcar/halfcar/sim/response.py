@@ -52,6 +52,7 @@ class Response:
     # -- raw kinematics ----------------------------------------------------------------
     @property
     def batch(self) -> int:
+        """Number of vehicles / parameter sets ``B``."""
         return self.states.shape[0]
 
     @property
@@ -66,10 +67,12 @@ class Response:
 
     @property
     def x1(self):
+        """(B, N) front axle displacement (m)."""
         return self.states[..., 0]
 
     @property
     def x2(self):
+        """(B, N) rear axle displacement (m)."""
         return self.states[..., 1]
 
     @property
@@ -84,14 +87,17 @@ class Response:
 
     @property
     def pitch_rate(self):
+        """(B, N) body pitch rate ``phi'`` (rad/s, + nose-up)."""
         return self.states[..., 7]
 
     @property
     def pitch_acceleration(self):
+        """(B, N) body pitch acceleration ``phi''`` (rad/s^2, + nose-up)."""
         return self.state_derivative[..., 7]
 
     @property
     def heave_velocity(self):
+        """(B, N) body heave velocity ``x3'`` at the CoG (m/s, + up)."""
         return self.states[..., 6]
 
     @property

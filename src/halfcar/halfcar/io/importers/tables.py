@@ -278,6 +278,7 @@ def rows_of(df) -> np.ndarray:
 
 
 def header_list(df) -> str:
+    """The table's column names, quoted and comma-separated (``"nothing"`` for none)."""
     return ", ".join(repr(c) for c in df.columns) or "nothing"
 
 
@@ -392,9 +393,11 @@ class Bundle:
 
     @property
     def is_single_file(self) -> bool:
+        """True when the bundle is one plain file (not a folder or a zip)."""
         return self._zip is None and not self.path.is_dir()
 
     def names(self) -> list[str]:
+        """Member names, sorted (hidden files and ``__MACOSX`` left out)."""
         return sorted(self._names)
 
     def find(self, *candidates: str) -> str | None:
@@ -408,9 +411,17 @@ class Bundle:
         return None
 
     def source(self, member: str) -> str:
+        """Where ``member`` comes from, for messages: the path, or ``path:member``."""
         return str(self.path) if self.is_single_file else f"{self.path}:{member}"
 
     def read_bytes(self, member: str) -> bytes:
+        """The bytes of ``member``, refusing one larger than the text size limit.
+
+        Raises
+        ------
+        FormatError
+            When a zip member is corrupt or expands beyond its declared size.
+        """
         if self._zip is not None:
             import zipfile
 
@@ -443,6 +454,7 @@ class Bundle:
         return df, src
 
     def close(self):
+        """Close the zip file, if the bundle is one."""
         if self._zip is not None:
             self._zip.close()
 
