@@ -120,6 +120,15 @@ def _effect_files_opt_in(args):
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run the ``halfcar`` command with ``argv`` (default: ``sys.argv[1:]``).
+
+    Errors the user can fix are printed on one line as ``halfcar CMD: error: ...``.
+
+    Returns
+    -------
+    int
+        Exit status: the sub-command's, 2 on a user error, 130 when interrupted.
+    """
     argv = sys.argv[1:] if argv is None else list(argv)
     parser = build_parser(argv)
     args = parser.parse_args(argv)

@@ -8,6 +8,10 @@ from halfcar.cli import UserError
 
 
 def add_drive_arguments(p, *, many: bool):
+    """Add the drive options (bags, ``--scenario``, ``--sim``, event choice, ...) to parser ``p``.
+
+    ``many`` lets the command take several bags (fitted jointly).
+    """
     p.add_argument("bags", nargs="*" if many else "?", type=Path, metavar="BAG",
                    help="rosbag2 folder(s) with a sensor_msgs/Imu topic"
                    + (" (several drives are fitted jointly)" if many else ""))

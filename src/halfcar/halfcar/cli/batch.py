@@ -20,6 +20,7 @@ from ._executor import add_executor_arguments, executor_from_args
 
 
 def register(sub):
+    """Add ``halfcar batch`` to the sub-parsers ``sub``."""
     p = sub.add_parser("batch", help="calibrate and diagnose a fleet of drives (Parquet table)",
                        description=__doc__.split("\n\n")[0])
     p.add_argument("bags", nargs="*", type=Path, metavar="BAG",
@@ -79,6 +80,9 @@ def tasks_from_args(args) -> list:
 
 
 def run(args):
+    """``halfcar batch``: write the fleet's Parquet table and its summary; exit 1 if a drive
+    failed.
+    """
     from halfcar.common import outputs
     from halfcar.loop.batch import fleet_summary, run_batch, write_table
 

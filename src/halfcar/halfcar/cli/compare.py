@@ -15,6 +15,7 @@ from halfcar.cli._drives import (
 
 
 def register(sub):
+    """Add ``halfcar compare`` to the sub-parsers ``sub``."""
     p = sub.add_parser("compare", help="compare the model with a measured drive (report)")
     add_drive_arguments(p, many=False)
     p.add_argument("--vehicle", type=Path,
@@ -47,6 +48,9 @@ def _fitted_alignment(exp, vehicle_file):
 
 
 def run(args):
+    """``halfcar compare``: simulate the scenario's vehicle, write the model-vs-data report; exit
+    0.
+    """
     from halfcar.analysis.compare import write_report
     from halfcar.effects.loader import build_effects, check_effect_files
     from halfcar.io.scenario import load_calibrated_effects, load_scenario, load_vehicle_yaml

@@ -20,6 +20,7 @@ BUNDLED = "suv_bump_10kmh_effect"
 
 
 def register(sub):
+    """Add ``halfcar demo`` to the sub-parsers ``sub``."""
     p = sub.add_parser("demo", help="run the end-to-end demo and write its report")
     p.add_argument("--out", type=Path, default=Path("out"), help="output folder")
     p.add_argument("--force", action="store_true",
@@ -50,6 +51,7 @@ _STAGED: list[tuple[str, str]] = []
 
 
 def step(msg):
+    """Print a ``[demo]`` progress line, naming final paths instead of staged ones."""
     for tmp, final in _STAGED:
         msg = str(msg).replace(tmp, final)
     print(f"[demo] {msg}", flush=True)

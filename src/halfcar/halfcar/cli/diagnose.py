@@ -22,6 +22,7 @@ from halfcar.cli._drives import (
 
 
 def register(sub):
+    """Add ``halfcar diagnose`` to the sub-parsers ``sub``."""
     p = sub.add_parser("diagnose", help="name the physical effect the model is missing",
                        description=__doc__.split("\n\n")[0])
     add_drive_arguments(p, many=False)
@@ -43,6 +44,7 @@ def _say(msg):
 
 
 def run(args):
+    """``halfcar diagnose``: rank candidate effects on the drive, write the report; exit 0."""
     from halfcar.effects.loader import build_effects, check_effect_files, load_namespace
     from halfcar.io.scenario import load_scenario
     from halfcar.loop.lab import candidate_names

@@ -30,6 +30,7 @@ ROBUST_SPEEDS_KMH = (3.0, 5.0, 10.0, 15.0, 20.0, 25.0, 30.0)
 
 
 def register(sub):
+    """Add ``halfcar doe`` to the sub-parsers ``sub``."""
     p = sub.add_parser("doe", help="DOE + regression + desirability optimisation (paper Table 4)",
                        description="Design of experiments, response surfaces and "
                                    "desirability optimisation (the paper's Table 4 procedure).")
@@ -202,6 +203,13 @@ def robust_section(cfg, nominal, out: Path, progress, plot=True,
 
 def pareto_section(space, scenario: Manoeuvre, levels: int, rate: float, out: Path,
                    progress, plot=True, executor=None) -> tuple[list, dict]:
+    """The Pareto sweep (comfort, road holding, travel) on a ``levels^k`` grid.
+
+    Returns
+    -------
+    tuple
+        The report's markdown lines and the sweep's front as plain data.
+    """
     from halfcar.doe import plots
     from halfcar.doe.pareto import PARETO_OBJECTIVES, pareto_sweep
     from halfcar.doe.report import md_table
@@ -227,6 +235,7 @@ def pareto_section(space, scenario: Manoeuvre, levels: int, rate: float, out: Pa
 
 
 def run(args):
+    """``halfcar doe``: run the study (or ``--paper-example``) and write its report; exit 0."""
     from halfcar.common.outputs import claim_for_run
 
     progress = _Progress()
@@ -275,6 +284,7 @@ def study_report(args, cfg, notes, out: Path, progress, plot: bool, executor=Non
 
 
 def run_paper(args, out: Path, progress, plot: bool, executor=None) -> int:
+    """``halfcar doe --paper-example``: reproduce the paper's Table 4 into ``out``; exit 0."""
     from halfcar.doe.paper import run_paper_example
     from halfcar.doe.report import md_table, study_markdown, write_json
 

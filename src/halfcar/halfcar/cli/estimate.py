@@ -19,6 +19,7 @@ from pathlib import Path
 
 
 def register(sub):
+    """Add ``halfcar estimate`` to the sub-parsers ``sub``."""
     p = sub.add_parser("estimate", help="run the estimator offline on a bag (CSV + plot)",
                        description=__doc__.split("\n\n")[0])
     p.add_argument("bag", type=Path, help="rosbag2 folder with a sensor_msgs/Imu topic")
@@ -59,6 +60,9 @@ def _say(msg):
 
 
 def run(args) -> int:
+    """``halfcar estimate``: the estimator offline on a bag's IMU topic; estimates written; exit
+    0.
+    """
     import numpy as np
 
     from halfcar.cli import UserError

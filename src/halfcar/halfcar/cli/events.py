@@ -9,6 +9,7 @@ from halfcar.cli import UserError
 
 
 def register(sub):
+    """Add ``halfcar events`` to the sub-parsers ``sub``."""
     p = sub.add_parser("events", help="find the road events (bumps, potholes...) in a recording")
     p.add_argument("bag", type=Path, metavar="BAG",
                    help="rosbag2 folder with a sensor_msgs/Imu topic")
@@ -39,6 +40,7 @@ def _say(msg):
 
 
 def run(args):
+    """``halfcar events``: find and print the road events in a recording; exit 0."""
     from halfcar.analysis import events as ev
     from halfcar.calibration.speed_profile import read_speed_profile
     from halfcar.io.bag_read import read_imu

@@ -17,6 +17,7 @@ from halfcar.cli._drives import (
 
 
 def register(sub):
+    """Add ``halfcar fit`` to the sub-parsers ``sub``."""
     p = sub.add_parser("fit", help="calibrate the model to measured drives (least squares)")
     add_drive_arguments(p, many=True)
     add_roadfit_arguments(p)
@@ -38,6 +39,9 @@ def _say(msg):
 
 
 def run(args):
+    """``halfcar fit``: calibrate the parameters to the drives; print and save the result; exit
+    0.
+    """
     from halfcar.effects.loader import build_effects
     from halfcar.io.scenario import load_scenario, write_vehicle_yaml
     from halfcar.loop.experiment import Experiment

@@ -20,6 +20,7 @@ _GYRO_FILE = ("matlab-mobile", "phyphox")
 
 
 def register(sub):
+    """Add ``halfcar import`` to the sub-parsers ``sub``."""
     from halfcar.io.importers import DEFAULT_MOUNT, MOUNT_PRESETS
 
     p = sub.add_parser("import", help="convert a phone IMU log to a rosbag2 (vehicle frame)")
@@ -70,6 +71,7 @@ def register(sub):
 
 
 def load(args):
+    """Read the phone log ``args.file`` with the importer of ``args.format`` and its options."""
     from halfcar.io.importers import importers
 
     kwargs = {"mount": args.mount, "base": args.base, "method": args.method,
@@ -92,6 +94,7 @@ def load(args):
 
 
 def run(args):
+    """``halfcar import``: convert a phone log to a rosbag2 (Imu, speed, GPS); exit 0."""
     from halfcar.common.outputs import claim_for_run
     from halfcar.io.bag_write import write_imu_bag
 

@@ -20,6 +20,7 @@ from halfcar.cli._drives import (
 
 
 def register(sub):
+    """Add ``halfcar lab`` to the sub-parsers ``sub``."""
     p = sub.add_parser("lab", help="the model-improvement loop: diagnose, add effect, refit",
                        description=__doc__.split("\n\n")[0])
     add_drive_arguments(p, many=False)
@@ -49,6 +50,7 @@ def _say(msg):
 
 
 def run(args):
+    """``halfcar lab``: the model-improvement loop on the drive, with its report; exit 0."""
     from halfcar.effects.loader import build_effects, check_effect_files, load_namespace
     from halfcar.io.scenario import load_scenario
     from halfcar.loop.lab import added_effects, candidate_names, interactive_chooser, run_lab

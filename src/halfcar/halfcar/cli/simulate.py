@@ -14,6 +14,7 @@ from halfcar.vehicle.params import VehicleParams
 
 
 def register(sub):
+    """Add ``halfcar simulate`` to the sub-parsers ``sub``."""
     p = sub.add_parser("simulate", help="simulate the half-car over a road and print peaks")
     p.add_argument("--speed", type=speed_arg, default=DEFAULT_SPEED, metavar="SPEED",
                    help="speed: m/s, or with a unit: 10km/h, 3mph, 1.2m/s "
@@ -81,6 +82,7 @@ def check_request(params, road, speed: float, duration, rate: float, what="simul
 
 
 def parse_overrides(items):
+    """``--set NAME=VALUE`` items to ``{name: float}``; ValueError on a malformed item."""
     out = {}
     for item in items:
         name, sep, value = item.partition("=")
@@ -94,6 +96,7 @@ def parse_overrides(items):
 
 
 def run(args):
+    """``halfcar simulate``: one drive, peaks printed, series written as CSV if asked; exit 0."""
     from halfcar.common.outputs import claim_for_run
 
     params = VehicleParams().replace(**parse_overrides(args.set))
@@ -114,6 +117,7 @@ def run(args):
 
 
 def write_csv(r, path: Path):
+    """Write the first vehicle's series of Response ``r`` as CSV (SI units in the column names)."""
     import pandas as pd
 
     tr = r.travel[0]
