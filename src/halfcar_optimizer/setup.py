@@ -1,3 +1,5 @@
+"""Build script of the ``halfcar_optimizer`` ROS 2 package (ament_python)."""
+
 from setuptools import find_packages, setup
 
 package_name = 'halfcar_optimizer'

@@ -143,6 +143,7 @@ class NodeConfig:
 
     @property
     def position(self) -> tuple[float, float, float]:
+        """The IMU's lever arm from the CoG ``(x, y, z)`` (m)."""
         return tuple(self.values[f"lever_arm.{a}"] for a in "xyz")
 
     def __getitem__(self, name):

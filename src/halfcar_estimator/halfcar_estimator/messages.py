@@ -35,10 +35,12 @@ NOT_ESTIMATED_VARIANCE = 1e6
 
 
 def stamp_to_seconds(stamp) -> float:
+    """A ROS time stamp in seconds."""
     return stamp.sec + 1e-9 * stamp.nanosec
 
 
 def seconds_to_stamp(t: float) -> Time:
+    """Seconds to a ROS time stamp (rounded to the nearest ns)."""
     ns = int(round(t * 1e9))
     return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
 
@@ -111,6 +113,7 @@ def imu_cdr_to_arrays(raw: list) -> tuple[list, list]:
 
 
 def ns_to_stamp(ns: int) -> Time:
+    """Nanoseconds to a ROS time stamp."""
     sec, nsec = divmod(int(ns), 1_000_000_000)
     return Time(sec=sec, nanosec=nsec)
 

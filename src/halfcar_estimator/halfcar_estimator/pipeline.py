@@ -59,6 +59,7 @@ class InputMonitor:
         self.reset_period()
 
     def reset_period(self):
+        """Start a new reporting period (the totals are kept)."""
         self._n = 0
         self._t_first = None
         self._t_last = None
@@ -88,6 +89,11 @@ class InputMonitor:
             self._lat.append(seconds)
 
     def sample(self, t: float, processing_s: float):
+        """Count one received sample stamped ``t`` (s) that took ``processing_s`` (s) to process.
+
+        Gaps (more than 1.5 periods) and bursts (under half a period) are counted against the
+        expected or learned rate; the samples a gap implies are counted as lost.
+        """
         self.received += 1
         self._n += 1
         if math.isfinite(t):
@@ -121,6 +127,7 @@ class InputMonitor:
         return (self._n - 1) / (self._t_last - self._t_first)
 
     def period_summary(self) -> dict:
+        """This period's counts, rates (Hz), losses, processing times (us) and latency (ms)."""
         n = max(self._n, 1)
         expected = self._n + self.period["lost"]
         out = {"messages": self._n, "input_rate_hz": self.rate,
@@ -164,6 +171,7 @@ class EstimatorPipeline:
 
     @property
     def calibrating(self) -> bool:
+        """True while samples are buffered for the mount calibration."""
         return self._buffer is not None
 
     def update_values(self, changes: Mapping[str, object]) -> None:

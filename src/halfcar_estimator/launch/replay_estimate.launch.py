@@ -17,6 +17,7 @@ from halfcar_sim.dds import launch_actions as loopback_actions
 
 
 def generate_launch_description():
+    """The estimator, fed by ``halfcar bag play`` of the ``bag`` argument."""
     localhost = LaunchConfiguration("localhost")
     return LaunchDescription([
         DeclareLaunchArgument("bag", description="rosbag2 folder with a sensor_msgs/Imu topic"),

@@ -22,6 +22,7 @@ def _config(package, name):
 
 
 def generate_launch_description():
+    """The simulator, the estimator and the residual monitor, on the loopback interface."""
     localhost = LaunchConfiguration("localhost")
     rate_factor = LaunchConfiguration("rate_factor")
     return LaunchDescription([

@@ -233,6 +233,7 @@ class OptimizerNode(Node):
 
 
 def main(args=None):
+    """``ros2 run halfcar_optimizer optimizer``: spin the node; exit 2 on bad parameters."""
     from halfcar.common.node_parameters import node_help, wants_help
 
     if wants_help(sys.argv if args is None else args):  # never starts the node

@@ -41,6 +41,7 @@ def message_class(msgtype: str):
 
 
 def qos(reliability: str = "reliable", depth: int = 1000) -> QoSProfile:
+    """A keep-last, volatile QoS profile of ``depth`` (``reliable`` or best effort)."""
     return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=int(depth),
                       reliability=(ReliabilityPolicy.RELIABLE if reliability == "reliable"
                                    else ReliabilityPolicy.BEST_EFFORT),

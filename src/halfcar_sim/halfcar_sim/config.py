@@ -152,6 +152,7 @@ class SimConfig:
 
     @property
     def duration(self) -> float | None:
+        """Simulated duration (s), or None for the planned one (the parameter is 0)."""
         d = self.values["duration"]
         return None if d == 0 else float(d)
 

@@ -145,6 +145,7 @@ class Pacer:
             raise ValueError(f"rate_factor must be finite and >= 0; got {factor!r}")
 
     def sim_time(self, wall: float) -> float:
+        """Simulated time (s) due at wall-clock time ``wall`` (s); inf when running flat out."""
         if self.factor == 0:
             return math.inf
         return self.sim_ref + (wall - self.wall_ref) * self.factor
@@ -196,6 +197,7 @@ class Schedule:
         return not self.repeat and self.index >= len(self.drive) and self._pending is None
 
     def replace(self, drive: Drive) -> None:
+        """Hand out ``drive`` from the next pass on (at once when a single run has finished)."""
         self._pending = drive
         if not self.repeat and self.index >= len(self.drive):
             self._next_pass()

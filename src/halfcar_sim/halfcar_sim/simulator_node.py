@@ -253,6 +253,7 @@ class SimulatorNode(Node):
 
     @property
     def exit_requested(self) -> bool:
+        """True when the single run has finished and ``exit_when_done`` asks the node to exit."""
         return self.finished and self._values["exit_when_done"] and not self._values["repeat"]
 
 

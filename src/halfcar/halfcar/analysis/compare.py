@@ -151,6 +151,9 @@ class CompareResult:
     trust: dict = field(default_factory=dict)
 
     def to_dict(self) -> dict:
+        """The comparison as plain data: channels, phases, whiteness, modes, nuisance, noise,
+        trust.
+        """
         return {"channels": self.channels, "phases": self.phases, "whiteness": self.whiteness,
                 "modes": self.modes, "nuisance": self.nuisance, "noise_std": self.noise,
                 "rate_hz": self.rate, "summary": list(self.summary), "trust": self.trust,

@@ -129,6 +129,7 @@ class Event:
         return (self.time - pre, rear + post)
 
     def to_dict(self) -> dict:
+        """The event as plain data, with its analysis window ``window_s`` (s) and extra fields."""
         d = {k: v for k, v in vars(self).items() if k != "extra"}
         d["window_s"] = list(self.window())
         d.update(self.extra)
@@ -149,6 +150,7 @@ class EventScan:
     notes: list = field(default_factory=list)
 
     def to_dict(self) -> dict:
+        """The scan as plain data: events, resampling, speed source, rate, duration and notes."""
         return {"events": [e.to_dict() for e in self.events], "resample": self.resample,
                 "speed_source": self.speed_source, "rate_hz": self.rate,
                 "duration_s": self.duration, "n_candidates": self.n_candidates,

@@ -45,6 +45,7 @@ class Prediction:
     channels: dict[str, np.ndarray]  # name -> values on tau (e.g. "gyro_y", "accel_z")
 
     def at(self, tau):
+        """The model channels at times ``tau`` (s since bump arrival), held at the ends."""
         return {k: np.interp(tau, self.tau, v, left=v[0], right=v[-1])
                 for k, v in self.channels.items()}
 

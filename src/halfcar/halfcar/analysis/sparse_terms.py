@@ -33,6 +33,11 @@ CANDIDATES = {
 
 @dataclass
 class SparseTerm:
+    """One term of a sparse fit to the residual force at an axle.
+
+    ``coefficient`` in ``unit``; ``share`` is the fraction of the residual force variance the term
+    explains; ``meaning`` says which physical effect such a term suggests.
+    """
     axle: str
     term: str
     coefficient: float
@@ -41,6 +46,7 @@ class SparseTerm:
     share: float  # fraction of the residual force variance this term explains
 
     def describe(self) -> str:
+        """One line: the axle, the term and its coefficient, what it means, how much it explains."""
         return (f"residual force at the {self.axle} ~ {self.coefficient:+.4g} {self.unit} * "
                 f"{self.term} ({self.meaning}; explains {100 * self.share:.0f} % of it)")
 

@@ -104,6 +104,7 @@ class Drive:
 
     @property
     def kind(self) -> str:
+        """``"imu"`` for raw IMU channels, ``"estimate"`` for estimator outputs."""
         return "imu" if set(self.channels) <= set(IMU_CHANNELS) else "estimate"
 
     def gaps(self, factor: float = 5.0) -> list[tuple[float, float]]:
@@ -149,6 +150,7 @@ class Drive:
                      dict(self.input_report), self.speed_profile, self.noise_model)
 
     def window(self, start=None, end=None) -> Drive:
+        """The drive cut to ``start <= t <= end`` (s; None: open); FitError under 10 samples."""
         m = np.ones(self.t.shape, bool)
         if start is not None:
             m &= self.t >= start

@@ -52,6 +52,7 @@ class ARNoise:
 
     @property
     def order(self) -> int:
+        """Order of the autoregressive model (number of coefficients ``phi``)."""
         return len(self.phi)
 
     @property
@@ -74,6 +75,7 @@ class ARNoise:
         return float(self.sigma * np.sqrt(np.sum(np.asarray(h[0]) ** 2)))
 
     def to_dict(self) -> dict:
+        """``{"order", "phi", "innovation_std", "marginal_std"}``."""
         return {"order": self.order, "phi": list(self.phi), "innovation_std": self.sigma,
                 "marginal_std": self.marginal_std}
 

@@ -42,9 +42,11 @@ class RoadShapeResult:
 
     @property
     def road(self):
+        """The road of the best-fitting family."""
         return self.best.road
 
     def summary(self) -> list[str]:
+        """Lines of text: the family chosen by BIC, then each family's chi2, BIC and values."""
         out = [f"road shape: {self.family} chosen by BIC ({self.road.to_dict()})"]
         for row in self.table:
             if row.get("error"):
@@ -58,6 +60,7 @@ class RoadShapeResult:
         return out
 
     def to_dict(self) -> dict:
+        """``{"family", "road", "families"}``: the choice, its road and every family's row."""
         return {"family": self.family, "road": self.road.to_dict(), "families": self.table}
 
 

@@ -117,6 +117,9 @@ class SpeedProfile:
 
     @classmethod
     def constant(cls, speed: float, t0: float = 0.0, t1: float = 1.0) -> SpeedProfile:
+        """A constant ``speed`` (m/s) from ``t0`` to ``t1`` (s); ValueError unless finite and >
+        0.
+        """
         if not (np.isfinite(speed) and speed > 0):
             raise ValueError(f"speed must be finite and > 0 m/s; got {speed!r}")
         return cls(np.array([t0, t1], float), np.array([speed, speed], float), "constant")
@@ -226,6 +229,7 @@ class SpeedProfile:
                 "longitudinal_acceleration": self.acceleration(t), "speed": self.speed_at(t)}
 
     def to_dict(self) -> dict:
+        """Source, span (s), speed range (m/s) and smoothing (s) of the profile, as plain data."""
         return {"source": self.source, "n_samples": int(self.t.size),
                 "t_start_s": float(self.t[0]), "t_end_s": float(self.t[-1]),
                 "speed_min_mps": float(self.speed.min()),

@@ -48,6 +48,7 @@ def memory_budget() -> int:
 
 
 def format_bytes(n: float) -> str:
+    """``n`` bytes in words, e.g. ``"1.5 GB"``, ``"20 kB"``, ``"12 B"``."""
     for unit, size in (("GB", 1e9), ("MB", 1e6), ("kB", 1e3)):
         if abs(n) >= size:
             return f"{n / size:.3g} {unit}"

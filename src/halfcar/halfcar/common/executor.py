@@ -55,6 +55,7 @@ class SerialExecutor:
         return _collect(self.as_completed(fn, items), len(items), progress)
 
     def describe(self) -> str:
+        """Where the work runs, for messages: in this process."""
         return "in this process (serial)"
 
     def close(self) -> None:
@@ -136,6 +137,7 @@ class DaskExecutor:
         return _collect(self.as_completed(fn, items), len(items), progress)
 
     def describe(self) -> str:
+        """Where the work runs, for messages: the Dask cluster's address and worker threads."""
         where = "local cluster" if self._cluster is not None else "scheduler"
         return f"Dask {where} {self.address} ({self.n_workers} worker threads)"
 

@@ -103,6 +103,7 @@ class Desirability:
                         _falling(y, self.target, self.upper, wu))
 
     def to_dict(self) -> dict:
+        """The goal's settings (response, goal, bounds, target, weights, importance) as a dict."""
         return {k: getattr(self, k) for k in ("response", "goal", "lower", "target", "upper",
                                               "weight", "importance", "weight_upper")}
 
@@ -141,6 +142,19 @@ class DesirabilitySet:
     @classmethod
     def build(cls, specs: Sequence[Desirability | Mapping],
               observed: Mapping[str, np.ndarray] | None = None) -> DesirabilitySet:
+        """Desirabilities from ``specs``, their open bounds resolved from ``observed`` responses.
+
+        Parameters
+        ----------
+        specs : sequence of Desirability or mapping
+            One goal per response.
+        observed : mapping, optional
+            Response name -> observed values, for bounds left empty.
+
+        Returns
+        -------
+        DesirabilitySet
+        """
         items = []
         for s in specs:
             d = s if isinstance(s, Desirability) else Desirability(**dict(s))
@@ -152,6 +166,7 @@ class DesirabilitySet:
 
     @property
     def responses(self) -> list[str]:
+        """The responses the goals are on, in order."""
         return [d.response for d in self.items]
 
     def individual(self, values: Mapping[str, np.ndarray]) -> np.ndarray:

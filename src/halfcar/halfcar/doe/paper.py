@@ -78,6 +78,7 @@ class SpeedSearch:
     target: float
 
     def describe(self) -> str:
+        """One sentence: the speed found (km/h, m/s), its bracket and the scan's crossings."""
         br = ", ".join(f"[{3.6 * a:.3f}, {3.6 * b:.3f}]" for a, b in self.crossings)
         return (f"peak acceleration = {self.target} m/s^2 at {3.6 * self.speed:.4f} km/h "
                 f"({self.speed:.5f} m/s; refined in [{3.6 * self.bracket[0]:.3f}, "
@@ -125,6 +126,11 @@ def paper_config(speed: float, **overrides) -> DoeConfig:
 
 @dataclass
 class PaperExample:
+    """The paper's Table 4 reproduced: the speed search, the study, a variant, the paper's car.
+
+    ``variant`` is the 2-level + centre points interaction study; ``paper_vehicle`` our simulation
+    of the paper's optimised vehicle (peak acceleration in m/s^2, pitch in deg).
+    """
     search: SpeedSearch
     study: StudyResult
     variant: StudyResult  # 2-level + centre points, interaction model

@@ -36,6 +36,11 @@ def non_dominated(F: np.ndarray, block: int = 512) -> np.ndarray:
 
 @dataclass
 class ParetoResult:
+    """A swept grid of designs, its objectives and the non-dominated front.
+
+    ``coded`` ``(n, k)`` the swept points, ``objectives`` ``(n, m)`` their values (all minimised),
+    ``front`` the ``(n,)`` mask of non-dominated points, ``original`` the base vehicle's values.
+    """
     coded: np.ndarray  # (n, k) every swept point
     objectives: np.ndarray  # (n, m)
     names: list[str]
@@ -45,6 +50,9 @@ class ParetoResult:
     scenario: Manoeuvre
 
     def front_table(self):
+        """The front as a DataFrame: natural factor values and objectives, sorted by the first
+        objective.
+        """
         import pandas as pd
 
         nat = self.space.to_natural(self.coded[self.front])

@@ -53,6 +53,7 @@ def _clean(o):
 
 
 def write_json(path: Path, data: dict) -> Path:
+    """Write ``data`` to ``path`` as indented JSON (numpy values converted); return ``path``."""
     path.write_text(json.dumps(_clean(json.loads(json.dumps(data, default=_json_default))),
                                indent=1))
     return path

@@ -54,6 +54,7 @@ class Manoeuvre:
 
     @classmethod
     def from_dict(cls, d: dict) -> Manoeuvre:
+        """A manoeuvre from a dict (``road`` as a road dict; ``speed`` m/s or ``speed_kmh``)."""
         d = dict(d)
         road = road_from_dict(d.pop("road", {"type": "bump"}))
         if "speed_kmh" in d:
@@ -61,6 +62,7 @@ class Manoeuvre:
         return cls(road=road, **d)
 
     def to_dict(self) -> dict:
+        """``{"name", "road", "speed", "speed_kmh", "duration"}``."""
         return {"name": self.name, "road": self.road.to_dict(), "speed": self.speed,
                 "speed_kmh": 3.6 * self.speed, "duration": self.duration}
 
@@ -146,6 +148,9 @@ class ResponseTable:
         return v if scenario is None else v[:, scenario]
 
     def frame(self, scenario: int = 0):
+        """The responses of one scenario as a DataFrame (one row per run, one column per
+        response).
+        """
         import pandas as pd
 
         return pd.DataFrame(self.values[:, scenario, :], columns=self.names)

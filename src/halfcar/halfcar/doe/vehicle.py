@@ -15,6 +15,13 @@ from halfcar.vehicle.params import VehicleParams
 
 
 def vehicle_from_mapping(data, source: str = "vehicle") -> tuple[VehicleParams, list[str]]:
+    """A vehicle from a mapping of parameters (optionally under a ``vehicle`` key).
+
+    Returns
+    -------
+    tuple
+        The :class:`VehicleParams` and the sorted names given; ValueError names ``source``.
+    """
     if not isinstance(data, dict):
         raise ValueError(f"{source}: expected a mapping of vehicle parameters; got "
                          f"{type(data).__name__}")

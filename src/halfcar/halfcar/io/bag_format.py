@@ -94,6 +94,7 @@ def typestore():
 
 
 def storage_plugin(storage: str):
+    """The rosbags storage plugin of ``"sqlite3"`` or ``"mcap"``; ValueError otherwise."""
     from rosbags.rosbag2 import StoragePlugin
 
     if storage not in STORAGES:

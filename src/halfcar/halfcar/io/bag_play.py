@@ -122,6 +122,7 @@ class PlayOptions:
         return start, stop
 
     def out_topic(self, topic: str) -> str:
+        """The topic ``topic`` is published on (after remapping)."""
         return self.remap.get(topic, topic)
 
 
@@ -167,6 +168,7 @@ class PlayReport:
             self.max_late = lateness_s
 
     def failure(self, topic: str, exc: BaseException) -> None:
+        """Count a failed publish on ``topic`` (the first five errors are kept)."""
         self.failed += 1
         if len(self.errors) < 5:
             self.errors.append(f"{topic}: {type(exc).__name__}: {exc}")
@@ -205,6 +207,9 @@ class PlayReport:
         return out
 
     def summary(self) -> str:
+        """One line: messages published, wall time (s) and the rate achieved against the
+        requested.
+        """
         rate = ("as fast as possible" if math.isinf(self.requested_rate)
                 else f"{self.requested_rate:g}x requested")
         a = self.achieved_rate

@@ -135,6 +135,7 @@ def _topic_list(reader) -> str:
 
 @dataclass
 class TopicInfo:
+    """One topic of a bag: name, message type, message count and serialization format."""
     name: str
     msgtype: str
     count: int
@@ -158,6 +159,7 @@ class BagInfo:
         return (self.end_ns - self.start_ns) / 1e9 if self.message_count else 0.0
 
     def to_dict(self) -> dict:
+        """The bag's path, storage, span (ns and s), message count and topics as plain data."""
         return {"path": str(self.path), "storage": self.storage, "start_ns": self.start_ns,
                 "end_ns": self.end_ns, "duration_s": self.duration,
                 "message_count": self.message_count,

@@ -54,6 +54,7 @@ class Repair:
     notes: list[str] = field(default_factory=list)
 
     def summary(self) -> str:
+        """One line: what was reindexed, how many messages were recovered, where the backup is."""
         of = (f" of the {self.listed} messages its metadata listed" if self.listed is not None
               else " messages")
         line = f"reindexed {self.path}: recovered {self.recovered}{of}"

@@ -352,6 +352,7 @@ class RecordingWriter:
         self.checkpoint()
 
     def add(self, topic, msgtype):
+        """Add a topic of type ``msgtype`` (checked against the Jazzy typestore); the connection."""
         ts = typestore()
         if msgtype not in ts.types:
             raise ValueError(f"topic {topic}: message type {msgtype} is unknown to the "
@@ -362,6 +363,9 @@ class RecordingWriter:
         return conn
 
     def write(self, conn, bag_time_ns, data):
+        """Write one serialized message at ``bag_time_ns`` (ns), committing when an interval is
+        up.
+        """
         self._w.write(conn, int(bag_time_ns), data)
         self.tick()
 

@@ -64,6 +64,7 @@ class SpeedSeries:
         yield self.speed
 
     def describe(self) -> str:
+        """One line: sample count, time span (s) and speed range (m/s)."""
         if not len(self):
             return "no samples"
         return (f"{len(self)} samples, {self.t.min():.3f} .. {self.t.max():.3f} s, "
@@ -109,6 +110,7 @@ class FixSeries:
         return self.t.shape[0]
 
     def describe(self) -> str:
+        """One line: fix count, time span (s) and latitude/longitude ranges (deg)."""
         if not len(self):
             return "no fixes"
         return (f"{len(self)} fixes, {self.t.min():.3f} .. {self.t.max():.3f} s, lat "

@@ -331,6 +331,7 @@ class FleetSummary:
     lines: list = field(default_factory=list)
 
     def to_markdown(self) -> str:
+        """The summary as Markdown: its lines, then outlier and per-car trend tables."""
         from halfcar.doe.report import md_table
 
         L = ["# Fleet summary", ""] + [f"- {s}" for s in self.lines] + [""]

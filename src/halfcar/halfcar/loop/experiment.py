@@ -176,6 +176,7 @@ class Experiment:
         return t
 
     def nuisance_of(self, i: int = 0) -> dict:
+        """The nuisance values (name -> value) of drive ``i`` ({} when none)."""
         return dict(self.nuisance[i]) if self.nuisance else {}
 
     def effective_speed(self, i: int = 0) -> float:

@@ -148,6 +148,7 @@ def parameter_table(result: LabResult) -> list[str]:
 
 
 def ranking_table(diag: Diagnosis, n: int = 9) -> list[str]:
+    """Markdown table rows of the ``n`` best-ranked candidate effects of a diagnosis."""
     base_fp = _mean(diag.base_fit_percent)
     lines = ["| rank | effect | dBIC | fit % before | fit % after | fitted parameters |",
              "|---|---|---|---|---|---|"]

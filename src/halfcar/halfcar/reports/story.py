@@ -33,6 +33,7 @@ DOE_RESPONSES = ("peak_acceleration", "peak_pitch")
 
 
 def true_vehicle() -> VehicleParams:
+    """The demo's "real" car: Table 3 with the ``TRUE_VEHICLE_FACTORS`` applied."""
     v = VehicleParams()
     return v.replace(**{k: float(getattr(v, k)) * f for k, f in TRUE_VEHICLE_FACTORS.items()})
 
@@ -213,6 +214,7 @@ def _pct(new, old):
 
 
 def story_markdown(s: Story) -> str:
+    """The demo's report (``report.md``) as Markdown, from a finished :class:`Story`."""
     from halfcar.analysis.compare import CHANNEL_LABELS
     from halfcar.reports.lab_report import diagnosis_markdown, history_table, parameter_table
 

@@ -81,6 +81,7 @@ class DriveRecipe:
 
     @property
     def mount(self) -> ImuMount:
+        """The IMU mount (position in m, ``mount_rpy_deg`` converted to rad)."""
         return ImuMount(position=self.mount_position,
                         rpy=tuple(np.radians(self.mount_rpy_deg).tolist()))
 
@@ -89,6 +90,7 @@ class DriveRecipe:
         return _simulate(self)
 
     def to_dict(self) -> dict:
+        """The recipe as plain data (effects as their dicts)."""
         d = dict(vars(self))
         d["mount_position"] = list(self.mount_position)
         d["mount_rpy_deg"] = list(self.mount_rpy_deg)

@@ -100,6 +100,7 @@ class EffectResponse(Response):
         return linear if self.tyre_force_extra is None else linear + self.tyre_force_extra
 
     def single(self, i: int = 0) -> EffectResponse:
+        """The response of batch member ``i`` alone (a batch of one)."""
         p = self.params if self.params.batch_size is None else self.params.unbatch(i)
         sl = slice(i, i + 1)
 

@@ -76,6 +76,7 @@ class ImuSeries:
         return float(1.0 / np.median(np.diff(self.t))) if len(self) > 1 else float("nan")
 
     def slice(self, mask_or_index) -> ImuSeries:
+        """The samples selected by a mask or index, as a new series (``meta`` copied)."""
         o = None if self.orientation is None else self.orientation[mask_or_index]
         g = None if self.gyro is None else self.gyro[mask_or_index]
         return ImuSeries(self.t[mask_or_index], self.accel[mask_or_index], g, o,
@@ -96,6 +97,7 @@ class ImuMount:
 
     @property
     def rotation(self) -> Rotation:
+        """The mount's rotation from roll, pitch, yaw ``rpy`` (rad, extrinsic xyz)."""
         return Rotation.from_euler("xyz", self.rpy)
 
 
@@ -148,6 +150,7 @@ class ImuTruth:
 
     @property
     def pitch_rep103(self):
+        """Pitch (rad) in REP 103 (+ nose-down) = ``-pitch``."""
         return -self.pitch
 
 

@@ -107,11 +107,13 @@ class SensorChain:
         return replace(self, **values)
 
     def to_dict(self) -> dict:
+        """The chain's filter, latency (s), lag (s), biases and scale factors as plain data."""
         return {"cutoff_hz": self.cutoff_hz, "order": self.order, "latency_s": self.latency,
                 "fusion_lag_s": self.fusion_lag, "accel_bias": list(self.accel_bias),
                 "gyro_bias": list(self.gyro_bias), "accel_scale": list(self.accel_scale)}
 
     def describe(self) -> str:
+        """One line: the low-pass (order, cut-off Hz), latency and fusion lag (ms)."""
         lp = (f"{self.order}-order low-pass at {self.cutoff_hz:g} Hz" if self.cutoff_hz
               else "no low-pass")
         return f"{lp}, latency {1e3 * self.latency:g} ms, fusion lag {1e3 * self.fusion_lag:g} ms"

@@ -127,6 +127,7 @@ class VehicleParams:
 
     @property
     def wheelbase(self):
+        """Wheelbase ``lf + lr`` (m)."""
         return np.asarray(self.lf) + np.asarray(self.lr)
 
     def arrays(self, batch: int | None = None) -> dict[str, np.ndarray]:
@@ -155,6 +156,7 @@ class VehicleParams:
         return VehicleParams(**{k: float(v[i]) for k, v in self.arrays().items()})
 
     def to_dict(self) -> dict[str, float | list[float]]:
+        """Parameter name -> value (float, or a list for a batch), in field order."""
         out = {}
         for f in fields(self):
             v = np.asarray(getattr(self, f.name), dtype=float)
@@ -213,6 +215,7 @@ class StaticSag:
     rear_tyre: float
 
     def describe(self) -> str:
+        """One line: static sag of suspensions and tyres (mm) and body pitch (deg, + nose-up)."""
         return (
             f"static sag: front suspension {1e3 * self.front_suspension:.1f} mm, "
             f"rear suspension {1e3 * self.rear_suspension:.1f} mm, "
@@ -240,6 +243,7 @@ class SecondOrderSystem:
 
     @property
     def batch(self) -> int:
+        """Number of vehicles ``B``."""
         return self.M.shape[0]
 
 

@@ -111,9 +111,11 @@ class ImportReport:
     counts: dict = field(default_factory=dict)
 
     def note(self, msg):
+        """Add a line to the report."""
         self.lines.append(msg)
 
     def warn(self, msg):
+        """Add a warning to the report."""
         self.warnings.append(msg)
 
     def __str__(self):
