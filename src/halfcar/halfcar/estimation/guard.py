@@ -194,6 +194,7 @@ class CheckedEstimator:
 
     @convention.setter
     def convention(self, value: str) -> None:
+        """Set the pitch sign convention of both filters."""
         self.model.convention = self.kinematic.convention = value
 
     # -- one sample --------------------------------------------------------------------
