@@ -236,6 +236,7 @@ def main():
     ap.add_argument("--kernel-sweep", action="store_true",
                     help="only the compiled recursion against the lifted products")
     args = ap.parse_args()
+    os.environ.setdefault("HALFCAR_COMPILED_LINEAR", "1")  # the compiled rows (opt-in)
     if args.kernel_sweep:
         return kernel_sweep(args.repeat)
     print(f"compiled kernels: {'on' if compiled.enabled() else 'OFF (numba missing)'}; "

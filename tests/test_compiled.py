@@ -50,7 +50,8 @@ def _worst(a, b):
 
 @pytest.mark.parametrize("seed", [0, 1])
 @pytest.mark.parametrize("nb", [1, 7])
-def test_linear_recursion_equals_the_lifted_products(seed, nb):
+def test_linear_recursion_equals_the_lifted_products(seed, nb, monkeypatch):
+    monkeypatch.setenv("HALFCAR_COMPILED_LINEAR", "1")
     rng = np.random.default_rng(seed)
     veh = _vehicles(rng, nb)
     for road in _roads(rng):
@@ -62,7 +63,8 @@ def test_linear_recursion_equals_the_lifted_products(seed, nb):
         assert _worst(fast.states, ref.states) <= TOL, road
 
 
-def test_sampled_road_and_oversampled_hold_agree():
+def test_sampled_road_and_oversampled_hold_agree(monkeypatch):
+    monkeypatch.setenv("HALFCAR_COMPILED_LINEAR", "1")
     rng = np.random.default_rng(3)
     veh = _vehicles(rng, 4)
     road = ISO8608Road(road_class="B", seed=2)

@@ -29,8 +29,9 @@ def _declared(node):
 
         return {s.name: s.default for s in config.SPECS}
     from halfcar.doe.settings import DEFAULTS
+    from halfcar_optimizer.optimizer_node import NODE_DEFAULTS
 
-    return dict(DEFAULTS)
+    return {**DEFAULTS, **NODE_DEFAULTS}
 
 
 FILES = {"estimator": "halfcar_estimator/config/estimator.yaml",

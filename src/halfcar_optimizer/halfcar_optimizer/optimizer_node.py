@@ -84,6 +84,10 @@ _NUMERIC_TYPES = {Parameter.Type.INTEGER, Parameter.Type.DOUBLE, Parameter.Type.
                   Parameter.Type.DOUBLE_ARRAY}
 
 
+#: The node's own parameters beyond the DOE settings (:data:`halfcar.doe.settings.DEFAULTS`).
+NODE_DEFAULTS = {"scheduler": ""}
+
+
 class OptimizerNode(Node):
     """Thin adapter around :func:`halfcar.doe.study.run_study`."""
 
@@ -93,7 +97,7 @@ class OptimizerNode(Node):
             # Numbers accept integers too (``-p range_pct:=25``); the settings check the rest.
             self.declare_parameter(name, default, ParameterDescriptor(
                 description=_DESCRIPTIONS[name], dynamic_typing=name in _NUMERIC))
-        self.declare_parameter("scheduler", "", ParameterDescriptor(
+        self.declare_parameter("scheduler", NODE_DEFAULTS["scheduler"], ParameterDescriptor(
             description="Dask scheduler address for the DOE's simulations (empty: in this "
                         "process)"))
         for name in PARAM_NAMES:

@@ -49,16 +49,28 @@ def enabled() -> bool:
 
 
 def loaded() -> bool:
-    """True when the kernels are enabled and already imported.
+    """True when the kernels are enabled and already imported in this process.
 
-    The linear recursion takes the compiled path only then: importing numba and loading
-    the kernels costs ~0.6 s CPU and ~100 MB once per process, more than a process of small
-    linear solves gains (the lifted numpy form takes ~0.4 ms for a 3 s, 1 kHz run; measured:
-    ``halfcar doe --paper-example`` 10 % slower when its linear solves imported numba). The
-    effects integrator, whose numpy loop is 5-10x slower, imports it.
+    Importing numba and loading the kernels costs ~0.6 s CPU and ~100 MB once per process,
+    more than a process of small linear solves gains, so only the effects integrator (whose
+    numpy loop is 5-10x slower) imports them by default (measured: ``halfcar doe
+    --paper-example`` 10 % slower when its linear solves imported numba).
     """
     k = _STATE["kernels"]
     return bool(k) and not _STATE["off"] and os.environ.get("HALFCAR_COMPILED", "1") != "0"
+
+
+def linear_enabled() -> bool:
+    """True when linear solves take the compiled recursion (``HALFCAR_COMPILED_LINEAR=1``).
+
+    Off by default so that a linear solve's numbers never depend on what ran before in the
+    process: the compiled recursion agrees with the lifted numpy products to ~1e-14 of the
+    peak, not bit for bit, and choosing it "once numba is loaded" made a DOE's last digits
+    differ between a Dask worker and the process that had run an effects simulation first.
+    Its gain is small (1.3-1.6x on a ~1 ms solve, docs/performance.md); when it is asked for,
+    numba is imported on the first linear solve.
+    """
+    return os.environ.get("HALFCAR_COMPILED_LINEAR", "0") == "1" and enabled()
 
 
 @contextlib.contextmanager

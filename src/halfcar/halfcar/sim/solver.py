@@ -203,9 +203,9 @@ def _run_lifted(Phi, Ga, Gb, u, s0, Gv=None, v=None, corrections=None, block=Non
     nb, n, m = Ga.shape
     N = u.shape[-2]
     steps = N - 1
-    if block is None and nb <= compiled.LINEAR_MAX_BATCH and compiled.loaded():
+    if block is None and nb <= compiled.LINEAR_MAX_BATCH and compiled.linear_enabled():
         # small batches: the plain recursion compiled (the lifted form's cost there is a
-        # fixed count of numpy calls, not arithmetic), once numba is loaded
+        # fixed count of numpy calls, not arithmetic), when asked for
         return compiled.linear_recursion(Phi, Ga, Gb, u, s0, Gv, v, corrections)
     pv = 0 if v is None else v.shape[-1]
     L = choose_block(nb, steps, pv) if block is None else max(1, min(int(block), steps))
