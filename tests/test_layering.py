@@ -18,6 +18,7 @@ CORE = SRC / "halfcar" / "halfcar"
 #: Bottom to top. A module may import modules of its own layer or of layers below it.
 LAYERS = (
     ("foundation", ["params", "paramspec", "model", "road", "sensor", "noisemodel", "budget",
+                    "criterion",
                     "outputs",
                     "sparse", "effects", "doe.desirability", "doe.iso2631",
                     "doe.regression"]),

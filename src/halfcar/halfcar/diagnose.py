@@ -34,6 +34,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .compare import compare
+from .criterion import autocorrelation_time, delta_bic, dispersion, gaussian_bic, weights
 from .fit import (
     Drive,
     FitError,
@@ -45,6 +46,7 @@ from .fit import (
 )
 from .imu import ImuMount
 from .params import GRAVITY, VehicleParams
+from .problem import _bias_free_chi
 from .road import Road
 from .sensor import SensorChain
 from .sparse import axle_residual_forces, explain_residual
@@ -62,6 +64,29 @@ THRESHOLD = 10.0
 PRUNE_MARGIN = 10.0
 #: Internal simulation rate of the effect fits (Hz): 20x the phone's rate.
 SIM_RATE = 200.0
+#: A candidate's own parameters must sit this many standard errors (inflated by the
+#: residual's correlation time) from the effect switched off: else it only helped the fit
+#: leave the base model's valley (braking at 4.5e-5 m/s^2 "winning" by -597).
+MIN_Z_OFF = 2.0
+#: ... and it must remove at least this share of the base residual's excess chi-square in the
+#: channel and phase where that excess is largest (an effect is named for *that* residual).
+WHERE_FRACTION = 0.1
+#: The channel-and-phase rule applies when that excess chi-square is at least this.
+WHERE_MIN_EXCESS = 25.0
+#: Two candidates passing every rule within this dBIC are "ambiguous" (BIC weights 20:1).
+AMBIGUITY = 6.0
+#: A residual within this reduced chi-square (RMS 1.22x the noise) is "near the noise":
+#: no effect is asked for (a phone's jitter and fusion lag reach it: docs/diagnose.md),
+#: and a named effect leaving less is not "partly".
+NEAR_NOISE = 1.5
+#: A residual is "white" when every channel's integrated autocorrelation time (samples per
+#: independent value, criterion.autocorrelation_time) is below this: white noise gives 1
+#: (+- ~0.3 on a few hundred samples), a smooth model error many.
+TAU_WHITE = 2.0
+#: No effect is named when the model with it still explains less than this fit % ...
+REFUSE_FIT_PERCENT = 30.0
+#: ... and leaves a reduced chi-square above this (issue 21: a 7 % fit at chi2 35).
+REFUSE_REDUCED_CHI2 = 10.0
 
 
 @dataclass
@@ -80,18 +105,36 @@ class Candidate:
     error: str | None = None
     screened_only: bool = False  # dBIC from the Gauss-Newton screening, no full refit
     evidence: list = field(default_factory=list)
+    #: over-dispersion of its residual (criterion.dispersion) and its parts
+    c_hat: float = float("nan")
+    tau: float = float("nan")
+    reduced_chi2: float = float("nan")
+    #: largest |value - off| / standard error of its own parameters
+    z_off: float = float("nan")
+    #: share of the base residual's largest excess (channel and phase) it removes
+    where_gain: float = float("nan")
+    #: why it may not be named (empty: it passes every rule)
+    rejected: list = field(default_factory=list)
+    #: BIC weight among the base model and the refitted candidates
+    probability: float = float("nan")
+    score: object = field(default=None, repr=False)
 
     def to_dict(self) -> dict:
         return {"name": self.name, "parameters": self.parameters, "chi2": self.chi2,
                 "k": self.k, "bic": self.bic, "delta_bic": self.delta_bic,
                 "fit_percent": self.fit_percent, "fit_percent_mean": self.fit_percent_mean,
                 "evidence": self.evidence, "error": self.error,
-                "screened_only": self.screened_only}
+                "screened_only": self.screened_only, "reduced_chi2": self.reduced_chi2,
+                "c_hat": self.c_hat, "correlation_time": self.tau,
+                "z_off": self.z_off, "where_gain": self.where_gain,
+                "rejected": list(self.rejected), "probability": self.probability}
 
 
 @dataclass
 class Diagnosis:
-    verdict: str  # an effect name or "none"
+    """Outcome of :func:`diagnose`: the verdict ladder and what it rests on."""
+
+    verdict: str  # an effect name, "none", "ambiguous" or "unexplained"
     base: FitResult
     base_fit_percent: dict
     base_bic: float
@@ -104,6 +147,25 @@ class Diagnosis:
     threshold: float = THRESHOLD
     #: plain statements of what was used (channels, window, bounds), when known
     used: list = field(default_factory=list)
+    #: the effect named (also when ``partly``), else None
+    effect: str | None = None
+    #: effects named in order (forward selection: a second one only when it earns it)
+    named: list = field(default_factory=list)
+    #: the named effect leaves a residual still above the noise
+    partly: bool = False
+    #: the model with the verdict reaches the noise (reduced chi2 below the F limit, white)
+    adequate: bool = False
+    remaining_reduced_chi2: float = float("nan")
+    remaining_noise_ratio: float = float("nan")  # RMS of what remains / the noise
+    remaining_where: str | None = None  # the channel and phase of its largest excess
+    where: str | None = None  # the same for the base model's residual
+    white: bool = False  # the base residual passes Ljung-Box in every channel
+    ambiguous: list = field(default_factory=list)  # the candidates that tie
+    refused: str | None = None  # why no effect is named although one passed the rules
+    probabilities: dict = field(default_factory=dict)  # "none" and each refitted candidate
+    limit: float = float("nan")  # reduced chi-square of "consistent with noise"
+    restarted_from: str | None = None  # the candidate whose fit gave a better base model
+    second: Diagnosis | None = field(default=None, repr=False)  # the forward step
 
     @property
     def top(self) -> Candidate | None:
@@ -121,6 +183,21 @@ class Diagnosis:
                      "vehicle": self.base.vehicle.to_dict(),
                      "nuisance": self.base.nuisance},
             "ranked": [c.to_dict() for c in self.ranked],
+            "effect": self.effect, "named": list(self.named), "partly": self.partly,
+            "adequate": self.adequate,
+            "remaining_reduced_chi2": self.remaining_reduced_chi2,
+            "remaining_noise_ratio": self.remaining_noise_ratio,
+            "remaining_where": self.remaining_where, "base_residual_where": self.where,
+            "base_white": self.white, "ambiguous": list(self.ambiguous),
+            "ambiguity_delta_bic": AMBIGUITY, "refused": self.refused,
+            "probabilities": dict(self.probabilities), "noise_limit": self.limit,
+            "base_restarted_from": self.restarted_from,
+            "second": None if self.second is None else {
+                "verdict": self.second.verdict, "effect": self.second.effect,
+                "ranked": [c.to_dict() for c in self.second.ranked]},
+            "criterion": ("dBIC = (chi2 - chi2_base) / c_hat + (k - k_base) ln n, c_hat = "
+                          "max(1, reduced chi2) x correlation time of the richer model's "
+                          "residual (halfcar.criterion)"),
             "sparse_hints": [h.describe() for h in self.hints],
             "summary": list(self.summary),
             "used": list(self.used),
@@ -371,10 +448,8 @@ def quiet_noise(drive: Drive, t_bump: float, t_settled: float | None = None,
 
 
 def bic(rss: dict, k: int) -> float:
-    """BIC of a Gaussian fit with a noise variance per channel: ``{key: (n, RSS)}``."""
-    n = sum(nc for nc, _ in rss.values())
-    return float(sum(nc * math.log(max(r, 1e-300) / nc) for nc, r in rss.values())
-                 + k * math.log(n))
+    """Profiled BIC (:func:`halfcar.criterion.gaussian_bic`) of ``{key: (n, RSS)}``."""
+    return gaussian_bic(rss.values(), k)
 
 
 def _rss_whitened(r, drives, sigma) -> dict:
@@ -512,13 +587,361 @@ def align(drives, vehicle: VehicleParams, road: Road, *, effects=(), mount=None,
     return t_out, by
 
 
+@dataclass(frozen=True)
+class _Setup:
+    """What every step of one diagnosis shares (the caller's choices, resolved)."""
+
+    parameters: list
+    nuisance: tuple
+    mount: ImuMount | None
+    sim_rate: float
+    sensor: SensorChain | None
+    bounds: dict | None
+    n: int
+    say: object
+
+    def fit_kw(self) -> dict:
+        return dict(parameters=self.parameters, nuisance=self.nuisance, mount=self.mount,
+                    sim_rate=self.sim_rate, sensor=self.sensor, bounds=self.bounds)
+
+
+@dataclass
+class _Base:
+    """The calibrated base model of a diagnosis and what is measured of it."""
+
+    fit: FitResult
+    drives: list  # the drives whitened by the quiet noise
+    road: Road
+    score: _Score
+    n_quiet: int
+    limit: float  # reduced chi-square below which the residual is noise (F quantile)
+    aligned_by: list = field(default_factory=list)  # per drive: the effect that aligned it
+    restarted_from: str | None = None  # the candidate whose fit gave a better base
+
+
+#: Sensor cutoffs (Hz) of the global alignment grid (:func:`global_alignment`).
+ALIGN_CUTOFFS = (3.0, 5.0, 8.0, 12.0, 20.0, 35.0)
+#: Speed scales of the global alignment grid.
+ALIGN_SPEEDS = (0.9, 0.95, 1.0, 1.05, 1.1)
+#: Bump-arrival offsets (s) of the global alignment grid, about the located arrival.
+ALIGN_OFFSETS = tuple(np.round(np.linspace(-0.25, 0.25, 21), 3))
+
+
+def global_alignment(drives, vehicle: VehicleParams, road: Road, t_bump0, setup: _Setup,
+                     effects=()) -> tuple[list, list]:
+    """The best bump arrival, speed scale and sensor cutoff of each drive on a coarse grid.
+
+    One batched evaluation of the base model (``vehicle`` as given) over the product of
+    :data:`ALIGN_OFFSETS`, :data:`ALIGN_SPEEDS` and (when the cutoff is a nuisance)
+    :data:`ALIGN_CUTOFFS`, each channel's mean removed (what the free offsets absorb): a
+    local fit from the best point cannot stop in the side valleys a 10 Hz drive has in
+    these coordinates. A shift of the arrival re-uses one simulation and a cutoff one
+    fine-grid observation, so the grid costs about one simulation per speed.
+
+    Returns ``(t_bump per drive, nuisance start per drive)``.
+    """
+    prob = FitProblem(drives, vehicle, road, [], effects=list(effects),
+                      nuisance=setup.nuisance, mount=setup.mount, t_bump0=list(t_bump0),
+                      sim_rate=setup.sim_rate, sensor=setup.sensor)
+    idx = {}
+    for i, sp in enumerate(prob.specs):
+        idx.setdefault(sp.name, {})[sp.drive] = i
+    axes = [("t_bump", [o for o in ALIGN_OFFSETS])]
+    if "speed_scale" in idx:
+        axes.append(("speed_scale", list(ALIGN_SPEEDS)))
+    if "sensor_cutoff" in idx:
+        axes.append(("sensor_cutoff", [c for c in ALIGN_CUTOFFS
+                                       if c < 0.45 * setup.sim_rate]))
+    import itertools
+
+    grid = list(itertools.product(*[v for _, v in axes]))
+    rows = np.repeat(prob.z0[None], len(grid), axis=0)
+    for r, point in enumerate(grid):
+        for (name, _), v in zip(axes, point, strict=True):
+            for i in idx.get(name, {}).values():
+                sp = prob.specs[i]
+                z = v / sp.scale if name == "t_bump" else sp.to_z(v)
+                rows[r, i] = min(max(z, prob.lower[i]), prob.upper[i])
+    chi = _bias_free_chi(prob, prob.residuals_batch(rows))  # (rows, drives)
+    t_out, nuis_out = [], []
+    for d in range(len(drives)):
+        best = grid[int(np.argmin(chi[:, d]))]
+        vals = dict(zip([a for a, _ in axes], best, strict=True))
+        t_out.append(float(t_bump0[d]) + float(vals.pop("t_bump")))
+        nuis_out.append(vals)
+    return t_out, nuis_out
+
+
+def _calibrate_base(drives, vehicle, road, setup: _Setup, active, candidates,
+                    max_evaluations: int = 4000) -> _Base:
+    """Step 1: align (globally, then locally), calibrate, measure the noise, recalibrate."""
+    say = setup.say
+    t_bump0, aligned_by = align(drives, vehicle, road, effects=active, mount=setup.mount,
+                                sim_rate=setup.sim_rate, sensor=setup.sensor,
+                                candidates=candidates, say=say)
+    nuis0 = None
+    if not any(aligned_by):
+        try:
+            t_bump0, nuis0 = global_alignment(drives, vehicle, road, t_bump0, setup, active)
+            say("global alignment: " + "; ".join(
+                f"t_bump {t:.2f} s" + "".join(f", {k} {v:g}" for k, v in nu.items())
+                for t, nu in zip(t_bump0, nuis0, strict=True)))
+        except (FitError, ValueError) as exc:  # the grid is a start, never a failure
+            say(f"global alignment skipped: {exc}")
+    kw = dict(effects=active, nuisance=setup.nuisance, mount=setup.mount, reweight=False,
+              sim_rate=setup.sim_rate, max_evaluations=max_evaluations, sensor=setup.sensor,
+              bounds=setup.bounds)
+    first = calibrate(drives, vehicle, road, setup.parameters, t_bump0=t_bump0,
+                      nuisance0=nuis0, **kw)
+    if first.road is not None:
+        # a road of unknown shape is fitted once, here; the base model, the screening and
+        # every refit then see that road (not the guess, nor a new shape search each)
+        road = first.road
+    # Whiten by the noise seen before the bump (a truer chi-square than the MAD guess).
+    # The caller's drives are not altered: whitened copies carry the quiet noise.
+    n_quiet = 0
+    quiet = []
+    for d, nu in zip(drives, first.nuisance, strict=True):
+        sig, nq = quiet_noise(d, nu["t_bump"], _settled(d, nu, first.vehicle, road))
+        quiet.append(d.with_noise(sig))
+        n_quiet += max(nq - 1, 0) * len(d.channels)
+    kw["effects"] = first.effects
+    base = calibrate(quiet, first.vehicle, road, setup.parameters, nuisance0=first.nuisance,
+                     t_bump0=[nu["t_bump"] for nu in first.nuisance], **kw)
+    dof = max(setup.n - len(base.names), 1)
+    # The noise variance comes from few approach samples: under "residual = noise" the
+    # reduced chi-square is F-distributed; "not noise" means beyond its 99.9 % quantile.
+    if n_quiet:
+        from scipy import stats
+
+        limit = float(stats.f.ppf(0.999, dof, n_quiet))
+    else:
+        limit = 1.0 + 3.0 * math.sqrt(2.0 / dof)
+    score = _score(quiet, base, None)
+    return _Base(base, quiet, road, score, n_quiet, limit, list(aligned_by))
+
+
+def _screen_candidates(b: _Base, setup: _Setup, effs) -> list:
+    """Step 2: a few batched Gauss-Newton steps of every candidate, sorted by screened dBIC.
+
+    Returns ``(dbic, effect, effect at the last step, error, nuisance start)`` per candidate.
+    """
+    base_bic = bic(_rss_result(b.drives, b.fit), len(b.fit.names))
+    out = []
+    for i, eff in enumerate(effs, 1):
+        setup.say(f"[{i}/{len(effs)}] screening {eff.name}")
+        try:
+            rss, at_step, nuis_step = screen_effect(
+                b.drives, b.fit, b.road, eff, return_nuisance=True, **setup.fit_kw())
+        except (FitError, ValueError) as exc:
+            out.append((math.inf, eff, None, str(exc), None))
+            continue
+        k = len(_effect_names(eff, setup.parameters)) + len(b.fit.names) - len(setup.parameters)
+        # the refit starts where the screening ended: the effect and the sensor cutoff
+        # (the bump arrival stays the base model's: calibrate re-centres its window there)
+        nuis0 = [{k2: v for k2, v in nu.items() if k2 != "t_bump"} for nu in nuis_step]
+        # ranked by the profiled BIC: a screening is a ranking, never a verdict
+        out.append((bic(rss, k) - base_bic, eff, at_step, None, nuis0))
+    out.sort(key=lambda x: x[0])
+    return out
+
+
+def _refit_one(b: _Base, setup: _Setup, eff, at_step, nuis0, aligners, trapped_cutoff):
+    """The full refit of one candidate from its screening (or its aligning magnitude)."""
+    moves_bump = needs_full_lead([eff]) or eff.name in aligners
+    coarse, tb_start = True, None
+    kw = setup.fit_kw()
+    if eff.name in aligners:
+        at_step = aligners[eff.name]
+    elif moves_bump:
+        # An effect acting before the bump (braking): the refit starts from the best of
+        # its screening step and a few magnitudes over its range, found by one batched
+        # evaluation, instead of calibrate's coarse scans (a few hundred simulations of
+        # the whole record). Its speed is the speed at the bump, so the bump arrival
+        # stays where the base model put it.
+        try:
+            starts = [at_step] if at_step is not None else []
+            # nearly off too: a drive without the effect wants it small
+            starts.append(eff.replace(**{
+                k: sp.off + 0.05 * (float(sp.default) - sp.off)
+                for k, sp in eff.parameters.items() if sp.fit}))
+            starts += effect_grid(eff, LEAD_STARTS, geometric=False)
+            at_step, tb_start = best_start(b.drives, b.fit, b.road, starts, **kw)
+            coarse = False
+        except (FitError, ValueError):
+            at_step = eff
+    res = fit_with_effect(b.drives, b.fit, b.road, at_step, coarse=coarse,
+                          t_bump0=None if coarse else tb_start,
+                          nuisance0=(None if eff.name in aligners else
+                                     [{} for _ in b.drives] if moves_bump else nuis0), **kw)
+    if trapped_cutoff and not moves_bump:
+        # the base model's low-pass sits far from a phone's usual cutoff, where it may
+        # soften the bump in the effect's stead: refit from the usual cutoff as well
+        from .sensor import CUTOFF_START
+
+        alt0 = [dict(nu, sensor_cutoff=CUTOFF_START) for nu in (nuis0 or b.fit.nuisance)]
+        try:
+            alt = fit_with_effect(b.drives, b.fit, b.road, at_step, nuisance0=alt0, **kw)
+            if alt.chi2 < res.chi2:
+                res = alt
+        except (FitError, ValueError):
+            pass
+    return res
+
+
+def _refit_candidates(b: _Base, setup: _Setup, screened, *, refit: int, prune: bool,
+                      aligned_by=()) -> list:
+    """Step 3: refit the best screened candidates fully, in screening order, while one could
+    still beat the best refit so far (the verdict always rests on a full refit)."""
+    ranked = []
+    best_refit = math.inf
+    n_refit = 0
+    # A fitted low-pass below the drive's Nyquist rate x 1.5 trades with softening effects
+    # (an enveloping patch); its fit has a second minimum near a phone's usual cutoff.
+    nyquist = min(0.5 / float(np.median(np.diff(d.t))) for d in b.drives)
+    trapped_cutoff = any(nu.get("sensor_cutoff", math.inf) < 1.5 * nyquist
+                         for nu in b.fit.nuisance)
+    # a candidate that made a drive align is refitted from the magnitude that aligned it
+    aligners = {e.name: e for e in aligned_by if e is not None}
+    for dbic, eff, at_step, err, nuis0 in screened:
+        # An effect acting before the bump (braking) changes the whole approach, where a
+        # few steps from its typical magnitude say little: it is always refitted.
+        moves_bump = needs_full_lead([eff]) or eff.name in aligners
+        if err is not None or (not moves_bump and (n_refit >= refit
+                                                   or (prune and dbic > best_refit
+                                                       + PRUNE_MARGIN))):
+            ranked.append(Candidate(eff.name, {}, math.nan, 0, math.nan, dbic, {}, float("nan"),
+                                    error=err, screened_only=err is None))
+            continue
+        setup.say(f"refitting {eff.name} (screened dBIC {dbic:.1f})")
+        n_refit += not moves_bump
+        try:
+            res = _refit_one(b, setup, eff, at_step, nuis0, aligners,
+                             trapped_cutoff and eff.name not in aligners)
+        except (FitError, ValueError) as exc:
+            ranked.append(Candidate(eff.name, {}, math.nan, 0, math.nan, dbic, {}, float("nan"),
+                                    error=str(exc)))
+            continue
+        cand = _candidate(b, eff, res)
+        ranked.append(cand)
+        best_refit = min(best_refit, cand.delta_bic)
+    return ranked
+
+
+def _candidate(b: _Base, eff, res: FitResult) -> Candidate:
+    """A refitted candidate scored against the base (criterion, evidence gates)."""
+    sc = _score(b.drives, res, b.score)
+    pars = {s.label.split(".", 1)[1]: {"value": float(v), "std_error": float(e),
+                                       "unit": s.unit}
+            for s, v, e in zip(res.specs, res.values, res.std_errors, strict=True)
+            if s.label.startswith(eff.name + ".")}
+    c = Candidate(eff.name, pars, res.chi2, len(res.names), sc.bic, math.nan,
+                  sc.fit_percent, _mean(sc.fit_percent), result=res)
+    c.score = sc
+    _judge_candidate(c, eff, b)
+    return c
+
+
+def _judge_candidate(c: Candidate, eff, b: _Base) -> None:
+    """The criterion against the (current) base and the evidence gates, in place."""
+    sc, bs = c.score, b.score
+    c.c_hat, c.tau = sc.c_hat, sc.tau
+    c.reduced_chi2 = sc.reduced_chi2
+    c.delta_bic = delta_bic(c.chi2, b.fit.chi2, c.k, len(b.fit.names), b.score.n, sc.c_hat)
+    reasons = []
+    # its own parameters away from their off values by more than their uncertainty (the
+    # standard errors inflated by the residual's correlation time, as the criterion is)
+    zs = []
+    for k, p in c.parameters.items():
+        off = float(eff.parameters[k].off) if k in getattr(eff, "parameters", {}) else 0.0
+        se = p["std_error"] * math.sqrt(max(sc.tau, 1.0))
+        zs.append(abs(p["value"] - off) / se if se > 0 and math.isfinite(se) else 0.0)
+    c.z_off = max(zs) if zs else math.nan
+    if zs and not c.z_off > MIN_Z_OFF:
+        reasons.append(f"its parameters are within {MIN_Z_OFF:g} standard errors of the "
+                       f"effect switched off (largest {c.z_off:.1f})")
+    if not c.chi2 < b.fit.chi2:
+        reasons.append("it does not beat the best base fit")
+    # it improves the channel and phase where the base residual was
+    cell, excess = bs.worst
+    if cell is not None and excess > WHERE_MIN_EXCESS:
+        gain = bs.cells[cell][1] - sc.cells[cell][1]
+        c.where_gain = gain / excess
+        if c.where_gain < WHERE_FRACTION:
+            reasons.append(f"it removes only {100 * max(c.where_gain, 0):.0f} % of the excess "
+                           f"in {_cell_name(cell)}, where the base residual is")
+    if not c.delta_bic < -THRESHOLD:
+        reasons.append(f"dBIC {c.delta_bic:.1f} is not below -{THRESHOLD:g}")
+    c.rejected = reasons
+
+
+def _restart_base(b: _Base, setup: _Setup, ranked, active) -> _Base:
+    """Step 4: every refitted candidate's vehicle and nuisances as a start of the base model;
+    the base keeps the best, and every candidate is judged against it again."""
+    fits = [c.result for c in ranked if c.result is not None]
+    if not fits:
+        return b
+    base = b.fit
+    prob = FitProblem(b.drives, base.vehicle, b.road, setup.parameters, effects=base.effects,
+                      nuisance=setup.nuisance, mount=setup.mount,
+                      t_bump0=[nu["t_bump"] for nu in base.nuisance], sim_rate=setup.sim_rate,
+                      sensor=setup.sensor, nuisance0=base.nuisance, bounds=setup.bounds)
+    prob.set_sigma(base.noise)
+    rows = []
+    for res in fits:
+        z = prob.z0.copy()
+        for i, sp in enumerate(prob.specs):
+            if sp.kind == "vehicle":
+                v = float(np.asarray(getattr(res.vehicle, sp.name)))
+            elif sp.kind == "nuisance":
+                v = res.nuisance[sp.drive].get(sp.name, sp.x0)
+                if sp.name == "t_bump":
+                    z[i] = min(max((v - sp.x0) / sp.scale, prob.lower[i]), prob.upper[i])
+                    continue
+            else:
+                continue
+            z[i] = min(max(sp.to_z(v), prob.lower[i]), prob.upper[i])
+        rows.append(z)
+    R = prob.residuals_batch(np.array(rows))
+    chi = np.einsum("ij,ij->i", R, R)
+    k = int(np.argmin(chi))
+    if not chi[k] < base.chi2 * 1.5 + 10.0:
+        return b
+    res = fits[k]
+    setup.say(f"base model restarted from {ranked[[c.result for c in ranked].index(res)].name}'s "
+              f"fit (start chi-square {chi[k]:.1f}, base {base.chi2:.1f})")
+    try:
+        new = calibrate(b.drives, res.vehicle, b.road, setup.parameters, effects=base.effects,
+                        nuisance=setup.nuisance, mount=setup.mount, reweight=False,
+                        sim_rate=setup.sim_rate, max_evaluations=2000, sensor=setup.sensor,
+                        bounds=setup.bounds, nuisance0=res.nuisance, coarse=False,
+                        t_bump0=[nu["t_bump"] for nu in res.nuisance])
+    except (FitError, ValueError):
+        return b
+    if not new.chi2 < base.chi2 - 0.5:  # less is the optimiser's tolerance, not a new optimum
+        return b
+    setup.say(f"  a better base model: chi-square {base.chi2:.1f} -> {new.chi2:.1f}")
+    nb = _Base(new, b.drives, b.road, _score(b.drives, new, None), b.n_quiet, b.limit,
+               b.aligned_by, ranked[[c.result for c in ranked].index(res)].name)
+    for c in ranked:
+        if c.result is not None:
+            c.score = _score(b.drives, c.result, nb.score)
+            _judge_candidate(c, _effect_of(c.name, c.result), nb)
+    return nb
+
+
+def _effect_of(name, res: FitResult):
+    return next(e for e in res.effects if e.name == name)
+
+
 def diagnose(drives, vehicle: VehicleParams | None = None, road: Road | None = None, *,
              candidates=None,
              parameters=BASE_PARAMETERS, effects=(), nuisance=None,
              mount: ImuMount | None = None, threshold: float = THRESHOLD, refit: int = 3,
              evidence: bool = True, sim_rate: float = SIM_RATE, prune: bool = True,
-             progress=None, sensor: SensorChain | None = None, bounds=None) -> Diagnosis:
-    """Name the library effect the data call for, or ``"none"``.
+             progress=None, sensor: SensorChain | None = None, bounds=None,
+             second: bool = True) -> Diagnosis:
+    """Name the library effect the data call for, or say why none can be named.
 
     Parameters
     ----------
@@ -545,182 +968,196 @@ def diagnose(drives, vehicle: VehicleParams | None = None, road: Road | None = N
         above the best refit so far
         (``prune=False, refit=len(candidates)`` refits every candidate: the slow baseline).
     progress : callable taking a message string.
+    second : when the named effect leaves the residual above the noise, look for a second
+        effect the same way, from the model with the first (forward selection).
+
+    Returns
+    -------
+    Diagnosis
+        ``verdict`` is an effect name, ``"none"``, ``"ambiguous"`` or ``"unexplained"``
+        (the ladder of docs/diagnose.md); ``partly``, ``adequate``, ``refused`` qualify it.
     """
     from . import effects as lib
     if vehicle is None or road is None:
         raise TypeError("diagnose() needs the vehicle and the road (for a scenario or an "
                         "Experiment: Experiment.diagnose)")
-    say = progress or (lambda m: None)
     drives = [drives] if isinstance(drives, Drive) else list(drives)
     if nuisance is None:
         nuisance = DIAGNOSIS_NUISANCE + (SENSOR_NUISANCE if sensor is None else ())
-    nuisance = tuple(nuisance)
-    n = _n_samples(drives)
     active = list(effects)
-    parameters = list(parameters) + [n for e in active for n in _effect_names(e)]
-    say(f"calibrating the base model ({', '.join(parameters)}) on {n} samples")
-    # A drive far from the base model (e.g. braking) can need a long way to its optimum.
-    t_bump0, aligned_by = align(drives, vehicle, road, effects=active, mount=mount,
-                                sim_rate=sim_rate, sensor=sensor, candidates=candidates,
-                                say=say)
-    first = calibrate(drives, vehicle, road, parameters, effects=active, nuisance=nuisance,
-                      mount=mount, reweight=False, sim_rate=sim_rate, max_evaluations=4000,
-                      sensor=sensor, t_bump0=t_bump0, bounds=bounds)
-    if first.road is not None:
-        # a road of unknown shape is fitted once, here; the base model, the screening and
-        # every refit then see that road (not the guess, nor a new shape search each)
-        road = first.road
-    # Whiten by the noise seen before the bump (a truer chi-square than the MAD guess).
-    # The caller's drives are not altered: whitened copies carry the quiet noise.
-    n_quiet = 0
-    quiet = []
-    for d, nu in zip(drives, first.nuisance, strict=True):
-        sig, nq = quiet_noise(d, nu["t_bump"], _settled(d, nu, first.vehicle, road))
-        quiet.append(d.with_noise(sig))
-        n_quiet += max(nq - 1, 0) * len(d.channels)
-    drives = quiet
-    base = calibrate(drives, first.vehicle, road, parameters, effects=first.effects,
-                     nuisance=nuisance, mount=mount, reweight=False, sim_rate=sim_rate,
-                     max_evaluations=4000, sensor=sensor, nuisance0=first.nuisance, bounds=bounds,
-                     t_bump0=[nu["t_bump"] for nu in first.nuisance])
-    # one simulation of each fitted model serves its BIC and its fit %
-    base_pred = base.predictions(drives)
-    base_bic = bic(_rss_result(drives, base, base_pred), len(base.names))
-    base_fp = _fit_percent(drives[0], base, base_pred[0])
-    dof = max(n - len(base.names), 1)
-    red = base.chi2 / dof
-    # The noise variance comes from few approach samples: under "residual = noise" the
-    # reduced chi-square is F-distributed; "not noise" means beyond its 99.9 % quantile.
-    if n_quiet:
-        from scipy import stats
-
-        limit = float(stats.f.ppf(0.999, dof, n_quiet))
-    else:
-        limit = 1.0 + 3.0 * math.sqrt(2.0 / dof)
-    noise_ok = red < limit
-    say(f"base model: fit {_mean(base_fp):.1f} %, reduced chi-square {red:.2f}")
-
+    setup = _Setup(list(parameters) + [n for e in active for n in _effect_names(e)],
+                   tuple(nuisance), mount, sim_rate, sensor, bounds, _n_samples(drives),
+                   progress or (lambda m: None))
+    setup.say(f"calibrating the base model ({', '.join(setup.parameters)}) on {setup.n} "
+              "samples")
+    b = _calibrate_base(drives, vehicle, road, setup, active, candidates)
+    setup.say(f"base model: fit {_mean(b.score.fit_percent):.1f} %, reduced chi-square "
+              f"{b.score.reduced_chi2:.2f}")
     if candidates is None:
         candidates = lib.available_effects()
     taken = {e.name for e in active}
     effs = [e for e in (lib.get_effect(c) if isinstance(c, str) else c for c in candidates)
             if e.name not in taken]
-    screened = []
-    for i, eff in enumerate(effs, 1):
-        say(f"[{i}/{len(effs)}] screening {eff.name}")
-        try:
-            rss, at_step, nuis_step = screen_effect(
-                drives, base, road, eff, parameters=parameters, nuisance=nuisance, mount=mount,
-                sim_rate=sim_rate, sensor=sensor, bounds=bounds, return_nuisance=True)
-        except (FitError, ValueError) as exc:
-            screened.append((math.inf, eff, None, str(exc), None))
-            continue
-        k = len(_effect_names(eff, parameters)) + len(base.names) - len(parameters)
-        # the refit starts where the screening ended: the effect and the sensor cutoff
-        # (the bump arrival stays the base model's: calibrate re-centres its window there)
-        nuis0 = [{k2: v for k2, v in nu.items() if k2 != "t_bump"} for nu in nuis_step]
-        screened.append((bic(rss, k) - base_bic, eff, at_step, None, nuis0))
-    screened.sort(key=lambda x: x[0])
-    ranked = []
-    best_refit = math.inf
-    n_refit = 0
-    # A fitted low-pass below the drive's Nyquist rate x 1.5 trades with softening effects
-    # (an enveloping patch); its fit has a second minimum near a phone's usual cutoff.
-    nyquist = min(0.5 / float(np.median(np.diff(d.t))) for d in drives)
-    trapped_cutoff = any(nu.get("sensor_cutoff", math.inf) < 1.5 * nyquist
-                         for nu in base.nuisance)
-    # a candidate that made a drive align is refitted from the magnitude that aligned it
-    aligners = {e.name: e for e in aligned_by if e is not None}
-    for dbic, eff, at_step, err, nuis0 in screened:
-        # Refit in screening order while a candidate could still beat the best refit
-        # (a refit only lowers the chi-square further than its screening did; the margin
-        # allows for screenings that stopped short).
-        # An effect acting before the bump (braking) changes the whole approach, where a
-        # few steps from its typical magnitude say little: it is always refitted, from
-        # the best of a batched grid of starts.
-        moves_bump = needs_full_lead([eff]) or eff.name in aligners
-        if err is not None or (not moves_bump and (n_refit >= refit
-                                                   or (prune and dbic > best_refit
-                                                       + PRUNE_MARGIN))):
-            ranked.append(Candidate(eff.name, {}, math.nan, 0, math.nan, dbic, {}, float("nan"),
-                                    error=err, screened_only=err is None))
-            continue
-        say(f"refitting {eff.name} (screened dBIC {dbic:.1f})")
-        n_refit += not moves_bump
-        coarse, tb_start = True, None
-        if eff.name in aligners:
-            at_step = aligners[eff.name]
-        elif moves_bump:
-            # An effect acting before the bump (braking): the refit starts from the best of
-            # its screening step and a few magnitudes over its range, found by one batched
-            # evaluation, instead of calibrate's coarse scans (a few hundred simulations of
-            # the whole record). Its speed is the speed at the bump, so the bump arrival
-            # stays where the base model put it.
-            try:
-                starts = [at_step] if at_step is not None else []
-                # nearly off too: a drive without the effect wants it small
-                starts.append(eff.replace(**{
-                    k: sp.off + 0.05 * (float(sp.default) - sp.off)
-                    for k, sp in eff.parameters.items() if sp.fit}))
-                starts += effect_grid(eff, LEAD_STARTS, geometric=False)
-                at_step, tb_start = best_start(drives, base, road, starts,
-                                               parameters=parameters, nuisance=nuisance,
-                                               mount=mount, sim_rate=sim_rate, sensor=sensor,
-                                               bounds=bounds)
-                coarse = False
-            except (FitError, ValueError):
-                at_step = eff
-        try:
-            res = fit_with_effect(drives, base, road, at_step, parameters=parameters,
-                                  nuisance=nuisance, mount=mount, sim_rate=sim_rate,
-                                  sensor=sensor, bounds=bounds, coarse=coarse,
-                                  t_bump0=None if coarse else tb_start,
-                                  nuisance0=(None if eff.name in aligners else
-                                             [{} for _ in drives] if moves_bump else nuis0))
-        except (FitError, ValueError) as exc:
-            ranked.append(Candidate(eff.name, {}, math.nan, 0, math.nan, dbic, {}, float("nan"),
-                                    error=str(exc)))
-            continue
-        if trapped_cutoff and not moves_bump and eff.name not in aligners:
-            # the base model's low-pass sits far from a phone's usual cutoff, where it may
-            # soften the bump in the effect's stead: refit from the usual cutoff as well
-            from .sensor import CUTOFF_START
-
-            alt0 = [dict(nu, sensor_cutoff=CUTOFF_START) for nu in (nuis0 or base.nuisance)]
-            try:
-                alt = fit_with_effect(drives, base, road, at_step, parameters=parameters,
-                                      nuisance=nuisance, mount=mount, sim_rate=sim_rate,
-                                      sensor=sensor, bounds=bounds, nuisance0=alt0)
-                if alt.chi2 < res.chi2:
-                    res = alt
-            except (FitError, ValueError):
-                pass
-        k = len(res.names)
-        preds = res.predictions(drives)
-        b = bic(_rss_result(drives, res, preds), k)
-        fp = _fit_percent(drives[0], res, preds[0])
-        pars = {s.label.split(".", 1)[1]: {"value": float(v), "std_error": float(e),
-                                           "unit": s.unit}
-                for s, v, e in zip(res.specs, res.values, res.std_errors, strict=True)
-                if s.label.startswith(eff.name + ".")}
-        ranked.append(Candidate(eff.name, pars, res.chi2, k, b, b - base_bic, fp,
-                                _mean(fp), result=res))
-        best_refit = min(best_refit, b - base_bic)
-    ranked.sort(key=lambda c: (c.error is not None, c.delta_bic))
-    top = ranked[0] if ranked else None
-    verdict = (top.name if top is not None and top.result is not None
-               and top.delta_bic < -threshold else "none")
+    screened = _screen_candidates(b, setup, effs)
+    ranked = _refit_candidates(b, setup, screened, refit=refit, prune=prune,
+                               aligned_by=b.aligned_by)
+    b = _restart_base(b, setup, ranked, active)
+    diag = _conclude(b, ranked, setup, threshold)
     if evidence:
         for c in ranked[:refit]:
             if c.result is not None:
-                c.evidence = _evidence(drives[0], base, c.result, road, mount, sensor)
-    hints = []
-    if verdict == "none" and not noise_ok:
-        hints = sparse_hints(drives[0], base, road, mount)
-    diag = Diagnosis(verdict, base, base_fp, base_bic, n, ranked, noise_ok, red, hints, [],
-                     threshold)
+                c.evidence = _evidence(b.drives[0], b.fit, c.result, b.road, mount, sensor)
+    if second and diag.effect is not None and not diag.remaining_reduced_chi2 < b.limit \
+            and len(effs) > 1:
+        sub = diag.second = _second_effect(diag, b, setup, effs, threshold, refit)
+        if sub.effect is not None:
+            diag.named.append(sub.effect)
+            for k in ("remaining_reduced_chi2", "remaining_noise_ratio", "remaining_where",
+                      "adequate", "partly"):
+                setattr(diag, k, getattr(sub, k))
+    if diag.verdict in ("none", "unexplained") and not diag.noise_consistent:
+        diag.hints = sparse_hints(b.drives[0], b.fit, b.road, mount)
     diag.summary = summarize(diag)
     return diag
+
+
+def _second_effect(diag, b: _Base, setup: _Setup, effs, threshold, refit):
+    """Step 6 (forward selection): the model with the named effect as the new base; a second
+    effect is named only if it earns its parameters by the same rules."""
+    top = diag.top
+    first = _effect_of(top.name, top.result)
+    params2 = setup.parameters + _effect_names(first)
+    setup2 = _Setup(params2, setup.nuisance, setup.mount, setup.sim_rate, setup.sensor,
+                    setup.bounds, setup.n, setup.say)
+    b2 = _Base(top.result, b.drives, b.road, top.score, b.n_quiet, b.limit)
+    rest = [e for e in effs if e.name != first.name]
+    setup.say(f"a second effect beside {first.name}?")
+    screened = _screen_candidates(b2, setup2, rest)
+    ranked = _refit_candidates(b2, setup2, screened, refit=min(refit, 2), prune=True)
+    sub = _conclude(b2, ranked, setup2, threshold)
+    return sub
+
+
+def _conclude(b: _Base, ranked, setup: _Setup, threshold: float) -> Diagnosis:
+    """Step 5: the verdict ladder (none, an effect, partly, ambiguous, unexplained)."""
+    ranked.sort(key=lambda c: (c.error is not None, c.result is None, c.delta_bic))
+    bs = b.score
+    noise_ok = bs.reduced_chi2 < b.limit
+    passing = [c for c in ranked if c.result is not None and not c.rejected
+               and c.delta_bic < -threshold]
+    probs = weights({"none": 0.0, **{c.name: c.delta_bic for c in ranked
+                                     if c.result is not None}})
+    for c in ranked:
+        c.probability = probs.get(c.name, math.nan) if c.result is not None else math.nan
+    diag = Diagnosis("none", b.fit, bs.fit_percent, bs.bic, setup.n, ranked, noise_ok,
+                     bs.reduced_chi2, [], [], threshold)
+    diag.limit = b.limit
+    diag.probabilities = probs
+    diag.white = bs.white
+    diag.where = _cell_name(bs.worst[0]) if bs.worst[0] is not None else None
+    diag.restarted_from = getattr(b, "restarted_from", None)
+    final = bs
+    if passing:
+        top = passing[0]
+        rivals = [c for c in passing[1:] if c.delta_bic - top.delta_bic < AMBIGUITY]
+        if rivals:
+            diag.verdict = "ambiguous"
+            diag.ambiguous = [top.name] + [c.name for c in rivals]
+        else:
+            diag.verdict = top.name
+            diag.effect = top.name
+            final = top.score
+        if top is not ranked[0]:  # the named one first: the report reads the top
+            ranked.remove(top)
+            ranked.insert(0, top)
+    elif not noise_ok and bs.reduced_chi2 >= NEAR_NOISE:
+        diag.verdict = "unexplained"
+    diag.remaining_reduced_chi2 = final.reduced_chi2
+    diag.remaining_where = (_cell_name(final.worst[0]) if final.worst[0] is not None
+                            else None)
+    diag.remaining_noise_ratio = math.sqrt(max(final.reduced_chi2, 0.0))
+    diag.adequate = bool(final.reduced_chi2 < b.limit and final.white)
+    diag.partly = diag.effect is not None and final.reduced_chi2 >= NEAR_NOISE
+    diag.named = [diag.effect] if diag.effect is not None else []
+    if (diag.effect is not None and _mean(final.fit_percent) < REFUSE_FIT_PERCENT
+            and final.reduced_chi2 > REFUSE_REDUCED_CHI2):
+        diag.refused = (f"the model explains too little to name an effect (fit "
+                        f"{_mean(final.fit_percent):.1f} %, reduced chi-square "
+                        f"{final.reduced_chi2:.1f} even with {diag.effect})")
+        diag.verdict, diag.effect, diag.partly = "unexplained", None, False
+        diag.adequate = False
+    return diag
+
+
+@dataclass
+class _Score:
+    """What is measured of one fitted model on the whitened drives."""
+
+    chi2: float
+    k: int
+    n: int
+    bic: float  # the profiled BIC (reported; the comparison is criterion.delta_bic)
+    reduced_chi2: float
+    tau: float
+    c_hat: float
+    fit_percent: dict
+    cells: dict  # (drive, channel, phase) -> (samples, chi-square)
+    worst: tuple  # (cell, excess chi-square over the noise) of the largest excess
+    white: bool
+    windows: list = field(default_factory=list)  # per drive: phase -> sample mask
+
+
+def _score(drives, res: FitResult, ref: _Score | None) -> _Score:
+    """Criterion inputs of ``res``: one simulation gives its chi-square, dispersion, fit %,
+    the chi-square per channel and phase (the phases of ``ref``'s alignment, or its own) and
+    whether each channel's residual is white (correlation time below :data:`TAU_WHITE`)."""
+    preds = res.predictions(drives)
+    segs, cells, rss, wins_own = [], {}, {}, []
+    white = True
+    for di, (d, pred) in enumerate(zip(drives, preds, strict=True)):
+        win = ref.windows[di] if ref is not None else _windows(d, res, di)
+        if ref is None:
+            wins_own.append(win)
+        for c in d.channels:
+            e = d.channels[c] - pred[c]
+            rss[(di, c)] = (d.t.size, float(e @ e))
+            w = e / res.noise[di][c]
+            segs.append(w)
+            for p, m in win.items():
+                cells[(di, c, p)] = (int(m.sum()), float(w[m] @ w[m]))
+            if autocorrelation_time(w) >= TAU_WHITE:
+                white = False
+    k = len(res.names)
+    n = sum(nc for nc, _ in rss.values())
+    chi2 = float(sum(float(s @ s) for s in segs))
+    disp = dispersion(segs, max(n - k, 1))
+    excess = {cell: chi - nc for cell, (nc, chi) in cells.items()}
+    worst = max(excess.items(), key=lambda kv: kv[1]) if excess else (None, 0.0)
+    wins = ref.windows if ref is not None else wins_own
+    return _Score(chi2, k, n, bic(rss, k), disp["reduced_chi2"], disp["tau"], disp["c_hat"],
+                  _fit_percent(drives[0], res, preds[0]), cells, worst, white, wins)
+
+
+def _windows(d: Drive, res: FitResult, di: int) -> dict:
+    """Phase masks (approach, front-axle event, rear-axle event, free decay) of a drive."""
+    from .compare import mode_table, phase_windows, response_time
+
+    nu = res.nuisance[di]
+    road = res.road if res.road is not None else res.problem.road
+    feats = road.features
+    bump_len = (feats[-1][1] - feats[0][0]) if feats else 0.0
+    body = [m for m in mode_table(res.vehicle) if m["name"].startswith("body")]
+    period = max(response_time(m) for m in body) if body else 1.0
+    speed = d.speed * nu.get("speed_scale", 1.0)
+    win = phase_windows(nu["t_bump"], speed, float(np.max(np.asarray(res.vehicle.wheelbase))),
+                        bump_len, period, d.t[-1])
+    win.pop("_end")
+    return {p: (d.t >= a) & (d.t < b) for p, (a, b) in win.items()}
+
+
+def _cell_name(cell) -> str:
+    di, c, p = cell
+    return f"{c} in the {p}" + (f" of drive {di + 1}" if di else "")
 
 
 def _evidence(drive, base: FitResult, res: FitResult, road, mount, sensor=None) -> list[str]:
@@ -773,33 +1210,94 @@ def sparse_hints(drive: Drive, base: FitResult, road, mount=None) -> list:
     return explain_residual(front, rear, d_f, v_f, d_r, v_r)
 
 
+def verdict_text(d: Diagnosis) -> str:
+    """The verdict in one phrase: ``none``, ``<effect>`` (``a + b`` for two), ``<effect>
+    (partly)``, ``ambiguous (a or b)``, ``unexplained`` (``... (refused ...)``)."""
+    if d.effect is not None:
+        return " + ".join(d.named or [d.effect]) + (" (partly)" if d.partly else "")
+    if d.verdict == "ambiguous":
+        return f"ambiguous ({' or '.join(d.ambiguous)})"
+    if d.refused:
+        return "unexplained (refused: the model explains too little to name an effect)"
+    return d.verdict
+
+
+def _params_text(c: Candidate) -> str:
+    return ", ".join(f"{k} = {p['value']:.4g} +- {p['std_error']:.2g} {p['unit']}"
+                     for k, p in c.parameters.items())
+
+
+def _noise_tag(red: float, d: Diagnosis) -> str:
+    return (" (consistent with sensor noise)" if red < d.limit
+            else " (larger than sensor noise)")
+
+
 def summarize(d: Diagnosis) -> list[str]:
-    # The chi-square test against the approach noise is weak (few samples); the BIC
-    # comparison decides, so the noise claim is only made when no effect is found.
-    noise = ""
-    if d.verdict == "none":
-        noise = (" (consistent with sensor noise)" if d.noise_consistent
-                 else " (larger than sensor noise)")
+    """Plain-language lines of a diagnosis: the base model, the verdict on the ladder
+    (none, an effect, partly, ambiguous, unexplained, refused) and what remains."""
     lines = [f"base model calibrated: fit {_mean(d.base_fit_percent):.1f} %, reduced "
-             f"chi-square {d.reduced_chi2:.2f}{noise}"]
-    if d.verdict != "none":
-        c = d.top
-        pars = ", ".join(f"{k} = {p['value']:.4g} {p['unit']}" for k, p in c.parameters.items())
-        lines.append(f"missing effect: {c.name} (dBIC {c.delta_bic:.1f}; fit "
-                     f"{_mean(d.base_fit_percent):.1f} % -> {c.fit_percent_mean:.1f} %; {pars})")
+             f"chi-square {d.reduced_chi2:.2f}{_noise_tag(d.reduced_chi2, d)}"]
+    if d.restarted_from:
+        lines.append(f"  (the base model was refitted from {d.restarted_from}'s fit, which "
+                     "found a better base optimum)")
+    by = {c.name: c for c in d.ranked}
+    if d.effect is not None:
+        c = by[d.effect]
+        lines.append(f"missing effect: {c.name}{' (partly)' if d.partly else ''} (dBIC "
+                     f"{c.delta_bic:.1f}, probability {c.probability:.2f}; fit "
+                     f"{_mean(d.base_fit_percent):.1f} % -> {c.fit_percent_mean:.1f} %; "
+                     f"reduced chi-square {d.reduced_chi2:.2f} -> {c.reduced_chi2:.2f}"
+                     f"{_noise_tag(c.reduced_chi2, d)}; {_params_text(c)})")
         lines += [f"  evidence: {e}" for e in c.evidence]
-        if len(d.ranked) > 1 and math.isfinite(d.ranked[1].delta_bic):
-            lines.append(f"runner-up: {d.ranked[1].name} (dBIC {d.ranked[1].delta_bic:.1f})")
+        sec = d.second
+        if sec is not None and sec.effect is not None:
+            c2 = next(x for x in sec.ranked if x.name == sec.effect)
+            lines.append(f"second missing effect: {c2.name} (dBIC {c2.delta_bic:.1f} against "
+                         f"the model with {c.name}; reduced chi-square {c.reduced_chi2:.2f} -> "
+                         f"{c2.reduced_chi2:.2f}{_noise_tag(c2.reduced_chi2, d)}; "
+                         f"{_params_text(c2)})")
+        if d.partly:
+            lines.append(f"partly: what remains is still {d.remaining_noise_ratio:.1f}x the "
+                         f"sensor noise (RMS), mostly in {d.remaining_where}; the library "
+                         "explains part of the residual, not all of it")
+        others = [x for x in d.ranked[1:] if x.result is not None
+                  and math.isfinite(x.delta_bic)]
+        if others:
+            lines.append(f"runner-up: {others[0].name} (dBIC {others[0].delta_bic:.1f})")
+    elif d.verdict == "ambiguous":
+        named = [by[n] for n in d.ambiguous]
+        lines.append("ambiguous: " + " and ".join(f"{c.name} (dBIC {c.delta_bic:.1f})"
+                                                  for c in named)
+                     + f" explain the residual equally well (within dBIC {AMBIGUITY:g}); "
+                     "these data do not tell them apart")
+    elif d.refused:
+        lines.append(f"unexplained: {d.refused}")
+    elif d.verdict == "unexplained":
+        best = next((c for c in d.ranked if c.result is not None), None)
+        why = ""
+        if best is not None:
+            why = (f" (best: {best.name}, dBIC {best.delta_bic:.1f}"
+                   + (f": {best.rejected[0]}" if best.rejected else "") + ")")
+        lines.append(f"unexplained: no library effect explains the residual{why}; it is "
+                     f"{math.sqrt(max(d.reduced_chi2, 0)):.1f}x the sensor noise (RMS), "
+                     f"mostly in {d.where}")
+        lines += [f"  hint: {h.describe()}" for h in d.hints]
     elif d.noise_consistent:
         lines.append("no significant effect is missing: the residual is consistent with noise")
     else:
-        best = d.top
-        lines.append("no library effect explains the residual significantly"
-                     + (f" (best: {best.name}, dBIC {best.delta_bic:.1f})" if best else ""))
+        lines.append("no significant effect is missing: the residual is near the noise "
+                     f"({math.sqrt(max(d.reduced_chi2, 0)):.2f}x its RMS, below "
+                     f"{math.sqrt(NEAR_NOISE):.2f}x)")
         lines += [f"  hint: {h.describe()}" for h in d.hints]
+    if not d.adequate:
+        lines.append(f"adequate: no (the model with the verdict leaves a reduced chi-square "
+                     f"{d.remaining_reduced_chi2:.2f}; noise: below {d.limit:.2f}"
+                     + ("" if d.remaining_reduced_chi2 >= d.limit else ", but not white")
+                     + ")")
     return lines
 
 
-__all__ = ["BASE_PARAMETERS", "DIAGNOSIS_NUISANCE", "GRAVITY", "PRUNE_MARGIN", "THRESHOLD",
-           "Candidate", "Diagnosis", "align", "best_start", "diagnose", "effect_grid",
-           "fit_with_effect", "sparse_hints"]
+__all__ = ["AMBIGUITY", "BASE_PARAMETERS", "DIAGNOSIS_NUISANCE", "GRAVITY", "MIN_Z_OFF",
+           "NEAR_NOISE", "PRUNE_MARGIN", "THRESHOLD", "Candidate", "Diagnosis", "align",
+           "best_start", "diagnose", "effect_grid", "fit_with_effect", "global_alignment",
+           "sparse_hints", "verdict_text"]

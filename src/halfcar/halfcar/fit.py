@@ -64,6 +64,7 @@ from .alignment import (  # noqa: F401  (re-exported: the fit API in one place)
     simulate_effect_groups,
     start_position,
 )
+from .criterion import gaussian_bic
 from .imu import ImuMount
 from .measured import (  # noqa: F401
     AlignmentError,
@@ -156,16 +157,13 @@ class FitResult:
         its squared innovations instead. Unlike ``chi2`` it does
         not depend on the whitening weights, which each fit re-estimates.
         """
-        terms, n_var = 0.0, 0
+        terms = []
         for di, ss in enumerate(self.residual_ss):
             n = self.problem.drives[di].t.size if self.problem else self.n_samples
             # a channel of coloured noise: the AR likelihood, through its innovations
             inn = self.innovation_ss[di] if di < len(self.innovation_ss) else {}
-            for c, v in ss.items():
-                v = inn.get(c, v)
-                terms += n * math.log(max(v, 1e-300) / n)
-                n_var += 1
-        return float(terms + (self.n_parameters + n_var) * math.log(max(self.n_samples, 1)))
+            terms += [(n, inn.get(c, v)) for c, v in ss.items()]
+        return gaussian_bic(terms, self.n_parameters + len(terms), max(self.n_samples, 1))
 
     def aic(self) -> float:
         """Akaike information criterion on the same likelihood as :meth:`bic`."""

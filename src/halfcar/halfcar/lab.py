@@ -211,8 +211,9 @@ def make_step(index, added, chosen_by, drives, result: FitResult, noise) -> LabS
 
 
 def auto_chooser(diag: Diagnosis, step: int, active: list[str]) -> str | None:
-    """Non-interactive: accept the verdict, stop on ``none``."""
-    return None if diag.verdict == "none" else diag.verdict
+    """Non-interactive: accept the named effect, stop when none is named (``none``,
+    ``ambiguous``, ``unexplained``)."""
+    return diag.effect
 
 
 def interactive_chooser(read=input, write=print):
@@ -226,9 +227,9 @@ def interactive_chooser(read=input, write=print):
             write(f"  {line}")
         for c in diag.ranked[:4]:
             write(f"    {c.name:20s} dBIC {c.delta_bic:9.1f}")
-        sugg = diag.verdict
+        sugg = diag.effect
         free = [n for n in available_effects() if n not in active]
-        prompt = (f"[Enter] add {sugg} | an effect name | s = stop > " if sugg != "none"
+        prompt = (f"[Enter] add {sugg} | an effect name | s = stop > " if sugg is not None
                   else "nothing significant left. [Enter]/s = stop | an effect name > ")
         while True:
             try:
@@ -315,11 +316,12 @@ def run_lab(experiment: Experiment, *, candidates=None, add=(), max_steps: int =
                 raise ValueError(f"--add {name}: that effect is already in the model")
         else:
             name, by = chooser(diag, cur.index, active), "diagnosis"
-            if name is not None and name != diag.verdict:
+            if name is not None and name != diag.effect:
                 by = "user"
             if name is None:
                 reason = ("nothing significant left" if diag.verdict == "none"
-                          else "stopped by the user")
+                          else f"the diagnosis names no effect ({diag.verdict})"
+                          if diag.effect is None else "stopped by the user")
                 break
         step_i = cur.index + 1
         cand = next((c for c in diag.ranked if c.name == name and c.result is not None), None)
@@ -496,8 +498,6 @@ def diagnosis_json(diag: Diagnosis, extra=None) -> dict:
     """The diagnosis for ``--json``: verdict, ranked list with fit % before/after, base fit %."""
     d = diag.to_dict()
     base_fp = diag.base_fit_percent
-    d["criterion"] = ("BIC = sum_c n_c ln(RSS_c / n_c) + k ln n (delta vs the calibrated "
-                      "base model)")
     d["base_fit_percent"] = base_fp
     d["base_fit_percent_mean"] = _mean(base_fp)
     for c, cd in zip(diag.ranked, d["ranked"], strict=True):
@@ -530,9 +530,12 @@ def diagnosis_markdown(diag: Diagnosis, images=(), level: int = 2) -> list[str]:
     h = "#" * level
     lines = [f"{h} Verdict: {diag.verdict}", ""]
     lines += [f"  - {s.strip()}" if s.startswith("  ") else f"- {s}" for s in diag.summary]
-    lines += ["", "Criterion: BIC = sum over channels of n ln(RSS / n) + k ln n (Gaussian noise "
-              "of unknown variance per channel); an effect is named when dBIC < "
-              f"-{diag.threshold:g} (Kass & Raftery: very strong evidence).",
+    lines += ["", "Criterion: dBIC = (chi2 - chi2_base) / c_hat + (k - k_base) ln n, chi2 "
+              "whitened by the sensor noise measured at rest, c_hat = max(1, reduced chi2) x "
+              "the residual's correlation time of the richer model (over-dispersion, as QAIC); "
+              f"an effect is named when dBIC < -{diag.threshold:g}, its parameters are > 2 "
+              "standard errors from off and it improves where the base residual is "
+              "(docs/diagnose.md).",
               "", f"{h}# Ranking", ""] + ranking_table(diag) + [""]
     ev = [(c.name, c.evidence) for c in diag.ranked if c.evidence]
     if ev:
@@ -542,7 +545,7 @@ def diagnosis_markdown(diag: Diagnosis, images=(), level: int = 2) -> list[str]:
         lines.append("")
     for img in images:
         lines += [f"![{Path(img).stem}]({Path(img).name})", ""]
-    if diag.verdict == "none":
+    if diag.effect is None:
         lines += [f"{h}# Beyond the library (sparse regression of the residual)", ""]
         if diag.hints:
             lines += [f"- {x.describe()}" for x in diag.hints]

@@ -34,6 +34,7 @@ def _say(msg):
 
 
 def run(args):
+    from ..diagnose import verdict_text
     from ..effects_loader import build_effects
     from ..lab import candidate_names, diagnosis_json, load_user_effects, write_diagnosis_report
     from ..scenario import load_scenario
@@ -67,7 +68,7 @@ def run(args):
     print()
     for line in diag.summary:
         print(f"  {line}")
-    print(f"  verdict: {diag.verdict}")
+    print(f"  verdict: {verdict_text(diag)}")
     extra = {"sources": sources, "scenario": str(args.scenario)}
     data = diagnosis_json(diag, extra)
     if args.json:
