@@ -1084,8 +1084,12 @@ def _conclude(b: _Base, ranked, setup: _Setup, threshold: float) -> Diagnosis:
         diag.refused = (f"the model explains too little to name an effect (fit "
                         f"{_mean(final.fit_percent):.1f} %, reduced chi-square "
                         f"{final.reduced_chi2:.1f} even with {diag.effect})")
-        diag.verdict, diag.effect, diag.partly = "unexplained", None, False
+        diag.verdict, diag.effect, diag.partly, diag.named = "unexplained", None, False, []
         diag.adequate = False
+        # the verdict's model is the base model again
+        diag.remaining_reduced_chi2 = bs.reduced_chi2
+        diag.remaining_noise_ratio = math.sqrt(max(bs.reduced_chi2, 0.0))
+        diag.remaining_where = diag.where
     return diag
 
 
