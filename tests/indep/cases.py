@@ -38,6 +38,7 @@ class Case:
     truth : factors on Table 3 for the true car (default: the Table 3 SUV itself).
     chain_changes : ``(field, value)`` pairs replacing fields of the sensor chain (ablations:
         e.g. ``(("jitter", 0.0),)``); part of the label.
+    also : further hidden library effects (a two-effect drive names both).
     """
 
     name: str
@@ -50,6 +51,8 @@ class Case:
     vehicle_error: dict | None = None
     truth: tuple = ()
     chain_changes: tuple = ()
+    #: further hidden effects the diagnosis should name besides ``effect`` (two-effect drives)
+    also: tuple = ()
 
     @property
     def sensor(self):
@@ -64,6 +67,11 @@ class Case:
     @property
     def expected(self) -> str:
         return self.effect or "none"
+
+    @property
+    def expected_all(self) -> tuple:
+        """Every hidden library effect (``effect`` then ``also``); empty for a control."""
+        return ((self.effect,) if self.effect else ()) + tuple(self.also)
 
     @property
     def rate(self) -> float:
