@@ -325,3 +325,21 @@ def test_the_generator_does_not_import_the_project():
             "assert not bad, bad")
     subprocess.run([sys.executable, "-c", code], check=True,
                    cwd=Path(__file__).resolve().parent)
+
+
+def test_out_of_library_laws_digressive_damper_and_bump_stop():
+    """The generator's effects outside the project's library (for the honesty bench)."""
+    b, knee, r = 5000.0, 0.1, 0.3
+    # below the knee the plain law, beyond it the slope falls to r x (both directions)
+    assert damper_force(b, 1.0, 0.05, knee, r) == pytest.approx(damper_force(b, 1.0, 0.05))
+    assert damper_force(b, 1.0, 0.3, knee, r) == pytest.approx(b * (knee + r * 0.2))
+    assert damper_force(b, 1.0, -0.3, knee, r) == pytest.approx(-b * (knee + r * 0.2))
+    # a bump stop of 2e5 N/m engaging 1 cm past ride height
+    assert spring_force(1e5, 0.0, 0.105, 0.1, 0.01, 2e5) == pytest.approx(1e5 * 0.105)
+    assert spring_force(1e5, 0.0, 0.13, 0.1, 0.01, 2e5) == pytest.approx(1e5 * 0.13 + 2e5 * 0.02)
+    lin = run(speed=6.0)
+    stop = run(Effects(bump_stop_gap=0.005, bump_stop_k=3e5), speed=6.0)
+    np.testing.assert_allclose(stop.q_static, lin.q_static, rtol=1e-12, atol=1e-15)
+    travel = (lin.q[0] - lin.q[2] - Car().lf * lin.q[3]) - lin.meta["ride"][0]
+    travel_s = (stop.q[0] - stop.q[2] - Car().lf * stop.q[3]) - stop.meta["ride"][0]
+    assert travel_s.max() < travel.max()  # the stop limits compression

@@ -133,11 +133,12 @@ class _Model:
         ur, sr = self.road(xf - c.wheelbase)
         df, dr = x1 - x3 - c.lf * ph, x2 - x3 + c.lr * ph
         ddf, ddr = v1 - v3 - c.lf * w, v2 - v3 + c.lr * w
-        Ff = (spring_force(c.kfs, fx.cubic_front, df, self.ride[0])
-              + damper_force(c.bf, fx.rebound_ratio, ddf)
+        stop, knee = (fx.bump_stop_gap, fx.bump_stop_k), (fx.damper_knee, fx.damper_knee_ratio)
+        Ff = (spring_force(c.kfs, fx.cubic_front, df, self.ride[0], *stop)
+              + damper_force(c.bf, fx.rebound_ratio, ddf, *knee)
               + friction_force(fx.friction_front, fx.friction_eps, ddf))
-        Fr = (spring_force(c.krs, fx.cubic_rear, dr, self.ride[1])
-              + damper_force(c.br, fx.rebound_ratio, ddr)
+        Fr = (spring_force(c.krs, fx.cubic_rear, dr, self.ride[1], *stop)
+              + damper_force(c.br, fx.rebound_ratio, ddr, *knee)
               + friction_force(fx.friction_rear, fx.friction_eps, ddr))
         Tf = tyre_force(c.kft, fx.tyre_damping_front, uf - x1, sf * v - v1, fx.unilateral_tyre)
         Tr = tyre_force(c.krt, fx.tyre_damping_rear, ur - x2, sr * v - v2, fx.unilateral_tyre)

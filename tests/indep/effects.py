@@ -46,6 +46,14 @@ class Effects:
         patches transfer ``m3 a h / L`` of load from rear to front axle (no anti-dive).
     sensor_x, sensor_z : true lever arm of the IMU from the CoG (m, x forward, z up).
     sensor_tilt : true mount pitch of the IMU about +y (rad, REP-103: + tips its x down).
+
+    Outside the project's library (for the honesty of its "unexplained"):
+
+    damper_knee, damper_knee_ratio : a digressive damper (blow-off valve): above the rate
+        ``damper_knee`` (m/s, 0 = off) the damper's slope is ``damper_knee_ratio`` times its
+        slope below (< 1: the damping falls at high rates).
+    bump_stop_gap, bump_stop_k : a bump stop: a spring of ``bump_stop_k`` (N/m) engaging when
+        the suspension compresses more than ``bump_stop_gap`` (m) beyond ride height.
     """
 
     rebound_ratio: float = 1.0
@@ -63,14 +71,18 @@ class Effects:
     sensor_x: float = 0.0
     sensor_z: float = 0.0
     sensor_tilt: float = 0.0
+    damper_knee: float = 0.0
+    damper_knee_ratio: float = 1.0
+    bump_stop_gap: float = 0.0
+    bump_stop_k: float = 0.0
 
     def __post_init__(self):
-        for name in ("rebound_ratio", "friction_eps"):
+        for name in ("rebound_ratio", "friction_eps", "damper_knee_ratio"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"Effects.{name} must be > 0; got {getattr(self, name)!r}")
         for name in ("cubic_front", "cubic_rear", "patch_length", "friction_front",
                      "friction_rear", "tyre_damping_front", "tyre_damping_rear", "decel",
-                     "cg_height"):
+                     "cg_height", "damper_knee", "bump_stop_gap", "bump_stop_k"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"Effects.{name} must be >= 0; got {getattr(self, name)!r}")
 
@@ -86,16 +98,21 @@ def _neg(v):
     return 0.5 * (v - abs(v))
 
 
-def damper_force(b, ratio, rate):
-    """Damper force on the body (up +) at compression rate ``rate``, mean coefficient ``b``."""
+def damper_force(b, ratio, rate, knee=0.0, knee_ratio=1.0):
+    """Damper force on the body (up +) at compression rate ``rate``, mean coefficient ``b``;
+    beyond ``|rate| > knee`` (when ``knee > 0``) the slope is ``knee_ratio`` times."""
+    if knee > 0:
+        # the rate the linear law sees: knee + knee_ratio (|rate| - knee) beyond the knee
+        rate = rate - (1.0 - knee_ratio) * (_pos(rate - knee) + _neg(rate + knee))
     c_comp = 2.0 * b / (1.0 + ratio)
     return c_comp * _pos(rate) + ratio * c_comp * _neg(rate)
 
 
-def spring_force(k, k3, delta, delta_ride):
-    """Spring force on the body (up +) at absolute compression ``delta``."""
+def spring_force(k, k3, delta, delta_ride, stop_gap=0.0, stop_k=0.0):
+    """Spring force on the body (up +) at absolute compression ``delta`` (with a bump stop
+    of ``stop_k`` beyond ``stop_gap`` of compression past ride height)."""
     d = delta - delta_ride
-    return k * delta + k3 * d * d * d
+    return k * delta + k3 * d * d * d + (stop_k * _pos(d - stop_gap) if stop_k else 0.0)
 
 
 def friction_force(force, eps, rate):
