@@ -1,22 +1,20 @@
-"""Which physical effect is the model missing? Calibrate, try each effect, rank by evidence.
+"""Which physical effect is the model missing? Calibrate, try each effect, weigh the evidence.
 
-Procedure (:func:`diagnose`):
+Procedure (:func:`diagnose`, each step a function below; docs/diagnose.md):
 
-1. Calibrate the base model (``kfs, krs, bf, br`` and alignment nuisances) to
-   the drive. A mere parameter mismatch ends here: calibration fixes it.
-   Residuals are whitened by the noise measured on the approach, before the bump.
-2. Screen every candidate effect with a few bounded Gauss-Newton steps from the
-   calibrated model with the effect at its typical magnitude (one batched
-   simulation per step), then refit the most promising candidates fully,
-   starting from their screening step.
-3. Rank the candidates by the Bayesian information criterion of a Gaussian
-   model whose per-channel noise variance is estimated with it:
-   ``BIC = sum_c n_c ln(RSS_c / n_c) + k ln n``. ``dBIC = BIC_effect - BIC_base``;
-   by Kass & Raftery's scale ``dBIC < -10`` is very strong evidence.
-4. Verdict: the top effect when its ``dBIC`` beats ``-threshold``; otherwise
-   ``none`` -- the residual is consistent with sensor noise, or nothing in the
-   library explains it (then a sparse regression of the residual on candidate
-   force terms, :mod:`halfcar.sparse`, hints at its form).
+1. Align (a bump search, then a coarse global grid over the bump arrival, speed scale and
+   sensor cutoff) and calibrate the base model (``kfs, krs, bf, br`` and alignment
+   nuisances); whiten by the noise measured where the body is at rest. A mere parameter
+   mismatch ends here: calibration fixes it.
+2. Screen every candidate effect with a few bounded Gauss-Newton steps (one batched
+   simulation per step), then refit the most promising candidates fully.
+3. Restart the base model from every candidate's converged fit; the base keeps the best.
+4. Judge each candidate by the one criterion (:func:`halfcar.criterion.delta_bic`, corrected
+   for over-dispersion) and the evidence: its parameters away from off by > 2 standard
+   errors, a chi-square below the best base fit's, a gain where the base residual was.
+5. Conclude on the ladder: ``none``, an effect (``partly`` when what remains is above the
+   noise), ``ambiguous``, ``unexplained`` (also when the model explains too little to name
+   anything); a second effect by forward selection under the same rules.
 
 Accelerometer biases are nuisance terms: every phone has an offset of a few
 0.01 m/s^2, and on a drive its constant part is indistinguishable from a tilted
