@@ -257,12 +257,42 @@ def _identifiability(specs, values, se, corr, jtj_cond, names) -> list[str]:
     return warns
 
 
+@dataclass(frozen=True)
+class CalibrationOptions:
+    """How :func:`calibrate` fits (every keyword of :func:`calibrate` but the drives, the
+    vehicle, the road and the parameters). ``replace(**changes)`` gives a changed copy."""
+
+    effects: tuple = ()
+    nuisance: tuple = DEFAULT_NUISANCE
+    mount: ImuMount | None = None
+    bounds: dict | None = None
+    t_bump0: list | None = None
+    max_evaluations: int = 2000
+    reweight: bool = True
+    sim_rate: float = SIM_RATE
+    progress: object = None
+    coarse: bool = True
+    sensor: SensorChain | None = None
+    nuisance0: list | None = None
+    noise: str = "white"
+
+    def replace(self, **changes) -> CalibrationOptions:
+        from dataclasses import fields, replace
+
+        known = {f.name for f in fields(self)}
+        bad = sorted(set(changes) - known)
+        if bad:
+            raise TypeError(f"calibrate() got unexpected keyword argument(s) {bad}; known: "
+                            f"{sorted(known)}")
+        return replace(self, **changes)
+
+    def say(self, msg: str) -> None:
+        if self.progress is not None:
+            self.progress(msg)
+
+
 def calibrate(drives, vehicle: VehicleParams, road, parameters=("kfs", "krs", "bf", "br"),
-              *, effects=(), nuisance=DEFAULT_NUISANCE, mount: ImuMount | None = None,
-              bounds=None, t_bump0=None, max_evaluations: int = 2000, reweight: bool = True,
-              sim_rate: float = SIM_RATE, progress=None, coarse: bool = True,
-              sensor: SensorChain | None = None, nuisance0=None,
-              noise: str = "white") -> FitResult:
+              *, options: CalibrationOptions | None = None, **keywords) -> FitResult:
     """Fit model parameters and nuisance terms to one or more drives.
 
     Parameters
@@ -275,6 +305,7 @@ def calibrate(drives, vehicle: VehicleParams, road, parameters=("kfs", "krs", "b
         shape family, chosen by BIC (:func:`halfcar.roadfit.fit_road_shape`; the result's
         ``road_shape`` holds every family's chi-square and BIC).
     parameters : model parameters to fit: Table 3 names or ``"effect.param"``.
+    options : a :class:`CalibrationOptions`; any keyword below overrides its field.
     effects : active effect instances (:class:`halfcar.effects.Effect`).
     nuisance : nuisance terms per drive (``t_bump``, ``accel_bias``, ``gyro_bias``,
         ``speed_scale``, ``mount_pitch``, ``pitch_bias``).
@@ -291,6 +322,8 @@ def calibrate(drives, vehicle: VehicleParams, road, parameters=("kfs", "krs", "b
         (0.25x .. 2.5x of the start about the effect's off value, one batched
         evaluation) and start from the best; guards against the local minima of
         effects with thresholds or speed profiles.
+    sim_rate, sensor, nuisance0 : the simulation rate, the IMU's sensor chain when known,
+        and starting nuisance values per drive (e.g. an earlier fit's).
     noise : ``"white"`` (default): each channel's residual is weighted by one noise std
         (or by the drive's own ``noise_model`` where it has one); ``"coloured"``: a
         first white fit, then an AR noise model of each channel's residual on the quiet
@@ -298,74 +331,107 @@ def calibrate(drives, vehicle: VehicleParams, road, parameters=("kfs", "krs", "b
         rough road's background), and the fit again whitened by it. The result's
         ``noise_model`` holds the models.
 
+    Steps: :func:`_calibrate_coloured` (coloured noise) or the road-shape search (unknown
+    road) wrap the white fit, which is :func:`_start` (coarse scans), :func:`_solve` (the
+    bounded least squares, re-whitened once) and :func:`_result` (uncertainties, warnings).
+
     Raises
     ------
     FitError
         When the drive never crosses the bump or the fit cannot start.
     """
     from .road import UnknownRoad
-    from .roadfit import RoadModel, _height_scan, fit_road_shape
+    from .roadfit import fit_road_shape
 
-    if noise not in ("white", "coloured"):
-        raise FitError(f"noise must be 'white' or 'coloured'; got {noise!r}")
-    opts = dict(effects=effects, nuisance=nuisance, mount=mount, bounds=bounds,
-                max_evaluations=max_evaluations, reweight=reweight, sim_rate=sim_rate,
-                progress=progress, coarse=coarse, sensor=sensor)
-    if noise == "coloured" and not isinstance(road, UnknownRoad):
-        from .noisemodel import coloured_drives
-
-        first = calibrate(drives, vehicle, road, parameters, t_bump0=t_bump0,
-                          nuisance0=nuisance0, **opts)
-        coloured = coloured_drives(first)
-        (progress or (lambda m: None))(
-            "coloured noise: AR orders " + "; ".join(
-                ", ".join(f"{c} {m.order}" for c, m in d.noise_model.items())
-                for d in coloured) + "; fitting again whitened by them")
-        if isinstance(road, RoadModel):  # its shape from the first fit
-            road = road.with_start(**{k.split(".", 1)[1]: v for k, v in
-                                      first.estimates.items() if k.startswith("road.")})
-        res = calibrate(coloured, vehicle, road, parameters,
-                        t_bump0=[n["t_bump"] for n in first.nuisance],
-                        nuisance0=first.nuisance, **opts)
-        res.n_evaluations += first.n_evaluations
-        res.initial_chi2 = first.initial_chi2
-        return res
+    opts = (options or CalibrationOptions()).replace(**keywords)
+    if opts.noise not in ("white", "coloured"):
+        raise FitError(f"noise must be 'white' or 'coloured'; got {opts.noise!r}")
+    if opts.noise == "coloured" and not isinstance(road, UnknownRoad):
+        return _calibrate_coloured(drives, vehicle, road, parameters, opts)
     if isinstance(road, UnknownRoad):
         # the shape is unknown: fit every family, keep the one of least BIC (halfcar.roadfit)
-        return fit_road_shape(drives, vehicle, road, parameters, effects=effects,
-                              nuisance=nuisance, mount=mount, bounds=bounds,
-                              max_evaluations=max_evaluations, reweight=reweight,
-                              sim_rate=sim_rate, progress=progress, coarse=coarse,
-                              sensor=sensor, nuisance0=nuisance0, noise=noise).best
+        kw = {k: getattr(opts, k) for k in ("effects", "nuisance", "mount", "bounds",
+                                             "max_evaluations", "reweight", "sim_rate",
+                                             "progress", "coarse", "sensor", "nuisance0",
+                                             "noise")}
+        return fit_road_shape(drives, vehicle, road, parameters, **kw).best
+    return _calibrate_white(drives, vehicle, road, parameters, opts)
+
+
+def _calibrate_coloured(drives, vehicle, road, parameters, opts: CalibrationOptions):
+    """A white fit, AR noise models of its residual, the fit again whitened by them."""
+    from .noisemodel import coloured_drives
+    from .roadfit import RoadModel
+
+    white = opts.replace(noise="white")
+    first = calibrate(drives, vehicle, road, parameters, options=white)
+    coloured = coloured_drives(first)
+    opts.say("coloured noise: AR orders " + "; ".join(
+        ", ".join(f"{c} {m.order}" for c, m in d.noise_model.items())
+        for d in coloured) + "; fitting again whitened by them")
+    if isinstance(road, RoadModel):  # its shape from the first fit
+        road = road.with_start(**{k.split(".", 1)[1]: v for k, v in
+                                  first.estimates.items() if k.startswith("road.")})
+    res = calibrate(coloured, vehicle, road, parameters, options=white.replace(
+        t_bump0=[n["t_bump"] for n in first.nuisance], nuisance0=first.nuisance))
+    res.n_evaluations += first.n_evaluations
+    res.initial_chi2 = first.initial_chi2
+    return res
+
+
+def _calibrate_white(drives, vehicle, road, parameters, opts: CalibrationOptions):
+    """The white-noise fit: the problem, its start, the solve and the result."""
     t_start = time.perf_counter()
     drives = [drives] if isinstance(drives, Drive) else list(drives)
-    say = progress or (lambda msg: None)
-    prob = FitProblem(drives, vehicle, road, parameters, effects, nuisance, mount, bounds,
-                      t_bump0, sim_rate, sensor=sensor, nuisance0=nuisance0)
-    say(f"bump arrival located at {', '.join(f'{t:.2f}' for t in prob._fixed_tb)} s; fitting "
-        f"{len(prob.specs)} unknowns to {sum(d.t.size for d in drives)} samples")
-    z = prob.z0
-    r0 = prob.residuals(z)
+    prob = FitProblem(drives, vehicle, road, parameters, opts.effects, opts.nuisance,
+                      opts.mount, opts.bounds, opts.t_bump0, opts.sim_rate, sensor=opts.sensor,
+                      nuisance0=opts.nuisance0)
+    opts.say(f"bump arrival located at {', '.join(f'{t:.2f}' for t in prob._fixed_tb)} s; "
+             f"fitting {len(prob.specs)} unknowns to {sum(d.t.size for d in drives)} samples")
+    r0 = prob.residuals(prob.z0)
     initial_chi2 = float(r0 @ r0)
     fit_before = _fit_percents(prob, r0)
-    budget = int(max_evaluations)
-    p_all = len(prob.specs)
-    reserve = p_all + 1  # the final residual and Jacobian, for the standard errors
-    if coarse and any(s.kind == "effect" for s in prob.specs):
-        z = profile_scan(prob, z, say)
+    z = _start(prob, road, opts, initial_chi2)
+    z, res, converged, message = _solve(prob, z, opts, initial_chi2)
+    out = _result(prob, z, res, converged, message, int(opts.max_evaluations))
+    out.elapsed_s = time.perf_counter() - t_start
+    out.initial_chi2 = initial_chi2
+    out.fit_percent_initial = fit_before
+    return out
+
+
+def _start(prob: FitProblem, road, opts: CalibrationOptions, initial_chi2: float):
+    """The local fit's start: coarse scans over effect parameters, road height, bump arrival."""
+    from .roadfit import RoadModel, _height_scan
+
+    z = prob.z0
+    if opts.coarse and any(s.kind == "effect" for s in prob.specs):
+        z = profile_scan(prob, z, opts.say)
         z, chi_best = coarse_start(prob, z)
         if chi_best < initial_chi2:
-            say(f"coarse search over effect parameters: start chi-square {chi_best:.1f} "
-                f"(was {initial_chi2:.1f})")
+            opts.say(f"coarse search over effect parameters: start chi-square {chi_best:.1f} "
+                     f"(was {initial_chi2:.1f})")
     if isinstance(road, RoadModel) and "height" in road.names:
         z = _height_scan(prob, z)
     if any(prob.noise_models):
         z = t_bump_scan(prob, z)
-    profiled = {di for di, d in enumerate(drives) if d.speed_profile is not None}
-    if profiled and nuisance0 is None:
+    profiled = {di for di, d in enumerate(prob.drives) if d.speed_profile is not None}
+    if profiled and opts.nuisance0 is None:
         # located at constant speed (here or by the caller): refined on a fine grid with the
         # measured speed; a warm start (nuisance0, an earlier fit's) is kept
         z = t_bump_scan(prob, z, n=81, half=0.1, drives=profiled)
+    return z
+
+
+def _solve(prob: FitProblem, z, opts: CalibrationOptions, initial_chi2: float):
+    """Bounded trust-region least squares within the evaluation budget; re-whitened once.
+
+    Returns ``(z, scipy result or None, converged, message)``.
+    """
+    say = opts.say
+    budget = int(opts.max_evaluations)
+    p_all = len(prob.specs)
+    reserve = p_all + 1  # the final residual and Jacobian, for the standard errors
     cache = {}
     best = {"chi2": initial_chi2, "z": np.array(prob.z0)}
 
@@ -387,14 +453,14 @@ def calibrate(drives, vehicle: VehicleParams, road, parameters=("kfs", "krs", "b
         if prob.n_evaluations + p_all + (f0 is None) > budget - reserve:
             raise _Spent
         cache["iterations"] = cache.get("iterations", 0) + 1
-        if f0 is not None and progress is not None:
+        if f0 is not None and opts.progress is not None:
             say(f"  iteration {cache['iterations']}: chi-square {float(f0 @ f0):.1f}")
         return prob.jacobian(zz, f0)
 
     # a noise the user stated is kept; otherwise it is re-estimated after a first fit
     known = all(all(c in (d.noise or {}) or c in (d.noise_model or {}) for c in d.channels)
-                for d in drives)
-    rounds = 2 if reweight and not known else 1
+                for d in prob.drives)
+    rounds = 2 if opts.reweight and not known else 1
     converged, res = True, None
     message = ""
     for rnd in range(rounds):
@@ -422,31 +488,39 @@ def calibrate(drives, vehicle: VehicleParams, road, parameters=("kfs", "krs", "b
             message = res.message
         z = res.x
         say(f"round {rnd + 1}: chi-square {2 * res.cost:.1f} after {res.nfev} evaluations")
-        if rnd + 1 < rounds:
-            # re-whiten each channel of each drive by its residual RMS (model error + noise)
-            raw = prob.unwhiten(res.fun)
-            new = []
-            for di, _d in enumerate(drives):
-                sig = {}
-                for c in prob.channels[di]:
-                    if c in prob.noise_models[di]:
-                        sig[c] = prob.sigma[di][c]  # whitened by its noise model instead
-                        continue
-                    rc = raw[di][c]
-                    # robust white-noise level of the residual: a smooth model error
-                    # barely enters first differences, so a misfit stays visible in chi2
-                    dr = np.diff(rc)
-                    mad = 1.4826 * np.median(np.abs(dr - np.median(dr))) / math.sqrt(2)
-                    rms = float(np.sqrt(np.mean(rc ** 2)))
-                    # the RMS when the residual looks like noise (efficient), else the MAD
-                    sig[c] = float(max(rms if rms < 1.5 * mad else mad, 1e-9))
-                new.append(sig)
-            ratio = [new[di][c] / prob.sigma[di][c] for di in range(len(drives))
-                     for c in prob.channels[di]]
-            prob.set_sigma(new)
-            if all(0.8 < q < 1.25 for q in ratio):
-                break  # weights barely change: rescale instead of refitting
+        if rnd + 1 < rounds and not _rewhiten(prob, res.fun):
+            break  # weights barely change: rescale instead of refitting
+    return z, res, converged, message
 
+
+def _rewhiten(prob: FitProblem, fun) -> bool:
+    """Re-whiten each channel of each drive by its residual's noise level; False when the
+    weights barely change (no refit needed)."""
+    raw = prob.unwhiten(fun)
+    new = []
+    for di in range(len(prob.drives)):
+        sig = {}
+        for c in prob.channels[di]:
+            if c in prob.noise_models[di]:
+                sig[c] = prob.sigma[di][c]  # whitened by its noise model instead
+                continue
+            rc = raw[di][c]
+            # robust white-noise level of the residual: a smooth model error
+            # barely enters first differences, so a misfit stays visible in chi2
+            dr = np.diff(rc)
+            mad = 1.4826 * np.median(np.abs(dr - np.median(dr))) / math.sqrt(2)
+            rms = float(np.sqrt(np.mean(rc ** 2)))
+            # the RMS when the residual looks like noise (efficient), else the MAD
+            sig[c] = float(max(rms if rms < 1.5 * mad else mad, 1e-9))
+        new.append(sig)
+    ratio = [new[di][c] / prob.sigma[di][c] for di in range(len(prob.drives))
+             for c in prob.channels[di]]
+    prob.set_sigma(new)
+    return not all(0.8 < q < 1.25 for q in ratio)
+
+
+def _result(prob: FitProblem, z, res, converged: bool, message: str, budget: int) -> FitResult:
+    """The fit at ``z``: standard errors from ``s^2 (J^T J)^-1``, correlations, warnings."""
     # least_squares returns the Jacobian at its solution; re-evaluate after a re-whitening
     r = prob.residuals(z)
     if res is not None and np.array_equal(r, res.fun):
@@ -486,11 +560,10 @@ def calibrate(drives, vehicle: VehicleParams, road, parameters=("kfs", "krs", "b
                      correlation=corr, vehicle=veh, effects=effs, nuisance=nuis, chi2=chi2,
                      dof=dof, s2=s2, noise=prob.sigma, warnings=warns,
                      n_evaluations=prob.n_evaluations, n_simulations=prob.n_simulations,
-                     elapsed_s=time.perf_counter() - t_start, message=message,
-                     initial_chi2=initial_chi2, problem=prob,
+                     elapsed_s=0.0, message=message, problem=prob,
                      residual_ss=_residual_ss(prob, r), n_samples=int(r.size),
                      converged=converged, max_evaluations=budget,
-                     fit_percent_initial=fit_before, fit_percent=_fit_percents(prob, r),
+                     fit_percent=_fit_percents(prob, r),
                      road=prob.road_at(z), problem_z=np.array(z),
                      noise_model=[dict(m) for m in prob.noise_models],
                      innovation_ss=_innovation_ss(prob, r))
@@ -529,7 +602,7 @@ def _residual_ss(prob: FitProblem, r) -> list:
     return [{c: float(seg @ seg) for c, seg in raw.items()} for raw in prob.unwhiten(r)]
 
 
-__all__ = ["ESTIMATE_CHANNELS", "Drive", "FitError", "FitProblem", "FitResult", "ParamSpec",
-           "calibrate", "drive_from_estimate", "drive_from_estimate_series",
-           "drive_from_imu",
+__all__ = ["ESTIMATE_CHANNELS", "CalibrationOptions", "Drive", "FitError", "FitProblem",
+           "FitResult", "ParamSpec", "calibrate", "drive_from_estimate",
+           "drive_from_estimate_series", "drive_from_imu",
            "locate_bump", "predict_channels", "simulate_aligned", "simulate_drive"]
