@@ -241,8 +241,8 @@ def main(argv=None):
         for i, kind in enumerate(("none", "one", "outside")):
             c, cls = draw(i, args.seed + 7, kinds=[kind])
             ch = tuple((k, v) for k, v in c.chain_changes if k not in ("rate", "jitter"))
-            c = replace(c, chain_changes=ch + (("rate", 10.0), ("jitter", 0.004)),
-                        speed=min(c.speed, 12 * KMH))
+            slow = c.speed if "wheel_liftoff" in c.expected_all else min(c.speed, 12 * KMH)
+            c = replace(c, chain_changes=ch + (("rate", 10.0), ("jitter", 0.004)), speed=slow)
             cases.append((c, cls))
         jobs = [(c, cls, False, ["sensor_tilt", "tire_enveloping"]) for c, cls in cases]
     else:
