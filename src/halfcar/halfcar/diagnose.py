@@ -71,8 +71,10 @@ MIN_Z_OFF = 2.0
 WHERE_FRACTION = 0.1
 #: The channel-and-phase rule applies when that excess chi-square is at least this.
 WHERE_MIN_EXCESS = 25.0
-#: Two candidates passing every rule within this dBIC are "ambiguous" (BIC weights 20:1).
-AMBIGUITY = 6.0
+#: Two candidates passing every rule within this dBIC are "ambiguous": on Kass & Raftery's
+#: scale a difference below 2 is "not worth more than a bare mention" (BIC weights < 2.7:1).
+#: Beyond it the better one is named, with its probability (the runner-up is said).
+AMBIGUITY = 2.0
 #: A residual within this reduced chi-square (RMS 1.22x the noise) is "near the noise":
 #: no effect is asked for (a phone's jitter and fusion lag reach it: docs/diagnose.md),
 #: and a named effect leaving less is not "partly".
@@ -788,9 +790,13 @@ def _refit_one(b: _Base, setup: _Setup, eff, at_step, nuis0, aligners, trapped_c
 
 
 def _refit_candidates(b: _Base, setup: _Setup, screened, *, refit: int, prune: bool,
-                      aligned_by=()) -> list:
+                      aligned_by=(), lead_always: bool = True) -> list:
     """Step 3: refit the best screened candidates fully, in screening order, while one could
-    still beat the best refit so far (the verdict always rests on a full refit)."""
+    still beat the best refit so far (the verdict always rests on a full refit).
+
+    ``lead_always``: an effect acting before the bump (braking) is refitted whatever its
+    screening (False: it takes its turn like any other, as in forward selection's step).
+    """
     ranked = []
     best_refit = math.inf
     n_refit = 0
@@ -804,7 +810,7 @@ def _refit_candidates(b: _Base, setup: _Setup, screened, *, refit: int, prune: b
     for dbic, eff, at_step, err, nuis0 in screened:
         # An effect acting before the bump (braking) changes the whole approach, where a
         # few steps from its typical magnitude say little: it is always refitted.
-        moves_bump = needs_full_lead([eff]) or eff.name in aligners
+        moves_bump = (needs_full_lead([eff]) and lead_always) or eff.name in aligners
         if err is not None or (not moves_bump and (n_refit >= refit
                                                    or (prune and dbic > best_refit
                                                        + PRUNE_MARGIN))):
@@ -1031,7 +1037,8 @@ def _second_effect(diag, b: _Base, setup: _Setup, effs, threshold, refit):
     rest = [e for e in effs if e.name != first.name]
     setup.say(f"a second effect beside {first.name}?")
     screened = _screen_candidates(b2, setup2, rest)
-    ranked = _refit_candidates(b2, setup2, screened, refit=min(refit, 2), prune=True)
+    # one refit, the best screened: a second effect must stand out of what remains
+    ranked = _refit_candidates(b2, setup2, screened, refit=1, prune=True, lead_always=False)
     sub = _conclude(b2, ranked, setup2, threshold)
     return sub
 
@@ -1265,7 +1272,8 @@ def summarize(d: Diagnosis) -> list[str]:
         others = [x for x in d.ranked[1:] if x.result is not None
                   and math.isfinite(x.delta_bic)]
         if others:
-            lines.append(f"runner-up: {others[0].name} (dBIC {others[0].delta_bic:.1f})")
+            lines.append(f"runner-up: {others[0].name} (dBIC {others[0].delta_bic:.1f}, "
+                         f"probability {others[0].probability:.2f})")
     elif d.verdict == "ambiguous":
         named = [by[n] for n in d.ambiguous]
         lines.append("ambiguous: " + " and ".join(f"{c.name} (dBIC {c.delta_bic:.1f})"
