@@ -617,6 +617,7 @@ class _Base:
     limit: float  # reduced chi-square below which the residual is noise (F quantile)
     aligned_by: list = field(default_factory=list)  # per drive: the effect that aligned it
     restarted_from: str | None = None  # the candidate whose fit gave a better base
+    alt_fit: FitResult | None = None  # the base from the other alignment start, if any
 
 
 #: Sensor cutoffs (Hz) of the global alignment grid (:func:`global_alignment`).
@@ -680,6 +681,7 @@ def _calibrate_base(drives, vehicle, road, setup: _Setup, active, candidates,
                                 sim_rate=setup.sim_rate, sensor=setup.sensor,
                                 candidates=candidates, say=say)
     nuis0 = None
+    t_bump0_located = list(t_bump0)
     if not any(aligned_by):
         try:
             t_bump0, nuis0 = global_alignment(drives, vehicle, road, t_bump0, setup, active)
@@ -708,6 +710,18 @@ def _calibrate_base(drives, vehicle, road, setup: _Setup, active, candidates,
     kw["effects"] = first.effects
     base = calibrate(quiet, first.vehicle, road, setup.parameters, nuisance0=first.nuisance,
                      t_bump0=[nu["t_bump"] for nu in first.nuisance], **kw)
+    alt = None
+    if nuis0 is not None:
+        # the base from the located arrival and the usual starts as well: the better is the
+        # base, the other a second start of the candidates that move the bump (a braking
+        # drive's base may hold part of the effect in a low cutoff the refit cannot leave)
+        try:
+            alt = calibrate(quiet, vehicle, road, setup.parameters, t_bump0=t_bump0_located,
+                            **{**kw, "effects": active})
+        except (FitError, ValueError):
+            alt = None
+        if alt is not None and alt.chi2 < base.chi2:
+            base, alt = alt, base
     dof = max(setup.n - len(base.names), 1)
     # The noise variance comes from few approach samples: under "residual = noise" the
     # reduced chi-square is F-distributed; "not noise" means beyond its 99.9 % quantile.
@@ -718,7 +732,7 @@ def _calibrate_base(drives, vehicle, road, setup: _Setup, active, candidates,
     else:
         limit = 1.0 + 3.0 * math.sqrt(2.0 / dof)
     score = _score(quiet, base, None)
-    return _Base(base, quiet, road, score, n_quiet, limit, list(aligned_by))
+    return _Base(base, quiet, road, score, n_quiet, limit, list(aligned_by), alt_fit=alt)
 
 
 def _screen_candidates(b: _Base, setup: _Setup, effs) -> list:
@@ -751,6 +765,7 @@ def _refit_one(b: _Base, setup: _Setup, eff, at_step, nuis0, aligners, trapped_c
     moves_bump = needs_full_lead([eff]) or eff.name in aligners
     coarse, tb_start = True, None
     kw = setup.fit_kw()
+    starts = []
     if eff.name in aligners:
         at_step = aligners[eff.name]
     elif moves_bump:
@@ -770,10 +785,21 @@ def _refit_one(b: _Base, setup: _Setup, eff, at_step, nuis0, aligners, trapped_c
             coarse = False
         except (FitError, ValueError):
             at_step = eff
+            starts = []
     res = fit_with_effect(b.drives, b.fit, b.road, at_step, coarse=coarse,
                           t_bump0=None if coarse else tb_start,
                           nuisance0=(None if eff.name in aligners else
                                      [{} for _ in b.drives] if moves_bump else nuis0), **kw)
+    if moves_bump and eff.name not in aligners and b.alt_fit is not None and starts:
+        # the same from the base of the other alignment start: the refit keeps the better
+        try:
+            st, tb = best_start(b.drives, b.alt_fit, b.road, starts, **kw)
+            alt = fit_with_effect(b.drives, b.alt_fit, b.road, st, coarse=False, t_bump0=tb,
+                                  nuisance0=[{} for _ in b.drives], **kw)
+            if alt.chi2 < res.chi2:
+                res = alt
+        except (FitError, ValueError):
+            pass
     if trapped_cutoff and not moves_bump:
         # the base model's low-pass sits far from a phone's usual cutoff, where it may
         # soften the bump in the effect's stead: refit from the usual cutoff as well
