@@ -1,11 +1,11 @@
 """``calibrate``'s options object: the same fit as the keywords, never altered, bad keys named."""
 
 import pytest
+from hidden_cases import hidden_cases, make_drive
 
 from halfcar import VehicleParams
-from halfcar.fit import CalibrationOptions, calibrate
-from halfcar.road import ParabolicBump
-from halfcar.validation import hidden_cases, make_drive
+from halfcar.calibration.fit import CalibrationOptions, calibrate
+from halfcar.roads.profiles import ParabolicBump
 
 
 def test_options_object_and_keywords_give_the_same_fit():

@@ -1,4 +1,5 @@
-"""The one information criterion (halfcar.criterion): its closed forms, and that it does not
+"""The one information criterion (halfcar.calibration.criterion): its closed forms, and that it
+does not
 reward a small gain of a residual far above the noise while a real one still counts."""
 
 import math
@@ -6,9 +7,9 @@ import math
 import numpy as np
 import pytest
 
-from halfcar import criterion
-from halfcar.criterion import autocorrelation_time, delta_bic, dispersion, gaussian_bic
-from halfcar.diagnose import THRESHOLD
+from halfcar.analysis.diagnose import THRESHOLD
+from halfcar.calibration import criterion
+from halfcar.calibration.criterion import autocorrelation_time, delta_bic, dispersion, gaussian_bic
 
 
 def test_gaussian_bic_is_the_profiled_likelihood_and_every_bic_uses_it(monkeypatch):
@@ -16,7 +17,8 @@ def test_gaussian_bic_is_the_profiled_likelihood_and_every_bic_uses_it(monkeypat
     want = 100 * math.log(4.0 / 100) + 50 * math.log(0.5 / 50) + 3 * math.log(150)
     assert gaussian_bic(terms, 3) == pytest.approx(want)
     # the diagnosis' and the fit result's BIC are this one definition (one place)
-    from halfcar import diagnose, fit
+    from halfcar.analysis import diagnose
+    from halfcar.calibration import fit
 
     calls = []
     monkeypatch.setattr(diagnose, "gaussian_bic", lambda t, k, n=None: calls.append("d") or 1.0)

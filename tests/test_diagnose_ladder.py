@@ -9,12 +9,12 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
+from hidden_cases import hidden_cases, make_drive
 
 from halfcar import VehicleParams
-from halfcar import diagnose as dg
+from halfcar.analysis import diagnose as dg
 from halfcar.effects import get_effect
-from halfcar.road import ParabolicBump
-from halfcar.validation import hidden_cases, make_drive
+from halfcar.roads.profiles import ParabolicBump
 
 N = 900
 CELL = (0, "accel_z", "front-axle event")
