@@ -797,8 +797,11 @@ def _refit_one(b: _Base, setup: _Setup, eff, at_step, nuis0, aligners, trapped_c
                           t_bump0=None if coarse else tb_start,
                           nuisance0=(None if eff.name in aligners else
                                      [{} for _ in b.drives] if moves_bump else nuis0), **kw)
-    if moves_bump and eff.name not in aligners and b.alt_fit is not None and starts:
-        # the same from the base of the other alignment start: the refit keeps the better
+    if (moves_bump and trapped_cutoff and eff.name not in aligners and b.alt_fit is not None
+            and starts):
+        # the base's low-pass sits below 1.5x Nyquist, where it may hold part of the effect
+        # (a braking drive's base at 6.9 Hz): the same from the base of the other alignment
+        # start, the refit keeps the better
         try:
             st, tb = best_start(b.drives, b.alt_fit, b.road, starts, **kw)
             alt = fit_with_effect(b.drives, b.alt_fit, b.road, st, coarse=False, t_bump0=tb,
