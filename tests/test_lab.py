@@ -179,7 +179,8 @@ def test_lab_on_a_noise_only_drive_stops_at_step_0():
 def _fake_diag(verdict):
     ranked = [SimpleNamespace(name=verdict if verdict != "none" else "tire_damping",
                               delta_bic=-50.0)]
-    return SimpleNamespace(verdict=verdict, summary=["..."], ranked=ranked)
+    return SimpleNamespace(verdict=verdict, effect=None if verdict == "none" else verdict,
+                           summary=["..."], ranked=ranked)
 
 
 @pytest.mark.parametrize("answers, verdict, expected", [
