@@ -85,7 +85,7 @@ def run(args):
     print()
     for line in diag.summary:
         print(f"  {line}")
-    print(f"  verdict: {diag.verdict}")
+    print(f"  verdict: {diag.verdict_text}")
     extra = {"sources": sources, "scenario": str(args.scenario)}
     data = diagnosis_json(diag, extra)
     if args.json:

@@ -289,8 +289,9 @@ def make_step(index, added, chosen_by, drives, result: FitResult, noise) -> LabS
 
 
 def auto_chooser(diag: Diagnosis, step: int, active: list[str]) -> str | None:
-    """Non-interactive: accept the verdict, stop on ``none``."""
-    return None if diag.verdict == "none" else diag.verdict
+    """Non-interactive: accept the named effect, stop when none is named (``none``,
+    ``ambiguous``, ``unexplained``)."""
+    return diag.effect
 
 
 def interactive_chooser(read=input, write=print):
@@ -304,9 +305,9 @@ def interactive_chooser(read=input, write=print):
             write(f"  {line}")
         for c in diag.ranked[:4]:
             write(f"    {c.name:20s} dBIC {c.delta_bic:9.1f}")
-        sugg = diag.verdict
+        sugg = diag.effect
         free = [n for n in available_effects() if n not in active]
-        prompt = (f"[Enter] add {sugg} | an effect name | s = stop > " if sugg != "none"
+        prompt = (f"[Enter] add {sugg} | an effect name | s = stop > " if sugg is not None
                   else "nothing significant left. [Enter]/s = stop | an effect name > ")
         while True:
             try:
@@ -394,11 +395,12 @@ def run_lab(experiment: Experiment, *, candidates=None, add=(), max_steps: int =
                 raise ValueError(f"--add {name}: that effect is already in the model")
         else:
             name, by = chooser(diag, cur.index, active), "diagnosis"
-            if name is not None and name != diag.verdict:
+            if name is not None and name != diag.effect:
                 by = "user"
             if name is None:
                 reason = ("nothing significant left" if diag.verdict == "none"
-                          else "stopped by the user")
+                          else f"the diagnosis names no effect ({diag.verdict})"
+                          if diag.effect is None else "stopped by the user")
                 break
             if name in {r.added for r in rejected}:
                 reason = f"{name} not added: it makes the model worse (tried at step " \

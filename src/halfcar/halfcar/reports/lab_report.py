@@ -167,8 +167,6 @@ def diagnosis_json(diag: Diagnosis, extra=None) -> dict:
     """The diagnosis for ``--json``: verdict, ranked list with fit % before/after, base fit %."""
     d = diag.to_dict()
     base_fp = diag.base_fit_percent
-    d["criterion"] = ("BIC = sum_c n_c ln(RSS_c / n_c) + k ln n (delta vs the calibrated "
-                      "base model)")
     d["base_fit_percent"] = base_fp
     d["base_fit_percent_mean"] = _mean(base_fp)
     for c, cd in zip(diag.ranked, d["ranked"], strict=True):
@@ -201,9 +199,12 @@ def diagnosis_markdown(diag: Diagnosis, images=(), level: int = 2) -> list[str]:
     h = "#" * level
     lines = [f"{h} Verdict: {diag.verdict}", ""]
     lines += [f"  - {s.strip()}" if s.startswith("  ") else f"- {s}" for s in diag.summary]
-    lines += ["", "Criterion: BIC = sum over channels of n ln(RSS / n) + k ln n (Gaussian noise "
-              "of unknown variance per channel); an effect is named when dBIC < "
-              f"-{diag.threshold:g} (Kass & Raftery: very strong evidence).",
+    lines += ["", "Criterion: dBIC = (chi2 - chi2_base) / c_hat + (k - k_base) ln n, chi2 "
+              "whitened by the sensor noise measured at rest, c_hat = max(1, reduced chi2) x "
+              "the residual's correlation time of the richer model (over-dispersion, as QAIC); "
+              f"an effect is named when dBIC < -{diag.threshold:g}, its parameters are > 2 "
+              "standard errors from off and it improves where the base residual is "
+              "(docs/diagnose.md).",
               "", f"{h}# Ranking", ""] + ranking_table(diag) + [""]
     ev = [(c.name, c.evidence) for c in diag.ranked if c.evidence]
     if ev:
@@ -213,7 +214,7 @@ def diagnosis_markdown(diag: Diagnosis, images=(), level: int = 2) -> list[str]:
         lines.append("")
     for img in images:
         lines += [f"![{Path(img).stem}]({Path(img).name})", ""]
-    if diag.verdict == "none":
+    if diag.effect is None:
         lines += [f"{h}# Beyond the library (sparse regression of the residual)", ""]
         if diag.hints:
             lines += [f"- {x.describe()}" for x in diag.hints]
