@@ -19,18 +19,6 @@ ROOTS = (
     SRC / "halfcar_optimizer",
 )
 
-#: TEMPORARY. Files being rewritten elsewhere right now; their docstrings come with the
-#: rewrite. The test skips them, and fails once one of them has no offender left, so that
-#: it is taken off this list: the list can only shrink. Do not add to it.
-#: (calibration/alignment.py is under the same rewrite but already has every docstring, so
-#: it is checked like any other file and its rewrite must keep them.)
-PENDING = {
-    "src/halfcar/halfcar/analysis/diagnose.py",
-    "src/halfcar/halfcar/calibration/fit.py",
-    "src/halfcar/halfcar/calibration/problem.py",
-}
-
-
 def _is_secondary(node) -> bool:
     """A property setter/deleter or an ``overload`` stub: documented under its main name."""
     for d in getattr(node, "decorator_list", ()):
@@ -72,17 +60,8 @@ def _files() -> list:
 
 
 def test_every_public_name_has_a_docstring():
-    bad = [o for p in _files() if p.relative_to(ROOT).as_posix() not in PENDING
-           for o in offenders_in(p)]
+    bad = [o for p in _files() for o in offenders_in(p)]
     assert not bad, f"{len(bad)} public names without a docstring:\n" + "\n".join(bad)
-
-
-def test_pending_only_shrinks():
-    present = {p.relative_to(ROOT).as_posix(): p for p in _files()}
-    missing = sorted(PENDING - set(present))
-    done = sorted(f for f in PENDING & set(present) if not offenders_in(present[f]))
-    assert not missing, f"PENDING names files that no longer exist; drop them: {missing}"
-    assert not done, f"these PENDING files are fully documented now; drop them: {done}"
 
 
 def test_the_walk_sees_a_missing_docstring():

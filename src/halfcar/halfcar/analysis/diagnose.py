@@ -121,6 +121,7 @@ class Candidate:
     score: object = field(default=None, repr=False)
 
     def to_dict(self) -> dict:
+        """The candidate for JSON: its fitted parameters, criterion, evidence and gates."""
         return {"name": self.name, "parameters": self.parameters, "chi2": self.chi2,
                 "k": self.k, "bic": self.bic, "delta_bic": self.delta_bic,
                 "fit_percent": self.fit_percent, "fit_percent_mean": self.fit_percent_mean,
@@ -170,6 +171,7 @@ class Diagnosis:
 
     @property
     def top(self) -> Candidate | None:
+        """The first-ranked candidate (the named one when an effect is named), or None."""
         return self.ranked[0] if self.ranked else None
 
     @property
@@ -178,6 +180,7 @@ class Diagnosis:
         return verdict_text(self)
 
     def to_dict(self) -> dict:
+        """The diagnosis for JSON: verdict, adequacy, what remains, base fit and ranking."""
         return {
             "verdict": self.verdict,
             "threshold_delta_bic": -self.threshold,

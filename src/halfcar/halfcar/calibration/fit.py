@@ -128,10 +128,12 @@ class FitResult:
 
     @property
     def status(self) -> str:
+        """``"converged"`` or ``"not converged"`` (the solver's own test)."""
         return "converged" if self.converged else "not converged"
 
     @property
     def n_parameters(self) -> int:
+        """How many coordinates were fitted (physical parameters and nuisance terms)."""
         return len(self.names)
 
     def bic(self) -> float:
@@ -160,10 +162,12 @@ class FitResult:
 
     @property
     def estimates(self) -> dict:
+        """Fitted value of each coordinate by label, in SI units."""
         return {n: float(v) for n, v in zip(self.names, self.values, strict=True)}
 
     @property
     def errors(self) -> dict:
+        """Standard error of each coordinate by label, in SI units."""
         return {n: float(v) for n, v in zip(self.names, self.std_errors, strict=True)}
 
     def trust(self) -> dict:
@@ -171,6 +175,8 @@ class FitResult:
         return fit_trust(self)
 
     def to_dict(self) -> dict:
+        """The fit for JSON: each parameter with value, standard error and bounds, the
+        chi-square, fit % and the trust statement."""
         params = []
         for s, v, se in zip(self.specs, self.values, self.std_errors, strict=True):
             params.append({
@@ -360,6 +366,7 @@ class CalibrationOptions:
     noise: str = "white"
 
     def replace(self, **changes) -> CalibrationOptions:
+        """A copy with ``changes``; an unknown option name is a TypeError naming it."""
         from dataclasses import fields, replace
 
         known = {f.name for f in fields(self)}
@@ -370,6 +377,7 @@ class CalibrationOptions:
         return replace(self, **changes)
 
     def say(self, msg: str) -> None:
+        """Hand a progress line to ``progress`` (if one was given)."""
         if self.progress is not None:
             self.progress(msg)
 

@@ -61,9 +61,11 @@ class ParamSpec:
 
     @property
     def label(self) -> str:
+        """The coordinate's name, with ``[drive]`` for a per-drive nuisance term."""
         return self.name if self.drive is None else f"{self.name}[{self.drive}]"
 
     def to_z(self, x):
+        """The solver's scaled coordinate of the physical value ``x`` (log or linear)."""
         if self.transform == "log":
             return math.log(x / self.x0)
         return (x - self.x0) / self.scale
@@ -336,10 +338,12 @@ class FitProblem:
 
     @property
     def names(self) -> list[str]:
+        """The labels of the fitted coordinates, in solver order."""
         return [s.label for s in self.specs]
 
     @property
     def z0(self) -> np.ndarray:
+        """The start in scaled coordinates (zeros: every coordinate at its start value)."""
         return np.zeros(len(self.specs))
 
     def unpack(self, z):
@@ -464,6 +468,7 @@ class FitProblem:
                                       t_ref=self.t_refs[di])
 
     def residuals(self, z) -> np.ndarray:
+        """Whitened residuals (measured minus model over the noise) at scaled ``z``."""
         return self.residuals_batch(np.asarray(z)[None])[0]
 
     def jacobian(self, z, f0=None) -> np.ndarray:
@@ -481,6 +486,7 @@ class FitProblem:
         return ((R - f0[None]) / steps[:, None]).T
 
     def set_sigma(self, sigma):
+        """Use per-drive noise std ``sigma`` (channel -> value) to whiten the residuals."""
         self.sigma = [dict(s) for s in sigma]
 
 
