@@ -193,3 +193,24 @@ def stamp_seconds(msg) -> float:
 def stamp_ns(msg) -> int:
     """``header.stamp`` of a message in integer nanoseconds."""
     return msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+
+
+#: Python source that prints ``proto local_address`` (hex, as /proc/net gives it) of every
+#: socket this process holds: appended to a probe that has started DDS (needs ``import os``).
+LIST_SOCKETS = """
+inodes = set()
+for fd in os.listdir("/proc/self/fd"):
+    try:
+        link = os.readlink(f"/proc/self/fd/{fd}")
+    except OSError:
+        continue
+    if link.startswith("socket:["):
+        inodes.add(link[8:-1])
+for proto in ("udp", "tcp", "udp6", "tcp6"):
+    with open(f"/proc/net/{proto}") as f:
+        next(f)
+        for line in f:
+            p = line.split()
+            if p[9] in inodes:
+                print(proto, p[1])
+"""

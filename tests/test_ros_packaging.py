@@ -14,6 +14,7 @@ from pathlib import Path
 
 import pytest
 import yaml
+from rosutil import LIST_SOCKETS
 
 ROOT = Path(__file__).resolve().parents[1]
 SRC = ROOT / "src"
@@ -173,21 +174,7 @@ PROBE = textwrap.dedent("""
     n = rclpy.create_node("probe")
     n.create_publisher(String, "x", 10)
     time.sleep(0.5)
-    inodes = set()
-    for fd in os.listdir("/proc/self/fd"):
-        try:
-            link = os.readlink(f"/proc/self/fd/{fd}")
-        except OSError:
-            continue
-        if link.startswith("socket:["):
-            inodes.add(link[8:-1])
-    for proto in ("udp", "tcp", "udp6", "tcp6"):
-        with open(f"/proc/net/{proto}") as f:
-            next(f)
-            for line in f:
-                p = line.split()
-                if p[9] in inodes:
-                    print(proto, p[1])
+    """) + LIST_SOCKETS + textwrap.dedent("""
     n.destroy_node()
     rclpy.shutdown()
 """)
