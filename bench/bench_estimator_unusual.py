@@ -35,7 +35,7 @@ sys.path.insert(0, str(HERE))
 sys.path.insert(0, str(HERE.parent / "tests"))
 
 from bench_estimator import GRIDS, iso_road, probe_convention, step_ahrs  # noqa: E402
-from estimator_drives import make_drive, vehicle_of  # noqa: E402
+from estimator_drives import chain_at, make_drive, vehicle_of  # noqa: E402
 from indep.car import Car  # noqa: E402
 from indep.effects import Effects  # noqa: E402
 
@@ -47,6 +47,7 @@ from halfcar.estimation import (  # noqa: E402
     ModelFilterConfig,
     PitchEstimator,
     calibrate_mount,
+    lowpass_delay,
 )
 from halfcar.estimation.model_filter import ROUGH_ROAD  # noqa: E402
 from halfcar.sim.imu import IMU_NOISE, PHONE_NOISE, ImuSeries  # noqa: E402
@@ -83,6 +84,9 @@ class Case:
         self.cg_height = d.effects.cg_height
         self.run_in = d.t < d.t_bump - 0.3
         self.rough = False
+        # The phone's low-pass as its data sheet gives it (the nominal cutoff; each drive's
+        # own is drawn within +-15 % of it): its group delay.
+        self.delay = lowpass_delay(chain_at(rate).cutoff)
 
     def _iso(self, seed):
         v = 4.57 / 3.6 * 6  # 27 km/h over class C
@@ -96,6 +100,7 @@ class Case:
         self.vehicle, self.position, self.cg_height = VehicleParams(), (0.0, 0.0, 0.0), 0.6
         self.run_in = imu.t < lead - 0.5
         self.rough = True
+        self.delay = 0.0  # the project's own sensor model has no low-pass
 
     @property
     def scored(self):
@@ -115,13 +120,19 @@ class Case:
         self.levelled = ImuSeries(self.imu.t, R.apply(self.imu.accel), g)
         return self
 
-    def configs(self):
+    def configs(self, measured_noise=True, delay=True):
+        """The filters' configs: the rate's defaults, or (default) the sensor noise measured
+        on the run-in by the mount calibration (what ``halfcar estimate`` does), and the
+        sensor's low-pass delay."""
         phone = self.rate <= 10
         m = ModelFilterConfig() if phone else ModelFilterConfig.for_imu()
+        noise = self.cal.measured_noise() if measured_noise else {}
         m = ModelFilterConfig(**{**m.__dict__, "speed": float(np.mean(self.speed)),
                                  "cg_height": self.cg_height, **(ROUGH_ROAD if self.rough
-                                                                 else {})})
-        return m, EstimatorConfig() if phone else EstimatorConfig.for_imu()
+                                                                 else {}), **noise,
+                                 "sensor_delay": self.delay if delay else 0.0})
+        k = EstimatorConfig() if phone else EstimatorConfig.for_imu()
+        return m, EstimatorConfig(**{**k.__dict__, **noise})
 
 
 def ours(case, kind):

@@ -23,6 +23,7 @@ from halfcar.estimation.model_filter import (
     ModelEstimateSeries,
     ModelEstimator,
     ModelFilterConfig,
+    lowpass_delay,
 )
 from halfcar.estimation.mount import (
     MountCalibration,
@@ -78,6 +79,6 @@ __all__ = [
     "ModelFilterConfig", "MountCalibration", "PitchEstimator", "calibrate_mount",
     "make_estimator", "mount_from_transform",
     "check_gravity_sign", "compare_to_truth", "detect_gravity_sign", "level_rotation",
-    "still_mask",
+    "lowpass_delay", "still_mask",
     "tilt_from_gravity", "to_rep103", "up_vector", "vertical_acceleration",
 ]

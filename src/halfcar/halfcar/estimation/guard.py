@@ -63,11 +63,13 @@ class CheckConfig(_CheckedConfig):
         the speed). 0 turns the detection off.
     shift_confirm : how long the step must hold (s).
     spread_share : the published pitch variance is the filter's own plus this share of the
-        two filters' squared pitch difference averaged over ``window``: their difference
-        samples the error that neither covariance holds (a model or sensor chain that is
-        not quite the data's), so the 95 % band keeps its promise (on the independent
-        drives at 100-400 Hz it held the truth 7-70 % of the time without this, 77-100 %
-        with the whole difference).
+        two filters' squared pitch difference less their two variances, averaged over
+        ``window``: that excess samples the error neither covariance holds (a model or
+        sensor chain that is not quite the data's), so the 95 % band keeps its promise (on
+        the independent drives at 100-400 Hz it held the truth 7-70 % of the time without
+        this). The kinematic filter's output takes all of it; the model's the part its
+        own windowed NIS says it does not explain (``consistency - 1``, within 0-1): a
+        kinematic filter that is overconfident does not widen a model that is right.
     """
 
     nis_limit: float = 3.0
@@ -114,7 +116,8 @@ class CheckedEstimator:
     def reset_check(self) -> None:
         """Forget the check's history (the filters' states are kept)."""
         self._dis = 1.0
-        self._d2 = 0.0  # the two filters' squared pitch difference, averaged over window
+        # the two filters' squared pitch difference less their variances, over window
+        self._d2 = 0.0
         self._tilt = None  # the pitch averaged over tilt_window
         self._g_fast = self._g_slow = None  # levelled gravity direction, 0.3 s and 3 s
         self._shift_since = None
@@ -223,7 +226,12 @@ class CheckedEstimator:
         flags = self._judge(float(t), em, ek)
         if self._t_shift is not None and float(t) - self._t_shift < 1.0:
             flags |= int(Flags.MOUNT_SHIFT)
-        spread = self.check.spread_share * self._d2
+        spread = self.check.spread_share * max(self._d2, 0.0)
+        if not self._fallback:
+            # The excess is the two filters' together; the model's share is what its own
+            # innovations say it does not explain (none when they are as expected).
+            nis = self.model.consistency
+            spread *= min(1.0, max(0.0, nis - 1.0)) if math.isfinite(nis) else 1.0
         if self._fallback:
             self._last = replace(em, roll=ek.roll, roll_var=ek.roll_var, pitch=ek.pitch,
                            pitch_var=ek.pitch_var + spread, pitch_rate=ek.pitch_rate,
@@ -295,7 +303,8 @@ class CheckedEstimator:
             dt = t - last
             a = min(1.0, dt / max(c.window, c.min_samples * dt))
             self._dis += a * (min(d * d / v, 100.0) - self._dis)
-            self._d2 += a * (d * d - self._d2)
+            # What the two covariances do not explain of their squared difference.
+            self._d2 += a * (d * d - em.pitch_var - ek.pitch_var - self._d2)
             b = min(1.0, dt / c.tilt_window)
             self._tilt = ek.pitch if self._tilt is None else self._tilt + b * (
                 ek.pitch - self._tilt)

@@ -6,11 +6,12 @@ half car of :mod:`halfcar.vehicle.model` (Table 3 SUV by default), driven by the
 road under each axle. Between two 10 Hz phone samples the body then moves with its
 own modes rather than with a polynomial, and the road is estimated on the way.
 
-State (15)::
+State (16)::
 
     [x1, x2, x3, phi, x1', x2', x3', phi',   the half car (paper sign, phi + nose-up)
      u1, v1, u2, v2,                          road height and its rate, front and rear
-     b_g, b_x, b_z]                           gyro-y, accel-x and accel-z biases
+     b_g, b_x, b_z,                           gyro-y, accel-x and accel-z biases
+     dm]                                      the residual mount pitch (rad)
 
 The road rate under each axle is a first-order Gauss-Markov process with standard
 deviation ``road_slope_std * speed`` and correlation time ``road_correlation_length /
@@ -31,8 +32,11 @@ IMU at lever arm ``r = (rx, ry, rz)`` from the CoG (see :func:`halfcar.sim.imu.s
 REP-103 pitch is ``-phi``)::
 
     gyro_y = -phi' + b_g
-    f_x    =  sin(phi) (x3'' + g) - rz phi'' - rx phi'^2 + b_x
-    f_z    =  cos(phi) (x3'' + g) + rx phi'' - rz phi'^2 + b_z
+    f_x    =  F_x - dm (F_z - g) + b_x,   F_x = sin(phi) (x3'' + g) - rz phi'' - rx phi'^2
+    f_z    =  F_z + dm F_x + b_z,         F_z = cos(phi) (x3'' + g) + rx phi'' - rz phi'^2
+
+(``dm``: the levelled frame's residual pitch against the body, which gravity at rest cannot
+tell from ``b_x``; the body's accelerations, a bump's heave most, separate the two.)
 
 with ``x3''`` and ``phi''`` the model's accelerations (linear in the state). The
 measurement is linearised about the prediction (an EKF step on filterpy's
@@ -71,16 +75,18 @@ from halfcar.vehicle.params import CG_HEIGHT, GRAVITY, VehicleParams
 
 #: Speed assumed when none is given (m/s): the paper's bump drive (4.57 km/h).
 DEFAULT_SPEED = 4.57 / 3.6
-N_MODEL = 15
-X1, X2, X3, PHI, X1D, X2D, X3D, PHID, U1, V1, U2, V2, BG, BX, BZ = range(N_MODEL)
+N_MODEL = 16
+X1, X2, X3, PHI, X1D, X2D, X3D, PHID, U1, V1, U2, V2, BG, BX, BZ, DM = range(N_MODEL)
 STATE_NAMES = ("x1", "x2", "x3", "phi", "x1_dot", "x2_dot", "x3_dot", "phi_dot",
-               "u1", "u1_dot", "u2", "u2_dot", "gyro_bias_y", "accel_bias_x", "accel_bias_z")
+               "u1", "u1_dot", "u2", "u2_dot", "gyro_bias_y", "accel_bias_x", "accel_bias_z",
+               "mount_pitch_residual")
 _DT_GRID = 1e-4  # s: cache step of the exact discretisation
 # A step within this of the grid is on it: float seconds of a ROS stamp (sec + 1e-9 nsec,
 # ~1.7e9 s since the epoch) resolve 0.24 us, and a microsecond moves no state measurably.
 _DT_ON_GRID = 1e-6
+_DM_TIME = 600.0  # s: correlation time of the residual mount pitch (a drive's length and more)
 _REAR = np.array([U2, V2])  # the rear road's rows
-_MIDX = np.array([PHI, PHID, BG, BX, BZ])  # what the measurement needs of the state
+_MIDX = np.array([PHI, PHID, BG, BX, BZ, DM])  # what the measurement needs of the state
 # Plain-int flags on the per-sample path (IntFlag arithmetic costs ~1 us an operation).
 _F_NONE, _F_INIT, _F_GAP = 0, int(Flags.INITIALIZING), int(Flags.GAP)
 _F_FEATURE, _F_REAR = int(Flags.ROAD_FEATURE), int(Flags.REAR_ROAD)
@@ -110,6 +116,11 @@ class ModelFilterConfig(_CheckedConfig):
         rear road now (needs the speed: ``speed`` or the ``speed`` of each update).
     rear_road_std : what the road changes between the front and the rear tyre's track
         (m; the height's, and over ``road_correlation_length`` the rate's).
+    sensor_delay : the delay of the sensor's internal low-pass (s): its samples are taken as
+        the state that long ago. A 2nd-order Butterworth at cutoff ``fc`` delays the band
+        below it by ``sqrt(2) / (2 pi fc)`` (40 Hz: 5.6 ms); 0 (default) for none. At
+        100-400 Hz the model filter sees the bump's heave acceleration and pitch rate sample
+        by sample, and their lag then reads as the wrong motion.
     gate : the innovation gate (Mahalanobis distance, 3 dof) of that switch.
     road_correlation_length : distance over which the road's slope decorrelates (m).
     road_height_length : distance over which the road height under a wheel returns to
@@ -121,6 +132,12 @@ class ModelFilterConfig(_CheckedConfig):
     gyro_bias_std0, accel_bias_std0 : prior standard deviation of the gyro-y and accel-z biases.
     accel_bias_x_std0 : prior standard deviation of the accel-x bias: small, because a
         static x offset cannot be told from a pitch (the mount calibration removes it).
+    mount_tilt_std0 : prior standard deviation of the residual mount pitch (rad): levelling
+        the mount on gravity (at rest) cannot tell an accelerometer bias from a tilt, so the
+        levelled frame is off by up to ``accel_bias / g`` about y (0.05 m/s^2: 0.29 deg), and
+        the body's heave acceleration leaks into x by that much. The default is a phone's
+        accelerometer bias over g; the bump's heave acceleration makes it observable (without
+        this state the filter took the leak as pitch and x bias: 0.1-0.14 deg at 400 Hz).
     gyro_bias_psd, accel_bias_psd : random-walk PSD of the biases ((unit)^2/s).
     road_std0 : prior standard deviation of the road height (m).
     speed : vehicle speed (m/s) assumed until :meth:`ModelEstimator.update` gets one.
@@ -166,6 +183,7 @@ class ModelFilterConfig(_CheckedConfig):
     gyro_bias_std0: float = 0.01
     accel_bias_std0: float = 0.05
     accel_bias_x_std0: float = 0.002
+    mount_tilt_std0: float = 0.05 / GRAVITY
     gyro_bias_psd: float = 1e-9
     accel_bias_psd: float = 1e-6
     road_std0: float = 0.02
@@ -175,6 +193,7 @@ class ModelFilterConfig(_CheckedConfig):
     fast: bool = True
     steady_tol: float = 1e-2
     cg_height: float = CG_HEIGHT
+    sensor_delay: float = 0.0
     hold_biases: bool = True
     speed_smoothing: float = 0.3
     check_window: float = 2.0
@@ -183,6 +202,21 @@ class ModelFilterConfig(_CheckedConfig):
     _POSITIVE = ("gyro_std", "accel_std", "road_slope_std", "road_correlation_length", "speed",
                  "max_dt", "g", "speed_smoothing", "check_window")
     _FLAGS = ("rear_delay", "fast", "hold_biases")
+
+
+def lowpass_delay(cutoff: float | None, zeta: float = math.sqrt(0.5)) -> float:
+    """Group delay (s) at low frequency of a sensor's 2nd-order low-pass at ``cutoff`` Hz
+    and damping ``zeta`` (Butterworth by default): ``2 zeta / (2 pi cutoff)``; 0 for None.
+
+    What :attr:`ModelFilterConfig.sensor_delay` should be for a phone whose data sheet (or
+    driver) gives its accelerometer's and gyro's bandwidth.
+    """
+    if cutoff is None:
+        return 0.0
+    cutoff = float(cutoff)
+    if not math.isfinite(cutoff) or cutoff <= 0:
+        raise ValueError(f"cutoff must be finite and > 0 Hz; got {cutoff!r}")
+    return 2.0 * zeta / (2.0 * math.pi * cutoff)
 
 
 @dataclass
@@ -209,7 +243,7 @@ class ModelEstimateSeries:
     """:meth:`ModelEstimator.run` output: one row per input sample (arrays of N).
 
     Columns as :class:`ModelEstimate`; ``travel``, ``road`` and their variances are (N, 2);
-    ``states`` (N, 15) and ``covariance`` (N, 15, 15) are the filter's (or smoother's)
+    ``states`` (N, 16) and ``covariance`` (N, 16, 16) are the filter's (or smoother's)
     full state and covariance, in :data:`STATE_NAMES` order.
     """
 
@@ -354,7 +388,16 @@ class ModelEstimator:
         Qc[BG, BG] = c.gyro_bias_psd
         Qc[BZ, BZ] = c.accel_bias_psd
         Qc[BX, BX] = 1e-3 * c.accel_bias_psd  # its drift would be a road grade (see reset)
+        # The residual mount pitch: constant over a drive, yet a stable (slowly reverting)
+        # mode, so that on a level road, where nothing shows it, the steady-state gain exists.
+        A[DM, DM] = -1.0 / _DM_TIME
+        Qc[DM, DM] = 2.0 * c.mount_tilt_std0 ** 2 / _DM_TIME
         self._Ac, self._Qc, self._Qf = A, Qc, Qf
+        # The sensor's own low-pass delays what it reports by about its group delay: the
+        # samples are of the state sensor_delay ago, e^{-A tau} x (the process noise over
+        # tau neglected: a few ms).
+        tau = c.sensor_delay
+        self._back = scipy.linalg.expm(-A * tau) if tau > 0 else None
         self._cache: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self._pow2_table: list[tuple[np.ndarray, np.ndarray]] = []
         self._road_var_stationary = sig * sig
@@ -368,7 +411,7 @@ class ModelEstimator:
 
         A new step is composed from the exact steps of ``2^j`` grid units
         (``F(a+b) = F(b) F(a)``, ``Q(a+b) = F(b) Q(a) F(b)^T + Q(b)``), so jittered
-        stamps cost a few 15x15 products instead of a matrix exponential each.
+        stamps cost a few 16x16 products instead of a matrix exponential each.
         """
         k = round(dt / _DT_GRID)
         if abs(dt - k * _DT_GRID) > _DT_ON_GRID:
@@ -451,6 +494,7 @@ class ModelEstimator:
         # A static x offset is a pitch of the mount (or a road grade): the mount calibration
         # owns it; this small prior only absorbs what the calibration left.
         sd[BX] = c.accel_bias_x_std0
+        sd[DM] = c.mount_tilt_std0
         # Body and wheels sit where the road puts them: their heights share the road's
         # (unknown) level, and differ from it by the small diagonal part.
         P = np.diag(sd ** 2)
@@ -488,12 +532,12 @@ class ModelEstimator:
 
     @property
     def x(self) -> np.ndarray:
-        """The state (15,), in :data:`STATE_NAMES` order (a view of filterpy's ``kf.x``)."""
+        """The state (16,), in :data:`STATE_NAMES` order (a view of filterpy's ``kf.x``)."""
         return self.kf.x[:, 0]
 
     @property
     def P(self) -> np.ndarray:
-        """The state covariance (15, 15)."""
+        """The state covariance (16, 16)."""
         return self.kf.P
 
     @property
@@ -532,10 +576,8 @@ class ModelEstimator:
         rx, rz = r[0], r[2]
         Hc = np.zeros((3, N_MODEL))  # the state-independent part of H
         Hc[0, PHID], Hc[0, BG] = -1.0, 1.0
-        Hc[1] = -rz * self._acc_rows[1]
-        Hc[1, BX] += 1.0
+        Hc[1] = -rz * self._acc_rows[1]  # the bias columns are added in _measure
         Hc[2] = rx * self._acc_rows[1]
-        Hc[2, BZ] += 1.0
         self._H_const = Hc
         self._rows_out = self._make_output_rows()
 
@@ -547,35 +589,53 @@ class ModelEstimator:
     # -- one sample --------------------------------------------------------------------
     def _h(self, x: np.ndarray) -> np.ndarray:
         """Predicted measurement ``h(x)`` (3,)."""
+        if self._back is not None:
+            x = self._back @ x
         g = self.config.g
         rx, rz = self._r[0], self._r[2]
         ah, ap = (self._acc_rows @ x).tolist()
         ax = self._ax
         ap += self._kax * ax
-        phi, w, bg, bx, bz = x[_MIDX].tolist()
+        phi, w, bg, bx, bz, dm = x[_MIDX].tolist()
         sp, cp = math.sin(phi), math.cos(phi)
-        return np.array([-w + bg, sp * (ah + g) + cp * ax - rz * ap - rx * w * w + bx,
-                         cp * (ah + g) - sp * ax + rx * ap - rz * w * w - g + bz])
+        fx = sp * (ah + g) + cp * ax - rz * ap - rx * w * w
+        fz = cp * (ah + g) - sp * ax + rx * ap - rz * w * w - g
+        return np.array([-w + bg, fx - dm * fz + bx, fz + dm * fx + bz])
 
     def _measure(self, x: np.ndarray):
-        """Predicted measurement ``h(x)`` and its Jacobian ``H`` (3, 15)."""
+        """Predicted measurement ``h(x)`` and its Jacobian ``H`` (3, 16)."""
+        back = self._back
+        if back is not None:
+            x = back @ x
         g = self.config.g
         rx, rz = self._r[0], self._r[2]
         a0, Hc = self._acc_rows[0], self._H_const
         ah, ap = (self._acc_rows @ x).tolist()
         ax = self._ax
         ap += self._kax * ax
-        phi, w, bg, bx, bz = x[_MIDX].tolist()
+        phi, w, bg, bx, bz, dm = x[_MIDX].tolist()
         sp, cp = math.sin(phi), math.cos(phi)
-        h = np.array([-w + bg, sp * (ah + g) + cp * ax - rz * ap - rx * w * w + bx,
-                      cp * (ah + g) - sp * ax + rx * ap - rz * w * w - g + bz])
-        H = Hc.copy()
-        H[1] += sp * a0
-        H[2] += cp * a0
-        H[1, PHI] += cp * (ah + g) - sp * ax
-        H[2, PHI] -= sp * (ah + g) + cp * ax
-        H[1, PHID] -= 2.0 * rx * w
-        H[2, PHID] -= 2.0 * rz * w
+        # The body's specific force at the IMU (x, and z less g), then the residual mount
+        # pitch dm turning it into the levelled frame (see ModelFilterConfig.mount_tilt_std0).
+        fx = sp * (ah + g) + cp * ax - rz * ap - rx * w * w
+        fz = cp * (ah + g) - sp * ax + rx * ap - rz * w * w - g
+        h = np.array([-w + bg, fx - dm * fz + bx, fz + dm * fx + bz])
+        Dx = Hc[1] + sp * a0
+        Dz = Hc[2] + cp * a0
+        Dx[PHI] += cp * (ah + g) - sp * ax
+        Dz[PHI] -= sp * (ah + g) + cp * ax
+        Dx[PHID] -= 2.0 * rx * w
+        Dz[PHID] -= 2.0 * rz * w
+        H = np.empty((3, N_MODEL))
+        H[0] = Hc[0]
+        H[1] = Dx - dm * Dz
+        H[2] = Dz + dm * Dx
+        H[1, BX] += 1.0
+        H[2, BZ] += 1.0
+        H[1, DM] = -fz
+        H[2, DM] = fx
+        if back is not None:
+            H = H @ back
         return h, H
 
     def update(self, t, accel, gyro, orientation=None, speed=None,
@@ -968,7 +1028,7 @@ class ModelEstimator:
         return self._rows_out
 
     def _make_output_rows(self) -> np.ndarray:
-        """(11, 15): heave acc, pitch acc, acc at the IMU point, travel f/r, road f/r, then
+        """(11, 16): heave acc, pitch acc, acc at the IMU point, travel f/r, road f/r, then
         phi, phi', the gyro bias and u1' (one product gives every output of a step)."""
         rx = self._r[0]
         rows = np.zeros((11, N_MODEL))
@@ -1005,7 +1065,7 @@ class ModelEstimator:
         ``speed`` and ``longitudinal_acceleration`` are optional arrays aligned with
         ``imu.t`` (see :meth:`update`). ``smooth=True`` runs filterpy's Rauch-Tung-Striebel
         backward pass over the accepted samples (not causal; memory grows with the series:
-        15 x 15 per sample); the known longitudinal acceleration's response is taken out
+        16 x 16 per sample); the known longitudinal acceleration's response is taken out
         before it and put back after (the smoother itself has no input).
         """
         n = len(imu)

@@ -48,6 +48,11 @@ class MountCalibration:
         for ``"assumed"``.
     longitudinal_removed : True when a given longitudinal acceleration was taken out of
         the specific force (the calibration had to use samples under way).
+    accel_noise, gyro_noise : white noise of one sample (m/s^2, rad/s; RMS over the axes)
+        measured on the samples used: the standard deviation of consecutive differences
+        over sqrt(2), which slow motion hardly enters (NaN with fewer than 10 pairs, or no
+        gyro). What a filter should take as its per-sample noise (see
+        :meth:`measured_noise`), rather than a default for the rate.
     """
 
     rotation: Rotation
@@ -59,6 +64,14 @@ class MountCalibration:
     tilt_std: float = float("nan")
     yaw_std: float = float("nan")
     longitudinal_removed: bool = False
+    accel_noise: float = float("nan")
+    gyro_noise: float = float("nan")
+
+    def measured_noise(self) -> dict:
+        """``{"accel_std": ..., "gyro_std": ...}`` of the finite measured noise, for a
+        filter config's overrides (``ModelFilterConfig``/``EstimatorConfig``)."""
+        out = {"accel_std": self.accel_noise, "gyro_std": self.gyro_noise}
+        return {k: float(v) for k, v in out.items() if np.isfinite(v) and v > 0}
 
     @property
     def rpy(self) -> tuple[float, float, float]:
@@ -210,7 +223,19 @@ def calibrate_mount(imu: ImuSeries, *, still=None, forward=None, longitudinal_ac
     tilt_std = (float(np.sqrt(np.mean(ang ** 2)) / np.sqrt(len(units)))
                 if len(units) > 1 else float("nan"))
     return MountCalibration(R, up, mag, int(np.count_nonzero(still)), source, n_accel,
-                            tilt_std, yaw_std, removed)
+                            tilt_std, yaw_std, removed, _white_noise(a, idx),
+                            _white_noise(None if imu.gyro is None else w, idx))
+
+
+def _white_noise(x, idx) -> float:
+    """Per-sample white noise (RMS over the axes) from consecutive samples among ``idx``."""
+    if x is None or len(idx) < 2:
+        return float("nan")
+    pair = np.flatnonzero(np.diff(idx) == 1)
+    if len(pair) < 10:
+        return float("nan")
+    d = x[idx[pair + 1]] - x[idx[pair]]
+    return float(np.sqrt(np.mean(d ** 2) / 2.0))
 
 
 def _yaw(a, w, finite, up, forward, la, min_longitudinal, n):
