@@ -112,3 +112,24 @@ def test_a_tilted_phone_is_levelled_and_a_car_it_does_not_know_is_reported(tmp_p
     assert "THE MODEL DISAGREES" in capsys.readouterr().err
     flags = pd.read_csv(tmp_path / "stiff.csv")["flags"].to_numpy()
     assert np.any(flags & 4096)  # Flags.FALLBACK rows
+
+
+def test_sensor_lowpass_and_measured_noise_reach_the_filter(tmp_path, capsys):
+    out = tmp_path / "est.csv"
+    assert main(["estimate", str(BAG), "-o", str(out), "--sensor-lowpass", "-5"]) == 2
+    assert "--sensor-lowpass" in capsys.readouterr().err and not out.exists()
+    assert main(["estimate", str(BAG), "-o", str(out), "--filter", "model", "--no-plot",
+                 "--no-calibrate", "--sensor-lowpass", "20", "--measure-noise"]) == 0
+    err = capsys.readouterr().err
+    assert "sensor noise measured" in err
+    from halfcar.estimation import calibrate_mount, lowpass_delay
+
+    imu = bag_read.read_imu(BAG)
+    noise = calibrate_mount(imu, forward="x").measured_noise()
+    ref = ModelEstimator(config=ModelFilterConfig(**noise, sensor_delay=lowpass_delay(20.0))
+                         ).run(imu)
+    np.testing.assert_allclose(pd.read_csv(out)["pitch_rep103_rad"], ref.pitch, rtol=1e-7,
+                               atol=1e-12)
+    # The delay is in the filter: without it the numbers differ.
+    plain = ModelEstimator(config=ModelFilterConfig(**noise)).run(imu)
+    assert np.abs(plain.pitch - ref.pitch).max() > 1e-6

@@ -43,6 +43,14 @@ def register(sub):
                    help="scenario YAML: the vehicle, speed, IMU mount and road kind (an ISO "
                         "8608 road: the rough-road setting) "
                         "(default: Table 3 SUV, 4.57 km/h, IMU level at the CoG)")
+    p.add_argument("--sensor-lowpass", type=float, default=None, metavar="HZ",
+                   help="the phone's accelerometer/gyro low-pass cutoff (Hz, 2nd order, from "
+                        "its data sheet): the model filter takes its samples as that much "
+                        "delayed (its group delay; default: none)")
+    p.add_argument("--measure-noise", action="store_true",
+                   help="take the sensor's per-sample noise from the drive's still/steady "
+                        "samples (needs a steady run-in before any road feature) instead of "
+                        "the rate's defaults (a phone below 50 Hz, an IMU above)")
     p.add_argument("--topic", default=None, help="Imu topic (default: the bag's only one)")
     p.add_argument("--smooth", action="store_true",
                    help="add the Rauch-Tung-Striebel backward pass (offline, not causal)")
@@ -112,6 +120,10 @@ def run(args) -> int:
                         " (absent: REP-145 covariance -1, or all NaN or zero); both filters "
                         "integrate the gyro and there is no accelerometer-only estimator "
                         "(events, compare, fit, diagnose and lab work without a gyro)")
+    cal = None
+    if args.sensor_lowpass is not None and not (np.isfinite(args.sensor_lowpass)
+                                                and args.sensor_lowpass > 0):
+        raise UserError(f"--sensor-lowpass must be a cutoff > 0 Hz; got {args.sensor_lowpass}")
     if args.mount_rpy is not None:
         from scipy.spatial.transform import Rotation
 
@@ -130,16 +142,32 @@ def run(args) -> int:
         _say(f"{cal.describe()} (override: --mount-rpy, or --no-calibrate)")
     rate = imu.rate
     phone = rate < 50
+    noise = {}
+    if args.measure_noise:
+        from halfcar.estimation import calibrate_mount
+
+        try:  # the phone's own per-sample noise, on the still/steady samples
+            noise = (cal or calibrate_mount(imu, forward=args.forward)).measured_noise()
+        except ValueError:
+            noise = {}
+        if noise:
+            _say("sensor noise measured on the steady samples: " + ", ".join(
+                f"{k} {v:.3g}" for k, v in noise.items()))
     if args.filter in ("model", "checked"):
+        from halfcar.estimation import lowpass_delay
         from halfcar.estimation.model_filter import ROUGH_ROAD
 
         base = ModelFilterConfig() if phone else ModelFilterConfig.for_imu()
         cfg = ModelFilterConfig(**{**base.__dict__, **(ROUGH_ROAD if rough else {}),
-                                   **({} if speed is None else {"speed": float(speed)})})
+                                   **({} if speed is None else {"speed": float(speed)}),
+                                   **noise, "sensor_delay": lowpass_delay(args.sensor_lowpass)})
     else:
-        cfg = EstimatorConfig() if phone else EstimatorConfig.for_imu()
+        base = EstimatorConfig() if phone else EstimatorConfig.for_imu()
+        cfg = EstimatorConfig(**{**base.__dict__, **noise})
+    kin = EstimatorConfig() if phone else EstimatorConfig.for_imu()
     est = make_estimator(args.filter, vehicle=vehicle, config=cfg, mount=mount,
-                         position=position)
+                         position=position,
+                         kinematic_config=EstimatorConfig(**{**kin.__dict__, **noise}))
     _say(f"{len(imu)} samples of {imu.meta.get('topic')} at {rate:.4g} Hz through the "
          f"{args.filter} filter" + (" + RTS smoother" if args.smooth else ""))
     if args.filter == "checked":

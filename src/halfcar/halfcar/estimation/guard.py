@@ -70,6 +70,15 @@ class CheckConfig(_CheckedConfig):
         this). The kinematic filter's output takes all of it; the model's the part its
         own windowed NIS says it does not explain (``consistency - 1``, within 0-1): a
         kinematic filter that is overconfident does not widen a model that is right.
+    spread_by_nis : False: the model's output takes all of the excess too (wider bands:
+        on the braking drives at 100-400 Hz, where the model is wrong and its NIS does
+        not show it, its band held the truth 53 % of the time instead of 25 %; on the
+        nominal ones 100 % instead of 99.6 %).
+    disagreement_nis : the disagreement alone falls back only while the model's windowed
+        NIS over its expectation exceeds this (0, default: always). The disagreement
+        cannot tell which filter is wrong: on the lever-arm drive at 10 Hz the kinematic
+        filter (no lever arm) was the wrong one, and 2 kept the model (0.084 -> 0.029 deg)
+        -- a value from one drive, so not the default (ambiguous).
     """
 
     nis_limit: float = 3.0
@@ -83,9 +92,12 @@ class CheckConfig(_CheckedConfig):
     shift_limit: float = math.radians(1.5)
     shift_confirm: float = 1.0
     spread_share: float = 1.0
+    disagreement_nis: float = 0.0
+    spread_by_nis: bool = True
 
     _POSITIVE = ("tilt_limit", "tilt_window", "nis_limit", "disagreement_limit", "pitch_floor",
                  "window", "min_samples")
+    _FLAGS = ("spread_by_nis",)
 
 
 class CheckedEstimator:
@@ -231,7 +243,8 @@ class CheckedEstimator:
             # The excess is the two filters' together; the model's share is what its own
             # innovations say it does not explain (none when they are as expected).
             nis = self.model.consistency
-            spread *= min(1.0, max(0.0, nis - 1.0)) if math.isfinite(nis) else 1.0
+            if self.check.spread_by_nis and math.isfinite(nis):
+                spread *= min(1.0, max(0.0, nis - 1.0))
         if self._fallback:
             self._last = replace(em, roll=ek.roll, roll_var=ek.roll_var, pitch=ek.pitch,
                            pitch_var=ek.pitch_var + spread, pitch_rate=ek.pitch_rate,
@@ -310,7 +323,8 @@ class CheckedEstimator:
                 ek.pitch - self._tilt)
         self.counts["checked"] += 1
         nis = self.model.consistency
-        bad = nis > c.nis_limit or self._dis > c.disagreement_limit
+        bad = nis > c.nis_limit or (self._dis > c.disagreement_limit
+                                    and not nis <= c.disagreement_nis)
         flags = 0
         if bad:
             self.counts["disagree"] += 1
