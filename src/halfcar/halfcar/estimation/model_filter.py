@@ -291,6 +291,8 @@ class ModelEstimateSeries:
     #: (N,) :attr:`ModelEstimator.consistency` after each sample (1: the model explains
     #: the data; NaN while initialising).
     consistency: np.ndarray = None
+    #: (N,) this sample's normalised innovation squared (3 dof; NaN where rejected or first).
+    innovation_nis: np.ndarray = None
 
 
 class ModelEstimator:
@@ -1073,6 +1075,7 @@ class ModelEstimator:
         la = (None if longitudinal_acceleration is None
               else np.broadcast_to(np.asarray(longitudinal_acceleration, float), (n,)))
         nis = np.full(n, np.nan)
+        step_nis = np.full(n, np.nan)
         X = np.full((n, N_MODEL), np.nan)
         Ps = np.full((n, N_MODEL, N_MODEL), np.nan)
         flags = np.zeros(n, dtype=np.int64)
@@ -1085,6 +1088,8 @@ class ModelEstimator:
                                 longitudinal_acceleration=None if la is None else la[i])
                 flags[i] = int(e.flags)
                 nis[i] = self.consistency
+                if i and not e.flags & Flags.REJECTED:
+                    step_nis[i] = self._nis
                 if not e.flags & Flags.REJECTED:
                     X[i], Ps[i] = self.kf.x[:, 0], self.kf.P
                     rows.append(i)
@@ -1115,6 +1120,7 @@ class ModelEstimator:
             self._recorder = None
         out = self._series(np.asarray(imu.t, float), X, Ps, flags)
         out.consistency = nis
+        out.innovation_nis = step_nis
         return out
 
     def _series(self, t, X, Ps, flags) -> ModelEstimateSeries:
