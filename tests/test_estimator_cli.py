@@ -133,3 +133,16 @@ def test_sensor_lowpass_and_measured_noise_reach_the_filter(tmp_path, capsys):
     # The delay is in the filter: without it the numbers differ.
     plain = ModelEstimator(config=ModelFilterConfig(**noise)).run(imu)
     assert np.abs(plain.pitch - ref.pitch).max() > 1e-6
+
+
+def test_the_lever_arm_is_given_or_estimated_and_reported(tmp_path, capsys):
+    out = tmp_path / "est.csv"
+    assert main(["estimate", str(BAG), "-o", str(out), "--position", "0", "nan", "0"]) == 2
+    assert "--position" in capsys.readouterr().err and not out.exists()
+    assert main(["estimate", str(BAG), "-o", str(out), "--filter", "model", "--no-plot",
+                 "--no-calibrate", "--estimate-lever-arm", "--position", "0.5", "0", "0.2"]) == 0
+    assert "lever arm from --position: 0.5 0 0.2 m" in capsys.readouterr().err
+    ref = ModelEstimator(config=ModelFilterConfig(), position=(0.5, 0.0, 0.2)).run(
+        bag_read.read_imu(BAG))
+    np.testing.assert_allclose(pd.read_csv(out)["pitch_rep103_rad"], ref.pitch, rtol=1e-7,
+                               atol=1e-12)

@@ -51,6 +51,13 @@ def register(sub):
                    help="take the sensor's per-sample noise from the drive's still/steady "
                         "samples (needs a steady run-in before any road feature) instead of "
                         "the rate's defaults (a phone below 50 Hz, an IMU above)")
+    p.add_argument("--position", nargs=3, type=float, metavar=("X", "Y", "Z"), default=None,
+                   help="the IMU's lever arm from the CoG (m, vehicle frame; default: the "
+                        "scenario's, else 0)")
+    p.add_argument("--estimate-lever-arm", action="store_true",
+                   help="estimate the lever arm's x and z from the drive's bump (the model "
+                        "filter's innovations; reported with its doubt) when neither "
+                        "--position nor the scenario gives it")
     p.add_argument("--topic", default=None, help="Imu topic (default: the bag's only one)")
     p.add_argument("--smooth", action="store_true",
                    help="add the Rauch-Tung-Striebel backward pass (offline, not causal)")
@@ -165,6 +172,22 @@ def run(args) -> int:
         base = EstimatorConfig() if phone else EstimatorConfig.for_imu()
         cfg = EstimatorConfig(**{**base.__dict__, **noise})
     kin = EstimatorConfig() if phone else EstimatorConfig.for_imu()
+    if args.position is not None:
+        if not all(np.isfinite(args.position)):
+            raise UserError(f"--position must be 3 finite numbers (m); got {args.position}")
+        position = tuple(args.position)
+        _say(f"lever arm from --position: {' '.join(f'{a:g}' for a in position)} m")
+    elif args.estimate_lever_arm and args.filter in ("model", "checked"):
+        if position is not None and any(position):
+            _say("lever arm from the scenario (override: --position)")
+        else:
+            from halfcar.estimation.lever_arm import estimate_lever_arm
+
+            _say("estimating the lever arm from the drive (19 filter runs) ...")
+            lever = estimate_lever_arm(imu, vehicle, cfg, mount=mount)
+            _say(lever.describe() + (" (override: --position)" if lever.observable else ""))
+            if lever.observable:
+                position = lever.position
     est = make_estimator(args.filter, vehicle=vehicle, config=cfg, mount=mount,
                          position=position,
                          kinematic_config=EstimatorConfig(**{**kin.__dict__, **noise}))
