@@ -45,6 +45,7 @@ from halfcar.calibration.criterion import (
 from halfcar.calibration.fit import FitResult, calibrate
 from halfcar.calibration.measured_drive import Drive, FitError
 from halfcar.calibration.problem import FitProblem, _bias_free_chi
+from halfcar.common.blas import single_threaded
 from halfcar.roads.profiles import Road
 from halfcar.sim.imu import ImuMount
 from halfcar.sim.sensor_chain import SensorChain
@@ -989,6 +990,7 @@ def _effect_of(name, res: FitResult):
     return next(e for e in res.effects if e.name == name)
 
 
+@single_threaded
 def diagnose(drives, vehicle: VehicleParams | None = None, road: Road | None = None, *,
              candidates=None,
              parameters=BASE_PARAMETERS, effects=(), nuisance=None,

@@ -69,6 +69,7 @@ from halfcar.calibration.road_shape import (
     _height_scan,
     _start_for,
 )
+from halfcar.common.blas import single_threaded
 from halfcar.io.scenario import DEFAULT_NUISANCE
 from halfcar.roads.profiles import FAMILIES, Road, UnknownRoad
 from halfcar.sim.imu import ImuMount
@@ -382,6 +383,7 @@ class CalibrationOptions:
             self.progress(msg)
 
 
+@single_threaded
 def calibrate(drives, vehicle: VehicleParams, road, parameters=("kfs", "krs", "bf", "br"),
               *, options: CalibrationOptions | None = None, **keywords) -> FitResult:
     """Fit model parameters and nuisance terms to one or more drives.

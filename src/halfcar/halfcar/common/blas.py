@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import functools
 import threading
 
 try:  # optional: a ROS install without it just runs BLAS with its default threads
@@ -43,3 +44,21 @@ def _single_threaded_blas():
             if _BLAS_STATE["depth"] == 0:
                 for lib, n in zip(_BLAS, _BLAS_STATE["saved"], strict=True):
                     lib.set_num_threads(n)
+
+
+def single_threaded(fn):
+    """Decorator: run ``fn`` with BLAS on one thread (:func:`_single_threaded_blas`).
+
+    For the fit and the diagnosis: their least squares factorises Jacobians of a few
+    thousand rows by a dozen columns, and thousands of small solves run in between. On a
+    loaded 2-core machine a second OpenBLAS thread made one 903 x 14 SVD take 66 ms of CPU
+    instead of 0.34 ms (spinning while it waits for a core), a quarter of a 10 Hz drive's
+    diagnosis; one outer setting also saves the thread-count query at every inner solve.
+    """
+
+    @functools.wraps(fn)
+    def wrapper(*args, **kwargs):
+        with _single_threaded_blas():
+            return fn(*args, **kwargs)
+
+    return wrapper
