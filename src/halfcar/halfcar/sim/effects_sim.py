@@ -885,8 +885,12 @@ def observe(response: Response, t, effects=None, mount: ImuMount | None = None) 
               "longitudinal_acceleration": ax}
     out = {k: [] for k in ("pitch", "pitch_rate", "heave_acceleration", "vertical_acceleration",
                            "accel", "gyro", "sensor_pitch", "longitudinal_acceleration")}
+    # On the response's own grid (a prefix of it: the fit observes the fine grid before its
+    # low-pass) interpolation returns the samples themselves, bit for bit: read them.
+    on_grid = t.size <= response.t.size and np.array_equal(t, response.t[:t.size])
     for b in range(nb):
-        kin = {k: np.interp(t, response.t, v[b]) for k, v in series.items()}
+        kin = {k: (np.array(v[b][:t.size], dtype=float) if on_grid
+                   else np.interp(t, response.t, v[b])) for k, v in series.items()}
         m = mount
         for e in meas:
             m = e.mount(m, b)

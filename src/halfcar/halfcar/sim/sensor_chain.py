@@ -169,7 +169,26 @@ def grid_rate(t) -> float:
     t = np.asarray(t, float)
     if t.size < 2:
         return float("inf")
-    return float(1.0 / np.median(np.diff(t)))
+    # A fit asks this of the same simulated grid (and its prefixes) thousands of times; the
+    # median of the steps costs more than the filter. Kept by the memory the times occupy
+    # (the array is held, so no other array can take that memory while it is kept) and
+    # checked against three of its values; anything else is computed.
+    key = (t.__array_interface__["data"][0], t.size, t.strides)
+    hit = _GRID_RATES.get(key)
+    if hit is not None and hit[1] == (t[0], t[1], t[-1]):
+        return hit[2]
+    fs = float(1.0 / np.median(np.diff(t)))
+    if len(_GRID_RATES) >= 64:
+        try:  # the oldest out (another thread may have taken it already)
+            _GRID_RATES.pop(next(iter(_GRID_RATES)), None)
+        except (StopIteration, RuntimeError):
+            pass
+    _GRID_RATES[key] = (t, (t[0], t[1], t[-1]), fs)
+    return fs
+
+
+#: grid_rate's memo: (data address, size, strides) -> (the times, three of them, rate).
+_GRID_RATES: dict = {}
 
 
 def filter_signals(t, signals: dict, chain: SensorChain, cutoff_hz=None) -> dict:

@@ -41,6 +41,9 @@ _RULES = {
 
 
 def _check(name: str, value) -> None:
+    if type(value) is float and value < math.inf and (value > 0 or (value == 0 and
+                                                                    name in _NONNEG)):
+        return  # the common case, a finite valid float: no array made (fits build thousands)
     unit, rule, what = _RULES[name]
     need = "> 0" if rule == "pos" else ">= 0"
     try:
@@ -153,7 +156,17 @@ class VehicleParams:
 
     def unbatch(self, i: int) -> VehicleParams:
         """The i-th vehicle of a batch."""
-        return VehicleParams(**{k: float(v[i]) for k, v in self.arrays().items()})
+        n = self.batch_size or 1
+        out = {}
+        for k in _FIELD_NAMES:  # as arrays()[k][i], without copying every field's array
+            v = getattr(self, k)
+            if isinstance(v, float) or np.ndim(v) == 0:
+                if not -n <= i < n:
+                    raise IndexError(f"index {i} is out of bounds for a batch of {n}")
+                out[k] = float(v)
+            else:
+                out[k] = float(np.broadcast_to(np.asarray(v, dtype=float), (n,))[i])
+        return VehicleParams(**out)
 
     def to_dict(self) -> dict[str, float | list[float]]:
         """Parameter name -> value (float, or a list for a batch), in field order."""
@@ -193,6 +206,7 @@ def _as_number(name, value, source):
 
 
 PARAM_NAMES = tuple(_RULES)
+_NONNEG = frozenset(k for k, v in _RULES.items() if v[1] == "nonneg")
 PARAM_UNITS = {k: v[0] for k, v in _RULES.items()}
 PARAM_DESCRIPTIONS = {k: v[2] for k, v in _RULES.items()}
 
