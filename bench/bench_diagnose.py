@@ -7,16 +7,24 @@ each stage of the diagnosis (calibration, screening, each refit), from its
 progress messages. CPU time (``time.process_time``) is the figure to compare on a
 shared machine; wall time depends on the load.
 
+``--against SRC`` adds, in the same run, the same diagnosis by another source tree (e.g. a
+``git archive`` of main's ``src/halfcar`` unpacked somewhere) in a subprocess: its CPU and
+wall seconds, the ratio, whether the verdict is the same and the largest relative
+difference of the fitted parameters (the base model's and the top candidate's).
+
 ``--reference`` adds, in the same run, the same diagnosis on the numpy reference path
 (compiled kernels off, simulation cache off: what the code did before them); its verdict
 and dBIC must equal the fast one's.
 
     python bench/bench_diagnose.py                 # 10 Hz, with the baseline
     python bench/bench_diagnose.py --rate 100 --no-baseline --reference
+    python bench/bench_diagnose.py --no-baseline --against /tmp/main/src/halfcar
 """
 
 import argparse
+import json
 import os
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -59,7 +67,13 @@ def main():
     ap.add_argument("--no-baseline", action="store_true", help="skip the refit-all baseline")
     ap.add_argument("--reference", action="store_true",
                     help="also run on the numpy path without the simulation cache")
+    ap.add_argument("--against", metavar="SRC",
+                    help="also run the diagnosis by the source tree SRC (a baseline) in a "
+                         "subprocess and compare")
+    ap.add_argument("--emit-json", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args()
+    if args.emit_json:
+        return emit_json(args.rate)
     print(f"load average {' '.join(f'{x:.2f}' for x in os.getloadavg())}; compiled kernels "
           f"{'on' if compiled.enabled() else 'OFF'} (load/compile {compiled.warm_up():.2f} s)")
     case = HiddenCase("coulomb_friction", "coulomb_friction",
@@ -78,6 +92,16 @@ def main():
     print(f"{'method':40s} {'wall s':>8s} {'cpu s':>8s} verdict (dBIC)")
     print(f"{'screen + pruned refit (halfcar)':40s} {w1:8.2f} {c1:8.2f} {fast.verdict} "
           f"({fast.top.delta_bic:.2f})")
+    if args.against:
+        other = against(args.against, args.rate)
+        mine = fitted(fast)
+        worst = max(abs(a - b) / max(abs(a), abs(b), 1e-12)
+                    for a, b in zip(mine["values"], other["values"], strict=True))
+        print(f"{'baseline: ' + args.against:40s} {other['wall']:8.2f} {other['cpu']:8.2f} "
+              f"{other['verdict']} ({other['dbic']:.2f})")
+        print(f"vs that tree: {other['wall'] / w1:.2f}x wall, {other['cpu'] / c1:.2f}x cpu; "
+              f"same verdict: {other['verdict'] == fast.verdict}; fitted parameters differ "
+              f"by at most {worst:.1e} (relative)")
     if args.reference:
         budget = alignment.SIM_CACHE.max_bytes
         alignment.SIM_CACHE.clear()
@@ -102,6 +126,35 @@ def main():
           f"issue 20: <= {5 if args.rate <= 10 else 15} s wall: "
           f"{'met' if w1 <= (5 if args.rate <= 10 else 15) else 'NOT met'} ({w1:.1f} s wall)")
     print(f"load average after {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
+
+
+def fitted(diag) -> dict:
+    """The base model's and the top candidate's fitted values, in one list."""
+    vals = [float(v) for v in diag.base.values]
+    if diag.top is not None and diag.top.result is not None:
+        vals += [float(v) for v in diag.top.result.values]
+    return {"verdict": diag.verdict, "values": vals,
+            "dbic": float(diag.top.delta_bic) if diag.top is not None else float("nan")}
+
+
+def emit_json(rate: float) -> None:
+    """The subprocess of ``--against``: the bench's diagnosis, as one JSON line."""
+    compiled.warm_up()
+    case = HiddenCase("coulomb_friction", "coulomb_friction",
+                      {"force_front": 200.0, "force_rear": 200.0}, rate=rate)
+    drive = make_drive(case, seed=1, t_bump=10.0, duration=30.0)
+    diag, w, c = timed(lambda: diagnose(drive, VehicleParams(), ParabolicBump(),
+                                        evidence=False))
+    print("JSON " + json.dumps({**fitted(diag), "wall": w, "cpu": c}))
+
+
+def against(src: str, rate: float) -> dict:
+    """Run :func:`emit_json` with the halfcar of ``src`` first on the path."""
+    env = dict(os.environ, PYTHONPATH=src)
+    out = subprocess.run([sys.executable, __file__, "--emit-json", "--rate", str(rate)],
+                         capture_output=True, text=True, env=env, check=True)
+    line = next(ln for ln in out.stdout.splitlines() if ln.startswith("JSON "))
+    return json.loads(line[5:])
 
 
 if __name__ == "__main__":

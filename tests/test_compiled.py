@@ -192,3 +192,28 @@ def test_linear_solves_alone_never_import_numba():
                          timeout=120)
     assert out.returncode == 0, out.stderr
     assert "BEFORE False" in out.stdout and "AFTER True" in out.stdout
+
+
+@pytest.mark.parametrize("linear", ["0", "1"])
+def test_linear_solves_give_the_same_bits_whatever_ran_before(linear):
+    """The recursion is chosen by the batch and the switch alone (never by what the process
+    loaded earlier): two fresh processes, one of which ran an effects simulation (numba
+    loaded) first, give a linear batch bit for bit the same states."""
+    import os
+    import subprocess
+
+    solve = ("from halfcar import VehicleParams; from halfcar.sim.solver import simulate\n"
+             "import hashlib, numpy as np\n"
+             "v = VehicleParams.stack([VehicleParams(bf=b) for b in (4000.0, 5000.0, 7000.0)])\n"
+             "s = simulate(v, None, 3.0, rate=500.0).states\n"
+             "print('HASH', hashlib.sha256(np.ascontiguousarray(s).tobytes()).hexdigest())\n")
+    first = ("from halfcar.sim.effects_sim import simulate_effects\n"
+             "simulate_effects(None, None, effects=['coulomb_friction'], duration=1.0)\n")
+    env = dict(os.environ, HALFCAR_COMPILED_LINEAR=linear)
+    hashes = []
+    for code in (solve, first + solve):
+        out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                             timeout=120, env=env)
+        assert out.returncode == 0, out.stderr
+        hashes.append(next(ln for ln in out.stdout.splitlines() if ln.startswith("HASH")))
+    assert hashes[0] == hashes[1]

@@ -25,6 +25,15 @@ from halfcar.vehicle.params import PARAM_NAMES, VehicleParams
 IDEAL_SENSOR = SensorChain()
 
 
+def _vehicle_key(vehicle) -> tuple:
+    """The vehicle's parameters as a tuple of floats (a fit keys thousands of them)."""
+    out = []
+    for k in PARAM_NAMES:
+        v = getattr(vehicle, k)
+        out.append(v if type(v) is float else float(np.asarray(v)))
+    return tuple(out)
+
+
 class _ResponseCache:
     """Single-member responses kept by what determines them: the vehicle's parameters, the
     effects (class and values), speed, start time, duration, rate and road.
@@ -55,7 +64,7 @@ class _ResponseCache:
             hash(road)
         except TypeError:
             return None
-        veh = tuple(float(np.asarray(getattr(vehicle, k))) for k in PARAM_NAMES)
+        veh = _vehicle_key(vehicle)
         eff = tuple((type(e), tuple(sorted((k, effect_value(e, k))
                                            for k in effect_parameters(e)))) for e in effects)
         return (veh, eff, float(speed), float(t_ref), float(duration), float(rate), road)
@@ -80,12 +89,9 @@ class _ResponseCache:
         size = sum(a.nbytes for a in arrays.values())
         if size > self.max_bytes // 4:
             return
-        # a copy: a batch member's arrays are views that would keep the whole batch alive
         kept = copy.copy(response)
         for k, a in arrays.items():
-            c = np.array(a)
-            c.flags.writeable = False
-            setattr(kept, k, c)
+            setattr(kept, k, _kept_array(a))
         self._items[key] = (kept, size)
         self._bytes += size
         while self._bytes > self.max_bytes:
@@ -95,6 +101,19 @@ class _ResponseCache:
     def clear(self):
         self._items.clear()
         self._bytes = 0
+
+
+def _kept_array(a: np.ndarray) -> np.ndarray:
+    """A read-only array of ``a``'s values for the cache: a copy when ``a`` is a slice of a
+    larger buffer (a batch member's states would keep the whole batch alive), else a view
+    (the time grid and the road input every member shares: copying them per member cost
+    as much as the rest of the cache)."""
+    base = a
+    while isinstance(base.base, np.ndarray):
+        base = base.base
+    c = np.array(a) if base is not a and base.nbytes > a.nbytes else a.view()
+    c.flags.writeable = False
+    return c
 
 
 #: The process's simulation cache (:class:`_ResponseCache`).

@@ -18,6 +18,7 @@ from halfcar.calibration.alignment import (
     SIM_RATE,
     T_BUMP_HALF_WINDOW,
     T_REF,
+    _vehicle_key,
     effect_parameters,
     effect_value,
     effect_with,
@@ -381,7 +382,7 @@ class FitProblem:
     def _sim_key(self, vehicle, effects, speed):
         ev = tuple((e.name, tuple(sorted((k, effect_value(e, k))
                                          for k in effect_parameters(e)))) for e in effects)
-        return (tuple(float(np.asarray(getattr(vehicle, k))) for k in PARAM_NAMES), ev, speed)
+        return (_vehicle_key(vehicle), ev, speed)
 
     def residuals_batch(self, Z) -> np.ndarray:
         """Whitened residuals ``(model - data) / sigma`` for each row of ``Z`` -> (K, n)."""

@@ -894,7 +894,7 @@ def observe(response: Response, t, effects=None, mount: ImuMount | None = None) 
         m = mount
         for e in meas:
             m = e.mount(m, b)
-        accel, gyro, _, vertical = specific_force(kin, m)
+        accel, gyro, _, vertical = specific_force(kin, m, orientation=False)
         for k in ("pitch", "pitch_rate", "heave_acceleration", "longitudinal_acceleration"):
             out[k].append(kin[k])
         out["vertical_acceleration"].append(vertical)

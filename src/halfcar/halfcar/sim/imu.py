@@ -169,11 +169,13 @@ def body_kinematics(response: Response, longitudinal_acceleration=None):
     }
 
 
-def specific_force(kin: dict, mount: ImuMount, g: float = GRAVITY):
+def specific_force(kin: dict, mount: ImuMount, g: float = GRAVITY, *,
+                   orientation: bool = True):
     """Noiseless IMU accel, gyro and orientation for kinematics ``kin`` (arrays of N).
 
     Rigid-body kinematics for planar motion; exact in the pitch angle (no
-    small-angle approximation in the rotation).
+    small-angle approximation in the rotation). ``orientation=False`` skips the
+    quaternion (returned as None) for callers that do not use it (a fit's observation).
     """
     theta = -np.asarray(kin["pitch"], float)  # REP-103 pitch about +y
     w = -np.asarray(kin["pitch_rate"], float)
@@ -194,19 +196,21 @@ def specific_force(kin: dict, mount: ImuMount, g: float = GRAVITY):
     f_body = np.stack([c * a_wx - s * f_wz, np.zeros(n), s * a_wx + c * f_wz], axis=1)
     omega = np.zeros((n, 3))
     omega[:, 1] = w
-    if mount.rpy == (0.0, 0.0, 0.0):
+    level = mount.rpy == (0.0, 0.0, 0.0)
+    if level:
         accel, gyro = f_body, omega
-        qx, qy, qz, qw = 0.0, 0.0, 0.0, 1.0
     else:
         R_bi = mount.rotation.as_matrix()  # IMU -> body; its transpose maps body -> IMU
         accel, gyro = f_body @ R_bi, omega @ R_bi
-        qx, qy, qz, qw = mount.rotation.as_quat()
+    vertical = a_wz
+    if not orientation:
+        return accel, gyro, None, vertical
+    qx, qy, qz, qw = (0.0, 0.0, 0.0, 1.0) if level else mount.rotation.as_quat()
     # orientation R_wb * R_bi as a Hamilton product of (0, sin, 0, cos)(theta / 2) and q_bi
     sh, ch = np.sin(theta / 2), np.cos(theta / 2)
-    orientation = np.stack([ch * qx + sh * qz, ch * qy + sh * qw, ch * qz - sh * qx,
-                            ch * qw - sh * qy], axis=1)
-    vertical = a_wz
-    return accel, gyro, orientation, vertical
+    quat = np.stack([ch * qx + sh * qz, ch * qy + sh * qw, ch * qz - sh * qx,
+                     ch * qw - sh * qy], axis=1)
+    return accel, gyro, quat, vertical
 
 
 def synthesize_imu(

@@ -165,7 +165,8 @@ class VehicleParams:
                     raise IndexError(f"index {i} is out of bounds for a batch of {n}")
                 out[k] = float(v)
             else:
-                out[k] = float(np.broadcast_to(np.asarray(v, dtype=float), (n,))[i])
+                a = np.asarray(v, dtype=float)
+                out[k] = float(a[i] if a.shape == (n,) else np.broadcast_to(a, (n,))[i])
         return VehicleParams(**out)
 
     def to_dict(self) -> dict[str, float | list[float]]:
