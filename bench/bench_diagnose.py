@@ -29,11 +29,12 @@ import sys
 import time
 from pathlib import Path
 
-from halfcar import VehicleParams, compiled
+from halfcar import VehicleParams
 from halfcar import effects as lib
 from halfcar.analysis.diagnose import diagnose
 from halfcar.calibration import alignment
 from halfcar.roads.profiles import ParabolicBump
+from halfcar.sim import compiled
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 from hidden_cases import HiddenCase, make_drive  # noqa: E402  (the fixtures live in tests/)
