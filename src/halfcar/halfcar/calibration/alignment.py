@@ -398,14 +398,21 @@ def predict_channels(response: Response, drive_t, nuis: dict, channels, effects=
         obs = {k: sample(tf, v, tau, sensor, latency=0.0) for k, v in filt.items()}
         obs = _ObsView(obs)
     scale, ab, gb = sensor.accel_scale, sensor.accel_bias, sensor.gyro_bias
+
+    def axis(name, j):
+        # a filtered view holds each component: read it, not a rebuilt (N, 3) array
+        if isinstance(obs, _ObsView):
+            return dict.__getitem__(obs, (name, j))
+        return obs[name][:, j]
+
     out = {}
     for c in channels:
         if c == "accel_x":
-            out[c] = scale[0] * obs["accel"][:, 0] + ab[0] + nuis.get("accel_bias_x", 0.0)
+            out[c] = scale[0] * axis("accel", 0) + ab[0] + nuis.get("accel_bias_x", 0.0)
         elif c == "accel_z":
-            out[c] = scale[2] * obs["accel"][:, 2] + ab[2] + nuis.get("accel_bias_z", 0.0)
+            out[c] = scale[2] * axis("accel", 2) + ab[2] + nuis.get("accel_bias_z", 0.0)
         elif c == "gyro_y":
-            out[c] = obs["gyro"][:, 1] + gb[1] + nuis.get("gyro_bias_y", 0.0)
+            out[c] = axis("gyro", 1) + gb[1] + nuis.get("gyro_bias_y", 0.0)
         elif c == "pitch":
             out[c] = obs["pitch"] + nuis.get("pitch_bias", 0.0)
         elif c == "vertical_acceleration":
