@@ -13,13 +13,14 @@ import math
 import numpy as np
 
 from halfcar.calibration.measured_drive import AlignmentError, Drive, FitError
+from halfcar.common.blas import _single_threaded_blas
 from halfcar.roads.profiles import Road
 from halfcar.sim import effects_sim as nonlinear
 from halfcar.sim.imu import ImuMount, ImuSeries
 from halfcar.sim.response import Response
 from halfcar.sim.sensor_chain import SensorChain, filter_signals, grid_rate, sample
 from halfcar.sim.solver import simulate_road, time_grid
-from halfcar.vehicle.model import REST_FRACTION, settle_time
+from halfcar.vehicle.model import REST_FRACTION, settle_time, state_space
 from halfcar.vehicle.params import PARAM_NAMES, VehicleParams
 
 IDEAL_SENSOR = SensorChain()
@@ -248,10 +249,17 @@ def simulate_aligned(params: VehicleParams, road: Road, speeds, duration: float,
             group = VehicleParams.stack([members[int(i)] for i in idx])
         # exact for a polynomial road (the bump), the linear hold for a sampled one
         states, u = simulate_road(group, road, t, xf)
+        # the state derivative of the whole group at once (each member's would build its
+        # own matrices): the same per-member products, so the same bits
+        with _single_threaded_blas():
+            A, Bm = state_space(group)
+            sdot = (states @ np.swapaxes(A, 1, 2)
+                    + (u[None] if u.ndim == 2 else u) @ np.swapaxes(Bm, 1, 2))
         for k, i in enumerate(idx):
             ui = u[None] if u.ndim == 2 else u[k:k + 1]
             out[i] = Response(t=t, states=states[k:k + 1], u=ui, params=members[int(i)],
-                              speed=float(v), front_position=xf, road=road)
+                              speed=float(v), front_position=xf, road=road,
+                              _sdot=sdot[k:k + 1])
             SIM_CACHE.put(keys[i], out[i])
     return out
 

@@ -105,6 +105,8 @@ class VehicleParams:
         for f in fields(self):
             value = getattr(self, f.name)
             _check(f.name, value)
+            if type(value) is float:
+                continue  # a scalar: nothing more to check (a fit builds thousands)
             arr = np.asarray(value, dtype=float)
             if arr.ndim > 1:
                 raise ParameterError(
