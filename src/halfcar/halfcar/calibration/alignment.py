@@ -13,16 +13,26 @@ import math
 import numpy as np
 
 from halfcar.calibration.measured_drive import AlignmentError, Drive, FitError
+from halfcar.common.blas import _single_threaded_blas
 from halfcar.roads.profiles import Road
 from halfcar.sim import effects_sim as nonlinear
 from halfcar.sim.imu import ImuMount, ImuSeries
 from halfcar.sim.response import Response
 from halfcar.sim.sensor_chain import SensorChain, filter_signals, grid_rate, sample
 from halfcar.sim.solver import simulate_road, time_grid
-from halfcar.vehicle.model import REST_FRACTION, settle_time
+from halfcar.vehicle.model import REST_FRACTION, settle_time, state_space
 from halfcar.vehicle.params import PARAM_NAMES, VehicleParams
 
 IDEAL_SENSOR = SensorChain()
+
+
+def _vehicle_key(vehicle) -> tuple:
+    """The vehicle's parameters as a tuple of floats (a fit keys thousands of them)."""
+    out = []
+    for k in PARAM_NAMES:
+        v = getattr(vehicle, k)
+        out.append(v if type(v) is float else float(np.asarray(v)))
+    return tuple(out)
 
 
 class _ResponseCache:
@@ -55,7 +65,7 @@ class _ResponseCache:
             hash(road)
         except TypeError:
             return None
-        veh = tuple(float(np.asarray(getattr(vehicle, k))) for k in PARAM_NAMES)
+        veh = _vehicle_key(vehicle)
         eff = tuple((type(e), tuple(sorted((k, effect_value(e, k))
                                            for k in effect_parameters(e)))) for e in effects)
         return (veh, eff, float(speed), float(t_ref), float(duration), float(rate), road)
@@ -80,12 +90,9 @@ class _ResponseCache:
         size = sum(a.nbytes for a in arrays.values())
         if size > self.max_bytes // 4:
             return
-        # a copy: a batch member's arrays are views that would keep the whole batch alive
         kept = copy.copy(response)
         for k, a in arrays.items():
-            c = np.array(a)
-            c.flags.writeable = False
-            setattr(kept, k, c)
+            setattr(kept, k, _kept_array(a))
         self._items[key] = (kept, size)
         self._bytes += size
         while self._bytes > self.max_bytes:
@@ -95,6 +102,19 @@ class _ResponseCache:
     def clear(self):
         self._items.clear()
         self._bytes = 0
+
+
+def _kept_array(a: np.ndarray) -> np.ndarray:
+    """A read-only array of ``a``'s values for the cache: a copy when ``a`` is a slice of a
+    larger buffer (a batch member's states would keep the whole batch alive), else a view
+    (the time grid and the road input every member shares: copying them per member cost
+    as much as the rest of the cache)."""
+    base = a
+    while isinstance(base.base, np.ndarray):
+        base = base.base
+    c = np.array(a) if base is not a and base.nbytes > a.nbytes else a.view()
+    c.flags.writeable = False
+    return c
 
 
 #: The process's simulation cache (:class:`_ResponseCache`).
@@ -229,10 +249,17 @@ def simulate_aligned(params: VehicleParams, road: Road, speeds, duration: float,
             group = VehicleParams.stack([members[int(i)] for i in idx])
         # exact for a polynomial road (the bump), the linear hold for a sampled one
         states, u = simulate_road(group, road, t, xf)
+        # the state derivative of the whole group at once (each member's would build its
+        # own matrices): the same per-member products, so the same bits
+        with _single_threaded_blas():
+            A, Bm = state_space(group)
+            sdot = (states @ np.swapaxes(A, 1, 2)
+                    + (u[None] if u.ndim == 2 else u) @ np.swapaxes(Bm, 1, 2))
         for k, i in enumerate(idx):
             ui = u[None] if u.ndim == 2 else u[k:k + 1]
             out[i] = Response(t=t, states=states[k:k + 1], u=ui, params=members[int(i)],
-                              speed=float(v), front_position=xf, road=road)
+                              speed=float(v), front_position=xf, road=road,
+                              _sdot=sdot[k:k + 1])
             SIM_CACHE.put(keys[i], out[i])
     return out
 
@@ -379,14 +406,21 @@ def predict_channels(response: Response, drive_t, nuis: dict, channels, effects=
         obs = {k: sample(tf, v, tau, sensor, latency=0.0) for k, v in filt.items()}
         obs = _ObsView(obs)
     scale, ab, gb = sensor.accel_scale, sensor.accel_bias, sensor.gyro_bias
+
+    def axis(name, j):
+        # a filtered view holds each component: read it, not a rebuilt (N, 3) array
+        if isinstance(obs, _ObsView):
+            return dict.__getitem__(obs, (name, j))
+        return obs[name][:, j]
+
     out = {}
     for c in channels:
         if c == "accel_x":
-            out[c] = scale[0] * obs["accel"][:, 0] + ab[0] + nuis.get("accel_bias_x", 0.0)
+            out[c] = scale[0] * axis("accel", 0) + ab[0] + nuis.get("accel_bias_x", 0.0)
         elif c == "accel_z":
-            out[c] = scale[2] * obs["accel"][:, 2] + ab[2] + nuis.get("accel_bias_z", 0.0)
+            out[c] = scale[2] * axis("accel", 2) + ab[2] + nuis.get("accel_bias_z", 0.0)
         elif c == "gyro_y":
-            out[c] = obs["gyro"][:, 1] + gb[1] + nuis.get("gyro_bias_y", 0.0)
+            out[c] = axis("gyro", 1) + gb[1] + nuis.get("gyro_bias_y", 0.0)
         elif c == "pitch":
             out[c] = obs["pitch"] + nuis.get("pitch_bias", 0.0)
         elif c == "vertical_acceleration":
