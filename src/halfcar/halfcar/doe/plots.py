@@ -11,13 +11,24 @@ import numpy as np
 from halfcar.doe.study import display
 
 
-def _plt():
-    import matplotlib
+def _figure(**kw):
+    """A figure with its own Agg canvas: no pyplot, so no global figure state to import or
+    close (each report figure is drawn once and written)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    fig = Figure(**kw)
+    FigureCanvasAgg(fig)
+    return fig
 
-    return plt
+
+def _margins(fig, left: float, bottom: float, top: float, right: float = 0.15,
+             wspace: float = 0.2, hspace: float = 0.2) -> None:
+    """Fixed margins in inches (not ``tight_layout``: it draws every tick label once more
+    to measure it, which for a 4x4 panel matrix costs as much as writing the PNG)."""
+    w, h = fig.get_size_inches()
+    fig.subplots_adjust(left=left / w, right=1 - right / w, bottom=bottom / h, top=1 - top / h,
+                        wspace=wspace, hspace=hspace)
 
 
 def level_means(coded: np.ndarray, y: np.ndarray, j: int):
@@ -43,11 +54,10 @@ def _short(v: float) -> str:
 def main_effects_figure(coded: np.ndarray, natural: np.ndarray, table: dict,
                         factor_names: Sequence[str], title: str = ""):
     """The main-effects figure: x in natural units, labelled with the unit."""
-    plt = _plt()
     resp = list(table)
     k = len(factor_names)
-    fig, axes = plt.subplots(len(resp), k, figsize=(2.8 * k, 2.4 * len(resp)), squeeze=False,
-                             sharey="row")
+    fig = _figure(figsize=(2.8 * k, 2.4 * len(resp)))
+    axes = fig.subplots(len(resp), k, squeeze=False, sharey="row")
     for r, name in enumerate(resp):
         y, unit = display(name, np.asarray(table[name]))
         grand = y.mean()
@@ -64,7 +74,7 @@ def main_effects_figure(coded: np.ndarray, natural: np.ndarray, table: dict,
                 ax.set_ylabel(f"{name}\n({unit})", fontsize=8)
             ax.tick_params(labelsize=7)
     fig.suptitle(title or "Main effects plot (data means)")
-    fig.tight_layout()
+    _margins(fig, left=0.75, bottom=0.5, top=0.45, wspace=0.1, hspace=0.3)
     return fig
 
 
@@ -73,7 +83,6 @@ def main_effects(path: Path, coded: np.ndarray, natural: np.ndarray, table: dict
     """One row per response, one panel per factor: mean response vs factor level."""
     fig = main_effects_figure(coded, natural, table, factor_names, title)
     fig.savefig(path, dpi=110)
-    _plt().close(fig)
     return path
 
 
@@ -81,11 +90,11 @@ def interactions_figure(coded: np.ndarray, y: np.ndarray, factor_names: Sequence
                         response: str, natural: np.ndarray | None = None):
     """Interaction matrix: panel (row b, column a) = mean response vs factor a, one line per
     level of factor b; axes, ticks and legends in natural units when ``natural`` is given."""
-    plt = _plt()
     y, unit = display(response, np.asarray(y))
     nat = coded if natural is None else np.asarray(natural)
     k = len(factor_names)
-    fig, axes = plt.subplots(k, k, figsize=(2.6 * k, 2.4 * k), squeeze=False, sharey=True)
+    fig = _figure(figsize=(2.6 * k, 2.4 * k))
+    axes = fig.subplots(k, k, squeeze=False, sharey=True)
     for a in range(k):
         for b in range(k):
             ax = axes[b, a]
@@ -113,7 +122,7 @@ def interactions_figure(coded: np.ndarray, y: np.ndarray, factor_names: Sequence
                               else f"{factor_names[a]} (coded)", fontsize=7)
     fig.suptitle(f"Interactions, {response} ({unit}): x = column factor, "
                  "lines = row factor")
-    fig.tight_layout()
+    _margins(fig, left=0.5, bottom=0.5, top=0.4, wspace=0.12, hspace=0.3)
     return fig
 
 
@@ -122,15 +131,14 @@ def interactions(path: Path, coded: np.ndarray, y: np.ndarray, factor_names: Seq
     """Interaction plot matrix: mean response vs factor i, one line per level of factor j."""
     fig = interactions_figure(coded, y, factor_names, response, natural)
     fig.savefig(path, dpi=110)
-    _plt().close(fig)
     return path
 
 
 def pareto(path: Path, result) -> Path:
     """Comfort vs road holding, coloured by travel; front and original marked."""
-    plt = _plt()
     F, names = result.objectives, result.names
-    fig, ax = plt.subplots(figsize=(6, 4.5))
+    fig = _figure(figsize=(6, 4.5))
+    ax = fig.subplots()
     sc = ax.scatter(F[:, 0], F[:, 1], c=F[:, 2] if F.shape[1] > 2 else None, s=8, alpha=0.35,
                     cmap="viridis")
     fr = result.front
@@ -145,14 +153,13 @@ def pareto(path: Path, result) -> Path:
     ax.set_title(f"Pareto sweep, {result.scenario.name}")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
-    plt.close(fig)
     return path
 
 
 def across_speeds(path: Path, df, response: str) -> Path:
     """% change vs original of ``response`` against speed, one line per candidate."""
-    plt = _plt()
-    fig, ax = plt.subplots(figsize=(6, 4))
+    fig = _figure(figsize=(6, 4))
+    ax = fig.subplots()
     for label, g in df[df["response"] == response].groupby("candidate"):
         ax.plot(g["speed_kmh"], g["change_pct"], "o-", label=label)
     ax.axhline(0, color="0.5", lw=0.8)
@@ -161,5 +168,4 @@ def across_speeds(path: Path, df, response: str) -> Path:
     ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
-    plt.close(fig)
     return path
