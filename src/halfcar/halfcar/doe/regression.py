@@ -204,11 +204,11 @@ def fit(coded: np.ndarray, y: np.ndarray, factor_names: Sequence[str],
     # Deferred: heavy imports, only needed for a fit (the CLI's start-up stays light).
     import pandas as pd
     import scipy.stats
-    import statsmodels.api as sm
+    from statsmodels.regression.linear_model import OLS  # not statsmodels.api: 2x the import
 
     with warnings.catch_warnings(), np.errstate(divide="ignore", invalid="ignore"):
         warnings.simplefilter("ignore")
-        res = sm.OLS(y, X).fit(method="qr")
+        res = OLS(y, X).fit(method="qr")
         bse, tval, pval = res.bse, res.tvalues, res.pvalues
     coef = np.asarray(res.params)
     resid = y - X @ coef
