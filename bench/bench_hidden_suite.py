@@ -1,7 +1,7 @@
 """Every hidden-effect case of tests/test_hidden_effects.py (and the phone-chain controls of
 tests/test_sensor.py) through the tests' own checks.
 
-The suite keeps three of the eleven hidden-effect cases (``SUITE_CASES``: each is a whole
+The suite keeps two of the eleven hidden-effect cases (``SUITE_CASES``: each is a whole
 diagnosis over the effect library) and one of the two 100 Hz phone controls
 (``SUITE_CONTROLS``); this runs all of them with the same assertions
 (``check_case``, ``check_control``) and exits 1 when one fails.

@@ -9,7 +9,7 @@ known (tyre damping at 10 Hz, which an unknown low-pass absorbs). The full set
 (several magnitudes and speeds) runs in ``bench/bench_hidden_effects.py``, its
 hit rate is in docs/hidden_effects.md.
 
-The suite runs :data:`SUITE_CASES` (a control and two effects, the cheapest; each case is a
+The suite runs :data:`SUITE_CASES` (a control and one effect, the cheapest; each case is a
 whole diagnosis over the library, 1-5 min on a loaded machine); every case of
 ``hidden_cases()`` goes through the same check, :func:`check_case`, in
 ``bench/bench_hidden_suite.py`` (``make bench``).
@@ -22,8 +22,9 @@ from halfcar import VehicleParams
 from halfcar.analysis.diagnose import diagnose
 from halfcar.roads.profiles import ParabolicBump
 
-#: The cases the suite runs: a control and two effects of the phone's mount.
-SUITE_CASES = ("noise_only", "sensor_offset", "sensor_tilt")
+#: The cases the suite runs: a control and an effect of the phone's mount (``sensor_tilt``, the
+#: other mount effect and the slowest case, runs with the rest in ``make bench``).
+SUITE_CASES = ("noise_only", "sensor_offset")
 
 
 @pytest.mark.parametrize("case", [c for c in hidden_cases() if c.name in SUITE_CASES],
