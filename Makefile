@@ -29,7 +29,7 @@ lint: $(STAMP)
 	$(VENV)/bin/ruff check .
 
 test: lint
-	$(PY) -m pytest -n 2 tests
+	$(PY) -m pytest -n 2 --dist loadscope --no-loadscope-reorder tests
 
 # The sweeps that take hours in full run their quick form here (their full form: run the
 # script without --quick; docs/performance.md and docs/hidden_effects.md say how long).
