@@ -101,7 +101,7 @@ def interactions_figure(coded: np.ndarray, y: np.ndarray, factor_names: Sequence
             if a == b:
                 ax.text(0.5, 0.5, factor_label(factor_names[a]).replace(" (", "\n("),
                         ha="center", va="center", transform=ax.transAxes, fontsize=9)
-                ax.set_xticks([])
+                ax.set_axis_off()  # a label cell: no ticks to build and draw
                 continue
             for n, lvb in enumerate(np.unique(np.round(coded[:, b], 9))):
                 sel = np.isclose(coded[:, b], lvb)
@@ -120,6 +120,8 @@ def interactions_figure(coded: np.ndarray, y: np.ndarray, factor_names: Sequence
             if b == k - 1 or (b == k - 2 and a == k - 1):
                 ax.set_xlabel(factor_label(factor_names[a]) if natural is not None
                               else f"{factor_names[a]} (coded)", fontsize=7)
+    if k > 1:  # row 0's first panel is a label cell: its y labels go on the next panel
+        axes[0, 1].tick_params(labelleft=True)
     fig.suptitle(f"Interactions, {response} ({unit}): x = column factor, "
                  "lines = row factor")
     _margins(fig, left=0.5, bottom=0.5, top=0.4, wspace=0.12, hspace=0.3)
