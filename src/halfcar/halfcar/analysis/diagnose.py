@@ -168,6 +168,24 @@ class Diagnosis:
     limit: float = float("nan")  # reduced chi-square of "consistent with noise"
     restarted_from: str | None = None  # the candidate whose fit gave a better base model
     second: Diagnosis | None = field(default=None, repr=False)  # the forward step
+    #: the rung of the ladder: none, effect, partly, ambiguous, unexplained,
+    #: outside_library or refusal (docs/diagnose.md, "Beyond the library")
+    verdict_kind: str = "none"
+    #: the library effect(s) closest to the residual when the verdict is not one ("a + b")
+    closest: str | None = None
+    #: share of the base model's excess chi-square (over the noise) that the verdict's model
+    #: removes (for outside_library: the closest library model's)
+    explained_share: float = float("nan")
+    #: the generic families tried when the library is not enough (:data:`PROBES`), and what
+    #: the best of them finds (``None``: not run, the library was enough)
+    probe: dict | None = None
+    #: what the verdict's model leaves, in physical terms
+    #: (:func:`halfcar.analysis.residual_description.describe_residual`)
+    residual_description: dict | None = None
+    #: why the verdict is outside_library (the rule of :func:`beyond_library` that held)
+    outside_reason: str | None = None
+    #: what :func:`probe_beyond_library` needs (the whitened drives, the base, the setup)
+    context: object = field(default=None, repr=False, compare=False)
 
     @property
     def top(self) -> Candidate | None:
@@ -183,6 +201,12 @@ class Diagnosis:
         """The diagnosis for JSON: verdict, adequacy, what remains, base fit and ranking."""
         return {
             "verdict": self.verdict,
+            "verdict_kind": self.verdict_kind,
+            "verdict_text": verdict_text(self),
+            "closest": self.closest, "outside_reason": self.outside_reason,
+            "explained_share": self.explained_share,
+            "probe": self.probe,
+            "residual_description": _plain(self.residual_description),
             "threshold_delta_bic": -self.threshold,
             "base": {"fit_percent": self.base_fit_percent,
                      "fit_percent_mean": _mean(self.base_fit_percent),
@@ -211,6 +235,19 @@ class Diagnosis:
             "summary": list(self.summary),
             "used": list(self.used),
         }
+
+
+def _plain(o):
+    """``o`` with numpy scalars and arrays as plain numbers and lists (for JSON)."""
+    if isinstance(o, dict):
+        return {str(k): _plain(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [_plain(v) for v in o]
+    if isinstance(o, np.ndarray):
+        return _plain(o.tolist())
+    if isinstance(o, np.generic):
+        return o.item()
+    return o
 
 
 def _mean(d: dict) -> float:
@@ -985,6 +1022,233 @@ def _restart_base(b: _Base, setup: _Setup, ranked, active) -> _Base:
     return nb
 
 
+#: The generic families (:mod:`halfcar.effects.generic`) tried when the library is not
+#: enough: a damper curve as a function of the rate, and an extra mode (a mass on a mount).
+PROBES = ("damper_curve", "mounted_mass")
+#: Points per parameter of the probes' start grids (:func:`halfcar.effects.start_grid`): one
+#: batched evaluation of 27-81 starts each.
+PROBE_GRID_POINTS = 3
+#: The probe's refit: at most this many evaluations (a start from the grid and its screening).
+PROBE_EVALUATIONS = 800
+#: "Not a library effect" when the library's best model removes less than this share of the
+#: base residual's excess over the noise ...
+LIBRARY_SHARE = 2.0 / 3.0
+#: ... while leaving a reduced chi-square of at least this (RMS twice the noise): the library
+#: effect then describes a minor part of what is missing.
+FAR_ABOVE = 4.0
+#: ... or when a generic probe leaves at most this fraction of the excess the library's best
+#: leaves, and beats it by the criterion's threshold (it explains much more).
+PROBE_LEFT = 0.5
+
+
+@dataclass
+class _ProbeContext:
+    """What the probe step needs of a finished diagnosis."""
+
+    base: _Base
+    setup: _Setup
+
+
+def _verdict_model(diag: Diagnosis):
+    """The verdict's fitted model (the named effect(s), else the base) and its score."""
+    if diag.effect is not None:
+        sec = diag.second
+        if sec is not None and sec.effect is not None and len(diag.named) > 1:
+            c = next(x for x in sec.ranked if x.name == sec.effect)
+        else:
+            c = next(x for x in diag.ranked if x.name == diag.effect)
+        return c.result, c.score
+    b = diag.context.base
+    return b.fit, b.score
+
+
+def _closest(diag: Diagnosis):
+    """The library candidate closest to the residual: the named effect(s), else the refitted
+    candidate with the lowest chi-square (None when none was refitted)."""
+    if diag.effect is not None:
+        return " + ".join(diag.named or [diag.effect]), diag.remaining_reduced_chi2
+    fits = [c for c in diag.ranked if c.result is not None and math.isfinite(c.reduced_chi2)]
+    if not fits:
+        return None, math.nan
+    c = min(fits, key=lambda x: x.chi2)
+    return c.name, c.reduced_chi2
+
+
+def beyond_library(red_base: float, red_library: float, probe_red: float | None = None,
+                   probe_gain_bic: float | None = None, probe_passes: bool = False,
+                   library_equivalent: bool = False) -> tuple[bool, str]:
+    """Whether a library model that is not enough is "not a library effect" (the rule).
+
+    Parameters
+    ----------
+    red_base, red_library : reduced chi-square of the base model and of the library's best.
+    probe_red : reduced chi-square of the best generic probe (on the base, in the library
+        effect's stead), or None when no probe was fitted.
+    probe_gain_bic : the probe's dBIC minus the library model's (both against the base).
+    probe_passes : the probe passes the diagnosis' own gates (parameters away from off,
+        a gain where the base residual is, dBIC below the threshold).
+    library_equivalent : the probe's fit is a shape the library names (a damper curve whose
+        knee sits at its lower bound is an asymmetric linear damper).
+
+    Returns
+    -------
+    (outside, reason) : ``outside`` True for "not a library effect", and why in words.
+    """
+    share = _excess_share(red_base, red_library)
+    if (probe_red is not None and probe_passes and not library_equivalent
+            and probe_gain_bic is not None and probe_gain_bic < -THRESHOLD
+            and probe_red - 1.0 <= PROBE_LEFT * (red_library - 1.0)):
+        return True, (f"a generic probe leaves {probe_red:.2f} where the library's best leaves "
+                      f"{red_library:.2f} (dBIC {probe_gain_bic:.0f} against it)")
+    if math.isfinite(share) and share < LIBRARY_SHARE and red_library >= FAR_ABOVE:
+        return True, (f"the library's best removes only {100 * share:.0f} % of the excess and "
+                      f"leaves {red_library:.2f} (RMS {math.sqrt(red_library):.1f}x the noise)")
+    return False, ("the library's best removes "
+                   + (f"{100 * share:.0f} %" if math.isfinite(share) else "none")
+                   + " of the excess and no generic probe explains much more")
+
+
+def _probe_candidates(b: _Base, setup: _Setup, names=PROBES) -> list:
+    """Each generic family from the best of its start grid, screened; the best refitted."""
+    from halfcar.effects import get_effect, start_grid
+
+    kw = setup.fit_kw()
+    base_bic = bic(_rss_result(b.drives, b.fit), len(b.fit.names))
+    screened = []
+    for name in names:
+        try:
+            eff = get_effect(name)
+            grid = [eff, *start_grid(eff, points=PROBE_GRID_POINTS)]
+            start = best_start(b.drives, b.fit, b.road, grid, offsets=(), keep=len(grid),
+                               **kw)[0]
+            rss, at_step = screen_effect(b.drives, b.fit, b.road, start, **kw)
+        except (FitError, ValueError) as exc:
+            setup.say(f"probe {name}: {exc}")
+            continue
+        k = len(_effect_names(eff, setup.parameters)) + len(b.fit.names) - len(setup.parameters)
+        screened.append((bic(rss, k) - base_bic, eff, at_step))
+        setup.say(f"probe {name}: screened dBIC {screened[-1][0]:.1f}")
+    out = []
+    screened.sort(key=lambda x: x[0])
+    for _, eff, at_step in screened[:1]:  # one refit: the probe must not multiply the time
+        try:
+            res = fit_with_effect(b.drives, b.fit, b.road, at_step, coarse=False,
+                                  max_evaluations=PROBE_EVALUATIONS, **kw)
+        except (FitError, ValueError) as exc:
+            setup.say(f"probe {eff.name}: refit failed ({exc})")
+            continue
+        out.append(_candidate(b, eff, res))
+    return out
+
+
+def _library_equivalent(c: Candidate) -> bool:
+    """The probe's fit is a shape a library effect has: a damper curve whose knee sits at its
+    lower bound (a linear damper, asymmetric: ``damper_asymmetry``)."""
+    if c.name == "damper_curve":
+        from halfcar.effects import get_effect
+
+        lo = get_effect("damper_curve").parameters["v_knee"].lower
+        return c.parameters.get("v_knee", {}).get("value", math.inf) <= 2.0 * lo
+    return False
+
+
+def _probe_text(c: Candidate) -> str:
+    """What a fitted probe says, in physical terms."""
+    p = {k: v["value"] for k, v in c.parameters.items()}
+    se = {k: v["std_error"] for k, v in c.parameters.items()}
+    if c.name == "damper_curve":
+        parts = []
+        for key, stroke in (("r_compression", "compression"), ("r_rebound", "rebound")):
+            r = p.get(key, 1.0)
+            word = "lower" if r < 1 else "higher"
+            parts.append(f"{100 * abs(1 - r):.0f} % {word} than linear in {stroke}")
+        return (f"a damper force whose slope above {p.get('v_knee', math.nan):.2f} m/s is "
+                + " and ".join(parts)
+                + (" (digressive: a blow-off valve)" if max(p.get("r_compression", 1),
+                                                             p.get("r_rebound", 1)) < 1
+                   else ""))
+    if c.name == "mounted_mass":
+        x = p.get("x", 0.0)
+        where = f"{abs(x):.2f} m {'ahead of' if x >= 0 else 'behind'} the CG"
+        return (f"an extra mode at {p.get('freq', math.nan):.2f} +- {se.get('freq', 0):.2g} "
+                f"Hz, damping ratio {p.get('zeta', math.nan):.2f}, a mass of "
+                f"{p.get('mass', math.nan):.0f} +- {se.get('mass', 0):.2g} kg {where} (a mass "
+                "on a compliant mount, or a compliant phone holder)")
+    return _params_text(c)
+
+
+def probe_beyond_library(diag: Diagnosis) -> Diagnosis:
+    """When the library is not enough, try the generic families, decide the rung and describe
+    the residual (in place; also returned).
+
+    Runs only when the verdict's model leaves the residual above the noise (not
+    ``adequate`` and a reduced chi-square of at least :data:`NEAR_NOISE`), and never on an
+    ``ambiguous`` verdict. The best generic family (:data:`PROBES`, one refit) is judged
+    against the base by the diagnosis' own rules; :func:`beyond_library` then says whether
+    the library's best is ``<effect> (partly)`` or ``outside_library`` ("not a library
+    effect (closest: X, explains N % of the excess)"). The residual of the verdict's model
+    is described in physical terms (:func:`halfcar.analysis.residual_description.
+    describe_residual`). The summary is rewritten.
+    """
+    from halfcar.analysis.residual_description import describe_residual
+
+    ctx = diag.context
+    if ctx is None or diag.adequate or diag.verdict == "ambiguous" \
+            or not diag.remaining_reduced_chi2 >= NEAR_NOISE:
+        return diag
+    b, setup = ctx.base, ctx.setup
+    setup.say("the library is not enough: trying the generic families "
+              + ", ".join(PROBES))
+    probes = _probe_candidates(b, setup)
+    closest, red_lib = _closest(diag)
+    lib_dbic = 0.0
+    if diag.effect is not None:
+        lib_dbic = next(c.delta_bic for c in diag.ranked if c.name == diag.effect)
+        if diag.second is not None and diag.second.effect is not None and len(diag.named) > 1:
+            lib_dbic += next(c.delta_bic for c in diag.second.ranked
+                             if c.name == diag.second.effect)
+    elif closest is not None:
+        lib_dbic = next(c.delta_bic for c in diag.ranked if c.name == closest)
+    top = min(probes, key=lambda c: c.chi2) if probes else None
+    red_lib_eff = red_lib if math.isfinite(red_lib) else diag.reduced_chi2
+    outside, reason = beyond_library(
+        diag.reduced_chi2, red_lib_eff,
+        None if top is None else top.reduced_chi2,
+        None if top is None else top.delta_bic - min(lib_dbic, 0.0),
+        top is not None and not top.rejected,
+        top is not None and _library_equivalent(top))
+    diag.probe = None if top is None else {
+        "effect": top.name, "tried": list(PROBES), "parameters": top.parameters,
+        "reduced_chi2": top.reduced_chi2, "delta_bic": top.delta_bic,
+        "explained_share": _excess_share(diag.reduced_chi2, top.reduced_chi2),
+        "rejected": list(top.rejected), "library_equivalent": _library_equivalent(top),
+        "describes": _probe_text(top), "fit_percent_mean": top.fit_percent_mean}
+    if diag.probe is not None:
+        diag.probe["rule"] = reason
+    if outside and (closest is not None or (top is not None and not top.rejected)):
+        diag.verdict, diag.verdict_kind = "outside_library", "outside_library"
+        diag.closest = closest
+        diag.explained_share = (_excess_share(diag.reduced_chi2, red_lib)
+                                if math.isfinite(red_lib) else 0.0)
+        diag.outside_reason = reason
+        diag.effect, diag.partly, diag.named = None, False, []
+        diag.adequate = False
+    res, sc = _verdict_model(diag) if diag.verdict != "outside_library" else (b.fit, b.score)
+    if diag.verdict == "outside_library" and closest is not None and diag.ranked:
+        # the residual after the library's closest model: what it leaves unexplained
+        near = next((c for c in diag.ranked if c.name == closest.split(" + ")[0]
+                     and c.result is not None), None)
+        if near is not None:
+            res, sc = near.result, near.score
+    try:
+        diag.residual_description = describe_residual(b.drives[0], res, b.road,
+                                                       sc.windows[0] if sc.windows else None)
+    except (ValueError, FitError, np.linalg.LinAlgError) as exc:
+        setup.say(f"residual description skipped: {exc}")
+    diag.summary = summarize(diag)
+    return diag
+
+
 def _effect_of(name, res: FitResult):
     return next(e for e in res.effects if e.name == name)
 
@@ -995,7 +1259,7 @@ def diagnose(drives, vehicle: VehicleParams | None = None, road: Road | None = N
              mount: ImuMount | None = None, threshold: float = THRESHOLD, refit: int = 3,
              evidence: bool = True, sim_rate: float = SIM_RATE, prune: bool = True,
              progress=None, sensor: SensorChain | None = None, bounds=None,
-             second: bool = True) -> Diagnosis:
+             second: bool = True, probe: bool = True) -> Diagnosis:
     """Name the library effect the data call for, or say why none can be named.
 
     Parameters
@@ -1025,12 +1289,17 @@ def diagnose(drives, vehicle: VehicleParams | None = None, road: Road | None = N
     progress : callable taking a message string.
     second : when the named effect leaves the residual above the noise, look for a second
         effect the same way, from the model with the first (forward selection).
+    probe : when the library is not enough (the verdict's model leaves the residual above
+        the noise), try the generic families (:data:`PROBES`), decide between ``<effect>
+        (partly)`` and ``outside_library``, and describe the residual in physical terms
+        (:func:`probe_beyond_library`; False: the library's ladder alone).
 
     Returns
     -------
     Diagnosis
-        ``verdict`` is an effect name, ``"none"``, ``"ambiguous"`` or ``"unexplained"``
-        (the ladder of docs/diagnose.md); ``partly``, ``adequate``, ``refused`` qualify it.
+        ``verdict`` is an effect name, ``"none"``, ``"ambiguous"``, ``"unexplained"`` or
+        ``"outside_library"`` (the ladder of docs/diagnose.md; ``verdict_kind`` its rung);
+        ``partly``, ``adequate``, ``refused`` qualify it.
     """
     from halfcar import effects as lib
     if vehicle is None or road is None:
@@ -1070,8 +1339,12 @@ def diagnose(drives, vehicle: VehicleParams | None = None, road: Road | None = N
             for k in ("remaining_reduced_chi2", "remaining_noise_ratio", "remaining_where",
                       "adequate", "partly"):
                 setattr(diag, k, getattr(sub, k))
+            _set_kind(diag)
     if diag.verdict in ("none", "unexplained") and not diag.noise_consistent:
         diag.hints = sparse_hints(b.drives[0], b.fit, b.road, mount)
+    diag.context = _ProbeContext(b, setup)
+    if probe:
+        probe_beyond_library(diag)
     diag.summary = summarize(diag)
     return diag
 
@@ -1170,7 +1443,35 @@ def _conclude(b: _Base, ranked, setup: _Setup, threshold: float) -> Diagnosis:
         diag.remaining_reduced_chi2 = bs.reduced_chi2
         diag.remaining_noise_ratio = math.sqrt(max(bs.reduced_chi2, 0.0))
         diag.remaining_where = diag.where
+    _set_kind(diag)
     return diag
+
+
+def _excess_share(red_base: float, red_after: float) -> float:
+    """Share of the base residual's excess over the noise (reduced chi-square above 1) that a
+    model leaving ``red_after`` removes, in [0, 1] (nan when the base has no excess)."""
+    excess = red_base - 1.0
+    if not excess > 0:
+        return math.nan
+    return float(min(max((red_base - red_after) / excess, 0.0), 1.0))
+
+
+def _set_kind(diag: Diagnosis) -> None:
+    """The rung of the ladder (``verdict_kind``) and the share of the excess the verdict's
+    model removes, from the verdict's fields (in place)."""
+    if diag.verdict_kind == "outside_library":
+        return
+    if diag.refused:
+        kind = "refusal"
+    elif diag.effect is not None:
+        kind = "partly" if diag.partly else "effect"
+    elif diag.verdict in ("ambiguous", "unexplained"):
+        kind = diag.verdict
+    else:
+        kind = "none"
+    diag.verdict_kind = kind
+    diag.explained_share = (_excess_share(diag.reduced_chi2, diag.remaining_reduced_chi2)
+                            if diag.effect is not None else 0.0)
 
 
 @dataclass
@@ -1299,6 +1600,13 @@ def verdict_text(d: Diagnosis) -> str:
     (partly)``, ``ambiguous (a or b)``, ``unexplained`` (``... (refused ...)``)."""
     if d.effect is not None:
         return " + ".join(d.named or [d.effect]) + (" (partly)" if d.partly else "")
+    if d.verdict_kind == "outside_library":
+        if d.closest is None:
+            return "not a library effect"
+        share = d.explained_share
+        return (f"not a library effect (closest: {d.closest}, explains "
+                + (f"{100 * share:.0f} %" if math.isfinite(share) else "none")
+                + " of the excess)")
     if d.verdict == "ambiguous":
         return f"ambiguous ({' or '.join(d.ambiguous)})"
     if d.refused:
@@ -1349,6 +1657,9 @@ def summarize(d: Diagnosis) -> list[str]:
         if others:
             lines.append(f"runner-up: {others[0].name} (dBIC {others[0].delta_bic:.1f}, "
                          f"probability {others[0].probability:.2f})")
+    elif d.verdict_kind == "outside_library":
+        lines.append(f"{verdict_text(d)}: {d.outside_reason}; the library effect is not "
+                     "named (the lab adds nothing)")
     elif d.verdict == "ambiguous":
         named = [by[n] for n in d.ambiguous]
         lines.append("ambiguous: " + " and ".join(f"{c.name} (dBIC {c.delta_bic:.1f})"
@@ -1374,6 +1685,20 @@ def summarize(d: Diagnosis) -> list[str]:
                      f"({math.sqrt(max(d.reduced_chi2, 0)):.2f}x its RMS, below "
                      f"{math.sqrt(NEAR_NOISE):.2f}x)")
         lines += [f"  hint: {h.describe()}" for h in d.hints]
+    if d.probe is not None:
+        pr = d.probe
+        share = pr["explained_share"]
+        lines.append(f"generic probe ({', '.join(pr['tried'])}; the best refitted): "
+                     f"{pr['effect']} leaves a reduced chi-square {pr['reduced_chi2']:.2f} "
+                     f"(explains " + (f"{100 * share:.0f} %" if math.isfinite(share) else "none")
+                     + f" of the excess, dBIC {pr['delta_bic']:.1f}): {pr['describes']}"
+                     + (f"; not counted: {pr['rejected'][0]}" if pr["rejected"] else "")
+                     + ("; a shape the library has" if pr["library_equivalent"] else ""))
+    if d.residual_description is not None:
+        after = (d.closest if d.verdict_kind == "outside_library" and d.closest
+                 else " + ".join(d.named) if d.named else "the base model")
+        lines.append(f"what remains after {after}, in physical terms:")
+        lines += [f"  {x}" for x in d.residual_description["text"]]
     if not d.adequate:
         lines.append(f"adequate: no (the model with the verdict leaves a reduced chi-square "
                      f"{d.remaining_reduced_chi2:.2f}; noise: below {d.limit:.2f}"
@@ -1382,7 +1707,8 @@ def summarize(d: Diagnosis) -> list[str]:
     return lines
 
 
-__all__ = ["AMBIGUITY", "BASE_PARAMETERS", "DIAGNOSIS_NUISANCE", "MIN_Z_OFF",
-           "NEAR_NOISE", "PRUNE_MARGIN", "THRESHOLD", "Candidate", "Diagnosis", "align",
-           "best_start", "diagnose", "effect_grid", "fit_with_effect", "global_alignment",
+__all__ = ["AMBIGUITY", "BASE_PARAMETERS", "DIAGNOSIS_NUISANCE", "FAR_ABOVE", "LIBRARY_SHARE",
+           "MIN_Z_OFF", "NEAR_NOISE", "PROBES", "PROBE_LEFT", "PRUNE_MARGIN", "THRESHOLD",
+           "Candidate", "Diagnosis", "align", "best_start", "beyond_library", "diagnose",
+           "effect_grid", "fit_with_effect", "global_alignment", "probe_beyond_library",
            "sparse_hints", "verdict_text"]
