@@ -46,6 +46,8 @@ def test_every_rung_of_the_ladder_has_its_kind():
     (6.39, 1.98, 1.05, -900.0, False, False, False),
     # a bump stop: the library's best removes 55 % and leaves 37 (6x the noise RMS)
     (80.7, 37.2, 60.0, 400.0, True, False, True),
+    # ... or 66 % and leaves 13.5 (its 10 Hz drive)
+    (37.4, 13.5, 12.5, -400.0, False, False, True),
     # the held-out R=3 asymmetry: 4.66 -> 2.33 (91 %), a damper curve no better
     (4.66, 2.33, 2.20, -30.0, True, False, False),
     # the held-out braking drive: 491 -> 2.14, no probe fitted
@@ -100,7 +102,7 @@ def test_a_generic_probe_that_explains_much_more_makes_it_not_a_library_effect(m
     assert "digressive" in out["probe"]["describes"]
     assert out["residual_description"] == DESCRIPTION
     text = "\n".join(d.summary)
-    assert "not a library effect" in text and "what remains after coulomb_friction" in text
+    assert "not a library effect" in text and "what the base model misses" in text
 
 
 def test_a_library_effect_no_probe_beats_stays_partly_with_its_residual_described(monkeypatch):

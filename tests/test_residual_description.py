@@ -87,6 +87,7 @@ def test_an_extra_mode_after_the_rear_axle_is_called_an_extra_resonance_in_accel
     mode = out["band"]["mode"]
     assert mode["freq_hz"] == pytest.approx(f, rel=0.05)
     assert mode["zeta"] == pytest.approx(zeta, abs=0.04)
+    assert mode["share"] > rd.MODE_MIN_SHARE
     assert out["band"]["model_mode"] is None and "extra resonance" in out["band"]["suggests"]
     assert out["location"]["nearest_axle"] == "front"
     assert any(f"resonance at {mode['freq_hz']:.2f} Hz" in line for line in out["text"])

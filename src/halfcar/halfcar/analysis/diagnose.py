@@ -1028,11 +1028,13 @@ PROBES = ("damper_curve", "mounted_mass")
 #: Points per parameter of the probes' start grids (:func:`halfcar.effects.start_grid`): one
 #: batched evaluation of 27-81 starts each.
 PROBE_GRID_POINTS = 3
+#: Gauss-Newton steps of the probes' screening (it only ranks the two families).
+PROBE_SCREEN_STEPS = 2
 #: The probe's refit: at most this many evaluations (a start from the grid and its screening).
-PROBE_EVALUATIONS = 800
+PROBE_EVALUATIONS = 300
 #: "Not a library effect" when the library's best model removes less than this share of the
 #: base residual's excess over the noise ...
-LIBRARY_SHARE = 2.0 / 3.0
+LIBRARY_SHARE = 0.75
 #: ... while leaving a reduced chi-square of at least this (RMS twice the noise): the library
 #: effect then describes a minor part of what is missing.
 FAR_ABOVE = 4.0
@@ -1121,7 +1123,8 @@ def _probe_candidates(b: _Base, setup: _Setup, names=PROBES) -> list:
             grid = [eff, *start_grid(eff, points=PROBE_GRID_POINTS)]
             start = best_start(b.drives, b.fit, b.road, grid, offsets=(), keep=len(grid),
                                **kw)[0]
-            rss, at_step = screen_effect(b.drives, b.fit, b.road, start, **kw)
+            rss, at_step = screen_effect(b.drives, b.fit, b.road, start,
+                                         iterations=PROBE_SCREEN_STEPS, **kw)
         except (FitError, ValueError) as exc:
             setup.say(f"probe {name}: {exc}")
             continue
@@ -1181,9 +1184,10 @@ def probe_beyond_library(diag: Diagnosis) -> Diagnosis:
     """When the library is not enough, try the generic families, decide the rung and describe
     the residual (in place; also returned).
 
-    Runs only when the verdict's model leaves the residual above the noise (not
-    ``adequate`` and a reduced chi-square of at least :data:`NEAR_NOISE`), and never on an
-    ``ambiguous`` verdict. The best generic family (:data:`PROBES`, one refit) is judged
+    Runs only when the verdict's model leaves a reduced chi-square of at least
+    :data:`NEAR_NOISE` (``partly``, ``unexplained``, a refusal; at a phone's 10 Hz the F limit
+    of "consistent with noise" can lie above it, so ``adequate`` alone does not stop it), and
+    never on an ``ambiguous`` verdict. The best generic family (:data:`PROBES`, one refit) is judged
     against the base by the diagnosis' own rules; :func:`beyond_library` then says whether
     the library's best is ``<effect> (partly)`` or ``outside_library`` ("not a library
     effect (closest: X, explains N % of the excess)"). The residual of the verdict's model
@@ -1193,7 +1197,7 @@ def probe_beyond_library(diag: Diagnosis) -> Diagnosis:
     from halfcar.analysis.residual_description import describe_residual
 
     ctx = diag.context
-    if ctx is None or diag.adequate or diag.verdict == "ambiguous" \
+    if ctx is None or diag.verdict == "ambiguous" \
             or not diag.remaining_reduced_chi2 >= NEAR_NOISE:
         return diag
     b, setup = ctx.base, ctx.setup
@@ -1233,13 +1237,10 @@ def probe_beyond_library(diag: Diagnosis) -> Diagnosis:
         diag.outside_reason = reason
         diag.effect, diag.partly, diag.named = None, False, []
         diag.adequate = False
+    # what the linear model misses when no library effect is named (outside the library,
+    # unexplained: the closest library model may hide part of it, as dry friction hides a
+    # digressive damper's knee); what remains after the named effect when it is partly
     res, sc = _verdict_model(diag) if diag.verdict != "outside_library" else (b.fit, b.score)
-    if diag.verdict == "outside_library" and closest is not None and diag.ranked:
-        # the residual after the library's closest model: what it leaves unexplained
-        near = next((c for c in diag.ranked if c.name == closest.split(" + ")[0]
-                     and c.result is not None), None)
-        if near is not None:
-            res, sc = near.result, near.score
     try:
         diag.residual_description = describe_residual(b.drives[0], res, b.road,
                                                        sc.windows[0] if sc.windows else None)
@@ -1695,9 +1696,9 @@ def summarize(d: Diagnosis) -> list[str]:
                      + (f"; not counted: {pr['rejected'][0]}" if pr["rejected"] else "")
                      + ("; a shape the library has" if pr["library_equivalent"] else ""))
     if d.residual_description is not None:
-        after = (d.closest if d.verdict_kind == "outside_library" and d.closest
-                 else " + ".join(d.named) if d.named else "the base model")
-        lines.append(f"what remains after {after}, in physical terms:")
+        what = (f"what remains after {' + '.join(d.named)}" if d.named
+                else "what the base model misses")
+        lines.append(f"{what}, in physical terms:")
         lines += [f"  {x}" for x in d.residual_description["text"]]
     if not d.adequate:
         lines.append(f"adequate: no (the model with the verdict leaves a reduced chi-square "

@@ -36,7 +36,10 @@ import numpy as np
 CHANNEL_NAMES = {"accel_z": "vertical acceleration", "gyro_y": "pitch rate",
                  "accel_x": "longitudinal acceleration"}
 #: A fitted mode is said only when it explains at least this share of its window's residual.
-MODE_MIN_SHARE = 0.3
+MODE_MIN_SHARE = 0.5
+#: The ringing a mode is fitted to: this long after the rear axle has left the bump (s; a
+#: mode of 1 Hz at a damping ratio of 0.1 has decayed to 20 % by then).
+MODE_WINDOW = 2.5
 #: A fitted mode within this relative distance of a model mode is that mode, not an extra one.
 MODE_MATCH = 0.2
 #: A hinge's slope ratio beyond these bounds is an amplitude dependence worth saying
@@ -213,7 +216,7 @@ def _band(drive, raw, channel, cross, vehicle) -> dict:
         if ok.any():
             out["peak_hz"] = float(f[ok][np.argmax(pxx[ok])])
     # the free ringing: after the rear axle has left the bump (what a mode leaves behind)
-    w = t >= cross["rear_off_s"]
+    w = (t >= cross["rear_off_s"]) & (t < cross["rear_off_s"] + MODE_WINDOW)
     mode = fit_mode(t[w], y[w], out.get("peak_hz"), rate) if w.sum() >= 8 else None
     out["mode"] = mode
     if mode is None or mode["share"] < MODE_MIN_SHARE or not mode["zeta"] < 0.7:

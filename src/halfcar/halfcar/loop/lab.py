@@ -399,7 +399,8 @@ def run_lab(experiment: Experiment, *, candidates=None, add=(), max_steps: int =
                 by = "user"
             if name is None:
                 reason = ("nothing significant left" if diag.verdict == "none"
-                          else f"the diagnosis names no effect ({diag.verdict})"
+                          else "the diagnosis names no effect "
+                          f"({getattr(diag, 'verdict_text', diag.verdict)})"
                           if diag.effect is None else "stopped by the user")
                 break
             if name in {r.added for r in rejected}:

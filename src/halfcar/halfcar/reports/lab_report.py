@@ -223,6 +223,17 @@ def diagnosis_markdown(diag: Diagnosis, images=(), level: int = 2) -> list[str]:
         else:
             lines.append("No candidate term explains a significant share of the residual.")
         lines.append("")
+    if diag.probe is not None or diag.residual_description is not None:
+        lines += [f"{h}# What remains, in physical terms", "",
+                  f"Verdict: {diag.verdict_text} ({diag.verdict_kind}).", ""]
+        if diag.probe is not None:
+            pr = diag.probe
+            lines.append(f"- generic probe `{pr['effect']}` (reduced chi-square "
+                         f"{pr['reduced_chi2']:.2f}, dBIC {pr['delta_bic']:.1f}): "
+                         f"{pr['describes']}; {pr['rule']}")
+        if diag.residual_description is not None:
+            lines += [f"- {x}" for x in diag.residual_description["text"]]
+        lines.append("")
     return lines
 
 
