@@ -150,3 +150,22 @@ def test_unexplained_with_a_probe_that_passes_is_outside_the_library(monkeypatch
     dg.probe_beyond_library(d)
     assert d.verdict_kind == "outside_library" and d.closest == "braking_pitch"
     assert math.isfinite(d.explained_share) and d.explained_share < 0.05
+
+
+def test_a_probe_that_diverges_fails_alone_not_the_diagnosis(monkeypatch):
+    # a stiff mount the force step does not resolve diverges (FloatingPointError): the probe
+    # is then absent, the library's verdict stands
+    base = _base(6.39)
+    d = _with_context(dg._conclude(base, [_cand("coulomb_friction", -461, 1.98)], SETUP, 10),
+                      base)
+
+    def diverge(*a, **k):
+        raise FloatingPointError("simulate_effects: the integration diverged")
+
+    monkeypatch.setattr(dg, "best_start", diverge)
+    monkeypatch.setattr(dg, "bic", lambda rss, k: 0.0)
+    monkeypatch.setattr(dg, "_rss_result", lambda drives, fit: {})
+    monkeypatch.setattr(rd, "describe_residual", lambda *a: DESCRIPTION)
+    dg.probe_beyond_library(d)
+    assert d.probe is None and d.verdict_kind == "partly" and d.effect == "coulomb_friction"
+    assert d.residual_description == DESCRIPTION

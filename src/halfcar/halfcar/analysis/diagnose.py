@@ -1112,36 +1112,48 @@ def beyond_library(red_base: float, red_library: float, probe_red: float | None 
 
 def _probe_candidates(b: _Base, setup: _Setup, names=PROBES) -> list:
     """Each generic family from the best of its start grid, screened; the best refitted."""
+    import time
+
     from halfcar.effects import get_effect, start_grid
 
     kw = setup.fit_kw()
     base_bic = bic(_rss_result(b.drives, b.fit), len(b.fit.names))
     screened = []
     for name in names:
+        t0 = time.process_time()
         try:
             eff = get_effect(name)
             grid = [eff, *start_grid(eff, points=PROBE_GRID_POINTS)]
             start = best_start(b.drives, b.fit, b.road, grid, offsets=(), keep=len(grid),
                                **kw)[0]
+            t1 = time.process_time()
             rss, at_step = screen_effect(b.drives, b.fit, b.road, start,
                                          iterations=PROBE_SCREEN_STEPS, **kw)
-        except (FitError, ValueError) as exc:
+        except _PROBE_FAILURES as exc:  # a probe that diverges is no verdict's business
             setup.say(f"probe {name}: {exc}")
             continue
         k = len(_effect_names(eff, setup.parameters)) + len(b.fit.names) - len(setup.parameters)
         screened.append((bic(rss, k) - base_bic, eff, at_step))
-        setup.say(f"probe {name}: screened dBIC {screened[-1][0]:.1f}")
+        setup.say(f"probe {name}: screened dBIC {screened[-1][0]:.1f} (grid of {len(grid)} "
+                  f"{t1 - t0:.1f} s, screening {time.process_time() - t1:.1f} s CPU)")
     out = []
     screened.sort(key=lambda x: x[0])
     for _, eff, at_step in screened[:1]:  # one refit: the probe must not multiply the time
+        t0 = time.process_time()
         try:
             res = fit_with_effect(b.drives, b.fit, b.road, at_step, coarse=False,
                                   max_evaluations=PROBE_EVALUATIONS, **kw)
-        except (FitError, ValueError) as exc:
+            out.append(_candidate(b, eff, res))
+        except _PROBE_FAILURES as exc:
             setup.say(f"probe {eff.name}: refit failed ({exc})")
             continue
-        out.append(_candidate(b, eff, res))
+        setup.say(f"probe {eff.name}: refitted ({time.process_time() - t0:.1f} s CPU)")
     return out
+
+
+#: What a probe's fit may raise without failing the diagnosis (a stiff mount the force step
+#: does not resolve diverges: FloatingPointError).
+_PROBE_FAILURES = (FitError, ValueError, ArithmeticError, np.linalg.LinAlgError)
 
 
 def _library_equivalent(c: Candidate) -> bool:
@@ -1244,7 +1256,7 @@ def probe_beyond_library(diag: Diagnosis) -> Diagnosis:
     try:
         diag.residual_description = describe_residual(b.drives[0], res, b.road,
                                                        sc.windows[0] if sc.windows else None)
-    except (ValueError, FitError, np.linalg.LinAlgError) as exc:
+    except _PROBE_FAILURES as exc:
         setup.say(f"residual description skipped: {exc}")
     diag.summary = summarize(diag)
     return diag
