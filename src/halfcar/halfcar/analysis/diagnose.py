@@ -1025,13 +1025,17 @@ def _restart_base(b: _Base, setup: _Setup, ranked, active) -> _Base:
 #: The generic families (:mod:`halfcar.effects.generic`) tried when the library is not
 #: enough: a damper curve as a function of the rate, and an extra mode (a mass on a mount).
 PROBES = ("damper_curve", "mounted_mass")
-#: Points per parameter of the probes' start grids (:func:`halfcar.effects.start_grid`): one
-#: batched evaluation of 27-81 starts each.
+#: Points per parameter of the damper curve's start grid (:func:`halfcar.effects.start_grid`):
+#: one batched evaluation of 27 starts.
 PROBE_GRID_POINTS = 3
+#: The mounted mass's start grid: mass (kg) x frequency (Hz) x position (m ahead of the CG),
+#: the damping ratio at its typical 0.2 (27 starts; the full grid of 81 with its two extra
+#: states cost as much as the rest of the probe).
+MOUNT_GRID = {"mass": (20.0, 80.0, 320.0), "freq": (1.3, 3.2, 8.0), "x": (-1.5, 0.0, 1.5)}
 #: Gauss-Newton steps of the probes' screening (it only ranks the two families).
-PROBE_SCREEN_STEPS = 2
+PROBE_SCREEN_STEPS = 1
 #: The probe's refit: at most this many evaluations (a start from the grid and its screening).
-PROBE_EVALUATIONS = 300
+PROBE_EVALUATIONS = 200
 #: "Not a library effect" when the library's best model removes less than this share of the
 #: base residual's excess over the noise ...
 LIBRARY_SHARE = 0.75
@@ -1123,7 +1127,7 @@ def _probe_candidates(b: _Base, setup: _Setup, names=PROBES) -> list:
         t0 = time.process_time()
         try:
             eff = get_effect(name)
-            grid = [eff, *start_grid(eff, points=PROBE_GRID_POINTS)]
+            grid = [eff, *_probe_grid(eff, start_grid)]
             start = best_start(b.drives, b.fit, b.road, grid, offsets=(), keep=len(grid),
                                **kw)[0]
             t1 = time.process_time()
@@ -1149,6 +1153,17 @@ def _probe_candidates(b: _Base, setup: _Setup, names=PROBES) -> list:
             continue
         setup.say(f"probe {eff.name}: refitted ({time.process_time() - t0:.1f} s CPU)")
     return out
+
+
+def _probe_grid(eff, start_grid) -> list:
+    """The starts of a generic family's probe (:data:`MOUNT_GRID`, else ``start_grid``)."""
+    if eff.name == "mounted_mass":
+        import itertools
+
+        keys = list(MOUNT_GRID)
+        return [eff.replace(**dict(zip(keys, v, strict=True)))
+                for v in itertools.product(*MOUNT_GRID.values())]
+    return start_grid(eff, points=PROBE_GRID_POINTS)
 
 
 #: What a probe's fit may raise without failing the diagnosis (a stiff mount the force step
