@@ -86,7 +86,7 @@ def test_a_generic_probe_that_explains_much_more_makes_it_not_a_library_effect(m
                       base)
     assert d.verdict_kind == "partly"
     monkeypatch.setattr(dg, "_probe_candidates",
-                        lambda b, s: [_probe("damper_curve", 1.05, -1500, CURVE)])
+                        lambda b, s, names: [_probe("damper_curve", 1.05, -1500, CURVE)])
     monkeypatch.setattr(rd, "describe_residual", lambda *a: DESCRIPTION)
     dg.probe_beyond_library(d)
     assert (d.verdict, d.verdict_kind, d.effect, d.closest) == (
@@ -114,7 +114,7 @@ def test_a_library_effect_no_probe_beats_stays_partly_with_its_residual_describe
             "zeta": {"value": 0.2, "std_error": 0.05, "unit": "1"},
             "x": {"value": -0.6, "std_error": 0.2, "unit": "m"}}
     monkeypatch.setattr(dg, "_probe_candidates",
-                        lambda b, s: [_probe("mounted_mass", 2.25, -140, mode)])
+                        lambda b, s, names: [_probe("mounted_mass", 2.25, -140, mode)])
     monkeypatch.setattr(rd, "describe_residual", lambda *a: DESCRIPTION)
     dg.probe_beyond_library(d)
     assert (d.verdict, d.verdict_kind, d.effect) == ("damper_asymmetry", "partly",
@@ -145,7 +145,7 @@ def test_unexplained_with_a_probe_that_passes_is_outside_the_library(monkeypatch
     d = _with_context(dg._conclude(base, [_cand("braking_pitch", -53, 9.3, rejected=["x"])],
                                    SETUP, 10), base)
     monkeypatch.setattr(dg, "_probe_candidates",
-                        lambda b, s: [_probe("damper_curve", 1.3, -800, CURVE)])
+                        lambda b, s, names: [_probe("damper_curve", 1.3, -800, CURVE)])
     monkeypatch.setattr(rd, "describe_residual", lambda *a: DESCRIPTION)
     dg.probe_beyond_library(d)
     assert d.verdict_kind == "outside_library" and d.closest == "braking_pitch"

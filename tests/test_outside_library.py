@@ -1,11 +1,12 @@
 """Drives whose physics is outside the library, diagnosed end to end (issue 18, items 3, 5).
 
 Made by the independent generator (tests/indep: its own car, integrator and phone chain): a
-digressive damper (blow-off valve above 0.08 m/s, slope 30 %) at 100 Hz, and the noise-only
-control. Short drives and one library candidate (dry friction, the library's closest shape
-to a digressive damper: it took the last session's drives as "coulomb_friction (partly)")
-keep each diagnosis to a few seconds; bench/bench_outside_library.py runs the full library
-on the longer drives, the bump stop, the mounted mass and the regenerated variants.
+digressive damper (blow-off valve above 0.08 m/s, slope 30 %) at 10 Hz, and the noise-only
+control. Short drives, one library candidate (dry friction, the library's closest shape to a
+digressive damper: it took the last session's drives as "coulomb_friction (partly)") and,
+for the damper, only the damper-curve probe keep each diagnosis to seconds of CPU;
+bench/bench_outside_library.py runs the full library and both probes on the bump stop, the
+mounted mass and the regenerated variants.
 """
 
 import json
@@ -19,17 +20,17 @@ from halfcar.loop.experiment import Experiment
 ZERO = {k: 0.0 for k in ("kfs", "krs", "bf", "br")}
 
 
-def _diagnose(case, tmp_path):
+def _diagnose(case, tmp_path, **kw):
     info = build(case, tmp_path)
     exp = Experiment.from_scenario(info["bag"], load_scenario(info["scenario"]))
-    return exp.diagnose(candidates=["coulomb_friction"])
+    return exp.diagnose(candidates=["coulomb_friction"], **kw)
 
 
 def test_a_digressive_damper_is_not_called_a_library_effect_and_its_residual_is_said(
         tmp_path):
     case = Case("digressive_damper", None, Effects(damper_knee=0.08, damper_knee_ratio=0.3),
-                "knee=0.08,r=0.3", 6.0, "phone100_lpf40", 5)
-    d = _diagnose(case, tmp_path)
+                "knee=0.08,r=0.3", 6.0, "phone10_lpf20", 5)
+    d = _diagnose(case, tmp_path, probe=("damper_curve",))  # one family: a short test
     # honest: not a library effect, or at least not adequate
     assert d.verdict_kind == "outside_library" or d.adequate is False, d.summary
     assert d.verdict_kind != "effect"

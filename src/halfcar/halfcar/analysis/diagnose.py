@@ -1207,19 +1207,25 @@ def _probe_text(c: Candidate) -> str:
     return _params_text(c)
 
 
-def probe_beyond_library(diag: Diagnosis) -> Diagnosis:
+def probe_beyond_library(diag: Diagnosis, probes=PROBES) -> Diagnosis:
     """When the library is not enough, try the generic families, decide the rung and describe
     the residual (in place; also returned).
 
     Runs only when the verdict's model leaves a reduced chi-square of at least
     :data:`NEAR_NOISE` (``partly``, ``unexplained``, a refusal; at a phone's 10 Hz the F limit
     of "consistent with noise" can lie above it, so ``adequate`` alone does not stop it), and
-    never on an ``ambiguous`` verdict. The best generic family (:data:`PROBES`, one refit) is judged
-    against the base by the diagnosis' own rules; :func:`beyond_library` then says whether
-    the library's best is ``<effect> (partly)`` or ``outside_library`` ("not a library
-    effect (closest: X, explains N % of the excess)"). The residual of the verdict's model
-    is described in physical terms (:func:`halfcar.analysis.residual_description.
+    never on an ``ambiguous`` verdict. The best generic family (one refit) is judged against
+    the base by the diagnosis' own rules; :func:`beyond_library` then says whether the
+    library's best is ``<effect> (partly)`` or ``outside_library`` ("not a library effect
+    (closest: X, explains N % of the excess)"). The residual of the verdict's model is
+    described in physical terms (:func:`halfcar.analysis.residual_description.
     describe_residual`). The summary is rewritten.
+
+    Parameters
+    ----------
+    diag : a diagnosis from :func:`diagnose` (its ``context`` holds the whitened drives and
+        the base model).
+    probes : names of the generic families to try (default :data:`PROBES`).
     """
     from halfcar.analysis.residual_description import describe_residual
 
@@ -1228,9 +1234,8 @@ def probe_beyond_library(diag: Diagnosis) -> Diagnosis:
             or not diag.remaining_reduced_chi2 >= NEAR_NOISE:
         return diag
     b, setup = ctx.base, ctx.setup
-    setup.say("the library is not enough: trying the generic families "
-              + ", ".join(PROBES))
-    probes = _probe_candidates(b, setup)
+    setup.say("the library is not enough: trying the generic families " + ", ".join(probes))
+    fitted = _probe_candidates(b, setup, tuple(probes))
     closest, red_lib = _closest(diag)
     lib_dbic = 0.0
     if diag.effect is not None:
@@ -1240,7 +1245,7 @@ def probe_beyond_library(diag: Diagnosis) -> Diagnosis:
                              if c.name == diag.second.effect)
     elif closest is not None:
         lib_dbic = next(c.delta_bic for c in diag.ranked if c.name == closest)
-    top = min(probes, key=lambda c: c.chi2) if probes else None
+    top = min(fitted, key=lambda c: c.chi2) if fitted else None
     red_lib_eff = red_lib if math.isfinite(red_lib) else diag.reduced_chi2
     outside, reason = beyond_library(
         diag.reduced_chi2, red_lib_eff,
@@ -1249,7 +1254,7 @@ def probe_beyond_library(diag: Diagnosis) -> Diagnosis:
         top is not None and not top.rejected,
         top is not None and _library_equivalent(top))
     diag.probe = None if top is None else {
-        "effect": top.name, "tried": list(PROBES), "parameters": top.parameters,
+        "effect": top.name, "tried": list(probes), "parameters": top.parameters,
         "reduced_chi2": top.reduced_chi2, "delta_bic": top.delta_bic,
         "explained_share": _excess_share(diag.reduced_chi2, top.reduced_chi2),
         "rejected": list(top.rejected), "library_equivalent": _library_equivalent(top),
@@ -1287,7 +1292,7 @@ def diagnose(drives, vehicle: VehicleParams | None = None, road: Road | None = N
              mount: ImuMount | None = None, threshold: float = THRESHOLD, refit: int = 3,
              evidence: bool = True, sim_rate: float = SIM_RATE, prune: bool = True,
              progress=None, sensor: SensorChain | None = None, bounds=None,
-             second: bool = True, probe: bool = True) -> Diagnosis:
+             second: bool = True, probe: bool | tuple = True) -> Diagnosis:
     """Name the library effect the data call for, or say why none can be named.
 
     Parameters
@@ -1320,7 +1325,8 @@ def diagnose(drives, vehicle: VehicleParams | None = None, road: Road | None = N
     probe : when the library is not enough (the verdict's model leaves the residual above
         the noise), try the generic families (:data:`PROBES`), decide between ``<effect>
         (partly)`` and ``outside_library``, and describe the residual in physical terms
-        (:func:`probe_beyond_library`; False: the library's ladder alone).
+        (:func:`probe_beyond_library`; False: the library's ladder alone; a tuple of family
+        names: those instead of :data:`PROBES`).
 
     Returns
     -------
@@ -1372,7 +1378,7 @@ def diagnose(drives, vehicle: VehicleParams | None = None, road: Road | None = N
         diag.hints = sparse_hints(b.drives[0], b.fit, b.road, mount)
     diag.context = _ProbeContext(b, setup)
     if probe:
-        probe_beyond_library(diag)
+        probe_beyond_library(diag, PROBES if probe is True else tuple(probe))
     diag.summary = summarize(diag)
     return diag
 
