@@ -169,3 +169,20 @@ def test_a_probe_that_diverges_fails_alone_not_the_diagnosis(monkeypatch):
     dg.probe_beyond_library(d)
     assert d.probe is None and d.verdict_kind == "partly" and d.effect == "coulomb_friction"
     assert d.residual_description == DESCRIPTION
+
+
+def test_the_report_and_the_json_carry_the_verdict_beyond_the_library(monkeypatch):
+    from halfcar.reports.lab_report import diagnosis_json, diagnosis_markdown
+
+    base = _base(6.39)
+    d = _with_context(dg._conclude(base, [_cand("coulomb_friction", -461, 1.98)], SETUP, 10),
+                      base)
+    monkeypatch.setattr(dg, "_probe_candidates",
+                        lambda b, s, names: [_probe("damper_curve", 1.05, -1500, CURVE)])
+    monkeypatch.setattr(rd, "describe_residual", lambda *a: DESCRIPTION)
+    dg.probe_beyond_library(d)
+    md = "\n".join(diagnosis_markdown(d))
+    assert "What remains, in physical terms" in md and "not a library effect" in md
+    assert "a generic probe leaves 1.05" in md  # the rule's reason
+    out = diagnosis_json(d)
+    assert out["verdict"] == "outside_library" and out["closest"] == "coulomb_friction"
