@@ -92,21 +92,3 @@ def test_bad_input():
         fit(d, np.full(9, np.nan), ["a", "b"])
     with pytest.raises(ValueError, match="model"):
         fit(d, np.ones(9), ["a", "b"], "cubic")
-
-
-@pytest.mark.parametrize("model", ["linear", "interaction", "quadratic"])
-def test_coefficients_and_their_statistics_are_statsmodels_bit_for_bit(model):
-    """The fit does statsmodels' ``OLS.fit(method="qr")`` without importing it (start-up):
-    the same numbers, bit for bit, on a noisy response of a 3^3 design."""
-    from statsmodels.regression.linear_model import OLS
-
-    coded = full_factorial(3, 3)
-    rng = np.random.default_rng(5)
-    y = 2.0 + coded @ [0.5, -1.0, 0.25] + 0.3 * coded[:, 0] * coded[:, 2] \
-        + 0.2 * coded[:, 1] ** 2 + rng.normal(0.0, 0.05, len(coded))
-    f = fit(coded, y, ["a", "b", "c"], model)
-    X = model_matrix(coded, model_terms(3, model))
-    ref = OLS(y, X).fit(method="qr")
-    for ours, theirs in ((f.coef, ref.params), (f.table["SE Coef"], ref.bse),
-                         (f.table["T"], ref.tvalues), (f.table["P"], ref.pvalues)):
-        np.testing.assert_array_equal(np.asarray(ours), np.asarray(theirs))

@@ -2,7 +2,7 @@
 
 Pure core (no rclpy): :mod:`.design` (designs and the coded factor space),
 :mod:`.responses` (scalar responses from the batched simulator),
-:mod:`.iso2631` (Wk weighting, VDV), :mod:`.regression` (OLS fits,
+:mod:`.iso2631` (Wk weighting, VDV), :mod:`.regression` (statsmodels fits,
 ANOVA), :mod:`.desirability` (Derringer-Suich), :mod:`.optimize`
 (surrogate and direct optimisers), :mod:`.study` (the whole procedure),
 :mod:`.paper` (the Table 4 worked example), :mod:`.pareto`, :mod:`.plots`,

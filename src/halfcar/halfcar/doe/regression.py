@@ -2,10 +2,7 @@
 
 Models: ``linear`` (intercept + main effects), ``interaction`` (+ all two-way
 interactions) and ``quadratic`` (+ pure squares: the full second-order
-model). Fitted by ordinary least squares, by QR as statsmodels' ``OLS.fit(method="qr")``
-does (the same operations, so the same bits: tests/test_doe_regression.py checks it against
-statsmodels; statsmodels itself is not imported, half a second of ``halfcar doe``'s start-up);
-the table holds
+model). Fitted by ordinary least squares with statsmodels; the table holds
 coded coefficients, standard errors, t and p-values; the summary R^2,
 adjusted R^2 and predicted R^2 (from PRESS, the leave-one-out residuals
 ``e_i / (1 - h_ii)``). The ANOVA uses adjusted (extra) sums of squares, as
@@ -22,6 +19,7 @@ from __future__ import annotations
 
 import functools
 import itertools
+import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -176,23 +174,6 @@ def _lack_of_fit(X_coded, y, sse, df_e) -> LackOfFit:
                      float(scipy.stats.f.sf(f, df_lof, df_pe)))
 
 
-def _ols_qr(X: np.ndarray, y: np.ndarray, q: np.ndarray, r: np.ndarray):
-    """Coefficients, standard errors, t and two-sided p of OLS by the QR ``X = q r`` (full
-    rank), computed as statsmodels' ``OLS(y, X).fit(method="qr")`` computes them."""
-    import scipy.stats
-
-    with np.errstate(divide="ignore", invalid="ignore"):
-        cov_unscaled = np.linalg.inv(np.dot(r.T, r))
-        coef = np.linalg.solve(r, np.dot(q.T, y))
-        wresid = y - np.dot(X, coef)
-        df_resid = float(X.shape[0] - X.shape[1])
-        scale = np.dot(wresid, wresid) / df_resid
-        bse = np.sqrt(np.diag(cov_unscaled * scale))
-        tval = coef / bse
-        pval = scipy.stats.t.sf(np.abs(tval), df_resid) * 2
-    return coef, bse, tval, pval
-
-
 def fit(coded: np.ndarray, y: np.ndarray, factor_names: Sequence[str],
         model: str = "quadratic", response: str = "y") -> Fit:
     """Fit ``model`` to responses ``y`` at coded settings ``coded`` ``(n, k)``."""
@@ -223,8 +204,13 @@ def fit(coded: np.ndarray, y: np.ndarray, factor_names: Sequence[str],
     # Deferred: heavy imports, only needed for a fit (the CLI's start-up stays light).
     import pandas as pd
     import scipy.stats
+    from statsmodels.regression.linear_model import OLS  # not statsmodels.api: 2x the import
 
-    coef, bse, tval, pval = _ols_qr(X, y, q, rr)
+    with warnings.catch_warnings(), np.errstate(divide="ignore", invalid="ignore"):
+        warnings.simplefilter("ignore")
+        res = OLS(y, X).fit(method="qr")
+        bse, tval, pval = res.bse, res.tvalues, res.pvalues
+    coef = np.asarray(res.params)
     resid = y - X @ coef
     sse = float(resid @ resid)
     sst = float(np.sum((y - y.mean()) ** 2))
