@@ -795,7 +795,7 @@ def _screen_candidates(b: _Base, setup: _Setup, effs) -> list:
         try:
             rss, at_step, nuis_step = screen_effect(
                 b.drives, b.fit, b.road, eff, return_nuisance=True, **setup.fit_kw())
-        except (FitError, ValueError) as exc:
+        except _CANDIDATE_FAILURES as exc:
             out.append((math.inf, eff, None, str(exc), None))
             continue
         k = len(_effect_names(eff, setup.parameters)) + len(b.fit.names) - len(setup.parameters)
@@ -831,7 +831,7 @@ def _refit_one(b: _Base, setup: _Setup, eff, at_step, nuis0, aligners, trapped_c
             starts += effect_grid(eff, LEAD_STARTS, geometric=False)
             at_step, tb_start = best_start(b.drives, b.fit, b.road, starts, **kw)
             coarse = False
-        except (FitError, ValueError):
+        except _CANDIDATE_FAILURES:
             at_step = eff
             starts = []
     res = fit_with_effect(b.drives, b.fit, b.road, at_step, coarse=coarse,
@@ -849,7 +849,7 @@ def _refit_one(b: _Base, setup: _Setup, eff, at_step, nuis0, aligners, trapped_c
                                   nuisance0=[{} for _ in b.drives], **kw)
             if alt.chi2 < res.chi2:
                 res = alt
-        except (FitError, ValueError):
+        except _CANDIDATE_FAILURES:
             pass
     if trapped_cutoff and not moves_bump:
         # the base model's low-pass sits far from a phone's usual cutoff, where it may
@@ -861,7 +861,7 @@ def _refit_one(b: _Base, setup: _Setup, eff, at_step, nuis0, aligners, trapped_c
             alt = fit_with_effect(b.drives, b.fit, b.road, at_step, nuisance0=alt0, **kw)
             if alt.chi2 < res.chi2:
                 res = alt
-        except (FitError, ValueError):
+        except _CANDIDATE_FAILURES:
             pass
     return res
 
@@ -911,7 +911,7 @@ def _refit_candidates(b: _Base, setup: _Setup, screened, *, refit: int, prune: b
         try:
             res = _refit_one(b, setup, eff, at_step, nuis0, aligners,
                              trapped_cutoff and eff.name not in aligners)
-        except (FitError, ValueError) as exc:
+        except _CANDIDATE_FAILURES as exc:
             ranked.append(Candidate(eff.name, {}, math.nan, 0, math.nan, dbic, {}, float("nan"),
                                     error=str(exc)))
             continue
@@ -1134,7 +1134,7 @@ def _probe_candidates(b: _Base, setup: _Setup, names=PROBES) -> list:
             t1 = time.process_time()
             rss, at_step = screen_effect(b.drives, b.fit, b.road, start,
                                          iterations=PROBE_SCREEN_STEPS, **kw)
-        except _PROBE_FAILURES as exc:  # a probe that diverges is no verdict's business
+        except _CANDIDATE_FAILURES as exc:  # a probe that diverges is no verdict's business
             setup.say(f"probe {name}: {exc}")
             continue
         k = len(_effect_names(eff, setup.parameters)) + len(b.fit.names) - len(setup.parameters)
@@ -1149,7 +1149,7 @@ def _probe_candidates(b: _Base, setup: _Setup, names=PROBES) -> list:
             res = fit_with_effect(b.drives, b.fit, b.road, at_step, coarse=False,
                                   max_evaluations=PROBE_EVALUATIONS, **kw)
             out.append(_candidate(b, eff, res))
-        except _PROBE_FAILURES as exc:
+        except _CANDIDATE_FAILURES as exc:
             setup.say(f"probe {eff.name}: refit failed ({exc})")
             continue
         setup.say(f"probe {eff.name}: refitted ({time.process_time() - t0:.1f} s CPU)")
@@ -1167,9 +1167,10 @@ def _probe_grid(eff, start_grid) -> list:
     return start_grid(eff, points=PROBE_GRID_POINTS)
 
 
-#: What a probe's fit may raise without failing the diagnosis (a stiff mount the force step
-#: does not resolve diverges: FloatingPointError).
-_PROBE_FAILURES = (FitError, ValueError, ArithmeticError, np.linalg.LinAlgError)
+#: What a candidate's fit (library effect, user's plug-in or generic probe) may raise without
+#: failing the diagnosis: one that diverges (a stiff mount the force step does not resolve:
+#: FloatingPointError) is that candidate's error, reported with it, not the drive's.
+_CANDIDATE_FAILURES = (FitError, ValueError, ArithmeticError, np.linalg.LinAlgError)
 
 
 def _library_equivalent(c: Candidate) -> bool:
@@ -1277,7 +1278,7 @@ def probe_beyond_library(diag: Diagnosis, probes=PROBES) -> Diagnosis:
     try:
         diag.residual_description = describe_residual(b.drives[0], res, b.road,
                                                        sc.windows[0] if sc.windows else None)
-    except _PROBE_FAILURES as exc:
+    except _CANDIDATE_FAILURES as exc:
         setup.say(f"residual description skipped: {exc}")
     diag.summary = summarize(diag)
     return diag
@@ -1404,7 +1405,7 @@ def _plug_in_start(drives, base, road, at_step, **kw):
     try:
         starts = [at_step, *start_grid(at_step)]
         return best_start(drives, base, road, starts, offsets=(), keep=len(starts), **kw)[0]
-    except (FitError, ValueError):
+    except _CANDIDATE_FAILURES:
         return at_step
 
 
