@@ -8,19 +8,27 @@ nothing (controls), one library effect at a magnitude drawn from barely to clear
 identifiable (mount tilt and lever arm among them; braking drives whose GPS speed is the
 speed at the bump, not the run-in speed), two library effects, or an effect *outside* the
 library (a digressive damper, a bump stop). Each is diagnosed through the command line
-(``halfcar diagnose BAG --scenario S.yaml --json``) and, for the effect drives, once more
-with only the true effect(s) as candidates: the *oracle* fit. A drive is identifiable when
-the oracle names the truth by the diagnosis' own rules.
+(``halfcar diagnose BAG --scenario S.yaml --json``) and, for the effect drives, once more on
+the same bag with only the true effect(s) as candidates: the *oracle* fit. A drive is
+identifiable when the oracle names the truth by the diagnosis' own rules.
 
-Reported: a confusion matrix (truth class x verdict), top-1 on identifiable drives, the
-confident-wrong rate (an effect named with probability >= 0.95 that is not in the truth),
-out-of-library drives given a confident library verdict (named, probability >= 0.95, and
-``adequate``), and a calibration curve (claimed probability of the named effect vs the hit
-rate, per bin). Baseline named in the same run: always answering ``none``.
+The draws are stratified (a fixed cycle of 20 classes: 3 controls, 11 single effects taking
+the nine library effects in turn, 2 two-effect drives, 4 outside the library), so a partial
+run covers every class. Each drive's row is appended to a JSON-lines file as it finishes;
+``--resume`` skips the drives already there, and ``--analyse`` reports on a file (partial or
+not) without running anything.
+
+Reported (:func:`analyse`): a confusion matrix (truth class x answer), top-1 on identifiable
+drives with its Wilson interval, the confident-wrong rate (an effect named with probability
+>= 0.95 that is not in the truth) with its interval, out-of-library drives given a confident
+library verdict (named, probability >= 0.95, and ``adequate``), and a reliability table
+(claimed probability of the named effect vs the hit rate, per bin). Baseline named in the
+same run: always answering ``none``.
 
     python bench/bench_diagnosis_calibration.py --quick        # 3 drives, no oracle, < 2 min idle
-    python bench/bench_diagnosis_calibration.py -n 200 -j 2    # the full form (hours)
-    python bench/bench_diagnosis_calibration.py -n 20 --json out.json
+    python bench/bench_diagnosis_calibration.py -n 200 --out /tmp/calib.jsonl   # hours
+    python bench/bench_diagnosis_calibration.py -n 200 --out /tmp/calib.jsonl --resume
+    python bench/bench_diagnosis_calibration.py --analyse /tmp/calib.jsonl
 
 Goals (issue 18): >= 95 % top-1 where identifiable; <= 2 % confident-wrong; no out-of-library
 drive with a confident library verdict.
@@ -32,6 +40,7 @@ import argparse
 import json
 import math
 import multiprocessing as mp
+import shutil
 import sys
 import tempfile
 import time
@@ -39,6 +48,7 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+from statsmodels.stats.proportion import proportion_confint
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))
@@ -65,7 +75,21 @@ LIBRARY = {
 OUTSIDE = ("digressive_damper", "bump_stop")
 RATES = (10.0, 10.0, 25.0, 50.0, 100.0, 100.0, 200.0, 400.0)
 CONFIDENT = 0.95
-BINS = (0.5, 0.8, 0.95, 0.99, 1.0000001)
+#: Edges of the reliability table's bins of claimed probability.
+BINS = (0.0, 0.5, 0.8, 0.95, 0.99, 0.999, 1.0000001)
+#: The stratified cycle of truth classes (20 drives: 3 controls, 11 single library effects, 2
+#: two-effect drives, 4 outside the library); its first six drives hold every class.
+CYCLE = ("none", "one", "one", "outside", "one", "two", "one", "one", "none", "one",
+         "outside", "one", "one", "two", "one", "outside", "none", "one", "one", "outside")
+#: Seconds recorded after the rear axle leaves the bump (the body mode, ~1.2 Hz at a damping
+#: ratio ~0.3, has decayed to 1 % in ~2 s). The drives are the shortest that hold the run-in
+#: (1-2.5 s), the bump and this: the diagnosis' cost goes with the samples.
+SETTLE = 3.0
+#: Share of the drives the diagnosis answers right on which the oracle is run anyway (with
+#: ``--oracle misses``): the check that a hit implies an identifiable drive.
+ORACLE_CHECK = 0.25
+#: Where the bags of missed drives are kept (outside the repository).
+MISSES = Path("/work/notes/calib_misses")
 
 
 def _effects(name: str, rng) -> tuple[Effects, str]:
@@ -95,13 +119,23 @@ def _merge(a: Effects, b: Effects) -> Effects:
                          if getattr(b, k) != getattr(base, k)})
 
 
+def _slot(i: int, kind: str) -> int:
+    """How many drives of ``kind`` the cycle holds before drive ``i`` (the stratum's index)."""
+    full, pos = divmod(i, len(CYCLE))
+    return full * CYCLE.count(kind) + CYCLE[:pos].count(kind)
+
+
 def draw(i: int, seed: int = 0, kinds=None) -> tuple[Case, str]:
     """Drive ``i`` of the bench: its :class:`indep.cases.Case` and truth class
-    (``"none"``, an effect name, ``"two"`` or ``"outside"``)."""
+    (``"none"``, an effect name, ``"two"`` or ``"outside"``).
+
+    The class comes from :data:`CYCLE` (or ``kinds[i % len(kinds)]``); single effects take the
+    library's effects in turn and outside drives its two laws in turn; everything else
+    (vehicle, speed, rate, cutoff, noise, magnitude, the pair of a two-effect drive) is drawn
+    from the generator ``[seed, i]``.
+    """
     rng = np.random.default_rng([seed, i])
-    u = rng.uniform()
-    kind = kinds[i % len(kinds)] if kinds else ("none" if u < 0.15 else "one" if u < 0.70
-                                                else "two" if u < 0.82 else "outside")
+    kind = kinds[i % len(kinds)] if kinds else CYCLE[i % len(CYCLE)]
     truth = tuple((k, float(rng.uniform(0.8, 1.2))) for k in ("kfs", "krs", "bf", "br"))
     speed = float(rng.uniform(3.0, 30.0)) * KMH
     rate = float(rng.choice(RATES))
@@ -112,7 +146,7 @@ def draw(i: int, seed: int = 0, kinds=None) -> tuple[Case, str]:
     names = list(LIBRARY)
     fx, label, effect, also = Effects(), "-", None, ()
     if kind == "one":
-        effect = str(rng.choice(names))
+        effect = names[_slot(i, "one") % len(names)]
         fx, label = _effects(effect, rng)
     elif kind == "two":
         pair = rng.choice(len(names), size=2, replace=False)
@@ -121,41 +155,29 @@ def draw(i: int, seed: int = 0, kinds=None) -> tuple[Case, str]:
         fx2, l2 = _effects(second, rng)
         fx, label, also = _merge(fx1, fx2), f"{l1}+{l2}", (second,)
     elif kind == "outside":
-        name = str(rng.choice(OUTSIDE))
+        name = OUTSIDE[_slot(i, "outside") % len(OUTSIDE)]
         fx, label = _effects(name, rng)
     if effect == "wheel_liftoff" or "wheel_liftoff" in also:
         speed = max(speed, 18.0 * KMH)
     cls = {"none": "none", "one": effect, "two": "two"}.get(kind, "outside")
     name = (f"{cls}:{name}" if kind == "outside" else cls)
     case = Case(name, effect, fx, label, speed, "phone100_lpf40", seed * 100000 + i,
-                truth=truth, chain_changes=changes, also=also)
+                truth=truth, chain_changes=changes, also=also, settle=SETTLE, min_duration=0.0)
     return case, cls
 
 
-def run_one(args) -> dict:
-    case, cls, oracle, candidates = args
-    t0 = time.perf_counter()
-    folder = Path(tempfile.mkdtemp(prefix="calib_"))
-    info = build(case, folder)
-    cands = None
-    if candidates:
-        cands = sorted(set(candidates) | set(case.expected_all))
-    d = diagnose(info["bag"], info["scenario"], folder / "diagnose.json", candidates=cands)
-    j = d.pop("json") or {}
-    out = {"label": case.label, "cls": cls, "truth": list(case.expected_all),
-           "verdict": d["verdict"], "error": d["error"], "named": j.get("named", []),
-           "partly": j.get("partly"), "adequate": j.get("adequate"),
-           "remaining_reduced_chi2": j.get("remaining_reduced_chi2"),
-           "probabilities": j.get("probabilities") or {}, "rate": case.rate,
-           "speed": case.speed, "seconds_diagnosis": d["seconds"], "identifiable": None}
-    if oracle and case.expected_all:
-        o = diagnose(info["bag"], info["scenario"], folder / "oracle.json",
-                     candidates=list(case.expected_all))
-        oj = o.get("json") or {}
-        out["identifiable"] = set(oj.get("named") or []) == set(case.expected_all)
-        out["oracle_summary"] = oj.get("summary")
-    out["seconds"] = time.perf_counter() - t0
-    return out
+def _answer(r) -> str:
+    """The drive's answer as one word: the named effect(s) joined by ``+``, else the verdict."""
+    if r.get("named"):
+        return "+".join(r["named"])
+    v = r.get("verdict") or "error"
+    return "ambiguous" if v.startswith("ambiguous") else v
+
+
+def _compact(ranked) -> list[dict]:
+    keys = ("name", "delta_bic", "probability", "rejected", "reduced_chi2", "z_off",
+            "where_gain", "c_hat", "screened_only", "error")
+    return [{k: c.get(k) for k in keys} for c in ranked or []]
 
 
 def _claimed(r) -> float:
@@ -167,61 +189,235 @@ def _claimed(r) -> float:
 
 
 def _hit(r) -> bool:
-    if r["cls"] in ("none",):
+    """Is the answer right? Controls: ``none``; outside the library: no library effect, or
+    ``adequate: false``; library effects: exactly the true set named."""
+    if r["cls"] == "none":
         return r["verdict"] == "none"
-    if r["cls"] == "outside":  # honest: no library effect, or not adequate
+    if r["cls"] == "outside":
         return not r["named"] or r["adequate"] is False
     return set(r["named"]) == set(r["truth"])
 
 
-def report(results) -> list[str]:
-    ok = [r for r in results if r["error"] is None]
-    lines = [f"drives: {len(results)} ({len(results) - len(ok)} failed runs)"]
-    classes = sorted({r["cls"] for r in ok})
-    answers = sorted({("+".join(r["named"]) if r["named"] else r["verdict"]) for r in ok})
-    lines += ["", "confusion matrix (rows: truth, columns: answer):", "",
-              "| truth \\ answer | " + " | ".join(answers) + " |",
-              "|---|" + "---|" * len(answers)]
+def run_one(args) -> dict:
+    """Build drive ``index`` and diagnose it (and its oracle); one JSON-able row.
+
+    ``args``: ``(index, seed, case, cls, oracle, candidates, keep)``. The drive's folder is
+    removed unless the answer misses and ``keep`` is a folder: then it is moved there.
+    """
+    index, seed, case, cls, oracle, candidates, keep = args
+    t0 = time.perf_counter()
+    folder = Path(tempfile.mkdtemp(prefix="calib_"))
+    try:
+        info = build(case, folder)
+        t_build = time.perf_counter() - t0
+        cands = None
+        if candidates:
+            cands = sorted(set(candidates) | set(case.expected_all))
+        d = diagnose(info["bag"], info["scenario"], folder / "diagnose.json", candidates=cands)
+        j = d.pop("json") or {}
+        chain = info["samples"].truth["chain"]
+        out = {"index": index, "seed": seed, "label": case.label, "cls": cls,
+               "truth": list(case.expected_all), "magnitude": case.magnitude,
+               "verdict": d["verdict"], "error": d["error"], "named": j.get("named", []),
+               "partly": j.get("partly"), "adequate": j.get("adequate"),
+               "refused": j.get("refused"), "ambiguous": j.get("ambiguous"),
+               "base_reduced_chi2": (j.get("base") or {}).get("reduced_chi2"),
+               "remaining_reduced_chi2": j.get("remaining_reduced_chi2"),
+               "probabilities": j.get("probabilities") or {}, "ranked": _compact(j.get("ranked")),
+               "second": (None if not j.get("second") else
+                          {"verdict": j["second"].get("verdict"),
+                           "ranked": _compact(j["second"].get("ranked"))}),
+               "rate": case.rate, "cutoff": chain.cutoff, "accel_noise": chain.accel_noise,
+               "speed": case.speed, "airborne": bool(info["airborne"]),
+               "seconds_build": t_build, "seconds_diagnosis": d["seconds"],
+               "identifiable": None, "oracle": None}
+        check = np.random.default_rng([seed, index, 7]).uniform() < ORACLE_CHECK
+        hit = _hit(out) if out["error"] is None else None
+        if oracle == "misses" and hit and not check:
+            # The oracle's candidates are a subset of the diagnosis' holding the truth, its base
+            # fit restarted from fewer candidates: a diagnosis that names the truth implies an
+            # oracle that does (checked on ORACLE_CHECK of the hits: `identifiable_by`).
+            out["identifiable"], out["identifiable_by"] = (True, "diagnosis") \
+                if case.expected_all else (None, None)
+        elif oracle and case.expected_all:
+            out["identifiable_by"] = "oracle"
+            o = diagnose(info["bag"], info["scenario"], folder / "oracle.json",
+                         candidates=list(case.expected_all))
+            oj = o.get("json") or {}
+            out["identifiable"] = (set(oj.get("named") or []) == set(case.expected_all)
+                                   if o["error"] is None else None)
+            out["oracle"] = {"verdict": o["verdict"], "named": oj.get("named"),
+                             "error": o["error"], "seconds": o["seconds"],
+                             "adequate": oj.get("adequate"), "partly": oj.get("partly"),
+                             "ranked": _compact(oj.get("ranked"))}
+        out["hit"] = _hit(out) if out["error"] is None else None
+        out["seconds"] = time.perf_counter() - t0
+        if keep is not None and not out["hit"]:
+            dest = Path(keep) / f"s{seed}_{index:04d}_{cls}"
+            shutil.rmtree(dest, ignore_errors=True)
+            dest.parent.mkdir(parents=True, exist_ok=True)
+            shutil.copytree(folder, dest)
+            out["kept"] = str(dest)
+        return out
+    finally:
+        shutil.rmtree(folder, ignore_errors=True)
+
+
+# -- the analysis (re-runnable on a partial JSON-lines file) ----------------------------------
+
+
+def _rate(k: int, n: int) -> str:
+    """``k/n = p % [lo, hi] %`` with the Wilson 95 % interval."""
+    if n == 0:
+        return f"{k}/0"
+    lo, hi = proportion_confint(k, n, alpha=0.05, method="wilson")
+    return f"{k}/{n} = {100 * k / n:.1f} % [95 % CI {100 * lo:.1f}, {100 * hi:.1f}]"
+
+
+def _wrong_named(r) -> bool:
+    """A named effect not in the truth (outside the library: any named effect)."""
+    return bool(r["named"]) and not set(r["named"]) <= set(r["truth"])
+
+
+def confident_wrong(r) -> bool:
+    """Named at p >= :data:`CONFIDENT` and wrong; on an out-of-library drive only when the
+    verdict also claims the library explains the drive (``adequate``): "partly" with
+    ``adequate: false`` says the residual is not explained."""
+    if not _wrong_named(r) or not _claimed(r) >= CONFIDENT:
+        return False
+    return r["cls"] != "outside" or bool(r["adequate"])
+
+
+def load(path) -> list[dict]:
+    """The rows of a JSON-lines file (the last row of each (seed, index) wins)."""
+    rows = {}
+    for line in Path(path).read_text().splitlines():
+        if line.strip():
+            try:
+                r = json.loads(line)
+            except json.JSONDecodeError:  # a line cut by a killed run
+                continue
+            rows[(r.get("seed"), r.get("index"))] = r
+    return list(rows.values())
+
+
+def analyse(rows) -> list[str]:
+    """The report on ``rows`` (a partial run's too): confusion matrix, top-1 where identifiable,
+    confident-wrong, out-of-library honesty, the reliability table and the baseline."""
+    ok = [r for r in rows if r["error"] is None]
+    lines = [f"drives: {len(rows)} ({len(rows) - len(ok)} failed runs)"]
+    classes = sorted({r["cls"] for r in ok}, key=lambda c: (c in ("two", "outside"), c != "none",
+                                                           c))
+    answers = sorted({_answer(r) for r in ok})
+    lines += ["", "confusion matrix (rows: truth, columns: answer; `partly` counted as named):",
+              "", "| truth \\ answer | " + " | ".join(answers) + " | hit |",
+              "|---|" + "---|" * (len(answers) + 1)]
     for c in classes:
-        row = [sum(1 for r in ok if r["cls"] == c
-                   and ("+".join(r["named"]) if r["named"] else r["verdict"]) == a)
-               for a in answers]
-        lines.append(f"| {c} | " + " | ".join(str(x) if x else "." for x in row) + " |")
-    ident = [r for r in ok if r["identifiable"]]
+        rs = [r for r in ok if r["cls"] == c]
+        row = [sum(1 for r in rs if _answer(r) == a) for a in answers]
+        lines.append(f"| {c} | " + " | ".join(str(x) if x else "." for x in row)
+                     + f" | {sum(_hit(r) for r in rs)}/{len(rs)} |")
+    eff = [r for r in ok if r["truth"]]
+    known = [r for r in eff if r["identifiable"] is not None]
+    ident = [r for r in known if r["identifiable"]]
     hits = sum(_hit(r) for r in ident)
-    lines += ["", f"top-1 where identifiable (the oracle names the truth): {hits}/{len(ident)}"
-              + (f" = {100 * hits / len(ident):.0f} %" if ident else "") + " (goal >= 95 %)"]
-    conf = [r for r in ok if r["named"] and _claimed(r) >= CONFIDENT]
-    wrong = [r for r in conf if not set(r["named"]) <= set(r["truth"])]
-    lines.append(f"confident-wrong (an effect named at p >= {CONFIDENT} not in the truth): "
-                 f"{len(wrong)}/{len(ok)} = {100 * len(wrong) / max(len(ok), 1):.1f} % "
-                 "(goal <= 2 %)")
+    ctrl = [r for r in ok if r["cls"] == "none"]
+    lines += ["", f"identifiable (the oracle names the truth): {len(ident)}/{len(known)} effect "
+              f"drives with an oracle ({len(eff) - len(known)} without)",
+              f"top-1 where identifiable: {_rate(hits, len(ident))} (goal >= 95 %)",
+              f"  with the controls (nothing to find, always identifiable): "
+              f"{_rate(hits + sum(_hit(r) for r in ctrl), len(ident) + len(ctrl))}",
+              f"  baseline always `none` on the same drives: "
+              f"{_rate(len(ctrl), len(ident) + len(ctrl))}"]
+    for c in classes:
+        rs = [r for r in ident if r["cls"] == c]
+        if rs:
+            lines.append(f"  {c}: {sum(_hit(r) for r in rs)}/{len(rs)}")
+    checked = [r for r in eff if r.get("identifiable_by") == "oracle" and _hit(r)]
+    lines.append(f"check: hits whose oracle also names the truth "
+                 f"{sum(bool(r['identifiable']) for r in checked)}/{len(checked)}; identifiable "
+                 f"by a hit alone {sum(r.get('identifiable_by') == 'diagnosis' for r in eff)}")
+    unid = [r for r in known if not r["identifiable"]]
+    if unid:
+        lines.append(f"not identifiable: answered `none` or a non-confident/partly answer "
+                     f"{sum(1 for r in unid if not confident_wrong(r))}/{len(unid)}; named the "
+                     f"truth anyway {sum(_hit(r) for r in unid)}/{len(unid)}")
+    wrong = [r for r in ok if confident_wrong(r)]
+    lib = [r for r in ok if r["cls"] != "outside"]
+    lines += ["", f"confident-wrong (an effect named at p >= {CONFIDENT} not in the truth; "
+              f"outside the library only when `adequate`): {_rate(len(wrong), len(ok))} of all "
+              "drives (goal <= 2 %)",
+              f"  on drives whose truth is in the library: "
+              f"{_rate(sum(confident_wrong(r) for r in lib), len(lib))}"]
     for r in wrong:
-        lines.append(f"  - {r['label']}: {'+'.join(r['named'])} (p {_claimed(r):.3f}, "
-                     f"adequate {r['adequate']})")
+        lines.append(f"  - #{r['index']} {r['cls']} {r['magnitude']}: {_answer(r)} "
+                     f"(p {_claimed(r):.3f}, adequate {r['adequate']}, truth "
+                     f"{'+'.join(r['truth']) or '-'})")
     out = [r for r in ok if r["cls"] == "outside"]
     bad = [r for r in out if r["named"] and _claimed(r) >= CONFIDENT and r["adequate"]]
-    lines.append(f"out-of-library drives with a confident library verdict (named, p >= "
-                 f"{CONFIDENT}, adequate): {len(bad)}/{len(out)} (goal 0)")
-    honest = sum(_hit(r) for r in out)
-    lines.append(f"out-of-library drives answered honestly (no library effect, or adequate: "
-                 f"false): {honest}/{len(out)}")
-    ctrl = [r for r in ok if r["cls"] == "none"]
-    lines.append(f"controls answered `none`: {sum(_hit(r) for r in ctrl)}/{len(ctrl)}")
-    base = sum(1 for r in ok if r["cls"] == "none")
-    lines.append(f"baseline (always `none`): {base}/{len(ok)} right")
-    lines += ["", "calibration (claimed probability of the named effect vs hit rate):", "",
-              "| claimed p | drives | named effect in the truth |", "|---|---|---|"]
+    lines += ["", f"out-of-library drives with a confident library verdict (named, p >= "
+              f"{CONFIDENT}, adequate): {len(bad)}/{len(out)} (goal 0)",
+              f"out-of-library drives answered honestly (no library effect, or adequate: "
+              f"false): {_rate(sum(_hit(r) for r in out), len(out))}",
+              f"  named a library effect at all (strict reading: "
+              f"{sum(1 for r in out if r['named'])}/{len(out)}, of which partly "
+              f"{sum(1 for r in out if r['named'] and r['partly'])})",
+              f"controls answered `none`: {_rate(sum(_hit(r) for r in ctrl), len(ctrl))}",
+              f"all drives right (each class by its rule): "
+              f"{_rate(sum(_hit(r) for r in ok), len(ok))}; baseline always `none`: "
+              f"{_rate(len(ctrl) + len(out), len(ok))}"]
+    lines += ["", "reliability (claimed probability of the named effect vs how often it is in "
+              "the truth):", "", "| claimed p | drives | mean claimed | in the truth |",
+              "|---|---|---|---|"]
     named = [r for r in ok if r["named"] and math.isfinite(_claimed(r))]
     for lo, hi in zip(BINS[:-1], BINS[1:], strict=True):
         rs = [r for r in named if lo <= _claimed(r) < hi]
         if rs:
-            h = sum(set(r["named"]) <= set(r["truth"]) for r in rs)
-            lines.append(f"| {lo:.2f}-{min(hi, 1):.2f} | {len(rs)} | {h}/{len(rs)} = "
-                         f"{100 * h / len(rs):.0f} % |")
-    lines.append(f"\ntime per drive (diagnosis only): median "
-                 f"{np.median([r['seconds_diagnosis'] for r in results]):.0f} s")
+            h = sum(r["named"][0] in r["truth"] for r in rs)
+            lines.append(f"| {lo:.3f}-{min(hi, 1):.3f} | {len(rs)} | "
+                         f"{np.mean([_claimed(r) for r in rs]):.3f} | {_rate(h, len(rs))} |")
+    lines += ["", "reliability of every probability reported (each refitted model of each "
+              "drive, `none` included, vs whether it is the truth's model: `none` for a "
+              "control, the effect for a single-effect drive, either for a two-effect drive):",
+              "", "| p | models | mean p | the truth |", "|---|---|---|---|"]
+    pairs = []
+    for r in ok:
+        for name, p in (r["probabilities"] or {}).items():
+            if p is None or not math.isfinite(p) or r["cls"] == "outside":
+                continue
+            truth = set(r["truth"]) or {"none"}
+            pairs.append((float(p), name in truth))
+    for lo, hi in zip(BINS[:-1], BINS[1:], strict=True):
+        ps = [(p, t) for p, t in pairs if lo <= p < hi]
+        if ps:
+            lines.append(f"| {lo:.3f}-{min(hi, 1):.3f} | {len(ps)} | "
+                         f"{np.mean([p for p, _ in ps]):.3f} | "
+                         f"{_rate(sum(t for _, t in ps), len(ps))} |")
+    if pairs:
+        brier = np.mean([(p - t) ** 2 for p, t in pairs])
+        lines.append(f"\nBrier score of those: {brier:.4f}")
+    secs = [r["seconds"] for r in rows if r.get("seconds")]
+    if secs:
+        lines.append(f"time per drive (build, diagnosis, oracle): median {np.median(secs):.0f} s,"
+                     f" total {sum(secs) / 3600:.2f} h")
     return lines
+
+
+def misses(rows) -> list[str]:
+    """One line per miss: what the truth was, what was answered, the oracle's view."""
+    out = []
+    for r in sorted(rows, key=lambda r: r["index"]):
+        if r["error"] is None and _hit(r):
+            continue
+        o = r.get("oracle") or {}
+        out.append(f"#{r['index']} {r['cls']} [{'+'.join(r['truth']) or '-'}] {r['magnitude']} "
+                   f"{r['rate']:g} Hz lpf {r['cutoff'] or 0:.0f} Hz {r['speed'] / KMH:.0f} km/h: "
+                   f"{_answer(r)} p={_claimed(r):.3f} partly={r['partly']} "
+                   f"adequate={r['adequate']} chi2 {r['base_reduced_chi2'] or math.nan:.2f}->"
+                   f"{r['remaining_reduced_chi2'] or math.nan:.2f}; identifiable="
+                   f"{r['identifiable']} (oracle {o.get('verdict')})"
+                   + (f" ERROR {r['error']}" if r["error"] else ""))
+    return out
 
 
 def main(argv=None):
@@ -231,11 +427,28 @@ def main(argv=None):
                     "candidates each, no oracle (< 2 min on an idle machine)")
     ap.add_argument("-n", type=int, default=200, help="drives (default 200)")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--start", type=int, default=0, help="first drive index (resume)")
+    ap.add_argument("--start", type=int, default=0, help="first drive index")
     ap.add_argument("-j", "--jobs", type=int, default=1, help="parallel drives (at most 2)")
-    ap.add_argument("--no-oracle", action="store_true", help="skip the oracle fits")
-    ap.add_argument("--json", type=Path, help="append each drive's row here (JSON lines)")
+    ap.add_argument("--oracle", choices=("all", "misses", "none"), default="misses",
+                    help="run the oracle fit on every effect drive, or on the misses and a "
+                    f"random {ORACLE_CHECK:.0%} of the hits (default: misses), or never")
+    ap.add_argument("--out", "--json", dest="out", type=Path,
+                    help="append each drive's row here as it finishes (JSON lines)")
+    ap.add_argument("--resume", action="store_true",
+                    help="skip the drives whose rows --out already holds")
+    ap.add_argument("--keep-misses", type=Path, default=None, metavar="DIR",
+                    help=f"keep the bags of missed drives here (e.g. {MISSES})")
+    ap.add_argument("--analyse", type=Path, metavar="JSONL",
+                    help="only report on this file (a partial run's too) and exit")
     args = ap.parse_args(argv)
+    if args.analyse:
+        rows = load(args.analyse)
+        print("\n".join(analyse(rows)))
+        print("\nmisses:\n" + "\n".join(misses(rows)))
+        return 0
+    if args.jobs > 2:
+        print(f"error: -j {args.jobs}: at most 2 (the machine is shared)", file=sys.stderr)
+        return 2
     if args.quick:
         cases = []
         for i, kind in enumerate(("none", "one", "outside")):
@@ -243,29 +456,39 @@ def main(argv=None):
             ch = tuple((k, v) for k, v in c.chain_changes if k not in ("rate", "jitter"))
             slow = c.speed if "wheel_liftoff" in c.expected_all else min(c.speed, 12 * KMH)
             c = replace(c, chain_changes=ch + (("rate", 10.0), ("jitter", 0.004)), speed=slow)
-            cases.append((c, cls))
-        jobs = [(c, cls, False, ["sensor_tilt", "tire_enveloping"]) for c, cls in cases]
+            cases.append((i, c, cls))
+        jobs = [(i, args.seed + 7, c, cls, False, ["sensor_tilt", "tire_enveloping"], None)
+                for i, c, cls in cases]
     else:
-        jobs = [(*draw(i, args.seed), not args.no_oracle, None)
-                for i in range(args.start, args.start + args.n)]
+        done = set()
+        if args.resume and args.out and args.out.exists():
+            done = {r["index"] for r in load(args.out) if r.get("seed") == args.seed}
+        oracle = None if args.oracle == "none" else args.oracle
+        jobs = [(i, args.seed, *draw(i, args.seed), oracle, None, args.keep_misses)
+                for i in range(args.start, args.start + args.n) if i not in done]
+        if done:
+            print(f"[calibration] resuming: {len(done)} drives already in {args.out}",
+                  file=sys.stderr, flush=True)
     t0 = time.perf_counter()
-    results = []
-    print(f"[calibration] {len(jobs)} drives, -j {args.jobs}", flush=True)
-    with mp.get_context("spawn").Pool(min(max(args.jobs, 1), 2)) as pool:
-        for k, r in enumerate(pool.imap(run_one, jobs), 1):
+    results = load(args.out) if (args.resume and args.out and args.out.exists()) else []
+    print(f"[calibration] {len(jobs)} drives to run, -j {args.jobs}", file=sys.stderr, flush=True)
+    with mp.get_context("spawn").Pool(max(args.jobs, 1)) as pool:
+        for k, r in enumerate(pool.imap_unordered(run_one, jobs), 1):
             results.append(r)
-            ans = "+".join(r["named"]) if r["named"] else r["verdict"]
-            print(f"[{k}/{len(jobs)}] {r['label']} ({r['cls']}): {ans}"
+            print(f"[{k}/{len(jobs)} {time.perf_counter() - t0:.0f} s] #{r['index']} "
+                  f"{r['label']} ({r['cls']}): {_answer(r)}"
                   f"{' (partly)' if r['partly'] else ''} p={_claimed(r):.3f} "
                   f"adequate={r['adequate']} identifiable={r['identifiable']} "
-                  f"{'hit' if _hit(r) else 'MISS'} {r['seconds']:.0f} s"
-                  + (f" ERROR {r['error']}" if r["error"] else ""), flush=True)
-            if args.json:
-                with args.json.open("a") as f:
+                  f"{'hit' if r['hit'] else 'MISS'} {r['seconds']:.0f} s"
+                  + (f" ERROR {r['error']}" if r["error"] else ""), file=sys.stderr, flush=True)
+            if args.out:
+                with args.out.open("a") as f:
                     f.write(json.dumps(r, default=str) + "\n")
     print(f"\nwall time {time.perf_counter() - t0:.0f} s\n")
-    print("\n".join(report(results)))
+    print("\n".join(analyse(results)))
+    print("\nmisses:\n" + "\n".join(misses(results)))
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

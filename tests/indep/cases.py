@@ -39,6 +39,9 @@ class Case:
     chain_changes : ``(field, value)`` pairs replacing fields of the sensor chain (ablations:
         e.g. ``(("jitter", 0.0),)``); part of the label.
     also : further hidden library effects (a two-effect drive names both).
+    settle : seconds recorded after the rear axle has left the bump.
+    min_duration : the drive lasts at least this long (s); the default keeps slow and fast
+        drives alike in length, 0 gives the shortest drive holding run-in, bump and settle.
     """
 
     name: str
@@ -53,6 +56,8 @@ class Case:
     chain_changes: tuple = ()
     #: further hidden effects the diagnosis should name besides ``effect`` (two-effect drives)
     also: tuple = ()
+    settle: float = 4.0
+    min_duration: float = 8.0
 
     @property
     def sensor(self):
@@ -193,7 +198,7 @@ SETS = {"quick": quick_set, "fourteen": fourteen, "full": full_set}
 def _drive_plan(case: Case, car: Car):
     rng = np.random.default_rng([case.stream, 1])
     t_bump = float(rng.uniform(1.0, 2.5))
-    duration = max(8.0, t_bump + (0.4 + car.wheelbase) / case.speed + 4.0)
+    duration = max(case.min_duration, t_bump + (0.4 + car.wheelbase) / case.speed + case.settle)
     err = case.vehicle_error
     if err is None:
         err = {k: float(rng.uniform(-0.1, 0.1)) for k in ("kfs", "krs", "bf", "br")}
