@@ -366,16 +366,25 @@ def analyse(rows) -> list[str]:
               f"all drives right (each class by its rule): "
               f"{_rate(sum(_hit(r) for r in ok), len(ok))}; baseline always `none`: "
               f"{_rate(len(ctrl) + len(out), len(ok))}"]
-    lines += ["", "reliability (claimed probability of the named effect vs how often it is in "
-              "the truth):", "", "| claimed p | drives | mean claimed | in the truth |",
-              "|---|---|---|---|"]
     named = [r for r in ok if r["named"] and math.isfinite(_claimed(r))]
-    for lo, hi in zip(BINS[:-1], BINS[1:], strict=True):
-        rs = [r for r in named if lo <= _claimed(r) < hi]
-        if rs:
-            h = sum(r["named"][0] in r["truth"] for r in rs)
-            lines.append(f"| {lo:.3f}-{min(hi, 1):.3f} | {len(rs)} | "
-                         f"{np.mean([_claimed(r) for r in rs]):.3f} | {_rate(h, len(rs))} |")
+    for title, rs_all in (("drives whose truth is in the library", [r for r in named
+                                                                  if r["cls"] != "outside"]),
+                          ("out-of-library drives (a library effect is never the truth)",
+                           [r for r in named if r["cls"] == "outside"])):
+        if not rs_all:
+            continue
+        lines += ["", f"reliability on {title}: claimed probability of the (first) named effect "
+                  "vs how often it is in the truth", "",
+                  "| claimed p | drives | mean claimed | in the truth |", "|---|---|---|---|"]
+        for lo, hi in zip(BINS[:-1], BINS[1:], strict=True):
+            rs = [r for r in rs_all if lo <= _claimed(r) < hi]
+            if rs:
+                h = sum(r["named"][0] in r["truth"] for r in rs)
+                lines.append(f"| {lo:.3f}-{min(hi, 1):.3f} | {len(rs)} | "
+                             f"{np.mean([_claimed(r) for r in rs]):.4f} | {_rate(h, len(rs))} |")
+        expect = sum(_claimed(r) for r in rs_all)
+        lines.append(f"\nclaims sum to {expect:.1f} expected hits; observed "
+                     f"{sum(r['named'][0] in r['truth'] for r in rs_all)} of {len(rs_all)}")
     lines += ["", "reliability of every probability reported (each refitted model of each "
               "drive, `none` included, vs whether it is the truth's model: `none` for a "
               "control, the effect for a single-effect drive, either for a two-effect drive):",
