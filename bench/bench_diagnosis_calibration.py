@@ -279,6 +279,16 @@ def _wrong_named(r) -> bool:
     return bool(r["named"]) and not set(r["named"]) <= set(r["truth"])
 
 
+def _evident(r) -> bool:
+    """The oracle's fit of every true effect beats the base by the criterion (dBIC < -10) with
+    its parameters > 2 SE from off: evidence the diagnosis' other gates may still refuse."""
+    o = r.get("oracle") or {}
+    got = {c["name"]: c for c in o.get("ranked") or []}
+    return bool(r["truth"]) and all(
+        t in got and (got[t].get("delta_bic") or 0) < -10 and (got[t].get("z_off") or 0) > 2
+        for t in r["truth"])
+
+
 def confident_wrong(r) -> bool:
     """Named at p >= :data:`CONFIDENT` and wrong; on an out-of-library drive only when the
     verdict also claims the library explains the drive (``adequate``): "partly" with
@@ -337,6 +347,10 @@ def analyse(rows) -> list[str]:
     lines.append(f"check: hits whose oracle also names the truth "
                  f"{sum(bool(r['identifiable']) for r in checked)}/{len(checked)}; identifiable "
                  f"by a hit alone {sum(r.get('identifiable_by') == 'diagnosis' for r in eff)}")
+    strong = [r for r in known if r["identifiable"] or _evident(r)]
+    lines.append(f"top-1 where the oracle's fit of the truth has the evidence (dBIC < -10 and "
+                 f"z_off > 2 for every true effect, whatever the where-gate says): "
+                 f"{_rate(sum(_hit(r) for r in strong), len(strong))}")
     unid = [r for r in known if not r["identifiable"]]
     if unid:
         lines.append(f"not identifiable: answered `none` or a non-confident/partly answer "
