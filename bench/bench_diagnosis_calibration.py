@@ -426,6 +426,58 @@ def analyse(rows) -> list[str]:
     return lines
 
 
+def tempered(r, temperature: float) -> float:
+    """The named effect's probability recomputed from the drive's dBICs with a temperature:
+    ``exp(-dBIC / (2 T))`` normalised over ``none`` and the refitted candidates (T = 1: the
+    diagnosis' own BIC weights)."""
+    if not r["named"]:
+        return math.nan
+    d = {"none": 0.0, **{c["name"]: c["delta_bic"] for c in r["ranked"]
+                         if not c.get("screened_only") and c.get("delta_bic") is not None
+                         and math.isfinite(c["delta_bic"])}}
+    if r["named"][0] not in d:
+        return math.nan
+    lo = min(d.values())
+    w = {k: math.exp(-(v - lo) / (2.0 * temperature)) for k, v in d.items()}
+    return w[r["named"][0]] / sum(w.values())
+
+
+def _loss(rs, temperature: float) -> tuple[float, float]:
+    """Mean log loss and Brier score of the tempered claims on ``rs`` (hit: the named effect is
+    in the truth)."""
+    ps = np.array([tempered(r, temperature) for r in rs])
+    ys = np.array([r["named"][0] in r["truth"] for r in rs], dtype=float)
+    ok = np.isfinite(ps)
+    ps, ys = np.clip(ps[ok], 1e-12, 1 - 1e-12), ys[ok]
+    return (float(-np.mean(ys * np.log(ps) + (1 - ys) * np.log(1 - ps))),
+            float(np.mean((ps - ys) ** 2)))
+
+
+def calibration_split(rows) -> list[str]:
+    """Fit a temperature on the dBICs of the even drives, evaluate it on the odd ones (never on
+    the drives it was fitted on): the claims of named effects on drives whose truth is in the
+    library (out of the library ``adequate`` speaks, not the probability)."""
+    named = [r for r in rows if r["error"] is None and r["named"] and r["cls"] != "outside"
+             and math.isfinite(tempered(r, 1.0))]
+    fit = [r for r in named if r["index"] % 2 == 0]
+    test = [r for r in named if r["index"] % 2 == 1]
+    if not fit or not test:
+        return ["calibration split: too few named drives"]
+    grid = np.geomspace(0.25, 100.0, 81)
+    best = float(grid[int(np.argmin([_loss(fit, t)[0] for t in grid]))])
+    (l1, b1), (lt, bt) = _loss(test, 1.0), _loss(test, best)
+    lines = [f"temperature fitted on the {len(fit)} even drives' claims: T = {best:.2g}; on the "
+             f"{len(test)} odd drives log loss {l1:.3f} -> {lt:.3f}, Brier {b1:.4f} -> {bt:.4f}",
+             "", "| tempered p (odd drives) | drives | mean | in the truth |", "|---|---|---|---|"]
+    for lo, hi in zip(BINS[:-1], BINS[1:], strict=True):
+        rs = [r for r in test if lo <= tempered(r, best) < hi]
+        if rs:
+            h = sum(r["named"][0] in r["truth"] for r in rs)
+            lines.append(f"| {lo:.3f}-{min(hi, 1):.3f} | {len(rs)} | "
+                         f"{np.mean([tempered(r, best) for r in rs]):.4f} | {_rate(h, len(rs))} |")
+    return lines
+
+
 def misses(rows) -> list[str]:
     """One line per miss: what the truth was, what was answered, the oracle's view."""
     out = []
@@ -467,6 +519,7 @@ def main(argv=None):
     if args.analyse:
         rows = load(args.analyse)
         print("\n".join(analyse(rows)))
+        print("\n" + "\n".join(calibration_split(rows)))
         print("\nmisses:\n" + "\n".join(misses(rows)))
         return 0
     if args.jobs > 2:
