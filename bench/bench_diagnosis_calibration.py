@@ -40,6 +40,7 @@ import argparse
 import json
 import math
 import multiprocessing as mp
+import re
 import shutil
 import sys
 import tempfile
@@ -88,6 +89,9 @@ SETTLE = 3.0
 #: Share of the drives the diagnosis answers right on which the oracle is run anyway (with
 #: ``--oracle misses``): the check that a hit implies an identifiable drive.
 ORACLE_CHECK = 0.25
+#: The generator's wheelbase and bump width (m): a braked car must clear the bump with both
+#: axles (and this margin) before it stops, or the drive is not one the scenario describes.
+WHEELBASE, BUMP_WIDTH, CLEAR_MARGIN = 2.847, 0.40, 1.0
 #: Where the bags of missed drives are kept (outside the repository).
 MISSES = Path("/work/notes/calib_misses")
 
@@ -117,6 +121,19 @@ def _merge(a: Effects, b: Effects) -> Effects:
     base = Effects()
     return replace(a, **{k: getattr(b, k) for k in b.__dataclass_fields__
                          if getattr(b, k) != getattr(base, k)})
+
+
+def _max_decel(speed: float) -> float:
+    """The deceleration (m/s^2) at which a car at ``speed`` at the bump stops just as its rear
+    axle is :data:`CLEAR_MARGIN` past it."""
+    return speed * speed / (2.0 * (WHEELBASE + BUMP_WIDTH + CLEAR_MARGIN))
+
+
+def stops_on_bump(r) -> bool:
+    """Does the drive's braked car stop before both axles are past the bump? (Rows of a run
+    drawn before :func:`draw` capped the deceleration.)"""
+    m = re.search(r"decel=([0-9.eE+-]+)", r.get("magnitude") or "")
+    return bool(m) and float(m.group(1)) > _max_decel(r["speed"]) * 1.0001
 
 
 def _slot(i: int, kind: str) -> int:
@@ -159,6 +176,11 @@ def draw(i: int, seed: int = 0, kinds=None) -> tuple[Case, str]:
         fx, label = _effects(name, rng)
     if effect == "wheel_liftoff" or "wheel_liftoff" in also:
         speed = max(speed, 18.0 * KMH)
+    if fx.decel > _max_decel(speed):
+        # the car would stop before its rear axle leaves the bump (a bench bug of the first
+        # run, drives #29 and #62): brake at most as hard as lets it clear the bump
+        fx = replace(fx, decel=_max_decel(speed))
+        label = re.sub(r"decel=[^,+]+", f"decel={fx.decel:.3g}", label)
     cls = {"none": "none", "one": effect, "two": "two"}.get(kind, "outside")
     name = (f"{cls}:{name}" if kind == "outside" else cls)
     case = Case(name, effect, fx, label, speed, "phone100_lpf40", seed * 100000 + i,
@@ -314,8 +336,12 @@ def load(path) -> list[dict]:
 def analyse(rows) -> list[str]:
     """The report on ``rows`` (a partial run's too): confusion matrix, top-1 where identifiable,
     confident-wrong, out-of-library honesty, the reliability table and the baseline."""
+    bad_draw = [r for r in rows if stops_on_bump(r)]
+    rows = [r for r in rows if not stops_on_bump(r)]
     ok = [r for r in rows if r["error"] is None]
-    lines = [f"drives: {len(rows)} ({len(rows) - len(ok)} failed runs)"]
+    lines = [f"drives: {len(rows)} ({len(rows) - len(ok)} failed runs); left out: "
+             f"{len(bad_draw)} braked drives whose car stops before its rear axle leaves the "
+             f"bump ({', '.join('#' + str(r['index']) for r in bad_draw) or '-'})"]
     classes = sorted({r["cls"] for r in ok}, key=lambda c: (c in ("two", "outside"), c != "none",
                                                            c))
     answers = sorted({_answer(r) for r in ok})
@@ -458,6 +484,7 @@ def calibration_split(rows) -> list[str]:
     the drives it was fitted on): the claims of named effects on drives whose truth is in the
     library (out of the library ``adequate`` speaks, not the probability)."""
     named = [r for r in rows if r["error"] is None and r["named"] and r["cls"] != "outside"
+             and not stops_on_bump(r)
              and math.isfinite(tempered(r, 1.0))]
     fit = [r for r in named if r["index"] % 2 == 0]
     test = [r for r in named if r["index"] % 2 == 1]
