@@ -518,6 +518,7 @@ def misses(rows) -> list[str]:
                    f"adequate={r['adequate']} chi2 {r['base_reduced_chi2'] or math.nan:.2f}->"
                    f"{r['remaining_reduced_chi2'] or math.nan:.2f}; identifiable="
                    f"{r['identifiable']} (oracle {o.get('verdict')})"
+                   + (" [left out: the car stops on the bump]" if stops_on_bump(r) else "")
                    + (f" ERROR {r['error']}" if r["error"] else ""))
     return out
 
