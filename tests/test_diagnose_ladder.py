@@ -136,3 +136,25 @@ def test_a_base_fit_in_a_poor_optimum_does_not_change_the_verdict(monkeypatch):
     assert d.restarted_from is not None  # the base was refitted from a candidate's fit
     refitted = [c for c in d.ranked if c.result is not None]
     assert refitted and all(c.chi2 > d.base.chi2 - 2 * np.log(d.n) for c in refitted)
+
+
+def test_partly_is_never_adequate_even_under_a_loose_noise_limit():
+    # a short drive: the F limit of "consistent with noise" (2.4) above NEAR_NOISE
+    b = _base(6.0)
+    b = dg._Base(b.fit, [], ParabolicBump(), _score(6.0, white=True), 100, 2.4)
+    friction = _cand("coulomb_friction", -80, 1.9)
+    friction.score = _score(1.9, white=True)
+    d = dg._conclude(b, [friction], SETUP, 10.0)
+    assert d.effect == "coulomb_friction" and d.partly and d.adequate is False
+
+
+def test_a_candidate_the_gates_refuse_gets_no_probability():
+    # a refit that only escaped the base's minimum: a large dBIC, refused by the gates
+    refused = _cand("braking_pitch", -600, 1.0, rejected=["z_off"])
+    named = _cand("coulomb_friction", -40, 1.05)
+    d = dg._conclude(_base(5.0), [refused, named], SETUP, 10.0)
+    assert d.effect == "coulomb_friction"
+    assert math.isnan(d.probabilities.get("braking_pitch", math.nan))
+    assert math.isnan(refused.probability)
+    assert d.probabilities["coulomb_friction"] > 0.99
+    assert sum(d.probabilities.values()) == pytest.approx(1.0)

@@ -1435,10 +1435,13 @@ def _conclude(b: _Base, ranked, setup: _Setup, threshold: float) -> Diagnosis:
     noise_ok = bs.reduced_chi2 < b.limit
     passing = [c for c in ranked if c.result is not None and not c.rejected
                and c.delta_bic < -threshold]
-    probs = weights({"none": 0.0, **{c.name: c.delta_bic for c in ranked
-                                     if c.result is not None}})
+    # The weights are shared among the models the evidence allows: a candidate the gates
+    # refuse (its parameter at its off value, no gain where the residual was) is not weighed,
+    # else a refused refit that only escaped the base's minimum keeps p ~ 1 in the JSON.
+    weighed = [c for c in ranked if c.result is not None and not c.rejected]
+    probs = weights({"none": 0.0, **{c.name: c.delta_bic for c in weighed}})
     for c in ranked:
-        c.probability = probs.get(c.name, math.nan) if c.result is not None else math.nan
+        c.probability = probs.get(c.name, math.nan)
     diag = Diagnosis("none", b.fit, bs.fit_percent, bs.bic, setup.n, ranked, noise_ok,
                      bs.reduced_chi2, [], [], threshold)
     diag.limit = b.limit
@@ -1466,8 +1469,11 @@ def _conclude(b: _Base, ranked, setup: _Setup, threshold: float) -> Diagnosis:
     diag.remaining_where = (_cell_name(final.worst[0]) if final.worst[0] is not None
                             else None)
     diag.remaining_noise_ratio = math.sqrt(max(final.reduced_chi2, 0.0))
-    diag.adequate = bool(final.reduced_chi2 < b.limit and final.white)
     diag.partly = diag.effect is not None and final.reduced_chi2 >= NEAR_NOISE
+    # "partly" and "adequate" never both: on a short drive the F limit of "consistent with
+    # noise" can exceed NEAR_NOISE (2.4 at 150 samples), where an out-of-library damper
+    # imitated by dry friction would otherwise be named, partly, and adequate at once.
+    diag.adequate = bool(final.reduced_chi2 < b.limit and final.white and not diag.partly)
     diag.named = [diag.effect] if diag.effect is not None else []
     if (diag.effect is not None and _mean(final.fit_percent) < REFUSE_FIT_PERCENT
             and final.reduced_chi2 > REFUSE_REDUCED_CHI2):
