@@ -52,7 +52,9 @@ from halfcar.sim.sensor_chain import SensorChain
 from halfcar.vehicle.params import VehicleParams
 
 BASE_PARAMETERS = ("kfs", "krs", "bf", "br")
-DIAGNOSIS_NUISANCE = ("t_bump", "gyro_bias", "speed_scale", "accel_bias")
+#: ``accel_gain``: a phone's accelerometer scale error (1 % is common) leaves a systematic
+#: misfit at high rates or speeds that a suspension effect would otherwise absorb.
+DIAGNOSIS_NUISANCE = ("t_bump", "gyro_bias", "speed_scale", "accel_bias", "accel_gain")
 #: Added to the nuisance terms when the sensor chain is not stated: the IMU's low-pass
 #: cutoff, fitted in log space within :data:`halfcar.sim.sensor_chain.CUTOFF_BOUNDS` (counted in k).
 SENSOR_NUISANCE = ("sensor_cutoff",)

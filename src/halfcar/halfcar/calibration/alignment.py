@@ -416,9 +416,11 @@ def predict_channels(response: Response, drive_t, nuis: dict, channels, effects=
     out = {}
     for c in channels:
         if c == "accel_x":
-            out[c] = scale[0] * axis("accel", 0) + ab[0] + nuis.get("accel_bias_x", 0.0)
+            out[c] = (scale[0] * (1.0 + nuis.get("accel_gain_x", 0.0)) * axis("accel", 0)
+                      + ab[0] + nuis.get("accel_bias_x", 0.0))
         elif c == "accel_z":
-            out[c] = scale[2] * axis("accel", 2) + ab[2] + nuis.get("accel_bias_z", 0.0)
+            out[c] = (scale[2] * (1.0 + nuis.get("accel_gain_z", 0.0)) * axis("accel", 2)
+                      + ab[2] + nuis.get("accel_bias_z", 0.0))
         elif c == "gyro_y":
             out[c] = axis("gyro", 1) + gb[1] + nuis.get("gyro_bias_y", 0.0)
         elif c == "pitch":

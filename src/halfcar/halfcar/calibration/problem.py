@@ -42,6 +42,9 @@ from halfcar.vehicle.params import PARAM_NAMES, PARAM_UNITS, VehicleParams
 # speed-scale column with the exact solver; the solver is exact to ~1e-12, so 1e-5 is safe)
 _FD_STEP = 1e-5
 _UNITS = dict(PARAM_UNITS)
+#: Bound of the fitted accelerometer gain nuisance (``accel_gain``): +-5 % per axis, a few
+#: times a phone's scale error (the independent generator's is 1 %).
+ACCEL_GAIN_BOUND = 0.05
 
 
 # -- parameters -----------------------------------------------------------------------------
@@ -196,6 +199,16 @@ def build_specs(parameters, vehicle: VehicleParams, effects, n_drives, nuisance,
                 for ax in (a for a in axes if have[a]):
                     specs.append(ParamSpec(f"accel_bias_{ax}", "nuisance", 0.0, -3.0, 3.0,
                                            "lin", 0.05, d, "m/s^2"))
+            elif n == "accel_gain":
+                # an accelerometer's scale error (a phone's is ~1 % per axis): the measured
+                # specific force is model x (1 + gain) + bias, gravity included; bounded,
+                # for a larger error is a miscalibrated sensor, not a nuisance
+                if kind == "imu":
+                    for ax in ("x", "z"):
+                        if f"accel_{ax}" in chans:
+                            specs.append(ParamSpec(f"accel_gain_{ax}", "nuisance", 0.0,
+                                                   -ACCEL_GAIN_BOUND, ACCEL_GAIN_BOUND, "lin",
+                                                   0.005, d, "1"))
             elif n == "gyro_bias":
                 if kind == "imu" and "gyro_y" in chans:
                     specs.append(ParamSpec("gyro_bias_y", "nuisance", 0.0, -0.3, 0.3, "lin",

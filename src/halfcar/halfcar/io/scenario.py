@@ -31,7 +31,7 @@ class ScenarioError(ValueError):
 
 #: Nuisance terms the fitter knows (see :mod:`halfcar.calibration.fit`).
 NUISANCE_NAMES = ("t_bump", "accel_bias", "gyro_bias", "speed_scale", "mount_pitch",
-                  "pitch_bias", "sensor_cutoff")
+                  "pitch_bias", "sensor_cutoff", "accel_gain")
 DEFAULT_NUISANCE = ("t_bump", "accel_bias", "gyro_bias", "speed_scale")
 #: Channels a fit can use: raw IMU (default) or estimator output.
 IMU_CHANNELS = ("accel_x", "accel_z", "gyro_y")
