@@ -1,5 +1,7 @@
 """Calibration on known truth: estimates, honest standard errors, bump arrival, bad cases."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -187,3 +189,24 @@ def test_long_drive_past_the_settled_response_is_fitted():
     kfs, se = res.estimates["kfs"], res.errors["kfs"]
     assert abs(kfs - 115_000.0) < 4 * se
     assert abs(res.nuisance[0]["t_bump"] - 12.0) < 0.02
+
+
+def test_accelerometer_scale_error_is_recovered_by_the_gain_nuisance():
+    # a phone whose accelerometer reads 3 % high on z (gravity included), 100 Hz: the gain
+    # nuisance finds the scale and leaves the vehicle unbiased; without it the fit is off
+    r = simulate(TRUTH, ROAD, DEFAULT_SPEED, duration=8.0, x0=ROAD.start - T_BUMP * DEFAULT_SPEED)
+    imu, _ = synthesize_imu(r, 100.0, noise=PHONE_NOISE, seed=31)
+    imu = replace(imu, accel=imu.accel * np.array([1.0, 1.0, 1.03]))
+    drive = drive_from_imu(imu, DEFAULT_SPEED, name="scaled")
+    nuis = ("t_bump", "accel_bias", "gyro_bias", "speed_scale")
+    with_gain = calibrate(drive, START, ROAD, FITTED, nuisance=nuis + ("accel_gain",))
+    without = calibrate(drive, START, ROAD, FITTED, nuisance=nuis)
+    g, se = with_gain.estimates["accel_gain_z[0]"], with_gain.errors["accel_gain_z[0]"]
+    assert abs(g - 0.03) < 3 * se and se < 0.01, (g, se)
+    # on x (1 +- 0 here) the gain is consistent with none
+    gx, sex = with_gain.estimates["accel_gain_x[0]"], with_gain.errors["accel_gain_x[0]"]
+    assert abs(gx) < 3 * sex + 1e-3, (gx, sex)
+    assert all(abs(v) < 3 for v in z_scores(with_gain).values()), z_scores(with_gain)
+    assert 0.7 < with_gain.s2 < 1.4
+    # without it the suspension absorbs the scale: the vehicle is off by many standard errors
+    assert max(abs(v) for v in z_scores(without).values()) > 4, z_scores(without)
