@@ -23,3 +23,29 @@ def test_a_known_lever_arm_is_recovered_from_the_bump():
     assert abs(rz - 0.3) < 0.08
     assert np.all(np.linalg.eigvalsh(e.covariance) > 0)
     assert "lever arm from the drive" in e.describe()
+
+
+def _grid_values(u0, H):
+    # J = 1/2 (u - u0)^T H (u - u0) + 7 on the 3 x 3 grid: a closed form the fit must return
+    from halfcar.estimation.lever_arm import GRID
+
+    u0, H = np.asarray(u0, float), np.asarray(H, float)
+    return [0.5 * (np.array(p) - u0) @ H @ (np.array(p) - u0) + 7.0 for p in GRID]
+
+
+def test_the_quadratic_step_recovers_a_closed_form_minimum_and_its_curvature():
+    from halfcar.estimation.lever_arm import quadratic_minimum
+
+    H = np.array([[4.0, 1.0], [1.0, 2.0]])
+    u, Hi = quadratic_minimum(_grid_values((0.3, -0.6), H))
+    np.testing.assert_allclose(u, (0.3, -0.6), atol=1e-12)
+    np.testing.assert_allclose(Hi, np.linalg.inv(H), atol=1e-12)
+
+
+def test_a_minimum_beyond_the_grid_or_a_saddle_is_not_observable():
+    from halfcar.estimation.lever_arm import quadratic_minimum
+
+    # the quadratic's minimum 2.5 half-widths out: extrapolated, not estimated
+    assert quadratic_minimum(_grid_values((2.5, 0.0), np.eye(2))) is None
+    # a saddle: no minimum at all
+    assert quadratic_minimum(_grid_values((0.0, 0.0), np.diag([1.0, -1.0]))) is None

@@ -31,6 +31,37 @@ from halfcar.sim.imu import ImuSeries
 
 #: The coarse scan (m from the start, along z and then x).
 COARSE = (-0.6, -0.3, 0.0, 0.3, 0.6, 0.9)
+#: The final 3 x 3 grid, in units of its half-width (its centre at index 4).
+GRID = tuple((a, b) for a in (-1, 0, 1) for b in (-1, 0, 1))
+
+
+def quadratic_minimum(values):
+    """Minimum of the quadratic fitted to ``J`` on :data:`GRID`, in grid units.
+
+    Parameters
+    ----------
+    values : the 9 values of ``J`` at :data:`GRID`'s points.
+
+    Returns
+    -------
+    ``(u, H^-1)`` -- the minimum's offset from the centre and the inverse Hessian, both in
+    grid units -- or None when the fit has no minimum (a curvature that is not positive),
+    or its minimum lies beyond the grid (more than one half-width out): a quadratic
+    extrapolated from nine points says nothing there, and a guess would be stated with a
+    confident band.
+    """
+    X = np.array([[1.0, a, b, 0.5 * a * a, a * b, 0.5 * b * b] for a, b in GRID])
+    c = np.linalg.lstsq(X, np.asarray(values, dtype=float), rcond=None)[0]
+    H = np.array([[c[3], c[4]], [c[4], c[5]]])
+    if not np.all(np.linalg.eigvalsh(H) > 0) and c[3] > 0 and c[5] > 0:
+        H[0, 1] = H[1, 0] = 0.0  # the cross term is noise: each axis on its own curvature
+    if not np.all(np.linalg.eigvalsh(H) > 0):
+        return None
+    Hi = np.linalg.inv(H)
+    u = -Hi @ c[1:3]
+    if np.max(np.abs(u)) > 1.0:
+        return None
+    return u, Hi
 
 
 @dataclass(frozen=True)
@@ -43,7 +74,8 @@ class LeverArmEstimate:
     std : standard deviations of ``rx`` and ``rz`` (m).
     covariance : (2, 2) covariance of ``(rx, rz)``.
     observable : False when the innovations' curvature is not positive about the best
-        point (a level road, too little pitch acceleration).
+        point (a level road, too little pitch acceleration), or their minimum lies beyond
+        the final grid.
     runs : how many filter runs the search took.
     """
 
@@ -56,8 +88,9 @@ class LeverArmEstimate:
     def describe(self) -> str:
         """One line for a user."""
         if not self.observable:
-            return ("lever arm not observable from this drive (too little pitch "
-                    "acceleration): give it, or drive over a bump")
+            return ("lever arm not observable from this drive (no clear minimum of the "
+                    "innovations: too little pitch acceleration, or the best lies beyond "
+                    "the search): give it, or drive over a bump")
         (rx, _, rz), (sx, sz) = self.position, self.std
         return (f"lever arm from the drive: x {rx:+.2f} +- {sx:.2f} m, z {rz:+.2f} +- "
                 f"{sz:.2f} m from the CoG")
@@ -103,19 +136,13 @@ def estimate_lever_arm(imu: ImuSeries, vehicle=None, config: ModelFilterConfig |
     rx, rz = float(start[0]), float(start[2])
     rz = min((start[2] + d for d in COARSE), key=lambda z: J(rx, z))
     rx = min((start[0] + d for d in COARSE), key=lambda x: J(x, rz))
-    offsets = [(a, b) for a in (-1, 0, 1) for b in (-1, 0, 1)]
-    vals = np.array([J(rx + fine * a, rz + fine * b) for a, b in offsets])
-    X = np.array([[1.0, a, b, 0.5 * a * a, a * b, 0.5 * b * b] for a, b in offsets])
-    c = np.linalg.lstsq(X, vals, rcond=None)[0]
-    H = np.array([[c[3], c[4]], [c[4], c[5]]])
-    if not np.all(np.linalg.eigvalsh(H) > 0) and c[3] > 0 and c[5] > 0:
-        H[0, 1] = H[1, 0] = 0.0  # the cross term is noise: each axis on its own curvature
+    vals = np.array([J(rx + fine * a, rz + fine * b) for a, b in GRID])
+    step = quadratic_minimum(vals)
     nan = float("nan")
-    if not np.all(np.linalg.eigvalsh(H) > 0):
+    if step is None:
         return LeverArmEstimate((nan, float(start[1]), nan), (nan, nan),
                                 np.full((2, 2), nan), False, len(memo))
-    Hi = np.linalg.inv(H)
-    u = -Hi @ c[1:3]
+    u, Hi = step
     # Over-dispersion (QAIC's c-hat): innovations the model does not fully explain (and
     # that are correlated) carry less information than their count says.
     n = max(1, int(np.sum(keep)))
