@@ -2,8 +2,10 @@
 
 import argparse
 import importlib
+import os
 import subprocess
 import sys
+from pathlib import Path
 
 from halfcar.cli import SUBCOMMANDS
 
@@ -40,3 +42,19 @@ def test_a_command_is_built_in_full_only_when_named(capsys):
 
     args = build_parser(["simulate", "--speed", "2"]).parse_args(["simulate", "--speed", "2"])
     assert callable(args.func)
+
+
+def test_compare_loads_neither_pandas_nor_statsmodels(tmp_path):
+    """`halfcar compare` (and so `diagnose`'s evidence) computes its Ljung-Box test itself:
+    statsmodels' import, with pandas, was ~0.8 s of CPU of every such process."""
+    bags = Path(__file__).resolve().parents[1] / "bags"
+    code = ("import sys; from halfcar.cli import main\n"
+            f"rc = main(['compare', {str(bags / 'suv_bump_10kmh')!r}, '--scenario', "
+            f"{str(bags / 'suv_bump_10kmh.scenario.yaml')!r}, '--out', {str(tmp_path)!r}])\n"
+            "print('RC', rc, 'LOADED', sorted(m for m in sys.modules "
+            "if m.split('.')[0] in ('pandas', 'statsmodels')))\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=300, env={**os.environ, "MPLBACKEND": "Agg"})
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert "RC 0 LOADED []" in out.stdout, out.stdout[-2000:]
+    assert (tmp_path / "compare.json").exists()

@@ -12,6 +12,7 @@ from halfcar.analysis.compare import (
     compare,
     cross_correlation,
     fit_percent,
+    ljung_box_pvalue,
     mode_table,
     phase_windows,
     write_report,
@@ -48,6 +49,24 @@ def test_fit_percent_definition():
     yhat = y + 0.1
     expected = 100 * (1 - 0.1 * math.sqrt(y.size) / np.sqrt(np.sum((y - y.mean()) ** 2)))
     assert fit_percent(y, yhat) == pytest.approx(expected)
+
+
+def test_ljung_box_equals_statsmodels_to_the_bit_and_rejects_a_coloured_residual():
+    """The in-house Ljung-Box (kept to spare statsmodels' import) is statsmodels' exactly."""
+    from statsmodels.stats.diagnostic import acorr_ljungbox
+
+    rng = np.random.default_rng(7)
+    for i in range(200):
+        n = int(rng.integers(6, 2000))
+        x = rng.standard_normal(n) * rng.uniform(1e-3, 10.0)
+        if i % 2:
+            x = np.cumsum(x)  # strongly coloured: p ~ 0
+        lags = min(20, max(1, n // 5))
+        ref = float(acorr_ljungbox(x - x.mean(), lags=[lags])["lb_pvalue"].iloc[0])
+        assert ljung_box_pvalue(x - x.mean(), lags) == ref, (i, n)
+    white = rng.standard_normal(500)
+    assert ljung_box_pvalue(white, 20) > 0.01
+    assert ljung_box_pvalue(np.cumsum(white), 20) < 1e-6
 
 
 def test_correlation_estimators():

@@ -64,6 +64,26 @@ def autocorrelation(e, maxlag: int):
     return np.arange(maxlag + 1), r
 
 
+def ljung_box_pvalue(e, lags: int) -> float:
+    """Ljung-Box p-value of the residual ``e`` over ``lags`` lags (no model degrees of freedom).
+
+    ``Q = n (n + 2) sum_{k=1..lags} r(k)^2 / (n - k)`` with the biased autocorrelation of the
+    demeaned series, against chi-square with ``lags`` degrees of freedom. The same operations,
+    in the same order, as statsmodels' ``acorr_ljungbox(e, lags=[lags])`` (the reference in
+    tests/test_compare.py, equal to the bit): computed here because importing statsmodels
+    (and pandas with it) costs a ``compare`` or ``diagnose`` process ~0.8 s of CPU.
+    """
+    from scipy import stats  # loaded with scipy.signal already
+
+    x = np.asarray(e, dtype=float)
+    n = x.shape[0]
+    xo = x - x.mean()
+    acov = np.correlate(xo, xo, "full")[n - 1:] / (n * np.ones(2 * n - 1))[n - 1:]
+    r = acov[: lags + 1] / acov[0]
+    q = n * (n + 2) * np.cumsum(r[1: lags + 1] ** 2 / (n - np.arange(1, lags + 1)))[[lags - 1]]
+    return float(stats.chi2.sf(q, np.array([lags]))[0])
+
+
 def cross_correlation(e, u, maxlag: int):
     """Normalised cross-correlation ``r_eu(k) = sum e(t) u(t - k)``, ``k = -maxlag..maxlag``.
 
@@ -240,10 +260,7 @@ def compare(drive: Drive, vehicle: VehicleParams, road: Road, *, effects=(),
         xl, xc = cross_correlation(e, u_front, maxlag)
         f, pxx = scipy.signal.welch(e - e.mean(), fs=rate, nperseg=min(n, 64))
         k = 1 + int(np.argmax(pxx[1:])) if pxx.size > 1 else 0
-        from statsmodels.stats.diagnostic import acorr_ljungbox
-
-        lb = acorr_ljungbox(e - e.mean(), lags=[lb_lags])
-        lb_p = float(lb["lb_pvalue"].iloc[0])
+        lb_p = ljung_box_pvalue(e - e.mean(), lb_lags)
         channels[c] = {
             "unit": CHANNEL_UNITS.get(c, ""),
             "fit_percent": fit_percent(y, yh),
