@@ -12,6 +12,12 @@ shared machine; wall time depends on the load.
 wall seconds, the ratio, whether the verdict is the same and the largest relative
 difference of the fitted parameters (the base model's and the top candidate's).
 
+``--whole-process`` times the command a user runs instead, as a fresh process (imports
+included): ``halfcar diagnose --sim --sim-duration 30`` on the bundled
+``suv_bump_10kmh_effect`` scenario (10 Hz, hides ``damper_asymmetry``), and the import of
+the modules that command loads before any work; with ``--against SRC`` the same for that
+tree, the runs alternated. CPU is the children's user + sys time.
+
 ``--reference`` adds, in the same run, the same diagnosis on the numpy reference path
 (compiled kernels off, simulation cache off: what the code did before them); its verdict
 and dBIC must equal the fast one's.
@@ -19,13 +25,16 @@ and dBIC must equal the fast one's.
     python bench/bench_diagnose.py                 # 10 Hz, with the baseline
     python bench/bench_diagnose.py --rate 100 --no-baseline --reference
     python bench/bench_diagnose.py --no-baseline --against /tmp/main/src/halfcar
+    python bench/bench_diagnose.py --whole-process --against /tmp/main/src/halfcar
 """
 
 import argparse
 import json
 import os
+import resource
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -71,10 +80,15 @@ def main():
     ap.add_argument("--against", metavar="SRC",
                     help="also run the diagnosis by the source tree SRC (a baseline) in a "
                          "subprocess and compare")
+    ap.add_argument("--whole-process", action="store_true",
+                    help="time `halfcar diagnose --sim` as a fresh process (imports included)")
+    ap.add_argument("--runs", type=int, default=2, help="--whole-process: runs of each tree")
     ap.add_argument("--emit-json", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.emit_json:
         return emit_json(args.rate)
+    if args.whole_process:
+        return whole_process(args.against, args.runs)
     print(f"load average {' '.join(f'{x:.2f}' for x in os.getloadavg())}; compiled kernels "
           f"{'on' if compiled.enabled() else 'OFF'} (load/compile {compiled.warm_up():.2f} s)")
     case = HiddenCase("coulomb_friction", "coulomb_friction",
@@ -147,6 +161,59 @@ def emit_json(rate: float) -> None:
     diag, w, c = timed(lambda: diagnose(drive, VehicleParams(), ParabolicBump(),
                                         evidence=False))
     print("JSON " + json.dumps({**fitted(diag), "wall": w, "cpu": c}))
+
+
+ROOT = Path(__file__).resolve().parents[1]
+#: What ``halfcar diagnose`` imports before it reads the drive (its ``run``'s imports and the
+#: diagnosis, comparison and report modules).
+DIAGNOSE_IMPORTS = ("import halfcar.cli.diagnose, halfcar.effects.loader, halfcar.io.scenario, "
+                    "halfcar.loop.lab, halfcar.reports.lab_report, halfcar.sim.force_step, "
+                    "halfcar.analysis.diagnose, halfcar.analysis.compare")
+
+
+def _child(argv, env) -> tuple[float, float]:
+    """CPU (user + sys) and wall seconds of one child process."""
+    r0, t0 = resource.getrusage(resource.RUSAGE_CHILDREN), time.perf_counter()
+    p = subprocess.run(argv, capture_output=True, text=True, env=env)
+    wall, r1 = time.perf_counter() - t0, resource.getrusage(resource.RUSAGE_CHILDREN)
+    if p.returncode != 0:
+        raise SystemExit(f"{' '.join(argv)}: rc {p.returncode}\n{p.stderr[-2000:]}")
+    return r1.ru_utime - r0.ru_utime + r1.ru_stime - r0.ru_stime, wall
+
+
+def whole_process(src: str | None, runs: int) -> None:
+    """Time the whole ``halfcar diagnose`` command (and its imports) for this tree and ``src``."""
+    hc = str(Path(sys.executable).with_name("halfcar"))
+    scen = str(ROOT / "bags" / "suv_bump_10kmh_effect.scenario.yaml")
+    trees = {"this tree": None, **({f"baseline {src}": src} if src else {})}
+    res = {t: {"import": [], "diagnose": [], "json": []} for t in trees}
+    print(f"load average {' '.join(f'{x:.2f}' for x in os.getloadavg())}; {runs} runs each")
+    with tempfile.TemporaryDirectory() as tmp:
+        for _ in range(runs):
+            for t, path in trees.items():
+                env = dict(os.environ, MPLBACKEND="Agg", ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+                if path:
+                    env["PYTHONPATH"] = path
+                res[t]["import"].append(_child([sys.executable, "-c", DIAGNOSE_IMPORTS], env))
+                out = Path(tmp) / f"{len(res[t]['json'])}_{t[:4]}.json"
+                res[t]["diagnose"].append(_child(
+                    [hc, "diagnose", "--scenario", scen, "--sim", "--sim-duration", "30",
+                     "--json", str(out), "--force"], env))
+                res[t]["json"].append(json.loads(out.read_text()))
+    med = {t: {s: sorted(v[s])[len(v[s]) // 2] for s in ("import", "diagnose")}
+           for t, v in res.items()}
+    print(f"{'tree':50s} {'import cpu':>10s} {'cmd cpu':>8s} {'cmd wall':>8s}  verdict")
+    for t, m in med.items():
+        print(f"{t:50s} {m['import'][0]:10.2f} {m['diagnose'][0]:8.2f} {m['diagnose'][1]:8.2f}  "
+              f"{res[t]['json'][0].get('verdict')}")
+    if src:
+        a, b = med["this tree"], med[f"baseline {src}"]
+        same = all(j == res[f"baseline {src}"]["json"][0] for j in res["this tree"]["json"])
+        print(f"baseline / this tree: imports {b['import'][0] / a['import'][0]:.2f}x, command "
+              f"{b['diagnose'][0] / a['diagnose'][0]:.2f}x cpu, "
+              f"{b['diagnose'][1] / a['diagnose'][1]:.2f}x wall; JSON equal: {same}")
+    print(f"issue 20: <= 5 s wall: {'met' if med['this tree']['diagnose'][1] <= 5 else 'NOT met'}; "
+          f"load average after {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
 
 
 def against(src: str, rate: float) -> dict:

@@ -1,7 +1,8 @@
 """Whole-process start-up of the ``halfcar`` command, against baselines measured in the same run.
 
 Each command runs as a fresh process (what a user waits for), several times in turn with the
-baselines ``python -c pass`` and ``python -c "import numpy"``; the table gives the median wall
+baselines ``python -c pass``, ``python -c "import numpy"`` and ``python -c "import
+scipy.signal"``; the table gives the median wall
 and CPU (user + sys of the child) seconds and the ratio of the median wall to each baseline.
 Goals (issue 20, on an idle 2-core machine): ``halfcar --help`` <= 0.2 s, ``halfcar doe
 --paper-example`` <= 3 s. On a loaded machine read the CPU column and the ratios.
@@ -27,11 +28,14 @@ def _halfcar() -> str:
 
 
 def commands(out: Path) -> dict[str, list[str]]:
-    """Name -> argv: the two baselines first, then the ``halfcar`` commands timed."""
+    """Name -> argv: the three baselines first, then the ``halfcar`` commands timed."""
     hc = _halfcar()
     return {
         "python -c pass": [sys.executable, "-c", "pass"],
         "python -c 'import numpy'": [sys.executable, "-c", "import numpy"],
+        # what every command that simulates a phone pays (scipy 1.17 parses ~800 docstrings
+        # at this import for its array-API notes, and loads scipy.stats and spatial with it)
+        "python -c 'import scipy.signal'": [sys.executable, "-c", "import scipy.signal"],
         "halfcar --help": [hc, "--help"],
         "halfcar doe --help": [hc, "doe", "--help"],
         "halfcar doe --paper-example --no-plots": [hc, "doe", "--paper-example", "--no-plots",
