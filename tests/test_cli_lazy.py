@@ -58,3 +58,19 @@ def test_compare_loads_neither_pandas_nor_statsmodels(tmp_path):
     assert out.returncode == 0, out.stderr[-2000:]
     assert "RC 0 LOADED []" in out.stdout, out.stdout[-2000:]
     assert (tmp_path / "compare.json").exists()
+
+
+def test_reading_a_bag_of_imu_and_truth_builds_no_typestore():
+    """The overlap check builds rosbags' Jazzy typestore (~0.2 s) only for a topic it checks:
+    a bag with only /imu and /truth/* (every bundled bag, every phone export) needs none."""
+    bag = Path(__file__).resolve().parents[1] / "bags" / "suv_bump_10kmh"
+    code = ("import sys; from pathlib import Path\n"
+            "from halfcar.io.bag_read import read_imu\n"
+            "from halfcar.cli._drives import topic_overlap_warnings\n"
+            f"bag = Path({str(bag)!r}); imu = read_imu(bag)\n"
+            "print('WARN', topic_overlap_warnings(bag, imu), 'LOADED', "
+            "sorted(m for m in sys.modules if m.startswith('rosbags.typesys.stores.')))\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=120)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert "WARN [] LOADED []" in out.stdout, out.stdout

@@ -143,13 +143,12 @@ def topic_overlap_warnings(bag, imu) -> list[str]:
     imu_topic = imu.meta.get("topic")
     off = int(imu.meta.get("time_offset_ns", 0))
     a, b = float(np.nanmin(imu.t)), float(np.nanmax(imu.t))
-    store = typestore()
     out = []
     for tp in info.topics:
         if tp.name == imu_topic or tp.count == 0 or tp.name.startswith("/truth/"):
             continue
-        try:
-            fields = store.fielddefs[tp.msgtype][1]
+        try:  # the Jazzy typestore (~0.2 s to build) only when a topic is to be checked
+            fields = typestore().fielddefs[tp.msgtype][1]
             stamped = bool(fields) and fields[0][0] == "header"
         except KeyError:
             stamped = False
