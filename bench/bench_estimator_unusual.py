@@ -109,7 +109,10 @@ class Case:
     def calibrate(self):
         la = np.gradient(self.speed, self.imu.t)
         sel = self.run_in
-        bp = ModelEstimator(self.vehicle).steady_pitch(la[sel])
+        # The body's braking pitch with the CoG height the filters are given (the default
+        # 0.6 m here against the drive's 0.7 m left 0.02 deg of it in the mount).
+        bp = ModelEstimator(self.vehicle, ModelFilterConfig(cg_height=self.cg_height)
+                            ).steady_pitch(la[sel])
         self.la = la
         self.cal = calibrate_mount(self.imu.slice(sel), forward="x",
                                    longitudinal_acceleration=la[sel], body_pitch=bp)
@@ -137,7 +140,7 @@ class Case:
 
 def ours(case, kind):
     mcfg, kcfg = case.configs()
-    R = case.cal.rotation
+    R = case.cal  # the mount, and the acceleration it was levelled under
     if kind == "checked":
         est = CheckedEstimator(case.vehicle, mcfg, kcfg, mount=R, position=case.position)
         res = est.run(case.imu, longitudinal_acceleration=case.la)
@@ -225,7 +228,7 @@ def main():
     for rate in rates:
         for name in DRIVES:
             errs = {c: [] for c in cols}
-            fbs = []
+            fbs, cov = [], []
             for seed in seeds:
                 case = Case(name, rate, seed).calibrate()
                 for kind in OURS:
@@ -234,17 +237,19 @@ def main():
                     if kind == "checked":
                         fbs.append(float(fb[case.scored].mean()))
                         m = case.scored
-                        cover.append(float(np.mean(np.abs(p[m] - case.pitch[m])
-                                                   < 1.96 * np.sqrt(var[m]))))
+                        cov.append(float(np.mean(np.abs(p[m] - case.pitch[m])
+                                                 < 1.96 * np.sqrt(var[m]))))
+                        cover.append(cov[-1])
                 for kind in PEERS:
                     params = tuned[rate][kind]
                     conv = conventions[(kind, params.get("frame"))]
                     errs[kind].append(rms(step_ahrs(kind, params, case.levelled, conv), case))
             table[(rate, name)] = ({c: float(np.mean(v)) for c, v in errs.items()},
-                                   float(np.mean(fbs)))
+                                   float(np.mean(fbs)), float(np.mean(cov)))
             row = table[(rate, name)][0]
             print(f"{rate:5g} Hz  {name:20s} " + "  ".join(f"{c} {row[c]:.3f}" for c in cols)
-                  + f"  (checked fell back on {100 * table[(rate, name)][1]:.0f} %)", flush=True)
+                  + f"  (checked fell back on {100 * table[(rate, name)][1]:.0f} %, "
+                  f"95 % band held {100 * table[(rate, name)][2]:.0f} %)", flush=True)
     render(table, cols, rates, cover, seeds)
     costs = cost(4000, tuned, conventions)
     mg = costs["ahrs Madgwick"]
@@ -254,15 +259,16 @@ def main():
 
 
 def render(table, cols, rates, cover, seeds):
-    print(f"\n| rate | drive | {' | '.join(cols)} | best peer / checked | checked fell back |")
-    print("|---" * (len(cols) + 4) + "|")
-    for (rate, name), (row, fb) in table.items():
+    print(f"\n| rate | drive | {' | '.join(cols)} | best peer / checked | checked fell back "
+          f"| 95 % band held |")
+    print("|---" * (len(cols) + 5) + "|")
+    for (rate, name), (row, fb, cv) in table.items():
         peer = min(row[c] for c in PEERS)
         print(f"| {rate:g} Hz | {name} | " + " | ".join(f"{row[c]:.3f}" for c in cols)
-              + f" | {peer / row['checked']:.1f} | {100 * fb:.0f} % |")
-    chk = np.array([row["checked"] for row, _ in table.values()])
-    kin = np.array([row["kinematic"] for row, _ in table.values()])
-    peers = np.array([min(row[c] for c in PEERS) for row, _ in table.values()])
+              + f" | {peer / row['checked']:.1f} | {100 * fb:.0f} % | {100 * cv:.0f} % |")
+    chk = np.array([row["checked"] for row, _, _ in table.values()])
+    kin = np.array([row["kinematic"] for row, _, _ in table.values()])
+    peers = np.array([min(row[c] for c in PEERS) for row, _, _ in table.values()])
     print(f"\nchecked: median {np.median(chk):.3f} deg, worst {chk.max():.3f} deg over "
           f"{len(chk)} drive x rate cells ({len(seeds)} seed(s) each); best peer median "
           f"{np.median(peers):.3f} ({np.median(peers) / np.median(chk):.1f}x); worst "
@@ -270,7 +276,7 @@ def render(table, cols, rates, cover, seeds):
     print(f"95 % band coverage of the checked filter: median {100 * np.median(cover):.0f} %, "
           f"range {100 * np.min(cover):.0f}-{100 * np.max(cover):.0f} %")
     for rate in rates:
-        c = [row["checked"] for (r, _), (row, _) in table.items() if r == rate]
+        c = [row["checked"] for (r, _), (row, _, _) in table.items() if r == rate]
         print(f"  {rate:g} Hz: checked median {np.median(c):.3f}, worst {np.max(c):.3f}")
 
 

@@ -14,7 +14,7 @@ from scipy.spatial.transform import Rotation
 
 from halfcar import simulate, synthesize_imu
 from halfcar.estimation import Flags, ModelEstimator, ModelFilterConfig, mount_from_transform
-from halfcar.estimation.model_filter import BX, DM
+from halfcar.estimation.model_filter import BX, DM, KX
 from halfcar.roads.profiles import FlatRoad
 from halfcar.sim.imu import IMU_NOISE, ImuMount, ImuNoise, ImuSeries
 
@@ -48,7 +48,7 @@ def test_the_hand_written_step_is_filterpys_step():
     assert rel.max() <= 1e-8
 
 
-def test_an_off_grid_step_falls_back_to_filterpy_and_stays_the_same_filter():
+def test_an_off_grid_step_takes_the_hand_written_step_and_stays_the_same_filter():
     imu, _ = _bump_drive(seconds=6.0)
     keep = np.ones(len(imu), dtype=bool)
     keep[[700, 1500, 1501]] = False  # one dropped sample, then two in a row: on the grid
@@ -58,9 +58,10 @@ def test_an_off_grid_step_falls_back_to_filterpy_and_stays_the_same_filter():
     epoch = 1.7e9  # float seconds of ROS stamps: 0.24 us resolution, still on the grid
     dropped = ImuSeries(t[keep] + epoch, imu.accel[keep], imu.gyro[keep])
     ref, a, fast, b = _run_pair(dropped, steady_tol=0.0)
-    # filterpy: the first sample and the two off-grid steps; every other step is fast.
-    assert fast.update_paths["filterpy"] == 1 + 2
-    assert fast.update_paths["fast"] == len(dropped) - 3
+    # filterpy: the first sample; every other step is fast, the two off-grid steps too (their
+    # F, Q from the grid's steps and the series for the remainder).
+    assert fast.update_paths["filterpy"] == 1
+    assert fast.update_paths["fast"] == len(dropped) - 1
     assert np.abs(a.pitch - b.pitch).max() <= 1e-9 * np.abs(a.pitch).max()
 
 
@@ -79,16 +80,19 @@ def test_the_steady_state_gain_is_where_the_filter_converges():
     # after 900 s in the accelerometer-x bias: it falls as the drive goes on; the residual
     # mount pitch, which a level road hardly shows, stays near its prior in both, a few %
     # apart: its 600 s mode is slower still).
-    assert np.abs(b.pitch_var[n // 4:] / a.pitch_var[n // 4:] - 1).max() <= 1e-3
+    # The accelerometer's x gain (accel_gain_x), which a level road at constant speed does
+    # not show either, couples to the pitch (1.3e-3 apart over this drive).
+    assert np.abs(b.pitch_var[n // 4:] / a.pitch_var[n // 4:] - 1).max() <= 2e-3
     def rel(i):
         d = np.sqrt(np.diag(a.covariance[i]))
         return np.abs(b.covariance[i] - a.covariance[i]) / np.outer(d, d)
 
-    slow = [BX, DM]
+    slow = [BX, DM, KX]
     others = np.delete(np.delete(rel(-1), slow, 0), slow, 1)
-    assert others.max() <= 1e-3
+    assert others.max() <= 2e-3  # 1.05e-3 with the x gain's slow mode beside them
     assert rel(-1)[BX, BX] < 0.5 * rel(n // 2)[BX, BX]
     assert rel(-1)[DM, DM] <= 0.1
+    assert rel(-1)[KX, KX] <= 0.1
     err = np.sqrt(np.mean((a.pitch - truth.pitch_rep103) ** 2))
     assert np.abs(a.pitch - b.pitch)[3 * n // 4:].max() <= 0.03 * err
 

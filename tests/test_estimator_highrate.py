@@ -5,21 +5,26 @@ does between the car and the samples, modelled rather than tuned per rate.
   levelled frame keeps a residual pitch through which the bump's heave acceleration leaks
   into x -- the filter's ``mount_pitch_residual`` state;
 * the phone's own low-pass delays its samples by its group delay -- ``sensor_delay``;
-* the per-sample noise is the phone's, measured on the run-in (``MountCalibration``).
+* the per-sample noise is the phone's, measured on the run-in (``MountCalibration``);
+* a mount levelled under a known braking takes the accelerometer's x scale error times the
+  deceleration for a tilt -- the filter's ``accel_gain_x`` state, which the stop shows.
 """
 
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
+import estimator_drives
 import numpy as np
 import pytest
 from estimator_drives import CHAINS, chain_at, make_drive, rms_deg, vehicle_of
+from indep.effects import Effects
 from scipy import signal
 from scipy.spatial.transform import Rotation
 
 from halfcar.estimation import ModelEstimator, ModelFilterConfig, calibrate_mount, lowpass_delay
-from halfcar.estimation.model_filter import DM
+from halfcar.estimation.model_filter import DM, KX
 
 
 def _level(d):
@@ -82,3 +87,49 @@ def test_the_calibration_measures_the_phones_noise(rate):
     assert set(cal.measured_noise()) == {"accel_std", "gyro_std"}
     assert CHAINS  # the chains the drives use
     assert isinstance(cal.rotation, Rotation)
+
+
+def _braking_with_a_known_x_gain(monkeypatch, gain):
+    """The braking drive at 400 Hz with the chain's own scale errors off and the phone's x
+    axis ``1 + gain`` (the mount is level and forward: the phone's x is the car's)."""
+    chain = estimator_drives.chain_at
+    monkeypatch.setattr(estimator_drives, "chain_at",
+                        lambda rate: replace(chain(rate), accel_scale=0.0))
+    d = make_drive("braking", rate=400.0, seed=0, effects=Effects(decel=1.0))
+    d.accel[:, 0] *= 1.0 + gain
+    la = np.gradient(d.speed, d.t)
+    sel = d.t < d.t_bump - 0.3
+    base = ModelFilterConfig.for_imu(cg_height=d.effects.cg_height,
+                                     speed=float(np.mean(d.speed)),
+                                     sensor_delay=lowpass_delay(chain_at(400.0).cutoff))
+    bp = ModelEstimator(vehicle_of(d.car), base).steady_pitch(la[sel])
+    cal = calibrate_mount(d.imu().slice(sel), forward="x", longitudinal_acceleration=la[sel],
+                          body_pitch=bp)
+    return d, la, cal, ModelFilterConfig(**{**base.__dict__, **cal.measured_noise()})
+
+
+def test_the_accel_gain_state_finds_a_1_percent_x_scale_on_a_braking_drive(monkeypatch):
+    gain = 0.01
+    d, la, cal, cfg = _braking_with_a_known_x_gain(monkeypatch, gain)
+    assert cal.level_acceleration == pytest.approx(-1.0, abs=0.05)  # levelled braking
+    res = ModelEstimator(vehicle_of(d.car), cfg, mount=cal).run(
+        d.imu(), longitudinal_acceleration=la)
+    without = ModelEstimator(vehicle_of(d.car), replace(cfg, accel_gain_bound=0.0),
+                             mount=cal).run(d.imu(), longitudinal_acceleration=la)
+    k, sd = res.states[-1, KX], math.sqrt(res.covariance[-1, KX, KX])
+    assert abs(k - gain) < 3.0 * sd
+    assert sd < 0.2 * 0.5 * cfg.accel_gain_bound  # the stop made it observable
+    # After the stop: without the state the gain's k a_x, levelled away as tilt, is a
+    # pitch offset of about k a_x / g (0.06 deg).
+    t_stop = d.meta["motion"].meta["v0"] / d.effects.decel
+    m = (d.t > t_stop + 0.3) & (d.t < t_stop + 1.0)
+    off = rms_deg(without.pitch, d.pitch, m)
+    assert off > 0.5 * math.degrees(gain * d.effects.decel / 9.81)
+    assert rms_deg(res.pitch, d.pitch, m) < 0.4 * off
+
+
+def test_the_accel_gain_bound_is_the_fits():
+    from halfcar.calibration.problem import ACCEL_GAIN_BOUND
+
+    # One bound for one concept (the estimation layer cannot import the calibration's).
+    assert ModelFilterConfig().accel_gain_bound == ACCEL_GAIN_BOUND

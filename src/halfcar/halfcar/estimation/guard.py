@@ -107,9 +107,11 @@ class CheckedEstimator:
     ----------
     vehicle, model_config, mount, position, convention : as :class:`ModelEstimator`
         (``mount`` and ``convention`` are the kinematic filter's too).
-    kinematic_config : :class:`EstimatorConfig` of the fallback (its own ``lever_arm``:
-        on the independent drives its lever-arm terms helped at 10 Hz, 0.118 -> 0.078 deg,
-        and hurt at 100 Hz, 0.019 -> 0.075 deg, so it is not copied from ``position``).
+    kinematic_config : :class:`EstimatorConfig` of the fallback. Unless it sets a
+        ``lever_arm`` of its own, the model's ``position`` is its lever arm too: a fallback
+        that takes the lever arm's rotation terms for tilt is worse than the model it replaces
+        (the independent lever drive, IMU 0.6 m ahead and 0.3 m above: kinematic 0.118 ->
+        0.076 / 0.037 -> 0.020 / 0.019 -> 0.011 deg at 10 / 100 / 400 Hz with it).
     check : :class:`CheckConfig`.
     """
 
@@ -118,7 +120,10 @@ class CheckedEstimator:
                  convention: str = "rep103", check: CheckConfig | None = None):
         self.model = ModelEstimator(vehicle, model_config, mount=mount, position=position,
                                     convention=convention)
-        self.kinematic = PitchEstimator(kinematic_config, mount=mount, convention=convention)
+        kinematic_config = EstimatorConfig() if kinematic_config is None else kinematic_config
+        self._own_lever = any(kinematic_config.lever_arm)
+        self.kinematic = PitchEstimator(self._lever_aware(kinematic_config), mount=mount,
+                                        convention=convention)
         check = CheckConfig() if check is None else check
         if not isinstance(check, CheckConfig):
             raise ValueError(f"check must be a CheckConfig; got {check!r}")
@@ -170,9 +175,17 @@ class CheckedEstimator:
         return self._fallback
 
     def set_mount(self, mount, position=None) -> None:
-        """Change the mount of both filters (and the model's lever arm, if given)."""
+        """Change the mount of both filters (and their lever arm, if given)."""
         self.model.set_mount(mount, position)
         self.kinematic.set_mount(mount)
+        if not self._own_lever:
+            self.kinematic.set_config(self._lever_aware(self.kinematic.config))
+
+    def _lever_aware(self, config: EstimatorConfig) -> EstimatorConfig:
+        """The fallback's config with the model's lever arm, unless it has its own."""
+        if self._own_lever:
+            return config
+        return replace(config, lever_arm=tuple(float(v) for v in self.model.position))
 
     def set_speed(self, speed: float) -> None:
         """Set the forward speed (m/s) the model filter assumes."""
@@ -292,7 +305,10 @@ class CheckedEstimator:
         from halfcar.estimation.mount import level_rotation
 
         R = level_rotation(self._g_fast) * _rotation(self.model.mount_matrix)
-        self.model.set_mount(R)
+        # Levelled with the known acceleration taken out: the gain error's share of it is
+        # the model's to find (ModelEstimator.reset ties the x offset's prior to it).
+        known = la if la is not None and math.isfinite(la) else 0.0
+        self.model.set_mount(R, level_acceleration=known)
         self.kinematic.set_mount(R)
         self.counts["mount_shifts"] += 1
         self._t_shift = t

@@ -6,12 +6,13 @@ half car of :mod:`halfcar.vehicle.model` (Table 3 SUV by default), driven by the
 road under each axle. Between two 10 Hz phone samples the body then moves with its
 own modes rather than with a polynomial, and the road is estimated on the way.
 
-State (16)::
+State (17)::
 
     [x1, x2, x3, phi, x1', x2', x3', phi',   the half car (paper sign, phi + nose-up)
      u1, v1, u2, v2,                          road height and its rate, front and rear
      b_g, b_x, b_z,                           gyro-y, accel-x and accel-z biases
-     dm]                                      the residual mount pitch (rad)
+     dm,                                      the residual mount pitch (rad)
+     k_x]                                     the accelerometer's x gain error (accel_gain_x)
 
 The road rate under each axle is a first-order Gauss-Markov process with standard
 deviation ``road_slope_std * speed`` and correlation time ``road_correlation_length /
@@ -32,11 +33,14 @@ IMU at lever arm ``r = (rx, ry, rz)`` from the CoG (see :func:`halfcar.sim.imu.s
 REP-103 pitch is ``-phi``)::
 
     gyro_y = -phi' + b_g
-    f_x    =  F_x - dm (F_z - g) + b_x,   F_x = sin(phi) (x3'' + g) - rz phi'' - rx phi'^2
-    f_z    =  F_z + dm F_x + b_z,         F_z = cos(phi) (x3'' + g) + rx phi'' - rz phi'^2
+    f_x    =  (1 + k_x) F_x - dm (F_z - g) + b_x,   F_x = sin(phi) (x3'' + g) - rz phi'' - rx phi'^2
+    f_z    =  F_z + dm F_x + b_z,                   F_z = cos(phi) (x3'' + g) + rx phi'' - rz phi'^2
 
 (``dm``: the levelled frame's residual pitch against the body, which gravity at rest cannot
-tell from ``b_x``; the body's accelerations, a bump's heave most, separate the two.)
+tell from ``b_x``; the body's accelerations, a bump's heave most, separate the two. ``k_x``:
+the accelerometer's x scale error, the fit's ``accel_gain_x``; a mount levelled under a known
+longitudinal acceleration ``a0`` left ``b_x = -k_x a0`` (see :meth:`ModelEstimator.reset`),
+and a change of the known acceleration, a stop most, shows it.)
 
 with ``x3''`` and ``phi''`` the model's accelerations (linear in the state). The
 measurement is linearised about the prediction (an EKF step on filterpy's
@@ -44,9 +48,10 @@ measurement is linearised about the prediction (an EKF step on filterpy's
 :meth:`ModelEstimator.run` with ``smooth=True`` adds filterpy's Rauch-Tung-Striebel
 backward pass (offline analysis only).
 
-Cost: filterpy's general update runs where the step changes (jittered stamps, gaps); a
-regular IMU gets the same equations hand-written on the cached step and, once the gain
-has converged, the steady-state gain of the step's discrete algebraic Riccati equation
+Cost: filterpy's general update runs on the first sample and across gaps; every other step
+gets the same equations hand-written (on the cached step, or on a jittered stamp's own
+``F, Q``) and, at a regular IMU once the gain has converged, the steady-state gain of the
+step's discrete algebraic Riccati equation
 (see :meth:`ModelEstimator.update` and :attr:`ModelEstimator.update_paths`).
 """
 
@@ -75,18 +80,19 @@ from halfcar.vehicle.params import CG_HEIGHT, GRAVITY, VehicleParams
 
 #: Speed assumed when none is given (m/s): the paper's bump drive (4.57 km/h).
 DEFAULT_SPEED = 4.57 / 3.6
-N_MODEL = 16
-X1, X2, X3, PHI, X1D, X2D, X3D, PHID, U1, V1, U2, V2, BG, BX, BZ, DM = range(N_MODEL)
+N_MODEL = 17
+X1, X2, X3, PHI, X1D, X2D, X3D, PHID, U1, V1, U2, V2, BG, BX, BZ, DM, KX = range(N_MODEL)
 STATE_NAMES = ("x1", "x2", "x3", "phi", "x1_dot", "x2_dot", "x3_dot", "phi_dot",
                "u1", "u1_dot", "u2", "u2_dot", "gyro_bias_y", "accel_bias_x", "accel_bias_z",
-               "mount_pitch_residual")
+               "mount_pitch_residual", "accel_gain_x")
 _DT_GRID = 1e-4  # s: cache step of the exact discretisation
 # A step within this of the grid is on it: float seconds of a ROS stamp (sec + 1e-9 nsec,
 # ~1.7e9 s since the epoch) resolve 0.24 us, and a microsecond moves no state measurably.
 _DT_ON_GRID = 1e-6
 _DM_TIME = 600.0  # s: correlation time of the residual mount pitch (a drive's length and more)
+_KX_TIME = 600.0  # s: the same for the accelerometer's x gain (constant over a drive)
 _REAR = np.array([U2, V2])  # the rear road's rows
-_MIDX = np.array([PHI, PHID, BG, BX, BZ, DM])  # what the measurement needs of the state
+_MIDX = np.array([PHI, PHID, BG, BX, BZ, DM, KX])  # what the measurement needs of the state
 # Plain-int flags on the per-sample path (IntFlag arithmetic costs ~1 us an operation).
 _F_NONE, _F_INIT, _F_GAP = 0, int(Flags.INITIALIZING), int(Flags.GAP)
 _F_FEATURE, _F_REAR = int(Flags.ROAD_FEATURE), int(Flags.REAR_ROAD)
@@ -138,6 +144,13 @@ class ModelFilterConfig(_CheckedConfig):
         the body's heave acceleration leaks into x by that much. The default is a phone's
         accelerometer bias over g; the bump's heave acceleration makes it observable (without
         this state the filter took the leak as pitch and x bias: 0.1-0.14 deg at 400 Hz).
+    accel_gain_bound : the accelerometer's x gain error ``k_x`` (state ``accel_gain_x``) is
+        within this (-): the fit's :data:`halfcar.calibration.problem.ACCEL_GAIN_BOUND`
+        (5 %, a few times a phone's 1 %; the estimation layer sits below calibration and cannot
+        import it, a test holds the two equal). Its prior standard deviation is half of it;
+        0 turns the state off (its prior and its noise are then zero).
+        Without it, a braking run-in's ``k_x a_x`` was levelled away as mount tilt and showed
+        as a pitch offset of ``k_x a_x / g`` once the car stopped (1 %, 1 m/s^2: 0.06 deg).
     gyro_bias_psd, accel_bias_psd : random-walk PSD of the biases ((unit)^2/s).
     road_std0 : prior standard deviation of the road height (m).
     speed : vehicle speed (m/s) assumed until :meth:`ModelEstimator.update` gets one.
@@ -184,6 +197,7 @@ class ModelFilterConfig(_CheckedConfig):
     accel_bias_std0: float = 0.05
     accel_bias_x_std0: float = 0.002
     mount_tilt_std0: float = 0.05 / GRAVITY
+    accel_gain_bound: float = 0.05
     gyro_bias_psd: float = 1e-9
     accel_bias_psd: float = 1e-6
     road_std0: float = 0.02
@@ -243,7 +257,7 @@ class ModelEstimateSeries:
     """:meth:`ModelEstimator.run` output: one row per input sample (arrays of N).
 
     Columns as :class:`ModelEstimate`; ``travel``, ``road`` and their variances are (N, 2);
-    ``states`` (N, 16) and ``covariance`` (N, 16, 16) are the filter's (or smoother's)
+    ``states`` (N, 17) and ``covariance`` (N, 17, 17) are the filter's (or smoother's)
     full state and covariance, in :data:`STATE_NAMES` order.
     """
 
@@ -302,7 +316,10 @@ class ModelEstimator:
     ----------
     vehicle : the half car (single vehicle; Table 3 SUV by default).
     config : noise model.
-    mount : ``R_vehicle_imu`` (as :class:`~halfcar.estimation.PitchEstimator` takes it).
+    mount : ``R_vehicle_imu`` (as :class:`~halfcar.estimation.PitchEstimator` takes it); a
+        :class:`~halfcar.estimation.MountCalibration` also gives the longitudinal acceleration
+        it levelled under (``level_acceleration``), which ties the x offset's prior to the
+        x gain error's (see :meth:`reset`).
     position : the IMU's lever arm from the CoG in the vehicle frame (m); by default
         the ``position`` of an :class:`~halfcar.sim.imu.ImuMount` given as ``mount``, else 0.
     convention : the input's sign convention (see :mod:`halfcar.estimation.conventions`).
@@ -321,6 +338,7 @@ class ModelEstimator:
             raise ValueError(f"config must be a ModelFilterConfig; got {config!r}")
         self.vehicle, self.config, self.convention = vehicle, config, convention
         self._R_vi = _mount_matrix(mount)
+        self._a_level = float(getattr(mount, "level_acceleration", 0.0))
         if position is None:
             position = getattr(mount, "position", (0.0, 0.0, 0.0))
         A, B = state_space(vehicle)
@@ -368,19 +386,20 @@ class ModelEstimator:
 
     def _build_continuous(self) -> None:
         c, v = self.config, self._speed
-        tau = c.road_correlation_length / max(v, 0.1)
-        sig = c.road_slope_std * max(v, 0.1)
+        vr = max(v, 0.1)
+        tau = c.road_correlation_length / vr
+        sig = c.road_slope_std * vr
         A = np.zeros((N_MODEL, N_MODEL))
         A[:8, :8] = self._A8
         A[:8, U1], A[:8, U2] = self._B8[:, 0], self._B8[:, 1]
         A[U1, V1] = A[U2, V2] = 1.0
         A[V1, V1] = A[V2, V2] = -1.0 / tau
-        A[U1, U1] = A[U2, U2] = -max(v, 0.1) / c.road_height_length
+        A[U1, U1] = A[U2, U2] = -vr / c.road_height_length
         Qc = np.zeros((N_MODEL, N_MODEL))
         Qc[V1, V1] = Qc[V2, V2] = 2.0 * sig * sig / tau
         # The same road noise at the feature level (a bump): added to the prediction only
         # when the innovation says the road is not smooth (see update).
-        sig_f = c.road_feature_slope_std * max(v, 0.1)
+        sig_f = c.road_feature_slope_std * vr
         Qf = np.zeros((N_MODEL, N_MODEL))
         Qf[V1, V1] = Qf[V2, V2] = 2.0 * max(sig_f * sig_f - sig * sig, 0.0) / tau
         half = 0.5 * float(self.vehicle.wheelbase)
@@ -394,12 +413,23 @@ class ModelEstimator:
         # mode, so that on a level road, where nothing shows it, the steady-state gain exists.
         A[DM, DM] = -1.0 / _DM_TIME
         Qc[DM, DM] = 2.0 * c.mount_tilt_std0 ** 2 / _DM_TIME
+        # The x gain likewise: constant over a drive, shown only where the known a_x changes.
+        A[KX, KX] = -1.0 / _KX_TIME
+        Qc[KX, KX] = 2.0 * (0.5 * c.accel_gain_bound) ** 2 / _KX_TIME
         self._Ac, self._Qc, self._Qf = A, Qc, Qf
+        self._Ac2, self._I_n = A @ A, np.eye(N_MODEL)
         # The sensor's own low-pass delays what it reports by about its group delay: the
         # samples are of the state sensor_delay ago, e^{-A tau} x (the process noise over
         # tau neglected: a few ms).
         tau = c.sensor_delay
         self._back = scipy.linalg.expm(-A * tau) if tau > 0 else None
+        # ... and less what a known a_x did over tau (x(t) = F(tau) x(t - tau) + that): at the
+        # braked equilibrium e^{-A tau} alone made up a pitch rate of tau m3 h a_x / I3, which
+        # the gyro's bias took (0.9 mrad/s at 1 m/s^2, 400 Hz).
+        self._back_ax = None
+        if tau > 0:
+            d = self._xeq_ax - scipy.linalg.expm(self._A8 * tau) @ self._xeq_ax
+            self._back_ax = self._back[:, :8] @ d
         self._cache: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self._pow2_table: list[tuple[np.ndarray, np.ndarray]] = []
         self._road_var_stationary = sig * sig
@@ -408,12 +438,14 @@ class ModelEstimator:
         if hasattr(self, "kf"):
             self._forget_steady()
 
-    def _discrete(self, dt: float) -> tuple[np.ndarray, np.ndarray]:
-        """Transition and process noise of a step ``dt``: exact on the 0.1 ms grid.
+    def _discrete(self, dt: float, feature: bool = True) -> tuple[np.ndarray, np.ndarray]:
+        """Transition and process noise of a step ``dt``: exact on the 0.1 ms grid
+        (and the feature-level road noise; ``feature=False``: None off the grid, where it costs
+        two products a step and is wanted only when the gate fires).
 
         A new step is composed from the exact steps of ``2^j`` grid units
         (``F(a+b) = F(b) F(a)``, ``Q(a+b) = F(b) Q(a) F(b)^T + Q(b)``), so jittered
-        stamps cost a few 16x16 products instead of a matrix exponential each.
+        stamps cost a few 17x17 products instead of a matrix exponential each.
         """
         k = round(dt / _DT_GRID)
         if abs(dt - k * _DT_GRID) > _DT_ON_GRID:
@@ -434,11 +466,10 @@ class ModelEstimator:
         r = dt - k * _DT_GRID
         if r > _DT_ON_GRID:
             # e^{A r} to second order: relative error ~1e-8 for this vehicle (tested).
-            Ar = self._Ac * r
-            E = np.eye(N_MODEL) + Ar + 0.5 * (Ar @ Ar)
+            E = self._I_n + r * self._Ac + (0.5 * r * r) * self._Ac2
             F = E @ F
             Q = E @ Q @ E.T + self._Qc * r
-            Qf = E @ Qf @ E.T + self._Qf * r
+            Qf = E @ Qf @ E.T + self._Qf * r if feature else None
         return F, Q, Qf
 
     def _pow2(self, j: int) -> tuple[np.ndarray, np.ndarray]:
@@ -497,11 +528,17 @@ class ModelEstimator:
         # owns it; this small prior only absorbs what the calibration left.
         sd[BX] = c.accel_bias_x_std0
         sd[DM] = c.mount_tilt_std0
+        sk = sd[KX] = 0.5 * c.accel_gain_bound
         # Body and wheels sit where the road puts them: their heights share the road's
         # (unknown) level, and differ from it by the small diagonal part.
         P = np.diag(sd ** 2)
         heights = [X1, X2, X3, U1, U2]
         P[np.ix_(heights, heights)] += c.road_std0 ** 2
+        # Levelled under a known longitudinal acceleration a0, the mount took the gain's
+        # k_x a0 for a tilt: the levelled frame's x offset is -k_x a0 (correlated with k_x).
+        a0 = self._a_level
+        P[BX, BX] += (a0 * sk) ** 2
+        P[BX, KX] = P[KX, BX] = -a0 * sk * sk
         kf.P = P
         kf.R = np.diag([c.gyro_std ** 2, c.accel_std ** 2, c.accel_std ** 2])
         self.kf = kf
@@ -517,6 +554,9 @@ class ModelEstimator:
         self._R = kf.R
         self._I = np.eye(N_MODEL)
         self._ax = 0.0  # the known longitudinal acceleration (m/s^2) of this step
+        self._ax_seen = 0.0  # ... and as the sensor sees it (through its low-pass)
+        self._axf = np.zeros(2)  # that low-pass's state (value, rate)
+        self._lp_cache: dict = {}  # its exact step per 0.1 ms grid step
         self._v_last = None  # (t, speed) of the last distinct speed sample
         self._nis = 0.0  # this step's normalised innovation squared (3 dof)
         self._nis_avg = 3.0  # its average over check_window (expected: 3)
@@ -534,12 +574,12 @@ class ModelEstimator:
 
     @property
     def x(self) -> np.ndarray:
-        """The state (16,), in :data:`STATE_NAMES` order (a view of filterpy's ``kf.x``)."""
+        """The state (17,), in :data:`STATE_NAMES` order (a view of filterpy's ``kf.x``)."""
         return self.kf.x[:, 0]
 
     @property
     def P(self) -> np.ndarray:
-        """The state covariance (16, 16)."""
+        """The state covariance (17, 17)."""
         return self.kf.P
 
     @property
@@ -557,10 +597,19 @@ class ModelEstimator:
         """A copy of the rotation from the IMU frame to the vehicle frame (3 x 3)."""
         return self._R_vi.copy()
 
-    def set_mount(self, mount, position=None) -> None:
+    def set_mount(self, mount, position=None, level_acceleration=None) -> None:
         """Change ``R_vehicle_imu`` and, if given (or ``mount`` is an
-        :class:`~halfcar.sim.imu.ImuMount`), the lever arm; the state is kept."""
+        :class:`~halfcar.sim.imu.ImuMount`), the lever arm; the state is kept.
+
+        ``level_acceleration`` (m/s^2; or a :class:`~halfcar.estimation.MountCalibration`'s):
+        the known longitudinal acceleration the new mount was levelled under, used from the
+        next :meth:`reset`.
+        """
         R = _mount_matrix(mount)
+        if level_acceleration is None:
+            level_acceleration = getattr(mount, "level_acceleration", None)
+        if level_acceleration is not None:
+            self._a_level = float(level_acceleration)
         if position is None:
             position = getattr(mount, "position", None)
         if position is not None:
@@ -592,36 +641,36 @@ class ModelEstimator:
     def _h(self, x: np.ndarray) -> np.ndarray:
         """Predicted measurement ``h(x)`` (3,)."""
         if self._back is not None:
-            x = self._back @ x
+            x = self._back @ x - self._ax * self._back_ax
         g = self.config.g
         rx, rz = self._r[0], self._r[2]
         ah, ap = (self._acc_rows @ x).tolist()
-        ax = self._ax
+        ax = self._ax_seen
         ap += self._kax * ax
-        phi, w, bg, bx, bz, dm = x[_MIDX].tolist()
+        phi, w, bg, bx, bz, dm, kx = x[_MIDX].tolist()
         sp, cp = math.sin(phi), math.cos(phi)
         fx = sp * (ah + g) + cp * ax - rz * ap - rx * w * w
         fz = cp * (ah + g) - sp * ax + rx * ap - rz * w * w - g
-        return np.array([-w + bg, fx - dm * fz + bx, fz + dm * fx + bz])
+        return np.array([-w + bg, (1.0 + kx) * fx - dm * fz + bx, fz + dm * fx + bz])
 
     def _measure(self, x: np.ndarray):
-        """Predicted measurement ``h(x)`` and its Jacobian ``H`` (3, 16)."""
+        """Predicted measurement ``h(x)`` and its Jacobian ``H`` (3, 17)."""
         back = self._back
         if back is not None:
-            x = back @ x
+            x = back @ x - self._ax * self._back_ax
         g = self.config.g
         rx, rz = self._r[0], self._r[2]
         a0, Hc = self._acc_rows[0], self._H_const
         ah, ap = (self._acc_rows @ x).tolist()
-        ax = self._ax
+        ax = self._ax_seen
         ap += self._kax * ax
-        phi, w, bg, bx, bz, dm = x[_MIDX].tolist()
+        phi, w, bg, bx, bz, dm, kx = x[_MIDX].tolist()
         sp, cp = math.sin(phi), math.cos(phi)
         # The body's specific force at the IMU (x, and z less g), then the residual mount
         # pitch dm turning it into the levelled frame (see ModelFilterConfig.mount_tilt_std0).
         fx = sp * (ah + g) + cp * ax - rz * ap - rx * w * w
         fz = cp * (ah + g) - sp * ax + rx * ap - rz * w * w - g
-        h = np.array([-w + bg, fx - dm * fz + bx, fz + dm * fx + bz])
+        h = np.array([-w + bg, (1.0 + kx) * fx - dm * fz + bx, fz + dm * fx + bz])
         Dx = Hc[1] + sp * a0
         Dz = Hc[2] + cp * a0
         Dx[PHI] += cp * (ah + g) - sp * ax
@@ -630,12 +679,13 @@ class ModelEstimator:
         Dz[PHID] -= 2.0 * rz * w
         H = np.empty((3, N_MODEL))
         H[0] = Hc[0]
-        H[1] = Dx - dm * Dz
+        H[1] = (1.0 + kx) * Dx - dm * Dz
         H[2] = Dz + dm * Dx
         H[1, BX] += 1.0
         H[2, BZ] += 1.0
         H[1, DM] = -fz
         H[2, DM] = fx
+        H[1, KX] = fx
         if back is not None:
             H = H @ back
         return h, H
@@ -656,10 +706,11 @@ class ModelEstimator:
         ``Flags.REJECTED``; the state is untouched.
 
         Which arithmetic runs (counted in :attr:`update_paths`): filterpy's
-        ``predict``/``update`` on the first sample, a step off the 0.1 ms grid (a jittered
-        stamp) or a gap; at a step on the grid (a regular IMU, also across dropped
-        samples) the same equations hand-written on the cached exact ``F, Q``
-        (``"fast"``); and, once the gain is within ``steady_tol`` of its steady state, the
+        ``predict``/``update`` on the first sample and across a gap; at any other step the
+        same equations hand-written (``"fast"``) on the cached exact ``F, Q`` (a step on the
+        0.1 ms grid: a regular IMU, also across dropped samples) or on the step's own
+        (a jittered stamp: the grid's steps and a series for the remainder); and, once the
+        gain is within ``steady_tol`` of its steady state, the
         steady-state gain: a few matrix-vector products per sample (``"steady"``), left
         for the full update as soon as the innovation gate fires, the step changes or the
         rear-road measurement comes or goes.
@@ -703,10 +754,12 @@ class ModelEstimator:
             return self._full_step(t, None, z, w, int(Flags.CLOCK_RESET))
         if dt > st.max_dt:
             st.max_dt = dt
-        k = round(dt / _DT_GRID)
-        if not (self.config.fast and abs(dt - k * _DT_GRID) <= _DT_ON_GRID
-                and dt <= self.config.max_dt):
+        if not (self.config.fast and dt <= self.config.max_dt):
             return self._full_step(t, dt, z, w, _F_NONE)
+        k = round(dt / _DT_GRID)
+        if abs(dt - k * _DT_GRID) > _DT_ON_GRID:
+            # A jittered stamp: the same hand-written step on this step's F, Q (no steady gain)
+            return self._fast_step(t, dt, None, z, w)
         s = self._steady
         if s is not None and self._steady_on and s.key == k:
             est = self._steady_step(t, s, z, w)
@@ -743,6 +796,42 @@ class ModelEstimator:
             self.kf.x[:8, 0] += self._xeq_ax * (ax - self._ax)
             self._steady_on = False
         self._ax = ax
+        self._ax_seen = self._seen(t, ax)
+
+    def _seen(self, t: float, ax: float) -> float:
+        """The known longitudinal acceleration as the sensor reports it at ``t``: through the
+        sensor's low-pass, a 2nd-order Butterworth of group delay ``sensor_delay`` (cutoff
+        ``sqrt(2) / (2 pi sensor_delay)``, as :func:`lowpass_delay`), exact for ``ax`` held
+        over the step. The low-pass delays the input as it delays the state: without it a
+        stop's step in a_x, seen early by a sample at 100-400 Hz, read as an x gain error of
+        the wrong sign."""
+        tau = self.config.sensor_delay
+        last = self._t
+        y = self._axf
+        if tau <= 0 or last is None:
+            y[0], y[1] = ax, 0.0
+            return ax
+        dt = t - last
+        if dt <= 0:
+            return float(y[0])
+        if ax == y[0] and y[1] == 0.0:
+            return ax  # settled
+        k = round(dt / _DT_GRID)
+        E = self._lp_cache.get(k)
+        if E is None:
+            wn = math.sqrt(2.0) / tau  # zeta = sqrt(1/2): 2 zeta / wn = tau
+            M = np.zeros((3, 3))
+            M[0, 1] = 1.0
+            M[1] = [-wn * wn, -math.sqrt(2.0) * wn, wn * wn]
+            E = scipy.linalg.expm(M * (k * _DT_GRID if k else dt))[:2]
+            if len(self._lp_cache) < 256:
+                self._lp_cache[k] = E
+        y0, y1 = float(y[0]), float(y[1])
+        y[0] = E[0, 0] * y0 + E[0, 1] * y1 + E[0, 2] * ax
+        y[1] = E[1, 0] * y0 + E[1, 1] * y1 + E[1, 2] * ax
+        if abs(y[0] - ax) < 1e-9 and abs(y[1]) < 1e-9:
+            y[0], y[1] = ax, 0.0
+        return float(y[0])
 
     def _check(self, t: float) -> None:
         """Average this step's NIS over ``check_window`` (capped at 4x the gate's square:
@@ -811,11 +900,12 @@ class ModelEstimator:
         return self._commit(t, kf.x[:, 0], kf.P, self._F, self._Q, w, flags)
 
     def _fast_step(self, t, dt, k, z, w) -> ModelEstimate:
-        """The same equations as :meth:`_full_step`, hand-written on the cached exact step."""
+        """The same equations as :meth:`_full_step`, hand-written on the cached exact step
+        (``k``: its grid key, None for a step off the grid, which never freezes the gain)."""
         kf, st, c = self.kf, self.stats, self.config
         self.update_paths["fast"] += 1
         self._steady_on = False  # back to it once the gain is (see _steady_watch)
-        F, Q, Qf = self._discrete(dt)
+        F, Q, Qf = self._discrete(dt, c.roughness_time > 0)
         flags = _F_NONE
         x = F @ kf.x[:, 0]
         if self._ax:
@@ -832,6 +922,8 @@ class ModelEstimator:
         lam, flags = self._road_noise(nis, H, Si, Qf, dt, flags)
         Qe = Q
         if lam > 0:
+            if Qf is None:
+                Qf = self._discrete(dt)[2]
             P = P + lam * Qf
             Qe = Q + lam * Qf
             PHt = P @ H.T
@@ -849,7 +941,7 @@ class ModelEstimator:
         P = 0.5 * (P + P.T)
         self._t = t
         st.accepted += 1
-        if lam == 0 and c.steady_tol > 0 and c.roughness_time == 0:
+        if k is not None and lam == 0 and c.steady_tol > 0 and c.roughness_time == 0:
             self._steady_watch(k, F, Q, H, K, bool(flags & _F_REAR))
         return self._commit(t, x, P, F, Qe, w, flags)
 
@@ -1030,7 +1122,7 @@ class ModelEstimator:
         return self._rows_out
 
     def _make_output_rows(self) -> np.ndarray:
-        """(11, 16): heave acc, pitch acc, acc at the IMU point, travel f/r, road f/r, then
+        """(11, 17): heave acc, pitch acc, acc at the IMU point, travel f/r, road f/r, then
         phi, phi', the gyro bias and u1' (one product gives every output of a step)."""
         rx = self._r[0]
         rows = np.zeros((11, N_MODEL))
@@ -1067,7 +1159,7 @@ class ModelEstimator:
         ``speed`` and ``longitudinal_acceleration`` are optional arrays aligned with
         ``imu.t`` (see :meth:`update`). ``smooth=True`` runs filterpy's Rauch-Tung-Striebel
         backward pass over the accepted samples (not causal; memory grows with the series:
-        16 x 16 per sample); the known longitudinal acceleration's response is taken out
+        17 x 17 per sample); the known longitudinal acceleration's response is taken out
         before it and put back after (the smoother itself has no input).
         """
         n = len(imu)
@@ -1149,7 +1241,7 @@ class _Steady:
         self.scale = float(np.max(np.abs(Ki)))
 
 
-_BIASES = np.array([BG, BX, BZ])
+_BIASES = np.array([BG, BX, BZ, KX])
 
 
 def _consider_biases(x, P, PHt, K, nu, S):

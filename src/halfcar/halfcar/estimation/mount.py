@@ -48,6 +48,10 @@ class MountCalibration:
         for ``"assumed"``.
     longitudinal_removed : True when a given longitudinal acceleration was taken out of
         the specific force (the calibration had to use samples under way).
+    level_acceleration : the mean given longitudinal acceleration of the samples levelled on
+        (m/s^2; 0 without one): taken out as exactly known, so an accelerometer x gain error
+        ``k`` left ``k * level_acceleration`` in the tilt, which
+        :class:`~halfcar.estimation.ModelEstimator` reads from this calibration.
     accel_noise, gyro_noise : white noise of one sample (m/s^2, rad/s; RMS over the axes)
         measured on the samples used: the standard deviation of consecutive differences
         over sqrt(2), which slow motion hardly enters (NaN with fewer than 10 pairs, or no
@@ -66,6 +70,7 @@ class MountCalibration:
     longitudinal_removed: bool = False
     accel_noise: float = float("nan")
     gyro_noise: float = float("nan")
+    level_acceleration: float = 0.0
 
     def measured_noise(self) -> dict:
         """``{"accel_std": ..., "gyro_std": ...}`` of the finite measured noise, for a
@@ -224,7 +229,8 @@ def calibrate_mount(imu: ImuSeries, *, still=None, forward=None, longitudinal_ac
                 if len(units) > 1 else float("nan"))
     return MountCalibration(R, up, mag, int(np.count_nonzero(still)), source, n_accel,
                             tilt_std, yaw_std, removed, _white_noise(a, idx),
-                            _white_noise(None if imu.gyro is None else w, idx))
+                            _white_noise(None if imu.gyro is None else w, idx),
+                            0.0 if la is None else float(la[still].mean()))
 
 
 def _white_noise(x, idx) -> float:
