@@ -18,16 +18,20 @@ _index = int(_worker[2:]) if _worker[2:].isdigit() else 0
 _base = int(os.environ.get("HALFCAR_DOMAIN_BASE", 10 + (zlib.crc32(str(ROOT).encode()) % 40) * 2))
 os.environ["ROS_DOMAIN_ID"] = str(_base + _index)
 
-#: The slowest modules, longest first (their summed ``--durations``, 2026-12-23). With
+#: The slowest modules, longest first (their summed ``--durations`` on a loaded machine,
+#: 2026-12-24, after the plug-in and independent sweeps moved to bench/). With
 #: ``-n 2 --dist loadscope --no-loadscope-reorder`` (``make test``) each module runs whole on
 #: one worker (a module's fixtures are built once) in this order, the others after them in
 #: file order: the long ones start first and the two workers end together.
 SLOW_MODULES = (
-    "test_lab.py", "test_plugin_drive.py", "test_hidden_effects.py",
-    "test_independent_diagnose.py", "test_roadfit.py", "test_node_shutdown.py",
-    "test_events.py", "test_sensor.py", "test_estimator_fast.py", "test_scale.py",
-    "test_realdrives.py", "test_noisemodel.py", "test_optimizer_node.py", "test_layering.py",
-    "test_fit_effects.py",
+    "test_lab.py", "test_plugin_drive.py", "test_estimator_qos.py", "test_roadfit.py",
+    "test_realdrives.py", "test_estimator_fast.py", "test_scale.py",
+    "test_independent_diagnose.py", "test_estimator_node.py", "test_two_effects.py",
+    "test_outside_library.py", "test_events.py", "test_hidden_effects.py",
+    "test_colcon_layout.py", "test_optimizer_node.py", "test_estimator_highrate.py",
+    "test_node_shutdown.py", "test_sensor.py", "test_cli_conventions.py", "test_bag_dds.py",
+    "test_estimator_replay.py", "test_residual_monitor_node.py", "test_noisemodel.py",
+    "test_solver.py", "test_diagnose_ladder.py",
 )
 
 

@@ -7,6 +7,12 @@ scenario YAML silent about the effect and the sensor chain, and diagnosed throug
 line (``indep.adapter``). To keep the suite fast each run tries two or three candidates
 (``--candidates``): the hidden one and the usual false alarms of the full set. Each run takes
 ~10-40 s on a busy machine; deselect with ``-k "not independent_diagnose"``.
+
+The suite runs :data:`SUITE_KEYS` (the control and the damper); ``sensor_offset`` goes through
+the same :func:`check_indep_case` in ``bench/bench_hidden_suite.py`` (``make bench``). The
+suite still names the same offset (0.8 m ahead, 0.3 m above, 10 Hz through the 20 Hz
+low-pass) on an independent drive through the command line, beside a friction, in
+tests/test_two_effects.py.
 """
 
 from dataclasses import replace
@@ -38,12 +44,24 @@ CASES = {
 }
 
 
-@pytest.mark.parametrize("key", list(CASES))
+#: The cases the suite runs (each a whole ``halfcar diagnose``); the rest run in ``make bench``.
+SUITE_KEYS = ("control", "damper_asymmetry")
+#: The cases run as a ``halfcar`` process of their own (the command as a user starts it); the
+#: others call its entry point with the same arguments in this process (``in_process``).
+SUBPROCESS_KEYS = ("control",)
+
+
+@pytest.mark.parametrize("key", SUITE_KEYS)
 def test_independent_diagnose_names_the_hidden_effect(key, tmp_path):
+    check_indep_case(key, tmp_path)
+
+
+def check_indep_case(key, tmp_path):
+    """``halfcar diagnose`` on the drive of ``CASES[key]`` gives its verdict (and dBIC < -10)."""
     case, candidates = CASES[key]
     info = build(case, tmp_path, chain=MODELLED if case.effect is None else None)
     out = diagnose(info["bag"], info["scenario"], tmp_path / "diag.json", candidates=candidates,
-                   timeout=600)
+                   timeout=600, in_process=key not in SUBPROCESS_KEYS)
     assert out["error"] is None, out["error"]
     ranked = [(c["name"], c["delta_bic"]) for c in out["json"]["ranked"]]
     assert out["verdict"] == case.expected, ranked

@@ -10,6 +10,9 @@ and its fitted parameters lie within ~2 standard errors of the truth.
 
 Each case runs one lab loop through the command line (~20-60 s on a loaded machine), with
 the plug-in and two library effects a mount's residual could be mistaken for as candidates.
+The suite runs :data:`SUITE_RATES` (10 Hz: the phone's rate, through its 20 Hz low-pass); the
+100 Hz case goes through the same :func:`check_plugin_case` in ``bench/bench_hidden_suite.py``
+(``make bench``).
 """
 
 import json
@@ -55,12 +58,23 @@ def build(folder: Path, chain, seed: int) -> dict:
     return {"bag": bag, "scenario": scen}
 
 
-@pytest.mark.parametrize("chain", [
-    replace(CHAINS["phone100_lpf40"], jitter=0.0),
-    CHAINS["phone10_lpf20"],
-], ids=["100Hz", "10Hz"])
-def test_lab_names_the_plug_in_and_reaches_the_noise(chain, tmp_path):
-    info = build(tmp_path, chain, seed=7)
+#: The sensor chains of the cases, by name.
+PLUGIN_CHAINS = {
+    "100Hz": replace(CHAINS["phone100_lpf40"], jitter=0.0),
+    "10Hz": CHAINS["phone10_lpf20"],
+}
+#: The cases the suite runs (each a whole lab loop); the others run in ``make bench``.
+SUITE_RATES = ("10Hz",)
+
+
+@pytest.mark.parametrize("rate", SUITE_RATES)
+def test_lab_names_the_plug_in_and_reaches_the_noise(rate, tmp_path):
+    check_plugin_case(rate, tmp_path)
+
+
+def check_plugin_case(rate: str, tmp_path: Path) -> None:
+    """``halfcar lab`` on the mount drive of ``rate`` names the plug-in and fits its truth."""
+    info = build(tmp_path, PLUGIN_CHAINS[rate], seed=7)
     out = tmp_path / "lab"
     cmd = [*halfcar_command(), "lab", str(info["bag"]), "--scenario", str(info["scenario"]),
            "--out", str(out), "--candidates", CANDIDATES, "--max-steps", "1"]

@@ -1,7 +1,9 @@
 """Two hidden effects at once, from the independent generator (tests/indep): forward selection
 names the first, then the second from the model with the first -- and only when it earns its
-parameters by the same rules (issue 18 item 4). Through the command line as a user runs it;
-two candidates keep it to one diagnosis of ~30-70 s on a busy machine."""
+parameters by the same rules (issue 18 item 4). Through the command line's entry
+point (``halfcar.cli.main``, in this process: tests/test_independent_diagnose.py runs the command
+as a process of its own); two candidates keep it to one diagnosis of ~30-70 s on a busy
+machine."""
 
 from indep.adapter import diagnose
 from indep.cases import Case, build
@@ -15,7 +17,7 @@ def test_forward_selection_names_both_hidden_effects(tmp_path):
                 3, also=("coulomb_friction",))
     info = build(case, tmp_path)
     out = diagnose(info["bag"], info["scenario"], tmp_path / "diag.json",
-                   candidates=["coulomb_friction", "sensor_offset"], timeout=600)
+                   candidates=["coulomb_friction", "sensor_offset"], in_process=True)
     assert out["error"] is None, out["error"]
     j = out["json"]
     assert set(j["named"]) == set(case.expected_all), j["summary"]
