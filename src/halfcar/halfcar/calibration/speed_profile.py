@@ -31,6 +31,7 @@ The profile is a value object: it never changes the arrays it was given.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 import scipy.signal
@@ -170,6 +171,14 @@ class SpeedProfile:
         if self.t.size < 3:
             slope = 0.0 if self.t.size < 2 else (self.speed[1] - self.speed[0]) / np.ptp(self.t)
             return np.where((t >= self.t[0]) & (t <= self.t[-1]), slope, 0.0)
+        tu, a = self._smoothed_acceleration
+        inside = (t >= self.t[0]) & (t <= self.t[-1])
+        return np.where(inside, np.interp(t, tu, a), 0.0)
+
+    @cached_property
+    def _smoothed_acceleration(self) -> tuple[np.ndarray, np.ndarray]:
+        """The grid and the smoothed ``dv/dt`` on it: computed once per profile, since a fit
+        asks for the acceleration on every simulation (1572 times in one events fit)."""
         # a grid fine enough for the smoothing span (sparse samples: a fine grid of their
         # linear interpolant), never more than 2e6 points
         span = float(np.ptp(self.t))
@@ -185,8 +194,9 @@ class SpeedProfile:
         else:
             a = scipy.signal.savgol_filter(vu, win, min(2, win - 1), deriv=1, delta=dt,
                                            mode="interp")
-        inside = (t >= self.t[0]) & (t <= self.t[-1])
-        return np.where(inside, np.interp(t, tu, a), 0.0)
+        tu.setflags(write=False)
+        a.setflags(write=False)
+        return tu, a
 
     def time_at_position(self, x, x0: float = 0.0) -> np.ndarray:
         """First time the front tyre reaches ``x`` (inverse of :meth:`position`).
