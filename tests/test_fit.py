@@ -12,6 +12,7 @@ from halfcar.calibration.measured_drive import Drive, FitError, drive_from_estim
 from halfcar.calibration.problem import FitProblem
 from halfcar.sim.imu import PHONE_NOISE, synthesize_imu
 from halfcar.sim.solver import DEFAULT_SPEED
+from halfcar.vehicle.params import GRAVITY
 
 TRUTH = VehicleParams()
 ROAD = ParabolicBump()
@@ -189,6 +190,24 @@ def test_long_drive_past_the_settled_response_is_fitted():
     kfs, se = res.estimates["kfs"], res.errors["kfs"]
     assert abs(kfs - 115_000.0) < 4 * se
     assert abs(res.nuisance[0]["t_bump"] - 12.0) < 0.02
+
+
+def test_the_accelerometer_gain_scales_the_dynamics_apart_from_the_offset():
+    # the z gain scaled gravity too, so gain and offset were one direction (correlation
+    # -0.998: gain x g is a constant) and the gain could run to its bound traded against the
+    # offset; about the at-rest reading they separate, and the offset takes the scale error
+    # on gravity (0.03 x g here)
+    r = simulate(TRUTH, ROAD, DEFAULT_SPEED, duration=8.0, x0=ROAD.start - T_BUMP * DEFAULT_SPEED)
+    imu, _ = synthesize_imu(r, 100.0, noise=PHONE_NOISE, seed=31)
+    imu = replace(imu, accel=imu.accel * np.array([1.0, 1.0, 1.03]))
+    drive = drive_from_imu(imu, DEFAULT_SPEED, name="scaled")
+    fit = calibrate(drive, START, ROAD, FITTED,
+                    nuisance=("t_bump", "accel_bias", "gyro_bias", "speed_scale", "accel_gain"))
+    i, j = fit.names.index("accel_gain_z[0]"), fit.names.index("accel_bias_z[0]")
+    assert abs(fit.correlation[i, j]) < 0.5, fit.correlation[i, j]
+    b, se = fit.estimates["accel_bias_z[0]"], fit.errors["accel_bias_z[0]"]
+    assert abs(b - 0.03 * GRAVITY) < 3 * se + 0.01, (b, se)
+    assert abs(fit.estimates["accel_gain_z[0]"] - 0.03) < 3 * fit.errors["accel_gain_z[0]"]
 
 
 def test_accelerometer_scale_error_is_recovered_by_the_gain_nuisance():

@@ -21,7 +21,7 @@ from halfcar.sim.response import Response
 from halfcar.sim.sensor_chain import SensorChain, filter_signals, grid_rate, sample
 from halfcar.sim.solver import simulate_road, time_grid
 from halfcar.vehicle.model import REST_FRACTION, settle_time, state_space
-from halfcar.vehicle.params import PARAM_NAMES, VehicleParams
+from halfcar.vehicle.params import GRAVITY, PARAM_NAMES, VehicleParams
 
 IDEAL_SENSOR = SensorChain()
 
@@ -351,6 +351,21 @@ def _steps_forces(effects) -> bool:
                and (e.overrides("force") or getattr(e, "n_states", 0)) for e in effects)
 
 
+def rest_reading(mount: ImuMount) -> np.ndarray:
+    """The accelerometer's reading (m/s^2, IMU frame) of the car at rest: gravity through the
+    mount's rotation (``(0, 0, g)`` for a level mount).
+
+    The ``accel_gain`` nuisance scales the reading about this point, i.e. the dynamic part
+    only: scaled with gravity, a gain of the z axis and its offset were one direction
+    (correlation -0.998 on every drive, since gain x gravity is a constant), and the gain
+    could run to its bound traded against the offset.
+    """
+    g = np.array([0.0, 0.0, GRAVITY])
+    if tuple(mount.rpy) == (0.0, 0.0, 0.0):
+        return g
+    return g @ mount.rotation.as_matrix()
+
+
 def predict_channels(response: Response, drive_t, nuis: dict, channels, effects=(),
                      mount: ImuMount | None = None, t_ref: float = T_REF,
                      sensor: SensorChain | None = None, cache: dict | None = None) -> dict:
@@ -414,12 +429,15 @@ def predict_channels(response: Response, drive_t, nuis: dict, channels, effects=
         return obs[name][:, j]
 
     out = {}
+    rest = rest_reading(mount)
     for c in channels:
         if c == "accel_x":
-            out[c] = (scale[0] * (1.0 + nuis.get("accel_gain_x", 0.0)) * axis("accel", 0)
+            a = axis("accel", 0)
+            out[c] = (scale[0] * (a + nuis.get("accel_gain_x", 0.0) * (a - rest[0]))
                       + ab[0] + nuis.get("accel_bias_x", 0.0))
         elif c == "accel_z":
-            out[c] = (scale[2] * (1.0 + nuis.get("accel_gain_z", 0.0)) * axis("accel", 2)
+            a = axis("accel", 2)
+            out[c] = (scale[2] * (a + nuis.get("accel_gain_z", 0.0) * (a - rest[2]))
                       + ab[2] + nuis.get("accel_bias_z", 0.0))
         elif c == "gyro_y":
             out[c] = axis("gyro", 1) + gb[1] + nuis.get("gyro_bias_y", 0.0)

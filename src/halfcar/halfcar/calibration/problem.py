@@ -201,7 +201,8 @@ def build_specs(parameters, vehicle: VehicleParams, effects, n_drives, nuisance,
                                            "lin", 0.05, d, "m/s^2"))
             elif n == "accel_gain":
                 # an accelerometer's scale error (a phone's is ~1 % per axis): the measured
-                # specific force is model x (1 + gain) + bias, gravity included; bounded,
+                # specific force is model + gain x (model - at-rest reading) + bias
+                # (alignment.rest_reading: the dynamic part, so gain and offset separate); bounded,
                 # for a larger error is a miscalibrated sensor, not a nuisance
                 if kind == "imu":
                     for ax in ("x", "z"):
