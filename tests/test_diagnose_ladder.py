@@ -13,6 +13,7 @@ from hidden_cases import hidden_cases, make_drive
 
 from halfcar import VehicleParams
 from halfcar.analysis import diagnose as dg
+from halfcar.calibration.criterion import WEIGHT_TEMPERATURE
 from halfcar.effects import get_effect
 from halfcar.roads.profiles import ParabolicBump
 
@@ -30,7 +31,7 @@ def _score(red, fit=80.0, excess=None, white=None, tau=1.0):
 
 def _base(red, fit=60.0):
     fit_res = SimpleNamespace(chi2=red * N, names=["kfs"] * 5, nuisance=[{"t_bump": 1.0}],
-                              vehicle=VehicleParams())
+                              vehicle=VehicleParams(), specs=[], values=[])
     return dg._Base(fit_res, [], ParabolicBump(), _score(red, fit), 100, 1.25)
 
 
@@ -49,7 +50,9 @@ def test_an_effect_that_reaches_the_noise_is_named_adequate():
     assert (d.verdict, d.effect, d.partly, d.adequate) == ("coulomb_friction",
                                                            "coulomb_friction", False, True)
     assert d.remaining_reduced_chi2 == pytest.approx(1.05)
-    assert d.probabilities["coulomb_friction"] > 0.99
+    # the calibrated weight of dBIC -300 against `none` (criterion.WEIGHT_TEMPERATURE)
+    assert d.probabilities["coulomb_friction"] == pytest.approx(
+        1 / (1 + math.exp(-300 / (2 * WEIGHT_TEMPERATURE))))
     assert "(larger than sensor noise)" not in dg.summarize(d)[1]
 
 
@@ -156,5 +159,6 @@ def test_a_candidate_the_gates_refuse_gets_no_probability():
     assert d.effect == "coulomb_friction"
     assert math.isnan(d.probabilities.get("braking_pitch", math.nan))
     assert math.isnan(refused.probability)
-    assert d.probabilities["coulomb_friction"] > 0.99
+    assert d.probabilities["coulomb_friction"] == pytest.approx(
+        1 / (1 + math.exp(-40 / (2 * WEIGHT_TEMPERATURE))))
     assert sum(d.probabilities.values()) == pytest.approx(1.0)

@@ -36,6 +36,7 @@ from halfcar.analysis.compare import compare
 from halfcar.analysis.sparse_terms import axle_residual_forces, explain_residual
 from halfcar.calibration.alignment import effect_fit_parameters, needs_full_lead
 from halfcar.calibration.criterion import (
+    WEIGHT_TEMPERATURE,
     autocorrelation_time,
     delta_bic,
     dispersion,
@@ -64,6 +65,16 @@ THRESHOLD = 10.0
 #: the few screening steps are not the optimum (a tyre damping at its bound, refitted first,
 #: beat an enveloping patch's screening by 1 and hid it; refitted, the patch won by 60).
 PRUNE_MARGIN = 10.0
+#: Beyond the refit budget, a library candidate whose screening beats the threshold and lies
+#: within this of the best screening is refitted too (as a user's plug-in is), up to
+#: :data:`MAX_REFITS` refits in all: the few screening steps are not the optimum (calibration
+#: bench #26: a sensor offset screened at dBIC -21 behind tire damping's -36 was never
+#: refitted; its oracle refit gives -99).
+REFIT_MARGIN = 25.0
+#: At most this many library candidates are refitted in one pass (the budget ``refit`` plus
+#: those :data:`REFIT_MARGIN` admits); braking and a candidate that aligned the drive are
+#: refitted outside it, as before.
+MAX_REFITS = 5
 #: Internal simulation rate of the effect fits (Hz): 20x the phone's rate.
 SIM_RATE = 200.0
 #: A candidate's own parameters must sit this many standard errors (inflated by the
@@ -122,6 +133,8 @@ class Candidate:
     #: BIC weight among the base model and the refitted candidates
     probability: float = float("nan")
     score: object = field(default=None, repr=False)
+    #: its screening's dBIC (profiled BIC, :func:`_screen_candidates`), also once refitted
+    screened_delta_bic: float = float("nan")
 
     def to_dict(self) -> dict:
         """The candidate for JSON: its fitted parameters, criterion, evidence and gates."""
@@ -132,7 +145,8 @@ class Candidate:
                 "screened_only": self.screened_only, "reduced_chi2": self.reduced_chi2,
                 "c_hat": self.c_hat, "correlation_time": self.tau,
                 "z_off": self.z_off, "where_gain": self.where_gain,
-                "rejected": list(self.rejected), "probability": self.probability}
+                "rejected": list(self.rejected), "probability": self.probability,
+                "screened_delta_bic": self.screened_delta_bic}
 
 
 @dataclass
@@ -189,6 +203,8 @@ class Diagnosis:
     outside_reason: str | None = None
     #: what :func:`probe_beyond_library` needs (the whitened drives, the base, the setup)
     context: object = field(default=None, repr=False, compare=False)
+    #: the base fit's nuisance terms on a bound of theirs (:func:`nuisance_at_bound`)
+    at_bound: list = field(default_factory=list)
 
     @property
     def top(self) -> Candidate | None:
@@ -226,8 +242,10 @@ class Diagnosis:
             "remaining_where": self.remaining_where, "base_residual_where": self.where,
             "base_white": self.white, "ambiguous": list(self.ambiguous),
             "ambiguity_delta_bic": AMBIGUITY, "refused": self.refused,
-            "probabilities": dict(self.probabilities), "noise_limit": self.limit,
+            "probabilities": dict(self.probabilities),
+            "probability_temperature": WEIGHT_TEMPERATURE, "noise_limit": self.limit,
             "base_restarted_from": self.restarted_from,
+            "nuisance_at_bound": list(self.at_bound),
             "second": None if self.second is None else {
                 "verdict": self.second.verdict, "effect": self.second.effect,
                 "ranked": [c.to_dict() for c in self.second.ranked]},
@@ -810,8 +828,11 @@ def _screen_candidates(b: _Base, setup: _Setup, effs) -> list:
     return out
 
 
-def _refit_one(b: _Base, setup: _Setup, eff, at_step, nuis0, aligners, trapped_cutoff):
-    """The full refit of one candidate from its screening (or its aligning magnitude)."""
+def _refit_one(b: _Base, setup: _Setup, eff, at_step, nuis0, aligners, trapped_cutoff,
+               screened: float = math.inf):
+    """The full refit of one candidate from its screening (or its aligning magnitude); one
+    ``screened`` below -:data:`THRESHOLD` ends no worse than the base
+    (:func:`_no_worse_than_base`)."""
     moves_bump = needs_full_lead([eff]) or eff.name in aligners
     coarse, tb_start = True, None
     kw = setup.fit_kw()
@@ -865,23 +886,65 @@ def _refit_one(b: _Base, setup: _Setup, eff, at_step, nuis0, aligners, trapped_c
                 res = alt
         except _CANDIDATE_FAILURES:
             pass
+    if screened < -THRESHOLD:  # it promised a gain: the refit must not lose the base's
+        res = _no_worse_than_base(b, setup, eff, res)
     return res
+
+
+def near_off(effect, fraction: float = 1e-3):
+    """``effect`` with every fitted parameter a ``fraction`` of the way from its off value
+    to its default (to its upper bound when the two coincide): a start of the model that
+    nests the base, next to the base itself (exactly at off a log-space parameter has no
+    coordinate)."""
+    vals = {}
+    for k, sp in effect.parameters.items():
+        if not sp.fit:
+            continue
+        off, to = float(sp.off), float(sp.default)
+        if to == off:
+            to = float(sp.upper) if math.isfinite(sp.upper) else off + 1.0
+        vals[k] = off + fraction * (to - off)
+    return effect.replace(**vals)
+
+
+def _no_worse_than_base(b: _Base, setup: _Setup, eff, res: FitResult | None) -> FitResult:
+    """``res``, or when it ends above the base's chi-square (a nested refit that found a
+    worse minimum: calibration bench #7, #27, #64), the refit from the base's converged point
+    with the effect next to off (:func:`near_off`), which a descent cannot end above; the
+    better of the two. Costs one warm-started refit, only on such candidates."""
+    if res is not None and res.chi2 < b.fit.chi2:
+        return res
+    try:
+        alt = fit_with_effect(b.drives, b.fit, b.road, near_off(eff), coarse=False,
+                              **setup.fit_kw())
+    except _CANDIDATE_FAILURES:
+        if res is None:
+            raise
+        return res
+    return alt if res is None or alt.chi2 < res.chi2 else res
 
 
 def _refit_candidates(b: _Base, setup: _Setup, screened, *, refit: int, prune: bool,
                       aligned_by=(), lead_always: bool = True,
-                      threshold: float = math.inf) -> list:
+                      threshold: float = math.inf, max_refits: int = MAX_REFITS) -> list:
     """Step 3: refit the best screened candidates fully, in screening order, while one could
     still beat the best refit so far (the verdict always rests on a full refit).
 
     ``lead_always``: an effect acting before the bump (braking) is refitted whatever its
     screening (False: it takes its turn like any other, as in forward selection's step).
     ``threshold``: a user's plug-in screened below ``-threshold`` is refitted whatever the
-    budget (:func:`_refit_anyway`).
+    budget (:func:`_refit_anyway`), a library candidate by :func:`_refit_rule` (at most
+    ``max_refits`` library refits).
     """
     ranked = []
+    # the best refit whose gain is the effect's (it passes the evidence gates): a refit that
+    # only escaped the base's optimum (its parameter at off) prunes nothing (calibration
+    # bench #22: braking_pitch's refit at its off value pruned the true spring screened at
+    # -9; #26: tire damping at z 0.3 pruned the true offset screened at -21)
     best_refit = math.inf
     n_refit = 0
+    finite = [s[0] for s in screened if s[3] is None and math.isfinite(s[0])]
+    best_screen = min(finite) if finite else math.inf
     # A fitted low-pass below the drive's Nyquist rate x 1.5 trades with softening effects
     # (an enveloping patch); its fit has a second minimum near a phone's usual cutoff.
     nyquist = min(0.5 / float(np.median(np.diff(d.t))) for d in b.drives)
@@ -901,9 +964,9 @@ def _refit_candidates(b: _Base, setup: _Setup, screened, *, refit: int, prune: b
             # at its 7 Hz alias)
             setup.say(f"refitting {eff.name} (your effect; screened dBIC {dbic:.1f})")
             at_step = _plug_in_start(b.drives, b.fit, b.road, at_step, **setup.fit_kw())
-        elif err is not None or (not moves_bump and (n_refit >= refit
-                                                     or (prune and dbic > best_refit
-                                                         + PRUNE_MARGIN))):
+        elif err is not None or (not moves_bump and not _refit_rule(
+                dbic, n_refit, refit, best_refit if prune else math.inf, best_screen,
+                threshold, max_refits)):
             ranked.append(Candidate(eff.name, {}, math.nan, 0, math.nan, dbic, {}, float("nan"),
                                     error=err, screened_only=err is None))
             continue
@@ -912,15 +975,37 @@ def _refit_candidates(b: _Base, setup: _Setup, screened, *, refit: int, prune: b
             n_refit += not moves_bump
         try:
             res = _refit_one(b, setup, eff, at_step, nuis0, aligners,
-                             trapped_cutoff and eff.name not in aligners)
+                             trapped_cutoff and eff.name not in aligners, dbic)
         except _CANDIDATE_FAILURES as exc:
             ranked.append(Candidate(eff.name, {}, math.nan, 0, math.nan, dbic, {}, float("nan"),
                                     error=str(exc)))
             continue
         cand = _candidate(b, eff, res)
+        cand.screened_delta_bic = dbic
         ranked.append(cand)
-        best_refit = min(best_refit, cand.delta_bic)
+        if not cand.rejected:
+            best_refit = min(best_refit, cand.delta_bic)
     return ranked
+
+
+def _refit_rule(dbic: float, n_refit: int, budget: int, best_refit: float,
+                best_screen: float, threshold: float, max_refits: int = MAX_REFITS) -> bool:
+    """Is a library candidate screened at ``dbic`` refitted, ``n_refit`` refits in?
+
+    Within the budget (``n_refit < budget``): yes, unless its screening is more than
+    :data:`PRUNE_MARGIN` above ``best_refit`` (the best refit that passes the evidence gates;
+    ``inf``: pruning off). Beyond it: yes when it screens well -- below ``-threshold`` and
+    within :data:`REFIT_MARGIN` of the best screening ``best_screen`` -- up to
+    ``max_refits`` refits in all. Its cost: at most ``max_refits - budget`` more refits
+    (two on the default budget of three), only on drives where several candidates screen
+    significantly.
+    """
+    if dbic > best_refit + PRUNE_MARGIN:
+        return False
+    if n_refit < budget:
+        return True
+    return (n_refit < max(max_refits, budget) and dbic < -threshold
+            and dbic <= best_screen + REFIT_MARGIN)
 
 
 def _candidate(b: _Base, eff, res: FitResult) -> Candidate:
@@ -985,9 +1070,15 @@ def _restart_base(b: _Base, setup: _Setup, ranked, active) -> _Base:
     rows = []
     for res in fits:
         z = prob.z0.copy()
+        fitted = dict(zip([s.label for s in res.specs], res.values, strict=True))
         for i, sp in enumerate(prob.specs):
             if sp.kind == "vehicle":
                 v = float(np.asarray(getattr(res.vehicle, sp.name)))
+            elif sp.kind == "effect":
+                # an effect of the base (forward selection's first): as the candidate left it
+                if sp.label not in fitted:
+                    continue
+                v = float(fitted[sp.label])
             elif sp.kind == "nuisance":
                 v = res.nuisance[sp.drive].get(sp.name, sp.x0)
                 if sp.name == "t_bump":
@@ -1005,8 +1096,10 @@ def _restart_base(b: _Base, setup: _Setup, ranked, active) -> _Base:
     res = fits[k]
     setup.say(f"base model restarted from {ranked[[c.result for c in ranked].index(res)].name}'s "
               f"fit (start chi-square {chi[k]:.1f}, base {base.chi2:.1f})")
+    start_effects = [next((e for e in res.effects if e.name == be.name), be)
+                     for be in base.effects]
     try:
-        new = calibrate(b.drives, res.vehicle, b.road, setup.parameters, effects=base.effects,
+        new = calibrate(b.drives, res.vehicle, b.road, setup.parameters, effects=start_effects,
                         nuisance=setup.nuisance, mount=setup.mount, reweight=False,
                         sim_rate=setup.sim_rate, max_evaluations=2000, sensor=setup.sensor,
                         bounds=setup.bounds, nuisance0=res.nuisance, coarse=False,
@@ -1018,10 +1111,25 @@ def _restart_base(b: _Base, setup: _Setup, ranked, active) -> _Base:
     setup.say(f"  a better base model: chi-square {base.chi2:.1f} -> {new.chi2:.1f}")
     nb = _Base(new, b.drives, b.road, _score(b.drives, new, None), b.n_quiet, b.limit,
                b.aligned_by, ranked[[c.result for c in ranked].index(res)].name)
-    for c in ranked:
-        if c.result is not None:
-            c.score = _score(b.drives, c.result, nb.score)
-            _judge_candidate(c, _effect_of(c.name, c.result), nb)
+    n_again = 0
+    for i, c in enumerate(ranked):
+        if c.result is None:
+            continue
+        eff = _effect_of(c.name, c.result)
+        if (not c.result.chi2 < new.chi2 and c.screened_delta_bic < -THRESHOLD
+                and n_again < MAX_REFITS):
+            # it nests the new base too: refitted from there, it can end no worse than it
+            n_again += 1
+            try:
+                c.result = _no_worse_than_base(nb, setup, eff, None)
+            except _CANDIDATE_FAILURES:
+                pass
+            fresh = _candidate(nb, eff, c.result)
+            fresh.screened_delta_bic = c.screened_delta_bic
+            ranked[i] = fresh
+            continue
+        c.score = _score(b.drives, c.result, nb.score)
+        _judge_candidate(c, eff, nb)
     return nb
 
 
@@ -1366,14 +1474,29 @@ def diagnose(drives, vehicle: VehicleParams | None = None, road: Road | None = N
                                aligned_by=b.aligned_by, threshold=threshold)
     b = _restart_base(b, setup, ranked, active)
     diag = _conclude(b, ranked, setup, threshold)
+    sub = first = None
+    if second and diag.effect is not None and not diag.remaining_reduced_chi2 < b.limit \
+            and len(effs) > 1:
+        sub = _second_effect(diag, b, setup, effs, threshold, refit)
+        top = diag.top
+        first = top.name
+        if sub.restarted_from is not None and sub.base.chi2 < top.result.chi2 - 0.5:
+            # the forward step found a better fit of the first effect alone (from a joint
+            # fit): the verdict rests on it (calibration bench #85: the asymmetry's own refit
+            # stuck at 9.6x the noise, its restart at 1.2x)
+            setup.say(f"  a better fit of {top.name}: chi-square {top.result.chi2:.1f} -> "
+                      f"{sub.base.chi2:.1f}")
+            fresh = _candidate(b, _effect_of(top.name, sub.base), sub.base)
+            fresh.screened_delta_bic = top.screened_delta_bic
+            ranked[next(i for i, c in enumerate(ranked) if c is top)] = fresh
+            diag = _conclude(b, ranked, setup, threshold)
     if evidence:
         for c in ranked[:refit]:
             if c.result is not None:
                 c.evidence = _evidence(b.drives[0], b.fit, c.result, b.road, mount, sensor)
-    if second and diag.effect is not None and not diag.remaining_reduced_chi2 < b.limit \
-            and len(effs) > 1:
-        sub = diag.second = _second_effect(diag, b, setup, effs, threshold, refit)
-        if sub.effect is not None:
+    if sub is not None:
+        diag.second = sub
+        if sub.effect is not None and diag.effect == first:
             diag.named.append(sub.effect)
             for k in ("remaining_reduced_chi2", "remaining_noise_ratio", "remaining_where",
                       "adequate", "partly"):
@@ -1425,7 +1548,11 @@ def _second_effect(diag, b: _Base, setup: _Setup, effs, threshold, refit):
     screened = _screen_candidates(b2, setup2, rest)
     # one refit, the best screened: a second effect must stand out of what remains
     ranked = _refit_candidates(b2, setup2, screened, refit=1, prune=True, lead_always=False,
-                               threshold=threshold)
+                               threshold=threshold, max_refits=2)
+    # ... and out of the first effect's best refit: the joint fits' vehicle, first effect and
+    # nuisances restart the model with the first alone (calibration bench #85: a spring
+    # "earned" dBIC -11749 beside an asymmetry refit stuck at reduced chi-square 9.6)
+    b2 = _restart_base(b2, setup2, ranked, [first])
     sub = _conclude(b2, ranked, setup2, threshold)
     return sub
 
@@ -1441,7 +1568,9 @@ def _conclude(b: _Base, ranked, setup: _Setup, threshold: float) -> Diagnosis:
     # refuse (its parameter at its off value, no gain where the residual was) is not weighed,
     # else a refused refit that only escaped the base's minimum keeps p ~ 1 in the JSON.
     weighed = [c for c in ranked if c.result is not None and not c.rejected]
-    probs = weights({"none": 0.0, **{c.name: c.delta_bic for c in weighed}})
+    # calibrated by the temperature the calibration bench fitted (criterion, one place)
+    probs = weights({"none": 0.0, **{c.name: c.delta_bic for c in weighed}},
+                    WEIGHT_TEMPERATURE)
     for c in ranked:
         c.probability = probs.get(c.name, math.nan)
     diag = Diagnosis("none", b.fit, bs.fit_percent, bs.bic, setup.n, ranked, noise_ok,
@@ -1451,6 +1580,7 @@ def _conclude(b: _Base, ranked, setup: _Setup, threshold: float) -> Diagnosis:
     diag.white = bs.white
     diag.where = _cell_name(bs.worst[0]) if bs.worst[0] is not None else None
     diag.restarted_from = getattr(b, "restarted_from", None)
+    diag.at_bound = nuisance_at_bound(b.fit)
     final = bs
     if passing:
         top = passing[0]
@@ -1490,6 +1620,25 @@ def _conclude(b: _Base, ranked, setup: _Setup, threshold: float) -> Diagnosis:
         diag.remaining_where = diag.where
     _set_kind(diag)
     return diag
+
+
+def nuisance_at_bound(fit: FitResult) -> list[str]:
+    """The fit's nuisance terms that sit on a bound of theirs, each ``"name = value (bound
+    lo..hi)"`` (calibration bench #26: both accelerometer gains on their -5 % bound took up
+    part of a 0.81 m lever arm, and the drive was called `none`)."""
+    out = []
+    for s, v in zip(fit.specs, fit.values, strict=True):
+        if s.kind != "nuisance" or s.name == "t_bump":
+            continue
+        lo, hi = float(s.lower), float(s.upper)
+        if not (math.isfinite(lo) and math.isfinite(hi)) or hi <= lo:
+            continue
+        tol = 1e-3 * (hi - lo)
+        # a cutoff on its upper bound is a filter the drive does not show: no doubt
+        if v - lo <= tol or (hi - v <= tol and s.name != "sensor_cutoff"):
+            out.append(f"{s.label} = {float(v):.4g} {s.unit} (bound {lo:g}..{hi:g})".replace(
+                " 1 (", " ("))
+    return out
 
 
 def _excess_share(red_base: float, red_after: float) -> float:
@@ -1674,6 +1823,9 @@ def summarize(d: Diagnosis) -> list[str]:
     (none, an effect, partly, ambiguous, unexplained, refused) and what remains."""
     lines = [f"base model calibrated: fit {_mean(d.base_fit_percent):.1f} %, reduced "
              f"chi-square {d.reduced_chi2:.2f}{_noise_tag(d.reduced_chi2, d)}"]
+    if d.at_bound:
+        lines.append("  warning: " + "; ".join(d.at_bound) + " -- a nuisance on its bound is "
+                     "no plausible sensor: it may hold part of a missing effect")
     if d.restarted_from:
         lines.append(f"  (the base model was refitted from {d.restarted_from}'s fit, which "
                      "found a better base optimum)")

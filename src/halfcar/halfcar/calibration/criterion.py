@@ -113,20 +113,33 @@ def delta_bic(chi2: float, chi2_ref: float, k: int, k_ref: int, n: int,
     return float((chi2 - chi2_ref) / max(c_hat, 1.0) + (k - k_ref) * math.log(max(n, 1)))
 
 
-def weights(deltas: dict) -> dict:
-    """Posterior model probabilities ``exp(-dBIC/2)`` normalised (the BIC weights).
+#: Temperature of the diagnosis' model probabilities, ``exp(-dBIC / (2 T))``: the plain BIC
+#: weights (T = 1) claimed >= 0.999 on almost every named effect and were right 39/41 there.
+#: Fitted (least log loss of the named-effect claims) by
+#: ``bench/bench_diagnosis_calibration.py --analyse`` on the even-indexed drives of the
+#: calibration bench (seed 0: the 88 rows of the run at 388ee24 and the rows of the run at
+#: 6cf40ec, 2026-12-24), evaluated on the odd ones (docs/diagnose.md "How well calibrated").
+#: Refit it when the bench is rerun on new diagnosis code.
+WEIGHT_TEMPERATURE = 33.0
+
+
+def weights(deltas: dict, temperature: float = 1.0) -> dict:
+    """Model probabilities ``exp(-dBIC / (2 T))`` normalised (T = 1: the BIC weights).
 
     ``deltas``: name -> dBIC against a common reference (the reference itself at 0).
+    ``temperature``: T (the diagnosis passes :data:`WEIGHT_TEMPERATURE`, its calibration).
     Non-finite entries get 0.
     """
+    if not temperature > 0:
+        raise ValueError(f"temperature = {temperature!r}: must be > 0")
     fin = {k: v for k, v in deltas.items() if v is not None and math.isfinite(v)}
     if not fin:
         return {k: float("nan") for k in deltas}
     lo = min(fin.values())
-    w = {k: math.exp(-0.5 * (v - lo)) for k, v in fin.items()}
+    w = {k: math.exp(-0.5 * (v - lo) / temperature) for k, v in fin.items()}
     s = sum(w.values())
     return {k: (w[k] / s if k in w else 0.0) for k in deltas}
 
 
-__all__ = ["MAX_LAG", "autocorrelation_time", "delta_bic", "dispersion", "gaussian_bic",
-           "weights"]
+__all__ = ["MAX_LAG", "WEIGHT_TEMPERATURE", "autocorrelation_time", "delta_bic", "dispersion",
+           "gaussian_bic", "weights"]
