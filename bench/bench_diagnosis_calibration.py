@@ -198,7 +198,7 @@ def _answer(r) -> str:
 
 def _compact(ranked) -> list[dict]:
     keys = ("name", "delta_bic", "probability", "rejected", "reduced_chi2", "z_off",
-            "where_gain", "c_hat", "screened_only", "error")
+            "where_gain", "c_hat", "screened_only", "error", "screened_delta_bic")
     return [{k: c.get(k) for k in keys} for c in ranked or []]
 
 
@@ -252,7 +252,8 @@ def run_one(args) -> dict:
                "rate": case.rate, "cutoff": chain.cutoff, "accel_noise": chain.accel_noise,
                "speed": case.speed, "airborne": bool(info["airborne"]),
                "seconds_build": t_build, "seconds_diagnosis": d["seconds"],
-               "identifiable": None, "oracle": None}
+               "identifiable": None, "oracle": None,
+               "weight_temperature": j.get("probability_temperature")}
         check = np.random.default_rng([seed, index, 7]).uniform() < ORACLE_CHECK
         hit = _hit(out) if out["error"] is None else None
         if oracle == "misses" and hit and not check:
@@ -454,12 +455,14 @@ def analyse(rows) -> list[str]:
 
 def tempered(r, temperature: float) -> float:
     """The named effect's probability recomputed from the drive's dBICs with a temperature:
-    ``exp(-dBIC / (2 T))`` normalised over ``none`` and the refitted candidates (T = 1: the
-    diagnosis' own BIC weights)."""
+    ``exp(-dBIC / (2 T))`` normalised over ``none`` and the refitted candidates the evidence
+    gates let through (the core's rule since e62a844, applied to older rows too; T = 1: the
+    plain BIC weights, whatever temperature the row's own probabilities carry)."""
     if not r["named"]:
         return math.nan
     d = {"none": 0.0, **{c["name"]: c["delta_bic"] for c in r["ranked"]
-                         if not c.get("screened_only") and c.get("delta_bic") is not None
+                         if not c.get("screened_only") and not c.get("rejected")
+                         and c.get("delta_bic") is not None
                          and math.isfinite(c["delta_bic"])}}
     if r["named"][0] not in d:
         return math.nan
@@ -479,29 +482,66 @@ def _loss(rs, temperature: float) -> tuple[float, float]:
             float(np.mean((ps - ys) ** 2)))
 
 
+def confident_wrong_at(r, temperature: float) -> bool:
+    """:func:`confident_wrong` with the claim recomputed at ``temperature``."""
+    if not _wrong_named(r) or not tempered(r, temperature) >= CONFIDENT:
+        return False
+    return r["cls"] != "outside" or bool(r["adequate"])
+
+
+#: Temperatures searched by :func:`fit_temperature` (log-spaced).
+TEMPERATURES = np.geomspace(0.25, 200.0, 121)
+
+
+def fit_temperature(claims) -> float:
+    """The temperature of least mean log loss of the named-effect claims ``claims``."""
+    return float(TEMPERATURES[int(np.argmin([_loss(claims, t)[0] for t in TEMPERATURES]))])
+
+
 def calibration_split(rows) -> list[str]:
     """Fit a temperature on the dBICs of the even drives, evaluate it on the odd ones (never on
     the drives it was fitted on): the claims of named effects on drives whose truth is in the
-    library (out of the library ``adequate`` speaks, not the probability)."""
-    named = [r for r in rows if r["error"] is None and r["named"] and r["cls"] != "outside"
-             and not stops_on_bump(r)
+    library (out of the library ``adequate`` speaks, not the probability). Rows of several
+    runs of the same drive index fall in the same half. Reports the held-out half's log loss,
+    Brier score, confident-wrong rate (every drive of the half, Wilson 95 %) and reliability,
+    before (T = 1) and after."""
+    from halfcar.calibration.criterion import WEIGHT_TEMPERATURE
+
+    ok = [r for r in rows if r["error"] is None and not stops_on_bump(r)]
+    named = [r for r in ok if r["named"] and r["cls"] != "outside"
              and math.isfinite(tempered(r, 1.0))]
     fit = [r for r in named if r["index"] % 2 == 0]
     test = [r for r in named if r["index"] % 2 == 1]
     if not fit or not test:
         return ["calibration split: too few named drives"]
-    grid = np.geomspace(0.25, 100.0, 81)
-    best = float(grid[int(np.argmin([_loss(fit, t)[0] for t in grid]))])
+    best = fit_temperature(fit)
     (l1, b1), (lt, bt) = _loss(test, 1.0), _loss(test, best)
-    lines = [f"temperature fitted on the {len(fit)} even drives' claims: T = {best:.2g}; on the "
-             f"{len(test)} odd drives log loss {l1:.3f} -> {lt:.3f}, Brier {b1:.4f} -> {bt:.4f}",
-             "", "| tempered p (odd drives) | drives | mean | in the truth |", "|---|---|---|---|"]
+    lc = _loss(test, WEIGHT_TEMPERATURE)[0]
+    held = [r for r in ok if r["index"] % 2 == 1]
+    cw = {t: sum(confident_wrong_at(r, t) for r in held) for t in (1.0, best, WEIGHT_TEMPERATURE)}
+    wrong = {id(rs): sum(r["named"][0] not in r["truth"] for r in rs) for rs in (fit, test)}
+    lines = [f"temperature fitted on the {len(fit)} even drives' claims ({wrong[id(fit)]} "
+             f"wrong): T = {best:.3g}; on the {len(test)} odd drives' claims "
+             f"({wrong[id(test)]} wrong) log loss {l1:.3f} -> {lt:.3f}, Brier {b1:.4f} -> "
+             f"{bt:.4f}; the core's WEIGHT_TEMPERATURE {WEIGHT_TEMPERATURE:g} gives log loss "
+             f"{lc:.3f}",
+             f"confident-wrong (claim >= {CONFIDENT}) on the {len(held)} odd drives: T = 1 "
+             f"{_rate(cw[1.0], len(held))}; T = {best:.3g} {_rate(cw[best], len(held))}; core "
+             f"T = {WEIGHT_TEMPERATURE:g} {_rate(cw[WEIGHT_TEMPERATURE], len(held))}",
+             "", "| claimed p (odd drives) | T = 1: drives, mean, in the truth | "
+             f"T = {best:.3g}: drives, mean, in the truth |", "|---|---|---|"]
     for lo, hi in zip(BINS[:-1], BINS[1:], strict=True):
-        rs = [r for r in test if lo <= tempered(r, best) < hi]
-        if rs:
-            h = sum(r["named"][0] in r["truth"] for r in rs)
-            lines.append(f"| {lo:.3f}-{min(hi, 1):.3f} | {len(rs)} | "
-                         f"{np.mean([tempered(r, best) for r in rs]):.4f} | {_rate(h, len(rs))} |")
+        cells = []
+        for t in (1.0, best):
+            rs = [r for r in test if lo <= tempered(r, t) < hi]
+            if rs:
+                h = sum(r["named"][0] in r["truth"] for r in rs)
+                cells.append(f"{len(rs)}, {np.mean([tempered(r, t) for r in rs]):.4f}, "
+                             f"{_rate(h, len(rs))}")
+            else:
+                cells.append("-")
+        if any(c != "-" for c in cells):
+            lines.append(f"| {lo:.3f}-{min(hi, 1):.3f} | {cells[0]} | {cells[1]} |")
     return lines
 
 
@@ -541,14 +581,21 @@ def main(argv=None):
                     help="skip the drives whose rows --out already holds")
     ap.add_argument("--keep-misses", type=Path, default=None, metavar="DIR",
                     help=f"keep the bags of missed drives here (e.g. {MISSES})")
-    ap.add_argument("--analyse", type=Path, metavar="JSONL",
-                    help="only report on this file (a partial run's too) and exit")
+    ap.add_argument("--analyse", type=Path, nargs="+", metavar="JSONL",
+                    help="only report on these files (a partial run's too) and exit; the "
+                    "calibration split pools them (rows of one drive index in one half)")
     args = ap.parse_args(argv)
     if args.analyse:
-        rows = load(args.analyse)
-        print("\n".join(analyse(rows)))
-        print("\n" + "\n".join(calibration_split(rows)))
-        print("\nmisses:\n" + "\n".join(misses(rows)))
+        pooled = []
+        for path in args.analyse:
+            rows = load(path)
+            pooled += rows
+            print(f"## {path}\n")
+            print("\n".join(analyse(rows)))
+            print("\nmisses:\n" + "\n".join(misses(rows)) + "\n")
+        print("## calibration split" + (f" (pooled: {len(args.analyse)} files)"
+                                        if len(args.analyse) > 1 else "") + "\n")
+        print("\n".join(calibration_split(pooled)))
         return 0
     if args.jobs > 2:
         print(f"error: -j {args.jobs}: at most 2 (the machine is shared)", file=sys.stderr)
