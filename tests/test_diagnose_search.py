@@ -54,11 +54,17 @@ def test_a_refit_the_evidence_refuses_prunes_no_other_candidate(monkeypatch):
                       "tire_damping": (-11.0, []), "progressive_spring": (-22.0, [])},
                      refit=3, threshold=10.0)
     assert "progressive_spring" in done
-    # a refit that passes the gates still prunes what cannot beat it
+    # a refit that passes the gates still prunes what screens insignificantly behind it ...
     done = _refitted(monkeypatch, [("tire_damping", -300.0), ("progressive_spring", -9.0)],
                      {"tire_damping": (-250.0, []), "progressive_spring": (-22.0, [])},
                      refit=3, threshold=10.0)
     assert done == ["tire_damping"]
+    # ... but not what screens significantly (#72: enveloping screened at -30 behind tyre
+    # damping's -476 and pruned by its refit at -387; refitted, the enveloping wins at -600)
+    done = _refitted(monkeypatch, [("tire_damping", -476.0), ("tire_enveloping", -30.0)],
+                     {"tire_damping": (-387.0, []), "tire_enveloping": (-600.0, [])},
+                     refit=3, threshold=10.0)
+    assert done == ["tire_damping", "tire_enveloping"]
 
 
 def test_a_library_effect_that_screens_well_is_refitted_beyond_the_budget(monkeypatch):
@@ -67,7 +73,7 @@ def test_a_library_effect_that_screens_well_is_refitted_beyond_the_budget(monkey
     outcomes = {"tire_damping": (-36.0, ["z_off"]), "sensor_offset": (-99.0, []),
                 "coulomb_friction": (-5.0, []), "damper_asymmetry": (-5.0, [])}
     done = _refitted(monkeypatch, [("tire_damping", -36.0), ("sensor_offset", -21.0),
-                                   ("coulomb_friction", -4.0), ("damper_asymmetry", -60.0 + 70)],
+                                   ("coulomb_friction", -4.0), ("damper_asymmetry", 10.0)],
                      outcomes, refit=1, threshold=10.0)
     assert done == ["tire_damping", "sensor_offset"]  # not those screened above -10
     # bounded: at most max_refits in all, however many screen well

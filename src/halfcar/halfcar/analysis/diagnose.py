@@ -65,15 +65,12 @@ THRESHOLD = 10.0
 #: the few screening steps are not the optimum (a tyre damping at its bound, refitted first,
 #: beat an enveloping patch's screening by 1 and hid it; refitted, the patch won by 60).
 PRUNE_MARGIN = 10.0
-#: Beyond the refit budget, a library candidate whose screening beats the threshold and lies
-#: within this of the best screening is refitted too (as a user's plug-in is), up to
-#: :data:`MAX_REFITS` refits in all: the few screening steps are not the optimum (calibration
-#: bench #26: a sensor offset screened at dBIC -21 behind tire damping's -36 was never
-#: refitted; its oracle refit gives -99).
-REFIT_MARGIN = 25.0
-#: At most this many library candidates are refitted in one pass (the budget ``refit`` plus
-#: those :data:`REFIT_MARGIN` admits); braking and a candidate that aligned the drive are
-#: refitted outside it, as before.
+#: A library candidate whose screening beats the threshold is refitted whatever the budget
+#: and the pruning say (as a user's plug-in is), up to this many library refits in all: the
+#: few screening steps are not the optimum, nor even its rank (calibration bench #72: tyre
+#: enveloping screened at dBIC -30 behind tyre damping's -476, refitted -600 against the
+#: damping's -387; #26: a sensor offset screened at -26 never refitted). Braking and a
+#: candidate that aligned the drive are refitted outside it, as before.
 MAX_REFITS = 5
 #: Internal simulation rate of the effect fits (Hz): 20x the phone's rate.
 SIM_RATE = 200.0
@@ -943,8 +940,6 @@ def _refit_candidates(b: _Base, setup: _Setup, screened, *, refit: int, prune: b
     # -9; #26: tire damping at z 0.3 pruned the true offset screened at -21)
     best_refit = math.inf
     n_refit = 0
-    finite = [s[0] for s in screened if s[3] is None and math.isfinite(s[0])]
-    best_screen = min(finite) if finite else math.inf
     # A fitted low-pass below the drive's Nyquist rate x 1.5 trades with softening effects
     # (an enveloping patch); its fit has a second minimum near a phone's usual cutoff.
     nyquist = min(0.5 / float(np.median(np.diff(d.t))) for d in b.drives)
@@ -965,8 +960,8 @@ def _refit_candidates(b: _Base, setup: _Setup, screened, *, refit: int, prune: b
             setup.say(f"refitting {eff.name} (your effect; screened dBIC {dbic:.1f})")
             at_step = _plug_in_start(b.drives, b.fit, b.road, at_step, **setup.fit_kw())
         elif err is not None or (not moves_bump and not _refit_rule(
-                dbic, n_refit, refit, best_refit if prune else math.inf, best_screen,
-                threshold, max_refits)):
+                dbic, n_refit, refit, best_refit if prune else math.inf, threshold,
+                max_refits)):
             ranked.append(Candidate(eff.name, {}, math.nan, 0, math.nan, dbic, {}, float("nan"),
                                     error=err, screened_only=err is None))
             continue
@@ -989,23 +984,19 @@ def _refit_candidates(b: _Base, setup: _Setup, screened, *, refit: int, prune: b
 
 
 def _refit_rule(dbic: float, n_refit: int, budget: int, best_refit: float,
-                best_screen: float, threshold: float, max_refits: int = MAX_REFITS) -> bool:
+                threshold: float, max_refits: int = MAX_REFITS) -> bool:
     """Is a library candidate screened at ``dbic`` refitted, ``n_refit`` refits in?
 
-    Within the budget (``n_refit < budget``): yes, unless its screening is more than
+    Yes when it screens significantly (below ``-threshold``), while fewer than
+    ``max_refits`` library refits are done, whatever the budget and the pruning. Otherwise
+    within the budget (``n_refit < budget``) unless its screening is more than
     :data:`PRUNE_MARGIN` above ``best_refit`` (the best refit that passes the evidence gates;
-    ``inf``: pruning off). Beyond it: yes when it screens well -- below ``-threshold`` and
-    within :data:`REFIT_MARGIN` of the best screening ``best_screen`` -- up to
-    ``max_refits`` refits in all. Its cost: at most ``max_refits - budget`` more refits
-    (two on the default budget of three), only on drives where several candidates screen
-    significantly.
+    ``inf``: pruning off). Its cost: at most ``max_refits - budget`` more refits (two on the
+    default budget of three), only on drives where more candidates screen significantly.
     """
-    if dbic > best_refit + PRUNE_MARGIN:
-        return False
-    if n_refit < budget:
+    if dbic < -threshold and n_refit < max(max_refits, budget):
         return True
-    return (n_refit < max(max_refits, budget) and dbic < -threshold
-            and dbic <= best_screen + REFIT_MARGIN)
+    return n_refit < budget and not dbic > best_refit + PRUNE_MARGIN
 
 
 def _candidate(b: _Base, eff, res: FitResult) -> Candidate:
