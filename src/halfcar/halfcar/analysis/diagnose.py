@@ -828,8 +828,8 @@ def _screen_candidates(b: _Base, setup: _Setup, effs) -> list:
 def _refit_one(b: _Base, setup: _Setup, eff, at_step, nuis0, aligners, trapped_cutoff,
                screened: float = math.inf):
     """The full refit of one candidate from its screening (or its aligning magnitude); one
-    ``screened`` below -:data:`THRESHOLD` ends no worse than the base
-    (:func:`_no_worse_than_base`)."""
+    ``screened`` below -:data:`THRESHOLD`, or acting before the bump, ends no worse than the
+    base (:func:`_no_worse_than_base`)."""
     moves_bump = needs_full_lead([eff]) or eff.name in aligners
     coarse, tb_start = True, None
     kw = setup.fit_kw()
@@ -883,7 +883,10 @@ def _refit_one(b: _Base, setup: _Setup, eff, at_step, nuis0, aligners, trapped_c
                 res = alt
         except _CANDIDATE_FAILURES:
             pass
-    if screened < -THRESHOLD:  # it promised a gain: the refit must not lose the base's
+    if screened < -THRESHOLD or moves_bump:
+        # it promised a gain (or, braking, its screening says nothing): the refit must not
+        # lose the base's (bench #25: braking's refit stuck above the base, dBIC +110; from
+        # the base's point -312, and the asymmetry beside it was found too)
         res = _no_worse_than_base(b, setup, eff, res)
     return res
 
