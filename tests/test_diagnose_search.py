@@ -187,3 +187,41 @@ def test_a_nuisance_on_its_bound_is_said():
     said = dg.nuisance_at_bound(fit)
     assert any(s.startswith("accel_gain_z[0] = 0.05") for s in said), said
     assert not any(s.startswith("accel_gain_x") for s in said), said
+
+
+def test_a_braking_refit_stuck_above_the_base_is_refitted_from_the_base(monkeypatch):
+    """#25: braking's refit (always run: its screening says nothing) stopped above the base
+    fit (dBIC +110) and braking was not named; from the base's converged point with the
+    effect next to off it reached -312. Here its first refit gets a budget too small to
+    converge from a poor start (the grid's worst magnitude). The guarantee is "no worse
+    than the base", not "the truth found": from next to off this drive's braking reaches
+    only dBIC -4 (its decel x h_cg has no gradient at decel 0)."""
+    case = next(c for c in hidden_cases() if c.name == "braking_pitch")
+    drive = make_drive(case, seed=1)
+    real_fit, real_start = dg.fit_with_effect, dg.best_start
+    calls = {"n": 0}
+
+    def worst_start(drives, base, road, starts, **kw):  # the start, far from the truth
+        _, t_bump = real_start(drives, base, road, starts, **kw)
+        return starts[-1], t_bump
+
+    def starved(drives, base, road, effect, **kw):
+        if effect.name == "braking_pitch" and not base.effects:
+            calls["n"] += 1
+            if calls["n"] == 1:
+                kw["max_evaluations"] = 12
+                calls["stuck"] = real_fit(drives, base, road, effect, **kw)
+                return calls["stuck"]
+        return real_fit(drives, base, road, effect, **kw)
+
+    monkeypatch.setattr(dg, "best_start", worst_start)
+    monkeypatch.setattr(dg, "fit_with_effect", starved)
+    d = dg.diagnose(drive, VehicleParams(), ParabolicBump(), candidates=["braking_pitch"],
+                    evidence=False, probe=False, second=False)
+    assert calls["n"] >= 2  # the stuck refit and the one from the base's point
+    assert calls["stuck"].chi2 > d.base.chi2  # stuck above the base ...
+    braking = next(c for c in d.ranked if c.name == "braking_pitch")
+    # ... replaced by the refit from the base's point, which ends near the base (its
+    # integrator's offset at off aside) and far below the stuck refit
+    assert braking.chi2 < calls["stuck"].chi2 - 10.0
+    assert braking.chi2 < d.base.chi2 + 0.5 * (calls["stuck"].chi2 - d.base.chi2)

@@ -115,12 +115,14 @@ def delta_bic(chi2: float, chi2_ref: float, k: int, k_ref: int, n: int,
 
 #: Temperature of the diagnosis' model probabilities, ``exp(-dBIC / (2 T))``: the plain BIC
 #: weights (T = 1) claimed >= 0.999 on almost every named effect and were right 39/41 there.
-#: Fitted (least log loss of the named-effect claims) by
-#: ``bench/bench_diagnosis_calibration.py --analyse`` on the even-indexed drives of the
-#: calibration bench (seed 0: the 88 rows of the run at 388ee24 and the rows of the run at
-#: 6cf40ec, 2026-12-24), evaluated on the odd ones (docs/diagnose.md "How well calibrated").
-#: Refit it when the bench is rerun on new diagnosis code.
-WEIGHT_TEMPERATURE = 33.0
+#: Fitted (least mean log loss of the named-effect claims, ``fit_temperature``) by
+#: ``bench/bench_diagnosis_calibration.py --analyse calib_run.jsonl calib_run_s6.jsonl`` on the
+#: even-indexed drives of the calibration bench (seed 0; the 88 rows of the run at 388ee24 and
+#: 113 rows of the run at 6cf40ec, 2026-12-24 02:16 UTC: 46 claims, 5 wrong): T = 58.7. On the
+#: odd drives (49 claims, 1 wrong; 99 drives) log loss 0.386 -> 0.117 and confident-wrong
+#: (claim >= 0.95) 8/99 -> 1/99 (docs/diagnose.md "How well calibrated"). Refit it when the
+#: bench is rerun on new diagnosis code.
+WEIGHT_TEMPERATURE = 59.0
 
 
 def weights(deltas: dict, temperature: float = 1.0) -> dict:
