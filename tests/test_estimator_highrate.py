@@ -126,10 +126,3 @@ def test_the_accel_gain_state_finds_a_1_percent_x_scale_on_a_braking_drive(monke
     off = rms_deg(without.pitch, d.pitch, m)
     assert off > 0.5 * math.degrees(gain * d.effects.decel / 9.81)
     assert rms_deg(res.pitch, d.pitch, m) < 0.4 * off
-
-
-def test_the_accel_gain_bound_is_the_fits():
-    from halfcar.calibration.problem import ACCEL_GAIN_BOUND
-
-    # One bound for one concept (the estimation layer cannot import the calibration's).
-    assert ModelFilterConfig().accel_gain_bound == ACCEL_GAIN_BOUND

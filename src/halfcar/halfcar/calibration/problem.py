@@ -33,7 +33,7 @@ from halfcar.calibration.measured_drive import FitError, drive_effects
 from halfcar.io.scenario import DEFAULT_NUISANCE, ESTIMATE_CHANNELS, IMU_CHANNELS, NUISANCE_NAMES
 from halfcar.roads.profiles import Road
 from halfcar.sim.imu import ImuMount
-from halfcar.sim.sensor_chain import CUTOFF_BOUNDS, CUTOFF_START, SensorChain
+from halfcar.sim.sensor_chain import ACCEL_GAIN_BOUND, CUTOFF_BOUNDS, CUTOFF_START, SensorChain
 from halfcar.vehicle.model import REST_FRACTION
 from halfcar.vehicle.model import settle_time as mode_settle_time
 from halfcar.vehicle.params import PARAM_NAMES, PARAM_UNITS, VehicleParams
@@ -42,9 +42,6 @@ from halfcar.vehicle.params import PARAM_NAMES, PARAM_UNITS, VehicleParams
 # speed-scale column with the exact solver; the solver is exact to ~1e-12, so 1e-5 is safe)
 _FD_STEP = 1e-5
 _UNITS = dict(PARAM_UNITS)
-#: Bound of the fitted accelerometer gain nuisance (``accel_gain``): +-5 % per axis, a few
-#: times a phone's scale error (the independent generator's is 1 %).
-ACCEL_GAIN_BOUND = 0.05
 
 
 # -- parameters -----------------------------------------------------------------------------

@@ -75,6 +75,7 @@ from halfcar.estimation.pitch_filter import (
     _mount_matrix,
 )
 from halfcar.sim.imu import ImuSeries
+from halfcar.sim.sensor_chain import ACCEL_GAIN_BOUND
 from halfcar.vehicle.model import state_space
 from halfcar.vehicle.params import CG_HEIGHT, GRAVITY, VehicleParams
 
@@ -145,9 +146,9 @@ class ModelFilterConfig(_CheckedConfig):
         accelerometer bias over g; the bump's heave acceleration makes it observable (without
         this state the filter took the leak as pitch and x bias: 0.1-0.14 deg at 400 Hz).
     accel_gain_bound : the accelerometer's x gain error ``k_x`` (state ``accel_gain_x``) is
-        within this (-): the fit's :data:`halfcar.calibration.problem.ACCEL_GAIN_BOUND`
-        (5 %, a few times a phone's 1 %; the estimation layer sits below calibration and cannot
-        import it, a test holds the two equal). Its prior standard deviation is half of it;
+        within this (-): by default :data:`halfcar.sim.sensor_chain.ACCEL_GAIN_BOUND`, the
+        bound of the fit's ``accel_gain`` nuisance too (5 %, a few times a phone's 1 %). Its
+        prior standard deviation is half of it;
         0 turns the state off (its prior and its noise are then zero).
         Without it, a braking run-in's ``k_x a_x`` was levelled away as mount tilt and showed
         as a pitch offset of ``k_x a_x / g`` once the car stopped (1 %, 1 m/s^2: 0.06 deg).
@@ -197,7 +198,7 @@ class ModelFilterConfig(_CheckedConfig):
     accel_bias_std0: float = 0.05
     accel_bias_x_std0: float = 0.002
     mount_tilt_std0: float = 0.05 / GRAVITY
-    accel_gain_bound: float = 0.05
+    accel_gain_bound: float = ACCEL_GAIN_BOUND
     gyro_bias_psd: float = 1e-9
     accel_bias_psd: float = 1e-6
     road_std0: float = 0.02

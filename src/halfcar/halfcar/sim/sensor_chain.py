@@ -31,6 +31,10 @@ import numpy as np
 import scipy.signal
 
 #: Bounds (Hz) of the low-pass cutoff when it is estimated as a nuisance (log space).
+#: Bound of a phone accelerometer's per-axis scale error (gain), +-5 %: a few times a phone's
+#: (the independent generator's is 1 %). The fit's ``accel_gain`` nuisance and the model
+#: filter's ``accel_gain_x`` state both stay within it.
+ACCEL_GAIN_BOUND = 0.05
 CUTOFF_BOUNDS = (2.0, 200.0)
 #: Starting value of an estimated cutoff (Hz): the typical phone IMU.
 CUTOFF_START = 25.0
