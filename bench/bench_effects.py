@@ -20,8 +20,9 @@ import time
 
 import numpy as np
 
-from halfcar import ParabolicBump, compiled, simulate
+from halfcar import ParabolicBump, simulate
 from halfcar.effects import available_effects, get_effect
+from halfcar.sim import compiled
 from halfcar.sim.effects_sim import simulate_effects
 
 BUILTIN = ["braking_pitch", "coulomb_friction", "damper_asymmetry", "progressive_spring",

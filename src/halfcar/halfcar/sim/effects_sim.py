@@ -27,9 +27,12 @@ exactly whatever the step, and only the effect forces are explicit.
 Road input. On a piecewise-polynomial road at constant speed the road's share of
 each step is the linear solver's exact one (:func:`halfcar.sim.solver.discretize_poly`,
 kinks included), read off the exact road-driven trajectory; elsewhere (sampled
-roads, an enveloping patch, a speed profile, or where a unilateral tyre acts, whose
-cancelling force is held linear and so must see the road held the same way) the
-road is held linear between samples like the effect forces.
+roads, an enveloping patch, a speed profile) the road is held linear on a grid fine
+enough that the hold stays within :data:`ROAD_HOLD_TOL` of the road, refined only on the
+steps that need it (the bump, its kinks; :func:`_hold_corrections`): an effect next to
+its off value then reproduces the exact solver (bench/bench_effect_off.py). Where a
+unilateral tyre acts (its cancelling force is held linear, so it must see the road
+held the same way) the road is held linear between the samples like the effect forces.
 
 Multirate. The linear part advances on the output grid exactly as the linear
 solver does; the state-dependent forces are evaluated every force step
@@ -56,7 +59,9 @@ from halfcar.sim.solver import (
     LEAD_TIME,
     TAIL_TIME,
     _forcing,
+    _oversampled_operators,
     _run_blocked,
+    _run_lifted,
     _simulate_exact,
     discretize_foh,
     simulate,
@@ -67,6 +72,12 @@ from halfcar.vehicle.params import SecondOrderSystem, VehicleParams, second_orde
 
 #: Default longest step (s) between evaluations of the state-dependent effect forces.
 FORCE_STEP = 0.002
+#: Largest error (m) of the road held linear between samples off the exact path: the hold
+#: runs on a sub-grid that fine (a 4 cm, 40 cm bump at 10 m/s held over 5 ms is 0.6 mm off,
+#: 7 phone sigmas of body acceleration at 400 Hz; 1 um is far below a sigma).
+ROAD_HOLD_TOL = 1e-6
+#: Most sub-steps per step of the road's sub-grid hold.
+ROAD_HOLD_MAX_SUB = 32
 
 
 @dataclass
@@ -319,6 +330,10 @@ def _simulate(params, road, effects, dynamic, speed_a, x0_a, per_vehicle, durati
     # road and the speed as they are: checked on the data, not on the effect's name.
     # Decided per member of the batch; the others keep the first-order hold.
     exact = None
+    unilateral = np.zeros(nb, dtype=bool)
+    for e in dynamic:
+        if e.overrides("tyre_force") and e.overrides("force"):
+            unilateral |= ~_members_off(e, nb)
     if isinstance(road, PiecewisePolynomialRoad):
         ok = np.ones(nb, dtype=bool)
         if profile is not None:
@@ -328,15 +343,33 @@ def _simulate(params, road, effects, dynamic, speed_a, x0_a, per_vehicle, durati
         # A unilateral tyre cancels the road's pull through a force held linear between
         # samples; it must see the road held the same way (else an airborne wheel would
         # feel the kinks passing under it), so members where it acts keep the hold.
-        for e in dynamic:
-            if e.overrides("tyre_force") and e.overrides("force"):
-                ok &= _members_off(e, nb)
+        ok &= ~unilateral
         if ok.any():
             exact = (road, x0, sp, np.broadcast_to(wheelbase[:, 0], (nb,)), ok)
+
+    def road_at(tt):
+        """The road under the tyres at times ``tt`` (B, n, 2), as ``u`` was made."""
+        if profile is None:
+            xf_ = np.broadcast_to(x0 + sp * tt, (nb, tt.size))
+        else:
+            xf_ = np.broadcast_to(profile.front_position(ctxs[id(profile)], tt, x0, sp),
+                                  (nb, tt.size))
+        xt_ = np.stack([xf_, xf_ - wheelbase], axis=-1)
+        uu = (road(xt_) if enveloper is None
+              else enveloper.road_height(ctxs[id(enveloper)], road, xt_))
+        return np.broadcast_to(uu, (nb, tt.size, 2))
+
+    # Members off the exact path whose road may be held on a sub-grid (all of them but
+    # where a unilateral tyre acts: its cancelling force is held linear, so it must see the
+    # road held the same way). None: no road_at, the plain hold.
+    held = None if unilateral.all() else ~unilateral
     if not nonlinear:
+        corr = (None if held is None or (exact is not None and exact[-1].all())
+                else _hold_corrections(A, Bin, t, u, road_at,
+                                       held if exact is None else held & ~exact[-1]))
         if exact is None:
             Phi, G1, G2 = discretize_foh(A, Bin, h_out)
-            states = _run_blocked(Phi, G1, G2, inputs, s0)
+            states = _run_lifted(Phi, G1 - G2, G2, inputs, s0, corrections=corr)
         else:
             states = _exact_road_states(A, Bin, exact, t, s0)
             if np.any(f_ext):
@@ -345,23 +378,11 @@ def _simulate(params, road, effects, dynamic, speed_a, x0_a, per_vehicle, durati
             if not exact[-1].all():
                 Phi, G1, G2 = discretize_foh(A, Bin, h_out)
                 states = np.where(exact[-1][:, None, None], states,
-                                  _run_blocked(Phi, G1, G2, inputs, s0))
+                                  _run_lifted(Phi, G1 - G2, G2, inputs, s0, corrections=corr))
         f_nl, z = np.zeros((nb, t.size, 4)), None
     else:
-        def road_at(tt):
-            """The road under the tyres at times ``tt`` (B, n, 2), as ``u`` was made."""
-            if profile is None:
-                xf_ = np.broadcast_to(x0 + sp * tt, (nb, tt.size))
-            else:
-                xf_ = np.broadcast_to(profile.front_position(ctxs[id(profile)], tt, x0, sp),
-                                      (nb, tt.size))
-            xt_ = np.stack([xf_, xf_ - wheelbase], axis=-1)
-            uu = (road(xt_) if enveloper is None
-                  else enveloper.road_height(ctxs[id(enveloper)], road, xt_))
-            return np.broadcast_to(uu, (nb, tt.size, 2))
-
         states, f_nl, z, h_step = _integrate(A, Bin, t, inputs, udot, s0, nonlinear, ctxs,
-                                             h_force, exact, road_at)
+                                             h_force, exact, road_at, held)
     force = f_ext + f_nl
     tyre_extra = None
     for e in dynamic:
@@ -457,7 +478,44 @@ def _exact_road_states(A, Bin, exact, t, s0):
     return _simulate_exact(A, Bin[:, :, :2], road, xf, wheelbase, h, s0)[0]
 
 
-def _integrate(A, Bin, t, inputs, udot, s0, effects, ctxs, h_force, exact=None, road_at=None):
+def _hold_corrections(A, Bin, t, u, road_at, held):
+    """Sparse forcing ``(b, k, e)`` (the ``corrections`` of the solver's lifted recursion)
+    that turns the road held linear between the samples ``u`` on the grid ``t`` into the
+    road held linear on a grid ``M`` times finer
+    (:func:`halfcar.sim.solver._oversampled_operators`), for the members in ``held``
+    (bool (B,)) and the steps whose hold is off the road by more than
+    :data:`ROAD_HOLD_TOL` at the midpoint. Each member's ``M`` makes its worst such
+    step's error (falling as ``M^-2`` on a smooth road) that small, at most
+    :data:`ROAD_HOLD_MAX_SUB`: a member's run does not depend on the batch it is in.
+    None when no step needs it."""
+    nb = A.shape[0]
+    h = float(t[1] - t[0])
+    u = np.broadcast_to(u, (nb,) + u.shape[-2:])
+    mid = road_at(0.5 * (t[:-1] + t[1:]))
+    err = np.max(np.abs(mid - 0.5 * (u[:, :-1] + u[:, 1:])), axis=-1)  # (B, N-1)
+    err[~held] = 0.0
+    subs = np.minimum(ROAD_HOLD_MAX_SUB,
+                      np.ceil(np.sqrt(err.max(axis=1) / ROAD_HOLD_TOL))).astype(int)
+    out = []
+    for M in np.unique(subs[subs >= 2]):
+        members = np.nonzero(subs == M)[0]
+        bi, ki = np.nonzero(err[members] > ROAD_HOLD_TOL)
+        _, _, _, Gv = _oversampled_operators(A[members], Bin[members, :, :2], h, int(M))
+        frac = np.arange(1, M) / M
+        steps = np.unique(ki)
+        road = road_at((t[steps, None] + frac * h).ravel())[members]
+        road = road.reshape(members.size, steps.size, M - 1, 2)
+        b = members[bi]
+        lin = u[b, ki, None] * (1 - frac)[:, None] + u[b, ki + 1, None] * frac[:, None]
+        dv = (road[bi, np.searchsorted(steps, ki)] - lin).reshape(bi.size, -1)
+        out.append((b, ki, (Gv[bi] @ dv[..., None])[..., 0]))
+    if not out:
+        return None
+    return tuple(np.concatenate(x) for x in zip(*out, strict=True))
+
+
+def _integrate(A, Bin, t, inputs, udot, s0, effects, ctxs, h_force, exact=None, road_at=None,
+               held=None):
     """Multirate exponential-trapezoid PEC; returns output states, forces, extra states, H.
 
     The linear part advances on the fine grid (the output grid, refined when
@@ -470,7 +528,7 @@ def _integrate(A, Bin, t, inputs, udot, s0, effects, ctxs, h_force, exact=None, 
     :func:`_dense_output` and :func:`_output_forces`.
     """
     grid = _fine_grid(t, inputs, udot, h_force, exact, road_at)
-    ops = _step_operators(A, Bin, grid, exact, s0)
+    ops = _step_operators(A, Bin, grid, exact, s0, road_at, held)
     sc, fc, zc = _pec_coarse(grid, ops, s0, effects, ctxs)
     _check_finite(sc, grid, effects)
     states, zs = _dense_output(grid, ops, sc, fc, zc)
@@ -557,24 +615,30 @@ class _Operators:
         return self.powT[-1]
 
 
-def _step_operators(A, Bin, grid: _Grid, exact, s0) -> _Operators:
+def _step_operators(A, Bin, grid: _Grid, exact, s0, road_at=None, held=None) -> _Operators:
     """The fine step's exact discretisation, the road's forcing of every fine step, and the
     force weights at each fine fraction of a coarse step."""
     nb = A.shape[0]
     m, h, H, n_coarse, inputs = grid.m, grid.h, grid.H, grid.n_coarse, grid.inputs
     Phi, G1, G2 = discretize_foh(A, Bin, h)
+    PhiT = np.swapaxes(Phi, 1, 2)
     if exact is None:
         w = _forcing(G1, G2, inputs)
     else:
         # The road's part of each fine step's forcing, read off the exact road-driven
         # trajectory (w[k] = s[k+1] - Phi s[k]); the external forces' part is held linear.
         s_road = _exact_road_states(A, Bin, exact, grid.tf, np.zeros_like(s0))
-        w = s_road[:, 1:] - s_road[:, :-1] @ np.swapaxes(Phi, 1, 2)
+        w = s_road[:, 1:] - s_road[:, :-1] @ PhiT
         w += _forcing(G1[:, :, 2:], G2[:, :, 2:], inputs[..., 2:])
         if not exact[-1].all():
             w = np.where(exact[-1][:, None, None], w, _forcing(G1, G2, inputs))
+    if held is not None and road_at is not None:
+        # the road held on a finer sub-grid where the plain hold is off the road
+        corr = _hold_corrections(A, Bin, grid.tf, grid.u, road_at,
+                                 held if exact is None else held & ~exact[-1])
+        if corr is not None:
+            np.add.at(w, corr[:2], corr[2])
     w = w.reshape(nb, n_coarse, m, N_STATE)
-    PhiT = np.swapaxes(Phi, 1, 2)
     wp = np.zeros((nb, n_coarse, m + 1, N_STATE))
     powT = [np.broadcast_to(np.eye(N_STATE), (nb, N_STATE, N_STATE))]
     for j in range(1, m + 1):
