@@ -491,8 +491,13 @@ def _hold_corrections(A, Bin, t, u, road_at, held):
     nb = A.shape[0]
     h = float(t[1] - t[0])
     u = np.broadcast_to(u, (nb,) + u.shape[-2:])
-    mid = road_at(0.5 * (t[:-1] + t[1:]))
-    err = np.max(np.abs(mid - 0.5 * (u[:, :-1] + u[:, 1:])), axis=-1)  # (B, N-1)
+    # The hold's error at a step's midpoint from the second differences at its ends (an
+    # eighth of them: exact on a parabola; a kink inside the step shows at both ends):
+    # no evaluation of the road.
+    d2 = np.zeros(u.shape[:2])
+    dd = np.abs(u[:, 2:] - 2.0 * u[:, 1:-1] + u[:, :-2])
+    np.maximum(dd[..., 0], dd[..., 1], out=d2[:, 1:-1])  # (a max over an axis of 2: slow)
+    err = 0.125 * np.maximum(d2[:, :-1], d2[:, 1:])  # (B, N-1)
     err[~held] = 0.0
     subs = np.minimum(ROAD_HOLD_MAX_SUB,
                       np.ceil(np.sqrt(err.max(axis=1) / ROAD_HOLD_TOL))).astype(int)
