@@ -117,11 +117,13 @@ def test_wheel_liftoff_is_linear_while_the_tyres_stay_loaded():
     lin = simulate()
     assert np.all(lin.tyre_force[0] > -lin.static_tyre_load()[0])  # never unloads
     r = simulate_effects(None, None, effects=[get_effect("wheel_liftoff", unload_factor=1.0)])
-    # Where lift-off can act the road is held linear between samples, as the force that
-    # cancels the tyre's pull is (nonlinear.py): so it is the linear solver's hold.
+    # No wheel lifts, so the run keeps the road held on the refined sub-grid
+    # (effects_sim.ROAD_HOLD_TOL): the exact solver's, far closer than the plain hold
+    # between samples (which a lifted wheel would get).
     hold = simulate(method="foh")
-    assert np.max(np.abs(r.states - hold.states)) <= 1e-12 * np.max(np.abs(hold.states))
-    assert np.max(np.abs(r.states - lin.states)) <= 2e-3 * np.max(np.abs(lin.states))
+    err = np.max(np.abs(r.states - lin.states))
+    assert err <= 1e-4 * np.max(np.abs(lin.states))
+    assert err < 0.1 * np.max(np.abs(hold.states - lin.states))
 
 
 def test_wheel_liftoff_leaves_the_wheel_in_free_flight_over_a_big_fast_bump():

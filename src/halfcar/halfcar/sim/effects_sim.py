@@ -31,8 +31,9 @@ roads, an enveloping patch, a speed profile) the road is held linear on a grid f
 enough that the hold stays within :data:`ROAD_HOLD_TOL` of the road, refined only on the
 steps that need it (the bump, its kinks; :func:`_hold_corrections`): an effect next to
 its off value then reproduces the exact solver (bench/bench_effect_off.py). Where a
-unilateral tyre acts (its cancelling force is held linear, so it must see the road
-held the same way) the road is held linear between the samples like the effect forces.
+unilateral tyre lifts (its cancelling force is held linear, so the lifted wheel must see
+the road held the same way) the member is run again with the road held linear between
+the samples like the effect forces (a lift shorter than an output step goes unseen).
 
 Multirate. The linear part advances on the output grid exactly as the linear
 solver does; the state-dependent forces are evaluated every force step
@@ -359,30 +360,43 @@ def _simulate(params, road, effects, dynamic, speed_a, x0_a, per_vehicle, durati
               else enveloper.road_height(ctxs[id(enveloper)], road, xt_))
         return np.broadcast_to(uu, (nb, tt.size, 2))
 
-    # Members off the exact path whose road may be held on a sub-grid (all of them but
-    # where a unilateral tyre acts: its cancelling force is held linear, so it must see the
-    # road held the same way). None: no road_at, the plain hold.
-    held = None if unilateral.all() else ~unilateral
-    if not nonlinear:
-        corr = (None if held is None or (exact is not None and exact[-1].all())
-                else _hold_corrections(A, Bin, t, u, road_at,
-                                       held if exact is None else held & ~exact[-1]))
-        if exact is None:
-            Phi, G1, G2 = discretize_foh(A, Bin, h_out)
-            states = _run_lifted(Phi, G1 - G2, G2, inputs, s0, corrections=corr)
-        else:
-            states = _exact_road_states(A, Bin, exact, t, s0)
-            if np.any(f_ext):
-                Phi, G1, G2 = discretize_foh(A, Bin[:, :, 2:], h_out)
-                states = states + _run_blocked(Phi, G1, G2, f_ext, np.zeros_like(s0))
-            if not exact[-1].all():
+    def run(held):
+        """States, nonlinear forces, effect states and force step with the road held on a
+        sub-grid for the members in ``held`` (bool (B,), or None for none)."""
+        if not nonlinear:
+            corr = (None if held is None or (exact is not None and exact[-1].all())
+                    else _hold_corrections(A, Bin, t, u, road_at,
+                                           held if exact is None else held & ~exact[-1]))
+            if exact is None:
                 Phi, G1, G2 = discretize_foh(A, Bin, h_out)
-                states = np.where(exact[-1][:, None, None], states,
-                                  _run_lifted(Phi, G1 - G2, G2, inputs, s0, corrections=corr))
-        f_nl, z = np.zeros((nb, t.size, 4)), None
-    else:
-        states, f_nl, z, h_step = _integrate(A, Bin, t, inputs, udot, s0, nonlinear, ctxs,
-                                             h_force, exact, road_at, held)
+                states = _run_lifted(Phi, G1 - G2, G2, inputs, s0, corrections=corr)
+            else:
+                states = _exact_road_states(A, Bin, exact, t, s0)
+                if np.any(f_ext):
+                    Phi, G1, G2 = discretize_foh(A, Bin[:, :, 2:], h_out)
+                    states = states + _run_blocked(Phi, G1, G2, f_ext, np.zeros_like(s0))
+                if not exact[-1].all():
+                    Phi, G1, G2 = discretize_foh(A, Bin, h_out)
+                    states = np.where(exact[-1][:, None, None], states,
+                                      _run_lifted(Phi, G1 - G2, G2, inputs, s0,
+                                                  corrections=corr))
+            return states, np.zeros((nb, t.size, 4)), None, None
+        return _integrate(A, Bin, t, inputs, udot, s0, nonlinear, ctxs, h_force, exact,
+                          road_at, held)
+
+    states, f_nl, z, h_step = run(np.ones(nb, dtype=bool))
+    # A unilateral tyre's cancelling force is held linear between force steps: a lifted
+    # wheel must see the road held the same way (else it would feel the road's curvature
+    # and kinks passing under it). Members where a wheel lifted are run again on the plain
+    # hold; where none lifted (next to off) the refined run is consistent and kept.
+    lifted = np.zeros(nb, dtype=bool)
+    for e in dynamic:
+        if e.overrides("tyre_force") and e.overrides("force") and unilateral.any():
+            te = e.tyre_force(ctxs[id(e)], t, states[..., :4], states[..., 4:], u, udot)
+            lifted |= unilateral & np.any(np.broadcast_to(te, (nb, t.size, 2)) != 0,
+                                          axis=(1, 2))
+    if lifted.any():
+        states, f_nl, z, h_step = run(None if lifted.all() else ~lifted)
     force = f_ext + f_nl
     tyre_extra = None
     for e in dynamic:
