@@ -10,7 +10,9 @@ simulated with the effect next to off and with the linear solver (the baseline, 
 both observed at 400 Hz (an independent-generator-like phone drive); printed per effect:
 the largest difference of accel_z, accel_x and gyro_y in units of a phone's noise
 (accel 0.02 m/s^2, gyro 0.002 rad/s) and the chi-square of the difference over the drive.
-Targets: chi-square < 1 and largest difference < 0.1 sigma for every effect.
+Targets: chi-square < 1 and largest difference < 0.1 sigma for every effect. The code
+before a change is measured with the same script on another tree, e.g.
+``PYTHONPATH=/tmp/main/src/halfcar python bench/bench_effect_off.py`` (a ``git archive``).
 """
 
 from __future__ import annotations
