@@ -1630,8 +1630,8 @@ def nuisance_at_bound(fit: FitResult) -> list[str]:
         tol = 1e-3 * (hi - lo)
         # a cutoff on its upper bound is a filter the drive does not show: no doubt
         if v - lo <= tol or (hi - v <= tol and s.name != "sensor_cutoff"):
-            out.append(f"{s.label} = {float(v):.4g} {s.unit} (bound {lo:g}..{hi:g})".replace(
-                " 1 (", " ("))
+            unit = "" if s.unit in ("", "1") else f" {s.unit}"  # "1": dimensionless
+            out.append(f"{s.label} = {float(v):.4g}{unit} (bound {lo:g}..{hi:g})")
     return out
 
 
