@@ -78,10 +78,11 @@ def ljung_box_pvalue(e, lags: int) -> float:
     x = np.asarray(e, dtype=float)
     n = x.shape[0]
     xo = x - x.mean()
-    acov = np.correlate(xo, xo, "full")[n - 1:] / (n * np.ones(2 * n - 1))[n - 1:]
-    r = acov[: lags + 1] / acov[0]
-    q = n * (n + 2) * np.cumsum(r[1: lags + 1] ** 2 / (n - np.arange(1, lags + 1)))[[lags - 1]]
-    return float(stats.chi2.sf(q, np.array([lags]))[0])
+    acov = np.correlate(xo, xo, "full")[n - 1: n + lags] / n
+    r = acov / acov[0]
+    # a running sum, as statsmodels sums it (np.sum's pairwise order differs in the last bit)
+    q = n * (n + 2) * np.cumsum(r[1:] ** 2 / (n - np.arange(1, lags + 1)))[-1]
+    return float(stats.chi2.sf(q, lags))
 
 
 def cross_correlation(e, u, maxlag: int):
