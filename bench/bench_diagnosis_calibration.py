@@ -574,7 +574,7 @@ def main(argv=None):
     ap.add_argument("-j", "--jobs", type=int, default=1, help="parallel drives (at most 2)")
     ap.add_argument("--oracle", choices=("all", "misses", "none"), default="misses",
                     help="run the oracle fit on every effect drive, or on the misses and a "
-                    f"random {ORACLE_CHECK:.0%} of the hits (default: misses), or never")
+                    f"random {ORACLE_CHECK * 100:.0f} %% of the hits (default: misses), or never")
     ap.add_argument("--out", "--json", dest="out", type=Path,
                     help="append each drive's row here as it finishes (JSON lines)")
     ap.add_argument("--resume", action="store_true",
