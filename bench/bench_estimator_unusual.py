@@ -138,16 +138,21 @@ class Case:
         return m, EstimatorConfig(**{**k.__dict__, **noise})
 
 
+#: The model filters get the speed (a GPS's: it keys the rear road to the distance travelled).
+GIVE_SPEED = True
+
+
 def ours(case, kind):
     mcfg, kcfg = case.configs()
     R = case.cal  # the mount, and the acceleration it was levelled under
+    sp = case.speed if GIVE_SPEED else None
     if kind == "checked":
         est = CheckedEstimator(case.vehicle, mcfg, kcfg, mount=R, position=case.position)
-        res = est.run(case.imu, longitudinal_acceleration=case.la)
+        res = est.run(case.imu, speed=sp, longitudinal_acceleration=case.la)
         return res.pitch, res.pitch_var, res.fallback
     if kind == "model":
         res = ModelEstimator(case.vehicle, mcfg, mount=R, position=case.position).run(
-            case.imu, longitudinal_acceleration=case.la)
+            case.imu, speed=sp, longitudinal_acceleration=case.la)
         return res.pitch, res.pitch_var, None
     res = PitchEstimator(kcfg, mount=R).run(case.imu, longitudinal_acceleration=case.la)
     return res.pitch, res.pitch_var, None

@@ -247,3 +247,45 @@ def test_the_published_band_holds_the_truth_at_100_hz(name, kw):
     # One seed: the model's own band is a little wide here (98-99.6 %); the whole
     # disagreement added to it held the truth 100 % of the time, which this catches.
     assert 0.88 <= inside.mean() <= 0.998
+
+
+@pytest.mark.parametrize("rate", [10.0, 100.0, 400.0])
+def test_braking_to_a_stop_the_rear_tyre_never_meets_the_bump(rate):
+    """1 m/s^2 braking, the speed known (a GPS's): the car stops 0.8 m past the bump, so its
+    rear tyre (a wheelbase behind) never reaches it. The rear road is the front road a
+    wheelbase of *travel* earlier: keyed by the mean speed's delay instead, the rear tyre
+    "met" the bump 2.4 s after the front, after the stop (a 4 cm phantom under the rear
+    axle, the checked filter at 0.034 / 0.041 deg and its band at 79 / 59 % at 100 / 400 Hz,
+    falling back 30 % of the time at 400 Hz). And the kinematic filter's standstill (zero
+    rates) must wait for the car to stop rocking, or the check takes its error for the
+    model's."""
+    d = drive("braking", rate=rate, effects=Effects(decel=1.0))
+    m = scored(d)
+    la = np.gradient(d.speed, d.t)
+    run_in = d.t < d.t_bump - 0.3
+    vehicle = vehicle_of(d.car)
+    mcfg = ModelFilterConfig(cg_height=d.effects.cg_height)
+    cal = calibrate_mount(d.imu().slice(run_in), forward="x", longitudinal_acceleration=la[run_in],
+                          body_pitch=ModelEstimator(vehicle, mcfg).steady_pitch(la[run_in]))
+    noise = cal.measured_noise()
+    phone = rate <= 10
+    base = ModelFilterConfig() if phone else ModelFilterConfig.for_imu()
+    mcfg = ModelFilterConfig(**{**base.__dict__, **noise, "cg_height": d.effects.cg_height,
+                                "speed": float(np.mean(d.speed)),
+                                "sensor_delay": lowpass_delay(20.0 if phone else
+                                                              40.0 if rate <= 100 else 100.0)})
+    kin = EstimatorConfig() if phone else EstimatorConfig.for_imu()
+    kcfg = EstimatorConfig(**{**kin.__dict__, **noise})
+    model = ModelEstimator(vehicle, mcfg, mount=cal).run(d.imu(), speed=d.speed,
+                                                        longitudinal_acceleration=la)
+    t_stop = d.meta["motion"].meta["v0"] / d.effects.decel
+    after = d.t > t_stop
+    assert np.max(np.abs(model.road[after, 1])) < 0.25 * 0.04  # the bump is 4 cm
+    assert np.max(np.abs(model.road[:, 0])) > 0.5 * 0.04  # the front tyre did cross it
+    res = CheckedEstimator(vehicle, mcfg, kcfg, mount=cal).run(
+        d.imu(), speed=d.speed, longitudinal_acceleration=la)
+    assert res.fallback[m].mean() < 0.05
+    err = rms_deg(res.pitch, d.pitch, m)
+    assert err < (0.045 if phone else 0.025)
+    inside = np.abs(res.pitch - d.pitch)[m] < 1.96 * np.sqrt(res.pitch_var[m])
+    assert inside.mean() >= 0.9

@@ -170,6 +170,19 @@ class CheckedEstimator:
         return self._dis
 
     @property
+    def kinematic_mount_var(self) -> float:
+        """What the kinematic filter's pitch variance leaves out (rad^2): a mount levelled
+        under a known longitudinal acceleration ``a0`` took the accelerometer's x gain
+        error ``k`` times ``a0`` for a tilt, ``k a0 / g`` of pitch once ``a0`` is gone (a
+        stop). The model filter carries ``k`` (``accel_gain_x``); the kinematic one does
+        not, so its pitch has this much more doubt (``k`` within ``accel_gain_bound``, its
+        standard deviation half of it). Without it, after a 1 m/s^2 stop the kinematic
+        filter's 0.08 deg (a 0.74 % gain) read as the model being wrong, and the output fell
+        back to the worse filter."""
+        m = self.model
+        return (m.level_acceleration * 0.5 * m.config.accel_gain_bound / m.config.g) ** 2
+
+    @property
     def fallback(self) -> bool:
         """True while the output is the kinematic filter's."""
         return self._fallback
@@ -260,7 +273,8 @@ class CheckedEstimator:
                 spread *= min(1.0, max(0.0, nis - 1.0))
         if self._fallback:
             self._last = replace(em, roll=ek.roll, roll_var=ek.roll_var, pitch=ek.pitch,
-                           pitch_var=ek.pitch_var + spread, pitch_rate=ek.pitch_rate,
+                           pitch_var=ek.pitch_var + self.kinematic_mount_var + spread,
+                           pitch_rate=ek.pitch_rate,
                            pitch_rate_var=ek.pitch_rate_var,
                            vertical_acceleration=ek.vertical_acceleration,
                            vertical_acceleration_var=ek.vertical_acceleration_var,
@@ -328,12 +342,13 @@ class CheckedEstimator:
         last, self._t = self._t, t
         if last is not None and t > last and not (int(em.flags) & int(Flags.INITIALIZING)):
             d = em.pitch - ek.pitch
-            v = em.pitch_var + ek.pitch_var + c.pitch_floor ** 2
+            vk = ek.pitch_var + self.kinematic_mount_var
+            v = em.pitch_var + vk + c.pitch_floor ** 2
             dt = t - last
             a = min(1.0, dt / max(c.window, c.min_samples * dt))
             self._dis += a * (min(d * d / v, 100.0) - self._dis)
             # What the two covariances do not explain of their squared difference.
-            self._d2 += a * (d * d - em.pitch_var - ek.pitch_var - self._d2)
+            self._d2 += a * (d * d - em.pitch_var - vk - self._d2)
             b = min(1.0, dt / c.tilt_window)
             self._tilt = ek.pitch if self._tilt is None else self._tilt + b * (
                 ek.pitch - self._tilt)

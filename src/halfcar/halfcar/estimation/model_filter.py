@@ -18,9 +18,11 @@ The road rate under each axle is a first-order Gauss-Markov process with standar
 deviation ``road_slope_std * speed`` and correlation time ``road_correlation_length /
 speed``: white slope (what ISO 8608 roads with waviness 2 have) at long wavelengths,
 smooth at short ones (a bump). Front and rear roads are independent states: the rear
-road is the front road ``wheelbase / speed`` later, but holding that delay needs a
+road is the front road a wheelbase of travel earlier, but holding that delay needs a
 delay line of ``wheelbase / (speed dt)`` states (22 at 10 Hz and 4.6 km/h), which
-this filter does not carry (see docs/estimator.md). The biases are random walks; the
+this filter does not carry; the front road's estimate a wheelbase back is fused as a
+measurement of the rear road instead (``rear_delay``; keyed by the distance travelled, see
+:attr:`ModelEstimator.distance`, see docs/estimator.md). The biases are random walks; the
 accelerometer's x bias also absorbs slow longitudinal acceleration.
 
 The linear dynamics are discretised exactly (Van Loan: one matrix exponential gives
@@ -119,8 +121,13 @@ class ModelFilterConfig(_CheckedConfig):
         as bumps) keeps only the per-step gate; :data:`ROUGH_ROAD` sets 2 s for rough
         roads (ISO 8608 B and worse; with a feature level of 0.02), where it is better and
         worse on a bump.
-    rear_delay : the front road estimated ``wheelbase / speed`` ago is a measurement of the
-        rear road now (needs the speed: ``speed`` or the ``speed`` of each update).
+    rear_delay : the front road estimated where the front tyre was a wheelbase of travel ago
+        is a measurement of the rear road now (its rate rescaled by the speed now over the
+        speed then). The distance is the speed given to each update integrated, else the
+        last speed (``speed`` at first) carried on by the known longitudinal acceleration
+        (it stops at 0: a car braked to a stop stays there), else ``speed`` throughout (the
+        delay ``wheelbase / speed``). Under a braking to a stop keyed by the mean speed, the
+        rear tyre "met" the bump after the car had stopped short of it.
     rear_road_std : what the road changes between the front and the rear tyre's track
         (m; the height's, and over ``road_correlation_length`` the rate's).
     sensor_delay : the delay of the sensor's internal low-pass (s): its samples are taken as
@@ -404,7 +411,6 @@ class ModelEstimator:
         Qf = np.zeros((N_MODEL, N_MODEL))
         Qf[V1, V1] = Qf[V2, V2] = 2.0 * max(sig_f * sig_f - sig * sig, 0.0) / tau
         half = 0.5 * float(self.vehicle.wheelbase)
-        self._delay = float(self.vehicle.wheelbase) / max(v, 0.1)  # front -> rear tyre (s)
         Qc[X3D, X3D] = c.model_force_std ** 2
         Qc[PHID, PHID] = (c.model_force_std / half) ** 2
         Qc[BG, BG] = c.gyro_bias_psd
@@ -499,7 +505,14 @@ class ModelEstimator:
         self._R = self.kf.R
 
     def set_speed(self, speed: float) -> None:
-        """Use a new vehicle speed (m/s) for the road model (rebuilds it past a 2 % change)."""
+        """Use a new vehicle speed (m/s) for the road model (rebuilds it past a 2 % change)
+        and, from now, for the distance travelled that keys the rear road (see
+        :attr:`distance`)."""
+        self._model_speed(speed)
+        if hasattr(self, "kf"):
+            self._v_travel = float(speed)
+
+    def _model_speed(self, speed: float) -> None:
         speed = float(speed)
         if not math.isfinite(speed) or speed < 0:
             raise ValueError(f"speed must be finite and >= 0 m/s; got {speed!r}")
@@ -549,7 +562,11 @@ class ModelEstimator:
         self._recorder = None
         self.vehicle_accel = self.vehicle_gyro = None
         self._rough = 0.0  # the road-noise share learned from the innovations (0..1)
-        self._front: deque = deque()  # (t, u1, v1, var u1, var v1) over the last wheelbase
+        # (distance, u1, v1, var u1, var v1, speed) over the last wheelbase of travel
+        self._front: deque = deque()
+        self._wheelbase = float(self.vehicle.wheelbase)
+        self._s = 0.0  # distance travelled (m; see _advance)
+        self._v_travel = self._speed  # the speed it is integrated with (m/s)
         self._F = np.eye(N_MODEL)
         self._Q = np.zeros((N_MODEL, N_MODEL))
         self._R = kf.R
@@ -592,6 +609,11 @@ class ModelEstimator:
     def initialized(self) -> bool:
         """True once the filter has taken its first sample."""
         return self._t is not None
+
+    @property
+    def level_acceleration(self) -> float:
+        """The known longitudinal acceleration (m/s^2) the mount was levelled under."""
+        return self._a_level
 
     @property
     def mount_matrix(self) -> np.ndarray:
@@ -732,7 +754,7 @@ class ModelEstimator:
         if self.convention != "rep103":
             accel, gyro = to_rep103(accel, gyro, self.convention, self.config.g)
         if speed is not None and math.isfinite(speed):
-            self.set_speed(abs(speed))
+            self._model_speed(abs(speed))
         self._longitudinal(t, speed, longitudinal_acceleration)
         f = self._R_vi @ accel
         w = self._R_vi @ gyro
@@ -740,6 +762,8 @@ class ModelEstimator:
         z = np.array([wl[1], fl[0], fl[2] - self.config.g])
         self.vehicle_accel, self.vehicle_gyro = f, w
         if self._t is None:
+            if speed is not None and math.isfinite(speed):
+                self._v_travel = abs(float(speed))
             return self._full_step(t, None, z, w, _F_NONE)
         dt = t - self._t
         if dt == 0.0:
@@ -755,6 +779,7 @@ class ModelEstimator:
             return self._full_step(t, None, z, w, int(Flags.CLOCK_RESET))
         if dt > st.max_dt:
             st.max_dt = dt
+        self._advance(dt, speed)
         if not (self.config.fast and dt <= self.config.max_dt):
             return self._full_step(t, dt, z, w, _F_NONE)
         k = round(dt / _DT_GRID)
@@ -833,6 +858,10 @@ class ModelEstimator:
         if abs(y[0] - ax) < 1e-9 and abs(y[1]) < 1e-9:
             y[0], y[1] = ax, 0.0
         return float(y[0])
+
+    def _at_model_speed(self) -> bool:
+        """The travel speed is the road model's (within set_speed's 2 %)."""
+        return abs(self._v_travel - self._speed) <= 0.02 * max(self._speed, 0.1)
 
     def _check(self, t: float) -> None:
         """Average this step's NIS over ``check_window`` (capped at 4x the gate's square:
@@ -942,7 +971,8 @@ class ModelEstimator:
         P = 0.5 * (P + P.T)
         self._t = t
         st.accepted += 1
-        if k is not None and lam == 0 and c.steady_tol > 0 and c.roughness_time == 0:
+        if (k is not None and lam == 0 and c.steady_tol > 0 and c.roughness_time == 0
+                and self._at_model_speed()):
             self._steady_watch(k, F, Q, H, K, bool(flags & _F_REAR))
         return self._commit(t, x, P, F, Qe, w, flags)
 
@@ -961,6 +991,8 @@ class ModelEstimator:
             zr = self._rear_measurement(t)
             if (zr is None) != (s.Kr is None):
                 return None  # the rear road came or went: another steady state
+            if zr is not None and (zr[2] != 1.0 or not self._at_model_speed()):
+                return None  # a speed change: the frozen rear-road gain is not this step's
             if zr is not None:
                 x = x + s.Kr @ (zr[0] - x[_REAR])
                 flags = _F_REAR
@@ -985,7 +1017,11 @@ class ModelEstimator:
         y = (self._rows_out @ x).tolist()
         v = self._output_var(P) if var is None else var
         if self.config.rear_delay:
-            self._front.append((t, y[5], y[10], v[5], v[10]))
+            buf, rec = self._front, (self._s, y[5], y[10], v[5], v[10], self._v_travel)
+            if buf and self._s <= buf[-1][0] + 1e-9:
+                buf[-1] = rec  # standing still: the latest estimate of the same spot
+            else:
+                buf.append(rec)
         if t - self._t0 < 1.0:
             flags |= _F_INIT
         else:
@@ -1079,31 +1115,62 @@ class ModelEstimator:
             self.stats.road_features += 1
         return lam, flags
 
+    def _advance(self, dt: float, speed) -> None:
+        """Distance travelled over a step (trapezoid): the speed given, else the last one
+        carried on by the known longitudinal acceleration (a stop stays stopped), else the
+        model's constant speed."""
+        v0 = self._v_travel
+        if speed is not None and math.isfinite(speed):
+            v1 = abs(float(speed))
+        else:
+            v1 = max(0.0, v0 + self._ax * dt)
+        self._s += 0.5 * (v0 + v1) * dt
+        self._v_travel = v1
+
+    @property
+    def distance(self) -> float:
+        """Distance travelled since the first sample (m): what keys the rear road to the
+        front (see :meth:`_advance`: the speed given, else integrated known acceleration)."""
+        return self._s
+
+    @property
+    def travel_speed(self) -> float:
+        """The forward speed (m/s) the distance is integrated with, this sample."""
+        return self._v_travel
+
     def _rear_measurement(self, t: float):
-        """(z, r): the front road of ``wheelbase / speed`` ago as a measurement of the rear
-        road now, and its variances; None when the front has not been there yet."""
-        td = t - self._delay
+        """(z, r, ratio): the front road where the front tyre was a wheelbase of travel ago,
+        as a measurement of the rear road now, and its variances; None when the front has
+        not been there yet. The road's rate is its slope times the speed, so the front's
+        rate then is rescaled by ``ratio`` = the speed now over the speed then (a stop: 0).
+        """
+        sd = self._s - self._wheelbase
         buf = self._front
-        while len(buf) > 1 and buf[1][0] <= td:
+        while len(buf) > 1 and buf[1][0] <= sd:
             buf.popleft()
-        if len(buf) < 2 or buf[0][0] > td:
+        if len(buf) < 2 or buf[0][0] > sd:
             return None  # the front has not been there yet (start, or after a gap)
-        (t0, u0, v0, pu0, pv0), (t1, u1, v1, pu1, pv1) = buf[0], buf[1]
-        a = (td - t0) / (t1 - t0)
+        (s0, u0, v0, pu0, pv0, w0), (s1, u1, v1, pu1, pv1, w1) = buf[0], buf[1]
+        a = (sd - s0) / (s1 - s0)
         if a > 1.0 + 1e-9:
             return None  # a gap in the front history
-        z = np.array([u0 + a * (u1 - u0), v0 + a * (v1 - v0)])
+        vn = self._v_travel
+        vt = w0 + a * (w1 - w0)
+        q = vn / max(vt, 0.1) if abs(vn - vt) > 1e-9 * max(vt, 1.0) else 1.0
+        z = np.array([u0 + a * (u1 - u0), q * (v0 + a * (v1 - v0))])
         # The estimate then is correlated with the state now: its variance counts twice.
-        r0, r1 = self._rear_extra
-        return z, (2.0 * (pu0 + a * (pu1 - pu0)) + r0, 2.0 * (pv0 + a * (pv1 - pv0)) + r1)
+        r0 = self._rear_extra[0]
+        r1 = (self.config.rear_road_std * vn / self.config.road_correlation_length) ** 2
+        return z, (2.0 * (pu0 + a * (pu1 - pu0)) + r0,
+                   2.0 * q * q * (pv0 + a * (pv1 - pv0)) + r1), q
 
     def _rear_road(self, t: float, x, P, flags: int):
-        """The rear tyre rolls over the road the front tyre crossed ``wheelbase / speed`` ago:
+        """The rear tyre rolls over the road the front tyre crossed a wheelbase of travel ago:
         fuse that as a measurement of the rear road (a 2-D update, closed-form inverse)."""
         m = self._rear_measurement(t)
         if m is None:
             return x, P, flags
-        z, (r0, r1) = m
+        z, (r0, r1), _ = m
         PHt = P[:, _REAR]
         s00, s01, s11 = P[U2, U2] + r0, P[U2, V2], P[V2, V2] + r1
         det = s00 * s11 - s01 * s01

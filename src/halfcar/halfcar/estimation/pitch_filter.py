@@ -138,6 +138,11 @@ class EstimatorConfig(_CheckedConfig):
     orientation_std : noise of the tilt read from the sample's orientation (rad).
     standstill_rate_std : noise of the zero-rate pseudo-measurement at standstill (rad/s).
     standstill_speed : speeds below this count as standstill (m/s).
+    standstill_settle : the zero-rate measurement starts this long after the speed fell
+        below ``standstill_speed`` (s; at once if the filter started standing): a car that
+        has just stopped still rocks on its springs (the release of the braking pitch, a
+        1-2 Hz mode that takes a second or two to die out), and zero rates then put the
+        rocking into the gyro bias (0.19 deg after a 1 m/s^2 stop at 100 Hz).
     speed_filter_tau : time constant smoothing the speed derivative (s).
     lever_arm : IMU position relative to the point whose tilt is wanted, in the
         vehicle frame (m). Removes the tangential/centripetal terms from the tilt
@@ -164,6 +169,7 @@ class EstimatorConfig(_CheckedConfig):
     orientation_std: float = 0.003
     standstill_rate_std: float = 0.002
     standstill_speed: float = 0.01
+    standstill_settle: float = 2.0
     speed_filter_tau: float = 0.05
     lever_arm: tuple[float, float, float] = (0.0, 0.0, 0.0)
     max_dt: float = 0.5
@@ -385,6 +391,7 @@ class PitchEstimator:
         self._gz = 0.0
         self._speed = None
         self._speed_t = None
+        self._moved_t = None  # the last sample given a speed above standstill
         self._a_lon = 0.0
         self._gated_since = None
         self._last = None
@@ -590,7 +597,7 @@ class PitchEstimator:
         self._F = _I8
         a_lon = self._longitudinal(t, speed, longitudinal_acceleration)
         have_speed = speed is not None and math.isfinite(speed)
-        flags = self._gyro_update(w, speed if have_speed else None, flags)
+        flags = self._gyro_update(t, w, speed if have_speed else None, flags)
         flags = self._accel_update(t, f, w, speed if have_speed else None, a_lon, flags)
         if up_q is not None:
             self._tilt_update(t, tilt_from_gravity(up_q), self.config.orientation_std ** 2,
@@ -705,15 +712,19 @@ class PitchEstimator:
             return self._a_lon
         return 0.0
 
-    def _gyro_update(self, w, speed, flags: int) -> int:
-        """Gyro x, y as ``w + b``; at standstill (speed given, below ``standstill_speed``)
-        zero body rates too."""
+    def _gyro_update(self, t, w, speed, flags: int) -> int:
+        """Gyro x, y as ``w + b``; at standstill (speed given, below ``standstill_speed``,
+        for ``standstill_settle`` s since it last moved) zero body rates too."""
         x, P = self.x, self.P
         # H selects w + b, so P H^T is a sum of two column pairs.
         PHt = P[:, WX:WY + 1] + P[:, BX:BY + 1]
         self._apply(PHt, PHt[WX:WY + 1] + PHt[BX:BY + 1] + self._R_gyro,
                     w[:2] - (x[WX:WY + 1] + x[BX:BY + 1]))
-        if speed is not None and abs(speed) < self.config.standstill_speed:
+        c = self.config
+        if speed is not None and abs(speed) >= c.standstill_speed:
+            self._moved_t = t
+        elif speed is not None and (self._moved_t is None
+                                    or t - self._moved_t >= c.standstill_settle):
             self._update(_H_RATE, -self.x[WX:WY + 1], self._R_still)
             flags |= _I_STANDSTILL
         return flags
