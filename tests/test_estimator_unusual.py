@@ -289,3 +289,26 @@ def test_braking_to_a_stop_the_rear_tyre_never_meets_the_bump(rate):
     assert err < (0.045 if phone else 0.025)
     inside = np.abs(res.pitch - d.pitch)[m] < 1.96 * np.sqrt(res.pitch_var[m])
     assert inside.mean() >= 0.9
+
+
+def test_after_a_mount_turn_at_10_hz_the_new_level_averages_enough_samples():
+    """The holder turns 3 deg at 6 s, a 10 Hz phone. The first re-levelling (0.3 s of
+    gravity: ~3 samples of a phone's noise) is refined on every still sample that follows
+    until its stated doubt is under ``relevel_std`` or ``relevel_max`` is up; the new mount's
+    pitch is then within three of its stated doubts of the truth (it was 0.1 deg off on
+    3 samples), and the estimate after the refinement stays on the truth."""
+    from scipy.spatial.transform import Rotation
+
+    d = drive("mount turns", shift_at=6.0, shift_rpy=(0.0, D(3), 0.0))
+    cal = level(d, forward="x")
+    est = CheckedEstimator(vehicle_of(d.car), mount=cal.rotation)
+    res = est.run(d.imu())
+    assert est.counts["mount_shifts"] == 1
+    assert est.relevel_samples >= 20 and 0 < est.relevel_std < D(0.1)
+    assert est.check_summary()["relevel_std_rad"] == est.relevel_std
+    # The calibration's own error (the accelerometer's bias taken for tilt) stays in both.
+    turned = Rotation.from_euler("xyz", (0.0, D(3), 0.0)) * d.mount
+    before = (cal.rotation * d.mount.inv()).as_rotvec()[1]
+    after = (est.mount * turned.inv()).as_rotvec()[1]
+    assert abs(after - before) < 3 * est.relevel_std / np.sqrt(2)
+    assert rms_deg(res.pitch, d.pitch, d.t > 8.0) < 0.08

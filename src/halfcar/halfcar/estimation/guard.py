@@ -62,6 +62,18 @@ class CheckConfig(_CheckedConfig):
         a second; a braking onset without the speed given looks the same (ambiguous: give
         the speed). 0 turns the detection off.
     shift_confirm : how long the step must hold (s).
+    relevel_std : the re-levelled mount's pitch/roll uncertainty wanted (rad): the new gravity
+        direction is the mean of every sample since the step (in the IMU frame, the known
+        acceleration taken out), its doubt the samples' scatter over the root of their
+        effective number (lag-1 autocorrelation: a rocking body's samples are not
+        independent). At the confirmation the mount is levelled on what there is; the mean
+        then keeps growing, and refines the mount (the filters' states kept) until its
+        doubt is under this, or ``relevel_max`` s after the step. At 10 Hz the 0.3 s average
+        used before was 3 samples: 0.1 deg off.
+    relevel_max : the longest the re-levelling averages (s).
+    still_rate : the re-levelling averages only samples whose rotation rate is under this
+        (rad/s; :func:`~halfcar.estimation.still_mask`'s default): at 100 Hz the mean over
+        the rear wheel's bump was 0.15 deg off.
     spread_share : the published pitch variance is the filter's own plus this share of the
         two filters' squared pitch difference less their two variances, averaged over
         ``window``: that excess samples the error neither covariance holds (a model or
@@ -91,6 +103,9 @@ class CheckConfig(_CheckedConfig):
     tilt_window: float = 3.0
     shift_limit: float = math.radians(1.5)
     shift_confirm: float = 1.0
+    relevel_std: float = math.radians(0.02)
+    relevel_max: float = 6.0
+    still_rate: float = 0.05
     spread_share: float = 1.0
     disagreement_nis: float = 0.0
     spread_by_nis: bool = True
@@ -139,6 +154,11 @@ class CheckedEstimator:
         self._g_fast = self._g_slow = None  # levelled gravity direction, 0.3 s and 3 s
         self._shift_since = None
         self._t_shift = None
+        self._shift_g: list = []  # IMU-frame gravity directions since the step
+        self._refining = False
+        #: The last re-levelling's doubt (rad, pitch/roll; NaN before any) and the samples it
+        #: averaged.
+        self.relevel_std, self.relevel_samples = float("nan"), 0
         self._t = None
         self._fallback = False
         self._quiet_since = None
@@ -289,7 +309,7 @@ class CheckedEstimator:
 
     def _mount_moved(self, t: float, la) -> bool:
         """Track the levelled gravity direction; True once a held step says the mount
-        moved (then the mount has been levelled again)."""
+        moved (then the mount has been levelled again); refine the new mount after it."""
         c = self.check
         f = self.kinematic.vehicle_accel
         if c.shift_limit <= 0 or f is None or self._t is None or t <= self._t:
@@ -302,6 +322,8 @@ class CheckedEstimator:
             return False
         g /= n
         dt = t - self._t
+        if self._refining:
+            self._refine(t, g)
         if self._g_fast is None:
             self._g_fast, self._g_slow = g.copy(), g.copy()
             return False
@@ -310,26 +332,105 @@ class CheckedEstimator:
                              / float(np.linalg.norm(self._g_fast) * np.linalg.norm(self._g_slow))))
         if step <= c.shift_limit:
             self._shift_since = None
+            if not self._refining:
+                self._shift_g = []
             self._g_slow += min(1.0, dt / 3.0) * (g - self._g_slow)
             return False
         if self._shift_since is None:
             self._shift_since = t
+            self._shift_g = []
+            self._refining = False
+        self._keep(t, g)
         if t - self._shift_since < c.shift_confirm:
             return False
-        from halfcar.estimation.mount import level_rotation
-
-        R = level_rotation(self._g_fast) * _rotation(self.model.mount_matrix)
         # Levelled with the known acceleration taken out: the gain error's share of it is
         # the model's to find (ModelEstimator.reset ties the x offset's prior to it).
         known = la if la is not None and math.isfinite(la) else 0.0
-        self.model.set_mount(R, level_acceleration=known)
-        self.kinematic.set_mount(R)
+        self._level_fast(t, dt, known)
         self.counts["mount_shifts"] += 1
         self._t_shift = t
         self._g_fast = self._g_slow = None
         self._shift_since = None
+        self._refining = not self.relevel_std <= c.relevel_std
         self._dis, self._d2, self._tilt, self._fallback = 1.0, 0.0, None, False
         return True
+
+    def _keep(self, t: float, g) -> bool:
+        """Keep a still sample's gravity direction (IMU frame) for the re-levelling: the
+        body not pitching or rolling (the gyro's x, y less the kinematic filter's bias under
+        ``still_rate``); a bump's rocking is not gravity. (Not the specific force's size:
+        at 10 Hz a phone's aliased wheel hop moves it by 0.2 m/s^2 along z, which leaves
+        the direction alone.)"""
+        w, last = self.kinematic.vehicle_gyro, self.kinematic.last
+        if w is None or last is None:
+            return False
+        bx, by = last.gyro_bias
+        if math.hypot(float(w[0]) - bx, float(w[1]) - by) >= self.check.still_rate:
+            return False
+        self._shift_g.append((t, self.kinematic.mount_matrix.T @ g))
+        return True
+
+    def _refine(self, t: float, g) -> None:
+        """One more sample of the new mount's gravity; level again (the states kept) each
+        0.5 s, and for the last time once the doubt is ``relevel_std`` or ``relevel_max``
+        has passed since the step."""
+        c = self.check
+        if not self._keep(t, g):
+            return
+        done = t - self._t_shift + c.shift_confirm >= c.relevel_max
+        if not done and t - self._t_level < 0.5:
+            return
+        self._level(self._shift_g, self.model.level_acceleration)
+        if done or self.relevel_std <= c.relevel_std:
+            self._refining = False
+            self._shift_g = []
+
+    def _level_fast(self, t: float, dt: float, known: float) -> None:
+        """Level on the 0.3 s average of the gravity direction (the latest motion counts
+        most: the step's first second holds the rocking that may have come with it). Its
+        doubt: the sensor's own noise (the kept samples' successive differences) through
+        that average (``a / (2 - a)`` of a sample's variance, ``a = dt / 0.3``): 3 samples'
+        worth at 10 Hz, 0.1 deg for a phone."""
+        G = self._shift_g
+        if len(G) > 3:
+            V = _rotation(self.model.mount_matrix).apply(np.array([g for _, g in G]))[:, :2]
+            white = float(np.sum(np.var(np.diff(V, axis=0), axis=0)) / 2.0)
+            a = min(1.0, dt / 0.3)
+            sd = math.sqrt(white * a / (2.0 - a))
+        else:
+            sd = float("inf")
+        self._apply_level(self._g_fast, known, sd, len(G), t)
+
+    def _level(self, samples, known: float) -> None:
+        """Level again on the mean of ``samples`` ((t, IMU-frame direction) pairs), if its
+        doubt -- their scatter over the root of their effective number (AR(1):
+        ``n (1 - r) / (1 + r)``, which a rocking body's samples lower) -- is below the
+        mount's now."""
+        T = np.array([s[0] for s in samples])
+        G = np.array([s[1] for s in samples])
+        if len(G) < 3:
+            return
+        R_old = _rotation(self.model.mount_matrix)
+        up_v = R_old.apply(G.mean(axis=0))
+        up_v /= np.linalg.norm(up_v)
+        H = R_old.apply(G)[:, :2] - up_v[:2]
+        r = [np.corrcoef(H[1:, k], H[:-1, k])[0, 1] if np.std(H[:, k]) > 0 else 0.0
+             for k in range(2)]
+        r = min(0.99, max(0.0, float(np.nanmax(r))))
+        n_eff = max(1.0, len(G) * (1.0 - r) / (1.0 + r))
+        sd = float(np.sqrt(np.sum(np.var(H, axis=0, ddof=1)) / n_eff))
+        self._t_level = float(T[-1])
+        if sd < self.relevel_std:
+            self._apply_level(up_v, known, sd, len(G), float(T[-1]))
+
+    def _apply_level(self, up_v, known: float, sd: float, n: int, t: float) -> None:
+        """Level both filters on the vehicle-frame up direction ``up_v`` (yaw kept)."""
+        from halfcar.estimation.mount import level_rotation
+
+        R = level_rotation(up_v) * _rotation(self.model.mount_matrix)
+        self.model.set_mount(R, level_acceleration=known)
+        self.kinematic.set_mount(R)
+        self.relevel_std, self.relevel_samples, self._t_level = sd, n, t
 
     @property
     def mount(self):
@@ -418,6 +519,7 @@ class CheckedEstimator:
                 "fallback_switches": self.counts["switches"],
                 "tilted_samples": self.counts["tilted"],
                 "mount_shifts": self.counts["mount_shifts"],
+                "relevel_std_rad": self.relevel_std, "relevel_samples": self.relevel_samples,
                 "static_pitch_rad": float("nan") if self._tilt is None else self._tilt,
                 "model_consistency": self.model.consistency,
                 "filter_disagreement": self._dis, "fallback_active": self._fallback}
