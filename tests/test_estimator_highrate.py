@@ -99,8 +99,10 @@ def _braking_with_a_known_x_gain(monkeypatch, gain):
     d.accel[:, 0] *= 1.0 + gain
     la = np.gradient(d.speed, d.t)
     sel = d.t < d.t_bump - 0.3
+    # No speed given: the distance that keys the rear road is the speed at the start carried
+    # on by the known a_x (from the mean speed instead, the car "stopped" 0.75 m in).
     base = ModelFilterConfig.for_imu(cg_height=d.effects.cg_height,
-                                     speed=float(np.mean(d.speed)),
+                                     speed=float(d.speed[0]),
                                      sensor_delay=lowpass_delay(chain_at(400.0).cutoff))
     bp = ModelEstimator(vehicle_of(d.car), base).steady_pitch(la[sel])
     cal = calibrate_mount(d.imu().slice(sel), forward="x", longitudinal_acceleration=la[sel],
@@ -119,10 +121,14 @@ def test_the_accel_gain_state_finds_a_1_percent_x_scale_on_a_braking_drive(monke
     k, sd = res.states[-1, KX], math.sqrt(res.covariance[-1, KX, KX])
     assert abs(k - gain) < 3.0 * sd
     assert sd < 0.2 * 0.5 * cfg.accel_gain_bound  # the stop made it observable
-    # After the stop: without the state the gain's k a_x, levelled away as tilt, is a
-    # pitch offset of about k a_x / g (0.06 deg).
+    # After the stop (its 1 s transient over): without the state the gain's k a_x, levelled
+    # away as tilt, is a pitch offset of about k a_x / g (0.06 deg).
     t_stop = d.meta["motion"].meta["v0"] / d.effects.decel
-    m = (d.t > t_stop + 0.3) & (d.t < t_stop + 1.0)
+    m = d.t > t_stop + 1.0
     off = rms_deg(without.pitch, d.pitch, m)
     assert off > 0.5 * math.degrees(gain * d.effects.decel / 9.81)
     assert rms_deg(res.pitch, d.pitch, m) < 0.4 * off
+    # Over the whole drive too (with the rear road keyed by time, not distance, its phantom
+    # bump after the stop met the believed gain: 0.046 deg with the state, 0.031 without).
+    whole = d.t > 2.0
+    assert rms_deg(res.pitch, d.pitch, whole) < 0.7 * rms_deg(without.pitch, d.pitch, whole)
