@@ -312,3 +312,22 @@ def test_after_a_mount_turn_at_10_hz_the_new_level_averages_enough_samples():
     after = (est.mount * turned.inv()).as_rotvec()[1]
     assert abs(after - before) < 3 * est.relevel_std / np.sqrt(2)
     assert rms_deg(res.pitch, d.pitch, d.t > 8.0) < 0.08
+
+
+def test_the_distance_that_keys_the_rear_road_is_the_speed_integrated():
+    """Given the speed, the distance is its integral; given only a_x, the speed at the start
+    (the config's) carried on by it, stopping at 0: a braking from v0 at a stops at
+    v0^2 / (2 a) (closed form). Neither: the config's speed throughout."""
+    t = np.arange(0.0, 8.0, 0.01)
+    acc = np.tile([0.0, 0.0, 9.81], (len(t), 1))
+    gyro = np.zeros((len(t), 3))
+    v0, a = 3.0, 1.0
+    for speed, la, expect in ((np.full(len(t), 2.0), None, 2.0 * t[-1]),
+                              (None, np.full(len(t), -a), v0 ** 2 / (2 * a)),
+                              (None, None, v0 * t[-1])):
+        est = ModelEstimator(None, ModelFilterConfig(speed=v0))
+        for i in range(len(t)):
+            est.update(t[i], acc[i], gyro[i], speed=None if speed is None else speed[i],
+                       longitudinal_acceleration=None if la is None else la[i])
+        assert est.distance == pytest.approx(expect, rel=1e-3)
+    assert est.travel_speed == v0
