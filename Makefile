@@ -33,7 +33,8 @@ test: lint
 
 # The sweeps that take hours in full run their quick form here (their full form: run the
 # script without --quick; docs/performance.md and docs/hidden_effects.md say how long).
-QUICK_BENCHES := bench/bench_batch.py bench/bench_estimator.py bench/bench_hidden_suite.py \
+QUICK_BENCHES := bench/bench_batch.py bench/bench_doe.py bench/bench_estimator.py bench/bench_fit.py \
+  bench/bench_hidden_suite.py \
   bench/bench_independent.py bench/bench_solver.py bench/bench_startup.py
 
 bench: $(STAMP)

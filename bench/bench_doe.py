@@ -10,6 +10,8 @@
    the same run: one unchunked batch (all trajectories in memory at once).
    Peak memory is tracemalloc's peak of Python/numpy allocations during the call.
 
+``--quick`` (``make bench``): part 1 only, one repetition.
+
 OpenBLAS threads default to 1 here (export OPENBLAS_NUM_THREADS to override):
 the DOE's linear algebra is many small matrices, and on a shared 2-core machine
 BLAS worker threads only oversubscribe the cores (measured 3-10x slower wall
@@ -17,6 +19,7 @@ time with the default thread count). Times are best-of-N wall clock; CPU time
 is printed beside them because the machine is shared.
 """
 
+import argparse
 import os
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
@@ -57,8 +60,9 @@ def peak_mb(fn):
 
 
 def unbatched_evaluate(params, scenarios=None, names=tuple(RESPONSES), *, rate=500.0,
-                       chunk=128, progress=None):
-    """Baseline: one simulate call per vehicle."""
+                       chunk=128, progress=None, executor=None):
+    """Baseline: one simulate call per vehicle, in this process (``evaluate``'s signature:
+    tests/test_bench_scripts.py holds the two equal, so the swap cannot drift again)."""
     n = params.batch_size or 1
     rows = [resp_mod.evaluate(params.unbatch(i), scenarios, names, rate=rate).values
             for i in range(n)]
@@ -66,10 +70,13 @@ def unbatched_evaluate(params, scenarios=None, names=tuple(RESPONSES), *, rate=5
                          list(names))
 
 
-def main():
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="the 81-run study only, once")
+    args = ap.parse_args(argv)
     cfg = DoeConfig(direct=False)
     run_study(cfg)  # warm-up (imports, caches)
-    t_study, res = timed(lambda: run_study(cfg), repeat=5)
+    t_study, res = timed(lambda: run_study(cfg), repeat=1 if args.quick else 5)
     import halfcar.doe.study as study_mod
 
     orig = study_mod.evaluate
@@ -87,6 +94,8 @@ def main():
           f"{t_loop / t_study:.1f}x faster")
     verdict = "OK" if t_study <= 1.0 else "OVER"
     print(f"  target <= 1 s: {verdict}")
+    if args.quick:
+        return
 
     six = ["kfs", "krs", "bf", "br", "kft", "krt"]
     space = FactorSpace.around(None, six, 20)
