@@ -129,6 +129,29 @@ def test_doe_plots_are_in_natural_units():
     assert {"kfs (N/m)", "bf (N s/m)"} <= {ax.get_xlabel() for ax in fig2.axes}
 
 
+def test_interaction_figures_drawn_on_one_figure_equal_new_figures(tmp_path):
+    """Redrawing one figure for the next response (the report's way) gives the same PNG as a
+    new figure per response, pixel for pixel."""
+    from PIL import Image
+
+    from halfcar.doe import plots
+    from halfcar.doe.design import FactorSpace, full_factorial
+
+    space = FactorSpace.around(None, ["kfs", "bf", "br"], 20.0)
+    coded = full_factorial(3, 3)
+    natural = space.to_natural(coded)
+    ys = [natural[:, 0] / 1e4 + natural[:, 1] / 1e3, (coded[:, 2] - 0.3 * coded[:, 0]) ** 2]
+    names = ["peak_acceleration", "peak_pitch"]
+    one = plots.interactions_many([tmp_path / f"one_{n}.png" for n in names], coded, ys,
+                                  space.names, names, natural)
+    new = [plots.interactions(tmp_path / f"new_{n}.png", coded, y, space.names, n, natural)
+           for y, n in zip(ys, names, strict=True)]
+    pix = [[np.asarray(Image.open(p)) for p in ps] for ps in (one, new)]
+    assert not np.array_equal(pix[1][0], pix[1][1])  # the two responses draw differently
+    for a, b in zip(*pix, strict=True):
+        assert np.array_equal(a, b)
+
+
 def test_bag_play_says_what_it_waits_for(bag, capsys):
     pytest.importorskip("rclpy")
     assert main(["bag", "play", str(bag), "--topics", "/imu", "--wait-for-subscribers", "1",

@@ -87,17 +87,35 @@ def main_effects(path: Path, coded: np.ndarray, natural: np.ndarray, table: dict
 
 
 def interactions_figure(coded: np.ndarray, y: np.ndarray, factor_names: Sequence[str],
-                        response: str, natural: np.ndarray | None = None):
+                        response: str, natural: np.ndarray | None = None, reuse=None):
     """Interaction matrix: panel (row b, column a) = mean response vs factor a, one line per
-    level of factor b; axes, ticks and legends in natural units when ``natural`` is given."""
+    level of factor b; axes, ticks and legends in natural units when ``natural`` is given.
+
+    ``reuse``: a figure this function drew for the same design and factors (another
+    response): its panels keep their axes and ticks, and only the lines, legends and title
+    are drawn anew. Building the 4x4 panels is a third of such a figure's cost; the picture
+    is the same as a new figure's.
+    """
     y, unit = display(response, np.asarray(y))
     nat = coded if natural is None else np.asarray(natural)
     k = len(factor_names)
-    fig = _figure(figsize=(2.6 * k, 2.4 * k))
-    axes = fig.subplots(k, k, squeeze=False, sharey=True)
+    if reuse is not None:
+        fig = reuse
+        axes = np.array(fig.axes[:k * k], dtype=object).reshape(k, k)
+        for ax in axes.flat:
+            for line in list(ax.lines):
+                line.remove()
+            if ax.get_legend() is not None:
+                ax.get_legend().remove()
+            ax.relim()
+    else:
+        fig = _figure(figsize=(2.6 * k, 2.4 * k))
+        axes = fig.subplots(k, k, squeeze=False, sharey=True)
     for a in range(k):
         for b in range(k):
             ax = axes[b, a]
+            if reuse is not None and a == b:
+                continue
             if a == b:
                 ax.text(0.5, 0.5, factor_label(factor_names[a]).replace(" (", "\n("),
                         ha="center", va="center", transform=ax.transAxes, fontsize=9)
@@ -110,30 +128,48 @@ def interactions_figure(coded: np.ndarray, y: np.ndarray, factor_names: Sequence
                 vb = nat[sel, b][0]
                 ax.plot(xs, m, "o-", ms=3, color=f"C{n}",
                         label=f"{factor_names[b]} = {_short(vb)}")
-            xt = sorted({nat[i, a] for i in range(len(nat))})
-            if len(xt) <= 5:
-                ax.set_xticks(xt, [_short(v) for v in xt])
-            ax.tick_params(labelsize=6)
-            ax.grid(alpha=0.3)
+            if reuse is not None:
+                ax.autoscale_view()
+            else:
+                xt = sorted({nat[i, a] for i in range(len(nat))})
+                if len(xt) <= 5:
+                    ax.set_xticks(xt, [_short(v) for v in xt])
+                ax.tick_params(labelsize=6)
+                ax.grid(alpha=0.3)
             if a == (1 if b == 0 else 0):  # one legend per row: the lines are row b's levels
                 ax.legend(fontsize=6, title=factor_label(factor_names[b]), title_fontsize=6)
-            if b == k - 1 or (b == k - 2 and a == k - 1):
+            if reuse is None and (b == k - 1 or (b == k - 2 and a == k - 1)):
                 ax.set_xlabel(factor_label(factor_names[a]) if natural is not None
                               else f"{factor_names[a]} (coded)", fontsize=7)
-    if k > 1:  # row 0's first panel is a label cell: its y labels go on the next panel
+    if k > 1 and reuse is None:  # row 0's first panel is a label cell: y labels on the next
         axes[0, 1].tick_params(labelleft=True)
     fig.suptitle(f"Interactions, {response} ({unit}): x = column factor, "
                  "lines = row factor")
-    _margins(fig, left=0.5, bottom=0.5, top=0.4, wspace=0.12, hspace=0.3)
+    if reuse is None:
+        _margins(fig, left=0.5, bottom=0.5, top=0.4, wspace=0.12, hspace=0.3)
     return fig
 
 
 def interactions(path: Path, coded: np.ndarray, y: np.ndarray, factor_names: Sequence[str],
-                 response: str, natural: np.ndarray | None = None) -> Path:
-    """Interaction plot matrix: mean response vs factor i, one line per level of factor j."""
-    fig = interactions_figure(coded, y, factor_names, response, natural)
+                 response: str, natural: np.ndarray | None = None, reuse=None) -> Path:
+    """Interaction plot matrix: mean response vs factor i, one line per level of factor j.
+
+    Returns the path; ``reuse`` as in :func:`interactions_figure` (``interactions_many``
+    passes the previous figure)."""
+    fig = interactions_figure(coded, y, factor_names, response, natural, reuse)
     fig.savefig(path, dpi=110)
     return path
+
+
+def interactions_many(paths: Sequence[Path], coded: np.ndarray, ys: Sequence[np.ndarray],
+                      factor_names: Sequence[str], responses: Sequence[str],
+                      natural: np.ndarray | None = None) -> list[Path]:
+    """:func:`interactions` for several responses of one design: one figure, redrawn."""
+    fig = None
+    for path, y, response in zip(paths, ys, responses, strict=True):
+        fig = interactions_figure(coded, y, factor_names, response, natural, reuse=fig)
+        fig.savefig(path, dpi=110)
+    return list(paths)
 
 
 def pareto(path: Path, result) -> Path:

@@ -100,10 +100,12 @@ def study_markdown(res: StudyResult, out: Path, prefix: str = "", plot: bool = T
             plots.main_effects(out / name, res.design, res.space.to_natural(res.design), tab,
                                res.space.names, f"Main effects, {sc.name}")
             L += [f"![main effects]({name})", ""]
-            for g in cfg.goals:
-                iname = f"{prefix}interactions_{s}_{g.response}.png"
-                plots.interactions(out / iname, res.design, tab[g.response], res.space.names,
-                                   g.response, natural=res.space.to_natural(res.design))
+            inames = [f"{prefix}interactions_{s}_{g.response}.png" for g in cfg.goals]
+            plots.interactions_many([out / n for n in inames], res.design,
+                                    [tab[g.response] for g in cfg.goals], res.space.names,
+                                    [g.response for g in cfg.goals],
+                                    natural=res.space.to_natural(res.design))
+            for g, iname in zip(cfg.goals, inames, strict=True):
                 L += [f"![interactions {g.response}]({iname})", ""]
     L += [f"{h} Optimum and confirmation", ""]
     for s, sc in enumerate(cfg.scenarios):
