@@ -365,3 +365,29 @@ def test_simulate_road_with_one_track_per_vehicle_equals_separate_runs():
         simulate_road(TABLE3, road, t, 0.5 + t**2)
     with pytest.raises(ValueError, match="front_position"):
         simulate_road(TABLE3, road, t, np.zeros(5))
+
+
+def test_cached_operators_give_the_same_bits_and_stay_read_only():
+    """The exact path keeps a vehicle's operators (state space, exponential, kink series):
+    a repeat is the same computation's bits, a changed parameter is a new entry, and no
+    caller can alter what the next one is handed."""
+    from halfcar.sim import solver as S
+
+    S._EXACT_OPERATORS.clear()
+    rng = np.random.default_rng(7)
+    p = VehicleParams().replace(kfs=float(rng.uniform(7e4, 1.3e5)),
+                                br=float(rng.uniform(4e3, 7e3)))
+    road = ParabolicBump(start=0.5)
+    t = S.time_grid(2.0, 1000.0)
+    xf = 0.3 + 1.1 * t
+    A, B = S.state_space(p)
+    wb = np.broadcast_to(np.asarray(p.wheelbase, dtype=float), (1,))
+    with S._single_threaded_blas():  # as simulate_road runs it (BLAS threads move bits)
+        fresh, _ = S._simulate_exact(A, B, road, xf, wb, t[1] - t[0])  # no cache involved
+    first, _ = S.simulate_road(p, road, t, xf)
+    again, _ = S.simulate_road(p, road, t, xf)
+    assert np.array_equal(first, fresh) and np.array_equal(again, fresh)
+    A2, _, (Phi, *_), _ = S._EXACT_OPERATORS.get(p, t[1] - t[0], road.degree)
+    assert not Phi.flags.writeable and not A2.flags.writeable
+    other, _ = S.simulate_road(p.replace(kfs=p.kfs * 1.01), road, t, xf)
+    assert np.max(np.abs(other - first)) > 1e-6 * np.max(np.abs(first))

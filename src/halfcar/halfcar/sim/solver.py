@@ -33,6 +33,8 @@ from __future__ import annotations
 
 import functools
 import math
+import threading
+from collections import OrderedDict
 
 import numpy as np
 import scipy.linalg
@@ -355,7 +357,28 @@ def _inv_factorials(k: int) -> np.ndarray:
     return np.array([1.0 / math.factorial(j) for j in range(k + 1)])
 
 
-def _kink_responses(A, B, h, b, col, tau, dcoef):
+def _kink_series(A, B, h):
+    """``(scale, P)`` of :func:`_kink_responses`: the scaled series terms ``X^k B h``
+    ``(nb, terms, n, m)``, or ``P = None`` when the step is too stiff for the series."""
+    nb, n, m = B.shape
+    scale = np.ones(n)
+    scale[n // 2:] = h
+    X = A * h * scale[:, None] / scale[None, :]
+    Bh = B * h * scale[:, None]
+    r = float(np.max(np.sum(np.abs(X), axis=1)))
+    if r > 3.0:
+        return scale, None
+    terms = 8
+    while r**terms / math.factorial(terms) > 1e-18 * math.exp(-r) and terms < 60:
+        terms += 1
+    P = np.empty((nb, terms, n, m))
+    P[:, 0] = Bh
+    for k in range(1, terms):
+        P[:, k] = X @ P[:, k - 1]
+    return scale, P
+
+
+def _kink_responses(A, B, h, b, col, tau, dcoef, series=None):
     """Zero-state response at ``tau`` (in steps) to ``sum_j dcoef_j s^j / j!`` in input ``col``.
 
     For a batch of kinks: vehicle ``b``, input column ``col``, remaining time ``tau`` in
@@ -363,25 +386,16 @@ def _kink_responses(A, B, h, b, col, tau, dcoef):
     (per step^j). The series ``sum_k (A h)^k B h tau^(k+j+1) / (k+j+1)!`` is summed in
     coordinates where the velocities are scaled by ``h`` (so the step matrix has a norm
     near one and the series converges in ~20 terms without cancellation); a stiffer step
-    falls back to one matrix exponential per kink.
+    falls back to one matrix exponential per kink. ``series``: :func:`_kink_series` of
+    ``A, B, h``, when the caller has it (:func:`_exact_operators`).
     """
     nb, n, m = B.shape
     K, D1 = dcoef.shape
     if K == 0:
         return np.zeros((0, n))
-    scale = np.ones(n)
-    scale[n // 2:] = h
-    X = A * h * scale[:, None] / scale[None, :]
-    Bh = B * h * scale[:, None]
-    r = float(np.max(np.sum(np.abs(X), axis=1)))
-    if r <= 3.0:
-        terms = 8
-        while r**terms / math.factorial(terms) > 1e-18 * math.exp(-r) and terms < 60:
-            terms += 1
-        P = np.empty((nb, terms, n, m))
-        P[:, 0] = Bh
-        for k in range(1, terms):
-            P[:, k] = X @ P[:, k - 1]
+    scale, P = _kink_series(A, B, h) if series is None else series
+    if P is not None:
+        terms = P.shape[1]
         kk = np.arange(terms)[None, :, None] + np.arange(D1)[None, None, :] + 1
         wts = np.sum(dcoef[:, None, :] * tau[:, None, None] ** kk * _inv_factorials(kk.max())[kk],
                      axis=2)  # (K, terms)
@@ -442,16 +456,83 @@ def _poly_track(road: PiecewisePolynomialRoad, x: np.ndarray, D: int):
     return u, q, (k, np.clip(tau, 0.0, 1.0), dcoef), (special, mis)
 
 
-def _simulate_exact(A, B, road, x_front, wheelbases, h, s0=None):
+class _OperatorCache:
+    """The exact path's operators of a vehicle batch, kept by its parameter values, ``h``
+    and the road's degree: ``A, B`` (:func:`state_space`), ``Phi, Ga, Gb, Gq``
+    (:func:`discretize_poly`) and the kink series (:func:`_kink_series`).
+
+    They are a third of a single 3 s run at 1 kHz (state space 0.15 ms, the 14 x 14
+    exponential 0.23 ms, the series ~0.1 ms of ~1.4 ms CPU), and a fit, a DOE's
+    confirmation or a speed scan asks for the same vehicle again. The same arithmetic
+    either way, so the same bits. Bounded in bytes (least recently used dropped first);
+    the arrays handed out are read-only.
+    """
+
+    def __init__(self, max_mb: float = 32.0):
+        self.max_bytes = int(max_mb * 2**20)
+        self._items: OrderedDict = OrderedDict()
+        self._bytes = 0
+        self._lock = threading.Lock()
+
+    @staticmethod
+    def key(params: VehicleParams, h: float, degree: int):
+        """Parameter values (bytes of every field's array), step and degree."""
+        arrays = params.arrays()
+        return (tuple(a.tobytes() for a in arrays.values()), float(h), int(degree))
+
+    def get(self, params: VehicleParams, h: float, degree: int):
+        """``(A, B, (Phi, Ga, Gb, Gq), series)``, computed once per key."""
+        key = self.key(params, h, degree)
+        with self._lock:
+            hit = self._items.get(key)
+            if hit is not None:
+                self._items.move_to_end(key)
+                return hit[0]
+        A, B = state_space(params)
+        ops = discretize_poly(A, B, h, degree)
+        series = _kink_series(A, B, h)
+        arrays = [A, B, *ops, *(a for a in series if a is not None)]
+        for a in arrays:
+            a.flags.writeable = False
+        value = (A, B, ops, series)
+        size = sum(a.nbytes for a in arrays)
+        if size <= self.max_bytes // 4:
+            with self._lock:
+                if key not in self._items:
+                    self._items[key] = (value, size)
+                    self._bytes += size
+                while self._bytes > self.max_bytes:
+                    _, (_, sz) = self._items.popitem(last=False)
+                    self._bytes -= sz
+        return value
+
+    def clear(self):
+        """Forget every kept operator."""
+        with self._lock:
+            self._items.clear()
+            self._bytes = 0
+
+
+#: The process's cache of exact-path operators (:class:`_OperatorCache`).
+_EXACT_OPERATORS = _OperatorCache()
+
+
+def _simulate_exact(A, B, road, x_front, wheelbases, h, s0=None, operators=None):
     """States over a piecewise-polynomial road at constant speed, exact to rounding.
 
     ``A, B`` the batch's ``(nb, 8, 8)``, ``(nb, 8, 2)``; ``x_front`` (N,) front-tyre
     positions on a uniform time grid, or (nb, N), one track per vehicle (own speed or
-    start); ``wheelbases`` (nb,). Returns ``(states (nb, N, 8), u (N, 2) or (nb, N, 2))``.
+    start); ``wheelbases`` (nb,). ``operators``: ``((Phi, Ga, Gb, Gq), series)`` of
+    ``A, B, h`` and the road's degree when the caller has them (:data:`_EXACT_OPERATORS`).
+    Returns ``(states (nb, N, 8), u (N, 2) or (nb, N, 2))``.
     """
     nb = A.shape[0]
     D = max(1, road.degree)
-    Phi, Ga, Gb, Gq = discretize_poly(A, B, h, D)
+    if operators is None:
+        Phi, Ga, Gb, Gq = discretize_poly(A, B, h, D)
+        series = None
+    else:
+        (Phi, Ga, Gb, Gq), series = operators
     x_front = np.asarray(x_front, dtype=float)
     N = x_front.shape[-1]
     everyone = np.arange(nb)
@@ -487,7 +568,8 @@ def _simulate_exact(A, B, road, x_front, wheelbases, h, s0=None):
         mc.append(np.full(sel.size * km.size, col))
         mv.append(np.tile(mis, sel.size))
     b, col = np.concatenate(bs), np.concatenate(cols)
-    e_kink = _kink_responses(A, B, h, b, col, np.concatenate(taus), np.concatenate(dcs))
+    e_kink = _kink_responses(A, B, h, b, col, np.concatenate(taus), np.concatenate(dcs),
+                             series)
     mb, mc = np.concatenate(mb), np.concatenate(mc)
     e_mis = -Gb[mb, :, mc] * np.concatenate(mv)[:, None]
     corrections = (np.concatenate([b, mb]), np.concatenate(ks + mk),
@@ -621,7 +703,8 @@ def simulate_road(
             if np.any(spread > 1e-9 * np.abs(steps[..., 0]) + 1e-12):
                 raise ValueError("the exact path needs a constant speed (uniform front_position "
                                  "steps); use method='foh'")
-            return _simulate_exact(*state_space(params), road, xf, wheelbases, h)
+            A, B, ops, series = _EXACT_OPERATORS.get(params, h, max(1, road.degree))
+            return _simulate_exact(A, B, road, xf, wheelbases, h, operators=(ops, series))
         if xf.ndim == 2:
             u = np.stack([wheel_inputs(road, xf[i], float(wheelbases[i])) for i in range(nb)])
             A, B = state_space(params)
