@@ -217,3 +217,29 @@ def test_linear_solves_give_the_same_bits_whatever_ran_before(linear):
         assert out.returncode == 0, out.stderr
         hashes.append(next(ln for ln in out.stdout.splitlines() if ln.startswith("HASH")))
     assert hashes[0] == hashes[1]
+
+
+@pytest.mark.parametrize("extra_degree", [0, 1])
+def test_the_compiled_road_track_is_the_numpy_track(extra_degree):
+    """Heights, per-step coefficients, kinks (step, remaining fraction, jump) and the
+    piece-change corrections of one tyre's track: the same numbers, on every road family
+    with kinks and curved pieces, at random rates, speeds and starts."""
+    from halfcar.roads.profiles import CompositeRoad, FlatHump, Step
+    from halfcar.sim.solver import _poly_track
+
+    rng = np.random.default_rng(11 + extra_degree)
+    roads = _roads(rng) + [Step(height_m=-0.05, at=0.7), FlatHump(),
+                           CompositeRoad([ParabolicBump(start=0.5), Ramp(start=2.0)])]
+    for road in roads:
+        D = max(1, road.degree) + extra_degree
+        rate = float(rng.choice([100.0, 400.0, 1000.0]))
+        x0 = road.features[0][0] - rng.uniform(0.05, 1.0)
+        x = x0 + rng.uniform(2.0, 9.0) * np.arange(int(4 * rate) + 1) / rate
+        ref = _poly_track(road, x, D)
+        got = compiled.poly_track(road, x, D)
+        flat = [ref[0], ref[1], *ref[2], *ref[3]], [got[0], got[1], *got[2], *got[3]]
+        assert ref[2][0].size > 0, road  # the track crosses a kink
+        for a, b in zip(*flat, strict=True):
+            assert a.shape == b.shape and a.dtype.kind == b.dtype.kind, road
+            scale = np.max(np.abs(a)) if a.size else 0.0
+            assert np.all(np.abs(a - b) <= 1e-12 * scale), road

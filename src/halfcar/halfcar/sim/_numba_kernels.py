@@ -149,3 +149,77 @@ def warm_up() -> None:
              np.zeros((1, 4, n)), np.zeros((1, 3, 2)), np.zeros((1, 13)),
              np.zeros(5, dtype=np.bool_), np.zeros((1, 4, 2)), np.zeros((1, 2, 4)),
              np.empty((1, 3, n + 4)))
+
+
+@njit(cache=True, nogil=True)
+def poly_track(breaks, coeffs, x, u, D, comb, fact):  # pragma: no cover
+    """One tyre's track over a piecewise-polynomial road (``solver._poly_track``'s numbers).
+
+    ``coeffs`` ``(pieces, D + 1)`` (padded), piece ``i`` about ``breaks[i - 1]`` (piece 0
+    about ``breaks[0]``); ``u`` the road's heights at ``x``; ``comb[i, j] = C(i, j)``,
+    ``fact[j] = j!``. Returns ``q, special, mis, kink_step, tau, dcoef``, one pass over the
+    samples instead of ~40 numpy calls. Powers are ``pow`` with float exponents, as numpy's
+    ``**`` on arrays (an integer power would be repeated products: other last bits)."""
+    N = x.size
+    nq = max(D - 1, 0)
+    ncoef = coeffs.shape[1]
+    q = np.zeros((N - 1, nq))
+    idx = np.searchsorted(breaks, x, side="right")
+    nspecial = 0
+    for k in range(N - 1):
+        if idx[k + 1] != idx[k]:
+            nspecial += 1
+    special = np.empty(nspecial, dtype=np.int64)
+    mis = np.empty(nspecial)
+    c = 0
+    for k in range(N - 1):
+        i = idx[k]
+        dxk = x[k + 1] - x[k]
+        org = breaks[0] if i == 0 else breaks[i - 1]
+        if D >= 2:
+            curved = False
+            for jj in range(2, ncoef):
+                if coeffs[i, jj] != 0.0:
+                    curved = True
+            if curved:
+                y = x[k] - org
+                for j in range(2, D + 1):
+                    a = coeffs[i, D] * comb[D, j]
+                    for ii in range(D - 1, j - 1, -1):  # Horner in y
+                        a = a * y + coeffs[i, ii] * comb[ii, j]
+                    q[k, j - 2] = a * dxk ** float(j)
+        if idx[k + 1] != i:  # the end sample is in another piece
+            delta = x[k] - org
+            tot = 0.0
+            for j in range(D + 1):
+                aj = 0.0
+                for ii in range(j, D + 1):
+                    aj += coeffs[i, ii] * (comb[ii, j] * delta ** float(ii - j))
+                tot += aj * dxk ** float(j)
+            special[c] = k
+            mis[c] = u[k + 1] - tot
+            c += 1
+    nk = 0
+    for b in range(breaks.size):
+        if breaks[b] > x[0] and breaks[b] <= x[N - 1]:
+            nk += 1
+    kink = np.empty(nk, dtype=np.int64)
+    tau = np.empty(nk)
+    dcoef = np.empty((nk, D + 1))
+    c = 0
+    for b in range(breaks.size):
+        if not (breaks[b] > x[0] and breaks[b] <= x[N - 1]):
+            continue
+        k = np.searchsorted(x, breaks[b], side="left") - 1
+        dxk = x[k + 1] - x[k]
+        tau[c] = min(max((x[k + 1] - breaks[b]) / dxk, 0.0), 1.0)
+        org = breaks[0] if b == 0 else breaks[b - 1]
+        delta = breaks[b] - org
+        for j in range(D + 1):
+            aj = 0.0
+            for ii in range(j, D + 1):
+                aj += coeffs[b, ii] * (comb[ii, j] * delta ** float(ii - j))
+            dcoef[c, j] = (coeffs[b + 1, j] - aj) * fact[j] * dxk ** float(j)
+        kink[c] = k
+        c += 1
+    return q, special, mis, kink, tau, dcoef

@@ -128,6 +128,38 @@ def linear_recursion(Phi, Ga, Gb, u, s0, Gv=None, v=None, corrections=None) -> n
     return out
 
 
+def poly_track(road, x: np.ndarray, D: int):
+    """:func:`halfcar.sim.solver._poly_track` in one compiled pass over the samples (the
+    same structure; ``u`` is the road's own heights, as there). Agrees with it to rounding
+    (tests/test_compiled.py); used where the compiled linear recursion is."""
+    breaks, coeffs = road._cached_pieces()
+    if coeffs.shape[1] < D + 1:
+        coeffs = np.pad(coeffs, ((0, 0), (0, D + 1 - coeffs.shape[1])))
+    x = np.ascontiguousarray(x, dtype=float)
+    u = road(x)
+    comb, fact = _comb_fact(D)
+    q, special, mis, kink, tau, dcoef = _kernels().poly_track(
+        np.ascontiguousarray(breaks, dtype=float), np.ascontiguousarray(coeffs, dtype=float),
+        x, np.ascontiguousarray(u, dtype=float), int(D), comb, fact)
+    return u, q, (kink, tau, dcoef), (special, mis)
+
+
+def _comb_fact(D: int):
+    """``C(i, j)`` for ``i, j <= D`` and ``j!`` (floats), kept per degree."""
+    hit = _COMB.get(D)
+    if hit is None:
+        import math
+
+        comb = np.array([[math.comb(i, j) if i >= j else 0 for j in range(D + 1)]
+                         for i in range(D + 1)], dtype=float)
+        fact = np.array([math.factorial(j) for j in range(D + 1)], dtype=float)
+        hit = _COMB[D] = (comb, fact)
+    return hit
+
+
+_COMB: dict = {}
+
+
 # -- effects integrator -----------------------------------------------------------------------
 
 #: Columns of the per-member law parameters handed to the kernel.

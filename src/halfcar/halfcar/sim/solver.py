@@ -543,7 +543,9 @@ def _simulate_exact(A, B, road, x_front, wheelbases, h, s0=None, operators=None)
     else:
         tracks = [(x_front[b], 0, np.array([b])) for b in range(nb)]
         tracks += [(x_front[b] - wheelbases[b], 1, np.array([b])) for b in range(nb)]
-    seen = [(_poly_track(road, x, D), col, sel) for x, col, sel in tracks]
+    # compiled where the compiled recursion is asked for (the same numbers, tested)
+    track = compiled.poly_track if compiled.linear_enabled() else _poly_track
+    seen = [(track(road, x, D), col, sel) for x, col, sel in tracks]
     nq = max(D - 1, 0)
     if len(seen) == 2:  # the whole batch shares one road input
         u = np.stack([seen[0][0][0], seen[1][0][0]], axis=1)
