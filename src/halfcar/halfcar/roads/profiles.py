@@ -122,9 +122,13 @@ class PiecewisePolynomialRoad(Road):
     @property
     def degree(self) -> int:
         """Highest polynomial degree of any piece."""
-        c = self._cached_pieces()[1]
-        nz = np.nonzero(np.any(c != 0, axis=0))[0]
-        return int(nz[-1]) if nz.size else 0
+        got = self.__dict__.get("_degree_cache")
+        if got is None:  # asked on every simulation: found once, like the pieces
+            c = self._cached_pieces()[1]
+            nz = np.nonzero(np.any(c != 0, axis=0))[0]
+            got = int(nz[-1]) if nz.size else 0
+            object.__setattr__(self, "_degree_cache", got)
+        return got
 
     def height(self, x):
         """Height (m) at ``x`` (m), evaluated from :meth:`pieces` by Horner's rule."""

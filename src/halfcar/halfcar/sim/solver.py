@@ -31,6 +31,7 @@ plain step-by-step reference.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 import threading
@@ -476,9 +477,11 @@ class _OperatorCache:
 
     @staticmethod
     def key(params: VehicleParams, h: float, degree: int):
-        """Parameter values (bytes of every field's array), step and degree."""
-        arrays = params.arrays()
-        return (tuple(a.tobytes() for a in arrays.values()), float(h), int(degree))
+        """Parameter values (a float, or the bytes of a batch's array, per field), batch
+        size, step and degree."""
+        vals = tuple(v if isinstance(v, float) else np.asarray(v, dtype=float).tobytes()
+                     for v in (getattr(params, f.name) for f in dataclasses.fields(params)))
+        return (vals, params.batch_size, float(h), int(degree))
 
     def get(self, params: VehicleParams, h: float, degree: int):
         """``(A, B, (Phi, Ga, Gb, Gq), series)``, computed once per key."""
