@@ -151,12 +151,10 @@ def interactions_figure(coded: np.ndarray, y: np.ndarray, factor_names: Sequence
 
 
 def interactions(path: Path, coded: np.ndarray, y: np.ndarray, factor_names: Sequence[str],
-                 response: str, natural: np.ndarray | None = None, reuse=None) -> Path:
+                 response: str, natural: np.ndarray | None = None) -> Path:
     """Interaction plot matrix: mean response vs factor i, one line per level of factor j.
-
-    Returns the path; ``reuse`` as in :func:`interactions_figure` (``interactions_many``
-    passes the previous figure)."""
-    fig = interactions_figure(coded, y, factor_names, response, natural, reuse)
+    (Several responses of one design: :func:`interactions_many`, one figure redrawn.)"""
+    fig = interactions_figure(coded, y, factor_names, response, natural)
     fig.savefig(path, dpi=110)
     return path
 
