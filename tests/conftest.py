@@ -1,6 +1,7 @@
 """Test-wide set-up: DDS stays on this machine, each test process gets its own domain."""
 
 import os
+import subprocess
 import sys
 import zlib
 from pathlib import Path
@@ -39,3 +40,28 @@ def pytest_collection_modifyitems(session, config, items):
     """Run the modules of :data:`SLOW_MODULES` first, in its order (a stable sort)."""
     rank = {name: i for i, name in enumerate(SLOW_MODULES)}
     items.sort(key=lambda item: rank.get(item.path.name, len(rank)))
+
+
+def pytest_configure(config):
+    """On a checkout's first ``-n N`` run, compile the numba kernels once, beside collection.
+
+    Each process that meets a kernel before its cache (``cache=True``, beside the source) is
+    written compiles it (~3 s CPU): on a fresh clone both xdist workers did, at once, in their
+    first diagnosis. One compile started here, while the workers import and collect (~12 s
+    CPU each), writes the cache they and their CLI subprocesses then load.
+    """
+    if os.environ.get("PYTEST_XDIST_WORKER") or not getattr(config.option, "numprocesses", None):
+        return
+    cache = Path(os.environ.get("NUMBA_CACHE_DIR") or ROOT / "src")
+    if next(cache.rglob("_numba_kernels.*.nbi"), None) is not None:
+        return  # compiled by an earlier run (numba itself recompiles a stale entry)
+    config._halfcar_warm_up = subprocess.Popen(
+        [sys.executable, "-c", "from halfcar.sim import compiled; compiled.warm_up()"],
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+
+
+def pytest_unconfigure(config):
+    """Wait for the kernels' compile of :func:`pytest_configure` (never left running)."""
+    proc = getattr(config, "_halfcar_warm_up", None)
+    if proc is not None:
+        proc.wait()

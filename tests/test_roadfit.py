@@ -25,10 +25,26 @@ GUESS = UnknownRoad(height_m=0.05, length=0.5, start=5.0)
 
 
 def _bag(tmp_path_factory, road, name):
+    return write_drive_bag(tmp_path_factory.mktemp(name) / "bag", road)
+
+
+def write_drive_bag(path, road):
+    """The independent generator's 100 Hz phone drive over ``road``, written to ``path``."""
     m = integrate(Car(), Effects(), road, speed=SPEED, t_bump=1.5, duration=5.0, rtol=1e-9,
                   atol=1e-11)
     s = measure(m, Effects(), CHAINS["phone100_lpf40"], seed=3)
-    return write_bag(tmp_path_factory.mktemp(name) / "bag", s)
+    return write_bag(path, s)
+
+
+#: The parabolic bump of the ``fit`` command's case.
+CLI_BUMP = ParabolaBump(height=0.04, width=0.4)
+#: The phone's chain as the ``fit`` case's scenario states it: ``known`` names the drive's
+#: 2nd-order 40 Hz low-pass (``imu.sensor``); ``unknown`` leaves it out, so the cutoff is
+#: fitted as a nuisance with every family (~4x the CPU: the ramp and pothole families run to
+#: their whole budget). The suite runs :data:`SUITE_CLI_CHAINS`; bench/bench_hidden_suite.py
+#: runs the other through the same :func:`check_fit_cli_unknown_road` (``make bench``).
+CLI_CHAINS = {"known": {"cutoff_hz": 40.0, "order": 2}, "unknown": None}
+SUITE_CLI_CHAINS = ("known",)
 
 
 def _drive(tmp_path_factory, road, name):
@@ -42,7 +58,7 @@ def hump_drive(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def bump_drive_bag(tmp_path_factory):
-    return _bag(tmp_path_factory, ParabolaBump(height=0.04, width=0.4), "bump")
+    return _bag(tmp_path_factory, CLI_BUMP, "bump")
 
 
 @pytest.fixture(scope="module")
@@ -111,21 +127,32 @@ def test_a_parabolic_bump_is_still_named_parabolic(bump_drive):
     assert np.sqrt(np.mean((pred - bump_drive.channels["accel_z"]) ** 2)) < 0.05
 
 
-def test_halfcar_fit_with_an_unknown_road_in_the_scenario(tmp_path, bump_drive_bag):
+@pytest.mark.parametrize("chain", SUITE_CLI_CHAINS)
+def test_halfcar_fit_with_an_unknown_road_in_the_scenario(chain, tmp_path, bump_drive_bag):
     """The user's path: `road: {type: unknown}` in the scenario, `halfcar fit --json`."""
+    check_fit_cli_unknown_road(chain, bump_drive_bag, tmp_path)
+
+
+def check_fit_cli_unknown_road(chain: str, bag, tmp_path) -> None:
+    """``halfcar fit`` of the parabolic bump's ``bag`` with ``road: {type: unknown}`` and the
+    phone chain of :data:`CLI_CHAINS` ``[chain]`` names the bump, sizes it and lists every
+    family."""
     import json
 
     import yaml
 
     from halfcar.cli import main
 
-    sc = tmp_path / "s.yaml"
-    sc.write_text(yaml.safe_dump({
+    scenario = {
         "speed": SPEED, "vehicle": {"kfs": 110_000.0, "bf": 4_500.0},
         "road": {"type": "unknown", "height": 0.05, "length": 0.5, "start": 5.0},
-        "fit": {"parameters": ["kfs"]}}))
+        "fit": {"parameters": ["kfs"]}}
+    if CLI_CHAINS[chain] is not None:
+        scenario["imu"] = {"sensor": dict(CLI_CHAINS[chain])}
+    sc = tmp_path / "s.yaml"
+    sc.write_text(yaml.safe_dump(scenario))
     out = tmp_path / "fit.json"
-    assert main(["fit", str(bump_drive_bag), "--scenario", str(sc), "--json", str(out)]) == 0
+    assert main(["fit", str(bag), "--scenario", str(sc), "--json", str(out)]) == 0
     d = json.loads(out.read_text())
     assert d["road_shape"]["family"] == "bump"
     assert d["road"]["type"] == "bump"
@@ -133,3 +160,5 @@ def test_halfcar_fit_with_an_unknown_road_in_the_scenario(tmp_path, bump_drive_b
     assert d["road"]["width"] == pytest.approx(0.4, rel=0.05)
     fams = {r["family"] for r in d["road_shape"]["families"]}
     assert fams == set(FAMILIES)
+    # the cutoff is fitted only when the scenario does not state the chain
+    assert ("sensor_cutoff" in d["nuisance"][0]) == (CLI_CHAINS[chain] is None), d["nuisance"]
