@@ -191,6 +191,9 @@ def main(argv=None):
     g.add_argument("--quick", action="store_true", help="~12 drives (~10 min with -j 2)")
     g.add_argument("--fourteen", action="store_true", help="the 14 drives of issue 9")
     ap.add_argument("--seeds", type=int, default=2, help="full set: seeds per case")
+    ap.add_argument("--seed", type=int, default=7,
+                    help="--fourteen: the seed of its draws (7, the held-out set; others are "
+                    "its variants)")
     ap.add_argument("--chains", default=",".join(CHAINS),
                     help=f"full set: comma-separated sensor chains ({', '.join(CHAINS)})")
     ap.add_argument("--only", help="regex on the case label: run only the matching drives")
@@ -215,6 +218,8 @@ def main(argv=None):
         if bad:
             ap.error(f"unknown sensor chain(s) {bad}; known: {list(CHAINS)}")
         cases = full_set(seeds=tuple(range(args.seeds)), chains=tuple(chains))
+    elif name == "fourteen":
+        cases = SETS[name](seed=args.seed)
     else:
         cases = SETS[name]()
     if args.chain_set:
@@ -222,6 +227,8 @@ def main(argv=None):
         cases = [replace(c, chain_changes=changes) for c in cases]
         if args.write:
             ap.error("--chain-set is an ablation: it does not --write the doc")
+    if args.write and name == "fourteen" and args.seed != 7:
+        ap.error("--seed: a variant of the held-out set is not written to the doc")
     if args.only:
         cases = [c for c in cases if re.search(args.only, c.label)]
     print(f"[bench_independent] set {name}: {len(cases)} drives, -j {args.jobs}", flush=True)

@@ -65,3 +65,65 @@ def test_a_lifting_wheel_keeps_its_member_apart_in_a_batch():
     ref = simulate(None, road, speed, duration=float(both.t[-1]))
     assert (np.max(np.abs(both.states[0] - ref.states[0]))
             < 1e-4 * np.max(np.abs(ref.states[0])))
+
+
+# -- the fit's set-up: an effect next to off is the base model's fit problem ------------------
+
+FIT_NUISANCE = ("t_bump", "gyro_bias", "speed_scale", "accel_bias", "accel_gain")
+
+
+def _phone_drive_400hz(t_bump):
+    """A 400 Hz drive from the solver's own simulate + synthesize_imu, the bump arriving
+    ``t_bump`` s after the first sample (off the fit's simulation grid)."""
+    from halfcar.calibration.measured_drive import drive_from_imu
+    from halfcar.sim.imu import IMU_NOISE, synthesize_imu
+
+    params, road, speed = VehicleParams(), ParabolicBump(), 7.18
+    r = simulate(params, road, speed, duration=5.0, x0=road.start - t_bump * speed, rate=2000.0)
+    imu, _ = synthesize_imu(r, 400.0, noise=IMU_NOISE, seed=3)
+    return drive_from_imu(imu, speed, name="phone400"), params, road
+
+
+@pytest.mark.parametrize("name", ["braking_pitch", "progressive_spring", "coulomb_friction",
+                                  "tire_damping", "damper_asymmetry", "sensor_tilt"])
+def test_a_fit_started_next_to_off_starts_at_the_base_models_chi_square(name):
+    """The diagnosis refits a candidate from the base's converged point with the effect next
+    to off (``near_off``: a descent from there cannot end above the base). On bench #7 (400 Hz)
+    braking started +211 chi-square behind the base, a spring +11.5: the start of a parameter
+    bounded below by its off value was moved to 1e-3 of its span (braking's 0.008 m/s^2), and
+    braking's simulation, which starts with the recording, put the bump on another phase of
+    the 200 Hz grid than the base's (+72 alone)."""
+    from halfcar.calibration.fit import calibrate
+    from halfcar.calibration.problem import FitProblem
+
+    t_bump = 1.1297  # 0.94 of a 200 Hz step off the grid, and a lead longer than T_REF
+    drive, params, road = _phone_drive_400hz(t_bump)
+    kw = dict(nuisance=FIT_NUISANCE, sim_rate=200.0)
+    fit = calibrate(drive, params.replace(kfs=params.kfs * 1.1), road, nuisance=FIT_NUISANCE,
+                    sim_rate=200.0, reweight=False)
+    eff = near_off(get_effect(name), 1e-6)
+    t0 = [n["t_bump"] for n in fit.nuisance]
+    base = FitProblem([drive], fit.vehicle, road, ["kfs", "krs", "bf", "br"], t_bump0=t0,
+                      nuisance0=fit.nuisance, **kw)
+    names = ["kfs", "krs", "bf", "br"] + [f"{name}.{k}" for k, p in eff.parameters.items()
+                                          if p.fit]
+    with_eff = FitProblem([drive], fit.vehicle, road, names, effects=[eff], t_bump0=t0,
+                          nuisance0=fit.nuisance, **kw)
+    for p in (base, with_eff):
+        p.set_sigma(fit.noise)
+    rb, re = base.residuals(base.z0), with_eff.residuals(with_eff.z0)
+    assert rb @ rb < 1.5 * rb.size  # the base's converged point
+    # (what is left, ~3 for braking, is the integrator's 0.02-sigma difference at the bump
+    # peak, where the base itself misses the data most: its cross term with that residual)
+    assert re @ re - rb @ rb < 5.0, f"{name} starts {re @ re - rb @ rb:+.1f} behind the base"
+
+
+def test_the_full_lead_keeps_the_base_models_grid_phase():
+    from halfcar.calibration.alignment import T_REF, full_lead_t_ref
+
+    for lead in (0.2, 0.5, 1.1297, 1.13, 2.0001, 3.7):
+        for rate in (200.0, 500.0):
+            t = full_lead_t_ref(lead, rate)
+            assert lead <= t < lead + 1.0 / rate + 1e-12
+            steps = (t - T_REF) * rate
+            assert abs(steps - round(steps)) < 1e-9

@@ -162,11 +162,14 @@ def quick_set() -> list[Case]:
     return out
 
 
-def fourteen() -> list[Case]:
+def fourteen(seed: int = 7) -> list[Case]:
     """The 14 drives of issue 9's "Why", with new seeds (the check run outside the project):
     both controls, a tyre-damping drive at 100 Hz, rebound 3x compression at 6 m/s, and one
-    drive of every other effect, all through a phone chain with a ~20 Hz low-pass."""
-    s = 7
+    drive of every other effect, all through a phone chain with a ~20 Hz low-pass.
+
+    ``seed`` 7 is the held-out set; other seeds are its variants (other draws of the noise,
+    biases, scale errors, bump time, vehicle error and cutoff)."""
+    s = seed
     m = {k: v[0] for k, v in MAGNITUDES.items()}
 
     def case(eff, v, chain="phone10_lpf20", mag=None):

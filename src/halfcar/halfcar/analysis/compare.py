@@ -209,9 +209,11 @@ def compare(drive: Drive, vehicle: VehicleParams, road: Road, *, effects=(),
     nuisance = dict(nuisance)
     speed = drive.speed * nuisance.get("speed_scale", 1.0)
     # an effect acting before the bump: the simulation starts with the recording (as the fit's)
-    t_ref = nuisance["t_bump"] - drive.t[0] if needs_full_lead(effects) else T_REF
+    from halfcar.calibration.alignment import SIM_RATE, full_lead_t_ref, require_simulation
+
+    t_ref = (full_lead_t_ref(nuisance["t_bump"] - drive.t[0], SIM_RATE)
+             if needs_full_lead(effects) else T_REF)
     duration = max(drive.t[-1] - nuisance["t_bump"] + t_ref + 0.1, t_ref + 1.0)
-    from halfcar.calibration.alignment import SIM_RATE, require_simulation
     from halfcar.common.budget import array_bytes, require
 
     require_simulation(duration, SIM_RATE, 1, f"compare of drive {drive.name!r}")

@@ -214,6 +214,22 @@ def needs_full_lead(effects) -> bool:
     return any(before(e) for e in effects)
 
 
+def full_lead_t_ref(lead: float, rate: float = SIM_RATE) -> float:
+    """Simulation time of the bump arrival when the simulation holds the whole lead (an effect
+    acting before the bump, :func:`needs_full_lead`): ``lead`` (s from the first sample to the
+    arrival) rounded up to the grid phase of :data:`T_REF`.
+
+    The simulation then starts with the recording or up to one step (``1 / rate``) before it,
+    and the bump meets the same grid point as in the base model's simulation: interpolated
+    from its ``rate`` grid, the same response on another phase differs (on a 400 Hz drive
+    simulated at 200 Hz by chi-square +72, enough to keep an effect at its off value from
+    reproducing the base model).
+    """
+    steps = math.ceil((float(lead) - T_REF) * rate - 1e-9)
+    t_ref = T_REF + steps / rate
+    return t_ref + 1.0 / rate if t_ref < lead else t_ref
+
+
 def simulate_aligned(params: VehicleParams, road: Road, speeds, duration: float, effects=(),
                      *, rate: float = SIM_RATE, t_ref: float = T_REF) -> list[Response]:
     """Responses with the front tyre at the road's reference at ``t_ref`` s (default T_REF).
@@ -622,7 +638,7 @@ def simulate_drive(vehicle: VehicleParams, road: Road, speed: float, effects=(),
     noise = noise or ImuNoise()
     rng = np.random.default_rng(seed)
     # the simulation starts with the recording when an effect acts before the bump
-    t_ref = t_bump if needs_full_lead(effects) else T_REF
+    t_ref = full_lead_t_ref(t_bump, sim_rate) if needs_full_lead(effects) else T_REF
     sensor = sensor or IDEAL_SENSOR
     resp = simulate_aligned(vehicle, road, [speed], max(duration - t_bump, 0.0) + t_ref + 0.1,
                             effects, rate=sim_rate, t_ref=t_ref)[0]

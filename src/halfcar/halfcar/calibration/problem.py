@@ -22,6 +22,7 @@ from halfcar.calibration.alignment import (
     effect_parameters,
     effect_value,
     effect_with,
+    full_lead_t_ref,
     locate_bump,
     needs_full_lead,
     predict_channels,
@@ -172,8 +173,12 @@ def build_specs(parameters, vehicle: VehicleParams, effects, n_drives, nuisance,
             else:
                 span = hi - lo if math.isfinite(hi - lo) else max(abs(x0), 1.0)
                 scale = max(span / 10.0, abs(x0) * 0.1, 1e-12)
-                # a start exactly on a bound makes trf's first step degenerate
-                x0 = min(max(x0, lo + 1e-3 * span), hi - 1e-3 * span)
+                # a start on a bound makes trf's first step degenerate; one strictly inside
+                # is kept as given: next to the off value (``near_off``) the model must be
+                # the base, and 1e-3 of the span was not (braking's 0.008 m/s^2 cost a
+                # 400 Hz drive +140 chi-square before its first step)
+                if not lo < x0 < hi:
+                    x0 = min(max(x0, lo + 1e-3 * span), hi - 1e-3 * span)
                 specs.append(ParamSpec(p, "effect", x0, lo, hi, "lin", scale,
                                        unit=getattr(spec, "unit", "")))
         else:
@@ -460,11 +465,12 @@ class FitProblem:
         """Simulation time of the bump arrival for drive ``di``.
 
         Normally a constant (the output is shifted for other arrival times); with
-        an effect that acts before the bump the simulation starts exactly with the
-        recording, so ``t_ref`` follows ``t_bump``.
+        an effect that acts before the bump the simulation starts with the recording (or up
+        to one step before it: :func:`~halfcar.calibration.alignment.full_lead_t_ref`), so
+        ``t_ref`` follows ``t_bump``.
         """
         if self.full_leads[di]:
-            return float(nuis["t_bump"] - self.drives[di].t[0])
+            return full_lead_t_ref(float(nuis["t_bump"] - self.drives[di].t[0]), self.sim_rate)
         return self.t_refs[di]
 
     def _simulate_groups(self, groups, di, road=None):

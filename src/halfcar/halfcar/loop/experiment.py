@@ -36,6 +36,7 @@ from halfcar.analysis.diagnose import diagnose
 from halfcar.calibration.alignment import (
     SIM_RATE,
     T_REF,
+    full_lead_t_ref,
     locate_bump,
     needs_full_lead,
     predict_channels,
@@ -192,7 +193,7 @@ class Experiment:
         """Simulation time at which the front tyre meets the bump."""
         nu = self.nuisance_of(i)
         if needs_full_lead(self.effects_of(i)):
-            return float(nu["t_bump"] - self.drives[i].t[0])
+            return full_lead_t_ref(float(nu["t_bump"] - self.drives[i].t[0]), self.sim_rate)
         return T_REF
 
     def time_base(self, i: int = 0) -> np.ndarray:
