@@ -162,3 +162,25 @@ def test_a_candidate_the_gates_refuse_gets_no_probability():
     assert d.probabilities["coulomb_friction"] == pytest.approx(
         1 / (1 + math.exp(-40 / (2 * WEIGHT_TEMPERATURE))))
     assert sum(d.probabilities.values()) == pytest.approx(1.0)
+
+
+def test_a_fitted_cutoff_below_the_wheel_hop_is_said_to_stand_in_for_tyre_effects():
+    """Held-out drive tyre damping (3000 N s/m, 6 m/s, 10 Hz, cutoff unknown): the base fit
+    takes a 12 Hz low-pass and reaches the noise (reduced chi-square 1.07); the true effect
+    seen through the true 20 Hz low-pass fits no better (248 against 240). `none` is then
+    the fit's answer, and the doubt is said: the low-pass damps the hop as tyre damping does."""
+    car = VehicleParams()
+    # the axle hop of Table 3's car, uncoupled: sqrt((k_s + k_t) / m_axle) / 2 pi
+    hop = min(np.sqrt((car.kfs + car.kft) / car.m1), np.sqrt((car.krs + car.krt) / car.m2))
+    hop /= 2 * np.pi
+    names = ["tire_damping", "coulomb_friction", "tire_enveloping"]
+
+    def fit(**nu):
+        return SimpleNamespace(vehicle=car, nuisance=[{"t_bump": 1.0, **nu}])
+
+    low = dg.cutoff_confounds(fit(sensor_cutoff=0.75 * hop), names)
+    assert low["effects"] == ["tire_damping", "tire_enveloping"]
+    assert low["wheel_hop_hz"] == pytest.approx(hop, rel=0.05)
+    assert dg.cutoff_confounds(fit(sensor_cutoff=1.3 * hop), names) is None
+    assert dg.cutoff_confounds(fit(), names) is None  # the chain was stated: no cutoff fitted
+    assert dg.cutoff_confounds(fit(sensor_cutoff=0.75 * hop), ["coulomb_friction"]) is None

@@ -50,6 +50,7 @@ from halfcar.common.blas import single_threaded
 from halfcar.roads.profiles import Road
 from halfcar.sim.imu import ImuMount
 from halfcar.sim.sensor_chain import SensorChain
+from halfcar.vehicle.model import modes
 from halfcar.vehicle.params import VehicleParams
 
 BASE_PARAMETERS = ("kfs", "krs", "bf", "br")
@@ -91,6 +92,12 @@ AMBIGUITY = 2.0
 #: no effect is asked for (a phone's jitter and fusion lag reach it: docs/diagnose.md),
 #: and a named effect leaving less is not "partly".
 NEAR_NOISE = 1.5
+#: Library effects that soften the wheel hop or the bump's edge, as a sensor low-pass does:
+#: with the sensor chain unknown, a fitted cutoff below the wheel hop can stand in for them
+#: (:func:`cutoff_confounds`; held-out drive tyre damping 3000 N s/m at 6 m/s, 10 Hz: the
+#: base through a 12 Hz low-pass reaches the noise, and the true effect through the true
+#: 20 Hz one fits no better).
+CUTOFF_IMITATES = ("tire_damping", "tire_enveloping")
 #: A residual is "white" when every channel's integrated autocorrelation time (samples per
 #: independent value, criterion.autocorrelation_time) is below this: white noise gives 1
 #: (+- ~0.3 on a few hundred samples), a smooth model error many.
@@ -202,6 +209,9 @@ class Diagnosis:
     context: object = field(default=None, repr=False, compare=False)
     #: the base fit's nuisance terms on a bound of theirs (:func:`nuisance_at_bound`)
     at_bound: list = field(default_factory=list)
+    #: a fitted sensor cutoff below the wheel hop and the effects it can stand in for
+    #: (:func:`cutoff_confounds`), or None
+    cutoff_confounds: dict | None = None
 
     @property
     def top(self) -> Candidate | None:
@@ -243,6 +253,7 @@ class Diagnosis:
             "probability_temperature": WEIGHT_TEMPERATURE, "noise_limit": self.limit,
             "base_restarted_from": self.restarted_from,
             "nuisance_at_bound": list(self.at_bound),
+            "cutoff_confounds": self.cutoff_confounds,
             "second": None if self.second is None else {
                 "verdict": self.second.verdict, "effect": self.second.effect,
                 "ranked": [c.to_dict() for c in self.second.ranked]},
@@ -1575,6 +1586,7 @@ def _conclude(b: _Base, ranked, setup: _Setup, threshold: float) -> Diagnosis:
     diag.where = _cell_name(bs.worst[0]) if bs.worst[0] is not None else None
     diag.restarted_from = getattr(b, "restarted_from", None)
     diag.at_bound = nuisance_at_bound(b.fit)
+    diag.cutoff_confounds = cutoff_confounds(b.fit, [c.name for c in ranked])
     final = bs
     if passing:
         top = passing[0]
@@ -1614,6 +1626,27 @@ def _conclude(b: _Base, ranked, setup: _Setup, threshold: float) -> Diagnosis:
         diag.remaining_where = diag.where
     _set_kind(diag)
     return diag
+
+
+def cutoff_confounds(fit: FitResult, candidates) -> dict | None:
+    """The doubt a fitted sensor low-pass leaves: when the base fit's ``sensor_cutoff`` lies
+    below the calibrated car's lower wheel-hop frequency, it damps the hop as the effects of
+    :data:`CUTOFF_IMITATES` would, and the drive cannot tell them apart (the cutoff is a
+    nuisance because the scenario does not state ``imu.sensor``).
+
+    Returns ``{"cutoff_hz", "wheel_hop_hz", "effects"}`` (the candidates among
+    :data:`CUTOFF_IMITATES`), or None when no cutoff was fitted, it lies above the hop, or no
+    such effect is a candidate.
+    """
+    cuts = [float(nu["sensor_cutoff"]) for nu in fit.nuisance if "sensor_cutoff" in nu]
+    effects = [n for n in CUTOFF_IMITATES if n in set(candidates)]
+    if not cuts or not effects:
+        return None
+    # the two highest modes of the half car are the axles' hop (tyre and suspension springs)
+    hop = float(np.min(modes(fit.vehicle).undamped_hz[0, 2:]))
+    if not min(cuts) < hop:
+        return None
+    return {"cutoff_hz": min(cuts), "wheel_hop_hz": hop, "effects": effects}
 
 
 def nuisance_at_bound(fit: FitResult) -> list[str]:
@@ -1820,6 +1853,12 @@ def summarize(d: Diagnosis) -> list[str]:
     if d.at_bound:
         lines.append("  warning: " + "; ".join(d.at_bound) + " -- a nuisance on its bound is "
                      "no plausible sensor: it may hold part of a missing effect")
+    cc = d.cutoff_confounds
+    if cc and not set(cc["effects"]) & set(d.named):
+        lines.append(f"  note: the fitted sensor low-pass ({cc['cutoff_hz']:.1f} Hz) lies below "
+                     f"the wheel hop ({cc['wheel_hop_hz']:.1f} Hz): it damps the hop as "
+                     f"{' or '.join(cc['effects'])} would, and this drive cannot tell them "
+                     "apart (state imu.sensor.cutoff_hz to separate them)")
     if d.restarted_from:
         lines.append(f"  (the base model was refitted from {d.restarted_from}'s fit, which "
                      "found a better base optimum)")
