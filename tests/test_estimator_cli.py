@@ -146,3 +146,72 @@ def test_the_lever_arm_is_given_or_estimated_and_reported(tmp_path, capsys):
         bag_read.read_imu(BAG))
     np.testing.assert_allclose(pd.read_csv(out)["pitch_rep103_rad"], ref.pitch, rtol=1e-7,
                                atol=1e-12)
+
+
+def _braking_bag(tmp_path, rate, speed_rate=None):
+    """The independent generator's 1 m/s^2 braking to a stop (tests/indep) as a bag: the
+    phone's IMU and, with ``speed_rate`` (Hz), the car's speed on /speed sampled that often."""
+    from estimator_drives import make_drive
+    from indep.effects import Effects
+
+    d = make_drive("braking", rate=rate, effects=Effects(decel=1.0))
+    imu = series.make_imu_series(d.t, d.accel, d.gyro, None, "phone", {"time_offset_ns": 0})
+    extra = None
+    if speed_rate is not None:
+        ts = np.arange(d.t[0], d.t[-1] + 1.0 / speed_rate, 1.0 / speed_rate)
+        v0 = d.meta["motion"].meta["v0"]
+        extra = {"/speed": series.SpeedSeries(ts, np.maximum(v0 - d.effects.decel * ts, 0.0),
+                                              "base_link", {"time_offset_ns": 0})}
+    name = f"braking{int(rate)}" + ("" if speed_rate is None else f"_v{speed_rate:g}")
+    return d, bag_write.write_imu_bag(tmp_path / name, imu, extra=extra)
+
+
+@pytest.mark.parametrize("rate", [10.0, 100.0])
+def test_a_braking_drive_follows_the_bags_speed(tmp_path, capsys, rate):
+    """``halfcar estimate`` on a braking drive gives every sample the bag's speed, as the node
+    does with its speed topic: the rear road is keyed by the distance travelled, the braking
+    is taken out of the levelling and carried as the body's pitch. The pitch is then at the
+    bench's braking cell (checked 0.037 / 0.012 deg at 10 / 100 Hz); with the speed ignored
+    it says it used a constant speed, warns, and is degrees off (the braking taken for the
+    mount's pitch)."""
+    from estimator_drives import rms_deg
+
+    d, bag = _braking_bag(tmp_path, rate, speed_rate=10.0)
+    m = d.t > 2.0  # the bench's scored samples
+    common = ["--no-plot", "--measure-noise", "--cg-height", f"{d.effects.cg_height:g}",
+              "--sensor-lowpass", "20" if rate <= 10 else "40"]
+    out = tmp_path / "est.csv"
+    assert main(["estimate", str(bag), "-o", str(out), *common]) == 0
+    err = capsys.readouterr().err
+    assert "speed: per sample from /speed" in err and "WARNING" not in err
+    df = pd.read_csv(out)
+    assert rms_deg(df["pitch_rep103_rad"], d.pitch, m) < (0.045 if rate <= 10 else 0.025)
+    inside = (np.abs(df["pitch_rep103_rad"] - d.pitch)
+              < 1.96 * np.sqrt(df["pitch_var_rad2"]))[m]
+    assert inside.mean() >= 0.9
+
+    out2 = tmp_path / "const.csv"
+    assert main(["estimate", str(bag), "-o", str(out2), *common, "--constant-speed"]) == 0
+    err = capsys.readouterr().err
+    assert "speed: constant" in err and "--constant-speed" in err and "WARNING" in err
+    assert rms_deg(pd.read_csv(out2)["pitch_rep103_rad"], d.pitch, m) > 1.0
+
+
+def test_without_a_speed_topic_the_constant_speed_is_said_and_accel_only_still_refused(
+        tmp_path, capsys):
+    """No speed topic: the constant speed, said with its warning. An accelerometer-only bag
+    with a speed topic is still refused in one line (no filter runs without a gyro)."""
+    d, bag = _braking_bag(tmp_path, 10.0)
+    assert main(["estimate", str(bag), "-o", str(tmp_path / "a.csv"), "--no-plot"]) == 0
+    err = capsys.readouterr().err
+    assert "speed: constant 1.27 m/s (the default; the bag has no speed topic)" in err
+    assert "WARNING" in err
+    ts = np.arange(0.0, d.t[-1], 0.1)
+    acc_only = series.make_imu_series(d.t, d.accel, None, None, "phone", {"time_offset_ns": 0})
+    bag2 = bag_write.write_imu_bag(tmp_path / "acc_only", acc_only, extra={
+        "/speed": series.SpeedSeries(ts, np.full(ts.size, 1.0), "base_link",
+                                     {"time_offset_ns": 0})})
+    out = tmp_path / "b.csv"
+    assert main(["estimate", str(bag2), "-o", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "no gyro" in err and "Traceback" not in err and not out.exists()

@@ -291,6 +291,35 @@ def test_braking_to_a_stop_the_rear_tyre_never_meets_the_bump(rate):
     assert inside.mean() >= 0.9
 
 
+def test_levelled_at_rest_after_the_stop_the_check_allows_the_kinematic_gain_error():
+    """The same braking at 100 Hz, the mount levelled over the whole drive: with the known
+    acceleration, gravity comes from the standing samples after the stop (``a0 = 0``), so
+    the kinematic filter, which has no x-gain state, is ``k a / g`` off *during* the braking.
+    The check must count that (``kinematic_mount_var`` from ``a - a0``): counting ``a0``
+    alone, the output fell back to the kinematic filter on 73 % of the drive, the braking
+    included. (Still left: the kinematic filter takes ~1.5 s after the stop to shed the
+    braking's error, which the allowance, dropping to 0 at the stop, does not cover; the
+    output may fall back there.)"""
+    d = drive("braking", rate=100.0, effects=Effects(decel=1.0))
+    m = scored(d)
+    la = np.gradient(d.speed, d.t)
+    vehicle = vehicle_of(d.car)
+    h = {"cg_height": d.effects.cg_height}
+    cal = calibrate_mount(d.imu(), forward="x", longitudinal_acceleration=la,
+                          body_pitch=ModelEstimator(vehicle, ModelFilterConfig(**h)
+                                                    ).steady_pitch(la))
+    assert abs(cal.level_acceleration) < 0.05  # levelled standing
+    noise = cal.measured_noise()
+    mcfg = ModelFilterConfig(**{**ModelFilterConfig.for_imu().__dict__, **noise, **h,
+                                "sensor_delay": lowpass_delay(40.0)})
+    kcfg = EstimatorConfig(**{**EstimatorConfig.for_imu().__dict__, **noise})
+    est = CheckedEstimator(vehicle, mcfg, kcfg, mount=cal)
+    res = est.run(d.imu(), speed=d.speed, longitudinal_acceleration=la)
+    braking = m & (d.t < d.meta["motion"].meta["v0"] / d.effects.decel)
+    assert res.fallback[braking].mean() < 0.05
+    assert rms_deg(res.model_pitch, d.pitch, m) < 0.025  # the model itself is right
+
+
 def test_after_a_mount_turn_at_10_hz_the_new_level_averages_enough_samples():
     """The holder turns 3 deg at 6 s, a 10 Hz phone. The first re-levelling (0.3 s of
     gravity: ~3 samples of a phone's noise) is refined on every still sample that follows

@@ -303,7 +303,7 @@ def with_bag_speed(drive: Drive, bag, imu: ImuSeries, say=None) -> Drive:
     if prof is None or len(prof) < 2:
         return drive
     name = getattr(bag, "name", str(bag))
-    if prof.t[0] > drive.t[0] + 1.0 or prof.t[-1] < drive.t[-1] - 1.0:
+    if not prof.covers(drive.t[0], drive.t[-1]):
         if say is not None:
             say(f"{name}: {prof.source} covers {prof.t[0]:.1f} .. {prof.t[-1]:.1f} s, not the "
                 f"drive's {drive.t[0]:.1f} .. {drive.t[-1]:.1f} s: constant speed "

@@ -44,20 +44,25 @@ SMOOTHING = 1.0
 #: this std on the acceleration (m/s^2), within :data:`AUTO_SMOOTHING_RANGE` (s).
 ACCEL_NOISE = 0.005
 AUTO_SMOOTHING_RANGE = (1.0, 4.0)
+#: A speed that starts or ends within this many seconds of a drive's ends still covers it.
+COVER_SLACK = 1.0
 
 
-def auto_smoothing(t, speed, accel_noise: float = ACCEL_NOISE) -> float:
+def auto_smoothing(t, speed, accel_noise: float = ACCEL_NOISE,
+                   span_range: tuple[float, float] = AUTO_SMOOTHING_RANGE) -> float:
     """Span (s) of the local fit that keeps the differentiated speed's noise below
-    ``accel_noise`` (m/s^2).
+    ``accel_noise`` (m/s^2), within ``span_range`` (s).
 
     The speed's white-noise std ``s`` comes from its second differences (robust MAD; a
     smooth speed barely has any); a least-squares slope over ``n`` samples ``dt`` apart
     has std ``s sqrt(12 / n^3) / dt``, so ``n = (12 s^2 / (dt accel_noise)^2)^(1/3)``.
-    Clipped to :data:`AUTO_SMOOTHING_RANGE`: a longer span would blur real braking.
+    Clipped to ``span_range`` (default :data:`AUTO_SMOOTHING_RANGE`): a longer span would
+    blur real braking (the estimator, which carries the braking's pitch sample by sample,
+    lets a clean speed go below 1 s: the stop is a step in ``a_x``).
     """
     t = np.asarray(t, float)
     v = np.asarray(speed, float)
-    lo, hi = AUTO_SMOOTHING_RANGE
+    lo, hi = span_range
     if t.size < 5:
         return lo
     dt = float(np.median(np.diff(t)))
@@ -127,6 +132,11 @@ class SpeedProfile:
 
     def __len__(self):
         return self.t.size
+
+    def covers(self, t0: float, t1: float, slack: float = COVER_SLACK) -> bool:
+        """Whether the samples span ``t0 .. t1`` (s) to within ``slack`` s at either end (what
+        a drive needs to follow this speed rather than a constant one)."""
+        return len(self) >= 2 and self.t[0] <= t0 + slack and self.t[-1] >= t1 - slack
 
     def speed_at(self, t) -> np.ndarray:
         """``v(t)`` (m/s), linear between samples, the end values held outside."""

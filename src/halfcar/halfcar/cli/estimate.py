@@ -10,6 +10,13 @@ CSV (SI units, labelled columns, one row per IMU sample). When the bag carries t
 simulator's ground truth (``/truth/*``), it prints the errors and writes a plot of
 estimate against truth beside the CSV. Existing outputs are refused without ``--force``;
 each output is written whole or not at all.
+
+The speed: when the bag carries one (``/speed``, a phone's GPS speed as ``halfcar import``
+writes it, or ``--speed-topic``; read by :func:`halfcar.calibration.speed_profile.
+read_speed_profile`), every sample gets it, as the node's ``speed_topic`` does: the rear road
+is keyed by the distance travelled and the braking (its smoothed derivative) is taken out of
+the levelling and carried as the body's pitch. Otherwise the speed is the scenario's (or the
+default) throughout, which a drive that brakes or speeds up gets wrong: said as a warning.
 """
 
 from __future__ import annotations
@@ -59,6 +66,15 @@ def register(sub):
                         "filter's innovations; reported with its doubt) when neither "
                         "--position nor the scenario gives it")
     p.add_argument("--topic", default=None, help="Imu topic (default: the bag's only one)")
+    p.add_argument("--speed-topic", default=None,
+                   help="speed topic (geometry_msgs/TwistStamped or nav_msgs/Odometry, speed = "
+                        "|linear.x|; default: /speed, else the bag's only one)")
+    p.add_argument("--constant-speed", action="store_true",
+                   help="ignore the bag's speed topic: the scenario's (or the default) "
+                        "constant speed throughout")
+    p.add_argument("--cg-height", type=float, default=None, metavar="M",
+                   help="the CoG's height above the ground (m): the pitch moment of braking "
+                        "and speeding up (default: the model filter's, 0.6 m)")
     p.add_argument("--smooth", action="store_true",
                    help="add the Rauch-Tung-Striebel backward pass (offline, not causal)")
     p.add_argument("--no-plot", action="store_true", help="do not write the plot")
@@ -82,7 +98,12 @@ def run(args) -> int:
 
     from halfcar.cli import UserError
     from halfcar.common.outputs import claim_for_run
-    from halfcar.estimation import EstimatorConfig, ModelFilterConfig, make_estimator
+    from halfcar.estimation import (
+        EstimatorConfig,
+        ModelEstimator,
+        ModelFilterConfig,
+        make_estimator,
+    )
     from halfcar.io.bag_format import BagError
     from halfcar.io.bag_read import bag_info, read_imu, read_truth
 
@@ -127,6 +148,13 @@ def run(args) -> int:
                         " (absent: REP-145 covariance -1, or all NaN or zero); both filters "
                         "integrate the gyro and there is no accelerometer-only estimator "
                         "(events, compare, fit, diagnose and lab work without a gyro)")
+    prof = _bag_speed(args, imu, speed)
+    la = None if prof is None else prof.acceleration(imu.t)
+    cg = {}
+    if args.cg_height is not None:
+        if not (np.isfinite(args.cg_height) and args.cg_height >= 0):
+            raise UserError(f"--cg-height must be a height >= 0 m; got {args.cg_height}")
+        cg = {"cg_height": float(args.cg_height)}
     cal = None
     if args.sensor_lowpass is not None and not (np.isfinite(args.sensor_lowpass)
                                                 and args.sensor_lowpass > 0):
@@ -142,10 +170,16 @@ def run(args) -> int:
         from halfcar.estimation import calibrate_mount
 
         try:
-            cal = calibrate_mount(imu, forward=args.forward)
+            if la is None:
+                cal = calibrate_mount(imu, forward=args.forward)
+            else:  # the known braking taken out, the body's steady pitch under it too
+                body = ModelEstimator(vehicle, ModelFilterConfig(**cg)).steady_pitch(la)
+                cal = calibrate_mount(imu, forward=args.forward, longitudinal_acceleration=la,
+                                      body_pitch=body)
         except ValueError as exc:
             raise UserError(f"{args.bag}: {exc}") from None
-        mount = cal.rotation
+        # with the speed, the calibration also carries the acceleration it levelled under
+        mount = cal.rotation if la is None else cal
         _say(f"{cal.describe()} (override: --mount-rpy, or --no-calibrate)")
     rate = imu.rate
     phone = rate < 50
@@ -167,7 +201,8 @@ def run(args) -> int:
         base = ModelFilterConfig() if phone else ModelFilterConfig.for_imu()
         cfg = ModelFilterConfig(**{**base.__dict__, **(ROUGH_ROAD if rough else {}),
                                    **({} if speed is None else {"speed": float(speed)}),
-                                   **noise, "sensor_delay": lowpass_delay(args.sensor_lowpass)})
+                                   **noise, **cg,
+                                   "sensor_delay": lowpass_delay(args.sensor_lowpass)})
     else:
         base = EstimatorConfig() if phone else EstimatorConfig.for_imu()
         cfg = EstimatorConfig(**{**base.__dict__, **noise})
@@ -193,11 +228,12 @@ def run(args) -> int:
                          kinematic_config=EstimatorConfig(**{**kin.__dict__, **noise}))
     _say(f"{len(imu)} samples of {imu.meta.get('topic')} at {rate:.4g} Hz through the "
          f"{args.filter} filter" + (" + RTS smoother" if args.smooth else ""))
+    sp = None if prof is None else prof.speed_at(imu.t)
     if args.filter == "checked":
-        res = _run_checked(est, imu, args.smooth, vehicle, cfg, mount, position)
+        res = _run_checked(est, imu, args.smooth, vehicle, cfg, mount, position, sp, la)
         _report_check(res, imu.t)
     else:
-        res = est.run(imu, smooth=args.smooth)
+        res = est.run(imu, speed=sp, smooth=args.smooth, longitudinal_acceleration=la)
     frame = _frame(res, args.filter)
     frame.insert(0, "t_s", imu.t)
 
@@ -251,13 +287,66 @@ def run(args) -> int:
     return 0
 
 
-def _run_checked(est, imu, smooth, vehicle, cfg, mount, position):
+def _bag_speed(args, imu, scenario_speed):
+    """The bag's speed (a :class:`~halfcar.calibration.speed_profile.SpeedProfile`) when it
+    has one covering the drive and ``--constant-speed`` is not given, else None; says which
+    speed the filters follow (a constant one with a warning)."""
+    import numpy as np
+
+    from halfcar.cli import UserError
+
+    prof, why = None, "the bag has no speed topic"
+    if args.constant_speed:
+        why = "--constant-speed"
+    else:
+        from halfcar.calibration.speed_profile import read_speed_profile
+        from halfcar.io.bag_format import BagError
+
+        try:
+            prof = read_speed_profile(args.bag, args.speed_topic,
+                                      offset_ns=imu.meta.get("time_offset_ns", 0))
+        except (BagError, ValueError) as exc:
+            raise UserError(f"{args.bag}: speed topic: {exc}") from None
+        if prof is not None and len(prof) >= 3:
+            import dataclasses
+
+            from halfcar.calibration.speed_profile import AUTO_SMOOTHING_RANGE, auto_smoothing
+
+            # a_x from a clean speed over as little as its own sample interval: the 1 s
+            # floor (for fits) blurred the stop's step in a_x, and the check fell back on
+            # 40-60 % of a 1 m/s^2 braking (0.3 s: 0.029 deg at 100 Hz, 0.1 s: 0.015)
+            span = auto_smoothing(prof.t, prof.speed, span_range=(
+                float(np.median(np.diff(prof.t))), AUTO_SMOOTHING_RANGE[1]))
+            prof = dataclasses.replace(prof, smoothing=span)
+        if prof is not None and not prof.covers(imu.t[0], imu.t[-1]):
+            why = (f"{prof.source} covers {prof.t[0]:.1f} .. {prof.t[-1]:.1f} s, not the "
+                   f"IMU's {imu.t[0]:.1f} .. {imu.t[-1]:.1f} s")
+            prof = None
+    if prof is not None:
+        _say(f"speed: per sample from {prof.source} ({prof.speed.min():.2f} .. "
+             f"{prof.speed.max():.2f} m/s): the rear road keyed by the distance travelled, "
+             f"the braking (its derivative over {prof.smoothing:.2g} s) taken out of the "
+             "levelling and carried as the body's pitch (--constant-speed to ignore it)")
+        return prof
+    from halfcar.estimation import ModelFilterConfig
+
+    whose = "the default" if scenario_speed is None else "the scenario's"
+    v = ModelFilterConfig().speed if scenario_speed is None else float(scenario_speed)
+    _say(f"speed: constant {v:.3g} m/s ({whose}; {why}). WARNING: a drive that brakes or "
+         "speeds up is estimated wrong (the rear tyre's road delay, the braking pitch taken "
+         "for the mount's); record the speed (/speed, a GPS) with the IMU")
+    return None
+
+
+def _run_checked(est, imu, smooth, vehicle, cfg, mount, position, speed=None, la=None):
     """The checked filter online; with ``smooth``, the model's smoothed rows where the
-    model was trusted and the kinematic filter's smoothed rows where it was not."""
+    model was trusted and the kinematic filter's smoothed rows where it was not. ``speed``,
+    ``la``: per-sample speed and longitudinal acceleration (or None)."""
     from halfcar.estimation import ModelEstimator, PitchEstimator
 
-    chk = est.run(imu)
-    res = ModelEstimator(vehicle, cfg, mount=mount, position=position).run(imu, smooth=smooth)
+    chk = est.run(imu, speed=speed, longitudinal_acceleration=la)
+    res = ModelEstimator(vehicle, cfg, mount=mount, position=position).run(
+        imu, speed=speed, smooth=smooth, longitudinal_acceleration=la)
     fb = chk.fallback
     names = ("pitch", "pitch_var", "pitch_rate", "pitch_rate_var", "vertical_acceleration",
              "vertical_acceleration_var")
@@ -265,7 +354,8 @@ def _run_checked(est, imu, smooth, vehicle, cfg, mount, position):
         for name in names:  # the published (online) rows, spread-widened variance included
             setattr(res, name, getattr(chk, name))
     else:
-        kin = PitchEstimator(est.kinematic.config, mount=mount).run(imu, smooth=True)
+        kin = PitchEstimator(est.kinematic.config, mount=mount).run(
+            imu, speed=speed, smooth=True, longitudinal_acceleration=la)
         for name in names:
             col = getattr(res, name).copy()
             col[fb] = getattr(kin, name)[fb]

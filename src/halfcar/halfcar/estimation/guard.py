@@ -193,14 +193,17 @@ class CheckedEstimator:
     def kinematic_mount_var(self) -> float:
         """What the kinematic filter's pitch variance leaves out (rad^2): a mount levelled
         under a known longitudinal acceleration ``a0`` took the accelerometer's x gain
-        error ``k`` times ``a0`` for a tilt, ``k a0 / g`` of pitch once ``a0`` is gone (a
-        stop). The model filter carries ``k`` (``accel_gain_x``); the kinematic one does
-        not, so its pitch has this much more doubt (``k`` within ``accel_gain_bound``, its
-        standard deviation half of it). Without it, after a 1 m/s^2 stop the kinematic
-        filter's 0.08 deg (a 0.74 % gain) read as the model being wrong, and the output fell
-        back to the worse filter."""
+        error ``k`` times ``a0`` for a tilt, and under the known acceleration ``a`` of now
+        the kinematic filter is ``k (a - a0) / g`` of pitch off: after a stop (``a = 0``)
+        when levelled under braking, during the braking when levelled at rest. The model
+        filter carries ``k`` (``accel_gain_x``); the kinematic one does not, so its pitch
+        has this much more doubt (``k`` within ``accel_gain_bound``, its standard deviation
+        half of it). Without it, after a 1 m/s^2 stop the kinematic filter's 0.08 deg (a
+        0.74 % gain) read as the model being wrong, and the output fell back to the worse
+        filter (and, levelled at rest after the stop, during the braking)."""
         m = self.model
-        return (m.level_acceleration * 0.5 * m.config.accel_gain_bound / m.config.g) ** 2
+        da = m.known_acceleration - m.level_acceleration
+        return (da * 0.5 * m.config.accel_gain_bound / m.config.g) ** 2
 
     @property
     def fallback(self) -> bool:

@@ -616,6 +616,12 @@ class ModelEstimator:
         return self._a_level
 
     @property
+    def known_acceleration(self) -> float:
+        """The known longitudinal acceleration (m/s^2) of the last step (given, or the
+        speed's filtered derivative; 0 without either)."""
+        return self._ax
+
+    @property
     def mount_matrix(self) -> np.ndarray:
         """A copy of the rotation from the IMU frame to the vehicle frame (3 x 3)."""
         return self._R_vi.copy()
