@@ -98,3 +98,43 @@ def test_sigint_exits_cleanly(interrupted, exe):
         assert "interrupted after 0 messages" in p.stderr, p.output
         # Its own --remap operand is not taken by rcl as a (deprecated) remap rule.
         assert "remap rule" not in p.stderr, p.output
+
+
+class _RacedExecutor:
+    """An executor whose spin meets the race a Ctrl-C can cause: the context is shut down
+    between two waits, and the next wait set raises rclpy's RCLError."""
+
+    def __init__(self, shut_down: bool):
+        self.shut_down = shut_down
+
+    def add_node(self, node):
+        pass
+
+    def spin(self):
+        from rclpy.impl.implementation_singleton import rclpy_implementation as impl
+
+        if self.shut_down:
+            rclpy.shutdown()
+        raise impl.RCLError("failed to initialize wait set: the given context is not valid")
+
+
+@pytest.mark.parametrize("shut_down", [True, False])
+def test_a_shutdown_racing_the_wait_set_is_a_clean_stop_and_nothing_else_is(monkeypatch,
+                                                                            shut_down):
+    """The race an estimator run hit in the suite (exit 1, RCLError from a wait set after
+    SIGINT) exits 0; the same error on a live context is still raised."""
+    from rclpy.impl.implementation_singleton import rclpy_implementation as impl
+
+    from halfcar_estimator import run as run_mod
+
+    class _Node:
+        def destroy_node(self):
+            pass
+
+    monkeypatch.setattr(run_mod, "_executor", lambda kind: _RacedExecutor(shut_down))
+    if shut_down:
+        assert run_mod.run_node("estimator", _Node, ["estimator"]) == 0
+    else:
+        with pytest.raises(impl.RCLError):
+            run_mod.run_node("estimator", _Node, ["estimator"])
+    assert not rclpy.ok()  # run_node shuts down whatever happened

@@ -8,6 +8,7 @@ from collections.abc import Callable
 import rclpy
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.impl.implementation_singleton import rclpy_implementation as _impl
 
 
 def _executor(kind: str):
@@ -64,6 +65,11 @@ def run_node(name: str, make_node: Callable[[], object], args=None,
         ex.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except _impl.RCLError:  # rclpy exposes it from its C extension only
+        # Ctrl-C's shutdown can land between two waits: the executor's next wait set then
+        # meets a shut-down context. That is the same clean stop, not an error.
+        if rclpy.ok():
+            raise
     finally:
         if node is not None:
             node.destroy_node()

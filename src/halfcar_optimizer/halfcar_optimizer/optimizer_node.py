@@ -46,6 +46,7 @@ from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.exceptions import InvalidParameterTypeException
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.impl.implementation_singleton import rclpy_implementation as _impl
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
@@ -256,6 +257,11 @@ def main(args=None):
         executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except _impl.RCLError:  # rclpy exposes it from its C extension only
+        # Ctrl-C's shutdown can land between two waits: the executor's next wait set then
+        # meets a shut-down context. That is the same clean stop, not an error.
+        if rclpy.ok():
+            raise
     except (ValueError, FileNotFoundError, InvalidParameterTypeException) as exc:
         # Bad launch parameters: a clear message instead of a traceback.
         print(f"optimizer: invalid parameter: {exc}", file=sys.stderr)

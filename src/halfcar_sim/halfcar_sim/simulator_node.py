@@ -32,6 +32,7 @@ from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.duration import Duration
 from rclpy.exceptions import InvalidParameterValueException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.impl.implementation_singleton import rclpy_implementation as _impl
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
@@ -289,6 +290,11 @@ def main(args=None) -> int:
             node.flush()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except _impl.RCLError:  # rclpy exposes it from its C extension only
+        # Ctrl-C's shutdown can land between two waits: the executor's next wait set then
+        # meets a shut-down context. That is the same clean stop, not an error.
+        if rclpy.ok():
+            raise
     finally:
         if node is not None:
             node.destroy_node()
