@@ -120,8 +120,11 @@ def delta_bic(chi2: float, chi2_ref: float, k: int, k_ref: int, n: int,
 #: even-indexed drives of the calibration bench (seed 0; the 88 rows of the run at 388ee24 and
 #: 113 rows of the run at 6cf40ec, 2026-12-24 02:16 UTC: 46 claims, 5 wrong): T = 58.7. On the
 #: odd drives (49 claims, 1 wrong; 99 drives) log loss 0.386 -> 0.117 and confident-wrong
-#: (claim >= 0.95) 8/99 -> 1/99 (docs/diagnose.md "How well calibrated"). Refit it when the
-#: bench is rerun on new diagnosis code.
+#: (claim >= 0.95) 8/99 -> 1/99 (docs/diagnose.md "How well calibrated"). Kept at 59 after the
+#: later runs (seed 0 at 1af3cda, seed 1 at 353b576) by the goal, not the log loss: the log
+#: loss of library claims wants T = 2-23 and moves from run to run (one wrong claim in 50
+#: decides it), while out-of-library drives, which it never sees, get confident library claims
+#: below T ~ 40-59 (seed 1: 3 at T = 23, 1 at T = 59; seed 0: 1 at T = 23, 0 at 40).
 WEIGHT_TEMPERATURE = 59.0
 
 
