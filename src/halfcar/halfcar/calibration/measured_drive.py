@@ -293,27 +293,59 @@ def with_bag_speed(drive: Drive, bag, imu: ImuSeries, say=None) -> Drive:
     ------
     ValueError : the bag's speed topic cannot be read (the message names the bag).
     """
+    prof, why = covering_speed(bag, imu, drive.t[0], drive.t[-1])
+    if prof is None:
+        if say is not None and why != NO_SPEED_TOPIC:
+            say(f"{getattr(bag, 'name', str(bag))}: {why}: constant speed {drive.speed:g} m/s "
+                "used")
+        return drive
+    if say is not None:
+        say(f"{getattr(bag, 'name', str(bag))}: the model follows the measured speed "
+            f"{prof.source} ({prof.speed.min():.2f} .. {prof.speed.max():.2f} m/s; "
+            "--constant-speed to ignore it)")
+    return drive.with_speed_profile(prof)
+
+
+#: :func:`covering_speed`'s reason when the bag has no (usable) speed topic.
+NO_SPEED_TOPIC = "the bag has no speed topic"
+
+
+def covering_speed(bag, imu: ImuSeries, t0: float, t1: float, topic: str | None = None):
+    """The bag's speed when it covers ``t0 .. t1`` (s, the IMU's clock), else why not.
+
+    The one place the commands that follow a measured speed (fit, compare, diagnose through
+    :func:`with_bag_speed`; ``halfcar estimate``) read it and check its span.
+
+    Parameters
+    ----------
+    bag : the rosbag2 folder.
+    imu : the IMU series read from ``bag`` (its ``time_offset_ns`` is the clock base).
+    t0, t1 : the span the speed must cover (:meth:`SpeedProfile.covers`).
+    topic : the speed topic (None: ``/speed``, else the bag's only one).
+
+    Returns
+    -------
+    (profile, why) : the :class:`~halfcar.calibration.speed_profile.SpeedProfile` and None,
+        or None and one line saying why there is none (:data:`NO_SPEED_TOPIC`, or the span
+        the speed does cover).
+
+    Raises
+    ------
+    ValueError : the bag's speed topic cannot be read (the message names the bag).
+    """
     from halfcar.calibration.speed_profile import read_speed_profile
     from halfcar.io.bag_format import BagError
 
     try:
-        prof = read_speed_profile(bag, offset_ns=imu.meta.get("time_offset_ns", 0))
+        prof = read_speed_profile(bag, topic, offset_ns=imu.meta.get("time_offset_ns", 0))
     except (BagError, ValueError) as exc:
         raise ValueError(f"{bag}: speed topic: {exc}") from None
     if prof is None or len(prof) < 2:
-        return drive
-    name = getattr(bag, "name", str(bag))
-    if not prof.covers(drive.t[0], drive.t[-1]):
-        if say is not None:
-            say(f"{name}: {prof.source} covers {prof.t[0]:.1f} .. {prof.t[-1]:.1f} s, not the "
-                f"drive's {drive.t[0]:.1f} .. {drive.t[-1]:.1f} s: constant speed "
-                f"{drive.speed:g} m/s used")
-        return drive
-    if say is not None:
-        say(f"{name}: the model follows the measured speed {prof.source} "
-            f"({prof.speed.min():.2f} .. {prof.speed.max():.2f} m/s; --constant-speed to "
-            "ignore it)")
-    return drive.with_speed_profile(prof)
+        return None, NO_SPEED_TOPIC
+    if not prof.covers(t0, t1):
+        return None, (f"{prof.source} covers {prof.t[0]:.1f} .. {prof.t[-1]:.1f} s, not the "
+                      f"drive's {t0:.1f} .. {t1:.1f} s")
+    return prof, None
 
 
 def require_finite(bag, imu: ImuSeries) -> None:

@@ -295,18 +295,14 @@ def _bag_speed(args, imu, scenario_speed):
 
     from halfcar.cli import UserError
 
-    prof, why = None, "the bag has no speed topic"
-    if args.constant_speed:
-        why = "--constant-speed"
-    else:
-        from halfcar.calibration.speed_profile import read_speed_profile
-        from halfcar.io.bag_format import BagError
+    prof, why = None, "--constant-speed"
+    if not args.constant_speed:
+        from halfcar.calibration.measured_drive import covering_speed
 
         try:
-            prof = read_speed_profile(args.bag, args.speed_topic,
-                                      offset_ns=imu.meta.get("time_offset_ns", 0))
-        except (BagError, ValueError) as exc:
-            raise UserError(f"{args.bag}: speed topic: {exc}") from None
+            prof, why = covering_speed(args.bag, imu, imu.t[0], imu.t[-1], args.speed_topic)
+        except ValueError as exc:
+            raise UserError(str(exc)) from None
         if prof is not None and len(prof) >= 3:
             import dataclasses
 
@@ -318,10 +314,6 @@ def _bag_speed(args, imu, scenario_speed):
             span = auto_smoothing(prof.t, prof.speed, span_range=(
                 float(np.median(np.diff(prof.t))), AUTO_SMOOTHING_RANGE[1]))
             prof = dataclasses.replace(prof, smoothing=span)
-        if prof is not None and not prof.covers(imu.t[0], imu.t[-1]):
-            why = (f"{prof.source} covers {prof.t[0]:.1f} .. {prof.t[-1]:.1f} s, not the "
-                   f"IMU's {imu.t[0]:.1f} .. {imu.t[-1]:.1f} s")
-            prof = None
     if prof is not None:
         _say(f"speed: per sample from {prof.source} ({prof.speed.min():.2f} .. "
              f"{prof.speed.max():.2f} m/s): the rear road keyed by the distance travelled, "
